@@ -111,15 +111,16 @@ def test_resolved_records_the_chosen_defaults(paper):
 
 
 def test_stored_grid_is_the_sweep_grid_when_fixed(paper):
-    paper["value_iteration"]["points_per_dim"] = 40
-    assert load_spec(paper).resolved()["stored_points_per_dim"] == 40
+    paper["value_iteration"]["points_per_dim"] = 41
+    assert load_spec(paper).resolved()["stored_points_per_dim"] == 41
 
 
 def test_automatic_stored_grid_is_odd_and_within_budget():
     for n in range(1, 7):
         count = stored_points_per_dim(n, None)
         assert count % 2 == 1
-        assert count**n <= 4096 or count == 3
+        assert count >= 5
+        assert count**n <= 4096 or count == 5
 
 
 # --- one refusal per rule ----------------------------------------------------------------
@@ -273,9 +274,14 @@ def test_negative_seed_is_refused(paper):
     assert_only_fault(paper, "monte_carlo.seed", "greater than or equal to 0")
 
 
-def test_grid_too_coarse_for_a_cubic_spline_is_refused(paper):
+def test_grid_too_coarse_is_refused(paper):
     paper["value_iteration"]["points_per_dim"] = 3
-    assert_only_fault(paper, "value_iteration.points_per_dim", "greater than or equal to 4")
+    assert_only_fault(paper, "value_iteration.points_per_dim", "odd integer >= 5")
+
+
+def test_even_grid_is_refused_because_zero_must_be_a_node(paper):
+    paper["value_iteration"]["points_per_dim"] = 40
+    assert_only_fault(paper, "value_iteration.points_per_dim", "odd integer >= 5")
 
 
 def test_non_positive_tolerance_is_refused(paper):
@@ -369,13 +375,13 @@ def test_too_many_thetas_are_refused_with_the_count(paper):
 
 
 def test_too_fine_a_grid_is_refused_with_the_point_count(paper):
-    paper["value_iteration"]["points_per_dim"] = 300
+    paper["value_iteration"]["points_per_dim"] = 301
     with pytest.raises(LimitError) as raised:
         check_limits(load_spec(paper), Limits(max_grid_points=50_000))
     (fault,) = raised.value.faults
     assert fault.location == "value_iteration.points_per_dim"
-    assert "300**2 = 90000 grid points per cell" in fault.reason
-    assert raised.value.estimate["grid_points_per_cell"] == 90_000
+    assert "301**2 = 90601 grid points per cell" in fault.reason
+    assert raised.value.estimate["grid_points_per_cell"] == 90_601
 
 
 def test_too_much_simulation_is_refused_with_the_step_estimate(paper):

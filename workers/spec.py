@@ -275,11 +275,18 @@ Theta = Annotated[
 class ValueIterationSpec(_Section):
     """Settings of ``workers.value_iteration.solve``; null means the solver chooses."""
 
-    # the cubic spline of E h needs at least 4 points per axis
-    points_per_dim: int | None = Field(default=None, ge=4)
+    points_per_dim: int | None = None
     half_width: float | None = None
     tol: float = 1e-9
     max_iter: int = Field(default=10_000, ge=1)
+
+    @field_validator("points_per_dim")
+    @classmethod
+    def _odd_grid(cls, value: int | None) -> int | None:
+        # the solver's rule: odd so that e = 0 is a node, and enough nodes for its spline
+        if value is not None and (value < 5 or value % 2 == 0):
+            raise ValueError(f"must be an odd integer >= 5 (so that e = 0 is a node), got {value}")
+        return value
 
     @field_validator("half_width", "tol")
     @classmethod
@@ -448,15 +455,15 @@ def stored_points_per_dim(n: int, points_per_dim: int | None) -> int:
     -------
     int
         ``points_per_dim`` when it is set (cells are stored exactly). Otherwise the
-        largest odd count whose n-dimensional grid has at most 4096 points, capped at
-        101; cells whose automatic grid differs are resampled onto that many points
+        largest odd count (at least 5) whose n-dimensional grid has at most 4096 points,
+        capped at 101; cells whose automatic grid differs are resampled onto that many points
         spanning their own box.
     """
     if points_per_dim is not None:
         return points_per_dim
     count = min(_STORED_POINTS_CAP, int(math.floor(_STORED_GRID_BUDGET ** (1 / n) + 1e-9)))
     count -= 1 - count % 2
-    return max(count, 3)
+    return max(count, 5)
 
 
 class Limits(BaseSettings):
