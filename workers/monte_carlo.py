@@ -261,12 +261,10 @@ def _resolve(policy, theta: float) -> _Law:
     )
 
 
-def _decide(law: _Law, k: int, e: np.ndarray, weight, A, quadratic_form) -> np.ndarray:
-    """delta at step k for the states e (B, n); ``quadratic_form`` is e'We, already known."""
+def _decide(law: _Law, k: int, e: np.ndarray, weight, A) -> np.ndarray:
+    """delta at step k for the states e, shape (B, n) -> bool (B,)."""
     if law.period is not None:
         return np.full(e.shape[0], k % law.period == 0)
-    if law.family == "quadratic":
-        return quadratic_form >= law.parameter
     if law.family is not None:
         return _score(law.family, e, weight, A) >= law.parameter
     delta = np.asarray(law.sends(e))
@@ -374,15 +372,15 @@ def _run_mismatch(model: Model, weight, law: _Law, factor: np.ndarray, standard:
             standard, kind, float(law.parameter), int(law.period or 1), sends, regulation,
         )
         return sends, regulation
+    xi = np.empty((horizon, count, n))
+    _step_major_noise(np.ascontiguousarray(factor), standard, xi)
+    A, weight = np.ascontiguousarray(A), np.ascontiguousarray(weight)
     e = np.zeros((count, n))
+    seen = e.view()
+    seen.flags.writeable = False
     for k in range(horizon):
-        quadratic_form = _quadratic(e, weight)
-        delta = _decide(law, k, e, weight, A, quadratic_form)
-        sends += delta
-        regulation += np.where(delta, 0.0, quadratic_form)
-        e = _matvec(A, e)
-        e[delta] = 0.0
-        e += _matvec(factor, standard[:, k, :])
+        delta = _decide(law, k, seen, weight, A)
+        _mismatch_step(A, weight, e, delta, xi[k], sends, regulation)
     return sends, regulation
 
 
@@ -394,14 +392,14 @@ def _chunks(trials: int, chunk: int | None, horizon: int, n: int):
         yield range(start, min(start + chunk, trials))
 
 
-def _summary(theta: float, rate: np.ndarray, regulation: np.ndarray):
-    """(cost, cost_std, cost_se, rate, regulation) from per-trial averages."""
-    trials = rate.size
-    mean_rate = float(np.mean(rate))
-    mean_regulation = float(np.mean(regulation))
-    per_trial = theta * rate + regulation
+def _summary(theta: float, sends: np.ndarray, waited: np.ndarray, horizon: int):
+    """(cost, cost_std, cost_se, rate, regulation) from per-trial send counts and waiting costs."""
+    trials = sends.size
+    rate = float(np.sum(sends)) / (trials * horizon)  # exact for a whole number of sends
+    regulation = float(np.mean(waited / horizon))
+    per_trial = theta * (sends / horizon) + waited / horizon
     std = float(np.std(per_trial, ddof=1)) if trials > 1 else math.nan
-    return theta * mean_rate + mean_regulation, std, std / math.sqrt(trials), mean_rate, mean_regulation
+    return theta * rate + regulation, std, std / math.sqrt(trials), rate, regulation
 
 
 def evaluate(
@@ -457,7 +455,7 @@ def evaluate(
         sends[block.start:block.stop], regulation[block.start:block.stop] = _run_mismatch(
             model, weight, law, factor, standard
         )
-    cost, std, se, rate, regulation_mean = _summary(theta, sends / horizon, regulation / horizon)
+    cost, std, se, rate, regulation_mean = _summary(theta, sends, regulation, horizon)
     return Evaluation(
         cost=cost, cost_std=std, cost_se=se, rate=rate, regulation=regulation_mean, theta=theta,
         policy=law.name, parameter=law.parameter, delay=delay, trials=trials, horizon=horizon,
@@ -895,6 +893,290 @@ def curves(
     )
 
 
+# ------------------------------------------------------------- best parameters
+
+
+@dataclass(frozen=True)
+class BestCosts:
+    """The time-domain cost of every law at its best parameter, per theta.
+
+    Arrays are indexed (policy, theta).
+
+    Attributes
+    ----------
+    policies : tuple of str, length P
+        The searched families of the curves, then "greedy", then "voi" when solutions
+        were given.
+    thetas : ndarray, shape (T,)
+    param : ndarray, shape (P, T)
+        The best parameter found by the search; theta for greedy, NaN for voi.
+    search_cost : ndarray, shape (P, T)
+        The curve's cost at that parameter (biased low by the search); NaN for greedy
+        and voi.
+    cost, cost_std, cost_se, rate, regulation : ndarray, shape (P, T)
+        As in ``Evaluation``, on random numbers independent of the search.
+    trials, horizon : int
+    delay : str
+    seed : tuple
+        (entropy, spawn_key); theta index t runs on the child key (5, t), shared by all
+        policies at that theta so that their differences are sharp.
+    """
+
+    policies: tuple
+    thetas: np.ndarray
+    param: np.ndarray
+    search_cost: np.ndarray
+    cost: np.ndarray
+    cost_std: np.ndarray
+    cost_se: np.ndarray
+    rate: np.ndarray
+    regulation: np.ndarray
+    trials: int
+    horizon: int
+    delay: str
+    seed: tuple
+
+    def index(self, policy: str) -> int:
+        try:
+            return self.policies.index(policy)
+        except ValueError:
+            raise KeyError(f"policy {policy!r} not in {self.policies}") from None
+
+
+def best_costs(
+    model: Model,
+    curves: Curves,
+    *,
+    trials: int,
+    horizon: int,
+    seed,
+    solutions: Sequence | None = None,
+    chunk: int | None = None,
+) -> BestCosts:
+    """Evaluate every law at its best parameter with the time-domain protocol.
+
+    The search picks the lowest point of a noisy curve, so the curve's own value there is
+    biased low; this evaluation uses streams independent of the search (different
+    spawn keys), so the reported cost carries no selection bias.
+
+    Parameters
+    ----------
+    model : Model
+    curves : Curves
+        From ``curves``; its families, thetas and delay are used.
+    trials, horizon : int
+        The protocol, as in ``evaluate``.
+    seed : int or numpy.random.SeedSequence
+    solutions : sequence of Solution, optional
+        One value-iteration Solution per theta of ``curves`` (same theta and delay);
+        adds the voi law.
+    chunk : int, optional
+        As in ``evaluate``.
+
+    Returns
+    -------
+    BestCosts
+    """
+    root = _root(seed)
+    thetas = curves.thetas
+    if solutions is not None:
+        solutions = list(solutions)
+        if len(solutions) != thetas.size:
+            raise ValueError(f"solutions: expected one per theta ({thetas.size}), got {len(solutions)}")
+        for t, solution in enumerate(solutions):
+            if not _is_solution(solution):
+                raise ValueError(f"solutions[{t}]: not a value-iteration Solution")
+            if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != curves.delay:
+                raise ValueError(
+                    f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}; "
+                    f"the curves have theta={thetas[t]}, delay={curves.delay!r}"
+                )
+    policies = tuple(curves.families) + ("greedy",) + (("voi",) if solutions is not None else ())
+    shape = (len(policies), thetas.size)
+    fields = {name: np.full(shape, np.nan) for name in (
+        "param", "search_cost", "cost", "cost_std", "cost_se", "rate", "regulation"
+    )}
+    best_param, best_cost = curves.best_param, curves.best_cost
+    for t, theta in enumerate(thetas):
+        theta_seed = _child(root, _BEST, t)
+        for p, policy in enumerate(policies):
+            if policy in curves.families:
+                f = curves.index(policy)
+                spec = (policy, best_param[f, t])
+                fields["param"][p, t] = best_param[f, t]
+                fields["search_cost"][p, t] = best_cost[f, t]
+            elif policy == "greedy":
+                spec = "greedy"
+                fields["param"][p, t] = theta
+            else:
+                spec = solutions[t]
+            result = evaluate(
+                model, float(theta), spec, trials=trials, horizon=horizon, seed=theta_seed,
+                delay=curves.delay, chunk=chunk,
+            )
+            for name in ("cost", "cost_std", "cost_se", "rate", "regulation"):
+                fields[name][p, t] = getattr(result, name)
+    return BestCosts(
+        policies=policies, thetas=thetas.copy(), trials=int(trials), horizon=int(horizon),
+        delay=curves.delay, seed=_seed_record(root), **fields,
+    )
+
+
+# ---------------------------------------------------------------- closed loop
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A simulation of the whole plant under one law.
+
+    Attributes
+    ----------
+    psi : float
+        Average of x'Qx + u'Ru + theta * delta per step; should equal base + J.
+    psi_std, psi_se : float
+        Standard deviation over trials of each trial's average, and the standard error.
+    lqg : float
+        Average of x'Qx + u'Ru (psi = lqg + theta * rate).
+    rate : float
+    regulation : float
+        Average of (1 - delta) e'We along the same runs, so that
+        ``scheduling_cost = theta * rate + regulation`` is the J these runs saw.
+    scheduling_cost : float
+    base : float
+        ``model.base_for(delay)``, the part of Psi no schedule changes.
+    theta : float
+    policy : str
+    parameter : float or None
+    delay : str
+    trials, horizon, burn_in : int
+        ``burn_in`` steps ran before the ``horizon`` measured ones.
+    seed : tuple
+    """
+
+    psi: float
+    psi_std: float
+    psi_se: float
+    lqg: float
+    rate: float
+    regulation: float
+    scheduling_cost: float
+    base: float
+    theta: float
+    policy: str
+    parameter: float | None
+    delay: str
+    trials: int
+    horizon: int
+    burn_in: int
+    seed: tuple
+    method: str = (
+        "closed loop: plant, steady Kalman filter, remote predictor, u = -L xc, scheduler; "
+        "x0 - xs0 ~ N(0, P_post), xs0 = xc0 = 0, one random stream per trial"
+    )
+
+
+def _burn_in(model: Model) -> int:
+    """Steps for the closed loop's slowest mode to decay by 1e-6."""
+    plant = model.plant
+    radius = float(np.max(np.abs(np.linalg.eigvals(plant.A - plant.B @ model.L))))
+    if not 0 < radius < 1:
+        return 200
+    return int(min(max(math.ceil(math.log(1e-6) / math.log(radius)), 20), 10_000))
+
+
+def closed_loop(
+    model: Model,
+    theta: float,
+    policy,
+    *,
+    trials: int,
+    horizon: int,
+    seed,
+    delay: str = "one-step",
+    burn_in: int | None = None,
+) -> ClosedLoop:
+    """Simulate the networked loop of MODEL.md section 1 under a scheduling law.
+
+    Per step k: the scheduler sees e = xc - xs and decides delta; u = -L xc (with the
+    one-step delay) or u = -L xc+ with xc+ = xs if delta else xc (delay "none"); the
+    plant moves, the sensor's steady Kalman filter updates xs, and the remote predictor
+    moves xc to A (delta xs + (1 - delta) xc) + B u.
+
+    Parameters
+    ----------
+    model : Model
+    theta : float
+    policy : str, tuple, Solution or callable
+        As in ``evaluate``; it sees e of shape (trials, n).
+    trials, horizon : int
+        Independent runs, and the measured steps of each.
+    seed : int or numpy.random.SeedSequence
+    delay : {"one-step", "none"}
+    burn_in : int, optional
+        Steps run before measuring. None: until the slowest closed-loop mode of
+        A - BL has decayed by 1e-6.
+
+    Returns
+    -------
+    ClosedLoop
+    """
+    delay = _check_delay(delay)
+    theta = _check_theta(theta)
+    trials = _check_count("trials", trials)
+    horizon = _check_count("horizon", horizon)
+    burn_in = _burn_in(model) if burn_in is None else _check_count("burn_in", burn_in, 0)
+    root = _root(seed)
+    law = _resolve(policy, theta)
+    plant = model.plant
+    A, B, C, Q, R = plant.A, plant.B, plant.C, plant.Q, plant.R
+    L, K = model.L, model.K
+    weight = model.weight(delay)
+    n, p = plant.n, plant.p
+    steps = burn_in + horizon
+    w_factor, v_factor, start_factor = _psd_sqrt(plant.W), _psd_sqrt(plant.V), _psd_sqrt(model.P_post)
+
+    start = np.empty((trials, n))
+    w = np.empty((steps, trials, n))
+    v = np.empty((steps, trials, p))
+    for trial in range(trials):
+        rng = _generator(root, _CLOSED_LOOP, trial)
+        start[trial] = rng.standard_normal(n)
+        w[:, trial, :] = rng.standard_normal((steps, n))
+        v[:, trial, :] = rng.standard_normal((steps, p))
+    x = _matvec(start_factor, start)
+    xs = np.zeros((trials, n))
+    xc = np.zeros((trials, n))
+    lqg = np.zeros(trials)
+    sends = np.zeros(trials, dtype=np.int64)
+    regulation = np.zeros(trials)
+    for k in range(steps):
+        e = xc - xs
+        delta = _decide(law, k, e, weight, A)
+        remote = np.where(delta[:, None], xs, xc)
+        u = -_matvec(L, xc if delay == "one-step" else remote)
+        if k >= burn_in:
+            lqg += _quadratic(x, Q) + _quadratic(u, R)
+            sends += delta
+            regulation += np.where(delta, 0.0, _quadratic(e, weight))
+        x = _matvec(A, x) + _matvec(B, u) + _matvec(w_factor, w[k])
+        y = _matvec(C, x) + _matvec(v_factor, v[k])
+        predicted = _matvec(A, xs) + _matvec(B, u)
+        xs = predicted + _matvec(K, y - _matvec(C, predicted))
+        xc = _matvec(A, remote) + _matvec(B, u)
+    lqg /= horizon
+    psi_trials = lqg + theta * (sends / horizon)
+    psi_std = float(np.std(psi_trials, ddof=1)) if trials > 1 else math.nan
+    mean_rate = float(np.sum(sends)) / (trials * horizon)
+    mean_regulation = float(np.mean(regulation / horizon))
+    mean_lqg = float(np.mean(lqg))
+    return ClosedLoop(
+        psi=mean_lqg + theta * mean_rate, psi_std=psi_std, psi_se=psi_std / math.sqrt(trials),
+        lqg=mean_lqg, rate=mean_rate, regulation=mean_regulation,
+        scheduling_cost=theta * mean_rate + mean_regulation, base=model.base_for(delay),
+        theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
+        horizon=horizon, burn_in=burn_in, seed=_seed_record(root),
+    )
+
 # ------------------------------------------------------------------ compiled kernels
 #
 # numba, because both loops stop per trial or per excursion at data-dependent steps; see
@@ -960,6 +1242,48 @@ def _mismatch_kernel(A, weight, factor, standard, kind, parameter, period, sends
                     e[i] = Ae[i] + xi[i]
         sends[trial] = sent
         regulation[trial] = waited
+
+
+@numba.njit(cache=True)
+def _mismatch_step(A, weight, e, delta, xi, sends, regulation):
+    """One step of _mismatch_kernel for all trials at once, with the decisions given."""
+    count, n = e.shape
+    We = np.empty(n)
+    Ae = np.empty(n)
+    for trial in range(count):
+        for i in range(n):
+            acc = e[trial, 0] * weight[i, 0]
+            for j in range(1, n):
+                acc += e[trial, j] * weight[i, j]
+            We[i] = acc
+            acc = e[trial, 0] * A[i, 0]
+            for j in range(1, n):
+                acc += e[trial, j] * A[i, j]
+            Ae[i] = acc
+        if delta[trial]:
+            sends[trial] += 1
+            for i in range(n):
+                e[trial, i] = xi[trial, i]
+        else:
+            quadratic_form = e[trial, 0] * We[0]
+            for j in range(1, n):
+                quadratic_form += e[trial, j] * We[j]
+            regulation[trial] += quadratic_form
+            for i in range(n):
+                e[trial, i] = Ae[i] + xi[trial, i]
+
+
+@numba.njit(cache=True)
+def _step_major_noise(factor, standard, xi):
+    """xi[k, b] = factor @ standard[b, k], rounded as _matvec rounds it."""
+    count, horizon, n = standard.shape
+    for trial in range(count):
+        for k in range(horizon):
+            for i in range(n):
+                acc = standard[trial, k, 0] * factor[i, 0]
+                for j in range(1, n):
+                    acc += standard[trial, k, j] * factor[i, j]
+                xi[k, trial, i] = acc
 
 
 @numba.njit(cache=True)

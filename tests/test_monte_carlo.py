@@ -1,0 +1,397 @@
+"""The Monte Carlo estimators against the claims of MODEL.md sections 5 and 6.
+
+Each estimator is checked against another that shares none of its code path: the
+renewal curves against the time domain, the exact periodic cost against its
+simulation, value iteration's J* against the simulated VoI law, and base + J against a
+simulation of the whole plant. Statistical comparisons use 3 standard errors, with
+fixed seeds, so each one is reproducible.
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from workers import monte_carlo as mc
+from workers.model import Plant, derive
+from workers.monte_carlo import best_costs, closed_loop, curves, evaluate, periodic_curve
+
+
+def paper_plant() -> Plant:
+    """MODEL.md section 7."""
+    return Plant(
+        A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=np.eye(2),
+        W=0.001 * np.eye(2), V=0.001 * np.eye(2), Q=np.eye(2), R=1,
+    )
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return derive(paper_plant())
+
+
+@pytest.fixture(scope="module")
+def scalar():
+    return derive(Plant(A=1.2, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0))
+
+
+@pytest.fixture(scope="module")
+def paper_voi(paper):
+    from workers.value_iteration import solve
+
+    return solve(paper, 1.0)
+
+
+def within(a, se_a, b, se_b=0.0, sigmas=3.0):
+    """|a - b| <= sigmas standard errors of the difference."""
+    return abs(a - b) <= sigmas * math.hypot(se_a, se_b)
+
+
+# --- renewal against the time domain -------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "family, eta, delay",
+    [
+        ("quadratic", 0.5, "one-step"),
+        ("norm_Ae", 0.12, "one-step"),
+        ("norm_e", 0.1, "one-step"),
+        ("quadratic", 0.3, "none"),
+    ],
+)
+def test_renewal_curve_matches_time_domain(paper, family, eta, delay):
+    curve = curves(paper, [1.0], (family,), grids={family: [eta]}, excursions=100_000, seed=1,
+                   delay=delay)
+    simulated = evaluate(paper, 1.0, (family, eta), trials=200, horizon=5000, seed=2, delay=delay)
+    assert within(curve.cost[0, 0, 0], curve.se[0, 0, 0], simulated.cost, simulated.cost_se)
+    assert curve.censored[0, 0, 0] == 0
+    # Rate is the other half of the split; it must agree too, not only the sum.
+    assert abs(curve.rate[0, 0, 0] - simulated.rate) < 0.01 * simulated.rate
+
+
+def test_renewal_serves_every_theta_with_the_same_cycles(paper):
+    """J(eta, theta) = (theta + E R) / E tau: linear in theta with slope rate."""
+    result = curves(paper, [0.5, 1.0, 2.0], ("quadratic",), grids={"quadratic": [0.2, 0.5]},
+                    excursions=20_000, seed=3)
+    slope = (result.cost[0, 2] - result.cost[0, 0]) / 1.5
+    np.testing.assert_allclose(slope, result.rate[0, 0], rtol=1e-12)
+    np.testing.assert_array_equal(result.rate[0, 0], result.rate[0, 1])
+
+
+# --- periodic ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("period", [1, 2, 3, 5])
+def test_exact_periodic_cost_equals_its_monte_carlo(paper, period):
+    exact, rate, _ = periodic_curve(paper, 1.0, [period])
+    # A horizon that is a multiple of N makes the expectation exact, not only asymptotic.
+    simulated = evaluate(paper, 1.0, ("periodic", period), trials=300, horizon=3000, seed=4)
+    assert simulated.rate == rate[0] == 1 / period
+    assert within(simulated.cost, simulated.cost_se, exact[0])
+    if period == 1:
+        assert simulated.cost == 1.0 and simulated.regulation == 0.0
+
+
+def test_periodic_curve_in_curves_is_exact(paper):
+    result = curves(paper, [0.5, 2.0], ("periodic",), parameters=12, seed=0)
+    exact, _, _ = periodic_curve(paper, [0.5, 2.0], result.param[0, 0].astype(int))
+    np.testing.assert_array_equal(result.cost[0], exact)
+    assert np.all(result.se == 0) and np.all(result.censored == 0)
+    assert result.methods == ("exact",)
+
+
+def test_periodic_cost_grows_with_the_variance_of_waiting(paper):
+    """J(2) - J(1) = (tr(M Xi) - theta) / 2, written out by hand."""
+    cost, _, _ = periodic_curve(paper, 1.0, [1, 2])
+    assert cost[0] == 1.0
+    assert math.isclose(cost[1], (1.0 + float(np.trace(paper.M @ paper.Xi))) / 2, rel_tol=1e-12)
+
+
+# --- the cost split ------------------------------------------------------------------
+
+
+def always(e):
+    return np.ones(e.shape[0], dtype=bool)
+
+
+@pytest.mark.parametrize(
+    "policy",
+    ["greedy", ("quadratic", 0.4), ("norm_Ae", 0.1), ("norm_e", 0.08), ("periodic", 3), always],
+)
+def test_cost_is_theta_rate_plus_regulation_on_every_run(paper, policy):
+    theta = 0.7
+    result = evaluate(paper, theta, policy, trials=50, horizon=400, seed=5)
+    assert result.cost == theta * result.rate + result.regulation
+    loop = closed_loop(paper, theta, policy, trials=10, horizon=200, seed=5)
+    assert loop.scheduling_cost == theta * loop.rate + loop.regulation
+    assert math.isclose(loop.psi, loop.lqg + theta * loop.rate, rel_tol=1e-12)
+    if policy is always:
+        assert (result.rate, result.regulation, result.cost) == (1.0, 0.0, theta)
+    else:
+        assert 0 < result.rate < 1 and result.regulation > 0
+
+
+def test_curves_split_every_point(paper):
+    result = curves(paper, [0.3, 3.0], parameters=20, seed=6)
+    thetas = result.thetas[None, :, None]
+    np.testing.assert_array_equal(result.cost, thetas * result.rate + result.regulation)
+
+
+# --- relations between laws ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("delay", ["one-step", "none"])
+def test_greedy_equals_the_quadratic_law_at_eta_theta(paper, delay):
+    greedy = evaluate(paper, 0.8, "greedy", trials=100, horizon=500, seed=7, delay=delay)
+    quadratic = evaluate(paper, 0.8, ("quadratic", 0.8), trials=100, horizon=500, seed=7, delay=delay)
+    other = evaluate(paper, 0.8, ("quadratic", 0.7), trials=100, horizon=500, seed=7, delay=delay)
+    assert (greedy.cost, greedy.rate, greedy.cost_std) == (quadratic.cost, quadratic.rate, quadratic.cost_std)
+    assert greedy.cost != other.cost
+    assert greedy.policy == "greedy" and greedy.parameter == 0.8
+
+
+def test_greedy_uses_the_weight_of_the_delay(paper):
+    """With delay "none" greedy compares e'Sigma e with theta, not e'Me."""
+    by_sigma = evaluate(paper, 0.5, lambda e: mc._quadratic(e, paper.Sigma) >= 0.5,
+                        trials=40, horizon=300, seed=8, delay="none")
+    greedy = evaluate(paper, 0.5, "greedy", trials=40, horizon=300, seed=8, delay="none")
+    assert greedy.cost == by_sigma.cost
+    assert greedy.cost != evaluate(paper, 0.5, "greedy", trials=40, horizon=300, seed=8).cost
+
+
+def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
+    """Named laws run compiled and callables in numpy; both must compute the same thing."""
+    for family, eta, score in [
+        ("quadratic", 0.5, lambda e: mc._quadratic(e, paper.M)),
+        ("norm_Ae", 0.12, lambda e: mc._norm(mc._matvec(paper.plant.A, e))),
+        ("norm_e", 0.1, mc._norm),
+    ]:
+        named = evaluate(paper, 1.0, (family, eta), trials=30, horizon=400, seed=9)
+        by_hand = evaluate(paper, 1.0, lambda e: score(e) >= eta, trials=30, horizon=400, seed=9)
+        assert (named.cost, named.cost_std, named.rate) == (by_hand.cost, by_hand.cost_std, by_hand.rate)
+
+
+def test_scalar_threshold_families_give_the_same_best_cost(scalar):
+    result = curves(scalar, [0.3, 1.0, 3.0], ("quadratic", "norm_Ae", "norm_e"), seed=10)
+    best = result.best_cost
+    # Same random numbers, one law in three parametrisations: only the grids differ.
+    np.testing.assert_allclose(best, best[[2, 2, 2]], rtol=1e-3)
+
+
+def test_scalar_threshold_families_coincide_under_the_threshold_map(scalar):
+    """For n = 1: e'Me >= M eta^2 iff |Ae| >= |A| eta iff |e| >= eta."""
+    eta = np.geomspace(0.05, 0.5, 15)
+    M, A = float(scalar.M[0, 0]), abs(float(scalar.plant.A[0, 0]))
+    result = curves(
+        scalar, [1.0], ("quadratic", "norm_Ae", "norm_e"), excursions=5000, seed=11,
+        grids={"quadratic": M * eta**2, "norm_Ae": A * eta, "norm_e": eta},
+    )
+    np.testing.assert_allclose(result.cost[0], result.cost[2], rtol=1e-12)
+    np.testing.assert_allclose(result.cost[1], result.cost[2], rtol=1e-12)
+
+
+# --- against value iteration -----------------------------------------------------------
+
+
+def test_voi_monte_carlo_equals_value_iteration_J(paper, paper_voi):
+    simulated = evaluate(paper, 1.0, paper_voi, trials=100, horizon=5000, seed=12)
+    assert within(simulated.cost, simulated.cost_se, paper_voi.J)
+    assert simulated.policy == "voi" and simulated.parameter is None
+
+
+def test_best_quadratic_threshold_costs_more_than_voi(paper, paper_voi):
+    """MODEL.md section 4: the VoI law is not a level set of e'Me, at a measurable cost."""
+    result = curves(paper, [1.0], ("quadratic",), seed=13)
+    f, t = 0, 0
+    k = result.best[f, t]
+    assert result.best_cost[f, t] > paper_voi.J + 3 * result.se[f, t, k]
+
+
+# --- closed loop -----------------------------------------------------------------------
+
+
+def test_closed_loop_psi_equals_base_plus_J_for_the_voi_law(paper, paper_voi):
+    loop = closed_loop(paper, 1.0, paper_voi, trials=200, horizon=2000, seed=14)
+    assert within(loop.psi, loop.psi_se, paper.base + paper_voi.J)
+    assert loop.base == paper.base
+
+
+@pytest.mark.parametrize("delay, eta", [("one-step", 0.5), ("none", 0.3)])
+def test_closed_loop_psi_equals_base_plus_J_for_a_threshold_law(paper, delay, eta):
+    curve = curves(paper, [1.0], ("quadratic",), grids={"quadratic": [eta]}, excursions=100_000,
+                   seed=15, delay=delay)
+    loop = closed_loop(paper, 1.0, ("quadratic", eta), trials=200, horizon=2000, seed=16, delay=delay)
+    assert within(loop.psi, loop.psi_se, paper.base_for(delay) + curve.cost[0, 0, 0], curve.se[0, 0, 0])
+
+
+# --- seeds -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("policy", [("norm_e", 0.1), "voi"])
+def test_chunked_runs_equal_unchunked_ones(paper, paper_voi, policy):
+    policy = paper_voi if policy == "voi" else policy
+    whole = evaluate(paper, 1.0, policy, trials=64, horizon=300, seed=17)
+    chunked = evaluate(paper, 1.0, policy, trials=64, horizon=300, seed=17, chunk=5)
+    assert whole == chunked
+
+
+def test_same_seed_gives_identical_output_and_another_seed_does_not(paper):
+    def run(seed):
+        return (
+            evaluate(paper, 1.0, ("quadratic", 0.5), trials=20, horizon=300, seed=seed),
+            curves(paper, [1.0], ("quadratic", "norm_e"), grids={"quadratic": [0.5], "norm_e": [0.1]},
+                   excursions=3000, seed=seed),
+            closed_loop(paper, 1.0, ("quadratic", 0.5), trials=5, horizon=100, seed=seed),
+        )
+
+    first, again, other = run(18), run(18), run(19)
+    assert first[0] == again[0] and first[2] == again[2]
+    np.testing.assert_array_equal(first[1].cost, again[1].cost)
+    assert first[0].cost != other[0].cost and first[2].psi != other[2].psi
+    assert np.all(first[1].cost != other[1].cost)
+
+
+def test_task_seed_separates_tasks_and_matches_a_spawn_key(paper):
+    a = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=mc.task_seed(0, 1, 2))
+    b = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
+    c = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=mc.task_seed(0, 1, 3))
+    assert a == b and a.cost != c.cost
+    assert a.seed == (0, (1, 2))
+
+
+# --- the search ----------------------------------------------------------------------------
+
+
+def test_search_meets_the_standard_error_target_with_the_optimum_inside(paper):
+    result = curves(paper, [0.1, 1.0, 5.0], ("quadratic", "norm_Ae", "norm_e"), seed=20)
+    assert np.max(result.se / result.cost) <= 2e-3
+    assert np.all((result.best > 0) & (result.best < result.param.shape[-1] - 1))
+    assert np.all(result.censored == 0)
+    # The threshold grows with the price of a transmission.
+    assert np.all(np.diff(result.best_param, axis=1) > 0)
+
+
+def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch):
+    monkeypatch.setattr(mc, "_pilot_ranges", lambda *args: [(1.5, 2.0)])  # optimum ~0.33 at theta 1
+    result = curves(paper, [1.0], ("quadratic",), parameters=30, excursions=20_000, seed=21)
+    assert result.rounds > 1
+    assert 0 < result.best[0, 0] < 29
+    assert result.param[0, 0, 0] < 0.4
+
+
+def test_censored_fraction_is_reported(scalar):
+    stable = derive(Plant(A=0.5, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0))
+    spread = math.sqrt(float(stable.Xi[0, 0]))
+    result = curves(stable, [1.0], ("norm_e",), grids={"norm_e": [0.1 * spread, 4 * spread, 50 * spread]},
+                    excursions=2000, max_steps=100, seed=22)
+    censored = result.censored[0, 0]
+    assert censored[0] == 0 and 0 < censored[1] < 1 and censored[2] == 1
+
+
+def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper, paper_voi):
+    result = curves(paper, [1.0], ("quadratic", "norm_e", "periodic"), parameters=30, seed=23)
+    report = best_costs(paper, result, trials=100, horizon=1000, seed=23, solutions=[paper_voi])
+    assert report.policies == ("quadratic", "norm_e", "periodic", "greedy", "voi")
+    q = report.index("quadratic")
+    np.testing.assert_array_equal(report.param[q], result.best_param[0])
+    np.testing.assert_array_equal(report.search_cost[q], result.best_cost[0])
+    assert report.cost[q, 0] != report.search_cost[q, 0]
+    alone = evaluate(paper, 1.0, ("quadratic", result.best_param[0, 0]), trials=100, horizon=1000,
+                     seed=mc._child(mc._root(23), mc._BEST, 0))
+    assert report.cost[q, 0] == alone.cost
+    assert np.isnan(report.param[report.index("voi"), 0])
+    assert report.param[report.index("greedy"), 0] == 1.0
+    assert report.cost[report.index("voi"), 0] < report.cost[report.index("periodic"), 0]
+
+
+# --- properties ----------------------------------------------------------------------------
+
+
+@settings(max_examples=25, deadline=None)
+@given(theta=st.floats(0.05, 10.0), eta=st.floats(0.0, 2.0), period=st.integers(1, 6))
+def test_every_law_reports_a_consistent_split(paper, theta, eta, period):
+    for policy in [("quadratic", eta), ("periodic", period)]:
+        result = evaluate(paper, theta, policy, trials=4, horizon=60, seed=24)
+        assert result.cost == theta * result.rate + result.regulation
+        assert 0 <= result.rate <= 1 and result.regulation >= 0
+
+
+# --- refusals --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "policy, message",
+    [
+        ("bogus", "unknown name"),
+        ("voi", "needs its Solution"),
+        ("quadratic", "needs a parameter"),
+        (("quadratic", -1.0), ">= 0"),
+        (("periodic", 0), "integer >= 1"),
+        (("periodic", 2.5), "integer >= 1"),
+        (("greedy", 1.0), "takes no parameter"),
+        (("voi", 3), "needs a value-iteration Solution"),
+        (42, "expected a name"),
+    ],
+)
+def test_bad_policy_is_refused(paper, policy, message):
+    with pytest.raises(ValueError, match=message):
+        evaluate(paper, 1.0, policy, trials=2, horizon=5, seed=0)
+
+
+def test_policy_with_the_wrong_output_is_refused(paper):
+    with pytest.raises(ValueError, match="returned shape"):
+        evaluate(paper, 1.0, lambda e: np.ones(3, dtype=bool), trials=4, horizon=5, seed=0)
+    with pytest.raises(ValueError, match="must return booleans"):
+        evaluate(paper, 1.0, lambda e: np.ones(e.shape[0]), trials=4, horizon=5, seed=0)
+
+
+def test_policy_cannot_change_the_state_it_sees(paper):
+    def meddling(e):
+        e[:] = 0.0
+        return np.zeros(e.shape[0], dtype=bool)
+
+    with pytest.raises(ValueError):
+        evaluate(paper, 1.0, meddling, trials=4, horizon=5, seed=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(trials=0), "trials"),
+        (dict(horizon=1.5), "horizon"),
+        (dict(seed=-1), "seed"),
+        (dict(seed="x"), "seed"),
+        (dict(delay="two-step"), "delay"),
+        (dict(chunk=0), "chunk"),
+    ],
+)
+def test_bad_evaluate_arguments_are_refused(paper, kwargs, message):
+    arguments = dict(trials=2, horizon=5, seed=0) | kwargs
+    with pytest.raises(ValueError, match=message):
+        evaluate(paper, 1.0, "greedy", **arguments)
+
+
+@pytest.mark.parametrize(
+    "args, kwargs, message",
+    [
+        (([1.0], ("quadratic", "voi")), {}, "families"),
+        (([1.0], ("quadratic", "quadratic")), {}, "families"),
+        (([-1.0], ("quadratic",)), {}, "thetas"),
+        (([1.0], ("quadratic",)), dict(grids={"quadratic": [0.5, 0.2]}), "increasing"),
+        (([1.0], ("quadratic",)), dict(grids={"norm_e": [0.5]}), "not in families"),
+        (([1.0], ("periodic",)), dict(grids={"periodic": [1, 2.5]}), "integers"),
+        (([1.0], ("quadratic",)), dict(parameters=1), "parameters"),
+    ],
+)
+def test_bad_curves_arguments_are_refused(paper, args, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        curves(paper, *args, seed=0, **kwargs)
+
+
+def test_solutions_for_other_thetas_are_refused(paper, paper_voi):
+    result = curves(paper, [2.0], ("periodic",), parameters=5, seed=0)
+    with pytest.raises(ValueError, match="theta"):
+        best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[paper_voi])
+    with pytest.raises(ValueError, match="one per theta"):
+        best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[])
