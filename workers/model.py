@@ -73,8 +73,8 @@ def _as_matrix(name: str, value) -> np.ndarray:
     """A 2-D float array; a scalar or a 1-element list becomes 1x1."""
     try:
         array = np.asarray(value)
-    except (TypeError, ValueError) as exc:
-        raise ShapeError(name, f"not a matrix ({exc})") from None
+    except (TypeError, ValueError):
+        raise ShapeError(name, "not a matrix: rows of unequal length or non-numeric entries") from None
     if array.dtype == object:
         raise ShapeError(name, "rows of unequal length or non-numeric entries")
     if np.iscomplexobj(array):

@@ -76,17 +76,19 @@ class Solution:
     grid : tuple of ndarray
         The axes e_0, ..., e_{n-1} of the grid on which ``h``, ``Eh`` and ``voi`` are given.
     h, Eh, voi : ndarray, shape (len(grid[0]), ..., len(grid[n-1]))
-        The relative value h(e), E h(Ae + xi) and VoI(e) on ``grid``; NaN for grid points
-        outside the solved box (possible only when Xi is not diagonal).
+        The relative value h(e), E h(Ae + xi) and VoI(e) on ``grid``, an axis-aligned box
+        inside the solved one (the same box when Xi is diagonal).
     eta_low, eta_high : float
         min e'We over the send region and max e'We over the no-send region of the solved
         grid; eta_low >= eta_high (up to the grid) exactly when the law is a threshold.
     edge_mass : float
         Stationary probability, under the computed law, of leaving the solved box.
     points_per_dim : tuple of int
-        Nodes per whitened axis.
+        Nodes per whitened axis (and per axis of ``grid``).
     half_width : tuple of float
-        Half-widths of the box per whitened axis, in standard deviations of xi.
+        Half-widths of ``grid`` per axis of e.
+    box : tuple of float
+        Half-widths of the solved box per whitened axis, in standard deviations of xi.
     spacing : tuple of float
         Node spacing per whitened axis, in standard deviations of xi.
     box_rounds : int
@@ -113,6 +115,7 @@ class Solution:
     edge_mass: float
     points_per_dim: tuple
     half_width: tuple
+    box: tuple
     spacing: tuple
     box_rounds: int
     solve_time: float
@@ -442,9 +445,10 @@ def solve(
         Odd number of nodes per whitened axis. None: from a spacing of
         ``AUTO_SPACING[n]`` standard deviations of xi.
     half_width : float or sequence of float, optional
-        Half-width of the box per whitened axis, in standard deviations of xi
-        (the box in e is Xi^1/2 times it). None: a coarse pilot solve finds where the
-        stationary law lives, and the box grows until ``edge_mass`` is negligible.
+        Half-width of the box |e_i| <= half_width_i, in units of e. The solver works on
+        the smallest box of whitened coordinates that holds it. None: a coarse pilot
+        solve finds where the stationary law lives, and the box grows until
+        ``edge_mass`` is negligible.
     tol : float
         Stop when J_high - J_low < tol.
     max_iter : int
@@ -484,7 +488,8 @@ def solve(
 
     rounds = 0
     if half_width is not None:
-        widths = _check_half_width(half_width, n)
+        # The smallest whitened box that holds the requested box in e.
+        widths = np.abs(np.linalg.inv(T)) @ _check_half_width(half_width, n)
     else:
         # Pilot: coarse, to find where the stationary law lives.
         widths = _initial_half_width(model, delay, theta, T)
@@ -520,8 +525,10 @@ def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seco
     op = truncation.op
     quad_send = op.quad[truncation.send]
     quad_wait = op.quad[~truncation.send]
-    # The display grid: axis-aligned in e, the bounding box of the solved box.
-    e_half_width = np.abs(op.T) @ np.asarray(op.half_width)
+    # The display grid: the largest axis-aligned box in e, of the solved box's bounding
+    # proportions, that lies inside the solved box (all of it when Xi is diagonal).
+    bounding = np.abs(op.T) @ np.asarray(op.half_width)
+    e_half_width = bounding * np.min(np.asarray(op.half_width) / (np.abs(op.T_inv) @ bounding))
     grid = tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, op.shape))
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
@@ -531,7 +538,7 @@ def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seco
         eta_low=float(quad_send.min()) if quad_send.size else math.inf,
         eta_high=float(quad_wait.max()) if quad_wait.size else -math.inf,
         edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
-        half_width=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=seconds,
+        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=seconds,
         _operator=op, _coefficients=truncation.coefficients,
     )
     mesh = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1)

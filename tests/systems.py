@@ -1,0 +1,45 @@
+"""Plants the tests share: the paper's example and harder cases around it."""
+import numpy as np
+
+from workers.model import Plant, derive
+
+
+def paper_plant() -> Plant:
+    """MODEL.md section 7."""
+    return Plant(
+        A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=np.eye(2),
+        W=0.001 * np.eye(2), V=0.001 * np.eye(2), Q=np.eye(2), R=1,
+    )
+
+
+def scalar_plant() -> Plant:
+    return Plant(A=1.2, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0)
+
+
+def coupled_plant() -> Plant:
+    """Non-diagonal A with complex eigenvalues (|lambda| ~ 1.05) and correlated noise."""
+    return Plant(
+        A=[[1.0, 0.35], [-0.3, 1.0]], B=[[0.1], [0.05]], C=[[1.0, 0.2], [0.0, 1.0]],
+        W=[[0.002, 0.0008], [0.0008, 0.001]], V=[[0.001, 0.0002], [0.0002, 0.002]],
+        Q=[[1.0, 0.2], [0.2, 0.5]], R=0.5,
+    )
+
+
+def three_state_plant() -> Plant:
+    return Plant(
+        A=[[1.1, 0.3, 0.0], [-0.3, 0.95, 0.2], [0.0, 0.1, 0.9]],
+        B=[[0.1, 0.0], [0.0, 0.1], [0.1, 0.1]], C=np.eye(3),
+        W=0.01 * np.eye(3), V=0.01 * np.eye(3), Q=np.eye(3), R=np.eye(2),
+    )
+
+
+PLANTS = {
+    "scalar": scalar_plant,
+    "paper": paper_plant,
+    "coupled": coupled_plant,
+    "three_state": three_state_plant,
+}
+
+
+def model_of(name: str):
+    return derive(PLANTS[name]())

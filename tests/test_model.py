@@ -1,0 +1,117 @@
+"""Plant validation and the derived matrices of MODEL.md section 2."""
+import numpy as np
+import pytest
+
+from workers.model import (
+    NotDetectableError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    NotPositiveSemidefiniteError,
+    NotStabilizableError,
+    NotSymmetricError,
+    Plant,
+    PlantError,
+    ShapeError,
+    derive,
+)
+
+from systems import PLANTS, paper_plant
+
+PAPER = dict(
+    A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=[[1, 0], [0, 1]],
+    W=[[0.001, 0], [0, 0.001]], V=[[0.001, 0], [0, 0.001]], Q=[[1, 0], [0, 1]], R=[[1]],
+)
+
+
+def paper_with(**changes):
+    return Plant(**{**PAPER, **changes})
+
+
+REFUSALS = {
+    "A not square": (dict(A=[[1.3, 0, 0], [0, -1.1, 0]]), ShapeError, "A", "shape"),
+    "A is 3-D": (dict(A=np.zeros((2, 2, 2))), ShapeError, "A", "2-D"),
+    "A ragged": (dict(A=[[1.3, 0], [0]]), ShapeError, "A", "unequal"),
+    "A text": (dict(A=[["a", "b"], ["c", "d"]]), ShapeError, "A", "non-numeric"),
+    "B rows": (dict(B=[[0.1], [0.1], [0.1]]), ShapeError, "B", "rows"),
+    "C columns": (dict(C=[[1, 0, 0]]), ShapeError, "C", "columns"),
+    "W shape": (dict(W=np.eye(3)), ShapeError, "W", "expected (2, 2)"),
+    "V shape": (dict(V=np.eye(3)), ShapeError, "V", "expected (2, 2)"),
+    "Q shape": (dict(Q=1.0), ShapeError, "Q", "expected (2, 2)"),
+    "R shape": (dict(R=np.eye(2)), ShapeError, "R", "expected (1, 1)"),
+    "A NaN": (dict(A=[[np.nan, 0], [0, 1]]), NotFiniteError, "A", "NaN"),
+    "W infinite": (dict(W=[[np.inf, 0], [0, 1]]), NotFiniteError, "W", "infinite"),
+    "B complex": (dict(B=[[0.1j], [0.1]]), NotFiniteError, "B", "complex"),
+    "W not symmetric": (dict(W=[[0.001, 0.0005], [0, 0.001]]), NotSymmetricError, "W", "not symmetric"),
+    "V not PSD": (dict(V=[[0.001, 0], [0, -0.001]]), NotPositiveSemidefiniteError, "V", "semidefinite"),
+    "Q not PSD": (dict(Q=[[1, 2], [2, 1]]), NotPositiveSemidefiniteError, "Q", "semidefinite"),
+    "R zero": (dict(R=0.0), NotPositiveDefiniteError, "R", "positive definite"),
+    "R negative": (dict(R=-1.0), NotPositiveDefiniteError, "R", "positive definite"),
+    "(A, B) not stabilizable": (dict(B=[[0.1], [0.0]], A=[[1.3, 0], [0, 1.1]]), NotStabilizableError, "B", "stabilizable"),
+    "(A, C) not detectable": (dict(C=[[1, 0]], V=0.001), NotDetectableError, "C", "(A, C) is not detectable"),
+    "(A, Q^1/2) not detectable": (dict(Q=[[1, 0], [0, 0]]), NotDetectableError, "Q", "Q^1/2"),
+}
+
+
+@pytest.mark.parametrize("changes, error, matrix, reason", REFUSALS.values(), ids=REFUSALS.keys())
+def test_plant_refuses_each_fault_naming_matrix_and_reason(changes, error, matrix, reason):
+    with pytest.raises(error) as caught:
+        paper_with(**changes)
+    assert isinstance(caught.value, ValueError)
+    assert caught.value.matrix == matrix
+    assert reason in str(caught.value)
+    assert str(caught.value).startswith(f"{matrix}: ")
+
+
+def test_stable_uncontrollable_mode_is_accepted():
+    """Stabilizability only asks about modes with |lambda| >= 1."""
+    plant = paper_with(A=[[1.3, 0], [0, 0.5]], B=[[0.1], [0.0]])
+    assert plant.n == 2
+
+
+def test_scalars_are_accepted_for_1x1_matrices():
+    plant = Plant(A=1.2, B=1, C=1, W=0.01, V=0.01, Q=1, R=1)
+    assert plant.A.shape == (1, 1) and plant.R.shape == (1, 1)
+    assert (plant.n, plant.m, plant.p) == (1, 1, 1)
+
+
+def test_plant_matrices_are_read_only():
+    plant = paper_plant()
+    with pytest.raises(ValueError):
+        plant.A[0, 0] = 2.0
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_riccati_residuals_are_small(name):
+    model = derive(PLANTS[name]())
+    A, B, C, W, V, Q, R = (getattr(model.plant, k) for k in "ABCWVQR")
+    S, P = model.S, model.P_prior
+    lqr = Q + A.T @ S @ A - A.T @ S @ B @ np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A) - S
+    kalman = W + A @ P @ A.T - A @ P @ C.T @ np.linalg.solve(C @ P @ C.T + V, C @ P @ A.T) - P
+    assert np.max(np.abs(lqr)) < 1e-9 * max(1, np.max(np.abs(S)))
+    assert np.max(np.abs(kalman)) < 1e-9 * max(1, np.max(np.abs(P)))
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_derived_matrices_satisfy_their_identities(name):
+    model = derive(PLANTS[name]())
+    A, W = model.plant.A, model.plant.W
+    # The mismatch noise closes the prediction: A P_post A' + W = P_prior = P_post + Xi.
+    assert np.allclose(A @ model.P_post @ A.T + W, model.P_prior, atol=1e-12)
+    assert np.allclose(model.P_post + model.Xi, model.P_prior, atol=1e-12)
+    assert np.allclose(model.Sigma, model.L.T @ model.G @ model.L)
+    assert np.allclose(model.M, A.T @ model.Sigma @ A)
+    # The LQR gain stabilizes the plant.
+    assert np.max(np.abs(np.linalg.eigvals(A - model.plant.B @ model.L))) < 1
+    expected = np.trace(model.S @ W) + np.trace(model.M @ model.P_post) + np.trace(model.Sigma @ W)
+    assert model.base == pytest.approx(expected)
+
+
+def test_paper_example_sigma_is_singular_and_gain_sign_stabilizes():
+    model = derive(paper_plant())
+    eigenvalues = np.linalg.eigvalsh(model.M)
+    assert abs(eigenvalues[0]) < 1e-10 * eigenvalues[1]
+    assert model.L.shape == (1, 2)
+
+
+def test_plant_error_is_a_value_error():
+    assert issubclass(PlantError, ValueError)

@@ -1,0 +1,317 @@
+"""The value-iteration solver against the claims of MODEL.md sections 3-4.
+
+The Monte Carlo and dense reference solvers here are written from MODEL.md alone,
+independent of the code under test.
+"""
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+from scipy.interpolate import RegularGridInterpolator
+
+from workers.model import Plant, derive
+from workers.value_iteration import GridTooLargeError, SingularNoiseError, solve
+
+from systems import PLANTS, model_of
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return model_of("paper")
+
+
+@pytest.fixture(scope="module")
+def paper_solutions(paper):
+    return {theta: solve(paper, theta) for theta in (0.2, 1.0, 5.0)}
+
+
+def simulate(model, theta, send_rule, *, trials, horizon, seed, delay="one-step", burn_in=0):
+    """Plain time-domain Monte Carlo of e[k+1] = (1 - delta) A e + xi from e = 0.
+
+    Returns the per-trial average costs, shape (trials,).
+    """
+    rng = np.random.default_rng(seed)
+    A = model.plant.A
+    weight = model.M if delay == "one-step" else model.Sigma
+    noise = np.linalg.cholesky(model.Xi)
+    e = np.zeros((trials, model.n))
+    totals = np.zeros(trials)
+    for step in range(horizon + burn_in):
+        send = send_rule(e)
+        cost = np.where(send, theta, np.einsum("ti,ij,tj->t", e, weight, e))
+        if step >= burn_in:
+            totals += cost
+        e = np.where(send[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
+    return totals / horizon
+
+
+# --- convergence and the bracket -------------------------------------------------
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_bracket_is_no_wider_than_tolerance_and_contains_J(paper_solutions, theta):
+    solution = paper_solutions[theta]
+    assert solution.converged
+    assert solution.J_high - solution.J_low <= solution.tol
+    assert solution.J_low <= solution.J <= solution.J_high
+
+
+def test_iteration_stops_at_max_iter_without_converging(paper):
+    solution = solve(paper, 1.0, max_iter=3, half_width=0.3, points_per_dim=41)
+    assert solution.iterations == 3
+    assert not solution.converged
+    assert solution.J_high - solution.J_low > solution.tol
+    assert np.isfinite(solution.J)
+
+
+def test_looser_tolerance_takes_fewer_iterations_and_stays_inside_its_bracket(paper, paper_solutions):
+    loose = solve(paper, 1.0, tol=1e-4)
+    tight = paper_solutions[1.0]
+    assert loose.iterations < tight.iterations
+    assert loose.J_low - 1e-12 <= tight.J <= loose.J_high + 1e-12
+
+
+# --- invariants of the solution -------------------------------------------------
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_h_is_symmetric(paper_solutions, theta):
+    solution = paper_solutions[theta]
+    assert np.allclose(solution.h, solution.h[::-1, ::-1], atol=1e-9 * theta)
+
+
+def test_voi_is_symmetric_for_a_coupled_system():
+    model = model_of("coupled")
+    solution = solve(model, 0.5)
+    e = np.random.default_rng(1).normal(scale=0.1, size=(500, 2))
+    inside = solution._operator.inside(e)
+    assert inside.sum() > 400
+    voi = solution.value_of_information(e[inside])
+    assert np.allclose(voi, solution.value_of_information(-e[inside]), atol=1e-9)
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_h_lies_between_zero_and_theta_and_equals_theta_where_sending(paper_solutions, theta):
+    solution = paper_solutions[theta]
+    assert solution.h.min() >= -1e-9 * theta
+    assert solution.h.max() <= theta + 1e-12
+    sending = solution.voi >= 0
+    assert sending.any() and (~sending).any()
+    assert np.allclose(solution.h[sending], theta)
+    assert abs(solution.h[tuple(len(g) // 2 for g in solution.grid)]) <= solution.tol
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_J_equals_expected_h_of_xi(paper, paper_solutions, theta):
+    """J* = E h(xi), by Gauss-Hermite quadrature of the stored grid h (not the solver's own sum)."""
+    solution = paper_solutions[theta]
+    interpolate = RegularGridInterpolator(solution.grid, solution.h, bounds_error=False, fill_value=theta)
+    nodes, weights = np.polynomial.hermite_e.hermegauss(60)
+    std = np.sqrt(np.diag(paper.Xi))  # the paper's Xi is diagonal
+    points = np.stack(np.meshgrid(nodes * std[0], nodes * std[1], indexing="ij"), axis=-1)
+    expected = np.sum(np.outer(weights, weights) * interpolate(points)) / (2 * np.pi)
+    assert expected == pytest.approx(solution.J, rel=2e-3)
+
+
+def test_J_is_at_most_theta_nondecreasing_and_concave_in_theta(paper):
+    thetas = np.linspace(0.5, 3.0, 6)
+    J = np.array([solve(paper, theta).J for theta in thetas])
+    assert np.all(J <= thetas)
+    assert np.all(np.diff(J) > 0)
+    slopes = np.diff(J) / np.diff(thetas)
+    assert np.all(np.diff(slopes) < 1e-4)
+
+
+def test_policy_sends_outside_the_grid(paper_solutions):
+    solution = paper_solutions[1.0]
+    far = np.array([[10.0, 0.0], [0.0, -10.0], [3.0, 3.0]])
+    assert solution.policy(far).all()
+    assert not solution.policy(np.zeros(2))
+    assert solution.policy(np.zeros((4, 3, 2))).shape == (4, 3)
+
+
+def test_policy_on_the_grid_matches_stored_voi(paper_solutions):
+    solution = paper_solutions[1.0]
+    mesh = np.stack(np.meshgrid(*solution.grid, indexing="ij"), axis=-1)
+    assert np.array_equal(solution.policy(mesh), solution.voi >= 0)
+
+
+def test_edge_mass_of_the_automatic_box_is_negligible(paper_solutions):
+    for theta, solution in paper_solutions.items():
+        assert 0 <= solution.edge_mass * theta <= 1e-6 * solution.J
+
+
+def test_edge_mass_is_large_when_the_box_is_too_small(paper):
+    solution = solve(paper, 1.0, half_width=0.07, points_per_dim=21)
+    assert solution.edge_mass > 0.05
+
+
+# --- accuracy ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_refinement_doubling_points_or_growing_box_moves_J_less_than_1e4(paper, paper_solutions, theta):
+    automatic = paper_solutions[theta]
+    widths = np.asarray(automatic.half_width)
+    finer = solve(paper, theta, half_width=widths, points_per_dim=[2 * k - 1 for k in automatic.points_per_dim])
+    larger = solve(
+        paper, theta, half_width=1.5 * widths,
+        points_per_dim=[2 * int(1.5 * (k - 1) / 2) + 1 for k in automatic.points_per_dim],
+    )
+    assert finer.J == pytest.approx(automatic.J, rel=1e-4)
+    assert larger.J == pytest.approx(automatic.J, rel=1e-4)
+
+
+def test_grid_refinement_converges(paper):
+    """The error against a fine grid falls as the spacing shrinks."""
+    widths = 0.6
+    J = {k: solve(paper, 1.0, half_width=widths, points_per_dim=k).J for k in (31, 61, 121, 241)}
+    errors = [abs(J[k] - J[241]) for k in (31, 61)]
+    assert errors[1] < errors[0] / 3
+    assert abs(J[121] - J[241]) < 1e-4 * J[241]
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
+def test_J_agrees_with_time_domain_monte_carlo_of_its_own_policy(paper, paper_solutions, theta):
+    solution = paper_solutions[theta]
+    costs = simulate(paper, theta, solution.policy, trials=400, horizon=1500, seed=11, burn_in=50)
+    standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
+    assert abs(costs.mean() - solution.J) < 3 * standard_error
+    assert standard_error < 0.01 * solution.J  # the check has teeth
+
+
+def test_delay_free_variant_agrees_with_monte_carlo_and_costs_less(paper, paper_solutions):
+    solution = solve(paper, 1.0, delay="none")
+    costs = simulate(paper, 1.0, solution.policy, trials=400, horizon=1500, seed=12, delay="none", burn_in=50)
+    standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
+    assert abs(costs.mean() - solution.J) < 3 * standard_error
+    assert solution.J != pytest.approx(paper_solutions[1.0].J, rel=1e-2)
+
+
+def test_voi_law_does_not_lose_to_the_best_quadratic_threshold(paper, paper_solutions):
+    """With common random numbers, J(voi) <= min_eta J(quadratic, eta) + 3 standard errors."""
+    theta = 1.0
+    solution = paper_solutions[theta]
+    etas = np.linspace(0.2, 0.8, 13)
+    trials, horizon = 300, 1000
+
+    def weight_of(e):
+        return np.einsum("...i,ij,...j->...", e, paper.M, e)
+
+    rules = [solution.policy] + [lambda e, eta=eta: weight_of(e) >= eta for eta in etas]
+    costs = np.array([simulate(paper, theta, rule, trials=trials, horizon=horizon, seed=5) for rule in rules])
+    best = 1 + int(np.argmin(costs[1:].mean(axis=1)))
+    difference = costs[0] - costs[best]
+    standard_error = difference.std(ddof=1) / math.sqrt(trials)
+    assert difference.mean() < 3 * standard_error
+    assert 1 < best < len(etas)  # the search range brackets the best threshold
+
+
+def test_scalar_J_matches_a_dense_fine_grid_solver():
+    """For n = 1 a dense, nearest-cell MDP on 2001 cells is an independent reference."""
+    model = model_of("scalar")
+    theta = 1.0
+    solution = solve(model, theta)
+    a = model.plant.A.item()
+    weight = model.M.item()
+    std = math.sqrt(model.Xi.item())
+    edges = np.linspace(-12 * std, 12 * std, 2002)
+    centers = (edges[1:] + edges[:-1]) / 2
+    # Row c: probability of landing in each cell from a c + xi; the rest leaves (and sends).
+    cdf = scipy.stats.norm.cdf((edges[None, :] - a * centers[:, None]) / std)
+    wait = np.diff(cdf, axis=1)
+    restart = np.diff(scipy.stats.norm.cdf(edges / std))
+    h = np.zeros(centers.size)
+    h_out = 0.0
+    for _ in range(5000):
+        send_value = theta + restart @ h + (1 - restart.sum()) * h_out
+        wait_value = weight * centers**2 + wait @ h + (1 - wait.sum(axis=1)) * h_out
+        Th = np.minimum(send_value, wait_value)
+        span = np.ptp(np.append(Th - h, send_value - h_out))
+        J = send_value - theta  # = E h(xi) since h(0) = 0 after normalization
+        h, h_out = Th - Th[centers.size // 2], send_value - Th[centers.size // 2]
+        if span < 1e-11:
+            break
+    assert solution.J == pytest.approx(J, rel=1e-3)
+
+
+# --- structure --------------------------------------------------------------------
+
+
+def test_scalar_law_is_a_threshold():
+    solution = solve(model_of("scalar"), 1.0)
+    spacing = np.diff(solution.grid[0][:2]).item()
+    weight = model_of("scalar").M.item()
+    # Max e'Me where waiting <= min e'Me where sending, up to one grid cell.
+    assert solution.eta_high <= solution.eta_low
+    assert solution.eta_low - solution.eta_high < 2 * weight * solution.grid[0][-1] * spacing
+
+
+def test_paper_law_is_not_a_quadratic_threshold(paper_solutions):
+    """MODEL.md section 4: the VoI law is not a level set of e'Me for the paper's example."""
+    solution = paper_solutions[1.0]
+    assert solution.eta_low < 0.95 * solution.eta_high
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_every_system_solves(name):
+    model = model_of(name)
+    theta = 0.5
+    solution = solve(model, theta)
+    assert solution.converged
+    assert 0 < solution.J <= theta
+    assert np.all(np.isfinite(solution.h)) and np.all(np.isfinite(solution.voi))
+    assert solution.h.shape == tuple(len(axis) for axis in solution.grid)
+    assert solution.edge_mass * theta <= 1e-6 * solution.J
+
+
+def test_three_state_system_agrees_with_monte_carlo():
+    model = model_of("three_state")
+    theta = 0.5
+    solution = solve(model, theta)
+    costs = simulate(model, theta, solution.policy, trials=300, horizon=1000, seed=3, burn_in=30)
+    standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
+    assert abs(costs.mean() - solution.J) < 3 * standard_error
+
+
+# --- refusals ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "keywords, field",
+    [
+        (dict(theta=0.0), "theta"),
+        (dict(theta=-1.0), "theta"),
+        (dict(theta=math.nan), "theta"),
+        (dict(theta=math.inf), "theta"),
+        (dict(delay="two-step"), "delay"),
+        (dict(points_per_dim=40), "points_per_dim"),
+        (dict(points_per_dim=3), "points_per_dim"),
+        (dict(points_per_dim=(41, 41, 41)), "points_per_dim"),
+        (dict(half_width=-1.0), "half_width"),
+        (dict(half_width=(1.0, 2.0, 3.0)), "half_width"),
+        (dict(tol=0.0), "tol"),
+        (dict(max_iter=0), "max_iter"),
+    ],
+)
+def test_solve_refuses_bad_arguments_naming_the_field(paper, keywords, field):
+    arguments = {"theta": 1.0, **keywords}
+    theta = arguments.pop("theta")
+    with pytest.raises(ValueError, match=f"^{field}: "):
+        solve(paper, theta, **arguments)
+
+
+def test_grid_too_large_is_refused_with_size_and_memory(paper):
+    with pytest.raises(GridTooLargeError) as caught:
+        solve(paper, 1.0, points_per_dim=4001, half_width=10.0)
+    message = str(caught.value)
+    assert "4001 x 4001" in message and "16,008,001 points" in message and "GB" in message
+
+
+def test_singular_mismatch_noise_is_refused_with_a_reason():
+    plant = Plant(A=[[1.3, 0], [0, 0.5]], B=[[0.1], [0.1]], C=[[1, 0]], W=0.001 * np.eye(2), V=0.001,
+                  Q=np.eye(2), R=1)
+    model = derive(plant)
+    with pytest.raises(SingularNoiseError, match="^Xi: singular"):
+        solve(model, 1.0)
