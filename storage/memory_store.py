@@ -1,0 +1,72 @@
+"""An in-memory result store: the same contract as ``ZarrStore``, for tests and small runs."""
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from storage.store import CellValues, ResultStore, Schema
+
+__all__ = ["MemoryStore"]
+
+
+class MemoryStore(ResultStore):
+    """A sweep's dataset held in this process.
+
+    Writes and reads take one lock, so a reader never sees part of a write; ``open``
+    returns a copy that later writes do not change.
+    """
+
+    def __init__(self):
+        self._lock = threading.RLock()
+        self._dataset: xr.Dataset | None = None
+        self._cached_schema: Schema | None = None
+
+    def __repr__(self) -> str:
+        return "MemoryStore()"
+
+    def exists(self) -> bool:
+        return self._dataset is not None
+
+    def create(self, template: xr.Dataset) -> None:
+        with self._lock:
+            if self._dataset is not None:
+                raise FileExistsError("this memory store has already been created")
+            dataset = template.copy(deep=False)
+            for name, variable in template.data_vars.items():
+                # the template's data are read-only broadcast views
+                dataset[name] = variable.copy(data=np.array(variable.values))
+            self._dataset = dataset
+            self._cached_schema = Schema.of(dataset)
+
+    def _schema(self) -> Schema:
+        if self._cached_schema is None:
+            raise FileNotFoundError("this memory store has not been created")
+        return self._cached_schema
+
+    def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
+        with self._lock:
+            for name, index, chunk in writes:
+                self._dataset[name].values[tuple(slice(i, i + 1) for i in index)] = chunk
+
+    def write_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> None:
+        with self._lock:
+            super().write_cells(cells)
+
+    def done_mask(self) -> np.ndarray:
+        with self._lock:
+            self._schema()
+            return self._dataset["done"].values.copy()
+
+    def open(self) -> xr.Dataset:
+        with self._lock:
+            self._schema()
+            return self._dataset.copy(deep=True)
+
+    def update_attrs(self, attrs: Mapping[str, Any]) -> None:
+        with self._lock:
+            self._schema()
+            self._dataset.attrs.update(dict(attrs))

@@ -1,0 +1,229 @@
+"""The result-store interface shared by every engine (like xarray's ``backends/common.py``).
+
+A store holds one sweep's dataset (``storage.dataset``). The life of a store:
+
+1. ``create(template)`` once, before any cell runs;
+2. ``write_system`` per system and ``write_cell`` / ``write_cells`` per finished cell, in
+   any order, from any thread; each write covers whole cells, and a cell's ``done``
+   flag is set only after all its data is written;
+3. ``finalize(attrs)`` once the sweep ends (records attributes; the Zarr store
+   consolidates its metadata).
+
+Readers call ``open()`` at any time and see, for every cell, either its finished values
+or fill values. ``done_mask()`` says which cells are finished, which is what a resumed
+sweep needs.
+
+Values for a cell are given as a mapping from variable name to array (or as an
+``xarray.Dataset``), without the system and theta dims. Variables left out stay at their
+fill value. Arrays shorter than the dataset along ``k``, ``row``, ``col`` or a grid dim
+are padded with NaN; longer arrays are refused (see ``storage.dataset``).
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from storage.dataset import PADDED_DIMS
+
+__all__ = ["ResultStore", "StoreError", "CellValues", "Schema"]
+
+CellValues = Mapping[str, Any] | xr.Dataset
+
+
+class StoreError(ValueError):
+    """A write does not fit the dataset: unknown variable, wrong shape, bad index."""
+
+
+@dataclass(frozen=True)
+class _Variable:
+    dims: tuple[str, ...]
+    shape: tuple[int, ...]
+    dtype: np.dtype
+
+
+def _paddable(dim: str) -> bool:
+    return dim in PADDED_DIMS or (dim[:1] == "g" and dim[1:].isdigit())
+
+
+class Schema:
+    """Names, dims, shapes and dtypes of a dataset's variables; checks and pads writes.
+
+    Parameters
+    ----------
+    variables : mapping
+        Data variable name to (dims, shape, dtype); ``system`` and ``theta`` must be
+        among the dims of the cell variables.
+    """
+
+    def __init__(self, variables: Mapping[str, tuple[tuple[str, ...], tuple[int, ...], Any]]):
+        self.variables = {
+            name: _Variable(tuple(dims), tuple(shape), np.dtype(dtype))
+            for name, (dims, shape, dtype) in variables.items()
+        }
+        sizes = {}
+        for variable in self.variables.values():
+            sizes.update(zip(variable.dims, variable.shape))
+        self.systems, self.thetas = sizes["system"], sizes["theta"]
+        self.cell = [
+            name for name, variable in self.variables.items()
+            if variable.dims[:2] == ("system", "theta") and name != "done"
+        ]
+        self.system = [
+            name for name, variable in self.variables.items()
+            if variable.dims[:1] == ("system",) and "theta" not in variable.dims
+        ]
+
+    @classmethod
+    def of(cls, dataset: xr.Dataset) -> Schema:
+        """The schema of a dataset (only its metadata is read)."""
+        return cls({
+            name: (variable.dims, variable.shape, variable.dtype)
+            for name, variable in dataset.data_vars.items()
+        })
+
+    def _check_index(self, system_index: int, theta_index: int | None = None) -> None:
+        if not 0 <= system_index < self.systems:
+            raise StoreError(f"system index {system_index} outside 0..{self.systems - 1}")
+        if theta_index is not None and not 0 <= theta_index < self.thetas:
+            raise StoreError(f"theta index {theta_index} outside 0..{self.thetas - 1}")
+
+    def _full(self, name: str, value: Any, leading: int) -> np.ndarray:
+        """``value`` as the whole chunk of ``name``: shape (1,)*leading + the rest."""
+        variable = self.variables[name]
+        dims, shape = variable.dims[leading:], variable.shape[leading:]
+        if isinstance(value, xr.DataArray):
+            value = value.squeeze([d for d in ("system", "theta") if d in value.dims], drop=True)
+            value = value.transpose(*[d for d in dims if d in value.dims]).values
+        array = np.asarray(value)
+        if array.dtype.kind == "c":
+            raise StoreError(f"{name}: complex values")
+        array = array.astype(variable.dtype)
+        if array.ndim != len(dims):
+            raise StoreError(f"{name}: expected dims {dims}, got an array of shape {array.shape}")
+        padding = []
+        for dim, have, want in zip(dims, array.shape, shape):
+            if have > want or (have < want and not _paddable(dim)):
+                hint = " (resample the cell's grid first)" if _paddable(dim) and dim[0] == "g" else ""
+                raise StoreError(f"{name}: {have} values along {dim}, the dataset holds {want}{hint}")
+            padding.append((0, want - have))
+        if any(after for _, after in padding):
+            array = np.pad(array, padding, constant_values=np.nan)
+        return array.reshape((1,) * leading + shape)
+
+    def prepare_cell(self, system_index: int, theta_index: int,
+                     values: CellValues) -> dict[str, np.ndarray]:
+        """Check one cell's values and give each as its whole chunk, shape (1, 1, ...)."""
+        self._check_index(system_index, theta_index)
+        items = values.data_vars.items() if isinstance(values, xr.Dataset) else values.items()
+        prepared = {}
+        for name, value in items:
+            if name == "done":
+                raise StoreError("done: set by the store once the cell's data is written")
+            if name not in self.cell:
+                raise StoreError(f"{name}: not a cell variable of this dataset")
+            prepared[name] = self._full(name, value, 2)
+        return prepared
+
+    def prepare_system(self, system_index: int, values: CellValues) -> dict[str, np.ndarray]:
+        """Check one system's values and give each as its whole chunk, shape (1, ...)."""
+        self._check_index(system_index)
+        items = values.data_vars.items() if isinstance(values, xr.Dataset) else values.items()
+        prepared = {}
+        for name, value in items:
+            if name not in self.system:
+                raise StoreError(f"{name}: not a per-system variable of this dataset")
+            prepared[name] = self._full(name, value, 1)
+        return prepared
+
+
+class ResultStore(ABC):
+    """One sweep's dataset, written cell by cell and readable at any time."""
+
+    @abstractmethod
+    def exists(self) -> bool:
+        """Whether ``create`` has been called (by this or an earlier process)."""
+
+    @abstractmethod
+    def create(self, template: xr.Dataset) -> None:
+        """Lay out the dataset from ``storage.dataset.template``; refuse if it exists.
+
+        Raises
+        ------
+        FileExistsError
+            If the store already exists.
+        """
+
+    @abstractmethod
+    def _schema(self) -> Schema:
+        """The dataset's schema (raises FileNotFoundError before ``create``)."""
+
+    @abstractmethod
+    def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
+        """Write whole chunks: (variable, index of the leading dims, chunk array)."""
+
+    @abstractmethod
+    def done_mask(self) -> np.ndarray:
+        """Which cells are finished, bool array of shape (systems, thetas)."""
+
+    @abstractmethod
+    def open(self) -> xr.Dataset:
+        """The dataset as it stands: finished cells and fill values, never part of a cell."""
+
+    @abstractmethod
+    def update_attrs(self, attrs: Mapping[str, Any]) -> None:
+        """Add or replace dataset attributes (JSON-compatible values)."""
+
+    def finalize(self, attrs: Mapping[str, Any] | None = None) -> None:
+        """Record final attributes once the sweep has ended."""
+        if attrs:
+            self.update_attrs(attrs)
+
+    def write_system(self, system_index: int, values: CellValues) -> None:
+        """Write a system's matrices and ``base``.
+
+        Parameters
+        ----------
+        system_index : int
+        values : mapping or xarray.Dataset
+            Per-system variables (A..Xi with dims (row, col); base a scalar).
+        """
+        prepared = self._schema().prepare_system(system_index, values)
+        self._write_chunks([(name, (system_index,), array) for name, array in prepared.items()])
+
+    def write_cell(self, system_index: int, theta_index: int, values: CellValues) -> None:
+        """Write one finished cell, then mark it done.
+
+        Parameters
+        ----------
+        system_index, theta_index : int
+            Positions along ``system`` and ``theta``.
+        values : mapping or xarray.Dataset
+            Cell variables without the system and theta dims.
+
+        Raises
+        ------
+        StoreError
+            For an unknown variable, a wrong shape or an index out of range; nothing
+            of the cell is written then.
+        """
+        self.write_cells([(system_index, theta_index, values)])
+
+    def write_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> None:
+        """Write several finished cells: all their data first, then their done flags.
+
+        Every cell is checked before anything is written. Rewriting a finished cell
+        with different values is not atomic for readers; sweeps never do that, since a
+        cell's values are determined by its coordinates and seed.
+        """
+        schema = self._schema()
+        prepared = [(i, j, schema.prepare_cell(i, j, values)) for i, j, values in cells]
+        self._write_chunks([
+            (name, (i, j), array) for i, j, arrays in prepared for name, array in arrays.items()
+        ])
+        # Last, so that a reader who sees done=True for a cell finds all of its data.
+        self._write_chunks([("done", (i, j), np.ones((1, 1), dtype=bool)) for i, j, _ in prepared])

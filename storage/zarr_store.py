@@ -1,0 +1,196 @@
+"""One Zarr v3 store per sweep, written cell by cell, readable while it is written.
+
+Layout and ordering, which together make mid-write reads safe:
+
+- ``create`` writes the coordinates and attributes with xarray, then lays out every
+  data variable as an empty Zarr array (metadata only, no chunk is written, so creating
+  a sweep of thousands of cells is instant). Variables over (system, theta) have chunks
+  of 1 along both; per-system variables have chunks of 1 along system. The metadata is
+  consolidated right away and never changes while cells are written, so readers that
+  open the store mid-sweep (``xr.open_zarr``, or over HTTP) get it in one key.
+- A cell write covers whole chunks only (arrays are padded to the chunk), so Zarr never
+  reads back or merges a chunk, and each chunk lands as one file replaced atomically
+  (zarr's LocalStore writes a temporary file, then renames it). A reader sees each
+  chunk either absent (the fill value) or complete.
+- All of a cell's data chunks are written before its ``done`` chunk. A reader that
+  reads ``done`` first and then the data (``ZarrStore.open`` does, and masks cells
+  that were not done) can never see part of a cell.
+- ``finalize`` records the final attributes and consolidates the metadata again.
+
+Chunks equal to the fill value are not stored (Zarr's default ``write_empty_chunks``
+is False); reading them gives the fill value, which is what an unwritten cell holds.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+import zarr
+import zarr.api.asynchronous
+
+from storage.store import ResultStore, Schema
+
+__all__ = ["ZarrStore"]
+
+# Chunks smaller than this are stored uncompressed: compressing eight bytes only costs.
+_COMPRESS_FROM_BYTES = 1024
+
+
+def _quiet_consolidate(path: Path) -> None:
+    with warnings.catch_warnings():
+        # zarr warns that consolidated metadata is not (yet) in the v3 spec; xarray
+        # and zarr-python read it, and other readers fall back to the per-array keys.
+        warnings.simplefilter("ignore", category=UserWarning)
+        zarr.consolidate_metadata(str(path), zarr_format=3)
+
+
+class ZarrStore(ResultStore):
+    """A sweep's dataset in a Zarr v3 directory store.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store's directory (``storage.paths.DataRoot.store_path`` derives it from
+        the sweep id). Several ``ZarrStore`` objects, in several processes, may point
+        at the same path: writers of different cells never touch the same chunk.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._cached_schema: Schema | None = None
+        self._arrays: dict[str, Any] = {}
+
+    def __repr__(self) -> str:
+        return f"ZarrStore({str(self.path)!r})"
+
+    def exists(self) -> bool:
+        return (self.path / "zarr.json").is_file()
+
+    def create(self, template: xr.Dataset) -> None:
+        if self.path.exists():
+            raise FileExistsError(f"a store already exists at {self.path}")
+        coordinates = xr.Dataset(coords=template.coords, attrs=template.attrs)
+        coordinates.to_zarr(self.path, mode="w-", zarr_format=3, consolidated=False)
+        layouts = []
+        for name, variable in template.data_vars.items():
+            leading = 2 if variable.dims[:2] == ("system", "theta") else 1
+            chunks = (1,) * leading + variable.shape[leading:]
+            chunk_bytes = math.prod(chunks) * variable.dtype.itemsize
+            layouts.append(dict(
+                name=name,
+                shape=variable.shape,
+                chunks=chunks,
+                dtype=variable.dtype,
+                fill_value=False if variable.dtype == bool else np.nan,
+                dimension_names=variable.dims,
+                attributes=dict(variable.attrs),
+                compressors="auto" if chunk_bytes >= _COMPRESS_FROM_BYTES else None,
+            ))
+        _run_concurrently(_create_arrays(str(self.path), layouts))
+        _quiet_consolidate(self.path)
+
+    def _schema(self) -> Schema:
+        with self._lock:
+            if self._cached_schema is None:
+                if not self.exists():
+                    raise FileNotFoundError(f"no store at {self.path}; create it first")
+                group = zarr.open_group(str(self.path), mode="r", zarr_format=3)
+                # every coordinate of the dataset is an index: one dim, named like it
+                self._cached_schema = Schema({
+                    name: (array.metadata.dimension_names, array.shape, array.dtype)
+                    for name, array in group.arrays()
+                    if tuple(array.metadata.dimension_names) != (name,)
+                })
+            return self._cached_schema
+
+    def _array(self, name: str):
+        with self._lock:
+            if name not in self._arrays:
+                self._arrays[name] = zarr.open_array(str(self.path), path=name, mode="r+",
+                                                     zarr_format=3)
+            return self._arrays[name]
+
+    def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
+        if not writes:
+            return
+        targets = [
+            (self._array(name), tuple(slice(i, i + 1) for i in index), chunk)
+            for name, index, chunk in writes
+        ]
+        _write_concurrently(targets)
+
+    def done_mask(self) -> np.ndarray:
+        return np.asarray(self._array("done")[...], dtype=bool)
+
+    def open(self, chunks: Mapping[str, int] | str | None = None) -> xr.Dataset:
+        """The dataset as it stands: finished cells, and fill values everywhere else.
+
+        Parameters
+        ----------
+        chunks : optional
+            None (the default) reads the cell variables now, as one consistent
+            snapshot in numpy arrays. Anything else is passed to ``xr.open_zarr`` and
+            gives dask arrays that are read (and masked) when used; ``{}`` uses the
+            store's chunks.
+        """
+        schema = self._schema()
+        dataset = xr.open_zarr(self.path, consolidated=True, zarr_format=3, chunks=chunks)
+        # done is read before any data: a cell done now had all of its data written
+        # earlier, and cells not done are masked, so no reader sees part of a cell.
+        done = dataset["done"].load()
+        if bool(done.all()):
+            return dataset
+        for name in schema.cell:
+            variable = dataset[name]
+            fill = False if variable.dtype == bool else np.nan
+            dataset[name] = variable.where(done, fill)
+        return dataset
+
+    def update_attrs(self, attrs: Mapping[str, Any]) -> None:
+        group = zarr.open_group(str(self.path), mode="r+", zarr_format=3)
+        group.attrs.update(dict(attrs))
+        _quiet_consolidate(self.path)
+
+    def finalize(self, attrs: Mapping[str, Any] | None = None) -> None:
+        """Record ``attrs`` and consolidate the metadata (done even without attrs)."""
+        if attrs:
+            self.update_attrs(attrs)
+        else:
+            _quiet_consolidate(self.path)
+
+
+async def _create_arrays(path: str, layouts: list[dict]) -> None:
+    group = await zarr.api.asynchronous.open_group(store=path, mode="r+", zarr_format=3)
+    # metadata only: each array writes its own zarr.json, no chunk
+    await asyncio.gather(*(group.create_array(**layout) for layout in layouts))
+
+
+async def _write_chunks(targets) -> None:
+    await asyncio.gather(*(
+        array._async_array.setitem(selection, chunk) for array, selection, chunk in targets
+    ))
+
+
+def _write_concurrently(targets) -> None:
+    """Write whole chunks to several arrays at once.
+
+    Each ``Array.__setitem__`` is one round trip to zarr's event loop (~1-2 ms); a cell
+    touches some 30 arrays, so the writes are gathered into one round trip instead.
+    """
+    _run_concurrently(_write_chunks(targets))
+
+
+def _run_concurrently(coroutine) -> None:
+    # zarr's own loop thread, the one its synchronous API uses: a private loop would
+    # work too, but would start and stop a thread pool on every call.
+    from zarr.core.sync import sync
+
+    sync(coroutine)

@@ -1,0 +1,440 @@
+"""Result stores: one round-trip suite for every store, plus what only Zarr promises.
+
+As in xarray's tests/test_backends.py, ``StoreContract`` holds the tests and each
+subclass supplies a store; a test that passes for one store must pass for all.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+
+from storage.dataset import cell_variables, grid_dims, template
+from storage.memory_store import MemoryStore
+from storage.store import ResultStore, StoreError
+from storage.zarr_store import ZarrStore
+
+LABELS = ["paper", "fast"]
+THETAS = [0.1, 0.5, 1.0]
+POLICIES = ["voi", "quadratic", "periodic"]
+GRID = 5
+CURVE = 4
+
+
+def make_template(**overrides) -> xr.Dataset:
+    arguments = dict(labels=LABELS, thetas=THETAS, policies=POLICIES, n=2, grid_points=GRID,
+                     curve_points=CURVE, matrix_size=2, attrs={"sweep": '{"name": "test"}'})
+    arguments.update(overrides)
+    return template(**arguments)
+
+
+def tag(system_index: int, theta_index: int) -> float:
+    """A value that says which cell it belongs to."""
+    return 10.0 * system_index + theta_index + 1
+
+
+def full_cell(dataset: xr.Dataset, system_index: int, theta_index: int) -> dict:
+    """Every cell variable, every element equal to the cell's tag (True for flags)."""
+    values = {}
+    for name in cell_variables(dataset):
+        variable = dataset[name]
+        fill = True if variable.dtype == bool else tag(system_index, theta_index)
+        values[name] = np.full(variable.shape[2:], fill, dtype=variable.dtype)
+    return values
+
+
+def assert_cell_is_fill(dataset: xr.Dataset, system_index: int, theta_index: int) -> None:
+    cell = dataset.isel(system=system_index, theta=theta_index)
+    assert not bool(cell["done"])
+    for name in cell_variables(dataset):
+        values = cell[name].values
+        if values.dtype == bool:
+            assert not values.any(), name
+        else:
+            assert np.isnan(values).all(), name
+
+
+def assert_cell_is_tagged(dataset: xr.Dataset, system_index: int, theta_index: int) -> None:
+    cell = dataset.isel(system=system_index, theta=theta_index)
+    assert bool(cell["done"])
+    for name in cell_variables(dataset):
+        values = cell[name].values
+        expected = True if values.dtype == bool else tag(system_index, theta_index)
+        assert (values == expected).all(), name
+
+
+class StoreContract:
+    """What every ``ResultStore`` promises. Subclasses define ``new_store``."""
+
+    def new_store(self, tmp_path, name: str = "sweep") -> ResultStore:
+        raise NotImplementedError
+
+    @pytest.fixture
+    def empty(self, tmp_path) -> ResultStore:
+        return self.new_store(tmp_path)
+
+    @pytest.fixture
+    def store(self, empty) -> ResultStore:
+        empty.create(make_template())
+        return empty
+
+    # --- the template -------------------------------------------------------------------
+
+    def test_new_store_holds_exactly_the_template(self, store):
+        xr.testing.assert_identical(store.open().load(), make_template())
+
+    def test_new_store_has_no_cell_done(self, store):
+        assert store.done_mask().shape == (2, 3)
+        assert not store.done_mask().any()
+
+    def test_creating_twice_is_refused(self, store):
+        with pytest.raises(FileExistsError):
+            store.create(make_template())
+
+    def test_writing_before_create_is_refused(self, empty):
+        assert not empty.exists()
+        with pytest.raises(FileNotFoundError):
+            empty.write_cell(0, 0, {"J_opt": 1.0})
+
+    def test_exists_after_create(self, store):
+        assert store.exists()
+
+    # --- cells ----------------------------------------------------------------------------
+
+    def test_written_cell_reads_back_exactly(self, store):
+        template_ = make_template()
+        store.write_cell(1, 2, full_cell(template_, 1, 2))
+        assert_cell_is_tagged(store.open().load(), 1, 2)
+
+    def test_other_cells_keep_their_fill_values(self, store):
+        store.write_cell(1, 2, full_cell(make_template(), 1, 2))
+        opened = store.open().load()
+        for i in range(2):
+            for j in range(3):
+                if (i, j) != (1, 2):
+                    assert_cell_is_fill(opened, i, j)
+
+    def test_done_mask_marks_exactly_the_written_cells(self, store):
+        store.write_cell(0, 1, {"J_opt": 1.0})
+        store.write_cell(1, 0, {"J_opt": 2.0})
+        np.testing.assert_array_equal(store.done_mask(), [[False, True, False],
+                                                          [True, False, False]])
+
+    def test_variables_left_out_stay_at_their_fill_value(self, store):
+        store.write_cell(0, 0, {"J_opt": 1.25, "cost": [1.0, 2.0, 3.0]})
+        cell = store.open().load().isel(system=0, theta=0)
+        assert float(cell["J_opt"]) == 1.25
+        np.testing.assert_array_equal(cell["cost"], [1.0, 2.0, 3.0])
+        assert np.isnan(cell["cl_psi"]).all() and np.isnan(cell["h"]).all()
+        assert not bool(cell["vi_converged"])
+
+    def test_short_grid_is_padded_with_nan(self, store):
+        h = np.arange(9.0).reshape(3, 3)
+        store.write_cell(0, 2, {"h": h, "grid_e0": [-1.0, 0.0, 1.0]})
+        cell = store.open().load().isel(system=0, theta=2)
+        np.testing.assert_array_equal(cell["h"].values[:3, :3], h)
+        assert np.isnan(cell["h"].values[3:, :]).all() and np.isnan(cell["h"].values[:, 3:]).all()
+        np.testing.assert_array_equal(cell["grid_e0"].values[:3], [-1.0, 0.0, 1.0])
+        assert np.isnan(cell["grid_e0"].values[3:]).all()
+
+    def test_short_curve_is_padded_with_nan(self, store):
+        store.write_cell(0, 0, {"curve_cost": np.ones((3, 2))})
+        curve = store.open().load()["curve_cost"].isel(system=0, theta=0).values
+        assert (curve[:, :2] == 1).all() and np.isnan(curve[:, 2:]).all()
+
+    def test_grid_longer_than_the_dataset_is_refused_and_nothing_written(self, store):
+        with pytest.raises(StoreError, match=r"h: 7 values along g0, the dataset holds 5 "
+                                             r"\(resample the cell's grid first\)"):
+            store.write_cell(0, 0, {"J_opt": 1.0, "h": np.zeros((7, 7))})
+        assert not store.done_mask().any()
+        assert np.isnan(store.open().load()["J_opt"]).all()
+
+    def test_policy_count_must_match(self, store):
+        with pytest.raises(StoreError, match="cost: 2 values along policy, the dataset holds 3"):
+            store.write_cell(0, 0, {"cost": [1.0, 2.0]})
+
+    def test_wrong_number_of_dims_is_refused(self, store):
+        with pytest.raises(StoreError, match=r"h: expected dims \('g0', 'g1'\)"):
+            store.write_cell(0, 0, {"h": np.zeros(5)})
+
+    def test_unknown_variable_is_refused(self, store):
+        with pytest.raises(StoreError, match="J_best: not a cell variable"):
+            store.write_cell(0, 0, {"J_best": 1.0})
+
+    def test_done_cannot_be_written_by_the_caller(self, store):
+        with pytest.raises(StoreError, match="done: set by the store"):
+            store.write_cell(0, 0, {"done": True})
+
+    def test_per_system_variable_is_refused_in_a_cell(self, store):
+        with pytest.raises(StoreError, match="A: not a cell variable"):
+            store.write_cell(0, 0, {"A": np.eye(2)})
+
+    @pytest.mark.parametrize("index", [(2, 0), (0, 3), (-1, 0)])
+    def test_index_outside_the_dataset_is_refused(self, store, index):
+        with pytest.raises(StoreError, match="outside"):
+            store.write_cell(*index, {"J_opt": 1.0})
+
+    def test_cell_values_may_be_a_dataset(self, store):
+        cell = xr.Dataset({
+            "J_opt": ((), 3.5),
+            "cost": (("policy",), [1.0, 2.0, 3.0]),
+            "h": (("g1", "g0"), np.arange(25.0).reshape(5, 5)),  # transposed on purpose
+        })
+        store.write_cell(1, 1, cell)
+        stored = store.open().load().isel(system=1, theta=1)
+        assert float(stored["J_opt"]) == 3.5
+        np.testing.assert_array_equal(stored["h"].values, np.arange(25.0).reshape(5, 5).T)
+
+    def test_rewriting_a_cell_replaces_its_values(self, store):
+        store.write_cell(0, 0, {"J_opt": 1.0, "J_low": 0.5})
+        store.write_cell(0, 0, {"J_opt": 2.0, "J_low": 1.5})
+        cell = store.open().load().isel(system=0, theta=0)
+        assert (float(cell["J_opt"]), float(cell["J_low"])) == (2.0, 1.5)
+
+    def test_write_cells_equals_one_write_per_cell(self, tmp_path):
+        template_ = make_template()
+        cells = [(i, j, full_cell(template_, i, j)) for i, j in [(0, 0), (1, 2), (0, 2)]]
+        batched, single = self.new_store(tmp_path, "a"), self.new_store(tmp_path, "b")
+        batched.create(template_)
+        single.create(template_)
+        batched.write_cells(cells)
+        for cell in cells:
+            single.write_cell(*cell)
+        xr.testing.assert_identical(batched.open().load(), single.open().load())
+
+    def test_done_is_written_after_all_data(self, store):
+        order = []
+        write_chunks = store._write_chunks
+
+        def recording(writes):
+            order.append({name for name, _, _ in writes})
+            write_chunks(writes)
+
+        store._write_chunks = recording
+        store.write_cells([(0, 0, full_cell(make_template(), 0, 0)),
+                           (1, 1, full_cell(make_template(), 1, 1))])
+        assert order[-1] == {"done"}
+        assert all("done" not in names for names in order[:-1])
+        assert set().union(*order[:-1]) == set(cell_variables(make_template()))
+
+    def test_cells_finished_after_open_are_not_seen_in_that_dataset(self, store):
+        opened = store.open()
+        store.write_cell(0, 0, full_cell(make_template(), 0, 0))
+        assert_cell_is_fill(opened.load(), 0, 0)
+        assert_cell_is_tagged(store.open().load(), 0, 0)
+
+    def test_threads_writing_different_cells_lose_nothing(self, store):
+        template_ = make_template()
+        threads = [
+            threading.Thread(target=store.write_cell, args=(i, j, full_cell(template_, i, j)))
+            for i in range(2) for j in range(3)
+        ]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        opened = store.open().load()
+        for i in range(2):
+            for j in range(3):
+                assert_cell_is_tagged(opened, i, j)
+
+    # --- systems and attributes -----------------------------------------------------------
+
+    def test_system_matrices_round_trip_padded_to_row_and_col(self, store):
+        store.write_system(1, {"A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "base": 0.25})
+        system = store.open().load().isel(system=1)
+        np.testing.assert_array_equal(system["A"], [[1.3, 0], [0, -1.1]])
+        np.testing.assert_array_equal(system["B"].values[:, 0], [0.1, 0.1])
+        assert np.isnan(system["B"].values[:, 1]).all()
+        assert float(system["base"]) == 0.25
+        assert np.isnan(store.open().load()["base"].isel(system=0))
+
+    def test_cell_variable_is_refused_as_a_system_variable(self, store):
+        with pytest.raises(StoreError, match="J_opt: not a per-system variable"):
+            store.write_system(0, {"J_opt": 1.0})
+
+    def test_template_attributes_are_kept(self, store):
+        assert store.open().attrs["sweep"] == '{"name": "test"}'
+
+    def test_finalize_records_attributes(self, store):
+        store.finalize({"finished_at": "2026-01-01T00:00:00+00:00", "version": "0.1.0"})
+        attrs = store.open().attrs
+        assert attrs["finished_at"] == "2026-01-01T00:00:00+00:00"
+        assert attrs["sweep"] == '{"name": "test"}'
+
+
+class TestMemoryStore(StoreContract):
+    def new_store(self, tmp_path, name: str = "sweep") -> ResultStore:
+        return MemoryStore()
+
+    def test_open_returns_a_copy(self, store):
+        opened = store.open()
+        opened["J_opt"][0, 0] = 99.0
+        assert np.isnan(store.open()["J_opt"][0, 0])
+
+
+class TestZarrStore(StoreContract):
+    def new_store(self, tmp_path, name: str = "sweep") -> ResultStore:
+        return ZarrStore(tmp_path / f"{name}.zarr")
+
+    def test_a_new_store_object_on_the_same_path_sees_finished_cells(self, store):
+        store.write_cell(1, 0, full_cell(make_template(), 1, 0))
+        reopened = ZarrStore(store.path)
+        assert reopened.exists()
+        np.testing.assert_array_equal(reopened.done_mask(), [[False] * 3, [True, False, False]])
+        assert_cell_is_tagged(reopened.open().load(), 1, 0)
+        reopened.write_cell(0, 0, {"J_opt": 1.0})
+        assert store.done_mask()[0, 0]
+
+    def test_each_cell_has_its_own_chunk_in_every_cell_variable(self, store):
+        group = zarr.open_group(str(store.path), mode="r")
+        for name in [*cell_variables(make_template()), "done"]:
+            assert group[name].chunks[:2] == (1, 1), name
+            assert group[name].chunks[2:] == group[name].shape[2:], name
+        assert group["A"].chunks == (1, 2, 2)
+
+    def test_template_writes_no_data_chunks(self, store):
+        chunk_files = [p for p in store.path.rglob("c/*") if p.is_file()]
+        data_chunks = [p for p in chunk_files
+                       if p.relative_to(store.path).parts[0] in make_template().data_vars]
+        assert data_chunks == []
+
+    def test_a_cell_write_touches_only_that_cells_chunk(self, store):
+        store.write_cell(1, 2, {"h": np.ones((5, 5))})
+        written = sorted(p.relative_to(store.path / "h").as_posix()
+                         for p in (store.path / "h").rglob("*") if p.is_file() and
+                         p.name != "zarr.json")
+        assert written == ["c/1/2/0/0"]
+
+    def test_store_opens_with_plain_xarray_without_warnings(self, store):
+        store.write_cell(0, 1, full_cell(make_template(), 0, 1))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            plain = xr.open_zarr(store.path).load()
+        assert plain.sizes["g0"] == GRID
+        assert_cell_is_tagged(plain, 0, 1)
+
+    def test_metadata_is_consolidated_before_and_after_finalize(self, store):
+        assert zarr.open_group(str(store.path), mode="r").metadata.consolidated_metadata
+        store.finalize({"status": "succeeded"})
+        consolidated = xr.open_zarr(store.path, consolidated=True)
+        assert consolidated.attrs["status"] == "succeeded"
+
+    def test_template_of_many_cells_is_created_quickly(self, tmp_path):
+        big = make_template(labels=[f"s{i}" for i in range(40)],
+                            thetas=np.linspace(0.1, 5, 50), grid_points=63, curve_points=100)
+        started = time.perf_counter()
+        ZarrStore(tmp_path / "big.zarr").create(big)
+        assert time.perf_counter() - started < 5
+
+    def test_reader_process_never_sees_a_torn_cell(self, tmp_path):
+        bigger = make_template(labels=["a", "b", "c"], thetas=np.linspace(0.1, 5, 8),
+                               grid_points=31, curve_points=50)
+        store = ZarrStore(tmp_path / "live.zarr")
+        store.create(bigger)
+        context = multiprocessing.get_context("spawn")
+        stop, ready = context.Event(), context.Event()
+        results = context.Queue()
+        reader = context.Process(target=read_while_written,
+                                 args=(str(store.path), stop, ready, results))
+        reader.start()
+        try:
+            assert ready.wait(60), "the reader did not start"
+            order = np.random.default_rng(0).permutation(3 * 8)
+            for index in order:
+                i, j = divmod(int(index), 8)
+                store.write_cell(i, j, full_cell(bigger, i, j))
+                time.sleep(0.08)  # give the reader time to land between writes
+        finally:
+            stop.set()
+            reader.join(60)
+        report = results.get(timeout=10)
+        assert report["errors"] == []
+        assert report["mid_write_snapshots"] >= 2, report
+        assert report["snapshots"] > report["mid_write_snapshots"]
+
+
+def read_while_written(path, stop, ready, results):
+    """Loop over the store while another process writes it; report every violation.
+
+    Each cell's values all equal the cell's tag. Through plain ``xr.open_zarr`` (done
+    read first), a done cell must be complete, and a cell not done may show each
+    variable either absent or complete, never mixed. Through ``ZarrStore.open`` a
+    cell is complete or entirely fill.
+    """
+    errors, snapshots, mid_write = [], 0, 0
+    ready.set()
+    last_round = False
+    while not last_round:
+        last_round = stop.is_set()
+        try:
+            plain = xr.open_zarr(path, chunks=None)
+            done = plain["done"].values
+            plain = plain.load()
+            masked = ZarrStore(path).open().load()
+        except Exception as error:  # noqa: BLE001 - every failure is the finding
+            errors.append(f"read failed: {error!r}")
+            continue
+        snapshots += 1
+        mid_write += 0 < done.sum() < done.size
+        for i in range(done.shape[0]):
+            for j in range(done.shape[1]):
+                expected = tag(i, j)
+                for name in cell_variables(plain):
+                    values = plain[name].values[i, j]
+                    masked_values = masked[name].values[i, j]
+                    if values.dtype == bool:
+                        continue
+                    complete = bool((values == expected).all())
+                    absent = bool(np.isnan(values).all())
+                    if done[i, j] and not complete:
+                        errors.append(f"cell {i, j} done but {name} incomplete")
+                    if not (complete or absent):
+                        errors.append(f"cell {i, j}: {name} is half written")
+                    if masked["done"].values[i, j]:
+                        if not (masked_values == expected).all():
+                            errors.append(f"open(): cell {i, j} done but {name} incomplete")
+                    elif not np.isnan(masked_values).all():
+                        errors.append(f"open(): cell {i, j} not done but {name} shows data")
+    results.put({"errors": errors[:20], "snapshots": snapshots, "mid_write_snapshots": mid_write})
+
+
+def test_template_has_the_dims_of_the_spec():
+    dataset = make_template(n=3, grid_points=[5, 7, 9], matrix_size=3)
+    assert grid_dims(3) == ("g0", "g1", "g2")
+    assert dataset["h"].dims == ("system", "theta", "g0", "g1", "g2")
+    assert dataset["h"].shape == (2, 3, 5, 7, 9)
+    assert dataset["grid_e2"].dims == ("system", "theta", "g2")
+    assert dataset["curve_cost"].dims == ("system", "theta", "policy", "k")
+    assert dataset["A"].dims == ("system", "row", "col")
+    assert dataset["done"].dtype == bool and not dataset["done"].any()
+    assert list(dataset["system"].values) == LABELS
+    expected = {"A", "B", "C", "W", "V", "Q", "R", "S", "L", "Sigma", "M", "P_prior", "P_post",
+                "K", "Xi", "base", "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations",
+                "vi_converged", "edge_mass", "eta_low", "eta_high", "grid_e0", "grid_e1",
+                "grid_e2", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
+                "regulation", "param", "curve_param", "curve_cost", "curve_rate",
+                "curve_regulation", "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done"}
+    assert set(dataset.data_vars) == expected
+
+
+def test_every_template_variable_says_what_it_holds():
+    dataset = make_template()
+    assert all(dataset[name].attrs.get("description") for name in dataset.data_vars)
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (dict(labels=["a", "a"]), "labels: must be non-empty and unique"),
+    (dict(thetas=[0.5, 0.1]), "thetas: must be a non-empty, strictly increasing"),
+    (dict(grid_points=[5]), "grid_points: must be a positive integer or 2 of them"),
+    (dict(curve_points=0), "curve_points: must be a positive integer"),
+])
+def test_template_refuses_an_inconsistent_layout(arguments, message):
+    with pytest.raises(ValueError, match=message):
+        make_template(**arguments)
