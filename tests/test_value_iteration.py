@@ -106,12 +106,14 @@ def test_h_lies_between_zero_and_theta_and_equals_theta_where_sending(paper_solu
 def test_J_equals_expected_h_of_xi(paper, paper_solutions, theta):
     """J* = E h(xi), by Gauss-Hermite quadrature of the stored grid h (not the solver's own sum)."""
     solution = paper_solutions[theta]
-    interpolate = RegularGridInterpolator(solution.grid, solution.h, bounds_error=False, fill_value=theta)
+    interpolate = RegularGridInterpolator(
+        solution.grid, solution.h, method="cubic", bounds_error=False, fill_value=theta
+    )
     nodes, weights = np.polynomial.hermite_e.hermegauss(60)
     std = np.sqrt(np.diag(paper.Xi))  # the paper's Xi is diagonal
     points = np.stack(np.meshgrid(nodes * std[0], nodes * std[1], indexing="ij"), axis=-1)
     expected = np.sum(np.outer(weights, weights) * interpolate(points)) / (2 * np.pi)
-    assert expected == pytest.approx(solution.J, rel=2e-3)
+    assert expected == pytest.approx(solution.J, rel=2e-4)
 
 
 def test_J_is_at_most_theta_nondecreasing_and_concave_in_theta(paper):

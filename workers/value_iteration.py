@@ -37,7 +37,7 @@ __all__ = ["Solution", "solve", "GridTooLargeError", "SingularNoiseError", "MAX_
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.2, 3: 0.5}
+AUTO_SPACING = {1: 0.1, 2: 0.25, 3: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by state dimension."""
 
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
@@ -192,8 +192,12 @@ def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spar
 
 def _apply_along_axes(matrices, array: np.ndarray) -> np.ndarray:
     """Multiply ``array`` by matrices[i] along each axis i (a separable linear map)."""
+    last = array.ndim - 1
     for axis, matrix in enumerate(matrices):
-        array = np.moveaxis(np.tensordot(matrix, array, axes=(1, axis)), 0, axis)
+        if axis == last:
+            array = array @ matrix.T
+        else:
+            array = np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
     return array
 
 
@@ -300,7 +304,7 @@ class _Operator:
         )
         return np.where(valid, values, np.nan).reshape(e.shape[:-1])
 
-    def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-12) -> float:
+    def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-9) -> float:
         """Stationary probability of the out-of-box state under the law ``send`` (on nodes).
 
         The chain is the transpose of the value operator: mass at a sending node or
@@ -415,7 +419,7 @@ class _Truncation:
         self.coefficients = self.op.coefficients(self.h, self.h_out)
         wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
         self.send = wait_value - theta - self.J >= 0
-        self.edge_mass = self.op.stationary_out_mass(self.send, iterations=max(4 * self.iterations, 200))
+        self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50)
 
     def box_is_enough(self, theta: float) -> bool:
         return self.edge_mass * theta <= _EDGE_TOLERANCE * abs(self.J)

@@ -1,0 +1,122 @@
+"""Benchmark of the value-iteration solver against the paper's own method, in one run.
+
+    python benchmarks/value_iteration.py [--repeat 5]
+
+For the paper's example at theta = 0.2, 1, 5 it times ``solve`` with its automatic
+grid, and the paper's method (box |e_i| <= 0.2, 60 x 60 cells, nearest-cell rounding
+with cell masses from the normal CDF, dense relative value iteration). Both errors are
+relative to a refined solve (spacing 0.1 standard deviations of xi, box 1.5 times the
+automatic one). Then a 3-D system, against a refined 3-D solve. Times are medians of
+``--repeat`` runs on one core; ratios are taken within the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+import scipy.stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from systems import model_of  # noqa: E402
+
+from workers.value_iteration import _memory_estimate, _odd_points, solve  # noqa: E402
+
+
+def paper_method(model, theta, *, half_width=0.2, cells=60, tol=1e-9, max_iter=10_000):
+    """The paper's method: nearest-cell rounding on a fixed box, dense transition matrix.
+
+    Cell masses come from the normal CDF of A c + xi per axis (Xi is diagonal in the
+    paper's example); mass beyond the box is rounded to the nearest edge cell.
+    """
+    A = model.plant.A
+    std = np.sqrt(np.diag(model.Xi))
+    edges = np.linspace(-half_width, half_width, cells + 1)
+    centers = (edges[1:] + edges[:-1]) / 2
+    bounds = edges.copy()
+    bounds[0], bounds[-1] = -np.inf, np.inf
+    mesh = np.stack(np.meshgrid(centers, centers, indexing="ij"), axis=-1).reshape(-1, 2)
+
+    def cell_masses(means):
+        per_axis = [np.diff(scipy.stats.norm.cdf((bounds[None, :] - means[:, i : i + 1]) / std[i]), axis=1)
+                    for i in range(2)]
+        return np.einsum("pi,pj->pij", *per_axis).reshape(len(means), -1)
+
+    wait = cell_masses(mesh @ A.T)
+    restart = cell_masses(np.zeros((1, 2)))[0]
+    quad = np.einsum("pi,ij,pj->p", mesh, model.M, mesh)
+    zero = np.argmin(np.abs(mesh).sum(axis=1))
+    h = np.zeros(len(mesh))
+    for iteration in range(1, max_iter + 1):
+        Th = np.minimum(theta + restart @ h, quad + wait @ h)
+        difference = Th - h
+        h = Th - Th[zero]
+        if np.ptp(difference) < tol:
+            break
+    return float(Th[zero]), iteration
+
+
+def timed(function, repeat):
+    times, result = [], None
+    for _ in range(repeat):
+        started = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - started)
+    return statistics.median(times), result
+
+
+def refined(model, theta, automatic, spacing, max_memory=2**34):
+    widths = 1.5 * np.asarray(automatic.half_width)
+    box = 1.5 * np.asarray(automatic.box)
+    points = [_odd_points(w, spacing) for w in box]
+    return solve(model, theta, half_width=widths, points_per_dim=points, max_memory=max_memory)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+
+    paper = model_of("paper")
+    print("Paper example (A = diag(1.3, -1.1)), one core; times are medians of", args.repeat, "runs\n")
+    header = (f"{'theta':>6} | {'voi-sweep s':>11} {'grid':>9} {'rel. error':>10} | "
+              f"{'paper s':>8} {'rel. error':>10} | {'speed-up':>8} {'accuracy gain':>13}")
+    print(header)
+    print("-" * len(header))
+    for theta in (0.2, 1.0, 5.0):
+        ours_time, ours = timed(lambda: solve(paper, theta), args.repeat)
+        reference = refined(paper, theta, ours, spacing=0.1).J
+        paper_time, (paper_J, _) = timed(lambda: paper_method(paper, theta), max(1, args.repeat // 2))
+        ours_error = abs(ours.J - reference) / reference
+        paper_error = abs(paper_J - reference) / reference
+        grid = "x".join(str(k) for k in ours.points_per_dim)
+        print(f"{theta:>6.1f} | {ours_time:>11.3f} {grid:>9} {ours_error:>10.1e} | "
+              f"{paper_time:>8.3f} {paper_error:>10.1e} | {paper_time / ours_time:>7.1f}x "
+              f"{paper_error / max(ours_error, 1e-12):>12.0f}x")
+        print(f"{'':>6}   J* = {ours.J:.6f} (refined {reference:.6f}, paper's method {paper_J:.6f}); "
+              f"memory estimate {_memory_estimate(ours.points_per_dim, ours._operator.out_shape) / 2**20:.0f} MB")
+
+    three = model_of("three_state")
+    theta = 0.5
+    print("\n3-D system (tests/systems.py three_state), theta = 0.5")
+    ours_time, ours = timed(lambda: solve(three, theta), max(1, args.repeat // 2))
+    reference = refined(three, theta, ours, spacing=0.3).J
+    grid = "x".join(str(k) for k in ours.points_per_dim)
+    memory = _memory_estimate(ours.points_per_dim, ours._operator.out_shape)
+    print(f"  solve {ours_time:.2f} s on a {grid} grid, J* = {ours.J:.6f}, refined (spacing 0.3) "
+          f"{reference:.6f}, rel. error {abs(ours.J - reference) / reference:.1e}, "
+          f"memory estimate {memory / 2**20:.0f} MB")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\npeak resident memory of this process (refined solves included): {peak:.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
