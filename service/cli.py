@@ -1,0 +1,125 @@
+"""The ``voi-sweep`` command line (SPEC.md, "Command line").
+
+User errors (a bad sweep file, a refused grid, an unreachable server) print one line
+and exit with status 2; nothing prints a traceback for them.
+"""
+from __future__ import annotations
+
+import os
+
+# One BLAS thread per process: the solver's matrices are small, and on a shared
+# machine threads only contend (measured: 5-10x slower with two threads under load).
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+class UserError(Exception):
+    """An error the user can fix; printed as one line."""
+
+
+def _load(path: str):
+    from workers.spec import load_spec
+
+    try:
+        return load_spec(Path(path))
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file") from None
+
+
+def command_solve(args) -> None:
+    """Solve the value iteration of every (system, theta) cell and print a table."""
+    from tqdm import tqdm
+
+    from workers.model import derive
+    from workers.value_iteration import solve
+
+    spec = _load(args.spec)
+    settings = spec.value_iteration
+    thetas = spec.thetas
+    rows = []
+    with tqdm(total=len(spec.systems) * len(thetas), desc="solve", unit="cell",
+              disable=args.quiet, file=sys.stderr) as bar:
+        for system in spec.systems:
+            model = derive(system.plant)
+            for theta in thetas:
+                started = time.perf_counter()
+                solution = solve(
+                    model, float(theta), delay=spec.delay, points_per_dim=settings.points_per_dim,
+                    half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
+                )
+                rows.append((system.label, solution, time.perf_counter() - started))
+                bar.update()
+    if args.json:
+        print(json.dumps([_solution_record(label, s, t) for label, s, t in rows], indent=1))
+        return
+    print(f"{'system':<12} {'theta':>8} {'J*':>10} {'bracket width':>13} {'iter':>5} {'conv':>4} "
+          f"{'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>11} {'time s':>7}")
+    for label, solution, seconds in rows:
+        grid = "x".join(str(k) for k in solution.points_per_dim)
+        print(f"{label:<12} {solution.theta:>8.4g} {solution.J:>10.6f} "
+              f"{solution.J_high - solution.J_low:>13.1e} {solution.iterations:>5} "
+              f"{'yes' if solution.converged else 'NO':>4} {solution.eta_low:>9.4f} "
+              f"{solution.eta_high:>9.4f} {solution.edge_mass:>9.1e} {grid:>11} {seconds:>7.3f}")
+
+
+def _solution_record(label, solution, seconds) -> dict:
+    return dict(
+        system=label, theta=solution.theta, J=solution.J, J_low=solution.J_low,
+        J_high=solution.J_high, iterations=solution.iterations, converged=solution.converged,
+        eta_low=solution.eta_low, eta_high=solution.eta_high, edge_mass=solution.edge_mass,
+        points_per_dim=list(solution.points_per_dim), seconds=seconds,
+    )
+
+
+def command_example(args) -> None:
+    """Print a bundled sweep file."""
+    path = EXAMPLES / f"{args.name}.json"
+    if not path.is_file():
+        names = sorted(p.stem for p in EXAMPLES.glob("*.json"))
+        raise UserError(f"example {args.name!r} not found; known: {', '.join(names)}")
+    sys.stdout.write(path.read_text())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="voi-sweep",
+        description="Value-of-information scheduling sweeps: solve, simulate, serve.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    solve = commands.add_parser("solve", help="value iteration of every cell of a sweep file")
+    solve.add_argument("spec", help="sweep file (JSON)")
+    solve.add_argument("--json", action="store_true", help="print JSON records instead of a table")
+    solve.add_argument("--quiet", action="store_true", help="no progress bar")
+    solve.set_defaults(handler=command_solve)
+
+    example = commands.add_parser("example", help="print a bundled sweep file")
+    example.add_argument("name", help="e.g. paper")
+    example.set_defaults(handler=command_example)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.handler(args)
+    except (UserError, ValueError) as error:
+        # ValueError covers every refusal of the sweep file, the plant and the solver.
+        print(f"voi-sweep: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("voi-sweep: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
