@@ -70,6 +70,30 @@ def test_renewal_curve_matches_time_domain(paper, family, eta, delay):
     assert abs(curve.rate[0, 0, 0] - simulated.rate) < 0.01 * simulated.rate
 
 
+def test_renewal_standard_error_matches_the_spread_over_seeds(paper):
+    costs, errors = [], []
+    for seed in range(40):
+        result = curves(paper, [0.3, 3.0], ("quadratic", "norm_e"),
+                        grids={"quadratic": [0.5], "norm_e": [0.1]}, excursions=4000, seed=100 + seed)
+        costs.append(result.cost[..., 0])
+        errors.append(result.se[..., 0])
+    ratio = np.std(costs, axis=0, ddof=1) / np.mean(errors, axis=0)
+    # 40 samples: the sample std is within about +-40% of the truth at 4 sigma.
+    assert np.all((ratio > 0.6) & (ratio < 1.4)), ratio
+
+
+def test_time_domain_standard_error_matches_the_spread_over_seeds(paper):
+    runs = [evaluate(paper, 1.0, ("norm_e", 0.1), trials=20, horizon=500, seed=200 + s) for s in range(40)]
+    ratio = np.std([r.cost for r in runs], ddof=1) / np.mean([r.cost_se for r in runs])
+    assert 0.6 < ratio < 1.4, ratio
+
+
+def test_closed_loop_standard_error_matches_the_spread_over_seeds(paper):
+    runs = [closed_loop(paper, 1.0, ("norm_e", 0.1), trials=8, horizon=300, seed=300 + s) for s in range(40)]
+    ratio = np.std([r.psi for r in runs], ddof=1) / np.mean([r.psi_se for r in runs])
+    assert 0.6 < ratio < 1.4, ratio
+
+
 def test_renewal_serves_every_theta_with_the_same_cycles(paper):
     """J(eta, theta) = (theta + E R) / E tau: linear in theta with slope rate."""
     result = curves(paper, [0.5, 1.0, 2.0], ("quadratic",), grids={"quadratic": [0.2, 0.5]},
@@ -91,6 +115,11 @@ def test_exact_periodic_cost_equals_its_monte_carlo(paper, period):
     assert within(simulated.cost, simulated.cost_se, exact[0])
     if period == 1:
         assert simulated.cost == 1.0 and simulated.regulation == 0.0
+
+
+def test_periodic_law_sends_at_step_zero_and_every_Nth_step_after(paper):
+    assert evaluate(paper, 1.0, ("periodic", 2), trials=3, horizon=5, seed=0).rate == 3 / 5
+    assert evaluate(paper, 1.0, ("periodic", 3), trials=3, horizon=5, seed=0).rate == 2 / 5
 
 
 def test_periodic_curve_in_curves_is_exact(paper):
@@ -149,6 +178,8 @@ def test_greedy_equals_the_quadratic_law_at_eta_theta(paper, delay):
     assert (greedy.cost, greedy.rate, greedy.cost_std) == (quadratic.cost, quadratic.rate, quadratic.cost_std)
     assert greedy.cost != other.cost
     assert greedy.policy == "greedy" and greedy.parameter == 0.8
+    spelled_out = evaluate(paper, 0.8, ("greedy", None), trials=100, horizon=500, seed=7, delay=delay)
+    assert spelled_out == greedy
 
 
 def test_greedy_uses_the_weight_of_the_delay(paper):
@@ -202,7 +233,7 @@ def test_voi_monte_carlo_equals_value_iteration_J(paper, paper_voi):
 
 def test_best_quadratic_threshold_costs_more_than_voi(paper, paper_voi):
     """MODEL.md section 4: the VoI law is not a level set of e'Me, at a measurable cost."""
-    result = curves(paper, [1.0], ("quadratic",), seed=13)
+    result = curves(paper, [1.0], ("quadratic",), seed=13, target_rse=5e-4)
     f, t = 0, 0
     k = result.best[f, t]
     assert result.best_cost[f, t] > paper_voi.J + 3 * result.se[f, t, k]
@@ -272,12 +303,13 @@ def test_search_meets_the_standard_error_target_with_the_optimum_inside(paper):
     assert np.all(np.diff(result.best_param, axis=1) > 0)
 
 
-def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch):
-    monkeypatch.setattr(mc, "_pilot_ranges", lambda *args: [(1.5, 2.0)])  # optimum ~0.33 at theta 1
+@pytest.mark.parametrize("first_range", [(1.5, 2.0), (0.05, 0.1)])
+def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch, first_range):
+    monkeypatch.setattr(mc, "_pilot_ranges", lambda *args: [first_range])  # optimum ~0.5 at theta 1
     result = curves(paper, [1.0], ("quadratic",), parameters=30, excursions=20_000, seed=21)
     assert result.rounds > 1
     assert 0 < result.best[0, 0] < 29
-    assert result.param[0, 0, 0] < 0.4
+    assert result.param[0, 0, 0] < 0.4 < 0.6 < result.param[0, 0, -1]
 
 
 def test_censored_fraction_is_reported(scalar):
