@@ -137,6 +137,23 @@ class Solution:
         quad = np.einsum("...i,ij,...j->...", e, self._operator.weight, e)
         return quad + self.expected_h(e) - self.theta - self.J
 
+    def on_grid(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """h, E h(Ae + xi) and VoI on the axis-aligned grid with axes ``grid`` (n 1-D arrays).
+
+        Points outside the solved box get h = theta (the law sends there) and NaN for
+        E h and VoI.
+
+        Returns
+        -------
+        h, Eh, voi : ndarray, shape (len(grid[0]), ..., len(grid[n-1]))
+        """
+        mesh = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1)
+        inside = self._operator.inside(mesh)
+        Eh = np.where(inside, self.expected_h(mesh), np.nan)
+        quad = np.einsum("...i,ij,...j->...", mesh, self._operator.weight, mesh)
+        h = np.where(inside, np.minimum(self.theta, quad + Eh - self.J), self.theta)
+        return h, Eh, quad + Eh - self.theta - self.J
+
     def policy(self, e: np.ndarray) -> np.ndarray:
         """Whether to send at ``e`` (shape (..., n)): VoI(e) >= 0, and always outside the box.
 
@@ -545,11 +562,6 @@ def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seco
         half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=seconds,
         _operator=op, _coefficients=truncation.coefficients,
     )
-    mesh = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1)
-    inside = op.inside(mesh)
-    Eh = np.where(inside, solution.expected_h(mesh), np.nan)
-    quad = np.einsum("...i,ij,...j->...", mesh, op.weight, mesh)
-    object.__setattr__(solution, "h", np.minimum(theta, quad + Eh - truncation.J))
-    object.__setattr__(solution, "Eh", Eh)
-    object.__setattr__(solution, "voi", quad + Eh - theta - truncation.J)
+    for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
+        object.__setattr__(solution, name, values)
     return solution
