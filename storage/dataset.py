@@ -65,7 +65,9 @@ SYSTEM_MATRICES = {
     "K": "steady Kalman gain",
     "Xi": "covariance of the mismatch noise xi",
 }
-SYSTEM_SCALARS = {"base": "tr(SW) + tr(M P_post) + tr(Sigma W): the part of Psi no schedule changes"}
+SYSTEM_SCALARS = {
+    "base": "tr(SW) + tr(M P_post) + tr(Sigma W): the part of Psi no schedule changes",
+}
 CELL_SCALARS = {
     "J_opt": "J*, optimal average scheduling cost from value iteration",
     "J_low": "lower end of the value-iteration bracket of J*",

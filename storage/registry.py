@@ -271,7 +271,8 @@ class Registry:
         """Number of sweeps, with ``status`` if given."""
         where, parameters = ("WHERE status = ?", [_check_status(status)]) if status else ("", [])
         with self._connection() as connection:
-            return connection.execute(f"SELECT COUNT(*) FROM sweeps {where}", parameters).fetchone()[0]
+            row = connection.execute(f"SELECT COUNT(*) FROM sweeps {where}", parameters).fetchone()
+        return row[0]
 
     def set_status(self, sweep_id: uuid.UUID | str, status: str) -> SweepRecord:
         """Move the sweep to ``status``, stamping started_at / finished_at.

@@ -108,8 +108,10 @@ class Schema:
         padding = []
         for dim, have, want in zip(dims, array.shape, shape):
             if have > want or (have < want and not _paddable(dim)):
-                hint = " (resample the cell's grid first)" if _paddable(dim) and dim[0] == "g" else ""
-                raise StoreError(f"{name}: {have} values along {dim}, the dataset holds {want}{hint}")
+                grid = have > want and dim not in PADDED_DIMS and _paddable(dim)
+                hint = " (resample the cell's grid first)" if grid else ""
+                raise StoreError(
+                    f"{name}: {have} values along {dim}, the dataset holds {want}{hint}")
             padding.append((0, want - have))
         if any(after for _, after in padding):
             array = np.pad(array, padding, constant_values=np.nan)

@@ -2,9 +2,11 @@
 
 Layout and ordering, which together make mid-write reads safe:
 
-- ``create`` writes the coordinates and attributes with xarray, then lays out every
-  data variable as an empty Zarr array (metadata only, no chunk is written, so creating
-  a sweep of thousands of cells is instant). Variables over (system, theta) have chunks
+- ``create`` lays the store out in a scratch directory and renames it into place, so a
+  store either exists whole or not at all. It writes the coordinates and attributes
+  with xarray, then every data variable as an empty Zarr array (metadata only: no
+  chunk is written, so creating a sweep of thousands of cells takes well under a
+  second). Variables over (system, theta) have chunks
   of 1 along both; per-system variables have chunks of 1 along system. The metadata is
   consolidated right away and never changes while cells are written, so readers that
   open the store mid-sweep (``xr.open_zarr``, or over HTTP) get it in one key.
@@ -24,7 +26,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import shutil
 import threading
+import uuid
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -75,10 +80,33 @@ class ZarrStore(ResultStore):
         return (self.path / "zarr.json").is_file()
 
     def create(self, template: xr.Dataset) -> None:
+        """Lay out the store in a scratch directory, then rename it into place.
+
+        The rename makes creation atomic: a process killed while creating leaves only
+        a ``.partial-*`` directory beside the path, never a store that ``exists`` but
+        lacks arrays, and a second creator fails instead of mixing two layouts.
+        """
         if self.path.exists():
             raise FileExistsError(f"a store already exists at {self.path}")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        scratch = self.path.with_name(f"{self.path.name}.partial-{uuid.uuid4().hex}")
+        try:
+            self._lay_out(scratch, template)
+            # os.rename onto an existing non-empty directory fails: first creator wins
+            os.rename(scratch, self.path)
+        except OSError as error:
+            shutil.rmtree(scratch, ignore_errors=True)
+            if self.path.exists():
+                raise FileExistsError(f"a store already exists at {self.path}") from error
+            raise
+        except BaseException:
+            shutil.rmtree(scratch, ignore_errors=True)
+            raise
+
+    @staticmethod
+    def _lay_out(path: Path, template: xr.Dataset) -> None:
         coordinates = xr.Dataset(coords=template.coords, attrs=template.attrs)
-        coordinates.to_zarr(self.path, mode="w-", zarr_format=3, consolidated=False)
+        coordinates.to_zarr(path, mode="w-", zarr_format=3, consolidated=False)
         layouts = []
         for name, variable in template.data_vars.items():
             leading = 2 if variable.dims[:2] == ("system", "theta") else 1
@@ -94,8 +122,8 @@ class ZarrStore(ResultStore):
                 attributes=dict(variable.attrs),
                 compressors="auto" if chunk_bytes >= _COMPRESS_FROM_BYTES else None,
             ))
-        _run_concurrently(_create_arrays(str(self.path), layouts))
-        _quiet_consolidate(self.path)
+        _run_concurrently(_create_arrays(str(path), layouts))
+        _quiet_consolidate(path)
 
     def _schema(self) -> Schema:
         with self._lock:

@@ -326,6 +326,15 @@ class TestZarrStore(StoreContract):
         consolidated = xr.open_zarr(store.path, consolidated=True)
         assert consolidated.attrs["status"] == "succeeded"
 
+    def test_failed_create_leaves_nothing_behind(self, tmp_path):
+        store = ZarrStore(tmp_path / "sweep.zarr")
+        with pytest.raises(TypeError):
+            store.create(make_template(attrs={"not json": object()}))
+        assert not store.exists()
+        assert list(tmp_path.iterdir()) == []
+        store.create(make_template())
+        assert store.exists()
+
     def test_template_of_many_cells_is_created_quickly(self, tmp_path):
         big = make_template(labels=[f"s{i}" for i in range(40)],
                             thetas=np.linspace(0.1, 5, 50), grid_points=63, curve_points=100)
@@ -335,22 +344,29 @@ class TestZarrStore(StoreContract):
 
     def test_reader_process_never_sees_a_torn_cell(self, tmp_path):
         bigger = make_template(labels=["a", "b", "c"], thetas=np.linspace(0.1, 5, 8),
-                               grid_points=31, curve_points=50)
+                               grid_points=15, curve_points=20)
         store = ZarrStore(tmp_path / "live.zarr")
         store.create(bigger)
         context = multiprocessing.get_context("spawn")
         stop, ready = context.Event(), context.Event()
+        snapshots = context.Value("i", 0)
         results = context.Queue()
         reader = context.Process(target=read_while_written,
-                                 args=(str(store.path), stop, ready, results))
+                                 args=(str(store.path), stop, ready, snapshots, results))
         reader.start()
         try:
             assert ready.wait(60), "the reader did not start"
             order = np.random.default_rng(0).permutation(3 * 8)
-            for index in order:
+            for count, index in enumerate(order, start=1):
                 i, j = divmod(int(index), 8)
                 store.write_cell(i, j, full_cell(bigger, i, j))
-                time.sleep(0.08)  # give the reader time to land between writes
+                if count % 8 == 0 and count < len(order):
+                    # let the reader finish a snapshot of this partial state, however
+                    # slow the machine; the writes in between still race its reads
+                    seen = snapshots.value
+                    deadline = time.monotonic() + 20
+                    while snapshots.value < seen + 1 and time.monotonic() < deadline:
+                        time.sleep(0.01)
         finally:
             stop.set()
             reader.join(60)
@@ -360,7 +376,7 @@ class TestZarrStore(StoreContract):
         assert report["snapshots"] > report["mid_write_snapshots"]
 
 
-def read_while_written(path, stop, ready, results):
+def read_while_written(path, stop, ready, snapshots, results):
     """Loop over the store while another process writes it; report every violation.
 
     Each cell's values all equal the cell's tag. Through plain ``xr.open_zarr`` (done
@@ -368,41 +384,46 @@ def read_while_written(path, stop, ready, results):
     variable either absent or complete, never mixed. Through ``ZarrStore.open`` a
     cell is complete or entirely fill.
     """
-    errors, snapshots, mid_write = [], 0, 0
+    errors, count, mid_write = [], 0, 0
     ready.set()
     last_round = False
     while not last_round:
         last_round = stop.is_set()
         try:
-            plain = xr.open_zarr(path, chunks=None)
-            done = plain["done"].values
-            plain = plain.load()
-            masked = ZarrStore(path).open().load()
+            # alternate between a plain xarray reader and the store's own open()
+            if count % 2 == 0:
+                dataset = xr.open_zarr(path, chunks=None)
+                done = dataset["done"].values  # first: the order a careful reader uses
+                dataset = dataset.load()
+            else:
+                dataset = ZarrStore(path).open().load()
+                done = dataset["done"].values
         except Exception as error:  # noqa: BLE001 - every failure is the finding
             errors.append(f"read failed: {error!r}")
+            with snapshots.get_lock():
+                snapshots.value += 1
             continue
-        snapshots += 1
-        mid_write += 0 < done.sum() < done.size
-        for i in range(done.shape[0]):
-            for j in range(done.shape[1]):
-                expected = tag(i, j)
-                for name in cell_variables(plain):
-                    values = plain[name].values[i, j]
-                    masked_values = masked[name].values[i, j]
-                    if values.dtype == bool:
-                        continue
-                    complete = bool((values == expected).all())
-                    absent = bool(np.isnan(values).all())
-                    if done[i, j] and not complete:
-                        errors.append(f"cell {i, j} done but {name} incomplete")
-                    if not (complete or absent):
-                        errors.append(f"cell {i, j}: {name} is half written")
-                    if masked["done"].values[i, j]:
-                        if not (masked_values == expected).all():
-                            errors.append(f"open(): cell {i, j} done but {name} incomplete")
-                    elif not np.isnan(masked_values).all():
-                        errors.append(f"open(): cell {i, j} not done but {name} shows data")
-    results.put({"errors": errors[:20], "snapshots": snapshots, "mid_write_snapshots": mid_write})
+        masked = count % 2 == 1
+        count += 1
+        mid_write += int(0 < done.sum() < done.size)
+        tags = tag(*np.indices(done.shape))
+        for name in cell_variables(dataset):
+            if dataset[name].dtype == bool:
+                continue
+            values = dataset[name].values.reshape((*done.shape, -1))
+            complete = (values == tags[..., None]).all(-1)
+            absent = np.isnan(values).all(-1)
+            reader = "open()" if masked else "xr.open_zarr"
+            for i, j in zip(*np.nonzero(done & ~complete)):
+                errors.append(f"{reader}: cell {i, j} done but {name} incomplete")
+            # the store's open() masks cells not done; a plain reader may see a cell's
+            # variables arrive one by one, but never a chunk half written
+            partial = ~done & ~absent if masked else ~(complete | absent)
+            for i, j in zip(*np.nonzero(partial)):
+                errors.append(f"{reader}: cell {i, j} not done, {name} partly there")
+        with snapshots.get_lock():
+            snapshots.value += 1
+    results.put({"errors": errors[:20], "snapshots": count, "mid_write_snapshots": mid_write})
 
 
 def test_template_has_the_dims_of_the_spec():
