@@ -79,6 +79,72 @@ def _solution_record(label, solution, seconds) -> dict:
     )
 
 
+def _slug(name: str) -> str:
+    slug = "".join(c if c.isalnum() or c in "-_." else "-" for c in name.strip()).strip("-.")
+    return slug or "sweep"
+
+
+def command_run(args) -> None:
+    """Run a sweep here (embedded LocalCluster unless an address is given)."""
+    import threading
+
+    from tqdm import tqdm
+
+    from storage import ZarrStore
+    from workers.sweep import run
+
+    spec = _load(args.spec)
+    out = Path(args.out or os.environ.get("VOI_SWEEP_DATA", "voi-sweep-data"))
+    out.mkdir(parents=True, exist_ok=True)
+    name = _slug(spec.name or Path(args.spec).stem)
+    store = ZarrStore(out / f"{name}.zarr")
+    if store.exists():
+        print(f"resuming {store.path}", file=sys.stderr)
+    cancel = threading.Event()
+    bar = tqdm(total=len(spec.systems) * len(spec.thetas), desc=name, unit="cell",
+               disable=args.quiet, file=sys.stderr)
+
+    def progress(done, total, failed):
+        bar.n = done + failed
+        bar.set_postfix(failed=failed, refresh=False)
+        bar.refresh()
+
+    try:
+        outcome = run(spec, store, progress=progress, cancel=cancel,
+                      scheduler=args.scheduler, workers=args.workers)
+    except KeyboardInterrupt:
+        cancel.set()
+        raise
+    finally:
+        bar.close()
+    dataset = store.open()
+    from service.plots import KINDS, save_plot
+
+    for kind in KINDS:
+        save_plot(dataset, kind, out / f"{name}-{kind}.png")
+    print(summary_table(dataset))
+    print(f"\n{outcome.done}/{outcome.total} cells done, {outcome.failed} failed, "
+          f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of cell compute; "
+          f"store {store.path}; plots {out}/{name}-{{{','.join(KINDS)}}}.png")
+    for error in outcome.errors[:10]:
+        print(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}")
+    if outcome.status != "succeeded":
+        raise UserError(f"sweep {outcome.status}: {outcome.failed} cells failed")
+
+
+def summary_table(dataset) -> str:
+    """Per system and theta: J*, and each policy's cost with its standard error."""
+    policies = [str(p) for p in dataset.policy.values]
+    lines = [f"{'system':<12} {'theta':>7} {'J*':>9} " + " ".join(f"{p:>16}" for p in policies)]
+    J = dataset.J_opt.values
+    cost, se = dataset.cost.values, dataset.cost_se.values
+    for s, label in enumerate(dataset.system.values):
+        for t, theta in enumerate(dataset.theta.values):
+            cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
+            lines.append(f"{str(label):<12} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+    return "\n".join(lines)
+
+
 def command_example(args) -> None:
     """Print a bundled sweep file."""
     path = EXAMPLES / f"{args.name}.json"
@@ -100,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--json", action="store_true", help="print JSON records instead of a table")
     solve.add_argument("--quiet", action="store_true", help="no progress bar")
     solve.set_defaults(handler=command_solve)
+
+    run = commands.add_parser("run", help="run a sweep here, into DIR/<name>.zarr with its plots")
+    run.add_argument("spec", help="sweep file (JSON)")
+    run.add_argument("--out", metavar="DIR", help="output folder (default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
+    run.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(handler=command_run)
 
     example = commands.add_parser("example", help="print a bundled sweep file")
     example.add_argument("name", help="e.g. paper")

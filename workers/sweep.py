@@ -1,0 +1,302 @@
+"""Run a sweep on a Dask cluster into a result store, resumably.
+
+``run(spec, store)`` lays out the store (or, if it exists, checks that it holds this
+sweep and continues with the cells not yet done), schedules the tasks of
+``workers.tasks`` and writes each finished cell as it arrives. Cells are independent
+and deterministic, so the finished dataset is the same however the work was split,
+interrupted or retried.
+"""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+
+from dask.distributed import Client, LocalCluster, as_completed
+
+from storage.dataset import template
+from storage.store import ResultStore
+from storage.zarr_store import ZarrStore
+from workers.spec import SweepSpec, load_spec
+from workers.tasks import Settings, cells_task, settings_of, system_task
+
+__all__ = ["SweepOutcome", "run", "template_for", "connect", "batch_size"]
+
+CELL_STEPS_PER_TASK = 2_000_000
+"""Batch small cells until a task simulates about this many steps."""
+
+IN_FLIGHT_PER_WORKER = 4
+"""Batches kept scheduled per worker; more are submitted as these finish."""
+
+METHODS = {
+    "value_iteration": "relative value iteration on a whitened grid, matrix-free "
+                       "(workers.value_iteration)",
+    "cost": "time-domain Monte Carlo from e = 0 at each policy's best parameter, on streams "
+            "independent of the search (workers.monte_carlo.evaluate)",
+    "curves": "renewal estimator over excursions for the threshold families, exact for periodic "
+              "(workers.monte_carlo.curves)",
+    "closed_loop": "whole-plant simulation: plant, Kalman filter, remote predictor, controller, "
+                   "scheduler (workers.monte_carlo.closed_loop)",
+    "regulation": "the average of (1 - delta) e'Me (the stage-cost split), so that "
+                  "cost = theta * rate + regulation",
+}
+
+
+def _package_version() -> str:
+    try:
+        return version("voi-sweep")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _sweep_document(spec: SweepSpec) -> str:
+    return json.dumps(spec.model_dump(mode="json"), sort_keys=True)
+
+
+def template_for(spec: SweepSpec, settings: Settings):
+    """The empty dataset of ``spec``, with the sweep file and resolved settings as attributes."""
+    n, m, p = spec.dims
+    return template(
+        labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=n,
+        grid_points=settings.stored_points, curve_points=settings.parameters,
+        matrix_size=max(n, m, p),
+        attrs={
+            "name": spec.name or "sweep",
+            "sweep": _sweep_document(spec),
+            "resolved": json.dumps(spec.resolved(), sort_keys=True),
+            "version": _package_version(),
+            "created": datetime.now(timezone.utc).isoformat(),
+            "methods": json.dumps(METHODS),
+        },
+    )
+
+
+def batch_size(settings: Settings) -> int:
+    """Cells per task: small cells are batched so that scheduling costs little."""
+    return max(1, min(len(settings.thetas), CELL_STEPS_PER_TASK // max(settings.steps_per_cell(), 1)))
+
+
+def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
+    """A Dask client: ``address``, else DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster.
+
+    Returns
+    -------
+    client : distributed.Client
+    owned : bool
+        Whether the cluster was started here (and should be closed by the caller).
+    """
+    address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if address:
+        return Client(address, timeout="20s"), False
+    cluster = LocalCluster(
+        n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+        dashboard_address=None,
+    )
+    return Client(cluster), True
+
+
+@dataclass
+class SweepOutcome:
+    """How a run ended.
+
+    Attributes
+    ----------
+    status : {"succeeded", "failed", "cancelled"}
+        "failed" when any cell failed (the others are stored).
+    total, done, failed : int
+        Cells in the sweep, finished (including earlier runs), failed in this run.
+    errors : list of dict
+        {"system", "theta", "error"} per failed cell.
+    seconds : float
+        Wall time of this run.
+    compute_seconds : float
+        Summed time of the cells computed in this run.
+    """
+
+    status: str
+    total: int
+    done: int
+    failed: int
+    errors: list = field(default_factory=list)
+    seconds: float = 0.0
+    compute_seconds: float = 0.0
+
+
+def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
+    stored = store.open().attrs.get("sweep")
+    if stored != _sweep_document(spec):
+        raise ValueError("store: holds a different sweep; use a new output location")
+
+
+def run(
+    spec,
+    store: ResultStore,
+    client: Client | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
+    *,
+    cancel: threading.Event | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    retries: int = 2,
+) -> SweepOutcome:
+    """Run the sweep ``spec`` into ``store``; resume if the store already holds part of it.
+
+    Parameters
+    ----------
+    spec : SweepSpec, path, mapping or JSON text
+        Validated with ``workers.spec.load_spec`` before anything is scheduled.
+    store : ResultStore
+    client : distributed.Client, optional
+        None: connect to ``scheduler`` or DASK_SCHEDULER_ADDRESS, else start an embedded
+        LocalCluster of ``workers`` processes (one thread each) for this run.
+    progress : callable(done, total, failed), optional
+        Called once at the start and after every finished batch.
+    cancel : threading.Event, optional
+        Set it to stop: queued work is cancelled, finished cells stay stored.
+    retries : int
+        Retries of a task that raises (Dask) and of a cell that raises (in its task).
+
+    Returns
+    -------
+    SweepOutcome
+    """
+    started = time.perf_counter()
+    spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
+    settings = settings_of(spec, retries=retries)
+    if store.exists():
+        _check_same_sweep(store, spec)
+    else:
+        store.create(template_for(spec, settings))
+    done = store.done_mask()
+    total = int(done.size)
+    outcome = SweepOutcome(status="succeeded", total=total, done=int(done.sum()), failed=0)
+    if progress:
+        progress(outcome.done, total, 0)
+    todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
+    todo = [(s, thetas) for s, thetas in todo if thetas]
+    if todo:
+        owned = client is None
+        if owned:
+            client, owned = connect(scheduler, workers)
+        try:
+            _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries)
+        finally:
+            if owned:
+                cluster = client.cluster
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    if cancel is not None and cancel.is_set() and outcome.done < total:
+        outcome.status = "cancelled"
+    elif outcome.failed:
+        outcome.status = "failed"
+    outcome.seconds = time.perf_counter() - started
+    store.finalize({
+        "status": outcome.status,
+        "finished": datetime.now(timezone.utc).isoformat(),
+        "failed_cells": json.dumps(outcome.errors),
+    })
+    return outcome
+
+
+def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries) -> None:
+    token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
+    # Workers on this machine write their own cells (in parallel, each to its own chunks);
+    # a remote cluster may not see this disk, so the coordinator writes for it.
+    local = isinstance(getattr(client, "cluster", None), LocalCluster)
+    store_path = str(store.path) if local and isinstance(store, ZarrStore) else None
+    plants = spec.plants()
+    systems = {
+        s: client.submit(system_task, settings, s, plants[s], key=f"system-{token}-{s}",
+                         pure=False, retries=retries)
+        for s, _ in todo
+    }
+    size = batch_size(settings)
+    pending = iter([
+        (s, thetas[i:i + size]) for s, thetas in todo for i in range(0, len(thetas), size)
+    ])
+    batches = {}
+    in_flight = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})) or 1)
+
+    def submit_next() -> bool:
+        item = next(pending, None)
+        if item is None:
+            return False
+        s, thetas = item
+        future = client.submit(cells_task, settings, systems[s], thetas, store_path,
+                               key=f"cells-{token}-{s}-{thetas[0]}", pure=False, retries=retries)
+        batches[future.key] = (future, s, thetas)
+        completed.add(future)
+        return True
+
+    completed = as_completed(list(systems.values()))
+    for _ in range(in_flight):
+        if not submit_next():
+            break
+    stopper = _cancel_watcher(client, cancel, lambda: [f for f, _, _ in batches.values()])
+    try:
+        for future in completed:
+            if future.key in batches:
+                _, s, thetas = batches.pop(future.key)
+                _collect(future, s, thetas, spec, store, outcome)
+                if progress:
+                    progress(outcome.done, outcome.total, outcome.failed)
+                if not (cancel is not None and cancel.is_set()):
+                    submit_next()
+            elif future.status == "finished":
+                system = future.result()
+                store.write_system(system.index, system.values)
+            elif future.status == "error":
+                s = int(future.key.rsplit("-", 1)[1])
+                _record_failure(outcome, spec, s, [t for ss, ts in todo if ss == s for t in ts],
+                                f"system task failed: {future.exception()!r}")
+            future.release()
+            if cancel is not None and cancel.is_set():
+                client.cancel([f for f, _, _ in batches.values()])
+                break
+    finally:
+        stopper.set()
+
+
+def _collect(future, s, thetas, spec, store, outcome) -> None:
+    if future.status != "finished":
+        if future.status == "error":
+            _record_failure(outcome, spec, s, thetas, f"task failed: {future.exception()!r}")
+        return
+    outcomes = future.result()
+    finished = [(o.system, o.theta, o.values) for o in outcomes if o.error is None and not o.written]
+    if finished:
+        store.write_cells(finished)
+    outcome.done += sum(o.error is None for o in outcomes)
+    outcome.compute_seconds += sum(o.seconds for o in outcomes)
+    for o in outcomes:
+        if o.error is not None:
+            _record_failure(outcome, spec, o.system, [o.theta], o.error)
+
+
+def _record_failure(outcome, spec, s, thetas, error) -> None:
+    for t in thetas:
+        outcome.errors.append({"system": spec.labels[s], "theta": float(spec.thetas[t]), "error": error})
+    outcome.failed += len(thetas)
+
+
+def _cancel_watcher(client, cancel, outstanding) -> threading.Event:
+    """Cancel outstanding futures as soon as ``cancel`` is set, even mid-wait."""
+    stopper = threading.Event()
+    if cancel is None:
+        return stopper
+
+    def watch():
+        while not stopper.is_set():
+            if cancel.wait(0.2):
+                client.cancel(outstanding())
+                return
+
+    threading.Thread(target=watch, daemon=True, name="voi-sweep-cancel").start()
+    return stopper
