@@ -192,7 +192,7 @@ def test_greedy_uses_the_weight_of_the_delay(paper):
 
 
 def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
-    """Named laws run compiled and callables in numpy; both must compute the same thing."""
+    """Each family compares the score MODEL.md section 5 names with eta, nothing else."""
     for family, eta, score in [
         ("quadratic", 0.5, lambda e: mc._quadratic(e, paper.M)),
         ("norm_Ae", 0.12, lambda e: mc._norm(mc._matvec(paper.plant.A, e))),
@@ -310,6 +310,16 @@ def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch, fir
     assert result.rounds > 1
     assert 0 < result.best[0, 0] < 29
     assert result.param[0, 0, 0] < 0.4 < 0.6 < result.param[0, 0, -1]
+
+
+def test_a_periodic_range_whose_optimum_is_on_its_edge_is_widened(scalar):
+    narrow = curves(scalar, [1.0], ("periodic",), parameters=10, seed=0)
+    assert narrow.rounds == 1 and narrow.param[0, 0, -1] == 10
+    wide = curves(scalar, [1.0, 100.0], ("periodic",), parameters=10, seed=0)
+    assert wide.rounds > 1 and wide.param[0, 0, -1] > 10
+    assert np.all((wide.best > 0) & (wide.best < 9))
+    periods = wide.param[0, 0]
+    assert np.all(periods == np.round(periods)) and np.all(np.diff(periods) > 0)
 
 
 def test_censored_fraction_is_reported(scalar):

@@ -38,6 +38,13 @@ J = theta * rate + regulation holds exactly, by construction. (The paper's trade
 figure writes the regulation measure without the (1 - delta) factor; this module uses
 the stage-cost split.)
 
+Speed
+-----
+Pure numpy, vectorised over trials or excursions, with the states held as columns
+(n, B) inside the loops. Compiled kernels (numba) of the same loops measured 2-3x
+faster, below the 5x that would justify the dependency; benchmarks/monte_carlo.py
+keeps that measurement.
+
 Seeds
 -----
 Every random function takes ``seed``: an int or a ``numpy.random.SeedSequence``.
@@ -50,11 +57,9 @@ coordinates into a seed.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
-import numba
 import numpy as np
 
 from workers.model import Model, _check_delay
@@ -155,9 +160,12 @@ def _seed_record(root: np.random.SeedSequence) -> tuple:
 
 def _matvec(matrix: np.ndarray, e: np.ndarray) -> np.ndarray:
     """(matrix @ e[..., :, None])[..., 0] for e of shape (..., n), row by row exact."""
-    out = e[..., 0, None] * matrix[:, 0]
-    for j in range(1, e.shape[-1]):
-        out += e[..., j, None] * matrix[:, j]
+    out = np.empty(e.shape[:-1] + (matrix.shape[0],))
+    for i in range(matrix.shape[0]):
+        column = e[..., 0] * matrix[i, 0]
+        for j in range(1, e.shape[-1]):
+            column += e[..., j] * matrix[i, j]
+        out[..., i] = column
     return out
 
 
@@ -241,7 +249,11 @@ def _resolve(policy, theta: float) -> _Law:
         if name in FAMILIES:
             return _Law(name, parameter=_positive(name, parameter), family=name)
         if name == "periodic":
-            if isinstance(parameter, (bool, np.bool_)) or int(parameter) != parameter or parameter < 1:
+            try:
+                whole = not isinstance(parameter, (bool, np.bool_)) and int(parameter) == parameter >= 1
+            except (TypeError, ValueError, OverflowError):
+                whole = False
+            if not whole:
                 raise ValueError(f"policy: the period of 'periodic' must be an integer >= 1, got {parameter!r}")
             return _Law("periodic", parameter=float(int(parameter)), period=int(parameter))
         if name == "greedy":
@@ -353,34 +365,56 @@ def _standard_noise(root, purpose: int, trials: Sequence[int], horizon: int, n: 
     return standard
 
 
+def _apply(matrix: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """matrix @ columns for states stored as columns, shape (n, B): rounds as _matvec."""
+    out = np.empty((matrix.shape[0],) + columns.shape[1:])
+    for i in range(matrix.shape[0]):
+        row = out[i]
+        np.multiply(columns[0], matrix[i, 0], out=row)
+        for j in range(1, columns.shape[0]):
+            row += columns[j] * matrix[i, j]
+    return out
+
+
+def _column_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = a[0] * b[0]
+    for j in range(1, a.shape[0]):
+        out += a[j] * b[j]
+    return out
+
+
 def _run_mismatch(model: Model, weight, law: _Law, factor: np.ndarray, standard: np.ndarray):
     """Simulate e from 0 under ``law``; returns per-trial (sends, waiting-cost sum).
 
     ``standard`` holds the trials' draws, shape (B, horizon, n); xi = factor @ draw.
-    Named laws run in the compiled kernel, Solutions and callables step by step in numpy;
-    both do the same arithmetic in the same order, so a callable that implements a
-    named law reproduces it bit for bit.
+    Vectorised over trials, one step at a time. The states are held as columns
+    (n, B), which numpy runs faster than rows; the policy still sees rows (B, n).
     """
     A = model.plant.A
     count, horizon, n = standard.shape
+    draws = np.ascontiguousarray(standard.transpose(1, 2, 0))  # (horizon, n, B)
     sends = np.zeros(count, dtype=np.int64)
     regulation = np.zeros(count)
-    if law.sends is None:
-        kind = _KINDS["periodic" if law.period is not None else law.family]
-        _mismatch_kernel(
-            np.ascontiguousarray(A), np.ascontiguousarray(weight), np.ascontiguousarray(factor),
-            standard, kind, float(law.parameter), int(law.period or 1), sends, regulation,
-        )
-        return sends, regulation
-    xi = np.empty((horizon, count, n))
-    _step_major_noise(np.ascontiguousarray(factor), standard, xi)
-    A, weight = np.ascontiguousarray(A), np.ascontiguousarray(weight)
-    e = np.zeros((count, n))
-    seen = e.view()
-    seen.flags.writeable = False
+    e = np.zeros((n, count))
     for k in range(horizon):
-        delta = _decide(law, k, seen, weight, A)
-        _mismatch_step(A, weight, e, delta, xi[k], sends, regulation)
+        quadratic_form = _column_dot(e, _apply(weight, e))
+        moved = _apply(A, e)
+        if law.family == "quadratic":
+            delta = quadratic_form >= law.parameter
+        elif law.family == "norm_Ae":
+            delta = np.sqrt(_column_dot(moved, moved)) >= law.parameter
+        elif law.family == "norm_e":
+            delta = np.sqrt(_column_dot(e, e)) >= law.parameter
+        else:
+            seen = e.T.view()
+            seen.flags.writeable = False
+            delta = _decide(law, k, seen, weight, A)
+        sends += delta
+        regulation += np.where(delta, 0.0, quadratic_form)
+        xi = _apply(factor, draws[k])
+        moved += xi
+        np.copyto(moved, xi, where=delta)
+        e = moved
     return sends, regulation
 
 
@@ -518,7 +552,8 @@ def _excursions(model, weight, families, grids, size, rng, factor, max_steps, st
     family's largest eta (or its waiting cost reached ``stop_cost``), or after
     ``max_steps`` steps. For eta = grids[f][k] the cycle of the law "send when
     score >= eta" has length tau = the first step j whose running maximum is >= eta and
-    regulation R = the waiting cost of steps 1..tau-1.
+    regulation R = the waiting cost of steps 1..tau-1. The excursions are vectorised;
+    those that have stopped drop out.
 
     Returns
     -------
@@ -531,19 +566,77 @@ def _excursions(model, weight, families, grids, size, rng, factor, max_steps, st
     steps : int
         Excursion steps simulated.
     """
-    K = max(len(g) for g in grids)
-    padded = np.full((len(families), K), np.inf)
-    for f, grid in enumerate(grids):
-        padded[f, : len(grid)] = grid
-    sizes = np.array([len(g) for g in grids], dtype=np.int64)
-    kinds = np.array([_KINDS[f] for f in families], dtype=np.int64)
-    differences = np.zeros((len(families), 6, K + 1))
-    steps = _excursion_kernel(
-        np.ascontiguousarray(model.plant.A), np.ascontiguousarray(weight), np.ascontiguousarray(factor),
-        kinds, padded, sizes, int(size), int(max_steps), float(stop_cost), rng, differences,
-    )
-    totals = np.cumsum(differences, axis=2)[:, :, :K]
-    return totals[:, :5], totals[:, 5], int(steps)
+    A = model.plant.A
+    n = model.n
+    sizes = [len(g) for g in grids]
+    # Per family: (lo, hi, tau, R, censored) -- thresholds lo..hi-1 get (tau, R).
+    events = [[] for _ in families]
+    e = _apply(factor, rng.standard_normal((n, size)))  # states as columns, (n, active)
+    waited = np.zeros(size)
+    running = [np.full(size, -np.inf) for _ in families]
+    passed = [np.zeros(size, dtype=np.intp) for _ in families]
+    steps = 0
+    step = 1
+    while True:
+        steps += e.shape[1]
+        done = np.ones(e.shape[1], dtype=bool)
+        quadratic_form = _column_dot(e, _apply(weight, e))
+        moved = _apply(A, e)
+        for f, family in enumerate(families):
+            if family == "quadratic":
+                score = quadratic_form
+            elif family == "norm_Ae":
+                score = np.sqrt(_column_dot(moved, moved))
+            else:
+                score = np.sqrt(_column_dot(e, e))
+            np.maximum(running[f], score, out=running[f])
+            now = np.searchsorted(grids[f], running[f], side="right")
+            advanced = now > passed[f]
+            if advanced.any():
+                events[f].append((passed[f][advanced], now[advanced], step, waited[advanced], False))
+            passed[f] = now
+            done &= now == sizes[f]
+        waited = waited + quadratic_form
+        if step == max_steps:
+            done[:] = True
+        else:
+            done |= waited >= stop_cost
+        if done.any():
+            for f in range(len(families)):
+                open_ = done & (passed[f] < sizes[f])
+                if open_.any():
+                    events[f].append(
+                        (passed[f][open_], np.full(int(open_.sum()), sizes[f]), step + 1, waited[open_], True)
+                    )
+            keep = ~done
+            if not keep.any():
+                break
+            moved, waited = moved[:, keep], waited[keep]
+            running = [r[keep] for r in running]
+            passed = [p[keep] for p in passed]
+        e = moved + _apply(factor, rng.standard_normal((n, moved.shape[1])))
+        step += 1
+
+    K = max(sizes)
+    sums = np.zeros((len(families), 5, K))
+    censored = np.zeros((len(families), K))
+    for f, size_f in enumerate(sizes):
+        if not events[f]:
+            continue
+        lo = np.concatenate([event[0] for event in events[f]])
+        hi = np.concatenate([event[1] for event in events[f]])
+        tau = np.concatenate([np.full(len(event[0]), float(event[2])) for event in events[f]])
+        R = np.concatenate([event[3] for event in events[f]])
+        flag = np.concatenate([np.full(len(event[0]), float(event[4])) for event in events[f]])
+        for row, value in enumerate((tau, tau * tau, R, R * R, R * tau, flag)):
+            # A difference array: +value at lo, -value at hi, summed up.
+            difference = np.bincount(lo, value, size_f + 1) - np.bincount(hi, value, size_f + 1)
+            total = np.cumsum(difference)[:size_f]
+            if row < 5:
+                sums[f, row, :size_f] = total
+            else:
+                censored[f, :size_f] = total
+    return sums, censored, steps
 
 
 def _ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
@@ -570,7 +663,8 @@ class Curves:
     """The search curves of several laws over a range of thetas.
 
     Arrays are indexed (family, theta, k); k runs over the ``parameters`` points of the
-    family's range, the same for every theta.
+    family's range, the same for every theta. (Fixed ``grids`` of different lengths are
+    padded: param and the estimates NaN, cost inf.)
 
     Attributes
     ----------
@@ -668,7 +762,7 @@ def _scale(model: Model, weight: np.ndarray, family: str) -> float:
     return value if value > 0 else 1.0
 
 
-def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps, parameters):
+def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps):
     """First ranges per family from a small wide run: the optima over theta, widened."""
     grids = []
     for family in families:
@@ -740,8 +834,7 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
         if worst <= target_rse or count >= max_excursions:
             break
         needed = count * (worst / target_rse) ** 2 * 1.05
-        blocks = math.ceil(min(needed, max_excursions) / BLOCK)
-        goal = max(blocks * BLOCK, count + BLOCK)
+        goal = min(max(math.ceil(needed / BLOCK) * BLOCK, count + BLOCK), max_excursions)
     return estimates, total_censored, count, steps
 
 
@@ -825,19 +918,19 @@ def curves(
     ranges = {}
     if auto:
         for family, bounds in zip(auto, _pilot_ranges(
-            model, weight, auto, thetas, root, factor, max_steps, parameters
+            model, weight, auto, thetas, root, factor, max_steps
         )):
             ranges[family] = bounds
     longest = parameters
 
     rounds = 0
+    results = {}
+    steps = count = 0
+    renew = bool(threshold)
     while True:
         rounds += 1
         family_grids = {f: fixed[f] if f in fixed else _geometric(*ranges[f], parameters) for f in threshold}
-        results = {}
-        steps = 0
-        count = 0
-        if threshold:
+        if renew:
             estimates, censored, count, steps = _renewal(
                 model, weight, threshold, [family_grids[f] for f in threshold], thetas, root, factor,
                 max_steps, excursions, target_rse, max_excursions,
@@ -851,7 +944,7 @@ def curves(
             zeros = np.zeros_like(cost)
             results["periodic"] = (periods, cost, rate, regulation, zeros, zeros[0])
 
-        widened = False
+        widened = renew = False
         if rounds < _MAX_ROUNDS:
             for family in auto:
                 grid, cost, _, _, _, censored_fraction = results[family]
@@ -860,10 +953,10 @@ def curves(
                 tau0 = 1.0 / results[family][2][0]  # mean cycle length at the lowest eta
                 if np.any(best == 0) and tau0 - 1.0 > _FLAT_LEFT:
                     lo /= _WIDEN
-                    widened = True
+                    widened = renew = True
                 if np.any(best == len(grid) - 1) and censored_fraction[-1] < _CENSORED_EDGE:
                     hi *= _WIDEN
-                    widened = True
+                    widened = renew = True
                 ranges[family] = (lo, hi)
             if "periodic" in families and "periodic" not in fixed:
                 best = np.argmin(results["periodic"][1], axis=1)
@@ -1176,206 +1269,3 @@ def closed_loop(
         theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
         horizon=horizon, burn_in=burn_in, seed=_seed_record(root),
     )
-
-# ------------------------------------------------------------------ compiled kernels
-#
-# numba, because both loops stop per trial or per excursion at data-dependent steps; see
-# benchmarks/monte_carlo.py for what it buys over the numpy versions.
-
-_KINDS = {"quadratic": 0, "norm_Ae": 1, "norm_e": 2, "periodic": 3}
-
-
-# The products are written out in the kernels themselves (calls to small helpers cost
-# more than the arithmetic), in the order of _matvec and _dot so that both paths round
-# alike.
-
-
-@numba.njit(cache=True)
-def _mismatch_kernel(A, weight, factor, standard, kind, parameter, period, sends, regulation):
-    count, horizon, n = standard.shape
-    e = np.empty(n)
-    Ae = np.empty(n)
-    We = np.empty(n)
-    xi = np.empty(n)
-    for trial in range(count):
-        e[:] = 0.0
-        sent = 0
-        waited = 0.0
-        for k in range(horizon):
-            for i in range(n):
-                acc = e[0] * weight[i, 0]
-                for j in range(1, n):
-                    acc += e[j] * weight[i, j]
-                We[i] = acc
-                acc = e[0] * A[i, 0]
-                for j in range(1, n):
-                    acc += e[j] * A[i, j]
-                Ae[i] = acc
-                acc = standard[trial, k, 0] * factor[i, 0]
-                for j in range(1, n):
-                    acc += standard[trial, k, j] * factor[i, j]
-                xi[i] = acc
-            quadratic_form = e[0] * We[0]
-            for j in range(1, n):
-                quadratic_form += e[j] * We[j]
-            if kind == 3:
-                send = k % period == 0
-            elif kind == 0:
-                send = quadratic_form >= parameter
-            elif kind == 1:
-                square = Ae[0] * Ae[0]
-                for j in range(1, n):
-                    square += Ae[j] * Ae[j]
-                send = math.sqrt(square) >= parameter
-            else:
-                square = e[0] * e[0]
-                for j in range(1, n):
-                    square += e[j] * e[j]
-                send = math.sqrt(square) >= parameter
-            if send:
-                sent += 1
-                for i in range(n):
-                    e[i] = xi[i]
-            else:
-                waited += quadratic_form
-                for i in range(n):
-                    e[i] = Ae[i] + xi[i]
-        sends[trial] = sent
-        regulation[trial] = waited
-
-
-@numba.njit(cache=True)
-def _mismatch_step(A, weight, e, delta, xi, sends, regulation):
-    """One step of _mismatch_kernel for all trials at once, with the decisions given."""
-    count, n = e.shape
-    We = np.empty(n)
-    Ae = np.empty(n)
-    for trial in range(count):
-        for i in range(n):
-            acc = e[trial, 0] * weight[i, 0]
-            for j in range(1, n):
-                acc += e[trial, j] * weight[i, j]
-            We[i] = acc
-            acc = e[trial, 0] * A[i, 0]
-            for j in range(1, n):
-                acc += e[trial, j] * A[i, j]
-            Ae[i] = acc
-        if delta[trial]:
-            sends[trial] += 1
-            for i in range(n):
-                e[trial, i] = xi[trial, i]
-        else:
-            quadratic_form = e[trial, 0] * We[0]
-            for j in range(1, n):
-                quadratic_form += e[trial, j] * We[j]
-            regulation[trial] += quadratic_form
-            for i in range(n):
-                e[trial, i] = Ae[i] + xi[trial, i]
-
-
-@numba.njit(cache=True)
-def _step_major_noise(factor, standard, xi):
-    """xi[k, b] = factor @ standard[b, k], rounded as _matvec rounds it."""
-    count, horizon, n = standard.shape
-    for trial in range(count):
-        for k in range(horizon):
-            for i in range(n):
-                acc = standard[trial, k, 0] * factor[i, 0]
-                for j in range(1, n):
-                    acc += standard[trial, k, j] * factor[i, j]
-                xi[k, trial, i] = acc
-
-
-@numba.njit(cache=True)
-def _add_interval(differences, f, lo, hi, tau, waited):
-    for row, value in enumerate((tau, tau * tau, waited, waited * waited, waited * tau)):
-        differences[f, row, lo] += value
-        differences[f, row, hi] -= value
-
-
-@numba.njit(cache=True)
-def _excursion_kernel(A, weight, factor, kinds, grids, sizes, size, max_steps, stop_cost, rng,
-                      differences):
-    """Accumulate excursion moments into ``differences`` (F, 6, K + 1) as difference arrays.
-
-    Rows: tau, tau^2, R, R^2, R tau, censored. An excursion whose running maximum passes
-    thresholds lo..hi-1 at step j adds (j, R) to them: +w at lo, -w at hi.
-    """
-    n = A.shape[0]
-    families = kinds.shape[0]
-    e = np.empty(n)
-    Ae = np.empty(n)
-    We = np.empty(n)
-    z = np.empty(n)
-    running = np.empty(families)
-    passed = np.empty(families, dtype=np.int64)
-    steps = 0
-    for _ in range(size):
-        for i in range(n):
-            z[i] = rng.standard_normal()
-        for i in range(n):
-            acc = z[0] * factor[i, 0]
-            for j in range(1, n):
-                acc += z[j] * factor[i, j]
-            e[i] = acc
-        waited = 0.0
-        running[:] = -np.inf
-        passed[:] = 0
-        step = 1
-        while True:
-            steps += 1
-            for i in range(n):
-                acc = e[0] * weight[i, 0]
-                for j in range(1, n):
-                    acc += e[j] * weight[i, j]
-                We[i] = acc
-                acc = e[0] * A[i, 0]
-                for j in range(1, n):
-                    acc += e[j] * A[i, j]
-                Ae[i] = acc
-            quadratic_form = e[0] * We[0]
-            square_Ae = Ae[0] * Ae[0]
-            square_e = e[0] * e[0]
-            for j in range(1, n):
-                quadratic_form += e[j] * We[j]
-                square_Ae += Ae[j] * Ae[j]
-                square_e += e[j] * e[j]
-            finished = True
-            for f in range(families):
-                kind = kinds[f]
-                if kind == 0:
-                    score = quadratic_form
-                elif kind == 1:
-                    score = math.sqrt(square_Ae)
-                else:
-                    score = math.sqrt(square_e)
-                if score > running[f]:
-                    running[f] = score
-                lo = passed[f]
-                hi = lo
-                while hi < sizes[f] and grids[f, hi] <= running[f]:
-                    hi += 1
-                if hi > lo:
-                    _add_interval(differences, f, lo, hi, float(step), waited)
-                    passed[f] = hi
-                if hi < sizes[f]:
-                    finished = False
-            waited += quadratic_form
-            if finished:
-                break
-            if step == max_steps or waited >= stop_cost:
-                for f in range(families):
-                    if passed[f] < sizes[f]:
-                        _add_interval(differences, f, passed[f], sizes[f], float(step + 1), waited)
-                        differences[f, 5, passed[f]] += 1.0
-                        differences[f, 5, sizes[f]] -= 1.0
-                break
-            for i in range(n):
-                z[i] = rng.standard_normal()
-            for i in range(n):
-                acc = z[0] * factor[i, 0]
-                for j in range(1, n):
-                    acc += z[j] * factor[i, j]
-                e[i] = Ae[i] + acc
-            step += 1
-    return steps
