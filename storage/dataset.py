@@ -74,7 +74,7 @@ CELL_SCALARS = {
     "J_high": "upper end of the value-iteration bracket of J*",
     "Psi_opt": "base + J_opt, optimal total average cost",
     "vi_iterations": "value-iteration iterations",
-    "edge_mass": "stationary probability mass at the edge of the grid's box",
+    "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
     "eta_low": "min e'Me over the VoI law's send region on the grid",
     "eta_high": "max e'Me over the VoI law's no-send region on the grid",
 }
@@ -104,7 +104,7 @@ CURVES = {
 CLOSED_LOOP = {
     "cl_psi": "closed-loop simulated total average cost Psi",
     "cl_psi_se": "standard error of cl_psi",
-    "cl_lqg": "base + cost: the closed-loop cost the model predicts",
+    "cl_lqg": "closed-loop average of x'Qx + u'Ru (cl_psi = cl_lqg + theta * cl_rate)",
     "cl_rate": "closed-loop transmission rate",
 }
 
