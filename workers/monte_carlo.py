@@ -96,7 +96,7 @@ _PILOT = 3
 _CLOSED_LOOP = 4
 _BEST = 5
 
-_MEMORY_FLOATS = 1 << 22  # noise floats held at once per chunk of trials (32 MB)
+_MEMORY_FLOATS = 1 << 22  # noise draws per chunk of trials (32 MB, twice that with their copy)
 _PILOT_EXCURSIONS = 8192
 _PILOT_POINTS = 600
 _PILOT_STOP_COST = 10.0  # pilot excursions stop once waiting has cost this many theta_max
@@ -468,7 +468,7 @@ def evaluate(
     delay : {"one-step", "none"}
     chunk : int, optional
         Trials simulated at once (memory only: the result does not depend on it).
-        Default: as many as fit in 32 MB of noise.
+        Default: as many as need about 64 MB of noise.
 
     Returns
     -------
