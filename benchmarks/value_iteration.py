@@ -104,6 +104,14 @@ def main():
         print(f"{'':>6}   J* = {ours.J:.6f} (refined {reference:.6f}, paper's method {paper_J:.6f}); "
               f"memory estimate {_memory_estimate(ours.points_per_dim, ours._operator.out_shape) / 2**20:.0f} MB")
 
+    theta = 1.0
+    reference = refined(paper, theta, solve(paper, theta), spacing=0.1).J
+    print(f"\nThe paper's method refined (theta = {theta}): its error falls as 1/cells, its cost as cells^4")
+    for cells in (30, 60, 120):
+        seconds, (J, _) = timed(lambda: paper_method(paper, theta, cells=cells), 1)
+        print(f"  {cells:>3} x {cells:<3} cells: {seconds:7.3f} s, rel. error {abs(J - reference) / reference:.1e}, "
+              f"dense matrix {(cells ** 2) ** 2 * 8 / 2**20:,.0f} MB")
+
     three = model_of("three_state")
     theta = 0.5
     print("\n3-D system (tests/systems.py three_state), theta = 0.5")
