@@ -268,8 +268,10 @@ def test_every_system_solves(name):
     assert solution.edge_mass * theta <= 1e-6 * solution.J
 
 
-def test_three_state_system_agrees_with_monte_carlo():
-    model = model_of("three_state")
+@pytest.mark.parametrize("name", ["coupled", "three_state"])
+def test_general_systems_agree_with_monte_carlo(name):
+    """Non-diagonal A with complex eigenvalues and correlated Xi (2-D), and a 3-D system."""
+    model = model_of(name)
     theta = 0.5
     solution = solve(model, theta)
     costs = simulate(model, theta, solution.policy, trials=300, horizon=1000, seed=3, burn_in=30)
