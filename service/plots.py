@@ -1,0 +1,530 @@
+"""The paper's four figures (MODEL.md section 7), drawn from a sweep's dataset.
+
+``KINDS`` names them:
+
+``value``
+    h and E h(Ae + xi) over the grid of one (system, theta) cell, with contours and the
+    send boundary VoI = 0. Curves for n = 1; for n >= 3 the slice through the middle
+    of the other axes (e_2 = 0 for a symmetric grid), which the title says.
+``thresholds``
+    The best threshold eta of quadratic, norm_Ae and norm_e (those in the sweep)
+    against theta, one panel per family and one line per system, with the e'Me
+    interval of the VoI law's boundary beside the quadratic one.
+``costs``
+    The time-domain cost J against theta per policy, shaded +-1 std over trials,
+    with J* from value iteration as the reference.
+``tradeoff``
+    Regulation cost against transmission rate per policy: the search curves and the
+    best-parameter point at each theta. Regulation is the stage-cost split, the
+    average of (1 - delta) e'Me, so that J = theta * rate + regulation.
+
+Only finished cells (``done``) are drawn, so a sweep still running can be plotted; a
+figure with nothing to draw says so instead of failing. Figures use the
+object-oriented API on the Agg canvas, never pyplot's global state, so a web server
+may draw from several threads at once.
+"""
+from __future__ import annotations
+
+import io
+import math
+import numbers
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from storage.dataset import grid_dims
+
+__all__ = ["KINDS", "SelectionError", "figure", "render_png", "save_plot"]
+
+KINDS = ("value", "thresholds", "costs", "tradeoff")
+
+THRESHOLD_POLICIES = ("quadratic", "norm_Ae", "norm_e")
+"""The threshold families of the paper's figure 2, in its order."""
+
+MAX_PANELS = 4
+"""Systems drawn side by side when none is selected; select one to see any other."""
+
+DPI = 110
+
+_POLICY_STYLE = {
+    # One colour per policy in every figure.
+    "voi": ("C0", "VoI law: VoI(e) ≥ 0"),
+    "quadratic": ("C1", "quadratic: e'Me ≥ η"),
+    "greedy": ("C2", "greedy: e'Me ≥ θ"),
+    "norm_Ae": ("C3", "norm: ‖Ae‖ ≥ η"),
+    "norm_e": ("C4", "norm: ‖e‖ ≥ η"),
+    "periodic": ("C5", "periodic: every N-th step"),
+}
+_THRESHOLD_AXIS = {
+    "quadratic": "η of quadratic (send when e'Me ≥ η)",
+    "norm_Ae": "η of norm_Ae (send when ‖Ae‖ ≥ η)",
+    "norm_e": "η of norm_e (send when ‖e‖ ≥ η)",
+}
+_SYSTEM_LINES = ("-", "--", "-.", ":")
+_SYSTEM_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+_THETA_AXIS = "θ, price of one transmission"
+_NOTHING_DONE = "no finished cells yet"
+
+
+class SelectionError(ValueError):
+    """A plot request names an unknown kind, system or theta.
+
+    Attributes
+    ----------
+    field : {"kind", "system", "theta"}
+        The argument at fault, for the REST layer's problem report.
+    """
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> Figure:
+    """One of the paper's figures of a sweep, on its own Agg canvas.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        A sweep's dataset (``storage.dataset``), finished or still running.
+    kind : {"value", "thresholds", "costs", "tradeoff"}
+    system : str or int, optional
+        A system label, or a position along ``system``. For ``value``, the cell's
+        system (default: the first). For the other kinds, draw only this system
+        (default: every system, at most ``MAX_PANELS`` panels for costs and tradeoff).
+    theta : float, optional
+        For ``value``: the finished cell whose theta is nearest to this (default: the
+        middle of the sweep's theta values). The other kinds draw every theta.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    SelectionError
+        A ``ValueError`` naming ``kind``, ``system`` or ``theta`` when one is unknown
+        or malformed.
+    """
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+    system_index = _system_index(dataset, system)
+    theta = _checked_theta(theta)
+    draw = {"value": _value, "thresholds": _thresholds, "costs": _costs, "tradeoff": _tradeoff}[kind]
+    result = draw(_Sweep(dataset), system_index, theta)
+    FigureCanvasAgg(result)
+    return result
+
+
+def render_png(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> bytes:
+    """The figure of ``figure(dataset, kind, ...)`` as PNG bytes (for the REST route)."""
+    result = figure(dataset, kind, system=system, theta=theta)
+    buffer = io.BytesIO()
+    result.savefig(buffer, format="png", dpi=DPI)
+    return buffer.getvalue()
+
+
+def save_plot(dataset: xr.Dataset, kind: str, path, **selection) -> Path:
+    """Write ``render_png(dataset, kind, **selection)`` to ``path``; return the path.
+
+    The file is replaced atomically, so a reader never sees half a PNG.
+    """
+    path = Path(path)
+    png = render_png(dataset, kind, **selection)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(png)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --- selection ---------------------------------------------------------------------
+
+def _system_index(dataset: xr.Dataset, system) -> int | None:
+    if system is None:
+        return None
+    labels = [str(label) for label in dataset["system"].values]
+    if isinstance(system, numbers.Integral) and not isinstance(system, bool):
+        if 0 <= system < len(labels):
+            return int(system)
+        raise SelectionError("system", f"position {system} outside 0..{len(labels) - 1}")
+    if isinstance(system, str) and system in labels:
+        return labels.index(system)
+    known = ", ".join(repr(label) for label in labels)
+    raise SelectionError("system", f"{system!r} is not a system of this sweep (known: {known})")
+
+
+def _checked_theta(theta) -> float | None:
+    if theta is None:
+        return None
+    try:
+        value = float(theta)
+    except (TypeError, ValueError):
+        value = math.nan
+    if isinstance(theta, bool) or not math.isfinite(value):
+        raise SelectionError("theta", f"must be a finite number, got {theta!r}")
+    return value
+
+
+class _Sweep:
+    """The parts of a dataset the figures read, loaded once (small arrays only)."""
+
+    def __init__(self, dataset: xr.Dataset):
+        self.dataset = dataset
+        self.name = str(dataset.attrs.get("name") or "sweep")
+        self.labels = [str(label) for label in dataset["system"].values]
+        self.thetas = np.asarray(dataset["theta"].values, dtype=float)
+        self.policies = [str(policy) for policy in dataset["policy"].values]
+        self.done = np.asarray(dataset["done"].values, dtype=bool)
+
+    def get(self, name: str) -> np.ndarray | None:
+        """A variable's values as floats, or None when the dataset lacks it."""
+        if name not in self.dataset:
+            return None
+        return np.asarray(self.dataset[name].values, dtype=float)
+
+    def systems(self, selected: int | None, cap: int | None = None) -> tuple[list[int], str]:
+        """The systems to draw and a note when some were left out."""
+        if selected is not None:
+            return [selected], ""
+        indices = list(range(len(self.labels)))
+        if cap is None or len(indices) <= cap:
+            return indices, ""
+        return indices[:cap], f"first {cap} of {len(indices)} systems; select one with system="
+
+    def progress(self) -> str:
+        return f"{int(self.done.sum())} of {self.done.size} cells done"
+
+    def heading(self, title: str, note: str = "") -> str:
+        """A suptitle: the sweep's name, the figure's title, and how far the sweep is."""
+        notes = [note] if note else []
+        if not self.done.all():
+            notes.append(self.progress())
+        return f"{self.name}: {title}" + (f" ({'; '.join(notes)})" if notes else "")
+
+    def theta_axis(self, axes) -> None:
+        """Label a theta axis and span the whole sweep, finished or not."""
+        low, high = self.thetas[0], self.thetas[-1]
+        margin = 0.04 * (high - low) if high > low else 0.1 * abs(high) or 0.1
+        axes.set_xlim(low - margin, high + margin)
+        axes.set_xlabel(_THETA_AXIS)
+
+
+# --- drawing helpers ---------------------------------------------------------------
+
+def _new_figure(width: float, height: float) -> Figure:
+    return Figure(figsize=(round(width, 1), round(height, 1)), dpi=DPI, layout="constrained")
+
+
+def _notice(sweep: _Sweep, title: str, message: str) -> Figure:
+    """A figure that says why there is nothing to draw."""
+    result = _new_figure(7, 4)
+    axes = result.add_subplot()
+    axes.set_axis_off()
+    result.suptitle(f"{sweep.name}: {title}", fontsize=12)
+    result.text(0.5, 0.5, message, ha="center", va="center", fontsize=13, wrap=True)
+    result.text(0.5, 0.38, sweep.progress(), ha="center", va="center", fontsize=10, color="0.4")
+    return result
+
+
+def _policy_style(policy: str, position: int) -> tuple[str, str]:
+    if policy in _POLICY_STYLE:
+        return _POLICY_STYLE[policy]
+    return f"C{(len(_POLICY_STYLE) + position) % 10}", policy
+
+
+def _panels(result: Figure, count: int, *, sharey: bool = False):
+    grid = result.subplots(1, count, squeeze=False, sharey=sharey)
+    return list(grid[0])
+
+
+# --- value: h and E h(Ae + xi) of one cell ---------------------------------------
+
+def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    s = 0 if system is None else system
+    title = "h and E h(Ae + ξ)"
+    finished = np.flatnonzero(sweep.done[s])
+    if finished.size == 0:
+        return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
+    target = float(np.median(sweep.thetas)) if theta is None else theta
+    t = int(finished[np.argmin(np.abs(sweep.thetas[finished] - target))])
+    cell = sweep.dataset.isel(system=s, theta=t)
+    n = sweep.dataset["h"].ndim - 2
+    dims = grid_dims(n)
+    coordinates, kept = [], []
+    for axis in range(n):
+        values = np.asarray(cell[f"grid_e{axis}"].values, dtype=float)
+        keep = np.flatnonzero(np.isfinite(values))  # NaN padding after the cell's points
+        coordinates.append(values[keep])
+        kept.append(keep)
+    index = np.ix_(*kept)
+    h, Eh, voi = (np.asarray(cell[name].transpose(*dims).values, dtype=float)[index]
+                  for name in ("h", "Eh", "voi"))
+    slice_note = ""
+    if n >= 3:
+        middles = [coordinates[axis].size // 2 for axis in range(2, n)]
+        h, Eh, voi = (values[(slice(None), slice(None), *middles)] for values in (h, Eh, voi))
+        where = " = ".join(f"$e_{axis}$" for axis in range(2, n))
+        level = coordinates[2][middles[0]]
+        slice_note = f"; slice through {where} = {0.0 if abs(level) < 1e-12 else level:.3g}"
+    J = float(cell["J_opt"].values) if "J_opt" in cell else math.nan
+    notes = f"J* = {J:.4g}{slice_note}"
+    if theta is not None and not math.isclose(theta, sweep.thetas[t], rel_tol=1e-6):
+        notes += f"; the finished cell nearest to θ = {theta:.4g}"
+    heading = sweep.heading(f"{title}, system '{sweep.labels[s]}', θ = {sweep.thetas[t]:.4g}", notes)
+    if n == 1:
+        return _value_curves(heading, sweep.thetas[t], coordinates[0], h, Eh, voi)
+    return _value_images(heading, coordinates[0], coordinates[1], h, Eh, voi)
+
+
+def _value_curves(heading, theta, e, h, Eh, voi) -> Figure:
+    result = _new_figure(8, 4.8)
+    axes = result.add_subplot()
+    # a fine resampling, so that the shading meets the interpolated boundary
+    fine = np.linspace(e[0], e[-1], 20 * e.size)
+    axes.fill_between(fine, 0, 1, where=np.interp(fine, e, voi) >= 0,
+                      transform=axes.get_xaxis_transform(), color="C3", alpha=0.12, linewidth=0,
+                      label="send region (VoI ≥ 0)")
+    axes.plot(e, h, color="C0", linewidth=2, label="h(e)")
+    axes.plot(e, Eh, color="C1", linewidth=2, label="E h(Ae + ξ)")
+    axes.axhline(theta, color="0.4", linestyle=":", linewidth=1, label="θ (h = θ where sending)")
+    for number, crossing in enumerate(_zero_crossings(e, voi)):
+        axes.axvline(crossing, color="C3", linewidth=1.2,
+                     label=None if number else "send boundary (VoI = 0)")
+    axes.set_xlabel("$e_0$, mismatch e = xc − xs (state units)")
+    axes.set_ylabel("relative cost (cost units)")
+    axes.set_xlim(e[0], e[-1])
+    axes.grid(alpha=0.3)
+    axes.legend(loc="lower left", fontsize=9, framealpha=0.95)
+    result.suptitle(heading, fontsize=11)
+    return result
+
+
+def _zero_crossings(e: np.ndarray, voi: np.ndarray) -> list[float]:
+    crossings = []
+    for i in np.flatnonzero(np.signbit(voi[:-1]) != np.signbit(voi[1:])):
+        a, b = voi[i], voi[i + 1]
+        crossings.append(float(e[i] + (e[i + 1] - e[i]) * a / (a - b)) if a != b else float(e[i]))
+    return crossings
+
+
+def _value_images(heading, e0, e1, h, Eh, voi) -> Figure:
+    # panels as wide as the box's proportions allow at equal scale, plus the colour bar
+    aspect = float(np.clip(np.ptp(e0) / np.ptp(e1), 0.5, 2.0)) if np.ptp(e1) > 0 else 1.0
+    result = _new_figure(2 * (3.9 * aspect + 1.7) + 0.4, 5.2)
+    panels = _panels(result, 2)
+    boundary = np.nanmin(voi) < 0 <= np.nanmax(voi)
+    for axes, values, name in zip(panels, (h, Eh), ("h(e)", "E h(Ae + ξ)")):
+        # arrays are (g0, g1); images want rows along e1
+        mesh = axes.pcolormesh(e0, e1, values.T, shading="nearest", cmap="viridis")
+        low, high = np.nanmin(values), np.nanmax(values)
+        if high > low:
+            axes.contour(e0, e1, values.T, levels=np.linspace(low, high, 12)[1:-1],
+                         colors="white", linewidths=0.7, alpha=0.8)
+        if boundary:
+            send = axes.contourf(e0, e1, voi.T, levels=[0, np.inf], colors="none", hatches=["/"])
+            # a faint hatch: the values under the send region stay readable
+            faint = (("set_hatchcolor", (1.0, 1.0, 1.0, 0.5)), ("set_hatch_linewidth", 0.6))
+            for method, value in faint:  # matplotlib >= 3.10; older ones hatch in black
+                if hasattr(send, method):
+                    getattr(send, method)(value)
+            axes.contour(e0, e1, voi.T, levels=[0], colors="C3", linewidths=2)
+        result.colorbar(mesh, ax=axes, label=f"{name} (cost units)", shrink=0.85)
+        axes.set_title(name + (", relative value (h ≤ θ)" if name == "h(e)" else ""), fontsize=10)
+        axes.set_xlabel("$e_0$ (state units)")
+        axes.set_ylabel("$e_1$ (state units)")
+        axes.set_aspect("equal")
+    if boundary:
+        label = "send boundary VoI = 0 (hatched: send, VoI ≥ 0)"
+    else:
+        everywhere = "all send" if np.nanmin(voi) >= 0 else "no send"
+        label = f"send boundary VoI = 0 not on this grid ({everywhere})"
+    handles = [Line2D([], [], color="C3" if boundary else "none", linewidth=2, label=label)]
+    result.legend(handles=handles, loc="outside lower center", fontsize=9, frameon=False)
+    result.suptitle(heading, fontsize=11)
+    return result
+
+
+# --- thresholds: the best eta against theta ------------------------------------
+
+def _thresholds(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    title = "best thresholds against θ"
+    families = [policy for policy in THRESHOLD_POLICIES if policy in sweep.policies]
+    if not families:
+        return _notice(sweep, title, "this sweep has none of the threshold policies "
+                                     + ", ".join(THRESHOLD_POLICIES))
+    systems, _ = sweep.systems(system)
+    if not sweep.done[systems].any():
+        return _notice(sweep, title, _NOTHING_DONE)
+    param = sweep.get("param")
+    eta_low, eta_high = sweep.get("eta_low"), sweep.get("eta_high")
+    result = _new_figure(4.6 * len(families) + 0.6, 4.6)
+    panels = _panels(result, len(families))
+    for axes, family in zip(panels, families):
+        p = sweep.policies.index(family)
+        for rank, s in enumerate(systems):
+            finished = sweep.done[s]
+            thetas = sweep.thetas[finished]
+            color = f"C{rank % 10}"
+            label = sweep.labels[s] if len(systems) > 1 else f"best η of {family}"
+            axes.plot(thetas, param[s, finished, p], color=color,
+                      linestyle=_SYSTEM_LINES[rank % len(_SYSTEM_LINES)],
+                      marker=_SYSTEM_MARKERS[rank % len(_SYSTEM_MARKERS)], markersize=4, label=label)
+            if family == "quadratic" and eta_low is not None and eta_high is not None:
+                low, high = eta_low[s, finished], eta_high[s, finished]
+                shown = np.isfinite(low) & np.isfinite(high)
+                axes.fill_between(thetas[shown], low[shown], high[shown], color=color, alpha=0.15,
+                                  linewidth=0, label="VoI boundary's e'Me range"
+                                  + (f" ({sweep.labels[s]})" if len(systems) > 1 else ""))
+        if family == "quadratic" and "greedy" in sweep.policies:
+            axes.plot(sweep.thetas, sweep.thetas, color="0.5", linestyle=":", linewidth=1,
+                      label="greedy: η = θ")
+        axes.set_title(_POLICY_STYLE[family][1], fontsize=10)
+        sweep.theta_axis(axes)
+        axes.set_ylabel(_THRESHOLD_AXIS[family])
+        axes.set_ylim(bottom=0)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8)
+    result.suptitle(sweep.heading(title, "each the minimum of its search curve"), fontsize=11)
+    return result
+
+
+# --- costs: J against theta ------------------------------------------------------
+
+def _costs(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    title = "average cost J per policy against θ"
+    systems, note = sweep.systems(system, MAX_PANELS)
+    if not sweep.done[systems].any():
+        return _notice(sweep, title, _NOTHING_DONE)
+    cost, spread, J = sweep.get("cost"), sweep.get("cost_std"), sweep.get("J_opt")
+    result = _new_figure(5.6 * len(systems) + 2.4, 5)
+    panels = _panels(result, len(systems))
+    for axes, s in zip(panels, systems):
+        finished = sweep.done[s]
+        thetas = sweep.thetas[finished]
+        for p, policy in enumerate(sweep.policies):
+            color, label = _policy_style(policy, p)
+            mean = cost[s, finished, p]
+            axes.plot(thetas, mean, color=color, marker="o", markersize=3, linewidth=1.5, label=label)
+            if spread is not None:
+                std = spread[s, finished, p]
+                axes.fill_between(thetas, mean - std, mean + std, color=color, alpha=0.15, linewidth=0)
+        if J is not None:
+            axes.plot(thetas, J[s, finished], color="black", linestyle="--", linewidth=1.5,
+                      marker="x", markersize=4, label="J* (value iteration)")
+        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
+        sweep.theta_axis(axes)
+        axes.grid(alpha=0.3)
+    panels[0].set_ylabel("average cost J = θ·rate + regulation (Ψ = base + J)\n"
+                         "time-domain Monte Carlo at each policy's best parameter", fontsize=9)
+    handles, labels = panels[0].get_legend_handles_labels()
+    if spread is not None:
+        handles.append(Line2D([], [], color="0.6", linewidth=8, alpha=0.4))
+        labels.append("±1 std over trials")
+    result.legend(handles, labels, loc="outside right center", fontsize=9)
+    result.suptitle(sweep.heading(title, note), fontsize=11)
+    return result
+
+
+# --- tradeoff: regulation against rate ------------------------------------------
+
+def _tradeoff(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    title = "regulation against transmission rate per policy"
+    systems, note = sweep.systems(system, MAX_PANELS)
+    if not sweep.done[systems].any():
+        return _notice(sweep, title, _NOTHING_DONE)
+    rate, regulation = sweep.get("rate"), sweep.get("regulation")
+    curve_param, curve_rate, curve_regulation = (
+        sweep.get(name) for name in ("curve_param", "curve_rate", "curve_regulation"))
+    has_curves = all(curve is not None for curve in (curve_param, curve_rate, curve_regulation))
+    result = _new_figure(5.6 * len(systems) + 3.2, 5)
+    panels = _panels(result, len(systems))
+    for axes, s in zip(panels, systems):
+        finished = sweep.done[s]
+        points = rate[s, finished], regulation[s, finished]
+        for p, policy in enumerate(sweep.policies):
+            color, label = _policy_style(policy, p)
+            zorder = 3 if policy == "voi" else 2  # the optimal law stays on top
+            curve = None
+            if has_curves:
+                curve = _search_curve(curve_param[s, finished, p], curve_rate[s, finished, p],
+                                      curve_regulation[s, finished, p])
+            points_rate, points_regulation = points[0][:, p], points[1][:, p]
+            if curve is not None:
+                axes.plot(*curve, color=color, linewidth=1.5, alpha=0.9, zorder=zorder)
+                axes.plot(points_rate, points_regulation, color=color, linestyle="none", zorder=zorder,
+                          marker="o", markersize=5, markeredgecolor="white", markeredgewidth=0.5)
+            else:
+                # no parameter curve: the points at successive theta trace the trade-off
+                order = np.argsort(points_rate)
+                axes.plot(points_rate[order], points_regulation[order], color=color, zorder=zorder,
+                          linestyle="--", linewidth=1.2, marker="o", markersize=5,
+                          markeredgecolor="white", markeredgewidth=0.5)
+            axes.plot([], [], color=color, marker="o", linewidth=1.5, label=label)
+        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
+        axes.set_xlabel("transmission rate (average of δ)")
+        # log: the regulation cost spans decades between rate 1 and the sparsest laws
+        axes.set_yscale("log", nonpositive="mask")
+        top = _regulation_ceiling(points[1])
+        if top is not None:
+            # the search curves run on to rates no theta of the sweep chooses (an unstable
+            # A makes long periods cost orders of magnitude more): keep the chosen region
+            axes.set_ylim(top=top)
+        axes.set_xlim(0, _rate_extent(axes, top))
+        axes.grid(alpha=0.3, which="both")
+    panels[0].set_ylabel("regulation cost: average of (1 − δ) e'Me\n(stage-cost split, "
+                         "J = θ·rate + regulation)")
+    handles, labels = panels[0].get_legend_handles_labels()
+    handles += [Line2D([], [], color="0.4", linewidth=1.5),
+                Line2D([], [], color="0.4", linestyle="none", marker="o"),
+                Line2D([], [], color="0.4", linestyle="--")]
+    labels += ["search curve (renewal; exact for periodic)",
+               "best parameter at each θ (time-domain MC)",
+               "no parameter: joined across θ"]
+    result.legend(handles, labels, loc="outside right center", fontsize=9)
+    result.suptitle(sweep.heading(title, note), fontsize=11)
+    return result
+
+
+def _search_curve(param, rate, regulation):
+    """A policy's search curve, (rate, regulation) in the order of its parameter, or None.
+
+    Parameters
+    ----------
+    param, rate, regulation : ndarray, shape (T, K)
+        The finished cells' copies. The renewal and periodic curves do not depend on
+        theta, so every cell holds the same curve: the first cell that has one is drawn.
+    """
+    for cell_param, cell_rate, cell_regulation in zip(param, rate, regulation):
+        keep = np.isfinite(cell_param) & np.isfinite(cell_rate) & np.isfinite(cell_regulation)
+        if keep.any():
+            order = np.argsort(cell_param[keep])
+            return cell_rate[keep][order], cell_regulation[keep][order]
+    return None
+
+
+def _regulation_ceiling(regulation: np.ndarray) -> float | None:
+    """A top for the trade-off's log axis: a few times the largest best-point regulation."""
+    finite = regulation[np.isfinite(regulation) & (regulation > 0)]
+    return float(4 * finite.max()) if finite.size else None
+
+
+def _rate_extent(axes, top: float | None) -> float:
+    """The largest rate drawn with a regulation that a log axis shows below ``top``."""
+    extent = 0.0
+    for line in axes.get_lines():
+        rate, regulation = (np.asarray(values, dtype=float) for values in line.get_data())
+        shown = np.isfinite(rate) & (regulation > 0) & (regulation <= (top or np.inf))
+        if shown.any():
+            extent = max(extent, float(rate[shown].max()))
+    return min(1.02, 1.05 * extent) if extent > 0 else 1.02

@@ -1,0 +1,468 @@
+"""The paper's four figures, drawn from real sweep datasets built without Dask.
+
+One small sweep of the paper's system (three theta values) is computed once per module
+with the task layer of ``workers.tasks`` and written to ``MemoryStore``s: every cell, one
+cell, or none. A scalar sweep covers n = 1. A hand-made three-state dataset covers the
+slice through e_2 = 0 and the grid's NaN padding, which no solver run would produce this
+cheaply.
+"""
+from __future__ import annotations
+
+import io
+import sys
+import threading
+from types import SimpleNamespace
+
+import matplotlib.image
+import numpy as np
+import pytest
+from matplotlib.collections import QuadMesh
+from matplotlib.contour import ContourSet
+
+from service.plots import KINDS, SelectionError, figure, render_png, save_plot
+from storage import MemoryStore, ZarrStore
+from storage.dataset import template
+from workers.spec import load_spec
+from workers.sweep import template_for
+from workers.tasks import cells_task, settings_of, system_task
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+NOTICE = "no finished cells yet"
+
+PAPER_SYSTEM = {
+    "label": "paper",
+    "A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
+    "W": [[0.001, 0], [0, 0.001]], "V": [[0.001, 0], [0, 0.001]],
+    "Q": [[1, 0], [0, 1]], "R": [[1]],
+}
+SCALAR_SYSTEM = {"label": "scalar", "A": 1.2, "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1}
+
+
+def sweep_file(system: dict, theta) -> dict:
+    return {
+        "name": f"{system['label']} plots test",
+        "systems": [system],
+        "theta": theta,
+        "monte_carlo": {"trials": 50, "horizon": 100, "parameters": 10},
+        "closed_loop": None,
+    }
+
+
+def computed(document: dict) -> SimpleNamespace:
+    """The sweep's spec, settings, system results and every cell's outcome."""
+    spec = load_spec(document)
+    settings = settings_of(spec)
+    systems = [system_task(settings, index, plant) for index, plant in enumerate(spec.plants())]
+    outcomes = [
+        outcome
+        for system in systems
+        for outcome in cells_task(settings, system, range(len(settings.thetas)))
+    ]
+    assert all(outcome.error is None for outcome in outcomes), [o.error for o in outcomes]
+    return SimpleNamespace(spec=spec, settings=settings, systems=systems, outcomes=outcomes)
+
+
+def dataset_of(sweep: SimpleNamespace, cells: list[tuple[int, int, dict]]):
+    """A store of ``sweep`` holding the systems and exactly ``cells``; its dataset."""
+    store = MemoryStore()
+    store.create(template_for(sweep.spec, sweep.settings))
+    for system in sweep.systems:
+        store.write_system(system.index, system.values)
+    if cells:
+        store.write_cells(cells)
+    return store.open()
+
+
+def all_cells(sweep: SimpleNamespace) -> list[tuple[int, int, dict]]:
+    return [(o.system, o.theta, o.values) for o in sweep.outcomes]
+
+
+def copies(sweep: SimpleNamespace, count: int):
+    """A dataset of ``count`` systems, each holding the first system's computed values."""
+    document = sweep.spec.model_dump(mode="json")
+    system = document["systems"][0]
+    document["systems"] = [{**system, "label": f"copy {i}"} for i in range(count)]
+    spec = load_spec(document)
+    store = MemoryStore()
+    store.create(template_for(spec, settings_of(spec)))
+    for s in range(count):
+        store.write_system(s, sweep.systems[0].values)
+        store.write_cells([(s, o.theta, o.values) for o in sweep.outcomes if o.system == 0])
+    return store.open()
+
+
+@pytest.fixture(scope="module")
+def paper_sweep() -> SimpleNamespace:
+    return computed(sweep_file(PAPER_SYSTEM, {"start": 0.1, "stop": 5, "num": 3}))
+
+
+@pytest.fixture(scope="module")
+def paper(paper_sweep):
+    return dataset_of(paper_sweep, all_cells(paper_sweep))
+
+
+@pytest.fixture(scope="module")
+def partial(paper_sweep):
+    """A sweep still running: only the last cell (theta = 5) is done."""
+    return dataset_of(paper_sweep, all_cells(paper_sweep)[-1:])
+
+
+@pytest.fixture(scope="module")
+def empty(paper_sweep):
+    return dataset_of(paper_sweep, [])
+
+
+@pytest.fixture(scope="module")
+def scalar():
+    sweep = computed(sweep_file(SCALAR_SYSTEM, [0.2, 1.0]))
+    return dataset_of(sweep, all_cells(sweep))
+
+
+def three_state(points: int = 7, used: int = 5):
+    """A three-state dataset whose one finished cell uses ``used`` of ``points`` per axis.
+
+    h = min(theta, e'e), voi = e'e - theta, Eh = h + 1: enough to check what is drawn.
+    """
+    dataset = template(labels=["three"], thetas=[0.5, 1.0], policies=["voi", "quadratic"], n=3,
+                       grid_points=points, curve_points=4)
+    store = MemoryStore()
+    store.create(dataset)
+    theta = 0.5
+    axis = np.linspace(-1.0, 1.0, used)
+    e0, e1, e2 = np.meshgrid(axis, axis, axis, indexing="ij")
+    quadratic = e0**2 + e1**2 + 2 * e2**2
+    h = np.minimum(theta, quadratic)
+    store.write_cell(0, 0, {
+        "grid_e0": axis, "grid_e1": axis, "grid_e2": axis,
+        "h": h, "Eh": h + 1.0, "voi": quadratic - theta, "J_opt": 0.3,
+        "cost": [0.31, 0.32], "param": [np.nan, 0.4],
+    })
+    return store.open()
+
+
+def png_of(drawn) -> bytes:
+    """A figure rasterized the way ``render_png`` does it."""
+    buffer = io.BytesIO()
+    drawn.savefig(buffer, format="png", dpi=drawn.dpi)
+    return buffer.getvalue()
+
+
+def png_image(png: bytes) -> np.ndarray:
+    assert png[:8] == PNG_SIGNATURE
+    return matplotlib.image.imread(io.BytesIO(png), format="png")
+
+
+def expected_pixels(drawn) -> tuple[int, int]:
+    """The figure's size in whole pixels, as its canvas counts them: (rows, columns)."""
+    width, height = drawn.canvas.get_width_height(physical=True)
+    assert width >= 600 and height >= 400, "too small to read"
+    return height, width
+
+
+def all_text(drawn) -> str:
+    texts = [drawn.get_suptitle(), *(text.get_text() for text in drawn.texts)]
+    for axes in drawn.axes:
+        texts += [axes.get_title(), axes.get_xlabel(), axes.get_ylabel()]
+        texts += [text.get_text() for text in axes.texts]
+    for legend in drawn.legends + [a.get_legend() for a in drawn.axes if a.get_legend()]:
+        texts += [text.get_text() for text in legend.get_texts()]
+    return "\n".join(texts)
+
+
+def panels(drawn) -> list:
+    """The figure's axes without its colour bars."""
+    return [axes for axes in drawn.axes if axes.get_label() != "<colorbar>"]
+
+
+def lines_by_label(axes) -> dict:
+    return {line.get_label(): line for line in axes.get_lines()}
+
+
+def mesh_of(axes) -> QuadMesh:
+    (mesh,) = [c for c in axes.collections if isinstance(c, QuadMesh)]
+    return mesh
+
+
+def boundary_of(axes) -> ContourSet | None:
+    for collection in axes.collections:
+        if isinstance(collection, ContourSet) and not collection.filled:
+            if list(collection.levels) == [0.0]:
+                return collection
+    return None
+
+
+# --- every kind ------------------------------------------------------------------
+
+def test_kinds_are_the_papers_four_figures():
+    assert KINDS == ("value", "thresholds", "costs", "tradeoff")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_kind_renders_a_png_of_its_figure_size(paper, kind):
+    image = png_image(render_png(paper, kind))
+    assert image.shape[:2] == expected_pixels(figure(paper, kind))
+    assert image[..., :3].std() > 0.05, "the image is blank"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_partial_dataset_renders(partial, kind):
+    drawn = figure(partial, kind)
+    assert NOTICE not in all_text(drawn)
+    image = png_image(png_of(drawn))
+    assert image.shape[:2] == expected_pixels(drawn) and image[..., :3].std() > 0.05
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_empty_dataset_says_no_finished_cells_yet(empty, kind):
+    drawn = figure(empty, kind)
+    assert NOTICE in all_text(drawn)
+    assert "0 of 3 cells done" in all_text(drawn)
+    assert png_image(render_png(empty, kind)).shape[:2] == expected_pixels(drawn)
+
+
+def test_save_plot_writes_the_png_and_returns_its_path(paper, tmp_path):
+    path = save_plot(paper, "costs", tmp_path / "paper-costs.png")
+    assert path == tmp_path / "paper-costs.png"
+    assert path.read_bytes()[:8] == PNG_SIGNATURE
+    assert [p.name for p in tmp_path.iterdir()] == ["paper-costs.png"]  # no temporary left
+
+
+def test_save_plot_passes_the_selection_on(scalar, tmp_path):
+    path = save_plot(scalar, "value", tmp_path / "value.png", system="scalar", theta=1.0)
+    assert path.read_bytes() == render_png(scalar, "value", system="scalar", theta=1.0)
+    assert path.read_bytes() != render_png(scalar, "value")  # the default: theta = 0.2
+
+
+def test_a_lazy_zarr_dataset_draws_the_same_figure(paper_sweep, paper, tmp_path):
+    store = ZarrStore(tmp_path / "sweep.zarr")
+    store.create(template_for(paper_sweep.spec, paper_sweep.settings))
+    for system in paper_sweep.systems:
+        store.write_system(system.index, system.values)
+    store.write_cells(all_cells(paper_sweep)[:2])
+    lazy = store.open(chunks={})  # dask arrays, as a server reading a running sweep holds
+    assert lazy["h"].chunks is not None
+    eager = dataset_of(paper_sweep, all_cells(paper_sweep)[:2])
+    for theta in (0.1, 5.0):
+        shown, expected = (
+            [np.asarray(mesh_of(axes).get_array()) for axes in panels(figure(data, "value", theta=theta))]
+            for data in (lazy, eager))
+        np.testing.assert_array_equal(shown, expected)
+    lines = lines_by_label(figure(lazy, "costs").axes[0])
+    np.testing.assert_allclose(lines["J* (value iteration)"].get_ydata(), paper["J_opt"].values[0, :2])
+
+
+# --- value -----------------------------------------------------------------------
+
+def test_value_defaults_to_the_first_system_at_the_middle_theta(paper):
+    assert "system 'paper', θ = 2.55 " in figure(paper, "value").get_suptitle()
+
+
+def test_value_takes_the_finished_theta_nearest_the_request(paper, partial):
+    assert "θ = 0.1 " in figure(paper, "value", theta=0.7).get_suptitle()
+    assert "θ = 5 " in figure(paper, "value", theta=4.2).get_suptitle()
+    # of a running sweep, only a finished cell can be drawn, and the title says so
+    title = figure(partial, "value", theta=0.1).get_suptitle()
+    assert "θ = 5 " in title and "nearest to θ = 0.1" in title and "1 of 3 cells done" in title
+
+
+def test_value_draws_h_and_Eh_on_the_cells_own_grid(paper):
+    drawn = figure(paper, "value", theta=2.55)
+    h_axes, Eh_axes = panels(drawn)
+    cell = paper.isel(system=0, theta=1)
+    for axes, name in ((h_axes, "h"), (Eh_axes, "Eh")):
+        shown = np.asarray(mesh_of(axes).get_array()).reshape(cell[name].shape[::-1])
+        np.testing.assert_allclose(shown, cell[name].values.T)
+        e0, e1 = cell["grid_e0"].values, cell["grid_e1"].values
+        half_step = (e0[1] - e0[0]) / 2
+        np.testing.assert_allclose(axes.get_xlim(), (e0[0] - half_step, e0[-1] + half_step))
+        assert axes.get_ylim()[1] == pytest.approx(e1[-1] + (e1[1] - e1[0]) / 2)
+
+
+def test_value_draws_the_send_boundary(paper):
+    drawn = figure(paper, "value")
+    for axes in panels(drawn):
+        boundary = boundary_of(axes)
+        assert boundary is not None and len(boundary.allsegs[0]) > 0
+    assert "send boundary VoI = 0" in all_text(drawn)
+
+
+def test_value_drops_the_grid_padding():
+    dataset = three_state(points=7, used=5)
+    assert np.isnan(dataset["grid_e0"].values[0, 0, 5:]).all()  # the store padded it
+    drawn = figure(dataset, "value")
+    shown = np.asarray(mesh_of(drawn.axes[0]).get_array())
+    assert shown.size == 5 * 5 and np.isfinite(shown).all()
+    assert np.all(np.isfinite(drawn.axes[0].get_xlim()))
+
+
+def test_value_of_three_states_is_the_slice_through_e2_zero():
+    dataset = three_state()
+    drawn = figure(dataset, "value")
+    assert "slice through $e_2$ = 0" in drawn.get_suptitle()
+    cell = dataset.isel(system=0, theta=0)
+    expected = cell["h"].values[:5, :5, 2]  # the middle of the five used points: e_2 = 0
+    shown = np.asarray(mesh_of(drawn.axes[0]).get_array()).reshape(5, 5)
+    np.testing.assert_allclose(shown, expected.T)
+
+
+def test_value_of_a_scalar_system_draws_curves(scalar):
+    drawn = figure(scalar, "value", theta=1.0)
+    (axes,) = drawn.axes
+    assert not [c for c in axes.collections if isinstance(c, QuadMesh)]
+    lines = lines_by_label(axes)
+    cell = scalar.sel(system="scalar", theta=1.0)
+    np.testing.assert_allclose(lines["h(e)"].get_xdata(), cell["grid_e0"].values)
+    np.testing.assert_allclose(lines["h(e)"].get_ydata(), cell["h"].values)
+    np.testing.assert_allclose(lines["E h(Ae + ξ)"].get_ydata(), cell["Eh"].values)
+    # the boundary: a vertical line where VoI changes sign, on each side of e = 0
+    crossings = sorted(line.get_xdata()[0] for line in axes.get_lines()
+                       if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1])
+    assert len(crossings) == 2 and crossings[0] < 0 < crossings[1]
+    voi = np.interp(crossings, cell["grid_e0"].values, cell["voi"].values)
+    np.testing.assert_allclose(voi, 0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_scalar_system_renders(scalar, kind):
+    png_image(render_png(scalar, kind))
+
+
+# --- thresholds, costs, tradeoff -------------------------------------------------
+
+def test_thresholds_plot_the_best_parameter_of_each_threshold_family(paper):
+    drawn = figure(paper, "thresholds")
+    assert len(drawn.axes) == 3
+    policies = list(paper["policy"].values)
+    for axes, family in zip(drawn.axes, ("quadratic", "norm_Ae", "norm_e")):
+        (line,) = [line for label, line in lines_by_label(axes).items() if label.startswith("best η")]
+        np.testing.assert_allclose(line.get_xdata(), paper["theta"].values)
+        best = paper["param"].values[0, :, policies.index(family)]
+        np.testing.assert_allclose(line.get_ydata(), best)
+        assert family in axes.get_ylabel()
+
+
+def test_costs_draw_every_policy_and_J_opt(paper):
+    drawn = figure(paper, "costs")
+    axes = drawn.axes[0]
+    lines = lines_by_label(axes)
+    np.testing.assert_allclose(lines.pop("J* (value iteration)").get_ydata(), paper["J_opt"].values[0])
+    policy_lines = [line for label, line in lines.items() if not label.startswith("_")]
+    assert len(policy_lines) == paper.sizes["policy"]
+    for p, line in enumerate(policy_lines):  # in the order of the policy coordinate
+        np.testing.assert_allclose(line.get_ydata(), paper["cost"].values[0, :, p])
+    assert "VoI law" in policy_lines[list(paper["policy"].values).index("voi")].get_label()
+
+
+def test_costs_shade_one_std_either_side(paper):
+    axes = figure(paper, "costs").axes[0]
+    bands = [c for c in axes.collections if c.get_paths()]
+    assert len(bands) == paper.sizes["policy"]
+    cost, std = paper["cost"].values[0], paper["cost_std"].values[0]
+    for p, band in enumerate(bands):
+        heights = band.get_paths()[0].vertices[:, 1]
+        assert heights.min() == pytest.approx((cost[:, p] - std[:, p]).min())
+        assert heights.max() == pytest.approx((cost[:, p] + std[:, p]).max())
+    assert "±1 std over trials" in all_text(axes.figure)
+
+
+def test_costs_of_a_running_sweep_show_only_finished_cells(partial):
+    drawn = figure(partial, "costs")
+    lines = lines_by_label(drawn.axes[0])
+    np.testing.assert_allclose(lines["J* (value iteration)"].get_xdata(), [5.0])
+    assert "1 of 3 cells done" in drawn.get_suptitle()
+    assert drawn.axes[0].get_xlim()[0] < 0.1  # the axis spans the whole sweep
+
+
+def test_thresholds_draw_one_line_style_per_system(paper_sweep):
+    drawn = figure(copies(paper_sweep, 2), "thresholds")
+    for axes in drawn.axes:
+        lines = lines_by_label(axes)
+        first, second = lines["copy 0"], lines["copy 1"]
+        np.testing.assert_allclose(first.get_ydata(), second.get_ydata())
+        assert first.get_linestyle() != second.get_linestyle()
+    only = figure(copies(paper_sweep, 2), "thresholds", system="copy 1")
+    assert "copy 0" not in lines_by_label(only.axes[0])
+
+
+@pytest.mark.parametrize("kind", ["costs", "tradeoff"])
+def test_many_systems_draw_a_panel_each_up_to_a_cap(paper_sweep, kind):
+    two = figure(copies(paper_sweep, 2), kind)
+    assert [axes.get_title() for axes in two.axes] == ["system 'copy 0'", "system 'copy 1'"]
+    five = figure(copies(paper_sweep, 5), kind)
+    assert len(five.axes) == 4 and "first 4 of 5 systems" in five.get_suptitle()
+    assert [axes.get_title() for axes in figure(copies(paper_sweep, 5), kind, system=4).axes] \
+        == ["system 'copy 4'"]
+
+
+def test_tradeoff_says_regulation_is_the_stage_cost_split(paper):
+    axes = figure(paper, "tradeoff").axes[0]
+    assert "(1 − δ) e'Me" in axes.get_ylabel() and "stage-cost split" in axes.get_ylabel()
+    assert "rate" in axes.get_xlabel()
+
+
+def test_tradeoff_draws_the_search_curves_and_best_points(paper):
+    axes = figure(paper, "tradeoff").axes[0]
+    policies = list(paper["policy"].values)
+    quadratic = policies.index("quadratic")
+    curve_rates = paper["curve_rate"].values[0, 0, quadratic]
+    drawn = [np.asarray(line.get_xdata(), dtype=float) for line in axes.get_lines()]
+    assert any(x.size == curve_rates.size and np.allclose(np.sort(x), np.sort(curve_rates))
+               for x in drawn)
+    best = paper["rate"].values[0, :, quadratic]
+    assert any(x.size == best.size and np.allclose(x, best) for x in drawn)
+
+
+# --- refusals --------------------------------------------------------------------
+
+def test_unknown_kind_is_refused_naming_kind_and_the_kinds(paper):
+    allowed = r"^kind: .*value, thresholds, costs, tradeoff.*'heatmap'"
+    with pytest.raises(ValueError, match=allowed) as error:
+        figure(paper, "heatmap")
+    assert isinstance(error.value, SelectionError) and error.value.field == "kind"
+    with pytest.raises(ValueError, match="^kind: "):
+        render_png(paper, "heatmap")
+
+
+@pytest.mark.parametrize("system", ["nope", 3, -1])
+def test_unknown_system_is_refused_naming_system(paper, system):
+    with pytest.raises(ValueError, match=r"^system: ") as error:
+        figure(paper, "value", system=system)
+    assert error.value.field == "system"
+
+
+def test_unknown_system_message_lists_the_known_ones(paper):
+    with pytest.raises(ValueError, match=r"'nope' is not a system of this sweep \(known: 'paper'\)"):
+        render_png(paper, "costs", system="nope")
+
+
+@pytest.mark.parametrize("theta", ["high", float("nan"), True])
+def test_bad_theta_is_refused_naming_theta(paper, theta):
+    with pytest.raises(ValueError, match=r"^theta: "):
+        figure(paper, "value", theta=theta)
+
+
+# --- a web server's needs ----------------------------------------------------------
+
+def test_concurrent_renders_match_a_serial_one(paper):
+    expected = render_png(paper, "costs")
+    results = [None] * 2
+
+    def render(slot):
+        results[slot] = render_png(paper, "costs")
+
+    threads = [threading.Thread(target=render, args=(slot,)) for slot in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert results == [expected] * 2
+
+
+def test_rendering_never_imports_pyplot(paper, monkeypatch):
+    # pyplot's global state is what a threaded server must avoid; None in sys.modules
+    # makes any import of it fail, even if another test imported it before
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
+    for kind in KINDS:
+        drawn = figure(paper, kind)
+        assert type(drawn.canvas).__name__ == "FigureCanvasAgg"
+    png_image(render_png(paper, "thresholds"))
