@@ -13,11 +13,14 @@ import os
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 
+import numpy as np
+import xarray as xr
 from dask.distributed import Client, LocalCluster, as_completed
 
 from storage.dataset import template
@@ -178,23 +181,27 @@ def run(
     outcome = SweepOutcome(status="succeeded", total=total, done=int(done.sum()), failed=0)
     if progress:
         progress(outcome.done, total, 0)
+    # A system is run again when its matrices are missing, even if all its cells are done:
+    # a run killed or cancelled after workers wrote cells, before the system was written.
+    stored = _systems_stored(store)
     todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
-    todo = [(s, thetas) for s, thetas in todo if thetas]
+    todo = [(s, thetas) for s, thetas in todo if thetas or not stored[s]]
     if todo:
-        owned = client is None
-        if owned:
-            client, owned = connect(scheduler, workers)
+        connected_here = client is None
+        if connected_here:
+            client, owned_cluster = connect(scheduler, workers)
         try:
             _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries)
         finally:
-            if owned:
-                cluster = client.cluster
+            if connected_here:
+                # the client made here is closed here; the cluster only if started here
+                cluster = client.cluster if owned_cluster else None
                 client.close()
                 if cluster is not None:
                     cluster.close()
     if cancel is not None and cancel.is_set() and outcome.done < total:
         outcome.status = "cancelled"
-    elif outcome.failed:
+    elif outcome.failed or outcome.done < total:
         outcome.status = "failed"
     outcome.seconds = time.perf_counter() - started
     store.finalize({
@@ -203,6 +210,16 @@ def run(
         "failed_cells": json.dumps(outcome.errors),
     })
     return outcome
+
+
+def _systems_stored(store: ResultStore) -> np.ndarray:
+    """Which systems have their matrices and ``base`` in the store, bool of shape (systems,)."""
+    if isinstance(store, ZarrStore):
+        # base alone, without dask (a default Dask client would read it on the cluster)
+        base = xr.open_zarr(store.path, chunks=None)["base"].values
+    else:
+        base = store.open()["base"].values
+    return np.isfinite(base)
 
 
 def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries) -> None:
@@ -218,10 +235,19 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
         for s, _ in todo
     }
     size = batch_size(settings)
-    pending = iter([
-        (s, thetas[i:i + size]) for s, thetas in todo for i in range(0, len(thetas), size)
-    ])
+    plan = [(s, thetas[i:i + size]) for s, thetas in todo for i in range(0, len(thetas), size)]
+    pending = iter(plan)
+    # A system's future is an input of its batches: it is released once its result is
+    # handled and its last batch is back, never before (a batch submitted on a released
+    # future would be cancelled).
+    batches_left = Counter(s for s, _ in plan)
+    systems_handled = set()
     batches = {}
+
+    def release_system(s) -> None:
+        if not batches_left[s] and s in systems_handled:
+            systems.pop(s).release()
+
     in_flight = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})) or 1)
 
     def submit_next() -> bool:
@@ -244,19 +270,24 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
         for future in completed:
             if future.key in batches:
                 _, s, thetas = batches.pop(future.key)
-                _collect(future, s, thetas, spec, store, outcome)
+                _collect(future, s, thetas, spec, store, outcome,
+                         cancelled=cancel is not None and cancel.is_set())
+                future.release()
+                batches_left[s] -= 1
+                release_system(s)
                 if progress:
                     progress(outcome.done, outcome.total, outcome.failed)
                 if not (cancel is not None and cancel.is_set()):
                     submit_next()
-            elif future.status == "finished":
-                system = future.result()
-                store.write_system(system.index, system.values)
-            elif future.status == "error":
+            else:
                 s = int(future.key.rsplit("-", 1)[1])
-                _record_failure(outcome, spec, s, [t for ss, ts in todo if ss == s for t in ts],
-                                f"system task failed: {future.exception()!r}")
-            future.release()
+                if future.status == "finished":
+                    system = future.result()
+                    store.write_system(system.index, system.values)
+                # A system task that failed fails each of its batches with its error;
+                # they record its cells, once each.
+                systems_handled.add(s)
+                release_system(s)
             if cancel is not None and cancel.is_set():
                 client.cancel([f for f, _, _ in batches.values()])
                 break
@@ -264,10 +295,13 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
         stopper.set()
 
 
-def _collect(future, s, thetas, spec, store, outcome) -> None:
+def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
     if future.status != "finished":
         if future.status == "error":
             _record_failure(outcome, spec, s, thetas, f"task failed: {future.exception()!r}")
+        elif not (cancelled and future.status == "cancelled"):
+            # cancelled or lost by Dask, not by the caller: these cells were not computed
+            _record_failure(outcome, spec, s, thetas, f"task {future.status}")
         return
     outcomes = future.result()
     finished = [(o.system, o.theta, o.values) for o in outcomes if o.error is None and not o.written]
