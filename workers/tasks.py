@@ -140,7 +140,9 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     Returns
     -------
     dict
-        Cell variables of ``storage.dataset`` without the system and theta dims.
+        Cell variables of ``storage.dataset`` without the system and theta dims; the
+        curves only when a searched policy is evaluated, the closed loop only when the
+        sweep has one (left out, they stay NaN in the store).
     """
     theta = settings.thetas[theta_index]
     model = system.model
@@ -186,8 +188,12 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
             loop_fields["cl_psi"][p], loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se
             loop_fields["cl_lqg"][p], loop_fields["cl_rate"][p] = loop.lqg, loop.rate
     values.update(policy_fields)
-    values.update(curve_fields)
-    values.update(loop_fields)
+    # What this sweep does not compute stays out: the store keeps its fill value (NaN)
+    # without a chunk write, and a cell of a Zarr store costs about 1 ms per chunk.
+    if settings.searched:
+        values.update(curve_fields)
+    if settings.closed_loop_trials:
+        values.update(loop_fields)
     return values
 
 
