@@ -106,7 +106,7 @@ def main():
 
     theta = 1.0
     reference = refined(paper, theta, solve(paper, theta), spacing=0.1).J
-    print(f"\nThe paper's method refined (theta = {theta}): its error falls as 1/cells, its cost as cells^4")
+    print(f"\nThe paper's method refined (theta = {theta}): its cost grows as cells^4, its fixed box keeps the error")
     for cells in (30, 60, 120):
         seconds, (J, _) = timed(lambda: paper_method(paper, theta, cells=cells), 1)
         print(f"  {cells:>3} x {cells:<3} cells: {seconds:7.3f} s, rel. error {abs(J - reference) / reference:.1e}, "
