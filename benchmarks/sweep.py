@@ -1,4 +1,4 @@
-"""Benchmark of workers.sweep against the targets of issue 4.
+"""Benchmark of service.coordinator against the targets of issue 4.
 
     python benchmarks/sweep.py [--full] [--tiny-cells N] [--workers 2]
 
@@ -50,7 +50,7 @@ from dask.distributed import Client, LocalCluster, get_task_stream  # noqa: E402
 
 from storage import MemoryStore, ZarrStore  # noqa: E402
 from workers.spec import load_spec  # noqa: E402
-from workers.sweep import batch_size, run  # noqa: E402
+from service.coordinator import batch_size, run  # noqa: E402
 from workers.tasks import settings_of  # noqa: E402
 
 
@@ -278,7 +278,7 @@ def main(argv=None) -> int:
     finally:
         client.close()
         cluster.close()
-    print(f"workers.sweep benchmark: LocalCluster of {args.workers} processes x 1 thread, "
+    print(f"service.coordinator benchmark: LocalCluster of {args.workers} processes x 1 thread, "
           f"{os.cpu_count()} cores")
     print_table(rows)
     return 0

@@ -91,10 +91,12 @@ def command_run(args) -> None:
     from tqdm import tqdm
 
     from storage import ZarrStore
-    from workers.sweep import run
+    from service.config import Settings
+    from service.coordinator import run
 
+    settings = Settings()
     spec = _load(args.spec)
-    out = Path(args.out or os.environ.get("VOI_SWEEP_DATA", "voi-sweep-data"))
+    out = Path(args.out) if args.out else settings.data
     out.mkdir(parents=True, exist_ok=True)
     name = _slug(spec.name or Path(args.spec).stem)
     store = ZarrStore(out / f"{name}.zarr")
@@ -111,7 +113,8 @@ def command_run(args) -> None:
 
     try:
         outcome = run(spec, store, progress=progress, cancel=cancel,
-                      scheduler=args.scheduler, workers=args.workers)
+                      scheduler=args.scheduler or settings.scheduler,
+                      workers=args.workers or settings.workers)
     except KeyboardInterrupt:
         cancel.set()
         raise

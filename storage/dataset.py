@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from storage.errors import StoreError
+
 __all__ = [
     "SYSTEM_MATRICES",
     "SYSTEM_SCALARS",
@@ -126,7 +128,7 @@ def grid_coordinate_names(n: int) -> tuple[str, ...]:
 def _lengths(value: int | Sequence[int], n: int, name: str) -> tuple[int, ...]:
     lengths = (value,) * n if np.isscalar(value) else tuple(value)
     if len(lengths) != n or any(int(k) != k or k < 1 for k in lengths):
-        raise ValueError(f"{name}: must be a positive integer or {n} of them, got {value!r}")
+        raise StoreError(f"{name}: must be a positive integer or {n} of them, got {value!r}")
     return tuple(int(k) for k in lengths)
 
 
@@ -176,12 +178,12 @@ def template(
     """
     labels = list(labels)
     if len(set(labels)) != len(labels) or not labels:
-        raise ValueError(f"labels: must be non-empty and unique, got {labels!r}")
+        raise StoreError(f"labels: must be non-empty and unique, got {labels!r}")
     thetas = np.asarray(thetas, dtype=float)
     if thetas.ndim != 1 or thetas.size == 0 or np.any(np.diff(thetas) <= 0):
-        raise ValueError("thetas: must be a non-empty, strictly increasing sequence")
+        raise StoreError("thetas: must be a non-empty, strictly increasing sequence")
     if int(n) != n or n < 1:
-        raise ValueError(f"n: must be a positive integer, got {n!r}")
+        raise StoreError(f"n: must be a positive integer, got {n!r}")
     grid = _lengths(grid_points, n, "grid_points")
     (curve_points,) = _lengths(curve_points, 1, "curve_points")
     (matrix_size,) = _lengths(n if matrix_size is None else matrix_size, 1, "matrix_size")

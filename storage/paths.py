@@ -16,11 +16,9 @@ import shutil
 import uuid
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
+from storage.errors import PathError
+
 __all__ = ["PathError", "DataRoot", "parse_sweep_id"]
-
-
-class PathError(ValueError):
-    """A sweep id or a path would leave the data root, or is not an id at all."""
 
 
 def parse_sweep_id(sweep_id: uuid.UUID | str) -> uuid.UUID:

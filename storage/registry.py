@@ -18,6 +18,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator
 
+from storage.errors import InvalidTransition, RegistryError, SweepNotFound
 from storage.paths import parse_sweep_id
 
 __all__ = [
@@ -63,17 +64,6 @@ CREATE INDEX IF NOT EXISTS sweeps_by_status ON sweeps (status, seq);
 """
 
 _MAX_PAGE = 1000
-
-
-class SweepNotFound(KeyError):
-    """No sweep with this id is registered."""
-
-    def __str__(self) -> str:
-        return f"no sweep with id {self.args[0]}"
-
-
-class InvalidTransition(ValueError):
-    """The requested status cannot follow the sweep's current status."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +131,7 @@ def _time(text: str | None) -> datetime | None:
 
 def _check_status(status: str) -> str:
     if status not in STATUSES:
-        raise ValueError(f"status: must be one of {STATUSES}, got {status!r}")
+        raise RegistryError(f"status: must be one of {STATUSES}, got {status!r}")
     return status
 
 
@@ -256,9 +246,9 @@ class Registry:
             Number of sweeps to skip.
         """
         if not 1 <= limit <= _MAX_PAGE:
-            raise ValueError(f"limit: must be between 1 and {_MAX_PAGE}, got {limit}")
+            raise RegistryError(f"limit: must be between 1 and {_MAX_PAGE}, got {limit}")
         if offset < 0:
-            raise ValueError(f"offset: must be >= 0, got {offset}")
+            raise RegistryError(f"offset: must be >= 0, got {offset}")
         where, parameters = ("WHERE status = ?", [_check_status(status)]) if status else ("", [])
         with self._connection() as connection:
             rows = connection.execute(

@@ -29,14 +29,11 @@ import numpy as np
 import xarray as xr
 
 from storage.dataset import PADDED_DIMS
+from storage.errors import StoreError
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema"]
 
 CellValues = Mapping[str, Any] | xr.Dataset
-
-
-class StoreError(ValueError):
-    """A write does not fit the dataset: unknown variable, wrong shape, bad index."""
 
 
 @dataclass(frozen=True)
@@ -184,6 +181,18 @@ class ResultStore(ABC):
         """Record final attributes once the sweep has ended."""
         if attrs:
             self.update_attrs(attrs)
+
+    def for_workers(self) -> ResultStore | None:
+        """A picklable handle through which Dask workers write their own cells, or None.
+
+        None (the default) means the store lives in this process only, so the
+        coordinator writes every cell itself.
+        """
+        return None
+
+    def systems_stored(self) -> np.ndarray:
+        """Which systems have their matrices and ``base`` written, bool of shape (systems,)."""
+        return np.isfinite(self.open()["base"].values)
 
     def write_system(self, system_index: int, values: CellValues) -> None:
         """Write a system's matrices and ``base``.

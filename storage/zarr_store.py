@@ -25,6 +25,7 @@ is False); reading them gives the fill value, which is what an unwritten cell ho
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import os
 import shutil
@@ -75,6 +76,18 @@ class ZarrStore(ResultStore):
 
     def __repr__(self) -> str:
         return f"ZarrStore({str(self.path)!r})"
+
+    def __reduce__(self):
+        # Unpickled in a worker, a store is that process's one instance for the path,
+        # so its opened arrays are reused from task to task.
+        return (_shared, (str(self.path),))
+
+    def for_workers(self) -> ZarrStore:
+        return self
+
+    def systems_stored(self) -> np.ndarray:
+        # base alone, read with zarr (xarray would read it through a default Dask client)
+        return np.isfinite(self._array("base")[...])
 
     def exists(self) -> bool:
         return (self.path / "zarr.json").is_file()
@@ -193,6 +206,11 @@ class ZarrStore(ResultStore):
             self.update_attrs(attrs)
         else:
             _quiet_consolidate(self.path)
+
+
+@functools.lru_cache(maxsize=8)
+def _shared(path: str) -> ZarrStore:
+    return ZarrStore(path)
 
 
 async def _create_arrays(path: str, layouts: list[dict]) -> None:

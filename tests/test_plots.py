@@ -23,7 +23,7 @@ from service.plots import KINDS, SelectionError, figure, render_png, save_plot
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from workers.spec import load_spec
-from workers.sweep import template_for
+from service.coordinator import template_for
 from workers.tasks import cells_task, settings_of, system_task
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.config import Limits, Settings
 from workers.model import Plant
 from workers.spec import (
     POLICIES,
     Fault,
     LimitError,
-    Limits,
     SpecError,
     SweepSpec,
     check_limits,
@@ -407,6 +407,6 @@ def test_load_spec_applies_limits_when_given(paper):
 def test_limits_come_from_the_environment(monkeypatch):
     monkeypatch.setenv("VOI_SWEEP_MAX_SYSTEMS", "7")
     monkeypatch.setenv("VOI_SWEEP_MAX_STEPS", "1000")
-    limits = Limits()
+    limits = Settings().limits
     assert (limits.max_systems, limits.max_steps) == (7, 1000)
     assert limits.max_thetas == Limits.model_fields["max_thetas"].default

@@ -29,12 +29,12 @@ import pytest
 import xarray as xr
 from dask.distributed import Client, LocalCluster
 
-import workers.sweep
+import service.coordinator
 import workers.tasks
 from storage import MemoryStore, ZarrStore
 from systems import paper_plant
 from workers.spec import load_spec
-from workers.sweep import batch_size, run, template_for
+from service.coordinator import batch_size, run, template_for
 from workers.tasks import cells_task, settings_of, system_task
 
 pytestmark = pytest.mark.timeout(120)
@@ -226,7 +226,7 @@ def test_result_does_not_depend_on_worker_count_or_batch_size(
 ):
     settings = settings_of(SPEC)
     # the reference computes the 4 cells of a system in one task; here 1 or 3 (and 1) per task
-    monkeypatch.setattr(workers.sweep, "CELL_STEPS_PER_TASK", cells_per_task * settings.steps_per_cell())
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", cells_per_task * settings.steps_per_cell())
     assert batch_size(settings) == cells_per_task
     store = MemoryStore()
     if workers_count == 2:
@@ -285,10 +285,10 @@ def _live_members(group: int) -> list[int]:
 
 COORDINATOR = """
 import sys
-import workers.sweep
+import service.coordinator
 from storage import ZarrStore
-workers.sweep.CELL_STEPS_PER_TASK = 1   # one cell per task: the store fills in small steps
-workers.sweep.run(sys.argv[1], ZarrStore(sys.argv[2]), workers=2)
+service.coordinator.CELL_STEPS_PER_TASK = 1   # one cell per task: the store fills in small steps
+service.coordinator.run(sys.argv[1], ZarrStore(sys.argv[2]), workers=2)
 """
 
 
@@ -363,7 +363,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
                       "theta": np.linspace(0.2, 3.0, 12).tolist(), "closed_loop": None,
                       "monte_carlo": {"trials": 20, "horizon": 50, "parameters": 5}})
     cells = len(spec.systems) * len(spec.thetas)
-    monkeypatch.setattr(workers.sweep, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
     path = tmp_path / "sweep.zarr"
     thread, box = in_background(run, spec, ZarrStore(path), client)
     wait_for(ZarrStore(path).exists, "the store to be created")
@@ -388,7 +388,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
 def test_cancelled_sweep_stops_early_keeps_finished_cells_and_resumes(
     client, reference, monkeypatch, tmp_path
 ):
-    monkeypatch.setattr(workers.sweep, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
     cancel = threading.Event()
 
     def progress(done, total, failed):
@@ -476,10 +476,10 @@ def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_clien
             raise RuntimeError("no curves")
         return compute(settings, index, plant)
 
-    monkeypatch.setattr(workers.sweep, "system_task", no_curves)
+    monkeypatch.setattr(service.coordinator, "system_task", no_curves)
     # one cell per task: batches of the good systems are submitted after their system
     # tasks have finished, which is when a released system result would be missing
-    monkeypatch.setattr(workers.sweep, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
     store = MemoryStore()
     outcome = run(SPEC, store, in_process_client())
 

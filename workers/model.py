@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from workers.errors import ArgumentError, WorkersError
+
 __all__ = [
     "PlantError",
     "ShapeError",
@@ -32,7 +34,7 @@ _RANK_RTOL = 1e-9
 _UNIT_CIRCLE_TOL = 1e-9
 
 
-class PlantError(ValueError):
+class PlantError(WorkersError):
     """A plant matrix is refused. ``matrix`` names it, ``reason`` says why."""
 
     def __init__(self, matrix: str, reason: str):
@@ -264,7 +266,7 @@ DELAYS = ("one-step", "none")
 
 def _check_delay(delay: str) -> str:
     if delay not in DELAYS:
-        raise ValueError(f"delay: must be one of {DELAYS}, got {delay!r}")
+        raise ArgumentError(f"delay: must be one of {DELAYS}, got {delay!r}")
     return delay
 
 

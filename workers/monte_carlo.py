@@ -62,6 +62,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from workers.errors import ArgumentError
 from workers.model import Model, _check_delay
 
 __all__ = [
@@ -114,7 +115,7 @@ def _root(seed) -> np.random.SeedSequence:
     if isinstance(seed, np.random.SeedSequence):
         return seed
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: must be a non-negative int or a numpy SeedSequence, got {seed!r}")
+        raise ArgumentError(f"seed: must be a non-negative int or a numpy SeedSequence, got {seed!r}")
     return np.random.SeedSequence(int(seed))
 
 
@@ -224,9 +225,9 @@ def _positive(name: str, value) -> float:
     try:
         value = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"policy: the parameter of {name!r} must be a number, got {value!r}") from None
+        raise ArgumentError(f"policy: the parameter of {name!r} must be a number, got {value!r}") from None
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"policy: the parameter of {name!r} must be finite and >= 0, got {value!r}")
+        raise ArgumentError(f"policy: the parameter of {name!r} must be finite and >= 0, got {value!r}")
     return value
 
 
@@ -238,13 +239,13 @@ def _resolve(policy, theta: float) -> _Law:
         if policy == "greedy":
             return _Law("greedy", family="quadratic", parameter=theta)
         if policy == "voi":
-            raise ValueError("policy: 'voi' needs its Solution; pass the Solution itself or ('voi', solution)")
+            raise ArgumentError("policy: 'voi' needs its Solution; pass the Solution itself or ('voi', solution)")
         if policy in FAMILIES or policy == "periodic":
-            raise ValueError(f"policy: {policy!r} needs a parameter; pass ({policy!r}, value)")
-        raise ValueError(f"policy: unknown name {policy!r}; expected one of {POLICIES}")
+            raise ArgumentError(f"policy: {policy!r} needs a parameter; pass ({policy!r}, value)")
+        raise ArgumentError(f"policy: unknown name {policy!r}; expected one of {POLICIES}")
     if isinstance(policy, tuple):
         if len(policy) != 2 or not isinstance(policy[0], str):
-            raise ValueError(f"policy: a tuple must be (name, parameter), got {policy!r}")
+            raise ArgumentError(f"policy: a tuple must be (name, parameter), got {policy!r}")
         name, parameter = policy
         if name in FAMILIES:
             return _Law(name, parameter=_positive(name, parameter), family=name)
@@ -254,20 +255,20 @@ def _resolve(policy, theta: float) -> _Law:
             except (TypeError, ValueError, OverflowError):
                 whole = False
             if not whole:
-                raise ValueError(f"policy: the period of 'periodic' must be an integer >= 1, got {parameter!r}")
+                raise ArgumentError(f"policy: the period of 'periodic' must be an integer >= 1, got {parameter!r}")
             return _Law("periodic", parameter=float(int(parameter)), period=int(parameter))
         if name == "greedy":
             if parameter is not None:
-                raise ValueError("policy: 'greedy' takes no parameter (its threshold is theta)")
+                raise ArgumentError("policy: 'greedy' takes no parameter (its threshold is theta)")
             return _Law("greedy", family="quadratic", parameter=theta)
         if name == "voi":
             if not _is_solution(parameter):
-                raise ValueError("policy: ('voi', x) needs a value-iteration Solution as x")
+                raise ArgumentError("policy: ('voi', x) needs a value-iteration Solution as x")
             return _Law("voi", sends=parameter.policy)
-        raise ValueError(f"policy: unknown name {name!r}; expected one of {POLICIES}")
+        raise ArgumentError(f"policy: unknown name {name!r}; expected one of {POLICIES}")
     if callable(policy):
         return _Law(getattr(policy, "__name__", "callable"), sends=policy)
-    raise ValueError(
+    raise ArgumentError(
         "policy: expected a name, a (name, parameter) tuple, a Solution or a callable, "
         f"got {type(policy).__name__}"
     )
@@ -281,12 +282,12 @@ def _decide(law: _Law, k: int, e: np.ndarray, weight, A) -> np.ndarray:
         return _score(law.family, e, weight, A) >= law.parameter
     delta = np.asarray(law.sends(e))
     if delta.shape != e.shape[:1]:
-        raise ValueError(
+        raise ArgumentError(
             f"policy: {law.name} returned shape {delta.shape} for states of shape {e.shape}; "
             f"expected {e.shape[:1]}"
         )
     if delta.dtype != bool:
-        raise ValueError(f"policy: {law.name} must return booleans, got dtype {delta.dtype}")
+        raise ArgumentError(f"policy: {law.name} must return booleans, got dtype {delta.dtype}")
     return delta
 
 
@@ -295,19 +296,19 @@ def _decide(law: _Law, k: int, e: np.ndarray, weight, A) -> np.ndarray:
 
 def _check_theta(theta) -> float:
     if isinstance(theta, (bool, np.bool_)):
-        raise ValueError(f"theta: must be a number, got {theta!r}")
+        raise ArgumentError(f"theta: must be a number, got {theta!r}")
     try:
         value = float(theta)
     except (TypeError, ValueError):
-        raise ValueError(f"theta: must be a number, got {theta!r}") from None
+        raise ArgumentError(f"theta: must be a number, got {theta!r}") from None
     if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"theta: must be finite and > 0, got {theta!r}")
+        raise ArgumentError(f"theta: must be finite and > 0, got {theta!r}")
     return value
 
 
 def _check_count(name: str, value, minimum: int = 1) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+        raise ArgumentError(f"{name}: must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
@@ -521,7 +522,7 @@ def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
     delay = _check_delay(delay)
     periods = np.asarray(periods)
     if periods.ndim != 1 or periods.size == 0 or np.any(periods < 1) or np.any(periods != np.round(periods)):
-        raise ValueError(f"periods: must be a 1-D array of integers >= 1, got {periods!r}")
+        raise ArgumentError(f"periods: must be a 1-D array of integers >= 1, got {periods!r}")
     periods = periods.astype(np.int64)
     scalar = np.ndim(theta) == 0
     thetas = np.atleast_1d(np.asarray(theta, dtype=float))
@@ -736,18 +737,18 @@ class Curves:
 def _check_thetas(thetas) -> np.ndarray:
     array = np.atleast_1d(np.asarray(thetas, dtype=float))
     if array.ndim != 1 or array.size == 0 or not np.all(np.isfinite(array)) or np.any(array <= 0):
-        raise ValueError(f"thetas: must be a non-empty 1-D array of finite values > 0, got {thetas!r}")
+        raise ArgumentError(f"thetas: must be a non-empty 1-D array of finite values > 0, got {thetas!r}")
     return array
 
 
 def _check_grid(family: str, grid) -> np.ndarray:
     array = np.asarray(grid, dtype=float)
     if array.ndim != 1 or array.size < 1 or not np.all(np.isfinite(array)) or np.any(array < 0):
-        raise ValueError(f"grids[{family!r}]: must be a 1-D array of finite values >= 0")
+        raise ArgumentError(f"grids[{family!r}]: must be a 1-D array of finite values >= 0")
     if np.any(np.diff(array) <= 0):
-        raise ValueError(f"grids[{family!r}]: must be strictly increasing")
+        raise ArgumentError(f"grids[{family!r}]: must be strictly increasing")
     if family == "periodic" and np.any((array != np.round(array)) | (array < 1)):
-        raise ValueError("grids['periodic']: periods must be integers >= 1")
+        raise ArgumentError("grids['periodic']: periods must be integers >= 1")
     return array
 
 
@@ -897,17 +898,17 @@ def curves(
     if excursions is not None:
         excursions = _check_count("excursions", excursions, 2)
     if not (isinstance(target_rse, (int, float)) and target_rse > 0):
-        raise ValueError(f"target_rse: must be > 0, got {target_rse!r}")
+        raise ArgumentError(f"target_rse: must be > 0, got {target_rse!r}")
     families = tuple(families)
     unknown = [f for f in families if f not in FAMILIES and f != "periodic"]
     if not families or unknown or len(set(families)) != len(families):
-        raise ValueError(
+        raise ArgumentError(
             f"families: must be distinct names from {FAMILIES + ('periodic',)}, got {families!r}"
         )
     grids = dict(grids or {})
     extra = set(grids) - set(families)
     if extra:
-        raise ValueError(f"grids: families {sorted(extra)} are not in families")
+        raise ArgumentError(f"grids: families {sorted(extra)} are not in families")
     fixed = {family: _check_grid(family, grid) for family, grid in grids.items()}
     root = _root(seed)
     weight = model.weight(delay)
@@ -1075,12 +1076,12 @@ def best_costs(
     if solutions is not None:
         solutions = list(solutions)
         if len(solutions) != thetas.size:
-            raise ValueError(f"solutions: expected one per theta ({thetas.size}), got {len(solutions)}")
+            raise ArgumentError(f"solutions: expected one per theta ({thetas.size}), got {len(solutions)}")
         for t, solution in enumerate(solutions):
             if not _is_solution(solution):
-                raise ValueError(f"solutions[{t}]: not a value-iteration Solution")
+                raise ArgumentError(f"solutions[{t}]: not a value-iteration Solution")
             if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != curves.delay:
-                raise ValueError(
+                raise ArgumentError(
                     f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}; "
                     f"the curves have theta={thetas[t]}, delay={curves.delay!r}"
                 )

@@ -31,8 +31,8 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from workers.errors import WorkersError
 from workers.model import DELAYS, Plant, PlantError, derive
 
 __all__ = [
@@ -46,7 +46,6 @@ __all__ = [
     "MonteCarloSpec",
     "ClosedLoopSpec",
     "SweepSpec",
-    "Limits",
     "estimate",
     "check_limits",
     "load_spec",
@@ -82,7 +81,7 @@ class Fault(NamedTuple):
         return f"{self.location}: {self.reason}" if self.location else self.reason
 
 
-class SpecError(ValueError):
+class SpecError(WorkersError):
     """A sweep file is refused; ``faults`` lists every reason, in document order."""
 
     def __init__(self, faults: list[Fault]):
@@ -466,33 +465,6 @@ def stored_points_per_dim(n: int, points_per_dim: int | None) -> int:
     return max(count, 5)
 
 
-class Limits(BaseSettings):
-    """Limits on what one sweep may ask for, from VOI_SWEEP_MAX_* environment variables.
-
-    Attributes
-    ----------
-    max_systems : int
-        VOI_SWEEP_MAX_SYSTEMS.
-    max_thetas : int
-        VOI_SWEEP_MAX_THETAS.
-    max_grid_points : int
-        VOI_SWEEP_MAX_GRID_POINTS: value-iteration grid points of one cell
-        (points_per_dim ** n) when the sweep fixes points_per_dim.
-    max_steps : int
-        VOI_SWEEP_MAX_STEPS: simulated steps of the whole sweep.
-    max_body_bytes : int
-        VOI_SWEEP_MAX_BODY_BYTES: size of the sweep file.
-    """
-
-    model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore")
-
-    max_systems: int = Field(default=1000, ge=1)
-    max_thetas: int = Field(default=1000, ge=1)
-    max_grid_points: int = Field(default=1_000_000, ge=1)
-    max_steps: int = Field(default=10**11, ge=1)
-    max_body_bytes: int = Field(default=10 * 2**20, ge=1)
-
-
 def estimate(spec: SweepSpec) -> dict[str, Any]:
     """The work and memory a sweep asks for.
 
@@ -525,8 +497,13 @@ def estimate(spec: SweepSpec) -> dict[str, Any]:
     }
 
 
-def check_limits(spec: SweepSpec, limits: Limits | None = None) -> dict[str, Any]:
+def check_limits(spec: SweepSpec, limits) -> dict[str, Any]:
     """Refuse a sweep over a limit; return the estimate otherwise.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    limits : service.config.Limits or any object with its ``max_*`` attributes
 
     Raises
     ------
@@ -534,7 +511,6 @@ def check_limits(spec: SweepSpec, limits: Limits | None = None) -> dict[str, Any
         With one fault per exceeded limit, quoting the estimate and the variable
         that sets the limit.
     """
-    limits = limits or Limits()
     figures = estimate(spec)
     faults = []
     if figures["systems"] > limits.max_systems:
@@ -562,7 +538,7 @@ def check_limits(spec: SweepSpec, limits: Limits | None = None) -> dict[str, Any
     return figures
 
 
-def load_spec(source: Any, *, limits: Limits | None = None) -> SweepSpec:
+def load_spec(source: Any, *, limits=None) -> SweepSpec:
     """Read and validate a sweep file.
 
     Parameters
@@ -570,7 +546,7 @@ def load_spec(source: Any, *, limits: Limits | None = None) -> SweepSpec:
     source : str, os.PathLike, bytes, Mapping or SweepSpec
         A path to a JSON file, JSON text (a str starting with ``{``), bytes of JSON,
         or the parsed document.
-    limits : Limits, optional
+    limits : service.config.Limits, optional
         When given, the file's size and the sweep's estimate are checked against it.
 
     Returns

@@ -14,13 +14,13 @@ values do not depend on which worker ran it, in which batch, or when.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from workers.errors import WorkersError
 from workers.model import Model, Plant, derive
 from workers.monte_carlo import Curves, closed_loop, curves, evaluate, task_seed
 from workers.value_iteration import solve
@@ -197,12 +197,13 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     return values
 
 
-def cells_task(settings: Settings, system: SystemResult, theta_indices, store_path=None) -> list[CellOutcome]:
+def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None) -> list[CellOutcome]:
     """Run a batch of cells of one system; a cell that raises is retried, then reported.
 
-    A failing cell does not stop the others of its batch. With ``store_path`` the
-    finished cells are written to that Zarr store here, in the worker (each cell owns
-    its chunks, so workers never contend), and the outcomes carry no values.
+    A failing cell does not stop the others of its batch. With ``store`` (a result
+    store's ``for_workers()`` handle) the finished cells are written to it here, in the
+    worker (each cell owns its chunks, so workers never contend), and the outcomes
+    carry no values.
     """
     outcomes = []
     for theta_index in theta_indices:
@@ -212,22 +213,15 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store_pa
                 outcome = CellOutcome(system.index, theta_index,
                                       values=cell_values(settings, system, theta_index))
                 break
-            except ValueError as error:  # a refusal of the inputs: retrying cannot help
+            except WorkersError as error:  # a refusal of the inputs: retrying cannot help
                 outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")
                 break
             except Exception as error:  # noqa: BLE001 - recorded with its cell; the sweep goes on
                 outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")
         outcomes.append(dataclasses.replace(outcome, seconds=time.perf_counter() - started))
-    if store_path is not None:
+    if store is not None:
         finished = [(o.system, o.theta, o.values) for o in outcomes if o.error is None]
         if finished:
-            _zarr_store(store_path).write_cells(finished)
+            store.write_cells(finished)
         outcomes = [dataclasses.replace(o, values=None, written=o.error is None) for o in outcomes]
     return outcomes
-
-
-@functools.lru_cache(maxsize=8)
-def _zarr_store(path):
-    from storage.zarr_store import ZarrStore
-
-    return ZarrStore(path)

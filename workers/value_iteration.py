@@ -30,6 +30,7 @@ import numpy as np
 import scipy.sparse
 from scipy import ndimage
 
+from workers.errors import ArgumentError, WorkersError
 from workers.model import Model, _check_delay
 
 __all__ = ["Solution", "solve", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
@@ -50,11 +51,11 @@ _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law l
 _XI_RANK_RTOL = 1e-9
 
 
-class GridTooLargeError(ValueError):
+class GridTooLargeError(WorkersError):
     """The requested or automatically chosen grid does not fit in memory."""
 
 
-class SingularNoiseError(ValueError):
+class SingularNoiseError(WorkersError):
     """Xi is singular; the matrix-free expectation needs noise in every direction."""
 
 
@@ -408,7 +409,7 @@ def _odd_points(half_width: float, spacing: float) -> int:
 def _check_points(points_per_dim, n: int) -> tuple:
     points = (points_per_dim,) * n if np.isscalar(points_per_dim) else tuple(points_per_dim)
     if len(points) != n or any(int(k) != k or k < 5 or k % 2 == 0 for k in points):
-        raise ValueError(
+        raise ArgumentError(
             f"points_per_dim: must be an odd integer >= 5 (so that e = 0 is a node), "
             f"or one per axis, got {points_per_dim!r}"
         )
@@ -420,7 +421,7 @@ def _check_half_width(half_width, n: int) -> np.ndarray:
     if widths.ndim == 0:
         widths = np.full(n, float(widths))
     if widths.shape != (n,) or not np.all(np.isfinite(widths)) or np.any(widths <= 0):
-        raise ValueError(
+        raise ArgumentError(
             f"half_width: must be positive and finite, one value or {n}, got {half_width!r}"
         )
     return widths
@@ -492,11 +493,11 @@ def solve(
     if isinstance(theta, bool) or not isinstance(theta, (int, float, np.floating, np.integer)) or not (
         math.isfinite(theta) and theta > 0
     ):
-        raise ValueError(f"theta: must be finite and > 0, got {theta!r}")
+        raise ArgumentError(f"theta: must be finite and > 0, got {theta!r}")
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: must be finite and > 0, got {tol!r}")
+        raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
+        raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     theta = float(theta)
     n = model.n
     T = _whitening(model.Xi)

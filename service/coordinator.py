@@ -1,4 +1,8 @@
-"""Run a sweep on a Dask cluster into a result store, resumably.
+"""The coordinator: run a sweep on a Dask cluster into a result store, resumably.
+
+It runs in the front process (the CLI's ``run``, or the API's sweep threads), never on
+a worker, and reaches the store only through the ``storage.store.ResultStore``
+contract.
 
 ``run(spec, store)`` lays out the store (or, if it exists, checks that it holds this
 sweep and continues with the cells not yet done), schedules the tasks of
@@ -9,7 +13,6 @@ interrupted or retried.
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 import uuid
@@ -19,13 +22,12 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 
-import numpy as np
-import xarray as xr
 from dask.distributed import Client, LocalCluster, as_completed
+from dask.system import cpu_count
 
 from storage.dataset import template
 from storage.store import ResultStore
-from storage.zarr_store import ZarrStore
+from storage.errors import StoreError
 from workers.spec import SweepSpec, load_spec
 from workers.tasks import Settings, cells_task, settings_of, system_task
 
@@ -86,7 +88,7 @@ def batch_size(settings: Settings) -> int:
 
 
 def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
-    """A Dask client: ``address``, else DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster.
+    """A Dask client of the cluster at ``address``, else of a new embedded LocalCluster.
 
     Returns
     -------
@@ -94,11 +96,10 @@ def connect(address: str | None = None, workers: int | None = None) -> tuple[Cli
     owned : bool
         Whether the cluster was started here (and should be closed by the caller).
     """
-    address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
     if address:
         return Client(address, timeout="20s"), False
     cluster = LocalCluster(
-        n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+        n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
         dashboard_address=None,
     )
     return Client(cluster), True
@@ -134,7 +135,7 @@ class SweepOutcome:
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
     stored = store.open().attrs.get("sweep")
     if stored != _sweep_document(spec):
-        raise ValueError("store: holds a different sweep; use a new output location")
+        raise StoreError("store: holds a different sweep; use a new output location")
 
 
 def run(
@@ -156,8 +157,8 @@ def run(
         Validated with ``workers.spec.load_spec`` before anything is scheduled.
     store : ResultStore
     client : distributed.Client, optional
-        None: connect to ``scheduler`` or DASK_SCHEDULER_ADDRESS, else start an embedded
-        LocalCluster of ``workers`` processes (one thread each) for this run.
+        None: connect to ``scheduler``, else start an embedded LocalCluster of
+        ``workers`` processes (one thread each) for this run.
     progress : callable(done, total, failed), optional
         Called once at the start and after every finished batch.
     cancel : threading.Event, optional
@@ -183,7 +184,7 @@ def run(
         progress(outcome.done, total, 0)
     # A system is run again when its matrices are missing, even if all its cells are done:
     # a run killed or cancelled after workers wrote cells, before the system was written.
-    stored = _systems_stored(store)
+    stored = store.systems_stored()
     todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
     todo = [(s, thetas) for s, thetas in todo if thetas or not stored[s]]
     if todo:
@@ -212,28 +213,19 @@ def run(
     return outcome
 
 
-def _systems_stored(store: ResultStore) -> np.ndarray:
-    """Which systems have their matrices and ``base`` in the store, bool of shape (systems,)."""
-    if isinstance(store, ZarrStore):
-        # base alone, without dask (a default Dask client would read it on the cluster)
-        base = xr.open_zarr(store.path, chunks=None)["base"].values
-    else:
-        base = store.open()["base"].values
-    return np.isfinite(base)
-
-
 def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries) -> None:
     token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
     # Workers on this machine write their own cells (in parallel, each to its own chunks);
     # a remote cluster may not see this disk, so the coordinator writes for it.
     local = isinstance(getattr(client, "cluster", None), LocalCluster)
-    store_path = str(store.path) if local and isinstance(store, ZarrStore) else None
+    worker_store = store.for_workers() if local else None
     plants = spec.plants()
     systems = {
         s: client.submit(system_task, settings, s, plants[s], key=f"system-{token}-{s}",
                          pure=False, retries=retries)
         for s, _ in todo
     }
+    system_of = {future.key: s for s, future in systems.items()}
     size = batch_size(settings)
     plan = [(s, thetas[i:i + size]) for s, thetas in todo for i in range(0, len(thetas), size)]
     pending = iter(plan)
@@ -255,7 +247,7 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
         if item is None:
             return False
         s, thetas = item
-        future = client.submit(cells_task, settings, systems[s], thetas, store_path,
+        future = client.submit(cells_task, settings, systems[s], thetas, worker_store,
                                key=f"cells-{token}-{s}-{thetas[0]}", pure=False, retries=retries)
         batches[future.key] = (future, s, thetas)
         completed.add(future)
@@ -280,7 +272,7 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
                 if not (cancel is not None and cancel.is_set()):
                     submit_next()
             else:
-                s = int(future.key.rsplit("-", 1)[1])
+                s = system_of[future.key]
                 if future.status == "finished":
                     system = future.result()
                     store.write_system(system.index, system.values)

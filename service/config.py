@@ -1,0 +1,80 @@
+"""The service's configuration: one ``Settings`` read from the environment (SPEC.md).
+
+No other module reads the environment; the CLI's flags override these fields.
+
+| variable | field |
+|---|---|
+| VOI_SWEEP_DATA | ``data`` |
+| DASK_SCHEDULER_ADDRESS | ``scheduler`` |
+| VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster) |
+| VOI_SWEEP_TOKEN | ``token`` |
+| VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
+| VOI_SWEEP_MAX_SYSTEMS, _THETAS, _GRID_POINTS, _STEPS, _BODY_BYTES | ``Limits`` |
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import AliasChoices, BaseModel, Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["Limits", "Settings"]
+
+
+class Limits(BaseModel):
+    """Limits on what one sweep may ask for (``workers.spec.check_limits`` applies them).
+
+    Attributes
+    ----------
+    max_systems : int
+        VOI_SWEEP_MAX_SYSTEMS.
+    max_thetas : int
+        VOI_SWEEP_MAX_THETAS.
+    max_grid_points : int
+        VOI_SWEEP_MAX_GRID_POINTS: value-iteration grid points of one cell
+        (points_per_dim ** n) when the sweep fixes points_per_dim.
+    max_steps : int
+        VOI_SWEEP_MAX_STEPS: simulated steps of the whole sweep.
+    max_body_bytes : int
+        VOI_SWEEP_MAX_BODY_BYTES: size of the sweep file.
+    """
+
+    max_systems: int = Field(default=1000, ge=1)
+    max_thetas: int = Field(default=1000, ge=1)
+    max_grid_points: int = Field(default=1_000_000, ge=1)
+    max_steps: int = Field(default=10**11, ge=1)
+    max_body_bytes: int = Field(default=10 * 2**20, ge=1)
+
+
+class Settings(Limits, BaseSettings):
+    """Everything the CLI and the API take from the environment.
+
+    Attributes
+    ----------
+    data : pathlib.Path
+        VOI_SWEEP_DATA: the data root (stores, figures, the registry).
+    scheduler : str or None
+        DASK_SCHEDULER_ADDRESS: a Dask cluster to use; None starts an embedded
+        LocalCluster.
+    workers : int or None
+        VOI_SWEEP_WORKERS: worker processes of the embedded cluster (None: one per core).
+    token : SecretStr or None
+        VOI_SWEEP_TOKEN: when set, every route but /health needs it as a bearer token.
+    max_running : int
+        VOI_SWEEP_MAX_RUNNING: sweeps the API runs at once; later ones wait, queued.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore",
+                                      populate_by_name=True)
+
+    data: Path = Path("voi-sweep-data")
+    scheduler: str | None = Field(
+        default=None, validation_alias=AliasChoices("scheduler", "DASK_SCHEDULER_ADDRESS"))
+    workers: int | None = Field(default=None, ge=1)
+    token: SecretStr | None = None
+    max_running: int = Field(default=2, ge=1)
+
+    @property
+    def limits(self) -> Limits:
+        """The sweep limits alone."""
+        return Limits(**{name: getattr(self, name) for name in Limits.model_fields})
