@@ -1,4 +1,4 @@
-"""The paper's four figures (MODEL.md section 7), drawn from a sweep's dataset.
+"""The paper's four figures (MODEL.md section 7) and a fifth, drawn from a sweep's dataset.
 
 ``KINDS`` names them:
 
@@ -17,6 +17,12 @@
     Regulation cost against transmission rate per policy: the search curves and the
     best-parameter point at each theta. Regulation is the stage-cost split, the
     average of (1 - delta) e'Me, so that J = theta * rate + regulation.
+``excess``
+    Each policy's time-domain cost relative to J*, (J - J*) / J* in percent, against
+    theta, with +-1 standard error bars and J* as the line at 0. The y range is chosen
+    for the best two or three policies (``EXCESS_FOCUS``, ``EXCESS_REACH``), so that
+    tenths of a percent between good laws stay readable; each point beyond it gets an
+    arrow at the edge, and its policy a note under the panel.
 
 Only finished cells (``done``) are drawn, so a sweep still running can be plotted; a
 figure with nothing to draw says so instead of failing. Figures use the
@@ -37,18 +43,29 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import PercentFormatter
+from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims
 
 __all__ = ["KINDS", "SelectionError", "figure", "render_png", "save_plot"]
 
-KINDS = ("value", "thresholds", "costs", "tradeoff")
+KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
 
 THRESHOLD_POLICIES = ("quadratic", "norm_Ae", "norm_e")
 """The threshold families of the paper's figure 2, in its order."""
 
 MAX_PANELS = 4
 """Systems drawn side by side when none is selected; select one to see any other."""
+
+EXCESS_FOCUS = 3
+"""At most this many policies, best first by median excess over J*, set the excess y range."""
+
+EXCESS_REACH = 3.0
+"""A third policy sets the excess range only within this many times the second's gap."""
+
+EXCESS_MIN_SPAN = 0.5
+"""The narrowest excess y range, in percentage points, so noise is not blown up to fill it."""
 
 DPI = 110
 
@@ -93,11 +110,12 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> Figure
     ----------
     dataset : xarray.Dataset
         A sweep's dataset (``storage.dataset``), finished or still running.
-    kind : {"value", "thresholds", "costs", "tradeoff"}
+    kind : {"value", "thresholds", "costs", "tradeoff", "excess"}
     system : str or int, optional
         A system label, or a position along ``system``. For ``value``, the cell's
         system (default: the first). For the other kinds, draw only this system
-        (default: every system, at most ``MAX_PANELS`` panels for costs and tradeoff).
+        (default: every system, at most ``MAX_PANELS`` panels for costs, tradeoff and
+        excess).
     theta : float, optional
         For ``value``: the finished cell whose theta is nearest to this (default: the
         middle of the sweep's theta values). The other kinds draw every theta.
@@ -116,7 +134,8 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> Figure
         raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
-    draw = {"value": _value, "thresholds": _thresholds, "costs": _costs, "tradeoff": _tradeoff}[kind]
+    draw = {"value": _value, "thresholds": _thresholds, "costs": _costs, "tradeoff": _tradeoff,
+            "excess": _excess}[kind]
     result = draw(_Sweep(dataset), system_index, theta)
     FigureCanvasAgg(result)
     return result
@@ -528,3 +547,131 @@ def _rate_extent(axes, top: float | None) -> float:
         if shown.any():
             extent = max(extent, float(rate[shown].max()))
     return min(1.02, 1.05 * extent) if extent > 0 else 1.02
+
+
+# --- excess: each policy's cost relative to J* -----------------------------------
+
+def _excess(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    title = "Monte Carlo cost relative to J* per policy against θ"
+    systems, note = sweep.systems(system, MAX_PANELS)
+    if not sweep.done[systems].any():
+        return _notice(sweep, title, _NOTHING_DONE)
+    cost, se, J = sweep.get("cost"), sweep.get("cost_se"), sweep.get("J_opt")
+    result = _new_figure(5.6 * len(systems) + 2.6, 5)
+    panels = _panels(result, len(systems))
+    clipped = False
+    for axes, s in zip(panels, systems):
+        finished = sweep.done[s]
+        thetas = sweep.thetas[finished]
+        excess, half = _excess_percent(cost[s, finished], None if se is None else se[s, finished],
+                                       J[s, finished])
+        view = _excess_view(excess, half)
+        axes.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
+        for p, policy in enumerate(sweep.policies):
+            color, label = _policy_style(policy, p)
+            axes.errorbar(thetas, excess[:, p], yerr=half[:, p], color=color, marker="o",
+                          markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=label,
+                          zorder=3 if policy == "voi" else 2)
+        if view is not None:
+            clipped |= _mark_off_scale(axes, sweep.policies, thetas, excess, view)
+        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
+        sweep.theta_axis(axes)
+        axes.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
+        axes.grid(alpha=0.3)
+    panels[0].set_ylabel("(J − J*) / J*, Monte Carlo cost above J*\n"
+                         "at each policy's best parameter; bars ±1 standard error", fontsize=9)
+    handles, labels = panels[0].get_legend_handles_labels()
+    if clipped:
+        handles.append(Line2D([], [], color="0.4", linestyle="none", marker="^"))
+        labels.append("points beyond the view (noted under the panel)")
+    result.legend(handles, labels, loc="outside right center", fontsize=9)
+    result.suptitle(sweep.heading(title, note), fontsize=11)
+    return result
+
+
+def _excess_percent(cost, se, J):
+    """(cost - J*) / J* and se / J* in percent; NaN where either is undefined.
+
+    Parameters
+    ----------
+    cost : ndarray, shape (T, P)
+    se : ndarray, shape (T, P), or None
+    J : ndarray, shape (T,)
+
+    Returns
+    -------
+    excess, half : ndarray, shape (T, P)
+        The relative excess and its error bar's half-width (NaN: no bar).
+    """
+    reference = J[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        excess = 100 * (cost - reference) / reference
+        half = np.full_like(excess, np.nan) if se is None else 100 * se / np.abs(reference)
+    excess[~np.isfinite(excess)] = np.nan
+    half[~np.isfinite(half)] = np.nan
+    return excess, half
+
+
+def _excess_view(excess: np.ndarray, half: np.ndarray) -> tuple[float, float] | None:
+    """The y range that shows the best policies, their error bars and zero; None if empty.
+
+    A bad law may lie tens of percent above J*: a range that held it would flatten the
+    tenths of a percent that separate the good ones. Policies are ranked by their median
+    excess over the finished theta. The best two are always shown, and the next ones, up
+    to ``EXCESS_FOCUS`` in all, while their median stays within ``EXCESS_REACH`` times
+    the second's distance from the best (at least ``EXCESS_MIN_SPAN``).
+    """
+    drawn = np.isfinite(excess).any(axis=0)
+    if not drawn.any():
+        return None
+    medians = np.nanmedian(excess[:, drawn], axis=0)
+    order = np.argsort(medians, kind="stable")
+    reach = EXCESS_REACH * max(EXCESS_MIN_SPAN, medians[order[1]] - medians[order[0]]) \
+        if order.size > 1 else 0.0
+    focus = [rank for number, rank in enumerate(order[:EXCESS_FOCUS])
+             if number < 2 or medians[rank] - medians[order[0]] <= reach]
+    columns = np.flatnonzero(drawn)[focus]
+    points, bars = excess[:, columns], np.nan_to_num(half[:, columns], nan=0.0)
+    low = min(0.0, float(np.nanmin(points - bars)))
+    high = max(0.0, float(np.nanmax(points + bars)))
+    if high - low < EXCESS_MIN_SPAN:
+        middle = (low + high) / 2
+        low, high = middle - EXCESS_MIN_SPAN / 2, middle + EXCESS_MIN_SPAN / 2
+    margin = 0.08 * (high - low)
+    return low - margin, high + margin
+
+
+def _mark_off_scale(axes, policies, thetas, excess, view) -> bool:
+    """Clip the y axis to ``view``; arrows at its edge and a note for each point beyond.
+
+    Arrows of policies off scale at the same theta sit side by side, and the notes go
+    under the panel's theta label, where they cover no data. True when any point is
+    beyond the view.
+    """
+    low, high = view
+    axes.set_ylim(low, high)
+    off_scale = [p for p in range(len(policies))
+                 if ((excess[:, p] > high) | (excess[:, p] < low)).any()]
+    for row, p in enumerate(off_scale):
+        policy, values = policies[p], excess[:, p]
+        above, below = values > high, values < low
+        outside = above | below
+        color, _ = _policy_style(policy, p)
+        for beyond, y, inward, marker in ((above, 1.0, -1, "^"), (below, 0.0, 1, "v")):
+            if beyond.any():
+                # just inside the edge (half a marker in), beside the others at this theta
+                beside = ScaledTranslation((row - (len(off_scale) - 1) / 2) * 7 / 72,
+                                           inward * 4 / 72, axes.figure.dpi_scale_trans)
+                axes.plot(thetas[beyond], np.full(int(beyond.sum()), y), linestyle="none",
+                          marker=marker, markersize=7, color=color, clip_on=False, zorder=4,
+                          transform=axes.get_xaxis_transform() + beside,
+                          label=f"_off scale {policy}")
+        least, most = (f"{value:+.3g}%" for value in (values[outside].min(), values[outside].max()))
+        extent = least if least == most else f"{least} to {most}"
+        drawn = int(np.isfinite(values).sum())
+        count = "" if outside.sum() == drawn else f" {int(outside.sum())} of {drawn} points"
+        axes.annotate(f"{'▲' if above.any() else '▼'} {policy}:{count} off scale ({extent})",
+                      xy=(0, 0), xycoords=("axes fraction", axes.xaxis.label),
+                      xytext=(0, -3 - 11 * row), textcoords="offset points",
+                      ha="left", va="top", fontsize=8, color=color)
+    return bool(off_scale)

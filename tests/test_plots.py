@@ -1,4 +1,5 @@
-"""The paper's four figures, drawn from real sweep datasets built without Dask.
+"""The paper's four figures and the excess figure, drawn from real sweep datasets built
+without Dask.
 
 One small sweep of the paper's system (three theta values) is computed once per module
 with the task layer of ``workers.tasks`` and written to ``MemoryStore``s: every cell, one
@@ -16,7 +17,9 @@ from types import SimpleNamespace
 import matplotlib.image
 import numpy as np
 import pytest
+import xarray as xr
 from matplotlib.collections import QuadMesh
+from matplotlib.container import ErrorbarContainer
 from matplotlib.contour import ContourSet
 
 from service.plots import KINDS, SelectionError, figure, render_png, save_plot
@@ -183,6 +186,17 @@ def mesh_of(axes) -> QuadMesh:
     return mesh
 
 
+def errorbars_by_label(axes) -> dict:
+    return {c.get_label(): c for c in axes.containers if isinstance(c, ErrorbarContainer)}
+
+
+def half_widths(container: ErrorbarContainer) -> np.ndarray:
+    """The error bars' half-heights, NaN where a point has no bar."""
+    _, _, (bars,) = container.lines
+    return np.array([(segment[1, 1] - segment[0, 1]) / 2 if len(segment) else np.nan
+                     for segment in bars.get_segments()])
+
+
 def boundary_of(axes) -> ContourSet | None:
     for collection in axes.collections:
         if isinstance(collection, ContourSet) and not collection.filled:
@@ -193,8 +207,8 @@ def boundary_of(axes) -> ContourSet | None:
 
 # --- every kind ------------------------------------------------------------------
 
-def test_kinds_are_the_papers_four_figures():
-    assert KINDS == ("value", "thresholds", "costs", "tradeoff")
+def test_kinds_are_the_papers_four_figures_and_excess():
+    assert KINDS == ("value", "thresholds", "costs", "tradeoff", "excess")
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -384,7 +398,7 @@ def test_thresholds_draw_one_line_style_per_system(paper_sweep):
     assert "copy 0" not in lines_by_label(only.axes[0])
 
 
-@pytest.mark.parametrize("kind", ["costs", "tradeoff"])
+@pytest.mark.parametrize("kind", ["costs", "tradeoff", "excess"])
 def test_many_systems_draw_a_panel_each_up_to_a_cap(paper_sweep, kind):
     two = figure(copies(paper_sweep, 2), kind)
     assert [axes.get_title() for axes in two.axes] == ["system 'copy 0'", "system 'copy 1'"]
@@ -412,10 +426,110 @@ def test_tradeoff_draws_the_search_curves_and_best_points(paper):
     assert any(x.size == best.size and np.allclose(x, best) for x in drawn)
 
 
+# --- excess ----------------------------------------------------------------------
+
+def relative_excess(dataset) -> tuple[xr.DataArray, xr.DataArray]:
+    """(cost - J*) / J* and cost_se / J* in percent, by xarray's alignment of names."""
+    J = dataset["J_opt"]
+    excess = 100 * (dataset["cost"] - J) / J
+    half = 100 * dataset["cost_se"] / J
+    return (values.transpose("system", "theta", "policy") for values in (excess, half))
+
+
+def with_excess(dataset, percent: dict, se_percent: float):
+    """``dataset`` with each policy's cost set ``percent[policy]`` above J*."""
+    changed = dataset.copy(deep=True)
+    above = xr.DataArray([percent[str(p)] for p in dataset["policy"].values], dims="policy")
+    J = dataset["J_opt"]
+    changed["cost"] = (J * (1 + above / 100)).transpose(*dataset["cost"].dims)
+    changed["cost_se"] = (J * se_percent / 100 * xr.ones_like(above)).transpose(
+        *dataset["cost_se"].dims)
+    return changed
+
+
+@pytest.mark.parametrize("states", [1, 2, 3])
+def test_excess_renders_for_one_two_and_three_states(request, states):
+    dataset = {1: lambda: request.getfixturevalue("scalar"),
+               2: lambda: request.getfixturevalue("paper"),
+               3: three_state}[states]()
+    assert dataset["h"].ndim - 2 == states
+    drawn = figure(dataset, "excess")
+    assert NOTICE not in all_text(drawn)
+    image = png_image(png_of(drawn))
+    assert image.shape[:2] == expected_pixels(drawn) and image[..., :3].std() > 0.05
+
+
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_excess_draws_a_panel_per_system(paper_sweep, count):
+    drawn = figure(copies(paper_sweep, count), "excess")
+    assert [axes.get_title() for axes in drawn.axes] == [f"system 'copy {i}'" for i in range(count)]
+    png_image(png_of(drawn))
+
+
+def test_excess_plots_each_policys_cost_relative_to_J_opt(paper):
+    axes = figure(paper, "excess").axes[0]
+    bars = list(errorbars_by_label(axes).values())
+    assert len(bars) == paper.sizes["policy"]  # in the order of the policy coordinate
+    excess, half = relative_excess(paper)
+    for p, container in enumerate(bars):
+        line = container.lines[0]
+        np.testing.assert_allclose(line.get_xdata(), paper["theta"].values)
+        np.testing.assert_allclose(line.get_ydata(), excess.values[0, :, p])
+        np.testing.assert_allclose(half_widths(container), half.values[0, :, p], atol=1e-9)
+    assert "VoI law" in bars[list(paper["policy"].values).index("voi")].get_label()
+    assert "%" in axes.yaxis.get_major_formatter()(1.5)
+
+
+def test_excess_draws_J_opt_as_the_line_at_zero(paper):
+    drawn = figure(paper, "excess")
+    reference = lines_by_label(drawn.axes[0])["J* (value iteration)"]
+    np.testing.assert_array_equal(reference.get_ydata(), [0, 0])
+    assert "J* (value iteration)" in all_text(drawn)
+
+
+def test_excess_view_shows_the_best_laws_and_notes_the_periodic_one_off_scale(paper):
+    axes = figure(paper, "excess").axes[0]
+    low, high = axes.get_ylim()
+    excess, half = (values.sel(system="paper") for values in relative_excess(paper))
+    for policy in ("voi", "quadratic"):
+        points, bars = excess.sel(policy=policy).values, half.sel(policy=policy).values
+        assert low <= (points - bars).min() and (points + bars).max() <= high
+    assert low < 0 < high
+    periodic = excess.sel(policy="periodic").values
+    assert periodic.min() > high
+    note = f"periodic: off scale ({periodic.min():+.3g}% to {periodic.max():+.3g}%)"
+    assert note in all_text(axes.figure)
+    arrows = lines_by_label(axes)["_off scale periodic"]
+    np.testing.assert_allclose(arrows.get_xdata(), paper["theta"].values)
+
+
+def test_excess_keeps_tenths_of_a_percent_between_good_laws_readable(paper):
+    percent = {"voi": 0.1, "quadratic": 0.2, "norm_Ae": 0.4,
+               "greedy": 20.0, "norm_e": 8.0, "periodic": 50.0}
+    axes = figure(with_excess(paper, percent, se_percent=0.05), "excess").axes[0]
+    low, high = axes.get_ylim()
+    assert low < 0 and 0.45 < high and high - low < 1.0
+    assert (percent["quadratic"] - percent["voi"]) / (high - low) > 0.1  # a tenth of the height
+    text = all_text(axes.figure)
+    for policy in ("greedy", "norm_e", "periodic"):
+        assert f"{policy}: off scale (+{percent[policy]:.3g}%)" in text
+    assert "voi:" not in text and "norm_Ae:" not in text
+
+
+def test_excess_of_a_running_sweep_shows_only_finished_cells(partial):
+    drawn = figure(partial, "excess")
+    for container in errorbars_by_label(drawn.axes[0]).values():
+        np.testing.assert_allclose(container.lines[0].get_xdata(), [5.0])
+    assert "1 of 3 cells done" in drawn.get_suptitle()
+    assert drawn.axes[0].get_xlim()[0] < 0.1  # the axis spans the whole sweep
+    image = png_image(png_of(drawn))
+    assert image.shape[:2] == expected_pixels(drawn) and image[..., :3].std() > 0.05
+
+
 # --- refusals --------------------------------------------------------------------
 
 def test_unknown_kind_is_refused_naming_kind_and_the_kinds(paper):
-    allowed = r"^kind: .*value, thresholds, costs, tradeoff.*'heatmap'"
+    allowed = r"^kind: .*value, thresholds, costs, tradeoff, excess.*'heatmap'"
     with pytest.raises(ValueError, match=allowed) as error:
         figure(paper, "heatmap")
     assert isinstance(error.value, SelectionError) and error.value.field == "kind"
@@ -428,6 +542,16 @@ def test_unknown_system_is_refused_naming_system(paper, system):
     with pytest.raises(ValueError, match=r"^system: ") as error:
         figure(paper, "value", system=system)
     assert error.value.field == "system"
+
+
+@pytest.mark.parametrize("system", ["nope", 3, -1])
+@pytest.mark.parametrize("kind", KINDS)
+def test_unknown_system_is_refused_alike_by_every_kind(paper, kind, system):
+    with pytest.raises(SelectionError) as costs:
+        figure(paper, "costs", system=system)
+    with pytest.raises(SelectionError) as error:
+        figure(paper, kind, system=system)
+    assert error.value.field == "system" and str(error.value) == str(costs.value)
 
 
 def test_unknown_system_message_lists_the_known_ones(paper):
