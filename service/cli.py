@@ -157,6 +157,20 @@ def command_example(args) -> None:
     sys.stdout.write(path.read_text())
 
 
+def command_serve(args) -> None:
+    """Serve the REST API and the web page (an embedded LocalCluster unless given one)."""
+    import uvicorn
+
+    from service.app import create_app
+    from service.config import Settings
+
+    overrides = {name: value for name, value in (
+        ("data", args.data), ("scheduler", args.scheduler), ("workers", args.workers),
+        ("max_running", args.max_running)) if value is not None}
+    settings = Settings(**overrides)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voi-sweep",
@@ -178,6 +192,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=command_run)
+
+    serve = commands.add_parser("serve", help="serve the REST API and the web page")
+    serve.add_argument("--host", default="127.0.0.1",
+                       help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
+    serve.add_argument("--port", type=int, default=8000, help="default 8000")
+    serve.add_argument("--data", metavar="DIR", help="data root (default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
+    serve.add_argument("--scheduler", metavar="ADDRESS",
+                       help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
+    serve.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
+    serve.add_argument("--max-running", type=int, metavar="N",
+                       help="sweeps run at once (default: $VOI_SWEEP_MAX_RUNNING or 2)")
+    serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    serve.set_defaults(handler=command_serve)
 
     example = commands.add_parser("example", help="print a bundled sweep file")
     example.add_argument("name", help="e.g. paper")

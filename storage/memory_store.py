@@ -66,6 +66,9 @@ class MemoryStore(ResultStore):
             self._schema()
             return self._dataset.copy(deep=True)
 
+    def lazy(self) -> xr.Dataset:
+        return self.open()
+
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:
         with self._lock:
             self._schema()

@@ -174,6 +174,40 @@ class ResultStore(ABC):
         """The dataset as it stands: finished cells and fill values, never part of a cell."""
 
     @abstractmethod
+    def lazy(self) -> xr.Dataset:
+        """The dataset with coordinates and attributes read, and data read when used.
+
+        Cells are not masked here: use ``read`` for values, which masks cells that were
+        not done.
+        """
+
+    def read(self, name: str, indexers: Mapping[str, Any] | None = None) -> xr.DataArray:
+        """One variable at positional ``indexers``, reading only what they select.
+
+        Parameters
+        ----------
+        name : str
+            A data variable or coordinate of the dataset.
+        indexers : mapping, optional
+            Dim name to position, positions or slice (as ``DataArray.isel``).
+
+        Returns
+        -------
+        xarray.DataArray
+            In memory. Cells not done hold fill values, as in ``open``.
+        """
+        dataset = self.lazy()
+        indexers = dict(indexers or {})
+        variable = dataset[name]
+        if name not in self._schema().cell:
+            return variable.isel(indexers).load()
+        # done first, as in open: data of a cell done now was written before
+        done = dataset["done"].isel({d: i for d, i in indexers.items() if d in ("system", "theta")})
+        done = done.load()
+        values = variable.isel(indexers).load()
+        return values.where(done, False if values.dtype == bool else np.nan)
+
+    @abstractmethod
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:
         """Add or replace dataset attributes (JSON-compatible values)."""
 

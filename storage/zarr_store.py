@@ -28,6 +28,7 @@ import asyncio
 import functools
 import math
 import os
+import re
 import shutil
 import threading
 import uuid
@@ -44,6 +45,9 @@ import zarr.api.asynchronous
 from storage.store import ResultStore, Schema
 
 __all__ = ["ZarrStore"]
+
+# Key segments zarr writes: names of arrays and groups, chunk indices, zarr.json.
+_KEY_SEGMENT = re.compile(r"[A-Za-z0-9_\-.]+")
 
 # Chunks smaller than this are stored uncompressed: compressing eight bytes only costs.
 _COMPRESS_FROM_BYTES = 1024
@@ -73,6 +77,7 @@ class ZarrStore(ResultStore):
         self._lock = threading.Lock()
         self._cached_schema: Schema | None = None
         self._arrays: dict[str, Any] = {}
+        self._lazy: tuple[int, xr.Dataset] | None = None
 
     def __repr__(self) -> str:
         return f"ZarrStore({str(self.path)!r})"
@@ -194,6 +199,52 @@ class ZarrStore(ResultStore):
             fill = False if variable.dtype == bool else np.nan
             dataset[name] = variable.where(done, fill)
         return dataset
+
+    def lazy(self) -> xr.Dataset:
+        """The store opened without reading data, reused until its metadata changes.
+
+        Chunks are read from disk whenever values are used (nothing is cached), so a
+        reader of a running sweep sees each cell as it lands.
+        """
+        metadata = self.path / "zarr.json"
+        try:
+            stamp = metadata.stat().st_mtime_ns
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no store at {self.path}; create it first") from None
+        with self._lock:
+            if self._lazy is None or self._lazy[0] != stamp:
+                dataset = xr.open_dataset(self.path, engine="zarr", chunks=None, cache=False,
+                                          consolidated=True, zarr_format=3)
+                self._lazy = (stamp, dataset)
+            return self._lazy[1]
+
+    def read_key(self, key: str) -> bytes:
+        """The bytes of one key of the store (``zarr.json``, ``h/c/0/1/0/0``, ...).
+
+        Only the store's own files are served: a key is refused unless it is made of
+        plain segments (no ``..``, no hidden or temporary files) and resolves inside
+        the store.
+
+        Raises
+        ------
+        KeyError
+            For a missing key, or one that is not a key of this store.
+        """
+        segments = key.split("/")
+        if not key or any(not s or s.startswith(".") or not _KEY_SEGMENT.fullmatch(s)
+                          for s in segments):
+            raise KeyError(key)
+        path = self.path.joinpath(*segments)
+        resolved = path.resolve()
+        if self.path.resolve() not in resolved.parents:
+            raise KeyError(key)
+        if not resolved.is_file():
+            raise KeyError(key)
+        try:
+            # chunks are replaced by rename, so one read gets one whole version
+            return resolved.read_bytes()
+        except FileNotFoundError:
+            raise KeyError(key) from None
 
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:
         group = zarr.open_group(str(self.path), mode="r+", zarr_format=3)

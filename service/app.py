@@ -1,0 +1,88 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan opens the data root, the registry and the Dask client (an embedded
+LocalCluster unless ``settings.scheduler`` names one), then takes up the sweeps a
+previous run left running or queued. Routers go per resource: sweeps, data, plots,
+pages and health. Every route but /health needs the token when one is set.
+"""
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import Depends, FastAPI
+from fastapi.openapi.utils import get_openapi
+
+from service import errors
+from service.cluster import ClusterWatch
+from service.config import Settings
+from service.coordinator import connect
+from service.deps import require_token
+from service.jobs import Sweeps
+from service.routes import data, health, pages, plots, sweeps
+from storage import DataRoot, Registry
+from workers.spec import SweepSpec
+
+__all__ = ["create_app"]
+
+_log = logging.getLogger("voi_sweep.api")
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The voi-sweep API for ``settings`` (default: read from the environment)."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        root = DataRoot(settings.data)
+        registry = Registry(root.registry_path)
+        client, owned = connect(settings.scheduler, settings.workers)
+        app.state.cluster = ClusterWatch(client)
+        app.state.sweeps = Sweeps(registry, root, client, max_running=settings.max_running,
+                                  limits=settings.limits)
+        app.state.sweeps.resume()
+        _log.info("voi-sweep API: data %s, Dask %s", root.root, client.scheduler.address)
+        try:
+            yield
+        finally:
+            app.state.sweeps.close()
+            app.state.cluster.close()
+            cluster = client.cluster if owned else None
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+    app = FastAPI(
+        title="voi-sweep",
+        summary="Value-of-information scheduling sweeps: value iteration and Monte Carlo on Dask, "
+                "results in Zarr.",
+        version=_version(),
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    errors.install(app)
+    secured = [Depends(require_token)]
+    app.include_router(health.router)
+    for module in (sweeps, data, plots):
+        app.include_router(module.router, dependencies=secured)
+    app.include_router(pages.router)  # the pages ask for the token with a login form
+    app.openapi = lambda: _openapi(app)
+    return app
+
+
+def _version() -> str:
+    from service.coordinator import _package_version
+
+    return _package_version()
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's schema, with the sweep file's definitions among the components."""
+    if app.openapi_schema is None:
+        schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                             routes=app.routes)
+        definitions = SweepSpec.model_json_schema(ref_template="#/components/schemas/{model}")
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        components.update(definitions.pop("$defs", {}))
+        app.openapi_schema = schema
+    return app.openapi_schema

@@ -1,0 +1,90 @@
+"""The API's dependencies, as ``Annotated`` aliases for the routers."""
+from __future__ import annotations
+
+import hmac
+import uuid
+from typing import Annotated
+
+from fastapi import Depends, Path, Request
+
+from service.config import Settings
+from service.errors import NotFound, PayloadTooLarge, Unauthorized
+from service.jobs import Sweeps
+from storage import Registry, SweepRecord, ZarrStore
+
+__all__ = ["TOKEN_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "RecordDep", "StoreDep",
+           "SweepId", "BodyDep", "authorized", "require_token"]
+
+TOKEN_COOKIE = "voi_sweep_token"
+
+
+def _settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def _sweeps(request: Request) -> Sweeps:
+    return request.app.state.sweeps
+
+
+def _registry(request: Request) -> Registry:
+    return request.app.state.sweeps.registry
+
+
+SettingsDep = Annotated[Settings, Depends(_settings)]
+SweepsDep = Annotated[Sweeps, Depends(_sweeps)]
+RegistryDep = Annotated[Registry, Depends(_registry)]
+SweepId = Annotated[uuid.UUID, Path(description="the sweep's id, a UUID")]
+
+
+def _record(sweep_id: SweepId, registry: RegistryDep) -> SweepRecord:
+    return registry.get(sweep_id)
+
+
+RecordDep = Annotated[SweepRecord, Depends(_record)]
+
+
+def _store(record: RecordDep, sweeps: SweepsDep) -> ZarrStore:
+    store = sweeps.store(record.id)
+    if not store.exists():
+        raise NotFound(f"sweep {record.id} has no data yet")
+    return store
+
+
+StoreDep = Annotated[ZarrStore, Depends(_store)]
+
+
+def authorized(request: Request, settings: Settings) -> bool:
+    """Whether the request carries the token (bearer header or the page's cookie)."""
+    if settings.token is None:
+        return True
+    expected = settings.token.get_secret_value().encode()
+    header = request.headers.get("authorization", "")
+    scheme, _, credentials = header.partition(" ")
+    offered = credentials.strip() if scheme.lower() == "bearer" else request.cookies.get(TOKEN_COOKIE, "")
+    return hmac.compare_digest(offered.encode(), expected)
+
+
+def require_token(request: Request, settings: SettingsDep) -> None:
+    """Refuse with 401 unless ``authorized``."""
+    if not authorized(request, settings):
+        raise Unauthorized("this server needs a token: send 'Authorization: Bearer <token>'")
+
+
+async def _body(request: Request, settings: SettingsDep) -> bytes:
+    # refused before it is read whole: by its declared length, else as it streams in
+    limit = settings.max_body_bytes
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise PayloadTooLarge(f"the sweep file has {declared} bytes, over the limit of {limit} "
+                              "(VOI_SWEEP_MAX_BODY_BYTES)")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise PayloadTooLarge(f"the sweep file has over {limit} bytes, the limit "
+                                  "(VOI_SWEEP_MAX_BODY_BYTES)")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+BodyDep = Annotated[bytes, Depends(_body)]

@@ -1,0 +1,168 @@
+"""A sweep's results: dataset info, variable selections, the Zarr keys, a NetCDF download.
+
+Everything here can be read while the sweep runs: cells not yet done hold fill values.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import xarray as xr
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import FileResponse
+from starlette.background import BackgroundTask
+
+from service.deps import RecordDep, StoreDep, SweepsDep
+from service.errors import InvalidRequest, NotFound
+from service.routes.sweeps import _problems
+from service.schemas import DataOut, DatasetInfo, VariableInfo
+
+router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
+
+# Dims selected by label (system, policy), by nearest value (theta), or by position.
+_BY_LABEL = ("system", "policy")
+_INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
+_COORDS = ("system", "theta", "policy", *_INDEX_DIMS)
+
+
+def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
+    return VariableInfo(dims=list(variable.dims), shape=list(variable.shape),
+                        dtype=str(variable.dtype), attrs=dict(variable.attrs))
+
+
+@router.get("/dataset", response_model=DatasetInfo, responses=_problems(401, 404, 422))
+def dataset_info(store: StoreDep) -> DatasetInfo:
+    """Dims, coordinates, variables and attributes (like xpublish's /info)."""
+    dataset = store.lazy()
+    done = store.read("done")
+    return DatasetInfo(
+        dims={name: int(size) for name, size in dataset.sizes.items()},
+        coords={name: _info(variable) for name, variable in dataset.coords.items()},
+        data_vars={name: _info(variable) for name, variable in dataset.data_vars.items()},
+        attrs=dict(dataset.attrs), done=int(done.sum()), total=int(done.size),
+    )
+
+
+def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
+    """Positions along ``dim`` of the requested labels, theta values or indices."""
+    size = dataset.sizes[dim]
+    positions = []
+    for value in values:
+        if dim in _BY_LABEL:
+            labels = [str(label) for label in dataset[dim].values]
+            if value not in labels:
+                raise InvalidRequest(f"{dim}: {value!r} is not a {dim} of this sweep",
+                                     [(f"query.{dim}", f"{value!r} is not one of {labels}")])
+            positions.append(labels.index(value))
+        elif dim == "theta":
+            try:
+                theta = float(value)
+            except ValueError:
+                theta = math.nan
+            if not math.isfinite(theta):
+                raise InvalidRequest(f"theta: not a finite number: {value!r}",
+                                     [("query.theta", f"not a finite number: {value!r}")])
+            positions.append(int(np.abs(dataset["theta"].values - theta).argmin()))
+        else:
+            if not (value.isdigit() and int(value) < size):
+                raise InvalidRequest(f"{dim}: {value!r} is not a position in 0..{size - 1}",
+                                     [(f"query.{dim}", f"not a position in 0..{size - 1}")])
+            positions.append(int(value))
+    return positions
+
+
+def _selected(request: Request, store: StoreDep, variable: str) -> xr.DataArray:
+    dataset = store.lazy()
+    if variable not in dataset.variables:
+        raise InvalidRequest(
+            f"variable: {variable!r} is not a variable of this dataset",
+            [("path.variable", f"{variable!r} is not one of {sorted(map(str, dataset.variables))}")])
+    dims = dataset[variable].dims
+    requested: dict[str, list[str]] = {}
+    for key, value in request.query_params.multi_items():
+        if key == "format":
+            continue
+        if key not in dims:
+            raise InvalidRequest(f"{key}: not a dimension of {variable} (its dims: {list(dims)})",
+                                 [(f"query.{key}", f"not a dimension of {variable} {list(dims)}")])
+        requested.setdefault(key, []).append(value)
+    indexers: dict[str, Any] = {}
+    for dim, values in requested.items():
+        positions = _positions(dataset, dim, values)
+        indexers[dim] = positions[0] if len(positions) == 1 else positions
+    return store.read(variable, indexers)
+
+
+def _jsonable(values: np.ndarray) -> Any:
+    if values.dtype.kind == "f":
+        return np.where(np.isfinite(values), values, None).tolist()
+    return values.tolist()
+
+
+@router.get("/data/{variable}", response_model=DataOut, responses={
+    200: {"content": {"text/csv": {}}, "description": "JSON, or CSV with format=csv"},
+    **_problems(401, 404, 422)})
+def data(
+    request: Request,
+    store: StoreDep,
+    variable: str,
+    system: Annotated[list[str] | None, Query(description="system labels")] = None,
+    theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
+    policy: Annotated[list[str] | None, Query(description="policy names")] = None,
+    k: Annotated[list[int] | None, Query(ge=0, description="curve point positions")] = None,
+    row: Annotated[list[int] | None, Query(ge=0)] = None,
+    col: Annotated[list[int] | None, Query(ge=0)] = None,
+    g0: Annotated[list[int] | None, Query(ge=0, description="grid positions")] = None,
+    g1: Annotated[list[int] | None, Query(ge=0)] = None,
+    g2: Annotated[list[int] | None, Query(ge=0)] = None,
+    format: Literal["json", "csv"] = "json",
+):
+    """One variable's values with their coordinates; select by query
+    (``system=paper&theta=0.2&policy=voi``; theta nearest). Cells not done are null."""
+    # The typed parameters above document the query and refuse malformed values; the
+    # selection reads the query itself, so that it can refuse dims the variable lacks.
+    selected = _selected(request, store, variable)
+    if format == "csv":
+        # a selected label stays a column, so that every row says which cell it is
+        scalars = [name for name in selected.coords if name in _COORDS and selected[name].ndim == 0]
+        frame = selected.expand_dims(scalars).to_dataframe(name=variable)
+        return Response(frame.to_csv(), media_type="text/csv")
+    coords = {name: _jsonable(np.asarray(coordinate.values))
+              for name, coordinate in selected.coords.items()}
+    return DataOut(variable=variable, dims=list(selected.dims), coords=coords,
+                   values=_jsonable(np.asarray(selected.values)), attrs=dict(selected.attrs))
+
+
+@router.head("/zarr/{key:path}", include_in_schema=False)
+@router.get("/zarr/{key:path}", responses={
+    200: {"content": {"application/octet-stream": {}}, "description": "the key's bytes"},
+    **_problems(401, 404, 422)})
+def zarr_key(store: StoreDep, key: str) -> Response:
+    """The store's keys byte for byte: ``xr.open_zarr(".../zarr", zarr_format=3,
+    consolidated=True)`` reads the sweep over HTTP (404 for a key not written)."""
+    try:
+        content = store.read_key(key)
+    except KeyError:
+        raise NotFound(f"no key {key!r} in this sweep's store") from None
+    media = "application/json" if key.rsplit("/", 1)[-1] == "zarr.json" else "application/octet-stream"
+    return Response(content, media_type=media, headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/download", response_class=FileResponse, responses={
+    200: {"content": {"application/x-netcdf": {}}, "description": "the dataset as NetCDF-4"},
+    **_problems(401, 404, 422)})
+def download(record: RecordDep, store: StoreDep, sweeps: SweepsDep) -> FileResponse:
+    """The whole result as one NetCDF file (cells not done hold fill values)."""
+    handle, path = tempfile.mkstemp(suffix=".nc", dir=sweeps.root.sweep_dir(record.id))
+    os.close(handle)
+    try:
+        store.open().to_netcdf(path, engine="h5netcdf")
+    except BaseException:
+        os.unlink(path)
+        raise
+    name = f"{record.name or 'sweep'}-{record.id}.nc".replace("/", "-").replace('"', "")
+    return FileResponse(path, media_type="application/x-netcdf", filename=name,
+                        background=BackgroundTask(os.unlink, path))
