@@ -9,6 +9,7 @@ No other module reads the environment; the CLI's flags override these fields.
 | VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster) |
 | VOI_SWEEP_TOKEN | ``token`` |
 | VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
+| VOI_SWEEP_URL | ``url``: the API the CLI's submit, status, list and cancel talk to |
 | VOI_SWEEP_MAX_SYSTEMS, _THETAS, _GRID_POINTS, _STEPS, _BODY_BYTES | ``Limits`` |
 """
 from __future__ import annotations
@@ -62,6 +63,8 @@ class Settings(Limits, BaseSettings):
         VOI_SWEEP_TOKEN: when set, every route but /health needs it as a bearer token.
     max_running : int
         VOI_SWEEP_MAX_RUNNING: sweeps the API runs at once; later ones wait, queued.
+    url : str
+        VOI_SWEEP_URL: the API that the CLI's client commands talk to.
     """
 
     model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore",
@@ -73,6 +76,7 @@ class Settings(Limits, BaseSettings):
     workers: int | None = Field(default=None, ge=1)
     token: SecretStr | None = None
     max_running: int = Field(default=2, ge=1)
+    url: str = "http://127.0.0.1:8000"
 
     @property
     def limits(self) -> Limits:
