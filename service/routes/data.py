@@ -112,12 +112,12 @@ def data(
     system: Annotated[list[str] | None, Query(description="system labels")] = None,
     theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
     policy: Annotated[list[str] | None, Query(description="policy names")] = None,
-    k: Annotated[list[int] | None, Query(ge=0, description="curve point positions")] = None,
-    row: Annotated[list[int] | None, Query(ge=0)] = None,
-    col: Annotated[list[int] | None, Query(ge=0)] = None,
-    g0: Annotated[list[int] | None, Query(ge=0, description="grid positions")] = None,
-    g1: Annotated[list[int] | None, Query(ge=0)] = None,
-    g2: Annotated[list[int] | None, Query(ge=0)] = None,
+    k: Annotated[list[int] | None, Query(description="curve point positions")] = None,
+    row: Annotated[list[int] | None, Query(description="matrix row positions")] = None,
+    col: Annotated[list[int] | None, Query(description="matrix column positions")] = None,
+    g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
+    g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
+    g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
     format: Literal["json", "csv"] = "json",
 ):
     """One variable's values with their coordinates; select by query
