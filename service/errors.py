@@ -25,6 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException
+from starlette.routing import Match
 
 from storage.errors import InvalidTransition, PathError, StorageError, SweepNotFound
 from workers.errors import WorkersError
@@ -128,14 +129,21 @@ def _location(loc: tuple[Any, ...]) -> str:
     return ".".join(str(part) for part in loc)
 
 
+def _allowed_methods(request: Request) -> set[str]:
+    methods = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches({**request.scope, "method": "GET"})
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= route.methods
+    return methods
+
+
 def install(app: FastAPI) -> None:
     """Answer every error of ``app`` as problem+json."""
 
     async def known(request: Request, error: Exception) -> JSONResponse:
         status, errors = _classify(error)
-        detail = str(error) if not isinstance(error, ServiceError) else error.detail
-        if isinstance(error, SweepNotFound):
-            detail = str(error)
+        detail = error.detail if isinstance(error, ServiceError) else str(error)
         headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
         return problem_response(request, status, detail, errors, headers)
 
@@ -146,7 +154,11 @@ def install(app: FastAPI) -> None:
 
     async def http(request: Request, error: HTTPException) -> JSONResponse:
         detail = error.detail if isinstance(error.detail, str) else HTTPStatus(error.status_code).phrase
-        return problem_response(request, error.status_code, detail, headers=error.headers)
+        headers = dict(error.headers or {})
+        if error.status_code == 405:
+            # Starlette names only the first route that matched the path; list them all
+            headers["Allow"] = ", ".join(sorted(_allowed_methods(request)))
+        return problem_response(request, error.status_code, detail, headers=headers)
 
     async def defect(request: Request, error: Exception) -> JSONResponse:
         _log.exception("unhandled error on %s %s", request.method, request.url.path)
