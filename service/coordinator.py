@@ -100,7 +100,7 @@ def connect(address: str | None = None, workers: int | None = None) -> tuple[Cli
         return Client(address, timeout="20s"), False
     cluster = LocalCluster(
         n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
     )
     return Client(cluster), True
 
