@@ -19,7 +19,10 @@ from pathlib import Path
 from pydantic import AliasChoices, BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-__all__ = ["Limits", "Settings"]
+__all__ = ["EXAMPLES", "Limits", "Settings"]
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+"""The bundled sweep files (``voi-sweep example NAME``, the page's prefilled form)."""
 
 
 class Limits(BaseModel):

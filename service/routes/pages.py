@@ -1,6 +1,411 @@
-"""The web page at /: server-rendered HTML (to be written)."""
+"""The web pages: the sweeps at /, each sweep's page, the submit form and the login.
+
+Server-rendered with Jinja2, every value autoescaped. The only scripts poll the JSON
+routes (GET /sweeps, GET /sweeps/{id}) for live progress, so every page works without
+JavaScript but for that. When the server has a token, the pages ask for it with a
+login form and keep it in an HttpOnly, SameSite=Strict cookie (``TOKEN_COOKIE``),
+which the JSON routes accept too (``service.deps.authorized``), so that the page's
+scripts and images reach them.
+
+| route | does |
+|---|---|
+| GET / | the sweeps, newest first, with live progress; the submit form |
+| POST /submit | form field ``sweep`` (or a file ``upload``): 303 to the sweep's page, or the form again with each fault |
+| GET /sweeps/{id}/page | status, progress, timings, the summary table, the figures, errors, data links |
+| POST /sweeps/{id}/page/cancel | the cancel button without JavaScript (with it, the button calls DELETE /sweeps/{id}) |
+| GET, POST /login; GET /logout | the token, kept in the cookie |
+| GET /static/{name} | the stylesheet |
+"""
 from __future__ import annotations
 
-from fastapi import APIRouter
+import hmac
+import json
+import math
+from dataclasses import dataclass
+from datetime import datetime
+from functools import cache
+from pathlib import Path
+from typing import Annotated, Any
+from urllib.parse import urlsplit
+
+import jinja2
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
+from starlette.datastructures import FormData, UploadFile
+
+from service.config import EXAMPLES
+from service.deps import TOKEN_COOKIE, SettingsDep, SweepsDep, authorized
+from service.jobs import Sweeps
+from service.plots import KINDS, MAX_PANELS, THRESHOLD_POLICIES
+from service.schemas import SweepSummary
+from storage import InvalidTransition, SweepRecord, ZarrStore
+from storage.errors import PathError, SweepNotFound
+from storage.registry import TERMINAL
+from workers.spec import SpecError
+
+__all__ = ["router"]
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
+
+_HERE = Path(__file__).resolve().parent.parent
+_STATIC = _HERE / "static"
+_STATIC_FILES = {"style.css": "text/css"}
+_LOGIN_BYTES = 64 * 1024
+
+PAGE_SIZE = 50
+"""Sweeps listed on the index page at once (and polled by its script)."""
+
+MAX_TABLE_ROWS = 1000
+"""Cells the summary table shows; the CSV links give them all."""
+
+FIGURE_TITLES = {
+    "value": "h and E h(Ae + ξ) of one cell, with the send boundary VoI = 0",
+    "thresholds": "Best thresholds η against θ",
+    "costs": "Time-domain cost J against θ, with J* from value iteration",
+    "tradeoff": "Regulation cost against transmission rate",
+    "excess": "Each law's excess over J*, (J − J*) / J*",
+}
+"""Captions of the figures, in the order of ``service.plots.KINDS``."""
+
+
+def _number(value: Any, digits: int = 5) -> str:
+    """``value`` to ``digits`` significant digits; a dash for a cell not done."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{digits}g}"
+
+
+def _when(value: datetime | None) -> str:
+    return "—" if value is None else value.strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def _seconds(value: float | None) -> str:
+    if value is None:
+        return "—"
+    minutes, seconds = divmod(value, 60)
+    return f"{int(minutes)} min {seconds:.0f} s" if minutes else f"{seconds:.1f} s"
+
+
+def _context(request: Request) -> dict[str, Any]:
+    settings = request.app.state.settings
+    return {"root": request.scope.get("root_path", "").rstrip("/"),
+            "version": request.app.version,
+            "login": settings.token is not None,
+            "signed_in": settings.token is not None and authorized(request, settings)}
+
+
+_environment = jinja2.Environment(
+    loader=jinja2.FileSystemLoader(_HERE / "templates"), autoescape=True,
+    trim_blocks=True, lstrip_blocks=True)
+_environment.filters.update(number=_number, when=_when, seconds=_seconds)
+_environment.tests["finite"] = lambda value: isinstance(value, (int, float)) and math.isfinite(value)
+templates = Jinja2Templates(env=_environment, context_processors=[_context])
+
+
+@cache
+def _example() -> str:
+    """The paper's sweep file, which the form starts with (empty if not installed)."""
+    try:
+        return (EXAMPLES / "paper.json").read_text(encoding="utf-8")
+    except OSError:
+        return ""
+
+
+def _render(request: Request, name: str, status: int = 200, **context: Any) -> Response:
+    return templates.TemplateResponse(request, name, context, status_code=status,
+                                      headers={"Cache-Control": "no-store"})
+
+
+def _error_page(request: Request, status: int, title: str, detail: str) -> Response:
+    return _render(request, "error.html", status, title=title, detail=detail)
+
+
+# --- forms ------------------------------------------------------------------------------
+
+class _TooLarge(Exception):
+    pass
+
+
+async def _read_body(request: Request, limit: int) -> bytes:
+    """The request's body, refused past ``limit`` bytes by its declared length or as it
+    streams in."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise _TooLarge
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise _TooLarge
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+async def _form(request: Request, limit: int, *, max_files: int) -> FormData:
+    """The posted form (form-encoded or multipart), refused past ``limit`` bytes."""
+    body = await _read_body(request, limit)
+
+    async def replay() -> dict:
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return await Request(request.scope, replay).form(max_files=max_files, max_fields=8,
+                                                      max_part_size=limit)
+
+
+# --- the token -------------------------------------------------------------------------
+
+def _safe_next(target: str | None) -> str:
+    """``target`` if it is a path on this site, else "/" (no open redirects)."""
+    if not target or not target.startswith("/") or "\\" in target:
+        return "/"
+    if any(ord(c) < 33 or ord(c) == 127 for c in target):
+        return "/"
+    parts = urlsplit(target)
+    return target if not parts.scheme and not parts.netloc else "/"
+
+
+def _login_page(request: Request, *, status: int = 401, message: str | None = None,
+                next_path: str | None = None) -> Response:
+    if next_path is None:
+        next_path = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+    return _render(request, "login.html", status, message=message, next=_safe_next(next_path))
+
+
+def _cross_site(request: Request) -> bool:
+    """Whether a form post comes from another site (refused: the pages change state)."""
+    site = request.headers.get("sec-fetch-site")
+    if site is not None:
+        return site not in ("same-origin", "none")
+    origin = request.headers.get("origin")
+    if origin is None:
+        return False  # not sent by a browser's form: no ambient cookie to abuse
+    return urlsplit(origin).netloc != request.headers.get("host")
+
+
+def _refuse_cross_site(request: Request) -> Response:
+    return _error_page(request, 403, "Refused", "This form was posted from another site.")
+
+
+@router.get("/login")
+def login_form(request: Request, settings: SettingsDep, next: str = "/") -> Response:
+    """The login form (straight to the sweeps when the server has no token)."""
+    if settings.token is None:
+        return RedirectResponse(_safe_next(next), status_code=303)
+    return _login_page(request, status=200, next_path=next)
+
+
+@router.post("/login")
+async def login(request: Request, settings: SettingsDep) -> Response:
+    """Check the token (in constant time) and keep it in the cookie; 401 if wrong."""
+    if _cross_site(request):
+        return _refuse_cross_site(request)
+    try:
+        form = await _form(request, _LOGIN_BYTES, max_files=0)
+    except _TooLarge:
+        return _login_page(request, status=413, message="That form is too large.", next_path="/")
+    target = _safe_next(str(form.get("next") or "/"))
+    if settings.token is None:
+        return RedirectResponse(target, status_code=303)
+    offered = str(form.get("token") or "")
+    expected = settings.token.get_secret_value()
+    if not hmac.compare_digest(offered.encode(), expected.encode()):
+        return _login_page(request, message="That token is not this server's.", next_path=target)
+    response = RedirectResponse(target, status_code=303)
+    response.set_cookie(TOKEN_COOKIE, expected, httponly=True, samesite="strict",
+                        secure=request.url.scheme == "https", path="/")
+    return response
+
+
+@router.get("/logout")
+def logout(request: Request, settings: SettingsDep) -> Response:
+    """Forget the token: clear the cookie."""
+    response = RedirectResponse("/login" if settings.token is not None else "/", status_code=303)
+    response.delete_cookie(TOKEN_COOKIE, path="/", httponly=True, samesite="strict",
+                           secure=request.url.scheme == "https")
+    return response
+
+
+@router.get("/static/{name}")
+def static(name: str) -> Response:
+    """The stylesheet (only the files listed in ``_STATIC_FILES``)."""
+    if name not in _STATIC_FILES:
+        return Response("not found", status_code=404, media_type="text/plain")
+    return FileResponse(_STATIC / name, media_type=_STATIC_FILES[name],
+                        headers={"Cache-Control": "public, max-age=3600"})
+
+
+# --- the sweeps ------------------------------------------------------------------------
+
+def _index(request: Request, sweeps: Sweeps, *, offset: int = 0, text: str | None = None,
+           faults: list[str] = (), status: int = 200) -> Response:
+    registry = sweeps.registry
+    records = registry.list(limit=PAGE_SIZE, offset=offset)
+    return _render(
+        request, "index.html", status,
+        sweeps=[SweepSummary.of(record) for record in records],
+        total=registry.count(), offset=offset, page_size=PAGE_SIZE,
+        text=_example() if text is None else text, faults=list(faults))
+
+
+@router.get("/")
+def index(
+    request: Request, settings: SettingsDep, sweeps: SweepsDep,
+    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
+) -> Response:
+    """The sweeps, newest first, with their progress; the form to submit one."""
+    if not authorized(request, settings):
+        return _login_page(request)
+    return _index(request, sweeps, offset=offset)
+
+
+async def _sweep_field(request: Request, limit: int) -> bytes:
+    """The sweep file of the submit form: the ``upload`` file if one was chosen, else the
+    ``sweep`` text."""
+    # URL encoding at most triples the text; the form's other fields need a little more
+    form = await _form(request, 3 * limit + 4096, max_files=1)
+    try:
+        upload = form.get("upload")
+        if isinstance(upload, UploadFile) and upload.filename:
+            return await upload.read()
+        text = form.get("sweep") or ""
+        return (text if isinstance(text, str) else "").encode("utf-8")
+    finally:
+        await form.close()
+
+
+@router.post("/submit")
+async def submit(request: Request, settings: SettingsDep, sweeps: SweepsDep) -> Response:
+    """Submit the form's sweep file: 303 to its page, or the form again (422, 413)
+    with the text kept and each fault named."""
+    if not authorized(request, settings):
+        return _login_page(request, next_path="/")
+    if _cross_site(request):
+        return _refuse_cross_site(request)
+    limit = settings.max_body_bytes
+    try:
+        document = await _sweep_field(request, limit)
+    except _TooLarge:
+        return await run_in_threadpool(
+            _index, request, sweeps, text="", status=413,
+            faults=[f"the sweep file is over the limit of {limit} bytes (VOI_SWEEP_MAX_BODY_BYTES)"])
+    text = document.decode("utf-8", errors="replace")
+    if len(document) > limit:
+        return await run_in_threadpool(
+            _index, request, sweeps, text=text, status=413,
+            faults=[f"the sweep file has {len(document)} bytes, over the limit of {limit} "
+                    "(VOI_SWEEP_MAX_BODY_BYTES)"])
+    if not text.strip():
+        return await run_in_threadpool(_index, request, sweeps, text=text, status=422,
+                                       faults=["empty: paste a sweep file or choose one"])
+    try:
+        # bytes, never str: a str that does not start with "{" would be read as a path
+        record = await run_in_threadpool(sweeps.submit, document)
+    except SpecError as error:
+        faults = [f"{f.location}: {f.reason}" if f.location else f.reason for f in error.faults]
+        return await run_in_threadpool(_index, request, sweeps, text=text, status=422,
+                                       faults=faults)
+    root = request.scope.get("root_path", "").rstrip("/")
+    return RedirectResponse(f"{root}/sweeps/{record.id}/page", status_code=303)
+
+
+@dataclass(frozen=True)
+class _Row:
+    """One (system, theta) cell of the summary table."""
+
+    system: str
+    theta: float
+    done: bool
+    J_opt: float
+    costs: list[tuple[float, float]]
+    best: int | None
+    """Position of the lowest cost among ``costs``, None when none is finite."""
+
+
+@dataclass(frozen=True)
+class _Summary:
+    policies: list[str]
+    rows: list[_Row]
+    cells: int
+
+
+def _summary(store: ZarrStore) -> _Summary:
+    """J* and each policy's cost +- se per cell, as the CLI's ``summary_table``."""
+    lazy = store.lazy()
+    systems, thetas = lazy.sizes["system"], lazy.sizes["theta"]
+    shown = {"system": slice(0, max(1, math.ceil(MAX_TABLE_ROWS / max(thetas, 1))))}
+    J_opt = store.read("J_opt", shown)
+    cost = store.read("cost", shown).values
+    cost_se = store.read("cost_se", shown).values
+    done = store.read("done", shown).values
+    rows = []
+    for s, label in enumerate(J_opt["system"].values):
+        for t, theta in enumerate(J_opt["theta"].values):
+            costs = [(float(c), float(e)) for c, e in zip(cost[s, t], cost_se[s, t])]
+            finite = [(c, p) for p, (c, _) in enumerate(costs) if math.isfinite(c)]
+            rows.append(_Row(system=str(label), theta=float(theta), done=bool(done[s, t]),
+                             J_opt=float(J_opt.values[s, t]), costs=costs,
+                             best=min(finite)[1] if finite else None))
+    return _Summary(policies=[str(p) for p in lazy["policy"].values],
+                    rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas)
+
+
+def _wide_figures(store: ZarrStore) -> set[str]:
+    """The figures drawn as a row of panels, which the page gives its whole width."""
+    lazy = store.lazy()
+    policies = {str(p) for p in lazy["policy"].values}
+    wide = {"costs", "tradeoff", "excess"} if min(lazy.sizes["system"], MAX_PANELS) > 1 else set()
+    if len(policies & set(THRESHOLD_POLICIES)) > 1:
+        wide.add("thresholds")
+    return wide
+
+
+def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
+    try:
+        return sweeps.registry.get(sweep_id)
+    except PathError:
+        return _error_page(request, 404, "Not a sweep", f"{sweep_id!r} is not a sweep id (a UUID).")
+    except SweepNotFound:
+        return _error_page(request, 404, "No such sweep", f"There is no sweep {sweep_id}.")
+
+
+@router.get("/sweeps/{sweep_id}/page")
+def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
+    """One sweep: status, progress, timings, summary table, figures, errors, data links."""
+    # the id is checked here rather than typed uuid.UUID, so that a bad one gets a page
+    if not authorized(request, settings):
+        return _login_page(request)
+    record = _record_or_page(request, sweeps, sweep_id)
+    if isinstance(record, Response):
+        return record
+    store = sweeps.store(record.id)
+    has_data = store.exists()
+    summary = _summary(store) if has_data else None
+    base = str(request.base_url).rstrip("/")
+    return _render(
+        request, "sweep.html", sweep=SweepSummary.of(record), errors=record.errors,
+        document=json.dumps(record.sweep, indent=2), summary=summary,
+        kinds=[(k, FIGURE_TITLES[k]) for k in KINDS], wide=_wide_figures(store) if has_data else set(),
+        has_data=has_data, active=record.status not in TERMINAL,
+        zarr_url=f"{base}/sweeps/{record.id}/zarr")
+
+
+@router.post("/sweeps/{sweep_id}/page/cancel")
+def cancel(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
+    """The cancel button without JavaScript: cancel, then back to the sweep's page."""
+    if not authorized(request, settings):
+        return _login_page(request, next_path=f"/sweeps/{sweep_id}/page")
+    if _cross_site(request):
+        return _refuse_cross_site(request)
+    record = _record_or_page(request, sweeps, sweep_id)
+    if isinstance(record, Response):
+        return record
+    try:
+        sweeps.cancel(record.id)
+    except InvalidTransition:
+        return _error_page(request, 409, "Already ended",
+                           f"Sweep {record.id} has already ended ({record.status}).")
+    root = request.scope.get("root_path", "").rstrip("/")
+    return RedirectResponse(f"{root}/sweeps/{record.id}/page", status_code=303)
+
