@@ -1,7 +1,13 @@
 """The ``voi-sweep`` command line (SPEC.md, "Command line").
 
-User errors (a bad sweep file, a refused grid, an unreachable server) print one line
-and exit with status 2; nothing prints a traceback for them.
+User errors (a bad sweep file, a refused grid, an unknown sweep id, an unreachable
+server, a missing or wrong token) print one line and exit with status 2; nothing prints
+a traceback for them. ``submit --wait`` exits with status 1 when the sweep fails or is
+cancelled.
+
+``submit``, ``status``, ``list`` and ``cancel`` talk to a running API through
+``service.client``: ``--url`` (default VOI_SWEEP_URL, else http://127.0.0.1:8000) and
+``--token`` (default VOI_SWEEP_TOKEN).
 """
 from __future__ import annotations
 
@@ -16,13 +22,25 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import uuid  # noqa: E402
 from pathlib import Path  # noqa: E402
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-
 
 class UserError(Exception):
     """An error the user can fix; printed as one line."""
+
+
+def _settings(**overrides):
+    """``Settings`` from the environment; a malformed variable is a user error."""
+    from pydantic import ValidationError
+
+    from service.config import Settings
+
+    try:
+        return Settings(**overrides)
+    except ValidationError as error:
+        faults = "; ".join(f"{'.'.join(map(str, item['loc']))}: {item['msg']}"
+                           for item in error.errors())
+        raise UserError(f"invalid configuration: {faults}") from None
 
 
 def _load(path: str):
@@ -91,10 +109,9 @@ def command_run(args) -> None:
     from tqdm import tqdm
 
     from storage import ZarrStore
-    from service.config import Settings
     from service.coordinator import run
 
-    settings = Settings()
+    settings = _settings()
     spec = _load(args.spec)
     out = Path(args.out) if args.out else settings.data
     out.mkdir(parents=True, exist_ok=True)
@@ -150,6 +167,8 @@ def summary_table(dataset) -> str:
 
 def command_example(args) -> None:
     """Print a bundled sweep file."""
+    from service.config import EXAMPLES
+
     path = EXAMPLES / f"{args.name}.json"
     if not path.is_file():
         names = sorted(p.stem for p in EXAMPLES.glob("*.json"))
@@ -162,13 +181,114 @@ def command_serve(args) -> None:
     import uvicorn
 
     from service.app import create_app
-    from service.config import Settings
 
     overrides = {name: value for name, value in (
         ("data", args.data), ("scheduler", args.scheduler), ("workers", args.workers),
         ("max_running", args.max_running)) if value is not None}
-    settings = Settings(**overrides)
+    settings = _settings(**overrides)
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+
+
+def _client(args):
+    """A ``service.client.Client`` for ``--url`` and ``--token`` (else the environment's)."""
+    from service.client import Client
+
+    settings = _settings()
+    url = args.url or settings.url
+    if not url.startswith(("http://", "https://")):
+        raise UserError(f"--url: not an http(s) URL: {url!r}")
+    token = args.token
+    if token is None and settings.token is not None:
+        token = settings.token.get_secret_value()
+    return Client(url, token=token or None)
+
+
+def _sweep_id(text: str) -> str:
+    try:
+        return str(uuid.UUID(text))
+    except ValueError:
+        raise UserError(f"no sweep with id {text!r}: a sweep id is a UUID") from None
+
+
+def _progress(record: dict) -> str:
+    counts = record["progress"]
+    return f"{counts['done']}/{counts['total']} cells done, {counts['failed']} failed"
+
+
+def command_submit(args) -> None:
+    """Submit a sweep file to the API; print its id (and with --wait, follow it)."""
+    with _client(args) as client:
+        try:
+            sweep = client.submit(args.spec)
+        except FileNotFoundError:
+            raise UserError(f"{args.spec}: no such file") from None
+        except IsADirectoryError:
+            raise UserError(f"{args.spec}: a folder, not a sweep file") from None
+        print(sweep.id, flush=True)
+        if args.wait:
+            record = sweep.wait(progress=not args.quiet, poll=args.poll)
+            seconds = record.get("seconds")
+            print(f"sweep {sweep.id} {record['status']}: {_progress(record)}"
+                  + (f", {seconds:.1f} s" if seconds is not None else ""), file=sys.stderr)
+
+
+def command_status(args) -> None:
+    """Print a sweep's status, progress, timings and errors."""
+    with _client(args) as client:
+        record = client.sweep(_sweep_id(args.id)).record
+    if args.json:
+        print(json.dumps(record, indent=1))
+        return
+    rows = [("id", record["id"]), ("name", record.get("name") or ""), ("status", record["status"]),
+            ("progress", _progress(record)), ("created", record.get("created_at")),
+            ("started", record.get("started_at")), ("finished", record.get("finished_at")),
+            ("seconds", None if record.get("seconds") is None else f"{record['seconds']:.1f}")]
+    for label, value in rows:
+        print(f"{label:<9} {'' if value is None else value}")
+    errors = record.get("errors") or []
+    for error in errors[:10]:
+        if isinstance(error, dict) and "error" in error:
+            where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta") if key in error)
+            text = str(error["error"]).splitlines()[0] if error["error"] else ""
+            print(f"error     {where}: {text}" if where else f"error     {text}")
+        else:
+            print(f"error     {error}")
+    if len(errors) > 10:
+        print(f"error     ... and {len(errors) - 10} more (--json shows all)")
+
+
+def command_list(args) -> None:
+    """List the API's sweeps, newest first."""
+    with _client(args) as client:
+        sweeps = client.sweeps(status=args.status, limit=args.limit, offset=args.offset)
+    if args.json:
+        print(json.dumps({"sweeps": [sweep.record for sweep in sweeps], "total": sweeps.total,
+                          "limit": sweeps.limit, "offset": sweeps.offset}, indent=1))
+        return
+    print(f"{'id':<36} {'status':<9} {'done':>11} {'failed':>6} {'created':<20} name")
+    for sweep in sweeps:
+        record = sweep.record
+        counts = record["progress"]
+        created = (record.get("created_at") or "")[:19].replace("T", " ")
+        print(f"{record['id']:<36} {record['status']:<9} {counts['done']:>5}/{counts['total']:<5} "
+              f"{counts['failed']:>6} {created:<20} {record.get('name') or ''}")
+    shown = f"{sweeps.offset + 1}-{sweeps.offset + len(sweeps)}" if sweeps else "none"
+    print(f"{shown} of {sweeps.total} sweeps", file=sys.stderr)
+
+
+def command_cancel(args) -> None:
+    """Cancel a queued or running sweep; with --purge also delete it and its data."""
+    from service.client import Sweep
+
+    sweep_id = _sweep_id(args.id)
+    with _client(args) as client:
+        sweep = Sweep(client, sweep_id)
+        if args.purge:
+            sweep.cancel(purge=True)
+            print(f"purged {sweep_id}")
+            return
+        record = sweep.cancel()
+    print(f"cancelled {record['id']} ({_progress(record)})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,6 +326,37 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     serve.set_defaults(handler=command_serve)
 
+    remote = argparse.ArgumentParser(add_help=False)
+    remote.add_argument("--url", help="the API (default: $VOI_SWEEP_URL or http://127.0.0.1:8000)")
+    remote.add_argument("--token", help="its bearer token (default: $VOI_SWEEP_TOKEN)")
+
+    submit = commands.add_parser("submit", parents=[remote], help="submit a sweep file to the API; prints its id")
+    submit.add_argument("spec", help="sweep file (JSON)")
+    submit.add_argument("--wait", action="store_true",
+                        help="follow it with a progress bar; exit 1 unless it succeeds")
+    submit.add_argument("--poll", type=float, default=0.5, metavar="SECONDS",
+                        help="with --wait: seconds between two looks (default 0.5)")
+    submit.add_argument("--quiet", action="store_true", help="with --wait: no progress bar")
+    submit.set_defaults(handler=command_submit)
+
+    status = commands.add_parser("status", parents=[remote], help="a sweep's status, progress and errors")
+    status.add_argument("id", help="the sweep's id")
+    status.add_argument("--json", action="store_true", help="print the whole record as JSON")
+    status.set_defaults(handler=command_status)
+
+    listing = commands.add_parser("list", parents=[remote], help="the API's sweeps, newest first")
+    listing.add_argument("--status", help="only sweeps with this status: queued, running, succeeded, "
+                         "failed or cancelled")
+    listing.add_argument("--limit", type=int, default=50, help="at most this many (default 50)")
+    listing.add_argument("--offset", type=int, default=0, help="skip this many first")
+    listing.add_argument("--json", action="store_true", help="print the page as JSON")
+    listing.set_defaults(handler=command_list)
+
+    cancel = commands.add_parser("cancel", parents=[remote], help="cancel a queued or running sweep")
+    cancel.add_argument("id", help="the sweep's id")
+    cancel.add_argument("--purge", action="store_true", help="also delete the sweep and its data")
+    cancel.set_defaults(handler=command_cancel)
+
     example = commands.add_parser("example", help="print a bundled sweep file")
     example.add_argument("name", help="e.g. paper")
     example.set_defaults(handler=command_example)
@@ -216,13 +367,26 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.handler(args)
-    except (UserError, ValueError) as error:
-        # ValueError covers every refusal of the sweep file, the plant and the solver.
-        print(f"voi-sweep: error: {error}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("voi-sweep: interrupted", file=sys.stderr)
         return 130
+    except Exception as error:
+        # imported here, on the error path only: the happy path of `example` stays light
+        from service.client import ApiError, SweepFailed, Unauthorized
+        from service.errors import ServiceError
+        from storage.errors import StorageError
+        from workers.errors import WorkersError
+
+        if isinstance(error, SweepFailed):
+            print(f"voi-sweep: error: {error}", file=sys.stderr)
+            return 1
+        if not isinstance(error, (UserError, WorkersError, StorageError, ServiceError, ApiError)):
+            raise
+        message = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
+        if isinstance(error, Unauthorized):
+            message += " (give it with --token or VOI_SWEEP_TOKEN)"
+        print(f"voi-sweep: error: {message or type(error).__name__}", file=sys.stderr)
+        return 2
     return 0
 
 

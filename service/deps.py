@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Path, Request
 
 from service.config import Settings
-from service.errors import NotFound, PayloadTooLarge, Unauthorized
+from service.errors import NotFound, PayloadTooLarge, Unauthorized, UnsupportedMediaType
 from service.jobs import Sweeps
 from storage import Registry, SweepRecord, ZarrStore
 
@@ -71,6 +71,11 @@ def require_token(request: Request, settings: SettingsDep) -> None:
 
 
 async def _body(request: Request, settings: SettingsDep) -> bytes:
+    # Only JSON: a browser on another site can post a form (text/plain) without asking
+    # the user, but not application/json.
+    media = request.headers.get("content-type", "").partition(";")[0].strip().lower()
+    if media != "application/json":
+        raise UnsupportedMediaType(f"a sweep file is sent as application/json, not {media or 'nothing'!r}")
     # refused before it is read whole: by its declared length, else as it streams in
     limit = settings.max_body_bytes
     declared = request.headers.get("content-length")

@@ -32,7 +32,7 @@ from workers.errors import WorkersError
 from workers.spec import SpecError
 
 __all__ = ["ServiceError", "NotFound", "Unauthorized", "PayloadTooLarge", "Conflict",
-           "InvalidRequest", "Problem", "FieldFault", "problem_response", "install"]
+           "UnsupportedMediaType", "InvalidRequest", "Problem", "FieldFault", "problem_response", "install"]
 
 PROBLEM_JSON = "application/problem+json"
 _log = logging.getLogger("voi_sweep.api")
@@ -70,6 +70,10 @@ class PayloadTooLarge(ServiceError):
 
 class Conflict(ServiceError):
     status = 409
+
+
+class UnsupportedMediaType(ServiceError):
+    status = 415
 
 
 class InvalidRequest(ServiceError):
@@ -144,6 +148,8 @@ def install(app: FastAPI) -> None:
     async def known(request: Request, error: Exception) -> JSONResponse:
         status, errors = _classify(error)
         detail = error.detail if isinstance(error, ServiceError) else str(error)
+        if isinstance(error, SpecError):
+            detail = "; ".join(map(str, error.faults))  # one line; each fault is in errors too
         headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
         return problem_response(request, status, detail, errors, headers)
 

@@ -69,19 +69,31 @@ class Sweeps:
         with self._lock:
             return len(self._running)
 
-    def submit(self, document: Mapping[str, Any] | bytes | str) -> SweepRecord:
+    def submit(self, document: Mapping[str, Any] | bytes) -> SweepRecord:
         """Validate a sweep file, register it, lay out its store, and queue it.
+
+        ``document`` is the parsed file or its JSON bytes, never a str: ``load_spec``
+        would read a str that is not JSON text as a path on this machine.
 
         Raises
         ------
         workers.spec.SpecError
             Listing every fault, or the limits it exceeds; nothing is registered then.
         """
+        if not isinstance(document, (Mapping, bytes)):
+            raise TypeError(f"a sweep file as a mapping or bytes, not {type(document).__name__}")
         spec = load_spec(document, limits=self.limits)
         # the file as sent (load_spec has parsed it once already, so this cannot fail)
         sweep = dict(document) if isinstance(document, Mapping) else json.loads(document)
-        record = self.registry.add(sweep, name=spec.name, total=len(spec.systems) * len(spec.thetas))
-        self.store(record.id).create(template_for(spec, settings_of(spec)))
+        # The store first: once registered, the sweep may be started by any thread.
+        sweep_id = uuid.uuid4()
+        self.store(sweep_id).create(template_for(spec, settings_of(spec)))
+        try:
+            record = self.registry.add(sweep, name=spec.name, sweep_id=sweep_id,
+                                       total=len(spec.systems) * len(spec.thetas))
+        except BaseException:
+            self.root.purge(sweep_id)
+            raise
         self._start_queued()
         return self.registry.get(record.id)
 

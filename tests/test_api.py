@@ -179,6 +179,15 @@ def test_malformed_bodies_are_422_not_500(http, body):
     assert_problem(http.post("/sweeps", content=body, headers={"content-type": "application/json"}), 422)
 
 
+@pytest.mark.parametrize("content_type", ["text/plain", "application/x-www-form-urlencoded", None])
+def test_a_sweep_not_sent_as_json_is_415(http, content_type):
+    headers = {"content-type": content_type} if content_type else {}
+    before = http.get("/sweeps").json()["total"]
+    body = json.dumps(tiny_sweep("form")).encode()
+    assert_problem(http.post("/sweeps", content=body, headers=headers), 415)
+    assert http.get("/sweeps").json()["total"] == before
+
+
 def test_a_sweep_over_the_limits_is_refused_naming_the_limit(http):
     document = tiny_sweep("huge")
     document["monte_carlo"].update(trials=10**6, horizon=10**6)

@@ -1,0 +1,24 @@
+"""The public surface of ``service`` is pinned: a change to it is a decision, not an accident."""
+from __future__ import annotations
+
+import service
+
+
+def test_service_exports_exactly_these_names():
+    assert service.__all__ == [
+        "ApiError", "Client", "Limits", "Settings", "Sweep", "SweepFailed", "SweepOutcome",
+        "create_app", "run",
+    ]
+
+
+def test_every_exported_name_resolves_to_its_home():
+    from service.app import create_app
+    from service.client import ApiError, Client, Sweep, SweepFailed
+    from service.config import Limits, Settings
+    from service.coordinator import SweepOutcome, run
+
+    homes = dict(ApiError=ApiError, Client=Client, Limits=Limits, Settings=Settings, Sweep=Sweep,
+                 SweepFailed=SweepFailed, SweepOutcome=SweepOutcome, create_app=create_app, run=run)
+    assert sorted(homes) == sorted(service.__all__)
+    for name, value in homes.items():
+        assert getattr(service, name) is value, name
