@@ -188,6 +188,7 @@ def run(
     todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
     todo = [(s, thetas) for s, thetas in todo if thetas or not stored[s]]
     if todo:
+        store.update_attrs({"status": "running"})  # readers mask cells until it ends
         connected_here = client is None
         if connected_here:
             client, owned_cluster = connect(scheduler, workers)

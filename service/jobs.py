@@ -27,6 +27,9 @@ __all__ = ["Sweeps"]
 
 _log = logging.getLogger("voi_sweep.jobs")
 
+_STORES_KEPT = 64
+"""Opened result stores kept for reuse, the most recently used."""
+
 _MAX_STORED_ERRORS = 200
 """Failed cells recorded per sweep in the registry; the store keeps them all."""
 
@@ -59,10 +62,20 @@ class Sweeps:
         self._lock = threading.Lock()
         self._running: dict[uuid.UUID, _Running] = {}
         self._closed = False
+        self._stores: dict[uuid.UUID, ZarrStore] = {}
 
     def store(self, sweep_id: uuid.UUID) -> ZarrStore:
-        """The sweep's result store (whether or not it exists yet)."""
-        return ZarrStore(self.root.store_path(sweep_id))
+        """The sweep's result store (whether or not it exists yet).
+
+        One object per sweep, kept for the next request: it holds the opened metadata
+        and arrays, which cost some 20 ms to open again.
+        """
+        with self._lock:
+            store = self._stores.pop(sweep_id, None) or ZarrStore(self.root.store_path(sweep_id))
+            self._stores[sweep_id] = store  # most recently used last
+            while len(self._stores) > _STORES_KEPT:
+                self._stores.pop(next(iter(self._stores)))
+            return store
 
     @property
     def running(self) -> int:
@@ -121,6 +134,8 @@ class Sweeps:
             running = self._running.get(sweep_id)
         if running is not None:
             running.thread.join(timeout)
+        with self._lock:
+            self._stores.pop(sweep_id, None)
         self.root.purge(sweep_id)
         self.registry.delete(sweep_id)
 

@@ -9,9 +9,11 @@ A store holds one sweep's dataset (``storage.dataset``). The life of a store:
 3. ``finalize(attrs)`` once the sweep ends (records attributes; the Zarr store
    consolidates its metadata).
 
-Readers call ``open()`` at any time and see, for every cell, either its finished values
-or fill values. ``done_mask()`` says which cells are finished, which is what a resumed
-sweep needs.
+Readers call ``open()`` or ``read()`` at any time and see, for every cell, either its
+finished values or fill values. ``done_mask()`` says which cells are finished, which is
+what a resumed sweep needs. A store whose ``status`` attribute is ``"succeeded"`` is
+complete: every cell is done and no writer is left, so ``read`` skips the done mask. A
+writer that takes up a store again first sets ``status`` to ``"running"``.
 
 Values for a cell are given as a mapping from variable name to array (or as an
 ``xarray.Dataset``), without the system and theta dims. Variables left out stay at their
@@ -199,7 +201,7 @@ class ResultStore(ABC):
         dataset = self.lazy()
         indexers = dict(indexers or {})
         variable = dataset[name]
-        if name not in self._schema().cell:
+        if name not in self._schema().cell or dataset.attrs.get("status") == "succeeded":
             return variable.isel(indexers).load()
         # done first, as in open: data of a cell done now was written before
         done = dataset["done"].isel({d: i for d, i in indexers.items() if d in ("system", "theta")})

@@ -229,6 +229,29 @@ class StoreContract:
         assert_cell_is_fill(opened.load(), 0, 0)
         assert_cell_is_tagged(store.open().load(), 0, 0)
 
+    # --- read: one variable, only what is selected ---------------------------------------
+
+    def test_read_equals_the_same_selection_of_open(self, store):
+        store.write_cell(1, 2, full_cell(make_template(), 1, 2))
+        store.write_cell(0, 0, {"J_opt": 1.5})
+        opened = store.open().load()
+        for name, indexers in (("J_opt", {}), ("cost", {"system": 1, "theta": 2}),
+                               ("h", {"system": 1, "theta": [0, 2], "g0": 3}),
+                               ("done", {"theta": 0}), ("theta", {"theta": [1, 2]})):
+            xr.testing.assert_identical(store.read(name, indexers), opened[name].isel(indexers))
+
+    def test_read_masks_a_cell_whose_data_landed_before_its_done_flag(self, store):
+        # a writer between its data chunks and its done chunk
+        prepared = store._schema().prepare_cell(0, 1, {"J_opt": 7.0})
+        store._write_chunks([(name, (0, 1), array) for name, array in prepared.items()])
+        assert np.isnan(store.read("J_opt", {"system": 0, "theta": 1}).values)
+        assert np.isnan(store.read("J_opt").values).all()
+
+    def test_read_of_a_succeeded_store_gives_its_values(self, store):
+        store.write_cells([(i, j, {"J_opt": tag(i, j)}) for i in range(2) for j in range(3)])
+        store.finalize({"status": "succeeded"})
+        np.testing.assert_array_equal(store.read("J_opt", {"theta": 1}).values, [2.0, 12.0])
+
     def test_threads_writing_different_cells_lose_nothing(self, store):
         template_ = make_template()
         threads = [
