@@ -1,26 +1,72 @@
-# Scheduler + workers + a sweep run on one image, with a shared volume for the data.
-# (Not run in CI: the test suite starts the same topology as separate `dask scheduler`,
-# `dask worker` and `voi-sweep run --scheduler` processes on loopback.)
+# The service on a Dask cluster of separate processes, one image for all:
+#
+#     docker compose up -d --build --scale worker=4
+#
+# http://localhost:8000 is the API and its page; http://localhost:8787 is Dask's dashboard.
+# The API needs the scheduler only to run sweeps: it starts without one, waits for it, and
+# a sweep whose scheduler is gone longer than VOI_SWEEP_SCHEDULER_TIMEOUT fails with that
+# reason (POST /sweeps/{id}/retry resumes it). Workers exit when they lose the scheduler;
+# their restart policy brings them back to the new one.
+#
+# (No Docker engine runs in CI: tests/test_deployment.py checks this file against the code,
+# and tests/test_drills.py runs the same topology as separate processes on loopback.)
 services:
   scheduler:
     build: .
     image: voi-sweep
     command: dask scheduler --host 0.0.0.0 --port 8786 --dashboard-address :8787
     ports: ["8787:8787"]
+    restart: unless-stopped
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8787/health', timeout=5)"]
+      interval: 10s
+      timeout: 6s
+      retries: 3
+      start_period: 20s
+
   worker:
     image: voi-sweep
-    depends_on: [scheduler]
-    command: dask worker tcp://scheduler:8786 --nthreads 1 --nworkers 2
+    depends_on:
+      scheduler: {condition: service_healthy}
+    command: dask worker tcp://scheduler:8786 --nthreads 1 --nworkers 1 --memory-limit 4GiB
+    environment:
+      VOI_SWEEP_DATA: /data
     volumes: ["data:/data"]
+    restart: unless-stopped
     deploy:
-      replicas: 1
-  sweep:
+      replicas: 2
+
+  api:
     image: voi-sweep
-    depends_on: [worker]
+    depends_on:
+      scheduler: {condition: service_healthy}
+    command: voi-sweep serve --host 0.0.0.0 --port 8000
     environment:
       DASK_SCHEDULER_ADDRESS: tcp://scheduler:8786
       VOI_SWEEP_DATA: /data
-    command: voi-sweep run examples/paper.json
+      VOI_SWEEP_MAX_RUNNING: "2"
+      VOI_SWEEP_SCHEDULER_TIMEOUT: "120"
+    ports: ["8000:8000"]
     volumes: ["data:/data"]
+    restart: unless-stopped
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=5)"]
+      interval: 10s
+      timeout: 6s
+      retries: 3
+      start_period: 30s
+
+  # A one-off batch run on the same cluster: docker compose run --rm sweep
+  sweep:
+    image: voi-sweep
+    profiles: ["batch"]
+    depends_on:
+      scheduler: {condition: service_healthy}
+    command: voi-sweep run examples/paper.json --out /data/runs
+    environment:
+      DASK_SCHEDULER_ADDRESS: tcp://scheduler:8786
+      VOI_SWEEP_DATA: /data
+    volumes: ["data:/data"]
+
 volumes:
   data:

@@ -1,8 +1,9 @@
 """The FastAPI application: ``create_app(settings)``.
 
-The lifespan opens the data root, the registry and the Dask client (an embedded
-LocalCluster unless ``settings.scheduler`` names one), then takes up the sweeps a
-previous run left running or queued. Routers go per resource: sweeps, data, plots,
+The lifespan locks the data root (one API per root), opens the registry and the Dask
+client (an embedded LocalCluster unless ``settings.scheduler`` names one; a named
+scheduler need not answer yet), then takes up the sweeps a previous run left running or
+queued. Routers go per resource: sweeps, data, plots,
 pages and health. Every route but /health needs the token when one is set.
 """
 from __future__ import annotations
@@ -16,9 +17,8 @@ from fastapi.openapi.utils import get_openapi
 from service import errors
 from service.cluster import ClusterWatch
 from service.config import Settings
-from service.coordinator import connect
 from service.deps import require_token
-from service.jobs import Sweeps
+from service.jobs import DataRootLock, Sweeps
 from service.routes import data, health, pages, plots, sweeps
 from storage import DataRoot, Registry
 from workers.spec import SweepSpec
@@ -35,21 +35,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         root = DataRoot(settings.data)
-        registry = Registry(root.registry_path)
-        client, owned = connect(settings.scheduler, settings.workers)
-        app.state.cluster = ClusterWatch(client)
-        app.state.sweeps = Sweeps(registry, root, client, max_running=settings.max_running,
-                                  limits=settings.limits)
-        app.state.sweeps.resume()
-        _log.info("voi-sweep API: data %s, Dask %s", root.root, client.scheduler.address)
-        try:
-            yield
-        finally:
-            app.state.sweeps.close()
-            app.state.cluster.close()
-            cluster = client.cluster if owned else None
-            client.close()
-            if cluster is not None:
+        with DataRootLock(root.root):
+            registry = Registry(root.registry_path)
+            cluster = ClusterWatch(settings.scheduler, settings.workers)
+            try:
+                app.state.cluster = cluster
+                app.state.sweeps = Sweeps(registry, root, cluster,
+                                          max_running=settings.max_running, limits=settings.limits,
+                                          scheduler_timeout=settings.scheduler_timeout)
+                app.state.sweeps.resume()
+                _log.info("voi-sweep API: data %s, Dask %s", root.root, cluster.address)
+                yield
+            finally:
+                if hasattr(app.state, "sweeps"):
+                    app.state.sweeps.close()
                 cluster.close()
 
     app = FastAPI(

@@ -186,7 +186,11 @@ def command_serve(args) -> None:
         ("data", args.data), ("scheduler", args.scheduler), ("workers", args.workers),
         ("max_running", args.max_running)) if value is not None}
     settings = _settings(**overrides)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    from service.jobs import DataRootLock
+
+    # taken here too, so that a second API on the root says so in one line, before uvicorn
+    with DataRootLock(settings.data):
+        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
 
 
 def _client(args):

@@ -10,6 +10,7 @@ No other module reads the environment; the CLI's flags override these fields.
 | VOI_SWEEP_TOKEN | ``token`` |
 | VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
 | VOI_SWEEP_URL | ``url``: the API the CLI's submit, status, list and cancel talk to |
+| VOI_SWEEP_SCHEDULER_TIMEOUT | ``scheduler_timeout``: seconds a sweep waits for a lost scheduler |
 | VOI_SWEEP_MAX_SYSTEMS, _THETAS, _GRID_POINTS, _STEPS, _BODY_BYTES | ``Limits`` |
 """
 from __future__ import annotations
@@ -68,6 +69,9 @@ class Settings(Limits, BaseSettings):
         VOI_SWEEP_MAX_RUNNING: sweeps the API runs at once; later ones wait, queued.
     url : str
         VOI_SWEEP_URL: the API that the CLI's client commands talk to.
+    scheduler_timeout : float
+        VOI_SWEEP_SCHEDULER_TIMEOUT: seconds a running sweep waits for a lost (or not yet
+        started) Dask scheduler to answer before it fails with that reason.
     """
 
     model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore",
@@ -80,6 +84,7 @@ class Settings(Limits, BaseSettings):
     token: SecretStr | None = None
     max_running: int = Field(default=2, ge=1)
     url: str = "http://127.0.0.1:8000"
+    scheduler_timeout: float = Field(default=120.0, gt=0)
 
     @property
     def limits(self) -> Limits:

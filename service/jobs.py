@@ -4,26 +4,40 @@ Each running sweep is coordinated by ``service.coordinator.run`` in a thread of 
 own, off the event loop; its cells run on the Dask cluster. The registry is the truth
 about every sweep, so a restarted API finds the sweeps that were running or queued
 and takes them up again, oldest first: the coordinator resumes each from its store.
+
+Only one API may coordinate the sweeps of a data root: ``DataRootLock`` holds an
+exclusive ``flock`` on a file in it for the API's life, and a second API refuses to
+start. The kernel drops the lock when its process dies, however it dies.
+
+A lost Dask scheduler cancels the futures of every running sweep. Its cells were lost,
+not failed: the sweep waits, still running, for the cluster to answer again and resumes
+from its store. If no scheduler answers within ``scheduler_timeout`` seconds, the sweep
+fails, with that reason; ``retry`` takes it up again later.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
+import os
 import threading
+import time
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from dask.distributed import Client
+from pathlib import Path
 
+from service.cluster import ClusterWatch
 from service.coordinator import run, template_for
+from service.errors import ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.registry import TERMINAL
 from workers.spec import SweepSpec, load_spec
 from workers.tasks import settings_of
 
-__all__ = ["Sweeps"]
+__all__ = ["DataRootBusy", "DataRootLock", "Sweeps"]
 
 _log = logging.getLogger("voi_sweep.jobs")
 
@@ -31,11 +45,86 @@ _MAX_STORED_ERRORS = 200
 """Failed cells recorded per sweep in the registry; the store keeps them all."""
 
 
+class DataRootBusy(ServiceError):
+    """Another API already coordinates the sweeps of this data root."""
+
+    status = 409
+
+
+class DataRootLock:
+    """An exclusive lock on a data root, held by the one API that coordinates its sweeps.
+
+    ``flock`` on ``root/LOCK``: the kernel releases it when the holder's process ends,
+    even by SIGKILL, so a crashed API never blocks the next one. Taking it again in the
+    process that holds it is allowed (the CLI takes it before the app's lifespan does);
+    the file is unlocked when the last holder releases it.
+
+    Parameters
+    ----------
+    root : path
+        The data root (a local folder: the registry's).
+    """
+
+    LOCK = "api.lock"
+    _held: dict[Path, list] = {}  # resolved path -> [descriptor, holders]
+    _guard = threading.Lock()
+
+    def __init__(self, root):
+        self.path = (Path(root).expanduser().resolve() / self.LOCK)
+        self._holding = False
+
+    def acquire(self) -> DataRootLock:
+        """Take the lock.
+
+        Raises
+        ------
+        DataRootBusy
+            Naming the process that holds it, if another process does.
+        """
+        with self._guard:
+            held = self._held.get(self.path)
+            if held is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                descriptor = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+                try:
+                    fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    holder = os.pread(descriptor, 64, 0).decode(errors="replace").strip()
+                    os.close(descriptor)
+                    raise DataRootBusy(
+                        f"the data root {self.path.parent} is in use by another voi-sweep API "
+                        f"(pid {holder or 'unknown'}); one API per data root") from None
+                os.ftruncate(descriptor, 0)
+                os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
+                held = self._held[self.path] = [descriptor, 0]
+            held[1] += 1
+            self._holding = True
+        return self
+
+    def release(self) -> None:
+        with self._guard:
+            if not self._holding:
+                return
+            self._holding = False
+            held = self._held[self.path]
+            held[1] -= 1
+            if held[1] == 0:
+                del self._held[self.path]
+                os.close(held[0])  # closing the last descriptor drops the flock
+
+    def __enter__(self) -> DataRootLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
 @dataclass
 class _Running:
     thread: threading.Thread
     cancel: threading.Event
     stopping: bool = False  # set when the API shuts down: the sweep stays "running"
+    interrupted: bool = False  # set when the scheduler was lost: the sweep resumes
 
 
 class Sweeps:
@@ -45,20 +134,24 @@ class Sweeps:
     ----------
     registry : storage.Registry
     root : storage.DataRoot
-    client : distributed.Client
-        Shared by every sweep's coordinator thread.
+    cluster : service.cluster.ClusterWatch
+        Its client is shared by every sweep's coordinator thread.
     max_running : int
         Sweeps run at once; later ones wait, queued.
     limits : service.config.Limits
+    scheduler_timeout : float
+        Seconds a sweep waits for a lost (or not yet started) scheduler before it fails.
     """
 
-    def __init__(self, registry: Registry, root: DataRoot, client: Client, *,
-                 max_running: int, limits):
-        self.registry, self.root, self.client = registry, root, client
+    def __init__(self, registry: Registry, root: DataRoot, cluster: ClusterWatch, *,
+                 max_running: int, limits, scheduler_timeout: float = 120.0):
+        self.registry, self.root, self.cluster = registry, root, cluster
         self.max_running, self.limits = max_running, limits
+        self.scheduler_timeout = scheduler_timeout
         self._lock = threading.Lock()
         self._running: dict[uuid.UUID, _Running] = {}
         self._closed = False
+        cluster.on_loss(self._interrupt_all)
 
     def store(self, sweep_id: uuid.UUID) -> ZarrStore:
         """The sweep's result store (whether or not it exists yet)."""
@@ -124,6 +217,18 @@ class Sweeps:
         self.root.purge(sweep_id)
         self.registry.delete(sweep_id)
 
+    def retry(self, sweep_id: uuid.UUID) -> SweepRecord:
+        """Queue a failed or cancelled sweep again; it resumes from its store.
+
+        Raises
+        ------
+        storage.InvalidTransition
+            If the sweep is queued, running or has succeeded.
+        """
+        record = self.registry.requeue(sweep_id)
+        self._start_queued()
+        return self.registry.get(record.id)
+
     def resume(self) -> None:
         """Take up the sweeps a previous API left running or queued, oldest first."""
         for record in self.registry.unfinished():
@@ -159,6 +264,27 @@ class Sweeps:
                 self._running[record.id] = item
                 item.thread.start()
 
+    def _interrupt_all(self) -> None:
+        with self._lock:
+            running = list(self._running.values())
+        for item in running:
+            item.interrupted = True
+            item.cancel.set()
+
+    def _wait_for_cluster(self, item: _Running, sweep_id: uuid.UUID):
+        """A live connection within ``scheduler_timeout``; None if there was none, or if the
+        API stops or the sweep is cancelled meanwhile. Clears the interrupt either way."""
+        end = time.monotonic() + self.scheduler_timeout
+        while True:
+            item.interrupted = False
+            item.cancel.clear()
+            connection = self.cluster.connection(min(1.0, max(0.0, end - time.monotonic())))
+            if connection is not None and not connection.lost():
+                return connection
+            if item.stopping or time.monotonic() >= end \
+                    or self.registry.get(sweep_id).status != "running":
+                return None
+
     def _coordinate(self, record: SweepRecord) -> None:
         sweep_id = record.id
         item = self._running[sweep_id]
@@ -168,12 +294,37 @@ class Sweeps:
             def progress(done: int, total: int, failed: int) -> None:
                 self.registry.set_progress(sweep_id, done=done, total=total, failed=failed)
 
-            outcome = run(spec, self.store(sweep_id), client=self.client, progress=progress,
-                          cancel=item.cancel)
-            if not item.stopping:
-                for error in outcome.errors[:_MAX_STORED_ERRORS]:
-                    self.registry.add_error(sweep_id, error)
-                self._finish(sweep_id, outcome.status)
+            while True:
+                connection = self._wait_for_cluster(item, sweep_id)
+                if item.stopping or self.registry.get(sweep_id).status != "running":
+                    return  # the API stops, or a cancel came meanwhile: that status stands
+                if connection is None:
+                    self.registry.add_error(sweep_id, {"error": (
+                        f"the Dask scheduler at {self.cluster.address} did not answer for "
+                        f"{self.scheduler_timeout:g} s (VOI_SWEEP_SCHEDULER_TIMEOUT); the finished "
+                        "cells are kept: retry the sweep once the cluster is back")})
+                    self._finish(sweep_id, "failed")
+                    return
+                try:
+                    outcome = run(spec, self.store(sweep_id), client=connection.client,
+                                  progress=progress, cancel=item.cancel)
+                except Exception:
+                    if item.stopping:
+                        return
+                    if not (item.interrupted or connection.lost()):
+                        raise
+                    _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers",
+                                 sweep_id, exc_info=True)
+                    continue
+                if item.stopping:
+                    return
+                if outcome.status == "succeeded" or not (item.interrupted or connection.lost()):
+                    break
+                # The scheduler went away under this run: its cells were lost, not failed.
+                _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
+            for error in outcome.errors[:_MAX_STORED_ERRORS]:
+                self.registry.add_error(sweep_id, error)
+            self._finish(sweep_id, outcome.status)
         except Exception as error:  # noqa: BLE001 - the sweep fails with the reason; the API goes on
             _log.exception("sweep %s failed", sweep_id)
             if not item.stopping:

@@ -288,6 +288,28 @@ class Registry:
             )
             return self._record(self._row(connection, sweep_id))
 
+    def requeue(self, sweep_id: uuid.UUID | str) -> SweepRecord:
+        """Queue a failed or cancelled sweep again, to resume from its store.
+
+        The one way out of a terminal status: finished_at, the failed count and the
+        errors of the earlier attempt are cleared; started_at is kept.
+
+        Raises
+        ------
+        InvalidTransition
+            If the sweep is queued, running or has succeeded.
+        """
+        sweep_id = parse_sweep_id(sweep_id)
+        with self._transaction() as connection:
+            current = self._row(connection, sweep_id)["status"]
+            if current not in ("failed", "cancelled"):
+                raise InvalidTransition(f"sweep {sweep_id}: only a failed or cancelled sweep can "
+                                        f"be retried, this one is {current}")
+            connection.execute(
+                "UPDATE sweeps SET status = 'queued', finished_at = NULL, failed = 0, "
+                "errors = '[]' WHERE id = ?", (str(sweep_id),))
+            return self._record(self._row(connection, sweep_id))
+
     def set_progress(self, sweep_id: uuid.UUID | str, *, done: int | None = None,
                      total: int | None = None, failed: int | None = None) -> None:
         """Set any of the progress counts; counts left as None keep their value."""

@@ -1,4 +1,4 @@
-"""/sweeps: submit, list, inspect, cancel and purge sweeps."""
+"""/sweeps: submit, list, inspect, cancel, retry and purge sweeps."""
 from __future__ import annotations
 
 from typing import Annotated
@@ -64,3 +64,13 @@ def cancel(record: RecordDep, sweeps: SweepsDep,
         sweeps.purge(record.id)
         return Response(status_code=204)
     return SweepOut.of(sweeps.cancel(record.id))
+
+
+@router.post("/{sweep_id}/retry", status_code=202, response_model=SweepOut,
+             responses=_problems(401, 404, 409, 422))
+def retry(record: RecordDep, sweeps: SweepsDep, response: Response) -> SweepOut:
+    """Queue a failed or cancelled sweep again (409 otherwise); it resumes from its store,
+    keeping every finished cell."""
+    retried = sweeps.retry(record.id)
+    response.headers["Location"] = f"/sweeps/{record.id}"
+    return SweepOut.of(retried)
