@@ -142,8 +142,8 @@ class ClusterWatch:
             self._adopt(client)  # Dask reconnected this client by itself
         elif (client is None or client.status in ("closed", "closing")) and not self.embedded:
             try:
-                fresh = Client(self.address, timeout=f"{self.connect_timeout}s",
-                               set_as_default=False)
+                # the default client: the coordinator's as_completed takes its loop from it
+                fresh = Client(self.address, timeout=f"{self.connect_timeout}s")
             except (OSError, TimeoutError) as error:
                 _log.debug("no Dask scheduler at %s yet: %s", self.address, error)
                 return

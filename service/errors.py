@@ -31,7 +31,7 @@ from storage.errors import InvalidTransition, PathError, StorageError, SweepNotF
 from workers.errors import WorkersError
 from workers.spec import SpecError
 
-__all__ = ["ServiceError", "NotFound", "Unauthorized", "PayloadTooLarge", "Conflict",
+__all__ = ["ServiceError", "NotFound", "Unauthorized", "PayloadTooLarge", "Conflict", "InsufficientStorage",
            "UnsupportedMediaType", "InvalidRequest", "Problem", "FieldFault", "problem_response", "install"]
 
 PROBLEM_JSON = "application/problem+json"
@@ -74,6 +74,12 @@ class Conflict(ServiceError):
 
 class UnsupportedMediaType(ServiceError):
     status = 415
+
+
+class InsufficientStorage(ServiceError):
+    """The data disk is full: nothing of the request was kept (RFC 4918's 507)."""
+
+    status = 507
 
 
 class InvalidRequest(ServiceError):

@@ -16,10 +16,12 @@ fails, with that reason; ``retry`` takes it up again later.
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import logging
 import os
+import sqlite3
 import threading
 import time
 import uuid
@@ -31,7 +33,7 @@ from pathlib import Path
 
 from service.cluster import ClusterWatch
 from service.coordinator import run, template_for
-from service.errors import ServiceError
+from service.errors import InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.registry import TERMINAL
 from workers.spec import SweepSpec, load_spec
@@ -43,6 +45,13 @@ _log = logging.getLogger("voi_sweep.jobs")
 
 _MAX_STORED_ERRORS = 200
 """Failed cells recorded per sweep in the registry; the store keeps them all."""
+
+
+def _disk_full(error: BaseException) -> bool:
+    """Whether ``error`` says the disk is full: ENOSPC or EDQUOT, or SQLite's SQLITE_FULL."""
+    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    return isinstance(error, sqlite3.OperationalError) and "full" in str(error)
 
 
 class DataRootBusy(ServiceError):
@@ -180,12 +189,15 @@ class Sweeps:
         sweep = dict(document) if isinstance(document, Mapping) else json.loads(document)
         # The store first: once registered, the sweep may be started by any thread.
         sweep_id = uuid.uuid4()
-        self.store(sweep_id).create(template_for(spec, settings_of(spec)))
         try:
+            self.store(sweep_id).create(template_for(spec, settings_of(spec)))
             record = self.registry.add(sweep, name=spec.name, sweep_id=sweep_id,
                                        total=len(spec.systems) * len(spec.thetas))
-        except BaseException:
+        except BaseException as error:
             self.root.purge(sweep_id)
+            if _disk_full(error):
+                raise InsufficientStorage(f"the data disk is full, nothing was stored: {error}") \
+                    from error
             raise
         self._start_queued()
         return self.registry.get(record.id)
@@ -328,7 +340,11 @@ class Sweeps:
         except Exception as error:  # noqa: BLE001 - the sweep fails with the reason; the API goes on
             _log.exception("sweep %s failed", sweep_id)
             if not item.stopping:
-                self.registry.add_error(sweep_id, {"error": f"{type(error).__name__}: {error}"})
+                reason = f"{type(error).__name__}: {error}"
+                if _disk_full(error):
+                    reason = (f"the data disk is full ({reason}); the finished cells are kept: "
+                              "retry the sweep once there is space")
+                self.registry.add_error(sweep_id, {"error": reason})
                 self._finish(sweep_id, "failed")
         finally:
             with self._lock:

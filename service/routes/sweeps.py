@@ -27,7 +27,7 @@ def _problems(*statuses: int) -> dict:
 
 
 @router.post("", status_code=202, response_model=SweepOut, openapi_extra=_SWEEP_FILE,
-             responses=_problems(401, 413, 415, 422))
+             responses=_problems(401, 413, 415, 422, 507))
 def submit(body: BodyDep, sweeps: SweepsDep, response: Response) -> SweepOut:
     """Validate a sweep file, store it and schedule it; 202 with its Location."""
     record = sweeps.submit(body)
