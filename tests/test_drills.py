@@ -334,3 +334,21 @@ def test_a_cell_over_the_workers_memory_limit_fails_with_the_reason_and_the_rest
         assert stored.done.sel(system="noisy").all() and not stored.done.sel(system="quiet").any()
         assert np.isfinite(stored.J_opt.sel(system="noisy")).all()
         cluster.wait_for_workers(2)  # the nanny brought the killed worker back
+
+
+# --- load --------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_many_sweeps_from_many_clients_all_finish_once_and_the_api_memory_stays_flat(tmp_path):
+    """A smaller run of benchmarks/load.py (README "Scaling out" quotes the full one)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("load", Path(__file__).parent.parent / "benchmarks" / "load.py")
+    load = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(load)
+    # measure() checks that every sweep succeeded, each exactly once, and none is lost
+    figures = load.measure(sweeps=20, clients=5, waves=2, deadline=240, folder=tmp_path)
+    first, second = figures["waves"]
+    assert second["rss_end_mib"] - first["rss_end_mib"] < 20, figures
+    assert figures["rss_peak_mib"] - figures["rss_idle_mib"] < 150, figures
