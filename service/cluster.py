@@ -12,7 +12,7 @@ that the sweeps that were running stop and wait for the cluster to come back. Fo
 cluster given by address, it also remakes the client when Dask has given up on it, so
 that a scheduler started again at the same address is found however late it comes.
 The API needs no scheduler to start: until one answers, /health says "degraded" and the
-sweeps wait, each for at most ``SweepQueue``'s ``scheduler_timeout``.
+sweeps wait, each for at most ``Sweeps.scheduler_timeout`` seconds.
 """
 from __future__ import annotations
 

@@ -129,6 +129,29 @@ def test_terminal_status_stamps_finished_at_and_is_final(registry, status):
         registry.set_status(record.id, "running")
 
 
+@pytest.mark.parametrize("status", ["failed", "cancelled"])
+def test_a_failed_or_cancelled_sweep_is_requeued_clean_keeping_started_at(registry, status):
+    record = registry.add(SWEEP, total=4)
+    started = registry.set_status(record.id, "running").started_at
+    registry.set_progress(record.id, done=2, failed=2)
+    registry.add_error(record.id, {"error": "disk full"})
+    registry.set_status(record.id, status)
+    again = registry.requeue(record.id)
+    assert (again.status, again.finished_at, again.errors) == ("queued", None, [])
+    assert again.progress == Progress(done=2, total=4, failed=0) and again.started_at == started
+
+
+@pytest.mark.parametrize("status", ["queued", "running", "succeeded"])
+def test_only_a_failed_or_cancelled_sweep_can_be_requeued(registry, status):
+    record = registry.add(SWEEP)
+    if status != "queued":
+        registry.set_status(record.id, "running")
+    if status == "succeeded":
+        registry.set_status(record.id, "succeeded")
+    with pytest.raises(InvalidTransition, match=f"only a failed or cancelled sweep.*{status}"):
+        registry.requeue(record.id)
+
+
 def test_queued_sweep_cannot_succeed_without_running(registry):
     record = registry.add(SWEEP)
     with pytest.raises(InvalidTransition, match="cannot go from queued to succeeded"):
