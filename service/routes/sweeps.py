@@ -1,4 +1,4 @@
-"""/sweeps: submit, list, inspect, cancel and purge sweeps."""
+"""/sweeps: submit, list, inspect, cancel, retry and purge sweeps."""
 from __future__ import annotations
 
 from typing import Annotated
@@ -27,7 +27,7 @@ def _problems(*statuses: int) -> dict:
 
 
 @router.post("", status_code=202, response_model=SweepOut, openapi_extra=_SWEEP_FILE,
-             responses=_problems(401, 413, 415, 422))
+             responses=_problems(401, 413, 415, 422, 507))
 def submit(body: BodyDep, sweeps: SweepsDep, response: Response) -> SweepOut:
     """Validate a sweep file, store it and schedule it; 202 with its Location."""
     record = sweeps.submit(body)
@@ -64,3 +64,13 @@ def cancel(record: RecordDep, sweeps: SweepsDep,
         sweeps.purge(record.id)
         return Response(status_code=204)
     return SweepOut.of(sweeps.cancel(record.id))
+
+
+@router.post("/{sweep_id}/retry", status_code=202, response_model=SweepOut,
+             responses=_problems(401, 404, 409, 422))
+def retry(record: RecordDep, sweeps: SweepsDep, response: Response) -> SweepOut:
+    """Queue a failed or cancelled sweep again (409 otherwise); it resumes from its store,
+    keeping every finished cell."""
+    retried = sweeps.retry(record.id)
+    response.headers["Location"] = f"/sweeps/{record.id}"
+    return SweepOut.of(retried)
