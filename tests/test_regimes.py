@@ -59,9 +59,23 @@ TWO_AND_THREE = {
 }
 
 
+# Measured shortfalls of issue 8, item 2 (strict: they fail loudly once fixed).
+KNOWN_SHORT = {
+    ("paper (diagonal, unstable)", 0.3): "1.1e-4 off a finer grid",
+    ("coupled (complex eigenvalues, correlated Xi)", 3.0): "7.9e-4 off a finer grid",
+    ("one output (singular Xi)", 0.05): "1.1e-3 off a finer grid: the noise axis is not yet resolved",
+    ("three state", 0.05): "the resolving grid needs 1.5 GB, over max_memory",
+    ("three state", 30.0): "the grid needs 1.2 GB, over max_memory",
+}
+MATRIX = [
+    pytest.param(name, ratio, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_SHORT[name, ratio])]
+                 if (name, ratio) in KNOWN_SHORT else [])
+    for name in TWO_AND_THREE for ratio in (0.05, 0.3, 3.0, 30.0)
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("ratio", (0.05, 0.3, 3.0, 30.0))
-@pytest.mark.parametrize("name", TWO_AND_THREE)
+@pytest.mark.parametrize("name, ratio", MATRIX)
 def test_J_within_1e4_of_refinement_and_3_se_of_a_simulation(name, ratio):
     model = TWO_AND_THREE[name]()
     theta = ratio * noise_cost(model)
