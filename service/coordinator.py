@@ -65,12 +65,13 @@ def _sweep_document(spec: SweepSpec) -> str:
 
 
 def template_for(spec: SweepSpec, settings: Settings):
-    """The empty dataset of ``spec``, with the sweep file and resolved settings as attributes."""
+    """The empty dataset of ``spec``, with the sweep file and resolved settings as attributes,
+    and each template parameter as a coordinate along ``system``."""
     n, m, p = spec.dims
     return template(
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=n,
         grid_points=settings.stored_points, curve_points=settings.parameters,
-        matrix_size=max(n, m, p),
+        matrix_size=max(n, m, p), parameters=spec.parameter_values(),
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),

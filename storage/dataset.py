@@ -17,6 +17,29 @@ the task layer before it is written; the store refuses arrays longer than G rath
 cut them silently. This keeps the store exact whenever the sweep fixes the grid and
 bounded whenever the solver chooses it.
 
+Plant parameters
+----------------
+A system of the sweep file may be a template over named plant parameters
+(``workers.spec.SystemTemplate``). Each parameter is a coordinate along ``system``,
+named as in the file, float64, NaN for a system that does not have it (a hand-written
+system, or another template's). Its attrs carry ``role: "plant parameter"``
+(``parameter_names`` finds them).
+
+These are plain 1-D coordinates, because that is what Zarr stores and ``xr.open_zarr``
+gives back exactly: a pandas MultiIndex over ``system`` cannot be written to Zarr, and
+a stacked (a, w, theta) layout could not hold hand-written systems beside templates.
+xarray selects by value only through an index, and indexes are not stored, so one call
+attaches it after opening::
+
+    ds = index_parameters(xr.open_zarr(path))
+    ds.J_opt.sel(a=1.3, theta=0.5)           # every w at a = 1.3
+    ds.J_opt.sel(a=1.3, w=1e-3, theta=0.5)   # one system: the system dim is dropped
+    ds.J_opt.sel(a=1.31, method="nearest")
+
+``ParameterIndex`` is that index: one xarray index over all the parameter coordinates
+of ``system``, which keeps the labels' own index (``sel(system="paper")`` still works)
+and selects any subset of parameters at once, exactly or nearest.
+
 Matrices
 --------
 The system matrices share the dims ``row`` and ``col`` of length max(n, m, p); a
@@ -25,11 +48,13 @@ NaN, so ``A.sel(system=s)[:n, :n]`` etc. recover it.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import xarray as xr
+from xarray import Index
+from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 
@@ -48,7 +73,14 @@ __all__ = [
     "cell_variables",
     "system_variables",
     "template",
+    "PARAMETER_ROLE",
+    "ParameterIndex",
+    "parameter_names",
+    "index_parameters",
 ]
+
+PARAMETER_ROLE = "plant parameter"
+"""The ``role`` attribute of a parameter coordinate."""
 
 SYSTEM_MATRICES = {
     "A": "state transition matrix",
@@ -147,6 +179,7 @@ def template(
     grid_points: int | Sequence[int],
     curve_points: int,
     matrix_size: int | None = None,
+    parameters: Mapping[str, Sequence[float]] | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
     """The empty dataset of a sweep: every variable of SPEC.md at its fill value.
@@ -167,6 +200,9 @@ def template(
         Length of the ``k`` dim of the search curves.
     matrix_size : int, optional
         Length of ``row`` and ``col``: max(n, m, p). Defaults to n.
+    parameters : mapping of str to sequence of float, optional
+        Plant parameters: name to one value per system (NaN where a system has none),
+        each a coordinate along ``system`` (see "Plant parameters" above).
     attrs : mapping, optional
         Dataset attributes (the sweep file, resolved settings, version, ...). Values
         must be JSON-compatible.
@@ -220,6 +256,18 @@ def template(
         "col": np.arange(matrix_size),
         **{dim: np.arange(length) for dim, length in zip(g, grid)},
     }
+    for name, values in (parameters or {}).items():
+        values = np.asarray(values, dtype=float)
+        if name in coords or name in variables or name in g or name.startswith("grid_e"):
+            raise StoreError(f"parameters: {name!r} is a name of the dataset already")
+        if values.shape != (S,):
+            raise StoreError(f"parameters: {name!r} needs one value per system ({S}), "
+                             f"got shape {values.shape}")
+        coords[name] = ("system", values, {
+            "description": f"plant parameter {name} of the sweep file's templates "
+                           "(NaN for a system without it)",
+            "role": PARAMETER_ROLE,
+        })
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))
 
 
@@ -237,3 +285,123 @@ def system_variables(dataset: xr.Dataset) -> list[str]:
         name for name, variable in dataset.data_vars.items()
         if variable.dims[:1] == ("system",) and "theta" not in variable.dims
     ]
+
+
+def parameter_names(dataset: xr.Dataset | xr.DataArray) -> list[str]:
+    """The plant-parameter coordinates of a sweep's dataset, in their order."""
+    return [str(name) for name, coordinate in dataset.coords.items()
+            if coordinate.attrs.get("role") == PARAMETER_ROLE and coordinate.dims == ("system",)]
+
+
+def index_parameters(dataset):
+    """``dataset`` with a ``ParameterIndex`` over its parameter coordinates.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset or xarray.DataArray
+        A sweep's dataset (e.g. from ``xr.open_zarr``), or a variable of it.
+
+    Returns
+    -------
+    Same type
+        Selectable by parameter value (``.sel(a=1.3, theta=0.5)``); unchanged when the
+        sweep has no parameters or they are indexed already.
+    """
+    names = [name for name in parameter_names(dataset) if name not in dataset.xindexes]
+    if not names:
+        return dataset
+    return dataset.set_xindex(names, ParameterIndex)
+
+
+class ParameterIndex(Index):
+    """An xarray index over the plant-parameter coordinates of one dim (``system``).
+
+    ``sel`` takes any subset of the parameters, each a value or a list of values, and
+    keeps the systems that match all of them: exactly, or with ``method="nearest"``
+    (and ``tolerance``) the value of that parameter nearest to each one asked for. When
+    every parameter of the index is given a single value and one system matches, the
+    dim is dropped, as a full key of a pandas MultiIndex does. Systems whose value is
+    NaN (they lack the parameter) never match.
+    """
+
+    def __init__(self, values: Mapping[Hashable, np.ndarray], dim: Hashable,
+                 attrs: Mapping[Hashable, Mapping] | None = None):
+        self.values = {name: np.asarray(array, dtype=float) for name, array in values.items()}
+        self.dim = dim
+        self.attrs = {name: dict((attrs or {}).get(name, {})) for name in self.values}
+
+    @classmethod
+    def from_variables(cls, variables, *, options):
+        dims = {variable.dims for variable in variables.values()}
+        if len(dims) != 1 or len(next(iter(dims))) != 1:
+            raise ValueError("ParameterIndex: the coordinates must share one dim, got "
+                             f"{sorted(map(str, dims))}")
+        (dim,) = dims.pop()
+        return cls({name: variable.values for name, variable in variables.items()}, dim,
+                   {name: variable.attrs for name, variable in variables.items()})
+
+    def create_variables(self, variables=None):
+        return {name: xr.Variable(self.dim, array, self.attrs[name])
+                for name, array in self.values.items()}
+
+    def _matches(self, name, label, method, tolerance) -> np.ndarray:
+        values = self.values[name]
+        wanted = np.atleast_1d(np.asarray(label, dtype=float))
+        if method is not None:
+            if method != "nearest":
+                raise ValueError(f"ParameterIndex: method must be 'nearest' or None, got {method!r}")
+            choices = np.unique(values[np.isfinite(values)])
+            if choices.size == 0:
+                raise KeyError(f"no system has a value of {name}")
+            nearest = choices[np.abs(choices[:, None] - wanted[None, :]).argmin(axis=0)]
+            if tolerance is not None:
+                far = np.abs(nearest - wanted) > tolerance
+                if far.any():
+                    raise KeyError(f"no value of {name} within {tolerance} of {wanted[far].tolist()}")
+            wanted = nearest
+        mask = np.isin(values, wanted)
+        missing = [value for value in wanted if not (values == value).any()]
+        if missing:
+            shown = ", ".join(f"{value:g}" for value in missing)
+            known = ", ".join(f"{value:g}" for value in np.unique(values[np.isfinite(values)]))
+            raise KeyError(f"no system has {name} = {shown} (its values: {known}; "
+                           "method='nearest' takes the nearest)")
+        return mask
+
+    def sel(self, labels, method=None, tolerance=None) -> IndexSelResult:
+        unknown = [name for name in labels if name not in self.values]
+        if unknown:
+            raise KeyError(f"not parameters of this index: {unknown}")
+        mask = np.ones(len(next(iter(self.values.values()))), dtype=bool)
+        for name, label in labels.items():
+            mask &= self._matches(name, label, method, tolerance)
+        positions = np.flatnonzero(mask)
+        if positions.size == 0:
+            asked = ", ".join(f"{name}={label}" for name, label in labels.items())
+            raise KeyError(f"no system has {asked}")
+        scalar = all(np.ndim(label) == 0 for label in labels.values())
+        if scalar and len(labels) == len(self.values) and positions.size == 1:
+            return IndexSelResult({self.dim: int(positions[0])})
+        return IndexSelResult({self.dim: positions})
+
+    def isel(self, indexers):
+        indexer = indexers.get(self.dim)
+        if indexer is None:
+            return self
+        if isinstance(indexer, xr.Variable):
+            if indexer.ndim != 1:
+                return None
+            indexer = indexer.values
+        if isinstance(indexer, (int, np.integer)):
+            return None
+        return type(self)({name: array[indexer] for name, array in self.values.items()},
+                          self.dim, self.attrs)
+
+    def equals(self, other, *args, **kwargs) -> bool:
+        if not isinstance(other, ParameterIndex) or list(other.values) != list(self.values):
+            return False
+        return all(np.array_equal(self.values[name], other.values[name], equal_nan=True)
+                   for name in self.values)
+
+    def _repr_inline_(self, max_width: int) -> str:
+        return f"ParameterIndex over {self.dim!s}: {', '.join(map(str, self.values))}"

@@ -5,15 +5,24 @@
 (``systems[1].W: not symmetric``). ``check_limits`` refuses a valid sweep whose
 estimated work or memory exceeds the configured ``Limits``, quoting the estimate.
 
+A system of the file is either written out (``SystemSpec``) or a template over named
+plant parameters (``SystemTemplate``, with expressions of ``workers.templates``). A
+template expands into one system per point of its parameters' product grid; every
+expanded system is validated as a hand-written one would be, and ``SweepSpec.systems``
+lists them all, in file order, each labeled ``name[a=1.3,w=0.001]``.
+
 Everything here is checked before anything is scheduled; the numerics never see an
 invalid sweep.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple, Union
 
@@ -25,15 +34,19 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    PrivateAttr,
     StrictFloat,
     Tag,
+    TypeAdapter,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
 from workers.errors import WorkersError
 from workers.model import DELAYS, Plant, PlantError, derive
+from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
     "POLICIES",
@@ -41,6 +54,9 @@ __all__ = [
     "SpecError",
     "LimitError",
     "SystemSpec",
+    "SystemTemplate",
+    "ParameterRange",
+    "System",
     "ThetaRange",
     "ValueIterationSpec",
     "MonteCarloSpec",
@@ -50,6 +66,8 @@ __all__ = [
     "check_limits",
     "load_spec",
     "stored_points_per_dim",
+    "EXPANSION_CEILING",
+    "RESERVED_NAMES",
 ]
 
 POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
@@ -60,6 +78,31 @@ MATRIX_NAMES = ("A", "B", "C", "W", "V", "Q", "R")
 # points (odd so that a symmetric box has e = 0 on the grid), and never above the cap.
 _STORED_GRID_BUDGET = 4096
 _STORED_POINTS_CAP = 101
+
+EXPANSION_CEILING = 100_000
+"""Systems the templates of one sweep may expand to when no ``Limits`` are given (with
+limits, ``max_systems`` applies). Counted before anything is expanded."""
+
+RESERVED_NAMES = frozenset({
+    IDENTITY, "system", "theta", "policy", "k", "row", "col",
+    # the dataset's variables (storage.dataset; tests/test_parametric.py pins the match)
+    *MATRIX_NAMES, "S", "L", "Sigma", "M", "P_prior", "P_post", "K", "Xi", "base",
+    "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged", "edge_mass",
+    "eta_low", "eta_high", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
+    "regulation", "param", "curve_param", "curve_cost", "curve_rate", "curve_regulation",
+    "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done", "format",
+})
+"""Names a parameter may not take: I, and the dims, coordinates and variables of the
+dataset (a parameter becomes a coordinate of that name), besides g<i> and grid_e<i>.
+``format`` is the REST data route's own query parameter."""
+
+_PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
+_GRID_NAME = re.compile(r"g\d+|grid_e\d+")
+
+PARAMETER_DIGITS = 12
+"""Parameter values are kept to this many significant digits, so that the eleven
+values of a range from 1.0 to 1.5 are 1.0, 1.05, ..., 1.3, ... exactly as written, select
+by ``sel(a=1.3)``, and their labels name them exactly."""
 
 
 class Fault(NamedTuple):
@@ -109,14 +152,25 @@ class _Faults(ValueError):
         self.faults = faults
 
 
-# Tags of the theta union; pydantic puts them into error locations, users never wrote them.
+# Tags of the unions; pydantic puts them into error locations, users never wrote them.
 _THETA_TAGS = ("range", "list")
+_SYSTEM_TAGS = ("system", "template")
+
+
+def _is_tag(loc: tuple[str | int, ...], index: int) -> bool:
+    item = loc[index]
+    if index > 0 and item in _THETA_TAGS and isinstance(loc[index - 1], str):
+        # theta's own tag, or a parameter's (systems[i].parameters.<name>.<tag>)
+        if loc[index - 1] == "theta" or (index > 1 and loc[index - 2] == "parameters"):
+            return True
+    return (item in _SYSTEM_TAGS and index > 1 and isinstance(loc[index - 1], int)
+            and loc[index - 2] == "systems")
 
 
 def _location(loc: tuple[str | int, ...]) -> str:
     parts: list[str] = []
     for index, item in enumerate(loc):
-        if index > 0 and loc[index - 1] == "theta" and item in _THETA_TAGS:
+        if _is_tag(loc, index):
             continue
         if isinstance(item, int):
             parts.append(f"[{item}]")
@@ -271,6 +325,382 @@ Theta = Annotated[
 ]
 
 
+# --- templates: systems over named plant parameters -------------------------------------
+
+def _rounded(value: float) -> float:
+    return float(f"{value:.{PARAMETER_DIGITS}g}")
+
+
+def _format(value: float) -> str:
+    return f"{value:.{PARAMETER_DIGITS}g}"
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"must be finite, got {value!r}")
+    return value
+
+
+class ParameterRange(_Section):
+    """``num`` values of a plant parameter from ``start`` to ``stop`` inclusive.
+
+    Like a theta range, but a parameter may be zero or negative (a pole at -1.1), except
+    with ``spacing: "log"``. Values are kept to ``PARAMETER_DIGITS`` significant digits.
+    """
+
+    start: float
+    stop: float
+    num: int = Field(ge=1, le=10**6)
+    spacing: Literal["linear", "log"] = "linear"
+
+    _finite = field_validator("start", "stop")(_finite)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ParameterRange:
+        if self.stop < self.start:
+            raise _Faults([Fault("stop", f"must be >= start ({self.start!r}), got {self.stop!r}")])
+        if self.stop == self.start and self.num > 1:
+            raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
+        if self.spacing == "log" and self.start <= 0:
+            raise _Faults([Fault("start", f"must be > 0 with log spacing, got {self.start!r}")])
+        return self
+
+    def values(self) -> np.ndarray:
+        """The parameter's values, shape (num,)."""
+        if self.num == 1:
+            values = np.array([self.start])
+        elif self.spacing == "log":
+            values = np.geomspace(self.start, self.stop, self.num)
+        else:
+            values = np.linspace(self.start, self.stop, self.num)
+        return np.array([_rounded(value) for value in values])
+
+
+def _parameter_list(values: list[float]) -> list[float]:
+    faults, seen = [], {}
+    for index, value in enumerate(values):
+        if not math.isfinite(value):
+            faults.append(Fault(f"[{index}]", f"must be finite, got {value!r}"))
+            continue
+        rounded = _rounded(value)
+        if rounded in seen:
+            faults.append(Fault(f"[{index}]", f"repeats [{seen[rounded]}] ({_format(rounded)}; "
+                                              f"values count to {PARAMETER_DIGITS} significant digits)"))
+        seen.setdefault(rounded, index)
+    if faults:
+        raise _Faults(faults)
+    return [_rounded(value) for value in values]
+
+
+ParameterList = Annotated[
+    list[StrictFloat],
+    BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
+    Field(min_length=1),
+    AfterValidator(_parameter_list),
+]
+ParameterValues = Annotated[
+    Union[Annotated[ParameterRange, Tag("range")], Annotated[ParameterList, Tag("list")]],
+    Discriminator(_theta_kind),
+]
+
+
+def _template_slot(value: Any) -> Any:
+    """A template's matrix as written: a number, an expression, or rows of either."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+
+    def entry(item: Any) -> bool:
+        return isinstance(item, str) or (isinstance(item, (int, float)) and not isinstance(item, bool))
+
+    if entry(value):
+        return float(value) if not isinstance(value, str) else value
+    if isinstance(value, list) and value and all(isinstance(row, list) for row in value):
+        for i, row in enumerate(value):
+            for j, item in enumerate(row):
+                if not entry(item):
+                    raise _Faults([Fault(f"[{i}][{j}]", "must be a number or an expression (a string), "
+                                                        f"got {json.dumps(item)}")])
+        return [[float(item) if not isinstance(item, str) else item for item in row] for row in value]
+    if isinstance(value, list) and value and all(entry(item) for item in value):
+        raise ValueError("must be a list of rows; write a column as [[0.1], [0.1]] and a row as [[1, 0]]")
+    raise ValueError("must be a number, an expression (a string such as \"w * I\") or a list of rows")
+
+
+TemplateMatrix = Annotated[Union[float, str, list[list[Union[float, str]]]], BeforeValidator(_template_slot)]
+
+# Each matrix's rows and columns, as (n, m, p) names: what the identity I must fit.
+_SLOT_DIMS = {"A": ("n", "n"), "B": ("n", "m"), "C": ("p", "n"), "W": ("n", "n"),
+              "V": ("p", "p"), "Q": ("n", "n"), "R": ("m", "m")}
+
+
+@dataclass
+class _Slot:
+    """A compiled matrix of a template: a constant, entries, or one whole expression."""
+
+    constant: np.ndarray | None = None
+    entries: list | None = None          # rows of float | Expression
+    whole: Expression | None = None
+    size: int | None = None              # for a whole matrix expression: I's size
+
+
+class SystemTemplate(_Section):
+    """A system over named plant parameters; it expands to one system per grid point.
+
+    Matrices hold numbers and expressions of ``workers.templates`` (an entry such as
+    ``"a"``, or a whole matrix such as ``"w * I"``). ``parameters`` maps each name to
+    a range or a list of values; the names form a product grid, the last varying
+    fastest, and each point's system is labeled ``label[a=1.3,w=0.001]``.
+    """
+
+    label: str = Field(min_length=1, max_length=200)
+    A: TemplateMatrix
+    B: TemplateMatrix
+    C: TemplateMatrix
+    W: TemplateMatrix
+    V: TemplateMatrix
+    Q: TemplateMatrix
+    R: TemplateMatrix
+    parameters: dict[str, ParameterValues]
+
+    _slots: dict = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _compile(self) -> SystemTemplate:
+        faults = [fault for name in self.parameters for fault in _name_faults(name)]
+        slots, used = {}, set()
+        for matrix in MATRIX_NAMES:
+            value = getattr(self, matrix)
+            try:
+                slots[matrix] = _compile_slot(value)
+            except _Faults as error:
+                faults.extend(Fault(_join(matrix, f.location), f.reason) for f in error.faults)
+                continue
+            for location, expression in _expressions(matrix, slots[matrix]):
+                used |= expression.names
+                unknown = sorted(expression.names - set(self.parameters))
+                if unknown:
+                    known = ", ".join(self.parameters) or "none"
+                    faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
+                                                  f"{', '.join(map(repr, unknown))} (parameters: {known})"))
+        if len(slots) == len(MATRIX_NAMES):  # every matrix parsed: ``used`` is complete
+            faults += [Fault(f"parameters.{name}", "not used by any matrix (its systems would repeat)")
+                       for name in self.parameters if name not in used]
+        if not faults:
+            faults += _size_identities(slots)
+        if faults:
+            raise _Faults(faults)
+        self._slots = slots
+        return self
+
+    @property
+    def count(self) -> int:
+        """Systems it expands to: the product of its parameters' value counts."""
+        return math.prod(len(_values_of(values)) for values in self.parameters.values())
+
+    def points(self):
+        """Each grid point as a dict name -> value, the last parameter varying fastest."""
+        names = list(self.parameters)
+        grids = [_values_of(self.parameters[name]) for name in names]
+        for combination in itertools.product(*grids):
+            yield dict(zip(names, (float(value) for value in combination)))
+
+    def label_at(self, point: Mapping[str, float]) -> str:
+        """The expanded system's label, e.g. ``pole[a=1.3,w=0.001]``."""
+        if not point:
+            return self.label
+        return f"{self.label}[{','.join(f'{name}={_format(value)}' for name, value in point.items())}]"
+
+    def matrices_at(self, point: Mapping[str, float]) -> dict[str, np.ndarray]:
+        """The seven matrices at one grid point.
+
+        Raises
+        ------
+        _Faults
+            Where an expression cannot be evaluated there (e.g. a division by zero).
+        """
+        matrices, faults = {}, []
+        for matrix, slot in self._slots.items():
+            try:
+                matrices[matrix] = _evaluate_slot(slot, point, matrix)
+            except _Faults as error:
+                faults.extend(error.faults)
+        if faults:
+            raise _Faults(faults)
+        return matrices
+
+
+def _values_of(values) -> np.ndarray | list:
+    return values.values() if isinstance(values, ParameterRange) else values
+
+
+def _name_faults(name: str) -> list[Fault]:
+    where = f"parameters.{name}"
+    if name.startswith("_") or name.endswith("__"):
+        return [Fault(where, "dunder and underscore names are not allowed")]
+    if not _PARAMETER_NAME.fullmatch(name):
+        return [Fault(where, "must be a name: a letter, then letters, digits or _ (at most 50)")]
+    if name in RESERVED_NAMES or _GRID_NAME.fullmatch(name):
+        what = "the identity" if name == IDENTITY else "a name of the dataset"
+        return [Fault(where, f"{name!r} is reserved ({what}); choose another name")]
+    return []
+
+
+def _compile_slot(value) -> _Slot:
+    if isinstance(value, float):
+        return _Slot(constant=np.array([[value]]))
+    if isinstance(value, str):
+        try:
+            return _Slot(whole=parse(value))
+        except ExpressionError as error:
+            raise _Faults([Fault("", str(error))]) from None
+    rows, faults = [], []
+    for i, row in enumerate(value):
+        compiled = []
+        for j, item in enumerate(row):
+            if isinstance(item, float):
+                compiled.append(item)
+                continue
+            try:
+                expression = parse(item)
+            except ExpressionError as error:
+                faults.append(Fault(f"[{i}][{j}]", str(error)))
+                continue
+            if expression.is_matrix:
+                faults.append(Fault(f"[{i}][{j}]", "an entry must be a number, not a matrix (I may "
+                                                   "only stand for a whole matrix, as in \"w * I\")"))
+            compiled.append(expression)
+        rows.append(compiled)
+    if faults:
+        raise _Faults(faults)
+    if all(isinstance(item, float) for row in rows for item in row):
+        try:
+            return _Slot(constant=np.array(rows, dtype=float))
+        except ValueError:
+            pass  # ragged: Plant refuses it with its own message
+    return _Slot(entries=rows)
+
+
+def _expressions(matrix: str, slot: _Slot):
+    if slot.whole is not None:
+        yield matrix, slot.whole
+    for i, row in enumerate(slot.entries or []):
+        for j, item in enumerate(row):
+            if isinstance(item, Expression):
+                yield f"{matrix}[{i}][{j}]", item
+
+
+def _size_identities(slots: dict[str, _Slot]) -> list[Fault]:
+    """Give each whole-matrix use of I its size, inferred from the other matrices."""
+    sizes: dict[str, int] = {}
+    for matrix, slot in slots.items():
+        rows, cols = _SLOT_DIMS[matrix]
+        if slot.whole is not None and slot.whole.is_matrix:
+            continue
+        if slot.whole is not None:
+            shape = (1, 1)  # a number-valued expression is a 1x1 matrix
+        elif slot.constant is not None:
+            shape = slot.constant.shape
+        else:
+            shape = (len(slot.entries), len(slot.entries[0]))
+        sizes.setdefault(rows, shape[0])
+        sizes.setdefault(cols, shape[1])
+    identities = [matrix for matrix, slot in slots.items() if slot.whole is not None and slot.whole.is_matrix]
+    # I in B or C makes m = n or p = n: sizes flow through them until nothing changes
+    changed = True
+    while changed:
+        changed = False
+        for matrix in identities:
+            rows, cols = _SLOT_DIMS[matrix]
+            for known, unknown in ((rows, cols), (cols, rows)):
+                if known in sizes and unknown not in sizes:
+                    sizes[unknown] = sizes[known]
+                    changed = True
+    faults = []
+    for matrix in identities:
+        slot = slots[matrix]
+        rows, cols = _SLOT_DIMS[matrix]
+        known = {sizes[d] for d in (rows, cols) if d in sizes}
+        if len(known) > 1:
+            faults.append(Fault(matrix, f"I needs a square matrix here, but {matrix} must be "
+                                        f"{sizes[rows]} x {sizes[cols]}"))
+        elif not known:
+            faults.append(Fault(matrix, "the size of I cannot be inferred; write one of the "
+                                        "matrices it must fit as a list of rows"))
+        else:
+            slot.size = known.pop()
+    return faults
+
+
+def _evaluate_slot(slot: _Slot, point: Mapping[str, float], matrix: str) -> np.ndarray:
+    if slot.constant is not None:
+        return slot.constant
+    try:
+        if slot.whole is not None:
+            value = slot.whole.evaluate(point)
+            if isinstance(value, Identity):
+                return value.coefficient * np.eye(slot.size)
+            return np.array([[value]])
+    except ExpressionError as error:
+        raise _Faults([Fault(matrix, str(error))]) from None
+    faults, rows = [], []
+    for i, row in enumerate(slot.entries):
+        values = []
+        for j, item in enumerate(row):
+            if isinstance(item, Expression):
+                try:
+                    item = item.evaluate(point)
+                except ExpressionError as error:
+                    faults.append(Fault(f"{matrix}[{i}][{j}]", str(error)))
+                    item = math.nan
+            values.append(item)
+        rows.append(values)
+    if faults:
+        raise _Faults(faults)
+    try:
+        return np.array(rows, dtype=float)
+    except ValueError:
+        return rows  # ragged: Plant refuses it
+
+
+def _entry_kind(value: Any) -> str:
+    # called on the document when validating and on the models when serializing
+    if isinstance(value, SystemTemplate):
+        return "template"
+    return "template" if isinstance(value, Mapping) and "parameters" in value else "system"
+
+
+SystemEntry = Annotated[
+    Union[Annotated[SystemSpec, Tag("system")], Annotated[SystemTemplate, Tag("template")]],
+    Discriminator(_entry_kind),
+]
+
+
+@dataclass(frozen=True)
+class System:
+    """One system of a sweep, as it runs: hand-written, or one point of a template.
+
+    Attributes
+    ----------
+    label : str
+        The ``system`` coordinate's label.
+    plant : workers.model.Plant
+    parameters : dict
+        Parameter name to value; empty for a hand-written system.
+    entry : int
+        Its place in the file's ``systems`` list.
+    """
+
+    label: str
+    plant: Plant
+    parameters: dict = field(default_factory=dict)
+    entry: int = 0
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        """(n, m, p): state, input and output dimensions."""
+        return self.plant.n, self.plant.m, self.plant.p
+
+
 class ValueIterationSpec(_Section):
     """Settings of ``workers.value_iteration.solve``; null means the solver chooses."""
 
@@ -322,26 +752,47 @@ class ClosedLoopSpec(_Section):
     horizon: int = Field(default=2000, ge=1)
 
 
+class _LimitFaults(_Faults):
+    """Faults of a limit found while validating; ``load_spec`` raises a ``LimitError``."""
+
+    def __init__(self, faults: list[Fault], estimate: dict[str, Any]):
+        super().__init__(faults)
+        self.estimate = estimate
+
+
+_ENTRY = TypeAdapter(SystemEntry)
+
+
 class SweepSpec(_Section):
     """The sweep file of SPEC.md, validated.
 
     Building one (``SweepSpec.model_validate`` or ``load_spec``) checks every rule:
     each system passes ``Plant``, labels are unique, all systems share n, m, p, theta
     values are finite, > 0 and strictly increasing, policies are known and unique.
-    ``load_spec`` turns a refusal into a ``SpecError`` listing all faults.
+    Templates are expanded (after their systems are counted against the limit) and every
+    expanded system passes the same rules. ``load_spec`` turns a refusal into a
+    ``SpecError`` listing all faults.
+
+    ``entries`` holds the file's ``systems`` as written (hand-written systems and
+    templates; ``model_dump`` gives them back under ``systems``); ``systems`` lists every
+    system the sweep runs, templates expanded.
     """
 
+    model_config = ConfigDict(extra="forbid", frozen=True, serialize_by_alias=True)
+
     name: str | None = Field(default=None, max_length=200)
-    systems: list[SystemSpec] = Field(min_length=1)
+    entries: list[SystemEntry] = Field(alias="systems", min_length=1)
     theta: Theta
     delay: Literal[DELAYS] = "one-step"
     value_iteration: ValueIterationSpec = Field(default_factory=ValueIterationSpec)
     monte_carlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)
     closed_loop: ClosedLoopSpec | None = None
 
+    _systems: list = PrivateAttr(default_factory=list)
+
     @model_validator(mode="wrap")
     @classmethod
-    def _check_across_systems(cls, data: Any, handler) -> SweepSpec:
+    def _check_across_systems(cls, data: Any, handler, info: ValidationInfo) -> SweepSpec:
         # Wrapping lets the rules that span systems run even when some field elsewhere
         # is wrong, so that one refusal lists every fault.
         if isinstance(data, SweepSpec):
@@ -351,25 +802,46 @@ class SweepSpec(_Section):
         except ValidationError as error:
             spec, faults = None, _faults_from(error)
         raw_systems = data.get("systems") if isinstance(data, Mapping) else None
+        systems = []
         if isinstance(raw_systems, list):
             if spec is not None:
-                valid = list(enumerate(spec.systems))
+                valid = list(enumerate(spec.entries))
             else:
                 valid = []
                 for index, raw in enumerate(raw_systems):
                     try:
-                        valid.append((index, SystemSpec.model_validate(raw)))
+                        valid.append((index, _ENTRY.validate_python(raw)))
                     except ValidationError:
                         pass  # already reported by the handler
-            faults.extend(_label_faults(raw_systems))
-            faults.extend(_dimension_faults(valid))
+            maximum = (info.context or {}).get("max_systems")
+            _check_expansion(valid, maximum)
+            systems, expansion_faults = _expand(valid)
+            faults.extend(expansion_faults)
+            validated = {index for index, _ in valid}
+            faults.extend(_label_faults(
+                [(system.label, system.entry, bool(system.parameters)) for system in systems]
+                + [(raw.get("label"), index, False) for index, raw in enumerate(raw_systems)
+                   if index not in validated and isinstance(raw, Mapping)]))
+            faults.extend(_dimension_faults(systems))
         if faults:
             raise _Faults(faults) from None
+        spec._systems = systems
         return spec
 
     @property
+    def systems(self) -> list[System]:
+        """Every system of the sweep, templates expanded, in file order."""
+        return self._systems
+
+    def __eq__(self, other: object) -> bool:
+        # the fields determine the expanded systems, whose arrays compare ambiguously
+        if not isinstance(other, SweepSpec):
+            return NotImplemented
+        return self.__dict__ == other.__dict__
+
+    @property
     def labels(self) -> list[str]:
-        """The system labels, in file order."""
+        """The system labels, in file order (templates expanded)."""
         return [system.label for system in self.systems]
 
     @property
@@ -388,18 +860,37 @@ class SweepSpec(_Section):
         """The validated ``Plant`` of each system, in file order."""
         return [system.plant for system in self.systems]
 
+    @property
+    def parameter_names(self) -> list[str]:
+        """The templates' parameter names, in order of first appearance."""
+        names: dict[str, None] = {}
+        for entry in self.entries:
+            if isinstance(entry, SystemTemplate):
+                names.update(dict.fromkeys(entry.parameters))
+        return list(names)
+
+    def parameter_values(self) -> dict[str, np.ndarray]:
+        """Each parameter's value per system, shape (systems,); NaN where a system has none
+        (a hand-written system, or a template without that parameter)."""
+        return {
+            name: np.array([system.parameters.get(name, math.nan) for system in self.systems])
+            for name in self.parameter_names
+        }
+
     def resolved(self) -> dict[str, Any]:
         """The settings this sweep runs with, defaults filled in (JSON-compatible).
 
         ``value_iteration.points_per_dim`` stays null when the solver chooses per cell
         (each cell's choice is in the dataset); ``stored_points_per_dim`` is the length
-        of the dataset's g_i axes (see ``stored_points_per_dim``).
+        of the dataset's g_i axes (see ``stored_points_per_dim``). ``parameters`` names
+        the templates' parameters, each a coordinate along ``system``.
         """
-        settings = self.model_dump(mode="json", exclude={"systems", "theta"})
+        settings = self.model_dump(mode="json", exclude={"entries", "theta"})
         n, m, p = self.dims
         settings.update(
             name=self.name or "sweep",
             labels=self.labels,
+            parameters=self.parameter_names,
             theta=self.thetas.tolist(),
             n=n,
             m=m,
@@ -409,35 +900,99 @@ class SweepSpec(_Section):
         return settings
 
 
-def _label_faults(raw_systems: list[Any]) -> list[Fault]:
+def _check_expansion(entries: list[tuple[int, Any]], maximum: int | None) -> None:
+    """Refuse, before expanding anything, templates that give too many systems."""
+    counts = [(index, entry.count if isinstance(entry, SystemTemplate) else 1)
+              for index, entry in entries]
+    total = sum(count for _, count in counts)
+    ceiling = EXPANSION_CEILING if maximum is None else maximum
+    if total <= ceiling:
+        return
+    largest = sorted((count, index) for index, count in counts if count > 1)[::-1][:3]
+    detail = ", ".join(f"systems[{index}] gives {count}" for count, index in largest)
+    if maximum is None:
+        fault = Fault("systems", f"the templates expand to {total} systems ({detail}), over the "
+                                 f"{EXPANSION_CEILING} any sweep may hold")
+        raise _Faults([fault])
+    fault = Fault("systems", f"{total} systems after expanding the templates ({detail}) exceed the "
+                             f"limit of {maximum} (VOI_SWEEP_MAX_SYSTEMS)")
+    raise _LimitFaults([fault], {"systems": total})
+
+
+def _expand(entries: list[tuple[int, Any]]) -> tuple[list[System], list[Fault]]:
+    """Every system of the validated entries, and the faults of the expanded ones.
+
+    An expanded system is validated as a hand-written one (``Plant``, then ``derive``).
+    A fault that recurs at several grid points of a template is reported once, at its
+    first point, with the number of the others.
+    """
+    systems, faults = [], []
+    for index, entry in entries:
+        if isinstance(entry, SystemSpec):
+            systems.append(System(entry.label, entry.plant, {}, index))
+            continue
+        first: dict[tuple[str, str], tuple[Fault, int]] = {}
+        for point in entry.points():
+            label = entry.label_at(point)
+            try:
+                plant = Plant(**entry.matrices_at(point))
+                derive(plant)
+            except _Faults as error:  # an expression that cannot be evaluated here
+                point_faults = [(fault, fault.reason) for fault in error.faults]
+            except PlantError as error:
+                # grouped by the kind of refusal: its numbers differ from point to point
+                point_faults = [(Fault(error.matrix, error.reason), type(error).__name__)]
+            else:
+                systems.append(System(label, plant, point, index))
+                continue
+            for fault, kind in point_faults:
+                key = (fault.location, kind)
+                if key in first:
+                    first[key] = (first[key][0], first[key][1] + 1)
+                else:
+                    at = ", ".join(f"{name}={_format(value)}" for name, value in point.items())
+                    first[key] = (Fault(_join(f"systems[{index}]", fault.location),
+                                        f"template {entry.label!r} at {at or 'its only point'}: "
+                                        f"{fault.reason}"), 0)
+        for fault, more in first.values():
+            if more:
+                fault = Fault(fault.location, f"{fault.reason} (and at {more} more of its "
+                                              f"{entry.count} parameter points)")
+            faults.append(fault)
+    return systems, faults
+
+
+def _label_faults(labels: list[tuple[Any, int, bool]]) -> list[Fault]:
+    """Duplicates among (label, place in the file, from a template) triples."""
     faults, first_seen = [], {}
-    for index, raw in enumerate(raw_systems):
-        label = raw.get("label") if isinstance(raw, Mapping) else None
+    for label, index, expanded in sorted(labels, key=lambda item: item[1]):
         if not isinstance(label, str):
             continue
         if label in first_seen:
+            origin = f" (from the template at systems[{index}])" if expanded else ""
             faults.append(Fault(
                 f"systems[{index}].label",
-                f"duplicate label {label!r} (already used by systems[{first_seen[label]}])",
+                f"duplicate label {label!r}{origin} (already used by systems[{first_seen[label]}])",
             ))
         else:
             first_seen[label] = index
     return faults
 
 
-def _dimension_faults(valid: list[tuple[int, SystemSpec]]) -> list[Fault]:
-    if not valid:
+def _dimension_faults(systems: list[System]) -> list[Fault]:
+    if not systems:
         return []
-    first_index, first = valid[0]
-    return [
-        Fault(
-            f"systems[{index}]",
-            f"has (n, m, p) = {system.dims} but systems[{first_index}] has {first.dims}; "
-            "all systems must share n, m, p",
-        )
-        for index, system in valid[1:]
-        if system.dims != first.dims
-    ]
+    first = systems[0]
+    faults, reported = [], set()
+    for system in systems[1:]:
+        if system.dims != first.dims and system.entry not in reported:
+            reported.add(system.entry)
+            faults.append(Fault(
+                f"systems[{system.entry}]",
+                f"has (n, m, p) = {system.dims} but systems[{first.entry}] has {first.dims}; "
+                "all systems must share n, m, p",
+            ))
+    return faults
 
 
 def stored_points_per_dim(n: int, points_per_dim: int | None) -> int:
@@ -471,7 +1026,7 @@ def estimate(spec: SweepSpec) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``systems``, ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
+        ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
         product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
         None when the solver chooses; ``stored_bytes``: size of the dataset's grid
@@ -576,9 +1131,14 @@ def load_spec(source: Any, *, limits=None) -> SweepSpec:
             document = json.loads(text)
         except json.JSONDecodeError as error:
             raise SpecError([Fault("", f"not valid JSON: {error}")]) from None
+    context = None if limits is None else {"max_systems": limits.max_systems}
     try:
-        spec = SweepSpec.model_validate(document)
+        spec = SweepSpec.model_validate(document, context=context)
     except ValidationError as error:
+        for item in error.errors():
+            raised = item.get("ctx", {}).get("error")
+            if isinstance(raised, _LimitFaults):
+                raise LimitError(raised.faults, raised.estimate) from None
         raise SpecError(_faults_from(error)) from None
     if limits is not None:
         check_limits(spec, limits)
