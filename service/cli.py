@@ -138,14 +138,16 @@ def command_run(args) -> None:
     finally:
         bar.close()
     dataset = store.open()
-    from service.plots import KINDS, save_plot
+    from service.plots import kinds_of, save_plot
 
-    for kind in KINDS:
+    # the figures against plant parameters too, when the sweep has templates
+    kinds = kinds_of(dataset)
+    for kind in kinds:
         save_plot(dataset, kind, out / f"{name}-{kind}.png")
     print(summary_table(dataset))
     print(f"\n{outcome.done}/{outcome.total} cells done, {outcome.failed} failed, "
           f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of cell compute; "
-          f"store {store.path}; plots {out}/{name}-{{{','.join(KINDS)}}}.png")
+          f"store {store.path}; plots {out}/{name}-{{{','.join(kinds)}}}.png")
     for error in outcome.errors[:10]:
         print(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}")
     if outcome.status != "succeeded":
@@ -155,13 +157,14 @@ def command_run(args) -> None:
 def summary_table(dataset) -> str:
     """Per system and theta: J*, and each policy's cost with its standard error."""
     policies = [str(p) for p in dataset.policy.values]
-    lines = [f"{'system':<12} {'theta':>7} {'J*':>9} " + " ".join(f"{p:>16}" for p in policies)]
+    width = max([12, *(len(str(label)) for label in dataset.system.values)])  # pole[a=1.3,w=0.001]
+    lines = [f"{'system':<{width}} {'theta':>7} {'J*':>9} " + " ".join(f"{p:>16}" for p in policies)]
     J = dataset.J_opt.values
     cost, se = dataset.cost.values, dataset.cost_se.values
     for s, label in enumerate(dataset.system.values):
         for t, theta in enumerate(dataset.theta.values):
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
-            lines.append(f"{str(label):<12} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+            lines.append(f"{str(label):<{width}} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
     return "\n".join(lines)
 
 

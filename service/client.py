@@ -520,7 +520,9 @@ class Sweep:
         Returns
         -------
         xarray.Dataset
-            Cells not yet done hold fill values (NaN).
+            Cells not yet done hold fill values (NaN). The plant parameters of the
+            sweep's templates are indexed (``storage.dataset.index_parameters``), so
+            ``ds.J_opt.sel(a=1.3, theta=0.5)`` selects by value.
 
         Raises
         ------
@@ -531,14 +533,17 @@ class Sweep:
         """
         import xarray as xr
 
+        from storage.dataset import index_parameters
+
         # asked here first, so that a wrong token or id raises its typed error, not aiohttp's
         self.client._request("HEAD", f"{self._route}/zarr/zarr.json")
         storage_options: dict[str, Any] = {}
         if self.client.token:
             # fsspec's HTTPFileSystem passes its extra options to every aiohttp request
             storage_options["headers"] = {"Authorization": f"Bearer {self.client.token}"}
-        return xr.open_zarr(f"{self.client.url}{self._route}/zarr", zarr_format=3, consolidated=True,
-                            storage_options=storage_options, **open_kwargs)
+        return index_parameters(xr.open_zarr(
+            f"{self.client.url}{self._route}/zarr", zarr_format=3, consolidated=True,
+            storage_options=storage_options, **open_kwargs))
 
     def select(self, variable: str, **labels) -> xarray.DataArray:
         """One variable's values, selected on the server.
@@ -550,6 +555,8 @@ class Sweep:
         **labels
             ``system`` and ``policy`` by label, ``theta`` by nearest value, the other
             dims (``k``, ``row``, ``col``, ``g0``..) by position; a list selects several.
+            A plant parameter of the sweep's templates (``a=1.3``) selects the systems
+            whose value is nearest, as theta does.
 
         Returns
         -------
@@ -566,9 +573,14 @@ class Sweep:
         dims = tuple(answer["dims"])
         values = _array(answer["values"])
         coords: dict[str, Any] = {}
+        coord_dims = answer.get("coord_dims") or {}
         for name, value in answer["coords"].items():
             if name in dims:
                 coords[name] = (name, _array(value))
+            elif name in coord_dims:
+                # a plant parameter along system, or a scalar left by the selection
+                along = tuple(coord_dims[name])
+                coords[name] = (along, _array(value)) if along else (np.nan if value is None else value)
             elif not isinstance(value, list):
                 coords[name] = np.nan if value is None else value
             else:

@@ -24,6 +24,19 @@
     tenths of a percent between good laws stay readable; each point beyond it gets an
     arrow at the edge, and its policy a note under the panel.
 
+``parameter``
+    For a sweep with templates (``PARAMETER_KINDS``): J* against one plant parameter
+    at one theta, a line per value of the other parameters, and beside it each law's
+    excess over J* (as in ``excess``) against that parameter.
+``heatmap``
+    For a sweep over two or more parameters: J* over two of them at one theta, and the
+    excess over J* of one law (by default the best law but VoI).
+
+The last two need plant parameters (``storage.dataset.parameter_names``); asked of a
+sweep without them, they raise a ``SelectionError``. ``kinds_of(dataset)`` says which
+kinds a dataset can draw. Other parameters than the drawn ones are held at one value
+each (``at``; by default their first).
+
 Only finished cells (``done``) are drawn, so a sweep still running can be plotted; a
 figure with nothing to draw says so instead of failing. Figures use the
 object-oriented API on the Agg canvas, never pyplot's global state, so a web server
@@ -46,11 +59,24 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
-from storage.dataset import grid_dims
+from storage.dataset import grid_dims, parameter_names
 
-__all__ = ["KINDS", "SelectionError", "figure", "render_png", "save_plot"]
+__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
+           "render_png", "save_plot"]
 
-KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
+SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
+"""The figures of every sweep: the paper's four and the excess."""
+
+PARAMETER_KINDS = ("parameter", "heatmap")
+"""The figures of a sweep with plant parameters (templates)."""
+
+KINDS = SWEEP_KINDS + PARAMETER_KINDS
+
+MAX_GROUPS = 6
+"""Lines of J* against a parameter, one per value of the other parameters."""
+
+ANNOTATED_CELLS = 100
+"""A heatmap with at most this many cells prints each cell's value."""
 
 THRESHOLD_POLICIES = ("quadratic", "norm_Ae", "norm_e")
 """The threshold families of the paper's figure 2, in its order."""
@@ -90,12 +116,13 @@ _NOTHING_DONE = "no finished cells yet"
 
 
 class SelectionError(ValueError):
-    """A plot request names an unknown kind, system or theta.
+    """A plot request names an unknown kind, system, theta, parameter or policy.
 
     Attributes
     ----------
-    field : {"kind", "system", "theta"}
-        The argument at fault, for the REST layer's problem report.
+    field : str
+        The argument at fault ("kind", "system", "theta", "parameter", "policy", or
+        the name of a parameter held fixed), for the REST layer's problem report.
     """
 
     def __init__(self, field: str, message: str):
@@ -103,22 +130,33 @@ class SelectionError(ValueError):
         super().__init__(f"{field}: {message}")
 
 
-def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> Figure:
+def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter=None,
+           policy=None, at=None) -> Figure:
     """One of the paper's figures of a sweep, on its own Agg canvas.
 
     Parameters
     ----------
     dataset : xarray.Dataset
         A sweep's dataset (``storage.dataset``), finished or still running.
-    kind : {"value", "thresholds", "costs", "tradeoff", "excess"}
+    kind : {"value", "thresholds", "costs", "tradeoff", "excess", "parameter", "heatmap"}
     system : str or int, optional
         A system label, or a position along ``system``. For ``value``, the cell's
         system (default: the first). For the other kinds, draw only this system
         (default: every system, at most ``MAX_PANELS`` panels for costs, tradeoff and
-        excess).
+        excess). Not used by ``parameter`` and ``heatmap``.
     theta : float, optional
         For ``value``: the finished cell whose theta is nearest to this (default: the
-        middle of the sweep's theta values). The other kinds draw every theta.
+        middle of the sweep's theta values). For ``parameter`` and ``heatmap``: the
+        theta nearest to this (default: the middle one). The other kinds draw every theta.
+    parameter : str or sequence of str, optional
+        ``parameter``: the plant parameter on the x axis (default: the first).
+        ``heatmap``: the two on the x and y axes (default: the first two).
+    policy : str, optional
+        ``heatmap``: the law whose excess is drawn (default: the best one but voi,
+        by median excess).
+    at : mapping of str to float, optional
+        ``parameter`` and ``heatmap``: values of the parameters not drawn (each the
+        nearest value the sweep has); by default the first value of each.
 
     Returns
     -------
@@ -127,23 +165,32 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> Figure
     Raises
     ------
     SelectionError
-        A ``ValueError`` naming ``kind``, ``system`` or ``theta`` when one is unknown
-        or malformed.
+        A ``ValueError`` naming the argument when one is unknown or malformed, or when
+        ``parameter`` or ``heatmap`` is asked of a sweep without parameters.
     """
     if not isinstance(kind, str) or kind not in KINDS:
         raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
-    draw = {"value": _value, "thresholds": _thresholds, "costs": _costs, "tradeoff": _tradeoff,
-            "excess": _excess}[kind]
-    result = draw(_Sweep(dataset), system_index, theta)
+    if kind in PARAMETER_KINDS:
+        result = _parametric(_Sweep(dataset), kind, theta, parameter, policy, at)
+    else:
+        draw = {"value": _value, "thresholds": _thresholds, "costs": _costs,
+                "tradeoff": _tradeoff, "excess": _excess}[kind]
+        result = draw(_Sweep(dataset), system_index, theta)
     FigureCanvasAgg(result)
     return result
 
 
-def render_png(dataset: xr.Dataset, kind: str, *, system=None, theta=None) -> bytes:
-    """The figure of ``figure(dataset, kind, ...)`` as PNG bytes (for the REST route)."""
-    result = figure(dataset, kind, system=system, theta=theta)
+def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
+    """The kinds ``dataset`` can draw: every sweep's, then those its parameters allow."""
+    count = len(parameter_names(dataset))
+    return SWEEP_KINDS + PARAMETER_KINDS[:min(count, 2)]
+
+
+def render_png(dataset: xr.Dataset, kind: str, **selection) -> bytes:
+    """The figure of ``figure(dataset, kind, **selection)`` as PNG bytes (for the REST route)."""
+    result = figure(dataset, kind, **selection)
     buffer = io.BytesIO()
     result.savefig(buffer, format="png", dpi=DPI)
     return buffer.getvalue()
@@ -675,3 +722,253 @@ def _mark_off_scale(axes, policies, thetas, excess, view) -> bool:
                       xytext=(0, -3 - 11 * row), textcoords="offset points",
                       ha="left", va="top", fontsize=8, color=color)
     return bool(off_scale)
+
+
+# --- parameter and heatmap: results against plant parameters --------------------
+
+class _Parametric:
+    """The plant parameters of a sweep and the systems a parametric figure draws."""
+
+    def __init__(self, sweep: _Sweep, kind: str, theta: float | None, parameter, at):
+        self.names = parameter_names(sweep.dataset)
+        if not self.names:
+            raise SelectionError("kind", f"{kind!r} draws results against plant parameters, and this "
+                                         "sweep has none (a system template in the sweep file gives them)")
+        needed = 2 if kind == "heatmap" else 1
+        if len(self.names) < needed:
+            raise SelectionError("kind", f"'heatmap' needs two plant parameters; this sweep has only "
+                                         f"{self.names[0]!r} (draw it with kind 'parameter')")
+        self.values = {name: np.asarray(sweep.dataset[name].values, dtype=float) for name in self.names}
+        self.drawn = self._checked_drawn(parameter, needed)
+        self.t = (len(sweep.thetas) // 2 if theta is None
+                  else int(np.abs(sweep.thetas - theta).argmin()))
+        self.theta = float(sweep.thetas[self.t])
+        self.systems, self.fixed = self._held(at)
+        # a template's systems share the label before "[a=...]": one line each
+        self.templates = [label.rsplit("[", 1)[0] if label.endswith("]") else label
+                          for label in sweep.labels]
+
+    def _checked_drawn(self, parameter, needed: int) -> list[str]:
+        if parameter is None:
+            return self.names[:needed]
+        drawn = [parameter] if isinstance(parameter, str) else list(parameter)
+        if len(drawn) != needed or len(set(drawn)) != needed:
+            raise SelectionError("parameter", f"give {needed} distinct parameter name"
+                                              f"{'s' if needed > 1 else ''}, got {parameter!r}")
+        unknown = [name for name in drawn if name not in self.names]
+        if unknown:
+            raise SelectionError("parameter", f"{', '.join(map(repr, unknown))} is not a parameter of "
+                                              f"this sweep (its parameters: {', '.join(self.names)})")
+        return drawn
+
+    def _held(self, at) -> tuple[np.ndarray, dict[str, float]]:
+        """Systems that have every drawn parameter, with the others at one value each."""
+        at = dict(at or {})
+        for name in at:
+            if name not in self.names:
+                raise SelectionError(name, f"not a parameter of this sweep (its parameters: "
+                                           f"{', '.join(self.names)})")
+            if name in self.drawn:
+                raise SelectionError(name, "is drawn on an axis; it cannot be held fixed too")
+        chosen = np.logical_and.reduce([np.isfinite(self.values[name]) for name in self.drawn])
+        fixed = {}
+        for name in self.names:
+            if name in self.drawn:
+                continue
+            values = self.values[name]
+            have = np.unique(values[chosen & np.isfinite(values)])
+            if name not in at:
+                continue
+            value = _finite(name, at[name])
+            if have.size == 0:
+                raise SelectionError(name, "no system with the drawn parameters has it")
+            fixed[name] = float(have[np.abs(have - value).argmin()])
+            chosen &= values == fixed[name]
+        return np.flatnonzero(chosen), fixed
+
+    def groups(self, sweep: _Sweep) -> list[tuple[str, np.ndarray]]:
+        """(legend label, systems sorted by the first drawn parameter) per value of the
+        parameters not drawn, and per template."""
+        x = self.values[self.drawn[0]]
+        others = [name for name in self.names if name not in self.drawn and name not in self.fixed]
+        keys: dict[tuple, list[int]] = {}
+        for s in self.systems:
+            key = (self.templates[s],) + tuple(
+                "" if not math.isfinite(self.values[name][s]) else self.values[name][s] for name in others)
+            keys.setdefault(key, []).append(int(s))
+        several_templates = len({key[0] for key in keys}) > 1
+        groups = []
+        for key, members in keys.items():
+            parts = [f"{name} = {value:g}" for name, value in zip(others, key[1:]) if value != ""]
+            label = ", ".join(([key[0]] if several_templates else []) + parts) or key[0]
+            members = np.asarray(members)
+            groups.append((label, members[np.argsort(x[members], kind="stable")]))
+        return groups
+
+    def note(self) -> str:
+        held = ", ".join(f"{name} = {value:g}" for name, value in self.fixed.items())
+        return f"θ = {self.theta:.4g}" + (f"; {held}" if held else "")
+
+
+def _finite(name: str, given) -> float:
+    try:
+        value = math.nan if isinstance(given, bool) else float(given)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value):
+        raise SelectionError(name, f"must be a finite number, got {given!r}")
+    return value
+
+
+def _parameter_axis(axes, name: str, values: np.ndarray, which: str = "x") -> None:
+    """Label a parameter axis; log scale when its positive values span decades."""
+    finite = values[np.isfinite(values)]
+    if finite.size and finite.min() > 0 and finite.max() / finite.min() >= 20:
+        (axes.set_xscale if which == "x" else axes.set_yscale)("log")
+    (axes.set_xlabel if which == "x" else axes.set_ylabel)(f"plant parameter {name}")
+
+
+def _parametric(sweep: _Sweep, kind: str, theta, parameter, policy, at) -> Figure:
+    chosen = _Parametric(sweep, kind, theta, parameter, at)
+    if policy is not None and kind != "heatmap":
+        raise SelectionError("policy", "only the heatmap draws one policy; 'parameter' draws them all")
+    if kind == "heatmap":
+        return _heatmap(sweep, chosen, policy)
+    return _against_parameter(sweep, chosen)
+
+
+def _against_parameter(sweep: _Sweep, chosen: _Parametric) -> Figure:
+    name = chosen.drawn[0]
+    title = f"J* and each law's excess against {name}"
+    t = chosen.t
+    done = sweep.done[:, t]
+    if not done[chosen.systems].any():
+        return _notice(sweep, title, f"{_NOTHING_DONE} at θ = {chosen.theta:.4g}")
+    x = chosen.values[name]
+    J, cost, se = sweep.get("J_opt")[:, t], sweep.get("cost")[:, t], sweep.get("cost_se")
+    groups = chosen.groups(sweep)
+    shown, note = groups[:MAX_GROUPS], ""
+    if len(groups) > MAX_GROUPS:
+        note = f"first {MAX_GROUPS} of {len(groups)} lines; hold the others fixed with their names"
+    result = _new_figure(12.4, 5)
+    left, right = _panels(result, 2)
+    for rank, (label, members) in enumerate(shown):
+        members = members[done[members]]
+        left.plot(x[members], J[members], color=f"C{rank % 10}", marker=_SYSTEM_MARKERS[rank % 8],
+                  markersize=4, linestyle=_SYSTEM_LINES[rank % 4], linewidth=1.5, label=label)
+    left.set_title(f"J* (value iteration) at θ = {chosen.theta:.4g}", fontsize=10)
+    left.set_ylabel("J*, optimal average scheduling cost")
+    _parameter_axis(left, name, x[chosen.systems])
+    left.grid(alpha=0.3, which="both")
+    if len(shown) > 1 or shown[0][0]:
+        left.legend(fontsize=8, title=None if len(shown) == 1 else "held at", title_fontsize=8)
+
+    label, members = shown[0]
+    members = members[done[members]]
+    excess, half = _excess_percent(cost[members], None if se is None else se[members, t], J[members])
+    right.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
+    for p, policy in enumerate(sweep.policies):
+        color, legend = _policy_style(policy, p)
+        right.errorbar(x[members], excess[:, p], yerr=half[:, p], color=color, marker="o",
+                       markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=legend,
+                       zorder=3 if policy == "voi" else 2)
+    view = _excess_view(excess, half)
+    clipped = view is not None and _mark_off_scale(right, sweep.policies, x[members], excess, view)
+    right.set_title("(J − J*) / J*" + (f", held at {label}" if len(shown) > 1 else ""), fontsize=10)
+    right.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
+    right.set_ylabel("Monte Carlo cost above J*; bars ±1 standard error", fontsize=9)
+    _parameter_axis(right, name, x[chosen.systems])
+    right.grid(alpha=0.3, which="both")
+    handles, labels = right.get_legend_handles_labels()
+    if clipped:
+        handles.append(Line2D([], [], color="0.4", linestyle="none", marker="^"))
+        labels.append("points beyond the view (noted under the panel)")
+    result.legend(handles, labels, loc="outside right center", fontsize=9)
+    result.suptitle(sweep.heading(title, "; ".join(filter(None, [chosen.note(), note]))), fontsize=11)
+    return result
+
+
+def _edges(values: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around sorted centres: midpoints (geometric on a log axis)."""
+    points = np.log(values) if log else values.astype(float)
+    if points.size == 1:
+        middle = np.array([points[0] - 0.5, points[0] + 0.5]) if not log else points[0] + np.array([-0.1, 0.1])
+        return np.exp(middle) if log else middle
+    inner = (points[1:] + points[:-1]) / 2
+    edges = np.concatenate([[2 * points[0] - inner[0]], inner, [2 * points[-1] - inner[-1]]])
+    return np.exp(edges) if log else edges
+
+
+def _heatmap(sweep: _Sweep, chosen: _Parametric, policy: str | None) -> Figure:
+    x_name, y_name = chosen.drawn
+    title = f"J* and a law's excess over {x_name} and {y_name}"
+    t = chosen.t
+    done = sweep.done[:, t]
+    if not done[chosen.systems].any():
+        return _notice(sweep, title, f"{_NOTHING_DONE} at θ = {chosen.theta:.4g}")
+    if policy is not None and policy not in sweep.policies:
+        raise SelectionError("policy", f"{policy!r} is not a policy of this sweep "
+                                       f"(its policies: {', '.join(sweep.policies)})")
+    groups = chosen.groups(sweep)
+    label, members = groups[0]
+    x_all, y_all = chosen.values[x_name], chosen.values[y_name]
+    xs, ys = np.unique(x_all[members]), np.unique(y_all[members])
+    J, cost, se = sweep.get("J_opt")[:, t], sweep.get("cost")[:, t], sweep.get("cost_se")
+    finished = members[done[members]]
+    excess, _ = _excess_percent(cost[finished], None if se is None else se[finished, t], J[finished])
+    if policy is None:
+        medians = {p: np.nanmedian(excess[:, p]) for p, name in enumerate(sweep.policies)
+                   if name != "voi" and np.isfinite(excess[:, p]).any()}
+        p = min(medians, key=medians.get) if medians else 0
+    else:
+        p = sweep.policies.index(policy)
+    grids = [np.full((xs.size, ys.size), np.nan) for _ in range(2)]
+    i, j = np.searchsorted(xs, x_all[finished]), np.searchsorted(ys, y_all[finished])
+    grids[0][i, j] = J[finished]
+    grids[1][i, j] = excess[:, p]
+    result = _new_figure(12.4, 5.2)
+    panels = _panels(result, 2)
+    logs = [_spans_decades(xs), _spans_decades(ys)]
+    x_edges, y_edges = _edges(xs, logs[0]), _edges(ys, logs[1])
+    captions = ("J* (value iteration)", f"(J − J*) / J* of {sweep.policies[p]}")
+    for axes, grid, caption, cmap in zip(panels, grids, captions, ("viridis", "magma")):
+        mesh = axes.pcolormesh(x_edges, y_edges, np.ma.masked_invalid(grid.T), cmap=cmap, shading="flat")
+        bar = result.colorbar(mesh, ax=axes, shrink=0.9)
+        bar.set_label(caption + (" (%)" if grid is grids[1] else ""))
+        if grid.size <= ANNOTATED_CELLS:
+            _annotate_cells(axes, mesh, xs, ys, grid, "{:.3g}" if grid is grids[0] else "{:+.2g}%")
+        for which, (name, values, log) in enumerate(((x_name, xs, logs[0]), (y_name, ys, logs[1]))):
+            if log:
+                (axes.set_xscale if which == 0 else axes.set_yscale)("log")
+            (axes.set_xlabel if which == 0 else axes.set_ylabel)(f"plant parameter {name}")
+        axes.set_xlim(x_edges[0], x_edges[-1])
+        axes.set_ylim(y_edges[0], y_edges[-1])
+        for values, set_ticks in ((xs, axes.set_xticks), (ys, axes.set_yticks)):
+            if values.size <= 12:  # the swept values themselves, not round numbers between them
+                set_ticks(values, [f"{value:g}" for value in values], minor=False)
+                set_ticks([], minor=True)
+        axes.set_title(caption, fontsize=10)
+    notes = [chosen.note()]
+    if len(groups) > 1:
+        notes.append(label)
+    if not done[members].all():
+        notes.append("blank: cells not done")
+    result.suptitle(sweep.heading(title, "; ".join(notes)), fontsize=11)
+    return result
+
+
+def _spans_decades(values: np.ndarray) -> bool:
+    return bool(values.size > 1 and values.min() > 0 and values.max() / values.min() >= 20)
+
+
+def _annotate_cells(axes, mesh, xs, ys, grid, form: str) -> None:
+    """Each finished cell's value, in black or white against its colour."""
+    for i, x in enumerate(xs):
+        for j, y in enumerate(ys):
+            value = grid[i, j]
+            if not np.isfinite(value):
+                continue
+            red, green, blue, _ = mesh.cmap(mesh.norm(value))
+            light = 0.299 * red + 0.587 * green + 0.114 * blue > 0.5
+            axes.text(x, y, form.format(value), ha="center", va="center", fontsize=7,
+                      color="black" if light else "white")

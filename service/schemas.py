@@ -4,7 +4,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from storage import SweepRecord
 from storage.registry import STATUSES
@@ -83,6 +83,8 @@ class DataOut(BaseModel):
     variable: str
     dims: list[str]
     coords: dict[str, Any]
+    coord_dims: dict[str, list[str]] = Field(
+        default_factory=dict, description="each coordinate's dims ([] for a scalar)")
     values: Any
     attrs: dict[str, Any]
 

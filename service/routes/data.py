@@ -19,6 +19,7 @@ from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest, NotFound
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
+from storage.dataset import parameter_names
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
@@ -74,6 +75,24 @@ def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
     return positions
 
 
+def _nearest_systems(dataset: xr.Dataset, name: str, values: list[str]) -> np.ndarray:
+    """Which systems have, for parameter ``name``, the value nearest each one asked for."""
+    have = np.asarray(dataset[name].values, dtype=float)
+    choices = np.unique(have[np.isfinite(have)])
+    mask = np.zeros(have.shape, dtype=bool)
+    for value in values:
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not math.isfinite(number):
+            raise InvalidRequest(f"{name}: not a finite number: {value!r}",
+                                 [(f"query.{name}", f"not a finite number: {value!r}")])
+        if choices.size:
+            mask |= have == choices[np.abs(choices - number).argmin()]
+    return mask
+
+
 def _selected(request: Request, store: StoreDep, variable: str) -> xr.DataArray:
     dataset = store.lazy()
     if variable not in dataset.variables:
@@ -81,19 +100,60 @@ def _selected(request: Request, store: StoreDep, variable: str) -> xr.DataArray:
             f"variable: {variable!r} is not a variable of this dataset",
             [("path.variable", f"{variable!r} is not one of {sorted(map(str, dataset.variables))}")])
     dims = dataset[variable].dims
+    parameters = parameter_names(dataset)
     requested: dict[str, list[str]] = {}
+    by_parameter: dict[str, list[str]] = {}
+    unknown = []
     for key, value in request.query_params.multi_items():
         if key == "format":
             continue
-        if key not in dims:
-            raise InvalidRequest(f"{key}: not a dimension of {variable} (its dims: {list(dims)})",
-                                 [(f"query.{key}", f"not a dimension of {variable} {list(dims)}")])
-        requested.setdefault(key, []).append(value)
+        if key in parameters and "system" in dims:
+            by_parameter.setdefault(key, []).append(value)
+        elif key in dims:
+            requested.setdefault(key, []).append(value)
+        elif key not in unknown:
+            unknown.append(key)
+    if unknown:
+        known = list(dims) + (parameters if "system" in dims else [])
+        raise InvalidRequest(
+            f"{', '.join(unknown)}: not {'a dimension or parameter' if parameters else 'a dimension'} "
+            f"of {variable} (its dims: {list(dims)}"
+            + (f"; parameters: {parameters})" if parameters else ")"),
+            [(f"query.{key}", f"not one of {known}") for key in unknown])
     indexers: dict[str, Any] = {}
     for dim, values in requested.items():
         positions = _positions(dataset, dim, values)
         indexers[dim] = positions[0] if len(positions) == 1 else positions
+    if by_parameter:
+        indexers["system"] = _systems_by_parameter(dataset, by_parameter, parameters,
+                                                   indexers.get("system"))
     return store.read(variable, indexers)
+
+
+def _systems_by_parameter(dataset: xr.Dataset, by_parameter: dict[str, list[str]],
+                          parameters: list[str], system: Any) -> Any:
+    """Positions along system of the systems whose parameters match, nearest per value.
+
+    Intersected with ``system=`` when that is given too. One position (the dim dropped)
+    when every parameter got one value and one system matches, as ``sel`` does with
+    ``storage.dataset.ParameterIndex``; a list otherwise.
+    """
+    mask = np.ones(dataset.sizes["system"], dtype=bool)
+    for name, values in by_parameter.items():
+        mask &= _nearest_systems(dataset, name, values)
+    if system is not None:
+        chosen = np.zeros_like(mask)
+        chosen[system] = True
+        mask &= chosen
+    positions = np.flatnonzero(mask).tolist()
+    if not positions:
+        asked = "&".join(f"{name}={value}" for name, values in by_parameter.items() for value in values)
+        raise InvalidRequest(f"no system of this sweep matches {asked}",
+                             [(f"query.{name}", f"no system matches {asked}") for name in by_parameter])
+    single = all(len(values) == 1 for values in by_parameter.values())
+    if single and len(by_parameter) == len(parameters) and len(positions) == 1:
+        return positions[0]
+    return positions
 
 
 def _jsonable(values: np.ndarray) -> Any:
@@ -121,7 +181,9 @@ def data(
     format: Literal["json", "csv"] = "json",
 ):
     """One variable's values with their coordinates; select by query
-    (``system=paper&theta=0.2&policy=voi``; theta nearest). Cells not done are null."""
+    (``system=paper&theta=0.2&policy=voi``; theta nearest). A sweep with templates is
+    also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
+    systems whose values are nearest. Cells not done are null."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
     selected = _selected(request, store, variable)
@@ -132,7 +194,8 @@ def data(
         return Response(frame.to_csv(), media_type="text/csv")
     coords = {name: _jsonable(np.asarray(coordinate.values))
               for name, coordinate in selected.coords.items()}
-    return DataOut(variable=variable, dims=list(selected.dims), coords=coords,
+    coord_dims = {name: list(coordinate.dims) for name, coordinate in selected.coords.items()}
+    return DataOut(variable=variable, dims=list(selected.dims), coords=coords, coord_dims=coord_dims,
                    values=_jsonable(np.asarray(selected.values)), attrs=dict(selected.attrs))
 
 

@@ -38,7 +38,7 @@ from starlette.datastructures import FormData, UploadFile
 from service.config import EXAMPLES
 from service.deps import TOKEN_COOKIE, SettingsDep, SweepsDep, authorized
 from service.jobs import Sweeps
-from service.plots import KINDS, MAX_PANELS, THRESHOLD_POLICIES
+from service.plots import MAX_PANELS, PARAMETER_KINDS, SWEEP_KINDS, THRESHOLD_POLICIES, kinds_of
 from service.schemas import SweepSummary
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
@@ -66,6 +66,8 @@ FIGURE_TITLES = {
     "costs": "Time-domain cost J against θ, with J* from value iteration",
     "tradeoff": "Regulation cost against transmission rate",
     "excess": "Each law's excess over J*, (J − J*) / J*",
+    "parameter": "J* and each law's excess against a plant parameter",
+    "heatmap": "J* and a law's excess over two plant parameters",
 }
 """Captions of the figures, in the order of ``service.plots.KINDS``."""
 
@@ -356,6 +358,7 @@ def _wide_figures(store: ZarrStore) -> set[str]:
     lazy = store.lazy()
     policies = {str(p) for p in lazy["policy"].values}
     wide = {"costs", "tradeoff", "excess"} if min(lazy.sizes["system"], MAX_PANELS) > 1 else set()
+    wide.update(PARAMETER_KINDS)  # two panels each
     if len(policies & set(THRESHOLD_POLICIES)) > 1:
         wide.add("thresholds")
     return wide
@@ -386,7 +389,8 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     return _render(
         request, "sweep.html", sweep=SweepSummary.of(record), errors=record.errors,
         document=json.dumps(record.sweep, indent=2), summary=summary,
-        kinds=[(k, FIGURE_TITLES[k]) for k in KINDS], wide=_wide_figures(store) if has_data else set(),
+        kinds=[(k, FIGURE_TITLES[k]) for k in (kinds_of(store.lazy()) if has_data else SWEEP_KINDS)],
+        wide=_wide_figures(store) if has_data else set(),
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 

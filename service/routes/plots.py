@@ -1,13 +1,15 @@
-"""/sweeps/{id}/plots/{kind}.png: the paper's four figures and the excess figure."""
+"""/sweeps/{id}/plots/{kind}.png: the paper's four figures, the excess figure, and for a
+sweep with templates the figures against its plant parameters (parameter, heatmap)."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 
 from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest
 from service.plots import KINDS, SelectionError, render_png, save_plot
+from storage.dataset import parameter_names
 from service.routes.sweeps import _problems
 from storage.registry import TERMINAL
 
@@ -20,17 +22,38 @@ Kind = Literal[KINDS]
     200: {"content": {"image/png": {}}, "description": "the figure"},
     **_problems(401, 404, 422)})
 def plot(
+    request: Request,
     record: RecordDep,
     store: StoreDep,
     sweeps: SweepsDep,
     kind: Kind,
     system: Annotated[str | None, Query(description="a system label")] = None,
-    theta: Annotated[float | None, Query(description="for value: the cell nearest this theta")] = None,
+    theta: Annotated[float | None, Query(
+        description="value: the cell nearest this theta; parameter, heatmap: the theta nearest")] = None,
+    parameter: Annotated[list[str] | None, Query(
+        description="parameter: the plant parameter on the x axis; heatmap: two, x then y")] = None,
+    policy: Annotated[str | None, Query(description="heatmap: the law whose excess is drawn")] = None,
 ) -> Response:
-    """A figure of the sweep's finished cells (a running sweep can be plotted)."""
+    """A figure of the sweep's finished cells (a running sweep can be plotted).
+
+    For ``parameter`` and ``heatmap``, any other plant parameter may be held at a value
+    by its name (``w=0.001``, nearest); those kinds need a sweep with templates (422
+    otherwise)."""
+    selection = {name: value for name, value in (
+        ("system", system), ("theta", theta), ("policy", policy)) if value is not None}
+    if parameter is not None:
+        selection["parameter"] = parameter[0] if len(parameter) == 1 else parameter
+    # Other keys name plant parameters held fixed; the rest (the page's cache-busting
+    # ``drawn``) are ignored, as they always were.
+    extra = [key for key in request.query_params if key not in ("system", "theta", "parameter", "policy")]
+    if extra:
+        names = parameter_names(store.lazy())
+        held = {key: request.query_params[key] for key in extra if key in names}
+        if held:
+            selection["at"] = held
     # Figures of a sweep that has ended never change: drawn once, then read from disk.
     cached = None
-    if record.status in TERMINAL and system is None and theta is None:
+    if record.status in TERMINAL and not selection:
         cached = sweeps.root.plots_dir(record.id) / f"{kind}.png"
         if cached.is_file():
             return Response(cached.read_bytes(), media_type="image/png")
@@ -39,7 +62,7 @@ def plot(
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             return Response(save_plot(dataset, kind, cached).read_bytes(), media_type="image/png")
-        png = render_png(dataset, kind, system=system, theta=theta)
+        png = render_png(dataset, kind, **selection)
     except SelectionError as error:
         raise InvalidRequest(str(error), [(f"query.{error.field}", str(error))]) from None
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
