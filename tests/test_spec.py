@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import re
 import json
 import math
 from pathlib import Path
@@ -410,3 +411,301 @@ def test_limits_come_from_the_environment(monkeypatch):
     limits = Settings().limits
     assert (limits.max_systems, limits.max_steps) == (7, 1000)
     assert limits.max_thetas == Limits.model_fields["max_thetas"].default
+
+
+# --- templates: the expression grammar ----------------------------------------------------
+
+from hypothesis import given, settings as hypothesis_settings, strategies as st  # noqa: E402
+
+from workers.spec import EXPANSION_CEILING, RESERVED_NAMES  # noqa: E402
+from workers.templates import MAX_DEPTH, ExpressionError, Identity, parse  # noqa: E402
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("a + b", 1.5 + -0.25),
+    ("a - b", 1.5 - -0.25),
+    ("a * b", 1.5 * -0.25),
+    ("a / b", 1.5 / -0.25),
+    ("a ** 2", 2.25),
+    ("b ** -1", -4.0),
+    ("-a", -1.5),
+    ("--a", 1.5),
+    ("-a ** 2", -2.25),             # ** binds tighter than the unary minus on its left
+    ("2 ** 3 ** 2", 512.0),          # and is right-associative
+    ("(a + b) * 2", 2.5),
+    ("a + b * 2", 1.0),
+    ("1e-3 * a", 0.0015),
+    (".5 + 2.", 2.5),
+    ("7", 7.0),
+])
+def test_each_operator_computes_what_arithmetic_says(text, expected):
+    assert parse(text).evaluate({"a": 1.5, "b": -0.25}) == expected
+
+
+@pytest.mark.parametrize("text, coefficient", [
+    ("I", 1.0), ("w * I", 0.5), ("I * w", 0.5), ("I / 4", 0.25), ("-I", -1.0),
+    ("2 * I - I", 1.0), ("(w * I) * (4 * I)", 2.0), ("(2 * I) ** 3", 8.0), ("I + I", 2.0),
+])
+def test_the_identity_is_a_multiple_of_I(text, coefficient):
+    expression = parse(text)
+    assert expression.is_matrix
+    assert expression.evaluate({"w": 0.5}) == Identity(coefficient)
+
+
+def _render(tree) -> str:
+    if isinstance(tree, str):
+        return tree
+    op, left, right = tree
+    return f"({_render(left)} {op} {_render(right)})" if op != "neg" else f"(-{_render(left)})"
+
+
+_leaves = st.sampled_from(["a", "b", "2", "0.5", "3e-1", "1.25"])
+_trees = st.recursive(
+    _leaves,
+    lambda children: st.tuples(st.sampled_from(["+", "-", "*", "/", "**", "neg"]), children, children),
+    max_leaves=12,
+)
+
+
+@hypothesis_settings(max_examples=300, deadline=None)
+@given(_trees, st.floats(0.1, 3), st.floats(-3, 3))
+def test_any_expression_agrees_with_python_arithmetic(tree, a, b):
+    # Python's own evaluator is the independent reference here, in the test only
+    text = _render(tree)
+    try:
+        expected = eval(text, {"__builtins__": {}}, {"a": a, "b": b})  # noqa: S307
+    except (ZeroDivisionError, OverflowError):
+        with pytest.raises(ExpressionError):
+            parse(text).evaluate({"a": a, "b": b})
+        return
+    if isinstance(expected, complex) or not math.isfinite(expected):
+        with pytest.raises(ExpressionError):
+            parse(text).evaluate({"a": a, "b": b})
+        return
+    assert parse(text).evaluate({"a": a, "b": b}) == pytest.approx(expected, rel=1e-12, abs=1e-300)
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("a.real", "attribute access is not allowed"),
+    ("().__class__", "attribute access is not allowed"),
+    ("a.__class__.__bases__", "attribute access is not allowed"),
+    ("abs(a)", "calls are not allowed"),
+    ("__import__('os')", "dunder names are not allowed"),
+    ("__builtins__", "dunder names are not allowed"),
+    ("(a)(2)", "calls are not allowed"),
+    ("a[0]", "indexing is not allowed"),
+    ("'a'", "strings are not allowed"),
+    ("lambda: 1", ": is not allowed"),
+    ("a if a else b", "unexpected 'if'"),
+    ("a, b", "commas are not allowed"),
+    ("a @ I", "@ is not allowed"),
+    ("a ^ 2", "write ** for powers"),
+    ("a == 1", "assignment and comparison are not allowed"),
+    ("a + I", "+ between a number and a matrix"),
+    ("1 / I", "division by a matrix"),
+    ("2 ** I", "a matrix exponent"),
+    ("+a", "unexpected '+'"),
+    ("", "empty expression"),
+    ("a b", "unexpected 'b'"),
+    ("(a + 1", "is never closed"),
+    ("a +", "the expression ends"),
+    ("a" + " + a" * 300, "longer than 500 characters"),
+    ("(" * (MAX_DEPTH + 1) + "a" + ")" * (MAX_DEPTH + 1), f"nested more than {MAX_DEPTH} deep"),
+    ("-" * (MAX_DEPTH + 1) + "a", f"nested more than {MAX_DEPTH} deep"),
+])
+def test_anything_outside_the_grammar_is_refused_with_its_reason(text, reason):
+    with pytest.raises(ExpressionError, match=re.escape(reason)):
+        parse(text)
+
+
+@pytest.mark.parametrize("text, values, reason", [
+    ("1 / (a - 1)", {"a": 1.0}, "division by zero"),
+    ("10 ** a", {"a": 400.0}, "overflows"),
+    ("a ** 0.5", {"a": -4.0}, "complex"),
+    ("a * 1e300 * 1e300", {"a": 1.0}, "not finite"),
+    ("(0 * I) ** -1", {}, "division by zero"),
+    ("I ** 0.5", {}, "non-integer power"),
+])
+def test_values_an_expression_cannot_take_are_refused(text, values, reason):
+    with pytest.raises(ExpressionError, match=reason):
+        parse(text).evaluate(values)
+
+
+# --- templates in the sweep file ----------------------------------------------------------
+
+
+def pole_template(**overrides) -> dict:
+    """The SPEC.md template: the paper's plant with its unstable pole a and noise w swept."""
+    template = {"label": "pole", "A": [["a", 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": "I",
+                "W": "w * I", "V": "0.001 * I", "Q": "I", "R": [[1]],
+                "parameters": {"a": {"start": 1.0, "stop": 1.5, "num": 11}, "w": [1e-4, 1e-3]}}
+    template.update(overrides)
+    return template
+
+
+def with_systems(paper, *systems) -> dict:
+    return dict(paper, systems=list(systems))
+
+
+def test_a_template_expands_to_its_product_grid_with_readable_labels(paper):
+    spec = load_spec(with_systems(paper, paper["systems"][0], pole_template()))
+    assert len(spec.systems) == 1 + 11 * 2
+    assert spec.labels[:4] == ["paper", "pole[a=1,w=0.0001]", "pole[a=1,w=0.001]", "pole[a=1.05,w=0.0001]"]
+    assert "pole[a=1.3,w=0.001]" in spec.labels
+    assert spec.parameter_names == ["a", "w"]
+    values = spec.parameter_values()
+    assert math.isnan(values["a"][0]) and math.isnan(values["w"][0])  # the hand-written one
+    # 1.0 + 6 * 0.05 is 1.3 exactly, as written, so that sel(a=1.3) finds it
+    assert 1.3 in values["a"].tolist() and 1.15 in values["a"].tolist()
+    assert spec.entries[1].count == 22
+
+
+def test_an_expanded_system_equals_the_same_system_written_by_hand(paper):
+    spec = load_spec(with_systems(paper, pole_template()))
+    system = spec.systems[spec.labels.index("pole[a=1.3,w=0.001]")]
+    by_hand = load_spec(paper).plants()[0]  # the paper's plant is a = 1.3, w = 0.001
+    for name in ("A", "B", "C", "W", "V", "Q", "R"):
+        np.testing.assert_array_equal(getattr(system.plant, name), getattr(by_hand, name), err_msg=name)
+    assert system.parameters == {"a": 1.3, "w": 0.001}
+
+
+def test_a_scalar_template_needs_no_rows(paper):
+    template = {"label": "scalar", "A": "a", "B": 1, "C": 1, "W": "w", "V": 0.01, "Q": 1, "R": "r",
+                "parameters": {"a": [1.1, 1.2], "w": [0.01], "r": {"start": 0.5, "stop": 2, "num": 3,
+                                                                   "spacing": "log"}}}
+    spec = load_spec(with_systems(paper, template))
+    assert spec.dims == (1, 1, 1) and len(spec.systems) == 6
+    assert spec.labels[0] == "scalar[a=1.1,w=0.01,r=0.5]"
+    assert spec.systems[1].plant.R[0, 0] == 1.0  # geomspace(0.5, 2, 3)[1], kept to 12 digits
+
+
+def test_the_sweep_file_as_written_comes_back_from_the_spec(paper):
+    document = with_systems(paper, paper["systems"][0], pole_template())
+    spec = load_spec(document)
+    dumped = spec.model_dump(mode="json")
+    assert dumped["systems"][1]["A"] == [["a", 0.0], [0.0, -1.1]]
+    assert dumped["systems"][1]["W"] == "w * I"
+    assert load_spec(dumped) == spec and load_spec(dumped).labels == spec.labels
+    assert spec.resolved()["parameters"] == ["a", "w"]
+    assert len(spec.resolved()["labels"]) == 23
+
+
+def test_hand_written_systems_and_templates_mix_and_share_dimensions(paper):
+    scalar = {"label": "scalar", "A": "a", "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1,
+              "parameters": {"a": [1.1, 1.2]}}
+    faults = faults_of(with_systems(paper, paper["systems"][0], scalar))
+    assert [str(fault) for fault in faults] == [
+        "systems[1]: has (n, m, p) = (1, 1, 1) but systems[0] has (2, 1, 2); all systems must share n, m, p"]
+
+
+def test_an_unknown_name_is_refused_at_its_entry(paper):
+    assert_only_fault(with_systems(paper, pole_template(A=[["a", "b"], [0, -1.1]])),
+                      "systems[0].A[0][1]", "unknown name 'b' (parameters: a, w)")
+
+
+def test_an_expression_outside_the_grammar_is_refused_at_its_matrix(paper):
+    assert_only_fault(with_systems(paper, pole_template(W="w.__class__")),
+                      "systems[0].W", "attribute access is not allowed")
+    assert_only_fault(with_systems(paper, pole_template(W="exp(w) * I")),
+                      "systems[0].W", "calls are not allowed")
+
+
+def test_a_bad_shape_names_the_template_its_values_and_the_matrix(paper):
+    faults = faults_of(with_systems(paper, pole_template(B=[["a"], [0.1], [0.1]])))
+    assert [fault.location for fault in faults] == ["systems[0].B"]
+    assert faults[0].reason.startswith("template 'pole' at a=1, w=0.0001: shape (3, 1)")
+    assert "(and at 21 more of its 22 parameter points)" in faults[0].reason
+
+
+def test_a_value_that_makes_the_plant_unstabilizable_is_refused_with_that_value(paper):
+    # B's first entry b: at b = 0 the unstable mode 1.3 gets no input
+    template = pole_template(A=[[1.3, 0], [0, -1.1]], B=[["b"], [0.1]],
+                             parameters={"b": [0.1, 0, 0.2], "w": [1e-3]})
+    assert_only_fault(with_systems(paper, template), "systems[0].B",
+                      "template 'pole' at b=0, w=0.001: (A, B) is not stabilizable: mode 1.3 is uncontrollable")
+
+
+def test_a_value_an_expression_cannot_take_is_refused_with_that_value(paper):
+    template = pole_template(A=[["1 / (a - 1.2)", 0], [0, -1.1]])
+    assert_only_fault(with_systems(paper, template), "systems[0].A[0][0]",
+                      "template 'pole' at a=1.2, w=0.0001: division by zero (and at 1 more")
+
+
+@pytest.mark.parametrize("override, location, reason", [
+    ({"B": "I"}, "systems[0].B", "I needs a square matrix here, but B must be 2 x 1"),
+    ({"A": [["a * I", 0], [0, 1]]}, "systems[0].A[0][0]", "an entry must be a number, not a matrix"),
+    ({"A": "a * I", "B": "I", "C": "I", "R": "I"}, "systems[0].A", "the size of I cannot be inferred"),
+    ({"A": [["a", 0], [0, True]]}, "systems[0].A[1][1]", "must be a number or an expression"),
+    ({"W": [0.1, 0.1]}, "systems[0].W", "must be a list of rows"),
+    ({"parameters": {"a": [1.1], "w": [1e-3], "q": [1]}}, "systems[0].parameters.q", "not used by any matrix"),
+    ({"parameters": {"a": [1.1, 1.2, 1.1], "w": [1e-3]}}, "systems[0].parameters.a[2]", "repeats [0]"),
+    ({"parameters": {"a": [1.1, float("inf")], "w": [1e-3]}}, "systems[0].parameters.a[1]", "must be finite"),
+    ({"parameters": {"a": [], "w": [1e-3]}}, "systems[0].parameters.a", "at least 1 item"),
+    ({"parameters": {"a": {"start": 1.5, "stop": 1, "num": 3}, "w": [1e-3]}},
+     "systems[0].parameters.a.stop", "must be >= start"),
+    ({"parameters": {"a": {"start": -1, "stop": 1, "num": 3, "spacing": "log"}, "w": [1e-3]}},
+     "systems[0].parameters.a.start", "must be > 0 with log spacing"),
+])
+def test_each_template_fault_is_refused_at_its_place(paper, override, location, reason):
+    assert_only_fault(with_systems(paper, pole_template(**override)), location, reason)
+
+
+@pytest.mark.parametrize("name", ["theta", "system", "I", "J_opt", "g0", "grid_e1", "policy", "done", "format"])
+def test_a_parameter_may_not_take_a_name_of_the_dataset(paper, name):
+    template = pole_template(A=[[name, 0], [0, -1.1]], parameters={name: [1.1], "w": [1e-3]})
+    faults = faults_of(with_systems(paper, template))
+    assert Fault(f"systems[0].parameters.{name}", faults[0].reason) in faults
+    assert "reserved" in faults[0].reason
+
+
+def test_dunder_and_odd_parameter_names_are_refused(paper):
+    for name, reason in (("__class__", "dunder"), ("_a", "underscore"), ("a-b", "must be a name")):
+        template = pole_template(parameters={name: [1.1], "a": [1.2], "w": [1e-3]})
+        faults = faults_of(with_systems(paper, template))
+        assert any(f.location == f"systems[0].parameters.{name}" and reason in f.reason for f in faults), faults
+
+
+def test_an_expanded_label_that_repeats_a_hand_written_one_is_refused(paper):
+    paper_system = dict(paper["systems"][0], label="pole[a=1.3,w=0.001]")
+    faults = faults_of(with_systems(paper, paper_system, pole_template()))
+    assert [str(f) for f in faults] == [
+        "systems[1].label: duplicate label 'pole[a=1.3,w=0.001]' (from the template at systems[1]) "
+        "(already used by systems[0])"]
+
+
+def test_every_reserved_name_is_a_name_of_the_dataset():
+    from service.coordinator import template_for
+    from workers.tasks import settings_of
+
+    dataset = template_for(load_spec(EXAMPLE), settings_of(load_spec(EXAMPLE)))
+    names = set(dataset.variables) | set(dataset.dims)
+    grid = {name for name in names if re.fullmatch(r"g\d+|grid_e\d+", name)}
+    assert names - grid <= RESERVED_NAMES
+
+
+# --- templates and the limits -------------------------------------------------------------
+
+def test_the_limits_count_expanded_systems_and_cells(paper):
+    spec = load_spec(with_systems(paper, pole_template()))
+    figures = estimate(spec)
+    assert (figures["systems"], figures["cells"]) == (22, 22 * 50)
+    with pytest.raises(LimitError) as raised:
+        check_limits(spec, Limits(max_systems=21))
+    assert "22 systems exceed the limit of 21" in str(raised.value)
+
+
+def test_a_huge_template_is_refused_before_it_is_expanded(paper):
+    import time
+
+    huge = pole_template(parameters={"a": {"start": 1.0, "stop": 1.5, "num": 10**6},
+                                     "w": {"start": 1e-4, "stop": 1e-3, "num": 10**6}})
+    started = time.perf_counter()
+    with pytest.raises(LimitError) as raised:
+        load_spec(with_systems(paper, paper["systems"][0], huge), limits=Limits())
+    assert time.perf_counter() - started < 1.0
+    assert str(raised.value) == ("systems: 1000000000001 systems after expanding the templates "
+                                 "(systems[1] gives 1000000000000) exceed the limit of 1000 "
+                                 "(VOI_SWEEP_MAX_SYSTEMS)")
+    assert raised.value.estimate == {"systems": 10**12 + 1}
+    with pytest.raises(SpecError, match=f"over the {EXPANSION_CEILING} any sweep may hold"):
+        load_spec(with_systems(paper, huge))

@@ -495,7 +495,14 @@ class SystemTemplate(_Section):
     @property
     def count(self) -> int:
         """Systems it expands to: the product of its parameters' value counts."""
-        return math.prod(len(_values_of(values)) for values in self.parameters.values())
+        return math.prod(values.num if isinstance(values, ParameterRange) else len(values)
+                         for values in self.parameters.values())
+
+    def __eq__(self, other: object) -> bool:
+        # the fields determine the compiled matrices, whose arrays compare ambiguously
+        if not isinstance(other, SystemTemplate):
+            return NotImplemented
+        return self.__dict__ == other.__dict__
 
     def points(self):
         """Each grid point as a dict name -> value, the last parameter varying fastest."""
@@ -624,8 +631,10 @@ def _size_identities(slots: dict[str, _Slot]) -> list[Fault]:
             faults.append(Fault(matrix, f"I needs a square matrix here, but {matrix} must be "
                                         f"{sizes[rows]} x {sizes[cols]}"))
         elif not known:
-            faults.append(Fault(matrix, "the size of I cannot be inferred; write one of the "
-                                        "matrices it must fit as a list of rows"))
+            unsized = [name for name in identities if not {*_SLOT_DIMS[name]} & sizes.keys()]
+            if matrix == unsized[0]:  # one fault for all of them
+                faults.append(Fault(matrix, f"the size of I cannot be inferred (I stands for all of "
+                                            f"{', '.join(unsized)}); write one of them as a list of rows"))
         else:
             slot.size = known.pop()
     return faults

@@ -97,6 +97,9 @@ def _tokens(text: str) -> list[tuple[str, str, int]]:
             reason = _REFUSED.get(character, f"{character!r} is not in the grammar")
             raise ExpressionError(f"{reason} ({character!r} at position {position})")
         kind = match.lastgroup
+        if kind == "name" and (match.group().startswith("__") or match.group().endswith("__")):
+            # refused first, whatever follows: the way out of every sandbox starts here
+            raise ExpressionError(f"dunder names are not allowed ({match.group()!r})")
         if kind != "space":
             tokens.append((kind, match.group(), position))
         position = match.end()
@@ -179,8 +182,6 @@ class _Parser:
         if kind == "number":
             return ("num", float(text))
         if kind == "name":
-            if text.startswith("__") or text.endswith("__"):
-                raise ExpressionError(f"dunder names are not allowed ({text!r})")
             following = self.peek()
             if following is not None and following[1] == "(":
                 raise ExpressionError(f"calls are not allowed ({text}(...) at position {position})")
