@@ -22,7 +22,7 @@ from matplotlib.collections import QuadMesh
 from matplotlib.container import ErrorbarContainer
 from matplotlib.contour import ContourSet
 
-from service.plots import KINDS, SelectionError, figure, render_png, save_plot
+from service.plots import KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, render_png, save_plot
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from workers.spec import load_spec
@@ -207,18 +207,20 @@ def boundary_of(axes) -> ContourSet | None:
 
 # --- every kind ------------------------------------------------------------------
 
-def test_kinds_are_the_papers_four_figures_and_excess():
-    assert KINDS == ("value", "thresholds", "costs", "tradeoff", "excess")
+def test_kinds_are_the_papers_four_figures_and_excess_then_the_parametric_two():
+    assert SWEEP_KINDS == ("value", "thresholds", "costs", "tradeoff", "excess")
+    assert PARAMETER_KINDS == ("parameter", "heatmap")  # tests/test_parametric.py
+    assert KINDS == SWEEP_KINDS + PARAMETER_KINDS
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS)
 def test_every_kind_renders_a_png_of_its_figure_size(paper, kind):
     image = png_image(render_png(paper, kind))
     assert image.shape[:2] == expected_pixels(figure(paper, kind))
     assert image[..., :3].std() > 0.05, "the image is blank"
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS)
 def test_partial_dataset_renders(partial, kind):
     drawn = figure(partial, kind)
     assert NOTICE not in all_text(drawn)
@@ -226,7 +228,7 @@ def test_partial_dataset_renders(partial, kind):
     assert image.shape[:2] == expected_pixels(drawn) and image[..., :3].std() > 0.05
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS)
 def test_empty_dataset_says_no_finished_cells_yet(empty, kind):
     drawn = figure(empty, kind)
     assert NOTICE in all_text(drawn)
@@ -336,7 +338,7 @@ def test_value_of_a_scalar_system_draws_curves(scalar):
     np.testing.assert_allclose(voi, 0, atol=1e-9)
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS)
 def test_scalar_system_renders(scalar, kind):
     png_image(render_png(scalar, kind))
 
@@ -545,7 +547,7 @@ def test_unknown_system_is_refused_naming_system(paper, system):
 
 
 @pytest.mark.parametrize("system", ["nope", 3, -1])
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS)
 def test_unknown_system_is_refused_alike_by_every_kind(paper, kind, system):
     with pytest.raises(SelectionError) as costs:
         figure(paper, "costs", system=system)
@@ -586,7 +588,7 @@ def test_rendering_never_imports_pyplot(paper, monkeypatch):
     # pyplot's global state is what a threaded server must avoid; None in sys.modules
     # makes any import of it fail, even if another test imported it before
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
-    for kind in KINDS:
+    for kind in SWEEP_KINDS:
         drawn = figure(paper, kind)
         assert type(drawn.canvas).__name__ == "FigureCanvasAgg"
     png_image(render_png(paper, "thresholds"))
