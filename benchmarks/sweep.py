@@ -1,6 +1,6 @@
-"""Benchmark of service.coordinator against the targets of issue 4.
+"""Benchmark of service.coordinator against the targets of issues 4 and 9.
 
-    python benchmarks/sweep.py [--full] [--tiny-cells N] [--workers 2]
+    python benchmarks/sweep.py [--full] [--tiny-cells N] [--workers 2] [--plan-cells 100000]
 
 Prints one table. Rows:
 
@@ -24,6 +24,16 @@ Prints one table. Rows:
   on the same cluster, with the workers writing the Zarr store and with the coordinator
   writing it (then every cell's values pass through the coordinator); target: flat.
 
+* plan: a sweep of 100,000 cells (SPEC.md's template over the pole a and the noise w,
+  100 x 10 = 1000 systems, x 100 theta values), target at most 10 s and 500 MB in the
+  coordinator: the sweep file read and its 1000 systems expanded and validated
+  (``load_spec`` with the default limits), the dataset template laid out as a Zarr
+  store, the registry row, and ``run`` with the numerics stubbed out (here only: the
+  stubs return at once, and the stubbed cells count as done without writing, so that
+  what is timed is the coordinator: its resume check of the store, its task plan, and
+  scheduling every batch through to the end). The coordinator's resident set is sampled
+  throughout; "flat" compares it when the first and the last batches finish.
+
 The cluster is started (and warmed with a small sweep, so that workers have imported
 the numerics) before anything is timed. BLAS threads are pinned to 1 before numpy
 loads. The machine has 2 cores: the coordinator shares them with the 2 workers.
@@ -36,6 +46,7 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
@@ -48,10 +59,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dask.distributed import Client, LocalCluster, get_task_stream  # noqa: E402
 
-from storage import MemoryStore, ZarrStore  # noqa: E402
+import service.coordinator  # noqa: E402
+from service.config import Limits  # noqa: E402
+from storage import MemoryStore, Registry, ZarrStore  # noqa: E402
 from workers.spec import load_spec  # noqa: E402
-from service.coordinator import batch_size, run  # noqa: E402
-from workers.tasks import settings_of  # noqa: E402
+from service.coordinator import batch_size, run, template_for  # noqa: E402
+from workers.tasks import CellOutcome, SystemResult, settings_of  # noqa: E402
 
 
 def paper_systems(count: int, seed: int = 0) -> list[dict]:
@@ -246,6 +259,127 @@ def measure_memory(cluster, client, folder: Path) -> list[tuple]:
     return rows
 
 
+def plan_document(cells: int) -> dict:
+    """SPEC.md's template, a x w = 100 x 10 systems, and cells / 1000 theta values; tiny cells."""
+    systems = 1000
+    return {
+        "name": "plan",
+        "systems": [{"label": "pole", "A": [["a", 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": "I",
+                     "W": "w * I", "V": "0.001 * I", "Q": "I", "R": [[1]],
+                     "parameters": {"a": {"start": 1.05, "stop": 1.5, "num": 100},
+                                    "w": {"start": 1e-4, "stop": 1e-2, "num": 10, "spacing": "log"}}}],
+        "theta": {"start": 0.05, "stop": 5, "num": max(1, cells // systems)},
+        "value_iteration": {"points_per_dim": 21, "half_width": 0.5},
+        "monte_carlo": {"policies": ["greedy"], "trials": 1, "horizon": 1, "parameters": 2},
+        "closed_loop": None,
+    }
+
+
+def stub_system_task(settings, index, plant):
+    """The system task without its numerics: nothing to store."""
+    return SystemResult(index=index, model=None, curves=None, values={})
+
+
+def stub_cells_task(settings, system, theta_indices, store=None):
+    """The cells task without its numerics: every cell done, nothing to write."""
+    return [CellOutcome(system.index, t, written=True) for t in theta_indices]
+
+
+class FirstSubmission:
+    """A Dask client that notes when the coordinator submits its first cells task."""
+
+    def __init__(self, client):
+        self._client = client
+        self.first_cells = None
+
+    def __getattr__(self, name):
+        return getattr(self._client, name)
+
+    def submit(self, function, *args, **kwargs):
+        if self.first_cells is None and str(kwargs.get("key", "")).startswith("cells-"):
+            self.first_cells = time.perf_counter()
+        return self._client.submit(function, *args, **kwargs)
+
+
+def measure_planning(client, folder: Path, cells: int) -> list[tuple]:
+    document = plan_document(cells)
+    timings, resident = {}, {}
+    stubs = {"system_task": stub_system_task, "cells_task": stub_cells_task}
+    originals = {name: getattr(service.coordinator, name) for name in stubs}
+    timed = FirstSubmission(client)
+    reports = []
+
+    def progress(done, total, failed):
+        reports.append(time.perf_counter())
+        if len(reports) == 2 or done + failed == total:
+            resident["first" if len(reports) == 2 else "last"] = resident_bytes()
+
+    with PeakMemory() as memory:
+        started = time.perf_counter()
+        spec = load_spec(document, limits=Limits())
+        timings["read, expand and validate the sweep file"] = time.perf_counter() - started
+
+        started = time.perf_counter()
+        store = ZarrStore(folder / "plan.zarr")
+        store.create(template_for(spec, settings_of(spec)))
+        timings["lay out the dataset template (Zarr)"] = time.perf_counter() - started
+
+        started = time.perf_counter()
+        registry = Registry(folder / "registry.sqlite")
+        registry.add(document, name=spec.name, total=len(spec.systems) * len(spec.thetas))
+        timings["the registry row"] = time.perf_counter() - started
+
+        for name, stub in stubs.items():
+            setattr(service.coordinator, name, stub)
+        try:
+            # a store laid out by run itself, as the CLI's run does
+            started = time.perf_counter()
+            outcome = run(spec, ZarrStore(folder / "plan-run.zarr"), timed, progress)
+            ended = time.perf_counter()
+        finally:
+            for name, original in originals.items():
+                setattr(service.coordinator, name, original)
+        timings["run: template, store and task plan, to the first cells task submitted"] = (
+            timed.first_cells - started)
+    assert outcome.done == outcome.total == cells == len(spec.systems) * len(spec.thetas), outcome
+    settings = settings_of(spec)
+    tasks = math.ceil(len(spec.thetas) / batch_size(settings)) * len(spec.systems)
+    rows = [("plan", f"{len(spec.systems)} systems (a template, 100 x 10) x {len(spec.thetas)} thetas",
+             f"{cells} cells: {tasks} cells tasks + {len(spec.systems)} system tasks", "", "")]
+    for label, seconds in timings.items():
+        rows.append(("", label, f"{seconds:.2f} s", "", ""))
+    total = sum(timings.values())
+    rows.append(("", "planning, all of the above", "", f"{total:.1f} s", "ok" if total <= 10 else "MISSED (<= 10 s)"))
+    rows.append(("", "coordinator RSS while planning and running", f"before {memory.before / 2**20:.0f} MiB, "
+                 f"peak {memory.peak / 2**20:.0f} MiB, after {memory.after / 2**20:.0f} MiB",
+                 f"{memory.peak / 2**20:.0f} MiB", "ok" if memory.peak <= 500 * 2**20 else "MISSED (<= 500 MiB)"))
+    rows.append(("", "then every batch scheduled and back (numerics stubbed)", f"{ended - timed.first_cells:.1f} s",
+                 f"{cells / (ended - timed.first_cells):.0f} cells/s", ""))
+    growth = (resident["last"] - resident["first"]) / 2**20
+    rows.append(("", "RSS when the last batch is back minus when the first is", "", f"{growth:+.1f} MiB",
+                 "flat" if growth <= 20 else "GROWS"))
+    rows += measure_resume_check(folder)
+    return rows
+
+
+def measure_resume_check(folder: Path, cells: int = 5000) -> list[tuple]:
+    """What ``run`` reads of an existing store before it plans: ``done_mask`` and
+    ``systems_stored`` (the API lays the store out at submission, so it always pays this).
+    Measured on ``cells`` cells and given per cell: at 100,000 it takes minutes here."""
+    spec = load_spec(plan_document(cells))
+    store = ZarrStore(folder / f"resume-{cells}.zarr")
+    store.create(template_for(spec, settings_of(spec)))
+    with PeakMemory() as memory:
+        started = time.perf_counter()
+        store.done_mask()
+        store.systems_stored()
+        seconds = time.perf_counter() - started
+    per_cell = seconds / cells
+    return [("", f"resume check of an existing store ({cells} cells: done_mask, systems_stored)",
+             f"{seconds:.2f} s, RSS +{(memory.peak - memory.before) / 2**20:.0f} MiB",
+             f"{per_cell * 1e3:.2f} ms/cell", "grows faster than the cells: the store layout's (issue 9, item 2)")]
+
+
 def print_table(rows) -> None:
     widths = [max(len(str(row[i])) for row in rows) for i in range(len(rows[0]))]
     for row in rows:
@@ -258,7 +392,9 @@ def main(argv=None) -> int:
                         help="the overhead sweep at the sweep file's defaults (about 12 minutes)")
     parser.add_argument("--tiny-cells", type=int, default=2000, help="cells of the throughput sweeps")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--skip", nargs="*", default=(), choices=("overhead", "throughput", "memory"))
+    parser.add_argument("--plan-cells", type=int, default=100_000, help="cells of the planning sweep")
+    parser.add_argument("--skip", nargs="*", default=(),
+                        choices=("overhead", "throughput", "memory", "plan"))
     args = parser.parse_args(argv)
 
     cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
@@ -275,6 +411,8 @@ def main(argv=None) -> int:
                 rows += measure_throughput(cluster, client, folder, args.tiny_cells)
             if "memory" not in args.skip:
                 rows += measure_memory(cluster, client, folder)
+            if "plan" not in args.skip:
+                rows += measure_planning(client, folder, args.plan_cells)
     finally:
         client.close()
         cluster.close()

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 
+import numpy as np
 from dask.distributed import Client, LocalCluster, as_completed
 from dask.system import cpu_count
 
@@ -176,16 +177,18 @@ def run(
     settings = settings_of(spec, retries=retries)
     if store.exists():
         _check_same_sweep(store, spec)
+        done, stored = store.done_mask(), store.systems_stored()
     else:
+        # laid out here, so nothing is done yet: no need to read a large store back
         store.create(template_for(spec, settings))
-    done = store.done_mask()
+        done = np.zeros((len(spec.systems), len(spec.thetas)), dtype=bool)
+        stored = np.zeros(len(spec.systems), dtype=bool)
     total = int(done.size)
     outcome = SweepOutcome(status="succeeded", total=total, done=int(done.sum()), failed=0)
     if progress:
         progress(outcome.done, total, 0)
     # A system is run again when its matrices are missing, even if all its cells are done:
     # a run killed or cancelled after workers wrote cells, before the system was written.
-    stored = store.systems_stored()
     todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
     todo = [(s, thetas) for s, thetas in todo if thetas or not stored[s]]
     if todo:
