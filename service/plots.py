@@ -821,10 +821,14 @@ def _finite(name: str, given) -> float:
 
 
 def _parameter_axis(axes, name: str, values: np.ndarray, which: str = "x") -> None:
-    """Label a parameter axis; log scale when its positive values span decades."""
-    finite = values[np.isfinite(values)]
-    if finite.size and finite.min() > 0 and finite.max() / finite.min() >= 20:
+    """Label a parameter axis; log scale for values spaced geometrically."""
+    values = np.unique(values[np.isfinite(values)])
+    if _spans_decades(values):
         (axes.set_xscale if which == "x" else axes.set_yscale)("log")
+        if values.size <= 12:  # the swept values as ticks: log's own labels crowd
+            set_ticks = axes.set_xticks if which == "x" else axes.set_yticks
+            set_ticks(values, [f"{value:g}" for value in values])
+            set_ticks([], minor=True)
     (axes.set_xlabel if which == "x" else axes.set_ylabel)(f"plant parameter {name}")
 
 
@@ -860,7 +864,7 @@ def _against_parameter(sweep: _Sweep, chosen: _Parametric) -> Figure:
     left.set_ylabel("J*, optimal average scheduling cost")
     _parameter_axis(left, name, x[chosen.systems])
     left.grid(alpha=0.3, which="both")
-    if len(shown) > 1 or shown[0][0]:
+    if len(shown) > 1:
         left.legend(fontsize=8, title=None if len(shown) == 1 else "held at", title_fontsize=8)
 
     label, members = shown[0]
@@ -958,7 +962,18 @@ def _heatmap(sweep: _Sweep, chosen: _Parametric, policy: str | None) -> Figure:
 
 
 def _spans_decades(values: np.ndarray) -> bool:
-    return bool(values.size > 1 and values.min() > 0 and values.max() / values.min() >= 20)
+    """Whether sorted values are positive, span at least a decade, and are spaced more
+    evenly on a log axis than on a linear one (1e-4, 3e-4, 1e-3, ...)."""
+    if values.size < 2 or values.min() <= 0 or values.max() / values.min() < 10:
+        return False
+    if values.size == 2:
+        return True
+
+    def unevenness(points):
+        steps = np.diff(points)
+        return np.std(steps) / np.mean(steps)
+
+    return bool(unevenness(np.log(values)) < unevenness(values))
 
 
 def _annotate_cells(axes, mesh, xs, ys, grid, form: str) -> None:

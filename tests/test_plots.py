@@ -531,9 +531,9 @@ def test_excess_of_a_running_sweep_shows_only_finished_cells(partial):
 # --- refusals --------------------------------------------------------------------
 
 def test_unknown_kind_is_refused_naming_kind_and_the_kinds(paper):
-    allowed = r"^kind: .*value, thresholds, costs, tradeoff, excess.*'heatmap'"
+    allowed = r"^kind: .*value, thresholds, costs, tradeoff, excess, parameter, heatmap.*'contour'"
     with pytest.raises(ValueError, match=allowed) as error:
-        figure(paper, "heatmap")
+        figure(paper, "contour")
     assert isinstance(error.value, SelectionError) and error.value.field == "kind"
     with pytest.raises(ValueError, match="^kind: "):
         render_png(paper, "heatmap")
