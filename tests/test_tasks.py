@@ -66,3 +66,23 @@ def test_a_one_output_sensor_is_swept_with_every_law():
     assert outcome.error is None and outcome.partial is None
     assert np.isfinite(outcome.values["J_opt"])
     assert np.all(np.isfinite(outcome.values["cost"]))
+
+
+def test_the_coordinator_records_what_a_value_iteration_failure_left_out(monkeypatch):
+    from dask.distributed import Client, LocalCluster
+
+    from service.coordinator import run
+
+    def refuse(*args, **kwargs):
+        raise GridTooLargeError("points_per_dim: a grid of 4001 x 4001 needs 2 TB")
+
+    monkeypatch.setattr(workers.tasks, "solve", refuse)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        store = MemoryStore()
+        outcome = run(SPEC, store, client)
+    assert (outcome.status, outcome.done, outcome.failed) == ("succeeded", 2, 0)
+    missing = {(error["theta"], error["variable"]) for error in outcome.errors}
+    assert {(0.5, "J_opt"), (1.0, "J_opt"), (0.5, "cost[voi]")} <= missing
+    assert all("GridTooLargeError" in error["error"] for error in outcome.errors)
+    assert bool(store.open()["done"].all())
