@@ -43,6 +43,9 @@ __all__ = ["DataRootBusy", "DataRootLock", "Sweeps"]
 
 _log = logging.getLogger("voi_sweep.jobs")
 
+LOSS_GRACE_SECONDS = 5.0
+"""How long a run that did not succeed waits for a lost scheduler to show (``_lost``)."""
+
 _STORES_KEPT = 64
 """Opened result stores kept for reuse, the most recently used."""
 
@@ -338,14 +341,14 @@ class Sweeps:
                 except Exception:
                     if item.stopping:
                         return
-                    if not (item.interrupted or connection.lost()):
+                    if not self._lost(item, connection):
                         raise
                     _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers",
                                  sweep_id, exc_info=True)
                     continue
                 if item.stopping:
                     return
-                if outcome.status == "succeeded" or not (item.interrupted or connection.lost()):
+                if outcome.status == "succeeded" or not self._lost(item, connection):
                     break
                 # The scheduler went away under this run: its cells were lost, not failed.
                 _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
@@ -365,6 +368,20 @@ class Sweeps:
             with self._lock:
                 self._running.pop(sweep_id, None)
             self._start_queued()
+
+    def _lost(self, item: _Running, connection, grace: float = LOSS_GRACE_SECONDS) -> bool:
+        """Whether the scheduler was lost under this run.
+
+        The futures of a dead scheduler can come back cancelled before the client has
+        noticed that its connection is gone, so a run that did not succeed waits up to
+        ``grace`` seconds for the loss to show before its cells count as failed.
+        """
+        end = time.monotonic() + grace
+        while not (item.interrupted or connection.lost()):
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.1)
+        return True
 
     def _finish(self, sweep_id: uuid.UUID, status: str) -> None:
         try:

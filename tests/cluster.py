@@ -17,19 +17,9 @@ from pathlib import Path
 
 from dask.distributed import Client
 
-from server import BIN, ENV, free_port
+from server import BIN, ENV, free_port, wait_for
 
 DEADLINE = 60.0
-
-
-def wait_for(condition, what: str, deadline: float = DEADLINE, interval: float = 0.1):
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    raise TimeoutError(f"timed out after {deadline:.0f} s waiting for {what}")
 
 
 class Cluster:

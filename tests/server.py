@@ -20,6 +20,17 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_N
 STARTUP_SECONDS = 60.0
 
 
+def wait_for(condition, what: str, deadline: float = 60.0, interval: float = 0.1):
+    """Poll ``condition`` until it returns something truthy; TimeoutError after ``deadline`` s."""
+    end = time.monotonic() + deadline
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    raise TimeoutError(f"timed out after {deadline:.0f} s waiting for {what}")
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from server import Server
+from server import Server, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -40,22 +40,12 @@ def tiny_sweep(name: str = "tiny", systems: int = 2, thetas=(0.5, 2.0, 5.0)) -> 
     }
 
 
-def wait_until(condition, what: str, deadline: float = DEADLINE, interval: float = 0.1):
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    pytest.fail(f"timed out after {deadline:.0f} s waiting for {what}")
-
-
 def finished(http: httpx.Client, sweep_id: str, deadline: float = DEADLINE) -> dict:
     def record():
         answer = http.get(f"/sweeps/{sweep_id}").json()
         return answer if answer["status"] in TERMINAL else None
 
-    return wait_until(record, f"sweep {sweep_id} to end", deadline)
+    return wait_for(record, f"sweep {sweep_id} to end", deadline)
 
 
 def submit(http: httpx.Client, document: dict) -> str:
@@ -379,7 +369,7 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
             reference = submit(http, document)
             finished(http, reference)
             sweep_id = submit(http, document)
-            wait_until(lambda: 0 < http.get(f"/sweeps/{sweep_id}").json()["progress"]["done"],
+            wait_for(lambda: 0 < http.get(f"/sweeps/{sweep_id}").json()["progress"]["done"],
                        "the first cells")
         server.kill()
         before = xr.open_zarr(local_store(server, sweep_id)).done.values

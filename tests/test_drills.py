@@ -23,9 +23,9 @@ import pytest
 import xarray as xr
 
 from cluster import Cluster
-from server import BIN, ENV, Server, free_port
+from server import BIN, ENV, Server, free_port, wait_for
 from service.client import Client
-from test_api import TERMINAL, assert_same_variables, finished, local_store, submit, tiny_sweep, wait_until
+from test_api import TERMINAL, assert_same_variables, finished, local_store, submit, tiny_sweep
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -76,7 +76,7 @@ def http(api, cluster):
         cluster.start_worker()
     cluster.wait_for_workers(2)
     with httpx.Client(base_url=api.url, timeout=30) as client:
-        wait_until(lambda: client.get("/health").json()["dask"]["workers"] == 2, "the API to see two workers")
+        wait_for(lambda: client.get("/health").json()["dask"]["workers"] == 2, "the API to see two workers")
         yield client
 
 
@@ -91,7 +91,7 @@ def started(http: httpx.Client, sweep_id: str) -> dict:
         assert record["status"] not in TERMINAL, f"ended before the drill: {record}"
         return record if record["progress"]["done"] > 0 else None
 
-    return wait_until(partly, "the first cells", interval=0.05)
+    return wait_for(partly, "the first cells", interval=0.05)
 
 
 # --- the topology ------------------------------------------------------------------------
@@ -115,7 +115,7 @@ def test_a_sweep_through_the_client_on_separate_processes_equals_an_embedded_run
 
 def test_worker_killed_mid_sweep_and_replaced_the_sweep_completes_identical(http, api, cluster, reference):
     sweep_id = submit(http, DOCUMENT)
-    victim = wait_until(cluster.busy_worker, "a worker running a cells task", interval=0.05)
+    victim = wait_for(cluster.busy_worker, "a worker running a cells task", interval=0.05)
     cluster.kill_worker(victim)
     assert http.get(f"/sweeps/{sweep_id}").json()["progress"]["done"] < CELLS, "killed too late"
     cluster.start_worker()
@@ -146,7 +146,7 @@ def test_scheduler_killed_mid_sweep_and_replaced_the_api_reconnects_and_resumes(
     cluster.kill_scheduler()
     cluster.kill_workers()  # they exit anyway without a scheduler; their supervisor restarts them
     outage = time.monotonic()
-    wait_until(lambda: not http.get("/health").json()["dask"]["answering"], "/health to see the loss")
+    wait_for(lambda: not http.get("/health").json()["dask"]["answering"], "/health to see the loss")
     record = http.get(f"/sweeps/{sweep_id}").json()
     assert record["status"] == "running" and record["progress"]["done"] < CELLS, record
     cluster.start_scheduler()
@@ -159,7 +159,7 @@ def test_scheduler_killed_mid_sweep_and_replaced_the_api_reconnects_and_resumes(
         statuses.add(record["status"])
         return record if record["status"] in TERMINAL else None
 
-    record = wait_until(ended, "the sweep to end", deadline=RECONNECT_SECONDS + 60)
+    record = wait_for(ended, "the sweep to end", deadline=RECONNECT_SECONDS + 60)
     assert record["status"] == "succeeded", record["errors"]
     assert statuses <= {"running", "succeeded"}, "it failed or was queued on the way"
     assert record["errors"] == [] and record["progress"]["failed"] == 0
