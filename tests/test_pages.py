@@ -192,7 +192,11 @@ def test_the_index_shows_each_sweeps_progress_live(server, http, page):
 def test_the_cancel_button_cancels_a_running_sweep(server, http, page):
     from playwright.sync_api import expect
 
-    sweep_id = submit(http, tiny_sweep("cancelled", thetas=(0.5, 1.0, 2.0, 4.0)))
+    # long enough that it cannot end before the click (one cell per task: the cancel
+    # leaves at most the cell in flight to finish)
+    document = tiny_sweep("cancelled", systems=4, thetas=(0.5, 1.0, 2.0, 4.0))
+    document["monte_carlo"].update(trials=2000, horizon=1000)
+    sweep_id = submit(http, document)
     page.goto(f"{server.url}/sweeps/{sweep_id}/page")
     page.click("#cancel button")
     expect(page.locator("#status")).to_have_text("cancelled")
