@@ -268,6 +268,14 @@ class SystemSpec(_Section):
         return len(self.A), len(self.B[0]), len(self.C)
 
 
+def _check_range(interval) -> None:
+    """Refuse a range whose ``stop`` is below its ``start``, or whose values would repeat."""
+    if interval.stop < interval.start:
+        raise _Faults([Fault("stop", f"must be >= start ({interval.start!r}), got {interval.stop!r}")])
+    if interval.stop == interval.start and interval.num > 1:
+        raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
+
+
 class ThetaRange(_Section):
     """``num`` values from ``start`` to ``stop`` inclusive, evenly spaced or geometric."""
 
@@ -280,10 +288,7 @@ class ThetaRange(_Section):
 
     @model_validator(mode="after")
     def _ordered(self) -> ThetaRange:
-        if self.stop < self.start:
-            raise _Faults([Fault("stop", f"must be >= start ({self.start!r}), got {self.stop!r}")])
-        if self.stop == self.start and self.num > 1:
-            raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
+        _check_range(self)
         return self
 
     def values(self) -> np.ndarray:
@@ -357,10 +362,7 @@ class ParameterRange(_Section):
 
     @model_validator(mode="after")
     def _ordered(self) -> ParameterRange:
-        if self.stop < self.start:
-            raise _Faults([Fault("stop", f"must be >= start ({self.start!r}), got {self.stop!r}")])
-        if self.stop == self.start and self.num > 1:
-            raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
+        _check_range(self)
         if self.spacing == "log" and self.start <= 0:
             raise _Faults([Fault("start", f"must be > 0 with log spacing, got {self.start!r}")])
         return self

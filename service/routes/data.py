@@ -59,13 +59,7 @@ def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
                                      [(f"query.{dim}", f"{value!r} is not one of {labels}")])
             positions.append(labels.index(value))
         elif dim == "theta":
-            try:
-                theta = float(value)
-            except ValueError:
-                theta = math.nan
-            if not math.isfinite(theta):
-                raise InvalidRequest(f"theta: not a finite number: {value!r}",
-                                     [("query.theta", f"not a finite number: {value!r}")])
+            theta = _finite_number("theta", value)
             positions.append(int(np.abs(dataset["theta"].values - theta).argmin()))
         else:
             if not (value.isdigit() and int(value) < size):
@@ -75,19 +69,25 @@ def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
     return positions
 
 
+def _finite_number(name: str, value: str) -> float:
+    """The query value ``value`` of ``name`` as a finite float, else a 422 naming it."""
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not math.isfinite(number):
+        raise InvalidRequest(f"{name}: not a finite number: {value!r}",
+                             [(f"query.{name}", f"not a finite number: {value!r}")])
+    return number
+
+
 def _nearest_systems(dataset: xr.Dataset, name: str, values: list[str]) -> np.ndarray:
     """Which systems have, for parameter ``name``, the value nearest each one asked for."""
     have = np.asarray(dataset[name].values, dtype=float)
     choices = np.unique(have[np.isfinite(have)])
     mask = np.zeros(have.shape, dtype=bool)
     for value in values:
-        try:
-            number = float(value)
-        except ValueError:
-            number = math.nan
-        if not math.isfinite(number):
-            raise InvalidRequest(f"{name}: not a finite number: {value!r}",
-                                 [(f"query.{name}", f"not a finite number: {value!r}")])
+        number = _finite_number(name, value)
         if choices.size:
             mask |= have == choices[np.abs(choices - number).argmin()]
     return mask
