@@ -1,0 +1,140 @@
+"""References written from MODEL.md alone: nothing here imports the code under test.
+
+``dense_reference`` solves the scheduling problem of MODEL.md section 3 as a dense,
+cell-based MDP, for a diagonal A and a diagonal Xi: then the waiting transition is a
+product of one 1-D matrix per axis, so a fine 2-D grid costs two small matrix
+products per iteration (no 13 GB transition matrix). Each cell carries the exact
+Gaussian mass of landing in it; h is constant on cells. Its error falls as the cell
+width squared, so ``richardson`` of two widths (one twice the other) is accurate far
+below the 1e-4 the solver claims.
+
+``simulate`` is the plain time-domain Monte Carlo of the mismatch, with the cost split
+spelled out from the stage cost g(e, delta) = theta delta + (1 - delta) e'We.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtr
+
+
+@dataclass(frozen=True)
+class DenseSolution:
+    J: float
+    J_low: float
+    J_high: float
+    iterations: int
+    centers: tuple
+    """Cell centres per axis of e."""
+    h: np.ndarray
+    """h on the cells, h(0) = 0 (the centre cell is centred at e = 0)."""
+    send: np.ndarray
+    """The optimal decision on the cells: waiting costs at least as much as sending."""
+
+
+def _axis(a: float, std: float, half_width_sd: float, width_sd: float):
+    """Cell centres, waiting masses wait[i, j] = P(a c_i + xi in cell j), restart masses."""
+    count = 2 * int(math.ceil(half_width_sd / width_sd)) + 1
+    edges = (np.arange(count + 1) - count / 2) * width_sd * std
+    centers = (edges[1:] + edges[:-1]) / 2
+    wait = np.diff(ndtr((edges[None, :] - a * centers[:, None]) / std), axis=1)
+    restart = np.diff(ndtr(edges / std))
+    return centers, wait, restart
+
+
+def dense_reference(model, theta: float, half_width_sd, width_sd: float, *, tol: float = 1e-10,
+                    max_iter: int = 5000, weight=None) -> DenseSolution:
+    """Relative value iteration on cells of ``width_sd`` noise standard deviations.
+
+    Parameters
+    ----------
+    model : workers.model.Model
+        Only its A, Xi and M (or ``weight``) are read; A and Xi must be diagonal.
+    half_width_sd : sequence of float
+        Half-width of the box per axis, in standard deviations of xi. Mass that leaves
+        the box is one more state, which sends.
+    """
+    A, Xi = np.asarray(model.plant.A, float), np.asarray(model.Xi, float)
+    n = A.shape[0]
+    if np.any(A != np.diag(np.diag(A))) or np.any(Xi != np.diag(np.diag(Xi))):
+        raise ValueError("dense_reference: A and Xi must be diagonal")
+    weight = np.asarray(model.M if weight is None else weight, float)
+    std = np.sqrt(np.diag(Xi))
+    axes = [_axis(A[i, i], std[i], half_width_sd[i], width_sd) for i in range(n)]
+    centers = tuple(axis[0] for axis in axes)
+    mesh = np.stack(np.meshgrid(*centers, indexing="ij"), axis=-1)
+    stage = np.einsum("...i,ij,...j->...", mesh, weight, mesh)
+    restart = axes[0][2]
+    stays = axes[0][1].sum(axis=1)
+    for _, wait, mass in axes[1:]:
+        restart = np.multiply.outer(restart, mass)
+        stays = np.multiply.outer(stays, wait.sum(axis=1))
+    center = tuple(len(c) // 2 for c in centers)
+
+    def expected_on_cells(h):
+        for axis, (_, wait, _) in enumerate(axes):
+            h = np.moveaxis(np.tensordot(wait, h, axes=([1], [axis])), 0, axis)
+        return h
+
+    h = np.zeros(stage.shape)
+    h_out = 0.0
+    for iteration in range(1, max_iter + 1):
+        send_value = theta + float(np.sum(restart * h)) + (1 - restart.sum()) * h_out
+        wait_value = stage + expected_on_cells(h) + (1 - stays) * h_out
+        Th = np.minimum(send_value, wait_value)
+        difference = Th - h
+        J_low = min(float(difference.min()), send_value - h_out)
+        J_high = max(float(difference.max()), send_value - h_out)
+        h, h_out = Th - Th[center], send_value - Th[center]
+        if J_high - J_low < tol:
+            break
+    J = float(np.sum(restart * h)) + (1 - restart.sum()) * h_out  # E h(xi), with h(0) = 0
+    send = wait_value >= send_value
+    return DenseSolution(J=J, J_low=J_low, J_high=J_high, iterations=iteration, centers=centers,
+                         h=h, send=send)
+
+
+def richardson(coarse: float, fine: float) -> float:
+    """The limit of a quantity with an error ~ width^2, from widths 2w and w."""
+    return fine + (fine - coarse) / 3
+
+
+@dataclass(frozen=True)
+class Simulated:
+    """Per-trial averages, shape (trials,): cost, rate (of delta) and regulation."""
+
+    cost: np.ndarray
+    rate: np.ndarray
+    regulation: np.ndarray
+
+    @staticmethod
+    def mean_and_se(values: np.ndarray) -> tuple[float, float]:
+        return float(values.mean()), float(values.std(ddof=1) / math.sqrt(values.size))
+
+
+def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed: int,
+             burn_in: int = 0, weight=None, observe=None) -> Simulated:
+    """e[k+1] = (1 - delta) A e + xi from e = 0; g = theta delta + (1 - delta) e'We.
+
+    ``observe(e, delta)``, if given, is called at every measured step.
+    """
+    rng = np.random.default_rng(seed)
+    A = np.asarray(model.plant.A, float)
+    weight = np.asarray(model.M if weight is None else weight, float)
+    eigenvalues, vectors = np.linalg.eigh(model.Xi)
+    noise = vectors * np.sqrt(np.clip(eigenvalues, 0, None))
+    e = np.zeros((trials, model.n))
+    sends = np.zeros(trials)
+    regulation = np.zeros(trials)
+    for step in range(burn_in + horizon):
+        delta = np.asarray(send_rule(e), dtype=bool)
+        if step >= burn_in:
+            sends += delta
+            regulation += np.where(delta, 0.0, np.einsum("ti,ij,tj->t", e, weight, e))
+            if observe is not None:
+                observe(e, delta)
+        e = np.where(delta[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
+    rate, regulation = sends / horizon, regulation / horizon
+    return Simulated(cost=theta * rate + regulation, rate=rate, regulation=regulation)
