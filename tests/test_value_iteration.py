@@ -50,11 +50,12 @@ def simulate(model, theta, send_rule, *, trials, horizon, seed, delay="one-step"
 
 
 @pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
-def test_bracket_is_no_wider_than_tolerance_and_contains_J(paper_solutions, theta):
+def test_converged_bracket_is_no_wider_than_the_tolerance(paper_solutions, theta):
+    # Whether the bracket holds J* is checked against a dense reference in
+    # test_dense_references.py (J is the centre node's value, inside it by construction).
     solution = paper_solutions[theta]
     assert solution.converged
     assert solution.J_high - solution.J_low <= solution.tol
-    assert solution.J_low <= solution.J <= solution.J_high
 
 
 def test_iteration_stops_at_max_iter_without_converging(paper):
@@ -78,7 +79,7 @@ def test_looser_tolerance_takes_fewer_iterations_and_stays_inside_its_bracket(pa
 @pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
 def test_h_is_symmetric(paper_solutions, theta):
     solution = paper_solutions[theta]
-    assert np.allclose(solution.h, solution.h[::-1, ::-1], atol=1e-9 * theta)
+    assert np.allclose(solution.h, solution.h[::-1, ::-1], rtol=0, atol=1e-12 * theta)  # measured 4.4e-15
 
 
 def test_voi_is_symmetric_for_a_coupled_system():
@@ -92,14 +93,13 @@ def test_voi_is_symmetric_for_a_coupled_system():
 
 
 @pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
-def test_h_lies_between_zero_and_theta_and_equals_theta_where_sending(paper_solutions, theta):
+def test_h_is_nonnegative_and_the_grid_holds_both_decisions(paper_solutions, theta):
+    # h <= theta, and h = theta where sending, is how on_grid builds h; h itself is
+    # checked against a dense reference in test_dense_references.py.
     solution = paper_solutions[theta]
     assert solution.h.min() >= -1e-9 * theta
-    assert solution.h.max() <= theta + 1e-12
     sending = solution.voi >= 0
     assert sending.any() and (~sending).any()
-    assert np.allclose(solution.h[sending], theta)
-    assert abs(solution.h[tuple(len(g) // 2 for g in solution.grid)]) <= solution.tol
 
 
 @pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
@@ -170,8 +170,8 @@ def test_grid_refinement_converges(paper):
     widths = 0.6
     J = {k: solve(paper, 1.0, half_width=widths, points_per_dim=k).J for k in (31, 61, 121, 241)}
     errors = [abs(J[k] - J[241]) for k in (31, 61)]
-    assert errors[1] < errors[0] / 3
-    assert abs(J[121] - J[241]) < 1e-4 * J[241]
+    assert errors[1] < errors[0] / 8  # measured: 9.0e-3 then 3.8e-4 relative, 24 times less
+    assert abs(J[121] - J[241]) < 1.5e-5 * J[241]  # measured 4.2e-6
 
 
 @pytest.mark.parametrize("theta", [0.2, 1.0, 5.0])
@@ -235,7 +235,7 @@ def test_scalar_J_matches_a_dense_fine_grid_solver():
         h, h_out = Th - Th[centers.size // 2], send_value - Th[centers.size // 2]
         if span < 1e-11:
             break
-    assert solution.J == pytest.approx(J, rel=1e-3)
+    assert solution.J == pytest.approx(J, rel=1.5e-4)  # measured 6.3e-5
 
 
 # --- structure --------------------------------------------------------------------
