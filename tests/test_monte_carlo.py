@@ -130,7 +130,7 @@ def test_periodic_curve_in_curves_is_exact(paper):
     assert result.methods == ("exact",)
 
 
-def test_periodic_cost_grows_with_the_variance_of_waiting(paper):
+def test_periodic_cost_of_period_2_is_theta_plus_one_step_of_waiting_over_2(paper):
     """J(2) - J(1) = (tr(M Xi) - theta) / 2, written out by hand."""
     cost, _, _ = periodic_curve(paper, 1.0, [1, 2])
     assert cost[0] == 1.0

@@ -66,7 +66,7 @@ def test_iteration_stops_at_max_iter_without_converging(paper):
     assert np.isfinite(solution.J)
 
 
-def test_looser_tolerance_takes_fewer_iterations_and_stays_inside_its_bracket(paper, paper_solutions):
+def test_looser_tolerance_takes_fewer_iterations_and_its_bracket_holds_the_tight_J(paper, paper_solutions):
     loose = solve(paper, 1.0, tol=1e-4)
     tight = paper_solutions[1.0]
     assert loose.iterations < tight.iterations
@@ -188,7 +188,8 @@ def test_delay_free_variant_agrees_with_monte_carlo_and_costs_less(paper, paper_
     costs = simulate(paper, 1.0, solution.policy, trials=400, horizon=1500, seed=12, delay="none", burn_in=50)
     standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
     assert abs(costs.mean() - solution.J) < 3 * standard_error
-    assert solution.J != pytest.approx(paper_solutions[1.0].J, rel=1e-2)
+    # The paper's A is unstable, so M = A'Sigma A weighs waiting more than Sigma does.
+    assert solution.J < 0.95 * paper_solutions[1.0].J  # measured: 0.87 times
 
 
 def test_voi_law_does_not_lose_to_the_best_quadratic_threshold(paper, paper_solutions):
