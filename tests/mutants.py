@@ -1,6 +1,7 @@
 """Deliberate bugs the test suite must catch (not collected by pytest).
 
-Each mutant is one textual replacement in one source file. The runner copies the
+Each mutant is one textual replacement in the one file of workers/ (searched, so that
+it survives a file's split) that holds the text exactly once. The runner copies the
 working tree to a scratch folder, applies the mutant there (the checkout is never
 touched), runs the named test files against the copy (PYTHONPATH points at it, so the
 processes the tests start use it too), and reports whether a test failed (caught) or
@@ -34,6 +35,7 @@ class Mutant:
     name: str
     bug: str
     path: str
+    """Where the text was when the mutant was written (the search covers all of workers/)."""
     old: str
     new: str
     tests: tuple
@@ -95,11 +97,11 @@ def run(mutant: Mutant | None, tests, verbose: bool) -> tuple[str, str]:
         scratch = Path(folder)
         scratch_copy(scratch)
         if mutant is not None:
-            source = scratch / mutant.path
-            text = source.read_text()
-            if text.count(mutant.old) != 1:
+            holders = [path for path in sorted((scratch / "workers").rglob("*.py"))
+                       if mutant.old in path.read_text()]
+            if len(holders) != 1 or holders[0].read_text().count(mutant.old) != 1:
                 return "stale", ""
-            source.write_text(text.replace(mutant.old, mutant.new))
+            holders[0].write_text(holders[0].read_text().replace(mutant.old, mutant.new))
         env = {**os.environ, "PYTHONPATH": str(scratch)}
         command = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests]
         result = subprocess.run(command, cwd=scratch, env=env, capture_output=not verbose, text=True)
