@@ -1,7 +1,9 @@
 """Deliberate bugs the test suite must catch (not collected by pytest).
 
-Each mutant is one textual replacement in the one file of workers/ (searched, so that
-it survives a file's split) that holds the text exactly once. The runner copies the
+Each mutant is one textual replacement in one source file, given in one or more forms
+(path, old text, new text) so that it survives a refactoring such as the split of
+workers/monte_carlo.py into a package: the first form whose old text occurs exactly once
+in its file is applied. The runner copies the
 working tree to a scratch folder, applies the mutant there (the checkout is never
 touched), runs the named test files against the copy (PYTHONPATH points at it, so the
 processes the tests start use it too), and reports whether a test failed (caught) or
@@ -34,10 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 class Mutant:
     name: str
     bug: str
-    path: str
-    """Where the text was when the mutant was written (the search covers all of workers/)."""
-    old: str
-    new: str
+    forms: tuple
+    """(path, old, new), tried in order."""
     tests: tuple
 
 
@@ -45,33 +45,34 @@ MUTANTS = (
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
         "closed_loop's regulation sums e'We at every step, sends included",
-        "workers/monte_carlo.py",
-        "regulation += np.where(delta, 0.0, _quadratic(e, weight))",
-        "regulation += _quadratic(e, weight)",
+        (("workers/monte_carlo.py",
+          "regulation += np.where(delta, 0.0, _quadratic(e, weight))",
+          "regulation += _quadratic(e, weight)"),
+         ("workers/monte_carlo/loop.py",
+          "regulation += np.where(delta, 0.0, quadratic_form)",
+          "regulation += quadratic_form")),
         ("tests/test_cost_split_direct.py",),
     ),
     Mutant(
         "edge_mass_one_pass",
         "edge_mass from one step of the stationary chain instead of its fixed point",
-        "workers/value_iteration.py",
-        "stationary_out_mass(self.send, iterations=2 * self.iterations + 50)",
-        "stationary_out_mass(self.send, iterations=1)",
+        (("workers/value_iteration.py",
+          "stationary_out_mass(self.send, iterations=2 * self.iterations + 50)",
+          "stationary_out_mass(self.send, iterations=1)"),),
         ("tests/test_edge_mass_simulated.py",),
     ),
     Mutant(
         "psi_opt_without_base",
         "the dataset's Psi_opt is J_opt, without base",
-        "workers/tasks.py",
-        '"Psi_opt": base + solution.J',
-        '"Psi_opt": solution.J',
+        (("workers/tasks.py", '"Psi_opt": base + solution.J', '"Psi_opt": solution.J'),),
         ("tests/test_dataset_meaning.py",),
     ),
     Mutant(
         "cl_psi_se_holds_the_std",
         "the dataset's cl_psi_se is the standard deviation over trials",
-        "workers/tasks.py",
-        'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se',
-        'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std',
+        (("workers/tasks.py",
+          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se',
+          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
 )
@@ -97,11 +98,13 @@ def run(mutant: Mutant | None, tests, verbose: bool) -> tuple[str, str]:
         scratch = Path(folder)
         scratch_copy(scratch)
         if mutant is not None:
-            holders = [path for path in sorted((scratch / "workers").rglob("*.py"))
-                       if mutant.old in path.read_text()]
-            if len(holders) != 1 or holders[0].read_text().count(mutant.old) != 1:
+            for path, old, new in mutant.forms:
+                source = scratch / path
+                if source.is_file() and source.read_text().count(old) == 1:
+                    source.write_text(source.read_text().replace(old, new))
+                    break
+            else:
                 return "stale", ""
-            holders[0].write_text(holders[0].read_text().replace(mutant.old, mutant.new))
         env = {**os.environ, "PYTHONPATH": str(scratch)}
         command = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests]
         result = subprocess.run(command, cwd=scratch, env=env, capture_output=not verbose, text=True)
@@ -121,7 +124,8 @@ def main(argv=None) -> int:
     arguments = parser.parse_args(argv)
     if arguments.list:
         for mutant in MUTANTS:
-            print(f"{mutant.name}: {mutant.bug} ({mutant.path}; {' '.join(mutant.tests)})")
+            paths = " or ".join(form[0] for form in mutant.forms)
+            print(f"{mutant.name}: {mutant.bug} ({paths}; {' '.join(mutant.tests)})")
         return 0
     known = {mutant.name: mutant for mutant in MUTANTS}
     unknown = [name for name in arguments.names if name not in known]
