@@ -55,6 +55,7 @@ def test_evaluate_rate_regulation_and_cost_equal_a_direct_simulation(paper, name
     result = evaluate(paper, theta, policy, trials=trials, horizon=horizon, seed=5)
     direct = simulate(paper, theta, lambda e: rule(e, theta), trials=trials, horizon=horizon, seed=105)
     # Same protocol and sizes: evaluate's standard errors are those of the direct run.
+    # Measured: |z| at most 1.23 over the four laws and three fields.
     for field in ("rate", "regulation", "cost"):
         mean, se = direct.mean_and_se(getattr(direct, field))
         assert agree(getattr(result, field), se, mean, se), (field, getattr(result, field), mean, se)
@@ -81,8 +82,9 @@ def mean_and_se_over_runs(values):
 
 
 def test_closed_loop_rate_and_regulation_equal_a_direct_simulation(loops_and_direct):
-    """Measured (one-step): regulation 0.1014 +- 0.0004 against 0.1010 +- 0.0002 directly; a
-    regulation that also sums e'Me at the sends is about 0.23."""
+    """Measured (one-step): regulation 0.1008 +- 0.0003 against 0.1012 +- 0.0002 directly
+    (|z| at most 1.6 over both delays and fields); a regulation that also summed e'Me at
+    the sends (each >= eta = 0.5, at a rate of 0.23) would exceed 0.21."""
     _, loops, direct = loops_and_direct
     for field in ("rate", "regulation"):
         mean, se = mean_and_se_over_runs([getattr(loop, field) for loop in loops])
@@ -91,7 +93,9 @@ def test_closed_loop_rate_and_regulation_equal_a_direct_simulation(loops_and_dir
 
 
 def test_closed_loop_lqg_is_base_plus_the_direct_regulation(paper, loops_and_direct):
-    """Psi = lqg + theta * rate = base + theta * rate + regulation (MODEL.md section 2)."""
+    """Psi = lqg + theta * rate = base + theta * rate + regulation (MODEL.md section 2).
+
+    Measured: z = -1.4 (one-step) and -0.75 (none)."""
     delay, loops, direct = loops_and_direct
     lqg, lqg_se = mean_and_se_over_runs([loop.lqg for loop in loops])
     regulation, regulation_se = direct.mean_and_se(direct.regulation)
