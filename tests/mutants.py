@@ -92,19 +92,18 @@ def scratch_copy(destination: Path) -> None:
             shutil.copy2(source, target)
 
 
-def run(mutant: Mutant | None, tests, verbose: bool) -> tuple[str, str]:
+def run(mutant: Mutant, tests, verbose: bool) -> tuple[str, str]:
     """('caught' or 'survived', the failing test), or ('stale', '') when it no longer applies."""
     with tempfile.TemporaryDirectory(prefix="voi-mutant-") as folder:
         scratch = Path(folder)
         scratch_copy(scratch)
-        if mutant is not None:
-            for path, old, new in mutant.forms:
-                source = scratch / path
-                if source.is_file() and source.read_text().count(old) == 1:
-                    source.write_text(source.read_text().replace(old, new))
-                    break
-            else:
-                return "stale", ""
+        for path, old, new in mutant.forms:
+            source = scratch / path
+            if source.is_file() and source.read_text().count(old) == 1:
+                source.write_text(source.read_text().replace(old, new))
+                break
+        else:
+            return "stale", ""
         env = {**os.environ, "PYTHONPATH": str(scratch)}
         command = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests]
         result = subprocess.run(command, cwd=scratch, env=env, capture_output=not verbose, text=True)
