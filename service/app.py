@@ -1,6 +1,7 @@
 """The FastAPI application: ``create_app(settings)``.
 
-The lifespan locks the data root (one API per root), opens the registry and the Dask
+The lifespan locks the data root (one API per root: the lock is in the registry's local
+folder, which for a data root at a URL is apart from it), opens the registry and the Dask
 client (an embedded LocalCluster unless ``settings.scheduler`` names one; a named
 scheduler need not answer yet), then takes up the sweeps a previous run left running or
 queued. Routers go per resource: sweeps, data, plots,
@@ -34,8 +35,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        root = DataRoot(settings.data)
-        with DataRootLock(root.root):
+        root = DataRoot(settings.data, registry=settings.registry_folder)
+        with DataRootLock(root.registry_dir):
             registry = Registry(root.registry_path)
             cluster = ClusterWatch(settings.scheduler, settings.workers)
             try:

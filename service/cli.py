@@ -43,6 +43,18 @@ def _settings(**overrides):
         raise UserError(f"invalid configuration: {faults}") from None
 
 
+def _data_root(location, registry=None, *, flag: str):
+    """The ``storage.DataRoot`` at ``location``; a root that cannot be used (an unknown
+    URL scheme, no bucket, refused credentials) is a user error naming the setting."""
+    from storage import DataRoot
+    from storage.errors import DataRootError
+
+    try:
+        return DataRoot(location, registry=registry)
+    except DataRootError as error:
+        raise UserError(f"VOI_SWEEP_DATA ({flag}): {error}") from None
+
+
 def _load(path: str):
     from workers.spec import load_spec
 
@@ -113,10 +125,11 @@ def command_run(args) -> None:
 
     settings = _settings()
     spec = _load(args.spec)
-    out = Path(args.out) if args.out else settings.data
-    out.mkdir(parents=True, exist_ok=True)
+    # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
+    root = _data_root(args.out or settings.data, flag="--out").root
+    out = str(root).rstrip("/")
     name = _slug(spec.name or Path(args.spec).stem)
-    store = ZarrStore(out / f"{name}.zarr")
+    store = ZarrStore(f"{out}/{name}.zarr" if isinstance(root, str) else root / f"{name}.zarr")
     if store.exists():
         print(f"resuming {store.path}", file=sys.stderr)
     cancel = threading.Event()
@@ -138,12 +151,16 @@ def command_run(args) -> None:
     finally:
         bar.close()
     dataset = store.open()
-    from service.plots import kinds_of, save_plot
+    from service.plots import kinds_of, render_png, save_plot
+    from storage.remote import Remote
 
     # the figures against plant parameters too, when the sweep has templates
     kinds = kinds_of(dataset)
     for kind in kinds:
-        save_plot(dataset, kind, out / f"{name}-{kind}.png")
+        if isinstance(root, str):
+            Remote(out).write(f"{name}-{kind}.png", render_png(dataset, kind))
+        else:
+            save_plot(dataset, kind, root / f"{name}-{kind}.png")
     print(summary_table(dataset))
     print(f"\n{outcome.done}/{outcome.total} cells done, {outcome.failed} failed, "
           f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of cell compute; "
@@ -186,13 +203,15 @@ def command_serve(args) -> None:
     from service.app import create_app
 
     overrides = {name: value for name, value in (
-        ("data", args.data), ("scheduler", args.scheduler), ("workers", args.workers),
-        ("max_running", args.max_running)) if value is not None}
+        ("data", args.data), ("registry", args.registry), ("scheduler", args.scheduler),
+        ("workers", args.workers), ("max_running", args.max_running)) if value is not None}
     settings = _settings(**overrides)
     from service.jobs import DataRootLock
 
-    # taken here too, so that a second API on the root says so in one line, before uvicorn
-    with DataRootLock(settings.data):
+    # Both here too, so that a root that cannot be used, or a second API on the root,
+    # is said in one line before uvicorn starts.
+    root = _data_root(settings.data, settings.registry_folder, flag="--data")
+    with DataRootLock(root.registry_dir):
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
 
 
@@ -313,7 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = commands.add_parser("run", help="run a sweep here, into DIR/<name>.zarr with its plots")
     run.add_argument("spec", help="sweep file (JSON)")
-    run.add_argument("--out", metavar="DIR", help="output folder (default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
+    run.add_argument("--out", metavar="DIR|URL",
+                     help="output folder or URL such as s3://bucket/prefix "
+                          "(default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
     run.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
     run.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
@@ -324,7 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default="127.0.0.1",
                        help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
     serve.add_argument("--port", type=int, default=8000, help="default 8000")
-    serve.add_argument("--data", metavar="DIR", help="data root (default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
+    serve.add_argument("--data", metavar="DIR|URL",
+                       help="data root: a folder or a URL such as s3://bucket/prefix "
+                            "(default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
+    serve.add_argument("--registry", metavar="DIR",
+                       help="local folder of the job registry (default: $VOI_SWEEP_REGISTRY, else "
+                            "the data folder, or ./voi-sweep-registry for a data root at a URL)")
     serve.add_argument("--scheduler", metavar="ADDRESS",
                        help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
     serve.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")

@@ -4,7 +4,8 @@ No other module reads the environment; the CLI's flags override these fields.
 
 | variable | field |
 |---|---|
-| VOI_SWEEP_DATA | ``data`` |
+| VOI_SWEEP_DATA | ``data``: a folder or an fsspec URL (``s3://bucket/prefix``) |
+| VOI_SWEEP_REGISTRY | ``registry``: the local folder of the job registry |
 | DASK_SCHEDULER_ADDRESS | ``scheduler`` |
 | VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster) |
 | VOI_SWEEP_TOKEN | ``token`` |
@@ -15,10 +16,13 @@ No other module reads the environment; the CLI's flags override these fields.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-from pydantic import AliasChoices, BaseModel, Field, SecretStr
+from pydantic import AliasChoices, BaseModel, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from storage.remote import is_url
 
 __all__ = ["EXAMPLES", "Limits", "Settings"]
 
@@ -56,8 +60,13 @@ class Settings(Limits, BaseSettings):
 
     Attributes
     ----------
-    data : pathlib.Path
-        VOI_SWEEP_DATA: the data root (stores, figures, the registry).
+    data : str
+        VOI_SWEEP_DATA: the data root (stores and figures): a folder, or an fsspec URL
+        such as ``s3://bucket/prefix`` (credentials and endpoint from the usual
+        variables, for S3 AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_ENDPOINT_URL...).
+    registry : pathlib.Path or None
+        VOI_SWEEP_REGISTRY: the local folder of the job registry and of the API's lock;
+        ``registry_folder`` resolves the default.
     scheduler : str or None
         DASK_SCHEDULER_ADDRESS: a Dask cluster to use; None starts an embedded
         LocalCluster.
@@ -77,7 +86,8 @@ class Settings(Limits, BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore",
                                       populate_by_name=True)
 
-    data: Path = Path("voi-sweep-data")
+    data: str = "voi-sweep-data"
+    registry: Path | None = None
     scheduler: str | None = Field(
         default=None, validation_alias=AliasChoices("scheduler", "DASK_SCHEDULER_ADDRESS"))
     workers: int | None = Field(default=None, ge=1)
@@ -85,6 +95,19 @@ class Settings(Limits, BaseSettings):
     max_running: int = Field(default=2, ge=1)
     url: str = "http://127.0.0.1:8000"
     scheduler_timeout: float = Field(default=120.0, gt=0)
+
+    @field_validator("data", mode="before")
+    @classmethod
+    def _path_as_text(cls, value):
+        return os.fspath(value) if isinstance(value, os.PathLike) else value
+
+    @property
+    def registry_folder(self) -> Path | None:
+        """The registry's folder: ``registry``; else None, the data folder itself, or
+        ``./voi-sweep-registry`` when the data root is a URL."""
+        if self.registry is not None:
+            return self.registry
+        return Path("voi-sweep-registry") if is_url(self.data) else None
 
     @property
     def limits(self) -> Limits:

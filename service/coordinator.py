@@ -221,9 +221,10 @@ def run(
 def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries) -> None:
     token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
     # Workers on this machine write their own cells (in parallel, each to its own chunks);
-    # a remote cluster may not see this disk, so the coordinator writes for it.
+    # a remote cluster may not see this disk, so the coordinator writes for it, unless
+    # the store is one that every machine reaches (object storage).
     local = isinstance(getattr(client, "cluster", None), LocalCluster)
-    worker_store = store.for_workers() if local else None
+    worker_store = store.for_workers() if local or store.shared else None
     plants = spec.plants()
     systems = {
         s: client.submit(system_task, settings, s, plants[s], key=f"system-{token}-{s}",

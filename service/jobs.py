@@ -6,8 +6,10 @@ about every sweep, so a restarted API finds the sweeps that were running or queu
 and takes them up again, oldest first: the coordinator resumes each from its store.
 
 Only one API may coordinate the sweeps of a data root: ``DataRootLock`` holds an
-exclusive ``flock`` on a file in it for the API's life, and a second API refuses to
-start. The kernel drops the lock when its process dies, however it dies.
+exclusive ``flock`` on a file in the registry's folder for the API's life, and a second
+API refuses to start. The kernel drops the lock when its process dies, however it dies.
+That folder is local (the data root itself, unless the root is at a URL, where no flock
+exists): APIs that share a bucket prefix must share the registry folder too.
 
 A lost Dask scheduler cancels the futures of every running sweep. Its cells were lost,
 not failed: the sweep waits, still running, for the cluster to answer again and resumes
@@ -69,7 +71,7 @@ class DataRootBusy(ServiceError):
 class DataRootLock:
     """An exclusive lock on a data root, held by the one API that coordinates its sweeps.
 
-    ``flock`` on ``root/LOCK``: the kernel releases it when the holder's process ends,
+    ``flock`` on ``folder/LOCK``: the kernel releases it when the holder's process ends,
     even by SIGKILL, so a crashed API never blocks the next one. Taking it again in the
     process that holds it is allowed (the CLI takes it before the app's lifespan does);
     the file is unlocked when the last holder releases it.
@@ -77,7 +79,7 @@ class DataRootLock:
     Parameters
     ----------
     root : path
-        The data root (a local folder: the registry's).
+        The registry's local folder: the data root itself, unless that is at a URL.
     """
 
     LOCK = "api.lock"
@@ -107,7 +109,7 @@ class DataRootLock:
                     holder = os.pread(descriptor, 64, 0).decode(errors="replace").strip()
                     os.close(descriptor)
                     raise DataRootBusy(
-                        f"the data root {self.path.parent} is in use by another voi-sweep API "
+                        f"the registry folder {self.path.parent} is in use by another voi-sweep API "
                         f"(pid {holder or 'unknown'}); one API per data root") from None
                 os.ftruncate(descriptor, 0)
                 os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)

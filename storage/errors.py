@@ -5,7 +5,7 @@ that catch those keep working.
 """
 from __future__ import annotations
 
-__all__ = ["StorageError", "StoreError", "PathError", "RegistryError", "SweepNotFound",
+__all__ = ["StorageError", "StoreError", "PathError", "DataRootError", "RegistryError", "SweepNotFound",
            "InvalidTransition"]
 
 
@@ -20,6 +20,11 @@ class StoreError(StorageError, ValueError):
 
 class PathError(StorageError, ValueError):
     """A sweep id or a path would leave the data root, or is not an id at all."""
+
+
+class DataRootError(StorageError, ValueError):
+    """The data root cannot be used: an unknown URL scheme, no bucket, a bucket that does
+    not exist or refuses these credentials."""
 
 
 class RegistryError(StorageError, ValueError):

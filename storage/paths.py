@@ -2,21 +2,29 @@
 
 Layout under the root (``VOI_SWEEP_DATA``)::
 
-    registry.sqlite3          the job registry
+    registry.sqlite3          the job registry (in the registry folder, if one is given)
     sweeps/<id>/dataset.zarr  the sweep's Zarr store
     sweeps/<id>/plots/        its figures
 
+The root is a local folder or an fsspec URL (``s3://bucket/prefix``, see
+``storage.remote``). The registry is SQLite, which needs a local file system, so a root
+at a URL keeps it in a local registry folder instead.
+
 Only a UUID is accepted as an id, and every path is resolved (following symlinks) and
 refused unless it stays inside the root, so neither a crafted id nor a planted symlink
-can reach files elsewhere.
+can reach files elsewhere. A URL has no links, and the keys derived from a UUID stay
+under its prefix.
 """
 from __future__ import annotations
 
+import os
 import shutil
+import tempfile
 import uuid
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
-from storage.errors import PathError
+from storage.errors import DataRootError, PathError
+from storage.remote import Remote, is_url, local_path
 
 __all__ = ["PathError", "DataRoot", "parse_sweep_id"]
 
@@ -43,12 +51,21 @@ def parse_sweep_id(sweep_id: uuid.UUID | str) -> uuid.UUID:
 
 
 class DataRoot:
-    """The data directory, and every path inside it.
+    """The data directory (or a prefix at a URL), and every path inside it.
 
     Parameters
     ----------
     root : str or pathlib.Path
-        Created if missing.
+        A folder, created if missing, or a URL such as ``s3://bucket/prefix``, whose
+        bucket must exist and answer.
+    registry : str or pathlib.Path, optional
+        The local folder of the job registry, created if missing; by default the root
+        when it is a folder. A root at a URL has no registry unless given one.
+
+    Raises
+    ------
+    storage.errors.DataRootError
+        For a URL that cannot be used (``storage.remote.Remote``).
     """
 
     REGISTRY = "registry.sqlite3"
@@ -56,9 +73,20 @@ class DataRoot:
     STORE = "dataset.zarr"
     PLOTS = "plots"
 
-    def __init__(self, root: str | Path):
-        self.root = Path(root).expanduser().resolve()
-        self.root.mkdir(parents=True, exist_ok=True)
+    def __init__(self, root: str | Path, registry: str | Path | None = None):
+        self.remote = Remote(str(root)) if is_url(root) else None
+        if self.remote:
+            self.remote.check()
+            self.root = self.remote.url
+        else:
+            self.root = local_path(root).expanduser().resolve()
+            self.root.mkdir(parents=True, exist_ok=True)
+        self.registry_dir = None
+        if registry is not None:
+            self.registry_dir = local_path(registry).expanduser().resolve()
+            self.registry_dir.mkdir(parents=True, exist_ok=True)
+        elif not self.remote:
+            self.registry_dir = self.root
 
     def __repr__(self) -> str:
         return f"DataRoot({str(self.root)!r})"
@@ -70,8 +98,10 @@ class DataRoot:
         ------
         PathError
             For an absolute part, a ``..`` part, or a path that resolves (through
-            symlinks) outside the root.
+            symlinks) outside the root; for any part under a root at a URL.
         """
+        if self.remote:
+            raise PathError(f"the data root {self.root} is a URL, not a folder")
         for part in parts:
             pure = [PurePosixPath(part), PureWindowsPath(part)]
             if any(p.is_absolute() or p.anchor for p in pure):
@@ -87,20 +117,67 @@ class DataRoot:
 
     @property
     def registry_path(self) -> Path:
-        """The SQLite file of the job registry."""
-        return self.inside(self.REGISTRY)
+        """The SQLite file of the job registry.
+
+        Raises
+        ------
+        storage.errors.DataRootError
+            For a root at a URL given no registry folder.
+        """
+        if self.registry_dir is None:
+            raise DataRootError(f"{self.root}: a data root at a URL keeps its registry in a "
+                                "local folder, and none was given")
+        if self.registry_dir == self.root:
+            return self.inside(self.REGISTRY)
+        return self.registry_dir / self.REGISTRY
 
     def sweep_dir(self, sweep_id: uuid.UUID | str) -> Path:
         """The directory of one sweep's files."""
         return self.inside(self.SWEEPS, str(parse_sweep_id(sweep_id)))
 
-    def store_path(self, sweep_id: uuid.UUID | str) -> Path:
-        """The sweep's Zarr store."""
+    def store_path(self, sweep_id: uuid.UUID | str) -> Path | str:
+        """The sweep's Zarr store: a path, or a URL under a root at a URL."""
+        if self.remote:
+            return self._remote_sweep(sweep_id).join(self.STORE).url
         return self.inside(self.SWEEPS, str(parse_sweep_id(sweep_id)), self.STORE)
 
     def plots_dir(self, sweep_id: uuid.UUID | str) -> Path:
         """The directory of the sweep's figures."""
         return self.inside(self.SWEEPS, str(parse_sweep_id(sweep_id)), self.PLOTS)
+
+    def _remote_sweep(self, sweep_id: uuid.UUID | str) -> Remote:
+        return self.remote.join(self.SWEEPS, str(parse_sweep_id(sweep_id)))
+
+    def figure(self, sweep_id: uuid.UUID | str, kind: str) -> bytes | None:
+        """The PNG saved by ``save_figure``, or None."""
+        if self.remote:
+            try:
+                return self._remote_sweep(sweep_id).read(f"{self.PLOTS}/{kind}.png")
+            except FileNotFoundError:
+                return None
+        path = self.plots_dir(sweep_id) / f"{kind}.png"
+        return path.read_bytes() if path.is_file() else None
+
+    def save_figure(self, sweep_id: uuid.UUID | str, kind: str, png: bytes) -> None:
+        """Keep a figure's PNG. It replaces the last one whole: no reader sees half."""
+        if self.remote:
+            self._remote_sweep(sweep_id).write(f"{self.PLOTS}/{kind}.png", png)
+            return
+        path = self.plots_dir(sweep_id) / f"{kind}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(handle, "wb") as file:
+                file.write(png)
+            os.replace(temporary, path)
+        except BaseException:
+            os.unlink(temporary)
+            raise
+
+    def scratch_dir(self, sweep_id: uuid.UUID | str) -> Path | None:
+        """A local folder for the sweep's temporary files (a download being written): its
+        own folder, or None (the system's temporary folder) under a root at a URL."""
+        return None if self.remote else self.sweep_dir(sweep_id)
 
     def purge(self, sweep_id: uuid.UUID | str) -> bool:
         """Delete the sweep's files; False if there were none.
@@ -108,6 +185,8 @@ class DataRoot:
         A symlinked sweep directory is refused by ``sweep_dir`` before anything is
         removed, so purging never deletes outside the root.
         """
+        if self.remote:
+            return self._remote_sweep(sweep_id).remove()
         directory = self.sweep_dir(sweep_id)
         if directory.is_symlink():
             raise PathError(f"{str(directory)!r} is a symlink; refusing to delete through it")

@@ -226,6 +226,12 @@ class ResultStore(ABC):
         """
         return None
 
+    @property
+    def shared(self) -> bool:
+        """Whether workers on other machines reach this store too (object storage), so
+        that they can write their own cells whatever cluster runs them."""
+        return False
+
     def systems_stored(self) -> np.ndarray:
         """Which systems have their matrices and ``base`` written, bool of shape (systems,)."""
         return np.isfinite(self.open()["base"].values)

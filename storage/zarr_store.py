@@ -21,6 +21,11 @@ Layout and ordering, which together make mid-write reads safe:
 
 Chunks equal to the fill value are not stored (Zarr's default ``write_empty_chunks``
 is False); reading them gives the fill value, which is what an unwritten cell holds.
+
+At an fsspec URL (``s3://bucket/prefix/name.zarr``, ``storage.remote``) the same holds
+without a rename: ``create`` lays the store out in a local scratch directory and uploads
+it with the root ``zarr.json`` last, so the store exists once that key does; each chunk
+and each metadata key is one PUT, which replaces an object whole.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ import math
 import os
 import re
 import shutil
+import tempfile
 import threading
 import uuid
 import warnings
@@ -42,6 +48,7 @@ import xarray as xr
 import zarr
 import zarr.api.asynchronous
 
+from storage.remote import Remote, is_url, local_path
 from storage.store import ResultStore, Schema
 
 __all__ = ["ZarrStore"]
@@ -53,27 +60,31 @@ _KEY_SEGMENT = re.compile(r"[A-Za-z0-9_\-.]+")
 _COMPRESS_FROM_BYTES = 1024
 
 
-def _quiet_consolidate(path: Path) -> None:
+def _quiet_consolidate(path) -> None:
     with warnings.catch_warnings():
         # zarr warns that consolidated metadata is not (yet) in the v3 spec; xarray
         # and zarr-python read it, and other readers fall back to the per-array keys.
         warnings.simplefilter("ignore", category=UserWarning)
-        zarr.consolidate_metadata(str(path), zarr_format=3)
+        zarr.consolidate_metadata(str(path) if isinstance(path, Path) else path, zarr_format=3)
 
 
 class ZarrStore(ResultStore):
-    """A sweep's dataset in a Zarr v3 directory store.
+    """A sweep's dataset in a Zarr v3 directory store, or at an fsspec URL.
 
     Parameters
     ----------
     path : str or pathlib.Path
         The store's directory (``storage.paths.DataRoot.store_path`` derives it from
-        the sweep id). Several ``ZarrStore`` objects, in several processes, may point
-        at the same path: writers of different cells never touch the same chunk.
+        the sweep id), or a URL such as ``s3://bucket/prefix/name.zarr``. Several
+        ``ZarrStore`` objects, in several processes, may point at the same store:
+        writers of different cells never touch the same chunk.
     """
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
+        # a URL stays a str; the zarr and xarray calls below take ``self._target``
+        self._remote = Remote(path) if is_url(path) else None
+        self.path = self._remote.url if self._remote else local_path(path)
+        self._target = self._remote.zarr_store if self._remote else str(self.path)
         self._lock = threading.Lock()
         self._cached_schema: Schema | None = None
         self._arrays: dict[str, Any] = {}
@@ -90,11 +101,18 @@ class ZarrStore(ResultStore):
     def for_workers(self) -> ZarrStore:
         return self
 
+    @property
+    def shared(self) -> bool:
+        """Whether the store is at a URL, which workers on any machine reach too."""
+        return self._remote is not None
+
     def systems_stored(self) -> np.ndarray:
         # base alone, read with zarr (xarray would read it through a default Dask client)
         return np.isfinite(self._array("base")[...])
 
     def exists(self) -> bool:
+        if self._remote:
+            return self._remote.exists("zarr.json")
         return (self.path / "zarr.json").is_file()
 
     def create(self, template: xr.Dataset) -> None:
@@ -104,6 +122,9 @@ class ZarrStore(ResultStore):
         a ``.partial-*`` directory beside the path, never a store that ``exists`` but
         lacks arrays, and a second creator fails instead of mixing two layouts.
         """
+        if self._remote:
+            self._create_remote(template)
+            return
         if self.path.exists():
             raise FileExistsError(f"a store already exists at {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,6 +141,16 @@ class ZarrStore(ResultStore):
         except BaseException:
             shutil.rmtree(scratch, ignore_errors=True)
             raise
+
+    def _create_remote(self, template: xr.Dataset) -> None:
+        # No rename on object storage: the root zarr.json, which makes the store exist,
+        # is uploaded last. A second creator at the same URL is refused, though not
+        # atomically; sweep ids are unique, so only two `voi-sweep run`s could race.
+        if self.exists():
+            raise FileExistsError(f"a store already exists at {self.path}")
+        with tempfile.TemporaryDirectory(prefix="voi-sweep-store-") as scratch:
+            self._lay_out(Path(scratch) / "store", template)
+            self._remote.upload(Path(scratch) / "store", last="zarr.json")
 
     @staticmethod
     def _lay_out(path: Path, template: xr.Dataset) -> None:
@@ -148,7 +179,7 @@ class ZarrStore(ResultStore):
             if self._cached_schema is None:
                 if not self.exists():
                     raise FileNotFoundError(f"no store at {self.path}; create it first")
-                group = zarr.open_group(str(self.path), mode="r", zarr_format=3)
+                group = zarr.open_group(self._target, mode="r", zarr_format=3)
                 # every coordinate of the dataset is an index: one dim, named like it
                 self._cached_schema = Schema({
                     name: (array.metadata.dimension_names, array.shape, array.dtype)
@@ -160,7 +191,7 @@ class ZarrStore(ResultStore):
     def _array(self, name: str):
         with self._lock:
             if name not in self._arrays:
-                self._arrays[name] = zarr.open_array(str(self.path), path=name, mode="r+",
+                self._arrays[name] = zarr.open_array(self._target, path=name, mode="r+",
                                                      zarr_format=3)
             return self._arrays[name]
 
@@ -188,7 +219,7 @@ class ZarrStore(ResultStore):
             store's chunks.
         """
         schema = self._schema()
-        dataset = xr.open_zarr(self.path, consolidated=True, zarr_format=3, chunks=chunks)
+        dataset = xr.open_zarr(self._target, consolidated=True, zarr_format=3, chunks=chunks)
         # done is read before any data: a cell done now had all of its data written
         # earlier, and cells not done are masked, so no reader sees part of a cell.
         done = dataset["done"].load()
@@ -206,14 +237,14 @@ class ZarrStore(ResultStore):
         Chunks are read from disk whenever values are used (nothing is cached), so a
         reader of a running sweep sees each cell as it lands.
         """
-        metadata = self.path / "zarr.json"
         try:
-            stamp = metadata.stat().st_mtime_ns
+            stamp = (self._remote.stamp("zarr.json") if self._remote
+                     else (self.path / "zarr.json").stat().st_mtime_ns)
         except FileNotFoundError:
             raise FileNotFoundError(f"no store at {self.path}; create it first") from None
         with self._lock:
             if self._lazy is None or self._lazy[0] != stamp:
-                dataset = xr.open_dataset(self.path, engine="zarr", chunks=None, cache=False,
+                dataset = xr.open_dataset(self._target, engine="zarr", chunks=None, cache=False,
                                           consolidated=True, zarr_format=3)
                 self._lazy = (stamp, dataset)
             return self._lazy[1]
@@ -234,6 +265,12 @@ class ZarrStore(ResultStore):
         if not key or any(not s or s.startswith(".") or not _KEY_SEGMENT.fullmatch(s)
                           for s in segments):
             raise KeyError(key)
+        if self._remote:
+            # plain segments cannot climb out of the prefix: there are no links
+            try:
+                return self._remote.read(key)
+            except (FileNotFoundError, IsADirectoryError):
+                raise KeyError(key) from None
         path = self.path.joinpath(*segments)
         resolved = path.resolve()
         if self.path.resolve() not in resolved.parents:
@@ -247,16 +284,16 @@ class ZarrStore(ResultStore):
             raise KeyError(key) from None
 
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:
-        group = zarr.open_group(str(self.path), mode="r+", zarr_format=3)
+        group = zarr.open_group(self._target, mode="r+", zarr_format=3)
         group.attrs.update(dict(attrs))
-        _quiet_consolidate(self.path)
+        _quiet_consolidate(self._target)
 
     def finalize(self, attrs: Mapping[str, Any] | None = None) -> None:
         """Record ``attrs`` and consolidate the metadata (done even without attrs)."""
         if attrs:
             self.update_attrs(attrs)
         else:
-            _quiet_consolidate(self.path)
+            _quiet_consolidate(self._target)
 
 
 @functools.lru_cache(maxsize=8)

@@ -219,7 +219,7 @@ def zarr_key(store: StoreDep, key: str) -> Response:
     **_problems(401, 404, 422)})
 def download(record: RecordDep, store: StoreDep, sweeps: SweepsDep) -> FileResponse:
     """The whole result as one NetCDF file (cells not done hold fill values)."""
-    handle, path = tempfile.mkstemp(suffix=".nc", dir=sweeps.root.sweep_dir(record.id))
+    handle, path = tempfile.mkstemp(suffix=".nc", dir=sweeps.root.scratch_dir(record.id))
     os.close(handle)
     try:
         store.open().to_netcdf(path, engine="h5netcdf")

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request, Response
 
 from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest
-from service.plots import KINDS, SelectionError, render_png, save_plot
+from service.plots import KINDS, SelectionError, render_png
 from storage.dataset import parameter_names
 from service.routes.sweeps import _problems
 from storage.registry import TERMINAL
@@ -51,18 +51,17 @@ def plot(
         held = {key: request.query_params[key] for key in extra if key in names}
         if held:
             selection["at"] = held
-    # Figures of a sweep that has ended never change: drawn once, then read from disk.
-    cached = None
-    if record.status in TERMINAL and not selection:
-        cached = sweeps.root.plots_dir(record.id) / f"{kind}.png"
-        if cached.is_file():
-            return Response(cached.read_bytes(), media_type="image/png")
+    # Figures of a sweep that has ended never change: drawn once, then kept in the root.
+    keep = record.status in TERMINAL and not selection
+    if keep:
+        png = sweeps.root.figure(record.id, kind)
+        if png is not None:
+            return Response(png, media_type="image/png")
     try:
-        dataset = store.open()
-        if cached is not None:
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            return Response(save_plot(dataset, kind, cached).read_bytes(), media_type="image/png")
-        png = render_png(dataset, kind, **selection)
+        png = render_png(store.open(), kind, **selection)
     except SelectionError as error:
         raise InvalidRequest(str(error), [(f"query.{error.field}", str(error))]) from None
+    if keep:
+        sweeps.root.save_figure(record.id, kind, png)
+        return Response(png, media_type="image/png")
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
