@@ -12,8 +12,9 @@ COPY workers workers
 COPY storage storage
 COPY service service
 COPY examples examples
-# editable, so that `voi-sweep example paper` finds /app/examples
-RUN pip install --no-cache-dir -e . && mkdir -p /data
+# editable, so that `voi-sweep example paper` finds /app/examples; s3fs for a data root
+# in a bucket (VOI_SWEEP_DATA=s3://bucket/prefix)
+RUN pip install --no-cache-dir -e '.[s3]' && mkdir -p /data
 VOLUME /data
 EXPOSE 8000 8786 8787
 CMD ["voi-sweep", "serve", "--host", "0.0.0.0", "--port", "8000"]

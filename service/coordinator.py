@@ -279,7 +279,9 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
                     submit_next()
             else:
                 s = system_of[future.key]
-                if future.status == "finished":
+                # Not "finished" may also mean lost with a killed worker after it finished:
+                # Dask computes it again, and result() waits for that.
+                if future.status not in ("error", "cancelled"):
                     system = future.result()
                     store.write_system(system.index, system.values)
                 # A system task that failed fails each of its batches with its error;

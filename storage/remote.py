@@ -27,6 +27,9 @@ __all__ = ["is_url", "Remote"]
 # Listings are never cached: a cached listing would hide keys that another process (a
 # worker, a second reader) has written since, or report deleted ones.
 _OPTIONS = {"use_listings_cache": False}
+# s3fs asks for an object's size (a HEAD) before each whole read, to split large objects
+# into parallel ranges; chunks are small, so that only doubles the requests.
+_PROTOCOL_OPTIONS = {"s3": {"max_concurrency": 1}, "s3a": {"max_concurrency": 1}}
 
 
 def is_url(location: Any) -> bool:
@@ -66,8 +69,9 @@ class Remote:
 
     def __init__(self, url: str):
         protocol, _ = split_protocol(url)
+        self.options = {**_OPTIONS, **_PROTOCOL_OPTIONS.get(protocol, {})}
         try:
-            self.fs, path = url_to_fs(url, **_OPTIONS)
+            self.fs, path = url_to_fs(url, **self.options)
         except ValueError as error:  # "Protocol not known: ..."
             raise DataRootError(f"{url}: {protocol!r} is not a file system fsspec knows "
                                 f"({error})") from None
@@ -98,7 +102,7 @@ class Remote:
         """A ``zarr.storage.FsspecStore`` at this prefix (for zarr and xarray)."""
         from zarr.storage import FsspecStore
 
-        return FsspecStore.from_url(self.url, storage_options=dict(_OPTIONS))
+        return FsspecStore.from_url(self.url, storage_options=dict(self.options))
 
     def exists(self, key: str) -> bool:
         return self.fs.isfile(self.key(key))

@@ -42,32 +42,39 @@ class Server:
 
     Parameters
     ----------
-    data : path
-        The data root.
+    data : path or str
+        The data root: a folder, or a URL (``s3://bucket/prefix``, kept as text).
     workers : int
         Worker processes of the embedded cluster.
     env : dict, optional
         Extra environment (VOI_SWEEP_TOKEN, VOI_SWEEP_MAX_RUNNING, ...).
     args : list of str, optional
         Extra arguments of ``voi-sweep serve``.
+    folder : path, optional
+        The server's working directory and where its log goes (default: beside ``data``;
+        given, for a data root at a URL).
     """
 
-    def __init__(self, data, *, workers: int = 1, env: dict | None = None, args=()):
-        self.data, self.workers = Path(data), workers
+    def __init__(self, data, *, workers: int = 1, env: dict | None = None, args=(), folder=None):
+        self.data = data if isinstance(data, str) and "://" in data else Path(data)
+        self.workers = workers
         self.env = {**ENV, **(env or {})}
         self.args = list(args)
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen | None = None
-        self.log = self.data.parent / f"server-{self.port}.log"
+        self.folder = Path(folder) if folder is not None else None
+        self.log = (self.folder or self.data.parent) / f"server-{self.port}.log"
 
     def start(self) -> Server:
-        self.data.mkdir(parents=True, exist_ok=True)
+        if isinstance(self.data, Path):
+            self.data.mkdir(parents=True, exist_ok=True)
         with open(self.log, "ab") as log:
             self.process = subprocess.Popen(
                 [str(BIN / "voi-sweep"), "serve", "--port", str(self.port), "--data", str(self.data),
                  "--workers", str(self.workers), "--log-level", "warning", *self.args],
                 env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                cwd=self.folder,
             )
         end = time.monotonic() + STARTUP_SECONDS
         while time.monotonic() < end:
