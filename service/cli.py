@@ -211,7 +211,8 @@ def command_serve(args) -> None:
     # Both here too, so that a root that cannot be used, or a second API on the root,
     # is said in one line before uvicorn starts.
     root = _data_root(settings.data, settings.registry_folder, flag="--data")
-    with DataRootLock(root.registry_dir):
+    name = str(root.root) if root.registry_dir == root.root else f"{root.root} (registry {root.registry_dir})"
+    with DataRootLock(root.registry_dir, name):
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
 
 

@@ -80,14 +80,17 @@ class DataRootLock:
     ----------
     root : path
         The registry's local folder: the data root itself, unless that is at a URL.
+    name : str, optional
+        The data root, as the refusal names it (default: ``root``).
     """
 
     LOCK = "api.lock"
     _held: dict[Path, list] = {}  # resolved path -> [descriptor, holders]
     _guard = threading.Lock()
 
-    def __init__(self, root):
+    def __init__(self, root, name: str | None = None):
         self.path = (Path(root).expanduser().resolve() / self.LOCK)
+        self.name = name or str(self.path.parent)
         self._holding = False
 
     def acquire(self) -> DataRootLock:
@@ -109,7 +112,7 @@ class DataRootLock:
                     holder = os.pread(descriptor, 64, 0).decode(errors="replace").strip()
                     os.close(descriptor)
                     raise DataRootBusy(
-                        f"the registry folder {self.path.parent} is in use by another voi-sweep API "
+                        f"the data root {self.name} is in use by another voi-sweep API "
                         f"(pid {holder or 'unknown'}); one API per data root") from None
                 os.ftruncate(descriptor, 0)
                 os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
