@@ -85,6 +85,7 @@ class ZarrStore(ResultStore):
         self._remote = Remote(path) if is_url(path) else None
         self.path = self._remote.url if self._remote else local_path(path)
         self._target = self._remote.zarr_store if self._remote else str(self.path)
+        self._seen = False  # at a URL: the store was seen to exist
         self._lock = threading.Lock()
         self._cached_schema: Schema | None = None
         self._arrays: dict[str, Any] = {}
@@ -112,7 +113,9 @@ class ZarrStore(ResultStore):
 
     def exists(self) -> bool:
         if self._remote:
-            return self._remote.exists("zarr.json")
+            # once there, a store stays (purge drops the object): one HEAD, not one a request
+            self._seen = self._seen or self._remote.exists("zarr.json")
+            return self._seen
         return (self.path / "zarr.json").is_file()
 
     def create(self, template: xr.Dataset) -> None:
