@@ -35,10 +35,11 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from workers import monte_carlo as mc  # noqa: E402
+from workers.monte_carlo import _kernels, laws, renewal, seeds, time_domain  # noqa: E402
 from workers.model import Plant, derive  # noqa: E402
 from workers.value_iteration import solve  # noqa: E402
 
-THRESHOLD_FAMILIES = ("quadratic", "norm_Ae", "norm_e")
+THRESHOLD_FAMILIES = mc.FAMILIES
 
 
 def paper_model():
@@ -346,34 +347,34 @@ def main():
     if numba is None:
         table.add("numba alternative", "numba not installed: not measured")
     else:
-        root = mc._root(4)
-        factor = mc._psd_sqrt(model.Xi)
-        standard = mc._standard_noise(root, 1, range(2000), 1000, model.n)
-        law = mc._resolve(("quadratic", eta), 1.0)
+        root = seeds.root(4)
+        factor = _kernels.psd_sqrt(model.Xi)
+        standard = time_domain.standard_noise(root, 1, range(2000), 1000, model.n)
+        law = laws.resolve(("quadratic", eta), 1.0)
         arrays = [np.ascontiguousarray(a) for a in (model.plant.A, weight, factor)]
         sends, waited = np.zeros(2000, dtype=np.int64), np.zeros(2000)
         _, compile_seconds = timed(compiled_mismatch, *arrays, standard[:2], 0, eta, 1, sends[:2], waited[:2])
-        (numpy_sends, numpy_waited), loop = best_of(3, mc._run_mismatch, model, weight, law, factor, standard)
+        (numpy_sends, numpy_waited), loop = best_of(3, time_domain.run_mismatch, model, weight, law, factor, standard)
         _, kernel = best_of(3, compiled_mismatch, *arrays, standard, 0, eta, 1, sends, waited)
         assert np.array_equal(sends, numpy_sends) and np.array_equal(waited, numpy_waited)
         table.add("time-domain loop 2000 x 1000: numpy vs numba (same bits)",
                   f"{loop:.3f} s vs {kernel:.3f} s = {loop / kernel:.1f}x", ">= 5x to take numba",
                   verdict(loop / kernel >= 5))
         table.add("  noise generation, the same for both (2000 streams)",
-                  f"{best_of(3, mc._standard_noise, root, 1, range(2000), 1000, model.n)[1]:.3f} s")
+                  f"{best_of(3, time_domain.standard_noise, root, 1, range(2000), 1000, model.n)[1]:.3f} s")
         grids = [result.param[result.index(f), 0] for f in THRESHOLD_FAMILIES]
         size = mc.BLOCK
         compiled_excursions_sums(model, weight, THRESHOLD_FAMILIES, grids, 10, np.random.default_rng(0), factor, 10)
         (sums_numpy, _, _), vectorised = best_of(
-            3, mc._excursions, model, weight, THRESHOLD_FAMILIES, grids, size, np.random.default_rng(5), factor, 10_000)
+            3, renewal._excursions, model, weight, THRESHOLD_FAMILIES, grids, size, np.random.default_rng(5), factor, 10_000)
         sums_numba, compiled = best_of(
             3, compiled_excursions_sums, model, weight, THRESHOLD_FAMILIES, grids, size,
             np.random.default_rng(6), factor, 10_000)
         table.add(f"renewal block of {size:,} excursions: numpy vs numba",
                   f"{vectorised:.3f} s vs {compiled:.3f} s = {vectorised / compiled:.1f}x", ">= 5x to take numba",
                   verdict(vectorised / compiled >= 5))
-        cost_numba = mc._ratio_estimates(sums_numba[0], size, np.array([1.0]))
-        cost_numpy = mc._ratio_estimates(sums_numpy[0], size, np.array([1.0]))
+        cost_numba = renewal._ratio_estimates(sums_numba[0], size, np.array([1.0]))
+        cost_numpy = renewal._ratio_estimates(sums_numpy[0], size, np.array([1.0]))
         gap = np.max(np.abs(cost_numba[0] - cost_numpy[0]) / np.hypot(cost_numba[3], cost_numpy[3]))
         table.add("  the two agree (largest gap over the quadratic curve)", f"{gap:.1f} se")
 

@@ -60,6 +60,7 @@ from matplotlib.ticker import PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
+from workers.monte_carlo import FAMILIES
 
 __all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
            "render_png", "save_plot"]
@@ -78,7 +79,7 @@ MAX_GROUPS = 6
 ANNOTATED_CELLS = 100
 """A heatmap with at most this many cells prints each cell's value."""
 
-THRESHOLD_POLICIES = ("quadratic", "norm_Ae", "norm_e")
+THRESHOLD_POLICIES = FAMILIES
 """The threshold families of the paper's figure 2, in its order."""
 
 MAX_PANELS = 4

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from workers import monte_carlo as mc
+from workers.monte_carlo import _kernels, renewal, seeds
 from workers.model import Plant, derive
-from workers.monte_carlo import best_costs, closed_loop, curves, evaluate, periodic_curve
+from workers.monte_carlo import best_costs, closed_loop, curves, evaluate, periodic_curve, task_seed
 
 
 def paper_plant() -> Plant:
@@ -184,7 +184,7 @@ def test_greedy_equals_the_quadratic_law_at_eta_theta(paper, delay):
 
 def test_greedy_uses_the_weight_of_the_delay(paper):
     """With delay "none" greedy compares e'Sigma e with theta, not e'Me."""
-    by_sigma = evaluate(paper, 0.5, lambda e: mc._quadratic(e, paper.Sigma) >= 0.5,
+    by_sigma = evaluate(paper, 0.5, lambda e: _kernels.quadratic(e.T, paper.Sigma) >= 0.5,
                         trials=40, horizon=300, seed=8, delay="none")
     greedy = evaluate(paper, 0.5, "greedy", trials=40, horizon=300, seed=8, delay="none")
     assert greedy.cost == by_sigma.cost
@@ -194,9 +194,9 @@ def test_greedy_uses_the_weight_of_the_delay(paper):
 def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
     """Each family compares the score MODEL.md section 5 names with eta, nothing else."""
     for family, eta, score in [
-        ("quadratic", 0.5, lambda e: mc._quadratic(e, paper.M)),
-        ("norm_Ae", 0.12, lambda e: mc._norm(mc._matvec(paper.plant.A, e))),
-        ("norm_e", 0.1, mc._norm),
+        ("quadratic", 0.5, lambda e: _kernels.quadratic(e.T, paper.M)),
+        ("norm_Ae", 0.12, lambda e: _kernels.norm(_kernels.apply(paper.plant.A, e.T))),
+        ("norm_e", 0.1, lambda e: _kernels.norm(e.T)),
     ]:
         named = evaluate(paper, 1.0, (family, eta), trials=30, horizon=400, seed=9)
         by_hand = evaluate(paper, 1.0, lambda e: score(e) >= eta, trials=30, horizon=400, seed=9)
@@ -284,9 +284,9 @@ def test_same_seed_gives_identical_output_and_another_seed_does_not(paper):
 
 
 def test_task_seed_separates_tasks_and_matches_a_spawn_key(paper):
-    a = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=mc.task_seed(0, 1, 2))
+    a = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 2))
     b = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
-    c = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=mc.task_seed(0, 1, 3))
+    c = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 3))
     assert a == b and a.cost != c.cost
     assert a.seed == (0, (1, 2))
 
@@ -305,7 +305,7 @@ def test_search_meets_the_standard_error_target_with_the_optimum_inside(paper):
 
 @pytest.mark.parametrize("first_range", [(1.5, 2.0), (0.05, 0.1)])
 def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch, first_range):
-    monkeypatch.setattr(mc, "_pilot_ranges", lambda *args: [first_range])  # optimum ~0.5 at theta 1
+    monkeypatch.setattr(renewal, "_pilot_ranges", lambda *args: [first_range])  # optimum ~0.5 at theta 1
     result = curves(paper, [1.0], ("quadratic",), parameters=30, excursions=20_000, seed=21)
     assert result.rounds > 1
     assert 0 < result.best[0, 0] < 29
@@ -340,7 +340,7 @@ def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper,
     np.testing.assert_array_equal(report.search_cost[q], result.best_cost[0])
     assert report.cost[q, 0] != report.search_cost[q, 0]
     alone = evaluate(paper, 1.0, ("quadratic", result.best_param[0, 0]), trials=100, horizon=1000,
-                     seed=mc._child(mc._root(23), mc._BEST, 0))
+                     seed=seeds.child(seeds.root(23), seeds.BEST, 0))
     assert report.cost[q, 0] == alone.cost
     assert np.isnan(report.param[report.index("voi"), 0])
     assert report.param[report.index("greedy"), 0] == 1.0

@@ -24,7 +24,20 @@ __all__ = [
     "Plant",
     "Model",
     "derive",
+    "DELAYS",
+    "PLANT_MATRICES",
+    "DERIVED_MATRICES",
+    "MATRICES",
 ]
+
+PLANT_MATRICES = ("A", "B", "C", "W", "V", "Q", "R")
+"""The matrices of a ``Plant`` (MODEL.md section 1), in the sweep file's order."""
+
+DERIVED_MATRICES = ("S", "L", "Sigma", "M", "P_prior", "P_post", "K", "Xi")
+"""The matrices ``derive`` adds in a ``Model`` (MODEL.md section 2)."""
+
+MATRICES = PLANT_MATRICES + DERIVED_MATRICES
+"""Every matrix a sweep stores per system."""
 
 # Relative tolerances for the numerical tests of symmetry, definiteness and rank.
 _SYMMETRY_RTOL = 1e-9

@@ -45,7 +45,8 @@ from pydantic import (
 )
 
 from workers.errors import WorkersError
-from workers.model import DELAYS, Plant, PlantError, derive
+from workers.model import DELAYS, DERIVED_MATRICES, PLANT_MATRICES, Plant, PlantError, derive
+from workers.monte_carlo.laws import POLICIES
 from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
@@ -70,8 +71,6 @@ __all__ = [
     "RESERVED_NAMES",
 ]
 
-POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
-MATRIX_NAMES = ("A", "B", "C", "W", "V", "Q", "R")
 
 # Without points_per_dim the solver picks each cell's grid, so the store needs a size of
 # its own: the largest odd count per axis whose n-dimensional grid stays under this many
@@ -86,7 +85,7 @@ limits, ``max_systems`` applies). Counted before anything is expanded."""
 RESERVED_NAMES = frozenset({
     IDENTITY, "system", "theta", "policy", "k", "row", "col",
     # the dataset's variables (storage.dataset; tests/test_parametric.py pins the match)
-    *MATRIX_NAMES, "S", "L", "Sigma", "M", "P_prior", "P_post", "K", "Xi", "base",
+    *PLANT_MATRICES, *DERIVED_MATRICES, "base",
     "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged", "edge_mass",
     "eta_low", "eta_high", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
     "regulation", "param", "curve_param", "curve_cost", "curve_rate", "curve_regulation",
@@ -260,7 +259,7 @@ class SystemSpec(_Section):
     def plant(self) -> Plant:
         """The ``Plant`` of these matrices (built anew: a Plant is cheap and immutable,
         and keeping none in the model keeps specs comparable and serializable)."""
-        return Plant(**{name: getattr(self, name) for name in MATRIX_NAMES})
+        return Plant(**{name: getattr(self, name) for name in PLANT_MATRICES})
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -470,7 +469,7 @@ class SystemTemplate(_Section):
     def _compile(self) -> SystemTemplate:
         faults = [fault for name in self.parameters for fault in _name_faults(name)]
         slots, used = {}, set()
-        for matrix in MATRIX_NAMES:
+        for matrix in PLANT_MATRICES:
             value = getattr(self, matrix)
             try:
                 slots[matrix] = _compile_slot(value)
@@ -484,7 +483,7 @@ class SystemTemplate(_Section):
                     known = ", ".join(self.parameters) or "none"
                     faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
                                                   f"{', '.join(map(repr, unknown))} (parameters: {known})"))
-        if len(slots) == len(MATRIX_NAMES):  # every matrix parsed: ``used`` is complete
+        if len(slots) == len(PLANT_MATRICES):  # every matrix parsed: ``used`` is complete
             faults += [Fault(f"parameters.{name}", "not used by any matrix (its systems would repeat)")
                        for name in self.parameters if name not in used]
         if not faults:

@@ -21,16 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from workers.errors import WorkersError
-from workers.model import Model, Plant, derive
-from workers.monte_carlo import Curves, closed_loop, curves, evaluate, task_seed
+from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
+from workers.monte_carlo import SEARCHED, Curves, closed_loop, curves, evaluate, task_seed
 from workers.value_iteration import solve
 
 __all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values"]
-
-SEARCHED = ("quadratic", "norm_Ae", "norm_e", "periodic")
-"""Policies whose parameter comes from a search curve."""
-
-MATRICES = ("A", "B", "C", "W", "V", "Q", "R", "S", "L", "Sigma", "M", "P_prior", "P_post", "K", "Xi")
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
@@ -117,7 +112,7 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
             seed=task_seed(settings.seed, _CURVES, index), delay=settings.delay,
         )
     values = {name: getattr(model, name, None) for name in MATRICES}
-    for name in ("A", "B", "C", "W", "V", "Q", "R"):
+    for name in PLANT_MATRICES:
         values[name] = getattr(plant, name)
     values["base"] = model.base_for(settings.delay)
     return SystemResult(index=index, model=model, curves=search, values=values)

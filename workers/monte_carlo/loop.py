@@ -1,0 +1,170 @@
+"""The whole plant in closed loop (MODEL.md section 1), to check Psi = base + J end to end."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from workers.model import Model, _check_delay
+from workers.monte_carlo import _kernels, seeds
+from workers.monte_carlo._checks import check_count, check_theta
+from workers.monte_carlo.laws import decide, resolve
+
+__all__ = ["ClosedLoop", "closed_loop"]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A simulation of the whole plant under one law.
+
+    Attributes
+    ----------
+    psi : float
+        Average of x'Qx + u'Ru + theta * delta per step; should equal base + J.
+    psi_std, psi_se : float
+        Standard deviation over trials of each trial's average, and the standard error.
+    lqg : float
+        Average of x'Qx + u'Ru (psi = lqg + theta * rate).
+    rate : float
+    regulation : float
+        Average of (1 - delta) e'We along the same runs, so that
+        ``scheduling_cost = theta * rate + regulation`` is the J these runs saw.
+    scheduling_cost : float
+    base : float
+        ``model.base_for(delay)``, the part of Psi no schedule changes.
+    theta : float
+    policy : str
+    parameter : float or None
+    delay : str
+    trials, horizon, burn_in : int
+        ``burn_in`` steps ran before the ``horizon`` measured ones.
+    seed : tuple
+    """
+
+    psi: float
+    psi_std: float
+    psi_se: float
+    lqg: float
+    rate: float
+    regulation: float
+    scheduling_cost: float
+    base: float
+    theta: float
+    policy: str
+    parameter: float | None
+    delay: str
+    trials: int
+    horizon: int
+    burn_in: int
+    seed: tuple
+    method: str = (
+        "closed loop: plant, steady Kalman filter, remote predictor, u = -L xc, scheduler; "
+        "x0 - xs0 ~ N(0, P_post), xs0 = xc0 = 0, one random stream per trial"
+    )
+
+
+def _burn_in(model: Model) -> int:
+    """Steps for the closed loop's slowest mode to decay by 1e-6."""
+    plant = model.plant
+    radius = float(np.max(np.abs(np.linalg.eigvals(plant.A - plant.B @ model.L))))
+    if not 0 < radius < 1:
+        return 200
+    return int(min(max(math.ceil(math.log(1e-6) / math.log(radius)), 20), 10_000))
+
+
+def closed_loop(
+    model: Model,
+    theta: float,
+    policy,
+    *,
+    trials: int,
+    horizon: int,
+    seed,
+    delay: str = "one-step",
+    burn_in: int | None = None,
+) -> ClosedLoop:
+    """Simulate the networked loop of MODEL.md section 1 under a scheduling law.
+
+    Per step k: the scheduler sees e = xc - xs and decides delta; u = -L xc (with the
+    one-step delay) or u = -L xc+ with xc+ = xs if delta else xc (delay "none"); the
+    plant moves, the sensor's steady Kalman filter updates xs, and the remote predictor
+    moves xc to A (delta xs + (1 - delta) xc) + B u.
+
+    Parameters
+    ----------
+    model : Model
+    theta : float
+    policy : str, tuple, Solution or callable
+        As in ``evaluate``; it sees e of shape (trials, n).
+    trials, horizon : int
+        Independent runs, and the measured steps of each.
+    seed : int or numpy.random.SeedSequence
+    delay : {"one-step", "none"}
+    burn_in : int, optional
+        Steps run before measuring. None: until the slowest closed-loop mode of
+        A - BL has decayed by 1e-6.
+
+    Returns
+    -------
+    ClosedLoop
+    """
+    delay = _check_delay(delay)
+    theta = check_theta(theta)
+    trials = check_count("trials", trials)
+    horizon = check_count("horizon", horizon)
+    burn_in = _burn_in(model) if burn_in is None else check_count("burn_in", burn_in, 0)
+    root = seeds.root(seed)
+    law = resolve(policy, theta)
+    plant = model.plant
+    A, B, C, Q, R = plant.A, plant.B, plant.C, plant.Q, plant.R
+    L, K = model.L, model.K
+    weight = model.weight(delay)
+    n, p = plant.n, plant.p
+    steps = burn_in + horizon
+    w_factor, v_factor = _kernels.psd_sqrt(plant.W), _kernels.psd_sqrt(plant.V)
+    start_factor = _kernels.psd_sqrt(model.P_post)
+
+    # States as columns (n, trials); trial i's numbers come from its own stream.
+    start = np.empty((n, trials))
+    w = np.empty((steps, n, trials))
+    v = np.empty((steps, p, trials))
+    for trial in range(trials):
+        rng = seeds.generator(root, seeds.CLOSED_LOOP, trial)
+        start[:, trial] = rng.standard_normal(n)
+        w[:, :, trial] = rng.standard_normal((steps, n))
+        v[:, :, trial] = rng.standard_normal((steps, p))
+    x = _kernels.apply(start_factor, start)
+    xs = np.zeros((n, trials))
+    xc = np.zeros((n, trials))
+    lqg = np.zeros(trials)
+    sends = np.zeros(trials, dtype=np.int64)
+    regulation = np.zeros(trials)
+    for k in range(steps):
+        e = xc - xs
+        quadratic_form = _kernels.quadratic(e, weight)
+        delta = decide(law, k, e, quadratic_form, _kernels.apply(A, e))
+        remote = np.where(delta, xs, xc)
+        u = -_kernels.apply(L, xc if delay == "one-step" else remote)
+        if k >= burn_in:
+            lqg += _kernels.quadratic(x, Q) + _kernels.quadratic(u, R)
+            sends += delta
+            regulation += np.where(delta, 0.0, quadratic_form)
+        x = _kernels.apply(A, x) + _kernels.apply(B, u) + _kernels.apply(w_factor, w[k])
+        y = _kernels.apply(C, x) + _kernels.apply(v_factor, v[k])
+        predicted = _kernels.apply(A, xs) + _kernels.apply(B, u)
+        xs = predicted + _kernels.apply(K, y - _kernels.apply(C, predicted))
+        xc = _kernels.apply(A, remote) + _kernels.apply(B, u)
+    lqg /= horizon
+    psi_trials = lqg + theta * (sends / horizon)
+    psi_std = float(np.std(psi_trials, ddof=1)) if trials > 1 else math.nan
+    mean_rate = float(np.sum(sends)) / (trials * horizon)
+    mean_regulation = float(np.mean(regulation / horizon))
+    mean_lqg = float(np.mean(lqg))
+    return ClosedLoop(
+        psi=mean_lqg + theta * mean_rate, psi_std=psi_std, psi_se=psi_std / math.sqrt(trials),
+        lqg=mean_lqg, rate=mean_rate, regulation=mean_regulation,
+        scheduling_cost=theta * mean_rate + mean_regulation, base=model.base_for(delay),
+        theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
+        horizon=horizon, burn_in=burn_in, seed=seeds.record(root),
+    )

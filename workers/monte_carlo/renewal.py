@@ -1,0 +1,498 @@
+"""The search curves: renewal estimates of the threshold families, the exact periodic cost.
+
+Each transmission restarts e at xi, so the law "send when s(e) >= eta" runs in cycles:
+J(eta) = (theta + E R(eta)) / E tau(eta), where tau is the cycle's length and R the
+waiting cost gathered within it (MODEL.md section 6). Neither depends on theta, and
+tau is the first passage of the running maximum of s over eta: one batch of
+excursions (e from xi, never sending) gives every eta, every theta and every family.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from workers.errors import ArgumentError
+from workers.model import Model, _check_delay
+from workers.monte_carlo import _kernels, seeds
+from workers.monte_carlo._checks import check_count, check_grid, check_thetas
+from workers.monte_carlo.laws import FAMILIES, SEARCHED
+
+__all__ = ["BLOCK", "Curves", "curves", "periodic_curve"]
+
+BLOCK = 16384
+"""Excursions per random stream in ``curves``; part of what a seed means there."""
+
+_PILOT_EXCURSIONS = 8192
+_PILOT_POINTS = 600
+_PILOT_STOP_COST = 10.0  # pilot excursions stop once waiting has cost this many theta_max
+_RANGE_MARGIN = 2.0  # the searched range spans the pilot's optima times/divided by this
+_WIDEN = 4.0
+_MAX_ROUNDS = 5
+_FLAT_LEFT = 1e-4  # below this mean extra cycle length the left end already always sends
+_CENSORED_EDGE = 0.01  # an upper edge this censored is as far as the cap allows
+
+
+def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
+    """The exact average cost of sending every N-th step.
+
+    J(N) = (theta + sum_{j=1}^{N-1} tr(W Pi_j)) / N, Pi_1 = Xi, Pi_{j+1} = A Pi_j A' + Xi.
+
+    Parameters
+    ----------
+    model : Model
+    theta : float or array_like, shape (T,)
+    periods : array_like of int, shape (K,)
+        Each N >= 1.
+    delay : {"one-step", "none"}
+
+    Returns
+    -------
+    cost, rate, regulation : ndarray, shape (T, K) (or (K,) for a scalar theta)
+        cost = theta * rate + regulation, rate = 1/N.
+    """
+    delay = _check_delay(delay)
+    periods = np.asarray(periods)
+    if periods.ndim != 1 or periods.size == 0 or np.any(periods < 1) or np.any(periods != np.round(periods)):
+        raise ArgumentError(f"periods: must be a 1-D array of integers >= 1, got {periods!r}")
+    periods = periods.astype(np.int64)
+    scalar = np.ndim(theta) == 0
+    thetas = np.atleast_1d(np.asarray(theta, dtype=float))
+    weight = model.weight(delay)
+    A, Xi = model.plant.A, model.Xi
+    longest = int(periods.max())
+    # waiting[N] = sum_{j=1}^{N-1} tr(W Pi_j)
+    waiting = np.zeros(longest + 1)
+    covariance = Xi.copy()
+    for N in range(2, longest + 1):
+        waiting[N] = waiting[N - 1] + float(np.sum(weight * covariance))
+        covariance = A @ covariance @ A.T + Xi
+    rate = np.broadcast_to(1.0 / periods, (thetas.size, periods.size))
+    regulation = np.broadcast_to(waiting[periods] / periods, (thetas.size, periods.size))
+    cost = thetas[:, None] * rate + regulation
+    if scalar:
+        return cost[0], rate[0].copy(), regulation[0].copy()
+    return cost, rate.copy(), regulation.copy()
+
+
+
+def _excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf):
+    """Simulate ``size`` excursions of e without sending, from e_1 = xi.
+
+    Excursion i stops once its running maximum of every family's score has passed that
+    family's largest eta (or its waiting cost reached ``stop_cost``), or after
+    ``max_steps`` steps. For eta = grids[f][k] the cycle of the law "send when
+    score >= eta" has length tau = the first step j whose running maximum is >= eta and
+    regulation R = the waiting cost of steps 1..tau-1. The excursions are vectorised;
+    those that have stopped drop out.
+
+    Returns
+    -------
+    sums : ndarray, shape (F, 5, K)
+        Sums over the excursions of tau, tau^2, R, R^2 and R tau per threshold
+        (K = the longest grid).
+    censored : ndarray, shape (F, K)
+        How many excursions did not reach the threshold (counted as if they sent at
+        the step after they stopped, so their tau and R are lower bounds).
+    steps : int
+        Excursion steps simulated.
+    """
+    A = model.plant.A
+    n = model.n
+    sizes = [len(g) for g in grids]
+    # Per family: (lo, hi, tau, R, censored) -- thresholds lo..hi-1 get (tau, R).
+    events = [[] for _ in families]
+    e = _kernels.apply(factor, rng.standard_normal((n, size)))  # states as columns, (n, active)
+    waited = np.zeros(size)
+    running = [np.full(size, -np.inf) for _ in families]
+    passed = [np.zeros(size, dtype=np.intp) for _ in families]
+    steps = 0
+    step = 1
+    while True:
+        steps += e.shape[1]
+        done = np.ones(e.shape[1], dtype=bool)
+        quadratic_form = _kernels.quadratic(e, weight)
+        moved = _kernels.apply(A, e)
+        for f, family in enumerate(families):
+            score = _kernels.score(family, e, quadratic_form, moved)
+            np.maximum(running[f], score, out=running[f])
+            now = np.searchsorted(grids[f], running[f], side="right")
+            advanced = now > passed[f]
+            if advanced.any():
+                events[f].append((passed[f][advanced], now[advanced], step, waited[advanced], False))
+            passed[f] = now
+            done &= now == sizes[f]
+        waited = waited + quadratic_form
+        if step == max_steps:
+            done[:] = True
+        else:
+            done |= waited >= stop_cost
+        if done.any():
+            for f in range(len(families)):
+                open_ = done & (passed[f] < sizes[f])
+                if open_.any():
+                    events[f].append(
+                        (passed[f][open_], np.full(int(open_.sum()), sizes[f]), step + 1, waited[open_], True)
+                    )
+            keep = ~done
+            if not keep.any():
+                break
+            moved, waited = moved[:, keep], waited[keep]
+            running = [r[keep] for r in running]
+            passed = [p[keep] for p in passed]
+        e = moved + _kernels.apply(factor, rng.standard_normal((n, moved.shape[1])))
+        step += 1
+
+    K = max(sizes)
+    sums = np.zeros((len(families), 5, K))
+    censored = np.zeros((len(families), K))
+    for f, size_f in enumerate(sizes):
+        if not events[f]:
+            continue
+        lo = np.concatenate([event[0] for event in events[f]])
+        hi = np.concatenate([event[1] for event in events[f]])
+        tau = np.concatenate([np.full(len(event[0]), float(event[2])) for event in events[f]])
+        R = np.concatenate([event[3] for event in events[f]])
+        flag = np.concatenate([np.full(len(event[0]), float(event[4])) for event in events[f]])
+        for row, value in enumerate((tau, tau * tau, R, R * R, R * tau, flag)):
+            # A difference array: +value at lo, -value at hi, summed up.
+            difference = np.bincount(lo, value, size_f + 1) - np.bincount(hi, value, size_f + 1)
+            total = np.cumsum(difference)[:size_f]
+            if row < 5:
+                sums[f, row, :size_f] = total
+            else:
+                censored[f, :size_f] = total
+    return sums, censored, steps
+
+
+def _ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
+    """Renewal-reward estimates from the excursion sums of one family, shape (5, K).
+
+    Returns cost, rate, regulation, se, each of shape (T, K).
+    """
+    tau, tau2, R, R2, Rtau = sums / count
+    rate = 1.0 / tau
+    regulation = R / tau
+    cost = thetas[:, None] * rate + regulation
+    correction = count / (count - 1) if count > 1 else math.nan
+    var_tau = np.clip(tau2 - tau * tau, 0, None) * correction
+    var_R = np.clip(R2 - R * R, 0, None) * correction
+    cov = (Rtau - R * tau) * correction
+    # Y = theta + R - J tau has mean zero; the delta method gives Var(J) = Var(Y) / (N E tau^2).
+    var_Y = var_R + cost**2 * var_tau - 2 * cost * cov
+    se = np.sqrt(np.clip(var_Y, 0, None) / count) / tau
+    return cost, rate, regulation, se
+
+
+@dataclass(frozen=True)
+class Curves:
+    """The search curves of several laws over a range of thetas.
+
+    Arrays are indexed (family, theta, k); k runs over the ``parameters`` points of the
+    family's range, the same for every theta. (Fixed ``grids`` of different lengths are
+    padded: param and the estimates NaN, cost inf.)
+
+    Attributes
+    ----------
+    families : tuple of str, length F
+    thetas : ndarray, shape (T,)
+    param : ndarray, shape (F, T, K)
+        eta for the threshold families, N for periodic.
+    cost, rate, regulation : ndarray, shape (F, T, K)
+        cost = theta * rate + regulation exactly.
+    se : ndarray, shape (F, T, K)
+        Standard error of cost (0 for the exact periodic curve).
+    censored : ndarray, shape (F, T, K)
+        Fraction of excursions that had not reached the threshold after ``max_steps``
+        steps (counted as sending at step max_steps + 1: a bias downward where it is not 0).
+    best : ndarray of int, shape (F, T)
+        Index k of the lowest cost per (family, theta).
+    excursions : int
+        Excursions the renewal estimates rest on.
+    max_steps : int
+    delay : str
+    seed : tuple
+        (entropy, spawn_key) of the seed.
+    rounds : int
+        Ranges tried by the automatic choice (1 when every optimum lay inside the first).
+    steps : int
+        Excursion steps simulated in the final round.
+    methods : tuple of str, length F
+        "renewal" or "exact" per family.
+    """
+
+    families: tuple
+    thetas: np.ndarray
+    param: np.ndarray
+    cost: np.ndarray
+    rate: np.ndarray
+    regulation: np.ndarray
+    se: np.ndarray
+    censored: np.ndarray
+    best: np.ndarray
+    excursions: int
+    max_steps: int
+    delay: str
+    seed: tuple
+    rounds: int
+    steps: int
+    methods: tuple
+
+    def index(self, family: str) -> int:
+        """Position of ``family`` along the first axis."""
+        try:
+            return self.families.index(family)
+        except ValueError:
+            raise KeyError(f"family {family!r} not in {self.families}") from None
+
+    def _at_best(self, array: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(array, self.best[..., None], axis=-1)[..., 0]
+
+    @property
+    def best_param(self) -> np.ndarray:
+        """Best parameter, shape (F, T)."""
+        return self._at_best(self.param)
+
+    @property
+    def best_cost(self) -> np.ndarray:
+        """Cost at the best parameter on the curve, shape (F, T); biased low by the search."""
+        return self._at_best(self.cost)
+
+
+def _scale(model: Model, weight: np.ndarray, family: str) -> float:
+    """The typical score of xi, the state right after a send."""
+    Xi, A = model.Xi, model.plant.A
+    value = {
+        "quadratic": float(np.sum(weight * Xi)),
+        "norm_Ae": math.sqrt(max(float(np.trace(A @ Xi @ A.T)), 0.0)),
+        "norm_e": math.sqrt(max(float(np.trace(Xi)), 0.0)),
+    }[family]
+    return value if value > 0 else 1.0
+
+
+def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps):
+    """First ranges per family from a small wide run: the optima over theta, widened."""
+    grids = []
+    for family in families:
+        scale = _scale(model, weight, family)
+        span = (1e-4, 1e5) if family == "quadratic" else (1e-2, 10**2.5)
+        grids.append(scale * np.geomspace(*span, _PILOT_POINTS))
+    sums, censored, _ = _excursions(
+        model, weight, families, grids, _PILOT_EXCURSIONS, seeds.generator(root, seeds.PILOT, 0), factor,
+        max_steps, stop_cost=_PILOT_STOP_COST * float(thetas.max()),
+    )
+    ranges = []
+    for f, grid in enumerate(grids):
+        cost = _ratio_estimates(sums[f], _PILOT_EXCURSIONS, thetas)[0]
+        # Thresholds the pilot cut short say little; keep them out of the search.
+        usable = censored[f] <= 0.05 * _PILOT_EXCURSIONS
+        cost = np.where(usable[None, :], cost, np.inf)
+        best = grid[np.argmin(cost, axis=1)]
+        ranges.append((float(best.min()) / _RANGE_MARGIN, float(best.max()) * _RANGE_MARGIN))
+    return ranges
+
+
+def _geometric(lo: float, hi: float, parameters: int) -> np.ndarray:
+    if hi <= lo:
+        hi = lo * 2.0
+    return np.geomspace(lo, hi, parameters)
+
+
+def _periods(longest: int, parameters: int) -> np.ndarray:
+    """``parameters`` distinct periods from 1, about geometric up to ``longest``."""
+    periods = np.round(np.geomspace(1, max(longest, parameters), parameters))
+    for k in range(1, parameters):
+        periods[k] = max(periods[k], periods[k - 1] + 1)
+    return periods
+
+
+def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, excursions, target_rse,
+             max_excursions):
+    """Accumulate blocks of excursions until the target is met (or the fixed count reached)."""
+    blocks_sums, blocks_censored = [], []
+    count = 0
+    steps = 0
+    if excursions is not None:
+        goal = excursions
+    else:
+        goal = BLOCK
+    while True:
+        while count < goal:
+            size = min(BLOCK, goal - count)
+            block_index = len(blocks_sums)
+            sums, censored, block_steps = _excursions(
+                model, weight, families, grids, size, seeds.generator(root, seeds.RENEWAL, block_index), factor,
+                max_steps,
+            )
+            blocks_sums.append(sums)
+            blocks_censored.append(censored)
+            count += size
+            steps += block_steps
+        total_sums = blocks_sums[0].copy()
+        total_censored = blocks_censored[0].copy()
+        for sums, censored in zip(blocks_sums[1:], blocks_censored[1:]):
+            total_sums += sums
+            total_censored += censored
+        estimates = [
+            _ratio_estimates(total_sums[f, :, : len(g)], count, thetas) for f, g in enumerate(grids)
+        ]
+        if excursions is not None:
+            break
+        worst = max(float(np.max(se / cost)) for cost, _, _, se in estimates)
+        if worst <= target_rse or count >= max_excursions:
+            break
+        needed = count * (worst / target_rse) ** 2 * 1.05
+        goal = min(max(math.ceil(needed / BLOCK) * BLOCK, count + BLOCK), max_excursions)
+    return estimates, total_censored, count, steps
+
+
+def curves(
+    model: Model,
+    thetas,
+    families: Sequence[str] = SEARCHED,
+    *,
+    parameters: int = 100,
+    seed,
+    delay: str = "one-step",
+    excursions: int | None = None,
+    target_rse: float = 2e-3,
+    max_excursions: int = 1 << 21,
+    max_steps: int = 10_000,
+    grids: Mapping[str, object] | None = None,
+) -> Curves:
+    """Search curves of the threshold families (renewal) and of periodic (exact).
+
+    Each transmission restarts e at xi, so the law "send when s(e) >= eta" runs in
+    cycles: J(eta) = (theta + E R(eta)) / E tau(eta), where tau is the first step at
+    which the running maximum of s reaches eta and R is the waiting cost before it.
+    One batch of excursions (e from xi, never sending) therefore gives every eta, every
+    theta and every family at once, on the same random numbers.
+
+    Parameters
+    ----------
+    model : Model
+    thetas : array_like, shape (T,)
+        Prices of a transmission, each > 0.
+    families : sequence of str
+        Any of "quadratic", "norm_Ae", "norm_e" (renewal) and "periodic" (exact).
+    parameters : int
+        Points per curve (K).
+    seed : int or numpy.random.SeedSequence
+    delay : {"one-step", "none"}
+    excursions : int, optional
+        Excursions to simulate. None: add blocks of ``BLOCK`` until every point's
+        standard error is within ``target_rse`` of its cost, or ``max_excursions``.
+    target_rse : float
+        Relative standard error aimed at when ``excursions`` is None.
+    max_excursions : int
+    max_steps : int
+        Excursions still short of a threshold after this many steps are censored.
+    grids : mapping of family to array_like, optional
+        Fixed increasing parameter values for some families (then K is their length and
+        no automatic range is chosen for them). Otherwise each range is chosen
+        automatically: a pilot run finds the optima over ``thetas``, and a range whose best
+        point lands on an edge is widened and the curves redone.
+
+    Returns
+    -------
+    Curves
+    """
+    delay = _check_delay(delay)
+    thetas = check_thetas(thetas)
+    parameters = check_count("parameters", parameters, 2)
+    max_steps = check_count("max_steps", max_steps)
+    max_excursions = check_count("max_excursions", max_excursions)
+    if excursions is not None:
+        excursions = check_count("excursions", excursions, 2)
+    if not (isinstance(target_rse, (int, float)) and target_rse > 0):
+        raise ArgumentError(f"target_rse: must be > 0, got {target_rse!r}")
+    families = tuple(families)
+    unknown = [f for f in families if f not in SEARCHED]
+    if not families or unknown or len(set(families)) != len(families):
+        raise ArgumentError(
+            f"families: must be distinct names from {SEARCHED}, got {families!r}"
+        )
+    grids = dict(grids or {})
+    extra = set(grids) - set(families)
+    if extra:
+        raise ArgumentError(f"grids: families {sorted(extra)} are not in families")
+    fixed = {family: check_grid(family, grid) for family, grid in grids.items()}
+    root = seeds.root(seed)
+    weight = model.weight(delay)
+    factor = _kernels.psd_sqrt(model.Xi)
+    threshold = tuple(f for f in families if f in FAMILIES)
+    auto = tuple(f for f in threshold if f not in fixed)
+
+    ranges = {}
+    if auto:
+        for family, bounds in zip(auto, _pilot_ranges(
+            model, weight, auto, thetas, root, factor, max_steps
+        )):
+            ranges[family] = bounds
+    longest = parameters
+
+    rounds = 0
+    results = {}
+    steps = count = 0
+    renew = bool(threshold)
+    while True:
+        rounds += 1
+        family_grids = {f: fixed[f] if f in fixed else _geometric(*ranges[f], parameters) for f in threshold}
+        if renew:
+            estimates, censored, count, steps = _renewal(
+                model, weight, threshold, [family_grids[f] for f in threshold], thetas, root, factor,
+                max_steps, excursions, target_rse, max_excursions,
+            )
+            for f, family in enumerate(threshold):
+                K = len(family_grids[family])
+                results[family] = (family_grids[family],) + estimates[f] + (censored[f, :K] / count,)
+        if "periodic" in families:
+            periods = fixed.get("periodic", _periods(longest, parameters))
+            cost, rate, regulation = periodic_curve(model, thetas, periods, delay=delay)
+            zeros = np.zeros_like(cost)
+            results["periodic"] = (periods, cost, rate, regulation, zeros, zeros[0])
+
+        widened = renew = False
+        if rounds < _MAX_ROUNDS:
+            for family in auto:
+                grid, cost, _, _, _, censored_fraction = results[family]
+                best = np.argmin(cost, axis=1)
+                lo, hi = ranges[family]
+                tau0 = 1.0 / results[family][2][0]  # mean cycle length at the lowest eta
+                if np.any(best == 0) and tau0 - 1.0 > _FLAT_LEFT:
+                    lo /= _WIDEN
+                    widened = renew = True
+                if np.any(best == len(grid) - 1) and censored_fraction[-1] < _CENSORED_EDGE:
+                    hi *= _WIDEN
+                    widened = renew = True
+                ranges[family] = (lo, hi)
+            if "periodic" in families and "periodic" not in fixed:
+                best = np.argmin(results["periodic"][1], axis=1)
+                if np.any(best == len(results["periodic"][0]) - 1):
+                    longest = int(longest * _WIDEN)
+                    widened = True
+        if not widened:
+            break
+
+    K = max(len(results[f][0]) for f in families)
+
+    def stack(position, fill):
+        out = np.full((len(families), thetas.size, K), fill, dtype=float)
+        for f, family in enumerate(families):
+            value = results[family][position]
+            width = value.shape[-1]
+            out[f, :, :width] = np.broadcast_to(value, (thetas.size, width))
+        return out
+
+    cost = stack(1, np.inf)
+    return Curves(
+        families=families, thetas=thetas, param=stack(0, np.nan), cost=cost, rate=stack(2, np.nan),
+        regulation=stack(3, np.nan), se=stack(4, np.nan), censored=stack(5, np.nan),
+        best=np.argmin(cost, axis=2), excursions=count, max_steps=max_steps, delay=delay,
+        seed=seeds.record(root), rounds=rounds, steps=steps,
+        methods=tuple("exact" if f == "periodic" else "renewal" for f in families),
+    )
+
+
