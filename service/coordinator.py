@@ -30,6 +30,7 @@ from storage.dataset import template
 from storage.store import ResultStore
 from storage.errors import StoreError
 from workers.spec import SweepSpec, load_spec
+from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.tasks import Settings, cells_task, settings_of, system_task
 
 __all__ = ["SweepOutcome", "run", "template_for", "connect", "batch_size"]
@@ -43,8 +44,6 @@ IN_FLIGHT_PER_WORKER = 4
 METHODS = {
     "value_iteration": "relative value iteration on a whitened grid, matrix-free "
                        "(workers.value_iteration)",
-    "cost": "time-domain Monte Carlo from e = 0 at each policy's best parameter, on streams "
-            "independent of the search (workers.monte_carlo.evaluate)",
     "curves": "renewal estimator over excursions for the threshold families, exact for periodic "
               "(workers.monte_carlo.curves)",
     "closed_loop": "whole-plant simulation: plant, Kalman filter, remote predictor, controller, "
@@ -79,7 +78,7 @@ def template_for(spec: SweepSpec, settings: Settings):
             "resolved": json.dumps(spec.resolved(), sort_keys=True),
             "version": _package_version(),
             "created": datetime.now(timezone.utc).isoformat(),
-            "methods": json.dumps(METHODS),
+            "methods": json.dumps({**METHODS, "cost": COST_METHODS[settings.estimator]}),
         },
     )
 

@@ -11,8 +11,9 @@
     against theta, one panel per family and one line per system, with the e'Me
     interval of the VoI law's boundary beside the quadratic one.
 ``costs``
-    The time-domain cost J against theta per policy, shaded +-1 std over trials,
-    with J* from value iteration as the reference.
+    The Monte Carlo cost J against theta per policy, shaded +-1 cost_std (the spread
+    of one run's average cost over ``horizon`` steps: over trials for runs from e = 0,
+    from the renewal variance otherwise), with J* from value iteration as the reference.
 ``tradeoff``
     Regulation cost against transmission rate per policy: the search curves and the
     best-parameter point at each theta. Regulation is the stage-cost split, the
@@ -493,11 +494,11 @@ def _costs(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         sweep.theta_axis(axes)
         axes.grid(alpha=0.3)
     panels[0].set_ylabel("average cost J = θ·rate + regulation (Ψ = base + J)\n"
-                         "time-domain Monte Carlo at each policy's best parameter", fontsize=9)
+                         "Monte Carlo at each policy's best parameter", fontsize=9)
     handles, labels = panels[0].get_legend_handles_labels()
     if spread is not None:
         handles.append(Line2D([], [], color="0.6", linewidth=8, alpha=0.4))
-        labels.append("±1 std over trials")
+        labels.append("±1 std of one run's average")
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
     return result

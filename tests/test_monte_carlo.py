@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from workers.monte_carlo import _kernels, renewal, seeds
 from workers.model import Plant, derive
-from workers.monte_carlo import best_costs, closed_loop, curves, evaluate, periodic_curve, task_seed
+from workers.monte_carlo import best_costs, closed_loop, closed_loops, curves, evaluate, periodic_curve, task_seed
 
 
 def paper_plant() -> Plant:
@@ -333,7 +333,8 @@ def test_censored_fraction_is_reported(scalar):
 
 def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper, paper_voi):
     result = curves(paper, [1.0], ("quadratic", "norm_e", "periodic"), parameters=30, seed=23)
-    report = best_costs(paper, result, trials=100, horizon=1000, seed=23, solutions=[paper_voi])
+    report = best_costs(paper, result, trials=100, horizon=1000, seed=23, solutions=[paper_voi],
+                        estimator="runs_from_zero")
     assert report.policies == ("quadratic", "norm_e", "periodic", "greedy", "voi")
     q = report.index("quadratic")
     np.testing.assert_array_equal(report.param[q], result.best_param[0])
@@ -437,3 +438,117 @@ def test_solutions_for_other_thetas_are_refused(paper, paper_voi):
         best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[paper_voi])
     with pytest.raises(ValueError, match="one per theta"):
         best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[])
+
+
+# --- the stored cost: unbiased renewal estimates at the best parameter -------------------
+
+
+def test_renewal_cost_of_the_voi_law_is_unbiased_where_runs_from_zero_are_not(paper, paper_voi):
+    """At the same 5000 x 100 steps, renewal cycles find J* and runs from e = 0 fall below it.
+
+    A run from e = 0, the cheapest state, pays its start-up once in 100 steps: about
+    E h / horizon below J*, many standard errors here.
+    """
+    search = curves(paper, [1.0], ("quadratic",), parameters=20, seed=30)
+    arguments = dict(trials=5000, horizon=100, seed=31, solutions=[paper_voi], policies=("voi",))
+    renewal = best_costs(paper, search, **arguments)
+    from_zero = best_costs(paper, search, estimator="runs_from_zero", **arguments)
+    assert within(renewal.cost[0, 0], renewal.cost_se[0, 0], paper_voi.J)
+    assert from_zero.cost[0, 0] < paper_voi.J - 3 * from_zero.cost_se[0, 0]
+    assert renewal.cost_se[0, 0] <= from_zero.cost_se[0, 0]  # 1.25 times the steps
+
+
+@pytest.mark.parametrize("policy, theta", [("greedy", 0.4), ("norm_Ae", 2.0), ("periodic", 1.0)])
+def test_renewal_cost_std_is_the_spread_of_long_runs(paper, policy, theta):
+    """cost_std of renewal cycles against the std over trials of 1000-step runs (which have
+    forgotten their start at e = 0 within a few steps)."""
+    search = curves(paper, [theta], ("norm_Ae", "periodic"), parameters=20, seed=32)
+    arguments = dict(trials=400, horizon=1000, seed=33, policies=(policy,))
+    renewal = best_costs(paper, search, **arguments)
+    from_zero = best_costs(paper, search, estimator="runs_from_zero", **arguments)
+    # The std over 400 trials is known to about 4%.
+    assert renewal.cost_std[0, 0] == pytest.approx(from_zero.cost_std[0, 0], rel=0.15)
+    if policy == "periodic":  # exact: the cost itself, and no standard error
+        assert renewal.cost_se[0, 0] == 0
+        assert within(from_zero.cost[0, 0], from_zero.cost_se[0, 0], renewal.cost[0, 0])
+
+
+def test_a_laws_estimate_does_not_depend_on_the_thetas_asked_with_it(paper, paper_voi):
+    """So the sweep may estimate voi per cell and the other laws per system."""
+    search = curves(paper, [0.5, 1.0], ("quadratic", "norm_e", "periodic"), parameters=20, seed=34)
+    solve_half = __import__("workers.value_iteration", fromlist=["solve"]).solve(paper, 0.5)
+    arguments = dict(trials=50, horizon=200, seed=35)
+    together = best_costs(paper, search, solutions=[solve_half, paper_voi], **arguments)
+    threshold = ("quadratic", "norm_e", "greedy")
+    for t in range(2):
+        for policies in [("voi",), ("periodic",), threshold]:
+            alone = best_costs(paper, search, policies=policies, theta_indices=(t,),
+                               solutions={t: [solve_half, paper_voi][t]}, **arguments)
+            for policy in policies:
+                for name in ("cost", "cost_se", "cost_std", "rate"):
+                    assert getattr(alone, name)[alone.index(policy), t] == \
+                        getattr(together, name)[together.index(policy), t]
+                assert np.isnan(alone.cost[alone.index(policy), 1 - t])
+
+
+def test_closed_loops_side_by_side_equal_each_law_alone(paper, paper_voi):
+    laws = [paper_voi, "greedy", ("norm_e", 0.08), ("periodic", 3), always]
+    together = closed_loops(paper, 1.0, laws, trials=8, horizon=150, seed=36)
+    assert together == [closed_loop(paper, 1.0, law, trials=8, horizon=150, seed=36) for law in laws]
+
+
+def test_bad_best_costs_arguments_are_refused(paper):
+    search = curves(paper, [1.0], ("quadratic",), parameters=5, seed=0)
+    for kwargs, message in [
+        (dict(estimator="from zero"), "estimator"),
+        (dict(policies=("norm_e",)), "no search curve"),
+        (dict(policies=("voi",)), "needs a Solution"),
+        (dict(policies=("greedy", "greedy")), "distinct"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            best_costs(paper, search, trials=2, horizon=5, seed=0, **kwargs)
+
+
+# --- the main job's costs against J* ------------------------------------------------------
+
+
+def paper_job(**monte_carlo):
+    """The cells of examples/paper.json (closed loop left out), with ``monte_carlo`` overrides."""
+    import json
+    from pathlib import Path
+
+    from workers.spec import load_spec
+    from workers.tasks import cell_values, settings_of, system_task
+
+    document = json.loads((Path(__file__).parents[1] / "examples" / "paper.json").read_text())
+    document["closed_loop"] = None
+    theta = monte_carlo.pop("theta", None)
+    if theta is not None:
+        document["theta"] = theta
+    document["monte_carlo"].update(monte_carlo)
+    spec = load_spec(document)
+    settings = settings_of(spec)
+    system = system_task(settings, 0, spec.plants()[0])
+    cells = [cell_values(settings, system, t) for t in range(len(settings.thetas))]
+    return settings, cells
+
+
+def check_costs_against_J_star(settings, cells):
+    voi = settings.policies.index("voi")
+    for theta, values in zip(settings.thetas, cells):
+        J, cost, se = values["J_opt"], values["cost"], values["cost_se"]
+        assert within(cost[voi], se[voi], J), (theta, cost[voi], J, se[voi])
+        others = [p for p in range(len(settings.policies)) if p != voi]
+        assert np.all(cost[others] >= J - 3 * se[others]), (theta, cost, J, se)
+
+
+def test_every_stored_cost_of_a_reduced_paper_job_respects_J_star():
+    """voi within 3 se of J*, and no law below J* - 3 se, at 200 x 500 steps per law."""
+    settings, cells = paper_job(theta=[0.2, 1.0, 4.0], trials=200, horizon=500, parameters=30)
+    check_costs_against_J_star(settings, cells)
+
+
+@pytest.mark.slow
+def test_every_stored_cost_of_the_paper_job_respects_J_star():
+    """The same on examples/paper.json itself: the main job's numbers (the same tasks and seeds)."""
+    check_costs_against_J_star(*paper_job())

@@ -378,7 +378,7 @@ def test_costs_shade_one_std_either_side(paper):
         heights = band.get_paths()[0].vertices[:, 1]
         assert heights.min() == pytest.approx((cost[:, p] - std[:, p]).min())
         assert heights.max() == pytest.approx((cost[:, p] + std[:, p]).max())
-    assert "±1 std over trials" in all_text(axes.figure)
+    assert "±1 std of one run's average" in all_text(axes.figure)
 
 
 def test_costs_of_a_running_sweep_show_only_finished_cells(partial):

@@ -111,6 +111,14 @@ def test_resolved_records_the_chosen_defaults(paper):
     json.dumps(resolved)  # recorded as a dataset attribute, so it must be JSON
 
 
+def test_the_cost_estimator_is_renewal_unless_the_paper_protocol_is_asked_for(paper):
+    assert load_spec(paper).resolved()["monte_carlo"]["estimator"] == "renewal"
+    paper["monte_carlo"]["estimator"] = "runs_from_zero"
+    assert load_spec(paper).resolved()["monte_carlo"]["estimator"] == "runs_from_zero"
+    paper["monte_carlo"]["estimator"] = "from zero"
+    assert_only_fault(paper, "monte_carlo.estimator", "'renewal' or 'runs_from_zero'")
+
+
 def test_stored_grid_is_the_sweep_grid_when_fixed(paper):
     paper["value_iteration"]["points_per_dim"] = 41
     assert load_spec(paper).resolved()["stored_points_per_dim"] == 41

@@ -46,6 +46,7 @@ from pydantic import (
 
 from workers.errors import WorkersError
 from workers.model import DELAYS, DERIVED_MATRICES, PLANT_MATRICES, Plant, PlantError, derive
+from workers.monte_carlo.best import ESTIMATORS
 from workers.monte_carlo.laws import POLICIES
 from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
@@ -734,13 +735,21 @@ class ValueIterationSpec(_Section):
 
 
 class MonteCarloSpec(_Section):
-    """Which policies to evaluate, and how much simulation to spend on each."""
+    """Which policies to evaluate, and how much simulation to spend on each.
+
+    ``estimator`` says how the stored cost of each law is estimated
+    (``workers.monte_carlo.best``): ``"renewal"``, unbiased, with renewal cycles of
+    1.25 x trials x horizon steps per law; or ``"runs_from_zero"``, the paper's
+    protocol of ``trials`` runs of ``horizon`` steps from e = 0, with its +-1 std band
+    over trials.
+    """
 
     policies: list[Literal[POLICIES]] = Field(default=list(POLICIES), min_length=1)
     trials: int = Field(default=2000, ge=1)
     horizon: int = Field(default=1000, ge=1)
     parameters: int = Field(default=100, ge=1)
     seed: int = Field(default=0, ge=0)
+    estimator: Literal[ESTIMATORS] = "renewal"
 
     @field_validator("policies")
     @classmethod

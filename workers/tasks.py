@@ -14,7 +14,6 @@ values do not depend on which worker ran it, in which batch, or when.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
 
@@ -22,14 +21,15 @@ import numpy as np
 
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
-from workers.monte_carlo import SEARCHED, Curves, closed_loop, curves, evaluate, task_seed
+from workers.monte_carlo import SEARCHED, BestCosts, Curves, best_costs, closed_loops, curves, task_seed
 from workers.value_iteration import solve
 
 __all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
-_CELL = 1
+_CELL = 1  # the closed loop
+_COSTS = 2  # best_costs, per system: its streams are keyed by law and theta themselves
 
 
 @dataclass(frozen=True)
@@ -51,10 +51,23 @@ class Settings:
     closed_loop_horizon: int | None
     stored_points: int
     retries: int = 1
+    estimator: str = "renewal"
 
     @property
     def searched(self) -> tuple:
         return tuple(policy for policy in SEARCHED if policy in self.policies)
+
+    @property
+    def system_policies(self) -> tuple:
+        """The laws whose best costs the system task finds for every theta at once.
+
+        The renewal estimator serves every theta of a threshold law with one batch of
+        cycles, and periodic is exact; only voi, which needs each cell's solution, is left
+        to the cells. The paper's runs from e = 0 run per theta, in the cells.
+        """
+        if self.estimator != "renewal":
+            return ()
+        return tuple(policy for policy in self.policies if policy != "voi")
 
     def steps_per_cell(self) -> int:
         """Simulated steps of one cell: a measure of its work."""
@@ -73,7 +86,7 @@ def settings_of(spec, *, retries: int = 1) -> Settings:
         thetas=tuple(float(theta) for theta in spec.thetas), delay=spec.delay,
         points_per_dim=vi.points_per_dim, half_width=vi.half_width, tol=vi.tol,
         max_iter=vi.max_iter, policies=tuple(mc.policies), trials=mc.trials, horizon=mc.horizon,
-        parameters=mc.parameters, seed=mc.seed,
+        parameters=mc.parameters, seed=mc.seed, estimator=mc.estimator,
         closed_loop_trials=None if cl is None else cl.trials,
         closed_loop_horizon=None if cl is None else cl.horizon,
         stored_points=stored_points_per_dim(spec.dims[0], vi.points_per_dim), retries=retries,
@@ -82,12 +95,14 @@ def settings_of(spec, *, retries: int = 1) -> Settings:
 
 @dataclass(frozen=True)
 class SystemResult:
-    """A system's derived model, its search curves and its per-system store values."""
+    """A system's derived model, its search curves, its per-system store values, and the
+    best costs of ``Settings.system_policies`` (None when there are none)."""
 
     index: int
     model: Model
     curves: Curves | None
     values: dict
+    costs: BestCosts | None = None
 
 
 @dataclass(frozen=True)
@@ -103,7 +118,8 @@ class CellOutcome:
 
 
 def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
-    """Derive the model and compute the search curves of every searched policy."""
+    """Derive the model, compute the search curves of every searched policy and the best
+    costs of ``Settings.system_policies``."""
     model = derive(plant)
     search = None
     if settings.searched:
@@ -111,22 +127,33 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
             model, np.asarray(settings.thetas), settings.searched, parameters=settings.parameters,
             seed=task_seed(settings.seed, _CURVES, index), delay=settings.delay,
         )
+    costs = None
+    if settings.system_policies:
+        costs = _best_costs(settings, model, search, index, settings.system_policies)
     values = {name: getattr(model, name, None) for name in MATRICES}
     for name in PLANT_MATRICES:
         values[name] = getattr(plant, name)
     values["base"] = model.base_for(settings.delay)
-    return SystemResult(index=index, model=model, curves=search, values=values)
+    return SystemResult(index=index, model=model, curves=search, values=values, costs=costs)
+
+
+def _best_costs(settings: Settings, model: Model, search, index: int, policies, **cell) -> BestCosts:
+    """``best_costs`` of ``policies`` on the system's seed: the same estimates whichever task asks."""
+    return best_costs(
+        model, search, policies=policies, trials=settings.trials, horizon=settings.horizon,
+        seed=task_seed(settings.seed, _COSTS, index), estimator=settings.estimator,
+        thetas=np.asarray(settings.thetas), delay=settings.delay, **cell,
+    )
 
 
 def _law(policy: str, system: SystemResult, theta_index: int, theta: float, solution):
-    """The policy spec of ``workers.monte_carlo`` at its best parameter, and that parameter."""
+    """The policy spec of ``workers.monte_carlo`` at its best parameter."""
     if policy == "voi":
-        return solution, math.nan
+        return solution
     if policy == "greedy":
-        return "greedy", theta
-    family = system.curves.index(policy)
-    parameter = float(system.curves.best_param[family, theta_index])
-    return (policy, int(parameter) if policy == "periodic" else parameter), parameter
+        return "greedy"
+    parameter = float(system.curves.best_param[system.curves.index(policy), theta_index])
+    return (policy, int(parameter) if policy == "periodic" else parameter)
 
 
 def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> dict:
@@ -157,29 +184,36 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
         **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
     }
 
-    # One seed per cell, shared by every policy: their differences are sharp.
-    seed = task_seed(settings.seed, _CELL, system.index, theta_index)
     P, K = len(settings.policies), settings.parameters
     policy_fields = {name: np.full(P, np.nan) for name in
                      ("cost", "cost_std", "cost_se", "rate", "regulation", "param")}
     curve_fields = {name: np.full((P, K), np.nan) for name in
                     ("curve_param", "curve_cost", "curve_rate", "curve_regulation")}
     loop_fields = {name: np.full(P, np.nan) for name in ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")}
+    in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies)
+    costs = [system.costs] if system.costs is not None else []
+    if in_cell:
+        costs.append(_best_costs(settings, model, system.curves, system.index, in_cell,
+                                 solutions={theta_index: solution}, theta_indices=(theta_index,)))
+    for found in costs:
+        for policy in found.policies:
+            p, q = settings.policies.index(policy), found.index(policy)
+            for name in ("cost", "cost_std", "cost_se", "rate", "regulation", "param"):
+                policy_fields[name][p] = getattr(found, name)[q, theta_index]
     for p, policy in enumerate(settings.policies):
-        law, parameter = _law(policy, system, theta_index, theta, solution)
-        result = evaluate(model, theta, law, trials=settings.trials, horizon=settings.horizon,
-                          seed=seed, delay=settings.delay)
-        for name in ("cost", "cost_std", "cost_se", "rate", "regulation"):
-            policy_fields[name][p] = getattr(result, name)
-        policy_fields["param"][p] = parameter
         if policy in settings.searched:
             f = system.curves.index(policy)
             for name, source in (("curve_param", "param"), ("curve_cost", "cost"),
                                  ("curve_rate", "rate"), ("curve_regulation", "regulation")):
                 curve_fields[name][p] = getattr(system.curves, source)[f, theta_index]
-        if settings.closed_loop_trials:
-            loop = closed_loop(model, theta, law, trials=settings.closed_loop_trials,
-                               horizon=settings.closed_loop_horizon, seed=seed, delay=settings.delay)
+    if settings.closed_loop_trials:
+        # One seed per cell, shared by every policy: their differences are sharp.
+        laws = [_law(policy, system, theta_index, theta, solution) for policy in settings.policies]
+        loops = closed_loops(model, theta, laws, trials=settings.closed_loop_trials,
+                             horizon=settings.closed_loop_horizon,
+                             seed=task_seed(settings.seed, _CELL, system.index, theta_index),
+                             delay=settings.delay)
+        for p, loop in enumerate(loops):
             loop_fields["cl_psi"][p], loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se
             loop_fields["cl_lqg"][p], loop_fields["cl_rate"][p] = loop.lqg, loop.rate
     values.update(policy_fields)

@@ -20,9 +20,10 @@ The public face of a package of one job per module:
     ``periodic_curve``, the exact periodic cost.
 ``best``
     ``best_costs``, every law at the best parameter its curve found, on random numbers
-    independent of the search.
+    independent of the search: by renewal cycles (unbiased, the default) or by the
+    paper's runs from e = 0 (``ESTIMATORS``).
 ``loop``
-    ``closed_loop``, the whole plant (x, the steady Kalman filter, the remote predictor,
+    ``closed_loop`` (``closed_loops`` for several laws side by side), the whole plant (x, the steady Kalman filter, the remote predictor,
     u = -L xc and the scheduler), to check Psi = base + J end to end.
 
 Costs
@@ -48,9 +49,9 @@ excursions for ``curves`` (see ``seeds``): results do not depend on how trials a
 split into chunks, and the estimators never share numbers. ``task_seed`` folds a
 task's coordinates into a seed.
 """
-from workers.monte_carlo.best import BestCosts, best_costs
+from workers.monte_carlo.best import ESTIMATORS, BestCosts, best_costs
 from workers.monte_carlo.laws import FAMILIES, POLICIES, SEARCHED
-from workers.monte_carlo.loop import ClosedLoop, closed_loop
+from workers.monte_carlo.loop import ClosedLoop, closed_loop, closed_loops
 from workers.monte_carlo.renewal import BLOCK, Curves, curves, periodic_curve
 from workers.monte_carlo.seeds import task_seed
 from workers.monte_carlo.time_domain import Evaluation, evaluate
@@ -70,4 +71,6 @@ __all__ = [
     "periodic_curve",
     "best_costs",
     "closed_loop",
+    "closed_loops",
+    "ESTIMATORS",
 ]

@@ -1,33 +1,78 @@
-"""Every law at the best parameter its search curve found, on numbers independent of the search."""
+"""Every law at the best parameter its search curve found, on numbers independent of the search.
+
+The search picks the lowest point of a noisy curve, so the curve's own value there is
+biased low; these estimates run on streams of their own (see ``seeds``), so they carry
+no selection bias. Two estimators (``ESTIMATORS``):
+
+``"renewal"`` (the default)
+    Unbiased. Each send restarts e at xi, so every law runs in independent cycles and
+    J = (theta + E R) / E tau (MODEL.md section 6), whatever its send region: cycles
+    are simulated from e = xi until the law sends. Each estimate runs whole cycles
+    until they add up to ``RENEWAL_STEPS * trials * horizon`` steps, so its standard
+    error is below that of the time-domain protocol at the same ``trials`` and
+    ``horizon`` (the two have the same variance per simulated step). The threshold
+    laws and greedy share one batch of cycles over every theta (a threshold drops out
+    of the batch once its steps are reached); the voi law runs its own cycles per
+    theta; periodic is exact. ``cost_se`` is the ratio estimator's delta-method
+    standard error, and ``cost_std`` the standard deviation of the average cost of one
+    stationary run of ``horizon`` steps (the asymptotic variance per step over
+    ``horizon``): the band the paper draws, without its start at e = 0.
+``"runs_from_zero"``
+    The paper's protocol: ``trials`` runs of ``horizon`` steps from e = 0 (``evaluate``),
+    every law at one theta on the same streams. ``cost_std`` is the standard deviation
+    over trials. Biased low for laws that wait long: a run starts at e = 0, the
+    cheapest state, and pays its start-up only once in ``horizon`` steps.
+"""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from workers.errors import ArgumentError
-from workers.model import Model
-from workers.monte_carlo import seeds
-from workers.monte_carlo.laws import is_solution
-from workers.monte_carlo.renewal import Curves
+from workers.model import Model, _check_delay
+from workers.monte_carlo import _kernels, seeds
+from workers.monte_carlo._checks import check_count, check_thetas
+from workers.monte_carlo.laws import FAMILIES, POLICIES, decide, is_solution, resolve
+from workers.monte_carlo.renewal import BLOCK, Curves, periodic_curve, ratio_estimates, simulate_excursions
 from workers.monte_carlo.time_domain import evaluate
 
-__all__ = ["BestCosts", "best_costs"]
+__all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs"]
+
+ESTIMATORS = ("renewal", "runs_from_zero")
+"""The estimators of ``best_costs`` (and of the sweep file's ``monte_carlo.estimator``)."""
+
+RENEWAL_STEPS = 1.25
+"""A renewal estimate simulates this many times ``trials * horizon`` steps of whole cycles."""
+
+METHODS = {
+    "renewal": "renewal cycles from e = xi at each policy's best parameter, on streams independent "
+               "of the search, until they add up to 1.25 x trials x horizon steps per law (exact for "
+               "periodic); cost_se: the ratio estimator's delta-method standard error; cost_std: "
+               "the standard deviation of one stationary run of horizon steps "
+               "(workers.monte_carlo.best_costs)",
+    "runs_from_zero": "the paper's protocol: trials runs of horizon steps from e = 0 at each policy's "
+                      "best parameter, on streams independent of the search; cost_std over trials, "
+                      "cost_se = cost_std / sqrt(trials); biased low where runs wait long "
+                      "(workers.monte_carlo.evaluate)",
+}
+"""What each estimator's stored cost is, for the dataset's method attributes."""
+
+_MAX_CYCLE_STEPS = 10_000  # a cycle not ended by then is counted as sending (censored)
+_EXACT_VARIANCE_STATES = 4000  # n * (N - 1) beyond this: periodic cost_std is not computed
 
 
 @dataclass(frozen=True)
 class BestCosts:
-    """The time-domain cost of every law at its best parameter, per theta.
+    """Every law at its best parameter, per theta.
 
-    Arrays are indexed (policy, theta).
+    Arrays are indexed (policy, theta); a theta not asked for holds NaN.
 
     Attributes
     ----------
     policies : tuple of str, length P
-        The searched families of the curves, then "greedy", then "voi" when solutions
-        were given.
     thetas : ndarray, shape (T,)
     param : ndarray, shape (P, T)
         The best parameter found by the search; theta for greedy, NaN for voi.
@@ -35,12 +80,22 @@ class BestCosts:
         The curve's cost at that parameter (biased low by the search); NaN for greedy
         and voi.
     cost, cost_std, cost_se, rate, regulation : ndarray, shape (P, T)
-        As in ``Evaluation``, on random numbers independent of the search.
+        See the module docstring for what each estimator makes of them;
+        cost = theta * rate + regulation.
+    steps : ndarray, shape (P, T)
+        Steps simulated for the estimate (whole cycles, or trials * horizon); 0 where
+        exact.
+    censored : ndarray, shape (P, T)
+        Fraction of renewal cycles cut at 10,000 steps (counted as sending there); 0 for
+        the time domain.
+    estimator : str
     trials, horizon : int
     delay : str
     seed : tuple
-        (entropy, spawn_key); theta index t runs on the child key (5, t), shared by all
-        policies at that theta so that their differences are sharp.
+        (entropy, spawn_key). runs_from_zero: theta index t runs on the child key (5, t),
+        shared by all policies at that theta so that their differences are sharp.
+        renewal: the threshold laws' batch on (6, block), the voi law at theta index t
+        on (7, t, block).
     """
 
     policies: tuple
@@ -52,6 +107,9 @@ class BestCosts:
     cost_se: np.ndarray
     rate: np.ndarray
     regulation: np.ndarray
+    steps: np.ndarray
+    censored: np.ndarray
+    estimator: str
     trials: int
     horizon: int
     delay: str
@@ -64,82 +122,281 @@ class BestCosts:
             raise KeyError(f"policy {policy!r} not in {self.policies}") from None
 
 
+def _law_cycles(model: Model, weight, law, budget: float, parent, factor) -> tuple:
+    """Whole cycles of one law from e = xi until their lengths add up to ``budget``.
+
+    Returns the sums of (tau, tau^2, R, R^2, R tau) over the cycles, shape (5,), their
+    count and how many were censored.
+    """
+    A, n = model.plant.A, model.n
+    sums = np.zeros(5)
+    count = censored = 0
+    block = 0
+    size = BLOCK
+    while sums[0] < budget:
+        rng = seeds.generator(parent, block)
+        tau, R = np.zeros(size), np.zeros(size)
+        index = np.arange(size)
+        waited = np.zeros(size)
+        e = _kernels.apply(factor, rng.standard_normal((n, size)))
+        step = 1
+        while True:
+            quadratic_form = _kernels.quadratic(e, weight)
+            moved = _kernels.apply(A, e)
+            delta = decide(law, step, e, quadratic_form, moved)
+            if step == _MAX_CYCLE_STEPS:
+                censored += int(np.count_nonzero(~delta))
+                delta = np.ones_like(delta)
+            tau[index[delta]] = step
+            R[index[delta]] = waited[delta]
+            keep = ~delta
+            if not keep.any():
+                break
+            index, waited, moved = index[keep], waited[keep] + quadratic_form[keep], moved[:, keep]
+            e = moved + _kernels.apply(factor, rng.standard_normal((n, moved.shape[1])))
+            step += 1
+        sums += (tau.sum(), (tau * tau).sum(), R.sum(), (R * R).sum(), (R * tau).sum())
+        count += size
+        block += 1
+        # The next block is about as large as what is left to simulate needs.
+        left = (budget - sums[0]) / (sums[0] / count)
+        size = int(min(BLOCK, max(256, math.ceil(1.1 * left))))
+    return sums, count, censored
+
+
+def _threshold_cycles(model: Model, weight, families, grids, budget: float, parent, factor):
+    """Cycles of the laws "send when score >= eta" for every eta of ``grids``, in one batch.
+
+    Blocks of ``BLOCK`` excursions run until each threshold's cycles add up to
+    ``budget`` steps; a threshold whose steps are reached leaves the later blocks,
+    which then stop earlier. Returns per family the sums (5, K), counts (K,) and
+    censored counts (K,).
+    """
+    sums = [np.zeros((5, len(g))) for g in grids]
+    counts = [np.zeros(len(g)) for g in grids]
+    censored = [np.zeros(len(g)) for g in grids]
+    active = [np.ones(len(g), dtype=bool) for g in grids]
+    block = 0
+    while any(a.any() for a in active):
+        use = [f for f in range(len(grids)) if active[f].any()]
+        block_sums, block_censored, _ = simulate_excursions(
+            model, weight, [families[f] for f in use], [grids[f][active[f]] for f in use], BLOCK,
+            seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS,
+        )
+        for row, f in enumerate(use):
+            size = int(active[f].sum())
+            sums[f][:, active[f]] += block_sums[row, :, :size]
+            censored[f][active[f]] += block_censored[row, :size]
+            counts[f][active[f]] += BLOCK
+        active = [s[0] < budget for s in sums]
+        block += 1
+    return sums, counts, censored
+
+
+def _periodic_cycle_variance(model: Model, weight, period: int) -> float:
+    """Var R exactly, R = sum_{j=1}^{N-1} e_j'We_j over one cycle of the periodic law.
+
+    e_j = sum_{i <= j} A^(j-i) xi_i is Gaussian, so Var R = 2 tr((W S)^2) with S the
+    joint covariance of (e_1, ..., e_{N-1}) and W block-diagonal: Cov(e_j, e_k) =
+    A^(j-k) Pi_k for j >= k, Pi_1 = Xi, Pi_{k+1} = A Pi_k A' + Xi.
+    """
+    n, waits = model.n, period - 1
+    if waits == 0:
+        return 0.0
+    if n * waits > _EXACT_VARIANCE_STATES:
+        return math.nan
+    A, Xi = model.plant.A, model.Xi
+    covariance = np.zeros((n * waits, n * waits))
+    pi = Xi.copy()
+    for k in range(waits):
+        block = pi
+        for j in range(k, waits):
+            covariance[j * n:(j + 1) * n, k * n:(k + 1) * n] = block
+            covariance[k * n:(k + 1) * n, j * n:(j + 1) * n] = block.T
+            block = A @ block
+        pi = A @ pi @ A.T + Xi
+    weighted = np.kron(np.eye(waits), weight) @ covariance
+    return float(2.0 * np.sum(weighted * weighted.T))
+
+
 def best_costs(
     model: Model,
-    curves: Curves,
+    curves: Curves | None,
     *,
     trials: int,
     horizon: int,
     seed,
-    solutions: Sequence | None = None,
+    solutions: Sequence | Mapping | None = None,
+    policies: Sequence[str] | None = None,
+    theta_indices: Sequence[int] | None = None,
+    estimator: str = "renewal",
+    thetas=None,
+    delay: str | None = None,
     chunk: int | None = None,
 ) -> BestCosts:
-    """Evaluate every law at its best parameter with the time-domain protocol.
+    """Evaluate every law at its best parameter (see the module docstring).
 
-    The search picks the lowest point of a noisy curve, so the curve's own value there is
-    biased low; this evaluation uses streams independent of the search (different
-    spawn keys), so the reported cost carries no selection bias.
+    A law's estimate at theta index t depends only on ``seed``, the law, t and the
+    curves, never on which thetas are asked for in the same call, nor on which other
+    policies, except that the threshold laws asked for (quadratic, norm_Ae, norm_e,
+    greedy) share one batch of renewal cycles. So the work may be split across calls
+    by theta, and voi and periodic apart from the rest (the sweep's tasks do).
 
     Parameters
     ----------
     model : Model
-    curves : Curves
-        From ``curves``; its families, thetas and delay are used.
+    curves : Curves or None
+        From ``curves``; its thetas, delay and best parameters are used. None when no
+        searched policy is asked for (then give ``thetas`` and ``delay``).
     trials, horizon : int
-        The protocol, as in ``evaluate``.
+        The protocol's size: runs_from_zero runs it; renewal simulates
+        ``RENEWAL_STEPS * trials * horizon`` steps per estimate and reports ``cost_std``
+        for runs of ``horizon`` steps.
     seed : int or numpy.random.SeedSequence
-    solutions : sequence of Solution, optional
-        One value-iteration Solution per theta of ``curves`` (same theta and delay);
-        adds the voi law.
+    solutions : sequence or mapping of Solution, optional
+        The value-iteration Solution per theta (a sequence with one per theta, or a
+        mapping from theta index); adds the voi law.
+    policies : sequence of str, optional
+        The laws to evaluate. Default: the curves' families, greedy, and voi when
+        ``solutions`` are given.
+    theta_indices : sequence of int, optional
+        The thetas to evaluate (default all); the others hold NaN.
+    estimator : {"renewal", "runs_from_zero"}
+    thetas : array_like, optional
+        Only without curves.
+    delay : {"one-step", "none"}, optional
+        Only without curves.
     chunk : int, optional
-        As in ``evaluate``.
+        As in ``evaluate`` (runs_from_zero).
 
     Returns
     -------
     BestCosts
     """
+    if estimator not in ESTIMATORS:
+        raise ArgumentError(f"estimator: must be one of {ESTIMATORS}, got {estimator!r}")
+    trials = check_count("trials", trials)
+    horizon = check_count("horizon", horizon)
     root = seeds.root(seed)
-    thetas = curves.thetas
-    if solutions is not None:
+    if curves is not None:
+        thetas, delay = curves.thetas, curves.delay
+    elif thetas is None or delay is None:
+        raise ArgumentError("curves: without curves, give thetas and delay")
+    thetas = check_thetas(thetas)
+    delay = _check_delay(delay)
+    if solutions is None:
+        solutions = {}
+    elif not isinstance(solutions, Mapping):
         solutions = list(solutions)
         if len(solutions) != thetas.size:
             raise ArgumentError(f"solutions: expected one per theta ({thetas.size}), got {len(solutions)}")
-        for t, solution in enumerate(solutions):
-            if not is_solution(solution):
-                raise ArgumentError(f"solutions[{t}]: not a value-iteration Solution")
-            if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != curves.delay:
-                raise ArgumentError(
-                    f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}; "
-                    f"the curves have theta={thetas[t]}, delay={curves.delay!r}"
-                )
-    policies = tuple(curves.families) + ("greedy",) + (("voi",) if solutions is not None else ())
+        solutions = dict(enumerate(solutions))
+    for t, solution in solutions.items():
+        if not is_solution(solution):
+            raise ArgumentError(f"solutions[{t}]: not a value-iteration Solution")
+        if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != delay:
+            raise ArgumentError(
+                f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}; "
+                f"the curves have theta={thetas[t]}, delay={delay!r}"
+            )
+    if policies is None:
+        policies = tuple(curves.families if curves is not None else ()) + ("greedy",) + (
+            ("voi",) if solutions else ())
+    policies = tuple(policies)
+    unknown = [p for p in policies if p not in POLICIES]
+    if unknown or len(set(policies)) != len(policies):
+        raise ArgumentError(f"policies: must be distinct names from {POLICIES}, got {policies!r}")
+    for policy in policies:
+        if policy not in ("greedy", "voi") and (curves is None or policy not in curves.families):
+            raise ArgumentError(f"policies: {policy!r} has no search curve")
+    indices = range(thetas.size) if theta_indices is None else [int(t) for t in theta_indices]
+    if "voi" in policies:
+        missing = [t for t in indices if t not in solutions]
+        if missing:
+            raise ArgumentError(f"solutions: the voi law needs a Solution at theta indices {missing}")
+
     shape = (len(policies), thetas.size)
     fields = {name: np.full(shape, np.nan) for name in (
-        "param", "search_cost", "cost", "cost_std", "cost_se", "rate", "regulation"
+        "param", "search_cost", "cost", "cost_std", "cost_se", "rate", "regulation", "steps", "censored"
     )}
-    best_param, best_cost = curves.best_param, curves.best_cost
-    for t, theta in enumerate(thetas):
-        theta_seed = seeds.child(root, seeds.BEST, t)
-        for p, policy in enumerate(policies):
-            if policy in curves.families:
-                f = curves.index(policy)
-                spec = (policy, best_param[f, t])
-                fields["param"][p, t] = best_param[f, t]
-                fields["search_cost"][p, t] = best_cost[f, t]
+    laws = {}  # (p, t) -> the policy spec of ``evaluate``
+    for p, policy in enumerate(policies):
+        for t in indices:
+            if policy == "voi":
+                laws[p, t] = solutions[t]
             elif policy == "greedy":
-                spec = "greedy"
-                fields["param"][p, t] = theta
+                laws[p, t] = "greedy"
+                fields["param"][p, t] = thetas[t]
             else:
-                spec = solutions[t]
-            result = evaluate(
-                model, float(theta), spec, trials=trials, horizon=horizon, seed=theta_seed,
-                delay=curves.delay, chunk=chunk,
-            )
-            for name in ("cost", "cost_std", "cost_se", "rate", "regulation"):
-                fields[name][p, t] = getattr(result, name)
+                f = curves.index(policy)
+                parameter = float(curves.best_param[f, t])
+                fields["param"][p, t] = parameter
+                fields["search_cost"][p, t] = curves.best_cost[f, t]
+                laws[p, t] = (policy, int(parameter) if policy == "periodic" else parameter)
+
+    def store(p, t, cost, std, se, rate, regulation, steps, censored):
+        for name, value in zip(("cost", "cost_std", "cost_se", "rate", "regulation", "steps", "censored"),
+                               (cost, std, se, rate, regulation, steps, censored)):
+            fields[name][p, t] = value
+
+    if estimator == "runs_from_zero":
+        for t in indices:
+            theta_seed = seeds.child(root, seeds.BEST, t)
+            for p in range(len(policies)):
+                result = evaluate(model, float(thetas[t]), laws[p, t], trials=trials, horizon=horizon,
+                                  seed=theta_seed, delay=delay, chunk=chunk)
+                store(p, t, result.cost, result.cost_std, result.cost_se, result.rate, result.regulation,
+                      trials * horizon, 0.0)
+    else:
+        _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials, horizon, root, store)
     return BestCosts(
-        policies=policies, thetas=thetas.copy(), trials=int(trials), horizon=int(horizon),
-        delay=curves.delay, seed=seeds.record(root), **fields,
+        policies=policies, thetas=thetas.copy(), estimator=estimator, trials=trials, horizon=horizon,
+        delay=delay, seed=seeds.record(root), **fields,
     )
 
 
+def _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials, horizon, root, store):
+    weight = model.weight(delay)
+    factor = _kernels.psd_sqrt(model.Xi)
+    budget = RENEWAL_STEPS * trials * horizon
+
+    def from_sums(p, t, sums, count, censored, theta):
+        cost, rate, regulation, se = (float(np.ravel(value)[0]) for value in ratio_estimates(
+            np.asarray(sums, dtype=float).reshape(5, 1), count, np.array([theta])))
+        steps = float(sums[0])
+        store(p, t, cost, se * math.sqrt(steps / horizon), se, rate, regulation, steps, censored / count)
+
+    # The threshold laws asked for (greedy too) share one batch of cycles over every
+    # theta's threshold, whichever thetas are asked for (see best_costs).
+    threshold = [(p, policy) for p, policy in enumerate(policies) if policy in FAMILIES or policy == "greedy"]
+    if threshold:
+        families, grids, places = [], [], []
+        for p, policy in threshold:
+            if policy == "greedy":
+                family, every = "quadratic", thetas
+            else:
+                family, every = policy, curves.best_param[curves.index(policy)]
+            grid, place = np.unique(every, return_inverse=True)
+            families.append(family)
+            grids.append(grid)
+            places.append(place)
+        sums, counts, censored = _threshold_cycles(
+            model, weight, families, grids, budget, seeds.child(root, seeds.BEST_THRESHOLDS), factor)
+        for f, (p, _) in enumerate(threshold):
+            for t in indices:
+                k = places[f][t]
+                from_sums(p, t, sums[f][:, k], counts[f][k], censored[f][k], float(thetas[t]))
+
+    for p, policy in enumerate(policies):
+        for t in indices:
+            theta = float(thetas[t])
+            if policy == "periodic":
+                period = laws[p, t][1]
+                cost, rate, regulation = periodic_curve(model, theta, [period], delay=delay)
+                std = math.sqrt(_periodic_cycle_variance(model, weight, period) / (period * horizon))
+                store(p, t, float(cost[0]), std, 0.0, float(rate[0]), float(regulation[0]), 0.0, 0.0)
+            elif policy == "voi":
+                law = resolve(laws[p, t], theta)
+                sums, count, cut = _law_cycles(model, weight, law, budget,
+                                               seeds.child(root, seeds.BEST_LAW, t), factor)
+                from_sums(p, t, sums, count, cut, theta)

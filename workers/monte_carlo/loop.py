@@ -11,7 +11,7 @@ from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_theta
 from workers.monte_carlo.laws import decide, resolve
 
-__all__ = ["ClosedLoop", "closed_loop"]
+__all__ = ["ClosedLoop", "closed_loop", "closed_loops"]
 
 
 @dataclass(frozen=True)
@@ -109,13 +109,43 @@ def closed_loop(
     -------
     ClosedLoop
     """
+    return closed_loops(model, theta, [policy], trials=trials, horizon=horizon, seed=seed, delay=delay,
+                        burn_in=burn_in)[0]
+
+
+def closed_loops(
+    model: Model,
+    theta: float,
+    policies,
+    *,
+    trials: int,
+    horizon: int,
+    seed,
+    delay: str = "one-step",
+    burn_in: int | None = None,
+) -> list[ClosedLoop]:
+    """``closed_loop`` of several laws, simulated side by side on the same random numbers.
+
+    Each law's result equals ``closed_loop`` of that law alone with the same arguments,
+    bit for bit; together they cost about one law's numpy calls, not one per law.
+
+    Parameters
+    ----------
+    policies : sequence of policy specs
+        As in ``closed_loop``.
+    Other parameters as in ``closed_loop``.
+
+    Returns
+    -------
+    list of ClosedLoop, one per policy
+    """
     delay = _check_delay(delay)
     theta = check_theta(theta)
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     burn_in = _burn_in(model) if burn_in is None else check_count("burn_in", burn_in, 0)
     root = seeds.root(seed)
-    law = resolve(policy, theta)
+    laws = [resolve(policy, theta) for policy in policies]
     plant = model.plant
     A, B, C, Q, R = plant.A, plant.B, plant.C, plant.Q, plant.R
     L, K = model.L, model.K
@@ -125,7 +155,8 @@ def closed_loop(
     w_factor, v_factor = _kernels.psd_sqrt(plant.W), _kernels.psd_sqrt(plant.V)
     start_factor = _kernels.psd_sqrt(model.P_post)
 
-    # States as columns (n, trials); trial i's numbers come from its own stream.
+    # States as columns (n, laws * trials), law by law; trial i's numbers come from its
+    # own stream, and every law sees the same ones.
     start = np.empty((n, trials))
     w = np.empty((steps, n, trials))
     v = np.empty((steps, p, trials))
@@ -134,37 +165,50 @@ def closed_loop(
         start[:, trial] = rng.standard_normal(n)
         w[:, :, trial] = rng.standard_normal((steps, n))
         v[:, :, trial] = rng.standard_normal((steps, p))
-    x = _kernels.apply(start_factor, start)
-    xs = np.zeros((n, trials))
-    xc = np.zeros((n, trials))
-    lqg = np.zeros(trials)
-    sends = np.zeros(trials, dtype=np.int64)
-    regulation = np.zeros(trials)
+    columns = len(laws) * trials
+    slices = [slice(i * trials, (i + 1) * trials) for i in range(len(laws))]
+    # The noise terms of every step at once: the same numbers entry by entry as step by step.
+    noise_w = _kernels.apply(w_factor, w.transpose(1, 0, 2)).transpose(1, 0, 2)
+    noise_v = _kernels.apply(v_factor, v.transpose(1, 0, 2)).transpose(1, 0, 2)
+    x = np.tile(_kernels.apply(start_factor, start), len(laws))
+    xs = np.zeros((n, columns))
+    xc = np.zeros((n, columns))
+    lqg = np.zeros(columns)
+    sends = np.zeros(columns, dtype=np.int64)
+    regulation = np.zeros(columns)
+    delta = np.empty(columns, dtype=bool)
     for k in range(steps):
         e = xc - xs
         quadratic_form = _kernels.quadratic(e, weight)
-        delta = decide(law, k, e, quadratic_form, _kernels.apply(A, e))
+        moved = _kernels.apply(A, e)
+        for law, part in zip(laws, slices):
+            delta[part] = decide(law, k, e[:, part], quadratic_form[part], moved[:, part])
         remote = np.where(delta, xs, xc)
         u = -_kernels.apply(L, xc if delay == "one-step" else remote)
         if k >= burn_in:
             lqg += _kernels.quadratic(x, Q) + _kernels.quadratic(u, R)
             sends += delta
             regulation += np.where(delta, 0.0, quadratic_form)
-        x = _kernels.apply(A, x) + _kernels.apply(B, u) + _kernels.apply(w_factor, w[k])
-        y = _kernels.apply(C, x) + _kernels.apply(v_factor, v[k])
-        predicted = _kernels.apply(A, xs) + _kernels.apply(B, u)
+        pushed = _kernels.apply(B, u)
+        x = _kernels.apply(A, x) + pushed + np.tile(noise_w[k], len(laws))
+        y = _kernels.apply(C, x) + np.tile(noise_v[k], len(laws))
+        predicted = _kernels.apply(A, xs) + pushed
         xs = predicted + _kernels.apply(K, y - _kernels.apply(C, predicted))
-        xc = _kernels.apply(A, remote) + _kernels.apply(B, u)
+        xc = _kernels.apply(A, remote) + pushed
     lqg /= horizon
-    psi_trials = lqg + theta * (sends / horizon)
-    psi_std = float(np.std(psi_trials, ddof=1)) if trials > 1 else math.nan
-    mean_rate = float(np.sum(sends)) / (trials * horizon)
-    mean_regulation = float(np.mean(regulation / horizon))
-    mean_lqg = float(np.mean(lqg))
-    return ClosedLoop(
-        psi=mean_lqg + theta * mean_rate, psi_std=psi_std, psi_se=psi_std / math.sqrt(trials),
-        lqg=mean_lqg, rate=mean_rate, regulation=mean_regulation,
-        scheduling_cost=theta * mean_rate + mean_regulation, base=model.base_for(delay),
-        theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
-        horizon=horizon, burn_in=burn_in, seed=seeds.record(root),
-    )
+    results = []
+    for law, part in zip(laws, slices):
+        law_lqg, law_sends = lqg[part], sends[part]
+        psi_trials = law_lqg + theta * (law_sends / horizon)
+        psi_std = float(np.std(psi_trials, ddof=1)) if trials > 1 else math.nan
+        mean_rate = float(np.sum(law_sends)) / (trials * horizon)
+        mean_regulation = float(np.mean(regulation[part] / horizon))
+        mean_lqg = float(np.mean(law_lqg))
+        results.append(ClosedLoop(
+            psi=mean_lqg + theta * mean_rate, psi_std=psi_std, psi_se=psi_std / math.sqrt(trials),
+            lqg=mean_lqg, rate=mean_rate, regulation=mean_regulation,
+            scheduling_cost=theta * mean_rate + mean_regulation, base=model.base_for(delay),
+            theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
+            horizon=horizon, burn_in=burn_in, seed=seeds.record(root),
+        ))
+    return results

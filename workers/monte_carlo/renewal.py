@@ -78,7 +78,7 @@ def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
 
 
 
-def _excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf):
+def simulate_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf):
     """Simulate ``size`` excursions of e without sending, from e_1 = xi.
 
     Excursion i stops once its running maximum of every family's score has passed that
@@ -167,16 +167,18 @@ def _excursions(model, weight, families, grids, size, rng, factor, max_steps, st
     return sums, censored, steps
 
 
-def _ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
+def ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
     """Renewal-reward estimates from the excursion sums of one family, shape (5, K).
 
+    ``count`` is the number of excursions, one for all K thresholds or one each (K,).
     Returns cost, rate, regulation, se, each of shape (T, K).
     """
+    count = np.asarray(count, dtype=float)
     tau, tau2, R, R2, Rtau = sums / count
     rate = 1.0 / tau
     regulation = R / tau
     cost = thetas[:, None] * rate + regulation
-    correction = count / (count - 1) if count > 1 else math.nan
+    correction = np.where(count > 1, count / np.maximum(count - 1, 1), math.nan)
     var_tau = np.clip(tau2 - tau * tau, 0, None) * correction
     var_R = np.clip(R2 - R * R, 0, None) * correction
     cov = (Rtau - R * tau) * correction
@@ -279,13 +281,13 @@ def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps):
         scale = _scale(model, weight, family)
         span = (1e-4, 1e5) if family == "quadratic" else (1e-2, 10**2.5)
         grids.append(scale * np.geomspace(*span, _PILOT_POINTS))
-    sums, censored, _ = _excursions(
+    sums, censored, _ = simulate_excursions(
         model, weight, families, grids, _PILOT_EXCURSIONS, seeds.generator(root, seeds.PILOT, 0), factor,
         max_steps, stop_cost=_PILOT_STOP_COST * float(thetas.max()),
     )
     ranges = []
     for f, grid in enumerate(grids):
-        cost = _ratio_estimates(sums[f], _PILOT_EXCURSIONS, thetas)[0]
+        cost = ratio_estimates(sums[f], _PILOT_EXCURSIONS, thetas)[0]
         # Thresholds the pilot cut short say little; keep them out of the search.
         usable = censored[f] <= 0.05 * _PILOT_EXCURSIONS
         cost = np.where(usable[None, :], cost, np.inf)
@@ -322,7 +324,7 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
         while count < goal:
             size = min(BLOCK, goal - count)
             block_index = len(blocks_sums)
-            sums, censored, block_steps = _excursions(
+            sums, censored, block_steps = simulate_excursions(
                 model, weight, families, grids, size, seeds.generator(root, seeds.RENEWAL, block_index), factor,
                 max_steps,
             )
@@ -336,7 +338,7 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
             total_sums += sums
             total_censored += censored
         estimates = [
-            _ratio_estimates(total_sums[f, :, : len(g)], count, thetas) for f, g in enumerate(grids)
+            ratio_estimates(total_sums[f, :, : len(g)], count, thetas) for f, g in enumerate(grids)
         ]
         if excursions is not None:
             break

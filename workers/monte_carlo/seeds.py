@@ -20,6 +20,8 @@ RENEWAL = 2
 PILOT = 3
 CLOSED_LOOP = 4
 BEST = 5
+BEST_THRESHOLDS = 6
+BEST_LAW = 7
 
 
 def root(seed) -> np.random.SeedSequence:
