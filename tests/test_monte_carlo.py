@@ -6,7 +6,9 @@ simulation, value iteration's J* against the simulated VoI law, and base + J aga
 simulation of the whole plant. Statistical comparisons use 3 standard errors, with
 fixed seeds, so each one is reproducible.
 """
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -512,15 +514,15 @@ def test_bad_best_costs_arguments_are_refused(paper):
 # --- the main job's costs against J* ------------------------------------------------------
 
 
+PAPER_JOB = json.loads((Path(__file__).parents[1] / "examples" / "paper.json").read_text())
+
+
 def paper_job(**monte_carlo):
     """The cells of examples/paper.json (closed loop left out), with ``monte_carlo`` overrides."""
-    import json
-    from pathlib import Path
-
     from workers.spec import load_spec
     from workers.tasks import cell_values, settings_of, system_task
 
-    document = json.loads((Path(__file__).parents[1] / "examples" / "paper.json").read_text())
+    document = json.loads(json.dumps(PAPER_JOB))
     document["closed_loop"] = None
     theta = monte_carlo.pop("theta", None)
     if theta is not None:
@@ -552,3 +554,40 @@ def test_every_stored_cost_of_a_reduced_paper_job_respects_J_star():
 def test_every_stored_cost_of_the_paper_job_respects_J_star():
     """The same on examples/paper.json itself: the main job's numbers (the same tasks and seeds)."""
     check_costs_against_J_star(*paper_job())
+
+
+def test_the_sweep_runs_the_papers_protocol_when_asked_and_says_so():
+    """Through the tasks: at 3000 x 100 steps the runs from e = 0 put voi below J*, the
+    renewal cycles do not; the dataset's methods name the estimator that made ``cost``."""
+    from service.coordinator import template_for
+    from workers.spec import load_spec
+
+    for estimator, low, words in [("runs_from_zero", True, "from e = 0"), ("renewal", False, "renewal cycles")]:
+        settings, (values,) = paper_job(theta=[1.0], trials=3000, horizon=100, parameters=20,
+                                        policies=["voi", "quadratic"], estimator=estimator)
+        cost, se = values["cost"][0], values["cost_se"][0]
+        assert (cost < values["J_opt"] - 3 * se) == low, (estimator, cost, values["J_opt"], se)
+        assert within(cost, se, values["J_opt"]) == (not low)
+        spec = load_spec({**PAPER_JOB, "monte_carlo": {**PAPER_JOB["monte_carlo"], "estimator": estimator}})
+        methods = json.loads(template_for(spec, settings).attrs["methods"])
+        assert words in methods["cost"]
+
+
+@pytest.mark.parametrize("period", [1, 2, 7])
+def test_periodic_cycle_variance_is_that_of_simulated_cycles(paper, period):
+    """Var R of one periodic cycle (behind periodic's cost_std), against 40,000 cycles drawn
+    with plain numpy."""
+    from workers.monte_carlo.best import _periodic_cycle_variance
+
+    rng = np.random.default_rng(37)
+    factor = np.linalg.cholesky(paper.Xi)
+    e = rng.standard_normal((40_000, 2)) @ factor.T
+    R = np.zeros(len(e))
+    for _ in range(period - 1):
+        R += np.einsum("bi,ij,bj->b", e, paper.M, e)
+        e = e @ paper.plant.A.T + rng.standard_normal(e.shape) @ factor.T
+    exact = _periodic_cycle_variance(paper, paper.M, period)
+    if period == 1:
+        assert exact == 0.0
+    else:  # the sample variance of 40,000 cycles is known to about 2-4%
+        assert exact == pytest.approx(np.var(R, ddof=1), rel=0.08)

@@ -190,11 +190,14 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     curve_fields = {name: np.full((P, K), np.nan) for name in
                     ("curve_param", "curve_cost", "curve_rate", "curve_regulation")}
     loop_fields = {name: np.full(P, np.nan) for name in ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")}
-    in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies)
+    # voi needs the cell's solution (without one, its rows stay NaN).
+    in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies
+                    and (policy != "voi" or solution is not None))
     costs = [system.costs] if system.costs is not None else []
     if in_cell:
         costs.append(_best_costs(settings, model, system.curves, system.index, in_cell,
-                                 solutions={theta_index: solution}, theta_indices=(theta_index,)))
+                                 solutions={} if solution is None else {theta_index: solution},
+                                 theta_indices=(theta_index,)))
     for found in costs:
         for policy in found.policies:
             p, q = settings.policies.index(policy), found.index(policy)
@@ -208,12 +211,13 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
                 curve_fields[name][p] = getattr(system.curves, source)[f, theta_index]
     if settings.closed_loop_trials:
         # One seed per cell, shared by every policy: their differences are sharp.
-        laws = [_law(policy, system, theta_index, theta, solution) for policy in settings.policies]
+        looped = [p for p, policy in enumerate(settings.policies) if policy != "voi" or solution is not None]
+        laws = [_law(settings.policies[p], system, theta_index, theta, solution) for p in looped]
         loops = closed_loops(model, theta, laws, trials=settings.closed_loop_trials,
                              horizon=settings.closed_loop_horizon,
                              seed=task_seed(settings.seed, _CELL, system.index, theta_index),
                              delay=settings.delay)
-        for p, loop in enumerate(loops):
+        for p, loop in zip(looped, loops):
             loop_fields["cl_psi"][p], loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se
             loop_fields["cl_lqg"][p], loop_fields["cl_rate"][p] = loop.lqg, loop.rate
     values.update(policy_fields)
