@@ -19,7 +19,7 @@
     best-parameter point at each theta. Regulation is the stage-cost split, the
     average of (1 - delta) e'Me, so that J = theta * rate + regulation.
 ``excess``
-    Each policy's time-domain cost relative to J*, (J - J*) / J* in percent, against
+    Each policy's Monte Carlo cost relative to J*, (J - J*) / J* in percent, against
     theta, with +-1 standard error bars and J* as the line at 0. The y range is chosen
     for the best two or three policies (``EXCESS_FOCUS``, ``EXCESS_REACH``), so that
     tenths of a percent between good laws stay readable; each point beyond it gets an
@@ -557,7 +557,7 @@ def _tradeoff(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
                 Line2D([], [], color="0.4", linestyle="none", marker="o"),
                 Line2D([], [], color="0.4", linestyle="--")]
     labels += ["search curve (renewal; exact for periodic)",
-               "best parameter at each θ (time-domain MC)",
+               "best parameter at each θ (Monte Carlo)",
                "no parameter: joined across θ"]
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)

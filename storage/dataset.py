@@ -122,8 +122,8 @@ GRID_FUNCTIONS = {
     "voi": "value of information VoI(e) on the grid; send where >= 0",
 }
 POLICY_RESULTS = {
-    "cost": "time-domain Monte Carlo average cost J at the policy's best parameter",
-    "cost_std": "standard deviation of the average cost over trials",
+    "cost": "Monte Carlo average cost J at the policy's best parameter (attrs methods: how)",
+    "cost_std": "standard deviation of one run's average cost over horizon steps",
     "cost_se": "standard error of the average cost",
     "rate": "average transmission rate",
     "regulation": "average of (1 - delta) e'Me; cost = theta * rate + regulation",
