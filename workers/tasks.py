@@ -22,6 +22,7 @@ import numpy as np
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
 from workers.monte_carlo import SEARCHED, BestCosts, Curves, best_costs, closed_loops, curves, task_seed
+from workers.monte_carlo.best import law_at_best
 from workers.value_iteration import solve
 
 __all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values"]
@@ -146,16 +147,6 @@ def _best_costs(settings: Settings, model: Model, search, index: int, policies, 
     )
 
 
-def _law(policy: str, system: SystemResult, theta_index: int, theta: float, solution):
-    """The policy spec of ``workers.monte_carlo`` at its best parameter."""
-    if policy == "voi":
-        return solution
-    if policy == "greedy":
-        return "greedy"
-    parameter = float(system.curves.best_param[system.curves.index(policy), theta_index])
-    return (policy, int(parameter) if policy == "periodic" else parameter)
-
-
 def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> dict:
     """Everything the store holds for one (system, theta) cell.
 
@@ -212,7 +203,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     if settings.closed_loop_trials:
         # One seed per cell, shared by every policy: their differences are sharp.
         looped = [p for p, policy in enumerate(settings.policies) if policy != "voi" or solution is not None]
-        laws = [_law(settings.policies[p], system, theta_index, theta, solution) for p in looped]
+        laws = [law_at_best(settings.policies[p], system.curves, theta_index, solution) for p in looped]
         loops = closed_loops(model, theta, laws, trials=settings.closed_loop_trials,
                              horizon=settings.closed_loop_horizon,
                              seed=task_seed(settings.seed, _CELL, system.index, theta_index),

@@ -39,7 +39,7 @@ from workers.monte_carlo.laws import FAMILIES, POLICIES, decide, is_solution, re
 from workers.monte_carlo.renewal import BLOCK, Curves, periodic_curve, ratio_estimates, simulate_excursions
 from workers.monte_carlo.time_domain import evaluate
 
-__all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs"]
+__all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs", "law_at_best"]
 
 ESTIMATORS = ("renewal", "runs_from_zero")
 """The estimators of ``best_costs`` (and of the sweep file's ``monte_carlo.estimator``)."""
@@ -219,6 +219,20 @@ def _periodic_cycle_variance(model: Model, weight, period: int) -> float:
     return float(2.0 * np.sum(weighted * weighted.T))
 
 
+def law_at_best(policy: str, curves: Curves | None, theta_index: int, solution=None):
+    """The policy spec (see ``laws``) of ``policy`` at its best parameter at theta index t.
+
+    voi is its ``solution``; greedy needs no curve; a searched law takes the best point
+    of its curve.
+    """
+    if policy == "voi":
+        return solution
+    if policy == "greedy":
+        return "greedy"
+    parameter = float(curves.best_param[curves.index(policy), theta_index])
+    return (policy, int(parameter) if policy == "periodic" else parameter)
+
+
 def best_costs(
     model: Model,
     curves: Curves | None,
@@ -322,17 +336,13 @@ def best_costs(
     laws = {}  # (p, t) -> the policy spec of ``evaluate``
     for p, policy in enumerate(policies):
         for t in indices:
-            if policy == "voi":
-                laws[p, t] = solutions[t]
-            elif policy == "greedy":
-                laws[p, t] = "greedy"
+            laws[p, t] = law_at_best(policy, curves, t, solutions.get(t))
+            if policy == "greedy":
                 fields["param"][p, t] = thetas[t]
-            else:
+            elif policy != "voi":
                 f = curves.index(policy)
-                parameter = float(curves.best_param[f, t])
-                fields["param"][p, t] = parameter
+                fields["param"][p, t] = curves.best_param[f, t]
                 fields["search_cost"][p, t] = curves.best_cost[f, t]
-                laws[p, t] = (policy, int(parameter) if policy == "periodic" else parameter)
 
     def store(p, t, cost, std, se, rate, regulation, steps, censored):
         for name, value in zip(("cost", "cost_std", "cost_se", "rate", "regulation", "steps", "censored"),
