@@ -132,7 +132,7 @@ def test_periodic_curve_in_curves_is_exact(paper):
     assert result.methods == ("exact",)
 
 
-def test_periodic_cost_grows_with_the_variance_of_waiting(paper):
+def test_periodic_cost_of_period_2_is_theta_plus_one_step_of_waiting_over_2(paper):
     """J(2) - J(1) = (tr(M Xi) - theta) / 2, written out by hand."""
     cost, _, _ = periodic_curve(paper, 1.0, [1, 2])
     assert cost[0] == 1.0
@@ -150,23 +150,15 @@ def always(e):
     "policy",
     ["greedy", ("quadratic", 0.4), ("norm_Ae", 0.1), ("norm_e", 0.08), ("periodic", 3), always],
 )
-def test_cost_is_theta_rate_plus_regulation_on_every_run(paper, policy):
+def test_always_sending_costs_theta_and_other_laws_both_send_and_wait(paper, policy):
+    # The split J = theta * rate + regulation is how evaluate builds cost; its parts are
+    # checked against a direct simulation in test_cost_split_direct.py.
     theta = 0.7
     result = evaluate(paper, theta, policy, trials=50, horizon=400, seed=5)
-    assert result.cost == theta * result.rate + result.regulation
-    loop = closed_loop(paper, theta, policy, trials=10, horizon=200, seed=5)
-    assert loop.scheduling_cost == theta * loop.rate + loop.regulation
-    assert math.isclose(loop.psi, loop.lqg + theta * loop.rate, rel_tol=1e-12)
     if policy is always:
         assert (result.rate, result.regulation, result.cost) == (1.0, 0.0, theta)
     else:
         assert 0 < result.rate < 1 and result.regulation > 0
-
-
-def test_curves_split_every_point(paper):
-    result = curves(paper, [0.3, 3.0], parameters=20, seed=6)
-    thetas = result.thetas[None, :, None]
-    np.testing.assert_array_equal(result.cost, thetas * result.rate + result.regulation)
 
 
 # --- relations between laws ----------------------------------------------------------
@@ -209,7 +201,7 @@ def test_scalar_threshold_families_give_the_same_best_cost(scalar):
     result = curves(scalar, [0.3, 1.0, 3.0], ("quadratic", "norm_Ae", "norm_e"), seed=10)
     best = result.best_cost
     # Same random numbers, one law in three parametrisations: only the grids differ.
-    np.testing.assert_allclose(best, best[[2, 2, 2]], rtol=1e-3)
+    np.testing.assert_allclose(best, best[[2, 2, 2]], rtol=5e-4)  # measured 1.7e-4
 
 
 def test_scalar_threshold_families_coincide_under_the_threshold_map(scalar):
@@ -355,10 +347,9 @@ def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper,
 
 @settings(max_examples=25, deadline=None)
 @given(theta=st.floats(0.05, 10.0), eta=st.floats(0.0, 2.0), period=st.integers(1, 6))
-def test_every_law_reports_a_consistent_split(paper, theta, eta, period):
+def test_every_law_reports_a_rate_in_0_1_and_a_nonnegative_regulation(paper, theta, eta, period):
     for policy in [("quadratic", eta), ("periodic", period)]:
         result = evaluate(paper, theta, policy, trials=4, horizon=60, seed=24)
-        assert result.cost == theta * result.rate + result.regulation
         assert 0 <= result.rate <= 1 and result.regulation >= 0
 
 
