@@ -7,7 +7,8 @@ Runs the main job with this checkout's `voi-sweep` and with the baseline's, alte
 folder, and prints:
 
 * the wall time of every run, as `time` measures the whole process (cluster start,
-  cells, plots), the medians and their ratio;
+  cells, plots), and the CPU time of its process tree (the Dask workers included),
+  which depends less on what else runs on a shared machine; the medians and ratios;
 * the stored standard errors, cost_se and cl_psi_se, new against baseline per policy
   (the largest ratio over theta);
 * each law's cost against J_opt in standard errors, per theta for voi (the target:
@@ -16,6 +17,7 @@ folder, and prints:
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -30,11 +32,15 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "paper.json"
 
 
-def run(command: str, out: Path) -> float:
+def run(command: str, out: Path) -> tuple[float, float]:
+    """Wall seconds, and CPU seconds of the whole process tree (the Dask workers included)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     subprocess.run([command, "run", str(SPEC), "--out", str(out)], check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - started
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -44,19 +50,24 @@ def main() -> None:
     args = parser.parse_args()
     new_command = str(Path(sys.executable).with_name("voi-sweep"))
     times = {"new": [], "baseline": []}
+    cpu = {"new": [], "baseline": []}
     with tempfile.TemporaryDirectory() as folder:
         stores = {}
         for round_ in range(args.rounds):
             for name, command in (("baseline", args.baseline), ("new", new_command)):
                 out = Path(folder) / f"{name}-{round_}"
-                times[name].append(run(command, out))
+                wall, seconds = run(command, out)
+                times[name].append(wall)
+                cpu[name].append(seconds)
                 stores[name] = out / "paper-example.zarr"
-                print(f"round {round_ + 1}, {name}: {times[name][-1]:.1f} s", flush=True)
+                print(f"round {round_ + 1}, {name}: {wall:.1f} s wall, {seconds:.1f} s CPU", flush=True)
         new, old = (xr.open_zarr(stores[name]).load() for name in ("new", "baseline"))
 
-    medians = {name: statistics.median(values) for name, values in times.items()}
-    print(f"\nwall, median of {args.rounds}: new {medians['new']:.1f} s, baseline "
-          f"{medians['baseline']:.1f} s, ratio {medians['new'] / medians['baseline']:.2f}")
+    for label, figures in (("wall", times), ("CPU of the process tree", cpu)):
+        medians = {name: statistics.median(values) for name, values in figures.items()}
+        print(f"\n{label}, median of {args.rounds}: new {medians['new']:.1f} s, baseline "
+              f"{medians['baseline']:.1f} s, ratio {medians['new'] / medians['baseline']:.2f}", end="")
+    print()
     print("\nlargest ratio over theta of new / baseline standard error:")
     for policy in new.policy.values:
         ratios = {name: float(np.nanmax(new[name].sel(policy=policy) / old[name].sel(policy=policy)))
