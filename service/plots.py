@@ -11,14 +11,15 @@
     against theta, one panel per family and one line per system, with the e'Me
     interval of the VoI law's boundary beside the quadratic one.
 ``costs``
-    The time-domain cost J against theta per policy, shaded +-1 std over trials,
-    with J* from value iteration as the reference.
+    The Monte Carlo cost J against theta per policy, shaded +-1 cost_std (the spread
+    of one run's average cost over ``horizon`` steps: over trials for runs from e = 0,
+    from the renewal variance otherwise), with J* from value iteration as the reference.
 ``tradeoff``
     Regulation cost against transmission rate per policy: the search curves and the
     best-parameter point at each theta. Regulation is the stage-cost split, the
     average of (1 - delta) e'Me, so that J = theta * rate + regulation.
 ``excess``
-    Each policy's time-domain cost relative to J*, (J - J*) / J* in percent, against
+    Each policy's Monte Carlo cost relative to J*, (J - J*) / J* in percent, against
     theta, with +-1 standard error bars and J* as the line at 0. The y range is chosen
     for the best two or three policies (``EXCESS_FOCUS``, ``EXCESS_REACH``), so that
     tenths of a percent between good laws stay readable; each point beyond it gets an
@@ -60,6 +61,7 @@ from matplotlib.ticker import PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
+from workers.monte_carlo import FAMILIES
 
 __all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
            "render_png", "save_plot"]
@@ -78,7 +80,7 @@ MAX_GROUPS = 6
 ANNOTATED_CELLS = 100
 """A heatmap with at most this many cells prints each cell's value."""
 
-THRESHOLD_POLICIES = ("quadratic", "norm_Ae", "norm_e")
+THRESHOLD_POLICIES = FAMILIES
 """The threshold families of the paper's figure 2, in its order."""
 
 MAX_PANELS = 4
@@ -492,11 +494,11 @@ def _costs(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         sweep.theta_axis(axes)
         axes.grid(alpha=0.3)
     panels[0].set_ylabel("average cost J = θ·rate + regulation (Ψ = base + J)\n"
-                         "time-domain Monte Carlo at each policy's best parameter", fontsize=9)
+                         "Monte Carlo at each policy's best parameter", fontsize=9)
     handles, labels = panels[0].get_legend_handles_labels()
     if spread is not None:
         handles.append(Line2D([], [], color="0.6", linewidth=8, alpha=0.4))
-        labels.append("±1 std over trials")
+        labels.append("±1 std of one run's average")
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
     return result
@@ -555,7 +557,7 @@ def _tradeoff(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
                 Line2D([], [], color="0.4", linestyle="none", marker="o"),
                 Line2D([], [], color="0.4", linestyle="--")]
     labels += ["search curve (renewal; exact for periodic)",
-               "best parameter at each θ (time-domain MC)",
+               "best parameter at each θ (Monte Carlo)",
                "no parameter: joined across θ"]
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
