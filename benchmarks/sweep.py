@@ -1,15 +1,21 @@
 """Benchmark of service.coordinator against the targets of issues 4 and 9.
 
     python benchmarks/sweep.py [--full] [--tiny-cells N] [--workers 2] [--plan-cells 100000]
+                               [--resume-cells 100000] [--skip ROW ...]
+
+To measure another checkout (a baseline) in the same session, copy this file out of the
+repository and run the copy with that checkout's venv: outside a checkout it imports the
+installed (editable) package.
 
 Prints one table. Rows:
 
 * overhead: 20 systems x 25 theta values (500 cells) on a LocalCluster of 2 worker
   processes into a Zarr store. Wall time of the sweep against the compute time of its
   tasks divided by the workers; the overhead is wall / (compute / workers) - 1, target
-  <= 15%. The compute time is given two ways: the cells' own timing
-  (SweepOutcome.compute_seconds) and Dask's task stream (every task's compute
-  interval, the system tasks and the workers' Zarr writes included). The sweep file's
+  <= 15% counting every task. The compute time is given two ways: the cells' own
+  timing (SweepOutcome.compute_seconds) and Dask's task stream (every task's compute
+  interval, the system tasks and the workers' Zarr writes included), which the target
+  is judged on. The sweep file's
   defaults (2000 trials x 1000 steps, 6 policies, no closed loop) take about 12 minutes
   here, so by default the Monte Carlo is reduced to 100 trials x 200 steps (2 minutes);
   ``--full`` runs the defaults. The systems are the paper's, with A perturbed.
@@ -33,6 +39,12 @@ Prints one table. Rows:
   what is timed is the coordinator: its resume check of the store, its task plan, and
   scheduling every batch through to the end). The coordinator's resident set is sampled
   throughout; "flat" compares it when the first and the last batches finish.
+* resume: a store of 100,000 cells (the plan's sweep) whose first 500 systems are done,
+  resumed by ``run`` with the numerics stubbed: the time from its start to the first
+  cells task submitted (the store's attributes checked, ``done_mask``,
+  ``systems_stored``, the task plan) and the coordinator's peak resident set. A layout
+  too slow for 100,000 cells is measured with ``--resume-cells`` on fewer and
+  extrapolated linearly (its reads grow with the cells).
 
 The cluster is started (and warmed with a small sweep, so that workers have imported
 the numerics) before anything is timed. BLAS threads are pinned to 1 before numpy
@@ -55,7 +67,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_CHECKOUT = Path(__file__).resolve().parents[1]
+if (_CHECKOUT / "storage").is_dir():
+    sys.path.insert(0, str(_CHECKOUT))
 
 from dask.distributed import Client, LocalCluster, get_task_stream  # noqa: E402
 
@@ -204,8 +218,9 @@ def measure_overhead(client, workers: int, folder: Path, full: bool) -> list[tup
     ):
         ideal = compute / workers
         percent = 100 * (wall / ideal - 1)
+        verdict = "" if compute != tasks else "ok" if percent <= 15 else "MISSED (<= 15%)"
         rows.append(("", label, f"{compute:.1f} s{detail} / {workers} = {ideal:.1f} s",
-                     f"overhead {percent:.1f}%", "ok" if percent <= 15 else "MISSED (<= 15%)"))
+                     f"overhead {percent:.1f}%", verdict))
     return rows
 
 
@@ -358,26 +373,42 @@ def measure_planning(client, folder: Path, cells: int) -> list[tuple]:
     growth = (resident["last"] - resident["first"]) / 2**20
     rows.append(("", "RSS when the last batch is back minus when the first is", "", f"{growth:+.1f} MiB",
                  "flat" if growth <= 20 else "GROWS"))
-    rows += measure_resume_check(folder)
     return rows
 
 
-def measure_resume_check(folder: Path, cells: int = 5000) -> list[tuple]:
-    """What ``run`` reads of an existing store before it plans: ``done_mask`` and
-    ``systems_stored`` (the API lays the store out at submission, so it always pays this).
-    Measured on ``cells`` cells and given per cell: at 100,000 it takes minutes here."""
-    spec = load_spec(plan_document(cells))
+def measure_resume(client, folder: Path, cells: int) -> list[tuple]:
+    """Resume a store of ``cells`` cells (the planning sweep's systems x as many thetas as
+    it takes) whose first half of systems is done: ``run`` from its start to the first
+    cells task submitted (the store's attributes checked, ``done_mask``,
+    ``systems_stored``, the plan), with the numerics stubbed as in the planning row. The
+    API lays a store out at submission, so every sweep it runs takes this path."""
+    spec = load_spec(plan_document(cells), limits=Limits())
     store = ZarrStore(folder / f"resume-{cells}.zarr")
     store.create(template_for(spec, settings_of(spec)))
-    with PeakMemory() as memory:
-        started = time.perf_counter()
-        store.done_mask()
-        store.systems_stored()
-        seconds = time.perf_counter() - started
-    per_cell = seconds / cells
-    return [("", f"resume check of an existing store ({cells} cells: done_mask, systems_stored)",
-             f"{seconds:.2f} s, RSS +{(memory.peak - memory.before) / 2**20:.0f} MiB",
-             f"{per_cell * 1e3:.2f} ms/cell", "grows faster than the cells: the store layout's (issue 9, item 2)")]
+    thetas = len(spec.thetas)
+    for system in range(len(spec.systems) // 2):  # written as the workers would, a system at a time
+        store.write_cells([(system, t, {"J_opt": 1.0}) for t in range(thetas)])
+    stubs = {"system_task": stub_system_task, "cells_task": stub_cells_task}
+    originals = {name: getattr(service.coordinator, name) for name in stubs}
+    timed = FirstSubmission(client)
+    for name, stub in stubs.items():
+        setattr(service.coordinator, name, stub)
+    try:
+        with PeakMemory() as memory:
+            started = time.perf_counter()
+            outcome = run(spec, ZarrStore(store.path), timed)
+    finally:
+        for name, original in originals.items():
+            setattr(service.coordinator, name, original)
+    assert outcome.done == outcome.total == cells, outcome
+    seconds = timed.first_cells - started
+    per_100k = seconds * 100_000 / cells
+    return [("resume", f"{cells} cells ({len(spec.systems)} systems x {thetas} thetas), half of them done",
+             f"run's start to the first cells task: {seconds:.2f} s; coordinator RSS before "
+             f"{memory.before / 2**20:.0f} MiB, peak {memory.peak / 2**20:.0f} MiB",
+             f"{seconds:.2f} s, +{(memory.peak - memory.before) / 2**20:.0f} MiB",
+             "" if cells == 100_000 else f"x {100_000 / cells:g} = {per_100k:.0f} s at 100,000 "
+                                          "(linear extrapolation)")]
 
 
 def print_table(rows) -> None:
@@ -393,8 +424,10 @@ def main(argv=None) -> int:
     parser.add_argument("--tiny-cells", type=int, default=2000, help="cells of the throughput sweeps")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--plan-cells", type=int, default=100_000, help="cells of the planning sweep")
+    parser.add_argument("--resume-cells", type=int, default=100_000,
+                        help="cells of the resumed store (a multiple of 1000)")
     parser.add_argument("--skip", nargs="*", default=(),
-                        choices=("overhead", "throughput", "memory", "plan"))
+                        choices=("overhead", "throughput", "memory", "plan", "resume"))
     args = parser.parse_args(argv)
 
     cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
@@ -413,6 +446,8 @@ def main(argv=None) -> int:
                 rows += measure_memory(cluster, client, folder)
             if "plan" not in args.skip:
                 rows += measure_planning(client, folder, args.plan_cells)
+            if "resume" not in args.skip:
+                rows += measure_resume(client, folder, args.resume_cells)
     finally:
         client.close()
         cluster.close()

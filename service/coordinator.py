@@ -12,7 +12,9 @@ interrupted or retried.
 """
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import threading
 import time
 import uuid
@@ -32,7 +34,7 @@ from storage.errors import StoreError
 from workers.spec import SweepSpec, load_spec
 from workers.tasks import Settings, cells_task, settings_of, system_task
 
-__all__ = ["SweepOutcome", "run", "template_for", "connect", "batch_size"]
+__all__ = ["SweepOutcome", "run", "template_for", "connect", "batch_size", "theta_block"]
 
 CELL_STEPS_PER_TASK = 2_000_000
 """Batch small cells until a task simulates about this many steps."""
@@ -73,6 +75,7 @@ def template_for(spec: SweepSpec, settings: Settings):
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=n,
         grid_points=settings.stored_points, curve_points=settings.parameters,
         matrix_size=max(n, m, p), parameters=spec.parameter_values(),
+        theta_chunk=theta_block(settings),
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),
@@ -87,6 +90,13 @@ def template_for(spec: SweepSpec, settings: Settings):
 def batch_size(settings: Settings) -> int:
     """Cells per task: small cells are batched so that scheduling costs little."""
     return max(1, min(len(settings.thetas), CELL_STEPS_PER_TASK // max(settings.steps_per_cell(), 1)))
+
+
+def theta_block(settings: Settings) -> int:
+    """Cells of one system per task and per chunk of the store: at most ``batch_size``,
+    and the same for every block of a system (25 thetas at most 16 a task: 13 and 12)."""
+    thetas = len(settings.thetas)
+    return math.ceil(thetas / math.ceil(thetas / batch_size(settings)))
 
 
 def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
@@ -135,7 +145,7 @@ class SweepOutcome:
 
 
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
-    stored = store.open().attrs.get("sweep")
+    stored = store.lazy().attrs.get("sweep")  # metadata only: a large store is not read
     if stored != _sweep_document(spec):
         raise StoreError("store: holds a different sweep; use a new output location")
 
@@ -231,8 +241,11 @@ def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, re
         for s, _ in todo
     }
     system_of = {future.key: s for s, future in systems.items()}
-    size = batch_size(settings)
-    plan = [(s, thetas[i:i + size]) for s, thetas in todo for i in range(0, len(thetas), size)]
+    # One task per block of the store's chunks, so that no two tasks write one chunk; a
+    # resumed block holds only its cells not done.
+    size = store.theta_chunk()
+    plan = [(s, list(block)) for s, thetas in todo
+            for _, block in itertools.groupby(thetas, key=lambda t: t // size)]
     pending = iter(plan)
     # A system's future is an input of its batches: it is released once its result is
     # handled and its last batch is back, never before (a batch submitted on a released

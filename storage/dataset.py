@@ -40,6 +40,15 @@ attaches it after opening::
 of ``system``, which keeps the labels' own index (``sel(system="paper")`` still works)
 and selects any subset of parameters at once, exactly or nearest.
 
+Chunks
+------
+The template says how a store should chunk it, in each variable's
+``encoding["chunks"]``: a cell variable has chunks of one system by ``theta_chunk``
+consecutive theta values (a *block*: block k of a system holds theta indices
+k * theta_chunk .. (k + 1) * theta_chunk - 1) and whole along its other dims; a
+per-system variable has chunks of one system. The coordinator makes a task's batch of
+cells one block, so each task writes whole chunks and no two tasks share one.
+
 Matrices
 --------
 The system matrices share the dims ``row`` and ``col`` of length max(n, m, p); a
@@ -180,6 +189,7 @@ def template(
     curve_points: int,
     matrix_size: int | None = None,
     parameters: Mapping[str, Sequence[float]] | None = None,
+    theta_chunk: int | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
     """The empty dataset of a sweep: every variable of SPEC.md at its fill value.
@@ -203,6 +213,9 @@ def template(
     parameters : mapping of str to sequence of float, optional
         Plant parameters: name to one value per system (NaN where a system has none),
         each a coordinate along ``system`` (see "Plant parameters" above).
+    theta_chunk : int, optional
+        Theta values per chunk of the cell variables (see "Chunks" above); defaults
+        to all of them, clipped to T.
     attrs : mapping, optional
         Dataset attributes (the sweep file, resolved settings, version, ...). Values
         must be JSON-compatible.
@@ -224,6 +237,8 @@ def template(
     (curve_points,) = _lengths(curve_points, 1, "curve_points")
     (matrix_size,) = _lengths(n if matrix_size is None else matrix_size, 1, "matrix_size")
     S, T, P = len(labels), thetas.size, len(policies)
+    (theta_chunk,) = _lengths(T if theta_chunk is None else theta_chunk, 1, "theta_chunk")
+    theta_chunk = min(theta_chunk, T)
     cell = ("system", "theta")
     g = grid_dims(n)
 
@@ -231,8 +246,11 @@ def template(
 
     def add(names: Mapping[str, str], dims: tuple[str, ...], shape: tuple[int, ...],
             dtype: type = float) -> None:
+        leading = (1, theta_chunk) if dims[:2] == cell else (1,)
+        encoding = {"chunks": leading + shape[len(leading):]}
         for name, description in names.items():
-            variables[name] = (dims, _fill(dtype, shape), {"description": description})
+            variables[name] = (dims, _fill(dtype, shape), {"description": description},
+                               dict(encoding))
 
     add(SYSTEM_MATRICES, ("system", "row", "col"), (S, matrix_size, matrix_size))
     add(SYSTEM_SCALARS, ("system",), (S,))

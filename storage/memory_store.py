@@ -49,8 +49,9 @@ class MemoryStore(ResultStore):
 
     def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
         with self._lock:
-            for name, index, chunk in writes:
-                self._dataset[name].values[tuple(slice(i, i + 1) for i in index)] = chunk
+            for name, selection, values in writes:
+                # one integer array at most among the indices: numpy's orthogonal case
+                self._dataset.variables[name].values[selection] = values
 
     def write_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> None:
         with self._lock:

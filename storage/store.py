@@ -5,7 +5,9 @@ A store holds one sweep's dataset (``storage.dataset``). The life of a store:
 1. ``create(template)`` once, before any cell runs;
 2. ``write_system`` per system and ``write_cell`` / ``write_cells`` per finished cell, in
    any order, from any thread; each write covers whole cells, and a cell's ``done``
-   flag is set only after all its data is written;
+   flag is set only after all its data is written. Cells are chunked in blocks of
+   ``theta_chunk()`` theta values of one system: processes that write concurrently
+   write different blocks;
 3. ``finalize(attrs)`` once the sweep ends (records attributes; the Zarr store
    consolidates its metadata).
 
@@ -16,7 +18,7 @@ complete: every cell is done and no writer is left, so ``read`` skips the done m
 writer that takes up a store again first sets ``status`` to ``"running"``.
 
 Values for a cell are given as a mapping from variable name to array (or as an
-``xarray.Dataset``), without the system and theta dims. Variables left out stay at their
+``xarray.Dataset``), without the system and theta dims. Variables left out hold their
 fill value. Arrays shorter than the dataset along ``k``, ``row``, ``col`` or a grid dim
 are padded with NaN; longer arrays are refused (see ``storage.dataset``).
 """
@@ -33,7 +35,7 @@ import xarray as xr
 from storage.dataset import PADDED_DIMS
 from storage.errors import StoreError
 
-__all__ = ["ResultStore", "StoreError", "CellValues", "Schema"]
+__all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
 
 CellValues = Mapping[str, Any] | xr.Dataset
 
@@ -57,9 +59,12 @@ class Schema:
     variables : mapping
         Data variable name to (dims, shape, dtype); ``system`` and ``theta`` must be
         among the dims of the cell variables.
+    theta_chunk : int
+        Theta values per chunk of the cell variables (``storage.dataset``, "Chunks").
     """
 
-    def __init__(self, variables: Mapping[str, tuple[tuple[str, ...], tuple[int, ...], Any]]):
+    def __init__(self, variables: Mapping[str, tuple[tuple[str, ...], tuple[int, ...], Any]],
+                 theta_chunk: int = 1):
         self.variables = {
             name: _Variable(tuple(dims), tuple(shape), np.dtype(dtype))
             for name, (dims, shape, dtype) in variables.items()
@@ -68,6 +73,7 @@ class Schema:
         for variable in self.variables.values():
             sizes.update(zip(variable.dims, variable.shape))
         self.systems, self.thetas = sizes["system"], sizes["theta"]
+        self.theta_chunk = int(theta_chunk)
         self.cell = [
             name for name, variable in self.variables.items()
             if variable.dims[:2] == ("system", "theta") and name != "done"
@@ -80,10 +86,11 @@ class Schema:
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
         """The schema of a dataset (only its metadata is read)."""
+        chunks = dataset["done"].encoding.get("chunks") or (1, dataset.sizes["theta"])
         return cls({
             name: (variable.dims, variable.shape, variable.dtype)
             for name, variable in dataset.data_vars.items()
-        })
+        }, theta_chunk=chunks[1])
 
     def _check_index(self, system_index: int, theta_index: int | None = None) -> None:
         if not 0 <= system_index < self.systems:
@@ -92,7 +99,7 @@ class Schema:
             raise StoreError(f"theta index {theta_index} outside 0..{self.thetas - 1}")
 
     def _full(self, name: str, value: Any, leading: int) -> np.ndarray:
-        """``value`` as the whole chunk of ``name``: shape (1,)*leading + the rest."""
+        """``value`` padded to the dataset's shape without its ``leading`` dims."""
         variable = self.variables[name]
         dims, shape = variable.dims[leading:], variable.shape[leading:]
         if isinstance(value, xr.DataArray):
@@ -101,7 +108,9 @@ class Schema:
         array = np.asarray(value)
         if array.dtype.kind == "c":
             raise StoreError(f"{name}: complex values")
-        array = array.astype(variable.dtype)
+        array = array.astype(variable.dtype, copy=False)
+        if array.shape == shape:
+            return array
         if array.ndim != len(dims):
             raise StoreError(f"{name}: expected dims {dims}, got an array of shape {array.shape}")
         padding = []
@@ -112,13 +121,11 @@ class Schema:
                 raise StoreError(
                     f"{name}: {have} values along {dim}, the dataset holds {want}{hint}")
             padding.append((0, want - have))
-        if any(after for _, after in padding):
-            array = np.pad(array, padding, constant_values=np.nan)
-        return array.reshape((1,) * leading + shape)
+        return np.pad(array, padding, constant_values=np.nan)
 
     def prepare_cell(self, system_index: int, theta_index: int,
                      values: CellValues) -> dict[str, np.ndarray]:
-        """Check one cell's values and give each as its whole chunk, shape (1, 1, ...)."""
+        """Check one cell's values and pad each to the dataset (no system and theta dims)."""
         self._check_index(system_index, theta_index)
         items = values.data_vars.items() if isinstance(values, xr.Dataset) else values.items()
         prepared = {}
@@ -130,8 +137,31 @@ class Schema:
             prepared[name] = self._full(name, value, 2)
         return prepared
 
+    def prepare_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> list[Block]:
+        """Check cells and group them into writes of one block each (see ``Block``).
+
+        A variable given for some cells of a block and not for others is written with
+        its fill value for the others.
+        """
+        grouped: dict[tuple[int, int], dict[int, dict[str, np.ndarray]]] = {}
+        for i, j, values in cells:
+            prepared = self.prepare_cell(i, j, values)
+            grouped.setdefault((i, j // self.theta_chunk), {})[j] = prepared
+        blocks = []
+        for (i, _), by_theta in grouped.items():
+            thetas = sorted(by_theta)
+            data = {}
+            for name in dict.fromkeys(name for cell in by_theta.values() for name in cell):
+                variable = self.variables[name]
+                fill = np.array(False if variable.dtype == bool else np.nan, dtype=variable.dtype)
+                data[name] = np.stack([
+                    by_theta[j].get(name, np.broadcast_to(fill, variable.shape[2:]))
+                    for j in thetas])
+            blocks.append(Block(i, np.array(thetas), data))
+        return blocks
+
     def prepare_system(self, system_index: int, values: CellValues) -> dict[str, np.ndarray]:
-        """Check one system's values and give each as its whole chunk, shape (1, ...)."""
+        """Check one system's values and pad each to the dataset (no system dim)."""
         self._check_index(system_index)
         items = values.data_vars.items() if isinstance(values, xr.Dataset) else values.items()
         prepared = {}
@@ -140,6 +170,33 @@ class Schema:
                 raise StoreError(f"{name}: not a per-system variable of this dataset")
             prepared[name] = self._full(name, value, 1)
         return prepared
+
+
+@dataclass(frozen=True)
+class Block:
+    """Cells of one system within one chunk along theta, ready to write.
+
+    Attributes
+    ----------
+    system : int
+    thetas : ndarray of int, shape (k,)
+        Increasing theta indices, all within one block of ``Schema.theta_chunk``.
+    data : dict of str to ndarray
+        Variable name to values of shape (k, ...) (the dataset's shape without its
+        system and theta dims).
+    """
+
+    system: int
+    thetas: np.ndarray
+    data: dict
+
+    @property
+    def selection(self) -> tuple:
+        """The index of these cells along (system, theta): a slice where contiguous."""
+        first, last = int(self.thetas[0]), int(self.thetas[-1])
+        if last - first + 1 == len(self.thetas):
+            return (self.system, slice(first, last + 1))
+        return (self.system, self.thetas)
 
 
 class ResultStore(ABC):
@@ -165,7 +222,13 @@ class ResultStore(ABC):
 
     @abstractmethod
     def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
-        """Write whole chunks: (variable, index of the leading dims, chunk array)."""
+        """Write values: (variable, selection of its leading dims, values).
+
+        A selection is a tuple of ints, slices and integer arrays (orthogonal indexing,
+        as ``numpy`` and ``zarr.Array.oindex``): ``(system,)`` for a per-system
+        variable, ``Block.selection`` for cells. Writes to one chunk arrive in one
+        call at most once.
+        """
 
     @abstractmethod
     def done_mask(self) -> np.ndarray:
@@ -263,14 +326,26 @@ class ResultStore(ABC):
     def write_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> None:
         """Write several finished cells: all their data first, then their done flags.
 
-        Every cell is checked before anything is written. Rewriting a finished cell
-        with different values is not atomic for readers; sweeps never do that, since a
-        cell's values are determined by its coordinates and seed.
+        Every cell is checked before anything is written. Cells of one block (one
+        system, one chunk along theta) are written together, as one chunk per variable
+        when they fill the block. Processes writing one store concurrently must write
+        different blocks (the coordinator gives each task one block); threads of one
+        process may write any cells.
+
+        Rewriting a finished cell with different values is not atomic for readers;
+        sweeps never do that, since a cell's values are determined by its coordinates
+        and seed.
         """
-        schema = self._schema()
-        prepared = [(i, j, schema.prepare_cell(i, j, values)) for i, j, values in cells]
+        blocks = self._schema().prepare_cells(cells)
         self._write_chunks([
-            (name, (i, j), array) for i, j, arrays in prepared for name, array in arrays.items()
+            (name, block.selection, values) for block in blocks for name, values in block.data.items()
         ])
         # Last, so that a reader who sees done=True for a cell finds all of its data.
-        self._write_chunks([("done", (i, j), np.ones((1, 1), dtype=bool)) for i, j, _ in prepared])
+        self._write_chunks([
+            ("done", block.selection, np.ones(len(block.thetas), dtype=bool)) for block in blocks
+        ])
+
+    def theta_chunk(self) -> int:
+        """Theta values per chunk of the cell variables: a task's batch of cells of one
+        system should be one block, theta indices k * theta_chunk .. (k + 1) * theta_chunk - 1."""
+        return self._schema().theta_chunk

@@ -6,15 +6,22 @@ Layout and ordering, which together make mid-write reads safe:
   store either exists whole or not at all. It writes the coordinates and attributes
   with xarray, then every data variable as an empty Zarr array (metadata only: no
   chunk is written, so creating a sweep of thousands of cells takes well under a
-  second). Variables over (system, theta) have chunks
-  of 1 along both; per-system variables have chunks of 1 along system. The metadata is
+  second). Variables over (system, theta) are chunked in blocks of one system by
+  ``theta_chunk`` theta values, the cells of one task (``storage.dataset``,
+  "Chunks"); per-system variables have chunks of 1 along system. The metadata is
   consolidated right away and never changes while cells are written, so readers that
   open the store mid-sweep (``xr.open_zarr``, or over HTTP) get it in one key.
-- A cell write covers whole chunks only (arrays are padded to the chunk), so Zarr never
-  reads back or merges a chunk, and each chunk lands as one file replaced atomically
-  (zarr's LocalStore writes a temporary file, then renames it). A reader sees each
-  chunk either absent (the fill value) or complete.
-- All of a cell's data chunks are written before its ``done`` chunk. A reader that
+- A task writes its block as one chunk per variable (arrays are padded to the
+  dataset's shape), so Zarr does not read the chunk back, and each chunk lands as one
+  file replaced atomically (zarr's LocalStore writes a temporary file, then renames
+  it). A reader sees each chunk either absent (the fill value) or whole. A write that
+  covers part of a block (a resumed block, some of whose cells were done earlier) is a
+  read-modify-write of its chunks: the cells done earlier are read and written back
+  unchanged. That is safe because only one task at a time writes a block (the
+  coordinator's plan), and, within a process, writes take the store's lock. Zarr v3
+  sharding would give the same number of files, but its partial shard writes are
+  read-modify-writes too, and its readers need ranged reads of one key.
+- All of a block's data chunks are written before its ``done`` chunk. A reader that
   reads ``done`` first and then the data (``ZarrStore.open`` does, and masks cells
   that were not done) can never see part of a cell.
 - ``finalize`` records the final attributes and consolidates the metadata again.
@@ -75,6 +82,7 @@ class ZarrStore(ResultStore):
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
         self._cached_schema: Schema | None = None
         self._arrays: dict[str, Any] = {}
         self._lazy: tuple[int, xr.Dataset] | None = None
@@ -128,7 +136,7 @@ class ZarrStore(ResultStore):
         layouts = []
         for name, variable in template.data_vars.items():
             leading = 2 if variable.dims[:2] == ("system", "theta") else 1
-            chunks = (1,) * leading + variable.shape[leading:]
+            chunks = tuple(variable.encoding.get("chunks") or (1,) * leading + variable.shape[leading:])
             chunk_bytes = math.prod(chunks) * variable.dtype.itemsize
             layouts.append(dict(
                 name=name,
@@ -150,11 +158,12 @@ class ZarrStore(ResultStore):
                     raise FileNotFoundError(f"no store at {self.path}; create it first")
                 group = zarr.open_group(str(self.path), mode="r", zarr_format=3)
                 # every coordinate of the dataset is an index: one dim, named like it
+                arrays = {name: array for name, array in group.arrays()
+                          if tuple(array.metadata.dimension_names) != (name,)}
                 self._cached_schema = Schema({
                     name: (array.metadata.dimension_names, array.shape, array.dtype)
-                    for name, array in group.arrays()
-                    if tuple(array.metadata.dimension_names) != (name,)
-                })
+                    for name, array in arrays.items()
+                }, theta_chunk=arrays["done"].chunks[1])
             return self._cached_schema
 
     def _array(self, name: str):
@@ -167,11 +176,14 @@ class ZarrStore(ResultStore):
     def _write_chunks(self, writes: list[tuple[str, tuple, np.ndarray]]) -> None:
         if not writes:
             return
-        targets = [
-            (self._array(name), tuple(slice(i, i + 1) for i in index), chunk)
-            for name, index, chunk in writes
-        ]
-        _write_concurrently(targets)
+        basic, scattered = [], []
+        for name, selection, values in writes:
+            listed = any(isinstance(index, np.ndarray) for index in selection)
+            (scattered if listed else basic).append((self._array(name), selection, values))
+        with self._write_lock:
+            _write_concurrently(basic)
+            for array, selection, values in scattered:  # cells of a resumed block, not contiguous
+                array.oindex[selection] = values
 
     def done_mask(self) -> np.ndarray:
         return np.asarray(self._array("done")[...], dtype=bool)
@@ -277,9 +289,9 @@ async def _write_chunks(targets) -> None:
 
 
 def _write_concurrently(targets) -> None:
-    """Write whole chunks to several arrays at once.
+    """Write basic selections (ints and slices) of several arrays at once.
 
-    Each ``Array.__setitem__`` is one round trip to zarr's event loop (~1-2 ms); a cell
+    Each ``Array.__setitem__`` is one round trip to zarr's event loop (~1-2 ms); a block
     touches some 30 arrays, so the writes are gathered into one round trip instead.
     """
     _run_concurrently(_write_chunks(targets))

@@ -107,21 +107,52 @@ def test_resolved_records_the_chosen_defaults(paper):
     assert resolved["theta"] == [0.5, 1.0]
     assert resolved["labels"] == ["paper"]
     assert resolved["monte_carlo"]["trials"] == 2000
-    assert resolved["stored_points_per_dim"] == stored_points_per_dim(2, None) == 63
+    assert resolved["stored_points_per_dim"] == stored_points_per_dim(2, None) == 101
     json.dumps(resolved)  # recorded as a dataset attribute, so it must be JSON
 
 
-def test_stored_grid_is_the_sweep_grid_when_fixed(paper):
+def test_stored_grid_is_fit_for_plots_even_when_the_solver_grid_is_coarser(paper):
     paper["value_iteration"]["points_per_dim"] = 41
-    assert load_spec(paper).resolved()["stored_points_per_dim"] == 41
+    assert load_spec(paper).resolved()["stored_points_per_dim"] == 101
 
 
-def test_automatic_stored_grid_is_odd_and_within_budget():
+def test_a_solver_grid_finer_than_the_plot_grid_is_stored_as_it_is(paper):
+    paper["value_iteration"]["points_per_dim"] = 151
+    assert load_spec(paper).resolved()["stored_points_per_dim"] == 151
+
+
+def test_stored_grid_is_configurable_and_recorded(paper):
+    paper["value_iteration"].update(points_per_dim=41, stored_points_per_dim=61)
+    spec = load_spec(paper)
+    assert spec.resolved()["stored_points_per_dim"] == 61
+    assert spec.resolved()["value_iteration"]["stored_points_per_dim"] == 61
+    assert estimate(spec)["stored_points_per_cell"] == 61**2
+
+
+@pytest.mark.parametrize("value", [4, 100, 3, 0])
+def test_a_stored_grid_that_is_not_odd_and_at_least_5_is_refused_at_its_place(paper, value):
+    paper["value_iteration"]["stored_points_per_dim"] = value
+    assert_only_fault(paper, "value_iteration.stored_points_per_dim",
+                      f"must be an odd integer >= 5 (so that e = 0 is a node), got {value}")
+
+
+def test_too_fine_a_stored_grid_is_refused_with_the_point_count(paper):
+    paper["value_iteration"]["stored_points_per_dim"] = 401
+    with pytest.raises(LimitError) as raised:
+        check_limits(load_spec(paper), Limits(max_grid_points=100_000))
+    (fault,) = raised.value.faults
+    assert fault.location == "value_iteration.stored_points_per_dim"
+    assert "401**2 = 160801 stored grid points per cell" in fault.reason
+
+
+def test_automatic_stored_grid_is_odd_and_within_the_2d_plot_budget():
+    assert stored_points_per_dim(1, None) == stored_points_per_dim(2, None) == 101
+    assert stored_points_per_dim(3, None) == 21  # 21**3 = 9261 <= 101**2 < 23**3
     for n in range(1, 7):
         count = stored_points_per_dim(n, None)
         assert count % 2 == 1
         assert count >= 5
-        assert count**n <= 4096 or count == 5
+        assert count**n <= 101**2 or count == 5
 
 
 # --- one refusal per rule ----------------------------------------------------------------

@@ -25,11 +25,13 @@ THETAS = [0.1, 0.5, 1.0]
 POLICIES = ["voi", "quadratic", "periodic"]
 GRID = 5
 CURVE = 4
+BLOCK = 2  # theta values per chunk: blocks {0, 1} and {2} of each system
 
 
 def make_template(**overrides) -> xr.Dataset:
     arguments = dict(labels=LABELS, thetas=THETAS, policies=POLICIES, n=2, grid_points=GRID,
-                     curve_points=CURVE, matrix_size=2, attrs={"sweep": '{"name": "test"}'})
+                     curve_points=CURVE, matrix_size=2, theta_chunk=BLOCK,
+                     attrs={"sweep": '{"name": "test"}'})
     arguments.update(overrides)
     return template(**arguments)
 
@@ -191,6 +193,33 @@ class StoreContract:
         assert float(stored["J_opt"]) == 3.5
         np.testing.assert_array_equal(stored["h"].values, np.arange(25.0).reshape(5, 5).T)
 
+    def test_writing_part_of_a_block_keeps_its_cells_written_before_bit_for_bit(self, store):
+        template_ = make_template()
+        store.write_cell(0, 0, full_cell(template_, 0, 0))
+        before = store.open().load().isel(system=0, theta=0)
+        store.write_cell(0, 1, full_cell(template_, 0, 1))  # the other cell of block {0, 1}
+        after = store.open().load()
+        xr.testing.assert_identical(after.isel(system=0, theta=0), before)
+        assert_cell_is_tagged(after, 0, 1)
+
+    def test_cells_scattered_in_a_block_are_written_around_the_cells_done_before(self, tmp_path):
+        # a resumed block: cells 0 and 2 done earlier, 1 and 3 written in one call
+        wide = make_template(thetas=[0.1, 0.2, 0.3, 0.4, 0.5], theta_chunk=4)
+        store = self.new_store(tmp_path)
+        store.create(wide)
+        store.write_cells([(1, j, full_cell(wide, 1, j)) for j in (0, 2)])
+        store.write_cells([(1, j, full_cell(wide, 1, j)) for j in (1, 3)])
+        opened = store.open().load()
+        for j in range(4):
+            assert_cell_is_tagged(opened, 1, j)
+        assert_cell_is_fill(opened, 1, 4)
+        np.testing.assert_array_equal(store.done_mask()[1], [True] * 4 + [False])
+
+    def test_theta_chunk_is_the_templates(self, tmp_path):
+        store = self.new_store(tmp_path)
+        store.create(make_template(thetas=np.linspace(0.1, 1, 7), theta_chunk=3))
+        assert store.theta_chunk() == 3
+
     def test_rewriting_a_cell_replaces_its_values(self, store):
         store.write_cell(0, 0, {"J_opt": 1.0, "J_low": 0.5})
         store.write_cell(0, 0, {"J_opt": 2.0, "J_low": 1.5})
@@ -315,12 +344,21 @@ class TestZarrStore(StoreContract):
         reopened.write_cell(0, 0, {"J_opt": 1.0})
         assert store.done_mask()[0, 0]
 
-    def test_each_cell_has_its_own_chunk_in_every_cell_variable(self, store):
+    def test_each_block_of_cells_has_its_own_chunk_in_every_cell_variable(self, store):
         group = zarr.open_group(str(store.path), mode="r")
         for name in [*cell_variables(make_template()), "done"]:
-            assert group[name].chunks[:2] == (1, 1), name
+            assert group[name].chunks[:2] == (1, BLOCK), name
             assert group[name].chunks[2:] == group[name].shape[2:], name
         assert group["A"].chunks == (1, 2, 2)
+
+    def test_a_whole_block_is_written_as_one_chunk_per_variable(self, store):
+        template_ = make_template()
+        store.write_cells([(1, j, full_cell(template_, 1, j)) for j in range(BLOCK)])
+        for name in [*cell_variables(template_), "done"]:
+            written = sorted(p.relative_to(store.path / name).as_posix()
+                             for p in (store.path / name).rglob("*") if p.is_file() and
+                             p.name != "zarr.json")
+            assert written == ["c/1/0" + "/0" * (template_[name].ndim - 2)], name
 
     def test_template_writes_no_data_chunks(self, store):
         chunk_files = [p for p in store.path.rglob("c/*") if p.is_file()]
@@ -328,12 +366,12 @@ class TestZarrStore(StoreContract):
                        if p.relative_to(store.path).parts[0] in make_template().data_vars]
         assert data_chunks == []
 
-    def test_a_cell_write_touches_only_that_cells_chunk(self, store):
+    def test_a_cell_write_touches_only_the_chunk_of_its_block(self, store):
         store.write_cell(1, 2, {"h": np.ones((5, 5))})
         written = sorted(p.relative_to(store.path / "h").as_posix()
                          for p in (store.path / "h").rglob("*") if p.is_file() and
                          p.name != "zarr.json")
-        assert written == ["c/1/2/0/0"]
+        assert written == ["c/1/1/0/0"]  # theta 2 is in block 1
 
     def test_store_opens_with_plain_xarray_without_warnings(self, store):
         store.write_cell(0, 1, full_cell(make_template(), 0, 1))
@@ -366,8 +404,10 @@ class TestZarrStore(StoreContract):
         assert time.perf_counter() - started < 5
 
     def test_reader_process_never_sees_a_torn_cell(self, tmp_path):
+        # blocks of 3 thetas written cell by cell: each write reads, merges and
+        # replaces its block's chunks while the reader reads them
         bigger = make_template(labels=["a", "b", "c"], thetas=np.linspace(0.1, 5, 8),
-                               grid_points=15, curve_points=20)
+                               grid_points=15, curve_points=20, theta_chunk=3)
         store = ZarrStore(tmp_path / "live.zarr")
         store.create(bigger)
         context = multiprocessing.get_context("spawn")
@@ -478,6 +518,7 @@ def test_every_template_variable_says_what_it_holds():
     (dict(thetas=[0.5, 0.1]), "thetas: must be a non-empty, strictly increasing"),
     (dict(grid_points=[5]), "grid_points: must be a positive integer or 2 of them"),
     (dict(curve_points=0), "curve_points: must be a positive integer"),
+    (dict(theta_chunk=0), "theta_chunk: must be a positive integer"),
 ])
 def test_template_refuses_an_inconsistent_layout(arguments, message):
     with pytest.raises(ValueError, match=message):

@@ -105,12 +105,13 @@ def assert_same_data(actual: xr.Dataset, expected: xr.Dataset, cells=None) -> No
 
 
 def chunk_identities(path: Path, cells) -> dict:
-    """(inode, mtime) of the J_opt and done chunk files of ``cells``: a rewrite changes them."""
+    """(inode, mtime) of the J_opt and done chunk files holding ``cells``: a rewrite changes them."""
     identities = {}
+    block = ZarrStore(path).theta_chunk()
     for s, t in cells:
         for name in ("J_opt", "done"):
-            status = (path / name / "c" / str(s) / str(t)).stat()
-            identities[name, s, t] = (status.st_ino, status.st_mtime_ns)
+            status = (path / name / "c" / str(s) / str(t // block)).stat()
+            identities[name, s, t // block] = (status.st_ino, status.st_mtime_ns)
     return identities
 
 
@@ -287,7 +288,10 @@ COORDINATOR = """
 import sys
 import service.coordinator
 from storage import ZarrStore
-service.coordinator.CELL_STEPS_PER_TASK = 1   # one cell per task: the store fills in small steps
+from workers.spec import load_spec
+from workers.tasks import settings_of
+# two cells per task and per chunk: the store fills in small steps, a block at a time
+service.coordinator.CELL_STEPS_PER_TASK = 2 * settings_of(load_spec(sys.argv[1])).steps_per_cell()
 service.coordinator.run(sys.argv[1], ZarrStore(sys.argv[2]), workers=2)
 """
 
@@ -331,7 +335,7 @@ def test_coordinator_killed_mid_sweep_resumes_to_the_identical_dataset(client, r
     assert calls[0] == (before.sum(), CELLS, 0)
     assert (outcome.status, outcome.done, outcome.failed) == ("succeeded", CELLS, 0)
     assert_same_data(ZarrStore(path).open(), reference)
-    # the cells finished before the kill were not computed (nor written) again
+    # the blocks finished before the kill were not computed (nor written) again
     assert chunk_identities(path, finished) == identities
 
 
@@ -466,6 +470,42 @@ def test_a_cell_that_raises_once_is_retried_and_one_that_always_raises_is_record
     assert done.tolist() == [[True, True, True], [True, True, False]]
     assert_same_data(store.open(), expected, cells=done)
     assert store.open().attrs["status"] == "failed"
+
+
+def test_failed_cells_finished_on_resume_leave_the_other_cells_of_their_block_bit_identical(
+    in_process_client, monkeypatch, tmp_path
+):
+    # One block (chunk) per system: on resume, the task of system 1 holds only its cells
+    # 0 and 2, written into the chunks that already hold its done cell 1.
+    spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
+    expected = serial_dataset(spec)
+    compute, computed, broken = workers.tasks.cell_values, [], {(1, 0), (1, 2)}
+
+    def failing(settings, system, theta_index):
+        computed.append((system.index, theta_index))
+        if (system.index, theta_index) in broken:
+            raise RuntimeError("broken")
+        return compute(settings, system, theta_index)
+
+    monkeypatch.setattr(workers.tasks, "cell_values", failing)
+    path, client = tmp_path / "sweep.zarr", in_process_client()
+    first = run(spec, ZarrStore(path), client, retries=0)
+    assert (first.status, first.failed) == ("failed", 2)
+    assert ZarrStore(path).theta_chunk() == 3
+    before = ZarrStore(path).open().load()
+
+    broken.clear()
+    computed.clear()
+    again = run(spec, ZarrStore(path), client)
+    assert (again.status, again.done) == ("succeeded", 6)
+    assert sorted(computed) == [(1, 0), (1, 2)]
+    after = ZarrStore(path).open().load()
+    cells = [name for name in after.data_vars if after[name].dims[:2] == ("system", "theta")]
+    for name in cells:  # bit for bit: NaN where NaN, the same bytes elsewhere
+        for system, theta in [(0, 0), (0, 1), (0, 2), (1, 1)]:
+            assert after[name][system, theta].values.tobytes() == \
+                before[name][system, theta].values.tobytes(), (name, system, theta)
+    assert_same_data(after, expected)
 
 
 def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_client, monkeypatch):

@@ -73,11 +73,11 @@ __all__ = [
 POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
 MATRIX_NAMES = ("A", "B", "C", "W", "V", "Q", "R")
 
-# Without points_per_dim the solver picks each cell's grid, so the store needs a size of
-# its own: the largest odd count per axis whose n-dimensional grid stays under this many
-# points (odd so that a symmetric box has e = 0 on the grid), and never above the cap.
-_STORED_GRID_BUDGET = 4096
-_STORED_POINTS_CAP = 101
+# The stored grid functions are for plots: 101 points per axis up to n = 2, and above
+# that the largest odd count (odd so that a symmetric box has e = 0 on the grid) whose
+# n-dimensional grid stays within the points of the 2-D grid.
+_STORED_POINTS = 101
+_STORED_GRID_BUDGET = _STORED_POINTS**2
 
 EXPANSION_CEILING = 100_000
 """Systems the templates of one sweep may expand to when no ``Limits`` are given (with
@@ -719,8 +719,9 @@ class ValueIterationSpec(_Section):
     half_width: float | None = None
     tol: float = 1e-9
     max_iter: int = Field(default=10_000, ge=1)
+    stored_points_per_dim: int | None = None
 
-    @field_validator("points_per_dim")
+    @field_validator("points_per_dim", "stored_points_per_dim")
     @classmethod
     def _odd_grid(cls, value: int | None) -> int | None:
         # the solver's rule: odd so that e = 0 is a node, and enough nodes for its spline
@@ -906,7 +907,8 @@ class SweepSpec(_Section):
             n=n,
             m=m,
             p=p,
-            stored_points_per_dim=stored_points_per_dim(n, self.value_iteration.points_per_dim),
+            stored_points_per_dim=stored_points_per_dim(
+                n, self.value_iteration.points_per_dim, self.value_iteration.stored_points_per_dim),
         )
         return settings
 
@@ -1006,8 +1008,8 @@ def _dimension_faults(systems: list[System]) -> list[Fault]:
     return faults
 
 
-def stored_points_per_dim(n: int, points_per_dim: int | None) -> int:
-    """The length of each g_i axis of the dataset.
+def stored_points_per_dim(n: int, points_per_dim: int | None, requested: int | None = None) -> int:
+    """The length of each g_i axis of the dataset: the grid h, Eh and voi are stored on.
 
     Parameters
     ----------
@@ -1015,20 +1017,25 @@ def stored_points_per_dim(n: int, points_per_dim: int | None) -> int:
         State dimension.
     points_per_dim : int or None
         The sweep's ``value_iteration.points_per_dim``.
+    requested : int or None
+        The sweep's ``value_iteration.stored_points_per_dim``.
 
     Returns
     -------
     int
-        ``points_per_dim`` when it is set (cells are stored exactly). Otherwise the
-        largest odd count (at least 5) whose n-dimensional grid has at most 4096 points,
-        capped at 101; cells whose automatic grid differs are resampled onto that many points
-        spanning their own box.
+        ``requested`` when it is set. Otherwise a grid fit for plots: 101 for n <= 2,
+        else the largest odd count whose n-dimensional grid has at most 101**2 points
+        (21 for n = 3), or ``points_per_dim`` when that is larger (the solver's grid is
+        then stored as it is). Each cell's functions are evaluated on that many points
+        per axis spanning its own box (``Solution.on_grid``: E h by the solver's own
+        quadrature over its nodes, h and VoI from it), so a solver grid coarser than
+        the stored one is not interpolated linearly but through the Bellman equation.
     """
-    if points_per_dim is not None:
-        return points_per_dim
-    count = min(_STORED_POINTS_CAP, int(math.floor(_STORED_GRID_BUDGET ** (1 / n) + 1e-9)))
+    if requested is not None:
+        return requested
+    count = min(_STORED_POINTS, int(math.floor(_STORED_GRID_BUDGET ** (1 / n) + 1e-9)))
     count -= 1 - count % 2
-    return max(count, 5)
+    return max(count, 5, points_per_dim or 0)
 
 
 def estimate(spec: SweepSpec) -> dict[str, Any]:
@@ -1040,7 +1047,8 @@ def estimate(spec: SweepSpec) -> dict[str, Any]:
         ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
         product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
-        None when the solver chooses; ``stored_bytes``: size of the dataset's grid
+        None when the solver chooses; ``stored_points_per_cell``: the points each cell's
+        h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
         functions (h, Eh, voi in float64).
     """
     n = spec.dims[0]
@@ -1051,7 +1059,7 @@ def estimate(spec: SweepSpec) -> dict[str, Any]:
     if spec.closed_loop is not None:
         steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
     points = spec.value_iteration.points_per_dim
-    stored = stored_points_per_dim(n, points)
+    stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
     return {
         "systems": systems,
         "thetas": thetas,
@@ -1059,6 +1067,7 @@ def estimate(spec: SweepSpec) -> dict[str, Any]:
         "policies": policies,
         "steps": steps,
         "grid_points_per_cell": None if points is None else points**n,
+        "stored_points_per_cell": stored**n,
         "stored_bytes": cells * 3 * stored**n * 8,
     }
 
@@ -1091,6 +1100,13 @@ def check_limits(spec: SweepSpec, limits) -> dict[str, Any]:
             "value_iteration.points_per_dim",
             f"{spec.value_iteration.points_per_dim}**{spec.dims[0]} = {grid} grid points per "
             f"cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
+        ))
+    stored = figures["stored_points_per_cell"]
+    if spec.value_iteration.stored_points_per_dim is not None and stored > limits.max_grid_points:
+        faults.append(Fault(
+            "value_iteration.stored_points_per_dim",
+            f"{spec.resolved()['stored_points_per_dim']}**{spec.dims[0]} = {stored} stored grid points "
+            f"per cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
         ))
     if figures["steps"] > limits.max_steps:
         faults.append(Fault(

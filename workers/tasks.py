@@ -81,7 +81,8 @@ def settings_of(spec, *, retries: int = 1) -> Settings:
         parameters=mc.parameters, seed=mc.seed,
         closed_loop_trials=None if cl is None else cl.trials,
         closed_loop_horizon=None if cl is None else cl.horizon,
-        stored_points=stored_points_per_dim(spec.dims[0], vi.points_per_dim), retries=retries,
+        stored_points=stored_points_per_dim(spec.dims[0], vi.points_per_dim, vi.stored_points_per_dim),
+        retries=retries,
     )
 
 
