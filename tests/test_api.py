@@ -225,7 +225,10 @@ def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
 
 def test_zarr_route_serves_each_key_byte_for_byte(http, server, done_sweep):
     store = local_store(server, done_sweep)
-    for key in ("zarr.json", "J_opt/zarr.json", "J_opt/c/1/2", "h/c/0/0/0", "done/c/0/1"):
+    chunks = [path.relative_to(store).as_posix() for name in ("J_opt", "h", "done")
+              for path in sorted((store / name / "c").rglob("*")) if path.is_file()]
+    assert len(chunks) >= 3
+    for key in ("zarr.json", "J_opt/zarr.json", *chunks):
         response = http.get(f"/sweeps/{done_sweep}/zarr/{key}")
         assert response.status_code == 200, key
         assert response.content == (store / key).read_bytes(), key
