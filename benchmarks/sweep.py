@@ -209,7 +209,7 @@ def measure_overhead(client, workers: int, folder: Path, full: bool) -> list[tup
     mc = spec.monte_carlo
     shape = (f"{len(spec.systems)} x {len(spec.thetas)} = {outcome.total} cells, {len(mc.policies)} policies, "
              f"{mc.trials} trials x {mc.horizon} steps{'' if full else ' (reduced; --full: 2000 x 1000)'}, "
-             f"cells per task: {batch_size(settings)}")
+             f"cells per task: {getattr(service.coordinator, 'theta_block', batch_size)(settings)}")
     rows = [("overhead", "sweep", shape, "", ""), ("", "wall time", f"{wall:.1f} s", "", "")]
     for label, compute, detail in (
         ("compute of the cells (SweepOutcome)", outcome.compute_seconds, ""),

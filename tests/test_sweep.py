@@ -508,6 +508,44 @@ def test_failed_cells_finished_on_resume_leave_the_other_cells_of_their_block_bi
     assert_same_data(after, expected)
 
 
+def test_each_task_is_one_block_of_the_stores_chunks_fresh_and_on_resume(
+    in_process_client, monkeypatch, tmp_path
+):
+    spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
+    # at most 2 cells a task: blocks {0, 1} and {2} of each system
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 2 * settings_of(spec).steps_per_cell())
+    tasks, compute, broken = [], workers.tasks.cell_values, {(1, 0), (1, 2)}
+
+    class Recording:  # the coordinator's client, noting each cells task it submits
+        def __init__(self, client):
+            self._client = client
+
+        def __getattr__(self, name):
+            return getattr(self._client, name)
+
+        def submit(self, function, *args, **kwargs):
+            if function is cells_task:
+                tasks.append((int(str(kwargs["key"]).split("-")[2]), list(args[2])))
+            return self._client.submit(function, *args, **kwargs)
+
+    def failing(settings, system, theta_index):
+        if (system.index, theta_index) in broken:
+            raise RuntimeError("broken")
+        return compute(settings, system, theta_index)
+
+    monkeypatch.setattr(workers.tasks, "cell_values", failing)
+    path, client = tmp_path / "sweep.zarr", Recording(in_process_client())
+    assert run(spec, ZarrStore(path), client, retries=0).failed == 2
+    assert ZarrStore(path).theta_chunk() == 2
+    assert sorted(tasks) == [(0, [0, 1]), (0, [2]), (1, [0, 1]), (1, [2])]
+
+    broken.clear()
+    tasks.clear()
+    assert run(spec, ZarrStore(path), client).status == "succeeded"
+    # cells 0 and 2 of system 1 are in different blocks: two tasks, not one batch of two
+    assert sorted(tasks) == [(1, [0]), (1, [2])]
+
+
 def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_client, monkeypatch):
     compute = workers.tasks.system_task
 
