@@ -12,7 +12,9 @@ Layout and ordering, which together make mid-write reads safe:
   consolidated right away and never changes while cells are written, so readers that
   open the store mid-sweep (``xr.open_zarr``, or over HTTP) get it in one key.
 - A task writes its block as one chunk per variable (arrays are padded to the
-  dataset's shape), so Zarr does not read the chunk back, and each chunk lands as one
+  dataset's shape), so Zarr does not read the chunk back (except for the last block of
+  a system when it is shorter than a chunk: zarr then looks for the chunk first, and
+  finds none on a first write), and each chunk lands as one
   file replaced atomically (zarr's LocalStore writes a temporary file, then renames
   it). A reader sees each chunk either absent (the fill value) or whole. A write that
   covers part of a block (a resumed block, some of whose cells were done earlier) is a
