@@ -472,49 +472,14 @@ def test_a_cell_that_raises_once_is_retried_and_one_that_always_raises_is_record
     assert store.open().attrs["status"] == "failed"
 
 
-def test_failed_cells_finished_on_resume_leave_the_other_cells_of_their_block_bit_identical(
+def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for_bit(
     in_process_client, monkeypatch, tmp_path
 ):
-    # One block (chunk) per system: on resume, the task of system 1 holds only its cells
-    # 0 and 2, written into the chunks that already hold its done cell 1.
     spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
     expected = serial_dataset(spec)
-    compute, computed, broken = workers.tasks.cell_values, [], {(1, 0), (1, 2)}
-
-    def failing(settings, system, theta_index):
-        computed.append((system.index, theta_index))
-        if (system.index, theta_index) in broken:
-            raise RuntimeError("broken")
-        return compute(settings, system, theta_index)
-
-    monkeypatch.setattr(workers.tasks, "cell_values", failing)
-    path, client = tmp_path / "sweep.zarr", in_process_client()
-    first = run(spec, ZarrStore(path), client, retries=0)
-    assert (first.status, first.failed) == ("failed", 2)
-    assert ZarrStore(path).theta_chunk() == 3
-    before = ZarrStore(path).open().load()
-
-    broken.clear()
-    computed.clear()
-    again = run(spec, ZarrStore(path), client)
-    assert (again.status, again.done) == ("succeeded", 6)
-    assert sorted(computed) == [(1, 0), (1, 2)]
-    after = ZarrStore(path).open().load()
-    cells = [name for name in after.data_vars if after[name].dims[:2] == ("system", "theta")]
-    for name in cells:  # bit for bit: NaN where NaN, the same bytes elsewhere
-        for system, theta in [(0, 0), (0, 1), (0, 2), (1, 1)]:
-            assert after[name][system, theta].values.tobytes() == \
-                before[name][system, theta].values.tobytes(), (name, system, theta)
-    assert_same_data(after, expected)
-
-
-def test_each_task_is_one_block_of_the_stores_chunks_fresh_and_on_resume(
-    in_process_client, monkeypatch, tmp_path
-):
-    spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
     # at most 2 cells a task: blocks {0, 1} and {2} of each system
     monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 2 * settings_of(spec).steps_per_cell())
-    tasks, compute, broken = [], workers.tasks.cell_values, {(1, 0), (1, 2)}
+    tasks, compute, broken = [], workers.tasks.cell_values, {(1, 1), (1, 2)}
 
     class Recording:  # the coordinator's client, noting each cells task it submits
         def __init__(self, client):
@@ -535,15 +500,26 @@ def test_each_task_is_one_block_of_the_stores_chunks_fresh_and_on_resume(
 
     monkeypatch.setattr(workers.tasks, "cell_values", failing)
     path, client = tmp_path / "sweep.zarr", Recording(in_process_client())
-    assert run(spec, ZarrStore(path), client, retries=0).failed == 2
+    first = run(spec, ZarrStore(path), client, retries=0)
+    assert (first.status, first.failed) == ("failed", 2)
     assert ZarrStore(path).theta_chunk() == 2
     assert sorted(tasks) == [(0, [0, 1]), (0, [2]), (1, [0, 1]), (1, [2])]
+    before = ZarrStore(path).open().load()
 
     broken.clear()
     tasks.clear()
-    assert run(spec, ZarrStore(path), client).status == "succeeded"
-    # cells 0 and 2 of system 1 are in different blocks: two tasks, not one batch of two
-    assert sorted(tasks) == [(1, [0]), (1, [2])]
+    again = run(spec, ZarrStore(path), client)
+    assert (again.status, again.done) == ("succeeded", 6)
+    # cells 1 and 2 of system 1 are in different blocks: two tasks, not one batch of two;
+    # cell 1 is written into the chunks that hold its done neighbour, cell 0
+    assert sorted(tasks) == [(1, [1]), (1, [2])]
+    after = ZarrStore(path).open().load()
+    cells = [name for name in after.data_vars if after[name].dims[:2] == ("system", "theta")]
+    for name in cells:  # bit for bit: NaN where NaN, the same bytes elsewhere
+        for system, theta in [(0, 0), (0, 1), (0, 2), (1, 0)]:
+            assert after[name][system, theta].values.tobytes() == \
+                before[name][system, theta].values.tobytes(), (name, system, theta)
+    assert_same_data(after, expected)
 
 
 def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_client, monkeypatch):
