@@ -247,13 +247,13 @@ class Disk:
             self.flag.touch()
             return
         block = b"\0" * 2**16
-        with open(self.sweeps / "ballast", "wb") as ballast:
-            try:
+        try:  # the disk may already be full when the ballast is created
+            with open(self.sweeps / "ballast", "wb") as ballast:
                 while True:
                     ballast.write(block)
                     ballast.flush()
-            except OSError:
-                pass
+        except OSError:
+            pass
 
     def free(self) -> None:
         (self.sweeps / "ballast").unlink(missing_ok=True)
