@@ -309,6 +309,12 @@ def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
     for o in outcomes:
         if o.error is not None:
             _record_failure(outcome, spec, o.system, [o.theta], o.error)
+        elif o.partial:
+            # a done cell missing some variables (value iteration refused, say): say which
+            for variable, error in o.partial.items():
+                outcome.errors.append({"system": spec.labels[o.system],
+                                       "theta": float(spec.thetas[o.theta]),
+                                       "variable": variable, "error": error})
 
 
 def _record_failure(outcome, spec, s, thetas, error) -> None:

@@ -109,8 +109,8 @@ CELL_SCALARS = {
     "Psi_opt": "base + J_opt, optimal total average cost",
     "vi_iterations": "value-iteration iterations",
     "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
-    "eta_low": "min e'Me over the VoI law's send region on the grid",
-    "eta_high": "max e'Me over the VoI law's no-send region on the grid",
+    "eta_low": "smallest e'Me on the interpolated VoI = 0 boundary of the send region",
+    "eta_high": "largest e'Me on the interpolated VoI = 0 boundary of the send region",
 }
 CELL_FLAGS = {
     "vi_converged": "value iteration met its tolerance",

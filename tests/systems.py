@@ -43,3 +43,26 @@ PLANTS = {
 
 def model_of(name: str):
     return derive(PLANTS[name]())
+
+
+def one_output_plant() -> Plant:
+    """The paper's plant seen through one output, y = x_0 + x_1: Xi has rank 1, but A
+    carries the noise into both directions (the reachable subspace is the plane)."""
+    return Plant(
+        A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=[[1.0, 1.0]],
+        W=0.001 * np.eye(2), V=0.001, Q=np.eye(2), R=1,
+    )
+
+
+def unobserved_stable_mode_plant() -> Plant:
+    """A stable mode that no output sees: Xi has rank 1 and e only ever moves along x_0."""
+    return Plant(
+        A=[[1.3, 0], [0, 0.5]], B=[[0.1], [0.1]], C=[[1.0, 0.0]],
+        W=0.001 * np.eye(2), V=0.001, Q=np.eye(2), R=1,
+    )
+
+
+SINGULAR_PLANTS = {
+    "one_output": one_output_plant,
+    "unobserved_stable_mode": unobserved_stable_mode_plant,
+}

@@ -410,10 +410,10 @@ def test_cancelled_sweep_stops_early_keeps_finished_cells_and_resumes(
     assert_same_data(ZarrStore(path).open(), reference)
 
 
-def test_cells_of_a_system_the_solver_refuses_are_recorded_and_the_others_finish(client, tmp_path):
-    # A real input that passes validation but fails in every cell of one system: the second
-    # state has no process noise and a stable mode, so the mismatch noise Xi is singular
-    # and value iteration refuses it (SingularNoiseError). The other system is fine.
+def test_a_system_with_singular_mismatch_noise_is_solved_with_the_others(client, tmp_path):
+    # The second state has no process noise and a stable mode, so the mismatch noise Xi
+    # is singular (rank 1). Before issue 8 value iteration refused it; now it is solved
+    # on the reachable subspace (the first axis), and every cell finishes.
     undriven = paper_system("undriven")
     undriven["A"][1][1] = 0.9
     undriven["W"] = [[0.001, 0.0], [0.0, 0.0]]
@@ -424,16 +424,11 @@ def test_cells_of_a_system_the_solver_refuses_are_recorded_and_the_others_finish
     store = ZarrStore(tmp_path / "sweep.zarr")
     outcome = run(spec, store, client)
 
-    assert (outcome.status, outcome.done, outcome.failed) == ("failed", 2, 2)
-    assert [(e["system"], e["theta"]) for e in outcome.errors] == [("undriven", 0.5), ("undriven", 2.0)]
-    assert all(e["error"].startswith("SingularNoiseError: Xi: singular") for e in outcome.errors)
+    assert (outcome.status, outcome.done, outcome.failed) == ("succeeded", 4, 0)
     dataset = store.open()
-    assert dataset["done"].values.tolist() == [[True, True], [False, False]]
-    assert np.isfinite(dataset["J_opt"].sel(system="paper").values).all()
-    assert np.isnan(dataset["J_opt"].sel(system="undriven").values).all()
-    assert np.isfinite(dataset["Xi"].sel(system="undriven").values).all()  # its system task ran
-    assert dataset.attrs["status"] == "failed"
-    assert json.loads(dataset.attrs["failed_cells"]) == outcome.errors
+    assert dataset["done"].values.all()
+    assert np.isfinite(dataset["J_opt"].values).all()
+    assert np.isfinite(dataset["cost"].sel(system="undriven").values).all()
 
 
 def test_a_cell_that_raises_once_is_retried_and_one_that_always_raises_is_recorded(

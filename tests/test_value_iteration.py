@@ -7,12 +7,14 @@ import math
 
 import numpy as np
 import pytest
+import scipy.optimize
 import scipy.stats
 from scipy.interpolate import RegularGridInterpolator
 
 from workers.model import Plant, derive
 from workers.value_iteration import GridTooLargeError, SingularNoiseError, solve
 
+from references import dense_scalar_reference, simulate
 from systems import PLANTS, model_of
 
 
@@ -24,26 +26,6 @@ def paper():
 @pytest.fixture(scope="module")
 def paper_solutions(paper):
     return {theta: solve(paper, theta) for theta in (0.2, 1.0, 5.0)}
-
-
-def simulate(model, theta, send_rule, *, trials, horizon, seed, delay="one-step", burn_in=0):
-    """Plain time-domain Monte Carlo of e[k+1] = (1 - delta) A e + xi from e = 0.
-
-    Returns the per-trial average costs, shape (trials,).
-    """
-    rng = np.random.default_rng(seed)
-    A = model.plant.A
-    weight = model.M if delay == "one-step" else model.Sigma
-    noise = np.linalg.cholesky(model.Xi)
-    e = np.zeros((trials, model.n))
-    totals = np.zeros(trials)
-    for step in range(horizon + burn_in):
-        send = send_rule(e)
-        cost = np.where(send, theta, np.einsum("ti,ij,tj->t", e, weight, e))
-        if step >= burn_in:
-            totals += cost
-        e = np.where(send[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
-    return totals / horizon
 
 
 # --- convergence and the bracket -------------------------------------------------
@@ -211,43 +193,60 @@ def test_voi_law_does_not_lose_to_the_best_quadratic_threshold(paper, paper_solu
 
 
 def test_scalar_J_matches_a_dense_fine_grid_solver():
-    """For n = 1 a dense, nearest-cell MDP on 2001 cells is an independent reference."""
+    """For n = 1 a dense, nearest-cell MDP on 4001 cells is an independent reference."""
     model = model_of("scalar")
     theta = 1.0
     solution = solve(model, theta)
-    a = model.plant.A.item()
-    weight = model.M.item()
-    std = math.sqrt(model.Xi.item())
-    edges = np.linspace(-12 * std, 12 * std, 2002)
-    centers = (edges[1:] + edges[:-1]) / 2
-    # Row c: probability of landing in each cell from a c + xi; the rest leaves (and sends).
-    cdf = scipy.stats.norm.cdf((edges[None, :] - a * centers[:, None]) / std)
-    wait = np.diff(cdf, axis=1)
-    restart = np.diff(scipy.stats.norm.cdf(edges / std))
-    h = np.zeros(centers.size)
-    h_out = 0.0
-    for _ in range(5000):
-        send_value = theta + restart @ h + (1 - restart.sum()) * h_out
-        wait_value = weight * centers**2 + wait @ h + (1 - wait.sum(axis=1)) * h_out
-        Th = np.minimum(send_value, wait_value)
-        span = np.ptp(np.append(Th - h, send_value - h_out))
-        J = send_value - theta  # = E h(xi) since h(0) = 0 after normalization
-        h, h_out = Th - Th[centers.size // 2], send_value - Th[centers.size // 2]
-        if span < 1e-11:
-            break
-    assert solution.J == pytest.approx(J, rel=1e-3)
+    J, _ = dense_scalar_reference(model.plant.A.item(), model.M.item(), math.sqrt(model.Xi.item()), theta,
+                                  cells=2001)
+    assert solution.J == pytest.approx(J, rel=1e-4)
 
 
 # --- structure --------------------------------------------------------------------
 
 
-def test_scalar_law_is_a_threshold():
-    solution = solve(model_of("scalar"), 1.0)
-    spacing = np.diff(solution.grid[0][:2]).item()
-    weight = model_of("scalar").M.item()
-    # Max e'Me where waiting <= min e'Me where sending, up to one grid cell.
-    assert solution.eta_high <= solution.eta_low
-    assert solution.eta_low - solution.eta_high < 2 * weight * solution.grid[0][-1] * spacing
+def test_scalar_eta_interval_is_a_point_at_the_dense_references_boundary():
+    """In 1-D the send boundary is two points +-e*, so eta_low = eta_high = M e*^2.
+
+    e* is located independently: the root of the dense reference's own VoI.
+    """
+    model = model_of("scalar")
+    theta = 1.0
+    solution = solve(model, theta)
+    assert solution.eta_low <= solution.eta_high
+    assert solution.eta_high - solution.eta_low <= 1e-9 * solution.eta_high
+    weight, std = model.M.item(), math.sqrt(model.Xi.item())
+    _, voi = dense_scalar_reference(model.plant.A.item(), weight, std, theta, cells=2001)
+    boundary = scipy.optimize.brentq(lambda e: voi(e).item(), 0.1 * std, 10 * std, xtol=1e-12)
+    assert solution.eta_low == pytest.approx(weight * boundary**2, rel=2e-3)
+
+
+def boundary_etas_along_rays(solution, weight, rays=720):
+    """e'We at the root of the (continuous) VoI along rays from 0, found by brentq."""
+    angles = np.linspace(0, np.pi, rays, endpoint=False)  # VoI(-e) = VoI(e)
+    reach = np.asarray(solution.half_width)
+    etas = []
+    for angle in angles:
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        limit = 0.999 / np.max(np.abs(direction) / reach)
+        along = lambda s: solution.value_of_information(s * direction).item()  # noqa: E731
+        if along(limit) < 0:
+            continue
+        root = scipy.optimize.brentq(along, 1e-9, limit, xtol=1e-13)
+        etas.append(root**2 * direction @ weight @ direction)
+    return np.asarray(etas)
+
+
+@pytest.mark.parametrize("theta", [0.2, 1.0])
+def test_paper_eta_interval_is_the_range_of_e_M_e_on_the_voi_boundary(paper, paper_solutions, theta):
+    """[eta_low, eta_high] against the boundary found along 720 rays (brentq on VoI)."""
+    solution = paper_solutions[theta]
+    etas = boundary_etas_along_rays(solution, paper.M)
+    assert len(etas) > 600
+    assert solution.eta_low <= solution.eta_high
+    # Rays sample the boundary, the grid edges sample it too: both ends agree closely.
+    assert solution.eta_low == pytest.approx(etas.min(), rel=1e-3)
+    assert solution.eta_high == pytest.approx(etas.max(), rel=1e-3)
 
 
 def test_paper_law_is_not_a_quadratic_threshold(paper_solutions):
@@ -313,9 +312,8 @@ def test_grid_too_large_is_refused_with_size_and_memory(paper):
     assert "4001 x 4001" in message and "16,008,001 points" in message and "GB" in message
 
 
-def test_singular_mismatch_noise_is_refused_with_a_reason():
-    plant = Plant(A=[[1.3, 0], [0, 0.5]], B=[[0.1], [0.1]], C=[[1, 0]], W=0.001 * np.eye(2), V=0.001,
-                  Q=np.eye(2), R=1)
-    model = derive(plant)
-    with pytest.raises(SingularNoiseError, match="^Xi: singular"):
+def test_zero_mismatch_noise_is_refused_with_a_reason():
+    """W = 0 on a stable plant: the filter is exact, Xi = 0, e never leaves 0."""
+    model = derive(Plant(A=0.5, B=1.0, C=1.0, W=0.0, V=0.01, Q=1.0, R=1.0))
+    with pytest.raises(SingularNoiseError, match="^Xi: zero"):
         solve(model, 1.0)

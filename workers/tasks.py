@@ -25,7 +25,8 @@ from workers.model import Model, Plant, derive
 from workers.monte_carlo import Curves, closed_loop, curves, evaluate, task_seed
 from workers.value_iteration import solve
 
-__all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values"]
+__all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values",
+           "cell_result", "VALUE_ITERATION_VARIABLES"]
 
 SEARCHED = ("quadratic", "norm_Ae", "norm_e", "periodic")
 """Policies whose parameter comes from a search curve."""
@@ -105,6 +106,9 @@ class CellOutcome:
     error: str | None = None
     seconds: float = 0.0
     written: bool = False
+    partial: dict | None = None
+    """For a finished cell whose value iteration failed: variable name to error (see
+    ``cell_result``); the other variables are stored."""
 
 
 def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
@@ -144,23 +148,72 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
         curves only when a searched policy is evaluated, the closed loop only when the
         sweep has one (left out, they stay NaN in the store).
     """
+    values, errors = cell_result(settings, system, theta_index)
+    return _CellValues(values, errors)
+
+
+class _CellValues(dict):
+    """A cell's values, with ``errors`` (see ``cell_result``) riding along to the outcome."""
+
+    def __init__(self, values: dict, errors: dict):
+        super().__init__(values)
+        self.errors = errors
+
+
+VALUE_ITERATION_VARIABLES = ("J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged",
+                             "edge_mass", "eta_low", "eta_high", "h", "Eh", "voi")
+"""The cell variables that come from value iteration (with the grid coordinates)."""
+
+
+def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> tuple[dict, dict]:
+    """A cell's store values, and the errors that kept some of them from being computed.
+
+    When value iteration refuses or fails, the threshold laws (which need none of it)
+    are still evaluated and returned; the value-iteration variables and the voi law's
+    rows stay out (NaN in the store), and each is named in the errors.
+
+    Returns
+    -------
+    values : dict
+        As ``cell_values``.
+    errors : dict of str to str
+        Variable name (a policy variable as "cost[voi]") to the error's message; empty
+        when everything was computed.
+    """
     theta = settings.thetas[theta_index]
     model = system.model
-    solution = solve(
-        model, theta, delay=settings.delay, points_per_dim=settings.points_per_dim,
-        half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
-    )
-    base = system.values["base"]
-    axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
-    h, Eh, voi = solution.on_grid(axes)
-    values = {
-        "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,
-        "Psi_opt": base + solution.J, "vi_iterations": solution.iterations,
-        "vi_converged": solution.converged, "edge_mass": solution.edge_mass,
-        "eta_low": solution.eta_low, "eta_high": solution.eta_high,
-        "h": h, "Eh": Eh, "voi": voi,
-        **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
-    }
+    errors = {}
+    values = {}
+    try:
+        solution = solve(
+            model, theta, delay=settings.delay, points_per_dim=settings.points_per_dim,
+            half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
+        )
+    except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
+        solution = None
+        message = f"value iteration: {type(error).__name__}: {error}"
+        for name in VALUE_ITERATION_VARIABLES:
+            errors[name] = message
+        for axis in range(model.n):
+            errors[f"grid_e{axis}"] = message
+        if "voi" in settings.policies:
+            names = ("cost", "cost_std", "cost_se", "rate", "regulation")
+            if settings.closed_loop_trials:
+                names += ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")
+            for name in names:
+                errors[f"{name}[voi]"] = message
+    if solution is not None:
+        base = system.values["base"]
+        axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
+        h, Eh, voi = solution.on_grid(axes)
+        values.update({
+            "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,
+            "Psi_opt": base + solution.J, "vi_iterations": solution.iterations,
+            "vi_converged": solution.converged, "edge_mass": solution.edge_mass,
+            "eta_low": solution.eta_low, "eta_high": solution.eta_high,
+            "h": h, "Eh": Eh, "voi": voi,
+            **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
+        })
 
     # One seed per cell, shared by every policy: their differences are sharp.
     seed = task_seed(settings.seed, _CELL, system.index, theta_index)
@@ -171,6 +224,8 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
                     ("curve_param", "curve_cost", "curve_rate", "curve_regulation")}
     loop_fields = {name: np.full(P, np.nan) for name in ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")}
     for p, policy in enumerate(settings.policies):
+        if policy == "voi" and solution is None:
+            continue
         law, parameter = _law(policy, system, theta_index, theta, solution)
         result = evaluate(model, theta, law, trials=settings.trials, horizon=settings.horizon,
                           seed=seed, delay=settings.delay)
@@ -194,7 +249,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
         values.update(curve_fields)
     if settings.closed_loop_trials:
         values.update(loop_fields)
-    return values
+    return values, errors
 
 
 def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None) -> list[CellOutcome]:
@@ -210,8 +265,9 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store=No
         started = time.perf_counter()
         for _ in range(settings.retries + 1):
             try:
-                outcome = CellOutcome(system.index, theta_index,
-                                      values=cell_values(settings, system, theta_index))
+                values = cell_values(settings, system, theta_index)
+                outcome = CellOutcome(system.index, theta_index, values=dict(values),
+                                      partial=dict(getattr(values, "errors", None) or {}) or None)
                 break
             except WorkersError as error:  # a refusal of the inputs: retrying cannot help
                 outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")

@@ -19,6 +19,14 @@ with W = M (one-step delay) or Sigma (delay "none"). It is applied matrix-free:
 The box and the spacing are chosen automatically when not given: the spacing follows
 the spread of xi, the box grows until the stationary probability of leaving it
 (``edge_mass``) is negligible against J*/theta.
+
+Singular Xi (rank r < n: p < n, or singular W, V). Without a send e moves in the
+reachable subspace R of (A, Xi^1/2), and a send restarts it in range(Xi), so only R is
+visited. When dim R = d < n the problem is solved exactly on R (coordinates a = V'e for
+an orthonormal basis V of R). On R, the grid coordinates z have their first r axes
+along range(Xi), whitened, and the other d - r axes along a complement, scaled by the
+spread that A carries into them (the d-step reachability Gramian); the convolution
+smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
 """
 from __future__ import annotations
 
@@ -39,7 +47,17 @@ MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
 AUTO_SPACING = {1: 0.1, 2: 0.25, 3: 0.5}
-"""Grid spacing, in standard deviations of xi per whitened axis, by state dimension."""
+"""Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d."""
+
+RESOLVE = {1: 50, 2: 4, 3: 2}
+"""Nodes per inradius of the no-send region (in standard deviations of xi along the
+noise axes), by d: h is kinked at the send boundary, and where the no-send region
+spans few nodes that kink, not the noise, sets the error (MODEL.md section 4)."""
+
+SINGULAR_SPACING = {2: (0.05, 0.25), 3: (0.25, 0.5)}
+"""(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
+deviations of xi along the noise axes and of the reachability Gramian along the others.
+The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
 
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
@@ -49,6 +67,8 @@ _MAX_BOX_ROUNDS = 6
 _PILOT_SPACING = 1.0
 _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law lives
 _XI_RANK_RTOL = 1e-9
+_SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
+_REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
 
 class GridTooLargeError(WorkersError):
@@ -56,7 +76,7 @@ class GridTooLargeError(WorkersError):
 
 
 class SingularNoiseError(WorkersError):
-    """Xi is singular; the matrix-free expectation needs noise in every direction."""
+    """Xi = 0: the mismatch never leaves 0, so there is nothing to schedule."""
 
 
 @dataclass(frozen=True)
@@ -80,22 +100,32 @@ class Solution:
         The relative value h(e), E h(Ae + xi) and VoI(e) on ``grid``, an axis-aligned box
         inside the solved one (the same box when Xi is diagonal).
     eta_low, eta_high : float
-        min e'We over the send region and max e'We over the no-send region of the solved
-        grid; eta_low >= eta_high (up to the grid) exactly when the law is a threshold.
+        The smallest and the largest e'We on the send boundary VoI(e) = 0, located by
+        false position on the spline VoI along every grid edge it crosses. Always
+        eta_low <= eta_high; they agree (up to interpolation) exactly when the law is a
+        quadratic threshold, and in 1-D. NaN when the boundary does not cross the box.
     edge_mass : float
         Stationary probability, under the computed law, of leaving the solved box.
     points_per_dim : tuple of int
-        Nodes per whitened axis (and per axis of ``grid``).
+        Nodes per axis of z, length d (and per axis of ``grid`` when d = n).
     half_width : tuple of float
         Half-widths of ``grid`` per axis of e.
     box : tuple of float
-        Half-widths of the solved box per whitened axis, in standard deviations of xi.
+        Half-widths of the solved box per axis of z, in standard deviations of xi (along
+        the unsmoothed axes of a singular Xi: of the reachability Gramian).
     spacing : tuple of float
-        Node spacing per whitened axis, in standard deviations of xi.
+        Node spacing per axis of z, in the same units.
     box_rounds : int
         How many boxes the automatic choice solved.
     solve_time : float
         Seconds of wall time.
+    xi_rank : int
+        r, the rank of Xi: the first r axes of z carry noise and are smoothed.
+    reachable_dim : int
+        d, the dimension of the subspace R that e visits; the problem is solved on R.
+    coordinates : ndarray, shape (n, d)
+        e = coordinates @ z: the grid's axes in e (the symmetric square root of Xi when
+        Xi is nonsingular). A point e off R is read at its orthogonal projection on R.
     """
 
     J: float
@@ -120,6 +150,9 @@ class Solution:
     spacing: tuple
     box_rounds: int
     solve_time: float
+    xi_rank: int
+    reachable_dim: int
+    coordinates: np.ndarray
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule, cubic-spline interpolation of E h at Ae; "
@@ -135,7 +168,7 @@ class Solution:
     def value_of_information(self, e: np.ndarray) -> np.ndarray:
         """VoI(e) = e'We + E h(Ae + xi) - theta - J* at points of shape (..., n)."""
         e = np.asarray(e, dtype=float)
-        quad = np.einsum("...i,ij,...j->...", e, self._operator.weight, e)
+        quad = self._operator.coordinates.quadratic(e)
         return quad + self.expected_h(e) - self.theta - self.J
 
     def on_grid(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,7 +184,7 @@ class Solution:
         mesh = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1)
         inside = self._operator.inside(mesh)
         Eh = np.where(inside, self.expected_h(mesh), np.nan)
-        quad = np.einsum("...i,ij,...j->...", mesh, self._operator.weight, mesh)
+        quad = self._operator.coordinates.quadratic(mesh)
         h = np.where(inside, np.minimum(self.theta, quad + Eh - self.J), self.theta)
         return h, Eh, quad + Eh - self.theta - self.J
 
@@ -219,16 +252,113 @@ def _apply_along_axes(matrices, array: np.ndarray) -> np.ndarray:
     return array
 
 
-def _whitening(Xi: np.ndarray) -> np.ndarray:
-    """T with T T' = Xi (the symmetric square root); refuses a singular Xi."""
-    eigenvalues, vectors = np.linalg.eigh(Xi)
-    if eigenvalues[0] <= _XI_RANK_RTOL * eigenvalues[-1]:
-        rank = int(np.sum(eigenvalues > _XI_RANK_RTOL * eigenvalues[-1]))
-        raise SingularNoiseError(
-            f"Xi: singular (rank {rank} < n = {len(eigenvalues)}, from p < n or singular W, V); "
-            "the mismatch noise must reach every direction for this solver"
-        )
-    return (vectors * np.sqrt(eigenvalues)) @ vectors.T
+def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
+    eigenvalues, vectors = np.linalg.eigh(matrix)
+    return (vectors * np.sqrt(np.clip(eigenvalues, 0, None))) @ vectors.T
+
+
+def _positive_eigenspace(matrix: np.ndarray):
+    """Eigenvalues above _XI_RANK_RTOL of the largest, and their eigenvectors (columns)."""
+    eigenvalues, vectors = np.linalg.eigh((matrix + matrix.T) / 2)
+    keep = eigenvalues > _XI_RANK_RTOL * max(eigenvalues[-1], 0.0)
+    return eigenvalues[keep], vectors[:, keep], vectors[:, ~keep]
+
+
+class _Coordinates:
+    """The coordinates the grid lives in: e = coordinates @ z on the visited subspace R.
+
+    Attributes
+    ----------
+    xi_rank : int
+        r, the rank of Xi.
+    reachable_dim : int
+        d = dim R, R = span{Xi^1/2, A Xi^1/2, ..., A^(n-1) Xi^1/2}.
+    basis : ndarray, shape (n, d)
+        Orthonormal basis V of R (the identity when d = n).
+    A, Xi, weight : ndarray, shape (d, d)
+        The problem restricted to R: V'AV, V'XiV, V'WV.
+    T, T_inv : ndarray, shape (d, d)
+        a = V'e = T z. The first r columns of T span range(Xi) with T_r T_r' = Xi (so xi
+        is N(0, I) on the first r axes of z and 0 on the others); the symmetric square
+        root of Xi when r = d.
+    to_z : ndarray, shape (d, n)
+        T^-1 V': z of a point e (of its projection on R).
+    from_z : ndarray, shape (n, d)
+        V T: e of a point z.
+    """
+
+    def __init__(self, model: Model, delay: str):
+        A = model.plant.A
+        weight = model.weight(delay)
+        n = model.n
+        eigenvalues, range_vectors, _ = _positive_eigenspace(model.Xi)
+        self.xi_rank = r = len(eigenvalues)
+        if r == 0:
+            raise SingularNoiseError(
+                "Xi: zero (no process or measurement noise reaches the estimate), so e stays "
+                "at 0 and J* = 0: there is nothing to schedule"
+            )
+        if r == n:
+            self.basis = np.eye(n)
+        else:
+            noise = range_vectors * np.sqrt(eigenvalues)
+            blocks = [noise]
+            for _ in range(n - 1):
+                blocks.append(A @ blocks[-1])
+            left, singular_values, _ = np.linalg.svd(np.hstack(blocks), full_matrices=False)
+            d = int(np.sum(singular_values > _REACH_RTOL * singular_values[0]))
+            self.basis = left[:, :d] if d < n else np.eye(n)
+        V = self.basis
+        self.reachable_dim = d = V.shape[1]
+        self.A = V.T @ A @ V
+        self.Xi = V.T @ model.Xi @ V
+        self.Xi = (self.Xi + self.Xi.T) / 2
+        self.weight = V.T @ weight @ V
+        self.weight = (self.weight + self.weight.T) / 2
+        if r == d:
+            self.T = _symmetric_sqrt(self.Xi)
+        else:
+            eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
+            # The d-step reachability Gramian: the spread of e after d steps of waiting.
+            gramian = np.zeros((d, d))
+            term = self.Xi.copy()
+            for _ in range(d):
+                gramian += term
+                term = self.A @ term @ self.A.T
+            # The complement is Gramian-orthogonal to range(Xi), and whitened: under
+            # N(0, gramian) its coordinates are uncorrelated with the noise axes'.
+            spread = null_vectors.T @ gramian @ null_vectors
+            complement = gramian @ null_vectors @ np.linalg.inv(_symmetric_sqrt(spread))
+            self.T = np.hstack([range_vectors * np.sqrt(eigenvalues), complement])
+        self.T_inv = np.linalg.inv(self.T)
+        self.to_z = self.T_inv @ V.T
+        self.from_z = V @ self.T
+        self.A_white = self.T_inv @ self.A @ self.T
+        self.weight_white = self.T.T @ self.weight @ self.T
+        self.weight_white = (self.weight_white + self.weight_white.T) / 2
+
+    @property
+    def smoothed(self) -> tuple:
+        """Whether each axis of z carries noise (the convolution smooths along it)."""
+        return tuple(axis < self.xi_rank for axis in range(self.reachable_dim))
+
+    def quadratic(self, e: np.ndarray) -> np.ndarray:
+        """e'We of the projection of e (shape (..., n)) on R."""
+        z = e @ self.to_z.T
+        return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
+
+
+def _shift_matrix(outputs: np.ndarray, nodes: np.ndarray, spacing: float) -> np.ndarray:
+    """Weights w[j, i] = 1 where outputs[j] is nodes[i]: no smoothing along this axis.
+
+    Both are multiples of ``spacing`` (an odd count of nodes centred at 0), so each
+    output is a node or lies beyond them (where f is taken as 0).
+    """
+    index = np.rint((outputs - nodes[0]) / spacing).astype(np.int64)
+    weights = np.zeros((outputs.size, nodes.size))
+    valid = (index >= 0) & (index < nodes.size)
+    weights[np.flatnonzero(valid), index[valid]] = 1.0
+    return weights
 
 
 def _memory_estimate(shape: tuple, out_shape: tuple) -> int:
@@ -249,17 +379,15 @@ def _format_bytes(count: float) -> str:
 class _Operator:
     """The Bellman operator on one box in whitened coordinates, and its transpose."""
 
-    def __init__(self, model: Model, delay: str, half_width, points_per_dim, max_memory: int):
-        self.weight = model.weight(delay)
-        self.A = model.plant.A
-        self.T = _whitening(model.Xi)
-        self.T_inv = np.linalg.inv(self.T)
-        n = model.n
+    def __init__(self, coordinates: _Coordinates, half_width, points_per_dim, max_memory: int):
+        self.coordinates = coordinates
+        self.T, self.T_inv = coordinates.from_z, coordinates.to_z
+        n = coordinates.reachable_dim
         self.half_width = tuple(float(w) for w in half_width)
         self.shape = tuple(int(k) for k in points_per_dim)
         self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
         self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
-        A_white = self.T_inv @ self.A @ self.T
+        A_white = coordinates.A_white
         reach = np.abs(A_white) @ np.asarray(self.half_width)
         self.out_center = tuple(
             int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, self.spacing)
@@ -273,18 +401,21 @@ class _Operator:
                 f"needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)}"
             )
         outputs = [(np.arange(k) - c) * d for k, c, d in zip(self.out_shape, self.out_center, self.spacing)]
-        to_outputs = [_convolution_weights(o, x, d) for o, x, d in zip(outputs, self.axes, self.spacing)]
-        prefilters = [
-            ndimage.spline_filter1d(np.eye(k), order=3, axis=0, mode="mirror") for k in self.out_shape
+        to_outputs = [
+            (_convolution_weights if smoothed else _shift_matrix)(o, x, d)
+            for o, x, d, smoothed in zip(outputs, self.axes, self.spacing, coordinates.smoothed)
         ]
-        # Spline coefficients of F on the output grid, as one matrix per axis.
-        self.to_coefficients = [p @ w for p, w in zip(prefilters, to_outputs)]
+        # Spline coefficients of F on the output grid, as one matrix per axis: the
+        # prefilter is linear, so it is applied to the columns of the weights directly.
+        self.to_coefficients = [
+            ndimage.spline_filter1d(w, order=3, axis=0, mode="mirror") for w in to_outputs
+        ]
         self.from_coefficients_T = [m.T.copy() for m in self.to_coefficients]
         # F(0): the output row at z = 0, exact (no interpolation needed there).
         self.at_zero = [w[c] for w, c in zip(to_outputs, self.out_center)]
         mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
         self.quad = np.einsum(
-            "iq,ij,jq->q", self.T @ mesh, self.weight, self.T @ mesh
+            "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
         ).reshape(self.shape)
         self.center = tuple(k // 2 for k in self.shape)
         self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh), self.out_shape)
@@ -314,7 +445,7 @@ class _Operator:
     def expected_h_at(self, coefficients: np.ndarray, e: np.ndarray) -> np.ndarray:
         """F(Ae) at arbitrary points e of shape (..., n); NaN where Ae leaves the output grid."""
         flat = e.reshape(-1, e.shape[-1])
-        positions = self._positions(self.T_inv @ self.A @ flat.T)
+        positions = self._positions(self.coordinates.A_white @ (self.T_inv @ flat.T))
         upper = np.asarray(self.out_shape)[:, None] - 1
         valid = np.all((positions >= 1) & (positions <= upper - 2), axis=0)
         values = ndimage.map_coordinates(
@@ -372,19 +503,18 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int):
     return h, h_out, J, J_low, J_high, iteration, converged
 
 
-def _initial_half_width(model: Model, delay: str, theta: float, T: np.ndarray) -> np.ndarray:
-    """A first box in whitened units: where n steps of waiting cost less than theta."""
-    weight = model.weight(delay)
-    A = model.plant.A
-    n = model.n
-    horizon_weight = np.zeros((n, n))
-    power = np.eye(n)
-    for _ in range(n):
+def _initial_half_width(coordinates: _Coordinates, theta: float) -> np.ndarray:
+    """A first box in whitened units: where d steps of waiting cost less than theta."""
+    weight, A = coordinates.weight, coordinates.A
+    d = coordinates.reachable_dim
+    horizon_weight = np.zeros((d, d))
+    power = np.eye(d)
+    for _ in range(d):
         horizon_weight += power.T @ weight @ power
         power = A @ power
-    white = T.T @ horizon_weight @ T
+    white = coordinates.T.T @ horizon_weight @ coordinates.T
     # Regularized: along a direction no stage ever weighs, the box is capped instead.
-    inverse = np.linalg.inv(white + 1e-3 * np.trace(white) / n * np.eye(n))
+    inverse = np.linalg.inv(white + 1e-3 * np.trace(white) / d * np.eye(d))
     half_width = np.sqrt(theta * np.clip(np.diag(inverse), 0, None)) + 3.0
     return np.clip(half_width, 4.0, 40.0)
 
@@ -430,13 +560,15 @@ def _check_half_width(half_width, n: int) -> np.ndarray:
 class _Truncation:
     """Solve on one box, then measure the stationary mass that leaves it."""
 
-    def __init__(self, model, delay, theta, widths, shape, tol, max_iter, max_memory):
-        self.op = _Operator(model, delay, widths, shape, max_memory)
+    def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory):
+        self.op = _Operator(coordinates, widths, shape, max_memory)
         (self.h, self.h_out, self.J, self.J_low, self.J_high, self.iterations,
          self.converged) = _iterate(self.op, theta, tol, max_iter)
         self.coefficients = self.op.coefficients(self.h, self.h_out)
-        wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
-        self.send = wait_value - theta - self.J >= 0
+        self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
+        self.send = self.wait_value - theta - self.J >= 0
+        self.boundary = _boundary_points(self.op, self.coefficients, self.wait_value - theta - self.J,
+                                         theta, self.J)
         self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50)
 
     def box_is_enough(self, theta: float) -> bool:
@@ -499,24 +631,24 @@ def solve(
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     theta = float(theta)
-    n = model.n
-    T = _whitening(model.Xi)
-    points = None if points_per_dim is None else _check_points(points_per_dim, n)
-    spacing = AUTO_SPACING.get(n, AUTO_SPACING[max(AUTO_SPACING)])
+    coordinates = _Coordinates(model, delay)
+    d = coordinates.reachable_dim
+    points = None if points_per_dim is None else _check_points(points_per_dim, d)
+    spacing = _auto_spacing(coordinates)
 
     def attempt(widths, spacing_used, tol_used):
-        shape = points or tuple(_odd_points(w, spacing_used) for w in widths)
-        return _Truncation(model, delay, theta, widths, shape, tol_used, max_iter, max_memory)
+        shape = points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
+        return _Truncation(coordinates, theta, widths, shape, tol_used, max_iter, max_memory)
 
     rounds = 0
     if half_width is not None:
-        # The smallest whitened box that holds the requested box in e.
-        widths = np.abs(np.linalg.inv(T)) @ _check_half_width(half_width, n)
+        # The smallest whitened box that holds (the projection on R of) the box in e.
+        widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
     else:
         # Pilot: coarse, to find where the stationary law lives.
-        widths = _initial_half_width(model, delay, theta, T)
+        widths = _initial_half_width(coordinates, theta)
         for rounds in range(1, _MAX_BOX_ROUNDS + 1):
-            pilot = attempt(widths, max(spacing, _PILOT_SPACING), max(tol, 1e-7))
+            pilot = attempt(widths, np.maximum(spacing, _PILOT_SPACING), max(tol, 1e-7))
             if pilot.box_is_enough(theta):
                 break
             widths = _grown(pilot.op, widths)
@@ -526,10 +658,37 @@ def solve(
     while True:
         rounds += 1
         truncation = attempt(widths, spacing, tol)
-        if half_width is not None or rounds >= 2 * _MAX_BOX_ROUNDS or truncation.box_is_enough(theta):
+        if points is not None or half_width is not None or rounds >= 2 * _MAX_BOX_ROUNDS:
             break
-        widths = _grown(truncation.op, widths)
-    return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started)
+        resolving = _resolving_spacing(coordinates, truncation.boundary, spacing)
+        if truncation.box_is_enough(theta) and np.all(resolving >= spacing / _SPACING_SLACK):
+            break
+        if not truncation.box_is_enough(theta):
+            widths = _grown(truncation.op, widths)
+        spacing = np.minimum(spacing, resolving)
+    return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
+                     model.n)
+
+
+def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
+    """The automatic spacing per axis of z (see AUTO_SPACING and SINGULAR_SPACING)."""
+    d, r = coordinates.reachable_dim, coordinates.xi_rank
+    if r == d:
+        return np.full(d, AUTO_SPACING.get(d, AUTO_SPACING[max(AUTO_SPACING)]))
+    noise, unsmoothed = SINGULAR_SPACING.get(d, SINGULAR_SPACING[max(SINGULAR_SPACING)])
+    return np.where(np.asarray(coordinates.smoothed), noise, unsmoothed)
+
+
+def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """A spacing that resolves the no-send region: its inradius over RESOLVE[d] (noise
+    axes only; the unsmoothed axes keep theirs)."""
+    if not len(boundary):
+        return spacing
+    smoothed = np.asarray(coordinates.smoothed)
+    inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
+    points = RESOLVE.get(coordinates.reachable_dim, RESOLVE[max(RESOLVE)])
+    # At most 4x finer per round: a coarse grid's boundary is only an estimate.
+    return np.where(smoothed, np.clip(inradius / points, spacing / 4, spacing), spacing)
 
 
 def _grown(op: _Operator, widths: np.ndarray) -> np.ndarray:
@@ -543,24 +702,97 @@ def _grown(op: _Operator, widths: np.ndarray) -> np.ndarray:
     return np.where(grow, widths * _BOX_GROWTH, widths)
 
 
-def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds) -> Solution:
-    op = truncation.op
-    quad_send = op.quad[truncation.send]
-    quad_wait = op.quad[~truncation.send]
-    # The display grid: the largest axis-aligned box in e, of the solved box's bounding
-    # proportions, that lies inside the solved box (all of it when Xi is diagonal).
+def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, theta: float, J: float):
+    """Points z of the send boundary VoI = 0, shape (count, d); count = 0 when none.
+
+    The boundary crosses every grid edge whose two nodes disagree on sending. On each
+    such edge the root of the (spline) VoI is found by false position, so the points
+    are on the interpolated boundary, not at the nodes next to it.
+    """
+    points, low_voi, high_voi, lows, highs = [], [], [], [], []
+    axes_mesh = np.meshgrid(*op.axes, indexing="ij")
+    for axis in range(voi.ndim):
+        first = [slice(None)] * voi.ndim
+        second = [slice(None)] * voi.ndim
+        first[axis], second[axis] = slice(None, -1), slice(1, None)
+        a, b = voi[tuple(first)], voi[tuple(second)]
+        crossing = (a >= 0) != (b >= 0)
+        if not crossing.any():
+            continue
+        start = np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1)
+        step = np.zeros(voi.ndim)
+        step[axis] = op.spacing[axis]
+        lows.append(start)
+        highs.append(start + step)
+        low_voi.append(a[crossing])
+        high_voi.append(b[crossing])
+    if not lows:
+        return np.empty((0, voi.ndim))
+    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
+    v_low, v_high = np.concatenate(low_voi), np.concatenate(high_voi)
+    weight = op.coordinates.weight_white
+
+    def voi_at(z):
+        positions = op._positions(op.coordinates.A_white @ z.T)
+        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False, mode="mirror")
+        return np.einsum("qi,ij,qj->q", z, weight, z) + expected - theta - J
+
+    for _ in range(8):  # Illinois false position: superlinear on a smooth VoI
+        t = v_low / (v_low - v_high)
+        z = z_low + t[:, None] * (z_high - z_low)
+        v = voi_at(z)
+        same = (v >= 0) == (v_low >= 0)
+        z_low = np.where(same[:, None], z, z_low)
+        v_high = np.where(same, v_high / 2, v_high)
+        v_low = np.where(same, v, v_low)
+        z_high = np.where(same[:, None], z_high, z)
+        v_low = np.where(same, v_low, v_low / 2)
+        v_high = np.where(same, v_high, v)
+    t = v_low / (v_low - v_high)
+    return z_low + t[:, None] * (z_high - z_low)
+
+
+def _boundary_eta(op: _Operator, boundary: np.ndarray):
+    """(min, max) of e'We over boundary points z; NaN when there are none."""
+    if not len(boundary):
+        return math.nan, math.nan
+    eta = np.einsum("qi,ij,qj->q", boundary, op.coordinates.weight_white, boundary)
+    return float(eta.min()), float(eta.max())
+
+
+def _display_grid(op: _Operator, n: int) -> tuple:
+    """The largest axis-aligned box in e, of the solved box's bounding proportions, that
+    lies inside the solved box (all of it when Xi is diagonal), with its nodes.
+
+    When R is a proper subspace, an axis of e orthogonal to R gets the largest width
+    of the others (the solution is constant along it), and every axis max(points).
+    """
     bounding = np.abs(op.T) @ np.asarray(op.half_width)
+    bounding = np.where(bounding > 1e-12 * bounding.max(), bounding, bounding.max())
     e_half_width = bounding * np.min(np.asarray(op.half_width) / (np.abs(op.T_inv) @ bounding))
-    grid = tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, op.shape))
+    if len(op.shape) == n:
+        shape = op.shape
+    else:
+        points = min(max(op.shape), 101)
+        shape = (points + 1 - points % 2,) * n
+    return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
+
+
+def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n) -> Solution:
+    op = truncation.op
+    eta_low, eta_high = _boundary_eta(op, truncation.boundary)
+    grid, e_half_width = _display_grid(op, n)
+    coordinates = op.coordinates
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
         theta=theta, delay=delay, tol=tol, max_iter=max_iter, grid=grid,
         h=np.empty(0), Eh=np.empty(0), voi=np.empty(0),
-        eta_low=float(quad_send.min()) if quad_send.size else math.inf,
-        eta_high=float(quad_wait.max()) if quad_wait.size else -math.inf,
+        eta_low=eta_low, eta_high=eta_high,
         edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
-        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=seconds,
+        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
+        box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
+        reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         _operator=op, _coefficients=truncation.coefficients,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):

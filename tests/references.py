@@ -1,0 +1,90 @@
+"""Independent references for the solver's claims, written from MODEL.md alone.
+
+Nothing here imports the code under test except ``refined_J``, which re-solves on a
+finer or larger grid (the refinement check of MODEL.md section 4).
+"""
+import math
+
+import numpy as np
+import scipy.stats
+
+
+def simulate(model, theta, send_rule, *, trials, horizon, seed, delay="one-step", burn_in=0):
+    """Plain time-domain Monte Carlo of e[k+1] = (1 - delta) A e + xi from e = 0.
+
+    Returns the per-trial average costs, shape (trials,).
+    """
+    rng = np.random.default_rng(seed)
+    A = model.plant.A
+    weight = model.M if delay == "one-step" else model.Sigma
+    eigenvalues, vectors = np.linalg.eigh(model.Xi)
+    noise = vectors * np.sqrt(np.clip(eigenvalues, 0, None))  # Xi may be singular
+    e = np.zeros((trials, model.n))
+    totals = np.zeros(trials)
+    for step in range(horizon + burn_in):
+        send = send_rule(e)
+        cost = np.where(send, theta, np.einsum("ti,ij,tj->t", e, weight, e))
+        if step >= burn_in:
+            totals += cost
+        e = np.where(send[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
+    return totals / horizon
+
+
+def dense_scalar_reference(a, weight, std, theta, cells=2001, reach=12.0):
+    """J* and VoI of e[k+1] = (1 - delta) a e + xi, xi ~ N(0, std^2), stage cost weight e^2.
+
+    A dense, nearest-cell MDP on ``cells`` cells of |e| <= reach * std, written from
+    MODEL.md section 3 alone; mass that leaves the cells sends.
+
+    Returns
+    -------
+    J : float
+    voi : callable
+        VoI(e) = weight e^2 + E h(a e + xi) - theta - J, E by the same cell masses.
+    """
+    edges = np.linspace(-reach * std, reach * std, cells + 1)
+    centers = (edges[1:] + edges[:-1]) / 2
+
+    def masses(means):
+        return np.diff(scipy.stats.norm.cdf((edges[None, :] - np.asarray(means)[:, None]) / std), axis=1)
+
+    wait = masses(a * centers)
+    restart = masses([0.0])[0]
+    h = np.zeros(centers.size)
+    h_out = 0.0
+    for _ in range(20000):
+        send_value = theta + restart @ h + (1 - restart.sum()) * h_out
+        wait_value = weight * centers**2 + wait @ h + (1 - wait.sum(axis=1)) * h_out
+        Th = np.minimum(send_value, wait_value)
+        span = np.ptp(np.append(Th - h, send_value - h_out))
+        h, h_out = Th - Th[centers.size // 2], send_value - Th[centers.size // 2]
+        if span < 1e-12:
+            break
+    J = float(restart @ h + (1 - restart.sum()) * h_out)  # = E h(xi), as h(0) = 0
+
+    def voi(e):
+        e = np.atleast_1d(np.asarray(e, dtype=float))
+        row = masses(a * e)
+        return weight * e**2 + row @ h + (1 - row.sum(axis=1)) * h_out - theta - J
+
+    return J, voi
+
+
+def refined_J(model, theta, solution, *, spacing=(1.0,), box=1.0, delay="one-step", max_memory=2**33):
+    """J* re-solved on the automatic solution's box grown by ``box``, with its spacing
+    multiplied by ``spacing`` (one factor, or one per axis of z)."""
+    from workers.value_iteration import _Coordinates, _odd_points, _Truncation
+
+    factors = np.broadcast_to(np.asarray(spacing, dtype=float), (len(solution.box),))
+    widths = np.asarray(solution.box) * box
+    shape = tuple(_odd_points(w, s * f) for w, s, f in zip(widths, solution.spacing, factors))
+    truncation = _Truncation(_Coordinates(model, delay), theta, widths, shape, solution.tol,
+                             solution.max_iter, max_memory)
+    return truncation.J
+
+
+def simulated_cost(model, theta, policy, *, trials, horizon, seed, burn_in=50, delay="one-step"):
+    """(mean, standard error) of the per-trial average cost of ``policy``, after a burn-in."""
+    costs = simulate(model, theta, policy, trials=trials, horizon=horizon, seed=seed, burn_in=burn_in,
+                     delay=delay)
+    return float(costs.mean()), float(costs.std(ddof=1) / math.sqrt(costs.size))
