@@ -317,3 +317,102 @@ def test_zero_mismatch_noise_is_refused_with_a_reason():
     model = derive(Plant(A=0.5, B=1.0, C=1.0, W=0.0, V=0.01, Q=1.0, R=1.0))
     with pytest.raises(SingularNoiseError, match="^Xi: zero"):
         solve(model, 1.0)
+
+
+# --- the grid's cost: bounded, and as estimated ------------------------------------
+
+UNSTABLE_SCALARS = [pytest.param(a, theta, id=f"a={a:g},theta={theta:g}")
+                    for a in (1.1, 1.5, 1.8, 2.2) for theta in (0.5, 2.0, 5.0)]
+
+
+@pytest.mark.parametrize("a, theta", UNSTABLE_SCALARS)
+def test_unstable_scalar_with_a_narrow_no_send_region_solves_fast_and_resolved(a, theta):
+    """The plants of the service tests (W = V = 1): the no-send region is down to 0.03
+    noise standard deviations wide, and once made the grid 17,000 points and 5 GB."""
+    model = derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+    solution = solve(model, theta)
+    assert solution.resolved and solution.converged
+    assert solution.solve_time < 2.0  # a guard against the blow-up, not a benchmark
+    assert solution.points_per_dim[0] <= 20_001
+
+
+def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
+    """Under a memory limit too small for the resolving spacing, the grid is coarsened to
+    fit and the Solution says so, with the spacing it wanted."""
+    model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+    full = solve(model, 0.5)
+    capped = solve(model, 0.5, max_memory=2_500_000)
+    assert full.resolved and not capped.resolved
+    assert capped.spacing[0] > 1.25 * capped.wanted_spacing[0]
+    assert capped.points_per_dim[0] < full.points_per_dim[0]
+
+
+def test_a_no_send_region_finer_than_the_refinement_bound_is_not_resolved():
+    model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+    solution = solve(model, 1e-5)  # the no-send region is 5e-6 sd wide
+    assert not solution.resolved
+    assert solution.spacing[0] == pytest.approx(0.001, rel=0.01)  # 0.1 sd / MAX_REFINEMENT[1]
+
+
+def _peak_bytes(function):
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        result = function()
+        return result, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+MEMORY_CASES = [
+    *[pytest.param(lambda a=a: derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0)), theta, None,
+                   id=f"scalar a={a:g} theta={theta:g}")
+      for a in (1.1, 1.5, 2.2) for theta in (0.5, 5.0)],
+    pytest.param(lambda: derive(Plant(A=0.8, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0)), 0.05, None,
+                 id="stable scalar"),
+    pytest.param(lambda: model_of("paper"), 1.0, None, id="paper"),
+    pytest.param(lambda: model_of("coupled"), 1.0, None, id="coupled"),
+    pytest.param(lambda: model_of("three_state"), 1.0, 21, id="three state"),
+]
+
+
+@pytest.mark.parametrize("make_model, theta, points", MEMORY_CASES)
+def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points):
+    """The estimate the memory limit is checked against, against the peak of numpy
+    allocations of a whole solve (tracemalloc); its last grid is the largest."""
+    from workers.value_iteration import memory_estimate
+
+    model = make_model()
+    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=points))
+    op = solution._operator
+    estimate = memory_estimate(op.shape, op.out_shape, op.spacing)
+    assert peak <= estimate <= 1.6 * peak + 2**20
+
+
+@pytest.mark.parametrize("nodes, outputs, spacing, smoothed", [
+    (41, 61, 0.25, True), (1201, 2653, 0.01, True), (743, 607, 0.02, True), (21, 33, 0.3, False)])
+def test_axis_map_is_the_trapezoid_rule_then_the_spline_prefilter(nodes, outputs, spacing, smoothed):
+    """Each axis map (dense or by FFT) against its definition: weights spacing * phi(o - x)
+    on nodes x and outputs o (a shift without smoothing), then scipy's spline prefilter;
+    and its adjoint is its transpose."""
+    from scipy import ndimage
+    from workers.value_iteration import _AxisMap
+
+    x = (np.arange(nodes) - nodes // 2) * spacing
+    o = (np.arange(outputs) - outputs // 2) * spacing
+    offset = x[None, :] - o[:, None]
+    if smoothed:
+        weights = np.where(np.abs(offset) <= 9.0, spacing * scipy.stats.norm.pdf(offset), 0.0)
+    else:
+        weights = (np.abs(offset) < spacing / 2).astype(float)
+    expected = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
+    axis_map = _AxisMap(nodes, outputs, spacing, smoothed)
+    rng = np.random.default_rng(5)
+    values, adjoint_values = rng.standard_normal((nodes, 3)), rng.standard_normal((outputs, 3))
+    for use_dense in (True, False):
+        if not use_dense:
+            axis_map.dense = None
+        np.testing.assert_allclose(axis_map.forward(values, 0), expected @ values, atol=1e-12)
+        np.testing.assert_allclose(axis_map.adjoint(adjoint_values, 0), expected.T @ adjoint_values,
+                                   atol=1e-12)
+        np.testing.assert_allclose(axis_map.forward(values.T, 1), (expected @ values).T, atol=1e-12)

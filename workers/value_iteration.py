@@ -35,13 +35,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.signal
 import scipy.sparse
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
 from workers.model import Model, _check_delay
 
-__all__ = ["Solution", "solve", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
+__all__ = ["Solution", "solve", "memory_estimate", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
@@ -49,16 +50,30 @@ MAX_MEMORY_BYTES = 2**30
 AUTO_SPACING = {1: 0.1, 2: 0.25, 3: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d."""
 
-RESOLVE = {1: 50, 2: 4, 3: 2}
-"""Nodes per inradius of the no-send region (in standard deviations of xi along the
-noise axes), by d: h is kinked at the send boundary, and where the no-send region
-spans few nodes that kink, not the noise, sets the error (MODEL.md section 4)."""
+RESOLVE_1D = 0.012
+"""In 1-D the spacing that resolves the no-send region is RESOLVE_1D * sqrt(inradius)
+(both in standard deviations of xi). h is kinked at the send boundary, and where the
+no-send region spans few nodes that kink, not the noise, sets the error (MODEL.md
+section 4); the kink's error in J* falls as spacing^2 / inradius. Measured on scalar
+plants (a = 1.2 to 2.2, inradius 0.035 to 2.3 sd) against a 0.0035 sd grid: at this
+spacing J* is within 5e-5."""
+
+RESOLVE = {2: 4, 3: 2}
+"""Nodes per inradius of the no-send region (noise axes), by d >= 2."""
+
+MAX_REFINEMENT = {1: 100, 2: 4, 3: 2}
+"""The resolving spacing is at most this many times finer than the automatic one, by d."""
+
+MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000}
+"""Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
+rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
 
 SINGULAR_SPACING = {2: (0.05, 0.25), 3: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
 The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
 
+_DENSE_ENTRIES = 2**20  # an axis map with at most this many entries is kept as a matrix
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
@@ -123,6 +138,13 @@ class Solution:
         r, the rank of Xi: the first r axes of z carry noise and are smoothed.
     reachable_dim : int
         d, the dimension of the subspace R that e visits; the problem is solved on R.
+    resolved : bool
+        Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
+        the no-send region: RESOLVE_1D, RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
+        or the memory limit stopped the refinement: J* may then be off by more than
+        1e-4. Always True for a grid given by ``points_per_dim`` or ``half_width``.
+    wanted_spacing : tuple of float
+        The spacing per axis of z that the rules asked for (in the units of ``spacing``).
     coordinates : ndarray, shape (n, d)
         e = coordinates @ z: the grid's axes in e (the symmetric square root of Xi when
         Xi is nonsingular). A point e off R is read at its orthogonal projection on R.
@@ -153,6 +175,8 @@ class Solution:
     xi_rank: int
     reachable_dim: int
     coordinates: np.ndarray
+    resolved: bool = True
+    wanted_spacing: tuple = ()
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule, cubic-spline interpolation of E h at Ae; "
@@ -201,17 +225,86 @@ class Solution:
             return ~inside | (self.value_of_information(e) >= 0)
 
 
-def _convolution_weights(outputs: np.ndarray, nodes: np.ndarray, spacing: float) -> np.ndarray:
-    """Weights w[j, i] with (f * N(0, 1))(outputs[j]) ~= sum_i w[j, i] f(nodes[i]).
+class _AxisMap:
+    """One axis of the separable map from h on the nodes to the spline coefficients of
+    F = h * N(0, 1) on the output grid (of h itself along an unsmoothed axis).
 
-    The trapezoid rule on the uniform nodes: for the smooth parts of f its error falls
-    faster than any power of ``spacing``; only the kink of h costs O(spacing^2), and
-    only near the send boundary. f is taken as 0 beyond the nodes.
+    Both grids are multiples of ``spacing`` centred at 0, so the trapezoid rule is a
+    discrete convolution with the sampled normal density (done by FFT, so a fine 1-D
+    grid costs N log N, not N^2), and an unsmoothed axis is a shift. h is taken as 0
+    beyond the nodes. The cubic-spline prefilter P (mirror boundary) follows; its
+    transpose is D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation
+    matrix is symmetric.
     """
-    a = nodes[None, :] - outputs[:, None]
-    weights = spacing * np.exp(-0.5 * a * a) / math.sqrt(2 * math.pi)
-    weights[np.abs(a) > _KERNEL_REACH] = 0.0
-    return weights
+
+    def __init__(self, nodes: int, outputs: int, spacing: float, smoothed: bool):
+        self.nodes, self.outputs = nodes, outputs
+        reach = int(math.floor(_KERNEL_REACH / spacing + 1e-9)) if smoothed else 0
+        offsets = np.arange(-reach, reach + 1) * spacing
+        self.kernel = spacing * np.exp(-0.5 * offsets**2) / math.sqrt(2 * math.pi) if smoothed else np.ones(1)
+        self.reach = reach
+        # output j is entry j + shift of the full convolution with the nodes
+        self.shift = (nodes - 1) // 2 - (outputs - 1) // 2 + reach
+        # F(0) (the output at z = 0), from the same weights, by node
+        index = np.arange(nodes) - (nodes - 1) // 2 + reach
+        valid = (index >= 0) & (index <= 2 * reach)
+        self.at_zero = np.where(valid, self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+        # A small axis is faster as a dense matrix product than as an FFT.
+        self.dense = None
+        if nodes * outputs <= _DENSE_ENTRIES:
+            index = np.arange(outputs)[:, None] + self.shift - np.arange(nodes)[None, :]
+            weights = np.where((index >= 0) & (index <= 2 * reach), self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+            self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
+            self.dense_T = self.dense.T.copy()
+
+    def _convolved(self, array: np.ndarray, axis: int, start: int, length: int) -> np.ndarray:
+        """Entries start .. start + length - 1 along ``axis`` of the full convolution of
+        ``array`` with the kernel (0 where they fall outside it)."""
+        if self.kernel.size == 1:
+            full = array
+        else:
+            shape = [1] * array.ndim
+            shape[axis] = self.kernel.size
+            full = scipy.signal.oaconvolve(array, self.kernel.reshape(shape), mode="full", axes=axis)
+        size = full.shape[axis]
+        low, high = max(start, 0), min(start + length, size)
+        if low == start and high == start + length:
+            return full[(slice(None),) * axis + (slice(low, high),)]
+        result_shape = list(array.shape)
+        result_shape[axis] = length
+        result = np.zeros(result_shape)
+        if high > low:
+            result[(slice(None),) * axis + (slice(low - start, high - start),)] = \
+                full[(slice(None),) * axis + (slice(low, high),)]
+        return result
+
+    def forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """Node values along ``axis`` to spline coefficients on the output grid."""
+        if self.dense is not None:
+            return _along_axis(self.dense, array, axis)
+        return self._forward(array, axis)
+
+    def _forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        convolved = self._convolved(array, axis, self.shift, self.outputs)
+        return ndimage.spline_filter1d(convolved, order=3, axis=axis, mode="mirror")
+
+    def adjoint(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """The transpose of ``forward``: output-grid values along ``axis`` to the nodes."""
+        if self.dense is not None:
+            return _along_axis(self.dense_T, array, axis)
+        ends = (slice(None),) * axis + ([0, -1],)
+        scaled = np.array(array, dtype=float)
+        scaled[ends] *= 2.0
+        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
+        filtered[ends] *= 0.5
+        return self._convolved(filtered, axis, 2 * self.reach - self.shift, self.nodes)
+
+
+def _along_axis(matrix: np.ndarray, array: np.ndarray, axis: int) -> np.ndarray:
+    """``matrix`` applied along ``axis`` of ``array``."""
+    if axis == array.ndim - 1:
+        return array @ matrix.T
+    return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
 
 
 def _cubic_bspline(t: np.ndarray) -> np.ndarray:
@@ -348,25 +441,27 @@ class _Coordinates:
         return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
 
 
-def _shift_matrix(outputs: np.ndarray, nodes: np.ndarray, spacing: float) -> np.ndarray:
-    """Weights w[j, i] = 1 where outputs[j] is nodes[i]: no smoothing along this axis.
+def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
+    """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
+    tracemalloc counts them): 1 to 1.5 times what was measured in 1-D, 2-D and 3-D
+    (tests/test_value_iteration.py checks it)."""
+    d = len(shape)
+    nodes, outputs = math.prod(shape), math.prod(out_shape)
+    interpolation = nodes * 4**d * 48  # CSR values and indices, COO and weights while built
+    arrays = nodes * 8 * 12 + outputs * 8 * 4
+    axes = 0
+    for k, out, step in zip(shape, out_shape, spacing):
+        if k * out <= _DENSE_ENTRIES:
+            axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
+        else:  # the FFT's padded complex arrays, along this axis
+            axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
+    return interpolation + arrays + axes + 2**20  # and about 1 MB whatever the grid
 
-    Both are multiples of ``spacing`` (an odd count of nodes centred at 0), so each
-    output is a node or lies beyond them (where f is taken as 0).
-    """
-    index = np.rint((outputs - nodes[0]) / spacing).astype(np.int64)
-    weights = np.zeros((outputs.size, nodes.size))
-    valid = (index >= 0) & (index < nodes.size)
-    weights[np.flatnonzero(valid), index[valid]] = 1.0
-    return weights
 
-
-def _memory_estimate(shape: tuple, out_shape: tuple) -> int:
-    """Bytes the operator and the iteration need for this grid, roughly."""
-    nodes = math.prod(shape)
-    interpolation = nodes * 4 ** len(shape) * 36  # CSR values and indices, COO while built
-    arrays = nodes * 8 * 12 + math.prod(out_shape) * 8 * 4
-    return interpolation + arrays
+def _out_center(A_white: np.ndarray, half_width, spacing) -> tuple:
+    """Index of z = 0 on the output grid, per axis: it covers A applied to the box."""
+    reach = np.abs(A_white) @ np.asarray(half_width)
+    return tuple(int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, spacing))
 
 
 def _format_bytes(count: float) -> str:
@@ -388,31 +483,21 @@ class _Operator:
         self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
         self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
         A_white = coordinates.A_white
-        reach = np.abs(A_white) @ np.asarray(self.half_width)
-        self.out_center = tuple(
-            int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, self.spacing)
-        )
+        self.out_center = _out_center(A_white, self.half_width, self.spacing)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
-        need = _memory_estimate(self.shape, self.out_shape)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
                 f"points_per_dim: a grid of {nodes} = {math.prod(self.shape):,} points "
                 f"needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)}"
             )
-        outputs = [(np.arange(k) - c) * d for k, c, d in zip(self.out_shape, self.out_center, self.spacing)]
-        to_outputs = [
-            (_convolution_weights if smoothed else _shift_matrix)(o, x, d)
-            for o, x, d, smoothed in zip(outputs, self.axes, self.spacing, coordinates.smoothed)
+        self.maps = [
+            _AxisMap(k, out, d, smoothed)
+            for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
         ]
-        # Spline coefficients of F on the output grid, as one matrix per axis: the
-        # prefilter is linear, so it is applied to the columns of the weights directly.
-        self.to_coefficients = [
-            ndimage.spline_filter1d(w, order=3, axis=0, mode="mirror") for w in to_outputs
-        ]
-        self.from_coefficients_T = [m.T.copy() for m in self.to_coefficients]
-        # F(0): the output row at z = 0, exact (no interpolation needed there).
-        self.at_zero = [w[c] for w, c in zip(to_outputs, self.out_center)]
+        # F(0): the output at z = 0, exact (no interpolation needed there).
+        self.at_zero = [m.at_zero for m in self.maps]
         mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
         self.quad = np.einsum(
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
@@ -428,7 +513,10 @@ class _Operator:
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
         """Spline coefficients of F = E h(. + xi) on the output grid."""
-        return h_out + _apply_along_axes(self.to_coefficients, h - h_out)
+        array = h - h_out
+        for axis, axis_map in enumerate(self.maps):
+            array = axis_map.forward(array, axis)
+        return h_out + array
 
     def expected_h_at_zero(self, h: np.ndarray, h_out: float) -> float:
         return float(h_out + _apply_along_axes([w[None, :] for w in self.at_zero], h - h_out).item())
@@ -469,7 +557,9 @@ class _Operator:
             moving = np.where(waiting, mass, 0.0)
             restarting = mass.sum() - moving.sum() + out
             adjoint = (self.interpolation_T @ moving.ravel()).reshape(self.out_shape)
-            new_mass = restarting * restart + _apply_along_axes(self.from_coefficients_T, adjoint)
+            for axis, axis_map in enumerate(self.maps):
+                adjoint = axis_map.adjoint(adjoint, axis)
+            new_mass = restarting * restart + adjoint
             new_out = 1.0 - new_mass.sum()
             change = np.abs(new_mass - mass).sum() + abs(new_out - out)
             mass, out = new_mass, new_out
@@ -654,20 +744,31 @@ def solve(
             widths = _grown(pilot.op, widths)
         extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
         widths = np.minimum(widths, extent + _BOX_MARGIN)
+        del pilot
 
+    automatic = wanted = spacing
+    finest = automatic / MAX_REFINEMENT.get(d, MAX_REFINEMENT[max(MAX_REFINEMENT)])
+    if points is None and half_width is None:
+        spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
+    truncation = None
     while True:
         rounds += 1
+        truncation = None  # the last grid's memory is free for the next
         truncation = attempt(widths, spacing, tol)
-        if points is not None or half_width is not None or rounds >= 2 * _MAX_BOX_ROUNDS:
+        if points is not None or half_width is not None:
             break
-        resolving = _resolving_spacing(coordinates, truncation.boundary, spacing)
-        if truncation.box_is_enough(theta) and np.all(resolving >= spacing / _SPACING_SLACK):
+        box_is_enough = truncation.box_is_enough(theta)
+        wanted = np.minimum(spacing, _resolving_spacing(coordinates, truncation.boundary, automatic))
+        next_widths = widths if box_is_enough else _grown(truncation.op, widths)
+        affordable = _affordable_spacing(coordinates, next_widths, np.maximum(wanted, finest), automatic,
+                                         max_memory)
+        if (box_is_enough and np.all(affordable >= spacing / _SPACING_SLACK)) or rounds >= 2 * _MAX_BOX_ROUNDS:
             break
-        if not truncation.box_is_enough(theta):
-            widths = _grown(truncation.op, widths)
-        spacing = np.minimum(spacing, resolving)
+        widths, spacing = next_widths, np.minimum(spacing, affordable)
+    resolved = points is not None or half_width is not None or bool(
+        np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))
     return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
-                     model.n)
+                     model.n, resolved, wanted)
 
 
 def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
@@ -679,16 +780,39 @@ def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
     return np.where(np.asarray(coordinates.smoothed), noise, unsmoothed)
 
 
-def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, spacing: np.ndarray) -> np.ndarray:
-    """A spacing that resolves the no-send region: its inradius over RESOLVE[d] (noise
-    axes only; the unsmoothed axes keep theirs)."""
+def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automatic: np.ndarray) -> np.ndarray:
+    """The spacing that resolves the no-send region (RESOLVE_1D, RESOLVE), along the
+    noise axes only (the unsmoothed axes keep theirs), never coarser than ``automatic``."""
     if not len(boundary):
-        return spacing
-    smoothed = np.asarray(coordinates.smoothed)
+        return automatic
+    d = coordinates.reachable_dim
     inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
-    points = RESOLVE.get(coordinates.reachable_dim, RESOLVE[max(RESOLVE)])
-    # At most 4x finer per round: a coarse grid's boundary is only an estimate.
-    return np.where(smoothed, np.clip(inradius / points, spacing / 4, spacing), spacing)
+    if d == 1:
+        resolving = RESOLVE_1D * math.sqrt(inradius)
+    else:
+        resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
+    smoothed = np.asarray(coordinates.smoothed)
+    return np.where(smoothed, np.minimum(resolving, automatic), automatic)
+
+
+def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray,
+                        automatic: np.ndarray, max_memory: int) -> np.ndarray:
+    """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
+    ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
+    fit then is refused by the operator)."""
+    d = coordinates.reachable_dim
+    budget = MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
+    spacing = np.asarray(spacing, dtype=float)
+    for _ in range(200):
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+        used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
+        out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
+        if math.prod(shape) <= budget and memory_estimate(shape, out_shape, used) <= max_memory:
+            break
+        if np.any(spacing * 1.05 > 2 * automatic):
+            break
+        spacing = spacing * 1.05
+    return spacing
 
 
 def _grown(op: _Operator, widths: np.ndarray) -> np.ndarray:
@@ -778,7 +902,8 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
-def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n) -> Solution:
+def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n, resolved,
+              wanted) -> Solution:
     op = truncation.op
     eta_low, eta_high = _boundary_eta(op, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
@@ -793,6 +918,7 @@ def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seco
         half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
         box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
+        resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
         _operator=op, _coefficients=truncation.coefficients,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
