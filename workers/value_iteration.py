@@ -58,6 +58,10 @@ section 4); the kink's error in J* falls as spacing^2 / inradius. Measured on sc
 plants (a = 1.2 to 2.2, inradius 0.035 to 2.3 sd) against a 0.0035 sd grid: at this
 spacing J* is within 5e-5."""
 
+RESOLVE_1D_NODES = 100
+"""But never finer than the inradius over this many nodes, which is enough for a wide
+no-send region (inradius > 1.4 sd)."""
+
 RESOLVE = {2: 4, 3: 2}
 """Nodes per inradius of the no-send region (noise axes), by d >= 2."""
 
@@ -73,7 +77,8 @@ SINGULAR_SPACING = {2: (0.05, 0.25), 3: (0.25, 0.5)}
 deviations of xi along the noise axes and of the reachability Gramian along the others.
 The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
 
-_DENSE_ENTRIES = 2**20  # an axis map with at most this many entries is kept as a matrix
+_DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
+_DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
@@ -251,7 +256,7 @@ class _AxisMap:
         self.at_zero = np.where(valid, self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
         # A small axis is faster as a dense matrix product than as an FFT.
         self.dense = None
-        if nodes * outputs <= _DENSE_ENTRIES:
+        if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:
             index = np.arange(outputs)[:, None] + self.shift - np.arange(nodes)[None, :]
             weights = np.where((index >= 0) & (index <= 2 * reach), self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
             self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
@@ -451,7 +456,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
-        if k * out <= _DENSE_ENTRIES:
+        if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
             axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
         else:  # the FFT's padded complex arrays, along this axis
             axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
@@ -788,7 +793,7 @@ def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automati
     d = coordinates.reachable_dim
     inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
     if d == 1:
-        resolving = RESOLVE_1D * math.sqrt(inradius)
+        resolving = max(RESOLVE_1D * math.sqrt(inradius), inradius / RESOLVE_1D_NODES)
     else:
         resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
     smoothed = np.asarray(coordinates.smoothed)
