@@ -86,3 +86,43 @@ def test_the_coordinator_records_what_a_value_iteration_failure_left_out(monkeyp
     assert {(0.5, "J_opt"), (1.0, "J_opt"), (0.5, "cost[voi]")} <= missing
     assert all("GridTooLargeError" in error["error"] for error in outcome.errors)
     assert bool(store.open()["done"].all())
+
+
+def test_a_real_sweep_stores_the_threshold_laws_of_a_cell_whose_value_iteration_refuses(tmp_path):
+    """No patch: a 99**3 grid (under the sweep's grid-point limit) needs about 3 GB,
+    which value iteration refuses before allocating it (GridTooLargeError). The sweep
+    still finishes; every threshold law's cost is stored, and the errors name each
+    variable left out."""
+    from dask.distributed import Client, LocalCluster
+
+    from service.coordinator import run
+    from storage import ZarrStore
+    from systems import three_state_plant
+
+    spec = load_spec({
+        "name": "refused",
+        "systems": [system_entry(three_state_plant(), "three")],
+        "theta": [0.5, 2.0],
+        "value_iteration": {"points_per_dim": 99, "half_width": 1.0},
+        "monte_carlo": {"trials": 20, "horizon": 50, "parameters": 5, "seed": 3},
+    })
+    store = ZarrStore(tmp_path / "sweep.zarr")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        outcome = run(spec, store, client)
+
+    assert (outcome.status, outcome.done, outcome.failed) == ("succeeded", 2, 0)
+    recorded = {(error["theta"], error["variable"]) for error in outcome.errors}
+    for theta in (0.5, 2.0):
+        assert {(theta, name) for name in ("J_opt", "edge_mass", "h", "cost[voi]")} <= recorded
+    assert not any(error["variable"].endswith(("[quadratic]", "[greedy]")) for error in outcome.errors)
+    assert all("GridTooLargeError" in error["error"] and "99 x 99 x 99" in error["error"]
+               for error in outcome.errors)
+
+    data = store.open()
+    assert bool(data["done"].all())
+    assert np.isnan(data["J_opt"].values).all()
+    cost = data["cost"].sel(system="three")
+    for policy in data["policy"].values:
+        values = cost.sel(policy=policy).values
+        assert np.isnan(values).all() if policy == "voi" else np.all(np.isfinite(values) & (values > 0)), policy
