@@ -38,14 +38,26 @@ SCALAR_CASES = [
 
 
 @pytest.mark.parametrize("name, ratio", SCALAR_CASES)
-def test_scalar_J_within_1e4_of_the_dense_reference(name, ratio):
+def test_scalar_J_within_1e4_of_the_dense_reference_and_3_se_of_a_simulation(name, ratio):
     model = derive(SCALARS[name])
     theta = ratio * noise_cost(model)
     solution = solve(model, theta)
     J, _ = dense_scalar_reference(model.plant.A.item(), model.M.item(), math.sqrt(model.Xi.item()), theta,
                                   cells=4001 if ratio < 1 else 2001)
-    assert solution.converged
+    assert solution.converged and solution.resolved
     assert solution.J == pytest.approx(J, rel=1e-4)
+    assert solution.J == pytest.approx(refined_J(model, theta, solution, spacing=0.5), rel=1e-4)
+    assert solution.J == pytest.approx(refined_J(model, theta, solution, box=1.5), rel=1e-4)
+    mean, se = simulated_cost(model, theta, solution.policy, trials=200, horizon=1000, seed=31)
+    assert abs(mean - solution.J) < 3 * se
+
+
+@pytest.mark.parametrize("name, ratio", SCALAR_CASES)
+def test_scalar_eta_interval_is_ordered_and_a_point(name, ratio):
+    """In 1-D the send boundary is two points +-e*, so eta_low = eta_high = M e*^2, up
+    to interpolation; and always eta_low <= eta_high."""
+    model = derive(SCALARS[name])
+    solution = solve(model, ratio * noise_cost(model))
     assert solution.eta_low <= solution.eta_high <= solution.eta_low * (1 + 1e-9)
 
 
