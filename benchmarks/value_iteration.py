@@ -102,7 +102,7 @@ def main():
               f"{paper_time:>8.3f} {paper_error:>10.1e} | {paper_time / ours_time:>7.1f}x "
               f"{paper_error / max(ours_error, 1e-12):>12.0f}x")
         print(f"{'':>6}   J* = {ours.J:.6f} (refined {reference:.6f}, paper's method {paper_J:.6f}); "
-              f"memory estimate {memory_estimate(ours.points_per_dim, ours._operator.out_shape) / 2**20:.0f} MB")
+              f"memory estimate {memory_estimate(ours.points_per_dim, ours._operator.out_shape, ours._operator.spacing) / 2**20:.0f} MB")
 
     theta = 1.0
     reference = refined(paper, theta, solve(paper, theta), spacing=0.1).J
@@ -118,7 +118,7 @@ def main():
     ours_time, ours = timed(lambda: solve(three, theta), max(1, args.repeat // 2))
     reference = refined(three, theta, ours, spacing=0.3).J
     grid = "x".join(str(k) for k in ours.points_per_dim)
-    memory = memory_estimate(ours.points_per_dim, ours._operator.out_shape)
+    memory = memory_estimate(ours.points_per_dim, ours._operator.out_shape, ours._operator.spacing)
     print(f"  solve {ours_time:.2f} s on a {grid} grid, J* = {ours.J:.6f}, refined (spacing 0.3) "
           f"{reference:.6f}, rel. error {abs(ours.J - reference) / reference:.1e}, "
           f"memory estimate {memory / 2**20:.0f} MB")

@@ -71,13 +71,15 @@ TWO_AND_THREE = {
 }
 
 
-# Measured shortfalls of issue 8, item 2 (strict: they fail loudly once fixed).
+# Measured shortfalls of issue 8, item 2 (strict: they fail loudly once fixed). Figures
+# measured on the i8-numerics branch (the same computation as the test).
 KNOWN_SHORT = {
-    ("paper (diagonal, unstable)", 0.3): "1.1e-4 off a finer grid",
-    ("coupled (complex eigenvalues, correlated Xi)", 3.0): "7.9e-4 off a finer grid",
-    ("one output (singular Xi)", 0.05): "1.1e-3 off a finer grid: the noise axis is not yet resolved",
-    ("three state", 0.05): "the resolving grid needs 1.5 GB, over max_memory",
-    ("three state", 30.0): "the grid needs 1.2 GB, over max_memory",
+    ("paper (diagonal, unstable)", 0.3): "1.1e-4 off a grid of half the spacing",
+    ("coupled (complex eigenvalues, correlated Xi)", 3.0): "7.9e-4 off a grid of half the spacing",
+    ("one output (singular Xi)", 0.05): "1.1e-3 off a grid of half the spacing: the noise axis is not yet resolved",
+    ("three state", 0.05): "1.4e-4 off a grid 0.7 times the spacing; the resolving grid is over MAX_POINTS "
+                           "(Solution.resolved is False)",
+    ("three state", 3.0): "2.5e-4 off a grid 0.7 times the spacing",
 }
 MATRIX = [
     pytest.param(name, ratio, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_SHORT[name, ratio])]
@@ -93,10 +95,9 @@ def test_J_within_1e4_of_refinement_and_3_se_of_a_simulation(name, ratio):
     theta = ratio * noise_cost(model)
     solution = solve(model, theta)
     assert solution.converged
-    tolerance = 1e-4 if model.n < 3 else 3e-4
     finer = refined_J(model, theta, solution, spacing=0.5 if model.n < 3 else 0.7)
     larger = refined_J(model, theta, solution, box=1.5)
-    assert solution.J == pytest.approx(finer, rel=tolerance)
-    assert solution.J == pytest.approx(larger, rel=tolerance)
+    assert solution.J == pytest.approx(finer, rel=1e-4)
+    assert solution.J == pytest.approx(larger, rel=1e-4)
     mean, se = simulated_cost(model, theta, solution.policy, trials=200, horizon=1000, seed=31)
     assert abs(mean - solution.J) < 3 * se

@@ -333,9 +333,12 @@ def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spar
         weight = _cubic_bspline(positions[axis][:, None] - index)
         columns = (columns[:, :, None] * out_shape[axis] + index[:, None, :]).reshape(count, -1)
         values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
-    rows = np.repeat(np.arange(count), columns.shape[1])
+    # Every row has 4^n entries, already in column order: the CSR arrays directly.
+    size = math.prod(out_shape)
+    index_type = np.int32 if max(size, columns.size) < 2**31 else np.int64
+    row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
     return scipy.sparse.csr_matrix(
-        (values.ravel(), (rows, columns.ravel())), shape=(count, math.prod(out_shape))
+        (values.ravel(), columns.ravel().astype(index_type), row_starts), shape=(count, size)
     )
 
 
@@ -448,11 +451,11 @@ class _Coordinates:
 
 def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
     """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
-    tracemalloc counts them): 1 to 1.5 times what was measured in 1-D, 2-D and 3-D
+    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D, 2-D and 3-D
     (tests/test_value_iteration.py checks it)."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
-    interpolation = nodes * 4**d * 48  # CSR values and indices, COO and weights while built
+    interpolation = nodes * 4**d * 22  # CSR values and int32 indices, and the weights while built
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
@@ -743,7 +746,9 @@ def solve(
         # Pilot: coarse, to find where the stationary law lives.
         widths = _initial_half_width(coordinates, theta)
         for rounds in range(1, _MAX_BOX_ROUNDS + 1):
-            pilot = attempt(widths, np.maximum(spacing, _PILOT_SPACING), max(tol, 1e-7))
+            coarse = np.maximum(spacing, _PILOT_SPACING)
+            coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
+            pilot = attempt(widths, coarse, max(tol, 1e-7))
             if pilot.box_is_enough(theta):
                 break
             widths = _grown(pilot.op, widths)
