@@ -324,22 +324,20 @@ def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spar
     nodes inside it, so no boundary rule is needed.
     """
     n, count = positions.shape
-    base = np.floor(positions).astype(np.int64) - 1
-    columns = np.zeros((count, 1), dtype=np.int64)
+    size = math.prod(out_shape)
+    index_type = np.int32 if max(size, count) * 4**n < 2**31 else np.int64
+    base = np.floor(positions).astype(index_type) - 1
+    columns = np.zeros((count, 1), dtype=index_type)
     values = np.ones((count, 1))
+    offsets = np.arange(4, dtype=index_type)
     for axis in range(n):
-        offsets = np.arange(4)
         index = base[axis][:, None] + offsets[None, :]
         weight = _cubic_bspline(positions[axis][:, None] - index)
-        columns = (columns[:, :, None] * out_shape[axis] + index[:, None, :]).reshape(count, -1)
+        columns = (columns[:, :, None] * index_type(out_shape[axis]) + index[:, None, :]).reshape(count, -1)
         values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
     # Every row has 4^n entries, already in column order: the CSR arrays directly.
-    size = math.prod(out_shape)
-    index_type = np.int32 if max(size, columns.size) < 2**31 else np.int64
     row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
-    return scipy.sparse.csr_matrix(
-        (values.ravel(), columns.ravel().astype(index_type), row_starts), shape=(count, size)
-    )
+    return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
 
 
 def _apply_along_axes(matrices, array: np.ndarray) -> np.ndarray:
