@@ -453,7 +453,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
     (tests/test_value_iteration.py checks it)."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
-    interpolation = nodes * 4**d * 22  # CSR values and int32 indices, and the weights while built
+    interpolation = nodes * 4**d * 14  # CSR values and int32 indices, and the weights while built
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
