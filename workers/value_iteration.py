@@ -309,6 +309,8 @@ def _along_axis(matrix: np.ndarray, array: np.ndarray, axis: int) -> np.ndarray:
     """``matrix`` applied along ``axis`` of ``array``."""
     if axis == array.ndim - 1:
         return array @ matrix.T
+    if axis == array.ndim - 2:
+        return matrix @ array
     return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
 
 
@@ -338,17 +340,6 @@ def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spar
     # Every row has 4^n entries, already in column order: the CSR arrays directly.
     row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
     return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
-
-
-def _apply_along_axes(matrices, array: np.ndarray) -> np.ndarray:
-    """Multiply ``array`` by matrices[i] along each axis i (a separable linear map)."""
-    last = array.ndim - 1
-    for axis, matrix in enumerate(matrices):
-        if axis == last:
-            array = array @ matrix.T
-        else:
-            array = np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
-    return array
 
 
 def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
@@ -525,7 +516,10 @@ class _Operator:
         return h_out + array
 
     def expected_h_at_zero(self, h: np.ndarray, h_out: float) -> float:
-        return float(h_out + _apply_along_axes([w[None, :] for w in self.at_zero], h - h_out).item())
+        value = h - h_out
+        for weights in reversed(self.at_zero):  # contract the last axis each time
+            value = value @ weights
+        return float(h_out + value)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
         """F(Az) at every node z of the box."""
