@@ -89,19 +89,21 @@ def test_the_coordinator_records_what_a_value_iteration_failure_left_out(monkeyp
 
 
 def test_a_real_sweep_stores_the_threshold_laws_of_a_cell_whose_value_iteration_refuses(tmp_path):
-    """No patch: a 99**3 grid (under the sweep's grid-point limit) needs about 3 GB,
-    which value iteration refuses before allocating it (GridTooLargeError). The sweep
+    """No patch: a 99**3 grid (under the sweep's grid-point limit) on a plant with
+    A = 2 I needs about 1.2 GB, which value iteration refuses before allocating it
+    (GridTooLargeError, over its 1 GiB). The sweep
     still finishes; every threshold law's cost is stored, and the errors name each
     variable left out."""
     from dask.distributed import Client, LocalCluster
 
     from service.coordinator import run
     from storage import ZarrStore
-    from systems import three_state_plant
 
     spec = load_spec({
         "name": "refused",
-        "systems": [system_entry(three_state_plant(), "three")],
+        "systems": [{"label": "three", "A": (2 * np.eye(3)).tolist(), "B": np.eye(3).tolist(),
+                     "C": np.eye(3).tolist(), "W": (0.01 * np.eye(3)).tolist(), "V": (0.01 * np.eye(3)).tolist(),
+                     "Q": np.eye(3).tolist(), "R": np.eye(3).tolist()}],
         "theta": [0.5, 2.0],
         "value_iteration": {"points_per_dim": 99, "half_width": 1.0},
         "monte_carlo": {"trials": 20, "horizon": 50, "parameters": 5, "seed": 3},
