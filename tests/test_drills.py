@@ -311,13 +311,16 @@ def test_a_full_data_disk_fails_the_sweep_with_the_reason_harms_nothing_and_retr
 @pytest.mark.slow
 def test_a_cell_over_the_workers_memory_limit_fails_with_the_reason_and_the_rest_finish(tmp_path):
     # half_width is in units of e, the spacing follows each system's noise: the quiet system's
-    # grid needs gigabytes while it is built, the noisy one's almost nothing
+    # 1321 x 1505 grid needs about 860 MB (under the solver's 1 GiB, so it is not refused),
+    # the noisy one's a few MB
+    paper = {"A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
+             "Q": [[1, 0], [0, 1]], "R": 1}
     document = {
         "name": "memory",
-        "systems": [{"label": "noisy", "A": 1.2, "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1, "R": 1},
-                    {"label": "quiet", "A": 1.2, "B": 1, "C": 1, "W": 1e-5, "V": 1e-5, "Q": 1, "R": 1}],
+        "systems": [{"label": "noisy", **paper, "W": [[1e-3, 0], [0, 1e-3]], "V": [[1e-3, 0], [0, 1e-3]]},
+                    {"label": "quiet", **paper, "W": [[1e-6, 0], [0, 1e-6]], "V": [[1e-6, 0], [0, 1e-6]]}],
         "theta": [0.5, 2.0],
-        "value_iteration": {"half_width": 1.0},
+        "value_iteration": {"half_width": 0.2},
         "monte_carlo": {"trials": 50, "horizon": 100, "parameters": 10, "seed": 3},
     }
     with Cluster(tmp_path / "cluster", memory_limit="600MiB",
