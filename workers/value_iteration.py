@@ -19,6 +19,14 @@ with W = M (one-step delay) or Sigma (delay "none"). It is applied matrix-free:
 The box and the spacing are chosen automatically when not given: the spacing follows
 the spread of xi, the box grows until the stationary probability of leaving it
 (``edge_mass``) is negligible against J*/theta.
+
+Singular Xi (rank r < n: p < n, or singular W, V). Without a send e moves in the
+reachable subspace R of (A, Xi^1/2), and a send restarts it in range(Xi), so only R is
+visited. When dim R = d < n the problem is solved exactly on R (coordinates a = V'e for
+an orthonormal basis V of R). On R, the grid coordinates z have their first r axes
+along range(Xi), whitened, and the other d - r axes along a complement, scaled by the
+spread that A carries into them (the d-step reachability Gramian); the convolution
+smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
 """
 from __future__ import annotations
 
@@ -27,20 +35,50 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.signal
 import scipy.sparse
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
 from workers.model import Model, _check_delay
 
-__all__ = ["Solution", "solve", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
+__all__ = ["Solution", "solve", "memory_estimate", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
 AUTO_SPACING = {1: 0.1, 2: 0.25, 3: 0.5}
-"""Grid spacing, in standard deviations of xi per whitened axis, by state dimension."""
+"""Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d."""
 
+RESOLVE_1D = 0.012
+"""In 1-D the spacing that resolves the no-send region is RESOLVE_1D * sqrt(inradius)
+(both in standard deviations of xi). h is kinked at the send boundary, and where the
+no-send region spans few nodes that kink, not the noise, sets the error (MODEL.md
+section 4); the kink's error in J* falls as spacing^2 / inradius. Measured on scalar
+plants (a = 1.2 to 2.2, inradius 0.035 to 2.3 sd) against a 0.0035 sd grid: at this
+spacing J* is within 5e-5."""
+
+RESOLVE_1D_NODES = 100
+"""But never finer than the inradius over this many nodes, which is enough for a wide
+no-send region (inradius > 1.4 sd)."""
+
+RESOLVE = {2: 4, 3: 2}
+"""Nodes per inradius of the no-send region (noise axes), by d >= 2."""
+
+MAX_REFINEMENT = {1: 100, 2: 4, 3: 2}
+"""The resolving spacing is at most this many times finer than the automatic one, by d."""
+
+MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000}
+"""Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
+rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
+
+SINGULAR_SPACING = {2: (0.05, 0.25), 3: (0.25, 0.5)}
+"""(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
+deviations of xi along the noise axes and of the reachability Gramian along the others.
+The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
+
+_DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
+_DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
@@ -49,6 +87,8 @@ _MAX_BOX_ROUNDS = 6
 _PILOT_SPACING = 1.0
 _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law lives
 _XI_RANK_RTOL = 1e-9
+_SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
+_REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
 
 class GridTooLargeError(WorkersError):
@@ -56,7 +96,7 @@ class GridTooLargeError(WorkersError):
 
 
 class SingularNoiseError(WorkersError):
-    """Xi is singular; the matrix-free expectation needs noise in every direction."""
+    """Xi = 0: the mismatch never leaves 0, so there is nothing to schedule."""
 
 
 @dataclass(frozen=True)
@@ -80,22 +120,39 @@ class Solution:
         The relative value h(e), E h(Ae + xi) and VoI(e) on ``grid``, an axis-aligned box
         inside the solved one (the same box when Xi is diagonal).
     eta_low, eta_high : float
-        min e'We over the send region and max e'We over the no-send region of the solved
-        grid; eta_low >= eta_high (up to the grid) exactly when the law is a threshold.
+        The smallest and the largest e'We on the send boundary VoI(e) = 0, located by
+        false position on the spline VoI along every grid edge it crosses. Always
+        eta_low <= eta_high; they agree (up to interpolation) exactly when the law is a
+        quadratic threshold, and in 1-D. NaN when the boundary does not cross the box.
     edge_mass : float
         Stationary probability, under the computed law, of leaving the solved box.
     points_per_dim : tuple of int
-        Nodes per whitened axis (and per axis of ``grid``).
+        Nodes per axis of z, length d (and per axis of ``grid`` when d = n).
     half_width : tuple of float
         Half-widths of ``grid`` per axis of e.
     box : tuple of float
-        Half-widths of the solved box per whitened axis, in standard deviations of xi.
+        Half-widths of the solved box per axis of z, in standard deviations of xi (along
+        the unsmoothed axes of a singular Xi: of the reachability Gramian).
     spacing : tuple of float
-        Node spacing per whitened axis, in standard deviations of xi.
+        Node spacing per axis of z, in the same units.
     box_rounds : int
         How many boxes the automatic choice solved.
     solve_time : float
         Seconds of wall time.
+    xi_rank : int
+        r, the rank of Xi: the first r axes of z carry noise and are smoothed.
+    reachable_dim : int
+        d, the dimension of the subspace R that e visits; the problem is solved on R.
+    resolved : bool
+        Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
+        the no-send region: RESOLVE_1D, RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
+        or the memory limit stopped the refinement: J* may then be off by more than
+        1e-4. Always True for a grid given by ``points_per_dim`` or ``half_width``.
+    wanted_spacing : tuple of float
+        The spacing per axis of z that the rules asked for (in the units of ``spacing``).
+    coordinates : ndarray, shape (n, d)
+        e = coordinates @ z: the grid's axes in e (the symmetric square root of Xi when
+        Xi is nonsingular). A point e off R is read at its orthogonal projection on R.
     """
 
     J: float
@@ -120,6 +177,11 @@ class Solution:
     spacing: tuple
     box_rounds: int
     solve_time: float
+    xi_rank: int
+    reachable_dim: int
+    coordinates: np.ndarray
+    resolved: bool = True
+    wanted_spacing: tuple = ()
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule, cubic-spline interpolation of E h at Ae; "
@@ -135,7 +197,7 @@ class Solution:
     def value_of_information(self, e: np.ndarray) -> np.ndarray:
         """VoI(e) = e'We + E h(Ae + xi) - theta - J* at points of shape (..., n)."""
         e = np.asarray(e, dtype=float)
-        quad = np.einsum("...i,ij,...j->...", e, self._operator.weight, e)
+        quad = self._operator.coordinates.quadratic(e)
         return quad + self.expected_h(e) - self.theta - self.J
 
     def on_grid(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,7 +213,7 @@ class Solution:
         mesh = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1)
         inside = self._operator.inside(mesh)
         Eh = np.where(inside, self.expected_h(mesh), np.nan)
-        quad = np.einsum("...i,ij,...j->...", mesh, self._operator.weight, mesh)
+        quad = self._operator.coordinates.quadratic(mesh)
         h = np.where(inside, np.minimum(self.theta, quad + Eh - self.J), self.theta)
         return h, Eh, quad + Eh - self.theta - self.J
 
@@ -168,17 +230,88 @@ class Solution:
             return ~inside | (self.value_of_information(e) >= 0)
 
 
-def _convolution_weights(outputs: np.ndarray, nodes: np.ndarray, spacing: float) -> np.ndarray:
-    """Weights w[j, i] with (f * N(0, 1))(outputs[j]) ~= sum_i w[j, i] f(nodes[i]).
+class _AxisMap:
+    """One axis of the separable map from h on the nodes to the spline coefficients of
+    F = h * N(0, 1) on the output grid (of h itself along an unsmoothed axis).
 
-    The trapezoid rule on the uniform nodes: for the smooth parts of f its error falls
-    faster than any power of ``spacing``; only the kink of h costs O(spacing^2), and
-    only near the send boundary. f is taken as 0 beyond the nodes.
+    Both grids are multiples of ``spacing`` centred at 0, so the trapezoid rule is a
+    discrete convolution with the sampled normal density (done by FFT, so a fine 1-D
+    grid costs N log N, not N^2), and an unsmoothed axis is a shift. h is taken as 0
+    beyond the nodes. The cubic-spline prefilter P (mirror boundary) follows; its
+    transpose is D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation
+    matrix is symmetric.
     """
-    a = nodes[None, :] - outputs[:, None]
-    weights = spacing * np.exp(-0.5 * a * a) / math.sqrt(2 * math.pi)
-    weights[np.abs(a) > _KERNEL_REACH] = 0.0
-    return weights
+
+    def __init__(self, nodes: int, outputs: int, spacing: float, smoothed: bool):
+        self.nodes, self.outputs = nodes, outputs
+        reach = int(math.floor(_KERNEL_REACH / spacing + 1e-9)) if smoothed else 0
+        offsets = np.arange(-reach, reach + 1) * spacing
+        self.kernel = spacing * np.exp(-0.5 * offsets**2) / math.sqrt(2 * math.pi) if smoothed else np.ones(1)
+        self.reach = reach
+        # output j is entry j + shift of the full convolution with the nodes
+        self.shift = (nodes - 1) // 2 - (outputs - 1) // 2 + reach
+        # F(0) (the output at z = 0), from the same weights, by node
+        index = np.arange(nodes) - (nodes - 1) // 2 + reach
+        valid = (index >= 0) & (index <= 2 * reach)
+        self.at_zero = np.where(valid, self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+        # A small axis is faster as a dense matrix product than as an FFT.
+        self.dense = None
+        if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:
+            index = np.arange(outputs)[:, None] + self.shift - np.arange(nodes)[None, :]
+            weights = np.where((index >= 0) & (index <= 2 * reach), self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+            self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
+            self.dense_T = self.dense.T.copy()
+
+    def _convolved(self, array: np.ndarray, axis: int, start: int, length: int) -> np.ndarray:
+        """Entries start .. start + length - 1 along ``axis`` of the full convolution of
+        ``array`` with the kernel (0 where they fall outside it)."""
+        if self.kernel.size == 1:
+            full = array
+        else:
+            shape = [1] * array.ndim
+            shape[axis] = self.kernel.size
+            full = scipy.signal.oaconvolve(array, self.kernel.reshape(shape), mode="full", axes=axis)
+        size = full.shape[axis]
+        low, high = max(start, 0), min(start + length, size)
+        if low == start and high == start + length:
+            return full[(slice(None),) * axis + (slice(low, high),)]
+        result_shape = list(array.shape)
+        result_shape[axis] = length
+        result = np.zeros(result_shape)
+        if high > low:
+            result[(slice(None),) * axis + (slice(low - start, high - start),)] = \
+                full[(slice(None),) * axis + (slice(low, high),)]
+        return result
+
+    def forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """Node values along ``axis`` to spline coefficients on the output grid."""
+        if self.dense is not None:
+            return _along_axis(self.dense, array, axis)
+        return self._forward(array, axis)
+
+    def _forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        convolved = self._convolved(array, axis, self.shift, self.outputs)
+        return ndimage.spline_filter1d(convolved, order=3, axis=axis, mode="mirror")
+
+    def adjoint(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """The transpose of ``forward``: output-grid values along ``axis`` to the nodes."""
+        if self.dense is not None:
+            return _along_axis(self.dense_T, array, axis)
+        ends = (slice(None),) * axis + ([0, -1],)
+        scaled = np.array(array, dtype=float)
+        scaled[ends] *= 2.0
+        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
+        filtered[ends] *= 0.5
+        return self._convolved(filtered, axis, 2 * self.reach - self.shift, self.nodes)
+
+
+def _along_axis(matrix: np.ndarray, array: np.ndarray, axis: int) -> np.ndarray:
+    """``matrix`` applied along ``axis`` of ``array``."""
+    if axis == array.ndim - 1:
+        return array @ matrix.T
+    if axis == array.ndim - 2:
+        return matrix @ array
+    return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
 
 
 def _cubic_bspline(t: np.ndarray) -> np.ndarray:
@@ -193,50 +326,139 @@ def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spar
     nodes inside it, so no boundary rule is needed.
     """
     n, count = positions.shape
-    base = np.floor(positions).astype(np.int64) - 1
-    columns = np.zeros((count, 1), dtype=np.int64)
+    size = math.prod(out_shape)
+    index_type = np.int32 if max(size, count) * 4**n < 2**31 else np.int64
+    base = np.floor(positions).astype(index_type) - 1
+    columns = np.zeros((count, 1), dtype=index_type)
     values = np.ones((count, 1))
+    offsets = np.arange(4, dtype=index_type)
     for axis in range(n):
-        offsets = np.arange(4)
         index = base[axis][:, None] + offsets[None, :]
         weight = _cubic_bspline(positions[axis][:, None] - index)
-        columns = (columns[:, :, None] * out_shape[axis] + index[:, None, :]).reshape(count, -1)
+        columns = (columns[:, :, None] * index_type(out_shape[axis]) + index[:, None, :]).reshape(count, -1)
         values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
-    rows = np.repeat(np.arange(count), columns.shape[1])
-    return scipy.sparse.csr_matrix(
-        (values.ravel(), (rows, columns.ravel())), shape=(count, math.prod(out_shape))
-    )
+    # Every row has 4^n entries, already in column order: the CSR arrays directly.
+    row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
+    return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
 
 
-def _apply_along_axes(matrices, array: np.ndarray) -> np.ndarray:
-    """Multiply ``array`` by matrices[i] along each axis i (a separable linear map)."""
-    last = array.ndim - 1
-    for axis, matrix in enumerate(matrices):
-        if axis == last:
-            array = array @ matrix.T
+def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
+    eigenvalues, vectors = np.linalg.eigh(matrix)
+    return (vectors * np.sqrt(np.clip(eigenvalues, 0, None))) @ vectors.T
+
+
+def _positive_eigenspace(matrix: np.ndarray):
+    """Eigenvalues above _XI_RANK_RTOL of the largest, and their eigenvectors (columns)."""
+    eigenvalues, vectors = np.linalg.eigh((matrix + matrix.T) / 2)
+    keep = eigenvalues > _XI_RANK_RTOL * max(eigenvalues[-1], 0.0)
+    return eigenvalues[keep], vectors[:, keep], vectors[:, ~keep]
+
+
+class _Coordinates:
+    """The coordinates the grid lives in: e = coordinates @ z on the visited subspace R.
+
+    Attributes
+    ----------
+    xi_rank : int
+        r, the rank of Xi.
+    reachable_dim : int
+        d = dim R, R = span{Xi^1/2, A Xi^1/2, ..., A^(n-1) Xi^1/2}.
+    basis : ndarray, shape (n, d)
+        Orthonormal basis V of R (the identity when d = n).
+    A, Xi, weight : ndarray, shape (d, d)
+        The problem restricted to R: V'AV, V'XiV, V'WV.
+    T, T_inv : ndarray, shape (d, d)
+        a = V'e = T z. The first r columns of T span range(Xi) with T_r T_r' = Xi (so xi
+        is N(0, I) on the first r axes of z and 0 on the others); the symmetric square
+        root of Xi when r = d.
+    to_z : ndarray, shape (d, n)
+        T^-1 V': z of a point e (of its projection on R).
+    from_z : ndarray, shape (n, d)
+        V T: e of a point z.
+    """
+
+    def __init__(self, model: Model, delay: str):
+        A = model.plant.A
+        weight = model.weight(delay)
+        n = model.n
+        eigenvalues, range_vectors, _ = _positive_eigenspace(model.Xi)
+        self.xi_rank = r = len(eigenvalues)
+        if r == 0:
+            raise SingularNoiseError(
+                "Xi: zero (no process or measurement noise reaches the estimate), so e stays "
+                "at 0 and J* = 0: there is nothing to schedule"
+            )
+        if r == n:
+            self.basis = np.eye(n)
         else:
-            array = np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
-    return array
+            noise = range_vectors * np.sqrt(eigenvalues)
+            blocks = [noise]
+            for _ in range(n - 1):
+                blocks.append(A @ blocks[-1])
+            left, singular_values, _ = np.linalg.svd(np.hstack(blocks), full_matrices=False)
+            d = int(np.sum(singular_values > _REACH_RTOL * singular_values[0]))
+            self.basis = left[:, :d] if d < n else np.eye(n)
+        V = self.basis
+        self.reachable_dim = d = V.shape[1]
+        self.A = V.T @ A @ V
+        self.Xi = V.T @ model.Xi @ V
+        self.Xi = (self.Xi + self.Xi.T) / 2
+        self.weight = V.T @ weight @ V
+        self.weight = (self.weight + self.weight.T) / 2
+        if r == d:
+            self.T = _symmetric_sqrt(self.Xi)
+        else:
+            eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
+            # The d-step reachability Gramian: the spread of e after d steps of waiting.
+            gramian = np.zeros((d, d))
+            term = self.Xi.copy()
+            for _ in range(d):
+                gramian += term
+                term = self.A @ term @ self.A.T
+            # The complement is Gramian-orthogonal to range(Xi), and whitened: under
+            # N(0, gramian) its coordinates are uncorrelated with the noise axes'.
+            spread = null_vectors.T @ gramian @ null_vectors
+            complement = gramian @ null_vectors @ np.linalg.inv(_symmetric_sqrt(spread))
+            self.T = np.hstack([range_vectors * np.sqrt(eigenvalues), complement])
+        self.T_inv = np.linalg.inv(self.T)
+        self.to_z = self.T_inv @ V.T
+        self.from_z = V @ self.T
+        self.A_white = self.T_inv @ self.A @ self.T
+        self.weight_white = self.T.T @ self.weight @ self.T
+        self.weight_white = (self.weight_white + self.weight_white.T) / 2
+
+    @property
+    def smoothed(self) -> tuple:
+        """Whether each axis of z carries noise (the convolution smooths along it)."""
+        return tuple(axis < self.xi_rank for axis in range(self.reachable_dim))
+
+    def quadratic(self, e: np.ndarray) -> np.ndarray:
+        """e'We of the projection of e (shape (..., n)) on R."""
+        z = e @ self.to_z.T
+        return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
 
 
-def _whitening(Xi: np.ndarray) -> np.ndarray:
-    """T with T T' = Xi (the symmetric square root); refuses a singular Xi."""
-    eigenvalues, vectors = np.linalg.eigh(Xi)
-    if eigenvalues[0] <= _XI_RANK_RTOL * eigenvalues[-1]:
-        rank = int(np.sum(eigenvalues > _XI_RANK_RTOL * eigenvalues[-1]))
-        raise SingularNoiseError(
-            f"Xi: singular (rank {rank} < n = {len(eigenvalues)}, from p < n or singular W, V); "
-            "the mismatch noise must reach every direction for this solver"
-        )
-    return (vectors * np.sqrt(eigenvalues)) @ vectors.T
+def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
+    """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
+    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D, 2-D and 3-D
+    (tests/test_value_iteration.py checks it)."""
+    d = len(shape)
+    nodes, outputs = math.prod(shape), math.prod(out_shape)
+    interpolation = nodes * 4**d * 14  # CSR values and int32 indices, and the weights while built
+    arrays = nodes * 8 * 12 + outputs * 8 * 4
+    axes = 0
+    for k, out, step in zip(shape, out_shape, spacing):
+        if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
+            axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
+        else:  # the FFT's padded complex arrays, along this axis
+            axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
+    return interpolation + arrays + axes + 2**20  # and about 1 MB whatever the grid
 
 
-def _memory_estimate(shape: tuple, out_shape: tuple) -> int:
-    """Bytes the operator and the iteration need for this grid, roughly."""
-    nodes = math.prod(shape)
-    interpolation = nodes * 4 ** len(shape) * 36  # CSR values and indices, COO while built
-    arrays = nodes * 8 * 12 + math.prod(out_shape) * 8 * 4
-    return interpolation + arrays
+def _out_center(A_white: np.ndarray, half_width, spacing) -> tuple:
+    """Index of z = 0 on the output grid, per axis: it covers A applied to the box."""
+    reach = np.abs(A_white) @ np.asarray(half_width)
+    return tuple(int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, spacing))
 
 
 def _format_bytes(count: float) -> str:
@@ -249,42 +471,33 @@ def _format_bytes(count: float) -> str:
 class _Operator:
     """The Bellman operator on one box in whitened coordinates, and its transpose."""
 
-    def __init__(self, model: Model, delay: str, half_width, points_per_dim, max_memory: int):
-        self.weight = model.weight(delay)
-        self.A = model.plant.A
-        self.T = _whitening(model.Xi)
-        self.T_inv = np.linalg.inv(self.T)
-        n = model.n
+    def __init__(self, coordinates: _Coordinates, half_width, points_per_dim, max_memory: int):
+        self.coordinates = coordinates
+        self.T, self.T_inv = coordinates.from_z, coordinates.to_z
+        n = coordinates.reachable_dim
         self.half_width = tuple(float(w) for w in half_width)
         self.shape = tuple(int(k) for k in points_per_dim)
         self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
         self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
-        A_white = self.T_inv @ self.A @ self.T
-        reach = np.abs(A_white) @ np.asarray(self.half_width)
-        self.out_center = tuple(
-            int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, self.spacing)
-        )
+        A_white = coordinates.A_white
+        self.out_center = _out_center(A_white, self.half_width, self.spacing)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
-        need = _memory_estimate(self.shape, self.out_shape)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
                 f"points_per_dim: a grid of {nodes} = {math.prod(self.shape):,} points "
                 f"needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)}"
             )
-        outputs = [(np.arange(k) - c) * d for k, c, d in zip(self.out_shape, self.out_center, self.spacing)]
-        to_outputs = [_convolution_weights(o, x, d) for o, x, d in zip(outputs, self.axes, self.spacing)]
-        prefilters = [
-            ndimage.spline_filter1d(np.eye(k), order=3, axis=0, mode="mirror") for k in self.out_shape
+        self.maps = [
+            _AxisMap(k, out, d, smoothed)
+            for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
         ]
-        # Spline coefficients of F on the output grid, as one matrix per axis.
-        self.to_coefficients = [p @ w for p, w in zip(prefilters, to_outputs)]
-        self.from_coefficients_T = [m.T.copy() for m in self.to_coefficients]
-        # F(0): the output row at z = 0, exact (no interpolation needed there).
-        self.at_zero = [w[c] for w, c in zip(to_outputs, self.out_center)]
+        # F(0): the output at z = 0, exact (no interpolation needed there).
+        self.at_zero = [m.at_zero for m in self.maps]
         mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
         self.quad = np.einsum(
-            "iq,ij,jq->q", self.T @ mesh, self.weight, self.T @ mesh
+            "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
         ).reshape(self.shape)
         self.center = tuple(k // 2 for k in self.shape)
         self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh), self.out_shape)
@@ -297,10 +510,16 @@ class _Operator:
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
         """Spline coefficients of F = E h(. + xi) on the output grid."""
-        return h_out + _apply_along_axes(self.to_coefficients, h - h_out)
+        array = h - h_out
+        for axis, axis_map in enumerate(self.maps):
+            array = axis_map.forward(array, axis)
+        return h_out + array
 
     def expected_h_at_zero(self, h: np.ndarray, h_out: float) -> float:
-        return float(h_out + _apply_along_axes([w[None, :] for w in self.at_zero], h - h_out).item())
+        value = h - h_out
+        for weights in reversed(self.at_zero):  # contract the last axis each time
+            value = value @ weights
+        return float(h_out + value)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
         """F(Az) at every node z of the box."""
@@ -314,7 +533,7 @@ class _Operator:
     def expected_h_at(self, coefficients: np.ndarray, e: np.ndarray) -> np.ndarray:
         """F(Ae) at arbitrary points e of shape (..., n); NaN where Ae leaves the output grid."""
         flat = e.reshape(-1, e.shape[-1])
-        positions = self._positions(self.T_inv @ self.A @ flat.T)
+        positions = self._positions(self.coordinates.A_white @ (self.T_inv @ flat.T))
         upper = np.asarray(self.out_shape)[:, None] - 1
         valid = np.all((positions >= 1) & (positions <= upper - 2), axis=0)
         values = ndimage.map_coordinates(
@@ -338,7 +557,9 @@ class _Operator:
             moving = np.where(waiting, mass, 0.0)
             restarting = mass.sum() - moving.sum() + out
             adjoint = (self.interpolation_T @ moving.ravel()).reshape(self.out_shape)
-            new_mass = restarting * restart + _apply_along_axes(self.from_coefficients_T, adjoint)
+            for axis, axis_map in enumerate(self.maps):
+                adjoint = axis_map.adjoint(adjoint, axis)
+            new_mass = restarting * restart + adjoint
             new_out = 1.0 - new_mass.sum()
             change = np.abs(new_mass - mass).sum() + abs(new_out - out)
             mass, out = new_mass, new_out
@@ -372,19 +593,18 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int):
     return h, h_out, J, J_low, J_high, iteration, converged
 
 
-def _initial_half_width(model: Model, delay: str, theta: float, T: np.ndarray) -> np.ndarray:
-    """A first box in whitened units: where n steps of waiting cost less than theta."""
-    weight = model.weight(delay)
-    A = model.plant.A
-    n = model.n
-    horizon_weight = np.zeros((n, n))
-    power = np.eye(n)
-    for _ in range(n):
+def _initial_half_width(coordinates: _Coordinates, theta: float) -> np.ndarray:
+    """A first box in whitened units: where d steps of waiting cost less than theta."""
+    weight, A = coordinates.weight, coordinates.A
+    d = coordinates.reachable_dim
+    horizon_weight = np.zeros((d, d))
+    power = np.eye(d)
+    for _ in range(d):
         horizon_weight += power.T @ weight @ power
         power = A @ power
-    white = T.T @ horizon_weight @ T
+    white = coordinates.T.T @ horizon_weight @ coordinates.T
     # Regularized: along a direction no stage ever weighs, the box is capped instead.
-    inverse = np.linalg.inv(white + 1e-3 * np.trace(white) / n * np.eye(n))
+    inverse = np.linalg.inv(white + 1e-3 * np.trace(white) / d * np.eye(d))
     half_width = np.sqrt(theta * np.clip(np.diag(inverse), 0, None)) + 3.0
     return np.clip(half_width, 4.0, 40.0)
 
@@ -430,13 +650,15 @@ def _check_half_width(half_width, n: int) -> np.ndarray:
 class _Truncation:
     """Solve on one box, then measure the stationary mass that leaves it."""
 
-    def __init__(self, model, delay, theta, widths, shape, tol, max_iter, max_memory):
-        self.op = _Operator(model, delay, widths, shape, max_memory)
+    def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory):
+        self.op = _Operator(coordinates, widths, shape, max_memory)
         (self.h, self.h_out, self.J, self.J_low, self.J_high, self.iterations,
          self.converged) = _iterate(self.op, theta, tol, max_iter)
         self.coefficients = self.op.coefficients(self.h, self.h_out)
-        wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
-        self.send = wait_value - theta - self.J >= 0
+        self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
+        self.send = self.wait_value - theta - self.J >= 0
+        self.boundary = _boundary_points(self.op, self.coefficients, self.wait_value - theta - self.J,
+                                         theta, self.J)
         self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50)
 
     def box_is_enough(self, theta: float) -> bool:
@@ -499,37 +721,100 @@ def solve(
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     theta = float(theta)
-    n = model.n
-    T = _whitening(model.Xi)
-    points = None if points_per_dim is None else _check_points(points_per_dim, n)
-    spacing = AUTO_SPACING.get(n, AUTO_SPACING[max(AUTO_SPACING)])
+    coordinates = _Coordinates(model, delay)
+    d = coordinates.reachable_dim
+    points = None if points_per_dim is None else _check_points(points_per_dim, d)
+    spacing = _auto_spacing(coordinates)
 
     def attempt(widths, spacing_used, tol_used):
-        shape = points or tuple(_odd_points(w, spacing_used) for w in widths)
-        return _Truncation(model, delay, theta, widths, shape, tol_used, max_iter, max_memory)
+        shape = points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
+        return _Truncation(coordinates, theta, widths, shape, tol_used, max_iter, max_memory)
 
     rounds = 0
     if half_width is not None:
-        # The smallest whitened box that holds the requested box in e.
-        widths = np.abs(np.linalg.inv(T)) @ _check_half_width(half_width, n)
+        # The smallest whitened box that holds (the projection on R of) the box in e.
+        widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
     else:
         # Pilot: coarse, to find where the stationary law lives.
-        widths = _initial_half_width(model, delay, theta, T)
+        widths = _initial_half_width(coordinates, theta)
         for rounds in range(1, _MAX_BOX_ROUNDS + 1):
-            pilot = attempt(widths, max(spacing, _PILOT_SPACING), max(tol, 1e-7))
+            coarse = np.maximum(spacing, _PILOT_SPACING)
+            coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
+            pilot = attempt(widths, coarse, max(tol, 1e-7))
             if pilot.box_is_enough(theta):
                 break
             widths = _grown(pilot.op, widths)
         extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
         widths = np.minimum(widths, extent + _BOX_MARGIN)
+        del pilot
 
+    automatic = wanted = spacing
+    finest = automatic / MAX_REFINEMENT.get(d, MAX_REFINEMENT[max(MAX_REFINEMENT)])
+    if points is None and half_width is None:
+        spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
+    truncation = None
     while True:
         rounds += 1
+        truncation = None  # the last grid's memory is free for the next
         truncation = attempt(widths, spacing, tol)
-        if half_width is not None or rounds >= 2 * _MAX_BOX_ROUNDS or truncation.box_is_enough(theta):
+        if points is not None or half_width is not None:
             break
-        widths = _grown(truncation.op, widths)
-    return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started)
+        box_is_enough = truncation.box_is_enough(theta)
+        wanted = np.minimum(spacing, _resolving_spacing(coordinates, truncation.boundary, automatic))
+        next_widths = widths if box_is_enough else _grown(truncation.op, widths)
+        affordable = _affordable_spacing(coordinates, next_widths, np.maximum(wanted, finest), automatic,
+                                         max_memory)
+        if (box_is_enough and np.all(affordable >= spacing / _SPACING_SLACK)) or rounds >= 2 * _MAX_BOX_ROUNDS:
+            break
+        widths, spacing = next_widths, np.minimum(spacing, affordable)
+    resolved = points is not None or half_width is not None or bool(
+        np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))
+    return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
+                     model.n, resolved, wanted)
+
+
+def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
+    """The automatic spacing per axis of z (see AUTO_SPACING and SINGULAR_SPACING)."""
+    d, r = coordinates.reachable_dim, coordinates.xi_rank
+    if r == d:
+        return np.full(d, AUTO_SPACING.get(d, AUTO_SPACING[max(AUTO_SPACING)]))
+    noise, unsmoothed = SINGULAR_SPACING.get(d, SINGULAR_SPACING[max(SINGULAR_SPACING)])
+    return np.where(np.asarray(coordinates.smoothed), noise, unsmoothed)
+
+
+def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automatic: np.ndarray) -> np.ndarray:
+    """The spacing that resolves the no-send region (RESOLVE_1D, RESOLVE), along the
+    noise axes only (the unsmoothed axes keep theirs), never coarser than ``automatic``."""
+    if not len(boundary):
+        return automatic
+    d = coordinates.reachable_dim
+    inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
+    if d == 1:
+        resolving = max(RESOLVE_1D * math.sqrt(inradius), inradius / RESOLVE_1D_NODES)
+    else:
+        resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
+    smoothed = np.asarray(coordinates.smoothed)
+    return np.where(smoothed, np.minimum(resolving, automatic), automatic)
+
+
+def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray,
+                        automatic: np.ndarray, max_memory: int) -> np.ndarray:
+    """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
+    ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
+    fit then is refused by the operator)."""
+    d = coordinates.reachable_dim
+    budget = MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
+    spacing = np.asarray(spacing, dtype=float)
+    for _ in range(200):
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+        used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
+        out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
+        if math.prod(shape) <= budget and memory_estimate(shape, out_shape, used) <= max_memory:
+            break
+        if np.any(spacing * 1.05 > 2 * automatic):
+            break
+        spacing = spacing * 1.05
+    return spacing
 
 
 def _grown(op: _Operator, widths: np.ndarray) -> np.ndarray:
@@ -543,24 +828,99 @@ def _grown(op: _Operator, widths: np.ndarray) -> np.ndarray:
     return np.where(grow, widths * _BOX_GROWTH, widths)
 
 
-def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds) -> Solution:
-    op = truncation.op
-    quad_send = op.quad[truncation.send]
-    quad_wait = op.quad[~truncation.send]
-    # The display grid: the largest axis-aligned box in e, of the solved box's bounding
-    # proportions, that lies inside the solved box (all of it when Xi is diagonal).
+def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, theta: float, J: float):
+    """Points z of the send boundary VoI = 0, shape (count, d); count = 0 when none.
+
+    The boundary crosses every grid edge whose two nodes disagree on sending. On each
+    such edge the root of the (spline) VoI is found by false position, so the points
+    are on the interpolated boundary, not at the nodes next to it.
+    """
+    low_voi, high_voi, lows, highs = [], [], [], []
+    axes_mesh = np.meshgrid(*op.axes, indexing="ij")
+    for axis in range(voi.ndim):
+        first = [slice(None)] * voi.ndim
+        second = [slice(None)] * voi.ndim
+        first[axis], second[axis] = slice(None, -1), slice(1, None)
+        a, b = voi[tuple(first)], voi[tuple(second)]
+        crossing = (a >= 0) != (b >= 0)
+        if not crossing.any():
+            continue
+        start = np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1)
+        step = np.zeros(voi.ndim)
+        step[axis] = op.spacing[axis]
+        lows.append(start)
+        highs.append(start + step)
+        low_voi.append(a[crossing])
+        high_voi.append(b[crossing])
+    if not lows:
+        return np.empty((0, voi.ndim))
+    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
+    v_low, v_high = np.concatenate(low_voi), np.concatenate(high_voi)
+    weight = op.coordinates.weight_white
+
+    def voi_at(z):
+        positions = op._positions(op.coordinates.A_white @ z.T)
+        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False, mode="mirror")
+        return np.einsum("qi,ij,qj->q", z, weight, z) + expected - theta - J
+
+    for _ in range(8):  # Illinois false position: superlinear on a smooth VoI
+        t = v_low / (v_low - v_high)
+        z = z_low + t[:, None] * (z_high - z_low)
+        v = voi_at(z)
+        same = (v >= 0) == (v_low >= 0)
+        z_low = np.where(same[:, None], z, z_low)
+        v_high = np.where(same, v_high / 2, v_high)
+        v_low = np.where(same, v, v_low)
+        z_high = np.where(same[:, None], z_high, z)
+        v_low = np.where(same, v_low, v_low / 2)
+        v_high = np.where(same, v_high, v)
+    t = v_low / (v_low - v_high)
+    return z_low + t[:, None] * (z_high - z_low)
+
+
+def _boundary_eta(op: _Operator, boundary: np.ndarray):
+    """(min, max) of e'We over boundary points z; NaN when there are none."""
+    if not len(boundary):
+        return math.nan, math.nan
+    eta = np.einsum("qi,ij,qj->q", boundary, op.coordinates.weight_white, boundary)
+    return float(eta.min()), float(eta.max())
+
+
+def _display_grid(op: _Operator, n: int) -> tuple:
+    """The largest axis-aligned box in e, of the solved box's bounding proportions, that
+    lies inside the solved box (all of it when Xi is diagonal), with its nodes.
+
+    When R is a proper subspace, an axis of e orthogonal to R gets the largest width
+    of the others (the solution is constant along it), and every axis max(points).
+    """
     bounding = np.abs(op.T) @ np.asarray(op.half_width)
+    bounding = np.where(bounding > 1e-12 * bounding.max(), bounding, bounding.max())
     e_half_width = bounding * np.min(np.asarray(op.half_width) / (np.abs(op.T_inv) @ bounding))
-    grid = tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, op.shape))
+    if len(op.shape) == n:
+        shape = op.shape
+    else:
+        points = min(max(op.shape), 101)
+        shape = (points + 1 - points % 2,) * n
+    return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
+
+
+def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n, resolved,
+              wanted) -> Solution:
+    op = truncation.op
+    eta_low, eta_high = _boundary_eta(op, truncation.boundary)
+    grid, e_half_width = _display_grid(op, n)
+    coordinates = op.coordinates
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
         theta=theta, delay=delay, tol=tol, max_iter=max_iter, grid=grid,
         h=np.empty(0), Eh=np.empty(0), voi=np.empty(0),
-        eta_low=float(quad_send.min()) if quad_send.size else math.inf,
-        eta_high=float(quad_wait.max()) if quad_wait.size else -math.inf,
+        eta_low=eta_low, eta_high=eta_high,
         edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
-        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=seconds,
+        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
+        box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
+        reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
+        resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
         _operator=op, _coefficients=truncation.coefficients,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
