@@ -299,8 +299,12 @@ def test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywher
             from_bucket = xr.open_zarr(url, zarr_format=3, consolidated=True).load()
         assert_same_variables(from_bucket, reference)
         assert from_bucket.attrs["status"] == "succeeded"
-        for key in ("zarr.json", "J_opt/c/1/2", "done/c/3/0"):
-            assert http.get(f"/sweeps/{sweep_id}/zarr/{key}").content == Remote(url).read(key), key
+        bucket = Remote(url)
+        chunks = [path.removeprefix(bucket.path + "/") for name in ("J_opt", "done")
+                  for path in bucket.fs.find(bucket.key(f"{name}/c"))]
+        assert len(chunks) >= 4, chunks
+        for key in ("zarr.json", *chunks):
+            assert http.get(f"/sweeps/{sweep_id}/zarr/{key}").content == bucket.read(key), key
         answer = http.get(f"/sweeps/{sweep_id}/data/J_opt").json()
         assert np.array_equal(answer["values"], from_bucket.J_opt.values)
         with Client(api.url) as client, reads():  # xr.open_zarr over the REST Zarr route
