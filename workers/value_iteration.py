@@ -197,8 +197,8 @@ class Solution:
     def value_of_information(self, e: np.ndarray) -> np.ndarray:
         """VoI(e) = e'We + E h(Ae + xi) - theta - J* at points of shape (..., n)."""
         e = np.asarray(e, dtype=float)
-        quad = self._operator.coordinates.quadratic(e)
-        return quad + self.expected_h(e) - self.theta - self.J
+        _, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta + self.J)
+        return voi
 
     def on_grid(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """h, E h(Ae + xi) and VoI on the axis-aligned grid with axes ``grid`` (n 1-D arrays).
@@ -225,9 +225,9 @@ class Solution:
         ndarray of bool, shape (...)
         """
         e = np.asarray(e, dtype=float)
-        inside = self._operator.inside(e)
+        inside, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta + self.J)
         with np.errstate(invalid="ignore"):
-            return ~inside | (self.value_of_information(e) >= 0)
+            return ~inside | (voi >= 0)
 
 
 class _AxisMap:
@@ -502,6 +502,12 @@ class _Operator:
         self.center = tuple(k // 2 for k in self.shape)
         self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh), self.out_shape)
         self.interpolation_T = self.interpolation.T
+        # For points e off the grid: output-grid positions straight from e, and the
+        # spline's valid range (its 4 x ... x 4 support inside the output grid).
+        self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
+        self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
+        self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
+        self._bound = np.asarray(self.half_width)[:, None] * (1 + 1e-12)
 
     def _positions(self, z: np.ndarray) -> np.ndarray:
         """Fractional output-grid indices of whitened points z, shape (n, count)."""
@@ -532,14 +538,30 @@ class _Operator:
 
     def expected_h_at(self, coefficients: np.ndarray, e: np.ndarray) -> np.ndarray:
         """F(Ae) at arbitrary points e of shape (..., n); NaN where Ae leaves the output grid."""
-        flat = e.reshape(-1, e.shape[-1])
-        positions = self._positions(self.coordinates.A_white @ (self.T_inv @ flat.T))
-        upper = np.asarray(self.out_shape)[:, None] - 1
-        valid = np.all((positions >= 1) & (positions <= upper - 2), axis=0)
+        columns = e.reshape(-1, e.shape[-1]).T
+        return self._spline_at(coefficients, columns).reshape(e.shape[:-1])
+
+    def inside_and_voi(self, coefficients: np.ndarray, e: np.ndarray, level: float) -> tuple:
+        """Whether points e of shape (..., n) lie in the box, and e'We + F(Ae) - level there.
+
+        The same as ``inside``, ``coordinates.quadratic`` and ``expected_h_at`` (to
+        rounding), with z computed once: the voi law calls this at every step.
+        """
+        columns = e.reshape(-1, e.shape[-1]).T
+        z = self.T_inv @ columns
+        inside = np.all(np.abs(z) <= self._bound, axis=0)
+        quad = np.sum(z * (self.coordinates.weight_white @ z), axis=0)
+        voi = quad + self._spline_at(coefficients, columns) - level
+        return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
+
+    def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
+        positions = self._e_to_positions @ columns + self._position_offset
+        valid = np.all((positions >= 1) & (positions <= self._last_valid), axis=0)
         values = ndimage.map_coordinates(
             coefficients, positions, order=3, prefilter=False, mode="mirror"
         )
-        return np.where(valid, values, np.nan).reshape(e.shape[:-1])
+        return np.where(valid, values, np.nan)
 
     def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-9) -> float:
         """Stationary probability of the out-of-box state under the law ``send`` (on nodes).
