@@ -337,9 +337,16 @@ def test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywher
 
 @pytest.mark.slow
 def test_an_api_killed_mid_sweep_resumes_from_the_bucket_to_an_identical_dataset(
-        api, cluster, reference, sweep_bucket):
+        api, cluster, sweep_bucket, tmp_path):
+    # More blocks (one per system) than the API keeps in flight on two workers, so that
+    # cells are left when it is killed: the workers finish what they were given.
+    document = tiny_sweep("bucket-resume", systems=12, thetas=[0.5, 2.0, 5.0])
+    store = ZarrStore(tmp_path / "reference.zarr")
+    with DaskClient(cluster.address, timeout="20s") as client:
+        assert run(document, store, client=client).status == "succeeded"
+    reference = xr.open_zarr(store.path).load()
     with httpx.Client(base_url=api.url, timeout=30) as http:
-        sweep_id = submit(http, DOCUMENT)
+        sweep_id = submit(http, document)
 
         def partly():
             record = http.get(f"/sweeps/{sweep_id}").json()
