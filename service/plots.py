@@ -48,8 +48,6 @@ from __future__ import annotations
 import io
 import math
 import numbers
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +59,7 @@ from matplotlib.ticker import PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
+from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
 __all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
@@ -204,15 +203,7 @@ def save_plot(dataset: xr.Dataset, kind: str, path, **selection) -> Path:
     The file is replaced atomically, so a reader never sees half a PNG.
     """
     path = Path(path)
-    png = render_png(dataset, kind, **selection)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as file:
-            file.write(png)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    replace_file(path, render_png(dataset, kind, **selection))
     return path
 
 

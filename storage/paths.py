@@ -26,7 +26,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 from storage.errors import DataRootError, PathError
 from storage.remote import Remote, is_url, local_path
 
-__all__ = ["PathError", "DataRoot", "parse_sweep_id"]
+__all__ = ["PathError", "DataRoot", "parse_sweep_id", "replace_file"]
 
 
 def parse_sweep_id(sweep_id: uuid.UUID | str) -> uuid.UUID:
@@ -165,14 +165,7 @@ class DataRoot:
             return
         path = self.plots_dir(sweep_id) / f"{kind}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as file:
-                file.write(png)
-            os.replace(temporary, path)
-        except BaseException:
-            os.unlink(temporary)
-            raise
+        replace_file(path, png)
 
     def scratch_dir(self, sweep_id: uuid.UUID | str) -> Path | None:
         """A local folder for the sweep's temporary files (a download being written): its
@@ -194,3 +187,16 @@ class DataRoot:
             return False
         shutil.rmtree(directory)
         return True
+
+
+def replace_file(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file beside it, so that a reader sees
+    the old file or the new one, never half of one."""
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
