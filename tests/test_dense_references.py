@@ -73,16 +73,22 @@ def test_paper_J_is_within_1e4_of_the_dense_reference(paper_solutions, paper_ref
 # --- the bracket -----------------------------------------------------------------------
 
 
+def grid_of(solution):
+    return {"points_per_dim": solution.points_per_dim, "half_width": solution.half_width}
+
+
+
 @pytest.mark.parametrize("theta, iterations", [(1.0, 3), (1.0, 5), (1.0, 8), (5.0, 5), (5.0, 12)])
-def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_references, theta,
-                                                                  iterations):
-    """min(Th - h) <= J* <= max(Th - h) for any h: here for the h of a few iterations.
+def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_references, paper_solutions,
+                                                                  theta, iterations):
+    """min(Th - h) <= J* <= max(Th - h) for any h: here for the h of a few iterations
+    from h = 0, on the automatic grid (given, so that no pilot solve starts them).
 
     The solver brackets the J* of its own discretization, which is within 1e-4 of the
     reference; these brackets are 8e-3 to 3 times J* wide (measured), far wider.
     """
     reference, _ = paper_references[theta]
-    solution = solve(paper, theta, max_iter=iterations)
+    solution = solve(paper, theta, max_iter=iterations, **grid_of(paper_solutions[theta]))
     assert not solution.converged
     assert solution.J_high - solution.J_low > 1e-3 * reference  # wide enough to mean something
     slack = 1e-4 * reference
@@ -91,8 +97,9 @@ def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_r
 
 def test_scalar_bracket_of_an_unconverged_solve_contains_the_reference_J(scalar_reference):
     model, reference, _ = scalar_reference
+    grid = grid_of(solve(model, SCALAR_THETA))
     for iterations in (2, 3, 5, 8):  # widths 3, 1.6, 0.18 and 3.2e-3 times J* (measured)
-        solution = solve(model, SCALAR_THETA, max_iter=iterations)
+        solution = solve(model, SCALAR_THETA, max_iter=iterations, **grid)
         assert solution.J_high - solution.J_low > 1e-3 * reference
         assert solution.J_low - 1e-4 * reference <= reference <= solution.J_high + 1e-4 * reference
 

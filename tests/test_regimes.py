@@ -71,21 +71,7 @@ TWO_AND_THREE = {
 }
 
 
-# Measured shortfalls of issue 8, item 2 (strict: they fail loudly once fixed). Figures
-# measured on the i8-numerics branch (the same computation as the test).
-KNOWN_SHORT = {
-    ("paper (diagonal, unstable)", 0.3): "1.1e-4 off a grid of half the spacing",
-    ("coupled (complex eigenvalues, correlated Xi)", 3.0): "7.9e-4 off a grid of half the spacing",
-    ("one output (singular Xi)", 0.05): "1.1e-3 off a grid of half the spacing: the noise axis is not yet resolved",
-    ("three state", 0.05): "1.4e-4 off a grid 0.7 times the spacing; the resolving grid is over MAX_POINTS "
-                           "(Solution.resolved is False)",
-    ("three state", 3.0): "2.5e-4 off a grid 0.7 times the spacing",
-}
-MATRIX = [
-    pytest.param(name, ratio, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_SHORT[name, ratio])]
-                 if (name, ratio) in KNOWN_SHORT else [])
-    for name in TWO_AND_THREE for ratio in (0.05, 0.3, 3.0, 30.0)
-]
+MATRIX = [pytest.param(name, ratio) for name in TWO_AND_THREE for ratio in (0.05, 0.3, 3.0, 30.0)]
 
 
 @pytest.mark.slow

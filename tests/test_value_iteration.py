@@ -342,7 +342,7 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
     fit and the Solution says so, with the spacing it wanted."""
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
     full = solve(model, 0.5)
-    capped = solve(model, 0.5, max_memory=1_500_000)
+    capped = solve(model, 0.5, max_memory=1_450_000)
     assert full.resolved and not capped.resolved
     assert capped.spacing[0] > 1.25 * capped.wanted_spacing[0]
     assert capped.points_per_dim[0] < full.points_per_dim[0]

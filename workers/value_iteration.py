@@ -30,6 +30,7 @@ smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -47,32 +48,26 @@ __all__ = ["Solution", "solve", "memory_estimate", "GridTooLargeError", "Singula
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.25, 3: 0.5}
-"""Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d."""
+AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5}
+"""Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
+With the kink correction (``_kink_correction``) J* is within 5e-5 of a grid 4 to 5
+times finer at this spacing wherever the no-send region is wide (measured on the
+systems of tests/test_regimes.py)."""
 
-RESOLVE_1D = 0.012
-"""In 1-D the spacing that resolves the no-send region is RESOLVE_1D * sqrt(inradius)
-(both in standard deviations of xi). h is kinked at the send boundary, and where the
-no-send region spans few nodes that kink, not the noise, sets the error (MODEL.md
-section 4); the kink's error in J* falls as spacing^2 / inradius. Measured on scalar
-plants (a = 1.2 to 2.2, inradius 0.035 to 2.3 sd) against a 0.0035 sd grid: at this
-spacing J* is within 5e-5."""
+RESOLVE = {1: 5, 2: 3, 3: 2}
+"""Nodes per inradius of the no-send region (noise axes), by d. Where the region
+spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
+correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
+an inradius of 0.2 standard deviations (measured as above)."""
 
-RESOLVE_1D_NODES = 100
-"""But never finer than the inradius over this many nodes, which is enough for a wide
-no-send region (inradius > 1.4 sd)."""
-
-RESOLVE = {2: 4, 3: 2}
-"""Nodes per inradius of the no-send region (noise axes), by d >= 2."""
-
-MAX_REFINEMENT = {1: 100, 2: 4, 3: 2}
+MAX_REFINEMENT = {1: 100, 2: 6, 3: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
 
 MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000}
 """Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
 rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
 
-SINGULAR_SPACING = {2: (0.05, 0.25), 3: (0.25, 0.5)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
 The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
@@ -87,6 +82,8 @@ _MAX_BOX_ROUNDS = 6
 _PILOT_SPACING = 1.0
 _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law lives
 _XI_RANK_RTOL = 1e-9
+_KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per node) at the root
+_KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
@@ -145,7 +142,7 @@ class Solution:
         d, the dimension of the subspace R that e visits; the problem is solved on R.
     resolved : bool
         Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
-        the no-send region: RESOLVE_1D, RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
+        the no-send region: RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
         or the memory limit stopped the refinement: J* may then be off by more than
         1e-4. Always True for a grid given by ``points_per_dim`` or ``half_width``.
     wanted_spacing : tuple of float
@@ -591,16 +588,86 @@ class _Operator:
         return max(out, 0.0)
 
 
-def _iterate(op: _Operator, theta: float, tol: float, max_iter: int):
-    """Relative value iteration; returns (h, h_out, J, J_low, J_high, iterations, converged)."""
-    h = np.zeros(op.shape)
-    h_out = 0.0
+def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
+    """Node values to add to h so that the trapezoid rule integrates its kink.
+
+    h = const + min(0, VoI) is kinked where VoI crosses 0, and there the trapezoid rule
+    of the convolution is only O(spacing^2) accurate, with an error that jumps with
+    where the kink falls between nodes. Along one axis, for a kink at fraction t of a
+    cell from its left node, the generalized Euler-Maclaurin formula gives
+
+        trapezoid - integral = s^2 B2(t)/2 [f'] - s^3 B3(t)/6 [f''] + O(s^4),
+
+    with f = h times the kernel, [g] = g(left of the kink) - g(right of it), and the
+    Bernoulli polynomials B2(t) = t^2 - t + 1/6, B3(t) = t^3 - 3t^2/2 + t/2. Two node
+    values on the cell, matching the formula's weight and first moment, cancel it for
+    every output point. VoI is smooth, so t and its derivatives come from the cubic
+    through the four nearest nodes. Each smoothed axis is corrected with weight one over
+    their number: the kink's error in the tensor rule is shared between its axes.
+    """
+    values = voi.ravel()
+    waiting = values < 0
+    delta = np.zeros(values.size)
+    axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
+    for axis in axes:
+        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+        ahead = [slice(None)] * voi.ndim
+        ahead[axis] = slice(None, -1)
+        crossing = np.zeros(voi.shape, dtype=bool)
+        crossing[tuple(ahead)] = np.diff(waiting.reshape(voi.shape), axis=axis)
+        left = np.flatnonzero(crossing)
+        # The cubic through the nodes start .. start + 3 (Newton form, in node units).
+        position = left // stride % length
+        low = position - np.clip(position - 1, 0, length - 4)
+        first = left - low * stride
+        p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
+        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+        v_left, v_right = values[left], values[left + stride]
+        x = low + v_left / (v_left - v_right)
+        for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
+            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+            value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+            x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+        curvature = 2 * d2 + (6 * x - 6) * d3
+        # The expansion needs the kink resolved: a root that the cubic places well, in a
+        # region at least about a node wide (curvature / slope is 1 / its half-width).
+        resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+        left, low, x, slope, curvature = (a[resolved] for a in (left, low, x, slope, curvature))
+        t = x - low
+        # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
+        # VoI on the waiting side (VoI < 0) and is flat on the other.
+        sign = np.where(waiting[left], 1.0, -1.0) / len(axes)
+        b2, b3 = t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
+        weight = sign * (b3 / 6 * curvature - b2 / 2 * slope)
+        right_value = sign * b3 / 3 * slope + t * weight
+        delta[left] += weight - right_value  # no two crossings share a left node
+        delta[left + stride] += right_value
+    return delta.reshape(voi.shape)
+
+
+def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None, corrected=True):
+    """Relative value iteration, with the kink correction of the current law (unless
+    ``corrected`` is False).
+
+    The correction delta enters as h + delta in the expectations, so each iteration is
+    the Bellman operator of the grid problem with the stage costs corrected by a recent
+    law's kink, and its span bounds that problem's J*. It is recomputed after every
+    _KINK_EVERY-th iteration (it costs as much as an iteration), and the iteration
+    stops only on a span below ``tol`` with the correction of the iteration before.
+
+    Returns (h, h_out, delta, J, J_low, J_high, iterations, converged).
+    """
+    h, h_out = (np.zeros(op.shape), 0.0) if start is None else start
+    delta = np.zeros(op.shape)
     J = J_low = J_high = math.nan
     converged = False
     iteration = 0
+    smoothed = op.coordinates.smoothed
+    fresh = not corrected  # whether delta is the correction of the last iteration's law
     for iteration in range(1, max_iter + 1):
-        coefficients = op.coefficients(h, h_out)
-        send_value = theta + op.expected_h_at_zero(h, h_out)
+        coefficients = op.coefficients(h + delta, h_out)
+        send_value = theta + op.expected_h_at_zero(h + delta, h_out)
         wait_value = op.quad + op.expected_h_on_grid(coefficients)
         Th = np.minimum(send_value, wait_value)
         difference = Th - h
@@ -609,10 +676,14 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int):
         J = float(Th[op.center])
         h = Th - J
         h_out = send_value - J
-        if J_high - J_low < tol:
+        if J_high - J_low < tol and fresh:
             converged = True
             break
-    return h, h_out, J, J_low, J_high, iteration, converged
+        if corrected:
+            fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
+            if fresh:
+                delta = _kink_correction(wait_value - send_value, smoothed)
+    return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
 def _initial_half_width(coordinates: _Coordinates, theta: float) -> np.ndarray:
@@ -670,21 +741,45 @@ def _check_half_width(half_width, n: int) -> np.ndarray:
 
 
 class _Truncation:
-    """Solve on one box, then measure the stationary mass that leaves it."""
+    """Solve on one box, then measure the stationary mass that leaves it.
 
-    def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory):
+    ``start``, (h, h_out) on its nodes, starts the iteration (``_warm_start``). A pilot
+    solve, which only has to find where the stationary law lives, goes without the kink
+    correction (``corrected=False``).
+    """
+
+    def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory, start=None,
+                 corrected=True):
+        self.theta = theta
         self.op = _Operator(coordinates, widths, shape, max_memory)
-        (self.h, self.h_out, self.J, self.J_low, self.J_high, self.iterations,
-         self.converged) = _iterate(self.op, theta, tol, max_iter)
-        self.coefficients = self.op.coefficients(self.h, self.h_out)
+        (self.h, self.h_out, delta, self.J, self.J_low, self.J_high, self.iterations,
+         self.converged) = _iterate(self.op, theta, tol, max_iter, start, corrected)
+        self.coefficients = self.op.coefficients(self.h + delta, self.h_out)
         self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
         self.send = self.wait_value - theta - self.J >= 0
-        self.boundary = _boundary_points(self.op, self.coefficients, self.wait_value - theta - self.J,
-                                         theta, self.J)
         self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50)
+
+    @functools.cached_property
+    def boundary(self) -> np.ndarray:
+        return _boundary_points(self.op, self.coefficients, self.wait_value - self.theta - self.J,
+                                self.theta, self.J)
 
     def box_is_enough(self, theta: float) -> bool:
         return self.edge_mass * theta <= _EDGE_TOLERANCE * abs(self.J)
+
+
+def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):
+    """(h, h_out) on the nodes of a new grid from a solve on another one: h = h_out +
+    min(0, VoI) with its VoI, and h_out beyond its box. Relative value iteration started
+    there takes 15-40% fewer iterations than from 0 (measured on the paper's example and
+    the coupled system). None without a previous solve."""
+    if previous is None:
+        return None
+    axes = [np.linspace(-w, w, k) for w, k in zip(widths, shape)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1) @ coordinates.from_z.T
+    inside, voi = previous.op.inside_and_voi(previous.coefficients, nodes, theta + previous.J)
+    waiting = inside & (voi < 0)  # False where voi is NaN
+    return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out
 
 
 def solve(
@@ -748,11 +843,11 @@ def solve(
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
 
-    def attempt(widths, spacing_used, tol_used):
-        shape = points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
-        return _Truncation(coordinates, theta, widths, shape, tol_used, max_iter, max_memory)
+    def shape_of(widths, spacing_used):
+        return points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
 
     rounds = 0
+    pilot = None
     if half_width is not None:
         # The smallest whitened box that holds (the projection on R of) the box in e.
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
@@ -762,13 +857,15 @@ def solve(
         for rounds in range(1, _MAX_BOX_ROUNDS + 1):
             coarse = np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
-            pilot = attempt(widths, coarse, max(tol, 1e-7))
+            shape = shape_of(widths, coarse)
+            start = _warm_start(pilot, coordinates, widths, shape, theta)
+            pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory, start,
+                                corrected=False)
             if pilot.box_is_enough(theta):
                 break
             widths = _grown(pilot.op, widths)
         extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
         widths = np.minimum(widths, extent + _BOX_MARGIN)
-        del pilot
 
     automatic = wanted = spacing
     finest = automatic / MAX_REFINEMENT.get(d, MAX_REFINEMENT[max(MAX_REFINEMENT)])
@@ -777,8 +874,10 @@ def solve(
     truncation = None
     while True:
         rounds += 1
-        truncation = None  # the last grid's memory is free for the next
-        truncation = attempt(widths, spacing, tol)
+        shape = shape_of(widths, spacing)
+        start = _warm_start(truncation or pilot, coordinates, widths, shape, theta)
+        truncation = pilot = None  # the last grid's memory is free for the next
+        truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start)
         if points is not None or half_width is not None:
             break
         box_is_enough = truncation.box_is_enough(theta)
@@ -805,16 +904,13 @@ def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
 
 
 def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automatic: np.ndarray) -> np.ndarray:
-    """The spacing that resolves the no-send region (RESOLVE_1D, RESOLVE), along the
+    """The spacing that resolves the no-send region (RESOLVE), along the
     noise axes only (the unsmoothed axes keep theirs), never coarser than ``automatic``."""
     if not len(boundary):
         return automatic
     d = coordinates.reachable_dim
     inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
-    if d == 1:
-        resolving = max(RESOLVE_1D * math.sqrt(inradius), inradius / RESOLVE_1D_NODES)
-    else:
-        resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
+    resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
     smoothed = np.asarray(coordinates.smoothed)
     return np.where(smoothed, np.minimum(resolving, automatic), automatic)
 
@@ -857,8 +953,26 @@ def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, t
     such edge the root of the (spline) VoI is found by false position, so the points
     are on the interpolated boundary, not at the nodes next to it.
     """
+    return _crossings(op.axes, voi, _voi_function(op, coefficients, theta, J))
+
+
+def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: float):
+    """VoI at points z of shape (count, d), from the spline of E h."""
+    weight = op.coordinates.weight_white
+
+    def voi_at(z):
+        positions = op._positions(op.coordinates.A_white @ z.T)
+        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False, mode="mirror")
+        return np.einsum("qi,ij,qj->q", z, weight, z) + expected - theta - J
+
+    return voi_at
+
+
+def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
+    """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
+    (values ``voi``) disagree on its sign, shape (count, d)."""
     low_voi, high_voi, lows, highs = [], [], [], []
-    axes_mesh = np.meshgrid(*op.axes, indexing="ij")
+    axes_mesh = np.meshgrid(*axes, indexing="ij")
     for axis in range(voi.ndim):
         first = [slice(None)] * voi.ndim
         second = [slice(None)] * voi.ndim
@@ -867,45 +981,67 @@ def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, t
         crossing = (a >= 0) != (b >= 0)
         if not crossing.any():
             continue
-        start = np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1)
-        step = np.zeros(voi.ndim)
-        step[axis] = op.spacing[axis]
-        lows.append(start)
-        highs.append(start + step)
+        lows.append(np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1))
+        highs.append(np.stack([m[tuple(second)][crossing] for m in axes_mesh], axis=-1))
         low_voi.append(a[crossing])
         high_voi.append(b[crossing])
     if not lows:
         return np.empty((0, voi.ndim))
     z_low, z_high = np.concatenate(lows), np.concatenate(highs)
     v_low, v_high = np.concatenate(low_voi), np.concatenate(high_voi)
-    weight = op.coordinates.weight_white
-
-    def voi_at(z):
-        positions = op._positions(op.coordinates.A_white @ z.T)
-        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False, mode="mirror")
-        return np.einsum("qi,ij,qj->q", z, weight, z) + expected - theta - J
-
-    for _ in range(8):  # Illinois false position: superlinear on a smooth VoI
+    scale = max(np.abs(v_low).max(), np.abs(v_high).max())
+    kept = np.zeros(len(v_low))  # +1 (-1): the last step kept the high (low) end
+    for _ in range(30):  # Illinois false position: superlinear on a smooth VoI
         t = v_low / (v_low - v_high)
         z = z_low + t[:, None] * (z_high - z_low)
         v = voi_at(z)
-        same = (v >= 0) == (v_low >= 0)
-        z_low = np.where(same[:, None], z, z_low)
-        v_high = np.where(same, v_high / 2, v_high)
-        v_low = np.where(same, v, v_low)
-        z_high = np.where(same[:, None], z_high, z)
-        v_low = np.where(same, v_low, v_low / 2)
-        v_high = np.where(same, v_high, v)
+        same = (v >= 0) == (v_low >= 0)  # z replaces the low end
+        # The end kept twice in a row has its value halved, so that it moves too.
+        v_high = np.where(same & (kept > 0), v_high / 2, v_high)
+        v_low = np.where(~same & (kept < 0), v_low / 2, v_low)
+        z_low, v_low = np.where(same[:, None], z, z_low), np.where(same, v, v_low)
+        z_high, v_high = np.where(same[:, None], z_high, z), np.where(same, v_high, v)
+        kept = np.where(same, 1.0, -1.0)
+        if np.all(np.abs(v) <= 1e-13 * scale):
+            break
     t = v_low / (v_low - v_high)
     return z_low + t[:, None] * (z_high - z_low)
 
 
-def _boundary_eta(op: _Operator, boundary: np.ndarray):
-    """(min, max) of e'We over boundary points z; NaN when there are none."""
+def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: float, boundary: np.ndarray):
+    """(min, max) of e'We on the send boundary; NaN when it does not cross the box.
+
+    From the boundary's crossings of the grid's edges; then each extreme is sought
+    again on lattices of 9 nodes per axis around it, 4 and 16 times finer than the
+    grid, since grid edges sample the boundary only every spacing (J* needs no finer
+    grid there, but the extremes of e'We along the boundary would be missed by up to
+    about 1e-3 of eta).
+    """
     if not len(boundary):
         return math.nan, math.nan
-    eta = np.einsum("qi,ij,qj->q", boundary, op.coordinates.weight_white, boundary)
-    return float(eta.min()), float(eta.max())
+    weight = op.coordinates.weight_white
+    voi_at = _voi_function(op, coefficients, theta, J)
+
+    def eta(z):
+        return np.einsum("qi,ij,qj->q", z, weight, z)
+
+    values = eta(boundary)
+    extremes = []
+    for pick in (np.argmin, np.argmax):
+        best = boundary[pick(values)]
+        for zoom in (4, 16):
+            step = np.asarray(op.spacing) / zoom
+            axes = tuple(centre + step_i * np.arange(-4, 5) for centre, step_i in zip(best, step))
+            mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            inside = np.all(np.abs(mesh) <= np.asarray(op.half_width), axis=-1)
+            local_voi = voi_at(mesh.reshape(-1, len(axes))).reshape(mesh.shape[:-1])
+            points = _crossings(axes, np.where(inside, local_voi, np.nan), voi_at)
+            points = points[np.isfinite(points).all(axis=1)]
+            if len(points):
+                candidates = np.vstack([best[None, :], points])
+                best = candidates[pick(eta(candidates))]
+        extremes.append(float(eta(best[None, :])[0]))
+    return extremes[0], extremes[1]
 
 
 def _display_grid(op: _Operator, n: int) -> tuple:
@@ -929,7 +1065,7 @@ def _display_grid(op: _Operator, n: int) -> tuple:
 def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n, resolved,
               wanted) -> Solution:
     op = truncation.op
-    eta_low, eta_high = _boundary_eta(op, truncation.boundary)
+    eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
     solution = Solution(
