@@ -417,3 +417,64 @@ def test_axis_map_is_the_trapezoid_rule_then_the_spline_prefilter(nodes, outputs
         np.testing.assert_allclose(axis_map.adjoint(adjoint_values, 0), expected.T @ adjoint_values,
                                    atol=1e-12)
         np.testing.assert_allclose(axis_map.forward(values.T, 1), (expected @ values).T, atol=1e-12)
+
+
+# --- the kink correction ---------------------------------------------------------------
+
+
+def _kinked_integrals(spacing, offset, voi, weight, d):
+    """The trapezoid rule of min(0, voi) * weight on a lattice of ``spacing`` shifted by
+    ``offset``, plain and with the kink correction, in d dimensions."""
+    from workers.value_iteration import _kink_correction
+
+    axis = np.arange(-6.0, 6.0 + 1e-9, spacing) + offset
+    mesh = np.meshgrid(*(axis,) * d, indexing="ij")
+    values = voi(*mesh)
+    plain = np.minimum(values, 0.0) * weight(*mesh)
+    corrected = (np.minimum(values, 0.0) + _kink_correction(values, (True,) * d)) * weight(*mesh)
+    return spacing**d * plain.sum(), spacing**d * corrected.sum()
+
+
+def test_kink_correction_makes_the_1d_trapezoid_rule_third_order():
+    """h = const + min(0, VoI) is kinked where VoI = 0. Against scipy's adaptive
+    quadrature split at the roots: plain, the error is O(spacing^2) and erratic; with the
+    correction it is 100 times smaller at every spacing and offset tried, and falls at
+    least 6-fold per halving (measured: 10-70 times smaller per halving)."""
+    def voi(x):
+        return (x - 0.37) * (x + 1.21) * (1 + 0.1 * x)
+
+    def weight(x):
+        return scipy.stats.norm.pdf(x, loc=0.3)
+
+    exact = scipy.integrate.quad(lambda x: voi(x) * weight(x), -1.21, 0.37, epsabs=1e-15)[0]
+    errors = {}
+    for spacing in (0.2, 0.1, 0.05):
+        for offset in (0.0, 0.31 * spacing, 0.77 * spacing):
+            plain, corrected = _kinked_integrals(spacing, offset, voi, weight, 1)
+            assert abs(corrected - exact) <= 1e-2 * abs(plain - exact) or abs(corrected - exact) < 1e-9
+            errors.setdefault(spacing, []).append(abs(corrected - exact))
+    assert max(errors[0.1]) * 6 <= max(errors[0.2]) and max(errors[0.05]) * 6 <= max(errors[0.1])
+
+
+@pytest.mark.slow
+def test_kink_correction_brings_coarse_2d_grids_within_3e5():
+    """The coupled system (complex eigenvalues, correlated Xi) at theta = 3 E xi'M xi:
+    on the automatic box, J* at 0.4, 0.3 and 0.25 sd against a grid of 0.15 sd.
+    Measured: 2e-6 to 2.5e-5 with the correction; without it 1e-4 to 1e-3, erratic (it
+    jumps with where the send boundary falls between nodes)."""
+    from workers.value_iteration import _Coordinates, _odd_points, _Truncation
+
+    model = model_of("coupled")
+    theta = 3 * float(np.trace(model.M @ model.Xi))
+    widths = np.asarray(solve(model, theta).box)
+    coordinates = _Coordinates(model, "one-step")
+
+    def J(spacing, corrected=True):
+        shape = tuple(_odd_points(w, spacing) for w in widths)
+        return _Truncation(coordinates, theta, widths, shape, 1e-10, 10_000, 2**31, corrected=corrected).J
+
+    reference = J(0.15)
+    corrected = [abs(J(spacing) / reference - 1) for spacing in (0.4, 0.3, 0.25)]
+    plain = [abs(J(spacing, corrected=False) / reference - 1) for spacing in (0.4, 0.3, 0.25)]
+    assert max(corrected) < 3e-5
+    assert max(plain) > 10 * max(corrected)
