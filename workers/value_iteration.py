@@ -9,7 +9,8 @@ with W = M (one-step delay) or Sigma (delay "none"). It is applied matrix-free:
 1. The grid lives in whitened coordinates z = Xi^-1/2 e, where the noise is N(0, I)
    and the Gaussian convolution F = h * N(0, I) is separable. Along each axis it is
    computed by the trapezoid rule, whose error is spectrally small on the smooth
-   parts of h and O(spacing^2) only at its kink (the send boundary).
+   parts of h and O(spacing^2) only at its kink (the send boundary); that part is
+   cancelled by node values from the Euler-Maclaurin formula (``_kink_correction``).
 2. F is smooth, so E h(Ae + xi) = F(Ae) is read off a cubic spline of F on an output
    grid that covers A applied to the box.
 3. Outside the box the law sends: its value is the value of sending, kept as one
@@ -181,7 +182,8 @@ class Solution:
     wanted_spacing: tuple = ()
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
-        "by the trapezoid rule, cubic-spline interpolation of E h at Ae; "
+        "by the trapezoid rule with its kink at the send boundary corrected "
+        "(Euler-Maclaurin), cubic-spline interpolation of E h at Ae; "
         "the law sends outside the box"
     )
     _operator: "_Operator" = field(repr=False, default=None)
@@ -698,8 +700,8 @@ def _initial_half_width(coordinates: _Coordinates, theta: float) -> np.ndarray:
     white = coordinates.T.T @ horizon_weight @ coordinates.T
     # Regularized: along a direction no stage ever weighs, the box is capped instead.
     inverse = np.linalg.inv(white + 1e-3 * np.trace(white) / d * np.eye(d))
-    half_width = np.sqrt(theta * np.clip(np.diag(inverse), 0, None)) + 3.0
-    return np.clip(half_width, 4.0, 40.0)
+    half_width = np.sqrt(theta * np.clip(np.diag(inverse), 0, None)) + 6.0
+    return np.clip(half_width, 6.0, 40.0)
 
 
 def _stationary_extent(op: _Operator, tail: float) -> np.ndarray:
@@ -970,7 +972,7 @@ def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
 
 def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
-    (values ``voi``) disagree on its sign, shape (count, d)."""
+    (values ``voi``, NaN for none) disagree on its sign, shape (count, d)."""
     low_voi, high_voi, lows, highs = [], [], [], []
     axes_mesh = np.meshgrid(*axes, indexing="ij")
     for axis in range(voi.ndim):
@@ -978,7 +980,7 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         second = [slice(None)] * voi.ndim
         first[axis], second[axis] = slice(None, -1), slice(1, None)
         a, b = voi[tuple(first)], voi[tuple(second)]
-        crossing = (a >= 0) != (b >= 0)
+        crossing = ((a >= 0) != (b >= 0)) & np.isfinite(a) & np.isfinite(b)
         if not crossing.any():
             continue
         lows.append(np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1))
@@ -1012,10 +1014,9 @@ def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
     """(min, max) of e'We on the send boundary; NaN when it does not cross the box.
 
     From the boundary's crossings of the grid's edges; then each extreme is sought
-    again on lattices of 9 nodes per axis around it, 4 and 16 times finer than the
-    grid, since grid edges sample the boundary only every spacing (J* needs no finer
-    grid there, but the extremes of e'We along the boundary would be missed by up to
-    about 1e-3 of eta).
+    again on a lattice 8 times finer than the grid, one spacing either side of it:
+    grid edges sample the boundary only every spacing, so the extremes of e'We along
+    it would be missed by up to about 1e-3 of eta (J* needs no finer grid there).
     """
     if not len(boundary):
         return math.nan, math.nan
@@ -1027,20 +1028,16 @@ def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
 
     values = eta(boundary)
     extremes = []
-    for pick in (np.argmin, np.argmax):
+    for pick, extreme in ((np.argmin, np.min), (np.argmax, np.max)):
         best = boundary[pick(values)]
-        for zoom in (4, 16):
-            step = np.asarray(op.spacing) / zoom
-            axes = tuple(centre + step_i * np.arange(-4, 5) for centre, step_i in zip(best, step))
-            mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-            inside = np.all(np.abs(mesh) <= np.asarray(op.half_width), axis=-1)
-            local_voi = voi_at(mesh.reshape(-1, len(axes))).reshape(mesh.shape[:-1])
-            points = _crossings(axes, np.where(inside, local_voi, np.nan), voi_at)
-            points = points[np.isfinite(points).all(axis=1)]
-            if len(points):
-                candidates = np.vstack([best[None, :], points])
-                best = candidates[pick(eta(candidates))]
-        extremes.append(float(eta(best[None, :])[0]))
+        step = np.asarray(op.spacing) / 8
+        axes = tuple(centre + step_i * np.arange(-8, 9) for centre, step_i in zip(best, step))
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        inside = np.all(np.abs(mesh) <= np.asarray(op.half_width), axis=-1)
+        local_voi = voi_at(mesh.reshape(-1, len(axes))).reshape(mesh.shape[:-1])
+        points = _crossings(axes, np.where(inside, local_voi, np.nan), voi_at)
+        candidates = np.vstack([best[None, :], points])
+        extremes.append(float(extreme(eta(candidates))))
     return extremes[0], extremes[1]
 
 
