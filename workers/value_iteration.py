@@ -604,8 +604,11 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
     Bernoulli polynomials B2(t) = t^2 - t + 1/6, B3(t) = t^3 - 3t^2/2 + t/2. Two node
     values on the cell, matching the formula's weight and first moment, cancel it for
     every output point. VoI is smooth, so t and its derivatives come from the cubic
-    through the four nearest nodes. Each smoothed axis is corrected with weight one over
-    their number: the kink's error in the tensor rule is shared between its axes.
+    through the four nearest nodes. In d > 1 the tensor rule's kink error is, to leading
+    order, that of the 1-D rule along any one axis (the others then integrate a smooth
+    function, but for the boundary's tangencies to their grid lines): each smoothed
+    axis is corrected with weight one over their number, which measured better than
+    any one axis alone.
     """
     values = voi.ravel()
     waiting = values < 0
