@@ -6,9 +6,14 @@ For the paper's example at theta = 0.2, 1, 5 it times ``solve`` with its automat
 grid, and the paper's method (box |e_i| <= 0.2, 60 x 60 cells, nearest-cell rounding
 with cell masses from the normal CDF, dense relative value iteration). Both errors are
 relative to a refined solve (spacing 0.1 standard deviations of xi, box 1.5 times the
-automatic one). Then a 3-D system, against a refined 3-D solve. Times are medians of
-``--repeat`` runs on one core; ratios are taken within the same run.
+automatic one); the solver's is also given against the independent dense reference of
+tests/test_dense_references.py (exact cell masses, Richardson's extrapolation of cells
+of 0.2 and 0.1 sd). Then a 3-D system, against a refined 3-D solve. Times are medians
+of ``--repeat`` runs on one core; ratios are taken within the same run.
 """
+
+DENSE_BOXES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
+"""Half-widths of the dense reference's box per theta, in noise sd (as in the test)."""
 from __future__ import annotations
 
 import argparse
@@ -26,6 +31,7 @@ import numpy as np
 import scipy.stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from independent import dense_reference, richardson  # noqa: E402
 from systems import model_of  # noqa: E402
 
 from workers.value_iteration import memory_estimate, _odd_points, solve  # noqa: E402
@@ -97,11 +103,14 @@ def main():
         paper_time, (paper_J, _) = timed(lambda: paper_method(paper, theta), max(1, args.repeat // 2))
         ours_error = abs(ours.J - reference) / reference
         paper_error = abs(paper_J - reference) / reference
+        dense = richardson(*(dense_reference(paper, theta, DENSE_BOXES[theta], width, tol=1e-9).J
+                             for width in (0.2, 0.1)))
         grid = "x".join(str(k) for k in ours.points_per_dim)
         print(f"{theta:>6.1f} | {ours_time:>11.3f} {grid:>9} {ours_error:>10.1e} | "
               f"{paper_time:>8.3f} {paper_error:>10.1e} | {paper_time / ours_time:>7.1f}x "
               f"{paper_error / max(ours_error, 1e-12):>12.0f}x")
         print(f"{'':>6}   J* = {ours.J:.6f} (refined {reference:.6f}, paper's method {paper_J:.6f}); "
+              f"{abs(ours.J - dense) / dense:.1e} off the dense reference {dense:.6f}; "
               f"memory estimate {memory_estimate(ours.points_per_dim, ours._operator.out_shape, ours._operator.spacing) / 2**20:.0f} MB")
 
     theta = 1.0
