@@ -11,9 +11,6 @@ tests/test_dense_references.py (exact cell masses, Richardson's extrapolation of
 of 0.2 and 0.1 sd). Then a 3-D system, against a refined 3-D solve. Times are medians
 of ``--repeat`` runs on one core; ratios are taken within the same run.
 """
-
-DENSE_BOXES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
-"""Half-widths of the dense reference's box per theta, in noise sd (as in the test)."""
 from __future__ import annotations
 
 import argparse
@@ -35,6 +32,9 @@ from independent import dense_reference, richardson  # noqa: E402
 from systems import model_of  # noqa: E402
 
 from workers.value_iteration import memory_estimate, _odd_points, solve  # noqa: E402
+
+DENSE_BOXES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
+"""Half-widths of the dense reference's box per theta, in noise sd (as in the test)."""
 
 
 def paper_method(model, theta, *, half_width=0.2, cells=60, tol=1e-9, max_iter=10_000):
