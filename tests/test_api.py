@@ -364,6 +364,10 @@ def test_three_sweeps_with_a_limit_of_two_one_queues_and_all_finish(tmp_path):
         assert records[2]["started_at"] >= min(records[0]["finished_at"], records[1]["finished_at"])
 
 
+# Slow (10 s): the same claim runs by default on the deployed topology, in
+# test_drills.test_api_killed_mid_sweep_and_started_again_resumes_to_an_identical_dataset;
+# an embedded cluster killed with its coordinator is test_sweep's coordinator drill.
+@pytest.mark.slow
 def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
     document = tiny_sweep("restart", systems=4, thetas=[0.5, 2.0, 5.0])
     server = Server(tmp_path / "data").start()

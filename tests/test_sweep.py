@@ -241,6 +241,10 @@ def test_result_does_not_depend_on_worker_count_or_batch_size(
 # --- failures ---------------------------------------------------------------------------------
 
 
+# Slow (8 s, a cluster of its own): by default a worker is killed mid-sweep in
+# test_drills.test_worker_killed_mid_sweep_and_replaced_the_sweep_completes_identical and
+# test_object_store.test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywhere.
+@pytest.mark.slow
 def test_worker_killed_mid_sweep_loses_nothing(reference, tmp_path):
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
     client = Client(cluster)
