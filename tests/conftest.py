@@ -8,3 +8,28 @@ for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 # The shared test plants live beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))
+
+
+# Seconds each of the longest modules takes on this machine (pytest --durations=0, one
+# process). The default run shares the modules among two pytest-xdist workers, a module
+# at a time, in collection order: the longest go first, so that none is left to finish
+# alone at the end.
+MODULE_SECONDS = {
+    "test_sweep.py": 85, "test_drills.py": 53, "test_cli.py": 42, "test_api.py": 35,
+    "test_pages.py": 30, "test_object_store.py": 30, "test_client.py": 26,
+    "test_value_iteration.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
+}
+
+
+def pytest_collection_modifyitems(items):
+    """The longest modules first; one node id per schemathesis item.
+
+    pytest 9 builds an item's id from its original name and its parametrization, and
+    schemathesis passes neither, so its items of one test (``test[GET /health]``, ...)
+    share one id; pytest-xdist schedules by id and would run one of them.
+    """
+    for item in items:
+        name, original = item.name, getattr(item, "originalname", item.name)
+        if name != original and item.nodeid.endswith(f"::{original}"):
+            item._id = item._id.with_params(name[len(original) + 1:-1])
+    items.sort(key=lambda item: -MODULE_SECONDS.get(item.path.name, 0))  # stable: in-module order kept
