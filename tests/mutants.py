@@ -105,7 +105,10 @@ def run(mutant: Mutant, tests, verbose: bool) -> tuple[str, str]:
         else:
             return "stale", ""
         env = {**os.environ, "PYTHONPATH": str(scratch)}
-        command = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests]
+        # -n 0: in one process (pytest-xdist reports a stop at the first failure, -x, as
+        # an interruption, exit 2, not as a failure)
+        command = [sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", "-n", "0",
+                   *tests]
         result = subprocess.run(command, cwd=scratch, env=env, capture_output=not verbose, text=True)
     if result.returncode not in (0, 1):
         tail = "" if verbose else (result.stdout or "")[-2000:] + (result.stderr or "")[-2000:]
