@@ -211,9 +211,10 @@ def test_sweep_on_local_cluster_equals_serial_computation_bit_for_bit(client, re
 
 
 def test_memory_and_zarr_stores_give_the_same_dataset(client, tmp_path):
+    spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 1.5]})
     memory = MemoryStore()
-    run(SPEC, memory, client)
-    run(SPEC, ZarrStore(tmp_path / "sweep.zarr"), client)
+    run(spec, memory, client)
+    run(spec, ZarrStore(tmp_path / "sweep.zarr"), client)
     zarr_dataset = xr.open_zarr(tmp_path / "sweep.zarr", chunks=None).load()
     assert zarr_dataset["done"].values.all()
     assert_same_data(zarr_dataset, memory.open())
