@@ -222,7 +222,10 @@ def test_memory_and_zarr_stores_give_the_same_dataset(client, tmp_path):
         assert zarr_dataset.attrs[name] == memory.open().attrs[name], name
 
 
-@pytest.mark.parametrize("workers_count, cells_per_task", [(1, 1), (2, 3)])
+# (1, 1) is slow (a cluster of its own, 4-6 s). By default (2, 3) matches the serial
+# reference (one process, 4 cells a task); one cell a task matches it in the cancel test,
+# and run()'s own embedded cluster in the coordinator drill and the command line's run.
+@pytest.mark.parametrize("workers_count, cells_per_task", [pytest.param(1, 1, marks=pytest.mark.slow), (2, 3)])
 def test_result_does_not_depend_on_worker_count_or_batch_size(
     client, reference, monkeypatch, workers_count, cells_per_task
 ):
