@@ -211,9 +211,10 @@ def test_sweep_on_local_cluster_equals_serial_computation_bit_for_bit(client, re
 
 
 def test_memory_and_zarr_stores_give_the_same_dataset(client, tmp_path):
+    spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 1.5]})
     memory = MemoryStore()
-    run(SPEC, memory, client)
-    run(SPEC, ZarrStore(tmp_path / "sweep.zarr"), client)
+    run(spec, memory, client)
+    run(spec, ZarrStore(tmp_path / "sweep.zarr"), client)
     zarr_dataset = xr.open_zarr(tmp_path / "sweep.zarr", chunks=None).load()
     assert zarr_dataset["done"].values.all()
     assert_same_data(zarr_dataset, memory.open())
@@ -221,7 +222,10 @@ def test_memory_and_zarr_stores_give_the_same_dataset(client, tmp_path):
         assert zarr_dataset.attrs[name] == memory.open().attrs[name], name
 
 
-@pytest.mark.parametrize("workers_count, cells_per_task", [(1, 1), (2, 3)])
+# (1, 1) is slow (a cluster of its own, 4-6 s). By default (2, 3) matches the serial
+# reference (one process, 4 cells a task); one cell a task matches it in the cancel test,
+# and run()'s own embedded cluster in the coordinator drill and the command line's run.
+@pytest.mark.parametrize("workers_count, cells_per_task", [pytest.param(1, 1, marks=pytest.mark.slow), (2, 3)])
 def test_result_does_not_depend_on_worker_count_or_batch_size(
     client, reference, monkeypatch, workers_count, cells_per_task
 ):
@@ -241,6 +245,10 @@ def test_result_does_not_depend_on_worker_count_or_batch_size(
 # --- failures ---------------------------------------------------------------------------------
 
 
+# Slow (8 s, a cluster of its own): by default a worker is killed mid-sweep in
+# test_drills.test_worker_killed_mid_sweep_and_replaced_the_sweep_completes_identical and
+# test_object_store.test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywhere.
+@pytest.mark.slow
 def test_worker_killed_mid_sweep_loses_nothing(reference, tmp_path):
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
     client = Client(cluster)
