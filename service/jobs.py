@@ -353,7 +353,9 @@ class Sweeps:
                     continue
                 if item.stopping:
                     return
-                if outcome.status == "succeeded" or not self._lost(item, connection):
+                # A run the user cancelled ended for that (an interrupt sets cancel too).
+                cancelled = item.cancel.is_set() and not item.interrupted
+                if outcome.status == "succeeded" or cancelled or not self._lost(item, connection):
                     break
                 # The scheduler went away under this run: its cells were lost, not failed.
                 _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
