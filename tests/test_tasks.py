@@ -90,8 +90,8 @@ def test_the_coordinator_records_what_a_value_iteration_failure_left_out(monkeyp
 
 def test_a_real_sweep_stores_the_threshold_laws_of_a_cell_whose_value_iteration_refuses(tmp_path):
     """No patch: a 99**3 grid (under the sweep's grid-point limit) on a plant with
-    A = 2 I needs about 1.2 GB, which value iteration refuses before allocating it
-    (GridTooLargeError, over its 1 GiB). The sweep
+    A = 3 I needs about 1.4 GB (its output grid covers 3 times the box), which value
+    iteration refuses before allocating it (GridTooLargeError, over its 1 GiB). The sweep
     still finishes; every threshold law's cost is stored, and the errors name each
     variable left out."""
     from dask.distributed import Client, LocalCluster
@@ -101,7 +101,7 @@ def test_a_real_sweep_stores_the_threshold_laws_of_a_cell_whose_value_iteration_
 
     spec = load_spec({
         "name": "refused",
-        "systems": [{"label": "three", "A": (2 * np.eye(3)).tolist(), "B": np.eye(3).tolist(),
+        "systems": [{"label": "three", "A": (3 * np.eye(3)).tolist(), "B": np.eye(3).tolist(),
                      "C": np.eye(3).tolist(), "W": (0.01 * np.eye(3)).tolist(), "V": (0.01 * np.eye(3)).tolist(),
                      "Q": np.eye(3).tolist(), "R": np.eye(3).tolist()}],
         "theta": [0.5, 2.0],

@@ -338,20 +338,26 @@ def test_unstable_scalar_with_a_narrow_no_send_region_solves_fast_and_resolved(a
 
 
 def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
-    """Under a memory limit too small for the resolving spacing, the grid is coarsened to
-    fit and the Solution says so, with the spacing it wanted."""
+    """Under memory limits below what the resolving grid needs, the grid is coarsened to
+    fit (or refused, when not even the pilot fits), and ``resolved`` says whether it is
+    still within 1.25 times the spacing it wanted; a tight enough limit makes it False."""
     from workers.value_iteration import memory_estimate
 
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
     full = solve(model, 0.5)
     op = full._operator
-    # Of the estimate, about 1 MB is fixed (and the coarse pilot needs little more);
-    # the limit leaves 70% of the rest, which the grid has to fit.
-    limit = 2**20 + 0.7 * (memory_estimate(op.shape, op.out_shape, op.spacing) - 2**20)
-    capped = solve(model, 0.5, max_memory=int(limit))
-    assert full.resolved and not capped.resolved
-    assert capped.spacing[0] > 1.25 * capped.wanted_spacing[0]
-    assert capped.points_per_dim[0] < full.points_per_dim[0]
+    need = memory_estimate(op.shape, op.out_shape, op.spacing)
+    assert full.resolved
+    unresolved = 0
+    for fraction in (0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65):  # of what it needs beyond the fixed 1 MB
+        try:
+            capped = solve(model, 0.5, max_memory=int(2**20 + fraction * (need - 2**20)))
+        except GridTooLargeError:
+            continue
+        assert capped.points_per_dim[0] < full.points_per_dim[0]
+        assert capped.resolved == (capped.spacing[0] <= 1.25 * capped.wanted_spacing[0])
+        unresolved += not capped.resolved
+    assert unresolved
 
 
 def test_a_no_send_region_finer_than_the_refinement_bound_is_not_resolved():

@@ -446,7 +446,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
     (tests/test_value_iteration.py checks it)."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
-    interpolation = nodes * 4**d * 14  # CSR values and int32 indices, and the weights while built
+    interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
@@ -502,8 +502,14 @@ class _Operator:
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
         ).reshape(self.shape)
         self.center = tuple(k // 2 for k in self.shape)
-        self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh), self.out_shape)
+        # h(-z) = h(z) (MODEL.md section 4), and the grids are symmetric: the node of flat
+        # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
+        # So E h is interpolated at the first half of the nodes only, and mirrored.
+        self.half = (mesh.shape[1] + 1) // 2
+        self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
+                                                   self.out_shape)
         self.interpolation_T = self.interpolation.T
+        self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
         # For points e off the grid: output-grid positions straight from e, and the
         # spline's valid range (its 4 x ... x 4 support inside the output grid).
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
@@ -530,8 +536,16 @@ class _Operator:
         return float(h_out + value)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
-        """F(Az) at every node z of the box."""
-        return (self.interpolation @ coefficients.ravel()).reshape(self.shape)
+        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them)."""
+        half = self.interpolation @ coefficients.ravel()
+        return np.concatenate([half, half[-2::-1]]).reshape(self.shape)
+
+    def _spread(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
+        ``mass`` on the nodes: where it lands on the output grid."""
+        landed = self.interpolation_T @ mass.ravel()[:self.half]
+        # The mirrored nodes land mirrored; the centre is its own mirror.
+        return (landed + (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]).reshape(self.out_shape)
 
     def inside(self, e: np.ndarray) -> np.ndarray:
         z = e @ self.T_inv.T
@@ -583,7 +597,7 @@ class _Operator:
         for _ in range(iterations):
             moving = np.where(waiting, mass, 0.0)
             restarting = mass.sum() - moving.sum() + out
-            adjoint = (self.interpolation_T @ moving.ravel()).reshape(self.out_shape)
+            adjoint = self._spread(moving)
             for axis, axis_map in enumerate(self.maps):
                 adjoint = axis_map.adjoint(adjoint, axis)
             new_mass = restarting * restart + adjoint
