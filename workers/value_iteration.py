@@ -632,8 +632,9 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
     """
     values = voi.ravel()
     waiting = values < 0
-    delta = np.zeros(values.size)
     axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
+    # The crossed edges of every smoothed axis, together: left node, stride, position.
+    lefts, strides, positions, lengths = [], [], [], []
     for axis in axes:
         length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
         ahead = [slice(None)] * voi.ndim
@@ -641,33 +642,38 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
         crossing = np.zeros(voi.shape, dtype=bool)
         crossing[tuple(ahead)] = np.diff(waiting.reshape(voi.shape), axis=axis)
         left = np.flatnonzero(crossing)
-        # The cubic through the nodes start .. start + 3 (Newton form, in node units).
-        position = left // stride % length
-        low = position - np.clip(position - 1, 0, length - 4)
-        first = left - low * stride
-        p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
-        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
-        v_left, v_right = values[left], values[left + stride]
-        x = low + v_left / (v_left - v_right)
-        for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
-            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-            value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
-            x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+        lefts.append(left)
+        strides.append(np.full(left.size, stride))
+        positions.append(left // stride % length)
+        lengths.append(np.full(left.size, length))
+    left, stride, position, length = (np.concatenate(a) for a in (lefts, strides, positions, lengths))
+    # The cubic through the nodes start .. start + 3 (Newton form, in node units).
+    low = position - np.clip(position - 1, 0, length - 4)
+    first = left - low * stride
+    p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
+    d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+    v_left, v_right = values[left], values[left + stride]
+    x = low + v_left / (v_left - v_right)
+    for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
         slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-        curvature = 2 * d2 + (6 * x - 6) * d3
-        # The expansion needs the kink resolved: a root that the cubic places well, in a
-        # region at least about a node wide (curvature / slope is 1 / its half-width).
-        resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
-        left, low, x, slope, curvature = (a[resolved] for a in (left, low, x, slope, curvature))
-        t = x - low
-        # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
-        # VoI on the waiting side (VoI < 0) and is flat on the other.
-        sign = np.where(waiting[left], 1.0, -1.0) / len(axes)
-        b2, b3 = t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
-        weight = sign * (b3 / 6 * curvature - b2 / 2 * slope)
-        right_value = sign * b3 / 3 * slope + t * weight
-        delta[left] += weight - right_value  # no two crossings share a left node
-        delta[left + stride] += right_value
+        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+        x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+    slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+    curvature = 2 * d2 + (6 * x - 6) * d3
+    # The expansion needs the kink resolved: a root that the cubic places well, in a
+    # region at least about a node wide (curvature / slope is 1 / its half-width).
+    resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+    left, stride, low, x, slope, curvature = (a[resolved] for a in (left, stride, low, x, slope, curvature))
+    t = x - low
+    # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
+    # VoI on the waiting side (VoI < 0) and is flat on the other.
+    sign = np.where(waiting[left], 1.0, -1.0) / len(axes)
+    b2, b3 = t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
+    weight = sign * (b3 / 6 * curvature - b2 / 2 * slope)
+    right_value = sign * b3 / 3 * slope + t * weight
+    # Edges of different axes may share a node: sum with bincount.
+    delta = np.bincount(left, weight - right_value, minlength=values.size)
+    delta += np.bincount(left + stride, right_value, minlength=values.size)
     return delta.reshape(voi.shape)
 
 
