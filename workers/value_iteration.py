@@ -545,7 +545,8 @@ class _Operator:
         ``mass`` on the nodes: where it lands on the output grid."""
         landed = self.interpolation_T @ mass.ravel()[:self.half]
         # The mirrored nodes land mirrored; the centre is its own mirror.
-        return (landed + (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]).reshape(self.out_shape)
+        mirrored = (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]
+        return (landed + mirrored).reshape(self.out_shape)
 
     def inside(self, e: np.ndarray) -> np.ndarray:
         z = e @ self.T_inv.T
