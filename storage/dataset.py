@@ -72,6 +72,7 @@ __all__ = [
     "SYSTEM_SCALARS",
     "CELL_SCALARS",
     "CELL_FLAGS",
+    "LATER_CELL_VARIABLES",
     "GRID_FUNCTIONS",
     "POLICY_RESULTS",
     "CURVES",
@@ -123,8 +124,13 @@ CELL_SCALARS = {
 }
 CELL_FLAGS = {
     "vi_converged": "value iteration met its tolerance",
+    "vi_resolved": "value iteration's automatic grid is as fine as its accuracy rules ask "
+                   "(where False, a bound stopped it and J_opt may be off by more than 1e-4)",
     "done": "the cell is finished; trust its values only where this is True",
 }
+LATER_CELL_VARIABLES = frozenset({"vi_resolved"})
+"""Cell variables added after stores were first laid out: a store laid out without one
+takes its cells without it (``Schema.prepare_cell``), so that it still resumes."""
 GRID_FUNCTIONS = {
     "h": "relative value function h(e) on the grid",
     "Eh": "E h(Ae + xi) on the grid",

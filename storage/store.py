@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from storage.dataset import PADDED_DIMS
+from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS
 from storage.errors import StoreError
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
@@ -133,6 +133,8 @@ class Schema:
             if name == "done":
                 raise StoreError("done: set by the store once the cell's data is written")
             if name not in self.cell:
+                if name in LATER_CELL_VARIABLES:
+                    continue  # a store laid out before this variable existed
                 raise StoreError(f"{name}: not a cell variable of this dataset")
             prepared[name] = self._full(name, value, 2)
         return prepared

@@ -169,6 +169,15 @@ class StoreContract:
         with pytest.raises(StoreError, match="J_best: not a cell variable"):
             store.write_cell(0, 0, {"J_best": 1.0})
 
+    def test_a_store_laid_out_before_a_later_variable_takes_cells_without_it(self, empty):
+        """A store of an earlier version has no vi_resolved: its cells are written (and a
+        sweep on it resumes) without it, the rest as given."""
+        empty.create(make_template().drop_vars("vi_resolved"))
+        empty.write_cell(0, 1, {"J_opt": 2.5, "vi_resolved": True})
+        data = empty.open().load()
+        assert "vi_resolved" not in data
+        assert float(data["J_opt"][0, 1]) == 2.5 and bool(data["done"][0, 1])
+
     def test_done_cannot_be_written_by_the_caller(self, store):
         with pytest.raises(StoreError, match="done: set by the store"):
             store.write_cell(0, 0, {"done": True})
@@ -501,7 +510,7 @@ def test_template_has_the_dims_of_the_spec():
     assert list(dataset["system"].values) == LABELS
     expected = {"A", "B", "C", "W", "V", "Q", "R", "S", "L", "Sigma", "M", "P_prior", "P_post",
                 "K", "Xi", "base", "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations",
-                "vi_converged", "edge_mass", "eta_low", "eta_high", "grid_e0", "grid_e1",
+                "vi_converged", "vi_resolved", "edge_mass", "eta_low", "eta_high", "grid_e0", "grid_e1",
                 "grid_e2", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
                 "regulation", "param", "curve_param", "curve_cost", "curve_rate",
                 "curve_regulation", "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done"}

@@ -87,7 +87,7 @@ RESERVED_NAMES = frozenset({
     IDENTITY, "system", "theta", "policy", "k", "row", "col",
     # the dataset's variables (storage.dataset; tests/test_parametric.py pins the match)
     *PLANT_MATRICES, *DERIVED_MATRICES, "base",
-    "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged", "edge_mass",
+    "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged", "vi_resolved", "edge_mass",
     "eta_low", "eta_high", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
     "regulation", "param", "curve_param", "curve_cost", "curve_rate", "curve_regulation",
     "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done", "format",

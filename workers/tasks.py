@@ -175,7 +175,7 @@ class _CellValues(dict):
 
 
 VALUE_ITERATION_VARIABLES = ("J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged",
-                             "edge_mass", "eta_low", "eta_high", "h", "Eh", "voi")
+                             "vi_resolved", "edge_mass", "eta_low", "eta_high", "h", "Eh", "voi")
 """The cell variables that come from value iteration (with the grid coordinates)."""
 
 
@@ -223,7 +223,8 @@ def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> t
         values.update({
             "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,
             "Psi_opt": base + solution.J, "vi_iterations": solution.iterations,
-            "vi_converged": solution.converged, "edge_mass": solution.edge_mass,
+            "vi_converged": solution.converged, "vi_resolved": solution.resolved,
+            "edge_mass": solution.edge_mass,
             "eta_low": solution.eta_low, "eta_high": solution.eta_high,
             "h": h, "Eh": Eh, "voi": voi,
             **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
