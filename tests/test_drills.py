@@ -311,14 +311,14 @@ def test_a_full_data_disk_fails_the_sweep_with_the_reason_harms_nothing_and_retr
 @pytest.mark.slow
 def test_a_cell_over_the_workers_memory_limit_fails_with_the_reason_and_the_rest_finish(tmp_path):
     # half_width is in units of e, the spacing follows each system's noise: the quiet system's
-    # 1321 x 1505 grid needs about 860 MB (under the solver's 1 GiB, so it is not refused),
+    # 1561 x 1777 grid needs about 900 MiB (under the solver's 1 GiB, so it is not refused),
     # the noisy one's a few MB
     paper = {"A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
              "Q": [[1, 0], [0, 1]], "R": 1}
     document = {
         "name": "memory",
         "systems": [{"label": "noisy", **paper, "W": [[1e-3, 0], [0, 1e-3]], "V": [[1e-3, 0], [0, 1e-3]]},
-                    {"label": "quiet", **paper, "W": [[1e-6, 0], [0, 1e-6]], "V": [[1e-6, 0], [0, 1e-6]]}],
+                    {"label": "quiet", **paper, "W": [[2.8e-7, 0], [0, 2.8e-7]], "V": [[2.8e-7, 0], [0, 2.8e-7]]}],
         "theta": [0.5, 2.0],
         "value_iteration": {"half_width": 0.2},
         "monte_carlo": {"trials": 50, "horizon": 100, "parameters": 10, "seed": 3},
