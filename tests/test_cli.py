@@ -230,3 +230,13 @@ def test_main_refuses_a_malformed_environment(monkeypatch, capsys):
     monkeypatch.setitem(os.environ, "VOI_SWEEP_MAX_RUNNING", "many")
     assert service.cli.main(["list", "--url", "http://127.0.0.1:1"]) == 2
     assert capsys.readouterr().err.startswith("voi-sweep: error: invalid configuration: max_running")
+
+
+def test_client_commands_start_without_xarray_zarr_fastapi_or_dask():
+    """A client command (list, status, cancel...) reads its settings and talks HTTP: it
+    loads none of the service's heavy libraries (it took 0.85 s with them, 0.3 s without)."""
+    heavy = ("xarray", "zarr", "fastapi", "dask", "scipy")
+    code = ("import sys, service.cli, service.client, service.config, storage.errors; "
+            f"print([name for name in {heavy!r} if name in sys.modules])")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert loaded.stdout.strip() == "[]"
