@@ -28,13 +28,10 @@ import numpy as np
 import scipy.stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from independent import dense_reference, richardson  # noqa: E402
+from independent import PAPER_BOXES, dense_reference, richardson  # noqa: E402
 from systems import model_of  # noqa: E402
 
 from workers.value_iteration import memory_estimate, _odd_points, solve  # noqa: E402
-
-DENSE_BOXES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
-"""Half-widths of the dense reference's box per theta, in noise sd (as in the test)."""
 
 
 def paper_method(model, theta, *, half_width=0.2, cells=60, tol=1e-9, max_iter=10_000):
@@ -103,7 +100,7 @@ def main():
         paper_time, (paper_J, _) = timed(lambda: paper_method(paper, theta), max(1, args.repeat // 2))
         ours_error = abs(ours.J - reference) / reference
         paper_error = abs(paper_J - reference) / reference
-        dense = richardson(*(dense_reference(paper, theta, DENSE_BOXES[theta], width, tol=1e-9).J
+        dense = richardson(*(dense_reference(paper, theta, PAPER_BOXES[theta], width, tol=1e-9).J
                              for width in (0.2, 0.1)))
         grid = "x".join(str(k) for k in ours.points_per_dim)
         print(f"{theta:>6.1f} | {ours_time:>11.3f} {grid:>9} {ours_error:>10.1e} | "

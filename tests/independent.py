@@ -20,6 +20,12 @@ import numpy as np
 from scipy.special import ndtr
 
 
+PAPER_BOXES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
+"""theta: half-width of the dense box per axis, in noise sd, for the paper's example. Each
+holds the stationary law: growing it by 2-4 sd (to 10 x 15, 9 x 17, 12 x 21) moved the
+dense J by under 1e-15."""
+
+
 @dataclass(frozen=True)
 class DenseSolution:
     J: float

@@ -58,10 +58,7 @@ MUTANTS = (
         "edge_mass from one step of the stationary chain instead of its fixed point",
         (("workers/value_iteration.py",
           "stationary_out_mass(self.send, iterations=2 * self.iterations + 50,",
-          "stationary_out_mass(self.send, iterations=1,"),
-         ("workers/value_iteration.py",
-          "stationary_out_mass(self.send, iterations=2 * self.iterations + 50)",
-          "stationary_out_mass(self.send, iterations=1)")),
+          "stationary_out_mass(self.send, iterations=1,"),),
         ("tests/test_edge_mass_simulated.py",),
     ),
     Mutant(

@@ -14,14 +14,11 @@ from scipy import ndimage
 
 from workers.value_iteration import solve
 
-from independent import dense_reference, richardson
+from independent import PAPER_BOXES, dense_reference, richardson
 from systems import model_of
 
-# theta: half-width of the dense box per axis, in noise sd. Each holds the stationary law:
-# growing it by 2-4 sd (to 10 x 15, 9 x 17, 12 x 21) moved the dense J by under 1e-15.
-# Cells of 0.2 and 0.1 sd. Measured Richardson error (against the pair 0.1 and 0.05 sd):
-# 1.5e-5, 9e-7 and 6e-7 relative.
-PAPER_CASES = {0.2: (8, 13), 1.0: (7, 14), 5.0: (10, 18)}
+# The paper's cases: PAPER_BOXES, in cells of 0.2 and 0.1 sd. Measured Richardson error
+# (against the pair 0.1 and 0.05 sd): 1.5e-5, 9e-7 and 6e-7 relative.
 SCALAR_THETA = 1.0
 
 
@@ -34,7 +31,7 @@ def paper():
 def paper_references(paper):
     """theta -> (reference J, the finer dense solution)."""
     references = {}
-    for theta, box in PAPER_CASES.items():
+    for theta, box in PAPER_BOXES.items():
         coarse_solution = dense_reference(paper, theta, box, 0.2, tol=1e-9)
         fine_solution = dense_reference(paper, theta, box, 0.1, tol=1e-9)
         references[theta] = (richardson(coarse_solution.J, fine_solution.J), fine_solution)
@@ -43,7 +40,7 @@ def paper_references(paper):
 
 @pytest.fixture(scope="module")
 def paper_solutions(paper):
-    return {theta: solve(paper, theta) for theta in PAPER_CASES}
+    return {theta: solve(paper, theta) for theta in PAPER_BOXES}
 
 
 @pytest.fixture(scope="module")
@@ -59,12 +56,12 @@ def scalar_reference():
 # --- J* ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("theta", sorted(PAPER_CASES))
+@pytest.mark.parametrize("theta", sorted(PAPER_BOXES))
 def test_paper_J_is_within_1e4_of_the_dense_reference(paper_solutions, paper_references, theta):
     """The README's 1e-4 claim for the paper's 2-D example, against an independent solve.
 
-    Measured: 3.0e-5, 2.8e-5 and 9.0e-6 relative at theta = 0.2, 1 and 5 (4.6e-5, 2.9e-5
-    and 9.6e-6 against the finer pair 0.1 and 0.05 sd; the README's table has the same).
+    Measured: 5.4e-5, 1.7e-5 and 4.5e-6 relative at theta = 0.2, 1 and 5 (7.0e-5, 1.6e-5
+    and 5.1e-6 against the finer pair 0.1 and 0.05 sd; the README's table has the first).
     """
     reference, _ = paper_references[theta]
     assert paper_solutions[theta].J == pytest.approx(reference, rel=1e-4)
@@ -117,7 +114,7 @@ def test_scalar_h_matches_the_dense_reference(scalar_reference):
     np.testing.assert_allclose(h, dense.h[inside], rtol=0, atol=1e-4 * SCALAR_THETA)
 
 
-@pytest.mark.parametrize("theta", sorted(PAPER_CASES))
+@pytest.mark.parametrize("theta", sorted(PAPER_BOXES))
 def test_paper_h_matches_the_dense_reference(paper_solutions, paper_references, theta):
     _, dense = paper_references[theta]
     solution = paper_solutions[theta]
@@ -137,7 +134,7 @@ def test_scalar_law_sends_where_the_dense_reference_sends(scalar_reference):
     np.testing.assert_array_equal(solution.policy(dense.centers[0][:, None]), dense.send)
 
 
-@pytest.mark.parametrize("theta", sorted(PAPER_CASES))
+@pytest.mark.parametrize("theta", sorted(PAPER_BOXES))
 def test_paper_law_sends_where_the_dense_reference_sends(paper_solutions, paper_references, theta):
     """Inside the solver's box, the laws differ only next to the dense law's boundary."""
     _, dense = paper_references[theta]

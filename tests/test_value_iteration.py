@@ -451,7 +451,8 @@ def test_kink_correction_makes_the_1d_trapezoid_rule_third_order():
     """h = const + min(0, VoI) is kinked where VoI = 0. Against scipy's adaptive
     quadrature split at the roots: plain, the error is O(spacing^2) and erratic; with the
     correction it is 100 times smaller at every spacing and offset tried, and falls at
-    least 6-fold per halving (measured: 10-70 times smaller per halving)."""
+    least 6-fold per halving (measured: 180-840 times smaller than plain, and its largest
+    16 times smaller per halving, as O(spacing^4))."""
     def voi(x):
         return (x - 0.37) * (x + 1.21) * (1 + 0.1 * x)
 
@@ -472,7 +473,7 @@ def test_kink_correction_makes_the_1d_trapezoid_rule_third_order():
 def test_kink_correction_brings_coarse_2d_grids_within_3e5():
     """The coupled system (complex eigenvalues, correlated Xi) at theta = 3 E xi'M xi:
     on the automatic box, J* at 0.4, 0.3 and 0.25 sd against a grid of 0.15 sd.
-    Measured: 2e-6 to 2.5e-5 with the correction; without it 1e-4 to 1e-3, erratic (it
+    Measured: 2.5e-6 to 2.8e-5 with the correction; without it 1e-4 to 1e-3, erratic (it
     jumps with where the send boundary falls between nodes)."""
     from workers.value_iteration import _Coordinates, _odd_points, _Truncation
 

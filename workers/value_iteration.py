@@ -52,9 +52,9 @@ MAX_MEMORY_BYTES = 2**30
 
 AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
-With the kink correction (``_kink_correction``) J* is within 5e-5 of a grid 4 to 5
-times finer at this spacing wherever the no-send region is wide (measured on the
-systems of tests/test_regimes.py)."""
+With the kink correction (``_kink_correction``) J* is within 7e-5 of a grid 4 to 5
+times finer at this spacing where the no-send region's inradius is above 1 sd
+(measured on the systems of tests/test_regimes.py and the paper's example)."""
 
 RESOLVE = {1: 5, 2: 3, 3: 2}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
@@ -776,9 +776,8 @@ class _Truncation:
     """Solve on one box, then measure the stationary mass that leaves it.
 
     ``start``, (h, h_out, stationary mass) on its nodes, starts the iterations
-    (``_warm_start``). A pilot
-    solve, which only has to find where the stationary law lives, goes without the kink
-    correction (``corrected=False``).
+    (``_warm_start``). A pilot solve, which only has to find where the stationary law
+    lives, goes without the kink correction (``corrected=False``).
     """
 
     def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory, start=None,
@@ -799,8 +798,8 @@ class _Truncation:
         return _boundary_points(self.op, self.coefficients, self.wait_value - self.theta - self.J,
                                 self.theta, self.J)
 
-    def box_is_enough(self, theta: float) -> bool:
-        return self.edge_mass * theta <= _EDGE_TOLERANCE * abs(self.J)
+    def box_is_enough(self) -> bool:
+        return self.edge_mass * self.theta <= _EDGE_TOLERANCE * abs(self.J)
 
 
 def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):
@@ -902,7 +901,7 @@ def solve(
             start = _warm_start(pilot, coordinates, widths, shape, theta)
             pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory,
                                 start, corrected=False)
-            if pilot.box_is_enough(theta):
+            if pilot.box_is_enough():
                 break
             widths = _grown(pilot.op, widths, _PILOT_GROWTH)
         extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
@@ -922,7 +921,7 @@ def solve(
         truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start)
         if points is not None or half_width is not None:
             break
-        box_is_enough = truncation.box_is_enough(theta)
+        box_is_enough = truncation.box_is_enough()
         wanted = np.minimum(spacing, _resolving_spacing(coordinates, truncation.boundary, automatic))
         next_widths = widths if box_is_enough else _grown(truncation.op, widths, _BOX_GROWTH)
         affordable = _affordable_spacing(coordinates, next_widths, np.maximum(wanted, finest), automatic,
