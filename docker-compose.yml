@@ -46,6 +46,9 @@ services:
       VOI_SWEEP_DATA: /data
       VOI_SWEEP_MAX_RUNNING: "2"
       VOI_SWEEP_SCHEDULER_TIMEOUT: "120"
+      # Host names the API answers besides localhost: "api" for the other containers
+      # (http://api:8000); add the names it is reached by from elsewhere
+      VOI_SWEEP_ALLOWED_HOSTS: api
     ports: ["8000:8000"]
     volumes: ["data:/data"]
     restart: unless-stopped

@@ -4,8 +4,11 @@ The lifespan locks the data root (one API per root: the lock is in the registry'
 folder, which for a data root at a URL is apart from it), opens the registry and the Dask
 client (an embedded LocalCluster unless ``settings.scheduler`` names one; a named
 scheduler need not answer yet), then takes up the sweeps a previous run left running or
-queued. Routers go per resource: sweeps, data, plots,
-pages and health. Every route but /health needs the token when one is set.
+queued. Routers go per resource: sweeps, data, plots, docs, pages and health.
+
+When a token is set, every route but /health and the login needs it (the pages ask for
+it with the login form). ``service.security.TrustedHosts`` refuses Host names that are
+not the server's (``Settings.trusted_hosts``).
 """
 from __future__ import annotations
 
@@ -20,7 +23,9 @@ from service.cluster import ClusterWatch
 from service.config import Settings
 from service.deps import require_token
 from service.jobs import DataRootLock, Sweeps
-from service.routes import data, health, pages, plots, sweeps
+from service.routes import data, docs, health, pages, plots, sweeps
+from service.routes.sweeps import _problems
+from service.security import FailedLogins, TrustedHosts
 from storage import DataRoot, Registry
 from workers.spec import SweepSpec
 
@@ -58,13 +63,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "results in Zarr.",
         version=_version(),
         lifespan=lifespan,
+        openapi_url=None, docs_url=None, redoc_url=None,  # served by routes.docs, secured
     )
     app.state.settings = settings
+    app.state.failed_logins = FailedLogins(settings.max_failed_logins)
     errors.install(app)
+    if settings.trusted_hosts is not None:
+        app.add_middleware(TrustedHosts, names=settings.trusted_hosts)
     secured = [Depends(require_token)]
     app.include_router(health.router)
-    for module in (sweeps, data, plots):
-        app.include_router(module.router, dependencies=secured)
+    for module in (sweeps, data, plots, docs):
+        # 429: too many wrong bearer tokens from the client's address
+        app.include_router(module.router, dependencies=secured, responses=_problems(429))
     app.include_router(pages.router)  # the pages ask for the token with a login form
     app.openapi = lambda: _openapi(app)
     return app

@@ -25,6 +25,9 @@ import time  # noqa: E402
 import uuid  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from service.terminal import printable  # noqa: E402
+
+
 class UserError(Exception):
     """An error the user can fix; printed as one line."""
 
@@ -85,7 +88,7 @@ def command_solve(args) -> None:
                     model, float(theta), delay=spec.delay, points_per_dim=settings.points_per_dim,
                     half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
                 )
-                rows.append((system.label, solution, time.perf_counter() - started))
+                rows.append((printable(system.label), solution, time.perf_counter() - started))
                 bar.update()
     if args.json:
         print(json.dumps([_solution_record(label, s, t) for label, s, t in rows], indent=1))
@@ -166,7 +169,7 @@ def command_run(args) -> None:
           f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of cell compute; "
           f"store {store.path}; plots {out}/{name}-{{{','.join(kinds)}}}.png")
     for error in outcome.errors[:10]:
-        print(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}")
+        print(printable(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}"))
     if outcome.status != "succeeded":
         raise UserError(f"sweep {outcome.status}: {outcome.failed} cells failed")
 
@@ -174,14 +177,15 @@ def command_run(args) -> None:
 def summary_table(dataset) -> str:
     """Per system and theta: J*, and each policy's cost with its standard error."""
     policies = [str(p) for p in dataset.policy.values]
-    width = max([12, *(len(str(label)) for label in dataset.system.values)])  # pole[a=1.3,w=0.001]
+    labels = [printable(label) for label in dataset.system.values]
+    width = max([12, *map(len, labels)])  # pole[a=1.3,w=0.001]
     lines = [f"{'system':<{width}} {'theta':>7} {'J*':>9} " + " ".join(f"{p:>16}" for p in policies)]
     J = dataset.J_opt.values
     cost, se = dataset.cost.values, dataset.cost_se.values
-    for s, label in enumerate(dataset.system.values):
+    for s, label in enumerate(labels):
         for t, theta in enumerate(dataset.theta.values):
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
-            lines.append(f"{str(label):<{width}} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+            lines.append(f"{label:<{width}} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
     return "\n".join(lines)
 
 
@@ -204,7 +208,8 @@ def command_serve(args) -> None:
 
     overrides = {name: value for name, value in (
         ("data", args.data), ("registry", args.registry), ("scheduler", args.scheduler),
-        ("workers", args.workers), ("max_running", args.max_running)) if value is not None}
+        ("workers", args.workers), ("max_running", args.max_running),
+        ("allowed_hosts", args.allowed_hosts)) if value is not None}
     settings = _settings(**overrides)
     from service.jobs import DataRootLock
 
@@ -255,8 +260,8 @@ def command_submit(args) -> None:
         if args.wait:
             record = sweep.wait(progress=not args.quiet, poll=args.poll)
             seconds = record.get("seconds")
-            print(f"sweep {sweep.id} {record['status']}: {_progress(record)}"
-                  + (f", {seconds:.1f} s" if seconds is not None else ""), file=sys.stderr)
+            print(printable(f"sweep {sweep.id} {record['status']}: {_progress(record)}"
+                            + (f", {seconds:.1f} s" if seconds is not None else "")), file=sys.stderr)
 
 
 def command_status(args) -> None:
@@ -271,15 +276,15 @@ def command_status(args) -> None:
             ("started", record.get("started_at")), ("finished", record.get("finished_at")),
             ("seconds", None if record.get("seconds") is None else f"{record['seconds']:.1f}")]
     for label, value in rows:
-        print(f"{label:<9} {'' if value is None else value}")
+        print(f"{label:<9} {'' if value is None else printable(value)}")
     errors = record.get("errors") or []
     for error in errors[:10]:
         if isinstance(error, dict) and "error" in error:
             where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta") if key in error)
             text = str(error["error"]).splitlines()[0] if error["error"] else ""
-            print(f"error     {where}: {text}" if where else f"error     {text}")
+            print(printable(f"error     {where}: {text}" if where else f"error     {text}"))
         else:
-            print(f"error     {error}")
+            print(printable(f"error     {error}"))
     if len(errors) > 10:
         print(f"error     ... and {len(errors) - 10} more (--json shows all)")
 
@@ -297,8 +302,8 @@ def command_list(args) -> None:
         record = sweep.record
         counts = record["progress"]
         created = (record.get("created_at") or "")[:19].replace("T", " ")
-        print(f"{record['id']:<36} {record['status']:<9} {counts['done']:>5}/{counts['total']:<5} "
-              f"{counts['failed']:>6} {created:<20} {record.get('name') or ''}")
+        print(printable(f"{record['id']:<36} {record['status']:<9} {counts['done']:>5}/{counts['total']:<5} "
+                        f"{counts['failed']:>6} {created:<20} {record.get('name') or ''}"))
     shown = f"{sweeps.offset + 1}-{sweeps.offset + len(sweeps)}" if sweeps else "none"
     print(f"{shown} of {sweeps.total} sweeps", file=sys.stderr)
 
@@ -357,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
     serve.add_argument("--max-running", type=int, metavar="N",
                        help="sweeps run at once (default: $VOI_SWEEP_MAX_RUNNING or 2)")
+    serve.add_argument("--allowed-host", action="append", dest="allowed_hosts", metavar="NAME",
+                       help="a Host name the API answers besides loopback, e.g. the name it is "
+                            "reached by (repeat for more; default: $VOI_SWEEP_ALLOWED_HOSTS)")
     serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     serve.set_defaults(handler=command_serve)
 
@@ -412,14 +420,14 @@ def main(argv=None) -> int:
         from workers.errors import WorkersError
 
         if isinstance(error, SweepFailed):
-            print(f"voi-sweep: error: {error}", file=sys.stderr)
+            print(f"voi-sweep: error: {printable(error)}", file=sys.stderr)
             return 1
         if not isinstance(error, (UserError, WorkersError, StorageError, ServiceError, ApiError)):
             raise
         message = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
         if isinstance(error, Unauthorized):
             message += " (give it with --token or VOI_SWEEP_TOKEN)"
-        print(f"voi-sweep: error: {message or type(error).__name__}", file=sys.stderr)
+        print(f"voi-sweep: error: {printable(message or type(error).__name__)}", file=sys.stderr)
         return 2
     return 0
 

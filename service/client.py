@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 
 import httpx
 
+from service.terminal import printable
+
 if TYPE_CHECKING:
     import xarray
 
@@ -463,7 +465,7 @@ class Sweep:
 
         deadline = None if timeout is None else time.monotonic() + timeout
         record = self.status()
-        bar = tqdm(total=record["progress"]["total"], desc=record.get("name") or self.id[:8],
+        bar = tqdm(total=record["progress"]["total"], desc=printable(record.get("name") or self.id[:8]),
                    unit="cell", disable=not progress, leave=True)
         try:
             while True:

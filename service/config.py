@@ -9,6 +9,8 @@ No other module reads the environment; the CLI's flags override these fields.
 | DASK_SCHEDULER_ADDRESS | ``scheduler`` |
 | VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster) |
 | VOI_SWEEP_TOKEN | ``token`` |
+| VOI_SWEEP_ALLOWED_HOSTS | ``allowed_hosts``: Host names the API answers besides loopback |
+| VOI_SWEEP_MAX_FAILED_LOGINS | ``max_failed_logins``: wrong tokens per client address a minute |
 | VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
 | VOI_SWEEP_URL | ``url``: the API the CLI's submit, status, list and cancel talk to |
 | VOI_SWEEP_SCHEDULER_TIMEOUT | ``scheduler_timeout``: seconds a sweep waits for a lost scheduler |
@@ -18,10 +20,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Annotated
 
 from pydantic import AliasChoices, BaseModel, Field, SecretStr, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from service.security import LOOPBACK_HOSTS, host_name
 from storage.remote import is_url
 
 __all__ = ["EXAMPLES", "Limits", "Settings"]
@@ -73,7 +77,15 @@ class Settings(Limits, BaseSettings):
     workers : int or None
         VOI_SWEEP_WORKERS: worker processes of the embedded cluster (None: one per core).
     token : SecretStr or None
-        VOI_SWEEP_TOKEN: when set, every route but /health needs it as a bearer token.
+        VOI_SWEEP_TOKEN: when set, every route but /health and the login needs it, as a
+        bearer token or the page's session cookie.
+    allowed_hosts : list of str
+        VOI_SWEEP_ALLOWED_HOSTS: Host names (comma-separated, no port; ``*`` for any) the
+        API answers besides loopback; ``trusted_hosts`` says which apply.
+    max_failed_logins : int
+        VOI_SWEEP_MAX_FAILED_LOGINS: wrong tokens (login form or bearer) one client
+        address may offer in a minute; then it gets 429 until a minute has passed since
+        the oldest of them.
     max_running : int
         VOI_SWEEP_MAX_RUNNING: sweeps the API runs at once; later ones wait, queued.
     url : str
@@ -92,6 +104,8 @@ class Settings(Limits, BaseSettings):
         default=None, validation_alias=AliasChoices("scheduler", "DASK_SCHEDULER_ADDRESS"))
     workers: int | None = Field(default=None, ge=1)
     token: SecretStr | None = None
+    allowed_hosts: Annotated[list[str], NoDecode] = []
+    max_failed_logins: int = Field(default=5, ge=1)
     max_running: int = Field(default=2, ge=1)
     url: str = "http://127.0.0.1:8000"
     scheduler_timeout: float = Field(default=120.0, gt=0)
@@ -100,6 +114,24 @@ class Settings(Limits, BaseSettings):
     @classmethod
     def _path_as_text(cls, value):
         return os.fspath(value) if isinstance(value, os.PathLike) else value
+
+    @field_validator("allowed_hosts", mode="before")
+    @classmethod
+    def _host_names(cls, value):
+        names = value.split(",") if isinstance(value, str) else value
+        return [_host_name(str(name)) for name in names if str(name).strip()]
+
+    @property
+    def trusted_hosts(self) -> frozenset[str] | None:
+        """The Host names the API answers; None for any.
+
+        Without a token, loopback and ``allowed_hosts``: a page on another site cannot
+        reach the API by DNS rebinding. With a token, any, unless ``allowed_hosts``
+        names some (the token stops such a page).
+        """
+        if "*" in self.allowed_hosts or (self.token is not None and not self.allowed_hosts):
+            return None
+        return LOOPBACK_HOSTS | frozenset(self.allowed_hosts)
 
     @property
     def registry_folder(self) -> Path | None:
@@ -113,3 +145,15 @@ class Settings(Limits, BaseSettings):
     def limits(self) -> Limits:
         """The sweep limits alone."""
         return Limits(**{name: getattr(self, name) for name in Limits.model_fields})
+
+
+def _host_name(text: str) -> str:
+    """A name of VOI_SWEEP_ALLOWED_HOSTS as ``service.security.host_name`` reads a Host
+    header (``API``, ``api:8000`` -> ``api``; ``[::1]`` -> ``::1``), or ``*``."""
+    name = text.strip()
+    if name == "*":
+        return name
+    parsed = host_name(name)
+    if parsed is None:
+        raise ValueError(f"{name!r}: not a host name (an IPv6 address goes in brackets)")
+    return parsed

@@ -1,21 +1,23 @@
 """The API's dependencies, as ``Annotated`` aliases for the routers."""
 from __future__ import annotations
 
-import hmac
+import math
 import uuid
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
 
 from service.config import Settings
-from service.errors import NotFound, PayloadTooLarge, Unauthorized, UnsupportedMediaType
+from service.errors import NotFound, PayloadTooLarge, TooManyRequests, Unauthorized, UnsupportedMediaType
 from service.jobs import Sweeps
+from service.security import same_secret, session_valid
 from storage import Registry, SweepRecord, ZarrStore
 
-__all__ = ["TOKEN_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "RecordDep", "StoreDep",
-           "SweepId", "BodyDep", "authorized", "require_token"]
+__all__ = ["SESSION_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "RecordDep", "StoreDep",
+           "SweepId", "BodyDep", "authorized", "signed_in", "token_is_right", "require_token"]
 
-TOKEN_COOKIE = "voi_sweep_token"
+SESSION_COOKIE = "voi_sweep_session"
+"""The page's session (``service.security.session_cookie``), set by the login."""
 
 
 def _settings(request: Request) -> Settings:
@@ -53,15 +55,49 @@ def _store(record: RecordDep, sweeps: SweepsDep) -> ZarrStore:
 StoreDep = Annotated[ZarrStore, Depends(_store)]
 
 
+def token_is_right(request: Request, settings: Settings, offered: str) -> bool:
+    """Whether ``offered`` is the token. A wrong one counts against the client's address
+    (``app.state.failed_logins``).
+
+    Raises
+    ------
+    TooManyRequests
+        While the address has offered too many wrong tokens, whatever it offers now.
+    """
+    failed = request.app.state.failed_logins
+    address = request.client.host if request.client else ""
+    wait = failed.wait(address)
+    if wait:
+        raise TooManyRequests(f"too many wrong tokens from {address}: try again in "
+                              f"{math.ceil(wait)} s", retry_after=wait)
+    if same_secret(offered, settings.token.get_secret_value()):
+        return True
+    failed.fail(address)
+    return False
+
+
+def signed_in(request: Request, settings: Settings) -> bool:
+    """Whether the request carries an unexpired session of the page, signed by the token."""
+    cookie = request.cookies.get(SESSION_COOKIE)
+    return (settings.token is not None and cookie is not None
+            and session_valid(cookie, settings.token.get_secret_value()))
+
+
 def authorized(request: Request, settings: Settings) -> bool:
-    """Whether the request carries the token (bearer header or the page's cookie)."""
+    """Whether the request carries the token as a bearer, or the page's session.
+
+    Raises
+    ------
+    TooManyRequests
+        For a bearer token from an address that offered too many wrong ones.
+    """
     if settings.token is None:
         return True
-    expected = settings.token.get_secret_value().encode()
-    header = request.headers.get("authorization", "")
-    scheme, _, credentials = header.partition(" ")
-    offered = credentials.strip() if scheme.lower() == "bearer" else request.cookies.get(TOKEN_COOKIE, "")
-    return hmac.compare_digest(offered.encode(), expected)
+    scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer":
+        return token_is_right(request, settings, credentials.strip())
+    # a session cannot be guessed (it is signed), so a wrong one is not counted
+    return signed_in(request, settings)
 
 
 def require_token(request: Request, settings: SettingsDep) -> None:

@@ -9,7 +9,7 @@ Each typed error of the packages maps to one HTTP status here, in one place:
 | ``storage.errors.SweepNotFound`` | 404 |
 | ``storage.errors.PathError`` | 404 |
 | ``storage.errors.InvalidTransition`` | 409 |
-| ``ServiceError`` subclasses | their own ``status`` |
+| ``ServiceError`` subclasses | their own ``status`` (and ``headers``) |
 | request validation (FastAPI) | 422 |
 
 Anything else is a defect: 500, with no detail beyond its type.
@@ -17,6 +17,7 @@ Anything else is a defect: 500, with no detail beyond its type.
 from __future__ import annotations
 
 import logging
+import math
 from http import HTTPStatus
 from typing import Any
 
@@ -31,7 +32,7 @@ from storage.errors import InvalidTransition, PathError, StorageError, SweepNotF
 from workers.errors import WorkersError
 from workers.spec import SpecError
 
-__all__ = ["ServiceError", "NotFound", "Unauthorized", "PayloadTooLarge", "Conflict", "InsufficientStorage",
+__all__ = ["ServiceError", "NotFound", "Unauthorized", "TooManyRequests", "PayloadTooLarge", "Conflict", "InsufficientStorage",
            "UnsupportedMediaType", "InvalidRequest", "Problem", "FieldFault", "problem_response", "install"]
 
 PROBLEM_JSON = "application/problem+json"
@@ -55,6 +56,11 @@ class ServiceError(Exception):
         self.detail = detail
         self.errors = list(errors or [])
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """Headers the answer carries besides the problem document."""
+        return {}
+
 
 class NotFound(ServiceError):
     status = 404
@@ -62,6 +68,31 @@ class NotFound(ServiceError):
 
 class Unauthorized(ServiceError):
     status = 401
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": "Bearer"}
+
+
+class TooManyRequests(ServiceError):
+    """Too many wrong tokens from the client's address (``service.security.FailedLogins``).
+
+    Parameters
+    ----------
+    detail : str
+    retry_after : float
+        Seconds until the address may offer a token again (the Retry-After header).
+    """
+
+    status = 429
+
+    def __init__(self, detail: str, retry_after: float):
+        super().__init__(detail)
+        self.retry_after = retry_after
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(math.ceil(self.retry_after))}
 
 
 class PayloadTooLarge(ServiceError):
@@ -156,7 +187,7 @@ def install(app: FastAPI) -> None:
         detail = error.detail if isinstance(error, ServiceError) else str(error)
         if isinstance(error, SpecError):
             detail = "; ".join(map(str, error.faults))  # one line; each fault is in errors too
-        headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+        headers = error.headers if isinstance(error, ServiceError) else None
         return problem_response(request, status, detail, errors, headers)
 
     async def invalid(request: Request, error: RequestValidationError) -> JSONResponse:

@@ -18,8 +18,8 @@ under its prefix.
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import tempfile
 import uuid
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
@@ -191,8 +191,11 @@ class DataRoot:
 
 def replace_file(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file beside it, so that a reader sees
-    the old file or the new one, never half of one."""
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    the old file or the new one, never half of one. The file gets the usual mode (0644
+    under a umask of 022), as ``open`` would give it."""
+    # not tempfile.mkstemp, whose file is 0600 whatever the umask
+    temporary = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
+    handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(handle, "wb") as file:
             file.write(data)

@@ -213,7 +213,7 @@ def test_unknown_and_malformed_ids(http):
 def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
     # raw request line: httpx would normalize the dots away before sending
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
-        sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: x\r\n"
+        sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
                      "Connection: close\r\n\r\n".encode())
         answer = b""
         while chunk := sock.recv(65536):

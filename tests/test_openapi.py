@@ -23,6 +23,7 @@ pytestmark = pytest.mark.timeout(300)
 APP = create_app(Settings(
     data=tempfile.mkdtemp(prefix="voi-sweep-openapi-"), workers=1, max_running=1,
     max_systems=2, max_thetas=3, max_steps=10**5, max_grid_points=10**4, max_body_bytes=2**16,
+    allowed_hosts=["testserver"],  # the Host of the ASGI test clients
 ))
 # The schema as the app serves it, read without starting the lifespan (from_asgi would
 # start the embedded cluster at collection, in every pytest run); the lifespan fixture

@@ -3,9 +3,11 @@
 Server-rendered with Jinja2, every value autoescaped. The only scripts poll the JSON
 routes (GET /sweeps, GET /sweeps/{id}) for live progress, so every page works without
 JavaScript but for that. When the server has a token, the pages ask for it with a
-login form and keep it in an HttpOnly, SameSite=Strict cookie (``TOKEN_COOKIE``),
+login form and keep a session in an HttpOnly, SameSite=Strict cookie (``SESSION_COOKIE``:
+an expiry signed with the token, ``service.security.session_cookie``, never the token),
 which the JSON routes accept too (``service.deps.authorized``), so that the page's
-scripts and images reach them.
+scripts and images reach them. Wrong tokens are limited per client address (429 with
+Retry-After, ``Settings.max_failed_logins``).
 
 | route | does |
 |---|---|
@@ -18,7 +20,6 @@ scripts and images reach them.
 """
 from __future__ import annotations
 
-import hmac
 import json
 import math
 from dataclasses import dataclass
@@ -36,10 +37,12 @@ from fastapi.templating import Jinja2Templates
 from starlette.datastructures import FormData, UploadFile
 
 from service.config import EXAMPLES
-from service.deps import TOKEN_COOKIE, SettingsDep, SweepsDep, authorized
+from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
+from service.errors import TooManyRequests
 from service.jobs import Sweeps
 from service.plots import MAX_PANELS, PARAMETER_KINDS, SWEEP_KINDS, THRESHOLD_POLICIES, kinds_of
 from service.schemas import SweepSummary
+from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
 from storage.registry import TERMINAL
@@ -95,7 +98,7 @@ def _context(request: Request) -> dict[str, Any]:
     return {"root": request.scope.get("root_path", "").rstrip("/"),
             "version": request.app.version,
             "login": settings.token is not None,
-            "signed_in": settings.token is not None and authorized(request, settings)}
+            "signed_in": signed_in(request, settings)}
 
 
 _environment = jinja2.Environment(
@@ -115,9 +118,10 @@ def _example() -> str:
         return ""
 
 
-def _render(request: Request, name: str, status: int = 200, **context: Any) -> Response:
+def _render(request: Request, name: str, status: int = 200, headers: dict[str, str] | None = None,
+            **context: Any) -> Response:
     return templates.TemplateResponse(request, name, context, status_code=status,
-                                      headers={"Cache-Control": "no-store"})
+                                      headers={"Cache-Control": "no-store", **(headers or {})})
 
 
 def _error_page(request: Request, status: int, title: str, detail: str) -> Response:
@@ -169,10 +173,10 @@ def _safe_next(target: str | None) -> str:
 
 
 def _login_page(request: Request, *, status: int = 401, message: str | None = None,
-                next_path: str | None = None) -> Response:
+                next_path: str | None = None, headers: dict[str, str] | None = None) -> Response:
     if next_path is None:
         next_path = request.url.path + (f"?{request.url.query}" if request.url.query else "")
-    return _render(request, "login.html", status, message=message, next=_safe_next(next_path))
+    return _render(request, "login.html", status, headers, message=message, next=_safe_next(next_path))
 
 
 def _cross_site(request: Request) -> bool:
@@ -200,7 +204,8 @@ def login_form(request: Request, settings: SettingsDep, next: str = "/") -> Resp
 
 @router.post("/login")
 async def login(request: Request, settings: SettingsDep) -> Response:
-    """Check the token (in constant time) and keep it in the cookie; 401 if wrong."""
+    """Check the token (in constant time) and keep a session in the cookie; 401 if
+    wrong, 429 (with Retry-After) while the address has offered too many wrong ones."""
     if _cross_site(request):
         return _refuse_cross_site(request)
     try:
@@ -210,21 +215,26 @@ async def login(request: Request, settings: SettingsDep) -> Response:
     target = _safe_next(str(form.get("next") or "/"))
     if settings.token is None:
         return RedirectResponse(target, status_code=303)
-    offered = str(form.get("token") or "")
-    expected = settings.token.get_secret_value()
-    if not hmac.compare_digest(offered.encode(), expected.encode()):
+    try:
+        right = token_is_right(request, settings, str(form.get("token") or ""))
+    except TooManyRequests as error:
+        wait = error.headers["Retry-After"]
+        return _login_page(request, status=429, message=f"Too many wrong tokens: try again in {wait} s.",
+                           next_path=target, headers=error.headers)
+    if not right:
         return _login_page(request, message="That token is not this server's.", next_path=target)
     response = RedirectResponse(target, status_code=303)
-    response.set_cookie(TOKEN_COOKIE, expected, httponly=True, samesite="strict",
+    response.set_cookie(SESSION_COOKIE, session_cookie(settings.token.get_secret_value()),
+                        max_age=SESSION_SECONDS, httponly=True, samesite="strict",
                         secure=request.url.scheme == "https", path="/")
     return response
 
 
 @router.get("/logout")
 def logout(request: Request, settings: SettingsDep) -> Response:
-    """Forget the token: clear the cookie."""
+    """End the session: clear the cookie."""
     response = RedirectResponse("/login" if settings.token is not None else "/", status_code=303)
-    response.delete_cookie(TOKEN_COOKIE, path="/", httponly=True, samesite="strict",
+    response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="strict",
                            secure=request.url.scheme == "https")
     return response
 
