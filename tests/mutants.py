@@ -75,6 +75,30 @@ MUTANTS = (
           'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
+    Mutant(
+        "token_prefix_accepted",
+        "the token check (bearer, login, the session's signature) accepts any proper prefix",
+        (("service/security.py",
+          "return hmac.compare_digest(offered.encode(), expected.encode())",
+          "return bool(offered) and expected.startswith(offered)"),),
+        ("tests/test_api.py::test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session",),
+    ),
+    Mutant(
+        "post_retried_after_a_read_error",
+        "the client sends a POST again after a read error, which submits a sweep twice",
+        (("service/client.py",
+          "except (httpx.ConnectError, httpx.ConnectTimeout) as error:",
+          "except (httpx.ConnectError, httpx.ConnectTimeout, httpx.ReadError) as error:"),),
+        ("tests/test_client.py::test_a_post_is_never_sent_again_once_it_may_have_arrived",),
+    ),
+    Mutant(
+        "zarr_key_dot_segments_allowed",
+        "the Zarr route's check for '.' segments removed (path resolution still stops escapes)",
+        (("storage/zarr_store.py",
+          "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
+          "any(not s or not _KEY_SEGMENT.fullmatch(s)"),),
+        ("tests/test_api.py::test_zarr_route_serves_only_the_stores_keys",),
+    ),
 )
 
 

@@ -209,6 +209,8 @@ def test_unknown_and_malformed_ids(http):
     "../../registry.sqlite3", "..%2F..%2Fregistry.sqlite3", "%2e%2e/%2e%2e/registry.sqlite3",
     "/etc/passwd", "%2Fetc%2Fpasswd", "J_opt/../../../registry.sqlite3", ".", "J_opt/c/..",
     "J_opt\\..\\..\\registry.sqlite3", "", "nope", "J_opt/c/9/9",
+    # inside the store, but not as its own keys name it
+    "J_opt/../zarr.json", "J_opt/./zarr.json", "./zarr.json", "J_opt/c/../zarr.json",
 ])
 def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
     # raw request line: httpx would normalize the dots away before sending
@@ -392,29 +394,113 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
     assert_same_variables(resumed, uninterrupted)
 
 
-def test_with_a_token_every_route_but_health_needs_it(tmp_path):
-    with Server(tmp_path / "data", env={"VOI_SWEEP_TOKEN": "s3cret"}) as server:
-        anonymous = httpx.Client(base_url=server.url, timeout=30)
-        wrong = httpx.Client(base_url=server.url, timeout=30, headers={"Authorization": "Bearer nope"})
-        right = httpx.Client(base_url=server.url, timeout=30, headers={"Authorization": "Bearer s3cret"})
-        assert anonymous.get("/health").status_code == 200
-        sweep_id = submit(right, tiny_sweep("secret", systems=1, thetas=[1.0]))
-        for client in (anonymous, wrong):
-            for method, route in (("GET", "/sweeps"), ("POST", "/sweeps"), ("GET", f"/sweeps/{sweep_id}"),
-                                  ("DELETE", f"/sweeps/{sweep_id}"), ("GET", f"/sweeps/{sweep_id}/data/J_opt"),
-                                  ("GET", f"/sweeps/{sweep_id}/zarr/zarr.json"),
-                                  ("GET", f"/sweeps/{sweep_id}/plots/costs.png"),
-                                  ("GET", f"/sweeps/{sweep_id}/download"), ("GET", f"/sweeps/{uuid.uuid4()}")):
-                response = client.request(method, route, json=tiny_sweep() if method == "POST" else None)
-                assert_problem(response, 401)
-                assert response.headers["www-authenticate"] == "Bearer"
-        assert finished(right, sweep_id)["status"] == "succeeded"
-        assert right.get(f"/sweeps/{sweep_id}/zarr/zarr.json").status_code == 200
-        remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True,
-                              storage_options={"headers": {"Authorization": "Bearer s3cret"}})
-        assert remote.done.values.all()
-        for client in (anonymous, wrong, right):
-            client.close()
+TOKEN = "s3cret"
+OPEN_ROUTES = ("/health", "/login", "/logout", "/static/style.css")
+"""The routes a server with a token answers without it (the pages answer with the login form)."""
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory):
+    """A server with a token. Wrong tokens from 127.0.0.1 may reach 50 a minute here
+    (the tests of the limit itself connect from 127.0.0.2)."""
+    with Server(tmp_path_factory.mktemp("secured") / "data",
+                env={"VOI_SWEEP_TOKEN": TOKEN, "VOI_SWEEP_MAX_FAILED_LOGINS": "50"}) as running:
+        yield running
+
+
+def client_of(server: Server, token: str | None = None, *, address: str = "127.0.0.1",
+              cookies: dict | None = None) -> httpx.Client:
+    """An httpx client of ``server`` from the loopback ``address``, with a bearer token."""
+    headers = {"Authorization": f"Bearer {token}"} if token is not None else {}
+    return httpx.Client(base_url=server.url, timeout=30, headers=headers, cookies=cookies,
+                        transport=httpx.HTTPTransport(local_address=address))
+
+
+def test_with_a_token_every_route_but_the_open_ones_needs_it(secured):
+    anonymous, wrong, right = client_of(secured), client_of(secured, "nope"), client_of(secured, TOKEN)
+    for route in OPEN_ROUTES:
+        assert anonymous.get(route).status_code < 400, route
+    sweep_id = submit(right, tiny_sweep("secret", systems=1, thetas=[1.0]))
+    for client in (anonymous, wrong):
+        for method, route in (("GET", "/sweeps"), ("POST", "/sweeps"), ("GET", f"/sweeps/{sweep_id}"),
+                              ("DELETE", f"/sweeps/{sweep_id}"), ("GET", f"/sweeps/{sweep_id}/data/J_opt"),
+                              ("GET", f"/sweeps/{sweep_id}/zarr/zarr.json"),
+                              ("GET", f"/sweeps/{sweep_id}/plots/costs.png"),
+                              ("GET", f"/sweeps/{sweep_id}/download"), ("GET", f"/sweeps/{uuid.uuid4()}"),
+                              ("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/redoc")):
+            response = client.request(method, route, json=tiny_sweep() if method == "POST" else None)
+            assert_problem(response, 401)
+            assert response.headers["www-authenticate"] == "Bearer"
+    assert finished(right, sweep_id)["status"] == "succeeded"
+    assert right.get(f"/sweeps/{sweep_id}/zarr/zarr.json").status_code == 200
+    assert right.get("/openapi.json").json()["info"]["title"] == "voi-sweep"
+    assert "/openapi.json" in right.get("/docs").text
+    remote = xr.open_zarr(f"{secured.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True,
+                          storage_options={"headers": {"Authorization": f"Bearer {TOKEN}"}})
+    assert remote.done.values.all()
+    for client in (anonymous, wrong, right):
+        client.close()
+
+
+def test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session(secured):
+    from service.security import session_cookie
+
+    expires, signature = session_cookie(TOKEN).split(".")
+    with client_of(secured) as anonymous:
+        for prefix in (TOKEN[:1], TOKEN[:3], TOKEN[:-1]):
+            assert_problem(anonymous.get("/sweeps", headers={"Authorization": f"Bearer {prefix}"}), 401)
+            assert anonymous.post("/login", data={"token": prefix}).status_code == 401
+        for cookie in (f"{expires}.{signature[:1]}", f"{expires}.{signature[:-1]}", TOKEN, TOKEN[:3]):
+            anonymous.cookies.set("voi_sweep_session", cookie)
+            assert_problem(anonymous.get("/sweeps"), 401)
+        anonymous.cookies.set("voi_sweep_session", f"{expires}.{signature}")
+        assert anonymous.get("/sweeps").status_code == 200
+        assert anonymous.get("/sweeps", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+
+
+def test_the_login_keeps_a_signed_expiring_session_not_the_token(secured):
+    from service.security import SESSION_SECONDS, session_cookie
+
+    with client_of(secured) as browser:
+        accepted = browser.post("/login", data={"token": TOKEN})
+        assert accepted.status_code == 303
+        attributes = [part.strip().lower() for part in accepted.headers["set-cookie"].split(";")]
+        name, _, value = accepted.headers["set-cookie"].split(";")[0].partition("=")
+        assert name == "voi_sweep_session" and TOKEN not in value
+        assert f"max-age={SESSION_SECONDS}" in attributes
+        assert "httponly" in attributes and "samesite=strict" in attributes
+        assert browser.get("/sweeps").status_code == 200
+    for cookie in (session_cookie(TOKEN, now=time.time() - SESSION_SECONDS - 1),  # expired
+                   session_cookie("the token before", now=time.time())):  # another token's
+        with client_of(secured, cookies={"voi_sweep_session": cookie}) as stale:
+            assert_problem(stale.get("/sweeps"), 401)
+
+
+def test_wrong_tokens_from_one_address_get_429_with_retry_after_and_others_are_not_held(secured):
+    """Measured: 100 wrong guesses in about a second, 50 answered 401 and 50 429."""
+    with client_of(secured, "nope", address="127.0.0.2") as guesser:
+        statuses = [guesser.get("/sweeps").status_code for _ in range(60)]
+        assert statuses == [401] * 50 + [429] * 10
+        refused = guesser.get("/sweeps")
+        assert_problem(refused, 429)
+        assert 0 < int(refused.headers["retry-after"]) <= 60
+        # held, whatever it offers: the right token, at the login or as a bearer
+        assert guesser.get("/sweeps", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 429
+        login = guesser.post("/login", data={"token": TOKEN})
+        assert login.status_code == 429 and "retry-after" in login.headers
+        assert "set-cookie" not in login.headers and "Too many wrong tokens" in login.text
+    with client_of(secured, TOKEN) as other:  # 127.0.0.1
+        assert other.get("/sweeps").status_code == 200
+
+
+def test_without_a_token_only_loopback_host_names_are_answered(server):
+    # what a page on another site sends once its name resolves to 127.0.0.1 (DNS rebinding)
+    with httpx.Client(base_url=server.url, timeout=30) as http:
+        for host in ("evil.example", f"evil.example:{server.port}", "127.0.0.1.nip.io"):
+            problem = assert_problem(http.get("/sweeps", headers={"Host": host}), 400)
+            assert problem["errors"][0]["field"] == "header.host"
+        for host in ("localhost", f"localhost:{server.port}", f"127.0.0.1:{server.port}", f"[::1]:{server.port}"):
+            assert http.get("/sweeps", headers={"Host": host}).status_code == 200, host
 
 
 def test_the_server_listens_on_loopback_by_default(server):

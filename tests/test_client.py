@@ -8,6 +8,8 @@ an ``httpx.MockTransport``.
 from __future__ import annotations
 
 import json
+import socket
+import struct
 import threading
 import time
 import uuid
@@ -382,6 +384,99 @@ def test_an_answer_without_problem_details_still_raises_typed():
         with pytest.raises(ServerError) as caught:
             client.health()
     assert caught.value.status == 500 and caught.value.detail == "<html>oops</html>"
+
+
+# -- retries on a real socket -----------------------------------------------------------
+
+
+class Dropping:
+    """A server on a loopback socket that reads each request and answers ``answer``, or
+    drops the connection unanswered: closed (FIN) or reset (RST), after the whole
+    request or after its headers only (``whole=False``: the body is still coming).
+
+    ``requests`` counts the requests whose headers arrived. Not listening until
+    ``listen()`` when ``listening`` is False: a connect to it is refused.
+    """
+
+    def __init__(self, *, reset: bool = False, whole: bool = True, answer: bytes | None = None,
+                 listening: bool = True):
+        self.reset, self.whole, self.answer = reset, whole, answer
+        self.requests: list[bytes] = []
+        self.socket = socket.socket()
+        self.socket.bind(("127.0.0.1", 0))
+        self.url = f"http://127.0.0.1:{self.socket.getsockname()[1]}"
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        if listening:
+            self.listen()
+
+    def listen(self) -> None:
+        self.socket.listen()
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                connection, _ = self.socket.accept()
+            except OSError:
+                return  # closed
+            with connection:
+                connection.settimeout(30)
+                data = b""
+                while b"\r\n\r\n" not in data and (chunk := connection.recv(65536)):
+                    data += chunk
+                head, _, body = data.partition(b"\r\n\r\n")
+                self.requests.append(head.split(b"\r\n")[0])
+                length = next((int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                               if line.lower().startswith(b"content-length:")), 0)
+                while self.whole and len(body) < length and (chunk := connection.recv(65536)):
+                    body += chunk
+                if self.answer is not None:
+                    connection.sendall(self.answer)
+                elif self.reset:
+                    connection.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+    def __enter__(self) -> Dropping:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.socket.close()
+
+
+def attempts_of(client: Client) -> list[str]:
+    """The methods of the requests ``client`` starts to send (each before it connects)."""
+    started: list[str] = []
+    client._http.event_hooks["request"].append(lambda request: started.append(request.method))
+    return started
+
+
+@pytest.mark.parametrize("reset, whole", [(False, True), (True, True), (True, False)],
+                         ids=["closed after the request", "reset after the request",
+                              "reset while the body is sent"])
+def test_a_post_is_never_sent_again_once_it_may_have_arrived(reset, whole):
+    # a body large enough that a reset after the headers breaks its sending
+    body = json.dumps({**sweep_document(), "padding": " " * (0 if whole else 32 * 2**20)})
+    with Dropping(reset=reset, whole=whole) as server, Client(server.url, retries=3) as client:
+        started = attempts_of(client)
+        with pytest.raises(Unreachable) as caught:
+            client.submit(body)
+        assert started == ["POST"] and len(server.requests) == 1
+        assert "the server may have acted on the POST" in str(caught.value)
+        # a GET that meets the same fault is sent again, up to its retries
+        with pytest.raises(Unreachable):
+            client.health()
+        assert started == ["POST"] + ["GET"] * 4 and len(server.requests) == 5
+
+
+def test_a_post_whose_connection_was_refused_is_sent_once_it_connects():
+    record = json.dumps({"id": "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10", "status": "queued"}).encode()
+    answer = (b"HTTP/1.1 202 Accepted\r\nContent-Type: application/json\r\nConnection: close\r\n"
+              b"Content-Length: " + str(len(record)).encode() + b"\r\n\r\n" + record)
+    with Dropping(answer=answer, listening=False) as server, Client(server.url, retries=3) as client:
+        started = attempts_of(client)
+        # the first attempt is refused (bound, not listening); the second finds it listening
+        client._http.event_hooks["request"].append(lambda request: len(started) == 2 and server.listen())
+        assert client.submit(sweep_document()).id == "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10"
+    assert started == ["POST", "POST"] and server.requests == [b"POST /sweeps HTTP/1.1"]
 
 
 # -- wait ----------------------------------------------------------------------------
