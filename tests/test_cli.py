@@ -192,6 +192,38 @@ def test_malformed_url_is_one_line():
     assert_one_line_error(voi_sweep("list", "--url", "127.0.0.1:8000"), "not an http(s) URL")
 
 
+RETITLE = "\x1b]0;pwned\x07\x1b[2J"
+"""An OSC sequence that retitles the terminal, then a CSI that clears it."""
+
+
+def test_names_reach_the_terminal_with_their_control_characters_escaped(server):
+    from service.client import Client
+
+    with Client(server.url, token=TOKEN) as client:
+        sweep = client.submit(sweep_document(name=f"{RETITLE}tiny", theta=(1.5,)))
+        sweep.wait(progress=False, poll=0.1, timeout=60)
+    settle(server.url)
+    for command in (("list",), ("status", sweep.id)):
+        result = voi_sweep(*command, "--url", server.url)
+        assert result.returncode == 0, result.stderr
+        assert "\x1b" not in result.stdout and "\x07" not in result.stdout
+        assert "\\x1b]0;pwned\\x07\\x1b[2Jtiny" in result.stdout
+
+
+def test_the_summary_table_escapes_the_labels():
+    import numpy as np
+    import xarray as xr
+
+    shape = (1, 1, 1)
+    dataset = xr.Dataset(
+        {"J_opt": (("system", "theta"), [[0.5]]), "cost": (("system", "theta", "policy"), np.ones(shape)),
+         "cost_se": (("system", "theta", "policy"), np.zeros(shape))},
+        coords={"system": [f"{RETITLE}paper"], "theta": [1.0], "policy": ["voi"]})
+    table = service.cli.summary_table(dataset)
+    assert "\x1b" not in table and "\x07" not in table
+    assert table.splitlines()[1].split()[:2] == ["\\x1b]0;pwned\\x07\\x1b[2Jpaper", "1.000"]
+
+
 # -- main(): which errors are refusals -----------------------------------------------
 
 

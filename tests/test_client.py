@@ -497,6 +497,14 @@ def test_wait_shows_cells_done_and_failed(capsys):
     assert "2/2" in shown and "failed=0" in shown
 
 
+def test_wait_shows_the_name_with_its_control_characters_escaped(capsys):
+    named = httpx.Response(200, json={**record("succeeded", 2).json(), "name": "\x1b]0;pwned\x07tiny"})
+    with Script(named).client() as client:
+        Sweep(client, "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10").wait(poll=0.01)
+    shown = capsys.readouterr().err
+    assert "\x1b]" not in shown and "\x07" not in shown and "\\x1b]0;pwned\\x07tiny" in shown
+
+
 def test_wait_raises_sweep_failed_for_a_failed_sweep():
     script = Script(record("running", 1), record("failed", 1, failed=1))
     with script.client() as client:

@@ -154,6 +154,21 @@ def test_every_environment_variable_is_one_the_code_reads():
             assert name in known, f"{service}: {name} is read by nothing"
 
 
+def test_the_api_answers_by_its_service_name_and_on_its_published_port(monkeypatch):
+    """The other containers reach the API as http://api:PORT, the host as localhost:PORT:
+    both are names of its Settings (without a token, any other is refused)."""
+    from service.security import host_name
+
+    for name, value in environment("api").items():
+        monkeypatch.setenv(name, value)
+    monkeypatch.delenv("VOI_SWEEP_TOKEN", raising=False)
+    names = Settings().trusted_hosts
+    port = voi_sweep_command(command("api")).port
+    for host in ("api", f"localhost:{published('api')[port]}", f"127.0.0.1:{port}"):
+        assert host_name(host) in names, host
+    assert host_name("evil.example") not in names
+
+
 def test_the_api_and_workers_share_one_named_volume_at_the_data_root():
     data = {service: environment(service)["VOI_SWEEP_DATA"] for service in ("api", "worker", "sweep")}
     assert set(data.values()) == {"/data"}

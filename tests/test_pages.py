@@ -332,7 +332,7 @@ def test_with_a_token_every_page_asks_for_it_and_the_cookie_is_httponly_and_stri
             assert 'name="token"' in html and 'id="sweep"' not in html
         assert_html(anonymous.post("/submit", data={"sweep": json.dumps(tiny_sweep())}), 401)
         with httpx.Client(base_url=secured.url, timeout=30,
-                          cookies={"voi_sweep_token": TOKEN + "x"}) as forged:
+                          cookies={"voi_sweep_session": TOKEN}) as forged:  # the token is no session
             assert_html(forged.get("/"), 401)
         assert_html(anonymous.post("/login", data={"token": TOKEN[:-1]}), 401)
         assert "set-cookie" not in anonymous.post("/login", data={"token": ""}).headers

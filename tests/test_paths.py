@@ -93,3 +93,17 @@ def test_purge_does_not_follow_a_symlink_inside_the_root(root):
 def test_parse_sweep_id_returns_the_uuid():
     assert parse_sweep_id(str(SWEEP_ID)) == SWEEP_ID
     assert parse_sweep_id(SWEEP_ID) is SWEEP_ID
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o027, 0o640)])
+def test_a_saved_figure_has_the_mode_the_umask_gives_and_no_temporary_file_stays(root, umask, mode):
+    before = os.umask(umask)
+    try:
+        root.save_figure(SWEEP_ID, "costs", b"\x89PNG first")
+        root.save_figure(SWEEP_ID, "costs", b"\x89PNG second")  # replaced, mode kept
+    finally:
+        os.umask(before)
+    path = root.plots_dir(SWEEP_ID) / "costs.png"
+    assert path.read_bytes() == b"\x89PNG second"
+    assert path.stat().st_mode & 0o777 == mode
+    assert os.listdir(path.parent) == ["costs.png"]

@@ -652,9 +652,12 @@ def test_cli_run_writes_store_plots_and_summary_then_resumes_on_rerun(tmp_path):
     path = out / "cli-tiny.zarr"
     dataset = xr.open_zarr(path, chunks=None)
     assert dataset["done"].values.all() and dataset.attrs["status"] == "succeeded"
+    umask = os.umask(0o022)
+    os.umask(umask)  # the process's umask, which the command inherited
     for kind in PLOTS:
         plot = out / f"cli-tiny-{kind}.png"
         assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", kind
+        assert plot.stat().st_mode & 0o777 == 0o666 & ~umask, kind  # 0644 under 022, not 0600
     lines = result.stdout.splitlines()
     assert lines[0].split()[:3] == ["system", "theta", "J*"]
     assert [line.split()[:2] for line in lines[1:3]] == [["paper", "0.500"], ["paper", "2.000"]]
