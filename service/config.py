@@ -80,7 +80,7 @@ class Settings(Limits, BaseSettings):
         VOI_SWEEP_TOKEN: when set, every route but /health and the login needs it, as a
         bearer token or the page's session cookie.
     allowed_hosts : list of str
-        VOI_SWEEP_ALLOWED_HOSTS: Host names (comma-separated, no port; ``*`` for any) the
+        VOI_SWEEP_ALLOWED_HOSTS: Host names (comma-separated, any port; ``*`` for any) the
         API answers besides loopback; ``trusted_hosts`` says which apply.
     max_failed_logins : int
         VOI_SWEEP_MAX_FAILED_LOGINS: wrong tokens (login form or bearer) one client

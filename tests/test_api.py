@@ -76,7 +76,7 @@ def assert_problem(response: httpx.Response, status: int) -> dict:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    with Server(tmp_path_factory.mktemp("api") / "data") as running:
+    with Server(tmp_path_factory.mktemp("api") / "data", args=["--allowed-host", "voi.example"]) as running:
         yield running
 
 
@@ -477,7 +477,7 @@ def test_the_login_keeps_a_signed_expiring_session_not_the_token(secured):
 
 
 def test_wrong_tokens_from_one_address_get_429_with_retry_after_and_others_are_not_held(secured):
-    """Measured: 100 wrong guesses in about a second, 50 answered 401 and 50 429."""
+    """From 127.0.0.2: the limit is 50 a minute on this server (5 by default)."""
     with client_of(secured, "nope", address="127.0.0.2") as guesser:
         statuses = [guesser.get("/sweeps").status_code for _ in range(60)]
         assert statuses == [401] * 50 + [429] * 10
@@ -499,7 +499,8 @@ def test_without_a_token_only_loopback_host_names_are_answered(server):
         for host in ("evil.example", f"evil.example:{server.port}", "127.0.0.1.nip.io"):
             problem = assert_problem(http.get("/sweeps", headers={"Host": host}), 400)
             assert problem["errors"][0]["field"] == "header.host"
-        for host in ("localhost", f"localhost:{server.port}", f"127.0.0.1:{server.port}", f"[::1]:{server.port}"):
+        for host in ("localhost", f"localhost:{server.port}", f"127.0.0.1:{server.port}", f"[::1]:{server.port}",
+                     f"voi.example:{server.port}"):  # the last added by serve --allowed-host
             assert http.get("/sweeps", headers={"Host": host}).status_code == 200, host
 
 
