@@ -75,6 +75,24 @@ MUTANTS = (
           'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
+    # issue 19: the numerics and the selection
+    Mutant(
+        "reachable_weight_sliced",
+        "the stage weight restricted to the reachable subspace by slicing its first d rows and "
+        "columns instead of projecting it on the subspace's basis",
+        (("workers/value_iteration.py",
+          "self.weight = V.T @ weight @ V",
+          "self.weight = weight[:d, :d]"),),
+        ("tests/test_singular_noise.py",),
+    ),
+    Mutant(
+        "reachable_noise_sliced",
+        "Xi restricted to the reachable subspace by slicing instead of projecting",
+        (("workers/value_iteration.py",
+          "self.Xi = V.T @ model.Xi @ V",
+          "self.Xi = model.Xi[:d, :d]"),),
+        ("tests/test_singular_noise.py",),
+    ),
 )
 
 

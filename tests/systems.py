@@ -62,6 +62,21 @@ def unobserved_stable_mode_plant() -> Plant:
     )
 
 
+def rotation(n: int, angle: float) -> np.ndarray:
+    """U, shape (n, n): the plane rotation of the first two axes by ``angle``."""
+    U = np.eye(n)
+    U[:2, :2] = [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+    return U
+
+
+def rotated(plant: Plant, angle: float) -> Plant:
+    """``plant`` in state coordinates x' = U x (``rotation``): the same loop, so the same
+    J*, the same law (VoI'(U e) = VoI(e)) and the same eta; only the entries differ."""
+    U = rotation(plant.n, angle)
+    return Plant(A=U @ plant.A @ U.T, B=U @ plant.B, C=plant.C @ U.T, W=U @ plant.W @ U.T, V=plant.V,
+                 Q=U @ plant.Q @ U.T, R=plant.R)
+
+
 SINGULAR_PLANTS = {
     "one_output": one_output_plant,
     "unobserved_stable_mode": unobserved_stable_mode_plant,

@@ -9,7 +9,7 @@ from workers.model import derive
 from workers.value_iteration import solve
 
 from references import dense_scalar_reference, refined_J, simulated_cost
-from systems import one_output_plant, unobserved_stable_mode_plant
+from systems import one_output_plant, rotated, rotation, unobserved_stable_mode_plant
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,26 @@ def test_reducible_J_agrees_with_a_simulation_of_its_law_in_two_dimensions(reduc
     mean, se = simulated_cost(model, 1.0, solution.policy, trials=300, horizon=1000, seed=21)
     assert abs(mean - solution.J) < 3 * se
     assert se < 0.01 * solution.J
+
+
+def test_reducible_case_turned_off_the_axes_has_the_same_J_law_and_eta(reducible):
+    """Turned by 0.6 rad, R is no longer a coordinate axis. Restricting e'Me to R by
+    slicing its matrix instead of projecting it on R's basis changes nothing on the plant
+    above, but here moves J* from 0.31143 to 0.27864 (measured: the turned J* is the
+    unturned one to 1.3e-14)."""
+    model, solution = reducible
+    angle = 0.6
+    turned = solve(derive(rotated(unobserved_stable_mode_plant(), angle)), 1.0)
+    direction = turned.coordinates[:, 0] / np.linalg.norm(turned.coordinates[:, 0])
+    assert turned.reachable_dim == 1
+    assert abs(direction @ [np.cos(angle), np.sin(angle)]) == pytest.approx(1.0, abs=1e-12)  # R turned
+    assert turned.J == pytest.approx(solution.J, rel=1e-9)
+    assert (turned.eta_low, turned.eta_high) == pytest.approx((solution.eta_low, solution.eta_high), rel=1e-9)
+    # Points on R and off it (read at their projection on R), turned with the plant.
+    e = np.random.default_rng(4).normal(scale=0.5 * solution.half_width[0], size=(200, 2))
+    voi = solution.value_of_information(e)
+    assert np.isfinite(voi).sum() > 150 and (voi >= 0).any() and (voi < 0).any()  # measured 190 of 200
+    np.testing.assert_allclose(turned.value_of_information(e @ rotation(2, angle).T), voi, rtol=0, atol=1e-9)
 
 
 def test_one_output_case_smooths_one_axis_of_a_two_dimensional_grid(one_output):
