@@ -93,6 +93,24 @@ MUTANTS = (
           "self.Xi = model.Xi[:d, :d]"),),
         ("tests/test_singular_noise.py",),
     ),
+    Mutant(
+        "resolving_spacing_from_largest_radius",
+        "the resolving spacing taken from the largest radius of the send boundary instead of "
+        "the no-send region's inradius",
+        (("workers/value_iteration.py",
+          "inradius = float(np.min(np.linalg.norm(boundary, axis=1)))",
+          "inradius = float(np.max(np.linalg.norm(boundary, axis=1)))"),),
+        ("tests/test_value_iteration.py", "tests/test_dense_references.py"),
+    ),
+    Mutant(
+        "eta_without_the_finer_search",
+        "eta_low and eta_high from the grid edges' crossings only, without the search on the "
+        "8 times finer lattice",
+        (("workers/value_iteration.py",
+          "candidates = np.vstack([best[None, :], points])",
+          "candidates = best[None, :]"),),
+        ("tests/test_value_iteration.py",),
+    ),
 )
 
 

@@ -67,6 +67,21 @@ def test_paper_J_is_within_1e4_of_the_dense_reference(paper_solutions, paper_ref
     assert paper_solutions[theta].J == pytest.approx(reference, rel=1e-4)
 
 
+def test_paper_J_with_a_narrow_no_send_region_is_within_2e5_of_the_dense_reference(paper):
+    """theta = 0.02: the no-send region is 0.38 noise sd across at its narrowest, so the
+    spacing comes from it (test_value_iteration.py checks that spacing). Cells of 0.05 and
+    0.025 sd resolve it; on the box of 9 x 11 sd (the solver's: 9 x 10.8; 12 x 14 moves the
+    dense J by 1e-15).
+
+    Measured: 8.5e-8 relative (2.2e-6 against the pair 0.025 and 0.0125 sd). A spacing
+    taken from the largest boundary radius instead of the inradius is 1.1e-4 off.
+    """
+    theta, box = 0.02, (9, 11)
+    coarse = dense_reference(paper, theta, box, 0.05, tol=1e-12)
+    fine = dense_reference(paper, theta, box, 0.025, tol=1e-12)
+    assert solve(paper, theta).J == pytest.approx(richardson(coarse.J, fine.J), rel=2e-5)
+
+
 # --- the bracket -----------------------------------------------------------------------
 
 

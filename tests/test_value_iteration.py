@@ -222,32 +222,82 @@ def test_scalar_eta_interval_is_a_point_at_the_dense_references_boundary():
     assert solution.eta_low == pytest.approx(weight * boundary**2, rel=2e-3)
 
 
-def boundary_etas_along_rays(solution, weight, rays=720):
-    """e'We at the root of the (continuous) VoI along rays from 0, found by brentq."""
-    angles = np.linspace(0, np.pi, rays, endpoint=False)  # VoI(-e) = VoI(e)
-    reach = np.asarray(solution.half_width)
-    etas = []
-    for angle in angles:
-        direction = np.array([np.cos(angle), np.sin(angle)])
-        limit = 0.999 / np.max(np.abs(direction) / reach)
-        along = lambda s: solution.value_of_information(s * direction).item()  # noqa: E731
-        if along(limit) < 0:
-            continue
-        root = scipy.optimize.brentq(along, 1e-9, limit, xtol=1e-13)
-        etas.append(root**2 * direction @ weight @ direction)
-    return np.asarray(etas)
+def boundary_radius(solution, direction):
+    """s > 0 with VoI(s direction) = 0 (brentq on the continuous VoI), NaN when VoI stays
+    negative up to the edge of the box."""
+    limit = 0.999 / np.max(np.abs(direction) / np.asarray(solution.half_width))
+    along = lambda s: solution.value_of_information(s * direction).item()  # noqa: E731
+    if along(limit) < 0:
+        return math.nan
+    return scipy.optimize.brentq(along, 1e-9, limit, xtol=1e-14)
+
+
+def extremes_over_rays(score, rays=360):
+    """The least and the largest of score(angle) over [0, pi) (VoI(-e) = VoI(e)): over
+    ``rays`` angles, each extreme then refined by bounded minimization between the
+    neighbours of its ray."""
+    angles = np.linspace(0, np.pi, rays, endpoint=False)
+    values = np.array([score(angle) for angle in angles])
+    extremes = []
+    for sign in (1.0, -1.0):
+        best = int(np.nanargmin(sign * values))
+        refined = scipy.optimize.minimize_scalar(
+            lambda angle: sign * score(angle), method="bounded", options={"xatol": 1e-12},
+            bounds=(angles[best] - np.pi / rays, angles[best] + np.pi / rays))
+        extremes.append(sign * min(sign * values[best], refined.fun))
+    return tuple(extremes)
+
+
+def direction(angle):
+    return np.array([np.cos(angle), np.sin(angle)])
 
 
 @pytest.mark.parametrize("theta", [0.2, 1.0])
 def test_paper_eta_interval_is_the_range_of_e_M_e_on_the_voi_boundary(paper, paper_solutions, theta):
-    """[eta_low, eta_high] against the boundary found along 720 rays (brentq on VoI)."""
+    """[eta_low, eta_high] against the extremes of e'Me along the boundary, found along
+    360 rays (brentq on VoI) and refined between rays.
+
+    Measured: eta_low to 2e-13, eta_high to 8.6e-7 and 1.0e-5 (theta = 0.2, 1). Without
+    the search on the 8 times finer lattice, eta_high is 1.6e-4 and 6.6e-4 low.
+    """
     solution = paper_solutions[theta]
-    etas = boundary_etas_along_rays(solution, paper.M)
-    assert len(etas) > 600
+
+    def eta(angle):
+        return boundary_radius(solution, direction(angle)) ** 2 * direction(angle) @ paper.M @ direction(angle)
+
+    eta_low, eta_high = extremes_over_rays(eta)
     assert solution.eta_low <= solution.eta_high
-    # Rays sample the boundary, the grid edges sample it too: both ends agree closely.
-    assert solution.eta_low == pytest.approx(etas.min(), rel=1e-3)
-    assert solution.eta_high == pytest.approx(etas.max(), rel=1e-3)
+    assert solution.eta_low == pytest.approx(eta_low, rel=5e-5)
+    assert solution.eta_high == pytest.approx(eta_high, rel=5e-5)
+
+
+NARROW_THETA = 0.02
+"""For the paper's plant, a theta at which the no-send region is 0.38 noise sd across at
+its narrowest: the resolving rule (RESOLVE), not the noise (AUTO_SPACING), sets the spacing."""
+
+
+def test_a_narrow_no_send_region_sets_the_spacing_from_its_inradius(paper):
+    """The spacing against RESOLVE[2] nodes per inradius of the no-send region (in
+    whitened coordinates z = Xi^-1/2 e), the inradius found here along 360 rays from 0
+    (brentq on VoI) and refined between rays.
+
+    Measured: inradius 0.3773 sd, which the solver's boundary points (on grid edges) put
+    0.45% higher; spacing 1.024 times inradius / 3, within the solver's slack of 1.25.
+    Taken from the largest boundary radius instead, the spacing stays at 0.4 sd and J*
+    moves by 1.1e-4 (test_dense_references.py has J* against a dense reference).
+    """
+    from workers.value_iteration import AUTO_SPACING, RESOLVE
+
+    solution = solve(paper, NARROW_THETA)
+    eigenvalues, vectors = np.linalg.eigh(paper.Xi)
+    root = (vectors * np.sqrt(eigenvalues)) @ vectors.T  # e = root z
+
+    inradius, _ = extremes_over_rays(lambda angle: boundary_radius(solution, root @ direction(angle)))
+    resolving = inradius / RESOLVE[2]
+    assert solution.resolved
+    assert np.asarray(solution.wanted_spacing) == pytest.approx(resolving, rel=1e-2)
+    assert max(solution.spacing) <= 1.25 * resolving
+    assert resolving < 0.5 * AUTO_SPACING[2]  # the case has teeth: the region, not the noise, decides
 
 
 def test_paper_law_is_not_a_quadratic_threshold(paper_solutions):
