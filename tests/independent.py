@@ -10,6 +10,9 @@ below the 1e-4 the solver claims.
 
 ``simulate`` is the plain time-domain Monte Carlo of the mismatch, with the cost split
 spelled out from the stage cost g(e, delta) = theta delta + (1 - delta) e'We.
+
+``riccati_gains`` iterates the Riccati recursions of MODEL.md section 2 (the code solves
+them with scipy), and ``loop_cost`` simulates the whole loop of section 1 with them.
 """
 from __future__ import annotations
 
@@ -144,3 +147,80 @@ def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed:
         e = np.where(delta[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
     rate, regulation = sends / horizon, regulation / horizon
     return Simulated(cost=theta * rate + regulation, rate=rate, regulation=regulation)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The fixed points of the Riccati recursions and the gains they give."""
+
+    S: np.ndarray
+    L: np.ndarray
+    P_prior: np.ndarray
+    K: np.ndarray
+    iterations: int
+
+
+def riccati_gains(plant, *, max_iter: int = 100_000, rtol: float = 1e-15) -> Gains:
+    """S and P_prior by iterating the LQR and Kalman Riccati recursions from S = Q and
+    P = W until they stop moving; L = (R + B'SB)^-1 B'SA and K = P C'(C P C' + V)^-1."""
+    A, B, C, W, V, Q, R = (np.asarray(getattr(plant, name), float) for name in "ABCWVQR")
+    S, P = Q.copy(), W.copy()
+    for iteration in range(1, max_iter + 1):
+        S_next = Q + A.T @ S @ A - A.T @ S @ B @ np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+        P_next = W + A @ P @ A.T - A @ P @ C.T @ np.linalg.solve(C @ P @ C.T + V, C @ P @ A.T)
+        moved = max(np.abs(S_next - S).max() / np.abs(S_next).max(), np.abs(P_next - P).max() / np.abs(P_next).max())
+        S, P = (S_next + S_next.T) / 2, (P_next + P_next.T) / 2
+        if moved < rtol:
+            break
+    L = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+    K = np.linalg.solve(C @ P @ C.T + V, C @ P).T
+    return Gains(S=S, L=L, P_prior=P, K=K, iterations=iteration)
+
+
+def loop_cost(plant, gains: Gains, sends, *, delay: str, x, error, steps: int, burn_in: int = 0,
+              rng=None) -> np.ndarray:
+    """The sum of x'Qx + u'Ru over ``steps`` steps (after ``burn_in``) of the loop of MODEL.md
+    section 1, per trial.
+
+    Parameters
+    ----------
+    x, error : ndarray, shape (trials, n)
+        The plant's start, and the remote predictor's error: xc = xs + error, with the
+        sensor's estimate xs starting at x.
+    sends : callable
+        sends(k) is delta[k], the same for every trial.
+    delay : {"one-step", "none"}
+        u = -L xc with the one-step delay; u = -L xs at a send and -L xc otherwise without it.
+        Either way the remote then predicts xc = A (xs if delta else xc) + B u.
+    rng : numpy.random.Generator, optional
+        The source of w and v; None for a loop without noise.
+    """
+    A, B, C, W, V, Q, R = (np.asarray(getattr(plant, name), float) for name in "ABCWVQR")
+    L, K = gains.L, gains.K
+    w_factor, v_factor = (_psd_factor(W), _psd_factor(V)) if rng is not None else (None, None)
+    x = np.array(x, dtype=float)
+    xs = x.copy()
+    xc = xs + error
+    total = np.zeros(len(x))
+    for k in range(burn_in + steps):
+        delta = bool(sends(k))
+        held = xs if delta else xc
+        u = -(xc if delay == "one-step" else held) @ L.T
+        if k >= burn_in:
+            total += np.einsum("ti,ij,tj->t", x, Q, x) + np.einsum("ti,ij,tj->t", u, R, u)
+        x = x @ A.T + u @ B.T
+        if rng is not None:
+            x += rng.standard_normal(x.shape) @ w_factor.T
+        y = x @ C.T
+        if rng is not None:
+            y += rng.standard_normal(y.shape) @ v_factor.T
+        predicted = xs @ A.T + u @ B.T
+        xs = predicted + (y - predicted @ C.T) @ K.T
+        xc = held @ A.T + u @ B.T
+    return total
+
+
+def _psd_factor(covariance: np.ndarray) -> np.ndarray:
+    """F with F F' = covariance (which may be singular)."""
+    eigenvalues, vectors = np.linalg.eigh(covariance)
+    return vectors * np.sqrt(np.clip(eigenvalues, 0, None))

@@ -111,6 +111,38 @@ MUTANTS = (
           "candidates = best[None, :]"),),
         ("tests/test_value_iteration.py",),
     ),
+    Mutant(
+        "base_none_with_P_prior",
+        "the delay-free variant's base from the prediction covariance P_prior instead of P_post",
+        (("workers/model.py",
+          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_post))",
+          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_prior))"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "base_with_P_prior",
+        "base (one-step delay) from P_prior instead of P_post",
+        (("workers/model.py",
+          "base = float(np.trace(S @ W) + np.trace(M @ P_post) + np.trace(Sigma @ W))",
+          "base = float(np.trace(S @ W) + np.trace(M @ P_prior) + np.trace(Sigma @ W))"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "M_transposed",
+        "M = A Sigma A' instead of A' Sigma A",
+        (("workers/model.py",
+          "M = _symmetric(A.T @ Sigma @ A)",
+          "M = _symmetric(A @ Sigma @ A.T)"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "Sigma_without_G",
+        "Sigma = L'L instead of L'GL",
+        (("workers/model.py",
+          "Sigma = _symmetric(L.T @ G @ L)",
+          "Sigma = _symmetric(L.T @ L)"),),
+        ("tests/test_model.py",),
+    ),
 )
 
 

@@ -1,8 +1,17 @@
-"""Plant validation and the derived matrices of MODEL.md section 2."""
+"""Plant validation and the derived matrices of MODEL.md section 2.
+
+The derived matrices are checked by what they mean, not by their formulas: S, L,
+P_prior and K against the Riccati recursions iterated to their fixed points, M and
+Sigma as the cost of a mismatch left unsent in the loop of MODEL.md section 1, and base
+as the average cost of the loop that always sends (``independent.loop_cost``).
+"""
+import math
+
 import numpy as np
 import pytest
 
 from workers.model import (
+    DELAYS,
     NotDetectableError,
     NotFiniteError,
     NotPositiveDefiniteError,
@@ -15,6 +24,7 @@ from workers.model import (
     derive,
 )
 
+from independent import loop_cost, riccati_gains
 from systems import PLANTS, paper_plant
 
 PAPER = dict(
@@ -98,12 +108,83 @@ def test_derived_matrices_satisfy_their_identities(name):
     # The mismatch noise closes the prediction: A P_post A' + W = P_prior = P_post + Xi.
     assert np.allclose(A @ model.P_post @ A.T + W, model.P_prior, atol=1e-12)
     assert np.allclose(model.P_post + model.Xi, model.P_prior, atol=1e-12)
-    assert np.allclose(model.Sigma, model.L.T @ model.G @ model.L)
-    assert np.allclose(model.M, A.T @ model.Sigma @ A)
     # The LQR gain stabilizes the plant.
     assert np.max(np.abs(np.linalg.eigvals(A - model.plant.B @ model.L))) < 1
-    expected = np.trace(model.S @ W) + np.trace(model.M @ model.P_post) + np.trace(model.Sigma @ W)
-    assert model.base == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_riccati_recursions_iterated_reach_S_L_P_prior_and_K(name):
+    """scipy's Riccati solutions, as the code uses them, against the recursions iterated
+    from S = Q and P = W (measured: within 1e-14 relative, in 20 to 165 iterations)."""
+    model = derive(PLANTS[name]())
+    gains = riccati_gains(model.plant)
+    for mine, theirs in ((gains.S, model.S), (gains.L, model.L), (gains.P_prior, model.P_prior),
+                         (gains.K, model.K)):
+        np.testing.assert_allclose(theirs, mine, rtol=0, atol=1e-10 * np.abs(mine).max())
+
+
+@pytest.mark.parametrize("delay", DELAYS)
+@pytest.mark.parametrize("name", ["paper", "coupled", "three_state"])
+def test_a_mismatch_left_unsent_for_one_step_costs_the_loop_its_stage_weight(name, delay):
+    """M (one-step delay) and Sigma (none) by their meaning: in the loop without noise, a
+    remote error e not sent at step 0, and sent from step 1 on, costs e'We more than
+    sending at once, whatever the plant's state. W entry by entry from e = u_i and
+    u_i + u_j (polarization), each from three random states. Measured: within 4e-14 of
+    the largest entry; A Sigma A' for M, or L'L for Sigma, are off by far more."""
+    model = derive(PLANTS[name]())
+    gains = riccati_gains(model.plant)
+    n = model.n
+    units = np.eye(n)
+    errors = np.array([units[i] + units[j] for i in range(n) for j in range(i + 1, n)] + list(units))
+    errors = np.repeat(errors, 3, axis=0)
+    x = np.random.default_rng(7).normal(size=errors.shape)
+    steps = 400  # A - BL decays by 0.9 a step or faster: 0.9^400 = 5e-19
+
+    def cost(sends):
+        return loop_cost(model.plant, gains, sends, delay=delay, x=x, error=errors, steps=steps)
+
+    excess = (cost(lambda k: k > 0) - cost(lambda k: True)).reshape(-1, 3)
+    assert np.ptp(excess, axis=1).max() <= 1e-9 * np.abs(excess).max()  # the state does not matter
+    excess = excess[:, 0]
+    single = excess[-n:]
+    weight = np.diag(single)
+    pairs = iter(excess[:-n])
+    for i in range(n):
+        for j in range(i + 1, n):
+            weight[i, j] = weight[j, i] = (next(pairs) - single[i] - single[j]) / 2
+    np.testing.assert_allclose(model.weight(delay), weight, rtol=0, atol=1e-9 * np.abs(weight).max())
+
+
+@pytest.mark.parametrize("delay", DELAYS)
+def test_the_loop_that_always_sends_costs_base_and_sending_every_second_step_tr_W_Xi_over_2_more(delay):
+    """Psi = base + J (MODEL.md section 2): a loop that sends every step has no regulation
+    cost, so its average x'Qx + u'Ru is base, for each delay. Sending every second step,
+    each step without a send sees e = xi ~ N(0, Xi): tr(W Xi) / 2 more, measured on the
+    same random numbers.
+
+    The paper's plant, 200 runs of 2000 steps. Measured: z = -0.50 and -0.54 for base
+    (standard error 0.35% of base; base and base_none differ by 100 of them), z = 0.51
+    and 1.4 for the difference.
+    """
+    model = derive(paper_plant())
+    gains = riccati_gains(model.plant)
+    trials, steps = 200, 2000
+    start = np.zeros((trials, model.n))
+
+    def average_cost(sends):
+        rng = np.random.default_rng(1)
+        return loop_cost(model.plant, gains, sends, delay=delay, x=start, error=start, steps=steps,
+                         burn_in=300, rng=rng) / steps
+
+    always = average_cost(lambda k: True)
+    every_second = average_cost(lambda k: k % 2 == 0)
+    mean, se = always.mean(), always.std(ddof=1) / math.sqrt(trials)
+    assert abs(mean - model.base_for(delay)) < 3.5 * se
+    assert abs(model.base - model.base_none) > 30 * se  # the check can tell one delay's base from the other's
+    extra = every_second - always
+    extra_se = extra.std(ddof=1) / math.sqrt(trials)
+    assert abs(extra.mean() - np.trace(model.weight(delay) @ model.Xi) / 2) < 3.5 * extra_se
+    assert extra_se < 0.02 * extra.mean()
 
 
 def test_paper_example_sigma_is_singular_and_gain_sign_stabilizes():
