@@ -143,6 +143,30 @@ MUTANTS = (
           "Sigma = _symmetric(L.T @ L)"),),
         ("tests/test_model.py",),
     ),
+    Mutant(
+        "theta_next_above",
+        "the data route selects the theta next above the one asked for, not the nearest",
+        (("service/routes/data.py",
+          'positions.append(int(np.abs(dataset["theta"].values - theta).argmin()))',
+          'positions.append(min(int(np.searchsorted(dataset["theta"].values, theta)), size - 1))'),),
+        ("tests/test_api.py", "tests/test_client.py"),
+    ),
+    Mutant(
+        "matrices_stored_transposed",
+        "a system's matrices stored with rows and columns swapped",
+        (("storage/store.py",
+          "prepared[name] = self._full(name, value, 1)",
+          "prepared[name] = self._full(name, np.asarray(value).T, 1)"),),
+        ("tests/test_client.py",),
+    ),
+    Mutant(
+        "row_and_col_swapped_when_served",
+        "the data route selects row= along col and col= along row",
+        (("service/routes/data.py",
+          "requested.setdefault(key, []).append(value)",
+          'requested.setdefault({"row": "col", "col": "row"}.get(key, key), []).append(value)'),),
+        ("tests/test_client.py",),
+    ),
 )
 
 

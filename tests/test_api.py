@@ -258,6 +258,12 @@ def test_json_selection_by_label_and_nearest_theta(http, server, done_sweep):
     many = http.get(f"/sweeps/{done_sweep}/data/J_opt", params=[("theta", 0.4), ("theta", 6)]).json()
     assert many["dims"] == ["system", "theta"] and many["coords"]["theta"] == [0.5, 5.0]
     assert np.allclose(many["values"], local.J_opt.isel(theta=[0, 2]).values, rtol=0, atol=0)
+    # nearest below, where the next theta above is another one
+    below = http.get(f"/sweeps/{done_sweep}/data/J_opt", params=[("theta", 0.9), ("theta", 3.4)]).json()
+    assert below["coords"]["theta"] == [0.5, 2.0]
+    assert np.array_equal(below["values"], local.J_opt.isel(theta=[0, 1]).values)
+    assert http.get(f"/sweeps/{done_sweep}/data/Psi_opt",
+                    params={"system": "s0", "theta": 2.1}).json()["coords"]["theta"] == 2.0
 
 
 def test_csv_selection_has_a_row_per_value_with_its_coordinates(http, server, done_sweep):

@@ -49,6 +49,11 @@ SLOW = sweep_document(("paper", "milder", "mildest"), (0.2, 0.6, 1.5, 3.0, 4.0),
 """Some seconds of work: long enough to be cancelled before it ends."""
 
 
+FINISHED = sweep_document(("paper", "milder"), (0.2, 1.5))
+FINISHED["systems"][1]["A"][0][1] = 0.05  # A[0, 1] != A[1, 0]: a transposed matrix shows
+"""The sweep of the ``finished`` fixture."""
+
+
 def asymmetric_W() -> dict:
     document = sweep_document()
     document["systems"][0]["W"] = [[0.001, 0.0005], [0.0, 0.001]]
@@ -97,7 +102,7 @@ def client(server):
 def finished(client, tmp_path_factory) -> Sweep:
     """A succeeded sweep of two systems and two thetas, submitted from a file."""
     path = tmp_path_factory.mktemp("files") / "tiny.json"
-    path.write_text(json.dumps(sweep_document(("paper", "milder"), (0.2, 1.5))))
+    path.write_text(json.dumps(FINISHED))
     sweep = client.submit(path)
     sweep.wait(progress=False, poll=0.1, timeout=45)
     settle(client.url)
@@ -149,6 +154,27 @@ def test_select_of_an_unknown_label_is_invalid(finished):
     with pytest.raises(InvalidRequest) as caught:
         finished.select("cost", system="nosuch")
     assert [field for field, _ in caught.value.errors] == ["query.system"]
+
+
+def test_matrices_keep_their_rows_and_columns_over_rest_and_in_the_client(server, finished):
+    """A of "milder" has A[0, 1] = 0.05 and A[1, 0] = 0; B is 2 x 1, so B[1, 0] = 0.1 and
+    B[0, 1] is padding (NaN). The same entries from the data route (its JSON, and the
+    client's select by position) and from the dataset (the Zarr route)."""
+    A = np.array(FINISHED["systems"][1]["A"])
+    dataset = finished.dataset().load()
+    route = f"{server.url}/sweeps/{finished.id}/data"
+    raw = httpx.get(f"{route}/A", params={"system": "milder"}, timeout=30).json()
+    assert raw["dims"] == ["row", "col"] and raw["values"] == A.tolist()
+    for row, col in ((0, 1), (1, 0)):
+        cell = {"system": "milder", "row": row, "col": col}
+        assert httpx.get(f"{route}/A", params=cell, timeout=30).json()["values"] == A[row, col]
+        assert finished.select("A", **cell).item() == A[row, col]
+        assert dataset.A.sel(cell).item() == A[row, col]
+    B = [[0.1, np.nan], [0.1, np.nan]]
+    selected = finished.select("B", system="paper")
+    assert selected.dims == ("row", "col")
+    np.testing.assert_array_equal(selected.values, B)
+    np.testing.assert_array_equal(dataset.B.sel(system="paper").transpose("row", "col").values, B)
 
 
 @pytest.mark.parametrize("kind, selection", [("tradeoff", {}), ("value", {"system": "paper", "theta": 1.5})])
