@@ -132,8 +132,7 @@ def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed:
     rng = np.random.default_rng(seed)
     A = np.asarray(model.plant.A, float)
     weight = np.asarray(model.M if weight is None else weight, float)
-    eigenvalues, vectors = np.linalg.eigh(model.Xi)
-    noise = vectors * np.sqrt(np.clip(eigenvalues, 0, None))
+    noise = _psd_factor(model.Xi)
     e = np.zeros((trials, model.n))
     sends = np.zeros(trials)
     regulation = np.zeros(trials)
@@ -168,7 +167,7 @@ def riccati_gains(plant, *, max_iter: int = 100_000, rtol: float = 1e-15) -> Gai
     for iteration in range(1, max_iter + 1):
         S_next = Q + A.T @ S @ A - A.T @ S @ B @ np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
         P_next = W + A @ P @ A.T - A @ P @ C.T @ np.linalg.solve(C @ P @ C.T + V, C @ P @ A.T)
-        moved = max(np.abs(S_next - S).max() / np.abs(S_next).max(), np.abs(P_next - P).max() / np.abs(P_next).max())
+        moved = max(np.abs(new - old).max() / np.abs(new).max() for new, old in ((S_next, S), (P_next, P)))
         S, P = (S_next + S_next.T) / 2, (P_next + P_next.T) / 2
         if moved < rtol:
             break
