@@ -98,6 +98,7 @@ MUTANTS = (
           "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
           "any(not s or not _KEY_SEGMENT.fullmatch(s)"),),
         ("tests/test_api.py::test_zarr_route_serves_only_the_stores_keys",),
+    ),
     # issue 19: the numerics and the selection
     Mutant(
         "reachable_weight_sliced",
