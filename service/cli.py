@@ -168,7 +168,7 @@ def command_run(args) -> None:
     for error in outcome.errors[:10]:
         print(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}")
     if outcome.status != "succeeded":
-        raise UserError(f"sweep {outcome.status}: {outcome.failed} cells failed")
+        raise UserError(f"sweep {outcome.status}: {outcome.reason or f'{outcome.failed} cells failed'}")
 
 
 def summary_table(dataset) -> str:

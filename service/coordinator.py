@@ -35,7 +35,7 @@ from workers.spec import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.tasks import Settings, cells_task, settings_of, system_task
 
-__all__ = ["SweepOutcome", "run", "template_for", "connect", "batch_size", "theta_block"]
+__all__ = ["SweepOutcome", "failure_reason", "run", "template_for", "connect", "batch_size", "theta_block"]
 
 CELL_STEPS_PER_TASK = 2_000_000
 """Batch small cells until a task simulates about this many steps."""
@@ -128,6 +128,8 @@ class SweepOutcome:
         Cells in the sweep, finished (including earlier runs), failed in this run.
     errors : list of dict
         {"system", "theta", "error"} per failed cell.
+    reason : str or None
+        Why a failed run failed, in one line (``failure_reason``); None otherwise.
     seconds : float
         Wall time of this run.
     compute_seconds : float
@@ -141,6 +143,22 @@ class SweepOutcome:
     errors: list = field(default_factory=list)
     seconds: float = 0.0
     compute_seconds: float = 0.0
+    reason: str | None = None
+
+
+REASONS_QUOTED = 3
+"""Failed cells whose errors a failed sweep's reason quotes."""
+
+
+def failure_reason(failed: int, total: int, errors: list) -> str:
+    """One line for a sweep whose cells failed: how many of how many, and the first reasons.
+
+    >>> failure_reason(2, 4, [{"system": "a", "theta": 0.5, "error": "value iteration: X"}])
+    '2 of 4 cells failed; system a, theta 0.5: value iteration: X'
+    """
+    quoted = [f"system {e['system']}, theta {e['theta']:.4g}: {e['error']}" for e in errors[:REASONS_QUOTED]]
+    more = len(errors) - len(quoted)
+    return f"{failed} of {total} cells failed; " + "; ".join(quoted) + (f"; and {more} more" if more > 0 else "")
 
 
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
@@ -218,6 +236,7 @@ def run(
         outcome.status = "cancelled"
     elif outcome.failed or outcome.done < total:
         outcome.status = "failed"
+        outcome.reason = failure_reason(total - outcome.done, total, outcome.errors)
     outcome.seconds = time.perf_counter() - started
     store.finalize({
         "status": outcome.status,
@@ -324,12 +343,6 @@ def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
     for o in outcomes:
         if o.error is not None:
             _record_failure(outcome, spec, o.system, [o.theta], o.error)
-        elif o.partial:
-            # a done cell missing some variables (value iteration refused, say): say which
-            for variable, error in o.partial.items():
-                outcome.errors.append({"system": spec.labels[o.system],
-                                       "theta": float(spec.thetas[o.theta]),
-                                       "variable": variable, "error": error})
 
 
 def _record_failure(outcome, spec, s, thetas, error) -> None:

@@ -33,6 +33,9 @@ class SweepSummary(BaseModel):
     finished_at: datetime | None
     seconds: float | None
     """Seconds from start to finish (or to now, while it runs)."""
+    error: str | None = Field(default=None, description=(
+        "Why a failed sweep failed, in one line: how many cells of how many failed and the "
+        "first reasons, or what stopped it (the first of ``errors``); null unless failed."))
 
     @classmethod
     def of(cls, record: SweepRecord) -> SweepSummary:
@@ -41,8 +44,12 @@ class SweepSummary(BaseModel):
         if record.started_at is not None:
             finished = record.finished_at or datetime.now(record.started_at.tzinfo)
             seconds = (finished - record.started_at).total_seconds()
+        error = None
+        if record.status == "failed" and record.errors:
+            first = record.errors[0]
+            error = str(first.get("error", first) if isinstance(first, dict) else first)
         return cls(**{name: fields[name] for name in cls.model_fields if name in fields},
-                   seconds=seconds)
+                   seconds=seconds, error=error)
 
 
 class SweepOut(SweepSummary):

@@ -25,13 +25,20 @@ from workers.monte_carlo import SEARCHED, BestCosts, Curves, best_costs, closed_
 from workers.monte_carlo.best import law_at_best
 from workers.value_iteration import solve
 
-__all__ = ["Settings", "SystemResult", "CellOutcome", "settings_of", "system_task", "cells_task", "cell_values",
-           "cell_result", "VALUE_ITERATION_VARIABLES"]
+__all__ = ["Settings", "SystemResult", "CellOutcome", "ValueIterationFailed", "settings_of", "system_task",
+           "cells_task", "cell_values"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
 _CELL = 1  # the closed loop
 _COSTS = 2  # best_costs, per system: its streams are keyed by law and theta themselves
+
+
+class ValueIterationFailed(WorkersError):
+    """A cell's value iteration refused or failed; the message names the cause.
+
+    A ``WorkersError``: the solve is deterministic, so retrying the cell cannot help.
+    """
 
 
 @dataclass(frozen=True)
@@ -118,9 +125,6 @@ class CellOutcome:
     error: str | None = None
     seconds: float = 0.0
     written: bool = False
-    partial: dict | None = None
-    """For a finished cell whose value iteration failed: variable name to error (see
-    ``cell_result``); the other variables are stored."""
 
 
 def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
@@ -155,80 +159,37 @@ def _best_costs(settings: Settings, model: Model, search, index: int, policies, 
 def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> dict:
     """Everything the store holds for one (system, theta) cell.
 
-    Returns
-    -------
-    dict
-        Cell variables of ``storage.dataset`` without the system and theta dims; the
-        curves only when a searched policy is evaluated, the closed loop only when the
-        sweep has one (left out, they stay NaN in the store).
-    """
-    values, errors = cell_result(settings, system, theta_index)
-    return _CellValues(values, errors)
+    The cell variables of ``storage.dataset`` without the system and theta dims; the
+    curves only when a searched policy is evaluated, the closed loop only when the
+    sweep has one (left out, they stay NaN in the store).
 
-
-class _CellValues(dict):
-    """A cell's values, with ``errors`` (see ``cell_result``) riding along to the outcome."""
-
-    def __init__(self, values: dict, errors: dict):
-        super().__init__(values)
-        self.errors = errors
-
-
-VALUE_ITERATION_VARIABLES = ("J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged",
-                             "vi_resolved", "edge_mass", "eta_low", "eta_high", "h", "Eh", "voi")
-"""The cell variables that come from value iteration (with the grid coordinates)."""
-
-
-def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> tuple[dict, dict]:
-    """A cell's store values, and the errors that kept some of them from being computed.
-
-    When value iteration refuses or fails, the threshold laws (which need none of it)
-    are still evaluated and returned; the value-iteration variables and the voi law's
-    rows stay out (NaN in the store), and each is named in the errors.
-
-    Returns
-    -------
-    values : dict
-        As ``cell_values``.
-    errors : dict of str to str
-        Variable name (a policy variable as "cost[voi]") to the error's message; empty
-        when everything was computed.
+    Raises
+    ------
+    ValueIterationFailed
+        When value iteration refuses or fails: the cell has no J*, so it fails (and
+        ``retry`` computes it again), rather than being stored without it.
     """
     theta = settings.thetas[theta_index]
     model = system.model
-    errors = {}
-    values = {}
     try:
         solution = solve(
             model, theta, delay=settings.delay, points_per_dim=settings.points_per_dim,
             half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
         )
     except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
-        solution = None
-        message = f"value iteration: {type(error).__name__}: {error}"
-        for name in VALUE_ITERATION_VARIABLES:
-            errors[name] = message
-        for axis in range(model.n):
-            errors[f"grid_e{axis}"] = message
-        if "voi" in settings.policies:
-            names = ("cost", "cost_std", "cost_se", "rate", "regulation")
-            if settings.closed_loop_trials:
-                names += ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")
-            for name in names:
-                errors[f"{name}[voi]"] = message
-    if solution is not None:
-        base = system.values["base"]
-        axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
-        h, Eh, voi = solution.on_grid(axes)
-        values.update({
-            "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,
-            "Psi_opt": base + solution.J, "vi_iterations": solution.iterations,
-            "vi_converged": solution.converged, "vi_resolved": solution.resolved,
-            "edge_mass": solution.edge_mass,
-            "eta_low": solution.eta_low, "eta_high": solution.eta_high,
-            "h": h, "Eh": Eh, "voi": voi,
-            **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
-        })
+        raise ValueIterationFailed(f"value iteration: {type(error).__name__}: {error}") from error
+    base = system.values["base"]
+    axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
+    h, Eh, voi = solution.on_grid(axes)
+    values = {
+        "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,
+        "Psi_opt": base + solution.J, "vi_iterations": solution.iterations,
+        "vi_converged": solution.converged, "vi_resolved": solution.resolved,
+        "edge_mass": solution.edge_mass,
+        "eta_low": solution.eta_low, "eta_high": solution.eta_high,
+        "h": h, "Eh": Eh, "voi": voi,
+        **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
+    }
 
     P, K = len(settings.policies), settings.parameters
     policy_fields = {name: np.full(P, np.nan) for name in
@@ -236,13 +197,11 @@ def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> t
     curve_fields = {name: np.full((P, K), np.nan) for name in
                     ("curve_param", "curve_cost", "curve_rate", "curve_regulation")}
     loop_fields = {name: np.full(P, np.nan) for name in ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")}
-    # voi needs the cell's solution (without one, its rows stay NaN).
-    in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies
-                    and (policy != "voi" or solution is not None))
+    in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies)
     costs = [system.costs] if system.costs is not None else []
     if in_cell:
         costs.append(_best_costs(settings, model, system.curves, system.index, in_cell,
-                                 solutions={} if solution is None else {theta_index: solution},
+                                 solutions={theta_index: solution},
                                  theta_indices=(theta_index,)))
     for found in costs:
         for policy in found.policies:
@@ -257,13 +216,12 @@ def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> t
                 curve_fields[name][p] = getattr(system.curves, source)[f, theta_index]
     if settings.closed_loop_trials:
         # One seed per cell, shared by every policy: their differences are sharp.
-        looped = [p for p, policy in enumerate(settings.policies) if policy != "voi" or solution is not None]
-        laws = [law_at_best(settings.policies[p], system.curves, theta_index, solution) for p in looped]
+        laws = [law_at_best(policy, system.curves, theta_index, solution) for policy in settings.policies]
         loops = closed_loops(model, theta, laws, trials=settings.closed_loop_trials,
                              horizon=settings.closed_loop_horizon,
                              seed=task_seed(settings.seed, _CELL, system.index, theta_index),
                              delay=settings.delay)
-        for p, loop in zip(looped, loops):
+        for p, loop in enumerate(loops):
             loop_fields["cl_psi"][p], loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se
             loop_fields["cl_lqg"][p], loop_fields["cl_rate"][p] = loop.lqg, loop.rate
     values.update(policy_fields)
@@ -273,7 +231,7 @@ def cell_result(settings: Settings, system: SystemResult, theta_index: int) -> t
         values.update(curve_fields)
     if settings.closed_loop_trials:
         values.update(loop_fields)
-    return values, errors
+    return values
 
 
 def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None) -> list[CellOutcome]:
@@ -289,9 +247,10 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store=No
         started = time.perf_counter()
         for _ in range(settings.retries + 1):
             try:
-                values = cell_values(settings, system, theta_index)
-                outcome = CellOutcome(system.index, theta_index, values=dict(values),
-                                      partial=dict(getattr(values, "errors", None) or {}) or None)
+                outcome = CellOutcome(system.index, theta_index, values=cell_values(settings, system, theta_index))
+                break
+            except ValueIterationFailed as error:  # its message names the cause
+                outcome = CellOutcome(system.index, theta_index, error=str(error))
                 break
             except WorkersError as error:  # a refusal of the inputs: retrying cannot help
                 outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")

@@ -45,10 +45,15 @@ from scipy import ndimage
 from workers.errors import ArgumentError, WorkersError
 from workers.model import Model, _check_delay
 
-__all__ = ["Solution", "solve", "memory_estimate", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
+__all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
+           "SingularNoiseError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
+
+MAX_REACHABLE_DIM = 3
+"""The largest dimension of the visited subspace R that the solver's rules are set for
+(AUTO_SPACING, RESOLVE, ...): n <= 3, or a larger plant whose noise reaches at most 3."""
 
 AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
@@ -463,6 +468,10 @@ def _out_center(A_white: np.ndarray, half_width, spacing) -> tuple:
     return tuple(int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, spacing))
 
 
+def _format_box(half_width) -> str:
+    return " x ".join(f"+-{w:.3g}" for w in half_width)
+
+
 def _format_bytes(count: float) -> str:
     for unit in ("B", "KB", "MB", "GB", "TB"):
         if count < 1024 or unit == "TB":
@@ -488,8 +497,9 @@ class _Operator:
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
-                f"points_per_dim: a grid of {nodes} = {math.prod(self.shape):,} points "
-                f"needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)}"
+                f"a grid of {nodes} = {math.prod(self.shape):,} points (a box of "
+                f"{_format_box(self.half_width)} sd of xi) needs about {_format_bytes(need)}, "
+                f"over the limit of {_format_bytes(max_memory)}"
             )
         self.maps = [
             _AxisMap(k, out, d, smoothed)
@@ -886,8 +896,14 @@ def solve(
     def shape_of(widths, spacing_used):
         return points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
 
+    coarsest = 2 * spacing  # _affordable_spacing coarsens no further
+
+    def fits(widths) -> bool:
+        return _grid_bytes(coordinates, widths, points or coarsest) <= max_memory
+
     rounds = 0
     pilot = None
+    capped = False  # whether the memory limit stopped a box from growing
     if half_width is not None:
         # The smallest whitened box that holds (the projection on R of) the box in e.
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
@@ -903,7 +919,12 @@ def solve(
                                 start, corrected=False)
             if pilot.box_is_enough():
                 break
-            widths = _grown(pilot.op, widths, _PILOT_GROWTH)
+            wider = _grown(pilot.op, widths, _PILOT_GROWTH)
+            grown = _within(widths, wider, fits)
+            capped = not np.array_equal(grown, wider)
+            if np.array_equal(grown, widths):
+                break
+            widths = grown
         extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
         widths = np.minimum(widths, extent + _BOX_MARGIN)
 
@@ -923,15 +944,23 @@ def solve(
             break
         box_is_enough = truncation.box_is_enough()
         wanted = np.minimum(spacing, _resolving_spacing(coordinates, truncation.boundary, automatic))
-        next_widths = widths if box_is_enough else _grown(truncation.op, widths, _BOX_GROWTH)
+        next_widths = widths
+        if not box_is_enough:
+            wider = _grown(truncation.op, widths, _BOX_GROWTH)
+            next_widths = _within(widths, wider, fits)
+            capped = not np.array_equal(next_widths, wider)
         affordable = _affordable_spacing(coordinates, next_widths, np.maximum(wanted, finest), automatic,
                                          max_memory)
         fine_enough = np.all(affordable >= spacing / _SPACING_SLACK)
-        if (box_is_enough and fine_enough) or rounds >= pilot_rounds + _MAX_BOX_ROUNDS:
+        stuck = np.array_equal(next_widths, widths)  # enough, or as wide as memory allows
+        if (stuck and fine_enough) or rounds >= pilot_rounds + _MAX_BOX_ROUNDS:
             break
-        widths, spacing = next_widths, np.minimum(spacing, affordable)
-    resolved = points is not None or half_width is not None or bool(
-        np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))
+        refined = np.minimum(spacing, affordable)
+        # a finer spacing kept on a wider box may not fit: the affordable one does
+        fitting = points is not None or _grid_bytes(coordinates, next_widths, refined) <= max_memory
+        widths, spacing = next_widths, refined if fitting else affordable
+    resolved = half_width is not None or (not (capped and not truncation.box_is_enough()) and (
+        points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
     return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
                      model.n, resolved, wanted)
 
@@ -971,10 +1000,107 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
         out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
         if math.prod(shape) <= budget and memory_estimate(shape, out_shape, used) <= max_memory:
             break
-        if np.any(spacing * 1.05 > 2 * automatic):
+        if np.all(spacing >= 2 * automatic):
             break
-        spacing = spacing * 1.05
+        spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
     return spacing
+
+
+def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
+    """``memory_estimate`` of the grid on the box ``widths`` (z units) with nodes at most
+    ``spacing_or_points`` apart (a float array), or that many nodes per axis (a tuple of
+    int); inf for a grid too large to count."""
+    widths = np.asarray(widths, dtype=float)
+    if isinstance(spacing_or_points, tuple):
+        shape = spacing_or_points
+    else:
+        counts = 2 * widths / np.asarray(spacing_or_points, dtype=float)
+        if not np.all(np.isfinite(counts)) or np.any(counts > 2**40):
+            return math.inf
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
+    used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
+    out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
+    return memory_estimate(shape, out_shape, used)
+
+
+def _within(widths: np.ndarray, grown: np.ndarray, fits) -> np.ndarray:
+    """``grown``, or the widest box between ``widths`` (which fits) and it that ``fits``."""
+    if fits(grown):
+        return grown
+    low, high = 0.0, 1.0
+    for _ in range(20):
+        middle = (low + high) / 2
+        low, high = (middle, high) if fits(widths + middle * (grown - widths)) else (low, middle)
+    return widths + low * (grown - widths)
+
+
+@dataclass(frozen=True)
+class LeastGrid:
+    """The smallest grid ``solve`` allocates for one cell (see ``least_grid``).
+
+    Attributes
+    ----------
+    shape : tuple of float
+        Nodes per axis of z (floats: a grid asked of absurd settings may be too large
+        to count as integers).
+    box : tuple of float
+        Half-widths of the box per axis of z, in standard deviations of xi.
+    bytes : float
+        ``memory_estimate`` of that grid; inf when too large to count.
+    reachable_dim : int
+        d, the dimension of the subspace the problem is solved on.
+    exact : bool
+        True when ``half_width`` fixes the grid (it is then the only one solved).
+    """
+
+    shape: tuple
+    box: tuple
+    bytes: float
+    reachable_dim: int
+    exact: bool
+
+    def describe(self) -> str:
+        """e.g. "a grid of 81 x 81 x 81 = 531,441 points (a box of +-40 sd of xi), about 1.2 GB"."""
+        points = math.prod(self.shape)
+        counted = f"{points:,.0f}" if points < 1e15 else f"{points:.3g}"
+        nodes = " x ".join(f"{k:.0f}" if k < 1e15 else f"{k:.3g}" for k in self.shape)
+        return (f"a grid of {nodes} = {counted} points (a box of {_format_box(self.box)} sd of xi), "
+                f"about {_format_bytes(self.bytes) if math.isfinite(self.bytes) else 'more than 1e15 B'}")
+
+
+def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_per_dim=None,
+               half_width=None) -> LeastGrid:
+    """The smallest grid ``solve(model, theta, ...)`` allocates, and its memory.
+
+    With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
+    on the box of ``_initial_half_width`` and grows it only while its grid fits
+    ``max_memory`` at the coarsest spacing (twice the automatic one), so this figure,
+    the first box at that spacing, is what must fit: when it does, ``solve`` never
+    raises ``GridTooLargeError``; when it does not, it does. The first box grows with
+    theta, so the largest theta of a sweep bounds the others.
+
+    Raises
+    ------
+    SingularNoiseError
+        For Xi = 0, as ``solve``.
+    """
+    coordinates = _Coordinates(model, _check_delay(delay))
+    d = coordinates.reachable_dim
+    if half_width is not None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
+        spacing = _auto_spacing(coordinates)
+    else:
+        widths = _initial_half_width(coordinates, float(theta))
+        spacing = 2 * _auto_spacing(coordinates)
+    points = None if points_per_dim is None else _check_points(points_per_dim, d)
+    with np.errstate(over="ignore", invalid="ignore"):
+        shape = points or tuple(float(2 * w / s + 1) for w, s in zip(widths, spacing))
+    bytes_needed = _grid_bytes(coordinates, widths, points or spacing)
+    if math.isfinite(bytes_needed) and points is None:
+        shape = tuple(float(_odd_points(w, s)) for w, s in zip(widths, spacing))
+    return LeastGrid(shape=tuple(float(k) for k in shape), box=tuple(float(w) for w in widths),
+                     bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None)
 
 
 def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:

@@ -50,7 +50,16 @@ def list_sweeps(
 
 @router.get("/{sweep_id}", response_model=SweepOut, responses=_problems(401, 404, 422))
 def get_sweep(record: RecordDep) -> SweepOut:
-    """Status, progress, timings, errors and the sweep file."""
+    """Status, progress, timings, errors and the sweep file.
+
+    ``status`` is queued, running, succeeded, failed or cancelled. A sweep succeeds only
+    when every cell is done. If any cell fails (its value iteration or its Monte Carlo
+    raised, or its task was lost), the sweep ends **failed**: ``progress.failed`` counts
+    those cells, ``error`` says in one line how many cells of how many failed and the first
+    reasons, and ``errors`` lists each failed cell (system, theta, error) after that line.
+    The finished cells stay readable, and ``POST /sweeps/{id}/retry`` computes only the
+    cells not done.
+    """
     return SweepOut.of(record)
 
 
