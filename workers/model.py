@@ -16,6 +16,7 @@ __all__ = [
     "PlantError",
     "ShapeError",
     "NotFiniteError",
+    "TooLargeError",
     "NotSymmetricError",
     "NotPositiveSemidefiniteError",
     "NotPositiveDefiniteError",
@@ -46,6 +47,10 @@ _RANK_RTOL = 1e-9
 # PBH tests look at the eigenvalues with |lambda| >= 1 - _UNIT_CIRCLE_TOL.
 _UNIT_CIRCLE_TOL = 1e-9
 
+MAX_ENTRY = 1e100
+"""The largest magnitude of a plant matrix's entry: the derivation multiplies a few
+matrices together, and beyond this their products overflow float64 (about 1.8e308)."""
+
 
 class PlantError(WorkersError):
     """A plant matrix is refused. ``matrix`` names it, ``reason`` says why."""
@@ -62,6 +67,10 @@ class ShapeError(PlantError):
 
 class NotFiniteError(PlantError):
     """The matrix has NaN, infinite or complex entries."""
+
+
+class TooLargeError(PlantError):
+    """The matrix has entries over ``MAX_ENTRY`` in magnitude."""
 
 
 class NotSymmetricError(PlantError):
@@ -105,6 +114,9 @@ def _as_matrix(name: str, value) -> np.ndarray:
         raise ShapeError(name, "is empty")
     if not np.all(np.isfinite(array)):
         raise NotFiniteError(name, "has NaN or infinite entries")
+    if np.max(np.abs(array)) > MAX_ENTRY:
+        raise TooLargeError(name, f"has an entry of magnitude {np.max(np.abs(array)):.3g}, over {MAX_ENTRY:.0e} "
+                                  "(the products the derivation takes would overflow)")
     return array
 
 
@@ -128,8 +140,12 @@ def _check_psd(name: str, array: np.ndarray, *, definite: bool = False) -> None:
         )
 
 
-def _full_rank(matrix: np.ndarray, n: int) -> bool:
-    singular_values = np.linalg.svd(matrix, compute_uv=False)
+def _full_rank(matrix: np.ndarray, n: int, name: str) -> bool:
+    """Whether ``matrix`` has rank ``n``; a failed SVD is a refusal of ``name``."""
+    try:
+        singular_values = np.linalg.svd(matrix, compute_uv=False)
+    except np.linalg.LinAlgError as error:
+        raise PlantError(name, f"the rank test of a matrix built from it failed ({error})") from None
     return singular_values.size >= n and singular_values[n - 1] > _RANK_RTOL * max(
         singular_values[0], 1.0
     )
@@ -199,15 +215,15 @@ class Plant:
         Q_half = _psd_sqrt(matrices["Q"])
         for eigenvalue in _unstable_modes(A):
             shifted = A - eigenvalue * identity
-            if not _full_rank(np.hstack([shifted, B]), n):
+            if not _full_rank(np.hstack([shifted, B]), n, "B"):
                 raise NotStabilizableError(
                     "B", f"(A, B) is not stabilizable: mode {eigenvalue:.4g} is uncontrollable"
                 )
-            if not _full_rank(np.vstack([shifted, C]), n):
+            if not _full_rank(np.vstack([shifted, C]), n, "C"):
                 raise NotDetectableError(
                     "C", f"(A, C) is not detectable: mode {eigenvalue:.4g} is unobservable"
                 )
-            if not _full_rank(np.vstack([shifted, Q_half]), n):
+            if not _full_rank(np.vstack([shifted, Q_half]), n, "Q"):
                 raise NotDetectableError(
                     "Q", f"(A, Q^1/2) is not detectable: mode {eigenvalue:.4g} is unpenalized"
                 )
@@ -309,7 +325,7 @@ def derive(plant: Plant) -> Model:
     Sigma = _symmetric(L.T @ G @ L)
     M = _symmetric(A.T @ Sigma @ A)
     innovation = C @ P_prior @ C.T + V
-    if not _full_rank(innovation, innovation.shape[0]):
+    if not _full_rank(innovation, innovation.shape[0], "V"):
         raise PlantError("V", "the innovation covariance C P C' + V is singular")
     K = np.linalg.solve(innovation, C @ P_prior).T
     P_post = _symmetric((np.eye(plant.n) - K @ C) @ P_prior)

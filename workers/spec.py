@@ -79,6 +79,10 @@ __all__ = [
 _STORED_POINTS = 101
 _STORED_GRID_BUDGET = _STORED_POINTS**2
 
+MIN_TOL = 1e-14
+"""The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
+value function, whose rounding is above this."""
+
 EXPANSION_CEILING = 100_000
 """Systems the templates of one sweep may expand to when no ``Limits`` are given (with
 limits, ``max_systems`` applies). Counted before anything is expanded."""
@@ -713,13 +717,17 @@ class System:
 
 
 class ValueIterationSpec(_Section):
-    """Settings of ``workers.value_iteration.solve``; null means the solver chooses."""
+    """Settings of ``workers.value_iteration.solve``; null means the solver chooses.
 
-    points_per_dim: int | None = None
+    Whether the grid these settings ask for fits the solver's memory is checked with the
+    systems and thetas (``_value_iteration_faults``).
+    """
+
+    points_per_dim: int | None = Field(default=None, le=1_000_001)
     half_width: float | None = None
     tol: float = 1e-9
-    max_iter: int = Field(default=10_000, ge=1)
-    stored_points_per_dim: int | None = None
+    max_iter: int = Field(default=10_000, ge=1, le=1_000_000)
+    stored_points_per_dim: int | None = Field(default=None, le=10_001)
 
     @field_validator("points_per_dim", "stored_points_per_dim")
     @classmethod
@@ -733,6 +741,14 @@ class ValueIterationSpec(_Section):
     @classmethod
     def _positive(cls, value: float | None) -> float | None:
         return None if value is None else _positive_finite(value)
+
+    @field_validator("tol")
+    @classmethod
+    def _closable(cls, value: float) -> float:
+        if value < MIN_TOL:
+            raise ValueError(f"must be >= {MIN_TOL:g}: rounding keeps the bracket J_high - J_low "
+                             f"from closing below that, got {value!r}")
+        return value
 
 
 class MonteCarloSpec(_Section):
@@ -843,6 +859,8 @@ class SweepSpec(_Section):
                 + [(raw.get("label"), index, False) for index, raw in enumerate(raw_systems)
                    if index not in validated and isinstance(raw, Mapping)]))
             faults.extend(_dimension_faults(systems))
+        if not faults and spec is not None:
+            faults = _value_iteration_faults(spec, systems)
         if faults:
             raise _Faults(faults) from None
         spec._systems = systems
@@ -1013,6 +1031,64 @@ def _dimension_faults(systems: list[System]) -> list[Fault]:
                 f"has (n, m, p) = {system.dims} but systems[{first.entry}] has {first.dims}; "
                 "all systems must share n, m, p",
             ))
+    return faults
+
+
+def _value_iteration_faults(spec: SweepSpec, systems: list[System]) -> list[Fault]:
+    """Each system whose value iteration is sure to fail, refused before anything runs.
+
+    Refused: Xi = 0 (nothing to schedule), a visited subspace of more than
+    ``MAX_REACHABLE_DIM`` dimensions, and a grid whose memory exceeds
+    ``MAX_MEMORY_BYTES`` (``least_grid``: with ``half_width`` the grid itself, else the
+    first box at the coarsest spacing, which grows with theta, so the largest theta
+    speaks for all). A fault that recurs in a template is reported once, with the count
+    of the others.
+    """
+    from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_REACHABLE_DIM, SingularNoiseError,
+                                         least_grid)
+
+    settings, theta = spec.value_iteration, float(spec.thetas[-1])
+    # the setting that sizes the grid, when one does: its node count, else its box
+    where = ("value_iteration.points_per_dim" if settings.points_per_dim is not None
+             else "value_iteration.half_width" if settings.half_width is not None else None)
+    first: dict[tuple[int, str], list] = {}
+    for system in systems:
+        try:
+            grid = least_grid(derive(system.plant), theta, delay=spec.delay,
+                              points_per_dim=settings.points_per_dim, half_width=settings.half_width)
+        except SingularNoiseError as error:
+            kind, fault = "noise", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {error}")
+        else:
+            if grid.reachable_dim > MAX_REACHABLE_DIM:
+                kind, fault = "dimension", Fault(f"systems[{system.entry}]", (
+                    f"system {system.label!r}: its estimation error moves in {grid.reachable_dim} "
+                    f"dimensions (n = {system.dims[0]}); value iteration supports at most "
+                    f"{MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
+                    f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM}"))
+            elif grid.bytes > MAX_MEMORY_BYTES:
+                asked = "asks for" if grid.exact else "needs at least"
+                hint = ("fewer points_per_dim" if settings.points_per_dim is not None
+                        else "a smaller half_width" if settings.half_width is not None
+                        else "a smaller theta, or a half_width")
+                kind, fault = "memory", Fault(where or f"systems[{system.entry}]", (
+                    f"system {system.label!r} at theta {theta:.6g}: value iteration {asked} "
+                    f"{grid.describe()}, over its limit of {MAX_MEMORY_BYTES / 2**30:g} GiB; "
+                    f"try {hint}"))
+            else:
+                continue
+        key = (system.entry, kind)
+        if key in first:
+            first[key][1] += 1
+        else:
+            first[key] = [fault, 0]
+    faults = []
+    for fault, more in first.values():
+        if more:
+            fault = Fault(fault.location, f"{fault.reason} (and {more} more systems of this entry)")
+        faults.append(fault)
+    if where is not None:  # one grid setting for every system: say it once
+        faults = [fault for index, fault in enumerate(faults)
+                  if fault.location != where or all(f.location != where for f in faults[:index])]
     return faults
 
 

@@ -1014,7 +1014,8 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
     if isinstance(spacing_or_points, tuple):
         shape = spacing_or_points
     else:
-        counts = 2 * widths / np.asarray(spacing_or_points, dtype=float)
+        with np.errstate(over="ignore", invalid="ignore"):
+            counts = 2 * widths / np.asarray(spacing_or_points, dtype=float)
         if not np.all(np.isfinite(counts)) or np.any(counts > 2**40):
             return math.inf
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
@@ -1061,11 +1062,11 @@ class LeastGrid:
 
     def describe(self) -> str:
         """e.g. "a grid of 81 x 81 x 81 = 531,441 points (a box of +-40 sd of xi), about 1.2 GB"."""
-        points = math.prod(self.shape)
-        counted = f"{points:,.0f}" if points < 1e15 else f"{points:.3g}"
-        nodes = " x ".join(f"{k:.0f}" if k < 1e15 else f"{k:.3g}" for k in self.shape)
-        return (f"a grid of {nodes} = {counted} points (a box of {_format_box(self.box)} sd of xi), "
-                f"about {_format_bytes(self.bytes) if math.isfinite(self.bytes) else 'more than 1e15 B'}")
+        box = f"a box of {_format_box(self.box)} sd of xi"
+        if not math.isfinite(self.bytes):
+            return f"a grid of more points than can be counted ({box})"
+        nodes = " x ".join(f"{k:.0f}" for k in self.shape)
+        return f"a grid of {nodes} = {math.prod(self.shape):,.0f} points ({box}), about {_format_bytes(self.bytes)}"
 
 
 def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_per_dim=None,

@@ -1,0 +1,155 @@
+"""Honest status, on a real ``voi-sweep serve`` with its embedded Dask cluster.
+
+A sweep whose cells fail ends ``failed``, never ``succeeded`` with 0 failed: its
+``progress.failed`` counts them and its ``error`` says how many of how many and why. Its
+finished cells stay readable, and ``retry`` computes the others. A sweep sure to fail
+(a grid over the solver's memory, a plant it does not support, absurd settings) is
+refused before anything runs, with 422 naming the field.
+
+Run-time failures are injected: a ``sitecustomize`` on the server's PYTHONPATH (read by
+the server and its worker processes) makes value iteration raise for the theta values
+listed in a file, as an overflow would.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import httpx
+import numpy as np
+import pytest
+
+from server import BIN, ENV, Server
+from service.client import Client, SweepFailed
+from test_api import DEADLINE, assert_problem, finished, submit, tiny_sweep
+
+pytestmark = pytest.mark.timeout(180)
+
+SITECUSTOMIZE = """
+import os
+import workers.value_iteration as _vi
+
+_solve = _vi.solve
+
+
+def solve(model, theta, **settings):
+    # the thetas listed in the file fail, as an overflowing grid would
+    path = os.environ["VOI_SWEEP_TEST_FAILING"]
+    failing = open(path).read().split() if os.path.exists(path) else []
+    if float(theta) in {float(value) for value in failing}:
+        raise OverflowError("cannot convert float infinity to integer")
+    return _solve(model, theta, **settings)
+
+
+_vi.solve = solve
+"""
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory):
+    """The hook's environment and the file of failing thetas (empty: none fail)."""
+    folder = tmp_path_factory.mktemp("faults")
+    (folder / "hook").mkdir()
+    (folder / "hook" / "sitecustomize.py").write_text(SITECUSTOMIZE)
+    failing = folder / "failing"
+    env = {"PYTHONPATH": os.pathsep.join(filter(None, [str(folder / "hook"), ENV.get("PYTHONPATH")])),
+           "VOI_SWEEP_TEST_FAILING": str(failing)}
+    return env, failing
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, faults):
+    with Server(tmp_path_factory.mktemp("status") / "data", env=faults[0]) as running:
+        yield running
+
+
+@pytest.fixture(scope="module")
+def http(server):
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        yield client
+
+
+def test_a_sweep_whose_value_iteration_fails_in_every_cell_fails_with_how_many_and_why(http, server, faults):
+    faults[1].write_text("0.5 5.0")
+    sweep_id = submit(http, tiny_sweep("all-fail", systems=1, thetas=[0.5, 5.0]))
+    record = finished(http, sweep_id)
+
+    assert record["status"] == "failed"
+    assert record["progress"] == {"done": 0, "total": 2, "failed": 2}
+    assert record["error"] == (
+        "2 of 2 cells failed; system s0, theta 0.5: value iteration: OverflowError: cannot convert float "
+        "infinity to integer; system s0, theta 5: value iteration: OverflowError: cannot convert float "
+        "infinity to integer")
+    assert [(e["system"], e["theta"]) for e in record["errors"][1:]] == [("s0", 0.5), ("s0", 5.0)]
+    with Client(server.url) as client, pytest.raises(SweepFailed, match="2 of 2 cells failed; system s0"):
+        client.sweep(sweep_id).wait(progress=False, timeout=DEADLINE)
+
+
+def test_a_sweep_with_a_failed_cell_fails_keeps_its_finished_cells_and_retry_finishes_it(http, faults):
+    faults[1].write_text("0.5")
+    sweep_id = submit(http, tiny_sweep("one-fails", systems=1, thetas=[0.5, 2.0]))
+    record = finished(http, sweep_id)
+    assert record["status"] == "failed"
+    assert record["progress"] == {"done": 1, "total": 2, "failed": 1}
+    assert record["error"].startswith("1 of 2 cells failed; system s0, theta 0.5: value iteration: OverflowError")
+    J = http.get(f"/sweeps/{sweep_id}/data/J_opt").json()["values"][0]
+    assert J[0] is None and J[1] > 0  # the finished cell is readable, the failed one is not
+
+    faults[1].write_text("")
+    assert http.post(f"/sweeps/{sweep_id}/retry").status_code == 202
+    retried = finished(http, sweep_id)
+    assert retried["status"] == "succeeded" and retried["error"] is None
+    assert retried["progress"] == {"done": 2, "total": 2, "failed": 0}
+    again = http.get(f"/sweeps/{sweep_id}/data/J_opt").json()["values"][0]
+    assert again[1] == J[1] and again[0] > 0
+
+
+def test_voi_sweep_run_of_a_failing_sweep_exits_2_with_one_line(tmp_path, faults):
+    faults[1].write_text("0.5")
+    spec = tmp_path / "fails.json"
+    spec.write_text(__import__("json").dumps(tiny_sweep("fails", systems=1, thetas=[0.5])))
+    done = subprocess.run([str(BIN / "voi-sweep"), "run", str(spec), "--out", str(tmp_path / "out"),
+                           "--workers", "1", "--quiet"], env={**ENV, **faults[0]}, capture_output=True,
+                          text=True, timeout=DEADLINE)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last == ("voi-sweep: error: sweep failed: 1 of 1 cells failed; system s0, theta 0.5: "
+                    "value iteration: OverflowError: cannot convert float infinity to integer")
+
+
+def _plant(n: int, a: float = 0.9) -> dict:
+    identity = np.eye(n).tolist()
+    return {"label": f"n{n}", "A": (a * np.eye(n)).tolist(), "B": identity, "C": identity, "W": identity,
+            "V": identity, "Q": identity, "R": identity}
+
+
+REFUSED = {
+    "half_width 1e308": ({"value_iteration": {"half_width": 1e308}}, "value_iteration.half_width",
+                         "grid of more points than can be counted"),
+    "a 3-D grid of 1.36 GB": ({"systems": [{**_plant(3, 3.0), "W": (0.01 * np.eye(3)).tolist(),
+                                            "V": (0.01 * np.eye(3)).tolist()}],
+                               "value_iteration": {"points_per_dim": 99, "half_width": 1.0}},
+                              "value_iteration.points_per_dim",
+                              "system 'n3' at theta 5: value iteration asks for a grid of 99 x 99 x 99 = "
+                              "970,299 points"),
+    "a 4-state plant": ({"systems": [_plant(4)]}, "systems[0]", "moves in 4 dimensions (n = 4); value "
+                                                                "iteration supports at most 3"),
+    "a 6-state plant": ({"systems": [_plant(6)]}, "systems[0]", "moves in 6 dimensions"),
+    "W of 1e308": ({"systems": [{**tiny_sweep()["systems"][0], "W": 1e308}]}, "systems[0].W",
+                   "magnitude 1e+308"),
+    "tol 1e-20": ({"value_iteration": {"tol": 1e-20}}, "value_iteration.tol", "must be >= 1e-14"),
+    "max_iter 1e7": ({"value_iteration": {"max_iter": 10**7}}, "value_iteration.max_iter", "1000000"),
+    "points_per_dim 1e7": ({"value_iteration": {"points_per_dim": 10**7 + 1}}, "value_iteration.points_per_dim",
+                           "1000001"),
+    "Xi = 0": ({"systems": [{**tiny_sweep()["systems"][0], "A": 0.5, "W": 0}]}, "systems[0]",
+               "nothing to schedule"),
+}
+
+
+@pytest.mark.parametrize("change, field, reason", REFUSED.values(), ids=REFUSED.keys())
+def test_a_sweep_sure_to_fail_is_refused_with_422_naming_the_field(http, change, field, reason):
+    problem = assert_problem(http.post("/sweeps", json={**tiny_sweep("refused", systems=1), **change}), 422)
+    assert [error["field"] for error in problem["errors"]] == [field], problem
+    assert reason in problem["errors"][0]["reason"], problem
+    assert "points_per_dim" not in problem["detail"] or "points_per_dim" in str(change)
