@@ -75,6 +75,40 @@ MUTANTS = (
           'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
+    Mutant(
+        "failed_cells_end_succeeded",
+        "a sweep whose cells failed ends succeeded",
+        (("service/coordinator.py", "    elif outcome.failed or outcome.done < total:",
+          "    elif outcome.done < 0:"),),
+        ("tests/test_tasks.py",),
+    ),
+    Mutant(
+        "pilot_box_grows_past_memory",
+        "the pilot's box grows whether or not its grid fits the memory limit",
+        (("workers/value_iteration.py", "            grown = _within(widths, wider, fits)",
+          "            grown = wider"),),
+        ("tests/test_value_iteration.py",),
+    ),
+    Mutant(
+        "least_grid_too_coarse",
+        "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
+        (("workers/value_iteration.py", "        spacing = 2 * _auto_spacing(coordinates)\n",
+          "        spacing = 3 * _auto_spacing(coordinates)\n"),),
+        ("tests/test_value_iteration.py",),
+    ),
+    Mutant(
+        "four_states_accepted",
+        "a plant whose estimation error moves in 4 dimensions is accepted",
+        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 3\n", "MAX_REACHABLE_DIM = 4\n"),),
+        ("tests/test_status.py",),
+    ),
+    Mutant(
+        "rank_test_failure_unnamed",
+        "a failed SVD in a rank test escapes without naming the matrix",
+        (("workers/model.py", "    except np.linalg.LinAlgError as error:\n        raise PlantError(name,",
+          "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
+        ("tests/test_model.py",),
+    ),
 )
 
 

@@ -12,6 +12,7 @@ from workers.model import (
     Plant,
     PlantError,
     ShapeError,
+    TooLargeError,
     derive,
 )
 
@@ -32,6 +33,7 @@ REFUSALS = {
     "A is 3-D": (dict(A=np.zeros((2, 2, 2))), ShapeError, "A", "2-D"),
     "A ragged": (dict(A=[[1.3, 0], [0]]), ShapeError, "A", "unequal"),
     "A text": (dict(A=[["a", "b"], ["c", "d"]]), ShapeError, "A", "non-numeric"),
+    "W overflows": (dict(W=[[1e308, 0], [0, 1e308]]), TooLargeError, "W", "magnitude 1e+308, over 1e+100"),
     "B rows": (dict(B=[[0.1], [0.1], [0.1]]), ShapeError, "B", "rows"),
     "C columns": (dict(C=[[1, 0, 0]]), ShapeError, "C", "columns"),
     "W shape": (dict(W=np.eye(3)), ShapeError, "W", "expected (2, 2)"),
@@ -115,3 +117,18 @@ def test_paper_example_sigma_is_singular_and_gain_sign_stabilizes():
 
 def test_plant_error_is_a_value_error():
     assert issubclass(PlantError, ValueError)
+
+
+def test_a_singular_value_failure_names_the_matrix_under_test(monkeypatch):
+    """LAPACK's SVD can fail to converge; the refusal then says which matrix's test it was."""
+    import workers.model
+
+    def fail(*args, **kwargs):
+        raise np.linalg.LinAlgError("SVD did not converge")
+
+    plant = paper_plant()
+    monkeypatch.setattr(workers.model.np.linalg, "svd", fail)
+    with pytest.raises(PlantError, match=r"^V: the rank test of a matrix built from it failed \(SVD did not"):
+        derive(plant)  # its last rank test, of the innovation covariance
+    with pytest.raises(PlantError, match=r"^B: the rank test"):
+        Plant(**PAPER)  # A has unstable modes: the first PBH test is of (A, B)

@@ -15,7 +15,7 @@ from workers.model import Plant, derive
 from workers.value_iteration import GridTooLargeError, SingularNoiseError, solve
 
 from references import dense_scalar_reference, simulate
-from systems import PLANTS, model_of
+from systems import PLANTS, model_of, paper_plant
 
 
 @pytest.fixture(scope="module")
@@ -311,6 +311,52 @@ def test_grid_too_large_is_refused_with_size_and_memory(paper):
         solve(paper, 1.0, points_per_dim=4001, half_width=10.0)
     message = str(caught.value)
     assert "4001 x 4001" in message and "16,008,001 points" in message and "GB" in message
+
+
+NEAR_THE_LIMIT = [
+    pytest.param(Plant(A=1.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0), 500.0, id="scalar, its box grows"),
+    pytest.param(Plant(A=[[1.1, 0.1], [0.0, 0.5]], B=[[1.0], [0.1]], C=np.eye(2), W=0.01 * np.eye(2),
+                       V=0.01 * np.eye(2), Q=np.eye(2), R=1.0), 5.0, id="2-D"),
+    pytest.param(paper_plant(), 5.0, id="paper"),
+]
+
+
+@pytest.mark.parametrize("plant, theta", NEAR_THE_LIMIT)
+@pytest.mark.parametrize("fraction", [0.8, 1.0, 1.1, 2.0])
+def test_a_cell_whose_least_grid_fits_never_runs_out_of_memory_and_one_that_does_is_refused(
+        plant, theta, fraction):
+    """The sweep file's check (``least_grid``) against what ``solve`` does, with the memory
+    limit set about the least grid's figure: a cell whose figure fits never fails with
+    GridTooLargeError (its box grows only while it fits); a solve that fails had a figure
+    over the limit, so its sweep would have been refused."""
+    from workers.value_iteration import least_grid
+
+    model = derive(plant)
+    least = least_grid(model, theta)
+    limit = int(fraction * least.bytes)
+    try:
+        solution = solve(model, theta, max_memory=limit)
+    except GridTooLargeError:
+        assert least.bytes > limit
+    else:
+        assert math.isfinite(solution.J) and solution.converged
+
+
+def test_the_least_grid_is_close_to_what_solve_needs(paper):
+    """Not far above it: 5% under its figure, the paper's plant at theta = 5 does not fit."""
+    from workers.value_iteration import least_grid
+
+    with pytest.raises(GridTooLargeError, match="over the limit"):
+        solve(paper, 5.0, max_memory=int(0.95 * least_grid(paper, 5.0).bytes))
+
+
+def test_the_least_grid_of_a_fixed_box_is_its_grid_exactly(paper):
+    from workers.value_iteration import least_grid, memory_estimate
+
+    least = least_grid(paper, 1.0, half_width=2.0)
+    op = solve(paper, 1.0, half_width=2.0)._operator
+    assert least.exact and least.shape == op.shape
+    assert least.bytes == memory_estimate(op.shape, op.out_shape, op.spacing)
 
 
 def test_zero_mismatch_noise_is_refused_with_a_reason():
