@@ -137,7 +137,9 @@ class SweepFailed(Exception):
                    f"{progress.get('done', '?')}/{progress.get('total', '?')} cells done, "
                    f"{progress.get('failed', '?')} failed")
         errors = self.record.get("errors") or []
-        if errors:
+        if self.record.get("error"):  # the server's one line: how many cells failed, and why
+            message += f"; {self.record['error']}"
+        elif errors:
             first = errors[0].get("error", errors[0]) if isinstance(errors[0], Mapping) else errors[0]
             message += f"; first error: {str(first).strip().splitlines()[0] if str(first).strip() else '?'}"
         super().__init__(message)

@@ -359,8 +359,6 @@ class Sweeps:
                     break
                 # The scheduler went away under this run: its cells were lost, not failed.
                 _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
-            if outcome.reason:  # first: the one line that says why (SweepSummary.error)
-                self.registry.add_error(sweep_id, {"error": outcome.reason})
             for error in outcome.errors[:_MAX_STORED_ERRORS]:
                 self.registry.add_error(sweep_id, error)
             self._finish(sweep_id, outcome.status)

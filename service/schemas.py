@@ -6,6 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from service.coordinator import failure_reason
 from storage import SweepRecord
 from storage.registry import STATUSES
 
@@ -34,8 +35,8 @@ class SweepSummary(BaseModel):
     seconds: float | None
     """Seconds from start to finish (or to now, while it runs)."""
     error: str | None = Field(default=None, description=(
-        "Why a failed sweep failed, in one line: how many cells of how many failed and the "
-        "first reasons, or what stopped it (the first of ``errors``); null unless failed."))
+        "Why a failed sweep failed, in one line: what stopped it (the scheduler, the disk), "
+        "else how many cells of how many failed and the first reasons; null unless failed."))
 
     @classmethod
     def of(cls, record: SweepRecord) -> SweepSummary:
@@ -44,12 +45,20 @@ class SweepSummary(BaseModel):
         if record.started_at is not None:
             finished = record.finished_at or datetime.now(record.started_at.tzinfo)
             seconds = (finished - record.started_at).total_seconds()
-        error = None
-        if record.status == "failed" and record.errors:
-            first = record.errors[0]
-            error = str(first.get("error", first) if isinstance(first, dict) else first)
         return cls(**{name: fields[name] for name in cls.model_fields if name in fields},
-                   seconds=seconds, error=error)
+                   seconds=seconds, error=_reason(record))
+
+
+def _reason(record: SweepRecord) -> str | None:
+    """``SweepSummary.error``: an error of the sweep as a whole (one without a system),
+    else ``failure_reason`` of its failed cells."""
+    if record.status != "failed":
+        return None
+    whole = [error for error in record.errors if not (isinstance(error, dict) and "system" in error)]
+    if whole:
+        return str(whole[0].get("error", whole[0]) if isinstance(whole[0], dict) else whole[0])
+    progress = record.progress
+    return failure_reason(progress.total - progress.done, progress.total, record.errors)
 
 
 class SweepOut(SweepSummary):

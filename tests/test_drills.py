@@ -331,8 +331,10 @@ def test_a_cell_over_the_workers_memory_limit_fails_with_the_reason_and_the_rest
         record = finished(own, sweep_id, deadline=240)
         assert record["status"] == "failed"
         assert record["progress"] == {"done": 2, "total": 4, "failed": 2}
-        assert {(e["system"], e["theta"]) for e in record["errors"]} == {("quiet", 0.5), ("quiet", 2.0)}
-        assert all("KilledWorker" in e["error"] for e in record["errors"]), record["errors"]
+        assert record["error"].startswith("2 of 4 cells failed; system quiet, theta 0.5: ")
+        cells = record["errors"]
+        assert {(e["system"], e["theta"]) for e in cells} == {("quiet", 0.5), ("quiet", 2.0)}
+        assert all("KilledWorker" in e["error"] for e in cells), record["errors"]
         stored = dataset(server, sweep_id)
         assert stored.done.sel(system="noisy").all() and not stored.done.sel(system="quiet").any()
         assert np.isfinite(stored.J_opt.sel(system="noisy")).all()

@@ -12,6 +12,7 @@ listed in a file, as an overflow would.
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -81,7 +82,7 @@ def test_a_sweep_whose_value_iteration_fails_in_every_cell_fails_with_how_many_a
         "2 of 2 cells failed; system s0, theta 0.5: value iteration: OverflowError: cannot convert float "
         "infinity to integer; system s0, theta 5: value iteration: OverflowError: cannot convert float "
         "infinity to integer")
-    assert [(e["system"], e["theta"]) for e in record["errors"][1:]] == [("s0", 0.5), ("s0", 5.0)]
+    assert [(e["system"], e["theta"]) for e in record["errors"]] == [("s0", 0.5), ("s0", 5.0)]
     with Client(server.url) as client, pytest.raises(SweepFailed, match="2 of 2 cells failed; system s0"):
         client.sweep(sweep_id).wait(progress=False, timeout=DEADLINE)
 
@@ -105,10 +106,11 @@ def test_a_sweep_with_a_failed_cell_fails_keeps_its_finished_cells_and_retry_fin
     assert again[1] == J[1] and again[0] > 0
 
 
+@pytest.mark.slow  # an embedded cluster and five figures: 20-90 s
 def test_voi_sweep_run_of_a_failing_sweep_exits_2_with_one_line(tmp_path, faults):
     faults[1].write_text("0.5")
     spec = tmp_path / "fails.json"
-    spec.write_text(__import__("json").dumps(tiny_sweep("fails", systems=1, thetas=[0.5])))
+    spec.write_text(json.dumps(tiny_sweep("fails", systems=1, thetas=[0.5])))
     done = subprocess.run([str(BIN / "voi-sweep"), "run", str(spec), "--out", str(tmp_path / "out"),
                            "--workers", "1", "--quiet"], env={**ENV, **faults[0]}, capture_output=True,
                           text=True, timeout=DEADLINE)

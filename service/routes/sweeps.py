@@ -56,7 +56,8 @@ def get_sweep(record: RecordDep) -> SweepOut:
     when every cell is done. If any cell fails (its value iteration or its Monte Carlo
     raised, or its task was lost), the sweep ends **failed**: ``progress.failed`` counts
     those cells, ``error`` says in one line how many cells of how many failed and the first
-    reasons, and ``errors`` lists each failed cell (system, theta, error) after that line.
+    reasons (or what stopped the sweep: the scheduler, the disk), and ``errors`` lists each
+    failed cell (system, theta, error).
     The finished cells stay readable, and ``POST /sweeps/{id}/retry`` computes only the
     cells not done.
     """
