@@ -155,3 +155,19 @@ def test_a_sweep_sure_to_fail_is_refused_with_422_naming_the_field(http, change,
     assert [error["field"] for error in problem["errors"]] == [field], problem
     assert reason in problem["errors"][0]["reason"], problem
     assert "points_per_dim" not in problem["detail"] or "points_per_dim" in str(change)
+
+
+def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and_solves():
+    """What the refusal says is supported is: a 4-state plant with two noiseless, unmeasured
+    stable modes, whose estimation error moves in the paper plant's 2 dimensions."""
+    from workers.model import derive
+    from workers.spec import load_spec
+    from workers.value_iteration import solve
+
+    four = {"label": "four", "A": np.diag([1.3, -1.1, 0.5, 0.5]).tolist(),
+            "B": [[0.1], [0.1], [0.0], [0.0]], "C": [[1, 0, 0, 0], [0, 1, 0, 0]],
+            "W": np.diag([1e-3, 1e-3, 0, 0]).tolist(), "V": (1e-3 * np.eye(2)).tolist(),
+            "Q": np.eye(4).tolist(), "R": 1}
+    spec = load_spec({**tiny_sweep("four", systems=1, thetas=[1.0]), "systems": [four]})
+    solution = solve(derive(spec.plants()[0]), 0.2)
+    assert solution.reachable_dim == 2 and solution.converged and solution.J > 0

@@ -152,8 +152,10 @@ class Solution:
     resolved : bool
         Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
         the no-send region: RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
-        or the memory limit stopped the refinement: J* may then be off by more than
-        1e-4. Always True for a grid given by ``points_per_dim`` or ``half_width``.
+        or the memory limit stopped the refinement, or when the memory limit kept the
+        automatic box from growing until ``edge_mass`` was negligible: J* may then be
+        off by more than 1e-4. Always True for a box given by ``half_width``, and for
+        a grid given by ``points_per_dim`` whose box could grow enough.
     wanted_spacing : tuple of float
         The spacing per axis of z that the rules asked for (in the units of ``spacing``).
     coordinates : ndarray, shape (n, d)
@@ -959,7 +961,8 @@ def solve(
         # a finer spacing kept on a wider box may not fit: the affordable one does
         fitting = points is not None or _grid_bytes(coordinates, next_widths, refined) <= max_memory
         widths, spacing = next_widths, refined if fitting else affordable
-    resolved = half_width is not None or (not (capped and not truncation.box_is_enough()) and (
+    box_short = capped and not truncation.box_is_enough()  # memory stopped the box short
+    resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
     return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
                      model.n, resolved, wanted)
@@ -996,9 +999,7 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
     spacing = np.asarray(spacing, dtype=float)
     for _ in range(200):
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-        used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
-        out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
-        if math.prod(shape) <= budget and memory_estimate(shape, out_shape, used) <= max_memory:
+        if math.prod(shape) <= budget and _grid_bytes(coordinates, widths, spacing) <= max_memory:
             break
         if np.all(spacing >= 2 * automatic):
             break
@@ -1041,9 +1042,8 @@ class LeastGrid:
 
     Attributes
     ----------
-    shape : tuple of float
-        Nodes per axis of z (floats: a grid asked of absurd settings may be too large
-        to count as integers).
+    shape : tuple of int
+        Nodes per axis of z (inf for a grid too large to count).
     box : tuple of float
         Half-widths of the box per axis of z, in standard deviations of xi.
     bytes : float
@@ -1077,7 +1077,9 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
     on the box of ``_initial_half_width`` and grows it only while its grid fits
     ``max_memory`` at the coarsest spacing (twice the automatic one), so this figure,
     the first box at that spacing, is what must fit: when it does, ``solve`` never
-    raises ``GridTooLargeError``; when it does not, it does. The first box grows with
+    raises ``GridTooLargeError``. When it does not, the sweep file is refused, though
+    the solve might have fitted (its pilot is coarser, and its final box may be
+    smaller): within 5% of the figure on the paper's plant. The first box grows with
     theta, so the largest theta of a sweep bounds the others.
 
     Raises
@@ -1095,11 +1097,13 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
         widths = _initial_half_width(coordinates, float(theta))
         spacing = 2 * _auto_spacing(coordinates)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
-    with np.errstate(over="ignore", invalid="ignore"):
-        shape = points or tuple(float(2 * w / s + 1) for w, s in zip(widths, spacing))
     bytes_needed = _grid_bytes(coordinates, widths, points or spacing)
-    if math.isfinite(bytes_needed) and points is None:
-        shape = tuple(float(_odd_points(w, s)) for w, s in zip(widths, spacing))
+    if points is not None:
+        shape = points
+    elif math.isfinite(bytes_needed):
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+    else:
+        shape = (math.inf,) * d
     return LeastGrid(shape=tuple(float(k) for k in shape), box=tuple(float(w) for w in widths),
                      bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None)
 
