@@ -168,6 +168,6 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
             "B": [[0.1], [0.1], [0.0], [0.0]], "C": [[1, 0, 0, 0], [0, 1, 0, 0]],
             "W": np.diag([1e-3, 1e-3, 0, 0]).tolist(), "V": (1e-3 * np.eye(2)).tolist(),
             "Q": np.eye(4).tolist(), "R": 1}
-    spec = load_spec({**tiny_sweep("four", systems=1, thetas=[1.0]), "systems": [four]})
+    spec = load_spec({**tiny_sweep("four", systems=1, thetas=[0.2]), "systems": [four]})
     solution = solve(derive(spec.plants()[0]), 0.2)
     assert solution.reachable_dim == 2 and solution.converged and solution.J > 0
