@@ -6,6 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from service.coordinator import failure_reason
 from storage import SweepRecord
 from storage.registry import STATUSES
 
@@ -33,6 +34,9 @@ class SweepSummary(BaseModel):
     finished_at: datetime | None
     seconds: float | None
     """Seconds from start to finish (or to now, while it runs)."""
+    error: str | None = Field(default=None, description=(
+        "Why a failed sweep failed, in one line: what stopped it (the scheduler, the disk), "
+        "else how many cells of how many failed and the first reasons; null unless failed."))
 
     @classmethod
     def of(cls, record: SweepRecord) -> SweepSummary:
@@ -42,7 +46,19 @@ class SweepSummary(BaseModel):
             finished = record.finished_at or datetime.now(record.started_at.tzinfo)
             seconds = (finished - record.started_at).total_seconds()
         return cls(**{name: fields[name] for name in cls.model_fields if name in fields},
-                   seconds=seconds)
+                   seconds=seconds, error=_reason(record))
+
+
+def _reason(record: SweepRecord) -> str | None:
+    """``SweepSummary.error``: an error of the sweep as a whole (one without a system),
+    else ``failure_reason`` of its failed cells."""
+    if record.status != "failed":
+        return None
+    whole = [error for error in record.errors if not (isinstance(error, dict) and "system" in error)]
+    if whole:
+        return str(whole[0].get("error", whole[0]) if isinstance(whole[0], dict) else whole[0])
+    progress = record.progress
+    return failure_reason(progress.total - progress.done, progress.total, record.errors)
 
 
 class SweepOut(SweepSummary):
