@@ -121,12 +121,15 @@ class Simulated:
 
 
 def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed: int,
-             burn_in: int = 0, weight=None, observe=None) -> Simulated:
-    """e[k+1] = (1 - delta) A e + xi from e = 0; g = theta delta + (1 - delta) e'We.
+             burn_in: int = 0, weight=None, observe=None, loss: float = 0.0) -> Simulated:
+    """e[k+1] = (1 - delta gamma) A e + xi from e = 0; g = theta delta + (1 - delta gamma) e'We.
 
-    ``observe(e, delta)``, if given, is called at every measured step.
+    gamma = 1 but with probability ``loss`` (MODEL.md section 8; its coins from a stream
+    of their own); ``rate`` counts attempts (delta). ``observe(e, delta)``, if given, is
+    called at every measured step.
     """
     rng = np.random.default_rng(seed)
+    coins = np.random.default_rng([seed, 1])
     A = np.asarray(model.plant.A, float)
     weight = np.asarray(model.M if weight is None else weight, float)
     eigenvalues, vectors = np.linalg.eigh(model.Xi)
@@ -136,11 +139,46 @@ def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed:
     regulation = np.zeros(trials)
     for step in range(burn_in + horizon):
         delta = np.asarray(send_rule(e), dtype=bool)
+        delivered = delta & (coins.random(trials) >= loss) if loss else delta
         if step >= burn_in:
             sends += delta
-            regulation += np.where(delta, 0.0, np.einsum("ti,ij,tj->t", e, weight, e))
+            regulation += np.where(delivered, 0.0, np.einsum("ti,ij,tj->t", e, weight, e))
             if observe is not None:
                 observe(e, delta)
-        e = np.where(delta[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
+        e = np.where(delivered[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
     rate, regulation = sends / horizon, regulation / horizon
     return Simulated(cost=theta * rate + regulation, rate=rate, regulation=regulation)
+
+
+def dense_lossy_scalar(a: float, weight: float, std: float, theta: float, loss: float, *,
+                       half_width_sd: float, width_sd: float, tol: float = 1e-12,
+                       max_iter: int = 20_000) -> float:
+    """J* of the scalar lossy problem of MODEL.md section 8, as a dense cell MDP.
+
+    e[k+1] = (1 - delta gamma) a e + xi, xi ~ N(0, std^2), gamma ~ Bernoulli(1 - loss);
+    stage cost theta delta + (1 - delta gamma) weight e^2. The Bellman operator is
+
+        (T h)(e) = min{ N(e), theta + (1 - loss) E h(xi) + loss N(e) },  N(e) = weight e^2 + E h(a e + xi),
+
+    on cells of ``width_sd`` noise sd over |e| <= ``half_width_sd`` sd, each cell carrying
+    the exact Gaussian mass of landing in it; mass beyond the box lands in the edge
+    cells (the box must be wide enough for that not to matter: check by growing it).
+    """
+    count = 2 * int(math.ceil(half_width_sd / width_sd)) + 1
+    edges = (np.arange(count + 1) - count / 2) * width_sd * std
+    centers = (edges[1:] + edges[:-1]) / 2
+    bounds = edges.copy()
+    bounds[0], bounds[-1] = -np.inf, np.inf
+    wait = np.diff(ndtr((bounds[None, :] - a * centers[:, None]) / std), axis=1)
+    restart = np.diff(ndtr(bounds / std))
+    stage = weight * centers**2
+    h = np.zeros(count)
+    for _ in range(max_iter):
+        expected_restart = restart @ h
+        waiting = stage + wait @ h
+        Th = np.minimum(waiting, theta + (1 - loss) * expected_restart + loss * waiting)
+        difference = Th - h
+        h = Th - Th[count // 2]
+        if np.ptp(difference) < tol:
+            break
+    return float(restart @ h)  # J* = E h(xi), with h(0) = 0

@@ -70,15 +70,16 @@ def dense_scalar_reference(a, weight, std, theta, cells=2001, reach=12.0):
     return J, voi
 
 
-def refined_J(model, theta, solution, *, spacing=(1.0,), box=1.0, delay="one-step", max_memory=2**33):
+def refined_J(model, theta, solution, *, spacing=(1.0,), box=1.0, delay="one-step", max_memory=2**33,
+              loss=0.0):
     """J* re-solved on the automatic solution's box grown by ``box``, with its spacing
-    multiplied by ``spacing`` (one factor, or one per axis of z)."""
+    multiplied by ``spacing`` (one factor, or one per axis of z), on a link of ``loss``."""
     from workers.value_iteration import _Coordinates, _odd_points, _Truncation
 
     factors = np.broadcast_to(np.asarray(spacing, dtype=float), (len(solution.box),))
     widths = np.asarray(solution.box) * box
     shape = tuple(_odd_points(w, s * f) for w, s, f in zip(widths, solution.spacing, factors))
-    truncation = _Truncation(_Coordinates(model, delay), theta, widths, shape, solution.tol,
+    truncation = _Truncation(_Coordinates(model, delay, loss), theta, widths, shape, solution.tol,
                              solution.max_iter, max_memory)
     return truncation.J
 

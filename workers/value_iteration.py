@@ -43,7 +43,8 @@ import scipy.sparse
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
-from workers.model import Model, _check_delay
+from workers.model import Model
+from workers.problem import Problem, problem_of, tail_weight
 
 __all__ = ["Solution", "solve", "memory_estimate", "GridTooLargeError", "SingularNoiseError", "MAX_MEMORY_BYTES"]
 
@@ -79,6 +80,11 @@ _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
+# With losses the quadratic tail is the value of sending beyond the box, exact but for
+# the rare return of an undelivered state into the box: at an edge mass of 7e-4, J* moved
+# by under 1e-8 (relative) when the box tripled (a scalar and a 2-D plant with a stable
+# mode, the coupled plant; theta 0.1 and 1, loss 0.3).
+_EDGE_TOLERANCE_TAIL = 1e-3
 _BOX_GROWTH = 1.5  # per round of the final grid (whose solves cost)
 _PILOT_GROWTH = 1.2  # per round of the pilot (which costs little): a box little larger than needed
 _MAX_BOX_ROUNDS = 6
@@ -90,6 +96,12 @@ _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per 
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
+
+
+_LOSS_METHOD = (
+    "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
+    "and beyond the box h = const + e'He with H = loss (M + A'HA)"
+)
 
 
 class GridTooLargeError(WorkersError):
@@ -151,6 +163,13 @@ class Solution:
         1e-4. Always True for a grid given by ``points_per_dim`` or ``half_width``.
     wanted_spacing : tuple of float
         The spacing per axis of z that the rules asked for (in the units of ``spacing``).
+    loss : float
+        The drop probability of the link (MODEL.md section 8); theta is paid per attempt.
+    rate : float
+        The stationary attempt rate of the computed law (sends, and every step outside
+        the box), from the same stationary pass as ``edge_mass``.
+    tail : ndarray, shape (n, n)
+        H = loss (W + A'HA): beyond the box h(e) = const + e'He (0 without loss).
     coordinates : ndarray, shape (n, d)
         e = coordinates @ z: the grid's axes in e (the symmetric square root of Xi when
         Xi is nonsingular). A point e off R is read at its orthogonal projection on R.
@@ -183,6 +202,9 @@ class Solution:
     coordinates: np.ndarray
     resolved: bool = True
     wanted_spacing: tuple = ()
+    loss: float = 0.0
+    rate: float = math.nan
+    tail: np.ndarray | None = None
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule with its kink at the send boundary corrected "
@@ -191,22 +213,23 @@ class Solution:
     )
     _operator: "_Operator" = field(repr=False, default=None)
     _coefficients: np.ndarray = field(repr=False, default=None)
+    _tail_constant: float = field(repr=False, default=math.nan)
 
     def expected_h(self, e: np.ndarray) -> np.ndarray:
         """E h(Ae + xi) at points ``e`` of shape (..., n); NaN beyond the output grid."""
         return self._operator.expected_h_at(self._coefficients, np.asarray(e, dtype=float))
 
     def value_of_information(self, e: np.ndarray) -> np.ndarray:
-        """VoI(e) = e'We + E h(Ae + xi) - theta - J* at points of shape (..., n)."""
+        """VoI(e) = (1 - loss) (e'We + E h(Ae + xi) - J*) - theta at points of shape (..., n)."""
         e = np.asarray(e, dtype=float)
-        _, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta + self.J)
+        _, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta, self.J)
         return voi
 
     def on_grid(self, grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """h, E h(Ae + xi) and VoI on the axis-aligned grid with axes ``grid`` (n 1-D arrays).
 
-        Points outside the solved box get h = theta (the law sends there) and NaN for
-        E h and VoI.
+        Points outside the solved box get h = theta (the law sends there; with losses
+        the quadratic tail const + e'He) and NaN for E h and VoI.
 
         Returns
         -------
@@ -216,8 +239,13 @@ class Solution:
         inside = self._operator.inside(mesh)
         Eh = np.where(inside, self.expected_h(mesh), np.nan)
         quad = self._operator.coordinates.quadratic(mesh)
-        h = np.where(inside, np.minimum(self.theta, quad + Eh - self.J), self.theta)
-        return h, Eh, quad + Eh - self.theta - self.J
+        # h = min(N - J, theta - loss J + loss N) with N = e'We + E h(Ae + xi) (MODEL.md
+        # section 8): flat at theta on the send region without losses.
+        waiting = quad + Eh - self.J
+        outside = self.theta if not self.loss else self._tail_constant + self._operator.tail_at(mesh)
+        h = np.where(inside, np.minimum(self.theta + self.loss * waiting, waiting), outside)
+        keep = 1.0 - self.loss
+        return h, Eh, keep * (quad + Eh) - self.theta - keep * self.J
 
     def policy(self, e: np.ndarray) -> np.ndarray:
         """Whether to send at ``e`` (shape (..., n)): VoI(e) >= 0, and always outside the box.
@@ -227,7 +255,7 @@ class Solution:
         ndarray of bool, shape (...)
         """
         e = np.asarray(e, dtype=float)
-        inside, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta + self.J)
+        inside, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta, self.J)
         with np.errstate(invalid="ignore"):
             return ~inside | (voi >= 0)
 
@@ -375,11 +403,14 @@ class _Coordinates:
         root of Xi when r = d.
     to_z : ndarray, shape (d, n)
         T^-1 V': z of a point e (of its projection on R).
+    loss : float
+    tail_white : ndarray, shape (d, d), or None
+        H in z: beyond the box h = const + z'Hz; None without losses.
     from_z : ndarray, shape (n, d)
         V T: e of a point z.
     """
 
-    def __init__(self, model: Model, delay: str):
+    def __init__(self, model: Model, delay: str, loss: float = 0.0):
         A = model.plant.A
         weight = model.weight(delay)
         n = model.n
@@ -428,6 +459,13 @@ class _Coordinates:
         self.A_white = self.T_inv @ self.A @ self.T
         self.weight_white = self.T.T @ self.weight @ self.T
         self.weight_white = (self.weight_white + self.weight_white.T) / 2
+        # Beyond the box h = const + z'Hz (MODEL.md section 8); R is A-invariant, so H
+        # solved on R is H restricted to it. None without losses (h is constant there).
+        self.loss = float(loss)
+        self.tail_white = None
+        if self.loss:
+            tail = self.T.T @ tail_weight(self.A, self.weight, self.loss) @ self.T
+            self.tail_white = (tail + tail.T) / 2
 
     @property
     def smoothed(self) -> tuple:
@@ -501,6 +539,16 @@ class _Operator:
         self.quad = np.einsum(
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
         ).reshape(self.shape)
+        # With losses h = h_out + z'Hz beyond the nodes: the convolution takes h minus
+        # that tail (0 beyond the nodes), and E of the tail at Az, (Az)'H(Az) + tr H on
+        # the noise axes, is added back exactly.
+        self.tail = coordinates.tail_white
+        if self.tail is not None:
+            moved = A_white @ mesh
+            self.tail_nodes = np.einsum("iq,ij,jq->q", mesh, self.tail, mesh).reshape(self.shape)
+            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank]))
+            self.tail_moved = np.einsum("iq,ij,jq->q", moved, self.tail, moved).reshape(self.shape) \
+                + self.tail_noise
         self.center = tuple(k // 2 for k in self.shape)
         # h(-z) = h(z) (MODEL.md section 4), and the grids are symmetric: the node of flat
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
@@ -513,6 +561,7 @@ class _Operator:
         # For points e off the grid: output-grid positions straight from e, and the
         # spline's valid range (its 4 x ... x 4 support inside the output grid).
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
+        self._e_to_moved = A_white @ self.T_inv
         self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
         self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
         self._bound = np.asarray(self.half_width)[:, None] * (1 + 1e-12)
@@ -523,22 +572,39 @@ class _Operator:
         return z / spacing + np.asarray(self.out_center)[:, None]
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
-        """Spline coefficients of F = E h(. + xi) on the output grid."""
+        """Spline coefficients of F = E h(. + xi) on the output grid (without the tail's
+        quadratic part, which ``tail_expected`` adds)."""
         array = h - h_out
+        if self.tail is not None:
+            array = array - self.tail_nodes
         for axis, axis_map in enumerate(self.maps):
             array = axis_map.forward(array, axis)
         return h_out + array
 
     def expected_h_at_zero(self, h: np.ndarray, h_out: float) -> float:
         value = h - h_out
+        if self.tail is not None:
+            value = value - self.tail_nodes
         for weights in reversed(self.at_zero):  # contract the last axis each time
             value = value @ weights
+        if self.tail is not None:
+            return float(h_out + value + self.tail_noise)
         return float(h_out + value)
+
+    def tail_expected(self, moved: np.ndarray) -> np.ndarray:
+        """E z'Hz at z = moved + xi, for whitened points ``moved`` of shape (d, count)."""
+        return np.sum(moved * (self.tail @ moved), axis=0) + self.tail_noise
+
+    def tail_at(self, e: np.ndarray) -> np.ndarray:
+        """e'He (of e's projection on R) at points of shape (..., n)."""
+        z = e @ self.T_inv.T
+        return np.einsum("...i,ij,...j->...", z, self.tail, z)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
         """F(Az) at every node z of the box (F is symmetric: mirrored from half of them)."""
         half = self.interpolation @ coefficients.ravel()
-        return np.concatenate([half, half[-2::-1]]).reshape(self.shape)
+        values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
+        return values if self.tail is None else values + self.tail_moved
 
     def _spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
@@ -558,8 +624,9 @@ class _Operator:
         columns = e.reshape(-1, e.shape[-1]).T
         return self._spline_at(coefficients, columns).reshape(e.shape[:-1])
 
-    def inside_and_voi(self, coefficients: np.ndarray, e: np.ndarray, level: float) -> tuple:
-        """Whether points e of shape (..., n) lie in the box, and e'We + F(Ae) - level there.
+    def inside_and_voi(self, coefficients: np.ndarray, e: np.ndarray, theta: float, J: float) -> tuple:
+        """Whether points e of shape (..., n) lie in the box, and VoI there:
+        (1 - loss) (e'We + F(Ae)) - (theta + (1 - loss) J).
 
         The same as ``inside``, ``coordinates.quadratic`` and ``expected_h_at`` (to
         rounding), with z computed once: the voi law calls this at every step.
@@ -568,7 +635,8 @@ class _Operator:
         z = self.T_inv @ columns
         inside = np.all(np.abs(z) <= self._bound, axis=0)
         quad = np.sum(z * (self.coordinates.weight_white @ z), axis=0)
-        voi = quad + self._spline_at(coefficients, columns) - level
+        keep = 1.0 - self.coordinates.loss
+        voi = keep * (quad + self._spline_at(coefficients, columns)) - (theta + keep * J)
         return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
 
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
@@ -578,6 +646,8 @@ class _Operator:
         values = ndimage.map_coordinates(
             coefficients, positions, order=3, prefilter=False, mode="mirror"
         )
+        if self.tail is not None:
+            values = values + self.tail_expected(self._e_to_moved @ columns)
         return np.where(valid, values, np.nan)
 
     def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-9,
@@ -585,9 +655,11 @@ class _Operator:
         """Stationary probability of the out-of-box state under the law ``send`` (on nodes).
 
         The chain is the transpose of the value operator: mass at a sending node or
-        outside the box restarts at xi; mass at a waiting node moves to Az + xi. The
-        iteration starts from ``start`` (mass on the nodes, the rest out of the box), or
-        from the restart law.
+        outside the box restarts at xi (with losses: a fraction 1 - loss of it; the rest
+        of a sending node's moves to Az + xi, and of the outside stays out); mass at a
+        waiting node moves to Az + xi. The iteration starts from ``start`` (mass on the
+        nodes, the rest out of the box), or from the restart law. The stationary law is
+        kept in ``stationary``, and its attempt rate in ``rate``.
         """
         restart = self.at_zero[0]
         for w in self.at_zero[1:]:
@@ -595,9 +667,14 @@ class _Operator:
         mass = restart.copy() if start is None else start
         out = 1.0 - mass.sum()
         waiting = ~send
+        loss = self.coordinates.loss
         for _ in range(iterations):
-            moving = np.where(waiting, mass, 0.0)
-            restarting = mass.sum() - moving.sum() + out
+            if loss:
+                moving = np.where(waiting, mass, loss * mass)
+                restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
+            else:
+                moving = np.where(waiting, mass, 0.0)
+                restarting = mass.sum() - moving.sum() + out
             adjoint = self._spread(moving)
             for axis, axis_map in enumerate(self.maps):
                 adjoint = axis_map.adjoint(adjoint, axis)
@@ -608,6 +685,7 @@ class _Operator:
             if change < tol:
                 break
         self.stationary = mass
+        self.rate = float(mass[send].sum()) + max(out, 0.0)
         return max(out, 0.0)
 
 
@@ -688,6 +766,10 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     _KINK_EVERY-th iteration (it costs as much as an iteration), and the iteration
     stops only on a span below ``tol`` with the correction of the iteration before.
 
+    With losses (MODEL.md section 8) the send branch is the mixture theta + (1 - loss)
+    E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
+    tail h = h_out + z'Hz beyond the box, whose quadratic part H is exact there.
+
     Returns (h, h_out, delta, J, J_low, J_high, iterations, converged).
     """
     h, h_out = (np.zeros(op.shape), 0.0) if start is None else start
@@ -696,25 +778,33 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     converged = False
     iteration = 0
     smoothed = op.coordinates.smoothed
+    loss = op.coordinates.loss
+    keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
     for iteration in range(1, max_iter + 1):
         coefficients = op.coefficients(h + delta, h_out)
-        send_value = theta + op.expected_h_at_zero(h + delta, h_out)
+        send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
         wait_value = op.quad + op.expected_h_on_grid(coefficients)
-        Th = np.minimum(send_value, wait_value)
+        if loss:
+            send_nodes = send_value + loss * wait_value
+            out_value = send_value + loss * (h_out + op.tail_noise)
+        else:
+            send_nodes = out_value = send_value
+        Th = np.minimum(send_nodes, wait_value)
         difference = Th - h
-        J_low = min(float(difference.min()), send_value - h_out)
-        J_high = max(float(difference.max()), send_value - h_out)
+        J_low = min(float(difference.min()), out_value - h_out)
+        J_high = max(float(difference.max()), out_value - h_out)
         J = float(Th[op.center])
         h = Th - J
-        h_out = send_value - J
+        h_out = out_value - J
         if J_high - J_low < tol and fresh:
             converged = True
             break
         if corrected:
             fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
             if fresh:
-                delta = _kink_correction(wait_value - send_value, smoothed)
+                # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
+                delta = _kink_correction(wait_value - send_nodes, smoothed)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
@@ -789,17 +879,23 @@ class _Truncation:
          self.converged) = _iterate(self.op, theta, tol, max_iter, h_start, corrected)
         self.coefficients = self.op.coefficients(self.h + delta, self.h_out)
         self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
-        self.send = self.wait_value - theta - self.J >= 0
+        keep = 1.0 - coordinates.loss
+        self.voi = keep * self.wait_value - theta - keep * self.J
+        self.send = self.voi >= 0
         self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50,
                                                      start=mass_start)
+        self.rate = self.op.rate
 
     @functools.cached_property
     def boundary(self) -> np.ndarray:
-        return _boundary_points(self.op, self.coefficients, self.wait_value - self.theta - self.J,
-                                self.theta, self.J)
+        return _boundary_points(self.op, self.coefficients, self.voi, self.theta, self.J)
+
+    @property
+    def edge_tolerance(self) -> float:
+        return _EDGE_TOLERANCE_TAIL if self.op.coordinates.loss else _EDGE_TOLERANCE
 
     def box_is_enough(self) -> bool:
-        return self.edge_mass * self.theta <= _EDGE_TOLERANCE * abs(self.J)
+        return self.edge_mass * self.theta <= self.edge_tolerance * abs(self.J)
 
 
 def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):
@@ -813,20 +909,27 @@ def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths,
     axes = [np.linspace(-w, w, k) for w, k in zip(widths, shape)]
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     inside, voi = previous.op.inside_and_voi(previous.coefficients, mesh @ coordinates.from_z.T,
-                                             theta + previous.J)
+                                             theta, previous.J)
     waiting = inside & (voi < 0)  # False where voi is NaN
     old = previous.op
     density = scipy.interpolate.RegularGridInterpolator(old.axes, old.stationary, bounds_error=False,
                                                         fill_value=0.0)(mesh)
     mass = density * (old.stationary.sum() / density.sum()) if density.sum() > 0 else None
-    return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
+    if not coordinates.loss:
+        return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
+    # h = N - J - max(0, VoI) with N - J = (VoI + theta) / (1 - loss); the tail beyond the box
+    tail = np.einsum("...i,ij,...j->...", mesh, coordinates.tail_white, mesh)
+    inside_value = (voi + theta) / (1.0 - coordinates.loss) - np.maximum(voi, 0.0)
+    h = np.where(inside & np.isfinite(voi), inside_value, previous.h_out + tail)
+    return h, previous.h_out, mass
 
 
 def solve(
-    model: Model,
-    theta: float,
+    problem: Problem | Model,
+    theta: float | None = None,
     *,
-    delay: str = "one-step",
+    delay: str | None = None,
+    loss: float | None = None,
     points_per_dim=None,
     half_width=None,
     tol: float = 1e-9,
@@ -837,11 +940,11 @@ def solve(
 
     Parameters
     ----------
-    model : Model
-    theta : float
-        Price of one transmission, > 0.
-    delay : {"one-step", "none"}
-        The stage weight is M with the one-step delay, Sigma without it.
+    problem : Problem, or Model
+        The problem (model, theta, delay, loss). The older form ``solve(model, theta,
+        delay=..., loss=...)`` builds it (delay "one-step" and loss 0 by default).
+    theta, delay, loss
+        Only with a Model: see ``Problem``.
     points_per_dim : int or sequence of int, optional
         Odd number of nodes per whitened axis. None: from a spacing of
         ``AUTO_SPACING[n]`` standard deviations of xi.
@@ -863,22 +966,18 @@ def solve(
     Raises
     ------
     ValueError
-        For a bad theta, delay, points_per_dim, half_width, tol or max_iter;
-        ``SingularNoiseError`` for a singular Xi; ``GridTooLargeError`` for a grid
-        over ``max_memory``.
+        For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
+        ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
+        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``.
     """
     started = time.perf_counter()
-    _check_delay(delay)
-    if isinstance(theta, bool) or not isinstance(theta, (int, float, np.floating, np.integer)) or not (
-        math.isfinite(theta) and theta > 0
-    ):
-        raise ArgumentError(f"theta: must be finite and > 0, got {theta!r}")
+    problem = problem_of(problem, theta, delay, loss)
+    model, theta, delay = problem.model, problem.theta, problem.delay
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
-    theta = float(theta)
-    coordinates = _Coordinates(model, delay)
+    coordinates = _Coordinates(model, delay, problem.loss)
     d = coordinates.reachable_dim
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
@@ -904,7 +1003,7 @@ def solve(
             if pilot.box_is_enough():
                 break
             widths = _grown(pilot.op, widths, _PILOT_GROWTH)
-        extent = _stationary_extent(pilot.op, _EDGE_TOLERANCE * 1e-3)
+        extent = _stationary_extent(pilot.op, pilot.edge_tolerance * 1e-3)
         widths = np.minimum(widths, extent + _BOX_MARGIN)
 
     pilot_rounds = rounds
@@ -932,8 +1031,8 @@ def solve(
         widths, spacing = next_widths, np.minimum(spacing, affordable)
     resolved = points is not None or half_width is not None or bool(
         np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))
-    return _assemble(truncation, theta, delay, tol, max_iter, rounds, time.perf_counter() - started,
-                     model.n, resolved, wanted)
+    return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,
+                     wanted)
 
 
 def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
@@ -1001,11 +1100,15 @@ def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, t
 def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: float):
     """VoI at points z of shape (count, d), from the spline of E h."""
     weight = op.coordinates.weight_white
+    keep = 1.0 - op.coordinates.loss
 
     def voi_at(z):
-        positions = op._positions(op.coordinates.A_white @ z.T)
-        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False, mode="mirror")
-        return np.einsum("qi,ij,qj->q", z, weight, z) + expected - theta - J
+        moved = op.coordinates.A_white @ z.T
+        expected = ndimage.map_coordinates(coefficients, op._positions(moved), order=3, prefilter=False,
+                                           mode="mirror")
+        if op.tail is not None:
+            expected = expected + op.tail_expected(moved)
+        return keep * (np.einsum("qi,ij,qj->q", z, weight, z) + expected) - theta - keep * J
 
     return voi_at
 
@@ -1099,8 +1202,9 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
-def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seconds, n, resolved,
+def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, seconds, resolved,
               wanted) -> Solution:
+    theta, delay, n = problem.theta, problem.delay, problem.n
     op = truncation.op
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
@@ -1116,7 +1220,9 @@ def _assemble(truncation: _Truncation, theta, delay, tol, max_iter, rounds, seco
         box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
-        _operator=op, _coefficients=truncation.coefficients,
+        loss=problem.loss, rate=truncation.rate, tail=problem.tail,
+        **({"method": Solution.method + _LOSS_METHOD} if problem.loss else {}),
+        _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
         object.__setattr__(solution, name, values)

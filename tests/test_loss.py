@@ -1,0 +1,193 @@
+"""A lossy link (MODEL.md section 8): the problem's refusals, value iteration with losses
+against independent references, and the Monte Carlo laws on the lossy link."""
+import math
+
+import numpy as np
+import pytest
+
+from workers.errors import ArgumentError
+from workers.model import Plant, derive
+from workers.problem import CriticalLossError, Problem
+from workers.value_iteration import solve
+
+from independent import dense_lossy_scalar, richardson, simulate
+from references import refined_J
+from systems import model_of, one_output_plant
+
+
+def scalar_model(a: float):
+    return derive(Plant(A=a, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0))
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return model_of("paper")
+
+
+# --- the problem -------------------------------------------------------------------
+
+
+def test_critical_loss_is_refused_naming_both_numbers(paper):
+    """rho(A) = 1.3: the critical drop probability is 1/1.69 = 0.592."""
+    with pytest.raises(CriticalLossError, match=r"^loss: 0\.6 reaches the critical drop probability "
+                                                r"1/rho\(A\)\^2 = 0\.592"):
+        Problem(paper, 1.0, loss=0.6)
+    with pytest.raises(CriticalLossError, match="0.592"):
+        solve(paper, 1.0, loss=0.6)
+    assert Problem(paper, 1.0, loss=0.59).loss == 0.59  # just below it: accepted
+
+
+def test_a_stable_plant_has_no_critical_loss():
+    assert Problem(scalar_model(0.9), 1.0, loss=0.99).loss == 0.99
+
+
+@pytest.mark.parametrize("loss", [-0.1, 1.0, 1.5, math.nan, True, "0.1", None])
+def test_a_bad_loss_is_refused_naming_the_field(paper, loss):
+    with pytest.raises(ArgumentError, match="^loss: "):
+        Problem(paper, 1.0, loss=loss)
+
+
+def test_a_problem_is_not_given_its_parts_again(paper):
+    with pytest.raises(ArgumentError, match="^theta: the Problem carries it"):
+        solve(Problem(paper, 1.0), 2.0)
+
+
+# --- value iteration: loss 0 is the lossless solver -------------------------------------
+
+# main's solver before the loss was added (commit 7d31044), on this machine: J, eta_low,
+# eta_high, and the sums of voi and h on the solution's grid.
+LOSSLESS = {
+    ("scalar", 0.5): ("0x1.ec97535a36b1ap-4", "0x1.6bf9499873cb2p-3", "0x1.6bf9499873cb4p-3",
+                      "0x1.499395b403bfcp+6", "0x1.07621bbfb159cp+6"),
+    ("paper", 1.0): ("0x1.540110b5b0dfcp-2", "0x1.540110b5b0df0p-2", "0x1.3ffc39b837892p-1",
+                     "0x1.2c67b334e0fe4p+13", "0x1.5aa1440257f28p+11"),
+    ("one_output", 1.0): ("0x1.7069129845bf9p-2", "0x1.7069129a08660p-2", "0x1.4662c600b7a35p-1",
+                          "0x1.dba42a5a9605fp+14", "0x1.060344f1f2b2ap+13"),
+}
+
+
+@pytest.mark.parametrize("name, theta", [
+    pytest.param(*case, marks=pytest.mark.slow) if case[0] == "one_output" else case for case in sorted(LOSSLESS)])
+def test_loss_zero_gives_the_lossless_results_bit_for_bit(name, theta):
+    model = derive(one_output_plant()) if name == "one_output" else model_of(name)
+    lossless = solve(model, theta)
+    lossy = solve(Problem(model, theta, loss=0.0))
+    for field in ("J", "J_low", "J_high", "eta_low", "eta_high", "edge_mass", "iterations"):
+        assert getattr(lossy, field) == getattr(lossless, field), field
+    for field in ("h", "Eh", "voi"):
+        np.testing.assert_array_equal(getattr(lossy, field), getattr(lossless, field))
+    stored = [float.fromhex(value) for value in LOSSLESS[name, theta]]
+    found = [lossy.J, lossy.eta_low, lossy.eta_high, float(np.nansum(lossy.voi)), float(np.nansum(lossy.h))]
+    # Exact on the machine that stored them; another BLAS may round a few ulps apart.
+    np.testing.assert_allclose(found, stored, rtol=1e-12, atol=0)
+    assert not lossless.tail.any() and lossless.loss == 0.0
+
+
+# --- value iteration with losses against a dense 1-D reference ---------------------------
+
+def scalar_reference(a, theta, loss, box):
+    """Richardson's J of cells of 0.1 and 0.05 sd (measured: 0.05 and 0.025 moved it by
+    under 1e-5 relative at theta >= 0.5; growing the box by half moved it by under 1e-5)."""
+    model = scalar_model(a)
+    std, weight = math.sqrt(model.Xi[0, 0]), model.M[0, 0]
+    J = [dense_lossy_scalar(a, weight, std, theta, loss, half_width_sd=box, width_sd=width)
+         for width in (0.1, 0.05)]
+    return model, richardson(*J)
+
+
+SCALAR_CASES = [  # (a, loss, theta, box of the reference in sd)
+    pytest.param(1.2, 0.1, 0.5, 20, id="a=1.2,loss=0.1,theta=0.5"),
+    pytest.param(0.9, 0.3, 0.5, 12, id="a=0.9,loss=0.3,theta=0.5"),
+] + [
+    pytest.param(a, loss, theta, box, id=f"a={a},loss={loss},theta={theta}", marks=pytest.mark.slow)
+    for a, box in ((1.2, 45), (0.9, 15), (1.5, 30)) for loss in (0.1, 0.3) for theta in (0.5, 2.0)
+    # a = 1.5 at loss 0.3: the stationary e^2 has an infinite variance, and the
+    # reference's box (whose edge cells take what leaves it) does not converge.
+    if not (a == 1.5 and loss == 0.3) and (a, loss, theta) not in ((1.2, 0.1, 0.5), (0.9, 0.3, 0.5))
+]
+
+
+@pytest.mark.parametrize("a, loss, theta, box", SCALAR_CASES)
+def test_scalar_lossy_J_is_within_1e4_of_the_dense_reference(a, loss, theta, box):
+    model, reference = scalar_reference(a, theta, loss, box)
+    solution = solve(model, theta, loss=loss)
+    assert solution.converged and solution.resolved
+    assert abs(solution.J - reference) <= 1e-4 * reference
+
+
+def test_the_quadratic_tail_makes_a_box_of_4_sd_enough():
+    """With a constant beyond the box, a box of 4 sd was 2.4% off (the issue's figure)."""
+    model, reference = scalar_reference(1.2, 0.5, 0.3, 45)
+    std = math.sqrt(model.Xi[0, 0])
+    solution = solve(model, 0.5, loss=0.3, half_width=4 * std, points_per_dim=81)
+    assert solution.edge_mass > 1e-2  # much of the law lives beyond the box
+    assert abs(solution.J - reference) <= 1e-4 * reference  # measured: 2e-6
+
+
+def test_the_tail_solves_its_lyapunov_equation(paper):
+    problem = Problem(paper, 1.0, loss=0.3)
+    H, A, M = problem.tail, paper.plant.A, paper.M
+    np.testing.assert_allclose(H, 0.3 * (M + A.T @ H @ A), rtol=1e-10, atol=1e-14)
+
+
+# --- the bound, and the law's structure --------------------------------------------------
+
+@pytest.mark.parametrize("loss, theta", [(0.1, 0.2), (0.3, 1.0)] + [
+    pytest.param(loss, theta, marks=pytest.mark.slow)
+    for loss, theta in ((0.1, 1.0), (0.1, 5.0), (0.3, 0.2), (0.3, 5.0))])
+def test_lossy_J_is_above_the_lossless_J_at_theta_over_1_minus_loss(paper, loss, theta):
+    """Any lossy law is a randomised lossless law with reset delta gamma: J*_lossy(theta)
+    >= J*_lossless(theta / (1 - loss)), and far from tight (2-65% on the paper's plant)."""
+    lossy = solve(paper, theta, loss=loss).J
+    bound = solve(paper, theta / (1 - loss)).J
+    assert bound < (1 - 0.01) * lossy
+
+
+def test_with_losses_the_law_sends_near_the_null_direction_of_M(paper):
+    """eta_low can be 0 (MODEL.md section 8): the no-send region is bounded along M's null
+    direction, which the lossless law never sends along."""
+    lossless, lossy = solve(paper, 0.2), solve(paper, 0.2, loss=0.1)
+    assert lossless.eta_low > 0.5 * lossless.J
+    assert lossy.eta_low < 1e-3 * lossy.eta_high
+
+
+# --- 2-D and 3-D: refinement and simulation ------------------------------------------------
+
+REFINED_CASES = [pytest.param("paper", 0.1, 1.0, id="paper,loss=0.1,theta=1")] + [
+    pytest.param(name, loss, theta, id=f"{name},loss={loss},theta={theta}", marks=pytest.mark.slow)
+    for name, thetas in (("paper", (0.2, 1.0, 5.0)), ("coupled", (0.1, 0.3, 1.0)), ("three_state", (0.3, 1.0, 3.0)))
+    for loss in (0.1, 0.3) for theta in thetas
+    if (name, loss, theta) != ("paper", 0.1, 1.0)
+]
+
+
+@pytest.mark.parametrize("name, loss, theta", REFINED_CASES)
+def test_lossy_J_does_not_move_when_the_grid_is_refined_or_the_box_grown(name, loss, theta):
+    model = model_of(name)
+    solution = solve(model, theta, loss=loss)
+    assert solution.converged
+    finer = refined_J(model, theta, solution, spacing=0.5, loss=loss)
+    larger = refined_J(model, theta, solution, box=1.5, loss=loss)
+    assert abs(finer - solution.J) <= 1e-4 * solution.J
+    assert abs(larger - solution.J) <= 1e-4 * solution.J
+
+
+SIMULATED_CASES = [pytest.param("paper", 0.3, 1.0, id="paper,loss=0.3,theta=1")] + [
+    pytest.param(name, loss, theta, id=f"{name},loss={loss},theta={theta}", marks=pytest.mark.slow)
+    for name, thetas in (("paper", (0.2, 1.0, 5.0)), ("three_state", (0.3, 1.0, 3.0)))
+    for loss in (0.1, 0.3) for theta in thetas
+    if (name, loss, theta) != ("paper", 0.3, 1.0)
+]
+
+
+@pytest.mark.parametrize("name, loss, theta", SIMULATED_CASES)
+def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
+    model = model_of(name)
+    solution = solve(model, theta, loss=loss)
+    simulated = simulate(model, theta, lambda e: solution.policy(e), trials=200, horizon=2000, seed=15,
+                         burn_in=100, loss=loss)
+    cost, se = simulated.mean_and_se(simulated.cost)
+    rate, rate_se = simulated.mean_and_se(simulated.rate)
+    assert abs(cost - solution.J) <= 3 * se
+    # The stationary pass's attempt rate classifies nodes: first order in the spacing.
+    assert abs(rate - solution.rate) <= 3 * rate_se + 1e-2 * rate
