@@ -75,6 +75,30 @@ MUTANTS = (
           'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
+    Mutant(
+        "loss_tail_left_constant",
+        "with losses, h beyond the box is a constant instead of const + e'He",
+        (("workers/value_iteration.py",
+          "self.tail_white = (tail + tail.T) / 2",
+          "self.tail_white = 0.0 * tail"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/renewal.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_rate_counts_deliveries",
+        "the time domain's rate counts delivered attempts, not attempts",
+        (("workers/monte_carlo/time_domain.py",
+          "sends += delta\n        delivered = delta if lost is None else delta & ~lost[:, k]\n",
+          "delivered = delta if lost is None else delta & ~lost[:, k]\n        sends += delivered\n"),),
+        ("tests/test_loss.py",),
+    ),
 )
 
 

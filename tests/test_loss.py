@@ -191,3 +191,43 @@ def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
     assert abs(cost - solution.J) <= 3 * se
     # The stationary pass's attempt rate classifies nodes: first order in the spacing.
     assert abs(rate - solution.rate) <= 3 * rate_se + 1e-2 * rate
+
+
+# --- Monte Carlo on the lossy link ----------------------------------------------------------
+
+from workers.monte_carlo import closed_loop, curves, evaluate, periodic_curve  # noqa: E402
+
+
+def test_a_lost_slot_waits_for_the_next_one_and_rate_counts_attempts(paper):
+    """Periodic N = 2 at loss 0.1: one attempt every other step whatever arrives, and the
+    time domain agrees with the exact cost (cycles of G N steps, G geometric). (At loss
+    0.3, 0.3 rho(A)^4 = 0.86: the cycle costs are too heavy-tailed to simulate.)"""
+    problem = Problem(paper, 1.0, loss=0.1)
+    exact, rate, _ = periodic_curve(problem, [2])
+    simulated = evaluate(problem, ("periodic", 2), trials=200, horizon=2000, seed=3)
+    assert rate[0] == 0.5 and simulated.rate == 0.5
+    assert abs(simulated.cost - exact[0]) <= 3 * simulated.cost_se
+    lossless = periodic_curve(Problem(paper, 1.0), [2])[0][0]
+    assert exact[0] > lossless * 1.1  # the lost slots cost measurably
+    # N = 3 at loss 0.3: 0.3 rho(A)^6 = 1.45 >= 1, an unbounded cost
+    assert periodic_curve(Problem(paper, 1.0, loss=0.3), [3])[0][0] == math.inf
+
+
+def test_renewal_cycles_end_at_a_delivery(paper):
+    """The renewal estimate of a threshold law (the coins integrated out) against the
+    same law run on the lossy link in the time domain."""
+    problem = Problem(paper, 1.0, loss=0.3)
+    eta = 0.4
+    renewal = curves(problem, families=("quadratic",), grids={"quadratic": [eta]}, seed=4, excursions=20_000)
+    direct = evaluate(problem, ("quadratic", eta), trials=100, horizon=2000, seed=5)
+    se = math.hypot(renewal.se[0, 0, 0], direct.cost_se)
+    assert abs(renewal.cost[0, 0, 0] - direct.cost) <= 3 * se
+    assert abs(renewal.rate[0, 0, 0] - direct.rate) <= 0.02 * direct.rate
+
+
+def test_closed_loop_with_losses_costs_base_plus_J(paper):
+    problem = Problem(paper, 1.0, loss=0.3)
+    solution = solve(problem)
+    loop = closed_loop(problem, solution, trials=50, horizon=2000, seed=2)
+    assert loop.loss == 0.3 and loop.base == paper.base
+    assert abs(loop.psi - (loop.base + solution.J)) <= 3 * loop.psi_se

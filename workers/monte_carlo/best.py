@@ -32,12 +32,14 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from workers.errors import ArgumentError
-from workers.model import Model, _check_delay
+from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_thetas
 from workers.monte_carlo.laws import FAMILIES, POLICIES, decide, is_solution, resolve
-from workers.monte_carlo.renewal import BLOCK, Curves, periodic_curve, ratio_estimates, simulate_excursions
+from workers.monte_carlo.renewal import (BLOCK, Curves, _UNDELIVERED, periodic_curve, ratio_estimates,
+                                         simulate_excursions)
 from workers.monte_carlo.time_domain import evaluate
+from workers.problem import Problem, problem_of
 
 __all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs", "law_at_best"]
 
@@ -114,6 +116,7 @@ class BestCosts:
     horizon: int
     delay: str
     seed: tuple
+    loss: float = 0.0
 
     def index(self, policy: str) -> int:
         try:
@@ -122,12 +125,14 @@ class BestCosts:
             raise KeyError(f"policy {policy!r} not in {self.policies}") from None
 
 
-def _law_cycles(model: Model, weight, law, budget: float, parent, factor) -> tuple:
+def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float = 0.0) -> tuple:
     """Whole cycles of one law from e = xi until their lengths add up to ``budget``.
 
     Returns the sums of (tau, tau^2, R, R^2, R tau) over the cycles, shape (5,), their
-    count and how many were censored.
+    count and how many were censored. On a lossy link, see ``_lossy_law_cycles``.
     """
+    if loss:
+        return _lossy_law_cycles(model, weight, law, budget, parent, factor, loss)
     A, n = model.plant.A, model.n
     sums = np.zeros(5)
     count = censored = 0
@@ -164,7 +169,59 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor) -> tup
     return sums, count, censored
 
 
-def _threshold_cycles(model: Model, weight, families, grids, budget: float, parent, factor):
+def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float) -> tuple:
+    """``_law_cycles`` on a lossy link, the loss coins integrated out (as in
+    ``renewal.lossy_excursions``): sums of the conditional means' tau, tau^2, R, R^2,
+    R tau, A, A^2, A R, A tau, shape (LOSSY_ROWS,); censored: the probability still
+    undelivered at the cap."""
+    A, n = model.plant.A, model.n
+    sums = np.zeros(9)
+    count = 0
+    censored = 0.0
+    block = 0
+    size = BLOCK
+    while sums[0] < budget:
+        rng = seeds.generator(parent, block)
+        finished = np.zeros((3, size))  # tau, R, attempts of the finished excursions
+        means = np.zeros((3, size))
+        undelivered = np.ones(size)
+        index = np.arange(size)
+        waited = np.zeros(size)
+        e = _kernels.apply(factor, rng.standard_normal((n, size)))
+        step = 1
+        while True:
+            quadratic_form = _kernels.quadratic(e, weight)
+            moved = _kernels.apply(A, e)
+            delta = decide(law, step, e, quadratic_form, moved)
+            tried = np.where(delta, undelivered, 0.0)
+            arrived = (1 - loss) * tried
+            means += (arrived * step, arrived * waited, tried)
+            undelivered = undelivered - arrived
+            done = undelivered < _UNDELIVERED
+            if step == _MAX_CYCLE_STEPS:
+                censored += float(undelivered[~done].sum())
+                means[0] += undelivered * (step + 1) * ~done
+                means[1] += undelivered * (waited + quadratic_form) * ~done
+                done[:] = True
+            finished[:, index[done]] = means[:, done]
+            keep = ~done
+            if not keep.any():
+                break
+            index, waited, moved = index[keep], waited[keep] + quadratic_form[keep], moved[:, keep]
+            means, undelivered = means[:, keep], undelivered[keep]
+            e = moved + _kernels.apply(factor, rng.standard_normal((n, moved.shape[1])))
+            step += 1
+        tau, R, attempts = finished
+        sums += tuple(float(value.sum()) for value in (tau, tau * tau, R, R * R, R * tau, attempts,
+                                                       attempts * attempts, attempts * R, attempts * tau))
+        count += size
+        block += 1
+        left = (budget - sums[0]) / (sums[0] / count)
+        size = int(min(BLOCK, max(256, math.ceil(1.1 * left))))
+    return sums, count, censored
+
+
+def _threshold_cycles(model: Model, weight, families, grids, budget: float, parent, factor, loss=0.0):
     """Cycles of the laws "send when score >= eta" for every eta of ``grids``, in one batch.
 
     Blocks of ``BLOCK`` excursions run until each threshold's cycles add up to
@@ -172,7 +229,7 @@ def _threshold_cycles(model: Model, weight, families, grids, budget: float, pare
     which then stop earlier. Returns per family the sums (5, K), counts (K,) and
     censored counts (K,).
     """
-    sums = [np.zeros((5, len(g))) for g in grids]
+    sums = [np.zeros((9 if loss else 5, len(g))) for g in grids]
     counts = [np.zeros(len(g)) for g in grids]
     censored = [np.zeros(len(g)) for g in grids]
     active = [np.ones(len(g), dtype=bool) for g in grids]
@@ -181,7 +238,7 @@ def _threshold_cycles(model: Model, weight, families, grids, budget: float, pare
         use = [f for f in range(len(grids)) if active[f].any()]
         block_sums, block_censored, _ = simulate_excursions(
             model, weight, [families[f] for f in use], [grids[f][active[f]] for f in use], BLOCK,
-            seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS,
+            seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS, loss=loss,
         )
         for row, f in enumerate(use):
             size = int(active[f].sum())
@@ -234,7 +291,7 @@ def law_at_best(policy: str, curves: Curves | None, theta_index: int, solution=N
 
 
 def best_costs(
-    model: Model,
+    problem: Problem | Model,
     curves: Curves | None,
     *,
     trials: int,
@@ -246,6 +303,7 @@ def best_costs(
     estimator: str = "renewal",
     thetas=None,
     delay: str | None = None,
+    loss: float | None = None,
     chunk: int | None = None,
 ) -> BestCosts:
     """Evaluate every law at its best parameter (see the module docstring).
@@ -258,10 +316,13 @@ def best_costs(
 
     Parameters
     ----------
-    model : Model
+    problem : Problem, or Model
+        The model, delay and loss (its theta is not used: the thetas are the curves').
+        A Model takes the delay from the curves or ``delay``, the loss from the curves
+        or ``loss``.
     curves : Curves or None
-        From ``curves``; its thetas, delay and best parameters are used. None when no
-        searched policy is asked for (then give ``thetas`` and ``delay``).
+        From ``curves``; its thetas, delay, loss and best parameters are used. None when
+        no searched policy is asked for (then give ``thetas`` and ``delay``).
     trials, horizon : int
         The protocol's size: runs_from_zero runs it; renewal simulates
         ``RENEWAL_STEPS * trials * horizon`` steps per estimate and reports ``cost_std``
@@ -279,7 +340,9 @@ def best_costs(
     thetas : array_like, optional
         Only without curves.
     delay : {"one-step", "none"}, optional
-        Only without curves.
+        Only without curves, and with a Model.
+    loss : float, optional
+        Only without curves, and with a Model.
     chunk : int, optional
         As in ``evaluate`` (runs_from_zero).
 
@@ -292,12 +355,22 @@ def best_costs(
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     root = seeds.root(seed)
+    if isinstance(problem, Problem):
+        if delay is not None or loss is not None:
+            raise ArgumentError("delay: the Problem carries the delay and the loss; do not pass them again")
+        delay, loss = problem.delay, problem.loss
+        if curves is not None and (curves.delay, curves.loss) != (delay, loss):
+            raise ArgumentError(f"curves: computed for delay={curves.delay!r}, loss={curves.loss}; the "
+                                f"problem has delay={delay!r}, loss={loss}")
     if curves is not None:
         thetas, delay = curves.thetas, curves.delay
+        loss = curves.loss if loss is None else loss
     elif thetas is None or delay is None:
         raise ArgumentError("curves: without curves, give thetas and delay")
     thetas = check_thetas(thetas)
-    delay = _check_delay(delay)
+    problem = problem_of(problem if not isinstance(problem, Problem) else problem.model, float(thetas[0]), delay,
+                         loss)
+    model, delay = problem.model, problem.delay
     if solutions is None:
         solutions = {}
     elif not isinstance(solutions, Mapping):
@@ -308,10 +381,12 @@ def best_costs(
     for t, solution in solutions.items():
         if not is_solution(solution):
             raise ArgumentError(f"solutions[{t}]: not a value-iteration Solution")
-        if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != delay:
+        solved_loss = getattr(solution, "loss", 0.0)
+        if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != delay or \
+                solved_loss != problem.loss:
             raise ArgumentError(
-                f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}; "
-                f"the curves have theta={thetas[t]}, delay={delay!r}"
+                f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}, loss={solved_loss}; "
+                f"the curves have theta={thetas[t]}, delay={delay!r}, loss={problem.loss}"
             )
     if policies is None:
         policies = tuple(curves.families if curves is not None else ()) + ("greedy",) + (
@@ -353,26 +428,26 @@ def best_costs(
         for t in indices:
             theta_seed = seeds.child(root, seeds.BEST, t)
             for p in range(len(policies)):
-                result = evaluate(model, float(thetas[t]), laws[p, t], trials=trials, horizon=horizon,
-                                  seed=theta_seed, delay=delay, chunk=chunk)
+                result = evaluate(problem.at(float(thetas[t])), laws[p, t], trials=trials, horizon=horizon,
+                                  seed=theta_seed, chunk=chunk)
                 store(p, t, result.cost, result.cost_std, result.cost_se, result.rate, result.regulation,
                       trials * horizon, 0.0)
     else:
-        _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials, horizon, root, store)
+        _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, horizon, root, store)
     return BestCosts(
         policies=policies, thetas=thetas.copy(), estimator=estimator, trials=trials, horizon=horizon,
-        delay=delay, seed=seeds.record(root), **fields,
+        delay=delay, seed=seeds.record(root), loss=problem.loss, **fields,
     )
 
 
-def _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials, horizon, root, store):
-    weight = model.weight(delay)
+def _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, horizon, root, store):
+    model, weight, loss = problem.model, problem.weight, problem.loss
     factor = _kernels.psd_sqrt(model.Xi)
     budget = RENEWAL_STEPS * trials * horizon
 
     def from_sums(p, t, sums, count, censored, theta):
         cost, rate, regulation, se = (float(np.ravel(value)[0]) for value in ratio_estimates(
-            np.asarray(sums, dtype=float).reshape(5, 1), count, np.array([theta])))
+            np.asarray(sums, dtype=float).reshape(-1, 1), count, np.array([theta])))
         steps = float(sums[0])
         store(p, t, cost, se * math.sqrt(steps / horizon), se, rate, regulation, steps, censored / count)
 
@@ -391,7 +466,7 @@ def _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials
             grids.append(grid)
             places.append(place)
         sums, counts, censored = _threshold_cycles(
-            model, weight, families, grids, budget, seeds.child(root, seeds.BEST_THRESHOLDS), factor)
+            model, weight, families, grids, budget, seeds.child(root, seeds.BEST_THRESHOLDS), factor, loss)
         for f, (p, _) in enumerate(threshold):
             for t in indices:
                 k = places[f][t]
@@ -402,11 +477,13 @@ def _renewal_costs(model, curves, thetas, delay, policies, laws, indices, trials
             theta = float(thetas[t])
             if policy == "periodic":
                 period = laws[p, t][1]
-                cost, rate, regulation = periodic_curve(model, theta, [period], delay=delay)
-                std = math.sqrt(_periodic_cycle_variance(model, weight, period) / (period * horizon))
+                cost, rate, regulation = periodic_curve(problem.at(theta), [period])
+                # The cycle variance is exact without losses only.
+                std = math.nan if loss else math.sqrt(
+                    _periodic_cycle_variance(model, weight, period) / (period * horizon))
                 store(p, t, float(cost[0]), std, 0.0, float(rate[0]), float(regulation[0]), 0.0, 0.0)
             elif policy == "voi":
                 law = resolve(laws[p, t], theta)
                 sums, count, cut = _law_cycles(model, weight, law, budget,
-                                               seeds.child(root, seeds.BEST_LAW, t), factor)
+                                               seeds.child(root, seeds.BEST_LAW, t), factor, loss)
                 from_sums(p, t, sums, count, cut, theta)

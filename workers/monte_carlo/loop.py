@@ -6,10 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workers.model import Model, _check_delay
+from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
-from workers.monte_carlo._checks import check_count, check_theta
+from workers.monte_carlo._checks import check_count, problem_and_law
 from workers.monte_carlo.laws import decide, resolve
+from workers.monte_carlo.time_domain import lost_coins
+from workers.problem import Problem
 
 __all__ = ["ClosedLoop", "closed_loop", "closed_loops"]
 
@@ -27,8 +29,9 @@ class ClosedLoop:
     lqg : float
         Average of x'Qx + u'Ru (psi = lqg + theta * rate).
     rate : float
+        Average of delta (attempts).
     regulation : float
-        Average of (1 - delta) e'We along the same runs, so that
+        Average of (1 - delta gamma) e'We along the same runs, so that
         ``scheduling_cost = theta * rate + regulation`` is the J these runs saw.
     scheduling_cost : float
     base : float
@@ -40,6 +43,7 @@ class ClosedLoop:
     trials, horizon, burn_in : int
         ``burn_in`` steps ran before the ``horizon`` measured ones.
     seed : tuple
+    loss : float
     """
 
     psi: float
@@ -58,6 +62,7 @@ class ClosedLoop:
     horizon: int
     burn_in: int
     seed: tuple
+    loss: float = 0.0
     method: str = (
         "closed loop: plant, steady Kalman filter, remote predictor, u = -L xc, scheduler; "
         "x0 - xs0 ~ N(0, P_post), xs0 = xc0 = 0, one random stream per trial"
@@ -74,14 +79,13 @@ def _burn_in(model: Model) -> int:
 
 
 def closed_loop(
-    model: Model,
-    theta: float,
-    policy,
-    *,
+    problem: Problem | Model,
+    *arguments,
     trials: int,
     horizon: int,
     seed,
-    delay: str = "one-step",
+    delay: str | None = None,
+    loss: float | None = None,
     burn_in: int | None = None,
 ) -> ClosedLoop:
     """Simulate the networked loop of MODEL.md section 1 under a scheduling law.
@@ -89,18 +93,22 @@ def closed_loop(
     Per step k: the scheduler sees e = xc - xs and decides delta; u = -L xc (with the
     one-step delay) or u = -L xc+ with xc+ = xs if delta else xc (delay "none"); the
     plant moves, the sensor's steady Kalman filter updates xs, and the remote predictor
-    moves xc to A (delta xs + (1 - delta) xc) + B u.
+    moves xc to A (delta xs + (1 - delta) xc) + B u. On a lossy link delta is the
+    attempt, and xc takes xs only when it arrives (``seeds.DROPS`` coins).
+
+    Call as ``closed_loop(problem, policy, ...)`` or ``closed_loop(model, theta, policy,
+    ..., delay=..., loss=...)``.
 
     Parameters
     ----------
-    model : Model
-    theta : float
+    problem : Problem, or Model (then theta follows)
     policy : str, tuple, Solution or callable
         As in ``evaluate``; it sees e of shape (trials, n).
     trials, horizon : int
         Independent runs, and the measured steps of each.
     seed : int or numpy.random.SeedSequence
-    delay : {"one-step", "none"}
+    delay, loss
+        Only with a Model (see ``Problem``).
     burn_in : int, optional
         Steps run before measuring. None: until the slowest closed-loop mode of
         A - BL has decayed by 1e-6.
@@ -109,19 +117,18 @@ def closed_loop(
     -------
     ClosedLoop
     """
-    return closed_loops(model, theta, [policy], trials=trials, horizon=horizon, seed=seed, delay=delay,
-                        burn_in=burn_in)[0]
+    problem, policy = problem_and_law(problem, arguments, delay, loss)
+    return closed_loops(problem, [policy], trials=trials, horizon=horizon, seed=seed, burn_in=burn_in)[0]
 
 
 def closed_loops(
-    model: Model,
-    theta: float,
-    policies,
-    *,
+    problem: Problem | Model,
+    *arguments,
     trials: int,
     horizon: int,
     seed,
-    delay: str = "one-step",
+    delay: str | None = None,
+    loss: float | None = None,
     burn_in: int | None = None,
 ) -> list[ClosedLoop]:
     """``closed_loop`` of several laws, simulated side by side on the same random numbers.
@@ -139,8 +146,8 @@ def closed_loops(
     -------
     list of ClosedLoop, one per policy
     """
-    delay = _check_delay(delay)
-    theta = check_theta(theta)
+    problem, policies = problem_and_law(problem, arguments, delay, loss)
+    model, theta, delay = problem.model, problem.theta, problem.delay
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     burn_in = _burn_in(model) if burn_in is None else check_count("burn_in", burn_in, 0)
@@ -149,7 +156,7 @@ def closed_loops(
     plant = model.plant
     A, B, C, Q, R = plant.A, plant.B, plant.C, plant.Q, plant.R
     L, K = model.L, model.K
-    weight = model.weight(delay)
+    weight = problem.weight
     n, p = plant.n, plant.p
     steps = burn_in + horizon
     w_factor, v_factor = _kernels.psd_sqrt(plant.W), _kernels.psd_sqrt(plant.V)
@@ -170,6 +177,9 @@ def closed_loops(
     # The noise terms of every step at once: the same numbers entry by entry as step by step.
     noise_w = _kernels.apply(w_factor, w.transpose(1, 0, 2)).transpose(1, 0, 2)
     noise_v = _kernels.apply(v_factor, v.transpose(1, 0, 2)).transpose(1, 0, 2)
+    lost = lost_coins(root, seeds.CLOSED_LOOP, range(trials), steps, problem.loss)
+    if lost is not None:
+        lost = np.tile(lost, (len(laws), 1))  # every law sees the same coins
     x = np.tile(_kernels.apply(start_factor, start), len(laws))
     xs = np.zeros((n, columns))
     xc = np.zeros((n, columns))
@@ -183,12 +193,13 @@ def closed_loops(
         moved = _kernels.apply(A, e)
         for law, part in zip(laws, slices):
             delta[part] = decide(law, k, e[:, part], quadratic_form[part], moved[:, part])
-        remote = np.where(delta, xs, xc)
+        delivered = delta if lost is None else delta & ~lost[:, k]
+        remote = np.where(delivered, xs, xc)
         u = -_kernels.apply(L, xc if delay == "one-step" else remote)
         if k >= burn_in:
             lqg += _kernels.quadratic(x, Q) + _kernels.quadratic(u, R)
             sends += delta
-            regulation += np.where(delta, 0.0, quadratic_form)
+            regulation += np.where(delivered, 0.0, quadratic_form)
         pushed = _kernels.apply(B, u)
         x = _kernels.apply(A, x) + pushed + np.tile(noise_w[k], len(laws))
         y = _kernels.apply(C, x) + np.tile(noise_v[k], len(laws))
@@ -209,6 +220,6 @@ def closed_loops(
             lqg=mean_lqg, rate=mean_rate, regulation=mean_regulation,
             scheduling_cost=theta * mean_rate + mean_regulation, base=model.base_for(delay),
             theta=theta, policy=law.name, parameter=law.parameter, delay=delay, trials=trials,
-            horizon=horizon, burn_in=burn_in, seed=seeds.record(root),
+            horizon=horizon, burn_in=burn_in, seed=seeds.record(root), loss=problem.loss,
         ))
     return results

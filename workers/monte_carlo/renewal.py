@@ -5,6 +5,14 @@ J(eta) = (theta + E R(eta)) / E tau(eta), where tau is the cycle's length and R 
 waiting cost gathered within it (MODEL.md section 6). Neither depends on theta, and
 tau is the first passage of the running maximum of s over eta: one batch of
 excursions (e from xi, never sending) gives every eta, every theta and every family.
+
+On a lossy link (MODEL.md section 8) a cycle ends at a delivered attempt; a lost one
+leaves e to move on as if it had waited, so the excursion is the same path, and the
+law attempts at every step its score is at or above eta. The loss coins are
+integrated out: given the path, the m-th attempt ends the cycle with probability
+(1 - loss) loss^(m-1), so each excursion contributes the conditional means of tau, R
+and the attempts A (``LOSSY_ROWS``); J = (theta E A + E R) / E tau. Cycle costs are
+heavy-tailed at high loss, their conditional means much less so.
 """
 from __future__ import annotations
 
@@ -13,12 +21,14 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
+import scipy.linalg
 
 from workers.errors import ArgumentError
-from workers.model import Model, _check_delay
+from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_grid, check_thetas
 from workers.monte_carlo.laws import FAMILIES, SEARCHED
+from workers.problem import Problem, problem_of
 
 __all__ = ["BLOCK", "Curves", "curves", "periodic_curve"]
 
@@ -27,6 +37,7 @@ BLOCK = 16384
 
 _PILOT_EXCURSIONS = 8192
 _PILOT_POINTS = 600
+_LOSSY_PILOT_POINTS = 120  # a lossy excursion costs per threshold and step: a coarser pilot
 _PILOT_STOP_COST = 10.0  # pilot excursions stop once waiting has cost this many theta_max
 _RANGE_MARGIN = 2.0  # the searched range spans the pilot's optima times/divided by this
 _WIDEN = 4.0
@@ -35,32 +46,51 @@ _FLAT_LEFT = 1e-4  # below this mean extra cycle length the left end already alw
 _CENSORED_EDGE = 0.01  # an upper edge this censored is as far as the cap allows
 
 
-def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
-    """The exact average cost of sending every N-th step.
+def periodic_curve(problem: Problem | Model, *arguments, delay: str | None = None, loss: float | None = None):
+    """The exact average cost of attempting every N-th step.
 
     J(N) = (theta + sum_{j=1}^{N-1} tr(W Pi_j)) / N, Pi_1 = Xi, Pi_{j+1} = A Pi_j A' + Xi.
+    On a lossy link a lost slot waits for the next one, so a cycle lasts G N steps, G
+    ~ Geometric(1 - loss), and the regulation adds (1 - loss) tr(Omega X) / N, with
+    Omega = sum_{i<N} A'^i W A^i and X = loss A^N X A'^N + loss Pi_N / (1 - loss) (the
+    discounted covariances at the slots); infinite when loss * rho(A)^(2N) >= 1.
+
+    Call as ``periodic_curve(problem, periods)`` or ``periodic_curve(model, theta,
+    periods, delay=..., loss=...)``; theta may then be an array.
 
     Parameters
     ----------
-    model : Model
-    theta : float or array_like, shape (T,)
+    problem : Problem, or Model (then theta follows: a float or array_like, shape (T,))
     periods : array_like of int, shape (K,)
         Each N >= 1.
-    delay : {"one-step", "none"}
+    delay, loss
+        Only with a Model (see ``Problem``).
 
     Returns
     -------
     cost, rate, regulation : ndarray, shape (T, K) (or (K,) for a scalar theta)
-        cost = theta * rate + regulation, rate = 1/N.
+        cost = theta * rate + regulation, rate = 1/N (attempts).
     """
-    delay = _check_delay(delay)
+    if isinstance(problem, Problem):
+        if len(arguments) != 1:
+            raise ArgumentError("periods: expected the positional arguments (problem, periods)")
+        problem = problem_of(problem, None, delay, loss)
+        return _periodic(problem.model, problem.weight, problem.loss, problem.theta, arguments[0])
+    if len(arguments) != 2:
+        raise ArgumentError("periods: expected the positional arguments (model, theta, periods)")
+    theta, periods = arguments
+    # The Problem validates the delay and the loss (theta may be an array here).
+    checked = problem_of(problem, 1.0, delay, loss)
+    return _periodic(checked.model, checked.weight, checked.loss, theta, periods)
+
+
+def _periodic(model: Model, weight: np.ndarray, loss: float, theta, periods):
     periods = np.asarray(periods)
     if periods.ndim != 1 or periods.size == 0 or np.any(periods < 1) or np.any(periods != np.round(periods)):
         raise ArgumentError(f"periods: must be a 1-D array of integers >= 1, got {periods!r}")
     periods = periods.astype(np.int64)
     scalar = np.ndim(theta) == 0
     thetas = np.atleast_1d(np.asarray(theta, dtype=float))
-    weight = model.weight(delay)
     A, Xi = model.plant.A, model.Xi
     longest = int(periods.max())
     # waiting[N] = sum_{j=1}^{N-1} tr(W Pi_j)
@@ -70,7 +100,10 @@ def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
         waiting[N] = waiting[N - 1] + float(np.sum(weight * covariance))
         covariance = A @ covariance @ A.T + Xi
     rate = np.broadcast_to(1.0 / periods, (thetas.size, periods.size))
-    regulation = np.broadcast_to(waiting[periods] / periods, (thetas.size, periods.size))
+    cycle = waiting[periods]
+    if loss:
+        cycle = cycle + np.array([(1 - loss) * _lost_slots_cost(A, Xi, weight, loss, int(N)) for N in periods])
+    regulation = np.broadcast_to(cycle / periods, (thetas.size, periods.size))
     cost = thetas[:, None] * rate + regulation
     if scalar:
         return cost[0], rate[0].copy(), regulation[0].copy()
@@ -78,8 +111,34 @@ def periodic_curve(model: Model, theta, periods, *, delay: str = "one-step"):
 
 
 
-def simulate_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf):
+def _lost_slots_cost(A, Xi, weight, loss: float, period: int) -> float:
+    """tr(Omega X): the expected waiting cost after lost slots, per (1 - loss) cycles
+    (see ``periodic_curve``); inf when loss * rho(A^N)^2 >= 1."""
+    power = np.linalg.matrix_power(A, period)
+    if loss * float(np.max(np.abs(np.linalg.eigvals(power)))) ** 2 >= 1:
+        return math.inf
+    omega = np.zeros_like(weight)
+    at_slot = np.zeros_like(Xi)  # Pi_N
+    step = np.eye(A.shape[0])
+    for _ in range(period):
+        omega += step.T @ weight @ step
+        at_slot = A @ at_slot @ A.T + Xi
+        step = A @ step
+    discounted = scipy.linalg.solve_discrete_lyapunov(math.sqrt(loss) * power, loss * at_slot / (1 - loss))
+    return float(np.sum(omega * discounted))
+
+
+LOSSY_ROWS = 9
+"""Rows of the lossy excursion sums: tau, tau^2, R, R^2, R tau, A, A^2, A R, A tau."""
+
+_UNDELIVERED = 1e-12  # a lossy excursion stops once every threshold has delivered but this
+
+
+def simulate_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf,
+                        loss=0.0):
     """Simulate ``size`` excursions of e without sending, from e_1 = xi.
+
+    With ``loss``, see ``lossy_excursions`` (the sums then have ``LOSSY_ROWS`` rows).
 
     Excursion i stops once its running maximum of every family's score has passed that
     family's largest eta (or its waiting cost reached ``stop_cost``), or after
@@ -99,6 +158,8 @@ def simulate_excursions(model, weight, families, grids, size, rng, factor, max_s
     steps : int
         Excursion steps simulated.
     """
+    if loss:
+        return lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss)
     A = model.plant.A
     n = model.n
     sizes = [len(g) for g in grids]
@@ -167,12 +228,89 @@ def simulate_excursions(model, weight, families, grids, size, rng, factor, max_s
     return sums, censored, steps
 
 
+def lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss):
+    """``simulate_excursions`` on a link that drops each attempt with probability ``loss``.
+
+    Every threshold k of a family holds, per excursion, the probability ``undelivered``
+    that no attempt has yet arrived; at a step whose score is >= eta_k, an attempt is
+    made with that probability and arrives with (1 - loss) times it, which ends the
+    cycle there (tau = the step, R = the waiting cost before it). An excursion stops
+    once every threshold's undelivered probability is below 1e-12, or (censored: the
+    rest counted as arriving at the next step) after ``max_steps`` steps or a waiting
+    cost of ``stop_cost``.
+
+    Returns
+    -------
+    sums : ndarray, shape (F, LOSSY_ROWS, K)
+        Sums over the excursions of the conditional means' tau, tau^2, R, R^2, R tau,
+        A, A^2, A R and A tau.
+    censored : ndarray, shape (F, K)
+        Sums of the probability still undelivered when an excursion was cut.
+    steps : int
+    """
+    A = model.plant.A
+    n = model.n
+    K = max(len(g) for g in grids)
+    sums = np.zeros((len(families), LOSSY_ROWS, K))
+    censored = np.zeros((len(families), K))
+    ranks = [np.arange(len(g))[:, None] for g in grids]
+    # Per family, shape (K_f, active): undelivered probability, and the conditional means.
+    undelivered = [np.ones((len(g), size)) for g in grids]
+    means = [np.zeros((3, len(g), size)) for g in grids]  # tau, R, attempts
+    e = _kernels.apply(factor, rng.standard_normal((n, size)))
+    waited = np.zeros(size)
+    steps = 0
+    step = 1
+    while True:
+        steps += e.shape[1]
+        quadratic_form = _kernels.quadratic(e, weight)
+        moved = _kernels.apply(A, e)
+        done = np.ones(e.shape[1], dtype=bool)
+        for f, family in enumerate(families):
+            score = _kernels.score(family, e, quadratic_form, moved)
+            attempting = ranks[f] < np.searchsorted(grids[f], score, side="right")[None, :]
+            tried = np.where(attempting, undelivered[f], 0.0)
+            arrived = (1 - loss) * tried
+            means[f][0] += arrived * step
+            means[f][1] += arrived * waited
+            means[f][2] += tried
+            undelivered[f] -= arrived
+            done &= undelivered[f].max(axis=0) < _UNDELIVERED
+        waited = waited + quadratic_form
+        cut = np.zeros_like(done) if step < max_steps else ~done
+        cut |= ~done & (waited >= stop_cost)
+        done |= cut
+        if done.any():
+            for f in range(len(families)):
+                rest = undelivered[f][:, done] * cut[done][None, :]
+                tau, R, attempts = means[f][:, :, done]
+                tau = tau + rest * (step + 1)
+                R = R + rest * waited[done]
+                K_f = len(grids[f])
+                for row, value in enumerate((tau, tau * tau, R, R * R, R * tau, attempts, attempts * attempts,
+                                             attempts * R, attempts * tau)):
+                    sums[f, row, :K_f] += value.sum(axis=1)
+                censored[f, :K_f] += rest.sum(axis=1)
+            keep = ~done
+            if not keep.any():
+                break
+            moved, waited = moved[:, keep], waited[keep]
+            undelivered = [u[:, keep] for u in undelivered]
+            means = [m[:, :, keep] for m in means]
+        e = moved + _kernels.apply(factor, rng.standard_normal((n, moved.shape[1])))
+        step += 1
+    return sums, censored, steps
+
+
 def ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
-    """Renewal-reward estimates from the excursion sums of one family, shape (5, K).
+    """Renewal-reward estimates from the excursion sums of one family, shape (5, K), or
+    (LOSSY_ROWS, K) on a lossy link (with the attempts A per cycle).
 
     ``count`` is the number of excursions, one for all K thresholds or one each (K,).
     Returns cost, rate, regulation, se, each of shape (T, K).
     """
+    if len(sums) == LOSSY_ROWS:
+        return _lossy_ratio_estimates(sums, count, thetas)
     count = np.asarray(count, dtype=float)
     tau, tau2, R, R2, Rtau = sums / count
     rate = 1.0 / tau
@@ -184,6 +322,26 @@ def ratio_estimates(sums: np.ndarray, count: int, thetas: np.ndarray):
     cov = (Rtau - R * tau) * correction
     # Y = theta + R - J tau has mean zero; the delta method gives Var(J) = Var(Y) / (N E tau^2).
     var_Y = var_R + cost**2 * var_tau - 2 * cost * cov
+    se = np.sqrt(np.clip(var_Y, 0, None) / count) / tau
+    return cost, rate, regulation, se
+
+
+def _lossy_ratio_estimates(sums: np.ndarray, count, thetas: np.ndarray):
+    """``ratio_estimates`` with A attempts per cycle: J = (theta E A + E R) / E tau."""
+    count = np.asarray(count, dtype=float)
+    tau, tau2, R, R2, Rtau, A, A2, AR, Atau = sums / count
+    rate = A / tau
+    regulation = R / tau
+    theta = thetas[:, None]
+    cost = theta * rate + regulation
+    correction = np.where(count > 1, count / np.maximum(count - 1, 1), math.nan)
+    var_tau, var_R, var_A = (np.clip(second - first * first, 0, None) * correction
+                             for second, first in ((tau2, tau), (R2, R), (A2, A)))
+    cov_R_tau, cov_A_R, cov_A_tau = ((joint - x * y) * correction
+                                     for joint, x, y in ((Rtau, R, tau), (AR, A, R), (Atau, A, tau)))
+    # Y = theta A + R - J tau has mean zero; Var(J) = Var(Y) / (N E tau^2).
+    var_Y = (var_R + theta**2 * var_A + cost**2 * var_tau + 2 * theta * cov_A_R - 2 * cost * cov_R_tau
+             - 2 * cost * theta * cov_A_tau)
     se = np.sqrt(np.clip(var_Y, 0, None) / count) / tau
     return cost, rate, regulation, se
 
@@ -223,6 +381,8 @@ class Curves:
         Excursion steps simulated in the final round.
     methods : tuple of str, length F
         "renewal" or "exact" per family.
+    loss : float
+        The link's drop probability; ``rate`` counts attempts.
     """
 
     families: tuple
@@ -241,6 +401,7 @@ class Curves:
     rounds: int
     steps: int
     methods: tuple
+    loss: float = 0.0
 
     def index(self, family: str) -> int:
         """Position of ``family`` along the first axis."""
@@ -274,16 +435,16 @@ def _scale(model: Model, weight: np.ndarray, family: str) -> float:
     return value if value > 0 else 1.0
 
 
-def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps):
+def _pilot_ranges(model, weight, families, thetas, root, factor, max_steps, loss):
     """First ranges per family from a small wide run: the optima over theta, widened."""
     grids = []
     for family in families:
         scale = _scale(model, weight, family)
         span = (1e-4, 1e5) if family == "quadratic" else (1e-2, 10**2.5)
-        grids.append(scale * np.geomspace(*span, _PILOT_POINTS))
+        grids.append(scale * np.geomspace(*span, _LOSSY_PILOT_POINTS if loss else _PILOT_POINTS))
     sums, censored, _ = simulate_excursions(
         model, weight, families, grids, _PILOT_EXCURSIONS, seeds.generator(root, seeds.PILOT, 0), factor,
-        max_steps, stop_cost=_PILOT_STOP_COST * float(thetas.max()),
+        max_steps, stop_cost=_PILOT_STOP_COST * float(thetas.max()), loss=loss,
     )
     ranges = []
     for f, grid in enumerate(grids):
@@ -311,7 +472,7 @@ def _periods(longest: int, parameters: int) -> np.ndarray:
 
 
 def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, excursions, target_rse,
-             max_excursions):
+             max_excursions, loss):
     """Accumulate blocks of excursions until the target is met (or the fixed count reached)."""
     blocks_sums, blocks_censored = [], []
     count = 0
@@ -326,7 +487,7 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
             block_index = len(blocks_sums)
             sums, censored, block_steps = simulate_excursions(
                 model, weight, families, grids, size, seeds.generator(root, seeds.RENEWAL, block_index), factor,
-                max_steps,
+                max_steps, loss=loss,
             )
             blocks_sums.append(sums)
             blocks_censored.append(censored)
@@ -351,13 +512,14 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
 
 
 def curves(
-    model: Model,
-    thetas,
+    problem: Problem | Model,
+    thetas=None,
     families: Sequence[str] = SEARCHED,
     *,
     parameters: int = 100,
     seed,
-    delay: str = "one-step",
+    delay: str | None = None,
+    loss: float | None = None,
     excursions: int | None = None,
     target_rse: float = 2e-3,
     max_excursions: int = 1 << 21,
@@ -372,17 +534,22 @@ def curves(
     One batch of excursions (e from xi, never sending) therefore gives every eta, every
     theta and every family at once, on the same random numbers.
 
+    On a lossy link a cycle ends at a delivered attempt (see the module docstring).
+
     Parameters
     ----------
-    model : Model
+    problem : Problem, or Model
+        The model, delay and loss (a Model: with ``delay`` and ``loss``, by default
+        "one-step" and 0).
     thetas : array_like, shape (T,)
-        Prices of a transmission, each > 0.
+        Prices of a transmission, each > 0. Default (with a Problem): its theta.
     families : sequence of str
         Any of "quadratic", "norm_Ae", "norm_e" (renewal) and "periodic" (exact).
     parameters : int
         Points per curve (K).
     seed : int or numpy.random.SeedSequence
-    delay : {"one-step", "none"}
+    delay, loss
+        Only with a Model (see ``Problem``).
     excursions : int, optional
         Excursions to simulate. None: add blocks of ``BLOCK`` until every point's
         standard error is within ``target_rse`` of its cost, or ``max_excursions``.
@@ -401,8 +568,12 @@ def curves(
     -------
     Curves
     """
-    delay = _check_delay(delay)
+    if thetas is None and isinstance(problem, Problem):
+        thetas = problem.theta
     thetas = check_thetas(thetas)
+    # theta is the curves' thetas; the Problem checks the delay and the loss.
+    problem = problem_of(problem, None if isinstance(problem, Problem) else float(thetas[0]), delay, loss)
+    model, delay, loss = problem.model, problem.delay, problem.loss
     parameters = check_count("parameters", parameters, 2)
     max_steps = check_count("max_steps", max_steps)
     max_excursions = check_count("max_excursions", max_excursions)
@@ -422,7 +593,7 @@ def curves(
         raise ArgumentError(f"grids: families {sorted(extra)} are not in families")
     fixed = {family: check_grid(family, grid) for family, grid in grids.items()}
     root = seeds.root(seed)
-    weight = model.weight(delay)
+    weight = problem.weight
     factor = _kernels.psd_sqrt(model.Xi)
     threshold = tuple(f for f in families if f in FAMILIES)
     auto = tuple(f for f in threshold if f not in fixed)
@@ -430,7 +601,7 @@ def curves(
     ranges = {}
     if auto:
         for family, bounds in zip(auto, _pilot_ranges(
-            model, weight, auto, thetas, root, factor, max_steps
+            model, weight, auto, thetas, root, factor, max_steps, loss
         )):
             ranges[family] = bounds
     longest = parameters
@@ -445,14 +616,14 @@ def curves(
         if renew:
             estimates, censored, count, steps = _renewal(
                 model, weight, threshold, [family_grids[f] for f in threshold], thetas, root, factor,
-                max_steps, excursions, target_rse, max_excursions,
+                max_steps, excursions, target_rse, max_excursions, loss,
             )
             for f, family in enumerate(threshold):
                 K = len(family_grids[family])
                 results[family] = (family_grids[family],) + estimates[f] + (censored[f, :K] / count,)
         if "periodic" in families:
             periods = fixed.get("periodic", _periods(longest, parameters))
-            cost, rate, regulation = periodic_curve(model, thetas, periods, delay=delay)
+            cost, rate, regulation = _periodic(model, weight, loss, thetas, periods)
             zeros = np.zeros_like(cost)
             results["periodic"] = (periods, cost, rate, regulation, zeros, zeros[0])
 
@@ -494,7 +665,7 @@ def curves(
         regulation=stack(3, np.nan), se=stack(4, np.nan), censored=stack(5, np.nan),
         best=np.argmin(cost, axis=2), excursions=count, max_steps=max_steps, delay=delay,
         seed=seeds.record(root), rounds=rounds, steps=steps,
-        methods=tuple("exact" if f == "periodic" else "renewal" for f in families),
+        methods=tuple("exact" if f == "periodic" else "renewal" for f in families), loss=loss,
     )
 
 

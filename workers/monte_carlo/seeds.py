@@ -22,6 +22,7 @@ CLOSED_LOOP = 4
 BEST = 5
 BEST_THRESHOLDS = 6
 BEST_LAW = 7
+DROPS = 8  # the lossy link's coins: (DROPS, the purpose they serve, index...)
 
 
 def root(seed) -> np.random.SeedSequence:

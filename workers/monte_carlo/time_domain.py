@@ -7,10 +7,11 @@ from typing import Sequence
 
 import numpy as np
 
-from workers.model import Model, _check_delay
+from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
-from workers.monte_carlo._checks import check_count, check_theta
+from workers.monte_carlo._checks import check_count, problem_and_law
 from workers.monte_carlo.laws import Law, decide, resolve
+from workers.problem import Problem
 
 __all__ = ["Evaluation", "evaluate"]
 
@@ -30,9 +31,9 @@ class Evaluation:
     cost_se : float
         Standard error of ``cost``: ``cost_std / sqrt(trials)``.
     rate : float
-        Average of delta.
+        Average of delta: attempts, on a lossy link.
     regulation : float
-        Average of (1 - delta) e'We.
+        Average of (1 - delta gamma) e'We (gamma = 0 for a lost attempt).
     theta : float
     policy : str
         The law's name ("voi", "quadratic", ..., or the callable's name).
@@ -42,6 +43,7 @@ class Evaluation:
     trials, horizon : int
     seed : tuple
         (entropy, spawn_key) of the seed the trials' streams were derived from.
+    loss : float
     method : str
     """
 
@@ -57,6 +59,7 @@ class Evaluation:
     trials: int
     horizon: int
     seed: tuple
+    loss: float = 0.0
     method: str = "time domain: independent runs from e = 0, one random stream per trial"
 
 
@@ -68,10 +71,21 @@ def standard_noise(root, purpose: int, trials: Sequence[int], horizon: int, n: i
     return standard
 
 
-def run_mismatch(model: Model, weight, law: Law, factor: np.ndarray, standard: np.ndarray):
-    """Simulate e from 0 under ``law``; returns per-trial (sends, waiting-cost sum).
+def lost_coins(root, purpose: int, trials: Sequence[int], steps: int, loss: float):
+    """Whether each step's attempt would be lost, shape (len(trials), steps); None without
+    losses. The coins come from streams of their own (``seeds.DROPS``), one per trial."""
+    if not loss:
+        return None
+    return np.stack([seeds.generator(root, seeds.DROPS, purpose, trial).random(steps) < loss
+                     for trial in trials])
+
+
+def run_mismatch(model: Model, weight, law: Law, factor: np.ndarray, standard: np.ndarray, lost=None):
+    """Simulate e from 0 under ``law``; returns per-trial (attempts, waiting-cost sum).
 
     ``standard`` holds the trials' draws, shape (B, horizon, n); xi = factor @ draw.
+    ``lost`` (B, horizon), when given, says which attempts the link drops: e is reset
+    only by a delivered one, and a lost attempt pays its waiting cost too.
     Vectorised over trials, one step at a time, the states held as columns (n, B).
     """
     A = model.plant.A
@@ -85,10 +99,11 @@ def run_mismatch(model: Model, weight, law: Law, factor: np.ndarray, standard: n
         moved = _kernels.apply(A, e)
         delta = decide(law, k, e, quadratic_form, moved)
         sends += delta
-        regulation += np.where(delta, 0.0, quadratic_form)
+        delivered = delta if lost is None else delta & ~lost[:, k]
+        regulation += np.where(delivered, 0.0, quadratic_form)
         xi = _kernels.apply(factor, draws[k])
         moved += xi
-        np.copyto(moved, xi, where=delta)
+        np.copyto(moved, xi, where=delivered)
         e = moved
     return sends, regulation
 
@@ -112,26 +127,27 @@ def _summary(theta: float, sends: np.ndarray, waited: np.ndarray, horizon: int):
 
 
 def evaluate(
-    model: Model,
-    theta: float,
-    policy,
-    *,
+    problem: Problem | Model,
+    *arguments,
     trials: int,
     horizon: int,
     seed,
-    delay: str = "one-step",
+    delay: str | None = None,
+    loss: float | None = None,
     chunk: int | None = None,
 ) -> Evaluation:
     """Time-domain Monte Carlo of one law: ``trials`` runs of ``horizon`` steps from e = 0.
 
-    e[k+1] = (1 - delta[k]) A e[k] + xi[k], xi ~ N(0, Xi), with stage cost
-    theta * delta + (1 - delta) e'We, W = ``model.weight(delay)``.
+    e[k+1] = (1 - delta[k] gamma[k]) A e[k] + xi[k], xi ~ N(0, Xi), with stage cost
+    theta * delta + (1 - delta gamma) e'We, W = ``model.weight(delay)``; gamma = 0 with
+    probability ``loss`` (a lost attempt), from coins of their own stream.
+
+    Call as ``evaluate(problem, policy, ...)`` or ``evaluate(model, theta, policy, ...,
+    delay=..., loss=...)``.
 
     Parameters
     ----------
-    model : Model
-    theta : float
-        Price of one transmission, > 0.
+    problem : Problem, or Model (then theta follows)
     policy : str, tuple, Solution or callable
         See ``workers.monte_carlo.laws``. A callable gets e of shape (B, n) and returns
         bool (B,).
@@ -141,7 +157,8 @@ def evaluate(
     horizon : int
         Steps per run.
     seed : int or numpy.random.SeedSequence
-    delay : {"one-step", "none"}
+    delay, loss
+        Only with a Model (see ``Problem``).
     chunk : int, optional
         Trials simulated at once (memory only: the result does not depend on it).
         Default: as many as need about 64 MB of noise.
@@ -150,24 +167,25 @@ def evaluate(
     -------
     Evaluation
     """
-    delay = _check_delay(delay)
-    theta = check_theta(theta)
+    problem, policy = problem_and_law(problem, arguments, delay, loss)
+    model, theta, delay = problem.model, problem.theta, problem.delay
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     root = seeds.root(seed)
     law = resolve(policy, theta)
-    weight = model.weight(delay)
+    weight = problem.weight
     factor = _kernels.psd_sqrt(model.Xi)
     sends = np.empty(trials, dtype=np.int64)
     regulation = np.empty(trials)
     for block in _chunks(trials, chunk, horizon, model.n):
         standard = standard_noise(root, seeds.TIME_DOMAIN, block, horizon, model.n)
+        lost = lost_coins(root, seeds.TIME_DOMAIN, block, horizon, problem.loss)
         sends[block.start:block.stop], regulation[block.start:block.stop] = run_mismatch(
-            model, weight, law, factor, standard
+            model, weight, law, factor, standard, lost
         )
     cost, std, se, rate, regulation_mean = _summary(theta, sends, regulation, horizon)
     return Evaluation(
         cost=cost, cost_std=std, cost_se=se, rate=rate, regulation=regulation_mean, theta=theta,
         policy=law.name, parameter=law.parameter, delay=delay, trials=trials, horizon=horizon,
-        seed=seeds.record(root),
+        seed=seeds.record(root), loss=problem.loss,
     )
