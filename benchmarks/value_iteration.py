@@ -1,6 +1,6 @@
 """Benchmark of the value-iteration solver against the paper's own method, in one run.
 
-    python benchmarks/value_iteration.py [--repeat 5]
+    python benchmarks/value_iteration.py [--repeat 5] [--loss L ...]
 
 For the paper's example at theta = 0.2, 1, 5 it times ``solve`` with its automatic
 grid, and the paper's method (box |e_i| <= 0.2, 60 x 60 cells, nearest-cell rounding
@@ -10,6 +10,10 @@ automatic one); the solver's is also given against the independent dense referen
 tests/test_dense_references.py (exact cell masses, Richardson's extrapolation of cells
 of 0.2 and 0.1 sd). Then a 3-D system, against a refined 3-D solve. Times are medians
 of ``--repeat`` runs on one core; ratios are taken within the same run.
+
+With ``--loss``, instead: a lossy solve against a lossless one (MODEL.md section 8) on
+the paper's example at theta = 0.2, 1, 5 and the 3-D system at theta = 1, per loss
+given; the two alternate within each repeat, and the ratio is of their medians.
 """
 from __future__ import annotations
 
@@ -83,10 +87,39 @@ def refined(model, theta, automatic, spacing, max_memory=2**34):
     return solve(model, theta, half_width=widths, points_per_dim=points, max_memory=max_memory)
 
 
+def loss_comparison(losses, repeat):
+    """Median seconds of the lossy solve and the lossless one, alternated, per case."""
+    print(f"A lossy solve against a lossless one, one core; medians of {repeat} runs, alternated\n")
+    header = (f"{'system':>11} {'theta':>6} {'loss':>5} | {'lossless s':>10} {'grid':>11} {'iter':>5} | "
+              f"{'lossy s':>8} {'grid':>11} {'iter':>5} {'rounds':>6} | {'ratio':>6}")
+    print(header)
+    print("-" * len(header))
+    cases = [("paper", theta) for theta in (0.2, 1.0, 5.0)] + [("three_state", 1.0)]
+    for loss in losses:
+        for name, theta in cases:
+            model = model_of(name)
+            times = {0.0: [], loss: []}
+            results = {}
+            for _ in range(repeat if name == "paper" else max(1, repeat // 2)):
+                for each in times:
+                    started = time.perf_counter()
+                    results[each] = solve(model, theta, loss=each)
+                    times[each].append(time.perf_counter() - started)
+            lossless, lossy = (statistics.median(times[each]) for each in times)
+            grids = ["x".join(str(k) for k in results[each].points_per_dim) for each in times]
+            print(f"{name:>11} {theta:>6.1f} {loss:>5.2f} | {lossless:>10.3f} {grids[0]:>11} "
+                  f"{results[0.0].iterations:>5} | {lossy:>8.3f} {grids[1]:>11} {results[loss].iterations:>5} "
+                  f"{results[loss].box_rounds:>6} | {lossy / lossless:>5.2f}x")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--loss", type=float, nargs="+", help="compare lossy solves at these losses instead")
     args = parser.parse_args()
+    if args.loss:
+        loss_comparison(args.loss, args.repeat)
+        return
 
     paper = model_of("paper")
     print("Paper example (A = diag(1.3, -1.1)), one core; times are medians of", args.repeat, "runs\n")

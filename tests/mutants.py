@@ -99,6 +99,22 @@ MUTANTS = (
           "delivered = delta if lost is None else delta & ~lost[:, k]\n        sends += delivered\n"),),
         ("tests/test_loss.py",),
     ),
+    Mutant(
+        "loss_tail_weight_of_the_one_step_delay",
+        "the quadratic tail H = loss (M + A'HA) whatever the delay (Sigma's without it)",
+        (("workers/value_iteration.py",
+          "tail = self.T.T @ tail_weight(self.A, self.weight, self.loss) @ self.T",
+          "tail = self.T.T @ tail_weight(self.A, V.T @ model.M @ V, self.loss) @ self.T"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "voi_lossless_solved_at_the_lossy_theta",
+        "the time domain resolves voi_lossless as if the link were lossless (theta, not theta / (1 - loss))",
+        (("workers/monte_carlo/time_domain.py",
+          "law = resolve(policy, theta, problem.loss)",
+          "law = resolve(policy, theta)"),),
+        ("tests/test_loss.py",),
+    ),
 )
 
 

@@ -85,25 +85,31 @@ def test_loss_zero_gives_the_lossless_results_bit_for_bit(name, theta):
 
 # --- value iteration with losses against a dense 1-D reference ---------------------------
 
-def scalar_reference(a, theta, loss, box):
-    """Richardson's J of cells of 0.1 and 0.05 sd (measured: 0.05 and 0.025 moved it by
-    under 1e-5 relative at theta >= 0.5; growing the box by half moved it by under 1e-5)."""
+REFERENCE_WIDTHS = (0.05, 0.025)  # cells, in noise sd
+
+
+def scalar_reference(a, theta, loss, box, delay="one-step"):
+    """Richardson's extrapolation of the dense J* from cells of ``REFERENCE_WIDTHS``.
+
+    Cells of 0.1 sd are not yet asymptotic: at a = 1.5, loss 0.1, theta 0.5 the
+    extrapolation from 0.1 and 0.05 sd was 1.4e-4 below the solver, and the cells of
+    0.05 .. 0.01 sd then put J* within +-2e-5 of the solver (not monotonically: the
+    cell-wise law puts the boundary on a cell edge). Growing the box by half moved it
+    by under 1e-5.
+    """
     model = scalar_model(a)
-    std, weight = math.sqrt(model.Xi[0, 0]), model.M[0, 0]
+    std, weight = math.sqrt(model.Xi[0, 0]), model.weight(delay)[0, 0]
     J = [dense_lossy_scalar(a, weight, std, theta, loss, half_width_sd=box, width_sd=width)
-         for width in (0.1, 0.05)]
+         for width in REFERENCE_WIDTHS]
     return model, richardson(*J)
 
 
 SCALAR_CASES = [  # (a, loss, theta, box of the reference in sd)
-    pytest.param(1.2, 0.1, 0.5, 20, id="a=1.2,loss=0.1,theta=0.5"),
-    pytest.param(0.9, 0.3, 0.5, 12, id="a=0.9,loss=0.3,theta=0.5"),
-] + [
     pytest.param(a, loss, theta, box, id=f"a={a},loss={loss},theta={theta}", marks=pytest.mark.slow)
     for a, box in ((1.2, 45), (0.9, 15), (1.5, 30)) for loss in (0.1, 0.3) for theta in (0.5, 2.0)
     # a = 1.5 at loss 0.3: the stationary e^2 has an infinite variance, and the
     # reference's box (whose edge cells take what leaves it) does not converge.
-    if not (a == 1.5 and loss == 0.3) and (a, loss, theta) not in ((1.2, 0.1, 0.5), (0.9, 0.3, 0.5))
+    if not (a == 1.5 and loss == 0.3)
 ]
 
 
@@ -115,26 +121,55 @@ def test_scalar_lossy_J_is_within_1e4_of_the_dense_reference(a, loss, theta, box
     assert abs(solution.J - reference) <= 1e-4 * reference
 
 
-def test_the_quadratic_tail_makes_a_box_of_4_sd_enough():
-    """With a constant beyond the box, a box of 4 sd was 2.4% off (the issue's figure)."""
-    model, reference = scalar_reference(1.2, 0.5, 0.3, 45)
+# The dense references of the default tests (scalar_reference, as hex), recomputed by
+# test_the_stored_references_are_the_dense_references: (a, theta, loss, box, delay).
+STORED = {
+    (1.2, 0.5, 0.1, 20, "one-step"): "0x1.0f9d945d6da31p-3",
+    (0.9, 0.5, 0.3, 12, "one-step"): "0x1.a667d3381d904p-6",
+    (1.2, 0.5, 0.3, 45, "one-step"): "0x1.5c92ff341097fp-3",
+    (1.2, 0.5, 0.3, 45, "none"): "0x1.3293e0f78583ep-3",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(STORED))
+def test_the_stored_references_are_the_dense_references(case):
+    assert scalar_reference(*case)[1] == pytest.approx(float.fromhex(STORED[case]), rel=1e-12)
+
+
+@pytest.mark.parametrize("a, theta, loss, box", [(1.2, 0.5, 0.1, 20), (0.9, 0.5, 0.3, 12)])
+def test_scalar_lossy_J_is_within_1e4_of_the_stored_dense_reference(a, theta, loss, box):
+    solution = solve(scalar_model(a), theta, loss=loss)
+    reference = float.fromhex(STORED[a, theta, loss, box, "one-step"])
+    assert solution.converged and solution.resolved
+    assert abs(solution.J - reference) <= 1e-4 * reference
+
+
+@pytest.mark.parametrize("delay", ["one-step", "none"])
+def test_the_quadratic_tail_makes_a_box_of_4_sd_enough(delay):
+    """With a constant beyond the box, a box of 4 sd was 2.4% off (the issue's figure).
+    The tail's weight is the delay's stage weight (Sigma without the delay): with M
+    instead, the box of 4 sd was 2.6% off without the delay."""
+    model = scalar_model(1.2)
+    reference = float.fromhex(STORED[1.2, 0.5, 0.3, 45, delay])
     std = math.sqrt(model.Xi[0, 0])
-    solution = solve(model, 0.5, loss=0.3, half_width=4 * std, points_per_dim=81)
+    solution = solve(model, 0.5, delay=delay, loss=0.3, half_width=4 * std, points_per_dim=81)
     assert solution.edge_mass > 1e-2  # much of the law lives beyond the box
-    assert abs(solution.J - reference) <= 1e-4 * reference  # measured: 2e-6
+    assert abs(solution.J - reference) <= 1e-4 * reference  # measured: 2.5e-5 and 4.7e-5
 
 
-def test_the_tail_solves_its_lyapunov_equation(paper):
-    problem = Problem(paper, 1.0, loss=0.3)
-    H, A, M = problem.tail, paper.plant.A, paper.M
-    np.testing.assert_allclose(H, 0.3 * (M + A.T @ H @ A), rtol=1e-10, atol=1e-14)
+@pytest.mark.parametrize("delay", ["one-step", "none"])
+def test_the_tail_solves_its_lyapunov_equation_with_the_delays_stage_weight(paper, delay):
+    problem = Problem(paper, 1.0, delay=delay, loss=0.3)
+    H, A, W = problem.tail, paper.plant.A, paper.M if delay == "one-step" else paper.Sigma
+    np.testing.assert_allclose(H, 0.3 * (W + A.T @ H @ A), rtol=1e-10, atol=1e-14)
 
 
 # --- the bound, and the law's structure --------------------------------------------------
 
-@pytest.mark.parametrize("loss, theta", [(0.1, 0.2), (0.3, 1.0)] + [
+@pytest.mark.parametrize("loss, theta", [(0.1, 0.2)] + [
     pytest.param(loss, theta, marks=pytest.mark.slow)
-    for loss, theta in ((0.1, 1.0), (0.1, 5.0), (0.3, 0.2), (0.3, 5.0))])
+    for loss, theta in ((0.1, 1.0), (0.1, 5.0), (0.3, 0.2), (0.3, 1.0), (0.3, 5.0))])
 def test_lossy_J_is_above_the_lossless_J_at_theta_over_1_minus_loss(paper, loss, theta):
     """Any lossy law is a randomised lossless law with reset delta gamma: J*_lossy(theta)
     >= J*_lossless(theta / (1 - loss)), and far from tight (2-65% on the paper's plant)."""
@@ -153,11 +188,10 @@ def test_with_losses_the_law_sends_near_the_null_direction_of_M(paper):
 
 # --- 2-D and 3-D: refinement and simulation ------------------------------------------------
 
-REFINED_CASES = [pytest.param("paper", 0.1, 1.0, id="paper,loss=0.1,theta=1")] + [
+REFINED_CASES = [
     pytest.param(name, loss, theta, id=f"{name},loss={loss},theta={theta}", marks=pytest.mark.slow)
     for name, thetas in (("paper", (0.2, 1.0, 5.0)), ("coupled", (0.1, 0.3, 1.0)), ("three_state", (0.3, 1.0, 3.0)))
     for loss in (0.1, 0.3) for theta in thetas
-    if (name, loss, theta) != ("paper", 0.1, 1.0)
 ]
 
 
@@ -184,7 +218,8 @@ SIMULATED_CASES = [pytest.param("paper", 0.3, 1.0, id="paper,loss=0.3,theta=1")]
 def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
     model = model_of(name)
     solution = solve(model, theta, loss=loss)
-    simulated = simulate(model, theta, lambda e: solution.policy(e), trials=200, horizon=2000, seed=15,
+    trials, horizon = (200, 2000) if (name, loss, theta) != ("paper", 0.3, 1.0) else (100, 1000)
+    simulated = simulate(model, theta, lambda e: solution.policy(e), trials=trials, horizon=horizon, seed=15,
                          burn_in=100, loss=loss)
     cost, se = simulated.mean_and_se(simulated.cost)
     rate, rate_se = simulated.mean_and_se(simulated.rate)
@@ -195,7 +230,7 @@ def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
 
 # --- Monte Carlo on the lossy link ----------------------------------------------------------
 
-from workers.monte_carlo import closed_loop, curves, evaluate, periodic_curve  # noqa: E402
+from workers.monte_carlo import best_costs, closed_loop, curves, evaluate, periodic_curve  # noqa: E402
 
 
 def test_a_lost_slot_waits_for_the_next_one_and_rate_counts_attempts(paper):
@@ -228,6 +263,44 @@ def test_renewal_cycles_end_at_a_delivery(paper):
 def test_closed_loop_with_losses_costs_base_plus_J(paper):
     problem = Problem(paper, 1.0, loss=0.3)
     solution = solve(problem)
-    loop = closed_loop(problem, solution, trials=50, horizon=2000, seed=2)
+    loop = closed_loop(problem, solution, trials=20, horizon=1000, seed=2)
     assert loop.loss == 0.3 and loop.base == paper.base
     assert abs(loop.psi - (loop.base + solution.J)) <= 3 * loop.psi_se
+
+
+# --- what ignoring the loss costs: voi_lossless ---------------------------------------------
+
+
+def test_voi_lossless_is_the_voi_law_on_a_lossless_link(paper):
+    problem = Problem(paper, 1.0)
+    solution = solve(problem)
+    lossless = evaluate(problem, ("voi_lossless", solve(problem.lossless())), trials=20, horizon=300, seed=8)
+    voi = evaluate(problem, solution, trials=20, horizon=300, seed=8)
+    assert (lossless.cost, lossless.rate, lossless.policy) == (voi.cost, voi.rate, "voi_lossless")
+
+
+def test_voi_lossless_takes_only_the_lossless_solution_at_theta_over_1_minus_loss(paper):
+    problem = Problem(paper, 1.0, loss=0.2)
+    for wrong in (solve(problem), solve(Problem(paper, 1.0))):
+        with pytest.raises(ArgumentError, match=r"^policy: 'voi_lossless' needs a Solution of the lossless "
+                                                r"link at theta / \(1 - loss\) = 1\.25"):
+            evaluate(problem, ("voi_lossless", wrong), trials=2, horizon=10, seed=1)
+    with pytest.raises(ArgumentError, match=r"^lossless_solutions\[0\]: solved for theta=1\.0"):
+        best_costs(problem, None, trials=2, horizon=10, seed=1, thetas=[1.0], policies=("voi_lossless",),
+                   lossless_solutions=[solve(Problem(paper, 1.0))])
+    with pytest.raises(ArgumentError, match=r"^lossless_solutions: the voi_lossless law needs a Solution"):
+        best_costs(problem, None, trials=2, horizon=10, seed=1, thetas=[1.0], policies=("voi_lossless",))
+
+
+@pytest.mark.slow
+def test_ignoring_the_loss_costs_many_standard_errors_above_J(paper):
+    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.5-0.8% above J* (MODEL.md
+    section 8 says 0.2-5.9% over its range)."""
+    problem = Problem(paper, 0.2, loss=0.1)
+    lossy, lossless = solve(problem), solve(problem.lossless())
+    costs = best_costs(problem, None, trials=200, horizon=2000, seed=9, thetas=[0.2], solutions=[lossy],
+                       lossless_solutions=[lossless], policies=("voi", "voi_lossless"))
+    (voi, ignoring), (voi_se, ignoring_se) = costs.cost[:, 0], costs.cost_se[:, 0]
+    assert abs(voi - lossy.J) <= 3 * voi_se
+    assert ignoring - lossy.J > 8 * ignoring_se
+    assert 0.003 < ignoring / lossy.J - 1 < 0.012

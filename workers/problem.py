@@ -115,6 +115,11 @@ class Problem:
         """The same problem at another theta."""
         return Problem(self.model, theta, self.delay, self.loss)
 
+    def lossless(self) -> "Problem":
+        """The lossless problem at theta / (1 - loss): the one a scheduler that ignores the
+        loss solves (its law, run on this link, is ``voi_lossless``)."""
+        return Problem(self.model, self.theta / (1.0 - self.loss), self.delay)
+
 
 def tail_weight(A: np.ndarray, weight: np.ndarray, loss: float) -> np.ndarray:
     """H = loss (W + A'HA) (a discrete Lyapunov equation; 0 without loss), shape of ``weight``.

@@ -35,7 +35,7 @@ from workers.errors import ArgumentError
 from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_thetas
-from workers.monte_carlo.laws import FAMILIES, POLICIES, decide, is_solution, resolve
+from workers.monte_carlo.laws import FAMILIES, LAWS, decide, is_solution, resolve
 from workers.monte_carlo.renewal import (BLOCK, Curves, _UNDELIVERED, periodic_curve, ratio_estimates,
                                          simulate_excursions)
 from workers.monte_carlo.time_domain import evaluate
@@ -279,15 +279,32 @@ def _periodic_cycle_variance(model: Model, weight, period: int) -> float:
 def law_at_best(policy: str, curves: Curves | None, theta_index: int, solution=None):
     """The policy spec (see ``laws``) of ``policy`` at its best parameter at theta index t.
 
-    voi is its ``solution``; greedy needs no curve; a searched law takes the best point
-    of its curve.
+    voi is its ``solution`` (voi_lossless its lossless one); greedy needs no curve; a
+    searched law takes the best point of its curve.
     """
     if policy == "voi":
         return solution
+    if policy == "voi_lossless":
+        return ("voi_lossless", solution)
     if policy == "greedy":
         return "greedy"
     parameter = float(curves.best_param[curves.index(policy), theta_index])
     return (policy, int(parameter) if policy == "periodic" else parameter)
+
+
+_SOLVED = ("voi", "voi_lossless")  # the laws given by a value-iteration Solution per theta
+
+
+def _per_theta(name: str, solutions, count: int) -> dict:
+    """{theta index: Solution} of a sequence (one per theta) or a mapping, or {} of None."""
+    if solutions is None:
+        return {}
+    if isinstance(solutions, Mapping):
+        return dict(solutions)
+    solutions = list(solutions)
+    if len(solutions) != count:
+        raise ArgumentError(f"{name}: expected one per theta ({count}), got {len(solutions)}")
+    return dict(enumerate(solutions))
 
 
 def best_costs(
@@ -298,6 +315,7 @@ def best_costs(
     horizon: int,
     seed,
     solutions: Sequence | Mapping | None = None,
+    lossless_solutions: Sequence | Mapping | None = None,
     policies: Sequence[str] | None = None,
     theta_indices: Sequence[int] | None = None,
     estimator: str = "renewal",
@@ -331,6 +349,9 @@ def best_costs(
     solutions : sequence or mapping of Solution, optional
         The value-iteration Solution per theta (a sequence with one per theta, or a
         mapping from theta index); adds the voi law.
+    lossless_solutions : sequence or mapping of Solution, optional
+        As ``solutions``, solved for the lossless link at theta / (1 - loss)
+        (``solve(problem.lossless())``): the voi_lossless law, asked for by ``policies``.
     policies : sequence of str, optional
         The laws to evaluate. Default: the curves' families, greedy, and voi when
         ``solutions`` are given.
@@ -371,38 +392,38 @@ def best_costs(
     problem = problem_of(problem if not isinstance(problem, Problem) else problem.model, float(thetas[0]), delay,
                          loss)
     model, delay = problem.model, problem.delay
-    if solutions is None:
-        solutions = {}
-    elif not isinstance(solutions, Mapping):
-        solutions = list(solutions)
-        if len(solutions) != thetas.size:
-            raise ArgumentError(f"solutions: expected one per theta ({thetas.size}), got {len(solutions)}")
-        solutions = dict(enumerate(solutions))
-    for t, solution in solutions.items():
-        if not is_solution(solution):
-            raise ArgumentError(f"solutions[{t}]: not a value-iteration Solution")
-        solved_loss = getattr(solution, "loss", 0.0)
-        if not math.isclose(solution.theta, thetas[t], rel_tol=1e-12) or solution.delay != delay or \
-                solved_loss != problem.loss:
-            raise ArgumentError(
-                f"solutions[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}, loss={solved_loss}; "
-                f"the curves have theta={thetas[t]}, delay={delay!r}, loss={problem.loss}"
-            )
+    solutions = _per_theta("solutions", solutions, thetas.size)
+    lossless_solutions = _per_theta("lossless_solutions", lossless_solutions, thetas.size)
+    # voi_lossless's Solutions are the lossless link's at theta / (1 - loss) (laws.py)
+    for name, given, scale, wanted_loss in (("solutions", solutions, 1.0, problem.loss),
+                                            ("lossless_solutions", lossless_solutions, 1 / (1 - problem.loss), 0.0)):
+        for t, solution in given.items():
+            if not is_solution(solution):
+                raise ArgumentError(f"{name}[{t}]: not a value-iteration Solution")
+            solved_loss = getattr(solution, "loss", 0.0)
+            if not math.isclose(solution.theta, thetas[t] * scale, rel_tol=1e-12) or solution.delay != delay or \
+                    solved_loss != wanted_loss:
+                raise ArgumentError(
+                    f"{name}[{t}]: solved for theta={solution.theta}, delay={solution.delay!r}, loss={solved_loss}; "
+                    f"expected theta={thetas[t] * scale}, delay={delay!r}, loss={wanted_loss}"
+                )
     if policies is None:
         policies = tuple(curves.families if curves is not None else ()) + ("greedy",) + (
             ("voi",) if solutions else ())
     policies = tuple(policies)
-    unknown = [p for p in policies if p not in POLICIES]
+    unknown = [p for p in policies if p not in LAWS]
     if unknown or len(set(policies)) != len(policies):
-        raise ArgumentError(f"policies: must be distinct names from {POLICIES}, got {policies!r}")
+        raise ArgumentError(f"policies: must be distinct names from {LAWS}, got {policies!r}")
     for policy in policies:
-        if policy not in ("greedy", "voi") and (curves is None or policy not in curves.families):
+        if policy not in _SOLVED + ("greedy",) and (curves is None or policy not in curves.families):
             raise ArgumentError(f"policies: {policy!r} has no search curve")
     indices = range(thetas.size) if theta_indices is None else [int(t) for t in theta_indices]
-    if "voi" in policies:
-        missing = [t for t in indices if t not in solutions]
+    solved = {"voi": ("solutions", solutions), "voi_lossless": ("lossless_solutions", lossless_solutions)}
+    for policy in set(policies) & set(_SOLVED):
+        name, given = solved[policy]
+        missing = [t for t in indices if t not in given]
         if missing:
-            raise ArgumentError(f"solutions: the voi law needs a Solution at theta indices {missing}")
+            raise ArgumentError(f"{name}: the {policy} law needs a Solution at theta indices {missing}")
 
     shape = (len(policies), thetas.size)
     fields = {name: np.full(shape, np.nan) for name in (
@@ -411,10 +432,10 @@ def best_costs(
     laws = {}  # (p, t) -> the policy spec of ``evaluate``
     for p, policy in enumerate(policies):
         for t in indices:
-            laws[p, t] = law_at_best(policy, curves, t, solutions.get(t))
+            laws[p, t] = law_at_best(policy, curves, t, solved.get(policy, (None, {}))[1].get(t))
             if policy == "greedy":
                 fields["param"][p, t] = thetas[t]
-            elif policy != "voi":
+            elif policy not in _SOLVED:
                 f = curves.index(policy)
                 fields["param"][p, t] = curves.best_param[f, t]
                 fields["search_cost"][p, t] = curves.best_cost[f, t]
@@ -482,8 +503,9 @@ def _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, hor
                 std = math.nan if loss else math.sqrt(
                     _periodic_cycle_variance(model, weight, period) / (period * horizon))
                 store(p, t, float(cost[0]), std, 0.0, float(rate[0]), float(regulation[0]), 0.0, 0.0)
-            elif policy == "voi":
-                law = resolve(laws[p, t], theta)
-                sums, count, cut = _law_cycles(model, weight, law, budget,
-                                               seeds.child(root, seeds.BEST_LAW, t), factor, loss)
+            elif policy in _SOLVED:
+                law = resolve(laws[p, t], theta, loss)
+                purpose = seeds.BEST_LAW if policy == "voi" else seeds.BEST_LOSSLESS_LAW
+                sums, count, cut = _law_cycles(model, weight, law, budget, seeds.child(root, purpose, t),
+                                               factor, loss)
                 from_sums(p, t, sums, count, cut, theta)

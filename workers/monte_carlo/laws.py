@@ -9,6 +9,9 @@ A policy is given as one of
 * ``("periodic", N)``: send at the steps k with k % N == 0 (N >= 1);
 * a value-iteration ``Solution`` (or ``("voi", solution)``): send when
   ``solution.policy(e)`` is True (VoI(e) >= 0; outside its grid it sends);
+* ``("voi_lossless", solution)``: on a lossy link, the VoI law of the lossless link at
+  theta / (1 - loss), ``solution = solve(problem.lossless())``, run with the drops. Its
+  excess over J* is what ignoring the loss costs (MODEL.md section 8);
 * any callable ``f(e)`` taking e of shape (B, n) and returning a bool array of shape
   (B,): send where True.
 
@@ -26,7 +29,7 @@ import numpy as np
 from workers.errors import ArgumentError
 from workers.monte_carlo import _kernels
 
-__all__ = ["POLICIES", "FAMILIES", "SEARCHED"]
+__all__ = ["POLICIES", "LAWS", "FAMILIES", "SEARCHED"]
 
 FAMILIES = ("quadratic", "norm_Ae", "norm_e")
 """The threshold families: send when score(e) >= eta."""
@@ -35,7 +38,11 @@ SEARCHED = FAMILIES + ("periodic",)
 """The laws whose parameter comes from a search curve."""
 
 POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
-"""Every named law of MODEL.md section 5."""
+"""The named laws of MODEL.md section 5: those a sweep file offers."""
+
+LAWS = POLICIES + ("voi_lossless",)
+"""Every named law: ``POLICIES`` and ``voi_lossless`` (MODEL.md section 8), which the
+sweep file does not offer yet."""
 
 
 @dataclass(frozen=True)
@@ -66,8 +73,9 @@ def _positive(name: str, value) -> float:
     return value
 
 
-def resolve(policy, theta: float) -> Law:
-    """Turn a policy spec (see the module docstring) into a ``Law``."""
+def resolve(policy, theta: float, loss: float = 0.0) -> Law:
+    """Turn a policy spec (see the module docstring) into a ``Law`` at ``theta`` on a link
+    of ``loss``."""
     if is_solution(policy):
         return Law("voi", sends=policy.policy)
     if isinstance(policy, str):
@@ -75,9 +83,12 @@ def resolve(policy, theta: float) -> Law:
             return Law("greedy", family="quadratic", parameter=theta)
         if policy == "voi":
             raise ArgumentError("policy: 'voi' needs its Solution; pass the Solution itself or ('voi', solution)")
+        if policy == "voi_lossless":
+            raise ArgumentError("policy: 'voi_lossless' needs its lossless Solution; pass "
+                                "('voi_lossless', solve(problem.lossless()))")
         if policy in SEARCHED:
             raise ArgumentError(f"policy: {policy!r} needs a parameter; pass ({policy!r}, value)")
-        raise ArgumentError(f"policy: unknown name {policy!r}; expected one of {POLICIES}")
+        raise ArgumentError(f"policy: unknown name {policy!r}; expected one of {LAWS}")
     if isinstance(policy, tuple):
         if len(policy) != 2 or not isinstance(policy[0], str):
             raise ArgumentError(f"policy: a tuple must be (name, parameter), got {policy!r}")
@@ -100,13 +111,28 @@ def resolve(policy, theta: float) -> Law:
             if not is_solution(parameter):
                 raise ArgumentError("policy: ('voi', x) needs a value-iteration Solution as x")
             return Law("voi", sends=parameter.policy)
-        raise ArgumentError(f"policy: unknown name {name!r}; expected one of {POLICIES}")
+        if name == "voi_lossless":
+            return Law("voi_lossless", sends=_lossless_solution(parameter, theta, loss).policy)
+        raise ArgumentError(f"policy: unknown name {name!r}; expected one of {LAWS}")
     if callable(policy):
         return Law(getattr(policy, "__name__", "callable"), sends=policy)
     raise ArgumentError(
         "policy: expected a name, a (name, parameter) tuple, a Solution or a callable, "
         f"got {type(policy).__name__}"
     )
+
+
+def _lossless_solution(solution, theta: float, loss: float):
+    """``solution`` if it was solved for a lossless link at theta / (1 - loss)."""
+    if not is_solution(solution):
+        raise ArgumentError("policy: ('voi_lossless', x) needs a value-iteration Solution as x")
+    solved_loss = getattr(solution, "loss", 0.0)
+    if solved_loss != 0 or not math.isclose(solution.theta, theta / (1 - loss), rel_tol=1e-12):
+        raise ArgumentError(
+            f"policy: 'voi_lossless' needs a Solution of the lossless link at theta / (1 - loss) = "
+            f"{theta / (1 - loss):.6g}, got one at theta={solution.theta:.6g}, loss={solved_loss:.6g}"
+        )
+    return solution
 
 
 def decide(law: Law, k: int, e: np.ndarray, quadratic_form: np.ndarray, moved: np.ndarray) -> np.ndarray:

@@ -152,7 +152,7 @@ def closed_loops(
     horizon = check_count("horizon", horizon)
     burn_in = _burn_in(model) if burn_in is None else check_count("burn_in", burn_in, 0)
     root = seeds.root(seed)
-    laws = [resolve(policy, theta) for policy in policies]
+    laws = [resolve(policy, theta, problem.loss) for policy in policies]
     plant = model.plant
     A, B, C, Q, R = plant.A, plant.B, plant.C, plant.Q, plant.R
     L, K = model.L, model.K

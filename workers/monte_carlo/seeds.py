@@ -23,6 +23,7 @@ BEST = 5
 BEST_THRESHOLDS = 6
 BEST_LAW = 7
 DROPS = 8  # the lossy link's coins: (DROPS, the purpose they serve, index...)
+BEST_LOSSLESS_LAW = 9  # voi_lossless's cycles, apart from voi's
 
 
 def root(seed) -> np.random.SeedSequence:

@@ -172,7 +172,7 @@ def evaluate(
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     root = seeds.root(seed)
-    law = resolve(policy, theta)
+    law = resolve(policy, theta, problem.loss)
     weight = problem.weight
     factor = _kernels.psd_sqrt(model.Xi)
     sends = np.empty(trials, dtype=np.int64)
