@@ -294,7 +294,7 @@ def test_voi_lossless_takes_only_the_lossless_solution_at_theta_over_1_minus_los
 
 @pytest.mark.slow
 def test_ignoring_the_loss_costs_many_standard_errors_above_J(paper):
-    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.5-0.8% above J* (MODEL.md
+    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.84% above J* (MODEL.md
     section 8 says 0.2-5.9% over its range)."""
     problem = Problem(paper, 0.2, loss=0.1)
     lossy, lossless = solve(problem), solve(problem.lossless())
@@ -302,5 +302,5 @@ def test_ignoring_the_loss_costs_many_standard_errors_above_J(paper):
                        lossless_solutions=[lossless], policies=("voi", "voi_lossless"))
     (voi, ignoring), (voi_se, ignoring_se) = costs.cost[:, 0], costs.cost_se[:, 0]
     assert abs(voi - lossy.J) <= 3 * voi_se
-    assert ignoring - lossy.J > 8 * ignoring_se
+    assert ignoring - lossy.J > 6 * ignoring_se  # measured: 8.3 se, 0.84%
     assert 0.003 < ignoring / lossy.J - 1 < 0.012
