@@ -225,6 +225,46 @@ MUTANTS = (
           "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
         ("tests/test_model.py",),
     ),
+    Mutant(
+        "loss_tail_left_constant",
+        "with losses, h beyond the box is a constant instead of const + e'He",
+        (("workers/value_iteration.py",
+          "self.tail_white = (tail + tail.T) / 2",
+          "self.tail_white = 0.0 * tail"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/renewal.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_rate_counts_deliveries",
+        "the time domain's rate counts delivered attempts, not attempts",
+        (("workers/monte_carlo/time_domain.py",
+          "sends += delta\n        delivered = delta if lost is None else delta & ~lost[:, k]\n",
+          "delivered = delta if lost is None else delta & ~lost[:, k]\n        sends += delivered\n"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_tail_weight_of_the_one_step_delay",
+        "the quadratic tail H = loss (M + A'HA) whatever the delay (Sigma's without it)",
+        (("workers/value_iteration.py",
+          "tail = self.T.T @ tail_weight(self.A, self.weight, self.loss) @ self.T",
+          "tail = self.T.T @ tail_weight(self.A, V.T @ model.M @ V, self.loss) @ self.T"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "voi_lossless_solved_at_the_lossy_theta",
+        "the time domain resolves voi_lossless as if the link were lossless (theta, not theta / (1 - loss))",
+        (("workers/monte_carlo/time_domain.py",
+          "law = resolve(policy, theta, problem.loss)",
+          "law = resolve(policy, theta)"),),
+        ("tests/test_loss.py",),
+    ),
 )
 
 
