@@ -55,7 +55,7 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import PercentFormatter
+from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
@@ -597,36 +597,81 @@ def _excess(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     if not sweep.done[systems].any():
         return _notice(sweep, title, _NOTHING_DONE)
     cost, se, J = sweep.get("cost"), sweep.get("cost_se"), sweep.get("J_opt")
-    result = _new_figure(5.6 * len(systems) + 2.6, 5)
-    panels = _panels(result, len(systems))
-    clipped = False
-    for axes, s in zip(panels, systems):
+    drawn = []
+    for s in systems:
         finished = sweep.done[s]
-        thetas = sweep.thetas[finished]
         excess, half = _excess_percent(cost[s, finished], None if se is None else se[s, finished],
                                        J[s, finished])
-        view = _excess_view(excess, half)
-        axes.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
-        for p, policy in enumerate(sweep.policies):
-            color, label = _policy_style(policy, p)
-            axes.errorbar(thetas, excess[:, p], yerr=half[:, p], color=color, marker="o",
-                          markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=label,
-                          zorder=3 if policy == "voi" else 2)
+        drawn.append((s, sweep.thetas[finished], excess, half, _excess_view(excess, half)))
+    # A law beyond the zoom of the best ones gets a second row, which shows every law.
+    overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)
+    result = _new_figure(5.6 * len(systems) + 2.6, 8.4 if overview else 5)
+    grid = result.subplots(2 if overview else 1, len(systems), squeeze=False, sharex="col",
+                           height_ratios=[3, 2] if overview else None)
+    for column, (s, thetas, excess, half, view) in enumerate(drawn):
+        zoom = grid[0, column]
+        _excess_lines(zoom, sweep.policies, thetas, excess, half)
+        zoom.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
         if view is not None:
-            clipped |= _mark_off_scale(axes, sweep.policies, thetas, excess, view)
-        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
-        sweep.theta_axis(axes)
-        axes.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
-        axes.grid(alpha=0.3)
-    panels[0].set_ylabel("(J − J*) / J*, Monte Carlo cost above J*\n"
-                         "at each policy's best parameter; bars ±1 standard error", fontsize=9)
-    handles, labels = panels[0].get_legend_handles_labels()
-    if clipped:
-        handles.append(Line2D([], [], color="0.4", linestyle="none", marker="^"))
-        labels.append("points beyond the view (noted under the panel)")
+            zoom.set_ylim(*view)
+        if overview:
+            every = grid[1, column]
+            every.set_label("every law")
+            _excess_lines(every, sweep.policies, thetas, excess, half)
+            _every_law_axis(every, excess, half, view)
+        zoom.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
+        for axes in grid[:, column]:
+            sweep.theta_axis(axes)
+            axes.grid(alpha=0.3, which="both")
+        if overview:  # the theta axis once, under the lower panel; its ticks on both
+            zoom.set_xlabel("")
+            zoom.tick_params(labelbottom=True)
+    zoom_label = "(J − J*) / J*, Monte Carlo cost above J*\nat each policy's best parameter; bars ±1 standard error"
+    if overview:
+        zoom_label = "(J − J*) / J*, the best laws\n(zoom: the shaded band below); bars ±1 se"
+        grid[1, 0].set_ylabel("(J − J*) / J*, every law\n(symmetric log scale)", fontsize=9)
+    grid[0, 0].set_ylabel(zoom_label, fontsize=9)
+    handles, labels = grid[0, 0].get_legend_handles_labels()
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
     return result
+
+
+def _excess_lines(axes, policies, thetas, excess, half) -> None:
+    """Each policy's excess over J* with its error bars, and J* as the line at 0."""
+    axes.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
+    for p, policy in enumerate(policies):
+        color, label = _policy_style(policy, p)
+        axes.errorbar(thetas, excess[:, p], yerr=half[:, p], color=color, marker="o",
+                      markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=label,
+                      zorder=3 if policy == "voi" else 2)
+
+
+def _beyond(excess: np.ndarray, view: tuple[float, float]) -> bool:
+    """Whether any point lies outside the y range ``view``."""
+    low, high = view
+    return bool(((excess < low) | (excess > high)).any())
+
+
+def _every_law_axis(axes, excess, half, view) -> None:
+    """A y axis that holds every law: linear over the zoom's range (shaded), log beyond."""
+    low, high = view
+    linear = max(abs(low), abs(high))
+    axes.set_yscale("symlog", linthresh=linear, linscale=1.5)
+    axes.axhspan(low, high, color="0.5", alpha=0.12, linewidth=0, zorder=0)
+    bars = np.nan_to_num(half, nan=0.0)
+    top = max(high, float(np.nanmax(excess + bars)))
+    bottom = min(low, float(np.nanmin(excess - bars)))
+    # room beyond the extremes: a share of the zoom's range in it, a factor beyond it
+    axes.set_ylim(bottom * 1.3 if bottom < -linear else bottom - 0.08 * (high - low),
+                  top * 1.3 if top > linear else top + 0.08 * (high - low))
+    # 1-2-5 ticks: symlog's own are powers of ten only, too few over a decade or two
+    nice = [m * 10.0**k for k in range(-3, 5) for m in (1, 2, 5)]
+    ticks = [0.0] + [v for v in nice if linear / 2 <= v <= top] \
+        + [-v for v in nice if linear / 2 <= v <= -bottom]
+    axes.set_yticks(sorted(ticks))
+    axes.set_yticks([], minor=True)
+    axes.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}%"))
 
 
 def _excess_percent(cost, se, J):
@@ -863,12 +908,7 @@ def _against_parameter(sweep: _Sweep, chosen: _Parametric) -> Figure:
     label, members = shown[0]
     members = members[done[members]]
     excess, half = _excess_percent(cost[members], None if se is None else se[members, t], J[members])
-    right.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
-    for p, policy in enumerate(sweep.policies):
-        color, legend = _policy_style(policy, p)
-        right.errorbar(x[members], excess[:, p], yerr=half[:, p], color=color, marker="o",
-                       markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=legend,
-                       zorder=3 if policy == "voi" else 2)
+    _excess_lines(right, sweep.policies, x[members], excess, half)
     view = _excess_view(excess, half)
     clipped = view is not None and _mark_off_scale(right, sweep.policies, x[members], excess, view)
     right.set_title("(J − J*) / J*" + (f", held at {label}" if len(shown) > 1 else ""), fontsize=10)

@@ -31,6 +31,7 @@ from workers.tasks import cells_task, settings_of, system_task
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 NOTICE = "no finished cells yet"
+EVERY_LAW = "every law"
 
 PAPER_SYSTEM = {
     "label": "paper",
@@ -195,6 +196,29 @@ def half_widths(container: ErrorbarContainer) -> np.ndarray:
     _, _, (bars,) = container.lines
     return np.array([(segment[1, 1] - segment[0, 1]) / 2 if len(segment) else np.nan
                      for segment in bars.get_segments()])
+
+
+def top_row(drawn) -> list:
+    """The panels of a figure but the excess figure's lower row, which shows every law."""
+    return [axes for axes in drawn.axes if axes.get_label() != EVERY_LAW]
+
+
+def legend_laws(drawn) -> set[str]:
+    """The laws the figure's legend names."""
+    (legend,) = drawn.legends
+    return {text.get_text() for text in legend.get_texts()} - {"J* (value iteration)"}
+
+
+def laws_in_view(drawn) -> set[str]:
+    """The laws with at least one point inside the limits of some panel."""
+    seen = set()
+    for axes in drawn.axes:
+        (left, right), (low, high) = sorted(axes.get_xlim()), sorted(axes.get_ylim())
+        for label, container in errorbars_by_label(axes).items():
+            x, y = (np.asarray(values, dtype=float) for values in container.lines[0].get_data())
+            if np.any((left <= x) & (x <= right) & (low <= y) & (y <= high)):
+                seen.add(label)
+    return seen
 
 
 def boundary_of(axes) -> ContourSet | None:
@@ -403,10 +427,10 @@ def test_thresholds_draw_one_line_style_per_system(paper_sweep):
 @pytest.mark.parametrize("kind", ["costs", "tradeoff", "excess"])
 def test_many_systems_draw_a_panel_each_up_to_a_cap(paper_sweep, kind):
     two = figure(copies(paper_sweep, 2), kind)
-    assert [axes.get_title() for axes in two.axes] == ["system 'copy 0'", "system 'copy 1'"]
+    assert [axes.get_title() for axes in top_row(two)] == ["system 'copy 0'", "system 'copy 1'"]
     five = figure(copies(paper_sweep, 5), kind)
-    assert len(five.axes) == 4 and "first 4 of 5 systems" in five.get_suptitle()
-    assert [axes.get_title() for axes in figure(copies(paper_sweep, 5), kind, system=4).axes] \
+    assert len(top_row(five)) == 4 and "first 4 of 5 systems" in five.get_suptitle()
+    assert [axes.get_title() for axes in top_row(figure(copies(paper_sweep, 5), kind, system=4))] \
         == ["system 'copy 4'"]
 
 
@@ -464,7 +488,7 @@ def test_excess_renders_for_one_two_and_three_states(request, states):
 @pytest.mark.parametrize("count", [1, 2, 3])
 def test_excess_draws_a_panel_per_system(paper_sweep, count):
     drawn = figure(copies(paper_sweep, count), "excess")
-    assert [axes.get_title() for axes in drawn.axes] == [f"system 'copy {i}'" for i in range(count)]
+    assert [axes.get_title() for axes in top_row(drawn)] == [f"system 'copy {i}'" for i in range(count)]
     png_image(png_of(drawn))
 
 
@@ -489,33 +513,58 @@ def test_excess_draws_J_opt_as_the_line_at_zero(paper):
     assert "J* (value iteration)" in all_text(drawn)
 
 
-def test_excess_view_shows_the_best_laws_and_notes_the_periodic_one_off_scale(paper):
-    axes = figure(paper, "excess").axes[0]
-    low, high = axes.get_ylim()
+def test_excess_zooms_on_the_best_laws_and_shows_every_law_in_a_second_row(paper):
+    drawn = figure(paper, "excess")
+    zoom, every = drawn.axes
+    assert every.get_label() == EVERY_LAW and every.get_yscale() == "symlog"
+    low, high = zoom.get_ylim()
     excess, half = (values.sel(system="paper") for values in relative_excess(paper))
     for policy in ("voi", "quadratic"):
         points, bars = excess.sel(policy=policy).values, half.sel(policy=policy).values
         assert low <= (points - bars).min() and (points + bars).max() <= high
     assert low < 0 < high
     periodic = excess.sel(policy="periodic").values
-    assert periodic.min() > high
-    note = f"periodic: off scale ({periodic.min():+.3g}% to {periodic.max():+.3g}%)"
-    assert note in all_text(axes.figure)
-    arrows = lines_by_label(axes)["_off scale periodic"]
-    np.testing.assert_allclose(arrows.get_xdata(), paper["theta"].values)
+    assert periodic.min() > high  # beyond the zoom, in the row below
+    bottom, top = every.get_ylim()
+    assert bottom <= (excess - half).min() and (excess + half).max() <= top
+    # the zoom's range is shaded in the row below, and stays linear there
+    (band,) = [patch for patch in every.patches if patch.get_alpha()]
+    np.testing.assert_allclose([band.get_y(), band.get_y() + band.get_height()], [low, high])
+    assert every.yaxis.get_transform().linthresh == pytest.approx(max(-low, high))
+
+
+@pytest.mark.parametrize("case", ["paper", "far apart", "two systems"])
+def test_every_law_the_excess_legend_names_is_in_view(request, paper_sweep, case):
+    dataset = {
+        "paper": lambda: request.getfixturevalue("paper"),
+        "far apart": lambda: with_excess(request.getfixturevalue("paper"), {
+            "voi": 0.1, "quadratic": 0.2, "norm_Ae": 0.4, "greedy": 20.0, "norm_e": 8.0,
+            "periodic": 50.0}, se_percent=0.05),
+        "two systems": lambda: copies(paper_sweep, 2),
+    }[case]()
+    drawn = figure(dataset, "excess")
+    assert len(legend_laws(drawn)) == dataset.sizes["policy"]
+    assert laws_in_view(drawn) == legend_laws(drawn)
+    image = png_image(png_of(drawn))
+    assert image.shape[:2] == expected_pixels(drawn) and image[..., :3].std() > 0.05
 
 
 def test_excess_keeps_tenths_of_a_percent_between_good_laws_readable(paper):
     percent = {"voi": 0.1, "quadratic": 0.2, "norm_Ae": 0.4,
                "greedy": 20.0, "norm_e": 8.0, "periodic": 50.0}
-    axes = figure(with_excess(paper, percent, se_percent=0.05), "excess").axes[0]
-    low, high = axes.get_ylim()
+    zoom, every = figure(with_excess(paper, percent, se_percent=0.05), "excess").axes
+    low, high = zoom.get_ylim()
     assert low < 0 and 0.45 < high and high - low < 1.0
     assert (percent["quadratic"] - percent["voi"]) / (high - low) > 0.1  # a tenth of the height
-    text = all_text(axes.figure)
-    for policy in ("greedy", "norm_e", "periodic"):
-        assert f"{policy}: off scale (+{percent[policy]:.3g}%)" in text
-    assert "voi:" not in text and "norm_Ae:" not in text
+    bottom, top = every.get_ylim()
+    assert bottom < 0 and top > percent["periodic"]
+
+
+def test_excess_with_every_law_in_the_zoom_is_one_row(paper):
+    drawn = figure(with_excess(paper, dict.fromkeys(map(str, paper["policy"].values), 0.2),
+                               se_percent=0.05), "excess")
+    assert len(drawn.axes) == 1 and drawn.axes[0].get_yscale() == "linear"
+    assert laws_in_view(drawn) == legend_laws(drawn)
 
 
 def test_excess_of_a_running_sweep_shows_only_finished_cells(partial):
