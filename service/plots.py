@@ -22,8 +22,9 @@
     Each policy's Monte Carlo cost relative to J*, (J - J*) / J* in percent, against
     theta, with +-1 standard error bars and J* as the line at 0. The y range is chosen
     for the best two or three policies (``EXCESS_FOCUS``, ``EXCESS_REACH``), so that
-    tenths of a percent between good laws stay readable; each point beyond it gets an
-    arrow at the edge, and its policy a note under the panel.
+    tenths of a percent between good laws stay readable. When a point lies beyond it, a
+    second row draws every law on a symmetric log axis, linear over the zoom's range
+    (shaded there), so that every law the legend names can be seen.
 
 ``parameter``
     For a sweep with templates (``PARAMETER_KINDS``): J* against one plant parameter
