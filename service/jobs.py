@@ -192,6 +192,12 @@ class Sweeps:
         with self._lock:
             return len(self._running)
 
+    def writing(self, sweep_id: uuid.UUID) -> bool:
+        """Whether the sweep's coordinator may still write to its store (it runs on for
+        a moment after a cancel, until its cells in flight are done)."""
+        with self._lock:
+            return sweep_id in self._running
+
     def submit(self, document: Mapping[str, Any] | bytes) -> SweepRecord:
         """Validate a sweep file, register it, lay out its store, and queue it.
 

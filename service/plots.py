@@ -63,8 +63,8 @@ from storage.dataset import grid_dims, parameter_names
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
-__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
-           "render_png", "save_plot"]
+__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "figure_name",
+           "kinds_of", "render_png", "save_plot"]
 
 SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
 """The figures of every sweep: the paper's four and the excess."""
@@ -170,8 +170,7 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
         A ``ValueError`` naming the argument when one is unknown or malformed, or when
         ``parameter`` or ``heatmap`` is asked of a sweep without parameters.
     """
-    if not isinstance(kind, str) or kind not in KINDS:
-        raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+    _checked_kind(kind)
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
     if kind in PARAMETER_KINDS:
@@ -182,6 +181,36 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
         result = draw(_Sweep(dataset), system_index, theta)
     FigureCanvasAgg(result)
     return result
+
+
+def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter=None,
+                policy=None, at=None) -> str | None:
+    """A name for the figure ``figure`` draws with these arguments, for keeping it.
+
+    Of a dataset that no longer changes, arguments that give one name draw one figure:
+    ``value`` is named by the cell it draws (and the theta asked for, when that is not
+    the cell's own), the other kinds by the system selected. None when ``parameter``,
+    ``policy`` or ``at`` is given: those figures are not kept.
+
+    Raises
+    ------
+    SelectionError
+        As ``figure`` does, for an unknown kind, system or theta.
+    """
+    _checked_kind(kind)
+    system_index = _system_index(dataset, system)
+    theta = _checked_theta(theta)
+    if parameter is not None or policy is not None or at is not None:
+        return None
+    if kind in PARAMETER_KINDS:
+        return None if theta is not None else kind
+    if kind != "value":
+        return kind if system_index is None else f"{kind}-system{system_index}"
+    sweep = _Sweep(dataset)
+    s, t = _value_cell(sweep, system_index, theta)
+    if t is None:
+        return f"value-system{s}-nothing"
+    return f"value-system{s}-theta{t}" + (f"-near{theta:.4g}" if _off_cell(sweep, t, theta) else "")
 
 
 def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
@@ -209,6 +238,11 @@ def save_plot(dataset: xr.Dataset, kind: str, path, **selection) -> Path:
 
 
 # --- selection ---------------------------------------------------------------------
+
+def _checked_kind(kind) -> None:
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+
 
 def _system_index(dataset: xr.Dataset, system) -> int | None:
     if system is None:
@@ -310,14 +344,27 @@ def _panels(result: Figure, count: int, *, sharey: bool = False):
 
 # --- value: h and E h(Ae + xi) of one cell ---------------------------------------
 
-def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+def _value_cell(sweep: _Sweep, system: int | None, theta: float | None) -> tuple[int, int | None]:
+    """The system and theta positions of the cell ``value`` draws: the system's finished
+    cell nearest ``theta`` (default: the middle theta); None for a system with none."""
     s = 0 if system is None else system
-    title = "h and E h(Ae + ξ)"
     finished = np.flatnonzero(sweep.done[s])
     if finished.size == 0:
-        return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
+        return s, None
     target = float(np.median(sweep.thetas)) if theta is None else theta
-    t = int(finished[np.argmin(np.abs(sweep.thetas[finished] - target))])
+    return s, int(finished[np.argmin(np.abs(sweep.thetas[finished] - target))])
+
+
+def _off_cell(sweep: _Sweep, t: int, theta: float | None) -> bool:
+    """Whether the theta asked for is not the drawn cell's own (the title then says so)."""
+    return theta is not None and not math.isclose(theta, sweep.thetas[t], rel_tol=1e-6)
+
+
+def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    s, t = _value_cell(sweep, system, theta)
+    title = "h and E h(Ae + ξ)"
+    if t is None:
+        return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
     cell = sweep.dataset.isel(system=s, theta=t)
     n = sweep.dataset["h"].ndim - 2
     dims = grid_dims(n)
@@ -339,7 +386,7 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         slice_note = f"; slice through {where} = {0.0 if abs(level) < 1e-12 else level:.3g}"
     J = float(cell["J_opt"].values) if "J_opt" in cell else math.nan
     notes = f"J* = {J:.4g}{slice_note}"
-    if theta is not None and not math.isclose(theta, sweep.thetas[t], rel_tol=1e-6):
+    if _off_cell(sweep, t, theta):
         notes += f"; the finished cell nearest to θ = {theta:.4g}"
     heading = sweep.heading(f"{title}, system '{sweep.labels[s]}', θ = {sweep.thetas[t]:.4g}", notes)
     if n == 1:

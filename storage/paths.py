@@ -4,7 +4,7 @@ Layout under the root (``VOI_SWEEP_DATA``)::
 
     registry.sqlite3          the job registry (in the registry folder, if one is given)
     sweeps/<id>/dataset.zarr  the sweep's Zarr store
-    sweeps/<id>/plots/        its figures
+    sweeps/<id>/plots/<v>/    its figures, kept for one version of its data
 
 The root is a local folder or an fsspec URL (``s3://bucket/prefix``, see
 ``storage.remote``). The registry is SQLite, which needs a local file system, so a root
@@ -148,22 +148,39 @@ class DataRoot:
     def _remote_sweep(self, sweep_id: uuid.UUID | str) -> Remote:
         return self.remote.join(self.SWEEPS, str(parse_sweep_id(sweep_id)))
 
-    def figure(self, sweep_id: uuid.UUID | str, kind: str) -> bytes | None:
-        """The PNG saved by ``save_figure``, or None."""
+    def figure(self, sweep_id: uuid.UUID | str, name: str, version: str) -> bytes | None:
+        """The PNG that ``save_figure`` kept under ``name`` for ``version``, or None."""
+        key = f"{self.PLOTS}/{version}/{name}.png"
         if self.remote:
             try:
-                return self._remote_sweep(sweep_id).read(f"{self.PLOTS}/{kind}.png")
+                return self._remote_sweep(sweep_id).read(key)
             except FileNotFoundError:
                 return None
-        path = self.plots_dir(sweep_id) / f"{kind}.png"
+        path = self.inside(self.SWEEPS, str(parse_sweep_id(sweep_id)), key)
         return path.read_bytes() if path.is_file() else None
 
-    def save_figure(self, sweep_id: uuid.UUID | str, kind: str, png: bytes) -> None:
-        """Keep a figure's PNG. It replaces the last one whole: no reader sees half."""
+    def save_figure(self, sweep_id: uuid.UUID | str, name: str, version: str, png: bytes) -> None:
+        """Keep a figure's PNG under ``name`` for one version of the sweep's data (a
+        sweep that is retried ends again as a new version), and drop those kept for
+        other versions. It replaces the last one whole: no reader sees half."""
+        key = f"{self.PLOTS}/{version}/{name}.png"
         if self.remote:
-            self._remote_sweep(sweep_id).write(f"{self.PLOTS}/{kind}.png", png)
+            remote = self._remote_sweep(sweep_id)
+            try:
+                folders = remote.fs.ls(remote.key(self.PLOTS), detail=False)
+            except FileNotFoundError:
+                folders = []
+            for folder in folders:
+                if folder.rstrip("/").rsplit("/", 1)[-1] != version:
+                    remote.fs.rm(folder, recursive=True)
+            remote.write(key, png)
             return
-        path = self.plots_dir(sweep_id) / f"{kind}.png"
+        plots = self.plots_dir(sweep_id)
+        if plots.is_dir():
+            for folder in plots.iterdir():
+                if folder.name != version and folder.is_dir() and not folder.is_symlink():
+                    shutil.rmtree(folder, ignore_errors=True)
+        path = self.inside(self.SWEEPS, str(parse_sweep_id(sweep_id)), key)
         path.parent.mkdir(parents=True, exist_ok=True)
         replace_file(path, png)
 

@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 
 import httpx
+import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
@@ -323,6 +324,40 @@ def test_plots_are_pngs(http, done_sweep, kind):
     assert response.status_code == 200 and response.content[:8] == b"\x89PNG\r\n\x1a\n"
     selected = http.get(f"/sweeps/{done_sweep}/plots/{kind}.png", params={"system": "s1", "theta": 2})
     assert selected.status_code == 200 and selected.content[:4] == b"\x89PNG"
+
+
+def test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried(server, http):
+    sweep_id = submit(http, tiny_sweep("kept", systems=1, thetas=(0.5, 2.0)))
+    http.delete(f"/sweeps/{sweep_id}")  # at once: few cells done, or none
+    plots = server.data / "sweeps" / sweep_id / "plots"
+
+    def value_figure():
+        response = http.get(f"/sweeps/{sweep_id}/plots/value.png", params={"theta": 2.0})
+        assert response.status_code == 200, response.text
+        return response.content
+
+    def kept(version_gone=None):
+        """The figure, once a request has kept it (for a version other than the one given)."""
+        content = value_figure()
+        paths = list(plots.glob("*/value-*.png"))
+        return content if paths and (version_gone is None or not version_gone.exists()) else None
+
+    # kept once the sweep has ended and its coordinator has stopped writing
+    first = wait_for(kept, "the figure to be kept", deadline=120)
+    (path,) = plots.glob("*/value-*.png")
+    assert path.read_bytes() == first and value_figure() == first
+    planted = b"\x89PNG\r\n\x1a\n planted"
+    path.write_bytes(planted)
+    assert value_figure() == planted  # read from the keep, not drawn again
+
+    assert http.post(f"/sweeps/{sweep_id}/retry").status_code == 202
+    assert finished(http, sweep_id)["status"] == "succeeded"
+    # the first figure kept of the new version drops the earlier version's
+    after = wait_for(lambda: kept(version_gone=path), "the retried sweep's figure to be kept",
+                     deadline=120)
+    assert after != planted and value_figure() == after
+    image = matplotlib.image.imread(io.BytesIO(after), format="png")
+    assert image.shape[0] >= 400 and image.shape[1] >= 600 and image[..., :3].std() > 0.05
 
 
 def test_plot_selection_errors_name_the_field(http, done_sweep):

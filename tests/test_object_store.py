@@ -314,7 +314,9 @@ def test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywher
         # the figures are kept in the bucket; the page and the download read it too
         png = http.get(f"/sweeps/{sweep_id}/plots/excess.png")
         assert png.status_code == 200 and png.content.startswith(b"\x89PNG")
-        assert Remote(f"s3://{sweep_bucket}/data/sweeps/{sweep_id}").read("plots/excess.png") == png.content
+        kept = Remote(f"s3://{sweep_bucket}/data/sweeps/{sweep_id}")
+        (figure,) = [key for key in kept.fs.find(kept.key("plots")) if key.endswith("/excess.png")]
+        assert kept.fs.cat_file(figure) == png.content
         assert http.get(f"/sweeps/{sweep_id}/page").status_code == 200
         download = http.get(f"/sweeps/{sweep_id}/download")
         assert download.status_code == 200 and download.content.startswith(b"\x89HDF")

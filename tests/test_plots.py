@@ -22,7 +22,8 @@ from matplotlib.collections import QuadMesh
 from matplotlib.container import ErrorbarContainer
 from matplotlib.contour import ContourSet
 
-from service.plots import KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, render_png, save_plot
+from service.plots import (KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, figure_name,
+                           render_png, save_plot)
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from workers.spec import load_spec
@@ -641,3 +642,20 @@ def test_rendering_never_imports_pyplot(paper, monkeypatch):
         drawn = figure(paper, kind)
         assert type(drawn.canvas).__name__ == "FigureCanvasAgg"
     png_image(render_png(paper, "thresholds"))
+
+
+# --- kept figures --------------------------------------------------------------------
+
+def test_selections_with_one_name_draw_one_figure(paper):
+    selections = [{}, {"theta": 2.55}, {"system": "paper", "theta": 2.55}, {"theta": 2.5},
+                  {"theta": 2.0}, {"theta": 0.1}, {"system": 0, "theta": 0.1000001}]
+    drawn = {}
+    for selection in selections:
+        drawn.setdefault(figure_name(paper, "value", **selection), set()).add(
+            render_png(paper, "value", **selection))
+    # the middle cell asked for three ways; theta 2.5 and 2 draw it with a note each
+    assert len(drawn) == 4 and all(len(pngs) == 1 for pngs in drawn.values()), drawn.keys()
+    assert figure_name(paper, "costs") != figure_name(paper, "costs", system="paper")
+    assert figure_name(paper, "heatmap", policy="voi") is None
+    with pytest.raises(SelectionError, match="^system: "):
+        figure_name(paper, "value", system="nope")

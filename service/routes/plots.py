@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request, Response
 
 from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest
-from service.plots import KINDS, SelectionError, render_png
+from service.plots import KINDS, SelectionError, figure_name, render_png
 from storage.dataset import parameter_names
 from service.routes.sweeps import _problems
 from storage.registry import TERMINAL
@@ -51,17 +51,29 @@ def plot(
         held = {key: request.query_params[key] for key in extra if key in names}
         if held:
             selection["at"] = held
-    # Figures of a sweep that has ended never change: drawn once, then kept in the root.
-    keep = record.status in TERMINAL and not selection
-    if keep:
-        png = sweeps.root.figure(record.id, kind)
+    # Figures of a sweep that has ended, and whose coordinator has stopped writing, never
+    # change until it is retried: drawn once, then kept in the root under the time it
+    # ended, which a retried sweep ends with anew.
+    name = None
+    if record.status in TERMINAL and not sweeps.writing(record.id):
+        try:
+            name = figure_name(store.lazy(), kind, **selection)
+        except SelectionError as error:
+            raise _refusal(error) from None
+    version = record.finished_at.strftime("%Y%m%dT%H%M%S%fZ") if name else None
+    if name:
+        png = sweeps.root.figure(record.id, name, version)
         if png is not None:
             return Response(png, media_type="image/png")
     try:
         png = render_png(store.open(), kind, **selection)
     except SelectionError as error:
-        raise InvalidRequest(str(error), [(f"query.{error.field}", str(error))]) from None
-    if keep:
-        sweeps.root.save_figure(record.id, kind, png)
+        raise _refusal(error) from None
+    if name:
+        sweeps.root.save_figure(record.id, name, version, png)
         return Response(png, media_type="image/png")
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
+
+
+def _refusal(error: SelectionError) -> InvalidRequest:
+    return InvalidRequest(str(error), [(f"query.{error.field}", str(error))])
