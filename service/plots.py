@@ -719,7 +719,7 @@ def _every_law_axis(axes, excess, half, view) -> None:
         + [-v for v in nice if linear / 2 <= v <= -bottom]
     axes.set_yticks(sorted(ticks))
     axes.set_yticks([], minor=True)
-    axes.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}%"))
+    axes.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}%".replace("-", "−")))
 
 
 def _excess_percent(cost, se, J):

@@ -1,22 +1,24 @@
 """The web pages: the sweeps at /, each sweep's page, the submit form and the login.
 
 Server-rendered with Jinja2, every value autoescaped. The only scripts poll the JSON
-routes (GET /sweeps, GET /sweeps/{id}) for live progress, so every page works without
-JavaScript but for that. When the server has a token, the pages ask for it with a
-login form and keep a session in an HttpOnly, SameSite=Strict cookie (``SESSION_COOKIE``:
-an expiry signed with the token, ``service.security.session_cookie``, never the token),
+routes (GET /sweeps, GET /sweeps/{id}) for live progress, and take each figure's
+placeholder away once it has loaded (without them the image covers it), so every page
+works without JavaScript but for that. When the server has a token, the pages ask for it
+with a login form and keep a session in an HttpOnly, SameSite=Strict cookie
+(``SESSION_COOKIE``: an expiry signed with the token, ``service.security.session_cookie``,
+never the token),
 which the JSON routes accept too (``service.deps.authorized``), so that the page's
 scripts and images reach them. Wrong tokens are limited per client address (429 with
 Retry-After, ``Settings.max_failed_logins``).
 
 | route | does |
 |---|---|
-| GET / | the sweeps, newest first, with live progress; the submit form |
+| GET / | the sweeps, newest first, with live progress; beside them the submit form |
 | POST /submit | form field ``sweep`` (or a file ``upload``): 303 to the sweep's page, or the form again with each fault |
-| GET /sweeps/{id}/page | status, progress, timings, the summary table, the figures, errors, data links |
+| GET /sweeps/{id}/page | status (and why it failed), progress, timings, the summary table, the figures, errors, data links |
 | POST /sweeps/{id}/page/cancel | the cancel button without JavaScript (with it, the button calls DELETE /sweeps/{id}) |
 | GET, POST /login; GET /logout | the token, kept in the cookie |
-| GET /static/{name} | the stylesheet |
+| GET /static/{name} | the stylesheet and the scripts' shared helpers |
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from typing import Annotated, Any
 from urllib.parse import urlsplit
 
 import jinja2
+import numpy as np
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, RedirectResponse, Response
@@ -40,7 +43,7 @@ from service.config import EXAMPLES
 from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
-from service.plots import MAX_PANELS, PARAMETER_KINDS, SWEEP_KINDS, THRESHOLD_POLICIES, kinds_of
+from service.plots import SWEEP_KINDS, kinds_of
 from service.schemas import SweepSummary
 from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
@@ -54,7 +57,7 @@ router = APIRouter(tags=["pages"], include_in_schema=False)
 
 _HERE = Path(__file__).resolve().parent.parent
 _STATIC = _HERE / "static"
-_STATIC_FILES = {"style.css": "text/css"}
+_STATIC_FILES = {"style.css": "text/css", "pages.js": "text/javascript"}
 _LOGIN_BYTES = 64 * 1024
 
 PAGE_SIZE = 50
@@ -82,6 +85,13 @@ def _number(value: Any, digits: int = 5) -> str:
     return f"{value:.{digits}g}"
 
 
+def _fixed(value: Any, decimals: int) -> str:
+    """``value`` to ``decimals`` places; a dash for a cell not done."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{decimals}f}"
+
+
 def _when(value: datetime | None) -> str:
     return "—" if value is None else value.strftime("%Y-%m-%d %H:%M:%S UTC")
 
@@ -104,7 +114,7 @@ def _context(request: Request) -> dict[str, Any]:
 _environment = jinja2.Environment(
     loader=jinja2.FileSystemLoader(_HERE / "templates"), autoescape=True,
     trim_blocks=True, lstrip_blocks=True)
-_environment.filters.update(number=_number, when=_when, seconds=_seconds)
+_environment.filters.update(number=_number, fixed=_fixed, when=_when, seconds=_seconds)
 _environment.tests["finite"] = lambda value: isinstance(value, (int, float)) and math.isfinite(value)
 templates = Jinja2Templates(env=_environment, context_processors=[_context])
 
@@ -241,7 +251,7 @@ def logout(request: Request, settings: SettingsDep) -> Response:
 
 @router.get("/static/{name}")
 def static(name: str) -> Response:
-    """The stylesheet (only the files listed in ``_STATIC_FILES``)."""
+    """The stylesheet and the scripts' helpers (only the files in ``_STATIC_FILES``)."""
     if name not in _STATIC_FILES:
         return Response("not found", status_code=404, media_type="text/plain")
     return FileResponse(_STATIC / name, media_type=_STATIC_FILES[name],
@@ -250,13 +260,20 @@ def static(name: str) -> Response:
 
 # --- the sweeps ------------------------------------------------------------------------
 
+def _system_count(record: SweepRecord) -> int | None:
+    """The systems a sweep runs (templates expanded): its cells over its theta values."""
+    theta = record.sweep.get("theta")
+    count = len(theta) if isinstance(theta, list) else theta.get("num") if isinstance(theta, dict) else None
+    return record.progress.total // count if count else None
+
+
 def _index(request: Request, sweeps: Sweeps, *, offset: int = 0, text: str | None = None,
            faults: list[str] = (), status: int = 200) -> Response:
     registry = sweeps.registry
     records = registry.list(limit=PAGE_SIZE, offset=offset)
     return _render(
         request, "index.html", status,
-        sweeps=[SweepSummary.of(record) for record in records],
+        sweeps=[(SweepSummary.of(record), _system_count(record)) for record in records],
         total=registry.count(), offset=offset, page_size=PAGE_SIZE,
         text=_example() if text is None else text, faults=list(faults))
 
@@ -340,6 +357,37 @@ class _Summary:
     policies: list[str]
     rows: list[_Row]
     cells: int
+    theta_decimals: int
+    J_decimals: int
+    cost_decimals: list[int]
+    """Decimal places of each column: one precision per column."""
+
+
+def _significant_decimals(values: np.ndarray, digits: int) -> int:
+    """Decimal places that give the smallest nonzero value ``digits`` significant digits."""
+    finite = np.abs(values[np.isfinite(values) & (values != 0)])
+    if not finite.size:
+        return digits - 1
+    return int(np.clip(digits - 1 - math.floor(math.log10(finite.min())), 0, 8))
+
+
+def _se_decimals(values: np.ndarray, se: np.ndarray) -> int:
+    """Decimal places that give the smallest standard error two significant digits (the
+    digits a Monte Carlo cost can claim); those of J* for a law without one (periodic's
+    cost is exact)."""
+    positive = se[np.isfinite(se) & (se > 0)]
+    if not positive.size:
+        return _significant_decimals(values, 4)
+    return int(np.clip(1 - math.floor(math.log10(positive.min())), 0, 8))
+
+
+def _exact_decimals(values: np.ndarray) -> int:
+    """The fewest decimal places (up to 6) that write every value exactly, as the sweep
+    file gave them; four significant digits when none do."""
+    for decimals in range(7):
+        if np.allclose(np.round(values, decimals), values, rtol=1e-9, atol=0):
+            return decimals
+    return _significant_decimals(values, 4)
 
 
 def _summary(store: ZarrStore) -> _Summary:
@@ -360,18 +408,11 @@ def _summary(store: ZarrStore) -> _Summary:
                              J_opt=float(J_opt.values[s, t]), costs=costs,
                              best=min(finite)[1] if finite else None))
     return _Summary(policies=[str(p) for p in lazy["policy"].values],
-                    rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas)
-
-
-def _wide_figures(store: ZarrStore) -> set[str]:
-    """The figures drawn as a row of panels, which the page gives its whole width."""
-    lazy = store.lazy()
-    policies = {str(p) for p in lazy["policy"].values}
-    wide = {"costs", "tradeoff", "excess"} if min(lazy.sizes["system"], MAX_PANELS) > 1 else set()
-    wide.update(PARAMETER_KINDS)  # two panels each
-    if len(policies & set(THRESHOLD_POLICIES)) > 1:
-        wide.add("thresholds")
-    return wide
+                    rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas,
+                    theta_decimals=_exact_decimals(np.asarray(J_opt["theta"].values, dtype=float)),
+                    J_decimals=_significant_decimals(np.asarray(J_opt.values, dtype=float), 4),
+                    cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
+                                   for p in range(cost.shape[-1])])
 
 
 def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
@@ -385,7 +426,8 @@ def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRec
 
 @router.get("/sweeps/{sweep_id}/page")
 def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
-    """One sweep: status, progress, timings, summary table, figures, errors, data links."""
+    """One sweep: status and its reason, progress, timings, summary table, figures, errors,
+    data links."""
     # the id is checked here rather than typed uuid.UUID, so that a bad one gets a page
     if not authorized(request, settings):
         return _login_page(request)
@@ -396,11 +438,13 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     has_data = store.exists()
     summary = _summary(store) if has_data else None
     base = str(request.base_url).rstrip("/")
+    cell_errors = [error for error in record.errors if isinstance(error, dict) and "system" in error]
+    reasons = [str(error.get("error", error)) if isinstance(error, dict) else str(error)
+               for error in record.errors if not (isinstance(error, dict) and "system" in error)]
     return _render(
-        request, "sweep.html", sweep=SweepSummary.of(record), errors=record.errors,
+        request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors, reasons=reasons,
         document=json.dumps(record.sweep, indent=2), summary=summary,
         kinds=[(k, FIGURE_TITLES[k]) for k in (kinds_of(store.lazy()) if has_data else SWEEP_KINDS)],
-        wide=_wide_figures(store) if has_data else set(),
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 
