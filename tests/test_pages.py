@@ -19,6 +19,10 @@ import httpx
 import pytest
 
 from server import Server
+from service.coordinator import template_for
+from storage import DataRoot, Registry, ZarrStore
+from workers.spec import load_spec
+from workers.tasks import cells_task, settings_of, system_task
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -65,6 +69,36 @@ def finished(http: httpx.Client, sweep_id: str) -> dict:
             return record
         time.sleep(0.1)
     pytest.fail(f"sweep {sweep_id} did not end in {DEADLINE:.0f} s")
+
+
+def failed_sweep(server: Server, reason: str) -> str:
+    """A sweep that failed with ``reason`` after two of its three cells, kept in the server's
+    registry and store as the coordinator leaves one: the finished cells computed by the
+    task layer, an error for the failed one."""
+    document = tiny_sweep("failed", systems=1, thetas=(0.5, 1.0, 2.0))
+    spec = load_spec(document)
+    settings = settings_of(spec)
+    root = DataRoot(server.data)
+    registry = Registry(root.registry_path)
+    record = registry.add(document, total=3)
+    registry.set_status(record.id, "failed")  # at once: the server never runs it
+    store = ZarrStore(root.store_path(record.id))
+    store.create(template_for(spec, settings))
+    system = system_task(settings, 0, spec.plants()[0])
+    store.write_system(0, system.values)
+    store.write_cells([(o.system, o.theta, o.values) for o in cells_task(settings, system, [0, 1])])
+    registry.set_progress(record.id, done=2, failed=1)
+    registry.add_error(record.id, {"system": "s0", "theta": 2.0, "error": "RuntimeError: broken"})
+    registry.add_error(record.id, {"error": reason})
+    return str(record.id)
+
+
+def cancelled_sweeps(server: Server, count: int) -> None:
+    """``count`` sweeps in the server's registry, cancelled before they ran."""
+    registry = Registry(DataRoot(server.data).registry_path)
+    for number in range(count):
+        record = registry.add(tiny_sweep(f"listed {number}"), total=4)
+        registry.set_status(record.id, "cancelled")
 
 
 def assert_html(response: httpx.Response, status: int) -> str:
@@ -166,6 +200,14 @@ def test_submitting_the_form_lands_on_a_sweep_page_that_follows_the_sweep_to_its
     assert sorted(path for path, _ in images) == sorted(
         f"/sweeps/{sweep_id}/plots/{kind}.png" for kind in KINDS)
     assert all(width > 0 for _, width in images), images
+    expect(page.locator("figure[data-state=drawn]")).to_have_count(len(KINDS))
+    expect(page.locator("figure .placeholder").first).to_be_hidden()
+    # the table first, then the figures, each at its own size (its text is sized for
+    # that), smaller only to fit the page
+    assert page.locator("#table").bounding_box()["y"] < page.locator("#figures").bounding_box()["y"]
+    room = page.eval_on_selector(".figures", "box => box.clientWidth")
+    shown = page.evaluate("[...document.images].map(image => [image.width, image.naturalWidth])")
+    assert all(width == natural or room - 40 < width < natural for width, natural in shown), (room, shown)
     rows = page.locator("#summary tbody tr")
     assert rows.count() == 4  # two systems x two theta values
     assert [rows.nth(i).locator("td").nth(0).inner_text() for i in range(4)] == ["s0", "s0", "s1", "s1"]
@@ -187,6 +229,82 @@ def test_the_index_shows_each_sweeps_progress_live(server, http, page):
     expect(row.locator("[data-field=status]")).to_have_text("succeeded")
     expect(row.locator("[data-field=count]")).to_have_text("4/4")
     assert row.locator("progress").evaluate("bar => [bar.value, bar.max]") == [4, 4]
+
+
+def test_each_figure_shows_a_placeholder_until_it_is_drawn(server, http, page):
+    from playwright.sync_api import expect
+
+    sweep_id = submit(http, tiny_sweep("placeholders", systems=1))
+    assert finished(http, sweep_id)["status"] == "succeeded"
+    held = []
+    page.route("**/plots/*.png", held.append)  # the figures are drawing: nothing comes yet
+    page.goto(f"{server.url}/sweeps/{sweep_id}/page", wait_until="domcontentloaded")
+    for kind in KINDS:
+        placeholder = page.locator(f"#figure-{kind} .placeholder")
+        expect(placeholder).to_be_visible()
+        assert placeholder.inner_text() == f"Drawing the {kind} figure…"
+        assert placeholder.bounding_box()["height"] > 300  # room kept for the figure
+    assert page.locator("figure[data-state=drawing]").count() == len(KINDS)
+    wait_for_routes = time.monotonic() + DEADLINE
+    while len(held) < len(KINDS) and time.monotonic() < wait_for_routes:
+        page.wait_for_timeout(50)
+    for route in held:
+        if route.request.url.split("/")[-1].startswith("excess"):
+            route.fulfill(status=422, content_type="application/problem+json", body="{}")
+        else:
+            route.continue_()
+    expect(page.locator("figure[data-state=drawn]")).to_have_count(len(KINDS) - 1)
+    for kind in KINDS:
+        if kind != "excess":
+            expect(page.locator(f"#figure-{kind} .placeholder")).to_be_hidden()
+    expect(page.locator("#figure-excess")).to_have_attribute("data-state", "failed")
+    expect(page.locator("#figure-excess .placeholder")).to_have_text(
+        "This figure could not be drawn: open it for the reason.")
+
+
+def test_a_failed_sweep_shows_failed_its_reason_and_the_cells_that_finished(server, page):
+    from playwright.sync_api import expect
+
+    reason = "1 of 3 cells failed: RuntimeError: broken (1)"
+    sweep_id = failed_sweep(server, reason)
+    page.goto(f"{server.url}/sweeps/{sweep_id}/page")
+    expect(page.locator("#status")).to_have_text("failed")
+    notice = page.locator("#reason")
+    expect(notice).to_be_visible()
+    assert "This sweep failed." in notice.inner_text() and reason in notice.inner_text()
+    assert "2 of 3 cells finished" in notice.inner_text()
+    # above the table, which shows the finished cells and a dash for the others
+    assert notice.bounding_box()["y"] < page.locator("#table").bounding_box()["y"]
+    rows = page.locator("#summary tbody tr")
+    done = [rows.nth(i).get_attribute("class") != "pending" for i in range(rows.count())]
+    assert done == [True, True, False]
+    for i, row_done in enumerate(done):
+        J = rows.nth(i).locator("td").nth(2).inner_text()
+        assert (J != "—") == row_done
+    expect(page.locator("figure[data-state=drawn]")).to_have_count(len(KINDS))
+    errors = page.locator("#errors li").all_inner_texts()
+    assert errors == ["system s0, θ = 2: RuntimeError: broken"]
+    assert reason not in page.inner_text("#errors")  # said once, at the top
+
+
+def test_the_index_lists_systems_and_durations_beside_a_form_no_list_pushes_away(server, http, browser):
+    sweep_id = submit(http, tiny_sweep("durations"))
+    finished(http, sweep_id)
+    cancelled_sweeps(server, 40)
+    context = browser.new_context(viewport={"width": 1400, "height": 900})
+    try:
+        page = context.new_page()
+        page.goto(server.url + "/")
+        row = page.locator(f"tr[data-id='{sweep_id}']")
+        assert row.locator("[data-field=systems]").inner_text() == "2"
+        assert re.fullmatch(r"\d+\.\d s", row.locator("[data-field=seconds]").inner_text())
+        assert page.locator("#sweeps tbody tr").count() > 40
+        form = page.locator("#submit").bounding_box()
+        assert form["y"] < 200 and page.locator("#sweep").bounding_box()["y"] < 900  # in view
+        # the list scrolls in its own box, under its header
+        assert page.eval_on_selector(".list-box", "box => box.scrollHeight > box.clientHeight")
+    finally:
+        context.close()
 
 
 def test_the_cancel_button_cancels_a_running_sweep(server, http, page):
