@@ -191,6 +191,53 @@ MUTANTS = (
           'requested.setdefault({"row": "col", "col": "row"}.get(key, key), []).append(value)'),),
         ("tests/test_client.py",),
     ),
+    Mutant(
+        "excess_without_the_row_of_every_law",
+        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
+        (("service/plots.py",
+          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
+          "overview = False"),),
+        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
+    ),
+    Mutant(
+        "kept_figures_outlive_a_retry",
+        "figures are kept under one name for every version of a sweep's data",
+        (("service/routes/plots.py",
+          'version = record.finished_at.strftime("%Y%m%dT%H%M%S%fZ") if name else None',
+          'version = "kept" if name else None'),),
+        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+    ),
+    Mutant(
+        "value_figure_with_theta_never_kept",
+        "value.png?theta= is drawn again at every request",
+        (("service/plots.py",
+          "    if parameter is not None or policy is not None or at is not None:\n        return None",
+          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
+          "        return None"),),
+        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+    ),
+    Mutant(
+        "figure_placeholder_never_cleared",
+        "the sweep page's figures stay 'drawing' after their image has loaded",
+        (("service/templates/sweep.html",
+          'const drawn = () => { figure.dataset.state = "drawn"; };',
+          "const drawn = () => {};"),),
+        ("tests/test_pages.py::test_each_figure_shows_a_placeholder_until_it_is_drawn",),
+    ),
+    Mutant(
+        "failed_sweep_without_its_reason",
+        "the page of a failed sweep says it failed, but not why",
+        (("service/templates/sweep.html",
+          '{% for reason in reasons %}<span class="reason">{{ reason }}</span>{% else %}',
+          "{% for reason in [] %}{% else %}"),),
+        ("tests/test_pages.py::test_a_failed_sweep_shows_failed_its_reason_and_the_cells_that_finished",),
+    ),
+    Mutant(
+        "progress_bar_counts_the_queue",
+        "the client's progress bar starts its clock when it is shown, the queue counted as compute",
+        (("service/client.py", 'bar.reset(total=counts["total"])', 'bar.total = counts["total"]'),),
+        ("tests/test_client.py::test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs",),
+    ),
 )
 
 
