@@ -441,7 +441,8 @@ class Sweep:
         ----------
         progress : bool
             Show a progress bar (on stderr): cells finished of the total, and the
-            failed count.
+            failed count. While the sweep is queued the bar says so; its clock and
+            rate start when the sweep runs.
         poll : float
             Seconds between two looks at the sweep's status.
         timeout : float, optional
@@ -465,13 +466,26 @@ class Sweep:
 
         deadline = None if timeout is None else time.monotonic() + timeout
         record = self.status()
-        bar = tqdm(total=record["progress"]["total"], desc=printable(record.get("name") or self.id[:8]),
-                   unit="cell", disable=not progress, leave=True)
+        name = printable(record.get("name") or self.id[:8])
+        bar = tqdm(total=record["progress"]["total"], desc=name, unit="cell", disable=not progress,
+                   leave=True)
+        running = False
         try:
             while True:
                 counts = record["progress"]
+                cells = counts["done"] + counts["failed"]
+                if record["status"] == "queued":
+                    running = False
+                    bar.set_description(f"{name} (queued)", refresh=False)
+                elif record["status"] == "running" and not running:
+                    # The clock and the rate start when the sweep runs: time in the queue is
+                    # not compute time, and cells done before (a resumed sweep's) not this run's.
+                    running = True
+                    bar.set_description(name, refresh=False)
+                    bar.reset(total=counts["total"])
+                    bar.initial = cells
                 bar.total = counts["total"]
-                bar.n = counts["done"] + counts["failed"]
+                bar.n = cells
                 bar.set_postfix(failed=counts["failed"], status=record["status"], refresh=False)
                 bar.refresh()
                 if record["status"] in TERMINAL:

@@ -531,6 +531,30 @@ def test_wait_shows_the_name_with_its_control_characters_escaped(capsys):
     assert "\x1b]" not in shown and "\x07" not in shown and "\\x1b]0;pwned\\x07tiny" in shown
 
 
+def test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs(capsys, monkeypatch):
+    import tqdm.std
+
+    clock = [0.0]
+    monkeypatch.setattr(tqdm.std, "time", lambda: clock[0])
+    # each look at the sweep with the seconds since the last: four minutes in the queue,
+    # then two cells in two seconds
+    answers = [(record("queued", 0), 60.0)] * 3 + [(record("running", 0), 60.0), (record("running", 1), 1.0),
+                                                     (record("succeeded", 2), 1.0)]
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        response, seconds = answers.pop(0) if len(answers) > 1 else answers[0]
+        clock[0] += seconds
+        return httpx.Response(200, content=response.content, headers=response.headers)
+
+    with Client("http://api.test", transport=httpx.MockTransport(answer)) as client:
+        Sweep(client, "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10").wait(poll=0.001)
+    shown = capsys.readouterr().err
+    assert "tiny (queued)" in shown
+    final = shown.replace("\r", "\n").strip().splitlines()[-1]
+    assert final.startswith("tiny: 100%") and "2/2 [00:02<00:00" in final, final
+    assert "1.00s/cell" in final or "1.00cell/s" in final, final
+
+
 def test_wait_raises_sweep_failed_for_a_failed_sweep():
     script = Script(record("running", 1), record("failed", 1, failed=1))
     with script.client() as client:
