@@ -6,8 +6,7 @@ placeholder away once it has loaded (without them the image covers it), so every
 works without JavaScript but for that. When the server has a token, the pages ask for it
 with a login form and keep a session in an HttpOnly, SameSite=Strict cookie
 (``SESSION_COOKIE``: an expiry signed with the token, ``service.security.session_cookie``,
-never the token),
-which the JSON routes accept too (``service.deps.authorized``), so that the page's
+never the token), which the JSON routes accept too (``service.deps.authorized``), so that the page's
 scripts and images reach them. Wrong tokens are limited per client address (429 with
 Retry-After, ``Settings.max_failed_logins``).
 
