@@ -99,11 +99,22 @@ def test_parse_sweep_id_returns_the_uuid():
 def test_a_saved_figure_has_the_mode_the_umask_gives_and_no_temporary_file_stays(root, umask, mode):
     before = os.umask(umask)
     try:
-        root.save_figure(SWEEP_ID, "costs", b"\x89PNG first")
-        root.save_figure(SWEEP_ID, "costs", b"\x89PNG second")  # replaced, mode kept
+        root.save_figure(SWEEP_ID, "costs", "v1", b"\x89PNG first")
+        root.save_figure(SWEEP_ID, "costs", "v1", b"\x89PNG second")  # replaced, mode kept
     finally:
         os.umask(before)
-    path = root.plots_dir(SWEEP_ID) / "costs.png"
+    path = root.plots_dir(SWEEP_ID) / "v1" / "costs.png"
     assert path.read_bytes() == b"\x89PNG second"
     assert path.stat().st_mode & 0o777 == mode
     assert os.listdir(path.parent) == ["costs.png"]
+
+
+def test_a_figure_is_kept_for_one_version_and_a_new_version_drops_the_others(root):
+    root.save_figure(SWEEP_ID, "costs", "v1", b"\x89PNG costs 1")
+    root.save_figure(SWEEP_ID, "value-system0-theta1", "v1", b"\x89PNG value 1")
+    assert root.figure(SWEEP_ID, "costs", "v1") == b"\x89PNG costs 1"
+    assert root.figure(SWEEP_ID, "costs", "v2") is None  # another version's is never served
+    root.save_figure(SWEEP_ID, "costs", "v2", b"\x89PNG costs 2")
+    assert root.figure(SWEEP_ID, "costs", "v2") == b"\x89PNG costs 2"
+    assert root.figure(SWEEP_ID, "value-system0-theta1", "v1") is None
+    assert os.listdir(root.plots_dir(SWEEP_ID)) == ["v2"]
