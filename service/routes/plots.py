@@ -55,7 +55,7 @@ def plot(
     # change until it is retried: drawn once, then kept in the root under the time it
     # ended, which a retried sweep ends with anew.
     name = None
-    if record.status in TERMINAL and not sweeps.writing(record.id):
+    if record.status in TERMINAL and record.finished_at is not None and not sweeps.writing(record.id):
         try:
             name = figure_name(store.lazy(), kind, **selection)
         except SelectionError as error:
