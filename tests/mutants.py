@@ -302,8 +302,8 @@ MUTANTS = (
         "failed_sweep_without_its_reason",
         "the page of a failed sweep says it failed, but not why",
         (("service/templates/sweep.html",
-          '{% for reason in reasons %}<span class="reason">{{ reason }}</span>{% else %}',
-          "{% for reason in [] %}{% else %}"),),
+          '<span class="reason">{{ sweep.error or ',
+          '<span class="reason">{{ None or '),),
         ("tests/test_pages.py::test_a_failed_sweep_shows_failed_its_reason_and_the_cells_that_finished",),
     ),
     Mutant(

@@ -438,10 +438,8 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     summary = _summary(store) if has_data else None
     base = str(request.base_url).rstrip("/")
     cell_errors = [error for error in record.errors if isinstance(error, dict) and "system" in error]
-    reasons = [str(error.get("error", error)) if isinstance(error, dict) else str(error)
-               for error in record.errors if not (isinstance(error, dict) and "system" in error)]
     return _render(
-        request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors, reasons=reasons,
+        request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
         document=json.dumps(record.sweep, indent=2), summary=summary,
         kinds=[(k, FIGURE_TITLES[k]) for k in (kinds_of(store.lazy()) if has_data else SWEEP_KINDS)],
         has_data=has_data, active=record.status not in TERMINAL,
