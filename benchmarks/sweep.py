@@ -76,9 +76,9 @@ from dask.distributed import Client, LocalCluster, get_task_stream  # noqa: E402
 import service.coordinator  # noqa: E402
 from service.config import Limits  # noqa: E402
 from storage import MemoryStore, Registry, ZarrStore  # noqa: E402
-from workers.spec import load_spec  # noqa: E402
+from service.sweepfile import load_spec  # noqa: E402
 from service.coordinator import batch_size, run, template_for  # noqa: E402
-from workers.tasks import CellOutcome, SystemResult, settings_of  # noqa: E402
+from workers.tasks import CellOutcome, SystemResult  # noqa: E402
 
 
 def paper_systems(count: int, seed: int = 0) -> list[dict]:
@@ -197,7 +197,7 @@ def compute_seconds_of(stream, prefix: str = "") -> float:
 
 def measure_overhead(client, workers: int, folder: Path, full: bool) -> list[tuple]:
     spec = overhead_spec(full)
-    settings = settings_of(spec)
+    settings = spec.settings()
     with get_task_stream(client) as stream:
         started = time.perf_counter()
         outcome = run(spec, ZarrStore(folder / "overhead.zarr"), client)
@@ -336,7 +336,7 @@ def measure_planning(client, folder: Path, cells: int) -> list[tuple]:
 
         started = time.perf_counter()
         store = ZarrStore(folder / "plan.zarr")
-        store.create(template_for(spec, settings_of(spec)))
+        store.create(template_for(spec, spec.settings()))
         timings["lay out the dataset template (Zarr)"] = time.perf_counter() - started
 
         started = time.perf_counter()
@@ -357,7 +357,7 @@ def measure_planning(client, folder: Path, cells: int) -> list[tuple]:
         timings["run: template, store and task plan, to the first cells task submitted"] = (
             timed.first_cells - started)
     assert outcome.done == outcome.total == cells == len(spec.systems) * len(spec.thetas), outcome
-    settings = settings_of(spec)
+    settings = spec.settings()
     tasks = math.ceil(len(spec.thetas) / batch_size(settings)) * len(spec.systems)
     rows = [("plan", f"{len(spec.systems)} systems (a template, 100 x 10) x {len(spec.thetas)} thetas",
              f"{cells} cells: {tasks} cells tasks + {len(spec.systems)} system tasks", "", "")]
@@ -384,7 +384,7 @@ def measure_resume(client, folder: Path, cells: int) -> list[tuple]:
     API lays a store out at submission, so every sweep it runs takes this path."""
     spec = load_spec(plan_document(cells), limits=Limits())
     store = ZarrStore(folder / f"resume-{cells}.zarr")
-    store.create(template_for(spec, settings_of(spec)))
+    store.create(template_for(spec, spec.settings()))
     thetas = len(spec.thetas)
     for system in range(len(spec.systems) // 2):  # written as the workers would, a system at a time
         store.write_cells([(system, t, {"J_opt": 1.0}) for t in range(thetas)])

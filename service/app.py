@@ -27,7 +27,7 @@ from service.routes import data, docs, health, pages, plots, sweeps
 from service.routes.sweeps import _problems
 from service.security import FailedLogins, TrustedHosts
 from storage import DataRoot, Registry
-from workers.spec import SweepSpec
+from service.sweepfile import SweepSpec
 
 __all__ = ["create_app"]
 

@@ -59,7 +59,7 @@ def _data_root(location, registry=None, *, flag: str):
 
 
 def _load(path: str):
-    from workers.spec import load_spec
+    from service.sweepfile import load_spec
 
     try:
         return load_spec(Path(path))
@@ -75,37 +75,34 @@ def command_solve(args) -> None:
     from workers.value_iteration import solve
 
     spec = _load(args.spec)
-    settings = spec.value_iteration
-    thetas = spec.thetas
+    settings = spec.settings()
     rows = []
-    with tqdm(total=len(spec.systems) * len(thetas), desc="solve", unit="cell",
+    with tqdm(total=len(settings.labels) * len(settings.thetas), desc="solve", unit="cell",
               disable=args.quiet, file=sys.stderr) as bar:
-        for system in spec.systems:
+        for index, system in enumerate(spec.systems):
             model = derive(system.plant)
-            for theta in thetas:
+            for theta_index in range(len(settings.thetas)):
                 started = time.perf_counter()
-                solution = solve(
-                    model, float(theta), delay=spec.delay, points_per_dim=settings.points_per_dim,
-                    half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
-                )
-                rows.append((printable(system.label), solution, time.perf_counter() - started))
+                problem = settings.problem(model, index, theta_index)
+                solution = solve(problem, **settings.solver_options)
+                rows.append((printable(system.label), problem.loss, solution, time.perf_counter() - started))
                 bar.update()
     if args.json:
-        print(json.dumps([_solution_record(label, s, t) for label, s, t in rows], indent=1))
+        print(json.dumps([_solution_record(*row) for row in rows], indent=1))
         return
-    print(f"{'system':<12} {'theta':>8} {'J*':>10} {'bracket width':>13} {'iter':>5} {'conv':>4} "
+    print(f"{'system':<12} {'loss':>6} {'theta':>8} {'J*':>10} {'bracket width':>13} {'iter':>5} {'conv':>4} "
           f"{'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>11} {'time s':>7}")
-    for label, solution, seconds in rows:
+    for label, loss, solution, seconds in rows:
         grid = "x".join(str(k) for k in solution.points_per_dim)
-        print(f"{label:<12} {solution.theta:>8.4g} {solution.J:>10.6f} "
+        print(f"{label:<12} {loss:>6.3g} {solution.theta:>8.4g} {solution.J:>10.6f} "
               f"{solution.J_high - solution.J_low:>13.1e} {solution.iterations:>5} "
               f"{'yes' if solution.converged else 'NO':>4} {solution.eta_low:>9.4f} "
               f"{solution.eta_high:>9.4f} {solution.edge_mass:>9.1e} {grid:>11} {seconds:>7.3f}")
 
 
-def _solution_record(label, solution, seconds) -> dict:
+def _solution_record(label, loss, solution, seconds) -> dict:
     return dict(
-        system=label, theta=solution.theta, J=solution.J, J_low=solution.J_low,
+        system=label, loss=loss, theta=solution.theta, J=solution.J, J_low=solution.J_low,
         J_high=solution.J_high, iterations=solution.iterations, converged=solution.converged,
         eta_low=solution.eta_low, eta_high=solution.eta_high, edge_mass=solution.edge_mass,
         points_per_dim=list(solution.points_per_dim), seconds=seconds,
@@ -176,16 +173,23 @@ def command_run(args) -> None:
 
 def summary_table(dataset) -> str:
     """Per system and theta: J*, and each policy's cost with its standard error."""
+    import numpy as np
+
     policies = [str(p) for p in dataset.policy.values]
     labels = [printable(label) for label in dataset.system.values]
     width = max([12, *map(len, labels)])  # pole[a=1.3,w=0.001]
-    lines = [f"{'system':<{width}} {'theta':>7} {'J*':>9} " + " ".join(f"{p:>16}" for p in policies)]
+    # a lossy sweep says each system's loss (a store laid out before the loss has none)
+    losses = dataset["loss"].values if "loss" in dataset.coords else np.zeros(len(labels))
+    lossy = bool(np.any(losses > 0))
+    lines = [f"{'system':<{width}} " + (f"{'loss':>6} " if lossy else "") + f"{'theta':>7} {'J*':>9} "
+             + " ".join(f"{p:>16}" for p in policies)]
     J = dataset.J_opt.values
     cost, se = dataset.cost.values, dataset.cost_se.values
     for s, label in enumerate(labels):
         for t, theta in enumerate(dataset.theta.values):
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
-            lines.append(f"{label:<{width}} {theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+            loss = f"{losses[s]:>6.3g} " if lossy else ""
+            lines.append(f"{label:<{width}} {loss}{theta:>7.3f} {J[s, t]:>9.5f} {cells}")
     return "\n".join(lines)
 
 

@@ -35,7 +35,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 class Limits(BaseModel):
-    """Limits on what one sweep may ask for (``workers.spec.check_limits`` applies them).
+    """Limits on what one sweep may ask for (``service.sweepfile.check_limits`` applies them).
 
     Attributes
     ----------

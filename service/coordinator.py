@@ -31,9 +31,10 @@ from dask.system import cpu_count
 from storage.dataset import template
 from storage.store import ResultStore
 from storage.errors import StoreError
-from workers.spec import SweepSpec, load_spec
+from service.sweepfile import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
-from workers.tasks import Settings, cells_task, settings_of, system_task
+from workers.settings import Settings
+from workers.tasks import cells_task, system_task
 
 __all__ = ["SweepOutcome", "failure_reason", "run", "template_for", "connect", "batch_size", "theta_block"]
 
@@ -73,12 +74,12 @@ def template_for(spec: SweepSpec, settings: Settings):
     return template(
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=n,
         grid_points=settings.stored_points, curve_points=settings.parameters,
-        matrix_size=max(n, m, p), parameters=spec.parameter_values(),
+        matrix_size=max(n, m, p), parameters=spec.parameter_values(), losses=settings.losses,
         theta_chunk=theta_block(settings),
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),
-            "resolved": json.dumps(spec.resolved(), sort_keys=True),
+            "resolved": json.dumps(settings.resolved(), sort_keys=True),
             "version": _package_version(),
             "created": datetime.now(timezone.utc).isoformat(),
             "methods": json.dumps({**METHODS, "cost": COST_METHODS[settings.estimator]}),
@@ -183,7 +184,7 @@ def run(
     Parameters
     ----------
     spec : SweepSpec, path, mapping or JSON text
-        Validated with ``workers.spec.load_spec`` before anything is scheduled.
+        Validated with ``service.sweepfile.load_spec`` before anything is scheduled.
     store : ResultStore
     client : distributed.Client, optional
         None: connect to ``scheduler``, else start an embedded LocalCluster of
@@ -201,7 +202,7 @@ def run(
     """
     started = time.perf_counter()
     spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
-    settings = settings_of(spec, retries=retries)
+    settings = spec.settings(retries=retries)
     if store.exists():
         _check_same_sweep(store, spec)
         done, stored = store.done_mask(), store.systems_stored()

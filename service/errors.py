@@ -4,7 +4,7 @@ Each typed error of the packages maps to one HTTP status here, in one place:
 
 | error | status |
 |---|---|
-| ``workers.spec.SpecError`` (an invalid sweep file, or one over a limit) | 422 |
+| ``service.sweepfile.SpecError`` (an invalid sweep file, or one over a limit) | 422 |
 | other ``workers.errors.WorkersError`` | 422 |
 | ``storage.errors.SweepNotFound`` | 404 |
 | ``storage.errors.PathError`` | 404 |
@@ -30,7 +30,7 @@ from starlette.routing import Match
 
 from storage.errors import InvalidTransition, PathError, StorageError, SweepNotFound
 from workers.errors import WorkersError
-from workers.spec import SpecError
+from service.sweepfile import SpecError
 
 __all__ = ["ServiceError", "NotFound", "Unauthorized", "TooManyRequests", "PayloadTooLarge", "Conflict", "InsufficientStorage",
            "UnsupportedMediaType", "InvalidRequest", "Problem", "FieldFault", "problem_response", "install"]

@@ -38,8 +38,7 @@ from service.coordinator import run, template_for
 from service.errors import InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.registry import TERMINAL
-from workers.spec import SweepSpec, load_spec
-from workers.tasks import settings_of
+from service.sweepfile import SweepSpec, load_spec
 
 __all__ = ["DataRootBusy", "DataRootLock", "Sweeps"]
 
@@ -206,7 +205,7 @@ class Sweeps:
 
         Raises
         ------
-        workers.spec.SpecError
+        service.sweepfile.SpecError
             Listing every fault, or the limits it exceeds; nothing is registered then.
         """
         if not isinstance(document, (Mapping, bytes)):
@@ -217,7 +216,7 @@ class Sweeps:
         # The store first: once registered, the sweep may be started by any thread.
         sweep_id = uuid.uuid4()
         try:
-            self.store(sweep_id).create(template_for(spec, settings_of(spec)))
+            self.store(sweep_id).create(template_for(spec, spec.settings()))
             record = self.registry.add(sweep, name=spec.name, sweep_id=sweep_id,
                                        total=len(spec.systems) * len(spec.thetas))
         except BaseException as error:

@@ -8,7 +8,7 @@ yet finished holds fill values: NaN for numbers, False for ``done`` and
 The grid axes
 -------------
 Each of the dims ``g0 .. g{n-1}`` has one fixed length G per sweep, chosen before the
-sweep runs (``workers.spec.stored_points_per_dim``: the sweep's ``points_per_dim`` when
+sweep runs (``workers.settings.stored_points_per_dim``: the sweep's ``points_per_dim`` when
 set, else a size from a point budget). A cell stores its grid functions on at most G
 points per axis; a cell with fewer points is padded with NaN at the end of each axis,
 and ``grid_e{i}`` holds the coordinates actually used (NaN in the padding). A cell whose
@@ -20,7 +20,7 @@ bounded whenever the solver chooses it.
 Plant parameters
 ----------------
 A system of the sweep file may be a template over named plant parameters
-(``workers.spec.SystemTemplate``). Each parameter is a coordinate along ``system``,
+(``service.sweepfile.SystemTemplate``). Each parameter is a coordinate along ``system``,
 named as in the file, float64, NaN for a system that does not have it (a hand-written
 system, or another template's). Its attrs carry ``role: "plant parameter"``
 (``parameter_names`` finds them).
@@ -39,6 +39,15 @@ attaches it after opening::
 ``ParameterIndex`` is that index: one xarray index over all the parameter coordinates
 of ``system``, which keeps the labels' own index (``sel(system="paper")`` still works)
 and selects any subset of parameters at once, exactly or nearest.
+
+The loss
+--------
+Every system's drop probability is the coordinate ``loss`` along ``system`` (0 when
+lossless). Where the losses of a sweep differ (a template's ``"loss": "q"``, or systems
+written with different losses) it carries the parameter role too, so it is selected and
+drawn like a plant parameter (``ds.J_opt.sel(loss=0.1)``, REST ``?loss=0.1``, the
+``parameter`` figure against it). A store laid out before the loss existed has no
+``loss`` coordinate: its systems are lossless.
 
 Chunks
 ------
@@ -66,6 +75,8 @@ from xarray import Index
 from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
+from storage.names import (CELL_FLAGS, CELL_SCALARS, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, LATER_CELL_VARIABLES,
+                           LOSS, PARAMETER_ROLE, POLICY_RESULTS, SYSTEM_MATRICES, SYSTEM_SCALARS)
 
 __all__ = [
     "SYSTEM_MATRICES",
@@ -88,74 +99,6 @@ __all__ = [
     "parameter_names",
     "index_parameters",
 ]
-
-PARAMETER_ROLE = "plant parameter"
-"""The ``role`` attribute of a parameter coordinate."""
-
-SYSTEM_MATRICES = {
-    "A": "state transition matrix",
-    "B": "input matrix",
-    "C": "output matrix",
-    "W": "process noise covariance",
-    "V": "measurement noise covariance",
-    "Q": "state weight",
-    "R": "input weight",
-    "S": "LQR Riccati solution",
-    "L": "LQR gain, u = -L xc",
-    "Sigma": "L'GL, stage weight of the delay-free variant",
-    "M": "A' Sigma A, stage weight with the one-step delay",
-    "P_prior": "Kalman prediction covariance",
-    "P_post": "Kalman filtering covariance, covariance of x - xs",
-    "K": "steady Kalman gain",
-    "Xi": "covariance of the mismatch noise xi",
-}
-SYSTEM_SCALARS = {
-    "base": "tr(SW) + tr(M P_post) + tr(Sigma W): the part of Psi no schedule changes",
-}
-CELL_SCALARS = {
-    "J_opt": "J*, optimal average scheduling cost from value iteration",
-    "J_low": "lower end of the value-iteration bracket of J*",
-    "J_high": "upper end of the value-iteration bracket of J*",
-    "Psi_opt": "base + J_opt, optimal total average cost",
-    "vi_iterations": "value-iteration iterations",
-    "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
-    "eta_low": "smallest e'Me on the interpolated VoI = 0 boundary of the send region",
-    "eta_high": "largest e'Me on the interpolated VoI = 0 boundary of the send region",
-}
-CELL_FLAGS = {
-    "vi_converged": "value iteration met its tolerance",
-    "vi_resolved": "value iteration's automatic grid is as fine as its accuracy rules ask "
-                   "(where False, a bound stopped it and J_opt may be off by more than 1e-4)",
-    "done": "the cell is finished; trust its values only where this is True",
-}
-LATER_CELL_VARIABLES = frozenset({"vi_resolved"})
-"""Cell variables added after stores were first laid out: a store laid out without one
-takes its cells without it (``Schema.prepare_cell``), so that it still resumes."""
-GRID_FUNCTIONS = {
-    "h": "relative value function h(e) on the grid",
-    "Eh": "E h(Ae + xi) on the grid",
-    "voi": "value of information VoI(e) on the grid; send where >= 0",
-}
-POLICY_RESULTS = {
-    "cost": "Monte Carlo average cost J at the policy's best parameter (attrs methods: how)",
-    "cost_std": "standard deviation of one run's average cost over horizon steps",
-    "cost_se": "standard error of the average cost",
-    "rate": "average transmission rate",
-    "regulation": "average of (1 - delta) e'Me; cost = theta * rate + regulation",
-    "param": "the policy's best parameter (eta, or N for periodic; NaN when it has none)",
-}
-CURVES = {
-    "curve_param": "searched parameter values",
-    "curve_cost": "average cost along the search curve",
-    "curve_rate": "transmission rate along the search curve",
-    "curve_regulation": "regulation cost along the search curve",
-}
-CLOSED_LOOP = {
-    "cl_psi": "closed-loop simulated total average cost Psi",
-    "cl_psi_se": "standard error of cl_psi",
-    "cl_lqg": "closed-loop average of x'Qx + u'Ru (cl_psi = cl_lqg + theta * cl_rate)",
-    "cl_rate": "closed-loop transmission rate",
-}
 
 PADDED_DIMS = frozenset({"row", "col", "k"})
 """Dims along which a written array may be shorter than the dataset (padded with NaN).
@@ -195,6 +138,7 @@ def template(
     curve_points: int,
     matrix_size: int | None = None,
     parameters: Mapping[str, Sequence[float]] | None = None,
+    losses: Sequence[float] | None = None,
     theta_chunk: int | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
@@ -219,6 +163,9 @@ def template(
     parameters : mapping of str to sequence of float, optional
         Plant parameters: name to one value per system (NaN where a system has none),
         each a coordinate along ``system`` (see "Plant parameters" above).
+    losses : sequence of float, length S, optional
+        Each system's drop probability, the ``loss`` coordinate (see "The loss" above);
+        default 0.
     theta_chunk : int, optional
         Theta values per chunk of the cell variables (see "Chunks" above); defaults
         to all of them, clipped to T.
@@ -292,6 +239,17 @@ def template(
                            "(NaN for a system without it)",
             "role": PARAMETER_ROLE,
         })
+    losses = np.zeros(S) if losses is None else np.asarray(losses, dtype=float)
+    if losses.shape != (S,) or not np.all((losses >= 0) & (losses < 1)):
+        raise StoreError(f"losses: must be one value in [0, 1) per system ({S}), got {losses!r}")
+    if LOSS in coords:
+        raise StoreError(f"parameters: {LOSS!r} is a name of the dataset already")
+    coords[LOSS] = ("system", losses, {
+        "description": "the system's drop probability, the chance that a transmission is lost "
+                       "(0 when lossless)",
+        # a loss that differs between systems is swept: selected and drawn like a parameter
+        **({"role": PARAMETER_ROLE} if np.unique(losses).size > 1 else {}),
+    })
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))
 
 

@@ -17,8 +17,8 @@ import scipy.linalg
 
 from service.coordinator import template_for
 from storage import ZarrStore
-from workers.spec import load_spec
-from workers.tasks import cells_task, settings_of, system_task
+from service.sweepfile import load_spec
+from workers.tasks import cells_task, system_task
 
 from systems import paper_plant
 
@@ -47,7 +47,7 @@ def document(closed_loop_trials: int) -> dict:
 
 def stored_sweep(path, closed_loop_trials: int):
     spec = load_spec(document(closed_loop_trials))
-    settings = settings_of(spec)
+    settings = spec.settings()
     store = ZarrStore(path)
     store.create(template_for(spec, settings))
     for index, plant in enumerate(spec.plants()):

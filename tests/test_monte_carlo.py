@@ -510,8 +510,8 @@ PAPER_JOB = json.loads((Path(__file__).parents[1] / "examples" / "paper.json").r
 
 def paper_job(**monte_carlo):
     """The cells of examples/paper.json (closed loop left out), with ``monte_carlo`` overrides."""
-    from workers.spec import load_spec
-    from workers.tasks import cell_values, settings_of, system_task
+    from service.sweepfile import load_spec
+    from workers.tasks import cell_values, system_task
 
     document = json.loads(json.dumps(PAPER_JOB))
     document["closed_loop"] = None
@@ -520,7 +520,7 @@ def paper_job(**monte_carlo):
         document["theta"] = theta
     document["monte_carlo"].update(monte_carlo)
     spec = load_spec(document)
-    settings = settings_of(spec)
+    settings = spec.settings()
     system = system_task(settings, 0, spec.plants()[0])
     cells = [cell_values(settings, system, t) for t in range(len(settings.thetas))]
     return settings, cells
@@ -551,7 +551,7 @@ def test_the_sweep_runs_the_papers_protocol_when_asked_and_says_so():
     """Through the tasks: at 3000 x 100 steps the runs from e = 0 put voi below J*, the
     renewal cycles do not; the dataset's methods name the estimator that made ``cost``."""
     from service.coordinator import template_for
-    from workers.spec import load_spec
+    from service.sweepfile import load_spec
 
     for estimator, low, words in [("runs_from_zero", True, "from e = 0"), ("renewal", False, "renewal cycles")]:
         settings, (values,) = paper_job(theta=[1.0], trials=3000, horizon=100, parameters=20,

@@ -21,8 +21,8 @@ import pytest
 from server import Server
 from service.coordinator import template_for
 from storage import DataRoot, Registry, ZarrStore
-from workers.spec import load_spec
-from workers.tasks import cells_task, settings_of, system_task
+from service.sweepfile import load_spec
+from workers.tasks import cells_task, system_task
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -77,7 +77,7 @@ def failed_sweep(server: Server, reason: str) -> str:
     task layer, an error for the failed one."""
     document = tiny_sweep("failed", systems=1, thetas=(0.5, 1.0, 2.0))
     spec = load_spec(document)
-    settings = settings_of(spec)
+    settings = spec.settings()
     root = DataRoot(server.data)
     registry = Registry(root.registry_path)
     record = registry.add(document, total=3)

@@ -27,8 +27,7 @@ from service.coordinator import run, template_for
 from service.plots import KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
 from storage import MemoryStore, ZarrStore
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
-from workers.spec import load_spec
-from workers.tasks import settings_of
+from service.sweepfile import load_spec
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -104,7 +103,7 @@ def test_each_swept_parameter_is_a_coordinate_along_system(stores):
 def test_memory_and_zarr_stores_hold_the_same_parameter_coordinates():
     spec = load_spec(PARAMETRIC)
     memory = MemoryStore()
-    memory.create(template_for(spec, settings_of(spec)))
+    memory.create(template_for(spec, spec.settings()))
     for name, values in spec.parameter_values().items():
         np.testing.assert_array_equal(memory.open()[name].values, values)
 
@@ -199,7 +198,7 @@ def test_a_heatmap_needs_two_parameters():
     document = {**PARAMETRIC, "systems": [{**POLE, "W": 0.01, "parameters": {"a": [1.1, 1.2]}}]}
     spec = load_spec(document)
     store = MemoryStore()
-    store.create(template_for(spec, settings_of(spec)))
+    store.create(template_for(spec, spec.settings()))
     with pytest.raises(SelectionError, match="'heatmap' needs two plant parameters"):
         figure(store.open(), "heatmap")
     assert kinds_of(store.open()) == SWEEP_KINDS + ("parameter",)

@@ -26,9 +26,9 @@ from service.plots import (KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, 
                            render_png, save_plot)
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
-from workers.spec import load_spec
+from service.sweepfile import load_spec
 from service.coordinator import template_for
-from workers.tasks import cells_task, settings_of, system_task
+from workers.tasks import cells_task, system_task
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 NOTICE = "no finished cells yet"
@@ -56,7 +56,7 @@ def sweep_file(system: dict, theta) -> dict:
 def computed(document: dict) -> SimpleNamespace:
     """The sweep's spec, settings, system results and every cell's outcome."""
     spec = load_spec(document)
-    settings = settings_of(spec)
+    settings = spec.settings()
     systems = [system_task(settings, index, plant) for index, plant in enumerate(spec.plants())]
     outcomes = [
         outcome
@@ -89,7 +89,7 @@ def copies(sweep: SimpleNamespace, count: int):
     document["systems"] = [{**system, "label": f"copy {i}"} for i in range(count)]
     spec = load_spec(document)
     store = MemoryStore()
-    store.create(template_for(spec, settings_of(spec)))
+    store.create(template_for(spec, spec.settings()))
     for s in range(count):
         store.write_system(s, sweep.systems[0].values)
         store.write_cells([(s, o.theta, o.values) for o in sweep.outcomes if o.system == 0])

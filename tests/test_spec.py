@@ -12,8 +12,8 @@ import pytest
 
 from service.config import Limits, Settings
 from workers.model import Plant
-from workers.spec import (
-    POLICIES,
+from workers.monte_carlo.laws import POLICIES
+from service.sweepfile import (
     Fault,
     LimitError,
     SpecError,
@@ -21,8 +21,8 @@ from workers.spec import (
     check_limits,
     estimate,
     load_spec,
-    stored_points_per_dim,
 )
+from workers.settings import stored_points_per_dim
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper.json"
 
@@ -456,7 +456,7 @@ def test_limits_come_from_the_environment(monkeypatch):
 
 from hypothesis import given, settings as hypothesis_settings, strategies as st  # noqa: E402
 
-from workers.spec import EXPANSION_CEILING, RESERVED_NAMES  # noqa: E402
+from service.sweepfile import EXPANSION_CEILING, RESERVED_NAMES  # noqa: E402
 from workers.templates import MAX_DEPTH, ExpressionError, Identity, parse  # noqa: E402
 
 
@@ -714,9 +714,8 @@ def test_an_expanded_label_that_repeats_a_hand_written_one_is_refused(paper):
 
 def test_every_reserved_name_is_a_name_of_the_dataset():
     from service.coordinator import template_for
-    from workers.tasks import settings_of
-
-    dataset = template_for(load_spec(EXAMPLE), settings_of(load_spec(EXAMPLE)))
+    
+    dataset = template_for(load_spec(EXAMPLE), load_spec(EXAMPLE).settings())
     names = set(dataset.variables) | set(dataset.dims)
     grid = {name for name in names if re.fullmatch(r"g\d+|grid_e\d+", name)}
     assert names - grid <= RESERVED_NAMES

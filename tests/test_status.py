@@ -161,7 +161,7 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
     """What the refusal says is supported is: a 4-state plant with two noiseless, unmeasured
     stable modes, whose estimation error moves in the paper plant's 2 dimensions."""
     from workers.model import derive
-    from workers.spec import load_spec
+    from service.sweepfile import load_spec
     from workers.value_iteration import solve
 
     four = {"label": "four", "A": np.diag([1.3, -1.1, 0.5, 0.5]).tolist(),

@@ -33,9 +33,9 @@ import service.coordinator
 import workers.tasks
 from storage import MemoryStore, ZarrStore
 from systems import paper_plant
-from workers.spec import load_spec
+from service.sweepfile import load_spec
 from service.coordinator import batch_size, run, template_for
-from workers.tasks import cells_task, settings_of, system_task
+from workers.tasks import cells_task, system_task
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -67,7 +67,7 @@ CELL_VARIABLES_TO_CHECK = ("J_opt", "cost", "h")
 
 def serial_dataset(spec) -> xr.Dataset:
     """The sweep computed in this process, system by system, into a MemoryStore."""
-    settings = settings_of(spec)
+    settings = spec.settings()
     store = MemoryStore()
     store.create(template_for(spec, settings))
     for index, plant in enumerate(spec.plants()):
@@ -229,7 +229,7 @@ def test_memory_and_zarr_stores_give_the_same_dataset(client, tmp_path):
 def test_result_does_not_depend_on_worker_count_or_batch_size(
     client, reference, monkeypatch, workers_count, cells_per_task
 ):
-    settings = settings_of(SPEC)
+    settings = SPEC.settings()
     # the reference computes the 4 cells of a system in one task; here 1 or 3 (and 1) per task
     monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", cells_per_task * settings.steps_per_cell())
     assert batch_size(settings) == cells_per_task
@@ -296,10 +296,9 @@ COORDINATOR = """
 import sys
 import service.coordinator
 from storage import ZarrStore
-from workers.spec import load_spec
-from workers.tasks import settings_of
+from service.sweepfile import load_spec
 # two cells per task and per chunk: the store fills in small steps, a block at a time
-service.coordinator.CELL_STEPS_PER_TASK = 2 * settings_of(load_spec(sys.argv[1])).steps_per_cell()
+service.coordinator.CELL_STEPS_PER_TASK = 2 * load_spec(sys.argv[1]).settings().steps_per_cell()
 service.coordinator.run(sys.argv[1], ZarrStore(sys.argv[2]), workers=2)
 """
 
@@ -481,7 +480,7 @@ def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for
     spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
     expected = serial_dataset(spec)
     # at most 2 cells a task: blocks {0, 1} and {2} of each system
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 2 * settings_of(spec).steps_per_cell())
+    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 2 * spec.settings().steps_per_cell())
     tasks, compute, broken = [], workers.tasks.cell_values, {(1, 1), (1, 2)}
 
     class Recording:  # the coordinator's client, noting each cells task it submits

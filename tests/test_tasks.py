@@ -6,8 +6,8 @@ import workers.tasks
 from service.coordinator import template_for
 from storage import MemoryStore
 from systems import one_output_plant, paper_plant
-from workers.spec import load_spec
-from workers.tasks import cells_task, settings_of, system_task
+from service.sweepfile import load_spec
+from workers.tasks import cells_task, system_task
 from workers.value_iteration import GridTooLargeError
 
 
@@ -25,7 +25,7 @@ SPEC = load_spec({
 
 def test_a_cell_whose_value_iteration_fails_is_a_failed_cell_and_nothing_of_it_is_stored(monkeypatch):
     """Not a done cell without J*: it fails, names the cause, and stays not done for retry."""
-    settings = settings_of(SPEC)
+    settings = SPEC.settings()
     system = system_task(settings, 0, SPEC.plants()[0])
 
     def refuse(*args, **kwargs):
@@ -47,7 +47,7 @@ def test_a_one_output_sensor_is_swept_with_every_law():
                       "theta": [1.0]}) if hasattr(SPEC, "model_dump") else None
     if spec is None:
         pytest.skip("the sweep file model has no model_dump")
-    settings = settings_of(spec)
+    settings = spec.settings()
     system = system_task(settings, 0, spec.plants()[0])
     (outcome,) = cells_task(settings, system, [0])
     assert outcome.error is None

@@ -19,14 +19,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
-from workers.monte_carlo import SEARCHED, BestCosts, Curves, best_costs, closed_loops, curves, task_seed
+from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, curves, task_seed
 from workers.monte_carlo.best import law_at_best
+from workers.settings import Settings
 from workers.value_iteration import solve
 
-__all__ = ["Settings", "SystemResult", "CellOutcome", "ValueIterationFailed", "settings_of", "system_task",
-           "cells_task", "cell_values"]
+__all__ = ["SystemResult", "CellOutcome", "ValueIterationFailed", "system_task", "cells_task", "cell_values"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
@@ -39,68 +40,6 @@ class ValueIterationFailed(WorkersError):
 
     A ``WorkersError``: the solve is deterministic, so retrying the cell cannot help.
     """
-
-
-@dataclass(frozen=True)
-class Settings:
-    """What every task of one sweep needs to know, resolved from the sweep file."""
-
-    thetas: tuple
-    delay: str
-    points_per_dim: int | None
-    half_width: float | None
-    tol: float
-    max_iter: int
-    policies: tuple
-    trials: int
-    horizon: int
-    parameters: int
-    seed: int
-    closed_loop_trials: int | None
-    closed_loop_horizon: int | None
-    stored_points: int
-    retries: int = 1
-    estimator: str = "renewal"
-
-    @property
-    def searched(self) -> tuple:
-        return tuple(policy for policy in SEARCHED if policy in self.policies)
-
-    @property
-    def system_policies(self) -> tuple:
-        """The laws whose best costs the system task finds for every theta at once.
-
-        The renewal estimator serves every theta of a threshold law with one batch of
-        cycles, and periodic is exact; only voi, which needs each cell's solution, is left
-        to the cells. The paper's runs from e = 0 run per theta, in the cells.
-        """
-        if self.estimator != "renewal":
-            return ()
-        return tuple(policy for policy in self.policies if policy != "voi")
-
-    def steps_per_cell(self) -> int:
-        """Simulated steps of one cell: a measure of its work."""
-        steps = len(self.policies) * self.trials * self.horizon
-        if self.closed_loop_trials:
-            steps += len(self.policies) * self.closed_loop_trials * self.closed_loop_horizon
-        return steps
-
-
-def settings_of(spec, *, retries: int = 1) -> Settings:
-    """The ``Settings`` of a validated ``workers.spec.SweepSpec``."""
-    from workers.spec import stored_points_per_dim
-
-    vi, mc, cl = spec.value_iteration, spec.monte_carlo, spec.closed_loop
-    return Settings(
-        thetas=tuple(float(theta) for theta in spec.thetas), delay=spec.delay,
-        points_per_dim=vi.points_per_dim, half_width=vi.half_width, tol=vi.tol,
-        max_iter=vi.max_iter, policies=tuple(mc.policies), trials=mc.trials, horizon=mc.horizon,
-        parameters=mc.parameters, seed=mc.seed, estimator=mc.estimator,
-        closed_loop_trials=None if cl is None else cl.trials,
-        closed_loop_horizon=None if cl is None else cl.horizon,
-        stored_points=stored_points_per_dim(spec.dims[0], vi.points_per_dim, vi.stored_points_per_dim),
-        retries=retries,
-    )
 
 
 @dataclass(frozen=True)
@@ -134,8 +73,8 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
     search = None
     if settings.searched:
         search = curves(
-            model, np.asarray(settings.thetas), settings.searched, parameters=settings.parameters,
-            seed=task_seed(settings.seed, _CURVES, index), delay=settings.delay,
+            settings.problem(model, index), np.asarray(settings.thetas), settings.searched,
+            parameters=settings.parameters, seed=task_seed(settings.seed, _CURVES, index),
         )
     costs = None
     if settings.system_policies:
@@ -150,9 +89,9 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
 def _best_costs(settings: Settings, model: Model, search, index: int, policies, **cell) -> BestCosts:
     """``best_costs`` of ``policies`` on the system's seed: the same estimates whichever task asks."""
     return best_costs(
-        model, search, policies=policies, trials=settings.trials, horizon=settings.horizon,
-        seed=task_seed(settings.seed, _COSTS, index), estimator=settings.estimator,
-        thetas=np.asarray(settings.thetas), delay=settings.delay, **cell,
+        settings.problem(model, index), search, policies=policies, trials=settings.trials,
+        horizon=settings.horizon, seed=task_seed(settings.seed, _COSTS, index),
+        estimator=settings.estimator, thetas=np.asarray(settings.thetas), **cell,
     )
 
 
@@ -169,15 +108,14 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
         When value iteration refuses or fails: the cell has no J*, so it fails (and
         ``retry`` computes it again), rather than being stored without it.
     """
-    theta = settings.thetas[theta_index]
     model = system.model
-    try:
-        solution = solve(
-            model, theta, delay=settings.delay, points_per_dim=settings.points_per_dim,
-            half_width=settings.half_width, tol=settings.tol, max_iter=settings.max_iter,
-        )
-    except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
-        raise ValueIterationFailed(f"value iteration: {type(error).__name__}: {error}") from error
+    problem = settings.problem(model, system.index, theta_index)
+    solution = _solved(problem, settings)
+    # voi_lossless: the law a scheduler that ignores the loss computes (laws.py); without
+    # a loss that is the cell's own solution
+    lossless = None
+    if "voi_lossless" in settings.policies:
+        lossless = solution if problem.loss == 0 else _solved(problem.lossless(), settings)
     base = system.values["base"]
     axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
     h, Eh, voi = solution.on_grid(axes)
@@ -192,21 +130,20 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     }
 
     P, K = len(settings.policies), settings.parameters
-    policy_fields = {name: np.full(P, np.nan) for name in
-                     ("cost", "cost_std", "cost_se", "rate", "regulation", "param")}
-    curve_fields = {name: np.full((P, K), np.nan) for name in
-                    ("curve_param", "curve_cost", "curve_rate", "curve_regulation")}
-    loop_fields = {name: np.full(P, np.nan) for name in ("cl_psi", "cl_psi_se", "cl_lqg", "cl_rate")}
+    policy_fields = {name: np.full(P, np.nan) for name in POLICY_RESULTS}
+    curve_fields = {name: np.full((P, K), np.nan) for name in CURVES}
+    loop_fields = {name: np.full(P, np.nan) for name in CLOSED_LOOP}
     in_cell = tuple(policy for policy in settings.policies if policy not in settings.system_policies)
     costs = [system.costs] if system.costs is not None else []
     if in_cell:
         costs.append(_best_costs(settings, model, system.curves, system.index, in_cell,
                                  solutions={theta_index: solution},
+                                 lossless_solutions=None if lossless is None else {theta_index: lossless},
                                  theta_indices=(theta_index,)))
     for found in costs:
         for policy in found.policies:
             p, q = settings.policies.index(policy), found.index(policy)
-            for name in ("cost", "cost_std", "cost_se", "rate", "regulation", "param"):
+            for name in POLICY_RESULTS:
                 policy_fields[name][p] = getattr(found, name)[q, theta_index]
     for p, policy in enumerate(settings.policies):
         if policy in settings.searched:
@@ -216,11 +153,12 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
                 curve_fields[name][p] = getattr(system.curves, source)[f, theta_index]
     if settings.closed_loop_trials:
         # One seed per cell, shared by every policy: their differences are sharp.
-        laws = [law_at_best(policy, system.curves, theta_index, solution) for policy in settings.policies]
-        loops = closed_loops(model, theta, laws, trials=settings.closed_loop_trials,
+        laws = [law_at_best(policy, system.curves, theta_index,
+                            lossless if policy == "voi_lossless" else solution)
+                for policy in settings.policies]
+        loops = closed_loops(problem, laws, trials=settings.closed_loop_trials,
                              horizon=settings.closed_loop_horizon,
-                             seed=task_seed(settings.seed, _CELL, system.index, theta_index),
-                             delay=settings.delay)
+                             seed=task_seed(settings.seed, _CELL, system.index, theta_index))
         for p, loop in enumerate(loops):
             loop_fields["cl_psi"][p], loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se
             loop_fields["cl_lqg"][p], loop_fields["cl_rate"][p] = loop.lqg, loop.rate
@@ -232,6 +170,14 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     if settings.closed_loop_trials:
         values.update(loop_fields)
     return values
+
+
+def _solved(problem, settings: Settings):
+    """``solve(problem)`` with the sweep's solver settings; a failure is the cell's."""
+    try:
+        return solve(problem, **settings.solver_options)
+    except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
+        raise ValueIterationFailed(f"value iteration: {type(error).__name__}: {error}") from error
 
 
 def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None) -> list[CellOutcome]:

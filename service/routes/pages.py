@@ -48,7 +48,7 @@ from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
 from storage.registry import TERMINAL
-from workers.spec import SpecError
+from service.sweepfile import SpecError
 
 __all__ = ["router"]
 

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Response
 from service.deps import BodyDep, RecordDep, RegistryDep, SweepsDep
 from service.errors import Problem
 from service.schemas import Status, SweepOut, SweepPage, SweepSummary
-from workers.spec import SweepSpec
+from service.sweepfile import SweepSpec
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 

@@ -15,7 +15,7 @@ A policy is given as one of
 * any callable ``f(e)`` taking e of shape (B, n) and returning a bool array of shape
   (B,): send where True.
 
-The word lists here are the project's only ones: the sweep file (``workers.spec``), the
+The word lists here are the project's only ones: the sweep file (``service.sweepfile``), the
 tasks and the plots import them.
 """
 from __future__ import annotations
@@ -38,11 +38,12 @@ SEARCHED = FAMILIES + ("periodic",)
 """The laws whose parameter comes from a search curve."""
 
 POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
-"""The named laws of MODEL.md section 5: those a sweep file offers."""
+"""The named laws of MODEL.md section 5: those a sweep runs when its file names none."""
 
 LAWS = POLICIES + ("voi_lossless",)
-"""Every named law: ``POLICIES`` and ``voi_lossless`` (MODEL.md section 8), which the
-sweep file does not offer yet."""
+"""Every named law, each of which a sweep file may ask for: ``POLICIES`` and
+``voi_lossless`` (MODEL.md section 8). voi_lossless is not a default: on a lossless link
+it is the voi law itself; ask for it to measure what ignoring a loss costs."""
 
 
 @dataclass(frozen=True)

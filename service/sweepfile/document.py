@@ -1,18 +1,20 @@
-"""The sweep file of SPEC.md ("The sweep file"): its model, its rules and its limits.
+"""The sweep file of SPEC.md ("The sweep file"): its document model and its rules.
 
 ``load_spec`` turns a path, a mapping or JSON text into a ``SweepSpec`` or raises one
 ``SpecError`` that lists every fault, each named by its place in the document
-(``systems[1].W: not symmetric``). ``check_limits`` refuses a valid sweep whose
-estimated work or memory exceeds the configured ``Limits``, quoting the estimate.
+(``systems[1].W: not symmetric``); with ``limits`` it also refuses a valid sweep over
+them (``service.sweepfile.limits``).
 
 A system of the file is either written out (``SystemSpec``) or a template over named
 plant parameters (``SystemTemplate``, with expressions of ``workers.templates``). A
 template expands into one system per point of its parameters' product grid; every
 expanded system is validated as a hand-written one would be, and ``SweepSpec.systems``
-lists them all, in file order, each labeled ``name[a=1.3,w=0.001]``.
+lists them all, in file order, each labeled ``name[a=1.3,w=0.001]``. A system's
+``loss`` is a number or an expression of its template's parameters.
 
 Everything here is checked before anything is scheduled; the numerics never see an
-invalid sweep.
+invalid sweep, and never this module: ``SweepSpec.settings`` gives them the sweep as a
+frozen ``workers.settings.Settings``.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, NamedTuple, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import (
@@ -44,17 +46,18 @@ from pydantic import (
     model_validator,
 )
 
-from workers.errors import WorkersError
-from workers.model import DELAYS, DERIVED_MATRICES, PLANT_MATRICES, Plant, PlantError, derive
+from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
+from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
+from storage.names import DIMS, LOSS, QUERY_NAMES, VARIABLES
+from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
-from workers.monte_carlo.laws import POLICIES
+from workers.monte_carlo.laws import LAWS, POLICIES
+from workers.errors import ArgumentError
+from workers.problem import CriticalLossError, Problem, check_loss
+from workers.settings import Settings
 from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
-    "POLICIES",
-    "Fault",
-    "SpecError",
-    "LimitError",
     "SystemSpec",
     "SystemTemplate",
     "ParameterRange",
@@ -64,41 +67,21 @@ __all__ = [
     "MonteCarloSpec",
     "ClosedLoopSpec",
     "SweepSpec",
-    "estimate",
-    "check_limits",
     "load_spec",
-    "stored_points_per_dim",
-    "EXPANSION_CEILING",
     "RESERVED_NAMES",
+    "MIN_TOL",
+    "PARAMETER_DIGITS",
 ]
-
-
-# The stored grid functions are for plots: 101 points per axis up to n = 2, and above
-# that the largest odd count (odd so that a symmetric box has e = 0 on the grid) whose
-# n-dimensional grid stays within the points of the 2-D grid.
-_STORED_POINTS = 101
-_STORED_GRID_BUDGET = _STORED_POINTS**2
 
 MIN_TOL = 1e-14
 """The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
 value function, whose rounding is above this."""
 
-EXPANSION_CEILING = 100_000
-"""Systems the templates of one sweep may expand to when no ``Limits`` are given (with
-limits, ``max_systems`` applies). Counted before anything is expanded."""
-
-RESERVED_NAMES = frozenset({
-    IDENTITY, "system", "theta", "policy", "k", "row", "col",
-    # the dataset's variables (storage.dataset; tests/test_parametric.py pins the match)
-    *PLANT_MATRICES, *DERIVED_MATRICES, "base",
-    "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations", "vi_converged", "vi_resolved", "edge_mass",
-    "eta_low", "eta_high", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
-    "regulation", "param", "curve_param", "curve_cost", "curve_rate", "curve_regulation",
-    "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done", "format",
-})
+RESERVED_NAMES = frozenset({IDENTITY, LOSS, *DIMS, *VARIABLES, *QUERY_NAMES})
 """Names a parameter may not take: I, and the dims, coordinates and variables of the
-dataset (a parameter becomes a coordinate of that name), besides g<i> and grid_e<i>.
-``format`` is the REST data route's own query parameter."""
+dataset (``storage.names``; a parameter becomes a coordinate of that name), besides g<i>
+and grid_e<i>, and the REST data route's own query parameters (``format``). ``loss`` is
+a system's field, and a coordinate of that name."""
 
 _PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
 _GRID_NAME = re.compile(r"g\d+|grid_e\d+")
@@ -107,53 +90,6 @@ PARAMETER_DIGITS = 12
 """Parameter values are kept to this many significant digits, so that the eleven
 values of a range from 1.0 to 1.5 are 1.0, 1.05, ..., 1.3, ... exactly as written, select
 by ``sel(a=1.3)``, and their labels name them exactly."""
-
-
-class Fault(NamedTuple):
-    """One reason a sweep file is refused.
-
-    Attributes
-    ----------
-    location : str
-        Where in the document, e.g. ``systems[1].W`` or ``theta[3]``; empty for the
-        document as a whole.
-    reason : str
-        Why, e.g. ``not symmetric``.
-    """
-
-    location: str
-    reason: str
-
-    def __str__(self) -> str:
-        return f"{self.location}: {self.reason}" if self.location else self.reason
-
-
-class SpecError(WorkersError):
-    """A sweep file is refused; ``faults`` lists every reason, in document order."""
-
-    def __init__(self, faults: list[Fault]):
-        self.faults = list(faults)
-        super().__init__("\n".join(str(fault) for fault in self.faults))
-
-
-class LimitError(SpecError):
-    """A valid sweep exceeds a configured limit; ``estimate`` holds the figures."""
-
-    def __init__(self, faults: list[Fault], estimate: dict[str, Any]):
-        super().__init__(faults)
-        self.estimate = estimate
-
-
-class _Faults(ValueError):
-    """Carries faults with locations relative to the validator's place through pydantic.
-
-    pydantic keeps the raised exception in the error's ``ctx``, so ``_faults_from``
-    can recover the structured faults instead of parsing messages.
-    """
-
-    def __init__(self, faults: list[Fault]):
-        super().__init__("; ".join(str(fault) for fault in faults))
-        self.faults = faults
 
 
 # Tags of the unions; pydantic puts them into error locations, users never wrote them.
@@ -181,12 +117,6 @@ def _location(loc: tuple[str | int, ...]) -> str:
         else:
             parts.append(f".{item}" if parts else str(item))
     return "".join(parts)
-
-
-def _join(prefix: str, location: str) -> str:
-    if not prefix or not location:
-        return prefix or location
-    return prefix + location if location.startswith("[") else f"{prefix}.{location}"
 
 
 def _faults_from(error: ValidationError) -> list[Fault]:
@@ -230,6 +160,27 @@ def _positive_finite(value: float) -> float:
     return value
 
 
+def _lossless(loss) -> bool:
+    # a lossless system's document is written as before the field existed: the sweep
+    # files of stores laid out then still match theirs, so those stores resume
+    return isinstance(loss, (int, float)) and loss == 0
+
+
+def _checked_loss(loss: float) -> float:
+    try:
+        return check_loss(loss)
+    except ArgumentError as error:
+        raise ValueError(str(error).removeprefix("loss: ")) from None
+
+
+def _check_critical(model, loss: float) -> None:
+    """Refuse a loss at or beyond the critical drop probability 1/rho(A)^2 of ``model``."""
+    try:
+        Problem(model, 1.0, loss=loss)
+    except CriticalLossError as error:
+        raise _Faults([Fault("loss", str(error).removeprefix("loss: "))]) from None
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -249,15 +200,19 @@ class SystemSpec(_Section):
     V: Matrix
     Q: Matrix
     R: Matrix
+    loss: float = Field(default=0.0, exclude_if=_lossless)
+
+    _loss = field_validator("loss")(_checked_loss)
 
     @model_validator(mode="after")
     def _is_a_plant(self) -> SystemSpec:
         try:
             plant = self.plant
             # derive is cheap and catches Riccati failures that would sink every cell
-            derive(plant)
+            model = derive(plant)
         except PlantError as error:
             raise _Faults([Fault(error.matrix, error.reason)]) from None
+        _check_critical(model, self.loss)
         return self
 
     @property
@@ -455,7 +410,8 @@ class SystemTemplate(_Section):
     Matrices hold numbers and expressions of ``workers.templates`` (an entry such as
     ``"a"``, or a whole matrix such as ``"w * I"``). ``parameters`` maps each name to
     a range or a list of values; the names form a product grid, the last varying
-    fastest, and each point's system is labeled ``label[a=1.3,w=0.001]``.
+    fastest, and each point's system is labeled ``label[a=1.3,w=0.001]``. ``loss`` is a
+    number or an expression of the parameters (``"q"``), in [0, 1) at every point.
     """
 
     label: str = Field(min_length=1, max_length=200)
@@ -467,8 +423,15 @@ class SystemTemplate(_Section):
     Q: TemplateMatrix
     R: TemplateMatrix
     parameters: dict[str, ParameterValues]
+    loss: Union[float, str] = Field(default=0.0, exclude_if=_lossless)
 
     _slots: dict = PrivateAttr(default_factory=dict)
+    _loss: Expression | None = PrivateAttr(default=None)
+
+    @field_validator("loss")
+    @classmethod
+    def _loss_in_range(cls, loss: float | str) -> float | str:
+        return loss if isinstance(loss, str) else _checked_loss(loss)
 
     @model_validator(mode="after")
     def _compile(self) -> SystemTemplate:
@@ -481,15 +444,25 @@ class SystemTemplate(_Section):
             except _Faults as error:
                 faults.extend(Fault(_join(matrix, f.location), f.reason) for f in error.faults)
                 continue
-            for location, expression in _expressions(matrix, slots[matrix]):
+            expressions = list(_expressions(matrix, slots[matrix]))
+            for location, expression in expressions:
                 used |= expression.names
-                unknown = sorted(expression.names - set(self.parameters))
-                if unknown:
-                    known = ", ".join(self.parameters) or "none"
-                    faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
-                                                  f"{', '.join(map(repr, unknown))} (parameters: {known})"))
-        if len(slots) == len(PLANT_MATRICES):  # every matrix parsed: ``used`` is complete
-            faults += [Fault(f"parameters.{name}", "not used by any matrix (its systems would repeat)")
+            faults += _unknown_names(expressions, self.parameters)
+        loss_parsed = not isinstance(self.loss, str)
+        if isinstance(self.loss, str):
+            try:
+                self._loss = parse(self.loss)
+            except ExpressionError as error:
+                faults.append(Fault("loss", str(error)))
+            else:
+                loss_parsed = True
+                used |= self._loss.names
+                faults += _unknown_names([("loss", self._loss)], self.parameters)
+                if self._loss.is_matrix:
+                    faults.append(Fault("loss", "must be a number, not a matrix (I stands for a matrix)"))
+        if len(slots) == len(PLANT_MATRICES) and loss_parsed:  # all parsed: ``used`` is complete
+            faults += [Fault(f"parameters.{name}", "not used by any matrix or the loss (its systems "
+                                                   "would repeat)")
                        for name in self.parameters if name not in used]
         if not faults:
             faults += _size_identities(slots)
@@ -540,6 +513,33 @@ class SystemTemplate(_Section):
         if faults:
             raise _Faults(faults)
         return matrices
+
+    def loss_at(self, point: Mapping[str, float]) -> float:
+        """The loss at one grid point.
+
+        Raises
+        ------
+        _Faults
+            Where it cannot be evaluated there, or falls outside [0, 1).
+        """
+        if self._loss is None:
+            return self.loss
+        try:
+            return _checked_loss(float(self._loss.evaluate(point)))
+        except (ExpressionError, ValueError) as error:
+            raise _Faults([Fault("loss", str(error))]) from None
+
+
+def _unknown_names(expressions, parameters) -> list[Fault]:
+    """A fault for each (location, expression) that uses a name not among ``parameters``."""
+    faults = []
+    for location, expression in expressions:
+        unknown = sorted(expression.names - set(parameters))
+        if unknown:
+            known = ", ".join(parameters) or "none"
+            faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
+                                          f"{', '.join(map(repr, unknown))} (parameters: {known})"))
+    return faults
 
 
 def _values_of(values) -> np.ndarray | list:
@@ -703,12 +703,15 @@ class System:
         Parameter name to value; empty for a hand-written system.
     entry : int
         Its place in the file's ``systems`` list.
+    loss : float
+        Its drop probability, in [0, 1).
     """
 
     label: str
     plant: Plant
     parameters: dict = field(default_factory=dict)
     entry: int = 0
+    loss: float = 0.0
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -720,7 +723,7 @@ class ValueIterationSpec(_Section):
     """Settings of ``workers.value_iteration.solve``; null means the solver chooses.
 
     Whether the grid these settings ask for fits the solver's memory is checked with the
-    systems and thetas (``_value_iteration_faults``).
+    systems and thetas (``limits.value_iteration_faults``).
     """
 
     points_per_dim: int | None = Field(default=None, le=1_000_001)
@@ -761,7 +764,7 @@ class MonteCarloSpec(_Section):
     over trials.
     """
 
-    policies: list[Literal[POLICIES]] = Field(default=list(POLICIES), min_length=1)
+    policies: list[Literal[LAWS]] = Field(default=list(POLICIES), min_length=1)
     trials: int = Field(default=2000, ge=1)
     horizon: int = Field(default=1000, ge=1)
     parameters: int = Field(default=100, ge=1)
@@ -786,14 +789,6 @@ class ClosedLoopSpec(_Section):
 
     trials: int = Field(default=200, ge=1)
     horizon: int = Field(default=2000, ge=1)
-
-
-class _LimitFaults(_Faults):
-    """Faults of a limit found while validating; ``load_spec`` raises a ``LimitError``."""
-
-    def __init__(self, faults: list[Fault], estimate: dict[str, Any]):
-        super().__init__(faults)
-        self.estimate = estimate
 
 
 _ENTRY = TypeAdapter(SystemEntry)
@@ -850,7 +845,8 @@ class SweepSpec(_Section):
                     except ValidationError:
                         pass  # already reported by the handler
             maximum = (info.context or {}).get("max_systems")
-            _check_expansion(valid, maximum)
+            check_expansion([(index, entry.count if isinstance(entry, SystemTemplate) else 1)
+                             for index, entry in valid], maximum)
             systems, expansion_faults = _expand(valid)
             faults.extend(expansion_faults)
             validated = {index for index, _ in valid}
@@ -860,7 +856,7 @@ class SweepSpec(_Section):
                    if index not in validated and isinstance(raw, Mapping)]))
             faults.extend(_dimension_faults(systems))
         if not faults and spec is not None:
-            faults = _value_iteration_faults(spec, systems)
+            faults = value_iteration_faults(spec, systems)
         if faults:
             raise _Faults(faults) from None
         spec._systems = systems
@@ -915,47 +911,33 @@ class SweepSpec(_Section):
             for name in self.parameter_names
         }
 
-    def resolved(self) -> dict[str, Any]:
-        """The settings this sweep runs with, defaults filled in (JSON-compatible).
+    def settings(self, *, retries: int = 1) -> Settings:
+        """The settings this sweep runs with, derived once, defaults filled in.
 
-        ``value_iteration.points_per_dim`` stays null when the solver chooses per cell
-        (each cell's choice is in the dataset); ``stored_points_per_dim`` is the length
-        of the dataset's g_i axes (see ``stored_points_per_dim``). ``parameters`` names
-        the templates' parameters, each a coordinate along ``system``.
+        Parameters
+        ----------
+        retries : int
+            Retries of a cell that raises (the run's option, kept with the settings the
+            tasks receive).
         """
-        settings = self.model_dump(mode="json", exclude={"entries", "theta"})
+        vi, mc, cl = self.value_iteration, self.monte_carlo, self.closed_loop
         n, m, p = self.dims
-        settings.update(
-            name=self.name or "sweep",
-            labels=self.labels,
-            parameters=self.parameter_names,
-            theta=self.thetas.tolist(),
-            n=n,
-            m=m,
-            p=p,
-            stored_points_per_dim=stored_points_per_dim(
-                n, self.value_iteration.points_per_dim, self.value_iteration.stored_points_per_dim),
+        return Settings(
+            name=self.name or "sweep", labels=tuple(self.labels), parameter_names=tuple(self.parameter_names),
+            losses=tuple(float(system.loss) for system in self.systems),
+            thetas=tuple(float(theta) for theta in self.thetas), n=n, m=m, p=p, delay=self.delay,
+            points_per_dim=vi.points_per_dim, half_width=vi.half_width, tol=vi.tol, max_iter=vi.max_iter,
+            requested_stored_points=vi.stored_points_per_dim,
+            policies=tuple(mc.policies), trials=mc.trials, horizon=mc.horizon, parameters=mc.parameters,
+            seed=mc.seed, estimator=mc.estimator,
+            closed_loop_trials=None if cl is None else cl.trials,
+            closed_loop_horizon=None if cl is None else cl.horizon,
+            retries=retries,
         )
-        return settings
 
-
-def _check_expansion(entries: list[tuple[int, Any]], maximum: int | None) -> None:
-    """Refuse, before expanding anything, templates that give too many systems."""
-    counts = [(index, entry.count if isinstance(entry, SystemTemplate) else 1)
-              for index, entry in entries]
-    total = sum(count for _, count in counts)
-    ceiling = EXPANSION_CEILING if maximum is None else maximum
-    if total <= ceiling:
-        return
-    largest = sorted((count, index) for index, count in counts if count > 1)[::-1][:3]
-    detail = ", ".join(f"systems[{index}] gives {count}" for count, index in largest)
-    if maximum is None:
-        fault = Fault("systems", f"the templates expand to {total} systems ({detail}), over the "
-                                 f"{EXPANSION_CEILING} any sweep may hold")
-        raise _Faults([fault])
-    fault = Fault("systems", f"{total} systems after expanding the templates ({detail}) exceed the "
-                             f"limit of {maximum} (VOI_SWEEP_MAX_SYSTEMS)")
-    raise _LimitFaults([fault], {"systems": total})
+    def resolved(self) -> dict[str, Any]:
+        """The settings this sweep runs with as JSON: ``settings().resolved()``."""
+        return self.settings().resolved()
 
 
 def _expand(entries: list[tuple[int, Any]]) -> tuple[list[System], list[Fault]]:
@@ -968,21 +950,24 @@ def _expand(entries: list[tuple[int, Any]]) -> tuple[list[System], list[Fault]]:
     systems, faults = [], []
     for index, entry in entries:
         if isinstance(entry, SystemSpec):
-            systems.append(System(entry.label, entry.plant, {}, index))
+            systems.append(System(entry.label, entry.plant, {}, index, entry.loss))
             continue
         first: dict[tuple[str, str], tuple[Fault, int]] = {}
         for point in entry.points():
             label = entry.label_at(point)
             try:
                 plant = Plant(**entry.matrices_at(point))
-                derive(plant)
-            except _Faults as error:  # an expression that cannot be evaluated here
-                point_faults = [(fault, fault.reason) for fault in error.faults]
+                loss = entry.loss_at(point)
+                _check_critical(derive(plant), loss)
+            except _Faults as error:  # an expression that cannot be evaluated here, or the loss
+                # grouped by the kind of refusal: the critical loss's numbers differ by point
+                point_faults = [(fault, "critical" if "critical" in fault.reason else fault.reason)
+                                for fault in error.faults]
             except PlantError as error:
                 # grouped by the kind of refusal: its numbers differ from point to point
                 point_faults = [(Fault(error.matrix, error.reason), type(error).__name__)]
             else:
-                systems.append(System(label, plant, point, index))
+                systems.append(System(label, plant, point, index, loss))
                 continue
             for fault, kind in point_faults:
                 key = (fault.location, kind)
@@ -1032,176 +1017,6 @@ def _dimension_faults(systems: list[System]) -> list[Fault]:
                 "all systems must share n, m, p",
             ))
     return faults
-
-
-def _value_iteration_faults(spec: SweepSpec, systems: list[System]) -> list[Fault]:
-    """Each system whose value iteration is sure to fail, refused before anything runs.
-
-    Refused: Xi = 0 (nothing to schedule), a visited subspace of more than
-    ``MAX_REACHABLE_DIM`` dimensions, and a grid whose memory exceeds
-    ``MAX_MEMORY_BYTES`` (``least_grid``: with ``half_width`` the grid itself, else the
-    first box at the coarsest spacing, which grows with theta, so the largest theta
-    speaks for all). A fault that recurs in a template is reported once, with the count
-    of the others.
-    """
-    from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_REACHABLE_DIM, SingularNoiseError,
-                                         least_grid)
-
-    settings, theta = spec.value_iteration, float(spec.thetas[-1])
-    # the setting that sizes the grid, when one does: its node count, else its box
-    where = ("value_iteration.points_per_dim" if settings.points_per_dim is not None
-             else "value_iteration.half_width" if settings.half_width is not None else None)
-    first: dict[tuple[int, str], list] = {}
-    for system in systems:
-        try:
-            grid = least_grid(derive(system.plant), theta, delay=spec.delay,
-                              points_per_dim=settings.points_per_dim, half_width=settings.half_width)
-        except SingularNoiseError as error:
-            kind, fault = "noise", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {error}")
-        else:
-            if grid.reachable_dim > MAX_REACHABLE_DIM:
-                kind, fault = "dimension", Fault(f"systems[{system.entry}]", (
-                    f"system {system.label!r}: its estimation error moves in {grid.reachable_dim} "
-                    f"dimensions (n = {system.dims[0]}); value iteration supports at most "
-                    f"{MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
-                    f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM}"))
-            elif grid.bytes > MAX_MEMORY_BYTES:
-                asked = "asks for" if grid.exact else "needs at least"
-                hint = ("fewer points_per_dim" if settings.points_per_dim is not None
-                        else "a smaller half_width" if settings.half_width is not None
-                        else "a smaller theta, or a half_width")
-                kind, fault = "memory", Fault(where or f"systems[{system.entry}]", (
-                    f"system {system.label!r} at theta {theta:.6g}: value iteration {asked} "
-                    f"{grid.describe()}, over its limit of {MAX_MEMORY_BYTES / 2**30:g} GiB; "
-                    f"try {hint}"))
-            else:
-                continue
-        key = (system.entry, kind)
-        if key in first:
-            first[key][1] += 1
-        else:
-            first[key] = [fault, 0]
-    faults = []
-    for fault, more in first.values():
-        if more:
-            fault = Fault(fault.location, f"{fault.reason} (and {more} more systems of this entry)")
-        faults.append(fault)
-    if where is not None:  # one grid setting for every system: say it once
-        faults = [fault for index, fault in enumerate(faults)
-                  if fault.location != where or all(f.location != where for f in faults[:index])]
-    return faults
-
-
-def stored_points_per_dim(n: int, points_per_dim: int | None, requested: int | None = None) -> int:
-    """The length of each g_i axis of the dataset: the grid h, Eh and voi are stored on.
-
-    Parameters
-    ----------
-    n : int
-        State dimension.
-    points_per_dim : int or None
-        The sweep's ``value_iteration.points_per_dim``.
-    requested : int or None
-        The sweep's ``value_iteration.stored_points_per_dim``.
-
-    Returns
-    -------
-    int
-        ``requested`` when it is set. Otherwise a grid fit for plots: 101 for n <= 2,
-        else the largest odd count whose n-dimensional grid has at most 101**2 points
-        (21 for n = 3), or ``points_per_dim`` when that is larger (the solver's grid is
-        then stored as it is). Each cell's functions are evaluated on that many points
-        per axis spanning its own box (``Solution.on_grid``: E h by the solver's own
-        quadrature over its nodes, h and VoI from it), so a solver grid coarser than
-        the stored one is not interpolated linearly but through the Bellman equation.
-    """
-    if requested is not None:
-        return requested
-    count = min(_STORED_POINTS, int(math.floor(_STORED_GRID_BUDGET ** (1 / n) + 1e-9)))
-    count -= 1 - count % 2
-    return max(count, 5, points_per_dim or 0)
-
-
-def estimate(spec: SweepSpec) -> dict[str, Any]:
-    """The work and memory a sweep asks for.
-
-    Returns
-    -------
-    dict
-        ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
-        systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
-        product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
-        None when the solver chooses; ``stored_points_per_cell``: the points each cell's
-        h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
-        functions (h, Eh, voi in float64).
-    """
-    n = spec.dims[0]
-    systems, thetas = len(spec.systems), len(spec.thetas)
-    policies = len(spec.monte_carlo.policies)
-    cells = systems * thetas
-    steps = cells * policies * spec.monte_carlo.trials * spec.monte_carlo.horizon
-    if spec.closed_loop is not None:
-        steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
-    points = spec.value_iteration.points_per_dim
-    stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
-    return {
-        "systems": systems,
-        "thetas": thetas,
-        "cells": cells,
-        "policies": policies,
-        "steps": steps,
-        "grid_points_per_cell": None if points is None else points**n,
-        "stored_points_per_cell": stored**n,
-        "stored_bytes": cells * 3 * stored**n * 8,
-    }
-
-
-def check_limits(spec: SweepSpec, limits) -> dict[str, Any]:
-    """Refuse a sweep over a limit; return the estimate otherwise.
-
-    Parameters
-    ----------
-    spec : SweepSpec
-    limits : service.config.Limits or any object with its ``max_*`` attributes
-
-    Raises
-    ------
-    LimitError
-        With one fault per exceeded limit, quoting the estimate and the variable
-        that sets the limit.
-    """
-    figures = estimate(spec)
-    faults = []
-    if figures["systems"] > limits.max_systems:
-        faults.append(Fault("systems", f"{figures['systems']} systems exceed the limit of "
-                                       f"{limits.max_systems} (VOI_SWEEP_MAX_SYSTEMS)"))
-    if figures["thetas"] > limits.max_thetas:
-        faults.append(Fault("theta", f"{figures['thetas']} theta values exceed the limit of "
-                                     f"{limits.max_thetas} (VOI_SWEEP_MAX_THETAS)"))
-    grid = figures["grid_points_per_cell"]
-    if grid is not None and grid > limits.max_grid_points:
-        faults.append(Fault(
-            "value_iteration.points_per_dim",
-            f"{spec.value_iteration.points_per_dim}**{spec.dims[0]} = {grid} grid points per "
-            f"cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
-        ))
-    stored = figures["stored_points_per_cell"]
-    if spec.value_iteration.stored_points_per_dim is not None and stored > limits.max_grid_points:
-        faults.append(Fault(
-            "value_iteration.stored_points_per_dim",
-            f"{spec.resolved()['stored_points_per_dim']}**{spec.dims[0]} = {stored} stored grid points "
-            f"per cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
-        ))
-    if figures["steps"] > limits.max_steps:
-        faults.append(Fault(
-            "monte_carlo",
-            f"an estimated {figures['steps']:.3g} simulated steps (systems x thetas x policies "
-            f"x trials x horizon, plus the closed loop) exceed the limit of "
-            f"{limits.max_steps:.3g} (VOI_SWEEP_MAX_STEPS)",
-        ))
-    if faults:
-        raise LimitError(faults, figures)
-    return figures
 
 
 def load_spec(source: Any, *, limits=None) -> SweepSpec:

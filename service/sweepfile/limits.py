@@ -1,0 +1,186 @@
+"""What a sweep asks for, and the limits it must stay within.
+
+``estimate`` gives a sweep's work and memory; ``check_limits`` refuses a valid sweep over
+the configured ``service.config.Limits``, naming the variable that sets each limit.
+``check_expansion`` counts the systems templates expand to before any is expanded, and
+``value_iteration_faults`` refuses the systems whose value iteration is sure to fail (a
+grid over its memory, too many dimensions, no noise), both while the file is validated.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from service.sweepfile.faults import Fault, LimitError, _Faults, _LimitFaults
+from workers.model import derive
+from workers.settings import stored_points_per_dim
+
+__all__ = ["EXPANSION_CEILING", "estimate", "check_limits", "check_expansion", "value_iteration_faults"]
+
+EXPANSION_CEILING = 100_000
+"""Systems the templates of one sweep may expand to when no ``Limits`` are given (with
+limits, ``max_systems`` applies). Counted before anything is expanded."""
+
+
+def check_expansion(counts: list[tuple[int, int]], maximum: int | None) -> None:
+    """Refuse, before expanding anything, templates that give too many systems.
+
+    Parameters
+    ----------
+    counts : list of (int, int)
+        (place in the file's ``systems``, systems that entry expands to).
+    maximum : int or None
+        ``Limits.max_systems``; None: ``EXPANSION_CEILING``.
+    """
+    total = sum(count for _, count in counts)
+    ceiling = EXPANSION_CEILING if maximum is None else maximum
+    if total <= ceiling:
+        return
+    largest = sorted((count, index) for index, count in counts if count > 1)[::-1][:3]
+    detail = ", ".join(f"systems[{index}] gives {count}" for count, index in largest)
+    if maximum is None:
+        fault = Fault("systems", f"the templates expand to {total} systems ({detail}), over the "
+                                 f"{EXPANSION_CEILING} any sweep may hold")
+        raise _Faults([fault])
+    fault = Fault("systems", f"{total} systems after expanding the templates ({detail}) exceed the "
+                             f"limit of {maximum} (VOI_SWEEP_MAX_SYSTEMS)")
+    raise _LimitFaults([fault], {"systems": total})
+
+
+def value_iteration_faults(spec, systems) -> list[Fault]:
+    """Each system whose value iteration is sure to fail, refused before anything runs.
+
+    Refused: Xi = 0 (nothing to schedule), a visited subspace of more than
+    ``MAX_REACHABLE_DIM`` dimensions, and a grid whose memory exceeds
+    ``MAX_MEMORY_BYTES`` (``least_grid``: with ``half_width`` the grid itself, else the
+    first box at the coarsest spacing, which grows with theta, so the largest theta
+    speaks for all). A fault that recurs in a template is reported once, with the count
+    of the others.
+    """
+    from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_REACHABLE_DIM, SingularNoiseError,
+                                         least_grid)
+
+    settings, theta = spec.value_iteration, float(spec.thetas[-1])
+    # the setting that sizes the grid, when one does: its node count, else its box
+    where = ("value_iteration.points_per_dim" if settings.points_per_dim is not None
+             else "value_iteration.half_width" if settings.half_width is not None else None)
+    first: dict[tuple[int, str], list] = {}
+    for system in systems:
+        try:
+            grid = least_grid(derive(system.plant), theta, delay=spec.delay,
+                              points_per_dim=settings.points_per_dim, half_width=settings.half_width)
+        except SingularNoiseError as error:
+            kind, fault = "noise", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {error}")
+        else:
+            if grid.reachable_dim > MAX_REACHABLE_DIM:
+                kind, fault = "dimension", Fault(f"systems[{system.entry}]", (
+                    f"system {system.label!r}: its estimation error moves in {grid.reachable_dim} "
+                    f"dimensions (n = {system.dims[0]}); value iteration supports at most "
+                    f"{MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
+                    f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM}"))
+            elif grid.bytes > MAX_MEMORY_BYTES:
+                asked = "asks for" if grid.exact else "needs at least"
+                hint = ("fewer points_per_dim" if settings.points_per_dim is not None
+                        else "a smaller half_width" if settings.half_width is not None
+                        else "a smaller theta, or a half_width")
+                kind, fault = "memory", Fault(where or f"systems[{system.entry}]", (
+                    f"system {system.label!r} at theta {theta:.6g}: value iteration {asked} "
+                    f"{grid.describe()}, over its limit of {MAX_MEMORY_BYTES / 2**30:g} GiB; "
+                    f"try {hint}"))
+            else:
+                continue
+        key = (system.entry, kind)
+        if key in first:
+            first[key][1] += 1
+        else:
+            first[key] = [fault, 0]
+    faults = []
+    for fault, more in first.values():
+        if more:
+            fault = Fault(fault.location, f"{fault.reason} (and {more} more systems of this entry)")
+        faults.append(fault)
+    if where is not None:  # one grid setting for every system: say it once
+        faults = [fault for index, fault in enumerate(faults)
+                  if fault.location != where or all(f.location != where for f in faults[:index])]
+    return faults
+
+
+def estimate(spec) -> dict[str, Any]:
+    """The work and memory a sweep asks for.
+
+    Returns
+    -------
+    dict
+        ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
+        systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
+        product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
+        None when the solver chooses; ``stored_points_per_cell``: the points each cell's
+        h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
+        functions (h, Eh, voi in float64).
+    """
+    n = spec.dims[0]
+    systems, thetas = len(spec.systems), len(spec.thetas)
+    policies = len(spec.monte_carlo.policies)
+    cells = systems * thetas
+    steps = cells * policies * spec.monte_carlo.trials * spec.monte_carlo.horizon
+    if spec.closed_loop is not None:
+        steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
+    points = spec.value_iteration.points_per_dim
+    stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
+    return {
+        "systems": systems,
+        "thetas": thetas,
+        "cells": cells,
+        "policies": policies,
+        "steps": steps,
+        "grid_points_per_cell": None if points is None else points**n,
+        "stored_points_per_cell": stored**n,
+        "stored_bytes": cells * 3 * stored**n * 8,
+    }
+
+
+def check_limits(spec, limits) -> dict[str, Any]:
+    """Refuse a sweep over a limit; return the estimate otherwise.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    limits : service.config.Limits or any object with its ``max_*`` attributes
+
+    Raises
+    ------
+    LimitError
+        With one fault per exceeded limit, quoting the estimate and the variable
+        that sets the limit.
+    """
+    figures = estimate(spec)
+    faults = []
+    if figures["systems"] > limits.max_systems:
+        faults.append(Fault("systems", f"{figures['systems']} systems exceed the limit of "
+                                       f"{limits.max_systems} (VOI_SWEEP_MAX_SYSTEMS)"))
+    if figures["thetas"] > limits.max_thetas:
+        faults.append(Fault("theta", f"{figures['thetas']} theta values exceed the limit of "
+                                     f"{limits.max_thetas} (VOI_SWEEP_MAX_THETAS)"))
+    grid = figures["grid_points_per_cell"]
+    if grid is not None and grid > limits.max_grid_points:
+        faults.append(Fault(
+            "value_iteration.points_per_dim",
+            f"{spec.value_iteration.points_per_dim}**{spec.dims[0]} = {grid} grid points per "
+            f"cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
+        ))
+    stored = figures["stored_points_per_cell"]
+    if spec.value_iteration.stored_points_per_dim is not None and stored > limits.max_grid_points:
+        faults.append(Fault(
+            "value_iteration.stored_points_per_dim",
+            f"{spec.value_iteration.stored_points_per_dim}**{spec.dims[0]} = {stored} stored grid points "
+            f"per cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
+        ))
+    if figures["steps"] > limits.max_steps:
+        faults.append(Fault(
+            "monte_carlo",
+            f"an estimated {figures['steps']:.3g} simulated steps (systems x thetas x policies "
+            f"x trials x horizon, plus the closed loop) exceed the limit of "
+            f"{limits.max_steps:.3g} (VOI_SWEEP_MAX_STEPS)",
+        ))
+    if faults:
+        raise LimitError(faults, figures)
+    return figures

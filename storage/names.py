@@ -1,0 +1,110 @@
+"""The dataset's names: its dims, coordinates and variables (SPEC.md, "The dataset").
+
+A leaf module with no imports, so that both sides name the variables from one list:
+``storage.dataset`` lays them out, ``workers.tasks`` fills them, and the sweep file keeps
+them from being taken by a template's parameters (``service.sweepfile``). Each mapping
+gives a variable's name and its description, the ``description`` attribute it is
+stored with.
+"""
+
+__all__ = [
+    "PARAMETER_ROLE",
+    "LOSS",
+    "DIMS",
+    "SYSTEM_MATRICES",
+    "SYSTEM_SCALARS",
+    "CELL_SCALARS",
+    "CELL_FLAGS",
+    "LATER_CELL_VARIABLES",
+    "GRID_FUNCTIONS",
+    "POLICY_RESULTS",
+    "CURVES",
+    "CLOSED_LOOP",
+    "VARIABLES",
+    "QUERY_NAMES",
+]
+
+PARAMETER_ROLE = "plant parameter"
+"""The ``role`` attribute of a parameter coordinate."""
+
+SYSTEM_MATRICES = {
+    "A": "state transition matrix",
+    "B": "input matrix",
+    "C": "output matrix",
+    "W": "process noise covariance",
+    "V": "measurement noise covariance",
+    "Q": "state weight",
+    "R": "input weight",
+    "S": "LQR Riccati solution",
+    "L": "LQR gain, u = -L xc",
+    "Sigma": "L'GL, stage weight of the delay-free variant",
+    "M": "A' Sigma A, stage weight with the one-step delay",
+    "P_prior": "Kalman prediction covariance",
+    "P_post": "Kalman filtering covariance, covariance of x - xs",
+    "K": "steady Kalman gain",
+    "Xi": "covariance of the mismatch noise xi",
+}
+SYSTEM_SCALARS = {
+    "base": "tr(SW) + tr(M P_post) + tr(Sigma W): the part of Psi no schedule changes",
+}
+CELL_SCALARS = {
+    "J_opt": "J*, optimal average scheduling cost from value iteration",
+    "J_low": "lower end of the value-iteration bracket of J*",
+    "J_high": "upper end of the value-iteration bracket of J*",
+    "Psi_opt": "base + J_opt, optimal total average cost",
+    "vi_iterations": "value-iteration iterations",
+    "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
+    "eta_low": "smallest e'Me on the interpolated VoI = 0 boundary of the send region",
+    "eta_high": "largest e'Me on the interpolated VoI = 0 boundary of the send region",
+}
+CELL_FLAGS = {
+    "vi_converged": "value iteration met its tolerance",
+    "vi_resolved": "value iteration's automatic grid is as fine as its accuracy rules ask "
+                   "(where False, a bound stopped it and J_opt may be off by more than 1e-4)",
+    "done": "the cell is finished; trust its values only where this is True",
+}
+LATER_CELL_VARIABLES = frozenset({"vi_resolved"})
+"""Cell variables added after stores were first laid out: a store laid out without one
+takes its cells without it (``Schema.prepare_cell``), so that it still resumes."""
+GRID_FUNCTIONS = {
+    "h": "relative value function h(e) on the grid",
+    "Eh": "E h(Ae + xi) on the grid",
+    "voi": "value of information VoI(e) on the grid; send where >= 0",
+}
+POLICY_RESULTS = {
+    "cost": "Monte Carlo average cost J at the policy's best parameter (attrs methods: how)",
+    "cost_std": "standard deviation of one run's average cost over horizon steps",
+    "cost_se": "standard error of the average cost",
+    "rate": "average transmission rate",
+    "regulation": "average of (1 - delta) e'Me; cost = theta * rate + regulation",
+    "param": "the policy's best parameter (eta, or N for periodic; NaN when it has none)",
+}
+CURVES = {
+    "curve_param": "searched parameter values",
+    "curve_cost": "average cost along the search curve",
+    "curve_rate": "transmission rate along the search curve",
+    "curve_regulation": "regulation cost along the search curve",
+}
+CLOSED_LOOP = {
+    "cl_psi": "closed-loop simulated total average cost Psi",
+    "cl_psi_se": "standard error of cl_psi",
+    "cl_lqg": "closed-loop average of x'Qx + u'Ru (cl_psi = cl_lqg + theta * cl_rate)",
+    "cl_rate": "closed-loop transmission rate",
+}
+
+
+LOSS = "loss"
+"""The coordinate along ``system`` holding each system's drop probability (0 when lossless).
+Where the systems' losses differ it is a parameter of the sweep (role ``PARAMETER_ROLE``)."""
+
+DIMS = ("system", "theta", "policy", "k", "row", "col")
+"""The dims of every dataset, besides the grid dims g0..g{n-1}."""
+
+VARIABLES = frozenset({
+    *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *CELL_FLAGS, *GRID_FUNCTIONS,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP,
+})
+"""Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""
+
+QUERY_NAMES = frozenset({"format"})
+"""The REST data route's own query parameters: no coordinate may take these names."""
