@@ -60,6 +60,7 @@ from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
+from storage.names import LOSS
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
@@ -215,8 +216,8 @@ def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, para
 
 def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
     """The kinds ``dataset`` can draw: every sweep's, then those its parameters allow."""
-    count = len(parameter_names(dataset))
-    return SWEEP_KINDS + PARAMETER_KINDS[:min(count, 2)]
+    values = {name: np.asarray(dataset[name].values, dtype=float) for name in parameter_names(dataset)}
+    return SWEEP_KINDS + PARAMETER_KINDS[:min(len(_independent(values)), 2)]
 
 
 def render_png(dataset: xr.Dataset, kind: str, **selection) -> bytes:
@@ -821,11 +822,13 @@ class _Parametric:
             raise SelectionError("kind", f"{kind!r} draws results against plant parameters, and this "
                                          "sweep has none (a system template in the sweep file gives them)")
         needed = 2 if kind == "heatmap" else 1
-        if len(self.names) < needed:
-            raise SelectionError("kind", f"'heatmap' needs two plant parameters; this sweep has only "
-                                         f"{self.names[0]!r} (draw it with kind 'parameter')")
         self.values = {name: np.asarray(sweep.dataset[name].values, dtype=float) for name in self.names}
-        self.drawn = self._checked_drawn(parameter, needed)
+        independent = _independent(self.values)
+        if len(independent) < needed:
+            raise SelectionError("kind", f"'heatmap' needs two plant parameters, one not a function of "
+                                         f"the other; this sweep has only {independent[0]!r} (draw it "
+                                         f"with kind 'parameter')")
+        self.drawn = self._checked_drawn(parameter, needed, independent)
         self.t = (len(sweep.thetas) // 2 if theta is None
                   else int(np.abs(sweep.thetas - theta).argmin()))
         self.theta = float(sweep.thetas[self.t])
@@ -834,9 +837,9 @@ class _Parametric:
         self.templates = [label.rsplit("[", 1)[0] if label.endswith("]") else label
                           for label in sweep.labels]
 
-    def _checked_drawn(self, parameter, needed: int) -> list[str]:
+    def _checked_drawn(self, parameter, needed: int, independent: list[str]) -> list[str]:
         if parameter is None:
-            return self.names[:needed]
+            return independent[:needed]
         drawn = [parameter] if isinstance(parameter, str) else list(parameter)
         if len(drawn) != needed or len(set(drawn)) != needed:
             raise SelectionError("parameter", f"give {needed} distinct parameter name"
@@ -876,7 +879,10 @@ class _Parametric:
         """(legend label, systems sorted by the first drawn parameter) per value of the
         parameters not drawn, and per template."""
         x = self.values[self.drawn[0]]
-        others = [name for name in self.names if name not in self.drawn and name not in self.fixed]
+        # a parameter the drawn ones fix (a loss "q" drawn against q) does not split the lines
+        drawn = [self.values[name][self.systems] for name in self.drawn]
+        others = [name for name in self.names if name not in self.drawn and name not in self.fixed
+                  and not _copies(self.values[name][self.systems], drawn)]
         keys: dict[tuple, list[int]] = {}
         for s in self.systems:
             key = (self.templates[s],) + tuple(
@@ -896,6 +902,35 @@ class _Parametric:
         return f"θ = {self.theta:.4g}" + (f"; {held}" if held else "")
 
 
+def _determined(values: np.ndarray, by: list[np.ndarray]) -> bool:
+    """Whether ``values`` (one per system) is a function of the columns ``by`` (NaN a value too)."""
+    def key(value) -> float | None:
+        return None if math.isnan(value) else float(value)
+
+    seen: dict[tuple, float | None] = {}
+    for s, value in enumerate(values):
+        point = tuple(key(column[s]) for column in by)
+        if seen.setdefault(point, key(value)) != key(value):
+            return False
+    return True
+
+
+def _copies(values: np.ndarray, by: list[np.ndarray]) -> bool:
+    """Whether ``values`` varies, but only as a function of ``by``: the loss of a template's
+    ``"loss": "q"`` copies q. (A parameter of one value is no copy: it names its lines.)"""
+    return np.unique(values[np.isfinite(values)]).size > 1 and _determined(values, by)
+
+
+def _independent(values: dict[str, np.ndarray]) -> list[str]:
+    """The parameters, in order, without the copies of those before (``_copies``): those a
+    figure may draw against each other."""
+    kept: list[str] = []
+    for name, column in values.items():
+        if not _copies(column, [values[other] for other in kept]):
+            kept.append(name)
+    return kept
+
+
 def _finite(name: str, given) -> float:
     try:
         value = math.nan if isinstance(given, bool) else float(given)
@@ -904,6 +939,10 @@ def _finite(name: str, given) -> float:
     if not math.isfinite(value):
         raise SelectionError(name, f"must be a finite number, got {given!r}")
     return value
+
+
+def _axis_label(name: str) -> str:
+    return "loss (drop probability)" if name == LOSS else f"plant parameter {name}"
 
 
 def _parameter_axis(axes, name: str, values: np.ndarray, which: str = "x") -> None:
@@ -915,7 +954,7 @@ def _parameter_axis(axes, name: str, values: np.ndarray, which: str = "x") -> No
             set_ticks = axes.set_xticks if which == "x" else axes.set_yticks
             set_ticks(values, [f"{value:g}" for value in values])
             set_ticks([], minor=True)
-    (axes.set_xlabel if which == "x" else axes.set_ylabel)(f"plant parameter {name}")
+    (axes.set_xlabel if which == "x" else axes.set_ylabel)(_axis_label(name))
 
 
 def _parametric(sweep: _Sweep, kind: str, theta, parameter, policy, at) -> Figure:
@@ -1025,7 +1064,7 @@ def _heatmap(sweep: _Sweep, chosen: _Parametric, policy: str | None) -> Figure:
         for which, (name, values, log) in enumerate(((x_name, xs, logs[0]), (y_name, ys, logs[1]))):
             if log:
                 (axes.set_xscale if which == 0 else axes.set_yscale)("log")
-            (axes.set_xlabel if which == 0 else axes.set_ylabel)(f"plant parameter {name}")
+            (axes.set_xlabel if which == 0 else axes.set_ylabel)(_axis_label(name))
         axes.set_xlim(x_edges[0], x_edges[-1])
         axes.set_ylim(y_edges[0], y_edges[-1])
         for values, set_ticks in ((xs, axes.set_xticks), (ys, axes.set_yticks)):

@@ -343,6 +343,7 @@ class _Row:
     """One (system, theta) cell of the summary table."""
 
     system: str
+    loss: float
     theta: float
     done: bool
     J_opt: float
@@ -360,6 +361,9 @@ class _Summary:
     J_decimals: int
     cost_decimals: list[int]
     """Decimal places of each column: one precision per column."""
+    lossy: bool = False
+    """Whether a system has a loss: then the table shows each system's."""
+    loss_decimals: int = 0
 
 
 def _significant_decimals(values: np.ndarray, digits: int) -> int:
@@ -398,20 +402,23 @@ def _summary(store: ZarrStore) -> _Summary:
     cost = store.read("cost", shown).values
     cost_se = store.read("cost_se", shown).values
     done = store.read("done", shown).values
+    # a store laid out before the loss existed has no loss coordinate: lossless
+    losses = np.asarray(lazy["loss"].values if "loss" in lazy.coords else np.zeros(systems), dtype=float)
     rows = []
     for s, label in enumerate(J_opt["system"].values):
         for t, theta in enumerate(J_opt["theta"].values):
             costs = [(float(c), float(e)) for c, e in zip(cost[s, t], cost_se[s, t])]
             finite = [(c, p) for p, (c, _) in enumerate(costs) if math.isfinite(c)]
-            rows.append(_Row(system=str(label), theta=float(theta), done=bool(done[s, t]),
-                             J_opt=float(J_opt.values[s, t]), costs=costs,
+            rows.append(_Row(system=str(label), loss=float(losses[s]), theta=float(theta),
+                             done=bool(done[s, t]), J_opt=float(J_opt.values[s, t]), costs=costs,
                              best=min(finite)[1] if finite else None))
     return _Summary(policies=[str(p) for p in lazy["policy"].values],
                     rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas,
                     theta_decimals=_exact_decimals(np.asarray(J_opt["theta"].values, dtype=float)),
                     J_decimals=_significant_decimals(np.asarray(J_opt.values, dtype=float), 4),
                     cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
-                                   for p in range(cost.shape[-1])])
+                                   for p in range(cost.shape[-1])],
+                    lossy=bool(np.any(losses > 0)), loss_decimals=_exact_decimals(losses))
 
 
 def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
