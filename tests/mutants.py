@@ -312,6 +312,38 @@ MUTANTS = (
         (("service/client.py", 'bar.reset(total=counts["total"])', 'bar.total = counts["total"]'),),
         ("tests/test_client.py::test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs",),
     ),
+    Mutant(
+        "cell_problem_without_the_loss",
+        "a sweep's cells solve the lossless problem whatever their system's loss",
+        (("workers/settings.py",
+          "return Problem(model, self.thetas[theta_index], self.delay, self.losses[system])",
+          "return Problem(model, self.thetas[theta_index], self.delay)"),),
+        ("tests/test_lossy_sweep.py::test_each_cell_solves_its_systems_loss",),
+    ),
+    Mutant(
+        "critical_loss_accepted",
+        "a hand-written system's loss beyond 1/rho(A)^2 passes the sweep file",
+        (("service/sweepfile/document.py",
+          "        _check_critical(model, self.loss)\n        return self",
+          "        return self"),),
+        ("tests/test_spec.py::test_the_critical_loss_is_refused_with_both_numbers",),
+    ),
+    Mutant(
+        "swept_loss_not_a_parameter",
+        "a swept loss is stored but cannot be selected or drawn against",
+        (("storage/dataset.py",
+          '**({"role": PARAMETER_ROLE} if np.unique(losses).size > 1 else {}),',
+          "**{},"),),
+        ("tests/test_lossy_sweep.py::test_rest_and_the_client_select_by_loss",),
+    ),
+    Mutant(
+        "loss_copy_splits_the_parameter_lines",
+        "the parameter figure against q draws one line per loss, when the loss is q itself",
+        (("service/plots.py",
+          "and not _copies(self.values[name][self.systems], drawn)]",
+          "]"),),
+        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
+    ),
 )
 
 

@@ -274,8 +274,9 @@ def test_csv_selection_has_a_row_per_value_with_its_coordinates(http, server, do
     response = http.get(f"/sweeps/{done_sweep}/data/cost", params={"theta": 0.5, "format": "csv"})
     assert response.headers["content-type"].startswith("text/csv")
     frame = pd.read_csv(io.StringIO(response.text))
-    assert list(frame.columns) == ["theta", "system", "policy", "cost"]
-    assert len(frame) == 2 * 6 and (frame.theta == 0.5).all()
+    # each row says the loss its system was solved under (0: this sweep is lossless)
+    assert list(frame.columns) == ["theta", "system", "policy", "loss", "cost"]
+    assert len(frame) == 2 * 6 and (frame.theta == 0.5).all() and (frame.loss == 0).all()
     for row in frame.itertuples():
         assert row.cost == float(local.cost.sel(system=row.system, theta=0.5, policy=row.policy))
 

@@ -108,7 +108,8 @@ def test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_
     drawn = figure(lossy, "parameter", parameter="loss")
     axes = drawn.axes[0]
     assert axes.get_xlabel() == "loss (drop probability)"
-    (line,) = [line for line in axes.get_lines() if not line.get_label().startswith("_")][:1]
+    # one line: q is the loss itself, so it names no lines of its own
+    (line,) = [line for line in axes.get_lines() if not line.get_label().startswith("_")]
     assert line.get_xdata().tolist() == LOSSES
     # at the middle theta, J* of each loss
     np.testing.assert_allclose(line.get_ydata(), lossy.J_opt.sel(theta=THETAS[len(THETAS) // 2]).values)

@@ -747,3 +747,68 @@ def test_a_huge_template_is_refused_before_it_is_expanded(paper):
     assert raised.value.estimate == {"systems": 10**12 + 1}
     with pytest.raises(SpecError, match=f"over the {EXPANSION_CEILING} any sweep may hold"):
         load_spec(with_systems(paper, huge))
+
+
+# --- the loss ------------------------------------------------------------------------------
+
+def test_a_systems_loss_defaults_to_zero_and_is_left_out_of_a_lossless_document(paper):
+    spec = load_spec(paper)
+    assert spec.settings().losses == (0.0,)
+    # the document of a lossless sweep is as it was before the loss: its old stores resume
+    assert "loss" not in spec.model_dump(mode="json")["systems"][0]
+    lossy = load_spec(with_systems(paper, dict(paper["systems"][0], loss=0.1)))
+    assert lossy.settings().losses == (0.1,)
+    assert lossy.model_dump(mode="json")["systems"][0]["loss"] == 0.1
+
+
+@pytest.mark.parametrize("loss, reason", [(1, "must be in [0, 1)"), (-0.1, "must be in [0, 1)"),
+                                          (True, "valid number"), ("0.1", "valid number")])
+def test_a_loss_outside_0_1_or_not_a_number_is_refused_at_its_place(paper, loss, reason):
+    faults = faults_of(with_systems(paper, scalar_system(), scalar_system("b", loss=loss)))
+    assert [f.location for f in faults] == ["systems[1].loss"], faults
+    assert reason in faults[0].reason
+
+
+def test_the_critical_loss_is_refused_with_both_numbers(paper):
+    # A = 1.3 on the paper's plant: the critical drop probability is 1 / 1.3**2 = 0.5917
+    assert_only_fault(with_systems(paper, dict(paper["systems"][0], loss=0.6)), "systems[0].loss",
+                      "0.6 reaches the critical drop probability 1/rho(A)^2 = 0.592 (rho(A) = 1.3)")
+    assert load_spec(with_systems(paper, dict(paper["systems"][0], loss=0.59))).settings().losses == (0.59,)
+
+
+def test_a_templates_loss_is_an_expression_of_its_parameters(paper):
+    template = pole_template(loss="q / 2", parameters={"a": [1.1, 1.2], "q": [0, 0.2, 0.4]})
+    template["W"] = "0.001 * I"
+    spec = load_spec(with_systems(paper, paper["systems"][0], template))
+    assert spec.labels[1:4] == ["pole[a=1.1,q=0]", "pole[a=1.1,q=0.2]", "pole[a=1.1,q=0.4]"]
+    settings = spec.settings()
+    assert settings.losses == (0.0, 0.0, 0.1, 0.2, 0.0, 0.1, 0.2)
+    assert settings.resolved()["loss"] == list(settings.losses)
+    from workers.model import derive
+    problem = settings.problem(derive(spec.systems[3].plant), 3, 1)
+    assert (problem.loss, problem.theta, problem.delay) == (0.2, settings.thetas[1], "one-step")
+
+
+@pytest.mark.parametrize("loss, parameters, location, reason", [
+    ("r", {"a": [1.1]}, "systems[0].loss", "unknown name 'r' (parameters: a)"),
+    ("q * I", {"a": [1.1], "q": [0.1]}, "systems[0].loss", "not a matrix"),
+    ("q", {"a": [1.1], "q": [0.1, 1.5]}, "systems[0].loss", "template 'pole' at a=1.1, q=1.5: must be in [0, 1)"),
+    ("q", {"a": [1.2, 1.5], "q": [0.5]}, "systems[0].loss", "at a=1.5, q=0.5: 0.5 reaches the critical"),
+])
+def test_a_templates_bad_loss_is_refused_at_its_place(paper, loss, parameters, location, reason):
+    template = pole_template(loss=loss, parameters=parameters)
+    template["W"] = "0.001 * I"
+    faults = faults_of(with_systems(paper, template))
+    assert [f.location for f in faults] == [location], faults
+    assert reason in faults[0].reason, faults[0]
+
+
+def test_loss_is_a_reserved_parameter_name(paper):
+    template = pole_template(A=[["loss", 0], [0, -1.1]], parameters={"loss": [1.1], "w": [1e-3]})
+    assert_only_fault(with_systems(paper, template), "systems[0].parameters.loss", "reserved")
+
+
+def test_voi_lossless_may_be_asked_for_and_is_not_a_default(paper):
+    assert "voi_lossless" not in load_spec(paper).monte_carlo.policies
+    asked = dict(paper, monte_carlo={"policies": ["voi", "voi_lossless"]})
+    assert load_spec(asked).settings().policies == ("voi", "voi_lossless")

@@ -200,7 +200,7 @@ class SystemSpec(_Section):
     V: Matrix
     Q: Matrix
     R: Matrix
-    loss: float = Field(default=0.0, exclude_if=_lossless)
+    loss: StrictFloat = Field(default=0.0, exclude_if=_lossless)
 
     _loss = field_validator("loss")(_checked_loss)
 
@@ -423,7 +423,7 @@ class SystemTemplate(_Section):
     Q: TemplateMatrix
     R: TemplateMatrix
     parameters: dict[str, ParameterValues]
-    loss: Union[float, str] = Field(default=0.0, exclude_if=_lossless)
+    loss: Union[StrictFloat, str] = Field(default=0.0, exclude_if=_lossless)
 
     _slots: dict = PrivateAttr(default_factory=dict)
     _loss: Expression | None = PrivateAttr(default=None)
