@@ -346,13 +346,17 @@ def _panels(result: Figure, count: int, *, sharey: bool = False):
 
 def _value_cell(sweep: _Sweep, system: int | None, theta: float | None) -> tuple[int, int | None]:
     """The system and theta positions of the cell ``value`` draws: the system's finished
-    cell nearest ``theta`` (default: the middle theta); None for a system with none."""
+    and solved cell nearest ``theta`` (default: the middle theta); None for a system with
+    none."""
     s = 0 if system is None else system
-    finished = np.flatnonzero(sweep.done[s])
-    if finished.size == 0:
+    # a cell done without a solution (as stores were written before a failed value
+    # iteration failed its cell) has no grid: NaN from its first point
+    first_point = sweep.dataset["grid_e0"].isel(system=s, g0=0).values
+    solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))
+    if solved.size == 0:
         return s, None
     target = float(np.median(sweep.thetas)) if theta is None else theta
-    return s, int(finished[np.argmin(np.abs(sweep.thetas[finished] - target))])
+    return s, int(solved[np.argmin(np.abs(sweep.thetas[solved] - target))])
 
 
 def _off_cell(sweep: _Sweep, t: int, theta: float | None) -> bool:
@@ -363,6 +367,9 @@ def _off_cell(sweep: _Sweep, t: int, theta: float | None) -> bool:
 def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     s, t = _value_cell(sweep, system, theta)
     title = "h and E h(Ae + ξ)"
+    if t is None and sweep.done[s].any():
+        return _notice(sweep, title, f"value iteration solved no finished cell of system "
+                                     f"'{sweep.labels[s]}' (the sweep's errors say why)")
     if t is None:
         return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
     cell = sweep.dataset.isel(system=s, theta=t)

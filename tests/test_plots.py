@@ -28,6 +28,7 @@ from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from workers.spec import load_spec
 from service.coordinator import template_for
+from workers import tasks
 from workers.tasks import cells_task, settings_of, system_task
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -121,6 +122,46 @@ def empty(paper_sweep):
 def scalar():
     sweep = computed(sweep_file(SCALAR_SYSTEM, [0.2, 1.0]))
     return dataset_of(sweep, all_cells(sweep))
+
+
+def failing_value_iteration(document: dict, fails) -> xr.Dataset:
+    """Every cell of ``document`` computed and finished, but value iteration raising as a
+    1e308 box does (OverflowError) at each theta where ``fails(theta)``; the dataset."""
+    solve = tasks.solve
+
+    def solve_or_overflow(model, theta, **options):
+        if fails(theta):
+            raise OverflowError("(34, 'Numerical result out of range')")
+        return solve(model, theta, **options)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(tasks, "solve", solve_or_overflow)
+        spec = load_spec(document)
+        settings = settings_of(spec)
+        systems = [system_task(settings, index, plant) for index, plant in enumerate(spec.plants())]
+        outcomes = [outcome for system in systems
+                    for outcome in cells_task(settings, system, range(len(settings.thetas)))]
+    assert all(outcome.error is None and outcome.partial for outcome in outcomes if fails(
+        settings.thetas[outcome.theta]))
+    return dataset_of(SimpleNamespace(spec=spec, settings=settings, systems=systems, outcomes=outcomes),
+                      [(o.system, o.theta, o.values) for o in outcomes])
+
+
+# a template over two plant parameters, so that every kind can be drawn
+POLE_SYSTEM = {"label": "pole", "A": "a", "B": 1, "C": 1, "W": "w", "V": 0.01, "Q": 1, "R": 1,
+               "parameters": {"a": [1.1, 1.3], "w": [0.005, 0.02]}}
+
+
+@pytest.fixture(scope="module")
+def unsolved():
+    """A finished sweep whose value iteration failed in every cell."""
+    return failing_value_iteration(sweep_file(POLE_SYSTEM, [0.5, 1.0, 2.0]), lambda theta: True)
+
+
+@pytest.fixture(scope="module")
+def partly_solved():
+    """A finished sweep whose value iteration failed at theta 1 and 2, not at 0.5."""
+    return failing_value_iteration(sweep_file(POLE_SYSTEM, [0.5, 1.0, 2.0]), lambda theta: theta > 0.7)
 
 
 def three_state(points: int = 7, used: int = 5):
@@ -259,6 +300,25 @@ def test_empty_dataset_says_no_finished_cells_yet(empty, kind):
     assert NOTICE in all_text(drawn)
     assert "0 of 3 cells done" in all_text(drawn)
     assert png_image(render_png(empty, kind)).shape[:2] == expected_pixels(drawn)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("cells", ["unsolved", "partly_solved"])
+def test_cells_without_a_solution_still_draw(request, cells, kind):
+    # value's default cell (the middle theta) is one whose value iteration failed
+    drawn = figure(request.getfixturevalue(cells), kind)
+    assert png_image(png_of(drawn)).shape[:2] == expected_pixels(drawn)
+
+
+def test_value_of_no_solved_cell_says_so(unsolved):
+    text = all_text(figure(unsolved, "value", theta=0.5))
+    assert "value iteration solved no finished cell of system 'pole[a=1.1,w=0.005]'" in text
+
+
+def test_value_draws_the_solved_cell_nearest_a_failed_one(partly_solved):
+    title = figure(partly_solved, "value", theta=2.0).get_suptitle()
+    assert "θ = 0.5 " in title and "solved cell nearest to θ = 2" in title
+    assert "θ = 0.5 " in figure(partly_solved, "value").get_suptitle()
 
 
 def test_save_plot_writes_the_png_and_returns_its_path(paper, tmp_path):
