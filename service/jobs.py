@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import errno
 import fcntl
-import json
 import logging
 import os
 import sqlite3
@@ -38,7 +37,7 @@ from service.coordinator import run, template_for
 from service.errors import InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.registry import TERMINAL
-from workers.spec import SweepSpec, load_spec
+from workers.spec import SweepSpec, load_spec, read_document
 from workers.tasks import settings_of
 
 __all__ = ["DataRootBusy", "DataRootLock", "Sweeps"]
@@ -201,7 +200,7 @@ class Sweeps:
     def submit(self, document: Mapping[str, Any] | bytes) -> SweepRecord:
         """Validate a sweep file, register it, lay out its store, and queue it.
 
-        ``document`` is the parsed file or its JSON bytes, never a str: ``load_spec``
+        ``document`` is the parsed file or its JSON bytes, never a str: ``read_document``
         would read a str that is not JSON text as a path on this machine.
 
         Raises
@@ -211,9 +210,10 @@ class Sweeps:
         """
         if not isinstance(document, (Mapping, bytes)):
             raise TypeError(f"a sweep file as a mapping or bytes, not {type(document).__name__}")
-        spec = load_spec(document, limits=self.limits)
-        # the file as sent (load_spec has parsed it once already, so this cannot fail)
-        sweep = dict(document) if isinstance(document, Mapping) else json.loads(document)
+        # the file as sent, parsed once, within bounds (UTF-8, nesting, number sizes)
+        sweep = dict(document) if isinstance(document, Mapping) else \
+            read_document(document, limits=self.limits)
+        spec = load_spec(sweep, limits=self.limits)
         # The store first: once registered, the sweep may be started by any thread.
         sweep_id = uuid.uuid4()
         try:
