@@ -20,9 +20,14 @@ from workers.spec import (
     SweepSpec,
     check_limits,
     estimate,
+    MAX_CURVE_POINTS,
+    MAX_NESTING,
+    MAX_NUMBER_LENGTH,
     load_spec,
+    read_document,
     stored_points_per_dim,
 )
+from bad_bodies import BAD_BODIES, SWEEP, with_raw
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper.json"
 
@@ -309,6 +314,13 @@ def test_zero_trials_is_refused(paper):
     assert_only_fault(paper, "monte_carlo.trials", "greater than or equal to 1")
 
 
+def test_more_curve_points_than_the_bound_are_refused(paper):
+    paper["monte_carlo"]["parameters"] = MAX_CURVE_POINTS
+    load_spec(paper)
+    paper["monte_carlo"]["parameters"] = 10**12  # the store's k coordinate alone: 8 TB
+    assert_only_fault(paper, "monte_carlo.parameters", f"less than or equal to {MAX_CURVE_POINTS}")
+
+
 def test_negative_seed_is_refused(paper):
     paper["monte_carlo"]["seed"] = -1
     assert_only_fault(paper, "monte_carlo.seed", "greater than or equal to 0")
@@ -347,6 +359,38 @@ def test_misspelled_key_is_refused(paper):
 def test_invalid_json_text_is_refused():
     faults = faults_of('{"systems": [}')
     assert len(faults) == 1 and "not valid JSON" in faults[0].reason
+
+
+@pytest.mark.parametrize("bad", BAD_BODIES, ids=[bad.name for bad in BAD_BODIES])
+def test_a_body_beyond_the_parsers_bounds_is_refused_at_its_place(bad):
+    with pytest.raises(SpecError) as raised:
+        read_document(bad.body)
+    faults = [(fault.location or "body", fault.reason) for fault in raised.value.faults]
+    assert {field for field, _ in faults} == {bad.field}, faults
+    assert bad.words in faults[0][1], faults
+
+
+@pytest.mark.parametrize("bad", BAD_BODIES, ids=[bad.name for bad in BAD_BODIES])
+def test_a_file_beyond_the_parsers_bounds_is_refused_as_its_bytes_are(bad, tmp_path):
+    path = tmp_path / "sweep.json"
+    path.write_bytes(bad.body)
+    assert [(f.location or "body", f.reason) for f in faults_of(path)] == \
+        [(f.location or "body", f.reason) for f in faults_of(bad.body)]
+
+
+def test_the_bounds_themselves_are_read():
+    assert read_document(with_raw(("name",), b"[" * (MAX_NESTING - 1) + b"]" * (MAX_NESTING - 1)))
+    seed = read_document(with_raw(("monte_carlo", "seed"), b"7" * MAX_NUMBER_LENGTH))
+    assert seed["monte_carlo"]["seed"] == int("7" * MAX_NUMBER_LENGTH)
+    assert read_document(with_raw(("theta", 0), b"1.7e308"))["theta"][0] == 1.7e308
+    # a surrogate pair written as escapes is one character, and brackets in a string do not nest
+    named = read_document(with_raw(("name",), b'"\\ud83d\\ude00 ' + b"[" * 100 + b'"'))
+    assert named["name"] == "\U0001f600 " + "[" * 100
+
+
+def test_a_sweep_file_in_utf8_with_any_character_is_read():
+    named = load_spec(json.dumps({**SWEEP, "name": "café θ ✓"}, ensure_ascii=False).encode())
+    assert named.name == "café θ ✓"
 
 
 def test_missing_file_is_refused(tmp_path):

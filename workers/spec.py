@@ -68,7 +68,8 @@ __all__ = [
     "check_limits",
     "load_spec",
     "read_document",
-    "MAX_DEPTH",
+    "MAX_NESTING",
+    "MAX_CURVE_POINTS",
     "MAX_NUMBER_LENGTH",
     "stored_points_per_dim",
     "EXPANSION_CEILING",
@@ -105,6 +106,9 @@ dataset (a parameter becomes a coordinate of that name), besides g<i> and grid_e
 
 _PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
 _GRID_NAME = re.compile(r"g\d+|grid_e\d+")
+
+MAX_CURVE_POINTS = 10_000
+"""``monte_carlo.parameters`` at most: points per search curve (the default is 100)."""
 
 PARAMETER_DIGITS = 12
 """Parameter values are kept to this many significant digits, so that the eleven
@@ -767,7 +771,9 @@ class MonteCarloSpec(_Section):
     policies: list[Literal[POLICIES]] = Field(default=list(POLICIES), min_length=1)
     trials: int = Field(default=2000, ge=1)
     horizon: int = Field(default=1000, ge=1)
-    parameters: int = Field(default=100, ge=1)
+    # points per search curve: the store lays out K of them per cell and law (its k
+    # coordinate alone was 8 TB at K = 1e12)
+    parameters: int = Field(default=100, ge=1, le=MAX_CURVE_POINTS)
     seed: int = Field(default=0, ge=0)
     estimator: Literal[ESTIMATORS] = "renewal"
 
@@ -1247,7 +1253,7 @@ def load_spec(source: Any, *, limits=None) -> SweepSpec:
     return spec
 
 
-MAX_DEPTH = 32
+MAX_NESTING = 32
 """Arrays and objects a sweep file may nest in one another. A valid file nests at most
 five deep (``systems[0].A[0][0]``); the bound keeps a deeper one from exhausting the
 parser's stack (Python's recursion limit, near 1000)."""
@@ -1274,7 +1280,7 @@ class _Refused(NamedTuple):
 def read_document(source: Any, *, limits=None) -> Any:
     """The JSON document of a sweep file, read within bounds; not yet validated.
 
-    The bytes must be UTF-8; arrays and objects nest at most ``MAX_DEPTH`` deep
+    The bytes must be UTF-8; arrays and objects nest at most ``MAX_NESTING`` deep
     (checked before parsing); a number has at most ``MAX_NUMBER_LENGTH`` characters
     and fits a float; NaN and Infinity (not JSON) and a key given twice in one object
     are refused; a string holds Unicode characters only (no lone surrogate).
@@ -1303,9 +1309,9 @@ def read_document(source: Any, *, limits=None) -> Any:
         )
     text, faults = (raw, []) if isinstance(raw, str) else _decoded(raw)
     depth = _depth(text)
-    if depth > MAX_DEPTH:
+    if depth > MAX_NESTING:
         raise SpecError([*faults, Fault("", f"arrays and objects nest {depth} deep, over the "
-                                            f"limit of {MAX_DEPTH}")])
+                                            f"limit of {MAX_NESTING}")])
     hooks = _Hooks()
     try:
         document = hooks.loads(text)

@@ -1,0 +1,79 @@
+"""Sweep files that are refused before validation, each with the place and the words of
+its refusal: the bounds of ``workers.spec.read_document``.
+
+Each is a valid sweep file (a scalar plant, two thetas, tiny Monte Carlo) but for one
+thing, so that the refusal comes from that thing. Three of them were 500s once, and the
+connection they came on was reset: a body nested 5,000 deep (RecursionError), a seed
+of 5,000 digits (Python's int-str limit) and a latin-1 byte in the name
+(UnicodeDecodeError).
+"""
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+from workers.spec import MAX_NESTING, MAX_NUMBER_LENGTH
+
+SWEEP = {
+    "name": "tiny",
+    "systems": [{"label": "s", "A": 1.2, "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1, "R": 1}],
+    "theta": [0.5, 2.0],
+    "monte_carlo": {"trials": 50, "horizon": 100, "parameters": 10, "seed": 3},
+    "closed_loop": None,
+}
+SLOT = "\x00slot\x00"
+
+
+def with_raw(path: tuple, raw: bytes, document: dict = SWEEP) -> bytes:
+    """``document`` as JSON bytes, with the value at ``path`` written as ``raw``."""
+    copy = json.loads(json.dumps(document))
+    place = copy
+    for key in path[:-1]:
+        place = place[key]
+    place[path[-1]] = SLOT
+    return json.dumps(copy).encode().replace(json.dumps(SLOT).encode(), raw)
+
+
+class BadBody(NamedTuple):
+    name: str
+    body: bytes
+    field: str
+    """Where the refusal places the fault (``body``: the file as a whole)."""
+    words: str
+    """Words of the refusal's reason."""
+
+
+def _nested(depth: int) -> bytes:
+    return b"[" * depth + b"]" * depth
+
+
+BAD_BODIES = (
+    BadBody("nested_5000_deep", with_raw(("name",), _nested(5000)), "body", "nest 5001 deep"),
+    BadBody("nested_one_past_the_bound", with_raw(("name",), _nested(MAX_NESTING)), "body",
+            f"nest {MAX_NESTING + 1} deep, over the limit of {MAX_NESTING}"),
+    BadBody("seed_of_5000_digits", with_raw(("monte_carlo", "seed"), b"9" * 5000),
+            "monte_carlo.seed", "a number of 5000 characters, over the limit"),
+    BadBody("seed_one_digit_past_the_bound",
+            with_raw(("monte_carlo", "seed"), b"1" * (MAX_NUMBER_LENGTH + 1)),
+            "monte_carlo.seed", f"{MAX_NUMBER_LENGTH + 1} characters"),
+    BadBody("theta_of_5000_digits", with_raw(("theta", 0), b"0." + b"5" * 4998),
+            "theta[0]", "a number of 5000 characters"),
+    BadBody("latin1_byte_in_the_name", with_raw(("name",), '"café"'.encode("latin-1")),
+            "name", "not UTF-8: byte 0xe9"),
+    BadBody("latin1_byte_in_a_key", with_raw(("closed_loop",), b"null").replace(
+        b'"closed_loop"', '"clos\xe9d_loop"'.encode("latin-1")), "clos\\xe9d_loop",
+        "key not UTF-8: byte 0xe9"),
+    BadBody("latin1_byte_outside_a_string", with_raw(("name",), b"\xe9"), "body",
+            "not UTF-8: byte 0xe9 at line 1, column 10"),
+    BadBody("lone_surrogate_in_the_name", with_raw(("name",), b'"\\ud800"'), "name",
+            "\\ud800 is half of a UTF-16 surrogate pair"),
+    BadBody("NaN_theta", with_raw(("theta", 0), b"NaN"), "theta[0]", "NaN is not JSON"),
+    BadBody("Infinity_W", with_raw(("systems", 0, "W"), b"-Infinity"), "systems[0].W",
+            "-Infinity is not JSON"),
+    BadBody("1e400_horizon", with_raw(("monte_carlo", "horizon"), b"1e400"),
+            "monte_carlo.horizon", "1e400 is beyond the range of a float"),
+    BadBody("a_key_given_twice", with_raw(("name",), b'"a", "name": "b"'), "name",
+            "given 2 times in one object"),
+    BadBody("an_array", _nested(1), "body", "a sweep file is a JSON object, not an array"),
+    BadBody("a_number", b"3", "body", "a sweep file is a JSON object, not a number"),
+)
