@@ -312,6 +312,59 @@ MUTANTS = (
         (("service/client.py", 'bar.reset(total=counts["total"])', 'bar.total = counts["total"]'),),
         ("tests/test_client.py::test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs",),
     ),
+    Mutant(
+        "nesting_unbounded",
+        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
+        (("workers/spec.py", "    if depth > MAX_NESTING:", "    if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "number_length_unbounded",
+        "read_document parses an integer of any length (ValueError past 4300 digits)",
+        (("workers/spec.py",
+          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
+          "        if False:\n            return self.refuse("),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "bytes_not_utf8_replaced",
+        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
+        (("workers/spec.py", 'return data.decode("utf-8"), []',
+          'return data.decode("utf-8", errors="replace"), []'),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "nan_and_infinity_read",
+        "read_document reads NaN and Infinity, which are not JSON",
+        (("workers/spec.py", "parse_constant=self.constant, ", ""),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "duplicate_key_last_wins",
+        "read_document keeps the last of a key given twice in one object",
+        (("workers/spec.py", "        if len(document) < len(pairs):", "        if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "lone_surrogate_read",
+        "read_document looks for lone surrogates only when a value was refused",
+        (("workers/spec.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
+          "    if hooks.refused:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "curve_points_unbounded",
+        "monte_carlo.parameters unbounded (1e12 made the API allocate 7 TiB)",
+        (("workers/spec.py", "default=100, ge=1, le=MAX_CURVE_POINTS)", "default=100, ge=1)"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "value_plot_of_a_failed_cell",
+        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
+        (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
+          "solved = np.flatnonzero(sweep.done[s])"),),
+        ("tests/test_plots.py",),
+    ),
 )
 
 

@@ -1,5 +1,6 @@
 """schemathesis over the whole OpenAPI of the app: no 5xx, no schema violation, and
-every status code the app answers is documented.
+every status code the app answers is documented; the same checks on the bodies beyond
+the parser's bounds (tests/bad_bodies.py), as explicit cases.
 
 The app runs in this process (``from_asgi``), with its lifespan started, on a real
 embedded cluster of one worker and a real data root; tight limits keep the sweeps
@@ -15,6 +16,7 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import negative_data_rejection, positive_data_acceptance
 
+from bad_bodies import BAD_BODIES
 from service.app import create_app
 from service.config import Settings
 
@@ -45,3 +47,21 @@ def test_no_server_error_and_every_answer_is_documented(case):
     # stabilizable), and the path's id is a UUID that is rarely registered, so a 422 or
     # 404 for schema-valid data is right; every other check runs.
     case.call_and_validate(excluded_checks=[positive_data_acceptance, negative_data_rejection])
+
+
+@pytest.fixture(scope="module")
+def session():
+    """schemathesis's client of the app, on the lifespan the module started: without one,
+    each test starts the app's lifespan (and a cluster) again and ends it after."""
+    from schemathesis.python.asgi import get_client
+
+    return get_client(APP)
+
+
+@pytest.mark.parametrize("bad", BAD_BODIES, ids=[bad.name for bad in BAD_BODIES])
+def test_a_body_beyond_the_parsers_bounds_is_a_documented_422(session, bad):
+    case = schema["/sweeps"]["POST"].Case(body=bad.body, media_type="application/json")
+    response = case.call_and_validate(session=session,
+                                      excluded_checks=[positive_data_acceptance, negative_data_rejection])
+    assert response.status_code == 422
+    assert {error["field"] for error in response.json()["errors"]} == {bad.field}
