@@ -124,9 +124,9 @@ def scalar():
     return dataset_of(sweep, all_cells(sweep))
 
 
-def failing_value_iteration(document: dict, fails) -> xr.Dataset:
-    """Every cell of ``document`` computed and finished, but value iteration raising as a
-    1e308 box does (OverflowError) at each theta where ``fails(theta)``; the dataset."""
+def failing_value_iteration(document: dict, fails) -> SimpleNamespace:
+    """``computed``, but with value iteration raising as a 1e308 box does (OverflowError)
+    at each theta where ``fails(theta)``: those cells fail."""
     solve = tasks.solve
 
     def solve_or_overflow(model, theta, **options):
@@ -141,10 +141,12 @@ def failing_value_iteration(document: dict, fails) -> xr.Dataset:
         systems = [system_task(settings, index, plant) for index, plant in enumerate(spec.plants())]
         outcomes = [outcome for system in systems
                     for outcome in cells_task(settings, system, range(len(settings.thetas)))]
-    assert all(outcome.error is None and outcome.partial for outcome in outcomes if fails(
-        settings.thetas[outcome.theta]))
-    return dataset_of(SimpleNamespace(spec=spec, settings=settings, systems=systems, outcomes=outcomes),
-                      [(o.system, o.theta, o.values) for o in outcomes])
+    assert [o.error is not None for o in outcomes] == [fails(settings.thetas[o.theta]) for o in outcomes]
+    return SimpleNamespace(spec=spec, settings=settings, systems=systems, outcomes=outcomes)
+
+
+def finished_cells(sweep: SimpleNamespace) -> list[tuple[int, int, dict]]:
+    return [(o.system, o.theta, o.values) for o in sweep.outcomes if o.error is None]
 
 
 # a template over two plant parameters, so that every kind can be drawn
@@ -154,14 +156,33 @@ POLE_SYSTEM = {"label": "pole", "A": "a", "B": 1, "C": 1, "W": "w", "V": 0.01, "
 
 @pytest.fixture(scope="module")
 def unsolved():
-    """A finished sweep whose value iteration failed in every cell."""
-    return failing_value_iteration(sweep_file(POLE_SYSTEM, [0.5, 1.0, 2.0]), lambda theta: True)
+    """A sweep whose value iteration failed in every cell."""
+    sweep = failing_value_iteration(sweep_file(POLE_SYSTEM, [0.5, 1.0, 2.0]), lambda theta: True)
+    return dataset_of(sweep, finished_cells(sweep))
 
 
 @pytest.fixture(scope="module")
-def partly_solved():
-    """A finished sweep whose value iteration failed at theta 1 and 2, not at 0.5."""
+def partly_solved_sweep():
+    """A sweep whose value iteration failed at theta 1 and 2, not at 0.5."""
     return failing_value_iteration(sweep_file(POLE_SYSTEM, [0.5, 1.0, 2.0]), lambda theta: theta > 0.7)
+
+
+@pytest.fixture(scope="module")
+def partly_solved(partly_solved_sweep):
+    return dataset_of(partly_solved_sweep, finished_cells(partly_solved_sweep))
+
+
+@pytest.fixture(scope="module")
+def done_unsolved(partly_solved_sweep):
+    """As a store of a version before failed value iteration failed its cell: cells
+    done with their laws' costs but without the solver's variables, at theta 1 and 2,
+    and at every theta of the first system."""
+    solved = finished_cells(partly_solved_sweep)[1:]
+    unsolved = {name: values for name, values in solved[0][2].items()
+                if name in ("cost", "cost_std", "cost_se", "rate", "regulation", "param")
+                or name.startswith("curve_")}
+    return dataset_of(partly_solved_sweep, solved + [(0, 0, unsolved)] + [
+        (system, theta, unsolved) for system in range(len(solved) + 1) for theta in (1, 2)])
 
 
 def three_state(points: int = 7, used: int = 5):
@@ -305,20 +326,22 @@ def test_empty_dataset_says_no_finished_cells_yet(empty, kind):
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("cells", ["unsolved", "partly_solved"])
 def test_cells_without_a_solution_still_draw(request, cells, kind):
-    # value's default cell (the middle theta) is one whose value iteration failed
     drawn = figure(request.getfixturevalue(cells), kind)
     assert png_image(png_of(drawn)).shape[:2] == expected_pixels(drawn)
 
 
-def test_value_of_no_solved_cell_says_so(unsolved):
-    text = all_text(figure(unsolved, "value", theta=0.5))
+def test_value_of_no_solved_cell_says_so(unsolved, done_unsolved):
+    assert NOTICE in all_text(figure(unsolved, "value", theta=0.5))
+    text = all_text(figure(done_unsolved, "value"))
     assert "value iteration solved no finished cell of system 'pole[a=1.1,w=0.005]'" in text
 
 
-def test_value_draws_the_solved_cell_nearest_a_failed_one(partly_solved):
-    title = figure(partly_solved, "value", theta=2.0).get_suptitle()
-    assert "θ = 0.5 " in title and "solved cell nearest to θ = 2" in title
-    assert "θ = 0.5 " in figure(partly_solved, "value").get_suptitle()
+def test_value_draws_the_solved_cell_nearest_a_failed_one(partly_solved, done_unsolved):
+    for dataset in (partly_solved, done_unsolved):
+        title = figure(dataset, "value", system=1, theta=2.0).get_suptitle()
+        assert "θ = 0.5 " in title and "cell nearest to θ = 2" in title
+        # the middle theta, drawn by default, failed
+        assert "θ = 0.5 " in figure(dataset, "value", system=1).get_suptitle()
 
 
 def test_save_plot_writes_the_png_and_returns_its_path(paper, tmp_path):
