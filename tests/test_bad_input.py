@@ -159,7 +159,7 @@ def time_box():
     return lambda: time.monotonic() < end
 
 
-@settings(max_examples=60, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=100, deadline=None, database=None, suppress_health_check=list(HealthCheck))
 @given(body=bodies(), route=st.sampled_from(("api", "upload")))
 def test_no_body_gets_a_5xx_or_loses_the_connection(http, time_box, body, route):
     if time_box():
