@@ -4,7 +4,8 @@ One module per job:
 
 ``document``
     The document model (pydantic) and its rules: ``load_spec`` and ``SweepSpec``, whose
-    ``settings()`` derives the frozen ``workers.settings.Settings`` the tasks run with.
+    ``settings()`` derives the frozen ``workers.settings.Settings`` the tasks run with;
+    ``read_document``, the file's JSON read within bounds.
 ``faults``
     ``Fault``, ``SpecError`` and ``LimitError``: every refusal, named by its place.
 ``limits``
@@ -16,6 +17,9 @@ The template grammar is ``workers.templates``, the stored grid's size
 the dependency arrows point from the front process to the numerics, never back.
 """
 from service.sweepfile.document import (
+    MAX_CURVE_POINTS,
+    MAX_NESTING,
+    MAX_NUMBER_LENGTH,
     RESERVED_NAMES,
     ClosedLoopSpec,
     MonteCarloSpec,
@@ -27,6 +31,7 @@ from service.sweepfile.document import (
     ThetaRange,
     ValueIterationSpec,
     load_spec,
+    read_document,
 )
 from service.sweepfile.faults import Fault, LimitError, SpecError
 from service.sweepfile.limits import EXPANSION_CEILING, check_limits, estimate
@@ -49,4 +54,8 @@ __all__ = [
     "estimate",
     "check_limits",
     "load_spec",
+    "read_document",
+    "MAX_CURVE_POINTS",
+    "MAX_NESTING",
+    "MAX_NUMBER_LENGTH",
 ]
