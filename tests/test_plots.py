@@ -129,10 +129,10 @@ def failing_value_iteration(document: dict, fails) -> SimpleNamespace:
     at each theta where ``fails(theta)``: those cells fail."""
     solve = tasks.solve
 
-    def solve_or_overflow(model, theta, **options):
-        if fails(theta):
+    def solve_or_overflow(problem, **options):
+        if fails(problem.theta):
             raise OverflowError("(34, 'Numerical result out of range')")
-        return solve(model, theta, **options)
+        return solve(problem, **options)
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(tasks, "solve", solve_or_overflow)
