@@ -120,11 +120,12 @@ def command_run(args) -> None:
 
     from tqdm import tqdm
 
+    settings = _settings()
+    spec = _load(args.spec)
+    # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
     from storage import ZarrStore
     from service.coordinator import run
 
-    settings = _settings()
-    spec = _load(args.spec)
     # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
     root = _data_root(args.out or settings.data, flag="--out").root
     out = str(root).rstrip("/")
@@ -397,6 +398,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _loaded(module: str, *names: str) -> tuple:
+    """The classes ``names`` of ``module`` if it is loaded, else an empty tuple for each.
+
+    No error can come from a module that never ran, and loading one only to compare with
+    its classes (FastAPI for service.errors, httpx for service.client: 0.4 s) would slow
+    the refusal of a bad file by ``run`` or ``solve``. ``isinstance(error, ())`` is False.
+    """
+    loaded = sys.modules.get(module)
+    return tuple(getattr(loaded, name) if loaded else () for name in names)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -406,10 +418,11 @@ def main(argv=None) -> int:
         return 130
     except Exception as error:
         # imported here, on the error path only: the happy path of `example` stays light
-        from service.client import ApiError, SweepFailed, Unauthorized
-        from service.errors import ServiceError
         from storage.errors import StorageError
         from workers.errors import WorkersError
+
+        ApiError, SweepFailed, Unauthorized = _loaded("service.client", "ApiError", "SweepFailed", "Unauthorized")
+        (ServiceError,) = _loaded("service.errors", "ServiceError")
 
         if isinstance(error, SweepFailed):
             print(f"voi-sweep: error: {error}", file=sys.stderr)

@@ -12,14 +12,12 @@ import os
 import signal
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 from dask.distributed import Client
 
-from server import BIN, ENV, free_port, wait_for
-
-DEADLINE = 60.0
+from server import BIN, ENV, free_port
+from waiting import START_SECONDS, allow, wait_for
 
 
 class Cluster:
@@ -61,12 +59,12 @@ class Cluster:
             if self.scheduler.poll() is not None:
                 raise RuntimeError(f"dask scheduler exited with {self.scheduler.returncode}")
             try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
+                socket.create_connection(("127.0.0.1", self.port), timeout=allow(0.1)).close()
                 return True
             except OSError:
                 return False
 
-        wait_for(listening, "the scheduler to listen")
+        wait_for(listening, "the scheduler to listen", START_SECONDS)
 
     def start_worker(self) -> str:
         """Start one worker process; return its name."""
@@ -93,7 +91,7 @@ class Cluster:
                 os.killpg(process.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-        process.wait(30)
+        process.wait(allow(3))
 
     def kill_scheduler(self) -> None:
         """SIGKILL the scheduler."""
@@ -108,16 +106,16 @@ class Cluster:
             self.kill_worker(name)
 
     def probe(self) -> Client:
-        return Client(self.address, timeout="20s", set_as_default=False)
+        return Client(self.address, timeout=allow(2), set_as_default=False)
 
     def names(self) -> set[str]:
         """Names of the workers registered at the scheduler."""
         with self.probe() as probe:
             return {w["name"] for w in probe.scheduler_info(n_workers=-1)["workers"].values()}
 
-    def wait_for_workers(self, count: int, deadline: float = DEADLINE) -> None:
+    def wait_for_workers(self, count: int) -> None:
         with self.probe() as probe:
-            probe.wait_for_workers(count, timeout=deadline)
+            probe.wait_for_workers(count, timeout=allow(START_SECONDS))
 
     def busy_worker(self, prefix: str = "cells-") -> str | None:
         """A worker running a task whose key starts with ``prefix``, by name, or None."""

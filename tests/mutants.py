@@ -75,6 +75,21 @@ MUTANTS = (
           'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
         ("tests/test_dataset_meaning.py",),
     ),
+    Mutant(
+        "run_loads_dask_before_validating",
+        "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
+        (("service/cli.py",
+          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
+          "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
+          "    # only a valid file loads"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
+    ),
+    Mutant(
+        "refusal_imports_fastapi_and_httpx",
+        "main() imports service.errors and service.client to classify an error, loading FastAPI and httpx",
+        (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
+    ),
 )
 
 

@@ -10,25 +10,14 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
 
+from waiting import START_SECONDS, allow, wait_for
+
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-STARTUP_SECONDS = 60.0
-
-
-def wait_for(condition, what: str, deadline: float = 60.0, interval: float = 0.1):
-    """Poll ``condition`` until it returns something truthy; TimeoutError after ``deadline`` s."""
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    raise TimeoutError(f"timed out after {deadline:.0f} s waiting for {what}")
 
 
 def free_port() -> int:
@@ -76,18 +65,21 @@ class Server:
                 env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                 cwd=self.folder,
             )
-        end = time.monotonic() + STARTUP_SECONDS
-        while time.monotonic() < end:
+
+        def answering() -> bool:
             if self.process.poll() is not None:
                 raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log.read_text()}")
             try:
-                if httpx.get(f"{self.url}/health", timeout=1).status_code == 200:
-                    return self
+                return httpx.get(f"{self.url}/health", timeout=allow(0.1)).status_code == 200
             except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.kill()
-        raise RuntimeError(f"server did not answer in {STARTUP_SECONDS} s:\n{self.log.read_text()}")
+                return False
+
+        try:
+            wait_for(answering, "the server to answer /health", START_SECONDS)
+        except TimeoutError as error:
+            self.kill()
+            raise RuntimeError(f"{error}:\n{self.log.read_text()}") from None
+        return self
 
     def kill(self) -> None:
         """SIGKILL the server and every process of its session (the cluster's workers too)."""
@@ -96,14 +88,14 @@ class Server:
                 os.killpg(self.process.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-            self.process.wait(30)
+            self.process.wait(allow(3))
 
     def stop(self) -> None:
         """SIGTERM (a graceful shutdown), then SIGKILL whatever is left."""
         if self.process is not None and self.process.poll() is None:
             self.process.terminate()
             try:
-                self.process.wait(30)
+                self.process.wait(allow(3))
             except subprocess.TimeoutExpired:
                 pass
         self.kill()

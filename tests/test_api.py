@@ -19,11 +19,9 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from server import Server, wait_for
+from server import Server
+from waiting import allow, sweep_seconds, wait_for
 
-pytestmark = pytest.mark.timeout(180)
-
-DEADLINE = 90.0
 TERMINAL = ("succeeded", "failed", "cancelled")
 
 
@@ -40,12 +38,14 @@ def tiny_sweep(name: str = "tiny", systems: int = 2, thetas=(0.5, 2.0, 5.0)) -> 
     }
 
 
-def finished(http: httpx.Client, sweep_id: str, deadline: float = DEADLINE) -> dict:
+def finished(http: httpx.Client, sweep_id: str) -> dict:
+    """The sweep's record once it has ended, waited for as long as its cells need."""
     def record():
         answer = http.get(f"/sweeps/{sweep_id}").json()
         return answer if answer["status"] in TERMINAL else None
 
-    return wait_for(record, f"sweep {sweep_id} to end", deadline)
+    cells = http.get(f"/sweeps/{sweep_id}").json()["progress"]["total"]
+    return wait_for(record, f"sweep {sweep_id} to end", sweep_seconds(cells))
 
 
 def submit(http: httpx.Client, document: dict) -> str:
@@ -82,7 +82,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def http(server):
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as client:
         yield client
 
 
@@ -212,7 +212,7 @@ def test_unknown_and_malformed_ids(http):
 ])
 def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
     # raw request line: httpx would normalize the dots away before sending
-    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+    with socket.create_connection(("127.0.0.1", server.port), timeout=allow(1)) as sock:
         sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: x\r\n"
                      "Connection: close\r\n\r\n".encode())
         answer = b""
@@ -353,7 +353,7 @@ def test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete(http,
 
 def test_three_sweeps_with_a_limit_of_two_one_queues_and_all_finish(tmp_path):
     with Server(tmp_path / "data", env={"VOI_SWEEP_MAX_RUNNING": "2"}) as server, \
-            httpx.Client(base_url=server.url, timeout=30) as http:
+            httpx.Client(base_url=server.url, timeout=allow(3)) as http:
         ids = [submit(http, tiny_sweep(f"q{i}", systems=2, thetas=[0.5, 1.0, 2.0])) for i in range(3)]
         statuses = [http.get(f"/sweeps/{i}").json()["status"] for i in ids]
         assert statuses == ["running", "running", "queued"]
@@ -372,7 +372,7 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
     document = tiny_sweep("restart", systems=4, thetas=[0.5, 2.0, 5.0])
     server = Server(tmp_path / "data").start()
     try:
-        with httpx.Client(base_url=server.url, timeout=30) as http:
+        with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
             reference = submit(http, document)
             finished(http, reference)
             sweep_id = submit(http, document)
@@ -382,7 +382,7 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
         before = xr.open_zarr(local_store(server, sweep_id)).done.values
         assert 0 < before.sum() < before.size, "killed too late to prove anything"
         server.start()  # the same data root, a new process
-        with httpx.Client(base_url=server.url, timeout=30) as http:
+        with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
             record = finished(http, sweep_id)
             assert record["status"] == "succeeded", record["errors"]
     finally:
@@ -394,9 +394,9 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
 
 def test_with_a_token_every_route_but_health_needs_it(tmp_path):
     with Server(tmp_path / "data", env={"VOI_SWEEP_TOKEN": "s3cret"}) as server:
-        anonymous = httpx.Client(base_url=server.url, timeout=30)
-        wrong = httpx.Client(base_url=server.url, timeout=30, headers={"Authorization": "Bearer nope"})
-        right = httpx.Client(base_url=server.url, timeout=30, headers={"Authorization": "Bearer s3cret"})
+        anonymous = httpx.Client(base_url=server.url, timeout=allow(3))
+        wrong = httpx.Client(base_url=server.url, timeout=allow(3), headers={"Authorization": "Bearer nope"})
+        right = httpx.Client(base_url=server.url, timeout=allow(3), headers={"Authorization": "Bearer s3cret"})
         assert anonymous.get("/health").status_code == 200
         sweep_id = submit(right, tiny_sweep("secret", systems=1, thetas=[1.0]))
         for client in (anonymous, wrong):

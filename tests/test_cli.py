@@ -19,8 +19,7 @@ import pytest
 import service.cli
 from server import ENV, Server, free_port
 from test_client import SLOW, TOKEN, asymmetric_W, settle, sweep_document
-
-pytestmark = pytest.mark.timeout(60)
+from waiting import START_SECONDS, allow, sweep_seconds
 
 VOI_SWEEP = Path(sys.executable).parent / "voi-sweep"
 CLEAN_ENV = {name: value for name, value in ENV.items()
@@ -28,11 +27,14 @@ CLEAN_ENV = {name: value for name, value in ENV.items()
 CLIENT_ENV = {**CLEAN_ENV, "VOI_SWEEP_TOKEN": TOKEN}
 
 
-def voi_sweep(*args, env=None, token=True, timeout=45) -> subprocess.CompletedProcess:
-    """Run the console script; VOI_SWEEP_TOKEN is the server's unless ``token`` is False."""
+def voi_sweep(*args, env=None, token=True, quiet_seconds=START_SECONDS) -> subprocess.CompletedProcess:
+    """Run the console script; VOI_SWEEP_TOKEN is the server's unless ``token`` is False.
+
+    ``quiet_seconds``: what the command takes on a quiet machine (a sweep's, with --wait).
+    """
     environment = {**(CLIENT_ENV if token else CLEAN_ENV), **(env or {})}
     return subprocess.run([str(VOI_SWEEP), *map(str, args)], capture_output=True, text=True,
-                          env=environment, timeout=timeout)
+                          env=environment, timeout=allow(quiet_seconds))
 
 
 def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str, status: int = 2) -> str:
@@ -70,7 +72,8 @@ def files(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def submitted(server, files) -> str:
     """The id of a tiny sweep that ``submit --wait`` followed to its success."""
-    result = voi_sweep("submit", files["tiny"], "--url", server.url, "--wait", "--poll", "0.1")
+    result = voi_sweep("submit", files["tiny"], "--url", server.url, "--wait", "--poll", "0.1",
+                       quiet_seconds=sweep_seconds(2))
     assert result.returncode == 0, result.stderr
     sweep_id = result.stdout.strip()
     assert str(uuid.UUID(sweep_id)) == sweep_id and result.stdout.count("\n") == 1
@@ -127,7 +130,7 @@ def test_submit_wait_exits_1_when_the_sweep_is_cancelled(server, files):
         cancelled = voi_sweep("cancel", sweep_id, "--url", server.url)
         assert cancelled.returncode == 0, cancelled.stderr
         assert cancelled.stdout.startswith(f"cancelled {sweep_id} (")
-        stdout, stderr = follower.communicate(timeout=45)
+        stdout, stderr = follower.communicate(timeout=allow(START_SECONDS))
     finally:
         follower.kill()
     settle(server.url)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 import uuid
 
 import httpx
@@ -22,8 +21,7 @@ from service.client import (
     ApiError, Client, Conflict, InvalidRequest, NotFound, ServerError, Sweep, SweepFailed,
     SweepList, Unauthorized, Unreachable,
 )
-
-pytestmark = pytest.mark.timeout(60)
+from waiting import allow, sweep_seconds, wait_for
 
 TOKEN = "s3cret"
 PAPER = {"A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
@@ -55,16 +53,14 @@ def asymmetric_W() -> dict:
     return document
 
 
-def settle(url: str, timeout: float = 30.0) -> None:
+def settle(url: str) -> None:
     """Wait until the server runs no sweep, not even a cancelled one that is winding down.
 
     A sweep submitted while another sweep's coordinator ends can lose a race on its store
     (see the report on service/jobs.py), so the tests submit only once the server is idle.
     """
-    deadline = time.monotonic() + timeout
-    while httpx.get(f"{url}/health", timeout=5).json()["sweeps"]["running"]:
-        assert time.monotonic() < deadline, "the server kept running a sweep"
-        time.sleep(0.05)
+    wait_for(lambda: not httpx.get(f"{url}/health", timeout=allow(0.5)).json()["sweeps"]["running"],
+             "the server to run no sweep", 3, interval=0.05)
 
 
 def local_dataset(server: Server, sweep_id: str) -> xr.Dataset:
@@ -99,7 +95,7 @@ def finished(client, tmp_path_factory) -> Sweep:
     path = tmp_path_factory.mktemp("files") / "tiny.json"
     path.write_text(json.dumps(sweep_document(("paper", "milder"), (0.2, 1.5))))
     sweep = client.submit(path)
-    sweep.wait(progress=False, poll=0.1, timeout=45)
+    sweep.wait(progress=False, poll=0.1, timeout=allow(sweep_seconds(4)))
     settle(client.url)
     return sweep
 
@@ -199,7 +195,7 @@ def test_wait_raises_sweep_failed_for_a_cancelled_sweep(client):
     record = sweep.cancel()
     assert record["status"] == "cancelled"
     with pytest.raises(SweepFailed) as caught:
-        sweep.wait(progress=False, poll=0.1, timeout=30)
+        sweep.wait(progress=False, poll=0.1, timeout=allow(3))
     settle(client.url)
     assert caught.value.record["status"] == "cancelled"
     assert caught.value.record["id"] == sweep.id
@@ -290,7 +286,7 @@ def test_wrong_or_missing_token_is_unauthorized(token_server):
 def test_right_token_submits_waits_and_opens_the_dataset(token_server, tmp_path):
     with Client(token_server.url, token=TOKEN) as client:
         sweep = client.submit(sweep_document(theta=(1.5,)))
-        sweep.wait(progress=False, poll=0.1, timeout=45)
+        sweep.wait(progress=False, poll=0.1, timeout=allow(sweep_seconds(1)))
         assert_same_dataset(sweep.dataset(), local_dataset(token_server, sweep.id))
         assert sweep.select("J_opt", system="paper", theta=1.5).ndim == 0
         assert sweep.plot("costs", tmp_path / "costs.png").read_bytes().startswith(b"\x89PNG")

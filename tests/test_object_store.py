@@ -26,7 +26,7 @@ import xarray as xr
 from dask.distributed import Client as DaskClient
 
 from cluster import Cluster
-from server import BIN, ENV, Server, free_port, wait_for
+from server import BIN, ENV, Server, free_port
 from service.client import Client
 from service.coordinator import run
 from storage.errors import DataRootError
@@ -34,11 +34,10 @@ from storage.remote import Remote
 from storage.zarr_store import ZarrStore
 from test_api import TERMINAL, assert_same_variables, finished, submit, tiny_sweep
 from test_storage import StoreContract, assert_cell_is_tagged, full_cell, make_template
+from waiting import START_SECONDS, allow, sweep_seconds, wait_for
 
 pytest.importorskip("s3fs")
 pytest.importorskip("moto")
-
-pytestmark = pytest.mark.timeout(300)
 
 DOCUMENT = tiny_sweep("bucket", systems=4, thetas=[0.5, 2.0, 5.0])
 CELLS = 12
@@ -81,12 +80,12 @@ class S3Server:
             if self.process.poll() is not None:
                 raise RuntimeError(f"moto_server exited:\n{self.log.read_text()}")
             try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
+                socket.create_connection(("127.0.0.1", self.port), timeout=allow(0.1)).close()
                 return True
             except OSError:
                 return False
 
-        wait_for(listening, "moto_server to listen")
+        wait_for(listening, "moto_server to listen", START_SECONDS)
         self.env = {**self.base, **self._user("workers", [ALLOW_ALL])}
         self.api_env = {**self.base, **self._user("api", [ALLOW_ALL, {
             "Effect": "Deny", "Action": "s3:PutObject",
@@ -107,7 +106,7 @@ class S3Server:
     def stop(self) -> None:
         if self.process is not None and self.process.poll() is None:
             self.process.terminate()
-            self.process.wait(30)
+            self.process.wait(allow(3))
 
 
 @pytest.fixture(scope="module")
@@ -243,7 +242,7 @@ def test_serve_refuses_wrong_credentials_in_one_line(s3, bucket, tmp_path):
     answer = subprocess.run(
         [str(BIN / "voi-sweep"), "serve", "--port", str(free_port()), "--data", f"s3://{bucket}/p",
          "--registry", str(tmp_path / "registry"), "--scheduler", "tcp://127.0.0.1:1"],
-        env=wrong, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        env=wrong, capture_output=True, text=True, timeout=allow(START_SECONDS), cwd=tmp_path)
     line = one_line_refusal(answer.returncode, answer.stderr)
     assert "access refused" in line and "check the credentials" in line
     assert list(tmp_path.iterdir()) == []
@@ -267,7 +266,7 @@ def cluster(s3, tmp_path_factory):
 def reference(cluster, tmp_path_factory) -> xr.Dataset:
     """DOCUMENT run on the same cluster into a local Zarr store, written by this process."""
     store = ZarrStore(tmp_path_factory.mktemp("reference") / "bucket.zarr")
-    with DaskClient(cluster.address, timeout="20s") as client:
+    with DaskClient(cluster.address, timeout=allow(2)) as client:
         assert run(DOCUMENT, store, client=client).status == "succeeded"
     return xr.open_zarr(store.path).load()
 
@@ -283,7 +282,7 @@ def api(s3, sweep_bucket, cluster, tmp_path_factory):
 
 def test_a_sweep_into_a_bucket_survives_a_killed_worker_and_reads_back_everywhere(
         api, cluster, reference, sweep_bucket, s3):
-    with httpx.Client(base_url=api.url, timeout=30) as http:
+    with httpx.Client(base_url=api.url, timeout=allow(3)) as http:
         sweep_id = submit(http, DOCUMENT)
         victim = wait_for(cluster.busy_worker, "a worker running a cells task", interval=0.05)
         cluster.kill_worker(victim)
@@ -342,10 +341,10 @@ def test_an_api_killed_mid_sweep_resumes_from_the_bucket_to_an_identical_dataset
     # cells are left when it is killed: the workers finish what they were given.
     document = tiny_sweep("bucket-resume", systems=12, thetas=[0.5, 2.0, 5.0])
     store = ZarrStore(tmp_path / "reference.zarr")
-    with DaskClient(cluster.address, timeout="20s") as client:
+    with DaskClient(cluster.address, timeout=allow(2)) as client:
         assert run(document, store, client=client).status == "succeeded"
     reference = xr.open_zarr(store.path).load()
-    with httpx.Client(base_url=api.url, timeout=30) as http:
+    with httpx.Client(base_url=api.url, timeout=allow(3)) as http:
         sweep_id = submit(http, document)
 
         def partly():
@@ -374,7 +373,7 @@ def test_run_into_a_bucket_writes_the_store_and_figures_there_and_nothing_here(
     answer = subprocess.run(
         [str(BIN / "voi-sweep"), "run", "bucket.json", "--out", f"s3://{sweep_bucket}/run",
          "--workers", "1", "--quiet"], env={**ENV, **s3.env}, cwd=tmp_path, capture_output=True,
-        text=True, timeout=180)
+        text=True, timeout=allow(START_SECONDS + sweep_seconds(CELLS)))
     assert answer.returncode == 0, answer.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bucket.json"]
     remote = Remote(f"s3://{sweep_bucket}/run")
@@ -384,5 +383,5 @@ def test_run_into_a_bucket_writes_the_store_and_figures_there_and_nothing_here(
     again = subprocess.run(  # run again: it resumes from the bucket, with nothing left to do
         [str(BIN / "voi-sweep"), "run", "bucket.json", "--out", f"s3://{sweep_bucket}/run",
          "--workers", "1", "--quiet"], env={**ENV, **s3.env}, cwd=tmp_path, capture_output=True,
-        text=True, timeout=180)
+        text=True, timeout=allow(START_SECONDS + sweep_seconds(CELLS)))
     assert again.returncode == 0 and "resuming s3://" in again.stderr, again.stderr

@@ -18,8 +18,6 @@ from schemathesis.specs.openapi.checks import negative_data_rejection, positive_
 from service.app import create_app
 from service.config import Settings
 
-pytestmark = pytest.mark.timeout(300)
-
 APP = create_app(Settings(
     data=tempfile.mkdtemp(prefix="voi-sweep-openapi-"), workers=1, max_running=1,
     max_systems=2, max_thetas=3, max_steps=10**5, max_grid_points=10**4, max_body_bytes=2**16,

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import time
 import uuid
 from html import unescape
 from pathlib import Path
@@ -19,17 +18,15 @@ import httpx
 import pytest
 
 from server import Server
-
-pytestmark = pytest.mark.timeout(120)
+from test_api import finished
+from waiting import allow
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "s3cret-token"
 BODY_LIMIT = 8192
-TERMINAL = ("succeeded", "failed", "cancelled")
 KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
-DEADLINE = 60.0
 
 
 def tiny_sweep(name: str = "page", systems: int = 2, thetas=(0.5, 2.0)) -> dict:
@@ -55,16 +52,6 @@ def submit(http: httpx.Client, document: dict) -> str:
     response = http.post("/sweeps", json=document)
     assert response.status_code == 202, response.text
     return response.json()["id"]
-
-
-def finished(http: httpx.Client, sweep_id: str) -> dict:
-    end = time.monotonic() + DEADLINE
-    while time.monotonic() < end:
-        record = http.get(f"/sweeps/{sweep_id}").json()
-        if record["status"] in TERMINAL:
-            return record
-        time.sleep(0.1)
-    pytest.fail(f"sweep {sweep_id} did not end in {DEADLINE:.0f} s")
 
 
 def assert_html(response: httpx.Response, status: int) -> str:
@@ -100,7 +87,7 @@ def secured(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def http(server):
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as client:
         yield client
 
 
@@ -120,7 +107,7 @@ def browser():
         pytest.skip(f"browser tests skipped: {reason}")
     from playwright.sync_api import expect
 
-    expect.set_options(timeout=DEADLINE * 1000)
+    expect.set_options(timeout=allow(6) * 1000)  # ms
     with sync_playwright() as playwright:
         chromium = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         yield chromium
@@ -130,7 +117,7 @@ def browser():
 @pytest.fixture
 def context(browser):
     context = browser.new_context(viewport={"width": 1280, "height": 900})
-    context.set_default_timeout(DEADLINE * 1000)
+    context.set_default_timeout(allow(6) * 1000)  # ms
     yield context
     context.close()
 
@@ -326,12 +313,12 @@ def test_cancelling_from_the_page_without_javascript(http):
 
 
 def test_with_a_token_every_page_asks_for_it_and_the_cookie_is_httponly_and_strict(secured):
-    with httpx.Client(base_url=secured.url, timeout=30) as anonymous:
+    with httpx.Client(base_url=secured.url, timeout=allow(3)) as anonymous:
         for path in ("/", f"/sweeps/{uuid.uuid4()}/page"):
             html = assert_html(anonymous.get(path), 401)
             assert 'name="token"' in html and 'id="sweep"' not in html
         assert_html(anonymous.post("/submit", data={"sweep": json.dumps(tiny_sweep())}), 401)
-        with httpx.Client(base_url=secured.url, timeout=30,
+        with httpx.Client(base_url=secured.url, timeout=allow(3),
                           cookies={"voi_sweep_token": TOKEN + "x"}) as forged:
             assert_html(forged.get("/"), 401)
         assert_html(anonymous.post("/login", data={"token": TOKEN[:-1]}), 401)

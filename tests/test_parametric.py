@@ -27,10 +27,9 @@ from service.coordinator import run, template_for
 from service.plots import KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
 from storage import MemoryStore, ZarrStore
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
+from waiting import START_SECONDS, allow, sweep_seconds
 from workers.spec import load_spec
 from workers.tasks import settings_of
-
-pytestmark = pytest.mark.timeout(300)
 
 A_VALUES, W_VALUES, THETAS = [1.1, 1.2, 1.3], [0.005, 0.02], [0.5, 1.0]
 SETTINGS = {
@@ -46,6 +45,7 @@ PARAMETRIC = {"name": "pole", "systems": [FIXED, POLE], **SETTINGS}
 BY_HAND = {"name": "pole", "systems": [FIXED] + [
     {"label": f"pole[a={a:g},w={w:g}]", "A": a, "B": 1, "C": 1, "W": w, "V": 0.01, "Q": 1, "R": 1}
     for a in A_VALUES for w in W_VALUES], **SETTINGS}
+CELLS = (1 + len(A_VALUES) * len(W_VALUES)) * len(THETAS)
 
 
 @pytest.fixture(scope="module")
@@ -215,7 +215,7 @@ def served(cluster, tmp_path_factory):
                 args=["--scheduler", local.scheduler_address]) as server:
         with ApiClient(server.url) as client:
             sweep = client.submit(PARAMETRIC)
-            sweep.wait(timeout=240)
+            sweep.wait(timeout=allow(sweep_seconds(CELLS)))
             yield server, sweep
 
 
@@ -279,7 +279,7 @@ def test_cli_run_writes_the_parameter_figures(cluster, tmp_path):
     result = subprocess.run(
         [str(Path(sys.executable).parent / "voi-sweep"), "run", str(spec_path), "--out", str(tmp_path / "out"),
          "--scheduler", local.scheduler_address, "--quiet"],
-        env=ENV, capture_output=True, text=True, timeout=240)
+        env=ENV, capture_output=True, text=True, timeout=allow(START_SECONDS + sweep_seconds(CELLS)))
     assert result.returncode == 0, result.stderr
     for kind in KINDS:
         assert (tmp_path / "out" / f"pole-{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", kind

@@ -12,6 +12,7 @@ import pytest
 
 from storage.paths import PathError
 from storage.registry import InvalidTransition, Progress, Registry, SweepNotFound
+from waiting import START_SECONDS, allow
 
 SWEEP = {"name": "paper example", "systems": [], "theta": [0.5, 1.0]}
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,7 +63,7 @@ def test_records_of_a_killed_process_survive(path):
         "print(s.id, flush=True); os._exit(9)"
     )
     result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
-                            text=True, timeout=60)
+                            text=True, timeout=allow(START_SECONDS))
     assert result.returncode == 9, result.stderr
     record = Registry(path).get(result.stdout.strip())
     assert (record.name, record.status, record.progress.done) == ("killed", "running", 2)

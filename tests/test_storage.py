@@ -19,6 +19,7 @@ from storage.dataset import cell_variables, grid_dims, template
 from storage.memory_store import MemoryStore
 from storage.store import ResultStore, StoreError
 from storage.zarr_store import ZarrStore
+from waiting import START_SECONDS, allow, wait_for
 
 LABELS = ["paper", "fast"]
 THETAS = [0.1, 0.5, 1.0]
@@ -410,7 +411,7 @@ class TestZarrStore(StoreContract):
                             thetas=np.linspace(0.1, 5, 50), grid_points=63, curve_points=100)
         started = time.perf_counter()
         ZarrStore(tmp_path / "big.zarr").create(big)
-        assert time.perf_counter() - started < 5
+        assert time.perf_counter() - started < allow(0.5)
 
     def test_reader_process_never_sees_a_torn_cell(self, tmp_path):
         # blocks of 3 thetas written cell by cell: each write reads, merges and
@@ -427,7 +428,7 @@ class TestZarrStore(StoreContract):
                                  args=(str(store.path), stop, ready, snapshots, results))
         reader.start()
         try:
-            assert ready.wait(60), "the reader did not start"
+            assert ready.wait(allow(START_SECONDS)), "the reader did not start"
             order = np.random.default_rng(0).permutation(3 * 8)
             for count, index in enumerate(order, start=1):
                 i, j = divmod(int(index), 8)
@@ -436,13 +437,11 @@ class TestZarrStore(StoreContract):
                     # let the reader finish a snapshot of this partial state, however
                     # slow the machine; the writes in between still race its reads
                     seen = snapshots.value
-                    deadline = time.monotonic() + 20
-                    while snapshots.value < seen + 1 and time.monotonic() < deadline:
-                        time.sleep(0.01)
+                    wait_for(lambda: snapshots.value > seen, "the reader's next snapshot", 2, interval=0.01)
         finally:
             stop.set()
-            reader.join(60)
-        report = results.get(timeout=10)
+            reader.join(allow(6))
+        report = results.get(timeout=allow(1))
         assert report["errors"] == []
         assert report["mid_write_snapshots"] >= 2, report
         assert report["snapshots"] > report["mid_write_snapshots"]

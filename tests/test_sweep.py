@@ -21,7 +21,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +34,11 @@ from storage import MemoryStore, ZarrStore
 from systems import paper_plant
 from workers.spec import load_spec
 from service.coordinator import batch_size, run, template_for
+from waiting import START_SECONDS, allow, sweep_seconds, wait_for
 from workers.tasks import cells_task, settings_of, system_task
-
-pytestmark = pytest.mark.timeout(120)
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-DEADLINE = 60.0
-"""Seconds any wait for another process may take before the test fails."""
 
 
 def paper_system(label: str, a11: float = 1.3) -> dict:
@@ -115,17 +111,6 @@ def chunk_identities(path: Path, cells) -> dict:
     return identities
 
 
-def wait_for(condition, what: str, deadline: float = DEADLINE, interval: float = 0.01):
-    """Poll ``condition`` until it returns something truthy; fail after ``deadline`` seconds."""
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    pytest.fail(f"timed out after {deadline:.0f} s waiting for {what}")
-
-
 def in_background(function, *args, **kwargs):
     """Run ``function`` in a thread; returns (thread, box) where box gets "result" or "error"."""
     box = {}
@@ -141,8 +126,8 @@ def in_background(function, *args, **kwargs):
     return thread, box
 
 
-def joined(thread, box):
-    thread.join(DEADLINE)
+def joined(thread, box, cells: int = CELLS):
+    thread.join(allow(sweep_seconds(cells)))
     assert not thread.is_alive(), "the sweep did not finish in time"
     if "error" in box:
         raise box["error"]
@@ -163,7 +148,7 @@ def reference(tmp_path_factory) -> xr.Dataset:
     """SPEC computed serially in a process with one BLAS thread, as the workers have."""
     path = tmp_path_factory.mktemp("reference") / "serial.pickle"
     subprocess.run([sys.executable, "-c", SERIAL, str(Path(__file__).parent), str(path)],
-                   env=ENV, check=True, timeout=DEADLINE)
+                   env=ENV, check=True, timeout=allow(sweep_seconds(CELLS)))
     with open(path, "rb") as file:
         dataset = pickle.load(file)
     # the comparisons below are only worth something if the reference holds numbers
@@ -264,7 +249,7 @@ def test_worker_killed_mid_sweep_loses_nothing(reference, tmp_path):
         async def exit_now():  # a coroutine runs on the worker's event loop, beside the task
             os._exit(1)
 
-        victim = wait_for(busy_worker, "a worker running a cells task")
+        victim = wait_for(busy_worker, "a worker running a cells task", interval=0.01)
         client.run(exit_now, workers=[victim], wait=False)
         wait_for(lambda: victim not in client.scheduler_info()["workers"], "the killed worker to go")
         outcome = joined(thread, box)
@@ -322,7 +307,7 @@ def test_coordinator_killed_mid_sweep_resumes_to_the_identical_dataset(client, r
 
         wait_for(partly_done, "some but not all cells done", interval=0.005)
         coordinator.send_signal(signal.SIGKILL)
-        coordinator.wait(DEADLINE)
+        coordinator.wait(allow(3))
     finally:
         # its worker processes are orphans now; make sure none writes while we resume
         try:
@@ -378,7 +363,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
     monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
     path = tmp_path / "sweep.zarr"
     thread, box = in_background(run, spec, ZarrStore(path), client)
-    wait_for(ZarrStore(path).exists, "the store to be created")
+    wait_for(ZarrStore(path).exists, "the store to be created", interval=0.01)
     reads, partial = 0, 0
     while True:
         finished = not thread.is_alive()
@@ -392,7 +377,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
         partial += bool(0 < done.sum() < cells)
         if finished:
             break
-    assert joined(thread, box).status == "succeeded"
+    assert joined(thread, box, cells).status == "succeeded"
     assert done.all()
     assert partial >= 3, f"only {partial} of {reads} reads saw the sweep part way"
 
@@ -575,22 +560,22 @@ def scheduler_address(tmp_path_factory):
         for index in range(2):
             start(f"worker-{index}", "worker", address, "--nthreads", "1", "--no-dashboard",
                   "--host", "127.0.0.1", "--name", f"worker-{index}")
-        with Client(address, timeout="30s") as probe:
-            probe.wait_for_workers(2, timeout=DEADLINE)
+        with Client(address, timeout=allow(3)) as probe:
+            probe.wait_for_workers(2, timeout=allow(START_SECONDS))
         yield address
     finally:
         for process in reversed(processes):
             process.terminate()
         for process in processes:
             try:
-                process.wait(20)
+                process.wait(allow(2))
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
 
 
 def _on_scheduler(address, function):
-    with Client(address, timeout="30s") as probe:
+    with Client(address, timeout=allow(3)) as probe:
         return probe.run_on_scheduler(function)
 
 
@@ -612,7 +597,7 @@ def test_sweep_on_separate_scheduler_and_worker_processes_equals_serial_and_disc
     assert_same_data(ZarrStore(tmp_path / "sweep.zarr").open(), reference)
     # the client run() connected is closed: a service running sweeps must not collect them
     wait_for(lambda: _clients(scheduler_address) == clients, "the sweep's client to disconnect",
-             deadline=10, interval=0.2)
+             1, interval=0.2)
 
 
 def test_cli_with_a_scheduler_address_runs_on_that_cluster(scheduler_address, reference, tmp_path):
@@ -637,9 +622,9 @@ CLI_DOCUMENT = {
 PLOTS = ("value", "thresholds", "costs", "tradeoff")
 
 
-def voi_sweep(*arguments, timeout: float = 120) -> subprocess.CompletedProcess:
+def voi_sweep(*arguments) -> subprocess.CompletedProcess:
     return subprocess.run([str(BIN / "voi-sweep"), *map(str, arguments)], env=ENV,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=allow(sweep_seconds(CELLS)))
 
 
 def test_cli_run_writes_store_plots_and_summary_then_resumes_on_rerun(tmp_path):
@@ -668,12 +653,25 @@ def test_cli_run_writes_store_plots_and_summary_then_resumes_on_rerun(tmp_path):
     assert chunk_identities(path, [(0, 0), (0, 1)]) == identities
 
 
-def test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field(tmp_path):
+HEAVY = ("dask", "distributed", "xarray", "zarr", "fastapi", "httpx")
+REFUSAL = f"""
+import sys
+import service.cli
+status = service.cli.main(sys.argv[1:])
+print([name for name in {HEAVY!r} if name in sys.modules])
+sys.exit(status)
+"""
+
+
+def test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask(tmp_path):
+    # `voi-sweep run` is service.cli.main; run here in a process that then lists what it loaded
     document = json.loads(json.dumps(CLI_DOCUMENT))
     document["systems"][0]["W"] = [[0.001, 0.0005], [0.0, 0.001]]
     spec_path = tmp_path / "bad.json"
     spec_path.write_text(json.dumps(document))
-    result = voi_sweep("run", spec_path, "--out", tmp_path / "out", timeout=60)
+    result = subprocess.run([sys.executable, "-c", REFUSAL, "run", str(spec_path), "--out", str(tmp_path / "out")],
+                            env=ENV, capture_output=True, text=True, timeout=allow(START_SECONDS))
+    assert result.stdout.strip() == "[]", "the refusal loaded the sweep's stack (at load: many seconds)"
     assert result.returncode == 2
     assert result.stderr.splitlines() == [result.stderr.strip()]
     assert result.stderr.startswith("voi-sweep: error: systems[0].W: ")
