@@ -2,12 +2,16 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 # One BLAS thread per process: the machine has two cores and the tests start workers.
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(variable, "1")
 
 # The shared test plants live beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))
+
+from waiting import slowdown  # noqa: E402
 
 
 # Seconds each of the longest modules takes on this machine (pytest --durations=0, one
@@ -33,3 +37,18 @@ def pytest_collection_modifyitems(items):
         if name != original and item.nodeid.endswith(f"::{original}"):
             item._id = item._id.with_params(name[len(original) + 1:-1])
     items.sort(key=lambda item: -MODULE_SECONDS.get(item.path.name, 0))  # stable: in-module order kept
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtest_protocol(item, nextitem):
+    """pytest-timeout's hang guard (``--timeout``, or a test's own mark) times the load per
+    core when the test starts, like every wait in the tests (tests/waiting.py): at a load of
+    28 on 2 cores, a 20 s test took 540 s.
+
+    A wrapper of this conftest runs before pytest-timeout's, which reads the closest mark.
+    """
+    marker = item.get_closest_marker("timeout")
+    seconds = marker.args[0] if marker is not None and marker.args else item.config.getoption("timeout")
+    if seconds:
+        item.add_marker(pytest.mark.timeout(seconds * slowdown()), append=False)
+    yield
