@@ -329,12 +329,15 @@ def test_health_answers_with_the_cluster(http):
 
 
 def test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete(http, server):
-    document = tiny_sweep("running", systems=3, thetas=[0.5, 1.0, 2.0, 4.0])
+    document = tiny_sweep("running", systems=6, thetas=[0.5, 1.0, 2.0, 4.0])
     sweep_id = submit(http, document)
     seen_partial = False
+    # each look must come round faster than the sweep stays part way, on a loaded machine
+    # too (at load 22 the sweep of 3 systems went from no cell done to all between two looks):
+    # six systems, six blocks of cells; the store opened once, so that a look reads chunks only
+    remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True)
     while True:
         status = http.get(f"/sweeps/{sweep_id}").json()["status"]
-        remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True)
         done = remote.done.values
         J, cost = remote.J_opt.values, remote.cost.values
         assert np.isfinite(J[done]).all() and np.isfinite(cost[done]).all()
