@@ -22,8 +22,9 @@
     Each policy's Monte Carlo cost relative to J*, (J - J*) / J* in percent, against
     theta, with +-1 standard error bars and J* as the line at 0. The y range is chosen
     for the best two or three policies (``EXCESS_FOCUS``, ``EXCESS_REACH``), so that
-    tenths of a percent between good laws stay readable; each point beyond it gets an
-    arrow at the edge, and its policy a note under the panel.
+    tenths of a percent between good laws stay readable. When a point lies beyond it, a
+    second row draws every law on a symmetric log axis, linear over the zoom's range
+    (shaded there), so that every law the legend names can be seen.
 
 ``parameter``
     For a sweep with templates (``PARAMETER_KINDS``): J* against one plant parameter
@@ -55,15 +56,15 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import PercentFormatter
+from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
-__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "kinds_of",
-           "render_png", "save_plot"]
+__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "figure_name",
+           "kinds_of", "render_png", "save_plot"]
 
 SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
 """The figures of every sweep: the paper's four and the excess."""
@@ -169,8 +170,7 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
         A ``ValueError`` naming the argument when one is unknown or malformed, or when
         ``parameter`` or ``heatmap`` is asked of a sweep without parameters.
     """
-    if not isinstance(kind, str) or kind not in KINDS:
-        raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+    _checked_kind(kind)
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
     if kind in PARAMETER_KINDS:
@@ -181,6 +181,36 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
         result = draw(_Sweep(dataset), system_index, theta)
     FigureCanvasAgg(result)
     return result
+
+
+def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter=None,
+                policy=None, at=None) -> str | None:
+    """A name for the figure ``figure`` draws with these arguments, for keeping it.
+
+    Of a dataset that no longer changes, arguments that give one name draw one figure:
+    ``value`` is named by the cell it draws (and the theta asked for, when that is not
+    the cell's own), the other kinds by the system selected. None when ``parameter``,
+    ``policy`` or ``at`` is given: those figures are not kept.
+
+    Raises
+    ------
+    SelectionError
+        As ``figure`` does, for an unknown kind, system or theta.
+    """
+    _checked_kind(kind)
+    system_index = _system_index(dataset, system)
+    theta = _checked_theta(theta)
+    if parameter is not None or policy is not None or at is not None:
+        return None
+    if kind in PARAMETER_KINDS:
+        return None if theta is not None else kind
+    if kind != "value":
+        return kind if system_index is None else f"{kind}-system{system_index}"
+    sweep = _Sweep(dataset)
+    s, t = _value_cell(sweep, system_index, theta)
+    if t is None:
+        return f"value-system{s}-nothing"
+    return f"value-system{s}-theta{t}" + (f"-near{theta:.4g}" if _off_cell(sweep, t, theta) else "")
 
 
 def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
@@ -208,6 +238,11 @@ def save_plot(dataset: xr.Dataset, kind: str, path, **selection) -> Path:
 
 
 # --- selection ---------------------------------------------------------------------
+
+def _checked_kind(kind) -> None:
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise SelectionError("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+
 
 def _system_index(dataset: xr.Dataset, system) -> int | None:
     if system is None:
@@ -309,14 +344,34 @@ def _panels(result: Figure, count: int, *, sharey: bool = False):
 
 # --- value: h and E h(Ae + xi) of one cell ---------------------------------------
 
-def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+def _value_cell(sweep: _Sweep, system: int | None, theta: float | None) -> tuple[int, int | None]:
+    """The system and theta positions of the cell ``value`` draws: the system's finished
+    and solved cell nearest ``theta`` (default: the middle theta); None for a system with
+    none."""
     s = 0 if system is None else system
-    title = "h and E h(Ae + ξ)"
-    finished = np.flatnonzero(sweep.done[s])
-    if finished.size == 0:
-        return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
+    # a cell done without a solution (as stores were written before a failed value
+    # iteration failed its cell) has no grid: NaN from its first point
+    first_point = sweep.dataset["grid_e0"].isel(system=s, g0=0).values
+    solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))
+    if solved.size == 0:
+        return s, None
     target = float(np.median(sweep.thetas)) if theta is None else theta
-    t = int(finished[np.argmin(np.abs(sweep.thetas[finished] - target))])
+    return s, int(solved[np.argmin(np.abs(sweep.thetas[solved] - target))])
+
+
+def _off_cell(sweep: _Sweep, t: int, theta: float | None) -> bool:
+    """Whether the theta asked for is not the drawn cell's own (the title then says so)."""
+    return theta is not None and not math.isclose(theta, sweep.thetas[t], rel_tol=1e-6)
+
+
+def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    s, t = _value_cell(sweep, system, theta)
+    title = "h and E h(Ae + ξ)"
+    if t is None and sweep.done[s].any():
+        return _notice(sweep, title, f"value iteration solved no finished cell of system "
+                                     f"'{sweep.labels[s]}' (the sweep's errors say why)")
+    if t is None:
+        return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
     cell = sweep.dataset.isel(system=s, theta=t)
     n = sweep.dataset["h"].ndim - 2
     dims = grid_dims(n)
@@ -338,7 +393,7 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         slice_note = f"; slice through {where} = {0.0 if abs(level) < 1e-12 else level:.3g}"
     J = float(cell["J_opt"].values) if "J_opt" in cell else math.nan
     notes = f"J* = {J:.4g}{slice_note}"
-    if theta is not None and not math.isclose(theta, sweep.thetas[t], rel_tol=1e-6):
+    if _off_cell(sweep, t, theta):
         notes += f"; the finished cell nearest to θ = {theta:.4g}"
     heading = sweep.heading(f"{title}, system '{sweep.labels[s]}', θ = {sweep.thetas[t]:.4g}", notes)
     if n == 1:
@@ -597,36 +652,81 @@ def _excess(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     if not sweep.done[systems].any():
         return _notice(sweep, title, _NOTHING_DONE)
     cost, se, J = sweep.get("cost"), sweep.get("cost_se"), sweep.get("J_opt")
-    result = _new_figure(5.6 * len(systems) + 2.6, 5)
-    panels = _panels(result, len(systems))
-    clipped = False
-    for axes, s in zip(panels, systems):
+    drawn = []
+    for s in systems:
         finished = sweep.done[s]
-        thetas = sweep.thetas[finished]
         excess, half = _excess_percent(cost[s, finished], None if se is None else se[s, finished],
                                        J[s, finished])
-        view = _excess_view(excess, half)
-        axes.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
-        for p, policy in enumerate(sweep.policies):
-            color, label = _policy_style(policy, p)
-            axes.errorbar(thetas, excess[:, p], yerr=half[:, p], color=color, marker="o",
-                          markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=label,
-                          zorder=3 if policy == "voi" else 2)
+        drawn.append((s, sweep.thetas[finished], excess, half, _excess_view(excess, half)))
+    # A law beyond the zoom of the best ones gets a second row, which shows every law.
+    overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)
+    result = _new_figure(5.6 * len(systems) + 2.6, 8.4 if overview else 5)
+    grid = result.subplots(2 if overview else 1, len(systems), squeeze=False, sharex="col",
+                           height_ratios=[3, 2] if overview else None)
+    for column, (s, thetas, excess, half, view) in enumerate(drawn):
+        zoom = grid[0, column]
+        _excess_lines(zoom, sweep.policies, thetas, excess, half)
+        zoom.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
         if view is not None:
-            clipped |= _mark_off_scale(axes, sweep.policies, thetas, excess, view)
-        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
-        sweep.theta_axis(axes)
-        axes.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
-        axes.grid(alpha=0.3)
-    panels[0].set_ylabel("(J − J*) / J*, Monte Carlo cost above J*\n"
-                         "at each policy's best parameter; bars ±1 standard error", fontsize=9)
-    handles, labels = panels[0].get_legend_handles_labels()
-    if clipped:
-        handles.append(Line2D([], [], color="0.4", linestyle="none", marker="^"))
-        labels.append("points beyond the view (noted under the panel)")
+            zoom.set_ylim(*view)
+        if overview:
+            every = grid[1, column]
+            every.set_label("every law")
+            _excess_lines(every, sweep.policies, thetas, excess, half)
+            _every_law_axis(every, excess, half, view)
+        zoom.yaxis.set_major_formatter(PercentFormatter(xmax=100, decimals=None))
+        for axes in grid[:, column]:
+            sweep.theta_axis(axes)
+            axes.grid(alpha=0.3, which="both")
+        if overview:  # the theta axis once, under the lower panel; its ticks on both
+            zoom.set_xlabel("")
+            zoom.tick_params(labelbottom=True)
+    zoom_label = "(J − J*) / J*, Monte Carlo cost above J*\nat each policy's best parameter; bars ±1 standard error"
+    if overview:
+        zoom_label = "(J − J*) / J*, the best laws\n(zoom: the shaded band below); bars ±1 se"
+        grid[1, 0].set_ylabel("(J − J*) / J*, every law\n(symmetric log scale)", fontsize=9)
+    grid[0, 0].set_ylabel(zoom_label, fontsize=9)
+    handles, labels = grid[0, 0].get_legend_handles_labels()
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
     return result
+
+
+def _excess_lines(axes, policies, thetas, excess, half) -> None:
+    """Each policy's excess over J* with its error bars, and J* as the line at 0."""
+    axes.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
+    for p, policy in enumerate(policies):
+        color, label = _policy_style(policy, p)
+        axes.errorbar(thetas, excess[:, p], yerr=half[:, p], color=color, marker="o",
+                      markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=label,
+                      zorder=3 if policy == "voi" else 2)
+
+
+def _beyond(excess: np.ndarray, view: tuple[float, float]) -> bool:
+    """Whether any point lies outside the y range ``view``."""
+    low, high = view
+    return bool(((excess < low) | (excess > high)).any())
+
+
+def _every_law_axis(axes, excess, half, view) -> None:
+    """A y axis that holds every law: linear over the zoom's range (shaded), log beyond."""
+    low, high = view
+    linear = max(abs(low), abs(high))
+    axes.set_yscale("symlog", linthresh=linear, linscale=1.5)
+    axes.axhspan(low, high, color="0.5", alpha=0.12, linewidth=0, zorder=0)
+    bars = np.nan_to_num(half, nan=0.0)
+    top = max(high, float(np.nanmax(excess + bars)))
+    bottom = min(low, float(np.nanmin(excess - bars)))
+    # room beyond the extremes: a share of the zoom's range in it, a factor beyond it
+    axes.set_ylim(bottom * 1.3 if bottom < -linear else bottom - 0.08 * (high - low),
+                  top * 1.3 if top > linear else top + 0.08 * (high - low))
+    # 1-2-5 ticks: symlog's own are powers of ten only, too few over a decade or two
+    nice = [m * 10.0**k for k in range(-3, 5) for m in (1, 2, 5)]
+    ticks = [0.0] + [v for v in nice if linear / 2 <= v <= top] \
+        + [-v for v in nice if linear / 2 <= v <= -bottom]
+    axes.set_yticks(sorted(ticks))
+    axes.set_yticks([], minor=True)
+    axes.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}%".replace("-", "−")))
 
 
 def _excess_percent(cost, se, J):
@@ -863,12 +963,7 @@ def _against_parameter(sweep: _Sweep, chosen: _Parametric) -> Figure:
     label, members = shown[0]
     members = members[done[members]]
     excess, half = _excess_percent(cost[members], None if se is None else se[members, t], J[members])
-    right.axhline(0, color="black", linestyle="--", linewidth=1.2, label="J* (value iteration)")
-    for p, policy in enumerate(sweep.policies):
-        color, legend = _policy_style(policy, p)
-        right.errorbar(x[members], excess[:, p], yerr=half[:, p], color=color, marker="o",
-                       markersize=3, linewidth=1.5, elinewidth=1, capsize=3, label=legend,
-                       zorder=3 if policy == "voi" else 2)
+    _excess_lines(right, sweep.policies, x[members], excess, half)
     view = _excess_view(excess, half)
     clipped = view is not None and _mark_off_scale(right, sweep.policies, x[members], excess, view)
     right.set_title("(J − J*) / J*" + (f", held at {label}" if len(shown) > 1 else ""), fontsize=10)

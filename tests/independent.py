@@ -10,6 +10,9 @@ below the 1e-4 the solver claims.
 
 ``simulate`` is the plain time-domain Monte Carlo of the mismatch, with the cost split
 spelled out from the stage cost g(e, delta) = theta delta + (1 - delta) e'We.
+
+``riccati_gains`` iterates the Riccati recursions of MODEL.md section 2 (the code solves
+them with scipy), and ``loop_cost`` simulates the whole loop of section 1 with them.
 """
 from __future__ import annotations
 
@@ -121,26 +124,140 @@ class Simulated:
 
 
 def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed: int,
-             burn_in: int = 0, weight=None, observe=None) -> Simulated:
-    """e[k+1] = (1 - delta) A e + xi from e = 0; g = theta delta + (1 - delta) e'We.
+             burn_in: int = 0, weight=None, observe=None, loss: float = 0.0) -> Simulated:
+    """e[k+1] = (1 - delta gamma) A e + xi from e = 0; g = theta delta + (1 - delta gamma) e'We.
 
-    ``observe(e, delta)``, if given, is called at every measured step.
+    gamma = 1 but with probability ``loss`` (MODEL.md section 8; its coins from a stream
+    of their own); ``rate`` counts attempts (delta). ``observe(e, delta)``, if given, is
+    called at every measured step.
     """
     rng = np.random.default_rng(seed)
+    coins = np.random.default_rng([seed, 1])
     A = np.asarray(model.plant.A, float)
     weight = np.asarray(model.M if weight is None else weight, float)
-    eigenvalues, vectors = np.linalg.eigh(model.Xi)
-    noise = vectors * np.sqrt(np.clip(eigenvalues, 0, None))
+    noise = _psd_factor(model.Xi)
     e = np.zeros((trials, model.n))
     sends = np.zeros(trials)
     regulation = np.zeros(trials)
     for step in range(burn_in + horizon):
         delta = np.asarray(send_rule(e), dtype=bool)
+        delivered = delta & (coins.random(trials) >= loss) if loss else delta
         if step >= burn_in:
             sends += delta
-            regulation += np.where(delta, 0.0, np.einsum("ti,ij,tj->t", e, weight, e))
+            regulation += np.where(delivered, 0.0, np.einsum("ti,ij,tj->t", e, weight, e))
             if observe is not None:
                 observe(e, delta)
-        e = np.where(delta[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
+        e = np.where(delivered[:, None], 0.0, e @ A.T) + rng.standard_normal(e.shape) @ noise.T
     rate, regulation = sends / horizon, regulation / horizon
     return Simulated(cost=theta * rate + regulation, rate=rate, regulation=regulation)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The fixed points of the Riccati recursions and the gains they give."""
+
+    S: np.ndarray
+    L: np.ndarray
+    P_prior: np.ndarray
+    K: np.ndarray
+    iterations: int
+
+
+def riccati_gains(plant, *, max_iter: int = 100_000, rtol: float = 1e-15) -> Gains:
+    """S and P_prior by iterating the LQR and Kalman Riccati recursions from S = Q and
+    P = W until they stop moving; L = (R + B'SB)^-1 B'SA and K = P C'(C P C' + V)^-1."""
+    A, B, C, W, V, Q, R = (np.asarray(getattr(plant, name), float) for name in "ABCWVQR")
+    S, P = Q.copy(), W.copy()
+    for iteration in range(1, max_iter + 1):
+        S_next = Q + A.T @ S @ A - A.T @ S @ B @ np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+        P_next = W + A @ P @ A.T - A @ P @ C.T @ np.linalg.solve(C @ P @ C.T + V, C @ P @ A.T)
+        moved = max(np.abs(new - old).max() / np.abs(new).max() for new, old in ((S_next, S), (P_next, P)))
+        S, P = (S_next + S_next.T) / 2, (P_next + P_next.T) / 2
+        if moved < rtol:
+            break
+    L = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+    K = np.linalg.solve(C @ P @ C.T + V, C @ P).T
+    return Gains(S=S, L=L, P_prior=P, K=K, iterations=iteration)
+
+
+def loop_cost(plant, gains: Gains, sends, *, delay: str, x, error, steps: int, burn_in: int = 0,
+              rng=None) -> np.ndarray:
+    """The sum of x'Qx + u'Ru over ``steps`` steps (after ``burn_in``) of the loop of MODEL.md
+    section 1, per trial.
+
+    Parameters
+    ----------
+    x, error : ndarray, shape (trials, n)
+        The plant's start, and the remote predictor's error: xc = xs + error, with the
+        sensor's estimate xs starting at x.
+    sends : callable
+        sends(k) is delta[k], the same for every trial.
+    delay : {"one-step", "none"}
+        u = -L xc with the one-step delay; u = -L xs at a send and -L xc otherwise without it.
+        Either way the remote then predicts xc = A (xs if delta else xc) + B u.
+    rng : numpy.random.Generator, optional
+        The source of w and v; None for a loop without noise.
+    """
+    A, B, C, W, V, Q, R = (np.asarray(getattr(plant, name), float) for name in "ABCWVQR")
+    L, K = gains.L, gains.K
+    w_factor, v_factor = (_psd_factor(W), _psd_factor(V)) if rng is not None else (None, None)
+    x = np.array(x, dtype=float)
+    xs = x.copy()
+    xc = xs + error
+    total = np.zeros(len(x))
+    for k in range(burn_in + steps):
+        delta = bool(sends(k))
+        held = xs if delta else xc
+        u = -(xc if delay == "one-step" else held) @ L.T
+        if k >= burn_in:
+            total += np.einsum("ti,ij,tj->t", x, Q, x) + np.einsum("ti,ij,tj->t", u, R, u)
+        x = x @ A.T + u @ B.T
+        if rng is not None:
+            x += rng.standard_normal(x.shape) @ w_factor.T
+        y = x @ C.T
+        if rng is not None:
+            y += rng.standard_normal(y.shape) @ v_factor.T
+        predicted = xs @ A.T + u @ B.T
+        xs = predicted + (y - predicted @ C.T) @ K.T
+        xc = held @ A.T + u @ B.T
+    return total
+
+
+def _psd_factor(covariance: np.ndarray) -> np.ndarray:
+    """F with F F' = covariance (which may be singular)."""
+    eigenvalues, vectors = np.linalg.eigh(covariance)
+    return vectors * np.sqrt(np.clip(eigenvalues, 0, None))
+
+
+def dense_lossy_scalar(a: float, weight: float, std: float, theta: float, loss: float, *,
+                       half_width_sd: float, width_sd: float, tol: float = 1e-12,
+                       max_iter: int = 20_000) -> float:
+    """J* of the scalar lossy problem of MODEL.md section 8, as a dense cell MDP.
+
+    e[k+1] = (1 - delta gamma) a e + xi, xi ~ N(0, std^2), gamma ~ Bernoulli(1 - loss);
+    stage cost theta delta + (1 - delta gamma) weight e^2. The Bellman operator is
+
+        (T h)(e) = min{ N(e), theta + (1 - loss) E h(xi) + loss N(e) },  N(e) = weight e^2 + E h(a e + xi),
+
+    on cells of ``width_sd`` noise sd over |e| <= ``half_width_sd`` sd, each cell carrying
+    the exact Gaussian mass of landing in it; mass beyond the box lands in the edge
+    cells (the box must be wide enough for that not to matter: check by growing it).
+    """
+    count = 2 * int(math.ceil(half_width_sd / width_sd)) + 1
+    edges = (np.arange(count + 1) - count / 2) * width_sd * std
+    centers = (edges[1:] + edges[:-1]) / 2
+    bounds = edges.copy()
+    bounds[0], bounds[-1] = -np.inf, np.inf
+    wait = np.diff(ndtr((bounds[None, :] - a * centers[:, None]) / std), axis=1)
+    restart = np.diff(ndtr(bounds / std))
+    stage = weight * centers**2
+    h = np.zeros(count)
+    for _ in range(max_iter):
+        expected_restart = restart @ h
+        waiting = stage + wait @ h
+        Th = np.minimum(waiting, theta + (1 - loss) * expected_restart + loss * waiting)
+        difference = Th - h
+        h = Th - Th[count // 2]
+        if np.ptp(difference) < tol:
+            break
+    return float(restart @ h)  # J* = E h(xi), with h(0) = 0

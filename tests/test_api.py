@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 
 import httpx
+import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
@@ -76,7 +77,7 @@ def assert_problem(response: httpx.Response, status: int) -> dict:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    with Server(tmp_path_factory.mktemp("api") / "data") as running:
+    with Server(tmp_path_factory.mktemp("api") / "data", args=["--allowed-host", "voi.example"]) as running:
         yield running
 
 
@@ -209,11 +210,13 @@ def test_unknown_and_malformed_ids(http):
     "../../registry.sqlite3", "..%2F..%2Fregistry.sqlite3", "%2e%2e/%2e%2e/registry.sqlite3",
     "/etc/passwd", "%2Fetc%2Fpasswd", "J_opt/../../../registry.sqlite3", ".", "J_opt/c/..",
     "J_opt\\..\\..\\registry.sqlite3", "", "nope", "J_opt/c/9/9",
+    # inside the store, but not as its own keys name it
+    "J_opt/../zarr.json", "J_opt/./zarr.json", "./zarr.json", "J_opt/c/../zarr.json",
 ])
 def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
     # raw request line: httpx would normalize the dots away before sending
     with socket.create_connection(("127.0.0.1", server.port), timeout=allow(1)) as sock:
-        sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: x\r\n"
+        sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
                      "Connection: close\r\n\r\n".encode())
         answer = b""
         while chunk := sock.recv(65536):
@@ -258,6 +261,12 @@ def test_json_selection_by_label_and_nearest_theta(http, server, done_sweep):
     many = http.get(f"/sweeps/{done_sweep}/data/J_opt", params=[("theta", 0.4), ("theta", 6)]).json()
     assert many["dims"] == ["system", "theta"] and many["coords"]["theta"] == [0.5, 5.0]
     assert np.allclose(many["values"], local.J_opt.isel(theta=[0, 2]).values, rtol=0, atol=0)
+    # nearest below, where the next theta above is another one
+    below = http.get(f"/sweeps/{done_sweep}/data/J_opt", params=[("theta", 0.9), ("theta", 3.4)]).json()
+    assert below["coords"]["theta"] == [0.5, 2.0]
+    assert np.array_equal(below["values"], local.J_opt.isel(theta=[0, 1]).values)
+    assert http.get(f"/sweeps/{done_sweep}/data/Psi_opt",
+                    params={"system": "s0", "theta": 2.1}).json()["coords"]["theta"] == 2.0
 
 
 def test_csv_selection_has_a_row_per_value_with_its_coordinates(http, server, done_sweep):
@@ -315,6 +324,39 @@ def test_plots_are_pngs(http, done_sweep, kind):
     assert response.status_code == 200 and response.content[:8] == b"\x89PNG\r\n\x1a\n"
     selected = http.get(f"/sweeps/{done_sweep}/plots/{kind}.png", params={"system": "s1", "theta": 2})
     assert selected.status_code == 200 and selected.content[:4] == b"\x89PNG"
+
+
+def test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried(server, http):
+    sweep_id = submit(http, tiny_sweep("kept", systems=1, thetas=(0.5, 2.0)))
+    http.delete(f"/sweeps/{sweep_id}")  # at once: few cells done, or none
+    plots = server.data / "sweeps" / sweep_id / "plots"
+
+    def value_figure():
+        response = http.get(f"/sweeps/{sweep_id}/plots/value.png", params={"theta": 2.0})
+        assert response.status_code == 200, response.text
+        return response.content
+
+    def kept(version_gone=None):
+        """The figure, once a request has kept it (for a version other than the one given)."""
+        content = value_figure()
+        paths = list(plots.glob("*/value-*.png"))
+        return content if paths and (version_gone is None or not version_gone.exists()) else None
+
+    # kept once the sweep has ended and its coordinator has stopped writing
+    first = wait_for(kept, "the figure to be kept", 12)
+    (path,) = plots.glob("*/value-*.png")
+    assert path.read_bytes() == first and value_figure() == first
+    planted = b"\x89PNG\r\n\x1a\n planted"
+    path.write_bytes(planted)
+    assert value_figure() == planted  # read from the keep, not drawn again
+
+    assert http.post(f"/sweeps/{sweep_id}/retry").status_code == 202
+    assert finished(http, sweep_id)["status"] == "succeeded"
+    # the first figure kept of the new version drops the earlier version's
+    after = wait_for(lambda: kept(version_gone=path), "the retried sweep's figure to be kept", 12)
+    assert after != planted and value_figure() == after
+    image = matplotlib.image.imread(io.BytesIO(after), format="png")
+    assert image.shape[0] >= 400 and image.shape[1] >= 600 and image[..., :3].std() > 0.05
 
 
 def test_plot_selection_errors_name_the_field(http, done_sweep):
@@ -395,29 +437,114 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
     assert_same_variables(resumed, uninterrupted)
 
 
-def test_with_a_token_every_route_but_health_needs_it(tmp_path):
-    with Server(tmp_path / "data", env={"VOI_SWEEP_TOKEN": "s3cret"}) as server:
-        anonymous = httpx.Client(base_url=server.url, timeout=allow(3))
-        wrong = httpx.Client(base_url=server.url, timeout=allow(3), headers={"Authorization": "Bearer nope"})
-        right = httpx.Client(base_url=server.url, timeout=allow(3), headers={"Authorization": "Bearer s3cret"})
-        assert anonymous.get("/health").status_code == 200
-        sweep_id = submit(right, tiny_sweep("secret", systems=1, thetas=[1.0]))
-        for client in (anonymous, wrong):
-            for method, route in (("GET", "/sweeps"), ("POST", "/sweeps"), ("GET", f"/sweeps/{sweep_id}"),
-                                  ("DELETE", f"/sweeps/{sweep_id}"), ("GET", f"/sweeps/{sweep_id}/data/J_opt"),
-                                  ("GET", f"/sweeps/{sweep_id}/zarr/zarr.json"),
-                                  ("GET", f"/sweeps/{sweep_id}/plots/costs.png"),
-                                  ("GET", f"/sweeps/{sweep_id}/download"), ("GET", f"/sweeps/{uuid.uuid4()}")):
-                response = client.request(method, route, json=tiny_sweep() if method == "POST" else None)
-                assert_problem(response, 401)
-                assert response.headers["www-authenticate"] == "Bearer"
-        assert finished(right, sweep_id)["status"] == "succeeded"
-        assert right.get(f"/sweeps/{sweep_id}/zarr/zarr.json").status_code == 200
-        remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True,
-                              storage_options={"headers": {"Authorization": "Bearer s3cret"}})
-        assert remote.done.values.all()
-        for client in (anonymous, wrong, right):
-            client.close()
+TOKEN = "s3cret"
+OPEN_ROUTES = ("/health", "/login", "/logout", "/static/style.css")
+"""The routes a server with a token answers without it (the pages answer with the login form)."""
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory):
+    """A server with a token. Wrong tokens from 127.0.0.1 may reach 50 a minute here
+    (the tests of the limit itself connect from 127.0.0.2)."""
+    with Server(tmp_path_factory.mktemp("secured") / "data",
+                env={"VOI_SWEEP_TOKEN": TOKEN, "VOI_SWEEP_MAX_FAILED_LOGINS": "50"}) as running:
+        yield running
+
+
+def client_of(server: Server, token: str | None = None, *, address: str = "127.0.0.1",
+              cookies: dict | None = None) -> httpx.Client:
+    """An httpx client of ``server`` from the loopback ``address``, with a bearer token."""
+    headers = {"Authorization": f"Bearer {token}"} if token is not None else {}
+    return httpx.Client(base_url=server.url, timeout=allow(3), headers=headers, cookies=cookies,
+                        transport=httpx.HTTPTransport(local_address=address))
+
+
+def test_with_a_token_every_route_but_the_open_ones_needs_it(secured):
+    anonymous, wrong, right = client_of(secured), client_of(secured, "nope"), client_of(secured, TOKEN)
+    for route in OPEN_ROUTES:
+        assert anonymous.get(route).status_code < 400, route
+    sweep_id = submit(right, tiny_sweep("secret", systems=1, thetas=[1.0]))
+    for client in (anonymous, wrong):
+        for method, route in (("GET", "/sweeps"), ("POST", "/sweeps"), ("GET", f"/sweeps/{sweep_id}"),
+                              ("DELETE", f"/sweeps/{sweep_id}"), ("GET", f"/sweeps/{sweep_id}/data/J_opt"),
+                              ("GET", f"/sweeps/{sweep_id}/zarr/zarr.json"),
+                              ("GET", f"/sweeps/{sweep_id}/plots/costs.png"),
+                              ("GET", f"/sweeps/{sweep_id}/download"), ("GET", f"/sweeps/{uuid.uuid4()}"),
+                              ("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/redoc")):
+            response = client.request(method, route, json=tiny_sweep() if method == "POST" else None)
+            assert_problem(response, 401)
+            assert response.headers["www-authenticate"] == "Bearer"
+    assert finished(right, sweep_id)["status"] == "succeeded"
+    assert right.get(f"/sweeps/{sweep_id}/zarr/zarr.json").status_code == 200
+    assert right.get("/openapi.json").json()["info"]["title"] == "voi-sweep"
+    assert "/openapi.json" in right.get("/docs").text
+    remote = xr.open_zarr(f"{secured.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True,
+                          storage_options={"headers": {"Authorization": f"Bearer {TOKEN}"}})
+    assert remote.done.values.all()
+    for client in (anonymous, wrong, right):
+        client.close()
+
+
+def test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session(secured):
+    from service.security import session_cookie
+
+    expires, signature = session_cookie(TOKEN).split(".")
+    with client_of(secured) as anonymous:
+        for prefix in (TOKEN[:1], TOKEN[:3], TOKEN[:-1]):
+            assert_problem(anonymous.get("/sweeps", headers={"Authorization": f"Bearer {prefix}"}), 401)
+            assert anonymous.post("/login", data={"token": prefix}).status_code == 401
+        for cookie in (f"{expires}.{signature[:1]}", f"{expires}.{signature[:-1]}", TOKEN, TOKEN[:3]):
+            anonymous.cookies.set("voi_sweep_session", cookie)
+            assert_problem(anonymous.get("/sweeps"), 401)
+        anonymous.cookies.set("voi_sweep_session", f"{expires}.{signature}")
+        assert anonymous.get("/sweeps").status_code == 200
+        assert anonymous.get("/sweeps", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+
+
+def test_the_login_keeps_a_signed_expiring_session_not_the_token(secured):
+    from service.security import SESSION_SECONDS, session_cookie
+
+    with client_of(secured) as browser:
+        accepted = browser.post("/login", data={"token": TOKEN})
+        assert accepted.status_code == 303
+        attributes = [part.strip().lower() for part in accepted.headers["set-cookie"].split(";")]
+        name, _, value = accepted.headers["set-cookie"].split(";")[0].partition("=")
+        assert name == "voi_sweep_session" and TOKEN not in value
+        assert f"max-age={SESSION_SECONDS}" in attributes
+        assert "httponly" in attributes and "samesite=strict" in attributes
+        assert browser.get("/sweeps").status_code == 200
+    for cookie in (session_cookie(TOKEN, now=time.time() - SESSION_SECONDS - 1),  # expired
+                   session_cookie("the token before", now=time.time())):  # another token's
+        with client_of(secured, cookies={"voi_sweep_session": cookie}) as stale:
+            assert_problem(stale.get("/sweeps"), 401)
+
+
+def test_wrong_tokens_from_one_address_get_429_with_retry_after_and_others_are_not_held(secured):
+    """From 127.0.0.2: the limit is 50 a minute on this server (5 by default)."""
+    with client_of(secured, "nope", address="127.0.0.2") as guesser:
+        statuses = [guesser.get("/sweeps").status_code for _ in range(60)]
+        assert statuses == [401] * 50 + [429] * 10
+        refused = guesser.get("/sweeps")
+        assert_problem(refused, 429)
+        assert 0 < int(refused.headers["retry-after"]) <= 60
+        # held, whatever it offers: the right token, at the login or as a bearer
+        assert guesser.get("/sweeps", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 429
+        login = guesser.post("/login", data={"token": TOKEN})
+        assert login.status_code == 429 and "retry-after" in login.headers
+        assert "set-cookie" not in login.headers and "Too many wrong tokens" in login.text
+    with client_of(secured, TOKEN) as other:  # 127.0.0.1
+        assert other.get("/sweeps").status_code == 200
+
+
+def test_without_a_token_only_loopback_host_names_are_answered(server):
+    # what a page on another site sends once its name resolves to 127.0.0.1 (DNS rebinding)
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
+        for host in ("evil.example", f"evil.example:{server.port}", "127.0.0.1.nip.io"):
+            problem = assert_problem(http.get("/sweeps", headers={"Host": host}), 400)
+            assert problem["errors"][0]["field"] == "header.host"
+        for host in ("localhost", f"localhost:{server.port}", f"127.0.0.1:{server.port}", f"[::1]:{server.port}",
+                     f"voi.example:{server.port}"):  # the last added by serve --allowed-host
+            assert http.get("/sweeps", headers={"Host": host}).status_code == 200, host
 
 
 def test_the_server_listens_on_loopback_by_default(server):

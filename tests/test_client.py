@@ -8,6 +8,8 @@ an ``httpx.MockTransport``.
 from __future__ import annotations
 
 import json
+import socket
+import struct
 import threading
 import uuid
 
@@ -45,6 +47,11 @@ def sweep_document(labels=("paper",), theta=(0.2, 1.5), *, trials=50, horizon=10
 SLOW = sweep_document(("paper", "milder", "mildest"), (0.2, 0.6, 1.5, 3.0, 4.0), trials=50,
                       horizon=400, name="slow")
 """Some seconds of work: long enough to be cancelled before it ends."""
+
+
+FINISHED = sweep_document(("paper", "milder"), (0.2, 1.5))
+FINISHED["systems"][1]["A"][0][1] = 0.05  # A[0, 1] != A[1, 0]: a transposed matrix shows
+"""The sweep of the ``finished`` fixture."""
 
 
 def asymmetric_W() -> dict:
@@ -93,7 +100,7 @@ def client(server):
 def finished(client, tmp_path_factory) -> Sweep:
     """A succeeded sweep of two systems and two thetas, submitted from a file."""
     path = tmp_path_factory.mktemp("files") / "tiny.json"
-    path.write_text(json.dumps(sweep_document(("paper", "milder"), (0.2, 1.5))))
+    path.write_text(json.dumps(FINISHED))
     sweep = client.submit(path)
     sweep.wait(progress=False, poll=0.1, timeout=allow(sweep_seconds(4)))
     settle(client.url)
@@ -145,6 +152,27 @@ def test_select_of_an_unknown_label_is_invalid(finished):
     with pytest.raises(InvalidRequest) as caught:
         finished.select("cost", system="nosuch")
     assert [field for field, _ in caught.value.errors] == ["query.system"]
+
+
+def test_matrices_keep_their_rows_and_columns_over_rest_and_in_the_client(server, finished):
+    """A of "milder" has A[0, 1] = 0.05 and A[1, 0] = 0; B is 2 x 1, so B[1, 0] = 0.1 and
+    B[0, 1] is padding (NaN). The same entries from the data route (its JSON, and the
+    client's select by position) and from the dataset (the Zarr route)."""
+    A = np.array(FINISHED["systems"][1]["A"])
+    dataset = finished.dataset().load()
+    route = f"{server.url}/sweeps/{finished.id}/data"
+    raw = httpx.get(f"{route}/A", params={"system": "milder"}, timeout=allow(3)).json()
+    assert raw["dims"] == ["row", "col"] and raw["values"] == A.tolist()
+    for row, col in ((0, 1), (1, 0)):
+        cell = {"system": "milder", "row": row, "col": col}
+        assert httpx.get(f"{route}/A", params=cell, timeout=allow(3)).json()["values"] == A[row, col]
+        assert finished.select("A", **cell).item() == A[row, col]
+        assert dataset.A.sel(cell).item() == A[row, col]
+    B = [[0.1, np.nan], [0.1, np.nan]]
+    selected = finished.select("B", system="paper")
+    assert selected.dims == ("row", "col")
+    np.testing.assert_array_equal(selected.values, B)
+    np.testing.assert_array_equal(dataset.B.sel(system="paper").transpose("row", "col").values, B)
 
 
 @pytest.mark.parametrize("kind, selection", [("tradeoff", {}), ("value", {"system": "paper", "theta": 1.5})])
@@ -380,6 +408,99 @@ def test_an_answer_without_problem_details_still_raises_typed():
     assert caught.value.status == 500 and caught.value.detail == "<html>oops</html>"
 
 
+# -- retries on a real socket -----------------------------------------------------------
+
+
+class Dropping:
+    """A server on a loopback socket that reads each request and answers ``answer``, or
+    drops the connection unanswered: closed (FIN) or reset (RST), after the whole
+    request or after its headers only (``whole=False``: the body is still coming).
+
+    ``requests`` counts the requests whose headers arrived. Not listening until
+    ``listen()`` when ``listening`` is False: a connect to it is refused.
+    """
+
+    def __init__(self, *, reset: bool = False, whole: bool = True, answer: bytes | None = None,
+                 listening: bool = True):
+        self.reset, self.whole, self.answer = reset, whole, answer
+        self.requests: list[bytes] = []
+        self.socket = socket.socket()
+        self.socket.bind(("127.0.0.1", 0))
+        self.url = f"http://127.0.0.1:{self.socket.getsockname()[1]}"
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        if listening:
+            self.listen()
+
+    def listen(self) -> None:
+        self.socket.listen()
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                connection, _ = self.socket.accept()
+            except OSError:
+                return  # closed
+            with connection:
+                connection.settimeout(30)
+                data = b""
+                while b"\r\n\r\n" not in data and (chunk := connection.recv(65536)):
+                    data += chunk
+                head, _, body = data.partition(b"\r\n\r\n")
+                self.requests.append(head.split(b"\r\n")[0])
+                length = next((int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                               if line.lower().startswith(b"content-length:")), 0)
+                while self.whole and len(body) < length and (chunk := connection.recv(65536)):
+                    body += chunk
+                if self.answer is not None:
+                    connection.sendall(self.answer)
+                elif self.reset:
+                    connection.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+    def __enter__(self) -> Dropping:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.socket.close()
+
+
+def attempts_of(client: Client) -> list[str]:
+    """The methods of the requests ``client`` starts to send (each before it connects)."""
+    started: list[str] = []
+    client._http.event_hooks["request"].append(lambda request: started.append(request.method))
+    return started
+
+
+@pytest.mark.parametrize("reset, whole", [(False, True), (True, True), (True, False)],
+                         ids=["closed after the request", "reset after the request",
+                              "reset while the body is sent"])
+def test_a_post_is_never_sent_again_once_it_may_have_arrived(reset, whole):
+    # a body large enough that a reset after the headers breaks its sending
+    body = json.dumps({**sweep_document(), "padding": " " * (0 if whole else 32 * 2**20)})
+    with Dropping(reset=reset, whole=whole) as server, Client(server.url, retries=3) as client:
+        started = attempts_of(client)
+        with pytest.raises(Unreachable) as caught:
+            client.submit(body)
+        assert started == ["POST"] and len(server.requests) == 1
+        assert "the server may have acted on the POST" in str(caught.value)
+        # a GET that meets the same fault is sent again, up to its retries
+        with pytest.raises(Unreachable):
+            client.health()
+        assert started == ["POST"] + ["GET"] * 4 and len(server.requests) == 5
+
+
+def test_a_post_whose_connection_was_refused_is_sent_once_it_connects():
+    record = json.dumps({"id": "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10", "status": "queued"}).encode()
+    answer = (b"HTTP/1.1 202 Accepted\r\nContent-Type: application/json\r\nConnection: close\r\n"
+              b"Content-Length: " + str(len(record)).encode() + b"\r\n\r\n" + record)
+    with Dropping(answer=answer, listening=False) as server, Client(server.url, retries=3) as client:
+        started = attempts_of(client)
+        # the first attempt is refused (bound, not listening); the second finds it listening
+        client._http.event_hooks["request"].append(lambda request: len(started) == 2 and server.listen())
+        assert client.submit(sweep_document()).id == "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10"
+    assert started == ["POST", "POST"] and server.requests == [b"POST /sweeps HTTP/1.1"]
+
+
 # -- wait ----------------------------------------------------------------------------
 
 
@@ -396,6 +517,38 @@ def test_wait_shows_cells_done_and_failed(capsys):
     assert final["status"] == "succeeded"
     shown = capsys.readouterr().err
     assert "2/2" in shown and "failed=0" in shown
+
+
+def test_wait_shows_the_name_with_its_control_characters_escaped(capsys):
+    named = httpx.Response(200, json={**record("succeeded", 2).json(), "name": "\x1b]0;pwned\x07tiny"})
+    with Script(named).client() as client:
+        Sweep(client, "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10").wait(poll=0.01)
+    shown = capsys.readouterr().err
+    assert "\x1b]" not in shown and "\x07" not in shown and "\\x1b]0;pwned\\x07tiny" in shown
+
+
+def test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs(capsys, monkeypatch):
+    import tqdm.std
+
+    clock = [0.0]
+    monkeypatch.setattr(tqdm.std, "time", lambda: clock[0])
+    # each look at the sweep with the seconds since the last: four minutes in the queue,
+    # then two cells in two seconds
+    answers = [(record("queued", 0), 60.0)] * 3 + [(record("running", 0), 60.0), (record("running", 1), 1.0),
+                                                     (record("succeeded", 2), 1.0)]
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        response, seconds = answers.pop(0) if len(answers) > 1 else answers[0]
+        clock[0] += seconds
+        return httpx.Response(200, content=response.content, headers=response.headers)
+
+    with Client("http://api.test", transport=httpx.MockTransport(answer)) as client:
+        Sweep(client, "7f0c4b44-6a55-4a5e-9d3e-2a5b8f7f2a10").wait(poll=0.001)
+    shown = capsys.readouterr().err
+    assert "tiny (queued)" in shown
+    final = shown.replace("\r", "\n").strip().splitlines()[-1]
+    assert final.startswith("tiny: 100%") and "2/2 [00:02<00:00" in final, final
+    assert "1.00s/cell" in final or "1.00cell/s" in final, final
 
 
 def test_wait_raises_sweep_failed_for_a_failed_sweep():

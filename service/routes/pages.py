@@ -1,24 +1,26 @@
 """The web pages: the sweeps at /, each sweep's page, the submit form and the login.
 
 Server-rendered with Jinja2, every value autoescaped. The only scripts poll the JSON
-routes (GET /sweeps, GET /sweeps/{id}) for live progress, so every page works without
-JavaScript but for that. When the server has a token, the pages ask for it with a
-login form and keep it in an HttpOnly, SameSite=Strict cookie (``TOKEN_COOKIE``),
-which the JSON routes accept too (``service.deps.authorized``), so that the page's
-scripts and images reach them.
+routes (GET /sweeps, GET /sweeps/{id}) for live progress, and take each figure's
+placeholder away once it has loaded (without them the image covers it), so every page
+works without JavaScript but for that. When the server has a token, the pages ask for it
+with a login form and keep a session in an HttpOnly, SameSite=Strict cookie
+(``SESSION_COOKIE``: an expiry signed with the token, ``service.security.session_cookie``,
+never the token), which the JSON routes accept too (``service.deps.authorized``), so that the page's
+scripts and images reach them. Wrong tokens are limited per client address (429 with
+Retry-After, ``Settings.max_failed_logins``).
 
 | route | does |
 |---|---|
-| GET / | the sweeps, newest first, with live progress; the submit form |
+| GET / | the sweeps, newest first, with live progress; beside them the submit form |
 | POST /submit | form field ``sweep`` (or a file ``upload``): 303 to the sweep's page, or the form again with each fault |
-| GET /sweeps/{id}/page | status, progress, timings, the summary table, the figures, errors, data links |
+| GET /sweeps/{id}/page | status (and why it failed), progress, timings, the summary table, the figures, errors, data links |
 | POST /sweeps/{id}/page/cancel | the cancel button without JavaScript (with it, the button calls DELETE /sweeps/{id}) |
 | GET, POST /login; GET /logout | the token, kept in the cookie |
-| GET /static/{name} | the stylesheet |
+| GET /static/{name} | the stylesheet and the scripts' shared helpers |
 """
 from __future__ import annotations
 
-import hmac
 import json
 import math
 from dataclasses import dataclass
@@ -29,6 +31,7 @@ from typing import Annotated, Any
 from urllib.parse import urlsplit
 
 import jinja2
+import numpy as np
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, RedirectResponse, Response
@@ -36,10 +39,12 @@ from fastapi.templating import Jinja2Templates
 from starlette.datastructures import FormData, UploadFile
 
 from service.config import EXAMPLES
-from service.deps import TOKEN_COOKIE, SettingsDep, SweepsDep, authorized
+from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
+from service.errors import TooManyRequests
 from service.jobs import Sweeps
-from service.plots import MAX_PANELS, PARAMETER_KINDS, SWEEP_KINDS, THRESHOLD_POLICIES, kinds_of
+from service.plots import SWEEP_KINDS, kinds_of
 from service.schemas import SweepSummary
+from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
 from storage.registry import TERMINAL
@@ -51,7 +56,7 @@ router = APIRouter(tags=["pages"], include_in_schema=False)
 
 _HERE = Path(__file__).resolve().parent.parent
 _STATIC = _HERE / "static"
-_STATIC_FILES = {"style.css": "text/css"}
+_STATIC_FILES = {"style.css": "text/css", "pages.js": "text/javascript"}
 _LOGIN_BYTES = 64 * 1024
 
 PAGE_SIZE = 50
@@ -79,6 +84,13 @@ def _number(value: Any, digits: int = 5) -> str:
     return f"{value:.{digits}g}"
 
 
+def _fixed(value: Any, decimals: int) -> str:
+    """``value`` to ``decimals`` places; a dash for a cell not done."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{decimals}f}"
+
+
 def _when(value: datetime | None) -> str:
     return "—" if value is None else value.strftime("%Y-%m-%d %H:%M:%S UTC")
 
@@ -95,13 +107,13 @@ def _context(request: Request) -> dict[str, Any]:
     return {"root": request.scope.get("root_path", "").rstrip("/"),
             "version": request.app.version,
             "login": settings.token is not None,
-            "signed_in": settings.token is not None and authorized(request, settings)}
+            "signed_in": signed_in(request, settings)}
 
 
 _environment = jinja2.Environment(
     loader=jinja2.FileSystemLoader(_HERE / "templates"), autoescape=True,
     trim_blocks=True, lstrip_blocks=True)
-_environment.filters.update(number=_number, when=_when, seconds=_seconds)
+_environment.filters.update(number=_number, fixed=_fixed, when=_when, seconds=_seconds)
 _environment.tests["finite"] = lambda value: isinstance(value, (int, float)) and math.isfinite(value)
 templates = Jinja2Templates(env=_environment, context_processors=[_context])
 
@@ -115,9 +127,10 @@ def _example() -> str:
         return ""
 
 
-def _render(request: Request, name: str, status: int = 200, **context: Any) -> Response:
+def _render(request: Request, name: str, status: int = 200, headers: dict[str, str] | None = None,
+            **context: Any) -> Response:
     return templates.TemplateResponse(request, name, context, status_code=status,
-                                      headers={"Cache-Control": "no-store"})
+                                      headers={"Cache-Control": "no-store", **(headers or {})})
 
 
 def _error_page(request: Request, status: int, title: str, detail: str) -> Response:
@@ -169,10 +182,10 @@ def _safe_next(target: str | None) -> str:
 
 
 def _login_page(request: Request, *, status: int = 401, message: str | None = None,
-                next_path: str | None = None) -> Response:
+                next_path: str | None = None, headers: dict[str, str] | None = None) -> Response:
     if next_path is None:
         next_path = request.url.path + (f"?{request.url.query}" if request.url.query else "")
-    return _render(request, "login.html", status, message=message, next=_safe_next(next_path))
+    return _render(request, "login.html", status, headers, message=message, next=_safe_next(next_path))
 
 
 def _cross_site(request: Request) -> bool:
@@ -200,7 +213,8 @@ def login_form(request: Request, settings: SettingsDep, next: str = "/") -> Resp
 
 @router.post("/login")
 async def login(request: Request, settings: SettingsDep) -> Response:
-    """Check the token (in constant time) and keep it in the cookie; 401 if wrong."""
+    """Check the token (in constant time) and keep a session in the cookie; 401 if
+    wrong, 429 (with Retry-After) while the address has offered too many wrong ones."""
     if _cross_site(request):
         return _refuse_cross_site(request)
     try:
@@ -210,28 +224,33 @@ async def login(request: Request, settings: SettingsDep) -> Response:
     target = _safe_next(str(form.get("next") or "/"))
     if settings.token is None:
         return RedirectResponse(target, status_code=303)
-    offered = str(form.get("token") or "")
-    expected = settings.token.get_secret_value()
-    if not hmac.compare_digest(offered.encode(), expected.encode()):
+    try:
+        right = token_is_right(request, settings, str(form.get("token") or ""))
+    except TooManyRequests as error:
+        wait = error.headers["Retry-After"]
+        return _login_page(request, status=429, message=f"Too many wrong tokens: try again in {wait} s.",
+                           next_path=target, headers=error.headers)
+    if not right:
         return _login_page(request, message="That token is not this server's.", next_path=target)
     response = RedirectResponse(target, status_code=303)
-    response.set_cookie(TOKEN_COOKIE, expected, httponly=True, samesite="strict",
+    response.set_cookie(SESSION_COOKIE, session_cookie(settings.token.get_secret_value()),
+                        max_age=SESSION_SECONDS, httponly=True, samesite="strict",
                         secure=request.url.scheme == "https", path="/")
     return response
 
 
 @router.get("/logout")
 def logout(request: Request, settings: SettingsDep) -> Response:
-    """Forget the token: clear the cookie."""
+    """End the session: clear the cookie."""
     response = RedirectResponse("/login" if settings.token is not None else "/", status_code=303)
-    response.delete_cookie(TOKEN_COOKIE, path="/", httponly=True, samesite="strict",
+    response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="strict",
                            secure=request.url.scheme == "https")
     return response
 
 
 @router.get("/static/{name}")
 def static(name: str) -> Response:
-    """The stylesheet (only the files listed in ``_STATIC_FILES``)."""
+    """The stylesheet and the scripts' helpers (only the files in ``_STATIC_FILES``)."""
     if name not in _STATIC_FILES:
         return Response("not found", status_code=404, media_type="text/plain")
     return FileResponse(_STATIC / name, media_type=_STATIC_FILES[name],
@@ -240,13 +259,20 @@ def static(name: str) -> Response:
 
 # --- the sweeps ------------------------------------------------------------------------
 
+def _system_count(record: SweepRecord) -> int | None:
+    """The systems a sweep runs (templates expanded): its cells over its theta values."""
+    theta = record.sweep.get("theta")
+    count = len(theta) if isinstance(theta, list) else theta.get("num") if isinstance(theta, dict) else None
+    return record.progress.total // count if count else None
+
+
 def _index(request: Request, sweeps: Sweeps, *, offset: int = 0, text: str | None = None,
            faults: list[str] = (), status: int = 200) -> Response:
     registry = sweeps.registry
     records = registry.list(limit=PAGE_SIZE, offset=offset)
     return _render(
         request, "index.html", status,
-        sweeps=[SweepSummary.of(record) for record in records],
+        sweeps=[(SweepSummary.of(record), _system_count(record)) for record in records],
         total=registry.count(), offset=offset, page_size=PAGE_SIZE,
         text=_example() if text is None else text, faults=list(faults))
 
@@ -330,6 +356,37 @@ class _Summary:
     policies: list[str]
     rows: list[_Row]
     cells: int
+    theta_decimals: int
+    J_decimals: int
+    cost_decimals: list[int]
+    """Decimal places of each column: one precision per column."""
+
+
+def _significant_decimals(values: np.ndarray, digits: int) -> int:
+    """Decimal places that give the smallest nonzero value ``digits`` significant digits."""
+    finite = np.abs(values[np.isfinite(values) & (values != 0)])
+    if not finite.size:
+        return digits - 1
+    return int(np.clip(digits - 1 - math.floor(math.log10(finite.min())), 0, 8))
+
+
+def _se_decimals(values: np.ndarray, se: np.ndarray) -> int:
+    """Decimal places that give the smallest standard error two significant digits (the
+    digits a Monte Carlo cost can claim); those of J* for a law without one (periodic's
+    cost is exact)."""
+    positive = se[np.isfinite(se) & (se > 0)]
+    if not positive.size:
+        return _significant_decimals(values, 4)
+    return int(np.clip(1 - math.floor(math.log10(positive.min())), 0, 8))
+
+
+def _exact_decimals(values: np.ndarray) -> int:
+    """The fewest decimal places (up to 6) that write every value exactly, as the sweep
+    file gave them; four significant digits when none do."""
+    for decimals in range(7):
+        if np.allclose(np.round(values, decimals), values, rtol=1e-9, atol=0):
+            return decimals
+    return _significant_decimals(values, 4)
 
 
 def _summary(store: ZarrStore) -> _Summary:
@@ -350,18 +407,11 @@ def _summary(store: ZarrStore) -> _Summary:
                              J_opt=float(J_opt.values[s, t]), costs=costs,
                              best=min(finite)[1] if finite else None))
     return _Summary(policies=[str(p) for p in lazy["policy"].values],
-                    rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas)
-
-
-def _wide_figures(store: ZarrStore) -> set[str]:
-    """The figures drawn as a row of panels, which the page gives its whole width."""
-    lazy = store.lazy()
-    policies = {str(p) for p in lazy["policy"].values}
-    wide = {"costs", "tradeoff", "excess"} if min(lazy.sizes["system"], MAX_PANELS) > 1 else set()
-    wide.update(PARAMETER_KINDS)  # two panels each
-    if len(policies & set(THRESHOLD_POLICIES)) > 1:
-        wide.add("thresholds")
-    return wide
+                    rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas,
+                    theta_decimals=_exact_decimals(np.asarray(J_opt["theta"].values, dtype=float)),
+                    J_decimals=_significant_decimals(np.asarray(J_opt.values, dtype=float), 4),
+                    cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
+                                   for p in range(cost.shape[-1])])
 
 
 def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
@@ -375,7 +425,8 @@ def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRec
 
 @router.get("/sweeps/{sweep_id}/page")
 def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
-    """One sweep: status, progress, timings, summary table, figures, errors, data links."""
+    """One sweep: status and its reason, progress, timings, summary table, figures, errors,
+    data links."""
     # the id is checked here rather than typed uuid.UUID, so that a bad one gets a page
     if not authorized(request, settings):
         return _login_page(request)
@@ -386,11 +437,11 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     has_data = store.exists()
     summary = _summary(store) if has_data else None
     base = str(request.base_url).rstrip("/")
+    cell_errors = [error for error in record.errors if isinstance(error, dict) and "system" in error]
     return _render(
-        request, "sweep.html", sweep=SweepSummary.of(record), errors=record.errors,
+        request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
         document=json.dumps(record.sweep, indent=2), summary=summary,
         kinds=[(k, FIGURE_TITLES[k]) for k in (kinds_of(store.lazy()) if has_data else SWEEP_KINDS)],
-        wide=_wide_figures(store) if has_data else set(),
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 
