@@ -20,11 +20,9 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from server import Server, wait_for
+from server import Server
+from waiting import allow, sweep_seconds, wait_for
 
-pytestmark = pytest.mark.timeout(180)
-
-DEADLINE = 90.0
 TERMINAL = ("succeeded", "failed", "cancelled")
 
 
@@ -41,12 +39,14 @@ def tiny_sweep(name: str = "tiny", systems: int = 2, thetas=(0.5, 2.0, 5.0)) -> 
     }
 
 
-def finished(http: httpx.Client, sweep_id: str, deadline: float = DEADLINE) -> dict:
+def finished(http: httpx.Client, sweep_id: str) -> dict:
+    """The sweep's record once it has ended, waited for as long as its cells need."""
     def record():
         answer = http.get(f"/sweeps/{sweep_id}").json()
         return answer if answer["status"] in TERMINAL else None
 
-    return wait_for(record, f"sweep {sweep_id} to end", deadline)
+    cells = http.get(f"/sweeps/{sweep_id}").json()["progress"]["total"]
+    return wait_for(record, f"sweep {sweep_id} to end", sweep_seconds(cells))
 
 
 def submit(http: httpx.Client, document: dict) -> str:
@@ -83,7 +83,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def http(server):
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as client:
         yield client
 
 
@@ -215,7 +215,7 @@ def test_unknown_and_malformed_ids(http):
 ])
 def test_zarr_route_serves_only_the_stores_keys(server, done_sweep, key):
     # raw request line: httpx would normalize the dots away before sending
-    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+    with socket.create_connection(("127.0.0.1", server.port), timeout=allow(1)) as sock:
         sock.sendall(f"GET /sweeps/{done_sweep}/zarr/{key} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
                      "Connection: close\r\n\r\n".encode())
         answer = b""
@@ -344,7 +344,7 @@ def test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried(server, 
         return content if paths and (version_gone is None or not version_gone.exists()) else None
 
     # kept once the sweep has ended and its coordinator has stopped writing
-    first = wait_for(kept, "the figure to be kept", deadline=120)
+    first = wait_for(kept, "the figure to be kept", 12)
     (path,) = plots.glob("*/value-*.png")
     assert path.read_bytes() == first and value_figure() == first
     planted = b"\x89PNG\r\n\x1a\n planted"
@@ -354,8 +354,7 @@ def test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried(server, 
     assert http.post(f"/sweeps/{sweep_id}/retry").status_code == 202
     assert finished(http, sweep_id)["status"] == "succeeded"
     # the first figure kept of the new version drops the earlier version's
-    after = wait_for(lambda: kept(version_gone=path), "the retried sweep's figure to be kept",
-                     deadline=120)
+    after = wait_for(lambda: kept(version_gone=path), "the retried sweep's figure to be kept", 12)
     assert after != planted and value_figure() == after
     image = matplotlib.image.imread(io.BytesIO(after), format="png")
     assert image.shape[0] >= 400 and image.shape[1] >= 600 and image[..., :3].std() > 0.05
@@ -373,12 +372,15 @@ def test_health_answers_with_the_cluster(http):
 
 
 def test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete(http, server):
-    document = tiny_sweep("running", systems=3, thetas=[0.5, 1.0, 2.0, 4.0])
+    document = tiny_sweep("running", systems=6, thetas=[0.5, 1.0, 2.0, 4.0])
     sweep_id = submit(http, document)
     seen_partial = False
+    # each look must come round faster than the sweep stays part way, on a loaded machine
+    # too (at load 22 the sweep of 3 systems went from no cell done to all between two looks):
+    # six systems, six blocks of cells; the store opened once, so that a look reads chunks only
+    remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True)
     while True:
         status = http.get(f"/sweeps/{sweep_id}").json()["status"]
-        remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True)
         done = remote.done.values
         J, cost = remote.J_opt.values, remote.cost.values
         assert np.isfinite(J[done]).all() and np.isfinite(cost[done]).all()
@@ -397,7 +399,7 @@ def test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete(http,
 
 def test_three_sweeps_with_a_limit_of_two_one_queues_and_all_finish(tmp_path):
     with Server(tmp_path / "data", env={"VOI_SWEEP_MAX_RUNNING": "2"}) as server, \
-            httpx.Client(base_url=server.url, timeout=30) as http:
+            httpx.Client(base_url=server.url, timeout=allow(3)) as http:
         ids = [submit(http, tiny_sweep(f"q{i}", systems=2, thetas=[0.5, 1.0, 2.0])) for i in range(3)]
         statuses = [http.get(f"/sweeps/{i}").json()["status"] for i in ids]
         assert statuses == ["running", "running", "queued"]
@@ -416,7 +418,7 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
     document = tiny_sweep("restart", systems=4, thetas=[0.5, 2.0, 5.0])
     server = Server(tmp_path / "data").start()
     try:
-        with httpx.Client(base_url=server.url, timeout=30) as http:
+        with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
             reference = submit(http, document)
             finished(http, reference)
             sweep_id = submit(http, document)
@@ -426,7 +428,7 @@ def test_api_killed_mid_sweep_resumes_to_an_identical_dataset(tmp_path):
         before = xr.open_zarr(local_store(server, sweep_id)).done.values
         assert 0 < before.sum() < before.size, "killed too late to prove anything"
         server.start()  # the same data root, a new process
-        with httpx.Client(base_url=server.url, timeout=30) as http:
+        with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
             record = finished(http, sweep_id)
             assert record["status"] == "succeeded", record["errors"]
     finally:
@@ -454,7 +456,7 @@ def client_of(server: Server, token: str | None = None, *, address: str = "127.0
               cookies: dict | None = None) -> httpx.Client:
     """An httpx client of ``server`` from the loopback ``address``, with a bearer token."""
     headers = {"Authorization": f"Bearer {token}"} if token is not None else {}
-    return httpx.Client(base_url=server.url, timeout=30, headers=headers, cookies=cookies,
+    return httpx.Client(base_url=server.url, timeout=allow(3), headers=headers, cookies=cookies,
                         transport=httpx.HTTPTransport(local_address=address))
 
 
@@ -537,7 +539,7 @@ def test_wrong_tokens_from_one_address_get_429_with_retry_after_and_others_are_n
 
 def test_without_a_token_only_loopback_host_names_are_answered(server):
     # what a page on another site sends once its name resolves to 127.0.0.1 (DNS rebinding)
-    with httpx.Client(base_url=server.url, timeout=30) as http:
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as http:
         for host in ("evil.example", f"evil.example:{server.port}", "127.0.0.1.nip.io"):
             problem = assert_problem(http.get("/sweeps", headers={"Host": host}), 400)
             assert problem["errors"][0]["field"] == "header.host"

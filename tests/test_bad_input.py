@@ -19,8 +19,7 @@ from hypothesis import strategies as st
 
 from bad_bodies import BAD_BODIES, SWEEP, with_raw
 from server import Server
-
-pytestmark = pytest.mark.timeout(300)
+from waiting import allow
 
 ROUTES = ("api", "form", "upload")
 
@@ -37,7 +36,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def http(server):
-    with httpx.Client(base_url=server.url, timeout=60) as client:
+    with httpx.Client(base_url=server.url, timeout=allow(6)) as client:
         yield client
 
 

@@ -20,6 +20,7 @@ import xarray as xr
 from dask.distributed import Client, LocalCluster
 
 from server import ENV, Server
+from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
 from service.coordinator import run
 from service.plots import PARAMETER_KINDS, SWEEP_KINDS, figure, kinds_of
@@ -28,8 +29,6 @@ from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
 from workers.model import Plant, derive
 from workers.problem import Problem
 from workers.value_iteration import solve
-
-pytestmark = pytest.mark.timeout(300)
 
 LOSSES, THETAS = [0.0, 0.1, 0.3], [0.5, 1.0]
 PLANT = {"A": 1.2, "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1}
@@ -123,7 +122,7 @@ def served(cluster, tmp_path_factory):
                 args=["--scheduler", local.scheduler_address]) as server:
         with ApiClient(server.url) as client:
             sweep = client.submit(LOSSY)
-            sweep.wait(timeout=240)
+            sweep.wait(timeout=allow(sweep_seconds(len(LOSSES) * len(THETAS))))
             yield server, sweep
 
 
@@ -163,7 +162,8 @@ def test_cli_solve_prints_each_systems_loss(tmp_path):
     spec_path = tmp_path / "lossy.json"
     spec_path.write_text(json.dumps({**LOSSY, "theta": [1.0]}))
     result = subprocess.run([str(Path(sys.executable).parent / "voi-sweep"), "solve", str(spec_path), "--quiet"],
-                            env=ENV, capture_output=True, text=True, timeout=240)
+                            env=ENV, capture_output=True, text=True,
+                            timeout=allow(sweep_seconds(len(LOSSES))))
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert lines[0].split()[:3] == ["system", "loss", "theta"]

@@ -23,9 +23,8 @@ import pytest
 
 from server import BIN, ENV, Server
 from service.client import Client, SweepFailed
-from test_api import DEADLINE, assert_problem, finished, submit, tiny_sweep
-
-pytestmark = pytest.mark.timeout(180)
+from test_api import assert_problem, finished, submit, tiny_sweep
+from waiting import START_SECONDS, allow, sweep_seconds
 
 SITECUSTOMIZE = """
 import os
@@ -67,7 +66,7 @@ def server(tmp_path_factory, faults):
 
 @pytest.fixture(scope="module")
 def http(server):
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=allow(3)) as client:
         yield client
 
 
@@ -84,7 +83,7 @@ def test_a_sweep_whose_value_iteration_fails_in_every_cell_fails_with_how_many_a
         "infinity to integer")
     assert [(e["system"], e["theta"]) for e in record["errors"]] == [("s0", 0.5), ("s0", 5.0)]
     with Client(server.url) as client, pytest.raises(SweepFailed, match="2 of 2 cells failed; system s0"):
-        client.sweep(sweep_id).wait(progress=False, timeout=DEADLINE)
+        client.sweep(sweep_id).wait(progress=False, timeout=allow(sweep_seconds(2)))
 
 
 def test_a_sweep_with_a_failed_cell_fails_keeps_its_finished_cells_and_retry_finishes_it(http, faults):
@@ -113,7 +112,7 @@ def test_voi_sweep_run_of_a_failing_sweep_exits_2_with_one_line(tmp_path, faults
     spec.write_text(json.dumps(tiny_sweep("fails", systems=1, thetas=[0.5])))
     done = subprocess.run([str(BIN / "voi-sweep"), "run", str(spec), "--out", str(tmp_path / "out"),
                            "--workers", "1", "--quiet"], env={**ENV, **faults[0]}, capture_output=True,
-                          text=True, timeout=DEADLINE)
+                          text=True, timeout=allow(START_SECONDS + sweep_seconds(1)))
     assert done.returncode == 2, done.stderr
     last = done.stderr.strip().splitlines()[-1]
     assert last == ("voi-sweep: error: sweep failed: 1 of 1 cells failed; system s0, theta 0.5: "
