@@ -17,9 +17,9 @@ import httpx
 import numpy as np
 import pytest
 import xarray as xr
-from dask.distributed import Client, LocalCluster
 
 from server import ENV, Server
+from test_parametric import cluster  # noqa: F401 - the module's LocalCluster, as a fixture
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
 from service.coordinator import run
@@ -41,13 +41,6 @@ SETTINGS = {
 LOSSY = {"name": "lossy", "systems": [{"label": "link", **PLANT, "loss": "q", "parameters": {"q": LOSSES}}],
          **SETTINGS}
 LOSSLESS = {"name": "lossless", "systems": [{"label": "link", **PLANT}], **SETTINGS}
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as local:
-        with Client(local) as client:
-            yield local, client
 
 
 @pytest.fixture(scope="module")
