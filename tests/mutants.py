@@ -364,6 +364,23 @@ MUTANTS = (
         (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
           "solved = np.flatnonzero(sweep.done[s])"),),
         ("tests/test_plots.py",),
+    ),
+    Mutant(
+        "run_loads_dask_before_validating",
+        "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
+        (("service/cli.py",
+          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
+          "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
+          "    # only a valid file loads"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
+    ),
+    Mutant(
+        "refusal_imports_fastapi_and_httpx",
+        "main() imports service.errors and service.client to classify an error, loading FastAPI and httpx",
+        (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
+    ),
+    Mutant(
         "cell_problem_without_the_loss",
         "a sweep's cells solve the lossless problem whatever their system's loss",
         (("workers/settings.py",
@@ -394,21 +411,6 @@ MUTANTS = (
           "and not _copies(self.values[name][self.systems], drawn)]",
           "]"),),
         ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
-    ),
-    Mutant(
-        "run_loads_dask_before_validating",
-        "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
-        (("service/cli.py",
-          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
-          "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
-          "    # only a valid file loads"),),
-        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
-    ),
-    Mutant(
-        "refusal_imports_fastapi_and_httpx",
-        "main() imports service.errors and service.client to classify an error, loading FastAPI and httpx",
-        (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
-        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
 )
 
