@@ -44,13 +44,10 @@ class Mutant:
 MUTANTS = (
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
-        "closed_loop's regulation sums e'We at every step, sends included",
-        (("workers/monte_carlo.py",
-          "regulation += np.where(delta, 0.0, _quadratic(e, weight))",
-          "regulation += _quadratic(e, weight)"),
-         ("workers/monte_carlo/loop.py",
-          "regulation += np.where(delta, 0.0, quadratic_form)",
-          "regulation += quadratic_form")),
+        "closed_loop's regulation sums e'We at every step, deliveries included",
+        (("workers/monte_carlo/loop.py",
+          "regulation += np.where(delivered, 0.0, quadratic_form)",
+          "regulation += quadratic_form"),),
         ("tests/test_cost_split_direct.py",),
     ),
     Mutant(
