@@ -33,13 +33,13 @@ import workers.value_iteration as _vi
 _solve = _vi.solve
 
 
-def solve(model, theta, **settings):
+def solve(problem, **settings):
     # the thetas listed in the file fail, as an overflowing grid would
     path = os.environ["VOI_SWEEP_TEST_FAILING"]
     failing = open(path).read().split() if os.path.exists(path) else []
-    if float(theta) in {float(value) for value in failing}:
+    if float(problem.theta) in {float(value) for value in failing}:
         raise OverflowError("cannot convert float infinity to integer")
-    return _solve(model, theta, **settings)
+    return _solve(problem, **settings)
 
 
 _vi.solve = solve
