@@ -409,6 +409,22 @@ MUTANTS = (
           "]"),),
         ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
     ),
+    Mutant(
+        "lossy_kink_correction_with_equal_shares",
+        "with losses the axes' kink corrections get equal shares, not the boundary normal's",
+        (("workers/value_iteration.py",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, None)"),),
+        ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
+    ),
+    Mutant(
+        "normal_share_without_the_other_axes",
+        "the normal's share of the crossed axis ignores VoI's slope along the other axes (share 1)",
+        (("workers/value_iteration.py",
+          "return own**2 / np.where(squares > 0, squares, 1.0)",
+          "return np.ones_like(own)"),),
+        ("tests/test_loss.py",),
+    ),
 )
 
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from workers.errors import ArgumentError
 from workers.model import Plant, derive
@@ -187,6 +188,70 @@ def test_with_losses_the_law_sends_near_the_null_direction_of_M(paper):
 
 
 # --- 2-D and 3-D: refinement and simulation ------------------------------------------------
+
+
+def test_the_kink_correction_shares_by_the_normal_integrate_a_narrow_no_send_region():
+    """With losses the paper's no-send region is an ellipse of about 1.3 x 6.5 sd, its tips
+    far sharper than a node. The trapezoid rule of min(0, VoI) times a normal density on
+    it, against scipy's quadrature over the ellipse: equal shares of the axes'
+    corrections only halve the plain rule's error; the normal's shares leave 4 to 30
+    times less than equal shares (measured, the largest over three offsets of the
+    lattice: 3.2e-6, 6.6e-7, 1.1e-7 at 0.4, 0.3, 0.2 sd, against 1.4e-5, 1.6e-5, 3.2e-6)."""
+    from workers.value_iteration import _kink_correction
+
+    a, b, angle, centre = 1.3, 6.5, 0.1, (0.4, 1.1)
+    cos, sin = math.cos(angle), math.sin(angle)
+
+    def voi(x, y):
+        u, w = cos * x + sin * y, -sin * x + cos * y
+        return 0.1 * (u**2 / a**2 + w**2 / b**2 - 1)
+
+    def weight(x, y):
+        return scipy.stats.norm.pdf(x, loc=centre[0]) * scipy.stats.norm.pdf(y, loc=centre[1])
+
+    # Exact: in the ellipse's polar coordinates (u, w) = (a r cos phi, b r sin phi), dA = a b r dr dphi,
+    # the integrand is smooth and periodic in phi (the trapezoid rule) and smooth in r (Gauss).
+    radii, radius_weights = np.polynomial.legendre.leggauss(60)
+    radii, radius_weights = (radii + 1) / 2, radius_weights / 2
+    phi = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    r, p = np.meshgrid(radii, phi, indexing="ij")
+    u, w = a * r * np.cos(p), b * r * np.sin(p)
+    x, y = cos * u - sin * w, sin * u + cos * w
+    exact = a * b * (2 * np.pi / phi.size) * np.sum(radius_weights[:, None] * r * voi(x, y) * weight(x, y))
+    for spacing, factor in ((0.4, 4), (0.3, 10), (0.2, 10)):
+        errors = {"equal": [], "normal": []}
+        for offset in (0.0, 0.31, 0.77):
+            axis = np.arange(-9, 9 + 1e-9, spacing) + offset * spacing
+            mesh = np.meshgrid(axis, axis, indexing="ij")
+            values, weights = voi(*mesh), weight(*mesh)
+            for name, shares in (("equal", None), ("normal", (spacing, spacing))):
+                corrected = np.minimum(values, 0.0) + _kink_correction(values, (True, True), shares)
+                errors[name].append(abs(spacing**2 * (corrected * weights).sum() - exact))
+        assert max(errors["normal"]) * factor <= max(errors["equal"])
+        assert max(errors["normal"]) <= 1e-4 * abs(exact)
+
+# J* of the paper's plant at loss 0.3, theta 1 on a fine grid (box |e_i| <= 0.45, 235 x 269
+# nodes: 0.1 sd), recomputed by test_the_stored_fine_grid_J_is_the_fine_grids.
+FINE_PAPER = "0x1.066eace69c132p-1"
+
+
+def fine_paper_J(paper):
+    return solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=(235, 269)).J
+
+
+@pytest.mark.slow
+def test_the_stored_fine_grid_J_is_the_fine_grids(paper):
+    assert fine_paper_J(paper) == pytest.approx(float.fromhex(FINE_PAPER), rel=1e-12)
+
+
+def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper):
+    """With equal shares of the kink correction J* was 4.4e-4 below (measured: 3e-5 above
+    with the normal's shares; 181 x 201 nodes moves the fine J by 1.3e-7)."""
+    solution = solve(paper, 1.0, loss=0.3)
+    reference = float.fromhex(FINE_PAPER)
+    assert solution.converged and solution.resolved
+    assert abs(solution.J - reference) <= 1e-4 * reference
+
 
 REFINED_CASES = [
     pytest.param(name, loss, theta, id=f"{name},loss={loss},theta={theta}", marks=pytest.mark.slow)

@@ -701,7 +701,7 @@ class _Operator:
         return max(out, 0.0)
 
 
-def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
+def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = None) -> np.ndarray:
     """Node values to add to h so that the trapezoid rule integrates its kink.
 
     h = const + min(0, VoI) is kinked where VoI crosses 0, and there the trapezoid rule
@@ -717,15 +717,24 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
     every output point. VoI is smooth, so t and its derivatives come from the cubic
     through the four nearest nodes. In d > 1 the tensor rule's kink error is, to leading
     order, that of the 1-D rule along any one axis (the others then integrate a smooth
-    function, but for the boundary's tangencies to their grid lines): each smoothed
-    axis is corrected with weight one over their number, which measured better than
-    any one axis alone.
+    function, but for the boundary's tangencies to their grid lines), so the axes'
+    corrections are combined with shares that sum to one at each crossing:
+
+    - ``spacing`` None: one over the number of smoothed axes (the lossless solver's rule,
+      kept so that loss 0 gives its results bit for bit);
+    - ``spacing`` given (the nodes' spacing per axis): n_a^2, the squared component
+      along the crossing's axis of the boundary's unit normal in z (over the smoothed
+      axes). The lines of the axis the boundary runs across cross it steeply and
+      resolved; those of an axis it runs along cross it shallowly, near tangency, where
+      the 1-D expansion fails. Equal shares then halved the error only: on the paper's
+      plant at loss 0.3 (a no-send ellipse of 1.3 x 6.5 sd, its tips much sharper than
+      a node) J* was 4e-4 off at 0.4 sd, 3e-5 with the normal's shares.
     """
     values = voi.ravel()
     waiting = values < 0
     axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
     # The crossed edges of every smoothed axis, together: left node, stride, position.
-    lefts, strides, positions, lengths = [], [], [], []
+    lefts, strides, positions, lengths, crossed_axes = [], [], [], [], []
     for axis in axes:
         length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
         ahead = [slice(None)] * voi.ndim
@@ -737,7 +746,9 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
         strides.append(np.full(left.size, stride))
         positions.append(left // stride % length)
         lengths.append(np.full(left.size, length))
-    left, stride, position, length = (np.concatenate(a) for a in (lefts, strides, positions, lengths))
+        crossed_axes.append(np.full(left.size, axis))
+    left, stride, position, length, crossed_axis = (
+        np.concatenate(a) for a in (lefts, strides, positions, lengths, crossed_axes))
     # The cubic through the nodes start .. start + 3 (Newton form, in node units).
     low = position - np.clip(position - 1, 0, length - 4)
     first = left - low * stride
@@ -754,11 +765,16 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
     # The expansion needs the kink resolved: a root that the cubic places well, in a
     # region at least about a node wide (curvature / slope is 1 / its half-width).
     resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
-    left, stride, low, x, slope, curvature = (a[resolved] for a in (left, stride, low, x, slope, curvature))
+    left, stride, low, x, slope, curvature, crossed_axis = (
+        a[resolved] for a in (left, stride, low, x, slope, curvature, crossed_axis))
     t = x - low
+    if spacing is None:
+        share = 1.0 / len(axes)
+    else:
+        share = _normal_share(voi, axes, spacing, left, stride, t, slope, crossed_axis)
     # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
     # VoI on the waiting side (VoI < 0) and is flat on the other.
-    sign = np.where(waiting[left], 1.0, -1.0) / len(axes)
+    sign = np.where(waiting[left], 1.0, -1.0) * share
     b2, b3 = t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
     weight = sign * (b3 / 6 * curvature - b2 / 2 * slope)
     right_value = sign * b3 / 3 * slope + t * weight
@@ -766,6 +782,32 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple) -> np.ndarray:
     delta = np.bincount(left, weight - right_value, minlength=values.size)
     delta += np.bincount(left + stride, right_value, minlength=values.size)
     return delta.reshape(voi.shape)
+
+
+def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray, stride: np.ndarray,
+                  t: np.ndarray, slope: np.ndarray, crossed_axis: np.ndarray) -> np.ndarray:
+    """n_a^2 at each crossing (see ``_kink_correction``): the squared share of the crossed
+    axis a in the gradient of VoI over the smoothed ``axes``, in z units.
+
+    Along a its derivative is the cubic's ``slope``; along another axis it is the
+    central difference (one-sided at the grid's faces) at the edge's two nodes,
+    interpolated at the crossing's fraction ``t``.
+    """
+    values = voi.ravel()
+    own = slope / np.asarray(spacing)[crossed_axis]
+    squares = np.zeros(left.size)
+    for axis in axes:
+        length, axis_stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+
+        def derivative(node):
+            position = node // axis_stride % length
+            ahead = np.where(position < length - 1, node + axis_stride, node)
+            behind = np.where(position > 0, node - axis_stride, node)
+            return (values[ahead] - values[behind]) / ((ahead - behind) // axis_stride * spacing[axis])
+
+        across = (1 - t) * derivative(left) + t * derivative(left + stride)
+        squares += np.where(crossed_axis == axis, own, across) ** 2
+    return own**2 / np.where(squares > 0, squares, 1.0)
 
 
 def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None, corrected=True):
@@ -816,7 +858,8 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
-                delta = _kink_correction(wait_value - send_nodes, smoothed)
+                # (the normal's shares with losses; loss 0 keeps the lossless rule)
+                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
