@@ -425,6 +425,14 @@ MUTANTS = (
           "return np.ones_like(own)"),),
         ("tests/test_loss.py",),
     ),
+    Mutant(
+        "lossy_rate_from_whole_cells",
+        "with losses the stationary pass classifies each node's whole cell by the node",
+        (("workers/value_iteration.py",
+          "share = _send_share(self.voi) if coordinates.loss else None",
+          "share = self.send.astype(float) if coordinates.loss else None"),),
+        ("tests/test_loss.py::test_the_attempt_rate_shares_the_cells_the_boundary_crosses",),
+    ),
 )
 
 

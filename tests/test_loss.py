@@ -230,27 +230,36 @@ def test_the_kink_correction_shares_by_the_normal_integrate_a_narrow_no_send_reg
         assert max(errors["normal"]) * factor <= max(errors["equal"])
         assert max(errors["normal"]) <= 1e-4 * abs(exact)
 
-# J* of the paper's plant at loss 0.3, theta 1 on a fine grid (box |e_i| <= 0.45, 235 x 269
-# nodes: 0.1 sd), recomputed by test_the_stored_fine_grid_J_is_the_fine_grids.
-FINE_PAPER = "0x1.066eace69c132p-1"
-
-
-def fine_paper_J(paper):
-    return solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=(235, 269)).J
+# J* and the attempt rate of the paper's plant at loss 0.3, theta 1 on a fine grid (box
+# |e_i| <= 0.45, 235 x 269 nodes: 0.1 sd), recomputed by test_the_stored_fine_grid_is_the_fine_grids.
+FINE_PAPER = {"J": "0x1.066eace69c132p-1", "rate": "0x1.400871ba3774bp-2"}
 
 
 @pytest.mark.slow
-def test_the_stored_fine_grid_J_is_the_fine_grids(paper):
-    assert fine_paper_J(paper) == pytest.approx(float.fromhex(FINE_PAPER), rel=1e-12)
+def test_the_stored_fine_grid_is_the_fine_grids(paper):
+    fine = solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=(235, 269))
+    for field, stored in FINE_PAPER.items():
+        assert getattr(fine, field) == pytest.approx(float.fromhex(stored), rel=1e-12), field
 
 
-def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper):
+@pytest.fixture(scope="module")
+def paper_at_loss_03(paper):
+    return solve(paper, 1.0, loss=0.3)
+
+
+def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper_at_loss_03):
     """With equal shares of the kink correction J* was 4.4e-4 below (measured: 3e-5 above
     with the normal's shares; 181 x 201 nodes moves the fine J by 1.3e-7)."""
-    solution = solve(paper, 1.0, loss=0.3)
-    reference = float.fromhex(FINE_PAPER)
-    assert solution.converged and solution.resolved
-    assert abs(solution.J - reference) <= 1e-4 * reference
+    reference = float.fromhex(FINE_PAPER["J"])
+    assert paper_at_loss_03.converged and paper_at_loss_03.resolved
+    assert abs(paper_at_loss_03.J - reference) <= 1e-4 * reference
+
+
+def test_the_attempt_rate_shares_the_cells_the_boundary_crosses(paper_at_loss_03):
+    """Classifying whole cells by their node put the rate 1.5% below the fine grid's
+    (measured: 0.19% above with the cells shared)."""
+    reference = float.fromhex(FINE_PAPER["rate"])
+    assert abs(paper_at_loss_03.rate - reference) <= 5e-3 * reference
 
 
 REFINED_CASES = [
@@ -289,7 +298,7 @@ def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
     cost, se = simulated.mean_and_se(simulated.cost)
     rate, rate_se = simulated.mean_and_se(simulated.rate)
     assert abs(cost - solution.J) <= 3 * se
-    # The stationary pass's attempt rate classifies nodes: first order in the spacing.
+    # The stationary pass's attempt rate: its cells shared at the boundary (_send_share).
     assert abs(rate - solution.rate) <= 3 * rate_se + 1e-2 * rate
 
 

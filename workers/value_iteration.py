@@ -663,15 +663,17 @@ class _Operator:
         return np.where(valid, values, np.nan)
 
     def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-9,
-                            start: np.ndarray | None = None) -> float:
+                            start: np.ndarray | None = None, share: np.ndarray | None = None) -> float:
         """Stationary probability of the out-of-box state under the law ``send`` (on nodes).
 
         The chain is the transpose of the value operator: mass at a sending node or
         outside the box restarts at xi (with losses: a fraction 1 - loss of it; the rest
         of a sending node's moves to Az + xi, and of the outside stays out); mass at a
-        waiting node moves to Az + xi. The iteration starts from ``start`` (mass on the
-        nodes, the rest out of the box), or from the restart law. The stationary law is
-        kept in ``stationary``, and its attempt rate in ``rate``.
+        waiting node moves to Az + xi. With ``share`` (``_send_share``: the fraction of
+        each node's cell that sends) a node's mass is split by it instead. The iteration
+        starts from ``start`` (mass on the nodes, the rest out of the box), or from the
+        restart law. The stationary law is kept in ``stationary``, and its attempt rate
+        in ``rate``.
         """
         restart = self.at_zero[0]
         for w in self.at_zero[1:]:
@@ -681,7 +683,10 @@ class _Operator:
         waiting = ~send
         loss = self.coordinates.loss
         for _ in range(iterations):
-            if loss:
+            if share is not None:
+                moving = mass * (1.0 - (1.0 - loss) * share)
+                restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
+            elif loss:
                 moving = np.where(waiting, mass, loss * mass)
                 restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
             else:
@@ -697,7 +702,8 @@ class _Operator:
             if change < tol:
                 break
         self.stationary = mass
-        self.rate = float(mass[send].sum()) + max(out, 0.0)
+        sending = mass[send].sum() if share is None else (mass * share).sum()
+        self.rate = float(sending) + max(out, 0.0)
         return max(out, 0.0)
 
 
@@ -937,8 +943,11 @@ class _Truncation:
         keep = 1.0 - coordinates.loss
         self.voi = keep * self.wait_value - theta - keep * self.J
         self.send = self.voi >= 0
+        # With losses the nodes' cells are shared at the boundary (loss 0 keeps the
+        # lossless pass bit for bit)
+        share = _send_share(self.voi) if coordinates.loss else None
         self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50,
-                                                     start=mass_start)
+                                                     start=mass_start, share=share)
         self.rate = self.op.rate
 
     @functools.cached_property
@@ -951,6 +960,18 @@ class _Truncation:
 
     def box_is_enough(self) -> bool:
         return self.edge_mass * self.theta <= self.edge_tolerance * abs(self.J)
+
+
+def _send_share(voi: np.ndarray) -> np.ndarray:
+    """The fraction of each node's cell where VoI >= 0, VoI taken linear across the cell
+    (its central differences): 0 or 1 but for the cells the boundary crosses.
+
+    Classifying whole cells by their node puts the stationary attempt rate off at first
+    order in the spacing, erratically: on the paper's plant at loss 0.3, theta 0.2, by
+    -2.6% to +3.9% at 0.3 to 0.4 sd, and by at most 0.4% with the cells shared.
+    """
+    width = sum(np.abs(np.gradient(voi, axis=axis)) for axis in range(voi.ndim))
+    return np.clip(0.5 + voi / np.where(width > 0, width, 1.0), 0.0, 1.0)
 
 
 def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):
