@@ -433,6 +433,12 @@ MUTANTS = (
           "share = self.send.astype(float) if coordinates.loss else None"),),
         ("tests/test_loss.py::test_the_attempt_rate_shares_the_cells_the_boundary_crosses",),
     ),
+    Mutant(
+        "lossy_box_grown_to_the_lossless_edge_mass",
+        "with losses the box grows until the edge mass is 1e-3 of J/theta, as if the tail were not exact",
+        (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
+        ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
+    ),
 )
 
 

@@ -262,6 +262,15 @@ def test_the_attempt_rate_shares_the_cells_the_boundary_crosses(paper_at_loss_03
     assert abs(paper_at_loss_03.rate - reference) <= 5e-3 * reference
 
 
+def test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one(paper, paper_at_loss_03):
+    """The quadratic tail makes the mass beyond the box harmless (_EDGE_TOLERANCE_TAIL):
+    at an edge tolerance of 1e-3 the box grew for 6 rounds, not 4 (3 now), and a solve at
+    loss 0.3 took 1.9-2.4 times the lossless one (benchmarks/value_iteration.py --loss)."""
+    lossless = solve(paper, 1.0)
+    assert paper_at_loss_03.box_rounds <= lossless.box_rounds
+    assert math.prod(paper_at_loss_03.points_per_dim) <= 1.5 * math.prod(lossless.points_per_dim)
+
+
 REFINED_CASES = [
     pytest.param(name, loss, theta, id=f"{name},loss={loss},theta={theta}", marks=pytest.mark.slow)
     for name, thetas in (("paper", (0.2, 1.0, 5.0)), ("coupled", (0.1, 0.3, 1.0)), ("three_state", (0.3, 1.0, 3.0)))

@@ -88,8 +88,10 @@ _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
 # With losses the quadratic tail is the value of sending beyond the box, exact but for
 # the rare return of an undelivered state into the box: at an edge mass of 7e-4, J* moved
 # by under 1e-8 (relative) when the box tripled (a scalar and a 2-D plant with a stable
-# mode, the coupled plant; theta 0.1 and 1, loss 0.3).
-_EDGE_TOLERANCE_TAIL = 1e-3
+# mode, the coupled plant; theta 0.1 and 1, loss 0.3). At this tolerance (edge masses up
+# to 8.5e-3) J* moved by at most 2e-6 when the box doubled (the paper's and the coupled
+# plant, three thetas each, loss 0.1 and 0.3), and the solve took 2-3 boxes, not 6.
+_EDGE_TOLERANCE_TAIL = 1e-2
 _BOX_GROWTH = 1.5  # per round of the final grid (whose solves cost)
 _PILOT_GROWTH = 1.2  # per round of the pilot (which costs little): a box little larger than needed
 _MAX_BOX_ROUNDS = 6
@@ -105,7 +107,8 @@ _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (rel
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
-    "and beyond the box h = const + e'He with H = loss (M + A'HA)"
+    "and beyond the box h = const + e'He with H = loss (M + A'HA); the axes' kink corrections "
+    "shared by the send boundary's normal, and the cells it crosses shared in the stationary pass"
 )
 
 
