@@ -248,18 +248,21 @@ def paper_at_loss_03(paper):
 
 
 def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper_at_loss_03):
-    """With equal shares of the kink correction J* was 4.4e-4 below (measured: 3e-5 above
+    """With equal shares of the kink correction J* was 4.4e-4 below (measured: 1.8e-5 above
     with the normal's shares; 181 x 201 nodes moves the fine J by 1.3e-7)."""
     reference = float.fromhex(FINE_PAPER["J"])
     assert paper_at_loss_03.converged and paper_at_loss_03.resolved
     assert abs(paper_at_loss_03.J - reference) <= 1e-4 * reference
 
 
-def test_the_attempt_rate_shares_the_cells_the_boundary_crosses(paper_at_loss_03):
-    """Classifying whole cells by their node put the rate 1.5% below the fine grid's
-    (measured: 0.19% above with the cells shared)."""
+def test_the_attempt_rate_shares_the_cells_the_boundary_crosses(paper):
+    """On the fine grid's box at 0.4 to 0.33 sd: classifying whole cells by their node put
+    the rate off the fine grid's by -2.0%, +1.1% and -1.5%, erratically (measured: 0.28%
+    to 0.41% with the cells shared)."""
     reference = float.fromhex(FINE_PAPER["rate"])
-    assert abs(paper_at_loss_03.rate - reference) <= 5e-3 * reference
+    for points in ((59, 67), (67, 77), (71, 81)):
+        solution = solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=points)
+        assert abs(solution.rate - reference) <= 5e-3 * reference, points
 
 
 def test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one(paper, paper_at_loss_03):
