@@ -1,6 +1,5 @@
 """The units of work: a cell whose value iteration fails is a failed cell."""
 import numpy as np
-import pytest
 
 import workers.tasks
 from service.coordinator import template_for
@@ -44,9 +43,7 @@ def test_a_cell_whose_value_iteration_fails_is_a_failed_cell_and_nothing_of_it_i
 def test_a_one_output_sensor_is_swept_with_every_law():
     """C = [[1, 1]] on the paper's plant: refused before issue 8, now every cell solves."""
     spec = load_spec({**SPEC.model_dump(mode="json"), "systems": [system_entry(one_output_plant(), "one")],
-                      "theta": [1.0]}) if hasattr(SPEC, "model_dump") else None
-    if spec is None:
-        pytest.skip("the sweep file model has no model_dump")
+                      "theta": [1.0]})
     settings = spec.settings()
     system = system_task(settings, 0, spec.plants()[0])
     (outcome,) = cells_task(settings, system, [0])
