@@ -106,6 +106,7 @@ _POLICY_STYLE = {
     "norm_Ae": ("C3", "norm: ‖Ae‖ ≥ η"),
     "norm_e": ("C4", "norm: ‖e‖ ≥ η"),
     "periodic": ("C5", "periodic: every N-th step"),
+    "voi_lossless": ("C6", "VoI law of a lossless link at θ/(1 − loss)"),
 }
 _THRESHOLD_AXIS = {
     "quadratic": "η of quadratic (send when e'Me ≥ η)",
