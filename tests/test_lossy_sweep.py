@@ -16,15 +16,12 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import xarray as xr
 
 from server import ENV, Server
-from test_parametric import cluster  # noqa: F401 - the module's LocalCluster, as a fixture
+from test_parametric import cluster, opened, swept  # noqa: F401 - cluster: the module's LocalCluster, as a fixture
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
-from service.coordinator import run
 from service.plots import PARAMETER_KINDS, SWEEP_KINDS, figure, kinds_of
-from storage import ZarrStore
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
 from workers.model import Plant, derive
 from workers.problem import Problem
@@ -46,17 +43,7 @@ LOSSLESS = {"name": "lossless", "systems": [{"label": "link", **PLANT}], **SETTI
 @pytest.fixture(scope="module")
 def stores(cluster, tmp_path_factory):
     _, client = cluster
-    folder = tmp_path_factory.mktemp("lossy")
-    paths = {}
-    for name, document in (("lossy", LOSSY), ("lossless", LOSSLESS)):
-        paths[name] = folder / f"{name}.zarr"
-        outcome = run(document, ZarrStore(paths[name]), client)
-        assert outcome.status == "succeeded", outcome
-    return paths
-
-
-def opened(path: Path) -> xr.Dataset:
-    return xr.open_zarr(path, zarr_format=3, consolidated=True, chunks=None)
+    return swept(client, tmp_path_factory.mktemp("lossy"), {"lossy": LOSSY, "lossless": LOSSLESS})
 
 
 def test_loss_zero_gives_the_lossless_sweeps_stored_numbers_bit_for_bit(stores):

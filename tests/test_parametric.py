@@ -54,16 +54,22 @@ def cluster():
             yield local, client
 
 
+def swept(client, folder: Path, documents: dict) -> dict:
+    """Each named sweep file run by the coordinator on ``client``, into folder/<name>.zarr."""
+    paths = {}
+    for name, document in documents.items():
+        paths[name] = folder / f"{name}.zarr"
+        outcome = run(document, ZarrStore(paths[name]), client)
+        assert outcome.status == "succeeded" and not outcome.failed, outcome
+    return paths
+
+
 @pytest.fixture(scope="module")
 def stores(cluster, tmp_path_factory):
     """Both sweeps run by the coordinator on the same cluster, each into a Zarr store."""
     _, client = cluster
-    folder = tmp_path_factory.mktemp("parametric")
-    paths = {}
-    for name, document in (("parametric", PARAMETRIC), ("by_hand", BY_HAND)):
-        paths[name] = folder / f"{name}.zarr"
-        outcome = run(document, ZarrStore(paths[name]), client)
-        assert outcome.status == "succeeded" and outcome.done == 14, outcome
+    paths = swept(client, tmp_path_factory.mktemp("parametric"), {"parametric": PARAMETRIC, "by_hand": BY_HAND})
+    assert all(opened(path).done.values.sum() == 14 for path in paths.values())
     return paths
 
 
