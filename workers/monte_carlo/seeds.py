@@ -24,6 +24,7 @@ BEST_THRESHOLDS = 6
 BEST_LAW = 7
 DROPS = 8  # the lossy link's coins: (DROPS, the purpose they serve, index...)
 BEST_LOSSLESS_LAW = 9  # voi_lossless's cycles, apart from voi's
+CHANNEL = 10  # the channel's joint runs: (CHANNEL, loop, trial), and their coins under DROPS
 
 
 def root(seed) -> np.random.SeedSequence:
