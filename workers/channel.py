@@ -394,35 +394,33 @@ def _simulate(problems, bounds, configurations, root, block, horizon):
     waited = np.zeros((count, columns))
     sent = np.zeros((count, columns))
     policy_of = np.repeat([policy for _, policy in configurations], width)
-    # round_robin: at step k, the loops k m, ..., k m + m - 1 (mod N) take the slots
-    cyclic = np.repeat([m for m, _ in configurations], width)
     voi_blocks = [(slice(c * width, (c + 1) * width), bounds[m].solutions)
                   for c, (m, policy) in enumerate(configurations) if policy == "voi_index" and m < count]
     largest = policy_of == "largest_error"
     robin = policy_of == "round_robin"
     loops = np.arange(count)[:, None]
+    everywhere = np.arange(columns)
     for k in range(horizon):
         quadratic = np.stack([_kernels.quadratic(e_i, p.weight) for e_i, p in zip(e, problems)])
         scores = np.zeros((count, columns))
         scores[:, largest] = quadratic[:, largest]
-        # the loop that takes the first slot this step ranks first, and so on cyclically
-        scores[:, robin] = -((loops - k * cyclic[robin]) % count)
+        # round_robin: at step k the loops k m, ..., k m + m - 1 (mod N) rank first
+        scores[:, robin] = -((loops - k * slots[robin]) % count)
         for where, solutions in voi_blocks:
             for loop, solution in enumerate(solutions):
                 scores[loop, where] = extended_voi(solution, e[loop][:, where].T)
+        lost = np.stack([np.zeros(columns, dtype=bool) if coin is None else np.tile(coin[:, k], len(configurations))
+                         for coin in coins])
         order = np.argsort(-scores, axis=0, kind="stable")
         attempt = np.zeros((count, columns), dtype=bool)
         used = np.zeros(columns, dtype=np.int64)
         for place in range(count):
-            loop = order[place]
             here = used < slots
-            attempt[loop, np.arange(columns)] = here
+            attempt[order[place], everywhere] = here
             used += here  # a lost packet still uses its slot
         sent += attempt
         for loop, p in enumerate(problems):
-            delivered = attempt[loop]
-            if coins[loop] is not None:
-                delivered = delivered & ~np.tile(coins[loop][:, k], len(configurations))
+            delivered = attempt[loop] & ~lost[loop]
             waited[loop] += np.where(delivered, 0.0, quadratic[loop])
             xi = _kernels.apply(factors[loop], draws[loop][k])
             moved = _kernels.apply(p.model.plant.A, e[loop])

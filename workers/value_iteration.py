@@ -974,7 +974,10 @@ def _send_share(voi: np.ndarray) -> np.ndarray:
     -2.6% to +3.9% at 0.3 to 0.4 sd, and by at most 0.4% with the cells shared.
     """
     width = sum(np.abs(np.gradient(voi, axis=axis)) for axis in range(voi.ndim))
-    return np.clip(0.5 + voi / np.where(width > 0, width, 1.0), 0.0, 1.0)
+    # a node where VoI is flat (the centre, where its central differences cancel) is
+    # its node's decision, not 0.5 + VoI
+    linear = np.clip(0.5 + voi / np.where(width > 0, width, 1.0), 0.0, 1.0)
+    return np.where(width > 0, linear, (voi >= 0).astype(float))
 
 
 def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):

@@ -1,0 +1,142 @@
+"""Many loops on one channel (MODEL.md section 9): the budget solution, the bound, the schedulers."""
+import math
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from tests.systems import paper_plant, scalar_plant
+from workers.channel import (SCHEDULERS, BudgetSolver, always_send_regulation, channel_values, extended_voi,
+                             schedules)
+from workers.model import Plant, derive
+from workers.monte_carlo import seeds
+from workers.monte_carlo._kernels import psd_sqrt
+from workers.monte_carlo.laws import resolve
+from workers.monte_carlo.time_domain import lost_coins, run_mismatch, standard_noise
+from workers.problem import Problem
+from workers.value_iteration import solve
+
+
+def scalar(theta=1.0, loss=0.0) -> Problem:
+    return Problem(derive(scalar_plant()), theta, loss=loss)
+
+
+def stable_heavy(theta=1.0) -> Problem:
+    """A stable scalar loop with a large weight: its e'We is often the largest, but it decays by itself."""
+    return Problem(derive(Plant(A=0.5, B=1.0, C=1.0, W=0.2, V=0.01, Q=20.0, R=1.0)), theta)
+
+
+def example() -> list:
+    """The issue's three loops: the paper's plant, a scalar unstable plant, the paper's
+    plant with three times the process noise."""
+    paper = paper_plant()
+    noisy = Plant(A=paper.A, B=paper.B, C=paper.C, W=3 * paper.W, V=paper.V, Q=paper.Q, R=paper.R)
+    return [Problem(derive(plant), 1.0) for plant in (paper, scalar_plant(), noisy)]
+
+
+def test_copies_share_the_budget_at_the_price_where_one_loop_sends_R_over_N():
+    copies, budget = 3, 0.6
+    solution = BudgetSolver([scalar()] * copies).solve(budget)
+    # an independent root finder on one loop's own solves
+    theta = scipy.optimize.brentq(lambda t: solve(scalar(t)).rate - budget / copies, 0.05, 20, xtol=1e-12)
+    assert solution.theta == pytest.approx(theta, rel=1e-4)
+    assert np.allclose(solution.rates, budget / copies, atol=1e-6)
+    # the solver's rate may jump at theta: then the loop mixes its laws either side to meet R / N
+    low, high = solve(scalar(theta * (1 - 1e-9))), solve(scalar(theta * (1 + 1e-9)))
+    weight = 1.0 if low.rate == high.rate else (budget / copies - high.rate) / (low.rate - high.rate)
+    regulation = weight * (low.J - low.theta * low.rate) + (1 - weight) * (high.J - high.theta * high.rate)
+    assert solution.total == pytest.approx(copies * regulation, rel=1e-5)
+
+
+@pytest.mark.parametrize("budget", [0.3, 0.9])
+def test_the_rates_at_theta_star_sum_to_the_budget(budget):
+    solution = BudgetSolver([scalar(), scalar(loss=0.2)]).solve(budget)
+    assert abs(solution.rates.sum() - budget) <= 1e-6
+    assert solution.total == pytest.approx(solution.dual, rel=1e-4)  # the dual bound, at theta*
+
+
+def test_a_budget_of_every_loop_is_the_regulation_of_always_sending():
+    lossless = BudgetSolver([scalar(), scalar()]).solve(2.0)
+    assert lossless.theta == 0 and lossless.total == 0 and np.all(lossless.rates == 1)
+    lossy = BudgetSolver([scalar(loss=0.3), scalar()]).solve(3.0)
+    assert lossy.total == pytest.approx(always_send_regulation(scalar(loss=0.3))) and lossy.total > 0
+
+
+def test_always_send_regulation_agrees_with_a_simulation():
+    problems = [scalar(loss=0.3), Problem(derive(paper_plant()), 1.0, loss=0.2)]
+    simulated = schedules(problems, {}, slots=[2], policies=["round_robin"], trials=40, horizon=2000, seed=3)
+    expected = sum(always_send_regulation(p) for p in problems)
+    assert np.all(simulated.rates == 1)
+    assert abs(simulated.cost[0, 0] - expected) <= 3 * simulated.cost_se[0, 0]
+
+
+def test_a_loops_rate_at_theta_star_agrees_with_a_simulation_of_its_voi_law():
+    solution = BudgetSolver([scalar(), scalar(loss=0.2)]).solve(0.5)
+    for problem, law, rate in zip([scalar(), scalar(loss=0.2)], solution.solutions, solution.rates):
+        problem = problem.at(solution.theta)
+        root, trials, horizon = seeds.root(11), 100, 3000
+        noise = standard_noise(root, 0, range(trials), horizon, 1)
+        lost = lost_coins(root, 0, range(trials), horizon, problem.loss)
+        sends, _ = run_mismatch(problem.model, problem.weight, resolve(law, problem.theta, problem.loss),
+                                psd_sqrt(problem.model.Xi), noise, lost)
+        per_trial = sends / horizon
+        se = per_trial.std(ddof=1) / math.sqrt(trials)
+        # the law's own rate; the budget's rate mixes it with the other side's across a jump
+        assert abs(per_trial.mean() - law.rate) <= 3 * se + 5e-3  # 5e-3: the jumps of the solver's rate
+        assert abs(law.rate - rate) <= abs(solution.jump) + 1e-6
+
+
+def test_every_slot_is_used_and_a_lost_packet_uses_its_slot():
+    problems = [scalar(loss=0.3), scalar(loss=0.3), stable_heavy()]
+    bounds = {1: BudgetSolver(problems).solve(1.0)}
+    simulated = schedules(problems, bounds, slots=[1, 3], policies=SCHEDULERS, trials=8, horizon=300, seed=1)
+    assert np.allclose(simulated.rates[0].sum(axis=-1), 1.0)
+    assert np.all(simulated.rates[1] == 1)
+
+
+def test_voi_index_ranks_by_value_of_information_not_by_the_error():
+    # the stable loop's e'We is often the largest, but sending it is worth little
+    problems = [scalar(), scalar(), stable_heavy()]
+    bounds = {1: BudgetSolver(problems).solve(1.0)}
+    simulated = schedules(problems, bounds, slots=[1], policies=["voi_index", "largest_error"], trials=20,
+                          horizon=1000, seed=2)
+    difference = simulated.per_trial[0, 1] - simulated.per_trial[0, 0]  # common random numbers: paired
+    assert difference.mean() > 3 * difference.std(ddof=1) / math.sqrt(difference.size)
+    assert simulated.cost[0, 0] >= bounds[1].dual - 3 * simulated.cost_se[0, 0]
+
+
+def test_voi_beyond_the_grid_continues_the_solvers_tail():
+    for problem in (scalar(), scalar(loss=0.3)):
+        solution = solve(problem)
+        edge = float(solution.grid[0][-1])
+        points = np.linspace(edge, 20 * edge, 400)[:, None]
+        voi = extended_voi(solution, points)
+        inside = np.isfinite(solution.value_of_information(points))
+        assert np.all(np.isfinite(voi)) and not inside.all()
+        last, first = np.flatnonzero(inside)[-1], np.flatnonzero(~inside)[0]
+        step = voi[first + 1] - voi[first]  # the spline's last value and the tail's first agree
+        assert abs(voi[first] - voi[last]) <= 3 * abs(step)
+
+
+def test_channel_values_have_the_agreed_names_and_shapes():
+    problems = [scalar(), scalar(loss=0.2), stable_heavy()]
+    values = channel_values(problems, budgets=[0.5, 1.0, 4.0], slots=[1, 3], policies=("voi_index", "round_robin"),
+                            trials=4, horizon=100, seed=0, solver_options={})
+    shapes = {"channel_theta": (3,), "channel_regulation": (3,), "channel_rate": (3, 3),
+              "channel_loop_regulation": (3, 3), "channel_bound": (2,), "channel_cost": (2, 2),
+              "channel_cost_se": (2, 2), "channel_rates": (2, 2, 3)}
+    assert {name: value.shape for name, value in values.items()} == shapes
+    assert values["channel_theta"][2] == 0 and values["channel_bound"][1] == pytest.approx(
+        always_send_regulation(problems[1]))
+    assert np.allclose(values["channel_rate"].sum(axis=1)[:2], [0.5, 1.0], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_on_the_example_no_scheduler_is_below_the_bound_and_voi_index_is_the_best():
+    problems = example()
+    values = channel_values(problems, budgets=[1.0, 2.0], slots=[1, 2], policies=SCHEDULERS, trials=100,
+                            horizon=3000, seed=0, solver_options={})
+    cost, se, bound = values["channel_cost"], values["channel_cost_se"], values["channel_bound"]
+    assert np.all(cost >= bound[:, None] - 3 * se)
+    voi, others = cost[:, 0], cost[:, 1:]
+    assert np.all(voi[:, None] <= others + 3 * np.hypot(se[:, :1], se[:, 1:]))
