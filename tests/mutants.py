@@ -439,6 +439,31 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "channel_price_interpolated_from_a_theta_grid",
+        "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
+        (("workers/channel.py",
+          "low, high = self.price(budget)",
+          "grid = np.geomspace(0.01, 100, 9)\n"
+          "        low = high = float(np.exp(np.interp(-budget, [-self.total_rate(t) for t in grid], np.log(grid))))"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_voi_index_ranks_by_the_error",
+        "voi_index ranks the loops by e'We, as largest_error does, not by their VoI",
+        (("workers/channel.py",
+          "scores[loop, where] = extended_voi(solution, e[loop][:, where].T)",
+          "scores[loop, where] = quadratic[loop, where]"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_lost_packet_frees_its_slot",
+        "a lost packet does not use its slot: the next loop in the ranking attempts in its place",
+        (("workers/channel.py",
+          "used += here  # a lost packet still uses its slot",
+          "used += here & ~lost[order[place], everywhere]"),),
+        ("tests/test_channel.py",),
+    ),
 )
 
 
