@@ -6,8 +6,8 @@ import pytest
 import scipy.optimize
 
 from tests.systems import paper_plant, scalar_plant
-from workers.channel import (SCHEDULERS, BudgetSolver, always_send_regulation, channel_values, extended_voi,
-                             schedules)
+from workers.channel import (SCHEDULERS, THETA_RTOL, BudgetSolver, always_send_regulation, channel_values,
+                             extended_voi, schedules)
 from workers.model import Plant, derive
 from workers.monte_carlo import seeds
 from workers.monte_carlo._kernels import psd_sqrt
@@ -39,7 +39,7 @@ def test_copies_share_the_budget_at_the_price_where_one_loop_sends_R_over_N():
     solution = BudgetSolver([scalar()] * copies).solve(budget)
     # an independent root finder on one loop's own solves
     theta = scipy.optimize.brentq(lambda t: solve(scalar(t)).rate - budget / copies, 0.05, 20, xtol=1e-12)
-    assert solution.theta == pytest.approx(theta, rel=1e-4)
+    assert solution.theta == pytest.approx(theta, rel=THETA_RTOL)
     assert np.allclose(solution.rates, budget / copies, atol=1e-6)
     # the solver's rate may jump at theta: then the loop mixes its laws either side to meet R / N
     low, high = solve(scalar(theta * (1 - 1e-9))), solve(scalar(theta * (1 + 1e-9)))
@@ -94,15 +94,15 @@ def test_every_slot_is_used_and_a_lost_packet_uses_its_slot():
     assert np.all(simulated.rates[1] == 1)
 
 
-def test_voi_index_ranks_by_value_of_information_not_by_the_error():
+def test_voi_index_ranks_by_value_of_information_and_no_scheduler_beats_the_bound():
     # the stable loop's e'We is often the largest, but sending it is worth little
     problems = [scalar(), scalar(), stable_heavy()]
     bounds = {1: BudgetSolver(problems).solve(1.0)}
-    simulated = schedules(problems, bounds, slots=[1], policies=["voi_index", "largest_error"], trials=20,
-                          horizon=1000, seed=2)
-    difference = simulated.per_trial[0, 1] - simulated.per_trial[0, 0]  # common random numbers: paired
-    assert difference.mean() > 3 * difference.std(ddof=1) / math.sqrt(difference.size)
-    assert simulated.cost[0, 0] >= bounds[1].dual - 3 * simulated.cost_se[0, 0]
+    simulated = schedules(problems, bounds, slots=[1], policies=SCHEDULERS, trials=20, horizon=1000, seed=2)
+    for other in (1, 2):
+        difference = simulated.per_trial[0, other] - simulated.per_trial[0, 0]  # common random numbers: paired
+        assert difference.mean() > 3 * difference.std(ddof=1) / math.sqrt(difference.size)
+    assert np.all(simulated.cost >= bounds[1].dual - 3 * simulated.cost_se)  # no scheduler beats the bound
 
 
 def test_voi_beyond_the_grid_continues_the_solvers_tail():

@@ -44,8 +44,15 @@ R exactly, is a randomised law on the budget, and its total regulation P exceeds
 dual bound D(theta) = sum_i J_i*(theta) - theta R (at either end) by at most
 (theta_high - theta_low) (rate sum at theta_low - rate sum at theta_high). The bracket
 closes once that is below ``GAP_RTOL`` sum_i J_i*, far below the solver's own accuracy
-of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budget records the jump (``BudgetSolution.jump``) and the weight.
-The bound reported is D, certified at every theta; the budget's regulation is P.
+of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budget
+records the jump (``BudgetSolution.jump``) and the weight. The bound reported is D,
+certified at every theta; the budget's regulation is P.
+
+The solver's rate is itself only as accurate as those jumps: on the scalar plant at
+theta 0.2712 it jumps by 0.0075 (3.7%) per loop, so a loop's rate at theta* agrees with
+a simulation of its law to within about that, not to 1e-6. The sum meets R to 1e-6
+exactly because the mixture is a law of its own. ``solve`` takes no starting point, so
+solves are cached (by theta, for all loops) rather than warm-started.
 """
 from __future__ import annotations
 
@@ -62,7 +69,7 @@ from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
 from workers.value_iteration import Solution, solve
 
-__all__ = ["SCHEDULERS", "BudgetSolution", "Schedules", "BudgetSolver", "always_send_regulation",
+__all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver", "always_send_regulation",
            "channel_values", "extended_voi", "schedules"]
 
 SCHEDULERS = ("voi_index", "largest_error", "round_robin")
@@ -74,11 +81,11 @@ RATE_TOL = 1e-8
 GAP_RTOL = 1e-6
 """... or when mixing the laws at its bracket's ends costs at most this (relative to sum J*) ..."""
 
-THETA_RTOL = 1e-4
+THETA_RTOL = 1e-3
 """... and its ends are this close (relative), so that theta* means one price."""
 
 _MAX_STEPS = 80  # bracket steps and root-finding steps each, per budget
-_MEMORY_FLOATS = 1 << 22  # noise draws per chunk of trials, over all loops
+_MEMORY_FLOATS = 1 << 23  # noise draws per chunk of trials, over all loops (64 MB)
 
 
 @dataclass(frozen=True)
@@ -464,11 +471,12 @@ def channel_values(problems, *, budgets, slots, policies, trials, horizon, seed,
     bounds = {m: solved[float(m)] for m in slots}
     simulated = schedules(solver.problems, bounds, slots=slots, policies=policies, trials=trials,
                           horizon=horizon, seed=seed)
+    count = len(solver.problems)
     return {
         "channel_theta": np.array([solved[R].theta for R in budgets]),
         "channel_regulation": np.array([solved[R].total for R in budgets]),
-        "channel_rate": np.array([solved[R].rates for R in budgets]),
-        "channel_loop_regulation": np.array([solved[R].regulations for R in budgets]),
+        "channel_rate": np.array([solved[R].rates for R in budgets]).reshape(len(budgets), count),
+        "channel_loop_regulation": np.array([solved[R].regulations for R in budgets]).reshape(len(budgets), count),
         "channel_bound": np.array([bounds[m].dual for m in slots]),
         "channel_cost": simulated.cost,
         "channel_cost_se": simulated.cost_se,
