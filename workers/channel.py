@@ -69,8 +69,8 @@ from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
 from workers.value_iteration import Solution, solve
 
-__all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver", "always_send_regulation",
-           "channel_values", "extended_voi", "schedules"]
+__all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver",
+           "always_send_regulation", "channel_values", "extended_voi", "schedules"]
 
 SCHEDULERS = ("voi_index", "largest_error", "round_robin")
 """The channel schedulers of MODEL.md section 9, in their declared order."""
