@@ -105,7 +105,8 @@ class BudgetSolution:
     total : float
         sum_i reg_i, the least total regulation.
     dual : float
-        The dual bound sum_i J_i*(theta) - theta R at theta*, a lower bound on the total
+        The dual bound sum_i J_i*(theta) - theta R at theta* (with the lower end J_low of
+        each solve's bracket on J_i*), a lower bound on the total
         regulation of every law that meets the budget; ``total`` up to the mixing gap
         (see the module docstring).
     J : ndarray, shape (N,)
@@ -232,18 +233,11 @@ class BudgetSolver:
         for _ in range(_MAX_STEPS):
             if low is not None and high is not None:
                 return low, high
-            if low is None:
-                start = start / 4
-                if self.total_rate(start) > budget:
-                    low = start
-                else:
-                    high = start
+            start = start / 4 if low is None else start * 4  # a lower price sends more
+            if self.total_rate(start) > budget:
+                low = start
             else:
-                start = start * 4
-                if self.total_rate(start) > budget:
-                    low = start
-                else:
-                    high = start
+                high = start
         raise ArgumentError(f"budgets: no price found whose rates bracket the budget {budget:g}")
 
     def price(self, budget: float) -> tuple:
@@ -299,7 +293,9 @@ class BudgetSolver:
         mixed_J = weight * J[0] + (1 - weight) * J[1]
         # each end's law pays its own price: reg = J - theta rate at each end, mixed
         regulations = weight * (J[0] - low * rates[0]) + (1 - weight) * (J[1] - high * rates[1])
-        dual = max(float(J[0].sum()) - low * budget, float(J[1].sum()) - high * budget)
+        # J_low: the lower end of each solve's bracket on J*, so that the bound is one
+        J_low = [np.array([s.J_low for s in side]) for side in sides]
+        dual = max(float(J_low[0].sum()) - low * budget, float(J_low[1].sum()) - high * budget)
         return BudgetSolution(
             budget=budget, theta=theta, rates=mixed_rates, regulations=regulations,
             total=float(regulations.sum()), dual=dual, J=mixed_J,
