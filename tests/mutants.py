@@ -464,6 +464,14 @@ MUTANTS = (
           "used += here & ~lost[order[place], everywhere]"),),
         ("tests/test_channel.py",),
     ),
+    Mutant(
+        "lossy_flat_voi_node_half_sent",
+        "with losses a node whose VoI is flat (its central differences cancel) sends 0.5 + VoI of its cell",
+        (("workers/value_iteration.py",
+          "return np.where(width > 0, linear, (voi >= 0).astype(float))",
+          "return linear"),),
+        ("tests/test_channel.py::test_the_lossy_rate_is_continuous_in_theta",),
+    ),
 )
 
 

@@ -140,3 +140,9 @@ def test_on_the_example_no_scheduler_is_below_the_bound_and_voi_index_is_the_bes
     assert np.all(cost >= bound[:, None] - 3 * se)
     voi, others = cost[:, 0], cost[:, 1:]
     assert np.all(voi[:, None] <= others + 3 * np.hypot(se[:, :1], se[:, 1:]))
+
+
+def test_the_lossy_rate_is_continuous_in_theta():
+    # a flat VoI at the centre node once counted as half a send, 3% of the rate at 0.208
+    rates = [solve(scalar(theta, loss=0.2)).rate for theta in (0.207, 0.208, 0.209)]
+    assert np.all(np.diff(rates) < 0) and np.all(np.abs(np.diff(rates)) < 1e-3)
