@@ -1,10 +1,13 @@
-"""The FastAPI application: ``create_app(settings)``.
+"""The FastAPI application: ``create_app(settings)`` (``service.server`` serves it).
 
-The lifespan locks the data root (one API per root: the lock is in the registry's local
-folder, which for a data root at a URL is apart from it), opens the registry and the Dask
-client (an embedded LocalCluster unless ``settings.scheduler`` names one; a named
-scheduler need not answer yet), then takes up the sweeps a previous run left running or
-queued. Routers go per resource: sweeps, data, plots, docs, pages and health.
+The lifespan opens the registry and the Dask client (an embedded LocalCluster unless
+``settings.scheduler`` names one; a named scheduler need not answer yet). If it gets the
+data root's lock (in the registry's local folder, which for a data root at a URL is apart
+from it), this process coordinates: it takes up the sweeps a previous coordinator left
+running or queued. Else another API process of the root coordinates, and this one takes
+over when that one ends (``service.jobs``). Routers go per resource: sweeps, data, plots,
+docs, pages and health. Every answer names the process that gave it
+(``X-Voi-Sweep-Process``: its pid).
 
 When a token is set, every route but /health and the login needs it (the pages ask for
 it with the login form). ``service.security.TrustedHosts`` refuses Host names that are
@@ -13,6 +16,7 @@ not the server's (``Settings.trusted_hosts``).
 from __future__ import annotations
 
 import logging
+import os
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
@@ -41,21 +45,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         root = DataRoot(settings.data, registry=settings.registry_folder)
-        with DataRootLock(root.registry_dir):
-            registry = Registry(root.registry_path)
-            cluster = ClusterWatch(settings.scheduler, settings.workers)
-            try:
-                app.state.cluster = cluster
-                app.state.sweeps = Sweeps(registry, root, cluster,
-                                          max_running=settings.max_running, limits=settings.limits,
-                                          scheduler_timeout=settings.scheduler_timeout)
-                app.state.sweeps.resume()
-                _log.info("voi-sweep API: data %s, Dask %s", root.root, cluster.address)
-                yield
-            finally:
-                if hasattr(app.state, "sweeps"):
-                    app.state.sweeps.close()
-                cluster.close()
+        lock = DataRootLock(root.registry_dir)
+        registry = Registry(root.registry_path)
+        cluster = ClusterWatch(settings.scheduler, settings.workers)
+        try:
+            app.state.cluster = cluster
+            app.state.sweeps = Sweeps(registry, root, cluster,
+                                      max_running=settings.max_running, limits=settings.limits,
+                                      scheduler_timeout=settings.scheduler_timeout)
+            app.state.sweeps.coordinate(lock)
+            _log.info("voi-sweep API process %d: data %s, Dask %s, coordinating: %s", os.getpid(),
+                      root.root, cluster.address, app.state.sweeps.coordinating)
+            yield
+        finally:
+            if hasattr(app.state, "sweeps"):
+                app.state.sweeps.close()
+            cluster.close()
+            lock.release()  # after its sweeps stopped: another process may take them up
 
     app = FastAPI(
         title="voi-sweep",
@@ -68,6 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.failed_logins = FailedLogins(settings.max_failed_logins)
     errors.install(app)
+    app.add_middleware(_ProcessHeader)
     if settings.trusted_hosts is not None:
         app.add_middleware(TrustedHosts, names=settings.trusted_hosts)
     secured = [Depends(require_token)]
@@ -78,6 +85,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(pages.router)  # the pages ask for the token with a login form
     app.openapi = lambda: _openapi(app)
     return app
+
+
+class _ProcessHeader:
+    """Adds ``X-Voi-Sweep-Process: <pid>`` to every answer: with several API processes on
+    one port, it says which one answered (pure ASGI: a few microseconds a request)."""
+
+    def __init__(self, app):
+        self.app = app
+        self.header = (b"x-voi-sweep-process", str(os.getpid()).encode())
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_named(message):
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", ()), self.header]
+            await send(message)
+
+        await self.app(scope, receive, send_named)
 
 
 def _version() -> str:

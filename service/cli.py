@@ -206,24 +206,28 @@ def command_example(args) -> None:
 
 
 def command_serve(args) -> None:
-    """Serve the REST API and the web page (an embedded LocalCluster unless given one)."""
-    import uvicorn
-
-    from service.app import create_app
+    """Serve the REST API and the web page (an embedded LocalCluster unless given one), in
+    ``--workers`` processes on one port."""
+    from service.server import serve
 
     overrides = {name: value for name, value in (
         ("data", args.data), ("registry", args.registry), ("scheduler", args.scheduler),
-        ("workers", args.workers), ("max_running", args.max_running),
-        ("allowed_hosts", args.allowed_hosts)) if value is not None}
+        ("api_workers", args.workers), ("workers", args.dask_workers),
+        ("max_running", args.max_running), ("allowed_hosts", args.allowed_hosts))
+        if value is not None}
     settings = _settings(**overrides)
     from service.jobs import DataRootLock
 
     # Both here too, so that a root that cannot be used, or a second API on the root,
-    # is said in one line before uvicorn starts.
+    # is said in one line before uvicorn starts. One process keeps the lock; several
+    # take it among themselves (the first to start, then whoever outlives it).
     root = _data_root(settings.data, settings.registry_folder, flag="--data")
     name = str(root.root) if root.registry_dir == root.root else f"{root.root} (registry {root.registry_dir})"
     with DataRootLock(root.registry_dir, name):
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+        if settings.api_workers == 1:
+            serve(settings, host=args.host, port=args.port, log_level=args.log_level)
+            return
+    serve(settings, host=args.host, port=args.port, log_level=args.log_level)
 
 
 def _client(args):
@@ -364,7 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
                             "the data folder, or ./voi-sweep-registry for a data root at a URL)")
     serve.add_argument("--scheduler", metavar="ADDRESS",
                        help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
-    serve.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
+    serve.add_argument("--workers", type=int, metavar="N",
+                       help="API processes on the one port: one coordinates the sweeps, every one "
+                            "serves reads and takes submissions (default: $VOI_SWEEP_API_WORKERS or 1)")
+    serve.add_argument("--dask-workers", type=int, metavar="N",
+                       help="worker processes of the embedded cluster, started once for all the API "
+                            "processes (default: $VOI_SWEEP_WORKERS, else one per core)")
     serve.add_argument("--max-running", type=int, metavar="N",
                        help="sweeps run at once (default: $VOI_SWEEP_MAX_RUNNING or 2)")
     serve.add_argument("--allowed-host", action="append", dest="allowed_hosts", metavar="NAME",

@@ -7,7 +7,8 @@ No other module reads the environment; the CLI's flags override these fields.
 | VOI_SWEEP_DATA | ``data``: a folder or an fsspec URL (``s3://bucket/prefix``) |
 | VOI_SWEEP_REGISTRY | ``registry``: the local folder of the job registry |
 | DASK_SCHEDULER_ADDRESS | ``scheduler`` |
-| VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster) |
+| VOI_SWEEP_WORKERS | ``workers`` (of the embedded cluster; ``serve --dask-workers``) |
+| VOI_SWEEP_API_WORKERS | ``api_workers`` (API processes; ``serve --workers``) |
 | VOI_SWEEP_TOKEN | ``token`` |
 | VOI_SWEEP_ALLOWED_HOSTS | ``allowed_hosts``: Host names the API answers besides loopback |
 | VOI_SWEEP_MAX_FAILED_LOGINS | ``max_failed_logins``: wrong tokens per client address a minute |
@@ -75,7 +76,11 @@ class Settings(Limits, BaseSettings):
         DASK_SCHEDULER_ADDRESS: a Dask cluster to use; None starts an embedded
         LocalCluster.
     workers : int or None
-        VOI_SWEEP_WORKERS: worker processes of the embedded cluster (None: one per core).
+        VOI_SWEEP_WORKERS: worker processes of the embedded cluster (None: one per core);
+        ``serve --dask-workers``.
+    api_workers : int
+        VOI_SWEEP_API_WORKERS: API processes on the one port (``serve --workers``); one
+        of them coordinates the sweeps, every one serves reads and takes submissions.
     token : SecretStr or None
         VOI_SWEEP_TOKEN: when set, every route but /health and the login needs it, as a
         bearer token or the page's session cookie.
@@ -103,6 +108,7 @@ class Settings(Limits, BaseSettings):
     scheduler: str | None = Field(
         default=None, validation_alias=AliasChoices("scheduler", "DASK_SCHEDULER_ADDRESS"))
     workers: int | None = Field(default=None, ge=1)
+    api_workers: int = Field(default=1, ge=1)
     token: SecretStr | None = None
     allowed_hosts: Annotated[list[str], NoDecode] = []
     max_failed_logins: int = Field(default=5, ge=1)

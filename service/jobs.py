@@ -5,11 +5,18 @@ own, off the event loop; its cells run on the Dask cluster. The registry is the 
 about every sweep, so a restarted API finds the sweeps that were running or queued
 and takes them up again, oldest first: the coordinator resumes each from its store.
 
-Only one API may coordinate the sweeps of a data root: ``DataRootLock`` holds an
-exclusive ``flock`` on a file in the registry's folder for the API's life, and a second
-API refuses to start. The kernel drops the lock when its process dies, however it dies.
-That folder is local (the data root itself, unless the root is at a URL, where no flock
-exists): APIs that share a bucket prefix must share the registry folder too.
+Only one API process coordinates the sweeps of a data root: the one that holds
+``DataRootLock``, an exclusive ``flock`` on a file in the registry's folder. The kernel
+drops the lock when its process dies, however it dies. That folder is local (the data
+root itself, unless the root is at a URL, where no flock exists): APIs that share a
+bucket prefix must share the registry folder too.
+
+The other API processes of the root (``serve --workers N``) serve reads and change
+sweeps only through the registry: a sweep they accept or retry is queued there, one they
+cancel or purge is no longer running there. The coordinating process polls the registry
+every ``POLL_SECONDS`` and takes up the queued sweeps (``Registry.claim``, once each) and
+stops the runs of sweeps no longer running. Each of the others tries the lock as often;
+when the coordinating process dies, the first to get the lock takes its sweeps up again.
 
 A lost Dask scheduler cancels the futures of every running sweep. Its cells were lost,
 not failed: the sweep waits, still running, for the cluster to answer again and resumes
@@ -22,6 +29,7 @@ import errno
 import fcntl
 import logging
 import os
+import socket
 import sqlite3
 import threading
 import time
@@ -51,6 +59,11 @@ _STORES_KEPT = 64
 
 _MAX_STORED_ERRORS = 200
 """Failed cells recorded per sweep in the registry; the store keeps them all."""
+
+POLL_SECONDS = 0.5
+"""How often the coordinating process reads the registry for what other API processes
+changed, and the others try the data root's lock: a sweep submitted to another process
+starts, and a cancel there reaches its run, within this (plus a registry read)."""
 
 
 def _disk_full(error: BaseException) -> bool:
@@ -148,6 +161,9 @@ class _Running:
 class Sweeps:
     """Submit, run, cancel and purge sweeps; every change goes through the registry.
 
+    Every API process of a data root has one; the one that ``coordinate`` makes the
+    coordinator runs the sweeps, the others only change the registry.
+
     Parameters
     ----------
     registry : storage.Registry
@@ -159,18 +175,78 @@ class Sweeps:
     limits : service.config.Limits
     scheduler_timeout : float
         Seconds a sweep waits for a lost (or not yet started) scheduler before it fails.
+    poll : float
+        Seconds between two looks at the registry (coordinating) or at the lock (not).
+
+    Attributes
+    ----------
+    runner : str
+        This process in the registry's ``runner`` column: host, pid and a random part.
+    coordinating : bool
+        Whether this process runs the sweeps.
     """
 
     def __init__(self, registry: Registry, root: DataRoot, cluster: ClusterWatch, *,
-                 max_running: int, limits, scheduler_timeout: float = 120.0):
+                 max_running: int, limits, scheduler_timeout: float = 120.0,
+                 poll: float = POLL_SECONDS):
         self.registry, self.root, self.cluster = registry, root, cluster
         self.max_running, self.limits = max_running, limits
-        self.scheduler_timeout = scheduler_timeout
+        self.scheduler_timeout, self.poll = scheduler_timeout, poll
+        self.runner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        self.coordinating = False
         self._lock = threading.Lock()
         self._running: dict[uuid.UUID, _Running] = {}
         self._closed = False
+        self._holding = False  # the data root's lock
+        self._stop = threading.Event()
+        self._watch: threading.Thread | None = None
         self._stores: dict[uuid.UUID, ZarrStore] = {}
         cluster.on_loss(self._interrupt_all)
+
+    def coordinate(self, lock: DataRootLock) -> None:
+        """Coordinate the data root's sweeps while this process holds ``lock``: from now
+        if it is free, else from when its holder (another API process) ends.
+
+        Either way a thread then polls every ``poll`` seconds: the registry, once
+        coordinating, else the lock. ``close`` stops it; the caller releases the lock.
+        """
+        self._take(lock)
+        self._watch = threading.Thread(target=self._poll, args=(lock,), daemon=True,
+                                       name="voi-sweep-registry")
+        self._watch.start()
+
+    def _take(self, lock: DataRootLock) -> None:
+        if not self._holding:
+            try:
+                lock.acquire()
+            except DataRootBusy:
+                return
+            self._holding = True
+            _log.info("process %d coordinates the sweeps of %s", os.getpid(), lock.name)
+        # the lock's holder is the one coordinator alive: any other runner is dead
+        self.registry.release_all()
+        self.resume()
+
+    def _poll(self, lock: DataRootLock) -> None:
+        while not self._stop.wait(self.poll):
+            try:
+                if self.coordinating:
+                    self._follow_registry()
+                else:
+                    self._take(lock)
+            except Exception:  # noqa: BLE001 - a busy or full registry; the next poll tries again
+                _log.exception("polling the registry failed")
+
+    def _follow_registry(self) -> None:
+        """Stop the runs of sweeps that another process cancelled, purged or queued
+        again; start the sweeps it queued."""
+        with self._lock:
+            mine = list(self._running.items())  # taken up before the registry is read
+        running = {sweep_id for sweep_id, status in self.registry.queue() if status == "running"}
+        for sweep_id, item in mine:
+            if sweep_id not in running:
+                item.cancel.set()
+        self._start_queued()
 
     def store(self, sweep_id: uuid.UUID) -> ZarrStore:
         """The sweep's result store (whether or not it exists yet).
@@ -194,7 +270,9 @@ class Sweeps:
         """Whether the sweep's coordinator may still write to its store (it runs on for
         a moment after a cancel, until its cells in flight are done)."""
         with self._lock:
-            return sweep_id in self._running
+            if sweep_id in self._running:
+                return True
+        return self.registry.get(sweep_id).runner is not None  # a coordinator elsewhere
 
     def submit(self, document: Mapping[str, Any] | bytes) -> SweepRecord:
         """Validate a sweep file, register it, lay out its store, and queue it.
@@ -213,7 +291,7 @@ class Sweeps:
         sweep = dict(document) if isinstance(document, Mapping) else \
             read_document(document, limits=self.limits)
         spec = load_spec(sweep, limits=self.limits)
-        # The store first: once registered, the sweep may be started by any thread.
+        # The store first: once registered, the sweep may be started by the coordinator.
         sweep_id = uuid.uuid4()
         try:
             self.store(sweep_id).create(template_for(spec, spec.settings()))
@@ -229,7 +307,8 @@ class Sweeps:
         return self.registry.get(record.id)
 
     def cancel(self, sweep_id: uuid.UUID) -> SweepRecord:
-        """Cancel a queued or running sweep; its finished cells stay stored.
+        """Cancel a queued or running sweep; its finished cells stay stored. A run in
+        another process stops at its coordinator's next poll.
 
         Raises
         ------
@@ -252,6 +331,10 @@ class Sweeps:
             running = self._running.get(sweep_id)
         if running is not None:
             running.thread.join(timeout)
+        else:  # coordinated by another process, if by any: until it stops writing
+            end = time.monotonic() + timeout
+            while self.registry.get(sweep_id).runner is not None and time.monotonic() < end:
+                time.sleep(0.1)
         with self._lock:
             self._stores.pop(sweep_id, None)
         self.root.purge(sweep_id)
@@ -270,14 +353,20 @@ class Sweeps:
         return self.registry.get(record.id)
 
     def resume(self) -> None:
-        """Take up the sweeps a previous API left running or queued, oldest first."""
-        for record in self.registry.unfinished():
-            if record.status == "running":
-                self.registry.set_status(record.id, "queued")
+        """Take up the sweeps a previous coordinator left running or queued, oldest first."""
+        for sweep_id, status in self.registry.queue():
+            if status == "running":
+                self.registry.set_status(sweep_id, "queued")
+        with self._lock:
+            self.coordinating = not self._closed
         self._start_queued()
 
     def close(self, timeout: float = 30.0) -> None:
-        """Stop coordinating; running sweeps stay "running", for the next start to resume."""
+        """Stop coordinating; running sweeps stay "running", for the next coordinator to
+        resume."""
+        self._stop.set()
+        if self._watch is not None:
+            self._watch.join(timeout)
         with self._lock:
             self._closed = True
             running = list(self._running.values())
@@ -289,20 +378,23 @@ class Sweeps:
 
     def _start_queued(self) -> None:
         with self._lock:
-            if self._closed:
+            if self._closed or not self.coordinating:
                 return
             free = self.max_running - len(self._running)
-            if free <= 0:
-                return
-            queued = [r for r in self.registry.unfinished()
-                      if r.status == "queued" and r.id not in self._running]
-            for record in queued[:free]:
-                self.registry.set_status(record.id, "running")
+            queued = [sweep_id for sweep_id, status in self.registry.queue() if status == "queued"
+                      and sweep_id not in self._running] if free > 0 else []
+            for sweep_id in queued:
+                record = self.registry.claim(sweep_id, self.runner)
+                if record is None:
+                    continue  # cancelled or purged meanwhile
                 item = _Running(thread=threading.Thread(
                     target=self._coordinate, args=(record,), daemon=True,
                     name=f"voi-sweep-{record.id}"), cancel=threading.Event())
                 self._running[record.id] = item
                 item.thread.start()
+                free -= 1
+                if free == 0:
+                    break
 
     def _interrupt_all(self) -> None:
         with self._lock:
@@ -379,6 +471,10 @@ class Sweeps:
         finally:
             with self._lock:
                 self._running.pop(sweep_id, None)
+            try:
+                self.registry.release(sweep_id, self.runner)  # a purge elsewhere waits for it
+            except Exception:  # noqa: BLE001 - the next coordinator releases every runner
+                _log.exception("sweep %s: releasing it in the registry failed", sweep_id)
             self._start_queued()
 
     def _lost(self, item: _Running, connection, grace: float = LOSS_GRACE_SECONDS) -> bool:
@@ -397,6 +493,6 @@ class Sweeps:
 
     def _finish(self, sweep_id: uuid.UUID, status: str) -> None:
         try:
-            self.registry.set_status(sweep_id, status)
+            self.registry.set_status(sweep_id, status, expected="running")
         except InvalidTransition:
-            pass  # a cancel ended the sweep first: that status stands
+            pass  # a cancel ended the sweep first, or a retry queued it again: that stands

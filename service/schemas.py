@@ -108,4 +108,8 @@ class DataOut(BaseModel):
 class Health(BaseModel):
     status: Literal["ok", "degraded"]
     dask: dict[str, Any]
-    sweeps: dict[str, int]
+    sweeps: dict[str, int] = Field(description=(
+        "running: the sweeps this process runs (0 unless it coordinates); max_running"))
+    api: dict[str, Any] = Field(description=(
+        "this API process: pid, and whether it coordinates the sweeps (one of the "
+        "`serve --workers N` processes does)"))

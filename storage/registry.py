@@ -2,9 +2,15 @@
 
 One file (``DataRoot.registry_path``) in WAL mode, so that readers (the REST routes)
 never wait for the writer (the sweep's progress) and a restarted service finds every
-sweep as it was. Each call opens its own connection, which makes a ``Registry`` safe
-to share between threads and processes; changes that read before they write run in
-one ``BEGIN IMMEDIATE`` transaction.
+sweep as it was. Each call opens its own connection, with a busy timeout, which makes a
+``Registry`` safe to share between threads and processes (the API processes of
+``serve --workers N`` share one file); changes that read before they write run in one
+``BEGIN IMMEDIATE`` transaction.
+
+The API process that coordinates the sweeps takes each one up with ``claim``, which
+moves it from queued to running for that process (its ``runner``) in one transaction,
+so that a sweep is taken up once however many processes look; ``release`` says the
+runner has stopped writing to the sweep's store.
 """
 from __future__ import annotations
 
@@ -63,6 +69,13 @@ CREATE TABLE IF NOT EXISTS sweeps (
 CREATE INDEX IF NOT EXISTS sweeps_by_status ON sweeps (status, seq);
 """
 
+_ADDED_COLUMNS = {
+    "runs": "INTEGER NOT NULL DEFAULT 0",
+    "runner": "TEXT",
+}
+"""Columns added since the first schema (SQL declarations): added to an older file when
+it is opened."""
+
 _MAX_PAGE = 1000
 
 
@@ -93,6 +106,11 @@ class SweepRecord:
         JSON-compatible entries, oldest first.
     sweep : dict
         The sweep file as submitted.
+    runs : int
+        Times a coordinator took the sweep up (``claim``): 1 for a sweep that ran
+        through, one more per resume after a restart, a takeover or a retry.
+    runner : str or None
+        The coordinator writing to the sweep's store now; None once it stopped.
     """
 
     id: uuid.UUID
@@ -104,6 +122,8 @@ class SweepRecord:
     finished_at: datetime | None
     errors: list = field(default_factory=list)
     sweep: dict = field(default_factory=dict)
+    runs: int = 0
+    runner: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-compatible dict (ids and times as strings)."""
@@ -154,6 +174,11 @@ class Registry:
             # WAL is a property of the file: set once, kept across connections
             connection.execute("PRAGMA journal_mode=WAL")
             connection.executescript(_SCHEMA)
+        with self._transaction() as connection:  # one process adds them, the others see them
+            have = {row["name"] for row in connection.execute("PRAGMA table_info(sweeps)")}
+            for name, declaration in _ADDED_COLUMNS.items():
+                if name not in have:
+                    connection.execute(f"ALTER TABLE sweeps ADD COLUMN {name} {declaration}")
 
     def __repr__(self) -> str:
         return f"Registry({str(self.path)!r})"
@@ -193,6 +218,8 @@ class Registry:
             finished_at=_time(row["finished_at"]),
             errors=json.loads(row["errors"]),
             sweep=json.loads(row["sweep"]),
+            runs=row["runs"],
+            runner=row["runner"],
         )
 
     def _row(self, connection: sqlite3.Connection, sweep_id: uuid.UUID) -> sqlite3.Row:
@@ -264,19 +291,27 @@ class Registry:
             row = connection.execute(f"SELECT COUNT(*) FROM sweeps {where}", parameters).fetchone()
         return row[0]
 
-    def set_status(self, sweep_id: uuid.UUID | str, status: str) -> SweepRecord:
+    def set_status(self, sweep_id: uuid.UUID | str, status: str, *,
+                   expected: str | None = None) -> SweepRecord:
         """Move the sweep to ``status``, stamping started_at / finished_at.
+
+        Parameters
+        ----------
+        expected : str, optional
+            Move it only from this status (a run ends its sweep only if no one else,
+            in any process, has cancelled or queued it again meanwhile).
 
         Raises
         ------
         InvalidTransition
-            If ``status`` cannot follow the current one (nothing leaves a terminal status).
+            If ``status`` cannot follow the current one (nothing leaves a terminal
+            status), or the current one is not ``expected``.
         """
         sweep_id = parse_sweep_id(sweep_id)
         _check_status(status)
         with self._transaction() as connection:
             current = self._row(connection, sweep_id)["status"]
-            if status not in _TRANSITIONS[current]:
+            if status not in _TRANSITIONS[current] or expected not in (None, current):
                 raise InvalidTransition(f"sweep {sweep_id}: cannot go from {current} to {status}")
             now = _now()
             connection.execute(
@@ -287,6 +322,34 @@ class Registry:
                 (status, status, now, status in TERMINAL, now, str(sweep_id)),
             )
             return self._record(self._row(connection, sweep_id))
+
+    def claim(self, sweep_id: uuid.UUID | str, runner: str) -> SweepRecord | None:
+        """Take a queued sweep up for ``runner``: running, one more run; None unless it
+        was queued (cancelled, purged or taken up meanwhile).
+
+        Parameters
+        ----------
+        runner : str
+            Who runs it, until ``release``: the coordinating process.
+        """
+        sweep_id = parse_sweep_id(sweep_id)
+        with self._transaction() as connection:
+            taken = connection.execute(
+                "UPDATE sweeps SET status = 'running', started_at = COALESCE(started_at, ?), "
+                "runs = runs + 1, runner = ? WHERE id = ? AND status = 'queued'",
+                (_now(), runner, str(sweep_id))).rowcount
+            return self._record(self._row(connection, sweep_id)) if taken else None
+
+    def release(self, sweep_id: uuid.UUID | str, runner: str) -> None:
+        """``runner`` has stopped writing to the sweep's store (nothing if it is gone)."""
+        with self._connection() as connection:
+            connection.execute("UPDATE sweeps SET runner = NULL WHERE id = ? AND runner = ?",
+                               (str(parse_sweep_id(sweep_id)), runner))
+
+    def release_all(self) -> None:
+        """Forget every runner: a new coordinator knows that no other is alive."""
+        with self._connection() as connection:
+            connection.execute("UPDATE sweeps SET runner = NULL WHERE runner IS NOT NULL")
 
     def requeue(self, sweep_id: uuid.UUID | str) -> SweepRecord:
         """Queue a failed or cancelled sweep again, to resume from its store.
@@ -338,6 +401,15 @@ class Registry:
         with self._connection() as connection:
             if not connection.execute("DELETE FROM sweeps WHERE id = ?", (str(sweep_id),)).rowcount:
                 raise SweepNotFound(str(sweep_id))
+
+    def queue(self) -> list[tuple[uuid.UUID, str]]:
+        """(id, status) of the queued and running sweeps, oldest first: what the
+        coordinator polls for (the records without their sweep files)."""
+        with self._connection() as connection:
+            rows = connection.execute(
+                "SELECT id, status FROM sweeps WHERE status IN ('queued', 'running') ORDER BY seq"
+            ).fetchall()
+        return [(uuid.UUID(row["id"]), row["status"]) for row in rows]
 
     def unfinished(self) -> list[SweepRecord]:
         """Queued and running sweeps, oldest first: what a restarted service takes up."""

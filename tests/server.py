@@ -34,7 +34,9 @@ class Server:
     data : path or str
         The data root: a folder, or a URL (``s3://bucket/prefix``, kept as text).
     workers : int
-        Worker processes of the embedded cluster.
+        Worker processes of the embedded cluster (``--dask-workers``).
+    api_workers : int
+        API processes on the port (``--workers``).
     env : dict, optional
         Extra environment (VOI_SWEEP_TOKEN, VOI_SWEEP_MAX_RUNNING, ...).
     args : list of str, optional
@@ -44,9 +46,10 @@ class Server:
         given, for a data root at a URL).
     """
 
-    def __init__(self, data, *, workers: int = 1, env: dict | None = None, args=(), folder=None):
+    def __init__(self, data, *, workers: int = 1, api_workers: int = 1, env: dict | None = None,
+                 args=(), folder=None):
         self.data = data if isinstance(data, str) and "://" in data else Path(data)
-        self.workers = workers
+        self.workers, self.api_workers = workers, api_workers
         self.env = {**ENV, **(env or {})}
         self.args = list(args)
         self.port = free_port()
@@ -61,7 +64,8 @@ class Server:
         with open(self.log, "ab") as log:
             self.process = subprocess.Popen(
                 [str(BIN / "voi-sweep"), "serve", "--port", str(self.port), "--data", str(self.data),
-                 "--workers", str(self.workers), "--log-level", "warning", *self.args],
+                 "--dask-workers", str(self.workers), "--workers", str(self.api_workers),
+                 "--log-level", "warning", *self.args],
                 env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                 cwd=self.folder,
             )

@@ -1,5 +1,8 @@
-"""/health: liveness, and whether the Dask cluster answers (needs no token)."""
+"""/health: liveness, whether the Dask cluster answers, and which API process answered
+(needs no token)."""
 from __future__ import annotations
+
+import os
 
 from fastapi import APIRouter, Request
 
@@ -16,4 +19,5 @@ async def health(request: Request) -> Health:
     return Health(status="ok" if view.answering and view.workers else "degraded",
                   dask={"answering": view.answering, "workers": view.workers,
                         "scheduler": view.scheduler},
-                  sweeps={"running": sweeps.running, "max_running": sweeps.max_running})
+                  sweeps={"running": sweeps.running, "max_running": sweeps.max_running},
+                  api={"pid": os.getpid(), "coordinating": sweeps.coordinating})
