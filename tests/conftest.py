@@ -19,7 +19,7 @@ from waiting import slowdown  # noqa: E402
 # at a time, in collection order: the longest go first, so that none is left to finish
 # alone at the end.
 MODULE_SECONDS = {
-    "test_sweep.py": 85, "test_drills.py": 53, "test_cli.py": 42, "test_api.py": 35,
+    "test_sweep.py": 85, "test_drills.py": 53, "test_cli.py": 42, "test_scale.py": 40, "test_api.py": 35,
     "test_pages.py": 30, "test_object_store.py": 30, "test_client.py": 26,
     "test_value_iteration.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
 }
