@@ -36,11 +36,16 @@ services:
     deploy:
       replicas: 2
 
+  # Two API processes on port 8000 (--workers; VOI_SWEEP_API_WORKERS): the one holding the
+  # data root's lock coordinates the sweeps, both serve reads and take submissions (the
+  # registry hands them to the coordinator within 0.5 s). Killed, the coordinator is
+  # replaced within seconds by the other, which resumes its sweeps. One api container per
+  # data root: scale reads with --workers, cells with worker replicas.
   api:
     image: voi-sweep
     depends_on:
       scheduler: {condition: service_healthy}
-    command: voi-sweep serve --host 0.0.0.0 --port 8000
+    command: voi-sweep serve --host 0.0.0.0 --port 8000 --workers 2
     environment:
       DASK_SCHEDULER_ADDRESS: tcp://scheduler:8786
       VOI_SWEEP_DATA: /data

@@ -1,6 +1,7 @@
 """Benchmark of the service's read routes (/data, /health) against the issue's latency targets.
 
     python benchmarks/service.py [--quick] [--clients 16] [--requests 100] [--workers 2]
+    python benchmarks/service.py --api-workers 2 [--rounds 2]   # 1 API process against 2
 
 Starts a real ``voi-sweep serve`` (``tests/server.py``) on a free loopback port, with an
 embedded LocalCluster of ``--workers`` processes, and a load generator in a second
@@ -51,6 +52,12 @@ second, and by Little's law a closed loop of C clients then waits about
 C x (CPU per request). "server run-queue wait" is the time the server's threads were
 runnable but had no core (``/proc/<pid>/task/*/schedstat``), per second of the phase:
 near 0 the latency is the server's own work; large, the machine is the bottleneck.
+
+``--api-workers N`` runs only a comparison of API processes instead: phase 1's load (the
+finished sweep, ``--clients`` clients, one /data slice a request) on ``voi-sweep serve
+--workers 1`` and on ``--workers N``, one server after the other on the same data root,
+``--rounds`` times in turn, each server warmed first (every process opens the store on
+its first request). Target: N = 2 answers at least 1.6x the requests a second of one.
 
 The machine has 2 cores, shared by the server, its Dask workers, the load generator
 and other people's jobs; compare the ratios within a run, not times across runs.
@@ -380,6 +387,62 @@ def first_errors(label: str, outcome: dict) -> list[str]:
     return [f"- {label}: {len(outcome['errors'])} errors, e.g. " + "; ".join(distinct)]
 
 
+# -- several API processes ----------------------------------------------------------------
+
+def api_processes(server: Server, count: int) -> None:
+    """Wait until ``count`` API processes answer on the server's port."""
+    end = time.monotonic() + 600
+    while True:
+        pids = {int(httpx.get(f"{server.url}/health", timeout=30).headers["x-voi-sweep-process"])
+                for _ in range(8 * count)}
+        if len(pids) >= count:
+            return
+        if time.monotonic() > end:
+            raise RuntimeError(f"{len(pids)} of {count} API processes answer")
+        time.sleep(0.5)
+
+
+def compare_api_workers(args, requests: int, seconds: float) -> int:
+    """Phase 1's load on one API process and on ``args.api_workers``, in turn."""
+    started = time.perf_counter()
+    clients, rows, outcomes = args.clients, [], {1: [], args.api_workers: []}
+    spawn = multiprocessing.get_context("spawn")
+    with tempfile.TemporaryDirectory(prefix="voi-sweep-bench-service-") as scratch, \
+            spawn.Pool(1) as pool:
+        data, paths = Path(scratch) / "data", None
+        for number in range(args.rounds):
+            for processes in (1, args.api_workers):
+                with Server(data, workers=args.workers, api_workers=processes) as server:
+                    api_processes(server, processes)
+                    if paths is None:
+                        sweep_id = submit(server.url, paper_sweep("paper example, finished", 100, 200))
+                        wait_for(server.url, sweep_id, ("succeeded",), 900)
+                        chosen = selections(ZarrStore(DataRoot(data).store_path(sweep_id)),
+                                            clients * requests, args.seed)
+                        paths = data_paths(sweep_id, chosen)
+                    # every process opens the store and warms its routes
+                    pool.apply(drive, (server.port, paths[:8 * 10 * processes], 8 * processes, 10,
+                                       seconds))
+                    load = os.getloadavg()[0]
+                    outcome = pool.apply(drive, (server.port, paths, clients, requests, seconds))
+                    figures = stats(outcome)
+                    outcomes[processes].append(figures["rate"])
+                    rows.append(f"| {number + 1} | {processes} | {figures['requests']} | "
+                                f"{figures['errors']} | {figures['p50']:.1f} | {figures['p99']:.1f} | "
+                                f"{figures['rate']:.0f} | {load:.1f} - {os.getloadavg()[0]:.1f} |")
+    ratio = np.mean(outcomes[args.api_workers]) / np.mean(outcomes[1])
+    print(f"voi-sweep API processes: {os.cpu_count()} cores; {clients} clients (one process, "
+          f"keep-alive, no think time), {requests} requests each, on the finished paper example "
+          f"(100 x 200 Monte Carlo); embedded cluster of {args.workers} workers; "
+          f"{time.perf_counter() - started:.0f} s in all.\n")
+    print("| round | API processes | requests | errors | p50 ms | p99 ms | req/s | load average |")
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    print(f"\n{args.api_workers} processes over 1: {ratio:.2f}x the requests a second "
+          f"(target >= 1.6x: {'met' if ratio >= 1.6 else 'MISSED'})")
+    return 0
+
+
 # -- the run ------------------------------------------------------------------------------
 
 def main(argv=None) -> int:
@@ -399,6 +462,9 @@ def main(argv=None) -> int:
                              "'none')")
     parser.add_argument("--seed", type=int, default=0, help="seed of the selections")
     parser.add_argument("--quick", action="store_true", help="small counts: under a minute")
+    parser.add_argument("--api-workers", type=int, metavar="N",
+                        help="only compare phase 1 on 1 and on N API processes (serve --workers N)")
+    parser.add_argument("--rounds", type=int, default=2, help="with --api-workers: turns of 1 and N")
     args = parser.parse_args(argv)
     quick = args.quick
     requests = args.requests or (10 if quick else 100)
@@ -408,6 +474,8 @@ def main(argv=None) -> int:
     running_trials = args.running_trials or (1000 if quick else 2000)
     running_horizon = args.running_horizon or (500 if quick else 1000)
     closed_loop = trials_by_horizon(args.running_closed_loop or ("100x1000" if quick else "200x2000"))
+    if args.api_workers:
+        return compare_api_workers(args, requests, seconds)
     clients = args.clients
     count = clients * requests
 
