@@ -439,6 +439,32 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "claim_of_a_sweep_not_queued",
+        "a coordinator takes a sweep up whatever its status: racing processes take it twice",
+        (("storage/registry.py", "runner = ? WHERE id = ? AND status = 'queued'", "runner = ? WHERE id = ?"),),
+        ("tests/test_scale.py::test_processes_racing_to_claim_the_same_sweeps_take_each_once",),
+    ),
+    Mutant(
+        "every_api_process_runs_sweeps",
+        "an API process that does not hold the lock runs the sweeps submitted to it",
+        (("service/jobs.py", "if self._closed or not self.coordinating:", "if self._closed:"),),
+        ("tests/test_scale.py::test_a_submission_to_either_process_runs_exactly_once",),
+    ),
+    Mutant(
+        "cancel_elsewhere_never_reaches_the_run",
+        "the coordinator does not stop the runs of sweeps another process cancelled",
+        (("service/jobs.py", "            if sweep_id not in running:\n                item.cancel.set()",
+          "            if sweep_id not in running:\n                pass"),),
+        ("tests/test_scale.py::test_a_cancel_through_the_other_process_stops_the_run",),
+    ),
+    Mutant(
+        "takeover_leaves_running_sweeps",
+        "a new coordinator does not queue again the sweeps the dead one left running",
+        (("service/jobs.py", 'if status == "running":\n                self.registry.set_status(sweep_id, "queued")',
+          'if status == "running":\n                pass'),),
+        ("tests/test_scale.py::test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are_identical",),
+    ),
 )
 
 

@@ -164,8 +164,11 @@ def test_one_process_coordinates_and_both_answer_on_the_one_port(server):
 
 @pytest.mark.parametrize("coordinating", [True, False], ids=["coordinating", "other"])
 def test_a_submission_to_either_process_runs_exactly_once(server, coordinating):
-    answer = through(server, "POST", "/sweeps", json=tiny_sweep("once", systems=1), coordinating=coordinating)
-    assert answer.status_code == 202, answer.text
+    with closing(client_of(server, coordinating=coordinating)) as client:
+        answer = client.post("/sweeps", json=tiny_sweep("once", systems=1))
+        assert answer.status_code == 202, answer.text
+        runs_here = client.get("/health").json()["sweeps"]["running"]
+    assert runs_here == (1 if coordinating else 0), "only the coordinating process runs sweeps"
     sweep_id = answer.json()["id"]
     assert ended(server, sweep_id)["status"] == "succeeded"
     taken = registry(server).get(sweep_id)
