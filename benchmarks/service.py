@@ -58,6 +58,8 @@ finished sweep, ``--clients`` clients, one /data slice a request) on ``voi-sweep
 --workers 1`` and on ``--workers N``, one server after the other on the same data root,
 ``--rounds`` times in turn, each server warmed first (every process opens the store on
 its first request). Target: N = 2 answers at least 1.6x the requests a second of one.
+Then, on the last N-process server, the coordinating process is SIGKILLed while a sweep
+runs: the seconds until another holds the lock and until the first resumed cell.
 
 The machine has 2 cores, shared by the server, its Dask workers, the load generator
 and other people's jobs; compare the ratios within a run, not times across runs.
@@ -76,6 +78,7 @@ import copy  # noqa: E402
 import http.client  # noqa: E402
 import json  # noqa: E402
 import multiprocessing  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
@@ -92,7 +95,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 import httpx  # noqa: E402
 
 from server import Server  # noqa: E402  (tests/server.py)
-from storage import DataRoot, ZarrStore  # noqa: E402
+from storage import DataRoot, Registry, ZarrStore  # noqa: E402
 
 PAPER = json.loads((ROOT / "examples" / "paper.json").read_text())
 POINT_VARIABLES = ("cost", "cost_se", "rate", "param")
@@ -430,6 +433,8 @@ def compare_api_workers(args, requests: int, seconds: float) -> int:
                     rows.append(f"| {number + 1} | {processes} | {figures['requests']} | "
                                 f"{figures['errors']} | {figures['p50']:.1f} | {figures['p99']:.1f} | "
                                 f"{figures['rate']:.0f} | {load:.1f} - {os.getloadavg()[0]:.1f} |")
+                    if processes > 1 and number == args.rounds - 1:
+                        failover = kill_the_coordinator(server, data)
     ratio = np.mean(outcomes[args.api_workers]) / np.mean(outcomes[1])
     print(f"voi-sweep API processes: {os.cpu_count()} cores; {clients} clients (one process, "
           f"keep-alive, no think time), {requests} requests each, on the finished paper example "
@@ -440,7 +445,36 @@ def compare_api_workers(args, requests: int, seconds: float) -> int:
     print("\n".join(rows))
     print(f"\n{args.api_workers} processes over 1: {ratio:.2f}x the requests a second "
           f"(target >= 1.6x: {'met' if ratio >= 1.6 else 'MISSED'})")
+    print(f"\nFailover ({args.api_workers} processes, the paper example at 200 x 200 running, "
+          f"the coordinating process SIGKILLed at load {failover['load']:.1f}): the lock taken "
+          f"{failover['lock']:.1f} s after, the first resumed cell {failover['progress']:.1f} s after; "
+          f"the sweep {failover['status']} ({failover['runs']} runs).")
     return 0
+
+
+def kill_the_coordinator(server: Server, data: Path) -> dict:
+    """SIGKILL the coordinating process mid-sweep; seconds to the new lock holder and to the
+    first cell done after the kill."""
+    lock = DataRoot(data).registry_dir / "api.lock"
+    sweep_id = submit(server.url, paper_sweep("paper example, failover", 200, 200, seed=3))
+    wait_for(server.url, sweep_id, ("running",), 120)
+    while record_of(server.url, sweep_id)["progress"]["done"] == 0:
+        time.sleep(0.05)
+    victim, before = lock.read_text().strip(), record_of(server.url, sweep_id)["progress"]["done"]
+    load = os.getloadavg()[0]
+    os.kill(int(victim), signal.SIGKILL)
+    killed = time.monotonic()
+    taken = progressed = None
+    while progressed is None:
+        if taken is None and lock.read_text().strip() not in ("", victim):
+            taken = time.monotonic() - killed
+        if record_of(server.url, sweep_id)["progress"]["done"] > before:
+            progressed = time.monotonic() - killed
+        time.sleep(0.05)
+    ended = wait_for(server.url, sweep_id, TERMINAL, 900)
+    runs = Registry(DataRoot(data).registry_path).get(sweep_id).runs
+    return {"lock": taken if taken is not None else progressed, "progress": progressed,
+            "status": ended["status"], "runs": runs, "load": load}
 
 
 # -- the run ------------------------------------------------------------------------------
