@@ -240,6 +240,8 @@ def test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are
     # within seconds: the others try the lock every 0.5 s
     heir = wait_for(taken_over, "another process to take the lock", 2)
     took = time.monotonic() - killed
+    wait_for(lambda: f":{heir}:" in (registry(server).get(sweep_id).runner or ""),
+             "the new coordinator to take the sweep up", 2)
     wait_for(lambda: record(server, sweep_id)["progress"]["done"] > before, "resumed progress",
              sweep_seconds(2), interval=0.05)
     resumed = time.monotonic() - killed
