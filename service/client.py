@@ -540,7 +540,9 @@ class Sweep:
         xarray.Dataset
             Cells not yet done hold fill values (NaN). The plant parameters of the
             sweep's templates are indexed (``storage.dataset.index_parameters``), so
-            ``ds.J_opt.sel(a=1.3, theta=0.5)`` selects by value.
+            ``ds.J_opt.sel(a=1.3, theta=0.5)`` selects by value. Systems of different
+            sizes are padded to the largest; ``storage.dataset.unpadded`` gives one
+            system's selection in its own shape.
 
         Raises
         ------
@@ -580,7 +582,8 @@ class Sweep:
         -------
         xarray.DataArray
             Cells not done are NaN. A dim selected by one value is dropped and kept as
-            a scalar coordinate, as ``DataArray.sel`` does.
+            a scalar coordinate, as ``DataArray.sel`` does. One system selected comes in
+            its own shape (the server drops the padding of larger systems).
         """
         import numpy as np
         import xarray as xr

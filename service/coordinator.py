@@ -69,13 +69,14 @@ def _sweep_document(spec: SweepSpec) -> str:
 
 def template_for(spec: SweepSpec, settings: Settings):
     """The empty dataset of ``spec``, with the sweep file and resolved settings as attributes,
-    and each template parameter as a coordinate along ``system``."""
-    n, m, p = spec.dims
+    and each template parameter and each system's n, m, p as a coordinate along ``system``
+    (laid out for the largest system: ``storage.dataset``, "Systems of different sizes")."""
+    grid = settings.grid_points
     return template(
-        labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=n,
-        grid_points=settings.stored_points, curve_points=settings.parameters,
-        matrix_size=max(n, m, p), parameters=spec.parameter_values(), losses=settings.losses,
-        theta_chunk=theta_block(settings),
+        labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=len(grid),
+        grid_points=grid, curve_points=settings.parameters,
+        matrix_size=max(max(size) for size in settings.sizes), parameters=spec.parameter_values(),
+        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings),
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),

@@ -5,7 +5,8 @@
 ``value``
     h and E h(Ae + xi) over the grid of one (system, theta) cell, with contours and the
     send boundary VoI = 0. Curves for n = 1; for n >= 3 the slice through the middle
-    of the other axes (e_2 = 0 for a symmetric grid), which the title says.
+    of the other axes (e_2 = 0 for a symmetric grid), which the title says. Each system
+    is drawn on its own n axes: in a sweep of mixed sizes, without the padding.
 ``thresholds``
     The best threshold eta of quadratic, norm_Ae and norm_e (those in the sweep)
     against theta, one panel per family and one line per system, with the e'Me
@@ -59,7 +60,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
-from storage.dataset import grid_dims, parameter_names
+from storage.dataset import grid_dims, parameter_names, states, unpadded
 from storage.names import LOSS
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
@@ -374,8 +375,9 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
                                      f"'{sweep.labels[s]}' (the sweep's errors say why)")
     if t is None:
         return _notice(sweep, title, f"{_NOTHING_DONE} for system '{sweep.labels[s]}'")
+    # the system's own grid: a smaller system's functions sit on the leading grid dims
     cell = sweep.dataset.isel(system=s, theta=t)
-    n = sweep.dataset["h"].ndim - 2
+    n = int(states(sweep.dataset)[s])
     dims = grid_dims(n)
     coordinates, kept = [], []
     for axis in range(n):
@@ -384,7 +386,7 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         coordinates.append(values[keep])
         kept.append(keep)
     index = np.ix_(*kept)
-    h, Eh, voi = (np.asarray(cell[name].transpose(*dims).values, dtype=float)[index]
+    h, Eh, voi = (np.asarray(unpadded(cell[name]).transpose(*dims).values, dtype=float)[index]
                   for name in ("h", "Eh", "voi"))
     slice_note = ""
     if n >= 3:

@@ -63,6 +63,33 @@ Matrices
 The system matrices share the dims ``row`` and ``col`` of length max(n, m, p); a
 matrix smaller than that (B, C, K, L, R, V when m or p differ from n) is padded with
 NaN, so ``A.sel(system=s)[:n, :n]`` etc. recover it.
+
+Systems of different sizes
+--------------------------
+The systems of one sweep may differ in n, m and p (a scalar plant beside a 2-D one).
+Each system's sizes are the int coordinates ``n_states``, ``n_inputs`` and
+``n_outputs`` along ``system`` (``SIZES``). The dataset is laid out for the largest:
+the grid dims g0..g{N-1} of the largest n, ``row`` and ``col`` of the largest
+max(n, m, p), and each grid dim as long as the longest axis of the systems that have
+it. A smaller system's values are padded with NaN:
+
+* its matrices on their leading rows and columns, as above;
+* its grid functions on its own leading grid dims g0..g{n-1}, at the middle position
+  (``padding_index``: length // 2) of each grid dim it lacks, NaN elsewhere; its
+  ``grid_e{i}`` for i >= n are NaN. The middle is where the ``value`` figure slices a
+  larger system (e_i = 0 on its symmetric grid), so one ``isel`` at the middles cuts
+  every system's function through the same place;
+* along its own axes, fewer stored points than the dim holds are padded at the end,
+  as for any cell.
+
+``unpadded`` gives one system's selection back in its own shape (what a sweep of that
+system alone stores)::
+
+    unpadded(ds.h.sel(system="scalar", theta=0.5))   # dims (g0,)
+    unpadded(ds.B.sel(system="scalar"))              # 1 x 1
+
+A store laid out before the sizes existed has no such coordinates: all its systems
+have the dataset's sizes, and ``unpadded`` leaves its selections as they are.
 """
 from __future__ import annotations
 
@@ -76,7 +103,7 @@ from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 from storage.names import (CELL_FLAGS, CELL_SCALARS, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, LATER_CELL_VARIABLES,
-                           LOSS, PARAMETER_ROLE, POLICY_RESULTS, SYSTEM_MATRICES, SYSTEM_SCALARS)
+                           LOSS, PARAMETER_ROLE, POLICY_RESULTS, SIZES, SYSTEM_MATRICES, SYSTEM_SCALARS)
 
 __all__ = [
     "SYSTEM_MATRICES",
@@ -89,7 +116,12 @@ __all__ = [
     "CURVES",
     "CLOSED_LOOP",
     "PADDED_DIMS",
+    "SIZES",
     "grid_dims",
+    "grid_axis",
+    "padding_index",
+    "states",
+    "unpadded",
     "grid_coordinate_names",
     "cell_variables",
     "system_variables",
@@ -108,6 +140,17 @@ The grid dims g0..g{n-1} are padded too; see ``grid_dims``."""
 def grid_dims(n: int) -> tuple[str, ...]:
     """The names of the grid dims: ``("g0", ..., "g{n-1}")``."""
     return tuple(f"g{axis}" for axis in range(n))
+
+
+def grid_axis(dim: str) -> int | None:
+    """The axis of a grid dim (``"g1"`` -> 1), None for any other dim."""
+    return int(dim[1:]) if dim[:1] == "g" and dim[1:].isdigit() else None
+
+
+def padding_index(length: int) -> int:
+    """The position along a grid dim of ``length`` points at which a system without that
+    axis holds its grid functions: the middle (see "Systems of different sizes")."""
+    return length // 2
 
 
 def grid_coordinate_names(n: int) -> tuple[str, ...]:
@@ -139,6 +182,7 @@ def template(
     matrix_size: int | None = None,
     parameters: Mapping[str, Sequence[float]] | None = None,
     losses: Sequence[float] | None = None,
+    sizes: Sequence[tuple[int, int, int]] | None = None,
     theta_chunk: int | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
@@ -166,6 +210,10 @@ def template(
     losses : sequence of float, length S, optional
         Each system's drop probability, the ``loss`` coordinate (see "The loss" above);
         default 0.
+    sizes : sequence of (int, int, int), length S, optional
+        Each system's (n, m, p), the coordinates ``SIZES`` (see "Systems of different
+        sizes"); n at most ``n``, max(n, m, p) at most ``matrix_size``. Without them the
+        store has the layout of a sweep whose systems all have the dataset's sizes.
     theta_chunk : int, optional
         Theta values per chunk of the cell variables (see "Chunks" above); defaults
         to all of them, clipped to T.
@@ -229,7 +277,8 @@ def template(
     }
     for name, values in (parameters or {}).items():
         values = np.asarray(values, dtype=float)
-        if name in coords or name in variables or name in g or name.startswith("grid_e"):
+        if (name in coords or name in variables or name in g or name in SIZES
+                or name.startswith("grid_e")):
             raise StoreError(f"parameters: {name!r} is a name of the dataset already")
         if values.shape != (S,):
             raise StoreError(f"parameters: {name!r} needs one value per system ({S}), "
@@ -239,6 +288,14 @@ def template(
                            "(NaN for a system without it)",
             "role": PARAMETER_ROLE,
         })
+    if sizes is not None:
+        table = np.asarray(sizes)
+        if (table.shape != (S, 3) or table.dtype.kind not in "iu" or np.any(table < 1)
+                or np.any(table[:, 0] > n) or np.any(table.max(axis=1) > matrix_size)):
+            raise StoreError(f"sizes: must be one (n, m, p) of positive integers per system "
+                             f"({S}), n <= {n} and each <= {matrix_size}, got {sizes!r}")
+        for (name, description), column in zip(SIZES.items(), table.T):
+            coords[name] = ("system", column.astype(np.int64), {"description": description})
     losses = np.zeros(S) if losses is None else np.asarray(losses, dtype=float)
     if losses.shape != (S,) or not np.all((losses >= 0) & (losses < 1)):
         raise StoreError(f"losses: must be one value in [0, 1) per system ({S}), got {losses!r}")
@@ -273,6 +330,45 @@ def parameter_names(dataset: xr.Dataset | xr.DataArray) -> list[str]:
     """The plant-parameter coordinates of a sweep's dataset, in their order."""
     return [str(name) for name, coordinate in dataset.coords.items()
             if coordinate.attrs.get("role") == PARAMETER_ROLE and coordinate.dims == ("system",)]
+
+
+def states(dataset: xr.Dataset) -> np.ndarray:
+    """Each system's state dimension n, int array of shape (systems,).
+
+    The ``n_states`` coordinate; for a store laid out before it existed, the number of
+    grid dims (all its systems shared n).
+    """
+    name = next(iter(SIZES))
+    if name in dataset.coords:
+        return np.asarray(dataset[name].values, dtype=int)
+    count = sum(grid_axis(str(dim)) is not None for dim in dataset.dims)
+    return np.full(dataset.sizes["system"], count, dtype=int)
+
+
+def unpadded(array: xr.DataArray) -> xr.DataArray:
+    """One system's selection in its own shape, without the padding of larger systems.
+
+    Parameters
+    ----------
+    array : xarray.DataArray
+        A variable with its ``system`` dim selected away (``ds.h.sel(system="scalar")``).
+
+    Returns
+    -------
+    xarray.DataArray
+        The grid dims the system lacks dropped (at ``padding_index``, where its values
+        are), and ``row`` and ``col`` cut to its max(n, m, p): what a sweep of that system
+        alone stores. Unchanged when ``system`` is still a dim or the dataset has no
+        ``SIZES`` (laid out before them, or built without them).
+    """
+    if "system" in array.dims or not all(name in array.coords for name in SIZES):
+        return array
+    n, m, p = (int(array[name]) for name in SIZES)
+    indexers: dict[Hashable, Any] = {
+        dim: padding_index(array.sizes[dim]) for dim in array.dims
+        if grid_axis(str(dim)) is not None and grid_axis(str(dim)) >= n}
+    indexers.update({dim: slice(0, max(n, m, p)) for dim in ("row", "col") if dim in array.dims})
+    return array.isel(indexers, drop=True)
 
 
 def index_parameters(dataset):

@@ -10,6 +10,7 @@ stored with.
 __all__ = [
     "PARAMETER_ROLE",
     "LOSS",
+    "SIZES",
     "DIMS",
     "SYSTEM_MATRICES",
     "SYSTEM_SCALARS",
@@ -96,6 +97,14 @@ CLOSED_LOOP = {
 LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
 Where the systems' losses differ it is a parameter of the sweep (role ``PARAMETER_ROLE``)."""
+
+SIZES = {
+    "n_states": "the system's state dimension n: its grid functions use g0..g{n-1}",
+    "n_inputs": "the system's input dimension m",
+    "n_outputs": "the system's output dimension p",
+}
+"""The coordinates along ``system`` holding each system's n, m and p, so that systems of
+different sizes share one dataset (``storage.dataset``, "Systems of different sizes")."""
 
 DIMS = ("system", "theta", "policy", "k", "row", "col")
 """The dims of every dataset, besides the grid dims g0..g{n-1}."""

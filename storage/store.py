@@ -20,7 +20,9 @@ writer that takes up a store again first sets ``status`` to ``"running"``.
 Values for a cell are given as a mapping from variable name to array (or as an
 ``xarray.Dataset``), without the system and theta dims. Variables left out hold their
 fill value. Arrays shorter than the dataset along ``k``, ``row``, ``col`` or a grid dim
-are padded with NaN; longer arrays are refused (see ``storage.dataset``).
+are padded with NaN; longer arrays are refused (see ``storage.dataset``). A system with
+fewer states than the dataset's grid dims gives its grid functions on its own axes; they
+are placed at the middle of the others ("Systems of different sizes" there).
 """
 from __future__ import annotations
 
@@ -32,8 +34,11 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS
+from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
 from storage.errors import StoreError
+from storage.names import SIZES
+
+STATES = next(iter(SIZES))  # n_states
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
 
@@ -48,7 +53,7 @@ class _Variable:
 
 
 def _paddable(dim: str) -> bool:
-    return dim in PADDED_DIMS or (dim[:1] == "g" and dim[1:].isdigit())
+    return dim in PADDED_DIMS or grid_axis(dim) is not None
 
 
 class Schema:
@@ -61,10 +66,12 @@ class Schema:
         among the dims of the cell variables.
     theta_chunk : int
         Theta values per chunk of the cell variables (``storage.dataset``, "Chunks").
+    states : sequence of int, optional
+        Each system's n (the ``n_states`` coordinate); None when all have the dataset's.
     """
 
     def __init__(self, variables: Mapping[str, tuple[tuple[str, ...], tuple[int, ...], Any]],
-                 theta_chunk: int = 1):
+                 theta_chunk: int = 1, states=None):
         self.variables = {
             name: _Variable(tuple(dims), tuple(shape), np.dtype(dtype))
             for name, (dims, shape, dtype) in variables.items()
@@ -74,6 +81,7 @@ class Schema:
             sizes.update(zip(variable.dims, variable.shape))
         self.systems, self.thetas = sizes["system"], sizes["theta"]
         self.theta_chunk = int(theta_chunk)
+        self.states = None if states is None else [int(n) for n in states]
         self.cell = [
             name for name, variable in self.variables.items()
             if variable.dims[:2] == ("system", "theta") and name != "done"
@@ -87,10 +95,11 @@ class Schema:
     def of(cls, dataset: xr.Dataset) -> Schema:
         """The schema of a dataset (only its metadata is read)."""
         chunks = dataset["done"].encoding.get("chunks") or (1, dataset.sizes["theta"])
+        states = dataset[STATES].values if STATES in dataset.coords else None
         return cls({
             name: (variable.dims, variable.shape, variable.dtype)
             for name, variable in dataset.data_vars.items()
-        }, theta_chunk=chunks[1])
+        }, theta_chunk=chunks[1], states=states)
 
     def _check_index(self, system_index: int, theta_index: int | None = None) -> None:
         if not 0 <= system_index < self.systems:
@@ -98,17 +107,36 @@ class Schema:
         if theta_index is not None and not 0 <= theta_index < self.thetas:
             raise StoreError(f"theta index {theta_index} outside 0..{self.thetas - 1}")
 
-    def _full(self, name: str, value: Any, leading: int) -> np.ndarray:
-        """``value`` padded to the dataset's shape without its ``leading`` dims."""
+    def _full(self, name: str, value: Any, leading: int, system_index: int) -> np.ndarray:
+        """``value`` padded to the dataset's shape without its ``leading`` dims.
+
+        A system with fewer states than the grid dims gives a grid function on its own
+        axes (the leading grid dims); it is placed at the middle of the others.
+        """
         variable = self.variables[name]
         dims, shape = variable.dims[leading:], variable.shape[leading:]
+        n = None if self.states is None else self.states[system_index]
+        lacking = 0 if n is None else sum(grid_axis(dim) is not None and grid_axis(dim) >= n
+                                          for dim in dims)
+        if lacking and lacking == len(dims):
+            raise StoreError(f"{name}: system {system_index} has n = {n}, no axis {dims[0][1:]}")
+        own = len(dims) - lacking  # the lacking grid dims are the trailing ones
         if isinstance(value, xr.DataArray):
             value = value.squeeze([d for d in ("system", "theta") if d in value.dims], drop=True)
             value = value.transpose(*[d for d in dims if d in value.dims]).values
         array = np.asarray(value)
         if array.dtype.kind == "c":
             raise StoreError(f"{name}: complex values")
-        array = array.astype(variable.dtype, copy=False)
+        array = self._padded(name, array.astype(variable.dtype, copy=False), dims[:own], shape[:own])
+        if not lacking:
+            return array
+        embedded = np.full(shape, np.nan, dtype=variable.dtype)
+        embedded[(Ellipsis, *(padding_index(size) for size in shape[own:]))] = array
+        return embedded
+
+    @staticmethod
+    def _padded(name: str, array: np.ndarray, dims: tuple[str, ...], shape: tuple[int, ...]) -> np.ndarray:
+        """``array`` padded with NaN to ``shape``; refused where it cannot be."""
         if array.shape == shape:
             return array
         if array.ndim != len(dims):
@@ -136,7 +164,7 @@ class Schema:
                 if name in LATER_CELL_VARIABLES:
                     continue  # a store laid out before this variable existed
                 raise StoreError(f"{name}: not a cell variable of this dataset")
-            prepared[name] = self._full(name, value, 2)
+            prepared[name] = self._full(name, value, 2, system_index)
         return prepared
 
     def prepare_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> list[Block]:
@@ -170,7 +198,7 @@ class Schema:
         for name, value in items:
             if name not in self.system:
                 raise StoreError(f"{name}: not a per-system variable of this dataset")
-            prepared[name] = self._full(name, value, 1)
+            prepared[name] = self._full(name, value, 1, system_index)
         return prepared
 
 

@@ -58,7 +58,7 @@ import zarr
 import zarr.api.asynchronous
 
 from storage.remote import Remote, is_url, local_path
-from storage.store import ResultStore, Schema
+from storage.store import STATES, ResultStore, Schema
 
 __all__ = ["ZarrStore"]
 
@@ -196,10 +196,11 @@ class ZarrStore(ResultStore):
                 # every coordinate of the dataset is an index: one dim, named like it
                 arrays = {name: array for name, array in group.arrays()
                           if tuple(array.metadata.dimension_names) != (name,)}
+                states = arrays[STATES][...] if STATES in arrays else None
                 self._cached_schema = Schema({
                     name: (array.metadata.dimension_names, array.shape, array.dtype)
                     for name, array in arrays.items()
-                }, theta_chunk=arrays["done"].chunks[1])
+                }, theta_chunk=arrays["done"].chunks[1], states=states)
             return self._cached_schema
 
     def _array(self, name: str):

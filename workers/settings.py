@@ -11,8 +11,10 @@ knows the sweep file's form (no pydantic): the numerics' side of the arrow.
 
 The stored grid
 ---------------
-``stored_points_per_dim`` sizes the dataset's g_i axes, on which each cell's h, Eh and
-voi are stored for the figures.
+``stored_points_per_dim`` gives the points per axis on which each cell's h, Eh and voi
+are stored for the figures; it depends on the system's n. Systems of different n share
+the dataset's g_i axes, each as long as the longest of the systems that have it
+(``Settings.grid_points``); a system with fewer points is padded.
 """
 from __future__ import annotations
 
@@ -81,15 +83,13 @@ class Settings:
         Each system's drop probability, in [0, 1).
     thetas : tuple of float, length T
         Strictly increasing.
-    n, m, p : int
-        State, input and output dimensions, shared by every system.
+    sizes : tuple of (int, int, int), length S
+        Each system's state, input and output dimensions (n, m, p).
     delay : {"one-step", "none"}
     points_per_dim, half_width, tol, max_iter
         Value iteration's settings (None: the solver chooses per cell).
     requested_stored_points : int or None
         The file's ``value_iteration.stored_points_per_dim``.
-    stored_points : int
-        The length of the dataset's g_i axes (``stored_points_per_dim``).
     policies : tuple of str
     trials, horizon, parameters, seed : int
         The Monte Carlo's settings (``parameters``: points per search curve).
@@ -105,9 +105,7 @@ class Settings:
     parameter_names: tuple
     losses: tuple
     thetas: tuple
-    n: int
-    m: int
-    p: int
+    sizes: tuple
     delay: str
     points_per_dim: int | None
     half_width: float | None
@@ -124,10 +122,18 @@ class Settings:
     closed_loop_horizon: int | None
     retries: int = 1
 
+    def stored_points(self, system: int) -> int:
+        """The points per axis on which system ``system``'s grid functions are stored."""
+        return stored_points_per_dim(self.sizes[system][0], self.points_per_dim,
+                                     self.requested_stored_points)
+
     @property
-    def stored_points(self) -> int:
-        """The length of each of the dataset's g_i axes."""
-        return stored_points_per_dim(self.n, self.points_per_dim, self.requested_stored_points)
+    def grid_points(self) -> tuple:
+        """The lengths of the dataset's g_i axes: axis i as long as the longest of the
+        systems with more than i states."""
+        n = max(size[0] for size in self.sizes)
+        return tuple(max(self.stored_points(s) for s, size in enumerate(self.sizes) if size[0] > axis)
+                     for axis in range(n))
 
     def problem(self, model: Model, system: int, theta_index: int = 0) -> Problem:
         """The ``Problem`` of cell (system, theta_index): the system's model and loss."""
@@ -168,9 +174,9 @@ class Settings:
         """These settings as JSON (the dataset's ``resolved`` attribute); ``retries`` left out.
 
         ``value_iteration.points_per_dim`` stays null when the solver chooses per cell
-        (each cell's choice is in the dataset); ``stored_points_per_dim`` is the length of
-        the dataset's g_i axes. ``parameters`` names the templates' parameters, ``loss``
-        gives each system's.
+        (each cell's choice is in the dataset); ``stored_points_per_dim`` gives each
+        system's points per axis of the stored grid. ``parameters`` names the templates'
+        parameters; ``loss``, ``n``, ``m`` and ``p`` give each system's.
         """
         closed_loop = None if self.closed_loop_trials is None else {
             "trials": self.closed_loop_trials, "horizon": self.closed_loop_horizon}
@@ -180,9 +186,9 @@ class Settings:
             "parameters": list(self.parameter_names),
             "loss": list(self.losses),
             "theta": list(self.thetas),
-            "n": self.n,
-            "m": self.m,
-            "p": self.p,
+            "n": [n for n, _, _ in self.sizes],
+            "m": [m for _, m, _ in self.sizes],
+            "p": [p for _, _, p in self.sizes],
             "delay": self.delay,
             "value_iteration": {
                 "points_per_dim": self.points_per_dim, "half_width": self.half_width, "tol": self.tol,
@@ -193,5 +199,5 @@ class Settings:
                 "parameters": self.parameters, "seed": self.seed, "estimator": self.estimator,
             },
             "closed_loop": closed_loop,
-            "stored_points_per_dim": self.stored_points,
+            "stored_points_per_dim": [self.stored_points(s) for s in range(len(self.sizes))],
         }

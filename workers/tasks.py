@@ -117,7 +117,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     if "voi_lossless" in settings.policies:
         lossless = solution if problem.loss == 0 else _solved(problem.lossless(), settings)
     base = system.values["base"]
-    axes = [np.linspace(-w, w, settings.stored_points) for w in solution.half_width]
+    axes = [np.linspace(-w, w, settings.stored_points(system.index)) for w in solution.half_width]
     h, Eh, voi = solution.on_grid(axes)
     values = {
         "J_opt": solution.J, "J_low": solution.J_low, "J_high": solution.J_high,

@@ -19,7 +19,7 @@ from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest, NotFound
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
-from storage.dataset import parameter_names
+from storage.dataset import parameter_names, unpadded
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
@@ -183,10 +183,12 @@ def data(
     """One variable's values with their coordinates; select by query
     (``system=paper&theta=0.2&policy=voi``; theta nearest). A sweep with templates is
     also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
-    systems whose values are nearest. Cells not done are null."""
+    systems whose values are nearest. Cells not done are null. One system selected comes
+    in its own shape: without the grid dims it lacks and the matrix padding of larger
+    systems (``storage.dataset.unpadded``)."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
-    selected = _selected(request, store, variable)
+    selected = unpadded(_selected(request, store, variable))
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
         scalars = [name for name in selected.coords if name in _COORDS and selected[name].ndim == 0]

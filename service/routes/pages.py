@@ -28,7 +28,7 @@ from datetime import datetime
 from functools import cache
 from pathlib import Path
 from typing import Annotated, Any
-from urllib.parse import urlsplit
+from urllib.parse import quote, urlsplit
 
 import jinja2
 import numpy as np
@@ -42,11 +42,12 @@ from service.config import EXAMPLES
 from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
-from service.plots import SWEEP_KINDS, kinds_of
+from service.plots import kinds_of
 from service.schemas import SweepSummary
 from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
+from storage.dataset import states
 from storage.registry import TERMINAL
 from service.sweepfile import SpecError
 
@@ -344,6 +345,7 @@ class _Row:
 
     system: str
     loss: float
+    n: int
     theta: float
     done: bool
     J_opt: float
@@ -364,6 +366,8 @@ class _Summary:
     lossy: bool = False
     """Whether a system has a loss: then the table shows each system's."""
     loss_decimals: int = 0
+    mixed: bool = False
+    """Whether the systems differ in n: then the table shows each system's."""
 
 
 def _significant_decimals(values: np.ndarray, digits: int) -> int:
@@ -404,12 +408,13 @@ def _summary(store: ZarrStore) -> _Summary:
     done = store.read("done", shown).values
     # a store laid out before the loss existed has no loss coordinate: lossless
     losses = np.asarray(lazy["loss"].values if "loss" in lazy.coords else np.zeros(systems), dtype=float)
+    n = states(lazy)
     rows = []
     for s, label in enumerate(J_opt["system"].values):
         for t, theta in enumerate(J_opt["theta"].values):
             costs = [(float(c), float(e)) for c, e in zip(cost[s, t], cost_se[s, t])]
             finite = [(c, p) for p, (c, _) in enumerate(costs) if math.isfinite(c)]
-            rows.append(_Row(system=str(label), loss=float(losses[s]), theta=float(theta),
+            rows.append(_Row(system=str(label), loss=float(losses[s]), n=int(n[s]), theta=float(theta),
                              done=bool(done[s, t]), J_opt=float(J_opt.values[s, t]), costs=costs,
                              best=min(finite)[1] if finite else None))
     return _Summary(policies=[str(p) for p in lazy["policy"].values],
@@ -418,7 +423,24 @@ def _summary(store: ZarrStore) -> _Summary:
                     J_decimals=_significant_decimals(np.asarray(J_opt.values, dtype=float), 4),
                     cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
                                    for p in range(cost.shape[-1])],
-                    lossy=bool(np.any(losses > 0)), loss_decimals=_exact_decimals(losses))
+                    lossy=bool(np.any(losses > 0)), loss_decimals=_exact_decimals(losses),
+                    mixed=np.unique(n).size > 1)
+
+
+def _figures(dataset, kinds: list[str]) -> list[tuple[str, str, str, str]]:
+    """(id, kind, query, caption) of each figure of the page: in a sweep whose systems
+    differ in n, a value figure for the first system of each n (a cell of one system is
+    all the figure draws)."""
+    figures = [(f"figure-{kind}", kind, "", FIGURE_TITLES[kind]) for kind in kinds]
+    n = states(dataset)
+    if "value" not in kinds or np.unique(n).size == 1:
+        return figures
+    labels = [str(label) for label in dataset["system"].values]
+    firsts = [int(np.flatnonzero(n == size)[0]) for size in np.unique(n)]
+    value = [(f"figure-value-{s}", "value", f"?system={quote(labels[s], safe='')}",
+              f"{FIGURE_TITLES['value']}: system '{labels[s]}' (n = {n[s]})") for s in firsts]
+    at = kinds.index("value")
+    return figures[:at] + value + figures[at + 1:]
 
 
 def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
@@ -443,12 +465,13 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     store = sweeps.store(record.id)
     has_data = store.exists()
     summary = _summary(store) if has_data else None
+    lazy = store.lazy() if has_data else None
     base = str(request.base_url).rstrip("/")
     cell_errors = [error for error in record.errors if isinstance(error, dict) and "system" in error]
     return _render(
         request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
         document=json.dumps(record.sweep, indent=2), summary=summary,
-        kinds=[(k, FIGURE_TITLES[k]) for k in (kinds_of(store.lazy()) if has_data else SWEEP_KINDS)],
+        figures=_figures(lazy, list(kinds_of(lazy))) if has_data else [],
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 

@@ -48,7 +48,7 @@ from pydantic import (
 
 from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
 from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
-from storage.names import DIMS, LOSS, QUERY_NAMES, VARIABLES
+from storage.names import DIMS, LOSS, QUERY_NAMES, SIZES, VARIABLES
 from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
 from workers.monte_carlo.laws import LAWS, POLICIES
@@ -81,11 +81,12 @@ MIN_TOL = 1e-14
 """The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
 value function, whose rounding is above this."""
 
-RESERVED_NAMES = frozenset({IDENTITY, LOSS, *DIMS, *VARIABLES, *QUERY_NAMES})
+RESERVED_NAMES = frozenset({IDENTITY, LOSS, *SIZES, *DIMS, *VARIABLES, *QUERY_NAMES})
 """Names a parameter may not take: I, and the dims, coordinates and variables of the
 dataset (``storage.names``; a parameter becomes a coordinate of that name), besides g<i>
 and grid_e<i>, and the REST data route's own query parameters (``format``). ``loss`` is
-a system's field, and a coordinate of that name."""
+a system's field, and a coordinate of that name; ``n_states``, ``n_inputs`` and
+``n_outputs`` are each system's sizes."""
 
 _PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
 _GRID_NAME = re.compile(r"g\d+|grid_e\d+")
@@ -807,8 +808,9 @@ class SweepSpec(_Section):
     """The sweep file of SPEC.md, validated.
 
     Building one (``SweepSpec.model_validate`` or ``load_spec``) checks every rule:
-    each system passes ``Plant``, labels are unique, all systems share n, m, p, theta
-    values are finite, > 0 and strictly increasing, policies are known and unique.
+    each system passes ``Plant``, labels are unique, theta values are finite, > 0 and
+    strictly increasing, policies are known and unique. Systems may differ in n, m and p
+    (the dataset pads the smaller ones: ``storage.dataset``).
     Templates are expanded (after their systems are counted against the limit) and every
     expanded system passes the same rules. ``load_spec`` turns a refusal into a
     ``SpecError`` listing all faults.
@@ -863,7 +865,6 @@ class SweepSpec(_Section):
                 [(system.label, system.entry, bool(system.parameters)) for system in systems]
                 + [(raw.get("label"), index, False) for index, raw in enumerate(raw_systems)
                    if index not in validated and isinstance(raw, Mapping)]))
-            faults.extend(_dimension_faults(systems))
         if not faults and spec is not None:
             faults = value_iteration_faults(spec, systems)
         if faults:
@@ -895,9 +896,9 @@ class SweepSpec(_Section):
         return np.asarray(self.theta, dtype=float)
 
     @property
-    def dims(self) -> tuple[int, int, int]:
-        """(n, m, p), shared by every system."""
-        return self.systems[0].dims
+    def sizes(self) -> list[tuple[int, int, int]]:
+        """Each system's (n, m, p), in file order (templates expanded)."""
+        return [system.dims for system in self.systems]
 
     def plants(self) -> list[Plant]:
         """The validated ``Plant`` of each system, in file order."""
@@ -930,11 +931,10 @@ class SweepSpec(_Section):
             tasks receive).
         """
         vi, mc, cl = self.value_iteration, self.monte_carlo, self.closed_loop
-        n, m, p = self.dims
         return Settings(
             name=self.name or "sweep", labels=tuple(self.labels), parameter_names=tuple(self.parameter_names),
             losses=tuple(float(system.loss) for system in self.systems),
-            thetas=tuple(float(theta) for theta in self.thetas), n=n, m=m, p=p, delay=self.delay,
+            thetas=tuple(float(theta) for theta in self.thetas), sizes=tuple(self.sizes), delay=self.delay,
             points_per_dim=vi.points_per_dim, half_width=vi.half_width, tol=vi.tol, max_iter=vi.max_iter,
             requested_stored_points=vi.stored_points_per_dim,
             policies=tuple(mc.policies), trials=mc.trials, horizon=mc.horizon, parameters=mc.parameters,
@@ -1009,22 +1009,6 @@ def _label_faults(labels: list[tuple[Any, int, bool]]) -> list[Fault]:
             ))
         else:
             first_seen[label] = index
-    return faults
-
-
-def _dimension_faults(systems: list[System]) -> list[Fault]:
-    if not systems:
-        return []
-    first = systems[0]
-    faults, reported = [], set()
-    for system in systems[1:]:
-        if system.dims != first.dims and system.entry not in reported:
-            reported.add(system.entry)
-            faults.append(Fault(
-                f"systems[{system.entry}]",
-                f"has (n, m, p) = {system.dims} but systems[{first.entry}] has {first.dims}; "
-                "all systems must share n, m, p",
-            ))
     return faults
 
 

@@ -8,11 +8,11 @@ grid over its memory, too many dimensions, no noise), both while the file is val
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from service.sweepfile.faults import Fault, LimitError, _Faults, _LimitFaults
 from workers.model import derive
-from workers.settings import stored_points_per_dim
 
 __all__ = ["EXPANSION_CEILING", "estimate", "check_limits", "check_expansion", "value_iteration_faults"]
 
@@ -104,6 +104,10 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
     return faults
 
 
+def _largest_n(spec) -> int:
+    return max(n for n, _, _ in spec.sizes)
+
+
 def estimate(spec) -> dict[str, Any]:
     """The work and memory a sweep asks for.
 
@@ -112,12 +116,13 @@ def estimate(spec) -> dict[str, Any]:
     dict
         ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
-        product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
-        None when the solver chooses; ``stored_points_per_cell``: the points each cell's
-        h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
-        functions (h, Eh, voi in float64).
+        product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n of the
+        largest n, or None when the solver chooses; ``stored_points_per_cell``: the points
+        each cell's h, Eh and voi are stored on (the dataset's grid, padded for a smaller
+        system); ``stored_bytes``: size of the dataset's grid functions (h, Eh, voi in
+        float64).
     """
-    n = spec.dims[0]
+    n = _largest_n(spec)
     systems, thetas = len(spec.systems), len(spec.thetas)
     policies = len(spec.monte_carlo.policies)
     cells = systems * thetas
@@ -125,7 +130,7 @@ def estimate(spec) -> dict[str, Any]:
     if spec.closed_loop is not None:
         steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
     points = spec.value_iteration.points_per_dim
-    stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
+    stored = math.prod(spec.settings().grid_points)
     return {
         "systems": systems,
         "thetas": thetas,
@@ -133,8 +138,8 @@ def estimate(spec) -> dict[str, Any]:
         "policies": policies,
         "steps": steps,
         "grid_points_per_cell": None if points is None else points**n,
-        "stored_points_per_cell": stored**n,
-        "stored_bytes": cells * 3 * stored**n * 8,
+        "stored_points_per_cell": stored,
+        "stored_bytes": cells * 3 * stored * 8,
     }
 
 
@@ -164,14 +169,14 @@ def check_limits(spec, limits) -> dict[str, Any]:
     if grid is not None and grid > limits.max_grid_points:
         faults.append(Fault(
             "value_iteration.points_per_dim",
-            f"{spec.value_iteration.points_per_dim}**{spec.dims[0]} = {grid} grid points per "
+            f"{spec.value_iteration.points_per_dim}**{_largest_n(spec)} = {grid} grid points per "
             f"cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
         ))
     stored = figures["stored_points_per_cell"]
     if spec.value_iteration.stored_points_per_dim is not None and stored > limits.max_grid_points:
         faults.append(Fault(
             "value_iteration.stored_points_per_dim",
-            f"{spec.value_iteration.stored_points_per_dim}**{spec.dims[0]} = {stored} stored grid points "
+            f"{spec.value_iteration.stored_points_per_dim}**{_largest_n(spec)} = {stored} stored grid points "
             f"per cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
         ))
     if figures["steps"] > limits.max_steps:
