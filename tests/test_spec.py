@@ -62,7 +62,7 @@ def test_paper_example_is_the_spec_document(paper):
     spec = load_spec(EXAMPLE)
     assert spec.labels == ["paper"]
     np.testing.assert_allclose(spec.thetas, np.linspace(0.1, 5, 50))
-    assert spec.dims == (2, 1, 2)
+    assert spec.sizes == [(2, 1, 2)]
     assert spec.delay == "one-step"
     assert spec.monte_carlo.policies == list(POLICIES)
     assert (spec.monte_carlo.trials, spec.monte_carlo.horizon) == (2000, 1000)
@@ -112,7 +112,7 @@ def test_resolved_records_the_chosen_defaults(paper):
     assert resolved["theta"] == [0.5, 1.0]
     assert resolved["labels"] == ["paper"]
     assert resolved["monte_carlo"]["trials"] == 2000
-    assert resolved["stored_points_per_dim"] == stored_points_per_dim(2, None) == 101
+    assert resolved["stored_points_per_dim"] == [stored_points_per_dim(2, None)] == [101]
     json.dumps(resolved)  # recorded as a dataset attribute, so it must be JSON
 
 
@@ -126,18 +126,18 @@ def test_the_cost_estimator_is_renewal_unless_the_paper_protocol_is_asked_for(pa
 
 def test_stored_grid_is_fit_for_plots_even_when_the_solver_grid_is_coarser(paper):
     paper["value_iteration"]["points_per_dim"] = 41
-    assert load_spec(paper).resolved()["stored_points_per_dim"] == 101
+    assert load_spec(paper).resolved()["stored_points_per_dim"] == [101]
 
 
 def test_a_solver_grid_finer_than_the_plot_grid_is_stored_as_it_is(paper):
     paper["value_iteration"]["points_per_dim"] = 151
-    assert load_spec(paper).resolved()["stored_points_per_dim"] == 151
+    assert load_spec(paper).resolved()["stored_points_per_dim"] == [151]
 
 
 def test_stored_grid_is_configurable_and_recorded(paper):
     paper["value_iteration"].update(points_per_dim=41, stored_points_per_dim=61)
     spec = load_spec(paper)
-    assert spec.resolved()["stored_points_per_dim"] == 61
+    assert spec.resolved()["stored_points_per_dim"] == [61]
     assert spec.resolved()["value_iteration"]["stored_points_per_dim"] == 61
     assert estimate(spec)["stored_points_per_cell"] == 61**2
 
@@ -240,9 +240,21 @@ def test_duplicate_label_is_refused_at_the_second_use(paper):
                       "systems[1].label", "duplicate label 'paper' (already used by systems[0])")
 
 
-def test_systems_of_different_dimensions_are_refused(paper):
-    assert_only_fault(dict(paper, systems=[paper["systems"][0], scalar_system()]),
-                      "systems[1]", "all systems must share n, m, p")
+def test_systems_of_different_sizes_share_a_sweep_each_with_its_own_stored_grid(paper):
+    three = {"label": "three", "A": [[1.1, 0, 0], [0, 0.5, 0], [0, 0, 0.2]], "B": [[1], [1], [1]],
+             "C": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "W": [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
+             "V": [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]], "Q": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "R": 1}
+    spec = load_spec(dict(paper, systems=[scalar_system(), paper["systems"][0], three]))
+    assert spec.sizes == [(1, 1, 1), (2, 1, 2), (3, 1, 3)]
+    settings = spec.settings()
+    assert [settings.stored_points(s) for s in range(3)] == [101, 101, 21]
+    # each axis as long as the longest of the systems that have it
+    assert settings.grid_points == (101, 101, 21)
+    resolved = spec.resolved()
+    assert (resolved["n"], resolved["m"], resolved["p"]) == ([1, 2, 3], [1, 1, 1], [1, 2, 3])
+    assert resolved["stored_points_per_dim"] == [101, 101, 21]
+    assert estimate(spec)["stored_points_per_cell"] == 101 * 101 * 21
+
 
 
 def test_no_systems_is_refused(paper):
@@ -657,7 +669,7 @@ def test_a_scalar_template_needs_no_rows(paper):
                 "parameters": {"a": [1.1, 1.2], "w": [0.01], "r": {"start": 0.5, "stop": 2, "num": 3,
                                                                    "spacing": "log"}}}
     spec = load_spec(with_systems(paper, template))
-    assert spec.dims == (1, 1, 1) and len(spec.systems) == 6
+    assert spec.sizes == [(1, 1, 1)] * 6
     assert spec.labels[0] == "scalar[a=1.1,w=0.01,r=0.5]"
     assert spec.systems[1].plant.R[0, 0] == 1.0  # geomspace(0.5, 2, 3)[1], kept to 12 digits
 
@@ -673,12 +685,11 @@ def test_the_sweep_file_as_written_comes_back_from_the_spec(paper):
     assert len(spec.resolved()["labels"]) == 23
 
 
-def test_hand_written_systems_and_templates_mix_and_share_dimensions(paper):
+def test_hand_written_systems_and_templates_of_different_sizes_mix(paper):
     scalar = {"label": "scalar", "A": "a", "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1,
               "parameters": {"a": [1.1, 1.2]}}
-    faults = faults_of(with_systems(paper, paper["systems"][0], scalar))
-    assert [str(fault) for fault in faults] == [
-        "systems[1]: has (n, m, p) = (1, 1, 1) but systems[0] has (2, 1, 2); all systems must share n, m, p"]
+    spec = load_spec(with_systems(paper, paper["systems"][0], scalar))
+    assert spec.sizes == [(2, 1, 2), (1, 1, 1), (1, 1, 1)]
 
 
 def test_an_unknown_name_is_refused_at_its_entry(paper):
@@ -733,7 +744,8 @@ def test_each_template_fault_is_refused_at_its_place(paper, override, location, 
     assert_only_fault(with_systems(paper, pole_template(**override)), location, reason)
 
 
-@pytest.mark.parametrize("name", ["theta", "system", "I", "J_opt", "g0", "grid_e1", "policy", "done", "format"])
+@pytest.mark.parametrize("name", ["theta", "system", "I", "J_opt", "g0", "grid_e1", "policy", "done", "format",
+                                  "n_states", "n_inputs", "n_outputs"])
 def test_a_parameter_may_not_take_a_name_of_the_dataset(paper, name):
     template = pole_template(A=[[name, 0], [0, -1.1]], parameters={name: [1.1], "w": [1e-3]})
     faults = faults_of(with_systems(paper, template))

@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 import zarr
 
-from storage.dataset import cell_variables, grid_dims, template
+from storage.dataset import SIZES, cell_variables, grid_dims, template, unpadded
 from storage.memory_store import MemoryStore
 from storage.store import ResultStore, StoreError
 from storage.zarr_store import ZarrStore
@@ -317,6 +317,39 @@ class StoreContract:
         assert float(system["base"]) == 0.25
         assert np.isnan(store.open().load()["base"].isel(system=0))
 
+    # --- systems of different sizes ---------------------------------------------------------
+
+    @pytest.fixture
+    def mixed(self, empty) -> ResultStore:
+        """System 0 scalar, system 1 with two states, on a 5 x 7 grid."""
+        empty.create(make_template(grid_points=[5, 7], sizes=[(1, 1, 1), (2, 1, 2)]))
+        return empty
+
+    def test_a_smaller_systems_grid_function_sits_at_the_middle_of_the_dims_it_lacks(self, mixed):
+        h = np.arange(1.0, 5.0)  # 4 of the 5 points of g0
+        mixed.write_cell(0, 1, {"h": h, "grid_e0": [-1.0, -0.5, 0.5, 1.0]})
+        cell = mixed.open().load().isel(system=0, theta=1)
+        assert cell["h"].dims == ("g0", "g1")
+        np.testing.assert_array_equal(cell["h"].values[:4, 3], h)  # 7 // 2 = 3
+        rest = np.ones((5, 7), dtype=bool)
+        rest[:4, 3] = False
+        assert np.isnan(cell["h"].values[rest]).all()
+        assert np.isnan(cell["grid_e1"].values).all()
+        assert bool(cell["done"])
+
+    def test_a_smaller_system_is_refused_a_grid_function_of_the_larger_size(self, mixed):
+        with pytest.raises(StoreError, match=r"h: expected dims \('g0',\)"):
+            mixed.write_cell(0, 0, {"h": np.zeros((5, 7))})
+        with pytest.raises(StoreError, match="grid_e1: system 0 has n = 1, no axis 1"):
+            mixed.write_cell(0, 0, {"grid_e1": np.zeros(7)})
+        mixed.write_cell(1, 0, {"h": np.ones((5, 7)), "grid_e1": np.zeros(7)})  # the larger as before
+        assert (mixed.open().load()["h"].isel(system=1, theta=0).values == 1).all()
+
+    def test_each_systems_sizes_are_coordinates_along_system(self, mixed):
+        opened = mixed.open()
+        assert [opened[name].values.tolist() for name in SIZES] == [[1, 2], [1, 1], [1, 2]]
+        assert all(opened[name].dims == ("system",) and opened[name].dtype == np.int64 for name in SIZES)
+
     def test_cell_variable_is_refused_as_a_system_variable(self, store):
         with pytest.raises(StoreError, match="J_opt: not a per-system variable"):
             store.write_system(0, {"J_opt": 1.0})
@@ -516,6 +549,24 @@ def test_template_has_the_dims_of_the_spec():
     assert set(dataset.data_vars) == expected
 
 
+def test_unpadded_gives_one_system_in_its_own_shape():
+    store = MemoryStore()
+    store.create(make_template(grid_points=[5, 7], sizes=[(1, 1, 1), (2, 1, 2)]))
+    store.write_system(0, {"A": [[1.2]], "B": [[1.0]]})
+    store.write_cell(0, 0, {"h": np.arange(5.0)})
+    dataset = store.open()
+    scalar = dataset.isel(system=0, theta=0)
+    assert unpadded(scalar["h"]).dims == ("g0",) and "g1" not in unpadded(scalar["h"]).coords
+    np.testing.assert_array_equal(unpadded(scalar["h"]).values, np.arange(5.0))
+    np.testing.assert_array_equal(unpadded(scalar["A"]).values, [[1.2]])
+    two = dataset.isel(system=1, theta=0)
+    assert unpadded(two["h"]).shape == (5, 7) and unpadded(two["B"]).shape == (2, 2)
+    # several systems, or a store without sizes: left as they are
+    assert unpadded(dataset["h"]).sizes == dataset["h"].sizes
+    old = make_template().isel(system=0, theta=0)
+    assert unpadded(old["h"]).dims == ("g0", "g1")
+
+
 def test_every_template_variable_says_what_it_holds():
     dataset = make_template()
     assert all(dataset[name].attrs.get("description") for name in dataset.data_vars)
@@ -527,6 +578,9 @@ def test_every_template_variable_says_what_it_holds():
     (dict(grid_points=[5]), "grid_points: must be a positive integer or 2 of them"),
     (dict(curve_points=0), "curve_points: must be a positive integer"),
     (dict(theta_chunk=0), "theta_chunk: must be a positive integer"),
+    (dict(sizes=[(1, 1, 1)]), "sizes: must be one"),
+    (dict(sizes=[(3, 1, 1), (2, 1, 2)]), r"sizes: .* n <= 2"),
+    (dict(sizes=[(1, 3, 1), (2, 1, 2)]), r"each <= 2"),
 ])
 def test_template_refuses_an_inconsistent_layout(arguments, message):
     with pytest.raises(ValueError, match=message):
