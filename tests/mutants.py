@@ -439,6 +439,26 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "mixed_padding_at_the_start_of_the_dims_it_lacks",
+        "a smaller system's grid functions sit at position 0 of the grid dims it lacks, not the middle",
+        (("storage/dataset.py", "    return length // 2", "    return 0"),),
+        ("tests/test_mixed.py::test_the_scalar_is_padded_with_nan_around_its_own_values",),
+    ),
+    Mutant(
+        "mixed_grid_function_on_the_wrong_axes",
+        "a smaller system's grid functions are placed on the trailing grid dims instead of the leading ones",
+        (("storage/store.py",
+          "embedded[(Ellipsis, *(padding_index(size) for size in shape[own:]))] = array",
+          "embedded[(*(padding_index(size) for size in shape[own:]), Ellipsis)] = array"),),
+        ("tests/test_mixed.py::test_each_system_stores_what_a_sweep_of_its_plant_alone_stores_bit_for_bit",),
+    ),
+    Mutant(
+        "mixed_value_figure_with_the_largest_n",
+        "the value figure draws every system on the dataset's grid dims, the largest n",
+        (("service/plots.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
+        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
+    ),
 )
 
 
