@@ -19,7 +19,7 @@ from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest, NotFound
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
-from storage.dataset import parameter_names, unpadded
+from storage.dataset import SIZES, parameter_names, unpadded
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
@@ -192,7 +192,8 @@ def data(
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
         scalars = [name for name in selected.coords if name in _COORDS and selected[name].ndim == 0]
-        frame = selected.expand_dims(scalars).to_dataframe(name=variable)
+        # the systems' sizes say nothing of which value a row holds: the columns stay as before them
+        frame = selected.drop_vars(list(SIZES), errors="ignore").expand_dims(scalars).to_dataframe(name=variable)
         return Response(frame.to_csv(), media_type="text/csv")
     coords = {name: _jsonable(np.asarray(coordinate.values))
               for name, coordinate in selected.coords.items()}
