@@ -424,7 +424,7 @@ def _summary(store: ZarrStore) -> _Summary:
                     cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
                                    for p in range(cost.shape[-1])],
                     lossy=bool(np.any(losses > 0)), loss_decimals=_exact_decimals(losses),
-                    mixed=np.unique(n).size > 1)
+                    mixed=bool(np.unique(n).size > 1))
 
 
 def _figures(dataset, kinds: list[str]) -> list[tuple[str, str, str, str]]:
