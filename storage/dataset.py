@@ -9,7 +9,8 @@ The grid axes
 -------------
 Each of the dims ``g0 .. g{n-1}`` has one fixed length G per sweep, chosen before the
 sweep runs (``workers.settings.stored_points_per_dim``: the sweep's ``points_per_dim`` when
-set, else a size from a point budget). A cell stores its grid functions on at most G
+set, else a size from a point budget; with systems of different n, each dim as long as
+the longest of theirs, see "Systems of different sizes"). A cell stores its grid functions on at most G
 points per axis; a cell with fewer points is padded with NaN at the end of each axis,
 and ``grid_e{i}`` holds the coordinates actually used (NaN in the padding). A cell whose
 solver grid has more points must be resampled onto G points spanning its own box by
