@@ -49,13 +49,23 @@ drawn like a plant parameter (``ds.J_opt.sel(loss=0.1)``, REST ``?loss=0.1``, th
 ``parameter`` figure against it). A store laid out before the loss existed has no
 ``loss`` coordinate: its systems are lossless.
 
+The channel
+-----------
+A sweep whose systems share one channel (MODEL.md section 9) adds the coordinates
+``budget`` (average transmissions a step), ``slots`` (the slot counts m) and
+``channel_policy`` (the schedulers), the eight ``channel_*`` variables over them (and
+``system``), and the scalar flag ``channel_done``. They are written together, once, by
+``ResultStore.write_channel``, the flag last; until it is set they hold NaN. Select
+them like any variable: ``ds.channel_cost.sel(slots=1)``. A sweep without a channel has
+none of these.
+
 Chunks
 ------
 The template says how a store should chunk it, in each variable's
 ``encoding["chunks"]``: a cell variable has chunks of one system by ``theta_chunk``
 consecutive theta values (a *block*: block k of a system holds theta indices
 k * theta_chunk .. (k + 1) * theta_chunk - 1) and whole along its other dims; a
-per-system variable has chunks of one system. The coordinator makes a task's batch of
+per-system variable has chunks of one system, and a channel variable is one chunk. The coordinator makes a task's batch of
 cells one block, so each task writes whole chunks and no two tasks share one.
 
 Matrices
@@ -75,8 +85,10 @@ from xarray import Index
 from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
-from storage.names import (CELL_FLAGS, CELL_SCALARS, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, LATER_CELL_VARIABLES,
-                           LOSS, PARAMETER_ROLE, POLICY_RESULTS, SYSTEM_MATRICES, SYSTEM_SCALARS)
+from storage.names import (CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS, CHANNEL_DIMS,
+                           CHANNEL_DONE, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
+                           LATER_CELL_VARIABLES, LOSS, PARAMETER_ROLE, POLICY_RESULTS, SYSTEM_MATRICES,
+                           SYSTEM_SCALARS)
 
 __all__ = [
     "SYSTEM_MATRICES",
@@ -140,6 +152,7 @@ def template(
     parameters: Mapping[str, Sequence[float]] | None = None,
     losses: Sequence[float] | None = None,
     theta_chunk: int | None = None,
+    channel: Mapping[str, Sequence] | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
     """The empty dataset of a sweep: every variable of SPEC.md at its fill value.
@@ -169,6 +182,11 @@ def template(
     theta_chunk : int, optional
         Theta values per chunk of the cell variables (see "Chunks" above); defaults
         to all of them, clipped to T.
+    channel : mapping, optional
+        The channel the systems share (see "The channel" above): ``budgets`` (floats),
+        ``slots`` (ints) and ``policies`` (the schedulers), each strictly ordered as the
+        coordinates ``budget``, ``slots`` and ``channel_policy``. None (the default)
+        lays out no channel.
     attrs : mapping, optional
         Dataset attributes (the sweep file, resolved settings, version, ...). Values
         must be JSON-compatible.
@@ -199,7 +217,8 @@ def template(
 
     def add(names: Mapping[str, str], dims: tuple[str, ...], shape: tuple[int, ...],
             dtype: type = float) -> None:
-        leading = (1, theta_chunk) if dims[:2] == cell else (1,)
+        # a variable not over system (the channel's) is one chunk
+        leading = (1, theta_chunk) if dims[:2] == cell else (1,) if dims[:1] == ("system",) else ()
         encoding = {"chunks": leading + shape[len(leading):]}
         for name, description in names.items():
             variables[name] = (dims, _fill(dtype, shape), {"description": description},
@@ -216,6 +235,16 @@ def template(
     add(POLICY_RESULTS, (*cell, "policy"), (S, T, P))
     add(CURVES, (*cell, "policy", "k"), (S, T, P, curve_points))
     add(CLOSED_LOOP, (*cell, "policy"), (S, T, P))
+    channel_coords = {} if channel is None else _channel_coords(channel)
+    if channel is not None:
+        B, M, C = (len(channel_coords[dim]) for dim in CHANNEL_DIMS)
+        add(CHANNEL_BUDGET, ("budget",), (B,))
+        add(CHANNEL_LOOPS, ("budget", "system"), (B, S))
+        add(CHANNEL_BOUND, ("slots",), (M,))
+        add(CHANNEL_COSTS, ("slots", "channel_policy"), (M, C))
+        add(CHANNEL_RATES, ("slots", "channel_policy", "system"), (M, C, S))
+        add({CHANNEL_DONE: "the channel is finished; trust the channel variables only where this "
+                           "is True"}, (), (), bool)
 
     coords = {
         # object dtype: zarr v3 stores it as its variable-length string type
@@ -226,6 +255,7 @@ def template(
         "row": np.arange(matrix_size),
         "col": np.arange(matrix_size),
         **{dim: np.arange(length) for dim, length in zip(g, grid)},
+        **channel_coords,
     }
     for name, values in (parameters or {}).items():
         values = np.asarray(values, dtype=float)
@@ -251,6 +281,22 @@ def template(
         **({"role": PARAMETER_ROLE} if np.unique(losses).size > 1 else {}),
     })
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))
+
+
+def _channel_coords(channel: Mapping[str, Sequence]) -> dict[str, np.ndarray]:
+    budgets = np.asarray(channel["budgets"], dtype=float)
+    slots = np.asarray(channel["slots"])
+    policies = list(channel["policies"])
+    if budgets.ndim != 1 or not budgets.size or not np.all(np.isfinite(budgets) & (budgets > 0)) \
+            or np.any(np.diff(budgets) <= 0):
+        raise StoreError(f"channel: budgets must be finite, > 0 and strictly increasing, got {budgets!r}")
+    if slots.ndim != 1 or not slots.size or slots.dtype.kind not in "iu" or np.any(slots < 1) \
+            or np.any(np.diff(slots) <= 0):
+        raise StoreError(f"channel: slots must be integers >= 1, strictly increasing, got {slots!r}")
+    if not policies or len(set(policies)) != len(policies):
+        raise StoreError(f"channel: policies must be non-empty and unique, got {policies!r}")
+    return {"budget": budgets, "slots": slots.astype(np.int64),
+            "channel_policy": np.array(policies, dtype=object)}
 
 
 def cell_variables(dataset: xr.Dataset) -> list[str]:

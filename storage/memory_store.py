@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from storage.names import CHANNEL_DONE
 from storage.store import CellValues, ResultStore, Schema
 
 __all__ = ["MemoryStore"]
@@ -56,6 +57,14 @@ class MemoryStore(ResultStore):
     def write_cells(self, cells: Iterable[tuple[int, int, CellValues]]) -> None:
         with self._lock:
             super().write_cells(cells)
+
+    def write_channel(self, values: CellValues) -> None:
+        with self._lock:
+            super().write_channel(values)
+
+    def channel_done(self) -> bool:
+        with self._lock:
+            return bool(self._schema().channel) and bool(self._dataset[CHANNEL_DONE].values)
 
     def done_mask(self) -> np.ndarray:
         with self._lock:

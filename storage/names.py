@@ -20,6 +20,14 @@ __all__ = [
     "POLICY_RESULTS",
     "CURVES",
     "CLOSED_LOOP",
+    "CHANNEL_DIMS",
+    "CHANNEL_BUDGET",
+    "CHANNEL_LOOPS",
+    "CHANNEL_BOUND",
+    "CHANNEL_COSTS",
+    "CHANNEL_RATES",
+    "CHANNEL_DONE",
+    "CHANNEL_VARIABLES",
     "VARIABLES",
     "QUERY_NAMES",
 ]
@@ -92,6 +100,35 @@ CLOSED_LOOP = {
     "cl_rate": "closed-loop transmission rate",
 }
 
+# Many loops on one channel (MODEL.md section 9): variables over the channel's own dims.
+CHANNEL_BUDGET = {
+    "channel_theta": "theta*(R): the price at which the loops' VoI laws attempt R transmissions "
+                     "a step in all",
+    "channel_regulation": "the least total regulation cost at budget R: the sum over loops of "
+                          "J_i*(theta*) - theta* rate_i(theta*)",
+}
+CHANNEL_LOOPS = {
+    "channel_rate": "each loop's stationary attempt rate at theta*(R)",
+    "channel_loop_regulation": "each loop's regulation cost J_i*(theta*) - theta* rate_i at theta*(R)",
+}
+CHANNEL_BOUND = {
+    "channel_bound": "a lower bound on the total regulation cost of every scheduler of m slots "
+                     "(the budget solution at R = m)",
+}
+CHANNEL_COSTS = {
+    "channel_cost": "the channel scheduler's simulated total regulation cost with m slots",
+    "channel_cost_se": "standard error of channel_cost",
+}
+CHANNEL_RATES = {
+    "channel_rates": "each loop's attempt rate under the channel scheduler with m slots",
+}
+CHANNEL_DONE = "channel_done"
+"""The flag set once every channel variable is written (a scalar): trust them only then."""
+CHANNEL_DIMS = ("budget", "slots", "channel_policy")
+"""The dims a sweep with a channel adds; each is a coordinate of the same name."""
+CHANNEL_VARIABLES = frozenset({*CHANNEL_BUDGET, *CHANNEL_LOOPS, *CHANNEL_BOUND, *CHANNEL_COSTS,
+                               *CHANNEL_RATES})
+"""The channel's values, written together by ``ResultStore.write_channel`` (CHANNEL_DONE last)."""
 
 LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
@@ -102,7 +139,7 @@ DIMS = ("system", "theta", "policy", "k", "row", "col")
 
 VARIABLES = frozenset({
     *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *CELL_FLAGS, *GRID_FUNCTIONS,
-    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, CHANNEL_DONE,
 })
 """Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""
 

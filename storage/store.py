@@ -8,12 +8,14 @@ A store holds one sweep's dataset (``storage.dataset``). The life of a store:
    flag is set only after all its data is written. Cells are chunked in blocks of
    ``theta_chunk()`` theta values of one system: processes that write concurrently
    write different blocks;
+   A sweep with a channel writes it once with ``write_channel``, its ``channel_done``
+   flag last;
 3. ``finalize(attrs)`` once the sweep ends (records attributes; the Zarr store
    consolidates its metadata).
 
 Readers call ``open()`` or ``read()`` at any time and see, for every cell, either its
 finished values or fill values. ``done_mask()`` says which cells are finished, which is
-what a resumed sweep needs. A store whose ``status`` attribute is ``"succeeded"`` is
+what a resumed sweep needs (and ``channel_done()`` whether the channel is). A store whose ``status`` attribute is ``"succeeded"`` is
 complete: every cell is done and no writer is left, so ``read`` skips the done mask. A
 writer that takes up a store again first sets ``status`` to ``"running"``.
 
@@ -33,6 +35,7 @@ import numpy as np
 import xarray as xr
 
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS
+from storage.names import CHANNEL_DONE, CHANNEL_VARIABLES
 from storage.errors import StoreError
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
@@ -82,6 +85,7 @@ class Schema:
             name for name, variable in self.variables.items()
             if variable.dims[:1] == ("system",) and "theta" not in variable.dims
         ]
+        self.channel = [name for name in self.variables if name in CHANNEL_VARIABLES]
 
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
@@ -171,6 +175,41 @@ class Schema:
             if name not in self.system:
                 raise StoreError(f"{name}: not a per-system variable of this dataset")
             prepared[name] = self._full(name, value, 1)
+        return prepared
+
+
+    def prepare_channel(self, values: CellValues) -> dict[str, np.ndarray]:
+        """Check the channel's values: every channel variable, each at its full shape.
+
+        Raises
+        ------
+        StoreError
+            When the dataset has no channel, for a variable that is not the channel's,
+            one missing, or one of another shape (nothing is padded here: the budget,
+            slots and policy axes are the sweep's own).
+        """
+        if not self.channel:
+            raise StoreError("channel: this dataset has no channel")
+        items = dict(values.data_vars.items() if isinstance(values, xr.Dataset) else values.items())
+        unknown = [name for name in items if name not in self.channel]
+        if unknown:
+            raise StoreError(f"{unknown[0]}: not a channel variable of this dataset")
+        missing = [name for name in self.channel if name not in items]
+        if missing:
+            raise StoreError(f"{missing[0]}: missing; the channel is written whole")
+        prepared = {}
+        for name in self.channel:
+            variable = self.variables[name]
+            value = items[name]
+            if isinstance(value, xr.DataArray):
+                value = value.transpose(*variable.dims).values
+            array = np.asarray(value)
+            if array.dtype.kind == "c":
+                raise StoreError(f"{name}: complex values")
+            if array.shape != variable.shape:
+                raise StoreError(f"{name}: expected shape {variable.shape} along {variable.dims}, "
+                                 f"got {array.shape}")
+            prepared[name] = array.astype(variable.dtype, copy=False)
         return prepared
 
 
@@ -266,7 +305,12 @@ class ResultStore(ABC):
         dataset = self.lazy()
         indexers = dict(indexers or {})
         variable = dataset[name]
-        if name not in self._schema().cell or dataset.attrs.get("status") == "succeeded":
+        schema = self._schema()
+        if name in schema.channel and dataset.attrs.get("status") != "succeeded":
+            done = self.channel_done()  # first, as for cells: values read after it are whole
+            values = variable.isel(indexers).load()
+            return values if done else values.where(False)
+        if name not in schema.cell or dataset.attrs.get("status") == "succeeded":
             return variable.isel(indexers).load()
         # done first, as in open: data of a cell done now was written before
         done = dataset["done"].isel({d: i for d, i in indexers.items() if d in ("system", "theta")})
@@ -352,6 +396,32 @@ class ResultStore(ABC):
         self._write_chunks([
             ("done", block.selection, np.ones(len(block.thetas), dtype=bool)) for block in blocks
         ])
+
+    def write_channel(self, values: CellValues) -> None:
+        """Write the channel's values, all of them, then set ``channel_done``.
+
+        Parameters
+        ----------
+        values : mapping or xarray.Dataset
+            Every channel variable (``storage.names.CHANNEL_VARIABLES``) at its full
+            shape: (budget,), (budget, system), (slots,), (slots, channel_policy) and
+            (slots, channel_policy, system).
+
+        Raises
+        ------
+        StoreError
+            See ``Schema.prepare_channel``; nothing is written then.
+        """
+        prepared = self._schema().prepare_channel(values)
+        self._write_chunks([(name, (), array) for name, array in prepared.items()])
+        # Last, so that a reader who sees the flag finds every channel value.
+        self._write_chunks([(CHANNEL_DONE, (), np.array(True))])
+
+    def channel_done(self) -> bool:
+        """Whether the channel is written; False for a sweep without one."""
+        if not self._schema().channel:
+            return False
+        return bool(self.read(CHANNEL_DONE).values)
 
     def theta_chunk(self) -> int:
         """Theta values per chunk of the cell variables: a task's batch of cells of one

@@ -57,6 +57,7 @@ import xarray as xr
 import zarr
 import zarr.api.asynchronous
 
+from storage.names import CHANNEL_DONE
 from storage.remote import Remote, is_url, local_path
 from storage.store import ResultStore, Schema
 
@@ -172,7 +173,8 @@ class ZarrStore(ResultStore):
         layouts = []
         for name, variable in template.data_vars.items():
             leading = 2 if variable.dims[:2] == ("system", "theta") else 1
-            chunks = tuple(variable.encoding.get("chunks") or (1,) * leading + variable.shape[leading:])
+            chunks = variable.encoding.get("chunks")  # () for a scalar (channel_done)
+            chunks = tuple((1,) * leading + variable.shape[leading:] if chunks is None else chunks)
             chunk_bytes = math.prod(chunks) * variable.dtype.itemsize
             layouts.append(dict(
                 name=name,
@@ -194,11 +196,11 @@ class ZarrStore(ResultStore):
                     raise FileNotFoundError(f"no store at {self.path}; create it first")
                 group = zarr.open_group(self._target, mode="r", zarr_format=3)
                 # every coordinate of the dataset is an index: one dim, named like it
-                arrays = {name: array for name, array in group.arrays()
-                          if tuple(array.metadata.dimension_names) != (name,)}
+                # (a scalar, channel_done, has no dimension names: None)
+                dims = {name: tuple(array.metadata.dimension_names or ()) for name, array in group.arrays()}
+                arrays = {name: array for name, array in group.arrays() if dims[name] != (name,)}
                 self._cached_schema = Schema({
-                    name: (array.metadata.dimension_names, array.shape, array.dtype)
-                    for name, array in arrays.items()
+                    name: (dims[name], array.shape, array.dtype) for name, array in arrays.items()
                 }, theta_chunk=arrays["done"].chunks[1])
             return self._cached_schema
 
@@ -224,6 +226,10 @@ class ZarrStore(ResultStore):
     def done_mask(self) -> np.ndarray:
         return np.asarray(self._array("done")[...], dtype=bool)
 
+    def channel_done(self) -> bool:
+        # with zarr: xarray keeps a scalar it has read, and lazy() lives until the metadata changes
+        return bool(self._schema().channel) and bool(self._array(CHANNEL_DONE)[...])
+
     def open(self, chunks: Mapping[str, int] | str | None = None) -> xr.Dataset:
         """The dataset as it stands: finished cells, and fill values everywhere else.
 
@@ -240,6 +246,10 @@ class ZarrStore(ResultStore):
         # done is read before any data: a cell done now had all of its data written
         # earlier, and cells not done are masked, so no reader sees part of a cell.
         done = dataset["done"].load()
+        if schema.channel and not bool(dataset[CHANNEL_DONE].load()):
+            # the channel's values are whole once its flag is set, read here first too
+            for name in schema.channel:
+                dataset[name] = dataset[name].where(False)
         if bool(done.all()):
             return dataset
         for name in schema.cell:

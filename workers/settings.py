@@ -7,7 +7,8 @@ and ``Settings.resolved`` is its serialisation, stored with the dataset. Nothing
 knows the sweep file's form (no pydantic): the numerics' side of the arrow.
 
 ``problem`` gives the ``Problem`` of a (system, theta) cell, with the system's loss;
-``solver_options`` the arguments of ``workers.value_iteration.solve``.
+``solver_options`` the arguments of ``workers.value_iteration.solve``. A sweep whose
+loops share one channel (MODEL.md section 9) carries its ``Channel``.
 
 The stored grid
 ---------------
@@ -23,7 +24,7 @@ from workers.model import Model
 from workers.monte_carlo.laws import SEARCHED
 from workers.problem import Problem
 
-__all__ = ["Settings", "stored_points_per_dim", "SOLVED_IN_CELLS"]
+__all__ = ["Settings", "Channel", "CHANNEL_POLICIES", "stored_points_per_dim", "SOLVED_IN_CELLS"]
 
 # The stored grid functions are for plots: 101 points per axis up to n = 2, and above
 # that the largest odd count (odd so that a symmetric box has e = 0 on the grid) whose
@@ -33,6 +34,40 @@ _STORED_GRID_BUDGET = _STORED_POINTS**2
 
 SOLVED_IN_CELLS = ("voi", "voi_lossless")
 """The laws that need each cell's value-iteration Solution: their costs are found in the cells."""
+
+
+CHANNEL_POLICIES = ("voi_index", "largest_error", "round_robin")
+"""The schedulers of a channel of m slots (MODEL.md section 9), in the dataset's order."""
+
+
+@dataclass(frozen=True)
+class Channel:
+    """The channel the sweep's loops share, resolved (MODEL.md section 9).
+
+    Attributes
+    ----------
+    budgets : tuple of float, length B
+        Average transmissions a step, all loops together; strictly increasing, > 0.
+    slots : tuple of int, length S
+        Slot counts m (at most m loops send each step); strictly increasing, >= 1.
+    policies : tuple of str, length P
+        The schedulers simulated, a subset of ``CHANNEL_POLICIES``.
+    trials, horizon, seed : int
+        The joint simulation of the schedulers: ``trials`` runs of ``horizon`` steps per
+        slot count, common random numbers from ``seed``.
+    """
+
+    budgets: tuple
+    slots: tuple
+    policies: tuple
+    trials: int
+    horizon: int
+    seed: int
+
+    def resolved(self) -> dict:
+        """As JSON: the ``channel`` entry of ``Settings.resolved``."""
+        return {"budgets": list(self.budgets), "slots": list(self.slots), "policies": list(self.policies),
+                "trials": self.trials, "horizon": self.horizon, "seed": self.seed}
 
 
 def stored_points_per_dim(n: int, points_per_dim: int | None, requested: int | None = None) -> int:
@@ -98,6 +133,8 @@ class Settings:
         None when the sweep has no closed loop.
     retries : int
         Retries of a cell that raises (a run's option, not the file's).
+    channel : Channel or None
+        The channel the loops share; None when the sweep has none.
     """
 
     name: str
@@ -123,6 +160,7 @@ class Settings:
     closed_loop_trials: int | None
     closed_loop_horizon: int | None
     retries: int = 1
+    channel: Channel | None = None
 
     @property
     def stored_points(self) -> int:
@@ -170,7 +208,7 @@ class Settings:
         ``value_iteration.points_per_dim`` stays null when the solver chooses per cell
         (each cell's choice is in the dataset); ``stored_points_per_dim`` is the length of
         the dataset's g_i axes. ``parameters`` names the templates' parameters, ``loss``
-        gives each system's.
+        gives each system's, ``channel`` the shared channel (null when there is none).
         """
         closed_loop = None if self.closed_loop_trials is None else {
             "trials": self.closed_loop_trials, "horizon": self.closed_loop_horizon}
@@ -193,5 +231,6 @@ class Settings:
                 "parameters": self.parameters, "seed": self.seed, "estimator": self.estimator,
             },
             "closed_loop": closed_loop,
+            "channel": None if self.channel is None else self.channel.resolved(),
             "stored_points_per_dim": self.stored_points,
         }

@@ -17,10 +17,12 @@ The template grammar is ``workers.templates``, the stored grid's size
 the dependency arrows point from the front process to the numerics, never back.
 """
 from service.sweepfile.document import (
+    MAX_CHANNEL_POINTS,
     MAX_CURVE_POINTS,
     MAX_NESTING,
     MAX_NUMBER_LENGTH,
     RESERVED_NAMES,
+    ChannelSpec,
     ClosedLoopSpec,
     MonteCarloSpec,
     ParameterRange,
@@ -50,12 +52,14 @@ __all__ = [
     "ValueIterationSpec",
     "MonteCarloSpec",
     "ClosedLoopSpec",
+    "ChannelSpec",
     "SweepSpec",
     "estimate",
     "check_limits",
     "load_spec",
     "read_document",
     "MAX_CURVE_POINTS",
+    "MAX_CHANNEL_POINTS",
     "MAX_NESTING",
     "MAX_NUMBER_LENGTH",
 ]

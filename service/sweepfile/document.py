@@ -38,6 +38,7 @@ from pydantic import (
     Field,
     PrivateAttr,
     StrictFloat,
+    StrictInt,
     Tag,
     TypeAdapter,
     ValidationError,
@@ -48,13 +49,13 @@ from pydantic import (
 
 from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
 from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
-from storage.names import DIMS, LOSS, QUERY_NAMES, VARIABLES
+from storage.names import CHANNEL_DIMS, DIMS, LOSS, QUERY_NAMES, VARIABLES
 from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
 from workers.monte_carlo.laws import LAWS, POLICIES
 from workers.errors import ArgumentError
 from workers.problem import CriticalLossError, Problem, check_loss
-from workers.settings import Settings
+from workers.settings import CHANNEL_POLICIES, Channel, Settings
 from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
@@ -66,11 +67,13 @@ __all__ = [
     "ValueIterationSpec",
     "MonteCarloSpec",
     "ClosedLoopSpec",
+    "ChannelSpec",
     "SweepSpec",
     "load_spec",
     "read_document",
     "MAX_NESTING",
     "MAX_CURVE_POINTS",
+    "MAX_CHANNEL_POINTS",
     "MAX_NUMBER_LENGTH",
     "RESERVED_NAMES",
     "MIN_TOL",
@@ -81,7 +84,7 @@ MIN_TOL = 1e-14
 """The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
 value function, whose rounding is above this."""
 
-RESERVED_NAMES = frozenset({IDENTITY, LOSS, *DIMS, *VARIABLES, *QUERY_NAMES})
+RESERVED_NAMES = frozenset({IDENTITY, LOSS, *DIMS, *CHANNEL_DIMS, *VARIABLES, *QUERY_NAMES})
 """Names a parameter may not take: I, and the dims, coordinates and variables of the
 dataset (``storage.names``; a parameter becomes a coordinate of that name), besides g<i>
 and grid_e<i>, and the REST data route's own query parameters (``format``). ``loss`` is
@@ -761,6 +764,17 @@ class ValueIterationSpec(_Section):
         return value
 
 
+def _unique_policies(policies: list[str] | None) -> list[str] | None:
+    faults = [
+        Fault(f"[{index}]", f"duplicate policy {policy!r}")
+        for index, policy in enumerate(policies or ())
+        if policy in policies[:index]
+    ]
+    if faults:
+        raise _Faults(faults)
+    return policies
+
+
 class MonteCarloSpec(_Section):
     """Which policies to evaluate, and how much simulation to spend on each.
 
@@ -780,17 +794,7 @@ class MonteCarloSpec(_Section):
     seed: int = Field(default=0, ge=0)
     estimator: Literal[ESTIMATORS] = "renewal"
 
-    @field_validator("policies")
-    @classmethod
-    def _unique(cls, policies: list[str]) -> list[str]:
-        faults = [
-            Fault(f"[{index}]", f"duplicate policy {policy!r}")
-            for index, policy in enumerate(policies)
-            if policy in policies[:index]
-        ]
-        if faults:
-            raise _Faults(faults)
-        return policies
+    _unique = field_validator("policies")(_unique_policies)
 
 
 class ClosedLoopSpec(_Section):
@@ -798,6 +802,73 @@ class ClosedLoopSpec(_Section):
 
     trials: int = Field(default=200, ge=1)
     horizon: int = Field(default=2000, ge=1)
+
+
+MAX_CHANNEL_POINTS = 1_000
+"""Budgets, and slot counts, one channel may list: each budget is a root find over fresh
+solves of every loop, each slot count a joint simulation of every scheduler."""
+
+CHANNEL_TRIALS, CHANNEL_HORIZON = 200, 5000
+"""The joint simulation of the schedulers when the file leaves ``trials`` or ``horizon`` null."""
+
+
+def _strictly_increasing(values: list) -> list:
+    """Refuse values that do not increase strictly (each is a coordinate, selected by value)."""
+    faults = [Fault(f"[{index}]", f"must be greater than the value before it, {values[index - 1]!r} "
+                                  "(values must be strictly increasing)")
+              for index in range(1, len(values)) if values[index] <= values[index - 1]]
+    if faults:
+        raise _Faults(faults)
+    return values
+
+
+def _positive_budgets(values: list[float]) -> list[float]:
+    faults = [Fault(f"[{index}]", f"must be finite and > 0 (transmissions a step), got {value!r}")
+              for index, value in enumerate(values) if not (math.isfinite(value) and value > 0)]
+    if faults:
+        raise _Faults(faults)
+    return _strictly_increasing(values)
+
+
+class ChannelSpec(_Section):
+    """One channel shared by every system of the sweep (MODEL.md section 9).
+
+    ``budgets`` are average transmissions a step over all loops, ``slots`` the slot
+    counts m (at most m loops send each step); both strictly increasing. ``policies``
+    are the schedulers to simulate (null: all three), ``trials`` runs of ``horizon``
+    steps per slot count, with common random numbers from ``seed`` (null: the sweep's
+    ``monte_carlo.seed``). What a null chose is recorded in the resolved settings.
+    """
+
+    budgets: Annotated[list[StrictFloat], Field(min_length=1, max_length=MAX_CHANNEL_POINTS),
+                       AfterValidator(_positive_budgets)]
+    slots: Annotated[list[Annotated[StrictInt, Field(ge=1)]],
+                     Field(min_length=1, max_length=MAX_CHANNEL_POINTS), AfterValidator(_strictly_increasing)]
+    policies: list[Literal[CHANNEL_POLICIES]] | None = Field(default=None, min_length=1)
+    trials: int | None = Field(default=None, ge=1)
+    horizon: int | None = Field(default=None, ge=1)
+    seed: int | None = Field(default=None, ge=0)
+
+    _unique = field_validator("policies")(_unique_policies)
+
+    def resolved(self, seed: int) -> Channel:
+        """The channel as the tasks run it, nulls chosen (``seed``: the sweep's)."""
+        return Channel(
+            budgets=tuple(self.budgets), slots=tuple(self.slots),
+            policies=tuple(CHANNEL_POLICIES if self.policies is None else self.policies),
+            trials=CHANNEL_TRIALS if self.trials is None else self.trials,
+            horizon=CHANNEL_HORIZON if self.horizon is None else self.horizon,
+            seed=seed if self.seed is None else self.seed,
+        )
+
+
+def _channel_faults(channel: Any, systems: int) -> list[Fault]:
+    """A channel over fewer than two loops is refused: one loop's budget answer is its own
+    rate curve, and its schedulers have no one to share with."""
+    if channel is None or systems >= 2:
+        return []
+    return [Fault("channel", f"is shared by the sweep's loops and needs at least 2 systems, "
+                             f"this sweep has {systems}")]
 
 
 _ENTRY = TypeAdapter(SystemEntry)
@@ -827,6 +898,8 @@ class SweepSpec(_Section):
     value_iteration: ValueIterationSpec = Field(default_factory=ValueIterationSpec)
     monte_carlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)
     closed_loop: ClosedLoopSpec | None = None
+    # left out when absent, so that the files of stores laid out before it still match theirs
+    channel: ChannelSpec | None = Field(default=None, exclude_if=lambda channel: channel is None)
 
     _systems: list = PrivateAttr(default_factory=list)
 
@@ -864,6 +937,8 @@ class SweepSpec(_Section):
                 + [(raw.get("label"), index, False) for index, raw in enumerate(raw_systems)
                    if index not in validated and isinstance(raw, Mapping)]))
             faults.extend(_dimension_faults(systems))
+            if len(valid) == len(raw_systems) and not expansion_faults:
+                faults.extend(_channel_faults(data.get("channel"), len(systems)))
         if not faults and spec is not None:
             faults = value_iteration_faults(spec, systems)
         if faults:
@@ -941,7 +1016,7 @@ class SweepSpec(_Section):
             seed=mc.seed, estimator=mc.estimator,
             closed_loop_trials=None if cl is None else cl.trials,
             closed_loop_horizon=None if cl is None else cl.horizon,
-            retries=retries,
+            retries=retries, channel=None if self.channel is None else self.channel.resolved(mc.seed),
         )
 
     def resolved(self) -> dict[str, Any]:

@@ -112,7 +112,8 @@ def estimate(spec) -> dict[str, Any]:
     dict
         ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
-        product for the closed loop; ``grid_points_per_cell``: points_per_dim ** n, or
+        product for the closed loop, plus slots * schedulers * trials * horizon * systems
+        for the channel; ``grid_points_per_cell``: points_per_dim ** n, or
         None when the solver chooses; ``stored_points_per_cell``: the points each cell's
         h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
         functions (h, Eh, voi in float64).
@@ -124,6 +125,10 @@ def estimate(spec) -> dict[str, Any]:
     steps = cells * policies * spec.monte_carlo.trials * spec.monte_carlo.horizon
     if spec.closed_loop is not None:
         steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
+    if spec.channel is not None:
+        # every scheduler at every slot count simulates all the loops together
+        channel = spec.channel.resolved(spec.monte_carlo.seed)
+        steps += len(channel.slots) * len(channel.policies) * channel.trials * channel.horizon * systems
     points = spec.value_iteration.points_per_dim
     stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
     return {
@@ -178,7 +183,7 @@ def check_limits(spec, limits) -> dict[str, Any]:
         faults.append(Fault(
             "monte_carlo",
             f"an estimated {figures['steps']:.3g} simulated steps (systems x thetas x policies "
-            f"x trials x horizon, plus the closed loop) exceed the limit of "
+            f"x trials x horizon, plus the closed loop and the channel) exceed the limit of "
             f"{limits.max_steps:.3g} (VOI_SWEEP_MAX_STEPS)",
         ))
     if faults:
