@@ -12,6 +12,7 @@ interrupted or retried.
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
@@ -34,9 +35,10 @@ from storage.errors import StoreError
 from service.sweepfile import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
-from workers.tasks import cells_task, system_task
+from workers.tasks import cells_task, channel_task, system_task
 
-__all__ = ["SweepOutcome", "failure_reason", "run", "template_for", "connect", "batch_size", "theta_block"]
+__all__ = ["SweepOutcome", "failure_reason", "progress_total", "run", "template_for", "connect", "batch_size",
+           "theta_block"]
 
 CELL_STEPS_PER_TASK = 2_000_000
 """Batch small cells until a task simulates about this many steps."""
@@ -76,6 +78,9 @@ def template_for(spec: SweepSpec, settings: Settings):
         grid_points=settings.stored_points, curve_points=settings.parameters,
         matrix_size=max(n, m, p), parameters=spec.parameter_values(), losses=settings.losses,
         theta_chunk=theta_block(settings),
+        channel=None if settings.channel is None else {
+            "budgets": settings.channel.budgets, "slots": settings.channel.slots,
+            "policies": settings.channel.policies},
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),
@@ -124,17 +129,21 @@ class SweepOutcome:
     Attributes
     ----------
     status : {"succeeded", "failed", "cancelled"}
-        "failed" when any cell failed (the others are stored).
+        "failed" when any cell or the channel failed (the rest is stored).
     total, done, failed : int
         Cells in the sweep, finished (including earlier runs), failed in this run.
     errors : list of dict
-        {"system", "theta", "error"} per failed cell.
+        {"system", "theta", "error"} per failed cell; {"error"} for the channel.
     reason : str or None
-        Why a failed run failed, in one line (``failure_reason``); None otherwise.
+        Why a failed run failed, in one line (``failure_reason``, and the channel's
+        error); None otherwise.
     seconds : float
         Wall time of this run.
     compute_seconds : float
-        Summed time of the cells computed in this run.
+        Summed time of the cells (and the channel) computed in this run.
+    channel : {None, "done", "failed", "pending"}
+        None for a sweep without a channel; "done" once it is stored (by this run or an
+        earlier one), "pending" when the run stopped before it finished.
     """
 
     status: str
@@ -145,6 +154,25 @@ class SweepOutcome:
     seconds: float = 0.0
     compute_seconds: float = 0.0
     reason: str | None = None
+    channel: str | None = None
+
+    @property
+    def progress(self) -> tuple[int, int, int]:
+        """(done, total, failed) as ``run``'s progress counts them: each cell is one unit of
+        work, and the channel one more (``progress_total``)."""
+        if self.channel is None:
+            return self.done, self.total, self.failed
+        return self.done + (self.channel == "done"), self.total + 1, self.failed + (self.channel == "failed")
+
+    @property
+    def complete(self) -> bool:
+        """Every cell done, and the channel when the sweep has one."""
+        return self.done == self.total and self.channel in (None, "done")
+
+
+def progress_total(spec: SweepSpec) -> int:
+    """The units of work a sweep's progress counts: one per cell, and one for its channel."""
+    return len(spec.systems) * len(spec.thetas) + (spec.channel is not None)
 
 
 REASONS_QUOTED = 3
@@ -160,6 +188,17 @@ def failure_reason(failed: int, total: int, errors: list) -> str:
     quoted = [f"system {e['system']}, theta {e['theta']:.4g}: {e['error']}" for e in errors[:REASONS_QUOTED]]
     more = len(errors) - len(quoted)
     return f"{failed} of {total} cells failed; " + "; ".join(quoted) + (f"; and {more} more" if more > 0 else "")
+
+
+def _outcome_reason(outcome: SweepOutcome) -> str:
+    """``SweepOutcome.reason`` of a failed run: its cells' ``failure_reason``, then the channel's."""
+    cells = [error for error in outcome.errors if "system" in error]
+    parts = [error["error"] for error in outcome.errors if "system" not in error]
+    if outcome.done < outcome.total:
+        parts.insert(0, failure_reason(outcome.total - outcome.done, outcome.total, cells))
+    elif outcome.channel == "pending":
+        parts.append("the channel was not computed")
+    return "; ".join(parts)
 
 
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
@@ -190,7 +229,8 @@ def run(
         None: connect to ``scheduler``, else start an embedded LocalCluster of
         ``workers`` processes (one thread each) for this run.
     progress : callable(done, total, failed), optional
-        Called once at the start and after every finished batch.
+        Called once at the start and after every finished batch (and the channel), with
+        ``SweepOutcome.progress``: a sweep with a channel counts it as one unit more.
     cancel : threading.Event, optional
         Set it to stop: queued work is cancelled, finished cells stay stored.
     retries : int
@@ -205,27 +245,29 @@ def run(
     settings = spec.settings(retries=retries)
     if store.exists():
         _check_same_sweep(store, spec)
-        done, stored = store.done_mask(), store.systems_stored()
+        done, stored, channel_done = store.done_mask(), store.systems_stored(), store.channel_done()
     else:
         # laid out here, so nothing is done yet: no need to read a large store back
         store.create(template_for(spec, settings))
         done = np.zeros((len(spec.systems), len(spec.thetas)), dtype=bool)
         stored = np.zeros(len(spec.systems), dtype=bool)
-    total = int(done.size)
-    outcome = SweepOutcome(status="succeeded", total=total, done=int(done.sum()), failed=0)
+        channel_done = False
+    outcome = SweepOutcome(status="succeeded", total=int(done.size), done=int(done.sum()), failed=0,
+                           channel=None if settings.channel is None else "done" if channel_done else "pending")
     if progress:
-        progress(outcome.done, total, 0)
+        progress(*outcome.progress)
     # A system is run again when its matrices are missing, even if all its cells are done:
     # a run killed or cancelled after workers wrote cells, before the system was written.
     todo = [(s, [t for t in range(done.shape[1]) if not done[s, t]]) for s in range(done.shape[0])]
     todo = [(s, thetas) for s, thetas in todo if thetas or not stored[s]]
-    if todo:
+    if todo or outcome.channel == "pending":
         store.update_attrs({"status": "running"})  # readers mask cells until it ends
         connected_here = client is None
         if connected_here:
             client, owned_cluster = connect(scheduler, workers)
         try:
-            _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries)
+            _Schedule(client, spec, settings, store, outcome, progress=progress, cancel=cancel,
+                      retries=retries).run(todo)
         finally:
             if connected_here:
                 # the client made here is closed here; the cluster only if started here
@@ -233,98 +275,166 @@ def run(
                 client.close()
                 if cluster is not None:
                     cluster.close()
-    if cancel is not None and cancel.is_set() and outcome.done < total:
+    if cancel is not None and cancel.is_set() and not outcome.complete:
         outcome.status = "cancelled"
-    elif outcome.failed or outcome.done < total:
+    elif outcome.failed or not outcome.complete:
         outcome.status = "failed"
-        outcome.reason = failure_reason(total - outcome.done, total, outcome.errors)
+        outcome.reason = _outcome_reason(outcome)
     outcome.seconds = time.perf_counter() - started
     store.finalize({
         "status": outcome.status,
         "finished": datetime.now(timezone.utc).isoformat(),
-        "failed_cells": json.dumps(outcome.errors),
+        "failed_cells": json.dumps([error for error in outcome.errors if "system" in error]),
     })
     return outcome
 
 
-def _schedule(client, spec, settings, store, todo, outcome, progress, cancel, retries) -> None:
-    token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
-    # Workers on this machine write their own cells (in parallel, each to its own chunks);
-    # a remote cluster may not see this disk, so the coordinator writes for it, unless
-    # the store is one that every machine reaches (object storage).
-    local = isinstance(getattr(client, "cluster", None), LocalCluster)
-    worker_store = store.for_workers() if local or store.shared else None
-    plants = spec.plants()
-    systems = {
-        s: client.submit(system_task, settings, s, plants[s], key=f"system-{token}-{s}",
-                         pure=False, retries=retries)
-        for s, _ in todo
-    }
-    system_of = {future.key: s for s, future in systems.items()}
-    # One task per block of the store's chunks, so that no two tasks write one chunk; a
-    # resumed block holds only its cells not done.
-    size = store.theta_chunk()
-    plan = [(s, list(block)) for s, thetas in todo
-            for _, block in itertools.groupby(thetas, key=lambda t: t // size)]
-    pending = iter(plan)
-    # A system's future is an input of its batches: it is released once its result is
-    # handled and its last batch is back, never before (a batch submitted on a released
-    # future would be cancelled).
-    batches_left = Counter(s for s, _ in plan)
-    systems_handled = set()
-    batches = {}
+def _workers_write(client: Client, store: ResultStore) -> ResultStore | None:
+    """The store handle through which workers write their own cells, or None: the
+    coordinator writes them.
 
-    def release_system(s) -> None:
-        if not batches_left[s] and s in systems_handled:
-            systems.pop(s).release()
+    Workers of an embedded cluster (started in this process, so the client holds its
+    ``cluster``: what ``service.cluster.ClusterWatch.embedded`` tests for the API's) share
+    this machine and its disk, and write in parallel, each to its own chunks. A cluster
+    given by address may not see this disk, unless the store is one every machine
+    reaches (object storage).
+    """
+    embedded = getattr(client, "cluster", None) is not None
+    return store.for_workers() if embedded or store.shared else None
 
-    in_flight = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})) or 1)
 
-    def submit_next() -> bool:
-        item = next(pending, None)
+class _Schedule:
+    """One run's work on the cluster: what was submitted, what each future is for, and
+    what is left.
+
+    The plan is a graph: a task per system that has work left; the blocks of its cells
+    on its result, one task per block of the store's chunks (so that no two tasks write
+    one chunk; a resumed block holds only its cells not done), a few in flight per
+    worker and more as they finish; and, for a sweep with a channel not yet stored, one
+    channel task on every system's result. Each finished future is handled here, in
+    the coordinator's thread, by the handler it was submitted with.
+    """
+
+    def __init__(self, client: Client, spec: SweepSpec, settings: Settings, store: ResultStore,
+                 outcome: SweepOutcome, *, progress, cancel: threading.Event | None, retries: int):
+        self.client, self.spec, self.settings, self.store = client, spec, settings, store
+        self.outcome, self.progress, self.cancel, self.retries = outcome, progress, cancel, retries
+        self.token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
+        self.worker_store = _workers_write(client, store)
+        self.completed = as_completed()
+        self.work: dict[str, tuple] = {}  # key -> (future, what handles its result), until handled
+        self.systems: dict[int, object] = {}  # system index -> its task's future, until released
+        self.blocks_left: Counter = Counter()
+        self.systems_handled: set[int] = set()
+        self.pending = iter(())
+
+    @property
+    def cancelled(self) -> bool:
+        return self.cancel is not None and self.cancel.is_set()
+
+    def _submit(self, function, *args, kind: str, where: str, handler: Callable):
+        future = self.client.submit(function, *args, key=f"{kind}-{self.token}{where}", pure=False,
+                                    retries=self.retries)
+        self.work[future.key] = (future, handler)
+        self.completed.add(future)
+        return future
+
+    def _outstanding(self) -> list:
+        """The futures of blocks and of the channel not yet handled (what a cancel cancels)."""
+        return [future for key, (future, _) in list(self.work.items()) if not key.startswith("system-")]
+
+    def run(self, todo: list[tuple[int, list[int]]]) -> None:
+        """Submit the work of ``todo`` ((system, theta indices not done) pairs) and the
+        channel when it is pending, and handle every result until all are in or a
+        cancel comes."""
+        plants = self.spec.plants()
+        for s, _ in todo:
+            self.systems[s] = self._submit(system_task, self.settings, s, plants[s], kind="system",
+                                           where=f"-{s}", handler=functools.partial(self._on_system, s))
+        if self.outcome.channel == "pending":
+            # systems whose work is all done come as their plants (see workers.tasks.channel_task)
+            inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)]
+            self._submit(channel_task, self.settings, *inputs, kind="channel", where="",
+                         handler=self._on_channel)
+        size = self.store.theta_chunk()
+        plan = [(s, list(block)) for s, thetas in todo
+                for _, block in itertools.groupby(thetas, key=lambda t: t // size)]
+        # A system's future is an input of its blocks: it is released once its result is
+        # handled and its last block is back, never before (a block submitted on a
+        # released future would be cancelled).
+        self.blocks_left.update(s for s, _ in plan)
+        self.pending = iter(plan)
+        in_flight = IN_FLIGHT_PER_WORKER * max(1, len(self.client.scheduler_info().get("workers", {})))
+        for _ in range(in_flight):
+            if not self._submit_block():
+                break
+        stopper = _cancel_watcher(self.client, self.cancel, self._outstanding)
+        try:
+            for future in self.completed:
+                _, handler = self.work.pop(future.key)
+                handler(future)
+                if self.cancelled:
+                    self.client.cancel(self._outstanding())
+                    break
+        finally:
+            stopper.set()
+
+    def _submit_block(self) -> bool:
+        item = next(self.pending, None)
         if item is None:
             return False
         s, thetas = item
-        future = client.submit(cells_task, settings, systems[s], thetas, worker_store,
-                               key=f"cells-{token}-{s}-{thetas[0]}", pure=False, retries=retries)
-        batches[future.key] = (future, s, thetas)
-        completed.add(future)
+        self._submit(cells_task, self.settings, self.systems[s], thetas, self.worker_store,
+                     kind="cells", where=f"-{s}-{thetas[0]}", handler=functools.partial(self._on_block, s, thetas))
         return True
 
-    completed = as_completed(list(systems.values()))
-    for _ in range(in_flight):
-        if not submit_next():
-            break
-    stopper = _cancel_watcher(client, cancel, lambda: [f for f, _, _ in batches.values()])
-    try:
-        for future in completed:
-            if future.key in batches:
-                _, s, thetas = batches.pop(future.key)
-                _collect(future, s, thetas, spec, store, outcome,
-                         cancelled=cancel is not None and cancel.is_set())
-                future.release()
-                batches_left[s] -= 1
-                release_system(s)
-                if progress:
-                    progress(outcome.done, outcome.total, outcome.failed)
-                if not (cancel is not None and cancel.is_set()):
-                    submit_next()
+    def _report(self) -> None:
+        if self.progress:
+            self.progress(*self.outcome.progress)
+
+    def _release_system(self, s: int) -> None:
+        if not self.blocks_left[s] and s in self.systems_handled:
+            self.systems.pop(s).release()
+
+    def _on_system(self, s: int, future) -> None:
+        # Not "finished" may also mean lost with a killed worker after it finished:
+        # Dask computes it again, and result() waits for that.
+        if future.status not in ("error", "cancelled"):
+            system = future.result()
+            self.store.write_system(system.index, system.values)
+        # A system task that failed fails each of its blocks with its error (and the
+        # channel); they record its cells, once each.
+        self.systems_handled.add(s)
+        self._release_system(s)
+
+    def _on_block(self, s: int, thetas: list[int], future) -> None:
+        _collect(future, s, thetas, self.spec, self.store, self.outcome, cancelled=self.cancelled)
+        future.release()
+        self.blocks_left[s] -= 1
+        self._release_system(s)
+        self._report()
+        if not self.cancelled:
+            self._submit_block()
+
+    def _on_channel(self, future) -> None:
+        if future.status == "finished":
+            result = future.result()
+            self.outcome.compute_seconds += result.seconds
+            if result.error is None:
+                self.store.write_channel(result.values)
+                self.outcome.channel = "done"
             else:
-                s = system_of[future.key]
-                # Not "finished" may also mean lost with a killed worker after it finished:
-                # Dask computes it again, and result() waits for that.
-                if future.status not in ("error", "cancelled"):
-                    system = future.result()
-                    store.write_system(system.index, system.values)
-                # A system task that failed fails each of its batches with its error;
-                # they record its cells, once each.
-                systems_handled.add(s)
-                release_system(s)
-            if cancel is not None and cancel.is_set():
-                client.cancel([f for f, _, _ in batches.values()])
-                break
-    finally:
-        stopper.set()
+                self._channel_failed(result.error)
+        elif future.status == "error":
+            self._channel_failed(f"task failed: {future.exception()!r}")
+        elif not (self.cancelled and future.status == "cancelled"):
+            self._channel_failed(f"task {future.status}")
+        future.release()
+        self._report()
+
+    def _channel_failed(self, error: str) -> None:
+        self.outcome.channel = "failed"
+        self.outcome.errors.append({"error": f"channel: {error}"})
 
 
 def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:

@@ -6,7 +6,9 @@ A sweep is a grid of (system, theta) cells. Its work splits into
   not depend on theta (one batch of renewal excursions serves every theta);
 * one ``cells_task`` per batch of cells of one system: for each cell, value iteration,
   the time-domain cost of every policy at its best parameter, and the optional closed
-  loop.
+  loop;
+* for a sweep whose loops share a channel, one ``channel_task`` on every system's
+  result: the budget solutions, the bounds and the schedulers (``workers.channel``).
 
 Every random stream comes from the sweep's seed and the cell's coordinates, so a cell's
 values do not depend on which worker ran it, in which batch, or when.
@@ -27,12 +29,14 @@ from workers.monte_carlo.best import law_at_best
 from workers.settings import Settings
 from workers.value_iteration import solve
 
-__all__ = ["SystemResult", "CellOutcome", "ValueIterationFailed", "system_task", "cells_task", "cell_values"]
+__all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFailed", "system_task", "cells_task",
+           "cell_values", "channel_task"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
 _CELL = 1  # the closed loop
 _COSTS = 2  # best_costs, per system: its streams are keyed by law and theta themselves
+_CHANNEL = 3  # the schedulers' joint simulation, one per sweep, under the channel's own seed
 
 
 class ValueIterationFailed(WorkersError):
@@ -64,6 +68,15 @@ class CellOutcome:
     error: str | None = None
     seconds: float = 0.0
     written: bool = False
+
+
+@dataclass(frozen=True)
+class ChannelOutcome:
+    """The channel's result: ``values`` for ``ResultStore.write_channel``, or its ``error``."""
+
+    values: dict | None = None
+    error: str | None = None
+    seconds: float = 0.0
 
 
 def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
@@ -191,22 +204,59 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store=No
     outcomes = []
     for theta_index in theta_indices:
         started = time.perf_counter()
-        for _ in range(settings.retries + 1):
-            try:
-                outcome = CellOutcome(system.index, theta_index, values=cell_values(settings, system, theta_index))
-                break
-            except ValueIterationFailed as error:  # its message names the cause
-                outcome = CellOutcome(system.index, theta_index, error=str(error))
-                break
-            except WorkersError as error:  # a refusal of the inputs: retrying cannot help
-                outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")
-                break
-            except Exception as error:  # noqa: BLE001 - recorded with its cell; the sweep goes on
-                outcome = CellOutcome(system.index, theta_index, error=f"{type(error).__name__}: {error}")
-        outcomes.append(dataclasses.replace(outcome, seconds=time.perf_counter() - started))
+        values, error = _attempted(settings, lambda: cell_values(settings, system, theta_index))
+        outcomes.append(CellOutcome(system.index, theta_index, values=values, error=error,
+                                    seconds=time.perf_counter() - started))
     if store is not None:
         finished = [(o.system, o.theta, o.values) for o in outcomes if o.error is None]
         if finished:
             store.write_cells(finished)
         outcomes = [dataclasses.replace(o, values=None, written=o.error is None) for o in outcomes]
     return outcomes
+
+
+def _attempted(settings: Settings, compute) -> tuple[dict | None, str | None]:
+    """``(compute(), None)``, or ``(None, why it failed)``; retried ``settings.retries``
+    times when it raises something unforeseen, never for a refusal that would recur."""
+    for _ in range(settings.retries + 1):
+        try:
+            return compute(), None
+        except ValueIterationFailed as error:  # its message names the cause
+            return None, str(error)
+        except WorkersError as error:  # a refusal of the inputs: retrying cannot help
+            return None, f"{type(error).__name__}: {error}"
+        except Exception as error:  # noqa: BLE001 - recorded with its work; the sweep goes on
+            failure = f"{type(error).__name__}: {error}"
+    return None, failure
+
+
+def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelOutcome:
+    """The channel the sweep's loops share (MODEL.md section 9): ``workers.channel.channel_values``
+    on every system's ``Problem``.
+
+    Parameters
+    ----------
+    settings : Settings
+        With a ``channel``.
+    *systems : SystemResult or Plant
+        Every system of the sweep, in its order: a system task's result, or, for a
+        system whose cells an earlier run finished, its plant (derived here: a
+        Riccati equation or two, where its system task would compute its curves again).
+
+    Returns
+    -------
+    ChannelOutcome
+        The eight ``channel_*`` variables, or the error that stopped them (retried as a
+        cell is, in the task).
+    """
+    from workers.channel import channel_values  # TEMPORARY until i16-channel is merged
+
+    started = time.perf_counter()
+    channel = settings.channel
+    problems = [settings.problem(system.model if isinstance(system, SystemResult) else derive(system), index)
+                for index, system in enumerate(systems)]
+    values, error = _attempted(settings, lambda: channel_values(
+        problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
+        trials=channel.trials, horizon=channel.horizon, seed=task_seed(channel.seed, _CHANNEL),
+        solver_options=settings.solver_options))
+    return ChannelOutcome(values=values, error=error, seconds=time.perf_counter() - started)
