@@ -124,7 +124,7 @@ def command_run(args) -> None:
     spec = _load(args.spec)
     # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
     from storage import ZarrStore
-    from service.coordinator import run
+    from service.coordinator import progress_total, run
 
     # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
     root = _data_root(args.out or settings.data, flag="--out").root
@@ -134,7 +134,7 @@ def command_run(args) -> None:
     if store.exists():
         print(f"resuming {store.path}", file=sys.stderr)
     cancel = threading.Event()
-    bar = tqdm(total=len(spec.systems) * len(spec.thetas), desc=name, unit="cell",
+    bar = tqdm(total=progress_total(spec), desc=name, unit="cell",
                disable=args.quiet, file=sys.stderr)
 
     def progress(done, total, failed):
@@ -163,11 +163,15 @@ def command_run(args) -> None:
         else:
             save_plot(dataset, kind, root / f"{name}-{kind}.png")
     print(summary_table(dataset))
-    print(f"\n{outcome.done}/{outcome.total} cells done, {outcome.failed} failed, "
-          f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of cell compute; "
+    if outcome.channel is not None:
+        print("\n" + channel_table(dataset))
+    channel = "" if outcome.channel is None else f", the channel {outcome.channel}"
+    print(f"\n{outcome.done}/{outcome.total} cells done, {outcome.failed} failed{channel}, "
+          f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of compute; "
           f"store {store.path}; plots {out}/{name}-{{{','.join(kinds)}}}.png")
     for error in outcome.errors[:10]:
-        print(printable(f"  failed: system {error['system']}, theta {error['theta']:.4g}: {error['error']}"))
+        where = f"system {error['system']}, theta {error['theta']:.4g}: " if "system" in error else ""
+        print(printable(f"  failed: {where}{error['error']}"))
     if outcome.status != "succeeded":
         raise UserError(f"sweep {outcome.status}: {outcome.reason or f'{outcome.failed} cells failed'}")
 
@@ -191,6 +195,31 @@ def summary_table(dataset) -> str:
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
             loss = f"{losses[s]:>6.3g} " if lossy else ""
             lines.append(f"{label:<{width}} {loss}{theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+    return "\n".join(lines)
+
+
+def channel_table(dataset) -> str:
+    """The channel the loops share: per budget theta* and the least total regulation; per
+    slot count the bound and each scheduler's cost +- se with its gap to the bound."""
+    import numpy as np
+
+    if not bool(dataset["channel_done"].values):
+        return "channel: not computed"
+    lines = [f"{'budget':>8} {'theta*':>9} {'regulation':>11}"]
+    for budget, theta, total in zip(dataset.budget.values, dataset.channel_theta.values,
+                                    dataset.channel_regulation.values):
+        lines.append(f"{budget:>8.3g} {theta:>9.4g} {total:>11.5g}")
+    policies = [printable(str(p)) for p in dataset.channel_policy.values]
+    lines.append("")
+    lines.append(f"{'slots':>8} {'bound':>9} " + " ".join(f"{p:>26}" for p in policies))
+    cost, se = dataset.channel_cost.values, dataset.channel_cost_se.values
+    for m, (slots, bound) in enumerate(zip(dataset.slots.values, dataset.channel_bound.values)):
+        cells = []
+        for p in range(len(policies)):
+            # relative to a bound above 0; m >= N loops without loss have a bound of 0
+            gap = f"{100 * (cost[m, p] - bound) / bound:+.0f}%" if bound > 0 else f"{cost[m, p] - bound:+.2g}"
+            cells.append(f"{f'{cost[m, p]:.5g}+-{se[m, p]:.1e} ({gap})':>26}")
+        lines.append(f"{slots:>8d} {bound:>9.5g} " + " ".join(cells))
     return "\n".join(lines)
 
 

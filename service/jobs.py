@@ -33,7 +33,7 @@ from typing import Any
 from pathlib import Path
 
 from service.cluster import ClusterWatch
-from service.coordinator import run, template_for
+from service.coordinator import progress_total, run, template_for
 from service.errors import InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.registry import TERMINAL
@@ -218,7 +218,7 @@ class Sweeps:
         try:
             self.store(sweep_id).create(template_for(spec, spec.settings()))
             record = self.registry.add(sweep, name=spec.name, sweep_id=sweep_id,
-                                       total=len(spec.systems) * len(spec.thetas))
+                                       total=progress_total(spec))
         except BaseException as error:
             self.root.purge(sweep_id)
             if _disk_full(error):

@@ -20,13 +20,16 @@ from service.errors import InvalidRequest, NotFound
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
 from storage.dataset import parameter_names
+from storage.names import CHANNEL_DIMS
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
-# Dims selected by label (system, policy), by nearest value (theta), or by position.
-_BY_LABEL = ("system", "policy")
+# Dims selected by label (system, policy, channel_policy), by nearest value (theta,
+# budget), by value (slots: the slot count m), or by position.
+_BY_LABEL = ("system", "policy", "channel_policy")
+_NEAREST = ("theta", "budget")
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
-_COORDS = ("system", "theta", "policy", *_INDEX_DIMS)
+_COORDS = ("system", "theta", "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -58,9 +61,15 @@ def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
                 raise InvalidRequest(f"{dim}: {value!r} is not a {dim} of this sweep",
                                      [(f"query.{dim}", f"{value!r} is not one of {labels}")])
             positions.append(labels.index(value))
-        elif dim == "theta":
-            theta = _finite_number("theta", value)
-            positions.append(int(np.abs(dataset["theta"].values - theta).argmin()))
+        elif dim in _NEAREST:
+            number = _finite_number(dim, value)
+            positions.append(int(np.abs(dataset[dim].values - number).argmin()))
+        elif dim == "slots":
+            counts = [int(count) for count in dataset["slots"].values]
+            if not (value.isdigit() and int(value) in counts):
+                raise InvalidRequest(f"slots: {value!r} is not a slot count of this sweep",
+                                     [("query.slots", f"{value!r} is not one of {counts}")])
+            positions.append(counts.index(int(value)))
         else:
             if not (value.isdigit() and int(value) < size):
                 raise InvalidRequest(f"{dim}: {value!r} is not a position in 0..{size - 1}",
@@ -178,10 +187,14 @@ def data(
     g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
     g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
     g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
+    budget: Annotated[list[float] | None, Query(description="channel budgets, nearest")] = None,
+    slots: Annotated[list[int] | None, Query(description="channel slot counts m")] = None,
+    channel_policy: Annotated[list[str] | None, Query(description="channel scheduler names")] = None,
     format: Literal["json", "csv"] = "json",
 ):
     """One variable's values with their coordinates; select by query
-    (``system=paper&theta=0.2&policy=voi``; theta nearest). A sweep with templates is
+    (``system=paper&theta=0.2&policy=voi``; theta nearest; a channel's
+    ``slots=1&channel_policy=voi_index``, budget nearest). A sweep with templates is
     also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
     systems whose values are nearest. Cells not done are null."""
     # The typed parameters above document the query and refuse malformed values; the
