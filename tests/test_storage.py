@@ -6,6 +6,7 @@ subclass supplies a store; a test that passes for one store must pass for all.
 from __future__ import annotations
 
 import multiprocessing
+import re
 import threading
 import time
 import warnings
@@ -16,6 +17,7 @@ import xarray as xr
 import zarr
 
 from storage.dataset import cell_variables, grid_dims, template
+from storage.names import CHANNEL_DIMS
 from storage.memory_store import MemoryStore
 from storage.store import ResultStore, StoreError
 from storage.zarr_store import ZarrStore
@@ -35,6 +37,25 @@ def make_template(**overrides) -> xr.Dataset:
                      attrs={"sweep": '{"name": "test"}'})
     arguments.update(overrides)
     return template(**arguments)
+
+
+CHANNEL = {"budgets": [0.5, 1.0, 1.5], "slots": [1, 2], "policies": ["voi_index", "largest_error", "round_robin"]}
+CHANNEL_VALUES = ("channel_theta", "channel_regulation", "channel_rate", "channel_loop_regulation",
+                  "channel_bound", "channel_cost", "channel_cost_se", "channel_rates")
+
+
+def channel_values() -> dict:
+    """Channel values of CHANNEL that say where they belong: 100 m + policy index (+ 0.1
+    system) per slot count m, 7 R (+ system) per budget R."""
+    budgets, slots = np.array(CHANNEL["budgets"]), np.array(CHANNEL["slots"])
+    per_slot = 100.0 * slots[:, None] + np.arange(3)[None, :]
+    per_budget = 7 * budgets[:, None] + np.arange(2)[None, :]
+    return {
+        "channel_theta": 7 * budgets, "channel_regulation": -budgets,
+        "channel_rate": per_budget, "channel_loop_regulation": -per_budget,
+        "channel_bound": 100.0 * slots, "channel_cost": per_slot, "channel_cost_se": per_slot / 1000,
+        "channel_rates": per_slot[:, :, None] + 0.1 * np.arange(2)[None, None, :],
+    }
 
 
 def tag(system_index: int, theta_index: int) -> float:
@@ -331,6 +352,62 @@ class StoreContract:
         assert attrs["sweep"] == '{"name": "test"}'
 
 
+    # --- the channel --------------------------------------------------------------------
+
+    def test_a_channel_reads_back_under_its_own_slots_budgets_and_schedulers(self, empty):
+        empty.create(make_template(channel=CHANNEL))
+        empty.write_channel(channel_values())
+        for opened in (empty.open().load(), xr.Dataset({name: empty.read(name) for name in CHANNEL_VALUES})):
+            # every value says where it belongs: a value under the wrong coordinate shows
+            for m in CHANNEL["slots"]:
+                assert float(opened["channel_bound"].sel(slots=m)) == 100 * m
+                for policy in CHANNEL["policies"]:
+                    assert float(opened["channel_cost"].sel(slots=m, channel_policy=policy)) == \
+                        100 * m + CHANNEL["policies"].index(policy)
+                    np.testing.assert_array_equal(
+                        opened["channel_rates"].sel(slots=m, channel_policy=policy, system=LABELS).values,
+                        [100 * m + CHANNEL["policies"].index(policy) + 0.1 * s for s in range(2)])
+            np.testing.assert_array_equal(opened["channel_theta"].sel(budget=1.5).values, 1.5 * 7)
+            np.testing.assert_array_equal(opened["channel_rate"].sel(budget=0.5, system="fast"), 0.5 * 7 + 1)
+        assert empty.channel_done()
+        assert bool(empty.open()["channel_done"])
+
+    def test_a_channel_not_yet_written_reads_as_fill_and_not_done(self, empty):
+        empty.create(make_template(channel=CHANNEL))
+        assert not empty.channel_done()
+        assert np.isnan(empty.open()["channel_cost"].values).all()
+        assert np.isnan(empty.read("channel_bound").values).all()
+
+    def test_channel_values_without_their_flag_are_not_shown(self, empty):
+        # a writer stopped between the values and the flag
+        empty.create(make_template(channel=CHANNEL))
+        empty._write_chunks([(name, (), array) for name, array in channel_values().items()])
+        assert not empty.channel_done()
+        assert np.isnan(empty.read("channel_cost").values).all()
+
+    @pytest.mark.parametrize("change, reason", [
+        (lambda values: values.pop("channel_bound"), "channel_bound: missing"),
+        (lambda values: values.update(channel_cost=np.zeros((3, 2))), "channel_cost: expected shape (2, 3)"),
+        (lambda values: values.update(J_opt=np.zeros(3)), "J_opt: not a channel variable"),
+    ])
+    def test_a_channel_write_that_is_not_whole_is_refused_and_writes_nothing(self, empty, change, reason):
+        empty.create(make_template(channel=CHANNEL))
+        values = channel_values()
+        change(values)
+        with pytest.raises(StoreError, match=re.escape(reason)):
+            empty.write_channel(values)
+        assert not empty.channel_done()
+        assert np.isnan(empty.open()["channel_theta"].values).all()
+
+    def test_a_store_without_a_channel_has_none_and_refuses_one(self, store):
+        opened = store.open()
+        assert not set(CHANNEL_DIMS) & set(opened.dims)
+        assert not {name for name in opened.data_vars if name.startswith("channel")}
+        assert not store.channel_done()
+        with pytest.raises(StoreError, match="this dataset has no channel"):
+            store.write_channel(channel_values())
+
+
 class TestMemoryStore(StoreContract):
     def new_store(self, tmp_path, name: str = "sweep") -> ResultStore:
         return MemoryStore()
@@ -353,6 +430,13 @@ class TestZarrStore(StoreContract):
         assert_cell_is_tagged(reopened.open().load(), 1, 0)
         reopened.write_cell(0, 0, {"J_opt": 1.0})
         assert store.done_mask()[0, 0]
+
+    def test_open_does_not_show_channel_values_without_their_flag(self, empty):
+        empty.create(make_template(channel=CHANNEL))
+        empty._write_chunks([(name, (), array) for name, array in channel_values().items()])
+        assert np.isnan(empty.open().load()["channel_cost"].values).all()
+        empty._write_chunks([("channel_done", (), np.array(True))])
+        assert float(empty.open()["channel_cost"].sel(slots=2, channel_policy="voi_index")) == 200
 
     def test_each_block_of_cells_has_its_own_chunk_in_every_cell_variable(self, store):
         group = zarr.open_group(str(store.path), mode="r")
