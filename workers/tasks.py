@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS
+from workers.channel import channel_values
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
 from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, curves, task_seed
@@ -36,7 +37,6 @@ __all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFaile
 _CURVES = 0
 _CELL = 1  # the closed loop
 _COSTS = 2  # best_costs, per system: its streams are keyed by law and theta themselves
-_CHANNEL = 3  # the schedulers' joint simulation, one per sweep, under the channel's own seed
 
 
 class ValueIterationFailed(WorkersError):
@@ -249,14 +249,12 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelO
         The eight ``channel_*`` variables, or the error that stopped them (retried as a
         cell is, in the task).
     """
-    from workers.channel import channel_values  # TEMPORARY until i16-channel is merged
-
     started = time.perf_counter()
     channel = settings.channel
     problems = [settings.problem(system.model if isinstance(system, SystemResult) else derive(system), index)
                 for index, system in enumerate(systems)]
     values, error = _attempted(settings, lambda: channel_values(
         problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
-        trials=channel.trials, horizon=channel.horizon, seed=task_seed(channel.seed, _CHANNEL),
+        trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
         solver_options=settings.solver_options))
     return ChannelOutcome(values=values, error=error, seconds=time.perf_counter() - started)

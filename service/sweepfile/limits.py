@@ -113,7 +113,7 @@ def estimate(spec) -> dict[str, Any]:
         ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
         product for the closed loop, plus slots * schedulers * trials * horizon * systems
-        for the channel; ``grid_points_per_cell``: points_per_dim ** n, or
+        for the channel (``channel_steps`` alone); ``grid_points_per_cell``: points_per_dim ** n, or
         None when the solver chooses; ``stored_points_per_cell``: the points each cell's
         h, Eh and voi are stored on; ``stored_bytes``: size of the dataset's grid
         functions (h, Eh, voi in float64).
@@ -125,10 +125,12 @@ def estimate(spec) -> dict[str, Any]:
     steps = cells * policies * spec.monte_carlo.trials * spec.monte_carlo.horizon
     if spec.closed_loop is not None:
         steps += cells * policies * spec.closed_loop.trials * spec.closed_loop.horizon
+    channel_steps = 0
     if spec.channel is not None:
         # every scheduler at every slot count simulates all the loops together
         channel = spec.channel.resolved(spec.monte_carlo.seed)
-        steps += len(channel.slots) * len(channel.policies) * channel.trials * channel.horizon * systems
+        channel_steps = len(channel.slots) * len(channel.policies) * channel.trials * channel.horizon * systems
+    steps += channel_steps
     points = spec.value_iteration.points_per_dim
     stored = stored_points_per_dim(n, points, spec.value_iteration.stored_points_per_dim)
     return {
@@ -137,6 +139,7 @@ def estimate(spec) -> dict[str, Any]:
         "cells": cells,
         "policies": policies,
         "steps": steps,
+        "channel_steps": channel_steps,
         "grid_points_per_cell": None if points is None else points**n,
         "stored_points_per_cell": stored**n,
         "stored_bytes": cells * 3 * stored**n * 8,
@@ -180,8 +183,9 @@ def check_limits(spec, limits) -> dict[str, Any]:
             f"per cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
         ))
     if figures["steps"] > limits.max_steps:
+        # named by the section that asks for most of them
         faults.append(Fault(
-            "monte_carlo",
+            "channel" if 2 * figures["channel_steps"] > figures["steps"] else "monte_carlo",
             f"an estimated {figures['steps']:.3g} simulated steps (systems x thetas x policies "
             f"x trials x horizon, plus the closed loop and the channel) exceed the limit of "
             f"{limits.max_steps:.3g} (VOI_SWEEP_MAX_STEPS)",
