@@ -439,6 +439,28 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "channel_slots_selected_by_position",
+        "REST's slots=1 selects the channel values at position 1 (the second slot count), not m = 1",
+        (("service/routes/data.py", '        elif dim == "slots":', '        elif dim == "slots-by-value":'),),
+        ("tests/test_channel_sweep.py::test_rest_selects_the_channel_cost_by_slot_count",),
+    ),
+    Mutant(
+        "channel_recomputed_on_every_resume",
+        "a resumed sweep computes (and writes) its stored channel again",
+        (("service/coordinator.py",
+          "done, stored, channel_done = store.done_mask(), store.systems_stored(), store.channel_done()",
+          "done, stored, channel_done = store.done_mask(), store.systems_stored(), False"),),
+        ("tests/test_channel_sweep.py::test_a_stored_channel_is_not_computed_again_when_failed_cells_resume",),
+    ),
+    Mutant(
+        "channel_loops_out_of_order",
+        "the channel task gets the systems in reverse order: each loop's rates and loss under another's label",
+        (("service/coordinator.py",
+          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)]",
+          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)][::-1]"),),
+        ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
+    ),
 )
 
 
