@@ -31,10 +31,9 @@ from service.config import Limits
 from storage import MemoryStore, ZarrStore
 from storage.names import CHANNEL_DIMS, CHANNEL_VARIABLES
 from waiting import allow, sweep_seconds, wait_for
-from workers.channel import channel_values
+from workers.channel import SCHEDULERS, channel_values
 from workers.errors import WorkersError
 from workers.model import derive
-from workers.settings import CHANNEL_POLICIES
 from workers.tasks import cells_task, channel_task, system_task
 
 LOOPS = [
@@ -154,9 +153,9 @@ def test_resolved_settings_record_what_each_null_chose():
     document["channel"] = {"budgets": [0.5], "slots": [1], "policies": None, "trials": None, "horizon": None,
                            "seed": None}
     resolved = load_spec(document).settings().resolved()["channel"]
-    assert resolved == {"budgets": [0.5], "slots": [1], "policies": list(CHANNEL_POLICIES),
+    assert resolved == {"budgets": [0.5], "slots": [1], "policies": list(SCHEDULERS),
                         "trials": 200, "horizon": 5000, "seed": DOCUMENT["monte_carlo"]["seed"]}
-    assert CHANNEL_POLICIES == ("voi_index", "largest_error", "round_robin")
+    assert SCHEDULERS == ("voi_index", "largest_error", "round_robin")
 
 
 def test_channel_dims_may_not_be_parameter_names():
@@ -221,7 +220,7 @@ def test_rest_selects_the_channel_cost_by_slot_count(served, reference):
     # slots=1 is the slot count 1, not the position 1 (which holds m = 2)
     answer = httpx.get(f"{route}/channel_cost", params={"slots": 1}).json()
     assert answer["dims"] == ["channel_policy"] and answer["coords"]["slots"] == 1
-    assert answer["coords"]["channel_policy"] == list(CHANNEL_POLICIES)
+    assert answer["coords"]["channel_policy"] == list(SCHEDULERS)
     assert answer["values"] == reference["channel_cost"][0].tolist()
     answer = httpx.get(f"{route}/channel_rates", params={"slots": 2, "channel_policy": "voi_index"}).json()
     assert answer["values"] == reference["channel_rates"][1, 0].tolist()
@@ -246,7 +245,7 @@ def test_runs_table_gives_theta_star_per_budget_and_each_schedulers_gap_per_slot
     assert [float(row[0]) for row in budgets] == CHANNEL["budgets"]
     np.testing.assert_allclose([float(row[1]) for row in budgets], reference["channel_theta"], rtol=1e-3)
     np.testing.assert_allclose([float(row[2]) for row in budgets], reference["channel_regulation"], rtol=1e-4)
-    assert lines[4].split() == ["slots", "bound", *CHANNEL_POLICIES]
+    assert lines[4].split() == ["slots", "bound", *SCHEDULERS]
     first = lines[5]
     assert first.split()[0] == "1"
     bound, cost = reference["channel_bound"][0], reference["channel_cost"][0, 0]

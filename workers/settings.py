@@ -24,7 +24,7 @@ from workers.model import Model
 from workers.monte_carlo.laws import SEARCHED
 from workers.problem import Problem
 
-__all__ = ["Settings", "Channel", "CHANNEL_POLICIES", "stored_points_per_dim", "SOLVED_IN_CELLS"]
+__all__ = ["Settings", "Channel", "stored_points_per_dim", "SOLVED_IN_CELLS"]
 
 # The stored grid functions are for plots: 101 points per axis up to n = 2, and above
 # that the largest odd count (odd so that a symmetric box has e = 0 on the grid) whose
@@ -34,10 +34,6 @@ _STORED_GRID_BUDGET = _STORED_POINTS**2
 
 SOLVED_IN_CELLS = ("voi", "voi_lossless")
 """The laws that need each cell's value-iteration Solution: their costs are found in the cells."""
-
-
-CHANNEL_POLICIES = ("voi_index", "largest_error", "round_robin")
-"""The schedulers of a channel of m slots (MODEL.md section 9), in the dataset's order."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +47,7 @@ class Channel:
     slots : tuple of int, length S
         Slot counts m (at most m loops send each step); strictly increasing, >= 1.
     policies : tuple of str, length P
-        The schedulers simulated, a subset of ``CHANNEL_POLICIES``.
+        The schedulers simulated, a subset of ``workers.channel.SCHEDULERS``.
     trials, horizon, seed : int
         The joint simulation of the schedulers: ``trials`` runs of ``horizon`` steps per
         slot count, common random numbers from ``seed``.

@@ -50,12 +50,13 @@ from pydantic import (
 from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
 from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
 from storage.names import CHANNEL_DIMS, DIMS, LOSS, QUERY_NAMES, VARIABLES
+from workers.channel import SCHEDULERS
 from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
 from workers.monte_carlo.laws import LAWS, POLICIES
 from workers.errors import ArgumentError
 from workers.problem import CriticalLossError, Problem, check_loss
-from workers.settings import CHANNEL_POLICIES, Channel, Settings
+from workers.settings import Channel, Settings
 from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
@@ -844,7 +845,7 @@ class ChannelSpec(_Section):
                        AfterValidator(_positive_budgets)]
     slots: Annotated[list[Annotated[StrictInt, Field(ge=1)]],
                      Field(min_length=1, max_length=MAX_CHANNEL_POINTS), AfterValidator(_strictly_increasing)]
-    policies: list[Literal[CHANNEL_POLICIES]] | None = Field(default=None, min_length=1)
+    policies: list[Literal[SCHEDULERS]] | None = Field(default=None, min_length=1)
     trials: int | None = Field(default=None, ge=1)
     horizon: int | None = Field(default=None, ge=1)
     seed: int | None = Field(default=None, ge=0)
@@ -855,7 +856,7 @@ class ChannelSpec(_Section):
         """The channel as the tasks run it, nulls chosen (``seed``: the sweep's)."""
         return Channel(
             budgets=tuple(self.budgets), slots=tuple(self.slots),
-            policies=tuple(CHANNEL_POLICIES if self.policies is None else self.policies),
+            policies=tuple(SCHEDULERS if self.policies is None else self.policies),
             trials=CHANNEL_TRIALS if self.trials is None else self.trials,
             horizon=CHANNEL_HORIZON if self.horizon is None else self.horizon,
             seed=seed if self.seed is None else self.seed,
