@@ -26,6 +26,7 @@ from server import Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.coordinator import progress_total, run
+from service.plots import SWEEP_KINDS
 from service.sweepfile import Fault, LimitError, SpecError, check_limits, estimate, load_spec
 from service.config import Limits
 from storage import MemoryStore, ZarrStore
@@ -250,6 +251,19 @@ def test_runs_table_gives_theta_star_per_budget_and_each_schedulers_gap_per_slot
     assert first.split()[0] == "1"
     bound, cost = reference["channel_bound"][0], reference["channel_cost"][0, 0]
     assert f"{cost:.5g}+-{reference['channel_cost_se'][0, 0]:.1e} ({100 * (cost - bound) / bound:+.0f}%)" in first
+
+
+def test_the_sweeps_figures_page_and_download_are_served_beside_a_channel(served):
+    server, sweep = served
+    route = f"{server.url}/sweeps/{sweep.id}"
+    for kind in SWEEP_KINDS:
+        drawn = httpx.get(f"{route}/plots/{kind}.png", timeout=allow(10))
+        assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n", kind
+    assert httpx.get(f"{route}/page", timeout=allow(10)).status_code == 200
+    info = httpx.get(f"{route}/dataset").json()
+    assert {dim: info["dims"][dim] for dim in CHANNEL_DIMS} == {"budget": 2, "slots": 2, "channel_policy": 3}
+    download = httpx.get(f"{route}/download", timeout=allow(10))
+    assert download.status_code == 200
 
 
 def test_a_bad_channel_section_is_refused_over_rest_at_its_field(served):
