@@ -59,7 +59,7 @@ import zarr.api.asynchronous
 
 from storage.names import CHANNEL_DONE
 from storage.remote import Remote, is_url, local_path
-from storage.store import ResultStore, Schema
+from storage.store import STATES, ResultStore, Schema
 
 __all__ = ["ZarrStore"]
 
@@ -199,9 +199,10 @@ class ZarrStore(ResultStore):
                 # (a scalar, channel_done, has no dimension names: None)
                 dims = {name: tuple(array.metadata.dimension_names or ()) for name, array in group.arrays()}
                 arrays = {name: array for name, array in group.arrays() if dims[name] != (name,)}
+                states = arrays[STATES][...] if STATES in arrays else None
                 self._cached_schema = Schema({
                     name: (dims[name], array.shape, array.dtype) for name, array in arrays.items()
-                }, theta_chunk=arrays["done"].chunks[1])
+                }, theta_chunk=arrays["done"].chunks[1], states=states)
             return self._cached_schema
 
     def _array(self, name: str):
