@@ -28,7 +28,7 @@ from service.client import Client as ApiClient
 from service.coordinator import progress_total, run
 from service.plots import SWEEP_KINDS
 from service.sweepfile import Fault, LimitError, SpecError, check_limits, estimate, load_spec
-from service.config import Limits
+from service.config import EXAMPLES, Limits
 from storage import MemoryStore, ZarrStore
 from storage.names import CHANNEL_DIMS, CHANNEL_VARIABLES
 from waiting import allow, sweep_seconds, wait_for
@@ -164,6 +164,17 @@ def test_channel_dims_may_not_be_parameter_names():
         template = {**LOOPS[0], "label": "pole", "A": name, "parameters": {name: [1.1, 1.2]}}
         (fault,) = faults_of({**DOCUMENT, "systems": [template]})
         assert fault.location == f"systems[0].parameters.{name}", fault
+
+
+def test_the_bundled_example_shares_one_channel_among_three_loops_of_two_sizes():
+    spec = load_spec(EXAMPLES / "channel.json")
+    assert spec.labels == ["paper", "scalar", "noisy paper"]
+    assert [system.dims[0] for system in spec.systems] == [2, 1, 2]
+    paper, noisy = spec.plants()[0], spec.plants()[2]
+    np.testing.assert_array_equal(noisy.W, 3 * paper.W)
+    channel = spec.settings().channel
+    assert (channel.slots, channel.budgets[0], channel.budgets[-1]) == ((1, 2), 0.3, 1.5)
+    assert channel.policies == SCHEDULERS
 
 
 def test_the_estimate_counts_the_channels_joint_simulation():
