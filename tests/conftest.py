@@ -21,7 +21,7 @@ from waiting import slowdown  # noqa: E402
 MODULE_SECONDS = {
     "test_sweep.py": 85, "test_drills.py": 53, "test_cli.py": 42, "test_api.py": 35,
     "test_pages.py": 30, "test_object_store.py": 30, "test_client.py": 26,
-    "test_value_iteration.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
+    "test_value_iteration.py": 25, "test_channel_sweep.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
 }
 
 

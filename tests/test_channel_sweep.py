@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
-import re
+import subprocess
 import threading
 
 import httpx
@@ -22,7 +22,7 @@ from dask.distributed import Client, LocalCluster
 
 import workers.tasks
 from cluster import Cluster
-from server import Server
+from server import BIN, ENV, Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.coordinator import progress_total, run
@@ -31,11 +31,10 @@ from service.sweepfile import Fault, LimitError, SpecError, check_limits, estima
 from service.config import EXAMPLES, Limits
 from storage import MemoryStore, ZarrStore
 from storage.names import CHANNEL_DIMS, CHANNEL_VARIABLES
-from waiting import allow, sweep_seconds, wait_for
+from waiting import allow, sweep_seconds
 from workers.channel import SCHEDULERS, channel_values
 from workers.errors import WorkersError
 from workers.model import derive
-from workers.tasks import cells_task, channel_task, system_task
 
 LOOPS = [
     {"label": "fast", "A": 1.2, "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1},
@@ -275,6 +274,22 @@ def test_the_sweeps_figures_page_and_download_are_served_beside_a_channel(served
     assert {dim: info["dims"][dim] for dim in CHANNEL_DIMS} == {"budget": 2, "slots": 2, "channel_policy": 3}
     download = httpx.get(f"{route}/download", timeout=allow(10))
     assert download.status_code == 200
+
+
+# Slow (an embedded cluster of its own, about 10 s): the table itself is checked above, on
+# the served sweep; this checks that `run` prints it, and its last line.
+@pytest.mark.slow
+def test_cli_run_prints_the_channels_table_and_counts_it(tmp_path, reference):
+    spec_path = tmp_path / "channel.json"
+    spec_path.write_text(json.dumps(DOCUMENT))
+    result = subprocess.run([str(BIN / "voi-sweep"), "run", str(spec_path), "--out", str(tmp_path / "out"),
+                             "--workers", "1", "--quiet"], env=ENV, capture_output=True, text=True,
+                            timeout=allow(sweep_seconds(CELLS) + CHANNEL_SECONDS))
+    assert result.returncode == 0, result.stderr
+    assert_channel_is(ZarrStore(tmp_path / "out" / "channel.zarr").open(), reference)
+    table = channel_table(ZarrStore(tmp_path / "out" / "channel.zarr").open())
+    assert table in result.stdout
+    assert f"{CELLS}/{CELLS} cells done, 0 failed, the channel done" in result.stdout
 
 
 def test_a_bad_channel_section_is_refused_over_rest_at_its_field(served):
