@@ -9,6 +9,12 @@ sweep and continues with the cells not yet done), schedules the tasks of
 ``workers.tasks`` and writes each finished cell as it arrives. Cells are independent
 and deterministic, so the finished dataset is the same however the work was split,
 interrupted or retried.
+
+A sweep whose loops share a channel has one task more, on every system's result (not
+on the cells: it solves its own problems), written when it arrives and recorded by the
+store's ``channel_done``, so that a resumed run computes it only when it is missing.
+Progress counts it as one unit of work beside the cells (``progress_total``); a failed
+channel fails the sweep with its reason, and its cells stay stored.
 """
 from __future__ import annotations
 
