@@ -481,6 +481,39 @@ MUTANTS = (
           "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)][::-1]"),),
         ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
     ),
+    Mutant(
+        "channel_price_interpolated_from_a_theta_grid",
+        "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
+        (("workers/channel.py",
+          "low, high = self.price(budget)",
+          "grid = np.geomspace(0.01, 100, 9)\n"
+          "        low = high = float(np.exp(np.interp(-budget, [-self.total_rate(t) for t in grid], np.log(grid))))"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_voi_index_ranks_by_the_error",
+        "voi_index ranks the loops by e'We, as largest_error does, not by their VoI",
+        (("workers/channel.py",
+          "scores[loop, where] = extended_voi(solution, e[loop][:, where].T)",
+          "scores[loop, where] = quadratic[loop, where]"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_lost_packet_frees_its_slot",
+        "a lost packet does not use its slot: the next loop in the ranking attempts in its place",
+        (("workers/channel.py",
+          "used += here  # a lost packet still uses its slot",
+          "used += here & ~lost[order[place], everywhere]"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "lossy_flat_voi_node_half_sent",
+        "with losses a node whose VoI is flat (its central differences cancel) sends 0.5 + VoI of its cell",
+        (("workers/value_iteration.py",
+          "return np.where(width > 0, linear, (voi >= 0).astype(float))",
+          "return linear"),),
+        ("tests/test_channel.py::test_the_lossy_rate_is_continuous_in_theta",),
+    ),
 )
 
 

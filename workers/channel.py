@@ -44,8 +44,15 @@ R exactly, is a randomised law on the budget, and its total regulation P exceeds
 dual bound D(theta) = sum_i J_i*(theta) - theta R (at either end) by at most
 (theta_high - theta_low) (rate sum at theta_low - rate sum at theta_high). The bracket
 closes once that is below ``GAP_RTOL`` sum_i J_i*, far below the solver's own accuracy
-of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budget records the jump (``BudgetSolution.jump``) and the weight.
-The bound reported is D, certified at every theta; the budget's regulation is P.
+of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budget
+records the jump (``BudgetSolution.jump``) and the weight. The bound reported is D,
+certified at every theta; the budget's regulation is P.
+
+The solver's rate is itself only as accurate as those jumps: on the scalar plant at
+theta 0.2712 it jumps by 0.0075 (3.7%) per loop, so a loop's rate at theta* agrees with
+a simulation of its law to within about that, not to 1e-6. The sum meets R to 1e-6
+exactly because the mixture is a law of its own. ``solve`` takes no starting point, so
+solves are cached (by theta, for all loops) rather than warm-started.
 """
 from __future__ import annotations
 
@@ -62,8 +69,8 @@ from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
 from workers.value_iteration import Solution, solve
 
-__all__ = ["SCHEDULERS", "BudgetSolution", "Schedules", "BudgetSolver", "always_send_regulation",
-           "channel_values", "extended_voi", "schedules"]
+__all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver",
+           "always_send_regulation", "channel_values", "extended_voi", "schedules"]
 
 SCHEDULERS = ("voi_index", "largest_error", "round_robin")
 """The channel schedulers of MODEL.md section 9, in their declared order."""
@@ -74,11 +81,11 @@ RATE_TOL = 1e-8
 GAP_RTOL = 1e-6
 """... or when mixing the laws at its bracket's ends costs at most this (relative to sum J*) ..."""
 
-THETA_RTOL = 1e-4
+THETA_RTOL = 1e-3
 """... and its ends are this close (relative), so that theta* means one price."""
 
 _MAX_STEPS = 80  # bracket steps and root-finding steps each, per budget
-_MEMORY_FLOATS = 1 << 22  # noise draws per chunk of trials, over all loops
+_MEMORY_FLOATS = 1 << 23  # noise draws per chunk of trials, over all loops (64 MB)
 
 
 @dataclass(frozen=True)
@@ -98,7 +105,8 @@ class BudgetSolution:
     total : float
         sum_i reg_i, the least total regulation.
     dual : float
-        The dual bound sum_i J_i*(theta) - theta R at theta*, a lower bound on the total
+        The dual bound sum_i J_i*(theta) - theta R at theta* (with the lower end J_low of
+        each solve's bracket on J_i*), a lower bound on the total
         regulation of every law that meets the budget; ``total`` up to the mixing gap
         (see the module docstring).
     J : ndarray, shape (N,)
@@ -225,18 +233,11 @@ class BudgetSolver:
         for _ in range(_MAX_STEPS):
             if low is not None and high is not None:
                 return low, high
-            if low is None:
-                start = start / 4
-                if self.total_rate(start) > budget:
-                    low = start
-                else:
-                    high = start
+            start = start / 4 if low is None else start * 4  # a lower price sends more
+            if self.total_rate(start) > budget:
+                low = start
             else:
-                start = start * 4
-                if self.total_rate(start) > budget:
-                    low = start
-                else:
-                    high = start
+                high = start
         raise ArgumentError(f"budgets: no price found whose rates bracket the budget {budget:g}")
 
     def price(self, budget: float) -> tuple:
@@ -292,7 +293,9 @@ class BudgetSolver:
         mixed_J = weight * J[0] + (1 - weight) * J[1]
         # each end's law pays its own price: reg = J - theta rate at each end, mixed
         regulations = weight * (J[0] - low * rates[0]) + (1 - weight) * (J[1] - high * rates[1])
-        dual = max(float(J[0].sum()) - low * budget, float(J[1].sum()) - high * budget)
+        # J_low: the lower end of each solve's bracket on J*, so that the bound is one
+        J_low = [np.array([s.J_low for s in side]) for side in sides]
+        dual = max(float(J_low[0].sum()) - low * budget, float(J_low[1].sum()) - high * budget)
         return BudgetSolution(
             budget=budget, theta=theta, rates=mixed_rates, regulations=regulations,
             total=float(regulations.sum()), dual=dual, J=mixed_J,
@@ -394,35 +397,33 @@ def _simulate(problems, bounds, configurations, root, block, horizon):
     waited = np.zeros((count, columns))
     sent = np.zeros((count, columns))
     policy_of = np.repeat([policy for _, policy in configurations], width)
-    # round_robin: at step k, the loops k m, ..., k m + m - 1 (mod N) take the slots
-    cyclic = np.repeat([m for m, _ in configurations], width)
     voi_blocks = [(slice(c * width, (c + 1) * width), bounds[m].solutions)
                   for c, (m, policy) in enumerate(configurations) if policy == "voi_index" and m < count]
     largest = policy_of == "largest_error"
     robin = policy_of == "round_robin"
     loops = np.arange(count)[:, None]
+    everywhere = np.arange(columns)
     for k in range(horizon):
         quadratic = np.stack([_kernels.quadratic(e_i, p.weight) for e_i, p in zip(e, problems)])
         scores = np.zeros((count, columns))
         scores[:, largest] = quadratic[:, largest]
-        # the loop that takes the first slot this step ranks first, and so on cyclically
-        scores[:, robin] = -((loops - k * cyclic[robin]) % count)
+        # round_robin: at step k the loops k m, ..., k m + m - 1 (mod N) rank first
+        scores[:, robin] = -((loops - k * slots[robin]) % count)
         for where, solutions in voi_blocks:
             for loop, solution in enumerate(solutions):
                 scores[loop, where] = extended_voi(solution, e[loop][:, where].T)
+        lost = np.stack([np.zeros(columns, dtype=bool) if coin is None else np.tile(coin[:, k], len(configurations))
+                         for coin in coins])
         order = np.argsort(-scores, axis=0, kind="stable")
         attempt = np.zeros((count, columns), dtype=bool)
         used = np.zeros(columns, dtype=np.int64)
         for place in range(count):
-            loop = order[place]
             here = used < slots
-            attempt[loop, np.arange(columns)] = here
+            attempt[order[place], everywhere] = here
             used += here  # a lost packet still uses its slot
         sent += attempt
         for loop, p in enumerate(problems):
-            delivered = attempt[loop]
-            if coins[loop] is not None:
-                delivered = delivered & ~np.tile(coins[loop][:, k], len(configurations))
+            delivered = attempt[loop] & ~lost[loop]
             waited[loop] += np.where(delivered, 0.0, quadratic[loop])
             xi = _kernels.apply(factors[loop], draws[loop][k])
             moved = _kernels.apply(p.model.plant.A, e[loop])
@@ -466,11 +467,12 @@ def channel_values(problems, *, budgets, slots, policies, trials, horizon, seed,
     bounds = {m: solved[float(m)] for m in slots}
     simulated = schedules(solver.problems, bounds, slots=slots, policies=policies, trials=trials,
                           horizon=horizon, seed=seed)
+    count = len(solver.problems)
     return {
         "channel_theta": np.array([solved[R].theta for R in budgets]),
         "channel_regulation": np.array([solved[R].total for R in budgets]),
-        "channel_rate": np.array([solved[R].rates for R in budgets]),
-        "channel_loop_regulation": np.array([solved[R].regulations for R in budgets]),
+        "channel_rate": np.array([solved[R].rates for R in budgets]).reshape(len(budgets), count),
+        "channel_loop_regulation": np.array([solved[R].regulations for R in budgets]).reshape(len(budgets), count),
         "channel_bound": np.array([bounds[m].dual for m in slots]),
         "channel_cost": simulated.cost,
         "channel_cost_se": simulated.cost_se,
