@@ -7,7 +7,8 @@ and ``Settings.resolved`` is its serialisation, stored with the dataset. Nothing
 knows the sweep file's form (no pydantic): the numerics' side of the arrow.
 
 ``problem`` gives the ``Problem`` of a (system, theta) cell, with the system's loss;
-``solver_options`` the arguments of ``workers.value_iteration.solve``.
+``solver_options`` the arguments of ``workers.value_iteration.solve``. A sweep whose
+loops share one channel (MODEL.md section 9) carries its ``Channel``.
 
 The stored grid
 ---------------
@@ -25,7 +26,7 @@ from workers.model import Model
 from workers.monte_carlo.laws import SEARCHED
 from workers.problem import Problem
 
-__all__ = ["Settings", "stored_points_per_dim", "SOLVED_IN_CELLS"]
+__all__ = ["Settings", "Channel", "stored_points_per_dim", "SOLVED_IN_CELLS"]
 
 # The stored grid functions are for plots: 101 points per axis up to n = 2, and above
 # that the largest odd count (odd so that a symmetric box has e = 0 on the grid) whose
@@ -35,6 +36,36 @@ _STORED_GRID_BUDGET = _STORED_POINTS**2
 
 SOLVED_IN_CELLS = ("voi", "voi_lossless")
 """The laws that need each cell's value-iteration Solution: their costs are found in the cells."""
+
+
+@dataclass(frozen=True)
+class Channel:
+    """The channel the sweep's loops share, resolved (MODEL.md section 9).
+
+    Attributes
+    ----------
+    budgets : tuple of float, length B
+        Average transmissions a step, all loops together; strictly increasing, > 0.
+    slots : tuple of int, length S
+        Slot counts m (at most m loops send each step); strictly increasing, >= 1.
+    policies : tuple of str, length P
+        The schedulers simulated, a subset of ``workers.channel.SCHEDULERS``.
+    trials, horizon, seed : int
+        The joint simulation of the schedulers: ``trials`` runs of ``horizon`` steps per
+        slot count, common random numbers from ``seed``.
+    """
+
+    budgets: tuple
+    slots: tuple
+    policies: tuple
+    trials: int
+    horizon: int
+    seed: int
+
+    def resolved(self) -> dict:
+        """As JSON: the ``channel`` entry of ``Settings.resolved``."""
+        return {"budgets": list(self.budgets), "slots": list(self.slots), "policies": list(self.policies),
+                "trials": self.trials, "horizon": self.horizon, "seed": self.seed}
 
 
 def stored_points_per_dim(n: int, points_per_dim: int | None, requested: int | None = None) -> int:
@@ -98,6 +129,8 @@ class Settings:
         None when the sweep has no closed loop.
     retries : int
         Retries of a cell that raises (a run's option, not the file's).
+    channel : Channel or None
+        The channel the loops share; None when the sweep has none.
     """
 
     name: str
@@ -121,6 +154,7 @@ class Settings:
     closed_loop_trials: int | None
     closed_loop_horizon: int | None
     retries: int = 1
+    channel: Channel | None = None
 
     def stored_points(self, system: int) -> int:
         """The points per axis on which system ``system``'s grid functions are stored."""
@@ -176,7 +210,8 @@ class Settings:
         ``value_iteration.points_per_dim`` stays null when the solver chooses per cell
         (each cell's choice is in the dataset); ``stored_points_per_dim`` gives each
         system's points per axis of the stored grid. ``parameters`` names the templates'
-        parameters; ``loss``, ``n``, ``m`` and ``p`` give each system's.
+        parameters; ``loss``, ``n``, ``m`` and ``p`` give each system's; ``channel`` the
+        shared channel (null when there is none).
         """
         closed_loop = None if self.closed_loop_trials is None else {
             "trials": self.closed_loop_trials, "horizon": self.closed_loop_horizon}
@@ -199,5 +234,6 @@ class Settings:
                 "parameters": self.parameters, "seed": self.seed, "estimator": self.estimator,
             },
             "closed_loop": closed_loop,
+            "channel": None if self.channel is None else self.channel.resolved(),
             "stored_points_per_dim": [self.stored_points(s) for s in range(len(self.sizes))],
         }
