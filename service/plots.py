@@ -4,8 +4,10 @@
 
 ``value``
     h and E h(Ae + xi) over the grid of one (system, theta) cell, with contours and the
-    send boundary VoI = 0. Curves for n = 1; for n >= 3 the slice through the middle
-    of the other axes (e_2 = 0 for a symmetric grid), which the title says.
+    send boundary VoI = 0. Curves for n = 1; for n = 3 the slice through the middle
+    of e_2 (e_2 = 0 for a symmetric grid); for n = 4 the slice through the two axes that
+    carry the most of e'Me over the cell's box, the others at their middle. The title
+    names the slice.
 ``thresholds``
     The best threshold eta of quadratic, norm_Ae and norm_e (those in the sweep)
     against theta, one panel per family and one line per system, with the e'Me
@@ -386,13 +388,21 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     index = np.ix_(*kept)
     h, Eh, voi = (np.asarray(cell[name].transpose(*dims).values, dtype=float)[index]
                   for name in ("h", "Eh", "voi"))
+    shown = _slice_axes(np.asarray(sweep.dataset["M"].values[s], dtype=float), coordinates)
     slice_note = ""
     if n >= 3:
-        middles = [coordinates[axis].size // 2 for axis in range(2, n)]
-        h, Eh, voi = (values[(slice(None), slice(None), *middles)] for values in (h, Eh, voi))
-        where = " = ".join(f"$e_{axis}$" for axis in range(2, n))
-        level = coordinates[2][middles[0]]
-        slice_note = f"; slice through {where} = {0.0 if abs(level) < 1e-12 else level:.3g}"
+        others = [axis for axis in range(n) if axis not in shown]
+        middles = {axis: coordinates[axis].size // 2 for axis in others}
+        where = tuple(middles.get(axis, slice(None)) for axis in range(n))
+        h, Eh, voi = (values[where] for values in (h, Eh, voi))
+        levels = [_level(coordinates[axis][middles[axis]]) for axis in others]
+        if len(set(levels)) == 1:
+            held = " = ".join(f"$e_{axis}$" for axis in others) + f" = {levels[0]:.3g}"
+        else:
+            held = ", ".join(f"$e_{axis}$ = {level:.3g}" for axis, level in zip(others, levels))
+        # 3-D keeps the figure it always had; a 4-D cell names the two axes it shows too
+        through = "" if n == 3 else ", ".join(f"$e_{axis}$" for axis in shown) + "; "
+        slice_note = f"; slice through {through}{held}"
     J = float(cell["J_opt"].values) if "J_opt" in cell else math.nan
     notes = f"J* = {J:.4g}{slice_note}"
     if _off_cell(sweep, t, theta):
@@ -400,7 +410,26 @@ def _value(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     heading = sweep.heading(f"{title}, system '{sweep.labels[s]}', θ = {sweep.thetas[t]:.4g}", notes)
     if n == 1:
         return _value_curves(heading, sweep.thetas[t], coordinates[0], h, Eh, voi)
-    return _value_images(heading, coordinates[0], coordinates[1], h, Eh, voi)
+    return _value_images(heading, shown, [coordinates[axis] for axis in shown], h, Eh, voi)
+
+
+def _slice_axes(M: np.ndarray, coordinates: list[np.ndarray]) -> tuple[int, ...]:
+    """The grid axes the value figure draws: all of them up to n = 2, e_0 and e_1 for
+    n = 3 (the figure it always had), and for n >= 4 the two axes that carry the most of
+    e'Me over the cell's box, M_ii w_i^2 with w_i the box's half-width along e_i (M the
+    system's, in the grid's own coordinates; the identity when not stored), in axis order.
+    """
+    n = len(coordinates)
+    if n <= 3:
+        return tuple(range(min(n, 2)))
+    weights = np.diag(M[:n, :n]) if np.all(np.isfinite(M[:n, :n])) else np.ones(n)
+    share = weights * np.array([np.max(np.abs(values)) ** 2 for values in coordinates])
+    return tuple(sorted(np.argsort(-share, kind="stable")[:2].tolist()))
+
+
+def _level(value: float) -> float:
+    """A slice's level as the title prints it: 0 for the middle of a symmetric grid."""
+    return 0.0 if abs(value) < 1e-12 else float(value)
 
 
 def _value_curves(heading, theta, e, h, Eh, voi) -> Figure:
@@ -434,14 +463,15 @@ def _zero_crossings(e: np.ndarray, voi: np.ndarray) -> list[float]:
     return crossings
 
 
-def _value_images(heading, e0, e1, h, Eh, voi) -> Figure:
+def _value_images(heading, shown, axes_values, h, Eh, voi) -> Figure:
+    e0, e1 = axes_values
     # panels as wide as the box's proportions allow at equal scale, plus the colour bar
     aspect = float(np.clip(np.ptp(e0) / np.ptp(e1), 0.5, 2.0)) if np.ptp(e1) > 0 else 1.0
     result = _new_figure(2 * (3.9 * aspect + 1.7) + 0.4, 5.2)
     panels = _panels(result, 2)
     boundary = np.nanmin(voi) < 0 <= np.nanmax(voi)
     for axes, values, name in zip(panels, (h, Eh), ("h(e)", "E h(Ae + ξ)")):
-        # arrays are (g0, g1); images want rows along e1
+        # arrays are (first shown axis, second); images want rows along the second
         mesh = axes.pcolormesh(e0, e1, values.T, shading="nearest", cmap="viridis")
         low, high = np.nanmin(values), np.nanmax(values)
         if high > low:
@@ -457,8 +487,8 @@ def _value_images(heading, e0, e1, h, Eh, voi) -> Figure:
             axes.contour(e0, e1, voi.T, levels=[0], colors="C3", linewidths=2)
         result.colorbar(mesh, ax=axes, label=f"{name} (cost units)", shrink=0.85)
         axes.set_title(name + (", relative value (h ≤ θ)" if name == "h(e)" else ""), fontsize=10)
-        axes.set_xlabel("$e_0$ (state units)")
-        axes.set_ylabel("$e_1$ (state units)")
+        axes.set_xlabel(f"$e_{shown[0]}$ (state units)")
+        axes.set_ylabel(f"$e_{shown[1]}$ (state units)")
         axes.set_aspect("equal")
     if boundary:
         label = "send boundary VoI = 0 (hatched: send, VoI ≥ 0)"

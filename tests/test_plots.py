@@ -5,7 +5,7 @@ One small sweep of the paper's system (three theta values) is computed once per 
 with the task layer of ``workers.tasks`` and written to ``MemoryStore``s: every cell, one
 cell, or none. A scalar sweep covers n = 1. A hand-made three-state dataset covers the
 slice through e_2 = 0 and the grid's NaN padding, which no solver run would produce this
-cheaply.
+cheaply; a hand-made four-state one the slice through the two axes of most e'Me.
 """
 from __future__ import annotations
 
@@ -201,6 +201,28 @@ def three_state(points: int = 7, used: int = 5):
     h = np.minimum(theta, quadratic)
     store.write_cell(0, 0, {
         "grid_e0": axis, "grid_e1": axis, "grid_e2": axis,
+        "h": h, "Eh": h + 1.0, "voi": quadratic - theta, "J_opt": 0.3,
+        "cost": [0.31, 0.32], "param": [np.nan, 0.4],
+    })
+    return store.open()
+
+
+def four_state(M_diagonal=(1.0, 1.0, 1.0, 1.0), widths=(1.0, 1.0, 1.0, 1.0), used: int = 5):
+    """A four-state dataset with the diagonal M given, whose one finished cell has the
+    half-widths given and h = min(theta, e'De) with D = diag(1, 2, 3, 4), so that each
+    value tells its position along every axis.
+    """
+    dataset = template(labels=["four"], thetas=[0.5], policies=["voi", "quadratic"], n=4,
+                       grid_points=used, curve_points=4)
+    store = MemoryStore()
+    store.create(dataset)
+    store.write_system(0, {"M": np.diag(M_diagonal)})
+    theta = 0.5
+    axes = [np.linspace(-width, width, used) for width in widths]
+    quadratic = sum((axis + 1) * e**2 for axis, e in enumerate(np.meshgrid(*axes, indexing="ij")))
+    h = np.minimum(theta, quadratic)
+    store.write_cell(0, 0, {
+        **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
         "h": h, "Eh": h + 1.0, "voi": quadratic - theta, "J_opt": 0.3,
         "cost": [0.31, 0.32], "param": [np.nan, 0.4],
     })
@@ -427,6 +449,31 @@ def test_value_of_three_states_is_the_slice_through_e2_zero():
     expected = cell["h"].values[:5, :5, 2]  # the middle of the five used points: e_2 = 0
     shown = np.asarray(mesh_of(drawn.axes[0]).get_array()).reshape(5, 5)
     np.testing.assert_allclose(shown, expected.T)
+
+
+@pytest.mark.parametrize("M_diagonal, widths, shown", [
+    ((1.0, 3.0, 0.5, 2.0), (1.0, 1.0, 1.0, 1.0), (1, 3)),
+    ((4.0, 3.0, 2.0, 1.0), (1.0, 1.0, 1.0, 1.0), (0, 1)),
+    # the box counts: a narrow axis carries little of e'Me however large its M_ii
+    ((9.0, 1.0, 1.0, 1.0), (0.2, 1.0, 2.0, 1.5), (2, 3)),
+])
+def test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe(M_diagonal, widths, shown):
+    dataset = four_state(M_diagonal, widths)
+    drawn = figure(dataset, "value")
+    first, second = shown
+    others = [axis for axis in range(4) if axis not in shown]
+    assert (f"slice through $e_{first}$, $e_{second}$; "
+            f"$e_{others[0]}$ = $e_{others[1]}$ = 0") in drawn.get_suptitle()
+    for axes in panels(drawn):
+        assert axes.get_xlabel().startswith(f"$e_{first}$")
+        assert axes.get_ylabel().startswith(f"$e_{second}$")
+    h = dataset["h"].isel(system=0, theta=0).values
+    where = [slice(None) if axis in shown else 2 for axis in range(4)]  # the middles: e = 0
+    shown_values = np.asarray(mesh_of(drawn.axes[0]).get_array()).reshape(5, 5)
+    np.testing.assert_allclose(shown_values, h[tuple(where)].T)
+    # the image spans the shown axes' own boxes (nearest shading: half a step beyond)
+    np.testing.assert_allclose(drawn.axes[0].get_xlim(), np.multiply((-1.25, 1.25), widths[first]))
+    np.testing.assert_allclose(drawn.axes[0].get_ylim(), np.multiply((-1.25, 1.25), widths[second]))
 
 
 def test_value_of_a_scalar_system_draws_curves(scalar):

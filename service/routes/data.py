@@ -178,12 +178,14 @@ def data(
     g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
     g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
     g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
+    g3: Annotated[list[int] | None, Query(description="grid positions along g3 (n = 4)")] = None,
     format: Literal["json", "csv"] = "json",
 ):
     """One variable's values with their coordinates; select by query
     (``system=paper&theta=0.2&policy=voi``; theta nearest). A sweep with templates is
     also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
-    systems whose values are nearest. Cells not done are null."""
+    systems whose values are nearest. Cells not done are null. The grid dims are the
+    dataset's own, ``g0`` .. ``g{n-1}``, selected by position like ``k``."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
     selected = _selected(request, store, variable)
