@@ -90,14 +90,16 @@ def command_solve(args) -> None:
     if args.json:
         print(json.dumps([_solution_record(*row) for row in rows], indent=1))
         return
+    grids = ["x".join(str(k) for k in solution.points_per_dim) for _, _, solution, _ in rows]
+    # as wide as the widest grid: four axes of 101 points take 15 characters
+    width = max([11, *map(len, grids)])
     print(f"{'system':<12} {'loss':>6} {'theta':>8} {'J*':>10} {'bracket width':>13} {'iter':>5} {'conv':>4} "
-          f"{'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>11} {'time s':>7}")
-    for label, loss, solution, seconds in rows:
-        grid = "x".join(str(k) for k in solution.points_per_dim)
+          f"{'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>{width}} {'time s':>7}")
+    for (label, loss, solution, seconds), grid in zip(rows, grids):
         print(f"{label:<12} {loss:>6.3g} {solution.theta:>8.4g} {solution.J:>10.6f} "
               f"{solution.J_high - solution.J_low:>13.1e} {solution.iterations:>5} "
               f"{'yes' if solution.converged else 'NO':>4} {solution.eta_low:>9.4f} "
-              f"{solution.eta_high:>9.4f} {solution.edge_mass:>9.1e} {grid:>11} {seconds:>7.3f}")
+              f"{solution.eta_high:>9.4f} {solution.edge_mass:>9.1e} {grid:>{width}} {seconds:>7.3f}")
 
 
 def _solution_record(label, loss, solution, seconds) -> dict:

@@ -821,6 +821,9 @@ class SweepSpec(_Section):
     model_config = ConfigDict(extra="forbid", frozen=True, serialize_by_alias=True)
 
     name: str | None = Field(default=None, max_length=200)
+    # what the plant is, where its numbers come from and why the weights and noise are
+    # what they are: an example file says it in itself, since JSON has no comments
+    description: str | None = Field(default=None, max_length=4000)
     entries: list[SystemEntry] = Field(alias="systems", min_length=1)
     theta: Theta
     delay: Literal[DELAYS] = "one-step"
