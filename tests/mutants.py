@@ -439,6 +439,14 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "four_state_slice_through_the_least_eMe",
+        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
+        (("service/plots.py",
+          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
+          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
+        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
+    ),
 )
 
 

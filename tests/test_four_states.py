@@ -148,6 +148,7 @@ def test_the_page_shows_the_four_state_sweep_and_its_figures(served, page, tmp_p
     page.screenshot(path=str(tmp_path / "four-states-page.png"), full_page=True)
     value = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/value.png", params={"theta": 0.5})
     assert value.status_code == 200 and value.content[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "four-states-value.png").write_bytes(value.content)
 
 
 @needs_four_d
