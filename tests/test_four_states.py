@@ -26,7 +26,7 @@ from test_pages import browser, context, page  # noqa: F401 - the Chromium fixtu
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
 from service.plots import figure
-from service.sweepfile import load_spec
+from service.sweepfile import SpecError, load_spec
 from workers.value_iteration import MAX_REACHABLE_DIM
 
 # until the 4-D solver lands, sweep files of four states are refused when validated
@@ -210,3 +210,14 @@ def test_the_examples_hold_their_plants_at_h_0_05(name, continuous):
 def test_the_four_state_examples_validate(name):
     spec = load_spec(EXAMPLES / f"{name}.json")
     assert spec.dims[0] == 4 and spec.description
+
+
+def test_a_sweep_file_may_say_what_it_is_and_keeps_it_with_its_data():
+    paper = json.loads((EXAMPLES / "paper.json").read_text())
+    spec = load_spec({**paper, "description": "the paper's plant"})
+    assert spec.description == "the paper's plant"
+    assert spec.model_dump(mode="json")["description"] == "the paper's plant"  # stored as "sweep"
+    with pytest.raises(SpecError) as refused:
+        load_spec({**paper, "description": "x" * 4001})
+    (fault,) = refused.value.faults
+    assert fault.location == "description" and "4000" in fault.reason
