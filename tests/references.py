@@ -89,3 +89,85 @@ def simulated_cost(model, theta, policy, *, trials, horizon, seed, burn_in=50, d
     costs = simulate(model, theta, policy, trials=trials, horizon=horizon, seed=seed, burn_in=burn_in,
                      delay=delay)
     return float(costs.mean()), float(costs.std(ddof=1) / math.sqrt(costs.size))
+
+
+def isotropic_plant(n, a, rotation=None, *, noise=1.0):
+    """The isotropic plant of MODEL.md section 10: A = a U (U orthogonal, the identity by
+    default), B = C = Q = R = I, W = V = ``noise`` I. Its M and Xi are multiples of I."""
+    from workers.model import Plant
+
+    U = np.eye(n) if rotation is None else np.asarray(rotation, dtype=float)
+    identity = np.eye(n)
+    return Plant(A=a * U, B=identity, C=identity, W=noise * identity, V=noise * identity, Q=identity,
+                 R=identity)
+
+
+def radial_J(n, a, weight, std, theta, *, cells=400, reach=None, tol=1e-12):
+    """J* of the isotropic problem (MODEL.md section 10) as a 1-D problem in r = |e|.
+
+    The stage cost is ``weight`` r^2, xi ~ N(0, std^2 I_n), and |a r u + xi|^2 / std^2
+    is noncentral chi-square with n degrees of freedom and noncentrality (a r / std)^2
+    whatever the unit vector u (so rotations of A do not change it). A dense MDP on
+    cells of r in [0, reach] with cell masses from that distribution (mass beyond
+    ``reach`` sends). A cell edge sits on the send boundary r* (moved there until it settles),
+    so h is smooth inside every cell and the rounding errs as width^2: solved at
+    ``cells`` and twice as many, and extrapolated (Richardson).
+
+    Returns
+    -------
+    float
+    """
+    if reach is None:  # past the send boundary (weight r^2 > theta) and the noise, with room
+        reach = 1.5 * math.sqrt(theta / weight) + 10 * std
+    _, kink = _radial_dense(n, a, weight, std, theta, (cells, 0), reach, tol, None)
+    # the same split of cells inside and beyond r* at both levels, so that the width^2
+    # error shrinks by 4 everywhere
+    inside = None if kink is None else max(2, round(cells * kink / reach))
+    gains = []
+    for factor in (1, 2):
+        split = (factor * cells, 0 if inside is None else factor * inside)
+        for _ in range(6):  # the boundary moves with the cells: put the edge where it settles
+            gain, moved = _radial_dense(n, a, weight, std, theta, split, reach, tol, kink)
+            settled = moved is None or abs(moved - kink) < 1e-4 * reach / split[0]
+            kink = moved
+            if settled:
+                break
+        gains.append(gain)
+    return (4 * gains[1] - gains[0]) / 3
+
+
+def _radial_dense(n, a, weight, std, theta, split, reach, tol, kink):
+    """(gain, send boundary) of the radial MDP on ``split`` = (cells, of them inside
+    ``kink``) cells; evenly spaced without a kink."""
+    cells, inner = split
+    if kink is None or not inner:
+        edges = np.linspace(0.0, reach, cells + 1)
+    else:
+        edges = np.concatenate([np.linspace(0.0, kink, inner + 1), np.linspace(kink, reach, cells - inner + 1)[1:]])
+    centers = (edges[1:] + edges[:-1]) / 2
+
+    def masses(radii):
+        noncentrality = (a * np.asarray(radii)[:, None] / std) ** 2
+        return np.diff(scipy.stats.ncx2.cdf((edges[None, :] / std) ** 2, n, noncentrality), axis=1)
+
+    wait = masses(centers)
+    restart = np.diff(scipy.stats.chi2.cdf((edges / std) ** 2, n))
+    quad = weight * centers**2
+    h = np.zeros(cells)
+    h_out = 0.0
+    stay = wait.sum(axis=1)
+    for _ in range(200_000):
+        send_value = theta + restart @ h + (1 - restart.sum()) * h_out
+        wait_value = quad + wait @ h + (1 - stay) * h_out
+        Th = np.minimum(send_value, wait_value)
+        span = np.ptp(np.append(Th - h, send_value - h_out))
+        gain = (max((Th - h).max(), send_value - h_out) + min((Th - h).min(), send_value - h_out)) / 2
+        h, h_out = Th - Th[0], send_value - Th[0]
+        if span < tol:
+            break
+    voi = wait_value - send_value
+    crossing = np.flatnonzero((voi[:-1] < 0) & (voi[1:] >= 0))
+    if not crossing.size:
+        return float(gain), None
+    i = crossing[0]
+    return float(gain), float(centers[i] + (centers[i + 1] - centers[i]) * voi[i] / (voi[i] - voi[i + 1]))
