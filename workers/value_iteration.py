@@ -37,12 +37,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 import scipy.interpolate
 import scipy.signal
-import scipy.sparse
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
+from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
+                               prefilter_adjoint, real_block_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -52,26 +54,30 @@ __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "G
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
-MAX_REACHABLE_DIM = 3
+MAX_REACHABLE_DIM = 4
 """The largest dimension of the visited subspace R that the solver's rules are set for
-(AUTO_SPACING, RESOLVE, ...): n <= 3, or a larger plant whose noise reaches at most 3."""
+(AUTO_SPACING, RESOLVE, ...): n <= 4, or a larger plant whose noise reaches at most 4."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5}
+BLOCK_DIMS = (4,)
+"""Dimensions d solved in block coordinates (``grid_maps.real_block_form``): 4^d weights
+a node of a general cubic interpolation at Ae become 4 to 16 per block."""
+
+AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 With the kink correction (``_kink_correction``) J* is within 7e-5 of a grid 4 to 5
 times finer at this spacing where the no-send region's inradius is above 1 sd
 (measured on the systems of tests/test_regimes.py and the paper's example)."""
 
-RESOLVE = {1: 5, 2: 3, 3: 2}
+RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
 spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
 an inradius of 0.2 standard deviations (measured as above)."""
 
-MAX_REFINEMENT = {1: 100, 2: 6, 3: 2}
+MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
 
-MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000}
+MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_000_000}
 """Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
 rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
 
@@ -83,6 +89,7 @@ The noise axes need the finer spacing: h keeps its kink along the unsmoothed axe
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
+_FFT_ARRAYS = 4  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
 # With losses the quadratic tail is the value of sending beyond the box, exact but for
@@ -277,9 +284,8 @@ class _AxisMap:
     Both grids are multiples of ``spacing`` centred at 0, so the trapezoid rule is a
     discrete convolution with the sampled normal density (done by FFT, so a fine 1-D
     grid costs N log N, not N^2), and an unsmoothed axis is a shift. h is taken as 0
-    beyond the nodes. The cubic-spline prefilter P (mirror boundary) follows; its
-    transpose is D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation
-    matrix is symmetric.
+    beyond the nodes. The cubic-spline prefilter (mirror boundary) follows
+    (``grid_maps.prefilter_adjoint`` gives its transpose).
     """
 
     def __init__(self, nodes: int, outputs: int, spacing: float, smoothed: bool):
@@ -326,7 +332,7 @@ class _AxisMap:
     def forward(self, array: np.ndarray, axis: int) -> np.ndarray:
         """Node values along ``axis`` to spline coefficients on the output grid."""
         if self.dense is not None:
-            return _along_axis(self.dense, array, axis)
+            return along_axis(self.dense, array, axis)
         return self._forward(array, axis)
 
     def _forward(self, array: np.ndarray, axis: int) -> np.ndarray:
@@ -336,50 +342,8 @@ class _AxisMap:
     def adjoint(self, array: np.ndarray, axis: int) -> np.ndarray:
         """The transpose of ``forward``: output-grid values along ``axis`` to the nodes."""
         if self.dense is not None:
-            return _along_axis(self.dense_T, array, axis)
-        ends = (slice(None),) * axis + ([0, -1],)
-        scaled = np.array(array, dtype=float)
-        scaled[ends] *= 2.0
-        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
-        filtered[ends] *= 0.5
-        return self._convolved(filtered, axis, 2 * self.reach - self.shift, self.nodes)
-
-
-def _along_axis(matrix: np.ndarray, array: np.ndarray, axis: int) -> np.ndarray:
-    """``matrix`` applied along ``axis`` of ``array``."""
-    if axis == array.ndim - 1:
-        return array @ matrix.T
-    if axis == array.ndim - 2:
-        return matrix @ array
-    return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
-
-
-def _cubic_bspline(t: np.ndarray) -> np.ndarray:
-    t = np.abs(t)
-    return np.where(t < 1, 2 / 3 - t**2 + t**3 / 2, np.where(t < 2, (2 - t) ** 3 / 6, 0.0))
-
-
-def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.sparse.csr_matrix:
-    """Sparse B with (B c)[q] = the cubic B-spline with coefficients c at positions[:, q].
-
-    ``positions`` are fractional indices into an array of ``out_shape``, at least two
-    nodes inside it, so no boundary rule is needed.
-    """
-    n, count = positions.shape
-    size = math.prod(out_shape)
-    index_type = np.int32 if max(size, count) * 4**n < 2**31 else np.int64
-    base = np.floor(positions).astype(index_type) - 1
-    columns = np.zeros((count, 1), dtype=index_type)
-    values = np.ones((count, 1))
-    offsets = np.arange(4, dtype=index_type)
-    for axis in range(n):
-        index = base[axis][:, None] + offsets[None, :]
-        weight = _cubic_bspline(positions[axis][:, None] - index)
-        columns = (columns[:, :, None] * index_type(out_shape[axis]) + index[:, None, :]).reshape(count, -1)
-        values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
-    # Every row has 4^n entries, already in column order: the CSR arrays directly.
-    row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
-    return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
+            return along_axis(self.dense_T, array, axis)
+        return self._convolved(prefilter_adjoint(array, axis), axis, 2 * self.reach - self.shift, self.nodes)
 
 
 def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
@@ -418,6 +382,10 @@ class _Coordinates:
         H in z: beyond the box h = const + z'Hz; None without losses.
     from_z : ndarray, shape (n, d)
         V T: e of a point z.
+    blocks : tuple of tuple of int, or None
+        For d in BLOCK_DIMS: the blocks of A_white = T^-1 A T (``real_block_form``).
+    noise_white : ndarray, shape (d, d)
+        The covariance of xi in z; ``correlated`` says whether it is not diagonal.
     """
 
     def __init__(self, model: Model, delay: str, loss: float = 0.0):
@@ -448,7 +416,13 @@ class _Coordinates:
         self.Xi = (self.Xi + self.Xi.T) / 2
         self.weight = V.T @ weight @ V
         self.weight = (self.weight + self.weight.T) / 2
-        if r == d:
+        # Block coordinates (``real_block_form``) when d is in BLOCK_DIMS; else, and for
+        # a defective A, the whitened ones.
+        self.blocks = None
+        form = real_block_form(self.A, self.Xi) if r == d and d in BLOCK_DIMS else None
+        if form is not None:
+            self.T, self.blocks = form
+        elif r == d:
             self.T = _symmetric_sqrt(self.Xi)
         else:
             eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
@@ -467,6 +441,18 @@ class _Coordinates:
         self.to_z = self.T_inv @ V.T
         self.from_z = V @ self.T
         self.A_white = self.T_inv @ self.A @ self.T
+        # the covariance of xi in z: I on the first r axes, 0 on the others (whitened), or
+        # correlated across the blocks (block coordinates)
+        self.noise_white = np.diag(np.asarray(self.smoothed, dtype=float))
+        if self.blocks is not None:
+            within = np.zeros((d, d), dtype=bool)
+            for block in self.blocks:
+                within[np.ix_(block, block)] = True
+            self.A_white = np.where(within, self.A_white, 0.0)  # exact, but for rounding
+            noise = self.T_inv @ self.Xi @ self.T_inv.T
+            self.noise_white = (noise + noise.T) / 2
+        off_diagonal = self.noise_white - np.diag(np.diag(self.noise_white))
+        self.correlated = bool(np.abs(off_diagonal).max() > 1e-12)
         self.weight_white = self.T.T @ self.weight @ self.T
         self.weight_white = (self.weight_white + self.weight_white.T) / 2
         # Beyond the box h = const + z'Hz (MODEL.md section 8); R is A-invariant, so H
@@ -488,14 +474,28 @@ class _Coordinates:
         return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
 
 
-def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
+def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False) -> int:
     """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
-    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D, 2-D and 3-D
-    (tests/test_value_iteration.py checks it)."""
+    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D to 4-D
+    (tests/test_value_iteration.py and tests/test_four_states.py check it).
+
+    ``blocks`` (of ``real_block_form``) for block coordinates, ``correlated`` for the
+    correlated smoothing by FFT."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
-    interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     arrays = nodes * 8 * 12 + outputs * 8 * 4
+    if blocks is None:
+        interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
+    else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
+        interpolation = 2 * outputs * 8
+        for block in blocks:
+            rows = math.prod(shape[i] for i in block)
+            interpolation += rows * 4 ** len(block) * (16 if len(block) == 1 else 24)
+    if correlated:
+        lengths = [scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + reach + 1, 2 * reach + 1), real=True)
+                   for k, o, reach in ((k, o, int(math.ceil(_CORRELATED_REACH / step)))
+                                       for k, o, step in zip(shape, out_shape, spacing))]
+        return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
         if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
@@ -536,7 +536,8 @@ class _Operator:
         A_white = coordinates.A_white
         self.out_center = _out_center(A_white, self.half_width, self.spacing)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
-        need = memory_estimate(self.shape, self.out_shape, self.spacing)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
+                               correlated=coordinates.correlated)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
@@ -544,12 +545,21 @@ class _Operator:
                 f"{_format_box(self.half_width)} sd of xi) needs about {_format_bytes(need)}, "
                 f"over the limit of {_format_bytes(max_memory)}"
             )
-        self.maps = [
-            _AxisMap(k, out, d, smoothed)
-            for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
-        ]
-        # F(0): the output at z = 0, exact (no interpolation needed there).
-        self.at_zero = [m.at_zero for m in self.maps]
+        # The smoothing: separable (axis maps) when xi's axes are uncorrelated in z, else
+        # one correlated convolution (block coordinates).
+        self.maps, self.smoothing = [], None
+        if coordinates.correlated:
+            self.smoothing = CorrelatedSmoothing(self.shape, self.out_shape, self.spacing, coordinates.noise_white)
+            # F(0): the output at z = 0, exact (no interpolation needed there), by node
+            self.restart = self.smoothing.at_zero
+        else:
+            self.maps = [
+                _AxisMap(k, out, d, smoothed)
+                for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
+            ]
+            # F(0) as above, per axis
+            self.at_zero = [m.at_zero for m in self.maps]
+            self.restart = functools.reduce(np.multiply.outer, self.at_zero)
         mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
         self.quad = np.einsum(
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
@@ -561,7 +571,8 @@ class _Operator:
         if self.tail is not None:
             moved = A_white @ mesh
             self.tail_nodes = np.einsum("iq,ij,jq->q", mesh, self.tail, mesh).reshape(self.shape)
-            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank]))
+            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank])
+                                    if not coordinates.correlated else np.trace(self.tail @ coordinates.noise_white))
             self.tail_moved = np.einsum("iq,ij,jq->q", moved, self.tail, moved).reshape(self.shape) \
                 + self.tail_noise
         self.center = tuple(k // 2 for k in self.shape)
@@ -569,10 +580,15 @@ class _Operator:
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
-        self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
-                                                   self.out_shape)
-        self.interpolation_T = self.interpolation.T
-        self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
+        self.blocks = None
+        if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
+            self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
+                                             self.out_center, self.out_shape)
+        else:
+            self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
+                                                      self.out_shape)
+            self.interpolation_T = self.interpolation.T
+            self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
         # For points e off the grid: output-grid positions straight from e, and the
         # spline's valid range (its 4 x ... x 4 support inside the output grid).
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
@@ -592,6 +608,8 @@ class _Operator:
         array = h - h_out
         if self.tail is not None:
             array = array - self.tail_nodes
+        if self.smoothing is not None:
+            return h_out + self.smoothing.forward(array)
         for axis, axis_map in enumerate(self.maps):
             array = axis_map.forward(array, axis)
         return h_out + array
@@ -600,7 +618,9 @@ class _Operator:
         value = h - h_out
         if self.tail is not None:
             value = value - self.tail_nodes
-        for weights in reversed(self.at_zero):  # contract the last axis each time
+        if self.smoothing is not None:
+            value = np.vdot(self.restart, value)
+        for weights in reversed(self.at_zero if self.smoothing is None else ()):  # the last axis each time
             value = value @ weights
         if self.tail is not None:
             return float(h_out + value + self.tail_noise)
@@ -616,7 +636,11 @@ class _Operator:
         return np.einsum("...i,ij,...j->...", z, self.tail, z)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
-        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them)."""
+        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them,
+        but for block coordinates, whose maps are cheap)."""
+        if self.blocks is not None:
+            values = self.blocks.values(coefficients)
+            return values if self.tail is None else values + self.tail_moved
         half = self.interpolation @ coefficients.ravel()
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
@@ -624,6 +648,8 @@ class _Operator:
     def _spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
         ``mass`` on the nodes: where it lands on the output grid."""
+        if self.blocks is not None:
+            return self.blocks.spread(mass)
         landed = self.interpolation_T @ mass.ravel()[:self.half]
         # The mirrored nodes land mirrored; the centre is its own mirror.
         mirrored = (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]
@@ -678,9 +704,7 @@ class _Operator:
         restart law. The stationary law is kept in ``stationary``, and its attempt rate
         in ``rate``.
         """
-        restart = self.at_zero[0]
-        for w in self.at_zero[1:]:
-            restart = np.multiply.outer(restart, w)
+        restart = self.restart
         mass = restart.copy() if start is None else start
         out = 1.0 - mass.sum()
         waiting = ~send
@@ -696,6 +720,8 @@ class _Operator:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
             adjoint = self._spread(moving)
+            if self.smoothing is not None:
+                adjoint = self.smoothing.adjoint(adjoint)
             for axis, axis_map in enumerate(self.maps):
                 adjoint = axis_map.adjoint(adjoint, axis)
             new_mass = restarting * restart + adjoint
@@ -844,6 +870,9 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     loss = op.coordinates.loss
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
+    # the normal's shares with losses, and in block coordinates (the lossless solver's
+    # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
+    normal_shares = bool(loss) or op.blocks is not None
     for iteration in range(1, max_iter + 1):
         coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -868,7 +897,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
                 # (the normal's shares with losses; loss 0 keeps the lossless rule)
-                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)
+                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if normal_shares else None)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
@@ -1188,7 +1217,7 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
-    return memory_estimate(shape, out_shape, used)
+    return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated)
 
 
 def _within(widths: np.ndarray, grown: np.ndarray, fits) -> np.ndarray:

@@ -1,0 +1,252 @@
+"""The linear maps of the value-iteration grid that do not depend on the plant's size:
+cubic B-spline interpolation, and the four-state maps of MODEL.md section 10.
+
+In 4-D a general cubic interpolation at Ae needs 4^4 = 256 weights a node. In
+coordinates where A is block diagonal (``real_block_form``: its real eigenvectors, and
+2 x 2 blocks for complex pairs) Ae acts block by block, so the interpolation is a
+product of 1-D maps (4 weights a node) and 2-D maps (16): ``BlockInterpolation``. The
+noise is then correlated in those coordinates, so the Gaussian smoothing is one
+convolution with the sampled correlated density, by FFT: ``CorrelatedSmoothing``.
+Both keep the conventions of ``value_iteration._AxisMap``: nodes and outputs are
+multiples of the spacing centred at 0, h is 0 beyond the nodes, and the smoothing ends
+with the cubic-spline prefilter (mirror boundary).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.fft
+import scipy.sparse
+from scipy import ndimage
+
+__all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
+           "prefilter_adjoint", "along_axis"]
+
+_BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
+_IMAGINARY_RTOL = 1e-9  # an eigenvalue with |imag| below this (relative) is real
+_CORRELATED_REACH = 8.0  # the smoothing kernel's box, in marginal standard deviations per axis
+
+
+def along_axis(matrix, array: np.ndarray, axis: int) -> np.ndarray:
+    """``matrix`` (dense, or sparse) applied along ``axis`` of ``array``."""
+    if isinstance(matrix, np.ndarray):
+        if axis == array.ndim - 1:
+            return array @ matrix.T
+        if axis == array.ndim - 2:
+            return matrix @ array
+        return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
+    # sparse: its rows contract the leading axis
+    moved = np.moveaxis(array, axis, 0)
+    result = matrix @ moved.reshape(moved.shape[0], -1)
+    return np.moveaxis(result.reshape((matrix.shape[0],) + moved.shape[1:]), 0, axis)
+
+
+def cubic_bspline(t: np.ndarray) -> np.ndarray:
+    t = np.abs(t)
+    return np.where(t < 1, 2 / 3 - t**2 + t**3 / 2, np.where(t < 2, (2 - t) ** 3 / 6, 0.0))
+
+
+def interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.sparse.csr_matrix:
+    """Sparse B with (B c)[q] = the cubic B-spline with coefficients c at positions[:, q].
+
+    ``positions`` are fractional indices into an array of ``out_shape``, at least two
+    nodes inside it, so no boundary rule is needed.
+    """
+    n, count = positions.shape
+    size = math.prod(out_shape)
+    index_type = np.int32 if max(size, count) * 4**n < 2**31 else np.int64
+    base = np.floor(positions).astype(index_type) - 1
+    columns = np.zeros((count, 1), dtype=index_type)
+    values = np.ones((count, 1))
+    offsets = np.arange(4, dtype=index_type)
+    for axis in range(n):
+        index = base[axis][:, None] + offsets[None, :]
+        weight = cubic_bspline(positions[axis][:, None] - index)
+        columns = (columns[:, :, None] * index_type(out_shape[axis]) + index[:, None, :]).reshape(count, -1)
+        values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
+    # Every row has 4^n entries, already in column order: the CSR arrays directly.
+    row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
+    return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
+
+
+def prefilter_adjoint(array: np.ndarray, axis: int) -> np.ndarray:
+    """The transpose of the cubic-spline prefilter (mirror boundary) along ``axis``:
+    D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation matrix is
+    symmetric."""
+    ends = (slice(None),) * axis + ([0, -1],)
+    scaled = np.array(array, dtype=float)
+    scaled[ends] *= 2.0
+    filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
+    filtered[ends] *= 0.5
+    return filtered
+
+
+def real_block_form(A: np.ndarray, Xi: np.ndarray):
+    """Coordinates e = T z in which A is block diagonal and xi has unit variance.
+
+    T's columns are A's real eigenvectors (1 x 1 blocks) and, for a complex pair, the
+    real and imaginary parts of its eigenvector (a 2 x 2 block), each block then
+    whitened by the marginal covariance of xi on it: T^-1 Xi T^-T has identity blocks
+    on the diagonal (the noise is correlated only across blocks), and T^-1 A T is block
+    diagonal with the same blocks (a block's basis may change freely inside it).
+
+    Returns
+    -------
+    (T, blocks), or None
+        ``blocks`` is a tuple of tuples of consecutive axes (length 1 or 2). None when
+        A is defective or its eigenvectors are too ill-conditioned to use.
+    """
+    eigenvalues, vectors = np.linalg.eig(A)
+    scale = max(float(np.abs(eigenvalues).max()), 1.0)
+    columns, blocks = [], []
+    for value, vector in zip(eigenvalues, vectors.T):
+        if abs(value.imag) <= _IMAGINARY_RTOL * scale:
+            blocks.append((len(columns),))
+            columns.append(vector.real / np.linalg.norm(vector.real))
+        elif value.imag > 0:  # its conjugate's eigenvector gives the same plane
+            blocks.append((len(columns), len(columns) + 1))
+            columns.extend([vector.real, vector.imag])
+    if len(columns) != len(A):
+        return None
+    basis = np.column_stack(columns)
+    if np.linalg.cond(basis) > _BLOCK_CONDITION:
+        return None
+    inverse = np.linalg.inv(basis)
+    noise = inverse @ Xi @ inverse.T
+    T = basis.copy()
+    for block in blocks:
+        index = list(block)
+        values, vectors = np.linalg.eigh(noise[np.ix_(index, index)])
+        T[:, index] = basis[:, index] @ (vectors * np.sqrt(values)) @ vectors.T
+    return T, tuple(blocks)
+
+
+class BlockInterpolation:
+    """F(Az) at every node z from F's spline coefficients on the output grid, for a
+    block diagonal A: the product of one map per block (4 weights a node along a 1 x 1
+    block's axis, 16 on a 2 x 2 block's plane), and its transpose.
+
+    Parameters
+    ----------
+    A : ndarray, shape (d, d)
+        Block diagonal, with ``blocks``.
+    blocks : tuple of tuple of int
+    axes : tuple of ndarray
+        The nodes per axis.
+    spacing, out_center, out_shape : tuple
+        The output grid: node o of axis i is at (o - out_center[i]) * spacing[i].
+    """
+
+    def __init__(self, A, blocks, axes, spacing, out_center, out_shape):
+        self.forward, self.backward = [], []  # (block, matrix, sizes of its axes after it)
+        for block in blocks:
+            index = list(block)
+            nodes = np.stack(np.meshgrid(*(axes[i] for i in index), indexing="ij"), axis=0).reshape(len(index), -1)
+            moved = A[np.ix_(index, index)] @ nodes
+            positions = moved / np.asarray(spacing)[index, None] + np.asarray(out_center)[index, None]
+            matrix = interpolation_matrix(positions, tuple(out_shape[i] for i in index))
+            if len(index) == 1:  # a small dense matrix is faster than a sparse one
+                matrix = matrix.toarray()
+                transpose = matrix.T.copy()
+            else:
+                transpose = matrix.T.tocsr()
+            self.forward.append((block, matrix, tuple(len(axes[i]) for i in index)))
+            self.backward.append((block, transpose, tuple(out_shape[i] for i in index)))
+
+    @staticmethod
+    def _apply(array: np.ndarray, steps) -> np.ndarray:
+        for block, matrix, sizes in steps:
+            first = block[0]
+            if len(block) == 1:
+                array = along_axis(matrix, array, first)
+                continue
+            shape = array.shape  # the block's two axes as one
+            merged = array.reshape(shape[:first] + (shape[first] * shape[first + 1],) + shape[first + 2:])
+            array = along_axis(matrix, merged, first).reshape(shape[:first] + sizes + shape[first + 2:])
+        return array
+
+    def values(self, coefficients: np.ndarray) -> np.ndarray:
+        """F(Az) on the nodes, shape of the nodes."""
+        return self._apply(coefficients, self.forward)
+
+    def spread(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``values``: where mass on the nodes lands on the output grid."""
+        return self._apply(mass, self.backward[::-1])
+
+
+class CorrelatedSmoothing:
+    """h on the nodes to the spline coefficients of F = h * N(0, noise) on the output
+    grid, for a correlated ``noise``: the trapezoid rule with the sampled density, one
+    circular convolution by FFT on a grid large enough that nothing wraps around, then
+    the spline prefilter; and its transpose.
+
+    Parameters
+    ----------
+    shape, out_shape : tuple of int
+        Nodes and outputs per axis (odd, centred at 0).
+    spacing : tuple of float
+    noise : ndarray, shape (d, d)
+        The covariance of xi in these coordinates (positive definite).
+    """
+
+    def __init__(self, shape, out_shape, spacing, noise):
+        self.shape, self.out_shape = tuple(shape), tuple(out_shape)
+        spacing = np.asarray(spacing, dtype=float)
+        reach = [int(math.ceil(_CORRELATED_REACH * math.sqrt(noise[i, i]) / spacing[i])) for i in range(len(shape))]
+        # node n (index n + (k - 1)/2) and kernel offset m land on n + m: an output o must
+        # not also be reached from o +- L
+        # (and the kernel's offsets -r .. r must not share a residue mod L)
+        self.lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1), real=True)
+                             for k, o, r in zip(shape, out_shape, reach))
+        offsets = [np.where(np.arange(L) <= L // 2, np.arange(L), np.arange(L) - L) for L in self.lengths]
+        kernel = _density(offsets, spacing, noise, reach)
+        self.kernel_hat = scipy.fft.rfftn(kernel).real  # the kernel is even: its transform is real
+        del kernel
+        # output o sits at index o + (k - 1)/2 (mod L) of the circular result
+        self.out_index = [np.arange(o) - (o - 1) // 2 + (k - 1) // 2 for k, o in zip(shape, out_shape)]
+        self.out_index = [index % L for index, L in zip(self.out_index, self.lengths)]
+        self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
+
+    def forward(self, h: np.ndarray) -> np.ndarray:
+        transformed = scipy.fft.rfftn(h, s=self.lengths)
+        transformed *= self.kernel_hat
+        full = scipy.fft.irfftn(transformed, s=self.lengths)
+        del transformed
+        convolved = full[np.ix_(*self.out_index)]
+        del full
+        return ndimage.spline_filter(convolved, order=3, mode="mirror")
+
+    def adjoint(self, values: np.ndarray) -> np.ndarray:
+        for axis in range(values.ndim):
+            values = prefilter_adjoint(values, axis)
+        placed = np.zeros(self.lengths)
+        placed[np.ix_(*self.out_index)] = values
+        transformed = scipy.fft.rfftn(placed)
+        del placed
+        transformed *= self.kernel_hat
+        full = scipy.fft.irfftn(transformed, s=self.lengths)
+        return full[tuple(slice(0, k) for k in self.shape)].copy()
+
+
+def _density(offsets, spacing, noise, reach) -> np.ndarray:
+    """spacing^d times the N(0, noise) density at the lattice ``offsets`` (node units per
+    axis), 0 beyond ``reach`` nodes on any axis."""
+    precision = np.linalg.inv(noise)
+    points = [o * s for o, s in zip(offsets, spacing)]
+    exponent = np.zeros(tuple(len(p) for p in points))
+    d = len(points)
+    for i in range(d):
+        for j in range(d):
+            shape_i = [1] * d
+            shape_i[i] = -1
+            shape_j = [1] * d
+            shape_j[j] = -1
+            exponent = exponent + precision[i, j] * points[i].reshape(shape_i) * points[j].reshape(shape_j)
+    inside = np.ones(exponent.shape, dtype=bool)
+    for i, (o, r) in enumerate(zip(offsets, reach)):
+        shape_i = [1] * d
+        shape_i[i] = -1
+        inside = inside & (np.abs(o) <= r).reshape(shape_i)
+    volume = float(np.prod(spacing)) / math.sqrt((2 * math.pi) ** d * np.linalg.det(noise))
+    return np.where(inside, volume * np.exp(-0.5 * exponent), 0.0)
