@@ -3,7 +3,7 @@ processes and a real server, into a Zarr store, read over REST with g3 selection
 (the value figure's slice), shown on the page in Chromium and solved by ``voi-sweep solve``;
 and the two four-state examples.
 
-The sweep is small (7 points per axis, two thetas, tiny Monte Carlo), so it runs in
+The sweep is small (9 points per axis, two thetas, tiny Monte Carlo), so it runs in
 seconds. Its plant has a rotation in (e0, e1) and a state e3 its weights hardly price,
 so that the value figure's slice is not just the first two axes.
 """
@@ -33,7 +33,7 @@ from workers.value_iteration import MAX_REACHABLE_DIM
 needs_four_d = pytest.mark.skipif(MAX_REACHABLE_DIM < 4, reason="value iteration stops at 3-D")
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 THETAS = [0.2, 0.5]
-POINTS = 7
+POINTS = 9
 FOUR = {
     "name": "four states",
     "systems": [{
@@ -67,6 +67,13 @@ def served(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def http(served):
+    server, _ = served
+    with httpx.Client(base_url=server.url, timeout=allow(10)) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
 def dataset(served) -> xr.Dataset:
     server, sweep = served
     return xr.open_zarr(f"{server.url}/sweeps/{sweep.id}/zarr", zarr_format=3, consolidated=True,
@@ -84,32 +91,31 @@ def test_a_four_state_sweep_solves_every_cell_on_the_cluster(served, dataset):
     assert np.all(np.diff(dataset.J_opt.values[0]) > 0)
 
 
-def test_rest_selects_along_g3(served, dataset):
-    server, sweep = served
-    answer = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/h",
+def test_rest_selects_along_g3(served, http, dataset):
+    _, sweep = served
+    answer = http.get(f"/sweeps/{sweep.id}/data/h",
                        params={"system": "four", "theta": 0.5, "g3": [0, 3], "g0": 7}).json()
     assert answer["dims"] == ["g1", "g2", "g3"]
     assert answer["coords"]["g3"] == [0, 3] and answer["coords"]["g0"] == 7
     expected = dataset.h.isel(system=0, theta=1, g0=7, g3=[0, 3]).values
     np.testing.assert_array_equal(np.array(answer["values"], dtype=float), expected)
     # one position drops the dim, as for g0 .. g2
-    single = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/grid_e3",
+    single = http.get(f"/sweeps/{sweep.id}/data/grid_e3",
                        params={"system": "four", "theta": 0.2, "g3": 8}).json()
     assert single["dims"] == [] and single["values"] == float(dataset.grid_e3.values[0, 0, -1])
 
 
-def test_rest_refuses_a_g3_past_the_grid_naming_it(served, dataset):
-    server, sweep = served
+def test_rest_refuses_a_g3_past_the_grid_naming_it(served, http, dataset):
+    _, sweep = served
     stored = dataset.sizes["g3"]
-    response = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/h", params={"g3": stored})
+    response = http.get(f"/sweeps/{sweep.id}/data/h", params={"g3": stored})
     assert response.status_code == 422
     (error,) = response.json()["errors"]
     assert error["field"] == "query.g3" and f"0..{stored - 1}" in error["reason"]
 
 
-def test_the_openapi_schema_documents_g0_to_g3(served):
-    server, _ = served
-    schema = httpx.get(f"{server.url}/openapi.json").json()
+def test_the_openapi_schema_documents_g0_to_g3(http):
+    schema = http.get("/openapi.json").json()
     parameters = schema["paths"]["/sweeps/{sweep_id}/data/{variable}"]["get"]["parameters"]
     documented = {parameter["name"]: parameter for parameter in parameters}
     for dim in ("g0", "g1", "g2", "g3"):
@@ -132,7 +138,7 @@ def test_the_value_figure_is_the_slice_through_the_priced_axes(dataset):
     np.testing.assert_allclose(shown, expected.T)
 
 
-def test_the_page_shows_the_four_state_sweep_and_its_figures(served, page, tmp_path):
+def test_the_page_shows_the_four_state_sweep_and_its_figures(served, http, page, tmp_path):
     from playwright.sync_api import expect
 
     server, sweep = served
@@ -146,7 +152,7 @@ def test_the_page_shows_the_four_state_sweep_and_its_figures(served, page, tmp_p
     assert len(widths) == 5 and all(width > 0 for width in widths), widths
     expect(page.locator("figure[data-state=drawn]")).to_have_count(5)
     page.screenshot(path=str(tmp_path / "four-states-page.png"), full_page=True)
-    value = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/value.png", params={"theta": 0.5})
+    value = http.get(f"/sweeps/{sweep.id}/plots/value.png", params={"theta": 0.5})
     assert value.status_code == 200 and value.content[:8] == b"\x89PNG\r\n\x1a\n"
     (tmp_path / "four-states-value.png").write_bytes(value.content)
 
