@@ -210,9 +210,9 @@ MUTANTS = (
         ("tests/test_value_iteration.py",),
     ),
     Mutant(
-        "four_states_accepted",
-        "a plant whose estimation error moves in 4 dimensions is accepted",
-        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 3\n", "MAX_REACHABLE_DIM = 4\n"),),
+        "five_states_accepted",
+        "a plant whose estimation error moves in 5 dimensions is accepted",
+        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 4\n", "MAX_REACHABLE_DIM = 5\n"),),
         ("tests/test_status.py",),
     ),
     Mutant(

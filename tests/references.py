@@ -171,3 +171,21 @@ def _radial_dense(n, a, weight, std, theta, split, reach, tol, kink):
         return float(gain), None
     i = crossing[0]
     return float(gain), float(centers[i] + (centers[i + 1] - centers[i]) * voi[i] / (voi[i] - voi[i + 1]))
+
+
+def batch_reactor_plant(C=None, *, h=0.05, noise=0.01):
+    """The batch reactor of Walsh and Ye, held for ``h`` (zero-order hold), with
+    W = V = ``noise`` I, Q = I, R = I and C = I unless given."""
+    import scipy.linalg
+
+    from workers.model import Plant
+
+    A = np.array([[1.38, -0.2077, 6.715, -5.676], [-0.5814, -4.29, 0, 0.675],
+                  [1.067, 4.273, -6.654, 5.893], [0.048, 4.273, 1.343, -2.104]])
+    B = np.array([[0, 0], [5.679, 0], [1.136, -3.146], [1.136, 0]])
+    augmented = np.zeros((6, 6))
+    augmented[:4, :4], augmented[:4, 4:] = A, B
+    held = scipy.linalg.expm(augmented * h)
+    C = np.eye(4) if C is None else np.asarray(C, dtype=float)
+    return Plant(A=held[:4, :4], B=held[:4, 4:], C=C, W=noise * np.eye(4), V=noise * np.eye(len(C)),
+                 Q=np.eye(4), R=np.eye(2))

@@ -134,8 +134,8 @@ REFUSED = {
                               "value_iteration.points_per_dim",
                               "system 'n3' at theta 5: value iteration asks for a grid of 99 x 99 x 99 = "
                               "970,299 points"),
-    "a 4-state plant": ({"systems": [_plant(4)]}, "systems[0]", "moves in 4 dimensions (n = 4); value "
-                                                                "iteration supports at most 3"),
+    "a 5-state plant": ({"systems": [_plant(5)]}, "systems[0]", "moves in 5 dimensions (n = 5); value "
+                                                                "iteration supports at most 4"),
     "a 6-state plant": ({"systems": [_plant(6)]}, "systems[0]", "moves in 6 dimensions"),
     "W of 1e308": ({"systems": [{**tiny_sweep()["systems"][0], "W": 1e308}]}, "systems[0].W",
                    "magnitude 1e+308"),

@@ -49,7 +49,7 @@ from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
-           "SingularNoiseError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM"]
+           "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
@@ -125,6 +125,20 @@ class GridTooLargeError(WorkersError):
 
 class SingularNoiseError(WorkersError):
     """Xi = 0: the mismatch never leaves 0, so there is nothing to schedule."""
+
+
+class DimensionError(WorkersError):
+    """e moves in more than MAX_REACHABLE_DIM dimensions: no grid rules are set for it."""
+
+
+def dimension_refusal(reachable_dim: int, n: int) -> str | None:
+    """Why a plant whose error moves in ``reachable_dim`` dimensions (of n) is refused;
+    None when it is not."""
+    if reachable_dim <= MAX_REACHABLE_DIM:
+        return None
+    return (f"its estimation error moves in {reachable_dim} dimensions (n = {n}); value iteration "
+            f"supports at most {MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
+            f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (MODEL.md section 10)")
 
 
 @dataclass(frozen=True)
@@ -1076,7 +1090,8 @@ def solve(
     ValueError
         For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
         ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
-        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``.
+        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
+        ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
     """
     started = time.perf_counter()
     problem = problem_of(problem, theta, delay, loss)
@@ -1087,6 +1102,9 @@ def solve(
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     coordinates = _Coordinates(model, delay, problem.loss)
     d = coordinates.reachable_dim
+    refusal = dimension_refusal(d, model.n)
+    if refusal:
+        raise DimensionError(refusal)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
 

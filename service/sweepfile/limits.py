@@ -50,14 +50,13 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
     """Each system whose value iteration is sure to fail, refused before anything runs.
 
     Refused: Xi = 0 (nothing to schedule), a visited subspace of more than
-    ``MAX_REACHABLE_DIM`` dimensions, and a grid whose memory exceeds
+    ``MAX_REACHABLE_DIM`` dimensions (``dimension_refusal``), and a grid whose memory exceeds
     ``MAX_MEMORY_BYTES`` (``least_grid``: with ``half_width`` the grid itself, else the
     first box at the coarsest spacing, which grows with theta, so the largest theta
     speaks for all). A fault that recurs in a template is reported once, with the count
     of the others.
     """
-    from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_REACHABLE_DIM, SingularNoiseError,
-                                         least_grid)
+    from workers.value_iteration import MAX_MEMORY_BYTES, SingularNoiseError, dimension_refusal, least_grid
 
     settings, theta = spec.value_iteration, float(spec.thetas[-1])
     # the setting that sizes the grid, when one does: its node count, else its box
@@ -71,12 +70,9 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
         except SingularNoiseError as error:
             kind, fault = "noise", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {error}")
         else:
-            if grid.reachable_dim > MAX_REACHABLE_DIM:
-                kind, fault = "dimension", Fault(f"systems[{system.entry}]", (
-                    f"system {system.label!r}: its estimation error moves in {grid.reachable_dim} "
-                    f"dimensions (n = {system.dims[0]}); value iteration supports at most "
-                    f"{MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
-                    f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM}"))
+            refusal = dimension_refusal(grid.reachable_dim, system.dims[0])
+            if refusal:
+                kind, fault = "dimension", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {refusal}")
             elif grid.bytes > MAX_MEMORY_BYTES:
                 asked = "asks for" if grid.exact else "needs at least"
                 hint = ("fewer points_per_dim" if settings.points_per_dim is not None

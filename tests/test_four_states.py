@@ -1,0 +1,236 @@
+"""Four-state plants (MODEL.md section 10): the block-coordinate solver against the exact
+radial reference of an isotropic plant, the batch reactor, the grid rules and the
+refusals beyond four dimensions."""
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+from scipy import ndimage
+
+from references import batch_reactor_plant, isotropic_plant, radial_J, refined_J, simulated_cost
+from workers.model import Plant, derive
+from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordinates, _Operator, least_grid,
+                                     memory_estimate, solve)
+
+
+def _rotation(n: int, seed: int = 3) -> np.ndarray:
+    return scipy.stats.special_ortho_group.rvs(n, random_state=seed)
+
+
+def _reference(model, n: int, a: float, theta: float) -> float:
+    return radial_J(n, a, model.M[0, 0], math.sqrt(model.Xi[0, 0]), theta)
+
+
+def _relative(value: float, reference: float) -> float:
+    return abs(value - reference) / reference
+
+
+# The radial reference itself, against the solver where it is known to be good.
+
+def test_the_radial_reference_is_the_scalar_problem_in_1_d():
+    model = derive(isotropic_plant(1, 1.2))
+    assert _relative(solve(model, 0.3).J, _reference(model, 1, 1.2, 0.3)) < 1e-5
+
+
+def test_the_radial_reference_agrees_with_a_fine_2_d_grid_rotated_or_not():
+    """The 2-D solver converges to it as the spacing shrinks (6e-6 at 0.05 sd)."""
+    for rotation in (None, _rotation(2)):
+        model = derive(isotropic_plant(2, 0.9, rotation))
+        fine = solve(model, 1.0, half_width=7 * math.sqrt(model.Xi[0, 0]), points_per_dim=281)
+        assert _relative(fine.J, _reference(model, 2, 0.9, 1.0)) < 2e-5
+
+
+@pytest.mark.slow  # a refined 3-D solve: 20-60 s
+def test_the_radial_reference_agrees_with_a_refined_3_d_grid():
+    model = derive(isotropic_plant(3, 0.9, _rotation(3)))
+    solution = solve(model, 1.0)
+    fine = refined_J(model, 1.0, solution, spacing=0.5, box=1.3)
+    assert _relative(fine, _reference(model, 3, 0.9, 1.0)) < 1e-4
+
+
+# The 4-D solver against it.
+
+def test_the_block_coordinates_of_a_rotation_are_two_planes_with_white_noise():
+    coordinates = _Coordinates(derive(isotropic_plant(4, 0.9, _rotation(4))), "one-step")
+    assert coordinates.blocks == ((0, 1), (2, 3))
+    assert not coordinates.correlated
+    np.testing.assert_allclose(coordinates.noise_white, np.eye(4), atol=1e-12)
+
+
+FOUR_D_CASES = [
+    pytest.param(0.9, 1.0, True, id="a=0.9,theta=1,rotated"),
+    pytest.param(0.9, 0.2, False, id="a=0.9,theta=0.2", marks=pytest.mark.slow),
+    pytest.param(0.9, 3.0, True, id="a=0.9,theta=3,rotated", marks=pytest.mark.slow),
+    pytest.param(1.1, 1.0, True, id="a=1.1,theta=1,rotated", marks=pytest.mark.slow),
+    pytest.param(1.2, 3.0, False, id="a=1.2,theta=3", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("a, theta, rotated", FOUR_D_CASES)
+def test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(a, theta, rotated):
+    model = derive(isotropic_plant(4, a, _rotation(4) if rotated else None))
+    solution = solve(model, theta)
+    assert solution.converged and solution.reachable_dim == 4
+    assert _relative(solution.J, _reference(model, 4, a, theta)) < 1e-4
+
+
+def test_five_states_whose_error_moves_in_four_are_solved_on_them():
+    """A fifth state, stable, noiseless and unmeasured: e stays in the first four, where
+    the problem is the 4-D isotropic one."""
+    n = 5
+    A = np.diag([0.9] * 4 + [0.5])
+    A[:4, :4] = 0.9 * _rotation(4)
+    plant = Plant(A=A, B=np.eye(n), C=np.eye(n)[:4], W=np.diag([1.0] * 4 + [0.0]), V=np.eye(4),
+                  Q=np.eye(n), R=np.eye(n))
+    model = derive(plant)
+    solution = solve(model, 1.0)
+    assert solution.reachable_dim == 4 and solution.coordinates.shape == (5, 4)
+    four = derive(isotropic_plant(4, 0.9))
+    assert _relative(solution.J, _reference(four, 4, 0.9, 1.0)) < 1e-4
+
+
+def test_six_states_whose_error_moves_in_six_are_refused_with_the_reason():
+    with pytest.raises(DimensionError, match=r"moves in 6 dimensions \(n = 6\); value iteration supports at most 4"):
+        solve(derive(isotropic_plant(6, 0.9)), 1.0)
+
+
+def test_five_states_whose_error_moves_in_five_are_refused_when_the_sweep_is_read():
+    from service.sweepfile import load_spec
+    from service.sweepfile.faults import SpecError
+
+    identity = np.eye(5).tolist()
+    system = {"label": "five", "A": (0.9 * np.eye(5)).tolist(), "B": identity, "C": identity, "W": identity,
+              "V": identity, "Q": identity, "R": identity}
+    with pytest.raises(SpecError) as refused:
+        load_spec({"name": "five", "systems": [system], "theta": [1.0]})
+    [fault] = refused.value.faults
+    assert fault.location == "systems[0]"
+    assert "system 'five': its estimation error moves in 5 dimensions (n = 5)" in fault.reason
+
+
+# The maps of the block coordinates, against their definitions.
+
+def test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread():
+    """A rotation's two planes (2-D maps) and a scaled axis pair (1-D maps)."""
+    from workers.grid_maps import BlockInterpolation
+
+    rng = np.random.default_rng(4)
+    for A, blocks in ((np.kron(np.eye(2), [[0.8, 0.5], [-0.4, 0.9]]), ((0, 1), (2, 3))),
+                      (np.diag([1.1, -0.7, 0.5, 0.95]), ((0,), (1,), (2,), (3,)))):
+        shape, spacing = (7, 9, 5, 7), (0.5, 0.4, 0.6, 0.5)
+        axes = tuple((np.arange(k) - k // 2) * s for k, s in zip(shape, spacing))
+        out_center = tuple(int(math.ceil(r / s)) + 3 for r, s in
+                           zip(np.abs(A) @ [w[-1] for w in axes], spacing))
+        out_shape = tuple(2 * c + 1 for c in out_center)
+        maps = BlockInterpolation(A, blocks, axes, spacing, out_center, out_shape)
+        coefficients = rng.standard_normal(out_shape)
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(4, -1)
+        positions = (A @ mesh) / np.asarray(spacing)[:, None] + np.asarray(out_center)[:, None]
+        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False).reshape(shape)
+        np.testing.assert_allclose(maps.values(coefficients), expected, atol=1e-12)
+        mass = rng.standard_normal(shape)
+        assert np.vdot(maps.spread(mass), coefficients) == pytest.approx(np.vdot(mass, expected), rel=1e-12)
+
+
+def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter():
+    from workers.grid_maps import CorrelatedSmoothing
+
+    rng = np.random.default_rng(6)
+    factor = rng.standard_normal((4, 4)) * 0.4 + np.eye(4)
+    noise = factor @ factor.T
+    noise = noise / np.sqrt(np.outer(np.diag(noise), np.diag(noise)))  # unit marginals, correlated
+    shape, out_shape, spacing = (5, 7, 5, 3), (9, 7, 11, 5), (0.9, 1.0, 1.1, 1.2)
+    smoothing = CorrelatedSmoothing(shape, out_shape, spacing, noise)
+    nodes = [(np.arange(k) - k // 2) * s for k, s in zip(shape, spacing)]
+    outputs = [(np.arange(k) - k // 2) * s for k, s in zip(out_shape, spacing)]
+    h = rng.standard_normal(shape)
+    node_mesh = np.stack(np.meshgrid(*nodes, indexing="ij"), axis=-1).reshape(-1, 4)
+    out_mesh = np.stack(np.meshgrid(*outputs, indexing="ij"), axis=-1).reshape(-1, 4)
+    density = scipy.stats.multivariate_normal(np.zeros(4), noise).pdf(
+        (out_mesh[:, None, :] - node_mesh[None, :, :]).reshape(-1, 4)).reshape(len(out_mesh), len(node_mesh))
+    trapezoid = (density @ h.ravel() * np.prod(spacing)).reshape(out_shape)
+    expected = ndimage.spline_filter(trapezoid, order=3, mode="mirror")
+    np.testing.assert_allclose(smoothing.forward(h), expected, atol=1e-10)
+    values = rng.standard_normal(out_shape)
+    assert np.vdot(smoothing.adjoint(values), h) == pytest.approx(np.vdot(values, expected), rel=1e-10)
+    zero = scipy.stats.multivariate_normal(np.zeros(4), noise).pdf(node_mesh) * np.prod(spacing)
+    np.testing.assert_allclose(smoothing.at_zero.ravel(), zero, rtol=1e-10)
+
+
+# Grid rules and memory.
+
+def _peak_bytes(function):
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        result = function()
+        return result, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+MEMORY_CASES = [
+    pytest.param(lambda: derive(isotropic_plant(4, 0.9)), 1.0, 21, id="isotropic, 1-D maps"),
+    pytest.param(lambda: derive(isotropic_plant(4, 0.9, _rotation(4))), 1.0, 21, id="rotated, 2-D maps"),
+    pytest.param(lambda: derive(batch_reactor_plant()), 0.1, 17, id="batch reactor, correlated"),
+]
+
+
+@pytest.mark.parametrize("make_model, theta, points", MEMORY_CASES)
+def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points):
+    model = make_model()
+    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=points))
+    op = solution._operator
+    estimate = memory_estimate(op.shape, op.out_shape, op.spacing, blocks=op.coordinates.blocks,
+                               correlated=op.coordinates.correlated)
+    assert peak <= estimate <= 1.6 * peak + 2**20
+
+
+def test_an_automatic_4_d_grid_over_the_memory_limit_is_refused_when_the_sweep_is_read():
+    """The batch reactor at theta 10: its least grid needs more than 1 GiB. The reason
+    names the system, theta, the grid and its memory."""
+    from service.sweepfile import load_spec
+    from service.sweepfile.faults import SpecError
+
+    plant = batch_reactor_plant()
+    system = {"label": "reactor", **{name: np.atleast_2d(getattr(plant, name)).tolist()
+                                     for name in ("A", "B", "C", "W", "V", "Q", "R")}}
+    with pytest.raises(SpecError) as refused:
+        load_spec({"name": "reactor", "systems": [system], "theta": [0.1, 10.0]})
+    [fault] = refused.value.faults
+    least = least_grid(derive(plant), 10.0)
+    assert least.bytes > 2**30
+    assert fault.location == "systems[0]"
+    assert fault.reason.startswith(f"system 'reactor' at theta 10: value iteration needs at least "
+                                   f"{least.describe()}, over its limit of 1 GiB")
+    assert " x " in least.describe() and "GB" in least.describe()
+
+
+def test_a_4_d_grid_over_the_memory_limit_is_refused_before_it_is_allocated():
+    model = derive(isotropic_plant(4, 0.9))
+    with pytest.raises(GridTooLargeError, match=r"a grid of 41 x 41 x 41 x 41 = 2,825,761 points"):
+        solve(model, 1.0, points_per_dim=41, max_memory=2**27)
+
+
+# The batch reactor (Walsh and Ye), C = I: correlated noise in its eigenvector coordinates.
+
+@pytest.fixture(scope="module")
+def reactor():
+    model = derive(batch_reactor_plant())
+    return model, solve(model, 0.1)
+
+
+@pytest.mark.slow  # three batch-reactor solves: 3-10 minutes
+def test_the_batch_reactor_moves_by_under_1e_4_when_its_spacing_or_its_box_is_refined(reactor):
+    model, solution = reactor
+    assert solution.converged and solution.reachable_dim == 4 and _Coordinates(model, "one-step").correlated
+    assert _relative(refined_J(model, 0.1, solution, spacing=0.8), solution.J) < 1e-4
+    assert _relative(refined_J(model, 0.1, solution, box=1.3), solution.J) < 1e-4
+
+
+@pytest.mark.slow
+def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reactor):
+    model, solution = reactor
+    mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
+    assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
