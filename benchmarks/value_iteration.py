@@ -11,6 +11,15 @@ tests/test_dense_references.py (exact cell masses, Richardson's extrapolation of
 of 0.2 and 0.1 sd). Then a 3-D system, against a refined 3-D solve. Times are medians
 of ``--repeat`` runs on one core; ratios are taken within the same run.
 
+With ``--four``, instead: 4-D plants (MODEL.md section 10). Isotropic plants against the
+radial reference of tests/references.py (rotated or not, stable and unstable), and the
+batch reactor (C = I) at theta = 0.1, with CPU seconds on one core and the tracemalloc
+peak of each solve.
+
+With ``--against PATH`` (another checkout, e.g. /work/main), instead: the 3-D solves of
+tests/systems.py three_state at theta 0.5, 1, 2, timed in subprocesses of this tree and
+of PATH, alternated, medians of ``--repeat`` CPU times each.
+
 With ``--loss``, instead: a lossy solve against a lossless one (MODEL.md section 8) on
 the paper's example at theta = 0.2, 1, 5 and the 3-D system at theta = 1, per loss
 given; the two alternate within each repeat, and the ratio is of their medians.
@@ -112,13 +121,99 @@ def loss_comparison(losses, repeat):
                   f"{results[loss].box_rounds:>6} | {lossy / lossless:>5.2f}x")
 
 
+FOUR_D_CASES = [(0.9, 1.0, True), (0.9, 0.2, False), (0.9, 3.0, True), (1.1, 1.0, True), (1.2, 3.0, False),
+                 (1.2, 0.3, True)]
+
+
+def _cpu_and_peak(function):
+    import tracemalloc
+    tracemalloc.start()
+    started = time.process_time()
+    try:
+        result = function()
+        return result, time.process_time() - started, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def four_states():
+    """The 4-D accuracy, time and memory table."""
+    import scipy.stats
+    from references import batch_reactor_plant, isotropic_plant, radial_J
+    from workers.model import derive
+
+    print("4-D isotropic plants (A = a U, B = C = Q = R = I, W = V = I) against the radial reference; "
+          "CPU seconds on one core\n")
+    header = (f"{'a':>4} {'theta':>6} {'rotated':>7} | {'reference':>10} {'J*':>10} {'rel. error':>10} | "
+              f"{'cpu s':>6} {'peak MB':>7} {'grid':>14} {'resolved':>8}")
+    print(header)
+    print("-" * len(header))
+    for a, theta, rotated in FOUR_D_CASES:
+        rotation = scipy.stats.special_ortho_group.rvs(4, random_state=3) if rotated else None
+        model = derive(isotropic_plant(4, a, rotation))
+        reference = radial_J(4, a, model.M[0, 0], np.sqrt(model.Xi[0, 0]), theta)
+        solution, seconds, peak = _cpu_and_peak(lambda: solve(model, theta))
+        grid = "x".join(str(k) for k in solution.points_per_dim)
+        print(f"{a:>4} {theta:>6} {str(rotated):>7} | {reference:>10.7f} {solution.J:>10.7f} "
+              f"{(solution.J - reference) / reference:>10.1e} | {seconds:>6.1f} {peak / 2**20:>7.0f} {grid:>14} "
+              f"{str(solution.resolved):>8}", flush=True)
+    model = derive(batch_reactor_plant())
+    solution, seconds, peak = _cpu_and_peak(lambda: solve(model, 0.1))
+    grid = "x".join(str(k) for k in solution.points_per_dim)
+    print(f"\nbatch reactor (h = 0.05, C = I, W = V = 0.01 I, Q = I, R = I), theta = 0.1: J* = {solution.J:.7f}, "
+          f"{seconds:.1f} s CPU, tracemalloc peak {peak / 2**20:.0f} MB, grid {grid}, "
+          f"{solution.iterations} iterations, {solution.box_rounds} boxes, resolved {solution.resolved}")
+
+
+_THREE_D = """
+import sys, time
+sys.path.insert(0, "tests")
+from systems import model_of
+from workers.value_iteration import solve
+model = model_of("three_state")
+started = time.process_time()
+solution = solve(model, {theta})
+print(time.process_time() - started, solution.J)
+"""
+
+
+def three_states_against(other: Path, repeat: int):
+    """Median CPU seconds of the 3-D solves in this tree and in ``other``, alternated."""
+    import subprocess
+
+    here = Path(__file__).resolve().parents[1]
+    print(f"3-D (three_state) solves: this tree against {other}; medians of {repeat} CPU times, alternated\n")
+    for theta in (0.5, 1.0, 2.0):
+        times = {here: [], other: []}
+        values = {}
+        for _ in range(repeat):
+            for tree in times:
+                done = subprocess.run([sys.executable, "-c", _THREE_D.format(theta=theta)], cwd=tree, check=True,
+                                      capture_output=True, text=True,
+                                      env={**os.environ, "PYTHONPATH": str(tree)})
+                seconds, J = done.stdout.split()
+                times[tree].append(float(seconds))
+                values[tree] = float(J)
+        ours, theirs = (statistics.median(times[tree]) for tree in (here, other))
+        print(f"  theta {theta}: this tree {ours:.2f} s, {other.name} {theirs:.2f} s, ratio {ours / theirs:.2f}; "
+              f"J* {values[here]:.9f} and {values[other]:.9f}", flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--loss", type=float, nargs="+", help="compare lossy solves at these losses instead")
+    parser.add_argument("--four", action="store_true", help="the 4-D table instead")
+    parser.add_argument("--against", type=Path, help="time the 3-D solves against this checkout instead")
     args = parser.parse_args()
     if args.loss:
         loss_comparison(args.loss, args.repeat)
+        return
+    if args.four:
+        four_states()
+        return
+    if args.against:
+        three_states_against(args.against.resolve(), args.repeat)
         return
 
     paper = model_of("paper")

@@ -413,8 +413,8 @@ MUTANTS = (
         "lossy_kink_correction_with_equal_shares",
         "with losses the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, None)"),),
+          "normal_shares = bool(loss) or op.blocks is not None",
+          "normal_shares = op.blocks is not None"),),
         ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
     ),
     Mutant(
@@ -438,6 +438,30 @@ MUTANTS = (
         "with losses the box grows until the edge mass is 1e-3 of J/theta, as if the tail were not exact",
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
+    ),
+    Mutant(
+        "block_map_transposed",
+        "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
+        (("workers/grid_maps.py",
+          "moved = A[np.ix_(index, index)] @ nodes",
+          "moved = A[np.ix_(index, index)].T @ nodes"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "correlated_smoothing_along_the_wrong_axes",
+        "the correlated smoothing's kernel has its axes reversed (the noise of axis 0 on axis 3)",
+        (("workers/grid_maps.py",
+          "kernel = _density(offsets, spacing, noise, reach)",
+          "kernel = _density(offsets, spacing, noise[::-1, ::-1], reach)"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "four_d_kink_correction_with_equal_shares",
+        "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
+        (("workers/value_iteration.py",
+          "normal_shares = bool(loss) or op.blocks is not None",
+          "normal_shares = bool(loss)"),),
+        ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
 )
 

@@ -25,7 +25,8 @@ __all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "inte
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _IMAGINARY_RTOL = 1e-9  # an eigenvalue with |imag| below this (relative) is real
-_CORRELATED_REACH = 8.0  # the smoothing kernel's box, in marginal standard deviations per axis
+_CORRELATED_REACH = 6.0  # marginal standard deviations per axis: the kernel's box (J* of the batch reactor
+# at theta 0.1 agreed to 9 digits with 8, in 0.87 of the time)
 
 
 def along_axis(matrix, array: np.ndarray, axis: int) -> np.ndarray:
