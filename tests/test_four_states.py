@@ -9,9 +9,10 @@ import scipy.stats
 from scipy import ndimage
 
 from references import batch_reactor_plant, isotropic_plant, radial_J, refined_J, simulated_cost
+from test_value_iteration import _peak_bytes
 from workers.model import Plant, derive
-from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordinates, _Operator, least_grid,
-                                     memory_estimate, solve)
+from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordinates, least_grid, memory_estimate,
+                                     solve)
 
 
 def _rotation(n: int, seed: int = 3) -> np.ndarray:
@@ -159,16 +160,6 @@ def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_th
 
 
 # Grid rules and memory.
-
-def _peak_bytes(function):
-    import tracemalloc
-    tracemalloc.start()
-    try:
-        result = function()
-        return result, tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-
 
 MEMORY_CASES = [
     pytest.param(lambda: derive(isotropic_plant(4, 0.9)), 1.0, 21, id="isotropic, 1-D maps"),

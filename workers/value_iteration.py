@@ -28,6 +28,15 @@ an orthonormal basis V of R). On R, the grid coordinates z have their first r ax
 along range(Xi), whitened, and the other d - r axes along a complement, scaled by the
 spread that A carries into them (the d-step reachability Gramian); the convolution
 smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
+
+Four dimensions (MODEL.md section 10; d in BLOCK_DIMS, Xi nonsingular on R). z are
+block coordinates instead (``grid_maps.real_block_form``): A_white is block diagonal, so
+the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
+or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
+smoothing is one convolution with the correlated density by FFT
+(``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
+shares follow the send boundary's normal. A defective or ill-conditioned A keeps the
+whitened coordinates.
 """
 from __future__ import annotations
 
@@ -116,6 +125,13 @@ _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
     "and beyond the box h = const + e'He with H = loss (M + A'HA); the axes' kink corrections "
     "shared by the send boundary's normal, and the cells it crosses shared in the stationary pass"
+)
+
+
+_BLOCK_METHOD = (
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs): the interpolation "
+    "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
+    "boundary's normal"
 )
 
 
@@ -1447,6 +1463,15 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
+def _method(coordinates: _Coordinates, loss: float) -> str:
+    """``Solution.method``: how the solve was made."""
+    method = Solution.method
+    if coordinates.blocks is not None:
+        correlated = ", the noise correlated across them: smoothed by FFT" if coordinates.correlated else ""
+        method += _BLOCK_METHOD.format(correlated=correlated)
+    return method + (_LOSS_METHOD if loss else "")
+
+
 def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, seconds, resolved,
               wanted) -> Solution:
     theta, delay, n = problem.theta, problem.delay, problem.n
@@ -1466,7 +1491,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
         loss=problem.loss, rate=truncation.rate, tail=problem.tail,
-        **({"method": Solution.method + _LOSS_METHOD} if problem.loss else {}),
+        method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
