@@ -75,20 +75,28 @@ AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 With the kink correction (``_kink_correction``) J* is within 7e-5 of a grid 4 to 5
 times finer at this spacing where the no-send region's inradius is above 1 sd
-(measured on the systems of tests/test_regimes.py and the paper's example)."""
+(measured on the systems of tests/test_regimes.py and the paper's example). In 4-D
+(block coordinates, the normal's kink shares) on the isotropic plant a = 0.9, theta = 1
+(inradius 1.4 sd), box +-6 sd: 5.8e-5 off the radial reference at 0.5 sd, 4.5e-5 at
+0.4, 2.4e-5 at 0.33, for 1, 2 and 5 times the work."""
 
 RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
 spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
-an inradius of 0.2 standard deviations (measured as above)."""
+an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
+a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
+inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3; an inradius of
+0.3 sd (a = 1.2, theta = 0.3) stays about 3e-4 off within MAX_POINTS."""
 
 MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
 
 MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_000_000}
 """Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
-rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
+rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False.
+In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
+and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
 SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
