@@ -98,10 +98,13 @@ rules above ask for more, the grid is coarsened to fit and ``Solution.resolved``
 In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
 and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
-SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
-The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
+The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes.
+d = 4 keeps the whitened coordinates (not block ones) and the 3-D spacing, unmeasured:
+the batch reactor with its two outputs (Xi of rank 2 on R of dimension 4) needs 1.2 GB
+at theta 0.1 that way, so it is refused when its sweep is read."""
 
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
