@@ -28,6 +28,15 @@ an orthonormal basis V of R). On R, the grid coordinates z have their first r ax
 along range(Xi), whitened, and the other d - r axes along a complement, scaled by the
 spread that A carries into them (the d-step reachability Gramian); the convolution
 smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
+
+Four dimensions (MODEL.md section 10; d in BLOCK_DIMS, Xi nonsingular on R). z are
+block coordinates instead (``grid_maps.real_block_form``): A_white is block diagonal, so
+the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
+or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
+smoothing is one convolution with the correlated density by FFT
+(``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
+shares follow the send boundary's normal. A defective or ill-conditioned A keeps the
+whitened coordinates.
 """
 from __future__ import annotations
 
@@ -49,7 +58,7 @@ from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
-           "SingularNoiseError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM"]
+           "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
@@ -66,25 +75,36 @@ AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 With the kink correction (``_kink_correction``) J* is within 7e-5 of a grid 4 to 5
 times finer at this spacing where the no-send region's inradius is above 1 sd
-(measured on the systems of tests/test_regimes.py and the paper's example)."""
+(measured on the systems of tests/test_regimes.py and the paper's example). In 4-D
+(block coordinates, the normal's kink shares) on the isotropic plant a = 0.9, theta = 1
+(inradius 1.4 sd), box +-6 sd: 5.8e-5 off the radial reference at 0.5 sd, 4.5e-5 at
+0.4, 2.4e-5 at 0.33, for 1, 2 and 5 times the work."""
 
 RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
 spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
-an inradius of 0.2 standard deviations (measured as above)."""
+an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
+a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
+inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3; an inradius of
+0.3 sd (a = 1.2, theta = 0.3) stays about 3e-4 off within MAX_POINTS."""
 
 MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
 
 MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_000_000}
 """Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
-rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
+rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False.
+In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
+and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
-SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
-The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
+The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes.
+d = 4 keeps the whitened coordinates (not block ones) and the 3-D spacing, unmeasured:
+the batch reactor with its two outputs (Xi of rank 2 on R of dimension 4) needs 1.2 GB
+at theta 0.1 that way, so it is refused when its sweep is read."""
 
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
@@ -119,12 +139,33 @@ _LOSS_METHOD = (
 )
 
 
+_BLOCK_METHOD = (
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs): the interpolation "
+    "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
+    "boundary's normal"
+)
+
+
 class GridTooLargeError(WorkersError):
     """The requested or automatically chosen grid does not fit in memory."""
 
 
 class SingularNoiseError(WorkersError):
     """Xi = 0: the mismatch never leaves 0, so there is nothing to schedule."""
+
+
+class DimensionError(WorkersError):
+    """e moves in more than MAX_REACHABLE_DIM dimensions: no grid rules are set for it."""
+
+
+def dimension_refusal(reachable_dim: int, n: int) -> str | None:
+    """Why a plant whose error moves in ``reachable_dim`` dimensions (of n) is refused;
+    None when it is not."""
+    if reachable_dim <= MAX_REACHABLE_DIM:
+        return None
+    return (f"its estimation error moves in {reachable_dim} dimensions (n = {n}); value iteration "
+            f"supports at most {MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
+            f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (MODEL.md section 10)")
 
 
 @dataclass(frozen=True)
@@ -1076,7 +1117,8 @@ def solve(
     ValueError
         For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
         ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
-        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``.
+        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
+        ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
     """
     started = time.perf_counter()
     problem = problem_of(problem, theta, delay, loss)
@@ -1087,6 +1129,9 @@ def solve(
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     coordinates = _Coordinates(model, delay, problem.loss)
     d = coordinates.reachable_dim
+    refusal = dimension_refusal(d, model.n)
+    if refusal:
+        raise DimensionError(refusal)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
 
@@ -1429,6 +1474,15 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
+def _method(coordinates: _Coordinates, loss: float) -> str:
+    """``Solution.method``: how the solve was made."""
+    method = Solution.method
+    if coordinates.blocks is not None:
+        correlated = ", the noise correlated across them: smoothed by FFT" if coordinates.correlated else ""
+        method += _BLOCK_METHOD.format(correlated=correlated)
+    return method + (_LOSS_METHOD if loss else "")
+
+
 def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, seconds, resolved,
               wanted) -> Solution:
     theta, delay, n = problem.theta, problem.delay, problem.n
@@ -1448,7 +1502,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
         loss=problem.loss, rate=truncation.rate, tail=problem.tail,
-        **({"method": Solution.method + _LOSS_METHOD} if problem.loss else {}),
+        method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
