@@ -21,16 +21,14 @@ import scipy.linalg
 import xarray as xr
 
 from cluster import Cluster
+from references import batch_reactor_plant
 from server import ENV, Server
 from test_pages import browser, context, page  # noqa: F401 - the Chromium fixtures
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
 from service.plots import figure
 from service.sweepfile import SpecError, load_spec
-from workers.value_iteration import MAX_REACHABLE_DIM
 
-# until the 4-D solver lands, sweep files of four states are refused when validated
-needs_four_d = pytest.mark.skipif(MAX_REACHABLE_DIM < 4, reason="value iteration stops at 3-D")
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 THETAS = [0.2, 0.5]
 POINTS = 9
@@ -55,8 +53,6 @@ FOUR = {
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """FOUR run by a server on a cluster of a scheduler and two worker processes."""
-    if MAX_REACHABLE_DIM < 4:
-        pytest.skip(needs_four_d.kwargs["reason"])
     folder = tmp_path_factory.mktemp("four")
     with Cluster(folder / "cluster") as cluster:
         with Server(folder / "data", args=["--scheduler", cluster.address]) as server:
@@ -157,7 +153,6 @@ def test_the_page_shows_the_four_state_sweep_and_its_figures(served, http, page,
     (tmp_path / "four-states-value.png").write_bytes(value.content)
 
 
-@needs_four_d
 def test_cli_solve_prints_a_four_axis_grid(tmp_path):
     spec_path = tmp_path / "four.json"
     spec_path.write_text(json.dumps({**FOUR, "theta": [0.5]}))
@@ -192,26 +187,25 @@ def pendulum_on_cart(cart=0.5, mass=0.2, friction=0.1, length=0.3, inertia=0.006
     return np.array(A), np.array(B)
 
 
-BATCH_REACTOR = (
-    np.array([[1.38, -0.2077, 6.715, -5.676], [-0.5814, -4.29, 0, 0.675],
-              [1.067, 4.273, -6.654, 5.893], [0.048, 4.273, 1.343, -2.104]]),
-    np.array([[0, 0], [5.679, 0], [1.136, -3.146], [1.136, 0]]),
-)
-
-
-@pytest.mark.parametrize("name, continuous", [("batch_reactor", BATCH_REACTOR),
-                                              ("pendulum", pendulum_on_cart())])
-def test_the_examples_hold_their_plants_at_h_0_05(name, continuous):
-    document = json.loads((EXAMPLES / f"{name}.json").read_text())
+def test_the_batch_reactor_example_is_the_plant_the_solver_is_measured_on():
+    document = json.loads((EXAMPLES / "batch_reactor.json").read_text())
     (system,) = document["systems"]
-    A, B = zero_order_hold(*continuous, 0.05)
+    plant = batch_reactor_plant()  # held at h = 0.05 by tests/references.py, W = V = 0.01 I
+    for name in ("A", "B", "C", "W", "V", "Q", "R"):
+        np.testing.assert_allclose(system[name], getattr(plant, name), rtol=1e-8, atol=1e-10, err_msg=name)
+    assert "h = 0.05" in document["description"]
+
+
+def test_the_pendulum_example_is_the_tutorials_cart_held_at_h_0_05():
+    document = json.loads((EXAMPLES / "pendulum.json").read_text())
+    (system,) = document["systems"]
+    A, B = zero_order_hold(*pendulum_on_cart(), 0.05)
     np.testing.assert_allclose(system["A"], A, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(system["B"], B, rtol=1e-8, atol=1e-10)
     assert system["C"] == np.eye(4).tolist()
     assert "h = 0.05" in document["description"]
 
 
-@needs_four_d
 @pytest.mark.parametrize("name", ["batch_reactor", "pendulum"])
 def test_the_four_state_examples_validate(name):
     spec = load_spec(EXAMPLES / f"{name}.json")
