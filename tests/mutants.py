@@ -210,9 +210,9 @@ MUTANTS = (
         ("tests/test_value_iteration.py",),
     ),
     Mutant(
-        "four_states_accepted",
-        "a plant whose estimation error moves in 4 dimensions is accepted",
-        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 3\n", "MAX_REACHABLE_DIM = 4\n"),),
+        "five_states_accepted",
+        "a plant whose estimation error moves in 5 dimensions is accepted",
+        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 4\n", "MAX_REACHABLE_DIM = 5\n"),),
         ("tests/test_status.py",),
     ),
     Mutant(
@@ -413,8 +413,8 @@ MUTANTS = (
         "lossy_kink_correction_with_equal_shares",
         "with losses the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, None)"),),
+          "normal_shares = bool(loss) or op.blocks is not None",
+          "normal_shares = op.blocks is not None"),),
         ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
     ),
     Mutant(
@@ -539,6 +539,38 @@ MUTANTS = (
         (("service/jobs.py", 'if status == "running":\n                self.registry.set_status(sweep_id, "queued")',
           'if status == "running":\n                pass'),),
         ("tests/test_scale.py::test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are_identical",),
+    ),
+    Mutant(
+        "block_map_transposed",
+        "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
+        (("workers/grid_maps.py",
+          "moved = A[np.ix_(index, index)] @ nodes",
+          "moved = A[np.ix_(index, index)].T @ nodes"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "correlated_smoothing_along_the_wrong_axes",
+        "the correlated smoothing's kernel has its axes reversed (the noise of axis 0 on axis 3)",
+        (("workers/grid_maps.py",
+          "kernel = _density(offsets, spacing, noise, reach)",
+          "kernel = _density(offsets, spacing, noise[::-1, ::-1], reach)"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "four_d_kink_correction_with_equal_shares",
+        "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
+        (("workers/value_iteration.py",
+          "normal_shares = bool(loss) or op.blocks is not None",
+          "normal_shares = bool(loss)"),),
+        ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
+    ),
+    Mutant(
+        "four_state_slice_through_the_least_eMe",
+        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
+        (("service/plots.py",
+          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
+          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
+        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
     ),
 )
 

@@ -28,6 +28,15 @@ an orthonormal basis V of R). On R, the grid coordinates z have their first r ax
 along range(Xi), whitened, and the other d - r axes along a complement, scaled by the
 spread that A carries into them (the d-step reachability Gramian); the convolution
 smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
+
+Four dimensions (MODEL.md section 10; d in BLOCK_DIMS, Xi nonsingular on R). z are
+block coordinates instead (``grid_maps.real_block_form``): A_white is block diagonal, so
+the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
+or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
+smoothing is one convolution with the correlated density by FFT
+(``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
+shares follow the send boundary's normal. A defective or ill-conditioned A keeps the
+whitened coordinates.
 """
 from __future__ import annotations
 
@@ -37,52 +46,70 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 import scipy.interpolate
 import scipy.signal
-import scipy.sparse
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
+from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
+                               prefilter_adjoint, real_block_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
-           "SingularNoiseError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM"]
+           "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]
 
 MAX_MEMORY_BYTES = 2**30
 """Refuse grids whose operator would need more memory than this (bytes)."""
 
-MAX_REACHABLE_DIM = 3
+MAX_REACHABLE_DIM = 4
 """The largest dimension of the visited subspace R that the solver's rules are set for
-(AUTO_SPACING, RESOLVE, ...): n <= 3, or a larger plant whose noise reaches at most 3."""
+(AUTO_SPACING, RESOLVE, ...): n <= 4, or a larger plant whose noise reaches at most 4."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5}
+BLOCK_DIMS = (4,)
+"""Dimensions d solved in block coordinates (``grid_maps.real_block_form``): 4^d weights
+a node of a general cubic interpolation at Ae become 4 to 16 per block."""
+
+AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 With the kink correction (``_kink_correction``) J* is within 7e-5 of a grid 4 to 5
 times finer at this spacing where the no-send region's inradius is above 1 sd
-(measured on the systems of tests/test_regimes.py and the paper's example)."""
+(measured on the systems of tests/test_regimes.py and the paper's example). In 4-D
+(block coordinates, the normal's kink shares) on the isotropic plant a = 0.9, theta = 1
+(inradius 1.4 sd), box +-6 sd: 5.8e-5 off the radial reference at 0.5 sd, 4.5e-5 at
+0.4, 2.4e-5 at 0.33, for 1, 2 and 5 times the work."""
 
-RESOLVE = {1: 5, 2: 3, 3: 2}
+RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
 spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
-an inradius of 0.2 standard deviations (measured as above)."""
+an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
+a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
+inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3; an inradius of
+0.3 sd (a = 1.2, theta = 0.3) stays about 3e-4 off within MAX_POINTS."""
 
-MAX_REFINEMENT = {1: 100, 2: 6, 3: 2}
+MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
 
-MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000}
+MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_000_000}
 """Nodes an automatic grid may have, by d (the memory limit applies as well). Where the
-rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False."""
+rules above ask for more, the grid is coarsened to fit and ``Solution.resolved`` is False.
+In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
+and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
-SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.25, 0.5)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
-The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes."""
+The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes.
+d = 4 keeps the whitened coordinates (not block ones) and the 3-D spacing, unmeasured:
+the batch reactor with its two outputs (Xi of rank 2 on R of dimension 4) needs 1.2 GB
+at theta 0.1 that way, so it is refused when its sweep is read."""
 
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
+_FFT_ARRAYS = 4  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
 # With losses the quadratic tail is the value of sending beyond the box, exact but for
@@ -112,12 +139,33 @@ _LOSS_METHOD = (
 )
 
 
+_BLOCK_METHOD = (
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs): the interpolation "
+    "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
+    "boundary's normal"
+)
+
+
 class GridTooLargeError(WorkersError):
     """The requested or automatically chosen grid does not fit in memory."""
 
 
 class SingularNoiseError(WorkersError):
     """Xi = 0: the mismatch never leaves 0, so there is nothing to schedule."""
+
+
+class DimensionError(WorkersError):
+    """e moves in more than MAX_REACHABLE_DIM dimensions: no grid rules are set for it."""
+
+
+def dimension_refusal(reachable_dim: int, n: int) -> str | None:
+    """Why a plant whose error moves in ``reachable_dim`` dimensions (of n) is refused;
+    None when it is not."""
+    if reachable_dim <= MAX_REACHABLE_DIM:
+        return None
+    return (f"its estimation error moves in {reachable_dim} dimensions (n = {n}); value iteration "
+            f"supports at most {MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
+            f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (MODEL.md section 10)")
 
 
 @dataclass(frozen=True)
@@ -277,9 +325,8 @@ class _AxisMap:
     Both grids are multiples of ``spacing`` centred at 0, so the trapezoid rule is a
     discrete convolution with the sampled normal density (done by FFT, so a fine 1-D
     grid costs N log N, not N^2), and an unsmoothed axis is a shift. h is taken as 0
-    beyond the nodes. The cubic-spline prefilter P (mirror boundary) follows; its
-    transpose is D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation
-    matrix is symmetric.
+    beyond the nodes. The cubic-spline prefilter (mirror boundary) follows
+    (``grid_maps.prefilter_adjoint`` gives its transpose).
     """
 
     def __init__(self, nodes: int, outputs: int, spacing: float, smoothed: bool):
@@ -326,7 +373,7 @@ class _AxisMap:
     def forward(self, array: np.ndarray, axis: int) -> np.ndarray:
         """Node values along ``axis`` to spline coefficients on the output grid."""
         if self.dense is not None:
-            return _along_axis(self.dense, array, axis)
+            return along_axis(self.dense, array, axis)
         return self._forward(array, axis)
 
     def _forward(self, array: np.ndarray, axis: int) -> np.ndarray:
@@ -336,50 +383,8 @@ class _AxisMap:
     def adjoint(self, array: np.ndarray, axis: int) -> np.ndarray:
         """The transpose of ``forward``: output-grid values along ``axis`` to the nodes."""
         if self.dense is not None:
-            return _along_axis(self.dense_T, array, axis)
-        ends = (slice(None),) * axis + ([0, -1],)
-        scaled = np.array(array, dtype=float)
-        scaled[ends] *= 2.0
-        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
-        filtered[ends] *= 0.5
-        return self._convolved(filtered, axis, 2 * self.reach - self.shift, self.nodes)
-
-
-def _along_axis(matrix: np.ndarray, array: np.ndarray, axis: int) -> np.ndarray:
-    """``matrix`` applied along ``axis`` of ``array``."""
-    if axis == array.ndim - 1:
-        return array @ matrix.T
-    if axis == array.ndim - 2:
-        return matrix @ array
-    return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
-
-
-def _cubic_bspline(t: np.ndarray) -> np.ndarray:
-    t = np.abs(t)
-    return np.where(t < 1, 2 / 3 - t**2 + t**3 / 2, np.where(t < 2, (2 - t) ** 3 / 6, 0.0))
-
-
-def _interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.sparse.csr_matrix:
-    """Sparse B with (B c)[q] = the cubic B-spline with coefficients c at positions[:, q].
-
-    ``positions`` are fractional indices into an array of ``out_shape``, at least two
-    nodes inside it, so no boundary rule is needed.
-    """
-    n, count = positions.shape
-    size = math.prod(out_shape)
-    index_type = np.int32 if max(size, count) * 4**n < 2**31 else np.int64
-    base = np.floor(positions).astype(index_type) - 1
-    columns = np.zeros((count, 1), dtype=index_type)
-    values = np.ones((count, 1))
-    offsets = np.arange(4, dtype=index_type)
-    for axis in range(n):
-        index = base[axis][:, None] + offsets[None, :]
-        weight = _cubic_bspline(positions[axis][:, None] - index)
-        columns = (columns[:, :, None] * index_type(out_shape[axis]) + index[:, None, :]).reshape(count, -1)
-        values = (values[:, :, None] * weight[:, None, :]).reshape(count, -1)
-    # Every row has 4^n entries, already in column order: the CSR arrays directly.
-    row_starts = np.arange(0, columns.size + 1, columns.shape[1], dtype=index_type)
-    return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
+            return along_axis(self.dense_T, array, axis)
+        return self._convolved(prefilter_adjoint(array, axis), axis, 2 * self.reach - self.shift, self.nodes)
 
 
 def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
@@ -418,6 +423,10 @@ class _Coordinates:
         H in z: beyond the box h = const + z'Hz; None without losses.
     from_z : ndarray, shape (n, d)
         V T: e of a point z.
+    blocks : tuple of tuple of int, or None
+        For d in BLOCK_DIMS: the blocks of A_white = T^-1 A T (``real_block_form``).
+    noise_white : ndarray, shape (d, d)
+        The covariance of xi in z; ``correlated`` says whether it is not diagonal.
     """
 
     def __init__(self, model: Model, delay: str, loss: float = 0.0):
@@ -448,7 +457,13 @@ class _Coordinates:
         self.Xi = (self.Xi + self.Xi.T) / 2
         self.weight = V.T @ weight @ V
         self.weight = (self.weight + self.weight.T) / 2
-        if r == d:
+        # Block coordinates (``real_block_form``) when d is in BLOCK_DIMS; else, and for
+        # a defective A, the whitened ones.
+        self.blocks = None
+        form = real_block_form(self.A, self.Xi) if r == d and d in BLOCK_DIMS else None
+        if form is not None:
+            self.T, self.blocks = form
+        elif r == d:
             self.T = _symmetric_sqrt(self.Xi)
         else:
             eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
@@ -467,6 +482,18 @@ class _Coordinates:
         self.to_z = self.T_inv @ V.T
         self.from_z = V @ self.T
         self.A_white = self.T_inv @ self.A @ self.T
+        # the covariance of xi in z: I on the first r axes, 0 on the others (whitened), or
+        # correlated across the blocks (block coordinates)
+        self.noise_white = np.diag(np.asarray(self.smoothed, dtype=float))
+        if self.blocks is not None:
+            within = np.zeros((d, d), dtype=bool)
+            for block in self.blocks:
+                within[np.ix_(block, block)] = True
+            self.A_white = np.where(within, self.A_white, 0.0)  # exact, but for rounding
+            noise = self.T_inv @ self.Xi @ self.T_inv.T
+            self.noise_white = (noise + noise.T) / 2
+        off_diagonal = self.noise_white - np.diag(np.diag(self.noise_white))
+        self.correlated = bool(np.abs(off_diagonal).max() > 1e-12)
         self.weight_white = self.T.T @ self.weight @ self.T
         self.weight_white = (self.weight_white + self.weight_white.T) / 2
         # Beyond the box h = const + z'Hz (MODEL.md section 8); R is A-invariant, so H
@@ -488,14 +515,28 @@ class _Coordinates:
         return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
 
 
-def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple) -> int:
+def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False) -> int:
     """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
-    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D, 2-D and 3-D
-    (tests/test_value_iteration.py checks it)."""
+    tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D to 4-D
+    (tests/test_value_iteration.py and tests/test_four_states.py check it).
+
+    ``blocks`` (of ``real_block_form``) for block coordinates, ``correlated`` for the
+    correlated smoothing by FFT."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
-    interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     arrays = nodes * 8 * 12 + outputs * 8 * 4
+    if blocks is None:
+        interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
+    else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
+        interpolation = 2 * outputs * 8
+        for block in blocks:
+            rows = math.prod(shape[i] for i in block)
+            interpolation += rows * 4 ** len(block) * (16 if len(block) == 1 else 24)
+    if correlated:
+        lengths = [scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + reach + 1, 2 * reach + 1), real=True)
+                   for k, o, reach in ((k, o, int(math.ceil(_CORRELATED_REACH / step)))
+                                       for k, o, step in zip(shape, out_shape, spacing))]
+        return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
         if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
@@ -536,7 +577,8 @@ class _Operator:
         A_white = coordinates.A_white
         self.out_center = _out_center(A_white, self.half_width, self.spacing)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
-        need = memory_estimate(self.shape, self.out_shape, self.spacing)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
+                               correlated=coordinates.correlated)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
@@ -544,12 +586,21 @@ class _Operator:
                 f"{_format_box(self.half_width)} sd of xi) needs about {_format_bytes(need)}, "
                 f"over the limit of {_format_bytes(max_memory)}"
             )
-        self.maps = [
-            _AxisMap(k, out, d, smoothed)
-            for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
-        ]
-        # F(0): the output at z = 0, exact (no interpolation needed there).
-        self.at_zero = [m.at_zero for m in self.maps]
+        # The smoothing: separable (axis maps) when xi's axes are uncorrelated in z, else
+        # one correlated convolution (block coordinates).
+        self.maps, self.smoothing = [], None
+        if coordinates.correlated:
+            self.smoothing = CorrelatedSmoothing(self.shape, self.out_shape, self.spacing, coordinates.noise_white)
+            # F(0): the output at z = 0, exact (no interpolation needed there), by node
+            self.restart = self.smoothing.at_zero
+        else:
+            self.maps = [
+                _AxisMap(k, out, d, smoothed)
+                for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
+            ]
+            # F(0) as above, per axis
+            self.at_zero = [m.at_zero for m in self.maps]
+            self.restart = functools.reduce(np.multiply.outer, self.at_zero)
         mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
         self.quad = np.einsum(
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
@@ -561,7 +612,8 @@ class _Operator:
         if self.tail is not None:
             moved = A_white @ mesh
             self.tail_nodes = np.einsum("iq,ij,jq->q", mesh, self.tail, mesh).reshape(self.shape)
-            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank]))
+            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank])
+                                    if not coordinates.correlated else np.trace(self.tail @ coordinates.noise_white))
             self.tail_moved = np.einsum("iq,ij,jq->q", moved, self.tail, moved).reshape(self.shape) \
                 + self.tail_noise
         self.center = tuple(k // 2 for k in self.shape)
@@ -569,10 +621,15 @@ class _Operator:
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
-        self.interpolation = _interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
-                                                   self.out_shape)
-        self.interpolation_T = self.interpolation.T
-        self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
+        self.blocks = None
+        if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
+            self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
+                                             self.out_center, self.out_shape)
+        else:
+            self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
+                                                      self.out_shape)
+            self.interpolation_T = self.interpolation.T
+            self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
         # For points e off the grid: output-grid positions straight from e, and the
         # spline's valid range (its 4 x ... x 4 support inside the output grid).
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
@@ -592,6 +649,8 @@ class _Operator:
         array = h - h_out
         if self.tail is not None:
             array = array - self.tail_nodes
+        if self.smoothing is not None:
+            return h_out + self.smoothing.forward(array)
         for axis, axis_map in enumerate(self.maps):
             array = axis_map.forward(array, axis)
         return h_out + array
@@ -600,7 +659,9 @@ class _Operator:
         value = h - h_out
         if self.tail is not None:
             value = value - self.tail_nodes
-        for weights in reversed(self.at_zero):  # contract the last axis each time
+        if self.smoothing is not None:
+            value = np.vdot(self.restart, value)
+        for weights in reversed(self.at_zero if self.smoothing is None else ()):  # the last axis each time
             value = value @ weights
         if self.tail is not None:
             return float(h_out + value + self.tail_noise)
@@ -616,7 +677,11 @@ class _Operator:
         return np.einsum("...i,ij,...j->...", z, self.tail, z)
 
     def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
-        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them)."""
+        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them,
+        but for block coordinates, whose maps are cheap)."""
+        if self.blocks is not None:
+            values = self.blocks.values(coefficients)
+            return values if self.tail is None else values + self.tail_moved
         half = self.interpolation @ coefficients.ravel()
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
@@ -624,6 +689,8 @@ class _Operator:
     def _spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
         ``mass`` on the nodes: where it lands on the output grid."""
+        if self.blocks is not None:
+            return self.blocks.spread(mass)
         landed = self.interpolation_T @ mass.ravel()[:self.half]
         # The mirrored nodes land mirrored; the centre is its own mirror.
         mirrored = (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]
@@ -678,9 +745,7 @@ class _Operator:
         restart law. The stationary law is kept in ``stationary``, and its attempt rate
         in ``rate``.
         """
-        restart = self.at_zero[0]
-        for w in self.at_zero[1:]:
-            restart = np.multiply.outer(restart, w)
+        restart = self.restart
         mass = restart.copy() if start is None else start
         out = 1.0 - mass.sum()
         waiting = ~send
@@ -696,6 +761,8 @@ class _Operator:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
             adjoint = self._spread(moving)
+            if self.smoothing is not None:
+                adjoint = self.smoothing.adjoint(adjoint)
             for axis, axis_map in enumerate(self.maps):
                 adjoint = axis_map.adjoint(adjoint, axis)
             new_mass = restarting * restart + adjoint
@@ -844,6 +911,9 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     loss = op.coordinates.loss
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
+    # the normal's shares with losses, and in block coordinates (the lossless solver's
+    # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
+    normal_shares = bool(loss) or op.blocks is not None
     for iteration in range(1, max_iter + 1):
         coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -868,7 +938,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
                 # (the normal's shares with losses; loss 0 keeps the lossless rule)
-                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if loss else None)
+                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if normal_shares else None)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
@@ -1050,7 +1120,8 @@ def solve(
     ValueError
         For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
         ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
-        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``.
+        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
+        ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
     """
     started = time.perf_counter()
     problem = problem_of(problem, theta, delay, loss)
@@ -1061,6 +1132,9 @@ def solve(
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
     coordinates = _Coordinates(model, delay, problem.loss)
     d = coordinates.reachable_dim
+    refusal = dimension_refusal(d, model.n)
+    if refusal:
+        raise DimensionError(refusal)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
 
@@ -1191,7 +1265,7 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
-    return memory_estimate(shape, out_shape, used)
+    return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated)
 
 
 def _within(widths: np.ndarray, grown: np.ndarray, fits) -> np.ndarray:
@@ -1403,6 +1477,15 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
+def _method(coordinates: _Coordinates, loss: float) -> str:
+    """``Solution.method``: how the solve was made."""
+    method = Solution.method
+    if coordinates.blocks is not None:
+        correlated = ", the noise correlated across them: smoothed by FFT" if coordinates.correlated else ""
+        method += _BLOCK_METHOD.format(correlated=correlated)
+    return method + (_LOSS_METHOD if loss else "")
+
+
 def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, seconds, resolved,
               wanted) -> Solution:
     theta, delay, n = problem.theta, problem.delay, problem.n
@@ -1422,7 +1505,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
         loss=problem.loss, rate=truncation.rate, tail=problem.tail,
-        **({"method": Solution.method + _LOSS_METHOD} if problem.loss else {}),
+        method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
     for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):

@@ -187,6 +187,7 @@ def data(
     g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
     g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
     g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
+    g3: Annotated[list[int] | None, Query(description="grid positions along g3 (n = 4)")] = None,
     budget: Annotated[list[float] | None, Query(description="channel budgets, nearest")] = None,
     slots: Annotated[list[int] | None, Query(description="channel slot counts m")] = None,
     channel_policy: Annotated[list[str] | None, Query(description="channel scheduler names")] = None,
@@ -196,9 +197,10 @@ def data(
     (``system=paper&theta=0.2&policy=voi``; theta nearest; a channel's
     ``slots=1&channel_policy=voi_index``, budget nearest). A sweep with templates is
     also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
-    systems whose values are nearest. Cells not done are null. One system selected comes
-    in its own shape: without the grid dims it lacks and the matrix padding of larger
-    systems (``storage.dataset.unpadded``)."""
+    systems whose values are nearest. Cells not done are null. The grid dims are the
+    dataset's own, ``g0`` .. ``g{n-1}``, selected by position like ``k``. One system
+    selected comes in its own shape: without the grid dims it lacks and the matrix padding
+    of larger systems (``storage.dataset.unpadded``)."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
     selected = unpadded(_selected(request, store, variable))
