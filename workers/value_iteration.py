@@ -1464,16 +1464,20 @@ def _display_grid(op: _Operator, n: int) -> tuple:
     lies inside the solved box (all of it when Xi is diagonal), with its nodes.
 
     When R is a proper subspace, an axis of e orthogonal to R gets the largest width
-    of the others (the solution is constant along it), and every axis max(points).
+    of the others (the solution is constant along it), and every axis max(points), or
+    fewer, so that the grid has no more points than the solver's (or 101^2).
     """
     bounding = np.abs(op.T) @ np.asarray(op.half_width)
     bounding = np.where(bounding > 1e-12 * bounding.max(), bounding, bounding.max())
     e_half_width = bounding * np.min(np.asarray(op.half_width) / (np.abs(op.T_inv) @ bounding))
     if len(op.shape) == n:
         shape = op.shape
-    else:
+    else:  # no more points than the solver's nodes (35^5 for a 35^4 grid took 70 s to fill)
         points = min(max(op.shape), 101)
-        shape = (points + 1 - points % 2,) * n
+        points += 1 - points % 2
+        while points > 5 and points**n > max(math.prod(op.shape), 101**2):
+            points -= 2
+        shape = (points,) * n
     return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
 
 
