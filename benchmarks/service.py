@@ -30,6 +30,11 @@ Phases (rows of the table):
    after each measurement: a row measured while it was not running says so.
 3. two running: /health polled by one client every ``--poll-interval`` seconds while
    two such sweeps run, the data clients off. Target: p99 <= 50 ms.
+4. page: the finished sweep's page (``/sweeps/{id}/page``, its HTML) fetched
+   ``--page-loads`` times by one client, still with two sweeps running; then each of its
+   five figures fetched twice, the first render and the copy kept since. Targets: the
+   page p99 <= 300 ms; a figure's second fetch is its kept copy (no render: under a tenth
+   of the first).
 
 Baselines, in the same run, for each phase:
 
@@ -281,6 +286,24 @@ def over_http(pool, server: Server, paths, clients: int, requests: int, seconds:
     return outcome
 
 
+def fetch_times(url: str, paths: list[str], repeat: int = 1) -> dict:
+    """One client fetching each path ``repeat`` times in turn, timing each answer."""
+    latencies, errors = [], []
+    started = time.perf_counter()
+    with httpx.Client(base_url=url, timeout=120) as http:
+        for path in paths * repeat:
+            begun = time.perf_counter()
+            response = http.get(path)
+            latencies.append(time.perf_counter() - begun)
+            if response.status_code != 200:
+                errors.append(f"{path}: HTTP {response.status_code}")
+    return {"latencies": latencies, "errors": errors, "unmade": 0,
+            "wall": time.perf_counter() - started, "clients": 1}
+
+
+FIGURES = ("value", "thresholds", "costs", "tradeoff", "excess")
+
+
 def direct(path: Path, chosen: list[dict], fresh: bool) -> dict:
     """The selections read here, one after another, on one store or a fresh one per read."""
     reused = ZarrStore(path)
@@ -397,6 +420,7 @@ def main(argv=None) -> int:
     parser.add_argument("--running-closed-loop", metavar="TRIALSxHORIZON",
                         help="closed loop of the running sweeps (the paper's 200x2000; quick 100x1000; "
                              "'none')")
+    parser.add_argument("--page-loads", type=int, help="loads of the sweep's page in phase 4 (50; quick 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the selections")
     parser.add_argument("--quick", action="store_true", help="small counts: under a minute")
     args = parser.parse_args(argv)
@@ -405,6 +429,7 @@ def main(argv=None) -> int:
     seconds = args.phase_seconds or (15.0 if quick else 120.0)
     polls = args.health_polls or (200 if quick else 1000)
     direct_count = args.direct or (100 if quick else 400)
+    page_loads = args.page_loads or (10 if quick else 50)
     running_trials = args.running_trials or (1000 if quick else 2000)
     running_horizon = args.running_horizon or (500 if quick else 1000)
     closed_loop = trials_by_horizon(args.running_closed_loop or ("100x1000" if quick else "200x2000"))
@@ -499,6 +524,24 @@ def main(argv=None) -> int:
             lines.append(row("", "baseline: /health, one client polling, no sweep running",
                              idle_health))
 
+            # phase 4: the finished sweep's page and its figures, two sweeps still running
+            page, valid_page, _, _ = while_running(
+                lambda: fetch_times(url, [f"/sweeps/{finished_id}/page"], page_loads),
+                running_id, second_id)
+            figures, valid_figures, _, _ = while_running(
+                lambda: fetch_times(url, [f"/sweeps/{finished_id}/plots/{kind}.png"
+                                          for kind in FIGURES], 2), running_id, second_id)
+            first = {"latencies": figures["latencies"][:len(FIGURES)], "errors": figures["errors"],
+                     "unmade": 0, "wall": sum(figures["latencies"][:len(FIGURES)]), "clients": 1}
+            again = {"latencies": figures["latencies"][len(FIGURES):], "errors": [], "unmade": 0,
+                     "wall": sum(figures["latencies"][len(FIGURES):]), "clients": 1}
+            kept = stats(again)["max"] < 0.1 * stats(first)["p50"]
+            lines.append(row("4 page", "the finished sweep's page (HTML), one client", page,
+                             {"p99": 300, "errors": 0}, valid_page))
+            lines.append(row("", "its five figures, first render", first, valid=valid_figures))
+            lines.append(row("", "its five figures, fetched again", again, valid=valid_figures,
+                             note=" (the kept copy)" if kept else " (NOT the kept copy: rendered again)"))
+
             for sweep_id in (running_id, second_id):
                 httpx.delete(f"{url}/sweeps/{sweep_id}", timeout=30)
             progress = after[0]["progress"]
@@ -507,7 +550,8 @@ def main(argv=None) -> int:
                                ("phase 1 direct, fresh", finished_fresh),
                                ("phase 2 /data", running_http), ("phase 2 /health", running_health),
                                ("phase 2 direct, fresh", running_fresh),
-                               ("phase 3 /health", two_health)):
+                               ("phase 3 /health", two_health), ("phase 4 page", page),
+                               ("phase 4 figures", figures)):
             notes += first_errors(label, outcome)
 
     mc = PAPER["monte_carlo"]

@@ -23,6 +23,7 @@ from service.cluster import ClusterWatch
 from service.config import Settings
 from service.deps import require_token
 from service.jobs import DataRootLock, Sweeps
+from service.reads import Reads, Records
 from service.routes import data, docs, health, pages, plots, sweeps
 from service.routes.sweeps import _problems
 from service.security import FailedLogins, TrustedHosts
@@ -46,6 +47,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             cluster = ClusterWatch(settings.scheduler, settings.workers)
             try:
                 app.state.cluster = cluster
+                app.state.records = Records(registry)
+                app.state.reads = Reads(settings.read_cache_bytes)
                 app.state.sweeps = Sweeps(registry, root, cluster,
                                           max_running=settings.max_running, limits=settings.limits,
                                           scheduler_timeout=settings.scheduler_timeout)

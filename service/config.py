@@ -14,6 +14,7 @@ No other module reads the environment; the CLI's flags override these fields.
 | VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
 | VOI_SWEEP_URL | ``url``: the API the CLI's submit, status, list and cancel talk to |
 | VOI_SWEEP_SCHEDULER_TIMEOUT | ``scheduler_timeout``: seconds a sweep waits for a lost scheduler |
+| VOI_SWEEP_READ_CACHE_BYTES | ``read_cache_bytes``: finished sweeps' variables kept decoded |
 | VOI_SWEEP_MAX_SYSTEMS, _THETAS, _GRID_POINTS, _STEPS, _BODY_BYTES | ``Limits`` |
 """
 from __future__ import annotations
@@ -93,6 +94,9 @@ class Settings(Limits, BaseSettings):
     scheduler_timeout : float
         VOI_SWEEP_SCHEDULER_TIMEOUT: seconds a running sweep waits for a lost (or not yet
         started) Dask scheduler to answer before it fails with that reason.
+    read_cache_bytes : int
+        VOI_SWEEP_READ_CACHE_BYTES: bytes of succeeded sweeps' variables each API process
+        keeps decoded in memory for the REST reads (``service.reads``); 0 keeps none.
     """
 
     model_config = SettingsConfigDict(env_prefix="VOI_SWEEP_", extra="ignore",
@@ -109,6 +113,7 @@ class Settings(Limits, BaseSettings):
     max_running: int = Field(default=2, ge=1)
     url: str = "http://127.0.0.1:8000"
     scheduler_timeout: float = Field(default=120.0, gt=0)
+    read_cache_bytes: int = Field(default=256 * 2**20, ge=0)
 
     @field_validator("data", mode="before")
     @classmethod

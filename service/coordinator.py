@@ -113,6 +113,7 @@ def connect(address: str | None = None, workers: int | None = None) -> tuple[Cli
     cluster = LocalCluster(
         n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
         dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
+        preload=["service.worker_priority"],  # the workers yield the cores to this process
     )
     return Client(cluster), True
 

@@ -10,49 +10,60 @@ from fastapi import Depends, Path, Request
 from service.config import Settings
 from service.errors import NotFound, PayloadTooLarge, TooManyRequests, Unauthorized, UnsupportedMediaType
 from service.jobs import Sweeps
+from service.reads import Reads
 from service.security import same_secret, session_valid
-from storage import Registry, SweepRecord, ZarrStore
+from storage import Registry, ResultStore, SweepRecord
 
-__all__ = ["SESSION_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "RecordDep", "StoreDep",
-           "SweepId", "BodyDep", "authorized", "signed_in", "token_is_right", "require_token"]
+__all__ = ["SESSION_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "ReadsDep", "RecordDep",
+           "StoreDep", "SweepId", "BodyDep", "authorized", "signed_in", "token_is_right",
+           "require_token"]
 
 SESSION_COOKIE = "voi_sweep_session"
 """The page's session (``service.security.session_cookie``), set by the login."""
 
 
-def _settings(request: Request) -> Settings:
+# Dependencies that only look in memory are async: FastAPI runs a sync one in the
+# threadpool, a hand-over that costs more than the lookup.
+
+async def _settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def _sweeps(request: Request) -> Sweeps:
+async def _sweeps(request: Request) -> Sweeps:
     return request.app.state.sweeps
 
 
-def _registry(request: Request) -> Registry:
+async def _registry(request: Request) -> Registry:
     return request.app.state.sweeps.registry
+
+
+async def _reads(request: Request) -> Reads:
+    return request.app.state.reads
 
 
 SettingsDep = Annotated[Settings, Depends(_settings)]
 SweepsDep = Annotated[Sweeps, Depends(_sweeps)]
 RegistryDep = Annotated[Registry, Depends(_registry)]
+ReadsDep = Annotated[Reads, Depends(_reads)]
 SweepId = Annotated[uuid.UUID, Path(description="the sweep's id, a UUID")]
 
 
-def _record(sweep_id: SweepId, registry: RegistryDep) -> SweepRecord:
-    return registry.get(sweep_id)
+def _record(sweep_id: SweepId, request: Request) -> SweepRecord:
+    # kept for an ended sweep, and checked against the registry at each read
+    return request.app.state.records.get(sweep_id)
 
 
 RecordDep = Annotated[SweepRecord, Depends(_record)]
 
 
-def _store(record: RecordDep, sweeps: SweepsDep) -> ZarrStore:
+def _store(record: RecordDep, sweeps: SweepsDep) -> ResultStore:
     store = sweeps.store(record.id)
     if not store.exists():
         raise NotFound(f"sweep {record.id} has no data yet")
     return store
 
 
-StoreDep = Annotated[ZarrStore, Depends(_store)]
+StoreDep = Annotated[ResultStore, Depends(_store)]
 
 
 def token_is_right(request: Request, settings: Settings, offered: str) -> bool:
@@ -100,7 +111,7 @@ def authorized(request: Request, settings: Settings) -> bool:
     return signed_in(request, settings)
 
 
-def require_token(request: Request, settings: SettingsDep) -> None:
+async def require_token(request: Request, settings: SettingsDep) -> None:
     """Refuse with 401 unless ``authorized``."""
     if not authorized(request, settings):
         raise Unauthorized("this server needs a token: send 'Authorization: Bearer <token>'")

@@ -53,11 +53,19 @@ _MAX_STORED_ERRORS = 200
 """Failed cells recorded per sweep in the registry; the store keeps them all."""
 
 
-def _disk_full(error: BaseException) -> bool:
-    """Whether ``error`` says the disk is full: ENOSPC or EDQUOT, or SQLite's SQLITE_FULL."""
-    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
-        return True
-    return isinstance(error, sqlite3.OperationalError) and "full" in str(error)
+def _disk_full(error: BaseException | None) -> bool:
+    """Whether ``error``, or an error that caused it, is a full disk: an OSError with
+    ENOSPC or EDQUOT, or SQLite's SQLITE_FULL (by their codes, not their messages)."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if isinstance(error, sqlite3.Error) and \
+                getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL:
+            return True
+        error = error.__cause__ or error.__context__
+    return False
 
 
 class DataRootBusy(ServiceError):
@@ -170,6 +178,7 @@ class Sweeps:
         self._running: dict[uuid.UUID, _Running] = {}
         self._closed = False
         self._stores: dict[uuid.UUID, ZarrStore] = {}
+        self._stores_lock = threading.Lock()  # readers' own: _lock is held across registry writes
         cluster.on_loss(self._interrupt_all)
 
     def store(self, sweep_id: uuid.UUID) -> ZarrStore:
@@ -178,23 +187,23 @@ class Sweeps:
         One object per sweep, kept for the next request: it holds the opened metadata
         and arrays, which cost some 20 ms to open again.
         """
-        with self._lock:
+        with self._stores_lock:
             store = self._stores.pop(sweep_id, None) or ZarrStore(self.root.store_path(sweep_id))
             self._stores[sweep_id] = store  # most recently used last
             while len(self._stores) > _STORES_KEPT:
                 self._stores.pop(next(iter(self._stores)))
             return store
 
+    # Read without the lock, which _start_queued holds across registry writes: /health
+    # reads this on the event loop. One dict operation is atomic.
     @property
     def running(self) -> int:
-        with self._lock:
-            return len(self._running)
+        return len(self._running)
 
     def writing(self, sweep_id: uuid.UUID) -> bool:
         """Whether the sweep's coordinator may still write to its store (it runs on for
         a moment after a cancel, until its cells in flight are done)."""
-        with self._lock:
-            return sweep_id in self._running
+        return sweep_id in self._running
 
     def submit(self, document: Mapping[str, Any] | bytes) -> SweepRecord:
         """Validate a sweep file, register it, lay out its store, and queue it.
@@ -252,7 +261,7 @@ class Sweeps:
             running = self._running.get(sweep_id)
         if running is not None:
             running.thread.join(timeout)
-        with self._lock:
+        with self._stores_lock:
             self._stores.pop(sweep_id, None)
         self.root.purge(sweep_id)
         self.registry.delete(sweep_id)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import threading
 import uuid
 from collections.abc import Mapping
 from contextlib import contextmanager
@@ -149,6 +150,7 @@ class Registry:
     def __init__(self, path: str | Path, *, timeout: float = 10.0):
         self.path = Path(path)
         self.timeout = timeout
+        self._kept = threading.local()  # a read connection per thread, for ``stamp``
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connection() as connection:
             # WAL is a property of the file: set once, kept across connections
@@ -231,6 +233,28 @@ class Registry:
         """The sweep's record; ``SweepNotFound`` if there is none."""
         with self._connection() as connection:
             return self._record(self._row(connection, parse_sweep_id(sweep_id)))
+
+    def stamp(self, sweep_id: uuid.UUID) -> tuple:
+        """What changes whenever the sweep's record changes, read in some microseconds.
+
+        Every column that changes after ``add`` (status, progress, times, the count of
+        errors' text), on a connection kept per thread: a read in WAL mode sees every
+        commit of any process, and waits for none.
+
+        Raises
+        ------
+        SweepNotFound
+        """
+        connection = getattr(self._kept, "connection", None)
+        if connection is None:
+            connection = self._kept.connection = sqlite3.connect(
+                self.path, timeout=self.timeout, isolation_level=None)
+        row = connection.execute(
+            "SELECT status, done, total, failed, started_at, finished_at, length(errors) "
+            "FROM sweeps WHERE id = ?", (str(sweep_id),)).fetchone()
+        if row is None:
+            raise SweepNotFound(str(sweep_id))
+        return row
 
     def list(self, *, status: str | None = None, limit: int = 50,
              offset: int = 0) -> list[SweepRecord]:

@@ -24,8 +24,9 @@ are padded with NaN; longer arrays are refused (see ``storage.dataset``).
 """
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping
+from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,9 @@ from storage.errors import StoreError
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
 
 CellValues = Mapping[str, Any] | xr.Dataset
+
+# Key segments zarr writes: names of arrays and groups, chunk indices, zarr.json.
+_KEY_SEGMENT = re.compile(r"[A-Za-z0-9_\-.]+")
 
 
 @dataclass(frozen=True)
@@ -273,6 +277,38 @@ class ResultStore(ABC):
         done = done.load()
         values = variable.isel(indexers).load()
         return values.where(done, False if values.dtype == bool else np.nan)
+
+    @abstractmethod
+    def version(self) -> Hashable:
+        """What changes whenever the dataset's attributes change (``update_attrs``,
+        ``finalize``), read afresh at each call: equal values mean the same attributes.
+
+        A store whose ``status`` is "succeeded" holds the same values for as long as its
+        version stays the same (a writer sets ``status`` first), which is what lets a
+        reader keep them (``service.reads``).
+        """
+
+    def read_key(self, key: str) -> bytes:
+        """The bytes of one key of the dataset laid out as a Zarr v3 store, with its
+        metadata consolidated (``zarr.json``, ``cost/c/0/0/0``, ...), so that
+        ``xr.open_zarr(url, zarr_format=3, consolidated=True)`` reads it over HTTP.
+
+        Only plain segments are keys: no ``..``, no hidden or temporary files.
+
+        Raises
+        ------
+        KeyError
+            For a missing key, or one that is not a key of this store.
+        """
+        segments = key.split("/")
+        if not key or any(not s or s.startswith(".") or not _KEY_SEGMENT.fullmatch(s)
+                          for s in segments):
+            raise KeyError(key)
+        return self._key_bytes(segments)
+
+    @abstractmethod
+    def _key_bytes(self, segments: list[str]) -> bytes:
+        """The bytes of the key of these plain segments; KeyError if there is none."""
 
     @abstractmethod
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:

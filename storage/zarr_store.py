@@ -42,7 +42,6 @@ import asyncio
 import functools
 import math
 import os
-import re
 import shutil
 import tempfile
 import threading
@@ -61,9 +60,6 @@ from storage.remote import Remote, is_url, local_path
 from storage.store import ResultStore, Schema
 
 __all__ = ["ZarrStore"]
-
-# Key segments zarr writes: names of arrays and groups, chunk indices, zarr.json.
-_KEY_SEGMENT = re.compile(r"[A-Za-z0-9_\-.]+")
 
 # Chunks smaller than this are stored uncompressed: compressing eight bytes only costs.
 _COMPRESS_FROM_BYTES = 1024
@@ -99,7 +95,7 @@ class ZarrStore(ResultStore):
         self._write_lock = threading.Lock()
         self._cached_schema: Schema | None = None
         self._arrays: dict[str, Any] = {}
-        self._lazy: tuple[int, xr.Dataset] | None = None
+        self._lazy: tuple[Any, xr.Dataset] | None = None
 
     def __repr__(self) -> str:
         return f"ZarrStore({str(self.path)!r})"
@@ -188,6 +184,8 @@ class ZarrStore(ResultStore):
         _quiet_consolidate(path)
 
     def _schema(self) -> Schema:
+        if self._cached_schema is not None:  # readers take no lock once it is read
+            return self._cached_schema
         with self._lock:
             if self._cached_schema is None:
                 if not self.exists():
@@ -248,57 +246,49 @@ class ZarrStore(ResultStore):
             dataset[name] = variable.where(done, fill)
         return dataset
 
+    def version(self) -> tuple | str:
+        """The root ``zarr.json``'s stamp: its time, inode and size here (``update_attrs``
+        replaces the file, so one within a tick of the clock still changes the inode), its
+        ETag at a URL."""
+        try:
+            if self._remote:
+                return self._remote.stamp("zarr.json")
+            stat = (self.path / "zarr.json").stat()
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no store at {self.path}; create it first") from None
+        return (stat.st_mtime_ns, stat.st_ino, stat.st_size)
+
     def lazy(self) -> xr.Dataset:
         """The store opened without reading data, reused until its metadata changes.
 
         Chunks are read from disk whenever values are used (nothing is cached), so a
-        reader of a running sweep sees each cell as it lands.
+        reader of a running sweep sees each cell as it lands. No lock: two readers that
+        find the metadata changed both open it, and the last one's is kept.
         """
-        try:
-            stamp = (self._remote.stamp("zarr.json") if self._remote
-                     else (self.path / "zarr.json").stat().st_mtime_ns)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"no store at {self.path}; create it first") from None
-        with self._lock:
-            if self._lazy is None or self._lazy[0] != stamp:
-                dataset = xr.open_dataset(self._target, engine="zarr", chunks=None, cache=False,
-                                          consolidated=True, zarr_format=3)
-                self._lazy = (stamp, dataset)
-            return self._lazy[1]
+        stamp = self.version()
+        opened = self._lazy
+        if opened is None or opened[0] != stamp:
+            dataset = xr.open_dataset(self._target, engine="zarr", chunks=None, cache=False,
+                                      consolidated=True, zarr_format=3)
+            opened = self._lazy = (stamp, dataset)
+        return opened[1]
 
-    def read_key(self, key: str) -> bytes:
-        """The bytes of one key of the store (``zarr.json``, ``h/c/0/1/0/0``, ...).
-
-        Only the store's own files are served: a key is refused unless it is made of
-        plain segments (no ``..``, no hidden or temporary files) and resolves inside
-        the store.
-
-        Raises
-        ------
-        KeyError
-            For a missing key, or one that is not a key of this store.
-        """
-        segments = key.split("/")
-        if not key or any(not s or s.startswith(".") or not _KEY_SEGMENT.fullmatch(s)
-                          for s in segments):
-            raise KeyError(key)
+    def _key_bytes(self, segments: list[str]) -> bytes:
         if self._remote:
             # plain segments cannot climb out of the prefix: there are no links
             try:
-                return self._remote.read(key)
+                return self._remote.read("/".join(segments))
             except (FileNotFoundError, IsADirectoryError):
-                raise KeyError(key) from None
+                raise KeyError("/".join(segments)) from None
         path = self.path.joinpath(*segments)
         resolved = path.resolve()
-        if self.path.resolve() not in resolved.parents:
-            raise KeyError(key)
-        if not resolved.is_file():
-            raise KeyError(key)
+        if self.path.resolve() not in resolved.parents or not resolved.is_file():
+            raise KeyError("/".join(segments))
         try:
             # chunks are replaced by rename, so one read gets one whole version
             return resolved.read_bytes()
         except FileNotFoundError:
-            raise KeyError(key) from None
+            raise KeyError("/".join(segments)) from None
 
     def update_attrs(self, attrs: Mapping[str, Any]) -> None:
         group = zarr.open_group(self._target, mode="r+", zarr_format=3)

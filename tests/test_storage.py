@@ -5,6 +5,7 @@ subclass supplies a store; a test that passes for one store must pass for all.
 """
 from __future__ import annotations
 
+import json
 import multiprocessing
 import threading
 import time
@@ -323,6 +324,23 @@ class StoreContract:
 
     def test_template_attributes_are_kept(self, store):
         assert store.open().attrs["sweep"] == '{"name": "test"}'
+
+    def test_its_keys_hold_the_dataset_with_consolidated_metadata(self, store):
+        metadata = json.loads(store.read_key("zarr.json"))
+        assert set(store.open().variables) <= set(metadata["consolidated_metadata"]["metadata"])
+        assert json.loads(store.read_key("J_opt/zarr.json"))["dimension_names"] == ["system", "theta"]
+        for key in ("../zarr.json", "", "J_opt//zarr.json", ".hidden", "J_opt/../zarr.json", "nope"):
+            with pytest.raises(KeyError):
+                store.read_key(key)
+
+    def test_its_version_changes_with_its_attributes_not_with_its_cells(self, store):
+        version = store.version()
+        store.write_cell(0, 0, full_cell(make_template(), 0, 0))
+        assert store.version() == version
+        store.update_attrs({"status": "running"})
+        running = store.version()
+        store.finalize({"status": "succeeded"})
+        assert len({version, running, store.version()}) == 3
 
     def test_finalize_records_attributes(self, store):
         store.finalize({"finished_at": "2026-01-01T00:00:00+00:00", "version": "0.1.0"})

@@ -4,9 +4,11 @@ Everything here can be read while the sweep runs: cells not yet done hold fill v
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import tempfile
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -15,11 +17,12 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
-from service.deps import RecordDep, StoreDep, SweepsDep
+from service.deps import ReadsDep, RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest, NotFound
+from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
-from storage.dataset import parameter_names
+from storage.store import ResultStore
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
@@ -47,20 +50,20 @@ def dataset_info(store: StoreDep) -> DatasetInfo:
     )
 
 
-def _positions(dataset: xr.Dataset, dim: str, values: list[str]) -> list[int]:
+def _positions(layout: Layout, dim: str, values: list[str]) -> list[int]:
     """Positions along ``dim`` of the requested labels, theta values or indices."""
-    size = dataset.sizes[dim]
+    size = layout.coords[dim].size
     positions = []
     for value in values:
         if dim in _BY_LABEL:
-            labels = [str(label) for label in dataset[dim].values]
+            labels = [str(label) for label in layout.coords[dim]]
             if value not in labels:
                 raise InvalidRequest(f"{dim}: {value!r} is not a {dim} of this sweep",
                                      [(f"query.{dim}", f"{value!r} is not one of {labels}")])
             positions.append(labels.index(value))
         elif dim == "theta":
             theta = _finite_number("theta", value)
-            positions.append(int(np.abs(dataset["theta"].values - theta).argmin()))
+            positions.append(int(np.abs(layout.coords["theta"] - theta).argmin()))
         else:
             if not (value.isdigit() and int(value) < size):
                 raise InvalidRequest(f"{dim}: {value!r} is not a position in 0..{size - 1}",
@@ -81,30 +84,57 @@ def _finite_number(name: str, value: str) -> float:
     return number
 
 
-def _nearest_systems(dataset: xr.Dataset, name: str, values: list[str]) -> np.ndarray:
-    """Which systems have, for parameter ``name``, the value nearest each one asked for."""
-    have = np.asarray(dataset[name].values, dtype=float)
-    choices = np.unique(have[np.isfinite(have)])
-    mask = np.zeros(have.shape, dtype=bool)
-    for value in values:
-        number = _finite_number(name, value)
-        if choices.size:
-            mask |= have == choices[np.abs(choices - number).argmin()]
-    return mask
+@dataclass(frozen=True)
+class Selected:
+    """One variable's selected values, with the coordinates of what is left.
+
+    Attributes
+    ----------
+    dims : tuple of str
+    values : ndarray
+        Cells not done hold fill values (NaN, or False for a flag).
+    coords : dict of str to (dims, ndarray)
+        Every coordinate along the variable's dims, selected as the variable was (a
+        dim selected by one position is left as a scalar coordinate, as ``isel`` does).
+    attrs : dict
+    """
+
+    variable: str
+    dims: tuple[str, ...]
+    values: np.ndarray
+    coords: dict[str, tuple[tuple[str, ...], np.ndarray]]
+    attrs: dict
+
+    def data_array(self) -> xr.DataArray:
+        return xr.DataArray(self.values, dims=self.dims, coords=self.coords, attrs=self.attrs,
+                            name=self.variable)
 
 
-def _selected(request: Request, store: StoreDep, variable: str) -> xr.DataArray:
-    dataset = store.lazy()
-    if variable not in dataset.variables:
+def select(store: ResultStore, reads: Reads, variable: str,
+           query: list[tuple[str, str]]) -> Selected:
+    """The values of ``variable`` that the query's (key, value) pairs select.
+
+    ``system`` and ``policy`` by label, ``theta`` nearest, the other dims by position; a
+    plant parameter (``a=1.3``) by ``storage.dataset.ParameterIndex``, nearest, as the
+    client's ``index_parameters`` does. ``format`` is not a selection.
+
+    Raises
+    ------
+    InvalidRequest
+        Naming the query key and the reason: a variable, dim, label or parameter the
+        sweep lacks, a value that is not a number or a position, no system that matches.
+    """
+    _, layout = reads.layout(store)
+    if variable not in layout.dims:
         raise InvalidRequest(
             f"variable: {variable!r} is not a variable of this dataset",
-            [("path.variable", f"{variable!r} is not one of {sorted(map(str, dataset.variables))}")])
-    dims = dataset[variable].dims
-    parameters = parameter_names(dataset)
+            [("path.variable", f"{variable!r} is not one of {sorted(layout.dims)}")])
+    dims = layout.dims[variable]
+    parameters = layout.parameters
     requested: dict[str, list[str]] = {}
     by_parameter: dict[str, list[str]] = {}
     unknown = []
-    for key, value in request.query_params.multi_items():
+    for key, value in query:
         if key == "format":
             continue
         if key in parameters and "system" in dims:
@@ -122,44 +152,66 @@ def _selected(request: Request, store: StoreDep, variable: str) -> xr.DataArray:
             [(f"query.{key}", f"not one of {known}") for key in unknown])
     indexers: dict[str, Any] = {}
     for dim, values in requested.items():
-        positions = _positions(dataset, dim, values)
+        positions = _positions(layout, dim, values)
         indexers[dim] = positions[0] if len(positions) == 1 else positions
     if by_parameter:
-        indexers["system"] = _systems_by_parameter(dataset, by_parameter, parameters,
-                                                   indexers.get("system"))
-    return store.read(variable, indexers)
+        indexers["system"] = _systems_by_parameter(layout, by_parameter, indexers.get("system"))
+    values = reads.read(store, variable, indexers)
+    coords = {}
+    for name in layout.coords_of(variable):
+        along = layout.dims[name]
+        coords[name] = (tuple(d for d in along if not isinstance(indexers.get(d), int)),
+                        orthogonal(layout.coords[name], along, indexers))
+    return Selected(variable, tuple(d for d in dims if not isinstance(indexers.get(d), int)),
+                    values, coords, layout.attrs[variable])
 
 
-def _systems_by_parameter(dataset: xr.Dataset, by_parameter: dict[str, list[str]],
-                          parameters: list[str], system: Any) -> Any:
-    """Positions along system of the systems whose parameters match, nearest per value.
+def _systems_by_parameter(layout: Layout, by_parameter: dict[str, list[str]], system: Any) -> Any:
+    """Positions along system of the systems whose parameters match, nearest per value
+    (``ParameterIndex.sel``).
 
     Intersected with ``system=`` when that is given too. One position (the dim dropped)
-    when every parameter got one value and one system matches, as ``sel`` does with
-    ``storage.dataset.ParameterIndex``; a list otherwise.
+    when every parameter got one value and one system matches, as ``sel`` does; a list
+    otherwise.
     """
-    mask = np.ones(dataset.sizes["system"], dtype=bool)
-    for name, values in by_parameter.items():
-        mask &= _nearest_systems(dataset, name, values)
+    labels = {name: [_finite_number(name, value) for value in values]
+              for name, values in by_parameter.items()}
+    asked = "&".join(f"{name}={value}" for name, values in by_parameter.items() for value in values)
+    try:
+        chosen = np.atleast_1d(layout.index.sel(
+            {name: numbers[0] if len(numbers) == 1 else numbers for name, numbers in labels.items()},
+            method="nearest").dim_indexers["system"]).tolist()
+    except KeyError:  # no system has a value of some parameter, or none has them all
+        chosen = []
     if system is not None:
-        chosen = np.zeros_like(mask)
-        chosen[system] = True
-        mask &= chosen
-    positions = np.flatnonzero(mask).tolist()
-    if not positions:
-        asked = "&".join(f"{name}={value}" for name, values in by_parameter.items() for value in values)
+        within = set(np.atleast_1d(system).tolist())
+        chosen = [position for position in chosen if position in within]
+    if not chosen:
         raise InvalidRequest(f"no system of this sweep matches {asked}",
                              [(f"query.{name}", f"no system matches {asked}") for name in by_parameter])
     single = all(len(values) == 1 for values in by_parameter.values())
-    if single and len(by_parameter) == len(parameters) and len(positions) == 1:
-        return positions[0]
-    return positions
+    if single and len(by_parameter) == len(layout.parameters) and len(chosen) == 1:
+        return chosen[0]
+    return chosen
 
 
 def _jsonable(values: np.ndarray) -> Any:
-    if values.dtype.kind == "f":
+    """``values`` as JSON-ready lists, non-finite floats as None, element by element in C."""
+    if values.dtype.kind == "f" and not np.isfinite(values).all():
         return np.where(np.isfinite(values), values, None).tolist()
     return values.tolist()
+
+
+def _json(selected: Selected) -> bytes:
+    """The ``DataOut`` document, encoded as FastAPI would (no per-element Python)."""
+    document = {
+        "variable": selected.variable, "dims": list(selected.dims),
+        "coords": {name: _jsonable(values) for name, (_, values) in selected.coords.items()},
+        "coord_dims": {name: list(dims) for name, (dims, _) in selected.coords.items()},
+        "values": _jsonable(selected.values), "attrs": selected.attrs,
+    }
+    return json.dumps(document, ensure_ascii=False, allow_nan=False,
+                      separators=(",", ":")).encode("utf-8")
 
 
 @router.get("/data/{variable}", response_model=DataOut, responses={
@@ -168,6 +220,7 @@ def _jsonable(values: np.ndarray) -> Any:
 def data(
     request: Request,
     store: StoreDep,
+    reads: ReadsDep,
     variable: str,
     system: Annotated[list[str] | None, Query(description="system labels")] = None,
     theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
@@ -186,17 +239,14 @@ def data(
     systems whose values are nearest. Cells not done are null."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
-    selected = _selected(request, store, variable)
+    selected = select(store, reads, variable, request.query_params.multi_items())
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
-        scalars = [name for name in selected.coords if name in _COORDS and selected[name].ndim == 0]
-        frame = selected.expand_dims(scalars).to_dataframe(name=variable)
+        array = selected.data_array()
+        scalars = [name for name in array.coords if name in _COORDS and array[name].ndim == 0]
+        frame = array.expand_dims(scalars).to_dataframe(name=variable)
         return Response(frame.to_csv(), media_type="text/csv")
-    coords = {name: _jsonable(np.asarray(coordinate.values))
-              for name, coordinate in selected.coords.items()}
-    coord_dims = {name: list(coordinate.dims) for name, coordinate in selected.coords.items()}
-    return DataOut(variable=variable, dims=list(selected.dims), coords=coords, coord_dims=coord_dims,
-                   values=_jsonable(np.asarray(selected.values)), attrs=dict(selected.attrs))
+    return Response(_json(selected), media_type="application/json")
 
 
 @router.head("/zarr/{key:path}", include_in_schema=False)

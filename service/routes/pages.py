@@ -45,7 +45,7 @@ from service.jobs import Sweeps
 from service.plots import SWEEP_KINDS, kinds_of
 from service.schemas import SweepSummary
 from service.security import SESSION_SECONDS, session_cookie
-from storage import InvalidTransition, SweepRecord, ZarrStore
+from storage import InvalidTransition, ResultStore, SweepRecord
 from storage.errors import PathError, SweepNotFound
 from storage.registry import TERMINAL
 from service.sweepfile import SpecError
@@ -393,7 +393,7 @@ def _exact_decimals(values: np.ndarray) -> int:
     return _significant_decimals(values, 4)
 
 
-def _summary(store: ZarrStore) -> _Summary:
+def _summary(store: ResultStore) -> _Summary:
     """J* and each policy's cost +- se per cell, as the CLI's ``summary_table``."""
     lazy = store.lazy()
     systems, thetas = lazy.sizes["system"], lazy.sizes["theta"]
