@@ -145,9 +145,6 @@ class Layout:
             if parameters else None,
             succeeded=dataset.attrs.get("status") == "succeeded")
 
-    def sizes(self, name: str) -> dict[str, int]:
-        return {dim: self.coords[dim].size for dim in self.dims[name]}
-
     def coords_of(self, name: str) -> list[str]:
         """The coordinates a variable carries: those along its dims only (as xarray's)."""
         dims = set(self.dims[name])

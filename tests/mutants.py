@@ -439,6 +439,37 @@ MUTANTS = (
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
+    Mutant(
+        "kept_record_never_checked",
+        "a kept record of an ended sweep is served without reading its stamp again",
+        (("service/reads.py", "if kept is not None and kept[0] == stamp:", "if kept is not None:"),),
+        ("tests/test_reads.py::test_an_ended_record_is_kept_until_another_process_retries_it",),
+    ),
+    Mutant(
+        "values_kept_whatever_the_status",
+        "a running store's values are kept too, so cells that land later are not seen",
+        (("service/reads.py", 'succeeded=dataset.attrs.get("status") == "succeeded")', "succeeded=True)"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_read_as_they_land",),
+    ),
+    Mutant(
+        "parameters_selected_exactly",
+        "a REST selection by plant parameter takes only exact values, not the nearest",
+        (("service/routes/data.py", 'method="nearest").dim_indexers["system"]', 'method=None).dim_indexers["system"]'),),
+        ("tests/test_reads.py::TestMemoryStoreSelection::test_parameters_select_through_the_parameter_index_nearest",),
+    ),
+    Mutant(
+        "disk_full_by_its_words",
+        "SQLite's full disk recognised by the word in its message",
+        (("service/jobs.py", 'getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL',
+          '"full" in str(error)'),),
+        ("tests/test_reads.py::test_a_full_disk_is_known_by_errno_and_sqlites_code_not_by_words",),
+    ),
+    Mutant(
+        "workers_at_the_apis_priority",
+        "the embedded workers start without the preload that lowers their priority",
+        (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
+        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+    ),
 )
 
 

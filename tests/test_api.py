@@ -150,6 +150,25 @@ def test_purge_deletes_the_sweep_and_its_data(http, server):
     assert_problem(http.get(f"/sweeps/{sweep_id}"), 404)
 
 
+def test_reads_kept_in_memory_follow_a_retry_and_a_purge(http, server):
+    sweep_id = submit(http, tiny_sweep("retried", systems=2, thetas=[0.5, 2.0]))
+    cancelled = http.delete(f"/sweeps/{sweep_id}").json()
+    ended = finished(http, sweep_id)
+    assert cancelled["status"] == ended["status"] == "cancelled"
+    assert http.get(f"/sweeps/{sweep_id}").json() == ended  # the kept record, still right
+    retried = http.post(f"/sweeps/{sweep_id}/retry").json()
+    assert retried["status"] in ("queued", "running")
+    assert http.get(f"/sweeps/{sweep_id}").json()["status"] in ("queued", "running", "succeeded")
+    assert finished(http, sweep_id)["status"] == "succeeded"
+    local = xr.open_zarr(local_store(server, sweep_id)).load()
+    for _ in range(2):  # read, then read again from memory
+        J = http.get(f"/sweeps/{sweep_id}/data/J_opt").json()["values"]
+        assert J == local.J_opt.values.tolist() and np.isfinite(J).all()
+    assert http.delete(f"/sweeps/{sweep_id}", params={"purge": "true"}).status_code == 204
+    assert_problem(http.get(f"/sweeps/{sweep_id}"), 404)
+    assert_problem(http.get(f"/sweeps/{sweep_id}/data/J_opt"), 404)
+
+
 # --- refusals ----------------------------------------------------------------------------
 
 

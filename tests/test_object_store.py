@@ -33,6 +33,7 @@ from storage.errors import DataRootError
 from storage.remote import Remote
 from storage.zarr_store import ZarrStore
 from test_api import TERMINAL, assert_same_variables, finished, submit, tiny_sweep
+from test_reads import SelectionContract
 from test_storage import StoreContract, assert_cell_is_tagged, full_cell, make_template
 from waiting import START_SECONDS, allow, sweep_seconds, wait_for
 
@@ -143,6 +144,17 @@ def bucket(s3) -> str:
 @pytest.mark.slow
 class TestS3ZarrStore(StoreContract):
     """Every claim of the store contract, for a Zarr store in an S3 bucket (about 75 s)."""
+
+    @pytest.fixture(autouse=True)
+    def _bucket(self, bucket):
+        self.bucket = bucket
+
+    def new_store(self, tmp_path, name: str = "sweep") -> ZarrStore:
+        return ZarrStore(f"s3://{self.bucket}/prefix/{name}.zarr")
+
+
+class TestS3Selection(SelectionContract):
+    """REST selections, and the values kept of a succeeded store, in a bucket."""
 
     @pytest.fixture(autouse=True)
     def _bucket(self, bucket):

@@ -157,6 +157,14 @@ class SelectionContract:
         store.finalize({"status": "succeeded"})
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
 
+    def test_a_running_stores_cells_are_read_as_they_land(self, store):
+        reads = Reads(2**20)
+        s, t = NOT_DONE
+        store.update_attrs({"status": "running"})
+        assert np.isnan(selected(store, [], reads=reads).values[s, t])
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))  # the version stays
+        assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
+
     def test_kept_values_stay_within_their_bytes(self, store):
         variables = ["cost", "cost_se", "rate", "J_opt", "J_low", "J_high", "curve_cost"]
         sizes = {name: store.open()[name].nbytes for name in variables}

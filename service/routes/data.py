@@ -90,6 +90,7 @@ class Selected:
 
     Attributes
     ----------
+    variable : str
     dims : tuple of str
     values : ndarray
         Cells not done hold fill values (NaN, or False for a flag).
