@@ -246,6 +246,25 @@ class ZarrStore(ResultStore):
             dataset[name] = variable.where(done, fill)
         return dataset
 
+    def read(self, name: str, indexers: Mapping[str, Any] | None = None) -> xr.DataArray:
+        """As ``ResultStore.read``, in one round trip to zarr's event loop: ``done`` and
+        then the values are awaited one after the other there, so the order that keeps a
+        reader from seeing part of a cell holds, and the request thread waits once."""
+        dataset = self.lazy()
+        indexers = dict(indexers or {})
+        selected = dataset[name].isel(indexers)  # lazily: the coordinates, and no data
+        if name in dataset.coords:
+            return selected.load()
+        masked = name in self._schema().cell and dataset.attrs.get("status") != "succeeded"
+        selection = tuple(indexers.get(dim, slice(None)) for dim in dataset[name].dims)
+        done, values = _run_concurrently(_read_done_then(
+            self._array("done") if masked else None, selection[:2], self._array(name), selection))
+        values = np.asarray(values)
+        if masked:
+            done = np.asarray(done).reshape(np.shape(done) + (1,) * (values.ndim - np.ndim(done)))
+            values = np.where(done, values, False if values.dtype == bool else np.nan)
+        return selected.copy(data=values)
+
     def version(self) -> tuple | str:
         """The root ``zarr.json``'s stamp: its time, inode and size here (``update_attrs``
         replaces the file, so one within a tick of the clock still changes the inode), its
@@ -314,6 +333,13 @@ async def _create_arrays(path: str, layouts: list[dict]) -> None:
     await asyncio.gather(*(group.create_array(**layout) for layout in layouts))
 
 
+async def _read_done_then(done, done_selection, array, selection) -> tuple:
+    """``done`` (unless None) at its selection, and only then ``array`` at its own."""
+    flags = None if done is None else \
+        await done._async_array.get_orthogonal_selection(done_selection)
+    return flags, await array._async_array.get_orthogonal_selection(selection)
+
+
 async def _write_chunks(targets) -> None:
     await asyncio.gather(*(
         array._async_array.setitem(selection, chunk) for array, selection, chunk in targets
@@ -329,9 +355,9 @@ def _write_concurrently(targets) -> None:
     _run_concurrently(_write_chunks(targets))
 
 
-def _run_concurrently(coroutine) -> None:
+def _run_concurrently(coroutine):
     # zarr's own loop thread, the one its synchronous API uses: a private loop would
     # work too, but would start and stop a thread pool on every call.
     from zarr.core.sync import sync
 
-    sync(coroutine)
+    return sync(coroutine)
