@@ -284,8 +284,10 @@ class ResultStore(ABC):
         ``finalize``), read afresh at each call: equal values mean the same attributes.
 
         A store whose ``status`` is "succeeded" holds the same values for as long as its
-        version stays the same (a writer sets ``status`` first), which is what lets a
-        reader keep them (``service.reads``).
+        version stays the same (a writer sets ``status`` first, and ends with its own
+        ``finished`` time), which is what lets a reader keep them (``service.reads``).
+        At a URL the version is the content's ETag: the very same attributes written
+        again are the same version.
         """
 
     def read_key(self, key: str) -> bytes:

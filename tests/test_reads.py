@@ -154,7 +154,9 @@ class SelectionContract:
         store.update_attrs({"status": "running"})
         store.write_cell(s, t, full_cell(parametric_template(), s, t))
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
-        store.finalize({"status": "succeeded"})
+        # ended anew, with its time (a bucket's version is the content's ETag: the same
+        # attributes again would be the same version)
+        store.finalize({"status": "succeeded", "finished": "later"})
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
 
     def test_a_running_stores_cells_are_read_as_they_land(self, store):
