@@ -201,6 +201,9 @@ class ZarrStore(ResultStore):
             return self._cached_schema
 
     def _array(self, name: str):
+        array = self._arrays.get(name)
+        if array is not None:  # readers and writers take no lock once it is open
+            return array
         with self._lock:
             if name not in self._arrays:
                 self._arrays[name] = zarr.open_array(self._target, path=name, mode="r+",
