@@ -209,7 +209,7 @@ def test_the_pendulum_example_is_the_tutorials_cart_held_at_h_0_05():
 @pytest.mark.parametrize("name", ["batch_reactor", "pendulum"])
 def test_the_four_state_examples_validate(name):
     spec = load_spec(EXAMPLES / f"{name}.json")
-    assert spec.dims[0] == 4 and spec.description
+    assert [size[0] for size in spec.sizes] == [4] and spec.description
 
 
 def test_a_sweep_file_may_say_what_it_is_and_keeps_it_with_its_data():
