@@ -35,10 +35,18 @@
     For a sweep over two or more parameters: J* over two of them at one theta, and the
     excess over J* of one law (by default the best law but VoI).
 
-The last two need plant parameters (``storage.dataset.parameter_names``); asked of a
-sweep without them, they raise a ``SelectionError``. ``kinds_of(dataset)`` says which
-kinds a dataset can draw. Other parameters than the drawn ones are held at one value
-each (``at``; by default their first).
+``channel``
+    For a sweep whose loops share a channel (``CHANNEL_KINDS``; MODEL.md section 9): each
+    scheduler's simulated total regulation against the slot count m, with +-1 standard
+    error bars and the lower bound for m slots; beside it the budget curve, the least
+    total regulation at an average budget of R transmissions a step, with the bounds
+    (R = m) marked. Asked of a sweep without a channel, it raises a ``SelectionError``;
+    until the channel is computed the figure says so.
+
+``parameter`` and ``heatmap`` need plant parameters (``storage.dataset.parameter_names``);
+asked of a sweep without them, they raise a ``SelectionError``. ``kinds_of(dataset)``
+says which kinds a dataset can draw. Other parameters than the drawn ones are held at
+one value each (``at``; by default their first).
 
 Only finished cells (``done``) are drawn, so a sweep still running can be plotted; a
 figure with nothing to draw says so instead of failing. Figures use the
@@ -61,11 +69,11 @@ from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names, states, unpadded
-from storage.names import LOSS
+from storage.names import CHANNEL_DONE, LOSS
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
-__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "SelectionError", "figure", "figure_name",
+__all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "CHANNEL_KINDS", "SelectionError", "figure", "figure_name",
            "kinds_of", "render_png", "save_plot"]
 
 SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
@@ -74,7 +82,10 @@ SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
 PARAMETER_KINDS = ("parameter", "heatmap")
 """The figures of a sweep with plant parameters (templates)."""
 
-KINDS = SWEEP_KINDS + PARAMETER_KINDS
+CHANNEL_KINDS = ("channel",)
+"""The figures of a sweep whose loops share a channel."""
+
+KINDS = SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
 
 MAX_GROUPS = 6
 """Lines of J* against a parameter, one per value of the other parameters."""
@@ -143,12 +154,12 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     ----------
     dataset : xarray.Dataset
         A sweep's dataset (``storage.dataset``), finished or still running.
-    kind : {"value", "thresholds", "costs", "tradeoff", "excess", "parameter", "heatmap"}
+    kind : {"value", "thresholds", "costs", "tradeoff", "excess", "parameter", "heatmap", "channel"}
     system : str or int, optional
         A system label, or a position along ``system``. For ``value``, the cell's
         system (default: the first). For the other kinds, draw only this system
         (default: every system, at most ``MAX_PANELS`` panels for costs, tradeoff and
-        excess). Not used by ``parameter`` and ``heatmap``.
+        excess). Not used by ``parameter``, ``heatmap`` and ``channel``.
     theta : float, optional
         For ``value``: the finished cell whose theta is nearest to this (default: the
         middle of the sweep's theta values). For ``parameter`` and ``heatmap``: the
@@ -171,12 +182,15 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     ------
     SelectionError
         A ``ValueError`` naming the argument when one is unknown or malformed, or when
-        ``parameter`` or ``heatmap`` is asked of a sweep without parameters.
+        ``parameter`` or ``heatmap`` is asked of a sweep without parameters, or
+        ``channel`` of a sweep without a channel.
     """
     _checked_kind(kind)
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
-    if kind in PARAMETER_KINDS:
+    if kind in CHANNEL_KINDS:
+        result = _channel(_Sweep(dataset))
+    elif kind in PARAMETER_KINDS:
         result = _parametric(_Sweep(dataset), kind, theta, parameter, policy, at)
     else:
         draw = {"value": _value, "thresholds": _thresholds, "costs": _costs,
@@ -207,6 +221,8 @@ def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, para
         return None
     if kind in PARAMETER_KINDS:
         return None if theta is not None else kind
+    if kind in CHANNEL_KINDS:
+        return kind
     if kind != "value":
         return kind if system_index is None else f"{kind}-system{system_index}"
     sweep = _Sweep(dataset)
@@ -217,9 +233,11 @@ def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, para
 
 
 def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
-    """The kinds ``dataset`` can draw: every sweep's, then those its parameters allow."""
+    """The kinds ``dataset`` can draw: every sweep's, then those its parameters and its
+    channel allow."""
     values = {name: np.asarray(dataset[name].values, dtype=float) for name in parameter_names(dataset)}
-    return SWEEP_KINDS + PARAMETER_KINDS[:min(len(_independent(values)), 2)]
+    channel = CHANNEL_KINDS if CHANNEL_DONE in dataset else ()
+    return SWEEP_KINDS + PARAMETER_KINDS[:min(len(_independent(values)), 2)] + channel
 
 
 def render_png(dataset: xr.Dataset, kind: str, **selection) -> bytes:
@@ -1117,3 +1135,68 @@ def _annotate_cells(axes, mesh, xs, ys, grid, form: str) -> None:
             light = 0.299 * red + 0.587 * green + 0.114 * blue > 0.5
             axes.text(x, y, form.format(value), ha="center", va="center", fontsize=7,
                       color="black" if light else "white")
+
+
+# --- the channel -------------------------------------------------------------------
+
+_SCHEDULER_STYLE = {
+    # (colour, marker, legend) of each channel scheduler (MODEL.md section 9)
+    "voi_index": ("C0", "o", "VoI index: the m largest VoI send"),
+    "largest_error": ("C1", "s", "largest error: the m largest e'Me send"),
+    "round_robin": ("C5", "^", "round robin: m loops in turn"),
+}
+_TOTAL_REGULATION = "total regulation cost, all loops"
+
+
+def _channel(sweep: _Sweep) -> Figure:
+    """Each scheduler's total regulation against slots with the bound; the budget curve."""
+    dataset = sweep.dataset
+    if CHANNEL_DONE not in dataset:
+        raise SelectionError("kind", "'channel' draws the channel the loops share, and this sweep has "
+                                     "none (a \"channel\" section in the sweep file gives one)")
+    title = "many loops on one channel"
+    if not bool(dataset[CHANNEL_DONE].values):
+        return _notice(sweep, title, "the channel is not computed yet: it is, once every "
+                                     "system's solution is done")
+    slots = np.asarray(dataset["slots"].values, dtype=float)
+    bound = sweep.get("channel_bound")
+    cost, se = sweep.get("channel_cost"), sweep.get("channel_cost_se")
+    policies = [str(policy) for policy in dataset["channel_policy"].values]
+    result = _new_figure(12, 4.6)
+    left, right = result.subplots(1, 2)
+    # the schedulers side by side at each m, so that their bars do not cover each other
+    offsets = 0.04 * (np.arange(len(policies)) - (len(policies) - 1) / 2)
+    for p, policy in enumerate(policies):
+        colour, marker, label = _SCHEDULER_STYLE.get(policy, (f"C{(p + 6) % 10}", "D", policy))
+        left.errorbar(slots + offsets[p], cost[:, p], yerr=se[:, p], color=colour, marker=marker,
+                      capsize=4, label=label)
+    left.plot(slots, bound, color="k", linestyle="--", marker="_", markersize=18, markeredgewidth=2,
+              label="lower bound: the budget solution at R = m")
+    left.set_xticks(slots, [f"{m:g}" for m in slots])
+    left.set_xlabel("m, slots (loops that may send in one step)")
+    left.set_ylabel(_TOTAL_REGULATION)
+    left.set_title("each scheduler against the bound (±1 se)")
+    left.legend(fontsize=8)
+    budgets = np.asarray(dataset["budget"].values, dtype=float)
+    regulation, theta = sweep.get("channel_regulation"), sweep.get("channel_theta")
+    right.plot(budgets, regulation, color="k", marker="o", label="least total regulation at budget R")
+    for R, total, price in zip(budgets, regulation, theta):
+        right.annotate(f"θ* = {price:.3g}", (R, total), xytext=(4, 4), textcoords="offset points",
+                       fontsize=7, color="0.35")
+    right.plot(slots, bound, linestyle="none", marker="D", markersize=8, markerfacecolor="none",
+               markeredgecolor="k", markeredgewidth=1.5, label="the bound for m slots (R = m)")
+    right.set_xlabel("R, average transmissions a step (all loops together)")
+    right.set_ylabel(_TOTAL_REGULATION)
+    right.set_title("the budget curve, at the price θ*(R) of each budget")
+    right.legend(fontsize=8)
+    # costs over decades (a tight budget against a loose one): a log axis, unless a bound
+    # is 0 (m >= N lossless loops), which only a linear one can show
+    drawn = np.concatenate([cost.ravel(), bound, regulation])
+    for axes in (left, right):
+        if np.all(drawn[np.isfinite(drawn)] > 0):
+            axes.set_yscale("log")
+        else:
+            axes.set_ylim(bottom=0)
+    loops = ", ".join(f"'{label}'" for label in sweep.labels)
+    result.suptitle(sweep.heading(f"{len(sweep.labels)} loops on one channel ({loops})"), fontsize=12)
+    return result

@@ -26,11 +26,12 @@ from server import BIN, ENV, Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.coordinator import progress_total, run
-from service.plots import SWEEP_KINDS
+from service.plots import SWEEP_KINDS, figure, kinds_of
 from service.sweepfile import Fault, LimitError, SpecError, check_limits, estimate, load_spec
 from service.config import EXAMPLES, Limits
 from storage import MemoryStore, ZarrStore
 from storage.names import CHANNEL_DIMS, CHANNEL_VARIABLES
+from test_pages import browser  # noqa: F401 (the Chromium fixture)
 from waiting import allow, sweep_seconds
 from workers.channel import SCHEDULERS, channel_values
 from workers.errors import WorkersError
@@ -409,3 +410,73 @@ def test_a_cancel_while_the_channel_runs_stops_the_sweep_and_a_resume_finishes_i
     again = run(SPEC, store, in_process_client)
     assert (again.status, again.done, again.channel) == ("succeeded", CELLS, "done")
     assert_channel_is(store.open(), reference)
+
+
+# --- the channel figure and the page's table ----------------------------------------------
+
+
+def test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_curve(served):
+    server, sweep = served
+    drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/channel.png", timeout=allow(10))
+    assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
+    dataset = sweep.dataset(chunks=None).load()
+    assert "channel" in kinds_of(dataset)
+    left, right = figure(dataset, "channel").axes
+    # the left panel's lines: one per scheduler (drawn at m plus a small offset), then the bound
+    *schedulers, bound = [line for line in left.get_lines() if line.get_label()[0] != "_"]
+    np.testing.assert_allclose(bound.get_xydata(), np.c_[CHANNEL["slots"], dataset.channel_bound.values])
+    for p, line in enumerate(schedulers):
+        np.testing.assert_allclose(line.get_xdata(), CHANNEL["slots"], atol=0.1)
+        np.testing.assert_array_equal(line.get_ydata(), dataset.channel_cost.values[:, p])
+    curve, bounds = right.get_lines()
+    np.testing.assert_array_equal(curve.get_xydata(), np.c_[CHANNEL["budgets"], dataset.channel_regulation.values])
+    np.testing.assert_array_equal(bounds.get_xydata(), np.c_[CHANNEL["slots"], dataset.channel_bound.values])
+
+
+def test_the_channel_figure_says_so_until_the_channel_is_computed(served):
+    _, sweep = served
+    dataset = sweep.dataset(chunks=None).load().assign(channel_done=False)
+    texts = [text.get_text() for text in figure(dataset, "channel").texts]
+    assert any("the channel is not computed yet" in text for text in texts)
+
+
+def test_a_sweep_without_a_channel_refuses_the_channel_figure_at_its_kind(served):
+    server, _ = served
+    with ApiClient(server.url) as client:
+        sweep = client.submit({**DOCUMENT, "name": "no channel", "channel": None})
+        sweep.wait(timeout=allow(sweep_seconds(CELLS)))
+        assert "channel" not in kinds_of(sweep.dataset(chunks=None))
+    refused = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/channel.png", timeout=allow(10))
+    assert refused.status_code == 422
+    (error,) = refused.json()["errors"]
+    assert error["field"] == "query.kind" and "this sweep has none" in error["message"]
+    page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
+    assert 'id="channel"' not in page and "figure-channel" not in page
+
+
+def test_the_pages_channel_table_shows_the_datasets_values_in_the_browser(served, browser):
+    server, sweep = served
+    dataset = sweep.dataset(chunks=None).load()
+    page = browser.new_page()
+    try:
+        page.goto(f"{server.url}/sweeps/{sweep.id}/page")
+        budgets = page.locator("#channel-budgets tbody tr").all_inner_texts()
+        schedulers = page.locator("#channel-schedulers tbody tr").all_inner_texts()
+        assert page.locator("#figure-channel img").count() == 1
+    finally:
+        page.close()
+    rows = [[float(value) for value in row.split()] for row in budgets]
+    np.testing.assert_allclose(rows, np.c_[CHANNEL["budgets"], dataset.channel_theta.values,
+                                           dataset.channel_regulation.values], rtol=1e-3)
+    bound, cost, se = (dataset[name].values for name in ("channel_bound", "channel_cost", "channel_cost_se"))
+    for m, row in enumerate(schedulers):
+        # m, bound, then per scheduler: cost, "±", se, gap in %
+        cells = row.replace("%", "").split()
+        assert int(cells[0]) == CHANNEL["slots"][m]
+        np.testing.assert_allclose(float(cells[1]), bound[m], rtol=1e-3)
+        shown = np.array([[float(cells[at]), float(cells[at + 2]), float(cells[at + 3])]
+                          for at in range(2, len(cells), 4)])
+        gap = 100 * (cost[m] - bound[m]) / bound[m]
+        np.testing.assert_allclose(shown[:, 0], cost[m], rtol=1e-3)
+        np.testing.assert_allclose(shown[:, 1], se[m], rtol=0.05, atol=1e-4)
+        np.testing.assert_allclose(shown[:, 2], gap, atol=0.051)

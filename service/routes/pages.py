@@ -48,6 +48,7 @@ from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, SweepRecord, ZarrStore
 from storage.errors import PathError, SweepNotFound
 from storage.dataset import states
+from storage.names import CHANNEL_DONE
 from storage.registry import TERMINAL
 from service.sweepfile import SpecError
 
@@ -74,6 +75,7 @@ FIGURE_TITLES = {
     "excess": "Each law's excess over J*, (J − J*) / J*",
     "parameter": "J* and each law's excess against a plant parameter",
     "heatmap": "J* and a law's excess over two plant parameters",
+    "channel": "Each scheduler's total regulation against slots, with the bound; the budget curve",
 }
 """Captions of the figures, in the order of ``service.plots.KINDS``."""
 
@@ -427,6 +429,46 @@ def _summary(store: ZarrStore) -> _Summary:
                     mixed=bool(np.unique(n).size > 1))
 
 
+@dataclass(frozen=True)
+class _Scheduled:
+    slots: int
+    bound: float
+    costs: list[tuple[float, float, float | None]]
+    """Each scheduler's (cost, se, gap to this row's bound in %; None when the bound is 0)."""
+
+
+@dataclass(frozen=True)
+class _Channel:
+    """The channel table, as the CLI's ``channel_table``: None values until it is done."""
+    done: bool
+    budgets: list[tuple[float, float, float]] | None = None
+    """(R, theta*(R), the least total regulation) per budget."""
+    policies: list[str] | None = None
+    rows: list[_Scheduled] | None = None
+    theta_decimals: int = 0
+    cost_decimals: int = 0
+
+
+def _channel(dataset) -> _Channel | None:
+    """The channel the loops share (None for a sweep without one)."""
+    if CHANNEL_DONE not in dataset:
+        return None
+    if not bool(dataset[CHANNEL_DONE].values):
+        return _Channel(done=False)
+    read = {name: np.asarray(dataset[name].values, dtype=float) for name in (
+        "channel_theta", "channel_regulation", "channel_bound", "channel_cost", "channel_cost_se")}
+    bound, cost, se = read["channel_bound"], read["channel_cost"], read["channel_cost_se"]
+    rows = [_Scheduled(slots=int(slots), bound=float(bound[m]), costs=[
+        (float(c), float(e), 100 * (c - bound[m]) / bound[m] if bound[m] > 0 else None)
+        for c, e in zip(cost[m], se[m])]) for m, slots in enumerate(dataset["slots"].values)]
+    return _Channel(
+        done=True, budgets=list(zip(map(float, dataset["budget"].values), map(float, read["channel_theta"]),
+                                    map(float, read["channel_regulation"]))),
+        policies=[str(policy) for policy in dataset["channel_policy"].values], rows=rows,
+        theta_decimals=_significant_decimals(read["channel_theta"], 4),
+        cost_decimals=_se_decimals(cost, se))
+
+
 def _figures(dataset, kinds: list[str]) -> list[tuple[str, str, str, str]]:
     """(id, kind, query, caption) of each figure of the page: in a sweep whose systems
     differ in n, a value figure for the first system of each n (a cell of one system is
@@ -472,6 +514,7 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
         request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
         document=json.dumps(record.sweep, indent=2), summary=summary,
         figures=_figures(lazy, list(kinds_of(lazy))) if has_data else [],
+        channel=_channel(lazy) if has_data else None,
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 
