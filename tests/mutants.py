@@ -540,6 +540,13 @@ MUTANTS = (
           'if status == "running":\n                pass'),),
         ("tests/test_scale.py::test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are_identical",),
     ),
+    Mutant(
+        "channel_gap_to_another_slots_bound",
+        "the page's channel table gives each scheduler's gap against the bound of one slot",
+        (("service/routes/pages.py", "100 * (c - bound[m]) / bound[m] if bound[m] > 0",
+          "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
+        ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
+    ),
 )
 
 

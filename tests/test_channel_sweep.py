@@ -449,7 +449,7 @@ def test_a_sweep_without_a_channel_refuses_the_channel_figure_at_its_kind(served
     refused = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/channel.png", timeout=allow(10))
     assert refused.status_code == 422
     (error,) = refused.json()["errors"]
-    assert error["field"] == "query.kind" and "this sweep has none" in error["message"]
+    assert error["field"] == "query.kind" and "this sweep has none" in error["reason"]
     page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
     assert 'id="channel"' not in page and "figure-channel" not in page
 

@@ -446,6 +446,8 @@ class _Channel:
     policies: list[str] | None = None
     rows: list[_Scheduled] | None = None
     theta_decimals: int = 0
+    exact_decimals: int = 0
+    """Of the values computed exactly (the budget curve, the bounds): four significant digits."""
     cost_decimals: int = 0
 
 
@@ -466,6 +468,7 @@ def _channel(dataset) -> _Channel | None:
                                     map(float, read["channel_regulation"]))),
         policies=[str(policy) for policy in dataset["channel_policy"].values], rows=rows,
         theta_decimals=_significant_decimals(read["channel_theta"], 4),
+        exact_decimals=_significant_decimals(np.concatenate([read["channel_regulation"], bound]), 4),
         cost_decimals=_se_decimals(cost, se))
 
 
