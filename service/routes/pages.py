@@ -14,7 +14,7 @@ Retry-After, ``Settings.max_failed_logins``).
 |---|---|
 | GET / | the sweeps, newest first, with live progress; beside them the submit form |
 | POST /submit | form field ``sweep`` (or a file ``upload``): 303 to the sweep's page, or the form again with each fault |
-| GET /sweeps/{id}/page | status (and why it failed), progress, timings, the summary table, the figures, errors, data links |
+| GET /sweeps/{id}/page | status (and why it failed), progress, timings, the summary table, the channel table (a sweep with a channel), the figures, errors, data links |
 | POST /sweeps/{id}/page/cancel | the cancel button without JavaScript (with it, the button calls DELETE /sweeps/{id}) |
 | GET, POST /login; GET /logout | the token, kept in the cookie |
 | GET /static/{name} | the stylesheet and the scripts' shared helpers |

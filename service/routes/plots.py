@@ -1,5 +1,6 @@
-"""/sweeps/{id}/plots/{kind}.png: the paper's four figures, the excess figure, and for a
-sweep with templates the figures against its plant parameters (parameter, heatmap)."""
+"""/sweeps/{id}/plots/{kind}.png: the paper's four figures, the excess figure, for a
+sweep with templates the figures against its plant parameters (parameter, heatmap), and
+for a sweep whose loops share a channel the channel figure."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
@@ -37,8 +38,8 @@ def plot(
     """A figure of the sweep's finished cells (a running sweep can be plotted).
 
     For ``parameter`` and ``heatmap``, any other plant parameter may be held at a value
-    by its name (``w=0.001``, nearest); those kinds need a sweep with templates (422
-    otherwise)."""
+    by its name (``w=0.001``, nearest); those kinds need a sweep with templates, and
+    ``channel`` a sweep with a channel (422 otherwise)."""
     selection = {name: value for name, value in (
         ("system", system), ("theta", theta), ("policy", policy)) if value is not None}
     if parameter is not None:
