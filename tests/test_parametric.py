@@ -24,7 +24,7 @@ from matplotlib.collections import QuadMesh
 from server import ENV, Server
 from service.client import Client as ApiClient
 from service.coordinator import run, template_for
-from service.plots import KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
+from service.plots import PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
 from storage import MemoryStore, ZarrStore
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
 from waiting import START_SECONDS, allow, sweep_seconds
@@ -148,7 +148,7 @@ def test_J_star_grows_with_the_pole_and_the_noise(stores):
 
 def test_a_sweep_with_two_parameters_draws_every_kind(stores):
     dataset = ZarrStore(stores["parametric"]).open()
-    assert kinds_of(dataset) == KINDS == SWEEP_KINDS + PARAMETER_KINDS
+    assert kinds_of(dataset) == SWEEP_KINDS + PARAMETER_KINDS  # and no channel
     assert kinds_of(ZarrStore(stores["by_hand"]).open()) == SWEEP_KINDS
 
 
@@ -286,7 +286,7 @@ def test_cli_run_writes_the_parameter_figures(cluster, tmp_path):
          "--scheduler", local.scheduler_address, "--quiet"],
         env=ENV, capture_output=True, text=True, timeout=allow(START_SECONDS + sweep_seconds(CELLS)))
     assert result.returncode == 0, result.stderr
-    for kind in KINDS:
+    for kind in SWEEP_KINDS + PARAMETER_KINDS:
         assert (tmp_path / "out" / f"pole-{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", kind
     assert "pole[a=1.3,w=0.02]" in result.stdout
     assert "14/14 cells done, 0 failed" in result.stdout

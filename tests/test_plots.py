@@ -22,8 +22,8 @@ from matplotlib.collections import QuadMesh
 from matplotlib.container import ErrorbarContainer
 from matplotlib.contour import ContourSet
 
-from service.plots import (KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, figure_name,
-                           render_png, save_plot)
+from service.plots import (CHANNEL_KINDS, KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure,
+                           figure_name, render_png, save_plot)
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from service.sweepfile import load_spec
@@ -294,10 +294,11 @@ def boundary_of(axes) -> ContourSet | None:
 
 # --- every kind ------------------------------------------------------------------
 
-def test_kinds_are_the_papers_four_figures_and_excess_then_the_parametric_two():
+def test_kinds_are_the_papers_four_figures_and_excess_then_the_parametric_two_and_the_channel():
     assert SWEEP_KINDS == ("value", "thresholds", "costs", "tradeoff", "excess")
     assert PARAMETER_KINDS == ("parameter", "heatmap")  # tests/test_parametric.py
-    assert KINDS == SWEEP_KINDS + PARAMETER_KINDS
+    assert CHANNEL_KINDS == ("channel",)  # tests/test_channel_sweep.py
+    assert KINDS == SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
 
 
 @pytest.mark.parametrize("kind", SWEEP_KINDS)
@@ -323,7 +324,7 @@ def test_empty_dataset_says_no_finished_cells_yet(empty, kind):
     assert png_image(render_png(empty, kind)).shape[:2] == expected_pixels(drawn)
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", SWEEP_KINDS + PARAMETER_KINDS)
 @pytest.mark.parametrize("cells", ["unsolved", "partly_solved"])
 def test_cells_without_a_solution_still_draw(request, cells, kind):
     drawn = figure(request.getfixturevalue(cells), kind)
