@@ -1,7 +1,7 @@
 """Loops on one channel through the product (issue 16): the sweep file's ``channel``
 section, the channel planned as one Dask task on its systems' results, stored through
-the result store, resumed, cancelled, failed, and read over REST, in the client and in
-``run``'s table.
+the result store, resumed, cancelled, failed, and read over REST, in the client, in
+``run``'s table, in the channel figure and in the sweep page's table (in Chromium).
 
 The sweeps here are tiny: two scalar loops, two thetas, short simulations. The
 reference for every stored channel value is ``workers.channel.channel_values`` called
@@ -291,6 +291,7 @@ def test_cli_run_prints_the_channels_table_and_counts_it(tmp_path, reference):
     table = channel_table(ZarrStore(tmp_path / "out" / "channel.zarr").open())
     assert table in result.stdout
     assert f"{CELLS}/{CELLS} cells done, 0 failed, the channel done" in result.stdout
+    assert (tmp_path / "out" / "channel-channel.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_a_bad_channel_section_is_refused_over_rest_at_its_field(served):
