@@ -603,6 +603,13 @@ MUTANTS = (
         (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
+    Mutant(
+        "channel_gap_to_another_slots_bound",
+        "the page's channel table gives each scheduler's gap against the bound of one slot",
+        (("service/routes/pages.py", "100 * (c - bound[m]) / bound[m] if bound[m] > 0",
+          "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
+        ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
+    ),
 )
 
 
