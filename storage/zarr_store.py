@@ -269,6 +269,8 @@ class ZarrStore(ResultStore):
         selected = dataset[name].isel(indexers)  # lazily: the coordinates, and no data
         if name in dataset.coords:
             return selected.load()
+        if name in self._schema().channel:  # small, and hidden until its flag: as in the contract
+            return super().read(name, indexers)
         masked = name in self._schema().cell and dataset.attrs.get("status") != "succeeded"
         selection = tuple(indexers.get(dim, slice(None)) for dim in dataset[name].dims)
         done, values = _run_concurrently(_read_done_then(
