@@ -20,8 +20,10 @@ from waiting import slowdown  # noqa: E402
 # alone at the end.
 MODULE_SECONDS = {
     "test_sweep.py": 85, "test_drills.py": 53, "test_cli.py": 42, "test_scale.py": 40, "test_api.py": 35,
-    "test_pages.py": 30, "test_object_store.py": 30, "test_client.py": 26,
-    "test_value_iteration.py": 25, "test_channel_sweep.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
+    "test_pages.py": 30, "test_object_store.py": 60, "test_four_states.py": 60, "test_client.py": 26,
+    "test_value_iteration.py": 25, "test_channel_sweep.py": 25, "test_mixed.py": 25,
+    "test_four_states_product.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
+    "test_reads.py": 15, "test_channel.py": 15,
 }
 
 
