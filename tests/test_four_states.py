@@ -1,7 +1,9 @@
 """Four-state plants (MODEL.md section 10): the block-coordinate solver against the exact
 radial reference of an isotropic plant, the batch reactor, the grid rules and the
 refusals beyond four dimensions."""
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -232,3 +234,58 @@ def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reacto
     model, solution = reactor
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
     assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
+
+
+# The pendulum on a cart (examples/pendulum.json): its eigenvalues 1 (the cart) and 0.993
+# (the friction pole) leave two nearly parallel eigenvectors, which xi spans only together.
+
+def _pendulum():
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    (system,) = json.loads((examples / "pendulum.json").read_text())["systems"]
+    return derive(Plant(**{name: np.array(system[name]) for name in ("A", "B", "C", "W", "V", "Q", "R")}))
+
+
+def test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise():
+    """On the four eigenvectors (condition 14) xi is 0.1 of its marginal sd wide, and its
+    density sampled at 0.5 sd has mass 1.34: the iteration did not finish. Two planes,
+    (1, 0.993) and (1.32, 0.756), leave it 0.96 wide and the mass 1 to 1e-9."""
+    from workers.grid_maps import CorrelatedSmoothing
+
+    model = _pendulum()
+    A = model.plant.A
+    eigenvalues, vectors = np.linalg.eig(A)
+    assert np.linalg.cond(vectors) < 20 and np.all(eigenvalues.imag == 0)
+    inverse = np.linalg.inv(vectors)
+    marginal = inverse @ model.Xi @ inverse.T
+    scale = np.sqrt(np.diag(marginal))
+    across = marginal / np.outer(scale, scale)
+    assert math.sqrt(np.linalg.eigvalsh(across)[0]) == pytest.approx(0.1, abs=0.01)
+    assert CorrelatedSmoothing((9,) * 4, (9,) * 4, (0.5,) * 4, across).kernel_hat.flat[0] > 1.3
+
+    coordinates = _Coordinates(model, "one-step")
+    assert coordinates.blocks == ((0, 1), (2, 3))
+    planes = [np.sort(np.linalg.eigvals(coordinates.A_white[np.ix_(block, block)]).real)
+              for block in coordinates.blocks]
+    np.testing.assert_allclose(sorted(planes, key=lambda plane: plane[0]),
+                               [[0.7556, 1.3208], [0.9929, 1.0]], atol=1e-4)
+    np.testing.assert_allclose(coordinates.T_inv @ A @ coordinates.T, coordinates.A_white, atol=1e-12)
+    noise = coordinates.noise_white
+    assert math.sqrt(np.linalg.eigvalsh(noise)[0]) > 0.9
+    for block in coordinates.blocks:  # white within each plane
+        np.testing.assert_allclose(noise[np.ix_(block, block)], np.eye(2), atol=1e-12)
+    assert abs(CorrelatedSmoothing((9,) * 4, (9,) * 4, (0.5,) * 4, noise).kernel_hat.flat[0] - 1) < 1e-8
+    # the batch reactor (0.44 wide on its eigenvectors) keeps them
+    assert _Coordinates(derive(batch_reactor_plant()), "one-step").blocks == ((0,), (1,), (2,), (3,))
+
+
+@pytest.mark.slow  # a pendulum solve and a simulation: 30-60 s
+def test_a_pendulum_cell_converges_in_few_iterations_and_its_law_simulates_to_J():
+    """Measured at theta 0.01: J* 0.0086435 in 11 iterations of the final grid (35 x 37 x 27
+    x 35); its law simulated 0.0086504 +- 3.4e-6. The whitened grid's 0.0086101 is 4e-3
+    below it; the eigenvector coordinates ran over 5 minutes without finishing."""
+    model = _pendulum()
+    solution = solve(model, 0.01)
+    assert solution.converged and solution.iterations < 100
+    assert "block coordinates" in solution.method
+    mean, se = simulated_cost(model, 0.01, solution.policy, trials=400, horizon=2000, seed=17)
+    assert abs(mean - solution.J) < 3 * se + 1e-3 * solution.J, (mean, se, solution.J)

@@ -13,6 +13,7 @@ with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -24,6 +25,11 @@ __all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "inte
            "prefilter_adjoint", "along_axis"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
+_NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
+# ones: narrower, the density sampled at AUTO_SPACING[4] = 0.5 has a mass off 1. Measured on a 2 x 2 correlation:
+# 7e-9 off at 0.35, 1.3e-6 at 0.3, 0.42 at 0.1. The pendulum on a cart (eigenvalues 1 and 0.993) has 0.1 across
+# its eigenvectors (its iteration, on a kernel of mass 1.34, did not finish), 0.96 with two planes; the batch
+# reactor 0.44 with its eigenvectors
 _IMAGINARY_RTOL = 1e-9  # an eigenvalue with |imag| below this (relative) is real
 _CORRELATED_REACH = 6.0  # marginal standard deviations per axis: the kernel's box (J* of the batch reactor
 # at theta 0.1 agreed to 9 digits with 8, in 0.87 of the time)
@@ -92,34 +98,62 @@ def real_block_form(A: np.ndarray, Xi: np.ndarray):
     on the diagonal (the noise is correlated only across blocks), and T^-1 A T is block
     diagonal with the same blocks (a block's basis may change freely inside it).
 
+    Where xi is narrower than ``_NARROWEST_NOISE`` in these coordinates (nearly equal
+    eigenvalues leave nearly parallel eigenvectors, which the noise spans only together),
+    the two real eigenvectors it is most correlated across become one 2 x 2 block,
+    whitened in its turn, until it is wide enough.
+
     Returns
     -------
     (T, blocks), or None
         ``blocks`` is a tuple of tuples of consecutive axes (length 1 or 2). None when
-        A is defective or its eigenvectors are too ill-conditioned to use.
+        A is defective, its eigenvectors are too ill-conditioned to use, or xi stays too
+        narrow.
     """
     eigenvalues, vectors = np.linalg.eig(A)
     scale = max(float(np.abs(eigenvalues).max()), 1.0)
-    columns, blocks = [], []
+    columns, groups = [], []  # a group: the columns of one block
     for value, vector in zip(eigenvalues, vectors.T):
         if abs(value.imag) <= _IMAGINARY_RTOL * scale:
-            blocks.append((len(columns),))
+            groups.append([len(columns)])
             columns.append(vector.real / np.linalg.norm(vector.real))
         elif value.imag > 0:  # its conjugate's eigenvector gives the same plane
-            blocks.append((len(columns), len(columns) + 1))
+            groups.append([len(columns), len(columns) + 1])
             columns.extend([vector.real, vector.imag])
     if len(columns) != len(A):
         return None
     basis = np.column_stack(columns)
     if np.linalg.cond(basis) > _BLOCK_CONDITION:
         return None
-    inverse = np.linalg.inv(basis)
+    while True:
+        T, blocks = _whitened_blocks(basis, groups, Xi)
+        inverse = np.linalg.inv(T)
+        noise = inverse @ Xi @ inverse.T
+        if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:
+            return T, blocks
+        singles = [k for k, block in enumerate(blocks) if len(block) == 1]
+        if len(singles) < 2:
+            return None
+        first, second = max(itertools.combinations(singles, 2),
+                            key=lambda pair: abs(noise[blocks[pair[0]][0], blocks[pair[1]][0]]))
+        merged = groups[first] + groups[second]
+        groups = [merged if k == first else group for k, group in enumerate(groups) if k != second]
+
+
+def _whitened_blocks(basis: np.ndarray, groups: list, Xi: np.ndarray):
+    """(T, blocks): ``basis``'s columns in the order of ``groups``, each group's span
+    whitened by the marginal covariance of xi on it, and its consecutive axes."""
+    ordered = basis[:, [column for group in groups for column in group]]
+    inverse = np.linalg.inv(ordered)
     noise = inverse @ Xi @ inverse.T
-    T = basis.copy()
-    for block in blocks:
-        index = list(block)
+    T = ordered.copy()
+    blocks, start = [], 0
+    for group in groups:
+        index = list(range(start, start + len(group)))
         values, vectors = np.linalg.eigh(noise[np.ix_(index, index)])
-        T[:, index] = basis[:, index] @ (vectors * np.sqrt(values)) @ vectors.T
+        T[:, index] = ordered[:, index] @ (vectors * np.sqrt(values)) @ vectors.T
+        blocks.append(tuple(index))
+        start += len(group)
     return T, tuple(blocks)
 
 

@@ -140,7 +140,7 @@ _LOSS_METHOD = (
 
 
 _BLOCK_METHOD = (
-    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs): the interpolation "
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs the noise spans only together): the interpolation "
     "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
     "boundary's normal"
 )
