@@ -621,6 +621,14 @@ MUTANTS = (
           "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
         ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
     ),
+    Mutant(
+        "block_coordinates_whatever_the_noise",
+        "the eigenvector coordinates are kept however narrow xi is across them (the pendulum's kernel mass 1.34)",
+        (("workers/grid_maps.py",
+          "if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:",
+          "if True:"),),
+        ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
+    ),
 )
 
 

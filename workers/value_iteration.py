@@ -35,7 +35,8 @@ the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolatio
 or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
 smoothing is one convolution with the correlated density by FFT
 (``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
-shares follow the send boundary's normal. A defective or ill-conditioned A keeps the
+shares follow the send boundary's normal. Two nearly parallel real eigenvectors, which xi
+spans only together, make one 2-D block. A defective or ill-conditioned A keeps the
 whitened coordinates.
 """
 from __future__ import annotations
@@ -140,7 +141,8 @@ _LOSS_METHOD = (
 
 
 _BLOCK_METHOD = (
-    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs the noise spans only together): the interpolation "
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs "
+    "the noise spans only together): the interpolation "
     "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
     "boundary's normal"
 )
