@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections import OrderedDict
 from collections.abc import Hashable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import cachetools
 import numpy as np
 
 from storage.dataset import ParameterIndex, parameter_names
@@ -38,38 +38,27 @@ LAYOUTS_KEPT = 64
 
 
 class _Kept:
-    """A thread-safe LRU mapping, bounded by a total ``size`` of its values."""
+    """A thread-safe LRU mapping bounded by the total ``size`` of its values
+    (``cachetools.LRUCache``, under a lock of its own); a value larger than the whole
+    bound is not kept."""
 
     def __init__(self, limit: int, size=lambda value: 1):
-        self.limit, self._size = limit, size
-        self._items: OrderedDict[Hashable, Any] = OrderedDict()
-        self._total = 0
+        self._cache = cachetools.LRUCache(max(limit, 1), getsizeof=size)
         self._lock = threading.Lock()  # readers' only: no writer of a store takes it
 
     def get(self, key: Hashable) -> Any:
         with self._lock:
-            value = self._items.get(key)
-            if value is not None:
-                self._items.move_to_end(key)
-            return value
+            return self._cache.get(key)
 
     def put(self, key: Hashable, value: Any) -> None:
-        size = self._size(value)
-        if size > self.limit:
+        if self._cache.getsizeof(value) > self._cache.maxsize:
             return
         with self._lock:
-            old = self._items.pop(key, None)
-            if old is not None:
-                self._total -= self._size(old)
-            self._items[key] = value
-            self._total += size
-            while self._total > self.limit:
-                _, dropped = self._items.popitem(last=False)
-                self._total -= self._size(dropped)
+            self._cache[key] = value
 
     @property
     def total(self) -> int:
-        return self._total
+        return int(self._cache.currsize)
 
 
 class Records:
