@@ -15,7 +15,7 @@ from service.security import same_secret, session_valid
 from storage import Registry, ResultStore, SweepRecord
 
 __all__ = ["SESSION_COOKIE", "SettingsDep", "SweepsDep", "RegistryDep", "ReadsDep", "RecordDep",
-           "StoreDep", "SweepId", "BodyDep", "authorized", "signed_in", "token_is_right",
+           "StoreDep", "SweepId", "store_of", "BodyDep", "authorized", "signed_in", "token_is_right",
            "require_token"]
 
 SESSION_COOKIE = "voi_sweep_session"
@@ -64,6 +64,17 @@ def _store(record: RecordDep, sweeps: SweepsDep) -> ResultStore:
 
 
 StoreDep = Annotated[ResultStore, Depends(_store)]
+
+
+def store_of(request: Request, sweep_id: uuid.UUID) -> ResultStore:
+    """What ``StoreDep`` gives, called by a route in its own thread: a route that hops
+    to the thread pool once, rather than once per dependency (``routes.data.data``).
+
+    Raises
+    ------
+    storage.SweepNotFound, NotFound
+    """
+    return _store(_record(sweep_id, request), request.app.state.sweeps)
 
 
 def token_is_right(request: Request, settings: Settings, offered: str) -> bool:

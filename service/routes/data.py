@@ -14,10 +14,11 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import xarray as xr
 from fastapi import APIRouter, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
-from service.deps import ReadsDep, RecordDep, StoreDep, SweepsDep
+from service.deps import RecordDep, StoreDep, SweepId, SweepsDep, store_of
 from service.errors import InvalidRequest, NotFound
 from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
@@ -244,10 +245,9 @@ def _json(selected: Selected) -> bytes:
 @router.get("/data/{variable}", response_model=DataOut, responses={
     200: {"content": {"text/csv": {}}, "description": "JSON, or CSV with format=csv"},
     **_problems(401, 404, 422)})
-def data(
+async def data(
     request: Request,
-    store: StoreDep,
-    reads: ReadsDep,
+    sweep_id: SweepId,
     variable: str,
     system: Annotated[list[str] | None, Query(description="system labels")] = None,
     theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
@@ -274,7 +274,15 @@ def data(
     of larger systems (``storage.dataset.unpadded``)."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
-    selected = _own_shape(select(store, reads, variable, request.query_params.multi_items()))
+    # One hop to the thread pool for the record, the store and the selection: a hop per
+    # dependency cost more than a kept selection does.
+    return await run_in_threadpool(_answer, request, sweep_id, variable, format)
+
+
+def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> Response:
+    store = store_of(request, sweep_id)
+    selected = _own_shape(select(store, request.app.state.reads, variable,
+                                 request.query_params.multi_items()))
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
         array = selected.data_array()
