@@ -1,15 +1,19 @@
-"""What makes a finished sweep's reads cheap: its record, its layout and its small
-variables, kept in memory and checked for change at every read.
+"""What makes a sweep's reads cheap: its record, its layout and its variables, kept in
+memory and checked for change at every read.
 
-- ``Records`` keeps the registry records of ended sweeps. Each ``get`` first reads the
-  record's ``Registry.stamp`` (some microseconds, on a kept connection), and reads the
-  record again when it changed: a retry, a purge, or the last progress of a cancelled
-  sweep's cells in flight, made by this process or by any other on the same registry.
+- ``Records`` keeps the registry records. Each ``get`` first reads the record's
+  ``Registry.stamp`` (some microseconds, on a kept connection), and reads the record
+  again when it changed: a cell done, a retry, a purge, or the last progress of a
+  cancelled sweep's cells in flight, made by this process or by any other on the same
+  registry.
 - ``Reads`` keeps, per store and ``ResultStore.version``, the store's ``Layout`` (names,
-  dims, coordinates, attributes: what a selection needs), and the variables of a store
-  whose status is "succeeded", decoded whole, in a cache bounded in bytes
-  (``Settings.read_cache_bytes``). A writer sets a store's status to "running" before it
-  writes again, which changes the version, so nothing kept is read after that.
+  dims, coordinates, attributes: what a selection needs), and variables decoded whole,
+  in a cache bounded in bytes (``Settings.read_cache_bytes``): every variable of a store
+  whose status is "succeeded", and the cell variables of a store still written, with
+  the done mask they were read at. A read of those first reads the done mask, then only
+  the cells done since (``Reads.landed``). A writer sets a store's status to "running"
+  before it writes again (a retry, a resume), which changes the version, so nothing
+  kept is read after that.
 
 Only this process's memory is used: several API processes each keep their own.
 """
@@ -25,13 +29,13 @@ import cachetools
 import numpy as np
 
 from storage.dataset import ParameterIndex, parameter_names
-from storage.registry import TERMINAL, Registry, SweepRecord
+from storage.registry import Registry, SweepRecord
 from storage.store import ResultStore
 
 __all__ = ["Layout", "Records", "Reads", "orthogonal"]
 
 RECORDS_KEPT = 256
-"""Records of ended sweeps kept, the most recently read (a sweep file may be large)."""
+"""Records kept, the most recently read (a sweep file may be large)."""
 
 LAYOUTS_KEPT = 64
 """Store layouts kept, the most recently read (as ``service.jobs`` keeps stores)."""
@@ -62,7 +66,7 @@ class _Kept:
 
 
 class Records:
-    """The registry's records, those of ended sweeps kept between reads.
+    """The registry's records, kept between reads while their stamp stays.
 
     Parameters
     ----------
@@ -87,8 +91,7 @@ class Records:
         if kept is not None and kept[0] == stamp:
             return kept[1]
         record = self.registry.get(sweep_id)
-        if record.status in TERMINAL:
-            self._kept.put(sweep_id, (stamp, record))
+        self._kept.put(sweep_id, (stamp, record))
         return record
 
 
@@ -134,6 +137,10 @@ class Layout:
             if parameters else None,
             succeeded=dataset.attrs.get("status") == "succeeded")
 
+    def is_cell(self, name: str) -> bool:
+        """Whether ``name`` is a cell variable (over system and theta) or ``done``."""
+        return name not in self.coords and self.dims[name][:2] == ("system", "theta")
+
     def coords_of(self, name: str) -> list[str]:
         """The coordinates a variable carries: those along its dims only (as xarray's)."""
         dims = set(self.dims[name])
@@ -149,8 +156,21 @@ def orthogonal(values: np.ndarray, dims: tuple[str, ...], indexers: Mapping[str,
     return np.asarray(values)
 
 
+@dataclass(frozen=True)
+class _Landed:
+    """A cell variable of a store still written: its values, every cell in ``done``
+    whole (and maybe some more: those done while it was read)."""
+
+    done: np.ndarray
+    values: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return self.done.nbytes + self.values.nbytes
+
+
 class Reads:
-    """Stores' layouts, and the decoded variables of succeeded stores, bounded in bytes.
+    """Stores' layouts, and decoded variables, bounded in bytes.
 
     Parameters
     ----------
@@ -163,7 +183,7 @@ class Reads:
     def __init__(self, max_bytes: int):
         self.max_bytes = max_bytes
         self._layouts = _Kept(LAYOUTS_KEPT)
-        self._values = _Kept(max_bytes, size=lambda array: array.nbytes)
+        self._values = _Kept(max_bytes, size=lambda kept: kept.nbytes)
 
     def layout(self, store: ResultStore) -> tuple[Hashable, Layout]:
         """The store's version and its layout at that version."""
@@ -176,22 +196,59 @@ class Reads:
         return version, layout
 
     def read(self, store: ResultStore, name: str, indexers: Mapping[str, Any]) -> np.ndarray:
-        """``store.read(name, indexers)``'s values, from memory when the store has succeeded.
+        """``store.read(name, indexers)``'s values, from memory where they are kept: the
+        variables of a succeeded store, the cell variables of one still written.
 
         The version is read before the layout says whether the store succeeded, so a
         store taken up again meanwhile is at worst kept under a version that is gone.
         """
         version, layout = self.layout(store)
-        if not layout.succeeded or self.max_bytes <= 0:
+        if self.max_bytes <= 0 or not (layout.succeeded or layout.is_cell(name)):
             return np.asarray(store.read(name, indexers).values)
         key = (store, version, name)
-        values = self._values.get(key)
-        if values is None:
-            values = np.asarray(store.read(name).values)
-            if values.nbytes <= self.max_bytes // 8:
-                values.flags.writeable = False  # shared by every reader
-                self._values.put(key, values)
+        if layout.succeeded:
+            values = self._values.get(key)
+            if values is None:
+                values = self._keep(key, np.asarray(store.read(name).values))
+        else:
+            values = self.landed(store, key).values
         return orthogonal(values, layout.dims[name], indexers)
+
+    def landed(self, store: ResultStore, key: tuple) -> _Landed:
+        """The cell variable ``key[2]`` of a store still written, every cell done by now
+        in it: the done mask is read, then only the cells done since the kept copy.
+
+        Readers never change a kept copy (they keep a new one), and take no lock of
+        the store's writers.
+        """
+        name = key[2]
+        done = store.done_mask()  # before any values: a cell done now was written whole
+        if name == "done":
+            return _Landed(done, done)
+        kept = self._values.get(key)
+        if kept is None or (kept.done & ~done).any():  # nothing kept, or not this store's
+            landed = _Landed(done, np.asarray(store.read(name).values))
+        else:
+            new = done & ~kept.done
+            if not new.any():
+                return kept
+            systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
+            read = np.asarray(store.read(name, {"system": systems.tolist(), "theta": thetas.tolist()}).values)
+            values = kept.values.copy()
+            at_system, at_theta = np.nonzero(new)
+            values[at_system, at_theta] = read[np.searchsorted(systems, at_system),
+                                               np.searchsorted(thetas, at_theta)]
+            landed = _Landed(done, values)
+        return self._keep(key, landed)
+
+    def _keep(self, key: tuple, kept):
+        """``kept`` (an array or ``_Landed``) made read-only, as every reader shares it,
+        and kept unless over an eighth of the bound."""
+        for array in (kept.done, kept.values) if isinstance(kept, _Landed) else (kept,):
+            array.flags.writeable = False
+        if kept.nbytes <= self.max_bytes // 8:
+            self._values.put(key, kept)
+        return kept
 
     @property
     def kept_bytes(self) -> int:

@@ -629,6 +629,20 @@ MUTANTS = (
           "if True:"),),
         ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
     ),
+    Mutant(
+        "landed_cells_never_read",
+        "a running store's kept cell variable is served whatever cells landed since",
+        (("service/reads.py", "            if not new.any():\n                return kept",
+          "            if True:\n                return kept"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
+    ),
+    Mutant(
+        "landed_read_whole_each_time",
+        "a running store's cell variable is read whole at every read, nothing kept",
+        (("service/reads.py", "        kept = self._values.get(key)\n        if kept is None or",
+          "        kept = None\n        if kept is None or"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
+    ),
 )
 
 

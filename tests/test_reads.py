@@ -167,6 +167,19 @@ class SelectionContract:
         store.write_cell(s, t, full_cell(parametric_template(), s, t))  # the version stays
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
 
+    def test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read(self, tmp_path):
+        store = fill(self.new_store(tmp_path), status="running")
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        assert np.isnan(selected(store, [], "cost", reads).values[s, t]).all()
+        counting = Counting(store)
+        selected(store, [("system", "p0")], "cost", reads)
+        assert counting.calls == 0  # nothing landed since: the kept copy
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))
+        landed = selected(store, [], "cost", reads)
+        assert counting.calls == 1  # the new cell's
+        assert (landed.values[s, t] == tag(s, t)).all()
+        np.testing.assert_array_equal(landed.values, selected(store, [], "cost", Reads(0)).values)
+
     def test_kept_values_stay_within_their_bytes(self, store):
         variables = ["cost", "cost_se", "rate", "J_opt", "J_low", "J_high", "curve_cost"]
         sizes = {name: store.open()[name].nbytes for name in variables}
