@@ -66,15 +66,17 @@ def _store(record: RecordDep, sweeps: SweepsDep) -> ResultStore:
 StoreDep = Annotated[ResultStore, Depends(_store)]
 
 
-def store_of(request: Request, sweep_id: uuid.UUID) -> ResultStore:
-    """What ``StoreDep`` gives, called by a route in its own thread: a route that hops
-    to the thread pool once, rather than once per dependency (``routes.data.data``).
+def store_of(request: Request, sweep_id: uuid.UUID) -> tuple[SweepRecord, ResultStore]:
+    """What ``RecordDep`` and ``StoreDep`` give, called by a route in its own thread: a
+    route that hops to the thread pool once, rather than once per dependency
+    (``routes.data.data``).
 
     Raises
     ------
     storage.SweepNotFound, NotFound
     """
-    return _store(_record(sweep_id, request), request.app.state.sweeps)
+    record = _record(sweep_id, request)
+    return record, _store(record, request.app.state.sweeps)
 
 
 def token_is_right(request: Request, settings: Settings, offered: str) -> bool:

@@ -11,7 +11,7 @@ memory and checked for change at every read.
   in a cache bounded in bytes (``Settings.read_cache_bytes``): every variable of a store
   whose status is "succeeded", and the cell variables of a store still written, with
   the done mask they were read at. A read of those first reads the done mask, then only
-  the cells done since (``Reads.landed``). A writer sets a store's status to "running"
+  the cells done since. A writer sets a store's status to "running"
   before it writes again (a retry, a resume), which changes the version, so nothing
   kept is read after that.
 
@@ -195,9 +195,21 @@ class Reads:
             self._layouts.put(key, layout)
         return version, layout
 
-    def read(self, store: ResultStore, name: str, indexers: Mapping[str, Any]) -> np.ndarray:
+    def read(self, store: ResultStore, name: str, indexers: Mapping[str, Any],
+             landed: Hashable | None = None) -> np.ndarray:
         """``store.read(name, indexers)``'s values, from memory where they are kept: the
         variables of a succeeded store, the cell variables of one still written.
+
+        Parameters
+        ----------
+        store : ResultStore
+        name : str
+        indexers : mapping of str to int or list of int
+            Positions, as ``isel`` takes them.
+        landed : hashable, optional
+            For a store still written: what changes whenever a cell of it is done (the
+            registry's count of done cells), read before this call. While it stays, the
+            done mask is not read again. None reads it at every call.
 
         The version is read before the layout says whether the store succeeded, so a
         store taken up again meanwhile is at worst kept under a version that is gone.
@@ -211,35 +223,40 @@ class Reads:
             if values is None:
                 values = self._keep(key, np.asarray(store.read(name).values))
         else:
-            values = self.landed(store, key).values
+            values = self._landed(store, key, landed).values
         return orthogonal(values, layout.dims[name], indexers)
 
-    def landed(self, store: ResultStore, key: tuple) -> _Landed:
+    def _done(self, store: ResultStore, version: Hashable, landed: Hashable | None) -> np.ndarray:
+        """The store's done mask, read once per ``landed`` (at each call for None)."""
+        if landed is None:
+            return store.done_mask()
+        key = (store, version, "done", landed)
+        done = self._values.get(key)
+        return self._keep(key, store.done_mask()) if done is None else done
+
+    def _landed(self, store: ResultStore, key: tuple, landed: Hashable | None) -> _Landed:
         """The cell variable ``key[2]`` of a store still written, every cell done by now
-        in it: the done mask is read, then only the cells done since the kept copy.
+        in it: the done mask, then only the cells done since the kept copy, are read.
 
         Readers never change a kept copy (they keep a new one), and take no lock of
         the store's writers.
         """
-        name = key[2]
-        done = store.done_mask()  # before any values: a cell done now was written whole
-        if name == "done":
+        done = self._done(store, key[1], landed)  # before any values: its cells were written whole
+        if key[2] == "done":
             return _Landed(done, done)
         kept = self._values.get(key)
+        if kept is not None and (kept.done is done or np.array_equal(kept.done, done)):
+            return kept
         if kept is None or (kept.done & ~done).any():  # nothing kept, or not this store's
-            landed = _Landed(done, np.asarray(store.read(name).values))
-        else:
-            new = done & ~kept.done
-            if not new.any():
-                return kept
-            systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
-            read = np.asarray(store.read(name, {"system": systems.tolist(), "theta": thetas.tolist()}).values)
-            values = kept.values.copy()
-            at_system, at_theta = np.nonzero(new)
-            values[at_system, at_theta] = read[np.searchsorted(systems, at_system),
-                                               np.searchsorted(thetas, at_theta)]
-            landed = _Landed(done, values)
-        return self._keep(key, landed)
+            return self._keep(key, _Landed(done, np.asarray(store.read(key[2]).values)))
+        new = done & ~kept.done
+        systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
+        read = np.asarray(store.read(key[2], {"system": systems.tolist(), "theta": thetas.tolist()}).values)
+        values = kept.values.copy()
+        at_system, at_theta = np.nonzero(new)
+        values[at_system, at_theta] = read[np.searchsorted(systems, at_system),
+                                           np.searchsorted(thetas, at_theta)]
+        return self._keep(key, _Landed(done, values))
 
     def _keep(self, key: tuple, kept):
         """``kept`` (an array or ``_Landed``) made read-only, as every reader shares it,

@@ -632,16 +632,24 @@ MUTANTS = (
     Mutant(
         "landed_cells_never_read",
         "a running store's kept cell variable is served whatever cells landed since",
-        (("service/reads.py", "            if not new.any():\n                return kept",
-          "            if True:\n                return kept"),),
+        (("service/reads.py",
+          "if kept is not None and (kept.done is done or np.array_equal(kept.done, done)):",
+          "if kept is not None:"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
     ),
     Mutant(
         "landed_read_whole_each_time",
         "a running store's cell variable is read whole at every read, nothing kept",
-        (("service/reads.py", "        kept = self._values.get(key)\n        if kept is None or",
-          "        kept = None\n        if kept is None or"),),
+        (("service/reads.py", "        kept = self._values.get(key)\n        if kept is not None and",
+          "        kept = None\n        if kept is not None and"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
+    ),
+    Mutant(
+        "landed_whatever_the_count",
+        "the /data route gives the kept done mask of a running sweep whatever its count of done cells",
+        (("service/routes/data.py", "request.query_params.multi_items(), record.progress.done))",
+          "request.query_params.multi_items(), 0))"),),
+        ("tests/test_api.py::test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete",),
     ),
 )
 

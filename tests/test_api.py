@@ -399,13 +399,17 @@ def test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete(http,
     # six systems, six blocks of cells; the store opened once, so that a look reads chunks only
     remote = xr.open_zarr(f"{server.url}/sweeps/{sweep_id}/zarr", zarr_format=3, consolidated=True)
     while True:
-        status = http.get(f"/sweeps/{sweep_id}").json()["status"]
+        record = http.get(f"/sweeps/{sweep_id}").json()
+        status = record["status"]
         done = remote.done.values
         J, cost = remote.J_opt.values, remote.cost.values
         assert np.isfinite(J[done]).all() and np.isfinite(cost[done]).all()
         seen_partial |= bool(done.any() and not done.all())
         selection = http.get(f"/sweeps/{sweep_id}/data/J_opt")
         assert selection.status_code == 200
+        # every cell done by the record read before: none kept from an older read
+        landed = np.isfinite(np.array(selection.json()["values"], dtype=float)).sum()
+        assert landed >= record["progress"]["done"]
         if status in TERMINAL:
             break
         time.sleep(0.05)

@@ -48,17 +48,17 @@ def fill(store: ResultStore, status: str = "succeeded") -> ResultStore:
 
 
 class Counting:
-    """Counts a store's ``read`` calls: what the kept values spare."""
+    """Counts a store's ``read`` (or other ``method``) calls: what the kept values spare."""
 
-    def __init__(self, store: ResultStore):
+    def __init__(self, store: ResultStore, method: str = "read"):
         self.calls = 0
-        original = store.read
+        original = getattr(store, method)
 
-        def read(*args, **kwargs):
+        def counted(*args, **kwargs):
             self.calls += 1
             return original(*args, **kwargs)
 
-        store.read = read
+        setattr(store, method, counted)
 
 
 def selected(store, query, variable="J_opt", reads=None):
@@ -179,6 +179,17 @@ class SelectionContract:
         assert counting.calls == 1  # the new cell's
         assert (landed.values[s, t] == tag(s, t)).all()
         np.testing.assert_array_equal(landed.values, selected(store, [], "cost", Reads(0)).values)
+
+    def test_a_running_stores_done_mask_is_read_once_per_count_of_done_cells(self, tmp_path):
+        store = fill(self.new_store(tmp_path), status="running")
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        masks = Counting(store, "done_mask")
+        for variable in ("cost", "J_opt", "cost"):
+            assert np.isnan(select(store, reads, variable, [], landed=11).values[s, t]).all()
+        assert masks.calls == 1
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))
+        assert (select(store, reads, "cost", [], landed=12).values[s, t] == tag(s, t)).all()
+        assert masks.calls == 2
 
     def test_kept_values_stay_within_their_bytes(self, store):
         variables = ["cost", "cost_se", "rate", "J_opt", "J_low", "J_high", "curve_cost"]

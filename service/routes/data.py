@@ -123,12 +123,13 @@ class Selected:
 
 
 def select(store: ResultStore, reads: Reads, variable: str,
-           query: list[tuple[str, str]]) -> Selected:
+           query: list[tuple[str, str]], landed: Any = None) -> Selected:
     """The values of ``variable`` that the query's (key, value) pairs select.
 
     ``system`` and ``policy`` by label, ``theta`` nearest, the other dims by position; a
     plant parameter (``a=1.3``) by ``storage.dataset.ParameterIndex``, nearest, as the
-    client's ``index_parameters`` does. ``format`` is not a selection.
+    client's ``index_parameters`` does. ``format`` is not a selection. ``landed``: as
+    ``Reads.read`` takes it.
 
     Raises
     ------
@@ -168,7 +169,7 @@ def select(store: ResultStore, reads: Reads, variable: str,
         indexers[dim] = positions[0] if len(positions) == 1 else positions
     if by_parameter:
         indexers["system"] = _systems_by_parameter(layout, by_parameter, indexers.get("system"))
-    values = reads.read(store, variable, indexers)
+    values = reads.read(store, variable, indexers, landed)
     coords = {}
     for name in layout.coords_of(variable):
         along = layout.dims[name]
@@ -280,9 +281,10 @@ async def data(
 
 
 def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> Response:
-    store = store_of(request, sweep_id)
+    record, store = store_of(request, sweep_id)
+    # the record's count of done cells, read before the store: a cell done since changes it
     selected = _own_shape(select(store, request.app.state.reads, variable,
-                                 request.query_params.multi_items()))
+                                 request.query_params.multi_items(), record.progress.done))
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
         array = selected.data_array()
