@@ -4,11 +4,13 @@
     python benchmarks/service.py --api-workers 2 [--rounds 2]   # 1 API process against 2
 
 Starts a real ``voi-sweep serve`` (``tests/server.py``) on a free loopback port, with an
-embedded LocalCluster of ``--workers`` processes, and a load generator in a second
-process (``multiprocessing``, spawned): ``--clients`` threads, each with its own
-keep-alive connection (``http.client``, the lightest client there is, so that the
-generator takes little of the 2 cores), each making ``--requests`` requests back to
-back (no think time), every phase capped at ``--phase-seconds`` of wall clock.
+embedded LocalCluster of ``--workers`` processes, and a load generator in
+``--client-processes`` more (2; ``multiprocessing``, spawned): ``--clients`` threads dealt
+out among them, each with its own keep-alive connection (``KeepAlive``: plain sockets,
+lighter than ``http.client``, so that the generator takes little of the 2 cores), each making
+``--requests`` requests back to back (no think time), every phase capped at
+``--phase-seconds`` of wall clock. One process of 16 threads is one GIL, which capped
+what it could ask of two API processes; its CPU per request is in the table.
 Requests not made by the cap are reported, not hidden. A request is an error unless it
 answers 200 with a JSON document of the variable asked for (or, for /health, a status).
 
@@ -80,10 +82,10 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import copy  # noqa: E402
-import http.client  # noqa: E402
 import json  # noqa: E402
 import multiprocessing  # noqa: E402
 import signal  # noqa: E402
+import socket  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
@@ -210,12 +212,55 @@ def _answered(status: int, body: bytes, expected: str | None) -> str | None:
     return None
 
 
+class KeepAlive:
+    """One keep-alive HTTP/1.1 connection for GETs whose answers carry a Content-Length.
+
+    A quarter of ``http.client``'s CPU a request, which parses every answer's headers
+    with the ``email`` package: the load generator shares the 2 cores with the server.
+    """
+
+    def __init__(self, port: int, timeout: float = 60):
+        self.port, self.timeout = port, timeout
+        self.socket: socket.socket | None = None
+        self.buffer = b""
+
+    def get(self, path: str) -> tuple[int, bytes]:
+        """The answer's status and body."""
+        if self.socket is None:
+            self.socket = socket.create_connection(("127.0.0.1", self.port), timeout=self.timeout)
+            self.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.buffer = b""
+        self.socket.sendall(b"GET %s HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % (path.encode(), self.port))
+        while (end := self.buffer.find(b"\r\n\r\n")) < 0:
+            self._receive()
+        head, self.buffer = self.buffer[:end + 2], self.buffer[end + 4:]
+        field = head.lower().find(b"\r\ncontent-length:")
+        if field < 0:
+            raise ConnectionError(f"an answer without a Content-Length: {head[:200]!r}")
+        length = int(head[field + 17:head.index(b"\r\n", field + 2)])
+        while len(self.buffer) < length:
+            self._receive()
+        body, self.buffer = self.buffer[:length], self.buffer[length:]
+        return int(head[9:12]), body
+
+    def _receive(self) -> None:
+        chunk = self.socket.recv(1 << 16)
+        if not chunk:
+            raise ConnectionError("the server closed the connection")
+        self.buffer += chunk
+
+    def close(self) -> None:
+        if self.socket is not None:
+            self.socket.close()
+            self.socket = None
+
+
 def drive(port: int, paths: list[tuple[str, str | None]], clients: int, requests: int,
           seconds: float, interval: float = 0.0) -> dict:
     """``clients`` threads; client i requests ``paths[i * requests:(i + 1) * requests]``.
 
     Returns the latencies (s) of the requests made, the errors, the requests not made
-    by the wall-clock cap, and the phase's wall time.
+    by the wall-clock cap, the phase's wall time and this process's CPU seconds over it.
     """
     barrier = threading.Barrier(clients + 1)
     results = [None] * clients
@@ -224,7 +269,7 @@ def drive(port: int, paths: list[tuple[str, str | None]], clients: int, requests
     def client(index: int) -> None:
         mine = paths[index * requests:(index + 1) * requests]
         latencies, errors, unmade = [], [], 0
-        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=60)
+        connection = KeepAlive(port)
         barrier.wait()
         for number, (path, expected) in enumerate(mine):
             if time.perf_counter() > deadline[0]:
@@ -232,16 +277,13 @@ def drive(port: int, paths: list[tuple[str, str | None]], clients: int, requests
                 break
             started = time.perf_counter()
             try:
-                connection.request("GET", path)
-                response = connection.getresponse()
-                body = response.read()
+                status, body = connection.get(path)
                 elapsed = time.perf_counter() - started
-                problem = _answered(response.status, body, expected)
-            except (OSError, http.client.HTTPException) as error:
+                problem = _answered(status, body, expected)
+            except (OSError, ValueError) as error:  # ConnectionError is an OSError
                 elapsed = time.perf_counter() - started
                 problem = f"{type(error).__name__}: {error}"
                 connection.close()
-                connection = http.client.HTTPConnection("127.0.0.1", port, timeout=60)
             latencies.append(elapsed)
             if problem is not None:
                 errors.append(problem)
@@ -254,15 +296,47 @@ def drive(port: int, paths: list[tuple[str, str | None]], clients: int, requests
     for thread in threads:
         thread.start()
     deadline[0] = time.perf_counter() + seconds
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     barrier.wait()
     for thread in threads:
         thread.join()
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu
     latencies = [value for result in results for value in result[0]]
     errors = [value for result in results for value in result[1]]
     return {"latencies": latencies, "errors": errors, "unmade": sum(r[2] for r in results),
-            "wall": wall}
+            "wall": wall, "client_cpu": cpu}
+
+
+class LoadGenerator:
+    """``drive`` in ``processes`` spawned processes, the clients dealt out among them.
+
+    One process of 16 client threads is one GIL: at some 0.3 ms of its CPU a request it
+    could not ask much more than 1,500 requests a second of anyone, and it shares the 2
+    cores with the server. Its CPU per request is reported ("client CPU / req").
+    """
+
+    def __init__(self, processes: int):
+        self.processes = processes
+        self.pool = multiprocessing.get_context("spawn").Pool(processes)
+
+    def __enter__(self) -> LoadGenerator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.pool.terminate()
+
+    def run(self, port: int, paths: list[tuple[str, str | None]], clients: int, requests: int,
+            seconds: float, interval: float = 0.0) -> dict:
+        """As ``drive``; the wall time is the longest process's, the CPU their sum."""
+        groups = [group for group in np.array_split(np.arange(clients), self.processes) if group.size]
+        jobs = [self.pool.apply_async(drive, (port, paths[group[0] * requests:(group[-1] + 1) * requests],
+                                              group.size, requests, seconds, interval))
+                for group in groups]
+        outcomes = [job.get() for job in jobs]
+        return {"latencies": [value for o in outcomes for value in o["latencies"]],
+                "errors": [value for o in outcomes for value in o["errors"]],
+                "unmade": sum(o["unmade"] for o in outcomes), "wall": max(o["wall"] for o in outcomes),
+                "client_cpu": sum(o["client_cpu"] for o in outcomes)}
 
 
 # -- measurements in this process ---------------------------------------------------------
@@ -285,11 +359,11 @@ def waiting_seconds(pid: int) -> float:
     return total / 1e9
 
 
-def over_http(pool, server: Server, paths, clients: int, requests: int, seconds: float,
+def over_http(load: LoadGenerator, server: Server, paths, clients: int, requests: int, seconds: float,
               interval: float = 0.0) -> dict:
     pid = server.process.pid
     cpu, waited = cpu_seconds(pid), waiting_seconds(pid)
-    outcome = pool.apply(drive, (server.port, paths, clients, requests, seconds, interval))
+    outcome = load.run(server.port, paths, clients, requests, seconds, interval)
     outcome["server_cpu"] = cpu_seconds(pid) - cpu
     outcome["server_wait"] = waiting_seconds(pid) - waited
     outcome["clients"] = clients
@@ -359,6 +433,7 @@ def stats(outcome: dict) -> dict:
         "rate": made / outcome["wall"] if outcome["wall"] else float("nan"),
         "cpu": 1e3 * outcome["server_cpu"] / made if "server_cpu" in outcome and made else None,
         "wait": outcome["server_wait"] / outcome["wall"] if "server_wait" in outcome else None,
+        "client_cpu": 1e3 * outcome["client_cpu"] / made if "client_cpu" in outcome and made else None,
     }
 
 
@@ -383,14 +458,15 @@ def row(phase: str, what: str, outcome: dict, targets: dict | None = None, valid
     unmade = f" ({figures['unmade']} not made by the cap)" if figures["unmade"] else ""
     cpu = f"{figures['cpu']:.1f} ms" if figures["cpu"] is not None else ""
     wait = f"{figures['wait']:.2f}" if figures["wait"] is not None else ""
+    client = f"{figures['client_cpu']:.2f} ms" if figures["client_cpu"] is not None else ""
     return (f"| {phase} | {what}{note} | {outcome['clients']} | {figures['requests']}{unmade} | "
             f"{figures['errors']} | {figures['p50']:.1f} | {figures['p99']:.1f} | "
-            f"{figures['max']:.1f} | {figures['rate']:.0f} | {cpu} | {wait} | {target} | {met} |")
+            f"{figures['max']:.1f} | {figures['rate']:.0f} | {cpu} | {wait} | {client} | {target} | {met} |")
 
 
 HEADER = ["| phase | measurement | clients | requests | errors | p50 ms | p99 ms | max ms | req/s "
-          "| server CPU / req | server run-queue wait, s/s | target | verdict |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| server CPU / req | server run-queue wait, s/s | client CPU / req | target | verdict |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
 def ratio_line(phase: str, http: dict, reused: dict, fresh: dict, health: dict | None) -> str:
@@ -432,9 +508,8 @@ def compare_api_workers(args, requests: int, seconds: float) -> int:
     """Phase 1's load on one API process and on ``args.api_workers``, in turn."""
     started = time.perf_counter()
     clients, rows, outcomes = args.clients, [], {1: [], args.api_workers: []}
-    spawn = multiprocessing.get_context("spawn")
     with tempfile.TemporaryDirectory(prefix="voi-sweep-bench-service-") as scratch, \
-            spawn.Pool(1) as pool:
+            LoadGenerator(args.client_processes) as load:
         data, paths = Path(scratch) / "data", None
         for number in range(args.rounds):
             for processes in (1, args.api_workers):
@@ -447,24 +522,26 @@ def compare_api_workers(args, requests: int, seconds: float) -> int:
                                             clients * requests, args.seed)
                         paths = data_paths(sweep_id, chosen)
                     # every process opens the store and warms its routes
-                    pool.apply(drive, (server.port, paths[:8 * 10 * processes], 8 * processes, 10,
-                                       seconds))
-                    load = os.getloadavg()[0]
-                    outcome = pool.apply(drive, (server.port, paths, clients, requests, seconds))
+                    load.run(server.port, paths[:8 * 10 * processes], 8 * processes, 10, seconds)
+                    average = os.getloadavg()[0]
+                    outcome = load.run(server.port, paths, clients, requests, seconds)
                     figures = stats(outcome)
                     outcomes[processes].append(figures["rate"])
                     rows.append(f"| {number + 1} | {processes} | {figures['requests']} | "
                                 f"{figures['errors']} | {figures['p50']:.1f} | {figures['p99']:.1f} | "
-                                f"{figures['rate']:.0f} | {load:.1f} - {os.getloadavg()[0]:.1f} |")
+                                f"{figures['rate']:.0f} | {figures['client_cpu']:.2f} ms | "
+                                f"{average:.1f} - {os.getloadavg()[0]:.1f} |")
                     if processes > 1 and number == args.rounds - 1:
                         failover = kill_the_coordinator(server, data)
     ratio = np.mean(outcomes[args.api_workers]) / np.mean(outcomes[1])
-    print(f"voi-sweep API processes: {os.cpu_count()} cores; {clients} clients (one process, "
+    print(f"voi-sweep API processes: {os.cpu_count()} cores; {clients} clients ({args.client_processes} "
+          f"processes, "
           f"keep-alive, no think time), {requests} requests each, on the finished paper example "
           f"(100 x 200 Monte Carlo); embedded cluster of {args.workers} workers; "
           f"{time.perf_counter() - started:.0f} s in all.\n")
-    print("| round | API processes | requests | errors | p50 ms | p99 ms | req/s | load average |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| round | API processes | requests | errors | p50 ms | p99 ms | req/s | client CPU / req "
+          "| load average |")
+    print("|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     print(f"\n{args.api_workers} processes over 1: {ratio:.2f}x the requests a second "
           f"(target >= 1.6x: {'met' if ratio >= 1.6 else 'MISSED'})")
@@ -523,6 +600,8 @@ def main(argv=None) -> int:
     parser.add_argument("--api-workers", type=int, metavar="N",
                         help="only compare phase 1 on 1 and on N API processes (serve --workers N)")
     parser.add_argument("--rounds", type=int, default=2, help="with --api-workers: turns of 1 and N")
+    parser.add_argument("--client-processes", type=int, default=2,
+                        help="processes of the load generator, the clients dealt out among them")
     args = parser.parse_args(argv)
     quick = args.quick
     requests = args.requests or (10 if quick else 100)
@@ -543,14 +622,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="voi-sweep-bench-service-") as scratch:
         server = Server(Path(scratch) / "data", workers=args.workers,
                         env={"VOI_SWEEP_MAX_RUNNING": "2"})
-        spawn = multiprocessing.get_context("spawn")
-        with server, spawn.Pool(1) as pool:
+        with server, LoadGenerator(args.client_processes) as load:
             url = server.url
             # the load generator's process starts and imports before anything is timed
-            pool.apply(drive, (server.port, [("/health", None)] * 4, 2, 2, 10.0))
+            load.run(server.port, [("/health", None)] * 4, 2 * args.client_processes, 2, 10.0)
 
             # phase 3's baseline: /health polled while no sweep runs
-            idle_health = over_http(pool, server, [("/health", None)] * polls, 1, polls, seconds,
+            idle_health = over_http(load, server, [("/health", None)] * polls, 1, polls, seconds,
                                     args.poll_interval)
 
             # phase 1: a finished sweep
@@ -561,11 +639,11 @@ def main(argv=None) -> int:
             finished_path = DataRoot(server.data).store_path(finished_id)
             chosen = selections(ZarrStore(finished_path), count, args.seed)
             paths = data_paths(finished_id, chosen)
-            over_http(pool, server, paths[:4 * 10], 4, 10, seconds)  # warm the routes
-            finished_http = over_http(pool, server, paths, clients, requests, seconds)
-            finished_health = over_http(pool, server, [("/health", None)] * count, clients, requests,
+            over_http(load, server, paths[:4 * 10], 4, 10, seconds)  # warm the routes
+            finished_http = over_http(load, server, paths, clients, requests, seconds)
+            finished_health = over_http(load, server, [("/health", None)] * count, clients, requests,
                                         seconds)
-            finished_record = over_http(pool, server, [(f"/sweeps/{finished_id}", "")] * count,
+            finished_record = over_http(load, server, [(f"/sweeps/{finished_id}", "")] * count,
                                         clients, requests, seconds)
             finished_reused = direct(finished_path, chosen[:direct_count], fresh=False)
             finished_fresh = direct(finished_path, chosen[:direct_count], fresh=True)
@@ -598,9 +676,9 @@ def main(argv=None) -> int:
                 return outcome, valid, landed, after
 
             running_http, valid_http, landed_http, after = while_running(
-                lambda: over_http(pool, server, paths, clients, requests, seconds), running_id)
+                lambda: over_http(load, server, paths, clients, requests, seconds), running_id)
             running_health, valid_health, landed_health, _ = while_running(
-                lambda: over_http(pool, server, [("/health", None)] * count, clients, requests,
+                lambda: over_http(load, server, [("/health", None)] * count, clients, requests,
                                   seconds), running_id)
             running_reused, valid_reused, landed_reused, _ = while_running(
                 lambda: direct(running_path, chosen[:direct_count], fresh=False), running_id)
@@ -619,7 +697,7 @@ def main(argv=None) -> int:
                                                 running_horizon, seed=2, closed_loop=closed_loop))
             wait_for(url, second_id, ("running",), 120)
             two_health, valid_two, _, _ = while_running(
-                lambda: over_http(pool, server, [("/health", None)] * polls, 1, polls, seconds,
+                lambda: over_http(load, server, [("/health", None)] * polls, 1, polls, seconds,
                                   args.poll_interval), running_id, second_id)
             lines.append(row("3 two running", "/health, one client polling", two_health,
                              {"p99": 50}, valid_two))
