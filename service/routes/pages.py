@@ -47,6 +47,7 @@ from service.schemas import SweepSummary
 from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, ResultStore, SweepRecord
 from storage.errors import PathError, SweepNotFound
+from storage.paths import parse_sweep_id
 from storage.dataset import states
 from storage.names import CHANNEL_DONE
 from storage.registry import TERMINAL
@@ -490,7 +491,8 @@ def _figures(dataset, kinds: list[str]) -> list[tuple[str, str, str, str]]:
 
 def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRecord | Response:
     try:
-        return sweeps.registry.get(sweep_id)
+        # the record kept since the last read while its stamp stays, as for /data
+        return request.app.state.records.get(parse_sweep_id(sweep_id))
     except PathError:
         return _error_page(request, 404, "Not a sweep", f"{sweep_id!r} is not a sweep id (a UUID).")
     except SweepNotFound:
