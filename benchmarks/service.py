@@ -215,7 +215,7 @@ def _answered(status: int, body: bytes, expected: str | None) -> str | None:
 class KeepAlive:
     """One keep-alive HTTP/1.1 connection for GETs whose answers carry a Content-Length.
 
-    A quarter of ``http.client``'s CPU a request, which parses every answer's headers
+    A third of ``http.client``'s CPU a request, which parses every answer's headers
     with the ``email`` package: the load generator shares the 2 cores with the server.
     """
 

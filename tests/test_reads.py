@@ -314,3 +314,15 @@ def test_embedded_workers_run_at_a_lower_priority_than_the_api():
         cluster.close()
     assert list(niceness.values()) == [min(19, os.nice(0) + NICENESS)]
 
+
+
+# --- the server under the routes -------------------------------------------------------------
+
+def test_uvicorn_serves_on_uvloop_with_httptools():
+    """uvicorn[standard], which ``serve`` takes by uvicorn's "auto" loop and HTTP: a
+    third less server CPU a request than asyncio's loop and h11."""
+    from uvicorn.loops.auto import auto_loop_factory
+    from uvicorn.protocols.http.auto import AutoHTTPProtocol
+
+    assert auto_loop_factory().__module__ == "uvloop"
+    assert AutoHTTPProtocol.__name__ == "HttpToolsProtocol"
