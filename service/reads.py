@@ -43,22 +43,46 @@ LAYOUTS_KEPT = 64
 
 class _Kept:
     """A thread-safe LRU mapping bounded by the total ``size`` of its values
-    (``cachetools.LRUCache``, under a lock of its own); a value larger than the whole
-    bound is not kept."""
+    (``cachetools.LRUCache``, under a lock of its own); a value larger than ``largest``
+    (default: the whole bound) is not kept."""
 
-    def __init__(self, limit: int, size=lambda value: 1):
+    def __init__(self, limit: int, size=lambda value: 1, largest: int | None = None):
         self._cache = cachetools.LRUCache(max(limit, 1), getsizeof=size)
+        self._largest = self._cache.maxsize if largest is None else largest
         self._lock = threading.Lock()  # readers' only: no writer of a store takes it
+        self._makers = cachetools.LRUCache(1024)  # a lock per key being made, under _lock
 
     def get(self, key: Hashable) -> Any:
         with self._lock:
             return self._cache.get(key)
 
     def put(self, key: Hashable, value: Any) -> None:
-        if self._cache.getsizeof(value) > self._cache.maxsize:
+        if self._cache.getsizeof(value) > self._largest:
             return
         with self._lock:
             self._cache[key] = value
+
+    def get_or_make(self, key: Hashable, make, current=lambda kept: True) -> Any:
+        """The value kept under ``key`` while ``current(kept)``, else ``make(kept)``'s (kept
+        is None when nothing is), kept in its place.
+
+        One reader at a time makes a key's value; the others wait, then find it: 16
+        clients that ask at once for a sweep's cells do not read them 16 times over.
+        """
+        kept = self.get(key)
+        if kept is not None and current(kept):
+            return kept
+        with self._lock:
+            maker = self._makers.get(key)
+            if maker is None:
+                maker = self._makers[key] = threading.Lock()
+        with maker:
+            kept = self.get(key)
+            if kept is not None and current(kept):
+                return kept
+            value = make(kept)
+            self.put(key, value)
+            return value
 
     @property
     def total(self) -> int:
@@ -169,6 +193,13 @@ class _Landed:
         return self.done.nbytes + self.values.nbytes
 
 
+def _frozen(kept):
+    """``kept`` (an array or ``_Landed``) made read-only: every reader shares it."""
+    for array in (kept.done, kept.values) if isinstance(kept, _Landed) else (kept,):
+        array.flags.writeable = False
+    return kept
+
+
 class Reads:
     """Stores' layouts, and decoded variables, bounded in bytes.
 
@@ -183,7 +214,7 @@ class Reads:
     def __init__(self, max_bytes: int):
         self.max_bytes = max_bytes
         self._layouts = _Kept(LAYOUTS_KEPT)
-        self._values = _Kept(max_bytes, size=lambda kept: kept.nbytes)
+        self._values = _Kept(max_bytes, size=lambda kept: kept.nbytes, largest=max_bytes // 8)
 
     def layout(self, store: ResultStore) -> tuple[Hashable, Layout]:
         """The store's version and its layout at that version."""
@@ -219,9 +250,7 @@ class Reads:
             return np.asarray(store.read(name, indexers).values)
         key = (store, version, name)
         if layout.succeeded:
-            values = self._values.get(key)
-            if values is None:
-                values = self._keep(key, np.asarray(store.read(name).values))
+            values = self._values.get_or_make(key, lambda _: _frozen(np.asarray(store.read(name).values)))
         else:
             values = self._landed(store, key, landed).values
         return orthogonal(values, layout.dims[name], indexers)
@@ -230,9 +259,8 @@ class Reads:
         """The store's done mask, read once per ``landed`` (at each call for None)."""
         if landed is None:
             return store.done_mask()
-        key = (store, version, "done", landed)
-        done = self._values.get(key)
-        return self._keep(key, store.done_mask()) if done is None else done
+        return self._values.get_or_make((store, version, "done", landed),
+                                        lambda _: _frozen(store.done_mask()))
 
     def _landed(self, store: ResultStore, key: tuple, landed: Hashable | None) -> _Landed:
         """The cell variable ``key[2]`` of a store still written, every cell done by now
@@ -244,28 +272,24 @@ class Reads:
         done = self._done(store, key[1], landed)  # before any values: its cells were written whole
         if key[2] == "done":
             return _Landed(done, done)
-        kept = self._values.get(key)
-        if kept is not None and (kept.done is done or np.array_equal(kept.done, done)):
-            return kept
-        if kept is None or (kept.done & ~done).any():  # nothing kept, or not this store's
-            return self._keep(key, _Landed(done, np.asarray(store.read(key[2]).values)))
-        new = done & ~kept.done
-        systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
-        read = np.asarray(store.read(key[2], {"system": systems.tolist(), "theta": thetas.tolist()}).values)
-        values = kept.values.copy()
-        at_system, at_theta = np.nonzero(new)
-        values[at_system, at_theta] = read[np.searchsorted(systems, at_system),
-                                           np.searchsorted(thetas, at_theta)]
-        return self._keep(key, _Landed(done, values))
 
-    def _keep(self, key: tuple, kept):
-        """``kept`` (an array or ``_Landed``) made read-only, as every reader shares it,
-        and kept unless over an eighth of the bound."""
-        for array in (kept.done, kept.values) if isinstance(kept, _Landed) else (kept,):
-            array.flags.writeable = False
-        if kept.nbytes <= self.max_bytes // 8:
-            self._values.put(key, kept)
-        return kept
+        def current(kept: _Landed) -> bool:
+            return kept.done is done or np.array_equal(kept.done, done)
+
+        def update(kept: _Landed | None) -> _Landed:
+            if kept is None or (kept.done & ~done).any():  # nothing kept, or not this store's
+                return _frozen(_Landed(done, np.asarray(store.read(key[2]).values)))
+            new = done & ~kept.done
+            systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
+            read = np.asarray(store.read(key[2], {"system": systems.tolist(),
+                                                  "theta": thetas.tolist()}).values)
+            values = kept.values.copy()
+            at_system, at_theta = np.nonzero(new)
+            values[at_system, at_theta] = read[np.searchsorted(systems, at_system),
+                                               np.searchsorted(thetas, at_theta)]
+            return _frozen(_Landed(done, values))
+
+        return self._values.get_or_make(key, update, current)
 
     @property
     def kept_bytes(self) -> int:

@@ -632,16 +632,14 @@ MUTANTS = (
     Mutant(
         "landed_cells_never_read",
         "a running store's kept cell variable is served whatever cells landed since",
-        (("service/reads.py",
-          "if kept is not None and (kept.done is done or np.array_equal(kept.done, done)):",
-          "if kept is not None:"),),
+        (("service/reads.py", "return kept.done is done or np.array_equal(kept.done, done)", "return True"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
     ),
     Mutant(
         "landed_read_whole_each_time",
         "a running store's cell variable is read whole at every read, nothing kept",
-        (("service/reads.py", "        kept = self._values.get(key)\n        if kept is not None and",
-          "        kept = None\n        if kept is not None and"),),
+        (("service/reads.py", "            if kept is None or (kept.done & ~done).any():",
+          "            if True:"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
     ),
     Mutant(

@@ -307,6 +307,7 @@ def test_csv_selection_has_a_row_per_value_with_its_coordinates(http, server, do
     ({"theta": "abc"}, "query.theta"),
     ({"k": 3}, "query.k"),       # cost has no k
     ({"color": "red"}, "query.color"),
+    ({"format": "xml"}, "query.format"),
 ])
 def test_unknown_label_dim_or_value_is_422_naming_it(http, done_sweep, params, field):
     problem = assert_problem(http.get(f"/sweeps/{done_sweep}/data/cost", params=params), 422)

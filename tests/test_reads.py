@@ -51,11 +51,12 @@ class Counting:
     """Counts a store's ``read`` (or other ``method``) calls: what the kept values spare."""
 
     def __init__(self, store: ResultStore, method: str = "read"):
-        self.calls = 0
+        self.calls, self.asked = 0, []
         original = getattr(store, method)
 
         def counted(*args, **kwargs):
             self.calls += 1
+            self.asked.append(args)
             return original(*args, **kwargs)
 
         setattr(store, method, counted)
@@ -176,7 +177,7 @@ class SelectionContract:
         assert counting.calls == 0  # nothing landed since: the kept copy
         store.write_cell(s, t, full_cell(parametric_template(), s, t))
         landed = selected(store, [], "cost", reads)
-        assert counting.calls == 1  # the new cell's
+        assert counting.asked == [("cost", {"system": [s], "theta": [t]})]  # the new cell alone
         assert (landed.values[s, t] == tag(s, t)).all()
         np.testing.assert_array_equal(landed.values, selected(store, [], "cost", Reads(0)).values)
 
