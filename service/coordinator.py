@@ -43,8 +43,8 @@ from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
 from workers.tasks import cells_task, channel_task, system_task
 
-__all__ = ["SweepOutcome", "failure_reason", "progress_total", "run", "template_for", "connect", "batch_size",
-           "theta_block"]
+__all__ = ["SweepOutcome", "failure_reason", "channel_error", "is_channel_error", "progress_total", "run",
+           "template_for", "connect", "batch_size", "theta_block"]
 
 CELL_STEPS_PER_TASK = 2_000_000
 """Batch small cells until a task simulates about this many steps."""
@@ -141,7 +141,7 @@ class SweepOutcome:
     total, done, failed : int
         Cells in the sweep, finished (including earlier runs), failed in this run.
     errors : list of dict
-        {"system", "theta", "error"} per failed cell; {"error"} for the channel.
+        {"system", "theta", "error"} per failed cell; ``channel_error`` for the channel.
     reason : str or None
         Why a failed run failed, in one line (``failure_reason``, and the channel's
         error); None otherwise.
@@ -188,25 +188,41 @@ REASONS_QUOTED = 3
 
 
 def failure_reason(failed: int, total: int, errors: list) -> str:
-    """One line for a sweep whose cells failed: how many of how many, and the first reasons.
+    """One line for a failed sweep: how many of its cells failed, of how many, with the
+    first reasons; then the channel's error, when it failed (the channel is not a cell).
 
     >>> failure_reason(2, 4, [{"system": "a", "theta": 0.5, "error": "value iteration: X"}])
-    '2 of 4 cells failed; system a, theta 0.5: value iteration: X'
+    '2 of 4 cells failed; system a, theta 0.5: value iteration: X; and 1 more'
+    >>> failure_reason(0, 4, [channel_error("WorkersError: Y")])
+    'channel: WorkersError: Y'
     """
-    quoted = [f"system {e['system']}, theta {e['theta']:.4g}: {e['error']}" for e in errors[:REASONS_QUOTED]]
-    more = len(errors) - len(quoted)
-    return f"{failed} of {total} cells failed; " + "; ".join(quoted) + (f"; and {more} more" if more > 0 else "")
+    parts = []
+    if failed:
+        quoted = [f"system {e['system']}, theta {e['theta']:.4g}: {e['error']}"
+                  for e in errors if isinstance(e, dict) and "system" in e][:REASONS_QUOTED]
+        parts = [f"{failed} of {total} cells failed", *quoted]
+        if failed > len(quoted):  # counted, not listed: the registry keeps the first errors only
+            parts.append(f"and {failed - len(quoted)} more")
+    return "; ".join(parts + [e["error"] for e in errors if is_channel_error(e)])
+
+
+def channel_error(error: str) -> dict:
+    """The entry of ``SweepOutcome.errors`` (and of the registry's errors) for a channel
+    that failed with ``error``."""
+    return {"channel": True, "error": f"channel: {error}"}
+
+
+def is_channel_error(error) -> bool:
+    """Whether an entry of a sweep's errors is its channel's (``channel_error``)."""
+    return isinstance(error, dict) and error.get("channel") is True
 
 
 def _outcome_reason(outcome: SweepOutcome) -> str:
-    """``SweepOutcome.reason`` of a failed run: its cells' ``failure_reason``, then the channel's."""
-    cells = [error for error in outcome.errors if "system" in error]
-    parts = [error["error"] for error in outcome.errors if "system" not in error]
-    if outcome.done < outcome.total:
-        parts.insert(0, failure_reason(outcome.total - outcome.done, outcome.total, cells))
-    elif outcome.channel == "pending":
+    """``SweepOutcome.reason`` of a failed run: ``failure_reason`` of its cells and channel."""
+    parts = [failure_reason(outcome.total - outcome.done, outcome.total, outcome.errors)]
+    if outcome.channel == "pending":
         parts.append("the channel was not computed")
-    return "; ".join(parts)
+    return "; ".join(part for part in parts if part)
 
 
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
@@ -289,11 +305,14 @@ def run(
         outcome.status = "failed"
         outcome.reason = _outcome_reason(outcome)
     outcome.seconds = time.perf_counter() - started
-    store.finalize({
+    final = {
         "status": outcome.status,
         "finished": datetime.now(timezone.utc).isoformat(),
         "failed_cells": json.dumps([error for error in outcome.errors if "system" in error]),
-    })
+    }
+    if outcome.channel is not None:  # the channel figure says why it has nothing to draw
+        final["failed_channel"] = next((e["error"] for e in outcome.errors if is_channel_error(e)), None)
+    store.finalize(final)
     return outcome
 
 
@@ -442,7 +461,7 @@ class _Schedule:
 
     def _channel_failed(self, error: str) -> None:
         self.outcome.channel = "failed"
-        self.outcome.errors.append({"error": f"channel: {error}"})
+        self.outcome.errors.append(channel_error(error))
 
 
 def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:

@@ -58,7 +58,8 @@ _STORES_KEPT = 64
 """Opened result stores kept for reuse, the most recently used."""
 
 _MAX_STORED_ERRORS = 200
-"""Failed cells recorded per sweep in the registry; the store keeps them all."""
+"""Failed cells recorded per sweep in the registry (the store keeps them all), beside
+the errors of the sweep as a whole, which are always recorded (the channel's)."""
 
 POLL_SECONDS = 0.5
 """How often the coordinating process reads the registry for what other API processes
@@ -465,7 +466,8 @@ class Sweeps:
                     break
                 # The scheduler went away under this run: its cells were lost, not failed.
                 _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
-            for error in outcome.errors[:_MAX_STORED_ERRORS]:
+            cells = [error for error in outcome.errors if "system" in error]
+            for error in cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]:
                 self.registry.add_error(sweep_id, error)
             self._finish(sweep_id, outcome.status)
         except Exception as error:  # noqa: BLE001 - the sweep fails with the reason; the API goes on

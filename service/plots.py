@@ -43,7 +43,8 @@
     error bars and the lower bound for m slots; beside it the budget curve, the least
     total regulation at an average budget of R transmissions a step, with the bounds
     (R = m) marked. Asked of a sweep without a channel, it raises a ``SelectionError``;
-    until the channel is computed the figure says so.
+    until the channel is computed the figure says so, and, when it failed, why (the
+    store's ``failed_channel``).
 
 ``parameter`` and ``heatmap`` need plant parameters (``storage.dataset.parameter_names``);
 asked of a sweep without them, they raise a ``SelectionError``. ``kinds_of(dataset)``
@@ -1186,6 +1187,10 @@ def _channel(sweep: _Sweep) -> Figure:
                                      "none (a \"channel\" section in the sweep file gives one)")
     title = "many loops on one channel"
     if not bool(dataset[CHANNEL_DONE].values):
+        failed = dataset.attrs.get("failed_channel") if dataset.attrs.get("status") == "failed" else None
+        if failed:  # a retry runs with the status "running": the channel is then only pending
+            return _notice(sweep, title, f"the channel failed ({str(failed).splitlines()[0]}); "
+                                         "retrying the sweep computes it again")
         return _notice(sweep, title, "the channel is not computed yet: it is, once every "
                                      "system's solution is done")
     slots = np.asarray(dataset["slots"].values, dtype=float)

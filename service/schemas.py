@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from service.coordinator import failure_reason
+from service.coordinator import failure_reason, is_channel_error
 from storage import SweepRecord
 from storage.registry import STATUSES
 
@@ -50,15 +50,19 @@ class SweepSummary(BaseModel):
 
 
 def _reason(record: SweepRecord) -> str | None:
-    """``SweepSummary.error``: an error of the sweep as a whole (one without a system),
-    else ``failure_reason`` of its failed cells."""
+    """``SweepSummary.error``: an error of the sweep as a whole (one of neither a cell nor
+    the channel: the scheduler, the disk), else ``failure_reason`` of its failed cells and
+    channel."""
     if record.status != "failed":
         return None
-    whole = [error for error in record.errors if not (isinstance(error, dict) and "system" in error)]
+    whole = [error for error in record.errors
+             if not ((isinstance(error, dict) and "system" in error) or is_channel_error(error))]
     if whole:
         return str(whole[0].get("error", whole[0]) if isinstance(whole[0], dict) else whole[0])
-    progress = record.progress
-    return failure_reason(progress.total - progress.done, progress.total, record.errors)
+    # progress counts the channel as one unit of work more than the cells (progress_total)
+    progress, channel = record.progress, record.sweep.get("channel") is not None
+    channel_failed = any(is_channel_error(error) for error in record.errors)
+    return failure_reason(progress.failed - channel_failed, progress.total - channel, record.errors)
 
 
 class SweepOut(SweepSummary):

@@ -345,10 +345,11 @@ def test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_th
     outcome = run(SPEC, ZarrStore(path), in_process_client)
     assert (outcome.status, outcome.done, outcome.failed, outcome.channel) == ("failed", CELLS, 0, "failed")
     assert outcome.reason == "channel: WorkersError: no price meets the budget"
-    assert outcome.errors == [{"error": "channel: WorkersError: no price meets the budget"}]
+    assert outcome.errors == [{"channel": True, "error": "channel: WorkersError: no price meets the budget"}]
     assert outcome.progress == (CELLS, CELLS + 1, 1)
     store = ZarrStore(path)
     assert store.done_mask().all() and not store.channel_done()
+    assert store.open().attrs["failed_channel"] == outcome.reason  # what the channel figure says
     cells = chunk_identities(path, ["J_opt", "cost", "done", "A"])
 
     monkeypatch.undo()
@@ -358,6 +359,7 @@ def test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_th
     assert client.kinds == ["channel"]  # its plants derived in the task: no system task again
     assert chunk_identities(path, ["J_opt", "cost", "done", "A"]) == cells
     assert_channel_is(ZarrStore(path).open(), reference)
+    assert ZarrStore(path).open().attrs["failed_channel"] is None
 
 
 def test_a_stored_channel_is_not_computed_again_when_failed_cells_resume(

@@ -8,7 +8,7 @@ refused before anything runs, with 422 naming the field.
 
 Run-time failures are injected: a ``sitecustomize`` on the server's PYTHONPATH (read by
 the server and its worker processes) makes value iteration raise for the theta values
-listed in a file, as an overflow would.
+listed in a file, as an overflow would, and the channel fail while another file exists.
 """
 from __future__ import annotations
 
@@ -23,7 +23,9 @@ import pytest
 
 from server import BIN, ENV, Server
 from service.client import Client, SweepFailed
-from test_api import assert_problem, finished, submit, tiny_sweep
+from service.plots import figure
+from storage import ZarrStore
+from test_api import assert_problem, finished, local_store, submit, tiny_sweep
 from waiting import START_SECONDS, allow, sweep_seconds
 
 SITECUSTOMIZE = """
@@ -43,19 +45,35 @@ def solve(problem, **settings):
 
 
 _vi.solve = solve
+
+import workers.channel as _channel  # after the patch above: the channel's solves fail as the cells' do
+from workers.errors import WorkersError
+
+_channel_values = _channel.channel_values
+
+
+def channel_values(*args, **kwargs):
+    # the channel fails while the file exists, as a budget no price meets would
+    if os.path.exists(os.environ["VOI_SWEEP_TEST_CHANNEL_FAILS"]):
+        raise WorkersError("no price meets the budget")
+    return _channel_values(*args, **kwargs)
+
+
+_channel.channel_values = channel_values  # before workers.tasks imports it
 """
 
 
 @pytest.fixture(scope="module")
 def faults(tmp_path_factory):
-    """The hook's environment and the file of failing thetas (empty: none fail)."""
+    """The hook's environment, the file of failing thetas (empty: none fail), and the file
+    whose existence fails the channel."""
     folder = tmp_path_factory.mktemp("faults")
     (folder / "hook").mkdir()
     (folder / "hook" / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    failing = folder / "failing"
+    failing, channel_fails = folder / "failing", folder / "channel-fails"
     env = {"PYTHONPATH": os.pathsep.join(filter(None, [str(folder / "hook"), ENV.get("PYTHONPATH")])),
-           "VOI_SWEEP_TEST_FAILING": str(failing)}
-    return env, failing
+           "VOI_SWEEP_TEST_FAILING": str(failing), "VOI_SWEEP_TEST_CHANNEL_FAILS": str(channel_fails)}
+    return env, failing, channel_fails
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +121,62 @@ def test_a_sweep_with_a_failed_cell_fails_keeps_its_finished_cells_and_retry_fin
     assert retried["progress"] == {"done": 2, "total": 2, "failed": 0}
     again = http.get(f"/sweeps/{sweep_id}/data/J_opt").json()["values"][0]
     assert again[1] == J[1] and again[0] > 0
+
+
+OVERFLOW = "value iteration: OverflowError: cannot convert float infinity to integer"
+CHANNEL = {"budgets": [0.5], "slots": [1], "trials": 4, "horizon": 100, "seed": 1}
+"""A channel of the tiny sweeps' loops, computed in a second or two."""
+
+
+def test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them(http, faults):
+    # 0.7: no price the channel's root finding tries (it starts at 1, by factors of 4)
+    faults[1].write_text("0.7")
+    sweep_id = submit(http, {**tiny_sweep("cells-fail", systems=2, thetas=[0.7, 3.0]), "channel": CHANNEL})
+    record = finished(http, sweep_id)
+    assert record["status"] == "failed"
+    assert record["progress"] == {"done": 3, "total": 5, "failed": 2}  # 2 cells and the channel done
+    head, *quoted = record["error"].split("; ")
+    assert head == "2 of 4 cells failed"
+    assert sorted(quoted) == [f"system s0, theta 0.7: {OVERFLOW}", f"system s1, theta 0.7: {OVERFLOW}"]
+    assert http.get(f"/sweeps/{sweep_id}/data/channel_done").json()["values"] is True
+
+
+@pytest.fixture(scope="module")
+def all_failed(http, faults) -> dict:
+    """The record of a sweep whose 202 cells and channel all failed: more failed cells than
+    the registry keeps (``service.jobs._MAX_STORED_ERRORS``, 200)."""
+    thetas = [round(0.5 + 0.05 * k, 2) for k in range(101)]
+    faults[1].write_text(" ".join(map(repr, thetas)))
+    faults[2].touch()
+    try:
+        sweep_id = submit(http, {**tiny_sweep("all-fail", systems=2, thetas=thetas), "channel": CHANNEL})
+        return finished(http, sweep_id)
+    finally:
+        faults[2].unlink()
+
+
+CHANNEL_FAILED = "channel: WorkersError: no price meets the budget"
+
+
+def test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors(all_failed):
+    assert all_failed["status"] == "failed"
+    assert all_failed["progress"] == {"done": 0, "total": 203, "failed": 203}
+    assert all_failed["error"].startswith("202 of 202 cells failed; system s")
+    assert all_failed["error"].endswith(f": {OVERFLOW}; and 199 more; {CHANNEL_FAILED}")
+    cells = [error for error in all_failed["errors"] if "system" in error]
+    assert len(cells) == 200 and all_failed["errors"][-1] == {"channel": True, "error": CHANNEL_FAILED}
+
+
+def test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why(server, http, all_failed):
+    dataset = ZarrStore(local_store(server, all_failed["id"])).open()
+    texts = [text.get_text() for text in figure(dataset, "channel").texts]
+    assert f"the channel failed ({CHANNEL_FAILED}); retrying the sweep computes it again" in texts
+    assert not any("not computed yet" in text for text in texts)
+    # while a retry runs, it is pending again
+    texts = [text.get_text() for text in figure(dataset.assign_attrs(status="running"), "channel").texts]
+    assert any("the channel is not computed yet" in text for text in texts)
+    drawn = http.get(f"/sweeps/{all_failed['id']}/plots/channel.png", timeout=allow(10))
+    assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow  # an embedded cluster and five figures: 20-90 s
