@@ -629,6 +629,28 @@ MUTANTS = (
           "if True:"),),
         ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
     ),
+    Mutant(
+        "reason_counts_the_channel_as_a_cell",
+        "the API's reason \"N of M cells failed\" counts the channel's unit of progress as a cell",
+        (("service/schemas.py",
+          "failure_reason(progress.failed - channel_failed, progress.total - channel, record.errors)",
+          "failure_reason(progress.failed, progress.total, record.errors)"),),
+        ("tests/test_status.py::test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them",),
+    ),
+    Mutant(
+        "channel_error_capped_with_the_cells",
+        "the registry keeps the first 200 errors, so the channel's, after 202 cells', is dropped",
+        (("service/jobs.py",
+          'cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]',
+          "outcome.errors[:_MAX_STORED_ERRORS]"),),
+        ("tests/test_status.py::test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors",),
+    ),
+    Mutant(
+        "failed_channel_figure_not_computed_yet",
+        "the channel figure of a channel that failed says it is not computed yet",
+        (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
+        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
+    ),
 )
 
 
