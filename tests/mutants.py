@@ -651,6 +651,12 @@ MUTANTS = (
         (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
         ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
     ),
+    Mutant(
+        "grid_axis_of_a_smaller_system_answered",
+        "/data/grid_e1?system=scalar answers the padding (a NaN per theta) instead of a 422",
+        (("service/routes/data.py", "if min(map(grid_axis, axes)) >= n:", "if min(map(grid_axis, axes)) > n:"),),
+        ("tests/test_mixed.py::test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n",),
+    ),
 )
 
 

@@ -152,6 +152,22 @@ def test_rest_gives_one_system_in_its_own_shape(served, datasets):
     assert paper["values"] == datasets["twins"].h.isel(system=1).sel(theta=1.0).values.tolist()
 
 
+def test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n(served, datasets):
+    _, http, ids = served
+    refused = http.get(f"/sweeps/{ids['mixed']}/data/grid_e1", params={"system": "scalar"})
+    assert refused.status_code == 422
+    (error,) = refused.json()["errors"]
+    assert error["field"] == "query.system"
+    assert error["reason"] == "system 'scalar' has 1 state, on the grid dims g0; grid_e1 is along g1"
+    # the scalar's own axis, the paper's second one, and both systems together are answered
+    scalar = http.get(f"/sweeps/{ids['mixed']}/data/grid_e0", params={"system": "scalar"}).json()
+    assert scalar["values"] == datasets["alone"].grid_e0.isel(system=0).values.tolist()
+    paper = http.get(f"/sweeps/{ids['mixed']}/data/grid_e1", params={"system": "paper"}).json()
+    assert paper["values"] == datasets["twins"].grid_e1.isel(system=1).values.tolist()
+    both = http.get(f"/sweeps/{ids['mixed']}/data/grid_e1", params={"theta": 0.5})
+    assert both.status_code == 200 and both.json()["dims"] == ["system", "g1"]
+
+
 def test_rest_gives_several_systems_padded_with_null(served, datasets):
     _, http, ids = served
     answer = http.get(f"/sweeps/{ids['mixed']}/data/h", params={"theta": 0.5}).json()

@@ -22,7 +22,7 @@ from service.errors import InvalidRequest, NotFound
 from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
-from storage.dataset import SIZES, grid_axis, unpadded
+from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
 from storage.names import CHANNEL_DIMS
 from storage.store import ResultStore
 
@@ -34,6 +34,7 @@ _BY_LABEL = ("system", "policy", "channel_policy")
 _NEAREST = ("theta", "budget")
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
 _COORDS = ("system", "theta", "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
+_STATES = next(iter(SIZES))  # n_states: each system's n, along system
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -167,6 +168,8 @@ def select(store: ResultStore, reads: Reads, variable: str,
         indexers[dim] = positions[0] if len(positions) == 1 else positions
     if by_parameter:
         indexers["system"] = _systems_by_parameter(layout, by_parameter, indexers.get("system"))
+    _check_axes(layout, variable, indexers.get("system"),
+                ["query.system"] if "system" in requested else [f"query.{name}" for name in by_parameter])
     values = reads.read(store, variable, indexers)
     coords = {}
     for name in layout.coords_of(variable):
@@ -204,6 +207,25 @@ def _systems_by_parameter(layout: Layout, by_parameter: dict[str, list[str]], sy
     if single and len(by_parameter) == len(layout.parameters) and len(chosen) == 1:
         return chosen[0]
     return chosen
+
+
+def _check_axes(layout: Layout, variable: str, system: Any, fields: list[str]) -> None:
+    """Refuse a variable along grid dims only, none of which the one system selected has
+    (``grid_e1`` of a scalar beside a 2-state plant): it would be padding, NaN throughout.
+
+    Raises
+    ------
+    InvalidRequest
+        At ``fields`` (what selected the system), saying the system's n.
+    """
+    axes = [dim for dim in layout.dims[variable] if grid_axis(dim) is not None]
+    if not (isinstance(system, int) and axes and _STATES in layout.coords):
+        return
+    n = int(layout.coords[_STATES][system])
+    if min(map(grid_axis, axes)) >= n:
+        reason = (f"system {str(layout.coords['system'][system])!r} has {n} state{'s' * (n != 1)}, "
+                  f"on the grid dims {', '.join(grid_dims(n))}; {variable} is along {', '.join(axes)}")
+        raise InvalidRequest(f"{variable}: {reason}", [(field, reason) for field in fields])
 
 
 def _own_shape(selected: Selected) -> Selected:
@@ -271,7 +293,8 @@ def data(
     systems whose values are nearest. Cells not done are null. The grid dims are the
     dataset's own, ``g0`` .. ``g{n-1}``, selected by position like ``k``. One system
     selected comes in its own shape: without the grid dims it lacks and the matrix padding
-    of larger systems (``storage.dataset.unpadded``)."""
+    of larger systems (``storage.dataset.unpadded``); a variable along those dims only
+    (``grid_e1`` of a scalar) is refused."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
     selected = _own_shape(select(store, reads, variable, request.query_params.multi_items()))
