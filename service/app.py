@@ -5,9 +5,9 @@ The lifespan opens the registry and the Dask client (an embedded LocalCluster un
 data root's lock (in the registry's local folder, which for a data root at a URL is apart
 from it), this process coordinates: it takes up the sweeps a previous coordinator left
 running or queued. Else another API process of the root coordinates, and this one takes
-over when that one ends (``service.jobs``). Routers go per resource: sweeps, data, plots,
-docs, pages and health. Every answer names the process that gave it
-(``X-Voi-Sweep-Process``: its pid).
+over when that one ends (``service.jobs``); its embedded LocalCluster, if it has one, is
+started only then. Routers go per resource: sweeps, data, plots, docs, pages and health.
+Every answer names the process that gave it (``X-Voi-Sweep-Process``: its pid).
 
 When a token is set, every route but /health and the login needs it (the pages ask for
 it with the login form). ``service.security.TrustedHosts`` refuses Host names that are

@@ -13,6 +13,10 @@ cluster given by address, it also remakes the client when Dask has given up on i
 that a scheduler started again at the same address is found however late it comes.
 The API needs no scheduler to start: until one answers, /health says "degraded" and the
 sweeps wait, each for at most ``Sweeps.scheduler_timeout`` seconds.
+
+An embedded cluster (no address given) is started by ``start``, which the process that
+coordinates the sweeps calls when it takes the data root's lock: an API process that
+only serves reads beside another that coordinates starts no worker processes.
 """
 from __future__ import annotations
 
@@ -66,7 +70,8 @@ class ClusterWatch:
     Parameters
     ----------
     address : str or None
-        The scheduler; None starts an embedded LocalCluster of ``workers`` processes.
+        The scheduler; None: an embedded LocalCluster of ``workers`` processes, from
+        ``start`` on.
     workers : int or None
         Worker processes of the embedded cluster (None: one per core).
     interval : float
@@ -83,12 +88,10 @@ class ClusterWatch:
         self._changed = threading.Condition()
         self._client: Client | None = None
         self._comm = None
-        self._cluster = None  # the embedded LocalCluster, when started here
-        if address is None:
-            client, _ = connect(None, workers)
-            self._cluster = client.cluster
-            self._adopt(client)
-            address = client.scheduler.address
+        self._workers = workers
+        self._own = address is None  # an embedded cluster, started by start()
+        self._cluster = None  # the embedded LocalCluster, once started
+        self._starting = threading.Lock()
         self.address = address
         self.view = ClusterView(scheduler=address, workers=0, seen=0.0)
         self._stop = threading.Event()
@@ -99,6 +102,22 @@ class ClusterWatch:
     @property
     def embedded(self) -> bool:
         return self._cluster is not None
+
+    @property
+    def started(self) -> bool:
+        """False only for an embedded cluster not started yet (``start``)."""
+        return self.address is not None
+
+    def start(self) -> None:
+        """Start the embedded cluster, unless started (or given by address, or closed)."""
+        with self._starting:
+            if self.started or self._stop.is_set():
+                return
+            client, _ = connect(None, self._workers)
+            self._cluster = client.cluster
+            self._adopt(client)
+            self.address = client.scheduler.address
+        self._poll_once()
 
     def on_loss(self, listener: Callable[[], None]) -> None:
         """Call ``listener()`` (from the watch's thread) each time the scheduler is lost."""
@@ -140,7 +159,7 @@ class ClusterWatch:
                 and client.scheduler_comm is not None:
             _log.warning("connected again to the Dask scheduler at %s", self.address)
             self._adopt(client)  # Dask reconnected this client by itself
-        elif (client is None or client.status in ("closed", "closing")) and not self.embedded:
+        elif (client is None or client.status in ("closed", "closing")) and not self._own:
             try:
                 # the default client: the coordinator's as_completed takes its loop from it
                 fresh = Client(self.address, timeout=f"{self.connect_timeout}s")
@@ -177,10 +196,11 @@ class ClusterWatch:
         with self._changed:
             self._changed.notify_all()
         self._thread.join(self.interval + self.connect_timeout + 5)
-        if self._client is not None:
-            _close_quietly(self._client)
-        if self._cluster is not None:
-            self._cluster.close()
+        with self._starting:  # a start under way ends first, and its cluster is closed here
+            if self._client is not None:
+                _close_quietly(self._client)
+            if self._cluster is not None:
+                self._cluster.close()
 
 
 def _close_quietly(client: Client) -> None:

@@ -233,6 +233,9 @@ class Sweeps:
                 return
             self._holding = True
             _log.info("process %d coordinates the sweeps of %s", os.getpid(), lock.name)
+        # An embedded cluster starts only here: a process that does not coordinate runs
+        # nothing on it. (If this raises, the next poll tries again, with the lock held.)
+        self.cluster.start()
         # the lock's holder is the one coordinator alive: any other runner is dead
         self.registry.release_all()
         self.resume()

@@ -111,7 +111,9 @@ class DataOut(BaseModel):
 
 class Health(BaseModel):
     status: Literal["ok", "degraded"]
-    dask: dict[str, Any]
+    dask: dict[str, Any] = Field(description=(
+        "answering, workers, scheduler: the Dask cluster of this process; scheduler null for "
+        "an embedded cluster not started, in a process that does not coordinate"))
     sweeps: dict[str, int] = Field(description=(
         "running: the sweeps this process runs (0 unless it coordinates); max_running"))
     api: dict[str, Any] = Field(description=(

@@ -657,6 +657,13 @@ MUTANTS = (
         (("service/routes/data.py", "if min(map(grid_axis, axes)) >= n:", "if min(map(grid_axis, axes)) > n:"),),
         ("tests/test_mixed.py::test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n",),
     ),
+    Mutant(
+        "embedded_cluster_started_whether_coordinating_or_not",
+        "every API process starts its embedded cluster, also one that does not coordinate",
+        (("service/cluster.py", "        self._thread.start()\n\n    @property\n    def embedded",
+          "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
+        ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
+    ),
 )
 
 

@@ -32,7 +32,7 @@ from service.config import EXAMPLES, Limits
 from storage import MemoryStore, ZarrStore
 from storage.names import CHANNEL_DIMS, CHANNEL_VARIABLES
 from test_pages import browser  # noqa: F401 (the Chromium fixture)
-from waiting import allow, sweep_seconds
+from waiting import allow, sweep_seconds, wait_for
 from workers.channel import SCHEDULERS, channel_values
 from workers.errors import WorkersError
 from workers.model import derive
@@ -386,6 +386,33 @@ def test_a_stored_channel_is_not_computed_again_when_failed_cells_resume(
     assert client.kinds == ["system", "cells"]
     assert chunk_identities(path, [*CHANNEL_VARIABLES, "channel_done"]) == channel
     assert_channel_is(ZarrStore(path).open(), reference)
+
+
+def test_the_channel_is_filled_while_a_cell_still_runs(monkeypatch, reference, tmp_path):
+    release = threading.Event()
+    compute = workers.tasks.cell_values
+
+    def held(settings, system, theta_index):
+        if (system.index, theta_index) == (0, 0):
+            release.wait(allow(60))
+        return compute(settings, system, theta_index)
+
+    monkeypatch.setattr(workers.tasks, "cell_values", held)
+    store = ZarrStore(tmp_path / "sweep.zarr")
+    # two threads: the held cell's, and one for the other system's cells and the channel
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as local, \
+            Client(local) as client:
+        running = threading.Thread(target=run, args=(SPEC, store, client), daemon=True)
+        running.start()
+        try:
+            wait_for(lambda: store.exists() and store.channel_done(), "the channel, while a cell is held",
+                     CHANNEL_SECONDS + sweep_seconds(CELLS))
+            assert not store.done_mask()[0, 0]
+        finally:
+            release.set()
+            running.join(allow(60))
+    assert store.done_mask().all()
+    assert_channel_is(store.open(), reference)
 
 
 def test_a_cancel_while_the_channel_runs_stops_the_sweep_and_a_resume_finishes_it(

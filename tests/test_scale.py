@@ -17,12 +17,14 @@ import time
 from contextlib import closing
 
 import httpx
+import psutil
 import pytest
 import xarray as xr
 
-from server import ENV, Server
+from server import BIN, ENV, Server, free_port
+from service.jobs import DataRootLock
 from storage import DataRoot, Registry
-from test_api import assert_same_variables, finished, local_store, tiny_sweep
+from test_api import assert_same_variables, finished, local_store, submit, tiny_sweep
 from waiting import START_SECONDS, allow, sweep_seconds, wait_for
 
 PROCESS = "x-voi-sweep-process"
@@ -149,6 +151,44 @@ def test_an_older_registry_gains_the_run_columns_and_keeps_its_sweeps(tmp_path):
 
 
 # --- the processes ------------------------------------------------------------------------
+
+
+# --- an API process of create_app beside the root's coordinator ------------------------------
+
+def test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over(tmp_path):
+    data = tmp_path / "data"
+    holder = DataRootLock(data).acquire()  # this process coordinates the root, as another API would
+    port = free_port()
+    with open(tmp_path / "api.log", "wb") as log:
+        api = subprocess.Popen(
+            [str(BIN / "uvicorn"), "--factory", "service.app:create_app", "--port", str(port),
+             "--log-level", "warning"], env={**ENV, "VOI_SWEEP_DATA": str(data), "VOI_SWEEP_WORKERS": "1"},
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=allow(3)) as http:
+            def answer():
+                try:
+                    return http.get("/health").json()
+                except httpx.HTTPError:
+                    assert api.poll() is None, (tmp_path / "api.log").read_text()
+                    return None
+
+            before = wait_for(answer, "the API to answer /health", START_SECONDS)
+            assert before["api"] == {"pid": api.pid, "coordinating": False}
+            # no worker processes, and no cluster to be degraded by
+            assert psutil.Process(api.pid).children(recursive=True) == []
+            assert before["status"] == "ok" and before["dask"]["scheduler"] is None
+            sweep_id = submit(http, tiny_sweep("taken over", systems=1, thetas=[0.5]))  # queued, for the coordinator
+
+            holder.release()  # the coordinator ends: this process takes over, with a cluster of its own
+            assert finished(http, sweep_id)["status"] == "succeeded"
+            after = http.get("/health").json()
+            assert after["api"]["coordinating"] and after["status"] == "ok" and after["dask"]["workers"] == 1
+            assert psutil.Process(api.pid).children(recursive=True) != []
+    finally:
+        holder.release()
+        os.killpg(api.pid, signal.SIGKILL)
+        api.wait(allow(3))
 
 
 def test_one_process_coordinates_and_both_answer_on_the_one_port(server):
