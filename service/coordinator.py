@@ -311,7 +311,8 @@ def run(
         "failed_cells": json.dumps([error for error in outcome.errors if "system" in error]),
     }
     if outcome.channel is not None:  # the channel figure says why it has nothing to draw
-        final["failed_channel"] = next((e["error"] for e in outcome.errors if is_channel_error(e)), None)
+        # "" when it did not fail: an attribute must be a string or a number in NetCDF
+        final["failed_channel"] = next((e["error"] for e in outcome.errors if is_channel_error(e)), "")
     store.finalize(final)
     return outcome
 

@@ -359,7 +359,7 @@ def test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_th
     assert client.kinds == ["channel"]  # its plants derived in the task: no system task again
     assert chunk_identities(path, ["J_opt", "cost", "done", "A"]) == cells
     assert_channel_is(ZarrStore(path).open(), reference)
-    assert ZarrStore(path).open().attrs["failed_channel"] is None
+    assert ZarrStore(path).open().attrs["failed_channel"] == ""
 
 
 def test_a_stored_channel_is_not_computed_again_when_failed_cells_resume(
