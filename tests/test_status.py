@@ -139,6 +139,8 @@ def test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them
     assert head == "2 of 4 cells failed"
     assert sorted(quoted) == [f"system s0, theta 0.7: {OVERFLOW}", f"system s1, theta 0.7: {OVERFLOW}"]
     assert http.get(f"/sweeps/{sweep_id}/data/channel_done").json()["values"] is True
+    page = http.get(f"/sweeps/{sweep_id}/page").text
+    assert "done (4 cells and the channel)" in page and "2 of 4 cells finished" in page
 
 
 @pytest.fixture(scope="module")
@@ -177,6 +179,14 @@ def test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why(server, h
     assert any("the channel is not computed yet" in text for text in texts)
     drawn = http.get(f"/sweeps/{all_failed['id']}/plots/channel.png", timeout=allow(10))
     assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_page_of_a_failed_channel_counts_cells_only_and_says_why_the_channel_failed(http, all_failed):
+    page = http.get(f"/sweeps/{all_failed['id']}/page").text
+    assert "0 of 202 cells finished" in page
+    assert "2 more failed cells are recorded in the dataset" in page  # 202 failed, 200 listed
+    assert f"The channel failed: <code>{CHANNEL_FAILED}</code>" in page
+    assert 'id="channel-pending"' not in page
 
 
 @pytest.mark.slow  # an embedded cluster and five figures: 20-90 s

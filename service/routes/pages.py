@@ -39,6 +39,7 @@ from fastapi.templating import Jinja2Templates
 from starlette.datastructures import FormData, UploadFile
 
 from service.config import EXAMPLES
+from service.coordinator import is_channel_error
 from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
@@ -441,6 +442,8 @@ class _Scheduled:
 class _Channel:
     """The channel table, as the CLI's ``channel_table``: None values until it is done."""
     done: bool
+    error: str | None = None
+    """Why it failed, when it did (the sweep's channel error); None otherwise."""
     budgets: list[tuple[float, float, float]] | None = None
     """(R, theta*(R), the least total regulation) per budget."""
     policies: list[str] | None = None
@@ -451,12 +454,14 @@ class _Channel:
     cost_decimals: int = 0
 
 
-def _channel(dataset) -> _Channel | None:
-    """The channel the loops share (None for a sweep without one)."""
+def _channel(dataset, errors: list) -> _Channel | None:
+    """The channel the loops share (None for a sweep without one); ``errors`` are the
+    sweep's, where a failed channel's reason is."""
     if CHANNEL_DONE not in dataset:
         return None
     if not bool(dataset[CHANNEL_DONE].values):
-        return _Channel(done=False)
+        failed = [error["error"] for error in errors if is_channel_error(error)]
+        return _Channel(done=False, error=failed[0] if failed else None)
     read = {name: np.asarray(dataset[name].values, dtype=float) for name in (
         "channel_theta", "channel_regulation", "channel_bound", "channel_cost", "channel_cost_se")}
     bound, cost, se = read["channel_bound"], read["channel_cost"], read["channel_cost_se"]
@@ -497,6 +502,25 @@ def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRec
         return _error_page(request, 404, "No such sweep", f"There is no sweep {sweep_id}.")
 
 
+@dataclass(frozen=True)
+class _Cells:
+    """The cells' own counts: a sweep's progress counts its channel as one unit of work
+    more (``progress_total``), which the page's notices must not call a cell."""
+    total: int
+    done: int
+    failed: int
+    channel: bool
+    """Whether the sweep has a channel (its progress is then one more than its cells)."""
+
+    @classmethod
+    def of(cls, record: SweepRecord, channel: _Channel | None) -> _Cells:
+        progress, has_channel = record.progress, record.sweep.get("channel") is not None
+        channel_done = channel is not None and channel.done
+        channel_failed = any(is_channel_error(error) for error in record.errors)
+        return cls(total=progress.total - has_channel, done=progress.done - channel_done,
+                   failed=progress.failed - channel_failed, channel=has_channel)
+
+
 @router.get("/sweeps/{sweep_id}/page")
 def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
     """One sweep: status and its reason, progress, timings, summary table, figures, errors,
@@ -513,11 +537,13 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     lazy = store.lazy() if has_data else None
     base = str(request.base_url).rstrip("/")
     cell_errors = [error for error in record.errors if isinstance(error, dict) and "system" in error]
+    channel = _channel(lazy, record.errors) if has_data else None
     return _render(
         request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
+        cells=_Cells.of(record, channel),
         document=json.dumps(record.sweep, indent=2), summary=summary,
         figures=_figures(lazy, list(kinds_of(lazy))) if has_data else [],
-        channel=_channel(lazy) if has_data else None,
+        channel=channel,
         has_data=has_data, active=record.status not in TERMINAL,
         zarr_url=f"{base}/sweeps/{record.id}/zarr")
 
