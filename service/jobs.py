@@ -58,7 +58,8 @@ _STORES_KEPT = 64
 """Opened result stores kept for reuse, the most recently used."""
 
 _MAX_STORED_ERRORS = 200
-"""Failed cells recorded per sweep in the registry; the store keeps them all."""
+"""Failed cells recorded per sweep in the registry (the store keeps them all), beside
+the errors of the sweep as a whole, which are always recorded (the channel's)."""
 
 POLL_SECONDS = 0.5
 """How often the coordinating process reads the registry for what other API processes
@@ -232,6 +233,9 @@ class Sweeps:
                 return
             self._holding = True
             _log.info("process %d coordinates the sweeps of %s", os.getpid(), lock.name)
+        # An embedded cluster starts only here: a process that does not coordinate runs
+        # nothing on it. (If this raises, the next poll tries again, with the lock held.)
+        self.cluster.start()
         # the lock's holder is the one coordinator alive: any other runner is dead
         self.registry.release_all()
         self.resume()
@@ -465,7 +469,8 @@ class Sweeps:
                     break
                 # The scheduler went away under this run: its cells were lost, not failed.
                 _log.warning("sweep %s: lost the Dask scheduler; resuming when it answers", sweep_id)
-            for error in outcome.errors[:_MAX_STORED_ERRORS]:
+            cells = [error for error in outcome.errors if "system" in error]
+            for error in cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]:
                 self.registry.add_error(sweep_id, error)
             self._finish(sweep_id, outcome.status)
         except Exception as error:  # noqa: BLE001 - the sweep fails with the reason; the API goes on
