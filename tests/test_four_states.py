@@ -17,6 +17,10 @@ from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordin
                                      solve)
 
 
+TWO_OUTPUTS = np.array([[1.0, 0.0, 1.0, -1.0], [0.0, 1.0, 0.0, 0.0]])
+"""The batch reactor's two outputs (Walsh and Ye): Xi of rank 2, e moves in all 4 dimensions."""
+
+
 def _rotation(n: int, seed: int = 3) -> np.ndarray:
     return scipy.stats.special_ortho_group.rvs(n, random_state=seed)
 
@@ -115,18 +119,22 @@ def test_five_states_whose_error_moves_in_five_are_refused_when_the_sweep_is_rea
 # The maps of the block coordinates, against their definitions.
 
 def test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread():
-    """A rotation's two planes (2-D maps) and a scaled axis pair (1-D maps)."""
+    """A rotation's two planes (2-D maps), a scaled axis pair (1-D maps), and a block lower
+    triangular A (each map spanning the axes before its block too)."""
     from workers.grid_maps import BlockInterpolation
 
     rng = np.random.default_rng(4)
-    for A, blocks in ((np.kron(np.eye(2), [[0.8, 0.5], [-0.4, 0.9]]), ((0, 1), (2, 3))),
-                      (np.diag([1.1, -0.7, 0.5, 0.95]), ((0,), (1,), (2,), (3,)))):
+    triangular = np.tril(rng.uniform(-0.5, 0.5, (4, 4)))
+    triangular[1, 2] = 0.6  # a 2 x 2 block on axes 1 and 2
+    for A, blocks, lower in ((np.kron(np.eye(2), [[0.8, 0.5], [-0.4, 0.9]]), ((0, 1), (2, 3)), False),
+                             (np.diag([1.1, -0.7, 0.5, 0.95]), ((0,), (1,), (2,), (3,)), False),
+                             (triangular, ((0,), (1, 2), (3,)), True)):
         shape, spacing = (7, 9, 5, 7), (0.5, 0.4, 0.6, 0.5)
         axes = tuple((np.arange(k) - k // 2) * s for k, s in zip(shape, spacing))
         out_center = tuple(int(math.ceil(r / s)) + 3 for r, s in
                            zip(np.abs(A) @ [w[-1] for w in axes], spacing))
         out_shape = tuple(2 * c + 1 for c in out_center)
-        maps = BlockInterpolation(A, blocks, axes, spacing, out_center, out_shape)
+        maps = BlockInterpolation(A, blocks, axes, spacing, out_center, out_shape, triangular=lower)
         coefficients = rng.standard_normal(out_shape)
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(4, -1)
         positions = (A @ mesh) / np.asarray(spacing)[:, None] + np.asarray(out_center)[:, None]
@@ -167,6 +175,7 @@ MEMORY_CASES = [
     pytest.param(lambda: derive(isotropic_plant(4, 0.9)), 1.0, 21, id="isotropic, 1-D maps"),
     pytest.param(lambda: derive(isotropic_plant(4, 0.9, _rotation(4))), 1.0, 21, id="rotated, 2-D maps"),
     pytest.param(lambda: derive(batch_reactor_plant()), 0.1, 17, id="batch reactor, correlated"),
+    pytest.param(lambda: derive(batch_reactor_plant(TWO_OUTPUTS)), 0.1, 21, id="two-output reactor, triangular"),
 ]
 
 
@@ -176,7 +185,7 @@ def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, th
     solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=points))
     op = solution._operator
     estimate = memory_estimate(op.shape, op.out_shape, op.spacing, blocks=op.coordinates.blocks,
-                               correlated=op.coordinates.correlated)
+                               correlated=op.coordinates.correlated, triangular=op.coordinates.triangular)
     assert peak <= estimate <= 1.6 * peak + 2**20
 
 

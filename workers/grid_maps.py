@@ -21,7 +21,7 @@ import scipy.fft
 import scipy.sparse
 from scipy import ndimage
 
-__all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
+__all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
            "prefilter_adjoint", "along_axis"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
@@ -30,6 +30,7 @@ _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinat
 # 7e-9 off at 0.35, 1.3e-6 at 0.3, 0.42 at 0.1. The pendulum on a cart (eigenvalues 1 and 0.993) has 0.1 across
 # its eigenvectors (its iteration, on a kernel of mass 1.34, did not finish), 0.96 with two planes; the batch
 # reactor 0.44 with its eigenvectors
+_PIVOT_RTOL = 1e-9  # a pivot of xi's elimination below this (relative) is 0: that axis carries no noise
 _IMAGINARY_RTOL = 1e-9  # an eigenvalue with |imag| below this (relative) is real
 _CORRELATED_REACH = 6.0  # marginal standard deviations per axis: the kernel's box (J* of the batch reactor
 # at theta 0.1 agreed to 9 digits with 8, in 0.87 of the time)
@@ -110,6 +111,29 @@ def real_block_form(A: np.ndarray, Xi: np.ndarray):
         A is defective, its eigenvectors are too ill-conditioned to use, or xi stays too
         narrow.
     """
+    eigen = _eigen_basis(A)
+    if eigen is None:
+        return None
+    basis, groups = eigen
+    while True:
+        T, blocks = _whitened_blocks(basis, groups, Xi)
+        inverse = np.linalg.inv(T)
+        noise = inverse @ Xi @ inverse.T
+        if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:
+            return T, blocks
+        singles = [k for k, block in enumerate(blocks) if len(block) == 1]
+        if len(singles) < 2:
+            return None
+        first, second = max(itertools.combinations(singles, 2),
+                            key=lambda pair: abs(noise[blocks[pair[0]][0], blocks[pair[1]][0]]))
+        merged = groups[first] + groups[second]
+        groups = [merged if k == first else group for k, group in enumerate(groups) if k != second]
+
+
+def _eigen_basis(A: np.ndarray):
+    """(basis, groups): A's real eigenvectors, and the real and imaginary parts of a
+    complex pair's, as columns; a group lists the columns of one block. None when A is
+    defective or its eigenvectors are worse conditioned than ``_BLOCK_CONDITION``."""
     eigenvalues, vectors = np.linalg.eig(A)
     scale = max(float(np.abs(eigenvalues).max()), 1.0)
     columns, groups = [], []  # a group: the columns of one block
@@ -125,19 +149,62 @@ def real_block_form(A: np.ndarray, Xi: np.ndarray):
     basis = np.column_stack(columns)
     if np.linalg.cond(basis) > _BLOCK_CONDITION:
         return None
-    while True:
-        T, blocks = _whitened_blocks(basis, groups, Xi)
+    return basis, groups
+
+
+def triangular_form(A: np.ndarray, Xi: np.ndarray, rank: int, gramian: np.ndarray):
+    """Coordinates e = T z in which A is block lower triangular and xi, of rank r < d,
+    lives on the first r axes, white there: for a singular Xi (MODEL.md section 4).
+
+    From the eigenvector basis S of ``_eigen_basis`` (A block diagonal, xi correlated
+    and singular), e = S L z with L unit lower triangular from xi's covariance
+    S^-1 Xi S^-T = L D L' (elimination from the first axis): xi is then N(0, D), D
+    diagonal with r nonzero pivots, and L^-1 (S^-1 A S) L is still block lower
+    triangular with the same diagonal blocks. A noise axis is then whitened by its
+    pivot, and an unsmoothed axis scaled by the spread of ``gramian`` (the d-step
+    reachability Gramian) along it. Of the orders of A's blocks whose first r pivots
+    carry the noise, the one whose noise axes the Gramian spreads least (so whose box
+    has the fewest nodes) is kept.
+
+    Returns
+    -------
+    (T, blocks), or None
+        As ``real_block_form``; None when A is defective or ill-conditioned, or no order
+        of its blocks puts the noise on the first r axes.
+    """
+    eigen = _eigen_basis(A)
+    if eigen is None:
+        return None
+    basis, groups = eigen
+    best, best_spread = None, math.inf
+    for order in itertools.permutations(groups):
+        ordered = basis[:, [column for group in order for column in group]]
+        inverse = np.linalg.inv(ordered)
+        residual = inverse @ Xi @ inverse.T
+        lower, pivots = np.eye(len(A)), np.zeros(len(A))
+        threshold = _PIVOT_RTOL * np.abs(np.diag(residual)).max()
+        for k in range(len(A)):
+            pivots[k] = residual[k, k]
+            if pivots[k] <= threshold:  # no noise left along this axis
+                pivots[k] = 0.0
+                continue
+            lower[k + 1:, k] = residual[k + 1:, k] / pivots[k]
+            residual[k + 1:, k + 1:] -= np.outer(lower[k + 1:, k], residual[k, k + 1:])
+        if np.count_nonzero(pivots[:rank]) < rank or np.count_nonzero(pivots) > rank:
+            continue
+        T = ordered @ lower
+        T[:, :rank] *= np.sqrt(pivots[:rank])
         inverse = np.linalg.inv(T)
-        noise = inverse @ Xi @ inverse.T
-        if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:
-            return T, blocks
-        singles = [k for k, block in enumerate(blocks) if len(block) == 1]
-        if len(singles) < 2:
-            return None
-        first, second = max(itertools.combinations(singles, 2),
-                            key=lambda pair: abs(noise[blocks[pair[0]][0], blocks[pair[1]][0]]))
-        merged = groups[first] + groups[second]
-        groups = [merged if k == first else group for k, group in enumerate(groups) if k != second]
+        spread = np.diag(inverse @ gramian @ inverse.T)
+        T[:, rank:] *= np.sqrt(spread[rank:])
+        if np.linalg.cond(T) > _BLOCK_CONDITION or np.prod(spread[:rank]) >= best_spread:
+            continue
+        start, blocks = 0, []
+        for group in order:
+            blocks.append(tuple(range(start, start + len(group))))
+            start += len(group)
+        best, best_spread = (T, tuple(blocks)), float(np.prod(spread[:rank]))
+    return best
 
 
 def _whitened_blocks(basis: np.ndarray, groups: list, Xi: np.ndarray):
@@ -162,43 +229,61 @@ class BlockInterpolation:
     block diagonal A: the product of one map per block (4 weights a node along a 1 x 1
     block's axis, 16 on a 2 x 2 block's plane), and its transpose.
 
+    For a block lower triangular A (``triangular``: ``triangular_form``) a block's rows
+    of Az also move with the axes before it, so its map, taken in the blocks' order,
+    spans them too: from their nodes and its outputs to the nodes of them all (still 4
+    or 16 weights a node). The cubic spline is the tensor product, so the maps in turn
+    give it exactly, as they do for a block diagonal A.
+
     Parameters
     ----------
     A : ndarray, shape (d, d)
-        Block diagonal, with ``blocks``.
+        Block diagonal (block lower triangular), with ``blocks``.
     blocks : tuple of tuple of int
     axes : tuple of ndarray
         The nodes per axis.
     spacing, out_center, out_shape : tuple
         The output grid: node o of axis i is at (o - out_center[i]) * spacing[i].
+    triangular : bool
     """
 
-    def __init__(self, A, blocks, axes, spacing, out_center, out_shape):
-        self.forward, self.backward = [], []  # (block, matrix, sizes of its axes after it)
+    def __init__(self, A, blocks, axes, spacing, out_center, out_shape, triangular=False):
+        # (first axis of the map, block, matrix, sizes of the axes first .. block's last after it)
+        self.forward, self.backward = [], []
         for block in blocks:
             index = list(block)
-            nodes = np.stack(np.meshgrid(*(axes[i] for i in index), indexing="ij"), axis=0).reshape(len(index), -1)
-            moved = A[np.ix_(index, index)] @ nodes
+            first = 0 if triangular else block[0]
+            span = list(range(first, block[-1] + 1))
+            nodes = np.stack(np.meshgrid(*(axes[i] for i in span), indexing="ij"), axis=0).reshape(len(span), -1)
+            moved = A[np.ix_(index, span)] @ nodes
+            del nodes
             positions = moved / np.asarray(spacing)[index, None] + np.asarray(out_center)[index, None]
-            matrix = interpolation_matrix(positions, tuple(out_shape[i] for i in index))
-            if len(index) == 1:  # a small dense matrix is faster than a sparse one
+            block_out = tuple(out_shape[i] for i in index)
+            matrix = interpolation_matrix(positions, block_out)
+            before = tuple(len(axes[i]) for i in span[:len(span) - len(index)])
+            if before:  # a row's column also names its node on the axes before the block
+                prefix = np.arange(matrix.shape[0]) // math.prod(len(axes[i]) for i in index)
+                columns = matrix.indices.astype(np.int64) + np.repeat(prefix * math.prod(block_out), 4 ** len(index))
+                matrix = scipy.sparse.csr_matrix((matrix.data, columns, matrix.indptr),
+                                                 shape=(matrix.shape[0], math.prod(before + block_out)))
+            if len(span) == 1:  # a small dense matrix is faster than a sparse one
                 matrix = matrix.toarray()
                 transpose = matrix.T.copy()
             else:
                 transpose = matrix.T.tocsr()
-            self.forward.append((block, matrix, tuple(len(axes[i]) for i in index)))
-            self.backward.append((block, transpose, tuple(out_shape[i] for i in index)))
+            self.forward.append((first, block, matrix, tuple(len(axes[i]) for i in span)))
+            self.backward.append((first, block, transpose, before + block_out))
 
     @staticmethod
     def _apply(array: np.ndarray, steps) -> np.ndarray:
-        for block, matrix, sizes in steps:
-            first = block[0]
-            if len(block) == 1:
+        for first, block, matrix, sizes in steps:
+            last = block[-1]
+            if first == last:
                 array = along_axis(matrix, array, first)
                 continue
-            shape = array.shape  # the block's two axes as one
-            merged = array.reshape(shape[:first] + (shape[first] * shape[first + 1],) + shape[first + 2:])
-            array = along_axis(matrix, merged, first).reshape(shape[:first] + sizes + shape[first + 2:])
+            shape = array.shape  # the map's axes as one
+            merged = array.reshape(shape[:first] + (math.prod(shape[first:last + 1]),) + shape[last + 1:])
+            array = along_axis(matrix, merged, first).reshape(shape[:first] + sizes + shape[last + 1:])
         return array
 
     def values(self, coefficients: np.ndarray) -> np.ndarray:

@@ -54,7 +54,7 @@ from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
 from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
-                               prefilter_adjoint, real_block_form)
+                               prefilter_adjoint, real_block_form, triangular_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -145,6 +145,13 @@ _BLOCK_METHOD = (
     "the noise spans only together): the interpolation "
     "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
     "boundary's normal"
+)
+
+_TRIANGULAR_METHOD = (
+    "; Xi singular: in triangular coordinates (A's eigenvectors, sheared so that the noise lies on "
+    "the first axes, white there): A block lower triangular, the interpolation at Ae a product of "
+    "maps in the blocks' order, the noise axes smoothed only, their kink corrections shared by the "
+    "send boundary's normal"
 )
 
 
@@ -427,6 +434,9 @@ class _Coordinates:
         V T: e of a point z.
     blocks : tuple of tuple of int, or None
         For d in BLOCK_DIMS: the blocks of A_white = T^-1 A T (``real_block_form``).
+    triangular : bool
+        Whether A_white is block lower triangular (``triangular_form``, for r < d), not
+        block diagonal.
     noise_white : ndarray, shape (d, d)
         The covariance of xi in z; ``correlated`` says whether it is not diagonal.
     """
@@ -459,22 +469,25 @@ class _Coordinates:
         self.Xi = (self.Xi + self.Xi.T) / 2
         self.weight = V.T @ weight @ V
         self.weight = (self.weight + self.weight.T) / 2
-        # Block coordinates (``real_block_form``) when d is in BLOCK_DIMS; else, and for
-        # a defective A, the whitened ones.
-        self.blocks = None
-        form = real_block_form(self.A, self.Xi) if r == d and d in BLOCK_DIMS else None
-        if form is not None:
-            self.T, self.blocks = form
-        elif r == d:
-            self.T = _symmetric_sqrt(self.Xi)
-        else:
-            eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
+        # Block coordinates (``real_block_form``; for a singular Xi ``triangular_form``)
+        # when d is in BLOCK_DIMS; else, and for a defective A, the whitened ones.
+        self.blocks, self.triangular = None, False
+        if r < d:
             # The d-step reachability Gramian: the spread of e after d steps of waiting.
             gramian = np.zeros((d, d))
             term = self.Xi.copy()
             for _ in range(d):
                 gramian += term
                 term = self.A @ term @ self.A.T
+        form = None
+        if d in BLOCK_DIMS:
+            form = real_block_form(self.A, self.Xi) if r == d else triangular_form(self.A, self.Xi, r, gramian)
+        if form is not None:
+            (self.T, self.blocks), self.triangular = form, r < d
+        elif r == d:
+            self.T = _symmetric_sqrt(self.Xi)
+        else:
+            eigenvalues, range_vectors, null_vectors = _positive_eigenspace(self.Xi)
             # The complement is Gramian-orthogonal to range(Xi), and whitened: under
             # N(0, gramian) its coordinates are uncorrelated with the noise axes'.
             spread = null_vectors.T @ gramian @ null_vectors
@@ -488,10 +501,11 @@ class _Coordinates:
         # correlated across the blocks (block coordinates)
         self.noise_white = np.diag(np.asarray(self.smoothed, dtype=float))
         if self.blocks is not None:
-            within = np.zeros((d, d), dtype=bool)
+            within = np.tril(np.ones((d, d), dtype=bool)) if self.triangular else np.zeros((d, d), dtype=bool)
             for block in self.blocks:
                 within[np.ix_(block, block)] = True
             self.A_white = np.where(within, self.A_white, 0.0)  # exact, but for rounding
+        if self.blocks is not None and not self.triangular:
             noise = self.T_inv @ self.Xi @ self.T_inv.T
             self.noise_white = (noise + noise.T) / 2
         off_diagonal = self.noise_white - np.diag(np.diag(self.noise_white))
@@ -517,13 +531,14 @@ class _Coordinates:
         return np.einsum("...i,ij,...j->...", z, self.weight_white, z)
 
 
-def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False) -> int:
+def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False,
+                    triangular=False) -> int:
     """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
     tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D to 4-D
     (tests/test_value_iteration.py and tests/test_four_states.py check it).
 
-    ``blocks`` (of ``real_block_form``) for block coordinates, ``correlated`` for the
-    correlated smoothing by FFT."""
+    ``blocks`` (of ``real_block_form``) for block coordinates, ``triangular`` for their
+    block lower triangular form, ``correlated`` for the correlated smoothing by FFT."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
     arrays = nodes * 8 * 12 + outputs * 8 * 4
@@ -532,8 +547,9 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
         interpolation = 2 * outputs * 8
         for block in blocks:
-            rows = math.prod(shape[i] for i in block)
-            interpolation += rows * 4 ** len(block) * (16 if len(block) == 1 else 24)
+            span = range(block[-1] + 1) if triangular else block
+            rows = math.prod(shape[i] for i in span)
+            interpolation += rows * 4 ** len(block) * (16 if len(span) == 1 else 24)
     if correlated:
         lengths = [scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + reach + 1, 2 * reach + 1), real=True)
                    for k, o, reach in ((k, o, int(math.ceil(_CORRELATED_REACH / step)))
@@ -580,7 +596,7 @@ class _Operator:
         self.out_center = _out_center(A_white, self.half_width, self.spacing)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
         need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
-                               correlated=coordinates.correlated)
+                               correlated=coordinates.correlated, triangular=coordinates.triangular)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
@@ -626,7 +642,7 @@ class _Operator:
         self.blocks = None
         if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
             self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
-                                             self.out_center, self.out_shape)
+                                             self.out_center, self.out_shape, coordinates.triangular)
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
@@ -1267,7 +1283,8 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
-    return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated)
+    return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,
+                           triangular=coordinates.triangular)
 
 
 def _within(widths: np.ndarray, grown: np.ndarray, fits) -> np.ndarray:
@@ -1486,7 +1503,9 @@ def _display_grid(op: _Operator, n: int) -> tuple:
 def _method(coordinates: _Coordinates, loss: float) -> str:
     """``Solution.method``: how the solve was made."""
     method = Solution.method
-    if coordinates.blocks is not None:
+    if coordinates.triangular:
+        method += _TRIANGULAR_METHOD
+    elif coordinates.blocks is not None:
         correlated = ", the noise correlated across them: smoothed by FFT" if coordinates.correlated else ""
         method += _BLOCK_METHOD.format(correlated=correlated)
     return method + (_LOSS_METHOD if loss else "")
