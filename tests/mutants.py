@@ -629,6 +629,20 @@ MUTANTS = (
           "if True:"),),
         ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
     ),
+    Mutant(
+        "triangular_maps_without_the_earlier_axes",
+        "in triangular coordinates each block's map moves with its own axes only, as if A were block diagonal",
+        (("workers/grid_maps.py", "first = 0 if triangular else block[0]", "first = block[0]"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "triangular_noise_left_correlated",
+        "the elimination of xi's covariance skips the update of the axes after each pivot",
+        (("workers/grid_maps.py",
+          "residual[k + 1:, k + 1:] -= np.outer(lower[k + 1:, k], residual[k, k + 1:])",
+          "pass"),),
+        ("tests/test_four_states.py::test_the_triangular_coordinates_put_white_noise_on_the_first_axes_and_keep_A_lower_triangular",),
+    ),
 )
 
 

@@ -1,6 +1,7 @@
 """Four-state plants (MODEL.md section 10): the block-coordinate solver against the exact
 radial reference of an isotropic plant, the batch reactor, the grid rules and the
 refusals beyond four dimensions."""
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -242,6 +243,94 @@ def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reacto
     """Measured: 0.0731900 +- 3.7e-5 against J* 0.0731841 (0.16 se)."""
     model, solution = reactor
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
+    assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
+
+
+# Singular noise in 4-D: the triangular coordinates (grid_maps.triangular_form).
+
+def _noise_plane_plant(a: float = 0.5, angle: float = 0.7):
+    """e = (e1, e2) in two planes: e1 turns by ``angle`` and shrinks by ``a``, and feeds
+    e2, which does not feed back; xi is N(0, I) on e1 only and the stage cost is |e1|^2.
+    e visits all four dimensions, but h depends on e1 alone: the 2-D isotropic problem,
+    whose J* the radial reference gives. (M and Xi are set directly: the problem, not a
+    plant, is what is checked.)"""
+    A = np.zeros((4, 4))
+    A[:2, :2] = a * np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    A[2:, :2] = [[0.2, 0.1], [-0.1, 0.2]]
+    A[2:, 2:] = [[0.9, 0.1], [0.0, 0.8]]
+    model = derive(Plant(A=A, B=np.eye(4), C=np.eye(4), W=np.eye(4), V=np.eye(4), Q=np.eye(4), R=np.eye(4)))
+    on_e1 = np.diag([1.0, 1.0, 0.0, 0.0])
+    return dataclasses.replace(model, M=on_e1, Xi=on_e1)
+
+
+def test_a_singular_4_d_problem_that_is_2_d_is_within_1e_4_of_the_radial_reference():
+    """Measured: 4.9e-5 below it at 0.25 sd on the noise axes (1.5 Gramian sd on the
+    others), in 2 s; the whitened coordinates' general 4-D spline would need 256 weights a node."""
+    model = _noise_plane_plant()
+    solution = solve(model, 1.0, half_width=(6, 6, 3, 3), points_per_dim=(49, 49, 13, 13))
+    assert (solution.xi_rank, solution.reachable_dim) == (2, 4) and solution.converged
+    assert "triangular coordinates" in solution.method
+    assert _relative(solution.J, radial_J(2, 0.5, 1.0, 1.0, 1.0)) < 1e-4
+
+
+@pytest.mark.parametrize("make_model", [lambda: derive(batch_reactor_plant(TWO_OUTPUTS)), _noise_plane_plant],
+                         ids=["two-output reactor", "noise plane"])
+def test_the_triangular_coordinates_put_white_noise_on_the_first_axes_and_keep_A_lower_triangular(make_model):
+    model = make_model()
+    coordinates = _Coordinates(model, "one-step")
+    assert coordinates.triangular and (coordinates.xi_rank, coordinates.reachable_dim) == (2, 4)
+    T, T_inv = coordinates.T, coordinates.T_inv
+    scale = np.abs(model.Xi).max()
+    np.testing.assert_allclose(T_inv @ model.Xi @ T_inv.T, np.diag([1.0, 1.0, 0.0, 0.0]), atol=1e-9)
+    np.testing.assert_allclose(T[:, :2] @ T[:, :2].T, model.Xi, atol=1e-12 * scale)
+    A_white = T_inv @ model.plant.A @ T
+    np.testing.assert_allclose(A_white, coordinates.A_white, atol=1e-12)
+    above = np.triu(np.ones((4, 4), dtype=bool), 1)
+    for block in coordinates.blocks:
+        above[np.ix_(block, block)] = False
+    assert np.abs(A_white[above]).max() < 1e-12 and np.abs(np.tril(A_white, -1)).max() > 0.1  # coupled
+
+
+def test_the_two_output_reactor_is_accepted_when_its_sweep_is_read():
+    """Its least grid at theta 0.1 needs 830 MB in triangular coordinates (1.22 GB in the
+    whitened ones, with 256 weights a node, where it was refused)."""
+    from service.sweepfile import load_spec
+
+    plant = batch_reactor_plant(TWO_OUTPUTS)
+    system = {"label": "reactor", **{name: np.atleast_2d(getattr(plant, name)).tolist()
+                                     for name in ("A", "B", "C", "W", "V", "Q", "R")}}
+    spec = load_spec({"name": "reactor", "systems": [system], "theta": [0.02, 0.05, 0.1]})
+    assert len(spec.systems) == 1
+    least = least_grid(derive(plant), 0.1)
+    assert least.bytes < 2**30 and least.reachable_dim == 4
+
+
+@pytest.fixture(scope="module")
+def two_output_reactor():
+    model = derive(batch_reactor_plant(TWO_OUTPUTS))
+    return model, {theta: solve(model, theta) for theta in (0.05, 0.1)}
+
+
+@pytest.mark.slow  # two automatic and four refined solves of 2 to 7 million nodes: 5-15 minutes
+@pytest.mark.parametrize("theta", [0.05, 0.1])
+def test_the_two_output_reactor_moves_by_under_5e_4_when_its_spacing_or_box_is_refined(two_output_reactor, theta):
+    """MEASURED_REFINEMENT"""
+    model, solutions = two_output_reactor
+    solution = solutions[theta]
+    assert solution.converged and (solution.xi_rank, solution.reachable_dim) == (2, 4)
+    assert "triangular coordinates" in solution.method
+    fine = refined_J(model, theta, solution, spacing=np.array([0.3, 0.3, 0.56, 0.56]) / solution.spacing)
+    assert _relative(solution.J, fine) < 5e-4
+    assert _relative(refined_J(model, theta, solution, box=1.3), solution.J) < 2e-4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [0.05, 0.1])
+def test_the_two_output_reactor_law_simulated_costs_J_within_3_standard_errors(two_output_reactor, theta):
+    """MEASURED_SIMULATION"""
+    model, solutions = two_output_reactor
+    solution = solutions[theta]
+    mean, se = simulated_cost(model, theta, solution.policy, trials=400, horizon=2000, seed=17)
     assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
 
 

@@ -264,6 +264,8 @@ class BlockInterpolation:
             if before:  # a row's column also names its node on the axes before the block
                 prefix = np.arange(matrix.shape[0]) // math.prod(len(axes[i]) for i in index)
                 columns = matrix.indices.astype(np.int64) + np.repeat(prefix * math.prod(block_out), 4 ** len(index))
+                if columns.max() < 2**31:  # int32 indices: a third less memory
+                    columns = columns.astype(np.int32)
                 matrix = scipy.sparse.csr_matrix((matrix.data, columns, matrix.indptr),
                                                  shape=(matrix.shape[0], math.prod(before + block_out)))
             if len(span) == 1:  # a small dense matrix is faster than a sparse one

@@ -29,15 +29,19 @@ along range(Xi), whitened, and the other d - r axes along a complement, scaled b
 spread that A carries into them (the d-step reachability Gramian); the convolution
 smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
 
-Four dimensions (MODEL.md section 10; d in BLOCK_DIMS, Xi nonsingular on R). z are
+Four dimensions (MODEL.md section 10; d in BLOCK_DIMS). z are
 block coordinates instead (``grid_maps.real_block_form``): A_white is block diagonal, so
 the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
 or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
 smoothing is one convolution with the correlated density by FFT
 (``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
 shares follow the send boundary's normal. Two nearly parallel real eigenvectors, which xi
-spans only together, make one 2-D block. A defective or ill-conditioned A keeps the
-whitened coordinates.
+spans only together, make one 2-D block. For a singular Xi (r < d) z are triangular
+coordinates (``grid_maps.triangular_form``): A's eigenvectors sheared so that xi is white
+on the first r axes and 0 on the others, which span an A-invariant subspace; A_white is
+then block lower triangular, each block's map also spans the axes before it, and the
+smoothing is separable along the noise axes only, as in 2-D and 3-D. A defective or
+ill-conditioned A keeps the whitened coordinates.
 """
 from __future__ import annotations
 
@@ -99,7 +103,7 @@ rules above ask for more, the grid is coarsened to fit and ``Solution.resolved``
 In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
 and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
-SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.25, 0.5)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.3, 0.28)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
 The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes.
