@@ -103,13 +103,20 @@ rules above ask for more, the grid is coarsened to fit and ``Solution.resolved``
 In 4-D a 37^4 grid (1.9 million nodes, separable smoothing) took 14-19 s of CPU a solve
 and about 0.5 GB by memory_estimate; 2 million keeps the batch reactor's correlated grid under 1 GB."""
 
-SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.3, 0.28)}
+SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.35, 0.28)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d: in standard
 deviations of xi along the noise axes and of the reachability Gramian along the others.
 The noise axes need the finer spacing: h keeps its kink along the unsmoothed axes.
-d = 4 keeps the whitened coordinates (not block ones) and the 3-D spacing, unmeasured:
-the batch reactor with its two outputs (Xi of rank 2 on R of dimension 4) needs 1.2 GB
-at theta 0.1 that way, so it is refused when its sweep is read."""
+In 4-D (triangular coordinates), measured on the batch reactor with its two outputs (Xi of
+rank 2 on R of dimension 4) at theta 0.1, box fixed: J* settled at 0.3 sd on the noise
+axes (0.21 moved it by 1e-5) and 0.56 Gramian sd on the others (0.4 moved it by 1.6e-5),
+but was 6e-4 low at 0.8 Gramian sd, so the unsmoothed axes need about as fine a spacing
+as the noise axes. Such a grid has 7 million nodes (2.3 GB); within MAX_POINTS the
+automatic one is coarsened by a common factor to at most twice this spacing, which
+0.28 keeps at 0.56 on the unsmoothed axes (0.35 on the noise axes leaves their
+refinement for the no-send region to RESOLVE): J* is then 7e-4 (theta 0.05) and 1.1e-3
+(theta 0.1) above that finer grid, and the law simulates to it within 1 se
+(tests/test_four_states.py)."""
 
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
