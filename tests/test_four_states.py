@@ -318,7 +318,7 @@ def test_the_two_output_reactor_moves_by_under_1_5e_3_when_its_spacing_or_box_is
     Gramian sd) and 0.0740804 at 0.1 (31 x 35 x 47 x 39, 0.65 and 0.52); refined to 0.3 and
     0.56 (5.6 and 7.1 million nodes), 0.0418063 (-7.3e-4) and 0.0739997 (-1.1e-3), which a
     further refinement of either kind moved by under 2e-5 at theta 0.1. The box grown by
-    1.3 moved J* by -1.7e-4 at theta 0.1 (the grid's nodes move with it)."""
+    1.3 moved J* by +2.9e-4 and -1.7e-4 (the grid's nodes move with it)."""
     model, solutions = two_output_reactor
     solution = solutions[theta]
     assert solution.converged and (solution.xi_rank, solution.reachable_dim) == (2, 4)
