@@ -555,8 +555,8 @@ MUTANTS = (
         "block_map_transposed",
         "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
         (("workers/grid_maps.py",
-          "moved = A[np.ix_(index, index)] @ nodes",
-          "moved = A[np.ix_(index, index)].T @ nodes"),),
+          "moved = A[np.ix_(index, span)] @ nodes",
+          "moved = A[np.ix_(span, index)].T @ nodes"),),
         ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
     ),
     Mutant(
