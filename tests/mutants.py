@@ -555,8 +555,8 @@ MUTANTS = (
         "block_map_transposed",
         "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
         (("workers/grid_maps.py",
-          "moved = A[np.ix_(index, index)] @ nodes",
-          "moved = A[np.ix_(index, index)].T @ nodes"),),
+          "moved = A[np.ix_(index, span)] @ nodes",
+          "moved = A[np.ix_(span, index)].T @ nodes"),),
         ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
     ),
     Mutant(
@@ -663,6 +663,20 @@ MUTANTS = (
         (("service/cluster.py", "        self._thread.start()\n\n    @property\n    def embedded",
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
+    ),
+    Mutant(
+        "triangular_maps_without_the_earlier_axes",
+        "in triangular coordinates each block's map moves with its own axes only, as if A were block diagonal",
+        (("workers/grid_maps.py", "first = 0 if triangular else block[0]", "first = block[0]"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "triangular_noise_left_correlated",
+        "the elimination of xi's covariance skips the update of the axes after each pivot",
+        (("workers/grid_maps.py",
+          "residual[k + 1:, k + 1:] -= np.outer(lower[k + 1:, k], residual[k, k + 1:])",
+          "pass"),),
+        ("tests/test_four_states.py::test_the_triangular_coordinates_put_white_noise_on_the_first_axes_and_keep_A_lower_triangular",),
     ),
     Mutant(
         "landed_cells_never_read",
