@@ -9,11 +9,11 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import xarray as xr
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
@@ -265,36 +265,28 @@ def _json(selected: Selected) -> bytes:
                       separators=(",", ":")).encode("utf-8")
 
 
-_QUERY = (  # (name, JSON type of its values, description): every dim a selection takes
-    ("system", "string", "system labels"), ("theta", "number", "theta values, nearest"),
-    ("policy", "string", "policy names"), ("k", "integer", "curve point positions"),
-    ("row", "integer", "matrix row positions"), ("col", "integer", "matrix column positions"),
-    ("g0", "integer", "grid positions along g0"), ("g1", "integer", "grid positions along g1"),
-    ("g2", "integer", "grid positions along g2"), ("g3", "integer", "grid positions along g3 (n = 4)"),
-    ("budget", "number", "channel budgets, nearest"), ("slots", "integer", "channel slot counts m"),
-    ("channel_policy", "string", "channel scheduler names"),
-)
-_FORMATS = ("json", "csv")
-
-
-def _query_parameters() -> dict:
-    """The query's parameters in the OpenAPI, as FastAPI writes typed ones."""
-    def parameter(name: str, schema: dict, description: str | None = None) -> dict:
-        described = {"description": description} if description else {}
-        return {"name": name, "in": "query", "required": False,
-                "schema": {**schema, **described, "title": name.replace("_", " ").title()},
-                **described}
-
-    return {"parameters": [
-        *(parameter(name, {"anyOf": [{"type": "array", "items": {"type": kind}}, {"type": "null"}]},
-                    description) for name, kind, description in _QUERY),
-        parameter("format", {"enum": list(_FORMATS), "type": "string", "default": "json"})]}
-
-
-@router.get("/data/{variable}", response_model=DataOut, openapi_extra=_query_parameters(), responses={
+@router.get("/data/{variable}", response_model=DataOut, responses={
     200: {"content": {"text/csv": {}}, "description": "JSON, or CSV with format=csv"},
     **_problems(401, 404, 422)})
-async def data(request: Request, sweep_id: SweepId, variable: str):
+async def data(
+    request: Request,
+    sweep_id: SweepId,
+    variable: str,
+    system: Annotated[list[str] | None, Query(description="system labels")] = None,
+    theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
+    policy: Annotated[list[str] | None, Query(description="policy names")] = None,
+    k: Annotated[list[int] | None, Query(description="curve point positions")] = None,
+    row: Annotated[list[int] | None, Query(description="matrix row positions")] = None,
+    col: Annotated[list[int] | None, Query(description="matrix column positions")] = None,
+    g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
+    g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
+    g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
+    g3: Annotated[list[int] | None, Query(description="grid positions along g3 (n = 4)")] = None,
+    budget: Annotated[list[float] | None, Query(description="channel budgets, nearest")] = None,
+    slots: Annotated[list[int] | None, Query(description="channel slot counts m")] = None,
+    channel_policy: Annotated[list[str] | None, Query(description="channel scheduler names")] = None,
+    format: Literal["json", "csv"] = "json",
+):
     """One variable's values with their coordinates; select by query
     (``system=paper&theta=0.2&policy=voi``; theta nearest; a channel's
     ``slots=1&channel_policy=voi_index``, budget nearest). A sweep with templates is
@@ -304,19 +296,14 @@ async def data(request: Request, sweep_id: SweepId, variable: str):
     selected comes in its own shape: without the grid dims it lacks and the matrix padding
     of larger systems (``storage.dataset.unpadded``); a variable along those dims only
     (``grid_e1`` of a scalar) is refused."""
-    # The query is documented (``_QUERY``) but not typed: the selection reads it and
-    # refuses what it cannot use, naming the key, which FastAPI's checks of thirteen typed
-    # parameters did again at a tenth of the request's CPU. One hop to the thread pool for
-    # the record, the store and the selection: a hop per dependency cost more than a kept
-    # selection does.
-    return await run_in_threadpool(_answer, request, sweep_id, variable)
+    # The typed parameters above document the query and refuse malformed values; the
+    # selection reads the query itself, so that it can refuse dims the variable lacks.
+    # One hop to the thread pool for the record, the store and the selection: a hop per
+    # dependency cost more than a kept selection does.
+    return await run_in_threadpool(_answer, request, sweep_id, variable, format)
 
 
-def _answer(request: Request, sweep_id: SweepId, variable: str) -> Response:
-    format = request.query_params.get("format", "json")
-    if format not in _FORMATS:
-        raise InvalidRequest(f"format: {format!r} is not one of {list(_FORMATS)}",
-                             [("query.format", f"{format!r} is not one of {list(_FORMATS)}")])
+def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> Response:
     record, store = store_of(request, sweep_id)
     # the record's count of done cells, read before the store: a cell done since changes it
     selected = _own_shape(select(store, request.app.state.reads, variable,
