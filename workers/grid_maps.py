@@ -22,7 +22,7 @@ import scipy.sparse
 from scipy import ndimage
 
 __all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
-           "prefilter_adjoint", "along_axis"]
+           "prefilter_adjoint", "along_axis", "linear_on"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -40,13 +40,31 @@ def along_axis(matrix, array: np.ndarray, axis: int) -> np.ndarray:
     if isinstance(matrix, np.ndarray):
         if axis == array.ndim - 1:
             return array @ matrix.T
-        if axis == array.ndim - 2:
-            return matrix @ array
-        return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
+        # as (before, k, after), not with the axis moved: contiguous operands and result,
+        # which the next axis's product reads faster (4 axes of 37 -> 57: 0.84 of the time)
+        shape = array.shape
+        result = matrix @ array.reshape(math.prod(shape[:axis]), shape[axis], -1)
+        return result.reshape(shape[:axis] + (matrix.shape[0],) + shape[axis + 1:])
     # sparse: its rows contract the leading axis
     moved = np.moveaxis(array, axis, 0)
     result = matrix @ moved.reshape(moved.shape[0], -1)
     return np.moveaxis(result.reshape((matrix.shape[0],) + moved.shape[1:]), 0, axis)
+
+
+def linear_on(axes, values: np.ndarray, new_axes) -> np.ndarray:
+    """``values`` on the lattice of ``axes``, interpolated (multi)linearly at the lattice of
+    ``new_axes``, 0 beyond ``axes``: one 1-D map per axis (2 weights a node), not 2^d
+    weights a node at once."""
+    for axis, (old, new) in enumerate(zip(axes, new_axes)):
+        cell = np.clip(np.searchsorted(old, new) - 1, 0, len(old) - 2)
+        t = (new - old[cell]) / (old[cell + 1] - old[cell])
+        inside = (new >= old[0]) & (new <= old[-1])
+        matrix = np.zeros((len(new), len(old)))
+        rows = np.arange(len(new))
+        matrix[rows, cell] = np.where(inside, 1.0 - t, 0.0)
+        matrix[rows, cell + 1] = np.where(inside, t, 0.0)
+        values = along_axis(matrix, values, axis)
+    return values
 
 
 def cubic_bspline(t: np.ndarray) -> np.ndarray:
@@ -170,7 +188,9 @@ class BlockInterpolation:
     axes : tuple of ndarray
         The nodes per axis.
     spacing, out_center, out_shape : tuple
-        The output grid: node o of axis i is at (o - out_center[i]) * spacing[i].
+        The output grid: node o of axis i is at (o - out_center[i]) * spacing[i]. A node
+        whose Az leaves it (less 1 output before, 2 after, the spline's support) is read
+        at its edge, per block.
     """
 
     def __init__(self, A, blocks, axes, spacing, out_center, out_shape):
@@ -180,6 +200,8 @@ class BlockInterpolation:
             nodes = np.stack(np.meshgrid(*(axes[i] for i in index), indexing="ij"), axis=0).reshape(len(index), -1)
             moved = A[np.ix_(index, index)] @ nodes
             positions = moved / np.asarray(spacing)[index, None] + np.asarray(out_center)[index, None]
+            # the spline's support kept on the output grid (the operator's own nodes are inside it)
+            positions = np.clip(positions, 1.0, np.asarray(out_shape, dtype=float)[index, None] - 3.0)
             matrix = interpolation_matrix(positions, tuple(out_shape[i] for i in index))
             if len(index) == 1:  # a small dense matrix is faster than a sparse one
                 matrix = matrix.toarray()

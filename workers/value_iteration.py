@@ -48,13 +48,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft
-import scipy.interpolate
 import scipy.signal
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
 from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
-                               prefilter_adjoint, real_block_form)
+                               linear_on, prefilter_adjoint, real_block_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -723,6 +722,29 @@ class _Operator:
         voi = keep * (quad + self._spline_at(coefficients, columns)) - (theta + keep * J)
         return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
 
+    def inside_and_voi_on(self, coefficients: np.ndarray, axes, theta: float, J: float) -> tuple:
+        """``inside_and_voi`` at the nodes of another grid of these coordinates, with ``axes``
+        (z), shape of its nodes; VoI NaN beyond this box.
+
+        In block coordinates by the blocks' maps at those nodes (4 to 16 weights a node,
+        not 4^d: on 37^4 nodes 0.4 s, not 2.9 s).
+        """
+        if self.blocks is None:
+            mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            return self.inside_and_voi(coefficients, mesh @ self.coordinates.from_z.T, theta, J)
+        coordinates = self.coordinates
+        inside = functools.reduce(np.logical_and.outer,
+                                  [np.abs(z) <= bound for z, bound in zip(axes, self._bound[:, 0])])
+        expected = BlockInterpolation(coordinates.A_white, coordinates.blocks, axes, self.spacing, self.out_center,
+                                      self.out_shape).values(coefficients)
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(len(axes), -1)
+        quad = np.einsum("iq,ij,jq->q", mesh, coordinates.weight_white, mesh).reshape(inside.shape)
+        if self.tail is not None:
+            expected = expected + self.tail_expected(coordinates.A_white @ mesh).reshape(inside.shape)
+        keep = 1.0 - coordinates.loss
+        voi = keep * (quad + expected) - (theta + keep * J)
+        return inside, np.where(inside, voi, np.nan)
+
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
         """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
         positions = self._e_to_positions @ columns + self._position_offset
@@ -1061,17 +1083,15 @@ def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths,
     if previous is None:
         return None
     axes = [np.linspace(-w, w, k) for w, k in zip(widths, shape)]
-    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    inside, voi = previous.op.inside_and_voi(previous.coefficients, mesh @ coordinates.from_z.T,
-                                             theta, previous.J)
+    inside, voi = previous.op.inside_and_voi_on(previous.coefficients, axes, theta, previous.J)
     waiting = inside & (voi < 0)  # False where voi is NaN
     old = previous.op
-    density = scipy.interpolate.RegularGridInterpolator(old.axes, old.stationary, bounds_error=False,
-                                                        fill_value=0.0)(mesh)
+    density = linear_on(old.axes, old.stationary, axes)
     mass = density * (old.stationary.sum() / density.sum()) if density.sum() > 0 else None
     if not coordinates.loss:
         return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
     # h = N - J - max(0, VoI) with N - J = (VoI + theta) / (1 - loss); the tail beyond the box
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     tail = np.einsum("...i,ij,...j->...", mesh, coordinates.tail_white, mesh)
     inside_value = (voi + theta) / (1.0 - coordinates.loss) - np.maximum(voi, 0.0)
     h = np.where(inside & np.isfinite(voi), inside_value, previous.h_out + tail)
