@@ -21,8 +21,8 @@ import scipy.fft
 import scipy.sparse
 from scipy import ndimage
 
-__all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
-           "prefilter_adjoint", "along_axis", "linear_on"]
+__all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "correlated_lengths",
+           "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -59,10 +59,10 @@ def linear_on(axes, values: np.ndarray, new_axes) -> np.ndarray:
         cell = np.clip(np.searchsorted(old, new) - 1, 0, len(old) - 2)
         t = (new - old[cell]) / (old[cell + 1] - old[cell])
         inside = (new >= old[0]) & (new <= old[-1])
-        matrix = np.zeros((len(new), len(old)))
-        rows = np.arange(len(new))
-        matrix[rows, cell] = np.where(inside, 1.0 - t, 0.0)
-        matrix[rows, cell + 1] = np.where(inside, t, 0.0)
+        weights = np.where(inside[:, None], np.stack([1.0 - t, t], axis=1), 0.0)
+        columns = cell[:, None] + np.arange(2)
+        matrix = scipy.sparse.csr_matrix((weights.ravel(), columns.ravel(), np.arange(0, 2 * len(new) + 1, 2)),
+                                         shape=(len(new), len(old)))
         values = along_axis(matrix, values, axis)
     return values
 
@@ -95,15 +95,20 @@ def interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spars
     return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
 
 
-def prefilter_adjoint(array: np.ndarray, axis: int) -> np.ndarray:
-    """The transpose of the cubic-spline prefilter (mirror boundary) along ``axis``:
-    D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation matrix is
-    symmetric."""
-    ends = (slice(None),) * axis + ([0, -1],)
+def prefilter_adjoint(array: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """The transpose of the cubic-spline prefilter (mirror boundary) along ``axis`` (all
+    axes when None): D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the
+    collocation matrix is symmetric (on all axes, D is the axes' D's product)."""
+    axes = range(array.ndim) if axis is None else (axis,)
     scaled = np.array(array, dtype=float)
-    scaled[ends] *= 2.0
-    filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
-    filtered[ends] *= 0.5
+    for each in axes:
+        scaled[(slice(None),) * each + ([0, -1],)] *= 2.0
+    if axis is None:
+        filtered = ndimage.spline_filter(scaled, order=3, mode="mirror")
+    else:
+        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
+    for each in axes:
+        filtered[(slice(None),) * each + ([0, -1],)] *= 0.5
     return filtered
 
 
@@ -232,11 +237,31 @@ class BlockInterpolation:
         return self._apply(mass, self.backward[::-1])
 
 
+def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
+    """(reach, lengths) of ``CorrelatedSmoothing``: per axis, the kernel's reach in nodes
+    (``_CORRELATED_REACH`` marginal standard deviations ``deviations``), and the length of
+    the circular grid its convolution is done on."""
+    reach = tuple(int(math.ceil(_CORRELATED_REACH * deviation / step - 1e-9))  # 6 sd at 0.5 sd: 12, not 13
+                  for deviation, step in zip(deviations, spacing))
+    # node n and kernel offset m land on n + m: an output o must not also be reached from
+    # o +- L, the kernel's offsets -r .. r must not share a residue mod L, and the outputs
+    # must fit; the last axis is transformed real-to-complex, the others complex
+    lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1, o),
+                                            real=axis == len(shape) - 1)
+                    for axis, (k, o, r) in enumerate(zip(shape, out_shape, reach)))
+    return reach, lengths
+
+
 class CorrelatedSmoothing:
     """h on the nodes to the spline coefficients of F = h * N(0, noise) on the output
     grid, for a correlated ``noise``: the trapezoid rule with the sampled density, one
     circular convolution by FFT on a grid large enough that nothing wraps around, then
     the spline prefilter; and its transpose.
+
+    The transforms go one axis at a time, each over the part of the grid that is not
+    zero (the nodes' rows, before the other axes are transformed) or that is kept (the
+    outputs' rows, after): on the batch reactor's 31 x 35 x 53 x 53 nodes, 0.64 of the
+    time of whole-grid transforms.
 
     Parameters
     ----------
@@ -250,40 +275,58 @@ class CorrelatedSmoothing:
     def __init__(self, shape, out_shape, spacing, noise):
         self.shape, self.out_shape = tuple(shape), tuple(out_shape)
         spacing = np.asarray(spacing, dtype=float)
-        reach = [int(math.ceil(_CORRELATED_REACH * math.sqrt(noise[i, i]) / spacing[i])) for i in range(len(shape))]
-        # node n (index n + (k - 1)/2) and kernel offset m land on n + m: an output o must
-        # not also be reached from o +- L
-        # (and the kernel's offsets -r .. r must not share a residue mod L)
-        self.lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1), real=True)
-                             for k, o, r in zip(shape, out_shape, reach))
-        offsets = [np.where(np.arange(L) <= L // 2, np.arange(L), np.arange(L) - L) for L in self.lengths]
+        reach, self.lengths = correlated_lengths(shape, out_shape, spacing, np.sqrt(np.diag(noise)))
+        offsets = [np.arange(-r, r + 1) for r in reach]
         kernel = _density(offsets, spacing, noise, reach)
-        self.kernel_hat = scipy.fft.rfftn(kernel).real  # the kernel is even: its transform is real
+        placed = np.zeros(self.lengths)
+        placed[np.ix_(*(o % L for o, L in zip(offsets, self.lengths)))] = kernel
         del kernel
-        # output o sits at index o + (k - 1)/2 (mod L) of the circular result
-        self.out_index = [np.arange(o) - (o - 1) // 2 + (k - 1) // 2 for k, o in zip(shape, out_shape)]
-        self.out_index = [index % L for index, L in zip(self.out_index, self.lengths)]
+        self.kernel_hat = scipy.fft.rfftn(placed).real  # the kernel is even: its transform is real
+        del placed
+        # Node n at index n + (k - 1)/2 + p of the circular grid, output o then at
+        # o + (k - 1)/2 + p: with p = max(0, (o - k)/2) both are slices from 0 up.
+        low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]
+        self.node_start = tuple(low)
+        self.out_start = tuple(p + (k - o) // 2 for p, k, o in zip(low, shape, out_shape))
         self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
 
-    def forward(self, h: np.ndarray) -> np.ndarray:
-        transformed = scipy.fft.rfftn(h, s=self.lengths)
+    def _convolved(self, array: np.ndarray, start: tuple, kept_start: tuple, kept: tuple) -> np.ndarray:
+        """The circular convolution with the kernel of ``array`` placed from index
+        ``start``, the block of shape ``kept`` from ``kept_start``."""
+        last = array.ndim - 1
+        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last)
+        for axis in range(last - 1, -1, -1):
+            transformed = scipy.fft.fft(_placed(transformed, axis, self.lengths[axis], start[axis]), axis=axis,
+                                        overwrite_x=True)
         transformed *= self.kernel_hat
-        full = scipy.fft.irfftn(transformed, s=self.lengths)
-        del transformed
-        convolved = full[np.ix_(*self.out_index)]
-        del full
+        for axis in range(last):
+            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True), axis, kept_start[axis],
+                                kept[axis])
+        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last), last, kept_start[last],
+                     kept[last])
+
+    def forward(self, h: np.ndarray) -> np.ndarray:
+        convolved = self._convolved(h, self.node_start, self.out_start, self.out_shape)
         return ndimage.spline_filter(convolved, order=3, mode="mirror")
 
     def adjoint(self, values: np.ndarray) -> np.ndarray:
-        for axis in range(values.ndim):
-            values = prefilter_adjoint(values, axis)
-        placed = np.zeros(self.lengths)
-        placed[np.ix_(*self.out_index)] = values
-        transformed = scipy.fft.rfftn(placed)
-        del placed
-        transformed *= self.kernel_hat
-        full = scipy.fft.irfftn(transformed, s=self.lengths)
-        return full[tuple(slice(0, k) for k in self.shape)].copy()
+        return np.ascontiguousarray(self._convolved(prefilter_adjoint(values), self.out_start, self.node_start,
+                                                    self.shape))
+
+
+def _placed(array: np.ndarray, axis: int, length: int, start: int) -> np.ndarray:
+    """``array`` inside zeros of ``length`` along ``axis``, from index ``start``."""
+    placed = np.zeros(array.shape[:axis] + (length,) + array.shape[axis + 1:], dtype=array.dtype)
+    placed[_slab_index(axis, start, array.shape[axis])] = array
+    return placed
+
+
+def _slab(array: np.ndarray, axis: int, start: int, size: int) -> np.ndarray:
+    return array[_slab_index(axis, start, size)]
+
+
+def _slab_index(axis: int, start: int, size: int) -> tuple:
+    return (slice(None),) * axis + (slice(start, start + size),)
 
 
 def _density(offsets, spacing, noise, reach) -> np.ndarray:

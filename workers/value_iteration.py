@@ -47,13 +47,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.fft
 import scipy.signal
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
-from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
-                               linear_on, prefilter_adjoint, real_block_form)
+from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, along_axis, correlated_lengths,
+                               interpolation_matrix, linear_on, prefilter_adjoint, real_block_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -534,9 +533,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
             rows = math.prod(shape[i] for i in block)
             interpolation += rows * 4 ** len(block) * (16 if len(block) == 1 else 24)
     if correlated:
-        lengths = [scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + reach + 1, 2 * reach + 1), real=True)
-                   for k, o, reach in ((k, o, int(math.ceil(_CORRELATED_REACH / step)))
-                                       for k, o, step in zip(shape, out_shape, spacing))]
+        _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
         return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
