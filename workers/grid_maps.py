@@ -21,7 +21,7 @@ import scipy.fft
 import scipy.sparse
 from scipy import ndimage
 
-__all__ = ["real_block_form", "BlockInterpolation", "CorrelatedSmoothing", "correlated_lengths",
+__all__ = ["real_block_form", "BlockInterpolation", "SeparableExpectation", "CorrelatedSmoothing", "correlated_lengths",
            "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
@@ -235,6 +235,50 @@ class BlockInterpolation:
     def spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``values``: where mass on the nodes lands on the output grid."""
         return self._apply(mass, self.backward[::-1])
+
+
+class SeparableExpectation:
+    """F(Az) at every node z straight from h on the nodes, for a separable smoothing (one
+    dense matrix per axis, from h's nodes to F's spline coefficients on the output grid)
+    and a block diagonal A (``BlockInterpolation``); and its transpose.
+
+    A block's maps act on its own axes only, so its axes' smoothing is followed at once
+    by its interpolation, and no array of the whole output grid is formed: a 1 x 1
+    block's two maps are one k x k matrix, and a plane grows to the output grid on its
+    two axes only.
+
+    Parameters
+    ----------
+    interpolation : BlockInterpolation
+    smoothing : sequence of ndarray, shape (out_shape[i], shape[i])
+    """
+
+    def __init__(self, interpolation: BlockInterpolation, smoothing):
+        self.steps = []  # (block, its axes' matrices, its interpolation step and the transpose's)
+        for step, back in zip(interpolation.forward, interpolation.backward):
+            block, matrix, _ = step
+            if len(block) == 1:
+                self.steps.append((block, [matrix @ smoothing[block[0]]], None, None))
+            else:
+                self.steps.append((block, [smoothing[i] for i in block], step, back))
+
+    def values(self, h: np.ndarray) -> np.ndarray:
+        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes."""
+        for block, matrices, step, _ in self.steps:
+            for axis, matrix in zip(block, matrices):
+                h = along_axis(matrix, h, axis)
+            if step is not None:
+                h = BlockInterpolation._apply(h, [step])
+        return h
+
+    def adjoint(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``values``."""
+        for block, matrices, _, back in self.steps:
+            if back is not None:
+                mass = BlockInterpolation._apply(mass, [back])
+            for axis, matrix in zip(block, matrices):
+                mass = along_axis(matrix.T, mass, axis)
+        return mass
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:

@@ -51,8 +51,9 @@ import scipy.signal
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
-from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, along_axis, correlated_lengths,
-                               interpolation_matrix, linear_on, prefilter_adjoint, real_block_form)
+from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
+                               correlated_lengths, interpolation_matrix, linear_on, prefilter_adjoint,
+                               real_block_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -535,6 +536,10 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     if correlated:
         _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
         return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
+    if blocks is not None and all(k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES for k, out in zip(shape, out_shape)):
+        # grid_maps.SeparableExpectation: the iterations form no array of the output grid,
+        # only the solve's end does (1.2 to 1.45 times the peaks at 21^4 to 31^4 nodes)
+        arrays, interpolation = nodes * 8 * 24 + outputs * 8 * 2, interpolation - 2 * outputs * 8
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
         if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
@@ -619,10 +624,14 @@ class _Operator:
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
-        self.blocks = None
+        self.blocks = self.expectation = None
         if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
             self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
                                              self.out_center, self.out_shape)
+            if self.maps and all(m.dense is not None for m in self.maps):
+                # the iteration's smoothing and interpolation block by block (37^4 nodes:
+                # 0.6 of the time of the one then the other, 1 x 1 blocks 0.25)
+                self.expectation = SeparableExpectation(self.blocks, [m.dense for m in self.maps])
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
@@ -683,6 +692,27 @@ class _Operator:
         half = self.interpolation @ coefficients.ravel()
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
+
+    def expected_h_from(self, h: np.ndarray, h_out: float) -> np.ndarray:
+        """``expected_h_on_grid(coefficients(h, h_out))``, in one pass where the maps allow
+        (``grid_maps.SeparableExpectation``: the spline of a constant is that constant)."""
+        if self.expectation is None:
+            return self.expected_h_on_grid(self.coefficients(h, h_out))
+        array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
+        values = h_out + self.expectation.values(array)
+        return values if self.tail is None else values + self.tail_moved
+
+    def _expected_adjoint(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
+        the nodes moves."""
+        if self.expectation is not None:
+            return self.expectation.adjoint(mass)
+        adjoint = self._spread(mass)
+        if self.smoothing is not None:
+            adjoint = self.smoothing.adjoint(adjoint)
+        for axis, axis_map in enumerate(self.maps):
+            adjoint = axis_map.adjoint(adjoint, axis)
+        return adjoint
 
     def _spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
@@ -781,12 +811,7 @@ class _Operator:
             else:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
-            adjoint = self._spread(moving)
-            if self.smoothing is not None:
-                adjoint = self.smoothing.adjoint(adjoint)
-            for axis, axis_map in enumerate(self.maps):
-                adjoint = axis_map.adjoint(adjoint, axis)
-            new_mass = restarting * restart + adjoint
+            new_mass = restarting * restart + self._expected_adjoint(moving)
             new_out = 1.0 - new_mass.sum()
             change = np.abs(new_mass - mass).sum() + abs(new_out - out)
             mass, out = new_mass, new_out
@@ -936,9 +961,8 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
     normal_shares = bool(loss) or op.blocks is not None
     for iteration in range(1, max_iter + 1):
-        coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
-        wait_value = op.quad + op.expected_h_on_grid(coefficients)
+        wait_value = op.quad + op.expected_h_from(h + delta, h_out)
         if loss:
             send_nodes = send_value + loss * wait_value
             out_value = send_value + loss * (h_out + op.tail_noise)
