@@ -664,6 +664,30 @@ MUTANTS = (
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
     ),
+    Mutant(
+        "separable_expectation_transpose_untransposed",
+        "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
+        (("workers/grid_maps.py",
+          "mass = along_axis(matrix.T, mass, axis)",
+          "mass = along_axis(matrix, mass, axis)"),),
+        ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
+    ),
+    Mutant(
+        "warm_start_density_extrapolated",
+        "the warm start's stationary density is extrapolated beyond the old grid instead of 0 there",
+        (("workers/grid_maps.py",
+          "inside = (new >= old[0]) & (new <= old[-1])",
+          "inside = np.ones(len(new), dtype=bool)"),),
+        ("tests/test_four_states.py::test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond",),
+    ),
+    Mutant(
+        "correlated_smoothing_outputs_wrapped",
+        "the correlated smoothing places the nodes at index 0 whatever the output grid, so outputs wider than the nodes wrap",
+        (("workers/grid_maps.py",
+          "low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]",
+          "low = [0 for k, o in zip(shape, out_shape)]"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
 )
 
 

@@ -114,26 +114,76 @@ def test_five_states_whose_error_moves_in_five_are_refused_when_the_sweep_is_rea
 
 # The maps of the block coordinates, against their definitions.
 
-def test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread():
-    """A rotation's two planes (2-D maps) and a scaled axis pair (1-D maps)."""
+BLOCK_CASES = ((np.kron(np.eye(2), [[0.8, 0.5], [-0.4, 0.9]]), ((0, 1), (2, 3))),  # a rotation's two planes
+               (np.diag([1.1, -0.7, 0.5, 0.95]), ((0,), (1,), (2,), (3,))))  # scaled axes
+
+
+BLOCK_SHAPE, BLOCK_SPACING = (7, 9, 5, 7), (0.5, 0.4, 0.6, 0.5)
+
+
+def _block_maps(A, blocks):
+    """(BlockInterpolation, its nodes' axes, out_center, out_shape), 3 outputs beyond A(box)."""
     from workers.grid_maps import BlockInterpolation
 
+    axes = tuple((np.arange(k) - k // 2) * s for k, s in zip(BLOCK_SHAPE, BLOCK_SPACING))
+    out_center = tuple(int(math.ceil(r / s)) + 3 for r, s in zip(np.abs(A) @ [w[-1] for w in axes], BLOCK_SPACING))
+    out_shape = tuple(2 * c + 1 for c in out_center)
+    return BlockInterpolation(A, blocks, axes, BLOCK_SPACING, out_center, out_shape), axes, out_center, out_shape
+
+
+@pytest.mark.parametrize("A, blocks", BLOCK_CASES, ids=["planes", "axes"])
+def test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread(A, blocks):
     rng = np.random.default_rng(4)
-    for A, blocks in ((np.kron(np.eye(2), [[0.8, 0.5], [-0.4, 0.9]]), ((0, 1), (2, 3))),
-                      (np.diag([1.1, -0.7, 0.5, 0.95]), ((0,), (1,), (2,), (3,)))):
-        shape, spacing = (7, 9, 5, 7), (0.5, 0.4, 0.6, 0.5)
-        axes = tuple((np.arange(k) - k // 2) * s for k, s in zip(shape, spacing))
-        out_center = tuple(int(math.ceil(r / s)) + 3 for r, s in
-                           zip(np.abs(A) @ [w[-1] for w in axes], spacing))
-        out_shape = tuple(2 * c + 1 for c in out_center)
-        maps = BlockInterpolation(A, blocks, axes, spacing, out_center, out_shape)
-        coefficients = rng.standard_normal(out_shape)
-        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(4, -1)
-        positions = (A @ mesh) / np.asarray(spacing)[:, None] + np.asarray(out_center)[:, None]
-        expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False).reshape(shape)
-        np.testing.assert_allclose(maps.values(coefficients), expected, atol=1e-12)
-        mass = rng.standard_normal(shape)
-        assert np.vdot(maps.spread(mass), coefficients) == pytest.approx(np.vdot(mass, expected), rel=1e-12)
+    maps, axes, out_center, out_shape = _block_maps(A, blocks)
+    coefficients = rng.standard_normal(out_shape)
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(4, -1)
+    positions = (A @ mesh) / np.asarray(BLOCK_SPACING)[:, None] + np.asarray(out_center)[:, None]
+    expected = ndimage.map_coordinates(coefficients, positions, order=3, prefilter=False).reshape(BLOCK_SHAPE)
+    np.testing.assert_allclose(maps.values(coefficients), expected, atol=1e-12)
+    mass = rng.standard_normal(BLOCK_SHAPE)
+    assert np.vdot(maps.spread(mass), coefficients) == pytest.approx(np.vdot(mass, expected), rel=1e-12)
+
+
+@pytest.mark.parametrize("A, blocks", BLOCK_CASES, ids=["planes", "axes"])
+def test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation(A, blocks):
+    """Block by block (a plane's two axis maps then its map; an axis's two maps as one
+    matrix), as the iterations do it, and its transpose is the transpose."""
+    from workers.grid_maps import SeparableExpectation
+
+    rng = np.random.default_rng(5)
+    maps, _, _, out_shape = _block_maps(A, blocks)
+    smoothing = [rng.standard_normal((o, k)) for o, k in zip(out_shape, BLOCK_SHAPE)]
+    expectation = SeparableExpectation(maps, smoothing)
+    h = rng.standard_normal(BLOCK_SHAPE)
+    coefficients = np.einsum("ai,bj,ck,dl,ijkl->abcd", *smoothing, h)
+    np.testing.assert_allclose(expectation.values(h), maps.values(coefficients), rtol=1e-12, atol=1e-10)
+    mass = rng.standard_normal(BLOCK_SHAPE)
+    assert np.vdot(expectation.adjoint(mass), h) == pytest.approx(np.vdot(mass, expectation.values(h)), rel=1e-12)
+
+
+def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():
+    """The block path of the warm start against the general one: the spline at Ae of the
+    points of the new grid, and scipy's linear interpolation of the stationary law."""
+    import scipy.interpolate
+
+    from workers.grid_maps import linear_on
+    from workers.value_iteration import _Coordinates, _Operator
+
+    rng = np.random.default_rng(7)
+    coordinates = _Coordinates(derive(isotropic_plant(4, 1.1, _rotation(4))), "one-step")
+    op = _Operator(coordinates, [3.0, 3.0, 3.5, 3.5], (13, 13, 15, 15), 2**30)
+    coefficients = rng.standard_normal(op.out_shape)
+    axes = [np.linspace(-w, w, k) for w, k in zip([3.5, 4.0, 3.0, 4.0], (15, 17, 13, 17))]  # wider and narrower
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    inside, voi = op.inside_and_voi_on(coefficients, axes, 1.0, 0.5)
+    expected_inside, expected_voi = op.inside_and_voi(coefficients, mesh @ coordinates.from_z.T, 1.0, 0.5)
+    assert np.array_equal(inside, expected_inside) and 0 < inside.mean() < 1
+    np.testing.assert_allclose(voi[inside], expected_voi[inside], atol=1e-10)
+    density = rng.random(op.shape)
+    expected = scipy.interpolate.RegularGridInterpolator(op.axes, density, bounds_error=False, fill_value=0.0)(mesh)
+    interpolated = linear_on(op.axes, density, axes)
+    np.testing.assert_allclose(interpolated, expected, atol=1e-14)
+    assert np.array_equal(interpolated > 0, inside)  # the density is positive on the old box
 
 
 def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter():
