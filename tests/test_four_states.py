@@ -161,6 +161,22 @@ def test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpo
     assert np.vdot(expectation.adjoint(mass), h) == pytest.approx(np.vdot(mass, expectation.values(h)), rel=1e-12)
 
 
+@pytest.mark.parametrize("plant", [isotropic_plant(4, 1.1, _rotation(4)), batch_reactor_plant()],
+                         ids=["separable noise, planes", "correlated noise, axes"])
+def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose(plant):
+    from workers.value_iteration import _Coordinates, _Operator
+
+    rng = np.random.default_rng(8)
+    op = _Operator(_Coordinates(derive(plant), "one-step"), [3.0, 3.5, 4.0, 3.0], (13, 15, 17, 13), 2**30)
+    assert op.expectation is not None
+    h = rng.standard_normal(op.shape)
+    expected = op.expected_h_on_grid(op.coefficients(h, 0.7))
+    np.testing.assert_allclose(op.expected_h_from(h, 0.7), expected, atol=1e-12)
+    mass = rng.standard_normal(op.shape)
+    linear = op.expected_h_from(h, 0.0)
+    assert np.vdot(op._expected_adjoint(mass), h) == pytest.approx(np.vdot(mass, linear), rel=1e-11)
+
+
 def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():
     """The block path of the warm start against the general one: the spline at Ae of the
     points of the new grid, and scipy's linear interpolation of the stationary law."""

@@ -5,11 +5,12 @@ In 4-D a general cubic interpolation at Ae needs 4^4 = 256 weights a node. In
 coordinates where A is block diagonal (``real_block_form``: its real eigenvectors, and
 2 x 2 blocks for complex pairs) Ae acts block by block, so the interpolation is a
 product of 1-D maps (4 weights a node) and 2-D maps (16): ``BlockInterpolation``. The
-noise is then correlated in those coordinates, so the Gaussian smoothing is one
-convolution with the sampled correlated density, by FFT: ``CorrelatedSmoothing``.
-Both keep the conventions of ``value_iteration._AxisMap``: nodes and outputs are
-multiples of the spacing centred at 0, h is 0 beyond the nodes, and the smoothing ends
-with the cubic-spline prefilter (mirror boundary).
+noise is in general correlated in those coordinates, so the Gaussian smoothing is one
+convolution with the sampled correlated density, by FFT: ``CorrelatedSmoothing``. Where
+it is not, the separable smoothing and the block maps go block by block
+(``SeparableExpectation``). All keep the conventions of ``value_iteration._AxisMap``:
+nodes and outputs are multiples of the spacing centred at 0, h is 0 beyond the nodes,
+and the smoothing ends with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
@@ -247,13 +248,19 @@ class SeparableExpectation:
     block's two maps are one k x k matrix, and a plane grows to the output grid on its
     two axes only.
 
+    With a ``convolution`` (``CorrelatedSmoothing``) first, ``smoothing`` is the spline
+    prefilter's matrix per axis instead, and it goes into the 1 x 1 blocks' maps: the
+    batch reactor's iterations then need no prefilter pass (of 0.7 s an iteration, 0.2).
+
     Parameters
     ----------
     interpolation : BlockInterpolation
-    smoothing : sequence of ndarray, shape (out_shape[i], shape[i])
+    smoothing : sequence of ndarray, shape (out_shape[i], shape[i]), or (out_shape[i],) * 2
+    convolution : CorrelatedSmoothing, optional
     """
 
-    def __init__(self, interpolation: BlockInterpolation, smoothing):
+    def __init__(self, interpolation: BlockInterpolation, smoothing, convolution=None):
+        self.convolution = convolution
         self.steps = []  # (block, its axes' matrices, its interpolation step and the transpose's)
         for step, back in zip(interpolation.forward, interpolation.backward):
             block, matrix, _ = step
@@ -264,6 +271,8 @@ class SeparableExpectation:
 
     def values(self, h: np.ndarray) -> np.ndarray:
         """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes."""
+        if self.convolution is not None:
+            h = self.convolution.convolved(h)
         for block, matrices, step, _ in self.steps:
             for axis, matrix in zip(block, matrices):
                 h = along_axis(matrix, h, axis)
@@ -278,7 +287,7 @@ class SeparableExpectation:
                 mass = BlockInterpolation._apply(mass, [back])
             for axis, matrix in zip(block, matrices):
                 mass = along_axis(matrix.T, mass, axis)
-        return mass
+        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
@@ -349,13 +358,19 @@ class CorrelatedSmoothing:
         return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last), last, kept_start[last],
                      kept[last])
 
+    def convolved(self, h: np.ndarray) -> np.ndarray:
+        """The trapezoid rule of F on the output grid (``forward`` before the prefilter)."""
+        return self._convolved(h, self.node_start, self.out_start, self.out_shape)
+
+    def convolved_adjoint(self, values: np.ndarray) -> np.ndarray:
+        """The transpose of ``convolved``."""
+        return np.ascontiguousarray(self._convolved(values, self.out_start, self.node_start, self.shape))
+
     def forward(self, h: np.ndarray) -> np.ndarray:
-        convolved = self._convolved(h, self.node_start, self.out_start, self.out_shape)
-        return ndimage.spline_filter(convolved, order=3, mode="mirror")
+        return ndimage.spline_filter(self.convolved(h), order=3, mode="mirror")
 
     def adjoint(self, values: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(self._convolved(prefilter_adjoint(values), self.out_start, self.node_start,
-                                                    self.shape))
+        return self.convolved_adjoint(prefilter_adjoint(values))
 
 
 def _placed(array: np.ndarray, axis: int, length: int, start: int) -> np.ndarray:

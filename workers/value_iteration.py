@@ -109,7 +109,7 @@ at theta 0.1 that way, so it is refused when its sweep is read."""
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
-_FFT_ARRAYS = 4  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
+_FFT_ARRAYS = 3  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
 # With losses the quadratic tail is the value of sending beyond the box, exact but for
@@ -535,6 +535,8 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
             interpolation += rows * 4 ** len(block) * (16 if len(block) == 1 else 24)
     if correlated:
         _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
+        if all(len(block) == 1 for block in blocks):  # the prefilter inside the 1-D maps: no intermediates
+            interpolation -= 2 * outputs * 8  # (1.2 to 1.3 times the batch reactor's peaks at 17^4 to 25^4)
         return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     if blocks is not None and all(k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES for k, out in zip(shape, out_shape)):
         # grid_maps.SeparableExpectation: the iterations form no array of the output grid,
@@ -632,6 +634,10 @@ class _Operator:
                 # the iteration's smoothing and interpolation block by block (37^4 nodes:
                 # 0.6 of the time of the one then the other, 1 x 1 blocks 0.25)
                 self.expectation = SeparableExpectation(self.blocks, [m.dense for m in self.maps])
+            elif self.smoothing is not None:  # the convolution, then the prefilter inside the maps
+                prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")
+                              for o in self.out_shape]
+                self.expectation = SeparableExpectation(self.blocks, prefilters, self.smoothing)
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
