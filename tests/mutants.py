@@ -688,6 +688,14 @@ MUTANTS = (
           "low = [0 for k, o in zip(shape, out_shape)]"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
+    Mutant(
+        "correlated_iterations_prefilter_transposed",
+        "the correlated iterations fold the prefilter's transpose into the 1-D maps instead of the prefilter",
+        (("workers/value_iteration.py",
+          'prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")',
+          'prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=1, mode="mirror")'),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
 )
 
 
