@@ -698,6 +698,38 @@ MUTANTS = (
           "request.query_params.multi_items(), 0))"),),
         ("tests/test_api.py::test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete",),
     ),
+    Mutant(
+        "separable_expectation_transpose_untransposed",
+        "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
+        (("workers/grid_maps.py",
+          "mass = along_axis(matrix.T, mass, axis)",
+          "mass = along_axis(matrix, mass, axis)"),),
+        ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
+    ),
+    Mutant(
+        "warm_start_density_extrapolated",
+        "the warm start's stationary density is extrapolated beyond the old grid instead of 0 there",
+        (("workers/grid_maps.py",
+          "inside = (new >= old[0]) & (new <= old[-1])",
+          "inside = np.ones(len(new), dtype=bool)"),),
+        ("tests/test_four_states.py::test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond",),
+    ),
+    Mutant(
+        "correlated_smoothing_outputs_wrapped",
+        "the correlated smoothing places the nodes at index 0 whatever the output grid, so outputs wider than the nodes wrap",
+        (("workers/grid_maps.py",
+          "low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]",
+          "low = [0 for k, o in zip(shape, out_shape)]"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "correlated_iterations_prefilter_transposed",
+        "the correlated iterations fold the prefilter's transpose into the 1-D maps instead of the prefilter",
+        (("workers/value_iteration.py",
+          'prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")',
+          'prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=1, mode="mirror")'),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
 )
 
 

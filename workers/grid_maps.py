@@ -5,11 +5,12 @@ In 4-D a general cubic interpolation at Ae needs 4^4 = 256 weights a node. In
 coordinates where A is block diagonal (``real_block_form``: its real eigenvectors, and
 2 x 2 blocks for complex pairs) Ae acts block by block, so the interpolation is a
 product of 1-D maps (4 weights a node) and 2-D maps (16): ``BlockInterpolation``. The
-noise is then correlated in those coordinates, so the Gaussian smoothing is one
-convolution with the sampled correlated density, by FFT: ``CorrelatedSmoothing``.
-Both keep the conventions of ``value_iteration._AxisMap``: nodes and outputs are
-multiples of the spacing centred at 0, h is 0 beyond the nodes, and the smoothing ends
-with the cubic-spline prefilter (mirror boundary).
+noise is in general correlated in those coordinates, so the Gaussian smoothing is one
+convolution with the sampled correlated density, by FFT: ``CorrelatedSmoothing``. Where
+it is not, the separable smoothing and the block maps go block by block
+(``SeparableExpectation``). All keep the conventions of ``value_iteration._AxisMap``:
+nodes and outputs are multiples of the spacing centred at 0, h is 0 beyond the nodes,
+and the smoothing ends with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ import scipy.fft
 import scipy.sparse
 from scipy import ndimage
 
-__all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "CorrelatedSmoothing", "interpolation_matrix",
-           "prefilter_adjoint", "along_axis"]
+__all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "SeparableExpectation", "CorrelatedSmoothing",
+           "correlated_lengths", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -41,13 +42,31 @@ def along_axis(matrix, array: np.ndarray, axis: int) -> np.ndarray:
     if isinstance(matrix, np.ndarray):
         if axis == array.ndim - 1:
             return array @ matrix.T
-        if axis == array.ndim - 2:
-            return matrix @ array
-        return np.moveaxis(matrix @ np.moveaxis(array, axis, -2), -2, axis)
+        # as (before, k, after), not with the axis moved: contiguous operands and result,
+        # which the next axis's product reads faster (4 axes of 37 -> 57: 0.84 of the time)
+        shape = array.shape
+        result = matrix @ array.reshape(math.prod(shape[:axis]), shape[axis], -1)
+        return result.reshape(shape[:axis] + (matrix.shape[0],) + shape[axis + 1:])
     # sparse: its rows contract the leading axis
     moved = np.moveaxis(array, axis, 0)
     result = matrix @ moved.reshape(moved.shape[0], -1)
     return np.moveaxis(result.reshape((matrix.shape[0],) + moved.shape[1:]), 0, axis)
+
+
+def linear_on(axes, values: np.ndarray, new_axes) -> np.ndarray:
+    """``values`` on the lattice of ``axes``, interpolated (multi)linearly at the lattice of
+    ``new_axes``, 0 beyond ``axes``: one 1-D map per axis (2 weights a node), not 2^d
+    weights a node at once."""
+    for axis, (old, new) in enumerate(zip(axes, new_axes)):
+        cell = np.clip(np.searchsorted(old, new) - 1, 0, len(old) - 2)
+        t = (new - old[cell]) / (old[cell + 1] - old[cell])
+        inside = (new >= old[0]) & (new <= old[-1])
+        weights = np.where(inside[:, None], np.stack([1.0 - t, t], axis=1), 0.0)
+        columns = cell[:, None] + np.arange(2)
+        matrix = scipy.sparse.csr_matrix((weights.ravel(), columns.ravel(), np.arange(0, 2 * len(new) + 1, 2)),
+                                         shape=(len(new), len(old)))
+        values = along_axis(matrix, values, axis)
+    return values
 
 
 def cubic_bspline(t: np.ndarray) -> np.ndarray:
@@ -78,15 +97,20 @@ def interpolation_matrix(positions: np.ndarray, out_shape: tuple) -> scipy.spars
     return scipy.sparse.csr_matrix((values.ravel(), columns.ravel(), row_starts), shape=(count, size))
 
 
-def prefilter_adjoint(array: np.ndarray, axis: int) -> np.ndarray:
-    """The transpose of the cubic-spline prefilter (mirror boundary) along ``axis``:
-    D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the collocation matrix is
-    symmetric."""
-    ends = (slice(None),) * axis + ([0, -1],)
+def prefilter_adjoint(array: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """The transpose of the cubic-spline prefilter (mirror boundary) along ``axis`` (all
+    axes when None): D P D^-1 with D = diag(1/2, 1, ..., 1, 1/2), as D times the
+    collocation matrix is symmetric (on all axes, D is the axes' D's product)."""
+    axes = range(array.ndim) if axis is None else (axis,)
     scaled = np.array(array, dtype=float)
-    scaled[ends] *= 2.0
-    filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
-    filtered[ends] *= 0.5
+    for each in axes:
+        scaled[(slice(None),) * each + ([0, -1],)] *= 2.0
+    if axis is None:
+        filtered = ndimage.spline_filter(scaled, order=3, mode="mirror")
+    else:
+        filtered = ndimage.spline_filter1d(scaled, order=3, axis=axis, mode="mirror")
+    for each in axes:
+        filtered[(slice(None),) * each + ([0, -1],)] *= 0.5
     return filtered
 
 
@@ -243,7 +267,9 @@ class BlockInterpolation:
     axes : tuple of ndarray
         The nodes per axis.
     spacing, out_center, out_shape : tuple
-        The output grid: node o of axis i is at (o - out_center[i]) * spacing[i].
+        The output grid: node o of axis i is at (o - out_center[i]) * spacing[i]. A node
+        whose Az leaves it (less 1 output before, 2 after, the spline's support) is read
+        at its edge, per block.
     triangular : bool
     """
 
@@ -258,6 +284,8 @@ class BlockInterpolation:
             moved = A[np.ix_(index, span)] @ nodes
             del nodes
             positions = moved / np.asarray(spacing)[index, None] + np.asarray(out_center)[index, None]
+            # the spline's support kept on the output grid (the operator's own nodes are inside it)
+            positions = np.clip(positions, 1.0, np.asarray(out_shape, dtype=float)[index, None] - 3.0)
             block_out = tuple(out_shape[i] for i in index)
             matrix = interpolation_matrix(positions, block_out)
             before = tuple(len(axes[i]) for i in span[:len(span) - len(index)])
@@ -297,11 +325,83 @@ class BlockInterpolation:
         return self._apply(mass, self.backward[::-1])
 
 
+class SeparableExpectation:
+    """F(Az) at every node z straight from h on the nodes, for a separable smoothing (one
+    dense matrix per axis, from h's nodes to F's spline coefficients on the output grid)
+    and a block diagonal A (``BlockInterpolation``); and its transpose.
+
+    A block's maps act on its own axes only, so its axes' smoothing is followed at once
+    by its interpolation, and no array of the whole output grid is formed: a 1 x 1
+    block's two maps are one k x k matrix, and a plane grows to the output grid on its
+    two axes only.
+
+    With a ``convolution`` (``CorrelatedSmoothing``) first, ``smoothing`` is the spline
+    prefilter's matrix per axis instead, and it goes into the 1 x 1 blocks' maps: the
+    batch reactor's iterations then need no prefilter pass (of 0.7 s an iteration, 0.2).
+
+    Parameters
+    ----------
+    interpolation : BlockInterpolation
+    smoothing : sequence of ndarray, shape (out_shape[i], shape[i]), or (out_shape[i],) * 2
+    convolution : CorrelatedSmoothing, optional
+    """
+
+    def __init__(self, interpolation: BlockInterpolation, smoothing, convolution=None):
+        self.convolution = convolution
+        self.steps = []  # (block, its axes' matrices, its interpolation step and the transpose's)
+        for step, back in zip(interpolation.forward, interpolation.backward):
+            _, block, matrix, _ = step
+            if len(block) == 1:
+                self.steps.append((block, [matrix @ smoothing[block[0]]], None, None))
+            else:
+                self.steps.append((block, [smoothing[i] for i in block], step, back))
+
+    def values(self, h: np.ndarray) -> np.ndarray:
+        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes."""
+        if self.convolution is not None:
+            h = self.convolution.convolved(h)
+        for block, matrices, step, _ in self.steps:
+            for axis, matrix in zip(block, matrices):
+                h = along_axis(matrix, h, axis)
+            if step is not None:
+                h = BlockInterpolation._apply(h, [step])
+        return h
+
+    def adjoint(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``values``."""
+        for block, matrices, _, back in self.steps:
+            if back is not None:
+                mass = BlockInterpolation._apply(mass, [back])
+            for axis, matrix in zip(block, matrices):
+                mass = along_axis(matrix.T, mass, axis)
+        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
+
+
+def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
+    """(reach, lengths) of ``CorrelatedSmoothing``: per axis, the kernel's reach in nodes
+    (``_CORRELATED_REACH`` marginal standard deviations ``deviations``), and the length of
+    the circular grid its convolution is done on."""
+    reach = tuple(int(math.ceil(_CORRELATED_REACH * deviation / step - 1e-9))  # 6 sd at 0.5 sd: 12, not 13
+                  for deviation, step in zip(deviations, spacing))
+    # node n and kernel offset m land on n + m: an output o must not also be reached from
+    # o +- L, the kernel's offsets -r .. r must not share a residue mod L, and the outputs
+    # must fit; the last axis is transformed real-to-complex, the others complex
+    lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1, o),
+                                            real=axis == len(shape) - 1)
+                    for axis, (k, o, r) in enumerate(zip(shape, out_shape, reach)))
+    return reach, lengths
+
+
 class CorrelatedSmoothing:
     """h on the nodes to the spline coefficients of F = h * N(0, noise) on the output
     grid, for a correlated ``noise``: the trapezoid rule with the sampled density, one
     circular convolution by FFT on a grid large enough that nothing wraps around, then
     the spline prefilter; and its transpose.
+
+    The transforms go one axis at a time, each over the part of the grid that is not
+    zero (the nodes' rows, before the other axes are transformed) or that is kept (the
+    outputs' rows, after): on the batch reactor's 31 x 35 x 53 x 53 nodes, 0.64 of the
+    time of whole-grid transforms.
 
     Parameters
     ----------
@@ -315,40 +415,64 @@ class CorrelatedSmoothing:
     def __init__(self, shape, out_shape, spacing, noise):
         self.shape, self.out_shape = tuple(shape), tuple(out_shape)
         spacing = np.asarray(spacing, dtype=float)
-        reach = [int(math.ceil(_CORRELATED_REACH * math.sqrt(noise[i, i]) / spacing[i])) for i in range(len(shape))]
-        # node n (index n + (k - 1)/2) and kernel offset m land on n + m: an output o must
-        # not also be reached from o +- L
-        # (and the kernel's offsets -r .. r must not share a residue mod L)
-        self.lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1), real=True)
-                             for k, o, r in zip(shape, out_shape, reach))
-        offsets = [np.where(np.arange(L) <= L // 2, np.arange(L), np.arange(L) - L) for L in self.lengths]
+        reach, self.lengths = correlated_lengths(shape, out_shape, spacing, np.sqrt(np.diag(noise)))
+        offsets = [np.arange(-r, r + 1) for r in reach]
         kernel = _density(offsets, spacing, noise, reach)
-        self.kernel_hat = scipy.fft.rfftn(kernel).real  # the kernel is even: its transform is real
+        placed = np.zeros(self.lengths)
+        placed[np.ix_(*(o % L for o, L in zip(offsets, self.lengths)))] = kernel
         del kernel
-        # output o sits at index o + (k - 1)/2 (mod L) of the circular result
-        self.out_index = [np.arange(o) - (o - 1) // 2 + (k - 1) // 2 for k, o in zip(shape, out_shape)]
-        self.out_index = [index % L for index, L in zip(self.out_index, self.lengths)]
+        self.kernel_hat = scipy.fft.rfftn(placed).real  # the kernel is even: its transform is real
+        del placed
+        # Node n at index n + (k - 1)/2 + p of the circular grid, output o then at
+        # o + (k - 1)/2 + p: with p = max(0, (o - k)/2) both are slices from 0 up.
+        low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]
+        self.node_start = tuple(low)
+        self.out_start = tuple(p + (k - o) // 2 for p, k, o in zip(low, shape, out_shape))
         self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
 
-    def forward(self, h: np.ndarray) -> np.ndarray:
-        transformed = scipy.fft.rfftn(h, s=self.lengths)
+    def _convolved(self, array: np.ndarray, start: tuple, kept_start: tuple, kept: tuple) -> np.ndarray:
+        """The circular convolution with the kernel of ``array`` placed from index
+        ``start``, the block of shape ``kept`` from ``kept_start``."""
+        last = array.ndim - 1
+        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last)
+        for axis in range(last - 1, -1, -1):
+            transformed = scipy.fft.fft(_placed(transformed, axis, self.lengths[axis], start[axis]), axis=axis,
+                                        overwrite_x=True)
         transformed *= self.kernel_hat
-        full = scipy.fft.irfftn(transformed, s=self.lengths)
-        del transformed
-        convolved = full[np.ix_(*self.out_index)]
-        del full
-        return ndimage.spline_filter(convolved, order=3, mode="mirror")
+        for axis in range(last):
+            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True), axis, kept_start[axis],
+                                kept[axis])
+        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last), last, kept_start[last],
+                     kept[last])
+
+    def convolved(self, h: np.ndarray) -> np.ndarray:
+        """The trapezoid rule of F on the output grid (``forward`` before the prefilter)."""
+        return self._convolved(h, self.node_start, self.out_start, self.out_shape)
+
+    def convolved_adjoint(self, values: np.ndarray) -> np.ndarray:
+        """The transpose of ``convolved``."""
+        return np.ascontiguousarray(self._convolved(values, self.out_start, self.node_start, self.shape))
+
+    def forward(self, h: np.ndarray) -> np.ndarray:
+        return ndimage.spline_filter(self.convolved(h), order=3, mode="mirror")
 
     def adjoint(self, values: np.ndarray) -> np.ndarray:
-        for axis in range(values.ndim):
-            values = prefilter_adjoint(values, axis)
-        placed = np.zeros(self.lengths)
-        placed[np.ix_(*self.out_index)] = values
-        transformed = scipy.fft.rfftn(placed)
-        del placed
-        transformed *= self.kernel_hat
-        full = scipy.fft.irfftn(transformed, s=self.lengths)
-        return full[tuple(slice(0, k) for k in self.shape)].copy()
+        return self.convolved_adjoint(prefilter_adjoint(values))
+
+
+def _placed(array: np.ndarray, axis: int, length: int, start: int) -> np.ndarray:
+    """``array`` inside zeros of ``length`` along ``axis``, from index ``start``."""
+    placed = np.zeros(array.shape[:axis] + (length,) + array.shape[axis + 1:], dtype=array.dtype)
+    placed[_slab_index(axis, start, array.shape[axis])] = array
+    return placed
+
+
+def _slab(array: np.ndarray, axis: int, start: int, size: int) -> np.ndarray:
+    return array[_slab_index(axis, start, size)]
+
+
+def _slab_index(axis: int, start: int, size: int) -> tuple:
+    return (slice(None),) * axis + (slice(start, start + size),)
 
 
 def _density(offsets, spacing, noise, reach) -> np.ndarray:

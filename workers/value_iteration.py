@@ -51,14 +51,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.fft
-import scipy.interpolate
 import scipy.signal
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
-from workers.grid_maps import (_CORRELATED_REACH, BlockInterpolation, CorrelatedSmoothing, along_axis, interpolation_matrix,
-                               prefilter_adjoint, real_block_form, triangular_form)
+from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
+                               correlated_lengths, interpolation_matrix, linear_on, prefilter_adjoint,
+                               real_block_form, triangular_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
 
@@ -121,7 +120,7 @@ refinement for the no-send region to RESOLVE): J* is then 7e-4 (theta 0.05) and 
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18
-_FFT_ARRAYS = 4  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
+_FFT_ARRAYS = 3  # the correlated smoothing's kernel transform and FFT arrays, in real arrays of its grid
 _SPLINE_MARGIN = 6  # output nodes beyond A(box); the spline's boundary effect decays as 0.27^k
 _EDGE_TOLERANCE = 1e-6  # edge_mass * theta / J* must stay below this
 # With losses the quadratic tail is the value of sending beyond the box, exact but for
@@ -562,10 +561,14 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
             rows = math.prod(shape[i] for i in span)
             interpolation += rows * 4 ** len(block) * (16 if len(span) == 1 else 24)
     if correlated:
-        lengths = [scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + reach + 1, 2 * reach + 1), real=True)
-                   for k, o, reach in ((k, o, int(math.ceil(_CORRELATED_REACH / step)))
-                                       for k, o, step in zip(shape, out_shape, spacing))]
+        _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
+        if all(len(block) == 1 for block in blocks):  # the prefilter inside the 1-D maps: no intermediates
+            interpolation -= 2 * outputs * 8  # (1.2 to 1.3 times the batch reactor's peaks at 17^4 to 25^4)
         return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
+    if blocks is not None and not triangular and all(k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES for k, out in zip(shape, out_shape)):
+        # grid_maps.SeparableExpectation: the iterations form no array of the output grid,
+        # only the solve's end does (1.2 to 1.45 times the peaks at 21^4 to 31^4 nodes)
+        arrays, interpolation = nodes * 8 * 24 + outputs * 8 * 2, interpolation - 2 * outputs * 8
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
         if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
@@ -650,10 +653,19 @@ class _Operator:
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
-        self.blocks = None
+        self.blocks = self.expectation = None
         if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
             self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
                                              self.out_center, self.out_shape, coordinates.triangular)
+            separable = not coordinates.triangular  # a triangular A's maps span the axes before their block
+            if separable and self.maps and all(m.dense is not None for m in self.maps):
+                # the iteration's smoothing and interpolation block by block (37^4 nodes:
+                # 0.6 of the time of the one then the other, 1 x 1 blocks 0.25)
+                self.expectation = SeparableExpectation(self.blocks, [m.dense for m in self.maps])
+            elif separable and self.smoothing is not None:  # the convolution, then the prefilter inside the maps
+                prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")
+                              for o in self.out_shape]
+                self.expectation = SeparableExpectation(self.blocks, prefilters, self.smoothing)
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
@@ -715,6 +727,27 @@ class _Operator:
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
 
+    def expected_h_from(self, h: np.ndarray, h_out: float) -> np.ndarray:
+        """``expected_h_on_grid(coefficients(h, h_out))``, in one pass where the maps allow
+        (``grid_maps.SeparableExpectation``: the spline of a constant is that constant)."""
+        if self.expectation is None:
+            return self.expected_h_on_grid(self.coefficients(h, h_out))
+        array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
+        values = h_out + self.expectation.values(array)
+        return values if self.tail is None else values + self.tail_moved
+
+    def _expected_adjoint(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
+        the nodes moves."""
+        if self.expectation is not None:
+            return self.expectation.adjoint(mass)
+        adjoint = self._spread(mass)
+        if self.smoothing is not None:
+            adjoint = self.smoothing.adjoint(adjoint)
+        for axis, axis_map in enumerate(self.maps):
+            adjoint = axis_map.adjoint(adjoint, axis)
+        return adjoint
+
     def _spread(self, mass: np.ndarray) -> np.ndarray:
         """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
         ``mass`` on the nodes: where it lands on the output grid."""
@@ -749,6 +782,29 @@ class _Operator:
         keep = 1.0 - self.coordinates.loss
         voi = keep * (quad + self._spline_at(coefficients, columns)) - (theta + keep * J)
         return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
+
+    def inside_and_voi_on(self, coefficients: np.ndarray, axes, theta: float, J: float) -> tuple:
+        """``inside_and_voi`` at the nodes of another grid of these coordinates, with ``axes``
+        (z), shape of its nodes; VoI NaN beyond this box.
+
+        In block coordinates by the blocks' maps at those nodes (4 to 16 weights a node,
+        not 4^d: on 37^4 nodes 0.4 s, not 2.9 s).
+        """
+        if self.blocks is None:
+            mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            return self.inside_and_voi(coefficients, mesh @ self.coordinates.from_z.T, theta, J)
+        coordinates = self.coordinates
+        inside = functools.reduce(np.logical_and.outer,
+                                  [np.abs(z) <= bound for z, bound in zip(axes, self._bound[:, 0])])
+        expected = BlockInterpolation(coordinates.A_white, coordinates.blocks, axes, self.spacing, self.out_center,
+                                      self.out_shape, coordinates.triangular).values(coefficients)
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(len(axes), -1)
+        quad = np.einsum("iq,ij,jq->q", mesh, coordinates.weight_white, mesh).reshape(inside.shape)
+        if self.tail is not None:
+            expected = expected + self.tail_expected(coordinates.A_white @ mesh).reshape(inside.shape)
+        keep = 1.0 - coordinates.loss
+        voi = keep * (quad + expected) - (theta + keep * J)
+        return inside, np.where(inside, voi, np.nan)
 
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
         """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
@@ -789,12 +845,7 @@ class _Operator:
             else:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
-            adjoint = self._spread(moving)
-            if self.smoothing is not None:
-                adjoint = self.smoothing.adjoint(adjoint)
-            for axis, axis_map in enumerate(self.maps):
-                adjoint = axis_map.adjoint(adjoint, axis)
-            new_mass = restarting * restart + adjoint
+            new_mass = restarting * restart + self._expected_adjoint(moving)
             new_out = 1.0 - new_mass.sum()
             change = np.abs(new_mass - mass).sum() + abs(new_out - out)
             mass, out = new_mass, new_out
@@ -944,9 +995,8 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
     normal_shares = bool(loss) or op.blocks is not None
     for iteration in range(1, max_iter + 1):
-        coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
-        wait_value = op.quad + op.expected_h_on_grid(coefficients)
+        wait_value = op.quad + op.expected_h_from(h + delta, h_out)
         if loss:
             send_nodes = send_value + loss * wait_value
             out_value = send_value + loss * (h_out + op.tail_noise)
@@ -1088,17 +1138,15 @@ def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths,
     if previous is None:
         return None
     axes = [np.linspace(-w, w, k) for w, k in zip(widths, shape)]
-    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    inside, voi = previous.op.inside_and_voi(previous.coefficients, mesh @ coordinates.from_z.T,
-                                             theta, previous.J)
+    inside, voi = previous.op.inside_and_voi_on(previous.coefficients, axes, theta, previous.J)
     waiting = inside & (voi < 0)  # False where voi is NaN
     old = previous.op
-    density = scipy.interpolate.RegularGridInterpolator(old.axes, old.stationary, bounds_error=False,
-                                                        fill_value=0.0)(mesh)
+    density = linear_on(old.axes, old.stationary, axes)
     mass = density * (old.stationary.sum() / density.sum()) if density.sum() > 0 else None
     if not coordinates.loss:
         return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
     # h = N - J - max(0, VoI) with N - J = (VoI + theta) / (1 - loss); the tail beyond the box
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     tail = np.einsum("...i,ij,...j->...", mesh, coordinates.tail_white, mesh)
     inside_value = (voi + theta) / (1.0 - coordinates.loss) - np.maximum(voi, 0.0)
     h = np.where(inside & np.isfinite(voi), inside_value, previous.h_out + tail)
