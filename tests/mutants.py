@@ -629,6 +629,14 @@ MUTANTS = (
           "if True:"),),
         ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
     ),
+    Mutant(
+        "refined_spacing_kept_over_the_node_budget",
+        "the finer spacing is kept on a grown box when it fits the memory, however many nodes (MAX_POINTS)",
+        (("workers/value_iteration.py",
+          "refined if _fits(coordinates, next_widths, refined, max_memory) else affordable",
+          "refined if _grid_bytes(coordinates, next_widths, refined) <= max_memory else affordable"),),
+        ("tests/test_value_iteration.py::test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it",),
+    ),
 )
 
 

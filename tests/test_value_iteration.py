@@ -463,6 +463,26 @@ def test_a_no_send_region_finer_than_the_refinement_bound_is_not_resolved():
     assert solution.spacing[0] == pytest.approx(0.001, rel=0.01)  # 0.1 sd / MAX_REFINEMENT[1]
 
 
+def test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it(paper, monkeypatch):
+    """The paper's plant at theta 20 grows its box once after the pilot, from 61 x 157 to
+    89 x 157 nodes at the same spacing. Under a budget of 12,000 nodes the finer of the
+    two spacings, kept on the wider box, once gave 13,973; the wider box is coarsened to fit."""
+    import workers.value_iteration as value_iteration
+
+    monkeypatch.setitem(value_iteration.MAX_POINTS, 2, 12_000)
+    solved = []
+    truncation = value_iteration._Truncation
+
+    def recorded(coordinates, theta, widths, shape, *args, **kwargs):
+        solved.append(shape)
+        return truncation(coordinates, theta, widths, shape, *args, **kwargs)
+
+    monkeypatch.setattr(value_iteration, "_Truncation", recorded)
+    solution = solve(paper, 20.0)
+    assert len(solved) >= 3  # the pilot, and two boxes after it: the case has teeth
+    assert max(math.prod(shape) for shape in solved) <= 12_000
+    assert math.prod(solution.points_per_dim) <= 12_000
+
 def _peak_bytes(function):
     import tracemalloc
     tracemalloc.start()

@@ -1203,9 +1203,8 @@ def solve(
         if (stuck and fine_enough) or rounds >= pilot_rounds + _MAX_BOX_ROUNDS:
             break
         refined = np.minimum(spacing, affordable)
-        # a finer spacing kept on a wider box may not fit: the affordable one does
-        fitting = points is not None or _grid_bytes(coordinates, next_widths, refined) <= max_memory
-        widths, spacing = next_widths, refined if fitting else affordable
+        # a finer spacing kept on a wider box may not fit (MAX_POINTS or the memory): the affordable one does
+        widths, spacing = next_widths, refined if _fits(coordinates, next_widths, refined, max_memory) else affordable
     box_short = capped and not truncation.box_is_enough()  # memory stopped the box short
     resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
@@ -1239,17 +1238,23 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
     """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
     ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
     fit then is refused by the operator)."""
-    d = coordinates.reachable_dim
-    budget = MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
     spacing = np.asarray(spacing, dtype=float)
     for _ in range(200):
-        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-        if math.prod(shape) <= budget and _grid_bytes(coordinates, widths, spacing) <= max_memory:
+        if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
             break
         spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
     return spacing
+
+
+def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, max_memory: int) -> bool:
+    """Whether the grid of nodes at most ``spacing`` apart on the box ``widths`` has at
+    most MAX_POINTS nodes and fits ``max_memory``."""
+    d = coordinates.reachable_dim
+    shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+    return (math.prod(shape) <= MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
+            and _grid_bytes(coordinates, widths, spacing) <= max_memory)
 
 
 def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
