@@ -424,8 +424,8 @@ MUTANTS = (
         "lossy_kink_correction_with_equal_shares",
         "with losses the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "normal_shares = bool(loss) or op.blocks is not None",
-          "normal_shares = op.blocks is not None"),),
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, None if loss else op.spacing)"),),
         ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
     ),
     Mutant(
@@ -571,8 +571,8 @@ MUTANTS = (
         "four_d_kink_correction_with_equal_shares",
         "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "normal_shares = bool(loss) or op.blocks is not None",
-          "normal_shares = bool(loss)"),),
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, None if op.blocks is not None else op.spacing)"),),
         ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(
@@ -636,6 +636,15 @@ MUTANTS = (
           "refined if _fits(coordinates, next_widths, refined, max_memory) else affordable",
           "refined if _grid_bytes(coordinates, next_widths, refined) <= max_memory else affordable"),),
         ("tests/test_value_iteration.py::test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it",),
+    ),
+    Mutant(
+        "lossless_2_d_3_d_kink_correction_with_equal_shares",
+        "without losses, in 2-D and 3-D, the axes' kink corrections get equal shares, not the boundary normal's",
+        (("workers/value_iteration.py",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
+          "delta = _kink_correction(wait_value - send_nodes, smoothed, "
+          "op.spacing if loss or op.blocks is not None else None)"),),
+        ("tests/test_four_states.py::test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
 )
 

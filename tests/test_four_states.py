@@ -52,6 +52,26 @@ def test_the_radial_reference_agrees_with_a_refined_3_d_grid():
     assert _relative(fine, _reference(model, 3, 0.9, 1.0)) < 1e-4
 
 
+
+SMALL_CASES = [
+    pytest.param(2, 0.9, 3.0, id="2-D,a=0.9,theta=3"),
+    pytest.param(2, 1.1, 1.0, id="2-D,a=1.1,theta=1", marks=pytest.mark.slow),
+    pytest.param(2, 1.2, 3.0, id="2-D,a=1.2,theta=3", marks=pytest.mark.slow),
+    pytest.param(3, 0.9, 1.0, id="3-D,a=0.9,theta=1"),
+]
+
+
+@pytest.mark.parametrize("n, a, theta", SMALL_CASES)
+def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n, a, theta):
+    """The automatic grid (rotated plants), its kink correction shared by the boundary's
+    normal. Measured: -9.3e-6, -6.6e-5, -2.2e-5 and 7.8e-5; with equal shares 8.2e-4,
+    1.0e-3, 1.3e-3 and -1.8e-3 (a round no-send region, 1 to 3 nodes of 0.25-0.4 sd per
+    inradius, met by the grid lines of one axis near tangency)."""
+    model = derive(isotropic_plant(n, a, _rotation(n)))
+    solution = solve(model, theta)
+    assert solution.converged and solution.resolved
+    assert _relative(solution.J, _reference(model, n, a, theta)) < 1e-4
+
 # The 4-D solver against it.
 
 def test_the_block_coordinates_of_a_rotation_are_two_planes_with_white_noise():

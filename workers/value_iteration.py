@@ -10,7 +10,8 @@ with W = M (one-step delay) or Sigma (delay "none"). It is applied matrix-free:
    and the Gaussian convolution F = h * N(0, I) is separable. Along each axis it is
    computed by the trapezoid rule, whose error is spectrally small on the smooth
    parts of h and O(spacing^2) only at its kink (the send boundary); that part is
-   cancelled by node values from the Euler-Maclaurin formula (``_kink_correction``).
+   cancelled by node values from the Euler-Maclaurin formula, shared among the axes by
+   the send boundary's normal (``_kink_correction``).
 2. F is smooth, so E h(Ae + xi) = F(Ae) is read off a cubic spline of F on an output
    grid that covers A applied to the box.
 3. Outside the box the law sends: its value is the value of sending, kept as one
@@ -34,8 +35,7 @@ block coordinates instead (``grid_maps.real_block_form``): A_white is block diag
 the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
 or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
 smoothing is one convolution with the correlated density by FFT
-(``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
-shares follow the send boundary's normal. Two nearly parallel real eigenvectors, which xi
+(``grid_maps.CorrelatedSmoothing``), else it stays separable. Two nearly parallel real eigenvectors, which xi
 spans only together, make one 2-D block. A defective or ill-conditioned A keeps the
 whitened coordinates.
 """
@@ -135,16 +135,15 @@ _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (rel
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
-    "and beyond the box h = const + e'He with H = loss (M + A'HA); the axes' kink corrections "
-    "shared by the send boundary's normal, and the cells it crosses shared in the stationary pass"
+    "and beyond the box h = const + e'He with H = loss (M + A'HA); the cells the send boundary "
+    "crosses shared in the stationary pass"
 )
 
 
 _BLOCK_METHOD = (
     "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs "
     "the noise spans only together): the interpolation "
-    "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
-    "boundary's normal"
+    "at Ae a product of 1-D and 2-D maps{correlated}"
 )
 
 
@@ -268,7 +267,8 @@ class Solution:
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule with its kink at the send boundary corrected "
-        "(Euler-Maclaurin), cubic-spline interpolation of E h at Ae; "
+        "(Euler-Maclaurin, the axes' corrections shared by the boundary's normal), "
+        "cubic-spline interpolation of E h at Ae; "
         "the law sends outside the box"
     )
     _operator: "_Operator" = field(repr=False, default=None)
@@ -798,15 +798,18 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     function, but for the boundary's tangencies to their grid lines), so the axes'
     corrections are combined with shares that sum to one at each crossing:
 
-    - ``spacing`` None: one over the number of smoothed axes (the lossless solver's rule,
-      kept so that loss 0 gives its results bit for bit);
-    - ``spacing`` given (the nodes' spacing per axis): n_a^2, the squared component
-      along the crossing's axis of the boundary's unit normal in z (over the smoothed
-      axes). The lines of the axis the boundary runs across cross it steeply and
-      resolved; those of an axis it runs along cross it shallowly, near tangency, where
-      the 1-D expansion fails. Equal shares then halved the error only: on the paper's
-      plant at loss 0.3 (a no-send ellipse of 1.3 x 6.5 sd, its tips much sharper than
-      a node) J* was 4e-4 off at 0.4 sd, 3e-5 with the normal's shares.
+    - ``spacing`` given (the nodes' spacing per axis; the solver's rule): n_a^2, the
+      squared component along the crossing's axis of the boundary's unit normal in z
+      (over the smoothed axes). The lines of the axis the boundary runs across cross it
+      steeply and resolved; those of an axis it runs along cross it shallowly, near
+      tangency, where the 1-D expansion fails. Equal shares then halved the error only:
+      on the paper's plant at loss 0.3 (a no-send ellipse of 1.3 x 6.5 sd, its tips much
+      sharper than a node) J* was 4e-4 off at 0.4 sd, 3e-5 with the normal's shares. On
+      a round region equal shares do not even converge: the isotropic plant a = 0.9,
+      theta = 1 in 2-D was 1.7e-4, 1.3e-4, 4.2e-5 off the radial reference at 0.2, 0.15,
+      0.1 sd, and 1.1e-6, 8.4e-6, 1.9e-6 with the normal's;
+    - ``spacing`` None: one over the number of smoothed axes (the rule before, kept as
+      the tests' foil).
     """
     values = voi.ravel()
     waiting = values < 0
@@ -913,9 +916,6 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     loss = op.coordinates.loss
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
-    # the normal's shares with losses, and in block coordinates (the lossless solver's
-    # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
-    normal_shares = bool(loss) or op.blocks is not None
     for iteration in range(1, max_iter + 1):
         coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -939,8 +939,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
-                # (the normal's shares with losses; loss 0 keeps the lossless rule)
-                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if normal_shares else None)
+                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 

@@ -104,6 +104,22 @@ def _largest_n(spec) -> int:
     return max(n for n, _, _ in spec.sizes)
 
 
+def _largest_solved_dim(spec) -> int:
+    """The largest dimension d a system's grid has: its reachable subspace's, which
+    ``points_per_dim`` counts per axis (``solve`` works on it), n for none."""
+    from workers.value_iteration import SingularNoiseError, least_grid
+
+    points = spec.value_iteration.points_per_dim
+    dims = []
+    for system, (n, _, _) in zip(spec.systems, spec.sizes):
+        try:
+            dims.append(least_grid(derive(system.plant), float(spec.thetas[-1]), delay=spec.delay,
+                                   points_per_dim=points).reachable_dim)
+        except SingularNoiseError:  # refused when the sweep is read; counted at n here
+            dims.append(n)
+    return max(dims)
+
+
 def estimate(spec) -> dict[str, Any]:
     """The work and memory a sweep asks for.
 
@@ -113,13 +129,13 @@ def estimate(spec) -> dict[str, Any]:
         ``systems`` (templates expanded), ``thetas``, ``cells``, ``policies``; ``steps``: simulated steps,
         systems * thetas * policies * trials * horizon for the Monte Carlo plus the same
         product for the closed loop, plus slots * schedulers * trials * horizon * systems
-        for the channel (``channel_steps`` alone); ``grid_points_per_cell``: points_per_dim ** n
-        of the largest n, or None when the solver chooses; ``stored_points_per_cell``: the
+        for the channel (``channel_steps`` alone); ``grid_points_per_cell``: points_per_dim ** d
+        of the largest d, the dimension of the subspace a system is solved on (n, or its
+        reachable subspace's), or None when the solver chooses; ``stored_points_per_cell``: the
         points each cell's h, Eh and voi are stored on (the dataset's grid, padded for a
         smaller system); ``stored_bytes``: size of the dataset's grid functions (h, Eh, voi in
         float64).
     """
-    n = _largest_n(spec)
     systems, thetas = len(spec.systems), len(spec.thetas)
     policies = len(spec.monte_carlo.policies)
     cells = systems * thetas
@@ -141,7 +157,7 @@ def estimate(spec) -> dict[str, Any]:
         "policies": policies,
         "steps": steps,
         "channel_steps": channel_steps,
-        "grid_points_per_cell": None if points is None else points**n,
+        "grid_points_per_cell": None if points is None else points**_largest_solved_dim(spec),
         "stored_points_per_cell": stored,
         "stored_bytes": cells * 3 * stored * 8,
     }
@@ -173,7 +189,7 @@ def check_limits(spec, limits) -> dict[str, Any]:
     if grid is not None and grid > limits.max_grid_points:
         faults.append(Fault(
             "value_iteration.points_per_dim",
-            f"{spec.value_iteration.points_per_dim}**{_largest_n(spec)} = {grid} grid points per "
+            f"{spec.value_iteration.points_per_dim}**{_largest_solved_dim(spec)} = {grid} grid points per "
             f"cell exceed the limit of {limits.max_grid_points} (VOI_SWEEP_MAX_GRID_POINTS)",
         ))
     stored = figures["stored_points_per_cell"]
