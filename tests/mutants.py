@@ -646,6 +646,14 @@ MUTANTS = (
           "op.spacing if loss or op.blocks is not None else None)"),),
         ("tests/test_four_states.py::test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
+    Mutant(
+        "grid_estimate_counts_n_not_the_solved_dimension",
+        "the limits' grid estimate counts points_per_dim**n for a plant solved on a smaller reachable subspace",
+        (("service/sweepfile/limits.py",
+          "None if points is None else points**_largest_solved_dim(spec)",
+          "None if points is None else points**_largest_n(spec)"),),
+        ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
+    ),
 )
 
 

@@ -480,6 +480,22 @@ def test_too_fine_a_grid_is_refused_with_the_point_count(paper):
     assert raised.value.estimate["grid_points_per_cell"] == 90_601
 
 
+
+def test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in():
+    """A third state, stable, noiseless and unmeasured: e moves in the first two, where
+    ``solve`` puts its grid of points_per_dim**2 nodes, not **3."""
+    system = dict(label="reduced", A=[[0.9, 0.2, 0], [0, 0.8, 0], [0, 0, 0.5]], B=np.eye(3).tolist(),
+                  C=np.eye(3)[:2].tolist(), W=np.diag([1.0, 1.0, 0.0]).tolist(), V=np.eye(2).tolist(),
+                  Q=np.eye(3).tolist(), R=np.eye(3).tolist())
+    spec = load_spec({"name": "reduced", "systems": [system], "theta": [1.0],
+                      "value_iteration": {"points_per_dim": 101}})
+    assert spec.sizes == [(3, 3, 2)]
+    assert estimate(spec)["grid_points_per_cell"] == 101**2
+    with pytest.raises(LimitError) as raised:
+        check_limits(spec, Limits(max_grid_points=10_000))
+    (fault,) = raised.value.faults
+    assert "101**2 = 10201 grid points per cell" in fault.reason
+
 def test_too_much_simulation_is_refused_with_the_step_estimate(paper):
     with pytest.raises(LimitError) as raised:
         check_limits(load_spec(paper), Limits(max_steps=10**8))
