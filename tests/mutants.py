@@ -654,6 +654,12 @@ MUTANTS = (
           "None if points is None else points**_largest_n(spec)"),),
         ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
     ),
+    Mutant(
+        "kink_correction_recomputed_however_long_it_stalls",
+        "the kink correction is recomputed every third iteration even when the span has stalled",
+        (("workers/value_iteration.py", "elif stalled >= _KINK_STALL:", "elif False:"),),
+        ("tests/test_four_states.py::test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls",),
+    ),
 )
 
 

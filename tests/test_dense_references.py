@@ -60,8 +60,8 @@ def scalar_reference():
 def test_paper_J_is_within_1e4_of_the_dense_reference(paper_solutions, paper_references, theta):
     """The README's 1e-4 claim for the paper's 2-D example, against an independent solve.
 
-    Measured: 5.4e-5, 1.7e-5 and 4.5e-6 relative at theta = 0.2, 1 and 5 (7.0e-5, 1.6e-5
-    and 5.1e-6 against the finer pair 0.1 and 0.05 sd; the README's table has the first).
+    Measured: 5.7e-6, 1.9e-5 and 3.1e-6 relative at theta = 0.2, 1 and 5, the kink
+    correction shared by the boundary's normal (5.4e-5, 1.7e-5 and 4.5e-6 with equal shares).
     """
     reference, _ = paper_references[theta]
     assert paper_solutions[theta].J == pytest.approx(reference, rel=1e-4)
@@ -73,7 +73,7 @@ def test_paper_J_with_a_narrow_no_send_region_is_within_2e5_of_the_dense_referen
     0.025 sd resolve it; on the box of 9 x 11 sd (the solver's: 9 x 10.8; 12 x 14 moves the
     dense J by 1e-15).
 
-    Measured: 8.5e-8 relative (2.2e-6 against the pair 0.025 and 0.0125 sd). A spacing
+    Measured: 1.5e-6 relative (8.5e-8 with equal shares of the kink correction). A spacing
     taken from the largest boundary radius instead of the inradius is 1.1e-4 off.
     """
     theta, box = 0.02, (9, 11)

@@ -98,6 +98,18 @@ def test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(a, 
     assert _relative(solution.J, _reference(model, 4, a, theta)) < 1e-4
 
 
+
+@pytest.mark.slow  # a 37^4 solve: 10-20 s
+def test_a_no_send_region_narrower_than_a_node_says_it_is_not_resolved():
+    """a = 1.2, theta = 0.3 (rotated): the region's inradius is 0.295 sd, and RESOLVE asks
+    for 0.1 sd, far finer than MAX_POINTS allows, so J* (measured 2.8e-4 off at 0.42 sd)
+    is flagged."""
+    model = derive(isotropic_plant(4, 1.2, _rotation(4)))
+    solution = solve(model, 0.3)
+    assert solution.converged and not solution.resolved
+    assert np.asarray(solution.wanted_spacing) == pytest.approx(0.295 / 3, rel=0.05)
+    assert math.prod(solution.points_per_dim) <= 2_000_000
+
 def test_five_states_whose_error_moves_in_four_are_solved_on_them():
     """A fifth state, stable, noiseless and unmeasured: e stays in the first four, where
     the problem is the 4-D isotropic one."""
@@ -255,6 +267,15 @@ def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reacto
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
     assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
 
+
+
+def test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls():
+    """The batch reactor at theta 0.05 on 11 nodes an axis (1 to 3.4 sd): recomputed
+    every third iteration the correction kept the span at 3.5e-3 for 1000 iterations.
+    Frozen once the span stalls, the solve converges (measured: in 79 iterations)."""
+    solution = solve(derive(batch_reactor_plant()), 0.05, points_per_dim=11, max_iter=300)
+    assert max(solution.spacing) > 3
+    assert solution.converged and solution.J_high - solution.J_low < solution.tol
 
 # The pendulum on a cart (examples/pendulum.json): its eigenvalues 1 (the cart) and 0.993
 # (the friction pole) leave two nearly parallel eigenvectors, which xi spans only together.

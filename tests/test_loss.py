@@ -60,8 +60,10 @@ def test_a_problem_is_not_given_its_parts_again(paper):
 LOSSLESS = {
     ("scalar", 0.5): ("0x1.ec97535a36b1ap-4", "0x1.6bf9499873cb2p-3", "0x1.6bf9499873cb4p-3",
                       "0x1.499395b403bfcp+6", "0x1.07621bbfb159cp+6"),
-    ("paper", 1.0): ("0x1.540110b5b0dfcp-2", "0x1.540110b5b0df0p-2", "0x1.3ffc39b837892p-1",
-                     "0x1.2c67b334e0fe4p+13", "0x1.5aa1440257f28p+11"),
+    # stored again when the lossless 2-D kink correction took the normal's shares (J* moved
+    # by 3.5e-5, from 1.7e-5 below the dense reference to 1.9e-5 above it)
+    ("paper", 1.0): ("0x1.5404241a23bbap-2", "0x1.5404241a23ba0p-2", "0x1.3ffedd072ee2cp-1",
+                     "0x1.2c675071fbf3bp+13", "0x1.5aa0dee7d5944p+11"),
     ("one_output", 1.0): ("0x1.7069129845bf9p-2", "0x1.7069129a08660p-2", "0x1.4662c600b7a35p-1",
                           "0x1.dba42a5a9605fp+14", "0x1.060344f1f2b2ap+13"),
 }

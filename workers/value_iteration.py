@@ -87,8 +87,12 @@ spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); wi
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
 an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
 a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
-inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3; an inradius of
-0.3 sd (a = 1.2, theta = 0.3) stays about 3e-4 off within MAX_POINTS."""
+inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3. An inradius of
+0.3 sd (a = 1.2, theta = 0.3) holds the origin node alone at any spacing MAX_POINTS allows,
+and the whole region moves J* by 3.1e-4: on a box of +-5 sd J* swings from +5.7e-6 to
+-2.8e-4, -1.7e-4, -8.5e-5 and +1.7e-5 at 0.5, 0.4, 0.33, 0.29 and 0.25 sd, and the solve,
+its box grown to +-7.5 sd by an edge mass at the tolerance, is 2.8e-4 off at 0.42 sd
+(``resolved`` False)."""
 
 MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
@@ -129,6 +133,8 @@ _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law l
 _XI_RANK_RTOL = 1e-9
 _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per node) at the root
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
+_KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
+_KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
@@ -901,13 +907,24 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     _KINK_EVERY-th iteration (it costs as much as an iteration), and the iteration
     stops only on a span below ``tol`` with the correction of the iteration before.
 
+    On a grid too coarse for its no-send region the correction and h can feed each
+    other without settling: the span stalls (not halved over ``_KINK_STALL``
+    recomputations), or VoI's range grows (``_KINK_DIVERGING`` times its first). The
+    correction is then frozen, at the mean of its last two values for a stall, and at
+    0 for a divergence (which starts again from ``start``), and the iteration goes on
+    as that of a fixed problem (``converged`` then means that problem's). Measured on
+    the batch reactor (4-D, correlated noise) at 9 and 11 nodes an axis (1-5.7 sd): at
+    theta 0.05 the law wandered among a few for 300 iterations (span 1e-2), or stayed
+    one with the span at 3.5e-3 for 1000; at theta 0.1 VoI's range grew tenfold every
+    three iterations.
+
     With losses (MODEL.md section 8) the send branch is the mixture theta + (1 - loss)
     E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
     tail h = h_out + z'Hz beyond the box, whose quadratic part H is exact there.
 
     Returns (h, h_out, delta, J, J_low, J_high, iterations, converged).
     """
-    h, h_out = (np.zeros(op.shape), 0.0) if start is None else start
+    h, h_out = started = (np.zeros(op.shape), 0.0) if start is None else start
     delta = np.zeros(op.shape)
     J = J_low = J_high = math.nan
     converged = False
@@ -916,6 +933,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     loss = op.coordinates.loss
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
+    record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
     for iteration in range(1, max_iter + 1):
         coefficients = op.coefficients(h + delta, h_out)
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -939,7 +957,15 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
-                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)
+                voi = wait_value - send_nodes
+                record, stalled = (J_high - J_low, 0) if J_high - J_low < record / 2 else (record, stalled + 1)
+                first_range = first_range or float(np.ptp(voi))
+                if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
+                    (h, h_out), delta, corrected = started, np.zeros(op.shape), False
+                elif stalled >= _KINK_STALL:
+                    delta, corrected = (delta + _kink_correction(voi, smoothed, op.spacing)) / 2, False
+                else:
+                    delta = _kink_correction(voi, smoothed, op.spacing)
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
