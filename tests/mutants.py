@@ -424,8 +424,8 @@ MUTANTS = (
         "lossy_kink_correction_with_equal_shares",
         "with losses the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, None if loss else op.spacing)"),),
+          "correction = _kink_correction(voi, smoothed, op.spacing)",
+          "correction = _kink_correction(voi, smoothed, None if loss else op.spacing)"),),
         ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
     ),
     Mutant(
@@ -571,8 +571,8 @@ MUTANTS = (
         "four_d_kink_correction_with_equal_shares",
         "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, None if op.blocks is not None else op.spacing)"),),
+          "correction = _kink_correction(voi, smoothed, op.spacing)",
+          "correction = _kink_correction(voi, smoothed, None if op.blocks is not None else op.spacing)"),),
         ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(
@@ -641,9 +641,8 @@ MUTANTS = (
         "lossless_2_d_3_d_kink_correction_with_equal_shares",
         "without losses, in 2-D and 3-D, the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing)",
-          "delta = _kink_correction(wait_value - send_nodes, smoothed, "
-          "op.spacing if loss or op.blocks is not None else None)"),),
+          "correction = _kink_correction(voi, smoothed, op.spacing)",
+          "correction = _kink_correction(voi, smoothed, op.spacing if loss or op.blocks is not None else None)"),),
         ("tests/test_four_states.py::test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(

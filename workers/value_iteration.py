@@ -960,12 +960,13 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                 voi = wait_value - send_nodes
                 record, stalled = (J_high - J_low, 0) if J_high - J_low < record / 2 else (record, stalled + 1)
                 first_range = first_range or float(np.ptp(voi))
+                correction = _kink_correction(voi, smoothed, op.spacing)
                 if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
                     (h, h_out), delta, corrected = started, np.zeros(op.shape), False
                 elif stalled >= _KINK_STALL:
-                    delta, corrected = (delta + _kink_correction(voi, smoothed, op.spacing)) / 2, False
+                    delta, corrected = (delta + correction) / 2, False
                 else:
-                    delta = _kink_correction(voi, smoothed, op.spacing)
+                    delta = correction
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
