@@ -262,7 +262,8 @@ def test_the_batch_reactor_says_it_is_not_resolved_and_refining_moves_J_by_under
 
 @pytest.mark.slow
 def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reactor):
-    """Measured: 0.0731900 +- 3.7e-5 against J* 0.0731841 (0.16 se)."""
+    """Measured: 0.0731907 +- 3.7e-5 against J* 0.0731747 (0.43 se; 0.16 se against the
+    0.0731841 of the grid that overshot MAX_POINTS)."""
     model, solution = reactor
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
     assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
