@@ -248,11 +248,11 @@ def reactor():
 
 @pytest.mark.slow  # three batch-reactor solves: 3-10 minutes
 def test_the_batch_reactor_says_it_is_not_resolved_and_refining_moves_J_by_under_1e_3(reactor):
-    """Measured: J* 0.0731841 on the automatic grid (0.5 sd, capped by MAX_POINTS), 0.0731747
-    at 0.55 sd and 0.0732321 (+6.6e-4) at 0.4 sd: the correlated noise (its narrowest
-    direction 0.44 of the marginal sd) and a no-send region of 0.8 sd ask for a finer grid
-    than MAX_POINTS allows, and ``resolved`` says so. The box grown by 1.3 moves J* by
-    under 1e-4."""
+    """Measured: J* 0.0731747 on the automatic grid (0.54-0.56 sd, capped by MAX_POINTS),
+    0.0732164 (+5.7e-4) at 0.8 times its spacing, 0.0732321 (+7.8e-4) at 0.4 sd: the
+    correlated noise (its narrowest direction 0.44 of the marginal sd) and a no-send region
+    of 0.8 sd ask for a finer grid than MAX_POINTS allows, and ``resolved`` says so. The
+    box grown by 1.3 moves J* by -3.5e-5."""
     model, solution = reactor
     assert solution.converged and solution.reachable_dim == 4 and _Coordinates(model, "one-step").correlated
     assert not solution.resolved
