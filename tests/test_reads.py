@@ -48,17 +48,18 @@ def fill(store: ResultStore, status: str = "succeeded") -> ResultStore:
 
 
 class Counting:
-    """Counts a store's ``read`` calls: what the kept values spare."""
+    """Counts a store's ``read`` (or other ``method``) calls: what the kept values spare."""
 
-    def __init__(self, store: ResultStore):
-        self.calls = 0
-        original = store.read
+    def __init__(self, store: ResultStore, method: str = "read"):
+        self.calls, self.asked = 0, []
+        original = getattr(store, method)
 
-        def read(*args, **kwargs):
+        def counted(*args, **kwargs):
             self.calls += 1
+            self.asked.append(args)
             return original(*args, **kwargs)
 
-        store.read = read
+        setattr(store, method, counted)
 
 
 def selected(store, query, variable="J_opt", reads=None):
@@ -166,6 +167,30 @@ class SelectionContract:
         assert np.isnan(selected(store, [], reads=reads).values[s, t])
         store.write_cell(s, t, full_cell(parametric_template(), s, t))  # the version stays
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
+
+    def test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read(self, tmp_path):
+        store = fill(self.new_store(tmp_path), status="running")
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        assert np.isnan(selected(store, [], "cost", reads).values[s, t]).all()
+        counting = Counting(store)
+        selected(store, [("system", "p0")], "cost", reads)
+        assert counting.calls == 0  # nothing landed since: the kept copy
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))
+        landed = selected(store, [], "cost", reads)
+        assert counting.asked == [("cost", {"system": [s], "theta": [t]})]  # the new cell alone
+        assert (landed.values[s, t] == tag(s, t)).all()
+        np.testing.assert_array_equal(landed.values, selected(store, [], "cost", Reads(0)).values)
+
+    def test_a_running_stores_done_mask_is_read_once_per_count_of_done_cells(self, tmp_path):
+        store = fill(self.new_store(tmp_path), status="running")
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        masks = Counting(store, "done_mask")
+        for variable in ("cost", "J_opt", "cost"):
+            assert np.isnan(select(store, reads, variable, [], landed=11).values[s, t]).all()
+        assert masks.calls == 1
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))
+        assert (select(store, reads, "cost", [], landed=12).values[s, t] == tag(s, t)).all()
+        assert masks.calls == 2
 
     def test_kept_values_stay_within_their_bytes(self, store):
         variables = ["cost", "cost_se", "rate", "J_opt", "J_low", "J_high", "curve_cost"]
@@ -290,3 +315,15 @@ def test_embedded_workers_run_at_a_lower_priority_than_the_api():
         cluster.close()
     assert list(niceness.values()) == [min(19, os.nice(0) + NICENESS)]
 
+
+
+# --- the server under the routes -------------------------------------------------------------
+
+def test_uvicorn_serves_on_uvloop_with_httptools():
+    """uvicorn[standard], which ``serve`` takes by uvicorn's "auto" loop and HTTP: a
+    third less server CPU a request than asyncio's loop and h11."""
+    from uvicorn.loops.auto import auto_loop_factory
+    from uvicorn.protocols.http.auto import AutoHTTPProtocol
+
+    assert auto_loop_factory().__module__ == "uvloop"
+    assert AutoHTTPProtocol.__name__ == "HttpToolsProtocol"

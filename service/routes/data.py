@@ -14,15 +14,16 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import xarray as xr
 from fastapi import APIRouter, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
-from service.deps import ReadsDep, RecordDep, StoreDep, SweepsDep
+from service.deps import RecordDep, StoreDep, SweepId, SweepsDep, store_of
 from service.errors import InvalidRequest, NotFound
 from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
-from storage.dataset import SIZES, grid_axis, unpadded
+from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
 from storage.names import CHANNEL_DIMS
 from storage.store import ResultStore
 
@@ -34,6 +35,7 @@ _BY_LABEL = ("system", "policy", "channel_policy")
 _NEAREST = ("theta", "budget")
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
 _COORDS = ("system", "theta", "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
+_STATES = next(iter(SIZES))  # n_states: each system's n, along system
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -122,12 +124,13 @@ class Selected:
 
 
 def select(store: ResultStore, reads: Reads, variable: str,
-           query: list[tuple[str, str]]) -> Selected:
+           query: list[tuple[str, str]], landed: Any = None) -> Selected:
     """The values of ``variable`` that the query's (key, value) pairs select.
 
     ``system`` and ``policy`` by label, ``theta`` nearest, the other dims by position; a
     plant parameter (``a=1.3``) by ``storage.dataset.ParameterIndex``, nearest, as the
-    client's ``index_parameters`` does. ``format`` is not a selection.
+    client's ``index_parameters`` does. ``format`` is not a selection. ``landed``: as
+    ``Reads.read`` takes it.
 
     Raises
     ------
@@ -167,7 +170,9 @@ def select(store: ResultStore, reads: Reads, variable: str,
         indexers[dim] = positions[0] if len(positions) == 1 else positions
     if by_parameter:
         indexers["system"] = _systems_by_parameter(layout, by_parameter, indexers.get("system"))
-    values = reads.read(store, variable, indexers)
+    _check_axes(layout, variable, indexers.get("system"),
+                ["query.system"] if "system" in requested else [f"query.{name}" for name in by_parameter])
+    values = reads.read(store, variable, indexers, landed)
     coords = {}
     for name in layout.coords_of(variable):
         along = layout.dims[name]
@@ -204,6 +209,25 @@ def _systems_by_parameter(layout: Layout, by_parameter: dict[str, list[str]], sy
     if single and len(by_parameter) == len(layout.parameters) and len(chosen) == 1:
         return chosen[0]
     return chosen
+
+
+def _check_axes(layout: Layout, variable: str, system: Any, fields: list[str]) -> None:
+    """Refuse a variable along grid dims only, none of which the one system selected has
+    (``grid_e1`` of a scalar beside a 2-state plant): it would be padding, NaN throughout.
+
+    Raises
+    ------
+    InvalidRequest
+        At ``fields`` (what selected the system), saying the system's n.
+    """
+    axes = [dim for dim in layout.dims[variable] if grid_axis(dim) is not None]
+    if not (isinstance(system, int) and axes and _STATES in layout.coords):
+        return
+    n = int(layout.coords[_STATES][system])
+    if min(map(grid_axis, axes)) >= n:
+        reason = (f"system {str(layout.coords['system'][system])!r} has {n} state{'s' * (n != 1)}, "
+                  f"on the grid dims {', '.join(grid_dims(n))}; {variable} is along {', '.join(axes)}")
+        raise InvalidRequest(f"{variable}: {reason}", [(field, reason) for field in fields])
 
 
 def _own_shape(selected: Selected) -> Selected:
@@ -244,10 +268,9 @@ def _json(selected: Selected) -> bytes:
 @router.get("/data/{variable}", response_model=DataOut, responses={
     200: {"content": {"text/csv": {}}, "description": "JSON, or CSV with format=csv"},
     **_problems(401, 404, 422)})
-def data(
+async def data(
     request: Request,
-    store: StoreDep,
-    reads: ReadsDep,
+    sweep_id: SweepId,
     variable: str,
     system: Annotated[list[str] | None, Query(description="system labels")] = None,
     theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
@@ -271,10 +294,20 @@ def data(
     systems whose values are nearest. Cells not done are null. The grid dims are the
     dataset's own, ``g0`` .. ``g{n-1}``, selected by position like ``k``. One system
     selected comes in its own shape: without the grid dims it lacks and the matrix padding
-    of larger systems (``storage.dataset.unpadded``)."""
+    of larger systems (``storage.dataset.unpadded``); a variable along those dims only
+    (``grid_e1`` of a scalar) is refused."""
     # The typed parameters above document the query and refuse malformed values; the
     # selection reads the query itself, so that it can refuse dims the variable lacks.
-    selected = _own_shape(select(store, reads, variable, request.query_params.multi_items()))
+    # One hop to the thread pool for the record, the store and the selection: a hop per
+    # dependency cost more than a kept selection does.
+    return await run_in_threadpool(_answer, request, sweep_id, variable, format)
+
+
+def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> Response:
+    record, store = store_of(request, sweep_id)
+    # the record's count of done cells, read before the store: a cell done since changes it
+    selected = _own_shape(select(store, request.app.state.reads, variable,
+                                 request.query_params.multi_items(), record.progress.done))
     if format == "csv":
         # a selected label stays a column, so that every row says which cell it is
         array = selected.data_array()
