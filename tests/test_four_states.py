@@ -57,6 +57,26 @@ def test_the_radial_reference_agrees_with_a_refined_3_d_grid():
     assert _relative(fine, _reference(model, 3, 0.9, 1.0)) < 1e-4
 
 
+
+SMALL_CASES = [
+    pytest.param(2, 0.9, 3.0, id="2-D,a=0.9,theta=3"),
+    pytest.param(2, 1.1, 1.0, id="2-D,a=1.1,theta=1", marks=pytest.mark.slow),
+    pytest.param(2, 1.2, 3.0, id="2-D,a=1.2,theta=3", marks=pytest.mark.slow),
+    pytest.param(3, 0.9, 1.0, id="3-D,a=0.9,theta=1"),
+]
+
+
+@pytest.mark.parametrize("n, a, theta", SMALL_CASES)
+def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n, a, theta):
+    """The automatic grid (rotated plants), its kink correction shared by the boundary's
+    normal. Measured: -9.3e-6, -6.6e-5, -2.2e-5 and 7.8e-5; with equal shares 8.2e-4,
+    1.0e-3, 1.3e-3 and -1.8e-3 (a round no-send region, 1 to 3 nodes of 0.25-0.4 sd per
+    inradius, met by the grid lines of one axis near tangency)."""
+    model = derive(isotropic_plant(n, a, _rotation(n)))
+    solution = solve(model, theta)
+    assert solution.converged and solution.resolved
+    assert _relative(solution.J, _reference(model, n, a, theta)) < 1e-4
+
 # The 4-D solver against it.
 
 def test_the_block_coordinates_of_a_rotation_are_two_planes_with_white_noise():
@@ -82,6 +102,18 @@ def test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(a, 
     assert solution.converged and solution.reachable_dim == 4
     assert _relative(solution.J, _reference(model, 4, a, theta)) < 1e-4
 
+
+
+@pytest.mark.slow  # a 37^4 solve: 10-20 s
+def test_a_no_send_region_narrower_than_a_node_says_it_is_not_resolved():
+    """a = 1.2, theta = 0.3 (rotated): the region's inradius is 0.295 sd, and RESOLVE asks
+    for 0.1 sd, far finer than MAX_POINTS allows, so J* (measured 2.8e-4 off at 0.42 sd)
+    is flagged."""
+    model = derive(isotropic_plant(4, 1.2, _rotation(4)))
+    solution = solve(model, 0.3)
+    assert solution.converged and not solution.resolved
+    assert np.asarray(solution.wanted_spacing) == pytest.approx(0.295 / 3, rel=0.05)
+    assert math.prod(solution.points_per_dim) <= 2_000_000
 
 def test_five_states_whose_error_moves_in_four_are_solved_on_them():
     """A fifth state, stable, noiseless and unmeasured: e stays in the first four, where
@@ -293,11 +325,11 @@ def reactor():
 
 @pytest.mark.slow  # three batch-reactor solves: 3-10 minutes
 def test_the_batch_reactor_says_it_is_not_resolved_and_refining_moves_J_by_under_1e_3(reactor):
-    """Measured: J* 0.0731841 on the automatic grid (0.5 sd, capped by MAX_POINTS), 0.0731747
-    at 0.55 sd and 0.0732321 (+6.6e-4) at 0.4 sd: the correlated noise (its narrowest
-    direction 0.44 of the marginal sd) and a no-send region of 0.8 sd ask for a finer grid
-    than MAX_POINTS allows, and ``resolved`` says so. The box grown by 1.3 moves J* by
-    under 1e-4."""
+    """Measured: J* 0.0731747 on the automatic grid (0.54-0.56 sd, capped by MAX_POINTS),
+    0.0732164 (+5.7e-4) at 0.8 times its spacing, 0.0732321 (+7.8e-4) at 0.4 sd: the
+    correlated noise (its narrowest direction 0.44 of the marginal sd) and a no-send region
+    of 0.8 sd ask for a finer grid than MAX_POINTS allows, and ``resolved`` says so. The
+    box grown by 1.3 moves J* by -3.5e-5."""
     model, solution = reactor
     assert solution.converged and solution.reachable_dim == 4 and _Coordinates(model, "one-step").correlated
     assert not solution.resolved
@@ -307,10 +339,21 @@ def test_the_batch_reactor_says_it_is_not_resolved_and_refining_moves_J_by_under
 
 @pytest.mark.slow
 def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reactor):
-    """Measured: 0.0731900 +- 3.7e-5 against J* 0.0731841 (0.16 se)."""
+    """Measured: 0.0731907 +- 3.7e-5 against J* 0.0731747 (0.43 se; 0.16 se against the
+    0.0731841 of the grid that overshot MAX_POINTS)."""
     model, solution = reactor
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=400, horizon=2000, seed=17)
     assert abs(mean - solution.J) < 3 * se, (mean, se, solution.J)
+
+
+
+def test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls():
+    """The batch reactor at theta 0.05 on 11 nodes an axis (1 to 3.4 sd): recomputed
+    every third iteration the correction kept the span at 3.5e-3 for 1000 iterations.
+    Frozen once the span stalls, the solve converges (measured: in 79 iterations)."""
+    solution = solve(derive(batch_reactor_plant()), 0.05, points_per_dim=11, max_iter=300)
+    assert max(solution.spacing) > 3
+    assert solution.converged and solution.J_high - solution.J_low < solution.tol
 
 
 # Singular noise in 4-D: the triangular coordinates (grid_maps.triangular_form).

@@ -10,7 +10,8 @@ with W = M (one-step delay) or Sigma (delay "none"). It is applied matrix-free:
    and the Gaussian convolution F = h * N(0, I) is separable. Along each axis it is
    computed by the trapezoid rule, whose error is spectrally small on the smooth
    parts of h and O(spacing^2) only at its kink (the send boundary); that part is
-   cancelled by node values from the Euler-Maclaurin formula (``_kink_correction``).
+   cancelled by node values from the Euler-Maclaurin formula, shared among the axes by
+   the send boundary's normal (``_kink_correction``).
 2. F is smooth, so E h(Ae + xi) = F(Ae) is read off a cubic spline of F on an output
    grid that covers A applied to the box.
 3. Outside the box the law sends: its value is the value of sending, kept as one
@@ -34,14 +35,13 @@ block coordinates instead (``grid_maps.real_block_form``): A_white is block diag
 the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
 or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
 smoothing is one convolution with the correlated density by FFT
-(``grid_maps.CorrelatedSmoothing``), else it stays separable. The kink correction's
-shares follow the send boundary's normal. Two nearly parallel real eigenvectors, which xi
-spans only together, make one 2-D block. For a singular Xi (r < d) z are triangular
-coordinates (``grid_maps.triangular_form``): A's eigenvectors sheared so that xi is white
-on the first r axes and 0 on the others, which span an A-invariant subspace; A_white is
-then block lower triangular, each block's map also spans the axes before it, and the
-smoothing is separable along the noise axes only, as in 2-D and 3-D. A defective or
-ill-conditioned A keeps the whitened coordinates.
+(``grid_maps.CorrelatedSmoothing``), else it stays separable. Two nearly parallel real
+eigenvectors, which xi spans only together, make one 2-D block. For a singular Xi (r < d)
+z are triangular coordinates (``grid_maps.triangular_form``): A's eigenvectors sheared so
+that xi is white on the first r axes and 0 on the others, which span an A-invariant
+subspace; A_white is then block lower triangular, each block's map also spans the axes
+before it, and the smoothing is separable along the noise axes only, as in 2-D and 3-D. A
+defective or ill-conditioned A keeps the whitened coordinates.
 """
 from __future__ import annotations
 
@@ -90,8 +90,12 @@ spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); wi
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
 an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
 a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
-inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3; an inradius of
-0.3 sd (a = 1.2, theta = 0.3) stays about 3e-4 off within MAX_POINTS."""
+inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3. An inradius of
+0.3 sd (a = 1.2, theta = 0.3) holds the origin node alone at any spacing MAX_POINTS allows,
+and the whole region moves J* by 3.1e-4: on a box of +-5 sd J* swings from +5.7e-6 to
+-2.8e-4, -1.7e-4, -8.5e-5 and +1.7e-5 at 0.5, 0.4, 0.33, 0.29 and 0.25 sd, and the solve,
+its box grown to +-7.5 sd by an edge mass at the tolerance, is 2.8e-4 off at 0.42 sd
+(``resolved`` False)."""
 
 MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
 """The resolving spacing is at most this many times finer than the automatic one, by d."""
@@ -139,22 +143,23 @@ _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law l
 _XI_RANK_RTOL = 1e-9
 _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per node) at the root
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
+_KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
+_KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
-    "and beyond the box h = const + e'He with H = loss (M + A'HA); the axes' kink corrections "
-    "shared by the send boundary's normal, and the cells it crosses shared in the stationary pass"
+    "and beyond the box h = const + e'He with H = loss (M + A'HA); the cells the send boundary "
+    "crosses shared in the stationary pass"
 )
 
 
 _BLOCK_METHOD = (
     "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs "
     "the noise spans only together): the interpolation "
-    "at Ae a product of 1-D and 2-D maps{correlated}, the axes' kink corrections shared by the send "
-    "boundary's normal"
+    "at Ae a product of 1-D and 2-D maps{correlated}"
 )
 
 _TRIANGULAR_METHOD = (
@@ -285,7 +290,8 @@ class Solution:
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
         "by the trapezoid rule with its kink at the send boundary corrected "
-        "(Euler-Maclaurin), cubic-spline interpolation of E h at Ae; "
+        "(Euler-Maclaurin, the axes' corrections shared by the boundary's normal), "
+        "cubic-spline interpolation of E h at Ae; "
         "the law sends outside the box"
     )
     _operator: "_Operator" = field(repr=False, default=None)
@@ -876,15 +882,18 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     function, but for the boundary's tangencies to their grid lines), so the axes'
     corrections are combined with shares that sum to one at each crossing:
 
-    - ``spacing`` None: one over the number of smoothed axes (the lossless solver's rule,
-      kept so that loss 0 gives its results bit for bit);
-    - ``spacing`` given (the nodes' spacing per axis): n_a^2, the squared component
-      along the crossing's axis of the boundary's unit normal in z (over the smoothed
-      axes). The lines of the axis the boundary runs across cross it steeply and
-      resolved; those of an axis it runs along cross it shallowly, near tangency, where
-      the 1-D expansion fails. Equal shares then halved the error only: on the paper's
-      plant at loss 0.3 (a no-send ellipse of 1.3 x 6.5 sd, its tips much sharper than
-      a node) J* was 4e-4 off at 0.4 sd, 3e-5 with the normal's shares.
+    - ``spacing`` given (the nodes' spacing per axis; the solver's rule): n_a^2, the
+      squared component along the crossing's axis of the boundary's unit normal in z
+      (over the smoothed axes). The lines of the axis the boundary runs across cross it
+      steeply and resolved; those of an axis it runs along cross it shallowly, near
+      tangency, where the 1-D expansion fails. Equal shares then halved the error only:
+      on the paper's plant at loss 0.3 (a no-send ellipse of 1.3 x 6.5 sd, its tips much
+      sharper than a node) J* was 4e-4 off at 0.4 sd, 3e-5 with the normal's shares. On
+      a round region equal shares do not even converge: the isotropic plant a = 0.9,
+      theta = 1 in 2-D was 1.7e-4, 1.3e-4, 4.2e-5 off the radial reference at 0.2, 0.15,
+      0.1 sd, and 1.1e-6, 8.4e-6, 1.9e-6 with the normal's;
+    - ``spacing`` None: one over the number of smoothed axes (the rule before, kept as
+      the tests' foil).
     """
     values = voi.ravel()
     waiting = values < 0
@@ -976,13 +985,24 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     _KINK_EVERY-th iteration (it costs as much as an iteration), and the iteration
     stops only on a span below ``tol`` with the correction of the iteration before.
 
+    On a grid too coarse for its no-send region the correction and h can feed each
+    other without settling: the span stalls (not halved over ``_KINK_STALL``
+    recomputations), or VoI's range grows (``_KINK_DIVERGING`` times its first). The
+    correction is then frozen, at the mean of its last two values for a stall, and at
+    0 for a divergence (which starts again from ``start``), and the iteration goes on
+    as that of a fixed problem (``converged`` then means that problem's). Measured on
+    the batch reactor (4-D, correlated noise) at 9 and 11 nodes an axis (1-5.7 sd): at
+    theta 0.05 the law wandered among a few for 300 iterations (span 1e-2), or stayed
+    one with the span at 3.5e-3 for 1000; at theta 0.1 VoI's range grew tenfold every
+    three iterations.
+
     With losses (MODEL.md section 8) the send branch is the mixture theta + (1 - loss)
     E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
     tail h = h_out + z'Hz beyond the box, whose quadratic part H is exact there.
 
     Returns (h, h_out, delta, J, J_low, J_high, iterations, converged).
     """
-    h, h_out = (np.zeros(op.shape), 0.0) if start is None else start
+    h, h_out = started = (np.zeros(op.shape), 0.0) if start is None else start
     delta = np.zeros(op.shape)
     J = J_low = J_high = math.nan
     converged = False
@@ -991,9 +1011,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     loss = op.coordinates.loss
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
-    # the normal's shares with losses, and in block coordinates (the lossless solver's
-    # equal shares were 9e-4 off the 4-D isotropic reference at 0.5 sd, the normal's 6e-5)
-    normal_shares = bool(loss) or op.blocks is not None
+    record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
     for iteration in range(1, max_iter + 1):
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
         wait_value = op.quad + op.expected_h_from(h + delta, h_out)
@@ -1016,8 +1034,16 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
             fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
             if fresh:
                 # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
-                # (the normal's shares with losses; loss 0 keeps the lossless rule)
-                delta = _kink_correction(wait_value - send_nodes, smoothed, op.spacing if normal_shares else None)
+                voi = wait_value - send_nodes
+                record, stalled = (J_high - J_low, 0) if J_high - J_low < record / 2 else (record, stalled + 1)
+                first_range = first_range or float(np.ptp(voi))
+                correction = _kink_correction(voi, smoothed, op.spacing)
+                if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
+                    (h, h_out), delta, corrected = started, np.zeros(op.shape), False
+                elif stalled >= _KINK_STALL:
+                    delta, corrected = (delta + correction) / 2, False
+                else:
+                    delta = correction
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
@@ -1278,9 +1304,8 @@ def solve(
         if (stuck and fine_enough) or rounds >= pilot_rounds + _MAX_BOX_ROUNDS:
             break
         refined = np.minimum(spacing, affordable)
-        # a finer spacing kept on a wider box may not fit: the affordable one does
-        fitting = points is not None or _grid_bytes(coordinates, next_widths, refined) <= max_memory
-        widths, spacing = next_widths, refined if fitting else affordable
+        # a finer spacing kept on a wider box may not fit (MAX_POINTS or the memory): the affordable one does
+        widths, spacing = next_widths, refined if _fits(coordinates, next_widths, refined, max_memory) else affordable
     box_short = capped and not truncation.box_is_enough()  # memory stopped the box short
     resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
@@ -1314,17 +1339,23 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
     """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
     ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
     fit then is refused by the operator)."""
-    d = coordinates.reachable_dim
-    budget = MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
     spacing = np.asarray(spacing, dtype=float)
     for _ in range(200):
-        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-        if math.prod(shape) <= budget and _grid_bytes(coordinates, widths, spacing) <= max_memory:
+        if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
             break
         spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
     return spacing
+
+
+def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, max_memory: int) -> bool:
+    """Whether the grid of nodes at most ``spacing`` apart on the box ``widths`` has at
+    most MAX_POINTS nodes and fits ``max_memory``."""
+    d = coordinates.reachable_dim
+    shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+    return (math.prod(shape) <= MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
+            and _grid_bytes(coordinates, widths, spacing) <= max_memory)
 
 
 def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
