@@ -16,6 +16,7 @@ import xarray as xr
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
+from pydantic import BaseModel, Field
 from starlette.background import BackgroundTask
 
 from service.deps import RecordDep, StoreDep, SweepId, SweepsDep, store_of
@@ -265,28 +266,32 @@ def _json(selected: Selected) -> bytes:
                       separators=(",", ":")).encode("utf-8")
 
 
+class DataQuery(BaseModel):
+    """The /data route's query, as one model: FastAPI documents and checks it in one
+    validation (thirteen typed parameters cost a tenth of the request). The selection
+    reads the query itself, so that it can refuse dims the variable lacks."""
+
+    system: list[str] | None = Field(None, description="system labels")
+    theta: list[float] | None = Field(None, description="theta values, nearest")
+    policy: list[str] | None = Field(None, description="policy names")
+    k: list[int] | None = Field(None, description="curve point positions")
+    row: list[int] | None = Field(None, description="matrix row positions")
+    col: list[int] | None = Field(None, description="matrix column positions")
+    g0: list[int] | None = Field(None, description="grid positions along g0")
+    g1: list[int] | None = Field(None, description="grid positions along g1")
+    g2: list[int] | None = Field(None, description="grid positions along g2")
+    g3: list[int] | None = Field(None, description="grid positions along g3 (n = 4)")
+    budget: list[float] | None = Field(None, description="channel budgets, nearest")
+    slots: list[int] | None = Field(None, description="channel slot counts m")
+    channel_policy: list[str] | None = Field(None, description="channel scheduler names")
+    format: Literal["json", "csv"] = "json"
+
+
 @router.get("/data/{variable}", response_model=DataOut, responses={
     200: {"content": {"text/csv": {}}, "description": "JSON, or CSV with format=csv"},
     **_problems(401, 404, 422)})
-async def data(
-    request: Request,
-    sweep_id: SweepId,
-    variable: str,
-    system: Annotated[list[str] | None, Query(description="system labels")] = None,
-    theta: Annotated[list[float] | None, Query(description="theta values, nearest")] = None,
-    policy: Annotated[list[str] | None, Query(description="policy names")] = None,
-    k: Annotated[list[int] | None, Query(description="curve point positions")] = None,
-    row: Annotated[list[int] | None, Query(description="matrix row positions")] = None,
-    col: Annotated[list[int] | None, Query(description="matrix column positions")] = None,
-    g0: Annotated[list[int] | None, Query(description="grid positions along g0")] = None,
-    g1: Annotated[list[int] | None, Query(description="grid positions along g1")] = None,
-    g2: Annotated[list[int] | None, Query(description="grid positions along g2")] = None,
-    g3: Annotated[list[int] | None, Query(description="grid positions along g3 (n = 4)")] = None,
-    budget: Annotated[list[float] | None, Query(description="channel budgets, nearest")] = None,
-    slots: Annotated[list[int] | None, Query(description="channel slot counts m")] = None,
-    channel_policy: Annotated[list[str] | None, Query(description="channel scheduler names")] = None,
-    format: Literal["json", "csv"] = "json",
-):
+async def data(request: Request, sweep_id: SweepId, variable: str,
+               query: Annotated[DataQuery, Query()]):
     """One variable's values with their coordinates; select by query
     (``system=paper&theta=0.2&policy=voi``; theta nearest; a channel's
     ``slots=1&channel_policy=voi_index``, budget nearest). A sweep with templates is
@@ -300,7 +305,7 @@ async def data(
     # selection reads the query itself, so that it can refuse dims the variable lacks.
     # One hop to the thread pool for the record, the store and the selection: a hop per
     # dependency cost more than a kept selection does.
-    return await run_in_threadpool(_answer, request, sweep_id, variable, format)
+    return await run_in_threadpool(_answer, request, sweep_id, variable, query.format)
 
 
 def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> Response:
