@@ -760,6 +760,14 @@ MUTANTS = (
           'prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=1, mode="mirror")'),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
+    Mutant(
+        "three_d_resolved_by_two_nodes_per_inradius",
+        "RESOLVE[3] back to 2 nodes per inradius of the no-send region (1e-3 off on a narrow 3-D region)",
+        (("workers/value_iteration.py",
+          "RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}",
+          "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
+        ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
+    ),
 )
 
 

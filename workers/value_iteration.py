@@ -84,11 +84,14 @@ times finer at this spacing where the no-send region's inradius is above 1 sd
 (inradius 1.4 sd), box +-6 sd: 5.8e-5 off the radial reference at 0.5 sd, 4.5e-5 at
 0.4, 2.4e-5 at 0.33, for 1, 2 and 5 times the work."""
 
-RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
+RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
 spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
-an inradius of 0.2 standard deviations (measured as above). In 4-D the isotropic plant
+an inradius of 0.2 standard deviations (measured as above). In 3-D (the normal's kink
+shares) the rotated isotropic plants a = 1.2, theta = 3 and a = 1.1, theta = 1 were 1.0e-3
+and 2.0e-4 off the radial reference at 2 nodes per inradius, 1.4e-4 and 5.1e-6 at 3, and
+tests/systems.py three_state kept its grids (the same J* and time), so 3. In 4-D the isotropic plant
 a = 1.2, theta = 3 (inradius 0.93 sd) was 2.8e-4 off the radial reference at 2 nodes per
 inradius and 7.4e-5 at 0.42 sd (the finest MAX_POINTS allowed), so 3. An inradius of
 0.3 sd (a = 1.2, theta = 0.3) holds the origin node alone at any spacing MAX_POINTS allows,
