@@ -8,9 +8,9 @@ from pydantic import BaseModel, Field
 
 from service.coordinator import failure_reason, is_channel_error
 from storage import SweepRecord
-from storage.registry import STATUSES
+from storage.registry import STATUSES, Progress
 
-__all__ = ["Status", "ProgressOut", "SweepSummary", "SweepOut", "SweepPage", "VariableInfo",
+__all__ = ["cell_progress", "Status", "ProgressOut", "SweepSummary", "SweepOut", "SweepPage", "VariableInfo",
            "DatasetInfo", "Health", "DataOut"]
 
 Status = Literal[STATUSES]
@@ -59,10 +59,18 @@ def _reason(record: SweepRecord) -> str | None:
              if not ((isinstance(error, dict) and "system" in error) or is_channel_error(error))]
     if whole:
         return str(whole[0].get("error", whole[0]) if isinstance(whole[0], dict) else whole[0])
-    # progress counts the channel as one unit of work more than the cells (progress_total)
+    cells = cell_progress(record)
+    return failure_reason(cells.failed, cells.total, record.errors)
+
+
+def cell_progress(record: SweepRecord, channel_done: bool = False) -> Progress:
+    """The progress of the record's cells alone: a sweep's progress counts its channel as
+    one unit of work more (``coordinator.progress_total``), done once ``channel_done``
+    (the store's flag, which the record lacks), failed once its error is recorded."""
     progress, channel = record.progress, record.sweep.get("channel") is not None
     channel_failed = any(is_channel_error(error) for error in record.errors)
-    return failure_reason(progress.failed - channel_failed, progress.total - channel, record.errors)
+    return Progress(done=progress.done - (channel and channel_done), total=progress.total - channel,
+                    failed=progress.failed - channel_failed)
 
 
 class SweepOut(SweepSummary):

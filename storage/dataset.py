@@ -115,7 +115,7 @@ from xarray.core.indexing import IndexSelResult
 from storage.errors import StoreError
 from storage.names import (CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS, CHANNEL_DIMS,
                            CHANNEL_DONE, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
-                           LATER_CELL_VARIABLES, LOSS, PARAMETER_ROLE, POLICY_RESULTS, SIZES, SYSTEM_MATRICES,
+                           LATER_CELL_VARIABLES, LOSS, PARAMETER_ROLE, POLICY_RESULTS, SIZES, STATES, SYSTEM_MATRICES,
                            SYSTEM_SCALARS)
 
 __all__ = [
@@ -385,9 +385,8 @@ def states(dataset: xr.Dataset) -> np.ndarray:
     The ``n_states`` coordinate; for a store laid out before it existed, the number of
     grid dims (all its systems shared n).
     """
-    name = next(iter(SIZES))
-    if name in dataset.coords:
-        return np.asarray(dataset[name].values, dtype=int)
+    if STATES in dataset.coords:
+        return np.asarray(dataset[STATES].values, dtype=int)
     count = sum(grid_axis(str(dim)) is not None for dim in dataset.dims)
     return np.full(dataset.sizes["system"], count, dtype=int)
 

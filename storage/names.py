@@ -135,8 +135,11 @@ LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
 Where the systems' losses differ it is a parameter of the sweep (role ``PARAMETER_ROLE``)."""
 
+STATES = "n_states"
+"""The coordinate of ``SIZES`` holding each system's n."""
+
 SIZES = {
-    "n_states": "the system's state dimension n: its grid functions use g0..g{n-1}",
+    STATES: "the system's state dimension n: its grid functions use g0..g{n-1}",
     "n_inputs": "the system's input dimension m",
     "n_outputs": "the system's output dimension p",
 }

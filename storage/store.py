@@ -40,9 +40,7 @@ import xarray as xr
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
 from storage.names import CHANNEL_DONE, CHANNEL_VARIABLES
 from storage.errors import StoreError
-from storage.names import SIZES
-
-STATES = next(iter(SIZES))  # n_states
+from storage.names import STATES
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
 

@@ -661,10 +661,10 @@ MUTANTS = (
     ),
     Mutant(
         "reason_counts_the_channel_as_a_cell",
-        "the API's reason \"N of M cells failed\" counts the channel's unit of progress as a cell",
+        "the cells' progress (the API's reason \"N of M cells failed\", the page) counts the channel's unit of progress as a cell",
         (("service/schemas.py",
-          "failure_reason(progress.failed - channel_failed, progress.total - channel, record.errors)",
-          "failure_reason(progress.failed, progress.total, record.errors)"),),
+          "total=progress.total - channel,",
+          "total=progress.total,"),),
         ("tests/test_status.py::test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them",),
     ),
     Mutant(

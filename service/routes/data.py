@@ -25,7 +25,7 @@ from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
 from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
-from storage.names import CHANNEL_DIMS
+from storage.names import CHANNEL_DIMS, STATES
 from storage.store import ResultStore
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
@@ -36,7 +36,6 @@ _BY_LABEL = ("system", "policy", "channel_policy")
 _NEAREST = ("theta", "budget")
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
 _COORDS = ("system", "theta", "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
-_STATES = next(iter(SIZES))  # n_states: each system's n, along system
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -222,9 +221,9 @@ def _check_axes(layout: Layout, variable: str, system: Any, fields: list[str]) -
         At ``fields`` (what selected the system), saying the system's n.
     """
     axes = [dim for dim in layout.dims[variable] if grid_axis(dim) is not None]
-    if not (isinstance(system, int) and axes and _STATES in layout.coords):
+    if not (isinstance(system, int) and axes and STATES in layout.coords):
         return
-    n = int(layout.coords[_STATES][system])
+    n = int(layout.coords[STATES][system])
     if min(map(grid_axis, axes)) >= n:
         reason = (f"system {str(layout.coords['system'][system])!r} has {n} state{'s' * (n != 1)}, "
                   f"on the grid dims {', '.join(grid_dims(n))}; {variable} is along {', '.join(axes)}")
@@ -268,8 +267,8 @@ def _json(selected: Selected) -> bytes:
 
 class DataQuery(BaseModel):
     """The /data route's query, as one model: FastAPI documents and checks it in one
-    validation (thirteen typed parameters cost a tenth of the request). The selection
-    reads the query itself, so that it can refuse dims the variable lacks."""
+    validation (in paired runs 0.92-0.95 of the p50 of thirteen typed parameters). The
+    selection reads the query itself, so that it can refuse dims the variable lacks."""
 
     system: list[str] | None = Field(None, description="system labels")
     theta: list[float] | None = Field(None, description="theta values, nearest")
@@ -301,9 +300,7 @@ async def data(request: Request, sweep_id: SweepId, variable: str,
     selected comes in its own shape: without the grid dims it lacks and the matrix padding
     of larger systems (``storage.dataset.unpadded``); a variable along those dims only
     (``grid_e1`` of a scalar) is refused."""
-    # The typed parameters above document the query and refuse malformed values; the
-    # selection reads the query itself, so that it can refuse dims the variable lacks.
-    # One hop to the thread pool for the record, the store and the selection: a hop per
+    # ``DataQuery`` documents the query and refuses malformed values. One hop to the thread pool for the record, the store and the selection: a hop per
     # dependency cost more than a kept selection does.
     return await run_in_threadpool(_answer, request, sweep_id, variable, query.format)
 

@@ -44,7 +44,7 @@ from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, sig
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
 from service.plots import kinds_of
-from service.schemas import SweepSummary
+from service.schemas import SweepSummary, cell_progress
 from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, ResultStore, SweepRecord
 from storage.errors import PathError, SweepNotFound
@@ -504,25 +504,6 @@ def _record_or_page(request: Request, sweeps: Sweeps, sweep_id: str) -> SweepRec
         return _error_page(request, 404, "No such sweep", f"There is no sweep {sweep_id}.")
 
 
-@dataclass(frozen=True)
-class _Cells:
-    """The cells' own counts: a sweep's progress counts its channel as one unit of work
-    more (``progress_total``), which the page's notices must not call a cell."""
-    total: int
-    done: int
-    failed: int
-    channel: bool
-    """Whether the sweep has a channel (its progress is then one more than its cells)."""
-
-    @classmethod
-    def of(cls, record: SweepRecord, channel: _Channel | None) -> _Cells:
-        progress, has_channel = record.progress, record.sweep.get("channel") is not None
-        channel_done = channel is not None and channel.done
-        channel_failed = any(is_channel_error(error) for error in record.errors)
-        return cls(total=progress.total - has_channel, done=progress.done - channel_done,
-                   failed=progress.failed - channel_failed, channel=has_channel)
-
-
 @router.get("/sweeps/{sweep_id}/page")
 def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep_id: str) -> Response:
     """One sweep: status and its reason, progress, timings, summary table, figures, errors,
@@ -542,7 +523,8 @@ def sweep_page(request: Request, settings: SettingsDep, sweeps: SweepsDep, sweep
     channel = _channel(lazy, record.errors) if has_data else None
     return _render(
         request, "sweep.html", sweep=SweepSummary.of(record), errors=cell_errors,
-        cells=_Cells.of(record, channel),
+        cells=cell_progress(record, channel is not None and channel.done),
+        has_channel=record.sweep.get("channel") is not None,
         document=json.dumps(record.sweep, indent=2), summary=summary,
         figures=_figures(lazy, list(kinds_of(lazy))) if has_data else [],
         channel=channel,
