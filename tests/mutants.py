@@ -1,9 +1,11 @@
 """Deliberate bugs the test suite must catch (not collected by pytest).
 
 Each mutant is one textual replacement in one source file, given in one or more forms
-(path, old text, new text) so that it survives a refactoring such as the split of
-workers/monte_carlo.py into a package: the first form whose old text occurs exactly once
-in its file is applied. The runner copies the
+(path, old text, new text). The first form whose old text occurs exactly once in its
+file is applied; when no form's file has its text (a module was split or moved), the
+one tracked file of the tree that holds a form's old text exactly once is mutated
+instead, so a mutant survives a move. The catalogue is grouped by target module.
+The runner copies the
 working tree to a scratch folder, applies the mutant there (the checkout is never
 touched), runs the named test files against the copy (PYTHONPATH points at it, so the
 processes the tests start use it too), and reports whether a test failed (caught) or
@@ -13,6 +15,7 @@ the suite passed (survived).
     python tests/mutants.py edge_mass_one_pass   # one mutant
     python tests/mutants.py --tests tests/test_value_iteration.py ...   # other test files
     python tests/mutants.py --list
+    python tests/mutants.py --check              # every mutant applies (no tests run)
 
 Exit status: 0 when every mutant run was caught, 1 when one survived, 2 when one no
 longer applies (its source line changed: update the mutant).
@@ -42,44 +45,23 @@ class Mutant:
 
 
 MUTANTS = (
+    # service/cli.py
     Mutant(
-        "closed_loop_regulation_without_1_minus_delta",
-        "closed_loop's regulation sums e'We at every step, deliveries included",
-        (("workers/monte_carlo/loop.py",
-          "regulation += np.where(delivered, 0.0, quadratic_form)",
-          "regulation += quadratic_form"),),
-        ("tests/test_cost_split_direct.py",),
+        "run_loads_dask_before_validating",
+        "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
+        (("service/cli.py",
+          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
+          "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
+          "    # only a valid file loads"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
     Mutant(
-        "edge_mass_one_pass",
-        "edge_mass from one step of the stationary chain instead of its fixed point",
-        (("workers/value_iteration.py",
-          "stationary_out_mass(self.send, iterations=2 * self.iterations + 50,",
-          "stationary_out_mass(self.send, iterations=1,"),),
-        ("tests/test_edge_mass_simulated.py",),
+        "refusal_imports_fastapi_and_httpx",
+        "main() imports service.errors and service.client to classify an error, loading FastAPI and httpx",
+        (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
+        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
-    Mutant(
-        "psi_opt_without_base",
-        "the dataset's Psi_opt is J_opt, without base",
-        (("workers/tasks.py", '"Psi_opt": base + solution.J', '"Psi_opt": solution.J'),),
-        ("tests/test_dataset_meaning.py",),
-    ),
-    Mutant(
-        "cl_psi_se_holds_the_std",
-        "the dataset's cl_psi_se is the standard deviation over trials",
-        (("workers/tasks.py",
-          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se',
-          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
-        ("tests/test_dataset_meaning.py",),
-    ),
-    Mutant(
-        "token_prefix_accepted",
-        "the token check (bearer, login, the session's signature) accepts any proper prefix",
-        (("service/security.py",
-          "return hmac.compare_digest(offered.encode(), expected.encode())",
-          "return bool(offered) and expected.startswith(offered)"),),
-        ("tests/test_api.py::test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session",),
-    ),
+    # service/client.py
     Mutant(
         "post_retried_after_a_read_error",
         "the client sends a POST again after a read error, which submits a sweep twice",
@@ -89,84 +71,167 @@ MUTANTS = (
         ("tests/test_client.py::test_a_post_is_never_sent_again_once_it_may_have_arrived",),
     ),
     Mutant(
-        "zarr_key_dot_segments_allowed",
-        "the Zarr route's check for '.' segments removed (path resolution still stops escapes)",
-        (("storage/store.py",
-          "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
-          "any(not s or not _KEY_SEGMENT.fullmatch(s)"),
-         ("storage/zarr_store.py",
-          "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
-          "any(not s or not _KEY_SEGMENT.fullmatch(s)")),
-        ("tests/test_api.py::test_zarr_route_serves_only_the_stores_keys",),
+        "progress_bar_counts_the_queue",
+        "the client's progress bar starts its clock when it is shown, the queue counted as compute",
+        (("service/client.py", 'bar.reset(total=counts["total"])', 'bar.total = counts["total"]'),),
+        ("tests/test_client.py::test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs",),
     ),
-    # issue 19: the numerics and the selection
+    # service/cluster.py
     Mutant(
-        "reachable_weight_sliced",
-        "the stage weight restricted to the reachable subspace by slicing its first d rows and "
-        "columns instead of projecting it on the subspace's basis",
-        (("workers/value_iteration.py",
-          "self.weight = V.T @ weight @ V",
-          "self.weight = weight[:d, :d]"),),
-        ("tests/test_singular_noise.py",),
+        "embedded_cluster_started_whether_coordinating_or_not",
+        "every API process starts its embedded cluster, also one that does not coordinate",
+        (("service/cluster.py", "        self._thread.start()\n\n    @property\n    def embedded",
+          "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
+        ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
     ),
+    # service/coordinator.py
     Mutant(
-        "reachable_noise_sliced",
-        "Xi restricted to the reachable subspace by slicing instead of projecting",
-        (("workers/value_iteration.py",
-          "self.Xi = V.T @ model.Xi @ V",
-          "self.Xi = model.Xi[:d, :d]"),),
-        ("tests/test_singular_noise.py",),
+        "failed_cells_end_succeeded",
+        "a sweep whose cells failed ends succeeded",
+        (("service/coordinator.py", "    elif outcome.failed or not outcome.complete:",
+          "    elif outcome.done < 0:"),
+         ("service/coordinator.py", "    elif outcome.failed or outcome.done < total:",
+          "    elif outcome.done < 0:")),
+        ("tests/test_tasks.py",),
     ),
     Mutant(
-        "resolving_spacing_from_largest_radius",
-        "the resolving spacing taken from the largest radius of the send boundary instead of "
-        "the no-send region's inradius",
-        (("workers/value_iteration.py",
-          "inradius = float(np.min(np.linalg.norm(boundary, axis=1)))",
-          "inradius = float(np.max(np.linalg.norm(boundary, axis=1)))"),),
-        ("tests/test_value_iteration.py", "tests/test_dense_references.py"),
+        "channel_recomputed_on_every_resume",
+        "a resumed sweep computes (and writes) its stored channel again",
+        (("service/coordinator.py",
+          "done, stored, channel_done = store.done_mask(), store.systems_stored(), store.channel_done()",
+          "done, stored, channel_done = store.done_mask(), store.systems_stored(), False"),),
+        ("tests/test_channel_sweep.py::test_a_stored_channel_is_not_computed_again_when_failed_cells_resume",),
     ),
     Mutant(
-        "eta_without_the_finer_search",
-        "eta_low and eta_high from the grid edges' crossings only, without the search on the "
-        "8 times finer lattice",
-        (("workers/value_iteration.py",
-          "candidates = np.vstack([best[None, :], points])",
-          "candidates = best[None, :]"),),
-        ("tests/test_value_iteration.py",),
+        "channel_loops_out_of_order",
+        "the channel task gets the systems in reverse order: each loop's rates and loss under another's label",
+        (("service/coordinator.py",
+          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)]",
+          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)][::-1]"),),
+        ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
     ),
     Mutant(
-        "base_none_with_P_prior",
-        "the delay-free variant's base from the prediction covariance P_prior instead of P_post",
-        (("workers/model.py",
-          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_post))",
-          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_prior))"),),
-        ("tests/test_model.py",),
+        "workers_at_the_apis_priority",
+        "the embedded workers start without the preload that lowers their priority",
+        (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
+        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+    ),
+    # service/jobs.py
+    Mutant(
+        "every_api_process_runs_sweeps",
+        "an API process that does not hold the lock runs the sweeps submitted to it",
+        (("service/jobs.py", "if self._closed or not self.coordinating:", "if self._closed:"),),
+        ("tests/test_scale.py::test_a_submission_to_either_process_runs_exactly_once",),
     ),
     Mutant(
-        "base_with_P_prior",
-        "base (one-step delay) from P_prior instead of P_post",
-        (("workers/model.py",
-          "base = float(np.trace(S @ W) + np.trace(M @ P_post) + np.trace(Sigma @ W))",
-          "base = float(np.trace(S @ W) + np.trace(M @ P_prior) + np.trace(Sigma @ W))"),),
-        ("tests/test_model.py",),
+        "cancel_elsewhere_never_reaches_the_run",
+        "the coordinator does not stop the runs of sweeps another process cancelled",
+        (("service/jobs.py", "            if sweep_id not in running:\n                item.cancel.set()",
+          "            if sweep_id not in running:\n                pass"),),
+        ("tests/test_scale.py::test_a_cancel_through_the_other_process_stops_the_run",),
     ),
     Mutant(
-        "M_transposed",
-        "M = A Sigma A' instead of A' Sigma A",
-        (("workers/model.py",
-          "M = _symmetric(A.T @ Sigma @ A)",
-          "M = _symmetric(A @ Sigma @ A.T)"),),
-        ("tests/test_model.py",),
+        "takeover_leaves_running_sweeps",
+        "a new coordinator does not queue again the sweeps the dead one left running",
+        (("service/jobs.py", 'if status == "running":\n                self.registry.set_status(sweep_id, "queued")',
+          'if status == "running":\n                pass'),),
+        ("tests/test_scale.py::test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are_identical",),
     ),
     Mutant(
-        "Sigma_without_G",
-        "Sigma = L'L instead of L'GL",
-        (("workers/model.py",
-          "Sigma = _symmetric(L.T @ G @ L)",
-          "Sigma = _symmetric(L.T @ L)"),),
-        ("tests/test_model.py",),
+        "disk_full_by_its_words",
+        "SQLite's full disk recognised by the word in its message",
+        (("service/jobs.py", 'getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL',
+          '"full" in str(error)'),),
+        ("tests/test_reads.py::test_a_full_disk_is_known_by_errno_and_sqlites_code_not_by_words",),
     ),
+    Mutant(
+        "channel_error_capped_with_the_cells",
+        "the registry keeps the first 200 errors, so the channel's, after 202 cells', is dropped",
+        (("service/jobs.py",
+          'cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]',
+          "outcome.errors[:_MAX_STORED_ERRORS]"),),
+        ("tests/test_status.py::test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors",),
+    ),
+    # service/plots.py
+    Mutant(
+        "excess_without_the_row_of_every_law",
+        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
+        (("service/plots.py",
+          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
+          "overview = False"),),
+        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
+    ),
+    Mutant(
+        "value_figure_with_theta_never_kept",
+        "value.png?theta= is drawn again at every request",
+        (("service/plots.py",
+          "    if parameter is not None or policy is not None or at is not None:\n        return None",
+          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
+          "        return None"),),
+        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+    ),
+    Mutant(
+        "value_plot_of_a_failed_cell",
+        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
+        (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
+          "solved = np.flatnonzero(sweep.done[s])"),),
+        ("tests/test_plots.py",),
+    ),
+    Mutant(
+        "loss_copy_splits_the_parameter_lines",
+        "the parameter figure against q draws one line per loss, when the loss is q itself",
+        (("service/plots.py",
+          "and not _copies(self.values[name][self.systems], drawn)]",
+          "]"),),
+        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
+    ),
+    Mutant(
+        "mixed_value_figure_with_the_largest_n",
+        "the value figure draws every system on the dataset's grid dims, the largest n",
+        (("service/plots.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
+        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
+    ),
+    Mutant(
+        "four_state_slice_through_the_least_eMe",
+        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
+        (("service/plots.py",
+          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
+          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
+        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
+    ),
+    Mutant(
+        "failed_channel_figure_not_computed_yet",
+        "the channel figure of a channel that failed says it is not computed yet",
+        (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
+        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
+    ),
+    # service/reads.py
+    Mutant(
+        "kept_record_never_checked",
+        "a kept record of an ended sweep is served without reading its stamp again",
+        (("service/reads.py", "if kept is not None and kept[0] == stamp:", "if kept is not None:"),),
+        ("tests/test_reads.py::test_an_ended_record_is_kept_until_another_process_retries_it",),
+    ),
+    Mutant(
+        "values_kept_whatever_the_status",
+        "a running store's values are kept too, so cells that land later are not seen",
+        (("service/reads.py", 'succeeded=dataset.attrs.get("status") == "succeeded")', "succeeded=True)"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_read_as_they_land",),
+    ),
+    Mutant(
+        "landed_cells_never_read",
+        "a running store's kept cell variable is served whatever cells landed since",
+        (("service/reads.py", "return kept.done is done or np.array_equal(kept.done, done)", "return True"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
+    ),
+    Mutant(
+        "landed_read_whole_each_time",
+        "a running store's cell variable is read whole at every read, nothing kept",
+        (("service/reads.py", "            if kept is None or (kept.done & ~done).any():",
+          "            if True:"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
+    ),
+    # service/routes/data.py
     Mutant(
         "theta_next_above",
         "the data route selects the theta next above the one asked for, not the nearest",
@@ -179,17 +244,6 @@ MUTANTS = (
         ("tests/test_api.py", "tests/test_client.py"),
     ),
     Mutant(
-        "matrices_stored_transposed",
-        "a system's matrices stored with rows and columns swapped",
-        (("storage/store.py",
-          "prepared[name] = self._full(name, value, 1, system_index)",
-          "prepared[name] = self._full(name, np.asarray(value).T, 1, system_index)"),
-         ("storage/store.py",
-          "prepared[name] = self._full(name, value, 1)",
-          "prepared[name] = self._full(name, np.asarray(value).T, 1)")),
-        ("tests/test_client.py",),
-    ),
-    Mutant(
         "row_and_col_swapped_when_served",
         "the data route selects row= along col and col= along row",
         (("service/routes/data.py",
@@ -198,89 +252,39 @@ MUTANTS = (
         ("tests/test_client.py",),
     ),
     Mutant(
-        "failed_cells_end_succeeded",
-        "a sweep whose cells failed ends succeeded",
-        (("service/coordinator.py", "    elif outcome.failed or not outcome.complete:",
-          "    elif outcome.done < 0:"),
-         ("service/coordinator.py", "    elif outcome.failed or outcome.done < total:",
-          "    elif outcome.done < 0:")),
-        ("tests/test_tasks.py",),
+        "channel_slots_selected_by_position",
+        "REST's slots=1 selects the channel values at position 1 (the second slot count), not m = 1",
+        (("service/routes/data.py", '        elif dim == "slots":', '        elif dim == "slots-by-value":'),),
+        ("tests/test_channel_sweep.py::test_rest_selects_the_channel_cost_by_slot_count",),
     ),
     Mutant(
-        "pilot_box_grows_past_memory",
-        "the pilot's box grows whether or not its grid fits the memory limit",
-        (("workers/value_iteration.py", "            grown = _within(widths, wider, fits)",
-          "            grown = wider"),),
-        ("tests/test_value_iteration.py",),
+        "parameters_selected_exactly",
+        "a REST selection by plant parameter takes only exact values, not the nearest",
+        (("service/routes/data.py", 'method="nearest").dim_indexers["system"]', 'method=None).dim_indexers["system"]'),),
+        ("tests/test_reads.py::TestMemoryStoreSelection::test_parameters_select_through_the_parameter_index_nearest",),
     ),
     Mutant(
-        "least_grid_too_coarse",
-        "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
-        (("workers/value_iteration.py", "        spacing = 2 * _auto_spacing(coordinates)\n",
-          "        spacing = 3 * _auto_spacing(coordinates)\n"),),
-        ("tests/test_value_iteration.py",),
+        "grid_axis_of_a_smaller_system_answered",
+        "/data/grid_e1?system=scalar answers the padding (a NaN per theta) instead of a 422",
+        (("service/routes/data.py", "if min(map(grid_axis, axes)) >= n:", "if min(map(grid_axis, axes)) > n:"),),
+        ("tests/test_mixed.py::test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n",),
     ),
     Mutant(
-        "five_states_accepted",
-        "a plant whose estimation error moves in 5 dimensions is accepted",
-        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 4\n", "MAX_REACHABLE_DIM = 5\n"),),
-        ("tests/test_status.py",),
+        "landed_whatever_the_count",
+        "the /data route gives the kept done mask of a running sweep whatever its count of done cells",
+        (("service/routes/data.py", "request.query_params.multi_items(), record.progress.done))",
+          "request.query_params.multi_items(), 0))"),),
+        ("tests/test_api.py::test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete",),
     ),
+    # service/routes/pages.py
     Mutant(
-        "rank_test_failure_unnamed",
-        "a failed SVD in a rank test escapes without naming the matrix",
-        (("workers/model.py", "    except np.linalg.LinAlgError as error:\n        raise PlantError(name,",
-          "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
-        ("tests/test_model.py",),
+        "channel_gap_to_another_slots_bound",
+        "the page's channel table gives each scheduler's gap against the bound of one slot",
+        (("service/routes/pages.py", "100 * (c - bound[m]) / bound[m] if bound[m] > 0",
+          "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
+        ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
     ),
-    Mutant(
-        "loss_tail_left_constant",
-        "with losses, h beyond the box is a constant instead of const + e'He",
-        (("workers/value_iteration.py",
-          "self.tail_white = (tail + tail.T) / 2",
-          "self.tail_white = 0.0 * tail"),),
-        ("tests/test_loss.py",),
-    ),
-    Mutant(
-        "loss_left_out_of_renewal_cycle_end",
-        "renewal ends a lossy cycle at every attempt, delivered or not",
-        (("workers/monte_carlo/renewal.py",
-          "            arrived = (1 - loss) * tried\n",
-          "            arrived = tried\n"),),
-        ("tests/test_loss.py",),
-    ),
-    Mutant(
-        "loss_rate_counts_deliveries",
-        "the time domain's rate counts delivered attempts, not attempts",
-        (("workers/monte_carlo/time_domain.py",
-          "sends += delta\n        delivered = delta if lost is None else delta & ~lost[:, k]\n",
-          "delivered = delta if lost is None else delta & ~lost[:, k]\n        sends += delivered\n"),),
-        ("tests/test_loss.py",),
-    ),
-    Mutant(
-        "loss_tail_weight_of_the_one_step_delay",
-        "the quadratic tail H = loss (M + A'HA) whatever the delay (Sigma's without it)",
-        (("workers/value_iteration.py",
-          "tail = self.T.T @ tail_weight(self.A, self.weight, self.loss) @ self.T",
-          "tail = self.T.T @ tail_weight(self.A, V.T @ model.M @ V, self.loss) @ self.T"),),
-        ("tests/test_loss.py",),
-    ),
-    Mutant(
-        "voi_lossless_solved_at_the_lossy_theta",
-        "the time domain resolves voi_lossless as if the link were lossless (theta, not theta / (1 - loss))",
-        (("workers/monte_carlo/time_domain.py",
-          "law = resolve(policy, theta, problem.loss)",
-          "law = resolve(policy, theta)"),),
-        ("tests/test_loss.py",),
-    ),
-    Mutant(
-        "excess_without_the_row_of_every_law",
-        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
-        (("service/plots.py",
-          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
-          "overview = False"),),
-        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
-    ),
+    # service/routes/plots.py
     Mutant(
         "kept_figures_outlive_a_retry",
         "figures are kept under one name for every version of a sweep's data",
@@ -289,37 +293,25 @@ MUTANTS = (
           'version = "kept" if name else None'),),
         ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
     ),
+    # service/schemas.py
     Mutant(
-        "value_figure_with_theta_never_kept",
-        "value.png?theta= is drawn again at every request",
-        (("service/plots.py",
-          "    if parameter is not None or policy is not None or at is not None:\n        return None",
-          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
-          "        return None"),),
-        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+        "reason_counts_the_channel_as_a_cell",
+        "the cells' progress (the API's reason \"N of M cells failed\", the page) counts the channel's unit of progress as a cell",
+        (("service/schemas.py",
+          "total=progress.total - channel,",
+          "total=progress.total,"),),
+        ("tests/test_status.py::test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them",),
     ),
+    # service/security.py
     Mutant(
-        "figure_placeholder_never_cleared",
-        "the sweep page's figures stay 'drawing' after their image has loaded",
-        (("service/templates/sweep.html",
-          'const drawn = () => { figure.dataset.state = "drawn"; };',
-          "const drawn = () => {};"),),
-        ("tests/test_pages.py::test_each_figure_shows_a_placeholder_until_it_is_drawn",),
+        "token_prefix_accepted",
+        "the token check (bearer, login, the session's signature) accepts any proper prefix",
+        (("service/security.py",
+          "return hmac.compare_digest(offered.encode(), expected.encode())",
+          "return bool(offered) and expected.startswith(offered)"),),
+        ("tests/test_api.py::test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session",),
     ),
-    Mutant(
-        "failed_sweep_without_its_reason",
-        "the page of a failed sweep says it failed, but not why",
-        (("service/templates/sweep.html",
-          '<span class="reason">{{ sweep.error or ',
-          '<span class="reason">{{ None or '),),
-        ("tests/test_pages.py::test_a_failed_sweep_shows_failed_its_reason_and_the_cells_that_finished",),
-    ),
-    Mutant(
-        "progress_bar_counts_the_queue",
-        "the client's progress bar starts its clock when it is shown, the queue counted as compute",
-        (("service/client.py", 'bar.reset(total=counts["total"])', 'bar.total = counts["total"]'),),
-        ("tests/test_client.py::test_wait_says_queued_and_counts_time_only_from_when_the_sweep_runs",),
-    ),
+    # service/sweepfile/document.py
     Mutant(
         "nesting_unbounded",
         "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
@@ -367,36 +359,6 @@ MUTANTS = (
         ("tests/test_spec.py",),
     ),
     Mutant(
-        "value_plot_of_a_failed_cell",
-        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
-        (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
-          "solved = np.flatnonzero(sweep.done[s])"),),
-        ("tests/test_plots.py",),
-    ),
-    Mutant(
-        "run_loads_dask_before_validating",
-        "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
-        (("service/cli.py",
-          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
-          "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
-          "    # only a valid file loads"),),
-        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
-    ),
-    Mutant(
-        "refusal_imports_fastapi_and_httpx",
-        "main() imports service.errors and service.client to classify an error, loading FastAPI and httpx",
-        (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
-        ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
-    ),
-    Mutant(
-        "cell_problem_without_the_loss",
-        "a sweep's cells solve the lossless problem whatever their system's loss",
-        (("workers/settings.py",
-          "return Problem(model, self.thetas[theta_index], self.delay, self.losses[system])",
-          "return Problem(model, self.thetas[theta_index], self.delay)"),),
-        ("tests/test_lossy_sweep.py::test_each_cell_solves_its_systems_loss",),
-    ),
-    Mutant(
         "critical_loss_accepted",
         "a hand-written system's loss beyond 1/rho(A)^2 passes the sweep file",
         (("service/sweepfile/document.py",
@@ -404,6 +366,33 @@ MUTANTS = (
           "        return self"),),
         ("tests/test_spec.py::test_the_critical_loss_is_refused_with_both_numbers",),
     ),
+    # service/sweepfile/limits.py
+    Mutant(
+        "grid_estimate_counts_n_not_the_solved_dimension",
+        "the limits' grid estimate counts points_per_dim**n for a plant solved on a smaller reachable subspace",
+        (("service/sweepfile/limits.py",
+          "None if points is None else points**_largest_solved_dim(spec)",
+          "None if points is None else points**_largest_n(spec)"),),
+        ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
+    ),
+    # service/templates/sweep.html
+    Mutant(
+        "figure_placeholder_never_cleared",
+        "the sweep page's figures stay 'drawing' after their image has loaded",
+        (("service/templates/sweep.html",
+          'const drawn = () => { figure.dataset.state = "drawn"; };',
+          "const drawn = () => {};"),),
+        ("tests/test_pages.py::test_each_figure_shows_a_placeholder_until_it_is_drawn",),
+    ),
+    Mutant(
+        "failed_sweep_without_its_reason",
+        "the page of a failed sweep says it failed, but not why",
+        (("service/templates/sweep.html",
+          '<span class="reason">{{ sweep.error or ',
+          '<span class="reason">{{ None or '),),
+        ("tests/test_pages.py::test_a_failed_sweep_shows_failed_its_reason_and_the_cells_that_finished",),
+    ),
+    # storage/dataset.py
     Mutant(
         "swept_loss_not_a_parameter",
         "a swept loss is stored but cannot be selected or drawn against",
@@ -413,12 +402,316 @@ MUTANTS = (
         ("tests/test_lossy_sweep.py::test_rest_and_the_client_select_by_loss",),
     ),
     Mutant(
-        "loss_copy_splits_the_parameter_lines",
-        "the parameter figure against q draws one line per loss, when the loss is q itself",
-        (("service/plots.py",
-          "and not _copies(self.values[name][self.systems], drawn)]",
-          "]"),),
-        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
+        "mixed_padding_at_the_start_of_the_dims_it_lacks",
+        "a smaller system's grid functions sit at position 0 of the grid dims it lacks, not the middle",
+        (("storage/dataset.py", "    return length // 2", "    return 0"),),
+        ("tests/test_mixed.py::test_the_scalar_is_padded_with_nan_around_its_own_values",),
+    ),
+    # storage/registry.py
+    Mutant(
+        "claim_of_a_sweep_not_queued",
+        "a coordinator takes a sweep up whatever its status: racing processes take it twice",
+        (("storage/registry.py", "runner = ? WHERE id = ? AND status = 'queued'", "runner = ? WHERE id = ?"),),
+        ("tests/test_scale.py::test_processes_racing_to_claim_the_same_sweeps_take_each_once",),
+    ),
+    # storage/store.py
+    Mutant(
+        "zarr_key_dot_segments_allowed",
+        "the Zarr route's check for '.' segments removed (path resolution still stops escapes)",
+        (("storage/store.py",
+          "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
+          "any(not s or not _KEY_SEGMENT.fullmatch(s)"),
+         ("storage/zarr_store.py",
+          "any(not s or s.startswith(\".\") or not _KEY_SEGMENT.fullmatch(s)",
+          "any(not s or not _KEY_SEGMENT.fullmatch(s)")),
+        ("tests/test_api.py::test_zarr_route_serves_only_the_stores_keys",),
+    ),
+    Mutant(
+        "matrices_stored_transposed",
+        "a system's matrices stored with rows and columns swapped",
+        (("storage/store.py",
+          "prepared[name] = self._full(name, value, 1, system_index)",
+          "prepared[name] = self._full(name, np.asarray(value).T, 1, system_index)"),
+         ("storage/store.py",
+          "prepared[name] = self._full(name, value, 1)",
+          "prepared[name] = self._full(name, np.asarray(value).T, 1)")),
+        ("tests/test_client.py",),
+    ),
+    Mutant(
+        "mixed_grid_function_on_the_wrong_axes",
+        "a smaller system's grid functions are placed on the trailing grid dims instead of the leading ones",
+        (("storage/store.py",
+          "embedded[(Ellipsis, *(padding_index(size) for size in shape[own:]))] = array",
+          "embedded[(*(padding_index(size) for size in shape[own:]), Ellipsis)] = array"),),
+        ("tests/test_mixed.py::test_each_system_stores_what_a_sweep_of_its_plant_alone_stores_bit_for_bit",),
+    ),
+    # workers/channel.py
+    Mutant(
+        "channel_price_interpolated_from_a_theta_grid",
+        "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
+        (("workers/channel.py",
+          "low, high = self.price(budget)",
+          "grid = np.geomspace(0.01, 100, 9)\n"
+          "        low = high = float(np.exp(np.interp(-budget, [-self.total_rate(t) for t in grid], np.log(grid))))"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_voi_index_ranks_by_the_error",
+        "voi_index ranks the loops by e'We, as largest_error does, not by their VoI",
+        (("workers/channel.py",
+          "scores[loop, where] = extended_voi(solution, e[loop][:, where].T)",
+          "scores[loop, where] = quadratic[loop, where]"),),
+        ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "channel_lost_packet_frees_its_slot",
+        "a lost packet does not use its slot: the next loop in the ranking attempts in its place",
+        (("workers/channel.py",
+          "used += here  # a lost packet still uses its slot",
+          "used += here & ~lost[order[place], everywhere]"),),
+        ("tests/test_channel.py",),
+    ),
+    # workers/grid_maps.py
+    Mutant(
+        "block_map_transposed",
+        "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
+        (("workers/grid_maps.py",
+          "moved = A[np.ix_(index, span)] @ nodes",
+          "moved = A[np.ix_(span, index)].T @ nodes"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "correlated_smoothing_along_the_wrong_axes",
+        "the correlated smoothing's kernel has its axes reversed (the noise of axis 0 on axis 3)",
+        (("workers/grid_maps.py",
+          "kernel = _density(offsets, spacing, noise, reach)",
+          "kernel = _density(offsets, spacing, noise[::-1, ::-1], reach)"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "block_coordinates_whatever_the_noise",
+        "the eigenvector coordinates are kept however narrow xi is across them (the pendulum's kernel mass 1.34)",
+        (("workers/grid_maps.py",
+          "if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:",
+          "if True:"),),
+        ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
+    ),
+    Mutant(
+        "triangular_maps_without_the_earlier_axes",
+        "in triangular coordinates each block's map moves with its own axes only, as if A were block diagonal",
+        (("workers/grid_maps.py", "first = 0 if triangular else block[0]", "first = block[0]"),),
+        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
+    ),
+    Mutant(
+        "triangular_noise_left_correlated",
+        "the elimination of xi's covariance skips the update of the axes after each pivot",
+        (("workers/grid_maps.py",
+          "residual[k + 1:, k + 1:] -= np.outer(lower[k + 1:, k], residual[k, k + 1:])",
+          "pass"),),
+        ("tests/test_four_states.py::test_the_triangular_coordinates_put_white_noise_on_the_first_axes_and_keep_A_lower_triangular",),
+    ),
+    Mutant(
+        "separable_expectation_transpose_untransposed",
+        "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
+        (("workers/grid_maps.py",
+          "mass = along_axis(matrix.T, mass, axis)",
+          "mass = along_axis(matrix, mass, axis)"),),
+        ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
+    ),
+    Mutant(
+        "warm_start_density_extrapolated",
+        "the warm start's stationary density is extrapolated beyond the old grid instead of 0 there",
+        (("workers/grid_maps.py",
+          "inside = (new >= old[0]) & (new <= old[-1])",
+          "inside = np.ones(len(new), dtype=bool)"),),
+        ("tests/test_four_states.py::test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond",),
+    ),
+    Mutant(
+        "correlated_smoothing_outputs_wrapped",
+        "the correlated smoothing places the nodes at index 0 whatever the output grid, so outputs wider than the nodes wrap",
+        (("workers/grid_maps.py",
+          "low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]",
+          "low = [0 for k, o in zip(shape, out_shape)]"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    # workers/model.py
+    Mutant(
+        "base_none_with_P_prior",
+        "the delay-free variant's base from the prediction covariance P_prior instead of P_post",
+        (("workers/model.py",
+          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_post))",
+          "base_none = float(np.trace(S @ W) + np.trace(Sigma @ P_prior))"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "base_with_P_prior",
+        "base (one-step delay) from P_prior instead of P_post",
+        (("workers/model.py",
+          "base = float(np.trace(S @ W) + np.trace(M @ P_post) + np.trace(Sigma @ W))",
+          "base = float(np.trace(S @ W) + np.trace(M @ P_prior) + np.trace(Sigma @ W))"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "M_transposed",
+        "M = A Sigma A' instead of A' Sigma A",
+        (("workers/model.py",
+          "M = _symmetric(A.T @ Sigma @ A)",
+          "M = _symmetric(A @ Sigma @ A.T)"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "Sigma_without_G",
+        "Sigma = L'L instead of L'GL",
+        (("workers/model.py",
+          "Sigma = _symmetric(L.T @ G @ L)",
+          "Sigma = _symmetric(L.T @ L)"),),
+        ("tests/test_model.py",),
+    ),
+    Mutant(
+        "rank_test_failure_unnamed",
+        "a failed SVD in a rank test escapes without naming the matrix",
+        (("workers/model.py", "    except np.linalg.LinAlgError as error:\n        raise PlantError(name,",
+          "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
+        ("tests/test_model.py",),
+    ),
+    # workers/monte_carlo/loop.py
+    Mutant(
+        "closed_loop_regulation_without_1_minus_delta",
+        "closed_loop's regulation sums e'We at every step, deliveries included",
+        (("workers/monte_carlo/loop.py",
+          "regulation += np.where(delivered, 0.0, quadratic_form)",
+          "regulation += quadratic_form"),),
+        ("tests/test_cost_split_direct.py",),
+    ),
+    # workers/monte_carlo/renewal.py
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/renewal.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
+    # workers/monte_carlo/time_domain.py
+    Mutant(
+        "loss_rate_counts_deliveries",
+        "the time domain's rate counts delivered attempts, not attempts",
+        (("workers/monte_carlo/time_domain.py",
+          "sends += delta\n        delivered = delta if lost is None else delta & ~lost[:, k]\n",
+          "delivered = delta if lost is None else delta & ~lost[:, k]\n        sends += delivered\n"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "voi_lossless_solved_at_the_lossy_theta",
+        "the time domain resolves voi_lossless as if the link were lossless (theta, not theta / (1 - loss))",
+        (("workers/monte_carlo/time_domain.py",
+          "law = resolve(policy, theta, problem.loss)",
+          "law = resolve(policy, theta)"),),
+        ("tests/test_loss.py",),
+    ),
+    # workers/settings.py
+    Mutant(
+        "cell_problem_without_the_loss",
+        "a sweep's cells solve the lossless problem whatever their system's loss",
+        (("workers/settings.py",
+          "return Problem(model, self.thetas[theta_index], self.delay, self.losses[system])",
+          "return Problem(model, self.thetas[theta_index], self.delay)"),),
+        ("tests/test_lossy_sweep.py::test_each_cell_solves_its_systems_loss",),
+    ),
+    # workers/tasks.py
+    Mutant(
+        "psi_opt_without_base",
+        "the dataset's Psi_opt is J_opt, without base",
+        (("workers/tasks.py", '"Psi_opt": base + solution.J', '"Psi_opt": solution.J'),),
+        ("tests/test_dataset_meaning.py",),
+    ),
+    Mutant(
+        "cl_psi_se_holds_the_std",
+        "the dataset's cl_psi_se is the standard deviation over trials",
+        (("workers/tasks.py",
+          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_se',
+          'loop_fields["cl_psi_se"][p] = loop.psi, loop.psi_std'),),
+        ("tests/test_dataset_meaning.py",),
+    ),
+    # workers/value_iteration.py
+    Mutant(
+        "edge_mass_one_pass",
+        "edge_mass from one step of the stationary chain instead of its fixed point",
+        (("workers/value_iteration.py",
+          "stationary_out_mass(self.send, iterations=2 * self.iterations + 50,",
+          "stationary_out_mass(self.send, iterations=1,"),),
+        ("tests/test_edge_mass_simulated.py",),
+    ),
+    Mutant(
+        "reachable_weight_sliced",
+        "the stage weight restricted to the reachable subspace by slicing its first d rows and "
+        "columns instead of projecting it on the subspace's basis",
+        (("workers/value_iteration.py",
+          "self.weight = V.T @ weight @ V",
+          "self.weight = weight[:d, :d]"),),
+        ("tests/test_singular_noise.py",),
+    ),
+    Mutant(
+        "reachable_noise_sliced",
+        "Xi restricted to the reachable subspace by slicing instead of projecting",
+        (("workers/value_iteration.py",
+          "self.Xi = V.T @ model.Xi @ V",
+          "self.Xi = model.Xi[:d, :d]"),),
+        ("tests/test_singular_noise.py",),
+    ),
+    Mutant(
+        "resolving_spacing_from_largest_radius",
+        "the resolving spacing taken from the largest radius of the send boundary instead of "
+        "the no-send region's inradius",
+        (("workers/value_iteration.py",
+          "inradius = float(np.min(np.linalg.norm(boundary, axis=1)))",
+          "inradius = float(np.max(np.linalg.norm(boundary, axis=1)))"),),
+        ("tests/test_value_iteration.py", "tests/test_dense_references.py"),
+    ),
+    Mutant(
+        "eta_without_the_finer_search",
+        "eta_low and eta_high from the grid edges' crossings only, without the search on the "
+        "8 times finer lattice",
+        (("workers/value_iteration.py",
+          "candidates = np.vstack([best[None, :], points])",
+          "candidates = best[None, :]"),),
+        ("tests/test_value_iteration.py",),
+    ),
+    Mutant(
+        "pilot_box_grows_past_memory",
+        "the pilot's box grows whether or not its grid fits the memory limit",
+        (("workers/value_iteration.py", "            grown = _within(widths, wider, fits)",
+          "            grown = wider"),),
+        ("tests/test_value_iteration.py",),
+    ),
+    Mutant(
+        "least_grid_too_coarse",
+        "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
+        (("workers/value_iteration.py", "        spacing = 2 * _auto_spacing(coordinates)\n",
+          "        spacing = 3 * _auto_spacing(coordinates)\n"),),
+        ("tests/test_value_iteration.py",),
+    ),
+    Mutant(
+        "five_states_accepted",
+        "a plant whose estimation error moves in 5 dimensions is accepted",
+        (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 4\n", "MAX_REACHABLE_DIM = 5\n"),),
+        ("tests/test_status.py",),
+    ),
+    Mutant(
+        "loss_tail_left_constant",
+        "with losses, h beyond the box is a constant instead of const + e'He",
+        (("workers/value_iteration.py",
+          "self.tail_white = (tail + tail.T) / 2",
+          "self.tail_white = 0.0 * tail"),),
+        ("tests/test_loss.py",),
+    ),
+    Mutant(
+        "loss_tail_weight_of_the_one_step_delay",
+        "the quadratic tail H = loss (M + A'HA) whatever the delay (Sigma's without it)",
+        (("workers/value_iteration.py",
+          "tail = self.T.T @ tail_weight(self.A, self.weight, self.loss) @ self.T",
+          "tail = self.T.T @ tail_weight(self.A, V.T @ model.M @ V, self.loss) @ self.T"),),
+        ("tests/test_loss.py",),
     ),
     Mutant(
         "lossy_kink_correction_with_equal_shares",
@@ -451,73 +744,6 @@ MUTANTS = (
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
     Mutant(
-        "mixed_padding_at_the_start_of_the_dims_it_lacks",
-        "a smaller system's grid functions sit at position 0 of the grid dims it lacks, not the middle",
-        (("storage/dataset.py", "    return length // 2", "    return 0"),),
-        ("tests/test_mixed.py::test_the_scalar_is_padded_with_nan_around_its_own_values",),
-    ),
-    Mutant(
-        "mixed_grid_function_on_the_wrong_axes",
-        "a smaller system's grid functions are placed on the trailing grid dims instead of the leading ones",
-        (("storage/store.py",
-          "embedded[(Ellipsis, *(padding_index(size) for size in shape[own:]))] = array",
-          "embedded[(*(padding_index(size) for size in shape[own:]), Ellipsis)] = array"),),
-        ("tests/test_mixed.py::test_each_system_stores_what_a_sweep_of_its_plant_alone_stores_bit_for_bit",),
-    ),
-    Mutant(
-        "mixed_value_figure_with_the_largest_n",
-        "the value figure draws every system on the dataset's grid dims, the largest n",
-        (("service/plots.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
-        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
-    ),
-    Mutant(
-        "channel_slots_selected_by_position",
-        "REST's slots=1 selects the channel values at position 1 (the second slot count), not m = 1",
-        (("service/routes/data.py", '        elif dim == "slots":', '        elif dim == "slots-by-value":'),),
-        ("tests/test_channel_sweep.py::test_rest_selects_the_channel_cost_by_slot_count",),
-    ),
-    Mutant(
-        "channel_recomputed_on_every_resume",
-        "a resumed sweep computes (and writes) its stored channel again",
-        (("service/coordinator.py",
-          "done, stored, channel_done = store.done_mask(), store.systems_stored(), store.channel_done()",
-          "done, stored, channel_done = store.done_mask(), store.systems_stored(), False"),),
-        ("tests/test_channel_sweep.py::test_a_stored_channel_is_not_computed_again_when_failed_cells_resume",),
-    ),
-    Mutant(
-        "channel_loops_out_of_order",
-        "the channel task gets the systems in reverse order: each loop's rates and loss under another's label",
-        (("service/coordinator.py",
-          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)]",
-          "inputs = [self.systems.get(s, plant) for s, plant in enumerate(plants)][::-1]"),),
-        ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
-    ),
-    Mutant(
-        "channel_price_interpolated_from_a_theta_grid",
-        "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
-        (("workers/channel.py",
-          "low, high = self.price(budget)",
-          "grid = np.geomspace(0.01, 100, 9)\n"
-          "        low = high = float(np.exp(np.interp(-budget, [-self.total_rate(t) for t in grid], np.log(grid))))"),),
-        ("tests/test_channel.py",),
-    ),
-    Mutant(
-        "channel_voi_index_ranks_by_the_error",
-        "voi_index ranks the loops by e'We, as largest_error does, not by their VoI",
-        (("workers/channel.py",
-          "scores[loop, where] = extended_voi(solution, e[loop][:, where].T)",
-          "scores[loop, where] = quadratic[loop, where]"),),
-        ("tests/test_channel.py",),
-    ),
-    Mutant(
-        "channel_lost_packet_frees_its_slot",
-        "a lost packet does not use its slot: the next loop in the ranking attempts in its place",
-        (("workers/channel.py",
-          "used += here  # a lost packet still uses its slot",
-          "used += here & ~lost[order[place], everywhere]"),),
-        ("tests/test_channel.py",),
-    ),
-    Mutant(
         "lossy_flat_voi_node_half_sent",
         "with losses a node whose VoI is flat (its central differences cancel) sends 0.5 + VoI of its cell",
         (("workers/value_iteration.py",
@@ -526,108 +752,12 @@ MUTANTS = (
         ("tests/test_channel.py::test_the_lossy_rate_is_continuous_in_theta",),
     ),
     Mutant(
-        "claim_of_a_sweep_not_queued",
-        "a coordinator takes a sweep up whatever its status: racing processes take it twice",
-        (("storage/registry.py", "runner = ? WHERE id = ? AND status = 'queued'", "runner = ? WHERE id = ?"),),
-        ("tests/test_scale.py::test_processes_racing_to_claim_the_same_sweeps_take_each_once",),
-    ),
-    Mutant(
-        "every_api_process_runs_sweeps",
-        "an API process that does not hold the lock runs the sweeps submitted to it",
-        (("service/jobs.py", "if self._closed or not self.coordinating:", "if self._closed:"),),
-        ("tests/test_scale.py::test_a_submission_to_either_process_runs_exactly_once",),
-    ),
-    Mutant(
-        "cancel_elsewhere_never_reaches_the_run",
-        "the coordinator does not stop the runs of sweeps another process cancelled",
-        (("service/jobs.py", "            if sweep_id not in running:\n                item.cancel.set()",
-          "            if sweep_id not in running:\n                pass"),),
-        ("tests/test_scale.py::test_a_cancel_through_the_other_process_stops_the_run",),
-    ),
-    Mutant(
-        "takeover_leaves_running_sweeps",
-        "a new coordinator does not queue again the sweeps the dead one left running",
-        (("service/jobs.py", 'if status == "running":\n                self.registry.set_status(sweep_id, "queued")',
-          'if status == "running":\n                pass'),),
-        ("tests/test_scale.py::test_the_coordinator_killed_mid_sweep_another_takes_over_and_the_results_are_identical",),
-    ),
-    Mutant(
-        "block_map_transposed",
-        "a 2 x 2 block's interpolation map reads F at A_b' z instead of A_b z",
-        (("workers/grid_maps.py",
-          "moved = A[np.ix_(index, span)] @ nodes",
-          "moved = A[np.ix_(span, index)].T @ nodes"),),
-        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
-    ),
-    Mutant(
-        "correlated_smoothing_along_the_wrong_axes",
-        "the correlated smoothing's kernel has its axes reversed (the noise of axis 0 on axis 3)",
-        (("workers/grid_maps.py",
-          "kernel = _density(offsets, spacing, noise, reach)",
-          "kernel = _density(offsets, spacing, noise[::-1, ::-1], reach)"),),
-        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
-    ),
-    Mutant(
         "four_d_kink_correction_with_equal_shares",
         "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration.py",
           "correction = _kink_correction(voi, smoothed, op.spacing)",
           "correction = _kink_correction(voi, smoothed, None if op.blocks is not None else op.spacing)"),),
         ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
-    ),
-    Mutant(
-        "four_state_slice_through_the_least_eMe",
-        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
-        (("service/plots.py",
-          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
-          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
-        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
-    ),
-    Mutant(
-        "kept_record_never_checked",
-        "a kept record of an ended sweep is served without reading its stamp again",
-        (("service/reads.py", "if kept is not None and kept[0] == stamp:", "if kept is not None:"),),
-        ("tests/test_reads.py::test_an_ended_record_is_kept_until_another_process_retries_it",),
-    ),
-    Mutant(
-        "values_kept_whatever_the_status",
-        "a running store's values are kept too, so cells that land later are not seen",
-        (("service/reads.py", 'succeeded=dataset.attrs.get("status") == "succeeded")', "succeeded=True)"),),
-        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_read_as_they_land",),
-    ),
-    Mutant(
-        "parameters_selected_exactly",
-        "a REST selection by plant parameter takes only exact values, not the nearest",
-        (("service/routes/data.py", 'method="nearest").dim_indexers["system"]', 'method=None).dim_indexers["system"]'),),
-        ("tests/test_reads.py::TestMemoryStoreSelection::test_parameters_select_through_the_parameter_index_nearest",),
-    ),
-    Mutant(
-        "disk_full_by_its_words",
-        "SQLite's full disk recognised by the word in its message",
-        (("service/jobs.py", 'getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL',
-          '"full" in str(error)'),),
-        ("tests/test_reads.py::test_a_full_disk_is_known_by_errno_and_sqlites_code_not_by_words",),
-    ),
-    Mutant(
-        "workers_at_the_apis_priority",
-        "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
-        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
-    ),
-    Mutant(
-        "channel_gap_to_another_slots_bound",
-        "the page's channel table gives each scheduler's gap against the bound of one slot",
-        (("service/routes/pages.py", "100 * (c - bound[m]) / bound[m] if bound[m] > 0",
-          "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
-        ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
-    ),
-    Mutant(
-        "block_coordinates_whatever_the_noise",
-        "the eigenvector coordinates are kept however narrow xi is across them (the pendulum's kernel mass 1.34)",
-        (("workers/grid_maps.py",
-          "if np.linalg.eigvalsh(noise)[0] >= _NARROWEST_NOISE**2:",
-          "if True:"),),
-        ("tests/test_four_states.py::test_nearly_parallel_eigenvectors_become_one_plane_so_that_the_grid_samples_the_noise",),
     ),
     Mutant(
         "refined_spacing_kept_over_the_node_budget",
@@ -646,111 +776,10 @@ MUTANTS = (
         ("tests/test_four_states.py::test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(
-        "grid_estimate_counts_n_not_the_solved_dimension",
-        "the limits' grid estimate counts points_per_dim**n for a plant solved on a smaller reachable subspace",
-        (("service/sweepfile/limits.py",
-          "None if points is None else points**_largest_solved_dim(spec)",
-          "None if points is None else points**_largest_n(spec)"),),
-        ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
-    ),
-    Mutant(
         "kink_correction_recomputed_however_long_it_stalls",
         "the kink correction is recomputed every third iteration even when the span has stalled",
         (("workers/value_iteration.py", "elif stalled >= _KINK_STALL:", "elif False:"),),
         ("tests/test_four_states.py::test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls",),
-    ),
-    Mutant(
-        "reason_counts_the_channel_as_a_cell",
-        "the cells' progress (the API's reason \"N of M cells failed\", the page) counts the channel's unit of progress as a cell",
-        (("service/schemas.py",
-          "total=progress.total - channel,",
-          "total=progress.total,"),),
-        ("tests/test_status.py::test_a_failed_sweeps_reason_counts_its_cells_and_not_the_channel_beside_them",),
-    ),
-    Mutant(
-        "channel_error_capped_with_the_cells",
-        "the registry keeps the first 200 errors, so the channel's, after 202 cells', is dropped",
-        (("service/jobs.py",
-          'cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]',
-          "outcome.errors[:_MAX_STORED_ERRORS]"),),
-        ("tests/test_status.py::test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors",),
-    ),
-    Mutant(
-        "failed_channel_figure_not_computed_yet",
-        "the channel figure of a channel that failed says it is not computed yet",
-        (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
-        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
-    ),
-    Mutant(
-        "grid_axis_of_a_smaller_system_answered",
-        "/data/grid_e1?system=scalar answers the padding (a NaN per theta) instead of a 422",
-        (("service/routes/data.py", "if min(map(grid_axis, axes)) >= n:", "if min(map(grid_axis, axes)) > n:"),),
-        ("tests/test_mixed.py::test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n",),
-    ),
-    Mutant(
-        "embedded_cluster_started_whether_coordinating_or_not",
-        "every API process starts its embedded cluster, also one that does not coordinate",
-        (("service/cluster.py", "        self._thread.start()\n\n    @property\n    def embedded",
-          "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
-        ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
-    ),
-    Mutant(
-        "triangular_maps_without_the_earlier_axes",
-        "in triangular coordinates each block's map moves with its own axes only, as if A were block diagonal",
-        (("workers/grid_maps.py", "first = 0 if triangular else block[0]", "first = block[0]"),),
-        ("tests/test_four_states.py::test_the_block_interpolation_is_the_4_d_spline_at_Ae_and_its_transpose_is_the_spread",),
-    ),
-    Mutant(
-        "triangular_noise_left_correlated",
-        "the elimination of xi's covariance skips the update of the axes after each pivot",
-        (("workers/grid_maps.py",
-          "residual[k + 1:, k + 1:] -= np.outer(lower[k + 1:, k], residual[k, k + 1:])",
-          "pass"),),
-        ("tests/test_four_states.py::test_the_triangular_coordinates_put_white_noise_on_the_first_axes_and_keep_A_lower_triangular",),
-    ),
-    Mutant(
-        "landed_cells_never_read",
-        "a running store's kept cell variable is served whatever cells landed since",
-        (("service/reads.py", "return kept.done is done or np.array_equal(kept.done, done)", "return True"),),
-        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
-    ),
-    Mutant(
-        "landed_read_whole_each_time",
-        "a running store's cell variable is read whole at every read, nothing kept",
-        (("service/reads.py", "            if kept is None or (kept.done & ~done).any():",
-          "            if True:"),),
-        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
-    ),
-    Mutant(
-        "landed_whatever_the_count",
-        "the /data route gives the kept done mask of a running sweep whatever its count of done cells",
-        (("service/routes/data.py", "request.query_params.multi_items(), record.progress.done))",
-          "request.query_params.multi_items(), 0))"),),
-        ("tests/test_api.py::test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete",),
-    ),
-    Mutant(
-        "separable_expectation_transpose_untransposed",
-        "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
-        (("workers/grid_maps.py",
-          "mass = along_axis(matrix.T, mass, axis)",
-          "mass = along_axis(matrix, mass, axis)"),),
-        ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
-    ),
-    Mutant(
-        "warm_start_density_extrapolated",
-        "the warm start's stationary density is extrapolated beyond the old grid instead of 0 there",
-        (("workers/grid_maps.py",
-          "inside = (new >= old[0]) & (new <= old[-1])",
-          "inside = np.ones(len(new), dtype=bool)"),),
-        ("tests/test_four_states.py::test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond",),
-    ),
-    Mutant(
-        "correlated_smoothing_outputs_wrapped",
-        "the correlated smoothing places the nodes at index 0 whatever the output grid, so outputs wider than the nodes wrap",
-        (("workers/grid_maps.py",
-          "low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]",
-          "low = [0 for k, o in zip(shape, out_shape)]"),),
-        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
     Mutant(
         "correlated_iterations_prefilter_transposed",
@@ -771,18 +800,43 @@ MUTANTS = (
 )
 
 
-def scratch_copy(destination: Path) -> None:
-    """The working tree's tracked and untracked (not ignored) files, copied."""
+def tree_files(root: Path = ROOT) -> list[str]:
+    """The working tree's tracked and untracked (not ignored) files, relative to root."""
     listed = subprocess.run(
         ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-        cwd=ROOT, check=True, capture_output=True,
+        cwd=root, check=True, capture_output=True,
     ).stdout.decode().split("\0")
-    for name in filter(None, listed):
-        source = ROOT / name
-        if source.is_file():
-            target = destination / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, target)
+    return [name for name in listed if name and (root / name).is_file()]
+
+
+def applied_to(mutant: Mutant, root: Path = ROOT):
+    """The form (path, old, new) that applies under root, or None when none does.
+
+    A form applies where its old text occurs exactly once in its file; failing every
+    form's own file, in the one file of the tree (this catalogue aside) that holds a
+    form's old text exactly once.
+    """
+    def count(path, old):
+        source = root / path
+        return source.read_text(errors="replace").count(old) if source.is_file() else 0
+
+    for path, old, new in mutant.forms:
+        if count(path, old) == 1:
+            return path, old, new
+    names = [name for name in tree_files(root) if name != "tests/mutants.py"]
+    for _, old, new in mutant.forms:
+        holders = [name for name in names if count(name, old)]
+        if len(holders) == 1 and count(holders[0], old) == 1:
+            return holders[0], old, new
+    return None
+
+
+def scratch_copy(destination: Path) -> None:
+    """The working tree's tracked and untracked (not ignored) files, copied."""
+    for name in tree_files():
+        target = destination / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, target)
 
 
 def run(mutant: Mutant, tests, verbose: bool) -> tuple[str, str]:
@@ -790,13 +844,12 @@ def run(mutant: Mutant, tests, verbose: bool) -> tuple[str, str]:
     with tempfile.TemporaryDirectory(prefix="voi-mutant-") as folder:
         scratch = Path(folder)
         scratch_copy(scratch)
-        for path, old, new in mutant.forms:
-            source = scratch / path
-            if source.is_file() and source.read_text().count(old) == 1:
-                source.write_text(source.read_text().replace(old, new))
-                break
-        else:
+        target = applied_to(mutant, scratch)
+        if target is None:
             return "stale", ""
+        path, old, new = target
+        source = scratch / path
+        source.write_text(source.read_text().replace(old, new))
         env = {**os.environ, "PYTHONPATH": str(scratch)}
         # -n 0: in one process (pytest-xdist reports a stop at the first failure, -x, as
         # an interruption, exit 2, not as a failure)
@@ -815,6 +868,7 @@ def main(argv=None) -> int:
     parser.add_argument("names", nargs="*", help="mutants to run (default: all)")
     parser.add_argument("--tests", nargs="+", help="test files to run instead of each mutant's own")
     parser.add_argument("--list", action="store_true", help="list the mutants and exit")
+    parser.add_argument("--check", action="store_true", help="say where each mutant applies, run no tests")
     parser.add_argument("--verbose", action="store_true", help="show pytest's output")
     arguments = parser.parse_args(argv)
     if arguments.list:
@@ -822,6 +876,13 @@ def main(argv=None) -> int:
             paths = " or ".join(form[0] for form in mutant.forms)
             print(f"{mutant.name}: {mutant.bug} ({paths}; {' '.join(mutant.tests)})")
         return 0
+    if arguments.check:
+        worst = 0
+        for mutant in MUTANTS:
+            where = applied_to(mutant)
+            print(f"{'applies' if where else 'stale':8s} {mutant.name}  ({where[0] if where else '-'})")
+            worst = worst if where else 2
+        return worst
     known = {mutant.name: mutant for mutant in MUTANTS}
     unknown = [name for name in arguments.names if name not in known]
     if unknown:
