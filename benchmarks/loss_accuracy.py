@@ -1,4 +1,4 @@
-"""The accuracy of J* with losses (MODEL.md section 8): loss x theta x dimension, in one run.
+"""The accuracy of J* with losses (docs/model.md section 8): loss x theta x dimension, in one run.
 
     python benchmarks/loss_accuracy.py [--dims 1 2 3] [--trials 200] [--horizon 2000]
 

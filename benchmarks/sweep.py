@@ -30,7 +30,7 @@ Prints one table. Rows:
   on the same cluster, with the workers writing the Zarr store and with the coordinator
   writing it (then every cell's values pass through the coordinator); target: flat.
 
-* plan: a sweep of 100,000 cells (SPEC.md's template over the pole a and the noise w,
+* plan: a sweep of 100,000 cells (docs/sweep-file.md's template over the pole a and the noise w,
   100 x 10 = 1000 systems, x 100 theta values), target at most 10 s and 500 MB in the
   coordinator: the sweep file read and its 1000 systems expanded and validated
   (``load_spec`` with the default limits), the dataset template laid out as a Zarr
@@ -275,7 +275,7 @@ def measure_memory(cluster, client, folder: Path) -> list[tuple]:
 
 
 def plan_document(cells: int) -> dict:
-    """SPEC.md's template, a x w = 100 x 10 systems, and cells / 1000 theta values; tiny cells."""
+    """docs/sweep-file.md's template, a x w = 100 x 10 systems, and cells / 1000 theta values; tiny cells."""
     systems = 1000
     return {
         "name": "plan",

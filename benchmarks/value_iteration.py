@@ -11,7 +11,7 @@ tests/test_dense_references.py (exact cell masses, Richardson's extrapolation of
 of 0.2 and 0.1 sd). Then a 3-D system, against a refined 3-D solve. Times are medians
 of ``--repeat`` runs on one core; ratios are taken within the same run.
 
-With ``--four``, instead: 4-D plants (MODEL.md section 10). Isotropic plants against the
+With ``--four``, instead: 4-D plants (docs/model.md section 10). Isotropic plants against the
 radial reference of tests/references.py (rotated or not, stable and unstable), and the
 batch reactor (C = I) at theta = 0.1, with CPU seconds on one core and the tracemalloc
 peak of each solve.
@@ -20,7 +20,7 @@ With ``--against PATH`` (another checkout, e.g. /work/main), instead: the 3-D so
 tests/systems.py three_state at theta 0.5, 1, 2, timed in subprocesses of this tree and
 of PATH, alternated, medians of ``--repeat`` CPU times each.
 
-With ``--loss``, instead: a lossy solve against a lossless one (MODEL.md section 8) on
+With ``--loss``, instead: a lossy solve against a lossless one (docs/model.md section 8) on
 the paper's example at theta = 0.2, 1, 5 and the 3-D system at theta = 1, per loss
 given; the two alternate within each repeat, and the ratio is of their medians.
 """

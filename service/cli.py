@@ -1,4 +1,4 @@
-"""The ``voi-sweep`` command line (SPEC.md, "Command line").
+"""The ``voi-sweep`` command line (docs/service.md, "The command line").
 
 User errors (a bad sweep file, a refused grid, an unknown sweep id, an unreachable
 server, a missing or wrong token) print one line and exit with status 2; nothing prints

@@ -1,4 +1,4 @@
-"""The Python client of the voi-sweep API (SPEC.md, "Python client").
+"""The Python client of the voi-sweep API (docs/service.md, "The Python client").
 
     from service.client import Client
 

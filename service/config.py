@@ -1,4 +1,4 @@
-"""The service's configuration: one ``Settings`` read from the environment (SPEC.md).
+"""The service's configuration: one ``Settings`` read from the environment (docs/configuration.md).
 
 No other module reads the environment; the CLI's flags override these fields.
 

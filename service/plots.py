@@ -1,4 +1,4 @@
-"""The paper's four figures (MODEL.md section 7) and a fifth, drawn from a sweep's dataset.
+"""The paper's four figures (docs/model.md section 7) and a fifth, drawn from a sweep's dataset.
 
 ``KINDS`` names them:
 
@@ -38,7 +38,7 @@
     excess over J* of one law (by default the best law but VoI).
 
 ``channel``
-    For a sweep whose loops share a channel (``CHANNEL_KINDS``; MODEL.md section 9): each
+    For a sweep whose loops share a channel (``CHANNEL_KINDS``; docs/model.md section 9): each
     scheduler's simulated total regulation against the slot count m, with +-1 standard
     error bars and the lower bound for m slots; beside it the budget curve, the least
     total regulation at an average budget of R transmissions a step, with the bounds
@@ -1171,7 +1171,7 @@ def _annotate_cells(axes, mesh, xs, ys, grid, form: str) -> None:
 # --- the channel -------------------------------------------------------------------
 
 _SCHEDULER_STYLE = {
-    # (colour, marker, legend) of each channel scheduler (MODEL.md section 9)
+    # (colour, marker, legend) of each channel scheduler (docs/model.md section 9)
     "voi_index": ("C0", "o", "VoI index: the m largest VoI send"),
     "largest_error": ("C1", "s", "largest error: the m largest e'Me send"),
     "round_robin": ("C5", "^", "round robin: m loops in turn"),

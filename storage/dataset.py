@@ -1,4 +1,4 @@
-"""The dataset schema of SPEC.md ("The dataset"): names, dims, fill values, the template.
+"""The dataset schema of docs/dataset.md: names, dims, fill values, the template.
 
 One dataset holds a whole sweep. Its cells are (system, theta) pairs; everything a cell
 produces sits in variables whose first two dims are ``system`` and ``theta``. A cell not
@@ -52,7 +52,7 @@ drawn like a plant parameter (``ds.J_opt.sel(loss=0.1)``, REST ``?loss=0.1``, th
 
 The channel
 -----------
-A sweep whose systems share one channel (MODEL.md section 9) adds the coordinates
+A sweep whose systems share one channel (docs/model.md section 9) adds the coordinates
 ``budget`` (average transmissions a step), ``slots`` (the slot counts m) and
 ``channel_policy`` (the schedulers), the eight ``channel_*`` variables over them (and
 ``system``), and the scalar flag ``channel_done``. They are written together, once, by
@@ -200,7 +200,7 @@ def template(
     channel: Mapping[str, Sequence] | None = None,
     attrs: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
-    """The empty dataset of a sweep: every variable of SPEC.md at its fill value.
+    """The empty dataset of a sweep: every variable of docs/dataset.md at its fill value.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""The dataset's names: its dims, coordinates and variables (SPEC.md, "The dataset").
+"""The dataset's names: its dims, coordinates and variables (docs/dataset.md).
 
 A leaf module with no imports, so that both sides name the variables from one list:
 ``storage.dataset`` lays them out, ``workers.tasks`` fills them, and the sweep file keeps
@@ -101,7 +101,7 @@ CLOSED_LOOP = {
     "cl_rate": "closed-loop transmission rate",
 }
 
-# Many loops on one channel (MODEL.md section 9): variables over the channel's own dims.
+# Many loops on one channel (docs/model.md section 9): variables over the channel's own dims.
 CHANNEL_BUDGET = {
     "channel_theta": "theta*(R): the price at which the loops' VoI laws attempt R transmissions "
                      "a step in all",

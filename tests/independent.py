@@ -1,6 +1,6 @@
-"""References written from MODEL.md alone: nothing here imports the code under test.
+"""References written from docs/model.md alone: nothing here imports the code under test.
 
-``dense_reference`` solves the scheduling problem of MODEL.md section 3 as a dense,
+``dense_reference`` solves the scheduling problem of docs/model.md section 3 as a dense,
 cell-based MDP, for a diagonal A and a diagonal Xi: then the waiting transition is a
 product of one 1-D matrix per axis, so a fine 2-D grid costs two small matrix
 products per iteration (no 13 GB transition matrix). Each cell carries the exact
@@ -11,7 +11,7 @@ below the 1e-4 the solver claims.
 ``simulate`` is the plain time-domain Monte Carlo of the mismatch, with the cost split
 spelled out from the stage cost g(e, delta) = theta delta + (1 - delta) e'We.
 
-``riccati_gains`` iterates the Riccati recursions of MODEL.md section 2 (the code solves
+``riccati_gains`` iterates the Riccati recursions of docs/model.md section 2 (the code solves
 them with scipy), and ``loop_cost`` simulates the whole loop of section 1 with them.
 """
 from __future__ import annotations
@@ -127,7 +127,7 @@ def simulate(model, theta: float, send_rule, *, trials: int, horizon: int, seed:
              burn_in: int = 0, weight=None, observe=None, loss: float = 0.0) -> Simulated:
     """e[k+1] = (1 - delta gamma) A e + xi from e = 0; g = theta delta + (1 - delta gamma) e'We.
 
-    gamma = 1 but with probability ``loss`` (MODEL.md section 8; its coins from a stream
+    gamma = 1 but with probability ``loss`` (docs/model.md section 8; its coins from a stream
     of their own); ``rate`` counts attempts (delta). ``observe(e, delta)``, if given, is
     called at every measured step.
     """
@@ -182,7 +182,7 @@ def riccati_gains(plant, *, max_iter: int = 100_000, rtol: float = 1e-15) -> Gai
 
 def loop_cost(plant, gains: Gains, sends, *, delay: str, x, error, steps: int, burn_in: int = 0,
               rng=None) -> np.ndarray:
-    """The sum of x'Qx + u'Ru over ``steps`` steps (after ``burn_in``) of the loop of MODEL.md
+    """The sum of x'Qx + u'Ru over ``steps`` steps (after ``burn_in``) of the loop of docs/model.md
     section 1, per trial.
 
     Parameters
@@ -232,7 +232,7 @@ def _psd_factor(covariance: np.ndarray) -> np.ndarray:
 def dense_lossy_scalar(a: float, weight: float, std: float, theta: float, loss: float, *,
                        half_width_sd: float, width_sd: float, tol: float = 1e-12,
                        max_iter: int = 20_000) -> float:
-    """J* of the scalar lossy problem of MODEL.md section 8, as a dense cell MDP.
+    """J* of the scalar lossy problem of docs/model.md section 8, as a dense cell MDP.
 
     e[k+1] = (1 - delta gamma) a e + xi, xi ~ N(0, std^2), gamma ~ Bernoulli(1 - loss);
     stage cost theta delta + (1 - delta gamma) weight e^2. The Bellman operator is

@@ -1,7 +1,7 @@
-"""Independent references for the solver's claims, written from MODEL.md alone.
+"""Independent references for the solver's claims, written from docs/model.md alone.
 
 Nothing here imports the code under test except ``refined_J``, which re-solves on a
-finer or larger grid (the refinement check of MODEL.md section 4).
+finer or larger grid (the refinement check of docs/model.md section 4).
 """
 import math
 
@@ -34,7 +34,7 @@ def dense_scalar_reference(a, weight, std, theta, cells=2001, reach=12.0):
     """J* and VoI of e[k+1] = (1 - delta) a e + xi, xi ~ N(0, std^2), stage cost weight e^2.
 
     A dense, nearest-cell MDP on ``cells`` cells of |e| <= reach * std, written from
-    MODEL.md section 3 alone; mass that leaves the cells sends.
+    docs/model.md section 3 alone; mass that leaves the cells sends.
 
     Returns
     -------
@@ -92,7 +92,7 @@ def simulated_cost(model, theta, policy, *, trials, horizon, seed, burn_in=50, d
 
 
 def isotropic_plant(n, a, rotation=None, *, noise=1.0):
-    """The isotropic plant of MODEL.md section 10: A = a U (U orthogonal, the identity by
+    """The isotropic plant of docs/model.md section 10: A = a U (U orthogonal, the identity by
     default), B = C = Q = R = I, W = V = ``noise`` I. Its M and Xi are multiples of I."""
     from workers.model import Plant
 
@@ -103,7 +103,7 @@ def isotropic_plant(n, a, rotation=None, *, noise=1.0):
 
 
 def radial_J(n, a, weight, std, theta, *, cells=400, reach=None, tol=1e-12):
-    """J* of the isotropic problem (MODEL.md section 10) as a 1-D problem in r = |e|.
+    """J* of the isotropic problem (docs/model.md section 10) as a 1-D problem in r = |e|.
 
     The stage cost is ``weight`` r^2, xi ~ N(0, std^2 I_n), and |a r u + xi|^2 / std^2
     is noncentral chi-square with n degrees of freedom and noncentrality (a r / std)^2

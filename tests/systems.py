@@ -5,7 +5,7 @@ from workers.model import Plant, derive
 
 
 def paper_plant() -> Plant:
-    """MODEL.md section 7."""
+    """docs/model.md section 7."""
     return Plant(
         A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=np.eye(2),
         W=0.001 * np.eye(2), V=0.001 * np.eye(2), Q=np.eye(2), R=1,

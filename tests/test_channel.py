@@ -1,4 +1,4 @@
-"""Many loops on one channel (MODEL.md section 9): the budget solution, the bound, the schedulers."""
+"""Many loops on one channel (docs/model.md section 9): the budget solution, the bound, the schedulers."""
 import math
 
 import numpy as np

@@ -1,9 +1,9 @@
-"""The cost split of MODEL.md section 5 against a direct simulation written here.
+"""The cost split of docs/model.md section 5 against a direct simulation written here.
 
 J = theta * rate + regulation, with regulation the average of (1 - delta) e'We. The
 estimators build their cost from that split, so checking the sum against its parts
 proves nothing. Here each part is checked against ``independent.simulate``, which spells
-the stage cost out from MODEL.md alone, on random numbers of its own:
+the stage cost out from docs/model.md alone, on random numbers of its own:
 
 * ``evaluate``'s rate, regulation and cost, law by law;
 * ``closed_loop``'s rate and regulation, measured along e = xc - xs of the whole plant:
@@ -34,7 +34,7 @@ def quadratic_form(e, weight):
 
 
 def rules(model):
-    """Laws of MODEL.md section 5 as (policy for the code under test, the same law by hand)."""
+    """Laws of docs/model.md section 5 as (policy for the code under test, the same law by hand)."""
     A = model.plant.A
     return {
         "greedy": ("greedy", lambda e, theta: quadratic_form(e, model.M) >= theta),
@@ -93,7 +93,7 @@ def test_closed_loop_rate_and_regulation_equal_a_direct_simulation(loops_and_dir
 
 
 def test_closed_loop_lqg_is_base_plus_the_direct_regulation(paper, loops_and_direct):
-    """Psi = lqg + theta * rate = base + theta * rate + regulation (MODEL.md section 2).
+    """Psi = lqg + theta * rate = base + theta * rate + regulation (docs/model.md section 2).
 
     Measured: z = -1.4 (one-step) and -0.75 (none)."""
     delay, loops, direct = loops_and_direct

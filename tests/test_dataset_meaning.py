@@ -1,4 +1,4 @@
-"""A stored sweep's numbers mean what SPEC.md's dataset table says, checked from outside.
+"""A stored sweep's numbers mean what docs/dataset.md's table says, checked from outside.
 
 A tiny sweep runs through the units of work a Dask worker runs (``system_task``,
 ``cells_task``) into a real Zarr store, as ``tests/test_sweep.py`` shows the cluster
@@ -6,7 +6,7 @@ does bit for bit. Then:
 
 * ``base`` is recomputed from the stored plant with scipy's Riccati solvers, and
   ``Psi_opt`` must be that base plus ``J_opt``;
-* ``cl_psi`` must be base + the law's cost within their standard errors (MODEL.md 6);
+* ``cl_psi`` must be base + the law's cost within their standard errors (docs/model.md section 6);
 * ``cl_psi_se`` must behave as a standard error: four times the trials, half the size.
 """
 import math
@@ -66,7 +66,7 @@ def sweeps(tmp_path_factory):
 
 
 def base_from_the_matrices(A, B, C, W, V, Q, R) -> float:
-    """tr(SW) + tr(M P_post) + tr(Sigma W), each matrix from its definition (MODEL.md 2)."""
+    """tr(SW) + tr(M P_post) + tr(Sigma W), each matrix from its definition (docs/model.md section 2)."""
     S = scipy.linalg.solve_discrete_are(A, B, Q, R)
     G = R + B.T @ S @ B
     L = np.linalg.solve(G, B.T @ S @ A)

@@ -1,7 +1,7 @@
 """J*, its bracket, h and the law against dense references that share no code with the solver.
 
 The references (``independent.dense_reference``) are cell-based MDPs written from
-MODEL.md section 3, with exact Gaussian cell masses and h constant on cells: a
+docs/model.md section 3, with exact Gaussian cell masses and h constant on cells: a
 different discretization from the solver's (trapezoid convolution, cubic spline). Their
 error falls as the cell width squared (measured: halving the width cuts it by 3.99-4.3),
 so Richardson's extrapolation of two widths is the reference J. Plants with a diagonal A

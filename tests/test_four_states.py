@@ -1,4 +1,4 @@
-"""Four-state plants (MODEL.md section 10): the block-coordinate solver against the exact
+"""Four-state plants (docs/model.md section 10): the block-coordinate solver against the exact
 radial reference of an isotropic plant, the batch reactor, the grid rules and the
 refusals beyond four dimensions."""
 import dataclasses

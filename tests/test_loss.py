@@ -1,4 +1,4 @@
-"""A lossy link (MODEL.md section 8): the problem's refusals, value iteration with losses
+"""A lossy link (docs/model.md section 8): the problem's refusals, value iteration with losses
 against independent references, and the Monte Carlo laws on the lossy link."""
 import math
 
@@ -182,7 +182,7 @@ def test_lossy_J_is_above_the_lossless_J_at_theta_over_1_minus_loss(paper, loss,
 
 
 def test_with_losses_the_law_sends_near_the_null_direction_of_M(paper):
-    """eta_low can be 0 (MODEL.md section 8): the no-send region is bounded along M's null
+    """eta_low can be 0 (docs/model.md section 8): the no-send region is bounded along M's null
     direction, which the lossless law never sends along."""
     lossless, lossy = solve(paper, 0.2), solve(paper, 0.2, loss=0.1)
     assert lossless.eta_low > 0.5 * lossless.J
@@ -382,7 +382,7 @@ def test_voi_lossless_takes_only_the_lossless_solution_at_theta_over_1_minus_los
 
 @pytest.mark.slow
 def test_ignoring_the_loss_costs_many_standard_errors_above_J(paper):
-    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.84% above J* (MODEL.md
+    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.84% above J* (docs/model.md
     section 8 says 0.2-5.9% over its range)."""
     problem = Problem(paper, 0.2, loss=0.1)
     lossy, lossless = solve(problem), solve(problem.lossless())

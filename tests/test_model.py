@@ -1,8 +1,8 @@
-"""Plant validation and the derived matrices of MODEL.md section 2.
+"""Plant validation and the derived matrices of docs/model.md section 2.
 
 The derived matrices are checked by what they mean, not by their formulas: S, L,
 P_prior and K against the Riccati recursions iterated to their fixed points, M and
-Sigma as the cost of a mismatch left unsent in the loop of MODEL.md section 1, and base
+Sigma as the cost of a mismatch left unsent in the loop of docs/model.md section 1, and base
 as the average cost of the loop that always sends (``independent.loop_cost``).
 """
 import math
@@ -159,7 +159,7 @@ def test_a_mismatch_left_unsent_for_one_step_costs_the_loop_its_stage_weight(nam
 
 @pytest.mark.parametrize("delay", DELAYS)
 def test_the_loop_that_always_sends_costs_base_and_sending_every_second_step_tr_W_Xi_over_2_more(delay):
-    """Psi = base + J (MODEL.md section 2): a loop that sends every step has no regulation
+    """Psi = base + J (docs/model.md section 2): a loop that sends every step has no regulation
     cost, so its average x'Qx + u'Ru is base, for each delay. Sending every second step,
     each step without a send sees e = xi ~ N(0, Xi): tr(W Xi) / 2 more, measured on the
     same random numbers.

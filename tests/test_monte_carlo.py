@@ -1,4 +1,4 @@
-"""The Monte Carlo estimators against the claims of MODEL.md sections 5 and 6.
+"""The Monte Carlo estimators against the claims of docs/model.md sections 5 and 6.
 
 Each estimator is checked against another that shares none of its code path: the
 renewal curves against the time domain, the exact periodic cost against its
@@ -21,7 +21,7 @@ from workers.monte_carlo import best_costs, closed_loop, closed_loops, curves, e
 
 
 def paper_plant() -> Plant:
-    """MODEL.md section 7."""
+    """docs/model.md section 7."""
     return Plant(
         A=[[1.3, 0], [0, -1.1]], B=[[0.1], [0.1]], C=np.eye(2),
         W=0.001 * np.eye(2), V=0.001 * np.eye(2), Q=np.eye(2), R=1,
@@ -186,7 +186,7 @@ def test_greedy_uses_the_weight_of_the_delay(paper):
 
 
 def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
-    """Each family compares the score MODEL.md section 5 names with eta, nothing else."""
+    """Each family compares the score docs/model.md section 5 names with eta, nothing else."""
     for family, eta, score in [
         ("quadratic", 0.5, lambda e: _kernels.quadratic(e.T, paper.M)),
         ("norm_Ae", 0.12, lambda e: _kernels.norm(_kernels.apply(paper.plant.A, e.T))),
@@ -226,7 +226,7 @@ def test_voi_monte_carlo_equals_value_iteration_J(paper, paper_voi):
 
 
 def test_best_quadratic_threshold_costs_more_than_voi(paper, paper_voi):
-    """MODEL.md section 4: the VoI law is not a level set of e'Me, at a measurable cost."""
+    """docs/model.md section 4: the VoI law is not a level set of e'Me, at a measurable cost."""
     result = curves(paper, [1.0], ("quadratic",), seed=13, target_rse=5e-4)
     f, t = 0, 0
     k = result.best[f, t]

@@ -1,4 +1,4 @@
-"""Singular Xi (MODEL.md section 4): solved on the reachable subspace, smoothed along the
+"""Singular Xi (docs/model.md section 4): solved on the reachable subspace, smoothed along the
 noise only, and checked against refinement, a dense reference and a simulation."""
 import math
 

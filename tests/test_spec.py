@@ -646,7 +646,7 @@ def test_values_an_expression_cannot_take_are_refused(text, values, reason):
 
 
 def pole_template(**overrides) -> dict:
-    """The SPEC.md template: the paper's plant with its unstable pole a and noise w swept."""
+    """The docs/sweep-file.md template: the paper's plant with its unstable pole a and noise w swept."""
     template = {"label": "pole", "A": [["a", 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": "I",
                 "W": "w * I", "V": "0.001 * I", "Q": "I", "R": [[1]],
                 "parameters": {"a": {"start": 1.0, "stop": 1.5, "num": 11}, "w": [1e-4, 1e-3]}}

@@ -1,6 +1,6 @@
-"""The value-iteration solver against the claims of MODEL.md sections 3-4.
+"""The value-iteration solver against the claims of docs/model.md sections 3-4.
 
-The Monte Carlo and dense reference solvers here are written from MODEL.md alone,
+The Monte Carlo and dense reference solvers here are written from docs/model.md alone,
 independent of the code under test.
 """
 import math
@@ -301,7 +301,7 @@ def test_a_narrow_no_send_region_sets_the_spacing_from_its_inradius(paper):
 
 
 def test_paper_law_is_not_a_quadratic_threshold(paper_solutions):
-    """MODEL.md section 4: the VoI law is not a level set of e'Me for the paper's example."""
+    """docs/model.md section 4: the VoI law is not a level set of e'Me for the paper's example."""
     solution = paper_solutions[1.0]
     assert solution.eta_low < 0.95 * solution.eta_high
 

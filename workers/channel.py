@@ -1,4 +1,4 @@
-"""Many loops on one channel: the budget solution, its bound and the schedulers (MODEL.md section 9).
+"""Many loops on one channel: the budget solution, its bound and the schedulers (docs/model.md section 9).
 
 N independent loops share one channel. Loop i solves its own scheduling problem at a
 common price theta; J_i*(theta) is concave and its derivative is the VoI law's stationary
@@ -73,7 +73,7 @@ __all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution",
            "always_send_regulation", "channel_values", "extended_voi", "schedules"]
 
 SCHEDULERS = ("voi_index", "largest_error", "round_robin")
-"""The channel schedulers of MODEL.md section 9, in their declared order."""
+"""The channel schedulers of docs/model.md section 9, in their declared order."""
 
 RATE_TOL = 1e-8
 """The root finding stops when the rates at theta sum to R within this."""
@@ -437,7 +437,7 @@ def _simulate(problems, bounds, configurations, root, block, horizon):
 
 def channel_values(problems, *, budgets, slots, policies, trials, horizon, seed,
                    solver_options) -> dict[str, np.ndarray]:
-    """Every channel variable of a sweep (SPEC.md: the ``channel_*`` variables).
+    """Every channel variable of a sweep (docs/dataset.md: the ``channel_*`` variables).
 
     Parameters
     ----------

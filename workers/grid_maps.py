@@ -1,5 +1,5 @@
 """The linear maps of the value-iteration grid that do not depend on the plant's size:
-cubic B-spline interpolation, and the four-state maps of MODEL.md section 10.
+cubic B-spline interpolation, and the four-state maps of docs/model.md section 10.
 
 In 4-D a general cubic interpolation at Ae needs 4^4 = 256 weights a node. In
 coordinates where A is block diagonal (``real_block_form``: its real eigenvectors, and
@@ -178,7 +178,7 @@ def _eigen_basis(A: np.ndarray):
 
 def triangular_form(A: np.ndarray, Xi: np.ndarray, rank: int, gramian: np.ndarray):
     """Coordinates e = T z in which A is block lower triangular and xi, of rank r < d,
-    lives on the first r axes, white there: for a singular Xi (MODEL.md section 4).
+    lives on the first r axes, white there: for a singular Xi (docs/model.md section 4).
 
     From the eigenvector basis S of ``_eigen_basis`` (A block diagonal, xi correlated
     and singular), e = S L z with L unit lower triangular from xi's covariance

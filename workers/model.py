@@ -1,4 +1,4 @@
-"""The plant and the matrices derived from it once per system (MODEL.md sections 1-2).
+"""The plant and the matrices derived from it once per system (docs/model.md sections 1-2).
 
 ``Plant`` validates its matrices when it is built; ``derive`` turns a valid plant into a
 ``Model`` carrying every matrix the scheduling problem needs.
@@ -32,10 +32,10 @@ __all__ = [
 ]
 
 PLANT_MATRICES = ("A", "B", "C", "W", "V", "Q", "R")
-"""The matrices of a ``Plant`` (MODEL.md section 1), in the sweep file's order."""
+"""The matrices of a ``Plant`` (docs/model.md section 1), in the sweep file's order."""
 
 DERIVED_MATRICES = ("S", "L", "Sigma", "M", "P_prior", "P_post", "K", "Xi")
-"""The matrices ``derive`` adds in a ``Model`` (MODEL.md section 2)."""
+"""The matrices ``derive`` adds in a ``Model`` (docs/model.md section 2)."""
 
 MATRICES = PLANT_MATRICES + DERIVED_MATRICES
 """Every matrix a sweep stores per system."""
@@ -163,7 +163,7 @@ def _psd_sqrt(array: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Plant:
-    """The networked control loop of MODEL.md section 1.
+    """The networked control loop of docs/model.md section 1.
 
     x[k+1] = A x[k] + B u[k] + w[k],  w ~ N(0, W);  y[k] = C x[k] + v[k],  v ~ N(0, V),
     with stage cost x'Qx + u'Ru.
@@ -246,7 +246,7 @@ class Plant:
 
 @dataclass(frozen=True)
 class Model:
-    """Every matrix of MODEL.md section 2, derived once per plant.
+    """Every matrix of docs/model.md section 2, derived once per plant.
 
     Attributes
     ----------

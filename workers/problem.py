@@ -1,7 +1,7 @@
 """The scheduling problem one cell solves: the derived model, theta, the delay and the loss.
 
 ``Problem`` is validated once, when it is built; value iteration and every Monte Carlo
-estimator take it (MODEL.md sections 3 and 8). A lossy link drops each transmission
+estimator take it (docs/model.md sections 3 and 8). A lossy link drops each transmission
 independently with probability ``loss`` and acknowledges at once, so the effective
 reset is delta * gamma with gamma ~ Bernoulli(1 - loss):
 
@@ -27,7 +27,7 @@ __all__ = ["Problem", "CriticalLossError", "check_theta", "check_loss", "problem
 
 
 class CriticalLossError(WorkersError):
-    """loss * rho(A)^2 >= 1: no schedule has a finite cost (MODEL.md section 8)."""
+    """loss * rho(A)^2 >= 1: no schedule has a finite cost (docs/model.md section 8)."""
 
 
 def check_theta(theta) -> float:

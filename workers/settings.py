@@ -8,7 +8,7 @@ knows the sweep file's form (no pydantic): the numerics' side of the arrow.
 
 ``problem`` gives the ``Problem`` of a (system, theta) cell, with the system's loss;
 ``solver_options`` the arguments of ``workers.value_iteration.solve``. A sweep whose
-loops share one channel (MODEL.md section 9) carries its ``Channel``.
+loops share one channel (docs/model.md section 9) carries its ``Channel``.
 
 The stored grid
 ---------------
@@ -40,7 +40,7 @@ SOLVED_IN_CELLS = ("voi", "voi_lossless")
 
 @dataclass(frozen=True)
 class Channel:
-    """The channel the sweep's loops share, resolved (MODEL.md section 9).
+    """The channel the sweep's loops share, resolved (docs/model.md section 9).
 
     Attributes
     ----------

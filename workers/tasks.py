@@ -231,7 +231,7 @@ def _attempted(settings: Settings, compute) -> tuple[dict | None, str | None]:
 
 
 def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelOutcome:
-    """The channel the sweep's loops share (MODEL.md section 9): ``workers.channel.channel_values``
+    """The channel the sweep's loops share (docs/model.md section 9): ``workers.channel.channel_values``
     on every system's ``Problem``.
 
     Parameters

@@ -1,4 +1,4 @@
-"""The expression language of system templates (SPEC.md, "The sweep file").
+"""The expression language of system templates (docs/sweep-file.md).
 
 A template's matrix entries, or whole matrices, may be small expressions over the
 template's parameters::

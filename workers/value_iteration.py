@@ -1,4 +1,4 @@
-"""Relative value iteration for the average-cost scheduling problem (MODEL.md sections 3-4).
+"""Relative value iteration for the average-cost scheduling problem (docs/model.md sections 3-4).
 
 The Bellman operator is
 
@@ -30,7 +30,7 @@ along range(Xi), whitened, and the other d - r axes along a complement, scaled b
 spread that A carries into them (the d-step reachability Gramian); the convolution
 smooths the first r axes only, and E h(Ae + xi) is still a spline of it at Ae.
 
-Four dimensions (MODEL.md section 10; d in BLOCK_DIMS). z are
+Four dimensions (docs/model.md section 10; d in BLOCK_DIMS). z are
 block coordinates instead (``grid_maps.real_block_form``): A_white is block diagonal, so
 the spline at Az is a product of 1-D and 2-D maps (``grid_maps.BlockInterpolation``: 4
 or 16 weights a node per block, not 256). Where xi is correlated across the blocks, the
@@ -86,7 +86,7 @@ times finer at this spacing where the no-send region's inradius is above 1 sd
 
 RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. Where the region
-spans few nodes the kink, not the noise, sets the error (MODEL.md section 4); with the
+spans few nodes the kink, not the noise, sets the error (docs/model.md section 4); with the
 correction, at this many nodes J* is within 6e-5 of a grid 4 to 5 times finer down to
 an inradius of 0.2 standard deviations (measured as above). In 3-D (the normal's kink
 shares) the rotated isotropic plants a = 1.2, theta = 3 and a = 1.1, theta = 1 were 1.0e-3
@@ -192,7 +192,7 @@ def dimension_refusal(reachable_dim: int, n: int) -> str | None:
         return None
     return (f"its estimation error moves in {reachable_dim} dimensions (n = {n}); value iteration "
             f"supports at most {MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
-            f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (MODEL.md section 10)")
+            f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (docs/model.md section 10)")
 
 
 @dataclass(frozen=True)
@@ -249,7 +249,7 @@ class Solution:
     wanted_spacing : tuple of float
         The spacing per axis of z that the rules asked for (in the units of ``spacing``).
     loss : float
-        The drop probability of the link (MODEL.md section 8); theta is paid per attempt.
+        The drop probability of the link (docs/model.md section 8); theta is paid per attempt.
     rate : float
         The stationary attempt rate of the computed law (sends, and every step outside
         the box), from the same stationary pass as ``edge_mass``.
@@ -325,7 +325,7 @@ class Solution:
         inside = self._operator.inside(mesh)
         Eh = np.where(inside, self.expected_h(mesh), np.nan)
         quad = self._operator.coordinates.quadratic(mesh)
-        # h = min(N - J, theta - loss J + loss N) with N = e'We + E h(Ae + xi) (MODEL.md
+        # h = min(N - J, theta - loss J + loss N) with N = e'We + E h(Ae + xi) (docs/model.md
         # section 8): flat at theta on the send region without losses.
         waiting = quad + Eh - self.J
         outside = self.theta if not self.loss else self._tail_constant + self._operator.tail_at(mesh)
@@ -531,7 +531,7 @@ class _Coordinates:
         self.correlated = bool(np.abs(off_diagonal).max() > 1e-12)
         self.weight_white = self.T.T @ self.weight @ self.T
         self.weight_white = (self.weight_white + self.weight_white.T) / 2
-        # Beyond the box h = const + z'Hz (MODEL.md section 8); R is A-invariant, so H
+        # Beyond the box h = const + z'Hz (docs/model.md section 8); R is A-invariant, so H
         # solved on R is H restricted to it. None without losses (h is constant there).
         self.loss = float(loss)
         self.tail_white = None
@@ -658,7 +658,7 @@ class _Operator:
             self.tail_moved = np.einsum("iq,ij,jq->q", moved, self.tail, moved).reshape(self.shape) \
                 + self.tail_noise
         self.center = tuple(k // 2 for k in self.shape)
-        # h(-z) = h(z) (MODEL.md section 4), and the grids are symmetric: the node of flat
+        # h(-z) = h(z) (docs/model.md section 4), and the grids are symmetric: the node of flat
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
@@ -999,7 +999,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     one with the span at 3.5e-3 for 1000; at theta 0.1 VoI's range grew tenfold every
     three iterations.
 
-    With losses (MODEL.md section 8) the send branch is the mixture theta + (1 - loss)
+    With losses (docs/model.md section 8) the send branch is the mixture theta + (1 - loss)
     E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
     tail h = h_out + z'Hz beyond the box, whose quadratic part H is exact there.
 

@@ -1,4 +1,4 @@
-"""The sweep file (SPEC.md, "The sweep file"), the front process's: read, validated, limited.
+"""The sweep file (docs/sweep-file.md), the front process's: read, validated, limited.
 
 One module per job:
 

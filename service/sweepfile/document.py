@@ -1,4 +1,4 @@
-"""The sweep file of SPEC.md ("The sweep file"): its document model and its rules.
+"""The sweep file of docs/sweep-file.md: its document model and its rules.
 
 ``load_spec`` turns a path, a mapping or JSON text into a ``SweepSpec`` or raises one
 ``SpecError`` that lists every fault, each named by its place in the document
@@ -833,7 +833,7 @@ def _positive_budgets(values: list[float]) -> list[float]:
 
 
 class ChannelSpec(_Section):
-    """One channel shared by every system of the sweep (MODEL.md section 9).
+    """One channel shared by every system of the sweep (docs/model.md section 9).
 
     ``budgets`` are average transmissions a step over all loops, ``slots`` the slot
     counts m (at most m loops send each step); both strictly increasing. ``policies``
@@ -877,7 +877,7 @@ _ENTRY = TypeAdapter(SystemEntry)
 
 
 class SweepSpec(_Section):
-    """The sweep file of SPEC.md, validated.
+    """The sweep file of docs/sweep-file.md, validated.
 
     Building one (``SweepSpec.model_validate`` or ``load_spec``) checks every rule:
     each system passes ``Plant``, labels are unique, theta values are finite, > 0 and

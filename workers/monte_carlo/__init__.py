@@ -1,4 +1,4 @@
-"""Monte Carlo evaluation of scheduling laws (MODEL.md sections 5 and 6).
+"""Monte Carlo evaluation of scheduling laws (docs/model.md sections 5 and 6).
 
 The public face of a package of one job per module:
 

@@ -46,7 +46,7 @@ def psd_sqrt(matrix: np.ndarray) -> np.ndarray:
 
 
 def score(family: str, e: np.ndarray, quadratic_form: np.ndarray, moved: np.ndarray) -> np.ndarray:
-    """What a threshold family compares with eta (MODEL.md section 5), shape (B,).
+    """What a threshold family compares with eta (docs/model.md section 5), shape (B,).
 
     Parameters
     ----------

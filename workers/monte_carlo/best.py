@@ -6,7 +6,7 @@ no selection bias. Two estimators (``ESTIMATORS``):
 
 ``"renewal"`` (the default)
     Unbiased. Each send restarts e at xi, so every law runs in independent cycles and
-    J = (theta + E R) / E tau (MODEL.md section 6), whatever its send region: cycles
+    J = (theta + E R) / E tau (docs/model.md section 6), whatever its send region: cycles
     are simulated from e = xi until the law sends. Each estimate runs whole cycles
     until they add up to ``RENEWAL_STEPS * trials * horizon`` steps, so its standard
     error is below that of the time-domain protocol at the same ``trials`` and

@@ -1,4 +1,4 @@
-"""The policy grammar: the named laws of MODEL.md section 5 and how a spec is read.
+"""The policy grammar: the named laws of docs/model.md section 5 and how a spec is read.
 
 A policy is given as one of
 
@@ -11,7 +11,7 @@ A policy is given as one of
   ``solution.policy(e)`` is True (VoI(e) >= 0; outside its grid it sends);
 * ``("voi_lossless", solution)``: on a lossy link, the VoI law of the lossless link at
   theta / (1 - loss), ``solution = solve(problem.lossless())``, run with the drops. Its
-  excess over J* is what ignoring the loss costs (MODEL.md section 8);
+  excess over J* is what ignoring the loss costs (docs/model.md section 8);
 * any callable ``f(e)`` taking e of shape (B, n) and returning a bool array of shape
   (B,): send where True.
 
@@ -38,11 +38,11 @@ SEARCHED = FAMILIES + ("periodic",)
 """The laws whose parameter comes from a search curve."""
 
 POLICIES = ("voi", "quadratic", "greedy", "norm_Ae", "norm_e", "periodic")
-"""The named laws of MODEL.md section 5: those a sweep runs when its file names none."""
+"""The named laws of docs/model.md section 5: those a sweep runs when its file names none."""
 
 LAWS = POLICIES + ("voi_lossless",)
 """Every named law, each of which a sweep file may ask for: ``POLICIES`` and
-``voi_lossless`` (MODEL.md section 8). voi_lossless is not a default: on a lossless link
+``voi_lossless`` (docs/model.md section 8). voi_lossless is not a default: on a lossless link
 it is the voi law itself; ask for it to measure what ignoring a loss costs."""
 
 

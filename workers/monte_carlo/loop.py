@@ -1,4 +1,4 @@
-"""The whole plant in closed loop (MODEL.md section 1), to check Psi = base + J end to end."""
+"""The whole plant in closed loop (docs/model.md section 1), to check Psi = base + J end to end."""
 from __future__ import annotations
 
 import math
@@ -88,7 +88,7 @@ def closed_loop(
     loss: float | None = None,
     burn_in: int | None = None,
 ) -> ClosedLoop:
-    """Simulate the networked loop of MODEL.md section 1 under a scheduling law.
+    """Simulate the networked loop of docs/model.md section 1 under a scheduling law.
 
     Per step k: the scheduler sees e = xc - xs and decides delta; u = -L xc (with the
     one-step delay) or u = -L xc+ with xc+ = xs if delta else xc (delay "none"); the

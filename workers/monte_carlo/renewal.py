@@ -2,11 +2,11 @@
 
 Each transmission restarts e at xi, so the law "send when s(e) >= eta" runs in cycles:
 J(eta) = (theta + E R(eta)) / E tau(eta), where tau is the cycle's length and R the
-waiting cost gathered within it (MODEL.md section 6). Neither depends on theta, and
+waiting cost gathered within it (docs/model.md section 6). Neither depends on theta, and
 tau is the first passage of the running maximum of s over eta: one batch of
 excursions (e from xi, never sending) gives every eta, every theta and every family.
 
-On a lossy link (MODEL.md section 8) a cycle ends at a delivered attempt; a lost one
+On a lossy link (docs/model.md section 8) a cycle ends at a delivered attempt; a lost one
 leaves e to move on as if it had waited, so the excursion is the same path, and the
 law attempts at every step its score is at or above eta. The loss coins are
 integrated out: given the path, the m-th attempt ends the cycle with probability

@@ -1,4 +1,4 @@
-"""Random streams: every task's numbers derive from the sweep's seed (MODEL.md section 6).
+"""Random streams: every task's numbers derive from the sweep's seed (docs/model.md section 6).
 
 Every stream is a child ``SeedSequence(entropy, spawn_key=seed's spawn_key + (purpose,
 index...))``. The purposes below are the first entry under the caller's own key, so two
