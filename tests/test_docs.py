@@ -1,0 +1,188 @@
+"""The README and the docs site, checked against the tree and the code they describe.
+
+* ``mkdocs build --strict`` builds docs/ (a broken link or anchor fails it);
+* no tracked file points outside the repository, and every ``.md`` file a tracked file
+  names exists in the tree; every "docs/model.md section N" names one of its sections;
+* the README's commands are the ones that work: the two commands first, the test command
+  the one ``.ci/run`` runs, every ``voi-sweep`` line parsed by the CLI's own parser (and
+  every flag of the docs' synopses known to it), and its library example executed.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from service.cli import build_parser
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+PAGES = sorted((ROOT / "docs").glob("*.md"))
+
+INSTALL_AND_RUN = ("python3 -m venv .venv && . .venv/bin/activate && pip install -e . && "
+                   "voi-sweep run examples/paper.json")
+INSTALL_AND_TEST = ("python3 -m venv .venv && . .venv/bin/activate && pip install -e '.[test]' && "
+                    "python -m pytest")
+OUTSIDE = "../" + "shared"  # spelled apart, so that this file does not name it
+MD_NAME = re.compile(r"(?<![\w./-])([\w./-]*[\w-]\.md)\b")
+MODEL_SECTION = re.compile(r"docs/model\.md\s+sections?\s+(\d+)(?:\s*(?:-|and|to)\s*(\d+))?")
+
+
+def tracked_files() -> list[Path]:
+    """The tree's text files: tracked, or new and not ignored (every file but the
+    build's and the environment's when git is absent)."""
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+                                cwd=ROOT, capture_output=True, check=True).stdout.decode().split("\0")
+        paths = [ROOT / name for name in listed if name]
+    except (OSError, subprocess.CalledProcessError):
+        skip = {".git", ".venv", "site", "__pycache__", ".pytest_cache", "voi_sweep.egg-info"}
+        paths = [path for path in ROOT.rglob("*") if not skip & set(path.relative_to(ROOT).parts)]
+    texts = []
+    for path in paths:
+        if path.is_file():
+            try:
+                path.read_text()
+            except UnicodeDecodeError:
+                continue
+            texts.append(path)
+    return texts
+
+
+def code_blocks(text: str, language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", text, flags=re.S)
+
+
+def command_lines(text: str) -> list[str]:
+    """Every line of a page's code (fenced blocks, and lines indented by four spaces or
+    more) that runs ``voi-sweep``, continuation lines joined."""
+    code, fenced = [], False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif fenced or line.startswith("    "):
+            code.append(line)
+    lines = []
+    for line in re.sub(r"\\\n\s*", " ", "\n".join(code)).splitlines():
+        stripped = line.strip()
+        if re.match(r"^(\S+=\S+\s+)*voi-sweep\s", stripped) or "&& voi-sweep " in stripped:
+            lines.append(stripped)
+    return lines
+
+
+def voi_sweep_arguments(line: str) -> list[str]:
+    """The arguments after ``voi-sweep`` on a shell line, comments dropped, up to the
+    first operator."""
+    words = shlex.split(line, comments=True)
+    start = len(words) - 1 - words[::-1].index("voi-sweep")
+    arguments = []
+    for word in words[start + 1:]:
+        if word in {"&&", "||", "|", ";", "&"}:
+            break
+        arguments.append(word)
+    return arguments
+
+
+def parse(arguments: list[str]) -> argparse.Namespace:
+    """The CLI's parser on ``arguments``; its complaint as the failure, not an exit."""
+    errors = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(errors):
+            return build_parser().parse_args(arguments)
+    except SystemExit:
+        pytest.fail(f"voi-sweep {' '.join(arguments)}: {errors.getvalue().strip()}")
+
+
+def subcommand_options() -> dict[str, set[str]]:
+    parser = build_parser()
+    (commands,) = [action for action in parser._actions if isinstance(action, argparse._SubParsersAction)]
+    return {name: {option for action in sub._actions for option in action.option_strings}
+            for name, sub in commands.choices.items()}
+
+
+def test_mkdocs_builds_the_docs_strictly(tmp_path):
+    """A broken link, a missing anchor or a page left out of the nav fails the build."""
+    built = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT, capture_output=True, text=True, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert built.returncode == 0, built.stdout + built.stderr
+    assert (tmp_path / "site" / "model" / "index.html").is_file()
+
+
+def test_no_tracked_file_points_outside_the_repository():
+    named = [str(path.relative_to(ROOT)) for path in tracked_files() if OUTSIDE in path.read_text()]
+    assert named == []
+
+
+def test_every_md_file_a_tracked_file_names_exists():
+    """A name resolves from the root or from the naming file's folder (a link in docs/);
+    mkdocs.yml's nav names pages of docs/."""
+    tree = {path.relative_to(ROOT).as_posix() for path in tracked_files()}
+    missing = []
+    for path in tracked_files():
+        here = Path("docs") if path.name == "mkdocs.yml" else path.parent.relative_to(ROOT)
+        for name in MD_NAME.findall(path.read_text()):
+            candidates = {Path(name).as_posix(), os.path.normpath(here / name)}
+            if not candidates & tree:
+                missing.append(f"{path.relative_to(ROOT)}: {name}")
+    assert missing == []
+
+
+def test_model_sections_cited_in_the_tree_are_headings_of_docs_model():
+    headings = {int(number) for number in
+                re.findall(r"^## (\d+)\. ", (ROOT / "docs/model.md").read_text(), flags=re.M)}
+    assert headings == set(range(1, 13))
+    cited = {}
+    for path in tracked_files():
+        for first, last in MODEL_SECTION.findall(path.read_text()):
+            for number in range(int(first), int(last or first) + 1):
+                cited.setdefault(number, str(path.relative_to(ROOT)))
+    assert cited, "no file cites docs/model.md by section"
+    assert {number: where for number, where in cited.items() if number not in headings} == {}
+
+
+def test_the_readme_has_the_two_commands_first_and_ci_runs_its_test_command():
+    first_code = [line.strip() for line in README.splitlines() if line.startswith("    ")][:2]
+    assert first_code == [INSTALL_AND_RUN, INSTALL_AND_TEST]
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "pip install -e '.[test]'" in ci and re.search(r"^python -m pytest$", ci, flags=re.M)
+    assert "python3 -m venv .venv" in ci and ". .venv/bin/activate" in ci
+
+
+def test_every_voi_sweep_line_of_the_readme_and_the_docs_parses_with_the_cli():
+    lines = {page.name: command_lines(page.read_text()) for page in PAGES}
+    lines["README.md"] = command_lines(README)
+    assert len(lines["README.md"]) >= 7
+    options = subcommand_options()
+    for where, found in lines.items():
+        for line in found:
+            arguments = voi_sweep_arguments(line)
+            if any("[" in word for word in arguments):
+                # a synopsis: each flag it shows is one its subcommand takes
+                unknown = [flag for flag in re.findall(r"--[a-z-]+", line)
+                           if flag not in options[arguments[0]]]
+                assert unknown == [], f"{where}: {line}"
+                continue
+            namespace = parse(arguments)
+            spec = getattr(namespace, "spec", None)
+            if spec is not None and spec != "SPEC.json":
+                assert (ROOT / spec).is_file(), f"{where}: {line}"
+
+
+def test_the_readmes_python_blocks_compile_and_its_library_example_runs(capsys):
+    blocks = code_blocks(README, "python")
+    for block in blocks:
+        compile(block, "README.md", "exec")
+    (library,) = [block for block in blocks if "workers.value_iteration" in block]
+    exec(compile(library, "README.md", "exec"), {"__name__": "readme"})
+    printed = capsys.readouterr().out.split()
+    J = float(printed[0])
+    assert 0.33 < J < 0.334  # J* of the paper's example at theta = 1 (docs/accuracy.md)
