@@ -186,3 +186,111 @@ def test_the_readmes_python_blocks_compile_and_its_library_example_runs(capsys):
     printed = capsys.readouterr().out.split()
     J = float(printed[0])
     assert 0.33 < J < 0.334  # J* of the paper's example at theta = 1 (docs/accuracy.md)
+
+
+USER_PAGES = [ROOT / "README.md", ROOT / "CHANGELOG.md", *PAGES]
+INTERNAL = ("farm-" + "bench", "previous " + "main", "previous " + "stop", "this " + "stop's")
+
+
+def test_the_user_pages_name_no_internal_tool_or_checkpoint():
+    """The README, the changelog and the docs speak to users: no command they lack, no
+    checkpoint of the team's ("the previous main")."""
+    named = [f"{page.relative_to(ROOT)}: {word}" for page in USER_PAGES
+             for word in INTERNAL if word in page.read_text().lower()]
+    assert named == []
+
+
+def test_every_script_and_test_file_the_user_pages_name_exists_with_its_flags():
+    """``python benchmarks/X.py --flag`` names a script that exists and takes that flag;
+    every ``tests/...py`` named exists."""
+    faults = []
+    for page in USER_PAGES:
+        text = page.read_text()
+        for path in set(re.findall(r"\b((?:benchmarks|tests)/[\w/]+\.py)\b", text)):
+            if not (ROOT / path).is_file():
+                faults.append(f"{page.name}: {path}")
+        for script, flags in re.findall(r"python (benchmarks/\w+\.py)((?:[ \t]+--?[\w-]+(?:[ \t]+[\w./]+)*)*)", text):
+            source = (ROOT / script).read_text() if (ROOT / script).is_file() else ""
+            faults += [f"{page.name}: {script} {flag}" for flag in re.findall(r"--[\w-]+", flags)
+                       if f'"{flag}"' not in source]
+    assert faults == []
+
+
+def _documented_default(text: str):
+    """A default as the configuration page writes it: a number (``1,000,000``, ``10^11``,
+    ``256 MiB``), or the text itself."""
+    text = text.replace("`", "").strip()
+    if match := re.fullmatch(r"([\d,]+)\s*(KiB|MiB|GiB)?", text):
+        scale = {None: 1, "KiB": 2**10, "MiB": 2**20, "GiB": 2**30}[match.group(2)]
+        return int(match.group(1).replace(",", "")) * scale
+    if match := re.fullmatch(r"(\d+)\^(\d+)", text):
+        return int(match.group(1)) ** int(match.group(2))
+    return text.removeprefix("./")
+
+
+def _configuration_rows() -> dict[str, list[str]]:
+    rows = {}
+    for line in (ROOT / "docs/configuration.md").read_text().splitlines():
+        if match := re.match(r"^\| `((?:VOI_SWEEP|DASK)_[A-Z_]+)` \|(.*)\|$", line):
+            rows[match.group(1)] = [cell.strip() for cell in match.group(2).split("|")]
+    return rows
+
+
+def test_the_configuration_page_lists_every_setting_with_its_default_and_flags():
+    from service.config import Settings
+
+    rows = _configuration_rows()
+    expected = {}
+    for name, field in Settings.model_fields.items():
+        variable = "DASK_SCHEDULER_ADDRESS" if name == "scheduler" else f"VOI_SWEEP_{name.upper()}"
+        expected[variable] = field.default
+    assert set(rows) == set(expected)
+    wrong = {}
+    for variable, default in expected.items():
+        documented = _documented_default(rows[variable][-1])
+        if default in (None, []):
+            ok = isinstance(documented, str) and not documented[:1].isdigit()
+        elif isinstance(default, (int, float)):
+            ok = documented == default
+        else:
+            ok = documented == str(default)
+        if not ok:
+            wrong[variable] = (rows[variable][-1], default)
+    assert wrong == {}
+    options = subcommand_options()
+    everywhere = set().union(*options.values())
+    unknown = []
+    for variable, cells in rows.items():
+        if len(cells) < 3:  # the limits' table has no flag column
+            continue
+        for mention in re.findall(r"`([^`]*)`", cells[0]):
+            words = mention.split()
+            known = options.get(words[0], set()) if len(words) == 2 else everywhere
+            if words[-1] not in known:
+                unknown.append(f"{variable}: {mention}")
+    assert unknown == []
+
+
+def test_the_method_pages_grid_table_is_the_solvers_rules():
+    from workers import value_iteration as vi
+
+    rows = re.findall(r"^\| (\d) \| ([\d.]+) \| (\d+) \| (\d+)x \| ([\d,]+) \|$",
+                      (ROOT / "docs/method.md").read_text(), flags=re.M)
+    documented = {int(d): (float(spacing), int(resolve), int(refine), int(points.replace(",", "")))
+                  for d, spacing, resolve, refine, points in rows}
+    rules = {d: (vi.AUTO_SPACING[d], vi.RESOLVE[d], vi.MAX_REFINEMENT[d], vi.MAX_POINTS[d])
+             for d in range(1, vi.MAX_REACHABLE_DIM + 1)}
+    assert documented == rules
+
+
+def test_the_dataset_page_lists_every_variable_of_the_store():
+    from storage import names
+
+    text = (ROOT / "docs/dataset.md").read_text()
+    listed = set()
+    for line in text.splitlines():
+        if line.startswith("| ") and not line.startswith(("| variable", "|---")):
+            listed |= set(re.findall(r"[A-Za-z_][\w]*", line.split("|")[1]))
+    listed.discard("grid_e0")  # grid_e0 .. grid_e{n-1}: the grid coordinates
+    assert listed == names.VARIABLES - {names.CHANNEL_DONE}
+    assert f"`{names.CHANNEL_DONE}`" in text
