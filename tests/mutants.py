@@ -61,6 +61,13 @@ MUTANTS = (
         (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
         ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
+    Mutant(
+        "cancel_flag_renamed",
+        "`voi-sweep cancel` takes --purge-data, not the --purge that the README and the service page show",
+        (("service/cli.py", 'cancel.add_argument("--purge", action="store_true"',
+          'cancel.add_argument("--purge-data", action="store_true"'),),
+        ("tests/test_docs.py::test_every_voi_sweep_line_of_the_readme_and_the_docs_parses_with_the_cli",),
+    ),
     # service/client.py
     Mutant(
         "post_retried_after_a_read_error",
@@ -83,6 +90,14 @@ MUTANTS = (
         (("service/cluster.py", "        self._thread.start()\n\n    @property\n    def embedded",
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
+    ),
+    # service/config.py
+    Mutant(
+        "max_running_default_changed",
+        "VOI_SWEEP_MAX_RUNNING defaults to 3, not the 2 of the configuration page",
+        (("service/config.py", "max_running: int = Field(default=2, ge=1)",
+          "max_running: int = Field(default=3, ge=1)"),),
+        ("tests/test_docs.py::test_the_configuration_page_lists_every_setting_with_its_default_and_flags",),
     ),
     # service/coordinator.py
     Mutant(
@@ -407,6 +422,14 @@ MUTANTS = (
         (("storage/dataset.py", "    return length // 2", "    return 0"),),
         ("tests/test_mixed.py::test_the_scalar_is_padded_with_nan_around_its_own_values",),
     ),
+    # storage/names.py
+    Mutant(
+        "undocumented_variable",
+        "the store gains a cell variable that the dataset page does not describe",
+        (("storage/names.py", '    "vi_iterations": "value-iteration iterations",\n',
+          '    "vi_iterations": "value-iteration iterations",\n    "vi_seconds": "value-iteration time",\n'),),
+        ("tests/test_docs.py::test_the_dataset_page_lists_every_variable_of_the_store",),
+    ),
     # storage/registry.py
     Mutant(
         "claim_of_a_sweep_not_queued",
@@ -696,6 +719,13 @@ MUTANTS = (
         "a plant whose estimation error moves in 5 dimensions is accepted",
         (("workers/value_iteration.py", "MAX_REACHABLE_DIM = 4\n", "MAX_REACHABLE_DIM = 5\n"),),
         ("tests/test_status.py",),
+    ),
+    Mutant(
+        "max_points_off_the_docs",
+        "a 4-D automatic grid may have 2.5 million nodes, not the 2,000,000 of the method page",
+        (("workers/value_iteration.py", "MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_000_000}",
+          "MAX_POINTS = {1: 20_001, 2: 250_000, 3: 250_000, 4: 2_500_000}"),),
+        ("tests/test_docs.py::test_the_method_pages_grid_table_is_the_solvers_rules",),
     ),
     Mutant(
         "loss_tail_left_constant",
