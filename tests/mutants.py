@@ -291,6 +291,12 @@ MUTANTS = (
           "request.query_params.multi_items(), 0))"),),
         ("tests/test_api.py::test_a_running_sweep_can_be_read_over_http_and_done_cells_are_complete",),
     ),
+    Mutant(
+        "download_route_moved",
+        "the NetCDF download moves to /download.nc, off the route the service page documents",
+        (("service/routes/data.py", '@router.get("/download",', '@router.get("/download.nc",'),),
+        ("tests/test_docs.py::test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kinds",),
+    ),
     # service/routes/pages.py
     Mutant(
         "channel_gap_to_another_slots_bound",

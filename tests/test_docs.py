@@ -294,3 +294,24 @@ def test_the_dataset_page_lists_every_variable_of_the_store():
     listed.discard("grid_e0")  # grid_e0 .. grid_e{n-1}: the grid coordinates
     assert listed == names.VARIABLES - {names.CHANNEL_DONE}
     assert f"`{names.CHANNEL_DONE}`" in text
+
+
+def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kinds():
+    import tempfile
+
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.config import Settings
+    from service.plots import KINDS
+
+    app = create_app(Settings(data=tempfile.mkdtemp(prefix="voi-sweep-docs-"), allowed_hosts=["testserver"]))
+    served = {f"{method.upper()} {re.sub(r'{sweep_id}', '{id}', path)}"
+              for path, operations in TestClient(app).get("/openapi.json").json()["paths"].items()
+              for method in operations}
+    text = (ROOT / "docs/service.md").read_text()
+    documented = set(re.findall(r"^\| `((?:GET|POST|DELETE|PUT|PATCH) /[^`]*)` \|", text, flags=re.M))
+    assert documented - {"GET /"} == served
+    kinds = re.findall(r"^\| `(\w+)` \| .* \| .* \|$", text.split("## The figures", 1)[1].split("\n## ", 1)[0],
+                       flags=re.M)
+    assert kinds == list(KINDS)
