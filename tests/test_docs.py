@@ -198,6 +198,9 @@ def test_the_user_pages_name_no_internal_tool_or_checkpoint():
     named = [f"{page.relative_to(ROOT)}: {word}" for page in USER_PAGES
              for word in INTERNAL if word in page.read_text().lower()]
     assert named == []
+    placeholders = [f"{page.relative_to(ROOT)}: {line}" for page in USER_PAGES
+                    for line in page.read_text().splitlines() if re.fullmatch(r"[A-Z][A-Z_]{3,}", line.strip())]
+    assert placeholders == [], "a placeholder left for a figure"
 
 
 def test_every_script_and_test_file_the_user_pages_name_exists_with_its_flags():
