@@ -638,6 +638,14 @@ MUTANTS = (
           "law = resolve(policy, theta)"),),
         ("tests/test_loss.py",),
     ),
+    # workers/problem.py
+    Mutant(
+        "numerics_import_storage",
+        "a numerics module imports the storage layer, an arrow running back up",
+        (("workers/problem.py", "from workers.model import Model, _check_delay\n",
+          "from workers.model import Model, _check_delay\nfrom storage.names import LOSS  # noqa: F401\n"),),
+        ("tests/test_docs.py::test_the_import_directions_are_the_development_pages",),
+    ),
     # workers/settings.py
     Mutant(
         "cell_problem_without_the_loss",

@@ -318,3 +318,28 @@ def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kin
     kinds = re.findall(r"^\| `(\w+)` \| .* \| .* \|$", text.split("## The figures", 1)[1].split("\n## ", 1)[0],
                        flags=re.M)
     assert kinds == list(KINDS)
+
+
+def test_the_import_directions_are_the_development_pages():
+    """service imports storage and workers; storage neither; of workers only tasks imports
+    storage, and only storage.names."""
+    import ast
+
+    def imports(path: Path) -> set[str]:
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names.add(node.module)
+        return names
+
+    upward = []
+    for package, forbidden in (("storage", ("service", "workers")), ("workers", ("service", "storage"))):
+        for path in (ROOT / package).rglob("*.py"):
+            for name in imports(path):
+                if name.split(".")[0] in forbidden and not (
+                        path.relative_to(ROOT).as_posix() == "workers/tasks.py" and name == "storage.names"):
+                    upward.append(f"{path.relative_to(ROOT)}: {name}")
+    assert upward == []
+    assert "only the units of work (tasks) import storage" in (ROOT / "docs/development.md").read_text()
