@@ -387,6 +387,13 @@ MUTANTS = (
           "        return self"),),
         ("tests/test_spec.py::test_the_critical_loss_is_refused_with_both_numbers",),
     ),
+    Mutant(
+        "monte_carlo_horizon_default_changed",
+        "monte_carlo.horizon defaults to 500, not the 1000 of the sweep file page",
+        (("service/sweepfile/document.py", "    horizon: int = Field(default=1000, ge=1)\n",
+          "    horizon: int = Field(default=500, ge=1)\n"),),
+        ("tests/test_docs.py::test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults",),
+    ),
     # service/sweepfile/limits.py
     Mutant(
         "grid_estimate_counts_n_not_the_solved_dimension",

@@ -343,3 +343,39 @@ def test_the_import_directions_are_the_development_pages():
                     upward.append(f"{path.relative_to(ROOT)}: {name}")
     assert upward == []
     assert "only the units of work (tasks) import storage" in (ROOT / "docs/development.md").read_text()
+
+
+def test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults():
+    from service.sweepfile.document import MonteCarloSpec, SweepSpec, ValueIterationSpec
+
+    sections = {"value_iteration": ValueIterationSpec, "monte_carlo": MonteCarloSpec}
+    text = (ROOT / "docs/sweep-file.md").read_text()
+    table = text.split("## The fields", 1)[1].split("\n## ", 1)[0]
+    documented, wrong = set(), {}
+    for names, _, default in re.findall(r"^\| (`[^|]*`) \| (.*) \| (.*) \|$", table, flags=re.M):
+        names = re.findall(r"`([\w.]+)`", names)
+        prefix = names[0].rpartition(".")[0]
+        names = [name if "." in name or not prefix else f"{prefix}.{name}" for name in names]
+        defaults = [part.strip() for part in default.split(",")] if len(names) > 1 else [default.strip()]
+        for name, text_default in zip(names, defaults, strict=True):
+            documented.add(name)
+            section, _, field = name.rpartition(".")
+            model = sections[section] if section else SweepSpec
+            (info,) = [info for key, info in model.model_fields.items() if field in (key, info.alias)]
+            value = info.get_default(call_default_factory=True)
+            if text_default in ("null", "none"):
+                ok = value is None
+            elif match := re.fullmatch(r'`"([\w-]+)"`', text_default):
+                ok = value == match.group(1)
+            elif re.fullmatch(r"[\d.e+-]+", text_default):
+                ok = value == float(text_default)
+            elif text_default == "the six of the paper":
+                ok = len(value) == 6
+            else:  # "required", "from the file name", a pointer: said in words
+                ok = info.is_required() == (text_default == "required")
+            if not ok:
+                wrong[name] = (text_default, value)
+    assert wrong == {}
+    fields = {info.alias or key for key, info in SweepSpec.model_fields.items()}
+    fields |= {f"{section}.{key}" for section, model in sections.items() for key in model.model_fields}
+    assert fields - documented - set(sections) == set()
