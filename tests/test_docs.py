@@ -115,7 +115,7 @@ def test_mkdocs_builds_the_docs_strictly(tmp_path):
         cwd=ROOT, capture_output=True, text=True, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
     assert built.returncode == 0, built.stdout + built.stderr
     assert (tmp_path / "site" / "model" / "index.html").is_file()
-    # J* twice in a paragraph would be emphasis: the pages escape it (J\\*) outside code
+    # J* twice in a paragraph would be emphasis: the pages escape it (J\*) outside code
     emphasised = [str(page.relative_to(tmp_path)) for page in (tmp_path / "site").rglob("*.html")
                   if "<em>" in page.read_text()]
     assert emphasised == []
