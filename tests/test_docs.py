@@ -383,3 +383,14 @@ def test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults():
     fields = {info.alias or key for key, info in SweepSpec.model_fields.items()}
     fields |= {f"{section}.{key}" for section, model in sections.items() for key in model.model_fields}
     assert fields - documented - set(sections) == set()
+
+
+def test_the_method_pages_library_example_runs_and_its_closed_loop_checks_out():
+    (library,) = [block for block in code_blocks((ROOT / "docs/method.md").read_text(), "python")
+                  if "closed_loop(problem" in block]
+    names: dict = {"__name__": "method"}
+    exec(compile(library, "docs/method.md", "exec"), names)
+    solution, loop, best = names["solution"], names["loop"], names["best"]
+    assert best.cost.shape == (len(best.policies), 1)
+    # model section 6: the whole plant's Psi is base + J within its standard error
+    assert abs(loop.psi - (loop.base + solution.J)) < 4 * loop.psi_se
