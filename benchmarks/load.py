@@ -6,7 +6,7 @@ starts ``dask scheduler``, ``--workers`` ``dask worker`` processes and ``voi-swe
 --scheduler`` on 127.0.0.1 (as docker-compose.yml does), then, per wave, has
 ``--clients`` threads submit ``--sweeps`` sweeps at once between them. Each client then
 queries its sweeps (status, the sweep list, a data selection, /health) until they end.
-It prints the figures quoted in README.md ("Scaling out") and checks them:
+It prints the figures quoted in docs/performance.md ("Load") and checks them:
 
 - every sweep succeeds with every cell done, and none is lost or run twice: the registry
   lists each id once, and the scheduler saw exactly one run (one key token) per sweep;

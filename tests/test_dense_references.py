@@ -58,7 +58,7 @@ def scalar_reference():
 
 @pytest.mark.parametrize("theta", sorted(PAPER_BOXES))
 def test_paper_J_is_within_1e4_of_the_dense_reference(paper_solutions, paper_references, theta):
-    """The README's 1e-4 claim for the paper's 2-D example, against an independent solve.
+    """The 1e-4 claim for the paper's 2-D example (docs/accuracy.md), against an independent solve.
 
     Measured: 5.7e-6, 1.9e-5 and 3.1e-6 relative at theta = 0.2, 1 and 5, the kink
     correction shared by the boundary's normal (5.4e-5, 1.7e-5 and 4.5e-6 with equal shares).

@@ -344,7 +344,7 @@ def test_a_cell_over_the_workers_memory_limit_fails_with_the_reason_and_the_rest
 
 @pytest.mark.slow
 def test_many_sweeps_from_many_clients_all_finish_once_and_the_api_memory_stays_flat(tmp_path):
-    """A smaller run of benchmarks/load.py (README "Scaling out" quotes the full one)."""
+    """A smaller run of benchmarks/load.py (docs/performance.md, "Load", quotes the full one)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("load", Path(__file__).parent.parent / "benchmarks" / "load.py")
