@@ -394,3 +394,13 @@ def test_the_method_pages_library_example_runs_and_its_closed_loop_checks_out():
     assert best.cost.shape == (len(best.policies), 1)
     # model section 6: the whole plant's Psi is base + J within its standard error
     assert abs(loop.psi - (loop.base + solution.J)) < 4 * loop.psi_se
+
+
+def test_the_readme_is_a_short_guide_naming_the_paper_its_license_and_citation():
+    assert len(README.splitlines()) <= 250
+    assert 'Wang and Hirche, "Infinite-horizon optimal scheduling for feedback control"' in " ".join(README.split())
+    citation = (ROOT / "CITATION.cff").read_text()
+    assert 'title: "Infinite-horizon optimal scheduling for feedback control"' in citation
+    assert "license: BSD-3-Clause" in citation and (ROOT / "LICENSE").read_text().startswith("BSD 3-Clause License")
+    (version,) = re.findall(r'^version = "([^"]+)"$', (ROOT / "pyproject.toml").read_text(), flags=re.M)
+    assert f"version: {version}" in citation and f"version {version}" in README
