@@ -319,6 +319,16 @@ def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kin
     text = (ROOT / "docs/service.md").read_text()
     documented = set(re.findall(r"^\| `((?:GET|POST|DELETE|PUT|PATCH) /[^`]*)` \|", text, flags=re.M))
     assert documented - {"GET /"} == served
+    # every URL of the README's and the docs' examples is one of those routes
+    templates = [re.compile("^" + re.sub(r"\\{\w+\\}", "[^/]+", re.escape(route.split(" ", 1)[1])) + "$")
+                 for route in served | {"GET /docs", "GET /sweeps/{id}/zarr"}]
+    unknown = []
+    for page in [ROOT / "README.md", *PAGES]:
+        for path in re.findall(r"(?:localhost|127\.0\.0\.1):8000(/[^\s'\"`)?]*)", page.read_text()):
+            path = path.rstrip(".").replace("<id>", "ID")
+            if not any(template.match(path) for template in templates):
+                unknown.append(f"{page.name}: {path}")
+    assert unknown == []
     kinds = re.findall(r"^\| `(\w+)` \| .* \| .* \|$", text.split("## The figures", 1)[1].split("\n## ", 1)[0],
                        flags=re.M)
     assert kinds == list(KINDS)
