@@ -303,16 +303,14 @@ def test_the_dataset_page_lists_every_variable_of_the_store():
     assert f"`{names.CHANNEL_DONE}`" in text
 
 
-def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kinds():
-    import tempfile
-
+def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kinds(tmp_path):
     from fastapi.testclient import TestClient
 
     from service.app import create_app
     from service.config import Settings
     from service.plots import KINDS
 
-    app = create_app(Settings(data=tempfile.mkdtemp(prefix="voi-sweep-docs-"), allowed_hosts=["testserver"]))
+    app = create_app(Settings(data=str(tmp_path), allowed_hosts=["testserver"]))
     served = {f"{method.upper()} {re.sub(r'{sweep_id}', '{id}', path)}"
               for path, operations in TestClient(app).get("/openapi.json").json()["paths"].items()
               for method in operations}
