@@ -412,3 +412,9 @@ def test_the_readme_is_a_short_guide_naming_the_paper_its_license_and_citation()
     assert "license: BSD-3-Clause" in citation and (ROOT / "LICENSE").read_text().startswith("BSD 3-Clause License")
     (version,) = re.findall(r'^version = "([^"]+)"$', (ROOT / "pyproject.toml").read_text(), flags=re.M)
     assert f"version: {version}" in citation and f"version {version}" in README
+
+
+def test_the_development_page_lists_every_benchmark_script():
+    text = (ROOT / "docs/development.md").read_text()
+    listed = set(re.findall(r"^\| `(\w+\.py)` \|", text.split("## Benchmarks", 1)[1], flags=re.M))
+    assert listed == {path.name for path in (ROOT / "benchmarks").glob("*.py")}
