@@ -534,6 +534,19 @@ MUTANTS = (
           "low = [0 for k, o in zip(shape, out_shape)]"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
+    Mutant(
+        "correlated_length_from_the_nodes_only",
+        "the correlated smoothing's circular length fits the nodes but not the outputs, when the out box is wider",
+        (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = p + k"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "correlated_length_from_the_outputs_only",
+        "the correlated smoothing's circular length fits the outputs but not the nodes, when the node box is wider "
+        "(the batch reactor at W = V = 1e-3 I: 81 nodes on a length of 80)",
+        (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
     # workers/model.py
     Mutant(
         "base_none_with_P_prior",

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.fft
 import scipy.stats
 from scipy import ndimage
 
@@ -255,15 +256,29 @@ def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linea
     assert np.array_equal(interpolated > 0, inside)  # the density is positive on the old box
 
 
-def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter():
+# (nodes, outputs, spacing) per axis: outputs wider than the nodes; on axes 0 and 3 (reach 2
+# and 3 nodes) nodes wider than the outputs by more than the kernel (a contracting axis on a
+# wide box: the batch reactor's 0.648 at W = V = 1e-3 I had 81 nodes, 65 outputs and reach 6,
+# and its nodes did not fit the length of 80); the outputs wider than nodes and kernel on axes 0 and 3
+CORRELATED_GRIDS = [
+    pytest.param((5, 7, 5, 3), (9, 7, 11, 5), (0.9, 1.0, 1.1, 1.2), id="outputs wider"),
+    pytest.param((13, 5, 3, 7), (3, 5, 5, 3), (3.0, 1.0, 3.0, 2.0), id="nodes wider than outputs and kernel"),
+    pytest.param((3, 5, 3, 3), (15, 5, 3, 11), (3.0, 1.0, 2.5, 3.0), id="outputs wider than nodes and kernel"),
+]
+
+
+@pytest.mark.parametrize("shape, out_shape, spacing", CORRELATED_GRIDS)
+def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter(shape, out_shape,
+                                                                                             spacing):
     from workers.grid_maps import CorrelatedSmoothing
 
     rng = np.random.default_rng(6)
     factor = rng.standard_normal((4, 4)) * 0.4 + np.eye(4)
     noise = factor @ factor.T
     noise = noise / np.sqrt(np.outer(np.diag(noise), np.diag(noise)))  # unit marginals, correlated
-    shape, out_shape, spacing = (5, 7, 5, 3), (9, 7, 11, 5), (0.9, 1.0, 1.1, 1.2)
     smoothing = CorrelatedSmoothing(shape, out_shape, spacing, noise)
+    for axis, length in enumerate(smoothing.lengths):  # lengths that factor into small primes
+        assert scipy.fft.next_fast_len(length, real=axis == 3) == length
     nodes = [(np.arange(k) - k // 2) * s for k, s in zip(shape, spacing)]
     outputs = [(np.arange(k) - k // 2) * s for k, s in zip(out_shape, spacing)]
     h = rng.standard_normal(shape)
@@ -277,7 +292,7 @@ def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_th
     values = rng.standard_normal(out_shape)
     assert np.vdot(smoothing.adjoint(values), h) == pytest.approx(np.vdot(values, expected), rel=1e-10)
     zero = scipy.stats.multivariate_normal(np.zeros(4), noise).pdf(node_mesh) * np.prod(spacing)
-    np.testing.assert_allclose(smoothing.at_zero.ravel(), zero, rtol=1e-10)
+    np.testing.assert_allclose(smoothing.at_zero.ravel(), zero, rtol=1e-10, atol=1e-12 * zero.max())  # 0 beyond 6 sd
 
 
 # Grid rules and memory.

@@ -23,7 +23,7 @@ import scipy.sparse
 from scipy import ndimage
 
 __all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "SeparableExpectation", "CorrelatedSmoothing",
-           "correlated_lengths", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
+           "correlated_lengths", "correlated_starts", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -380,16 +380,35 @@ class SeparableExpectation:
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
     """(reach, lengths) of ``CorrelatedSmoothing``: per axis, the kernel's reach in nodes
     (``_CORRELATED_REACH`` marginal standard deviations ``deviations``), and the length of
-    the circular grid its convolution is done on."""
+    the circular grid its convolution is done on.
+
+    The length is decided from where the nodes and the outputs are placed on it
+    (``correlated_starts``), on both sides of the convolution: both must fit whichever is
+    wider (a contracting axis has fewer outputs than nodes, an expanding one more), and no
+    output may be reached from a node by wrapping around. Then the next length that
+    factors into 2, 3 and 5 (``scipy.fft.next_fast_len``), real-to-complex on the last
+    axis, complex on the others; the forward transform, the kernel's and the inverse all
+    use it."""
     reach = tuple(int(math.ceil(_CORRELATED_REACH * deviation / step - 1e-9))  # 6 sd at 0.5 sd: 12, not 13
                   for deviation, step in zip(deviations, spacing))
-    # node n and kernel offset m land on n + m: an output o must not also be reached from
-    # o +- L, the kernel's offsets -r .. r must not share a residue mod L, and the outputs
-    # must fit; the last axis is transformed real-to-complex, the others complex
-    lengths = tuple(scipy.fft.next_fast_len(max((k - 1) // 2 + (o - 1) // 2 + r + 1, 2 * r + 1, o),
-                                            real=axis == len(shape) - 1)
-                    for axis, (k, o, r) in enumerate(zip(shape, out_shape, reach)))
-    return reach, lengths
+    node_start, out_start = correlated_starts(shape, out_shape)
+    lengths = []
+    for axis, (k, o, r, p, q) in enumerate(zip(shape, out_shape, reach, node_start, out_start)):
+        fit = max(p + k, q + o)  # the nodes (from p) and the outputs (from q) inside the grid
+        # node n and kernel offset m land on n + m, so an output must be nearer than L - r to every
+        # node, and the kernel's offsets -r .. r must not share a residue mod L
+        apart = max(q + o - 1 - p, p + k - 1 - q)  # the largest |output index - node index|
+        lengths.append(scipy.fft.next_fast_len(max(fit, apart + r + 1, 2 * r + 1), real=axis == len(shape) - 1))
+    return reach, tuple(lengths)
+
+
+def correlated_starts(shape, out_shape) -> tuple:
+    """(node_start, out_start) of ``CorrelatedSmoothing``: node n (centred, in node units)
+    at index n + (k - 1)/2 + p of the circular grid, and output o then at o + (k - 1)/2 + p,
+    that is from index p + (k - o)/2: with p = max(0, (o - k)/2) both are slices from 0 up.
+    Node and output counts are odd (centred at 0)."""
+    low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]
+    return tuple(low), tuple(p + (k - o) // 2 for p, k, o in zip(low, shape, out_shape))
 
 
 class CorrelatedSmoothing:
@@ -423,11 +442,7 @@ class CorrelatedSmoothing:
         del kernel
         self.kernel_hat = scipy.fft.rfftn(placed).real  # the kernel is even: its transform is real
         del placed
-        # Node n at index n + (k - 1)/2 + p of the circular grid, output o then at
-        # o + (k - 1)/2 + p: with p = max(0, (o - k)/2) both are slices from 0 up.
-        low = [max(0, (o - k) // 2) for k, o in zip(shape, out_shape)]
-        self.node_start = tuple(low)
-        self.out_start = tuple(p + (k - o) // 2 for p, k, o in zip(low, shape, out_shape))
+        self.node_start, self.out_start = correlated_starts(self.shape, self.out_shape)
         self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
 
     def _convolved(self, array: np.ndarray, start: tuple, kept_start: tuple, kept: tuple) -> np.ndarray:
