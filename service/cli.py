@@ -94,11 +94,12 @@ def command_solve(args) -> None:
     # as wide as the widest grid: four axes of 101 points take 15 characters
     width = max([11, *map(len, grids)])
     print(f"{'system':<12} {'loss':>6} {'theta':>8} {'J*':>10} {'bracket width':>13} {'iter':>5} {'conv':>4} "
-          f"{'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>{width}} {'time s':>7}")
+          f"{'res':>3} {'eta_low':>9} {'eta_high':>9} {'edge mass':>9} {'grid':>{width}} {'time s':>7}")
     for (label, loss, solution, seconds), grid in zip(rows, grids):
         print(f"{label:<12} {loss:>6.3g} {solution.theta:>8.4g} {solution.J:>10.6f} "
               f"{solution.J_high - solution.J_low:>13.1e} {solution.iterations:>5} "
-              f"{'yes' if solution.converged else 'NO':>4} {solution.eta_low:>9.4f} "
+              f"{'yes' if solution.converged else 'NO':>4} {'yes' if solution.resolved else 'NO':>3} "
+              f"{solution.eta_low:>9.4f} "
               f"{solution.eta_high:>9.4f} {solution.edge_mass:>9.1e} {grid:>{width}} {seconds:>7.3f}")
 
 
@@ -106,6 +107,7 @@ def _solution_record(label, loss, solution, seconds) -> dict:
     return dict(
         system=label, loss=loss, theta=solution.theta, J=solution.J, J_low=solution.J_low,
         J_high=solution.J_high, iterations=solution.iterations, converged=solution.converged,
+        resolved=solution.resolved,
         eta_low=solution.eta_low, eta_high=solution.eta_high, edge_mass=solution.edge_mass,
         points_per_dim=list(solution.points_per_dim), seconds=seconds,
     )

@@ -58,8 +58,10 @@ SYSTEM_SCALARS = {
 }
 CELL_SCALARS = {
     "J_opt": "J*, optimal average scheduling cost from value iteration",
-    "J_low": "lower end of the value-iteration bracket of J*",
-    "J_high": "upper end of the value-iteration bracket of J*",
+    "J_low": "lower end of the value-iteration bracket of the grid problem's J* (not of the "
+             "plant's: where vi_resolved, J_opt is within about 1e-4 of that)",
+    "J_high": "upper end of the value-iteration bracket of the grid problem's J* (not of the "
+              "plant's: where vi_resolved, J_opt is within about 1e-4 of that)",
     "Psi_opt": "base + J_opt, optimal total average cost",
     "vi_iterations": "value-iteration iterations",
     "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
@@ -69,7 +71,8 @@ CELL_SCALARS = {
 CELL_FLAGS = {
     "vi_converged": "value iteration met its tolerance",
     "vi_resolved": "value iteration's automatic grid is as fine as its accuracy rules ask "
-                   "(where False, a bound stopped it and J_opt may be off by more than 1e-4)",
+                   "(where False, a bound stopped it, or its box ended with edge_mass not negligible, "
+                   "and J_opt may be off by more than 1e-4)",
     "done": "the cell is finished; trust its values only where this is True",
 }
 LATER_CELL_VARIABLES = frozenset({"vi_resolved"})

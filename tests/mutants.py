@@ -810,6 +810,23 @@ MUTANTS = (
           "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
         ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
     ),
+    Mutant(
+        "isolated_waiting_node_left_to_the_trapezoid",
+        "a waiting node whose neighbours all send keeps its dip over its whole cell (J* below theta "
+        "in the always-send limit)",
+        (("workers/value_iteration.py",
+          "delta[isolated] = v0 * (2 / (k + 2) * ball * relative - 1)",
+          "delta[isolated] = 0.0"),),
+        ("tests/test_robust.py::test_the_always_send_limit_gives_J_theta_exactly",),
+    ),
+    Mutant(
+        "box_short_only_when_memory_capped_it",
+        "an automatic box whose rounds ran out before edge_mass was negligible still says resolved",
+        (("workers/value_iteration.py",
+          "box_short = half_width is None and not truncation.box_is_enough()",
+          "box_short = capped and not truncation.box_is_enough()"),),
+        ("tests/test_robust.py::test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolved",),
+    ),
 )
 
 

@@ -202,7 +202,9 @@ class Solution:
     Attributes
     ----------
     J, J_low, J_high : float
-        J* and its bracket J_low <= J* <= J_high (span stopping rule).
+        J* and the bracket J_low <= J* <= J_high of the grid's problem (span stopping
+        rule): they bound the J* of the truncated, discretized problem solved, not the
+        plant's, from which the grid's error (within 1e-4 where ``resolved``) sets it apart.
     iterations : int
     converged : bool
         Whether the bracket width fell below ``tol`` within ``max_iter`` iterations.
@@ -242,10 +244,11 @@ class Solution:
     resolved : bool
         Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
         the no-send region: RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
-        or the memory limit stopped the refinement, or when the memory limit kept the
-        automatic box from growing until ``edge_mass`` was negligible: J* may then be
-        off by more than 1e-4. Always True for a box given by ``half_width``, and for
-        a grid given by ``points_per_dim`` whose box could grow enough.
+        or the memory limit stopped the refinement, or when the automatic box ended
+        before ``edge_mass`` was negligible (the memory limit kept it from growing, or
+        its rounds ran out): J* may then be off by more than 1e-4. Always True for a
+        box given by ``half_width``, and for a grid given by ``points_per_dim`` whose box
+        grew enough.
     wanted_spacing : tuple of float
         The spacing per axis of z that the rules asked for (in the units of ``spacing``).
     loss : float
@@ -901,6 +904,7 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     values = voi.ravel()
     waiting = values < 0
     axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
+    isolated, delta_isolated = _isolated_correction(voi, axes, spacing)
     # The crossed edges of every smoothed axis, together: left node, stride, position.
     lefts, strides, positions, lengths, crossed_axes = [], [], [], [], []
     for axis in axes:
@@ -933,6 +937,8 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     # The expansion needs the kink resolved: a root that the cubic places well, in a
     # region at least about a node wide (curvature / slope is 1 / its half-width).
     resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+    # an isolated waiting node's edges are corrected by its region's integral instead
+    resolved &= ~(isolated[left] | isolated[left + stride])
     left, stride, low, x, slope, curvature, crossed_axis = (
         a[resolved] for a in (left, stride, low, x, slope, curvature, crossed_axis))
     t = x - low
@@ -949,7 +955,56 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     # Edges of different axes may share a node: sum with bincount.
     delta = np.bincount(left, weight - right_value, minlength=values.size)
     delta += np.bincount(left + stride, right_value, minlength=values.size)
-    return delta.reshape(voi.shape)
+    return (delta + delta_isolated).reshape(voi.shape)
+
+
+def _isolated_correction(voi: np.ndarray, axes: list, spacing: tuple | None) -> tuple:
+    """(isolated, delta): the waiting nodes whose every neighbour along the smoothed
+    ``axes`` sends, and the node values that make the trapezoid rule integrate the no-send
+    region around each of them, flat arrays of ``voi.size``.
+
+    Such a region lies within about a cell of its node (the theta -> 0 and W -> inf limits
+    of docs/model.md section 4, where sending always is optimal; or a coarse grid at the
+    origin): the trapezoid rule takes the dip min(0, VoI) of h at the node over its whole
+    cell, sum_a s_a (a product, the node's weight) times VoI(node), and the Euler-Maclaurin
+    expansion of ``_kink_correction`` does not apply (the kink is not resolved). With VoI
+    quadratic there, v0 + sum_a c_a (z_a - node_a)^2 / 2 (c_a its second differences along
+    the axes), the region is the ellipsoid of semi-axes r_a = sqrt(-2 v0 / c_a) and the
+    integral of VoI over it is v0 * 2 / (k + 2) times its volume (k smoothed axes); so
+
+        delta = v0 (2 / (k + 2) * vol(ellipsoid) / prod_a s_a - 1).
+
+    In the always-send limit r_a -> 0, the dip vanishes, and J* -> theta exactly (with the
+    trapezoid's dip alone, J* was theta times 1 - 4e-4, 7e-4 and 1e-3 in 1-D, 2-D, 3-D).
+    """
+    values = voi.ravel()
+    isolated = values < 0
+    if not axes:
+        return np.zeros(values.size, dtype=bool), np.zeros(values.size)
+    curvatures = []
+    nodes = np.arange(values.size)
+    for axis in axes:
+        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+        position = nodes // stride % length
+        inner = (position > 0) & (position < length - 1)  # a node on a face has no neighbour beyond it
+        ahead = values[np.where(inner, nodes + stride, nodes)]
+        behind = values[np.where(inner, nodes - stride, nodes)]
+        isolated &= inner & (ahead >= 0) & (behind >= 0)
+        step = 1.0 if spacing is None else spacing[axis]
+        curvatures.append((ahead + behind - 2 * values) / step**2)
+    delta = np.zeros(values.size)
+    if not isolated.any():
+        return isolated, delta
+    k = len(axes)
+    v0 = values[isolated]
+    # the semi-axes over the cell's widths: r_a / s_a = sqrt(-2 v0 / (c_a s_a^2))
+    relative = np.ones(v0.size)
+    for axis, curvature in zip(axes, curvatures):
+        step = 1.0 if spacing is None else spacing[axis]
+        relative *= np.sqrt(-2 * v0 / (curvature[isolated] * step**2))
+    ball = math.pi ** (k / 2) / math.gamma(k / 2 + 1)  # the unit ball's volume
+    delta[isolated] = v0 * (2 / (k + 2) * ball * relative - 1)
+    return isolated, delta
 
 
 def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray, stride: np.ndarray,
@@ -1309,7 +1364,8 @@ def solve(
         refined = np.minimum(spacing, affordable)
         # a finer spacing kept on a wider box may not fit (MAX_POINTS or the memory): the affordable one does
         widths, spacing = next_widths, refined if _fits(coordinates, next_widths, refined, max_memory) else affordable
-    box_short = capped and not truncation.box_is_enough()  # memory stopped the box short
+    # memory, or the rounds, stopped the box short: edge_mass is not negligible against J*/theta
+    box_short = half_width is None and not truncation.box_is_enough()
     resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
     return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,

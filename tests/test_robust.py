@@ -1,0 +1,49 @@
+"""Issue 26: what the solver says of a plant it cannot resolve. The always-send limit
+(J* = theta exactly), a box whose rounds end before edge_mass is negligible (not
+``resolved``), and the bracket's meaning in the dataset."""
+import numpy as np
+import pytest
+
+import workers.value_iteration as value_iteration
+from systems import scalar_plant
+from workers.model import Plant, derive
+from workers.value_iteration import solve
+
+
+def _plant(n: int, noise: float) -> Plant:
+    """A stable, coupled plant of n states with noise W = V = noise I."""
+    A = 0.8 * np.eye(n) + 0.05 * np.eye(n, k=1)
+    return Plant(A=A, B=np.eye(n), C=np.eye(n), W=noise * np.eye(n), V=noise * np.eye(n), Q=np.eye(n), R=np.eye(n))
+
+
+@pytest.mark.parametrize("n, noise, theta", [(1, 1e99, 1.0), (1, 1.0, 1e-300), (2, 1e99, 1.0), (2, 1.0, 1e-300),
+                                             (3, 1e99, 1.0)])
+def test_the_always_send_limit_gives_J_theta_exactly(n, noise, theta):
+    """Where sending always is the only sensible law (a no-send region far inside one cell
+    around e = 0), J* = theta to rounding. The grid's law waits at the node e = 0, and the
+    trapezoid rule took that dip over its whole cell: J* was theta (1 - 4e-4), (1 - 7e-4),
+    (1 - 1e-3) in 1-D, 2-D, 3-D, with J_low = J_high; the isolated node's correction
+    integrates its region instead."""
+    solution = solve(derive(_plant(n, noise)), theta)
+    assert solution.J == pytest.approx(theta, rel=1e-12)
+    assert solution.J_low <= solution.J <= solution.J_high <= theta * (1 + 1e-12)
+    assert not solution.resolved  # the region holds no node but e = 0 at the finest spacing allowed
+
+
+def test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolved(monkeypatch):
+    """The automatic box grows until edge_mass * theta <= 1e-6 J*, or its rounds run out;
+    then the cell says so (``resolved`` False), though no memory limit capped it. Before,
+    only a box the memory limit capped was unresolved."""
+    model, theta = derive(scalar_plant()), 1.0
+    assert solve(model, theta).resolved
+    monkeypatch.setattr(value_iteration, "_EDGE_TOLERANCE", -1.0)  # no box is ever enough
+    solution = solve(model, theta)
+    assert solution.box_rounds > 6 and not solution.resolved
+
+
+def test_the_dataset_says_the_bracket_is_the_grid_problem_s():
+    from storage.names import CELL_FLAGS, CELL_SCALARS
+
+    for name in ("J_low", "J_high"):
+        assert "grid problem's J*" in CELL_SCALARS[name] and "vi_resolved" in CELL_SCALARS[name]
+    assert "edge_mass" in CELL_FLAGS["vi_resolved"]
