@@ -827,6 +827,22 @@ MUTANTS = (
           "box_short = capped and not truncation.box_is_enough()"),),
         ("tests/test_robust.py::test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolved",),
     ),
+    Mutant(
+        "output_grid_covers_A_of_the_box_however_far",
+        "the output grid covers A applied to the box even beyond the smoothing's reach (359 GB for 783 nodes)",
+        (("workers/value_iteration.py",
+          "        reach = np.minimum(reach, half_width + np.asarray(kernel_reach))\n",
+          "        reach = reach + 0 * np.asarray(kernel_reach)\n"),),
+        ("tests/test_robust.py::test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J",),
+    ),
+    Mutant(
+        "spline_read_beyond_its_output_grid",
+        "a point whose Ae lies beyond an output grid that ends at the smoothing's reach is read mirrored, not at the edge",
+        (("workers/value_iteration.py",
+          "        positions = np.clip(positions, 1.0, self._last_valid)\n",
+          "\n"),),
+        ("tests/test_robust.py::test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J",),
+    ),
 )
 
 

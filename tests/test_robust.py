@@ -47,3 +47,36 @@ def test_the_dataset_says_the_bracket_is_the_grid_problem_s():
     for name in ("J_low", "J_high"):
         assert "grid problem's J*" in CELL_SCALARS[name] and "vi_resolved" in CELL_SCALARS[name]
     assert "edge_mass" in CELL_FLAGS["vi_resolved"]
+
+
+def _no_reach_limit(monkeypatch):
+    """The output grid as before: A applied to the box, however far."""
+    monkeypatch.setattr(value_iteration._Coordinates, "kernel_reach",
+                        property(lambda self: np.full(self.reachable_dim, np.inf)))
+
+
+def test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J(monkeypatch):
+    """A 2-state plant whose noise spans 1e-4 to 1e1 (tests/random_plants.py, 2-D #3):
+    A_white has entries up to 84, so A carried the box about 80 times beyond itself and the
+    output grid covered it: on 31 x 31 nodes 2945 x 2353 outputs, 394 MB at the peak and
+    189 s. Beyond the box and the kernel's 9 sd F = h_out, so the grid ends there (51 x 55,
+    0.7 MB, 0.8 s) with the same J* (1e-15 apart), E h and VoI, also at points beyond it."""
+    from random_plants import random_plants
+    from test_value_iteration import _peak_bytes
+
+    model = derive(random_plants(2, 4)[3].plant)
+    theta = 0.5 * float(np.trace(model.M @ model.Xi))
+    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=(31, 31)))
+    op = solution._operator
+    assert op.out_shape[0] < 3 * op.shape[0] and op.out_shape[1] < 3 * op.shape[1]
+    assert peak <= value_iteration.memory_estimate(op.shape, op.out_shape, op.spacing) <= 1.6 * peak + 2**20
+    e = np.array([[3.0, 1.0], [30.0, -20.0], [0.3, 0.2]])  # the second's Ae lies beyond the output grid
+    _no_reach_limit(monkeypatch)
+    full = solve(model, theta, points_per_dim=(7, 7), half_width=solution.half_width)
+    monkeypatch.undo()
+    clipped_small = solve(model, theta, points_per_dim=(7, 7), half_width=solution.half_width)
+    assert full._operator.out_shape[0] > 5 * clipped_small._operator.out_shape[0]
+    assert clipped_small.J == pytest.approx(full.J, rel=1e-12)
+    np.testing.assert_allclose(clipped_small.expected_h(e), full.expected_h(e), rtol=1e-10)
+    np.testing.assert_allclose(clipped_small.value_of_information(e), full.value_of_information(e), rtol=1e-10)
+    assert np.all(np.isfinite(solution.expected_h(e)))

@@ -547,6 +547,12 @@ class _Coordinates:
         """Whether each axis of z carries noise (the convolution smooths along it)."""
         return tuple(axis < self.xi_rank for axis in range(self.reachable_dim))
 
+    @property
+    def kernel_reach(self) -> np.ndarray:
+        """Per axis of z, how far the smoothing carries h: _KERNEL_REACH standard
+        deviations of xi along it (0 along an unsmoothed axis, where xi is 0)."""
+        return _KERNEL_REACH * np.sqrt(np.clip(np.diag(self.noise_white), 0.0, None))
+
     def quadratic(self, e: np.ndarray) -> np.ndarray:
         """e'We of the projection of e (shape (..., n)) on R."""
         z = e @ self.to_z.T
@@ -590,9 +596,16 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     return interpolation + arrays + axes + 2**20  # and about 1 MB whatever the grid
 
 
-def _out_center(A_white: np.ndarray, half_width, spacing) -> tuple:
-    """Index of z = 0 on the output grid, per axis: it covers A applied to the box."""
-    reach = np.abs(A_white) @ np.asarray(half_width)
+def _out_center(A_white: np.ndarray, half_width, spacing, kernel_reach=None) -> tuple:
+    """Index of z = 0 on the output grid, per axis: it covers A applied to the box, but
+    no further than the box and the kernel's reach (``_Coordinates.kernel_reach``), beyond
+    which F = h_out (the law sends outside the box), and a point Az there is read at the
+    grid's edge. A non-normal A_white (noise spread over 1e-4 to 1e1) carried the box
+    hundreds of times beyond itself: a 27 x 29 grid asked for 359 GB of outputs."""
+    half_width = np.asarray(half_width, dtype=float)
+    reach = np.abs(A_white) @ half_width
+    if kernel_reach is not None:
+        reach = np.minimum(reach, half_width + np.asarray(kernel_reach))
     return tuple(int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, spacing))
 
 
@@ -619,7 +632,7 @@ class _Operator:
         self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
         self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
         A_white = coordinates.A_white
-        self.out_center = _out_center(A_white, self.half_width, self.spacing)
+        self.out_center = _out_center(A_white, self.half_width, self.spacing, coordinates.kernel_reach)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
         need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
                                correlated=coordinates.correlated, triangular=coordinates.triangular)
@@ -689,12 +702,17 @@ class _Operator:
         self._e_to_moved = A_white @ self.T_inv
         self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
         self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
+        # the axes whose output grid ends where F = h_out (``_out_center``): beyond, it is read at the edge
+        reach = np.abs(A_white) @ np.asarray(self.half_width)
+        self._constant_beyond = (reach > np.asarray(self.half_width) + coordinates.kernel_reach)[:, None]
         self._bound = np.asarray(self.half_width)[:, None] * (1 + 1e-12)
 
     def _positions(self, z: np.ndarray) -> np.ndarray:
-        """Fractional output-grid indices of whitened points z, shape (n, count)."""
+        """Fractional output-grid indices of whitened points z, shape (n, count), kept on
+        the spline's support (beyond it F = h_out: ``_out_center``)."""
         spacing = np.asarray(self.spacing)[:, None]
-        return z / spacing + np.asarray(self.out_center)[:, None]
+        positions = z / spacing + np.asarray(self.out_center)[:, None]
+        return np.clip(positions, 1.0, np.asarray(self.out_shape, dtype=float)[:, None] - 3.0)
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
         """Spline coefficients of F = E h(. + xi) on the output grid (without the tail's
@@ -821,7 +839,9 @@ class _Operator:
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
         """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
         positions = self._e_to_positions @ columns + self._position_offset
-        valid = np.all((positions >= 1) & (positions <= self._last_valid), axis=0)
+        within = (positions >= 1) & (positions <= self._last_valid)
+        valid = np.all(within, axis=0) | np.any(~within & self._constant_beyond, axis=0)
+        positions = np.clip(positions, 1.0, self._last_valid)
         values = ndimage.map_coordinates(
             coefficients, positions, order=3, prefilter=False, mode="mirror"
         )
@@ -1431,7 +1451,7 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
             return math.inf
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
-    out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
+    out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used, coordinates.kernel_reach))
     return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,
                            triangular=coordinates.triangular)
 
