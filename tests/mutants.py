@@ -843,6 +843,22 @@ MUTANTS = (
           "\n"),),
         ("tests/test_robust.py::test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J",),
     ),
+    Mutant(
+        "library_refuses_with_its_pilot_s_grid",
+        "solve tries its pilot instead of refusing with the least grid's figure (another figure than the sweep file's)",
+        (("workers/value_iteration.py",
+          "    if half_width is None and not fits(_initial_half_width(coordinates, theta)):\n",
+          "    if False:\n"),),
+        ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
+    ),
+    Mutant(
+        "advised_theta_one_bisection_step",
+        "the theta a memory refusal advises is the first guess of its bisection, not the largest that fits",
+        (("workers/value_iteration.py",
+          "    while high / low > 1.02:\n",
+          "    while high / low > 1e12:\n"),),
+        ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
+    ),
 )
 
 

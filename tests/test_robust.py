@@ -1,11 +1,13 @@
 """Issue 26: what the solver says of a plant it cannot resolve. The always-send limit
 (J* = theta exactly), a box whose rounds end before edge_mass is negligible (not
 ``resolved``), and the bracket's meaning in the dataset."""
+import math
+
 import numpy as np
 import pytest
 
 import workers.value_iteration as value_iteration
-from systems import scalar_plant
+from systems import model_of, scalar_plant
 from workers.model import Plant, derive
 from workers.value_iteration import solve
 
@@ -80,3 +82,48 @@ def test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J(monkeypat
     np.testing.assert_allclose(clipped_small.expected_h(e), full.expected_h(e), rtol=1e-10)
     np.testing.assert_allclose(clipped_small.value_of_information(e), full.value_of_information(e), rtol=1e-10)
     assert np.all(np.isfinite(solution.expected_h(e)))
+
+
+def _system(plant, label="plant") -> dict:
+    return {"label": label, **{name: np.atleast_2d(getattr(plant, name)).tolist()
+                               for name in ("A", "B", "C", "W", "V", "Q", "R")}}
+
+
+def test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits():
+    """A 4-state plant whose noise spans 1e-4 to 1e1 (tests/random_plants.py, 4-D #9) at
+    theta 35: the library refused with its pilot's grid and the sweep file with its least
+    grid, two figures; now both say the least grid's, and the theta they advise is one
+    the sweep file takes."""
+    from random_plants import random_plants
+    from service.sweepfile import load_spec
+    from service.sweepfile.faults import SpecError
+    from workers.value_iteration import GridTooLargeError, least_grid
+
+    plant = random_plants(4, 10)[9].plant
+    model, theta = derive(plant), 35.0
+    with pytest.raises(GridTooLargeError) as library:
+        solve(model, theta)
+    with pytest.raises(SpecError) as sweep_file:
+        load_spec({"name": "ill", "systems": [_system(plant)], "theta": [theta]})
+    [fault] = sweep_file.value.faults
+    assert fault.reason == f"system 'plant' at theta 35: {library.value}"
+    least = least_grid(model, theta)
+    assert "try theta <= " in str(library.value) and least.fitting_theta < theta
+    fitting = least_grid(model, least.fitting_theta)
+    assert fitting.bytes <= 2**30 < least_grid(model, 1.05 * least.fitting_theta).bytes
+    load_spec({"name": "ill", "systems": [_system(plant)], "theta": [least.fitting_theta]})  # taken
+
+
+def test_the_advised_theta_and_half_width_solve_within_the_limit():
+    """The paper's plant at theta 5 under 0.95 of its least grid's figure: refused, and
+    solved at the theta, or the half_width, the refusal advises, within that limit."""
+    from workers.value_iteration import least_grid
+
+    paper = model_of("paper")
+    limit = int(0.95 * least_grid(paper, 5.0).bytes)
+    least = least_grid(paper, 5.0, max_memory=limit)
+    assert math.isfinite(least.fitting_theta) and math.isfinite(least.fitting_half_width)
+    for options in ({"theta": least.fitting_theta}, {"theta": 5.0, "half_width": least.fitting_half_width}):
+        options = dict(options)
+        solution = solve(paper, options.pop("theta"), max_memory=limit, **options)
+        assert math.isfinite(solution.J) and solution.converged

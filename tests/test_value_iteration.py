@@ -393,11 +393,15 @@ def test_a_cell_whose_least_grid_fits_never_runs_out_of_memory_and_one_that_does
 
 
 def test_the_least_grid_is_close_to_what_solve_needs(paper):
-    """Not far above it: 5% under its figure, the paper's plant at theta = 5 does not fit."""
+    """Not far above it: 5% under its figure, the paper's plant at theta = 5 does not fit,
+    and ``solve`` refuses with the sweep file's sentence (the same figure and advice)."""
     from workers.value_iteration import least_grid
 
-    with pytest.raises(GridTooLargeError, match="over the limit"):
-        solve(paper, 5.0, max_memory=int(0.95 * least_grid(paper, 5.0).bytes))
+    limit = int(0.95 * least_grid(paper, 5.0).bytes)
+    with pytest.raises(GridTooLargeError) as refused:
+        solve(paper, 5.0, max_memory=limit)
+    assert str(refused.value) == least_grid(paper, 5.0, max_memory=limit).refusal(limit)
+    assert "over its limit of" in str(refused.value) and "try theta <= " in str(refused.value)
 
 
 def test_the_least_grid_of_a_fixed_box_is_its_grid_exactly(paper):

@@ -1330,6 +1330,9 @@ def solve(
     rounds = 0
     pilot = None
     capped = False  # whether the memory limit stopped a box from growing
+    if half_width is None and not fits(_initial_half_width(coordinates, theta)):
+        # the sweep file's check (``least_grid``): the same figure and advice
+        raise GridTooLargeError(_least_grid(coordinates, theta, points, None, max_memory).refusal(max_memory))
     if half_width is not None:
         # The smallest whitened box that holds (the projection on R of) the box in e.
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
@@ -1483,6 +1486,13 @@ class LeastGrid:
         d, the dimension of the subspace the problem is solved on.
     exact : bool
         True when ``half_width`` fixes the grid (it is then the only one solved).
+    fitting_theta : float
+        The largest theta whose least grid fits ``max_memory`` (the first box shrinks
+        with theta), to 2%; NaN when ``points_per_dim`` or ``half_width`` fix the grid
+        whatever theta, or when even the smallest first box does not fit.
+    fitting_half_width : float
+        The largest ``half_width`` (one value, units of e) whose grid at the automatic
+        spacing fits ``max_memory``, to 2%; NaN with ``points_per_dim``.
     """
 
     shape: tuple
@@ -1490,6 +1500,8 @@ class LeastGrid:
     bytes: float
     reachable_dim: int
     exact: bool
+    fitting_theta: float = math.nan
+    fitting_half_width: float = math.nan
 
     def describe(self) -> str:
         """e.g. "a grid of 81 x 81 x 81 = 531,441 points (a box of +-40 sd of xi), about 1.2 GB"."""
@@ -1499,19 +1511,39 @@ class LeastGrid:
         nodes = " x ".join(f"{k:.0f}" for k in self.shape)
         return f"a grid of {nodes} = {math.prod(self.shape):,.0f} points ({box}), about {_format_bytes(self.bytes)}"
 
+    def advice(self) -> str:
+        """What fits instead, e.g. "theta <= 0.42 (the first box grows with theta), or
+        half_width <= 3.1 (units of e)"; "fewer points_per_dim" when they fix the grid."""
+        choices = []
+        if math.isfinite(self.fitting_theta):
+            choices.append(f"theta <= {self.fitting_theta:.3g} (the first box grows with theta)")
+        if math.isfinite(self.fitting_half_width):
+            choices.append(f"half_width <= {self.fitting_half_width:.3g} (units of e)")
+        return ", or ".join(choices) or "fewer points_per_dim"
+
+    def refusal(self, max_memory: int = MAX_MEMORY_BYTES) -> str:
+        """The sentence of a refusal for memory, the same in the library and the sweep file's check."""
+        asked = "asks for" if self.exact else "needs at least"
+        limit = f"{max_memory / 2**30:.3g} GiB" if max_memory >= 2**30 else _format_bytes(max_memory)
+        return f"value iteration {asked} {self.describe()}, over its limit of {limit}; try {self.advice()}"
+
 
 def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_per_dim=None,
-               half_width=None) -> LeastGrid:
+               half_width=None, max_memory: int = MAX_MEMORY_BYTES) -> LeastGrid:
     """The smallest grid ``solve(model, theta, ...)`` allocates, and its memory.
 
     With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
     on the box of ``_initial_half_width`` and grows it only while its grid fits
     ``max_memory`` at the coarsest spacing (twice the automatic one), so this figure,
     the first box at that spacing, is what must fit: when it does, ``solve`` never
-    raises ``GridTooLargeError``. When it does not, the sweep file is refused, though
-    the solve might have fitted (its pilot is coarser, and its final box may be
-    smaller): within 5% of the figure on the paper's plant. The first box grows with
+    raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
+    ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
+    pilot might have fitted (it is coarser, and its final box may be smaller): within
+    5% of the figure on the paper's plant. The first box grows with
     theta, so the largest theta of a sweep bounds the others.
+
+    ``fitting_theta`` and ``fitting_half_width`` say what fits ``max_memory`` instead
+    (``LeastGrid.advice``).
 
     Raises
     ------
@@ -1519,14 +1551,35 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
         For Xi = 0, as ``solve``.
     """
     coordinates = _Coordinates(model, _check_delay(delay))
+    return _least_grid(coordinates, float(theta), points_per_dim, half_width, max_memory)
+
+
+def _largest_fitting(fits, high: float) -> float:
+    """The largest x in (0, high] with fits(x), fits monotone (true below some x), to 2%
+    on a log scale; NaN when none down to 1e-12 high."""
+    if fits(high):
+        return high
+    low = high * 1e-12
+    if not fits(low):
+        return math.nan
+    while high / low > 1.02:
+        middle = math.sqrt(low * high)
+        low, high = (middle, high) if fits(middle) else (low, middle)
+    return low
+
+
+def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_width, max_memory: int) -> LeastGrid:
+    """``least_grid`` in these coordinates."""
+    model_n = coordinates.to_z.shape[1]
     d = coordinates.reachable_dim
+    automatic = _auto_spacing(coordinates)
     if half_width is not None:
         with np.errstate(over="ignore", invalid="ignore"):
-            widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
-        spacing = _auto_spacing(coordinates)
+            widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model_n)
+        spacing = automatic
     else:
-        widths = _initial_half_width(coordinates, float(theta))
-        spacing = 2 * _auto_spacing(coordinates)
+        widths = _initial_half_width(coordinates, theta)
+        spacing = 2 * automatic
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     bytes_needed = _grid_bytes(coordinates, widths, points or spacing)
     if points is not None:
@@ -1535,8 +1588,18 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
     else:
         shape = (math.inf,) * d
+    fitting_theta = fitting_half_width = math.nan
+    if bytes_needed > max_memory and points is None:
+        if half_width is None:
+            fitting_theta = _largest_fitting(
+                lambda t: _grid_bytes(coordinates, _initial_half_width(coordinates, t), spacing) <= max_memory, theta)
+        # a box of one half-width in e, at the automatic spacing (``solve`` with ``half_width``)
+        to_z = np.abs(coordinates.to_z).sum(axis=1)
+        fitting_half_width = _largest_fitting(
+            lambda w: _grid_bytes(coordinates, to_z * w, automatic) <= max_memory, float(np.max(widths / to_z)))
     return LeastGrid(shape=tuple(float(k) for k in shape), box=tuple(float(w) for w in widths),
-                     bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None)
+                     bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None,
+                     fitting_theta=float(fitting_theta), fitting_half_width=float(fitting_half_width))
 
 
 def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:

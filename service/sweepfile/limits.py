@@ -74,14 +74,9 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
             if refusal:
                 kind, fault = "dimension", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {refusal}")
             elif grid.bytes > MAX_MEMORY_BYTES:
-                asked = "asks for" if grid.exact else "needs at least"
-                hint = ("fewer points_per_dim" if settings.points_per_dim is not None
-                        else "a smaller half_width" if settings.half_width is not None
-                        else "a smaller theta, or a half_width")
+                # the sentence ``solve`` refuses with: the same figure and advice
                 kind, fault = "memory", Fault(where or f"systems[{system.entry}]", (
-                    f"system {system.label!r} at theta {theta:.6g}: value iteration {asked} "
-                    f"{grid.describe()}, over its limit of {MAX_MEMORY_BYTES / 2**30:g} GiB; "
-                    f"try {hint}"))
+                    f"system {system.label!r} at theta {theta:.6g}: {grid.refusal(MAX_MEMORY_BYTES)}"))
             else:
                 continue
         key = (system.entry, kind)
