@@ -1502,6 +1502,7 @@ class LeastGrid:
     exact: bool
     fitting_theta: float = math.nan
     fitting_half_width: float = math.nan
+    points_fixed: bool = False
 
     def describe(self) -> str:
         """e.g. "a grid of 81 x 81 x 81 = 531,441 points (a box of +-40 sd of xi), about 1.2 GB"."""
@@ -1514,12 +1515,14 @@ class LeastGrid:
     def advice(self) -> str:
         """What fits instead, e.g. "theta <= 0.42 (the first box grows with theta), or
         half_width <= 3.1 (units of e)"; "fewer points_per_dim" when they fix the grid."""
+        if self.points_fixed:
+            return "fewer points_per_dim"
         choices = []
         if math.isfinite(self.fitting_theta):
             choices.append(f"theta <= {self.fitting_theta:.3g} (the first box grows with theta)")
         if math.isfinite(self.fitting_half_width):
             choices.append(f"half_width <= {self.fitting_half_width:.3g} (units of e)")
-        return ", or ".join(choices) or "fewer points_per_dim"
+        return ", or ".join(choices) or ("a smaller half_width" if self.exact else "a smaller theta, or a half_width")
 
     def refusal(self, max_memory: int = MAX_MEMORY_BYTES) -> str:
         """The sentence of a refusal for memory, the same in the library and the sweep file's check."""
@@ -1596,10 +1599,12 @@ def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_wi
         # a box of one half-width in e, at the automatic spacing (``solve`` with ``half_width``)
         to_z = np.abs(coordinates.to_z).sum(axis=1)
         fitting_half_width = _largest_fitting(
-            lambda w: _grid_bytes(coordinates, to_z * w, automatic) <= max_memory, float(np.max(widths / to_z)))
+            lambda w: _grid_bytes(coordinates, to_z * w, automatic) <= max_memory,
+            float(np.max(np.minimum(widths, 40.0) / to_z)))  # at most the largest first box
     return LeastGrid(shape=tuple(float(k) for k in shape), box=tuple(float(w) for w in widths),
                      bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None,
-                     fitting_theta=float(fitting_theta), fitting_half_width=float(fitting_half_width))
+                     fitting_theta=float(fitting_theta), fitting_half_width=float(fitting_half_width),
+                     points_fixed=points is not None)
 
 
 def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:
