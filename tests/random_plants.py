@@ -1,7 +1,8 @@
-"""Random plants for the robustness tests of the 3-D and 4-D solver (tests/test_random_plants.py,
+"""Random plants for the robustness tests of the solver (tests/test_random_plants.py,
 benchmarks/random_plants.py): drawn from a fixed seed, each with two thetas, covering stable and
 unstable plants, real, complex and nearly parallel eigenvectors, correlated and singular noise
-whose eigenvalues spread over 1e-4 to 1e1, C = I and fewer outputs.
+whose eigenvalues spread over 1e-4 to 1e1, C = I and fewer outputs; of one to four states.
+``thirty_plants``: the issue's thirty, n = 1 to 4 in turn, each at theta = 0.5 tr(M Xi).
 """
 from __future__ import annotations
 
@@ -81,13 +82,17 @@ def random_plants(n: int, count: int, seed: int = SEED) -> list[RandomPlant]:
     for index in range(count):
         rng = np.random.default_rng([seed, n, index])
         kind = EIGENVECTORS[index % len(EIGENVECTORS)]
-        if n == 3 and kind == "complex":
+        if n == 1:
+            kind = "real"
+        elif n == 2 and kind == "mixed":
+            kind = "complex"
+        elif n == 3 and kind == "complex":
             kind = "mixed"
         radius = float(rng.uniform(0.5, 1.3))
         A = _dynamics(rng, n, kind, radius)
         m = int(rng.integers(1, n + 1))
         B = rng.standard_normal((n, m))
-        p = n if index % 3 != 2 else int(rng.integers(1, n))
+        p = n if index % 3 != 2 or n == 1 else int(rng.integers(1, n))
         C = np.eye(n) if p == n else rng.standard_normal((p, n))
         # noise eigenvalues log-uniform on [1e-4, 1e1], the extremes drawn in every third plant
         low, high = (1e-4, 1e1) if index % 3 == 0 else sorted(10 ** rng.uniform(-4, 1, 2))
@@ -104,6 +109,12 @@ def random_plants(n: int, count: int, seed: int = SEED) -> list[RandomPlant]:
         plants.append(RandomPlant(index, n, kind, radius, p, "singular" if singular else "correlated",
                                   (low, high), thetas, plant))
     return plants
+
+
+def thirty_plants(seed: int = SEED) -> list[tuple]:
+    """(plant, theta in units of tr(M Xi)): n = 1, 2, 3, 4, 1, ... for thirty plants, at 0.5."""
+    drawn = {n: random_plants(n, 8, seed) for n in (1, 2, 3, 4)}
+    return [(drawn[1 + index % 4][index // 4], 0.5) for index in range(30)]
 
 
 @dataclass
@@ -145,7 +156,7 @@ def outcome(plant: RandomPlant, theta_scale: float, **solve_options) -> Outcome:
             result.kind, result.detail = "refused", str(error)
             return result
         if grid.bytes > MAX_MEMORY_BYTES:
-            result.kind, result.detail = "refused", f"needs at least {grid.describe()}"
+            result.kind, result.detail = "refused", grid.refusal(MAX_MEMORY_BYTES)
             return result
         result.solution = solve(model, theta, **solve_options)
         result.kind = "solved"
