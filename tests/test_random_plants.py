@@ -12,9 +12,10 @@ from random_plants import FOUR_PLANTS, THREE_PLANTS, outcome, random_plants, thi
 from references import simulated_cost
 
 THIRTY = thirty_plants()
-QUICK = (0, 4, 5, 8, 9, 12, 16, 17, 20, 21)
-"""Of the thirty, the ones the default run solves (n = 1 and 2 and one 3-state refusal... see
-``test_a_quick_subset_of_the_thirty_plants``): 1 to 4 s each on the developers' machine."""
+QUICK = (4, 5, 6, 8, 12, 16, 17, 20, 21, 24, 25, 28, 29)
+"""Of the thirty, the default run's: the 1-state and the quick 2-state plants (noise over 1e-4
+to 1e1 among them, one refused for Xi = 0) and a 3-state one; 24 s together on a loaded
+machine (benchmarks/random_plants.py --thirty --plants ...). The 4-state ones are slow."""
 
 
 def _check(result):
