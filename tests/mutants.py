@@ -700,8 +700,8 @@ MUTANTS = (
     Mutant(
         "least_grid_too_coarse",
         "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
-        (("workers/value_iteration.py", "        spacing = 2 * _auto_spacing(coordinates)\n",
-          "        spacing = 3 * _auto_spacing(coordinates)\n"),),
+        (("workers/value_iteration.py", "        spacing = 2 * automatic\n",
+          "        spacing = 3 * automatic\n"),),
         ("tests/test_value_iteration.py",),
     ),
     Mutant(
@@ -858,6 +858,14 @@ MUTANTS = (
           "    while high / low > 1.02:\n",
           "    while high / low > 1e12:\n"),),
         ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
+    ),
+    Mutant(
+        "max_points_kept_only_to_twice_the_automatic_spacing",
+        "the automatic grid stops coarsening at twice the automatic spacing, over MAX_POINTS on a wide box",
+        (("workers/value_iteration.py",
+          "            spacing = spacing * 1.05\n            continue\n",
+          "            break\n"),),
+        ("tests/test_robust.py::test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automatic_spacing",),
     ),
 )
 

@@ -127,3 +127,13 @@ def test_the_advised_theta_and_half_width_solve_within_the_limit():
         options = dict(options)
         solution = solve(paper, options.pop("theta"), max_memory=limit, **options)
         assert math.isfinite(solution.J) and solution.converged
+
+
+def test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automatic_spacing(monkeypatch):
+    """With MAX_POINTS[2] = 100 the paper's plant's box at twice the automatic spacing has
+    17 x 17 = 289 nodes: the grid overshot it. Now it is coarsened further, and says it is
+    not resolved."""
+    monkeypatch.setitem(value_iteration.MAX_POINTS, 2, 100)
+    solution = solve(model_of("paper"), 1.0)
+    assert math.prod(solution.points_per_dim) <= 100
+    assert not solution.resolved and math.isfinite(solution.J)

@@ -1419,14 +1419,19 @@ def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automati
 def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray,
                         automatic: np.ndarray, max_memory: int) -> np.ndarray:
     """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
-    ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
-    fit then is refused by the operator)."""
+    ``max_memory``. For the memory never beyond twice the automatic spacing (a grid that
+    does not fit then is refused by the operator); for MAX_POINTS alone further (the grid
+    is then coarser than its rules ask, and not ``resolved``): at twice the automatic
+    spacing a wide box overshot MAX_POINTS."""
     spacing = np.asarray(spacing, dtype=float)
-    for _ in range(200):
+    for _ in range(400):
         if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
-            break
+            if _grid_bytes(coordinates, widths, spacing) > max_memory:
+                break
+            spacing = spacing * 1.05
+            continue
         spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
     return spacing
 
