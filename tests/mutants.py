@@ -570,6 +570,19 @@ MUTANTS = (
           "low = [0 for k, o in zip(shape, out_shape)]"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
+    Mutant(
+        "correlated_length_from_the_nodes_only",
+        "the correlated smoothing's circular length fits the nodes but not the outputs, when the out box is wider",
+        (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = p + k"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "correlated_length_from_the_outputs_only",
+        "the correlated smoothing's circular length fits the outputs but not the nodes, when the node box is wider "
+        "(the batch reactor at W = V = 1e-3 I: 81 nodes on a length of 80)",
+        (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
     # workers/model.py
     Mutant(
         "base_none_with_P_prior",
@@ -731,8 +744,8 @@ MUTANTS = (
     Mutant(
         "least_grid_too_coarse",
         "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
-        (("workers/value_iteration.py", "        spacing = 2 * _auto_spacing(coordinates)\n",
-          "        spacing = 3 * _auto_spacing(coordinates)\n"),),
+        (("workers/value_iteration.py", "        spacing = 2 * automatic\n",
+          "        spacing = 3 * automatic\n"),),
         ("tests/test_value_iteration.py",),
     ),
     Mutant(
@@ -847,6 +860,63 @@ MUTANTS = (
           "RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}",
           "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
         ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
+    ),
+    Mutant(
+        "isolated_waiting_node_left_to_the_trapezoid",
+        "a waiting node whose neighbours all send keeps its dip over its whole cell (J* below theta "
+        "in the always-send limit)",
+        (("workers/value_iteration.py",
+          "delta[isolated] = v0 * (2 / (k + 2) * ball * relative - 1)",
+          "delta[isolated] = 0.0"),),
+        ("tests/test_robust.py::test_the_always_send_limit_gives_J_theta_exactly",),
+    ),
+    Mutant(
+        "box_short_only_when_memory_capped_it",
+        "an automatic box whose rounds ran out before edge_mass was negligible still says resolved",
+        (("workers/value_iteration.py",
+          "box_short = half_width is None and not truncation.box_is_enough()",
+          "box_short = capped and not truncation.box_is_enough()"),),
+        ("tests/test_robust.py::test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolved",),
+    ),
+    Mutant(
+        "output_grid_covers_A_of_the_box_however_far",
+        "the output grid covers A applied to the box even beyond the smoothing's reach (359 GB for 783 nodes)",
+        (("workers/value_iteration.py",
+          "        reach = np.minimum(reach, half_width + np.asarray(kernel_reach))\n",
+          "        reach = reach + 0 * np.asarray(kernel_reach)\n"),),
+        ("tests/test_robust.py::test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J",),
+    ),
+    Mutant(
+        "spline_read_beyond_its_output_grid",
+        "a point whose Ae lies beyond an output grid that ends at the smoothing's reach is read mirrored, not at the edge",
+        (("workers/value_iteration.py",
+          "        positions = np.clip(positions, 1.0, self._last_valid)\n",
+          "\n"),),
+        ("tests/test_robust.py::test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J",),
+    ),
+    Mutant(
+        "library_refuses_with_its_pilot_s_grid",
+        "solve tries its pilot instead of refusing with the least grid's figure (another figure than the sweep file's)",
+        (("workers/value_iteration.py",
+          "    if half_width is None and not fits(_initial_half_width(coordinates, theta)):\n",
+          "    if False:\n"),),
+        ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
+    ),
+    Mutant(
+        "advised_theta_one_bisection_step",
+        "the theta a memory refusal advises is the first guess of its bisection, not the largest that fits",
+        (("workers/value_iteration.py",
+          "    while high / low > 1.02:\n",
+          "    while high / low > 1e12:\n"),),
+        ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
+    ),
+    Mutant(
+        "max_points_kept_only_to_twice_the_automatic_spacing",
+        "the automatic grid stops coarsening at twice the automatic spacing, over MAX_POINTS on a wide box",
+        (("workers/value_iteration.py",
+          "            spacing = spacing * 1.05\n            continue\n",
+          "            break\n"),),
+        ("tests/test_robust.py::test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automatic_spacing",),
     ),
 )
 

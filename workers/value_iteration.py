@@ -202,7 +202,9 @@ class Solution:
     Attributes
     ----------
     J, J_low, J_high : float
-        J* and its bracket J_low <= J* <= J_high (span stopping rule).
+        J* and the bracket J_low <= J* <= J_high of the grid's problem (span stopping
+        rule): they bound the J* of the truncated, discretized problem solved, not the
+        plant's, from which the grid's error (within 1e-4 where ``resolved``) sets it apart.
     iterations : int
     converged : bool
         Whether the bracket width fell below ``tol`` within ``max_iter`` iterations.
@@ -242,10 +244,11 @@ class Solution:
     resolved : bool
         Whether the automatic grid is as fine as its accuracy rules ask (the noise, and
         the no-send region: RESOLVE). False when MAX_REFINEMENT, MAX_POINTS
-        or the memory limit stopped the refinement, or when the memory limit kept the
-        automatic box from growing until ``edge_mass`` was negligible: J* may then be
-        off by more than 1e-4. Always True for a box given by ``half_width``, and for
-        a grid given by ``points_per_dim`` whose box could grow enough.
+        or the memory limit stopped the refinement, or when the automatic box ended
+        before ``edge_mass`` was negligible (the memory limit kept it from growing, or
+        its rounds ran out): J* may then be off by more than 1e-4. Always True for a
+        box given by ``half_width``, and for a grid given by ``points_per_dim`` whose box
+        grew enough.
     wanted_spacing : tuple of float
         The spacing per axis of z that the rules asked for (in the units of ``spacing``).
     loss : float
@@ -544,6 +547,12 @@ class _Coordinates:
         """Whether each axis of z carries noise (the convolution smooths along it)."""
         return tuple(axis < self.xi_rank for axis in range(self.reachable_dim))
 
+    @property
+    def kernel_reach(self) -> np.ndarray:
+        """Per axis of z, how far the smoothing carries h: _KERNEL_REACH standard
+        deviations of xi along it (0 along an unsmoothed axis, where xi is 0)."""
+        return _KERNEL_REACH * np.sqrt(np.clip(np.diag(self.noise_white), 0.0, None))
+
     def quadratic(self, e: np.ndarray) -> np.ndarray:
         """e'We of the projection of e (shape (..., n)) on R."""
         z = e @ self.to_z.T
@@ -587,9 +596,16 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     return interpolation + arrays + axes + 2**20  # and about 1 MB whatever the grid
 
 
-def _out_center(A_white: np.ndarray, half_width, spacing) -> tuple:
-    """Index of z = 0 on the output grid, per axis: it covers A applied to the box."""
-    reach = np.abs(A_white) @ np.asarray(half_width)
+def _out_center(A_white: np.ndarray, half_width, spacing, kernel_reach=None) -> tuple:
+    """Index of z = 0 on the output grid, per axis: it covers A applied to the box, but
+    no further than the box and the kernel's reach (``_Coordinates.kernel_reach``), beyond
+    which F = h_out (the law sends outside the box), and a point Az there is read at the
+    grid's edge. A non-normal A_white (noise spread over 1e-4 to 1e1) carried the box
+    hundreds of times beyond itself: a 27 x 29 grid asked for 359 GB of outputs."""
+    half_width = np.asarray(half_width, dtype=float)
+    reach = np.abs(A_white) @ half_width
+    if kernel_reach is not None:
+        reach = np.minimum(reach, half_width + np.asarray(kernel_reach))
     return tuple(int(math.ceil(r / d)) + _SPLINE_MARGIN for r, d in zip(reach, spacing))
 
 
@@ -616,7 +632,7 @@ class _Operator:
         self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
         self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
         A_white = coordinates.A_white
-        self.out_center = _out_center(A_white, self.half_width, self.spacing)
+        self.out_center = _out_center(A_white, self.half_width, self.spacing, coordinates.kernel_reach)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
         need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
                                correlated=coordinates.correlated, triangular=coordinates.triangular)
@@ -686,12 +702,17 @@ class _Operator:
         self._e_to_moved = A_white @ self.T_inv
         self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
         self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
+        # the axes whose output grid ends where F = h_out (``_out_center``): beyond, it is read at the edge
+        reach = np.abs(A_white) @ np.asarray(self.half_width)
+        self._constant_beyond = (reach > np.asarray(self.half_width) + coordinates.kernel_reach)[:, None]
         self._bound = np.asarray(self.half_width)[:, None] * (1 + 1e-12)
 
     def _positions(self, z: np.ndarray) -> np.ndarray:
-        """Fractional output-grid indices of whitened points z, shape (n, count)."""
+        """Fractional output-grid indices of whitened points z, shape (n, count), kept on
+        the spline's support (beyond it F = h_out: ``_out_center``)."""
         spacing = np.asarray(self.spacing)[:, None]
-        return z / spacing + np.asarray(self.out_center)[:, None]
+        positions = z / spacing + np.asarray(self.out_center)[:, None]
+        return np.clip(positions, 1.0, np.asarray(self.out_shape, dtype=float)[:, None] - 3.0)
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
         """Spline coefficients of F = E h(. + xi) on the output grid (without the tail's
@@ -818,7 +839,9 @@ class _Operator:
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
         """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
         positions = self._e_to_positions @ columns + self._position_offset
-        valid = np.all((positions >= 1) & (positions <= self._last_valid), axis=0)
+        within = (positions >= 1) & (positions <= self._last_valid)
+        valid = np.all(within, axis=0) | np.any(~within & self._constant_beyond, axis=0)
+        positions = np.clip(positions, 1.0, self._last_valid)
         values = ndimage.map_coordinates(
             coefficients, positions, order=3, prefilter=False, mode="mirror"
         )
@@ -901,6 +924,7 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     values = voi.ravel()
     waiting = values < 0
     axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
+    isolated, delta_isolated = _isolated_correction(voi, axes, spacing)
     # The crossed edges of every smoothed axis, together: left node, stride, position.
     lefts, strides, positions, lengths, crossed_axes = [], [], [], [], []
     for axis in axes:
@@ -933,6 +957,8 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     # The expansion needs the kink resolved: a root that the cubic places well, in a
     # region at least about a node wide (curvature / slope is 1 / its half-width).
     resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+    # an isolated waiting node's edges are corrected by its region's integral instead
+    resolved &= ~(isolated[left] | isolated[left + stride])
     left, stride, low, x, slope, curvature, crossed_axis = (
         a[resolved] for a in (left, stride, low, x, slope, curvature, crossed_axis))
     t = x - low
@@ -949,7 +975,56 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     # Edges of different axes may share a node: sum with bincount.
     delta = np.bincount(left, weight - right_value, minlength=values.size)
     delta += np.bincount(left + stride, right_value, minlength=values.size)
-    return delta.reshape(voi.shape)
+    return (delta + delta_isolated).reshape(voi.shape)
+
+
+def _isolated_correction(voi: np.ndarray, axes: list, spacing: tuple | None) -> tuple:
+    """(isolated, delta): the waiting nodes whose every neighbour along the smoothed
+    ``axes`` sends, and the node values that make the trapezoid rule integrate the no-send
+    region around each of them, flat arrays of ``voi.size``.
+
+    Such a region lies within about a cell of its node (the theta -> 0 and W -> inf limits
+    of docs/model.md section 4, where sending always is optimal; or a coarse grid at the
+    origin): the trapezoid rule takes the dip min(0, VoI) of h at the node over its whole
+    cell, sum_a s_a (a product, the node's weight) times VoI(node), and the Euler-Maclaurin
+    expansion of ``_kink_correction`` does not apply (the kink is not resolved). With VoI
+    quadratic there, v0 + sum_a c_a (z_a - node_a)^2 / 2 (c_a its second differences along
+    the axes), the region is the ellipsoid of semi-axes r_a = sqrt(-2 v0 / c_a) and the
+    integral of VoI over it is v0 * 2 / (k + 2) times its volume (k smoothed axes); so
+
+        delta = v0 (2 / (k + 2) * vol(ellipsoid) / prod_a s_a - 1).
+
+    In the always-send limit r_a -> 0, the dip vanishes, and J* -> theta exactly (with the
+    trapezoid's dip alone, J* was theta times 1 - 4e-4, 7e-4 and 1e-3 in 1-D, 2-D, 3-D).
+    """
+    values = voi.ravel()
+    isolated = values < 0
+    if not axes:
+        return np.zeros(values.size, dtype=bool), np.zeros(values.size)
+    curvatures = []
+    nodes = np.arange(values.size)
+    for axis in axes:
+        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+        position = nodes // stride % length
+        inner = (position > 0) & (position < length - 1)  # a node on a face has no neighbour beyond it
+        ahead = values[np.where(inner, nodes + stride, nodes)]
+        behind = values[np.where(inner, nodes - stride, nodes)]
+        isolated &= inner & (ahead >= 0) & (behind >= 0)
+        step = 1.0 if spacing is None else spacing[axis]
+        curvatures.append((ahead + behind - 2 * values) / step**2)
+    delta = np.zeros(values.size)
+    if not isolated.any():
+        return isolated, delta
+    k = len(axes)
+    v0 = values[isolated]
+    # the semi-axes over the cell's widths: r_a / s_a = sqrt(-2 v0 / (c_a s_a^2))
+    relative = np.ones(v0.size)
+    for axis, curvature in zip(axes, curvatures):
+        step = 1.0 if spacing is None else spacing[axis]
+        relative *= np.sqrt(-2 * v0 / (curvature[isolated] * step**2))
+    ball = math.pi ** (k / 2) / math.gamma(k / 2 + 1)  # the unit ball's volume
+    delta[isolated] = v0 * (2 / (k + 2) * ball * relative - 1)
+    return isolated, delta
 
 
 def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray, stride: np.ndarray,
@@ -1255,6 +1330,9 @@ def solve(
     rounds = 0
     pilot = None
     capped = False  # whether the memory limit stopped a box from growing
+    if half_width is None and not fits(_initial_half_width(coordinates, theta)):
+        # the sweep file's check (``least_grid``): the same figure and advice
+        raise GridTooLargeError(_least_grid(coordinates, theta, points, None, max_memory).refusal(max_memory))
     if half_width is not None:
         # The smallest whitened box that holds (the projection on R of) the box in e.
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
@@ -1309,7 +1387,8 @@ def solve(
         refined = np.minimum(spacing, affordable)
         # a finer spacing kept on a wider box may not fit (MAX_POINTS or the memory): the affordable one does
         widths, spacing = next_widths, refined if _fits(coordinates, next_widths, refined, max_memory) else affordable
-    box_short = capped and not truncation.box_is_enough()  # memory stopped the box short
+    # memory, or the rounds, stopped the box short: edge_mass is not negligible against J*/theta
+    box_short = half_width is None and not truncation.box_is_enough()
     resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
     return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,
@@ -1340,14 +1419,19 @@ def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automati
 def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray,
                         automatic: np.ndarray, max_memory: int) -> np.ndarray:
     """``spacing``, coarsened by a common factor until the grid fits MAX_POINTS and
-    ``max_memory``, but never beyond twice the automatic spacing (a grid that does not
-    fit then is refused by the operator)."""
+    ``max_memory``. For the memory never beyond twice the automatic spacing (a grid that
+    does not fit then is refused by the operator); for MAX_POINTS alone further (the grid
+    is then coarser than its rules ask, and not ``resolved``): at twice the automatic
+    spacing a wide box overshot MAX_POINTS."""
     spacing = np.asarray(spacing, dtype=float)
-    for _ in range(200):
+    for _ in range(400):
         if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
-            break
+            if _grid_bytes(coordinates, widths, spacing) > max_memory:
+                break
+            spacing = spacing * 1.05
+            continue
         spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
     return spacing
 
@@ -1375,7 +1459,7 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
             return math.inf
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
-    out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used))
+    out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used, coordinates.kernel_reach))
     return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,
                            triangular=coordinates.triangular)
 
@@ -1407,6 +1491,13 @@ class LeastGrid:
         d, the dimension of the subspace the problem is solved on.
     exact : bool
         True when ``half_width`` fixes the grid (it is then the only one solved).
+    fitting_theta : float
+        The largest theta whose least grid fits ``max_memory`` (the first box shrinks
+        with theta), to 2%; NaN when ``points_per_dim`` or ``half_width`` fix the grid
+        whatever theta, or when even the smallest first box does not fit.
+    fitting_half_width : float
+        The largest ``half_width`` (one value, units of e) whose grid at the automatic
+        spacing fits ``max_memory``, to 2%; NaN with ``points_per_dim``.
     """
 
     shape: tuple
@@ -1414,6 +1505,9 @@ class LeastGrid:
     bytes: float
     reachable_dim: int
     exact: bool
+    fitting_theta: float = math.nan
+    fitting_half_width: float = math.nan
+    points_fixed: bool = False
 
     def describe(self) -> str:
         """e.g. "a grid of 81 x 81 x 81 = 531,441 points (a box of +-40 sd of xi), about 1.2 GB"."""
@@ -1423,19 +1517,41 @@ class LeastGrid:
         nodes = " x ".join(f"{k:.0f}" for k in self.shape)
         return f"a grid of {nodes} = {math.prod(self.shape):,.0f} points ({box}), about {_format_bytes(self.bytes)}"
 
+    def advice(self) -> str:
+        """What fits instead, e.g. "theta <= 0.42 (the first box grows with theta), or
+        half_width <= 3.1 (units of e)"; "fewer points_per_dim" when they fix the grid."""
+        if self.points_fixed:
+            return "fewer points_per_dim"
+        choices = []
+        if math.isfinite(self.fitting_theta):
+            choices.append(f"theta <= {self.fitting_theta:.3g} (the first box grows with theta)")
+        if math.isfinite(self.fitting_half_width):
+            choices.append(f"half_width <= {self.fitting_half_width:.3g} (units of e)")
+        return ", or ".join(choices) or ("a smaller half_width" if self.exact else "a smaller theta, or a half_width")
+
+    def refusal(self, max_memory: int = MAX_MEMORY_BYTES) -> str:
+        """The sentence of a refusal for memory, the same in the library and the sweep file's check."""
+        asked = "asks for" if self.exact else "needs at least"
+        limit = f"{max_memory / 2**30:.3g} GiB" if max_memory >= 2**30 else _format_bytes(max_memory)
+        return f"value iteration {asked} {self.describe()}, over its limit of {limit}; try {self.advice()}"
+
 
 def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_per_dim=None,
-               half_width=None) -> LeastGrid:
+               half_width=None, max_memory: int = MAX_MEMORY_BYTES) -> LeastGrid:
     """The smallest grid ``solve(model, theta, ...)`` allocates, and its memory.
 
     With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
     on the box of ``_initial_half_width`` and grows it only while its grid fits
     ``max_memory`` at the coarsest spacing (twice the automatic one), so this figure,
     the first box at that spacing, is what must fit: when it does, ``solve`` never
-    raises ``GridTooLargeError``. When it does not, the sweep file is refused, though
-    the solve might have fitted (its pilot is coarser, and its final box may be
-    smaller): within 5% of the figure on the paper's plant. The first box grows with
+    raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
+    ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
+    pilot might have fitted (it is coarser, and its final box may be smaller): within
+    5% of the figure on the paper's plant. The first box grows with
     theta, so the largest theta of a sweep bounds the others.
+
+    ``fitting_theta`` and ``fitting_half_width`` say what fits ``max_memory`` instead
+    (``LeastGrid.advice``).
 
     Raises
     ------
@@ -1443,14 +1559,35 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
         For Xi = 0, as ``solve``.
     """
     coordinates = _Coordinates(model, _check_delay(delay))
+    return _least_grid(coordinates, float(theta), points_per_dim, half_width, max_memory)
+
+
+def _largest_fitting(fits, high: float) -> float:
+    """The largest x in (0, high] with fits(x), fits monotone (true below some x), to 2%
+    on a log scale; NaN when none down to 1e-12 high."""
+    if fits(high):
+        return high
+    low = high * 1e-12
+    if not fits(low):
+        return math.nan
+    while high / low > 1.02:
+        middle = math.sqrt(low * high)
+        low, high = (middle, high) if fits(middle) else (low, middle)
+    return low
+
+
+def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_width, max_memory: int) -> LeastGrid:
+    """``least_grid`` in these coordinates."""
+    model_n = coordinates.to_z.shape[1]
     d = coordinates.reachable_dim
+    automatic = _auto_spacing(coordinates)
     if half_width is not None:
         with np.errstate(over="ignore", invalid="ignore"):
-            widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
-        spacing = _auto_spacing(coordinates)
+            widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model_n)
+        spacing = automatic
     else:
-        widths = _initial_half_width(coordinates, float(theta))
-        spacing = 2 * _auto_spacing(coordinates)
+        widths = _initial_half_width(coordinates, theta)
+        spacing = 2 * automatic
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     bytes_needed = _grid_bytes(coordinates, widths, points or spacing)
     if points is not None:
@@ -1459,8 +1596,20 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
         shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
     else:
         shape = (math.inf,) * d
+    fitting_theta = fitting_half_width = math.nan
+    if bytes_needed > max_memory and points is None:
+        if half_width is None:
+            fitting_theta = _largest_fitting(
+                lambda t: _grid_bytes(coordinates, _initial_half_width(coordinates, t), spacing) <= max_memory, theta)
+        # a box of one half-width in e, at the automatic spacing (``solve`` with ``half_width``)
+        to_z = np.abs(coordinates.to_z).sum(axis=1)
+        fitting_half_width = _largest_fitting(
+            lambda w: _grid_bytes(coordinates, to_z * w, automatic) <= max_memory,
+            float(np.max(np.minimum(widths, 40.0) / to_z)))  # at most the largest first box
     return LeastGrid(shape=tuple(float(k) for k in shape), box=tuple(float(w) for w in widths),
-                     bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None)
+                     bytes=float(bytes_needed), reachable_dim=d, exact=half_width is not None,
+                     fitting_theta=float(fitting_theta), fitting_half_width=float(fitting_half_width),
+                     points_fixed=points is not None)
 
 
 def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:
