@@ -46,8 +46,28 @@ from workers.tasks import cells_task, channel_task, system_task
 __all__ = ["SweepOutcome", "failure_reason", "channel_error", "is_channel_error", "progress_total", "run",
            "template_for", "connect", "batch_size", "theta_block"]
 
-CELL_STEPS_PER_TASK = 2_000_000
-"""Batch small cells until a task simulates about this many steps."""
+SOLVE_SECONDS = {1: 0.01, 2: 1.0, 3: 10.0, 4: 60.0}
+"""A cell's value iteration by the system's n, at the default grid: the measured order of
+a solve on this project's 2-core reference machine (a scalar plant 5-10 ms, the paper's
+2-D plant about a second); larger n as 4."""
+
+STEP_SECONDS = 1e-6
+"""One simulated Monte Carlo step of a cell, measured the same way (0.1-2 us by law and n)."""
+
+TASK_SECONDS = 30.0
+"""A block of cells computes for about this long at most."""
+
+BLOCKS_PER_WORKER = 4
+"""Blocks aimed at per worker, when the sweep has the cells: the last ones even out."""
+
+BLOCK_WRITE_SECONDS = 0.1
+"""A block's write to the store (measured 40-190 ms): a block computes for ten times
+this at least, but needs no more than ``MIN_BLOCK_CELLS`` cells for it."""
+
+MIN_BLOCK_CELLS = 100
+
+CELLS_PER_TASK: int | None = None
+"""A fixed number of cells a block (the tests' and benchmarks' choice); None: ``batch_size``."""
 
 IN_FLIGHT_PER_WORKER = 4
 """Batches kept scheduled per worker; more are submitted as these finish."""
@@ -75,7 +95,7 @@ def _sweep_document(spec: SweepSpec) -> str:
     return json.dumps(spec.model_dump(mode="json"), sort_keys=True)
 
 
-def template_for(spec: SweepSpec, settings: Settings):
+def template_for(spec: SweepSpec, settings: Settings, workers: int | None = None):
     """The empty dataset of ``spec``, with the sweep file and resolved settings as attributes,
     and each template parameter and each system's n, m, p as a coordinate along ``system``
     (laid out for the largest system: ``storage.dataset``, "Systems of different sizes")."""
@@ -84,7 +104,7 @@ def template_for(spec: SweepSpec, settings: Settings):
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=len(grid),
         grid_points=grid, curve_points=settings.parameters,
         matrix_size=max(max(size) for size in settings.sizes), parameters=spec.parameter_values(),
-        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings),
+        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings, workers),
         channel=None if settings.channel is None else {
             "budgets": settings.channel.budgets, "slots": settings.channel.slots,
             "policies": settings.channel.policies},
@@ -99,16 +119,37 @@ def template_for(spec: SweepSpec, settings: Settings):
     )
 
 
-def batch_size(settings: Settings) -> int:
-    """Cells per task: small cells are batched so that scheduling costs little."""
-    return max(1, min(len(settings.thetas), CELL_STEPS_PER_TASK // max(settings.steps_per_cell(), 1)))
+def cell_seconds(settings: Settings, system: int) -> float:
+    """The expected compute of one cell of ``system``: its solve (two with voi_lossless
+    on a lossy link) and its simulated steps (``SOLVE_SECONDS``, ``STEP_SECONDS``)."""
+    n = settings.sizes[system][0]
+    solves = 2 if "voi_lossless" in settings.policies and settings.losses[system] else 1
+    return solves * SOLVE_SECONDS.get(n, SOLVE_SECONDS[4]) + settings.steps_per_cell() * STEP_SECONDS
 
 
-def theta_block(settings: Settings) -> int:
+def batch_size(settings: Settings, workers: int | None = None) -> int:
+    """Cells per task, by their expected cost (``cell_seconds``, the cheapest system's).
+
+    As many cells as ``BLOCKS_PER_WORKER`` blocks on each of ``workers`` (default: the
+    machine's cores) leave, but enough that the block's write does not show (ten times
+    ``BLOCK_WRITE_SECONDS`` of compute, or ``MIN_BLOCK_CELLS``), and no more than
+    ``TASK_SECONDS`` of compute.
+    """
+    thetas, systems = len(settings.thetas), len(settings.sizes)
+    if CELLS_PER_TASK is not None:
+        return max(1, min(thetas, CELLS_PER_TASK))
+    cell = min(cell_seconds(settings, s) for s in range(systems))
+    spread = math.ceil(thetas / math.ceil(BLOCKS_PER_WORKER * (workers or cpu_count()) / systems))
+    unseen_write = min(MIN_BLOCK_CELLS, math.ceil(10 * BLOCK_WRITE_SECONDS / cell))
+    longest = max(1, math.floor(TASK_SECONDS / cell))
+    return max(1, min(thetas, longest, max(spread, unseen_write)))
+
+
+def theta_block(settings: Settings, workers: int | None = None) -> int:
     """Cells of one system per task and per chunk of the store: at most ``batch_size``,
     and the same for every block of a system (25 thetas at most 16 a task: 13 and 12)."""
     thetas = len(settings.thetas)
-    return math.ceil(thetas / math.ceil(thetas / batch_size(settings)))
+    return math.ceil(thetas / math.ceil(thetas / batch_size(settings, workers)))
 
 
 def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
@@ -272,7 +313,10 @@ def run(
         done, stored, channel_done = store.done_mask(), store.systems_stored(), store.channel_done()
     else:
         # laid out here, so nothing is done yet: no need to read a large store back
-        store.create(template_for(spec, settings))
+        # blocks for the cluster's workers, where they are known here
+        count = len(client.scheduler_info().get("workers", {})) if client is not None else \
+            None if scheduler else workers
+        store.create(template_for(spec, settings, count or None))
         done = np.zeros((len(spec.systems), len(spec.thetas)), dtype=bool)
         stored = np.zeros(len(spec.systems), dtype=bool)
         channel_done = False

@@ -216,7 +216,7 @@ def test_result_does_not_depend_on_worker_count_or_batch_size(
 ):
     settings = SPEC.settings()
     # the reference computes the 4 cells of a system in one task; here 1 or 3 (and 1) per task
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", cells_per_task * settings.steps_per_cell())
+    monkeypatch.setattr(service.coordinator, "CELLS_PER_TASK", cells_per_task)
     assert batch_size(settings) == cells_per_task
     store = MemoryStore()
     if workers_count == 2:
@@ -283,7 +283,7 @@ import service.coordinator
 from storage import ZarrStore
 from service.sweepfile import load_spec
 # two cells per task and per chunk: the store fills in small steps, a block at a time
-service.coordinator.CELL_STEPS_PER_TASK = 2 * load_spec(sys.argv[1]).settings().steps_per_cell()
+service.coordinator.CELLS_PER_TASK = 2
 service.coordinator.run(sys.argv[1], ZarrStore(sys.argv[2]), workers=2)
 """
 
@@ -359,7 +359,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
                       "theta": np.linspace(0.2, 3.0, 12).tolist(), "closed_loop": None,
                       "monte_carlo": {"trials": 20, "horizon": 50, "parameters": 5}})
     cells = len(spec.systems) * len(spec.thetas)
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELLS_PER_TASK", 1)
     path = tmp_path / "sweep.zarr"
     thread, box = in_background(run, spec, ZarrStore(path), client)
     wait_for(ZarrStore(path).exists, "the store to be created", interval=0.01)
@@ -384,7 +384,7 @@ def test_reader_never_errors_nor_sees_a_done_cell_without_values(client, monkeyp
 def test_cancelled_sweep_stops_early_keeps_finished_cells_and_resumes(
     client, reference, monkeypatch, tmp_path
 ):
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELLS_PER_TASK", 1)
     cancel = threading.Event()
 
     def progress(done, total, failed):
@@ -465,7 +465,7 @@ def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for
     spec = load_spec({**SPEC_DOCUMENT, "systems": SPEC_DOCUMENT["systems"][:2], "theta": [0.2, 0.6, 1.5]})
     expected = serial_dataset(spec)
     # at most 2 cells a task: blocks {0, 1} and {2} of each system
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 2 * spec.settings().steps_per_cell())
+    monkeypatch.setattr(service.coordinator, "CELLS_PER_TASK", 2)
     tasks, compute, broken = [], workers.tasks.cell_values, {(1, 1), (1, 2)}
 
     class Recording:  # the coordinator's client, noting each cells task it submits
@@ -520,7 +520,7 @@ def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_clien
     monkeypatch.setattr(service.coordinator, "system_task", no_curves)
     # one cell per task: batches of the good systems are submitted after their system
     # tasks have finished, which is when a released system result would be missing
-    monkeypatch.setattr(service.coordinator, "CELL_STEPS_PER_TASK", 1)
+    monkeypatch.setattr(service.coordinator, "CELLS_PER_TASK", 1)
     store = MemoryStore()
     outcome = run(SPEC, store, in_process_client())
 

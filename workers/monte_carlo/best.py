@@ -63,6 +63,9 @@ METHODS = {
 """What each estimator's stored cost is, for the dataset's method attributes."""
 
 _MAX_CYCLE_STEPS = 10_000  # a cycle not ended by then is counted as sending (censored)
+_FIRST_CYCLES = 4  # the first block of an estimate, before its mean cycle length is known
+_GROWTH = 8  # a block has at most this many times the cycles before it: the mean is still rough
+_AIM = 0.85  # a later block aims at this share of the steps left, so that the last overshoots little
 _EXACT_VARIANCE_STATES = 4000  # n * (N - 1) beyond this: periodic cost_std is not computed
 
 
@@ -125,11 +128,27 @@ class BestCosts:
             raise KeyError(f"policy {policy!r} not in {self.policies}") from None
 
 
+def _first_block(budget: float) -> int:
+    """Cycles of an estimate's first block: a few (a cycle lasts a step at least)."""
+    return int(max(1, min(_FIRST_CYCLES, budget // 4)))
+
+
+def _next_block(budget: float, steps: float, count) -> int:
+    """Cycles of the next block: ``_AIM`` of what the steps left take at the mean cycle
+    length so far, at most ``_GROWTH`` times the cycles so far and ``BLOCK`` (at least
+    one); 0 once ``budget`` is reached."""
+    if steps >= budget:
+        return 0
+    return int(min(BLOCK, _GROWTH * count, max(1, round(_AIM * (budget - steps) * count / steps))))
+
+
 def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float = 0.0) -> tuple:
     """Whole cycles of one law from e = xi until their lengths add up to ``budget``.
 
     Returns the sums of (tau, tau^2, R, R^2, R tau) over the cycles, shape (5,), their
-    count and how many were censored. On a lossy link, see ``_lossy_law_cycles``.
+    count, how many were censored and the steps simulated (their lengths' sum). The
+    blocks are sized so that the steps end close above ``budget`` (``_next_block``). On
+    a lossy link, see ``_lossy_law_cycles``.
     """
     if loss:
         return _lossy_law_cycles(model, weight, law, budget, parent, factor, loss)
@@ -137,7 +156,7 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: 
     sums = np.zeros(5)
     count = censored = 0
     block = 0
-    size = BLOCK
+    size = _first_block(budget)
     while sums[0] < budget:
         rng = seeds.generator(parent, block)
         tau, R = np.zeros(size), np.zeros(size)
@@ -163,24 +182,24 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: 
         sums += (tau.sum(), (tau * tau).sum(), R.sum(), (R * R).sum(), (R * tau).sum())
         count += size
         block += 1
-        # The next block is about as large as what is left to simulate needs.
-        left = (budget - sums[0]) / (sums[0] / count)
-        size = int(min(BLOCK, max(256, math.ceil(1.1 * left))))
-    return sums, count, censored
+        size = _next_block(budget, sums[0], count)
+    return sums, count, censored, float(sums[0])
 
 
 def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float) -> tuple:
     """``_law_cycles`` on a lossy link, the loss coins integrated out (as in
     ``renewal.lossy_excursions``): sums of the conditional means' tau, tau^2, R, R^2,
     R tau, A, A^2, A R, A tau, shape (LOSSY_ROWS,); censored: the probability still
-    undelivered at the cap."""
+    undelivered at the cap. An excursion runs on until its delivery is certain but for
+    1e-12, so it simulates more steps than its mean length: ``budget`` counts those
+    simulated steps (the fourth value returned)."""
     A, n = model.plant.A, model.n
     sums = np.zeros(9)
-    count = 0
+    count = simulated = 0
     censored = 0.0
     block = 0
-    size = BLOCK
-    while sums[0] < budget:
+    size = _first_block(budget)
+    while simulated < budget:
         rng = seeds.generator(parent, block)
         finished = np.zeros((3, size))  # tau, R, attempts of the finished excursions
         means = np.zeros((3, size))
@@ -190,6 +209,7 @@ def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, 
         e = _kernels.apply(factor, rng.standard_normal((n, size)))
         step = 1
         while True:
+            simulated += e.shape[1]
             quadratic_form = _kernels.quadratic(e, weight)
             moved = _kernels.apply(A, e)
             delta = decide(law, step, e, quadratic_form, moved)
@@ -216,17 +236,17 @@ def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, 
                                                        attempts * attempts, attempts * R, attempts * tau))
         count += size
         block += 1
-        left = (budget - sums[0]) / (sums[0] / count)
-        size = int(min(BLOCK, max(256, math.ceil(1.1 * left))))
-    return sums, count, censored
+        size = _next_block(budget, simulated, count)
+    return sums, count, censored, simulated
 
 
 def _threshold_cycles(model: Model, weight, families, grids, budget: float, parent, factor, loss=0.0):
     """Cycles of the laws "send when score >= eta" for every eta of ``grids``, in one batch.
 
-    Blocks of ``BLOCK`` excursions run until each threshold's cycles add up to
-    ``budget`` steps; a threshold whose steps are reached leaves the later blocks,
-    which then stop earlier. Returns per family the sums (5, K), counts (K,) and
+    Blocks of excursions run until each threshold's cycles add up to ``budget`` steps
+    (on a lossy link, their mean lengths given the paths); a threshold whose steps are
+    reached leaves the later blocks, which then stop earlier. Each block is as large as
+    the threshold with the fewest cycles left needs (``_next_block``). Returns per family the sums (5, K), counts (K,) and
     censored counts (K,).
     """
     sums = [np.zeros((9 if loss else 5, len(g))) for g in grids]
@@ -234,19 +254,23 @@ def _threshold_cycles(model: Model, weight, families, grids, budget: float, pare
     censored = [np.zeros(len(g)) for g in grids]
     active = [np.ones(len(g), dtype=bool) for g in grids]
     block = 0
+    size = _first_block(budget)
     while any(a.any() for a in active):
         use = [f for f in range(len(grids)) if active[f].any()]
         block_sums, block_censored, _ = simulate_excursions(
-            model, weight, [families[f] for f in use], [grids[f][active[f]] for f in use], BLOCK,
+            model, weight, [families[f] for f in use], [grids[f][active[f]] for f in use], size,
             seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS, loss=loss,
         )
         for row, f in enumerate(use):
-            size = int(active[f].sum())
-            sums[f][:, active[f]] += block_sums[row, :, :size]
-            censored[f][active[f]] += block_censored[row, :size]
-            counts[f][active[f]] += BLOCK
+            width = int(active[f].sum())
+            sums[f][:, active[f]] += block_sums[row, :, :width]
+            censored[f][active[f]] += block_censored[row, :width]
+            counts[f][active[f]] += size
         active = [s[0] < budget for s in sums]
         block += 1
+        # as large as the threshold with the fewest cycles left to go needs
+        size = min((_next_block(budget, s[0, k], c[k]) for s, c, a in zip(sums, counts, active)
+                    for k in np.flatnonzero(a)), default=0)
     return sums, counts, censored
 
 
@@ -466,11 +490,12 @@ def _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, hor
     factor = _kernels.psd_sqrt(model.Xi)
     budget = RENEWAL_STEPS * trials * horizon
 
-    def from_sums(p, t, sums, count, censored, theta):
+    def from_sums(p, t, sums, count, censored, theta, simulated=None):
         cost, rate, regulation, se = (float(np.ravel(value)[0]) for value in ratio_estimates(
             np.asarray(sums, dtype=float).reshape(-1, 1), count, np.array([theta])))
-        steps = float(sums[0])
-        store(p, t, cost, se * math.sqrt(steps / horizon), se, rate, regulation, steps, censored / count)
+        length = float(sums[0])  # the cycles' (mean) lengths: what the se is per
+        steps = length if simulated is None else simulated
+        store(p, t, cost, se * math.sqrt(length / horizon), se, rate, regulation, steps, censored / count)
 
     # The threshold laws asked for (greedy too) share one batch of cycles over every
     # theta's threshold, whichever thetas are asked for (see best_costs).
@@ -506,6 +531,6 @@ def _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, hor
             elif policy in _SOLVED:
                 law = resolve(laws[p, t], theta, loss)
                 purpose = seeds.BEST_LAW if policy == "voi" else seeds.BEST_LOSSLESS_LAW
-                sums, count, cut = _law_cycles(model, weight, law, budget, seeds.child(root, purpose, t),
-                                               factor, loss)
-                from_sums(p, t, sums, count, cut, theta)
+                sums, count, cut, simulated = _law_cycles(model, weight, law, budget,
+                                                          seeds.child(root, purpose, t), factor, loss)
+                from_sums(p, t, sums, count, cut, theta, simulated)
