@@ -574,6 +574,27 @@ MUTANTS = (
           "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
         ("tests/test_model.py",),
     ),
+    # workers/monte_carlo/best.py
+    Mutant(
+        "first_renewal_block_back_at_16384",
+        "the voi law's renewal estimate starts with a block of 16,384 cycles, whatever its budget",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget, length)\n    while sums[0] < budget:",
+          "    size = BLOCK\n    while sums[0] < budget:"),),
+        ("tests/test_tiny.py::test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_steps",),
+    ),
+    Mutant(
+        "lossy_first_renewal_block_back_at_16384",
+        "on a lossy link the voi law's renewal estimate starts with a block of 16,384 cycles",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget, length)\n    while simulated < budget:",
+          "    size = BLOCK\n    while simulated < budget:"),),
+        ("tests/test_tiny.py::test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_steps",),
+    ),
+    Mutant(
+        "threshold_batch_in_blocks_of_16384",
+        "the threshold laws' batch of renewal cycles runs in blocks of 16,384 excursions",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget)\n", "    size = BLOCK\n"),),
+        ("tests/test_tiny.py::test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget",),
+    ),
     # workers/monte_carlo/loop.py
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",

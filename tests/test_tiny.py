@@ -80,12 +80,13 @@ def test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_step
     values = np.array([c.cost[0, 1] for c in costs])
     se = np.array([c.cost_se[0, 1] for c in costs])
     assert 0.7 <= np.std(values, ddof=1) / np.sqrt(np.mean(se**2)) <= 1.4
-    if not loss:
-        # of the size the budget asks (a renewal se of 16,384 cycles is 8 times smaller here)
-        time_domain = best_costs(model, None, trials=TRIALS, horizon=HORIZON, seed=0, policies=("voi",),
-                                 solutions={1: solutions[loss][1]}, theta_indices=(1,), thetas=thetas,
-                                 delay="one-step", estimator="runs_from_zero")
-        assert 0.5 <= np.mean(se) / time_domain.cost_se[0, 1] <= 1.2
+    # of the size the budget asks (a renewal se of 16,384 cycles is 8 times smaller here):
+    # about that of trials x horizon steps of runs from e = 0
+    time_domain = [best_costs(model, None, trials=TRIALS, horizon=HORIZON, seed=seed, policies=("voi",),
+                              solutions={1: solutions[loss][1]}, theta_indices=(1,), thetas=thetas,
+                              delay="one-step", loss=loss, estimator="runs_from_zero").cost_se[0, 1]
+                   for seed in range(5)]
+    assert 0.6 <= np.mean(se) / np.mean(time_domain) <= 1.2, (np.mean(se), time_domain)
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.2])
@@ -95,11 +96,10 @@ def test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget(co
     counted[0] = 0
     costs = best_costs(model, None, trials=TRIALS, horizon=HORIZON, seed=3, policies=("greedy",), thetas=thetas,
                        delay="one-step", loss=loss)
-    # each threshold's cycles, and one batch for all: at most the budget of each
+    # each threshold's cycles within its budget, and one batch for all: an excursion
+    # serves every threshold, so the batch simulates no more than their steps together
     assert np.all(costs.steps >= 1.25 * ASKED) and np.all(costs.steps <= CAP * ASKED), costs.steps
-    assert counted[0] / model.n <= CAP * ASKED * thetas.size if not loss else True
-    if not loss:  # the batch's steps are those of its largest active threshold
-        assert counted[0] / model.n <= costs.steps.sum()
+    assert counted[0] / model.n <= costs.steps.sum(), (counted[0], costs.steps)
     counted[0] = 0
     costs = best_costs(model, None, trials=TRIALS, horizon=HORIZON, seed=3, policies=("greedy",), thetas=thetas,
                        delay="one-step", loss=loss, estimator="runs_from_zero")

@@ -10,7 +10,15 @@ no selection bias. Two estimators (``ESTIMATORS``):
     are simulated from e = xi until the law sends. Each estimate runs whole cycles
     until they add up to ``RENEWAL_STEPS * trials * horizon`` steps, so its standard
     error is below that of the time-domain protocol at the same ``trials`` and
-    ``horizon`` (the two have the same variance per simulated step). The threshold
+    ``horizon`` (the two have the same variance per simulated step). That is the
+    budget: blocks of cycles are sized by it (the first from the law's known send rate
+    where it has one, each later one from the mean cycle length so far), so an
+    estimate simulates 1.25-1.5 x trials x horizon steps while a cycle is short next
+    to that (its mean under a tenth of it), and one cycle more at most otherwise.
+    ``cost_se`` is the standard error of those steps: it scales as 1 / sqrt(trials x
+    horizon), and is what 1.25 x trials x horizon steps of the law can give, no
+    smaller. On a lossy link the voi laws' steps are those of their cycles (each
+    attempt's coin integrated out where it lands, the rest drawn). The threshold
     laws and greedy share one batch of cycles over every theta (a threshold drops out
     of the batch once its steps are reached); the voi law runs its own cycles per
     theta; periodic is exact. ``cost_se`` is the ratio estimator's delta-method
@@ -36,7 +44,7 @@ from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_thetas
 from workers.monte_carlo.laws import FAMILIES, LAWS, decide, is_solution, resolve
-from workers.monte_carlo.renewal import (BLOCK, Curves, _UNDELIVERED, periodic_curve, ratio_estimates,
+from workers.monte_carlo.renewal import (BLOCK, Curves, periodic_curve, ratio_estimates,
                                          simulate_excursions)
 from workers.monte_carlo.time_domain import evaluate
 from workers.problem import Problem, problem_of
@@ -63,7 +71,8 @@ METHODS = {
 """What each estimator's stored cost is, for the dataset's method attributes."""
 
 _MAX_CYCLE_STEPS = 10_000  # a cycle not ended by then is counted as sending (censored)
-_FIRST_CYCLES = 4  # the first block of an estimate, before its mean cycle length is known
+_FIRST_CYCLES = 4  # the first block of an estimate, when its mean cycle length is not known
+_FIRST_AIM = 0.75  # a first block whose mean cycle length is known aims at this share of the budget
 _GROWTH = 8  # a block has at most this many times the cycles before it: the mean is still rough
 _AIM = 0.85  # a later block aims at this share of the steps left, so that the last overshoots little
 _EXACT_VARIANCE_STATES = 4000  # n * (N - 1) beyond this: periodic cost_std is not computed
@@ -128,8 +137,12 @@ class BestCosts:
             raise KeyError(f"policy {policy!r} not in {self.policies}") from None
 
 
-def _first_block(budget: float) -> int:
-    """Cycles of an estimate's first block: a few (a cycle lasts a step at least)."""
+def _first_block(budget: float, length: float = math.nan) -> int:
+    """Cycles of an estimate's first block: ``_FIRST_AIM`` of the budget at the expected
+    steps of a cycle ``length`` when it is known, else a few (a cycle lasts a step at
+    least)."""
+    if math.isfinite(length) and length > 0:
+        return int(min(BLOCK, max(1, math.floor(_FIRST_AIM * budget / max(length, 1.0)))))
     return int(max(1, min(_FIRST_CYCLES, budget // 4)))
 
 
@@ -142,7 +155,8 @@ def _next_block(budget: float, steps: float, count) -> int:
     return int(min(BLOCK, _GROWTH * count, max(1, round(_AIM * (budget - steps) * count / steps))))
 
 
-def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float = 0.0) -> tuple:
+def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float = 0.0,
+                length: float = math.nan) -> tuple:
     """Whole cycles of one law from e = xi until their lengths add up to ``budget``.
 
     Returns the sums of (tau, tau^2, R, R^2, R tau) over the cycles, shape (5,), their
@@ -151,12 +165,12 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: 
     a lossy link, see ``_lossy_law_cycles``.
     """
     if loss:
-        return _lossy_law_cycles(model, weight, law, budget, parent, factor, loss)
+        return _lossy_law_cycles(model, weight, law, budget, parent, factor, loss, length)
     A, n = model.plant.A, model.n
     sums = np.zeros(5)
     count = censored = 0
     block = 0
-    size = _first_block(budget)
+    size = _first_block(budget, length)
     while sums[0] < budget:
         rng = seeds.generator(parent, block)
         tau, R = np.zeros(size), np.zeros(size)
@@ -186,24 +200,29 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: 
     return sums, count, censored, float(sums[0])
 
 
-def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float) -> tuple:
-    """``_law_cycles`` on a lossy link, the loss coins integrated out (as in
-    ``renewal.lossy_excursions``): sums of the conditional means' tau, tau^2, R, R^2,
-    R tau, A, A^2, A R, A tau, shape (LOSSY_ROWS,); censored: the probability still
-    undelivered at the cap. An excursion runs on until its delivery is certain but for
-    1e-12, so it simulates more steps than its mean length: ``budget`` counts those
-    simulated steps (the fourth value returned)."""
+def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: float,
+                      length: float = math.nan) -> tuple:
+    """``_law_cycles`` on a lossy link: sums of the per-excursion estimates of tau, tau^2,
+    R, R^2, R tau, A, A^2, A R, A tau, shape (LOSSY_ROWS,); censored: the excursions
+    still undelivered at the cap.
+
+    Each attempt's coin is integrated out where it lands, the rest drawn: an attempt
+    adds (1 - loss) times its (step, waiting cost) and one attempt, then the excursion
+    goes on with probability ``loss`` (a coin from its stream). The sum over the
+    attempts reached has the mean of the cycle's (tau, R, A), as the coins integrated
+    out over every later attempt would give, but an excursion simulates the steps of
+    one cycle, not the steps until its delivery is certain: ``budget`` counts the steps
+    simulated (the fourth value returned)."""
     A, n = model.plant.A, model.n
     sums = np.zeros(9)
     count = simulated = 0
     censored = 0.0
     block = 0
-    size = _first_block(budget)
+    size = _first_block(budget, length)
     while simulated < budget:
         rng = seeds.generator(parent, block)
         finished = np.zeros((3, size))  # tau, R, attempts of the finished excursions
         means = np.zeros((3, size))
-        undelivered = np.ones(size)
         index = np.arange(size)
         waited = np.zeros(size)
         e = _kernels.apply(factor, rng.standard_normal((n, size)))
@@ -213,22 +232,20 @@ def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, 
             quadratic_form = _kernels.quadratic(e, weight)
             moved = _kernels.apply(A, e)
             delta = decide(law, step, e, quadratic_form, moved)
-            tried = np.where(delta, undelivered, 0.0)
-            arrived = (1 - loss) * tried
-            means += (arrived * step, arrived * waited, tried)
-            undelivered = undelivered - arrived
-            done = undelivered < _UNDELIVERED
+            means += ((1 - loss) * step * delta, (1 - loss) * waited * delta, delta)
+            done = delta & (rng.random(delta.size) >= loss)  # delivered: the excursion ends
             if step == _MAX_CYCLE_STEPS:
-                censored += float(undelivered[~done].sum())
-                means[0] += undelivered * (step + 1) * ~done
-                means[1] += undelivered * (waited + quadratic_form) * ~done
+                cut = ~done  # the rest counted as arriving at the next step
+                censored += float(np.count_nonzero(cut))
+                means[0] += (step + 1) * cut
+                means[1] += (waited + quadratic_form) * cut
                 done[:] = True
             finished[:, index[done]] = means[:, done]
             keep = ~done
             if not keep.any():
                 break
             index, waited, moved = index[keep], waited[keep] + quadratic_form[keep], moved[:, keep]
-            means, undelivered = means[:, keep], undelivered[keep]
+            means = means[:, keep]
             e = moved + _kernels.apply(factor, rng.standard_normal((n, moved.shape[1])))
             step += 1
         tau, R, attempts = finished
@@ -240,11 +257,23 @@ def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, 
     return sums, count, censored, simulated
 
 
+def _cycle_steps(solution, loss: float) -> float:
+    """The mean steps of a cycle of a solved law, from the Solution's stationary attempt
+    rate (NaN when it has none): an attempt arrives with 1 - loss, so a cycle lasts
+    1 / ((1 - loss) rate) steps (for voi_lossless on a lossy link, whose Solution is the
+    lossless one's, about that or less: a lost attempt is tried again soon)."""
+    rate = float(getattr(solution, "rate", math.nan))
+    if not math.isfinite(rate) or rate <= 0:
+        return math.nan
+    return 1.0 / ((1 - loss) * rate)
+
+
 def _threshold_cycles(model: Model, weight, families, grids, budget: float, parent, factor, loss=0.0):
     """Cycles of the laws "send when score >= eta" for every eta of ``grids``, in one batch.
 
     Blocks of excursions run until each threshold's cycles add up to ``budget`` steps
-    (on a lossy link, their mean lengths given the paths); a threshold whose steps are
+    (on a lossy link, the coins drawn but where they land: ``lossy_excursions``, with
+    ``coins``); a threshold whose steps are
     reached leaves the later blocks, which then stop earlier. Each block is as large as
     the threshold with the fewest cycles left needs (``_next_block``). Returns per family the sums (5, K), counts (K,) and
     censored counts (K,).
@@ -259,7 +288,7 @@ def _threshold_cycles(model: Model, weight, families, grids, budget: float, pare
         use = [f for f in range(len(grids)) if active[f].any()]
         block_sums, block_censored, _ = simulate_excursions(
             model, weight, [families[f] for f in use], [grids[f][active[f]] for f in use], size,
-            seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS, loss=loss,
+            seeds.generator(parent, block), factor, _MAX_CYCLE_STEPS, loss=loss, coins=True,
         )
         for row, f in enumerate(use):
             width = int(active[f].sum())
@@ -531,6 +560,7 @@ def _renewal_costs(problem, curves, thetas, policies, laws, indices, trials, hor
             elif policy in _SOLVED:
                 law = resolve(laws[p, t], theta, loss)
                 purpose = seeds.BEST_LAW if policy == "voi" else seeds.BEST_LOSSLESS_LAW
+                length = _cycle_steps(laws[p, t] if policy == "voi" else laws[p, t][1], loss)
                 sums, count, cut, simulated = _law_cycles(model, weight, law, budget,
-                                                          seeds.child(root, purpose, t), factor, loss)
+                                                          seeds.child(root, purpose, t), factor, loss, length)
                 from_sums(p, t, sums, count, cut, theta, simulated)

@@ -135,10 +135,11 @@ _UNDELIVERED = 1e-12  # a lossy excursion stops once every threshold has deliver
 
 
 def simulate_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost=math.inf,
-                        loss=0.0):
+                        loss=0.0, coins=False):
     """Simulate ``size`` excursions of e without sending, from e_1 = xi.
 
-    With ``loss``, see ``lossy_excursions`` (the sums then have ``LOSSY_ROWS`` rows).
+    With ``loss``, see ``lossy_excursions`` (the sums then have ``LOSSY_ROWS`` rows;
+    ``coins`` is its).
 
     Excursion i stops once its running maximum of every family's score has passed that
     family's largest eta (or its waiting cost reached ``stop_cost``), or after
@@ -159,7 +160,8 @@ def simulate_excursions(model, weight, families, grids, size, rng, factor, max_s
         Excursion steps simulated.
     """
     if loss:
-        return lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss)
+        return lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss,
+                                coins)
     A = model.plant.A
     n = model.n
     sizes = [len(g) for g in grids]
@@ -228,7 +230,7 @@ def simulate_excursions(model, weight, families, grids, size, rng, factor, max_s
     return sums, censored, steps
 
 
-def lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss):
+def lossy_excursions(model, weight, families, grids, size, rng, factor, max_steps, stop_cost, loss, coins=False):
     """``simulate_excursions`` on a link that drops each attempt with probability ``loss``.
 
     Every threshold k of a family holds, per excursion, the probability ``undelivered``
@@ -238,6 +240,13 @@ def lossy_excursions(model, weight, families, grids, size, rng, factor, max_step
     once every threshold's undelivered probability is below 1e-12, or (censored: the
     rest counted as arriving at the next step) after ``max_steps`` steps or a waiting
     cost of ``stop_cost``.
+
+    With ``coins``, each attempt's coin is integrated out where it lands and the rest
+    drawn (one coin per excursion and step, shared by the thresholds): an attempt adds
+    (1 - loss) times its step and waiting cost, and the threshold goes on (undelivered
+    1) only if the coin says lost. The sums have the same means, and an excursion
+    simulates the steps of its longest threshold's cycle, not those until every
+    delivery is certain.
 
     Returns
     -------
@@ -266,6 +275,8 @@ def lossy_excursions(model, weight, families, grids, size, rng, factor, max_step
         quadratic_form = _kernels.quadratic(e, weight)
         moved = _kernels.apply(A, e)
         done = np.ones(e.shape[1], dtype=bool)
+        if coins:
+            delivered = rng.random(e.shape[1]) >= loss
         for f, family in enumerate(families):
             score = _kernels.score(family, e, quadratic_form, moved)
             attempting = ranks[f] < np.searchsorted(grids[f], score, side="right")[None, :]
@@ -274,7 +285,10 @@ def lossy_excursions(model, weight, families, grids, size, rng, factor, max_step
             means[f][0] += arrived * step
             means[f][1] += arrived * waited
             means[f][2] += tried
-            undelivered[f] -= arrived
+            if coins:
+                undelivered[f] = np.where(attempting & delivered[None, :], 0.0, undelivered[f])
+            else:
+                undelivered[f] -= arrived
             done &= undelivered[f].max(axis=0) < _UNDELIVERED
         waited = waited + quadratic_form
         cut = np.zeros_like(done) if step < max_steps else ~done
