@@ -54,6 +54,10 @@ a solve on this project's 2-core reference machine (a scalar plant 5-10 ms, the 
 STEP_SECONDS = 1e-6
 """One simulated Monte Carlo step of a cell, measured the same way (0.1-2 us by law and n)."""
 
+LAW_SECONDS = 0.01
+"""A solved law's renewal estimate in a cell, however few its steps: its loop runs the
+longest cycle of each block (about 60 steps of 0.1-0.3 ms on a scalar plant)."""
+
 TASK_SECONDS = 30.0
 """A block of cells computes for about this long at most."""
 
@@ -121,10 +125,13 @@ def template_for(spec: SweepSpec, settings: Settings, workers: int | None = None
 
 def cell_seconds(settings: Settings, system: int) -> float:
     """The expected compute of one cell of ``system``: its solve (two with voi_lossless
-    on a lossy link) and its simulated steps (``SOLVE_SECONDS``, ``STEP_SECONDS``)."""
+    on a lossy link), its solved laws' estimates and its simulated steps
+    (``SOLVE_SECONDS``, ``LAW_SECONDS``, ``STEP_SECONDS``)."""
     n = settings.sizes[system][0]
     solves = 2 if "voi_lossless" in settings.policies and settings.losses[system] else 1
-    return solves * SOLVE_SECONDS.get(n, SOLVE_SECONDS[4]) + settings.steps_per_cell() * STEP_SECONDS
+    laws = sum(policy in ("voi", "voi_lossless") for policy in settings.policies)
+    return (solves * SOLVE_SECONDS.get(n, SOLVE_SECONDS[4]) + laws * LAW_SECONDS
+            + settings.steps_per_cell() * STEP_SECONDS)
 
 
 def batch_size(settings: Settings, workers: int | None = None) -> int:
@@ -132,17 +139,19 @@ def batch_size(settings: Settings, workers: int | None = None) -> int:
 
     As many cells as ``BLOCKS_PER_WORKER`` blocks on each of ``workers`` (default: the
     machine's cores) leave, but enough that the block's write does not show (ten times
-    ``BLOCK_WRITE_SECONDS`` of compute, or ``MIN_BLOCK_CELLS``), and no more than
-    ``TASK_SECONDS`` of compute.
+    ``BLOCK_WRITE_SECONDS`` of compute, or ``MIN_BLOCK_CELLS``); never so many that a
+    worker is left without a block, nor more than ``TASK_SECONDS`` of compute.
     """
     thetas, systems = len(settings.thetas), len(settings.sizes)
     if CELLS_PER_TASK is not None:
         return max(1, min(thetas, CELLS_PER_TASK))
+    workers = workers or cpu_count()
     cell = min(cell_seconds(settings, s) for s in range(systems))
-    spread = math.ceil(thetas / math.ceil(BLOCKS_PER_WORKER * (workers or cpu_count()) / systems))
+    spread = math.ceil(thetas / math.ceil(BLOCKS_PER_WORKER * workers / systems))
     unseen_write = min(MIN_BLOCK_CELLS, math.ceil(10 * BLOCK_WRITE_SECONDS / cell))
+    one_each = math.ceil(thetas / math.ceil(workers / systems))
     longest = max(1, math.floor(TASK_SECONDS / cell))
-    return max(1, min(thetas, longest, max(spread, unseen_write)))
+    return max(1, min(thetas, longest, one_each, max(spread, unseen_write)))
 
 
 def theta_block(settings: Settings, workers: int | None = None) -> int:
@@ -152,8 +161,10 @@ def theta_block(settings: Settings, workers: int | None = None) -> int:
     return math.ceil(thetas / math.ceil(thetas / batch_size(settings, workers)))
 
 
-def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
-    """A Dask client of the cluster at ``address``, else of a new embedded LocalCluster.
+def connect(address: str | None = None, workers: int | None = None, *, lowered: bool = True) -> tuple[Client, bool]:
+    """A Dask client of the cluster at ``address``, else of a new embedded LocalCluster,
+    whose workers run at a lower priority (``service.worker_priority``) unless
+    ``lowered`` is False: only an API beside them needs the cores first.
 
     Returns
     -------
@@ -166,7 +177,8 @@ def connect(address: str | None = None, workers: int | None = None) -> tuple[Cli
     cluster = LocalCluster(
         n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
         dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
-        preload=["service.worker_priority"],  # the workers yield the cores to this process
+        # the workers yield the cores to this process
+        preload=["service.worker_priority"] if lowered else [],
     )
     return Client(cluster), True
 
@@ -292,7 +304,7 @@ def run(
     store : ResultStore
     client : distributed.Client, optional
         None: connect to ``scheduler``, else start an embedded LocalCluster of
-        ``workers`` processes (one thread each) for this run.
+        ``workers`` processes (one thread each) for this run, at normal priority.
     progress : callable(done, total, failed), optional
         Called once at the start and after every finished batch (and the channel), with
         ``SweepOutcome.progress``: a sweep with a channel counts it as one unit more.
@@ -332,7 +344,8 @@ def run(
         store.update_attrs({"status": "running"})  # readers mask cells until it ends
         connected_here = client is None
         if connected_here:
-            client, owned_cluster = connect(scheduler, workers)
+            # a cluster of this run alone (the CLI's) has no API to yield to
+            client, owned_cluster = connect(scheduler, workers, lowered=False)
         try:
             _Schedule(client, spec, settings, store, outcome, progress=progress, cancel=cancel,
                       retries=retries).run(todo)

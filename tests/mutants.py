@@ -111,9 +111,17 @@ MUTANTS = (
         ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
     ),
     Mutant(
+        "blocks_counted_by_monte_carlo_steps",
+        "blocks of cells are sized by their simulated steps against 2,000,000 a task, not by their cost: "
+        "a sweep of small cells goes into one block, on one worker",
+        (("service/coordinator.py", "    cell = min(cell_seconds(settings, s) for s in range(systems))\n",
+          "    return max(1, min(thetas, 2_000_000 // max(settings.steps_per_cell(), 1)))\n"),),
+        ("tests/test_tiny.py::test_a_400_cell_sweep_runs_blocks_on_both_workers",),
+    ),
+    Mutant(
         "workers_at_the_apis_priority",
         "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
+        (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/jobs.py
