@@ -61,6 +61,13 @@ MUTANTS = (
         (("service/cli.py", "    loaded = sys.modules.get(module)\n", "    loaded = __import__(module, fromlist=['_'])\n"),),
         ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
+    Mutant(
+        "cli_cluster_at_the_apis_priority",
+        "`voi-sweep run` starts its workers at the lowered priority meant for an API beside them",
+        (("service/cli.py", "connect(None, args.workers or settings.workers, lowered=False)",
+          "connect(None, args.workers or settings.workers)"),),
+        ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
+    ),
     # service/client.py
     Mutant(
         "post_retried_after_a_read_error",
@@ -663,6 +670,12 @@ MUTANTS = (
         ("tests/test_dataset_meaning.py",),
     ),
     # workers/value_iteration.py
+    Mutant(
+        "scipy_signal_imported_with_the_solver",
+        "workers.value_iteration imports scipy.signal at its top: every worker pays for it, a scalar cell too",
+        (("workers/value_iteration.py", "from scipy import ndimage\n", "import scipy.signal\nfrom scipy import ndimage\n"),),
+        ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
+    ),
     Mutant(
         "edge_mass_one_pass",
         "edge_mass from one step of the stationary chain instead of its fixed point",

@@ -150,3 +150,56 @@ def test_a_tiny_sweep_is_still_right(two_workers):
     z = (dataset.cost.values[0, :, 0] - J) / dataset.cost_se.values[0, :, 0]
     assert abs(np.mean(z)) <= 0.5, z
     assert 0.6 <= np.std(z, ddof=1) <= 1.5, z
+
+
+# --- a small sweep starts fast ----------------------------------------------------------------
+
+WATCHED_RUN = """
+import json, os, sys
+import service.coordinator as coordinator
+import service.cli
+
+real_connect, real_run, seen = coordinator.connect, coordinator.run, {}
+
+
+def connect(*args, **kwargs):  # the CLI's own cluster: its workers' niceness
+    client, owned = real_connect(*args, **kwargs)
+    seen["niceness"] = sorted(client.run(os.nice, 0).values())
+    seen["client"] = client
+    return client, owned
+
+
+def run(*args, **kwargs):  # what the workers imported to compute the cells
+    outcome = real_run(*args, **kwargs)
+    seen["signal"] = sorted(seen["client"].run(lambda: "scipy.signal" in sys.modules).values())
+    return outcome
+
+
+coordinator.connect, coordinator.run = connect, run
+status = service.cli.main(sys.argv[1:])
+print(json.dumps({"niceness": seen["niceness"], "own": os.nice(0), "signal": seen["signal"]}))
+sys.exit(status)
+"""
+
+
+def test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal(tmp_path):
+    """``voi-sweep run`` has no API to yield the cores to, and a scalar cell never needs
+    scipy.signal (most of a worker's first import of the cells' code)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from waiting import START_SECONDS, allow, sweep_seconds
+
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps({**TINY, "theta": [0.5, 2.0, 5.0]}))
+    result = subprocess.run([sys.executable, "-c", WATCHED_RUN, "run", str(path), "--out", str(tmp_path / "out"),
+                             "--workers", "2", "--quiet"], capture_output=True, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            timeout=allow(START_SECONDS + sweep_seconds(3)))
+    assert result.returncode == 0, result.stderr
+    seen = json.loads(result.stdout.splitlines()[-1])
+    assert seen["niceness"] == [seen["own"]] * 2
+    assert seen["signal"] == [False, False]
+    assert all((tmp_path / "out" / f"tiny-{kind}.png").exists() for kind in ("value", "costs"))

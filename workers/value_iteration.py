@@ -51,7 +51,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.signal
 from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
@@ -385,6 +384,8 @@ class _AxisMap:
         else:
             shape = [1] * array.ndim
             shape[axis] = self.kernel.size
+            import scipy.signal  # here: its import is most of a worker's start, and a small grid never needs it
+
             full = scipy.signal.oaconvolve(array, self.kernel.reshape(shape), mode="full", axes=axis)
         size = full.shape[axis]
         low, high = max(start, 0), min(start + length, size)
