@@ -116,14 +116,6 @@ def _slug(name: str) -> str:
     return slug or "sweep"
 
 
-def _close_cluster(client) -> None:
-    """Close ``client`` and the embedded cluster it was made with (nothing for None)."""
-    if client is not None:
-        cluster = client.cluster
-        client.close()
-        cluster.close()
-
-
 def command_run(args) -> None:
     """Run a sweep here (embedded LocalCluster unless an address is given)."""
     import importlib
@@ -135,7 +127,7 @@ def command_run(args) -> None:
     spec = _load(args.spec)
     # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
     from storage import ZarrStore
-    from service.coordinator import connect, progress_total, run
+    from service.coordinator import progress_total, run
 
     # the figures' imports (matplotlib) while the cluster starts, which mostly waits
     threading.Thread(target=importlib.import_module, args=("service.plots",), daemon=True).start()
@@ -156,20 +148,16 @@ def command_run(args) -> None:
         bar.set_postfix(failed=failed, refresh=False)
         bar.refresh()
 
-    scheduler = args.scheduler or settings.scheduler
-    # an embedded cluster of this run alone, at normal priority (no API beside it), is
-    # closed while the figures are drawn
-    client = None if scheduler else connect(None, args.workers or settings.workers, lowered=False)[0]
     try:
-        outcome = run(spec, store, client, progress=progress, cancel=cancel, scheduler=scheduler,
+        # without a scheduler, on a cluster of this run alone, at normal priority
+        outcome = run(spec, store, progress=progress, cancel=cancel,
+                      scheduler=args.scheduler or settings.scheduler,
                       workers=args.workers or settings.workers)
     except KeyboardInterrupt:
         cancel.set()
         raise
     finally:
         bar.close()
-        closing = threading.Thread(target=_close_cluster, args=(client,))
-        closing.start()
     dataset = store.open()
     from service.plots import kinds_of, render_png, save_plot
     from storage.remote import Remote
@@ -191,7 +179,6 @@ def command_run(args) -> None:
     for error in outcome.errors[:10]:
         where = f"system {error['system']}, theta {error['theta']:.4g}: " if "system" in error else ""
         print(printable(f"  failed: {where}{error['error']}"))
-    closing.join()
     if outcome.status != "succeeded":
         raise UserError(f"sweep {outcome.status}: {outcome.reason or f'{outcome.failed} cells failed'}")
 

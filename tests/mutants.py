@@ -63,9 +63,9 @@ MUTANTS = (
     ),
     Mutant(
         "cli_cluster_at_the_apis_priority",
-        "`voi-sweep run` starts its workers at the lowered priority meant for an API beside them",
-        (("service/cli.py", "connect(None, args.workers or settings.workers, lowered=False)",
-          "connect(None, args.workers or settings.workers)"),),
+        "`voi-sweep run` (run without a client) starts its workers at the lowered priority meant for an API "
+        "beside them",
+        (("service/coordinator.py", "connect(scheduler, workers, lowered=False)", "connect(scheduler, workers)"),),
         ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
     ),
     # service/client.py

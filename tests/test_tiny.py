@@ -159,23 +159,21 @@ import json, os, sys
 import service.coordinator as coordinator
 import service.cli
 
-real_connect, real_run, seen = coordinator.connect, coordinator.run, {}
+real_connect, real_schedule, seen = coordinator.connect, coordinator._Schedule.run, {}
 
 
-def connect(*args, **kwargs):  # the CLI's own cluster: its workers' niceness
+def connect(*args, **kwargs):  # the run's own cluster: its workers' niceness
     client, owned = real_connect(*args, **kwargs)
     seen["niceness"] = sorted(client.run(os.nice, 0).values())
-    seen["client"] = client
     return client, owned
 
 
-def run(*args, **kwargs):  # what the workers imported to compute the cells
-    outcome = real_run(*args, **kwargs)
-    seen["signal"] = sorted(seen["client"].run(lambda: "scipy.signal" in sys.modules).values())
-    return outcome
+def schedule(self, todo):  # what the workers imported to compute the cells
+    real_schedule(self, todo)
+    seen["signal"] = sorted(self.client.run(lambda: "scipy.signal" in sys.modules).values())
 
 
-coordinator.connect, coordinator.run = connect, run
+coordinator.connect, coordinator._Schedule.run = connect, schedule
 status = service.cli.main(sys.argv[1:])
 print(json.dumps({"niceness": seen["niceness"], "own": os.nice(0), "signal": seen["signal"]}))
 sys.exit(status)
