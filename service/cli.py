@@ -120,6 +120,7 @@ def _slug(name: str) -> str:
 
 def command_run(args) -> None:
     """Run a sweep here (embedded LocalCluster unless an address is given)."""
+    import importlib
     import threading
 
     from tqdm import tqdm
@@ -129,6 +130,9 @@ def command_run(args) -> None:
     # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
     from storage import ZarrStore
     from service.coordinator import progress_total, run
+
+    # the figures' imports (matplotlib) while the cluster starts, which mostly waits
+    threading.Thread(target=importlib.import_module, args=("service.plots",), daemon=True).start()
 
     # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
     root = _data_root(args.out or settings.data, flag="--out").root
@@ -147,6 +151,7 @@ def command_run(args) -> None:
         bar.refresh()
 
     try:
+        # without a scheduler, on a cluster of this run alone, at normal priority
         outcome = run(spec, store, progress=progress, cancel=cancel,
                       scheduler=args.scheduler or settings.scheduler,
                       workers=args.workers or settings.workers)

@@ -68,6 +68,13 @@ MUTANTS = (
           'cancel.add_argument("--purge-data", action="store_true"'),),
         ("tests/test_docs.py::test_every_voi_sweep_line_of_the_readme_and_the_docs_parses_with_the_cli",),
     ),
+    Mutant(
+        "cli_cluster_at_the_apis_priority",
+        "`voi-sweep run` (run without a client) starts its workers at the lowered priority meant for an API "
+        "beside them",
+        (("service/coordinator.py", "connect(scheduler, workers, lowered=False)", "connect(scheduler, workers)"),),
+        ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
+    ),
     # service/client.py
     Mutant(
         "post_retried_after_a_read_error",
@@ -126,9 +133,17 @@ MUTANTS = (
         ("tests/test_channel_sweep.py::test_a_failed_channel_fails_the_sweep_with_its_reason_and_keeps_the_cells_then_resumes_alone",),
     ),
     Mutant(
+        "blocks_counted_by_monte_carlo_steps",
+        "blocks of cells are sized by their simulated steps against 2,000,000 a task, not by their cost: "
+        "a sweep of small cells goes into one block, on one worker",
+        (("service/coordinator.py", "    cell = min(cell_seconds(settings, s) for s in range(systems))\n",
+          "    return max(1, min(thetas, 2_000_000 // max(settings.steps_per_cell(), 1)))\n"),),
+        ("tests/test_tiny.py::test_a_400_cell_sweep_runs_blocks_on_both_workers",),
+    ),
+    Mutant(
         "workers_at_the_apis_priority",
         "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"],', ""),),
+        (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/jobs.py
@@ -623,6 +638,27 @@ MUTANTS = (
           "    except ZeroDivisionError as error:\n        raise PlantError(name,"),),
         ("tests/test_model.py",),
     ),
+    # workers/monte_carlo/best.py
+    Mutant(
+        "first_renewal_block_back_at_16384",
+        "the voi law's renewal estimate starts with a block of 16,384 cycles, whatever its budget",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget, length)\n    while sums[0] < budget:",
+          "    size = BLOCK\n    while sums[0] < budget:"),),
+        ("tests/test_tiny.py::test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_steps",),
+    ),
+    Mutant(
+        "lossy_first_renewal_block_back_at_16384",
+        "on a lossy link the voi law's renewal estimate starts with a block of 16,384 cycles",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget, length)\n    while simulated < budget:",
+          "    size = BLOCK\n    while simulated < budget:"),),
+        ("tests/test_tiny.py::test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_steps",),
+    ),
+    Mutant(
+        "threshold_batch_in_blocks_of_16384",
+        "the threshold laws' batch of renewal cycles runs in blocks of 16,384 excursions",
+        (("workers/monte_carlo/best.py", "    size = _first_block(budget)\n", "    size = BLOCK\n"),),
+        ("tests/test_tiny.py::test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget",),
+    ),
     # workers/monte_carlo/loop.py
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
@@ -691,6 +727,12 @@ MUTANTS = (
         ("tests/test_dataset_meaning.py",),
     ),
     # workers/value_iteration.py
+    Mutant(
+        "scipy_signal_imported_with_the_solver",
+        "workers.value_iteration imports scipy.signal at its top: every worker pays for it, a scalar cell too",
+        (("workers/value_iteration.py", "from scipy import ndimage\n", "import scipy.signal\nfrom scipy import ndimage\n"),),
+        ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
+    ),
     Mutant(
         "edge_mass_one_pass",
         "edge_mass from one step of the stationary chain instead of its fixed point",
