@@ -252,7 +252,12 @@ class Solution:
         The drop probability of the link (MODEL.md section 8); theta is paid per attempt.
     rate : float
         The stationary attempt rate of the computed law (sends, and every step outside
-        the box), from the same stationary pass as ``edge_mass``.
+        the box), as exact as J*: the law's own average-cost equation with stage cost 1
+        an attempt, under the same corrected quadrature (``_attempt_rate``). It agrees
+        with dJ*/dtheta (the envelope theorem) and is continuous in theta on a fixed grid.
+    regulation : float
+        The law's regulation cost, the average of (1 - delta gamma) e'We: the distortion
+        D = J* - theta rate (docs/model.md section 11).
     tail : ndarray, shape (n, n)
         H = loss (W + A'HA): beyond the box h(e) = const + e'He (0 without loss).
     coordinates : ndarray, shape (n, d)
@@ -289,6 +294,7 @@ class Solution:
     wanted_spacing: tuple = ()
     loss: float = 0.0
     rate: float = math.nan
+    regulation: float = math.nan
     tail: np.ndarray | None = None
     method: str = (
         "relative value iteration on a whitened grid; separable Gaussian convolution of h "
@@ -898,58 +904,132 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     - ``spacing`` None: one over the number of smoothed axes (the rule before, kept as
       the tests' foil).
     """
-    values = voi.ravel()
-    waiting = values < 0
-    axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
-    # The crossed edges of every smoothed axis, together: left node, stride, position.
-    lefts, strides, positions, lengths, crossed_axes = [], [], [], [], []
-    for axis in axes:
-        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
-        ahead = [slice(None)] * voi.ndim
-        ahead[axis] = slice(None, -1)
-        crossing = np.zeros(voi.shape, dtype=bool)
-        crossing[tuple(ahead)] = np.diff(waiting.reshape(voi.shape), axis=axis)
-        left = np.flatnonzero(crossing)
-        lefts.append(left)
-        strides.append(np.full(left.size, stride))
-        positions.append(left // stride % length)
-        lengths.append(np.full(left.size, length))
-        crossed_axes.append(np.full(left.size, axis))
-    left, stride, position, length, crossed_axis = (
-        np.concatenate(a) for a in (lefts, strides, positions, lengths, crossed_axes))
-    # The cubic through the nodes start .. start + 3 (Newton form, in node units).
-    low = position - np.clip(position - 1, 0, length - 4)
-    first = left - low * stride
-    p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
-    d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
-    v_left, v_right = values[left], values[left + stride]
-    x = low + v_left / (v_left - v_right)
-    for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
-        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
-        x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
-    slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-    curvature = 2 * d2 + (6 * x - 6) * d3
-    # The expansion needs the kink resolved: a root that the cubic places well, in a
-    # region at least about a node wide (curvature / slope is 1 / its half-width).
-    resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
-    left, stride, low, x, slope, curvature, crossed_axis = (
-        a[resolved] for a in (left, stride, low, x, slope, curvature, crossed_axis))
-    t = x - low
-    if spacing is None:
-        share = 1.0 / len(axes)
-    else:
-        share = _normal_share(voi, axes, spacing, left, stride, t, slope, crossed_axis)
+    crossings = _Crossings(voi, smoothed, spacing)
+    t, slope, curvature, sign = crossings.t, crossings.slope, crossings.curvature, crossings.sign
     # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
     # VoI on the waiting side (VoI < 0) and is flat on the other.
-    sign = np.where(waiting[left], 1.0, -1.0) * share
     b2, b3 = t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
     weight = sign * (b3 / 6 * curvature - b2 / 2 * slope)
     right_value = sign * b3 / 3 * slope + t * weight
-    # Edges of different axes may share a node: sum with bincount.
-    delta = np.bincount(left, weight - right_value, minlength=values.size)
-    delta += np.bincount(left + stride, right_value, minlength=values.size)
-    return delta.reshape(voi.shape)
+    return crossings.on_nodes(weight, right_value)
+
+
+class _Crossings:
+    """Where the send boundary crosses the grid's edges along the smoothed axes (see
+    ``_kink_correction``), the kink and jump corrections' common geometry.
+
+    Attributes
+    ----------
+    left, stride : ndarray of int
+        Each crossed edge's left node (flat index) and the stride of its axis.
+    first, x : ndarray
+        The first of the four nodes of the edge's cubic (flat index), and the root of
+        the cubic of VoI in node units from it.
+    t : ndarray
+        The root's fraction of the edge from its left node.
+    slope, curvature : ndarray
+        VoI's first and second derivatives at the root (per node spacing).
+    sign : ndarray
+        +1 where the left node waits, -1 where it sends, times the crossing's share
+        (its axis's part of the boundary's normal).
+    """
+
+    def __init__(self, voi: np.ndarray, smoothed: tuple, spacing: tuple | None):
+        values = voi.ravel()
+        self.shape, self.size = voi.shape, values.size
+        waiting = values < 0
+        axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
+        # The crossed edges of every smoothed axis, together: left node, stride, position.
+        lefts, strides, positions, lengths, crossed_axes = [], [], [], [], []
+        for axis in axes:
+            length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+            ahead = [slice(None)] * voi.ndim
+            ahead[axis] = slice(None, -1)
+            crossing = np.zeros(voi.shape, dtype=bool)
+            crossing[tuple(ahead)] = np.diff(waiting.reshape(voi.shape), axis=axis)
+            left = np.flatnonzero(crossing)
+            lefts.append(left)
+            strides.append(np.full(left.size, stride))
+            positions.append(left // stride % length)
+            lengths.append(np.full(left.size, length))
+            crossed_axes.append(np.full(left.size, axis))
+        left, stride, position, length, crossed_axis = (
+            np.concatenate(a) for a in (lefts, strides, positions, lengths, crossed_axes))
+        # The cubic through the nodes start .. start + 3 (Newton form, in node units).
+        low = position - np.clip(position - 1, 0, length - 4)
+        first = left - low * stride
+        p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
+        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+        v_left, v_right = values[left], values[left + stride]
+        x = low + v_left / (v_left - v_right)
+        for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
+            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+            value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+            x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+        curvature = 2 * d2 + (6 * x - 6) * d3
+        # The expansion needs the kink resolved: a root that the cubic places well, in a
+        # region at least about a node wide (curvature / slope is 1 / its half-width).
+        resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+        left, stride, low, first, x, slope, curvature, crossed_axis = (
+            a[resolved] for a in (left, stride, low, first, x, slope, curvature, crossed_axis))
+        t = x - low
+        if spacing is None:
+            share = 1.0 / len(axes)
+        else:
+            share = _normal_share(voi, axes, spacing, left, stride, t, slope, crossed_axis)
+        self.left, self.stride, self.first, self.x, self.t = left, stride, first, x, t
+        self.slope, self.curvature = slope, curvature
+        self.sign = np.where(waiting[left], 1.0, -1.0) * share
+
+    def cubic(self, function: np.ndarray) -> tuple:
+        """The value and the first three derivatives (per node spacing) at the roots of the
+        cubic of ``function`` (on the nodes) through each crossing's four nodes."""
+        values = function.ravel()
+        p0, p1, p2, p3 = (values[self.first + k * self.stride] for k in range(4))
+        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+        x = self.x
+        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+        return value, slope, 2 * d2 + (6 * x - 6) * d3, 6 * d3
+
+    def on_nodes(self, weight: np.ndarray, right_value: np.ndarray) -> np.ndarray:
+        """Node values: ``weight - right_value`` at each crossing's left node and
+        ``right_value`` at its right one (edges of different axes may share a node)."""
+        delta = np.bincount(self.left, weight - right_value, minlength=self.size)
+        delta += np.bincount(self.left + self.stride, right_value, minlength=self.size)
+        return delta.reshape(self.shape)
+
+
+def _jump_correction(crossings: _Crossings, jump: np.ndarray) -> np.ndarray:
+    """Node values to add to a function u = s + 1{VoI < 0} jump, with s and ``jump``
+    smooth (on the nodes), so that the trapezoid rule integrates its jump at the send
+    boundary: the kink correction's expansion (``_kink_correction``) one order lower,
+
+        trapezoid - integral = sum_k (-1)^k s^k B_k(t)/k! [f^(k-1)],   k = 1 .. 4,
+
+    f = u times the kernel, with [u^(j)] = sign jump^(j) at the root. The kernel's
+    derivatives in [f^(k-1)] are taken up by the moments of the node values: four, on
+    the nodes of the crossing's cubic, matching the expansion's moments 0 to 3 (two,
+    as for the kink, leave an O(s^2) error of the jump's size).
+    """
+    t, sign = crossings.t, crossings.sign
+    value, slope, curvature, third = (sign * part for part in crossings.cubic(jump))
+    b1, b2, b3 = t - 0.5, t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
+    b4 = t**4 - 2 * t**3 + t * t - 1 / 30
+    # the expansion's coefficient of the kernel's m-th derivative at the root, m = 0 .. 3
+    moments = np.stack([
+        -b1 * value + b2 / 2 * slope - b3 / 6 * curvature + b4 / 24 * third,
+        b2 / 2 * value - b3 / 3 * slope + b4 / 8 * curvature,
+        -b3 / 6 * value + b4 / 8 * slope,
+        b4 / 24 * value,
+    ], axis=-1)
+    # node values delta_j on the cubic's nodes j = 0 .. 3 with sum_j delta_j (j - x)^m / m! = -moment m
+    offsets = np.arange(4)[None, :] - crossings.x[:, None]
+    powers = np.stack([offsets**m / math.factorial(m) for m in range(4)], axis=1)
+    delta = np.linalg.solve(powers, -moments[..., None])[..., 0] if t.size else np.zeros((0, 4))
+    nodes = crossings.first[:, None] + np.arange(4)[None, :] * crossings.stride[:, None]
+    return np.bincount(nodes.ravel(), delta.ravel(), minlength=crossings.size).reshape(crossings.shape)
 
 
 def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray, stride: np.ndarray,
@@ -1048,6 +1128,49 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                 else:
                     delta = correction
     return h, h_out, delta, J, J_low, J_high, iteration, converged
+
+
+def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int) -> tuple:
+    """The stationary attempt rate of the law ``send`` (on the nodes; VoI ``voi``), with
+    the same corrected quadrature as J* (docs/model.md section 11).
+
+    The rate is the average cost of the fixed law with stage cost 1 on an attempt. Its
+    relative value u solves
+
+        r + u(z) = 1 + (1 - loss) E u(xi) + loss E u(Az + xi)    where the law sends,
+        r + u(z) = E u(Az + xi)                                  where it waits,
+
+    and is constant beyond the box (where the law always sends). u jumps at the send
+    boundary, by (1 - loss) (E u(Az + xi) - E u(xi)) - 1, so the trapezoid rule of the
+    convolution is first-order there; ``_jump_correction`` makes it as exact as the
+    kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
+    when the span bracketing r is below ``tol``.
+
+    Returns (rate, iterations, converged).
+    """
+    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing)
+    loss = op.coordinates.loss
+    keep = 1.0 - loss
+    v, v_out = np.zeros(op.shape), 0.0
+    # the convolution takes h - (h_out + the tail) beyond the nodes: u has no tail
+    tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
+        op.tail_nodes, op.tail_moved, op.tail_noise)
+    rate, converged, iteration = math.nan, False, 0
+    for iteration in range(1, max_iter + 1):
+        restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
+        moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
+        sending = 1.0 + keep * restart + loss * moved
+        out = 1.0 + keep * restart + loss * v_out
+        Tv = np.where(send, sending, moved) + _jump_correction(crossings, keep * (moved - restart) - 1.0)
+        difference = Tv - v
+        low = min(float(difference.min()), out - v_out)
+        high = max(float(difference.max()), out - v_out)
+        rate = float(Tv[op.center])
+        v, v_out = Tv - rate, out - rate
+        if high - low < tol:
+            converged = True
+            break
+    return rate, iteration, converged
 
 
 def _initial_half_width(coordinates: _Coordinates, theta: float) -> np.ndarray:
@@ -1611,6 +1734,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, tol, max_iter)
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
@@ -1622,7 +1746,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
         reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
         resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
-        loss=problem.loss, rate=truncation.rate, tail=problem.tail,
+        loss=problem.loss, rate=rate, regulation=truncation.J - theta * rate, tail=problem.tail,
         method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
