@@ -149,6 +149,7 @@ _KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
+_RATE_RTOL = 1e-8  # the attempt rate's bracket, relative (``_attempt_rate``)
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
 
@@ -1001,7 +1002,7 @@ class _Crossings:
         return delta.reshape(self.shape)
 
 
-def _jump_correction(crossings: _Crossings, jump: np.ndarray) -> np.ndarray:
+class _JumpCorrection:
     """Node values to add to a function u = s + 1{VoI < 0} jump, with s and ``jump``
     smooth (on the nodes), so that the trapezoid rule integrates its jump at the send
     boundary: the kink correction's expansion (``_kink_correction``) one order lower,
@@ -1012,24 +1013,44 @@ def _jump_correction(crossings: _Crossings, jump: np.ndarray) -> np.ndarray:
     derivatives in [f^(k-1)] are taken up by the moments of the node values: four, on
     the nodes of the crossing's cubic, matching the expansion's moments 0 to 3 (two,
     as for the kink, leave an O(s^2) error of the jump's size).
+
+    The correction is linear in ``jump``'s values on each crossing's four nodes: a 4 x 4
+    matrix a crossing, made once for a law (``_attempt_rate`` applies it every iteration).
     """
-    t, sign = crossings.t, crossings.sign
-    value, slope, curvature, third = (sign * part for part in crossings.cubic(jump))
-    b1, b2, b3 = t - 0.5, t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
-    b4 = t**4 - 2 * t**3 + t * t - 1 / 30
-    # the expansion's coefficient of the kernel's m-th derivative at the root, m = 0 .. 3
-    moments = np.stack([
-        -b1 * value + b2 / 2 * slope - b3 / 6 * curvature + b4 / 24 * third,
-        b2 / 2 * value - b3 / 3 * slope + b4 / 8 * curvature,
-        -b3 / 6 * value + b4 / 8 * slope,
-        b4 / 24 * value,
-    ], axis=-1)
-    # node values delta_j on the cubic's nodes j = 0 .. 3 with sum_j delta_j (j - x)^m / m! = -moment m
-    offsets = np.arange(4)[None, :] - crossings.x[:, None]
-    powers = np.stack([offsets**m / math.factorial(m) for m in range(4)], axis=1)
-    delta = np.linalg.solve(powers, -moments[..., None])[..., 0] if t.size else np.zeros((0, 4))
-    nodes = crossings.first[:, None] + np.arange(4)[None, :] * crossings.stride[:, None]
-    return np.bincount(nodes.ravel(), delta.ravel(), minlength=crossings.size).reshape(crossings.shape)
+
+    def __init__(self, crossings: _Crossings):
+        t, x, count = crossings.t, crossings.x, crossings.t.size
+        b1, b2, b3 = t - 0.5, t * t - t + 1 / 6, t**3 - 1.5 * t * t + 0.5 * t
+        b4 = t**4 - 2 * t**3 + t * t - 1 / 30
+        # the cubic's value and derivatives at the root from its four node values (Newton
+        # form in node units: rows value, slope, curvature, third; columns p0 .. p3)
+        newton = np.array([[1, 0, 0, 0], [-1, 1, 0, 0], [0.5, -1, 0.5, 0], [-1 / 6, 0.5, -0.5, 1 / 6]])
+        basis = np.stack([np.ones_like(x), x, x * (x - 1), x * (x - 1) * (x - 2)], axis=-1)
+        slope = np.stack([np.zeros_like(x), np.ones_like(x), 2 * x - 1, 3 * x * x - 6 * x + 2], axis=-1)
+        curvature = np.stack([np.zeros_like(x), np.zeros_like(x), 2 * np.ones_like(x), 6 * x - 6], axis=-1)
+        third = np.stack([np.zeros_like(x)] * 3 + [6 * np.ones_like(x)], axis=-1)
+        # (count, 4 derivatives, 4 nodes), times the crossing's sign
+        derivatives = np.stack([basis, slope, curvature, third], axis=1) @ newton * crossings.sign[:, None, None]
+        # the expansion's coefficient of the kernel's m-th derivative at the root, m = 0 .. 3,
+        # from the jump's value and derivatives there
+        zero = np.zeros_like(t)
+        moments = np.stack([
+            np.stack([-b1, b2 / 2, -b3 / 6, b4 / 24], axis=-1),
+            np.stack([b2 / 2, -b3 / 3, b4 / 8, zero], axis=-1),
+            np.stack([-b3 / 6, b4 / 8, zero, zero], axis=-1),
+            np.stack([b4 / 24, zero, zero, zero], axis=-1),
+        ], axis=1) @ derivatives  # (count, 4 moments, 4 nodes)
+        # node values delta_j on the cubic's nodes j = 0 .. 3 with sum_j delta_j (j - x)^m / m! = -moment m
+        offsets = np.arange(4)[None, :] - x[:, None]
+        powers = np.stack([offsets**m / math.factorial(m) for m in range(4)], axis=1)
+        self.matrix = -np.linalg.solve(powers, moments) if count else np.zeros((0, 4, 4))
+        self.nodes = crossings.first[:, None] + np.arange(4)[None, :] * crossings.stride[:, None]
+        self.shape, self.size = crossings.shape, crossings.size
+
+    def __call__(self, jump: np.ndarray) -> np.ndarray:
+        values = jump.ravel()[self.nodes]  # (count, 4)
+        delta = np.einsum("cij,cj->ci", self.matrix, values)
+        return np.bincount(self.nodes.ravel(), delta.ravel(), minlength=self.size).reshape(self.shape)
 
 
 def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray, stride: np.ndarray,
@@ -1141,14 +1162,15 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         r + u(z) = E u(Az + xi)                                  where it waits,
 
     and is constant beyond the box (where the law always sends). u jumps at the send
-    boundary, by (1 - loss) (E u(Az + xi) - E u(xi)) - 1, so the trapezoid rule of the
-    convolution is first-order there; ``_jump_correction`` makes it as exact as the
+    boundary, by 1 + (1 - loss) (E u(xi) - E u(Az + xi)), so the trapezoid rule of the
+    convolution is first-order there; ``_JumpCorrection`` makes it as exact as the
     kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
-    when the span bracketing r is below ``tol``.
+    when the span bracketing r is below ``tol`` relative to r (its figures past the
+    eighth are noise beside the quadrature's).
 
     Returns (rate, iterations, converged).
     """
-    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing)
+    correction = _JumpCorrection(_Crossings(voi, op.coordinates.smoothed, op.spacing))
     loss = op.coordinates.loss
     keep = 1.0 - loss
     v, v_out = np.zeros(op.shape), 0.0
@@ -1161,13 +1183,14 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
         sending = 1.0 + keep * restart + loss * moved
         out = 1.0 + keep * restart + loss * v_out
-        Tv = np.where(send, sending, moved) + _jump_correction(crossings, keep * (moved - restart) - 1.0)
+        # the waiting side's value less the sending side's (the kink correction's sign)
+        Tv = np.where(send, sending, moved) + correction(moved - sending)
         difference = Tv - v
         low = min(float(difference.min()), out - v_out)
         high = max(float(difference.max()), out - v_out)
         rate = float(Tv[op.center])
         v, v_out = Tv - rate, out - rate
-        if high - low < tol:
+        if high - low < tol * max(abs(rate), 1e-300):
             converged = True
             break
     return rate, iteration, converged
@@ -1734,7 +1757,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
-    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, tol, max_iter)
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter)
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,

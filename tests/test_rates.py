@@ -1,0 +1,175 @@
+"""The optimal law's attempt rate as exact as J* (docs/model.md section 11).
+
+``Solution.rate`` is the fixed law's average attempt count under the same corrected
+quadrature as J* (the send indicator's jump at the boundary corrected as the kink is
+for J*). Checked here against
+
+- an independent 1-D reference (tests/rate_reference.py): the renewal (Fredholm)
+  equations of the symmetric threshold law, solved by Nystrom quadrature;
+- the envelope theorem, rate = dJ*/dtheta, by central differences on refined grids;
+- the law's own simulation on a narrow box (the mass leaving the box sends).
+
+And ``Solution.regulation`` = J* - theta rate, the distortion, against the reference's.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from workers.model import Plant, derive
+from workers.value_iteration import _Coordinates, _odd_points, _Truncation, solve
+
+from independent import simulate
+from rate_reference import optimal_threshold, threshold_law
+from references import isotropic_plant
+from systems import model_of
+
+
+def unit_scalar(a: float):
+    """e[k+1] = a e + xi with A = B = C = W = V = Q = R = 1 (a = 1: the peers' random walk)."""
+    return derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+
+
+def law_of(model, solution) -> tuple:
+    """(a, weight, std, threshold) of a 1-D solution's law, its threshold from eta_low."""
+    weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+    return float(model.plant.A[0, 0]), weight, std, math.sqrt(solution.eta_low / weight)
+
+
+# --- the reference itself -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("threshold, peer", [(4.34466, 0.040770), (4.87450, 0.033300), (5.28416, 0.028844)])
+def test_the_reference_gives_the_peers_rates_of_the_random_walk(threshold, peer):
+    """Chakravorty and Mahajan's frontier (IEEE TAC 2017), given to five figures."""
+    rate, _ = threshold_law(1.0, 1.0, 1.0, threshold)
+    assert abs(rate - peer) <= 1e-6  # half a unit of the fifth figure, and the threshold's six figures
+
+
+def test_the_reference_converges_and_a_lossless_law_is_its_lossy_form_at_loss_0():
+    coarse = threshold_law(0.9, 1.0, 1.0, 1.5, loss=0.2, panel=0.5, order=8)
+    fine = threshold_law(0.9, 1.0, 1.0, 1.5, loss=0.2, panel=0.2, order=12, reach=60.0)
+    assert np.allclose(coarse, fine, rtol=1e-10)
+    lossless = threshold_law(1.2, 1.0, 1.0, 2.0)
+    assert np.allclose(threshold_law(1.2, 1.0, 1.0, 2.0, loss=1e-12), lossless, rtol=1e-8)
+
+
+# --- 1-D: the solver against the reference -------------------------------------------------
+
+# (a, theta): thresholds from 0.3 to 6 sd (measured: 0.30-3.7 sd at a = 0.5, 0.44-2.2 at
+# 0.9, 0.32-5.9 at 1.0, 0.53-2.8 at 1.2)
+ONE_D = [(0.5, 0.002), (0.5, 0.1), (0.5, 0.4), (0.9, 0.1), (0.9, 1.0), (0.9, 5.0), (1.0, 0.1), (1.0, 1.0),
+         (1.0, 10.0), (1.0, 100.0), (1.0, 300.0), (1.2, 1.0), (1.2, 10.0), (1.2, 100.0)]
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+@pytest.mark.parametrize("a, theta", ONE_D)
+def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, theta, loss):
+    """Measured: within 2.1e-5 (lossless 1.1e-5), the regulation within 2.8e-5. The rate
+    of the stationary pass (whole cells, or cells shared by a linear VoI) was 0.2-3.7% off."""
+    model = unit_scalar(a)
+    solution = solve(model, theta, loss=loss)
+    a, weight, std, threshold = law_of(model, solution)
+    assert 0.29 * std <= threshold <= 6.2 * std
+    rate, regulation = threshold_law(a, weight, std, threshold, loss=loss)
+    assert abs(solution.rate - rate) <= 1e-4 * rate
+    assert abs(solution.regulation - regulation) <= 1e-4 * regulation
+    # J* is the law's cost: D + theta rate, from the reference at the solver's threshold
+    assert abs(solution.J - (regulation + theta * rate)) <= 1e-5 * solution.J
+    assert solution.regulation == solution.J - theta * solution.rate
+
+
+@pytest.mark.parametrize("a, theta, loss", [(1.0, 100.0, 0.0), (1.2, 10.0, 0.2)])
+def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, loss):
+    """The reference minimised over the threshold on its own: its cost is J*, its rate the
+    solver's (the threshold is flat at the optimum, the rate is not: 1e-4 of it)."""
+    model = unit_scalar(a)
+    solution = solve(model, theta, loss=loss)
+    _, weight, std, _ = law_of(model, solution)
+    k, rate, regulation, cost = optimal_threshold(a, weight, std, theta, loss=loss, tol=1e-7)
+    assert abs(cost - solution.J) <= 1e-6 * cost
+    assert abs(math.sqrt(solution.eta_low / weight) - k) <= 1e-3 * k
+    assert abs(solution.rate - rate) <= 1e-4 * rate
+    assert abs(solution.regulation - regulation) <= 1e-4 * regulation
+
+
+# --- the envelope theorem: rate = dJ*/dtheta in 2-D to 4-D ------------------------------------
+
+
+def envelope_rate(model, theta, solution, *, refine=0.5, step=0.01, loss=0.0) -> float:
+    """(J*(theta (1 + step)) - J*(theta (1 - step))) / (2 step theta) on the solution's box
+    with its spacing times ``refine``."""
+    widths = np.asarray(solution.box)
+    shape = tuple(_odd_points(w, s * refine) for w, s in zip(widths, solution.spacing))
+    coordinates = _Coordinates(model, "one-step", loss)
+    J = [_Truncation(coordinates, theta * (1 + sign * step), widths, shape, 1e-10, solution.max_iter,
+                     2**33).J for sign in (1, -1)]
+    return (J[0] - J[1]) / (2 * step * theta)
+
+
+@pytest.mark.parametrize("name, theta, loss", [("paper", 0.2, 0.0), ("paper", 1.0, 0.0), ("paper", 5.0, 0.0),
+                                               ("paper", 0.2, 0.3), ("paper", 1.0, 0.3), ("paper", 5.0, 0.3),
+                                               ("coupled", 0.5, 0.0), ("coupled", 0.5, 0.2)])
+def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
+    """Against dJ*/dtheta on the box at half the spacing. Measured: within 2.1e-4 (the
+    paper's plant at theta 1: -1.5e-4 lossless, -2.1e-4 at loss 0.3; the automatic grid's
+    own dJ*/dtheta agrees with its rate to 2e-6 and 1.5e-5: the rest is the grid's, and
+    the refined grid's rate agrees with its dJ*/dtheta to 1.4e-5)."""
+    model = model_of(name)
+    solution = solve(model, theta, loss=loss)
+    derivative = envelope_rate(model, theta, solution, loss=loss)
+    assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+@pytest.mark.parametrize("name", ["three_state", "isotropic_4"])
+def test_a_3_d_or_4_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, loss):
+    """Measured (three_state, lossless): -1.7e-4 off dJ*/dtheta at 0.7 of the spacing."""
+    model = derive(isotropic_plant(4, 0.9)) if name == "isotropic_4" else model_of(name)
+    solution = solve(model, 1.0, loss=loss)
+    derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
+    assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+
+
+# --- continuity in theta on a fixed grid ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_the_rate_on_a_fixed_grid_is_smooth_in_theta(loss):
+    """On one grid the rate at theta (1 + j 1e-3) is a smooth decreasing curve: its second
+    differences are a small part of its first. The stationary pass's rate jumped as
+    the boundary crossed nodes (second differences as large as the first)."""
+    model = model_of("paper")
+    coordinates = _Coordinates(model, "one-step", loss)
+    widths, shape = (0.35 / 0.0316, 0.6 / 0.0316), (41, 61)
+    from workers.value_iteration import _attempt_rate
+
+    rates = []
+    for j in range(-4, 5):
+        truncation = _Truncation(coordinates, 1.0 + 1e-3 * j, widths, shape, 1e-10, 10_000, 2**33)
+        rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000)[0])
+    first, second = np.diff(rates), np.diff(rates, 2)
+    assert np.all(first < 0)
+    assert np.max(np.abs(second)) <= 0.05 * np.min(np.abs(first))
+
+
+# --- the law's rate against its own simulation on a narrow box -------------------------------------
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+def test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated(loss):
+    """On a box narrower than the no-send region the law sends wherever e leaves it: the
+    rate counts those steps (dropping them gave 0 where 0.17 is simulated), and with losses
+    the attempts that fail (the lossless rate was 0.17 where 0.22 is simulated). The
+    box's edge is a jump of the law that no node resolves (the trapezoid rule's edge node
+    holds a full cell, half of it beyond the box): measured -2.3% (lossless) and -0.6%
+    off the simulated rate, the regulation +5.1% and +3.2%, at 0.05 sd."""
+    model = model_of("paper")
+    solution = solve(model, 5.0, loss=loss, half_width=(0.06, 0.1), points_per_dim=(41, 61))
+    assert solution.edge_mass > 0.05  # the box is narrow: much of the law is beyond it
+    simulated = simulate(model, 5.0, solution.policy, trials=2000, horizon=300, seed=7, burn_in=50, loss=loss)
+    rate, se = simulated.mean_and_se(simulated.rate)
+    regulation, regulation_se = simulated.mean_and_se(simulated.regulation)
+    assert abs(solution.rate - rate) <= 3 * se + 0.04 * rate
+    assert abs(solution.regulation - regulation) <= 3 * regulation_se + 0.08 * regulation
