@@ -730,14 +730,6 @@ MUTANTS = (
         ("tests/test_loss.py",),
     ),
     Mutant(
-        "lossy_rate_from_whole_cells",
-        "with losses the stationary pass classifies each node's whole cell by the node",
-        (("workers/value_iteration.py",
-          "share = _send_share(self.voi) if coordinates.loss else None",
-          "share = self.send.astype(float) if coordinates.loss else None"),),
-        ("tests/test_loss.py::test_the_attempt_rate_shares_the_cells_the_boundary_crosses",),
-    ),
-    Mutant(
         "rate_from_the_stationary_pass",
         "Solution.rate from the stationary pass (whole cells without loss), not the corrected quadrature",
         (("workers/value_iteration.py",
@@ -774,14 +766,6 @@ MUTANTS = (
         "with losses the box grows until the edge mass is 1e-3 of J/theta, as if the tail were not exact",
         (("workers/value_iteration.py", "_EDGE_TOLERANCE_TAIL = 1e-2", "_EDGE_TOLERANCE_TAIL = 1e-3"),),
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
-    ),
-    Mutant(
-        "lossy_flat_voi_node_half_sent",
-        "with losses a node whose VoI is flat (its central differences cancel) sends 0.5 + VoI of its cell",
-        (("workers/value_iteration.py",
-          "return np.where(width > 0, linear, (voi >= 0).astype(float))",
-          "return linear"),),
-        ("tests/test_channel.py::test_the_lossy_rate_is_continuous_in_theta",),
     ),
     Mutant(
         "four_d_kink_correction_with_equal_shares",

@@ -149,14 +149,14 @@ _KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
-_RATE_RTOL = 1e-8  # the attempt rate's bracket, relative (``_attempt_rate``)
+_RATE_RTOL = 1e-6  # the attempt rate's bracket, relative (``_attempt_rate``): its error is 1e-7 or less
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
     "and beyond the box h = const + e'He with H = loss (M + A'HA); the cells the send boundary "
-    "crosses shared in the stationary pass"
+    "crosses shared in the stationary pass (the edge mass)"
 )
 
 
@@ -302,7 +302,8 @@ class Solution:
         "by the trapezoid rule with its kink at the send boundary corrected "
         "(Euler-Maclaurin, the axes' corrections shared by the boundary's normal), "
         "cubic-spline interpolation of E h at Ae; "
-        "the law sends outside the box"
+        "the law sends outside the box; its attempt rate the fixed law's average attempt count "
+        "under the same quadrature, the send indicator's jump corrected as the kink is"
     )
     _operator: "_Operator" = field(repr=False, default=None)
     _coefficients: np.ndarray = field(repr=False, default=None)
@@ -1165,8 +1166,10 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     boundary, by 1 + (1 - loss) (E u(xi) - E u(Az + xi)), so the trapezoid rule of the
     convolution is first-order there; ``_JumpCorrection`` makes it as exact as the
     kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
-    when the span bracketing r is below ``tol`` relative to r (its figures past the
-    eighth are noise beside the quadrature's).
+    when the span bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to
+    1e-7 off its converged value on the paper's plant, the coupled plant at loss 0.2
+    and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
+    of 1e-8).
 
     Returns (rate, iterations, converged).
     """
