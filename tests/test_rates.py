@@ -173,3 +173,29 @@ def test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated(loss):
     regulation, regulation_se = simulated.mean_and_se(simulated.regulation)
     assert abs(solution.rate - rate) <= 3 * se + 0.04 * rate
     assert abs(solution.regulation - regulation) <= 3 * regulation_se + 0.08 * regulation
+
+
+# --- the channel on exact rates (docs/model.md section 9) -------------------------------------------
+
+
+def test_the_channels_price_meets_the_budget_on_refined_rates():
+    """theta*(R) of the three loops (the paper's plant, the scalar plant, the paper's
+    plant with 3 W) at R = 1: the refined grids' dJ*/dtheta at theta* sum to R, and theta*
+    is within 2e-4 of where they do. Measured: 1.0e-4 (2.7e-4 at R = 0.5,
+    benchmarks/channel_price.py); on the stationary pass's rates theta* was 6.1e-4 off
+    (4.9e-3 at R = 0.5)."""
+    from systems import paper_plant, scalar_plant
+    from workers.channel import BudgetSolver
+    from workers.problem import Problem
+
+    paper = paper_plant()
+    noisy = Plant(A=paper.A, B=paper.B, C=paper.C, W=3 * paper.W, V=paper.V, Q=paper.Q, R=paper.R)
+    models = [derive(plant) for plant in (paper, scalar_plant(), noisy)]
+    budget = 1.0
+    solution = BudgetSolver([Problem(model, 1.0) for model in models]).solve(budget)
+    assert abs(solution.rates.sum() - budget) <= 1e-6
+    theta = solution.theta
+    refined = [sum(envelope_rate(model, t, solve(model, t)) for model in models) for t in (theta, 1.01 * theta)]
+    slope = (refined[1] - refined[0]) / (0.01 * theta)
+    meets = theta + (budget - refined[0]) / slope
+    assert abs(theta - meets) <= 2e-4 * meets

@@ -30,14 +30,15 @@ attempt rate rate_i(theta) (``Solution.rate``).
    The cost reported is the total regulation, sum_i of the average (1 - delta gamma)
    e_i'W_i e_i (the stage cost without theta), with its standard error over trials.
 
-The solver's rate is only piecewise continuous in theta (measured on the paper's plant
-and the scalar plant of tests/systems.py). Without losses its stationary pass
-classifies each node's cell by its node, so on a fixed grid the rate is a step function
-of theta; on the automatic grid the box scales with theta and the rate is continuous
-between changes of the node count or of a node's decision, where it jumps (by 1e-3 on
-the paper's plant at theta 0.204, where the node count goes from 53 to 55). With losses
-the boundary cells are shared and the rate is continuous on a fixed grid. So the root
-finding brackets the price, and stops when the rates sum to R within ``RATE_TOL``, or
+The solver's rate is the fixed law's attempt count under the same corrected quadrature
+as J* (docs/model.md section 11): continuous in theta on a fixed grid, and within 2e-5 of
+an independent reference in 1-D and about 2e-4 of refined dJ*/dtheta in 2-D and 3-D. On
+the automatic grid the box scales with theta, and the rate can still jump where the node
+count changes, by far less than before (the stationary pass's rate jumped by 1e-3 on the
+paper's plant at theta 0.204, and by 3.7% a loop on the scalar plant at 0.2712; on the
+three loops of benchmarks/channel_price.py the bracket closed on a jump of 3.1e-8 at R = 1
+and on none at R = 0.5). So the root finding brackets the price, and stops when the
+rates sum to R within ``RATE_TOL``, or
 when the bracket [theta_low, theta_high] is so narrow that mixing its two ends' laws
 costs next to nothing: the mixture, with the weight w on the lower end's laws that meets
 R exactly, is a randomised law on the budget, and its total regulation P exceeds the
@@ -48,10 +49,9 @@ of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budge
 records the jump (``BudgetSolution.jump``) and the weight. The bound reported is D,
 certified at every theta; the budget's regulation is P.
 
-The solver's rate is itself only as accurate as those jumps: on the scalar plant at
-theta 0.2712 it jumps by 0.0075 (3.7%) per loop, so a loop's rate at theta* agrees with
-a simulation of its law to within about that, not to 1e-6. The sum meets R to 1e-6
-exactly because the mixture is a law of its own. ``solve`` takes no starting point, so
+theta*(R) is as exact as the rates: on those loops within 1.0e-4 (R = 1) and 2.7e-4
+(R = 0.5) of where refined grids' dJ*/dtheta sum to R, against 6.1e-4 and 4.9e-3 on the
+stationary pass's rates. ``solve`` takes no starting point, so
 solves are cached (by theta, for all loops) rather than warm-started.
 """
 from __future__ import annotations
