@@ -139,21 +139,19 @@ def test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automa
     assert not solution.resolved and math.isfinite(solution.J)
 
 
-def test_voi_sweep_solve_says_whether_each_cell_is_resolved(tmp_path):
+def test_voi_sweep_solve_says_whether_each_cell_is_resolved(tmp_path, capsys):
     """The CLI's table has a ``res`` column and its JSON records a ``resolved`` field: the
     scalar plant at theta 1 is resolved, at theta 1e-300 (the always-send limit) it is not."""
     import json
-    import subprocess
-    import sys
-    from pathlib import Path
+
+    from service.cli import main
 
     sweep = tmp_path / "sweep.json"
     sweep.write_text(json.dumps({"name": "res", "theta": [1e-300, 1.0], "systems": [
         {"label": "scalar", "A": [[0.9]], "B": [[1.0]], "C": [[1.0]], "W": [[1.0]], "V": [[1.0]], "Q": [[1.0]],
          "R": [[1.0]]}]}))
-    command = [str(Path(sys.executable).with_name("voi-sweep")), "solve", "--quiet", str(sweep)]
-    table = subprocess.run(command, capture_output=True, text=True, timeout=300, check=True).stdout.splitlines()
+    assert not main(["solve", "--quiet", str(sweep)])
+    table = capsys.readouterr().out.splitlines()
     assert table[0].split()[8] == "res" and [line.split()[7] for line in table[1:]] == ["NO", "yes"]
-    records = json.loads(subprocess.run([*command, "--json"], capture_output=True, text=True, timeout=300,
-                                        check=True).stdout)
-    assert [record["resolved"] for record in records] == [False, True]
+    assert not main(["solve", "--quiet", "--json", str(sweep)])
+    assert [record["resolved"] for record in json.loads(capsys.readouterr().out)] == [False, True]
