@@ -155,3 +155,21 @@ def test_voi_sweep_solve_says_whether_each_cell_is_resolved(tmp_path, capsys):
     assert table[0].split()[8] == "res" and [line.split()[7] for line in table[1:]] == ["NO", "yes"]
     assert not main(["solve", "--quiet", "--json", str(sweep)])
     assert [record["resolved"] for record in json.loads(capsys.readouterr().out)] == [False, True]
+
+
+@pytest.mark.slow  # a 25 x 35 x 49 x 41 correlated 4-D solve and its simulation: 16 min under load 20
+def test_the_batch_reactor_at_a_tenth_of_the_noise_is_solved_and_simulates_to_its_J():
+    """The batch reactor (Walsh and Ye, h = 0.05, C = Q = R = I) with W = V = 1e-3 I at
+    theta 0.1 crashed in the FFT's slab placement (81 nodes, 80 places: commit "grid_maps:
+    the correlated smoothing's circular length fits..."). Measured (loaded machine): three
+    box rounds, the last 25 x 35 x 49 x 41 nodes on a box of +-6.5, 8.9, 13, 11 sd at
+    0.52-0.55 sd (0.5 wanted), resolved, edge_mass 2.6e-8, J* 0.0352849, simulated
+    0.0353001 +- 5.4e-5 (0.28 se) over 200 x 2000 steps."""
+    from references import batch_reactor_plant, simulated_cost
+
+    model = derive(batch_reactor_plant(noise=1e-3))
+    solution = solve(model, 0.1)
+    assert solution.converged and solution.reachable_dim == 4 and math.isfinite(solution.J)
+    assert solution.J_low <= solution.J <= solution.J_high
+    mean, se = simulated_cost(model, 0.1, solution.policy, trials=200, horizon=2000, seed=17)
+    assert abs(mean - solution.J) <= 3.5 * se, (mean, se, solution.J)
