@@ -5,7 +5,6 @@ over 1e-4 to 1e1 among them); the slow run all thirty, the forty 4-state and twe
 plants at their two thetas, and simulates a subset's laws."""
 import math
 
-import numpy as np
 import pytest
 
 from random_plants import FOUR_PLANTS, THREE_PLANTS, outcome, random_plants, thirty_plants
