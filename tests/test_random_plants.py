@@ -1,6 +1,6 @@
 """Random plants of one to four states (tests/random_plants.py): every one solved with a
 finite J* and a consistent bracket, or refused at validation in the user's terms; nothing
-else raised. The default run takes a fixed subset of the thirty (one to four states, noise
+else raised. The default run takes a fixed subset of the thirty (one to three states, noise
 over 1e-4 to 1e1 among them); the slow run all thirty, the forty 4-state and twenty 3-state
 plants at their two thetas, and simulates a subset's laws."""
 import math
