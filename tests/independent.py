@@ -261,3 +261,49 @@ def dense_lossy_scalar(a: float, weight: float, std: float, theta: float, loss: 
         if np.ptp(difference) < tol:
             break
     return float(restart @ h)  # J* = E h(xi), with h(0) = 0
+
+
+def dense_joint_reference(models, theta: float, half_width_sd, width_sd: float, *, losses=(0.0, 0.0),
+                          tol: float = 1e-11, max_iter: int = 20_000) -> DenseSolution:
+    """The joint problem of two scalar loops on one slot (MODEL.md section 12), as a dense
+    cell-based MDP: relative value iteration over nobody, loop 1, loop 2 on cells of
+    ``width_sd`` noise standard deviations, exact Gaussian cell masses, h constant on cells.
+
+    The joint transitions are products of the loops' 1-D ones: waiting moves e to
+    (a1 e1 + xi1, a2 e2 + xi2), a delivered send of loop 1 to (xi1, a2 e2 + xi2). Mass that
+    leaves the box stays in its edge cell (the edge cells reach to infinity). The operator
+    is averaged with the identity (h <- (h + Th) / 2), which removes the period two of
+    alternating sends without moving J. ``send`` holds the action (0, 1, 2) on the cells.
+    """
+    axes, weights = [], []
+    for model, half_width in zip(models, half_width_sd):
+        a, std = float(model.plant.A[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+        count = 2 * int(math.ceil(half_width / width_sd)) + 1
+        edges = (np.arange(count + 1) - count / 2) * width_sd * std
+        centers = (edges[1:] + edges[:-1]) / 2
+        edges[0], edges[-1] = -np.inf, np.inf
+        wait = np.diff(ndtr((edges[None, :] - a * centers[:, None]) / std), axis=1)
+        restart = np.diff(ndtr(edges / std))
+        axes.append((centers, wait, restart))
+        weights.append(float(model.M[0, 0]) * centers**2)
+    (c1, wait1, restart1), (c2, wait2, restart2) = axes
+    stage1, stage2 = weights[0][:, None], weights[1][None, :]
+    q1, q2 = losses
+    center = (len(c1) // 2, len(c2) // 2)
+    h = np.zeros((len(c1), len(c2)))
+    for iteration in range(1, max_iter + 1):
+        waiting = wait1 @ h @ wait2.T
+        first = (restart1 @ h @ wait2.T)[None, :]
+        second = (wait1 @ h @ restart2)[:, None]
+        values = np.stack([stage1 + stage2 + waiting,
+                           theta + stage2 + (1 - q1) * first + q1 * (stage1 + waiting),
+                           theta + stage1 + (1 - q2) * second + q2 * (stage2 + waiting)])
+        Th = values.min(axis=0)
+        difference = Th - h
+        J_low, J_high = float(difference.min()), float(difference.max())
+        if J_high - J_low < tol:
+            break
+        h = (h + Th) / 2
+        h = h - h[center]
+    return DenseSolution(J=(J_low + J_high) / 2, J_low=J_low, J_high=J_high, iterations=iteration,
+                         centers=(c1, c2), h=h, send=values.argmin(axis=0))
