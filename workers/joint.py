@@ -47,7 +47,7 @@ __all__ = ["JointSolution", "solve_joint", "joint_refusal", "joint_memory", "Joi
 MAX_JOINT_DIM = 4
 """The joint state's largest dimension n1 + n2 (the grid machinery's, docs/model.md section 10)."""
 
-JOINT_SPACING = {2: 0.1, 3: 0.3, 4: 0.5}
+JOINT_SPACING = {2: 0.1, 3: 0.4, 4: 0.5}
 """Grid spacing of the joint grid, in standard deviations of xi per whitened axis, by n1 + n2."""
 
 NOBODY = 0
@@ -55,6 +55,8 @@ NOBODY = 0
 
 _EDGE_TOLERANCE = 1e-7  # the stationary probability of leaving the box, at most
 _BOX_GROWTH = 1.5
+_FIRST_BOX = {2: 7.5, 3: 10.0, 4: 10.0}
+_BOX_MARGIN = 3.0  # sd of xi beyond where the stationary law lives
 _MAX_BOX_ROUNDS = 5
 _EXTRA_ARRAYS = 8  # the three actions' values and their minimum, in arrays of the nodes
 _BLOCK_RTOL = 1e-12
@@ -142,6 +144,7 @@ class JointSolution:
         """The joint law at points e1 (..., n1), e2 (..., n2): 0 (nobody), 1 or 2.
 
         Beyond the box (and where a value is NaN) the loop with the larger e_i'W_i e_i sends.
+        At theta = 0 nobody is never chosen.
 
         Returns
         -------
@@ -151,7 +154,10 @@ class JointSolution:
         e1, e2 = np.asarray(e1, dtype=float), np.asarray(e2, dtype=float)
         values = self.values(e1, e2)
         with np.errstate(invalid="ignore"):
-            chosen = np.argmin(np.where(np.isfinite(values), values, np.inf), axis=0)
+            ranked = np.where(np.isfinite(values), values, np.inf)
+            if self.theta == 0:
+                ranked[0] = np.inf  # work-conserving (``_choose``)
+            chosen = np.argmin(ranked, axis=0)
         inside = op.inside(e1, e2) & np.all(np.isfinite(values), axis=0)
         fallback = np.where(op.quadratic(0, e1) >= op.quadratic(1, e2), 1, 2)
         return np.where(inside, chosen, fallback)
@@ -235,8 +241,13 @@ def _grid_bytes(coordinates, widths, spacing) -> tuple:
 
 
 def _first_box(coordinates, theta: float) -> np.ndarray:
-    """The single loop's first box rule on the joint plant (at theta = 0: 5 sd)."""
-    return _initial_half_width(coordinates, max(theta, 1e-12))
+    """The single loop's first box rule on the joint plant, at least _FIRST_BOX sd: one
+    slot leaves each loop waiting about every other step, and its stationary law reaches
+    further than a lone loop's. Two unstable scalar loops leave 4e-9 beyond 7.5 sd; the
+    paper's plant with the scalar one 5e-7 beyond 8 sd and 3e-9 beyond 10 sd (J moved
+    by 8e-6 from 8 to 10 sd, by 7e-8 from 10 to 12)."""
+    d = coordinates.reachable_dim
+    return np.maximum(_initial_half_width(coordinates, max(theta, 1e-12)), _FIRST_BOX[d])
 
 
 def joint_refusal(problems, theta: float = 0.0, max_memory: int = MAX_MEMORY_BYTES) -> str | None:
@@ -448,23 +459,47 @@ def _faces(shape) -> np.ndarray:
     return mask
 
 
-def _choose(nobody, first, second) -> np.ndarray:
+def _grown_box(op, mass: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """The next box: each axis reaches _BOX_MARGIN sd beyond where the stationary law
+    puts less than _EDGE_TOLERANCE of its mass (the axes of an unstable mode need far
+    more than the others); every axis grown by _BOX_GROWTH when none needs more."""
+    needed = []
+    for axis, z in enumerate(op.axes):
+        marginal = np.clip(mass.sum(axis=tuple(a for a in range(mass.ndim) if a != axis)), 0, None)
+        folded = np.abs(z)
+        order = np.argsort(-folded)
+        outer = np.cumsum(marginal[order])
+        needed.append(folded[order][min(np.searchsorted(outer, _EDGE_TOLERANCE), len(z) - 1)] + _BOX_MARGIN)
+    needed = np.asarray(needed)
+    if np.all(needed <= widths):
+        return widths * _BOX_GROWTH
+    return np.where(needed > widths, np.maximum(needed, widths * 1.2), widths)
+
+
+def _choose(nobody, first, second, theta: float) -> np.ndarray:
     """The law on the nodes: the argmin of the three actions, a send preferred to nobody
-    and loop 1 to loop 2 within rounding (at theta = 0 every action costs the same at e = 0)."""
+    and loop 1 to loop 2 within rounding. At theta = 0 the law is work-conserving (the
+    channel's one slot, used every step): nobody ties with loop i's send wherever e_i = 0,
+    and is never chosen."""
     tie = _TIE_RTOL * float(np.abs(nobody).max())
     sending = np.minimum(first, second)
     action = np.where(second < first - tie, 2, 1)
+    if theta == 0:
+        return action
     return np.where(nobody < sending - tie, 0, action)
 
 
-def _shares(nobody, first, second) -> tuple:
+def _shares(nobody, first, second, theta: float) -> tuple:
     """The fractions of each node's cell where nobody, loop 1 and loop 2 send, the
     differences of the actions' values taken linear across the cell
     (``value_iteration._send_share``): 0 or 1 but for the cells a boundary crosses.
     Classifying whole cells by their node puts the rates off at first order in the
     spacing (two identical loops: 0.49 and 0.51 at 0.1 sd)."""
     sending = np.minimum(first, second)
-    idle = 1.0 - _send_share(nobody - sending - _TIE_RTOL * float(np.abs(nobody).max()))
+    if theta == 0:
+        idle = np.zeros_like(nobody)  # work-conserving (``_choose``)
+    else:
+        idle = 1.0 - _send_share(nobody - sending - _TIE_RTOL * float(np.abs(nobody).max()))
     loop1 = _send_share(second - first)
     return idle, (1 - idle) * loop1, (1 - idle) * (1 - loop1)
 
@@ -529,12 +564,15 @@ def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_d
         operator._theta = theta
         h, h_out, delta, J, J_low, J_high, iterations, converged = _iterate(operator, theta, tol, max_iter)
         coefficients, nobody, first, second = operator.action_values(h + delta, h_out, theta)
-        action = _choose(nobody, first, second)
-        shares = _shares(nobody, first, second)
+        action = _choose(nobody, first, second, theta)
+        shares = _shares(nobody, first, second, theta)
         mass, edge_mass = operator.stationary(shares, iterations=2 * iterations + 200)
         if fixed or edge_mass <= _EDGE_TOLERANCE or rounds >= _MAX_BOX_ROUNDS:
             break
-        widths = widths * _BOX_GROWTH
+        grown = _grown_box(operator.op, mass, widths)
+        if points_per_dim is None and math.prod(_shape(grown, spacing)) > MAX_POINTS[d]:
+            break  # the last box is the largest that fits: its edge_mass says what was left out
+        widths = grown
     rates = np.array([(mass * shares[1]).sum(), (mass * shares[2]).sum()])
     op = operator.op
     return JointSolution(
@@ -545,3 +583,118 @@ def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_d
         box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=time.perf_counter() - started,
         sizes=joint.sizes, _operator=operator, _coefficients=coefficients,
     )
+
+
+@dataclass(frozen=True)
+class JointRuns:
+    """The joint law simulated on the channel's common random numbers (``channel.schedules``).
+
+    Attributes
+    ----------
+    cost, cost_se : float
+        Total regulation (the loops' average (1 - delta gamma) e_i'W_i e_i, summed) and its
+        standard error over trials.
+    rates : ndarray, shape (2,)
+        Each loop's attempt rate.
+    per_trial : ndarray, shape (trials,)
+        Each trial's total regulation: trial t saw the same xi and drop coins as trial t
+        of every channel scheduler with the same seed and horizon (paired comparisons).
+    trials, horizon : int
+    seed : tuple
+    """
+
+    cost: float
+    cost_se: float
+    rates: np.ndarray
+    per_trial: np.ndarray
+    trials: int
+    horizon: int
+    seed: tuple
+    method: str = ("joint time-domain runs from e = 0 under the joint law, on the channel's seed streams "
+                   "(each loop's xi and drop coins as for every channel scheduler)")
+
+
+def simulate_joint(solution: JointSolution, problems: Sequence[Problem], *, trials: int, horizon: int,
+                   seed) -> JointRuns:
+    """Simulate the joint law from e = 0 on the channel's common random numbers.
+
+    Loop i's xi and drop coins at step k of trial t are the channel's
+    (``seeds.CHANNEL``, loop i, trial t): the draws of ``workers.channel.schedules`` with
+    the same seed and horizon, so ``per_trial`` pairs with its ``per_trial`` (``paired``).
+    Each step the law's loop attempts (nobody where it says 0); a lost packet resets nothing.
+    """
+    from workers.monte_carlo import _kernels, seeds
+    from workers.monte_carlo._checks import check_count
+    from workers.monte_carlo.time_domain import lost_coins, standard_noise
+
+    problems = _check_problems(problems)
+    if tuple(p.n for p in problems) != tuple(solution.sizes) or tuple(p.loss for p in problems) != solution.losses:
+        raise ArgumentError("problems: must be the two loops the joint solution was solved for")
+    trials, horizon = check_count("trials", trials), check_count("horizon", horizon)
+    root = seeds.child(seeds.root(seed), seeds.CHANNEL)
+    factors = [_kernels.psd_sqrt(p.model.Xi) for p in problems]
+    per_trial = np.empty(trials)
+    attempts = np.zeros(2)
+    chunk = max(1, (1 << 23) // (horizon * sum(p.n for p in problems)))
+    for start in range(0, trials, chunk):
+        block = range(start, min(start + chunk, trials))
+        width = len(block)
+        draws = [np.ascontiguousarray(standard_noise(root, loop, block, horizon, p.n).transpose(1, 2, 0))
+                 for loop, p in enumerate(problems)]  # (horizon, n, trials)
+        coins = [lost_coins(root, loop, block, horizon, p.loss) for loop, p in enumerate(problems)]
+        e = [np.zeros((p.n, width)) for p in problems]
+        waited = np.zeros(width)
+        for k in range(horizon):
+            action = solution.policy(e[0].T, e[1].T)
+            for loop, p in enumerate(problems):
+                quadratic = _kernels.quadratic(e[loop], p.weight)
+                attempt = action == loop + 1
+                delivered = attempt if coins[loop] is None else attempt & ~coins[loop][:, k]
+                attempts[loop] += attempt.sum()
+                waited += np.where(delivered, 0.0, quadratic)
+                xi = _kernels.apply(factors[loop], draws[loop][k])
+                moved = _kernels.apply(p.model.plant.A, e[loop]) + xi
+                np.copyto(moved, xi, where=delivered)
+                e[loop] = moved
+        per_trial[block.start:block.stop] = waited / horizon
+    cost_se = float(per_trial.std(ddof=1) / math.sqrt(trials)) if trials > 1 else math.nan
+    return JointRuns(cost=float(per_trial.mean()), cost_se=cost_se, rates=attempts / (trials * horizon),
+                     per_trial=per_trial, trials=trials, horizon=horizon, seed=seeds.record(seeds.root(seed)))
+
+
+def paired(first: np.ndarray, second: np.ndarray) -> tuple:
+    """(mean, standard error) of the paired difference first - second over trials."""
+    difference = np.asarray(first, dtype=float) - np.asarray(second, dtype=float)
+    se = float(difference.std(ddof=1) / math.sqrt(len(difference))) if len(difference) > 1 else math.nan
+    return float(difference.mean()), se
+
+
+def round_robin_regulation(problems: Sequence[Problem]) -> float:
+    """The exact stationary regulation of round robin on one slot: the loops send in turn.
+
+    Each loop attempts every N-th step. Over its period of N steps the covariance P of e
+    follows P -> A P A' + Xi on a waiting step and P -> q (A P A' + Xi) + (1 - q) Xi on
+    its send step (delivered with 1 - q, e reset to xi), paying tr(W P) on a waiting step
+    and q tr(W P) on the send step. The period map is P -> q A^N P A^N' + C, a discrete
+    Lyapunov equation for the covariance P at the send step; the cost is the period's mean.
+    """
+    problems = tuple(problems)
+    count = len(problems)
+    total = 0.0
+    for p in problems:
+        A, Xi, W, q = p.model.plant.A, p.model.Xi, p.weight, p.loss
+        # the covariance at the send step: the constant part of the period map, from P = 0
+        P = np.zeros_like(Xi)
+        P = q * (A @ P @ A.T) + Xi  # after the send step (P = 0 before: its constant part)
+        for _ in range(count - 1):
+            P = A @ P @ A.T + Xi
+        power = np.linalg.matrix_power(A, count)
+        P_send = scipy.linalg.solve_discrete_lyapunov(math.sqrt(q) * power, P) if q else P
+        # the period's costs from P_send
+        cost = q * float(np.trace(W @ P_send))
+        P = q * (A @ P_send @ A.T) + Xi
+        for _ in range(count - 1):
+            cost += float(np.trace(W @ P))
+            P = A @ P @ A.T + Xi
+        total += cost / count
+    return total

@@ -1,0 +1,150 @@
+"""Two loops on one slot, solved exactly (docs/model.md section 12)."""
+import math
+
+import numpy as np
+import pytest
+
+from tests.independent import dense_joint_reference
+from tests.systems import paper_plant, scalar_plant
+from workers.channel import SCHEDULERS, BudgetSolver, schedules
+from workers.joint import (JointError, joint_refusal, paired, round_robin_regulation, simulate_joint,
+                           solve_joint)
+from workers.model import Plant, derive
+from workers.problem import Problem
+from workers.value_iteration import DimensionError
+
+UNSTABLE = derive(scalar_plant())  # a = 1.2
+STABLE = derive(Plant(A=0.9, B=1.0, C=1.0, W=0.02, V=0.01, Q=1.0, R=1.0))
+
+
+def loops(losses=(0.0, 0.0)):
+    return [Problem(UNSTABLE, 1.0, loss=losses[0]), Problem(STABLE, 1.0, loss=losses[1])]
+
+
+_SOLVED = {}
+
+
+def solved(theta=0.0, losses=(0.0, 0.0)):
+    key = (theta, losses)
+    if key not in _SOLVED:
+        _SOLVED[key] = solve_joint(loops(losses), theta)
+    return _SOLVED[key]
+
+
+def dense(theta, losses, box):
+    """The dense reference at cells of 0.1 and 0.05 sd, and its Richardson extrapolation
+    (its error falls as the cell width squared)."""
+    coarse = dense_joint_reference([UNSTABLE, STABLE], theta, box, 0.1, losses=losses)
+    fine = dense_joint_reference([UNSTABLE, STABLE], theta, box, 0.05, losses=losses)
+    return coarse, fine, fine.J + (fine.J - coarse.J) / 3
+
+
+@pytest.mark.parametrize("theta, losses", [(0.0, (0.0, 0.0)), (0.05, (0.0, 0.0)), (0.0, (0.0, 0.2))],
+                         ids=["free-slot", "priced", "loss-on-loop-2"])
+def test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference(theta, losses):
+    solution = solved(theta, losses)
+    assert solution.converged and solution.J_high - solution.J_low < 1e-8
+    coarse, fine, reference = dense(theta, losses, [max(w, 8.0) for w in solution.box])
+    assert abs(fine.J - coarse.J) < 1e-5  # the reference has converged in its cell width
+    assert solution.J == pytest.approx(reference, abs=1e-5)
+    # the law: the dense cells' actions where the reference's margin is clear of a tie
+    c1, c2 = fine.centers
+    e1, e2 = np.meshgrid(c1, c2, indexing="ij")
+    near = (np.abs(e1) < 3 * math.sqrt(UNSTABLE.Xi[0, 0])) & (np.abs(e2) < 3 * math.sqrt(STABLE.Xi[0, 0]))
+    law = solution.policy(e1[..., None], e2[..., None])
+    assert np.mean(law[near] != fine.send[near]) < 0.02
+    if theta == 0:
+        assert solution.idle == 0 and solution.rates.sum() == pytest.approx(1.0, abs=1e-7)  # less the mass out of the box
+    else:
+        assert np.any(law[near] == 0) and 0.3 < solution.idle < 0.7  # nobody sends near e = 0
+        assert solution.regulation == pytest.approx(solution.J - theta * solution.rates.sum())
+
+
+def test_the_loss_is_the_lossy_loops_own():
+    """Loss on loop 2 (stable) and on loop 1 (unstable) are different problems."""
+    on_two = solved(0.0, (0.0, 0.2)).J
+    on_one = solve_joint(loops((0.2, 0.0)), 0.0).J
+    assert abs(on_two - on_one) > 1e-4
+    assert on_one > on_two > solved(0.0).J
+
+
+def test_swapping_the_loops_swaps_the_law_and_keeps_J():
+    solution = solved(0.05)
+    swapped = solve_joint(loops()[::-1], 0.05)
+    assert swapped.J == pytest.approx(solution.J, rel=1e-9, abs=1e-12)
+    assert np.allclose(swapped.rates[::-1], solution.rates, atol=1e-6)
+    rng = np.random.default_rng(1)
+    e1 = rng.normal(0, 3 * math.sqrt(UNSTABLE.Xi[0, 0]), (2000, 1))
+    e2 = rng.normal(0, 3 * math.sqrt(STABLE.Xi[0, 0]), (2000, 1))
+    law, law_swapped = solution.policy(e1, e2), swapped.policy(e2, e1)
+    relabel = np.array([0, 2, 1])[law_swapped]
+    assert np.mean(law != relabel) < 0.005  # ties at a node's rounding only
+
+
+def test_two_identical_loops_share_the_slot_equally_and_symmetrically():
+    solution = solve_joint([Problem(UNSTABLE, 1.0)] * 2, 0.0)
+    assert solution.rates == pytest.approx([0.5, 0.5], abs=2e-3)
+    values = solution.values(np.array([[0.05]]), np.array([[0.02]]))[:, 0]
+    mirrored = solution.values(np.array([[0.02]]), np.array([[0.05]]))[:, 0]
+    assert values[1] == pytest.approx(mirrored[2], rel=1e-6) and values[2] == pytest.approx(mirrored[1], rel=1e-6)
+    assert solution.policy(np.array([0.05]), np.array([0.02])) == 1  # the larger error sends
+    assert solution.policy(np.array([0.02]), np.array([0.05])) == 2
+
+
+def test_a_loose_tolerance_brackets_the_reference():
+    """The span's bracket holds the joint J (here the dense reference) at any iteration."""
+    loose = solve_joint(loops(), 0.0, tol=2e-4)
+    _, _, reference = dense(0.0, (0.0, 0.0), [8.0, 8.0])
+    assert loose.J_high - loose.J_low < 2e-4
+    assert loose.J_low <= reference <= loose.J_high
+
+
+def test_the_bound_the_joint_optimum_and_the_schedulers_are_in_order():
+    """LB <= J_joint <= every scheduler (within 3.5 se), and round robin's exact cost."""
+    for losses in [(0.0, 0.0), (0.0, 0.2)]:
+        problems = loops(losses)
+        joint = solved(0.0, losses)
+        bound = BudgetSolver(problems).solve(1.0)
+        assert bound.dual < joint.J_low
+        simulated = schedules(problems, {1: bound}, slots=[1], policies=SCHEDULERS, trials=60, horizon=2000,
+                              seed=3)
+        runs = simulate_joint(joint, problems, trials=60, horizon=2000, seed=3)
+        for index, name in enumerate(SCHEDULERS):
+            gap, se = paired(simulated.per_trial[0, index], runs.per_trial)
+            assert gap > -3.5 * se, name  # no scheduler beats the joint law on the same noise
+            assert simulated.cost[0, index] > joint.J - 3.5 * simulated.cost_se[0, index], name
+        robin = simulated.cost[0, SCHEDULERS.index("round_robin")]
+        assert robin == pytest.approx(round_robin_regulation(problems),
+                                      abs=3.5 * simulated.cost_se[0, SCHEDULERS.index("round_robin")])
+        assert runs.rates == pytest.approx(joint.rates, abs=0.01)
+
+
+def test_round_robin_regulation_by_hand():
+    """Two lossless loops: each waits one step in two with e = xi, so tr(W Xi) / 2 each."""
+    problems = loops()
+    expected = sum(float(np.trace(p.weight @ p.model.Xi)) / 2 for p in problems)
+    assert round_robin_regulation(problems) == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_the_joint_law_simulated_costs_J_joint():
+    problems = loops((0.0, 0.2))
+    joint = solved(0.0, (0.0, 0.2))
+    runs = simulate_joint(joint, problems, trials=200, horizon=5000, seed=11)
+    assert abs(runs.cost - joint.J) < 3 * runs.cost_se
+
+
+def test_joint_refusals_name_the_reason():
+    paper = Problem(derive(paper_plant()), 1.0)
+    three = Problem(derive(Plant(A=np.diag([1.1, 0.9, 0.8]), B=np.eye(3), C=np.eye(3), W=0.01 * np.eye(3),
+                                 V=0.01 * np.eye(3), Q=np.eye(3), R=np.eye(3))), 1.0)
+    assert "at most 4" in joint_refusal([paper, three])
+    with pytest.raises(DimensionError, match="at most 4"):
+        solve_joint([paper, three])
+    assert "over the limit" in joint_refusal([paper, Problem(UNSTABLE, 1.0)], max_memory=10**6)
+    assert joint_refusal([paper, Problem(UNSTABLE, 1.0)]) is None
+    with pytest.raises(Exception, match="exactly two"):
+        solve_joint([paper])
+    with pytest.raises(Exception, match="theta"):
+        solve_joint(loops(), -1.0)
+    assert issubclass(JointError, Exception)
