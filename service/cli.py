@@ -222,7 +222,29 @@ def channel_table(dataset) -> str:
             gap = f"{100 * (cost[m, p] - bound) / bound:+.0f}%" if bound > 0 else f"{cost[m, p] - bound:+.2g}"
             cells.append(f"{f'{cost[m, p]:.5g}+-{se[m, p]:.1e} ({gap})':>26}")
         lines.append(f"{slots:>8d} {bound:>9.5g} " + " ".join(cells))
+    if "channel_joint" in dataset:
+        lines.extend(joint_lines(dataset))
     return "\n".join(lines)
+
+
+def joint_lines(dataset) -> list[str]:
+    """The exact optimum of one slot (docs/model.md section 12), its law simulated, and each
+    scheduler's gap to it at m = 1 beside its gap to the bound."""
+    joint = float(dataset.channel_joint.values)
+    lines = ["", f"joint optimum of one slot {joint:.5g} (its law simulated "
+                 f"{float(dataset.channel_joint_cost.values):.5g}+-{float(dataset.channel_joint_se.values):.1e})"]
+    slots = list(dataset.slots.values)
+    if 1 not in slots:
+        return lines
+    m = slots.index(1)
+    bound = float(dataset.channel_bound.values[m])
+    cost, se = dataset.channel_cost.values[m], dataset.channel_cost_se.values[m]
+    lines.append(f"{'m = 1':>8} {'cost':>22} {'over joint':>11} {'over bound':>11}")
+    for p, policy in enumerate(dataset.channel_policy.values):
+        over_bound = f"{100 * (cost[p] - bound) / bound:+.0f}%" if bound > 0 else f"{cost[p] - bound:+.2g}"
+        lines.append(f"{printable(str(policy)):>8} {f'{cost[p]:.5g}+-{se[p]:.1e}':>22} "
+                     f"{f'{100 * (cost[p] - joint) / joint:+.2f}%':>11} {over_bound:>11}")
+    return lines
 
 
 def command_example(args) -> None:

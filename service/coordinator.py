@@ -87,7 +87,7 @@ def template_for(spec: SweepSpec, settings: Settings):
         losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings),
         channel=None if settings.channel is None else {
             "budgets": settings.channel.budgets, "slots": settings.channel.slots,
-            "policies": settings.channel.policies},
+            "policies": settings.channel.policies, "joint": settings.channel.joint},
         attrs={
             "name": spec.name or "sweep",
             "sweep": _sweep_document(spec),

@@ -1207,6 +1207,9 @@ def _channel(sweep: _Sweep) -> Figure:
                       capsize=4, label=label)
     left.plot(slots, bound, color="k", linestyle="--", marker="_", markersize=18, markeredgewidth=2,
               label="lower bound: the budget solution at R = m")
+    if "channel_joint" in dataset:  # the exact optimum of one slot (docs/model.md section 12)
+        left.plot([1.0], [float(dataset["channel_joint"].values)], linestyle="none", marker="*", markersize=14,
+                  color="k", label="the exact joint optimum of one slot")
     left.set_xticks(slots, [f"{m:g}" for m in slots])
     left.set_xlabel("m, slots (loops that may send in one step)")
     left.set_ylabel(_TOTAL_REGULATION)
@@ -1226,7 +1229,8 @@ def _channel(sweep: _Sweep) -> Figure:
     right.legend(fontsize=8)
     # costs over decades (a tight budget against a loose one): a log axis, unless a bound
     # is 0 (m >= N lossless loops), which only a linear one can show
-    drawn = np.concatenate([cost.ravel(), bound, regulation])
+    drawn = np.concatenate([cost.ravel(), bound, regulation,
+                            [float(dataset["channel_joint"].values)] if "channel_joint" in dataset else []])
     for axes in (left, right):
         if np.all(drawn[np.isfinite(drawn)] > 0):
             axes.set_yscale("log")

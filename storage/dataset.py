@@ -114,7 +114,7 @@ from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 from storage.names import (CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS, CHANNEL_DIMS,
-                           CHANNEL_DONE, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
+                           CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
                            LATER_CELL_VARIABLES, LOSS, PARAMETER_ROLE, POLICY_RESULTS, SIZES, STATES, SYSTEM_MATRICES,
                            SYSTEM_SCALARS)
 
@@ -292,6 +292,8 @@ def template(
         add(CHANNEL_BOUND, ("slots",), (M,))
         add(CHANNEL_COSTS, ("slots", "channel_policy"), (M, C))
         add(CHANNEL_RATES, ("slots", "channel_policy", "system"), (M, C, S))
+        if channel.get("joint"):
+            add(CHANNEL_JOINT, (), ())
         add({CHANNEL_DONE: "the channel is finished; trust the channel variables only where this "
                            "is True"}, (), (), bool)
 

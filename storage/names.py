@@ -28,6 +28,7 @@ __all__ = [
     "CHANNEL_COSTS",
     "CHANNEL_RATES",
     "CHANNEL_DONE",
+    "CHANNEL_JOINT",
     "CHANNEL_VARIABLES",
     "VARIABLES",
     "QUERY_NAMES",
@@ -123,13 +124,22 @@ CHANNEL_COSTS = {
 CHANNEL_RATES = {
     "channel_rates": "each loop's attempt rate under the channel scheduler with m slots",
 }
+CHANNEL_JOINT = {
+    "channel_joint": "the exact optimum of one slot for the two loops (docs/model.md section 12): the "
+                     "least total regulation cost of any scheduler that sends at most one loop a step",
+    "channel_joint_cost": "the joint optimum's law simulated on the schedulers' common random numbers: "
+                          "its total regulation cost",
+    "channel_joint_se": "standard error of channel_joint_cost",
+}
+"""A channel with ``joint``: scalars, beside the channel's other variables."""
 CHANNEL_DONE = "channel_done"
 """The flag set once every channel variable is written (a scalar): trust them only then."""
 CHANNEL_DIMS = ("budget", "slots", "channel_policy")
 """The dims a sweep with a channel adds; each is a coordinate of the same name."""
 CHANNEL_VARIABLES = frozenset({*CHANNEL_BUDGET, *CHANNEL_LOOPS, *CHANNEL_BOUND, *CHANNEL_COSTS,
                                *CHANNEL_RATES})
-"""The channel's values, written together by ``ResultStore.write_channel`` (CHANNEL_DONE last)."""
+"""The channel's values, written together by ``ResultStore.write_channel`` (CHANNEL_DONE last),
+with CHANNEL_JOINT's when the channel asks for ``joint``."""
 
 LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
@@ -151,7 +161,7 @@ DIMS = ("system", "theta", "policy", "k", "row", "col")
 
 VARIABLES = frozenset({
     *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *CELL_FLAGS, *GRID_FUNCTIONS,
-    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, CHANNEL_DONE,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, *CHANNEL_JOINT, CHANNEL_DONE,
 })
 """Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""
 

@@ -38,7 +38,7 @@ import numpy as np
 import xarray as xr
 
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
-from storage.names import CHANNEL_DONE, CHANNEL_VARIABLES
+from storage.names import CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_VARIABLES
 from storage.errors import StoreError
 from storage.names import STATES
 
@@ -95,7 +95,7 @@ class Schema:
             name for name, variable in self.variables.items()
             if variable.dims[:1] == ("system",) and "theta" not in variable.dims
         ]
-        self.channel = [name for name in self.variables if name in CHANNEL_VARIABLES]
+        self.channel = [name for name in self.variables if name in CHANNEL_VARIABLES or name in CHANNEL_JOINT]
 
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
@@ -469,7 +469,7 @@ class ResultStore(ABC):
         values : mapping or xarray.Dataset
             Every channel variable (``storage.names.CHANNEL_VARIABLES``) at its full
             shape: (budget,), (budget, system), (slots,), (slots, channel_policy) and
-            (slots, channel_policy, system).
+            (slots, channel_policy, system); with ``joint``, CHANNEL_JOINT's scalars too.
 
         Raises
         ------

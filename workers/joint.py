@@ -41,7 +41,8 @@ from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_POINTS, DimensionErro
                                      _Coordinates, _format_box, _format_bytes, _initial_half_width, _odd_points,
                                      _kink_correction, _Operator, _send_share, _out_center, memory_estimate)
 
-__all__ = ["JointSolution", "solve_joint", "joint_refusal", "joint_memory", "JointError", "JOINT_SPACING",
+__all__ = ["JointSolution", "JointRuns", "solve_joint", "simulate_joint", "joint_values", "paired",
+           "round_robin_regulation", "joint_refusal", "joint_memory", "JointError", "JOINT_SPACING",
            "MAX_JOINT_DIM", "NOBODY"]
 
 MAX_JOINT_DIM = 4
@@ -698,3 +699,25 @@ def round_robin_regulation(problems: Sequence[Problem]) -> float:
             P = A @ P @ A.T + Xi
         total += cost / count
     return total
+
+
+def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed) -> dict:
+    """The joint channel variables of a sweep (docs/dataset.md: ``channel_joint*``).
+
+    The joint optimum of one slot (theta = 0: the slot is free and used every step, as by
+    every channel scheduler), and its law simulated on the channel's common random
+    numbers (``simulate_joint``, the same trials, horizon and seed as the schedulers).
+
+    Returns
+    -------
+    dict of 0-d ndarray
+        channel_joint (J_joint), channel_joint_cost and channel_joint_se.
+    """
+    problems = _check_problems(problems)
+    solution = solve_joint(problems, 0.0)
+    if not solution.converged:
+        raise JointError(f"the joint value iteration did not converge in {solution.iterations} iterations "
+                         f"(span {solution.J_high - solution.J_low:.3g})")
+    runs = simulate_joint(solution, problems, trials=trials, horizon=horizon, seed=seed)
+    return {"channel_joint": np.array(solution.J), "channel_joint_cost": np.array(runs.cost),
+            "channel_joint_se": np.array(runs.cost_se)}

@@ -53,6 +53,9 @@ class Channel:
     trials, horizon, seed : int
         The joint simulation of the schedulers: ``trials`` runs of ``horizon`` steps per
         slot count, common random numbers from ``seed``.
+    joint : bool
+        Also the exact optimum of one slot for the two loops (docs/model.md section 12) and
+        its law simulated on the same numbers (``workers.joint``).
     """
 
     budgets: tuple
@@ -61,11 +64,14 @@ class Channel:
     trials: int
     horizon: int
     seed: int
+    joint: bool = False
 
     def resolved(self) -> dict:
-        """As JSON: the ``channel`` entry of ``Settings.resolved``."""
+        """As JSON: the ``channel`` entry of ``Settings.resolved`` (``joint`` only when asked,
+        so that the settings of stores laid out before it read the same)."""
         return {"budgets": list(self.budgets), "slots": list(self.slots), "policies": list(self.policies),
-                "trials": self.trials, "horizon": self.horizon, "seed": self.seed}
+                "trials": self.trials, "horizon": self.horizon, "seed": self.seed,
+                **({"joint": True} if self.joint else {})}
 
 
 def stored_points_per_dim(n: int, points_per_dim: int | None, requested: int | None = None) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 
 from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS
 from workers.channel import channel_values
+from workers.joint import joint_values
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
 from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, curves, task_seed
@@ -246,15 +247,22 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelO
     Returns
     -------
     ChannelOutcome
-        The eight ``channel_*`` variables, or the error that stopped them (retried as a
+        The eight ``channel_*`` variables (and the three ``channel_joint*`` with ``joint``), or the error that stopped them (retried as a
         cell is, in the task).
     """
     started = time.perf_counter()
     channel = settings.channel
     problems = [settings.problem(system.model if isinstance(system, SystemResult) else derive(system), index)
                 for index, system in enumerate(systems)]
-    values, error = _attempted(settings, lambda: channel_values(
-        problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
-        trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
-        solver_options=settings.solver_options))
+
+
+    def values():
+        found = channel_values(problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
+                               trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
+                               solver_options=settings.solver_options)
+        if channel.joint:
+            found.update(joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed))
+        return found
+
+    values, error = _attempted(settings, values)
     return ChannelOutcome(values=values, error=error, seconds=time.perf_counter() - started)

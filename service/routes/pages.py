@@ -453,6 +453,24 @@ class _Channel:
     exact_decimals: int = 0
     """Of the values computed exactly (the budget curve, the bounds): four significant digits."""
     cost_decimals: int = 0
+    joint: tuple[float, float, float] | None = None
+    """With ``joint``: the exact optimum of one slot, its law's simulated cost and se."""
+    joint_gaps: list[tuple[str, float, float]] | None = None
+    """Each scheduler's (name, cost at m = 1, gap to the joint optimum in %)."""
+
+
+def _joint(dataset, policies: list[str]) -> dict:
+    """The joint optimum of one slot and each scheduler's gap to it at m = 1 (none without joint)."""
+    if "channel_joint" not in dataset:
+        return {}
+    joint = float(dataset["channel_joint"].values)
+    figures = (joint, float(dataset["channel_joint_cost"].values), float(dataset["channel_joint_se"].values))
+    slots = [int(m) for m in dataset["slots"].values]
+    if 1 not in slots:
+        return {"joint": figures}
+    cost = np.asarray(dataset["channel_cost"].values, dtype=float)[slots.index(1)]
+    return {"joint": figures, "joint_gaps": [(policy, float(c), 100 * (c - joint) / joint)
+                                             for policy, c in zip(policies, cost)]}
 
 
 def _channel(dataset, errors: list) -> _Channel | None:
@@ -475,7 +493,8 @@ def _channel(dataset, errors: list) -> _Channel | None:
         policies=[str(policy) for policy in dataset["channel_policy"].values], rows=rows,
         theta_decimals=_significant_decimals(read["channel_theta"], 4),
         exact_decimals=_significant_decimals(np.concatenate([read["channel_regulation"], bound]), 4),
-        cost_decimals=_se_decimals(cost, se))
+        cost_decimals=_se_decimals(cost, se),
+        **_joint(dataset, [str(policy) for policy in dataset["channel_policy"].values]))
 
 
 def _figures(dataset, kinds: list[str]) -> list[tuple[str, str, str, str]]:

@@ -37,6 +37,7 @@ from pydantic import (
     Discriminator,
     Field,
     PrivateAttr,
+    StrictBool,
     StrictFloat,
     StrictInt,
     Tag,
@@ -850,6 +851,8 @@ class ChannelSpec(_Section):
     trials: int | None = Field(default=None, ge=1)
     horizon: int | None = Field(default=None, ge=1)
     seed: int | None = Field(default=None, ge=0)
+    # left out when false, so that the files of stores laid out before it still match theirs
+    joint: StrictBool = Field(default=False, exclude_if=lambda joint: not joint)
 
     _unique = field_validator("policies")(_unique_policies)
 
@@ -860,17 +863,43 @@ class ChannelSpec(_Section):
             policies=tuple(SCHEDULERS if self.policies is None else self.policies),
             trials=CHANNEL_TRIALS if self.trials is None else self.trials,
             horizon=CHANNEL_HORIZON if self.horizon is None else self.horizon,
-            seed=seed if self.seed is None else self.seed,
+            seed=seed if self.seed is None else self.seed, joint=self.joint,
         )
 
 
-def _channel_faults(channel: Any, systems: int) -> list[Fault]:
+def _channel_faults(channel: Any, systems: list, delay: Any) -> list[Fault]:
     """A channel over fewer than two loops is refused: one loop's budget answer is its own
-    rate curve, and its schedulers have no one to share with."""
-    if channel is None or systems >= 2:
+    rate curve, and its schedulers have no one to share with. The joint optimum of one
+    slot (docs/model.md section 12) is refused at ``channel.joint`` unless the sweep has
+    exactly two systems, slots holds 1, and the joint solver takes the pair
+    (``workers.joint.joint_refusal``: at most 4 joint states, the grid within memory)."""
+    if channel is None:
         return []
-    return [Fault("channel", f"is shared by the sweep's loops and needs at least 2 systems, "
-                             f"this sweep has {systems}")]
+    if len(systems) < 2:
+        return [Fault("channel", f"is shared by the sweep's loops and needs at least 2 systems, "
+                                 f"this sweep has {len(systems)}")]
+    if not isinstance(channel, Mapping) or channel.get("joint") is not True:
+        return []
+    if len(systems) != 2:
+        return [Fault("channel.joint", f"the exact joint optimum is of two loops on one slot and needs "
+                                       f"exactly 2 systems, this sweep has {len(systems)}")]
+    slots = channel.get("slots")
+    if isinstance(slots, list) and 1 not in slots:
+        return [Fault("channel.joint", f"the exact joint optimum is of one slot: slots must hold 1, "
+                                       f"got {slots!r}")]
+    from workers.joint import joint_refusal
+
+    sizes = [system.dims[0] for system in systems]
+    if sum(sizes) > 4:
+        return [Fault("channel.joint", f"the two systems have {sizes[0]} + {sizes[1]} = {sum(sizes)} states; the "
+                                       f"joint solver supports at most 4 (docs/model.md section 12)")]
+    try:
+        problems = [Problem(derive(system.plant), 1.0, delay if delay in DELAYS else "one-step", system.loss)
+                    for system in systems]
+        refusal = joint_refusal(problems)
+    except Exception as error:  # noqa: BLE001 - the systems' own faults are reported at their places
+        return [Fault("channel.joint", f"the joint solver cannot take these two systems: {error}")]
+    return [] if refusal is None else [Fault("channel.joint", refusal)]
 
 
 _ENTRY = TypeAdapter(SystemEntry)
@@ -943,7 +972,7 @@ class SweepSpec(_Section):
                 + [(raw.get("label"), index, False) for index, raw in enumerate(raw_systems)
                    if index not in validated and isinstance(raw, Mapping)]))
             if len(valid) == len(raw_systems) and not expansion_faults:
-                faults.extend(_channel_faults(data.get("channel"), len(systems)))
+                faults.extend(_channel_faults(data.get("channel"), systems, data.get("delay", "one-step")))
         if not faults and spec is not None:
             faults = value_iteration_faults(spec, systems)
         if faults:
