@@ -567,6 +567,22 @@ MUTANTS = (
           "cost = 0.0"),),
         ("tests/test_joint.py::test_the_bound_the_joint_optimum_and_the_schedulers_are_in_order",),
     ),
+    Mutant(
+        "joint_asked_of_three_systems_taken",
+        "channel.joint is taken for a sweep of three systems (the joint solver is of two loops)",
+        (("service/sweepfile/document.py",
+          "    if len(systems) != 2:\n        return [Fault(\"channel.joint\"",
+          "    if len(systems) > 3:\n        return [Fault(\"channel.joint\""),),
+        ("tests/test_joint_sweep.py::test_a_joint_the_solver_cannot_take_is_refused_at_channel_joint",),
+    ),
+    Mutant(
+        "joint_gap_in_the_run_table_to_the_bound",
+        "run's table gives each scheduler's gap to the bound where it says the gap to the joint optimum",
+        (("service/cli.py",
+          "f\"{f'{100 * (cost[p] - joint) / joint:+.2f}%':>11} {over_bound:>11}\")",
+          "f\"{f'{100 * (cost[p] - bound) / bound:+.2f}%':>11} {over_bound:>11}\")"),),
+        ("tests/test_joint_sweep.py::test_runs_table_gives_each_schedulers_gap_to_the_joint_optimum",),
+    ),
     # workers/model.py
     Mutant(
         "base_none_with_P_prior",
