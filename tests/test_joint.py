@@ -148,3 +148,20 @@ def test_joint_refusals_name_the_reason():
     with pytest.raises(Exception, match="theta"):
         solve_joint(loops(), -1.0)
     assert issubclass(JointError, Exception)
+
+
+@pytest.mark.slow
+def test_the_examples_three_joint_states_are_in_order():
+    """The paper's plant and the scalar loop (3 joint states): LB < J_joint <= each scheduler,
+    its own law within 3 se of it."""
+    problems = [Problem(derive(paper_plant()), 1.0), Problem(UNSTABLE, 1.0)]
+    joint = solve_joint(problems, 0.0)
+    assert joint.converged and joint.edge_mass < 1e-7 and sum(joint.sizes) == 3
+    bound = BudgetSolver(problems).solve(1.0)
+    assert bound.dual < joint.J_low
+    simulated = schedules(problems, {1: bound}, slots=[1], policies=SCHEDULERS, trials=100, horizon=3000, seed=2)
+    runs = simulate_joint(joint, problems, trials=100, horizon=3000, seed=2)
+    for index, name in enumerate(SCHEDULERS):
+        gap, se = paired(simulated.per_trial[0, index], runs.per_trial)
+        assert gap > -3.5 * se, name
+    assert abs(runs.cost - joint.J) < 3 * runs.cost_se
