@@ -22,7 +22,7 @@ from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.config import EXAMPLES
 from service.plots import figure
-from service.sweepfile import SpecError, load_spec
+from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.names import CHANNEL_JOINT
 from waiting import allow, sweep_seconds
@@ -101,6 +101,11 @@ def test_joint_is_recorded_only_when_asked():
     spec = load_spec(plain)
     assert "joint" not in spec.settings().resolved()["channel"] and not spec.settings().channel.joint
     assert "joint" not in spec.model_dump(mode="json")["channel"]
+
+
+def test_the_estimate_counts_the_joint_laws_simulation():
+    # slots x schedulers x trials x horizon x loops, and the joint law's trials x horizon x loops
+    assert estimate(SPEC)["channel_steps"] == 2 * 3 * 4 * 200 * 2 + 4 * 200 * 2
 
 
 def test_the_bundled_example_is_the_paper_and_the_scalar_loop_on_one_slot():

@@ -147,6 +147,8 @@ def estimate(spec) -> dict[str, Any]:
         # every scheduler at every slot count simulates all the loops together
         channel = spec.channel.resolved(spec.monte_carlo.seed)
         channel_steps = len(channel.slots) * len(channel.policies) * channel.trials * channel.horizon * systems
+        if channel.joint:  # and the joint law, once, on the same runs
+            channel_steps += channel.trials * channel.horizon * systems
     steps += channel_steps
     points = spec.value_iteration.points_per_dim
     stored = math.prod(spec.settings().grid_points)
