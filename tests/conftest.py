@@ -24,6 +24,8 @@ MODULE_SECONDS = {
     "test_value_iteration.py": 25, "test_channel_sweep.py": 25, "test_mixed.py": 25,
     "test_four_states_product.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
     "test_reads.py": 15, "test_channel.py": 15,
+    # measured at a load of 14 on 2 cores (156 s and 179 s), scaled to a quiet machine
+    "test_joint.py": 30, "test_joint_sweep.py": 35,
 }
 
 
