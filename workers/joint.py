@@ -16,11 +16,19 @@ E h(Ae + xi) = F(Ae) is its spline at Az as for one loop, and the expectation af
 of loop 1 is the same spline at (0, A2 z2): a function of z2 alone, read on loop 2's own
 sub-grid and broadcast (and the same for loop 2).
 
-Beyond the box h is taken as the largest value on the box's faces (the box is grown until
-the stationary probability of leaving it is negligible): the truncated operator is
-monotone and commutes with constants, so the span of Th - h still brackets its own J.
-The kink of h along the law's switching curves is left to the spacing (``JOINT_SPACING``):
-the joint h = min(Q_0, Q_1, Q_2) has a kink wherever two actions tie.
+Beyond the box is one more state, which pays the largest stage cost on the box's faces
+and restarts at (xi1, xi2); the box (7.5 sd of xi in 2-D, 10 sd in 3-D and 4-D at first)
+is grown per axis from the stationary law until the probability of leaving it is below
+1e-7. The truncated operator is monotone and commutes with constants, so the span of
+Th - h still brackets its own J. The joint h = min(Q_0, Q_1, Q_2) has a kink wherever two
+actions tie: the single loop's kink correction (``value_iteration._kink_correction``) is
+applied along the sends' switching curve and, with theta > 0, along the idle region's
+boundary. At theta = 0 the law is work-conserving (nobody ties with loop i's send where
+e_i = 0, and is never chosen).
+
+``simulate_joint`` runs the joint law on the channel's common random numbers (the
+schedulers' xi and drop coins, trial by trial: ``paired`` differences), and
+``round_robin_regulation`` is round robin's exact cost on one slot.
 """
 from __future__ import annotations
 
@@ -31,7 +39,6 @@ from typing import Sequence
 
 import numpy as np
 import scipy.linalg
-from scipy import ndimage
 
 from workers.errors import ArgumentError, WorkersError
 from workers.grid_maps import interpolation_matrix

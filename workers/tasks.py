@@ -247,14 +247,13 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelO
     Returns
     -------
     ChannelOutcome
-        The eight ``channel_*`` variables (and the three ``channel_joint*`` with ``joint``), or the error that stopped them (retried as a
-        cell is, in the task).
+        The eight ``channel_*`` variables (and the three ``channel_joint*`` with
+        ``joint``), or the error that stopped them (retried as a cell is, in the task).
     """
     started = time.perf_counter()
     channel = settings.channel
     problems = [settings.problem(system.model if isinstance(system, SystemResult) else derive(system), index)
                 for index, system in enumerate(systems)]
-
 
     def values():
         found = channel_values(problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
