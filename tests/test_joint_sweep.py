@@ -171,6 +171,11 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
         sweep.wait(timeout=allow(sweep_seconds(CELLS) + JOINT_SECONDS))
         page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
         dataset = sweep.dataset(chunks=None).load()
+        three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
+        refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
+    assert refused.status_code == 422
+    (error,) = refused.json()["errors"]
+    assert error["field"] == "channel.joint" and "exactly 2 systems" in error["reason"], error
     assert float(dataset.channel_joint.values) == float(reference["channel_joint"])
     assert 'id="channel-joint"' in page and 'id="channel-joint-gaps"' in page
     shown = page.split('id="channel-joint-value">')[1].split("<")[0]
