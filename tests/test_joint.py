@@ -143,6 +143,9 @@ def test_joint_refusals_name_the_reason():
         solve_joint([paper, three])
     assert "over the limit" in joint_refusal([paper, Problem(UNSTABLE, 1.0)], max_memory=10**6)
     assert joint_refusal([paper, Problem(UNSTABLE, 1.0)]) is None
+    # two of the paper's plants: 4 joint states, whose first box of 10 sd at 0.5 sd has too many nodes
+    assert "41 x 41 x 41 x 41 = 2,825,761 points" in joint_refusal([paper, paper])
+    assert "over the limit of 2,000,000 points of a 4-D grid" in joint_refusal([paper, paper])
     with pytest.raises(Exception, match="exactly two"):
         solve_joint([paper])
     with pytest.raises(Exception, match="theta"):

@@ -271,11 +271,12 @@ def joint_refusal(problems, theta: float = 0.0, max_memory: int = MAX_MEMORY_BYT
     d = coordinates.reachable_dim
     widths = _first_box(coordinates, _check_theta(theta))
     shape, need = _grid_bytes(coordinates, widths, np.full(d, JOINT_SPACING[d]))
-    if need > max_memory or math.prod(shape) > MAX_POINTS[d]:
-        nodes = " x ".join(str(k) for k in shape)
-        return (f"the joint grid of {nodes} = {math.prod(shape):,} points (a box of {_format_box(widths)} sd of "
-                f"xi) needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)} or "
-                f"{MAX_POINTS[d]:,} points")
+    nodes = " x ".join(str(k) for k in shape)
+    grid = f"the joint grid of {nodes} = {math.prod(shape):,} points (a box of {_format_box(widths)} sd of xi)"
+    if need > max_memory:
+        return f"{grid} needs about {_format_bytes(need)}, over the limit of {_format_bytes(max_memory)}"
+    if math.prod(shape) > MAX_POINTS[d]:
+        return f"{grid} is over the limit of {MAX_POINTS[d]:,} points of a {d}-D grid"
     return None
 
 
