@@ -143,9 +143,9 @@ def test_joint_refusals_name_the_reason():
         solve_joint([paper, three])
     assert "over the limit" in joint_refusal([paper, Problem(UNSTABLE, 1.0)], max_memory=10**6)
     assert joint_refusal([paper, Problem(UNSTABLE, 1.0)]) is None
-    # two of the paper's plants: 4 joint states, whose first box of 10 sd at 0.5 sd has too many nodes
-    assert "41 x 41 x 41 x 41 = 2,825,761 points" in joint_refusal([paper, paper])
-    assert "over the limit of 2,000,000 points of a 4-D grid" in joint_refusal([paper, paper])
+    # two of the paper's plants: 4 joint states, 37^4 nodes at 0.5 sd, taken; within less memory, refused
+    assert joint_refusal([paper, paper]) is None
+    assert "37 x 37 x 37 x 37 = 1,874,161 points" in joint_refusal([paper, paper], max_memory=2**28)
     with pytest.raises(Exception, match="exactly two"):
         solve_joint([paper])
     with pytest.raises(Exception, match="theta"):
@@ -168,3 +168,16 @@ def test_the_examples_three_joint_states_are_in_order():
         gap, se = paired(simulated.per_trial[0, index], runs.per_trial)
         assert gap > -3.5 * se, name
     assert abs(runs.cost - joint.J) < 3 * runs.cost_se
+
+
+@pytest.mark.slow
+def test_two_of_the_papers_plants_share_one_slot_equally_in_four_joint_states():
+    paper = Problem(derive(paper_plant()), 1.0)
+    joint = solve_joint([paper, paper], 0.0)
+    assert joint.converged and joint.points_per_dim == (37,) * 4
+    assert joint.rates == pytest.approx([0.5, 0.5], abs=1e-4) and joint.edge_mass < 1e-6
+    bound = BudgetSolver([paper, paper]).solve(1.0)
+    simulated = schedules([paper, paper], {1: bound}, slots=[1], policies=("voi_index",), trials=40, horizon=2000,
+                          seed=4)
+    assert bound.dual < joint.J_low
+    assert simulated.cost[0, 0] > joint.J - 3.5 * simulated.cost_se[0, 0]

@@ -17,9 +17,9 @@ of loop 1 is the same spline at (0, A2 z2): a function of z2 alone, read on loop
 sub-grid and broadcast (and the same for loop 2).
 
 Beyond the box is one more state, which pays the largest stage cost on the box's faces
-and restarts at (xi1, xi2); the box (7.5 sd of xi in 2-D, 10 sd in 3-D and 4-D at first)
+and restarts at (xi1, xi2); the box (7.5 sd of xi in 2-D, 10 sd in 3-D, 9 sd in 4-D at first)
 is grown per axis from the stationary law until the probability of leaving it is below
-1e-7. The truncated operator is monotone and commutes with constants, so the span of
+1e-7 (or the grown box is over MAX_POINTS: then the last box stays, with its edge_mass). The truncated operator is monotone and commutes with constants, so the span of
 Th - h still brackets its own J. The joint h = min(Q_0, Q_1, Q_2) has a kink wherever two
 actions tie: the single loop's kink correction (``value_iteration._kink_correction``) is
 applied along the sends' switching curve and, with theta > 0, along the idle region's
@@ -63,7 +63,7 @@ NOBODY = 0
 
 _EDGE_TOLERANCE = 1e-7  # the stationary probability of leaving the box, at most
 _BOX_GROWTH = 1.5
-_FIRST_BOX = {2: 7.5, 3: 10.0, 4: 10.0}
+_FIRST_BOX = {2: 7.5, 3: 10.0, 4: 9.0}  # 4-D: 37^4 nodes at 0.5 sd, within MAX_POINTS[4]
 _BOX_MARGIN = 3.0  # sd of xi beyond where the stationary law lives
 _MAX_BOX_ROUNDS = 5
 _EXTRA_ARRAYS = 8  # the three actions' values and their minimum, in arrays of the nodes
@@ -253,7 +253,9 @@ def _first_box(coordinates, theta: float) -> np.ndarray:
     slot leaves each loop waiting about every other step, and its stationary law reaches
     further than a lone loop's. Two unstable scalar loops leave 4e-9 beyond 7.5 sd; the
     paper's plant with the scalar one 5e-7 beyond 8 sd and 3e-9 beyond 10 sd (J moved
-    by 8e-6 from 8 to 10 sd, by 7e-8 from 10 to 12)."""
+    by 8e-6 from 8 to 10 sd, by 7e-8 from 10 to 12). Two of the paper's plants (4 joint
+    states) leave 4.7e-7 beyond 9 sd, and the next box is over MAX_POINTS[4]: that solve
+    keeps its 9 sd box and reports its edge_mass."""
     d = coordinates.reachable_dim
     return np.maximum(_initial_half_width(coordinates, max(theta, 1e-12)), _FIRST_BOX[d])
 
