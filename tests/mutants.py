@@ -597,6 +597,7 @@ MUTANTS = (
         "(the batch reactor at W = V = 1e-3 I: 81 nodes on a length of 80)",
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
     # workers/joint.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",
