@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -33,17 +34,23 @@ SWEEP = {
 }
 
 
-def wall(checkout: Path, thetas: int, workers: int, folder: Path) -> float:
-    """Seconds of ``voi-sweep run`` of the tiny sweep over ``thetas`` thetas, from the shell."""
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)  # the workers too: each is waited for
+    return usage.ru_utime + usage.ru_stime
+
+
+def wall(checkout: Path, thetas: int, workers: int, folder: Path) -> tuple[float, float]:
+    """Seconds of ``voi-sweep run`` of the tiny sweep over ``thetas`` thetas, from the shell:
+    wall, and CPU of the command and its workers."""
     spec = folder / f"tiny{thetas}.json"
     spec.write_text(json.dumps({**SWEEP, "theta": {"start": 0.1, "stop": 10, "num": thetas}}))
     out = folder / f"out-{checkout.name}-{thetas}-{time.monotonic_ns()}"
     command = [str(checkout / ".venv" / "bin" / "voi-sweep"), "run", str(spec), "--out", str(out),
                "--workers", str(workers), "--quiet"]
     environment = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), _children_cpu()
     subprocess.run(command, check=True, cwd=folder, env=environment, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, _children_cpu() - cpu
 
 
 def main() -> None:
@@ -54,14 +61,17 @@ def main() -> None:
     args = parser.parse_args()
     checkouts = {"this": HERE, "base": Path(args.base)}
     times = {(name, n): [] for name in checkouts for n in (40, 400)}
+    cpus = {(name, n): [] for name in checkouts for n in (40, 400)}
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         for round_ in range(args.rounds):
             order = list(checkouts.items()) if round_ % 2 == 0 else list(checkouts.items())[::-1]
             for name, checkout in order:
                 for n in (40, 400):
-                    times[name, n].append(wall(checkout, n, args.workers, folder))
-                    print(f"round {round_}: {name} {n} thetas {times[name, n][-1]:.2f} s", file=sys.stderr)
+                    seconds, cpu = wall(checkout, n, args.workers, folder)
+                    times[name, n].append(seconds)
+                    cpus[name, n].append(cpu)
+                    print(f"round {round_}: {name} {n} thetas {seconds:.2f} s, {cpu:.2f} s CPU", file=sys.stderr)
     print(f"voi-sweep run --workers {args.workers}, {args.rounds} rounds, cpus {os.cpu_count()}, "
           f"load {os.getloadavg()[0]:.1f}")
     print(f"{'checkout':<8} {'t40 s':>8} {'t400 s':>8} {'cells/s':>8}   (medians; cells/s = 360 / (t400 - t40))")
@@ -72,6 +82,10 @@ def main() -> None:
         rates[name] = 360 / (t400 - t40)
         print(f"{name:<8} {t40:>8.2f} {t400:>8.2f} {rates[name]:>8.1f}   per round: "
               + ", ".join(f"{r:.1f}" for r in per_round))
+    print("CPU seconds of the command and its workers (medians): " + "; ".join(
+        f"{name} t40 {statistics.median(cpus[name, 40]):.2f}, t400 {statistics.median(cpus[name, 400]):.2f}, "
+        f"{360 / (statistics.median(cpus[name, 400]) - statistics.median(cpus[name, 40])):.1f} cells per CPU s"
+        for name in checkouts))
     print(f"ratio this / base: cells/s {rates['this'] / rates['base']:.2f}x, 40-cell wall "
           f"{statistics.median(times['this', 40]) / statistics.median(times['base', 40]):.2f}x")
 
