@@ -55,7 +55,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.reads = Reads(settings.read_cache_bytes)
             app.state.sweeps = Sweeps(registry, root, cluster,
                                       max_running=settings.max_running, limits=settings.limits,
-                                      scheduler_timeout=settings.scheduler_timeout)
+                                      scheduler_timeout=settings.scheduler_timeout,
+                                      cell_seconds=settings.cell_seconds)
             app.state.sweeps.coordinate(lock)
             _log.info("voi-sweep API process %d: data %s, Dask %s, coordinating: %s", os.getpid(),
                       root.root, cluster.address, app.state.sweeps.coordinating)

@@ -20,7 +20,10 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 import uuid  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -111,6 +114,56 @@ def _solution_record(label, loss, solution, seconds) -> dict:
     )
 
 
+def _positive(text: str) -> int:
+    """An argparse type: a positive integer."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1..65535, got {value}")
+    return value
+
+
+def _writable(folder: Path) -> None:
+    """Refuse, in one line, an output folder that cannot be made or written."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".voi-sweep-probe-"):
+            pass
+    except OSError as error:
+        raise UserError(f"--out: cannot write to {folder}: {error.strerror or error}") from None
+
+
+CONNECT_SECONDS = 20.0
+"""At most this long ``run --scheduler`` waits for the scheduler to answer (less when
+VOI_SWEEP_SCHEDULER_TIMEOUT is less)."""
+
+
+def _connected(address: str, timeout: float):
+    """A Dask client of the scheduler at ``address``; one that does not answer is a user error."""
+    from service.coordinator import connect
+
+    try:
+        client, _ = connect(address, timeout=min(timeout, CONNECT_SECONDS))
+    except (OSError, TimeoutError, ValueError) as error:
+        reason = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
+        raise UserError(f"--scheduler: no Dask scheduler answers at {address}: {reason or type(error).__name__}") \
+            from None
+    return client
+
+
 def _slug(name: str) -> str:
     slug = "".join(c if c.isalnum() or c in "-_." else "-" for c in name.strip()).strip("-.")
     return slug or "sweep"
@@ -118,8 +171,6 @@ def _slug(name: str) -> str:
 
 def command_run(args) -> None:
     """Run a sweep here (embedded LocalCluster unless an address is given)."""
-    import threading
-
     from tqdm import tqdm
 
     settings = _settings()
@@ -130,6 +181,8 @@ def command_run(args) -> None:
 
     # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
     root = _data_root(args.out or settings.data, flag="--out").root
+    if not isinstance(root, str):
+        _writable(root)
     out = str(root).rstrip("/")
     name = _slug(spec.name or Path(args.spec).stem)
     store = ZarrStore(f"{out}/{name}.zarr" if isinstance(root, str) else root / f"{name}.zarr")
@@ -144,15 +197,33 @@ def command_run(args) -> None:
         bar.set_postfix(failed=failed, refresh=False)
         bar.refresh()
 
+    def interrupted(signum, frame):
+        # The first Ctrl-C cancels: the cells in flight stop within a moment and every
+        # finished cell is kept, for a second run to resume. A second one quits at once.
+        if cancel.is_set():
+            raise KeyboardInterrupt
+        cancel.set()
+
+    scheduler = args.scheduler or settings.scheduler
+    client = _connected(scheduler, settings.scheduler_timeout) if scheduler else None
+    previous = signal.signal(signal.SIGINT, interrupted) \
+        if threading.current_thread() is threading.main_thread() else None
     try:
-        outcome = run(spec, store, progress=progress, cancel=cancel,
-                      scheduler=args.scheduler or settings.scheduler,
-                      workers=args.workers or settings.workers)
+        outcome = run(spec, store, client, progress=progress, cancel=cancel,
+                      workers=args.workers or settings.workers, cell_seconds=settings.cell_seconds)
     except KeyboardInterrupt:
         cancel.set()
         raise
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        if client is not None:
+            client.close()
         bar.close()
+    if outcome.status == "cancelled":
+        print(f"voi-sweep: interrupted: {outcome.done}/{outcome.total} cells done and kept in {store.path}; "
+              "run it again to resume", file=sys.stderr)
+        raise KeyboardInterrupt
     dataset = store.open()
     from service.plots import kinds_of, render_png, save_plot
     from storage.remote import Remote
@@ -383,14 +454,14 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
     run.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
-    run.add_argument("--workers", type=int, metavar="N", help="worker processes of the embedded cluster")
+    run.add_argument("--workers", type=_positive, metavar="N", help="worker processes of the embedded cluster")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=command_run)
 
     serve = commands.add_parser("serve", help="serve the REST API and the web page")
     serve.add_argument("--host", default="127.0.0.1",
                        help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
-    serve.add_argument("--port", type=int, default=8000, help="default 8000")
+    serve.add_argument("--port", type=_port, default=8000, help="default 8000")
     serve.add_argument("--data", metavar="DIR|URL",
                        help="data root: a folder or a URL such as s3://bucket/prefix "
                             "(default: $VOI_SWEEP_DATA or ./voi-sweep-data)")
@@ -399,13 +470,13 @@ def build_parser() -> argparse.ArgumentParser:
                             "the data folder, or ./voi-sweep-registry for a data root at a URL)")
     serve.add_argument("--scheduler", metavar="ADDRESS",
                        help="Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
-    serve.add_argument("--workers", type=int, metavar="N",
+    serve.add_argument("--workers", type=_positive, metavar="N",
                        help="API processes on the one port: one coordinates the sweeps, every one "
                             "serves reads and takes submissions (default: $VOI_SWEEP_API_WORKERS or 1)")
-    serve.add_argument("--dask-workers", type=int, metavar="N",
+    serve.add_argument("--dask-workers", type=_positive, metavar="N",
                        help="worker processes of the embedded cluster, started once for all the API "
                             "processes (default: $VOI_SWEEP_WORKERS, else one per core)")
-    serve.add_argument("--max-running", type=int, metavar="N",
+    serve.add_argument("--max-running", type=_positive, metavar="N",
                        help="sweeps run at once (default: $VOI_SWEEP_MAX_RUNNING or 2)")
     serve.add_argument("--allowed-host", action="append", dest="allowed_hosts", metavar="NAME",
                        help="a Host name the API answers besides loopback, e.g. the name it is "

@@ -15,6 +15,7 @@ No other module reads the environment; the CLI's flags override these fields.
 | VOI_SWEEP_MAX_RUNNING | ``max_running`` (sweeps run at once; the rest queue) |
 | VOI_SWEEP_URL | ``url``: the API the CLI's submit, status, list and cancel talk to |
 | VOI_SWEEP_SCHEDULER_TIMEOUT | ``scheduler_timeout``: seconds a sweep waits for a lost scheduler |
+| VOI_SWEEP_CELL_SECONDS | ``cell_seconds``: the time limit of one cell (and of a channel) |
 | VOI_SWEEP_READ_CACHE_BYTES | ``read_cache_bytes``: finished sweeps' variables kept decoded |
 | VOI_SWEEP_MAX_SYSTEMS, _THETAS, _GRID_POINTS, _STEPS, _BODY_BYTES | ``Limits`` |
 """
@@ -99,6 +100,9 @@ class Settings(Limits, BaseSettings):
     scheduler_timeout : float
         VOI_SWEEP_SCHEDULER_TIMEOUT: seconds a running sweep waits for a lost (or not yet
         started) Dask scheduler to answer before it fails with that reason.
+    cell_seconds : float or None
+        VOI_SWEEP_CELL_SECONDS: the time limit of one cell, and of a sweep's channel; a
+        cell over it fails with that reason (the rest of the sweep goes on).
     read_cache_bytes : int
         VOI_SWEEP_READ_CACHE_BYTES: bytes of succeeded sweeps' variables each API process
         keeps decoded in memory for the REST reads (``service.reads``); 0 keeps none.
@@ -119,6 +123,7 @@ class Settings(Limits, BaseSettings):
     max_running: int = Field(default=2, ge=1)
     url: str = "http://127.0.0.1:8000"
     scheduler_timeout: float = Field(default=120.0, gt=0)
+    cell_seconds: float | None = Field(default=3600.0, gt=0)
     read_cache_bytes: int = Field(default=256 * 2**20, ge=0)
 
     @field_validator("data", mode="before")

@@ -32,7 +32,8 @@ from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
-from dask.distributed import Client, LocalCluster, as_completed
+import dask
+from dask.distributed import Client, Event, LocalCluster, as_completed
 from dask.system import cpu_count
 
 from storage.dataset import template
@@ -41,6 +42,7 @@ from storage.errors import StoreError
 from service.sweepfile import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
+from workers.stopping import Watch
 from workers.tasks import cells_task, channel_task, system_task
 
 __all__ = ["SweepOutcome", "failure_reason", "channel_error", "is_channel_error", "progress_total", "run",
@@ -51,6 +53,11 @@ CELL_STEPS_PER_TASK = 2_000_000
 
 IN_FLIGHT_PER_WORKER = 4
 """Batches kept scheduled per worker; more are submitted as these finish."""
+
+STOP_SECONDS = 1.0
+"""After a cancel, how long the work in flight has to stop by itself (it checks the
+sweep's cancel flag between cells and inside them: ``workers.stopping``) and hand back
+what it finished, before its futures are cancelled."""
 
 METHODS = {
     "value_iteration": "relative value iteration on a whitened grid, matrix-free "
@@ -111,8 +118,9 @@ def theta_block(settings: Settings) -> int:
     return math.ceil(thetas / math.ceil(thetas / batch_size(settings)))
 
 
-def connect(address: str | None = None, workers: int | None = None) -> tuple[Client, bool]:
-    """A Dask client of the cluster at ``address``, else of a new embedded LocalCluster.
+def connect(address: str | None = None, workers: int | None = None, timeout: float = 20.0) -> tuple[Client, bool]:
+    """A Dask client of the cluster at ``address`` (waiting up to ``timeout`` seconds for
+    it to answer), else of a new embedded LocalCluster.
 
     Returns
     -------
@@ -121,12 +129,16 @@ def connect(address: str | None = None, workers: int | None = None) -> tuple[Cli
         Whether the cluster was started here (and should be closed by the caller).
     """
     if address:
-        return Client(address, timeout="20s"), False
-    cluster = LocalCluster(
-        n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
-        dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
-        preload=["service.worker_priority"],  # the workers yield the cores to this process
-    )
+        return Client(address, timeout=f"{timeout}s"), False
+    # A worker takes a task only when its thread is free: a busy or stuck worker then
+    # never holds another sweep's tasks while a worker is free (Dask's default, 1.1,
+    # queues a second task on a one-thread worker).
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(
+            n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
+            dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
+            preload=["service.worker_priority"],  # the workers yield the cores to this process
+        )
     return Client(cluster), True
 
 
@@ -241,6 +253,7 @@ def run(
     scheduler: str | None = None,
     workers: int | None = None,
     retries: int = 2,
+    cell_seconds: float | None = None,
 ) -> SweepOutcome:
     """Run the sweep ``spec`` into ``store``; resume if the store already holds part of it.
 
@@ -256,9 +269,13 @@ def run(
         Called once at the start and after every finished batch (and the channel), with
         ``SweepOutcome.progress``: a sweep with a channel counts it as one unit more.
     cancel : threading.Event, optional
-        Set it to stop: queued work is cancelled, finished cells stay stored.
+        Set it to stop: queued work is cancelled, the cells and the channel in flight
+        stop within a moment (``STOP_SECONDS`` at most), finished cells stay stored.
     retries : int
         Retries of a task that raises (Dask) and of a cell that raises (in its task).
+    cell_seconds : float, optional
+        The time limit of one cell (and of the channel): a cell over it fails with that
+        reason (``service.config.Settings.cell_seconds``). None: no limit.
 
     Returns
     -------
@@ -291,7 +308,7 @@ def run(
             client, owned_cluster = connect(scheduler, workers)
         try:
             _Schedule(client, spec, settings, store, outcome, progress=progress, cancel=cancel,
-                      retries=retries).run(todo)
+                      retries=retries, cell_seconds=cell_seconds).run(todo)
         finally:
             if connected_here:
                 # the client made here is closed here; the cluster only if started here
@@ -344,10 +361,14 @@ class _Schedule:
     """
 
     def __init__(self, client: Client, spec: SweepSpec, settings: Settings, store: ResultStore,
-                 outcome: SweepOutcome, *, progress, cancel: threading.Event | None, retries: int):
+                 outcome: SweepOutcome, *, progress, cancel: threading.Event | None, retries: int,
+                 cell_seconds: float | None = None):
         self.client, self.spec, self.settings, self.store = client, spec, settings, store
         self.outcome, self.progress, self.cancel, self.retries = outcome, progress, cancel, retries
         self.token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
+        # what every task watches: this run's cancel flag on the scheduler, and the time limit
+        self.flag = f"voi-sweep-cancel-{self.token}"
+        self.watch = Watch(cancelled=_CancelFlag(self.flag) if cancel is not None else None, seconds=cell_seconds)
         self.worker_store = _workers_write(client, store)
         self.completed = as_completed()
         self.work: dict[str, tuple] = {}  # key -> (future, what handles its result), until handled
@@ -362,14 +383,18 @@ class _Schedule:
 
     def _submit(self, function, *args, kind: str, where: str, handler: Callable):
         future = self.client.submit(function, *args, key=f"{kind}-{self.token}{where}", pure=False,
-                                    retries=self.retries)
+                                    retries=self.retries, watch=self.watch)
         self.work[future.key] = (future, handler)
         self.completed.add(future)
         return future
 
     def _outstanding(self) -> list:
-        """The futures of blocks and of the channel not yet handled (what a cancel cancels)."""
+        """The futures of blocks and of the channel not yet handled."""
         return [future for key, (future, _) in list(self.work.items()) if not key.startswith("system-")]
+
+    def _unhandled(self) -> list:
+        """Every future not yet handled (what a cancel cancels once ``STOP_SECONDS`` are up)."""
+        return [future for future, _ in list(self.work.values())]
 
     def run(self, todo: list[tuple[int, list[int]]]) -> None:
         """Submit the work of ``todo`` ((system, theta indices not done) pairs) and the
@@ -396,16 +421,22 @@ class _Schedule:
         for _ in range(in_flight):
             if not self._submit_block():
                 break
-        stopper = _cancel_watcher(self.client, self.cancel, self._outstanding)
+        stopper, gave_up = _cancel_watcher(self.client, self.cancel, self.flag, self._unhandled)
         try:
+            # After a cancel the work in flight stops by itself and what it finished is
+            # handled, until the watcher gives up on it and cancels the rest.
             for future in self.completed:
                 _, handler = self.work.pop(future.key)
                 handler(future)
-                if self.cancelled:
-                    self.client.cancel(self._outstanding())
+                if gave_up.is_set():
                     break
         finally:
             stopper.set()
+            if self.cancelled:
+                try:
+                    Event(self.flag, client=self.client).clear()  # which drops it from the scheduler
+                except Exception:  # noqa: BLE001 - a lost scheduler took it along
+                    pass
 
     def _submit_block(self) -> bool:
         item = next(self.pending, None)
@@ -445,7 +476,9 @@ class _Schedule:
             self._submit_block()
 
     def _on_channel(self, future) -> None:
-        if future.status == "finished":
+        if self.cancelled and (future.status != "finished" or future.result().error is not None):
+            pass  # stopped by the cancel: still pending, for a resumed run
+        elif future.status == "finished":
             result = future.result()
             self.outcome.compute_seconds += result.seconds
             if result.error is None:
@@ -467,6 +500,8 @@ class _Schedule:
 
 def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
     if future.status != "finished":
+        if cancelled:
+            return  # stopped by the cancel (or by its system task's stop): not computed, not failed
         if future.status == "error":
             _record_failure(outcome, spec, s, thetas, f"task failed: {future.exception()!r}")
         elif not (cancelled and future.status == "cancelled"):
@@ -490,17 +525,40 @@ def _record_failure(outcome, spec, s, thetas, error) -> None:
     outcome.failed += len(thetas)
 
 
-def _cancel_watcher(client, cancel, outstanding) -> threading.Event:
-    """Cancel outstanding futures as soon as ``cancel`` is set, even mid-wait."""
-    stopper = threading.Event()
+def _cancel_watcher(client, cancel, flag: str, unhandled) -> tuple[threading.Event, threading.Event]:
+    """As soon as ``cancel`` is set, even mid-wait: set the run's cancel flag ``flag`` (a
+    Dask Event the tasks watch), give the work in flight ``STOP_SECONDS`` to stop by
+    itself, then cancel whatever is still unhandled.
+
+    Returns (stopper, gave_up): set the first when the run ends; the second is set once
+    the unhandled futures were cancelled.
+    """
+    stopper, gave_up = threading.Event(), threading.Event()
     if cancel is None:
-        return stopper
+        return stopper, gave_up
 
     def watch():
         while not stopper.is_set():
             if cancel.wait(0.2):
-                client.cancel(outstanding())
+                try:
+                    Event(flag, client=client).set()
+                except Exception:  # noqa: BLE001 - a lost scheduler: its futures are gone anyway
+                    pass
+                stopper.wait(STOP_SECONDS)
+                gave_up.set()
+                client.cancel(unhandled())
                 return
 
     threading.Thread(target=watch, daemon=True, name="voi-sweep-cancel").start()
-    return stopper
+    return stopper, gave_up
+
+
+class _CancelFlag:
+    """Whether a run was cancelled, asked from a worker: its Dask Event on the scheduler
+    (``workers.stopping.Watch.cancelled``)."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __call__(self) -> bool:
+        return Event(self.name).is_set()

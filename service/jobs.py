@@ -186,6 +186,8 @@ class Sweeps:
         Seconds a sweep waits for a lost (or not yet started) scheduler before it fails.
     poll : float
         Seconds between two looks at the registry (coordinating) or at the lock (not).
+    cell_seconds : float, optional
+        The time limit of one cell (``service.config.Settings.cell_seconds``).
 
     Attributes
     ----------
@@ -197,10 +199,10 @@ class Sweeps:
 
     def __init__(self, registry: Registry, root: DataRoot, cluster: ClusterWatch, *,
                  max_running: int, limits, scheduler_timeout: float = 120.0,
-                 poll: float = POLL_SECONDS):
+                 poll: float = POLL_SECONDS, cell_seconds: float | None = None):
         self.registry, self.root, self.cluster = registry, root, cluster
         self.max_running, self.limits = max_running, limits
-        self.scheduler_timeout, self.poll = scheduler_timeout, poll
+        self.scheduler_timeout, self.poll, self.cell_seconds = scheduler_timeout, poll, cell_seconds
         self.runner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self.coordinating = False
         self._lock = threading.Lock()
@@ -452,7 +454,7 @@ class Sweeps:
                     return
                 try:
                     outcome = run(spec, self.store(sweep_id), client=connection.client,
-                                  progress=progress, cancel=item.cancel)
+                                  progress=progress, cancel=item.cancel, cell_seconds=self.cell_seconds)
                 except Exception:
                     if item.stopping:
                         return

@@ -67,6 +67,7 @@ from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count
 from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
+from workers.stopping import checkpoint
 from workers.value_iteration import Solution, solve
 
 __all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver",
@@ -404,6 +405,7 @@ def _simulate(problems, bounds, configurations, root, block, horizon):
     loops = np.arange(count)[:, None]
     everywhere = np.arange(columns)
     for k in range(horizon):
+        checkpoint()
         quadratic = np.stack([_kernels.quadratic(e_i, p.weight) for e_i, p in zip(e, problems)])
         scores = np.zeros((count, columns))
         scores[:, largest] = quadratic[:, largest]

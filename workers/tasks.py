@@ -28,6 +28,7 @@ from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
 from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, curves, task_seed
 from workers.monte_carlo.best import law_at_best
 from workers.settings import Settings
+from workers.stopping import Cancelled, Stopped, Watch, watching
 from workers.value_iteration import solve
 
 __all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFailed", "system_task", "cells_task",
@@ -79,9 +80,18 @@ class ChannelOutcome:
     seconds: float = 0.0
 
 
-def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
+def system_task(settings: Settings, index: int, plant: Plant, watch: Watch | None = None) -> SystemResult:
     """Derive the model, compute the search curves of every searched policy and the best
-    costs of ``Settings.system_policies``."""
+    costs of ``Settings.system_policies``.
+
+    With ``watch``, a cancel stops it within a moment (raising ``Cancelled``); the
+    time limit is a cell's, and does not apply here.
+    """
+    with watching(None if watch is None else dataclasses.replace(watch, seconds=None)):
+        return _system(settings, index, plant)
+
+
+def _system(settings: Settings, index: int, plant: Plant) -> SystemResult:
     model = derive(plant)
     search = None
     if settings.searched:
@@ -189,24 +199,37 @@ def _solved(problem, settings: Settings):
     """``solve(problem)`` with the sweep's solver settings; a failure is the cell's."""
     try:
         return solve(problem, **settings.solver_options)
+    except Stopped:
+        raise  # not the solve's failure: the cell's (a time limit) or the sweep's (a cancel)
     except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
         raise ValueIterationFailed(f"value iteration: {type(error).__name__}: {error}") from error
 
 
-def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None) -> list[CellOutcome]:
+def cells_task(settings: Settings, system: SystemResult, theta_indices, store=None,
+               watch: Watch | None = None) -> list[CellOutcome]:
     """Run a batch of cells of one system; a cell that raises is retried, then reported.
 
     A failing cell does not stop the others of its batch. With ``store`` (a result
     store's ``for_workers()`` handle) the finished cells are written to it here, in the
     worker (each cell owns its chunks, so workers never contend), and the outcomes
     carry no values.
+
+    With ``watch`` (``workers.stopping``), a cell over its time limit fails with that
+    reason, and a cancel stops the batch within a moment, between two cells or inside
+    one: the cells finished before it are returned (and written), the others not.
     """
     outcomes = []
     for theta_index in theta_indices:
         started = time.perf_counter()
-        values, error = _attempted(settings, lambda: cell_values(settings, system, theta_index))
+        try:
+            with watching(watch):
+                values, error = _attempted(settings, lambda: cell_values(settings, system, theta_index))
+        except Cancelled:
+            break
         outcomes.append(CellOutcome(system.index, theta_index, values=values, error=error,
                                     seconds=time.perf_counter() - started))
+        if watch is not None and watch.is_cancelled():
+            break
     if store is not None:
         finished = [(o.system, o.theta, o.values) for o in outcomes if o.error is None]
         if finished:
@@ -223,6 +246,8 @@ def _attempted(settings: Settings, compute) -> tuple[dict | None, str | None]:
             return compute(), None
         except ValueIterationFailed as error:  # its message names the cause
             return None, str(error)
+        except Cancelled:
+            raise  # the sweep's: nothing to record here
         except WorkersError as error:  # a refusal of the inputs: retrying cannot help
             return None, f"{type(error).__name__}: {error}"
         except Exception as error:  # noqa: BLE001 - recorded with its work; the sweep goes on
@@ -230,7 +255,7 @@ def _attempted(settings: Settings, compute) -> tuple[dict | None, str | None]:
     return None, failure
 
 
-def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelOutcome:
+def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watch | None = None) -> ChannelOutcome:
     """The channel the sweep's loops share (MODEL.md section 9): ``workers.channel.channel_values``
     on every system's ``Problem``.
 
@@ -242,6 +267,9 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelO
         Every system of the sweep, in its order: a system task's result, or, for a
         system whose cells an earlier run finished, its plant (derived here: a
         Riccati equation or two, where its system task would compute its curves again).
+    watch : workers.stopping.Watch, optional
+        A cancel stops the channel within a moment (its outcome then says so); over the
+        time limit, it fails with that reason.
 
     Returns
     -------
@@ -253,8 +281,12 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant) -> ChannelO
     channel = settings.channel
     problems = [settings.problem(system.model if isinstance(system, SystemResult) else derive(system), index)
                 for index, system in enumerate(systems)]
-    values, error = _attempted(settings, lambda: channel_values(
-        problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
-        trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
-        solver_options=settings.solver_options))
+    try:
+        with watching(watch):
+            values, error = _attempted(settings, lambda: channel_values(
+                problems, budgets=channel.budgets, slots=channel.slots, policies=channel.policies,
+                trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
+                solver_options=settings.solver_options))
+    except Cancelled as stopped:
+        values, error = None, f"{type(stopped).__name__}: {stopped}"
     return ChannelOutcome(values=values, error=error, seconds=time.perf_counter() - started)

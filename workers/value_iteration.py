@@ -60,6 +60,7 @@ from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, Separabl
                                real_block_form, triangular_form)
 from workers.model import Model, _check_delay
 from workers.problem import Problem, problem_of, tail_weight
+from workers.stopping import checkpoint
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
            "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]
@@ -1016,6 +1017,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     fresh = not corrected  # whether delta is the correction of the last iteration's law
     record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
     for iteration in range(1, max_iter + 1):
+        checkpoint()
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
         wait_value = op.quad + op.expected_h_from(h + delta, h_out)
         if loss:

@@ -40,6 +40,7 @@ from workers.monte_carlo.renewal import (BLOCK, Curves, _UNDELIVERED, periodic_c
                                          simulate_excursions)
 from workers.monte_carlo.time_domain import evaluate
 from workers.problem import Problem, problem_of
+from workers.stopping import checkpoint
 
 __all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs", "law_at_best"]
 
@@ -146,6 +147,7 @@ def _law_cycles(model: Model, weight, law, budget: float, parent, factor, loss: 
         e = _kernels.apply(factor, rng.standard_normal((n, size)))
         step = 1
         while True:
+            checkpoint()
             quadratic_form = _kernels.quadratic(e, weight)
             moved = _kernels.apply(A, e)
             delta = decide(law, step, e, quadratic_form, moved)
@@ -190,6 +192,7 @@ def _lossy_law_cycles(model: Model, weight, law, budget: float, parent, factor, 
         e = _kernels.apply(factor, rng.standard_normal((n, size)))
         step = 1
         while True:
+            checkpoint()
             quadratic_form = _kernels.quadratic(e, weight)
             moved = _kernels.apply(A, e)
             delta = decide(law, step, e, quadratic_form, moved)

@@ -12,6 +12,7 @@ from workers.monte_carlo._checks import check_count, problem_and_law
 from workers.monte_carlo.laws import decide, resolve
 from workers.monte_carlo.time_domain import lost_coins
 from workers.problem import Problem
+from workers.stopping import checkpoint
 
 __all__ = ["ClosedLoop", "closed_loop", "closed_loops"]
 
@@ -188,6 +189,7 @@ def closed_loops(
     regulation = np.zeros(columns)
     delta = np.empty(columns, dtype=bool)
     for k in range(steps):
+        checkpoint()
         e = xc - xs
         quadratic_form = _kernels.quadratic(e, weight)
         moved = _kernels.apply(A, e)

@@ -29,6 +29,7 @@ from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_grid, check_thetas
 from workers.monte_carlo.laws import FAMILIES, SEARCHED
 from workers.problem import Problem, problem_of
+from workers.stopping import checkpoint
 
 __all__ = ["BLOCK", "Curves", "curves", "periodic_curve"]
 
@@ -172,6 +173,7 @@ def simulate_excursions(model, weight, families, grids, size, rng, factor, max_s
     steps = 0
     step = 1
     while True:
+        checkpoint()
         steps += e.shape[1]
         done = np.ones(e.shape[1], dtype=bool)
         quadratic_form = _kernels.quadratic(e, weight)
@@ -262,6 +264,7 @@ def lossy_excursions(model, weight, families, grids, size, rng, factor, max_step
     steps = 0
     step = 1
     while True:
+        checkpoint()
         steps += e.shape[1]
         quadratic_form = _kernels.quadratic(e, weight)
         moved = _kernels.apply(A, e)

@@ -12,6 +12,7 @@ from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, problem_and_law
 from workers.monte_carlo.laws import Law, decide, resolve
 from workers.problem import Problem
+from workers.stopping import checkpoint
 
 __all__ = ["Evaluation", "evaluate"]
 
@@ -95,6 +96,7 @@ def run_mismatch(model: Model, weight, law: Law, factor: np.ndarray, standard: n
     regulation = np.zeros(count)
     e = np.zeros((n, count))
     for k in range(horizon):
+        checkpoint()
         quadratic_form = _kernels.quadratic(e, weight)
         moved = _kernels.apply(A, e)
         delta = decide(law, k, e, quadratic_form, moved)
