@@ -169,6 +169,7 @@ def closed_loops(
     w = np.empty((steps, n, trials))
     v = np.empty((steps, p, trials))
     for trial in range(trials):
+        checkpoint()
         rng = seeds.generator(root, seeds.CLOSED_LOOP, trial)
         start[:, trial] = rng.standard_normal(n)
         w[:, :, trial] = rng.standard_normal((steps, n))
