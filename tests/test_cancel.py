@@ -1,0 +1,125 @@
+"""A cancel reaches the work in flight, and a cell has a time limit: on a real cluster.
+
+The long cell here is one Monte Carlo cost of 10^8 steps (a scalar plant, the VoI law
+alone, so its system task is a few milliseconds): alone it runs for minutes. A cancel
+or the time limit stops it between two of its steps (``workers.stopping``), and the
+worker it ran on takes the next sweep's tasks at once.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from service.coordinator import connect, run
+from service.sweepfile import load_spec
+from storage import ZarrStore
+from waiting import allow, slowdown, sweep_seconds, wait_for
+
+SCALAR = {"A": [[0.9]], "B": [[1.0]], "C": [[1.0]], "W": [[1.0]], "V": [[1.0]], "Q": [[1.0]], "R": [[1.0]]}
+
+LONG = {
+    "name": "long",
+    "systems": [{"label": "scalar", **SCALAR}],
+    "theta": [1.0],
+    "monte_carlo": {"policies": ["voi"], "trials": 1000, "horizon": 100_000},
+}
+"""One cell of minutes: 1.25e8 simulated steps of the VoI law."""
+
+SHORT = {
+    "name": "short",
+    "systems": [{"label": "scalar", **SCALAR}],
+    "theta": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0],
+    "monte_carlo": {"policies": ["voi"], "trials": 10, "horizon": 20},
+}
+
+FREE_SECONDS = 5.0
+"""The issue's target: a cancelled long cell frees its worker within this (on a quiet
+machine; scaled by the load per core as every wait of the suite)."""
+
+
+@pytest.fixture(scope="module")
+def client():
+    """The embedded cluster as ``run`` and ``serve`` start it: two one-thread workers."""
+    client, _ = connect(None, workers=2)
+    yield client
+    cluster = client.cluster
+    client.close()
+    cluster.close()
+
+
+def _start(spec, store, client, **options):
+    box, cancel = {}, threading.Event()
+
+    def target():
+        try:
+            box["result"] = run(spec, store, client, cancel=cancel, **options)
+        except BaseException as error:  # noqa: BLE001 - re-raised by the test
+            box["error"] = error
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    return thread, box, cancel
+
+
+def _cells_running(client) -> int:
+    return sum(key.startswith("cells-") for keys in client.processing().values() for key in keys)
+
+
+def _busy_workers(client) -> int:
+    return sum(bool(keys) for keys in client.processing().values())
+
+
+def test_a_cancelled_long_cell_frees_its_worker_within_seconds_and_the_next_sweep_runs_as_fast_as_alone(
+        client, tmp_path):
+    short = load_spec(SHORT)
+    run(short, ZarrStore(tmp_path / "warm.zarr"), client)  # the workers' first imports, not timed
+    started = time.perf_counter()
+    alone = run(short, ZarrStore(tmp_path / "alone.zarr"), client)
+    alone_seconds = time.perf_counter() - started
+    assert alone.status == "succeeded"
+
+    store = ZarrStore(tmp_path / "long.zarr")
+    thread, box, cancel = _start(load_spec(LONG), store, client)
+    wait_for(lambda: _cells_running(client), "the long cell to start", sweep_seconds(1), interval=0.05)
+    time.sleep(1.0)  # well inside the cell: its first blocks of excursions
+    cancelled = time.perf_counter()
+    cancel.set()
+    wait_for(lambda: not _busy_workers(client), "the workers to be free", FREE_SECONDS, interval=0.05)
+    freed = time.perf_counter() - cancelled
+    thread.join(allow(FREE_SECONDS))
+    returned = time.perf_counter() - cancelled
+    assert not thread.is_alive()
+    assert "error" not in box, box.get("error")
+    assert box["result"].status == "cancelled"
+    assert box["result"].done == 0
+    assert freed < FREE_SECONDS * slowdown(), f"the worker was free {freed:.1f} s after the cancel"
+    assert returned < FREE_SECONDS * slowdown(), f"run returned {returned:.1f} s after the cancel"
+    assert store.open().attrs["status"] == "cancelled"
+    assert not store.done_mask().any()
+
+    started = time.perf_counter()
+    after = run(short, ZarrStore(tmp_path / "after.zarr"), client)
+    after_seconds = time.perf_counter() - started
+    assert after.status == "succeeded"
+    assert after_seconds < 1.5 * alone_seconds * slowdown() + 1.0, \
+        f"the sweep after the cancel took {after_seconds:.2f} s, alone {alone_seconds:.2f} s"
+    print(f"\ncancel: workers free after {freed:.2f} s, run returned after {returned:.2f} s; "
+          f"next sweep {after_seconds:.2f} s, alone {alone_seconds:.2f} s")
+
+
+def test_a_cell_over_its_time_limit_fails_with_that_reason_and_cells_within_it_finish(client, tmp_path):
+    store = ZarrStore(tmp_path / "limited.zarr")
+    started = time.perf_counter()
+    outcome = run(load_spec(LONG), store, client, cell_seconds=1.0)
+    seconds = time.perf_counter() - started
+    assert (outcome.status, outcome.done, outcome.failed) == ("failed", 0, 1)
+    error = outcome.errors[0]["error"]
+    assert "TimeLimitExceeded" in error and "1 s" in error and "VOI_SWEEP_CELL_SECONDS" in error, error
+    assert seconds < allow(sweep_seconds(1)) + 1.0
+    assert not store.done_mask().any()
+
+    # cells that finish within the limit are not touched by it
+    fine = run(load_spec(SHORT), ZarrStore(tmp_path / "fine.zarr"), client, cell_seconds=30.0)
+    assert (fine.status, fine.done, fine.failed) == ("succeeded", len(SHORT["theta"]), 0)
