@@ -35,6 +35,18 @@ class UserError(Exception):
     """An error the user can fix; printed as one line."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C; its message is the line to print."""
+
+
+def _close(client, owned: bool) -> None:
+    """Close ``client``, and its cluster when this process started it."""
+    cluster = client.cluster if owned else None
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
 def _settings(**overrides):
     """``Settings`` from the environment; a malformed variable is a user error."""
     from pydantic import ValidationError
@@ -204,26 +216,55 @@ def command_run(args) -> None:
             raise KeyboardInterrupt
         cancel.set()
 
-    scheduler = args.scheduler or settings.scheduler
-    client = _connected(scheduler, settings.scheduler_timeout) if scheduler else None
-    previous = signal.signal(signal.SIGINT, interrupted) \
-        if threading.current_thread() is threading.main_thread() else None
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, interrupted) if main_thread else None
     try:
-        outcome = run(spec, store, client, progress=progress, cancel=cancel,
-                      workers=args.workers or settings.workers, cell_seconds=settings.cell_seconds)
-    except KeyboardInterrupt:
+        scheduler = args.scheduler or settings.scheduler
+        if scheduler:
+            client, owned = _connected(scheduler, settings.scheduler_timeout), False
+        else:
+            from service.coordinator import connect
+
+            # A Ctrl-C at a terminal goes to the whole process group: the embedded workers
+            # start with SIGINT ignored (they inherit that), so that this process alone says
+            # what it means. While they start (a second or two) a Ctrl-C is ignored here too.
+            if main_thread:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+            # the semaphores of the workers' queues, which this process leaves on a Ctrl-C
+            # (see below), are cleaned up by multiprocessing's tracker, which need not warn
+            sys.warnoptions.append("ignore:resource_tracker:UserWarning")
+            try:
+                client, owned = connect(None, args.workers or settings.workers)[0], True
+            finally:
+                if main_thread:
+                    signal.signal(signal.SIGINT, interrupted)
+    except BaseException:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
+        bar.close()
+        raise
+    try:
+        outcome = run(spec, store, client, progress=progress, cancel=cancel, cell_seconds=settings.cell_seconds)
+    except BaseException:
         cancel.set()
+        _close(client, owned)
         raise
     finally:
-        if previous is not None:
+        if main_thread:
             signal.signal(signal.SIGINT, previous)
-        if client is not None:
-            client.close()
         bar.close()
     if outcome.status == "cancelled":
-        print(f"voi-sweep: interrupted: {outcome.done}/{outcome.total} cells done and kept in {store.path}; "
-              "run it again to resume", file=sys.stderr)
-        raise KeyboardInterrupt
+        message = (f"voi-sweep: interrupted: {outcome.done}/{outcome.total} cells done and kept in "
+                   f"{store.path}; run it again to resume")
+        if owned:
+            # Every finished cell is stored and the store says "cancelled": the embedded
+            # workers, which exit with this process, need no orderly close (seconds).
+            print(message, file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(130)
+        _close(client, owned)
+        raise Interrupted(message)
+    _close(client, owned)
     dataset = store.open()
     from service.plots import kinds_of, render_png, save_plot
     from storage.remote import Remote
@@ -536,8 +577,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.handler(args)
-    except KeyboardInterrupt:
-        print("voi-sweep: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as error:
+        print(str(error) if isinstance(error, Interrupted) else "voi-sweep: interrupted", file=sys.stderr)
         return 130
     except Exception as error:
         # imported here, on the error path only: the happy path of `example` stays light

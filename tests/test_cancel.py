@@ -7,15 +7,26 @@ worker it ran on takes the next sweep's tasks at once.
 """
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
+import xarray as xr
 
 from service.coordinator import connect, run
 from service.sweepfile import load_spec
 from storage import ZarrStore
 from waiting import allow, slowdown, sweep_seconds, wait_for
+
+VOI_SWEEP = Path(sys.executable).parent / "voi-sweep"
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 SCALAR = {"A": [[0.9]], "B": [[1.0]], "C": [[1.0]], "W": [[1.0]], "V": [[1.0]], "Q": [[1.0]], "R": [[1.0]]}
 
@@ -123,3 +134,65 @@ def test_a_cell_over_its_time_limit_fails_with_that_reason_and_cells_within_it_f
     # cells that finish within the limit are not touched by it
     fine = run(load_spec(SHORT), ZarrStore(tmp_path / "fine.zarr"), client, cell_seconds=30.0)
     assert (fine.status, fine.done, fine.failed) == ("succeeded", len(SHORT["theta"]), 0)
+
+
+# --- Ctrl-C on `voi-sweep run` ------------------------------------------------------------------
+
+MANY = {
+    "name": "many",
+    "systems": [{"label": "scalar", **SCALAR}],
+    "theta": [0.25 * (i + 1) for i in range(12)],
+    "monte_carlo": {"policies": ["voi"], "trials": 1000, "horizon": 1000},
+}
+"""Cells of about a second each: a run that is part way when the test presses Ctrl-C."""
+
+INTERRUPT_SECONDS = 2.0
+"""The issue's target: Ctrl-C ends a `voi-sweep run` within this (quiet; scaled by the load)."""
+
+
+def _done(path) -> int:
+    try:
+        return int(xr.open_zarr(path, chunks=None)["done"].values.sum())
+    except (OSError, KeyError, ValueError):
+        return 0
+
+
+def test_ctrl_c_stops_a_run_within_two_seconds_keeping_every_finished_cell_and_a_rerun_resumes(tmp_path):
+    spec_path = tmp_path / "many.json"
+    spec_path.write_text(json.dumps(MANY))
+    out = tmp_path / "out"
+    path = out / "many.zarr"
+    command = [str(VOI_SWEEP), "run", str(spec_path), "--out", str(out), "--workers", "2", "--quiet"]
+    # its own process group, which the test signals as a terminal's Ctrl-C does: the
+    # workers get the SIGINT too
+    process = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    try:
+        wait_for(lambda: _done(path) >= 2, "two cells to be done", sweep_seconds(4), interval=0.05)
+        pressed = time.perf_counter()
+        os.killpg(process.pid, signal.SIGINT)
+        process.wait(allow(INTERRUPT_SECONDS))
+        seconds = time.perf_counter() - pressed
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    stderr = process.stderr.read()
+    assert process.returncode == 130, stderr
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("voi-sweep: interrupted: "), stderr
+    reported = int(lines[0].split("interrupted: ")[1].split("/")[0])
+    assert 2 <= reported < len(MANY["theta"])
+    assert seconds < INTERRUPT_SECONDS * slowdown(), f"the run ended {seconds:.2f} s after Ctrl-C"
+    dataset = xr.open_zarr(path, chunks=None)
+    assert dataset.attrs["status"] == "cancelled"
+    assert int(dataset["done"].values.sum()) == reported  # every cell reported done is stored
+    assert np.isfinite(dataset["J_opt"].values[dataset["done"].values]).all()
+    print(f"\nCtrl-C: the run ended {seconds:.2f} s after it, {reported} cells kept")
+
+    again = subprocess.run(command, env=ENV, capture_output=True, text=True,
+                           timeout=allow(sweep_seconds(len(MANY["theta"]))))
+    assert again.returncode == 0, again.stderr
+    assert f"resuming {path}" in again.stderr
+    assert f"{len(MANY['theta'])}/{len(MANY['theta'])} cells done, 0 failed" in again.stdout
+    assert xr.open_zarr(path, chunks=None)["done"].values.all()
