@@ -11,6 +11,7 @@ Each typed error of the packages maps to one HTTP status here, in one place:
 | ``storage.errors.InvalidTransition`` | 409 |
 | ``ServiceError`` subclasses | their own ``status`` (and ``headers``) |
 | request validation (FastAPI) | 422 |
+| anything raised by a read of a sweep that a purge is deleting, or deleted | 404 |
 
 Anything else is a defect: 500, with no detail beyond its type.
 """
@@ -179,6 +180,22 @@ def _allowed_methods(request: Request) -> set[str]:
     return methods
 
 
+def _purged(request: Request) -> bool:
+    """Whether the request's sweep is gone, or going: no longer registered, or its
+    directory renamed aside by a purge (``storage.paths.DataRoot.purge``)."""
+    sweep_id = request.path_params.get("sweep_id")
+    sweeps = getattr(request.app.state, "sweeps", None)
+    if sweep_id is None or sweeps is None:
+        return False
+    try:
+        sweeps.registry.get(sweep_id)
+        return not sweeps.root.remote and not sweeps.root.sweep_dir(sweep_id).is_dir()
+    except (SweepNotFound, PathError, ValueError):
+        return True
+    except Exception:  # noqa: BLE001 - the defect stands as it is
+        return False
+
+
 def install(app: FastAPI) -> None:
     """Answer every error of ``app`` as problem+json."""
 
@@ -204,6 +221,9 @@ def install(app: FastAPI) -> None:
         return problem_response(request, error.status_code, detail, headers=headers)
 
     async def defect(request: Request, error: Exception) -> JSONResponse:
+        if _purged(request):
+            # a read that raced a purge of its sweep: its files went from under it
+            return problem_response(request, 404, "the sweep was purged (its data is deleted)")
         _log.exception("unhandled error on %s %s", request.method, request.url.path)
         return problem_response(request, 500, f"internal error ({type(error).__name__})")
 

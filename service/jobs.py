@@ -42,8 +42,9 @@ from pathlib import Path
 
 from service.cluster import ClusterWatch
 from service.coordinator import progress_total, run, template_for
-from service.errors import InsufficientStorage, ServiceError
+from service.errors import Conflict, InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
+from storage.errors import SweepNotFound
 from storage.registry import TERMINAL
 from service.sweepfile import SweepSpec, load_spec, read_document
 
@@ -208,6 +209,7 @@ class Sweeps:
         self._lock = threading.Lock()
         self._running: dict[uuid.UUID, _Running] = {}
         self._closed = False
+        self._purging: set[uuid.UUID] = set()  # sweeps a purge of this process is deleting
         self._holding = False  # the data root's lock
         self._stop = threading.Event()
         self._watch: threading.Thread | None = None
@@ -338,10 +340,27 @@ class Sweeps:
         return record
 
     def purge(self, sweep_id: uuid.UUID, *, timeout: float = 60.0) -> None:
-        """Cancel the sweep if it has not ended, wait for its coordinator, delete it all."""
+        """Cancel the sweep if it has not ended, wait for its coordinator, delete it all.
+
+        Idempotent: of two purges at once both succeed, or the later one finds no sweep
+        (``SweepNotFound``). While it runs, a retry of the sweep is refused (``Conflict``)
+        and the sweep is not started, so nothing writes it again once it is deleted.
+        """
+        with self._lock:
+            self._purging.add(sweep_id)
+        try:
+            self._purge(sweep_id, timeout)
+        finally:
+            with self._lock:
+                self._purging.discard(sweep_id)
+
+    def _purge(self, sweep_id: uuid.UUID, timeout: float) -> None:
         record = self.registry.get(sweep_id)
         if record.status not in TERMINAL:
-            self.cancel(sweep_id)
+            try:
+                self.cancel(sweep_id)
+            except InvalidTransition:
+                pass  # it ended meanwhile (another purge cancelled it): deleted all the same
         with self._lock:
             running = self._running.get(sweep_id)
         if running is not None:
@@ -353,7 +372,10 @@ class Sweeps:
         with self._stores_lock:
             self._stores.pop(sweep_id, None)
         self.root.purge(sweep_id)
-        self.registry.delete(sweep_id)
+        try:
+            self.registry.delete(sweep_id)
+        except SweepNotFound:
+            pass  # another purge deleted it first
 
     def retry(self, sweep_id: uuid.UUID) -> SweepRecord:
         """Queue a failed or cancelled sweep again; it resumes from its store.
@@ -363,6 +385,9 @@ class Sweeps:
         storage.InvalidTransition
             If the sweep is queued, running or has succeeded.
         """
+        with self._lock:
+            if sweep_id in self._purging:
+                raise Conflict("the sweep is being purged; it cannot be retried")
         record = self.registry.requeue(sweep_id)
         self._start_queued()
         return self.registry.get(record.id)
@@ -397,7 +422,7 @@ class Sweeps:
                 return
             free = self.max_running - len(self._running)
             queued = [sweep_id for sweep_id, status in self.registry.queue() if status == "queued"
-                      and sweep_id not in self._running] if free > 0 else []
+                      and sweep_id not in self._running and sweep_id not in self._purging] if free > 0 else []
             for sweep_id in queued:
                 record = self.registry.claim(sweep_id, self.runner)
                 if record is None:

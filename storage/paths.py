@@ -192,6 +192,9 @@ class DataRoot:
     def purge(self, sweep_id: uuid.UUID | str) -> bool:
         """Delete the sweep's files; False if there were none.
 
+        Atomic and idempotent: the sweep's directory is renamed aside first (one rename:
+        a reader sees all of it or none), then deleted. Of two purges at once, one
+        renames it and deletes it, the other finds nothing and returns False.
         A symlinked sweep directory is refused by ``sweep_dir`` before anything is
         removed, so purging never deletes outside the root.
         """
@@ -200,9 +203,12 @@ class DataRoot:
         directory = self.sweep_dir(sweep_id)
         if directory.is_symlink():
             raise PathError(f"{str(directory)!r} is a symlink; refusing to delete through it")
-        if not directory.exists():
+        aside = directory.with_name(f".purging-{directory.name}-{secrets.token_hex(4)}")
+        try:
+            os.rename(directory, aside)
+        except FileNotFoundError:
             return False
-        shutil.rmtree(directory)
+        shutil.rmtree(aside)
         return True
 
 
