@@ -71,6 +71,8 @@ def _data_root(location, registry=None, *, flag: str):
         return DataRoot(location, registry=registry)
     except DataRootError as error:
         raise UserError(f"VOI_SWEEP_DATA ({flag}): {error}") from None
+    except OSError as error:  # a folder that cannot be made: read-only, or under a file
+        raise UserError(f"{flag}: cannot write to {location}: {error.strerror or error}") from None
 
 
 def _load(path: str):
