@@ -43,6 +43,12 @@ class BadBody(NamedTuple):
     """Words of the refusal's reason."""
 
 
+SWEEP_TEMPLATE_WITH_ESCAPE = json.dumps({**SWEEP, "systems": [
+    {"label": "pole\x1b[31m", "parameters": {"a": [1.1, 1.2]}, "A": "a", "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1,
+     "R": 1}]}).encode()
+"""A template whose label holds a terminal's escape sequence."""
+
+
 def _nested(depth: int) -> bytes:
     return b"[" * depth + b"]" * depth
 
@@ -74,6 +80,14 @@ BAD_BODIES = (
             "monte_carlo.horizon", "1e400 is beyond the range of a float"),
     BadBody("a_key_given_twice", with_raw(("name",), b'"a", "name": "b"'), "name",
             "given 2 times in one object"),
+    BadBody("NUL_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u0000t"'), "systems[0].label",
+            "must not hold control or bidirectional characters: U+0000 at position 1"),
+    BadBody("right_to_left_override_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u202et"'),
+            "systems[0].label", "control or bidirectional characters: U+202E"),
+    BadBody("C1_control_in_the_name", with_raw(("name",), b'"tiny\\u0085"'), "name",
+            "control or bidirectional characters: U+0085 at position 4"),
+    BadBody("escape_in_a_template_label", SWEEP_TEMPLATE_WITH_ESCAPE, "systems[0].label",
+            "control or bidirectional characters: U+001B"),
     BadBody("an_array", _nested(1), "body", "a sweep file is a JSON object, not an array"),
     BadBody("a_number", b"3", "body", "a sweep file is a JSON object, not a number"),
 )

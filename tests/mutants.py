@@ -47,6 +47,19 @@ class Mutant:
 MUTANTS = (
     # service/cli.py
     Mutant(
+        "port_zero_accepted",
+        "`serve --port 0` passes argparse (a port of 0 is any free port: the server says it runs where nobody looks)",
+        (("service/cli.py", "    if not 1 <= value <= 65535:", "    if not 0 <= value <= 65535:"),),
+        ("tests/test_cli_arguments.py",),
+    ),
+    Mutant(
+        "unwritable_out_is_a_traceback",
+        "`run --out /proc/nope` prints a traceback with status 1, not one line with status 2",
+        (("service/cli.py", "    except OSError as error:  # a folder that cannot be made: read-only, or under a file\n",
+          "    except ArithmeticError as error:\n"),),
+        ("tests/test_cli_arguments.py",),
+    ),
+    Mutant(
         "run_loads_dask_before_validating",
         "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
         (("service/cli.py",
@@ -117,6 +130,12 @@ MUTANTS = (
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/jobs.py
+    Mutant(
+        "retry_during_purge_allowed",
+        "a retry of a sweep being purged is queued and started: it writes the store again after the purge",
+        (("service/jobs.py", "            if sweep_id in self._purging:\n", "            if sweep_id in ():\n"),),
+        ("tests/test_races.py",),
+    ),
     Mutant(
         "every_api_process_runs_sweeps",
         "an API process that does not hold the lock runs the sweeps submitted to it",
@@ -312,6 +331,12 @@ MUTANTS = (
         ("tests/test_api.py::test_a_proper_prefix_of_the_token_is_refused_as_bearer_as_login_and_as_session",),
     ),
     # service/sweepfile/document.py
+    Mutant(
+        "bidi_override_in_a_label_accepted",
+        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
+        (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
     Mutant(
         "nesting_unbounded",
         "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
@@ -619,6 +644,13 @@ MUTANTS = (
         ("tests/test_lossy_sweep.py::test_each_cell_solves_its_systems_loss",),
     ),
     # workers/tasks.py
+    Mutant(
+        "cancel_does_not_reach_a_cell",
+        "a cell in flight is not watched: a cancelled sweep's long cell runs to its end, holding its worker",
+        (("workers/tasks.py", "            with watching(watch):\n                values, error = _attempted(settings, lambda: cell_values(",
+          "            with watching(None):\n                values, error = _attempted(settings, lambda: cell_values("),),
+        ("tests/test_cancel.py",),
+    ),
     Mutant(
         "psi_opt_without_base",
         "the dataset's Psi_opt is J_opt, without base",

@@ -66,3 +66,11 @@ def test_an_unreachable_scheduler_is_one_line_and_status_2(spec_path, tmp_path):
     result = voi_sweep("run", spec_path, "--out", tmp_path / "out", "--quiet", "--scheduler", "tcp://127.0.0.1:1",
                        env={"VOI_SWEEP_SCHEDULER_TIMEOUT": "2"}, quiet_seconds=START_SECONDS + 2)
     _one_line(result, "--scheduler", "tcp://127.0.0.1:1")
+
+
+def test_a_label_with_a_control_character_is_refused_by_run_in_one_line_naming_the_field(tmp_path):
+    path = tmp_path / "nul.json"
+    path.write_text(json.dumps({"name": "nul", "systems": [{"label": "s\x00t", **SCALAR}], "theta": [1.0]}))
+    _one_line(voi_sweep("run", path, "--out", tmp_path / "out", "--quiet"),
+              "systems[0].label", "control or bidirectional characters: U+0000")
+    assert not (tmp_path / "out").exists()

@@ -193,6 +193,24 @@ def _check_critical(model, loss: float) -> None:
         raise _Faults([Fault("loss", str(error).removeprefix("loss: "))]) from None
 
 
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+"""Control characters (C0, DEL, C1) and the bidirectional marks, embeddings, overrides
+and isolates: a label or name holding one would print, store or display as something
+it is not (an HDF5 attribute cannot hold a NUL; a U+202E turns the rest of a line)."""
+
+
+def _printable(text: str) -> str:
+    found = _UNPRINTABLE.search(text)
+    if found:
+        raise ValueError(f"must not hold control or bidirectional characters: U+{ord(found.group()):04X} "
+                         f"at position {found.start()}")
+    return text
+
+
+Text = Annotated[str, AfterValidator(_printable)]
+"""A label or name: text without control or bidirectional characters."""
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -204,7 +222,7 @@ class SystemSpec(_Section):
     ``systems[i].<matrix>``. Scalars are accepted for 1x1 matrices.
     """
 
-    label: str = Field(min_length=1, max_length=200)
+    label: Text = Field(min_length=1, max_length=200)
     A: Matrix
     B: Matrix
     C: Matrix
@@ -426,7 +444,7 @@ class SystemTemplate(_Section):
     number or an expression of the parameters (``"q"``), in [0, 1) at every point.
     """
 
-    label: str = Field(min_length=1, max_length=200)
+    label: Text = Field(min_length=1, max_length=200)
     A: TemplateMatrix
     B: TemplateMatrix
     C: TemplateMatrix
@@ -894,7 +912,7 @@ class SweepSpec(_Section):
 
     model_config = ConfigDict(extra="forbid", frozen=True, serialize_by_alias=True)
 
-    name: str | None = Field(default=None, max_length=200)
+    name: Text | None = Field(default=None, max_length=200)
     # what the plant is, where its numbers come from and why the weights and noise are
     # what they are: an example file says it in itself, since JSON has no comments
     description: str | None = Field(default=None, max_length=4000)
