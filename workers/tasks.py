@@ -84,10 +84,11 @@ def system_task(settings: Settings, index: int, plant: Plant, watch: Watch | Non
     """Derive the model, compute the search curves of every searched policy and the best
     costs of ``Settings.system_policies``.
 
-    With ``watch``, a cancel stops it within a moment (raising ``Cancelled``); the
-    time limit is a cell's, and does not apply here.
+    With ``watch``, a cancel stops it within a moment (raising ``Cancelled``), and it
+    has a cell's time limit (raising ``TimeLimitExceeded``, which fails the system's
+    cells with that reason).
     """
-    with watching(None if watch is None else dataclasses.replace(watch, seconds=None)):
+    with watching(watch):
         return _system(settings, index, plant)
 
 
