@@ -23,7 +23,7 @@ MODULE_SECONDS = {
     "test_pages.py": 30, "test_object_store.py": 60, "test_four_states.py": 60, "test_client.py": 26,
     "test_value_iteration.py": 25, "test_channel_sweep.py": 25, "test_mixed.py": 25,
     "test_four_states_product.py": 25, "test_parametric.py": 18, "test_openapi.py": 15,
-    "test_reads.py": 15, "test_channel.py": 15,
+    "test_reads.py": 15, "test_channel.py": 15, "test_cancel.py": 30, "test_races.py": 30,
 }
 
 
