@@ -78,6 +78,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.failed_logins = FailedLogins(settings.max_failed_logins)
     errors.install(app)
+    app.add_middleware(_HeadAsGet)
     app.add_middleware(_ProcessHeader)
     if settings.trusted_hosts is not None:
         app.add_middleware(TrustedHosts, names=settings.trusted_hosts)
@@ -109,6 +110,25 @@ class _ProcessHeader:
             await send(message)
 
         await self.app(scope, receive, send_named)
+
+
+class _HeadAsGet:
+    """Answers HEAD on every GET route as GET would, headers only (RFC 9110 section 9.3.2):
+    FastAPI routes GET alone, so HEAD got a 405 (pure ASGI)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            return await self.app(scope, receive, send)
+
+        async def send_headers(message):
+            if message["type"] == "http.response.body":
+                message = {**message, "body": b""}
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, send_headers)
 
 
 def _version() -> str:

@@ -80,6 +80,11 @@ BAD_BODIES = (
             "monte_carlo.horizon", "1e400 is beyond the range of a float"),
     BadBody("a_key_given_twice", with_raw(("name",), b'"a", "name": "b"'), "name",
             "given 2 times in one object"),
+    BadBody("an_array", _nested(1), "body", "a sweep file is a JSON object, not an array"),
+    BadBody("a_number", b"3", "body", "a sweep file is a JSON object, not a number"),
+)
+
+BAD_FIELDS = (
     BadBody("NUL_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u0000t"'), "systems[0].label",
             "must not hold control or bidirectional characters: U+0000 at position 1"),
     BadBody("right_to_left_override_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u202et"'),
@@ -88,6 +93,14 @@ BAD_BODIES = (
             "control or bidirectional characters: U+0085 at position 4"),
     BadBody("escape_in_a_template_label", SWEEP_TEMPLATE_WITH_ESCAPE, "systems[0].label",
             "control or bidirectional characters: U+001B"),
-    BadBody("an_array", _nested(1), "body", "a sweep file is a JSON object, not an array"),
-    BadBody("a_number", b"3", "body", "a sweep file is a JSON object, not a number"),
+    BadBody("trials_as_a_string", with_raw(("monte_carlo", "trials"), b'"50"'), "monte_carlo.trials",
+            "Input should be a valid integer"),
+    BadBody("trials_as_true", with_raw(("monte_carlo", "trials"), b"true"), "monte_carlo.trials",
+            "Input should be a valid integer"),
+    BadBody("a_loss_a_hair_below_1", with_raw(("systems", 0, "loss"), b"0.999999"), "systems[0].loss",
+            "0.999999 reaches the critical drop probability 1/rho(A)^2 = 0.694"),
 )
+"""Valid JSON refused by the sweep file's validation (``service.sweepfile.load_spec``) at
+one field: a label or name holding a control or bidirectional character, a count given
+as a string or a boolean (as a theta given as a string is), a loss over the critical
+one, said in its own digits."""

@@ -332,6 +332,13 @@ MUTANTS = (
     ),
     # service/sweepfile/document.py
     Mutant(
+        "trials_coerced_from_a_string",
+        "`monte_carlo.trials: \"50\"` (or true) is coerced to a number, where `theta: [\"0.5\"]` is refused",
+        (("service/sweepfile/document.py", "    trials: StrictInt = Field(default=2000, ge=1)",
+          "    trials: int = Field(default=2000, ge=1)"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
+    Mutant(
         "bidi_override_in_a_label_accepted",
         "a label holding U+202E (which turns the rest of a line right to left) is accepted",
         (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
@@ -828,6 +835,27 @@ MUTANTS = (
           "RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}",
           "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
         ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
+    ),
+    # service/errors.py
+    Mutant(
+        "allow_header_of_the_top_routes_only",
+        "a 405 names the methods of the top-level routes only: FastAPI's included routers hide theirs (empty Allow)",
+        (("service/errors.py", "            yield from _leaf_routes(included.routes)", "            yield route"),),
+        ("tests/test_races.py::test_head_on_a_get_route_answers_as_get_without_a_body",),
+    ),
+    # service/app.py
+    Mutant(
+        "head_not_answered",
+        "HEAD on a GET route answers 405 (FastAPI routes GET alone)",
+        (("service/app.py", "    app.add_middleware(_HeadAsGet)\n", ""),),
+        ("tests/test_races.py::test_head_on_a_get_route_answers_as_get_without_a_body",),
+    ),
+    # workers/problem.py
+    Mutant(
+        "loss_rounded_in_its_refusal",
+        "`loss: 0.999999` is refused as \"1 reaches the critical drop probability\"",
+        (("workers/problem.py", "{self.loss:.12g} reaches", "{self.loss:.3g} reaches"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
     ),
 )
 

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bad_bodies import BAD_BODIES, SWEEP, with_raw
+from bad_bodies import BAD_BODIES, BAD_FIELDS, SWEEP, with_raw
 from server import Server
 from waiting import allow
 
@@ -70,7 +70,7 @@ def cancelled(http: httpx.Client, response: httpx.Response) -> None:
 
 
 @pytest.mark.parametrize("route", ROUTES)
-@pytest.mark.parametrize("bad", BAD_BODIES, ids=[bad.name for bad in BAD_BODIES])
+@pytest.mark.parametrize("bad", BAD_BODIES + BAD_FIELDS, ids=[bad.name for bad in BAD_BODIES + BAD_FIELDS])
 def test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives(http, bad, route):
     if route == "form" and b"\xe9" in bad.body:
         pytest.skip("the form's text is decoded as latin-1 when it is not UTF-8: not these bytes")

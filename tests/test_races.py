@@ -108,3 +108,13 @@ def test_nine_threads_of_cancel_retry_purge_and_reads_get_no_5xx_and_leave_nothi
     requests = sum(total.values())
     print(f"\nrace: {ROUNDS} rounds of {THREADS} threads x {ROUND_SECONDS:g} s, {requests} requests, "
           f"0 of 5xx; by action and status: {dict(sorted(total.items()))}")
+
+
+def test_head_on_a_get_route_answers_as_get_without_a_body(http):
+    got, head = http.get("/health"), http.head("/health")
+    assert head.status_code == got.status_code == 200
+    assert head.content == b""
+    assert head.headers["content-type"] == got.headers["content-type"]
+    # a route without GET still names its methods
+    refused = http.head(f"/sweeps/{'0' * 8}-0000-4000-8000-{'0' * 12}/retry")
+    assert refused.status_code == 405 and refused.headers["allow"] == "POST"

@@ -87,7 +87,7 @@ class Problem:
         rho = float(np.max(np.abs(np.linalg.eigvals(self.model.plant.A))))
         if self.loss > 0 and self.loss * rho**2 >= 1:
             raise CriticalLossError(
-                f"loss: {self.loss:.3g} reaches the critical drop probability 1/rho(A)^2 = "
+                f"loss: {self.loss:.12g} reaches the critical drop probability 1/rho(A)^2 = "
                 f"{1 / rho**2:.3g} (rho(A) = {rho:.4g}): even sending at every step has an "
                 f"unbounded cost"
             )

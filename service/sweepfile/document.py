@@ -806,12 +806,12 @@ class MonteCarloSpec(_Section):
     """
 
     policies: list[Literal[LAWS]] = Field(default=list(POLICIES), min_length=1)
-    trials: int = Field(default=2000, ge=1)
-    horizon: int = Field(default=1000, ge=1)
+    trials: StrictInt = Field(default=2000, ge=1)
+    horizon: StrictInt = Field(default=1000, ge=1)
     # points per search curve: the store lays out K of them per cell and law (its k
     # coordinate alone was 8 TB at K = 1e12)
-    parameters: int = Field(default=100, ge=1, le=MAX_CURVE_POINTS)
-    seed: int = Field(default=0, ge=0)
+    parameters: StrictInt = Field(default=100, ge=1, le=MAX_CURVE_POINTS)
+    seed: StrictInt = Field(default=0, ge=0)
     estimator: Literal[ESTIMATORS] = "renewal"
 
     _unique = field_validator("policies")(_unique_policies)
@@ -820,8 +820,8 @@ class MonteCarloSpec(_Section):
 class ClosedLoopSpec(_Section):
     """The closed-loop check: whole-plant simulations per cell and policy."""
 
-    trials: int = Field(default=200, ge=1)
-    horizon: int = Field(default=2000, ge=1)
+    trials: StrictInt = Field(default=200, ge=1)
+    horizon: StrictInt = Field(default=2000, ge=1)
 
 
 MAX_CHANNEL_POINTS = 1_000
@@ -865,9 +865,9 @@ class ChannelSpec(_Section):
     slots: Annotated[list[Annotated[StrictInt, Field(ge=1)]],
                      Field(min_length=1, max_length=MAX_CHANNEL_POINTS), AfterValidator(_strictly_increasing)]
     policies: list[Literal[SCHEDULERS]] | None = Field(default=None, min_length=1)
-    trials: int | None = Field(default=None, ge=1)
-    horizon: int | None = Field(default=None, ge=1)
-    seed: int | None = Field(default=None, ge=0)
+    trials: StrictInt | None = Field(default=None, ge=1)
+    horizon: StrictInt | None = Field(default=None, ge=1)
+    seed: StrictInt | None = Field(default=None, ge=0)
 
     _unique = field_validator("policies")(_unique_policies)
 
