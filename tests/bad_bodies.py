@@ -97,6 +97,10 @@ BAD_FIELDS = (
             "Input should be a valid integer"),
     BadBody("trials_as_true", with_raw(("monte_carlo", "trials"), b"true"), "monte_carlo.trials",
             "Input should be a valid integer"),
+    BadBody("no_noise_at_all", json.dumps({**SWEEP, "systems": [
+        {"label": "quiet", "A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
+         "W": [[0, 0], [0, 0]], "V": [[0, 0], [0, 0]], "Q": [[1, 0], [0, 1]], "R": [[1]]}]}).encode(),
+        "systems[0].V", "W and V are both zero"),
     BadBody("a_loss_a_hair_below_1", with_raw(("systems", 0, "loss"), b"0.999999"), "systems[0].loss",
             "0.999999 reaches the critical drop probability 1/rho(A)^2 = 0.694"),
 )

@@ -336,7 +336,7 @@ MUTANTS = (
         "`monte_carlo.trials: \"50\"` (or true) is coerced to a number, where `theta: [\"0.5\"]` is refused",
         (("service/sweepfile/document.py", "    trials: StrictInt = Field(default=2000, ge=1)",
           "    trials: int = Field(default=2000, ge=1)"),),
-        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+        ("tests/test_refusals.py", "tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives"),
     ),
     Mutant(
         "bidi_override_in_a_label_accepted",
@@ -852,10 +852,16 @@ MUTANTS = (
     ),
     # workers/problem.py
     Mutant(
+        "no_noise_left_to_scipy",
+        "W = V = 0 is refused with scipy's text about generalized Schur forms, not in the user's terms",
+        (("workers/model.py", "    if not W.any() and not V.any():", "    if False:"),),
+        ("tests/test_refusals.py",),
+    ),
+    Mutant(
         "loss_rounded_in_its_refusal",
         "`loss: 0.999999` is refused as \"1 reaches the critical drop probability\"",
         (("workers/problem.py", "{self.loss:.12g} reaches", "{self.loss:.3g} reaches"),),
-        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+        ("tests/test_refusals.py",),
     ),
 )
 

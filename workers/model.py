@@ -316,6 +316,10 @@ def derive(plant: Plant) -> Model:
         S = _symmetric(scipy.linalg.solve_discrete_are(A, B, Q, R))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise PlantError("Q", f"the LQR Riccati equation has no solution ({exc})") from None
+    if not W.any() and not V.any():
+        # scipy's Riccati solver fails on it with a text about Schur forms
+        raise PlantError("V", "W and V are both zero: with no noise the estimate is exact, e stays at 0 "
+                              "and there is nothing to schedule; give W or V a positive entry")
     try:
         P_prior = _symmetric(scipy.linalg.solve_discrete_are(A.T, C.T, W, V))
     except (np.linalg.LinAlgError, ValueError) as exc:
