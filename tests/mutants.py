@@ -134,7 +134,7 @@ MUTANTS = (
         "retry_during_purge_allowed",
         "a retry of a sweep being purged is queued and started: it writes the store again after the purge",
         (("service/jobs.py", "            if sweep_id in self._purging:\n", "            if sweep_id in ():\n"),),
-        ("tests/test_races.py",),
+        ("tests/test_races.py::test_a_retry_while_a_purge_waits_for_the_run_to_stop_is_refused",),
     ),
     Mutant(
         "every_api_process_runs_sweeps",

@@ -118,3 +118,25 @@ def test_head_on_a_get_route_answers_as_get_without_a_body(http):
     # a route without GET still names its methods
     refused = http.head(f"/sweeps/{'0' * 8}-0000-4000-8000-{'0' * 12}/retry")
     assert refused.status_code == 405 and refused.headers["allow"] == "POST"
+
+
+def test_a_retry_while_a_purge_waits_for_the_run_to_stop_is_refused(http, server):
+    long = {**sweep("long", thetas=(1.0,)), "monte_carlo": {"policies": ["voi"], "trials": 1000, "horizon": 100_000}}
+    sweep_id = submit(http, long)
+    wait_for(lambda: http.get(f"/sweeps/{sweep_id}").json()["status"] == "running", "the sweep to run", 6,
+             interval=0.05)
+    answers = {}
+
+    def purge():
+        answers["purge"] = http.delete(f"/sweeps/{sweep_id}", params={"purge": "true"}).status_code
+
+    thread = threading.Thread(target=purge)
+    thread.start()
+    retries = []
+    while thread.is_alive():  # the purge cancels, then waits for the run to stop
+        retries.append(http.post(f"/sweeps/{sweep_id}/retry").status_code)
+    thread.join()
+    assert answers["purge"] == 204
+    assert retries and set(retries) <= {404, 409}, retries
+    assert not (server.data / "sweeps" / sweep_id).exists()
+    assert http.get(f"/sweeps/{sweep_id}").status_code == 404
