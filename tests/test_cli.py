@@ -199,18 +199,19 @@ RETITLE = "\x1b]0;pwned\x07\x1b[2J"
 """An OSC sequence that retitles the terminal, then a CSI that clears it."""
 
 
-def test_names_reach_the_terminal_with_their_control_characters_escaped(server):
-    from service.client import Client
+def test_a_name_with_control_characters_is_refused_at_submit_and_never_reaches_the_terminal(server, tmp_path):
+    # Refused at the field since issue 25 (a stored one would still be printed escaped:
+    # see test_the_summary_table_escapes_the_labels)
+    from service.client import Client, InvalidRequest
 
     with Client(server.url, token=TOKEN) as client:
-        sweep = client.submit(sweep_document(name=f"{RETITLE}tiny", theta=(1.5,)))
-        sweep.wait(progress=False, poll=0.1, timeout=allow(sweep_seconds(1)))
-    settle(server.url)
-    for command in (("list",), ("status", sweep.id)):
-        result = voi_sweep(*command, "--url", server.url)
-        assert result.returncode == 0, result.stderr
-        assert "\x1b" not in result.stdout and "\x07" not in result.stdout
-        assert "\\x1b]0;pwned\\x07\\x1b[2Jtiny" in result.stdout
+        with pytest.raises(InvalidRequest, match=r"name: must not hold control or bidirectional characters: U\+001B"):
+            client.submit(sweep_document(name=f"{RETITLE}tiny", theta=(1.5,)))
+    path = tmp_path / "retitle.json"
+    path.write_text(json.dumps(sweep_document(name=f"{RETITLE}tiny", theta=(1.5,))))
+    result = voi_sweep("submit", path, "--url", server.url)
+    line = assert_one_line_error(result, "name: must not hold control or bidirectional characters: U+001B")
+    assert "\x1b" not in line and "\x07" not in line
 
 
 def test_the_summary_table_escapes_the_labels():
