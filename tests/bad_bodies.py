@@ -43,6 +43,12 @@ class BadBody(NamedTuple):
     """Words of the refusal's reason."""
 
 
+SWEEP_TEMPLATE_WITH_ESCAPE = json.dumps({**SWEEP, "systems": [
+    {"label": "pole\x1b[31m", "parameters": {"a": [1.1, 1.2]}, "A": "a", "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1,
+     "R": 1}]}).encode()
+"""A template whose label holds a terminal's escape sequence."""
+
+
 def _nested(depth: int) -> bytes:
     return b"[" * depth + b"]" * depth
 
@@ -77,3 +83,28 @@ BAD_BODIES = (
     BadBody("an_array", _nested(1), "body", "a sweep file is a JSON object, not an array"),
     BadBody("a_number", b"3", "body", "a sweep file is a JSON object, not a number"),
 )
+
+BAD_FIELDS = (
+    BadBody("NUL_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u0000t"'), "systems[0].label",
+            "must not hold control or bidirectional characters: U+0000 at position 1"),
+    BadBody("right_to_left_override_in_a_label", with_raw(("systems", 0, "label"), b'"s\\u202et"'),
+            "systems[0].label", "control or bidirectional characters: U+202E"),
+    BadBody("C1_control_in_the_name", with_raw(("name",), b'"tiny\\u0085"'), "name",
+            "control or bidirectional characters: U+0085 at position 4"),
+    BadBody("escape_in_a_template_label", SWEEP_TEMPLATE_WITH_ESCAPE, "systems[0].label",
+            "control or bidirectional characters: U+001B"),
+    BadBody("trials_as_a_string", with_raw(("monte_carlo", "trials"), b'"50"'), "monte_carlo.trials",
+            "Input should be a valid integer"),
+    BadBody("trials_as_true", with_raw(("monte_carlo", "trials"), b"true"), "monte_carlo.trials",
+            "Input should be a valid integer"),
+    BadBody("no_noise_at_all", json.dumps({**SWEEP, "systems": [
+        {"label": "quiet", "A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
+         "W": [[0, 0], [0, 0]], "V": [[0, 0], [0, 0]], "Q": [[1, 0], [0, 1]], "R": [[1]]}]}).encode(),
+        "systems[0].V", "W and V are both zero"),
+    BadBody("a_loss_a_hair_below_1", with_raw(("systems", 0, "loss"), b"0.999999"), "systems[0].loss",
+            "0.999999 reaches the critical drop probability 1/rho(A)^2 = 0.694"),
+)
+"""Valid JSON refused by the sweep file's validation (``service.sweepfile.load_spec``) at
+one field: a label or name holding a control or bidirectional character, a count given
+as a string or a boolean (as a theta given as a string is), a loss over the critical
+one, said in its own digits."""

@@ -47,6 +47,19 @@ class Mutant:
 MUTANTS = (
     # service/cli.py
     Mutant(
+        "port_zero_accepted",
+        "`serve --port 0` passes argparse (a port of 0 is any free port: the server says it runs where nobody looks)",
+        (("service/cli.py", "    if not 1 <= value <= 65535:", "    if not 0 <= value <= 65535:"),),
+        ("tests/test_cli_arguments.py",),
+    ),
+    Mutant(
+        "unwritable_out_is_a_traceback",
+        "`run --out /proc/nope` prints a traceback with status 1, not one line with status 2",
+        (("service/cli.py", "    except OSError as error:  # a folder that cannot be made: read-only, or under a file\n",
+          "    except ArithmeticError as error:\n"),),
+        ("tests/test_cli_arguments.py",),
+    ),
+    Mutant(
         "run_loads_dask_before_validating",
         "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
         (("service/cli.py",
@@ -72,7 +85,8 @@ MUTANTS = (
         "cli_cluster_at_the_apis_priority",
         "`voi-sweep run` (run without a client) starts its workers at the lowered priority meant for an API "
         "beside them",
-        (("service/coordinator.py", "connect(scheduler, workers, lowered=False)", "connect(scheduler, workers)"),),
+        (("service/cli.py", "connect(None, args.workers or settings.workers, lowered=False)",
+          "connect(None, args.workers or settings.workers)"),),
         ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
     ),
     # service/client.py
@@ -147,6 +161,12 @@ MUTANTS = (
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/jobs.py
+    Mutant(
+        "retry_during_purge_allowed",
+        "a retry of a sweep being purged is queued and started: it writes the store again after the purge",
+        (("service/jobs.py", "            if sweep_id in self._purging:\n", "            if sweep_id in ():\n"),),
+        ("tests/test_races.py::test_a_retry_while_a_purge_waits_for_the_run_to_stop_is_refused",),
+    ),
     Mutant(
         "every_api_process_runs_sweeps",
         "an API process that does not hold the lock runs the sweeps submitted to it",
@@ -349,6 +369,19 @@ MUTANTS = (
     ),
     # service/sweepfile/document.py
     Mutant(
+        "trials_coerced_from_a_string",
+        "`monte_carlo.trials: \"50\"` (or true) is coerced to a number, where `theta: [\"0.5\"]` is refused",
+        (("service/sweepfile/document.py", "    trials: StrictInt = Field(default=2000, ge=1)",
+          "    trials: int = Field(default=2000, ge=1)"),),
+        ("tests/test_refusals.py", "tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives"),
+    ),
+    Mutant(
+        "bidi_override_in_a_label_accepted",
+        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
+        (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
+    Mutant(
         "nesting_unbounded",
         "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
         (("service/sweepfile/document.py", "    if depth > MAX_NESTING:", "    if False:"),),
@@ -405,8 +438,8 @@ MUTANTS = (
     Mutant(
         "monte_carlo_horizon_default_changed",
         "monte_carlo.horizon defaults to 500, not the 1000 of the sweep file page",
-        (("service/sweepfile/document.py", "    horizon: int = Field(default=1000, ge=1)\n",
-          "    horizon: int = Field(default=500, ge=1)\n"),),
+        (("service/sweepfile/document.py", "    horizon: StrictInt = Field(default=1000, ge=1)\n",
+          "    horizon: StrictInt = Field(default=500, ge=1)\n"),),
         ("tests/test_docs.py::test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults",),
     ),
     # service/sweepfile/limits.py
@@ -762,6 +795,13 @@ MUTANTS = (
     ),
     # workers/tasks.py
     Mutant(
+        "cancel_does_not_reach_a_cell",
+        "a cell in flight is not watched: a cancelled sweep's long cell runs to its end, holding its worker",
+        (("workers/tasks.py", "            with watching(watch):\n                values, error = _attempted(settings, lambda: cell_values(",
+          "            with watching(None):\n                values, error = _attempted(settings, lambda: cell_values("),),
+        ("tests/test_cancel.py",),
+    ),
+    Mutant(
         "psi_opt_without_base",
         "the dataset's Psi_opt is J_opt, without base",
         (("workers/tasks.py", '"Psi_opt": base + solution.J', '"Psi_opt": solution.J'),),
@@ -1024,6 +1064,33 @@ MUTANTS = (
           "            spacing = spacing * 1.05\n            continue\n",
           "            break\n"),),
         ("tests/test_robust.py::test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automatic_spacing",),
+    ),
+    # service/errors.py
+    Mutant(
+        "allow_header_of_the_top_routes_only",
+        "a 405 names the methods of the top-level routes only: FastAPI's included routers hide theirs (empty Allow)",
+        (("service/errors.py", "            yield from _leaf_routes(included.routes)", "            yield route"),),
+        ("tests/test_races.py::test_head_on_a_get_route_answers_as_get_without_a_body",),
+    ),
+    # service/app.py
+    Mutant(
+        "head_not_answered",
+        "HEAD on a GET route answers 405 (FastAPI routes GET alone)",
+        (("service/app.py", "    app.add_middleware(_HeadAsGet)\n", ""),),
+        ("tests/test_races.py::test_head_on_a_get_route_answers_as_get_without_a_body",),
+    ),
+    # workers/problem.py
+    Mutant(
+        "no_noise_left_to_scipy",
+        "W = V = 0 is refused with scipy's text about generalized Schur forms, not in the user's terms",
+        (("workers/model.py", "    if not W.any() and not V.any():", "    if False:"),),
+        ("tests/test_refusals.py",),
+    ),
+    Mutant(
+        "loss_rounded_in_its_refusal",
+        "`loss: 0.999999` is refused as \"1 reaches the critical drop probability\"",
+        (("workers/problem.py", "{self.loss:.12g} reaches", "{self.loss:.3g} reaches"),),
+        ("tests/test_refusals.py",),
     ),
 )
 

@@ -194,6 +194,24 @@ def _check_critical(model, loss: float) -> None:
         raise _Faults([Fault("loss", str(error).removeprefix("loss: "))]) from None
 
 
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+"""Control characters (C0, DEL, C1) and the bidirectional marks, embeddings, overrides
+and isolates: a label or name holding one would print, store or display as something
+it is not (an HDF5 attribute cannot hold a NUL; a U+202E turns the rest of a line)."""
+
+
+def _printable(text: str) -> str:
+    found = _UNPRINTABLE.search(text)
+    if found:
+        raise ValueError(f"must not hold control or bidirectional characters: U+{ord(found.group()):04X} "
+                         f"at position {found.start()}")
+    return text
+
+
+Text = Annotated[str, AfterValidator(_printable)]
+"""A label or name: text without control or bidirectional characters."""
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -205,7 +223,7 @@ class SystemSpec(_Section):
     ``systems[i].<matrix>``. Scalars are accepted for 1x1 matrices.
     """
 
-    label: str = Field(min_length=1, max_length=200)
+    label: Text = Field(min_length=1, max_length=200)
     A: Matrix
     B: Matrix
     C: Matrix
@@ -427,7 +445,7 @@ class SystemTemplate(_Section):
     number or an expression of the parameters (``"q"``), in [0, 1) at every point.
     """
 
-    label: str = Field(min_length=1, max_length=200)
+    label: Text = Field(min_length=1, max_length=200)
     A: TemplateMatrix
     B: TemplateMatrix
     C: TemplateMatrix
@@ -789,12 +807,12 @@ class MonteCarloSpec(_Section):
     """
 
     policies: list[Literal[LAWS]] = Field(default=list(POLICIES), min_length=1)
-    trials: int = Field(default=2000, ge=1)
-    horizon: int = Field(default=1000, ge=1)
+    trials: StrictInt = Field(default=2000, ge=1)
+    horizon: StrictInt = Field(default=1000, ge=1)
     # points per search curve: the store lays out K of them per cell and law (its k
     # coordinate alone was 8 TB at K = 1e12)
-    parameters: int = Field(default=100, ge=1, le=MAX_CURVE_POINTS)
-    seed: int = Field(default=0, ge=0)
+    parameters: StrictInt = Field(default=100, ge=1, le=MAX_CURVE_POINTS)
+    seed: StrictInt = Field(default=0, ge=0)
     estimator: Literal[ESTIMATORS] = "renewal"
 
     _unique = field_validator("policies")(_unique_policies)
@@ -803,8 +821,8 @@ class MonteCarloSpec(_Section):
 class ClosedLoopSpec(_Section):
     """The closed-loop check: whole-plant simulations per cell and policy."""
 
-    trials: int = Field(default=200, ge=1)
-    horizon: int = Field(default=2000, ge=1)
+    trials: StrictInt = Field(default=200, ge=1)
+    horizon: StrictInt = Field(default=2000, ge=1)
 
 
 MAX_CHANNEL_POINTS = 1_000
@@ -848,9 +866,9 @@ class ChannelSpec(_Section):
     slots: Annotated[list[Annotated[StrictInt, Field(ge=1)]],
                      Field(min_length=1, max_length=MAX_CHANNEL_POINTS), AfterValidator(_strictly_increasing)]
     policies: list[Literal[SCHEDULERS]] | None = Field(default=None, min_length=1)
-    trials: int | None = Field(default=None, ge=1)
-    horizon: int | None = Field(default=None, ge=1)
-    seed: int | None = Field(default=None, ge=0)
+    trials: StrictInt | None = Field(default=None, ge=1)
+    horizon: StrictInt | None = Field(default=None, ge=1)
+    seed: StrictInt | None = Field(default=None, ge=0)
     # left out when false, so that the files of stores laid out before it still match theirs
     joint: StrictBool = Field(default=False, exclude_if=lambda joint: not joint)
 
@@ -923,7 +941,7 @@ class SweepSpec(_Section):
 
     model_config = ConfigDict(extra="forbid", frozen=True, serialize_by_alias=True)
 
-    name: str | None = Field(default=None, max_length=200)
+    name: Text | None = Field(default=None, max_length=200)
     # what the plant is, where its numbers come from and why the weights and noise are
     # what they are: an example file says it in itself, since JSON has no comments
     description: str | None = Field(default=None, max_length=4000)

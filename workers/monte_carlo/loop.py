@@ -12,6 +12,7 @@ from workers.monte_carlo._checks import check_count, problem_and_law
 from workers.monte_carlo.laws import decide, resolve
 from workers.monte_carlo.time_domain import lost_coins
 from workers.problem import Problem
+from workers.stopping import checkpoint
 
 __all__ = ["ClosedLoop", "closed_loop", "closed_loops"]
 
@@ -168,6 +169,7 @@ def closed_loops(
     w = np.empty((steps, n, trials))
     v = np.empty((steps, p, trials))
     for trial in range(trials):
+        checkpoint()
         rng = seeds.generator(root, seeds.CLOSED_LOOP, trial)
         start[:, trial] = rng.standard_normal(n)
         w[:, :, trial] = rng.standard_normal((steps, n))
@@ -188,6 +190,7 @@ def closed_loops(
     regulation = np.zeros(columns)
     delta = np.empty(columns, dtype=bool)
     for k in range(steps):
+        checkpoint()
         e = xc - xs
         quadratic_form = _kernels.quadratic(e, weight)
         moved = _kernels.apply(A, e)
