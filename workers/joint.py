@@ -44,6 +44,7 @@ from workers.errors import ArgumentError, WorkersError
 from workers.grid_maps import interpolation_matrix
 from workers.model import Plant, derive
 from workers.problem import Problem
+from workers.stopping import checkpoint
 from workers.value_iteration import (MAX_MEMORY_BYTES, MAX_POINTS, DimensionError, GridTooLargeError,
                                      _Coordinates, _format_box, _format_bytes, _initial_half_width, _odd_points,
                                      _kink_correction, _Operator, _send_share, _out_center, memory_estimate)
@@ -439,6 +440,7 @@ def _iterate(operator: "_JointOperator", theta: float, tol: float, max_iter: int
     out_cost = theta + float((quad1 + quad2)[_faces(operator.shape)].max())
     fresh = False
     for iteration in range(1, max_iter + 1):
+        checkpoint()
         _, nobody, first, second = operator.action_values(h + delta, h_out, theta)
         Th = np.minimum(np.minimum(nobody, first), second)
         out_value = out_cost + op.expected_h_at_zero(h + delta, h_out)
@@ -656,6 +658,8 @@ def simulate_joint(solution: JointSolution, problems: Sequence[Problem], *, tria
         e = [np.zeros((p.n, width)) for p in problems]
         waited = np.zeros(width)
         for k in range(horizon):
+            if k % 256 == 0:
+                checkpoint()
             action = solution.policy(e[0].T, e[1].T)
             for loop, p in enumerate(problems):
                 quadratic = _kernels.quadratic(e[loop], p.weight)

@@ -1266,6 +1266,7 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         op.tail_nodes, op.tail_moved, op.tail_noise)
     rate, converged, iteration = math.nan, False, 0
     for iteration in range(1, max_iter + 1):
+        checkpoint()
         restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
         moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
         sending = 1.0 + keep * restart + loss * moved
