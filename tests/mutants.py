@@ -738,6 +738,14 @@ MUTANTS = (
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
     ),
     Mutant(
+        "channel_price_on_the_stationary_pass_rates",
+        "the channel's root finder on the stationary pass's rates (Solution.rate from whole cells)",
+        (("workers/value_iteration.py",
+          "loss=problem.loss, rate=rate, regulation=truncation.J - theta * rate,",
+          "loss=problem.loss, rate=truncation.rate, regulation=truncation.J - theta * truncation.rate,"),),
+        ("tests/test_rates.py::test_the_channels_price_meets_the_budget_on_refined_rates",),
+    ),
+    Mutant(
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration.py",

@@ -123,13 +123,28 @@ def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])
-@pytest.mark.parametrize("name", ["three_state", "isotropic_4"])
-def test_a_3_d_or_4_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, loss):
+def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
     """Measured (three_state, lossless): -1.7e-4 off dJ*/dtheta at 0.7 of the spacing."""
-    model = derive(isotropic_plant(4, 0.9)) if name == "isotropic_4" else model_of(name)
+    model = model_of("three_state")
     solution = solve(model, 1.0, loss=loss)
     derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
     assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
+    """dJ*/dtheta of the radial reference (tests/references.py, J* to 1e-6) by central
+    differences at theta 1 +- 1%. Measured: +3.9e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
+    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4)."""
+    from references import radial_J
+
+    model = derive(isotropic_plant(n, 0.9))
+    weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+    J = [radial_J(n, 0.9, weight, std, 1.0 + step) for step in (0.01, -0.01)]
+    derivative = (J[0] - J[1]) / 0.02
+    solution = solve(model, 1.0)
+    assert abs(solution.rate - derivative) <= 5e-4 * derivative
 
 
 # --- continuity in theta on a fixed grid ----------------------------------------------------------

@@ -32,7 +32,8 @@ attempt rate rate_i(theta) (``Solution.rate``).
 
 The solver's rate is the fixed law's attempt count under the same corrected quadrature
 as J* (docs/model.md section 11): continuous in theta on a fixed grid, and within 2e-5 of
-an independent reference in 1-D and about 2e-4 of refined dJ*/dtheta in 2-D and 3-D. On
+an independent reference in 1-D and 4e-4 of dJ*/dtheta in 2-D to 4-D (refined grids, or
+the isotropic plants' radial reference). On
 the automatic grid the box scales with theta, and the rate can still jump where the node
 count changes, by far less than before (the stationary pass's rate jumped by 1e-3 on the
 paper's plant at theta 0.204, and by 3.7% a loop on the scalar plant at 0.2712; on the

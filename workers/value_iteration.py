@@ -253,9 +253,12 @@ class Solution:
         The drop probability of the link (docs/model.md section 8); theta is paid per attempt.
     rate : float
         The stationary attempt rate of the computed law (sends, and every step outside
-        the box), as exact as J*: the law's own average-cost equation with stage cost 1
-        an attempt, under the same corrected quadrature (``_attempt_rate``). It agrees
-        with dJ*/dtheta (the envelope theorem) and is continuous in theta on a fixed grid.
+        the box): the law's own average-cost equation with stage cost 1 an attempt,
+        under the same corrected quadrature as J* (``_attempt_rate``). Continuous in
+        theta on a fixed grid; it agrees with dJ*/dtheta (the envelope theorem). Measured
+        within 2e-5 of an independent reference in 1-D (tests/rate_reference.py), and
+        within 4e-4 of dJ*/dtheta in 2-D to 4-D (the stationary pass's rate was 0.2-3.7%
+        off in 1-D).
     regulation : float
         The law's regulation cost, the average of (1 - delta gamma) e'We: the distortion
         D = J* - theta rate (docs/model.md section 11).
