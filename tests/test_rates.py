@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from workers.model import Plant, derive
-from workers.value_iteration import _Coordinates, _odd_points, _Truncation, solve
+from workers.value_iteration import _attempt_rate, _Coordinates, _odd_points, _Truncation, solve
 
 from independent import simulate
 from rate_reference import optimal_threshold, threshold_law
@@ -153,13 +153,12 @@ def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
 @pytest.mark.parametrize("loss", [0.0, 0.3])
 def test_the_rate_on_a_fixed_grid_is_smooth_in_theta(loss):
     """On one grid the rate at theta (1 + j 1e-3) is a smooth decreasing curve: its second
-    differences are a small part of its first. The stationary pass's rate jumped as
-    the boundary crossed nodes (second differences as large as the first)."""
+    differences are a small part of its first. Without loss the stationary pass's rate
+    was a step function of theta on a fixed grid (flat over 7 of these 8 steps, measured);
+    with loss its shared cells made it smooth too, but 0.3-0.4% off."""
     model = model_of("paper")
     coordinates = _Coordinates(model, "one-step", loss)
     widths, shape = (0.35 / 0.0316, 0.6 / 0.0316), (41, 61)
-    from workers.value_iteration import _attempt_rate
-
     rates = []
     for j in range(-4, 5):
         truncation = _Truncation(coordinates, 1.0 + 1e-3 * j, widths, shape, 1e-10, 10_000, 2**33)
