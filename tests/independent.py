@@ -265,7 +265,7 @@ def dense_lossy_scalar(a: float, weight: float, std: float, theta: float, loss: 
 
 def dense_joint_reference(models, theta: float, half_width_sd, width_sd: float, *, losses=(0.0, 0.0),
                           tol: float = 1e-11, max_iter: int = 20_000) -> DenseSolution:
-    """The joint problem of two scalar loops on one slot (MODEL.md section 12), as a dense
+    """The joint problem of two scalar loops on one slot (docs/model.md section 12), as a dense
     cell-based MDP: relative value iteration over nobody, loop 1, loop 2 on cells of
     ``width_sd`` noise standard deviations, exact Gaussian cell masses, h constant on cells.
 
