@@ -71,24 +71,45 @@ def command_solve(args) -> None:
     """Solve the value iteration of every (system, theta) cell and print a table."""
     from tqdm import tqdm
 
+    from workers.by_rate import PriceFinder
     from workers.model import derive
     from workers.value_iteration import solve
 
     spec = _load(args.spec)
     settings = spec.settings()
-    rows = []
+    rows, rates = [], []
     with tqdm(total=len(settings.labels) * len(settings.thetas), desc="solve", unit="cell",
               disable=args.quiet, file=sys.stderr) as bar:
         for index, system in enumerate(spec.systems):
             model = derive(system.plant)
+            # a sweep by rate: each target's price, warm-started from the last (workers.by_rate)
+            prices = PriceFinder(settings.problem(model, index), settings.solver_options) if settings.by_rate else None
             for theta_index in range(len(settings.thetas)):
                 started = time.perf_counter()
                 problem = settings.problem(model, index, theta_index)
-                solution = solve(problem, **settings.solver_options)
+                if prices is None:
+                    solution = solve(problem, **settings.solver_options)
+                else:
+                    found = prices.solve(float(settings.thetas[theta_index]))
+                    bar.update()
+                    if found.solutions is None:  # rate 1: theta = 0, every step sends
+                        continue
+                    solution = found.solutions[0]
+                    rates.append((float(settings.thetas[theta_index]), float(found.rates[0])))
                 rows.append((printable(system.label), problem.loss, solution, time.perf_counter() - started))
-                bar.update()
+                bar.update(prices is None)
     if args.json:
-        print(json.dumps([_solution_record(*row) for row in rows], indent=1))
+        records = [_solution_record(*row) for row in rows]
+        for record, (target, rate) in zip(records, rates):
+            record.update(target_rate=target, rate=rate)
+        print(json.dumps(records, indent=1))
+        return
+    if rates:
+        print(f"{'system':<12} {'loss':>6} {'rate':>8} {'theta':>10} {'rate met':>12} {'J*':>10} {'eta_low':>9} "
+              f"{'eta_high':>9} {'time s':>7}")
+        for (label, loss, solution, seconds), (target, rate) in zip(rows, rates):
+            print(f"{label:<12} {loss:>6.3g} {target:>8.4g} {solution.theta:>10.5g} {rate:>12.9f} "
+                  f"{solution.J:>10.6f} {solution.eta_low:>9.4f} {solution.eta_high:>9.4f} {seconds:>7.3f}")
         return
     grids = ["x".join(str(k) for k in solution.points_per_dim) for _, _, solution, _ in rows]
     # as wide as the widest grid: four axes of 101 points take 15 characters
@@ -320,7 +341,7 @@ def command_status(args) -> None:
     errors = record.get("errors") or []
     for error in errors[:10]:
         if isinstance(error, dict) and "error" in error:
-            where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta") if key in error)
+            where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta", "rate") if key in error)
             text = str(error["error"]).splitlines()[0] if error["error"] else ""
             print(printable(f"error     {where}: {text}" if where else f"error     {text}"))
         else:

@@ -84,7 +84,7 @@ def template_for(spec: SweepSpec, settings: Settings):
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=len(grid),
         grid_points=grid, curve_points=settings.parameters,
         matrix_size=max(max(size) for size in settings.sizes), parameters=spec.parameter_values(),
-        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings),
+        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings), axis=spec.axis,
         channel=None if settings.channel is None else {
             "budgets": settings.channel.budgets, "slots": settings.channel.slots,
             "policies": settings.channel.policies},
@@ -141,7 +141,8 @@ class SweepOutcome:
     total, done, failed : int
         Cells in the sweep, finished (including earlier runs), failed in this run.
     errors : list of dict
-        {"system", "theta", "error"} per failed cell; ``channel_error`` for the channel.
+        {"system", "theta", "error"} per failed cell ("rate" for "theta" in a sweep by rate);
+        ``channel_error`` for the channel.
     reason : str or None
         Why a failed run failed, in one line (``failure_reason``, and the channel's
         error); None otherwise.
@@ -198,8 +199,9 @@ def failure_reason(failed: int, total: int, errors: list) -> str:
     """
     parts = []
     if failed:
-        quoted = [f"system {e['system']}, theta {e['theta']:.4g}: {e['error']}"
-                  for e in errors if isinstance(e, dict) and "system" in e][:REASONS_QUOTED]
+        quoted = [f"system {e['system']}, {axis} {e[axis]:.4g}: {e['error']}"
+                  for e in errors if isinstance(e, dict) and "system" in e
+                  for axis in ["rate" if "rate" in e else "theta"]][:REASONS_QUOTED]
         parts = [f"{failed} of {total} cells failed", *quoted]
         if failed > len(quoted):  # counted, not listed: the registry keeps the first errors only
             parts.append(f"and {failed - len(quoted)} more")
@@ -486,7 +488,7 @@ def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
 
 def _record_failure(outcome, spec, s, thetas, error) -> None:
     for t in thetas:
-        outcome.errors.append({"system": spec.labels[s], "theta": float(spec.thetas[t]), "error": error})
+        outcome.errors.append({"system": spec.labels[s], spec.axis: float(spec.thetas[t]), "error": error})
     outcome.failed += len(thetas)
 
 

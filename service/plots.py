@@ -46,6 +46,18 @@
     until the channel is computed the figure says so, and, when it failed, why (the
     store's ``failed_channel``).
 
+``frontier``
+    Of every sweep, by theta or by rate (MODEL.md section 11): regulation against
+    attempt rate, the distortion-transmission frontier. The optimal law's
+    (``rate_opt``, ``regulation_opt``) as a line, and each law's Monte Carlo point at
+    each cell, with +-1 standard error bars (``cost_se``: in a sweep by theta the
+    point's price times its rate is exact, so this is the regulation's error too up to
+    the rate's). Axes are logarithmic where the values span more than a decade
+    (``LOG_SPAN``). A store laid out before ``rate_opt`` draws the laws only.
+
+A sweep by rate draws the other kinds against its target rates where a sweep by theta
+draws them against theta (the x axis says so).
+
 ``parameter`` and ``heatmap`` need plant parameters (``storage.dataset.parameter_names``);
 asked of a sweep without them, they raise a ``SelectionError``. ``kinds_of(dataset)``
 says which kinds a dataset can draw. Other parameters than the drawn ones are held at
@@ -72,15 +84,15 @@ from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from storage.dataset import grid_dims, parameter_names, states, unpadded
-from storage.names import CHANNEL_DONE, LOSS
+from storage.names import CHANNEL_DONE, LOSS, RATE, RATE_POLICY, cell_dim
 from storage.paths import replace_file
 from workers.monte_carlo import FAMILIES
 
 __all__ = ["KINDS", "SWEEP_KINDS", "PARAMETER_KINDS", "CHANNEL_KINDS", "SelectionError", "figure", "figure_name",
            "kinds_of", "render_png", "save_plot"]
 
-SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
-"""The figures of every sweep: the paper's four and the excess."""
+SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
+"""The figures of every sweep: the paper's four, the excess and the frontier."""
 
 PARAMETER_KINDS = ("parameter", "heatmap")
 """The figures of a sweep with plant parameters (templates)."""
@@ -89,6 +101,9 @@ CHANNEL_KINDS = ("channel",)
 """The figures of a sweep whose loops share a channel."""
 
 KINDS = SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
+
+LOG_SPAN = 10.0
+"""The frontier's axes are logarithmic where their values span more than this factor."""
 
 MAX_GROUPS = 6
 """Lines of J* against a parameter, one per value of the other parameters."""
@@ -131,6 +146,7 @@ _THRESHOLD_AXIS = {
 _SYSTEM_LINES = ("-", "--", "-.", ":")
 _SYSTEM_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 _THETA_AXIS = "θ, price of one transmission"
+_RATE_AXIS = "target attempt rate (θ is each cell's price that meets it)"
 _NOTHING_DONE = "no finished cells yet"
 
 
@@ -197,7 +213,7 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
         result = _parametric(_Sweep(dataset), kind, theta, parameter, policy, at)
     else:
         draw = {"value": _value, "thresholds": _thresholds, "costs": _costs,
-                "tradeoff": _tradeoff, "excess": _excess}[kind]
+                "tradeoff": _tradeoff, "excess": _excess, "frontier": _frontier}[kind]
         result = draw(_Sweep(dataset), system_index, theta)
     FigureCanvasAgg(result)
     return result
@@ -298,6 +314,12 @@ class _Sweep:
     """The parts of a dataset the figures read, loaded once (small arrays only)."""
 
     def __init__(self, dataset: xr.Dataset):
+        self.by_rate = cell_dim(dataset.dims) == RATE
+        if self.by_rate:
+            # drawn along its target rates as a sweep by theta is along theta: the cell dim
+            # takes theta's place, and each law's rate its name (``rate`` is the dim)
+            (law_rate,) = RATE_POLICY
+            dataset = dataset.rename({"theta": "price"}).rename({RATE: "theta"}).rename({law_rate: "rate"})
         self.dataset = dataset
         self.name = str(dataset.attrs.get("name") or "sweep")
         self.labels = [str(label) for label in dataset["system"].values]
@@ -335,7 +357,7 @@ class _Sweep:
         low, high = self.thetas[0], self.thetas[-1]
         margin = 0.04 * (high - low) if high > low else 0.1 * abs(high) or 0.1
         axes.set_xlim(low - margin, high + margin)
-        axes.set_xlabel(_THETA_AXIS)
+        axes.set_xlabel(_RATE_AXIS if self.by_rate else _THETA_AXIS)
 
 
 # --- drawing helpers ---------------------------------------------------------------
@@ -660,6 +682,50 @@ def _tradeoff(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
                "no parameter: joined across θ"]
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     result.suptitle(sweep.heading(title, note), fontsize=11)
+    return result
+
+
+# --- frontier: regulation against rate -------------------------------------------
+
+def _frontier(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
+    title = "the frontier: regulation against attempt rate"
+    systems, note = sweep.systems(system, MAX_PANELS)
+    if not sweep.done[systems].any():
+        return _notice(sweep, title, _NOTHING_DONE)
+    rate, regulation, se = sweep.get("rate"), sweep.get("regulation"), sweep.get("cost_se")
+    rate_opt, regulation_opt = sweep.get("rate_opt"), sweep.get("regulation_opt")
+    result = _new_figure(5.6 * len(systems) + 3.2, 5)
+    panels = _panels(result, len(systems))
+    for axes, s in zip(panels, systems):
+        finished = sweep.done[s]
+        xs, ys = [], []
+        if rate_opt is not None and regulation_opt is not None:
+            r, d = rate_opt[s, finished], regulation_opt[s, finished]
+            order = np.argsort(r)
+            axes.plot(r[order], d[order], color="black", linewidth=1.8, marker="x", markersize=4, zorder=4,
+                      label="optimal law D*(r) (value iteration)")
+            xs.append(r)
+            ys.append(d)
+        for p, policy in enumerate(sweep.policies):
+            color, label = _policy_style(policy, p)
+            r, d = rate[s, finished, p], regulation[s, finished, p]
+            error = None if se is None else se[s, finished, p]
+            axes.errorbar(r, d, yerr=error, color=color, linestyle="none", marker="o", markersize=4,
+                          capsize=2, elinewidth=1, zorder=3 if policy == "voi" else 2, label=label)
+            xs.append(r)
+            ys.append(d)
+        for values, scale in ((np.concatenate(xs), axes.set_xscale), (np.concatenate(ys), axes.set_yscale)):
+            shown = values[np.isfinite(values) & (values > 0)]
+            if shown.size and shown.max() > LOG_SPAN * shown.min():
+                scale("log", nonpositive="mask")
+        axes.set_title(f"system '{sweep.labels[s]}'", fontsize=10)
+        axes.set_xlabel("attempt rate (average of δ)")
+        axes.grid(alpha=0.3, which="both")
+    panels[0].set_ylabel("regulation cost: average of (1 − δ) e'Me\n(J = θ·rate + regulation)")
+    handles, labels = panels[0].get_legend_handles_labels()
+    result.legend(handles, labels, loc="outside right center", fontsize=9)
+    at = "at each target rate" if sweep.by_rate else "at each θ's best parameter"
+    result.suptitle(sweep.heading(title, note or f"laws {at}, ±1 standard error"), fontsize=11)
     return result
 
 

@@ -29,6 +29,7 @@ import cachetools
 import numpy as np
 
 from storage.dataset import ParameterIndex, parameter_names
+from storage.names import cell_dim
 from storage.registry import Registry, SweepRecord
 from storage.store import ResultStore
 
@@ -162,8 +163,8 @@ class Layout:
             succeeded=dataset.attrs.get("status") == "succeeded")
 
     def is_cell(self, name: str) -> bool:
-        """Whether ``name`` is a cell variable (over system and theta) or ``done``."""
-        return name not in self.coords and self.dims[name][:2] == ("system", "theta")
+        """Whether ``name`` is a cell variable (over system and theta, or rate) or ``done``."""
+        return name not in self.coords and self.dims[name][:2] == ("system", cell_dim(self.coords))
 
     def coords_of(self, name: str) -> list[str]:
         """The coordinates a variable carries: those along its dims only (as xarray's)."""
@@ -282,7 +283,7 @@ class Reads:
             new = done & ~kept.done
             systems, thetas = np.flatnonzero(new.any(axis=1)), np.flatnonzero(new.any(axis=0))
             read = np.asarray(store.read(key[2], {"system": systems.tolist(),
-                                                  "theta": thetas.tolist()}).values)
+                                                  cell_dim(store.lazy().dims): thetas.tolist()}).values)
             values = kept.values.copy()
             at_system, at_theta = np.nonzero(new)
             values[at_system, at_theta] = read[np.searchsorted(systems, at_system),

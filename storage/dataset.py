@@ -113,10 +113,10 @@ from xarray import Index
 from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
-from storage.names import (CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS, CHANNEL_DIMS,
-                           CHANNEL_DONE, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
-                           LATER_CELL_VARIABLES, LOSS, PARAMETER_ROLE, POLICY_RESULTS, SIZES, STATES, SYSTEM_MATRICES,
-                           SYSTEM_SCALARS)
+from storage.names import (CELL_AXES, CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS,
+                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
+                           LATER_CELL_VARIABLES, LOSS, OPTIMAL_RATE, PARAMETER_ROLE, POLICY_RESULTS, RATE, RATE_POLICY,
+                           RATE_THETA, SIZES, STATES, SYSTEM_MATRICES, SYSTEM_SCALARS, cell_dim)
 
 __all__ = [
     "SYSTEM_MATRICES",
@@ -199,6 +199,7 @@ def template(
     theta_chunk: int | None = None,
     channel: Mapping[str, Sequence] | None = None,
     attrs: Mapping[str, Any] | None = None,
+    axis: str = "theta",
 ) -> xr.Dataset:
     """The empty dataset of a sweep: every variable of SPEC.md at its fill value.
 
@@ -239,6 +240,11 @@ def template(
     attrs : mapping, optional
         Dataset attributes (the sweep file, resolved settings, version, ...). Values
         must be JSON-compatible.
+    axis : {"theta", "rate"}
+        The cell dim. A sweep by rate (MODEL.md section 11) gives its target rates as
+        ``thetas`` (each in (0, 1]): the dim and coordinate ``rate`` stand where
+        ``theta`` does, ``theta`` is a cell variable (the price that meets the rate),
+        and each law's simulated rate is ``law_rate`` (``rate`` names the dim).
 
     Returns
     -------
@@ -251,6 +257,10 @@ def template(
     thetas = np.asarray(thetas, dtype=float)
     if thetas.ndim != 1 or thetas.size == 0 or np.any(np.diff(thetas) <= 0):
         raise StoreError("thetas: must be a non-empty, strictly increasing sequence")
+    if axis not in CELL_AXES:
+        raise StoreError(f"axis: must be one of {CELL_AXES}, got {axis!r}")
+    if axis == RATE and not np.all((thetas > 0) & (thetas <= 1)):
+        raise StoreError("thetas: the target rates of a sweep by rate must be in (0, 1]")
     if int(n) != n or n < 1:
         raise StoreError(f"n: must be a positive integer, got {n!r}")
     grid = _lengths(grid_points, n, "grid_points")
@@ -259,7 +269,7 @@ def template(
     S, T, P = len(labels), thetas.size, len(policies)
     (theta_chunk,) = _lengths(T if theta_chunk is None else theta_chunk, 1, "theta_chunk")
     theta_chunk = min(theta_chunk, T)
-    cell = ("system", "theta")
+    cell = ("system", axis)
     g = grid_dims(n)
 
     variables: dict[str, tuple] = {}
@@ -276,12 +286,15 @@ def template(
     add(SYSTEM_MATRICES, ("system", "row", "col"), (S, matrix_size, matrix_size))
     add(SYSTEM_SCALARS, ("system",), (S,))
     add(CELL_SCALARS, cell, (S, T))
+    add(OPTIMAL_RATE, cell, (S, T))
+    if axis == RATE:
+        add(RATE_THETA, cell, (S, T))
     add(CELL_FLAGS, cell, (S, T), bool)
-    for axis, name in enumerate(grid_coordinate_names(n)):
-        add({name: f"grid coordinate e_{axis} of the cell's grid (NaN in padding)"},
-            (*cell, g[axis]), (S, T, grid[axis]))
+    for i, name in enumerate(grid_coordinate_names(n)):
+        add({name: f"grid coordinate e_{i} of the cell's grid (NaN in padding)"},
+            (*cell, g[i]), (S, T, grid[i]))
     add(GRID_FUNCTIONS, (*cell, *g), (S, T, *grid))
-    add(POLICY_RESULTS, (*cell, "policy"), (S, T, P))
+    add(_policy_results(axis), (*cell, "policy"), (S, T, P))
     add(CURVES, (*cell, "policy", "k"), (S, T, P, curve_points))
     add(CLOSED_LOOP, (*cell, "policy"), (S, T, P))
     channel_coords = {} if channel is None else _channel_coords(channel)
@@ -298,7 +311,7 @@ def template(
     coords = {
         # object dtype: zarr v3 stores it as its variable-length string type
         "system": np.array(labels, dtype=object),
-        "theta": thetas,
+        axis: thetas,
         "policy": np.array(list(policies), dtype=object),
         "k": np.arange(curve_points),
         "row": np.arange(matrix_size),
@@ -341,6 +354,14 @@ def template(
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))
 
 
+def _policy_results(axis: str) -> dict[str, str]:
+    """``POLICY_RESULTS``, with ``rate`` as ``law_rate`` in a sweep by rate (``RATE_POLICY``)."""
+    if axis != RATE:
+        return POLICY_RESULTS
+    return {next(iter(RATE_POLICY)) if name == RATE else name: description
+            for name, description in POLICY_RESULTS.items()}
+
+
 def _channel_coords(channel: Mapping[str, Sequence]) -> dict[str, np.ndarray]:
     budgets = np.asarray(channel["budgets"], dtype=float)
     slots = np.asarray(channel["slots"])
@@ -358,10 +379,12 @@ def _channel_coords(channel: Mapping[str, Sequence]) -> dict[str, np.ndarray]:
 
 
 def cell_variables(dataset: xr.Dataset) -> list[str]:
-    """Names of the variables a cell writes: those over (system, theta), except done."""
+    """Names of the variables a cell writes: those over (system, theta), except done
+    (over (system, rate) in a sweep by rate)."""
+    cell = ("system", cell_dim(dataset.dims))
     return [
         name for name, variable in dataset.data_vars.items()
-        if variable.dims[:2] == ("system", "theta") and name != "done"
+        if variable.dims[:2] == cell and name != "done"
     ]
 
 
@@ -369,7 +392,7 @@ def system_variables(dataset: xr.Dataset) -> list[str]:
     """Names of the per-system variables (the matrices and ``base``)."""
     return [
         name for name, variable in dataset.data_vars.items()
-        if variable.dims[:1] == ("system",) and "theta" not in variable.dims
+        if variable.dims[:1] == ("system",) and cell_dim(dataset.dims) not in variable.dims
     ]
 
 

@@ -31,6 +31,12 @@ __all__ = [
     "CHANNEL_VARIABLES",
     "VARIABLES",
     "QUERY_NAMES",
+    "RATE",
+    "CELL_AXES",
+    "cell_dim",
+    "OPTIMAL_RATE",
+    "RATE_THETA",
+    "RATE_POLICY",
 ]
 
 PARAMETER_ROLE = "plant parameter"
@@ -66,13 +72,19 @@ CELL_SCALARS = {
     "eta_low": "smallest e'Me on the interpolated VoI = 0 boundary of the send region",
     "eta_high": "largest e'Me on the interpolated VoI = 0 boundary of the send region",
 }
+OPTIMAL_RATE = {
+    "rate_opt": "the optimal law's attempt rate (in a sweep by rate: the target it meets, "
+                "mixing the two laws at a jump of the rate)",
+    "regulation_opt": "the optimal law's regulation cost, J_opt - theta rate_opt",
+}
+"""The optimal law's point of the distortion-transmission frontier (MODEL.md section 11)."""
 CELL_FLAGS = {
     "vi_converged": "value iteration met its tolerance",
     "vi_resolved": "value iteration's automatic grid is as fine as its accuracy rules ask "
                    "(where False, a bound stopped it and J_opt may be off by more than 1e-4)",
     "done": "the cell is finished; trust its values only where this is True",
 }
-LATER_CELL_VARIABLES = frozenset({"vi_resolved"})
+LATER_CELL_VARIABLES = frozenset({"vi_resolved", *OPTIMAL_RATE})
 """Cell variables added after stores were first laid out: a store laid out without one
 takes its cells without it (``Schema.prepare_cell``), so that it still resumes."""
 GRID_FUNCTIONS = {
@@ -147,11 +159,32 @@ SIZES = {
 different sizes share one dataset (``storage.dataset``, "Systems of different sizes")."""
 
 DIMS = ("system", "theta", "policy", "k", "row", "col")
-"""The dims of every dataset, besides the grid dims g0..g{n-1}."""
+"""The dims of every dataset, besides the grid dims g0..g{n-1} (a sweep by rate has
+``rate`` in place of ``theta``)."""
+
+RATE = "rate"
+"""The cell dim of a sweep by rate (MODEL.md section 11), in place of ``theta``."""
+
+CELL_AXES = ("theta", RATE)
+"""The names the second cell dim may have: a sweep is by theta or by rate."""
+
+
+def cell_dim(dims) -> str:
+    """The cell dim among ``dims`` (any container of dim names): ``rate`` or ``theta``."""
+    return RATE if RATE in dims else "theta"
+
+
+RATE_THETA = {
+    "theta": "the price theta(r) at which the optimal law's attempt rate meets the target rate",
+}
+"""A sweep by rate's cell variable: theta, a coordinate in a sweep by theta."""
+
+RATE_POLICY = {"law_rate": POLICY_RESULTS["rate"] + ", at the target rate"}
+"""In a sweep by rate, ``rate`` names the dim: each law's simulated rate is ``law_rate``."""
 
 VARIABLES = frozenset({
-    *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *CELL_FLAGS, *GRID_FUNCTIONS,
-    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, CHANNEL_DONE,
+    *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *OPTIMAL_RATE, *CELL_FLAGS, *GRID_FUNCTIONS,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, CHANNEL_DONE, *RATE_POLICY,
 })
 """Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""
 

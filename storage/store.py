@@ -40,7 +40,7 @@ import xarray as xr
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
 from storage.names import CHANNEL_DONE, CHANNEL_VARIABLES
 from storage.errors import StoreError
-from storage.names import STATES
+from storage.names import STATES, cell_dim
 
 __all__ = ["ResultStore", "StoreError", "CellValues", "Schema", "Block"]
 
@@ -84,23 +84,24 @@ class Schema:
         sizes = {}
         for variable in self.variables.values():
             sizes.update(zip(variable.dims, variable.shape))
-        self.systems, self.thetas = sizes["system"], sizes["theta"]
+        self.axis = cell_dim(sizes)  # theta, or rate in a sweep by rate
+        self.systems, self.thetas = sizes["system"], sizes[self.axis]
         self.theta_chunk = int(theta_chunk)
         self.states = None if states is None else [int(n) for n in states]
         self.cell = [
             name for name, variable in self.variables.items()
-            if variable.dims[:2] == ("system", "theta") and name != "done"
+            if variable.dims[:2] == ("system", self.axis) and name != "done"
         ]
         self.system = [
             name for name, variable in self.variables.items()
-            if variable.dims[:1] == ("system",) and "theta" not in variable.dims
+            if variable.dims[:1] == ("system",) and self.axis not in variable.dims
         ]
         self.channel = [name for name in self.variables if name in CHANNEL_VARIABLES]
 
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
         """The schema of a dataset (only its metadata is read)."""
-        chunks = dataset["done"].encoding.get("chunks") or (1, dataset.sizes["theta"])
+        chunks = dataset["done"].encoding.get("chunks") or (1, dataset.sizes[cell_dim(dataset.dims)])
         states = dataset[STATES].values if STATES in dataset.coords else None
         return cls({
             name: (variable.dims, variable.shape, variable.dtype)
@@ -128,7 +129,7 @@ class Schema:
             raise StoreError(f"{name}: system {system_index} has n = {n}, no axis {dims[0][1:]}")
         own = len(dims) - lacking  # the lacking grid dims are the trailing ones
         if isinstance(value, xr.DataArray):
-            value = value.squeeze([d for d in ("system", "theta") if d in value.dims], drop=True)
+            value = value.squeeze([d for d in ("system", self.axis) if d in value.dims], drop=True)
             value = value.transpose(*[d for d in dims if d in value.dims]).values
         array = np.asarray(value)
         if array.dtype.kind == "c":
@@ -343,7 +344,7 @@ class ResultStore(ABC):
         if name not in schema.cell or dataset.attrs.get("status") == "succeeded":
             return variable.isel(indexers).load()
         # done first, as in open: data of a cell done now was written before
-        done = dataset["done"].isel({d: i for d, i in indexers.items() if d in ("system", "theta")})
+        done = dataset["done"].isel({d: i for d, i in indexers.items() if d in ("system", schema.axis)})
         done = done.load()
         values = variable.isel(indexers).load()
         return values.where(done, False if values.dtype == bool else np.nan)

@@ -56,7 +56,7 @@ import xarray as xr
 import zarr
 import zarr.api.asynchronous
 
-from storage.names import CHANNEL_DONE
+from storage.names import CHANNEL_DONE, cell_dim
 from storage.remote import Remote, is_url, local_path
 from storage.store import STATES, ResultStore, Schema
 
@@ -168,7 +168,7 @@ class ZarrStore(ResultStore):
         coordinates.to_zarr(path, mode="w-", zarr_format=3, consolidated=False)
         layouts = []
         for name, variable in template.data_vars.items():
-            leading = 2 if variable.dims[:2] == ("system", "theta") else 1
+            leading = 2 if variable.dims[:2] == ("system", cell_dim(template.dims)) else 1
             chunks = variable.encoding.get("chunks")  # () for a scalar (channel_done)
             chunks = tuple((1,) * leading + variable.shape[leading:] if chunks is None else chunks)
             chunk_bytes = math.prod(chunks) * variable.dtype.itemsize

@@ -113,7 +113,7 @@ class Settings:
     losses : tuple of float, length S
         Each system's drop probability, in [0, 1).
     thetas : tuple of float, length T
-        Strictly increasing.
+        Strictly increasing: the prices, or in a sweep by rate the target rates.
     sizes : tuple of (int, int, int), length S
         Each system's state, input and output dimensions (n, m, p).
     delay : {"one-step", "none"}
@@ -131,6 +131,9 @@ class Settings:
         Retries of a cell that raises (a run's option, not the file's).
     channel : Channel or None
         The channel the loops share; None when the sweep has none.
+    by_rate : bool
+        A sweep by rate (MODEL.md section 11): ``thetas`` are target attempt rates, and
+        each cell finds its price (``workers.by_rate``).
     """
 
     name: str
@@ -155,6 +158,7 @@ class Settings:
     closed_loop_horizon: int | None
     retries: int = 1
     channel: Channel | None = None
+    by_rate: bool = False
 
     def stored_points(self, system: int) -> int:
         """The points per axis on which system ``system``'s grid functions are stored."""
@@ -170,8 +174,10 @@ class Settings:
                      for axis in range(n))
 
     def problem(self, model: Model, system: int, theta_index: int = 0) -> Problem:
-        """The ``Problem`` of cell (system, theta_index): the system's model and loss."""
-        return Problem(model, self.thetas[theta_index], self.delay, self.losses[system])
+        """The ``Problem`` of cell (system, theta_index): the system's model and loss (in a
+        sweep by rate at theta 1, a placeholder: the cell finds its price)."""
+        theta = 1.0 if self.by_rate else self.thetas[theta_index]
+        return Problem(model, theta, self.delay, self.losses[system])
 
     @property
     def solver_options(self) -> dict:
@@ -220,7 +226,7 @@ class Settings:
             "labels": list(self.labels),
             "parameters": list(self.parameter_names),
             "loss": list(self.losses),
-            "theta": list(self.thetas),
+            "rate" if self.by_rate else "theta": list(self.thetas),
             "n": [n for n, _, _ in self.sizes],
             "m": [m for _, m, _ in self.sizes],
             "p": [p for _, _, p in self.sizes],

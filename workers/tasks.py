@@ -21,17 +21,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS
+from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS, RATE_POLICY
+from workers import by_rate
 from workers.channel import channel_values
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
 from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, curves, task_seed
-from workers.monte_carlo.best import law_at_best
+from workers.monte_carlo.best import RENEWAL_STEPS, law_at_best
 from workers.settings import Settings
 from workers.value_iteration import solve
 
 __all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFailed", "system_task", "cells_task",
-           "cell_values", "channel_task"]
+           "cell_values", "rate_cell_values", "channel_task"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
@@ -56,6 +57,7 @@ class SystemResult:
     curves: Curves | None
     values: dict
     costs: BestCosts | None = None
+    rate_params: dict | None = None  # a sweep by rate: each family's parameter per target
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,8 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
     """Derive the model, compute the search curves of every searched policy and the best
     costs of ``Settings.system_policies``."""
     model = derive(plant)
+    if settings.by_rate:
+        return _rate_system(settings, index, plant, model)
     search = None
     if settings.searched:
         search = curves(
@@ -92,11 +96,39 @@ def system_task(settings: Settings, index: int, plant: Plant) -> SystemResult:
     costs = None
     if settings.system_policies:
         costs = _best_costs(settings, model, search, index, settings.system_policies)
+    return SystemResult(index=index, model=model, curves=search, values=_system_values(settings, plant, model),
+                        costs=costs)
+
+
+def _system_values(settings: Settings, plant: Plant, model: Model) -> dict:
     values = {name: getattr(model, name, None) for name in MATRICES}
     for name in PLANT_MATRICES:
         values[name] = getattr(plant, name)
     values["base"] = model.base_for(settings.delay)
-    return SystemResult(index=index, model=model, curves=search, values=values, costs=costs)
+    return values
+
+
+def _rate_families(settings: Settings) -> tuple:
+    """The curves of a sweep by rate: the searched laws', and quadratic's for greedy (the
+    quadratic law at the target rate)."""
+    wanted = set(settings.searched) | ({"quadratic"} if "greedy" in settings.policies else set())
+    return tuple(policy for policy in ("quadratic", "norm_Ae", "norm_e", "periodic") if policy in wanted)
+
+
+def _rate_system(settings: Settings, index: int, plant: Plant, model: Model) -> SystemResult:
+    """A sweep by rate's system task: curves that span the targets and each law's
+    parameter at every target (``workers.by_rate``); the costs are the cells'."""
+    search = params = None
+    families = _rate_families(settings)
+    if families:
+        problem = settings.problem(model, index)
+        seed = task_seed(settings.seed, _CURVES, index)
+        steps = RENEWAL_STEPS * settings.trials * settings.horizon
+        search = by_rate.rate_curves(problem, settings.thetas, families, parameters=settings.parameters,
+                                     steps=steps, seed=seed)
+        params = by_rate.params_at_rates(problem, search, settings.thetas, steps=steps, seed=seed)
+    return SystemResult(index=index, model=model, curves=search, values=_system_values(settings, plant, model),
+                        rate_params=params)
 
 
 def _best_costs(settings: Settings, model: Model, search, index: int, policies, **cell) -> BestCosts:
@@ -108,7 +140,7 @@ def _best_costs(settings: Settings, model: Model, search, index: int, policies, 
     )
 
 
-def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> dict:
+def cell_values(settings: Settings, system: SystemResult, theta_index: int, solution=None) -> dict:
     """Everything the store holds for one (system, theta) cell.
 
     The cell variables of ``storage.dataset`` without the system and theta dims; the
@@ -123,7 +155,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     """
     model = system.model
     problem = settings.problem(model, system.index, theta_index)
-    solution = _solved(problem, settings)
+    solution = solution or _solved(problem, settings)
     # voi_lossless: the law a scheduler that ignores the loss computes (laws.py); without
     # a loss that is the cell's own solution
     lossless = None
@@ -138,6 +170,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
         "vi_converged": solution.converged, "vi_resolved": solution.resolved,
         "edge_mass": solution.edge_mass,
         "eta_low": solution.eta_low, "eta_high": solution.eta_high,
+        "rate_opt": solution.rate, "regulation_opt": solution.J - solution.theta * solution.rate,
         "h": h, "Eh": Eh, "voi": voi,
         **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
     }
@@ -185,6 +218,84 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int) -> d
     return values
 
 
+def rate_cell_values(settings: Settings, system: SystemResult, rate_index: int,
+                     prices: by_rate.PriceFinder | None = None) -> dict:
+    """Everything the store holds for one (system, rate) cell of a sweep by rate.
+
+    theta is the price at which the optimal law's rate meets the target (mixing the laws
+    at a jump: ``rate_opt`` and ``regulation_opt`` are the mixture's); the other values of
+    the optimal law are its solution's at theta. Each law is evaluated at its parameter
+    at the target (``workers.by_rate``), its rate stored as ``law_rate``; voi_lossless
+    runs the lossless solution at theta / (1 - loss), as in a sweep by theta, at the
+    rate that law gives. ``prices`` carries the warm start from the block's previous cell.
+    """
+    target = float(settings.thetas[rate_index])
+    problem = settings.problem(system.model, system.index)
+    prices = prices or by_rate.PriceFinder(problem, settings.solver_options)
+    try:
+        found = prices.solve(target)
+    except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
+        raise ValueIterationFailed(f"value iteration: {type(error).__name__}: {error}") from error
+    P, K = len(settings.policies), settings.parameters
+    policy_fields = {name: np.full(P, np.nan) for name in POLICY_RESULTS}
+    curve_fields = {name: np.full((P, K), np.nan) for name in CURVES}
+    if found.solutions is None:  # rate 1: every step sends, theta = 0, and so does every law
+        regulation = by_rate.always_send(problem)
+        for name, value in (("cost", regulation), ("cost_std", 0.0), ("cost_se", 0.0), ("rate", 1.0),
+                            ("regulation", regulation)):
+            policy_fields[name][:] = value
+        values = {"theta": 0.0, "J_opt": regulation, "rate_opt": 1.0, "regulation_opt": regulation,
+                  "Psi_opt": system.values["base"] + regulation}
+        return {**values, **_rate_named(policy_fields)}
+    theta = found.theta
+    solution = found.solutions[0]
+    at = problem.at(theta)
+    values = cell_values(dataclasses.replace(settings, thetas=(theta,), by_rate=False, policies=(),
+                                             closed_loop_trials=None), system, 0, solution=solution)
+    for name in POLICY_RESULTS:
+        values.pop(name)  # for no policy: this cell's are below
+    values.update({"theta": theta, "rate_opt": float(found.rates[0]),
+                   "regulation_opt": float(found.regulations[0])})
+    lossless = None
+    if "voi_lossless" in settings.policies:
+        lossless = solution if at.loss == 0 else _solved(at.lossless(), settings)
+    search = None if system.curves is None else by_rate.at_rate(system.curves, system.rate_params, rate_index, theta)
+    # greedy at the target is the quadratic law there: evaluated as quadratic, stored as greedy
+    asked = tuple(dict.fromkeys("quadratic" if policy == "greedy" else policy for policy in settings.policies))
+    costs = best_costs(at, search, policies=asked, trials=settings.trials, horizon=settings.horizon,
+                       seed=task_seed(settings.seed, _COSTS, system.index, rate_index), estimator=settings.estimator,
+                       solutions={0: solution}, lossless_solutions=None if lossless is None else {0: lossless})
+    for p, policy in enumerate(settings.policies):
+        q = costs.index("quadratic" if policy == "greedy" else policy)
+        for name in POLICY_RESULTS:
+            policy_fields[name][p] = getattr(costs, name)[q, 0]
+    if system.curves is not None:
+        for p, policy in enumerate(settings.policies):
+            family = "quadratic" if policy == "greedy" else policy
+            if family in system.curves.families:
+                f = system.curves.index(family)
+                rate, regulation = system.curves.rate[f, 0], system.curves.regulation[f, 0]
+                curve_fields["curve_param"][p] = system.curves.param[f, 0]
+                curve_fields["curve_rate"][p], curve_fields["curve_regulation"][p] = rate, regulation
+                curve_fields["curve_cost"][p] = theta * rate + regulation
+        values.update(curve_fields)
+    values.update(_rate_named(policy_fields))
+    if settings.closed_loop_trials:
+        laws = [law_at_best("quadratic" if policy == "greedy" else policy, search, 0,
+                            lossless if policy == "voi_lossless" else solution) for policy in settings.policies]
+        loops = closed_loops(at, laws, trials=settings.closed_loop_trials, horizon=settings.closed_loop_horizon,
+                             seed=task_seed(settings.seed, _CELL, system.index, rate_index))
+        for name, field in (("cl_psi", "psi"), ("cl_psi_se", "psi_se"), ("cl_lqg", "lqg"), ("cl_rate", "rate")):
+            values[name] = np.array([getattr(loop, field) for loop in loops])
+    return values
+
+
+def _rate_named(policy_fields: dict) -> dict:
+    """The policy results of a sweep by rate: ``rate`` is the dim there, so ``law_rate``."""
+    (law_rate,) = RATE_POLICY
+    return {law_rate if name == "rate" else name: value for name, value in policy_fields.items()}
+
+
 def _solved(problem, settings: Settings):
     """``solve(problem)`` with the sweep's solver settings; a failure is the cell's."""
     try:
@@ -202,9 +313,15 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store=No
     carry no values.
     """
     outcomes = []
+    # a sweep by rate: the block's cells, in increasing rate, each warm-started from the last
+    prices = by_rate.PriceFinder(settings.problem(system.model, system.index), settings.solver_options) \
+        if settings.by_rate else None
     for theta_index in theta_indices:
         started = time.perf_counter()
-        values, error = _attempted(settings, lambda: cell_values(settings, system, theta_index))
+        if prices is not None:
+            values, error = _attempted(settings, lambda: rate_cell_values(settings, system, theta_index, prices))
+        else:
+            values, error = _attempted(settings, lambda: cell_values(settings, system, theta_index))
         outcomes.append(CellOutcome(system.index, theta_index, values=values, error=error,
                                     seconds=time.perf_counter() - started))
     if store is not None:

@@ -25,17 +25,17 @@ from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
 from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
-from storage.names import CHANNEL_DIMS, STATES
+from storage.names import CHANNEL_DIMS, RATE, STATES
 from storage.store import ResultStore
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
 # Dims selected by label (system, policy, channel_policy), by nearest value (theta,
-# budget), by value (slots: the slot count m), or by position.
+# rate in a sweep by rate, budget), by value (slots: the slot count m), or by position.
 _BY_LABEL = ("system", "policy", "channel_policy")
-_NEAREST = ("theta", "budget")
+_NEAREST = ("theta", RATE, "budget")
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
-_COORDS = ("system", "theta", "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
+_COORDS = ("system", "theta", RATE, "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -272,6 +272,7 @@ class DataQuery(BaseModel):
 
     system: list[str] | None = Field(None, description="system labels")
     theta: list[float] | None = Field(None, description="theta values, nearest")
+    rate: list[float] | None = Field(None, description="target rates of a sweep by rate, nearest")
     policy: list[str] | None = Field(None, description="policy names")
     k: list[int] | None = Field(None, description="curve point positions")
     row: list[int] | None = Field(None, description="matrix row positions")

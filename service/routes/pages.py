@@ -50,7 +50,7 @@ from storage import InvalidTransition, ResultStore, SweepRecord
 from storage.errors import PathError, SweepNotFound
 from storage.paths import parse_sweep_id
 from storage.dataset import states
-from storage.names import CHANNEL_DONE
+from storage.names import CHANNEL_DONE, RATE, cell_dim
 from storage.registry import TERMINAL
 from service.sweepfile import SpecError
 
@@ -75,6 +75,7 @@ FIGURE_TITLES = {
     "costs": "Time-domain cost J against θ, with J* from value iteration",
     "tradeoff": "Regulation cost against transmission rate",
     "excess": "Each law's excess over J*, (J − J*) / J*",
+    "frontier": "Regulation against attempt rate: the optimal law's frontier and each law's points",
     "parameter": "J* and each law's excess against a plant parameter",
     "heatmap": "J* and a law's excess over two plant parameters",
     "channel": "Each scheduler's total regulation against slots, with the bound; the budget curve",
@@ -266,7 +267,7 @@ def static(name: str) -> Response:
 
 def _system_count(record: SweepRecord) -> int | None:
     """The systems a sweep runs (templates expanded): its cells over its theta values."""
-    theta = record.sweep.get("theta")
+    theta = record.sweep.get("theta") or record.sweep.get("rate")  # a sweep by rate's cells are over its rates
     count = len(theta) if isinstance(theta, list) else theta.get("num") if isinstance(theta, dict) else None
     return record.progress.total // count if count else None
 
@@ -356,6 +357,8 @@ class _Row:
     costs: list[tuple[float, float]]
     best: int | None
     """Position of the lowest cost among ``costs``, None when none is finite."""
+    rate: float | None = None
+    """The target rate of a sweep by rate (``theta`` is then the price that meets it)."""
 
 
 @dataclass(frozen=True)
@@ -372,6 +375,8 @@ class _Summary:
     loss_decimals: int = 0
     mixed: bool = False
     """Whether the systems differ in n: then the table shows each system's."""
+    by_rate: bool = False
+    """A sweep by rate: the table shows each row's target rate beside its price."""
 
 
 def _significant_decimals(values: np.ndarray, digits: int) -> int:
@@ -404,9 +409,11 @@ def _exact_decimals(values: np.ndarray) -> int:
 def _summary(store: ResultStore) -> _Summary:
     """J* and each policy's cost +- se per cell, as the CLI's ``summary_table``."""
     lazy = store.lazy()
-    systems, thetas = lazy.sizes["system"], lazy.sizes["theta"]
+    axis = cell_dim(lazy.dims)  # a sweep by rate: its rows are (system, rate), theta a variable
+    systems, thetas = lazy.sizes["system"], lazy.sizes[axis]
     shown = {"system": slice(0, max(1, math.ceil(MAX_TABLE_ROWS / max(thetas, 1))))}
     J_opt = store.read("J_opt", shown)
+    prices = store.read("theta", shown).values if axis == RATE else None
     cost = store.read("cost", shown).values
     cost_se = store.read("cost_se", shown).values
     done = store.read("done", shown).values
@@ -415,20 +422,22 @@ def _summary(store: ResultStore) -> _Summary:
     n = states(lazy)
     rows = []
     for s, label in enumerate(J_opt["system"].values):
-        for t, theta in enumerate(J_opt["theta"].values):
+        for t, value in enumerate(J_opt[axis].values):
             costs = [(float(c), float(e)) for c, e in zip(cost[s, t], cost_se[s, t])]
             finite = [(c, p) for p, (c, _) in enumerate(costs) if math.isfinite(c)]
-            rows.append(_Row(system=str(label), loss=float(losses[s]), n=int(n[s]), theta=float(theta),
+            theta, rate = (float(value), None) if prices is None else (float(prices[s, t]), float(value))
+            rows.append(_Row(system=str(label), loss=float(losses[s]), n=int(n[s]), theta=theta,
                              done=bool(done[s, t]), J_opt=float(J_opt.values[s, t]), costs=costs,
-                             best=min(finite)[1] if finite else None))
+                             best=min(finite)[1] if finite else None, rate=rate))
     return _Summary(policies=[str(p) for p in lazy["policy"].values],
                     rows=rows[:MAX_TABLE_ROWS], cells=systems * thetas,
-                    theta_decimals=_exact_decimals(np.asarray(J_opt["theta"].values, dtype=float)),
+                    theta_decimals=_exact_decimals(np.asarray(J_opt[axis].values, dtype=float)) if prices is None
+                    else _significant_decimals(np.asarray(prices, dtype=float), 5),
                     J_decimals=_significant_decimals(np.asarray(J_opt.values, dtype=float), 4),
                     cost_decimals=[_se_decimals(cost[..., p], cost_se[..., p])
                                    for p in range(cost.shape[-1])],
                     lossy=bool(np.any(losses > 0)), loss_decimals=_exact_decimals(losses),
-                    mixed=bool(np.unique(n).size > 1))
+                    mixed=bool(np.unique(n).size > 1), by_rate=prices is not None)
 
 
 @dataclass(frozen=True)

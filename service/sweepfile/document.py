@@ -113,7 +113,7 @@ def _is_tag(loc: tuple[str | int, ...], index: int) -> bool:
     item = loc[index]
     if index > 0 and item in _THETA_TAGS and isinstance(loc[index - 1], str):
         # theta's own tag, or a parameter's (systems[i].parameters.<name>.<tag>)
-        if loc[index - 1] == "theta" or (index > 1 and loc[index - 2] == "parameters"):
+        if loc[index - 1] in ("theta", "rate") or (index > 1 and loc[index - 2] == "parameters"):
             return True
     return (item in _SYSTEM_TAGS and index > 1 and isinstance(loc[index - 1], int)
             and loc[index - 2] == "systems")
@@ -299,6 +299,56 @@ Theta = Annotated[
     Union[Annotated[ThetaRange, Tag("range")], Annotated[ThetaList, Tag("list")]],
     Discriminator(_theta_kind),
 ]
+
+
+
+def _at_most_one(value: float) -> float:
+    if not value <= 1:
+        raise ValueError(f"must be <= 1 (attempts a step), got {value!r}")
+    return value
+
+
+class RateRange(ThetaRange):
+    """Target rates from ``start`` to ``stop`` as a theta range gives prices; each in (0, 1]."""
+
+    _rate = field_validator("start", "stop")(_at_most_one)
+
+
+def _rate_list(values: list[float]) -> list[float]:
+    faults = []
+    for index, value in enumerate(values):
+        if not (math.isfinite(value) and 0 < value <= 1):
+            faults.append(Fault(f"[{index}]", f"must be in (0, 1] (attempts a step), got {value!r}"))
+        elif index > 0 and math.isfinite(values[index - 1]) and value <= values[index - 1]:
+            faults.append(Fault(f"[{index}]", f"must be greater than rate[{index - 1}] "
+                                     "(values must be strictly increasing)"))
+    if faults:
+        raise _Faults(faults)
+    return values
+
+
+Rate = Annotated[
+    Union[Annotated[RateRange, Tag("range")], Annotated[Annotated[
+        list[StrictFloat],
+        BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
+        Field(min_length=1),
+        AfterValidator(_rate_list),
+    ], Tag("list")]],
+    Discriminator(_theta_kind),
+]
+"""A sweep by rate's target rates (MODEL.md section 11): a list or a range like theta's."""
+
+
+def _axis_faults(data: Any) -> list[Fault]:
+    """Exactly one of ``theta`` and ``rate``: a fault at the field otherwise."""
+    if not isinstance(data, Mapping):
+        return []
+    given = [name for name in ("theta", "rate") if data.get(name) is not None]
+    if not given:
+        return [Fault("theta", "required: give theta (prices) or rate (target attempt rates)")]
+    if len(given) == 2:
+        return [Fault("rate", "give theta or rate, not both")]
+    return []
 
 
 # --- templates: systems over named plant parameters -------------------------------------
@@ -899,7 +949,9 @@ class SweepSpec(_Section):
     # what they are: an example file says it in itself, since JSON has no comments
     description: str | None = Field(default=None, max_length=4000)
     entries: list[SystemEntry] = Field(alias="systems", min_length=1)
-    theta: Theta
+    # exactly one of the two (``_axis_faults``); the one not given is left out of the document
+    theta: Theta | None = Field(default=None, exclude_if=lambda theta: theta is None)
+    rate: Rate | None = Field(default=None, exclude_if=lambda rate: rate is None)
     delay: Literal[DELAYS] = "one-step"
     value_iteration: ValueIterationSpec = Field(default_factory=ValueIterationSpec)
     monte_carlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)
@@ -920,6 +972,7 @@ class SweepSpec(_Section):
             spec, faults = handler(data), []
         except ValidationError as error:
             spec, faults = None, _faults_from(error)
+        faults.extend(_axis_faults(data))
         raw_systems = data.get("systems") if isinstance(data, Mapping) else None
         systems = []
         if isinstance(raw_systems, list):
@@ -968,11 +1021,18 @@ class SweepSpec(_Section):
         return [system.label for system in self.systems]
 
     @property
+    def axis(self) -> str:
+        """The cell dim: "theta", or "rate" in a sweep by rate."""
+        return "theta" if self.rate is None else "rate"
+
+    @property
     def thetas(self) -> np.ndarray:
-        """The theta values, shape (num,), strictly increasing."""
-        if isinstance(self.theta, ThetaRange):
-            return self.theta.values()
-        return np.asarray(self.theta, dtype=float)
+        """The values along the cell dim, shape (num,), strictly increasing: the theta
+        values, or in a sweep by rate the target rates."""
+        values = self.theta if self.rate is None else self.rate
+        if isinstance(values, ThetaRange):
+            return values.values()
+        return np.asarray(values, dtype=float)
 
     @property
     def sizes(self) -> list[tuple[int, int, int]]:
@@ -1021,6 +1081,7 @@ class SweepSpec(_Section):
             closed_loop_trials=None if cl is None else cl.trials,
             closed_loop_horizon=None if cl is None else cl.horizon,
             retries=retries, channel=None if self.channel is None else self.channel.resolved(mc.seed),
+            by_rate=self.rate is not None,
         )
 
     def resolved(self) -> dict[str, Any]:
