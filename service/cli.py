@@ -193,7 +193,8 @@ def command_run(args) -> None:
           f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of compute; "
           f"store {store.path}; plots {out}/{name}-{{{','.join(kinds)}}}.png")
     for error in outcome.errors[:10]:
-        where = f"system {error['system']}, theta {error['theta']:.4g}: " if "system" in error else ""
+        axis = "rate" if "rate" in error else "theta"
+        where = f"system {error['system']}, {axis} {error[axis]:.4g}: " if "system" in error else ""
         print(printable(f"  failed: {where}{error['error']}"))
     if outcome.status != "succeeded":
         raise UserError(f"sweep {outcome.status}: {outcome.reason or f'{outcome.failed} cells failed'}")
@@ -203,21 +204,28 @@ def summary_table(dataset) -> str:
     """Per system and theta: J*, and each policy's cost with its standard error."""
     import numpy as np
 
+    from storage.names import RATE
+
     policies = [str(p) for p in dataset.policy.values]
     labels = [printable(label) for label in dataset.system.values]
     width = max([12, *map(len, labels)])  # pole[a=1.3,w=0.001]
     # a lossy sweep says each system's loss (a store laid out before the loss has none)
     losses = dataset["loss"].values if "loss" in dataset.coords else np.zeros(len(labels))
     lossy = bool(np.any(losses > 0))
-    lines = [f"{'system':<{width}} " + (f"{'loss':>6} " if lossy else "") + f"{'theta':>7} {'J*':>9} "
+    # a sweep by rate: a row per target rate, with the price that meets it (a variable)
+    by_rate = RATE in dataset.dims
+    lines = [f"{'system':<{width}} " + (f"{'loss':>6} " if lossy else "")
+             + (f"{'rate':>7} {'theta':>9} " if by_rate else f"{'theta':>7} ") + f"{'J*':>9} "
              + " ".join(f"{p:>16}" for p in policies)]
     J = dataset.J_opt.values
     cost, se = dataset.cost.values, dataset.cost_se.values
+    prices = dataset.theta.values if by_rate else None
     for s, label in enumerate(labels):
-        for t, theta in enumerate(dataset.theta.values):
+        for t, value in enumerate(dataset[RATE if by_rate else "theta"].values):
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
             loss = f"{losses[s]:>6.3g} " if lossy else ""
-            lines.append(f"{label:<{width}} {loss}{theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+            where = f"{value:>7.4g} {prices[s, t]:>9.5g} " if by_rate else f"{value:>7.3f} "
+            lines.append(f"{label:<{width}} {loss}{where}{J[s, t]:>9.5f} {cells}")
     return "\n".join(lines)
 
 
