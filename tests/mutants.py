@@ -445,6 +445,27 @@ MUTANTS = (
           "embedded[(*(padding_index(size) for size in shape[own:]), Ellipsis)] = array"),),
         ("tests/test_mixed.py::test_each_system_stores_what_a_sweep_of_its_plant_alone_stores_bit_for_bit",),
     ),
+    # workers/by_rate.py
+    Mutant(
+        "rate_price_from_a_theta_grid",
+        "a sweep by rate's price read off a grid of thetas (log-log interpolation) instead of root finding on fresh solves",
+        (("workers/by_rate.py",
+          "        found = self.solver.solve(rate)\n",
+          "        grid = np.geomspace(1e-2, 1e4, 25)\n"
+          "        on_grid = np.array([self.solver.total_rate(t) for t in grid])\n"
+          "        x = float(np.exp(np.interp(math.log(rate), np.log(on_grid[::-1]), np.log(grid[::-1]))))\n"
+          "        found = dataclasses.replace(self.solver.solve(rate), theta=x, solutions=self.solver.solutions(x),\n"
+          "                                    weight=1.0, jump=0.0)\n"),),
+        ("tests/test_by_rate.py::test_the_price_meets_each_target_rate_on_a_fresh_solve",),
+    ),
+    Mutant(
+        "rate_law_refined_on_the_wrong_side",
+        "a law's parameter at a target rate refined between curve points whose rates are all below the target",
+        (("workers/by_rate.py",
+          "lo, hi = param[max(k - 1, 0)], param[min(k + 2, param.size - 1)]",
+          "lo, hi = param[min(k + 1, param.size - 1)], param[min(k + 3, param.size - 1)]"),),
+        ("tests/test_by_rate.py::test_in_1d_quadratic_and_norm_e_are_the_optimal_law_at_the_same_rate",),
+    ),
     # workers/channel.py
     Mutant(
         "channel_price_interpolated_from_a_theta_grid",

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from workers.channel import BudgetSolution, BudgetSolver, always_send_regulation
+from workers.channel import RATE_TOL, BudgetSolution, BudgetSolver, always_send_regulation
 from workers.monte_carlo import Curves, curves, seeds
 from workers.monte_carlo.laws import FAMILIES
 from workers.problem import Problem
@@ -42,8 +42,14 @@ from workers.problem import Problem
 __all__ = ["PriceFinder", "rate_curves", "params_at_rates", "at_rate", "always_send", "PILOT_EXCURSIONS",
            "MIN_EXCURSIONS", "REFINE_POINTS"]
 
-PILOT_EXCURSIONS = 8192
-"""Excursions of the pilot that finds the thresholds spanning the targets."""
+PILOT_EXCURSIONS = 1024
+"""Excursions of the pilot that finds the thresholds spanning the targets (its rates are
+read with a margin of ``_MARGIN``, so a few percent of error is harmless)."""
+
+PILOT_POINTS = 61
+"""Thresholds of the pilot over its span (six a decade of a quadratic threshold)."""
+
+_PILOT_CHUNK = 8
 
 MIN_EXCURSIONS = 4096
 """Excursions of a curve at least; else as many cycles as ``steps`` holds at its lowest rate."""
@@ -52,6 +58,7 @@ REFINE_POINTS = 17
 """Thresholds of a refinement curve, between the two curve points that bracket a target."""
 
 _MARGIN = 1.5  # the curves span the targets' rates times/divided by this
+_OVERSHOOT = 1.25  # the secant's step, stretched so that it passes the root
 _FALLBACK_ELASTICITY = -0.4  # d log rate / d log theta, guessed before two targets are met
 
 
@@ -70,6 +77,7 @@ class PriceFinder:
         self.problem = problem
         self.solver = BudgetSolver([problem], solver_options)
         self.met: list[tuple[float, float]] = []  # (rate, theta) of the targets met so far
+        self.bracket: tuple[float, float] | None = None  # the last target's (theta_low, theta_high)
 
     @property
     def solves(self) -> int:
@@ -87,17 +95,36 @@ class PriceFinder:
             elasticity = min(-0.05, math.log(r1 / r0) / math.log(t1 / t0))
         return t0 * math.exp(math.log(rate / r0) / elasticity)
 
+    def _past(self, rate: float, guess: float, missed: float) -> float | None:
+        """A price a little past theta(rate) from ``guess`` (whose rate is ``missed``): the
+        secant in log rate against log theta through the guess and the nearest target met,
+        its step stretched by ``_OVERSHOOT`` so that the two prices bracket the root."""
+        (r0, t0) = min(self.met, key=lambda point: abs(math.log(point[0] / rate)))
+        if missed <= 0 or r0 == missed or t0 == guess:
+            return None
+        elasticity = math.log(missed / r0) / math.log(guess / t0)
+        if not elasticity < 0:
+            return None
+        return guess * math.exp(_OVERSHOOT * math.log(rate / missed) / elasticity)
+
     def solve(self, rate: float) -> BudgetSolution:
         """The price that meets ``rate`` (``BudgetSolution`` of one loop: ``theta``,
         ``rates[0]`` the (mixed) rate, ``regulations[0]``, ``J[0]``, ``solutions[0]`` the
         solution at ``theta``; at rate 1, theta = 0 and no solution)."""
         guess = None if rate >= 1 else self._guess(rate)
         if guess is not None:
-            self.solver.solutions(guess)  # one solve near the root: the bracket is narrow
+            # one solve near the root, then one past it by the secant (log-log) through the
+            # guess and the nearest target met: the bracket the root finding starts from is
+            # then a fraction of the step, and its false position ends in a solve or two
+            missed = self.solver.total_rate(guess)
+            if abs(missed - rate) > RATE_TOL:
+                second = self._past(rate, guess, missed)
+                if second is not None:
+                    self.solver.solutions(second)
         found = self.solver.solve(rate)
         if found.solutions is not None:
             self.met.append((rate, found.theta))
-            low, high = self.solver.price(rate)  # cached: no new solve
+            low, high = self.bracket = self.solver.price(rate)  # cached: no new solve
             # keep the solves at the bracket's ends only, to start the next target from
             self.solver._solved = {theta: self.solver._solved[theta] for theta in {low, high}}
         return found
@@ -110,13 +137,20 @@ def _pilot_range(problem: Problem, family: str, rates: np.ndarray, seed) -> tupl
                                                      @ problem.model.plant.A.T)), 0.0)),
              "norm_e": math.sqrt(max(float(np.trace(problem.model.Xi)), 0.0))}[family] or 1.0
     span = (1e-4, 1e6) if family == "quadratic" else (1e-2, 1e3)
-    grid = scale * np.geomspace(*span, 241)
+    grid = scale * np.geomspace(*span, PILOT_POINTS)
     # excursions longer than a few times the longest cycle asked for say nothing here
     longest = min(10_000, int(math.ceil(8 * _MARGIN / float(rates.min()))))
-    pilot = curves(problem, [1.0], (family,), grids={family: grid}, excursions=PILOT_EXCURSIONS,
-                   max_steps=longest, seed=seed)
-    rate = pilot.rate[0, 0]
     high_rate, low_rate = min(1.0, float(rates.max()) * _MARGIN), float(rates.min()) / _MARGIN
+    # in increasing thresholds, a chunk at a time, until one rate is below the lowest target's:
+    # the thresholds past it (the costliest, whose excursions run to the cap) are not simulated
+    rate = np.full(grid.size, np.nan)
+    for start in range(0, grid.size, _PILOT_CHUNK):
+        chunk = slice(start, start + _PILOT_CHUNK)
+        pilot = curves(problem, [1.0], (family,), grids={family: grid[chunk]}, excursions=PILOT_EXCURSIONS,
+                       max_steps=longest, seed=seeds.child(seed, start))
+        rate[chunk] = pilot.rate[0, 0]
+        if np.any(rate[chunk] <= low_rate):
+            break
     above = np.flatnonzero(rate >= high_rate)
     below = np.flatnonzero(rate <= low_rate)
     lo = grid[above[-1]] if above.size else grid[0]
@@ -164,6 +198,12 @@ def _read(param: np.ndarray, rate: np.ndarray, target: float) -> tuple[float, in
     return float(math.exp((1 - w) * math.log(param[upper]) + w * math.log(param[lower]))), upper
 
 
+def _period(rate: float) -> float:
+    """The period N >= 1 whose rate 1/N is nearest ``rate`` (of floor and ceil of 1/rate)."""
+    below = max(1, math.floor(1 / rate))
+    return float(min((below, below + 1), key=lambda period: abs(1 / period - rate)))
+
+
 def params_at_rates(problem: Problem, search: Curves, rates, *, steps: float, seed) -> dict:
     """Each family's parameter at each target rate: {family: array (T,)} (see the module
     docstring); ``search`` from ``rate_curves``; each refinement on about ``steps`` steps."""
@@ -171,9 +211,8 @@ def params_at_rates(problem: Problem, search: Curves, rates, *, steps: float, se
     found = {}
     for f, family in enumerate(search.families):
         param, rate = search.param[f, 0], search.rate[f, 0]
-        if family not in FAMILIES:  # periodic: the period whose rate 1/N is nearest
-            periods = param[np.isfinite(param)]
-            found[family] = np.array([periods[np.argmin(np.abs(rate[np.isfinite(param)] - r))] for r in rates])
+        if family not in FAMILIES:  # periodic: the period N whose rate 1/N is nearest, on its curve or not
+            found[family] = np.array([_period(r) for r in rates])
             continue
         usable = np.isfinite(param) & np.isfinite(rate) & (rate > 0)
         param, rate = param[usable], rate[usable]
