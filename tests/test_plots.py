@@ -316,8 +316,8 @@ def boundary_of(axes) -> ContourSet | None:
 
 # --- every kind ------------------------------------------------------------------
 
-def test_kinds_are_the_papers_four_figures_and_excess_then_the_parametric_two_and_the_channel():
-    assert SWEEP_KINDS == ("value", "thresholds", "costs", "tradeoff", "excess")
+def test_kinds_are_the_papers_four_figures_excess_and_frontier_then_the_parametric_two_and_the_channel():
+    assert SWEEP_KINDS == ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
     assert PARAMETER_KINDS == ("parameter", "heatmap")  # tests/test_parametric.py
     assert CHANNEL_KINDS == ("channel",)  # tests/test_channel_sweep.py
     assert KINDS == SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
@@ -584,6 +584,38 @@ def test_tradeoff_draws_the_search_curves_and_best_points(paper):
     assert any(x.size == best.size and np.allclose(x, best) for x in drawn)
 
 
+# --- frontier --------------------------------------------------------------------
+
+def test_frontier_draws_the_optimal_law_as_a_line_and_each_law_as_points_with_error_bars(paper):
+    axes = figure(paper, "frontier").axes[0]
+    rate, regulation = paper["rate_opt"].values[0], paper["regulation_opt"].values[0]
+    order = np.argsort(rate)
+    lines = [(np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)) for line in axes.get_lines()]
+    assert any(x.size == rate.size and np.allclose(x, rate[order]) and np.allclose(y, regulation[order])
+               for x, y in lines)
+    policies = list(paper["policy"].values)
+    bars = [c for c in axes.containers if isinstance(c, ErrorbarContainer)]
+    assert len(bars) == len(policies)
+    for p, container in enumerate(bars):
+        x, y = (np.asarray(v, float) for v in container.lines[0].get_data())
+        np.testing.assert_allclose(x, paper["rate"].values[0, :, p])
+        np.testing.assert_allclose(y, paper["regulation"].values[0, :, p])
+        assert container.has_yerr
+
+
+@pytest.mark.parametrize("spread, scale", [(1.5, "linear"), (40.0, "log")])
+def test_frontier_axes_are_logarithmic_where_the_values_span_more_than_a_decade(paper, spread, scale):
+    changed = paper.copy(deep=True)
+    T = changed.sizes["theta"]
+    rates = np.geomspace(0.1 / spread, 0.1, T)
+    changed["rate_opt"] = (("system", "theta"), np.tile(rates, (changed.sizes["system"], 1)))
+    changed["rate"] = changed["rate"] * 0 + xr.DataArray(rates, dims="theta")
+    changed["regulation"] = changed["regulation"] * 0 + xr.DataArray(1 / rates, dims="theta")
+    changed["regulation_opt"] = (("system", "theta"), np.tile(1 / rates, (changed.sizes["system"], 1)))
+    axes = figure(changed, "frontier").axes[0]
+    assert axes.get_xscale() == scale and axes.get_yscale() == scale
+
+
 # --- excess ----------------------------------------------------------------------
 
 def relative_excess(dataset) -> tuple[xr.DataArray, xr.DataArray]:
@@ -712,7 +744,7 @@ def test_excess_of_a_running_sweep_shows_only_finished_cells(partial):
 # --- refusals --------------------------------------------------------------------
 
 def test_unknown_kind_is_refused_naming_kind_and_the_kinds(paper):
-    allowed = r"^kind: .*value, thresholds, costs, tradeoff, excess, parameter, heatmap.*'contour'"
+    allowed = r"^kind: .*value, thresholds, costs, tradeoff, excess, frontier, parameter, heatmap.*'contour'"
     with pytest.raises(ValueError, match=allowed) as error:
         figure(paper, "contour")
     assert isinstance(error.value, SelectionError) and error.value.field == "kind"
