@@ -573,8 +573,9 @@ class Sweep:
         variable : str
             E.g. ``"J_opt"``, ``"cost"``, ``"h"``.
         **labels
-            ``system`` and ``policy`` by label, ``theta`` by nearest value, the other
-            dims (``k``, ``row``, ``col``, ``g0``..) by position; a list selects several.
+            ``system`` and ``policy`` by label, ``theta`` (``rate`` in a sweep by rate)
+            by nearest value, the other dims (``k``, ``row``, ``col``, ``g0``..) by
+            position; a list selects several.
             A plant parameter of the sweep's templates (``a=1.3``) selects the systems
             whose value is nearest, as theta does.
 
@@ -617,7 +618,7 @@ class Sweep:
 
         Parameters
         ----------
-        kind : {"value", "thresholds", "costs", "tradeoff", "excess"}
+        kind : {"value", "thresholds", "costs", "tradeoff", "excess", "frontier"}
         path : str or os.PathLike
             Where to write it.
         **selection
