@@ -635,8 +635,8 @@ MUTANTS = (
         "cell_problem_without_the_loss",
         "a sweep's cells solve the lossless problem whatever their system's loss",
         (("workers/settings.py",
-          "return Problem(model, self.thetas[theta_index], self.delay, self.losses[system])",
-          "return Problem(model, self.thetas[theta_index], self.delay)"),),
+          "return Problem(model, theta, self.delay, self.losses[system])",
+          "return Problem(model, theta, self.delay)"),),
         ("tests/test_lossy_sweep.py::test_each_cell_solves_its_systems_loss",),
     ),
     # workers/tasks.py
