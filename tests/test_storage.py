@@ -644,11 +644,22 @@ def test_template_has_the_dims_of_the_spec():
     assert list(dataset["system"].values) == LABELS
     expected = {"A", "B", "C", "W", "V", "Q", "R", "S", "L", "Sigma", "M", "P_prior", "P_post",
                 "K", "Xi", "base", "J_opt", "J_low", "J_high", "Psi_opt", "vi_iterations",
-                "vi_converged", "vi_resolved", "edge_mass", "eta_low", "eta_high", "grid_e0", "grid_e1",
+                "vi_converged", "vi_resolved", "edge_mass", "eta_low", "eta_high", "rate_opt", "regulation_opt",
+                "grid_e0", "grid_e1",
                 "grid_e2", "h", "Eh", "voi", "cost", "cost_std", "cost_se", "rate",
                 "regulation", "param", "curve_param", "curve_cost", "curve_rate",
                 "curve_regulation", "cl_psi", "cl_psi_se", "cl_lqg", "cl_rate", "done"}
     assert set(dataset.data_vars) == expected
+
+
+def test_a_template_by_rate_has_rate_for_theta_and_theta_a_cell_variable():
+    dataset = make_template(n=1, grid_points=[5], matrix_size=1, thetas=[0.05, 0.2], axis="rate")
+    assert "theta" not in dataset.dims and "theta" not in dataset.coords
+    assert dataset["J_opt"].dims == ("system", "rate") and dataset["theta"].dims == ("system", "rate")
+    assert dataset["law_rate"].dims == ("system", "rate", "policy")
+    np.testing.assert_array_equal(dataset["rate"].values, [0.05, 0.2])
+    with pytest.raises(StoreError, match="in \\(0, 1\\]"):
+        make_template(n=1, grid_points=[5], matrix_size=1, thetas=[0.5, 1.5], axis="rate")
 
 
 def test_unpadded_gives_one_system_in_its_own_shape():
