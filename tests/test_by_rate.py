@@ -296,3 +296,12 @@ def test_solve_prints_each_targets_price_and_the_rate_met(tmp_path):
     for record in records:
         assert abs(record["rate"] - record["target_rate"]) <= RATE_TOL
         assert_price_meets(problem, record["theta"], record["target_rate"])
+
+
+def test_the_frontier_example_sweeps_two_plants_by_rate_with_and_without_loss():
+    document = json.loads((Path(__file__).resolve().parents[1] / "examples" / "frontier.json").read_text())
+    spec = load_spec(document)
+    assert spec.axis == "rate" and spec.settings().by_rate
+    assert spec.thetas[0] == pytest.approx(0.02) and spec.thetas[-1] == pytest.approx(0.5)
+    assert sorted(spec.settings().losses) == [0.0, 0.0, 0.2, 0.2]
+    assert {n for n, _, _ in spec.sizes} == {1, 2}
