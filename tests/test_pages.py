@@ -30,7 +30,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "s3cret-token"
 BODY_LIMIT = 8192
-KINDS = ("value", "thresholds", "costs", "tradeoff", "excess")
+KINDS = ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
 
 
 def tiny_sweep(name: str = "page", systems: int = 2, thetas=(0.5, 2.0)) -> dict:
