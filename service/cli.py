@@ -88,24 +88,45 @@ def command_solve(args) -> None:
     """Solve the value iteration of every (system, theta) cell and print a table."""
     from tqdm import tqdm
 
+    from workers.by_rate import PriceFinder
     from workers.model import derive
     from workers.value_iteration import solve
 
     spec = _load(args.spec)
     settings = spec.settings()
-    rows = []
+    rows, rates = [], []
     with tqdm(total=len(settings.labels) * len(settings.thetas), desc="solve", unit="cell",
               disable=args.quiet, file=sys.stderr) as bar:
         for index, system in enumerate(spec.systems):
             model = derive(system.plant)
+            # a sweep by rate: each target's price, warm-started from the last (workers.by_rate)
+            prices = PriceFinder(settings.problem(model, index), settings.solver_options) if settings.by_rate else None
             for theta_index in range(len(settings.thetas)):
                 started = time.perf_counter()
                 problem = settings.problem(model, index, theta_index)
-                solution = solve(problem, **settings.solver_options)
+                if prices is None:
+                    solution = solve(problem, **settings.solver_options)
+                else:
+                    found = prices.solve(float(settings.thetas[theta_index]))
+                    bar.update()
+                    if found.solutions is None:  # rate 1: theta = 0, every step sends
+                        continue
+                    solution = found.solutions[0]
+                    rates.append((float(settings.thetas[theta_index]), float(found.rates[0])))
                 rows.append((printable(system.label), problem.loss, solution, time.perf_counter() - started))
-                bar.update()
+                bar.update(prices is None)
     if args.json:
-        print(json.dumps([_solution_record(*row) for row in rows], indent=1))
+        records = [_solution_record(*row) for row in rows]
+        for record, (target, rate) in zip(records, rates):
+            record.update(target_rate=target, rate=rate)
+        print(json.dumps(records, indent=1))
+        return
+    if rates:
+        print(f"{'system':<12} {'loss':>6} {'rate':>8} {'theta':>10} {'rate met':>12} {'J*':>10} {'eta_low':>9} "
+              f"{'eta_high':>9} {'time s':>7}")
+        for (label, loss, solution, seconds), (target, rate) in zip(rows, rates):
+            print(f"{label:<12} {loss:>6.3g} {target:>8.4g} {solution.theta:>10.5g} {rate:>12.9f} "
+                  f"{solution.J:>10.6f} {solution.eta_low:>9.4f} {solution.eta_high:>9.4f} {seconds:>7.3f}")
         return
     grids = ["x".join(str(k) for k in solution.points_per_dim) for _, _, solution, _ in rows]
     # as wide as the widest grid: four axes of 101 points take 15 characters
@@ -294,7 +315,8 @@ def command_run(args) -> None:
           f"{outcome.seconds:.1f} s wall, {outcome.compute_seconds:.1f} s of compute; "
           f"store {store.path}; plots {out}/{name}-{{{','.join(kinds)}}}.png")
     for error in outcome.errors[:10]:
-        where = f"system {error['system']}, theta {error['theta']:.4g}: " if "system" in error else ""
+        axis = "rate" if "rate" in error else "theta"
+        where = f"system {error['system']}, {axis} {error[axis]:.4g}: " if "system" in error else ""
         print(printable(f"  failed: {where}{error['error']}"))
     if outcome.status != "succeeded":
         raise UserError(f"sweep {outcome.status}: {outcome.reason or f'{outcome.failed} cells failed'}")
@@ -304,21 +326,28 @@ def summary_table(dataset) -> str:
     """Per system and theta: J*, and each policy's cost with its standard error."""
     import numpy as np
 
+    from storage.names import RATE
+
     policies = [str(p) for p in dataset.policy.values]
     labels = [printable(label) for label in dataset.system.values]
     width = max([12, *map(len, labels)])  # pole[a=1.3,w=0.001]
     # a lossy sweep says each system's loss (a store laid out before the loss has none)
     losses = dataset["loss"].values if "loss" in dataset.coords else np.zeros(len(labels))
     lossy = bool(np.any(losses > 0))
-    lines = [f"{'system':<{width}} " + (f"{'loss':>6} " if lossy else "") + f"{'theta':>7} {'J*':>9} "
+    # a sweep by rate: a row per target rate, with the price that meets it (a variable)
+    by_rate = RATE in dataset.dims
+    lines = [f"{'system':<{width}} " + (f"{'loss':>6} " if lossy else "")
+             + (f"{'rate':>7} {'theta':>9} " if by_rate else f"{'theta':>7} ") + f"{'J*':>9} "
              + " ".join(f"{p:>16}" for p in policies)]
     J = dataset.J_opt.values
     cost, se = dataset.cost.values, dataset.cost_se.values
+    prices = dataset.theta.values if by_rate else None
     for s, label in enumerate(labels):
-        for t, theta in enumerate(dataset.theta.values):
+        for t, value in enumerate(dataset[RATE if by_rate else "theta"].values):
             cells = " ".join(f"{cost[s, t, p]:>9.5f}+-{se[s, t, p]:<6.1e}" for p in range(len(policies)))
             loss = f"{losses[s]:>6.3g} " if lossy else ""
-            lines.append(f"{label:<{width}} {loss}{theta:>7.3f} {J[s, t]:>9.5f} {cells}")
+            where = f"{value:>7.4g} {prices[s, t]:>9.5g} " if by_rate else f"{value:>7.3f} "
+            lines.append(f"{label:<{width}} {loss}{where}{J[s, t]:>9.5f} {cells}")
     return "\n".join(lines)
 
 
@@ -464,7 +493,7 @@ def command_status(args) -> None:
     errors = record.get("errors") or []
     for error in errors[:10]:
         if isinstance(error, dict) and "error" in error:
-            where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta") if key in error)
+            where = ", ".join(f"{key} {error[key]}" for key in ("system", "theta", "rate") if key in error)
             text = str(error["error"]).splitlines()[0] if error["error"] else ""
             print(printable(f"error     {where}: {text}" if where else f"error     {text}"))
         else:
