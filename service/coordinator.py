@@ -18,6 +18,7 @@ channel fails the sweep with its reason, and its cells stay stored.
 """
 from __future__ import annotations
 
+import bisect
 import functools
 import itertools
 import json
@@ -580,8 +581,14 @@ def _collect(future, s, thetas, spec, store, outcome, cancelled=False) -> None:
 
 
 def _record_failure(outcome, spec, s, thetas, error) -> None:
+    def order(entry):  # the sweep's order, whichever block finished first; the channel last
+        if "system" not in entry:
+            return (math.inf, math.inf)
+        return spec.labels.index(entry["system"]), list(spec.thetas).index(entry[spec.axis])
+
     for t in thetas:
-        outcome.errors.append({"system": spec.labels[s], spec.axis: float(spec.thetas[t]), "error": error})
+        entry = {"system": spec.labels[s], spec.axis: float(spec.thetas[t]), "error": error}
+        bisect.insort(outcome.errors, entry, key=order)
     outcome.failed += len(thetas)
 
 

@@ -22,11 +22,15 @@ def plain_voi(solution, e):
     op = solution._operator
     coordinates = op.coordinates
     z = e @ coordinates.to_z.T
-    positions = op._positions(coordinates.A_white @ z.T)
+    positions = coordinates.A_white @ z.T / np.asarray(op.spacing)[:, None] + np.asarray(op.out_center)[:, None]
     upper = np.asarray(op.out_shape)[:, None] - 1
-    valid = np.all((positions >= 1) & (positions <= upper - 2), axis=0)
-    spline = ndimage.map_coordinates(solution._coefficients, positions, order=3, prefilter=False,
-                                     mode="mirror")
+    within = (positions >= 1) & (positions <= upper - 2)
+    # an axis whose output grid ends where F is constant (h_out) is read at its edge beyond
+    reach = np.abs(coordinates.A_white) @ np.asarray(op.half_width)
+    constant_beyond = (reach > np.asarray(op.half_width) + coordinates.kernel_reach)[:, None]
+    valid = np.all(within, axis=0) | np.any(~within & constant_beyond, axis=0)
+    spline = ndimage.map_coordinates(solution._coefficients, np.clip(positions, 1, upper - 2), order=3,
+                                     prefilter=False, mode="mirror")
     Eh = np.where(valid, spline, np.nan)
     return coordinates.quadratic(e) + Eh - solution.theta - solution.J
 

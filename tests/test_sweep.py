@@ -512,10 +512,10 @@ def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for
 def test_a_system_task_that_raises_fails_each_of_its_cells_once(in_process_client, monkeypatch):
     compute = workers.tasks.system_task
 
-    def no_curves(settings, index, plant):
+    def no_curves(settings, index, plant, watch=None):
         if index == 1:
             raise RuntimeError("no curves")
-        return compute(settings, index, plant)
+        return compute(settings, index, plant, watch)
 
     monkeypatch.setattr(service.coordinator, "system_task", no_curves)
     # one cell per task: batches of the good systems are submitted after their system
