@@ -183,7 +183,7 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int, solu
         "vi_converged": solution.converged, "vi_resolved": solution.resolved,
         "edge_mass": solution.edge_mass,
         "eta_low": solution.eta_low, "eta_high": solution.eta_high,
-        "rate_opt": solution.rate, "regulation_opt": solution.J - solution.theta * solution.rate,
+        "rate_opt": solution.rate, "regulation_opt": solution.regulation,
         "h": h, "Eh": Eh, "voi": voi,
         **{f"grid_e{axis}": values for axis, values in enumerate(axes)},
     }

@@ -23,7 +23,7 @@ import json
 import math
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple, Union
@@ -290,30 +290,35 @@ class ThetaRange(_Section):
         return np.linspace(self.start, self.stop, self.num)
 
 
-def _theta_list(values: list[float]) -> list[float]:
-    faults = []
-    for index, value in enumerate(values):
-        if not (math.isfinite(value) and value > 0):
-            faults.append(Fault(f"[{index}]", f"must be finite and > 0, got {value!r}"))
-        elif index > 0 and math.isfinite(values[index - 1]) and value <= values[index - 1]:
-            # the theta coordinate must be a monotonic index for nearest selection
-            faults.append(Fault(f"[{index}]", f"must be greater than theta[{index - 1}] "
-                                     "(values must be strictly increasing)"))
-    if faults:
-        raise _Faults(faults)
-    return values
+def _increasing_list(name: str, allowed: Callable[[float], bool], rule: str) -> Any:
+    """A list of ``name`` values, each finite and ``allowed`` (else a fault saying it must
+    be ``rule``), strictly increasing: the coordinate is a monotonic index for nearest
+    selection."""
+    def check(values: list[float]) -> list[float]:
+        faults = []
+        for index, value in enumerate(values):
+            if not (math.isfinite(value) and allowed(value)):
+                faults.append(Fault(f"[{index}]", f"must be {rule}, got {value!r}"))
+            elif index > 0 and math.isfinite(values[index - 1]) and value <= values[index - 1]:
+                faults.append(Fault(f"[{index}]", f"must be greater than {name}[{index - 1}] "
+                                         "(values must be strictly increasing)"))
+        if faults:
+            raise _Faults(faults)
+        return values
+
+    return Annotated[
+        list[StrictFloat],
+        BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
+        Field(min_length=1),
+        AfterValidator(check),
+    ]
 
 
 def _theta_kind(value: Any) -> str:
     return "list" if isinstance(value, (list, tuple, np.ndarray)) else "range"
 
 
-ThetaList = Annotated[
-    list[StrictFloat],
-    BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
-    Field(min_length=1),
-    AfterValidator(_theta_list),
-]
+ThetaList = _increasing_list("theta", lambda value: value > 0, "finite and > 0")
 Theta = Annotated[
     Union[Annotated[ThetaRange, Tag("range")], Annotated[ThetaList, Tag("list")]],
     Discriminator(_theta_kind),
@@ -333,26 +338,10 @@ class RateRange(ThetaRange):
     _rate = field_validator("start", "stop")(_at_most_one)
 
 
-def _rate_list(values: list[float]) -> list[float]:
-    faults = []
-    for index, value in enumerate(values):
-        if not (math.isfinite(value) and 0 < value <= 1):
-            faults.append(Fault(f"[{index}]", f"must be in (0, 1] (attempts a step), got {value!r}"))
-        elif index > 0 and math.isfinite(values[index - 1]) and value <= values[index - 1]:
-            faults.append(Fault(f"[{index}]", f"must be greater than rate[{index - 1}] "
-                                     "(values must be strictly increasing)"))
-    if faults:
-        raise _Faults(faults)
-    return values
-
-
 Rate = Annotated[
-    Union[Annotated[RateRange, Tag("range")], Annotated[Annotated[
-        list[StrictFloat],
-        BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
-        Field(min_length=1),
-        AfterValidator(_rate_list),
-    ], Tag("list")]],
+    Union[Annotated[RateRange, Tag("range")],
+          Annotated[_increasing_list("rate", lambda value: 0 < value <= 1, "in (0, 1] (attempts a step)"),
+                    Tag("list")]],
     Discriminator(_theta_kind),
 ]
 """A sweep by rate's target rates (docs/model.md section 11): a list or a range like theta's."""
