@@ -818,8 +818,8 @@ MUTANTS = (
     Mutant(
         "cancel_does_not_reach_a_cell",
         "a cell in flight is not watched: a cancelled sweep's long cell runs to its end, holding its worker",
-        (("workers/tasks.py", "            with watching(watch):\n                values, error = _attempted(settings, lambda: cell_values(",
-          "            with watching(None):\n                values, error = _attempted(settings, lambda: cell_values("),),
+        (("workers/tasks.py", "            with watching(watch):\n                values, error = _attempted(settings, compute)",
+          "            with watching(None):\n                values, error = _attempted(settings, compute)"),),
         ("tests/test_cancel.py",),
     ),
     Mutant(
