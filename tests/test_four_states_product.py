@@ -145,8 +145,8 @@ def test_the_page_shows_the_four_state_sweep_and_its_figures(served, http, page,
     assert "—" not in page.inner_text("#summary tbody")
     page.wait_for_function("[...document.images].every(image => image.complete)")
     widths = page.evaluate("[...document.images].map(image => image.naturalWidth)")
-    assert len(widths) == 5 and all(width > 0 for width in widths), widths
-    expect(page.locator("figure[data-state=drawn]")).to_have_count(5)
+    assert len(widths) == 6 and all(width > 0 for width in widths), widths  # the frontier among them
+    expect(page.locator("figure[data-state=drawn]")).to_have_count(6)
     page.screenshot(path=str(tmp_path / "four-states-page.png"), full_page=True)
     value = http.get(f"/sweeps/{sweep.id}/plots/value.png", params={"theta": 0.5})
     assert value.status_code == 200 and value.content[:8] == b"\x89PNG\r\n\x1a\n"

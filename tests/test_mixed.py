@@ -218,7 +218,7 @@ def test_the_page_shows_each_systems_n_and_a_value_figure_of_each_size(served, p
         assert image.get_attribute("src").endswith(f"/plots/value.png?system={label}")
         expect(page.locator(f"#figure-value-{s}")).to_have_attribute("data-state", "drawn")
         assert image.evaluate("image => image.naturalWidth") > 0
-    expect(page.locator("figure[data-state=drawn]")).to_have_count(6)  # two value figures, four others
+    expect(page.locator("figure[data-state=drawn]")).to_have_count(7)  # two value figures, five others
 
 
 # --- a store laid out before the sizes ---------------------------------------------------
@@ -237,4 +237,4 @@ def test_a_store_laid_out_before_the_sizes_reads_as_before_over_rest_and_on_the_
     page = http.get(f"/sweeps/{old}/page").text
     header = re.search(r"<thead>(.*?)</thead>", page, re.S).group(1)
     assert re.findall(r"<th[^>]*>([^<]*)</th>", header)[:3] == ["system", "θ", "J*"]
-    assert page.count('class="figure"') == 5
+    assert page.count('class="figure"') == 6
