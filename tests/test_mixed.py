@@ -11,6 +11,7 @@ NaN. A store laid out before the sizes existed (no
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -48,17 +49,18 @@ TWINS = {"name": "paper second", "systems": [dict(PAPER, label="twin"), PAPER], 
 MIDDLE = 101 // 2  # the stored grid has 101 points per axis; the scalar sits at g1 = 50
 
 
-def computed_sweep(server: Server, document: dict, *, old_layout: bool = False) -> str:
+def computed_sweep(data: Path, document: dict, *, old_layout: bool = False) -> str:
     """``document`` computed here by the task layer (what the cluster's workers run) into a
-    store of the server's, registered as succeeded; with ``old_layout``, without the sizes
-    coordinates, as a sweep laid out before them left it."""
+    store of the data folder ``data``, registered as succeeded, before a server starts on
+    it (a running server could take the queued record first); with ``old_layout``, without
+    the sizes coordinates, as a sweep laid out before them left it."""
     spec = load_spec(document)
     settings = spec.settings()
-    root = DataRoot(server.data)
+    root = DataRoot(data)
     registry = Registry(root.registry_path)
     cells = len(spec.systems) * len(THETAS)
     record = registry.add(document, total=cells)
-    registry.set_status(record.id, "running")  # at once: the server never runs it
+    registry.set_status(record.id, "running")
     store = ZarrStore(root.store_path(record.id))
     template = template_for(spec, settings)
     store.create(template.drop_vars(list(SIZES)) if old_layout else template)
@@ -79,11 +81,12 @@ def served(tmp_path_factory):
     folder = tmp_path_factory.mktemp("mixed")
     cluster = Cluster(folder / "cluster").start(workers=1)
     try:
-        with Server(folder / "data", args=["--scheduler", cluster.address]) as server, \
+        data = folder / "data"
+        ids = dict(alone=computed_sweep(data, ALONE), twins=computed_sweep(data, TWINS),
+                   old=computed_sweep(data, ALONE, old_layout=True))
+        with Server(data, args=["--scheduler", cluster.address]) as server, \
                 httpx.Client(base_url=server.url, timeout=30) as http:
-            ids = {"mixed": submit(http, MIXED)}
-            ids.update(alone=computed_sweep(server, ALONE), twins=computed_sweep(server, TWINS),
-                       old=computed_sweep(server, ALONE, old_layout=True))
+            ids["mixed"] = submit(http, MIXED)
             assert finished(http, ids["mixed"])["status"] == "succeeded"
             yield server, http, ids
     finally:
