@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from workers.channel import RATE_TOL, BudgetSolution, BudgetSolver, always_send_regulation
+from workers.channel import RATE_TOL, BudgetSolution, BudgetSolver
 from workers.monte_carlo import Curves, curves, seeds
 from workers.monte_carlo.laws import FAMILIES
 from workers.problem import Problem
@@ -240,8 +240,3 @@ def at_rate(search: Curves, params: dict, rate_index: int, theta: float) -> Curv
     return dataclasses.replace(
         search, thetas=np.array([theta]), param=param, cost=nan, rate=nan.copy(), regulation=nan.copy(),
         se=nan.copy(), censored=nan.copy(), best=np.zeros((F, 1), dtype=int))
-
-
-def always_send(problem: Problem) -> float:
-    """The regulation at rate 1 (every step sends): ``workers.channel.always_send_regulation``."""
-    return always_send_regulation(problem)

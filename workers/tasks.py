@@ -24,7 +24,7 @@ import numpy as np
 
 from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS, RATE_POLICY
 from workers import by_rate
-from workers.channel import channel_values
+from workers.channel import always_send_regulation, channel_values
 from workers.joint import joint_values
 from workers.errors import WorkersError
 from workers.model import MATRICES, PLANT_MATRICES, Model, Plant, derive
@@ -253,7 +253,7 @@ def rate_cell_values(settings: Settings, system: SystemResult, rate_index: int,
     policy_fields = {name: np.full(P, np.nan) for name in POLICY_RESULTS}
     curve_fields = {name: np.full((P, K), np.nan) for name in CURVES}
     if found.solutions is None:  # rate 1: every step sends, theta = 0, and so does every law
-        regulation = by_rate.always_send(problem)
+        regulation = always_send_regulation(problem)
         for name, value in (("cost", regulation), ("cost_std", 0.0), ("cost_se", 0.0), ("rate", 1.0),
                             ("regulation", regulation)):
             policy_fields[name][:] = value
@@ -273,18 +273,18 @@ def rate_cell_values(settings: Settings, system: SystemResult, rate_index: int,
     if "voi_lossless" in settings.policies:
         lossless = solution if at.loss == 0 else _solved(at.lossless(), settings)
     search = None if system.curves is None else by_rate.at_rate(system.curves, system.rate_params, rate_index, theta)
-    # greedy at the target is the quadratic law there: evaluated as quadratic, stored as greedy
-    asked = tuple(dict.fromkeys("quadratic" if policy == "greedy" else policy for policy in settings.policies))
+    # greedy is evaluated as quadratic, stored as greedy
+    asked = tuple(dict.fromkeys(_evaluated_as(policy) for policy in settings.policies))
     costs = best_costs(at, search, policies=asked, trials=settings.trials, horizon=settings.horizon,
                        seed=task_seed(settings.seed, _COSTS, system.index, rate_index), estimator=settings.estimator,
                        solutions={0: solution}, lossless_solutions=None if lossless is None else {0: lossless})
     for p, policy in enumerate(settings.policies):
-        q = costs.index("quadratic" if policy == "greedy" else policy)
+        q = costs.index(_evaluated_as(policy))
         for name in POLICY_RESULTS:
             policy_fields[name][p] = getattr(costs, name)[q, 0]
     if system.curves is not None:
         for p, policy in enumerate(settings.policies):
-            family = "quadratic" if policy == "greedy" else policy
+            family = _evaluated_as(policy)
             if family in system.curves.families:
                 f = system.curves.index(family)
                 rate, regulation = system.curves.rate[f, 0], system.curves.regulation[f, 0]
@@ -294,13 +294,19 @@ def rate_cell_values(settings: Settings, system: SystemResult, rate_index: int,
         values.update(curve_fields)
     values.update(_rate_named(policy_fields))
     if settings.closed_loop_trials:
-        laws = [law_at_best("quadratic" if policy == "greedy" else policy, search, 0,
+        laws = [law_at_best(_evaluated_as(policy), search, 0,
                             lossless if policy == "voi_lossless" else solution) for policy in settings.policies]
         loops = closed_loops(at, laws, trials=settings.closed_loop_trials, horizon=settings.closed_loop_horizon,
                              seed=task_seed(settings.seed, _CELL, system.index, rate_index))
         for name, field in (("cl_psi", "psi"), ("cl_psi_se", "psi_se"), ("cl_lqg", "lqg"), ("cl_rate", "rate")):
             values[name] = np.array([getattr(loop, field) for loop in loops])
     return values
+
+
+def _evaluated_as(policy: str) -> str:
+    """The law a sweep by rate evaluates for ``policy``: greedy at a target rate is the
+    quadratic law there."""
+    return "quadratic" if policy == "greedy" else policy
 
 
 def _rate_named(policy_fields: dict) -> dict:
