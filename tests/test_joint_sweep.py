@@ -25,22 +25,14 @@ from service.plots import figure
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.names import CHANNEL_JOINT
+from test_channel_sweep import DOCUMENT as CHANNEL_SWEEP, LOOPS
 from waiting import allow, sweep_seconds
 from workers.joint import joint_values, solve_joint
 from workers.model import derive
 
-LOOPS = [
-    {"label": "fast", "A": 1.2, "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1},
-    {"label": "noisy", "A": 0.9, "B": 1, "C": 1, "W": 0.03, "V": 0.01, "Q": 1, "R": 1, "loss": 0.1},
-]
-CHANNEL = {"budgets": [0.4, 1.0], "slots": [1, 2], "trials": 4, "horizon": 200, "seed": 7, "joint": True}
-DOCUMENT = {
-    "name": "joint",
-    "systems": LOOPS,
-    "theta": [0.5, 2.0],
-    "monte_carlo": {"policies": ["voi", "periodic"], "trials": 20, "horizon": 50, "parameters": 5, "seed": 3},
-    "channel": CHANNEL,
-}
+# the channel sweep's two loops, with the joint optimum asked
+CHANNEL = {**CHANNEL_SWEEP["channel"], "joint": True}
+DOCUMENT = {**CHANNEL_SWEEP, "name": "joint", "channel": CHANNEL}
 SPEC = load_spec(DOCUMENT)
 CELLS = len(SPEC.systems) * len(SPEC.thetas)
 JOINT_SECONDS = 20.0
