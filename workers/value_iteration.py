@@ -1069,17 +1069,6 @@ class _Crossings:
         self.isolated_share = np.divide(isolated_delta, values, out=np.zeros(values.size),
                                         where=isolated).reshape(voi.shape)
 
-    def cubic(self, function: np.ndarray) -> tuple:
-        """The value and the first three derivatives (per node spacing) at the roots of the
-        cubic of ``function`` (on the nodes) through each crossing's four nodes."""
-        values = function.ravel()
-        p0, p1, p2, p3 = (values[self.first + k * self.stride] for k in range(4))
-        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
-        x = self.x
-        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
-        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-        return value, slope, 2 * d2 + (6 * x - 6) * d3, 6 * d3
-
     def on_nodes(self, weight: np.ndarray, right_value: np.ndarray) -> np.ndarray:
         """Node values: ``weight - right_value`` at each crossing's left node and
         ``right_value`` at its right one (edges of different axes may share a node)."""
