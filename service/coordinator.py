@@ -116,7 +116,9 @@ def template_for(spec: SweepSpec, settings: Settings, workers: int | None = None
         labels=spec.labels, thetas=spec.thetas, policies=settings.policies, n=len(grid),
         grid_points=grid, curve_points=settings.parameters,
         matrix_size=max(max(size) for size in settings.sizes), parameters=spec.parameter_values(),
-        losses=settings.losses, sizes=settings.sizes, theta_chunk=theta_block(settings, workers), axis=spec.axis,
+        losses=settings.losses, sizes=settings.sizes,
+        points=[settings.stored_points(s) for s in range(len(settings.sizes))],
+        theta_chunk=theta_block(settings, workers), axis=spec.axis,
         channel=None if settings.channel is None else {
             "budgets": settings.channel.budgets, "slots": settings.channel.slots,
             "policies": settings.channel.policies, "joint": settings.channel.joint},

@@ -82,7 +82,8 @@ Each system's sizes are the int coordinates ``n_states``, ``n_inputs`` and
 ``n_outputs`` along ``system`` (``SIZES``). The dataset is laid out for the largest:
 the grid dims g0..g{N-1} of the largest n, ``row`` and ``col`` of the largest
 max(n, m, p), and each grid dim as long as the longest axis of the systems that have
-it. A smaller system's values are padded with NaN:
+it; ``n_points`` along ``system`` holds each system's own points per axis. A smaller
+system's values are padded with NaN:
 
 * its matrices on their leading rows and columns, as above;
 * its grid functions on its own leading grid dims g0..g{n-1}, at the middle position
@@ -114,7 +115,7 @@ from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 from storage.names import (CELL_AXES, CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS,
-                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS,
+                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, POINTS,
                            LATER_CELL_VARIABLES, LOSS, OPTIMAL_RATE, PARAMETER_ROLE, POLICY_RESULTS, RATE, RATE_POLICY,
                            RATE_THETA, SIZES, STATES, SYSTEM_MATRICES, SYSTEM_SCALARS, cell_dim)
 
@@ -196,6 +197,7 @@ def template(
     parameters: Mapping[str, Sequence[float]] | None = None,
     losses: Sequence[float] | None = None,
     sizes: Sequence[tuple[int, int, int]] | None = None,
+    points: Sequence[int] | None = None,
     theta_chunk: int | None = None,
     channel: Mapping[str, Sequence] | None = None,
     attrs: Mapping[str, Any] | None = None,
@@ -229,6 +231,9 @@ def template(
         Each system's (n, m, p), the coordinates ``SIZES`` (see "Systems of different
         sizes"); n at most ``n``, max(n, m, p) at most ``matrix_size``. Without them the
         store has the layout of a sweep whose systems all have the dataset's sizes.
+    points : sequence of int, length S, optional
+        The points per grid axis each system's cells store, the coordinate ``n_points``;
+        each at most the length of its grid dims. Only with ``sizes``.
     theta_chunk : int, optional
         Theta values per chunk of the cell variables (see "Chunks" above); defaults
         to all of them, clipped to T.
@@ -323,7 +328,7 @@ def template(
     }
     for name, values in (parameters or {}).items():
         values = np.asarray(values, dtype=float)
-        if (name in coords or name in variables or name in g or name in SIZES
+        if (name in coords or name in variables or name in g or name in SIZES or name == POINTS
                 or name.startswith("grid_e")):
             raise StoreError(f"parameters: {name!r} is a name of the dataset already")
         if values.shape != (S,):
@@ -342,6 +347,16 @@ def template(
                              f"({S}), n <= {n} and each <= {matrix_size}, got {sizes!r}")
         for (name, description), column in zip(SIZES.items(), table.T):
             coords[name] = ("system", column.astype(np.int64), {"description": description})
+        if points is not None:
+            counts = np.asarray(points)
+            if (counts.shape != (S,) or counts.dtype.kind not in "iu" or np.any(counts < 1)
+                    or any(count > min(grid[:size]) for count, size in zip(counts, table[:, 0]))):
+                raise StoreError(f"points: must be one positive integer per system ({S}), each at most "
+                                 f"its grid dims' lengths {tuple(grid)}, got {points!r}")
+            coords[POINTS] = ("system", counts.astype(np.int64), {
+                "description": "the points per grid axis the system's cells store"})
+    elif points is not None:
+        raise StoreError("points: only with sizes")
     losses = np.zeros(S) if losses is None else np.asarray(losses, dtype=float)
     if losses.shape != (S,) or not np.all((losses >= 0) & (losses < 1)):
         raise StoreError(f"losses: must be one value in [0, 1) per system ({S}), got {losses!r}")
@@ -428,8 +443,8 @@ def unpadded(array: xr.DataArray) -> xr.DataArray:
     -------
     xarray.DataArray
         The grid dims the system lacks dropped (at ``padding_index``, where its values
-        are), and ``row`` and ``col`` cut to its max(n, m, p): what a sweep of that system
-        alone stores. Unchanged when ``system`` is still a dim or the dataset has no
+        are), its own grid dims cut to its ``n_points`` (when stored), and ``row`` and
+        ``col`` cut to its max(n, m, p): what a sweep of that system alone stores. Unchanged when ``system`` is still a dim or the dataset has no
         ``SIZES`` (laid out before them, or built without them).
     """
     if "system" in array.dims or not all(name in array.coords for name in SIZES):
@@ -438,6 +453,9 @@ def unpadded(array: xr.DataArray) -> xr.DataArray:
     indexers: dict[Hashable, Any] = {
         dim: padding_index(array.sizes[dim]) for dim in array.dims
         if grid_axis(str(dim)) is not None and grid_axis(str(dim)) >= n}
+    if POINTS in array.coords:
+        indexers.update({dim: slice(0, int(array[POINTS])) for dim in array.dims
+                         if grid_axis(str(dim)) is not None and grid_axis(str(dim)) < n})
     indexers.update({dim: slice(0, max(n, m, p)) for dim in ("row", "col") if dim in array.dims})
     return array.isel(indexers, drop=True)
 

@@ -11,6 +11,7 @@ __all__ = [
     "PARAMETER_ROLE",
     "LOSS",
     "SIZES",
+    "POINTS",
     "DIMS",
     "SYSTEM_MATRICES",
     "SYSTEM_SCALARS",
@@ -170,6 +171,10 @@ SIZES = {
 }
 """The coordinates along ``system`` holding each system's n, m and p, so that systems of
 different sizes share one dataset (``storage.dataset``, "Systems of different sizes")."""
+
+POINTS = "n_points"
+"""The coordinate along ``system`` holding the points per grid axis its cells store (a
+system of fewer points than a grid dim holds is padded at the end)."""
 
 DIMS = ("system", "theta", "policy", "k", "row", "col")
 """The dims of every dataset, besides the grid dims g0..g{n-1} (a sweep by rate has

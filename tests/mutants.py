@@ -483,6 +483,13 @@ MUTANTS = (
         (("storage/dataset.py", "    return length // 2", "    return 0"),),
         ("tests/test_mixed.py::test_the_scalar_is_padded_with_nan_around_its_own_values",),
     ),
+    Mutant(
+        "unpadded_keeps_the_padding_along_its_own_axes",
+        "a 3-state system beside a 2-state one comes back as 101 x 101 x 21, 96% NaN, not its own 21^3",
+        (("storage/dataset.py", "        indexers.update({dim: slice(0, int(array[POINTS])) for dim in array.dims\n",
+          "        indexers.update({dim: slice(0, None) for dim in array.dims\n"),),
+        ("tests/test_mixed.py::test_a_three_state_system_beside_a_two_state_one_comes_back_on_its_own_21_cubed",),
+    ),
     # storage/names.py
     Mutant(
         "undocumented_variable",

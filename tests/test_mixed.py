@@ -29,6 +29,7 @@ from service.plots import figure
 from service.sweepfile import load_spec
 from storage import DataRoot, Registry, ZarrStore
 from storage.dataset import SIZES, unpadded
+from storage.names import POINTS
 from workers.tasks import cells_task, system_task
 
 SCALAR = {"label": "scalar", "A": 1.2, "B": 1, "C": 1, "W": 0.01, "V": 0.01, "Q": 1, "R": 1}
@@ -46,6 +47,12 @@ MIXED = {"name": "mixed", "systems": [SCALAR, PAPER], **SETTINGS}
 # each plant at its position in MIXED: the scalar first, the paper's plant second
 ALONE = {"name": "scalar alone", "systems": [SCALAR], **SETTINGS}
 TWINS = {"name": "paper second", "systems": [dict(PAPER, label="twin"), PAPER], **SETTINGS}
+# a 3-state plant beside the paper's: 21 stored points per axis beside its 101
+I3 = np.eye(3).tolist()
+THREE = {"label": "three", "A": [[0.9, 0.2, 0], [0, 0.8, 0], [0, 0, 0.7]], "B": I3, "C": I3,
+         "W": (0.01 * np.eye(3)).tolist(), "V": (0.01 * np.eye(3)).tolist(), "Q": I3, "R": I3}
+THREE_MIXED = {"name": "three beside two", "systems": [PAPER, THREE],
+               **SETTINGS, "value_iteration": {"points_per_dim": 9}}
 MIDDLE = 101 // 2  # the stored grid has 101 points per axis; the scalar sits at g1 = 50
 
 
@@ -63,7 +70,7 @@ def computed_sweep(data: Path, document: dict, *, old_layout: bool = False) -> s
     registry.set_status(record.id, "running")
     store = ZarrStore(root.store_path(record.id))
     template = template_for(spec, settings)
-    store.create(template.drop_vars(list(SIZES)) if old_layout else template)
+    store.create(template.drop_vars([*SIZES, POINTS]) if old_layout else template)
     for s, plant in enumerate(spec.plants()):
         system = system_task(settings, s, plant)
         store.write_system(s, system.values)
@@ -83,7 +90,7 @@ def served(tmp_path_factory):
     try:
         data = folder / "data"
         ids = dict(alone=computed_sweep(data, ALONE), twins=computed_sweep(data, TWINS),
-                   old=computed_sweep(data, ALONE, old_layout=True))
+                   old=computed_sweep(data, ALONE, old_layout=True), three=computed_sweep(data, THREE_MIXED))
         with Server(data, args=["--scheduler", cluster.address]) as server, \
                 httpx.Client(base_url=server.url, timeout=30) as http:
             ids["mixed"] = submit(http, MIXED)
@@ -153,6 +160,24 @@ def test_rest_gives_one_system_in_its_own_shape(served, datasets):
     paper = http.get(f"/sweeps/{ids['mixed']}/data/h", params={"system": "paper", "theta": 1.0}).json()
     assert paper["dims"] == ["g0", "g1"]
     assert paper["values"] == datasets["twins"].h.isel(system=1).sel(theta=1.0).values.tolist()
+
+
+def test_a_three_state_system_beside_a_two_state_one_comes_back_on_its_own_21_cubed(served, datasets):
+    _, http, ids = served
+    mixed = datasets["three"]
+    assert (mixed.sizes["g0"], mixed.sizes["g1"], mixed.sizes["g2"]) == (101, 101, 21)
+    assert mixed[POINTS].values.tolist() == [101, 21]
+    three = mixed.h.sel(system="three", theta=1.0)
+    own = unpadded(three)
+    assert own.shape == (21, 21, 21) and np.isfinite(own.values).all()
+    assert np.isnan(three.values).sum() == three.size - 21 ** 3  # all the rest is padding
+    answer = http.get(f"/sweeps/{ids['three']}/data/h", params={"system": "three", "theta": 1.0}).json()
+    assert answer["dims"] == ["g0", "g1", "g2"] and answer["values"] == own.values.tolist()
+    grid = http.get(f"/sweeps/{ids['three']}/data/grid_e0", params={"system": "three", "theta": 1.0}).json()
+    assert grid["values"] == mixed.grid_e0.sel(system="three", theta=1.0).values[:21].tolist()
+    # the 2-state system keeps its own 101 x 101, the g2 it lacks dropped
+    paper = http.get(f"/sweeps/{ids['three']}/data/h", params={"system": "paper", "theta": 1.0}).json()
+    assert np.shape(paper["values"]) == (101, 101)
 
 
 def test_rest_refuses_a_grid_axis_the_one_system_selected_lacks_naming_its_n(served, datasets):

@@ -25,7 +25,7 @@ from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
 from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
-from storage.names import CHANNEL_DIMS, RATE, STATES
+from storage.names import CHANNEL_DIMS, POINTS, RATE, STATES
 from storage.store import ResultStore
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
@@ -236,8 +236,9 @@ def _own_shape(selected: Selected) -> Selected:
     if "system" in selected.dims or not all(name in selected.coords for name in SIZES):
         return selected
     n, m, p = (int(selected.coords[name][1]) for name in SIZES)
+    points = int(selected.coords[POINTS][1]) if POINTS in selected.coords else math.inf
     sizes = dict(zip(selected.dims, selected.values.shape))
-    if (all(grid_axis(dim) is None or grid_axis(dim) < n for dim in selected.dims)
+    if (all(grid_axis(dim) is None or (grid_axis(dim) < n and sizes[dim] <= points) for dim in selected.dims)
             and all(sizes.get(dim, 0) <= max(n, m, p) for dim in ("row", "col"))):
         return selected
     array = unpadded(selected.data_array())
