@@ -282,6 +282,7 @@ class Sweeps:
     # reads this on the event loop. One dict operation is atomic.
     @property
     def running(self) -> int:
+        """The sweeps this process runs (the registry counts the data root's)."""
         return len(self._running)
 
     def writing(self, sweep_id: uuid.UUID) -> bool:

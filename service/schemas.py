@@ -123,7 +123,7 @@ class Health(BaseModel):
         "answering, workers, scheduler: the Dask cluster of this process; scheduler null for "
         "an embedded cluster not started, in a process that does not coordinate"))
     sweeps: dict[str, int] = Field(description=(
-        "running: the sweeps this process runs (0 unless it coordinates); max_running"))
+        "running: the data root's running sweeps (the same from every API process); max_running"))
     api: dict[str, Any] = Field(description=(
-        "this API process: pid, and whether it coordinates the sweeps (one of the "
-        "`serve --workers N` processes does)"))
+        "this API process: pid, whether it coordinates the sweeps (one of the "
+        "`serve --workers N` processes does), and runs: the sweeps it runs (0 unless it coordinates)"))

@@ -332,6 +332,15 @@ MUTANTS = (
         (("service/routes/data.py", '@router.get("/download",', '@router.get("/download.nc",'),),
         ("tests/test_docs.py::test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kinds",),
     ),
+    # service/routes/health.py
+    Mutant(
+        "health_counts_this_process_only",
+        "/health counts the running sweeps as 1 or 0 depending on which API process answers",
+        (("service/routes/health.py",
+          'running = await run_in_threadpool(sweeps.registry.count, status="running")',
+          "running = sweeps.running"),),
+        ("tests/test_scale.py::test_every_process_counts_the_data_roots_running_sweeps_alike",),
+    ),
     # service/routes/pages.py
     Mutant(
         "channel_gap_to_another_slots_bound",

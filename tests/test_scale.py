@@ -174,7 +174,7 @@ def test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_i
                     return None
 
             before = wait_for(answer, "the API to answer /health", START_SECONDS)
-            assert before["api"] == {"pid": api.pid, "coordinating": False}
+            assert before["api"] == {"pid": api.pid, "coordinating": False, "runs": 0}
             # no worker processes, and no cluster to be degraded by
             assert psutil.Process(api.pid).children(recursive=True) == []
             assert before["status"] == "ok" and before["dask"]["scheduler"] is None
@@ -207,14 +207,27 @@ def test_a_submission_to_either_process_runs_exactly_once(server, coordinating):
     with closing(client_of(server, coordinating=coordinating)) as client:
         answer = client.post("/sweeps", json=tiny_sweep("once", systems=1))
         assert answer.status_code == 202, answer.text
-        runs_here = client.get("/health").json()["sweeps"]["running"]
-    assert runs_here == (1 if coordinating else 0), "only the coordinating process runs sweeps"
+        answered = client.get("/health").json()
+    assert answered["api"]["runs"] == (1 if coordinating else 0), "only the coordinating process runs sweeps"
     sweep_id = answer.json()["id"]
     assert ended(server, sweep_id)["status"] == "succeeded"
     taken = registry(server).get(sweep_id)
     assert (taken.runs, taken.runner) == (1, None)  # taken up once, and let go
     done = xr.open_zarr(local_store(server, sweep_id)).done.values
     assert done.all()
+
+
+def test_every_process_counts_the_data_roots_running_sweeps_alike(server):
+    sweep_id = through(server, "POST", "/sweeps", json=tiny_sweep("counted", systems=8, thetas=[0.5, 1.0, 2.0]),
+                       coordinating=False).json()["id"]
+    wait_for(lambda: record(server, sweep_id)["status"] == "running", "the sweep to run", interval=0.05)
+    answers = [httpx.get(f"{server.url}/health", timeout=allow(1)).json() for _ in range(20)]
+    still_running = record(server, sweep_id)["status"] == "running"
+    through(server, "DELETE", f"/sweeps/{sweep_id}", coordinating=False)
+    assert still_running, "the sweep ended before every answer was in: make it longer"
+    assert {a["api"]["coordinating"] for a in answers} == {True, False}
+    assert {a["sweeps"]["running"] for a in answers} == {1}
+    assert {(a["api"]["coordinating"], a["api"]["runs"]) for a in answers} == {(True, 1), (False, 0)}
 
 
 def test_reads_agree_across_processes(server, reference):
@@ -241,7 +254,7 @@ def test_a_cancel_through_the_other_process_stops_the_run(server):
     assert answer.status_code == 200 and answer.json()["status"] == "cancelled", answer.text
     # the coordinator's poll stops the run: its process runs nothing, long before the end
     with closing(client_of(server, coordinating=True)) as client:
-        wait_for(lambda: client.get("/health").json()["sweeps"]["running"] == 0,
+        wait_for(lambda: client.get("/health").json()["api"]["runs"] == 0,
                  "the run to stop", sweep_seconds(2))
     stopped = registry(server).get(sweep_id)
     assert stopped.status == "cancelled" and stopped.runner is None
@@ -258,7 +271,7 @@ def test_a_purge_through_the_other_process_waits_for_the_run_to_stop(server):
     answer = through(server, "DELETE", f"/sweeps/{sweep_id}?purge=true", coordinating=False)
     assert answer.status_code == 204, answer.text
     with closing(client_of(server, coordinating=True)) as client:
-        assert client.get("/health").json()["sweeps"]["running"] == 0, "purged while it was written"
+        assert client.get("/health").json()["api"]["runs"] == 0, "purged while it was written"
     assert not (server.data / "sweeps" / sweep_id).exists()
     assert record(server, sweep_id)["status"] == 404
 

@@ -317,7 +317,7 @@ def _answer(request: Request, sweep_id: SweepId, variable: str, format: str) -> 
         array = selected.data_array()
         scalars = [name for name in array.coords if name in _COORDS and array[name].ndim == 0]
         # the systems' sizes say nothing of which value a row holds: the columns stay as before them
-        frame = array.drop_vars(list(SIZES), errors="ignore").expand_dims(scalars).to_dataframe(name=variable)
+        frame = array.drop_vars([*SIZES, POINTS], errors="ignore").expand_dims(scalars).to_dataframe(name=variable)
         return Response(frame.to_csv(), media_type="text/csv")
     return Response(_json(selected), media_type="application/json")
 
