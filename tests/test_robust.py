@@ -38,7 +38,7 @@ def test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolv
     only a box the memory limit capped was unresolved."""
     model, theta = derive(scalar_plant()), 1.0
     assert solve(model, theta).resolved
-    monkeypatch.setattr(value_iteration, "_EDGE_TOLERANCE", -1.0)  # no box is ever enough
+    monkeypatch.setattr(value_iteration.solver, "_EDGE_TOLERANCE", -1.0)  # no box is ever enough
     solution = solve(model, theta)
     assert solution.box_rounds > 6 and not solution.resolved
 

@@ -481,7 +481,7 @@ def test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it(paper, mon
         solved.append(shape)
         return truncation(coordinates, theta, widths, shape, *args, **kwargs)
 
-    monkeypatch.setattr(value_iteration, "_Truncation", recorded)
+    monkeypatch.setattr(value_iteration.solver, "_Truncation", recorded)  # where solve looks it up
     solution = solve(paper, 20.0)
     assert len(solved) >= 3  # the pilot, and two boxes after it: the case has teeth
     assert max(math.prod(shape) for shape in solved) <= 12_000

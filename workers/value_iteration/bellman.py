@@ -1,0 +1,356 @@
+"""The Bellman operator on one box (``_Operator``), matrix-free, and its transpose (the
+stationary pass)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
+                               interpolation_matrix, prefilter_adjoint)
+from workers.value_iteration.coordinates import _Coordinates
+from workers.value_iteration.grid import _format_box, _format_bytes, _out_center, memory_estimate
+from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_REACH
+from workers.value_iteration.solution import GridTooLargeError
+
+class _AxisMap:
+    """One axis of the separable map from h on the nodes to the spline coefficients of
+    F = h * N(0, 1) on the output grid (of h itself along an unsmoothed axis).
+
+    Both grids are multiples of ``spacing`` centred at 0, so the trapezoid rule is a
+    discrete convolution with the sampled normal density (done by FFT, so a fine 1-D
+    grid costs N log N, not N^2), and an unsmoothed axis is a shift. h is taken as 0
+    beyond the nodes. The cubic-spline prefilter (mirror boundary) follows
+    (``grid_maps.prefilter_adjoint`` gives its transpose).
+    """
+
+    def __init__(self, nodes: int, outputs: int, spacing: float, smoothed: bool):
+        self.nodes, self.outputs = nodes, outputs
+        reach = int(math.floor(_KERNEL_REACH / spacing + 1e-9)) if smoothed else 0
+        offsets = np.arange(-reach, reach + 1) * spacing
+        self.kernel = spacing * np.exp(-0.5 * offsets**2) / math.sqrt(2 * math.pi) if smoothed else np.ones(1)
+        self.reach = reach
+        # output j is entry j + shift of the full convolution with the nodes
+        self.shift = (nodes - 1) // 2 - (outputs - 1) // 2 + reach
+        # F(0) (the output at z = 0), from the same weights, by node
+        index = np.arange(nodes) - (nodes - 1) // 2 + reach
+        valid = (index >= 0) & (index <= 2 * reach)
+        self.at_zero = np.where(valid, self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+        # A small axis is faster as a dense matrix product than as an FFT.
+        self.dense = None
+        if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:
+            index = np.arange(outputs)[:, None] + self.shift - np.arange(nodes)[None, :]
+            weights = np.where((index >= 0) & (index <= 2 * reach), self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+            self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
+            self.dense_T = self.dense.T.copy()
+
+    def _convolved(self, array: np.ndarray, axis: int, start: int, length: int) -> np.ndarray:
+        """Entries start .. start + length - 1 along ``axis`` of the full convolution of
+        ``array`` with the kernel (0 where they fall outside it)."""
+        if self.kernel.size == 1:
+            full = array
+        else:
+            shape = [1] * array.ndim
+            shape[axis] = self.kernel.size
+            import scipy.signal  # here: its import is most of a worker's start, and a small grid never needs it
+
+            full = scipy.signal.oaconvolve(array, self.kernel.reshape(shape), mode="full", axes=axis)
+        size = full.shape[axis]
+        low, high = max(start, 0), min(start + length, size)
+        if low == start and high == start + length:
+            return full[(slice(None),) * axis + (slice(low, high),)]
+        result_shape = list(array.shape)
+        result_shape[axis] = length
+        result = np.zeros(result_shape)
+        if high > low:
+            result[(slice(None),) * axis + (slice(low - start, high - start),)] = \
+                full[(slice(None),) * axis + (slice(low, high),)]
+        return result
+
+    def forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """Node values along ``axis`` to spline coefficients on the output grid."""
+        if self.dense is not None:
+            return along_axis(self.dense, array, axis)
+        return self._forward(array, axis)
+
+    def _forward(self, array: np.ndarray, axis: int) -> np.ndarray:
+        convolved = self._convolved(array, axis, self.shift, self.outputs)
+        return ndimage.spline_filter1d(convolved, order=3, axis=axis, mode="mirror")
+
+    def adjoint(self, array: np.ndarray, axis: int) -> np.ndarray:
+        """The transpose of ``forward``: output-grid values along ``axis`` to the nodes."""
+        if self.dense is not None:
+            return along_axis(self.dense_T, array, axis)
+        return self._convolved(prefilter_adjoint(array, axis), axis, 2 * self.reach - self.shift, self.nodes)
+
+
+class _Operator:
+    """The Bellman operator on one box in whitened coordinates, and its transpose."""
+
+    def __init__(self, coordinates: _Coordinates, half_width, points_per_dim, max_memory: int):
+        self.coordinates = coordinates
+        self.T, self.T_inv = coordinates.from_z, coordinates.to_z
+        n = coordinates.reachable_dim
+        self.half_width = tuple(float(w) for w in half_width)
+        self.shape = tuple(int(k) for k in points_per_dim)
+        self.spacing = tuple(2 * w / (k - 1) for w, k in zip(self.half_width, self.shape))
+        self.axes = tuple(np.linspace(-w, w, k) for w, k in zip(self.half_width, self.shape))
+        A_white = coordinates.A_white
+        self.out_center = _out_center(A_white, self.half_width, self.spacing, coordinates.kernel_reach)
+        self.out_shape = tuple(2 * c + 1 for c in self.out_center)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
+                               correlated=coordinates.correlated, triangular=coordinates.triangular)
+        if need > max_memory:
+            nodes = " x ".join(str(k) for k in self.shape)
+            raise GridTooLargeError(
+                f"a grid of {nodes} = {math.prod(self.shape):,} points (a box of "
+                f"{_format_box(self.half_width)} sd of xi) needs about {_format_bytes(need)}, "
+                f"over the limit of {_format_bytes(max_memory)}"
+            )
+        # The smoothing: separable (axis maps) when xi's axes are uncorrelated in z, else
+        # one correlated convolution (block coordinates).
+        self.maps, self.smoothing = [], None
+        if coordinates.correlated:
+            self.smoothing = CorrelatedSmoothing(self.shape, self.out_shape, self.spacing, coordinates.noise_white)
+            # F(0): the output at z = 0, exact (no interpolation needed there), by node
+            self.restart = self.smoothing.at_zero
+        else:
+            self.maps = [
+                _AxisMap(k, out, d, smoothed)
+                for k, out, d, smoothed in zip(self.shape, self.out_shape, self.spacing, coordinates.smoothed)
+            ]
+            # F(0) as above, per axis
+            self.at_zero = [m.at_zero for m in self.maps]
+            self.restart = functools.reduce(np.multiply.outer, self.at_zero)
+        mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
+        self.quad = np.einsum(
+            "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
+        ).reshape(self.shape)
+        # With losses h = h_out + z'Hz beyond the nodes: the convolution takes h minus
+        # that tail (0 beyond the nodes), and E of the tail at Az, (Az)'H(Az) + tr H on
+        # the noise axes, is added back exactly.
+        self.tail = coordinates.tail_white
+        if self.tail is not None:
+            moved = A_white @ mesh
+            self.tail_nodes = np.einsum("iq,ij,jq->q", mesh, self.tail, mesh).reshape(self.shape)
+            self.tail_noise = float(np.trace(self.tail[:coordinates.xi_rank, :coordinates.xi_rank])
+                                    if not coordinates.correlated else np.trace(self.tail @ coordinates.noise_white))
+            self.tail_moved = np.einsum("iq,ij,jq->q", moved, self.tail, moved).reshape(self.shape) \
+                + self.tail_noise
+        self.center = tuple(k // 2 for k in self.shape)
+        # h(-z) = h(z) (docs/model.md section 4), and the grids are symmetric: the node of flat
+        # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
+        # So E h is interpolated at the first half of the nodes only, and mirrored.
+        self.half = (mesh.shape[1] + 1) // 2
+        self.blocks = self.expectation = None
+        if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
+            self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
+                                             self.out_center, self.out_shape, coordinates.triangular)
+            separable = not coordinates.triangular  # a triangular A's maps span the axes before their block
+            if separable and self.maps and all(m.dense is not None for m in self.maps):
+                # the iteration's smoothing and interpolation block by block (37^4 nodes:
+                # 0.6 of the time of the one then the other, 1 x 1 blocks 0.25)
+                self.expectation = SeparableExpectation(self.blocks, [m.dense for m in self.maps])
+            elif separable and self.smoothing is not None:  # the convolution, then the prefilter inside the maps
+                prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")
+                              for o in self.out_shape]
+                self.expectation = SeparableExpectation(self.blocks, prefilters, self.smoothing)
+        else:
+            self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
+                                                      self.out_shape)
+            self.interpolation_T = self.interpolation.T
+            self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
+        # For points e off the grid: output-grid positions straight from e, and the
+        # spline's valid range (its 4 x ... x 4 support inside the output grid).
+        self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
+        self._e_to_moved = A_white @ self.T_inv
+        self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
+        self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
+        # the axes whose output grid ends where F = h_out (``_out_center``): beyond, it is read at the edge
+        reach = np.abs(A_white) @ np.asarray(self.half_width)
+        self._constant_beyond = (reach > np.asarray(self.half_width) + coordinates.kernel_reach)[:, None]
+        self._bound = np.asarray(self.half_width)[:, None] * (1 + 1e-12)
+
+    def _positions(self, z: np.ndarray) -> np.ndarray:
+        """Fractional output-grid indices of whitened points z, shape (n, count), kept on
+        the spline's support (beyond it F = h_out: ``_out_center``)."""
+        spacing = np.asarray(self.spacing)[:, None]
+        positions = z / spacing + np.asarray(self.out_center)[:, None]
+        return np.clip(positions, 1.0, np.asarray(self.out_shape, dtype=float)[:, None] - 3.0)
+
+    def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
+        """Spline coefficients of F = E h(. + xi) on the output grid (without the tail's
+        quadratic part, which ``tail_expected`` adds)."""
+        array = h - h_out
+        if self.tail is not None:
+            array = array - self.tail_nodes
+        if self.smoothing is not None:
+            return h_out + self.smoothing.forward(array)
+        for axis, axis_map in enumerate(self.maps):
+            array = axis_map.forward(array, axis)
+        return h_out + array
+
+    def expected_h_at_zero(self, h: np.ndarray, h_out: float) -> float:
+        value = h - h_out
+        if self.tail is not None:
+            value = value - self.tail_nodes
+        if self.smoothing is not None:
+            value = np.vdot(self.restart, value)
+        for weights in reversed(self.at_zero if self.smoothing is None else ()):  # the last axis each time
+            value = value @ weights
+        if self.tail is not None:
+            return float(h_out + value + self.tail_noise)
+        return float(h_out + value)
+
+    def tail_expected(self, moved: np.ndarray) -> np.ndarray:
+        """E z'Hz at z = moved + xi, for whitened points ``moved`` of shape (d, count)."""
+        return np.sum(moved * (self.tail @ moved), axis=0) + self.tail_noise
+
+    def tail_at(self, e: np.ndarray) -> np.ndarray:
+        """e'He (of e's projection on R) at points of shape (..., n)."""
+        z = e @ self.T_inv.T
+        return np.einsum("...i,ij,...j->...", z, self.tail, z)
+
+    def expected_h_on_grid(self, coefficients: np.ndarray) -> np.ndarray:
+        """F(Az) at every node z of the box (F is symmetric: mirrored from half of them,
+        but for block coordinates, whose maps are cheap)."""
+        if self.blocks is not None:
+            values = self.blocks.values(coefficients)
+            return values if self.tail is None else values + self.tail_moved
+        half = self.interpolation @ coefficients.ravel()
+        values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
+        return values if self.tail is None else values + self.tail_moved
+
+    def expected_h_from(self, h: np.ndarray, h_out: float) -> np.ndarray:
+        """``expected_h_on_grid(coefficients(h, h_out))``, in one pass where the maps allow
+        (``grid_maps.SeparableExpectation``: the spline of a constant is that constant)."""
+        if self.expectation is None:
+            return self.expected_h_on_grid(self.coefficients(h, h_out))
+        array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
+        values = h_out + self.expectation.values(array)
+        return values if self.tail is None else values + self.tail_moved
+
+    def _expected_adjoint(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
+        the nodes moves."""
+        if self.expectation is not None:
+            return self.expectation.adjoint(mass)
+        adjoint = self._spread(mass)
+        if self.smoothing is not None:
+            adjoint = self.smoothing.adjoint(adjoint)
+        for axis, axis_map in enumerate(self.maps):
+            adjoint = axis_map.adjoint(adjoint, axis)
+        return adjoint
+
+    def _spread(self, mass: np.ndarray) -> np.ndarray:
+        """The transpose of ``expected_h_on_grid`` (without the spline) for a symmetric
+        ``mass`` on the nodes: where it lands on the output grid."""
+        if self.blocks is not None:
+            return self.blocks.spread(mass)
+        landed = self.interpolation_T @ mass.ravel()[:self.half]
+        # The mirrored nodes land mirrored; the centre is its own mirror.
+        mirrored = (landed - mass.flat[self.half - 1] * self._centre_row)[::-1]
+        return (landed + mirrored).reshape(self.out_shape)
+
+    def inside(self, e: np.ndarray) -> np.ndarray:
+        z = e @ self.T_inv.T
+        bound = np.asarray(self.half_width) * (1 + 1e-12)
+        return np.all(np.abs(z) <= bound, axis=-1)
+
+    def expected_h_at(self, coefficients: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """F(Ae) at arbitrary points e of shape (..., n); NaN where Ae leaves the output grid."""
+        columns = e.reshape(-1, e.shape[-1]).T
+        return self._spline_at(coefficients, columns).reshape(e.shape[:-1])
+
+    def inside_and_voi(self, coefficients: np.ndarray, e: np.ndarray, theta: float, J: float) -> tuple:
+        """Whether points e of shape (..., n) lie in the box, and VoI there:
+        (1 - loss) (e'We + F(Ae)) - (theta + (1 - loss) J).
+
+        The same as ``inside``, ``coordinates.quadratic`` and ``expected_h_at`` (to
+        rounding), with z computed once: the voi law calls this at every step.
+        """
+        columns = e.reshape(-1, e.shape[-1]).T
+        z = self.T_inv @ columns
+        inside = np.all(np.abs(z) <= self._bound, axis=0)
+        quad = np.sum(z * (self.coordinates.weight_white @ z), axis=0)
+        keep = 1.0 - self.coordinates.loss
+        voi = keep * (quad + self._spline_at(coefficients, columns)) - (theta + keep * J)
+        return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
+
+    def inside_and_voi_on(self, coefficients: np.ndarray, axes, theta: float, J: float) -> tuple:
+        """``inside_and_voi`` at the nodes of another grid of these coordinates, with ``axes``
+        (z), shape of its nodes; VoI NaN beyond this box.
+
+        In block coordinates by the blocks' maps at those nodes (4 to 16 weights a node,
+        not 4^d: on 37^4 nodes 0.4 s, not 2.9 s).
+        """
+        if self.blocks is None:
+            mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            return self.inside_and_voi(coefficients, mesh @ self.coordinates.from_z.T, theta, J)
+        coordinates = self.coordinates
+        inside = functools.reduce(np.logical_and.outer,
+                                  [np.abs(z) <= bound for z, bound in zip(axes, self._bound[:, 0])])
+        expected = BlockInterpolation(coordinates.A_white, coordinates.blocks, axes, self.spacing, self.out_center,
+                                      self.out_shape, coordinates.triangular).values(coefficients)
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=0).reshape(len(axes), -1)
+        quad = np.einsum("iq,ij,jq->q", mesh, coordinates.weight_white, mesh).reshape(inside.shape)
+        if self.tail is not None:
+            expected = expected + self.tail_expected(coordinates.A_white @ mesh).reshape(inside.shape)
+        keep = 1.0 - coordinates.loss
+        voi = keep * (quad + expected) - (theta + keep * J)
+        return inside, np.where(inside, voi, np.nan)
+
+    def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """F(Ae) at the points e that are the columns of ``columns`` (n, count)."""
+        positions = self._e_to_positions @ columns + self._position_offset
+        within = (positions >= 1) & (positions <= self._last_valid)
+        valid = np.all(within, axis=0) | np.any(~within & self._constant_beyond, axis=0)
+        positions = np.clip(positions, 1.0, self._last_valid)
+        values = ndimage.map_coordinates(
+            coefficients, positions, order=3, prefilter=False, mode="mirror"
+        )
+        if self.tail is not None:
+            values = values + self.tail_expected(self._e_to_moved @ columns)
+        return np.where(valid, values, np.nan)
+
+    def stationary_out_mass(self, send: np.ndarray, iterations: int, tol: float = 1e-9,
+                            start: np.ndarray | None = None, share: np.ndarray | None = None) -> float:
+        """Stationary probability of the out-of-box state under the law ``send`` (on nodes).
+
+        The chain is the transpose of the value operator: mass at a sending node or
+        outside the box restarts at xi (with losses: a fraction 1 - loss of it; the rest
+        of a sending node's moves to Az + xi, and of the outside stays out); mass at a
+        waiting node moves to Az + xi. With ``share`` (``_send_share``: the fraction of
+        each node's cell that sends) a node's mass is split by it instead. The iteration
+        starts from ``start`` (mass on the nodes, the rest out of the box), or from the
+        restart law. The stationary law is kept in ``stationary``, and its attempt rate
+        in ``rate``.
+        """
+        restart = self.restart
+        mass = restart.copy() if start is None else start
+        out = 1.0 - mass.sum()
+        waiting = ~send
+        loss = self.coordinates.loss
+        for _ in range(iterations):
+            if share is not None:
+                moving = mass * (1.0 - (1.0 - loss) * share)
+                restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
+            elif loss:
+                moving = np.where(waiting, mass, loss * mass)
+                restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
+            else:
+                moving = np.where(waiting, mass, 0.0)
+                restarting = mass.sum() - moving.sum() + out
+            new_mass = restarting * restart + self._expected_adjoint(moving)
+            new_out = 1.0 - new_mass.sum()
+            change = np.abs(new_mass - mass).sum() + abs(new_out - out)
+            mass, out = new_mass, new_out
+            if change < tol:
+                break
+        self.stationary = mass
+        sending = mass[send].sum() if share is None else (mass * share).sum()
+        self.rate = float(sending) + max(out, 0.0)
+        return max(out, 0.0)

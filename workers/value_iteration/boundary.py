@@ -1,0 +1,107 @@
+"""The send boundary VoI = 0: its points on the grid's edges (``_boundary_points``) and the
+extremes of e'We on it (``_boundary_eta``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from workers.value_iteration.bellman import _Operator
+
+def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, theta: float, J: float):
+    """Points z of the send boundary VoI = 0, shape (count, d); count = 0 when none.
+
+    The boundary crosses every grid edge whose two nodes disagree on sending. On each
+    such edge the root of the (spline) VoI is found by false position, so the points
+    are on the interpolated boundary, not at the nodes next to it.
+    """
+    return _crossings(op.axes, voi, _voi_function(op, coefficients, theta, J))
+
+
+def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: float):
+    """VoI at points z of shape (count, d), from the spline of E h."""
+    weight = op.coordinates.weight_white
+    keep = 1.0 - op.coordinates.loss
+
+    def voi_at(z):
+        moved = op.coordinates.A_white @ z.T
+        expected = ndimage.map_coordinates(coefficients, op._positions(moved), order=3, prefilter=False,
+                                           mode="mirror")
+        if op.tail is not None:
+            expected = expected + op.tail_expected(moved)
+        return keep * (np.einsum("qi,ij,qj->q", z, weight, z) + expected) - theta - keep * J
+
+    return voi_at
+
+
+def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
+    """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
+    (values ``voi``, NaN for none) disagree on its sign, shape (count, d)."""
+    low_voi, high_voi, lows, highs = [], [], [], []
+    axes_mesh = np.meshgrid(*axes, indexing="ij")
+    for axis in range(voi.ndim):
+        first = [slice(None)] * voi.ndim
+        second = [slice(None)] * voi.ndim
+        first[axis], second[axis] = slice(None, -1), slice(1, None)
+        a, b = voi[tuple(first)], voi[tuple(second)]
+        crossing = ((a >= 0) != (b >= 0)) & np.isfinite(a) & np.isfinite(b)
+        if not crossing.any():
+            continue
+        lows.append(np.stack([m[tuple(first)][crossing] for m in axes_mesh], axis=-1))
+        highs.append(np.stack([m[tuple(second)][crossing] for m in axes_mesh], axis=-1))
+        low_voi.append(a[crossing])
+        high_voi.append(b[crossing])
+    if not lows:
+        return np.empty((0, voi.ndim))
+    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
+    v_low, v_high = np.concatenate(low_voi), np.concatenate(high_voi)
+    scale = max(np.abs(v_low).max(), np.abs(v_high).max())
+    kept = np.zeros(len(v_low))  # +1 (-1): the last step kept the high (low) end
+    for _ in range(30):  # Illinois false position: superlinear on a smooth VoI
+        t = v_low / (v_low - v_high)
+        z = z_low + t[:, None] * (z_high - z_low)
+        v = voi_at(z)
+        same = (v >= 0) == (v_low >= 0)  # z replaces the low end
+        # The end kept twice in a row has its value halved, so that it moves too.
+        v_high = np.where(same & (kept > 0), v_high / 2, v_high)
+        v_low = np.where(~same & (kept < 0), v_low / 2, v_low)
+        z_low, v_low = np.where(same[:, None], z, z_low), np.where(same, v, v_low)
+        z_high, v_high = np.where(same[:, None], z_high, z), np.where(same, v_high, v)
+        kept = np.where(same, 1.0, -1.0)
+        if np.all(np.abs(v) <= 1e-13 * scale):
+            break
+    t = v_low / (v_low - v_high)
+    return z_low + t[:, None] * (z_high - z_low)
+
+
+def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: float, boundary: np.ndarray):
+    """(min, max) of e'We on the send boundary; NaN when it does not cross the box.
+
+    From the boundary's crossings of the grid's edges; then each extreme is sought
+    again on a lattice 8 times finer than the grid, one spacing either side of it:
+    grid edges sample the boundary only every spacing, so the extremes of e'We along
+    it would be missed by up to about 1e-3 of eta (J* needs no finer grid there).
+    """
+    if not len(boundary):
+        return math.nan, math.nan
+    weight = op.coordinates.weight_white
+    voi_at = _voi_function(op, coefficients, theta, J)
+
+    def eta(z):
+        return np.einsum("qi,ij,qj->q", z, weight, z)
+
+    values = eta(boundary)
+    extremes = []
+    for pick, extreme in ((np.argmin, np.min), (np.argmax, np.max)):
+        best = boundary[pick(values)]
+        step = np.asarray(op.spacing) / 8
+        axes = tuple(centre + step_i * np.arange(-8, 9) for centre, step_i in zip(best, step))
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        inside = np.all(np.abs(mesh) <= np.asarray(op.half_width), axis=-1)
+        local_voi = voi_at(mesh.reshape(-1, len(axes))).reshape(mesh.shape[:-1])
+        points = _crossings(axes, np.where(inside, local_voi, np.nan), voi_at)
+        candidates = np.vstack([best[None, :], points])
+        extremes.append(float(extreme(eta(candidates))))
+    return extremes[0], extremes[1]

@@ -1,0 +1,471 @@
+"""``solve``: relative value iteration with the kink correction, the box and spacing
+rounds, the attempt rate, and the assembled ``Solution``."""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import numpy as np
+
+from workers.errors import ArgumentError
+from workers.grid_maps import linear_on
+from workers.model import Model
+from workers.problem import Problem, problem_of
+from workers.stopping import checkpoint
+from workers.value_iteration.bellman import _Operator
+from workers.value_iteration.boundary import _boundary_eta, _boundary_points
+from workers.value_iteration.coordinates import _Coordinates
+from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
+                                          _grid_bytes, _initial_half_width, _least_grid, _odd_points,
+                                          _resolving_spacing, _within)
+from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_correction
+from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
+                                           _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
+                                           _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
+                                           _RATE_RTOL, _SPACING_SLACK)
+from workers.value_iteration.solution import DimensionError, GridTooLargeError, Solution, dimension_refusal
+
+_LOSS_METHOD = (
+    "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
+    "and beyond the box h = const + e'He with H = loss (M + A'HA); the cells the send boundary "
+    "crosses shared in the stationary pass (the edge mass)"
+)
+
+
+_BLOCK_METHOD = (
+    "; in block coordinates (A's real eigenvectors, 2x2 blocks for complex pairs and for real pairs "
+    "the noise spans only together): the interpolation "
+    "at Ae a product of 1-D and 2-D maps{correlated}"
+)
+
+_TRIANGULAR_METHOD = (
+    "; Xi singular: in triangular coordinates (A's eigenvectors, sheared so that the noise lies on "
+    "the first axes, white there): A block lower triangular, the interpolation at Ae a product of "
+    "maps in the blocks' order, the noise axes smoothed only, their kink corrections shared by the "
+    "send boundary's normal"
+)
+
+
+def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None, corrected=True):
+    """Relative value iteration, with the kink correction of the current law (unless
+    ``corrected`` is False).
+
+    The correction delta enters as h + delta in the expectations, so each iteration is
+    the Bellman operator of the grid problem with the stage costs corrected by a recent
+    law's kink, and its span bounds that problem's J*. It is recomputed after every
+    _KINK_EVERY-th iteration (it costs as much as an iteration), and the iteration
+    stops only on a span below ``tol`` with the correction of the iteration before.
+
+    On a grid too coarse for its no-send region the correction and h can feed each
+    other without settling: the span stalls (not halved over ``_KINK_STALL``
+    recomputations), or VoI's range grows (``_KINK_DIVERGING`` times its first). The
+    correction is then frozen, at the mean of its last two values for a stall, and at
+    0 for a divergence (which starts again from ``start``), and the iteration goes on
+    as that of a fixed problem (``converged`` then means that problem's). Measured on
+    the batch reactor (4-D, correlated noise) at 9 and 11 nodes an axis (1-5.7 sd): at
+    theta 0.05 the law wandered among a few for 300 iterations (span 1e-2), or stayed
+    one with the span at 3.5e-3 for 1000; at theta 0.1 VoI's range grew tenfold every
+    three iterations.
+
+    With losses (docs/model.md section 8) the send branch is the mixture theta + (1 - loss)
+    E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
+    tail h = h_out + z'Hz beyond the box, whose quadratic part H is exact there.
+
+    Returns (h, h_out, delta, J, J_low, J_high, iterations, converged).
+    """
+    h, h_out = started = (np.zeros(op.shape), 0.0) if start is None else start
+    delta = np.zeros(op.shape)
+    J = J_low = J_high = math.nan
+    converged = False
+    iteration = 0
+    smoothed = op.coordinates.smoothed
+    loss = op.coordinates.loss
+    keep = 1.0 - loss
+    fresh = not corrected  # whether delta is the correction of the last iteration's law
+    record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
+    for iteration in range(1, max_iter + 1):
+        checkpoint()
+        send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
+        wait_value = op.quad + op.expected_h_from(h + delta, h_out)
+        if loss:
+            send_nodes = send_value + loss * wait_value
+            out_value = send_value + loss * (h_out + op.tail_noise)
+        else:
+            send_nodes = out_value = send_value
+        Th = np.minimum(send_nodes, wait_value)
+        difference = Th - h
+        J_low = min(float(difference.min()), out_value - h_out)
+        J_high = max(float(difference.max()), out_value - h_out)
+        J = float(Th[op.center])
+        h = Th - J
+        h_out = out_value - J
+        if J_high - J_low < tol and fresh:
+            converged = True
+            break
+        if corrected:
+            fresh = J_high - J_low < tol or iteration % _KINK_EVERY == 1
+            if fresh:
+                # h = send_nodes + min(0, wait_value - send_nodes): the kink's jump is the VoI's
+                voi = wait_value - send_nodes
+                record, stalled = (J_high - J_low, 0) if J_high - J_low < record / 2 else (record, stalled + 1)
+                first_range = first_range or float(np.ptp(voi))
+                correction = _kink_correction(voi, smoothed, op.spacing)
+                if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
+                    (h, h_out), delta, corrected = started, np.zeros(op.shape), False
+                elif stalled >= _KINK_STALL:
+                    delta, corrected = (delta + correction) / 2, False
+                else:
+                    delta = correction
+    return h, h_out, delta, J, J_low, J_high, iteration, converged
+
+
+def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int) -> tuple:
+    """The stationary attempt rate of the law ``send`` (on the nodes; VoI ``voi``), with
+    the same corrected quadrature as J* (docs/model.md section 11).
+
+    The rate is the average cost of the fixed law with stage cost 1 on an attempt. Its
+    relative value u solves
+
+        r + u(z) = 1 + (1 - loss) E u(xi) + loss E u(Az + xi)    where the law sends,
+        r + u(z) = E u(Az + xi)                                  where it waits,
+
+    and is constant beyond the box (where the law always sends). u jumps at the send
+    boundary, by 1 + (1 - loss) (E u(xi) - E u(Az + xi)), so the trapezoid rule of the
+    convolution is first-order there; ``_JumpCorrection`` makes it as exact as the
+    kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
+    when the span bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to
+    1e-7 off its converged value on the paper's plant, the coupled plant at loss 0.2
+    and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
+    of 1e-8).
+
+    Returns (rate, iterations, converged).
+    """
+    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing)
+    correction = _JumpCorrection(crossings)
+    loss = op.coordinates.loss
+    keep = 1.0 - loss
+    v, v_out = np.zeros(op.shape), 0.0
+    # the convolution takes h - (h_out + the tail) beyond the nodes: u has no tail
+    tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
+        op.tail_nodes, op.tail_moved, op.tail_noise)
+    rate, converged, iteration = math.nan, False, 0
+    for iteration in range(1, max_iter + 1):
+        checkpoint()
+        restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
+        moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
+        sending = 1.0 + keep * restart + loss * moved
+        out = 1.0 + keep * restart + loss * v_out
+        # the waiting side's value less the sending side's (the kink correction's sign)
+        Tv = np.where(send, sending, moved) + correction(moved - sending) + (
+            crossings.isolated_share * (moved - sending))
+        difference = Tv - v
+        low = min(float(difference.min()), out - v_out)
+        high = max(float(difference.max()), out - v_out)
+        rate = float(Tv[op.center])
+        v, v_out = Tv - rate, out - rate
+        if high - low < tol * max(abs(rate), 1e-300):
+            converged = True
+            break
+    return rate, iteration, converged
+
+
+def _stationary_extent(op: _Operator, tail: float) -> np.ndarray:
+    """Per whitened axis, the |z| beyond which the stationary law puts less than ``tail``."""
+    extents = []
+    for axis, z in enumerate(op.axes):
+        marginal = op.stationary.sum(axis=tuple(a for a in range(op.stationary.ndim) if a != axis))
+        folded = np.abs(z)
+        order = np.argsort(-folded)
+        outer_mass = np.cumsum(np.clip(marginal[order], 0, None))
+        extents.append(folded[order][np.searchsorted(outer_mass, tail)])
+    return np.asarray(extents)
+
+
+class _Truncation:
+    """Solve on one box, then measure the stationary mass that leaves it.
+
+    ``start``, (h, h_out, stationary mass) on its nodes, starts the iterations
+    (``_warm_start``). A pilot solve, which only has to find where the stationary law
+    lives, goes without the kink correction (``corrected=False``).
+    """
+
+    def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory, start=None,
+                 corrected=True):
+        self.theta = theta
+        self.op = _Operator(coordinates, widths, shape, max_memory)
+        h_start, mass_start = (None, None) if start is None else (start[:2], start[2])
+        (self.h, self.h_out, delta, self.J, self.J_low, self.J_high, self.iterations,
+         self.converged) = _iterate(self.op, theta, tol, max_iter, h_start, corrected)
+        self.coefficients = self.op.coefficients(self.h + delta, self.h_out)
+        self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
+        keep = 1.0 - coordinates.loss
+        self.voi = keep * self.wait_value - theta - keep * self.J
+        self.send = self.voi >= 0
+        # With losses the nodes' cells are shared at the boundary (loss 0 keeps the
+        # lossless pass bit for bit)
+        share = _send_share(self.voi) if coordinates.loss else None
+        self.edge_mass = self.op.stationary_out_mass(self.send, iterations=2 * self.iterations + 50,
+                                                     start=mass_start, share=share)
+        self.rate = self.op.rate
+
+    @functools.cached_property
+    def boundary(self) -> np.ndarray:
+        return _boundary_points(self.op, self.coefficients, self.voi, self.theta, self.J)
+
+    @property
+    def edge_tolerance(self) -> float:
+        return _EDGE_TOLERANCE_TAIL if self.op.coordinates.loss else _EDGE_TOLERANCE
+
+    def box_is_enough(self) -> bool:
+        return self.edge_mass * self.theta <= self.edge_tolerance * abs(self.J)
+
+
+def _send_share(voi: np.ndarray) -> np.ndarray:
+    """The fraction of each node's cell where VoI >= 0, VoI taken linear across the cell
+    (its central differences): 0 or 1 but for the cells the boundary crosses.
+
+    Classifying whole cells by their node puts the stationary attempt rate off at first
+    order in the spacing, erratically: on the paper's plant at loss 0.3, theta 0.2, by
+    -2.6% to +3.9% at 0.3 to 0.4 sd, and by at most 0.4% with the cells shared.
+    """
+    width = sum(np.abs(np.gradient(voi, axis=axis)) for axis in range(voi.ndim))
+    # a node where VoI is flat (the centre, where its central differences cancel) is
+    # its node's decision, not 0.5 + VoI
+    linear = np.clip(0.5 + voi / np.where(width > 0, width, 1.0), 0.0, 1.0)
+    return np.where(width > 0, linear, (voi >= 0).astype(float))
+
+
+def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths, shape, theta: float):
+    """(h, h_out, stationary mass) on the nodes of a new grid from a solve on another
+    one: h = h_out + min(0, VoI) with its VoI (h_out beyond its box), and its stationary
+    law's density, interpolated linearly. Started there, relative value iteration takes
+    15-40% fewer iterations than from 0, the stationary pass 7-25% (measured on the
+    paper's example and the coupled system). None without a previous solve."""
+    if previous is None:
+        return None
+    axes = [np.linspace(-w, w, k) for w, k in zip(widths, shape)]
+    inside, voi = previous.op.inside_and_voi_on(previous.coefficients, axes, theta, previous.J)
+    waiting = inside & (voi < 0)  # False where voi is NaN
+    old = previous.op
+    density = linear_on(old.axes, old.stationary, axes)
+    mass = density * (old.stationary.sum() / density.sum()) if density.sum() > 0 else None
+    if not coordinates.loss:
+        return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
+    # h = N - J - max(0, VoI) with N - J = (VoI + theta) / (1 - loss); the tail beyond the box
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    tail = np.einsum("...i,ij,...j->...", mesh, coordinates.tail_white, mesh)
+    inside_value = (voi + theta) / (1.0 - coordinates.loss) - np.maximum(voi, 0.0)
+    h = np.where(inside & np.isfinite(voi), inside_value, previous.h_out + tail)
+    return h, previous.h_out, mass
+
+
+def solve(
+    problem: Problem | Model,
+    theta: float | None = None,
+    *,
+    delay: str | None = None,
+    loss: float | None = None,
+    points_per_dim=None,
+    half_width=None,
+    tol: float = 1e-9,
+    max_iter: int = 10_000,
+    max_memory: int = MAX_MEMORY_BYTES,
+) -> Solution:
+    """Solve the average-cost scheduling problem by relative value iteration.
+
+    Parameters
+    ----------
+    problem : Problem, or Model
+        The problem (model, theta, delay, loss). The older form ``solve(model, theta,
+        delay=..., loss=...)`` builds it (delay "one-step" and loss 0 by default).
+    theta, delay, loss
+        Only with a Model: see ``Problem``.
+    points_per_dim : int or sequence of int, optional
+        Odd number of nodes per whitened axis. None: from a spacing of
+        ``AUTO_SPACING[n]`` standard deviations of xi.
+    half_width : float or sequence of float, optional
+        Half-width of the box |e_i| <= half_width_i, in units of e. The solver works on
+        the smallest box of whitened coordinates that holds it. None: a coarse pilot
+        solve finds where the stationary law lives, and the box grows until
+        ``edge_mass`` is negligible.
+    tol : float
+        Stop when J_high - J_low < tol.
+    max_iter : int
+    max_memory : int
+        Refuse grids whose operator would need more bytes than this.
+
+    Returns
+    -------
+    Solution
+
+    Raises
+    ------
+    ValueError
+        For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
+        ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
+        singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
+        ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
+    """
+    started = time.perf_counter()
+    problem = problem_of(problem, theta, delay, loss)
+    model, theta, delay = problem.model, problem.theta, problem.delay
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+        raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    coordinates = _Coordinates(model, delay, problem.loss)
+    d = coordinates.reachable_dim
+    refusal = dimension_refusal(d, model.n)
+    if refusal:
+        raise DimensionError(refusal)
+    points = None if points_per_dim is None else _check_points(points_per_dim, d)
+    spacing = _auto_spacing(coordinates)
+
+    def shape_of(widths, spacing_used):
+        return points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
+
+    coarsest = 2 * spacing  # _affordable_spacing coarsens no further
+
+    def fits(widths) -> bool:
+        return _grid_bytes(coordinates, widths, points or coarsest) <= max_memory
+
+    rounds = 0
+    pilot = None
+    capped = False  # whether the memory limit stopped a box from growing
+    if half_width is None and not fits(_initial_half_width(coordinates, theta)):
+        # the sweep file's check (``least_grid``): the same figure and advice
+        raise GridTooLargeError(_least_grid(coordinates, theta, points, None, max_memory).refusal(max_memory))
+    if half_width is not None:
+        # The smallest whitened box that holds (the projection on R of) the box in e.
+        widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
+    else:
+        # Pilot: coarse, to find where the stationary law lives.
+        widths = _initial_half_width(coordinates, theta)
+        for rounds in range(1, _MAX_PILOT_ROUNDS + 1):
+            coarse = np.maximum(spacing, _PILOT_SPACING)
+            coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
+            shape = shape_of(widths, coarse)
+            start = _warm_start(pilot, coordinates, widths, shape, theta)
+            pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory,
+                                start, corrected=False)
+            if pilot.box_is_enough():
+                break
+            wider = _grown(pilot.op, widths, _PILOT_GROWTH)
+            grown = _within(widths, wider, fits)
+            capped = not np.array_equal(grown, wider)
+            if np.array_equal(grown, widths):
+                break
+            widths = grown
+        extent = _stationary_extent(pilot.op, pilot.edge_tolerance * 1e-3)
+        widths = np.minimum(widths, extent + _BOX_MARGIN)
+
+    pilot_rounds = rounds
+    automatic = wanted = spacing
+    finest = automatic / MAX_REFINEMENT.get(d, MAX_REFINEMENT[max(MAX_REFINEMENT)])
+    if points is None and half_width is None:
+        spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
+    truncation = None
+    while True:
+        rounds += 1
+        shape = shape_of(widths, spacing)
+        start = _warm_start(truncation or pilot, coordinates, widths, shape, theta)
+        truncation = pilot = None  # the last grid's memory is free for the next
+        truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start)
+        if points is not None or half_width is not None:
+            break
+        box_is_enough = truncation.box_is_enough()
+        wanted = np.minimum(spacing, _resolving_spacing(coordinates, truncation.boundary, automatic))
+        next_widths = widths
+        if not box_is_enough:
+            wider = _grown(truncation.op, widths, _BOX_GROWTH)
+            next_widths = _within(widths, wider, fits)
+            capped = not np.array_equal(next_widths, wider)
+        affordable = _affordable_spacing(coordinates, next_widths, np.maximum(wanted, finest), automatic,
+                                         max_memory)
+        fine_enough = np.all(affordable >= spacing / _SPACING_SLACK)
+        stuck = np.array_equal(next_widths, widths)  # enough, or as wide as memory allows
+        if (stuck and fine_enough) or rounds >= pilot_rounds + _MAX_BOX_ROUNDS:
+            break
+        refined = np.minimum(spacing, affordable)
+        # a finer spacing kept on a wider box may not fit (MAX_POINTS or the memory): the affordable one does
+        widths, spacing = next_widths, refined if _fits(coordinates, next_widths, refined, max_memory) else affordable
+    # memory, or the rounds, stopped the box short: edge_mass is not negligible against J*/theta
+    box_short = half_width is None and not truncation.box_is_enough()
+    resolved = half_width is not None or (not box_short and (
+        points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
+    return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,
+                     wanted)
+
+
+def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:
+    """Grow by ``factor`` the axes whose outer band holds stationary mass."""
+    bands = []
+    for axis, (w, z) in enumerate(zip(op.half_width, op.axes)):
+        marginal = op.stationary.sum(axis=tuple(a for a in range(op.stationary.ndim) if a != axis))
+        bands.append(marginal[np.abs(z) >= w - 1.5].sum())
+    bands = np.asarray(bands)
+    grow = bands >= 0.1 * bands.max() if bands.max() > 0 else np.ones(len(widths), dtype=bool)
+    return np.where(grow, widths * factor, widths)
+
+
+def _display_grid(op: _Operator, n: int) -> tuple:
+    """The largest axis-aligned box in e, of the solved box's bounding proportions, that
+    lies inside the solved box (all of it when Xi is diagonal), with its nodes.
+
+    When R is a proper subspace, an axis of e orthogonal to R gets the largest width
+    of the others (the solution is constant along it), and every axis max(points), or
+    fewer, so that the grid has no more points than the solver's (or 101^2).
+    """
+    bounding = np.abs(op.T) @ np.asarray(op.half_width)
+    bounding = np.where(bounding > 1e-12 * bounding.max(), bounding, bounding.max())
+    e_half_width = bounding * np.min(np.asarray(op.half_width) / (np.abs(op.T_inv) @ bounding))
+    if len(op.shape) == n:
+        shape = op.shape
+    else:  # no more points than the solver's nodes (35^5 for a 35^4 grid took 70 s to fill)
+        points = min(max(op.shape), 101)
+        points += 1 - points % 2
+        while points > 5 and points**n > max(math.prod(op.shape), 101**2):
+            points -= 2
+        shape = (points,) * n
+    return tuple(np.linspace(-w, w, k) for w, k in zip(e_half_width, shape)), e_half_width
+
+
+def _method(coordinates: _Coordinates, loss: float) -> str:
+    """``Solution.method``: how the solve was made."""
+    method = Solution.method
+    if coordinates.triangular:
+        method += _TRIANGULAR_METHOD
+    elif coordinates.blocks is not None:
+        correlated = ", the noise correlated across them: smoothed by FFT" if coordinates.correlated else ""
+        method += _BLOCK_METHOD.format(correlated=correlated)
+    return method + (_LOSS_METHOD if loss else "")
+
+
+def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, seconds, resolved,
+              wanted) -> Solution:
+    theta, delay, n = problem.theta, problem.delay, problem.n
+    op = truncation.op
+    eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
+    grid, e_half_width = _display_grid(op, n)
+    coordinates = op.coordinates
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter)
+    solution = Solution(
+        J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
+        iterations=truncation.iterations, converged=truncation.converged,
+        theta=theta, delay=delay, tol=tol, max_iter=max_iter, grid=grid,
+        h=np.empty(0), Eh=np.empty(0), voi=np.empty(0),
+        eta_low=eta_low, eta_high=eta_high,
+        edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
+        half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
+        box_rounds=rounds, solve_time=seconds, xi_rank=coordinates.xi_rank,
+        reachable_dim=coordinates.reachable_dim, coordinates=coordinates.from_z.copy(),
+        resolved=resolved, wanted_spacing=tuple(float(w) for w in wanted),
+        loss=problem.loss, rate=rate, regulation=truncation.J - theta * rate, tail=problem.tail,
+        method=_method(coordinates, problem.loss),
+        _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
+    )
+    for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
+        object.__setattr__(solution, name, values)
+    return solution
