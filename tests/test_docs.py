@@ -153,6 +153,22 @@ def test_model_sections_cited_in_the_tree_are_headings_of_docs_model():
     assert {number: where for number, where in cited.items() if number not in headings} == {}
 
 
+def test_every_pointer_to_a_docs_heading_names_a_heading_of_that_page():
+    """A pointer such as ``docs/accuracy.md, "Grid spacing"`` (a constant's docstring)
+    names a heading of that page."""
+    pointers = []
+    for path in tracked_files():
+        if path.suffix != ".py" or path == Path(__file__).resolve():
+            continue
+        for page, heading in re.findall(r'docs/([\w-]+\.md),\s+"([^"]+)"', path.read_text()):
+            text = (ROOT / "docs" / page).read_text() if (ROOT / "docs" / page).is_file() else ""
+            if not re.search(rf"^#+ {re.escape(heading)}$", text, flags=re.M):
+                pointers.append(f"{path.relative_to(ROOT)}: docs/{page}, {heading!r}")
+    assert pointers == []
+    assert any("value_iteration" in path.as_posix() for path in tracked_files()
+               if path.suffix == ".py" and 'docs/accuracy.md, "' in path.read_text())
+
+
 def test_the_readme_has_the_two_commands_first_and_ci_runs_its_test_command():
     first_code = [line.strip() for line in README.splitlines() if line.startswith("    ")][:2]
     assert first_code == [INSTALL_AND_RUN, INSTALL_AND_TEST]
@@ -355,6 +371,28 @@ def test_the_import_directions_are_the_development_pages():
                     upward.append(f"{path.relative_to(ROOT)}: {name}")
     assert upward == []
     assert "only the units of work (tasks) import storage" in (ROOT / "docs/development.md").read_text()
+
+
+def test_the_value_iteration_package_imports_down_in_rooms_under_700_lines():
+    """Each module of workers/value_iteration imports only those listed above it in the
+    package's docstring (no circles), and none is over 700 lines."""
+    import ast
+
+    import workers.value_iteration as package
+
+    order = re.findall(r"^- ``(\w+)``:", package.__doc__, flags=re.M)
+    folder = ROOT / "workers" / "value_iteration"
+    assert sorted(order) == sorted(path.stem for path in folder.glob("*.py") if path.stem != "__init__")
+    upward = []
+    for rank, name in enumerate(order):
+        text = (folder / f"{name}.py").read_text()
+        assert len(text.splitlines()) <= 700, name
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("workers.value_iteration"):
+                imported = node.module.removeprefix("workers.value_iteration").lstrip(".")
+                if not imported or order.index(imported) >= rank:
+                    upward.append(f"{name}: {node.module}")
+    assert upward == []
 
 
 def test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults():
