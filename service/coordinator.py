@@ -45,6 +45,7 @@ from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
 from workers.stopping import Watch
 from workers.tasks import cells_task, channel_task, system_task
+from workers.value_iteration import by_dimension
 
 __all__ = ["SweepOutcome", "failure_reason", "channel_error", "is_channel_error", "progress_total", "run",
            "template_for", "connect", "batch_size", "theta_block"]
@@ -138,7 +139,7 @@ def cell_seconds(settings: Settings, system: int) -> float:
     n = settings.sizes[system][0]
     solves = 2 if "voi_lossless" in settings.policies and settings.losses[system] else 1
     laws = sum(policy in ("voi", "voi_lossless") for policy in settings.policies)
-    return (solves * SOLVE_SECONDS.get(n, SOLVE_SECONDS[4]) + laws * LAW_SECONDS
+    return (solves * by_dimension(SOLVE_SECONDS, n) + laws * LAW_SECONDS
             + settings.steps_per_cell() * STEP_SECONDS)
 
 

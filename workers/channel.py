@@ -69,7 +69,7 @@ from workers.monte_carlo._checks import check_count
 from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
 from workers.stopping import checkpoint
-from workers.value_iteration import Solution, solve
+from workers.value_iteration import Solution, solve, voi_of_waiting
 
 __all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver",
            "always_send_regulation", "channel_values", "extended_voi", "schedules"]
@@ -328,9 +328,8 @@ def extended_voi(solution: Solution, e: np.ndarray) -> np.ndarray:
         expected = solution._tail_constant + operator.tail_expected(moved.T)
     else:
         expected = solution.theta
-    keep = 1.0 - solution.loss
     voi = voi.copy()
-    voi[beyond] = keep * (quadratic + expected - solution.J) - solution.theta
+    voi[beyond] = voi_of_waiting(quadratic + expected, solution.theta, solution.J, solution.loss)
     return voi
 
 

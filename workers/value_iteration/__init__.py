@@ -63,9 +63,9 @@ from workers.value_iteration.grid import (LeastGrid, _format_box, _format_bytes,
                                           _out_center, least_grid, memory_estimate)
 from workers.value_iteration.kink import _kink_correction
 from workers.value_iteration.rules import (AUTO_SPACING, BLOCK_DIMS, MAX_MEMORY_BYTES, MAX_POINTS, MAX_REACHABLE_DIM,
-                                           MAX_REFINEMENT, RESOLVE, SINGULAR_SPACING)
+                                           MAX_REFINEMENT, RESOLVE, SINGULAR_SPACING, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, SingularNoiseError, Solution,
-                                              dimension_refusal)
+                                              dimension_refusal, voi_of_waiting)
 from workers.value_iteration.solver import _attempt_rate, _iterate, _send_share, _Truncation, solve
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",

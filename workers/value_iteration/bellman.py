@@ -14,7 +14,8 @@ from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, Separabl
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import _format_box, _format_bytes, _out_center, memory_estimate
 from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_REACH
-from workers.value_iteration.solution import GridTooLargeError
+from workers.value_iteration.solution import GridTooLargeError, voi_of_waiting
+
 
 class _AxisMap:
     """One axis of the separable map from h on the nodes to the spline coefficients of
@@ -276,8 +277,7 @@ class _Operator:
         z = self.T_inv @ columns
         inside = np.all(np.abs(z) <= self._bound, axis=0)
         quad = np.sum(z * (self.coordinates.weight_white @ z), axis=0)
-        keep = 1.0 - self.coordinates.loss
-        voi = keep * (quad + self._spline_at(coefficients, columns)) - (theta + keep * J)
+        voi = voi_of_waiting(quad + self._spline_at(coefficients, columns), theta, J, self.coordinates.loss)
         return inside.reshape(e.shape[:-1]), voi.reshape(e.shape[:-1])
 
     def inside_and_voi_on(self, coefficients: np.ndarray, axes, theta: float, J: float) -> tuple:
@@ -299,8 +299,7 @@ class _Operator:
         quad = np.einsum("iq,ij,jq->q", mesh, coordinates.weight_white, mesh).reshape(inside.shape)
         if self.tail is not None:
             expected = expected + self.tail_expected(coordinates.A_white @ mesh).reshape(inside.shape)
-        keep = 1.0 - coordinates.loss
-        voi = keep * (quad + expected) - (theta + keep * J)
+        voi = voi_of_waiting(quad + expected, theta, J, coordinates.loss)
         return inside, np.where(inside, voi, np.nan)
 
     def _spline_at(self, coefficients: np.ndarray, columns: np.ndarray) -> np.ndarray:

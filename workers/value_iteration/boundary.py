@@ -9,6 +9,8 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.bellman import _Operator
+from workers.value_iteration.solution import voi_of_waiting
+
 
 def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, theta: float, J: float):
     """Points z of the send boundary VoI = 0, shape (count, d); count = 0 when none.
@@ -23,7 +25,6 @@ def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, t
 def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: float):
     """VoI at points z of shape (count, d), from the spline of E h."""
     weight = op.coordinates.weight_white
-    keep = 1.0 - op.coordinates.loss
 
     def voi_at(z):
         moved = op.coordinates.A_white @ z.T
@@ -31,7 +32,7 @@ def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
                                            mode="mirror")
         if op.tail is not None:
             expected = expected + op.tail_expected(moved)
-        return keep * (np.einsum("qi,ij,qj->q", z, weight, z) + expected) - theta - keep * J
+        return voi_of_waiting(np.einsum("qi,ij,qj->q", z, weight, z) + expected, theta, J, op.coordinates.loss)
 
     return voi_at
 

@@ -11,6 +11,7 @@ from workers.problem import tail_weight
 from workers.value_iteration.rules import BLOCK_DIMS, _KERNEL_REACH, _REACH_RTOL, _XI_RANK_RTOL
 from workers.value_iteration.solution import SingularNoiseError
 
+
 def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
     eigenvalues, vectors = np.linalg.eigh(matrix)
     return (vectors * np.sqrt(np.clip(eigenvalues, 0, None))) @ vectors.T

@@ -13,7 +13,9 @@ from workers.grid_maps import correlated_lengths
 from workers.model import Model, _check_delay
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.rules import (AUTO_SPACING, MAX_MEMORY_BYTES, MAX_POINTS, RESOLVE, SINGULAR_SPACING,
-                                           _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS, _KERNEL_REACH, _SPLINE_MARGIN)
+                                           _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS, _KERNEL_REACH, _SPLINE_MARGIN,
+                                           by_dimension)
+
 
 def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False,
                     triangular=False) -> int:
@@ -122,8 +124,8 @@ def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
     """The automatic spacing per axis of z (see AUTO_SPACING and SINGULAR_SPACING)."""
     d, r = coordinates.reachable_dim, coordinates.xi_rank
     if r == d:
-        return np.full(d, AUTO_SPACING.get(d, AUTO_SPACING[max(AUTO_SPACING)]))
-    noise, unsmoothed = SINGULAR_SPACING.get(d, SINGULAR_SPACING[max(SINGULAR_SPACING)])
+        return np.full(d, by_dimension(AUTO_SPACING, d))
+    noise, unsmoothed = by_dimension(SINGULAR_SPACING, d)
     return np.where(np.asarray(coordinates.smoothed), noise, unsmoothed)
 
 
@@ -134,7 +136,7 @@ def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automati
         return automatic
     d = coordinates.reachable_dim
     inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
-    resolving = inradius / RESOLVE.get(d, RESOLVE[max(RESOLVE)])
+    resolving = inradius / by_dimension(RESOLVE, d)
     smoothed = np.asarray(coordinates.smoothed)
     return np.where(smoothed, np.minimum(resolving, automatic), automatic)
 
@@ -164,7 +166,7 @@ def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, ma
     most MAX_POINTS nodes and fits ``max_memory``."""
     d = coordinates.reachable_dim
     shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-    return (math.prod(shape) <= MAX_POINTS.get(d, MAX_POINTS[max(MAX_POINTS)])
+    return (math.prod(shape) <= by_dimension(MAX_POINTS, d)
             and _grid_bytes(coordinates, widths, spacing) <= max_memory)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from workers.value_iteration.rules import _KINK_RESOLVED
 
+
 def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = None) -> np.ndarray:
     """Node values to add to h so that the trapezoid rule integrates its kink.
 

@@ -32,6 +32,12 @@ SINGULAR_SPACING = {2: (0.1, 0.25), 3: (0.25, 0.5), 4: (0.35, 0.28)}
 """(noise axes, unsmoothed axes) spacing when Xi is singular on R, by d, in standard
 deviations of xi and of the reachability Gramian. See docs/accuracy.md, "Singular noise"."""
 
+def by_dimension(table: dict, d: int):
+    """``table``'s entry for the solved dimension d (a rule above, or any table keyed by
+    dimension); beyond its largest key, that key's."""
+    return table.get(d, table[max(table)])
+
+
 _DENSE_ENTRIES = 2**20  # an axis map with at most this many entries (and nodes) is a matrix
 _DENSE_NODES = 256
 _KERNEL_REACH = 9.0  # standard deviations; the normal tail beyond is below 1e-18

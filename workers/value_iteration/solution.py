@@ -10,6 +10,7 @@ import numpy as np
 from workers.errors import WorkersError
 from workers.value_iteration.rules import MAX_REACHABLE_DIM
 
+
 class GridTooLargeError(WorkersError):
     """The requested or automatically chosen grid does not fit in memory."""
 
@@ -20,6 +21,14 @@ class SingularNoiseError(WorkersError):
 
 class DimensionError(WorkersError):
     """e moves in more than MAX_REACHABLE_DIM dimensions: no grid rules are set for it."""
+
+
+def voi_of_waiting(waiting, theta: float, J: float, loss: float):
+    """VoI = (1 - loss) (N - J*) - theta, from the value of waiting N = e'We + E h(Ae + xi)
+    (docs/model.md sections 4 and 8): the gain of sending over waiting; the law sends
+    where it is >= 0. Arrays or floats alike."""
+    keep = 1.0 - loss
+    return keep * waiting - theta - keep * J
 
 
 def dimension_refusal(reachable_dim: int, n: int) -> str | None:
@@ -180,8 +189,7 @@ class Solution:
         waiting = quad + Eh - self.J
         outside = self.theta if not self.loss else self._tail_constant + self._operator.tail_at(mesh)
         h = np.where(inside, np.minimum(self.theta + self.loss * waiting, waiting), outside)
-        keep = 1.0 - self.loss
-        return h, Eh, keep * (quad + Eh) - self.theta - keep * self.J
+        return h, Eh, voi_of_waiting(quad + Eh, self.theta, self.J, self.loss)
 
     def policy(self, e: np.ndarray) -> np.ndarray:
         """Whether to send at ``e`` (shape (..., n)): VoI(e) >= 0, and always outside the box.

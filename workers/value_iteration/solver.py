@@ -24,8 +24,9 @@ from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_corr
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
-                                           _RATE_RTOL, _SPACING_SLACK)
-from workers.value_iteration.solution import DimensionError, GridTooLargeError, Solution, dimension_refusal
+                                           _RATE_RTOL, _SPACING_SLACK, by_dimension)
+from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
+                                              voi_of_waiting)
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
@@ -200,8 +201,7 @@ class _Truncation:
          self.converged) = _iterate(self.op, theta, tol, max_iter, h_start, corrected)
         self.coefficients = self.op.coefficients(self.h + delta, self.h_out)
         self.wait_value = self.op.quad + self.op.expected_h_on_grid(self.coefficients)
-        keep = 1.0 - coordinates.loss
-        self.voi = keep * self.wait_value - theta - keep * self.J
+        self.voi = voi_of_waiting(self.wait_value, theta, self.J, coordinates.loss)
         self.send = self.voi >= 0
         # With losses the nodes' cells are shared at the boundary (loss 0 keeps the
         # lossless pass bit for bit)
@@ -363,7 +363,7 @@ def solve(
 
     pilot_rounds = rounds
     automatic = wanted = spacing
-    finest = automatic / MAX_REFINEMENT.get(d, MAX_REFINEMENT[max(MAX_REFINEMENT)])
+    finest = automatic / by_dimension(MAX_REFINEMENT, d)
     if points is None and half_width is None:
         spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
     truncation = None
