@@ -340,6 +340,13 @@ MUTANTS = (
           "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
         ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
     ),
+    Mutant(
+        "same_site_form_accepted",
+        "a login or form post with Sec-Fetch-Site: same-site is taken (a sibling subdomain posts with the user's session)",
+        (("service/routes/pages.py", 'return site not in ("same-origin", "none")',
+          'return site not in ("same-origin", "same-site", "none")'),),
+        ("tests/test_pages.py::test_a_form_from_a_sibling_site_is_refused_and_one_from_this_origin_or_typed_is_taken",),
+    ),
     # service/routes/plots.py
     Mutant(
         "kept_figures_outlive_a_retry",
@@ -450,6 +457,20 @@ MUTANTS = (
           "None if points is None else points**_largest_solved_dim(spec)",
           "None if points is None else points**_largest_n(spec)"),),
         ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
+    ),
+    Mutant(
+        "systems_limit_refuses_its_own_count",
+        "a sweep of exactly VOI_SWEEP_MAX_SYSTEMS systems is refused as over the limit",
+        (("service/sweepfile/limits.py", 'if figures["systems"] > limits.max_systems:',
+          'if figures["systems"] >= limits.max_systems:'),),
+        ("tests/test_bad_input.py::test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused",),
+    ),
+    Mutant(
+        "expansion_limit_refuses_its_own_count",
+        "templates that expand to exactly VOI_SWEEP_MAX_SYSTEMS systems are refused before they are expanded",
+        (("service/sweepfile/limits.py", "    if total <= ceiling:\n        return\n",
+          "    if total < ceiling:\n        return\n"),),
+        ("tests/test_bad_input.py::test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused",),
     ),
     # service/templates/sweep.html
     Mutant(

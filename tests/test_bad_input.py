@@ -98,6 +98,30 @@ def test_the_tiny_sweep_is_accepted_on_each_route(http):
         assert http.delete(f"/sweeps/{sweep_id}").status_code in (200, 409)
 
 
+def test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused(http):
+    """VOI_SWEEP_MAX_SYSTEMS=4 here: four systems, listed or from a template, are within
+    it; a fifth is over it, counted before the template is expanded."""
+    system = SWEEP["systems"][0]
+
+    def listed(count):
+        return {**SWEEP, "name": f"listed-{count}", "systems": [{**system, "label": f"s{i}"} for i in range(count)]}
+
+    def templated(count):
+        template = {**system, "label": "pole", "A": "a", "parameters": {"a": [1.1 + 0.01 * i for i in range(count)]}}
+        return {**SWEEP, "name": f"template-{count}", "systems": [template]}
+
+    for document in (listed(4), templated(4)):
+        response = http.post("/sweeps", json=document)
+        assert response.status_code == 202, response.text
+        assert http.delete(f"/sweeps/{response.json()['id']}").status_code in (200, 409)
+    for document, words in ((listed(5), ""), (templated(5), " (systems[0] gives 5)")):
+        response = http.post("/sweeps", json=document)
+        assert 400 <= response.status_code < 500, response.text
+        [(field, reason)] = [(error["field"], error["reason"]) for error in response.json()["errors"]]
+        assert field == "systems" and reason.startswith(f"5 systems after expanding the templates{words}")
+        assert reason.endswith("exceed the limit of 4 (VOI_SWEEP_MAX_SYSTEMS)")
+
+
 # --- fuzz: raw bytes beyond the schema --------------------------------------------------
 
 def _leaf_paths(document, prefix=()):

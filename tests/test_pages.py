@@ -424,6 +424,32 @@ def test_a_form_posted_from_another_site_is_refused(http):
     assert http.get("/sweeps").json()["total"] == before
 
 
+def test_a_form_from_a_sibling_site_is_refused_and_one_from_this_origin_or_typed_is_taken(http, secured):
+    """Sec-Fetch-Site: same-site is another origin of the same site (a sibling subdomain),
+    which could post with the user's cookie: refused on every form that changes state,
+    the login's too. same-origin and none (typed, bookmarked) are taken."""
+    before = http.get("/sweeps").json()["total"]
+    sibling = {"Sec-Fetch-Site": "same-site"}
+    assert_html(http.post("/submit", data={"sweep": json.dumps(tiny_sweep("sibling"))}, headers=sibling), 403)
+    assert http.get("/sweeps").json()["total"] == before
+    sweep_id = submit(http, tiny_sweep("sibling-cancel", thetas=(0.5, 1.0, 2.0, 4.0)))
+    assert_html(http.post(f"/sweeps/{sweep_id}/page/cancel", headers=sibling), 403)
+    assert http.get(f"/sweeps/{sweep_id}").json()["status"] != "cancelled"
+    assert http.post(f"/sweeps/{sweep_id}/page/cancel", headers={"Sec-Fetch-Site": "same-origin"}).status_code == 303
+    assert http.get(f"/sweeps/{sweep_id}").json()["status"] == "cancelled"
+    for site in ("same-origin", "none"):
+        answer = http.post("/submit", data={"sweep": json.dumps(tiny_sweep(f"from-{site}"))},
+                           headers={"Sec-Fetch-Site": site})
+        assert answer.status_code == 303, answer.text
+        http.delete(answer.headers["location"].removesuffix("/page"))  # cancelled: it need not run
+    with httpx.Client(base_url=secured.url, timeout=allow(3)) as anonymous:
+        refused = anonymous.post("/login", data={"token": TOKEN}, headers=sibling)
+        assert_html(refused, 403)
+        assert "set-cookie" not in refused.headers
+        taken = anonymous.post("/login", data={"token": TOKEN}, headers={"Sec-Fetch-Site": "same-origin"})
+        assert taken.status_code == 303 and "set-cookie" in taken.headers
+
+
 def test_cancelling_from_the_page_without_javascript(http):
     sweep_id = submit(http, tiny_sweep("cancel-form", thetas=(0.5, 1.0, 2.0, 4.0)))
     answer = http.post(f"/sweeps/{sweep_id}/page/cancel")
