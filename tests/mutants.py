@@ -281,6 +281,23 @@ MUTANTS = (
           "            if True:"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
     ),
+    Mutant(
+        "layout_kept_without_the_version",
+        "a store's layout is kept whatever its version: one read when it had succeeded serves a retried run, "
+        "whose landed cells stay NaN",
+        (("service/reads.py", "        key = (store, version)\n        layout = self._layouts.get(key)\n",
+          "        key = store\n        layout = self._layouts.get(key)\n"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_store_taken_up_again_shows_a_cell_that_lands_while_it_runs",),
+    ),
+    Mutant(
+        "any_variable_over_system_is_a_cell_variable",
+        "a variable over system alone (the matrices) is taken for a cell variable: reading it once a cell "
+        "of a running store landed raises",
+        (("service/reads.py",
+          'return name not in self.coords and self.dims[name][:2] == ("system", cell_dim(self.coords))',
+          'return name not in self.coords and self.dims[name][:1] == ("system",)'),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_matrices_are_read_as_before_once_a_cell_landed",),
+    ),
     # service/routes/data.py
     Mutant(
         "theta_next_above",
@@ -597,6 +614,22 @@ MUTANTS = (
           "used += here & ~lost[order[place], everywhere]"),),
         ("tests/test_channel.py",),
     ),
+    Mutant(
+        "round_robin_turns_by_one_loop",
+        "round_robin turns by one loop a step instead of m: each loop sends m steps in a row then waits, "
+        "its rates still m / N, its cost higher",
+        (("workers/channel.py", "scores[:, robin] = -((loops - k * slots[robin]) % count)",
+          "scores[:, robin] = -((loops - k) % count)"),),
+        ("tests/test_channel.py::test_round_robin_sends_m_loops_in_turn_at_the_cost_of_its_schedule",),
+    ),
+    Mutant(
+        "channel_bound_from_J",
+        "the channel's dual bound is built from each solve's J, not the lower end J_low of its bracket: "
+        "a bound the solves do not certify",
+        (("workers/channel.py", "J_low = [np.array([s.J_low for s in side]) for side in sides]",
+          "J_low = [np.array([s.J for s in side]) for side in sides]"),),
+        ("tests/test_channel.py::test_the_bound_is_built_from_each_solves_lower_end_of_its_bracket",),
+    ),
     # workers/grid_maps.py
     Mutant(
         "block_map_transposed",
@@ -825,6 +858,14 @@ MUTANTS = (
         (("workers/problem.py", "from workers.model import Model, _check_delay\n",
           "from workers.model import Model, _check_delay\nfrom storage.names import LOSS  # noqa: F401\n"),),
         ("tests/test_docs.py::test_the_import_directions_are_the_development_pages",),
+    ),
+    Mutant(
+        "lossy_tail_lyapunov_transposed",
+        "the lossy tail solves H = loss (W + AHA') for H = loss (W + A'HA): the same on a diagonal A, "
+        "the always-send regulation nearly doubled on a non-normal one",
+        (("workers/problem.py", "solve_discrete_lyapunov(math.sqrt(loss) * A.T, loss * weight)",
+          "solve_discrete_lyapunov(math.sqrt(loss) * A, loss * weight)"),),
+        ("tests/test_channel.py::test_always_send_regulation_on_a_non_normal_plant_is_the_series_and_the_simulation",),
     ),
     # workers/settings.py
     Mutant(

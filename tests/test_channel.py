@@ -70,6 +70,73 @@ def test_always_send_regulation_agrees_with_a_simulation():
     assert abs(simulated.cost[0, 0] - expected) <= 3 * simulated.cost_se[0, 0]
 
 
+def non_normal(loss=0.3) -> Problem:
+    """A lossy plant whose A is not normal (A'A != AA'): H = loss (W + A'HA) differs from
+    the transposed equation's solution here, where a diagonal A cannot tell them apart."""
+    plant = Plant(A=[[1.2, 1.0], [0, 0.5]], B=[[0.1], [1.0]], C=np.eye(2), W=0.01 * np.eye(2),
+                  V=0.01 * np.eye(2), Q=np.eye(2), R=1.0)
+    return Problem(derive(plant), 1.0, loss=loss)
+
+
+def test_always_send_regulation_on_a_non_normal_plant_is_the_series_and_the_simulation():
+    problem = non_normal()
+    A, weight, loss, Xi = problem.model.plant.A, problem.weight, problem.loss, problem.model.Xi
+    assert not np.allclose(A.T @ A, A @ A.T)
+    # tr(H Xi) with H = sum_k loss^(k+1) A'^k W A^k: the series, summed until its terms vanish
+    series, term = 0.0, loss * weight
+    while np.abs(term).max() > 1e-16:
+        series += np.trace(term @ Xi)
+        term = loss * A.T @ term @ A
+    assert always_send_regulation(problem) == pytest.approx(series, rel=1e-10)
+    simulated = schedules([problem], {}, slots=[1], policies=["round_robin"], trials=200, horizon=500, seed=5)
+    assert abs(simulated.cost[0, 0] - series) <= 3 * simulated.cost_se[0, 0]
+
+
+def round_robin_cost(problems, m, horizon) -> float:
+    """The expected total regulation of round robin from e = 0, lossless, by the error's
+    covariance step by step: loop i attempts at step k when (i - k m) mod N < m; its
+    covariance is then Xi at the next step, else A P A' + Xi, and it pays tr(W P) when it
+    does not attempt."""
+    count, total = len(problems), 0.0
+    for i, problem in enumerate(problems):
+        A, Xi, weight = problem.model.plant.A, problem.model.Xi, problem.weight
+        P = np.zeros_like(Xi)
+        for k in range(horizon):
+            sends = (i - k * m) % count < m
+            total += 0.0 if sends else float(np.trace(weight @ P))
+            P = Xi if sends else A @ P @ A.T + Xi
+    return total / horizon
+
+
+def test_round_robin_sends_m_loops_in_turn_at_the_cost_of_its_schedule():
+    """Four loops on m = 2 slots: each sends every second step. A schedule that turns by
+    one loop a step instead of m sends each loop two steps in a row, then waits two, at a
+    higher cost and the same rates."""
+    problems = [Problem(derive(Plant(A=a, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0)), 1.0)
+                for a in (1.3, 1.1, 0.9, 1.2)]
+    horizon = 300
+    simulated = schedules(problems, {}, slots=[1, 2], policies=["round_robin"], trials=100, horizon=horizon, seed=4)
+    assert np.allclose(simulated.rates[:, 0], np.array([[0.25], [0.5]]), atol=1 / horizon)
+    for row, m in enumerate((1, 2)):
+        expected = round_robin_cost(problems, m, horizon)
+        assert abs(simulated.cost[row, 0] - expected) <= 3 * simulated.cost_se[row, 0], (m, expected)
+
+
+def test_the_bound_is_built_from_each_solves_lower_end_of_its_bracket():
+    """The dual bound holds for J* only when built from J_low: a loose tolerance widens the
+    solves' brackets (7e-5 of J here) far beyond the gap between the bound and the budget's
+    regulation, so J in its place would claim a bound above what the solves certify."""
+    problems, options = [scalar(), scalar(loss=0.2)], {"tol": 1e-3}
+    for budget in (0.3, 0.9):
+        solution = BudgetSolver(problems, options).solve(budget)
+        solves = [solve(problem.at(solution.theta), **options) for problem in problems]
+        certified = sum(s.J_low for s in solves) - solution.theta * budget
+        uncertified = sum(s.J for s in solves) - solution.theta * budget
+        assert uncertified - certified > 1e-5 * uncertified  # the bracket is wide enough to tell
+        assert solution.dual == pytest.approx(certified, rel=1e-7, abs=0)
+        assert solution.dual <= solution.total
+
+
 def test_a_loops_rate_at_theta_star_agrees_with_a_simulation_of_its_voi_law():
     solution = BudgetSolver([scalar(), scalar(loss=0.2)]).solve(0.5)
     for problem, law, rate in zip([scalar(), scalar(loss=0.2)], solution.solutions, solution.rates):

@@ -160,6 +160,28 @@ class SelectionContract:
         store.finalize({"status": "succeeded", "finished": "later"})
         assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
 
+    def test_a_store_taken_up_again_shows_a_cell_that_lands_while_it_runs(self, store):
+        """A layout read while the store had succeeded is of that version only: once a
+        writer takes the store up again (a retried or resumed sweep), its cells are read
+        as they land, the version staying."""
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        assert np.isnan(selected(store, [], reads=reads).values[s, t])
+        store.update_attrs({"status": "running"})
+        assert np.isnan(selected(store, [], reads=reads).values[s, t])
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))  # the version stays
+        assert selected(store, [], reads=reads).values[s, t] == tag(s, t)
+
+    def test_a_running_stores_matrices_are_read_as_before_once_a_cell_landed(self, tmp_path):
+        """A variable over system alone (the plant's matrices) is no cell variable: no
+        done mask selects it, before or after a cell lands."""
+        store = fill(self.new_store(tmp_path), status="running")
+        reads, (s, t) = Reads(2**20), NOT_DONE
+        matrices = store.open()["A"].values
+        np.testing.assert_array_equal(selected(store, [], "A", reads).values, matrices)
+        store.write_cell(s, t, full_cell(parametric_template(), s, t))
+        np.testing.assert_array_equal(selected(store, [], "A", reads).values, matrices)
+        np.testing.assert_array_equal(selected(store, [("system", "p1")], "A", reads).values, matrices[1])
+
     def test_a_running_stores_cells_are_read_as_they_land(self, store):
         reads = Reads(2**20)
         s, t = NOT_DONE
