@@ -204,6 +204,12 @@ MUTANTS = (
     ),
     # service/plots.py
     Mutant(
+        "channel_figure_bars_of_the_first_scheduler",
+        "every scheduler in the channel figure is drawn with the first scheduler's error bars",
+        (("service/plots.py", "cost[:, p], yerr=se[:, p], color=colour", "cost[:, p], yerr=se[:, 0], color=colour"),),
+        ("tests/test_channel_sweep.py::test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_curve",),
+    ),
+    Mutant(
         "excess_without_the_row_of_every_law",
         "the excess figure only zooms on the best laws: the others are off scale, in the legend",
         (("service/plots.py",

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from dask.distributed import Client, LocalCluster
+from matplotlib.container import ErrorbarContainer
 
 import workers.tasks
 from cluster import Cluster
@@ -452,12 +453,20 @@ def test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_
     dataset = sweep.dataset(chunks=None).load()
     assert "channel" in kinds_of(dataset)
     left, right = figure(dataset, "channel").axes
-    # the left panel's lines: one per scheduler (drawn at m plus a small offset), then the bound
-    *schedulers, bound = [line for line in left.get_lines() if line.get_label()[0] != "_"]
+    # the left panel: one error bar per scheduler (drawn at m plus a small offset), then the bound
+    (bound,) = [line for line in left.get_lines() if line.get_label()[0] != "_"]
     np.testing.assert_allclose(bound.get_xydata(), np.c_[CHANNEL["slots"], dataset.channel_bound.values])
-    for p, line in enumerate(schedulers):
-        np.testing.assert_allclose(line.get_xdata(), CHANNEL["slots"], atol=0.1)
-        np.testing.assert_array_equal(line.get_ydata(), dataset.channel_cost.values[:, p])
+    bars = [c for c in left.containers if isinstance(c, ErrorbarContainer)]
+    assert len(bars) == dataset.sizes["channel_policy"]
+    # each scheduler's bars are its own standard errors, which differ from one to another here
+    se = dataset.channel_cost_se.values
+    assert not np.allclose(se, se[:, :1])
+    for p, bar in enumerate(bars):
+        np.testing.assert_allclose(bar.lines[0].get_xdata(), CHANNEL["slots"], atol=0.1)
+        np.testing.assert_array_equal(bar.lines[0].get_ydata(), dataset.channel_cost.values[:, p])
+        (segments,) = bar.lines[2]
+        np.testing.assert_allclose([(top[1] - bottom[1]) / 2 for bottom, top in segments.get_segments()],
+                                   se[:, p], rtol=1e-12)
     curve, bounds = right.get_lines()
     np.testing.assert_array_equal(curve.get_xydata(), np.c_[CHANNEL["budgets"], dataset.channel_regulation.values])
     np.testing.assert_array_equal(bounds.get_xydata(), np.c_[CHANNEL["slots"], dataset.channel_bound.values])
