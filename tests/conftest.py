@@ -56,3 +56,23 @@ def pytest_runtest_protocol(item, nextitem):
     if seconds:
         item.add_marker(pytest.mark.timeout(seconds * slowdown()), append=False)
     yield
+
+
+BROWSER_SKIPPED = "browser tests skipped: "
+"""How the browser fixture (tests/test_pages.py) begins its reason to skip."""
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The browser tests skipped, counted in one line at the end of the run, with the
+    reason (Chromium missing, VOI_SWEEP_REQUIRE_BROWSER unset): among the dots, a skip is
+    one letter."""
+    reasons = []
+    for report in terminalreporter.stats.get("skipped", []):
+        longrepr = report.longrepr
+        message = str(longrepr[2] if isinstance(longrepr, tuple) else longrepr).removeprefix("Skipped: ")
+        if message.startswith(BROWSER_SKIPPED):
+            reasons.append(message[len(BROWSER_SKIPPED):])
+    if reasons:
+        count = len(reasons)
+        terminalreporter.write_line(f"{count} browser test{'s' if count != 1 else ''} skipped: {reasons[0]}",
+                                    yellow=True)

@@ -45,6 +45,14 @@ class Mutant:
 
 
 MUTANTS = (
+    # tests/conftest.py
+    Mutant(
+        "browser_skips_unsaid",
+        "without Chromium the run skips the browser tests without saying so at its end",
+        (("tests/conftest.py", "    if reasons:\n        count = len(reasons)\n",
+          "    if False:\n        count = len(reasons)\n"),),
+        ("tests/test_pages.py::test_without_chromium_the_run_ends_with_one_line_counting_the_browser_tests_skipped",),
+    ),
     # service/cli.py
     Mutant(
         "port_zero_accepted",

@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import subprocess
+import sys
 import uuid
 from html import unescape
 from pathlib import Path
@@ -25,7 +27,8 @@ from waiting import allow, wait_for
 from service.sweepfile import load_spec
 from workers.tasks import cells_task, system_task
 
-CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM = Path(os.environ.get("VOI_SWEEP_CHROMIUM", "/usr/bin/chromium"))
+"""The browser the browser tests drive (VOI_SWEEP_CHROMIUM: another path to it)."""
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "s3cret-token"
@@ -129,7 +132,7 @@ def http(server):
 def browser():
     reason = None
     if not CHROMIUM.exists():
-        reason = f"{CHROMIUM} is missing"
+        reason = f"Chromium not found at {CHROMIUM} (apt-get install chromium)"
     else:
         try:
             from playwright.sync_api import sync_playwright
@@ -138,7 +141,7 @@ def browser():
     if reason is not None:
         if os.environ.get("VOI_SWEEP_REQUIRE_BROWSER") == "1":
             pytest.fail(f"browser tests required (VOI_SWEEP_REQUIRE_BROWSER=1) but {reason}")
-        pytest.skip(f"browser tests skipped: {reason}")
+        pytest.skip(f"browser tests skipped: {reason}")  # counted at the run's end (tests/conftest.py)
     from playwright.sync_api import expect
 
     expect.set_options(timeout=allow(6) * 1000)  # ms
@@ -397,6 +400,32 @@ def test_invalid_json_is_refused_with_its_reason_and_the_text_kept(http):
 def test_an_empty_form_is_refused(http):
     html = assert_html(http.post("/submit", data={"sweep": "  "}), 422)
     assert faults_of(html) == ["empty: paste a sweep file or choose one"]
+
+
+def test_without_chromium_the_run_ends_with_one_line_counting_the_browser_tests_skipped(tmp_path):
+    """A skip is one letter among the dots: without Chromium (and without
+    VOI_SWEEP_REQUIRE_BROWSER=1) the run says at its end how many browser tests it skipped
+    and why; with it set, they fail instead, and the line is not there."""
+    (tmp_path / "test_needs_a_browser.py").write_text(
+        "from test_pages import browser  # noqa: F401\n"
+        "def test_one(browser):\n    pass\n"
+        "def test_two(browser):\n    pass\n"
+        "def test_plain():\n    pass\n")
+    missing = tmp_path / "no-chromium"
+    env = {**os.environ, "VOI_SWEEP_CHROMIUM": str(missing), "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("VOI_SWEEP_REQUIRE_BROWSER", None)
+    # tests/conftest.py as a plugin: its hooks, outside this checkout's configuration
+    command = [sys.executable, "-m", "pytest", "-p", "conftest", "-p", "no:cacheprovider", "-o", "addopts=",
+               "--rootdir", str(tmp_path), str(tmp_path)]
+    quiet = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=allow(60))
+    assert quiet.returncode == 0, quiet.stdout + quiet.stderr
+    lines = quiet.stdout.splitlines()
+    assert f"2 browser tests skipped: Chromium not found at {missing} (apt-get install chromium)" in lines, lines
+    assert "1 passed, 2 skipped" in lines[-1]
+    required = subprocess.run(command, cwd=tmp_path, env={**env, "VOI_SWEEP_REQUIRE_BROWSER": "1"},
+                              capture_output=True, text=True, timeout=allow(60))
+    assert required.returncode == 1 and "2 errors" in required.stdout.splitlines()[-1], required.stdout
+    assert not any(line.startswith("2 browser tests skipped") for line in required.stdout.splitlines())
 
 
 def test_an_uploaded_file_is_submitted_like_the_text(http):
