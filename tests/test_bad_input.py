@@ -114,12 +114,12 @@ def test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused(h
         response = http.post("/sweeps", json=document)
         assert response.status_code == 202, response.text
         assert http.delete(f"/sweeps/{response.json()['id']}").status_code in (200, 409)
-    for document, words in ((listed(5), ""), (templated(5), " (systems[0] gives 5)")):
+    for document, counted in ((listed(5), "5 systems"),
+                              (templated(5), "5 systems after expanding the templates (systems[0] gives 5)")):
         response = http.post("/sweeps", json=document)
         assert 400 <= response.status_code < 500, response.text
-        [(field, reason)] = [(error["field"], error["reason"]) for error in response.json()["errors"]]
-        assert field == "systems" and reason.startswith(f"5 systems after expanding the templates{words}")
-        assert reason.endswith("exceed the limit of 4 (VOI_SWEEP_MAX_SYSTEMS)")
+        errors = [(error["field"], error["reason"]) for error in response.json()["errors"]]
+        assert errors == [("systems", f"{counted} exceed the limit of 4 (VOI_SWEEP_MAX_SYSTEMS)")]
 
 
 # --- fuzz: raw bytes beyond the schema --------------------------------------------------

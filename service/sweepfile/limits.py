@@ -38,11 +38,11 @@ def check_expansion(counts: list[tuple[int, int]], maximum: int | None) -> None:
     largest = sorted((count, index) for index, count in counts if count > 1)[::-1][:3]
     detail = ", ".join(f"systems[{index}] gives {count}" for count, index in largest)
     if maximum is None:
-        fault = Fault("systems", f"the templates expand to {total} systems ({detail}), over the "
-                                 f"{EXPANSION_CEILING} any sweep may hold")
-        raise _Faults([fault])
-    fault = Fault("systems", f"{total} systems after expanding the templates ({detail}) exceed the "
-                             f"limit of {maximum} (VOI_SWEEP_MAX_SYSTEMS)")
+        counted = f"the templates expand to {total} systems ({detail})" if largest else f"{total} systems"
+        raise _Faults([Fault("systems", f"{counted}, over the {EXPANSION_CEILING} any sweep may hold")])
+    # systems listed one by one, no template among them, are counted as check_limits counts them
+    counted = f"{total} systems after expanding the templates ({detail})" if largest else f"{total} systems"
+    fault = Fault("systems", f"{counted} exceed the limit of {maximum} (VOI_SWEEP_MAX_SYSTEMS)")
     raise _LimitFaults([fault], {"systems": total})
 
 
