@@ -45,6 +45,14 @@ class Mutant:
 
 
 MUTANTS = (
+    # tests/conftest.py
+    Mutant(
+        "browser_skips_unsaid",
+        "without Chromium the run skips the browser tests without saying so at its end",
+        (("tests/conftest.py", "    if reasons:\n        count = len(reasons)\n",
+          "    if False:\n        count = len(reasons)\n"),),
+        ("tests/test_pages.py::test_without_chromium_the_run_ends_with_one_line_counting_the_browser_tests_skipped",),
+    ),
     # service/cli.py
     Mutant(
         "port_zero_accepted",
@@ -204,6 +212,12 @@ MUTANTS = (
     ),
     # service/plots.py
     Mutant(
+        "channel_figure_bars_of_the_first_scheduler",
+        "every scheduler in the channel figure is drawn with the first scheduler's error bars",
+        (("service/plots.py", "cost[:, p], yerr=se[:, p], color=colour", "cost[:, p], yerr=se[:, 0], color=colour"),),
+        ("tests/test_channel_sweep.py::test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_curve",),
+    ),
+    Mutant(
         "excess_without_the_row_of_every_law",
         "the excess figure only zooms on the best laws: the others are off scale, in the legend",
         (("service/plots.py",
@@ -281,6 +295,23 @@ MUTANTS = (
           "            if True:"),),
         ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_cells_are_kept_and_only_a_newly_done_cell_is_read",),
     ),
+    Mutant(
+        "layout_kept_without_the_version",
+        "a store's layout is kept whatever its version: one read when it had succeeded serves a retried run, "
+        "whose landed cells stay NaN",
+        (("service/reads.py", "        key = (store, version)\n        layout = self._layouts.get(key)\n",
+          "        key = store\n        layout = self._layouts.get(key)\n"),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_store_taken_up_again_shows_a_cell_that_lands_while_it_runs",),
+    ),
+    Mutant(
+        "any_variable_over_system_is_a_cell_variable",
+        "a variable over system alone (the matrices) is taken for a cell variable: reading it once a cell "
+        "of a running store landed raises",
+        (("service/reads.py",
+          'return name not in self.coords and self.dims[name][:2] == ("system", cell_dim(self.coords))',
+          'return name not in self.coords and self.dims[name][:1] == ("system",)'),),
+        ("tests/test_reads.py::TestZarrStoreSelection::test_a_running_stores_matrices_are_read_as_before_once_a_cell_landed",),
+    ),
     # service/routes/data.py
     Mutant(
         "theta_next_above",
@@ -348,6 +379,13 @@ MUTANTS = (
         (("service/routes/pages.py", "100 * (c - bound[m]) / bound[m] if bound[m] > 0",
           "100 * (c - bound[0]) / bound[0] if bound[0] > 0"),),
         ("tests/test_channel_sweep.py::test_the_pages_channel_table_shows_the_datasets_values_in_the_browser",),
+    ),
+    Mutant(
+        "same_site_form_accepted",
+        "a login or form post with Sec-Fetch-Site: same-site is taken (a sibling subdomain posts with the user's session)",
+        (("service/routes/pages.py", 'return site not in ("same-origin", "none")',
+          'return site not in ("same-origin", "same-site", "none")'),),
+        ("tests/test_pages.py::test_a_form_from_a_sibling_site_is_refused_and_one_from_this_origin_or_typed_is_taken",),
     ),
     # service/routes/plots.py
     Mutant(
@@ -459,6 +497,20 @@ MUTANTS = (
           "None if points is None else points**_largest_solved_dim(spec)",
           "None if points is None else points**_largest_n(spec)"),),
         ("tests/test_spec.py::test_the_grid_estimate_counts_the_dimensions_a_system_is_solved_in",),
+    ),
+    Mutant(
+        "systems_limit_refuses_its_own_count",
+        "a sweep of exactly VOI_SWEEP_MAX_SYSTEMS systems is refused as over the limit",
+        (("service/sweepfile/limits.py", 'if figures["systems"] > limits.max_systems:',
+          'if figures["systems"] >= limits.max_systems:'),),
+        ("tests/test_bad_input.py::test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused",),
+    ),
+    Mutant(
+        "expansion_limit_refuses_its_own_count",
+        "templates that expand to exactly VOI_SWEEP_MAX_SYSTEMS systems are refused before they are expanded",
+        (("service/sweepfile/limits.py", "    if total <= ceiling:\n        return\n",
+          "    if total < ceiling:\n        return\n"),),
+        ("tests/test_bad_input.py::test_a_sweep_of_exactly_the_systems_limit_is_taken_and_one_more_is_refused",),
     ),
     # service/templates/sweep.html
     Mutant(
@@ -591,6 +643,22 @@ MUTANTS = (
           "used += here  # a lost packet still uses its slot",
           "used += here & ~lost[order[place], everywhere]"),),
         ("tests/test_channel.py",),
+    ),
+    Mutant(
+        "round_robin_turns_by_one_loop",
+        "round_robin turns by one loop a step instead of m: each loop sends m steps in a row then waits, "
+        "its rates still m / N, its cost higher",
+        (("workers/channel.py", "scores[:, robin] = -((loops - k * slots[robin]) % count)",
+          "scores[:, robin] = -((loops - k) % count)"),),
+        ("tests/test_channel.py::test_round_robin_sends_m_loops_in_turn_at_the_cost_of_its_schedule",),
+    ),
+    Mutant(
+        "channel_bound_from_J",
+        "the channel's dual bound is built from each solve's J, not the lower end J_low of its bracket: "
+        "a bound the solves do not certify",
+        (("workers/channel.py", "J_low = [np.array([s.J_low for s in side]) for side in sides]",
+          "J_low = [np.array([s.J for s in side]) for side in sides]"),),
+        ("tests/test_channel.py::test_the_bound_is_built_from_each_solves_lower_end_of_its_bracket",),
     ),
     # workers/grid_maps.py
     Mutant(
@@ -820,6 +888,14 @@ MUTANTS = (
         (("workers/problem.py", "from workers.model import Model, _check_delay\n",
           "from workers.model import Model, _check_delay\nfrom storage.names import LOSS  # noqa: F401\n"),),
         ("tests/test_docs.py::test_the_import_directions_are_the_development_pages",),
+    ),
+    Mutant(
+        "lossy_tail_lyapunov_transposed",
+        "the lossy tail solves H = loss (W + AHA') for H = loss (W + A'HA): the same on a diagonal A, "
+        "the always-send regulation nearly doubled on a non-normal one",
+        (("workers/problem.py", "solve_discrete_lyapunov(math.sqrt(loss) * A.T, loss * weight)",
+          "solve_discrete_lyapunov(math.sqrt(loss) * A, loss * weight)"),),
+        ("tests/test_channel.py::test_always_send_regulation_on_a_non_normal_plant_is_the_series_and_the_simulation",),
     ),
     # workers/settings.py
     Mutant(
