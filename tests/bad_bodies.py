@@ -101,10 +101,13 @@ BAD_FIELDS = (
         {"label": "quiet", "A": [[1.3, 0], [0, -1.1]], "B": [[0.1], [0.1]], "C": [[1, 0], [0, 1]],
          "W": [[0, 0], [0, 0]], "V": [[0, 0], [0, 0]], "Q": [[1, 0], [0, 1]], "R": [[1]]}]}).encode(),
         "systems[0].V", "W and V are both zero"),
+    BadBody("theta_past_the_largest_solved", with_raw(("theta",), b"[0.5, 1e300]"), "theta",
+            "system 's': theta 1e+300 is 2.89e+299 times this plant's scale tr(M Xi) = 3.45582; the solver "
+            "takes prices up to 1e+05 times it"),
     BadBody("a_loss_a_hair_below_1", with_raw(("systems", 0, "loss"), b"0.999999"), "systems[0].loss",
             "0.999999 reaches the critical drop probability 1/rho(A)^2 = 0.694"),
 )
 """Valid JSON refused by the sweep file's validation (``service.sweepfile.load_spec``) at
 one field: a label or name holding a control or bidirectional character, a count given
 as a string or a boolean (as a theta given as a string is), a loss over the critical
-one, said in its own digits."""
+one, said in its own digits, a theta whose answer is a limit the solver cannot resolve."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -24,11 +25,11 @@ from service.client import Client, InvalidRequest
 from service.sweepfile import SpecError, load_spec
 from waiting import allow, sweep_seconds, wait_for
 from workers.by_rate import PriceFinder
-from workers.channel import GAP_RTOL, RATE_TOL, THETA_RTOL
+from workers.channel import GAP_RTOL, RATE_TOL, THETA_RTOL, BudgetSolver
 from workers.model import Plant, derive
 from workers.problem import Problem
 from workers.tasks import rate_cell_values, system_task
-from workers.value_iteration import solve
+from workers.value_iteration import largest_theta, solve
 
 WALK = {"label": "walk", "A": 1, "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1, "R": 1}
 """The random walk of the peer's frontier: M = Xi = 1."""
@@ -305,3 +306,21 @@ def test_the_frontier_example_sweeps_two_plants_by_rate_with_and_without_loss():
     assert spec.thetas[0] == pytest.approx(0.02) and spec.thetas[-1] == pytest.approx(0.5)
     assert sorted(spec.settings().losses) == [0.0, 0.0, 0.2, 0.2]
     assert {n for n, _, _ in spec.sizes} == {1, 2}
+
+
+# --- a price that would run away -----------------------------------------------------------
+
+def test_a_rate_below_the_one_at_the_largest_price_solved_is_refused_saying_the_lowest_it_can_meet():
+    problem = Problem(derive(Plant(A=1.2, B=1, C=1, W=1, V=1, Q=1, R=1)), theta=1.0)
+    largest = largest_theta(problem)
+    assert largest == pytest.approx(1e5 * np.trace(problem.weight @ problem.model.Xi))
+    lowest = solve(problem.at(largest)).rate  # an unstable plant sends at a rate that falls as log theta
+    with pytest.raises(ValueError, match=r"^rate: 1e-09 is below (\S+), the attempt rate at the largest") as raised:
+        PriceFinder(problem).solve(1e-9)
+    assert float(re.search(r"below (\S+),", str(raised.value)).group(1)) == pytest.approx(lowest, rel=1e-3)
+    with pytest.raises(ValueError, match=r"^budgets: 1e-09 is below .*ask for at least"):
+        BudgetSolver([problem]).solve(1e-9)
+    with pytest.raises(ValueError, match=r"^theta: .* times this plant's scale tr\(M Xi\)"):
+        solve(problem.at(2 * largest))
+    # just under the ceiling a rate is met as any other
+    assert PriceFinder(problem).solve(1.01 * lowest).rates[0] == pytest.approx(1.01 * lowest, abs=RATE_TOL)

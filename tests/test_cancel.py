@@ -137,9 +137,10 @@ def test_a_cell_over_its_time_limit_fails_with_that_reason_and_cells_within_it_f
 
 
 def test_a_system_task_over_the_time_limit_fails_its_cells_with_that_reason(client, tmp_path):
-    # theta 1e300: the searched policies' pilot excursions never cross their thresholds
+    # theta 5e4 (the largest solved is 1e5 tr(M Xi) = 5.2e4): the searched policies' pilot
+    # excursions never cross their thresholds
     # (before the limit, the system task ran for minutes, holding its worker)
-    spec = load_spec({**SHORT, "theta": [1.0, 1e300], "monte_carlo": {"trials": 10, "horizon": 20}})
+    spec = load_spec({**SHORT, "theta": [1.0, 5e4], "monte_carlo": {"trials": 10, "horizon": 20}})
     started = time.perf_counter()
     outcome = run(spec, ZarrStore(tmp_path / "stuck.zarr"), client, cell_seconds=2.0, retries=0)
     seconds = time.perf_counter() - started

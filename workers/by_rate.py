@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from workers.channel import RATE_TOL, BudgetSolution, BudgetSolver
+from workers.channel import RATE_TOL, BudgetSolution, BudgetSolver, UnreachableBudget
 from workers.monte_carlo import Curves, curves, seeds
 from workers.monte_carlo.laws import FAMILIES
 from workers.problem import Problem
@@ -113,6 +113,7 @@ class PriceFinder:
         solution at ``theta``; at rate 1, theta = 0 and no solution)."""
         guess = None if rate >= 1 else self._guess(rate)
         if guess is not None:
+            guess = min(guess, self.solver.ceiling)
             # one solve near the root, then one past it by the secant (log-log) through the
             # guess and the nearest target met: the bracket the root finding starts from is
             # then a fraction of the step, and its false position ends in a solve or two
@@ -120,8 +121,11 @@ class PriceFinder:
             if abs(missed - rate) > RATE_TOL:
                 second = self._past(rate, guess, missed)
                 if second is not None:
-                    self.solver.solutions(second)
-        found = self.solver.solve(rate)
+                    self.solver.solutions(min(second, self.solver.ceiling))
+        try:
+            found = self.solver.solve(rate)
+        except UnreachableBudget as error:
+            raise UnreachableBudget(rate, error.rate, error.ceiling, field="rate") from None
         if found.solutions is not None:
             self.met.append((rate, found.theta))
             low, high = self.bracket = self.solver.price(rate)  # cached: no new solve

@@ -69,9 +69,10 @@ from workers.monte_carlo._checks import check_count
 from workers.monte_carlo.time_domain import lost_coins, standard_noise
 from workers.problem import Problem
 from workers.stopping import checkpoint
-from workers.value_iteration import Solution, solve, voi_of_waiting
+from workers.value_iteration import THETA_CEILING, Solution, largest_theta, solve, voi_of_waiting
 
 __all__ = ["SCHEDULERS", "RATE_TOL", "GAP_RTOL", "THETA_RTOL", "BudgetSolution", "Schedules", "BudgetSolver",
+           "UnreachableBudget",
            "always_send_regulation", "channel_values", "extended_voi", "schedules"]
 
 SCHEDULERS = ("voi_index", "largest_error", "round_robin")
@@ -191,6 +192,18 @@ def _check_budget(budget) -> float:
     return value
 
 
+class UnreachableBudget(ArgumentError):
+    """A budget below the rates at the largest price the solver takes (``largest_theta``
+    of the loop with the smallest): its price would run away."""
+
+    def __init__(self, budget: float, rate: float, ceiling: float, field: str = "budgets"):
+        self.budget, self.rate, self.ceiling = budget, rate, ceiling
+        super().__init__(
+            f"{field}: {budget:g} is below {rate:.4g}, the attempt rate at the largest price the "
+            f"solver takes (theta {ceiling:.6g}, {THETA_CEILING:.0e} times tr(M Xi)); "
+            f"ask for at least {rate:.4g}")
+
+
 class BudgetSolver:
     """Budget solutions of one set of loops, sharing their solves.
 
@@ -211,6 +224,8 @@ class BudgetSolver:
         self.solver_options = dict(solver_options or {})
         self._solved: dict[float, tuple] = {}
         self.solves = 0
+        self.ceiling = min(largest_theta(problem) for problem in self.problems)
+        """The largest theta solved: the smallest of the loops' ``largest_theta``."""
 
     def solutions(self, theta: float) -> tuple:
         """Each loop's ``Solution`` at ``theta`` (fresh, or cached from an earlier call)."""
@@ -231,11 +246,13 @@ class BudgetSolver:
         above = [t for t in self._solved if self.total_rate(t) > budget]
         below = [t for t in self._solved if self.total_rate(t) <= budget]
         low, high = (max(above) if above else None), (min(below) if below else None)
-        start = low or high or 1.0
+        start = min(low or high or 1.0, self.ceiling)
         for _ in range(_MAX_STEPS):
             if low is not None and high is not None:
                 return low, high
-            start = start / 4 if low is None else start * 4  # a lower price sends more
+            if start == self.ceiling and low is not None:
+                raise UnreachableBudget(budget, self.total_rate(start), self.ceiling)
+            start = start / 4 if low is None else min(start * 4, self.ceiling)  # a lower price sends more
             if self.total_rate(start) > budget:
                 low = start
             else:

@@ -50,7 +50,7 @@ from pydantic import (
 
 from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
 from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
-from storage.names import CHANNEL_DIMS, DIMS, LOSS, QUERY_NAMES, SIZES, VARIABLES
+from storage.names import CHANNEL_DIMS, DIMS, LOSS, POINTS, QUERY_NAMES, SIZES, VARIABLES
 from workers.channel import SCHEDULERS
 from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
@@ -86,12 +86,12 @@ MIN_TOL = 1e-14
 """The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
 value function, whose rounding is above this."""
 
-RESERVED_NAMES = frozenset({IDENTITY, LOSS, *SIZES, *DIMS, *CHANNEL_DIMS, *VARIABLES, *QUERY_NAMES})
+RESERVED_NAMES = frozenset({IDENTITY, LOSS, *SIZES, POINTS, *DIMS, *CHANNEL_DIMS, *VARIABLES, *QUERY_NAMES})
 """Names a parameter may not take: I, and the dims, coordinates and variables of the
 dataset (``storage.names``; a parameter becomes a coordinate of that name), besides g<i>
 and grid_e<i>, and the REST data route's own query parameters (``format``). ``loss`` is
-a system's field, and a coordinate of that name; ``n_states``, ``n_inputs`` and
-``n_outputs`` are each system's sizes."""
+a system's field, and a coordinate of that name; ``n_states``, ``n_inputs``, ``n_outputs`` and
+``n_points`` are each system's sizes."""
 
 _PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
 _GRID_NAME = re.compile(r"g\d+|grid_e\d+")

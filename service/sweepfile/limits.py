@@ -53,10 +53,12 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
     ``MAX_REACHABLE_DIM`` dimensions (``dimension_refusal``), and a grid whose memory exceeds
     ``MAX_MEMORY_BYTES`` (``least_grid``: with ``half_width`` the grid itself, else the
     first box at the coarsest spacing, which grows with theta, so the largest theta
-    speaks for all). A fault that recurs in a template is reported once, with the count
-    of the others.
+    speaks for all), and a theta over the plant's ``largest_theta``. A fault that recurs
+    in a template is reported once, with the count of the others.
     """
+    from workers.problem import Problem
     from workers.value_iteration import MAX_MEMORY_BYTES, SingularNoiseError, dimension_refusal, least_grid
+    from workers.value_iteration.solution import theta_refusal
 
     settings, theta = spec.value_iteration, float(spec.thetas[-1])
     # the setting that sizes the grid, when one does: its node count, else its box
@@ -64,14 +66,18 @@ def value_iteration_faults(spec, systems) -> list[Fault]:
              else "value_iteration.half_width" if settings.half_width is not None else None)
     first: dict[tuple[int, str], list] = {}
     for system in systems:
+        model = derive(system.plant)
         try:
-            grid = least_grid(derive(system.plant), theta, delay=spec.delay,
+            grid = least_grid(model, theta, delay=spec.delay,
                               points_per_dim=settings.points_per_dim, half_width=settings.half_width)
         except SingularNoiseError as error:
             kind, fault = "noise", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {error}")
         else:
             refusal = dimension_refusal(grid.reachable_dim, system.dims[0])
-            if refusal:
+            too_high = spec.axis == "theta" and theta_refusal(Problem(model, theta, spec.delay))
+            if too_high:
+                kind, fault = "theta", Fault("theta", f"system {system.label!r}: theta {too_high}")
+            elif refusal:
                 kind, fault = "dimension", Fault(f"systems[{system.entry}]", f"system {system.label!r}: {refusal}")
             elif grid.bytes > MAX_MEMORY_BYTES:
                 # the sentence ``solve`` refuses with: the same figure and advice

@@ -63,10 +63,11 @@ from workers.value_iteration.grid import (LeastGrid, _format_box, _format_bytes,
                                           _out_center, least_grid, memory_estimate)
 from workers.value_iteration.kink import _kink_correction
 from workers.value_iteration.rules import (AUTO_SPACING, BLOCK_DIMS, MAX_MEMORY_BYTES, MAX_POINTS, MAX_REACHABLE_DIM,
-                                           MAX_REFINEMENT, RESOLVE, SINGULAR_SPACING, by_dimension)
+                                           MAX_REFINEMENT, RESOLVE, SINGULAR_SPACING, THETA_CEILING, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, SingularNoiseError, Solution,
-                                              dimension_refusal, voi_of_waiting)
+                                              dimension_refusal, largest_theta, theta_refusal, voi_of_waiting)
 from workers.value_iteration.solver import _attempt_rate, _iterate, _send_share, _Truncation, solve
 
 __all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
-           "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]
+           "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS", "THETA_CEILING",
+           "largest_theta"]

@@ -9,6 +9,11 @@ MAX_REACHABLE_DIM = 4
 """The largest dimension of the visited subspace R that the solver's rules are set for
 (AUTO_SPACING, RESOLVE, ...): n <= 4, or a larger plant whose noise reaches at most 4."""
 
+THETA_CEILING = 1e5
+"""The largest price solved, in units of the plant's own scale tr(M Xi) (M the stage
+weight). Beyond it the law almost never sends and the value iteration cannot resolve the
+difference in doubles, or runs for minutes. See docs/accuracy.md, "The largest price"."""
+
 BLOCK_DIMS = (4,)
 """Dimensions d solved in block coordinates (``grid_maps.real_block_form``): 4^d weights
 a node of a general cubic interpolation at Ae become 4 to 16 per block."""

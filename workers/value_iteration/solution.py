@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workers.errors import WorkersError
-from workers.value_iteration.rules import MAX_REACHABLE_DIM
+from workers.value_iteration.rules import MAX_REACHABLE_DIM, THETA_CEILING
 
 
 class GridTooLargeError(WorkersError):
@@ -39,6 +39,29 @@ def dimension_refusal(reachable_dim: int, n: int) -> str | None:
     return (f"its estimation error moves in {reachable_dim} dimensions (n = {n}); value iteration "
             f"supports at most {MAX_REACHABLE_DIM}: n = 1 to {MAX_REACHABLE_DIM}, or a larger plant whose "
             f"noise reaches a subspace of dimension <= {MAX_REACHABLE_DIM} (docs/model.md section 10)")
+
+
+def price_scale(problem) -> float:
+    """The plant's own scale of theta, tr(M Xi): the expected stage cost of one step's
+    noise (M the stage weight; Sigma without the one-step delay)."""
+    return float(np.trace(problem.weight @ problem.model.Xi))
+
+
+def largest_theta(problem) -> float:
+    """The largest theta ``solve`` takes for ``problem``'s plant: ``THETA_CEILING`` times
+    its scale."""
+    return THETA_CEILING * price_scale(problem)
+
+
+def theta_refusal(problem) -> str | None:
+    """Why ``problem``'s theta is refused (over ``largest_theta``); None when it is not."""
+    scale = price_scale(problem)
+    if problem.theta <= THETA_CEILING * scale:
+        return None
+    return (f"{problem.theta:.6g} is {problem.theta / scale:.3g} times this plant's scale tr(M Xi) = "
+            f"{scale:.6g}; the solver takes prices up to {THETA_CEILING:.0e} times it "
+            f"({THETA_CEILING * scale:.6g}): beyond, the law almost never sends and its cost is lost "
+            f"in rounding or takes minutes to resolve")
 
 
 @dataclass(frozen=True)

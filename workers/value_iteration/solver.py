@@ -26,7 +26,7 @@ from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BO
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
                                            _RATE_RTOL, _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
-                                              voi_of_waiting)
+                                              theta_refusal, voi_of_waiting)
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
@@ -303,7 +303,7 @@ def solve(
     Raises
     ------
     ValueError
-        For a bad theta, delay, loss, points_per_dim, half_width, tol or max_iter;
+        For a bad theta (one over ``largest_theta`` among them), delay, loss, points_per_dim, half_width, tol or max_iter;
         ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
         singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
         ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
@@ -315,6 +315,9 @@ def solve(
         raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    refusal = theta_refusal(problem)
+    if refusal:
+        raise ArgumentError(f"theta: {refusal}")
     coordinates = _Coordinates(model, delay, problem.loss)
     d = coordinates.reachable_dim
     refusal = dimension_refusal(d, model.n)
