@@ -491,6 +491,13 @@ MUTANTS = (
     ),
     # service/sweepfile/limits.py
     Mutant(
+        "theta_over_the_ceiling_validated",
+        "theta 1e300 passes validation: its cell runs for minutes and gives a negative J*",
+        (("service/sweepfile/limits.py", 'too_high = spec.axis == "theta" and theta_refusal(Problem(model, theta, spec.delay))',
+          "too_high = None"),),
+        ("tests/test_refusals.py",),
+    ),
+    Mutant(
         "grid_estimate_counts_n_not_the_solved_dimension",
         "the limits' grid estimate counts points_per_dim**n for a plant solved on a smaller reachable subspace",
         (("service/sweepfile/limits.py",
@@ -619,6 +626,13 @@ MUTANTS = (
         ("tests/test_by_rate.py::test_in_1d_quadratic_and_norm_e_are_the_optimal_law_at_the_same_rate",),
     ),
     # workers/channel.py
+    Mutant(
+        "price_search_past_the_ceiling",
+        "a budget or rate below the one at the largest price: the bracket climbs to 4^80 and fails as a theta",
+        (("workers/channel.py", "start = start / 4 if low is None else min(start * 4, self.ceiling)",
+          "start = start / 4 if low is None else start * 4"),),
+        ("tests/test_by_rate.py::test_a_rate_below_the_one_at_the_largest_price_solved_is_refused_saying_the_lowest_it_can_meet",),
+    ),
     Mutant(
         "channel_price_interpolated_from_a_theta_grid",
         "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
