@@ -219,7 +219,7 @@ def command_run(args) -> None:
     from service.coordinator import progress_total, run
 
     # the figures' imports (matplotlib) while the cluster starts, which mostly waits
-    threading.Thread(target=importlib.import_module, args=("service.plots",), daemon=True).start()
+    threading.Thread(target=importlib.import_module, args=("service.figures",), daemon=True).start()
 
     # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
     root = _data_root(args.out or settings.data, flag="--out").root
@@ -297,7 +297,7 @@ def command_run(args) -> None:
         raise Interrupted(message)
     _close(client, owned)
     dataset = store.open()
-    from service.plots import kinds_of, render_png, save_plot
+    from service.figures import kinds_of, render_png, save_plot
     from storage.remote import Remote
 
     # the figures against plant parameters too, when the sweep has templates

@@ -160,6 +160,63 @@ MUTANTS = (
         (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
+    # service/figures/channel.py
+    Mutant(
+        "failed_channel_figure_not_computed_yet",
+        "the channel figure of a channel that failed says it is not computed yet",
+        (("service/figures/channel.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
+        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
+    ),
+    # service/figures/excess.py
+    Mutant(
+        "excess_without_the_row_of_every_law",
+        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
+        (("service/figures/excess.py",
+          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
+          "overview = False"),),
+        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
+    ),
+    # service/figures/kinds.py
+    Mutant(
+        "value_figure_with_theta_never_kept",
+        "value.png?theta= is drawn again at every request",
+        (("service/figures/kinds.py",
+          "    if parameter is not None or policy is not None or at is not None:\n        return None",
+          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
+          "        return None"),),
+        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+    ),
+    # service/figures/parametric.py
+    Mutant(
+        "loss_copy_splits_the_parameter_lines",
+        "the parameter figure against q draws one line per loss, when the loss is q itself",
+        (("service/figures/parametric.py",
+          "and not _copies(self.values[name][self.systems], drawn)]",
+          "]"),),
+        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
+    ),
+    # service/figures/value.py
+    Mutant(
+        "value_plot_of_a_failed_cell",
+        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
+        (("service/figures/value.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
+          "solved = np.flatnonzero(sweep.done[s])"),),
+        ("tests/test_plots.py",),
+    ),
+    Mutant(
+        "mixed_value_figure_with_the_largest_n",
+        "the value figure draws every system on the dataset's grid dims, the largest n",
+        (("service/figures/value.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
+        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
+    ),
+    Mutant(
+        "four_state_slice_through_the_least_eMe",
+        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
+        (("service/figures/value.py",
+          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
+          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
+        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
+    ),
     # service/jobs.py
     Mutant(
         "retry_during_purge_allowed",
@@ -201,59 +258,6 @@ MUTANTS = (
           'cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]',
           "outcome.errors[:_MAX_STORED_ERRORS]"),),
         ("tests/test_status.py::test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors",),
-    ),
-    # service/plots.py
-    Mutant(
-        "excess_without_the_row_of_every_law",
-        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
-        (("service/plots.py",
-          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
-          "overview = False"),),
-        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
-    ),
-    Mutant(
-        "value_figure_with_theta_never_kept",
-        "value.png?theta= is drawn again at every request",
-        (("service/plots.py",
-          "    if parameter is not None or policy is not None or at is not None:\n        return None",
-          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
-          "        return None"),),
-        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
-    ),
-    Mutant(
-        "value_plot_of_a_failed_cell",
-        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
-        (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
-          "solved = np.flatnonzero(sweep.done[s])"),),
-        ("tests/test_plots.py",),
-    ),
-    Mutant(
-        "loss_copy_splits_the_parameter_lines",
-        "the parameter figure against q draws one line per loss, when the loss is q itself",
-        (("service/plots.py",
-          "and not _copies(self.values[name][self.systems], drawn)]",
-          "]"),),
-        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
-    ),
-    Mutant(
-        "mixed_value_figure_with_the_largest_n",
-        "the value figure draws every system on the dataset's grid dims, the largest n",
-        (("service/plots.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
-        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
-    ),
-    Mutant(
-        "four_state_slice_through_the_least_eMe",
-        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
-        (("service/plots.py",
-          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
-          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
-        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
-    ),
-    Mutant(
-        "failed_channel_figure_not_computed_yet",
-        "the channel figure of a channel that failed says it is not computed yet",
-        (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
-        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
     ),
     # service/reads.py
     Mutant(

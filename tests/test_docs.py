@@ -308,7 +308,7 @@ def test_the_service_pages_rest_table_is_the_apis_routes_and_its_figures_the_kin
 
     from service.app import create_app
     from service.config import Settings
-    from service.plots import KINDS
+    from service.figures import KINDS
 
     app = create_app(Settings(data=str(tmp_path), allowed_hosts=["testserver"]))
     served = {f"{method.upper()} {re.sub(r'{sweep_id}', '{id}', path)}"

@@ -26,7 +26,7 @@ from server import ENV, Server
 from test_pages import browser, context, page  # noqa: F401 - the Chromium fixtures
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
-from service.plots import figure
+from service.figures import figure
 from service.sweepfile import SpecError, load_spec
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

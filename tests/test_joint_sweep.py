@@ -21,7 +21,7 @@ from server import BIN, ENV, Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.config import EXAMPLES
-from service.plots import figure
+from service.figures import figure
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.names import CHANNEL_JOINT

@@ -21,7 +21,7 @@ from server import ENV, Server
 from test_parametric import cluster, opened, swept  # noqa: F401 - cluster: the module's LocalCluster, as a fixture
 from waiting import allow, sweep_seconds
 from service.client import Client as ApiClient
-from service.plots import PARAMETER_KINDS, SWEEP_KINDS, figure, kinds_of
+from service.figures import PARAMETER_KINDS, SWEEP_KINDS, figure, kinds_of
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
 from workers.model import Plant, derive
 from workers.problem import Problem

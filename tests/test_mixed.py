@@ -25,7 +25,7 @@ from test_api import finished, local_store, submit
 from test_pages import browser, context, page  # noqa: F401 - the Chromium fixtures
 from service.client import Client as ApiClient
 from service.coordinator import template_for
-from service.plots import figure
+from service.figures import figure
 from service.sweepfile import load_spec
 from storage import DataRoot, Registry, ZarrStore
 from storage.dataset import SIZES, unpadded

@@ -24,7 +24,7 @@ from matplotlib.collections import QuadMesh
 from server import ENV, Server
 from service.client import Client as ApiClient
 from service.coordinator import run, template_for
-from service.plots import PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
+from service.figures import PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure, kinds_of, render_png
 from storage import MemoryStore, ZarrStore
 from storage.dataset import PARAMETER_ROLE, index_parameters, parameter_names
 from waiting import START_SECONDS, allow, sweep_seconds

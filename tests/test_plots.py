@@ -22,8 +22,8 @@ from matplotlib.collections import QuadMesh
 from matplotlib.container import ErrorbarContainer
 from matplotlib.contour import ContourSet
 
-from service.plots import (CHANNEL_KINDS, KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure,
-                           figure_name, render_png, save_plot)
+from service.figures import (CHANNEL_KINDS, KINDS, PARAMETER_KINDS, SWEEP_KINDS, SelectionError, figure,
+                             figure_name, render_png, save_plot)
 from storage import MemoryStore, ZarrStore
 from storage.dataset import template
 from service.sweepfile import load_spec

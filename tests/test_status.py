@@ -23,7 +23,7 @@ import pytest
 
 from server import BIN, ENV, Server
 from service.client import Client, SweepFailed
-from service.plots import figure
+from service.figures import figure
 from storage import ZarrStore
 from test_api import assert_problem, finished, local_store, submit, tiny_sweep
 from waiting import START_SECONDS, allow, sweep_seconds

@@ -43,7 +43,7 @@ from service.coordinator import is_channel_error
 from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
-from service.plots import kinds_of
+from service.figures import kinds_of
 from service.schemas import SweepSummary, cell_progress
 from service.security import SESSION_SECONDS, session_cookie
 from storage import InvalidTransition, ResultStore, SweepRecord
@@ -80,7 +80,7 @@ FIGURE_TITLES = {
     "heatmap": "J* and a law's excess over two plant parameters",
     "channel": "Each scheduler's total regulation against slots, with the bound; the budget curve",
 }
-"""Captions of the figures, in the order of ``service.plots.KINDS``."""
+"""Captions of the figures, in the order of ``service.figures.KINDS``."""
 
 
 def _number(value: Any, digits: int = 5) -> str:

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request, Response
 
 from service.deps import RecordDep, StoreDep, SweepsDep
 from service.errors import InvalidRequest
-from service.plots import KINDS, SelectionError, figure_name, render_png
+from service.figures import KINDS, SelectionError, figure_name, render_png
 from storage.dataset import parameter_names
 from service.routes.sweeps import _problems
 from storage.registry import TERMINAL
