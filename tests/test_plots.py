@@ -513,6 +513,22 @@ def test_thresholds_plot_the_best_parameter_of_each_threshold_family(paper):
         assert family in axes.get_ylabel()
 
 
+def test_a_thresholds_title_wider_than_its_one_panel_wraps_inside_the_figure(partial):
+    """One threshold family draws one narrow panel; a running sweep's heading is wider."""
+    drawn = figure(partial.sel(policy=["voi", "quadratic"]), "thresholds")
+    (title,) = [text for text in drawn.texts if text.get_text() == drawn.get_suptitle()]
+    drawn.canvas.draw()
+    renderer = drawn.canvas.get_renderer()
+    one_line, _, _ = renderer.get_text_width_height_descent(title.get_text(), title.get_fontproperties(), False)
+    assert one_line > drawn.bbox.width  # on one line it would be clipped at both edges
+    box, page = title.get_window_extent(renderer), drawn.bbox
+    assert page.x0 <= box.x0 and box.x1 <= page.x1 and box.y1 <= page.y1
+    assert box.height > 1.5 * title.get_fontsize() * drawn.dpi / 72  # two lines or more
+    # the layout makes room for it: the panel's own title is below it
+    assert drawn.axes[0].title.get_window_extent(renderer).y1 <= box.y0
+    assert "1 of 3 cells done" in drawn.get_suptitle()
+
+
 def test_costs_draw_every_policy_and_J_opt(paper):
     drawn = figure(paper, "costs")
     axes = drawn.axes[0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from service.figures.common import SelectionError, _new_figure, _notice, _Sweep
+from service.figures.common import SelectionError, _Sweep, _new_figure, _notice, _suptitle
 from storage.names import CHANNEL_DONE
 
 _SCHEDULER_STYLE = {
@@ -75,5 +75,5 @@ def _channel(sweep: _Sweep) -> Figure:
         else:
             axes.set_ylim(bottom=0)
     loops = ", ".join(f"'{label}'" for label in sweep.labels)
-    result.suptitle(sweep.heading(f"{len(sweep.labels)} loops on one channel ({loops})"), fontsize=12)
+    _suptitle(result, sweep.heading(f"{len(sweep.labels)} loops on one channel ({loops})"), fontsize=12)
     return result

@@ -132,12 +132,18 @@ def _new_figure(width: float, height: float) -> Figure:
     return Figure(figsize=(round(width, 1), round(height, 1)), dpi=DPI, layout="constrained")
 
 
+def _suptitle(result: Figure, heading: str, *, fontsize: float) -> None:
+    """The figure's title, wrapped to the figure's width: a figure of one narrow panel
+    would clip a long heading at both edges (constrained layout makes room for the lines)."""
+    result.suptitle(heading, fontsize=fontsize, wrap=True)
+
+
 def _notice(sweep: _Sweep, title: str, message: str) -> Figure:
     """A figure that says why there is nothing to draw."""
     result = _new_figure(7, 4)
     axes = result.add_subplot()
     axes.set_axis_off()
-    result.suptitle(f"{sweep.name}: {title}", fontsize=12)
+    _suptitle(result, f"{sweep.name}: {title}", fontsize=12)
     result.text(0.5, 0.5, message, ha="center", va="center", fontsize=13, wrap=True)
     result.text(0.5, 0.38, sweep.progress(), ha="center", va="center", fontsize=10, color="0.4")
     return result

@@ -7,7 +7,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from service.figures.common import MAX_PANELS, _NOTHING_DONE, _new_figure, _notice, _panels, _policy_style, _Sweep
+from service.figures.common import (MAX_PANELS, _NOTHING_DONE, _Sweep, _new_figure, _notice, _panels, _policy_style,
+                                    _suptitle)
 
 LOG_SPAN = 10.0
 """The frontier's axes are logarithmic where their values span more than this factor."""
@@ -44,7 +45,7 @@ def _costs(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
         handles.append(Line2D([], [], color="0.6", linewidth=8, alpha=0.4))
         labels.append("±1 std of one run's average")
     result.legend(handles, labels, loc="outside right center", fontsize=9)
-    result.suptitle(sweep.heading(title, note), fontsize=11)
+    _suptitle(result, sweep.heading(title, note), fontsize=11)
     return result
 
 
@@ -103,7 +104,7 @@ def _tradeoff(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
                "best parameter at each θ (Monte Carlo)",
                "no parameter: joined across θ"]
     result.legend(handles, labels, loc="outside right center", fontsize=9)
-    result.suptitle(sweep.heading(title, note), fontsize=11)
+    _suptitle(result, sweep.heading(title, note), fontsize=11)
     return result
 
 
@@ -146,7 +147,7 @@ def _frontier(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     handles, labels = panels[0].get_legend_handles_labels()
     result.legend(handles, labels, loc="outside right center", fontsize=9)
     at = "at each target rate" if sweep.by_rate else "at each θ's best parameter"
-    result.suptitle(sweep.heading(title, note or f"laws {at}, ±1 standard error"), fontsize=11)
+    _suptitle(result, sweep.heading(title, note or f"laws {at}, ±1 standard error"), fontsize=11)
     return result
 
 

@@ -8,7 +8,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, PercentFormatter
 from matplotlib.transforms import ScaledTranslation
 
-from service.figures.common import MAX_PANELS, _NOTHING_DONE, _new_figure, _notice, _policy_style, _Sweep
+from service.figures.common import MAX_PANELS, _NOTHING_DONE, _Sweep, _new_figure, _notice, _policy_style, _suptitle
 
 EXCESS_FOCUS = 3
 """At most this many policies, best first by median excess over J*, set the excess y range."""
@@ -62,7 +62,7 @@ def _excess(sweep: _Sweep, system: int | None, theta: float | None) -> Figure:
     grid[0, 0].set_ylabel(zoom_label, fontsize=9)
     handles, labels = grid[0, 0].get_legend_handles_labels()
     result.legend(handles, labels, loc="outside right center", fontsize=9)
-    result.suptitle(sweep.heading(title, note), fontsize=11)
+    _suptitle(result, sweep.heading(title, note), fontsize=11)
     return result
 
 

@@ -9,8 +9,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import PercentFormatter
 
-from service.figures.common import (_NOTHING_DONE, _SYSTEM_LINES, _SYSTEM_MARKERS, SelectionError, _new_figure,
-                                    _notice, _panels, _Sweep)
+from service.figures.common import (SelectionError, _NOTHING_DONE, _SYSTEM_LINES, _SYSTEM_MARKERS, _Sweep, _new_figure,
+                                    _notice, _panels, _suptitle)
 from service.figures.excess import _excess_lines, _excess_percent, _excess_view, _mark_off_scale
 from storage.dataset import parameter_names
 from storage.names import LOSS
@@ -217,7 +217,7 @@ def _against_parameter(sweep: _Sweep, chosen: _Parametric) -> Figure:
         handles.append(Line2D([], [], color="0.4", linestyle="none", marker="^"))
         labels.append("points beyond the view (noted under the panel)")
     result.legend(handles, labels, loc="outside right center", fontsize=9)
-    result.suptitle(sweep.heading(title, "; ".join(filter(None, [chosen.note(), note]))), fontsize=11)
+    _suptitle(result, sweep.heading(title, "; ".join(filter(None, [chosen.note(), note]))), fontsize=11)
     return result
 
 
@@ -286,7 +286,7 @@ def _heatmap(sweep: _Sweep, chosen: _Parametric, policy: str | None) -> Figure:
         notes.append(label)
     if not done[members].all():
         notes.append("blank: cells not done")
-    result.suptitle(sweep.heading(title, "; ".join(notes)), fontsize=11)
+    _suptitle(result, sweep.heading(title, "; ".join(notes)), fontsize=11)
     return result
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from service.figures.common import (_NOTHING_DONE, _POLICY_STYLE, _SYSTEM_LINES, _SYSTEM_MARKERS, _new_figure,
-                                    _notice, _panels, _Sweep)
+from service.figures.common import (_NOTHING_DONE, _POLICY_STYLE, _SYSTEM_LINES, _SYSTEM_MARKERS, _Sweep, _new_figure,
+                                    _notice, _panels, _suptitle)
 from workers.monte_carlo import FAMILIES
 
 THRESHOLD_POLICIES = FAMILIES
@@ -57,5 +57,5 @@ def _thresholds(sweep: _Sweep, system: int | None, theta: float | None) -> Figur
         axes.set_ylim(bottom=0)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)
-    result.suptitle(sweep.heading(title, "each the minimum of its search curve"), fontsize=11)
+    _suptitle(result, sweep.heading(title, "each the minimum of its search curve"), fontsize=11)
     return result

@@ -8,7 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from service.figures.common import _NOTHING_DONE, _new_figure, _notice, _panels, _Sweep
+from service.figures.common import _NOTHING_DONE, _Sweep, _new_figure, _notice, _panels, _suptitle
 from storage.dataset import grid_dims, states, unpadded
 
 
@@ -116,7 +116,7 @@ def _value_curves(heading, theta, e, h, Eh, voi) -> Figure:
     axes.set_xlim(e[0], e[-1])
     axes.grid(alpha=0.3)
     axes.legend(loc="lower left", fontsize=9, framealpha=0.95)
-    result.suptitle(heading, fontsize=11)
+    _suptitle(result, heading, fontsize=11)
     return result
 
 
@@ -162,5 +162,5 @@ def _value_images(heading, shown, axes_values, h, Eh, voi) -> Figure:
         label = f"send boundary VoI = 0 not on this grid ({everywhere})"
     handles = [Line2D([], [], color="C3" if boundary else "none", linewidth=2, label=label)]
     result.legend(handles=handles, loc="outside lower center", fontsize=9, frameon=False)
-    result.suptitle(heading, fontsize=11)
+    _suptitle(result, heading, fontsize=11)
     return result
