@@ -167,6 +167,14 @@ MUTANTS = (
         (("service/figures/channel.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
         ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
     ),
+    # service/figures/common.py
+    Mutant(
+        "figure_title_on_one_line",
+        "a title wider than its figure stays on one line, clipped at both edges (the thresholds figure of one family)",
+        (("service/figures/common.py", "    result.suptitle(heading, fontsize=fontsize, wrap=True)",
+          "    result.suptitle(heading, fontsize=fontsize)"),),
+        ("tests/test_plots.py::test_a_thresholds_title_wider_than_its_one_panel_wraps_inside_the_figure",),
+    ),
     # service/figures/excess.py
     Mutant(
         "excess_without_the_row_of_every_law",
