@@ -27,7 +27,7 @@ _HOMES = {
     "Settings": "service.config",
     "Sweep": "service.client",
     "SweepFailed": "service.client",
-    "SweepOutcome": "service.coordinator",
+    "SweepOutcome": "service.outcomes",
     "create_app": "service.app",
     "run": "service.coordinator",
 }

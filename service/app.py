@@ -25,6 +25,7 @@ from fastapi.openapi.utils import get_openapi
 from service import errors
 from service.cluster import ClusterWatch
 from service.config import Settings
+from service.coordinator import _package_version  # and with it Dask, before the first sweep
 from service.deps import require_token
 from service.jobs import DataRootLock, Sweeps
 from service.reads import Reads, Records
@@ -132,8 +133,6 @@ class _HeadAsGet:
 
 
 def _version() -> str:
-    from service.coordinator import _package_version
-
     return _package_version()
 
 

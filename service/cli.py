@@ -190,7 +190,7 @@ VOI_SWEEP_SCHEDULER_TIMEOUT is less)."""
 
 def _connected(address: str, timeout: float):
     """A Dask client of the scheduler at ``address``; one that does not answer is a user error."""
-    from service.coordinator import connect
+    from service.cluster import connect
 
     try:
         client, _ = connect(address, timeout=min(timeout, CONNECT_SECONDS))
@@ -216,7 +216,8 @@ def command_run(args) -> None:
     spec = _load(args.spec)
     # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
     from storage import ZarrStore
-    from service.coordinator import progress_total, run
+    from service.coordinator import run
+    from service.outcomes import progress_total
 
     # the figures' imports (matplotlib) while the cluster starts, which mostly waits
     threading.Thread(target=importlib.import_module, args=("service.plots",), daemon=True).start()
@@ -253,7 +254,7 @@ def command_run(args) -> None:
         if scheduler:
             client, owned = _connected(scheduler, settings.scheduler_timeout), False
         else:
-            from service.coordinator import connect
+            from service.cluster import connect
 
             # A Ctrl-C at a terminal goes to the whole process group: the embedded workers
             # start with SIGINT ignored (they inherit that), so that this process alone says

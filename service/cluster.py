@@ -1,6 +1,8 @@
-"""The API's connection to its Dask cluster, watched and remade in the background.
+"""The connection to a Dask cluster: opened by ``connect``, and for the API watched and
+remade in the background.
 
-``ClusterWatch`` owns the ``distributed.Client``. A daemon thread polls the scheduler
+``connect`` opens a client of the cluster at an address, or of an embedded LocalCluster
+(the command line's ``run`` and ``service.coordinator.run`` call it too). ``ClusterWatch`` owns the ``distributed.Client``. A daemon thread polls the scheduler
 every ``interval`` seconds and keeps a cached ``ClusterView``. A synchronous
 ``Client.scheduler_info()`` is a round trip to the scheduler, which can hang while the
 scheduler is gone; ``/health`` reads the cached view instead, so it answers at once
@@ -26,16 +28,44 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from dask.distributed import Client
+import dask
+from dask.distributed import Client, LocalCluster
+from dask.system import cpu_count
 
-from service.coordinator import connect
-
-__all__ = ["ClusterView", "ClusterWatch", "Connection"]
+__all__ = ["ClusterView", "ClusterWatch", "Connection", "connect"]
 
 STALE_SECONDS = 5.0
 """A view older than this says the scheduler does not answer."""
 
 _log = logging.getLogger("voi_sweep.cluster")
+
+
+def connect(address: str | None = None, workers: int | None = None, timeout: float = 20.0, *,
+            lowered: bool = True) -> tuple[Client, bool]:
+    """A Dask client of the cluster at ``address`` (waiting up to ``timeout`` seconds for
+    it to answer), else of a new embedded LocalCluster, whose workers run at a lower
+    priority (``service.worker_priority``) unless ``lowered`` is False: only an API beside
+    them needs the cores first.
+
+    Returns
+    -------
+    client : distributed.Client
+    owned : bool
+        Whether the cluster was started here (and should be closed by the caller).
+    """
+    if address:
+        return Client(address, timeout=f"{timeout}s"), False
+    # A worker takes a task only when its thread is free: a busy or stuck worker then
+    # never holds another sweep's tasks while a worker is free (Dask's default, 1.1,
+    # queues a second task on a one-thread worker).
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(
+            n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
+            dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
+            # the workers yield the cores to this process
+            preload=["service.worker_priority"] if lowered else [],
+        )
+    return Client(cluster), True
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,9 @@ on the cells: it solves its own problems), written when it arrives and recorded 
 store's ``channel_done``, so that a resumed run computes it only when it is missing.
 Progress counts it as one unit of work beside the cells (``progress_total``); a failed
 channel fails the sweep with its reason, and its cells stay stored.
+
+How a run ends, and the errors of its cells and channel, are ``service.outcomes``; the
+cluster it runs on, when none is given, is ``service.cluster.connect``'s.
 """
 from __future__ import annotations
 
@@ -28,26 +31,25 @@ import time
 import uuid
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
-import dask
-from dask.distributed import Client, Event, LocalCluster, as_completed
+from dask.distributed import Client, Event, as_completed
 from dask.system import cpu_count
 
 from storage.dataset import template
 from storage.store import ResultStore
 from storage.errors import StoreError
+from service.cluster import connect
+from service.outcomes import CellError, SweepOutcome, channel_error, is_channel_error, outcome_reason, progress_total
 from service.sweepfile import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
 from workers.stopping import Watch
 from workers.tasks import cells_task, channel_task, system_task
 
-__all__ = ["SweepOutcome", "failure_reason", "channel_error", "is_channel_error", "progress_total", "run",
-           "template_for", "connect", "batch_size", "theta_block"]
+__all__ = ["run", "template_for", "batch_size", "theta_block"]
 
 SOLVE_SECONDS = {1: 0.01, 2: 1.0, 3: 10.0, 4: 60.0}
 """A cell's value iteration by the system's n, at the default grid: the measured order of
@@ -169,131 +171,6 @@ def theta_block(settings: Settings, workers: int | None = None) -> int:
     return math.ceil(thetas / math.ceil(thetas / batch_size(settings, workers)))
 
 
-def connect(address: str | None = None, workers: int | None = None, timeout: float = 20.0, *,
-            lowered: bool = True) -> tuple[Client, bool]:
-    """A Dask client of the cluster at ``address`` (waiting up to ``timeout`` seconds for
-    it to answer), else of a new embedded LocalCluster, whose workers run at a lower
-    priority (``service.worker_priority``) unless ``lowered`` is False: only an API beside
-    them needs the cores first.
-
-    Returns
-    -------
-    client : distributed.Client
-    owned : bool
-        Whether the cluster was started here (and should be closed by the caller).
-    """
-    if address:
-        return Client(address, timeout=f"{timeout}s"), False
-    # A worker takes a task only when its thread is free: a busy or stuck worker then
-    # never holds another sweep's tasks while a worker is free (Dask's default, 1.1,
-    # queues a second task on a one-thread worker).
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-        cluster = LocalCluster(
-            n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
-            dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
-            # the workers yield the cores to this process
-            preload=["service.worker_priority"] if lowered else [],
-        )
-    return Client(cluster), True
-
-
-@dataclass
-class SweepOutcome:
-    """How a run ended.
-
-    Attributes
-    ----------
-    status : {"succeeded", "failed", "cancelled"}
-        "failed" when any cell or the channel failed (the rest is stored).
-    total, done, failed : int
-        Cells in the sweep, finished (including earlier runs), failed in this run.
-    errors : list of dict
-        {"system", "theta", "error"} per failed cell ("rate" for "theta" in a sweep by rate);
-        ``channel_error`` for the channel.
-    reason : str or None
-        Why a failed run failed, in one line (``failure_reason``, and the channel's
-        error); None otherwise.
-    seconds : float
-        Wall time of this run.
-    compute_seconds : float
-        Summed time of the cells (and the channel) computed in this run.
-    channel : {None, "done", "failed", "pending"}
-        None for a sweep without a channel; "done" once it is stored (by this run or an
-        earlier one), "pending" when the run stopped before it finished.
-    """
-
-    status: str
-    total: int
-    done: int
-    failed: int
-    errors: list = field(default_factory=list)
-    seconds: float = 0.0
-    compute_seconds: float = 0.0
-    reason: str | None = None
-    channel: str | None = None
-
-    @property
-    def progress(self) -> tuple[int, int, int]:
-        """(done, total, failed) as ``run``'s progress counts them: each cell is one unit of
-        work, and the channel one more (``progress_total``)."""
-        if self.channel is None:
-            return self.done, self.total, self.failed
-        return self.done + (self.channel == "done"), self.total + 1, self.failed + (self.channel == "failed")
-
-    @property
-    def complete(self) -> bool:
-        """Every cell done, and the channel when the sweep has one."""
-        return self.done == self.total and self.channel in (None, "done")
-
-
-def progress_total(spec: SweepSpec) -> int:
-    """The units of work a sweep's progress counts: one per cell, and one for its channel."""
-    return len(spec.systems) * len(spec.thetas) + (spec.channel is not None)
-
-
-REASONS_QUOTED = 3
-"""Failed cells whose errors a failed sweep's reason quotes."""
-
-
-def failure_reason(failed: int, total: int, errors: list) -> str:
-    """One line for a failed sweep: how many of its cells failed, of how many, with the
-    first reasons; then the channel's error, when it failed (the channel is not a cell).
-
-    >>> failure_reason(2, 4, [{"system": "a", "theta": 0.5, "error": "value iteration: X"}])
-    '2 of 4 cells failed; system a, theta 0.5: value iteration: X; and 1 more'
-    >>> failure_reason(0, 4, [channel_error("WorkersError: Y")])
-    'channel: WorkersError: Y'
-    """
-    parts = []
-    if failed:
-        quoted = [f"system {e['system']}, {axis} {e[axis]:.4g}: {e['error']}"
-                  for e in errors if isinstance(e, dict) and "system" in e
-                  for axis in ["rate" if "rate" in e else "theta"]][:REASONS_QUOTED]
-        parts = [f"{failed} of {total} cells failed", *quoted]
-        if failed > len(quoted):  # counted, not listed: the registry keeps the first errors only
-            parts.append(f"and {failed - len(quoted)} more")
-    return "; ".join(parts + [e["error"] for e in errors if is_channel_error(e)])
-
-
-def channel_error(error: str) -> dict:
-    """The entry of ``SweepOutcome.errors`` (and of the registry's errors) for a channel
-    that failed with ``error``."""
-    return {"channel": True, "error": f"channel: {error}"}
-
-
-def is_channel_error(error) -> bool:
-    """Whether an entry of a sweep's errors is its channel's (``channel_error``)."""
-    return isinstance(error, dict) and error.get("channel") is True
-
-
-def _outcome_reason(outcome: SweepOutcome) -> str:
-    """``SweepOutcome.reason`` of a failed run: ``failure_reason`` of its cells and channel."""
-    parts = [failure_reason(outcome.total - outcome.done, outcome.total, outcome.errors)]
-    if outcome.channel == "pending":
-        parts.append("the channel was not computed")
-    return "; ".join(part for part in parts if part)
-
-
 def _check_same_sweep(store: ResultStore, spec: SweepSpec) -> None:
     stored = store.lazy().attrs.get("sweep")  # metadata only: a large store is not read
     if stored != _sweep_document(spec):
@@ -381,7 +258,7 @@ def run(
         outcome.status = "cancelled"
     elif outcome.failed or not outcome.complete:
         outcome.status = "failed"
-        outcome.reason = _outcome_reason(outcome)
+        outcome.reason = outcome_reason(outcome)
     outcome.seconds = time.perf_counter() - started
     final = {
         "status": outcome.status,
@@ -587,7 +464,7 @@ def _record_failure(outcome, spec, s, thetas, error) -> None:
         return spec.labels.index(entry["system"]), list(spec.thetas).index(entry[spec.axis])
 
     for t in thetas:
-        entry = {"system": spec.labels[s], spec.axis: float(spec.thetas[t]), "error": error}
+        entry = CellError(spec.labels[s], spec.axis, float(spec.thetas[t]), error).entry()
         bisect.insort(outcome.errors, entry, key=order)
     outcome.failed += len(thetas)
 

@@ -36,17 +36,19 @@ import time
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pathlib import Path
 
-from service.cluster import ClusterWatch
-from service.coordinator import progress_total, run, template_for
+from service.outcomes import progress_total
 from service.errors import Conflict, InsufficientStorage, ServiceError
 from storage import DataRoot, InvalidTransition, Registry, SweepRecord, ZarrStore
 from storage.errors import SweepNotFound
 from storage.registry import TERMINAL
 from service.sweepfile import SweepSpec, load_spec, read_document
+
+if TYPE_CHECKING:
+    from service.cluster import ClusterWatch
 
 __all__ = ["DataRootBusy", "DataRootLock", "Sweeps"]
 
@@ -310,6 +312,10 @@ class Sweeps:
         spec = load_spec(sweep, limits=self.limits)
         # The store first: once registered, the sweep may be started by the coordinator.
         sweep_id = uuid.uuid4()
+        # the coordinator (Dask) is loaded by the app that runs sweeps, not by the pages
+        # and documents that import this module for its types
+        from service.coordinator import template_for
+
         try:
             self.store(sweep_id).create(template_for(spec, spec.settings()))
             record = self.registry.add(sweep, name=spec.name, sweep_id=sweep_id,
@@ -458,6 +464,8 @@ class Sweeps:
                 return None
 
     def _coordinate(self, record: SweepRecord) -> None:
+        from service.coordinator import run
+
         sweep_id = record.id
         item = self._running[sweep_id]
         try:

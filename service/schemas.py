@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from service.coordinator import failure_reason, is_channel_error
+from service.outcomes import failure_reason, is_cell_error, is_channel_error
 from storage import SweepRecord
 from storage.registry import STATUSES, Progress
 
@@ -56,7 +56,7 @@ def _reason(record: SweepRecord) -> str | None:
     if record.status != "failed":
         return None
     whole = [error for error in record.errors
-             if not ((isinstance(error, dict) and "system" in error) or is_channel_error(error))]
+             if not (is_cell_error(error) or is_channel_error(error))]
     if whole:
         return str(whole[0].get("error", whole[0]) if isinstance(whole[0], dict) else whole[0])
     cells = cell_progress(record)
@@ -65,7 +65,7 @@ def _reason(record: SweepRecord) -> str | None:
 
 def cell_progress(record: SweepRecord, channel_done: bool = False) -> Progress:
     """The progress of the record's cells alone: a sweep's progress counts its channel as
-    one unit of work more (``coordinator.progress_total``), done once ``channel_done``
+    one unit of work more (``service.outcomes.progress_total``), done once ``channel_done``
     (the store's flag, which the record lacks), failed once its error is recorded."""
     progress, channel = record.progress, record.sweep.get("channel") is not None
     channel_failed = any(is_channel_error(error) for error in record.errors)

@@ -39,7 +39,7 @@ def serve(settings, *, host: str, port: int, log_level: str = "info") -> None:
     if settings.api_workers == 1:
         uvicorn.run(_app(settings), host=host, port=port, log_level=log_level)
         return
-    from service.coordinator import connect
+    from service.cluster import connect
 
     client = None
     if settings.scheduler is None:

@@ -5,7 +5,7 @@ gets a core first when both are runnable.
 The workers simulate for minutes on end; a request takes a millisecond. Without this the
 kernel shares the cores evenly, and a request waits for a worker's time slice to end.
 Niceness is inherited, so a worker the nanny restarts is lowered once again, from the
-API's own priority. ``service.coordinator.connect`` names this module in ``preload``.
+API's own priority. ``service.cluster.connect`` names this module in ``preload``.
 """
 from __future__ import annotations
 

@@ -112,6 +112,12 @@ MUTANTS = (
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
     ),
+    Mutant(
+        "workers_at_the_apis_priority",
+        "the embedded workers start without the preload that lowers their priority",
+        (("service/cluster.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
+        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+    ),
     # service/config.py
     Mutant(
         "max_running_default_changed",
@@ -153,12 +159,6 @@ MUTANTS = (
         (("service/coordinator.py", "    cell = min(cell_seconds(settings, s) for s in range(systems))\n",
           "    return max(1, min(thetas, 2_000_000 // max(settings.steps_per_cell(), 1)))\n"),),
         ("tests/test_tiny.py::test_a_400_cell_sweep_runs_blocks_on_both_workers",),
-    ),
-    Mutant(
-        "workers_at_the_apis_priority",
-        "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
-        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/jobs.py
     Mutant(

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from service.coordinator import connect, run
+from service.cluster import connect
+from service.coordinator import run
 from service.sweepfile import load_spec
 from storage import ZarrStore
 from waiting import allow, slowdown, sweep_seconds, wait_for

@@ -25,7 +25,8 @@ from cluster import Cluster
 from server import BIN, ENV, Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
-from service.coordinator import progress_total, run
+from service.coordinator import run
+from service.outcomes import progress_total
 from service.plots import SWEEP_KINDS, figure, kinds_of
 from service.sweepfile import Fault, LimitError, SpecError, check_limits, estimate, load_spec
 from service.config import EXAMPLES, Limits

@@ -303,7 +303,7 @@ def test_a_full_disk_is_known_by_errno_and_sqlites_code_not_by_words(tmp_path):
 # --- the workers' priority ----------------------------------------------------------------------
 
 def test_embedded_workers_run_at_a_lower_priority_than_the_api():
-    from service.coordinator import connect
+    from service.cluster import connect
     from service.worker_priority import NICENESS
 
     client, _ = connect(None, 1)

@@ -39,7 +39,7 @@ from fastapi.templating import Jinja2Templates
 from starlette.datastructures import FormData, UploadFile
 
 from service.config import EXAMPLES
-from service.coordinator import is_channel_error
+from service.outcomes import is_channel_error
 from service.deps import SESSION_COOKIE, SettingsDep, SweepsDep, authorized, signed_in, token_is_right
 from service.errors import TooManyRequests
 from service.jobs import Sweeps
