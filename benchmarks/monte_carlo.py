@@ -35,7 +35,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from workers import monte_carlo as mc  # noqa: E402
-from workers.monte_carlo import _kernels, laws, renewal, seeds, time_domain  # noqa: E402
+from workers.monte_carlo import _kernels, excursions, laws, seeds, time_domain  # noqa: E402
+from workers.monte_carlo.renewal import ratio_estimates  # noqa: E402
 from workers.model import Plant, derive  # noqa: E402
 from workers.value_iteration import solve  # noqa: E402
 
@@ -366,15 +367,15 @@ def main():
         size = mc.BLOCK
         compiled_excursions_sums(model, weight, THRESHOLD_FAMILIES, grids, 10, np.random.default_rng(0), factor, 10)
         (sums_numpy, _, _), vectorised = best_of(
-            3, renewal.simulate_excursions, model, weight, THRESHOLD_FAMILIES, grids, size, np.random.default_rng(5), factor, 10_000)
+            3, excursions.simulate_excursions, model, weight, THRESHOLD_FAMILIES, grids, size, np.random.default_rng(5), factor, 10_000)
         sums_numba, compiled = best_of(
             3, compiled_excursions_sums, model, weight, THRESHOLD_FAMILIES, grids, size,
             np.random.default_rng(6), factor, 10_000)
         table.add(f"renewal block of {size:,} excursions: numpy vs numba",
                   f"{vectorised:.3f} s vs {compiled:.3f} s = {vectorised / compiled:.1f}x", ">= 5x to take numba",
                   verdict(vectorised / compiled >= 5))
-        cost_numba = renewal.ratio_estimates(sums_numba[0], size, np.array([1.0]))
-        cost_numpy = renewal.ratio_estimates(sums_numpy[0], size, np.array([1.0]))
+        cost_numba = ratio_estimates(sums_numba[0], size, np.array([1.0]))
+        cost_numpy = ratio_estimates(sums_numpy[0], size, np.array([1.0]))
         gap = np.max(np.abs(cost_numba[0] - cost_numpy[0]) / np.hypot(cost_numba[3], cost_numpy[3]))
         table.add("  the two agree (largest gap over the quadratic curve)", f"{gap:.1f} se")
 

@@ -762,6 +762,15 @@ MUTANTS = (
         (("workers/monte_carlo/best.py", "    size = _first_block(budget)\n", "    size = BLOCK\n"),),
         ("tests/test_tiny.py::test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget",),
     ),
+    # workers/monte_carlo/excursions.py
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/excursions.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
     # workers/monte_carlo/loop.py
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
@@ -770,15 +779,6 @@ MUTANTS = (
           "regulation += np.where(delivered, 0.0, quadratic_form)",
           "regulation += quadratic_form"),),
         ("tests/test_cost_split_direct.py",),
-    ),
-    # workers/monte_carlo/renewal.py
-    Mutant(
-        "loss_left_out_of_renewal_cycle_end",
-        "renewal ends a lossy cycle at every attempt, delivered or not",
-        (("workers/monte_carlo/renewal.py",
-          "            arrived = (1 - loss) * tried\n",
-          "            arrived = tried\n"),),
-        ("tests/test_loss.py",),
     ),
     # workers/monte_carlo/time_domain.py
     Mutant(

@@ -14,10 +14,14 @@ The public face of a package of one job per module:
 ``time_domain``
     ``evaluate``, the paper's protocol: ``trials`` independent runs of ``horizon`` steps
     of the mismatch e from e = 0, for one law at one theta.
+``periodic``
+    ``periodic_curve``, the exact cost of attempting every N-th step.
+``excursions``
+    The excursions of e from xi without sending, summed per threshold: one batch serves
+    every threshold, every theta and every family (on a lossy link, with the attempts).
 ``renewal``
     ``curves``, the search curves of the threshold families by the renewal estimator
-    (one batch of excursions serves every threshold, every theta and every family), and
-    ``periodic_curve``, the exact periodic cost.
+    on those excursions, beside the periodic family's exact curve.
 ``best``
     ``best_costs``, every law at the best parameter its curve found, on random numbers
     independent of the search: by renewal cycles (unbiased, the default) or by the
@@ -52,7 +56,8 @@ task's coordinates into a seed.
 from workers.monte_carlo.best import ESTIMATORS, BestCosts, best_costs
 from workers.monte_carlo.laws import FAMILIES, POLICIES, SEARCHED
 from workers.monte_carlo.loop import ClosedLoop, closed_loop, closed_loops
-from workers.monte_carlo.renewal import BLOCK, Curves, curves, periodic_curve
+from workers.monte_carlo.periodic import periodic_curve
+from workers.monte_carlo.renewal import BLOCK, Curves, curves
 from workers.monte_carlo.seeds import task_seed
 from workers.monte_carlo.time_domain import Evaluation, evaluate
 

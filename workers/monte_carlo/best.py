@@ -44,8 +44,9 @@ from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
 from workers.monte_carlo._checks import check_count, check_thetas
 from workers.monte_carlo.laws import FAMILIES, LAWS, decide, is_solution, resolve
-from workers.monte_carlo.renewal import (BLOCK, Curves, periodic_curve, ratio_estimates,
-                                         simulate_excursions)
+from workers.monte_carlo.excursions import simulate_excursions
+from workers.monte_carlo.periodic import periodic_curve
+from workers.monte_carlo.renewal import BLOCK, Curves, ratio_estimates
 from workers.monte_carlo.time_domain import evaluate
 from workers.problem import Problem, problem_of
 from workers.stopping import checkpoint
