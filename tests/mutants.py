@@ -652,11 +652,11 @@ MUTANTS = (
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
-    # workers/joint.py
+    # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",
         "the expectation after loop 1's send is taken over its transition (A1 e1 + xi1), not its reset to xi1",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "first = theta + quad2 + (1 - q1) * sent[0] + q1 * (quad1 + waiting)",
           "first = theta + quad2 + (1 - q1) * waiting + q1 * (quad1 + waiting)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -664,7 +664,7 @@ MUTANTS = (
     Mutant(
         "joint_idle_action_removed",
         "the joint operator's minimum leaves out nobody sends, also when theta > 0",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "Th = np.minimum(np.minimum(nobody, first), second)",
           "Th = np.minimum(first, second)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -672,15 +672,16 @@ MUTANTS = (
     Mutant(
         "joint_loss_on_the_wrong_loop",
         "the joint operator applies loop 2's loss to loop 1's sends and loop 1's to loop 2's",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "        quad1, quad2 = self.quad\n        q1, q2 = self.losses\n        nobody = quad1 + quad2 + waiting",
           "        quad1, quad2 = self.quad\n        q2, q1 = self.losses\n        nobody = quad1 + quad2 + waiting"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
     ),
+    # workers/joint/runs.py
     Mutant(
         "joint_round_robin_without_the_lost_send",
         "round robin's exact regulation leaves out the cost of a lost send step",
-        (("workers/joint.py",
+        (("workers/joint/runs.py",
           "cost = q * float(np.trace(W @ P_send))",
           "cost = 0.0"),),
         ("tests/test_joint.py::test_the_bound_the_joint_optimum_and_the_schedulers_are_in_order",),
