@@ -156,10 +156,11 @@ def test_a_tiny_sweep_is_still_right(two_workers):
 
 WATCHED_RUN = """
 import json, os, sys
+import service.cluster as cluster
 import service.coordinator as coordinator
 import service.cli
 
-real_connect, real_schedule, seen = coordinator.connect, coordinator._Schedule.run, {}
+real_connect, real_schedule, seen = cluster.connect, coordinator._Schedule.run, {}
 
 
 def connect(*args, **kwargs):  # the run's own cluster: its workers' niceness
@@ -173,7 +174,7 @@ def schedule(self, todo):  # what the workers imported to compute the cells
     seen["signal"] = sorted(self.client.run(lambda: "scipy.signal" in sys.modules).values())
 
 
-coordinator.connect, coordinator._Schedule.run = connect, schedule
+cluster.connect, coordinator._Schedule.run = connect, schedule
 status = service.cli.main(sys.argv[1:])
 print(json.dumps({"niceness": seen["niceness"], "own": os.nice(0), "signal": seen["signal"]}))
 sys.exit(status)
