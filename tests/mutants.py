@@ -120,6 +120,12 @@ MUTANTS = (
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
     ),
+    Mutant(
+        "workers_at_the_apis_priority",
+        "the embedded workers start without the preload that lowers their priority",
+        (("service/cluster.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
+        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+    ),
     # service/config.py
     Mutant(
         "max_running_default_changed",
@@ -161,12 +167,6 @@ MUTANTS = (
         (("service/coordinator.py", "    cell = min(cell_seconds(settings, s) for s in range(systems))\n",
           "    return max(1, min(thetas, 2_000_000 // max(settings.steps_per_cell(), 1)))\n"),),
         ("tests/test_tiny.py::test_a_400_cell_sweep_runs_blocks_on_both_workers",),
-    ),
-    Mutant(
-        "workers_at_the_apis_priority",
-        "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
-        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/figures/channel.py
     Mutant(
@@ -762,11 +762,11 @@ MUTANTS = (
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
-    # workers/joint.py
+    # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",
         "the expectation after loop 1's send is taken over its transition (A1 e1 + xi1), not its reset to xi1",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "first = theta + quad2 + (1 - q1) * sent[0] + q1 * (quad1 + waiting)",
           "first = theta + quad2 + (1 - q1) * waiting + q1 * (quad1 + waiting)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -774,7 +774,7 @@ MUTANTS = (
     Mutant(
         "joint_idle_action_removed",
         "the joint operator's minimum leaves out nobody sends, also when theta > 0",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "Th = np.minimum(np.minimum(nobody, first), second)",
           "Th = np.minimum(first, second)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -782,15 +782,16 @@ MUTANTS = (
     Mutant(
         "joint_loss_on_the_wrong_loop",
         "the joint operator applies loop 2's loss to loop 1's sends and loop 1's to loop 2's",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "        quad1, quad2 = self.quad\n        q1, q2 = self.losses\n        nobody = quad1 + quad2 + waiting",
           "        quad1, quad2 = self.quad\n        q2, q1 = self.losses\n        nobody = quad1 + quad2 + waiting"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
     ),
+    # workers/joint/runs.py
     Mutant(
         "joint_round_robin_without_the_lost_send",
         "round robin's exact regulation leaves out the cost of a lost send step",
-        (("workers/joint.py",
+        (("workers/joint/runs.py",
           "cost = q * float(np.trace(W @ P_send))",
           "cost = 0.0"),),
         ("tests/test_joint.py::test_the_bound_the_joint_optimum_and_the_schedulers_are_in_order",),
@@ -872,6 +873,15 @@ MUTANTS = (
         (("workers/monte_carlo/best.py", "    size = _first_block(budget)\n", "    size = BLOCK\n"),),
         ("tests/test_tiny.py::test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget",),
     ),
+    # workers/monte_carlo/excursions.py
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/excursions.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
     # workers/monte_carlo/loop.py
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
@@ -880,15 +890,6 @@ MUTANTS = (
           "regulation += np.where(delivered, 0.0, quadratic_form)",
           "regulation += quadratic_form"),),
         ("tests/test_cost_split_direct.py",),
-    ),
-    # workers/monte_carlo/renewal.py
-    Mutant(
-        "loss_left_out_of_renewal_cycle_end",
-        "renewal ends a lossy cycle at every attempt, delivered or not",
-        (("workers/monte_carlo/renewal.py",
-          "            arrived = (1 - loss) * tried\n",
-          "            arrived = tried\n"),),
-        ("tests/test_loss.py",),
     ),
     # workers/monte_carlo/time_domain.py
     Mutant(
