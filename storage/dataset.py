@@ -58,7 +58,9 @@ A sweep whose systems share one channel (docs/model.md section 9) adds the coord
 ``system``), and the scalar flag ``channel_done``. They are written together, once, by
 ``ResultStore.write_channel``, the flag last; until it is set they hold NaN. Select
 them like any variable: ``ds.channel_cost.sel(slots=1)``. A sweep without a channel has
-none of these.
+none of these. A channel with ``joint`` adds the scalars ``channel_joint*`` and the
+joint law ``channel_joint_law`` (int8, -1 until written) over the plane ``joint_s1``,
+``joint_s2`` (``joint_plane``: each loop's error in standard deviations of its noise).
 
 Chunks
 ------
@@ -115,9 +117,10 @@ from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 from storage.names import (CELL_AXES, CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS,
-                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, POINTS,
+                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, POINTS,
                            LATER_CELL_VARIABLES, LOSS, OPTIMAL_RATE, PARAMETER_ROLE, POLICY_RESULTS, RATE, RATE_POLICY,
-                           RATE_THETA, SIZES, STATES, SYSTEM_MATRICES, SYSTEM_SCALARS, cell_dim)
+                           RATE_THETA, SIZES, STATES, SYSTEM_MATRICES, SYSTEM_SCALARS, JOINT_DIMS, JOINT_LAW_UNSET,
+                           JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_POINTS, cell_dim)
 
 __all__ = [
     "SYSTEM_MATRICES",
@@ -140,6 +143,8 @@ __all__ = [
     "cell_variables",
     "system_variables",
     "template",
+    "joint_plane",
+    "fill_value",
     "PARAMETER_ROLE",
     "ParameterIndex",
     "parameter_names",
@@ -179,10 +184,23 @@ def _lengths(value: int | Sequence[int], n: int, name: str) -> tuple[int, ...]:
     return tuple(int(k) for k in lengths)
 
 
+def fill_value(dtype):
+    """A variable's fill value, what it holds until written: False for a flag,
+    ``JOINT_LAW_UNSET`` for an integer (``channel_joint_law``), NaN otherwise."""
+    kind = np.dtype(dtype).kind
+    return False if kind == "b" else JOINT_LAW_UNSET if kind in "iu" else np.nan
+
+
+def joint_plane() -> np.ndarray:
+    """The values of each of the joint law's coordinates ``JOINT_DIMS``, in standard
+    deviations of the loop's noise (``storage.names.CHANNEL_JOINT_LAW``)."""
+    return np.linspace(-JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_POINTS)
+
+
 def _fill(dtype: type, shape: tuple[int, ...]) -> np.ndarray:
     # A read-only broadcast view: the template of a large sweep costs no memory, and
     # stores copy it (MemoryStore) or only read its shape and dtype (ZarrStore).
-    return np.broadcast_to(np.array(False if dtype is bool else np.nan, dtype=dtype), shape)
+    return np.broadcast_to(np.array(fill_value(dtype), dtype=dtype), shape)
 
 
 def template(
@@ -312,6 +330,11 @@ def template(
         add(CHANNEL_RATES, ("slots", "channel_policy", "system"), (M, C, S))
         if channel.get("joint"):
             add(CHANNEL_JOINT, (), ())
+            add(CHANNEL_JOINT_LAW, JOINT_DIMS, (JOINT_PLANE_POINTS,) * 2, np.int8)
+            for dim in JOINT_DIMS:
+                channel_coords[dim] = (dim, joint_plane(), {
+                    "description": f"loop {dim[-1]}'s error in standard deviations of its noise along "
+                                   "its most-weighted axis (channel_joint_law)"})
         add({CHANNEL_DONE: "the channel is finished; trust the channel variables only where this "
                            "is True"}, (), (), bool)
 

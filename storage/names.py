@@ -30,6 +30,11 @@ __all__ = [
     "CHANNEL_RATES",
     "CHANNEL_DONE",
     "CHANNEL_JOINT",
+    "CHANNEL_JOINT_LAW",
+    "JOINT_DIMS",
+    "JOINT_PLANE_HALF_WIDTH",
+    "JOINT_PLANE_POINTS",
+    "JOINT_LAW_UNSET",
     "CHANNEL_VARIABLES",
     "VARIABLES",
     "QUERY_NAMES",
@@ -148,6 +153,23 @@ CHANNEL_JOINT = {
     "channel_joint_se": "standard error of channel_joint_cost",
 }
 """A channel with ``joint``: scalars, beside the channel's other variables."""
+JOINT_DIMS = ("joint_s1", "joint_s2")
+"""The dims of the joint law's plane, each a coordinate of the same name: loop i's error in
+standard deviations of its noise xi_i along its most-weighted axis."""
+JOINT_PLANE_HALF_WIDTH = 6.0
+"""The plane spans -6..6 standard deviations of each loop's noise."""
+JOINT_PLANE_POINTS = 121
+"""Points along each dim of the plane (a step of 0.1 sd)."""
+JOINT_LAW_UNSET = -1
+"""channel_joint_law's fill value until the channel is written (an int8 has no NaN)."""
+CHANNEL_JOINT_LAW = {
+    "channel_joint_law": "the joint optimum's law of one slot on the plane (joint_s1, joint_s2): 0 nobody "
+                         "sends, 1 loop 1 (the first system), 2 loop 2. Loop i's error is joint_s{i} "
+                         "standard deviations of its noise along the principal axis of its stage weight "
+                         "(the eigenvector of its largest eigenvalue), its other axes at 0 (for a scalar "
+                         "loop, e_i = joint_s{i} sd(xi_i)); -1 until the channel is written",
+}
+"""A channel with ``joint``: the law over JOINT_DIMS, int8 (docs/model.md section 12)."""
 CHANNEL_DONE = "channel_done"
 """The flag set once every channel variable is written (a scalar): trust them only then."""
 CHANNEL_DIMS = ("budget", "slots", "channel_policy")
@@ -155,7 +177,7 @@ CHANNEL_DIMS = ("budget", "slots", "channel_policy")
 CHANNEL_VARIABLES = frozenset({*CHANNEL_BUDGET, *CHANNEL_LOOPS, *CHANNEL_BOUND, *CHANNEL_COSTS,
                                *CHANNEL_RATES})
 """The channel's values, written together by ``ResultStore.write_channel`` (CHANNEL_DONE last),
-with CHANNEL_JOINT's when the channel asks for ``joint``."""
+with CHANNEL_JOINT's and CHANNEL_JOINT_LAW's when the channel asks for ``joint``."""
 
 LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
@@ -202,7 +224,8 @@ RATE_POLICY = {"law_rate": POLICY_RESULTS["rate"] + ", at the target rate"}
 
 VARIABLES = frozenset({
     *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *OPTIMAL_RATE, *CELL_FLAGS, *GRID_FUNCTIONS,
-    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, *CHANNEL_JOINT, CHANNEL_DONE, *RATE_POLICY,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, *CHANNEL_JOINT, *CHANNEL_JOINT_LAW, CHANNEL_DONE,
+    *RATE_POLICY,
 })
 """Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""
 

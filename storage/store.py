@@ -38,7 +38,7 @@ import numpy as np
 import xarray as xr
 
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
-from storage.names import CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_VARIABLES
+from storage.names import CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_VARIABLES
 from storage.errors import StoreError
 from storage.names import STATES, cell_dim
 
@@ -96,7 +96,8 @@ class Schema:
             name for name, variable in self.variables.items()
             if variable.dims[:1] == ("system",) and self.axis not in variable.dims
         ]
-        self.channel = [name for name in self.variables if name in CHANNEL_VARIABLES or name in CHANNEL_JOINT]
+        self.channel = [name for name in self.variables
+                        if name in CHANNEL_VARIABLES or name in CHANNEL_JOINT or name in CHANNEL_JOINT_LAW]
 
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
@@ -240,6 +241,12 @@ class Schema:
             if array.shape != variable.shape:
                 raise StoreError(f"{name}: expected shape {variable.shape} along {variable.dims}, "
                                  f"got {array.shape}")
+            if np.dtype(variable.dtype).kind in "iu":  # the joint law: a cast would hide NaN or 2.5
+                limits = np.iinfo(variable.dtype)
+                if array.dtype.kind not in "iu" or array.size and (array.min() < limits.min
+                                                                   or array.max() > limits.max):
+                    raise StoreError(f"{name}: expected integers in {limits.min}..{limits.max}, "
+                                     f"got {array.dtype} values")
             prepared[name] = array.astype(variable.dtype, copy=False)
         return prepared
 
@@ -470,7 +477,8 @@ class ResultStore(ABC):
         values : mapping or xarray.Dataset
             Every channel variable (``storage.names.CHANNEL_VARIABLES``) at its full
             shape: (budget,), (budget, system), (slots,), (slots, channel_policy) and
-            (slots, channel_policy, system); with ``joint``, CHANNEL_JOINT's scalars too.
+            (slots, channel_policy, system); with ``joint``, CHANNEL_JOINT's scalars and
+            CHANNEL_JOINT_LAW's law (joint_s1, joint_s2) too.
 
         Raises
         ------

@@ -56,6 +56,7 @@ import xarray as xr
 import zarr
 import zarr.api.asynchronous
 
+from storage.dataset import fill_value
 from storage.names import CHANNEL_DONE, cell_dim
 from storage.remote import Remote, is_url, local_path
 from storage.store import STATES, ResultStore, Schema
@@ -177,7 +178,7 @@ class ZarrStore(ResultStore):
                 shape=variable.shape,
                 chunks=chunks,
                 dtype=variable.dtype,
-                fill_value=False if variable.dtype == bool else np.nan,
+                fill_value=fill_value(variable.dtype),
                 dimension_names=variable.dims,
                 attributes=dict(variable.attrs),
                 compressors="auto" if chunk_bytes >= _COMPRESS_FROM_BYTES else None,

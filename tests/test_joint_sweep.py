@@ -24,7 +24,8 @@ from service.config import EXAMPLES
 from service.figures import figure
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
-from storage.names import CHANNEL_JOINT
+from storage.dataset import joint_plane
+from storage.names import CHANNEL_JOINT, CHANNEL_JOINT_LAW, JOINT_DIMS
 from test_channel_sweep import DOCUMENT as CHANNEL_SWEEP, LOOPS
 from waiting import allow, sweep_seconds
 from workers.joint import joint_values, solve_joint
@@ -50,14 +51,15 @@ def reference_values(spec) -> dict:
     settings = spec.settings()
     channel = settings.channel
     problems = [settings.problem(derive(plant), index) for index, plant in enumerate(spec.plants())]
-    return joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed)
+    return joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
+                        plane=joint_plane())
 
 
 @pytest.fixture(scope="module")
 def reference() -> dict:
     values = reference_values(SPEC)
-    assert sorted(values) == sorted(CHANNEL_JOINT)
-    assert all(np.isfinite(value) for value in values.values())
+    assert sorted(values) == sorted({**CHANNEL_JOINT, **CHANNEL_JOINT_LAW})
+    assert all(np.all(np.isfinite(value)) for value in values.values())
     return values
 
 
@@ -126,8 +128,12 @@ def ran(tmp_path_factory):
 def test_the_run_stores_the_joint_optimum_and_its_simulated_law(ran, reference):
     _, _, dataset = ran
     assert bool(dataset["channel_done"])
-    for name, value in reference.items():
-        assert dataset[name].dims == () and float(dataset[name].values) == float(value), name
+    for name in CHANNEL_JOINT:
+        assert dataset[name].dims == () and float(dataset[name].values) == float(reference[name]), name
+    law = dataset["channel_joint_law"]
+    assert law.dims == JOINT_DIMS and law.dtype == np.int8
+    np.testing.assert_array_equal(law.values, reference["channel_joint_law"])
+    np.testing.assert_array_equal(dataset["joint_s1"].values, np.linspace(-6, 6, 121))
     # the stored optimum is at or below every scheduler of one slot, and above the bound
     joint = float(dataset.channel_joint.values)
     assert float(dataset.channel_bound.sel(slots=1).values) < joint
@@ -182,4 +188,16 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
 def test_the_joint_solve_matches_the_workers_directly(reference):
     settings = SPEC.settings()
     problems = [settings.problem(derive(plant), index) for index, plant in enumerate(SPEC.plants())]
-    assert solve_joint(problems, 0.0).J == float(reference["channel_joint"])
+    solution = solve_joint(problems, 0.0)
+    assert solution.J == float(reference["channel_joint"])
+    # the stored law is the solution's policy on the plane, each scalar loop's e_i in sd(xi_i)
+    plane = np.linspace(-6, 6, 121)
+    sd = [float(np.sqrt(p.model.Xi[0, 0])) for p in problems]
+    E1, E2 = np.meshgrid(plane * sd[0], plane * sd[1], indexing="ij")
+    law = solution.policy(E1[..., None], E2[..., None])
+    np.testing.assert_array_equal(reference["channel_joint_law"], law)
+    # work-conserving at theta = 0 (never nobody), and both loops send somewhere on the plane
+    assert set(np.unique(law)) == {1, 2}
+    # each loop sends when it is 3 sd off its origin and the other is at its own
+    middle, off = 60, int(np.searchsorted(plane, 3.0 - 1e-9))
+    assert law[off, middle] == 1 and law[middle, off] == 2

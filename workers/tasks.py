@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage.names import CLOSED_LOOP, CURVES, POLICY_RESULTS, RATE_POLICY
+from storage.names import (CLOSED_LOOP, CURVES, JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_POINTS, POLICY_RESULTS,
+                           RATE_POLICY)
 from workers import by_rate
 from workers.channel import always_send_regulation, channel_values
 from workers.joint import joint_values
@@ -382,6 +383,11 @@ def _attempted(settings: Settings, compute) -> tuple[dict | None, str | None]:
     return None, failure
 
 
+_JOINT_PLANE = np.linspace(-JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_POINTS)
+# the joint law's plane, joint_s1 and joint_s2: storage.dataset.joint_plane() (not imported
+# here: of storage, workers import only its names)
+
+
 def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watch | None = None) -> ChannelOutcome:
     """The channel the sweep's loops share (docs/model.md section 9): ``workers.channel.channel_values``
     on every system's ``Problem``.
@@ -401,8 +407,8 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watc
     Returns
     -------
     ChannelOutcome
-        The eight ``channel_*`` variables (and the three ``channel_joint*`` with
-        ``joint``), or the error that stopped them (retried as a cell is, in the task).
+        The eight ``channel_*`` variables (and the four ``channel_joint*`` with
+        ``joint``: the law on the dataset's plane, ``storage.dataset.joint_plane()``), or the error that stopped them (retried as a cell is, in the task).
     """
     started = time.perf_counter()
     channel = settings.channel
@@ -414,7 +420,8 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watc
                                trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
                                solver_options=settings.solver_options)
         if channel.joint:
-            found.update(joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed))
+            found.update(joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
+                                      plane=_JOINT_PLANE))
         return found
 
     try:

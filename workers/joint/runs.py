@@ -20,7 +20,8 @@ from workers.joint.solve import JointError, JointSolution, _check_problems, solv
 from workers.problem import Problem
 from workers.stopping import checkpoint
 
-__all__ = ["JointRuns", "simulate_joint", "joint_values", "paired", "round_robin_regulation"]
+__all__ = ["JointRuns", "simulate_joint", "joint_values", "law_on_plane", "principal_axis", "paired",
+           "round_robin_regulation"]
 
 
 @dataclass(frozen=True)
@@ -140,18 +141,49 @@ def round_robin_regulation(problems: Sequence[Problem]) -> float:
     return total
 
 
-def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed) -> dict:
+def principal_axis(problem: Problem) -> tuple[np.ndarray, float]:
+    """A loop's most-weighted axis and its noise's standard deviation along it.
+
+    The axis u is the unit eigenvector of the stage weight W's largest eigenvalue (its
+    largest component positive, so that it is one axis whatever the eigensolver's sign);
+    the standard deviation is sqrt(u' Xi u). A scalar loop: u = 1, sd(xi).
+    """
+    values, vectors = np.linalg.eigh(np.asarray(problem.weight, dtype=float))
+    axis = vectors[:, int(np.argmax(values))]
+    axis = axis if axis[np.argmax(np.abs(axis))] > 0 else -axis
+    return axis, float(np.sqrt(axis @ problem.model.Xi @ axis))
+
+
+def law_on_plane(solution: JointSolution, problems: Sequence[Problem], s1: np.ndarray,
+                 s2: np.ndarray) -> np.ndarray:
+    """The joint law on the plane (s1, s2): loop i's error s_i sd_i u_i (``principal_axis``).
+
+    Returns
+    -------
+    ndarray of int8, shape (len(s1), len(s2))
+        0 nobody, 1 loop 1, 2 loop 2 (``JointSolution.policy``), indexed (s1, s2).
+    """
+    (u1, sd1), (u2, sd2) = (principal_axis(p) for p in problems)
+    S1, S2 = np.meshgrid(np.asarray(s1, dtype=float), np.asarray(s2, dtype=float), indexing="ij")
+    return solution.policy((S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2).astype(np.int8)
+
+
+def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed, plane) -> dict:
     """The joint channel variables of a sweep (docs/dataset.md: ``channel_joint*``).
 
     The joint optimum of one slot (theta = 0: the slot is free and used every step, as by
     every channel scheduler), and its law simulated on the channel's common random
-    numbers (``simulate_joint``, the same trials, horizon and seed as the schedulers).
+    numbers (``simulate_joint``, the same trials, horizon and seed as the schedulers), and
+    its law on the plane ``plane`` x ``plane`` (``law_on_plane``; a sweep's is
+    ``storage.dataset.joint_plane()``, the dataset's ``joint_s1`` and ``joint_s2``).
 
     Returns
     -------
-    dict of 0-d ndarray
-        channel_joint (J_joint), channel_joint_cost and channel_joint_se.
+    dict of ndarray
+        channel_joint (J_joint), channel_joint_cost and channel_joint_se (0-d), and
+        channel_joint_law (int8, (plane, plane)).
     """
+    plane = np.asarray(plane, dtype=float)
     problems = _check_problems(problems)
     solution = solve_joint(problems, 0.0)
     if not solution.converged:
@@ -159,4 +191,5 @@ def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed
                          f"(span {solution.J_high - solution.J_low:.3g})")
     runs = simulate_joint(solution, problems, trials=trials, horizon=horizon, seed=seed)
     return {"channel_joint": np.array(solution.J), "channel_joint_cost": np.array(runs.cost),
-            "channel_joint_se": np.array(runs.cost_se)}
+            "channel_joint_se": np.array(runs.cost_se),
+            "channel_joint_law": law_on_plane(solution, problems, plane, plane)}
