@@ -812,6 +812,23 @@ MUTANTS = (
           "f\"{f'{100 * (cost[p] - bound) / bound:+.2f}%':>11} {over_bound:>11}\")"),),
         ("tests/test_joint_sweep.py::test_runs_table_gives_each_schedulers_gap_to_the_joint_optimum",),
     ),
+    Mutant(
+        "joint_law_plane_axes_swapped",
+        "the stored joint law's plane scales loop 1's error by loop 2's noise sd and loop 2's by loop 1's",
+        (("workers/joint/runs.py",
+          "    return solution.policy((S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2).astype(np.int8)",
+          "    return solution.policy((S1 * sd2)[..., None] * u1, (S2 * sd1)[..., None] * u2).astype(np.int8)"),),
+        ("tests/test_joint_sweep.py::test_the_joint_solve_matches_the_workers_directly",),
+    ),
+    # service/figures/joint.py
+    Mutant(
+        "joint_figure_axes_swapped",
+        "the joint figure draws the law with loop 1 along y and loop 2 along x under axes labelled the other way",
+        (("service/figures/joint.py",
+          "    axes.pcolormesh(s1, s2, law.T, cmap=",
+          "    axes.pcolormesh(s1, s2, law, cmap="),),
+        ("tests/test_joint_sweep.py::test_the_joint_figure_draws_the_stored_law_with_the_systems_labels",),
+    ),
     # workers/model.py
     Mutant(
         "base_none_with_P_prior",

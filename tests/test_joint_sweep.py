@@ -21,7 +21,7 @@ from server import BIN, ENV, Server
 from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.config import EXAMPLES
-from service.figures import figure
+from service.figures import SelectionError, figure, kinds_of
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.dataset import joint_plane
@@ -163,11 +163,35 @@ def test_the_channel_figure_marks_the_joint_optimum_at_one_slot(ran):
     assert not [line for line in without.get_lines() if "joint" in line.get_label()]
 
 
+def test_the_joint_figure_draws_the_stored_law_with_the_systems_labels(ran, tmp_path):
+    folder, _, dataset = ran
+    assert "joint" in kinds_of(dataset)
+    assert (folder / "out" / "joint-joint.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    drawn = figure(dataset, "joint")
+    (axes,) = drawn.axes
+    (mesh,) = axes.collections
+    # the mesh is the stored law, rows along joint_s2 (as pcolormesh's images are)
+    law = dataset["channel_joint_law"].values
+    np.testing.assert_array_equal(np.asarray(mesh.get_array()).reshape(law.T.shape), law.T)
+    left, right = axes.get_xlim(), axes.get_ylim()
+    assert left[0] < -5.9 and left[1] > 5.9 and right[0] < -5.9 and right[1] > 5.9
+    assert "'fast'" in axes.get_xlabel() and "'noisy'" in axes.get_ylabel()
+    assert [text.get_text() for text in axes.get_legend().get_texts()] == ["loop 1 'fast' sends",
+                                                                          "loop 2 'noisy' sends"]
+    # without the law there is no joint figure, and asking for one names the kind
+    plain = dataset.drop_vars(["channel_joint_law", *JOINT_DIMS])
+    assert "joint" not in kinds_of(plain) and "channel" in kinds_of(plain)
+    with pytest.raises(SelectionError, match="kind"):
+        figure(plain, "joint")
+    drawn.savefig(tmp_path / "joint.png")
+
+
 def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
     with Server(tmp_path / "data") as server, ApiClient(server.url) as client:
         sweep = client.submit(DOCUMENT)
         sweep.wait(timeout=allow(sweep_seconds(CELLS) + JOINT_SECONDS))
         page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
+        drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
         dataset = sweep.dataset(chunks=None).load()
         three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
         refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
@@ -176,6 +200,9 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
     assert error["field"] == "channel.joint" and "exactly 2 systems" in error["reason"], error
     assert float(dataset.channel_joint.values) == float(reference["channel_joint"])
     assert 'id="channel-joint"' in page and 'id="channel-joint-gaps"' in page
+    # the joint law's figure is on the page, and its route draws it
+    assert 'id="figure-joint"' in page and f"/sweeps/{sweep.id}/plots/joint.png" in page
+    assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
     shown = page.split('id="channel-joint-value">')[1].split("<")[0]
     assert float(shown) == pytest.approx(float(reference["channel_joint"]), rel=1e-3)
     joint, cost = float(dataset.channel_joint.values), dataset.channel_cost.sel(slots=1).values

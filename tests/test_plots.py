@@ -316,10 +316,10 @@ def boundary_of(axes) -> ContourSet | None:
 
 # --- every kind ------------------------------------------------------------------
 
-def test_kinds_are_the_papers_four_figures_excess_and_frontier_then_the_parametric_two_and_the_channel():
+def test_kinds_are_the_papers_four_figures_excess_and_frontier_then_the_parametric_two_and_the_channels():
     assert SWEEP_KINDS == ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
     assert PARAMETER_KINDS == ("parameter", "heatmap")  # tests/test_parametric.py
-    assert CHANNEL_KINDS == ("channel",)  # tests/test_channel_sweep.py
+    assert CHANNEL_KINDS == ("channel", "joint")  # tests/test_channel_sweep.py, tests/test_joint_sweep.py
     assert KINDS == SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
 
 

@@ -12,7 +12,7 @@ The public face of a package of one figure family a module:
     that its target rates take theta's place), the selection of a system and a theta,
     ``SelectionError``, the styles, and the notice of a figure with nothing to draw.
 ``value``, ``thresholds``, ``costs`` (costs, tradeoff, frontier), ``excess``,
-``parametric`` (parameter, heatmap), ``channel``
+``parametric`` (parameter, heatmap), ``channel``, ``joint``
     One figure family each.
 
 Only finished cells (``done``) are drawn, so a sweep still running can be plotted, and a

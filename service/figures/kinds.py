@@ -15,11 +15,12 @@ from service.figures.channel import _channel
 from service.figures.common import DPI, SelectionError, _checked_theta, _Sweep, _system_index
 from service.figures.costs import _costs, _frontier, _tradeoff
 from service.figures.excess import _excess
+from service.figures.joint import _joint
 from service.figures.parametric import _independent, _parametric
 from service.figures.thresholds import _thresholds
 from service.figures.value import _off_cell, _value, _value_cell
 from storage.dataset import parameter_names
-from storage.names import CHANNEL_DONE
+from storage.names import CHANNEL_DONE, CHANNEL_JOINT_LAW
 from storage.paths import replace_file
 
 SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
@@ -28,8 +29,8 @@ SWEEP_KINDS = ("value", "thresholds", "costs", "tradeoff", "excess", "frontier")
 PARAMETER_KINDS = ("parameter", "heatmap")
 """The figures of a sweep with plant parameters (templates)."""
 
-CHANNEL_KINDS = ("channel",)
-"""The figures of a sweep whose loops share a channel."""
+CHANNEL_KINDS = ("channel", "joint")
+"""The figures of a sweep whose loops share a channel: ``joint`` only with ``"joint": true``."""
 
 KINDS = SWEEP_KINDS + PARAMETER_KINDS + CHANNEL_KINDS
 
@@ -42,12 +43,13 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     ----------
     dataset : xarray.Dataset
         A sweep's dataset (``storage.dataset``), finished or still running.
-    kind : {"value", "thresholds", "costs", "tradeoff", "excess", "frontier", "parameter", "heatmap", "channel"}
+    kind : {"value", "thresholds", "costs", "tradeoff", "excess", "frontier", "parameter", "heatmap", "channel",
+            "joint"}
     system : str or int, optional
         A system label, or a position along ``system``. For ``value``, the cell's
         system (default: the first). For the other kinds, draw only this system
         (default: every system, at most ``MAX_PANELS`` panels for costs, tradeoff and
-        excess). Not used by ``parameter``, ``heatmap`` and ``channel``.
+        excess). Not used by ``parameter``, ``heatmap``, ``channel`` and ``joint``.
     theta : float, optional
         For ``value``: the finished cell whose theta is nearest to this (default: the
         middle of the sweep's theta values). For ``parameter`` and ``heatmap``: the
@@ -71,13 +73,13 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     SelectionError
         A ``ValueError`` naming the argument when one is unknown or malformed, or when
         ``parameter`` or ``heatmap`` is asked of a sweep without parameters, or
-        ``channel`` of a sweep without a channel.
+        ``channel`` of a sweep without a channel, or ``joint`` of one without ``joint``.
     """
     _checked_kind(kind)
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
     if kind in CHANNEL_KINDS:
-        result = _channel(_Sweep(dataset))
+        result = (_joint if kind == "joint" else _channel)(_Sweep(dataset))
     elif kind in PARAMETER_KINDS:
         result = _parametric(_Sweep(dataset), kind, theta, parameter, policy, at)
     else:
@@ -122,9 +124,10 @@ def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, para
 
 def kinds_of(dataset: xr.Dataset) -> tuple[str, ...]:
     """The kinds ``dataset`` can draw: every sweep's, then those its parameters and its
-    channel allow."""
+    channel allow (``joint`` where the dataset has the joint law)."""
     values = {name: np.asarray(dataset[name].values, dtype=float) for name in parameter_names(dataset)}
-    channel = CHANNEL_KINDS if CHANNEL_DONE in dataset else ()
+    channel = () if CHANNEL_DONE not in dataset else CHANNEL_KINDS if any(
+        name in dataset for name in CHANNEL_JOINT_LAW) else CHANNEL_KINDS[:1]
     return SWEEP_KINDS + PARAMETER_KINDS[:min(len(_independent(values)), 2)] + channel
 
 

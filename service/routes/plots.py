@@ -1,6 +1,7 @@
 """/sweeps/{id}/plots/{kind}.png: the paper's four figures, the excess figure, for a
 sweep with templates the figures against its plant parameters (parameter, heatmap), and
-for a sweep whose loops share a channel the channel figure."""
+for a sweep whose loops share a channel the channel figure (and, with ``joint``, the joint
+law's)."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
@@ -39,7 +40,8 @@ def plot(
 
     For ``parameter`` and ``heatmap``, any other plant parameter may be held at a value
     by its name (``w=0.001``, nearest); those kinds need a sweep with templates, and
-    ``channel`` a sweep with a channel (422 otherwise)."""
+    ``channel`` a sweep with a channel, ``joint`` one with ``"joint": true`` (422
+    otherwise)."""
     selection = {name: value for name, value in (
         ("system", system), ("theta", theta), ("policy", policy)) if value is not None}
     if parameter is not None:

@@ -1,0 +1,55 @@
+"""The joint figure of a channel with ``joint``: the exact optimum's law of one slot over
+the plane of the two loops' errors (docs/model.md section 12), as the dataset stores it
+(``channel_joint_law`` over ``joint_s1``, ``joint_s2``)."""
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from service.figures.common import SelectionError, _Sweep, _new_figure, _notice, _suptitle
+from storage.names import CHANNEL_DONE, CHANNEL_JOINT_LAW, JOINT_DIMS
+
+_LAW = next(iter(CHANNEL_JOINT_LAW))
+_COLOURS = ("0.92", "#4c72b0", "#dd8452")
+"""nobody, loop 1, loop 2: the colours of docs/img/joint-law.png."""
+
+
+def _joint(sweep: _Sweep) -> Figure:
+    """The joint law: which loop sends at each (e1, e2) of the plane, in noise sd."""
+    dataset = sweep.dataset
+    if _LAW not in dataset:
+        raise SelectionError("kind", "'joint' draws the joint law of one slot, and this sweep has none "
+                                     "(a channel of two systems with \"joint\": true gives it)")
+    title = "the joint law of one slot"
+    if not bool(dataset[CHANNEL_DONE].values):
+        failed = dataset.attrs.get("failed_channel") if dataset.attrs.get("status") == "failed" else None
+        if failed:
+            return _notice(sweep, title, f"the channel failed ({str(failed).splitlines()[0]}); "
+                                         "retrying the sweep computes it again")
+        return _notice(sweep, title, "the joint law is not computed yet: it is, with the channel, once "
+                                     "every system's solution is done")
+    law = np.asarray(dataset[_LAW].transpose(*JOINT_DIMS).values)
+    s1, s2 = (np.asarray(dataset[dim].values, dtype=float) for dim in JOINT_DIMS)
+    first, second = sweep.labels[:2]
+    result = _new_figure(7.2, 6.4)
+    axes = result.add_subplot()
+    # arrays are (s1, s2); images want rows along the second
+    axes.pcolormesh(s1, s2, law.T, cmap=ListedColormap(_COLOURS), vmin=-0.5, vmax=2.5, shading="nearest",
+                    rasterized=True)
+    axes.set_xlabel(f"e1 / sd(ξ1), loop 1 '{first}' (along its most-weighted axis)")
+    axes.set_ylabel(f"e2 / sd(ξ2), loop 2 '{second}' (along its most-weighted axis)")
+    axes.set_aspect("equal")
+    handles = [Patch(color=_COLOURS[1], label=f"loop 1 '{first}' sends"),
+               Patch(color=_COLOURS[2], label=f"loop 2 '{second}' sends")]
+    if np.any(law == 0):
+        handles.append(Patch(color=_COLOURS[0], label="nobody sends"))
+    axes.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.95)
+    notes = []
+    if "channel_joint" in dataset:
+        notes.append(f"J_joint = {float(dataset['channel_joint'].values):.5g}")
+    notes.append("θ = 0: a free slot, used every step")
+    axes.set_title("; ".join(notes), fontsize=9)
+    _suptitle(result, sweep.heading(f"{title}, '{first}' and '{second}'"), fontsize=11)
+    return result
