@@ -7,8 +7,8 @@ import pytest
 from tests.independent import dense_joint_reference
 from tests.systems import paper_plant, scalar_plant
 from workers.channel import SCHEDULERS, BudgetSolver, schedules
-from workers.joint import (JointError, joint_refusal, paired, round_robin_regulation, simulate_joint,
-                           solve_joint)
+from workers.joint import (JointError, joint_refusal, law_on_plane, paired, principal_axis, round_robin_regulation,
+                           simulate_joint, solve_joint)
 from workers.model import Plant, derive
 from workers.problem import Problem
 from workers.value_iteration import DimensionError
@@ -151,6 +151,35 @@ def test_joint_refusals_name_the_reason():
     with pytest.raises(Exception, match="theta"):
         solve_joint(loops(), -1.0)
     assert issubclass(JointError, Exception)
+
+
+def test_the_plane_of_the_stored_law_runs_along_each_loops_most_weighted_axis():
+    """A loop of two states: e_i = s_i sd_i u_i, u_i the unit eigenvector of W_i's largest
+    eigenvalue (largest component positive), sd_i^2 = u_i' Xi_i u_i, the other axis at 0."""
+    paper = Problem(derive(paper_plant()), 1.0)
+    axis, sd = principal_axis(paper)
+    W = paper.weight
+    assert np.linalg.norm(axis) == pytest.approx(1.0) and axis[np.argmax(np.abs(axis))] > 0
+    largest = float(axis @ W @ axis)
+    assert largest == pytest.approx(np.linalg.eigvalsh(W).max(), rel=1e-12)
+    np.testing.assert_allclose(W @ axis, largest * axis, atol=1e-12 * largest)
+    assert sd == pytest.approx(math.sqrt(axis @ paper.model.Xi @ axis), rel=1e-12)
+    # a scalar loop: its axis is 1 and its sd sd(xi)
+    scalar = Problem(UNSTABLE, 1.0)
+    np.testing.assert_array_equal(principal_axis(scalar)[0], [1.0])
+    assert principal_axis(scalar)[1] == pytest.approx(math.sqrt(UNSTABLE.Xi[0, 0]), rel=1e-12)
+
+    class Recorded:  # a law that records where it is asked
+        def policy(self, e1, e2):
+            self.e1, self.e2 = e1, e2
+            return np.zeros(e1.shape[:-1], dtype=int)
+
+    recorded, s1, s2 = Recorded(), np.array([-1.0, 0.0, 2.0]), np.array([0.5, 3.0])
+    law = law_on_plane(recorded, [paper, scalar], s1, s2)
+    assert law.shape == (3, 2) and law.dtype == np.int8
+    np.testing.assert_allclose(recorded.e1, s1[:, None, None] * sd * axis + 0 * s2[None, :, None], rtol=1e-14)
+    np.testing.assert_allclose(recorded.e2[..., 0], np.broadcast_to(s2 * math.sqrt(UNSTABLE.Xi[0, 0]), (3, 2)),
+                               rtol=1e-14)
 
 
 @pytest.mark.slow
