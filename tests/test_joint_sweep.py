@@ -1,7 +1,7 @@
 """The exact optimum of one slot through the product (docs/model.md section 12): the sweep
 file's ``channel.joint``, its refusals, the dataset's ``channel_joint*``, ``run``'s table,
 the channel figure's mark and the page's table, from a real ``voi-sweep run`` and a real
-``voi-sweep serve``.
+``voi-sweep serve`` (the joint law's figure on the page, in Chromium too).
 
 The reference for the stored values is ``workers.joint.joint_values`` called here, on the
 problems the sweep's settings give.
@@ -22,11 +22,13 @@ from service.cli import channel_table
 from service.client import Client as ApiClient
 from service.config import EXAMPLES
 from service.figures import SelectionError, figure, kinds_of
+from service.figures.common import DPI
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.dataset import joint_plane
 from storage.names import CHANNEL_JOINT, CHANNEL_JOINT_LAW, JOINT_DIMS
 from test_channel_sweep import DOCUMENT as CHANNEL_SWEEP, LOOPS
+from test_pages import browser, context, page  # noqa: F401 - Chromium, as the page tests drive it
 from waiting import allow, sweep_seconds
 from workers.joint import joint_values, solve_joint
 from workers.model import derive
@@ -186,15 +188,22 @@ def test_the_joint_figure_draws_the_stored_law_with_the_systems_labels(ran, tmp_
     drawn.savefig(tmp_path / "joint.png")
 
 
-def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
-    with Server(tmp_path / "data") as server, ApiClient(server.url) as client:
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """A real server with the joint sweep finished on it: (server, sweep)."""
+    with Server(tmp_path_factory.mktemp("joint-served") / "data") as server, ApiClient(server.url) as client:
         sweep = client.submit(DOCUMENT)
         sweep.wait(timeout=allow(sweep_seconds(CELLS) + JOINT_SECONDS))
-        page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
-        drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
-        dataset = sweep.dataset(chunks=None).load()
-        three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
-        refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
+        yield server, sweep
+
+
+def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
+    server, sweep = served
+    page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
+    drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
+    dataset = sweep.dataset(chunks=None).load()
+    three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
+    refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
     assert refused.status_code == 422
     (error,) = refused.json()["errors"]
     assert error["field"] == "channel.joint" and "exactly 2 systems" in error["reason"], error
@@ -210,6 +219,21 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(tmp_path, reference):
     gaps = [float(cell.split(">")[1].rstrip("%")) for cell in table.split('<td class="num gap">')[1:]
             for cell in [">" + cell.split("</td>")[0]]]
     np.testing.assert_allclose(gaps, 100 * (cost - joint) / joint, atol=0.006)
+
+
+def test_in_the_browser_the_page_shows_the_joint_law_drawn(served, page, tmp_path):
+    """Chromium (the browser fixture of tests/test_pages.py) loads the page's figures: the
+    joint law's among them, drawn, at its own size when the page is wide enough."""
+    from playwright.sync_api import expect
+
+    server, sweep = served
+    page.goto(f"{server.url}/sweeps/{sweep.id}/page")
+    expect(page.locator("#figure-joint[data-state=drawn]")).to_have_count(1)
+    image = page.locator("#figure-joint img")
+    natural = image.evaluate("image => [image.naturalWidth, image.naturalHeight]")
+    assert natural == [round(7.2 * DPI), round(6.4 * DPI)]
+    assert "joint" in page.inner_text("#figure-joint figcaption")
+    page.locator("#figure-joint").screenshot(path=str(tmp_path / "joint-figure.png"))
 
 
 def test_the_joint_solve_matches_the_workers_directly(reference):
