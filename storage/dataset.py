@@ -59,8 +59,9 @@ A sweep whose systems share one channel (docs/model.md section 9) adds the coord
 ``ResultStore.write_channel``, the flag last; until it is set they hold NaN. Select
 them like any variable: ``ds.channel_cost.sel(slots=1)``. A sweep without a channel has
 none of these. A channel with ``joint`` adds the scalars ``channel_joint*`` and the
-joint law ``channel_joint_law`` (int8, -1 until written) over the plane ``joint_s1``,
-``joint_s2`` (``joint_plane``: each loop's error in standard deviations of its noise).
+joint law ``channel_joint_law`` (int8, -1 until written) and voi_index's ranking
+``channel_joint_voi_switch`` over the plane ``joint_s1``, ``joint_s2`` (``joint_plane``:
+each loop's error in standard deviations of its noise).
 
 Chunks
 ------
@@ -117,7 +118,8 @@ from xarray.core.indexing import IndexSelResult
 
 from storage.errors import StoreError
 from storage.names import (CELL_AXES, CELL_FLAGS, CELL_SCALARS, CHANNEL_BOUND, CHANNEL_BUDGET, CHANNEL_COSTS,
-                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, POINTS,
+                           CHANNEL_DIMS, CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_JOINT_VOI,
+                           CHANNEL_LOOPS, CHANNEL_RATES, CLOSED_LOOP, CURVES, GRID_FUNCTIONS, POINTS,
                            LATER_CELL_VARIABLES, LOSS, OPTIMAL_RATE, PARAMETER_ROLE, POLICY_RESULTS, RATE, RATE_POLICY,
                            RATE_THETA, SIZES, STATES, SYSTEM_MATRICES, SYSTEM_SCALARS, JOINT_DIMS, JOINT_LAW_UNSET,
                            JOINT_PLANE_HALF_WIDTH, JOINT_PLANE_POINTS, cell_dim)
@@ -331,6 +333,7 @@ def template(
         if channel.get("joint"):
             add(CHANNEL_JOINT, (), ())
             add(CHANNEL_JOINT_LAW, JOINT_DIMS, (JOINT_PLANE_POINTS,) * 2, np.int8)
+            add(CHANNEL_JOINT_VOI, JOINT_DIMS, (JOINT_PLANE_POINTS,) * 2)
             for dim in JOINT_DIMS:
                 channel_coords[dim] = (dim, joint_plane(), {
                     "description": f"loop {dim[-1]}'s error in standard deviations of its noise along "

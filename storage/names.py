@@ -31,6 +31,7 @@ __all__ = [
     "CHANNEL_DONE",
     "CHANNEL_JOINT",
     "CHANNEL_JOINT_LAW",
+    "CHANNEL_JOINT_VOI",
     "JOINT_DIMS",
     "JOINT_PLANE_HALF_WIDTH",
     "JOINT_PLANE_POINTS",
@@ -170,6 +171,13 @@ CHANNEL_JOINT_LAW = {
                          "loop, e_i = joint_s{i} sd(xi_i)); -1 until the channel is written",
 }
 """A channel with ``joint``: the law over JOINT_DIMS, int8 (docs/model.md section 12)."""
+CHANNEL_JOINT_VOI = {
+    "channel_joint_voi_switch": "VoI_1(e1) - VoI_2(e2) on the plane of channel_joint_law, each loop's VoI "
+                                "at theta*(1) (the budget solution of one send a step): voi_index sends "
+                                "loop 1 where it is > 0 and loop 2 where it is < 0, so its 0 level is "
+                                "voi_index's switching curve",
+}
+"""A channel with ``joint``: voi_index's ranking over JOINT_DIMS, beside the joint law."""
 CHANNEL_DONE = "channel_done"
 """The flag set once every channel variable is written (a scalar): trust them only then."""
 CHANNEL_DIMS = ("budget", "slots", "channel_policy")
@@ -177,7 +185,8 @@ CHANNEL_DIMS = ("budget", "slots", "channel_policy")
 CHANNEL_VARIABLES = frozenset({*CHANNEL_BUDGET, *CHANNEL_LOOPS, *CHANNEL_BOUND, *CHANNEL_COSTS,
                                *CHANNEL_RATES})
 """The channel's values, written together by ``ResultStore.write_channel`` (CHANNEL_DONE last),
-with CHANNEL_JOINT's and CHANNEL_JOINT_LAW's when the channel asks for ``joint``."""
+with CHANNEL_JOINT's, CHANNEL_JOINT_LAW's and CHANNEL_JOINT_VOI's when the channel asks for
+``joint``."""
 
 LOSS = "loss"
 """The coordinate along ``system`` holding each system's drop probability (0 when lossless).
@@ -224,7 +233,8 @@ RATE_POLICY = {"law_rate": POLICY_RESULTS["rate"] + ", at the target rate"}
 
 VARIABLES = frozenset({
     *SYSTEM_MATRICES, *SYSTEM_SCALARS, *CELL_SCALARS, *OPTIMAL_RATE, *CELL_FLAGS, *GRID_FUNCTIONS,
-    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, *CHANNEL_JOINT, *CHANNEL_JOINT_LAW, CHANNEL_DONE,
+    *POLICY_RESULTS, *CURVES, *CLOSED_LOOP, *CHANNEL_VARIABLES, *CHANNEL_JOINT, *CHANNEL_JOINT_LAW, *CHANNEL_JOINT_VOI,
+    CHANNEL_DONE,
     *RATE_POLICY,
 })
 """Every variable of the dataset, besides the grid coordinates grid_e0..grid_e{n-1}."""

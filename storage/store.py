@@ -38,7 +38,7 @@ import numpy as np
 import xarray as xr
 
 from storage.dataset import LATER_CELL_VARIABLES, PADDED_DIMS, grid_axis, padding_index
-from storage.names import CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_VARIABLES
+from storage.names import CHANNEL_DONE, CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_JOINT_VOI, CHANNEL_VARIABLES
 from storage.errors import StoreError
 from storage.names import STATES, cell_dim
 
@@ -97,7 +97,8 @@ class Schema:
             if variable.dims[:1] == ("system",) and self.axis not in variable.dims
         ]
         self.channel = [name for name in self.variables
-                        if name in CHANNEL_VARIABLES or name in CHANNEL_JOINT or name in CHANNEL_JOINT_LAW]
+                        if name in CHANNEL_VARIABLES or name in CHANNEL_JOINT or name in CHANNEL_JOINT_LAW
+                        or name in CHANNEL_JOINT_VOI]
 
     @classmethod
     def of(cls, dataset: xr.Dataset) -> Schema:
@@ -478,7 +479,7 @@ class ResultStore(ABC):
             Every channel variable (``storage.names.CHANNEL_VARIABLES``) at its full
             shape: (budget,), (budget, system), (slots,), (slots, channel_policy) and
             (slots, channel_policy, system); with ``joint``, CHANNEL_JOINT's scalars and
-            CHANNEL_JOINT_LAW's law (joint_s1, joint_s2) too.
+            CHANNEL_JOINT_LAW's law and CHANNEL_JOINT_VOI's ranking (joint_s1, joint_s2) too.
 
         Raises
         ------

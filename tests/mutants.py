@@ -816,8 +816,16 @@ MUTANTS = (
         "joint_law_plane_axes_swapped",
         "the stored joint law's plane scales loop 1's error by loop 2's noise sd and loop 2's by loop 1's",
         (("workers/joint/runs.py",
-          "    return solution.policy((S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2).astype(np.int8)",
-          "    return solution.policy((S1 * sd2)[..., None] * u1, (S2 * sd1)[..., None] * u2).astype(np.int8)"),),
+          "    return (S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2",
+          "    return (S1 * sd2)[..., None] * u1, (S2 * sd1)[..., None] * u2"),),
+        ("tests/test_joint_sweep.py::test_the_joint_solve_matches_the_workers_directly",),
+    ),
+    Mutant(
+        "joint_voi_switch_of_the_other_loops",
+        "voi_index's ranking on the joint plane reads each loop's VoI from the other loop's solution",
+        (("workers/joint/runs.py",
+          "    return extended_voi(first, e1) - extended_voi(second, e2)",
+          "    return extended_voi(second, e1) - extended_voi(first, e2)"),),
         ("tests/test_joint_sweep.py::test_the_joint_solve_matches_the_workers_directly",),
     ),
     # service/figures/joint.py

@@ -16,6 +16,7 @@ from dataclasses import replace
 import httpx
 import numpy as np
 import pytest
+from scipy.interpolate import RegularGridInterpolator
 
 from server import BIN, ENV, Server
 from service.cli import channel_table
@@ -26,10 +27,11 @@ from service.figures.common import DPI
 from service.sweepfile import SpecError, estimate, load_spec
 from storage import ZarrStore
 from storage.dataset import joint_plane
-from storage.names import CHANNEL_JOINT, CHANNEL_JOINT_LAW, JOINT_DIMS
+from storage.names import CHANNEL_JOINT, CHANNEL_JOINT_LAW, CHANNEL_JOINT_VOI, JOINT_DIMS
 from test_channel_sweep import DOCUMENT as CHANNEL_SWEEP, LOOPS
 from test_pages import browser, context, page  # noqa: F401 - Chromium, as the page tests drive it
 from waiting import allow, sweep_seconds
+from workers.channel import BudgetSolver, extended_voi
 from workers.joint import joint_values, solve_joint
 from workers.model import derive
 
@@ -54,13 +56,13 @@ def reference_values(spec) -> dict:
     channel = settings.channel
     problems = [settings.problem(derive(plant), index) for index, plant in enumerate(spec.plants())]
     return joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
-                        plane=joint_plane())
+                        plane=joint_plane(), solver_options=settings.solver_options)
 
 
 @pytest.fixture(scope="module")
 def reference() -> dict:
     values = reference_values(SPEC)
-    assert sorted(values) == sorted({**CHANNEL_JOINT, **CHANNEL_JOINT_LAW})
+    assert sorted(values) == sorted({**CHANNEL_JOINT, **CHANNEL_JOINT_LAW, **CHANNEL_JOINT_VOI})
     assert all(np.all(np.isfinite(value)) for value in values.values())
     return values
 
@@ -135,6 +137,9 @@ def test_the_run_stores_the_joint_optimum_and_its_simulated_law(ran, reference):
     law = dataset["channel_joint_law"]
     assert law.dims == JOINT_DIMS and law.dtype == np.int8
     np.testing.assert_array_equal(law.values, reference["channel_joint_law"])
+    switch = dataset["channel_joint_voi_switch"]
+    assert switch.dims == JOINT_DIMS
+    np.testing.assert_array_equal(switch.values, reference["channel_joint_voi_switch"])
     np.testing.assert_array_equal(dataset["joint_s1"].values, np.linspace(-6, 6, 121))
     # the stored optimum is at or below every scheduler of one slot, and above the bound
     joint = float(dataset.channel_joint.values)
@@ -171,17 +176,25 @@ def test_the_joint_figure_draws_the_stored_law_with_the_systems_labels(ran, tmp_
     assert (folder / "out" / "joint-joint.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     drawn = figure(dataset, "joint")
     (axes,) = drawn.axes
-    (mesh,) = axes.collections
+    mesh = axes.collections[0]
     # the mesh is the stored law, rows along joint_s2 (as pcolormesh's images are)
     law = dataset["channel_joint_law"].values
     np.testing.assert_array_equal(np.asarray(mesh.get_array()).reshape(law.T.shape), law.T)
     left, right = axes.get_xlim(), axes.get_ylim()
     assert left[0] < -5.9 and left[1] > 5.9 and right[0] < -5.9 and right[1] > 5.9
     assert "'fast'" in axes.get_xlabel() and "'noisy'" in axes.get_ylabel()
-    assert [text.get_text() for text in axes.get_legend().get_texts()] == ["loop 1 'fast' sends",
-                                                                          "loop 2 'noisy' sends"]
+    assert [text.get_text() for text in axes.get_legend().get_texts()] == [
+        "loop 1 'fast' sends", "loop 2 'noisy' sends", "voi_index's switch at θ*(1)"]
+    # voi_index's switching curve: the 0 level of the stored VoI_1 - VoI_2
+    (curve,) = [c for c in axes.collections if c is not mesh]
+    assert list(curve.levels) == [0.0]
+    points = np.concatenate([path.vertices for path in curve.get_paths()])
+    assert len(points) > 100
+    switch = dataset["channel_joint_voi_switch"].values
+    at = RegularGridInterpolator((dataset.joint_s1.values, dataset.joint_s2.values), switch)(points)
+    assert np.max(np.abs(at)) < 1e-3 * np.max(np.abs(switch))
     # without the law there is no joint figure, and asking for one names the kind
-    plain = dataset.drop_vars(["channel_joint_law", *JOINT_DIMS])
+    plain = dataset.drop_vars(["channel_joint_law", "channel_joint_voi_switch", *JOINT_DIMS])
     assert "joint" not in kinds_of(plain) and "channel" in kinds_of(plain)
     with pytest.raises(SelectionError, match="kind"):
         figure(plain, "joint")
@@ -252,3 +265,9 @@ def test_the_joint_solve_matches_the_workers_directly(reference):
     # each loop sends when it is 3 sd off its origin and the other is at its own
     middle, off = 60, int(np.searchsorted(plane, 3.0 - 1e-9))
     assert law[off, middle] == 1 and law[middle, off] == 2
+    # voi_index's ranking: each loop's VoI at theta*(1), the channel's budget solution of one slot
+    bound = BudgetSolver(problems, settings.solver_options).solve(1.0)
+    voi = [extended_voi(loop, grid[..., None]) for loop, grid in zip(bound.solutions, (E1, E2))]
+    np.testing.assert_allclose(reference["channel_joint_voi_switch"], voi[0] - voi[1], rtol=1e-12, atol=1e-15)
+    switch = reference["channel_joint_voi_switch"]
+    assert switch[off, middle] > 0 > switch[middle, off]

@@ -407,8 +407,9 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watc
     Returns
     -------
     ChannelOutcome
-        The eight ``channel_*`` variables (and the four ``channel_joint*`` with
-        ``joint``: the law on the dataset's plane, ``storage.dataset.joint_plane()``), or the error that stopped them (retried as a cell is, in the task).
+        The eight ``channel_*`` variables (and the five ``channel_joint*`` with
+        ``joint``: the law and voi_index's ranking on the dataset's plane,
+        ``storage.dataset.joint_plane()``), or the error that stopped them (retried as a cell is, in the task).
     """
     started = time.perf_counter()
     channel = settings.channel
@@ -421,7 +422,7 @@ def channel_task(settings: Settings, *systems: SystemResult | Plant, watch: Watc
                                solver_options=settings.solver_options)
         if channel.joint:
             found.update(joint_values(problems, trials=channel.trials, horizon=channel.horizon, seed=channel.seed,
-                                      plane=_JOINT_PLANE))
+                                      plane=_JOINT_PLANE, solver_options=settings.solver_options))
         return found
 
     try:

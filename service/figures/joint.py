@@ -1,11 +1,13 @@
 """The joint figure of a channel with ``joint``: the exact optimum's law of one slot over
 the plane of the two loops' errors (docs/model.md section 12), as the dataset stores it
-(``channel_joint_law`` over ``joint_s1``, ``joint_s2``)."""
+(``channel_joint_law`` over ``joint_s1``, ``joint_s2``), with voi_index's switching curve
+(the 0 level of ``channel_joint_voi_switch``) over it."""
 from __future__ import annotations
 
 import numpy as np
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from service.figures.common import SelectionError, _Sweep, _new_figure, _notice, _suptitle
@@ -38,6 +40,10 @@ def _joint(sweep: _Sweep) -> Figure:
     # arrays are (s1, s2); images want rows along the second
     axes.pcolormesh(s1, s2, law.T, cmap=ListedColormap(_COLOURS), vmin=-0.5, vmax=2.5, shading="nearest",
                     rasterized=True)
+    switch = sweep.get("channel_joint_voi_switch")
+    curve = switch is not None and np.nanmin(switch) < 0 < np.nanmax(switch)
+    if curve:  # voi_index sends loop 1 where VoI_1 - VoI_2 > 0: its switching curve is the 0 level
+        axes.contour(s1, s2, switch.T, levels=[0.0], colors="k", linewidths=1.2)
     axes.set_xlabel(f"e1 / sd(ξ1), loop 1 '{first}' (along its most-weighted axis)")
     axes.set_ylabel(f"e2 / sd(ξ2), loop 2 '{second}' (along its most-weighted axis)")
     axes.set_aspect("equal")
@@ -45,6 +51,8 @@ def _joint(sweep: _Sweep) -> Figure:
                Patch(color=_COLOURS[2], label=f"loop 2 '{second}' sends")]
     if np.any(law == 0):
         handles.append(Patch(color=_COLOURS[0], label="nobody sends"))
+    if curve:
+        handles.append(Line2D([], [], color="k", linewidth=1.2, label="voi_index's switch at θ*(1)"))
     axes.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.95)
     notes = []
     if "channel_joint" in dataset:

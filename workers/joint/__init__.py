@@ -10,14 +10,15 @@ The public face of a package of two modules:
     ``simulate_joint``, the joint law on the channel's common random numbers
     (``paired`` differences with the schedulers), ``round_robin_regulation``, round
     robin's exact cost on one slot, and ``joint_values``, a sweep's joint channel
-    variables (the law on a plane: ``law_on_plane`` along each loop's ``principal_axis``).
+    variables (the law on a plane: ``law_on_plane`` along each loop's ``principal_axis``, and
+    voi_index's ranking on it, ``voi_switch_on_plane``).
 """
 from workers.joint.runs import (JointRuns, joint_values, law_on_plane, paired, principal_axis, round_robin_regulation,
-                               simulate_joint)
+                               simulate_joint, voi_switch_on_plane)
 from workers.joint.solve import (JOINT_SPACING, MAX_JOINT_DIM, NOBODY, JointError, JointSolution, joint_memory,
                                  joint_refusal, solve_joint)
 
 __all__ = ["JointSolution", "JointRuns", "solve_joint", "simulate_joint", "joint_values", "law_on_plane",
-           "principal_axis", "paired",
+           "voi_switch_on_plane", "principal_axis", "paired",
            "round_robin_regulation", "joint_refusal", "joint_memory", "JointError", "JOINT_SPACING",
            "MAX_JOINT_DIM", "NOBODY"]

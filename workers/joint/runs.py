@@ -15,13 +15,14 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
+from workers.channel import BudgetSolver, extended_voi
 from workers.errors import ArgumentError
 from workers.joint.solve import JointError, JointSolution, _check_problems, solve_joint
 from workers.problem import Problem
 from workers.stopping import checkpoint
 
-__all__ = ["JointRuns", "simulate_joint", "joint_values", "law_on_plane", "principal_axis", "paired",
-           "round_robin_regulation"]
+__all__ = ["JointRuns", "simulate_joint", "joint_values", "law_on_plane", "voi_switch_on_plane", "principal_axis",
+           "paired", "round_robin_regulation"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,12 @@ def principal_axis(problem: Problem) -> tuple[np.ndarray, float]:
     return axis, float(np.sqrt(axis @ problem.model.Xi @ axis))
 
 
+def _plane_errors(problems, s1, s2) -> tuple:
+    (u1, sd1), (u2, sd2) = (principal_axis(p) for p in problems)
+    S1, S2 = np.meshgrid(np.asarray(s1, dtype=float), np.asarray(s2, dtype=float), indexing="ij")
+    return (S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2
+
+
 def law_on_plane(solution: JointSolution, problems: Sequence[Problem], s1: np.ndarray,
                  s2: np.ndarray) -> np.ndarray:
     """The joint law on the plane (s1, s2): loop i's error s_i sd_i u_i (``principal_axis``).
@@ -163,25 +170,44 @@ def law_on_plane(solution: JointSolution, problems: Sequence[Problem], s1: np.nd
     ndarray of int8, shape (len(s1), len(s2))
         0 nobody, 1 loop 1, 2 loop 2 (``JointSolution.policy``), indexed (s1, s2).
     """
-    (u1, sd1), (u2, sd2) = (principal_axis(p) for p in problems)
-    S1, S2 = np.meshgrid(np.asarray(s1, dtype=float), np.asarray(s2, dtype=float), indexing="ij")
-    return solution.policy((S1 * sd1)[..., None] * u1, (S2 * sd2)[..., None] * u2).astype(np.int8)
+    return solution.policy(*_plane_errors(problems, s1, s2)).astype(np.int8)
 
 
-def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed, plane) -> dict:
+def voi_switch_on_plane(problems: Sequence[Problem], s1: np.ndarray, s2: np.ndarray,
+                        solver_options: dict | None = None) -> np.ndarray:
+    """VoI_1(e1) - VoI_2(e2) on the plane of ``law_on_plane``, each loop's VoI at theta*(1).
+
+    voi_index on one slot sends the loop of the larger VoI at the budget solution of one
+    send a step (``workers.channel``): loop 1 where this is > 0, loop 2 where < 0.
+
+    Returns
+    -------
+    ndarray of float, shape (len(s1), len(s2))
+    """
+    bound = BudgetSolver(problems, solver_options).solve(1.0)
+    e1, e2 = _plane_errors(problems, s1, s2)
+    first, second = bound.solutions
+    return extended_voi(first, e1) - extended_voi(second, e2)
+
+
+def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed, plane,
+                 solver_options: dict | None = None) -> dict:
     """The joint channel variables of a sweep (docs/dataset.md: ``channel_joint*``).
 
     The joint optimum of one slot (theta = 0: the slot is free and used every step, as by
     every channel scheduler), and its law simulated on the channel's common random
     numbers (``simulate_joint``, the same trials, horizon and seed as the schedulers), and
     its law on the plane ``plane`` x ``plane`` (``law_on_plane``; a sweep's is
-    ``storage.dataset.joint_plane()``, the dataset's ``joint_s1`` and ``joint_s2``).
+    ``storage.dataset.joint_plane()``, the dataset's ``joint_s1`` and ``joint_s2``), with
+    voi_index's ranking on it (``voi_switch_on_plane``, solved with ``solver_options``,
+    the keyword arguments of ``workers.value_iteration.solve``, as the channel's are).
 
     Returns
     -------
     dict of ndarray
         channel_joint (J_joint), channel_joint_cost and channel_joint_se (0-d), and
-        channel_joint_law (int8, (plane, plane)).
+        channel_joint_law (int8, (plane, plane)) and channel_joint_voi_switch (float,
+        (plane, plane)).
     """
     plane = np.asarray(plane, dtype=float)
     problems = _check_problems(problems)
@@ -192,4 +218,5 @@ def joint_values(problems: Sequence[Problem], *, trials: int, horizon: int, seed
     runs = simulate_joint(solution, problems, trials=trials, horizon=horizon, seed=seed)
     return {"channel_joint": np.array(solution.J), "channel_joint_cost": np.array(runs.cost),
             "channel_joint_se": np.array(runs.cost_se),
-            "channel_joint_law": law_on_plane(solution, problems, plane, plane)}
+            "channel_joint_law": law_on_plane(solution, problems, plane, plane),
+            "channel_joint_voi_switch": voi_switch_on_plane(problems, plane, plane, solver_options)}
