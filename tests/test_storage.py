@@ -18,7 +18,7 @@ import xarray as xr
 import zarr
 
 from storage.dataset import SIZES, cell_variables, grid_dims, template, unpadded
-from storage.names import CHANNEL_DIMS
+from storage.names import CHANNEL_DIMS, JOINT_DIMS
 from storage.memory_store import MemoryStore
 from storage.store import ResultStore, StoreError
 from storage.zarr_store import ZarrStore
@@ -449,6 +449,32 @@ class StoreContract:
             empty.write_channel(values)
         assert not empty.channel_done()
         assert np.isnan(empty.open()["channel_theta"].values).all()
+
+    def test_a_joint_channel_keeps_its_law_as_int8_on_its_plane(self, empty):
+        empty.create(make_template(channel={**CHANNEL, "joint": True}))
+        unwritten = empty.open()
+        assert unwritten["channel_joint_law"].dims == JOINT_DIMS
+        # its fill value -1 (an int8 has no NaN), or hidden as NaN until channel_done
+        unset = unwritten["channel_joint_law"].values
+        assert np.all((unset == -1) | np.isnan(unset.astype(float)))
+        plane = np.linspace(-6, 6, 121)
+        law = np.add.outer(np.arange(121) % 3, np.zeros(121, dtype=int)).astype(np.int8)
+        law[0, 1] = 2  # not symmetric: a transposed write would show
+        switch = np.add.outer(plane, -2 * plane)
+        values = {**channel_values(), "channel_joint": 1.0, "channel_joint_cost": 1.1, "channel_joint_se": 0.1,
+                  "channel_joint_law": law, "channel_joint_voi_switch": switch}
+        for wrong in (law.astype(float), np.full_like(law, 0, dtype=np.int64) + 300):
+            with pytest.raises(StoreError, match="channel_joint_law: expected integers in -128..127"):
+                empty.write_channel({**values, "channel_joint_law": wrong})
+        assert not empty.channel_done()
+        empty.write_channel(values)
+        opened = empty.open()
+        assert opened["channel_joint_law"].dtype == np.int8
+        np.testing.assert_array_equal(opened["channel_joint_law"].values, law)
+        np.testing.assert_array_equal(opened["channel_joint_voi_switch"].values, switch)
+        for dim in JOINT_DIMS:
+            np.testing.assert_array_equal(opened[dim].values, plane)
+        assert int(empty.read("channel_joint_law", {"joint_s1": 0, "joint_s2": 1}).values) == 2
 
     def test_a_store_without_a_channel_has_none_and_refuses_one(self, store):
         opened = store.open()
