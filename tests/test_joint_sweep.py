@@ -214,6 +214,8 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     server, sweep = served
     page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
     drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
+    law = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law", timeout=allow(10)).json()
+    row = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law?joint_s1=60", timeout=allow(10))
     dataset = sweep.dataset(chunks=None).load()
     three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
     refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
@@ -225,6 +227,10 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     # the joint law's figure is on the page, and its route draws it
     assert 'id="figure-joint"' in page and f"/sweeps/{sweep.id}/plots/joint.png" in page
     assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
+    # the law through the data route, whole and one row of it (joint_s1 by position: e1 = 0)
+    np.testing.assert_array_equal(law["values"], reference["channel_joint_law"])
+    assert row.status_code == 200, row.text
+    np.testing.assert_array_equal(row.json()["values"], reference["channel_joint_law"][60])
     shown = page.split('id="channel-joint-value">')[1].split("<")[0]
     assert float(shown) == pytest.approx(float(reference["channel_joint"]), rel=1e-3)
     joint, cost = float(dataset.channel_joint.values), dataset.channel_cost.sel(slots=1).values
