@@ -453,6 +453,10 @@ def test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_
     assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
     dataset = sweep.dataset(chunks=None).load()
     assert "channel" in kinds_of(dataset)
+    # without "joint": true there is no joint law, so no joint figure (asked for: 422 at kind)
+    assert "joint" not in kinds_of(dataset)
+    joint = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(10))
+    assert joint.status_code == 422 and "joint" in joint.text
     left, right = figure(dataset, "channel").axes
     # the left panel: one error bar per scheduler (drawn at m plus a small offset), then the bound
     (bound,) = [line for line in left.get_lines() if line.get_label()[0] != "_"]
