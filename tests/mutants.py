@@ -376,52 +376,6 @@ MUTANTS = (
         ("tests/test_refusals.py", "tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives"),
     ),
     Mutant(
-        "bidi_override_in_a_label_accepted",
-        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
-        (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
-        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
-    ),
-    Mutant(
-        "nesting_unbounded",
-        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
-        (("service/sweepfile/document.py", "    if depth > MAX_NESTING:", "    if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "number_length_unbounded",
-        "read_document parses an integer of any length (ValueError past 4300 digits)",
-        (("service/sweepfile/document.py",
-          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
-          "        if False:\n            return self.refuse("),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "bytes_not_utf8_replaced",
-        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
-        (("service/sweepfile/document.py", 'return data.decode("utf-8"), []',
-          'return data.decode("utf-8", errors="replace"), []'),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "nan_and_infinity_read",
-        "read_document reads NaN and Infinity, which are not JSON",
-        (("service/sweepfile/document.py", "parse_constant=self.constant, ", ""),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "duplicate_key_last_wins",
-        "read_document keeps the last of a key given twice in one object",
-        (("service/sweepfile/document.py", "        if len(document) < len(pairs):", "        if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "lone_surrogate_read",
-        "read_document looks for lone surrogates only when a value was refused",
-        (("service/sweepfile/document.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
-          "    if hooks.refused:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
         "curve_points_unbounded",
         "monte_carlo.parameters unbounded (1e12 made the API allocate 7 TiB)",
         (("service/sweepfile/document.py", "default=100, ge=1, le=MAX_CURVE_POINTS)", "default=100, ge=1)"),),
@@ -441,6 +395,54 @@ MUTANTS = (
         (("service/sweepfile/document.py", "    horizon: StrictInt = Field(default=1000, ge=1)\n",
           "    horizon: StrictInt = Field(default=500, ge=1)\n"),),
         ("tests/test_docs.py::test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults",),
+    ),
+    # service/sweepfile/fields.py
+    Mutant(
+        "bidi_override_in_a_label_accepted",
+        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
+        (("service/sweepfile/fields.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
+    # service/sweepfile/reading.py
+    Mutant(
+        "nesting_unbounded",
+        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
+        (("service/sweepfile/reading.py", "    if depth > MAX_NESTING:", "    if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "number_length_unbounded",
+        "read_document parses an integer of any length (ValueError past 4300 digits)",
+        (("service/sweepfile/reading.py",
+          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
+          "        if False:\n            return self.refuse("),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "bytes_not_utf8_replaced",
+        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
+        (("service/sweepfile/reading.py", 'return data.decode("utf-8"), []',
+          'return data.decode("utf-8", errors="replace"), []'),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "nan_and_infinity_read",
+        "read_document reads NaN and Infinity, which are not JSON",
+        (("service/sweepfile/reading.py", "parse_constant=self.constant, ", ""),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "duplicate_key_last_wins",
+        "read_document keeps the last of a key given twice in one object",
+        (("service/sweepfile/reading.py", "        if len(document) < len(pairs):", "        if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "lone_surrogate_read",
+        "read_document looks for lone surrogates only when a value was refused",
+        (("service/sweepfile/reading.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
+          "    if hooks.refused:"),),
+        ("tests/test_spec.py",),
     ),
     # service/sweepfile/limits.py
     Mutant(

@@ -6,7 +6,7 @@
 them (``service.sweepfile.limits``).
 
 A system of the file is either written out (``SystemSpec``) or a template over named
-plant parameters (``SystemTemplate``, with expressions of ``workers.templates``). A
+plant parameters (``SystemTemplate`` of ``service.sweepfile.templates``). A
 template expands into one system per point of its parameters' product grid; every
 expanded system is validated as a hand-written one would be, and ``SweepSpec.systems``
 lists them all, in file order, each labeled ``name[a=1.3,w=0.001]``. A system's
@@ -18,21 +18,14 @@ frozen ``workers.settings.Settings``.
 """
 from __future__ import annotations
 
-import itertools
-import json
 import math
-import os
-import re
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Annotated, Any, Literal, NamedTuple, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import (
     AfterValidator,
-    BaseModel,
-    BeforeValidator,
     ConfigDict,
     Discriminator,
     Field,
@@ -48,172 +41,55 @@ from pydantic import (
     model_validator,
 )
 
-from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _join, _LimitFaults
+from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _faults_from, _join, _LimitFaults
+from service.sweepfile.fields import (
+    Matrix,
+    Rate,
+    Text,
+    Theta,
+    ThetaRange,
+    _check_critical,
+    _checked_loss,
+    _format,
+    _lossless,
+    _positive_budgets,
+    _positive_finite,
+    _Section,
+    _strictly_increasing,
+    _unique_policies,
+)
 from service.sweepfile.limits import check_expansion, check_limits, value_iteration_faults
-from storage.names import CHANNEL_DIMS, DIMS, LOSS, QUERY_NAMES, SIZES, VARIABLES
+from service.sweepfile.reading import read_document
+from service.sweepfile.templates import SystemTemplate
 from workers.channel import SCHEDULERS
 from workers.model import DELAYS, PLANT_MATRICES, Plant, PlantError, derive
 from workers.monte_carlo.best import ESTIMATORS
 from workers.monte_carlo.laws import LAWS, POLICIES
-from workers.errors import ArgumentError
-from workers.problem import CriticalLossError, Problem, check_loss
+from workers.problem import Problem
 from workers.settings import Channel, Settings
-from workers.templates import IDENTITY, Expression, ExpressionError, Identity, parse
 
 __all__ = [
     "SystemSpec",
-    "SystemTemplate",
-    "ParameterRange",
     "System",
-    "ThetaRange",
     "ValueIterationSpec",
     "MonteCarloSpec",
     "ClosedLoopSpec",
     "ChannelSpec",
     "SweepSpec",
     "load_spec",
-    "read_document",
-    "MAX_NESTING",
     "MAX_CURVE_POINTS",
     "MAX_CHANNEL_POINTS",
-    "MAX_NUMBER_LENGTH",
-    "RESERVED_NAMES",
     "MIN_TOL",
-    "PARAMETER_DIGITS",
 ]
+
 
 MIN_TOL = 1e-14
 """The smallest ``value_iteration.tol``: J_high - J_low is a difference of sums of the
 value function, whose rounding is above this."""
 
-RESERVED_NAMES = frozenset({IDENTITY, LOSS, *SIZES, *DIMS, *CHANNEL_DIMS, *VARIABLES, *QUERY_NAMES})
-"""Names a parameter may not take: I, and the dims, coordinates and variables of the
-dataset (``storage.names``; a parameter becomes a coordinate of that name), besides g<i>
-and grid_e<i>, and the REST data route's own query parameters (``format``). ``loss`` is
-a system's field, and a coordinate of that name; ``n_states``, ``n_inputs`` and
-``n_outputs`` are each system's sizes."""
-
-_PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,49}")
-_GRID_NAME = re.compile(r"g\d+|grid_e\d+")
 
 MAX_CURVE_POINTS = 10_000
 """``monte_carlo.parameters`` at most: points per search curve (the default is 100)."""
-
-PARAMETER_DIGITS = 12
-"""Parameter values are kept to this many significant digits, so that the eleven
-values of a range from 1.0 to 1.5 are 1.0, 1.05, ..., 1.3, ... exactly as written, select
-by ``sel(a=1.3)``, and their labels name them exactly."""
-
-
-# Tags of the unions; pydantic puts them into error locations, users never wrote them.
-_THETA_TAGS = ("range", "list")
-_SYSTEM_TAGS = ("system", "template")
-
-
-def _is_tag(loc: tuple[str | int, ...], index: int) -> bool:
-    item = loc[index]
-    if index > 0 and item in _THETA_TAGS and isinstance(loc[index - 1], str):
-        # theta's own tag, or a parameter's (systems[i].parameters.<name>.<tag>)
-        if loc[index - 1] in ("theta", "rate") or (index > 1 and loc[index - 2] == "parameters"):
-            return True
-    return (item in _SYSTEM_TAGS and index > 1 and isinstance(loc[index - 1], int)
-            and loc[index - 2] == "systems")
-
-
-def _location(loc: tuple[str | int, ...]) -> str:
-    parts: list[str] = []
-    for index, item in enumerate(loc):
-        if _is_tag(loc, index):
-            continue
-        if isinstance(item, int):
-            parts.append(f"[{item}]")
-        else:
-            parts.append(f".{item}" if parts else str(item))
-    return "".join(parts)
-
-
-def _faults_from(error: ValidationError) -> list[Fault]:
-    faults = []
-    for item in error.errors():
-        loc = tuple(item["loc"])
-        raised = item.get("ctx", {}).get("error")
-        if isinstance(raised, _Faults):
-            faults.extend(
-                Fault(_join(_location(loc), sub.location), sub.reason) for sub in raised.faults
-            )
-        elif isinstance(raised, ValueError):
-            # our own validators' messages, without pydantic's "Value error, " prefix
-            faults.append(Fault(_location(loc), str(raised)))
-        else:
-            faults.append(Fault(_location(loc), item["msg"]))
-    return faults
-
-
-def _as_rows(value: Any) -> Any:
-    """A scalar becomes [[value]]; numpy arrays become lists; 1-D lists are refused."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return [[value]]
-    if isinstance(value, list) and value and all(
-        isinstance(entry, (int, float)) and not isinstance(entry, bool) for entry in value
-    ):
-        raise ValueError(
-            "must be a list of rows; write a column as [[0.1], [0.1]] and a row as [[1, 0]]"
-        )
-    return value
-
-
-Matrix = Annotated[list[list[StrictFloat]], BeforeValidator(_as_rows)]
-
-
-def _positive_finite(value: float) -> float:
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"must be finite and > 0, got {value!r}")
-    return value
-
-
-def _lossless(loss) -> bool:
-    # a lossless system's document is written as before the field existed: the sweep
-    # files of stores laid out then still match theirs, so those stores resume
-    return isinstance(loss, (int, float)) and loss == 0
-
-
-def _checked_loss(loss: float) -> float:
-    try:
-        return check_loss(loss)
-    except ArgumentError as error:
-        raise ValueError(str(error).removeprefix("loss: ")) from None
-
-
-def _check_critical(model, loss: float) -> None:
-    """Refuse a loss at or beyond the critical drop probability 1/rho(A)^2 of ``model``."""
-    try:
-        Problem(model, 1.0, loss=loss)
-    except CriticalLossError as error:
-        raise _Faults([Fault("loss", str(error).removeprefix("loss: "))]) from None
-
-
-_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
-"""Control characters (C0, DEL, C1) and the bidirectional marks, embeddings, overrides
-and isolates: a label or name holding one would print, store or display as something
-it is not (an HDF5 attribute cannot hold a NUL; a U+202E turns the rest of a line)."""
-
-
-def _printable(text: str) -> str:
-    found = _UNPRINTABLE.search(text)
-    if found:
-        raise ValueError(f"must not hold control or bidirectional characters: U+{ord(found.group()):04X} "
-                         f"at position {found.start()}")
-    return text
-
-
-Text = Annotated[str, AfterValidator(_printable)]
-"""A label or name: text without control or bidirectional characters."""
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class SystemSpec(_Section):
@@ -258,95 +134,6 @@ class SystemSpec(_Section):
         return len(self.A), len(self.B[0]), len(self.C)
 
 
-def _check_range(interval) -> None:
-    """Refuse a range whose ``stop`` is below its ``start``, or whose values would repeat."""
-    if interval.stop < interval.start:
-        raise _Faults([Fault("stop", f"must be >= start ({interval.start!r}), got {interval.stop!r}")])
-    if interval.stop == interval.start and interval.num > 1:
-        raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
-
-
-class ThetaRange(_Section):
-    """``num`` values from ``start`` to ``stop`` inclusive, evenly spaced or geometric."""
-
-    start: float
-    stop: float
-    num: int = Field(ge=1, le=10**7)
-    spacing: Literal["linear", "log"] = "linear"
-
-    _positive = field_validator("start", "stop")(_positive_finite)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> ThetaRange:
-        _check_range(self)
-        return self
-
-    def values(self) -> np.ndarray:
-        """The theta values, shape (num,)."""
-        if self.num == 1:
-            return np.array([self.start])
-        if self.spacing == "log":
-            return np.geomspace(self.start, self.stop, self.num)
-        return np.linspace(self.start, self.stop, self.num)
-
-
-def _increasing_list(name: str, allowed: Callable[[float], bool], rule: str) -> Any:
-    """A list of ``name`` values, each finite and ``allowed`` (else a fault saying it must
-    be ``rule``), strictly increasing: the coordinate is a monotonic index for nearest
-    selection."""
-    def check(values: list[float]) -> list[float]:
-        faults = []
-        for index, value in enumerate(values):
-            if not (math.isfinite(value) and allowed(value)):
-                faults.append(Fault(f"[{index}]", f"must be {rule}, got {value!r}"))
-            elif index > 0 and math.isfinite(values[index - 1]) and value <= values[index - 1]:
-                faults.append(Fault(f"[{index}]", f"must be greater than {name}[{index - 1}] "
-                                         "(values must be strictly increasing)"))
-        if faults:
-            raise _Faults(faults)
-        return values
-
-    return Annotated[
-        list[StrictFloat],
-        BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
-        Field(min_length=1),
-        AfterValidator(check),
-    ]
-
-
-def _theta_kind(value: Any) -> str:
-    return "list" if isinstance(value, (list, tuple, np.ndarray)) else "range"
-
-
-ThetaList = _increasing_list("theta", lambda value: value > 0, "finite and > 0")
-Theta = Annotated[
-    Union[Annotated[ThetaRange, Tag("range")], Annotated[ThetaList, Tag("list")]],
-    Discriminator(_theta_kind),
-]
-
-
-
-def _at_most_one(value: float) -> float:
-    if not value <= 1:
-        raise ValueError(f"must be <= 1 (attempts a step), got {value!r}")
-    return value
-
-
-class RateRange(ThetaRange):
-    """Target rates from ``start`` to ``stop`` as a theta range gives prices; each in (0, 1]."""
-
-    _rate = field_validator("start", "stop")(_at_most_one)
-
-
-Rate = Annotated[
-    Union[Annotated[RateRange, Tag("range")],
-          Annotated[_increasing_list("rate", lambda value: 0 < value <= 1, "in (0, 1] (attempts a step)"),
-                    Tag("list")]],
-    Discriminator(_theta_kind),
-]
-"""A sweep by rate's target rates (docs/model.md section 11): a list or a range like theta's."""
-
-
 def _axis_faults(data: Any) -> list[Fault]:
     """Exactly one of ``theta`` and ``rate``: a fault at the field otherwise."""
     if not isinstance(data, Mapping):
@@ -357,394 +144,6 @@ def _axis_faults(data: Any) -> list[Fault]:
     if len(given) == 2:
         return [Fault("rate", "give theta or rate, not both")]
     return []
-
-
-# --- templates: systems over named plant parameters -------------------------------------
-
-def _rounded(value: float) -> float:
-    return float(f"{value:.{PARAMETER_DIGITS}g}")
-
-
-def _format(value: float) -> str:
-    return f"{value:.{PARAMETER_DIGITS}g}"
-
-
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError(f"must be finite, got {value!r}")
-    return value
-
-
-class ParameterRange(_Section):
-    """``num`` values of a plant parameter from ``start`` to ``stop`` inclusive.
-
-    Like a theta range, but a parameter may be zero or negative (a pole at -1.1), except
-    with ``spacing: "log"``. Values are kept to ``PARAMETER_DIGITS`` significant digits.
-    """
-
-    start: float
-    stop: float
-    num: int = Field(ge=1, le=10**6)
-    spacing: Literal["linear", "log"] = "linear"
-
-    _finite = field_validator("start", "stop")(_finite)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> ParameterRange:
-        _check_range(self)
-        if self.spacing == "log" and self.start <= 0:
-            raise _Faults([Fault("start", f"must be > 0 with log spacing, got {self.start!r}")])
-        return self
-
-    def values(self) -> np.ndarray:
-        """The parameter's values, shape (num,)."""
-        if self.num == 1:
-            values = np.array([self.start])
-        elif self.spacing == "log":
-            values = np.geomspace(self.start, self.stop, self.num)
-        else:
-            values = np.linspace(self.start, self.stop, self.num)
-        return np.array([_rounded(value) for value in values])
-
-
-def _parameter_list(values: list[float]) -> list[float]:
-    faults, seen = [], {}
-    for index, value in enumerate(values):
-        if not math.isfinite(value):
-            faults.append(Fault(f"[{index}]", f"must be finite, got {value!r}"))
-            continue
-        rounded = _rounded(value)
-        if rounded in seen:
-            faults.append(Fault(f"[{index}]", f"repeats [{seen[rounded]}] ({_format(rounded)}; "
-                                              f"values count to {PARAMETER_DIGITS} significant digits)"))
-        seen.setdefault(rounded, index)
-    if faults:
-        raise _Faults(faults)
-    return [_rounded(value) for value in values]
-
-
-ParameterList = Annotated[
-    list[StrictFloat],
-    BeforeValidator(lambda value: value.tolist() if isinstance(value, np.ndarray) else value),
-    Field(min_length=1),
-    AfterValidator(_parameter_list),
-]
-ParameterValues = Annotated[
-    Union[Annotated[ParameterRange, Tag("range")], Annotated[ParameterList, Tag("list")]],
-    Discriminator(_theta_kind),
-]
-
-
-def _template_slot(value: Any) -> Any:
-    """A template's matrix as written: a number, an expression, or rows of either."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-
-    def entry(item: Any) -> bool:
-        return isinstance(item, str) or (isinstance(item, (int, float)) and not isinstance(item, bool))
-
-    if entry(value):
-        return float(value) if not isinstance(value, str) else value
-    if isinstance(value, list) and value and all(isinstance(row, list) for row in value):
-        for i, row in enumerate(value):
-            for j, item in enumerate(row):
-                if not entry(item):
-                    raise _Faults([Fault(f"[{i}][{j}]", "must be a number or an expression (a string), "
-                                                        f"got {json.dumps(item)}")])
-        return [[float(item) if not isinstance(item, str) else item for item in row] for row in value]
-    if isinstance(value, list) and value and all(entry(item) for item in value):
-        raise ValueError("must be a list of rows; write a column as [[0.1], [0.1]] and a row as [[1, 0]]")
-    raise ValueError("must be a number, an expression (a string such as \"w * I\") or a list of rows")
-
-
-TemplateMatrix = Annotated[Union[float, str, list[list[Union[float, str]]]], BeforeValidator(_template_slot)]
-
-# Each matrix's rows and columns, as (n, m, p) names: what the identity I must fit.
-_SLOT_DIMS = {"A": ("n", "n"), "B": ("n", "m"), "C": ("p", "n"), "W": ("n", "n"),
-              "V": ("p", "p"), "Q": ("n", "n"), "R": ("m", "m")}
-
-
-@dataclass
-class _Slot:
-    """A compiled matrix of a template: a constant, entries, or one whole expression."""
-
-    constant: np.ndarray | None = None
-    entries: list | None = None          # rows of float | Expression
-    whole: Expression | None = None
-    size: int | None = None              # for a whole matrix expression: I's size
-
-
-class SystemTemplate(_Section):
-    """A system over named plant parameters; it expands to one system per grid point.
-
-    Matrices hold numbers and expressions of ``workers.templates`` (an entry such as
-    ``"a"``, or a whole matrix such as ``"w * I"``). ``parameters`` maps each name to
-    a range or a list of values; the names form a product grid, the last varying
-    fastest, and each point's system is labeled ``label[a=1.3,w=0.001]``. ``loss`` is a
-    number or an expression of the parameters (``"q"``), in [0, 1) at every point.
-    """
-
-    label: Text = Field(min_length=1, max_length=200)
-    A: TemplateMatrix
-    B: TemplateMatrix
-    C: TemplateMatrix
-    W: TemplateMatrix
-    V: TemplateMatrix
-    Q: TemplateMatrix
-    R: TemplateMatrix
-    parameters: dict[str, ParameterValues]
-    loss: Union[StrictFloat, str] = Field(default=0.0, exclude_if=_lossless)
-
-    _slots: dict = PrivateAttr(default_factory=dict)
-    _loss: Expression | None = PrivateAttr(default=None)
-
-    @field_validator("loss")
-    @classmethod
-    def _loss_in_range(cls, loss: float | str) -> float | str:
-        return loss if isinstance(loss, str) else _checked_loss(loss)
-
-    @model_validator(mode="after")
-    def _compile(self) -> SystemTemplate:
-        faults = [fault for name in self.parameters for fault in _name_faults(name)]
-        slots, used = {}, set()
-        for matrix in PLANT_MATRICES:
-            value = getattr(self, matrix)
-            try:
-                slots[matrix] = _compile_slot(value)
-            except _Faults as error:
-                faults.extend(Fault(_join(matrix, f.location), f.reason) for f in error.faults)
-                continue
-            expressions = list(_expressions(matrix, slots[matrix]))
-            for location, expression in expressions:
-                used |= expression.names
-            faults += _unknown_names(expressions, self.parameters)
-        loss_parsed = not isinstance(self.loss, str)
-        if isinstance(self.loss, str):
-            try:
-                self._loss = parse(self.loss)
-            except ExpressionError as error:
-                faults.append(Fault("loss", str(error)))
-            else:
-                loss_parsed = True
-                used |= self._loss.names
-                faults += _unknown_names([("loss", self._loss)], self.parameters)
-                if self._loss.is_matrix:
-                    faults.append(Fault("loss", "must be a number, not a matrix (I stands for a matrix)"))
-        if len(slots) == len(PLANT_MATRICES) and loss_parsed:  # all parsed: ``used`` is complete
-            faults += [Fault(f"parameters.{name}", "not used by any matrix or the loss (its systems "
-                                                   "would repeat)")
-                       for name in self.parameters if name not in used]
-        if not faults:
-            faults += _size_identities(slots)
-        if faults:
-            raise _Faults(faults)
-        self._slots = slots
-        return self
-
-    @property
-    def count(self) -> int:
-        """Systems it expands to: the product of its parameters' value counts."""
-        return math.prod(values.num if isinstance(values, ParameterRange) else len(values)
-                         for values in self.parameters.values())
-
-    def __eq__(self, other: object) -> bool:
-        # the fields determine the compiled matrices, whose arrays compare ambiguously
-        if not isinstance(other, SystemTemplate):
-            return NotImplemented
-        return self.__dict__ == other.__dict__
-
-    def points(self):
-        """Each grid point as a dict name -> value, the last parameter varying fastest."""
-        names = list(self.parameters)
-        grids = [_values_of(self.parameters[name]) for name in names]
-        for combination in itertools.product(*grids):
-            yield dict(zip(names, (float(value) for value in combination)))
-
-    def label_at(self, point: Mapping[str, float]) -> str:
-        """The expanded system's label, e.g. ``pole[a=1.3,w=0.001]``."""
-        if not point:
-            return self.label
-        return f"{self.label}[{','.join(f'{name}={_format(value)}' for name, value in point.items())}]"
-
-    def matrices_at(self, point: Mapping[str, float]) -> dict[str, np.ndarray]:
-        """The seven matrices at one grid point.
-
-        Raises
-        ------
-        _Faults
-            Where an expression cannot be evaluated there (e.g. a division by zero).
-        """
-        matrices, faults = {}, []
-        for matrix, slot in self._slots.items():
-            try:
-                matrices[matrix] = _evaluate_slot(slot, point, matrix)
-            except _Faults as error:
-                faults.extend(error.faults)
-        if faults:
-            raise _Faults(faults)
-        return matrices
-
-    def loss_at(self, point: Mapping[str, float]) -> float:
-        """The loss at one grid point.
-
-        Raises
-        ------
-        _Faults
-            Where it cannot be evaluated there, or falls outside [0, 1).
-        """
-        if self._loss is None:
-            return self.loss
-        try:
-            return _checked_loss(float(self._loss.evaluate(point)))
-        except (ExpressionError, ValueError) as error:
-            raise _Faults([Fault("loss", str(error))]) from None
-
-
-def _unknown_names(expressions, parameters) -> list[Fault]:
-    """A fault for each (location, expression) that uses a name not among ``parameters``."""
-    faults = []
-    for location, expression in expressions:
-        unknown = sorted(expression.names - set(parameters))
-        if unknown:
-            known = ", ".join(parameters) or "none"
-            faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
-                                          f"{', '.join(map(repr, unknown))} (parameters: {known})"))
-    return faults
-
-
-def _values_of(values) -> np.ndarray | list:
-    return values.values() if isinstance(values, ParameterRange) else values
-
-
-def _name_faults(name: str) -> list[Fault]:
-    where = f"parameters.{name}"
-    if name.startswith("_") or name.endswith("__"):
-        return [Fault(where, "dunder and underscore names are not allowed")]
-    if not _PARAMETER_NAME.fullmatch(name):
-        return [Fault(where, "must be a name: a letter, then letters, digits or _ (at most 50)")]
-    if name in RESERVED_NAMES or _GRID_NAME.fullmatch(name):
-        what = "the identity" if name == IDENTITY else "a name of the dataset"
-        return [Fault(where, f"{name!r} is reserved ({what}); choose another name")]
-    return []
-
-
-def _compile_slot(value) -> _Slot:
-    if isinstance(value, float):
-        return _Slot(constant=np.array([[value]]))
-    if isinstance(value, str):
-        try:
-            return _Slot(whole=parse(value))
-        except ExpressionError as error:
-            raise _Faults([Fault("", str(error))]) from None
-    rows, faults = [], []
-    for i, row in enumerate(value):
-        compiled = []
-        for j, item in enumerate(row):
-            if isinstance(item, float):
-                compiled.append(item)
-                continue
-            try:
-                expression = parse(item)
-            except ExpressionError as error:
-                faults.append(Fault(f"[{i}][{j}]", str(error)))
-                continue
-            if expression.is_matrix:
-                faults.append(Fault(f"[{i}][{j}]", "an entry must be a number, not a matrix (I may "
-                                                   "only stand for a whole matrix, as in \"w * I\")"))
-            compiled.append(expression)
-        rows.append(compiled)
-    if faults:
-        raise _Faults(faults)
-    if all(isinstance(item, float) for row in rows for item in row):
-        try:
-            return _Slot(constant=np.array(rows, dtype=float))
-        except ValueError:
-            pass  # ragged: Plant refuses it with its own message
-    return _Slot(entries=rows)
-
-
-def _expressions(matrix: str, slot: _Slot):
-    if slot.whole is not None:
-        yield matrix, slot.whole
-    for i, row in enumerate(slot.entries or []):
-        for j, item in enumerate(row):
-            if isinstance(item, Expression):
-                yield f"{matrix}[{i}][{j}]", item
-
-
-def _size_identities(slots: dict[str, _Slot]) -> list[Fault]:
-    """Give each whole-matrix use of I its size, inferred from the other matrices."""
-    sizes: dict[str, int] = {}
-    for matrix, slot in slots.items():
-        rows, cols = _SLOT_DIMS[matrix]
-        if slot.whole is not None and slot.whole.is_matrix:
-            continue
-        if slot.whole is not None:
-            shape = (1, 1)  # a number-valued expression is a 1x1 matrix
-        elif slot.constant is not None:
-            shape = slot.constant.shape
-        else:
-            shape = (len(slot.entries), len(slot.entries[0]))
-        sizes.setdefault(rows, shape[0])
-        sizes.setdefault(cols, shape[1])
-    identities = [matrix for matrix, slot in slots.items() if slot.whole is not None and slot.whole.is_matrix]
-    # I in B or C makes m = n or p = n: sizes flow through them until nothing changes
-    changed = True
-    while changed:
-        changed = False
-        for matrix in identities:
-            rows, cols = _SLOT_DIMS[matrix]
-            for known, unknown in ((rows, cols), (cols, rows)):
-                if known in sizes and unknown not in sizes:
-                    sizes[unknown] = sizes[known]
-                    changed = True
-    faults = []
-    for matrix in identities:
-        slot = slots[matrix]
-        rows, cols = _SLOT_DIMS[matrix]
-        known = {sizes[d] for d in (rows, cols) if d in sizes}
-        if len(known) > 1:
-            faults.append(Fault(matrix, f"I needs a square matrix here, but {matrix} must be "
-                                        f"{sizes[rows]} x {sizes[cols]}"))
-        elif not known:
-            unsized = [name for name in identities if not {*_SLOT_DIMS[name]} & sizes.keys()]
-            if matrix == unsized[0]:  # one fault for all of them
-                faults.append(Fault(matrix, f"the size of I cannot be inferred (I stands for all of "
-                                            f"{', '.join(unsized)}); write one of them as a list of rows"))
-        else:
-            slot.size = known.pop()
-    return faults
-
-
-def _evaluate_slot(slot: _Slot, point: Mapping[str, float], matrix: str) -> np.ndarray:
-    if slot.constant is not None:
-        return slot.constant
-    try:
-        if slot.whole is not None:
-            value = slot.whole.evaluate(point)
-            if isinstance(value, Identity):
-                return value.coefficient * np.eye(slot.size)
-            return np.array([[value]])
-    except ExpressionError as error:
-        raise _Faults([Fault(matrix, str(error))]) from None
-    faults, rows = [], []
-    for i, row in enumerate(slot.entries):
-        values = []
-        for j, item in enumerate(row):
-            if isinstance(item, Expression):
-                try:
-                    item = item.evaluate(point)
-                except ExpressionError as error:
-                    faults.append(Fault(f"{matrix}[{i}][{j}]", str(error)))
-                    item = math.nan
-            values.append(item)
-        rows.append(values)
-    if faults:
-        raise _Faults(faults)
-    try:
-        return np.array(rows, dtype=float)
-    except ValueError:
-        return rows  # ragged: Plant refuses it
 
 
 def _entry_kind(value: Any) -> str:
@@ -824,17 +223,6 @@ class ValueIterationSpec(_Section):
         return value
 
 
-def _unique_policies(policies: list[str] | None) -> list[str] | None:
-    faults = [
-        Fault(f"[{index}]", f"duplicate policy {policy!r}")
-        for index, policy in enumerate(policies or ())
-        if policy in policies[:index]
-    ]
-    if faults:
-        raise _Faults(faults)
-    return policies
-
-
 class MonteCarloSpec(_Section):
     """Which policies to evaluate, and how much simulation to spend on each.
 
@@ -870,24 +258,6 @@ solves of every loop, each slot count a joint simulation of every scheduler."""
 
 CHANNEL_TRIALS, CHANNEL_HORIZON = 200, 5000
 """The joint simulation of the schedulers when the file leaves ``trials`` or ``horizon`` null."""
-
-
-def _strictly_increasing(values: list) -> list:
-    """Refuse values that do not increase strictly (each is a coordinate, selected by value)."""
-    faults = [Fault(f"[{index}]", f"must be greater than the value before it, {values[index - 1]!r} "
-                                  "(values must be strictly increasing)")
-              for index in range(1, len(values)) if values[index] <= values[index - 1]]
-    if faults:
-        raise _Faults(faults)
-    return values
-
-
-def _positive_budgets(values: list[float]) -> list[float]:
-    faults = [Fault(f"[{index}]", f"must be finite and > 0 (transmissions a step), got {value!r}")
-              for index, value in enumerate(values) if not (math.isfinite(value) and value > 0)]
-    if faults:
-        raise _Faults(faults)
-    return _strictly_increasing(values)
 
 
 class ChannelSpec(_Section):
@@ -1226,204 +596,3 @@ def load_spec(source: Any, *, limits=None) -> SweepSpec:
     if limits is not None:
         check_limits(spec, limits)
     return spec
-
-
-MAX_NESTING = 32
-"""Arrays and objects a sweep file may nest in one another. A valid file nests at most
-five deep (``systems[0].A[0][0]``); the bound keeps a deeper one from exhausting the
-parser's stack (Python's recursion limit, near 1000)."""
-
-MAX_NUMBER_LENGTH = 100
-"""Characters of one number as written. A float has 17 significant digits; the bound
-keeps an integer of thousands of digits from costing quadratic time to read (Python
-refuses those past 4300 digits)."""
-
-_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?', re.DOTALL)
-"""A JSON string as the parser reads one (an unclosed one runs to the end)."""
-
-_SURROGATE = re.compile("[\ud800-\udfff]")
-_SURROGATE_IN_TEXT = re.compile(r"[\ud800-\udfff]|\\u[dD][89a-fA-F]")
-"""A surrogate in JSON text: a byte kept, a str's own, or a \\u escape of one."""
-
-
-class _Refused(NamedTuple):
-    """Stands in the parsed document for a value that is refused, until it is located."""
-
-    reason: str
-
-
-def read_document(source: Any, *, limits=None) -> Any:
-    """The JSON document of a sweep file, read within bounds; not yet validated.
-
-    The bytes must be UTF-8; arrays and objects nest at most ``MAX_NESTING`` deep
-    (checked before parsing); a number has at most ``MAX_NUMBER_LENGTH`` characters
-    and fits a float; NaN and Infinity (not JSON) and a key given twice in one object
-    are refused; a string holds Unicode characters only (no lone surrogate).
-
-    Parameters
-    ----------
-    source : str, os.PathLike or bytes
-        A path to a JSON file, JSON text (a str starting with ``{``) or bytes of JSON.
-    limits : service.config.Limits, optional
-        When given, the file's size is checked against ``max_body_bytes``.
-
-    Raises
-    ------
-    SpecError
-        Listing every fault with its place (``name: not UTF-8: byte 0xe9 ...``).
-    LimitError
-        If the file is larger than ``limits.max_body_bytes``.
-    """
-    raw = _read(source)
-    size = len(raw) if isinstance(raw, bytes) else len(raw.encode("utf-8", "surrogatepass"))
-    if limits is not None and size > limits.max_body_bytes:
-        raise LimitError(
-            [Fault("", f"the sweep file has {size} bytes, over the limit of "
-                       f"{limits.max_body_bytes} (VOI_SWEEP_MAX_BODY_BYTES)")],
-            {"body_bytes": size},
-        )
-    text, faults = (raw, []) if isinstance(raw, str) else _decoded(raw)
-    depth = _depth(text)
-    if depth > MAX_NESTING:
-        raise SpecError([*faults, Fault("", f"arrays and objects nest {depth} deep, over the "
-                                            f"limit of {MAX_NESTING}")])
-    hooks = _Hooks()
-    try:
-        document = hooks.loads(text)
-    except json.JSONDecodeError as error:
-        raise SpecError([*faults, Fault("", f"not valid JSON: {error}")]) from None
-    located = []
-    if hooks.refused or _SURROGATE_IN_TEXT.search(text):  # a walk of a large document costs seconds
-        located = _located_refusals(document, "", kept_bytes=bool(faults))
-    if not isinstance(document, dict):
-        kind = {list: "an array", str: "a string", bool: "true or false", type(None): "null"}
-        located.append(Fault("", "a sweep file is a JSON object, not "
-                                 + kind.get(type(document), "a number")))
-    if faults and located:
-        faults = []  # the strings that hold the bytes are named instead
-    if faults or located:
-        raise SpecError([*faults, *located])
-    return document
-
-
-def _decoded(data: bytes) -> tuple[str, list[Fault]]:
-    """``data`` as UTF-8 text; bytes that are not UTF-8 kept as lone surrogates, with a
-    fault that says where the first one is."""
-    try:
-        return data.decode("utf-8"), []
-    except UnicodeDecodeError as error:
-        # parsed anyway, so that the strings holding the bytes are named
-        line = data.count(b"\n", 0, error.start) + 1
-        column = error.start - (data.rfind(b"\n", 0, error.start) + 1) + 1
-        return data.decode("utf-8", errors="surrogateescape"), [Fault(
-            "", f"not UTF-8: byte 0x{data[error.start]:02x} at line {line}, column {column}; "
-                "a sweep file is UTF-8 text")]
-
-
-def _depth(text: str) -> int:
-    """How deep arrays and objects nest in the JSON ``text`` (exact when it is valid).
-
-    Strings are taken out first, then the brackets are counted at C speed: a bracket
-    within a string does not nest.
-    """
-    brackets = np.frombuffer(_STRING.sub("", text).encode("utf-8", "surrogatepass"), np.uint8)
-    steps = ((brackets == ord("[")).astype(np.int64) + (brackets == ord("{"))
-             - (brackets == ord("]")) - (brackets == ord("}")))
-    return int(np.cumsum(steps).max(initial=0))
-
-
-class _Hooks:
-    """``json.loads``'s hooks: each value it refuses stands as a ``_Refused`` in the
-    document, to be located; ``refused`` says whether there is one to look for."""
-
-    def __init__(self):
-        self.refused = False
-
-    def loads(self, text: str) -> Any:
-        return json.loads(text, parse_int=self.integer, parse_float=self.float,
-                          parse_constant=self.constant, object_pairs_hook=self.object)
-
-    def refuse(self, reason: str) -> _Refused:
-        self.refused = True
-        return _Refused(reason)
-
-    def integer(self, literal: str) -> int | _Refused:
-        if len(literal) > MAX_NUMBER_LENGTH:
-            return self.refuse(f"a number of {len(literal)} characters, over the limit of "
-                               f"{MAX_NUMBER_LENGTH}")
-        return int(literal)
-
-    def float(self, literal: str) -> float | _Refused:
-        if len(literal) > MAX_NUMBER_LENGTH:
-            return self.integer(literal)
-        value = float(literal)
-        if not math.isfinite(value):
-            return self.refuse(f"{literal} is beyond the range of a float (about 1.8e308)")
-        return value
-
-    def constant(self, literal: str) -> _Refused:
-        return self.refuse(f"{literal} is not JSON; write a number")
-
-    def object(self, pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-        document = dict(pairs)
-        if len(document) < len(pairs):
-            keys = [key for key, _ in pairs]
-            for key in document:
-                if keys.count(key) > 1:
-                    document[key] = self.refuse(f"given {keys.count(key)} times in one object")
-        return document
-
-
-def _located_refusals(value: Any, location: str, kept_bytes: bool) -> list[Fault]:
-    """Each refused value, and each string that is not Unicode text, with its place.
-
-    ``kept_bytes``: the text holds bytes that are not UTF-8, as U+DC80..U+DCFF.
-    """
-    if isinstance(value, _Refused):
-        return [Fault(location, value.reason)]
-    if isinstance(value, str):
-        return [Fault(location, _not_text(value, kept_bytes))] if _SURROGATE.search(value) else []
-    if isinstance(value, list):
-        return [fault for index, item in enumerate(value)
-                for fault in _located_refusals(item, _join(location, f"[{index}]"), kept_bytes)]
-    if isinstance(value, dict):
-        faults = []
-        for key, item in value.items():
-            place = _join(location, _SURROGATE.sub(lambda found: _escaped(found.group(), kept_bytes), key))
-            if _SURROGATE.search(key):
-                faults.append(Fault(place, f"key {_not_text(key, kept_bytes)}"))
-            faults.extend(_located_refusals(item, place, kept_bytes))
-        return faults
-    return []
-
-
-def _kept_byte(character: str, kept_bytes: bool) -> int | None:
-    """The byte that surrogateescape kept as ``character``, if it is one."""
-    code = ord(character)
-    return code - 0xDC00 if kept_bytes and 0xDC80 <= code <= 0xDCFF else None
-
-
-def _escaped(character: str, kept_bytes: bool) -> str:
-    byte = _kept_byte(character, kept_bytes)
-    return f"\\u{ord(character):04x}" if byte is None else f"\\x{byte:02x}"
-
-
-def _not_text(text: str, kept_bytes: bool) -> str:
-    character = _SURROGATE.search(text).group()
-    byte = _kept_byte(character, kept_bytes)
-    if byte is None:
-        return f"not Unicode text: \\u{ord(character):04x} is half of a UTF-16 surrogate pair"
-    return f"not UTF-8: byte 0x{byte:02x}; a sweep file is UTF-8 text"
-
-
-def _read(source: Any) -> bytes | str:
-    if isinstance(source, bytes) or isinstance(source, str) and source.lstrip().startswith("{"):
-        return source
-    if isinstance(source, (str, os.PathLike)):
-        path = Path(source)
-        try:
-            return path.read_bytes()
-        except OSError as error:
-            raise SpecError([Fault("", f"cannot read {str(path)!r}: {error.strerror}")]) from None
-    raise SpecError([Fault("", f"expected a path, JSON text or a mapping, "
-                               f"got {type(source).__name__}")])

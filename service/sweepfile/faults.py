@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+from pydantic import ValidationError
 from workers.errors import WorkersError
 
 __all__ = ["Fault", "SpecError", "LimitError"]
@@ -71,3 +72,47 @@ def _join(prefix: str, location: str) -> str:
     if not prefix or not location:
         return prefix or location
     return prefix + location if location.startswith("[") else f"{prefix}.{location}"
+
+
+# Tags of the unions; pydantic puts them into error locations, users never wrote them.
+_THETA_TAGS = ("range", "list")
+_SYSTEM_TAGS = ("system", "template")
+
+
+def _is_tag(loc: tuple[str | int, ...], index: int) -> bool:
+    item = loc[index]
+    if index > 0 and item in _THETA_TAGS and isinstance(loc[index - 1], str):
+        # theta's own tag, or a parameter's (systems[i].parameters.<name>.<tag>)
+        if loc[index - 1] in ("theta", "rate") or (index > 1 and loc[index - 2] == "parameters"):
+            return True
+    return (item in _SYSTEM_TAGS and index > 1 and isinstance(loc[index - 1], int)
+            and loc[index - 2] == "systems")
+
+
+def _location(loc: tuple[str | int, ...]) -> str:
+    parts: list[str] = []
+    for index, item in enumerate(loc):
+        if _is_tag(loc, index):
+            continue
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        else:
+            parts.append(f".{item}" if parts else str(item))
+    return "".join(parts)
+
+
+def _faults_from(error: ValidationError) -> list[Fault]:
+    faults = []
+    for item in error.errors():
+        loc = tuple(item["loc"])
+        raised = item.get("ctx", {}).get("error")
+        if isinstance(raised, _Faults):
+            faults.extend(
+                Fault(_join(_location(loc), sub.location), sub.reason) for sub in raised.faults
+            )
+        elif isinstance(raised, ValueError):
+            # our own validators' messages, without pydantic's "Value error, " prefix
+            faults.append(Fault(_location(loc), str(raised)))
+        else:
+            faults.append(Fault(_location(loc), item["msg"]))
+    return faults
