@@ -36,7 +36,7 @@ from service.sweepfile.document import (
     load_spec,
 )
 from service.sweepfile.faults import Fault, LimitError, SpecError
-from service.sweepfile.fields import ParameterRange, ThetaRange
+from service.sweepfile.fields import ParameterRange, Range, ThetaRange
 from service.sweepfile.limits import EXPANSION_CEILING, check_limits, estimate
 from service.sweepfile.reading import MAX_NESTING, MAX_NUMBER_LENGTH, read_document
 from service.sweepfile.templates import RESERVED_NAMES, SystemTemplate
@@ -49,6 +49,7 @@ __all__ = [
     "LimitError",
     "SystemSpec",
     "SystemTemplate",
+    "Range",
     "ParameterRange",
     "System",
     "ThetaRange",

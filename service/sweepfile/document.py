@@ -44,10 +44,10 @@ from pydantic import (
 from service.sweepfile.faults import Fault, LimitError, SpecError, _Faults, _faults_from, _join, _LimitFaults
 from service.sweepfile.fields import (
     Matrix,
+    Range,
     Rate,
     Text,
     Theta,
-    ThetaRange,
     _check_critical,
     _checked_loss,
     _format,
@@ -436,7 +436,7 @@ class SweepSpec(_Section):
         """The values along the cell dim, shape (num,), strictly increasing: the theta
         values, or in a sweep by rate the target rates."""
         values = self.theta if self.rate is None else self.rate
-        if isinstance(values, ThetaRange):
+        if isinstance(values, Range):
             return values.values()
         return np.asarray(values, dtype=float)
 

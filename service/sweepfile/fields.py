@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Generic, Literal, TypeVar, Union
 
 import numpy as np
 from pydantic import (
@@ -23,7 +23,6 @@ from pydantic import (
     Field,
     StrictFloat,
     Tag,
-    field_validator,
     model_validator,
 )
 
@@ -31,7 +30,7 @@ from service.sweepfile.faults import Fault, _Faults
 from workers.errors import ArgumentError
 from workers.problem import CriticalLossError, Problem, check_loss
 
-__all__ = ["ThetaRange", "RateRange", "ParameterRange", "PARAMETER_DIGITS"]
+__all__ = ["Range", "ThetaRange", "RateRange", "ParameterRange", "PARAMETER_DIGITS"]
 
 
 PARAMETER_DIGITS = 12
@@ -115,28 +114,83 @@ def _check_range(interval) -> None:
         raise _Faults([Fault("num", "must be 1 when start == stop (the values would repeat)")])
 
 
-class ThetaRange(_Section):
-    """``num`` values from ``start`` to ``stop`` inclusive, evenly spaced or geometric."""
+def _rounded(value: float) -> float:
+    return float(f"{value:.{PARAMETER_DIGITS}g}")
 
-    start: float
-    stop: float
+
+def _format(value: float) -> str:
+    return f"{value:.{PARAMETER_DIGITS}g}"
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"must be finite, got {value!r}")
+    return value
+
+
+def _at_most_one(value: float) -> float:
+    if not value <= 1:
+        raise ValueError(f"must be <= 1 (attempts a step), got {value!r}")
+    return value
+
+
+Price = Annotated[float, AfterValidator(_positive_finite)]
+"""A theta value: finite and > 0."""
+
+RateValue = Annotated[float, AfterValidator(_positive_finite), AfterValidator(_at_most_one)]
+"""A target rate: in (0, 1]."""
+
+ParameterValue = Annotated[float, AfterValidator(_finite)]
+"""A plant parameter's value: finite; zero or negative too (a pole at -1.1)."""
+
+D = TypeVar("D")
+"""The kind of value a range runs over: a price, a rate or a plant parameter."""
+
+
+class Range(_Section, Generic[D]):
+    """``num`` values from ``start`` to ``stop`` inclusive, evenly spaced or geometric.
+
+    One type for theta, a sweep by rate's target rates and a template's parameters:
+    ``D`` is the value's own rule (``Price``, ``RateValue``, ``ParameterValue``), checked
+    on ``start`` and ``stop``. A geometric range starts above 0.
+    """
+
+    start: D
+    stop: D
     num: int = Field(ge=1, le=10**7)
     spacing: Literal["linear", "log"] = "linear"
 
-    _positive = field_validator("start", "stop")(_positive_finite)
-
     @model_validator(mode="after")
-    def _ordered(self) -> ThetaRange:
+    def _ordered(self) -> Range:
         _check_range(self)
+        if self.spacing == "log" and self.start <= 0:
+            raise _Faults([Fault("start", f"must be > 0 with log spacing, got {self.start!r}")])
         return self
 
     def values(self) -> np.ndarray:
-        """The theta values, shape (num,)."""
+        """The values, shape (num,)."""
         if self.num == 1:
             return np.array([self.start])
         if self.spacing == "log":
             return np.geomspace(self.start, self.stop, self.num)
         return np.linspace(self.start, self.stop, self.num)
+
+
+# named, so that the schema (and OpenAPI) names each range by its values
+class ThetaRange(Range[Price]):
+    """Theta values from ``start`` to ``stop``, each finite and > 0."""
+
+
+class RateRange(Range[RateValue]):
+    """Target rates from ``start`` to ``stop`` as a theta range gives prices; each in (0, 1]."""
+
+
+class ParameterRange(Range[ParameterValue]):
+    """A plant parameter's values from ``start`` to ``stop``, zero or negative too (a pole at
+    -1.1) unless geometric; kept to ``PARAMETER_DIGITS`` significant digits
+    (``service.sweepfile.templates``)."""
+
+    num: int = Field(ge=1, le=10**6)
 
 
 def _increasing_list(name: str, allowed: Callable[[float], bool], rule: str) -> Any:
@@ -174,19 +228,6 @@ Theta = Annotated[
 ]
 
 
-
-def _at_most_one(value: float) -> float:
-    if not value <= 1:
-        raise ValueError(f"must be <= 1 (attempts a step), got {value!r}")
-    return value
-
-
-class RateRange(ThetaRange):
-    """Target rates from ``start`` to ``stop`` as a theta range gives prices; each in (0, 1]."""
-
-    _rate = field_validator("start", "stop")(_at_most_one)
-
-
 Rate = Annotated[
     Union[Annotated[RateRange, Tag("range")],
           Annotated[_increasing_list("rate", lambda value: 0 < value <= 1, "in (0, 1] (attempts a step)"),
@@ -194,52 +235,6 @@ Rate = Annotated[
     Discriminator(_theta_kind),
 ]
 """A sweep by rate's target rates (docs/model.md section 11): a list or a range like theta's."""
-
-
-def _rounded(value: float) -> float:
-    return float(f"{value:.{PARAMETER_DIGITS}g}")
-
-
-def _format(value: float) -> str:
-    return f"{value:.{PARAMETER_DIGITS}g}"
-
-
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError(f"must be finite, got {value!r}")
-    return value
-
-
-class ParameterRange(_Section):
-    """``num`` values of a plant parameter from ``start`` to ``stop`` inclusive.
-
-    Like a theta range, but a parameter may be zero or negative (a pole at -1.1), except
-    with ``spacing: "log"``. Values are kept to ``PARAMETER_DIGITS`` significant digits.
-    """
-
-    start: float
-    stop: float
-    num: int = Field(ge=1, le=10**6)
-    spacing: Literal["linear", "log"] = "linear"
-
-    _finite = field_validator("start", "stop")(_finite)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> ParameterRange:
-        _check_range(self)
-        if self.spacing == "log" and self.start <= 0:
-            raise _Faults([Fault("start", f"must be > 0 with log spacing, got {self.start!r}")])
-        return self
-
-    def values(self) -> np.ndarray:
-        """The parameter's values, shape (num,)."""
-        if self.num == 1:
-            values = np.array([self.start])
-        elif self.spacing == "log":
-            values = np.geomspace(self.start, self.stop, self.num)
-        else:
-            values = np.linspace(self.start, self.stop, self.num)
-        return np.array([_rounded(value) for value in values])
 
 
 def _parameter_list(values: list[float]) -> list[float]:

@@ -19,12 +19,13 @@ from pydantic import BeforeValidator, Field, PrivateAttr, StrictFloat, field_val
 
 from service.sweepfile.faults import Fault, _Faults, _join
 from service.sweepfile.fields import (
-    ParameterRange,
     ParameterValues,
+    Range,
     Text,
     _checked_loss,
     _format,
     _lossless,
+    _rounded,
     _Section,
 )
 from storage.names import CHANNEL_DIMS, DIMS, LOSS, QUERY_NAMES, SIZES, VARIABLES
@@ -154,7 +155,7 @@ class SystemTemplate(_Section):
     @property
     def count(self) -> int:
         """Systems it expands to: the product of its parameters' value counts."""
-        return math.prod(values.num if isinstance(values, ParameterRange) else len(values)
+        return math.prod(values.num if isinstance(values, Range) else len(values)
                          for values in self.parameters.values())
 
     def __eq__(self, other: object) -> bool:
@@ -223,7 +224,11 @@ def _unknown_names(expressions, parameters) -> list[Fault]:
 
 
 def _values_of(values) -> np.ndarray | list:
-    return values.values() if isinstance(values, ParameterRange) else values
+    """A parameter's values, a range's kept to ``PARAMETER_DIGITS`` significant digits (a
+    list's are when it is validated)."""
+    if isinstance(values, Range):
+        return np.array([_rounded(value) for value in values.values()])
+    return values
 
 
 def _name_faults(name: str) -> list[Fault]:
