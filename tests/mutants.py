@@ -403,6 +403,26 @@ MUTANTS = (
         (("service/sweepfile/fields.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
         ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
     ),
+    Mutant(
+        "log_range_from_zero_accepted",
+        "a geometric range of a template's parameter may start at or below 0 (geomspace gives NaN or complex values)",
+        (("service/sweepfile/fields.py", '        if self.spacing == "log" and self.start <= 0:', "        if False:"),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
+    Mutant(
+        "rate_range_above_one_accepted",
+        "a sweep by rate's range may run past a rate of 1 (more than one attempt a step)",
+        (("service/sweepfile/fields.py",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite), AfterValidator(_at_most_one)]",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite)]"),),
+        ("tests/test_by_rate.py::test_a_bad_rate_is_refused_at_its_field",),
+    ),
+    Mutant(
+        "parameter_range_count_unbounded",
+        "a template's parameter range takes any count (the parameter's own cap of 1e6 values gone)",
+        (("service/sweepfile/fields.py", "    num: int = Field(ge=1, le=10**6)\n", ""),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
     # service/sweepfile/reading.py
     Mutant(
         "nesting_unbounded",

@@ -755,6 +755,8 @@ def test_a_value_an_expression_cannot_take_is_refused_with_that_value(paper):
      "systems[0].parameters.a.stop", "must be >= start"),
     ({"parameters": {"a": {"start": -1, "stop": 1, "num": 3, "spacing": "log"}, "w": [1e-3]}},
      "systems[0].parameters.a.start", "must be > 0 with log spacing"),
+    ({"parameters": {"a": {"start": 1, "stop": 2, "num": 2 * 10**6}, "w": [1e-3]}},
+     "systems[0].parameters.a.num", "less than or equal to 1000000"),
 ])
 def test_each_template_fault_is_refused_at_its_place(paper, override, location, reason):
     assert_only_fault(with_systems(paper, pole_template(**override)), location, reason)
