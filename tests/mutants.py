@@ -428,6 +428,13 @@ MUTANTS = (
     ),
     # service/sweepfile/document.py
     Mutant(
+        "expressions_only_in_templates",
+        "`\"C\": \"I\"` in a system without parameters is refused as not a valid list, while a template takes it",
+        (("service/sweepfile/document.py", '    return "template" if "parameters" in value or any(\n',
+          '    return "template" if "parameters" in value or False and any(\n'),),
+        ("tests/test_spec.py::test_expressions_and_I_work_in_a_system_without_parameters_as_in_a_template",),
+    ),
+    Mutant(
         "trials_coerced_from_a_string",
         "`monte_carlo.trials: \"50\"` (or true) is coerced to a number, where `theta: [\"0.5\"]` is refused",
         (("service/sweepfile/document.py", "    trials: StrictInt = Field(default=2000, ge=1)",

@@ -220,9 +220,18 @@ def test_ragged_matrix_is_refused(paper):
     assert_only_fault(paper, "systems[0].A", "not a matrix")
 
 
-def test_text_entry_is_refused(paper):
-    paper["systems"][0]["A"] = [[1.3, "0"], [0, -1.1]]
-    assert_only_fault(paper, "systems[0].A[0][1]", "valid number")
+def test_expressions_and_I_work_in_a_system_without_parameters_as_in_a_template(paper):
+    written = load_spec(paper).plants()[0]
+    paper["systems"][0].update(A=[[1.3, "0"], [0, "-11 / 10"]], C="I", W="0.001 * I", Q="I")
+    plant = load_spec(paper).plants()[0]
+    for name in ("A", "B", "C", "W", "V", "Q", "R"):
+        np.testing.assert_array_equal(getattr(plant, name), getattr(written, name), err_msg=name)
+    assert load_spec(paper).parameter_names == [] and load_spec(paper).labels == ["paper"]
+
+
+def test_a_text_entry_that_is_no_expression_is_refused_at_its_matrix(paper):
+    paper["systems"][0]["A"] = [[1.3, "zero"], [0, -1.1]]
+    assert_only_fault(paper, "systems[0].A[0][1]", "unknown name 'zero' (a system without parameters knows only I)")
 
 
 def test_flat_list_is_refused_with_how_to_write_a_column(paper):

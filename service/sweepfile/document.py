@@ -147,10 +147,21 @@ def _axis_faults(data: Any) -> list[Fault]:
 
 
 def _entry_kind(value: Any) -> str:
-    # called on the document when validating and on the models when serializing
+    """A system with parameters, or with an expression (a string) in a matrix, is read as a
+    template: one rule for expressions and ``I`` in every system, a template or not.
+    Called on the document when validating and on the models when serializing."""
     if isinstance(value, SystemTemplate):
         return "template"
-    return "template" if isinstance(value, Mapping) and "parameters" in value else "system"
+    if not isinstance(value, Mapping):
+        return "system"
+    return "template" if "parameters" in value or any(
+        _holds_text(value.get(matrix)) for matrix in PLANT_MATRICES) else "system"
+
+
+def _holds_text(value: Any) -> bool:
+    if isinstance(value, str):
+        return True
+    return isinstance(value, list) and any(_holds_text(item) for item in value)
 
 
 SystemEntry = Annotated[
@@ -530,9 +541,8 @@ def _expand(entries: list[tuple[int, Any]]) -> tuple[list[System], list[Fault]]:
                     first[key] = (first[key][0], first[key][1] + 1)
                 else:
                     at = ", ".join(f"{name}={_format(value)}" for name, value in point.items())
-                    first[key] = (Fault(_join(f"systems[{index}]", fault.location),
-                                        f"template {entry.label!r} at {at or 'its only point'}: "
-                                        f"{fault.reason}"), 0)
+                    where = f"template {entry.label!r} at {at}" if at else f"system {entry.label!r}"
+                    first[key] = (Fault(_join(f"systems[{index}]", fault.location), f"{where}: {fault.reason}"), 0)
         for fault, more in first.values():
             if more:
                 fault = Fault(fault.location, f"{fault.reason} (and at {more} more of its "

@@ -93,6 +93,7 @@ class SystemTemplate(_Section):
     a range or a list of values; the names form a product grid, the last varying
     fastest, and each point's system is labeled ``label[a=1.3,w=0.001]``. ``loss`` is a
     number or an expression of the parameters (``"q"``), in [0, 1) at every point.
+    Without ``parameters`` it is one system, written with expressions (``"C": "I"``).
     """
 
     label: Text = Field(min_length=1, max_length=200)
@@ -103,7 +104,7 @@ class SystemTemplate(_Section):
     V: TemplateMatrix
     Q: TemplateMatrix
     R: TemplateMatrix
-    parameters: dict[str, ParameterValues]
+    parameters: dict[str, ParameterValues] = Field(default_factory=dict, exclude_if=lambda names: not names)
     loss: Union[StrictFloat, str] = Field(default=0.0, exclude_if=_lossless)
 
     _slots: dict = PrivateAttr(default_factory=dict)
@@ -217,9 +218,10 @@ def _unknown_names(expressions, parameters) -> list[Fault]:
     for location, expression in expressions:
         unknown = sorted(expression.names - set(parameters))
         if unknown:
-            known = ", ".join(parameters) or "none"
+            known = (f"parameters: {', '.join(parameters)}" if parameters
+                     else "a system without parameters knows only I")
             faults.append(Fault(location, f"unknown name{'s' if len(unknown) > 1 else ''} "
-                                          f"{', '.join(map(repr, unknown))} (parameters: {known})"))
+                                          f"{', '.join(map(repr, unknown))} ({known})"))
     return faults
 
 
