@@ -249,7 +249,7 @@ def run(
             client, owned_cluster = connect(scheduler, workers, lowered=False)
         try:
             _Schedule(client, spec, settings, store, outcome, progress=progress, cancel=cancel,
-                      retries=retries, cell_seconds=cell_seconds).run(todo)
+                      cell_seconds=cell_seconds).run(todo)
         finally:
             if connected_here:
                 # the client made here is closed here; the cluster only if started here
@@ -302,10 +302,10 @@ class _Schedule:
     """
 
     def __init__(self, client: Client, spec: SweepSpec, settings: Settings, store: ResultStore,
-                 outcome: SweepOutcome, *, progress, cancel: threading.Event | None, retries: int,
+                 outcome: SweepOutcome, *, progress, cancel: threading.Event | None,
                  cell_seconds: float | None = None):
         self.client, self.spec, self.settings, self.store = client, spec, settings, store
-        self.outcome, self.progress, self.cancel, self.retries = outcome, progress, cancel, retries
+        self.outcome, self.progress, self.cancel = outcome, progress, cancel
         self.token = uuid.uuid4().hex[:12]  # keys unique to this run: random work is never deduplicated
         # what every task watches: this run's cancel flag on the scheduler, and the time limit
         self.flag = f"voi-sweep-cancel-{self.token}"
@@ -323,8 +323,9 @@ class _Schedule:
         return self.cancel is not None and self.cancel.is_set()
 
     def _submit(self, function, *args, kind: str, where: str, handler: Callable):
+        # no retries by Dask: each task retries what is worth it, never the time limit
         future = self.client.submit(function, *args, key=f"{kind}-{self.token}{where}", pure=False,
-                                    retries=self.retries, watch=self.watch)
+                                    watch=self.watch)
         self.work[future.key] = (future, handler)
         self.completed.add(future)
         return future

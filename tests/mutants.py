@@ -136,6 +136,13 @@ MUTANTS = (
     ),
     # service/coordinator.py
     Mutant(
+        "system_task_retried_past_its_time_limit",
+        "Dask retries a system task over its time limit: it holds its worker three limits long",
+        (("service/coordinator.py", "pure=False,\n                                    watch=self.watch)",
+          "pure=False,\n                                    retries=2, watch=self.watch)"),),
+        ("tests/test_cancel.py::test_a_system_task_over_the_time_limit_is_not_tried_again",),
+    ),
+    Mutant(
         "failed_cells_end_succeeded",
         "a sweep whose cells failed ends succeeded",
         (("service/coordinator.py", "    elif outcome.failed or not outcome.complete:",

@@ -151,6 +151,17 @@ def test_a_system_task_over_the_time_limit_fails_its_cells_with_that_reason(clie
     assert seconds < allow(sweep_seconds(2)) + 2.0
 
 
+def test_a_system_task_over_the_time_limit_is_not_tried_again(client, tmp_path):
+    # with two retries, a system task that Dask retried held its worker three limits long
+    spec = load_spec({**SHORT, "theta": [1.0, 5e4], "monte_carlo": {"trials": 10, "horizon": 20}})
+    started = time.perf_counter()
+    outcome = run(spec, ZarrStore(tmp_path / "stuck.zarr"), client, cell_seconds=4.0, retries=2)
+    seconds = time.perf_counter() - started
+    assert (outcome.status, outcome.failed) == ("failed", 2)
+    assert all("TimeLimitExceeded" in error["error"] for error in outcome.errors), outcome.errors
+    assert seconds < 10.0, f"{seconds:.1f} s: the 4 s limit ran more than once"
+
+
 # --- Ctrl-C on `voi-sweep run` ------------------------------------------------------------------
 
 MANY = {

@@ -90,10 +90,18 @@ def system_task(settings: Settings, index: int, plant: Plant, watch: Watch | Non
 
     With ``watch``, a cancel stops it within a moment (raising ``Cancelled``), and it
     has a cell's time limit (raising ``TimeLimitExceeded``, which fails the system's
-    cells with that reason).
+    cells with that reason). Something unforeseen is tried again ``settings.retries``
+    times, as a cell is; a refusal, a cancel or the time limit is not (it would recur).
     """
     with watching(watch):
-        return _system(settings, index, plant)
+        for attempt in range(settings.retries + 1):
+            try:
+                return _system(settings, index, plant)
+            except WorkersError:
+                raise
+            except Exception:  # noqa: BLE001 - raised again once the retries are spent
+                if attempt == settings.retries:
+                    raise
 
 
 def _system(settings: Settings, index: int, plant: Plant) -> SystemResult:

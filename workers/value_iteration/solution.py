@@ -56,7 +56,7 @@ def largest_theta(problem) -> float:
 def theta_refusal(problem) -> str | None:
     """Why ``problem``'s theta is refused (over ``largest_theta``); None when it is not."""
     scale = price_scale(problem)
-    if problem.theta <= THETA_CEILING * scale:
+    if problem.theta <= THETA_CEILING * scale or scale <= 0:  # Xi = 0 is refused as singular noise
         return None
     return (f"{problem.theta:.6g} is {problem.theta / scale:.3g} times this plant's scale tr(M Xi) = "
             f"{scale:.6g}; the solver takes prices up to {THETA_CEILING:.0e} times it "
