@@ -1131,6 +1131,15 @@ MUTANTS = (
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
     ),
     Mutant(
+        "regulation_opt_with_the_lossless_rate",
+        "a lossy cell's regulation_opt computed from the lossless law's rate (voi_lossless's, at theta / (1 - loss)), "
+        "its rate_opt the lossy one",
+        (("workers/tasks.py",
+          '"rate_opt": solution.rate, "regulation_opt": solution.regulation,',
+          '"rate_opt": solution.rate,\n        "regulation_opt": solution.J - problem.theta * (lossless or _solved(problem.lossless(), settings)).rate,'),),
+        ("tests/test_rates.py::test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s",),
+    ),
+    Mutant(
         "rate_drops_the_mass_beyond_the_box",
         "the attempt rate does not count the steps beyond the box (where the law sends)",
         (("workers/value_iteration/solver.py",

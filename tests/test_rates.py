@@ -93,6 +93,33 @@ def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, los
     assert abs(solution.regulation - regulation) <= 1e-4 * regulation
 
 
+
+def test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s():
+    """The task layer's rate_opt and regulation_opt of a lossy cell (a = 0.9, loss 0.2,
+    theta 1) against the reference at the cell's threshold: the regulation is J_opt -
+    theta rate_opt with the lossy law's rate. Computed from the lossless law's rate (the
+    one voi_lossless runs, at theta / (1 - loss): 0.239 against 0.283) it was 0.330 where
+    the reference gives 0.286 (measured)."""
+    from service.sweepfile import load_spec
+    from workers.tasks import cell_values, system_task
+
+    document = {"name": "lossy-rate", "theta": [1.0],
+                "systems": [{"label": "scalar", "A": 0.9, "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1, "R": 1,
+                             "loss": 0.2}],
+                "monte_carlo": {"policies": ["voi"], "trials": 20, "horizon": 50, "parameters": 4, "seed": 1},
+                "closed_loop": None}
+    spec = load_spec(document)
+    settings = spec.settings()
+    system = system_task(settings, 0, spec.plants()[0])
+    values = cell_values(settings, system, 0)
+    model = system.model
+    weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+    rate, regulation = threshold_law(0.9, weight, std, math.sqrt(values["eta_low"] / weight), loss=0.2)
+    assert abs(values["rate_opt"] - rate) <= 1e-4 * rate
+    assert abs(values["regulation_opt"] - regulation) <= 1e-4 * regulation
+    assert values["regulation_opt"] == pytest.approx(values["J_opt"] - 1.0 * values["rate_opt"], rel=1e-12)
+
+
 # --- the envelope theorem: rate = dJ*/dtheta in 2-D to 4-D ------------------------------------
 
 
