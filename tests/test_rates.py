@@ -148,6 +148,34 @@ def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
     assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
 
 
+
+def test_in_2_d_the_rates_miss_is_its_own_quadratures_not_the_grid_problems():
+    """Where the rate's 2-D miss comes from (docs/accuracy.md, Rates), on the paper's plant
+    at theta 1 in its automatic box (8.24 x 13.37 in z; 43 x 69 nodes is its automatic
+    spacing, 0.39 sd):
+
+    - refining the grid, J* moves by 1.8e-5 but the rate by -1.4e-4 (measured; at 0.7 of
+      the spacing by 3.1e-6 and -1.6e-5): the rate's quadrature of the send boundary, not
+      J*'s discretization, is what is left;
+    - the grid problem's own dJ*/dtheta is no sharper a target: J* on a fixed grid steps
+      as nodes change sides, and its central differences are 1.8e-6 off the rate at a
+      step of 1% but 2.2e-4 at 0.1% (measured), so the rate cannot equal them to 1e-6."""
+    model = model_of("paper")
+    coordinates = _Coordinates(model, "one-step", 0.0)
+    widths = (8.24, 13.37)
+
+    def at(shape, theta=1.0):
+        truncation = _Truncation(coordinates, theta, widths, shape, 1e-10, 50_000, 2**33)
+        return truncation.J, _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 50_000)[0]
+
+    (J, rate), (J_finer, rate_finer), (J_fine, rate_fine) = (at(shape) for shape in ((43, 69), (63, 99), (85, 137)))
+    assert abs(J - J_fine) <= 3e-5 * J_fine and abs(J_finer - J_fine) <= 1e-5 * J_fine
+    assert 1e-4 * rate_fine <= rate_fine - rate <= 2e-4 * rate_fine
+    assert abs(rate_finer - rate_fine) <= 3e-5 * rate_fine
+    derivatives = [(at((43, 69), 1 + step)[0] - at((43, 69), 1 - step)[0]) / (2 * step) for step in (1e-2, 1e-3)]
+    assert abs(rate - derivatives[0]) <= 1e-5 * rate
+    assert abs(derivatives[1] - derivatives[0]) >= 1e-4 * rate
+
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
