@@ -1123,6 +1123,15 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_channels_price_meets_the_budget_on_refined_rates",),
     ),
     Mutant(
+        "rate_jump_at_the_cubics_roots",
+        "the attempt rate's jump placed at the roots of VoI's cubic through the nodes, not at the solver's "
+        "boundary points (the spline VoI's roots)",
+        (("workers/value_iteration/solver.py",
+          "_RATE_RTOL, max_iter, truncation.boundary)",
+          "_RATE_RTOL, max_iter, None)"),),
+        ("tests/test_rates.py::test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid",),
+    ),
+    Mutant(
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",

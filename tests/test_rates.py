@@ -149,32 +149,53 @@ def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
 
 
 
-def test_in_2_d_the_rates_miss_is_its_own_quadratures_not_the_grid_problems():
-    """Where the rate's 2-D miss comes from (docs/accuracy.md, Rates), on the paper's plant
-    at theta 1 in its automatic box (8.24 x 13.37 in z; 43 x 69 nodes is its automatic
-    spacing, 0.39 sd):
+def test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary():
+    """The paper's plant at theta 1 in its automatic box (8.24 x 13.37 in z; 43 x 69 nodes
+    is its automatic spacing, 0.39 sd), against the grid at half the spacing:
 
-    - refining the grid, J* moves by 1.8e-5 but the rate by -1.4e-4 (measured; at 0.7 of
-      the spacing by 3.1e-6 and -1.6e-5): the rate's quadrature of the send boundary, not
-      J*'s discretization, is what is left;
+    - J* is 1.8e-5 off; the rate with its jump at the spline VoI's roots (the solver's
+      boundary points) -2.4e-5, at the roots of VoI's cubic through the nodes (up to 1.8e-3
+      of a cell off) -1.5e-4 (measured): the jump's correction is first order in where the
+      jump falls, the kink's second;
     - the grid problem's own dJ*/dtheta is no sharper a target: J* on a fixed grid steps
-      as nodes change sides, and its central differences are 1.8e-6 off the rate at a
-      step of 1% but 2.2e-4 at 0.1% (measured), so the rate cannot equal them to 1e-6."""
+      as nodes change sides, and its central differences at steps of 1% and 0.1% differ by
+      2.2e-4 (measured), so no rate can equal them to 1e-6."""
     model = model_of("paper")
     coordinates = _Coordinates(model, "one-step", 0.0)
     widths = (8.24, 13.37)
 
     def at(shape, theta=1.0):
-        truncation = _Truncation(coordinates, theta, widths, shape, 1e-10, 50_000, 2**33)
-        return truncation.J, _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 50_000)[0]
+        return _Truncation(coordinates, theta, widths, shape, 1e-10, 50_000, 2**33)
 
-    (J, rate), (J_finer, rate_finer), (J_fine, rate_fine) = (at(shape) for shape in ((43, 69), (63, 99), (85, 137)))
-    assert abs(J - J_fine) <= 3e-5 * J_fine and abs(J_finer - J_fine) <= 1e-5 * J_fine
-    assert 1e-4 * rate_fine <= rate_fine - rate <= 2e-4 * rate_fine
-    assert abs(rate_finer - rate_fine) <= 3e-5 * rate_fine
-    derivatives = [(at((43, 69), 1 + step)[0] - at((43, 69), 1 - step)[0]) / (2 * step) for step in (1e-2, 1e-3)]
-    assert abs(rate - derivatives[0]) <= 1e-5 * rate
-    assert abs(derivatives[1] - derivatives[0]) >= 1e-4 * rate
+    def rate_of(truncation, boundary=True):
+        return _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 50_000,
+                             truncation.boundary if boundary else None)[0]
+
+    coarse, finer, fine = (at(shape) for shape in ((43, 69), (63, 99), (85, 137)))
+    exact = rate_of(fine)
+    assert abs(coarse.J - fine.J) <= 3e-5 * fine.J and abs(finer.J - fine.J) <= 1e-5 * fine.J
+    assert abs(rate_of(coarse) - exact) <= 4e-5 * exact
+    assert abs(rate_of(finer) - exact) <= 1e-5 * exact
+    assert 1e-4 * exact <= exact - rate_of(coarse, boundary=False) <= 2e-4 * exact  # the cubic's roots
+    derivatives = [(at((43, 69), 1 + step).J - at((43, 69), 1 - step).J) / (2 * step) for step in (1e-2, 1e-3)]
+    assert abs(derivatives[1] - derivatives[0]) >= 1e-4 * exact
+
+
+@pytest.mark.parametrize("name, theta, loss, refine", [("paper", 0.2, 0.0, 0.5), ("paper", 1.0, 0.0, 0.5),
+                                                       ("paper", 0.2, 0.3, 0.5), ("paper", 1.0, 0.3, 0.5),
+                                                       ("coupled", 0.5, 0.0, 0.7), ("coupled", 0.5, 0.2, 0.7)])
+def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, loss, refine):
+    """Against the law's rate on the box at ``refine`` of the spacing, whose J* moves by
+    at most 1.9e-5. Measured: +1.7e-5, -2.4e-5, +4.7e-5, -6.0e-5, -4.8e-5, +6.1e-6 (and at
+    theta 5: +2.1e-6, -1.3e-5); with the jump at the roots of VoI's cubic the automatic
+    grid's rate was -1.5e-4 off at theta 1 (-8.4e-5 .. -2.1e-4 off refined dJ*/dtheta)."""
+    model = model_of(name)
+    solution = solve(model, theta, loss=loss)
+    widths = np.asarray(solution.box)
+    shape = tuple(_odd_points(w, s * refine) for w, s in zip(widths, solution.spacing))
+    truncation = _Truncation(_Coordinates(model, "one-step", loss), theta, widths, shape, 1e-10, 50_000, 2**33)
+    refined = _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-9, 50_000, truncation.boundary)[0]
+    assert abs(solution.rate - refined) <= 1e-4 * refined
 
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])

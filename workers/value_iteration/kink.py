@@ -120,9 +120,17 @@ class _Crossings:
     sign : ndarray
         +1 where the left node waits, -1 where it sends, times the crossing's share
         (its axis's part of the boundary's normal).
+
+    ``roots`` (the attempt rate's): (points, axes), the send boundary's points on every
+    crossed edge of every axis (``_boundary_points``: the spline VoI's roots, in its
+    order) and the nodes' coordinates; the crossings are then placed there, not at the
+    cubic's roots. The jump's correction is first order in where the jump falls (the
+    kink's second): on the paper's plant at theta 1 and 0.39 sd the cubic's roots, up to
+    1.8e-3 of a cell off, put the rate -1.5e-4 off a grid twice as fine, the spline's
+    -2.4e-5 (measured).
     """
 
-    def __init__(self, voi: np.ndarray, smoothed: tuple, spacing: tuple | None):
+    def __init__(self, voi: np.ndarray, smoothed: tuple, spacing: tuple | None, roots: tuple | None = None):
         values = voi.ravel()
         self.shape, self.size = voi.shape, values.size
         waiting = values < 0
@@ -154,6 +162,8 @@ class _Crossings:
             slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
             value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
             x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+        if roots is not None:
+            x = low + _root_fractions(voi, axes, roots, left, position, crossed_axis)
         slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
         curvature = 2 * d2 + (6 * x - 6) * d3
         # The expansion needs the kink resolved: a root that the cubic places well, in a
@@ -184,6 +194,26 @@ class _Crossings:
         delta = np.bincount(self.left, weight - right_value, minlength=self.size)
         delta += np.bincount(self.left + self.stride, right_value, minlength=self.size)
         return delta.reshape(self.shape)
+
+
+def _root_fractions(voi: np.ndarray, axes: list, roots: tuple, left: np.ndarray, position: np.ndarray,
+                    crossed_axis: np.ndarray) -> np.ndarray:
+    """Each crossed edge's boundary point (``roots``: points on the crossed edges of every
+    axis, axis by axis and in C order within one, and the nodes' coordinates) as its
+    fraction of the edge from its left node; ``left``, ``position`` and ``crossed_axis``
+    those of the smoothed ``axes``' edges, in the same order."""
+    points, coordinates = roots
+    waiting = voi < 0
+    counts = [int(np.count_nonzero(np.diff(waiting, axis=axis))) for axis in range(voi.ndim)]
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    fractions = np.empty(left.size)
+    for axis in axes:
+        mine = np.flatnonzero(crossed_axis == axis)
+        nodes = np.asarray(coordinates[axis], dtype=float)
+        found = points[starts[axis]:starts[axis] + counts[axis], axis]
+        step = nodes[position[mine] + 1] - nodes[position[mine]]
+        fractions[mine] = np.clip((found - nodes[position[mine]]) / step, 0.0, 1.0)
+    return fractions
 
 
 class _JumpCorrection:

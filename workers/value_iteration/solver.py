@@ -122,7 +122,8 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     return h, h_out, delta, J, J_low, J_high, iteration, converged
 
 
-def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int) -> tuple:
+def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int,
+                  boundary: np.ndarray | None = None) -> tuple:
     """The stationary attempt rate of the law ``send`` (on the nodes; VoI ``voi``), with
     the same corrected quadrature as J* (docs/model.md section 11).
 
@@ -141,9 +142,14 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
     of 1e-8).
 
+    ``boundary`` (the solver's): the send boundary's points on the crossed edges
+    (``_boundary_points``), where the jump is placed (``_Crossings``); without it, at the
+    roots of VoI's cubic through the nodes.
+
     Returns (rate, iterations, converged).
     """
-    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing)
+    roots = None if boundary is None else (boundary, op.axes)
+    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing, roots)
     correction = _JumpCorrection(crossings)
     loss = op.coordinates.loss
     keep = 1.0 - loss
@@ -450,7 +456,7 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
-    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter)
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter, truncation.boundary)
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
