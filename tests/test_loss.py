@@ -234,7 +234,7 @@ def test_the_kink_correction_shares_by_the_normal_integrate_a_narrow_no_send_reg
 
 # J* and the attempt rate of the paper's plant at loss 0.3, theta 1 on a fine grid (box
 # |e_i| <= 0.45, 235 x 269 nodes: 0.1 sd), recomputed by test_the_stored_fine_grid_is_the_fine_grids.
-FINE_PAPER = {"J": "0x1.066eace69c137p-1", "rate": "0x1.3ff9590e43264p-2"}
+FINE_PAPER = {"J": "0x1.066eace69c137p-1", "rate": "0x1.3ff9653129093p-2"}
 
 
 @pytest.mark.slow
@@ -257,15 +257,16 @@ def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper_at_
     assert abs(paper_at_loss_03.J - reference) <= 1e-4 * reference
 
 
-def test_the_attempt_rate_at_coarse_grids_is_within_3e4_of_the_fine_grids(paper):
+def test_the_attempt_rate_at_coarse_grids_is_within_1e4_of_the_fine_grids(paper):
     """On the fine grid's box at 0.4 to 0.33 sd: the stationary pass, classifying whole
     cells by their node, put the rate off the fine grid's by -2.0%, +1.1% and -1.5%,
     erratically, and by 0.28% to 0.41% with the cells shared; the corrected quadrature
-    (``_attempt_rate``) by -1.4e-4, -3.0e-5 and -5.4e-5 (measured)."""
+    (``_attempt_rate``) by -1.4e-4, -3.0e-5 and -5.4e-5 with the jump at the roots of VoI's
+    cubic, and by -3.7e-6, +3.6e-5 and +6.7e-6 at the boundary points (measured)."""
     reference = float.fromhex(FINE_PAPER["rate"])
     for points in ((59, 67), (67, 77), (71, 81)):
         solution = solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=points)
-        assert abs(solution.rate - reference) <= 3e-4 * reference, points
+        assert abs(solution.rate - reference) <= 1e-4 * reference, points
 
 
 def test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one(paper, paper_at_loss_03):

@@ -138,14 +138,15 @@ def envelope_rate(model, theta, solution, *, refine=0.5, step=0.01, loss=0.0) ->
                                                ("paper", 0.2, 0.3), ("paper", 1.0, 0.3), ("paper", 5.0, 0.3),
                                                ("coupled", 0.5, 0.0), ("coupled", 0.5, 0.2)])
 def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
-    """Against dJ*/dtheta on the box at half the spacing. Measured: within 2.1e-4 (the
-    paper's plant at theta 1: -1.5e-4 lossless, -2.1e-4 at loss 0.3; the automatic grid's
-    own dJ*/dtheta agrees with its rate to 2e-6 and 1.5e-5: the rest is the grid's, and
-    the refined grid's rate agrees with its dJ*/dtheta to 1.4e-5)."""
+    """Against dJ*/dtheta on the box at half the spacing, within 1e-4. Measured: -6.9e-6,
+    -2.6e-5, -2.4e-6 (lossless, theta 0.2, 1, 5), +5.8e-5, -6.7e-5, -1.8e-5 (loss 0.3),
+    -4.3e-5 and -7.4e-7 (coupled); with the jump at the roots of VoI's cubic -8.4e-5 to
+    -2.1e-4. The refined dJ*/dtheta has about 1e-4 of its own (J* on a fixed grid steps
+    with theta: ``test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary``)."""
     model = model_of(name)
     solution = solve(model, theta, loss=loss)
     derivative = envelope_rate(model, theta, solution, loss=loss)
-    assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+    assert abs(solution.rate - derivative) <= 1e-4 * derivative
 
 
 
@@ -200,7 +201,8 @@ def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, los
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
-    """Measured (three_state, lossless): -1.7e-4 off dJ*/dtheta at 0.7 of the spacing."""
+    """Measured (three_state, lossless): -7.1e-5 off dJ*/dtheta at 0.7 of the spacing (with
+    the jump at the roots of VoI's cubic: -1.65e-4)."""
     model = model_of("three_state")
     solution = solve(model, 1.0, loss=loss)
     derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
@@ -211,8 +213,9 @@ def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
     """dJ*/dtheta of the radial reference (tests/references.py, J* to 1e-6) by central
-    differences at theta 1 +- 1%. Measured: +3.9e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
-    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4)."""
+    differences at theta 1 +- 1%. Measured: +4.0e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
+    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4; and the
+    2-D J* is itself 3.4e-4 off at its automatic grid, 0.4 sd)."""
     from references import radial_J
 
     model = derive(isotropic_plant(n, 0.9))
