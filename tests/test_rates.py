@@ -241,7 +241,8 @@ def test_the_rate_on_a_fixed_grid_is_smooth_in_theta(loss):
     rates = []
     for j in range(-4, 5):
         truncation = _Truncation(coordinates, 1.0 + 1e-3 * j, widths, shape, 1e-10, 10_000, 2**33)
-        rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000)[0])
+        rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000,
+                                   truncation.boundary)[0])
     first, second = np.diff(rates), np.diff(rates, 2)
     assert np.all(first < 0)
     assert np.max(np.abs(second)) <= 0.05 * np.min(np.abs(first))
