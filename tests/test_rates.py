@@ -275,9 +275,9 @@ def test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated(loss):
 def test_the_channels_price_meets_the_budget_on_refined_rates():
     """theta*(R) of the three loops (the paper's plant, the scalar plant, the paper's
     plant with 3 W) at R = 1: the refined grids' dJ*/dtheta at theta* sum to R, and theta*
-    is within 2e-4 of where they do. Measured: 1.0e-4 (2.7e-4 at R = 0.5,
-    benchmarks/channel_price.py); on the stationary pass's rates theta* was 6.1e-4 off
-    (4.9e-3 at R = 0.5)."""
+    is within 1e-4 of where they do. Measured: 1.2e-5 (5.3e-5 at R = 0.5,
+    benchmarks/channel_price.py; with the rate's jump at the roots of VoI's cubic 1.0e-4 and
+    2.7e-4); on the stationary pass's rates theta* was 6.1e-4 off (4.9e-3 at R = 0.5)."""
     from systems import paper_plant, scalar_plant
     from workers.channel import BudgetSolver
     from workers.problem import Problem
@@ -292,4 +292,4 @@ def test_the_channels_price_meets_the_budget_on_refined_rates():
     refined = [sum(envelope_rate(model, t, solve(model, t)) for model in models) for t in (theta, 1.01 * theta)]
     slope = (refined[1] - refined[0]) / (0.01 * theta)
     meets = theta + (budget - refined[0]) / slope
-    assert abs(theta - meets) <= 2e-4 * meets
+    assert abs(theta - meets) <= 1e-4 * meets

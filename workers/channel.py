@@ -50,7 +50,7 @@ of J* (1e-4), and its ends are within ``THETA_RTOL`` of each other. Such a budge
 records the jump (``BudgetSolution.jump``) and the weight. The bound reported is D,
 certified at every theta; the budget's regulation is P.
 
-theta*(R) is as exact as the rates: on those loops within 1.0e-4 (R = 1) and 2.7e-4
+theta*(R) is as exact as the rates: on those loops within 1.2e-5 (R = 1) and 5.3e-5
 (R = 0.5) of where refined grids' dJ*/dtheta sum to R, against 6.1e-4 and 4.9e-3 on the
 stationary pass's rates. ``solve`` takes no starting point, so
 solves are cached (by theta, for all loops) rather than warm-started.
