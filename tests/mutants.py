@@ -1186,12 +1186,30 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_channels_price_meets_the_budget_on_refined_rates",),
     ),
     Mutant(
+        "rate_jump_at_the_cubics_roots",
+        "the attempt rate's jump placed at the roots of VoI's cubic through the nodes, not at the solver's "
+        "boundary points (the spline VoI's roots)",
+        (("workers/value_iteration/solver.py",
+          "_RATE_RTOL, max_iter, truncation.boundary)",
+          "_RATE_RTOL, max_iter, None)"),),
+        ("tests/test_rates.py::test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid",),
+    ),
+    Mutant(
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",
           "Tv = np.where(send, sending, moved) + correction(moved - sending)",
           "Tv = np.where(send, sending, moved)"),),
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
+    ),
+    Mutant(
+        "regulation_opt_with_the_lossless_rate",
+        "a lossy cell's regulation_opt computed from the lossless law's rate (voi_lossless's, at theta / (1 - loss)), "
+        "its rate_opt the lossy one",
+        (("workers/tasks.py",
+          '"rate_opt": solution.rate, "regulation_opt": solution.regulation,',
+          '"rate_opt": solution.rate,\n        "regulation_opt": solution.J - problem.theta * (lossless or _solved(problem.lossless(), settings)).rate,'),),
+        ("tests/test_rates.py::test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s",),
     ),
     Mutant(
         "rate_drops_the_mass_beyond_the_box",
