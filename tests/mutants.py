@@ -1082,6 +1082,14 @@ MUTANTS = (
           "candidates = best[None, :]"),),
         ("tests/test_value_iteration.py",),
     ),
+    # workers/value_iteration/reuse.py
+    Mutant(
+        "warm_start_carried_across_systems",
+        "a Reuse keeps the last solve when the system changes: the next system's first solve starts from "
+        "another plant's law",
+        (("workers/value_iteration/reuse.py", "            self._last = {}  # a warm start never crosses systems\n", ""),),
+        ("tests/test_tiny.py::test_a_warm_start_never_crosses_systems",),
+    ),
     # workers/value_iteration/solver.py
     Mutant(
         "edge_mass_one_pass",

@@ -18,7 +18,7 @@ from storage import MemoryStore
 from workers.model import Plant, derive
 from workers.monte_carlo import best_costs, seeds
 from workers.problem import Problem
-from workers.value_iteration import solve
+from workers.value_iteration import Reuse, solve
 
 SCALAR = Plant(A=np.array([[0.9]]), B=np.array([[1.0]]), C=np.array([[1.0]]), W=np.array([[1.0]]),
                V=np.array([[1.0]]), Q=np.array([[1.0]]), R=np.array([[1.0]]))
@@ -150,6 +150,50 @@ def test_a_tiny_sweep_is_still_right(two_workers):
     z = (dataset.cost.values[0, :, 0] - J) / dataset.cost_se.values[0, :, 0]
     assert abs(np.mean(z)) <= 0.5, z
     assert 0.6 <= np.std(z, ddof=1) <= 1.5, z
+
+
+# --- a small solve: a block's solves share a Reuse ----------------------------------------------
+
+FIXED = dict(points_per_dim=41, half_width=6.0)  # one grid for every theta
+
+
+def _solves(model, thetas, reuse=None, loss=0.0, **options):
+    return [solve(Problem(model, float(theta), "one-step", loss), reuse=reuse, **options) for theta in thetas]
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+def test_solves_sharing_a_reuse_give_the_single_solves_on_the_same_grids(loss):
+    model, thetas = derive(SCALAR), np.linspace(0.1, 10, 12)
+    cold, shared = _solves(model, thetas, loss=loss), _solves(model, thetas, Reuse(), loss=loss)
+    for single, reused in zip(cold, shared):
+        assert reused.points_per_dim == single.points_per_dim and reused.box == single.box
+        assert reused.J_low - single.tol <= single.J <= reused.J_high + single.tol
+        assert abs(reused.J - single.J) <= single.tol  # measured 2e-15 (the pilot starts warm)
+        assert abs(reused.rate - single.rate) <= 1e-9
+        assert abs(reused.eta_high - single.eta_high) <= 1e-9
+
+
+def test_on_one_grid_the_solves_share_the_operator_and_start_warm():
+    model, thetas = derive(SCALAR), np.linspace(0.1, 10, 12)
+    reuse = Reuse()
+    cold, shared = _solves(model, thetas, **FIXED), _solves(model, thetas, reuse, **FIXED)
+    assert len({id(s._operator) for s in shared}) == 1
+    assert len({id(s._operator) for s in cold}) == len(thetas)
+    # warm from the neighbouring theta: 16% fewer iterations (measured 719 against 601 over 40 thetas)
+    assert sum(s.iterations for s in shared[1:]) < sum(s.iterations for s in cold[1:])
+    for single, reused in zip(cold, shared):
+        assert abs(reused.J - single.J) <= single.tol
+
+
+def test_a_warm_start_never_crosses_systems():
+    other = Plant(A=np.array([[0.5]]), B=SCALAR.B, C=SCALAR.C, W=SCALAR.W, V=SCALAR.V, Q=SCALAR.Q, R=SCALAR.R)
+    first, second = derive(SCALAR), derive(other)
+    reuse = Reuse()
+    _solves(first, [1.0, 2.0], reuse, **FIXED)
+    after = _solves(second, [2.0], reuse, **FIXED)[0]
+    single = solve(Problem(second, 2.0), **FIXED)
+    assert after.iterations == single.iterations
+    assert after.J == single.J and after.rate == single.rate
 
 
 # --- a small sweep starts fast ----------------------------------------------------------------

@@ -11,7 +11,9 @@ A sweep is a grid of (system, theta) cells. Its work splits into
   result: the budget solutions, the bounds and the schedulers (``workers.channel``).
 
 Every random stream comes from the sweep's seed and the cell's coordinates, so a cell's
-values do not depend on which worker ran it, in which batch, or when.
+values do not depend on which worker ran it, in which batch, or when. (A block's solves
+share a ``Reuse``, the pilot of each warm-started from the last; J is bracketed as without
+it, and moves within the solve's ``tol``: tests/test_tiny.py.)
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, cur
 from workers.monte_carlo.best import RENEWAL_STEPS, law_at_best
 from workers.settings import Settings
 from workers.stopping import Cancelled, Stopped, Watch, watching
-from workers.value_iteration import solve
+from workers.value_iteration import Reuse, solve
 
 __all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFailed", "system_task", "cells_task",
            "cell_values", "rate_cell_values", "channel_task"]
@@ -153,8 +155,12 @@ def _best_costs(settings: Settings, model: Model, search, index: int, policies, 
     )
 
 
-def cell_values(settings: Settings, system: SystemResult, theta_index: int, solution=None) -> dict:
+def cell_values(settings: Settings, system: SystemResult, theta_index: int, solution=None,
+                reuse: Reuse | None = None) -> dict:
     """Everything the store holds for one (system, theta) cell.
+
+    ``reuse`` (``workers.value_iteration.Reuse``) carries the system's solver structures
+    and the warm start from the block's previous cell.
 
     The cell variables of ``storage.dataset`` without the system and theta dims; the
     curves only when a searched policy is evaluated, the closed loop only when the
@@ -168,12 +174,12 @@ def cell_values(settings: Settings, system: SystemResult, theta_index: int, solu
     """
     model = system.model
     problem = settings.problem(model, system.index, theta_index)
-    solution = solution or _solved(problem, settings)
+    solution = solution or _solved(problem, settings, reuse)
     # voi_lossless: the law a scheduler that ignores the loss computes (laws.py); without
     # a loss that is the cell's own solution
     lossless = None
     if "voi_lossless" in settings.policies:
-        lossless = solution if problem.loss == 0 else _solved(problem.lossless(), settings)
+        lossless = solution if problem.loss == 0 else _solved(problem.lossless(), settings, reuse)
     base = system.values["base"]
     axes = [np.linspace(-w, w, settings.stored_points(system.index)) for w in solution.half_width]
     h, Eh, voi = solution.on_grid(axes)
@@ -315,10 +321,10 @@ def _rate_named(policy_fields: dict) -> dict:
     return {law_rate if name == "rate" else name: value for name, value in policy_fields.items()}
 
 
-def _solved(problem, settings: Settings):
+def _solved(problem, settings: Settings, reuse: Reuse | None = None):
     """``solve(problem)`` with the sweep's solver settings; a failure is the cell's."""
     try:
-        return solve(problem, **settings.solver_options)
+        return solve(problem, **settings.solver_options, reuse=reuse)
     except Stopped:
         raise  # not the solve's failure: the cell's (a time limit) or the sweep's (a cancel)
     except (WorkersError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
@@ -342,12 +348,15 @@ def cells_task(settings: Settings, system: SystemResult, theta_indices, store=No
     # a sweep by rate: the block's cells, in increasing rate, each warm-started from the last
     prices = by_rate.PriceFinder(settings.problem(system.model, system.index), settings.solver_options) \
         if settings.by_rate else None
+    # a sweep by theta: the block's solves share the system's structures, each warm-started
+    # from the last (``Reuse``: one system's only, as a block is)
+    reuse = None if prices is not None else Reuse()
     for theta_index in theta_indices:
         started = time.perf_counter()
         if prices is not None:
             compute = functools.partial(rate_cell_values, settings, system, theta_index, prices)
         else:
-            compute = functools.partial(cell_values, settings, system, theta_index)
+            compute = functools.partial(cell_values, settings, system, theta_index, reuse=reuse)
         try:
             with watching(watch):
                 values, error = _attempted(settings, compute)

@@ -52,6 +52,7 @@ The package, one job a module, each importing only those above it:
 - ``bellman``: the operator on one box and its transpose (``_Operator``);
 - ``kink``: the trapezoid rule's kink and jump corrections at the send boundary;
 - ``boundary``: the send boundary's points and the extremes of e'We on it;
+- ``reuse``: what a run of solves of one system shares (``Reuse``);
 - ``solver``: ``solve``, its iterations and rounds.
 """
 
@@ -62,11 +63,12 @@ from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import (LeastGrid, _format_box, _format_bytes, _initial_half_width, _odd_points,
                                           _out_center, least_grid, memory_estimate)
 from workers.value_iteration.kink import _kink_correction
+from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (AUTO_SPACING, BLOCK_DIMS, MAX_MEMORY_BYTES, MAX_POINTS, MAX_REACHABLE_DIM,
                                            MAX_REFINEMENT, RESOLVE, SINGULAR_SPACING, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, SingularNoiseError, Solution,
                                               dimension_refusal, voi_of_waiting)
 from workers.value_iteration.solver import _attempt_rate, _iterate, _send_share, _Truncation, solve
 
-__all__ = ["Solution", "solve", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
+__all__ = ["Solution", "solve", "Reuse", "least_grid", "LeastGrid", "memory_estimate", "GridTooLargeError",
            "SingularNoiseError", "DimensionError", "MAX_MEMORY_BYTES", "MAX_REACHABLE_DIM", "BLOCK_DIMS"]

@@ -21,6 +21,7 @@ from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _c
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_correction
+from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
@@ -193,9 +194,9 @@ class _Truncation:
     """
 
     def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory, start=None,
-                 corrected=True):
+                 corrected=True, reuse: Reuse | None = None):
         self.theta = theta
-        self.op = _Operator(coordinates, widths, shape, max_memory)
+        self.op = (reuse.operator if reuse is not None else _Operator)(coordinates, widths, shape, max_memory)
         h_start, mass_start = (None, None) if start is None else (start[:2], start[2])
         (self.h, self.h_out, delta, self.J, self.J_low, self.J_high, self.iterations,
          self.converged) = _iterate(self.op, theta, tol, max_iter, h_start, corrected)
@@ -272,6 +273,7 @@ def solve(
     tol: float = 1e-9,
     max_iter: int = 10_000,
     max_memory: int = MAX_MEMORY_BYTES,
+    reuse: Reuse | None = None,
 ) -> Solution:
     """Solve the average-cost scheduling problem by relative value iteration.
 
@@ -295,6 +297,10 @@ def solve(
     max_iter : int
     max_memory : int
         Refuse grids whose operator would need more bytes than this.
+    reuse : Reuse, optional
+        Shared by a run of solves of one system (a block's thetas, in order): its
+        coordinates and small grids' operators are built once, and each solve starts
+        from the last one's law (``Reuse``). The grid and the rounds are as without it.
 
     Returns
     -------
@@ -315,7 +321,9 @@ def solve(
         raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
-    coordinates = _Coordinates(model, delay, problem.loss)
+    coordinates = _Coordinates(model, delay, problem.loss) if reuse is None else \
+        reuse.coordinates(model, delay, problem.loss)
+    warm = None if reuse is None else reuse.warm(coordinates)  # the last solve's, of this system only
     d = coordinates.reachable_dim
     refusal = dimension_refusal(d, model.n)
     if refusal:
@@ -347,9 +355,10 @@ def solve(
             coarse = np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
-            start = _warm_start(pilot, coordinates, widths, shape, theta)
+            start = _warm_start(pilot or warm, coordinates, widths, shape, theta)
+            warm = None  # its grid is free for the pilot's
             pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory,
-                                start, corrected=False)
+                                start, corrected=False, reuse=reuse)
             if pilot.box_is_enough():
                 break
             wider = _grown(pilot.op, widths, _PILOT_GROWTH)
@@ -370,9 +379,9 @@ def solve(
     while True:
         rounds += 1
         shape = shape_of(widths, spacing)
-        start = _warm_start(truncation or pilot, coordinates, widths, shape, theta)
-        truncation = pilot = None  # the last grid's memory is free for the next
-        truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start)
+        start = _warm_start(truncation or pilot or warm, coordinates, widths, shape, theta)
+        truncation = pilot = warm = None  # the last grid's memory is free for the next
+        truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start, reuse=reuse)
         if points is not None or half_width is not None:
             break
         box_is_enough = truncation.box_is_enough()
@@ -395,6 +404,8 @@ def solve(
     box_short = half_width is None and not truncation.box_is_enough()
     resolved = half_width is not None or (not box_short and (
         points is not None or bool(np.all(np.asarray(truncation.op.spacing) <= wanted * _SPACING_SLACK))))
+    if reuse is not None:
+        reuse.keep(coordinates, truncation)
     return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,
                      wanted)
 
