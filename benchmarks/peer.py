@@ -1,6 +1,6 @@
 """A hand-made grid against ``solve``, paired in one run (issue 29, the peer comparison).
 
-    python benchmarks/peer.py [--repeat 5] [--nodes 401]
+    python benchmarks/peer.py [--repeat 5] [--nodes 401] [--block 40]
 
 The peer is what a user would write by hand: the scalar plant's e discretized on
 ``--nodes`` uniform nodes of [-L, L] (L = 6 standard deviations of e's spread without
@@ -19,6 +19,12 @@ Plants: a = 0.9 (B = C = W = V = Q = R = 1, as the tiny sweep) and the random wa
 a = 1, at theta 0.5, 2, 5. In 2-D (the paper's plant) the dense peer is
 benchmarks/value_iteration.py's paper method (60 x 60 cells: a 3600 x 3600 matrix);
 at theta = 1 only, as its cost grows as cells^4.
+
+``--block N`` then times a sweep's block on the scalar plant a = 0.9: N thetas in 0.1-10
+solved in order, as ``workers.tasks.cells_task`` runs them (sharing a
+``workers.value_iteration.Reuse`` where the checkout has one), at each ``tol``: ms per
+solve and the largest relative difference from the default's J, against the same thetas
+solved one by one, alternated.
 """
 from __future__ import annotations
 
@@ -41,7 +47,13 @@ sys.path.insert(0, str(HERE))
 from systems import model_of  # noqa: E402
 
 from workers.model import Plant, derive  # noqa: E402
+from workers.problem import Problem  # noqa: E402
 from workers.value_iteration import _odd_points, solve  # noqa: E402
+
+try:
+    from workers.value_iteration import Reuse  # noqa: E402
+except ImportError:  # a checkout before it: every solve on its own
+    Reuse = None
 
 TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 
@@ -101,11 +113,42 @@ def show(value):
     return "-" if value is None else f"{value * 1e3:.1f}"
 
 
+def block(model, count: int, repeat: int) -> None:
+    """ms per solve of ``count`` thetas solved in order, with and without a Reuse."""
+    thetas = np.linspace(0.1, 10, count)
+
+    def run(tol, shared):
+        reuse = Reuse() if shared and Reuse is not None else None
+        options = {} if reuse is None else {"reuse": reuse}
+        return [solve(Problem(model, float(theta)), tol=tol, **options) for theta in thetas]
+
+    reference = [s.J for s in run(1e-9, False)]
+    print(f"\na block of {count} thetas in 0.1-10, a = 0.9 (Reuse {'shared' if Reuse else 'absent'}): "
+          f"ms per solve, median of {repeat}")
+    for tol in (1e-4, 1e-6, 1e-9):
+        times = {False: [], True: []}
+        for _ in range(repeat):
+            for shared in (False, True):
+                started = time.perf_counter()
+                solutions = run(tol, shared)
+                times[shared].append((time.perf_counter() - started) / count)
+        error = max(abs(s.J - J) / J for s, J in zip(solutions, reference))
+        one, shared = (statistics.median(times[k]) * 1e3 for k in (False, True))
+        print(f"  tol {tol:g}: one by one {one:.2f} ms, in a block {shared:.2f} ms ({shared / one:.2f}x); "
+              f"J within {error:.0e} of tol 1e-9's")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--nodes", type=int, default=401)
+    parser.add_argument("--block", type=int, default=0, help="then time a block of this many thetas")
+    parser.add_argument("--only-block", action="store_true", help="the block only")
     args = parser.parse_args()
+    if args.only_block:
+        plant = Plant(A=[[0.9]], B=[[1.0]], C=[[1.0]], W=[[1.0]], V=[[1.0]], Q=[[1.0]], R=[[1.0]])
+        block(derive(plant), args.block or 40, args.repeat)
+        return
     try:
         import mdptoolbox.mdp  # noqa: F401
         toolbox = True
@@ -162,6 +205,9 @@ def main() -> None:
             J = method()
             seconds.append(time.perf_counter() - started)
         print(f"  {name:<24} {statistics.median(seconds) * 1e3:>9.1f} ms  {abs(J - reference) / reference:.1e}")
+    if args.block:
+        plant = Plant(A=[[0.9]], B=[[1.0]], C=[[1.0]], W=[[1.0]], V=[[1.0]], Q=[[1.0]], R=[[1.0]])
+        block(derive(plant), args.block, max(1, args.repeat // 2))
 
 
 if __name__ == "__main__":

@@ -83,7 +83,8 @@ def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
     From the boundary's crossings of the grid's edges; then each extreme is sought
     again on a lattice 8 times finer than the grid, one spacing either side of it:
     grid edges sample the boundary only every spacing, so the extremes of e'We along
-    it would be missed by up to about 1e-3 of eta (J* needs no finer grid there).
+    it would be missed by up to about 1e-3 of eta (J* needs no finer grid there). In 1-D
+    the boundary is the crossings themselves.
     """
     if not len(boundary):
         return math.nan, math.nan
@@ -94,6 +95,8 @@ def _boundary_eta(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
         return np.einsum("qi,ij,qj->q", z, weight, z)
 
     values = eta(boundary)
+    if boundary.shape[1] == 1:  # the boundary is its points, roots of the spline's VoI already: nothing between
+        return float(values.min()), float(values.max())
     extremes = []
     for pick, extreme in ((np.argmin, np.min), (np.argmax, np.max)):
         best = boundary[pick(values)]

@@ -3,6 +3,8 @@ or block coordinates, and the problem restricted to them."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from workers.grid_maps import real_block_form, triangular_form
@@ -141,10 +143,11 @@ class _Coordinates:
         """Whether each axis of z carries noise (the convolution smooths along it)."""
         return tuple(axis < self.xi_rank for axis in range(self.reachable_dim))
 
-    @property
+    @functools.cached_property
     def kernel_reach(self) -> np.ndarray:
         """Per axis of z, how far the smoothing carries h: _KERNEL_REACH standard
-        deviations of xi along it (0 along an unsmoothed axis, where xi is 0)."""
+        deviations of xi along it (0 along an unsmoothed axis, where xi is 0). Computed
+        once: the grid rules ask for it at every box and spacing they try."""
         return _KERNEL_REACH * np.sqrt(np.clip(np.diag(self.noise_white), 0.0, None))
 
     def quadratic(self, e: np.ndarray) -> np.ndarray:
