@@ -165,12 +165,11 @@ def _solves(model, thetas, reuse=None, loss=0.0, **options):
 def test_solves_sharing_a_reuse_give_the_single_solves_on_the_same_grids(loss):
     model, thetas = derive(SCALAR), np.linspace(0.1, 10, 12)
     cold, shared = _solves(model, thetas, loss=loss), _solves(model, thetas, Reuse(), loss=loss)
-    for single, reused in zip(cold, shared):
+    for single, reused in zip(cold, shared):  # each theta its own box: no warm start, the same solve
         assert reused.points_per_dim == single.points_per_dim and reused.box == single.box
-        assert reused.J_low - single.tol <= single.J <= reused.J_high + single.tol
-        assert abs(reused.J - single.J) <= single.tol  # measured 2e-15 (the pilot starts warm)
-        assert abs(reused.rate - single.rate) <= 1e-9
-        assert abs(reused.eta_high - single.eta_high) <= 1e-9
+        assert reused.iterations == single.iterations
+        for name in ("J", "J_low", "J_high", "rate", "eta_low", "eta_high"):  # measured 0 to 2e-16
+            assert abs(getattr(reused, name) - getattr(single, name)) <= 1e-12, name
 
 
 def test_on_one_grid_the_solves_share_the_operator_and_start_warm():
@@ -179,14 +178,15 @@ def test_on_one_grid_the_solves_share_the_operator_and_start_warm():
     cold, shared = _solves(model, thetas, **FIXED), _solves(model, thetas, reuse, **FIXED)
     assert len({id(s._operator) for s in shared}) == 1
     assert len({id(s._operator) for s in cold}) == len(thetas)
-    # warm from the neighbouring theta: 16% fewer iterations (measured 719 against 601 over 40 thetas)
+    # warm from the neighbouring theta: 16% fewer iterations (measured 601 against 719 over 40 thetas)
     assert sum(s.iterations for s in shared[1:]) < sum(s.iterations for s in cold[1:])
     for single, reused in zip(cold, shared):
         assert abs(reused.J - single.J) <= single.tol
 
 
 def test_a_warm_start_never_crosses_systems():
-    other = Plant(A=np.array([[0.5]]), B=SCALAR.B, C=SCALAR.C, W=SCALAR.W, V=SCALAR.V, Q=SCALAR.Q, R=SCALAR.R)
+    # the same noise, so the same grid (where a warm start would be taken), another cost
+    other = Plant(A=SCALAR.A, B=SCALAR.B, C=SCALAR.C, W=SCALAR.W, V=SCALAR.V, Q=np.array([[3.0]]), R=SCALAR.R)
     first, second = derive(SCALAR), derive(other)
     reuse = Reuse()
     _solves(first, [1.0, 2.0], reuse, **FIXED)

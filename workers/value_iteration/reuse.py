@@ -18,12 +18,15 @@ class Reuse:
     common (a fixed ``points_per_dim`` and ``half_width``), its operator (the
     interpolation matrices and the kink's set-up, all independent of theta); and each
     solve starts its first iteration from the last one's law at the new theta (h and
-    the stationary law: ``_warm_start``). A solve of another model starts afresh: no
-    warm start, coordinates or operator ever carries over between systems.
+    the stationary law: ``_warm_start``) when its grid is the last one's (elsewhere the
+    pilot's start, at the solve's own theta, took as many iterations and no
+    interpolation). A solve of another model starts afresh: no warm start, coordinates
+    or operator ever carries over between systems.
 
     A warm start changes what the iterations stop at within ``tol`` (J* is bracketed by
     J_low and J_high, less than ``tol`` apart, either way); the grid, the box and the
-    rounds are chosen as without it.
+    rounds are chosen as without it. Without one (a grid of its own) the solve is the
+    single solve's.
     """
 
     def __init__(self):

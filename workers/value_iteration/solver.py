@@ -250,7 +250,10 @@ def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths,
     inside, voi = previous.op.inside_and_voi_on(previous.coefficients, axes, theta, previous.J)
     waiting = inside & (voi < 0)  # False where voi is NaN
     old = previous.op
-    density = linear_on(old.axes, old.stationary, axes)
+    if old.shape == tuple(shape) and all(np.array_equal(a, b) for a, b in zip(old.axes, axes)):
+        density = old.stationary.copy()  # the same nodes
+    else:
+        density = linear_on(old.axes, old.stationary, axes)
     mass = density * (old.stationary.sum() / density.sum()) if density.sum() > 0 else None
     if not coordinates.loss:
         return previous.h_out + np.where(waiting, voi, 0.0), previous.h_out, mass
@@ -355,8 +358,7 @@ def solve(
             coarse = np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
-            start = _warm_start(pilot or warm, coordinates, widths, shape, theta)
-            warm = None  # its grid is free for the pilot's
+            start = _warm_start(pilot, coordinates, widths, shape, theta)
             pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory,
                                 start, corrected=False, reuse=reuse)
             if pilot.box_is_enough():
@@ -379,7 +381,9 @@ def solve(
     while True:
         rounds += 1
         shape = shape_of(widths, spacing)
-        start = _warm_start(truncation or pilot or warm, coordinates, widths, shape, theta)
+        if warm is not None and (warm.op.shape != shape or warm.op.half_width != tuple(float(w) for w in widths)):
+            warm = None  # another grid: the pilot's start is as good, and costs no interpolation from it
+        start = _warm_start(truncation or warm or pilot, coordinates, widths, shape, theta)
         truncation = pilot = warm = None  # the last grid's memory is free for the next
         truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start, reuse=reuse)
         if points is not None or half_width is not None:
