@@ -23,8 +23,8 @@ at theta = 1 only, as its cost grows as cells^4.
 ``--block N`` then times a sweep's block on the scalar plant a = 0.9: N thetas in 0.1-10
 solved in order, as ``workers.tasks.cells_task`` runs them (sharing a
 ``workers.value_iteration.Reuse`` where the checkout has one), at each ``tol``: ms per
-solve and the largest relative difference from the default's J, against the same thetas
-solved one by one, alternated.
+solve (of CPU: the wall of a shared machine varies more) and the largest relative
+difference from the default's J, against the same thetas solved one by one, alternated.
 """
 from __future__ import annotations
 
@@ -124,14 +124,14 @@ def block(model, count: int, repeat: int) -> None:
 
     reference = [s.J for s in run(1e-9, False)]
     print(f"\na block of {count} thetas in 0.1-10, a = 0.9 (Reuse {'shared' if Reuse else 'absent'}): "
-          f"ms per solve, median of {repeat}")
+          f"ms of CPU per solve, median of {repeat}")
     for tol in (1e-4, 1e-6, 1e-9):
         times = {False: [], True: []}
         for _ in range(repeat):
             for shared in (False, True):
-                started = time.perf_counter()
+                started = time.process_time()  # CPU: steadier than the wall on a shared machine
                 solutions = run(tol, shared)
-                times[shared].append((time.perf_counter() - started) / count)
+                times[shared].append((time.process_time() - started) / count)
         error = max(abs(s.J - J) / J for s, J in zip(solutions, reference))
         one, shared = (statistics.median(times[k]) * 1e3 for k in (False, True))
         print(f"  tol {tol:g}: one by one {one:.2f} ms, in a block {shared:.2f} ms ({shared / one:.2f}x); "
