@@ -163,7 +163,11 @@ class _Operator:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
             self.interpolation_T = self.interpolation.T
-            self._centre_row = self.interpolation[self.half - 1].toarray().ravel()
+            # the row of the centre node, read off the CSR arrays (indexing a sparse row was
+            # a fifth of a small grid's set-up)
+            start, stop = self.interpolation.indptr[self.half - 1:self.half + 1]
+            self._centre_row = np.zeros(self.interpolation.shape[1])
+            np.add.at(self._centre_row, self.interpolation.indices[start:stop], self.interpolation.data[start:stop])
         # For points e off the grid: output-grid positions straight from e, and the
         # spline's valid range (its 4 x ... x 4 support inside the output grid).
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
