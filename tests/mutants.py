@@ -120,6 +120,12 @@ MUTANTS = (
           "        self._thread.start()\n        self.start()\n\n    @property\n    def embedded"),),
         ("tests/test_scale.py::test_an_api_that_does_not_coordinate_starts_its_embedded_cluster_only_when_it_takes_over",),
     ),
+    Mutant(
+        "workers_at_the_apis_priority",
+        "the embedded workers start without the preload that lowers their priority",
+        (("service/cluster.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
+        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+    ),
     # service/config.py
     Mutant(
         "max_running_default_changed",
@@ -162,11 +168,76 @@ MUTANTS = (
           "    return max(1, min(thetas, 2_000_000 // max(settings.steps_per_cell(), 1)))\n"),),
         ("tests/test_tiny.py::test_a_400_cell_sweep_runs_blocks_on_both_workers",),
     ),
+    # service/figures/channel.py
     Mutant(
-        "workers_at_the_apis_priority",
-        "the embedded workers start without the preload that lowers their priority",
-        (("service/coordinator.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
-        ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
+        "channel_figure_bars_of_the_first_scheduler",
+        "every scheduler in the channel figure is drawn with the first scheduler's error bars",
+        (("service/figures/channel.py", "cost[:, p], yerr=se[:, p], color=colour", "cost[:, p], yerr=se[:, 0], color=colour"),),
+        ("tests/test_channel_sweep.py::test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_curve",),
+    ),
+    Mutant(
+        "failed_channel_figure_not_computed_yet",
+        "the channel figure of a channel that failed says it is not computed yet",
+        (("service/figures/channel.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
+        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
+    ),
+    # service/figures/common.py
+    Mutant(
+        "figure_title_on_one_line",
+        "a title wider than its figure stays on one line, clipped at both edges (the thresholds figure of one family)",
+        (("service/figures/common.py", "    result.suptitle(heading, fontsize=fontsize, wrap=True)",
+          "    result.suptitle(heading, fontsize=fontsize)"),),
+        ("tests/test_plots.py::test_a_thresholds_title_wider_than_its_one_panel_wraps_inside_the_figure",),
+    ),
+    # service/figures/excess.py
+    Mutant(
+        "excess_without_the_row_of_every_law",
+        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
+        (("service/figures/excess.py",
+          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
+          "overview = False"),),
+        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
+    ),
+    # service/figures/kinds.py
+    Mutant(
+        "value_figure_with_theta_never_kept",
+        "value.png?theta= is drawn again at every request",
+        (("service/figures/kinds.py",
+          "    if parameter is not None or policy is not None or at is not None:\n        return None",
+          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
+          "        return None"),),
+        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
+    ),
+    # service/figures/parametric.py
+    Mutant(
+        "loss_copy_splits_the_parameter_lines",
+        "the parameter figure against q draws one line per loss, when the loss is q itself",
+        (("service/figures/parametric.py",
+          "and not _copies(self.values[name][self.systems], drawn)]",
+          "]"),),
+        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
+    ),
+    # service/figures/value.py
+    Mutant(
+        "value_plot_of_a_failed_cell",
+        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
+        (("service/figures/value.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
+          "solved = np.flatnonzero(sweep.done[s])"),),
+        ("tests/test_plots.py",),
+    ),
+    Mutant(
+        "mixed_value_figure_with_the_largest_n",
+        "the value figure draws every system on the dataset's grid dims, the largest n",
+        (("service/figures/value.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
+        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
+    ),
+    Mutant(
+        "four_state_slice_through_the_least_eMe",
+        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
+        (("service/figures/value.py",
+          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
+          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
+        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
     ),
     # service/jobs.py
     Mutant(
@@ -209,65 +280,6 @@ MUTANTS = (
           'cells[:_MAX_STORED_ERRORS] + [e for e in outcome.errors if "system" not in e]',
           "outcome.errors[:_MAX_STORED_ERRORS]"),),
         ("tests/test_status.py::test_a_failed_channel_is_named_beside_its_cells_and_kept_past_the_cap_on_stored_errors",),
-    ),
-    # service/plots.py
-    Mutant(
-        "channel_figure_bars_of_the_first_scheduler",
-        "every scheduler in the channel figure is drawn with the first scheduler's error bars",
-        (("service/plots.py", "cost[:, p], yerr=se[:, p], color=colour", "cost[:, p], yerr=se[:, 0], color=colour"),),
-        ("tests/test_channel_sweep.py::test_the_channel_figure_draws_each_schedulers_cost_the_bound_and_the_budget_curve",),
-    ),
-    Mutant(
-        "excess_without_the_row_of_every_law",
-        "the excess figure only zooms on the best laws: the others are off scale, in the legend",
-        (("service/plots.py",
-          "overview = any(view is not None and _beyond(excess, view) for *_, excess, _, view in drawn)",
-          "overview = False"),),
-        ("tests/test_plots.py::test_every_law_the_excess_legend_names_is_in_view",),
-    ),
-    Mutant(
-        "value_figure_with_theta_never_kept",
-        "value.png?theta= is drawn again at every request",
-        (("service/plots.py",
-          "    if parameter is not None or policy is not None or at is not None:\n        return None",
-          "    if parameter is not None or policy is not None or at is not None or theta is not None:\n"
-          "        return None"),),
-        ("tests/test_api.py::test_a_kept_value_figure_is_served_again_until_the_sweep_is_retried",),
-    ),
-    Mutant(
-        "value_plot_of_a_failed_cell",
-        "the value figure picks among finished cells, solved or not (a 500 when VI failed)",
-        (("service/plots.py", "solved = np.flatnonzero(sweep.done[s] & np.isfinite(first_point))",
-          "solved = np.flatnonzero(sweep.done[s])"),),
-        ("tests/test_plots.py",),
-    ),
-    Mutant(
-        "loss_copy_splits_the_parameter_lines",
-        "the parameter figure against q draws one line per loss, when the loss is q itself",
-        (("service/plots.py",
-          "and not _copies(self.values[name][self.systems], drawn)]",
-          "]"),),
-        ("tests/test_lossy_sweep.py::test_the_parameter_figure_draws_against_the_loss_and_offers_no_heatmap_of_a_copy",),
-    ),
-    Mutant(
-        "mixed_value_figure_with_the_largest_n",
-        "the value figure draws every system on the dataset's grid dims, the largest n",
-        (("service/plots.py", "    n = int(states(sweep.dataset)[s])", '    n = sweep.dataset["h"].ndim - 2'),),
-        ("tests/test_mixed.py::test_the_value_figure_draws_each_system_on_its_own_axes",),
-    ),
-    Mutant(
-        "four_state_slice_through_the_least_eMe",
-        "the value figure of a 4-D cell slices through the two axes of least e'Me, not most",
-        (("service/plots.py",
-          "return tuple(sorted(np.argsort(-share, kind=\"stable\")[:2].tolist()))",
-          "return tuple(sorted(np.argsort(share, kind=\"stable\")[:2].tolist()))"),),
-        ("tests/test_plots.py::test_value_of_four_states_is_the_slice_through_the_axes_of_most_eMe",),
-    ),
-    Mutant(
-        "failed_channel_figure_not_computed_yet",
-        "the channel figure of a channel that failed says it is not computed yet",
-        (("service/plots.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
-        ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
     ),
     # service/reads.py
     Mutant(
@@ -423,52 +435,6 @@ MUTANTS = (
         ("tests/test_refusals.py", "tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives"),
     ),
     Mutant(
-        "bidi_override_in_a_label_accepted",
-        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
-        (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
-        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
-    ),
-    Mutant(
-        "nesting_unbounded",
-        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
-        (("service/sweepfile/document.py", "    if depth > MAX_NESTING:", "    if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "number_length_unbounded",
-        "read_document parses an integer of any length (ValueError past 4300 digits)",
-        (("service/sweepfile/document.py",
-          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
-          "        if False:\n            return self.refuse("),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "bytes_not_utf8_replaced",
-        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
-        (("service/sweepfile/document.py", 'return data.decode("utf-8"), []',
-          'return data.decode("utf-8", errors="replace"), []'),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "nan_and_infinity_read",
-        "read_document reads NaN and Infinity, which are not JSON",
-        (("service/sweepfile/document.py", "parse_constant=self.constant, ", ""),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "duplicate_key_last_wins",
-        "read_document keeps the last of a key given twice in one object",
-        (("service/sweepfile/document.py", "        if len(document) < len(pairs):", "        if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "lone_surrogate_read",
-        "read_document looks for lone surrogates only when a value was refused",
-        (("service/sweepfile/document.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
-          "    if hooks.refused:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
         "curve_points_unbounded",
         "monte_carlo.parameters unbounded (1e12 made the API allocate 7 TiB)",
         (("service/sweepfile/document.py", "default=100, ge=1, le=MAX_CURVE_POINTS)", "default=100, ge=1)"),),
@@ -489,7 +455,82 @@ MUTANTS = (
           "    horizon: StrictInt = Field(default=500, ge=1)\n"),),
         ("tests/test_docs.py::test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults",),
     ),
+    # service/sweepfile/fields.py
+    Mutant(
+        "bidi_override_in_a_label_accepted",
+        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
+        (("service/sweepfile/fields.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
+    Mutant(
+        "log_range_from_zero_accepted",
+        "a geometric range of a template's parameter may start at or below 0 (geomspace gives NaN or complex values)",
+        (("service/sweepfile/fields.py", '        if self.spacing == "log" and self.start <= 0:', "        if False:"),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
+    Mutant(
+        "rate_range_above_one_accepted",
+        "a sweep by rate's range may run past a rate of 1 (more than one attempt a step)",
+        (("service/sweepfile/fields.py",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite), AfterValidator(_at_most_one)]",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite)]"),),
+        ("tests/test_by_rate.py::test_a_bad_rate_is_refused_at_its_field",),
+    ),
+    Mutant(
+        "parameter_range_count_unbounded",
+        "a template's parameter range takes any count (the parameter's own cap of 1e6 values gone)",
+        (("service/sweepfile/fields.py", "    num: int = Field(ge=1, le=10**6)\n", ""),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
+    # service/sweepfile/reading.py
+    Mutant(
+        "nesting_unbounded",
+        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
+        (("service/sweepfile/reading.py", "    if depth > MAX_NESTING:", "    if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "number_length_unbounded",
+        "read_document parses an integer of any length (ValueError past 4300 digits)",
+        (("service/sweepfile/reading.py",
+          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
+          "        if False:\n            return self.refuse("),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "bytes_not_utf8_replaced",
+        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
+        (("service/sweepfile/reading.py", 'return data.decode("utf-8"), []',
+          'return data.decode("utf-8", errors="replace"), []'),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "nan_and_infinity_read",
+        "read_document reads NaN and Infinity, which are not JSON",
+        (("service/sweepfile/reading.py", "parse_constant=self.constant, ", ""),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "duplicate_key_last_wins",
+        "read_document keeps the last of a key given twice in one object",
+        (("service/sweepfile/reading.py", "        if len(document) < len(pairs):", "        if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "lone_surrogate_read",
+        "read_document looks for lone surrogates only when a value was refused",
+        (("service/sweepfile/reading.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
+          "    if hooks.refused:"),),
+        ("tests/test_spec.py",),
+    ),
     # service/sweepfile/limits.py
+    Mutant(
+        "theta_over_the_ceiling_validated",
+        "theta 1e300 passes validation: its cell runs for minutes and gives a negative J*",
+        (("service/sweepfile/limits.py", 'too_high = spec.axis == "theta" and theta_refusal(Problem(model, theta, spec.delay))',
+          "too_high = None"),),
+        ("tests/test_refusals.py",),
+    ),
     Mutant(
         "grid_estimate_counts_n_not_the_solved_dimension",
         "the limits' grid estimate counts points_per_dim**n for a plant solved on a smaller reachable subspace",
@@ -620,6 +661,13 @@ MUTANTS = (
     ),
     # workers/channel.py
     Mutant(
+        "price_search_past_the_ceiling",
+        "a budget or rate below the one at the largest price: the bracket climbs to 4^80 and fails as a theta",
+        (("workers/channel.py", "start = start / 4 if low is None else min(start * 4, self.ceiling)",
+          "start = start / 4 if low is None else start * 4"),),
+        ("tests/test_by_rate.py::test_a_rate_below_the_one_at_the_largest_price_solved_is_refused_saying_the_lowest_it_can_meet",),
+    ),
+    Mutant(
         "channel_price_interpolated_from_a_theta_grid",
         "theta*(R) interpolated on a grid of thetas (log theta against the rates' sum), not solved",
         (("workers/channel.py",
@@ -736,11 +784,11 @@ MUTANTS = (
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
-    # workers/joint.py
+    # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",
         "the expectation after loop 1's send is taken over its transition (A1 e1 + xi1), not its reset to xi1",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "first = theta + quad2 + (1 - q1) * sent[0] + q1 * (quad1 + waiting)",
           "first = theta + quad2 + (1 - q1) * waiting + q1 * (quad1 + waiting)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -748,7 +796,7 @@ MUTANTS = (
     Mutant(
         "joint_idle_action_removed",
         "the joint operator's minimum leaves out nobody sends, also when theta > 0",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "Th = np.minimum(np.minimum(nobody, first), second)",
           "Th = np.minimum(first, second)"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
@@ -756,15 +804,16 @@ MUTANTS = (
     Mutant(
         "joint_loss_on_the_wrong_loop",
         "the joint operator applies loop 2's loss to loop 1's sends and loop 1's to loop 2's",
-        (("workers/joint.py",
+        (("workers/joint/solve.py",
           "        quad1, quad2 = self.quad\n        q1, q2 = self.losses\n        nobody = quad1 + quad2 + waiting",
           "        quad1, quad2 = self.quad\n        q2, q1 = self.losses\n        nobody = quad1 + quad2 + waiting"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
     ),
+    # workers/joint/runs.py
     Mutant(
         "joint_round_robin_without_the_lost_send",
         "round robin's exact regulation leaves out the cost of a lost send step",
-        (("workers/joint.py",
+        (("workers/joint/runs.py",
           "cost = q * float(np.trace(W @ P_send))",
           "cost = 0.0"),),
         ("tests/test_joint.py::test_the_bound_the_joint_optimum_and_the_schedulers_are_in_order",),
@@ -846,6 +895,15 @@ MUTANTS = (
         (("workers/monte_carlo/best.py", "    size = _first_block(budget)\n", "    size = BLOCK\n"),),
         ("tests/test_tiny.py::test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget",),
     ),
+    # workers/monte_carlo/excursions.py
+    Mutant(
+        "loss_left_out_of_renewal_cycle_end",
+        "renewal ends a lossy cycle at every attempt, delivered or not",
+        (("workers/monte_carlo/excursions.py",
+          "            arrived = (1 - loss) * tried\n",
+          "            arrived = tried\n"),),
+        ("tests/test_loss.py",),
+    ),
     # workers/monte_carlo/loop.py
     Mutant(
         "closed_loop_regulation_without_1_minus_delta",
@@ -854,15 +912,6 @@ MUTANTS = (
           "regulation += np.where(delivered, 0.0, quadratic_form)",
           "regulation += quadratic_form"),),
         ("tests/test_cost_split_direct.py",),
-    ),
-    # workers/monte_carlo/renewal.py
-    Mutant(
-        "loss_left_out_of_renewal_cycle_end",
-        "renewal ends a lossy cycle at every attempt, delivered or not",
-        (("workers/monte_carlo/renewal.py",
-          "            arrived = (1 - loss) * tried\n",
-          "            arrived = tried\n"),),
-        ("tests/test_loss.py",),
     ),
     # workers/monte_carlo/time_domain.py
     Mutant(
