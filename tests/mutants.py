@@ -136,6 +136,13 @@ MUTANTS = (
     ),
     # service/coordinator.py
     Mutant(
+        "system_task_retried_past_its_time_limit",
+        "Dask retries a system task over its time limit: it holds its worker three limits long",
+        (("service/coordinator.py", "pure=False,\n                                    watch=self.watch)",
+          "pure=False,\n                                    retries=2, watch=self.watch)"),),
+        ("tests/test_cancel.py::test_a_system_task_over_the_time_limit_is_not_tried_again",),
+    ),
+    Mutant(
         "failed_cells_end_succeeded",
         "a sweep whose cells failed ends succeeded",
         (("service/coordinator.py", "    elif outcome.failed or not outcome.complete:",
@@ -428,57 +435,18 @@ MUTANTS = (
     ),
     # service/sweepfile/document.py
     Mutant(
+        "expressions_only_in_templates",
+        "`\"C\": \"I\"` in a system without parameters is refused as not a valid list, while a template takes it",
+        (("service/sweepfile/document.py", '    return "template" if "parameters" in value or any(\n',
+          '    return "template" if "parameters" in value or False and any(\n'),),
+        ("tests/test_spec.py::test_expressions_and_I_work_in_a_system_without_parameters_as_in_a_template",),
+    ),
+    Mutant(
         "trials_coerced_from_a_string",
         "`monte_carlo.trials: \"50\"` (or true) is coerced to a number, where `theta: [\"0.5\"]` is refused",
         (("service/sweepfile/document.py", "    trials: StrictInt = Field(default=2000, ge=1)",
           "    trials: int = Field(default=2000, ge=1)"),),
         ("tests/test_refusals.py", "tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives"),
-    ),
-    Mutant(
-        "bidi_override_in_a_label_accepted",
-        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
-        (("service/sweepfile/document.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
-        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
-    ),
-    Mutant(
-        "nesting_unbounded",
-        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
-        (("service/sweepfile/document.py", "    if depth > MAX_NESTING:", "    if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "number_length_unbounded",
-        "read_document parses an integer of any length (ValueError past 4300 digits)",
-        (("service/sweepfile/document.py",
-          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
-          "        if False:\n            return self.refuse("),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "bytes_not_utf8_replaced",
-        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
-        (("service/sweepfile/document.py", 'return data.decode("utf-8"), []',
-          'return data.decode("utf-8", errors="replace"), []'),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "nan_and_infinity_read",
-        "read_document reads NaN and Infinity, which are not JSON",
-        (("service/sweepfile/document.py", "parse_constant=self.constant, ", ""),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "duplicate_key_last_wins",
-        "read_document keeps the last of a key given twice in one object",
-        (("service/sweepfile/document.py", "        if len(document) < len(pairs):", "        if False:"),),
-        ("tests/test_spec.py",),
-    ),
-    Mutant(
-        "lone_surrogate_read",
-        "read_document looks for lone surrogates only when a value was refused",
-        (("service/sweepfile/document.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
-          "    if hooks.refused:"),),
-        ("tests/test_spec.py",),
     ),
     Mutant(
         "curve_points_unbounded",
@@ -500,6 +468,74 @@ MUTANTS = (
         (("service/sweepfile/document.py", "    horizon: StrictInt = Field(default=1000, ge=1)\n",
           "    horizon: StrictInt = Field(default=500, ge=1)\n"),),
         ("tests/test_docs.py::test_the_sweep_file_pages_fields_are_the_documents_with_their_defaults",),
+    ),
+    # service/sweepfile/fields.py
+    Mutant(
+        "bidi_override_in_a_label_accepted",
+        "a label holding U+202E (which turns the rest of a line right to left) is accepted",
+        (("service/sweepfile/fields.py", "\\u202a-\\u202e", "\\u202a-\\u202d"),),
+        ("tests/test_bad_input.py::test_a_bad_sweep_file_gets_a_422_naming_its_place_and_the_connection_survives",),
+    ),
+    Mutant(
+        "log_range_from_zero_accepted",
+        "a geometric range of a template's parameter may start at or below 0 (geomspace gives NaN or complex values)",
+        (("service/sweepfile/fields.py", '        if self.spacing == "log" and self.start <= 0:', "        if False:"),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
+    Mutant(
+        "rate_range_above_one_accepted",
+        "a sweep by rate's range may run past a rate of 1 (more than one attempt a step)",
+        (("service/sweepfile/fields.py",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite), AfterValidator(_at_most_one)]",
+          "RateValue = Annotated[float, AfterValidator(_positive_finite)]"),),
+        ("tests/test_by_rate.py::test_a_bad_rate_is_refused_at_its_field",),
+    ),
+    Mutant(
+        "parameter_range_count_unbounded",
+        "a template's parameter range takes any count (the parameter's own cap of 1e6 values gone)",
+        (("service/sweepfile/fields.py", "    num: int = Field(ge=1, le=10**6)\n", ""),),
+        ("tests/test_spec.py::test_each_template_fault_is_refused_at_its_place",),
+    ),
+    # service/sweepfile/reading.py
+    Mutant(
+        "nesting_unbounded",
+        "read_document parses a sweep file however deep it nests (RecursionError past ~1000)",
+        (("service/sweepfile/reading.py", "    if depth > MAX_NESTING:", "    if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "number_length_unbounded",
+        "read_document parses an integer of any length (ValueError past 4300 digits)",
+        (("service/sweepfile/reading.py",
+          "        if len(literal) > MAX_NUMBER_LENGTH:\n            return self.refuse(",
+          "        if False:\n            return self.refuse("),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "bytes_not_utf8_replaced",
+        "read_document replaces the bytes that are not UTF-8 instead of refusing them",
+        (("service/sweepfile/reading.py", 'return data.decode("utf-8"), []',
+          'return data.decode("utf-8", errors="replace"), []'),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "nan_and_infinity_read",
+        "read_document reads NaN and Infinity, which are not JSON",
+        (("service/sweepfile/reading.py", "parse_constant=self.constant, ", ""),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "duplicate_key_last_wins",
+        "read_document keeps the last of a key given twice in one object",
+        (("service/sweepfile/reading.py", "        if len(document) < len(pairs):", "        if False:"),),
+        ("tests/test_spec.py",),
+    ),
+    Mutant(
+        "lone_surrogate_read",
+        "read_document looks for lone surrogates only when a value was refused",
+        (("service/sweepfile/reading.py", "    if hooks.refused or _SURROGATE_IN_TEXT.search(text):",
+          "    if hooks.refused:"),),
+        ("tests/test_spec.py",),
     ),
     # service/sweepfile/limits.py
     Mutant(
@@ -1134,6 +1170,14 @@ MUTANTS = (
           "candidates = best[None, :]"),),
         ("tests/test_value_iteration.py",),
     ),
+    # workers/value_iteration/reuse.py
+    Mutant(
+        "warm_start_carried_across_systems",
+        "a Reuse keeps the last solve when the system changes: the next system's first solve starts from "
+        "another plant's law",
+        (("workers/value_iteration/reuse.py", "            self._last = {}  # a warm start never crosses systems\n", ""),),
+        ("tests/test_tiny.py::test_a_warm_start_never_crosses_systems",),
+    ),
     # workers/value_iteration/solver.py
     Mutant(
         "edge_mass_one_pass",
@@ -1175,12 +1219,30 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_channels_price_meets_the_budget_on_refined_rates",),
     ),
     Mutant(
+        "rate_jump_at_the_cubics_roots",
+        "the attempt rate's jump placed at the roots of VoI's cubic through the nodes, not at the solver's "
+        "boundary points (the spline VoI's roots)",
+        (("workers/value_iteration/solver.py",
+          "_RATE_RTOL, max_iter, truncation.boundary)",
+          "_RATE_RTOL, max_iter, None)"),),
+        ("tests/test_rates.py::test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid",),
+    ),
+    Mutant(
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",
           "Tv = np.where(send, sending, moved) + correction(moved - sending)",
           "Tv = np.where(send, sending, moved)"),),
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
+    ),
+    Mutant(
+        "regulation_opt_with_the_lossless_rate",
+        "a lossy cell's regulation_opt computed from the lossless law's rate (voi_lossless's, at theta / (1 - loss)), "
+        "its rate_opt the lossy one",
+        (("workers/tasks.py",
+          '"rate_opt": solution.rate, "regulation_opt": solution.regulation,',
+          '"rate_opt": solution.rate,\n        "regulation_opt": solution.J - problem.theta * (lossless or _solved(problem.lossless(), settings)).rate,'),),
+        ("tests/test_rates.py::test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s",),
     ),
     Mutant(
         "rate_drops_the_mass_beyond_the_box",

@@ -254,11 +254,11 @@ def test_the_page_shows_each_systems_n_and_a_value_figure_of_each_size(served, p
 def test_a_store_laid_out_before_the_sizes_reads_as_before_over_rest_and_on_the_page(served, datasets):
     _, http, ids = served
     old = ids["old"]
-    assert not set(SIZES) & set(datasets["old"].coords)
+    assert not {*SIZES, POINTS} & set(datasets["old"].coords)
     for variable, params in (("h", {"system": "scalar", "theta": 0.5}), ("A", {}), ("cost", {"policy": "voi"})):
         have = http.get(f"/sweeps/{old}/data/{variable}", params=params).json()
         want = http.get(f"/sweeps/{ids['alone']}/data/{variable}", params=params).json()
-        for name in SIZES:  # all the new layout adds
+        for name in (*SIZES, POINTS):  # all the new layout adds
             del want["coords"][name], want["coord_dims"][name]
         assert have == want, variable
     assert http.get(f"/sweeps/{old}/plots/value.png").headers["content-type"] == "image/png"

@@ -93,6 +93,33 @@ def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, los
     assert abs(solution.regulation - regulation) <= 1e-4 * regulation
 
 
+
+def test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s():
+    """The task layer's rate_opt and regulation_opt of a lossy cell (a = 0.9, loss 0.2,
+    theta 1) against the reference at the cell's threshold: the regulation is J_opt -
+    theta rate_opt with the lossy law's rate. Computed from the lossless law's rate (the
+    one voi_lossless runs, at theta / (1 - loss): 0.239 against 0.283) it was 0.330 where
+    the reference gives 0.286 (measured)."""
+    from service.sweepfile import load_spec
+    from workers.tasks import cell_values, system_task
+
+    document = {"name": "lossy-rate", "theta": [1.0],
+                "systems": [{"label": "scalar", "A": 0.9, "B": 1, "C": 1, "W": 1, "V": 1, "Q": 1, "R": 1,
+                             "loss": 0.2}],
+                "monte_carlo": {"policies": ["voi"], "trials": 20, "horizon": 50, "parameters": 4, "seed": 1},
+                "closed_loop": None}
+    spec = load_spec(document)
+    settings = spec.settings()
+    system = system_task(settings, 0, spec.plants()[0])
+    values = cell_values(settings, system, 0)
+    model = system.model
+    weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+    rate, regulation = threshold_law(0.9, weight, std, math.sqrt(values["eta_low"] / weight), loss=0.2)
+    assert abs(values["rate_opt"] - rate) <= 1e-4 * rate
+    assert abs(values["regulation_opt"] - regulation) <= 1e-4 * regulation
+    assert values["regulation_opt"] == pytest.approx(values["J_opt"] - 1.0 * values["rate_opt"], rel=1e-12)
+
+
 # --- the envelope theorem: rate = dJ*/dtheta in 2-D to 4-D ------------------------------------
 
 
@@ -111,20 +138,71 @@ def envelope_rate(model, theta, solution, *, refine=0.5, step=0.01, loss=0.0) ->
                                                ("paper", 0.2, 0.3), ("paper", 1.0, 0.3), ("paper", 5.0, 0.3),
                                                ("coupled", 0.5, 0.0), ("coupled", 0.5, 0.2)])
 def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
-    """Against dJ*/dtheta on the box at half the spacing. Measured: within 2.1e-4 (the
-    paper's plant at theta 1: -1.5e-4 lossless, -2.1e-4 at loss 0.3; the automatic grid's
-    own dJ*/dtheta agrees with its rate to 2e-6 and 1.5e-5: the rest is the grid's, and
-    the refined grid's rate agrees with its dJ*/dtheta to 1.4e-5)."""
+    """Against dJ*/dtheta on the box at half the spacing, within 1e-4. Measured: -6.9e-6,
+    -2.6e-5, -2.4e-6 (lossless, theta 0.2, 1, 5), +5.8e-5, -6.7e-5, -1.8e-5 (loss 0.3),
+    -4.3e-5 and -7.4e-7 (coupled); with the jump at the roots of VoI's cubic -8.4e-5 to
+    -2.1e-4. The refined dJ*/dtheta has about 1e-4 of its own (J* on a fixed grid steps
+    with theta: ``test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary``)."""
     model = model_of(name)
     solution = solve(model, theta, loss=loss)
     derivative = envelope_rate(model, theta, solution, loss=loss)
-    assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+    assert abs(solution.rate - derivative) <= 1e-4 * derivative
 
+
+
+def test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary():
+    """The paper's plant at theta 1 in its automatic box (8.24 x 13.37 in z; 43 x 69 nodes
+    is its automatic spacing, 0.39 sd), against the grid at half the spacing:
+
+    - J* is 1.8e-5 off; the rate with its jump at the spline VoI's roots (the solver's
+      boundary points) -2.4e-5, at the roots of VoI's cubic through the nodes (up to 1.8e-3
+      of a cell off) -1.5e-4 (measured): the jump's correction is first order in where the
+      jump falls, the kink's second;
+    - the grid problem's own dJ*/dtheta is no sharper a target: J* on a fixed grid steps
+      as nodes change sides, and its central differences at steps of 1% and 0.1% differ by
+      2.2e-4 (measured), so no rate can equal them to 1e-6."""
+    model = model_of("paper")
+    coordinates = _Coordinates(model, "one-step", 0.0)
+    widths = (8.24, 13.37)
+
+    def at(shape, theta=1.0):
+        return _Truncation(coordinates, theta, widths, shape, 1e-10, 50_000, 2**33)
+
+    def rate_of(truncation, boundary=True):
+        return _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 50_000,
+                             truncation.boundary if boundary else None)[0]
+
+    coarse, finer, fine = (at(shape) for shape in ((43, 69), (63, 99), (85, 137)))
+    exact = rate_of(fine)
+    assert abs(coarse.J - fine.J) <= 3e-5 * fine.J and abs(finer.J - fine.J) <= 1e-5 * fine.J
+    assert abs(rate_of(coarse) - exact) <= 4e-5 * exact
+    assert abs(rate_of(finer) - exact) <= 1e-5 * exact
+    assert 1e-4 * exact <= exact - rate_of(coarse, boundary=False) <= 2e-4 * exact  # the cubic's roots
+    derivatives = [(at((43, 69), 1 + step).J - at((43, 69), 1 - step).J) / (2 * step) for step in (1e-2, 1e-3)]
+    assert abs(derivatives[1] - derivatives[0]) >= 1e-4 * exact
+
+
+@pytest.mark.parametrize("name, theta, loss, refine", [("paper", 0.2, 0.0, 0.5), ("paper", 1.0, 0.0, 0.5),
+                                                       ("paper", 0.2, 0.3, 0.5), ("paper", 1.0, 0.3, 0.5),
+                                                       ("coupled", 0.5, 0.0, 0.7), ("coupled", 0.5, 0.2, 0.7)])
+def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, loss, refine):
+    """Against the law's rate on the box at ``refine`` of the spacing, whose J* moves by
+    at most 1.9e-5. Measured: +1.7e-5, -2.4e-5, +4.7e-5, -6.0e-5, -4.8e-5, +6.1e-6 (and at
+    theta 5: +2.1e-6, -1.3e-5); with the jump at the roots of VoI's cubic the automatic
+    grid's rate was -1.5e-4 off at theta 1 (-8.4e-5 .. -2.1e-4 off refined dJ*/dtheta)."""
+    model = model_of(name)
+    solution = solve(model, theta, loss=loss)
+    widths = np.asarray(solution.box)
+    shape = tuple(_odd_points(w, s * refine) for w, s in zip(widths, solution.spacing))
+    truncation = _Truncation(_Coordinates(model, "one-step", loss), theta, widths, shape, 1e-10, 50_000, 2**33)
+    refined = _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-9, 50_000, truncation.boundary)[0]
+    assert abs(solution.rate - refined) <= 1e-4 * refined
 
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
-    """Measured (three_state, lossless): -1.7e-4 off dJ*/dtheta at 0.7 of the spacing."""
+    """Measured (three_state, lossless): -7.1e-5 off dJ*/dtheta at 0.7 of the spacing (with
+    the jump at the roots of VoI's cubic: -1.65e-4)."""
     model = model_of("three_state")
     solution = solve(model, 1.0, loss=loss)
     derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
@@ -135,8 +213,9 @@ def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
     """dJ*/dtheta of the radial reference (tests/references.py, J* to 1e-6) by central
-    differences at theta 1 +- 1%. Measured: +3.9e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
-    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4)."""
+    differences at theta 1 +- 1%. Measured: +4.0e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
+    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4; and the
+    2-D J* is itself 3.4e-4 off at its automatic grid, 0.4 sd)."""
     from references import radial_J
 
     model = derive(isotropic_plant(n, 0.9))
@@ -162,7 +241,8 @@ def test_the_rate_on_a_fixed_grid_is_smooth_in_theta(loss):
     rates = []
     for j in range(-4, 5):
         truncation = _Truncation(coordinates, 1.0 + 1e-3 * j, widths, shape, 1e-10, 10_000, 2**33)
-        rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000)[0])
+        rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000,
+                                   truncation.boundary)[0])
     first, second = np.diff(rates), np.diff(rates, 2)
     assert np.all(first < 0)
     assert np.max(np.abs(second)) <= 0.05 * np.min(np.abs(first))
@@ -195,9 +275,9 @@ def test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated(loss):
 def test_the_channels_price_meets_the_budget_on_refined_rates():
     """theta*(R) of the three loops (the paper's plant, the scalar plant, the paper's
     plant with 3 W) at R = 1: the refined grids' dJ*/dtheta at theta* sum to R, and theta*
-    is within 2e-4 of where they do. Measured: 1.0e-4 (2.7e-4 at R = 0.5,
-    benchmarks/channel_price.py); on the stationary pass's rates theta* was 6.1e-4 off
-    (4.9e-3 at R = 0.5)."""
+    is within 1e-4 of where they do. Measured: 1.2e-5 (5.3e-5 at R = 0.5,
+    benchmarks/channel_price.py; with the rate's jump at the roots of VoI's cubic 1.0e-4 and
+    2.7e-4); on the stationary pass's rates theta* was 6.1e-4 off (4.9e-3 at R = 0.5)."""
     from systems import paper_plant, scalar_plant
     from workers.channel import BudgetSolver
     from workers.problem import Problem
@@ -212,4 +292,4 @@ def test_the_channels_price_meets_the_budget_on_refined_rates():
     refined = [sum(envelope_rate(model, t, solve(model, t)) for model in models) for t in (theta, 1.01 * theta)]
     slope = (refined[1] - refined[0]) / (0.01 * theta)
     meets = theta + (budget - refined[0]) / slope
-    assert abs(theta - meets) <= 2e-4 * meets
+    assert abs(theta - meets) <= 1e-4 * meets
