@@ -23,7 +23,7 @@ import scipy.linalg
 from workers.errors import ArgumentError, WorkersError
 from workers.model import Model, _check_delay
 
-__all__ = ["Problem", "CriticalLossError", "check_theta", "check_loss", "problem_of", "tail_weight"]
+__all__ = ["Problem", "CriticalLossError", "check_theta", "check_loss", "check_problem", "tail_weight"]
 
 
 class CriticalLossError(WorkersError):
@@ -133,14 +133,11 @@ def tail_weight(A: np.ndarray, weight: np.ndarray, loss: float) -> np.ndarray:
     return (H + H.T) / 2
 
 
-def problem_of(first, theta=None, delay=None, loss=None) -> Problem:
-    """A ``Problem`` from either call form: a Problem alone, or (model, theta[, delay, loss]).
-
-    The numerics take a Problem; the older form ``f(model, theta, delay=...)`` builds one.
-    """
-    if isinstance(first, Problem):
-        given = [name for name, value in (("theta", theta), ("delay", delay), ("loss", loss)) if value is not None]
-        if given:
-            raise ArgumentError(f"{given[0]}: the Problem carries it; do not pass it again")
-        return first
-    return Problem(first, theta, "one-step" if delay is None else delay, 0.0 if loss is None else loss)
+def check_problem(problem) -> Problem:
+    """``problem`` itself; refused unless a ``Problem`` (the numerics take nothing else)."""
+    if not isinstance(problem, Problem):
+        raise ArgumentError(
+            "problem: must be a workers.problem.Problem (build one with Problem(derive(plant), "
+            f"theta=...)), got {type(problem).__name__}"
+        )
+    return problem

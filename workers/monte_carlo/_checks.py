@@ -6,18 +6,6 @@ import math
 import numpy as np
 
 from workers.errors import ArgumentError
-from workers.problem import Problem, problem_of
-
-
-def problem_and_law(problem, arguments: tuple, delay, loss) -> tuple:
-    """(Problem, policy) from ``f(problem, policy)`` or the older ``f(model, theta, policy,
-    delay=..., loss=...)``."""
-    wanted = 1 if isinstance(problem, Problem) else 2
-    if len(arguments) != wanted:
-        form = "(problem, policy)" if wanted == 1 else "(model, theta, policy)"
-        raise ArgumentError(f"policy: expected the positional arguments {form}")
-    theta = None if wanted == 1 else arguments[0]
-    return problem_of(problem, theta, delay, loss), arguments[-1]
 
 
 def check_count(name: str, value, minimum: int = 1) -> int:

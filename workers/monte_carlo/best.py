@@ -48,7 +48,7 @@ from workers.monte_carlo.excursions import simulate_excursions
 from workers.monte_carlo.periodic import periodic_curve
 from workers.monte_carlo.renewal import BLOCK, Curves, ratio_estimates
 from workers.monte_carlo.time_domain import evaluate
-from workers.problem import Problem, problem_of
+from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 
 __all__ = ["ESTIMATORS", "RENEWAL_STEPS", "BestCosts", "best_costs", "law_at_best"]
@@ -365,7 +365,7 @@ def _per_theta(name: str, solutions, count: int) -> dict:
 
 
 def best_costs(
-    problem: Problem | Model,
+    problem: Problem,
     curves: Curves | None,
     *,
     trials: int,
@@ -377,8 +377,6 @@ def best_costs(
     theta_indices: Sequence[int] | None = None,
     estimator: str = "renewal",
     thetas=None,
-    delay: str | None = None,
-    loss: float | None = None,
     chunk: int | None = None,
 ) -> BestCosts:
     """Evaluate every law at its best parameter (see the module docstring).
@@ -391,13 +389,11 @@ def best_costs(
 
     Parameters
     ----------
-    problem : Problem, or Model
-        The model, delay and loss (its theta is not used: the thetas are the curves').
-        A Model takes the delay from the curves or ``delay``, the loss from the curves
-        or ``loss``.
+    problem : Problem
+        The model, delay and loss (its theta is only the default of ``thetas``).
     curves : Curves or None
-        From ``curves``; its thetas, delay, loss and best parameters are used. None when
-        no searched policy is asked for (then give ``thetas`` and ``delay``).
+        From ``curves`` of the same delay and loss; its thetas and best parameters are
+        used. None when no searched policy is asked for.
     trials, horizon : int
         The protocol's size: runs_from_zero runs it; renewal simulates
         ``RENEWAL_STEPS * trials * horizon`` steps per estimate and reports ``cost_std``
@@ -416,11 +412,7 @@ def best_costs(
         The thetas to evaluate (default all); the others hold NaN.
     estimator : {"renewal", "runs_from_zero"}
     thetas : array_like, optional
-        Only without curves.
-    delay : {"one-step", "none"}, optional
-        Only without curves, and with a Model.
-    loss : float, optional
-        Only without curves, and with a Model.
+        Only without curves. Default: the problem's theta.
     chunk : int, optional
         As in ``evaluate`` (runs_from_zero).
 
@@ -433,21 +425,13 @@ def best_costs(
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)
     root = seeds.root(seed)
-    if isinstance(problem, Problem):
-        if delay is not None or loss is not None:
-            raise ArgumentError("delay: the Problem carries the delay and the loss; do not pass them again")
-        delay, loss = problem.delay, problem.loss
-        if curves is not None and (curves.delay, curves.loss) != (delay, loss):
-            raise ArgumentError(f"curves: computed for delay={curves.delay!r}, loss={curves.loss}; the "
-                                f"problem has delay={delay!r}, loss={loss}")
+    problem = check_problem(problem)
+    if curves is not None and (curves.delay, curves.loss) != (problem.delay, problem.loss):
+        raise ArgumentError(f"curves: computed for delay={curves.delay!r}, loss={curves.loss}; the "
+                            f"problem has delay={problem.delay!r}, loss={problem.loss}")
     if curves is not None:
-        thetas, delay = curves.thetas, curves.delay
-        loss = curves.loss if loss is None else loss
-    elif thetas is None or delay is None:
-        raise ArgumentError("curves: without curves, give thetas and delay")
-    thetas = check_thetas(thetas)
-    problem = problem_of(problem if not isinstance(problem, Problem) else problem.model, float(thetas[0]), delay,
-                         loss)
+        thetas = curves.thetas
+    thetas = check_thetas(problem.theta if thetas is None else thetas)
     model, delay = problem.model, problem.delay
     solutions = _per_theta("solutions", solutions, thetas.size)
     lossless_solutions = _per_theta("lossless_solutions", lossless_solutions, thetas.size)

@@ -8,10 +8,10 @@ import numpy as np
 
 from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
-from workers.monte_carlo._checks import check_count, problem_and_law
+from workers.monte_carlo._checks import check_count
 from workers.monte_carlo.laws import decide, resolve
 from workers.monte_carlo.time_domain import lost_coins
-from workers.problem import Problem
+from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 
 __all__ = ["ClosedLoop", "closed_loop", "closed_loops"]
@@ -80,13 +80,12 @@ def _burn_in(model: Model) -> int:
 
 
 def closed_loop(
-    problem: Problem | Model,
-    *arguments,
+    problem: Problem,
+    policy,
+    *,
     trials: int,
     horizon: int,
     seed,
-    delay: str | None = None,
-    loss: float | None = None,
     burn_in: int | None = None,
 ) -> ClosedLoop:
     """Simulate the networked loop of docs/model.md section 1 under a scheduling law.
@@ -97,19 +96,14 @@ def closed_loop(
     moves xc to A (delta xs + (1 - delta) xc) + B u. On a lossy link delta is the
     attempt, and xc takes xs only when it arrives (``seeds.DROPS`` coins).
 
-    Call as ``closed_loop(problem, policy, ...)`` or ``closed_loop(model, theta, policy,
-    ..., delay=..., loss=...)``.
-
     Parameters
     ----------
-    problem : Problem, or Model (then theta follows)
+    problem : Problem
     policy : str, tuple, Solution or callable
         As in ``evaluate``; it sees e of shape (trials, n).
     trials, horizon : int
         Independent runs, and the measured steps of each.
     seed : int or numpy.random.SeedSequence
-    delay, loss
-        Only with a Model (see ``Problem``).
     burn_in : int, optional
         Steps run before measuring. None: until the slowest closed-loop mode of
         A - BL has decayed by 1e-6.
@@ -118,18 +112,16 @@ def closed_loop(
     -------
     ClosedLoop
     """
-    problem, policy = problem_and_law(problem, arguments, delay, loss)
     return closed_loops(problem, [policy], trials=trials, horizon=horizon, seed=seed, burn_in=burn_in)[0]
 
 
 def closed_loops(
-    problem: Problem | Model,
-    *arguments,
+    problem: Problem,
+    policies,
+    *,
     trials: int,
     horizon: int,
     seed,
-    delay: str | None = None,
-    loss: float | None = None,
     burn_in: int | None = None,
 ) -> list[ClosedLoop]:
     """``closed_loop`` of several laws, simulated side by side on the same random numbers.
@@ -147,7 +139,7 @@ def closed_loops(
     -------
     list of ClosedLoop, one per policy
     """
-    problem, policies = problem_and_law(problem, arguments, delay, loss)
+    problem = check_problem(problem)
     model, theta, delay = problem.model, problem.theta, problem.delay
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)

@@ -14,12 +14,12 @@ import scipy.linalg
 
 from workers.errors import ArgumentError
 from workers.model import Model
-from workers.problem import Problem, problem_of
+from workers.problem import Problem, check_problem
 
 __all__ = ["periodic_curve"]
 
 
-def periodic_curve(problem: Problem | Model, *arguments, delay: str | None = None, loss: float | None = None):
+def periodic_curve(problem: Problem, periods):
     """The exact average cost of attempting every N-th step.
 
     J(N) = (theta + sum_{j=1}^{N-1} tr(W Pi_j)) / N, Pi_1 = Xi, Pi_{j+1} = A Pi_j A' + Xi.
@@ -28,33 +28,19 @@ def periodic_curve(problem: Problem | Model, *arguments, delay: str | None = Non
     Omega = sum_{i<N} A'^i W A^i and X = loss A^N X A'^N + loss Pi_N / (1 - loss) (the
     discounted covariances at the slots); infinite when loss * rho(A)^(2N) >= 1.
 
-    Call as ``periodic_curve(problem, periods)`` or ``periodic_curve(model, theta,
-    periods, delay=..., loss=...)``; theta may then be an array.
-
     Parameters
     ----------
-    problem : Problem, or Model (then theta follows: a float or array_like, shape (T,))
+    problem : Problem
     periods : array_like of int, shape (K,)
         Each N >= 1.
-    delay, loss
-        Only with a Model (see ``Problem``).
 
     Returns
     -------
-    cost, rate, regulation : ndarray, shape (T, K) (or (K,) for a scalar theta)
+    cost, rate, regulation : ndarray, shape (K,)
         cost = theta * rate + regulation, rate = 1/N (attempts).
     """
-    if isinstance(problem, Problem):
-        if len(arguments) != 1:
-            raise ArgumentError("periods: expected the positional arguments (problem, periods)")
-        problem = problem_of(problem, None, delay, loss)
-        return _periodic(problem.model, problem.weight, problem.loss, problem.theta, arguments[0])
-    if len(arguments) != 2:
-        raise ArgumentError("periods: expected the positional arguments (model, theta, periods)")
-    theta, periods = arguments
-    # The Problem validates the delay and the loss (theta may be an array here).
-    checked = problem_of(problem, 1.0, delay, loss)
-    return _periodic(checked.model, checked.weight, checked.loss, theta, periods)
+    problem = check_problem(problem)
+    return _periodic(problem.model, problem.weight, problem.loss, problem.theta, periods)
 
 
 def _periodic(model: Model, weight: np.ndarray, loss: float, theta, periods):

@@ -25,7 +25,7 @@ from workers.monte_carlo._checks import check_count, check_grid, check_thetas
 from workers.monte_carlo.excursions import LOSSY_ROWS, simulate_excursions
 from workers.monte_carlo.laws import FAMILIES, SEARCHED
 from workers.monte_carlo.periodic import _periodic
-from workers.problem import Problem, problem_of
+from workers.problem import Problem, check_problem
 
 __all__ = ["BLOCK", "Curves", "curves", "ratio_estimates"]
 
@@ -253,14 +253,12 @@ def _renewal(model, weight, families, grids, thetas, root, factor, max_steps, ex
 
 
 def curves(
-    problem: Problem | Model,
+    problem: Problem,
     thetas=None,
     families: Sequence[str] = SEARCHED,
     *,
     parameters: int = 100,
     seed,
-    delay: str | None = None,
-    loss: float | None = None,
     excursions: int | None = None,
     target_rse: float = 2e-3,
     max_excursions: int = 1 << 21,
@@ -279,18 +277,15 @@ def curves(
 
     Parameters
     ----------
-    problem : Problem, or Model
-        The model, delay and loss (a Model: with ``delay`` and ``loss``, by default
-        "one-step" and 0).
+    problem : Problem
+        The model, delay and loss.
     thetas : array_like, shape (T,)
-        Prices of a transmission, each > 0. Default (with a Problem): its theta.
+        Prices of a transmission, each > 0. Default: the problem's theta.
     families : sequence of str
         Any of "quadratic", "norm_Ae", "norm_e" (renewal) and "periodic" (exact).
     parameters : int
         Points per curve (K).
     seed : int or numpy.random.SeedSequence
-    delay, loss
-        Only with a Model (see ``Problem``).
     excursions : int, optional
         Excursions to simulate. None: add blocks of ``BLOCK`` until every point's
         standard error is within ``target_rse`` of its cost, or ``max_excursions``.
@@ -309,11 +304,8 @@ def curves(
     -------
     Curves
     """
-    if thetas is None and isinstance(problem, Problem):
-        thetas = problem.theta
-    thetas = check_thetas(thetas)
-    # theta is the curves' thetas; the Problem checks the delay and the loss.
-    problem = problem_of(problem, None if isinstance(problem, Problem) else float(thetas[0]), delay, loss)
+    problem = check_problem(problem)
+    thetas = check_thetas(problem.theta if thetas is None else thetas)
     model, delay, loss = problem.model, problem.delay, problem.loss
     parameters = check_count("parameters", parameters, 2)
     max_steps = check_count("max_steps", max_steps)

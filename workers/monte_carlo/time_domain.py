@@ -9,9 +9,9 @@ import numpy as np
 
 from workers.model import Model
 from workers.monte_carlo import _kernels, seeds
-from workers.monte_carlo._checks import check_count, problem_and_law
+from workers.monte_carlo._checks import check_count
 from workers.monte_carlo.laws import Law, decide, resolve
-from workers.problem import Problem
+from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 
 __all__ = ["Evaluation", "evaluate"]
@@ -129,13 +129,12 @@ def _summary(theta: float, sends: np.ndarray, waited: np.ndarray, horizon: int):
 
 
 def evaluate(
-    problem: Problem | Model,
-    *arguments,
+    problem: Problem,
+    policy,
+    *,
     trials: int,
     horizon: int,
     seed,
-    delay: str | None = None,
-    loss: float | None = None,
     chunk: int | None = None,
 ) -> Evaluation:
     """Time-domain Monte Carlo of one law: ``trials`` runs of ``horizon`` steps from e = 0.
@@ -144,12 +143,9 @@ def evaluate(
     theta * delta + (1 - delta gamma) e'We, W = ``model.weight(delay)``; gamma = 0 with
     probability ``loss`` (a lost attempt), from coins of their own stream.
 
-    Call as ``evaluate(problem, policy, ...)`` or ``evaluate(model, theta, policy, ...,
-    delay=..., loss=...)``.
-
     Parameters
     ----------
-    problem : Problem, or Model (then theta follows)
+    problem : Problem
     policy : str, tuple, Solution or callable
         See ``workers.monte_carlo.laws``. A callable gets e of shape (B, n) and returns
         bool (B,).
@@ -159,8 +155,6 @@ def evaluate(
     horizon : int
         Steps per run.
     seed : int or numpy.random.SeedSequence
-    delay, loss
-        Only with a Model (see ``Problem``).
     chunk : int, optional
         Trials simulated at once (memory only: the result does not depend on it).
         Default: as many as need about 64 MB of noise.
@@ -169,7 +163,7 @@ def evaluate(
     -------
     Evaluation
     """
-    problem, policy = problem_and_law(problem, arguments, delay, loss)
+    problem = check_problem(problem)
     model, theta, delay = problem.model, problem.theta, problem.delay
     trials = check_count("trials", trials)
     horizon = check_count("horizon", horizon)

@@ -263,7 +263,7 @@ class LeastGrid:
 
 def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_per_dim=None,
                half_width=None, max_memory: int = MAX_MEMORY_BYTES) -> LeastGrid:
-    """The smallest grid ``solve(model, theta, ...)`` allocates, and its memory.
+    """The smallest grid ``solve(Problem(model, theta), ...)`` allocates, and its memory.
 
     With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
     on the box of ``_initial_half_width`` and grows it only while its grid fits

@@ -11,8 +11,7 @@ import numpy as np
 
 from workers.errors import ArgumentError
 from workers.grid_maps import linear_on
-from workers.model import Model
-from workers.problem import Problem, problem_of
+from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 from workers.value_iteration.bellman import _Operator
 from workers.value_iteration.boundary import _boundary_eta, _boundary_points
@@ -262,11 +261,8 @@ def _warm_start(previous: _Truncation | None, coordinates: _Coordinates, widths,
 
 
 def solve(
-    problem: Problem | Model,
-    theta: float | None = None,
+    problem: Problem,
     *,
-    delay: str | None = None,
-    loss: float | None = None,
     points_per_dim=None,
     half_width=None,
     tol: float = 1e-9,
@@ -277,11 +273,8 @@ def solve(
 
     Parameters
     ----------
-    problem : Problem, or Model
-        The problem (model, theta, delay, loss). The older form ``solve(model, theta,
-        delay=..., loss=...)`` builds it (delay "one-step" and loss 0 by default).
-    theta, delay, loss
-        Only with a Model: see ``Problem``.
+    problem : Problem
+        The problem (model, theta, delay, loss).
     points_per_dim : int or sequence of int, optional
         Odd number of nodes per whitened axis. None: from a spacing of
         ``AUTO_SPACING[n]`` standard deviations of xi.
@@ -309,7 +302,7 @@ def solve(
         ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
     """
     started = time.perf_counter()
-    problem = problem_of(problem, theta, delay, loss)
+    problem = check_problem(problem)
     model, theta, delay = problem.model, problem.theta, problem.delay
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
