@@ -10,6 +10,7 @@ import sys, time, json, os
 sys.path.insert(0, os.getcwd()); sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
 import numpy as np
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 def scalar(a, w=1.0, v=1.0):
@@ -37,7 +38,7 @@ for name, (plant, theta) in cells.items():
     model = derive(plant)
     best = 1e9
     for _ in range(int(sys.argv[3]) if len(sys.argv) > 3 else 1):
-        t0 = time.perf_counter(); s = solve(model, theta); best = min(best, time.perf_counter() - t0)
+        t0 = time.perf_counter(); s = solve(Problem(model, theta)); best = min(best, time.perf_counter() - t0)
     out[name] = (best, s.J, int(np.prod(s.points_per_dim)))
     print(f"{name:45s} {best:8.3f}s J={s.J:.8g} pts={np.prod(s.points_per_dim)}", flush=True)
 json.dump(out, open(sys.argv[1], "w"), indent=1)

@@ -46,13 +46,14 @@ import numpy as np
 sys.path.insert(0, "tests")
 from systems import paper_plant, scalar_plant
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import solve, _Coordinates, _odd_points, _Truncation
 paper = paper_plant()
 noisy = Plant(A=paper.A, B=paper.B, C=paper.C, W=3 * paper.W, V=paper.V, Q=paper.Q, R=paper.R)
 models = [derive(plant) for plant in (paper, scalar_plant(), noisy)]
 
 def refined_rate(model, theta):
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     widths = np.asarray(solution.box)
     shape = tuple(_odd_points(w, s * 0.5) for w, s in zip(widths, solution.spacing))
     J = [_Truncation(_Coordinates(model, "one-step", 0.0), theta * (1 + d), widths, shape, 1e-11, 10000,

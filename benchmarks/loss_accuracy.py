@@ -29,6 +29,7 @@ from references import refined_J  # noqa: E402
 from systems import model_of  # noqa: E402
 
 from workers.model import Plant, derive  # noqa: E402
+from workers.problem import Problem  # noqa: E402
 from workers.value_iteration import solve  # noqa: E402
 
 LOSSES = (0.1, 0.3)
@@ -47,7 +48,7 @@ def scalar_rows():
                 continue
             for theta in SCALAR_THETAS:
                 started = time.perf_counter()
-                solution = solve(model, theta, loss=loss)
+                solution = solve(Problem(model, theta, loss=loss))
                 seconds = time.perf_counter() - started
                 dense = richardson(*(dense_lossy_scalar(a, weight, std, theta, loss, half_width_sd=box,
                                                         width_sd=width) for width in REFERENCE_WIDTHS))
@@ -61,7 +62,7 @@ def system_rows(d, trials, horizon):
         for loss in LOSSES:
             for theta in thetas:
                 started = time.perf_counter()
-                solution = solve(model, theta, loss=loss)
+                solution = solve(Problem(model, theta, loss=loss))
                 seconds = time.perf_counter() - started
                 finer = refined_J(model, theta, solution, spacing=0.5, loss=loss)
                 larger = refined_J(model, theta, solution, box=1.5, loss=loss)

@@ -41,6 +41,7 @@ sys.path.insert(0, str(HERE))
 from systems import model_of  # noqa: E402
 
 from workers.model import Plant, derive  # noqa: E402
+from workers.problem import Problem  # noqa: E402
 from workers.value_iteration import _odd_points, solve  # noqa: E402
 
 TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
@@ -85,9 +86,9 @@ def toolbox_rvi(grid, theta: float, tol: float) -> float:
 
 
 def reference_J(model, theta: float) -> float:
-    automatic = solve(model, theta)
+    automatic = solve(Problem(model, theta))
     box = 1.5 * np.asarray(automatic.box)
-    return solve(model, theta, half_width=1.5 * np.asarray(automatic.half_width),
+    return solve(Problem(model, theta), half_width=1.5 * np.asarray(automatic.half_width),
                  points_per_dim=[_odd_points(w, 0.05) for w in box]).J
 
 
@@ -120,7 +121,7 @@ def main() -> None:
         grid = hand_grid(model, args.nodes)
         for theta in (0.5, 2.0, 5.0):
             reference = reference_J(model, theta)
-            methods = {f"solve {tol:g}": (lambda tol=tol: solve(model, theta, tol=tol).J)
+            methods = {f"solve {tol:g}": (lambda tol=tol: solve(Problem(model, theta), tol=tol).J)
                        for tol in (1e-4, 1e-6, 1e-9)}
             methods |= {f"dense {tol:g}": (lambda tol=tol: dense_rvi(grid, theta, tol)) for tol in TOLERANCES}
             if toolbox:
@@ -152,9 +153,9 @@ def main() -> None:
     paper, theta = model_of("paper"), 1.0
     reference = reference_J(paper, theta)
     print(f"\n2-D, the paper's plant at theta = {theta}: ms and relative error")
-    for name, method in (("solve tol 1e-4", lambda: solve(paper, theta, tol=1e-4).J),
-                         ("solve tol 1e-6", lambda: solve(paper, theta, tol=1e-6).J),
-                         ("solve default", lambda: solve(paper, theta).J),
+    for name, method in (("solve tol 1e-4", lambda: solve(Problem(paper, theta), tol=1e-4).J),
+                         ("solve tol 1e-6", lambda: solve(Problem(paper, theta), tol=1e-6).J),
+                         ("solve default", lambda: solve(Problem(paper, theta)).J),
                          ("dense 60 x 60, tol 1e-6", lambda: paper_method(paper, theta, tol=1e-6)[0])):
         seconds = []
         for _ in range(max(1, args.repeat // 2)):

@@ -33,11 +33,12 @@ os.environ["OMP_NUM_THREADS"] = os.environ["OPENBLAS_NUM_THREADS"] = "1"
 sys.path.insert(0, "tests")
 from systems import model_of
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 name = {name!r}
 model = derive(Plant(A=1.0, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0)) if name == "scalar1" else model_of(name)
 started = time.process_time()
-solution = solve(model, {theta!r}, loss={loss!r})
+solution = solve(Problem(model, {theta!r}, loss={loss!r}))
 print(time.process_time() - started, solution.rate)
 """
 

@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import PAPER_BOXES, dense_reference, richardson  # noqa: E402
 from systems import model_of  # noqa: E402
 
+from workers.problem import Problem  # noqa: E402
 from workers.value_iteration import memory_estimate, _odd_points, solve  # noqa: E402
 
 
@@ -93,7 +94,7 @@ def refined(model, theta, automatic, spacing, max_memory=2**34):
     widths = 1.5 * np.asarray(automatic.half_width)
     box = 1.5 * np.asarray(automatic.box)
     points = [_odd_points(w, spacing) for w in box]
-    return solve(model, theta, half_width=widths, points_per_dim=points, max_memory=max_memory)
+    return solve(Problem(model, theta), half_width=widths, points_per_dim=points, max_memory=max_memory)
 
 
 def loss_comparison(losses, repeat):
@@ -112,7 +113,7 @@ def loss_comparison(losses, repeat):
             for _ in range(repeat if name == "paper" else max(1, repeat // 2)):
                 for each in times:
                     started = time.perf_counter()
-                    results[each] = solve(model, theta, loss=each)
+                    results[each] = solve(Problem(model, theta, loss=each))
                     times[each].append(time.perf_counter() - started)
             lossless, lossy = (statistics.median(times[each]) for each in times)
             grids = ["x".join(str(k) for k in results[each].points_per_dim) for each in times]
@@ -152,13 +153,13 @@ def four_states():
         rotation = scipy.stats.special_ortho_group.rvs(4, random_state=3) if rotated else None
         model = derive(isotropic_plant(4, a, rotation))
         reference = radial_J(4, a, model.M[0, 0], np.sqrt(model.Xi[0, 0]), theta)
-        solution, seconds, peak = _cpu_and_peak(lambda: solve(model, theta))
+        solution, seconds, peak = _cpu_and_peak(lambda: solve(Problem(model, theta)))
         grid = "x".join(str(k) for k in solution.points_per_dim)
         print(f"{a:>4} {theta:>6} {str(rotated):>7} | {reference:>10.7f} {solution.J:>10.7f} "
               f"{(solution.J - reference) / reference:>10.1e} | {seconds:>6.1f} {peak / 2**20:>7.0f} {grid:>14} "
               f"{str(solution.resolved):>8}", flush=True)
     model = derive(batch_reactor_plant())
-    solution, seconds, peak = _cpu_and_peak(lambda: solve(model, 0.1))
+    solution, seconds, peak = _cpu_and_peak(lambda: solve(Problem(model, 0.1)))
     grid = "x".join(str(k) for k in solution.points_per_dim)
     print(f"\nbatch reactor (h = 0.05, C = I, W = V = 0.01 I, Q = I, R = I), theta = 0.1: J* = {solution.J:.7f}, "
           f"{seconds:.1f} s CPU, tracemalloc peak {peak / 2**20:.0f} MB, grid {grid}, "
@@ -169,10 +170,11 @@ _THREE_D = """
 import sys, time
 sys.path.insert(0, "tests")
 from systems import model_of
+from workers.problem import Problem
 from workers.value_iteration import solve
 model = model_of("three_state")
 started = time.process_time()
-solution = solve(model, {theta})
+solution = solve(Problem(model, {theta}))
 print(time.process_time() - started, solution.J)
 """
 
@@ -223,7 +225,7 @@ def main():
     print(header)
     print("-" * len(header))
     for theta in (0.2, 1.0, 5.0):
-        ours_time, ours = timed(lambda: solve(paper, theta), args.repeat)
+        ours_time, ours = timed(lambda: solve(Problem(paper, theta)), args.repeat)
         reference = refined(paper, theta, ours, spacing=0.1).J
         paper_time, (paper_J, _) = timed(lambda: paper_method(paper, theta), max(1, args.repeat // 2))
         ours_error = abs(ours.J - reference) / reference
@@ -239,7 +241,7 @@ def main():
               f"memory estimate {memory_estimate(ours.points_per_dim, ours._operator.out_shape, ours._operator.spacing) / 2**20:.0f} MB")
 
     theta = 1.0
-    reference = refined(paper, theta, solve(paper, theta), spacing=0.1).J
+    reference = refined(paper, theta, solve(Problem(paper, theta)), spacing=0.1).J
     print(f"\nThe paper's method refined (theta = {theta}): its cost grows as cells^4, its fixed box keeps the error")
     for cells in (30, 60, 120):
         seconds, (J, _) = timed(lambda: paper_method(paper, theta, cells=cells), 1)
@@ -249,7 +251,7 @@ def main():
     three = model_of("three_state")
     theta = 0.5
     print("\n3-D system (tests/systems.py three_state), theta = 0.5")
-    ours_time, ours = timed(lambda: solve(three, theta), max(1, args.repeat // 2))
+    ours_time, ours = timed(lambda: solve(Problem(three, theta)), max(1, args.repeat // 2))
     reference = refined(three, theta, ours, spacing=0.3).J
     grid = "x".join(str(k) for k in ours.points_per_dim)
     memory = memory_estimate(ours.points_per_dim, ours._operator.out_shape, ours._operator.spacing)
