@@ -143,6 +143,7 @@ def outcome(plant: RandomPlant, theta_scale: float, **solve_options) -> Outcome:
     solution; anything else raised is a crash."""
     from workers.errors import WorkersError
     from workers.model import derive
+    from workers.problem import Problem
     from workers.value_iteration import MAX_MEMORY_BYTES, least_grid, solve
 
     result = Outcome(plant, theta_scale)
@@ -158,7 +159,7 @@ def outcome(plant: RandomPlant, theta_scale: float, **solve_options) -> Outcome:
         if grid.bytes > MAX_MEMORY_BYTES:
             result.kind, result.detail = "refused", grid.refusal(MAX_MEMORY_BYTES)
             return result
-        result.solution = solve(model, theta, **solve_options)
+        result.solution = solve(Problem(model, theta), **solve_options)
         result.kind = "solved"
     except Exception as error:  # noqa: BLE001: every other exception is the crash the test counts
         result.kind, result.detail = "crashed", f"{type(error).__name__}: {error}"

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from workers.monte_carlo import closed_loop, evaluate
+from workers.problem import Problem
 
 from independent import simulate
 from systems import model_of
@@ -52,7 +53,7 @@ def agree(a, se_a, b, se_b):
 def test_evaluate_rate_regulation_and_cost_equal_a_direct_simulation(paper, name):
     theta, trials, horizon = 0.7, 200, 500
     policy, rule = rules(paper)[name]
-    result = evaluate(paper, theta, policy, trials=trials, horizon=horizon, seed=5)
+    result = evaluate(Problem(paper, theta), policy, trials=trials, horizon=horizon, seed=5)
     direct = simulate(paper, theta, lambda e: rule(e, theta), trials=trials, horizon=horizon, seed=105)
     # Same protocol and sizes: evaluate's standard errors are those of the direct run.
     # Measured: |z| at most 1.23 over the four laws and three fields.
@@ -69,8 +70,7 @@ def loops_and_direct(request, paper):
     delay, eta = request.param
     theta = 1.0
     weight = paper.M if delay == "one-step" else paper.Sigma
-    loops = [closed_loop(paper, theta, ("quadratic", eta), trials=25, horizon=400, seed=40 + seed,
-                         delay=delay) for seed in range(8)]
+    loops = [closed_loop(Problem(paper, theta, delay=delay), ("quadratic", eta), trials=25, horizon=400, seed=40 + seed) for seed in range(8)]
     direct = simulate(paper, theta, lambda e: quadratic_form(e, weight) >= eta, trials=400,
                       horizon=1000, seed=41, burn_in=50, weight=weight)
     return delay, loops, direct

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 from independent import PAPER_BOXES, dense_reference, richardson
@@ -40,7 +41,7 @@ def paper_references(paper):
 
 @pytest.fixture(scope="module")
 def paper_solutions(paper):
-    return {theta: solve(paper, theta) for theta in PAPER_BOXES}
+    return {theta: solve(Problem(paper, theta)) for theta in PAPER_BOXES}
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +80,7 @@ def test_paper_J_with_a_narrow_no_send_region_is_within_2e5_of_the_dense_referen
     theta, box = 0.02, (9, 11)
     coarse = dense_reference(paper, theta, box, 0.05, tol=1e-12)
     fine = dense_reference(paper, theta, box, 0.025, tol=1e-12)
-    assert solve(paper, theta).J == pytest.approx(richardson(coarse.J, fine.J), rel=2e-5)
+    assert solve(Problem(paper, theta)).J == pytest.approx(richardson(coarse.J, fine.J), rel=2e-5)
 
 
 # --- the bracket -----------------------------------------------------------------------
@@ -100,7 +101,7 @@ def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_r
     reference; these brackets are 8e-3 to 3 times J* wide (measured), far wider.
     """
     reference, _ = paper_references[theta]
-    solution = solve(paper, theta, max_iter=iterations, **grid_of(paper_solutions[theta]))
+    solution = solve(Problem(paper, theta), max_iter=iterations, **grid_of(paper_solutions[theta]))
     assert not solution.converged
     assert solution.J_high - solution.J_low > 1e-3 * reference  # wide enough to mean something
     slack = 1e-4 * reference
@@ -109,9 +110,9 @@ def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_r
 
 def test_scalar_bracket_of_an_unconverged_solve_contains_the_reference_J(scalar_reference):
     model, reference, _ = scalar_reference
-    grid = grid_of(solve(model, SCALAR_THETA))
+    grid = grid_of(solve(Problem(model, SCALAR_THETA)))
     for iterations in (2, 3, 5, 8):  # widths 3, 1.6, 0.18 and 3.2e-3 times J* (measured)
-        solution = solve(model, SCALAR_THETA, max_iter=iterations, **grid)
+        solution = solve(Problem(model, SCALAR_THETA), max_iter=iterations, **grid)
         assert solution.J_high - solution.J_low > 1e-3 * reference
         assert solution.J_low - 1e-4 * reference <= reference <= solution.J_high + 1e-4 * reference
 
@@ -121,7 +122,7 @@ def test_scalar_bracket_of_an_unconverged_solve_contains_the_reference_J(scalar_
 
 def test_scalar_h_matches_the_dense_reference(scalar_reference):
     model, _, dense = scalar_reference
-    solution = solve(model, SCALAR_THETA)
+    solution = solve(Problem(model, SCALAR_THETA))
     centers = dense.centers[0]
     inside = np.abs(centers) <= solution.grid[0][-1]
     h, _, _ = solution.on_grid([centers[inside]])
@@ -144,7 +145,7 @@ def test_paper_h_matches_the_dense_reference(paper_solutions, paper_references, 
 
 def test_scalar_law_sends_where_the_dense_reference_sends(scalar_reference):
     model, _, dense = scalar_reference
-    solution = solve(model, SCALAR_THETA)
+    solution = solve(Problem(model, SCALAR_THETA))
     # Measured: no cell of 0.01 sd disagrees.
     np.testing.assert_array_equal(solution.policy(dense.centers[0][:, None]), dense.send)
 

@@ -14,6 +14,7 @@ and 0.94 at 0.065 sd. So the check runs at about 0.15 sd.
 import numpy as np
 import pytest
 
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 from independent import simulate
@@ -24,7 +25,7 @@ from systems import model_of
                                                        (5.0, (0.2, 0.35), (61, 107))])
 def test_edge_mass_equals_the_simulated_time_outside_the_box(theta, half_width, points):
     model = model_of("paper")
-    solution = solve(model, theta, half_width=half_width, points_per_dim=points)
+    solution = solve(Problem(model, theta), half_width=half_width, points_per_dim=points)
     box = np.array([axis[-1] for axis in solution.grid])
     assert np.allclose(box, half_width)
     outside = []

@@ -15,6 +15,7 @@ from scipy import ndimage
 from references import batch_reactor_plant, isotropic_plant, radial_J, refined_J, simulated_cost
 from test_value_iteration import _peak_bytes
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordinates, least_grid, memory_estimate,
                                      solve)
 
@@ -39,21 +40,21 @@ def _relative(value: float, reference: float) -> float:
 
 def test_the_radial_reference_is_the_scalar_problem_in_1_d():
     model = derive(isotropic_plant(1, 1.2))
-    assert _relative(solve(model, 0.3).J, _reference(model, 1, 1.2, 0.3)) < 1e-5
+    assert _relative(solve(Problem(model, 0.3)).J, _reference(model, 1, 1.2, 0.3)) < 1e-5
 
 
 def test_the_radial_reference_agrees_with_a_fine_2_d_grid_rotated_or_not():
     """The 2-D solver converges to it as the spacing shrinks (6e-6 at 0.05 sd)."""
     for rotation in (None, _rotation(2)):
         model = derive(isotropic_plant(2, 0.9, rotation))
-        fine = solve(model, 1.0, half_width=7 * math.sqrt(model.Xi[0, 0]), points_per_dim=281)
+        fine = solve(Problem(model, 1.0), half_width=7 * math.sqrt(model.Xi[0, 0]), points_per_dim=281)
         assert _relative(fine.J, _reference(model, 2, 0.9, 1.0)) < 2e-5
 
 
 @pytest.mark.slow  # a refined 3-D solve: 20-60 s
 def test_the_radial_reference_agrees_with_a_refined_3_d_grid():
     model = derive(isotropic_plant(3, 0.9, _rotation(3)))
-    solution = solve(model, 1.0)
+    solution = solve(Problem(model, 1.0))
     fine = refined_J(model, 1.0, solution, spacing=0.5, box=1.3)
     assert _relative(fine, _reference(model, 3, 0.9, 1.0)) < 1e-4
 
@@ -75,7 +76,7 @@ def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n
     1.0e-3, 1.3e-3 and -1.8e-3 (a round no-send region, 1 to 3 nodes of 0.25-0.4 sd per
     inradius, met by the grid lines of one axis near tangency)."""
     model = derive(isotropic_plant(n, a, _rotation(n)))
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.converged and solution.resolved
     assert _relative(solution.J, _reference(model, n, a, theta)) < 1e-4
 
@@ -85,7 +86,7 @@ def test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_it
     (RESOLVE[3] until 2026-12-18), 1.4e-4 at 3. Short of 1e-4 while ``resolved`` says True:
     AUTO_SPACING[3] (0.5 sd), not RESOLVE, is what is left."""
     model = derive(isotropic_plant(3, 1.2, _rotation(3)))
-    solution = solve(model, 3.0)
+    solution = solve(Problem(model, 3.0))
     assert solution.converged and solution.resolved
     assert _relative(solution.J, _reference(model, 3, 1.2, 3.0)) < 2e-4
 
@@ -110,7 +111,7 @@ FOUR_D_CASES = [
 @pytest.mark.parametrize("a, theta, rotated", FOUR_D_CASES)
 def test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(a, theta, rotated):
     model = derive(isotropic_plant(4, a, _rotation(4) if rotated else None))
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.converged and solution.reachable_dim == 4
     assert _relative(solution.J, _reference(model, 4, a, theta)) < 1e-4
 
@@ -122,7 +123,7 @@ def test_a_no_send_region_narrower_than_a_node_says_it_is_not_resolved():
     for 0.1 sd, far finer than MAX_POINTS allows, so J* (measured 2.8e-4 off at 0.42 sd)
     is flagged."""
     model = derive(isotropic_plant(4, 1.2, _rotation(4)))
-    solution = solve(model, 0.3)
+    solution = solve(Problem(model, 0.3))
     assert solution.converged and not solution.resolved
     assert np.asarray(solution.wanted_spacing) == pytest.approx(0.295 / 3, rel=0.05)
     assert math.prod(solution.points_per_dim) <= 2_000_000
@@ -136,7 +137,7 @@ def test_five_states_whose_error_moves_in_four_are_solved_on_them():
     plant = Plant(A=A, B=np.eye(n), C=np.eye(n)[:4], W=np.diag([1.0] * 4 + [0.0]), V=np.eye(4),
                   Q=np.eye(n), R=np.eye(n))
     model = derive(plant)
-    solution = solve(model, 1.0)
+    solution = solve(Problem(model, 1.0))
     assert solution.reachable_dim == 4 and solution.coordinates.shape == (5, 4)
     four = derive(isotropic_plant(4, 0.9))
     assert _relative(solution.J, _reference(four, 4, 0.9, 1.0)) < 1e-4
@@ -144,7 +145,7 @@ def test_five_states_whose_error_moves_in_four_are_solved_on_them():
 
 def test_six_states_whose_error_moves_in_six_are_refused_with_the_reason():
     with pytest.raises(DimensionError, match=r"moves in 6 dimensions \(n = 6\); value iteration supports at most 4"):
-        solve(derive(isotropic_plant(6, 0.9)), 1.0)
+        solve(Problem(derive(isotropic_plant(6, 0.9)), 1.0))
 
 
 def test_five_states_whose_error_moves_in_five_are_refused_when_the_sweep_is_read():
@@ -308,7 +309,7 @@ MEMORY_CASES = [
 @pytest.mark.parametrize("make_model, theta, points", MEMORY_CASES)
 def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points):
     model = make_model()
-    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=points))
+    solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points))
     op = solution._operator
     estimate = memory_estimate(op.shape, op.out_shape, op.spacing, blocks=op.coordinates.blocks,
                                correlated=op.coordinates.correlated, triangular=op.coordinates.triangular)
@@ -338,7 +339,7 @@ def test_an_automatic_4_d_grid_over_the_memory_limit_is_refused_when_the_sweep_i
 def test_a_4_d_grid_over_the_memory_limit_is_refused_before_it_is_allocated():
     model = derive(isotropic_plant(4, 0.9))
     with pytest.raises(GridTooLargeError, match=r"a grid of 41 x 41 x 41 x 41 = 2,825,761 points"):
-        solve(model, 1.0, points_per_dim=41, max_memory=2**27)
+        solve(Problem(model, 1.0), points_per_dim=41, max_memory=2**27)
 
 
 # The batch reactor (Walsh and Ye), C = I: correlated noise in its eigenvector coordinates.
@@ -346,7 +347,7 @@ def test_a_4_d_grid_over_the_memory_limit_is_refused_before_it_is_allocated():
 @pytest.fixture(scope="module")
 def reactor():
     model = derive(batch_reactor_plant())
-    return model, solve(model, 0.1)
+    return model, solve(Problem(model, 0.1))
 
 
 @pytest.mark.slow  # three batch-reactor solves: 3-10 minutes
@@ -377,7 +378,7 @@ def test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_sta
     """The batch reactor at theta 0.05 on 11 nodes an axis (1 to 3.4 sd): recomputed
     every third iteration the correction kept the span at 3.5e-3 for 1000 iterations.
     Frozen once the span stalls, the solve converges (measured: in 79 iterations)."""
-    solution = solve(derive(batch_reactor_plant()), 0.05, points_per_dim=11, max_iter=300)
+    solution = solve(Problem(derive(batch_reactor_plant()), 0.05), points_per_dim=11, max_iter=300)
     assert max(solution.spacing) > 3
     assert solution.converged and solution.J_high - solution.J_low < solution.tol
 
@@ -403,7 +404,7 @@ def test_a_singular_4_d_problem_that_is_2_d_is_within_1e_4_of_the_radial_referen
     """Measured: 4.9e-5 below it at 0.25 sd on the noise axes (1.5 Gramian sd on the
     others), in 2 s; the whitened coordinates' general 4-D spline would need 256 weights a node."""
     model = _noise_plane_plant()
-    solution = solve(model, 1.0, half_width=(6, 6, 3, 3), points_per_dim=(49, 49, 13, 13))
+    solution = solve(Problem(model, 1.0), half_width=(6, 6, 3, 3), points_per_dim=(49, 49, 13, 13))
     assert (solution.xi_rank, solution.reachable_dim) == (2, 4) and solution.converged
     assert "triangular coordinates" in solution.method
     assert _relative(solution.J, radial_J(2, 0.5, 1.0, 1.0, 1.0)) < 1e-4
@@ -444,7 +445,7 @@ def test_the_two_output_reactor_is_accepted_when_its_sweep_is_read():
 @pytest.fixture(scope="module")
 def two_output_reactor():
     model = derive(batch_reactor_plant(TWO_OUTPUTS))
-    return model, {theta: solve(model, theta) for theta in (0.05, 0.1)}
+    return model, {theta: solve(Problem(model, theta)) for theta in (0.05, 0.1)}
 
 
 @pytest.mark.slow  # two automatic and four refined solves of 2 to 7 million nodes: 5-15 minutes
@@ -523,7 +524,7 @@ def test_a_pendulum_cell_converges_in_few_iterations_and_its_law_simulates_to_J(
     x 35); its law simulated 0.0086504 +- 3.4e-6. The whitened grid's 0.0086101 is 4e-3
     below it; the eigenvector coordinates ran over 5 minutes without finishing."""
     model = _pendulum()
-    solution = solve(model, 0.01)
+    solution = solve(Problem(model, 0.01))
     assert solution.converged and solution.iterations < 100
     assert "block coordinates" in solution.method
     mean, se = simulated_cost(model, 0.01, solution.policy, trials=400, horizon=2000, seed=17)

@@ -34,7 +34,7 @@ def test_critical_loss_is_refused_naming_both_numbers(paper):
                                                 r"1/rho\(A\)\^2 = 0\.592"):
         Problem(paper, 1.0, loss=0.6)
     with pytest.raises(CriticalLossError, match="0.592"):
-        solve(paper, 1.0, loss=0.6)
+        solve(Problem(paper, 1.0, loss=0.6))
     assert Problem(paper, 1.0, loss=0.59).loss == 0.59  # just below it: accepted
 
 
@@ -48,9 +48,20 @@ def test_a_bad_loss_is_refused_naming_the_field(paper, loss):
         Problem(paper, 1.0, loss=loss)
 
 
-def test_a_problem_is_not_given_its_parts_again(paper):
-    with pytest.raises(ArgumentError, match="^theta: the Problem carries it"):
-        solve(Problem(paper, 1.0), 2.0)
+def test_the_numerics_take_only_a_problem(paper):
+    from workers.monte_carlo import best_costs, closed_loop, closed_loops, curves, evaluate, periodic_curve
+
+    message = (r"^problem: must be a workers\.problem\.Problem \(build one with Problem\(derive\(plant\), "
+               r"theta=\.\.\.\)\), got Model$")
+    run = dict(trials=2, horizon=5, seed=0)
+    for call in (lambda: solve(paper), lambda: curves(paper, [1.0], ("quadratic",), seed=0),
+                 lambda: periodic_curve(paper, [1, 2]), lambda: evaluate(paper, "greedy", **run),
+                 lambda: closed_loop(paper, "greedy", **run), lambda: closed_loops(paper, ["greedy"], **run),
+                 lambda: best_costs(paper, None, thetas=[1.0], policies=("greedy",), **run)):
+        with pytest.raises(ArgumentError, match=message):
+            call()
+    with pytest.raises(ArgumentError, match="^model: must be a derived Model"):
+        Problem(Problem(paper, 1.0), 2.0)
 
 
 # --- value iteration: loss 0 is the lossless solver -------------------------------------
@@ -73,7 +84,7 @@ LOSSLESS = {
     pytest.param(*case, marks=pytest.mark.slow) if case[0] == "one_output" else case for case in sorted(LOSSLESS)])
 def test_loss_zero_gives_the_lossless_results_bit_for_bit(name, theta):
     model = derive(one_output_plant()) if name == "one_output" else model_of(name)
-    lossless = solve(model, theta)
+    lossless = solve(Problem(model, theta))
     lossy = solve(Problem(model, theta, loss=0.0))
     for field in ("J", "J_low", "J_high", "eta_low", "eta_high", "edge_mass", "iterations"):
         assert getattr(lossy, field) == getattr(lossless, field), field
@@ -119,7 +130,7 @@ SCALAR_CASES = [  # (a, loss, theta, box of the reference in sd)
 @pytest.mark.parametrize("a, loss, theta, box", SCALAR_CASES)
 def test_scalar_lossy_J_is_within_1e4_of_the_dense_reference(a, loss, theta, box):
     model, reference = scalar_reference(a, theta, loss, box)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     assert solution.converged and solution.resolved
     assert abs(solution.J - reference) <= 1e-4 * reference
 
@@ -142,7 +153,7 @@ def test_the_stored_references_are_the_dense_references(case):
 
 @pytest.mark.parametrize("a, theta, loss, box", [(1.2, 0.5, 0.1, 20), (0.9, 0.5, 0.3, 12)])
 def test_scalar_lossy_J_is_within_1e4_of_the_stored_dense_reference(a, theta, loss, box):
-    solution = solve(scalar_model(a), theta, loss=loss)
+    solution = solve(Problem(scalar_model(a), theta, loss=loss))
     reference = float.fromhex(STORED[a, theta, loss, box, "one-step"])
     assert solution.converged and solution.resolved
     assert abs(solution.J - reference) <= 1e-4 * reference
@@ -156,7 +167,7 @@ def test_the_quadratic_tail_makes_a_box_of_4_sd_enough(delay):
     model = scalar_model(1.2)
     reference = float.fromhex(STORED[1.2, 0.5, 0.3, 45, delay])
     std = math.sqrt(model.Xi[0, 0])
-    solution = solve(model, 0.5, delay=delay, loss=0.3, half_width=4 * std, points_per_dim=81)
+    solution = solve(Problem(model, 0.5, delay=delay, loss=0.3), half_width=4 * std, points_per_dim=81)
     assert solution.edge_mass > 1e-2  # much of the law lives beyond the box
     assert abs(solution.J - reference) <= 1e-4 * reference  # measured: 2.5e-5 and 4.7e-5
 
@@ -176,15 +187,15 @@ def test_the_tail_solves_its_lyapunov_equation_with_the_delays_stage_weight(pape
 def test_lossy_J_is_above_the_lossless_J_at_theta_over_1_minus_loss(paper, loss, theta):
     """Any lossy law is a randomised lossless law with reset delta gamma: J*_lossy(theta)
     >= J*_lossless(theta / (1 - loss)), and far from tight (2-65% on the paper's plant)."""
-    lossy = solve(paper, theta, loss=loss).J
-    bound = solve(paper, theta / (1 - loss)).J
+    lossy = solve(Problem(paper, theta, loss=loss)).J
+    bound = solve(Problem(paper, theta / (1 - loss))).J
     assert bound < (1 - 0.01) * lossy
 
 
 def test_with_losses_the_law_sends_near_the_null_direction_of_M(paper):
     """eta_low can be 0 (docs/model.md section 8): the no-send region is bounded along M's null
     direction, which the lossless law never sends along."""
-    lossless, lossy = solve(paper, 0.2), solve(paper, 0.2, loss=0.1)
+    lossless, lossy = solve(Problem(paper, 0.2)), solve(Problem(paper, 0.2, loss=0.1))
     assert lossless.eta_low > 0.5 * lossless.J
     assert lossy.eta_low < 1e-3 * lossy.eta_high
 
@@ -239,14 +250,14 @@ FINE_PAPER = {"J": "0x1.066eace69c137p-1", "rate": "0x1.3ff9590e43264p-2"}
 
 @pytest.mark.slow
 def test_the_stored_fine_grid_is_the_fine_grids(paper):
-    fine = solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=(235, 269))
+    fine = solve(Problem(paper, 1.0, loss=0.3), half_width=0.45, points_per_dim=(235, 269))
     for field, stored in FINE_PAPER.items():
         assert getattr(fine, field) == pytest.approx(float.fromhex(stored), rel=1e-12), field
 
 
 @pytest.fixture(scope="module")
 def paper_at_loss_03(paper):
-    return solve(paper, 1.0, loss=0.3)
+    return solve(Problem(paper, 1.0, loss=0.3))
 
 
 def test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid(paper_at_loss_03):
@@ -264,7 +275,7 @@ def test_the_attempt_rate_at_coarse_grids_is_within_3e4_of_the_fine_grids(paper)
     (``_attempt_rate``) by -1.4e-4, -3.0e-5 and -5.4e-5 (measured)."""
     reference = float.fromhex(FINE_PAPER["rate"])
     for points in ((59, 67), (67, 77), (71, 81)):
-        solution = solve(paper, 1.0, loss=0.3, half_width=0.45, points_per_dim=points)
+        solution = solve(Problem(paper, 1.0, loss=0.3), half_width=0.45, points_per_dim=points)
         assert abs(solution.rate - reference) <= 3e-4 * reference, points
 
 
@@ -272,7 +283,7 @@ def test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one(paper, paper_at
     """The quadratic tail makes the mass beyond the box harmless (_EDGE_TOLERANCE_TAIL):
     at an edge tolerance of 1e-3 the box grew for 6 rounds, not 4 (3 now), and a solve at
     loss 0.3 took 1.9-2.4 times the lossless one (benchmarks/value_iteration.py --loss)."""
-    lossless = solve(paper, 1.0)
+    lossless = solve(Problem(paper, 1.0))
     assert paper_at_loss_03.box_rounds <= lossless.box_rounds
     assert math.prod(paper_at_loss_03.points_per_dim) <= 1.5 * math.prod(lossless.points_per_dim)
 
@@ -287,7 +298,7 @@ REFINED_CASES = [
 @pytest.mark.parametrize("name, loss, theta", REFINED_CASES)
 def test_lossy_J_does_not_move_when_the_grid_is_refined_or_the_box_grown(name, loss, theta):
     model = model_of(name)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     assert solution.converged
     finer = refined_J(model, theta, solution, spacing=0.5, loss=loss)
     larger = refined_J(model, theta, solution, box=1.5, loss=loss)
@@ -306,7 +317,7 @@ SIMULATED_CASES = [pytest.param("paper", 0.3, 1.0, id="paper,loss=0.3,theta=1")]
 @pytest.mark.parametrize("name, loss, theta", SIMULATED_CASES)
 def test_the_lossy_law_simulated_costs_J_within_3_se(name, loss, theta):
     model = model_of(name)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     trials, horizon = (200, 2000) if (name, loss, theta) != ("paper", 0.3, 1.0) else (100, 1000)
     simulated = simulate(model, theta, lambda e: solution.policy(e), trials=trials, horizon=horizon, seed=15,
                          burn_in=100, loss=loss)

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from workers.monte_carlo import _kernels, renewal, seeds
 from workers.model import Plant, derive
 from workers.monte_carlo import best_costs, closed_loop, closed_loops, curves, evaluate, periodic_curve, task_seed
+from workers.problem import Problem
 
 
 def paper_plant() -> Plant:
@@ -42,7 +43,7 @@ def scalar():
 def paper_voi(paper):
     from workers.value_iteration import solve
 
-    return solve(paper, 1.0)
+    return solve(Problem(paper, 1.0))
 
 
 def within(a, se_a, b, se_b=0.0, sigmas=3.0):
@@ -63,9 +64,9 @@ def within(a, se_a, b, se_b=0.0, sigmas=3.0):
     ],
 )
 def test_renewal_curve_matches_time_domain(paper, family, eta, delay):
-    curve = curves(paper, [1.0], (family,), grids={family: [eta]}, excursions=100_000, seed=1,
-                   delay=delay)
-    simulated = evaluate(paper, 1.0, (family, eta), trials=200, horizon=5000, seed=2, delay=delay)
+    curve = curves(Problem(paper, 1.0, delay=delay), [1.0], (family,), grids={family: [eta]}, excursions=100_000,
+                   seed=1)
+    simulated = evaluate(Problem(paper, 1.0, delay=delay), (family, eta), trials=200, horizon=5000, seed=2)
     assert within(curve.cost[0, 0, 0], curve.se[0, 0, 0], simulated.cost, simulated.cost_se)
     assert curve.censored[0, 0, 0] == 0
     # Rate is the other half of the split; it must agree too, not only the sum.
@@ -75,7 +76,7 @@ def test_renewal_curve_matches_time_domain(paper, family, eta, delay):
 def test_renewal_standard_error_matches_the_spread_over_seeds(paper):
     costs, errors = [], []
     for seed in range(40):
-        result = curves(paper, [0.3, 3.0], ("quadratic", "norm_e"),
+        result = curves(Problem(paper, 0.3), [0.3, 3.0], ("quadratic", "norm_e"),
                         grids={"quadratic": [0.5], "norm_e": [0.1]}, excursions=4000, seed=100 + seed)
         costs.append(result.cost[..., 0])
         errors.append(result.se[..., 0])
@@ -85,20 +86,20 @@ def test_renewal_standard_error_matches_the_spread_over_seeds(paper):
 
 
 def test_time_domain_standard_error_matches_the_spread_over_seeds(paper):
-    runs = [evaluate(paper, 1.0, ("norm_e", 0.1), trials=20, horizon=500, seed=200 + s) for s in range(40)]
+    runs = [evaluate(Problem(paper, 1.0), ("norm_e", 0.1), trials=20, horizon=500, seed=200 + s) for s in range(40)]
     ratio = np.std([r.cost for r in runs], ddof=1) / np.mean([r.cost_se for r in runs])
     assert 0.6 < ratio < 1.4, ratio
 
 
 def test_closed_loop_standard_error_matches_the_spread_over_seeds(paper):
-    runs = [closed_loop(paper, 1.0, ("norm_e", 0.1), trials=8, horizon=300, seed=300 + s) for s in range(40)]
+    runs = [closed_loop(Problem(paper, 1.0), ("norm_e", 0.1), trials=8, horizon=300, seed=300 + s) for s in range(40)]
     ratio = np.std([r.psi for r in runs], ddof=1) / np.mean([r.psi_se for r in runs])
     assert 0.6 < ratio < 1.4, ratio
 
 
 def test_renewal_serves_every_theta_with_the_same_cycles(paper):
     """J(eta, theta) = (theta + E R) / E tau: linear in theta with slope rate."""
-    result = curves(paper, [0.5, 1.0, 2.0], ("quadratic",), grids={"quadratic": [0.2, 0.5]},
+    result = curves(Problem(paper, 0.5), [0.5, 1.0, 2.0], ("quadratic",), grids={"quadratic": [0.2, 0.5]},
                     excursions=20_000, seed=3)
     slope = (result.cost[0, 2] - result.cost[0, 0]) / 1.5
     np.testing.assert_allclose(slope, result.rate[0, 0], rtol=1e-12)
@@ -110,9 +111,9 @@ def test_renewal_serves_every_theta_with_the_same_cycles(paper):
 
 @pytest.mark.parametrize("period", [1, 2, 3, 5])
 def test_exact_periodic_cost_equals_its_monte_carlo(paper, period):
-    exact, rate, _ = periodic_curve(paper, 1.0, [period])
+    exact, rate, _ = periodic_curve(Problem(paper, 1.0), [period])
     # A horizon that is a multiple of N makes the expectation exact, not only asymptotic.
-    simulated = evaluate(paper, 1.0, ("periodic", period), trials=300, horizon=3000, seed=4)
+    simulated = evaluate(Problem(paper, 1.0), ("periodic", period), trials=300, horizon=3000, seed=4)
     assert simulated.rate == rate[0] == 1 / period
     assert within(simulated.cost, simulated.cost_se, exact[0])
     if period == 1:
@@ -120,13 +121,13 @@ def test_exact_periodic_cost_equals_its_monte_carlo(paper, period):
 
 
 def test_periodic_law_sends_at_step_zero_and_every_Nth_step_after(paper):
-    assert evaluate(paper, 1.0, ("periodic", 2), trials=3, horizon=5, seed=0).rate == 3 / 5
-    assert evaluate(paper, 1.0, ("periodic", 3), trials=3, horizon=5, seed=0).rate == 2 / 5
+    assert evaluate(Problem(paper, 1.0), ("periodic", 2), trials=3, horizon=5, seed=0).rate == 3 / 5
+    assert evaluate(Problem(paper, 1.0), ("periodic", 3), trials=3, horizon=5, seed=0).rate == 2 / 5
 
 
 def test_periodic_curve_in_curves_is_exact(paper):
-    result = curves(paper, [0.5, 2.0], ("periodic",), parameters=12, seed=0)
-    exact, _, _ = periodic_curve(paper, [0.5, 2.0], result.param[0, 0].astype(int))
+    result = curves(Problem(paper, 0.5), [0.5, 2.0], ("periodic",), parameters=12, seed=0)
+    exact = [periodic_curve(Problem(paper, theta), result.param[0, 0].astype(int))[0] for theta in (0.5, 2.0)]
     np.testing.assert_array_equal(result.cost[0], exact)
     assert np.all(result.se == 0) and np.all(result.censored == 0)
     assert result.methods == ("exact",)
@@ -134,7 +135,7 @@ def test_periodic_curve_in_curves_is_exact(paper):
 
 def test_periodic_cost_of_period_2_is_theta_plus_one_step_of_waiting_over_2(paper):
     """J(2) - J(1) = (tr(M Xi) - theta) / 2, written out by hand."""
-    cost, _, _ = periodic_curve(paper, 1.0, [1, 2])
+    cost, _, _ = periodic_curve(Problem(paper, 1.0), [1, 2])
     assert cost[0] == 1.0
     assert math.isclose(cost[1], (1.0 + float(np.trace(paper.M @ paper.Xi))) / 2, rel_tol=1e-12)
 
@@ -154,7 +155,7 @@ def test_always_sending_costs_theta_and_other_laws_both_send_and_wait(paper, pol
     # The split J = theta * rate + regulation is how evaluate builds cost; its parts are
     # checked against a direct simulation in test_cost_split_direct.py.
     theta = 0.7
-    result = evaluate(paper, theta, policy, trials=50, horizon=400, seed=5)
+    result = evaluate(Problem(paper, theta), policy, trials=50, horizon=400, seed=5)
     if policy is always:
         assert (result.rate, result.regulation, result.cost) == (1.0, 0.0, theta)
     else:
@@ -166,23 +167,23 @@ def test_always_sending_costs_theta_and_other_laws_both_send_and_wait(paper, pol
 
 @pytest.mark.parametrize("delay", ["one-step", "none"])
 def test_greedy_equals_the_quadratic_law_at_eta_theta(paper, delay):
-    greedy = evaluate(paper, 0.8, "greedy", trials=100, horizon=500, seed=7, delay=delay)
-    quadratic = evaluate(paper, 0.8, ("quadratic", 0.8), trials=100, horizon=500, seed=7, delay=delay)
-    other = evaluate(paper, 0.8, ("quadratic", 0.7), trials=100, horizon=500, seed=7, delay=delay)
+    greedy = evaluate(Problem(paper, 0.8, delay=delay), "greedy", trials=100, horizon=500, seed=7)
+    quadratic = evaluate(Problem(paper, 0.8, delay=delay), ("quadratic", 0.8), trials=100, horizon=500, seed=7)
+    other = evaluate(Problem(paper, 0.8, delay=delay), ("quadratic", 0.7), trials=100, horizon=500, seed=7)
     assert (greedy.cost, greedy.rate, greedy.cost_std) == (quadratic.cost, quadratic.rate, quadratic.cost_std)
     assert greedy.cost != other.cost
     assert greedy.policy == "greedy" and greedy.parameter == 0.8
-    spelled_out = evaluate(paper, 0.8, ("greedy", None), trials=100, horizon=500, seed=7, delay=delay)
+    spelled_out = evaluate(Problem(paper, 0.8, delay=delay), ("greedy", None), trials=100, horizon=500, seed=7)
     assert spelled_out == greedy
 
 
 def test_greedy_uses_the_weight_of_the_delay(paper):
     """With delay "none" greedy compares e'Sigma e with theta, not e'Me."""
-    by_sigma = evaluate(paper, 0.5, lambda e: _kernels.quadratic(e.T, paper.Sigma) >= 0.5,
-                        trials=40, horizon=300, seed=8, delay="none")
-    greedy = evaluate(paper, 0.5, "greedy", trials=40, horizon=300, seed=8, delay="none")
+    by_sigma = evaluate(Problem(paper, 0.5, delay="none"), lambda e: _kernels.quadratic(e.T, paper.Sigma) >= 0.5,
+                        trials=40, horizon=300, seed=8)
+    greedy = evaluate(Problem(paper, 0.5, delay="none"), "greedy", trials=40, horizon=300, seed=8)
     assert greedy.cost == by_sigma.cost
-    assert greedy.cost != evaluate(paper, 0.5, "greedy", trials=40, horizon=300, seed=8).cost
+    assert greedy.cost != evaluate(Problem(paper, 0.5), "greedy", trials=40, horizon=300, seed=8).cost
 
 
 def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
@@ -192,13 +193,13 @@ def test_callable_law_reproduces_the_named_law_bit_for_bit(paper):
         ("norm_Ae", 0.12, lambda e: _kernels.norm(_kernels.apply(paper.plant.A, e.T))),
         ("norm_e", 0.1, lambda e: _kernels.norm(e.T)),
     ]:
-        named = evaluate(paper, 1.0, (family, eta), trials=30, horizon=400, seed=9)
-        by_hand = evaluate(paper, 1.0, lambda e: score(e) >= eta, trials=30, horizon=400, seed=9)
+        named = evaluate(Problem(paper, 1.0), (family, eta), trials=30, horizon=400, seed=9)
+        by_hand = evaluate(Problem(paper, 1.0), lambda e: score(e) >= eta, trials=30, horizon=400, seed=9)
         assert (named.cost, named.cost_std, named.rate) == (by_hand.cost, by_hand.cost_std, by_hand.rate)
 
 
 def test_scalar_threshold_families_give_the_same_best_cost(scalar):
-    result = curves(scalar, [0.3, 1.0, 3.0], ("quadratic", "norm_Ae", "norm_e"), seed=10)
+    result = curves(Problem(scalar, 0.3), [0.3, 1.0, 3.0], ("quadratic", "norm_Ae", "norm_e"), seed=10)
     best = result.best_cost
     # Same random numbers, one law in three parametrisations: only the grids differ.
     np.testing.assert_allclose(best, best[[2, 2, 2]], rtol=5e-4)  # measured 1.7e-4
@@ -209,7 +210,7 @@ def test_scalar_threshold_families_coincide_under_the_threshold_map(scalar):
     eta = np.geomspace(0.05, 0.5, 15)
     M, A = float(scalar.M[0, 0]), abs(float(scalar.plant.A[0, 0]))
     result = curves(
-        scalar, [1.0], ("quadratic", "norm_Ae", "norm_e"), excursions=5000, seed=11,
+        Problem(scalar, 1.0), [1.0], ("quadratic", "norm_Ae", "norm_e"), excursions=5000, seed=11,
         grids={"quadratic": M * eta**2, "norm_Ae": A * eta, "norm_e": eta},
     )
     np.testing.assert_allclose(result.cost[0], result.cost[2], rtol=1e-12)
@@ -220,14 +221,14 @@ def test_scalar_threshold_families_coincide_under_the_threshold_map(scalar):
 
 
 def test_voi_monte_carlo_equals_value_iteration_J(paper, paper_voi):
-    simulated = evaluate(paper, 1.0, paper_voi, trials=100, horizon=5000, seed=12)
+    simulated = evaluate(Problem(paper, 1.0), paper_voi, trials=100, horizon=5000, seed=12)
     assert within(simulated.cost, simulated.cost_se, paper_voi.J)
     assert simulated.policy == "voi" and simulated.parameter is None
 
 
 def test_best_quadratic_threshold_costs_more_than_voi(paper, paper_voi):
     """docs/model.md section 4: the VoI law is not a level set of e'Me, at a measurable cost."""
-    result = curves(paper, [1.0], ("quadratic",), seed=13, target_rse=5e-4)
+    result = curves(Problem(paper, 1.0), [1.0], ("quadratic",), seed=13, target_rse=5e-4)
     f, t = 0, 0
     k = result.best[f, t]
     assert result.best_cost[f, t] > paper_voi.J + 3 * result.se[f, t, k]
@@ -237,16 +238,16 @@ def test_best_quadratic_threshold_costs_more_than_voi(paper, paper_voi):
 
 
 def test_closed_loop_psi_equals_base_plus_J_for_the_voi_law(paper, paper_voi):
-    loop = closed_loop(paper, 1.0, paper_voi, trials=200, horizon=2000, seed=14)
+    loop = closed_loop(Problem(paper, 1.0), paper_voi, trials=200, horizon=2000, seed=14)
     assert within(loop.psi, loop.psi_se, paper.base + paper_voi.J)
     assert loop.base == paper.base
 
 
 @pytest.mark.parametrize("delay, eta", [("one-step", 0.5), ("none", 0.3)])
 def test_closed_loop_psi_equals_base_plus_J_for_a_threshold_law(paper, delay, eta):
-    curve = curves(paper, [1.0], ("quadratic",), grids={"quadratic": [eta]}, excursions=100_000,
-                   seed=15, delay=delay)
-    loop = closed_loop(paper, 1.0, ("quadratic", eta), trials=200, horizon=2000, seed=16, delay=delay)
+    curve = curves(Problem(paper, 1.0, delay=delay), [1.0], ("quadratic",), grids={"quadratic": [eta]},
+                   excursions=100_000, seed=15)
+    loop = closed_loop(Problem(paper, 1.0, delay=delay), ("quadratic", eta), trials=200, horizon=2000, seed=16)
     assert within(loop.psi, loop.psi_se, paper.base_for(delay) + curve.cost[0, 0, 0], curve.se[0, 0, 0])
 
 
@@ -256,18 +257,18 @@ def test_closed_loop_psi_equals_base_plus_J_for_a_threshold_law(paper, delay, et
 @pytest.mark.parametrize("policy", [("norm_e", 0.1), "voi"])
 def test_chunked_runs_equal_unchunked_ones(paper, paper_voi, policy):
     policy = paper_voi if policy == "voi" else policy
-    whole = evaluate(paper, 1.0, policy, trials=64, horizon=300, seed=17)
-    chunked = evaluate(paper, 1.0, policy, trials=64, horizon=300, seed=17, chunk=5)
+    whole = evaluate(Problem(paper, 1.0), policy, trials=64, horizon=300, seed=17)
+    chunked = evaluate(Problem(paper, 1.0), policy, trials=64, horizon=300, seed=17, chunk=5)
     assert whole == chunked
 
 
 def test_same_seed_gives_identical_output_and_another_seed_does_not(paper):
     def run(seed):
         return (
-            evaluate(paper, 1.0, ("quadratic", 0.5), trials=20, horizon=300, seed=seed),
-            curves(paper, [1.0], ("quadratic", "norm_e"), grids={"quadratic": [0.5], "norm_e": [0.1]},
+            evaluate(Problem(paper, 1.0), ("quadratic", 0.5), trials=20, horizon=300, seed=seed),
+            curves(Problem(paper, 1.0), [1.0], ("quadratic", "norm_e"), grids={"quadratic": [0.5], "norm_e": [0.1]},
                    excursions=3000, seed=seed),
-            closed_loop(paper, 1.0, ("quadratic", 0.5), trials=5, horizon=100, seed=seed),
+            closed_loop(Problem(paper, 1.0), ("quadratic", 0.5), trials=5, horizon=100, seed=seed),
         )
 
     first, again, other = run(18), run(18), run(19)
@@ -278,9 +279,9 @@ def test_same_seed_gives_identical_output_and_another_seed_does_not(paper):
 
 
 def test_task_seed_separates_tasks_and_matches_a_spawn_key(paper):
-    a = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 2))
-    b = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
-    c = evaluate(paper, 1.0, "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 3))
+    a = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 2))
+    b = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
+    c = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 3))
     assert a == b and a.cost != c.cost
     assert a.seed == (0, (1, 2))
 
@@ -289,7 +290,7 @@ def test_task_seed_separates_tasks_and_matches_a_spawn_key(paper):
 
 
 def test_search_meets_the_standard_error_target_with_the_optimum_inside(paper):
-    result = curves(paper, [0.1, 1.0, 5.0], ("quadratic", "norm_Ae", "norm_e"), seed=20)
+    result = curves(Problem(paper, 0.1), [0.1, 1.0, 5.0], ("quadratic", "norm_Ae", "norm_e"), seed=20)
     assert np.max(result.se / result.cost) <= 2e-3
     assert np.all((result.best > 0) & (result.best < result.param.shape[-1] - 1))
     assert np.all(result.censored == 0)
@@ -300,16 +301,16 @@ def test_search_meets_the_standard_error_target_with_the_optimum_inside(paper):
 @pytest.mark.parametrize("first_range", [(1.5, 2.0), (0.05, 0.1)])
 def test_a_range_whose_optimum_is_on_its_edge_is_widened(paper, monkeypatch, first_range):
     monkeypatch.setattr(renewal, "_pilot_ranges", lambda *args: [first_range])  # optimum ~0.5 at theta 1
-    result = curves(paper, [1.0], ("quadratic",), parameters=30, excursions=20_000, seed=21)
+    result = curves(Problem(paper, 1.0), [1.0], ("quadratic",), parameters=30, excursions=20_000, seed=21)
     assert result.rounds > 1
     assert 0 < result.best[0, 0] < 29
     assert result.param[0, 0, 0] < 0.4 < 0.6 < result.param[0, 0, -1]
 
 
 def test_a_periodic_range_whose_optimum_is_on_its_edge_is_widened(scalar):
-    narrow = curves(scalar, [1.0], ("periodic",), parameters=10, seed=0)
+    narrow = curves(Problem(scalar, 1.0), [1.0], ("periodic",), parameters=10, seed=0)
     assert narrow.rounds == 1 and narrow.param[0, 0, -1] == 10
-    wide = curves(scalar, [1.0, 100.0], ("periodic",), parameters=10, seed=0)
+    wide = curves(Problem(scalar, 1.0), [1.0, 100.0], ("periodic",), parameters=10, seed=0)
     assert wide.rounds > 1 and wide.param[0, 0, -1] > 10
     assert np.all((wide.best > 0) & (wide.best < 9))
     periods = wide.param[0, 0]
@@ -319,22 +320,22 @@ def test_a_periodic_range_whose_optimum_is_on_its_edge_is_widened(scalar):
 def test_censored_fraction_is_reported(scalar):
     stable = derive(Plant(A=0.5, B=1.0, C=1.0, W=0.01, V=0.01, Q=1.0, R=1.0))
     spread = math.sqrt(float(stable.Xi[0, 0]))
-    result = curves(stable, [1.0], ("norm_e",), grids={"norm_e": [0.1 * spread, 4 * spread, 50 * spread]},
+    result = curves(Problem(stable, 1.0), [1.0], ("norm_e",), grids={"norm_e": [0.1 * spread, 4 * spread, 50 * spread]},
                     excursions=2000, max_steps=100, seed=22)
     censored = result.censored[0, 0]
     assert censored[0] == 0 and 0 < censored[1] < 1 and censored[2] == 1
 
 
 def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper, paper_voi):
-    result = curves(paper, [1.0], ("quadratic", "norm_e", "periodic"), parameters=30, seed=23)
-    report = best_costs(paper, result, trials=100, horizon=1000, seed=23, solutions=[paper_voi],
+    result = curves(Problem(paper, 1.0), [1.0], ("quadratic", "norm_e", "periodic"), parameters=30, seed=23)
+    report = best_costs(Problem(paper, 1.0), result, trials=100, horizon=1000, seed=23, solutions=[paper_voi],
                         estimator="runs_from_zero")
     assert report.policies == ("quadratic", "norm_e", "periodic", "greedy", "voi")
     q = report.index("quadratic")
     np.testing.assert_array_equal(report.param[q], result.best_param[0])
     np.testing.assert_array_equal(report.search_cost[q], result.best_cost[0])
     assert report.cost[q, 0] != report.search_cost[q, 0]
-    alone = evaluate(paper, 1.0, ("quadratic", result.best_param[0, 0]), trials=100, horizon=1000,
+    alone = evaluate(Problem(paper, 1.0), ("quadratic", result.best_param[0, 0]), trials=100, horizon=1000,
                      seed=seeds.child(seeds.root(23), seeds.BEST, 0))
     assert report.cost[q, 0] == alone.cost
     assert np.isnan(report.param[report.index("voi"), 0])
@@ -349,7 +350,7 @@ def test_best_costs_report_every_law_on_streams_independent_of_the_search(paper,
 @given(theta=st.floats(0.05, 10.0), eta=st.floats(0.0, 2.0), period=st.integers(1, 6))
 def test_every_law_reports_a_rate_in_0_1_and_a_nonnegative_regulation(paper, theta, eta, period):
     for policy in [("quadratic", eta), ("periodic", period)]:
-        result = evaluate(paper, theta, policy, trials=4, horizon=60, seed=24)
+        result = evaluate(Problem(paper, theta), policy, trials=4, horizon=60, seed=24)
         assert 0 <= result.rate <= 1 and result.regulation >= 0
 
 
@@ -372,14 +373,14 @@ def test_every_law_reports_a_rate_in_0_1_and_a_nonnegative_regulation(paper, the
 )
 def test_bad_policy_is_refused(paper, policy, message):
     with pytest.raises(ValueError, match=message):
-        evaluate(paper, 1.0, policy, trials=2, horizon=5, seed=0)
+        evaluate(Problem(paper, 1.0), policy, trials=2, horizon=5, seed=0)
 
 
 def test_policy_with_the_wrong_output_is_refused(paper):
     with pytest.raises(ValueError, match="returned shape"):
-        evaluate(paper, 1.0, lambda e: np.ones(3, dtype=bool), trials=4, horizon=5, seed=0)
+        evaluate(Problem(paper, 1.0), lambda e: np.ones(3, dtype=bool), trials=4, horizon=5, seed=0)
     with pytest.raises(ValueError, match="must return booleans"):
-        evaluate(paper, 1.0, lambda e: np.ones(e.shape[0]), trials=4, horizon=5, seed=0)
+        evaluate(Problem(paper, 1.0), lambda e: np.ones(e.shape[0]), trials=4, horizon=5, seed=0)
 
 
 def test_policy_cannot_change_the_state_it_sees(paper):
@@ -388,7 +389,7 @@ def test_policy_cannot_change_the_state_it_sees(paper):
         return np.zeros(e.shape[0], dtype=bool)
 
     with pytest.raises(ValueError):
-        evaluate(paper, 1.0, meddling, trials=4, horizon=5, seed=0)
+        evaluate(Problem(paper, 1.0), meddling, trials=4, horizon=5, seed=0)
 
 
 @pytest.mark.parametrize(
@@ -405,7 +406,7 @@ def test_policy_cannot_change_the_state_it_sees(paper):
 def test_bad_evaluate_arguments_are_refused(paper, kwargs, message):
     arguments = dict(trials=2, horizon=5, seed=0) | kwargs
     with pytest.raises(ValueError, match=message):
-        evaluate(paper, 1.0, "greedy", **arguments)
+        evaluate(Problem(paper, 1.0), "greedy", **arguments)
 
 
 @pytest.mark.parametrize(
@@ -422,15 +423,15 @@ def test_bad_evaluate_arguments_are_refused(paper, kwargs, message):
 )
 def test_bad_curves_arguments_are_refused(paper, args, kwargs, message):
     with pytest.raises(ValueError, match=message):
-        curves(paper, *args, seed=0, **kwargs)
+        curves(Problem(paper, 1.0), *args, seed=0, **kwargs)
 
 
 def test_solutions_for_other_thetas_are_refused(paper, paper_voi):
-    result = curves(paper, [2.0], ("periodic",), parameters=5, seed=0)
+    result = curves(Problem(paper, 2.0), [2.0], ("periodic",), parameters=5, seed=0)
     with pytest.raises(ValueError, match="theta"):
-        best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[paper_voi])
+        best_costs(Problem(paper, 2.0), result, trials=2, horizon=5, seed=0, solutions=[paper_voi])
     with pytest.raises(ValueError, match="one per theta"):
-        best_costs(paper, result, trials=2, horizon=5, seed=0, solutions=[])
+        best_costs(Problem(paper, 2.0), result, trials=2, horizon=5, seed=0, solutions=[])
 
 
 # --- the stored cost: unbiased renewal estimates at the best parameter -------------------
@@ -442,10 +443,10 @@ def test_renewal_cost_of_the_voi_law_is_unbiased_where_runs_from_zero_are_not(pa
     A run from e = 0, the cheapest state, pays its start-up once in 100 steps: about
     E h / horizon below J*, many standard errors here.
     """
-    search = curves(paper, [1.0], ("quadratic",), parameters=20, seed=30)
+    search = curves(Problem(paper, 1.0), [1.0], ("quadratic",), parameters=20, seed=30)
     arguments = dict(trials=5000, horizon=100, seed=31, solutions=[paper_voi], policies=("voi",))
-    renewal = best_costs(paper, search, **arguments)
-    from_zero = best_costs(paper, search, estimator="runs_from_zero", **arguments)
+    renewal = best_costs(Problem(paper, 1.0), search, **arguments)
+    from_zero = best_costs(Problem(paper, 1.0), search, estimator="runs_from_zero", **arguments)
     assert within(renewal.cost[0, 0], renewal.cost_se[0, 0], paper_voi.J)
     assert from_zero.cost[0, 0] < paper_voi.J - 3 * from_zero.cost_se[0, 0]
     assert renewal.cost_se[0, 0] <= from_zero.cost_se[0, 0]  # 1.25 times the steps
@@ -455,10 +456,10 @@ def test_renewal_cost_of_the_voi_law_is_unbiased_where_runs_from_zero_are_not(pa
 def test_renewal_cost_std_is_the_spread_of_long_runs(paper, policy, theta):
     """cost_std of renewal cycles against the std over trials of 1000-step runs (which have
     forgotten their start at e = 0 within a few steps)."""
-    search = curves(paper, [theta], ("norm_Ae", "periodic"), parameters=20, seed=32)
+    search = curves(Problem(paper, theta), [theta], ("norm_Ae", "periodic"), parameters=20, seed=32)
     arguments = dict(trials=400, horizon=1000, seed=33, policies=(policy,))
-    renewal = best_costs(paper, search, **arguments)
-    from_zero = best_costs(paper, search, estimator="runs_from_zero", **arguments)
+    renewal = best_costs(Problem(paper, theta), search, **arguments)
+    from_zero = best_costs(Problem(paper, theta), search, estimator="runs_from_zero", **arguments)
     # The std over 400 trials is known to about 4%.
     assert renewal.cost_std[0, 0] == pytest.approx(from_zero.cost_std[0, 0], rel=0.15)
     if policy == "periodic":  # exact: the cost itself, and no standard error
@@ -468,14 +469,14 @@ def test_renewal_cost_std_is_the_spread_of_long_runs(paper, policy, theta):
 
 def test_a_laws_estimate_does_not_depend_on_the_thetas_asked_with_it(paper, paper_voi):
     """So the sweep may estimate voi per cell and the other laws per system."""
-    search = curves(paper, [0.5, 1.0], ("quadratic", "norm_e", "periodic"), parameters=20, seed=34)
-    solve_half = __import__("workers.value_iteration", fromlist=["solve"]).solve(paper, 0.5)
+    search = curves(Problem(paper, 0.5), [0.5, 1.0], ("quadratic", "norm_e", "periodic"), parameters=20, seed=34)
+    solve_half = __import__("workers.value_iteration", fromlist=["solve"]).solve(Problem(paper, 0.5))
     arguments = dict(trials=50, horizon=200, seed=35)
-    together = best_costs(paper, search, solutions=[solve_half, paper_voi], **arguments)
+    together = best_costs(Problem(paper, 0.5), search, solutions=[solve_half, paper_voi], **arguments)
     threshold = ("quadratic", "norm_e", "greedy")
     for t in range(2):
         for policies in [("voi",), ("periodic",), threshold]:
-            alone = best_costs(paper, search, policies=policies, theta_indices=(t,),
+            alone = best_costs(Problem(paper, 0.5), search, policies=policies, theta_indices=(t,),
                                solutions={t: [solve_half, paper_voi][t]}, **arguments)
             for policy in policies:
                 for name in ("cost", "cost_se", "cost_std", "rate"):
@@ -486,12 +487,12 @@ def test_a_laws_estimate_does_not_depend_on_the_thetas_asked_with_it(paper, pape
 
 def test_closed_loops_side_by_side_equal_each_law_alone(paper, paper_voi):
     laws = [paper_voi, "greedy", ("norm_e", 0.08), ("periodic", 3), always]
-    together = closed_loops(paper, 1.0, laws, trials=8, horizon=150, seed=36)
-    assert together == [closed_loop(paper, 1.0, law, trials=8, horizon=150, seed=36) for law in laws]
+    together = closed_loops(Problem(paper, 1.0), laws, trials=8, horizon=150, seed=36)
+    assert together == [closed_loop(Problem(paper, 1.0), law, trials=8, horizon=150, seed=36) for law in laws]
 
 
 def test_bad_best_costs_arguments_are_refused(paper):
-    search = curves(paper, [1.0], ("quadratic",), parameters=5, seed=0)
+    search = curves(Problem(paper, 1.0), [1.0], ("quadratic",), parameters=5, seed=0)
     for kwargs, message in [
         (dict(estimator="from zero"), "estimator"),
         (dict(policies=("norm_e",)), "no search curve"),
@@ -499,7 +500,7 @@ def test_bad_best_costs_arguments_are_refused(paper):
         (dict(policies=("greedy", "greedy")), "distinct"),
     ]:
         with pytest.raises(ValueError, match=message):
-            best_costs(paper, search, trials=2, horizon=5, seed=0, **kwargs)
+            best_costs(Problem(paper, 1.0), search, trials=2, horizon=5, seed=0, **kwargs)
 
 
 # --- the main job's costs against J* ------------------------------------------------------

@@ -5,6 +5,7 @@ from scipy import ndimage
 
 from systems import model_of, one_output_plant, unobserved_stable_mode_plant
 from workers.model import derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 MODELS = {
@@ -38,7 +39,7 @@ def plain_voi(solution, e):
 @pytest.mark.parametrize("name", list(MODELS))
 def test_fast_policy_equals_the_plain_computation(name):
     model = MODELS[name]()
-    solution = solve(model, 1.0, points_per_dim=POINTS.get(name))
+    solution = solve(Problem(model, 1.0), points_per_dim=POINTS.get(name))
     op = solution._operator
     coordinates = op.coordinates
     rng = np.random.default_rng(3)

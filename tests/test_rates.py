@@ -68,7 +68,7 @@ def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, th
     """Measured: within 2.1e-5 (lossless 1.1e-5), the regulation within 2.8e-5. The rate
     of the stationary pass (whole cells, or cells shared by a linear VoI) was 0.2-3.7% off."""
     model = unit_scalar(a)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     a, weight, std, threshold = law_of(model, solution)
     assert 0.29 * std <= threshold <= 6.2 * std
     rate, regulation = threshold_law(a, weight, std, threshold, loss=loss)
@@ -84,7 +84,7 @@ def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, los
     """The reference minimised over the threshold on its own: its cost is J*, its rate the
     solver's (the threshold is flat at the optimum, the rate is not: 1e-4 of it)."""
     model = unit_scalar(a)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     _, weight, std, _ = law_of(model, solution)
     k, rate, regulation, cost = optimal_threshold(a, weight, std, theta, loss=loss, tol=1e-7)
     assert abs(cost - solution.J) <= 1e-6 * cost
@@ -116,7 +116,7 @@ def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
     own dJ*/dtheta agrees with its rate to 2e-6 and 1.5e-5: the rest is the grid's, and
     the refined grid's rate agrees with its dJ*/dtheta to 1.4e-5)."""
     model = model_of(name)
-    solution = solve(model, theta, loss=loss)
+    solution = solve(Problem(model, theta, loss=loss))
     derivative = envelope_rate(model, theta, solution, loss=loss)
     assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
 
@@ -126,7 +126,7 @@ def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
 def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
     """Measured (three_state, lossless): -1.7e-4 off dJ*/dtheta at 0.7 of the spacing."""
     model = model_of("three_state")
-    solution = solve(model, 1.0, loss=loss)
+    solution = solve(Problem(model, 1.0, loss=loss))
     derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
     assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
 
@@ -143,7 +143,7 @@ def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
     weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
     J = [radial_J(n, 0.9, weight, std, 1.0 + step) for step in (0.01, -0.01)]
     derivative = (J[0] - J[1]) / 0.02
-    solution = solve(model, 1.0)
+    solution = solve(Problem(model, 1.0))
     assert abs(solution.rate - derivative) <= 5e-4 * derivative
 
 
@@ -180,7 +180,7 @@ def test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated(loss):
     holds a full cell, half of it beyond the box): measured -2.3% (lossless) and -0.6%
     off the simulated rate, the regulation +5.1% and +3.2%, at 0.05 sd."""
     model = model_of("paper")
-    solution = solve(model, 5.0, loss=loss, half_width=(0.06, 0.1), points_per_dim=(41, 61))
+    solution = solve(Problem(model, 5.0, loss=loss), half_width=(0.06, 0.1), points_per_dim=(41, 61))
     assert solution.edge_mass > 0.05  # the box is narrow: much of the law is beyond it
     simulated = simulate(model, 5.0, solution.policy, trials=2000, horizon=300, seed=7, burn_in=50, loss=loss)
     rate, se = simulated.mean_and_se(simulated.rate)
@@ -209,7 +209,7 @@ def test_the_channels_price_meets_the_budget_on_refined_rates():
     solution = BudgetSolver([Problem(model, 1.0) for model in models]).solve(budget)
     assert abs(solution.rates.sum() - budget) <= 1e-6
     theta = solution.theta
-    refined = [sum(envelope_rate(model, t, solve(model, t)) for model in models) for t in (theta, 1.01 * theta)]
+    refined = [sum(envelope_rate(model, t, solve(Problem(model, t))) for model in models) for t in (theta, 1.01 * theta)]
     slope = (refined[1] - refined[0]) / (0.01 * theta)
     meets = theta + (budget - refined[0]) / slope
     assert abs(theta - meets) <= 2e-4 * meets

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 from references import dense_scalar_reference, refined_J, simulated_cost
@@ -41,7 +42,7 @@ SCALAR_CASES = [
 def test_scalar_J_within_1e4_of_the_dense_reference_and_3_se_of_a_simulation(name, ratio):
     model = derive(SCALARS[name])
     theta = ratio * noise_cost(model)
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     J, _ = dense_scalar_reference(model.plant.A.item(), model.M.item(), math.sqrt(model.Xi.item()), theta,
                                   cells=4001 if ratio < 1 else 2001)
     assert solution.converged and solution.resolved
@@ -57,7 +58,7 @@ def test_scalar_eta_interval_is_ordered_and_a_point(name, ratio):
     """In 1-D the send boundary is two points +-e*, so eta_low = eta_high = M e*^2, up
     to interpolation; and always eta_low <= eta_high."""
     model = derive(SCALARS[name])
-    solution = solve(model, ratio * noise_cost(model))
+    solution = solve(Problem(model, ratio * noise_cost(model)))
     assert solution.eta_low <= solution.eta_high <= solution.eta_low * (1 + 1e-9)
 
 
@@ -79,7 +80,7 @@ MATRIX = [pytest.param(name, ratio) for name in TWO_AND_THREE for ratio in (0.05
 def test_J_within_1e4_of_refinement_and_3_se_of_a_simulation(name, ratio):
     model = TWO_AND_THREE[name]()
     theta = ratio * noise_cost(model)
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.converged
     finer = refined_J(model, theta, solution, spacing=0.5 if model.n < 3 else 0.7)
     larger = refined_J(model, theta, solution, box=1.5)

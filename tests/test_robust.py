@@ -9,6 +9,7 @@ import pytest
 import workers.value_iteration as value_iteration
 from systems import model_of, scalar_plant
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 
@@ -26,7 +27,7 @@ def test_the_always_send_limit_gives_J_theta_exactly(n, noise, theta):
     trapezoid rule took that dip over its whole cell: J* was theta (1 - 4e-4), (1 - 7e-4),
     (1 - 1e-3) in 1-D, 2-D, 3-D, with J_low = J_high; the isolated node's correction
     integrates its region instead."""
-    solution = solve(derive(_plant(n, noise)), theta)
+    solution = solve(Problem(derive(_plant(n, noise)), theta))
     assert solution.J == pytest.approx(theta, rel=1e-12)
     assert solution.J_low <= solution.J <= solution.J_high <= theta * (1 + 1e-12)
     assert not solution.resolved  # the region holds no node but e = 0 at the finest spacing allowed
@@ -37,9 +38,9 @@ def test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolv
     then the cell says so (``resolved`` False), though no memory limit capped it. Before,
     only a box the memory limit capped was unresolved."""
     model, theta = derive(scalar_plant()), 1.0
-    assert solve(model, theta).resolved
+    assert solve(Problem(model, theta)).resolved
     monkeypatch.setattr(value_iteration.solver, "_EDGE_TOLERANCE", -1.0)  # no box is ever enough
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.box_rounds > 6 and not solution.resolved
 
 
@@ -68,15 +69,15 @@ def test_an_output_grid_ends_where_the_smoothing_stops_with_the_same_J(monkeypat
 
     model = derive(random_plants(2, 4)[3].plant)
     theta = 0.5 * float(np.trace(model.M @ model.Xi))
-    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=(31, 31)))
+    solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=(31, 31)))
     op = solution._operator
     assert op.out_shape[0] < 3 * op.shape[0] and op.out_shape[1] < 3 * op.shape[1]
     assert peak <= value_iteration.memory_estimate(op.shape, op.out_shape, op.spacing) <= 1.6 * peak + 2**20
     e = np.array([[3.0, 1.0], [30.0, -20.0], [0.3, 0.2]])  # the second's Ae lies beyond the output grid
     _no_reach_limit(monkeypatch)
-    full = solve(model, theta, points_per_dim=(7, 7), half_width=solution.half_width)
+    full = solve(Problem(model, theta), points_per_dim=(7, 7), half_width=solution.half_width)
     monkeypatch.undo()
-    clipped_small = solve(model, theta, points_per_dim=(7, 7), half_width=solution.half_width)
+    clipped_small = solve(Problem(model, theta), points_per_dim=(7, 7), half_width=solution.half_width)
     assert full._operator.out_shape[0] > 5 * clipped_small._operator.out_shape[0]
     assert clipped_small.J == pytest.approx(full.J, rel=1e-12)
     np.testing.assert_allclose(clipped_small.expected_h(e), full.expected_h(e), rtol=1e-10)
@@ -102,7 +103,7 @@ def test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_
     plant = random_plants(4, 10)[9].plant
     model, theta = derive(plant), 35.0
     with pytest.raises(GridTooLargeError) as library:
-        solve(model, theta)
+        solve(Problem(model, theta))
     with pytest.raises(SpecError) as sweep_file:
         load_spec({"name": "ill", "systems": [_system(plant)], "theta": [theta]})
     [fault] = sweep_file.value.faults
@@ -125,7 +126,7 @@ def test_the_advised_theta_and_half_width_solve_within_the_limit():
     assert math.isfinite(least.fitting_theta) and math.isfinite(least.fitting_half_width)
     for options in ({"theta": least.fitting_theta}, {"theta": 5.0, "half_width": least.fitting_half_width}):
         options = dict(options)
-        solution = solve(paper, options.pop("theta"), max_memory=limit, **options)
+        solution = solve(Problem(paper, options.pop("theta")), max_memory=limit, **options)
         assert math.isfinite(solution.J) and solution.converged
 
 
@@ -134,7 +135,7 @@ def test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automa
     17 x 17 = 289 nodes: the grid overshot it. Now it is coarsened further, and says it is
     not resolved."""
     monkeypatch.setitem(value_iteration.MAX_POINTS, 2, 100)
-    solution = solve(model_of("paper"), 1.0)
+    solution = solve(Problem(model_of("paper"), 1.0))
     assert math.prod(solution.points_per_dim) <= 100
     assert not solution.resolved and math.isfinite(solution.J)
 
@@ -168,7 +169,7 @@ def test_the_batch_reactor_at_a_tenth_of_the_noise_is_solved_and_simulates_to_it
     from references import batch_reactor_plant, simulated_cost
 
     model = derive(batch_reactor_plant(noise=1e-3))
-    solution = solve(model, 0.1)
+    solution = solve(Problem(model, 0.1))
     assert solution.converged and solution.reachable_dim == 4 and math.isfinite(solution.J)
     assert solution.J_low <= solution.J <= solution.J_high
     mean, se = simulated_cost(model, 0.1, solution.policy, trials=200, horizon=2000, seed=17)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from workers.model import derive
+from workers.problem import Problem
 from workers.value_iteration import solve
 
 from references import dense_scalar_reference, refined_J, simulated_cost
@@ -15,13 +16,13 @@ from systems import one_output_plant, rotated, rotation, unobserved_stable_mode_
 @pytest.fixture(scope="module")
 def one_output():
     model = derive(one_output_plant())
-    return model, {theta: solve(model, theta) for theta in (0.2, 1.0)}
+    return model, {theta: solve(Problem(model, theta)) for theta in (0.2, 1.0)}
 
 
 @pytest.fixture(scope="module")
 def reducible():
     model = derive(unobserved_stable_mode_plant())
-    return model, solve(model, 1.0)
+    return model, solve(Problem(model, 1.0))
 
 
 def test_reducible_case_is_solved_on_its_one_dimensional_reachable_subspace(reducible):
@@ -56,7 +57,7 @@ def test_reducible_case_turned_off_the_axes_has_the_same_J_law_and_eta(reducible
     unturned one to 1.3e-14)."""
     model, solution = reducible
     angle = 0.6
-    turned = solve(derive(rotated(unobserved_stable_mode_plant(), angle)), 1.0)
+    turned = solve(Problem(derive(rotated(unobserved_stable_mode_plant(), angle)), 1.0))
     direction = turned.coordinates[:, 0] / np.linalg.norm(turned.coordinates[:, 0])
     assert turned.reachable_dim == 1
     assert abs(direction @ [np.cos(angle), np.sin(angle)]) == pytest.approx(1.0, abs=1e-12)  # R turned

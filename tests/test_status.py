@@ -48,6 +48,7 @@ _vi.solve = solve
 
 import workers.channel as _channel  # after the patch above: the channel's solves fail as the cells' do
 from workers.errors import WorkersError
+from workers.problem import Problem
 
 _channel_values = _channel.channel_values
 
@@ -252,5 +253,5 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
             "W": np.diag([1e-3, 1e-3, 0, 0]).tolist(), "V": (1e-3 * np.eye(2)).tolist(),
             "Q": np.eye(4).tolist(), "R": 1}
     spec = load_spec({**tiny_sweep("four", systems=1, thetas=[0.2]), "systems": [four]})
-    solution = solve(derive(spec.plants()[0]), 0.2)
+    solution = solve(Problem(derive(spec.plants()[0]), 0.2))
     assert solution.reachable_dim == 2 and solution.converged and solution.J > 0

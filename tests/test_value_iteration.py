@@ -12,6 +12,7 @@ import scipy.stats
 from scipy.interpolate import RegularGridInterpolator
 
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import GridTooLargeError, SingularNoiseError, solve
 
 from references import dense_scalar_reference, simulate
@@ -25,7 +26,7 @@ def paper():
 
 @pytest.fixture(scope="module")
 def paper_solutions(paper):
-    return {theta: solve(paper, theta) for theta in (0.2, 1.0, 5.0)}
+    return {theta: solve(Problem(paper, theta)) for theta in (0.2, 1.0, 5.0)}
 
 
 # --- convergence and the bracket -------------------------------------------------
@@ -41,7 +42,7 @@ def test_converged_bracket_is_no_wider_than_the_tolerance(paper_solutions, theta
 
 
 def test_iteration_stops_at_max_iter_without_converging(paper):
-    solution = solve(paper, 1.0, max_iter=3, half_width=0.3, points_per_dim=41)
+    solution = solve(Problem(paper, 1.0), max_iter=3, half_width=0.3, points_per_dim=41)
     assert solution.iterations == 3
     assert not solution.converged
     assert solution.J_high - solution.J_low > solution.tol
@@ -49,7 +50,7 @@ def test_iteration_stops_at_max_iter_without_converging(paper):
 
 
 def test_looser_tolerance_takes_fewer_iterations_and_its_bracket_holds_the_tight_J(paper, paper_solutions):
-    loose = solve(paper, 1.0, tol=1e-4)
+    loose = solve(Problem(paper, 1.0), tol=1e-4)
     tight = paper_solutions[1.0]
     assert loose.iterations < tight.iterations
     assert loose.J_low - 1e-12 <= tight.J <= loose.J_high + 1e-12
@@ -66,7 +67,7 @@ def test_h_is_symmetric(paper_solutions, theta):
 
 def test_voi_is_symmetric_for_a_coupled_system():
     model = model_of("coupled")
-    solution = solve(model, 0.5)
+    solution = solve(Problem(model, 0.5))
     e = np.random.default_rng(1).normal(scale=0.1, size=(500, 2))
     inside = solution._operator.inside(e)
     assert inside.sum() > 400
@@ -100,7 +101,7 @@ def test_J_equals_expected_h_of_xi(paper, paper_solutions, theta):
 
 def test_J_is_at_most_theta_nondecreasing_and_concave_in_theta(paper):
     thetas = np.linspace(0.5, 3.0, 6)
-    J = np.array([solve(paper, theta).J for theta in thetas])
+    J = np.array([solve(Problem(paper, theta)).J for theta in thetas])
     assert np.all(J <= thetas)
     assert np.all(np.diff(J) > 0)
     slopes = np.diff(J) / np.diff(thetas)
@@ -127,7 +128,7 @@ def test_edge_mass_of_the_automatic_box_is_negligible(paper_solutions):
 
 
 def test_edge_mass_is_large_when_the_box_is_too_small(paper):
-    solution = solve(paper, 1.0, half_width=0.07, points_per_dim=21)
+    solution = solve(Problem(paper, 1.0), half_width=0.07, points_per_dim=21)
     assert solution.edge_mass > 0.05
 
 
@@ -138,9 +139,9 @@ def test_edge_mass_is_large_when_the_box_is_too_small(paper):
 def test_refinement_doubling_points_or_growing_box_moves_J_less_than_1e4(paper, paper_solutions, theta):
     automatic = paper_solutions[theta]
     widths = np.asarray(automatic.half_width)
-    finer = solve(paper, theta, half_width=widths, points_per_dim=[2 * k - 1 for k in automatic.points_per_dim])
+    finer = solve(Problem(paper, theta), half_width=widths, points_per_dim=[2 * k - 1 for k in automatic.points_per_dim])
     larger = solve(
-        paper, theta, half_width=1.5 * widths,
+        Problem(paper, theta), half_width=1.5 * widths,
         points_per_dim=[2 * int(1.5 * (k - 1) / 2) + 1 for k in automatic.points_per_dim],
     )
     assert finer.J == pytest.approx(automatic.J, rel=1e-4)
@@ -150,7 +151,7 @@ def test_refinement_doubling_points_or_growing_box_moves_J_less_than_1e4(paper, 
 def test_grid_refinement_converges(paper):
     """The error against a fine grid falls as the spacing shrinks."""
     widths = 0.6
-    J = {k: solve(paper, 1.0, half_width=widths, points_per_dim=k).J for k in (31, 61, 121, 241)}
+    J = {k: solve(Problem(paper, 1.0), half_width=widths, points_per_dim=k).J for k in (31, 61, 121, 241)}
     errors = [abs(J[k] - J[241]) for k in (31, 61)]
     assert errors[1] < errors[0] / 8  # measured: 9.0e-3 then 3.8e-4 relative, 24 times less
     assert abs(J[121] - J[241]) < 1.5e-5 * J[241]  # measured 4.2e-6
@@ -166,7 +167,7 @@ def test_J_agrees_with_time_domain_monte_carlo_of_its_own_policy(paper, paper_so
 
 
 def test_delay_free_variant_agrees_with_monte_carlo_and_costs_less(paper, paper_solutions):
-    solution = solve(paper, 1.0, delay="none")
+    solution = solve(Problem(paper, 1.0, delay="none"))
     costs = simulate(paper, 1.0, solution.policy, trials=400, horizon=1500, seed=12, delay="none", burn_in=50)
     standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
     assert abs(costs.mean() - solution.J) < 3 * standard_error
@@ -197,7 +198,7 @@ def test_scalar_J_matches_a_dense_fine_grid_solver():
     """For n = 1 a dense, nearest-cell MDP on 4001 cells is an independent reference."""
     model = model_of("scalar")
     theta = 1.0
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     J, _ = dense_scalar_reference(model.plant.A.item(), model.M.item(), math.sqrt(model.Xi.item()), theta,
                                   cells=2001)
     assert solution.J == pytest.approx(J, rel=1e-4)
@@ -213,7 +214,7 @@ def test_scalar_eta_interval_is_a_point_at_the_dense_references_boundary():
     """
     model = model_of("scalar")
     theta = 1.0
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.eta_low <= solution.eta_high
     assert solution.eta_high - solution.eta_low <= 1e-9 * solution.eta_high
     weight, std = model.M.item(), math.sqrt(model.Xi.item())
@@ -288,7 +289,7 @@ def test_a_narrow_no_send_region_sets_the_spacing_from_its_inradius(paper):
     """
     from workers.value_iteration import AUTO_SPACING, RESOLVE
 
-    solution = solve(paper, NARROW_THETA)
+    solution = solve(Problem(paper, NARROW_THETA))
     eigenvalues, vectors = np.linalg.eigh(paper.Xi)
     root = (vectors * np.sqrt(eigenvalues)) @ vectors.T  # e = root z
 
@@ -310,7 +311,7 @@ def test_paper_law_is_not_a_quadratic_threshold(paper_solutions):
 def test_every_system_solves(name):
     model = model_of(name)
     theta = 0.5
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.converged
     assert 0 < solution.J <= theta
     assert np.all(np.isfinite(solution.h)) and np.all(np.isfinite(solution.voi))
@@ -323,7 +324,7 @@ def test_general_systems_agree_with_monte_carlo(name):
     """Non-diagonal A with complex eigenvalues and correlated Xi (2-D), and a 3-D system."""
     model = model_of(name)
     theta = 0.5
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     costs = simulate(model, theta, solution.policy, trials=300, horizon=1000, seed=3, burn_in=30)
     standard_error = costs.std(ddof=1) / math.sqrt(costs.size)
     assert abs(costs.mean() - solution.J) < 3 * standard_error
@@ -353,12 +354,12 @@ def test_solve_refuses_bad_arguments_naming_the_field(paper, keywords, field):
     arguments = {"theta": 1.0, **keywords}
     theta = arguments.pop("theta")
     with pytest.raises(ValueError, match=f"^{field}: "):
-        solve(paper, theta, **arguments)
+        solve(Problem(paper, theta), **arguments)
 
 
 def test_grid_too_large_is_refused_with_size_and_memory(paper):
     with pytest.raises(GridTooLargeError) as caught:
-        solve(paper, 1.0, points_per_dim=4001, half_width=10.0)
+        solve(Problem(paper, 1.0), points_per_dim=4001, half_width=10.0)
     message = str(caught.value)
     assert "4001 x 4001" in message and "16,008,001 points" in message and "GB" in message
 
@@ -385,7 +386,7 @@ def test_a_cell_whose_least_grid_fits_never_runs_out_of_memory_and_one_that_does
     least = least_grid(model, theta)
     limit = int(fraction * least.bytes)
     try:
-        solution = solve(model, theta, max_memory=limit)
+        solution = solve(Problem(model, theta), max_memory=limit)
     except GridTooLargeError:
         assert least.bytes > limit
     else:
@@ -399,7 +400,7 @@ def test_the_least_grid_is_close_to_what_solve_needs(paper):
 
     limit = int(0.95 * least_grid(paper, 5.0).bytes)
     with pytest.raises(GridTooLargeError) as refused:
-        solve(paper, 5.0, max_memory=limit)
+        solve(Problem(paper, 5.0), max_memory=limit)
     assert str(refused.value) == least_grid(paper, 5.0, max_memory=limit).refusal(limit)
     assert "over its limit of" in str(refused.value) and "try theta <= " in str(refused.value)
 
@@ -408,7 +409,7 @@ def test_the_least_grid_of_a_fixed_box_is_its_grid_exactly(paper):
     from workers.value_iteration import least_grid, memory_estimate
 
     least = least_grid(paper, 1.0, half_width=2.0)
-    op = solve(paper, 1.0, half_width=2.0)._operator
+    op = solve(Problem(paper, 1.0), half_width=2.0)._operator
     assert least.exact and least.shape == op.shape
     assert least.bytes == memory_estimate(op.shape, op.out_shape, op.spacing)
 
@@ -417,7 +418,7 @@ def test_zero_mismatch_noise_is_refused_with_a_reason():
     """W = 0 on a stable plant: the filter is exact, Xi = 0, e never leaves 0."""
     model = derive(Plant(A=0.5, B=1.0, C=1.0, W=0.0, V=0.01, Q=1.0, R=1.0))
     with pytest.raises(SingularNoiseError, match="^Xi: zero"):
-        solve(model, 1.0)
+        solve(Problem(model, 1.0))
 
 
 # --- the grid's cost: bounded, and as estimated ------------------------------------
@@ -431,7 +432,7 @@ def test_unstable_scalar_with_a_narrow_no_send_region_solves_fast_and_resolved(a
     """The plants of the service tests (W = V = 1): the no-send region is down to 0.03
     noise standard deviations wide, and once made the grid 17,000 points and 5 GB."""
     model = derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
-    solution = solve(model, theta)
+    solution = solve(Problem(model, theta))
     assert solution.resolved and solution.converged
     assert solution.solve_time < 2.0  # a guard against the blow-up, not a benchmark
     assert solution.points_per_dim[0] <= 20_001
@@ -444,14 +445,14 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
     from workers.value_iteration import memory_estimate
 
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
-    full = solve(model, 0.5)
+    full = solve(Problem(model, 0.5))
     op = full._operator
     need = memory_estimate(op.shape, op.out_shape, op.spacing)
     assert full.resolved
     unresolved = 0
     for fraction in (0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65):  # of what it needs beyond the fixed 1 MB
         try:
-            capped = solve(model, 0.5, max_memory=int(2**20 + fraction * (need - 2**20)))
+            capped = solve(Problem(model, 0.5), max_memory=int(2**20 + fraction * (need - 2**20)))
         except GridTooLargeError:
             continue
         assert capped.points_per_dim[0] < full.points_per_dim[0]
@@ -462,7 +463,7 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
 
 def test_a_no_send_region_finer_than_the_refinement_bound_is_not_resolved():
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
-    solution = solve(model, 1e-5)  # the no-send region is 5e-6 sd wide
+    solution = solve(Problem(model, 1e-5))  # the no-send region is 5e-6 sd wide
     assert not solution.resolved
     assert solution.spacing[0] == pytest.approx(0.001, rel=0.01)  # 0.1 sd / MAX_REFINEMENT[1]
 
@@ -482,7 +483,7 @@ def test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it(paper, mon
         return truncation(coordinates, theta, widths, shape, *args, **kwargs)
 
     monkeypatch.setattr(value_iteration.solver, "_Truncation", recorded)  # where solve looks it up
-    solution = solve(paper, 20.0)
+    solution = solve(Problem(paper, 20.0))
     assert len(solved) >= 3  # the pilot, and two boxes after it: the case has teeth
     assert max(math.prod(shape) for shape in solved) <= 12_000
     assert math.prod(solution.points_per_dim) <= 12_000
@@ -516,7 +517,7 @@ def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, poi
     from workers.value_iteration import memory_estimate
 
     model = make_model()
-    solution, peak = _peak_bytes(lambda: solve(model, theta, points_per_dim=points))
+    solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points))
     op = solution._operator
     estimate = memory_estimate(op.shape, op.out_shape, op.spacing)
     assert peak <= estimate <= 1.6 * peak + 2**20
@@ -599,7 +600,7 @@ def test_kink_correction_brings_coarse_2d_grids_within_3e5():
 
     model = model_of("coupled")
     theta = 3 * float(np.trace(model.M @ model.Xi))
-    widths = np.asarray(solve(model, theta).box)
+    widths = np.asarray(solve(Problem(model, theta)).box)
     coordinates = _Coordinates(model, "one-step")
 
     def J(spacing, corrected=True):
