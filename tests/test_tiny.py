@@ -74,7 +74,8 @@ def test_the_voi_law_simulates_at_most_its_budget_and_its_se_is_that_of_the_step
             assert costs.steps[0, t] == simulated
     # the se is honest for that size: 60 estimates of one theta scatter as their se says
     costs = [best_costs(Problem(model, thetas[0], loss=loss), None, trials=TRIALS, horizon=HORIZON, seed=seed,
-                        policies=("voi",), solutions={1: solutions[loss][1]}, theta_indices=(1,), thetas=thetas) for seed in range(60)]
+                        policies=("voi",), solutions={1: solutions[loss][1]}, theta_indices=(1,), thetas=thetas)
+             for seed in range(60)]
     values = np.array([c.cost[0, 1] for c in costs])
     se = np.array([c.cost_se[0, 1] for c in costs])
     assert 0.7 <= np.std(values, ddof=1) / np.sqrt(np.mean(se**2)) <= 1.4
@@ -92,15 +93,15 @@ def test_the_threshold_laws_and_the_time_domain_simulate_at_most_their_budget(co
     model = derive(SCALAR)
     thetas = np.array([0.5, 1.0, 2.0, 5.0])
     counted[0] = 0
-    costs = best_costs(Problem(model, thetas[0], loss=loss), None, trials=TRIALS, horizon=HORIZON, seed=3, policies=("greedy",),
-                       thetas=thetas)
+    costs = best_costs(Problem(model, thetas[0], loss=loss), None, trials=TRIALS, horizon=HORIZON, seed=3,
+                       policies=("greedy",), thetas=thetas)
     # each threshold's cycles within its budget, and one batch for all: an excursion
     # serves every threshold, so the batch simulates no more than their steps together
     assert np.all(costs.steps >= 1.25 * ASKED) and np.all(costs.steps <= CAP * ASKED), costs.steps
     assert counted[0] / model.n <= costs.steps.sum(), (counted[0], costs.steps)
     counted[0] = 0
-    costs = best_costs(Problem(model, thetas[0], loss=loss), None, trials=TRIALS, horizon=HORIZON, seed=3, policies=("greedy",),
-                       thetas=thetas, estimator="runs_from_zero")
+    costs = best_costs(Problem(model, thetas[0], loss=loss), None, trials=TRIALS, horizon=HORIZON, seed=3,
+                       policies=("greedy",), thetas=thetas, estimator="runs_from_zero")
     assert counted[0] / model.n == thetas.size * ASKED
     assert np.all(costs.steps == ASKED)
 
