@@ -70,7 +70,8 @@ def loops_and_direct(request, paper):
     delay, eta = request.param
     theta = 1.0
     weight = paper.M if delay == "one-step" else paper.Sigma
-    loops = [closed_loop(Problem(paper, theta, delay=delay), ("quadratic", eta), trials=25, horizon=400, seed=40 + seed) for seed in range(8)]
+    loops = [closed_loop(Problem(paper, theta, delay=delay), ("quadratic", eta), trials=25, horizon=400, seed=40 + seed)
+             for seed in range(8)]
     direct = simulate(paper, theta, lambda e: quadratic_form(e, weight) >= eta, trials=400,
                       horizon=1000, seed=41, burn_in=50, weight=weight)
     return delay, loops, direct

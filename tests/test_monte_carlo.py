@@ -280,7 +280,8 @@ def test_same_seed_gives_identical_output_and_another_seed_does_not(paper):
 
 def test_task_seed_separates_tasks_and_matches_a_spawn_key(paper):
     a = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 2))
-    b = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
+    b = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200,
+                 seed=np.random.SeedSequence(0, spawn_key=(1, 2)))
     c = evaluate(Problem(paper, 1.0), "greedy", trials=10, horizon=200, seed=task_seed(0, 1, 3))
     assert a == b and a.cost != c.cost
     assert a.seed == (0, (1, 2))
@@ -404,9 +405,10 @@ def test_policy_cannot_change_the_state_it_sees(paper):
     ],
 )
 def test_bad_evaluate_arguments_are_refused(paper, kwargs, message):
-    arguments = dict(trials=2, horizon=5, seed=0) | kwargs
+    arguments = dict(trials=2, horizon=5, seed=0, delay="one-step") | kwargs
+    delay = arguments.pop("delay")
     with pytest.raises(ValueError, match=message):
-        evaluate(Problem(paper, 1.0), "greedy", **arguments)
+        evaluate(Problem(paper, 1.0, delay), "greedy", **arguments)
 
 
 @pytest.mark.parametrize(

@@ -209,7 +209,8 @@ def test_the_channels_price_meets_the_budget_on_refined_rates():
     solution = BudgetSolver([Problem(model, 1.0) for model in models]).solve(budget)
     assert abs(solution.rates.sum() - budget) <= 1e-6
     theta = solution.theta
-    refined = [sum(envelope_rate(model, t, solve(Problem(model, t))) for model in models) for t in (theta, 1.01 * theta)]
+    refined = [sum(envelope_rate(model, t, solve(Problem(model, t))) for model in models)
+               for t in (theta, 1.01 * theta)]
     slope = (refined[1] - refined[0]) / (0.01 * theta)
     meets = theta + (budget - refined[0]) / slope
     assert abs(theta - meets) <= 2e-4 * meets

@@ -139,7 +139,8 @@ def test_edge_mass_is_large_when_the_box_is_too_small(paper):
 def test_refinement_doubling_points_or_growing_box_moves_J_less_than_1e4(paper, paper_solutions, theta):
     automatic = paper_solutions[theta]
     widths = np.asarray(automatic.half_width)
-    finer = solve(Problem(paper, theta), half_width=widths, points_per_dim=[2 * k - 1 for k in automatic.points_per_dim])
+    finer = solve(Problem(paper, theta), half_width=widths,
+                  points_per_dim=[2 * k - 1 for k in automatic.points_per_dim])
     larger = solve(
         Problem(paper, theta), half_width=1.5 * widths,
         points_per_dim=[2 * int(1.5 * (k - 1) / 2) + 1 for k in automatic.points_per_dim],
@@ -351,10 +352,10 @@ def test_general_systems_agree_with_monte_carlo(name):
     ],
 )
 def test_solve_refuses_bad_arguments_naming_the_field(paper, keywords, field):
-    arguments = {"theta": 1.0, **keywords}
-    theta = arguments.pop("theta")
+    arguments = {"theta": 1.0, "delay": "one-step", **keywords}
+    theta, delay = arguments.pop("theta"), arguments.pop("delay")
     with pytest.raises(ValueError, match=f"^{field}: "):
-        solve(Problem(paper, theta), **arguments)
+        solve(Problem(paper, theta, delay), **arguments)
 
 
 def test_grid_too_large_is_refused_with_size_and_memory(paper):
