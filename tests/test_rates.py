@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from workers.model import Plant, derive
+from workers.problem import Problem
 from workers.value_iteration import _attempt_rate, _Coordinates, _odd_points, _Truncation, solve
 
 from independent import simulate
