@@ -48,7 +48,6 @@ _vi.solve = solve
 
 import workers.channel as _channel  # after the patch above: the channel's solves fail as the cells' do
 from workers.errors import WorkersError
-from workers.problem import Problem
 
 _channel_values = _channel.channel_values
 
@@ -245,6 +244,7 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
     """What the refusal says is supported is: a 4-state plant with two noiseless, unmeasured
     stable modes, whose estimation error moves in the paper plant's 2 dimensions."""
     from workers.model import derive
+    from workers.problem import Problem
     from service.sweepfile import load_spec
     from workers.value_iteration import solve
 
