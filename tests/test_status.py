@@ -244,6 +244,7 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
     """What the refusal says is supported is: a 4-state plant with two noiseless, unmeasured
     stable modes, whose estimation error moves in the paper plant's 2 dimensions."""
     from workers.model import derive
+    from workers.problem import Problem
     from service.sweepfile import load_spec
     from workers.value_iteration import solve
 
@@ -252,5 +253,5 @@ def test_a_larger_plant_whose_noise_reaches_at_most_3_dimensions_is_accepted_and
             "W": np.diag([1e-3, 1e-3, 0, 0]).tolist(), "V": (1e-3 * np.eye(2)).tolist(),
             "Q": np.eye(4).tolist(), "R": 1}
     spec = load_spec({**tiny_sweep("four", systems=1, thetas=[0.2]), "systems": [four]})
-    solution = solve(derive(spec.plants()[0]), 0.2)
+    solution = solve(Problem(derive(spec.plants()[0]), 0.2))
     assert solution.reachable_dim == 2 and solution.converged and solution.J > 0
