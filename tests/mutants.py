@@ -185,7 +185,7 @@ MUTANTS = (
     Mutant(
         "failed_channel_figure_not_computed_yet",
         "the channel figure of a channel that failed says it is not computed yet",
-        (("service/figures/channel.py", "        if failed:  # a retry runs", "        if None:  # a retry runs"),),
+        (("service/figures/channel.py", "    if failed:  # a retry runs", "    if None:  # a retry runs"),),
         ("tests/test_status.py::test_the_channel_figure_of_a_failed_channel_says_it_failed_and_why",),
     ),
     # service/figures/common.py

@@ -17,6 +17,19 @@ _SCHEDULER_STYLE = {
 _TOTAL_REGULATION = "total regulation cost, all loops"
 
 
+def _pending(sweep: _Sweep, title: str, what: str) -> Figure | None:
+    """The notice of a channel not stored yet, failed (and why) or still to come; None once
+    it is stored. ``what`` is what the figure would draw ("the channel")."""
+    if bool(sweep.dataset[CHANNEL_DONE].values):
+        return None
+    failed = sweep.dataset.attrs.get("failed_channel") if sweep.dataset.attrs.get("status") == "failed" else None
+    if failed:  # a retry runs with the status "running": the channel is then only pending
+        return _notice(sweep, title, f"the channel failed ({str(failed).splitlines()[0]}); "
+                                     "retrying the sweep computes it again")
+    return _notice(sweep, title, f"{what} is not computed yet: it is once every "
+                                 "system's solution is done")
+
+
 def _channel(sweep: _Sweep) -> Figure:
     """Each scheduler's total regulation against slots with the bound; the budget curve."""
     dataset = sweep.dataset
@@ -24,13 +37,9 @@ def _channel(sweep: _Sweep) -> Figure:
         raise SelectionError("kind", "'channel' draws the channel the loops share, and this sweep has "
                                      "none (a \"channel\" section in the sweep file gives one)")
     title = "many loops on one channel"
-    if not bool(dataset[CHANNEL_DONE].values):
-        failed = dataset.attrs.get("failed_channel") if dataset.attrs.get("status") == "failed" else None
-        if failed:  # a retry runs with the status "running": the channel is then only pending
-            return _notice(sweep, title, f"the channel failed ({str(failed).splitlines()[0]}); "
-                                         "retrying the sweep computes it again")
-        return _notice(sweep, title, "the channel is not computed yet: it is, once every "
-                                     "system's solution is done")
+    notice = _pending(sweep, title, "the channel")
+    if notice is not None:
+        return notice
     slots = np.asarray(dataset["slots"].values, dtype=float)
     bound = sweep.get("channel_bound")
     cost, se = sweep.get("channel_cost"), sweep.get("channel_cost_se")

@@ -10,8 +10,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from service.figures.common import SelectionError, _Sweep, _new_figure, _notice, _suptitle
-from storage.names import CHANNEL_DONE, CHANNEL_JOINT_LAW, JOINT_DIMS
+from service.figures.channel import _pending
+from service.figures.common import SelectionError, _Sweep, _new_figure, _suptitle
+from storage.names import CHANNEL_JOINT_LAW, JOINT_DIMS
 
 _LAW = next(iter(CHANNEL_JOINT_LAW))
 _COLOURS = ("0.92", "#4c72b0", "#dd8452")
@@ -25,13 +26,9 @@ def _joint(sweep: _Sweep) -> Figure:
         raise SelectionError("kind", "'joint' draws the joint law of one slot, and this sweep has none "
                                      "(a channel of two systems with \"joint\": true gives it)")
     title = "the joint law of one slot"
-    if not bool(dataset[CHANNEL_DONE].values):
-        failed = dataset.attrs.get("failed_channel") if dataset.attrs.get("status") == "failed" else None
-        if failed:
-            return _notice(sweep, title, f"the channel failed ({str(failed).splitlines()[0]}); "
-                                         "retrying the sweep computes it again")
-        return _notice(sweep, title, "the joint law is not computed yet: it is, with the channel, once "
-                                     "every system's solution is done")
+    notice = _pending(sweep, title, "the joint law")
+    if notice is not None:
+        return notice
     law = np.asarray(dataset[_LAW].transpose(*JOINT_DIMS).values)
     s1, s2 = (np.asarray(dataset[dim].values, dtype=float) for dim in JOINT_DIMS)
     first, second = sweep.labels[:2]
