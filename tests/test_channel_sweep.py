@@ -368,10 +368,10 @@ def test_a_stored_channel_is_not_computed_again_when_failed_cells_resume(
         in_process_client, reference, monkeypatch, tmp_path):
     compute = workers.tasks.cell_values
 
-    def failing(settings, system, theta_index):
+    def failing(settings, system, theta_index, **options):
         if (system.index, theta_index) == (1, 0):
             raise RuntimeError("broken")
-        return compute(settings, system, theta_index)
+        return compute(settings, system, theta_index, **options)
 
     monkeypatch.setattr(workers.tasks, "cell_values", failing)
     path = tmp_path / "sweep.zarr"
@@ -394,10 +394,10 @@ def test_the_channel_is_filled_while_a_cell_still_runs(monkeypatch, reference, t
     release = threading.Event()
     compute = workers.tasks.cell_values
 
-    def held(settings, system, theta_index):
+    def held(settings, system, theta_index, **options):
         if (system.index, theta_index) == (0, 0):
             release.wait(allow(60))
-        return compute(settings, system, theta_index)
+        return compute(settings, system, theta_index, **options)
 
     monkeypatch.setattr(workers.tasks, "cell_values", held)
     store = ZarrStore(tmp_path / "sweep.zarr")

@@ -437,14 +437,14 @@ def test_a_cell_that_raises_once_is_retried_and_one_that_always_raises_is_record
     calls = {}
     compute = workers.tasks.cell_values
 
-    def flaky(settings, system, theta_index):
+    def flaky(settings, system, theta_index, **options):
         cell = (system.index, theta_index)
         calls[cell] = calls.get(cell, 0) + 1
         if cell == (0, 1) and calls[cell] == 1:
             raise RuntimeError("transient")
         if cell == (1, 2):
             raise RuntimeError("broken")
-        return compute(settings, system, theta_index)
+        return compute(settings, system, theta_index, **options)
 
     monkeypatch.setattr(workers.tasks, "cell_values", flaky)
     store = MemoryStore()
@@ -480,10 +480,10 @@ def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for
                 tasks.append((int(str(kwargs["key"]).split("-")[2]), list(args[2])))
             return self._client.submit(function, *args, **kwargs)
 
-    def failing(settings, system, theta_index):
+    def failing(settings, system, theta_index, **options):
         if (system.index, theta_index) in broken:
             raise RuntimeError("broken")
-        return compute(settings, system, theta_index)
+        return compute(settings, system, theta_index, **options)
 
     monkeypatch.setattr(workers.tasks, "cell_values", failing)
     path, client = tmp_path / "sweep.zarr", Recording(in_process_client())
