@@ -392,10 +392,10 @@ class Sweeps:
         storage.InvalidTransition
             If the sweep is queued, running or has succeeded.
         """
-        with self._lock:
+        with self._lock:  # held to the requeue: a purge that starts meanwhile waits for it
             if sweep_id in self._purging:
                 raise Conflict("the sweep is being purged; it cannot be retried")
-        record = self.registry.requeue(sweep_id)
+            record = self.registry.requeue(sweep_id)
         self._start_queued()
         return self.registry.get(record.id)
 
