@@ -657,12 +657,12 @@ MUTANTS = (
         "rate_price_from_a_theta_grid",
         "a sweep by rate's price read off a grid of thetas (log-log interpolation) instead of root finding on fresh solves",
         (("workers/by_rate.py",
-          "        found = self.solver.solve(rate)\n",
-          "        grid = np.geomspace(1e-2, 1e4, 25)\n"
-          "        on_grid = np.array([self.solver.total_rate(t) for t in grid])\n"
-          "        x = float(np.exp(np.interp(math.log(rate), np.log(on_grid[::-1]), np.log(grid[::-1]))))\n"
-          "        found = dataclasses.replace(self.solver.solve(rate), theta=x, solutions=self.solver.solutions(x),\n"
-          "                                    weight=1.0, jump=0.0)\n"),),
+          "            found = self.solver.solve(rate)\n",
+          "            grid = np.geomspace(1e-2, 1e4, 25)\n"
+          "            on_grid = np.array([self.solver.total_rate(t) for t in grid])\n"
+          "            x = float(np.exp(np.interp(math.log(rate), np.log(on_grid[::-1]), np.log(grid[::-1]))))\n"
+          "            found = dataclasses.replace(self.solver.solve(rate), theta=x, solutions=self.solver.solutions(x),\n"
+          "                                        weight=1.0, jump=0.0)\n"),),
         ("tests/test_by_rate.py::test_the_price_meets_each_target_rate_on_a_fresh_solve",),
     ),
     Mutant(
