@@ -11,7 +11,12 @@ import mutants  # noqa: E402
 
 @pytest.mark.parametrize("mutant", mutants.MUTANTS, ids=lambda mutant: mutant.name)
 def test_every_mutant_applies_to_the_tree(mutant):
-    assert mutants.applied_to(mutant) is not None, f"{mutant.name}: no form's old text occurs once; update it"
+    form = mutants.applied_to(mutant)
+    assert form is not None, f"{mutant.name}: no form's old text occurs once; update it"
+    path, old, new = form
+    if path.endswith(".py"):  # a stale indent applies as a SyntaxError, which no test would catch
+        source = (mutants.ROOT / path).read_text()
+        compile(source.replace(old, new, 1), path, "exec")
 
 
 def test_mutant_names_are_unique():
