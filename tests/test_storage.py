@@ -720,6 +720,8 @@ def test_every_template_variable_says_what_it_holds():
     (dict(sizes=[(1, 1, 1)]), "sizes: must be one"),
     (dict(sizes=[(3, 1, 1), (2, 1, 2)]), r"sizes: .* n <= 2"),
     (dict(sizes=[(1, 3, 1), (2, 1, 2)]), r"each <= 2"),
+    (dict(grid_points=[5, 7], sizes=[(1, 1, 1), (2, 1, 2)], points=[7, 5]), r"points: .* at most its grid dims"),
+    (dict(points=[5, 5]), "points: only with sizes"),
 ])
 def test_template_refuses_an_inconsistent_layout(arguments, message):
     with pytest.raises(ValueError, match=message):
