@@ -19,6 +19,7 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
 import argparse  # noqa: E402
+import concurrent.futures  # noqa: E402
 import json  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
@@ -45,6 +46,12 @@ def _close(client, owned: bool) -> None:
     client.close()
     if cluster is not None:
         cluster.close()
+
+
+def _close_started(connecting: concurrent.futures.Future) -> None:
+    """``_close`` the client that ``connecting`` gave, if it gave one."""
+    if connecting.exception() is None:
+        _close(*connecting.result())
 
 
 def _settings(**overrides):
@@ -188,6 +195,20 @@ CONNECT_SECONDS = 20.0
 VOI_SWEEP_SCHEDULER_TIMEOUT is less)."""
 
 
+def _run_client(scheduler: str | None, settings, workers: int | None):
+    """The run's Dask client, and whether this process started its cluster: of the
+    scheduler at ``scheduler``, else of an embedded cluster of ``workers`` workers."""
+    if scheduler:
+        return _connected(scheduler, settings.scheduler_timeout), False
+    from service.cluster import connect
+
+    # the semaphores of the workers' queues, which this process leaves on a Ctrl-C (see
+    # command_run), are cleaned up by multiprocessing's tracker, which need not warn
+    sys.warnoptions.append("ignore:resource_tracker:UserWarning")
+    # a cluster of this run alone, at normal priority: it has no API to yield to
+    return connect(None, workers or settings.workers, lowered=False)[0], True
+
+
 def _connected(address: str, timeout: float):
     """A Dask client of the scheduler at ``address``; one that does not answer is a user error."""
     from service.cluster import connect
@@ -214,31 +235,14 @@ def command_run(args) -> None:
 
     settings = _settings()
     spec = _load(args.spec)
-    # only a valid file loads Dask, xarray and zarr: a bad one is refused at once
-    from storage import ZarrStore
-    from service.coordinator import run
-    from service.outcomes import progress_total
-
-    # the figures' imports (matplotlib) while the cluster starts, which mostly waits
-    threading.Thread(target=importlib.import_module, args=("service.figures",), daemon=True).start()
-
-    # a folder, or a prefix at a URL (s3://bucket/prefix): the store and figures go there
+    # only a valid file and output load Dask, xarray and zarr: a bad one is refused at once.
+    # The output: a folder, or a prefix at a URL (s3://bucket/prefix).
     root = _data_root(args.out or settings.data, flag="--out").root
     if not isinstance(root, str):
         _writable(root)
     out = str(root).rstrip("/")
     name = _slug(spec.name or Path(args.spec).stem)
-    store = ZarrStore(f"{out}/{name}.zarr" if isinstance(root, str) else root / f"{name}.zarr")
-    if store.exists():
-        print(f"resuming {store.path}", file=sys.stderr)
     cancel = threading.Event()
-    bar = tqdm(total=progress_total(spec), desc=name, unit="cell",
-               disable=args.quiet, file=sys.stderr)
-
-    def progress(done, total, failed):
-        bar.n = done + failed
-        bar.set_postfix(failed=failed, refresh=False)
-        bar.refresh()
 
     def interrupted(signum, frame):
         # The first Ctrl-C cancels: the cells in flight stop within a moment and every
@@ -248,33 +252,45 @@ def command_run(args) -> None:
         cancel.set()
 
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, interrupted) if main_thread else None
+    previous = signal.getsignal(signal.SIGINT) if main_thread else None
+    scheduler = args.scheduler or settings.scheduler
+    if not scheduler and main_thread:
+        # A Ctrl-C at a terminal goes to the whole process group: the embedded workers
+        # start with SIGINT ignored (they inherit that), so that this process alone says
+        # what it means. While they start (a few seconds) a Ctrl-C is ignored here too.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the cluster starts while this process imports the rest and lays out the store
+    starting = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="voi-sweep-cluster")
+    connecting = starting.submit(_run_client, scheduler, settings, args.workers)
+    starting.shutdown(wait=False)
     try:
-        scheduler = args.scheduler or settings.scheduler
-        if scheduler:
-            client, owned = _connected(scheduler, settings.scheduler_timeout), False
-        else:
-            from service.cluster import connect
+        from storage import ZarrStore
+        from service.coordinator import run
+        from service.outcomes import progress_total
 
-            # A Ctrl-C at a terminal goes to the whole process group: the embedded workers
-            # start with SIGINT ignored (they inherit that), so that this process alone says
-            # what it means. While they start (a second or two) a Ctrl-C is ignored here too.
-            if main_thread:
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
-            # the semaphores of the workers' queues, which this process leaves on a Ctrl-C
-            # (see below), are cleaned up by multiprocessing's tracker, which need not warn
-            sys.warnoptions.append("ignore:resource_tracker:UserWarning")
-            try:
-                # a cluster of this run alone, at normal priority: it has no API to yield to
-                client, owned = connect(None, args.workers or settings.workers, lowered=False)[0], True
-            finally:
-                if main_thread:
-                    signal.signal(signal.SIGINT, interrupted)
+        # the figures' imports (matplotlib) while the cluster starts, which mostly waits
+        threading.Thread(target=importlib.import_module, args=("service.figures",), daemon=True).start()
+
+        store = ZarrStore(f"{out}/{name}.zarr" if isinstance(root, str) else root / f"{name}.zarr")
+        if store.exists():
+            print(f"resuming {store.path}", file=sys.stderr)
+        client, owned = connecting.result()
     except BaseException:
+        # a refusal (the scheduler, the store) or a Ctrl-C: the cluster started for nothing
+        connecting.add_done_callback(_close_started)
         if main_thread:
             signal.signal(signal.SIGINT, previous)
-        bar.close()
         raise
+    if main_thread:
+        signal.signal(signal.SIGINT, interrupted)
+    bar = tqdm(total=progress_total(spec), desc=name, unit="cell",
+               disable=args.quiet, file=sys.stderr)
+
+    def progress(done, total, failed):
+        bar.n = done + failed
+        bar.set_postfix(failed=failed, refresh=False)
+        bar.refresh()
+
     try:
         outcome = run(spec, store, client, progress=progress, cancel=cancel, cell_seconds=settings.cell_seconds)
     except BaseException:
@@ -296,18 +312,23 @@ def command_run(args) -> None:
             os._exit(130)
         _close(client, owned)
         raise Interrupted(message)
-    _close(client, owned)
-    dataset = store.open()
-    from service.figures import kinds_of, render_png, save_plot
-    from storage.remote import Remote
+    # the cluster closes (its workers exit) while the figures are drawn
+    closing = threading.Thread(target=_close, args=(client, owned), name="voi-sweep-close")
+    closing.start()
+    try:
+        dataset = store.open()
+        from service.figures import kinds_of, render_png, save_plot
+        from storage.remote import Remote
 
-    # the figures against plant parameters too, when the sweep has templates
-    kinds = kinds_of(dataset)
-    for kind in kinds:
-        if isinstance(root, str):
-            Remote(out).write(f"{name}-{kind}.png", render_png(dataset, kind))
-        else:
-            save_plot(dataset, kind, root / f"{name}-{kind}.png")
+        # the figures against plant parameters too, when the sweep has templates
+        kinds = kinds_of(dataset)
+        for kind in kinds:
+            if isinstance(root, str):
+                Remote(out).write(f"{name}-{kind}.png", render_png(dataset, kind))
+            else:
+                save_plot(dataset, kind, root / f"{name}-{kind}.png")
+    finally:
+        closing.join()
     print(summary_table(dataset))
     if outcome.channel is not None:
         print("\n" + channel_table(dataset))

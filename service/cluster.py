@@ -62,8 +62,9 @@ def connect(address: str | None = None, workers: int | None = None, timeout: flo
         cluster = LocalCluster(
             n_workers=workers or cpu_count(), threads_per_worker=1, processes=True,
             dashboard_address=":0",  # any free port: 8787 may be taken by another cluster
-            # the workers yield the cores to this process
-            preload=["service.worker_priority"] if lowered else [],
+            # what a task needs, imported while the cluster starts rather than by the first
+            # task; and the workers yield the cores to this process
+            preload=["workers.tasks", *(["service.worker_priority"] if lowered else [])],
         )
     return Client(cluster), True
 

@@ -93,8 +93,8 @@ MUTANTS = (
         "cli_cluster_at_the_apis_priority",
         "`voi-sweep run` (run without a client) starts its workers at the lowered priority meant for an API "
         "beside them",
-        (("service/cli.py", "connect(None, args.workers or settings.workers, lowered=False)",
-          "connect(None, args.workers or settings.workers)"),),
+        (("service/cli.py", "connect(None, workers or settings.workers, lowered=False)",
+          "connect(None, workers or settings.workers)"),),
         ("tests/test_tiny.py::test_the_clis_run_computes_on_workers_at_normal_priority_without_scipy_signal",),
     ),
     # service/client.py
@@ -123,7 +123,8 @@ MUTANTS = (
     Mutant(
         "workers_at_the_apis_priority",
         "the embedded workers start without the preload that lowers their priority",
-        (("service/cluster.py", 'preload=["service.worker_priority"] if lowered else [],', "preload=[],"),),
+        (("service/cluster.py", 'preload=["workers.tasks", *(["service.worker_priority"] if lowered else [])],',
+          'preload=["workers.tasks"],'),),
         ("tests/test_reads.py::test_embedded_workers_run_at_a_lower_priority_than_the_api",),
     ),
     # service/config.py
