@@ -1198,8 +1198,8 @@ MUTANTS = (
         "lossy_kink_correction_with_equal_shares",
         "with losses the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration/solver.py",
-          "correction = _kink_correction(voi, smoothed, op.spacing)",
-          "correction = _kink_correction(voi, smoothed, None if loss else op.spacing)"),),
+          "crossings = _Crossings(voi, smoothed, op.spacing, edges=None if frozen is None else frozen[1])",
+          "crossings = _Crossings(voi, smoothed, None if loss else op.spacing, edges=None if frozen is None else frozen[1])"),),
         ("tests/test_loss.py::test_lossy_2d_J_at_the_automatic_grid_is_within_1e4_of_a_fine_grid",),
     ),
     Mutant(
@@ -1264,8 +1264,8 @@ MUTANTS = (
         "four_d_kink_correction_with_equal_shares",
         "in block coordinates the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration/solver.py",
-          "correction = _kink_correction(voi, smoothed, op.spacing)",
-          "correction = _kink_correction(voi, smoothed, None if op.blocks is not None else op.spacing)"),),
+          "crossings = _Crossings(voi, smoothed, op.spacing, edges=None if frozen is None else frozen[1])",
+          "crossings = _Crossings(voi, smoothed, None if op.blocks is not None else op.spacing, edges=None if frozen is None else frozen[1])"),),
         ("tests/test_four_states.py::test_a_four_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(
@@ -1280,15 +1280,25 @@ MUTANTS = (
         "lossless_2_d_3_d_kink_correction_with_equal_shares",
         "without losses, in 2-D and 3-D, the axes' kink corrections get equal shares, not the boundary normal's",
         (("workers/value_iteration/solver.py",
-          "correction = _kink_correction(voi, smoothed, op.spacing)",
-          "correction = _kink_correction(voi, smoothed, op.spacing if loss or op.blocks is not None else None)"),),
+          "crossings = _Crossings(voi, smoothed, op.spacing, edges=None if frozen is None else frozen[1])",
+          "crossings = _Crossings(voi, smoothed, op.spacing if loss or op.blocks is not None else None, edges=None if frozen is None else frozen[1])"),),
         ("tests/test_four_states.py::test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference",),
     ),
     Mutant(
         "kink_correction_recomputed_however_long_it_stalls",
         "the kink correction is recomputed every third iteration even when the span has stalled",
         (("workers/value_iteration/solver.py", "elif stalled >= _KINK_STALL:", "elif False:"),),
-        ("tests/test_four_states.py::test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls",),
+        ("tests/test_four_states.py::"
+         "test_a_coarse_4_d_grid_whose_correction_stalls_without_a_cycle_in_view_converges_frozen",),
+    ),
+    Mutant(
+        "coarse_grid_correction_cycle_not_fixed",
+        "the damping of the coarse-grid correction removed: crossings corrected and not in turn, "
+        "recomputation after recomputation, are decided again each time, not fixed once they cycle",
+        (("workers/value_iteration/solver.py",
+          "                if cycle is not None:  # corrected from now on",
+          "                if False:  # corrected from now on"),),
+        ("tests/test_four_states.py::test_a_coarse_4_d_grid_whose_corrected_crossings_cycle_converges_with_them_fixed",),
     ),
     Mutant(
         "box_short_only_when_memory_capped_it",

@@ -377,10 +377,37 @@ def test_the_batch_reactor_law_simulated_costs_J_within_3_standard_errors(reacto
 def test_a_coarse_4_d_grid_converges_with_its_kink_correction_frozen_once_it_stalls():
     """The batch reactor at theta 0.05 on 11 nodes an axis (1 to 3.4 sd): recomputed
     every third iteration the correction kept the span at 3.5e-3 for 1000 iterations.
-    Frozen once the span stalls, the solve converges (measured: in 79 iterations)."""
+    Its corrected crossings cycle, and fixed once they do, the solve converges (measured:
+    in 38 iterations; in 79 with the correction frozen by the stall rule alone, the next
+    test)."""
     solution = solve(Problem(derive(batch_reactor_plant()), 0.05), points_per_dim=11, max_iter=300)
     assert max(solution.spacing) > 3
     assert solution.converged and solution.J_high - solution.J_low < solution.tol
+
+
+def test_a_coarse_4_d_grid_whose_correction_stalls_without_a_cycle_in_view_converges_frozen(monkeypatch):
+    """The stall rule, the fallback for a cycle longer than ``_KINK_CYCLE`` recomputations
+    (or one across laws): with no cycle looked for, the case above converges only by it
+    (measured: in 79 iterations, and not in 1000 without it)."""
+    import workers.value_iteration.solver as solver
+
+    monkeypatch.setattr(solver, "_KINK_CYCLE", 1)  # one recomputation in view: no cycle is seen
+    solution = solve(Problem(derive(batch_reactor_plant()), 0.05), points_per_dim=11, max_iter=300)
+    assert solution.converged and solution.J_high - solution.J_low < solution.tol
+
+
+def test_a_coarse_4_d_grid_whose_corrected_crossings_cycle_converges_with_them_fixed():
+    """The rotated isotropic plant a = 0.9, theta 3 on 9 nodes an axis of |z| <= 5 (1.85
+    sd): the law stays one (9 waiting nodes), but four of its crossings sit at the bound
+    of ``_KINK_RESOLVED``, and the correction on either set of corrected crossings (52 or
+    48 of them) made VoI that asked for the other, recomputation after recomputation.
+    Measured: the span stayed at 1.4e-3 for 600 iterations; the stall rule froze the
+    correction after 83, at the two's mean. Corrected, once they cycle, on the crossings
+    common to both, the solve converges in 31."""
+    model = derive(isotropic_plant(4, 0.9, _rotation(4)))
+    solution = solve(Problem(model, 3.0), points_per_dim=9, half_width=5.0, max_iter=50)
+    assert solution.converged and math.isfinite(solution.J)
+    assert solution.J_low <= solution.J <= solution.J_high and solution.J_high - solution.J_low < solution.tol
 
 
 # Singular noise in 4-D: the triangular coordinates (grid_maps.triangular_form).

@@ -43,7 +43,11 @@ def _kink_correction(voi: np.ndarray, smoothed: tuple, spacing: tuple | None = N
     - ``spacing`` None: one over the number of smoothed axes (the rule before, kept as
       the tests' foil).
     """
-    crossings = _Crossings(voi, smoothed, spacing)
+    return _kink_on(_Crossings(voi, smoothed, spacing))
+
+
+def _kink_on(crossings: "_Crossings") -> np.ndarray:
+    """``_kink_correction`` on ``crossings`` (their corrected edges perhaps fixed: ``edges``)."""
     t, slope, curvature, sign = crossings.t, crossings.slope, crossings.curvature, crossings.sign
     # [f'] = sign * slope, [f''] = sign * curvature (per node spacing): h follows
     # VoI on the waiting side (VoI < 0) and is flat on the other.
@@ -121,6 +125,13 @@ class _Crossings:
         +1 where the left node waits, -1 where it sends, times the crossing's share
         (its axis's part of the boundary's normal).
 
+    edges : ndarray of int
+        The corrected crossings' edges, ``left * ndim + axis``.
+
+    ``edges`` given (``_iterate``'s, once the corrected crossings cycle): the crossings
+    corrected are those of these edges, whatever ``_KINK_RESOLVED`` says (an isolated
+    waiting node's edges excepted).
+
     ``roots`` (the attempt rate's): (points, axes), the send boundary's points on every
     crossed edge of every axis (``_boundary_points``: the spline VoI's roots, in its
     order) and the nodes' coordinates; the crossings are then placed there, not at the
@@ -130,7 +141,8 @@ class _Crossings:
     -2.4e-5 (measured).
     """
 
-    def __init__(self, voi: np.ndarray, smoothed: tuple, spacing: tuple | None, roots: tuple | None = None):
+    def __init__(self, voi: np.ndarray, smoothed: tuple, spacing: tuple | None, roots: tuple | None = None,
+                 edges: np.ndarray | None = None):
         values = voi.ravel()
         self.shape, self.size = voi.shape, values.size
         waiting = values < 0
@@ -169,11 +181,14 @@ class _Crossings:
         # The expansion needs the kink resolved: a root that the cubic places well, in a
         # region at least about a node wide (curvature / slope is 1 / its half-width).
         resolved = np.abs(curvature) <= _KINK_RESOLVED * np.abs(slope)
+        ids = left * voi.ndim + crossed_axis
+        if edges is not None:
+            resolved = np.isin(ids, edges)
         # an isolated waiting node's edges are corrected by its region's integral instead
         isolated, isolated_delta = _isolated_correction(voi, axes, spacing)
         resolved &= ~(isolated[left] | isolated[left + stride])
-        left, stride, low, first, x, slope, curvature, crossed_axis = (
-            a[resolved] for a in (left, stride, low, first, x, slope, curvature, crossed_axis))
+        left, stride, low, first, x, slope, curvature, crossed_axis, self.edges = (
+            a[resolved] for a in (left, stride, low, first, x, slope, curvature, crossed_axis, ids))
         t = x - low
         if spacing is None:
             share = 1.0 / len(axes)

@@ -60,6 +60,7 @@ _XI_RANK_RTOL = 1e-9
 _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per node) at the root
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
+_KINK_CYCLE = 4  # recomputations of the correction looked back on for a cycle of its corrected edges (``_iterate``)
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _RATE_RTOL = 1e-6  # the attempt rate's bracket, relative (``_attempt_rate``): its error is 1e-7 or less

@@ -19,10 +19,10 @@ from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
-from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_correction
+from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
 from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
-                                           _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
+                                           _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
                                            _RATE_RTOL, _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
@@ -60,7 +60,15 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     stops only on a span below ``tol`` with the correction of the iteration before.
 
     On a grid too coarse for its no-send region the correction and h can feed each
-    other without settling: the span stalls (not halved over ``_KINK_STALL``
+    other without settling. Under one law, crossings at the bound of ``_KINK_RESOLVED``
+    can be corrected and not in turn: the correction on one set of corrected crossings
+    makes VoI that asks for another, and back (``_cycle``: a return, within the last
+    ``_KINK_CYCLE`` recomputations, to an earlier set). The corrected crossings are then
+    fixed, to those common to every set of the cycle, for as long as the law stays; the
+    correction, recomputed on them, is continuous in h and settles. Measured on the
+    rotated isotropic 4-D plant a = 0.9, theta 3 on 9 nodes of |z| <= 5: 52 and 48
+    corrected crossings in turn, the span at 1.4e-3 for 600 iterations; fixed, converged
+    in 31. Beyond that, the span stalls (not halved over ``_KINK_STALL``
     recomputations), or VoI's range grows (``_KINK_DIVERGING`` times its first). The
     correction is then frozen, at the mean of its last two values for a stall, and at
     0 for a divergence (which starts again from ``start``), and the iteration goes on
@@ -68,7 +76,8 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     the batch reactor (4-D, correlated noise) at 9 and 11 nodes an axis (1-5.7 sd): at
     theta 0.05 the law wandered among a few for 300 iterations (span 1e-2), or stayed
     one with the span at 3.5e-3 for 1000; at theta 0.1 VoI's range grew tenfold every
-    three iterations.
+    three iterations. With the corrected crossings fixed once they cycle, these converge
+    in 25-46 iterations at 9 to 13 nodes an axis, the stall rule unused.
 
     With losses (docs/model.md section 8) the send branch is the mixture theta + (1 - loss)
     E h(xi) + loss N(e), N(e) = e'We + E h(Ae + xi), and h_out is the constant of the
@@ -86,6 +95,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     keep = 1.0 - loss
     fresh = not corrected  # whether delta is the correction of the last iteration's law
     record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
+    seen, frozen = [], None  # the last recomputations' (law, corrected edges); (law, edges) once they cycle
     for iteration in range(1, max_iter + 1):
         checkpoint()
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -112,7 +122,16 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                 voi = wait_value - send_nodes
                 record, stalled = (J_high - J_low, 0) if J_high - J_low < record / 2 else (record, stalled + 1)
                 first_range = first_range or float(np.ptp(voi))
-                correction = _kink_correction(voi, smoothed, op.spacing)
+                waiting = voi < 0
+                if frozen is not None and not np.array_equal(waiting, frozen[0]):
+                    frozen = None  # another law: its crossings are decided again
+                crossings = _Crossings(voi, smoothed, op.spacing, edges=None if frozen is None else frozen[1])
+                cycle = None if frozen is not None else _cycle(seen, waiting, crossings.edges)
+                if cycle is not None:  # corrected from now on: the edges common to every state of the cycle
+                    frozen = (waiting, cycle)
+                    crossings = _Crossings(voi, smoothed, op.spacing, edges=cycle)
+                seen = (seen + [(waiting, crossings.edges)])[-_KINK_CYCLE:]
+                correction = _kink_on(crossings)
                 if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
                     (h, h_out), delta, corrected = started, np.zeros(op.shape), False
                 elif stalled >= _KINK_STALL:
@@ -120,6 +139,27 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                 else:
                     delta = correction
     return h, h_out, delta, J, J_low, J_high, iteration, converged
+
+
+def _cycle(seen: list, waiting: np.ndarray, edges: np.ndarray) -> np.ndarray | None:
+    """The edges corrected in every state of a cycle that ``edges`` closes, or None.
+
+    ``seen``: the last recomputations' (waiting nodes, corrected edges), oldest first. A
+    cycle is a return, under one law, to the corrected edges of an earlier recomputation
+    than the last one (which has others).
+    """
+    if not seen or not np.array_equal(seen[-1][0], waiting) or np.array_equal(seen[-1][1], edges):
+        return None
+    for back in range(2, len(seen) + 1):
+        law, corrected = seen[-back]
+        if not np.array_equal(law, waiting):
+            return None
+        if np.array_equal(corrected, edges):
+            common = edges
+            for _, others in seen[-back:]:
+                common = np.intersect1d(common, others)
+            return common
+    return None
 
 
 def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int,
