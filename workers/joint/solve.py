@@ -64,6 +64,8 @@ _BOX_GROWTH = 1.5
 _FIRST_BOX = {2: 7.5, 3: 10.0, 4: 9.0}  # 4-D: 37^4 nodes at 0.5 sd, within MAX_POINTS[4]
 _BOX_MARGIN = 3.0  # sd of xi beyond where the stationary law lives
 _MAX_BOX_ROUNDS = 5
+_PILOT_COARSENING = {2: 4.0, 3: 2.0, 4: 2.0}  # the pilot's spacing over JOINT_SPACING, by n1 + n2
+_PILOT_TOL = 1e-7  # the pilot's span (its J is not kept: only its box)
 _EXTRA_ARRAYS = 8  # the three actions' values and their minimum, in arrays of the nodes
 _BLOCK_RTOL = 1e-12
 _TIE_RTOL = 1e-12
@@ -106,7 +108,9 @@ class JointSolution:
         The law on the nodes: 0 nobody, 1 or 2 the loop that sends.
     points_per_dim, box, spacing : tuple
         Nodes per axis, half-widths and spacing in sd of xi (z units).
-    box_rounds : int
+    box_rounds, pilot_rounds : int
+        The final grid's rounds of box growth (1: the pilot's box held) and the pilot's
+        (0 when the box or the points were given).
     solve_time : float
     sizes : tuple of int
         (n1, n2).
@@ -132,6 +136,7 @@ class JointSolution:
     box: tuple
     spacing: tuple
     box_rounds: int
+    pilot_rounds: int
     solve_time: float
     sizes: tuple
     method: str = ("relative value iteration on the joint grid of two loops (block-diagonal whitened "
@@ -307,6 +312,7 @@ class _JointOperator:
             broadcast = [1] * d
             broadcast[other] = self.shape[other]
             self.sends.append((matrix, tuple(broadcast)))
+        self.landings = [matrix.T.tocsr() for matrix, _ in self.sends]  # the sends' transposes (``stationary``)
         self.center = op.center
 
     def _on_own(self, own: slice, weight: np.ndarray) -> np.ndarray:
@@ -350,14 +356,24 @@ class _JointOperator:
         mass = restart.copy()
         out = 1.0 - mass.sum()
         d = len(self.shape)
+        # Where the mass lands on the output grid, summed over the three moves before the one
+        # transpose of the smoothing (``_landed``): a third of the axis maps of three transposes.
+        spread = op.expectation is None
         for _ in range(iterations):
             idle, first, second = (mass * share for share in shares)
             moving = idle + q1 * first + q2 * second
-            new = op._expected_adjoint(moving)
-            for i, (weights, (matrix, shape)) in enumerate(zip(((1 - q1) * first, (1 - q2) * second), self.sends)):
+            landed = op._spread(moving) if spread else None
+            new = 0.0 if spread else op._expected_adjoint(moving)
+            for i, (weights, landing) in enumerate(zip(((1 - q1) * first, (1 - q2) * second), self.landings)):
                 own = self.joint.slices[i]
                 summed = weights.sum(axis=tuple(range(own.start, own.stop)))
-                new = new + self._landed((matrix.T @ summed.ravel()).reshape(op.out_shape))
+                arrived = (landing @ summed.ravel()).reshape(op.out_shape)
+                if spread:
+                    landed = landed + arrived
+                else:
+                    new = new + self._landed(arrived)
+            if spread:
+                new = self._landed(landed)
             new = new + out * restart
             new = (new + new[(slice(None, None, -1),) * d]) / 2  # the law is symmetric: so is its mass
             new = (new + mass) / 2  # the lazy chain: the same stationary law, without the period of alternation
@@ -514,6 +530,43 @@ def _shares(nobody, first, second, theta: float) -> tuple:
     return idle, (1 - idle) * loop1, (1 - idle) * (1 - loop1)
 
 
+def _box_rounds(joint, problems, widths, spacing, theta, tol, max_iter, max_memory, *, points_per_dim=None,
+                fixed=False, fine=None):
+    """Solve on the box ``widths``, grown (``_grown_box``) until the stationary probability
+    of leaving it is below _EDGE_TOLERANCE, the rounds run out, or the grid of the grown box
+    at ``fine`` spacing (the final grid's: ``spacing`` itself but for the pilot) is over
+    MAX_POINTS. Returns (widths, rounds, the last round's solve)."""
+    d = len(widths)
+    fine = spacing if fine is None else fine
+    rounds = 0
+    while True:
+        rounds += 1
+        if points_per_dim is None:
+            shape = _shape(widths, spacing)
+        else:
+            shape = (int(points_per_dim),) * d if np.isscalar(points_per_dim) else tuple(map(int, points_per_dim))
+            if len(shape) != d or any(k < 5 or k % 2 == 0 for k in shape):
+                raise ArgumentError(f"points_per_dim: must be odd integers >= 5, one or {d}, got {points_per_dim!r}")
+        if math.prod(shape) > MAX_POINTS[d] and not fixed:
+            raise GridTooLargeError(f"the joint grid of {' x '.join(map(str, shape))} points is over "
+                                    f"{MAX_POINTS[d]:,} points")
+        operator = _JointOperator(joint, problems, widths, shape, max_memory)
+        operator._theta = theta
+        h, h_out, delta, J, J_low, J_high, iterations, converged = _iterate(operator, theta, tol, max_iter)
+        coefficients, nobody, first, second = operator.action_values(h + delta, h_out, theta)
+        action = _choose(nobody, first, second, theta)
+        shares = _shares(nobody, first, second, theta)
+        mass, edge_mass = operator.stationary(shares, iterations=2 * iterations + 200)
+        if fixed or edge_mass <= _EDGE_TOLERANCE or rounds >= _MAX_BOX_ROUNDS:
+            break
+        grown = _grown_box(operator.op, mass, widths)
+        if points_per_dim is None and math.prod(_shape(grown, fine)) > MAX_POINTS[d]:
+            break  # the last box is the largest that fits: its edge_mass says what was left out
+        widths = grown
+    return widths, rounds, (operator, h, J, J_low, J_high, iterations, converged, coefficients, action, shares, mass,
+                            edge_mass)
+
+
 def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_dim=None, half_width=None,
                 tol: float = 1e-9, max_iter: int = 10_000, max_memory: int = MAX_MEMORY_BYTES) -> JointSolution:
     """Solve the joint problem of two loops on one slot (see the module docstring).
@@ -558,31 +611,15 @@ def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_d
         np.asarray(half_width, dtype=float), (d,)).copy()
     if np.any(~np.isfinite(widths)) or np.any(widths <= 0):
         raise ArgumentError(f"half_width: must be positive and finite, got {half_width!r}")
-    rounds = 0
-    while True:
-        rounds += 1
-        if points_per_dim is None:
-            shape = _shape(widths, spacing)
-        else:
-            shape = (int(points_per_dim),) * d if np.isscalar(points_per_dim) else tuple(map(int, points_per_dim))
-            if len(shape) != d or any(k < 5 or k % 2 == 0 for k in shape):
-                raise ArgumentError(f"points_per_dim: must be odd integers >= 5, one or {d}, got {points_per_dim!r}")
-        if math.prod(shape) > MAX_POINTS[d] and not fixed:
-            raise GridTooLargeError(f"the joint grid of {' x '.join(map(str, shape))} points is over "
-                                    f"{MAX_POINTS[d]:,} points")
-        operator = _JointOperator(joint, problems, widths, shape, max_memory)
-        operator._theta = theta
-        h, h_out, delta, J, J_low, J_high, iterations, converged = _iterate(operator, theta, tol, max_iter)
-        coefficients, nobody, first, second = operator.action_values(h + delta, h_out, theta)
-        action = _choose(nobody, first, second, theta)
-        shares = _shares(nobody, first, second, theta)
-        mass, edge_mass = operator.stationary(shares, iterations=2 * iterations + 200)
-        if fixed or edge_mass <= _EDGE_TOLERANCE or rounds >= _MAX_BOX_ROUNDS:
-            break
-        grown = _grown_box(operator.op, mass, widths)
-        if points_per_dim is None and math.prod(_shape(grown, spacing)) > MAX_POINTS[d]:
-            break  # the last box is the largest that fits: its edge_mass says what was left out
-        widths = grown
+    pilot_rounds = 0
+    if not fixed:
+        # The pilot: the same rounds on a coarse grid, to find the box the stationary law
+        # needs (a loss makes the waits, and the tails, longer than the first box's rule).
+        widths, pilot_rounds, _ = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,
+                                              max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)
+    widths, rounds, (operator, h, J, J_low, J_high, iterations, converged, coefficients, action, shares, mass,
+                     edge_mass) = _box_rounds(joint, problems, widths, spacing, theta, tol, max_iter, max_memory,
+                                              points_per_dim=points_per_dim, fixed=fixed)
     rates = np.array([(mass * shares[1]).sum(), (mass * shares[2]).sum()])
     op = operator.op
     return JointSolution(
@@ -590,6 +627,6 @@ def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_d
         converged=converged, tol=tol, rates=rates, idle=float((mass * shares[0]).sum()),
         regulation=float(J - theta * rates.sum()), edge_mass=float(edge_mass), grid=op.axes,
         coordinates=coordinates.from_z.copy(), h=h, action=action, points_per_dim=op.shape,
-        box=op.half_width, spacing=op.spacing, box_rounds=rounds, solve_time=time.perf_counter() - started,
-        sizes=joint.sizes, _operator=operator, _coefficients=coefficients,
+        box=op.half_width, spacing=op.spacing, box_rounds=rounds, pilot_rounds=pilot_rounds,
+        solve_time=time.perf_counter() - started, sizes=joint.sizes, _operator=operator, _coefficients=coefficients,
     )
