@@ -573,9 +573,10 @@ class Sweep:
         variable : str
             E.g. ``"J_opt"``, ``"cost"``, ``"h"``.
         **labels
-            ``system`` and ``policy`` by label, ``theta`` (``rate`` in a sweep by rate)
-            by nearest value, the other dims (``k``, ``row``, ``col``, ``g0``..) by
-            position; a list selects several.
+            ``system`` and ``policy`` by label, ``theta`` (``rate`` in a sweep by rate),
+            ``budget`` and the joint law's plane (``joint_s1``, ``joint_s2``, in noise
+            sd) by nearest value, ``slots`` by its value, the other dims (``k``,
+            ``row``, ``col``, ``g0``..) by position; a list selects several.
             A plant parameter of the sweep's templates (``a=1.3``) selects the systems
             whose value is nearest, as theta does.
 

@@ -215,7 +215,12 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
     drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
     law = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law", timeout=allow(10)).json()
-    row = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law?joint_s1=60", timeout=allow(10))
+    data = f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law"
+    row = httpx.get(f"{data}?joint_s1=0", timeout=allow(10))
+    near = httpx.get(f"{data}?joint_s1=-0.06&joint_s2=2.5&joint_s2=7", timeout=allow(10))
+    csv = httpx.get(f"{data}?joint_s1=0&joint_s2=-1&format=csv", timeout=allow(10))
+    bad = httpx.get(f"{data}?joint_s2=left", timeout=allow(10))
+    picked = sweep.select("channel_joint_law", joint_s1=[-6, 6], joint_s2=0.5)
     dataset = sweep.dataset(chunks=None).load()
     three = {**DOCUMENT, "systems": [*LOOPS, {**LOOPS[0], "label": "third"}]}
     refused = httpx.post(f"{server.url}/sweeps", json=three, timeout=allow(10))
@@ -227,10 +232,24 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     # the joint law's figure is on the page, and its route draws it
     assert 'id="figure-joint"' in page and f"/sweeps/{sweep.id}/plots/joint.png" in page
     assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
-    # the law through the data route, whole and one row of it (joint_s1 by position: e1 = 0)
+    # the law through the data route, whole and selected on its plane by value, nearest (as
+    # theta): e1 = 0 is row 60 of -6..6 in steps of 0.1, -0.06 sd is nearest -0.1 (row 59),
+    # and beyond the plane the nearest is its edge
     np.testing.assert_array_equal(law["values"], reference["channel_joint_law"])
     assert row.status_code == 200, row.text
+    assert row.json()["dims"] == ["joint_s2"] and row.json()["coords"]["joint_s1"] == 0.0
     np.testing.assert_array_equal(row.json()["values"], reference["channel_joint_law"][60])
+    assert near.status_code == 200, near.text
+    assert near.json()["coords"]["joint_s1"] == pytest.approx(-0.1)
+    assert near.json()["coords"]["joint_s2"] == pytest.approx([2.5, 6.0])
+    np.testing.assert_array_equal(near.json()["values"], reference["channel_joint_law"][59, [85, 120]])
+    # a selected plane coordinate stays a column of the CSV
+    lines = csv.text.splitlines()
+    assert csv.status_code == 200 and "joint_s1" in lines[0] and "joint_s2" in lines[0], csv.text[:200]
+    assert lines[1].split(",")[-1] == str(reference["channel_joint_law"][60, 50])
+    assert bad.status_code == 422 and bad.json()["errors"][0]["field"].startswith("query.joint_s2"), bad.text
+    assert picked.dims == ("joint_s1",) and float(picked.joint_s2) == pytest.approx(0.5)
+    np.testing.assert_array_equal(picked.values, reference["channel_joint_law"][[0, 120], 65])
     shown = page.split('id="channel-joint-value">')[1].split("<")[0]
     assert float(shown) == pytest.approx(float(reference["channel_joint"]), rel=1e-3)
     joint, cost = float(dataset.channel_joint.values), dataset.channel_cost.sel(slots=1).values

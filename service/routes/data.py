@@ -25,17 +25,18 @@ from service.reads import Layout, Reads, orthogonal
 from service.routes.sweeps import _problems
 from service.schemas import DataOut, DatasetInfo, VariableInfo
 from storage.dataset import SIZES, grid_axis, grid_dims, unpadded
-from storage.names import CHANNEL_DIMS, POINTS, RATE, STATES
+from storage.names import CHANNEL_DIMS, JOINT_DIMS, POINTS, RATE, STATES
 from storage.store import ResultStore
 
 router = APIRouter(prefix="/sweeps/{sweep_id}", tags=["data"])
 
 # Dims selected by label (system, policy, channel_policy), by nearest value (theta,
-# rate in a sweep by rate, budget), by value (slots: the slot count m), or by position.
+# rate in a sweep by rate, budget, the joint law's plane joint_s1 and joint_s2 in noise
+# sd), by value (slots: the slot count m), or by position.
 _BY_LABEL = ("system", "policy", "channel_policy")
-_NEAREST = ("theta", RATE, "budget")
+_NEAREST = ("theta", RATE, "budget", *JOINT_DIMS)
 _INDEX_DIMS = ("k", "row", "col", "g0", "g1", "g2", "g3")
-_COORDS = ("system", "theta", RATE, "policy", *CHANNEL_DIMS, *_INDEX_DIMS)
+_COORDS = ("system", "theta", RATE, "policy", *CHANNEL_DIMS, *JOINT_DIMS, *_INDEX_DIMS)
 
 
 def _info(variable: xr.Variable | xr.DataArray) -> VariableInfo:
@@ -127,7 +128,8 @@ def select(store: ResultStore, reads: Reads, variable: str,
            query: list[tuple[str, str]], landed: Any = None) -> Selected:
     """The values of ``variable`` that the query's (key, value) pairs select.
 
-    ``system`` and ``policy`` by label, ``theta`` nearest, the other dims by position; a
+    ``system`` and ``policy`` by label, ``theta`` (and ``rate``, ``budget``, ``joint_s1``,
+    ``joint_s2``) nearest, ``slots`` by value, the other dims by position; a
     plant parameter (``a=1.3``) by ``storage.dataset.ParameterIndex``, nearest, as the
     client's ``index_parameters`` does. ``format`` is not a selection. ``landed``: as
     ``Reads.read`` takes it.
@@ -285,6 +287,10 @@ class DataQuery(BaseModel):
     budget: list[float] | None = Field(None, description="channel budgets, nearest")
     slots: list[int] | None = Field(None, description="channel slot counts m")
     channel_policy: list[str] | None = Field(None, description="channel scheduler names")
+    joint_s1: list[float] | None = Field(None, description="loop 1's error on the joint law's plane, in sd of its "
+                                                           "noise, nearest")
+    joint_s2: list[float] | None = Field(None, description="loop 2's error on the joint law's plane, in sd of its "
+                                                           "noise, nearest")
     format: Literal["json", "csv"] = "json"
 
 
@@ -295,7 +301,8 @@ async def data(request: Request, sweep_id: SweepId, variable: str,
                query: Annotated[DataQuery, Query()]):
     """One variable's values with their coordinates; select by query
     (``system=paper&theta=0.2&policy=voi``; theta nearest; a channel's
-    ``slots=1&channel_policy=voi_index``, budget nearest). A sweep with templates is
+    ``slots=1&channel_policy=voi_index``, budget nearest; the joint law's plane
+    ``joint_s1=0&joint_s2=2.5``, nearest, in sd of each loop's noise). A sweep with templates is
     also selected by plant parameter, nearest like theta (``a=1.3&w=0.001``): the
     systems whose values are nearest. Cells not done are null. The grid dims are the
     dataset's own, ``g0`` .. ``g{n-1}``, selected by position like ``k``. One system
