@@ -286,10 +286,47 @@ def dense_joint_reference(models, theta: float, half_width_sd, width_sd: float, 
         restart = np.diff(ndtr(edges / std))
         axes.append((centers, wait, restart))
         weights.append(float(model.M[0, 0]) * centers**2)
+    return _joint_iteration(axes, weights, theta, losses, tuple(len(c) // 2 for c, _, _ in axes), tol, max_iter)
+
+
+def radial_joint_reference(loops, theta: float, reach_sd, width_sd: float, *, losses=(0.0, 0.0),
+                           tol: float = 1e-11, max_iter: int = 20_000) -> DenseSolution:
+    """The joint problem of two isotropic loops on one slot (docs/model.md sections 10 and
+    12) as a dense MDP over their radii (r1, r2) = (|e1|, |e2|).
+
+    Each loop is (n, a, weight, std): A = a U with U orthogonal, the stage cost
+    weight |e|^2 and xi ~ N(0, std^2 I_n). |a U e + xi|^2 / std^2 is noncentral chi-square
+    with n degrees of freedom and noncentrality (a |e| / std)^2 whatever the direction of
+    e (the Rice distribution of |.| for n = 2, the folded normal for n = 1), and a reset
+    leaves |xi|, chi with n degrees of freedom: so the joint Bellman equation keeps
+    h(e1, e2) = h(|e1|, |e2|), and the joint problem is this 2-D one. Cells of
+    ``width_sd`` noise sd in r_i on [0, reach_sd[i]] (the last cell reaches to infinity),
+    exact cell masses from those distributions, h constant on cells, the same relative
+    value iteration as ``dense_joint_reference`` (h(0, 0) = 0 in the first cell).
+    ``centers`` are the radii of the cells' midpoints.
+    """
+    from scipy.stats import chi2, ncx2
+
+    axes, weights = [], []
+    for (n, a, weight, std), reach in zip(loops, reach_sd):
+        count = int(math.ceil(reach / width_sd))
+        edges = np.arange(count + 1) * width_sd * std
+        centers = (edges[1:] + edges[:-1]) / 2
+        squared = (edges / std) ** 2
+        squared[-1] = np.inf
+        wait = np.diff(ncx2.cdf(squared[None, :], n, (a * centers[:, None] / std) ** 2), axis=1)
+        restart = np.diff(chi2.cdf(squared, n))
+        axes.append((centers, wait, restart))
+        weights.append(weight * centers**2)
+    return _joint_iteration(axes, weights, theta, losses, (0, 0), tol, max_iter)
+
+
+def _joint_iteration(axes, weights, theta, losses, center, tol, max_iter) -> DenseSolution:
+    """Relative value iteration of the joint problem over nobody, loop 1, loop 2 on product
+    cells: ``axes`` holds each loop's (centres, waiting masses, reset masses)."""
     (c1, wait1, restart1), (c2, wait2, restart2) = axes
     stage1, stage2 = weights[0][:, None], weights[1][None, :]
     q1, q2 = losses
-    center = (len(c1) // 2, len(c2) // 2)
     h = np.zeros((len(c1), len(c2)))
     for iteration in range(1, max_iter + 1):
         waiting = wait1 @ h @ wait2.T

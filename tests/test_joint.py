@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from tests.independent import dense_joint_reference
+from tests.independent import dense_joint_reference, radial_joint_reference, richardson
+from tests.references import isotropic_plant
 from tests.systems import paper_plant, scalar_plant
 from workers.channel import SCHEDULERS, BudgetSolver, schedules
 from workers.joint import (JointError, joint_refusal, law_on_plane, paired, principal_axis, round_robin_regulation,
@@ -210,3 +211,90 @@ def test_two_of_the_papers_plants_share_one_slot_equally_in_four_joint_states():
                           seed=4)
     assert bound.dual < joint.J_low
     assert simulated.cost[0, 0] > joint.J - 3.5 * simulated.cost_se[0, 0]
+
+
+# --- two isotropic loops: the joint problem over the two radii -------------------------
+
+ISOTROPIC_A = 0.9
+TURN = np.array([[math.cos(0.5), -math.sin(0.5)], [math.sin(0.5), math.cos(0.5)]])  # U: a rotation by 0.5 rad
+PLANE = derive(isotropic_plant(2, ISOTROPIC_A, TURN))  # A = 0.9 U, W = V = I: M and Xi are multiples of I
+LINE = derive(isotropic_plant(1, ISOTROPIC_A))
+
+
+def radial(model):
+    """A loop as ``radial_joint_reference`` takes it: (n, a, weight, std)."""
+    return model.n, ISOTROPIC_A, float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+
+
+def radial_reference(models, reach, widths=(0.04, 0.02)):
+    """The radial reference at two cell widths, and its Richardson extrapolation."""
+    coarse, fine = (radial_joint_reference([radial(m) for m in models], 0.0, reach, w) for w in widths)
+    return coarse, fine, richardson(coarse.J, fine.J)
+
+
+def test_the_radial_reference_of_two_scalar_loops_is_the_dense_one():
+    """The radial reduction checked on its own: two scalar loops (n = 1: |e| is folded
+    normal) over their radii, against the dense reference over (e1, e2); both extrapolated.
+    Measured: 0.3897157 and 0.3897148 from cells of 0.1 and 0.05 sd, 0.3897149 and 0.3897161
+    from 0.05 and 0.025 sd (the extrapolations' own error, 3e-6 of J)."""
+    unstable = derive(isotropic_plant(1, 1.1))
+    models = [unstable, LINE]
+    loops_radial = [(1, 1.1, float(unstable.M[0, 0]), math.sqrt(float(unstable.Xi[0, 0]))), radial(LINE)]
+    radii = [radial_joint_reference(loops_radial, 0.0, (10, 10), w).J for w in (0.1, 0.05)]
+    cells = [dense_joint_reference(models, 0.0, (10, 10), w).J for w in (0.1, 0.05)]
+    assert richardson(*radii) == pytest.approx(richardson(*cells), rel=1e-5)
+
+
+def test_a_rotating_plane_and_a_scalar_loop_match_the_radial_reference():
+    """A = 0.9 U (U a rotation) beside a scalar a = 0.9 (3 joint states): the joint problem
+    is rotation-invariant in the plane, so J_joint is the radial reference's over
+    (|e1|, |e2|). Measured: J_joint 0.362552 at the default 0.4 sd, the reference 0.362516
+    (widths 0.04 and 0.02 sd give 0.362540, 0.362522; 0.0125 sd 0.362519): 1.0e-4 of J
+    (the solver's 3-D spacing; 0.2 sd gives 1.2e-5, the slow test below)."""
+    solution = solve_joint([Problem(PLANE, 1.0), Problem(LINE, 1.0)], 0.0)
+    coarse, fine, reference = radial_reference([PLANE, LINE], (8, 8))
+    # the widths' difference (measured 5.1e-5 of J) is three times what the extrapolation removes
+    assert abs(fine.J - coarse.J) < 1e-4 * reference
+    assert solution.J == pytest.approx(reference, rel=2e-4)
+    assert solution.J > reference  # the solver's spacing errs above (0.4, 0.32, 0.27, 0.2 sd: J falls)
+    # the law is the radii's: at any angle in the plane, the reference's action on the cells
+    # within 3 sd of both origins (but for the cells a tie crosses)
+    r1, r2 = fine.centers
+    R1, R2 = np.meshgrid(r1, r2, indexing="ij")
+    near = (R1 < 3 * radial(PLANE)[3]) & (R2 < 3 * radial(LINE)[3])
+    angle = np.random.default_rng(7).uniform(0, 2 * np.pi, R1.shape)
+    e1 = np.stack([R1 * np.cos(angle), R1 * np.sin(angle)], axis=-1)
+    e2 = np.where(angle < np.pi, R2, -R2)[..., None]
+    law = solution.policy(e1, e2)
+    assert np.mean(law[near] != fine.send[near]) < 0.02
+    assert set(np.unique(fine.send[near])) == {1, 2}
+
+
+@pytest.mark.slow
+def test_the_rotating_plane_and_the_scalar_loop_refined_approach_the_radial_reference():
+    """At 0.2 sd (81^3 nodes on 8 sd) J_joint is within 3e-5 of J of the reference
+    (measured 1.2e-5: the solver's error falls as the spacing squared)."""
+    solution = solve_joint([Problem(PLANE, 1.0), Problem(LINE, 1.0)], 0.0, half_width=8.0, points_per_dim=81)
+    _, _, reference = radial_reference([PLANE, LINE], (8, 8))
+    assert solution.J == pytest.approx(reference, rel=3e-5)
+
+
+@pytest.mark.slow
+def test_two_rotating_planes_in_four_joint_states_match_the_radial_reference():
+    """Two identical loops A = 0.9 U, W = V = I (4 joint states): the 4-D joint solve
+    against the radial reference over (|e1|, |e2|). Measured: J_joint 0.616159 (37^4 nodes
+    at 0.5 sd), the reference 0.616057: 1.7e-4 of J; 28 s CPU."""
+    solution = solve_joint([Problem(PLANE, 1.0)] * 2, 0.0)
+    coarse, fine, reference = radial_reference([PLANE, PLANE], (9, 9))
+    assert abs(fine.J - coarse.J) < 1.5e-4 * reference  # measured 9.3e-5 of J
+    assert solution.points_per_dim == (37,) * 4
+    assert solution.J == pytest.approx(reference, rel=3e-4)
+    assert solution.rates == pytest.approx([0.5, 0.5], abs=1e-4)
+    # the larger radius sends, at any angles, away from the tie |e1| = |e2|
+    rng = np.random.default_rng(8)
+    radii = rng.uniform(0, 3 * radial(PLANE)[3], (2, 400))
+    clear = np.abs(radii[0] - radii[1]) > 0.3 * radial(PLANE)[3]
+    angles = rng.uniform(0, 2 * np.pi, (2, 400))
+    e1, e2 = (np.stack([r * np.cos(t), r * np.sin(t)], axis=-1) for r, t in zip(radii, angles))
+    law = solution.policy(e1, e2)
+    np.testing.assert_array_equal(law[clear], np.where(radii[0] > radii[1], 1, 2)[clear])
