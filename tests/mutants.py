@@ -873,6 +873,14 @@ MUTANTS = (
           "    axes.pcolormesh(s1, s2, law, cmap="),),
         ("tests/test_joint_sweep.py::test_the_joint_figure_draws_the_stored_law_with_the_systems_labels",),
     ),
+    Mutant(
+        "joint_figure_theta_ignored",
+        "the joint figure draws the stored law of theta = 0 under any theta asked for, not refusing it",
+        (("service/figures/joint.py",
+          "    if theta is not None and theta != 0:\n        raise SelectionError(\"theta\"",
+          "    if theta is not None and theta != theta:\n        raise SelectionError(\"theta\""),),
+        ("tests/test_joint_sweep.py::test_the_joint_figure_draws_the_stored_law_with_the_systems_labels",),
+    ),
     # workers/model.py
     Mutant(
         "base_none_with_P_prior",

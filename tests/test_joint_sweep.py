@@ -193,6 +193,12 @@ def test_the_joint_figure_draws_the_stored_law_with_the_systems_labels(ran, tmp_
     switch = dataset["channel_joint_voi_switch"].values
     at = RegularGridInterpolator((dataset.joint_s1.values, dataset.joint_s2.values), switch)(points)
     assert np.max(np.abs(at)) < 1e-3 * np.max(np.abs(switch))
+    # the stored law is theta = 0's, and the figure says so; another theta is refused, naming it
+    assert "at θ = 0" in drawn.get_suptitle() and "θ = 0" in axes.get_title()
+    with pytest.raises(SelectionError, match="theta = 0 only") as refused:
+        figure(dataset, "joint", theta=0.05)
+    assert refused.value.field == "theta"
+    assert figure(dataset, "joint", theta=0).axes[0].collections[0].get_array().size == law.size
     # without the law there is no joint figure, and asking for one names the kind
     plain = dataset.drop_vars(["channel_joint_law", "channel_joint_voi_switch", *JOINT_DIMS])
     assert "joint" not in kinds_of(plain) and "channel" in kinds_of(plain)
@@ -214,6 +220,7 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     server, sweep = served
     page = httpx.get(f"{server.url}/sweeps/{sweep.id}/page", timeout=allow(10)).text
     drawn = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png", timeout=allow(30))
+    priced = httpx.get(f"{server.url}/sweeps/{sweep.id}/plots/joint.png?theta=0.05", timeout=allow(30))
     law = httpx.get(f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law", timeout=allow(10)).json()
     data = f"{server.url}/sweeps/{sweep.id}/data/channel_joint_law"
     row = httpx.get(f"{data}?joint_s1=0", timeout=allow(10))
@@ -232,6 +239,8 @@ def test_the_page_shows_the_joint_optimum_and_the_gaps(served, reference):
     # the joint law's figure is on the page, and its route draws it
     assert 'id="figure-joint"' in page and f"/sweeps/{sweep.id}/plots/joint.png" in page
     assert drawn.status_code == 200 and drawn.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert priced.status_code == 422 and "theta = 0 only" in priced.text, priced.text
+    assert priced.json()["errors"][0]["field"] == "query.theta", priced.text
     # the law through the data route, whole and selected on its plane by value, nearest (as
     # theta): e1 = 0 is row 60 of -6..6 in steps of 0.1, -0.06 sd is nearest -0.1 (row 59),
     # and beyond the plane the nearest is its edge

@@ -1,7 +1,12 @@
 """The joint figure of a channel with ``joint``: the exact optimum's law of one slot over
 the plane of the two loops' errors (docs/model.md section 12), as the dataset stores it
 (``channel_joint_law`` over ``joint_s1``, ``joint_s2``), with voi_index's switching curve
-(the 0 level of ``channel_joint_voi_switch``) over it."""
+(the 0 level of ``channel_joint_voi_switch``) over it.
+
+The dataset stores the law at theta = 0 only: the channel's one slot is free and used
+every step, so nobody never sends there. The figure says so in its title, and refuses a
+theta other than 0 (``SelectionError`` naming theta) rather than draw the law of theta = 0
+under it."""
 from __future__ import annotations
 
 import numpy as np
@@ -19,13 +24,22 @@ _COLOURS = ("0.92", "#4c72b0", "#dd8452")
 """nobody, loop 1, loop 2: the colours of docs/img/joint-law.png."""
 
 
-def _joint(sweep: _Sweep) -> Figure:
-    """The joint law: which loop sends at each (e1, e2) of the plane, in noise sd."""
+def _stored_theta(theta: float | None) -> None:
+    """Refuse a theta other than the stored law's (``SelectionError`` naming theta)."""
+    if theta is not None and theta != 0:
+        raise SelectionError("theta", f"the joint law is stored at theta = 0 only (the channel's free slot, used "
+                                      f"every step), not at {theta:g}; the joint figure draws it without theta "
+                                      f"or at theta=0")
+
+
+def _joint(sweep: _Sweep, theta: float | None = None) -> Figure:
+    """The joint law at theta = 0: which loop sends at each (e1, e2) of the plane, in noise sd."""
     dataset = sweep.dataset
     if _LAW not in dataset:
         raise SelectionError("kind", "'joint' draws the joint law of one slot, and this sweep has none "
                                      "(a channel of two systems with \"joint\": true gives it)")
-    title = "the joint law of one slot"
+    _stored_theta(theta)
+    title = "the joint law of one slot at θ = 0"
     notice = _pending(sweep, title, "the joint law")
     if notice is not None:
         return notice
@@ -54,7 +68,7 @@ def _joint(sweep: _Sweep) -> Figure:
     notes = []
     if "channel_joint" in dataset:
         notes.append(f"J_joint = {float(dataset['channel_joint'].values):.5g}")
-    notes.append("θ = 0: a free slot, used every step")
+    notes.append("θ = 0: the slot is free and used every step (nobody never sends)")
     axes.set_title("; ".join(notes), fontsize=9)
     _suptitle(result, sweep.heading(f"{title}, '{first}' and '{second}'"), fontsize=11)
     return result

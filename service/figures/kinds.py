@@ -15,7 +15,7 @@ from service.figures.channel import _channel
 from service.figures.common import DPI, SelectionError, _checked_theta, _Sweep, _system_index
 from service.figures.costs import _costs, _frontier, _tradeoff
 from service.figures.excess import _excess
-from service.figures.joint import _joint
+from service.figures.joint import _joint, _stored_theta
 from service.figures.parametric import _independent, _parametric
 from service.figures.thresholds import _thresholds
 from service.figures.value import _off_cell, _value, _value_cell
@@ -53,7 +53,9 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     theta : float, optional
         For ``value``: the finished cell whose theta is nearest to this (default: the
         middle of the sweep's theta values). For ``parameter`` and ``heatmap``: the
-        theta nearest to this (default: the middle one). The other kinds draw every theta.
+        theta nearest to this (default: the middle one). ``joint`` draws the law the
+        dataset stores, at theta = 0 (the channel's free slot), and refuses another
+        theta. The other kinds draw every theta.
     parameter : str or sequence of str, optional
         ``parameter``: the plant parameter on the x axis (default: the first).
         ``heatmap``: the two on the x and y axes (default: the first two).
@@ -79,7 +81,7 @@ def figure(dataset: xr.Dataset, kind: str, *, system=None, theta=None, parameter
     system_index = _system_index(dataset, system)
     theta = _checked_theta(theta)
     if kind in CHANNEL_KINDS:
-        result = (_joint if kind == "joint" else _channel)(_Sweep(dataset))
+        result = _joint(_Sweep(dataset), theta) if kind == "joint" else _channel(_Sweep(dataset))
     elif kind in PARAMETER_KINDS:
         result = _parametric(_Sweep(dataset), kind, theta, parameter, policy, at)
     else:
@@ -112,6 +114,8 @@ def figure_name(dataset: xr.Dataset, kind: str, *, system=None, theta=None, para
     if kind in PARAMETER_KINDS:
         return None if theta is not None else kind
     if kind in CHANNEL_KINDS:
+        if kind == "joint":
+            _stored_theta(theta)  # a kept figure is theta = 0's: another theta is refused, not served it
         return kind
     if kind != "value":
         return kind if system_index is None else f"{kind}-system{system_index}"

@@ -79,7 +79,8 @@ FIGURE_TITLES = {
     "parameter": "J* and each law's excess against a plant parameter",
     "heatmap": "J* and a law's excess over two plant parameters",
     "channel": "Each scheduler's total regulation against slots, with the bound; the budget curve",
-    "joint": "The exact joint optimum's law of one slot: which loop sends at each pair of errors",
+    "joint": "The exact joint optimum's law of one slot at θ = 0 (the slot free, used every step): which loop "
+             "sends at each pair of errors",
 }
 """Captions of the figures, in the order of ``service.figures.KINDS``."""
 

@@ -31,7 +31,8 @@ def plot(
     kind: Kind,
     system: Annotated[str | None, Query(description="a system label")] = None,
     theta: Annotated[float | None, Query(
-        description="value: the cell nearest this theta; parameter, heatmap: the theta nearest")] = None,
+        description="value: the cell nearest this theta; parameter, heatmap: the theta nearest; "
+                    "joint: 0 only (its stored law)")] = None,
     parameter: Annotated[list[str] | None, Query(
         description="parameter: the plant parameter on the x axis; heatmap: two, x then y")] = None,
     policy: Annotated[str | None, Query(description="heatmap: the law whose excess is drawn")] = None,
