@@ -823,6 +823,25 @@ MUTANTS = (
           "        quad1, quad2 = self.quad\n        q2, q1 = self.losses\n        nobody = quad1 + quad2 + waiting"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
     ),
+    Mutant(
+        "joint_pilot_kept_through_the_fine_solve",
+        "the pilot's last solve (its operator and arrays) is kept alive while the fine grid solves",
+        (("workers/joint/solve.py",
+          "        widths, pilot_rounds = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,",
+          "        widths, pilot_rounds, _pilot = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,"),
+         ("workers/joint/solve.py",
+          "max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)[:2]",
+          "max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)"),),
+        ("tests/test_joint.py::test_the_joint_memory_estimate_bounds_what_the_solve_allocates",),
+    ),
+    Mutant(
+        "joint_landings_copied_to_csr",
+        "the sends' transposes for the stationary law are copied to CSR (row pointers over the output grid)",
+        (("workers/joint/solve.py",
+          "        self.landings = [matrix.T for matrix, _ in self.sends]",
+          "        self.landings = [matrix.T.tocsr() for matrix, _ in self.sends]"),),
+        ("tests/test_joint.py::test_the_joint_memory_estimate_bounds_what_the_solve_allocates",),
+    ),
     # workers/joint/runs.py
     Mutant(
         "joint_round_robin_without_the_lost_send",

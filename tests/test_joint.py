@@ -9,7 +9,7 @@ from tests.references import isotropic_plant
 from tests.systems import paper_plant, scalar_plant
 from workers.channel import SCHEDULERS, BudgetSolver, schedules
 from workers.joint import (JointError, joint_refusal, law_on_plane, paired, principal_axis, round_robin_regulation,
-                           simulate_joint, solve_joint)
+                           simulate_joint, solve_joint, voi_switch_on_plane)
 from workers.model import Plant, derive
 from workers.problem import Problem
 from workers.value_iteration import DimensionError
@@ -135,6 +135,30 @@ def test_the_joint_law_simulated_costs_J_joint():
     assert abs(runs.cost - joint.J) < 3 * runs.cost_se
 
 
+@pytest.mark.parametrize("pair", ["scalar", "loss-on-loop-2", "example"])
+def test_the_joint_memory_estimate_bounds_what_the_solve_allocates(pair):
+    """The estimate the memory limit is checked against (``joint_memory`` of the final
+    grid) against the peak of numpy allocations of a whole joint solve (tracemalloc),
+    its coarse pilot included: the example (3 joint states) peaks at 99% of it."""
+    import tracemalloc
+
+    from workers.joint.solve import joint_memory
+
+    problems = {"scalar": loops(), "loss-on-loop-2": loops((0.0, 0.2)),
+                "example": [Problem(derive(paper_plant()), 1.0), Problem(UNSTABLE, 1.0)]}[pair]
+    tracemalloc.start()
+    try:
+        solution = solve_joint(problems, 0.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    operator = solution._operator
+    op = operator.op
+    estimate = joint_memory(op.shape, op.out_shape, op.spacing, operator.joint.coordinates)
+    assert solution.pilot_rounds >= 1
+    assert peak <= estimate <= 1.6 * peak + 2**20
+
+
 def test_joint_refusals_name_the_reason():
     paper = Problem(derive(paper_plant()), 1.0)
     three = Problem(derive(Plant(A=np.diag([1.1, 0.9, 0.8]), B=np.eye(3), C=np.eye(3), W=0.01 * np.eye(3),
@@ -181,6 +205,45 @@ def test_the_plane_of_the_stored_law_runs_along_each_loops_most_weighted_axis():
     np.testing.assert_allclose(recorded.e1, s1[:, None, None] * sd * axis + 0 * s2[None, :, None], rtol=1e-14)
     np.testing.assert_allclose(recorded.e2[..., 0], np.broadcast_to(s2 * math.sqrt(UNSTABLE.Xi[0, 0]), (3, 2)),
                                rtol=1e-14)
+
+
+def switch_heights(law_rows, s2, sends_second):
+    """Per row of the plane: the least s2 from which the row sends loop 2 to its end, or
+    None when the row switches more than once (not one curve)."""
+    heights = []
+    for row in law_rows:
+        second = sends_second(row)
+        if not second.any():
+            heights.append(np.inf)
+            continue
+        first_index = int(np.argmax(second))
+        if not second[first_index:].all() or second[:first_index].any():
+            return None
+        heights.append(s2[first_index])
+    return np.array(heights)
+
+
+@pytest.mark.parametrize("pair, optimum, voi_index", [("scalar", (1.58, 1.73), (1.71, 1.80)),
+                                                   ("example", (1.54, 1.94), (1.76, 2.01))])
+def test_the_free_slots_law_is_one_switching_curve_below_voi_indexs(pair, optimum, voi_index):
+    """The README's description (theta = 0, e1 of 0.3 to 3 sd): the law on the plane (e1, e2)
+    in noise sd is one switching curve, loop 2 sending where |e2| > c(|e1|) |e1|, increasing
+    (for two loops, an index rule) with c in ``optimum``; voi_index's curve has c in
+    ``voi_index``, above the optimum's on every row, so voi_index sends loop 1 in the wedge
+    between, where the optimum sends loop 2. ``scalar``: a = 1.2 and 0.9; ``example``:
+    the paper's plant along its most-weighted axis and a = 1.2 (3 joint states)."""
+    problems = loops() if pair == "scalar" else [Problem(derive(paper_plant()), 1.0), Problem(UNSTABLE, 1.0)]
+    solution = solved(0.0) if pair == "scalar" else solve_joint(problems, 0.0)
+    s1, s2 = np.linspace(0.3, 3.0, 28), np.linspace(0.0, 7.0, 1401)
+    law = law_on_plane(solution, problems, s1, s2)
+    assert set(np.unique(law)) == {1, 2}  # nobody never sends on the free slot
+    joint = switch_heights(law, s2, lambda row: row == 2)
+    voi = switch_heights(voi_switch_on_plane(problems, s1, s2), s2, lambda row: row < 0)
+    assert joint is not None and voi is not None  # each law is one curve on each row
+    assert np.all(np.diff(joint) > 0) and np.all(np.isfinite(joint))  # increasing in |e1|
+    assert np.all((optimum[0] < joint / s1) & (joint / s1 < optimum[1])), joint / s1
+    assert np.all((voi_index[0] < voi / s1) & (voi / s1 < voi_index[1])), voi / s1
+    assert np.all(voi > 1.03 * joint)  # the wedge: c at least 3% larger on each row
 
 
 @pytest.mark.slow

@@ -312,7 +312,9 @@ class _JointOperator:
             broadcast = [1] * d
             broadcast[other] = self.shape[other]
             self.sends.append((matrix, tuple(broadcast)))
-        self.landings = [matrix.T.tocsr() for matrix, _ in self.sends]  # the sends' transposes (``stationary``)
+        # the sends' transposes (``stationary``): views in CSC, no copy (a CSR copy's row
+        # pointers run over the output grid: 88 MiB more at 4 joint states)
+        self.landings = [matrix.T for matrix, _ in self.sends]
         self.center = op.center
 
     def _on_own(self, own: slice, weight: np.ndarray) -> np.ndarray:
@@ -369,7 +371,7 @@ class _JointOperator:
                 summed = weights.sum(axis=tuple(range(own.start, own.stop)))
                 arrived = (landing @ summed.ravel()).reshape(op.out_shape)
                 if spread:
-                    landed = landed + arrived
+                    landed += arrived
                 else:
                     new = new + self._landed(arrived)
             if spread:
@@ -615,8 +617,9 @@ def solve_joint(problems: Sequence[Problem], theta: float = 0.0, *, points_per_d
     if not fixed:
         # The pilot: the same rounds on a coarse grid, to find the box the stationary law
         # needs (a loss makes the waits, and the tails, longer than the first box's rule).
-        widths, pilot_rounds, _ = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,
-                                              max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)
+        # Only its box is kept: its operator and arrays are freed before the fine grid's.
+        widths, pilot_rounds = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,
+                                           max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)[:2]
     widths, rounds, (operator, h, J, J_low, J_high, iterations, converged, coefficients, action, shares, mass,
                      edge_mass) = _box_rounds(joint, problems, widths, spacing, theta, tol, max_iter, max_memory,
                                               points_per_dim=points_per_dim, fixed=fixed)
