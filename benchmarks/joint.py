@@ -1,6 +1,6 @@
 """Benchmark of workers.joint: two loops on one slot, solved exactly (docs/model.md section 12).
 
-    python benchmarks/joint.py [--trials 200] [--horizon 5000] [--skip-example]
+    python benchmarks/joint.py [--trials 200] [--horizon 5000] [--skip-example] [--four]
 
 Prints, for each pair of loops (two scalar pairs, and the example: the paper's plant with
 the scalar a = 1.2 of tests/systems.py, 3 joint states):
@@ -12,6 +12,8 @@ the scalar a = 1.2 of tests/systems.py, 3 joint states):
   simulated on the same noise (common random numbers), and its gap to the bound;
 * round robin's exact regulation (``joint.round_robin_regulation``);
 * the stationary share of steps where voi_index's choice departs from the joint law.
+
+``--four`` solves two of the paper's plants (4 joint states) as well, the solve alone.
 
 Serial, on one core: BLAS threads are pinned to 1 before numpy loads.
 """
@@ -78,6 +80,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--horizon", type=int, default=5000)
     parser.add_argument("--skip-example", action="store_true")
+    parser.add_argument("--four", action="store_true", help="two of the paper's plants too (4 joint states)")
     args = parser.parse_args()
     for name, problems in pairs().items():
         if args.skip_example and name.startswith("example"):
@@ -106,6 +109,14 @@ def main() -> None:
         print(f"  round_robin exact {round_robin_regulation(problems):.7g}")
         print(f"  voi_index departs from the joint law on {departure(joint, bound, problems, visited(joint, problems)):.1%}"
               f" of the joint law's visited states")
+    if args.four:
+        print("== two of the paper's plants (4 joint states), the solve alone")
+        paper = Problem(derive(paper_plant()), 1.0)
+        wall, cpu = time.perf_counter(), time.process_time()
+        joint = solve_joint([paper, paper], 0.0)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        print(f"J_joint {joint.J:.7g}  grid {' x '.join(map(str, joint.points_per_dim))}  box {joint.box[0]:.3g} sd  "
+              f"edge mass {joint.edge_mass:.1e}  solve {wall:.1f} s wall, {cpu:.1f} s CPU")
 
 
 if __name__ == "__main__":
