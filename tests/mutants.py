@@ -824,6 +824,25 @@ MUTANTS = (
           "        quad1, quad2 = self.quad\n        q2, q1 = self.losses\n        nobody = quad1 + quad2 + waiting"),),
         ("tests/test_joint.py::test_the_joint_optimum_of_two_scalar_loops_matches_a_dense_reference",),
     ),
+    Mutant(
+        "joint_pilot_kept_through_the_fine_solve",
+        "the pilot's last solve (its operator and arrays) is kept alive while the fine grid solves",
+        (("workers/joint/solve.py",
+          "        widths, pilot_rounds = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,",
+          "        widths, pilot_rounds, _pilot = _box_rounds(joint, problems, widths, spacing * _PILOT_COARSENING[d], theta,"),
+         ("workers/joint/solve.py",
+          "max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)[:2]",
+          "max(tol, _PILOT_TOL), max_iter, max_memory, fine=spacing)"),),
+        ("tests/test_joint.py::test_the_joint_memory_estimate_bounds_what_the_solve_allocates",),
+    ),
+    Mutant(
+        "joint_landings_copied_to_csr",
+        "the sends' transposes for the stationary law are copied to CSR (row pointers over the output grid)",
+        (("workers/joint/solve.py",
+          "        self.landings = [matrix.T for matrix, _ in self.sends]",
+          "        self.landings = [matrix.T.tocsr() for matrix, _ in self.sends]"),),
+        ("tests/test_joint.py::test_the_joint_memory_estimate_bounds_what_the_solve_allocates",),
+    ),
     # workers/joint/runs.py
     Mutant(
         "joint_round_robin_without_the_lost_send",
@@ -872,6 +891,14 @@ MUTANTS = (
         (("service/figures/joint.py",
           "    axes.pcolormesh(s1, s2, law.T, cmap=",
           "    axes.pcolormesh(s1, s2, law, cmap="),),
+        ("tests/test_joint_sweep.py::test_the_joint_figure_draws_the_stored_law_with_the_systems_labels",),
+    ),
+    Mutant(
+        "joint_figure_theta_ignored",
+        "the joint figure draws the stored law of theta = 0 under any theta asked for, not refusing it",
+        (("service/figures/joint.py",
+          "    if theta is not None and theta != 0:\n        raise SelectionError(\"theta\"",
+          "    if theta is not None and theta != theta:\n        raise SelectionError(\"theta\""),),
         ("tests/test_joint_sweep.py::test_the_joint_figure_draws_the_stored_law_with_the_systems_labels",),
     ),
     # workers/model.py
