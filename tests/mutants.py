@@ -71,9 +71,9 @@ MUTANTS = (
         "run_loads_dask_before_validating",
         "`voi-sweep run` imports the coordinator (Dask, xarray, zarr) before it reads the sweep file",
         (("service/cli.py",
-          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file loads",
+          "    settings = _settings()\n    spec = _load(args.spec)\n    # only a valid file",
           "    from service.coordinator import run\n    settings = _settings()\n    spec = _load(args.spec)\n"
-          "    # only a valid file loads"),),
+          "    # only a valid file"),),
         ("tests/test_sweep.py::test_cli_refuses_a_bad_sweep_file_with_one_line_naming_the_field_before_loading_dask",),
     ),
     Mutant(
