@@ -1329,6 +1329,23 @@ MUTANTS = (
         ("tests/test_four_states.py::test_a_coarse_4_d_grid_whose_corrected_crossings_cycle_converges_with_them_fixed",),
     ),
     Mutant(
+        "rate_without_its_rounding_floor",
+        "the attempt rate's iteration stops only on a bracket relative to the rate, which a rate "
+        "near 0 never reaches in double precision",
+        (("workers/value_iteration/solver.py",
+          "        if high - low < max(tol * abs(rate), rounding):",
+          "        if high - low < tol * max(abs(rate), 1e-300):"),),
+        ("tests/test_rates.py::test_a_law_that_never_sends_in_its_box_has_rate_0_in_a_few_iterations",),
+    ),
+    Mutant(
+        "rate_below_0_kept",
+        "a rate below 0 by rounding is returned as it is",
+        (("workers/value_iteration/solver.py",
+          "    return max(rate, 0.0), iteration, converged",
+          "    return rate, iteration, converged"),),
+        ("tests/test_rates.py::test_a_law_that_never_sends_in_its_box_has_rate_0_in_a_few_iterations",),
+    ),
+    Mutant(
         "box_short_only_when_memory_capped_it",
         "an automatic box whose rounds ran out before edge_mass was negligible still says resolved",
         (("workers/value_iteration/solver.py",

@@ -295,3 +295,49 @@ def test_the_channels_price_meets_the_budget_on_refined_rates():
     slope = (refined[1] - refined[0]) / (0.01 * theta)
     meets = theta + (budget - refined[0]) / slope
     assert abs(theta - meets) <= 1e-4 * meets
+
+
+# --- a law that almost never sends ----------------------------------------------------------------
+
+
+def _rate_runs(monkeypatch):
+    """The attempt rate's calls during a solve: (arguments, (rate, iterations, converged))."""
+    import workers.value_iteration.solver as solver
+
+    runs, inner = [], solver._attempt_rate
+
+    def recorded(*args, **kwargs):
+        result = inner(*args, **kwargs)
+        runs.append((args, result))
+        return result
+    monkeypatch.setattr(solver, "_attempt_rate", recorded)
+    return runs, inner
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_a_law_that_never_sends_in_its_box_has_rate_0_in_a_few_iterations(monkeypatch, n):
+    """a = 0.5 at theta 20: VoI < 0 on the whole box, and the rate is rounding. Measured:
+    -2.4e-16 and -2.2e-16 after max_iter (10,000) iterations without the rounding floor; 0
+    after 3 with it."""
+    runs, _ = _rate_runs(monkeypatch)
+    solution = solve(Problem(derive(Plant(A=0.5 * np.eye(n), B=np.eye(n), C=np.eye(n), W=np.eye(n),
+                                          V=np.eye(n), Q=np.eye(n), R=np.eye(n))), 20.0))
+    (_, (rate, iterations, converged)), = runs
+    assert converged and iterations < 50
+    assert 0.0 <= solution.rate < 1e-12 and solution.rate == rate
+
+
+def test_a_3_d_rate_of_1e_10_stops_at_its_rounding_within_1e4_of_its_settled_value(monkeypatch):
+    """The rotated isotropic 3-D plant a = 0.5 at theta 2 sends at a rate of 1.2e-10: its
+    bracket cannot reach 1e-6 of it in double precision, and the solve ran its 10,000
+    iterations (90 s) for a rate settled after 100. Measured: 5.6e-6 off the rate after
+    200 iterations, in 12."""
+    from test_four_states import _rotation
+
+    runs, inner = _rate_runs(monkeypatch)
+    solution = solve(Problem(derive(isotropic_plant(3, 0.5, _rotation(3))), 2.0))
+    (args, (rate, iterations, converged)), = runs
+    assert converged and iterations < 100
+    settled, _, _ = inner(*args[:3], 0.0, 200, *args[5:])
+    assert 1e-11 < settled < 1e-9
+    assert abs(solution.rate - settled) <= 1e-4 * settled

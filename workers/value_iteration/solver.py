@@ -24,7 +24,7 @@ from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
-                                           _RATE_RTOL, _SPACING_SLACK, by_dimension)
+                                           _RATE_ROUNDING, _RATE_RTOL, _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
 
@@ -180,7 +180,10 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     when the span bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to
     1e-7 off its converged value on the paper's plant, the coupled plant at loss 0.2
     and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
-    of 1e-8).
+    of 1e-8), or below the rounding of the iteration (``_RATE_ROUNDING`` ulps of its
+    largest value), which a rate near 0 reaches first: a law that sends at a rate of
+    1e-10 (the 3-D isotropic plant a = 0.5 at theta 2) ran to ``max_iter``, 10,000
+    iterations and 90 s, its rate settled after 100.
 
     ``boundary`` (the solver's): the send boundary's points on the crossed edges
     (``_boundary_points``), where the jump is placed (``_Crossings``); without it, at the
@@ -212,10 +215,12 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         high = max(float(difference.max()), out - v_out)
         rate = float(Tv[op.center])
         v, v_out = Tv - rate, out - rate
-        if high - low < tol * max(abs(rate), 1e-300):
+        # a rate near 0 (a law that almost never sends) stops at the iteration's rounding
+        rounding = _RATE_ROUNDING * np.finfo(float).eps * max(1.0, float(np.abs(Tv).max()))
+        if high - low < max(tol * abs(rate), rounding):
             converged = True
             break
-    return rate, iteration, converged
+    return max(rate, 0.0), iteration, converged  # below 0 only by rounding
 
 
 def _stationary_extent(op: _Operator, tail: float) -> np.ndarray:
