@@ -85,7 +85,9 @@ class Solution:
         The axes e_0, ..., e_{n-1} of the grid on which ``h``, ``Eh`` and ``voi`` are given.
     h, Eh, voi : ndarray, shape (len(grid[0]), ..., len(grid[n-1]))
         The relative value h(e), E h(Ae + xi) and VoI(e) on ``grid``, an axis-aligned box
-        inside the solved one (the same box when Xi is diagonal).
+        inside the solved one (the same box when Xi is diagonal): ``on_grid(grid)``,
+        computed when one of them is first read (a sweep's cell stores its own grid, and
+        on 37^4 nodes they took 2.6 s of the solve).
     eta_low, eta_high : float
         The smallest and the largest e'We on the send boundary VoI(e) = 0, located by
         false position on the spline VoI along every grid edge it crosses. Always
@@ -150,9 +152,6 @@ class Solution:
     tol: float
     max_iter: int
     grid: tuple
-    h: np.ndarray
-    Eh: np.ndarray
-    voi: np.ndarray
     eta_low: float
     eta_high: float
     edge_mass: float
@@ -182,6 +181,24 @@ class Solution:
     _operator: "_Operator" = field(repr=False, default=None)
     _coefficients: np.ndarray = field(repr=False, default=None)
     _tail_constant: float = field(repr=False, default=math.nan)
+    _display: dict = field(repr=False, default_factory=dict, compare=False)
+
+    def _on_display_grid(self, name: str) -> np.ndarray:
+        if not self._display:
+            self._display.update(zip(("h", "Eh", "voi"), self.on_grid(self.grid)))
+        return self._display[name]
+
+    @property
+    def h(self) -> np.ndarray:
+        return self._on_display_grid("h")
+
+    @property
+    def Eh(self) -> np.ndarray:
+        return self._on_display_grid("Eh")
+
+    @property
+    def voi(self) -> np.ndarray:
+        return self._on_display_grid("voi")
 
     def expected_h(self, e: np.ndarray) -> np.ndarray:
         """E h(Ae + xi) at points ``e`` of shape (..., n); NaN beyond the output grid."""

@@ -474,7 +474,6 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
         theta=theta, delay=delay, tol=tol, max_iter=max_iter, grid=grid,
-        h=np.empty(0), Eh=np.empty(0), voi=np.empty(0),
         eta_low=eta_low, eta_high=eta_high,
         edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
         half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
@@ -485,6 +484,4 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
-    for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
-        object.__setattr__(solution, name, values)
-    return solution
+    return solution  # h, Eh and voi on ``grid`` when first read
