@@ -47,7 +47,7 @@ from service.sweepfile import SweepSpec, load_spec
 from workers.monte_carlo.best import METHODS as COST_METHODS
 from workers.settings import Settings
 from workers.stopping import Watch
-from workers.tasks import cells_task, channel_task, system_task
+from workers.tasks import cells_task, channel_task, one_thread, system_task
 from workers.value_iteration import by_dimension
 
 __all__ = ["run", "template_for", "batch_size", "theta_block"]
@@ -324,7 +324,8 @@ class _Schedule:
 
     def _submit(self, function, *args, kind: str, where: str, handler: Callable):
         # no retries by Dask: each task retries what is worth it, never the time limit
-        future = self.client.submit(function, *args, key=f"{kind}-{self.token}{where}", pure=False,
+        # one thread a solve: the Dask worker holds one core (workers.grid_maps.SOLVE_THREADS)
+        future = self.client.submit(one_thread, function, *args, key=f"{kind}-{self.token}{where}", pure=False,
                                     watch=self.watch)
         self.work[future.key] = (future, handler)
         self.completed.add(future)

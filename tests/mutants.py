@@ -798,6 +798,17 @@ MUTANTS = (
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
+    Mutant(
+        "fast_length_for_the_nodes_side_only",
+        "scipy.fft.next_fast_len applied to the nodes' side of the correlated convolution only: the outputs' "
+        "side, the kernel's reach and the wrap-around bound kept at their raw lengths (13, a prime, on the "
+        "test's grids)",
+        (("workers/grid_maps.py",
+          "lengths.append(scipy.fft.next_fast_len(max(fit, apart + r + 1, 2 * r + 1), real=axis == len(shape) - 1))",
+          "lengths.append(max(scipy.fft.next_fast_len(p + k, real=axis == len(shape) - 1), q + o, apart + r + 1, "
+          "2 * r + 1))"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
     # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",

@@ -296,6 +296,40 @@ def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_th
     np.testing.assert_allclose(smoothing.at_zero.ravel(), zero, rtol=1e-10, atol=1e-12 * zero.max())  # 0 beyond 6 sd
 
 
+def test_a_solve_alone_transforms_on_every_core_a_dask_task_on_one_and_the_results_agree_bit_for_bit(monkeypatch):
+    """``SOLVE_THREADS``: os.cpu_count() by default (a script, ``voi-sweep solve``), 1 inside
+    ``workers.tasks.one_thread`` (how the coordinator runs a task on a Dask worker, which
+    holds one core); every transform of the correlated smoothing takes it as ``workers``."""
+    import os
+
+    from workers.grid_maps import SOLVE_THREADS, CorrelatedSmoothing, solve_threads
+    from workers.tasks import one_thread
+
+    assert SOLVE_THREADS.get() == (os.cpu_count() or 1)
+    assert one_thread(SOLVE_THREADS.get) == 1 and SOLVE_THREADS.get() == (os.cpu_count() or 1)
+    seen = []
+    for name in ("fft", "ifft", "rfft", "irfft", "rfftn"):
+        original = getattr(scipy.fft, name)
+        monkeypatch.setattr(scipy.fft, name, lambda *args, _f=original, **kw: seen.append(kw.get("workers"))
+                            or _f(*args, **kw))
+    rng = np.random.default_rng(8)
+    noise = np.full((4, 4), 0.3) + 0.7 * np.eye(4)
+    shape, out_shape, spacing = (9, 7, 11, 9), (13, 9, 11, 7), (0.5, 0.6, 0.5, 0.7)
+    h, values = rng.standard_normal(shape), rng.standard_normal(out_shape)
+    results = {}
+    for threads in (1, 2):
+        with solve_threads(threads):
+            seen.clear()
+            smoothing = CorrelatedSmoothing(shape, out_shape, spacing, noise)
+            results[threads] = (smoothing.forward(h), smoothing.adjoint(values))
+            assert seen and set(seen) == {threads}
+    for one, two in zip(results[1], results[2]):
+        assert np.array_equal(one, two)
+    with pytest.raises(ValueError, match="positive integer"):
+        with solve_threads(0):
+            pass
+
+
 # Grid rules and memory.
 
 MEMORY_CASES = [

@@ -14,8 +14,11 @@ and the smoothing ends with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import math
+import os
 
 import numpy as np
 import scipy.fft
@@ -23,7 +26,26 @@ import scipy.sparse
 from scipy import ndimage
 
 __all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "SeparableExpectation", "CorrelatedSmoothing",
-           "correlated_lengths", "correlated_starts", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
+           "correlated_lengths", "correlated_starts", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on",
+           "SOLVE_THREADS", "solve_threads"]
+
+SOLVE_THREADS: contextvars.ContextVar[int] = contextvars.ContextVar("SOLVE_THREADS", default=os.cpu_count() or 1)
+"""Threads one solve's FFTs use (``scipy.fft``'s ``workers``): every core by default (a
+script's ``solve``, ``voi-sweep solve``), 1 in a sweep's Dask tasks, whose worker holds
+one core (``solve_threads``). The transforms are the same, axis by axis, whatever the count:
+so are the results, bit for bit."""
+
+
+@contextlib.contextmanager
+def solve_threads(count: int):
+    """``SOLVE_THREADS`` set to ``count`` inside the block (this thread's context only)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"solve_threads: a positive integer, got {count!r}")
+    token = SOLVE_THREADS.set(count)
+    try:
+        yield
+    finally:
+        SOLVE_THREADS.reset(token)
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -386,9 +408,9 @@ def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
     (``correlated_starts``), on both sides of the convolution: both must fit whichever is
     wider (a contracting axis has fewer outputs than nodes, an expanding one more), and no
     output may be reached from a node by wrapping around. Then the next length that
-    factors into 2, 3 and 5 (``scipy.fft.next_fast_len``), real-to-complex on the last
-    axis, complex on the others; the forward transform, the kernel's and the inverse all
-    use it."""
+    factors into small primes (``scipy.fft.next_fast_len``: 2, 3 and 5 on the last axis,
+    real-to-complex; 7 and 11 as well on the others, complex), from the widest of all
+    those bounds; the forward transform, the kernel's and the inverse all use it."""
     reach = tuple(int(math.ceil(_CORRELATED_REACH * deviation / step - 1e-9))  # 6 sd at 0.5 sd: 12, not 13
                   for deviation, step in zip(deviations, spacing))
     node_start, out_start = correlated_starts(shape, out_shape)
@@ -440,7 +462,7 @@ class CorrelatedSmoothing:
         placed = np.zeros(self.lengths)
         placed[np.ix_(*(o % L for o, L in zip(offsets, self.lengths)))] = kernel
         del kernel
-        self.kernel_hat = scipy.fft.rfftn(placed).real  # the kernel is even: its transform is real
+        self.kernel_hat = scipy.fft.rfftn(placed, workers=SOLVE_THREADS.get()).real  # the kernel is even: its transform is real
         del placed
         self.node_start, self.out_start = correlated_starts(self.shape, self.out_shape)
         self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
@@ -449,16 +471,18 @@ class CorrelatedSmoothing:
         """The circular convolution with the kernel of ``array`` placed from index
         ``start``, the block of shape ``kept`` from ``kept_start``."""
         last = array.ndim - 1
-        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last)
+        workers = SOLVE_THREADS.get()
+        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last,
+                                     workers=workers)
         for axis in range(last - 1, -1, -1):
             transformed = scipy.fft.fft(_placed(transformed, axis, self.lengths[axis], start[axis]), axis=axis,
-                                        overwrite_x=True)
+                                        overwrite_x=True, workers=workers)
         transformed *= self.kernel_hat
         for axis in range(last):
-            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True), axis, kept_start[axis],
-                                kept[axis])
-        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last), last, kept_start[last],
-                     kept[last])
+            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True, workers=workers), axis,
+                                kept_start[axis], kept[axis])
+        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last, workers=workers), last,
+                     kept_start[last], kept[last])
 
     def convolved(self, h: np.ndarray) -> np.ndarray:
         """The trapezoid rule of F on the output grid (``forward`` before the prefilter)."""

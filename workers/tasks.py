@@ -35,10 +35,11 @@ from workers.monte_carlo import BestCosts, Curves, best_costs, closed_loops, cur
 from workers.monte_carlo.best import RENEWAL_STEPS, law_at_best
 from workers.settings import Settings
 from workers.stopping import Cancelled, Stopped, Watch, watching
+from workers.grid_maps import solve_threads
 from workers.value_iteration import Reuse, solve
 
 __all__ = ["SystemResult", "CellOutcome", "ChannelOutcome", "ValueIterationFailed", "system_task", "cells_task",
-           "cell_values", "rate_cell_values", "channel_task"]
+           "cell_values", "rate_cell_values", "channel_task", "one_thread"]
 
 # Seed coordinates below the sweep's seed: (purpose, system index[, theta index]).
 _CURVES = 0
@@ -85,6 +86,14 @@ class ChannelOutcome:
     values: dict | None = None
     error: str | None = None
     seconds: float = 0.0
+
+
+def one_thread(function, *args, **kwargs):
+    """``function(*args, **kwargs)`` with each solve's transforms on one thread
+    (``workers.grid_maps.SOLVE_THREADS``): how the coordinator runs a task on a Dask
+    worker, which holds one core."""
+    with solve_threads(1):
+        return function(*args, **kwargs)
 
 
 def system_task(settings: Settings, index: int, plant: Plant, watch: Watch | None = None) -> SystemResult:
