@@ -16,6 +16,11 @@ radial reference of tests/references.py (rotated or not, stable and unstable), a
 batch reactor (C = I) at theta = 0.1, with CPU seconds on one core and the tracemalloc
 peak of each solve.
 
+With ``--four --against PATH``: each 4-D solve of that table, and issue 26's isotropic plant
+(A = 1.1 U, U rotating two planes by 0.3 and 1.1 rad, W = V = 1e-3 I, theta = 2), in
+subprocesses of this tree and of PATH, alternated: medians of ``--repeat`` CPU and wall
+seconds, their ratios, and J*'s relative difference.
+
 With ``--against PATH`` (another checkout, e.g. /work/main), instead: the 3-D solves of
 tests/systems.py three_state at theta 0.5, 1, 2, timed in subprocesses of this tree and
 of PATH, alternated, medians of ``--repeat`` CPU times each.
@@ -201,6 +206,69 @@ def three_states_against(other: Path, repeat: int):
               f"J* {values[here]:.9f} and {values[other]:.9f}", flush=True)
 
 
+_FOUR_D = """
+import sys, time
+sys.path.insert(0, "tests")
+import numpy as np, scipy.stats
+from references import isotropic_plant
+from workers.model import derive
+from workers.problem import Problem
+from workers.value_iteration import solve
+a, theta, rotation, noise = {a!r}, {theta!r}, {rotation!r}, {noise!r}
+if rotation == "random":
+    U = scipy.stats.special_ortho_group.rvs(4, random_state=3)
+elif rotation is None:
+    U = None
+else:  # the planes (e0, e1) and (e2, e3) rotated by these angles
+    U = np.zeros((4, 4))
+    for k, angle in enumerate(rotation):
+        U[2 * k:2 * k + 2, 2 * k:2 * k + 2] = [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+model = derive(isotropic_plant(4, a, U, noise=noise))
+cpu, wall = time.process_time(), time.perf_counter()
+solution = solve(Problem(model, theta))
+print(time.process_time() - cpu, time.perf_counter() - wall, repr(solution.J),
+      "x".join(str(k) for k in solution.points_per_dim), solution.iterations)
+"""
+
+# the 4-D table's cases, then issue 26's: A = 1.1 U, U rotating (e0, e1) by 0.3 rad and (e2, e3) by 1.1,
+# W = V = 1e-3 I, theta = 2
+FOUR_D_AGAINST = [(a, theta, "random" if rotated else None, 1.0) for a, theta, rotated in FOUR_D_CASES] + [
+    (1.1, 2.0, (0.3, 1.1), 1e-3)]
+
+
+def four_states_against(other: Path, repeat: int):
+    """Median CPU and wall seconds of each 4-D solve in this tree and in ``other``, alternated."""
+    import subprocess
+
+    here = Path(__file__).resolve().parents[1]
+    print(f"4-D solves: this tree against {other}; medians of {repeat} runs each, alternated, "
+          f"one subprocess a solve, load average {os.getloadavg()[0]:.1f} at the start\n")
+    header = (f"{'a':>4} {'theta':>6} {'rotation':>10} {'W = V':>6} | {'cpu s':>6} {'base':>6} {'ratio':>5} | "
+              f"{'wall s':>6} {'base':>6} {'ratio':>5} | {'grid':>11} {'iter':>4} {'J* rel. diff':>12}")
+    print(header)
+    print("-" * len(header))
+    for a, theta, rotation, noise in FOUR_D_AGAINST:
+        cpu, wall, found = {here: [], other: []}, {here: [], other: []}, {}
+        for _ in range(repeat):
+            for tree in (other, here):
+                done = subprocess.run([sys.executable, "-c", _FOUR_D.format(a=a, theta=theta, rotation=rotation,
+                                                                            noise=noise)],
+                                      cwd=tree, check=True, capture_output=True, text=True,
+                                      env={**os.environ, "PYTHONPATH": str(tree)})
+                seconds, elapsed, J, grid, iterations = done.stdout.split()
+                cpu[tree].append(float(seconds))
+                wall[tree].append(float(elapsed))
+                found[tree] = (float(J), grid, iterations)
+        ours, theirs = (statistics.median(cpu[tree]) for tree in (here, other))
+        ours_wall, theirs_wall = (statistics.median(wall[tree]) for tree in (here, other))
+        J, grid, iterations = found[here]
+        label = "random" if rotation == "random" else ("none" if rotation is None else
+                                                         "/".join(str(r) for r in rotation))
+        print(f"{a:>4} {theta:>6} {label:>10} {noise:>6.0e} | {ours:>6.1f} {theirs:>6.1f} {ours / theirs:>5.2f} | "
+              f"{ours_wall:>6.1f} {theirs_wall:>6.1f} {ours_wall / theirs_wall:>5.2f} | {grid:>11} {iterations:>4} "
+              f"{(J - found[other][0]) / found[other][0]:>12.1e}", flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
@@ -210,6 +278,9 @@ def main():
     args = parser.parse_args()
     if args.loss:
         loss_comparison(args.loss, args.repeat)
+        return
+    if args.four and args.against:
+        four_states_against(args.against.resolve(), args.repeat)
         return
     if args.four:
         four_states()

@@ -809,6 +809,15 @@ MUTANTS = (
           "2 * r + 1))"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
     ),
+    Mutant(
+        "symmetric_half_mirrored_by_columns_only",
+        "the symmetric expectation fills the columns it did not compute from the ones it did without reversing "
+        "the rows (z -> -z reverses both indices of the P x Q matrix)",
+        (("workers/grid_maps.py",
+          "top[:, H:] = left[::-1][:H1, :H - 1][:, ::-1]",
+          "top[:, H:] = left[:H1, :H - 1][:, ::-1]"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
     # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",

@@ -230,6 +230,13 @@ def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_station
     mass = rng.standard_normal(op.shape)
     linear = op.expected_h_from(h, 0.0)
     assert np.vdot(op._expected_adjoint(mass), h) == pytest.approx(np.vdot(mass, linear), rel=1e-11)
+    # a symmetric h (the solver's iterates) and mass: the maps on half of the nodes, the same to rounding
+    flip = (slice(None, None, -1),) * 4
+    h, mass = h + h[flip], mass + mass[flip]
+    np.testing.assert_allclose(op.expected_h_from(h, 0.7, symmetric=True), op.expected_h_from(h, 0.7),
+                               rtol=0, atol=1e-13 * np.abs(h).max())
+    np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
+                               rtol=0, atol=1e-13 * np.abs(mass).max())
 
 
 def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():

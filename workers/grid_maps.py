@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 import itertools
 import math
 import os
@@ -378,25 +379,102 @@ class SeparableExpectation:
             else:
                 self.steps.append((block, [smoothing[i] for i in block], step, back))
 
-    def values(self, h: np.ndarray) -> np.ndarray:
-        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes."""
+    def values(self, h: np.ndarray, symmetric: bool = False) -> np.ndarray:
+        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes.
+
+        ``symmetric``: h(-z) = h(z) (docs/model.md section 4), and so is F(Az): each map
+        then runs on half of the nodes (``_symmetric``), and the result is symmetric exactly.
+        """
         if self.convolution is not None:
             h = self.convolution.convolved(h)
-        for block, matrices, step, _ in self.steps:
+        elif symmetric and len(self.steps) > 1:
+            return _symmetric(h, len(self.steps[0][0]), functools.partial(self._forward, self.steps[:1]),
+                              functools.partial(self._forward, self.steps[1:]), first_on_columns=True)
+        return self._forward(self.steps, h)
+
+    def adjoint(self, mass: np.ndarray, symmetric: bool = False) -> np.ndarray:
+        """The transpose of ``values`` (``symmetric`` as there, for a symmetric ``mass``)."""
+        if self.convolution is None and symmetric and len(self.steps) > 1:
+            return _symmetric(mass, len(self.steps[0][0]), functools.partial(self._backward, self.steps[:1]),
+                              functools.partial(self._backward, self.steps[1:]), first_on_columns=False)
+        mass = self._backward(self.steps, mass)
+        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
+
+    @staticmethod
+    def _forward(steps, h: np.ndarray, shift: int = 0) -> np.ndarray:
+        """The blocks' maps of ``steps`` on ``h``, whose axis a + ``shift`` is axis a of the nodes."""
+        for block, matrices, step, _ in steps:
             for axis, matrix in zip(block, matrices):
-                h = along_axis(matrix, h, axis)
+                h = along_axis(matrix, h, axis + shift)
             if step is not None:
-                h = BlockInterpolation._apply(h, [step])
+                h = BlockInterpolation._apply(h, [_shifted(step, shift)])
         return h
 
-    def adjoint(self, mass: np.ndarray) -> np.ndarray:
-        """The transpose of ``values``."""
-        for block, matrices, _, back in self.steps:
+    @staticmethod
+    def _backward(steps, mass: np.ndarray, shift: int = 0) -> np.ndarray:
+        for block, matrices, _, back in steps:
             if back is not None:
-                mass = BlockInterpolation._apply(mass, [back])
+                mass = BlockInterpolation._apply(mass, [_shifted(back, shift)])
             for axis, matrix in zip(block, matrices):
-                mass = along_axis(matrix.T, mass, axis)
-        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
+                mass = along_axis(matrix.T, mass, axis + shift)
+        return mass
+
+
+def _shifted(step, shift: int):
+    first, block, matrix, sizes = step
+    return first + shift, tuple(axis + shift for axis in block), matrix, sizes
+
+
+def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: bool) -> np.ndarray:
+    """``rest(first(array))`` (or ``first(rest(array))``) for a symmetric ``array``
+    (x(-z) = x(z), on nodes centred at 0), with maps that keep the nodes and commute with
+    z -> -z: ``first`` acts on the ``leading`` axes only, ``rest`` on the others.
+
+    As a P x Q matrix (the leading axes' nodes by the others'), z -> -z reverses both
+    indices, so a symmetric X is given by its first H = (Q + 1)/2 columns, or its first
+    H1 = (P + 1)/2 rows. ``first`` runs on the columns [:H] and ``rest`` on the rows
+    [:H1] (half the nodes each, against the whole grid: on the issue 26 plant's 37^4
+    nodes, 0.55 of the time of the expectation), and the rest of each comes from the symmetry.
+    """
+    shape = array.shape
+    head, tail = shape[:leading], shape[leading:]
+    P, Q = math.prod(head), math.prod(tail)
+    H, H1 = (Q + 1) // 2, (P + 1) // 2
+
+    def rows_from_columns(left: np.ndarray) -> np.ndarray:
+        """The first H1 rows of the symmetric P x Q matrix whose first H columns are ``left``."""
+        top = np.empty((H1, Q))
+        top[:, :H] = left[:H1]
+        top[:, H:] = left[::-1][:H1, :H - 1][:, ::-1]
+        return top
+
+    def columns_from_rows(top: np.ndarray) -> np.ndarray:
+        """The first H columns of the symmetric P x Q matrix whose first H1 rows are ``top``."""
+        left = np.empty((P, H))
+        left[:H1] = top[:, :H]
+        left[H1:] = top[:H1 - 1][::-1, ::-1][:, :H]
+        return left
+
+    def whole_from_rows(top: np.ndarray) -> np.ndarray:
+        whole = np.empty((P, Q))
+        whole[:H1] = top
+        whole[H1:] = top[:H1 - 1][::-1, ::-1]
+        return whole
+
+    def whole_from_columns(left: np.ndarray) -> np.ndarray:
+        whole = np.empty((P, Q))
+        whole[:, :H] = left
+        whole[:, H:] = left[::-1, :H - 1][:, ::-1]
+        return whole
+
+    shift = 1 - leading  # the other axes, after one axis of the H1 rows
+    if first_on_columns:
+        left = first(np.ascontiguousarray(array.reshape(P, Q)[:, :H]).reshape(head + (H,)))
+        top = rest(rows_from_columns(left.reshape(P, H)).reshape((H1,) + tail), shift)
+        return whole_from_rows(top.reshape(H1, Q)).reshape(shape)
+    top = rest(array.reshape(P, Q)[:H1].reshape((H1,) + tail), shift)
+    left = first(columns_from_rows(top.reshape(H1, Q)).reshape(head + (H,)))
+    return whole_from_columns(left.reshape(P, H)).reshape(shape)
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:

@@ -229,20 +229,23 @@ class _Operator:
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
 
-    def expected_h_from(self, h: np.ndarray, h_out: float) -> np.ndarray:
+    def expected_h_from(self, h: np.ndarray, h_out: float, symmetric: bool = False) -> np.ndarray:
         """``expected_h_on_grid(coefficients(h, h_out))``, in one pass where the maps allow
-        (``grid_maps.SeparableExpectation``: the spline of a constant is that constant)."""
+        (``grid_maps.SeparableExpectation``: the spline of a constant is that constant).
+
+        ``symmetric``: h(-z) = h(z), as the solver's iterates are (docs/model.md section 4):
+        the block maps then run on half of the nodes (``SeparableExpectation.values``)."""
         if self.expectation is None:
             return self.expected_h_on_grid(self.coefficients(h, h_out))
         array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
-        values = h_out + self.expectation.values(array)
+        values = h_out + self.expectation.values(array, symmetric)
         return values if self.tail is None else values + self.tail_moved
 
-    def _expected_adjoint(self, mass: np.ndarray) -> np.ndarray:
+    def _expected_adjoint(self, mass: np.ndarray, symmetric: bool = False) -> np.ndarray:
         """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
-        the nodes moves."""
+        the nodes moves (``symmetric`` as there, for a symmetric ``mass``)."""
         if self.expectation is not None:
-            return self.expectation.adjoint(mass)
+            return self.expectation.adjoint(mass, symmetric)
         adjoint = self._spread(mass)
         if self.smoothing is not None:
             adjoint = self.smoothing.adjoint(adjoint)
@@ -347,7 +350,7 @@ class _Operator:
             else:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
-            new_mass = restarting * restart + self._expected_adjoint(moving)
+            new_mass = restarting * restart + self._expected_adjoint(moving, symmetric=True)
             new_out = 1.0 - new_mass.sum()
             change = np.abs(new_mass - mass).sum() + abs(new_out - out)
             mass, out = new_mass, new_out

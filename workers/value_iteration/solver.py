@@ -89,7 +89,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     for iteration in range(1, max_iter + 1):
         checkpoint()
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
-        wait_value = op.quad + op.expected_h_from(h + delta, h_out)
+        wait_value = op.quad + op.expected_h_from(h + delta, h_out, symmetric=True)
         if loss:
             send_nodes = send_value + loss * wait_value
             out_value = send_value + loss * (h_out + op.tail_noise)
@@ -161,7 +161,7 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     for iteration in range(1, max_iter + 1):
         checkpoint()
         restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
-        moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
+        moved = op.expected_h_from(v + tail_nodes, v_out, symmetric=True) - tail_moved
         sending = 1.0 + keep * restart + loss * moved
         out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
