@@ -765,8 +765,8 @@ MUTANTS = (
         "separable_expectation_transpose_untransposed",
         "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
         (("workers/grid_maps.py",
-          "mass = along_axis(matrix.T, mass, axis)",
-          "mass = along_axis(matrix, mass, axis)"),),
+          "mass = along_axis(matrix.T, mass, axis + shift)",
+          "mass = along_axis(matrix, mass, axis + shift)"),),
         ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
     ),
     Mutant(

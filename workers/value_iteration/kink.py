@@ -73,30 +73,30 @@ def _isolated_correction(voi: np.ndarray, axes: list, spacing: tuple | None) -> 
     trapezoid's dip alone, J* was theta times 1 - 4e-4, 7e-4 and 1e-3 in 1-D, 2-D, 3-D).
     """
     values = voi.ravel()
-    isolated = values < 0
     if not axes:
         return np.zeros(values.size, dtype=bool), np.zeros(values.size)
-    curvatures = []
-    nodes = np.arange(values.size)
-    for axis in axes:
-        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
-        position = nodes // stride % length
-        inner = (position > 0) & (position < length - 1)  # a node on a face has no neighbour beyond it
-        ahead = values[np.where(inner, nodes + stride, nodes)]
-        behind = values[np.where(inner, nodes - stride, nodes)]
-        isolated &= inner & (ahead >= 0) & (behind >= 0)
-        step = 1.0 if spacing is None else spacing[axis]
-        curvatures.append((ahead + behind - 2 * values) / step**2)
+    isolated = voi < 0
+    for axis in axes:  # a node on a face has no neighbour beyond it
+        inner, ahead, behind = ([slice(None)] * voi.ndim for _ in range(3))
+        inner[axis], ahead[axis], behind[axis] = slice(1, -1), slice(2, None), slice(None, -2)
+        neighbours = np.zeros(voi.shape, dtype=bool)
+        neighbours[tuple(inner)] = (voi[tuple(ahead)] >= 0) & (voi[tuple(behind)] >= 0)
+        isolated &= neighbours
+    isolated = isolated.ravel()
     delta = np.zeros(values.size)
     if not isolated.any():
         return isolated, delta
     k = len(axes)
-    v0 = values[isolated]
-    # the semi-axes over the cell's widths: r_a / s_a = sqrt(-2 v0 / (c_a s_a^2))
+    nodes = np.flatnonzero(isolated)
+    v0 = values[nodes]
+    # the semi-axes over the cell's widths: r_a / s_a = sqrt(-2 v0 / (c_a s_a^2)), c_a the second
+    # difference at the node (only the isolated nodes': on 37^4 nodes the whole grid's took 0.3 s)
     relative = np.ones(v0.size)
-    for axis, curvature in zip(axes, curvatures):
+    for axis in axes:
+        stride = math.prod(voi.shape[axis + 1:])
         step = 1.0 if spacing is None else spacing[axis]
-        relative *= np.sqrt(-2 * v0 / (curvature[isolated] * step**2))
+        curvature = (values[nodes + stride] + values[nodes - stride] - 2 * v0) / step**2
+        relative *= np.sqrt(-2 * v0 / (curvature * step**2))
     ball = math.pi ** (k / 2) / math.gamma(k / 2 + 1)  # the unit ball's volume
     delta[isolated] = v0 * (2 / (k + 2) * ball * relative - 1)
     return isolated, delta

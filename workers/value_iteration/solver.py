@@ -158,15 +158,24 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
         op.tail_nodes, op.tail_moved, op.tail_noise)
     rate, converged, iteration = math.nan, False, 0
+    # the isolated waiting nodes' share (0 elsewhere: adding it there changes nothing)
+    isolated = np.flatnonzero(crossings.isolated_share)
+    isolated_share = crossings.isolated_share.ravel()[isolated]
     for iteration in range(1, max_iter + 1):
         checkpoint()
-        restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
-        moved = op.expected_h_from(v + tail_nodes, v_out, symmetric=True) - tail_moved
-        sending = 1.0 + keep * restart + loss * moved
+        shifted = v if op.tail is None else v + tail_nodes  # the same values: tail_nodes is 0 without a tail
+        restart = op.expected_h_at_zero(shifted, v_out) - tail_noise
+        moved = op.expected_h_from(shifted, v_out, symmetric=True)
+        if op.tail is not None:
+            moved -= tail_moved
+        # without a loss the sending side is one number (loss * moved is 0)
+        sending = 1.0 + keep * restart + loss * moved if loss else 1.0 + keep * restart
         out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
-        Tv = np.where(send, sending, moved) + correction(moved - sending) + (
-            crossings.isolated_share * (moved - sending))
+        jump = moved - sending
+        Tv = np.where(send, sending, moved)
+        Tv += correction(jump)
+        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]
         difference = Tv - v
         low = min(float(difference.min()), out - v_out)
         high = max(float(difference.max()), out - v_out)
