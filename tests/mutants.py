@@ -818,6 +818,15 @@ MUTANTS = (
           "top[:, H:] = left[:H1, :H - 1][:, ::-1]"),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
+    Mutant(
+        "symmetric_parts_all_from_the_first_column",
+        "the block maps' parts on several threads each read the columns from the first one on (the same width, "
+        "the wrong columns)",
+        (("workers/grid_maps.py",
+          "return first(np.ascontiguousarray(matrix[:, low:high]).reshape(head + (high - low,))).reshape(P, -1)",
+          "return first(np.ascontiguousarray(matrix[:, :high - low]).reshape(head + (high - low,))).reshape(P, -1)"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
     # workers/joint/solve.py
     Mutant(
         "joint_send_expectation_over_the_senders_transition",
@@ -1251,8 +1260,8 @@ MUTANTS = (
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",
-          "Tv = np.where(send, sending, moved) + correction(moved - sending)",
-          "Tv = np.where(send, sending, moved)"),),
+          "Tv += correction(jump)\n        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]",
+          "pass  # no correction of the jump"),),
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
     ),
     Mutant(

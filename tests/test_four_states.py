@@ -218,7 +218,9 @@ def test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpo
 
 @pytest.mark.parametrize("plant", [isotropic_plant(4, 1.1, _rotation(4)), batch_reactor_plant()],
                          ids=["separable noise, planes", "correlated noise, axes"])
-def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose(plant):
+def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose(plant,
+                                                                                                        monkeypatch):
+    from workers import grid_maps
     from workers.value_iteration import _Coordinates, _Operator
 
     rng = np.random.default_rng(8)
@@ -237,6 +239,13 @@ def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_station
                                rtol=0, atol=1e-13 * np.abs(h).max())
     np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
                                rtol=0, atol=1e-13 * np.abs(mass).max())
+    # and in parts on three threads (a solve alone: grid_maps.SOLVE_THREADS), however small the grid
+    monkeypatch.setattr(grid_maps, "_THREADED_NODES", 0)
+    with grid_maps.solve_threads(3):
+        np.testing.assert_allclose(op.expected_h_from(h, 0.7, symmetric=True), op.expected_h_from(h, 0.7),
+                                   rtol=0, atol=1e-13 * np.abs(h).max())
+        np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
+                                   rtol=0, atol=1e-13 * np.abs(mass).max())
 
 
 def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():

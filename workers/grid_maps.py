@@ -14,6 +14,7 @@ and the smoothing ends with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import contextvars
 import functools
@@ -31,10 +32,11 @@ __all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "Separabl
            "SOLVE_THREADS", "solve_threads"]
 
 SOLVE_THREADS: contextvars.ContextVar[int] = contextvars.ContextVar("SOLVE_THREADS", default=os.cpu_count() or 1)
-"""Threads one solve's FFTs use (``scipy.fft``'s ``workers``): every core by default (a
-script's ``solve``, ``voi-sweep solve``), 1 in a sweep's Dask tasks, whose worker holds
-one core (``solve_threads``). The transforms are the same, axis by axis, whatever the count:
-so are the results, bit for bit."""
+"""Threads one solve uses: its FFTs' (``scipy.fft``'s ``workers``), and the parts of the
+block maps' products run at once (``_symmetric``). Every core by default (a script's
+``solve``, ``voi-sweep solve``), 1 in a sweep's Dask tasks, whose worker holds one core
+(``solve_threads``). The transforms are the same, axis by axis, whatever the count, and the
+products' parts the same rows and columns: the results agree to rounding."""
 
 
 @contextlib.contextmanager
@@ -468,13 +470,45 @@ def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: b
         return whole
 
     shift = 1 - leading  # the other axes, after one axis of the H1 rows
+    threads = SOLVE_THREADS.get() if P * Q >= _THREADED_NODES else 1
+
+    def on_columns(matrix: np.ndarray) -> np.ndarray:
+        """``first`` on the columns of ``matrix`` (P x H), in ``threads`` parts of them at once."""
+        def part(bounds):
+            low, high = bounds
+            return first(np.ascontiguousarray(matrix[:, low:high]).reshape(head + (high - low,))).reshape(P, -1)
+        return _in_parts(part, matrix.shape[1], threads, axis=1)
+
+    def on_rows(matrix: np.ndarray) -> np.ndarray:
+        """``rest`` on the rows of ``matrix`` (H1 x Q), in ``threads`` parts of them at once."""
+        def part(bounds):
+            low, high = bounds
+            return rest(matrix[low:high].reshape((high - low,) + tail), shift).reshape(high - low, Q)
+        return _in_parts(part, matrix.shape[0], threads, axis=0)
+
     if first_on_columns:
-        left = first(np.ascontiguousarray(array.reshape(P, Q)[:, :H]).reshape(head + (H,)))
-        top = rest(rows_from_columns(left.reshape(P, H)).reshape((H1,) + tail), shift)
-        return whole_from_rows(top.reshape(H1, Q)).reshape(shape)
-    top = rest(array.reshape(P, Q)[:H1].reshape((H1,) + tail), shift)
-    left = first(columns_from_rows(top.reshape(H1, Q)).reshape(head + (H,)))
-    return whole_from_columns(left.reshape(P, H)).reshape(shape)
+        left = on_columns(array.reshape(P, Q)[:, :H])
+        top = on_rows(rows_from_columns(left))
+        return whole_from_rows(top).reshape(shape)
+    top = on_rows(array.reshape(P, Q)[:H1])
+    left = on_columns(columns_from_rows(top))
+    return whole_from_columns(left).reshape(shape)
+
+
+_THREADED_NODES = 2**16  # a smaller grid's maps go on one thread (a thread's start and join cost more)
+_POOLS: dict = {}
+
+
+def _in_parts(part, size: int, threads: int, axis: int) -> np.ndarray:
+    """``part((low, high))`` for ``threads`` consecutive ranges of 0 .. ``size``, on as many
+    threads (numpy's and scipy.sparse's products let go of the GIL), joined along ``axis``."""
+    if threads <= 1 or size < 2 * threads:
+        return part((0, size))
+    cuts = np.linspace(0, size, threads + 1).round().astype(int)
+    if threads not in _POOLS:
+        _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="voi-sweep-maps")
+    pieces = list(_POOLS[threads].map(part, zip(cuts[:-1], cuts[1:])))
+    return np.concatenate(pieces, axis=axis)
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
