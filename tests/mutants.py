@@ -814,8 +814,17 @@ MUTANTS = (
         "the symmetric expectation fills the columns it did not compute from the ones it did without reversing "
         "the rows (z -> -z reverses both indices of the P x Q matrix)",
         (("workers/grid_maps.py",
-          "top[:, H:] = left[::-1][:H1, :H - 1][:, ::-1]",
-          "top[:, H:] = left[:H1, :H - 1][:, ::-1]"),),
+          "rows[H:] = left[::-1][:H1, :H - 1][:, ::-1].T",
+          "rows[H:] = left[:H1, :H - 1][:, ::-1].T"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
+    Mutant(
+        "symmetric_adjoint_half_mirrored_by_rows_only",
+        "the symmetric transpose builds the columns' lower rows from the rows it computed without reversing "
+        "the columns' order",
+        (("workers/grid_maps.py",
+          "left[H1:] = rows[::-1][:H, :H1 - 1][:, ::-1].T",
+          "left[H1:] = rows[:H, :H1 - 1][:, ::-1].T"),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
     Mutant(
@@ -823,8 +832,8 @@ MUTANTS = (
         "the block maps' parts on several threads each read the columns from the first one on (the same width, "
         "the wrong columns)",
         (("workers/grid_maps.py",
-          "return first(np.ascontiguousarray(matrix[:, low:high]).reshape(head + (high - low,))).reshape(P, -1)",
-          "return first(np.ascontiguousarray(matrix[:, :high - low]).reshape(head + (high - low,))).reshape(P, -1)"),),
+          "columns = np.ascontiguousarray(matrix[:, low:high]).reshape(axes + (high - low,))",
+          "columns = np.ascontiguousarray(matrix[:, :high - low]).reshape(axes + (high - low,))"),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
     # workers/joint/solve.py

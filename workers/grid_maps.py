@@ -430,13 +430,17 @@ def _shifted(step, shift: int):
 def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: bool) -> np.ndarray:
     """``rest(first(array))`` (or ``first(rest(array))``) for a symmetric ``array``
     (x(-z) = x(z), on nodes centred at 0), with maps that keep the nodes and commute with
-    z -> -z: ``first`` acts on the ``leading`` axes only, ``rest`` on the others.
+    z -> -z: ``first`` acts on the ``leading`` axes only, ``rest`` on the others, each
+    called as ``map(x, shift)`` on an array x whose axis a + shift is axis a of the nodes.
 
     As a P x Q matrix (the leading axes' nodes by the others'), z -> -z reverses both
     indices, so a symmetric X is given by its first H = (Q + 1)/2 columns, or its first
     H1 = (P + 1)/2 rows. ``first`` runs on the columns [:H] and ``rest`` on the rows
     [:H1] (half the nodes each, against the whole grid: on the issue 26 plant's 37^4
     nodes, 0.55 of the time of the expectation), and the rest of each comes from the symmetry.
+    The rows go to ``rest`` transposed (Q x H1: its axes leading, as ``first``'s are), so
+    that no map transposes its operand (a plane's sparse map contracts leading axes):
+    0.8 of the time of the rows as they lie, on those nodes.
     """
     shape = array.shape
     head, tail = shape[:leading], shape[leading:]
@@ -444,23 +448,25 @@ def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: b
     H, H1 = (Q + 1) // 2, (P + 1) // 2
 
     def rows_from_columns(left: np.ndarray) -> np.ndarray:
-        """The first H1 rows of the symmetric P x Q matrix whose first H columns are ``left``."""
-        top = np.empty((H1, Q))
-        top[:, :H] = left[:H1]
-        top[:, H:] = left[::-1][:H1, :H - 1][:, ::-1]
-        return top
+        """The first H1 rows, transposed (Q x H1), of the symmetric P x Q matrix whose first H
+        columns are ``left``."""
+        rows = np.empty((Q, H1))
+        rows[:H] = left[:H1].T
+        rows[H:] = left[::-1][:H1, :H - 1][:, ::-1].T
+        return rows
 
-    def columns_from_rows(top: np.ndarray) -> np.ndarray:
-        """The first H columns of the symmetric P x Q matrix whose first H1 rows are ``top``."""
+    def columns_from_rows(rows: np.ndarray) -> np.ndarray:
+        """The first H columns of the symmetric P x Q matrix whose first H1 rows, transposed,
+        are ``rows``."""
         left = np.empty((P, H))
-        left[:H1] = top[:, :H]
-        left[H1:] = top[:H1 - 1][::-1, ::-1][:, :H]
+        left[:H1] = rows[:H].T
+        left[H1:] = rows[::-1][:H, :H1 - 1][:, ::-1].T
         return left
 
-    def whole_from_rows(top: np.ndarray) -> np.ndarray:
+    def whole_from_rows(rows: np.ndarray) -> np.ndarray:
         whole = np.empty((P, Q))
-        whole[:H1] = top
-        whole[H1:] = top[:H1 - 1][::-1, ::-1]
+        whole[:H1] = rows.T
+        whole[H1:] = rows[::-1, :H1 - 1][:, ::-1].T
         return whole
 
     def whole_from_columns(left: np.ndarray) -> np.ndarray:
@@ -469,29 +475,23 @@ def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: b
         whole[:, H:] = left[::-1, :H - 1][:, ::-1]
         return whole
 
-    shift = 1 - leading  # the other axes, after one axis of the H1 rows
     threads = SOLVE_THREADS.get() if P * Q >= _THREADED_NODES else 1
 
-    def on_columns(matrix: np.ndarray) -> np.ndarray:
-        """``first`` on the columns of ``matrix`` (P x H), in ``threads`` parts of them at once."""
+    def on_columns(function, axes: tuple, shift: int, matrix: np.ndarray) -> np.ndarray:
+        """``function`` on the leading ``axes`` of ``matrix`` (their nodes by columns), in
+        ``threads`` parts of its columns at once."""
         def part(bounds):
             low, high = bounds
-            return first(np.ascontiguousarray(matrix[:, low:high]).reshape(head + (high - low,))).reshape(P, -1)
+            columns = np.ascontiguousarray(matrix[:, low:high]).reshape(axes + (high - low,))
+            return function(columns, shift).reshape(matrix.shape[0], -1)
         return _in_parts(part, matrix.shape[1], threads, axis=1)
 
-    def on_rows(matrix: np.ndarray) -> np.ndarray:
-        """``rest`` on the rows of ``matrix`` (H1 x Q), in ``threads`` parts of them at once."""
-        def part(bounds):
-            low, high = bounds
-            return rest(matrix[low:high].reshape((high - low,) + tail), shift).reshape(high - low, Q)
-        return _in_parts(part, matrix.shape[0], threads, axis=0)
-
     if first_on_columns:
-        left = on_columns(array.reshape(P, Q)[:, :H])
-        top = on_rows(rows_from_columns(left))
-        return whole_from_rows(top).reshape(shape)
-    top = on_rows(array.reshape(P, Q)[:H1])
-    left = on_columns(columns_from_rows(top))
+        left = on_columns(first, head, 0, array.reshape(P, Q)[:, :H])
+        rows = on_columns(rest, tail, -leading, rows_from_columns(left))
+        return whole_from_rows(rows).reshape(shape)
+    rows = on_columns(rest, tail, -leading, np.ascontiguousarray(array.reshape(P, Q)[:H1].T))
+    left = on_columns(first, head, 0, columns_from_rows(rows))
     return whole_from_columns(left).reshape(shape)
 
 
