@@ -814,8 +814,8 @@ MUTANTS = (
         "the symmetric expectation fills the columns it did not compute from the ones it did without reversing "
         "the rows (z -> -z reverses both indices of the P x Q matrix)",
         (("workers/grid_maps.py",
-          "rows[H:] = left[::-1][:H1, :H - 1][:, ::-1].T",
-          "rows[H:] = left[:H1, :H - 1][:, ::-1].T"),),
+          "rows[Q - mirrored:Q - low] = part[::-1][:H1, :mirrored - low][:, ::-1].T",
+          "rows[Q - mirrored:Q - low] = part[:H1, :mirrored - low][:, ::-1].T"),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
     Mutant(
@@ -823,8 +823,8 @@ MUTANTS = (
         "the symmetric transpose builds the columns' lower rows from the rows it computed without reversing "
         "the columns' order",
         (("workers/grid_maps.py",
-          "left[H1:] = rows[::-1][:H, :H1 - 1][:, ::-1].T",
-          "left[H1:] = rows[:H, :H1 - 1][:, ::-1].T"),),
+          "left[P - mirrored:P - low] = part[::-1][:H, :mirrored - low][:, ::-1].T",
+          "left[P - mirrored:P - low] = part[:H, :mirrored - low][:, ::-1].T"),),
         ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
     Mutant(

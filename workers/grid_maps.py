@@ -446,69 +446,75 @@ def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: b
     head, tail = shape[:leading], shape[leading:]
     P, Q = math.prod(head), math.prod(tail)
     H, H1 = (Q + 1) // 2, (P + 1) // 2
-
-    def rows_from_columns(left: np.ndarray) -> np.ndarray:
-        """The first H1 rows, transposed (Q x H1), of the symmetric P x Q matrix whose first H
-        columns are ``left``."""
-        rows = np.empty((Q, H1))
-        rows[:H] = left[:H1].T
-        rows[H:] = left[::-1][:H1, :H - 1][:, ::-1].T
-        return rows
-
-    def columns_from_rows(rows: np.ndarray) -> np.ndarray:
-        """The first H columns of the symmetric P x Q matrix whose first H1 rows, transposed,
-        are ``rows``."""
-        left = np.empty((P, H))
-        left[:H1] = rows[:H].T
-        left[H1:] = rows[::-1][:H, :H1 - 1][:, ::-1].T
-        return left
-
-    def whole_from_rows(rows: np.ndarray) -> np.ndarray:
-        whole = np.empty((P, Q))
-        whole[:H1] = rows.T
-        whole[H1:] = rows[::-1, :H1 - 1][:, ::-1].T
-        return whole
-
-    def whole_from_columns(left: np.ndarray) -> np.ndarray:
-        whole = np.empty((P, Q))
-        whole[:, :H] = left
-        whole[:, H:] = left[::-1, :H - 1][:, ::-1]
-        return whole
-
     threads = SOLVE_THREADS.get() if P * Q >= _THREADED_NODES else 1
 
-    def on_columns(function, axes: tuple, shift: int, matrix: np.ndarray) -> np.ndarray:
+    def on_columns(function, axes: tuple, shift: int, matrix: np.ndarray, write) -> None:
         """``function`` on the leading ``axes`` of ``matrix`` (their nodes by columns), in
-        ``threads`` parts of its columns at once."""
-        def part(bounds):
-            low, high = bounds
+        ``threads`` parts of its columns at once, each part's result (columns ``low`` to
+        ``high``) given to ``write(low, high, result)`` in its thread."""
+        def part(low, high):
             columns = np.ascontiguousarray(matrix[:, low:high]).reshape(axes + (high - low,))
-            return function(columns, shift).reshape(matrix.shape[0], -1)
-        return _in_parts(part, matrix.shape[1], threads, axis=1)
+            write(low, high, function(columns, shift).reshape(matrix.shape[0], -1))
+        _in_parts(part, matrix.shape[1], threads)
 
+    # Each writer takes the columns [low, high) of the first H of a symmetric P x Q matrix X
+    # (P x w), or its rows [low, high) of the first H1, transposed (Q x w), and writes them
+    # and their mirror images (column Q - 1 - c is column c reversed, row P - 1 - p row p)
+    # where the next pass reads them, or into the result.
+    def rows_from_columns(low: int, high: int, part: np.ndarray) -> None:
+        """Into ``rows``: X's first H1 rows, transposed (Q x H1)."""
+        rows[low:high] = part[:H1].T
+        mirrored = min(high, H - 1)  # column H - 1 is its own mirror image
+        if mirrored > low:
+            rows[Q - mirrored:Q - low] = part[::-1][:H1, :mirrored - low][:, ::-1].T
+
+    def columns_from_rows(low: int, high: int, part: np.ndarray) -> None:
+        """Into ``left``: X's first H columns (P x H)."""
+        left[low:high] = part[:H].T
+        mirrored = min(high, H1 - 1)
+        if mirrored > low:
+            left[P - mirrored:P - low] = part[::-1][:H, :mirrored - low][:, ::-1].T
+
+    def whole_from_rows(low: int, high: int, part: np.ndarray) -> None:
+        whole[low:high] = part.T
+        mirrored = min(high, H1 - 1)
+        if mirrored > low:
+            whole[P - mirrored:P - low] = part[::-1, :mirrored - low][:, ::-1].T
+
+    def whole_from_columns(low: int, high: int, part: np.ndarray) -> None:
+        whole[:, low:high] = part
+        mirrored = min(high, H - 1)
+        if mirrored > low:
+            whole[:, Q - mirrored:Q - low] = part[::-1, :mirrored - low][:, ::-1]
+
+    matrix = array.reshape(P, Q)
+    whole = np.empty((P, Q))
     if first_on_columns:
-        left = on_columns(first, head, 0, array.reshape(P, Q)[:, :H])
-        rows = on_columns(rest, tail, -leading, rows_from_columns(left))
-        return whole_from_rows(rows).reshape(shape)
-    rows = on_columns(rest, tail, -leading, np.ascontiguousarray(array.reshape(P, Q)[:H1].T))
-    left = on_columns(first, head, 0, columns_from_rows(rows))
-    return whole_from_columns(left).reshape(shape)
+        rows = np.empty((Q, H1))
+        on_columns(first, head, 0, matrix[:, :H], rows_from_columns)
+        on_columns(rest, tail, -leading, rows, whole_from_rows)
+    else:
+        left = np.empty((P, H))
+        on_columns(rest, tail, -leading, matrix[:H1].T, columns_from_rows)
+        on_columns(first, head, 0, left, whole_from_columns)
+    return whole.reshape(shape)
 
 
 _THREADED_NODES = 2**16  # a smaller grid's maps go on one thread (a thread's start and join cost more)
 _POOLS: dict = {}
 
 
-def _in_parts(part, size: int, threads: int, axis: int) -> np.ndarray:
-    """``part((low, high))`` for ``threads`` consecutive ranges of 0 .. ``size``, on as many
-    threads (numpy's and scipy.sparse's products let go of the GIL), joined along ``axis``."""
+def _in_parts(part, size: int, threads: int) -> None:
+    """``part(low, high)`` for ``threads`` consecutive ranges of 0 .. ``size``, on as many
+    threads (numpy's and scipy.sparse's products and copies let go of the GIL)."""
     if threads <= 1 or size < 2 * threads:
-        return part((0, size))
+        part(0, size)
+        return
     cuts = np.linspace(0, size, threads + 1).round().astype(int)
     if threads not in _POOLS:
         _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="voi-sweep-maps")
-    pieces = list(_POOLS[threads].map(part, zip(cuts[:-1], cuts[1:])))
-    return np.concatenate(pieces, axis=axis)
+    for done in [_POOLS[threads].submit(part, low, high) for low, high in zip(cuts[:-1], cuts[1:])]:
+        done.result()  # a part's exception raised here
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
