@@ -239,13 +239,15 @@ def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_station
                                rtol=0, atol=1e-13 * np.abs(h).max())
     np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
                                rtol=0, atol=1e-13 * np.abs(mass).max())
-    # and in parts on three threads (a solve alone: grid_maps.SOLVE_THREADS), however small the grid
+    # and in parts on three threads (a solve alone: grid_maps.SOLVE_THREADS), however small the grid:
+    # the same columns' products, the same to rounding (BLAS may take a narrower part's sums in
+    # another order)
     monkeypatch.setattr(grid_maps, "_THREADED_NODES", 0)
+    one = op.expected_h_from(h, 0.7, symmetric=True), op._expected_adjoint(mass, symmetric=True)
     with grid_maps.solve_threads(3):
-        np.testing.assert_allclose(op.expected_h_from(h, 0.7, symmetric=True), op.expected_h_from(h, 0.7),
-                                   rtol=0, atol=1e-13 * np.abs(h).max())
-        np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
-                                   rtol=0, atol=1e-13 * np.abs(mass).max())
+        three = op.expected_h_from(h, 0.7, symmetric=True), op._expected_adjoint(mass, symmetric=True)
+    for each, other in zip(one, three):
+        np.testing.assert_allclose(other, each, rtol=0, atol=1e-14 * np.abs(each).max())
 
 
 def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():
