@@ -766,8 +766,8 @@ MUTANTS = (
         "separable_expectation_transpose_untransposed",
         "the stationary pass's block-by-block map moves mass by the maps themselves, not their transposes",
         (("workers/grid_maps.py",
-          "mass = along_axis(matrix.T, mass, axis)",
-          "mass = along_axis(matrix, mass, axis)"),),
+          "mass = along_axis(matrix.T, mass, axis + shift)",
+          "mass = along_axis(matrix, mass, axis + shift)"),),
         ("tests/test_four_states.py::test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpolation",),
     ),
     Mutant(
@@ -798,6 +798,44 @@ MUTANTS = (
         "(the batch reactor at W = V = 1e-3 I: 81 nodes on a length of 80)",
         (("workers/grid_maps.py", "fit = max(p + k, q + o)", "fit = q + o"),),
         ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "fast_length_for_the_nodes_side_only",
+        "scipy.fft.next_fast_len applied to the nodes' side of the correlated convolution only: the outputs' "
+        "side, the kernel's reach and the wrap-around bound kept at their raw lengths (13, a prime, on the "
+        "test's grids)",
+        (("workers/grid_maps.py",
+          "lengths.append(scipy.fft.next_fast_len(max(fit, apart + r + 1, 2 * r + 1), real=axis == len(shape) - 1))",
+          "lengths.append(max(scipy.fft.next_fast_len(p + k, real=axis == len(shape) - 1), q + o, apart + r + 1, "
+          "2 * r + 1))"),),
+        ("tests/test_four_states.py::test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_the_prefilter",),
+    ),
+    Mutant(
+        "symmetric_half_mirrored_by_columns_only",
+        "the symmetric expectation fills the columns it did not compute from the ones it did without reversing "
+        "the rows (z -> -z reverses both indices of the P x Q matrix)",
+        (("workers/grid_maps.py",
+          "rows[Q - mirrored:Q - low] = part[::-1][:H1, :mirrored - low][:, ::-1].T",
+          "rows[Q - mirrored:Q - low] = part[:H1, :mirrored - low][:, ::-1].T"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
+    Mutant(
+        "symmetric_adjoint_half_mirrored_by_rows_only",
+        "the symmetric transpose builds the columns' lower rows from the rows it computed without reversing "
+        "the columns' order",
+        (("workers/grid_maps.py",
+          "left[P - mirrored:P - low] = part[::-1][:H, :mirrored - low][:, ::-1].T",
+          "left[P - mirrored:P - low] = part[:H, :mirrored - low][:, ::-1].T"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
+    ),
+    Mutant(
+        "symmetric_parts_all_from_the_first_column",
+        "the block maps' parts on several threads each read the columns from the first one on (the same width, "
+        "the wrong columns)",
+        (("workers/grid_maps.py",
+          "columns = np.ascontiguousarray(matrix[:, low:high]).reshape(axes + (high - low,))",
+          "columns = np.ascontiguousarray(matrix[:, :high - low]).reshape(axes + (high - low,))"),),
+        ("tests/test_four_states.py::test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose",),
     ),
     # workers/joint/solve.py
     Mutant(
@@ -1259,8 +1297,8 @@ MUTANTS = (
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",
-          "Tv = np.where(send, sending, moved) + correction(moved - sending)",
-          "Tv = np.where(send, sending, moved)"),),
+          "Tv += correction(jump)\n        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]",
+          "pass  # no correction of the jump"),),
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
     ),
     Mutant(

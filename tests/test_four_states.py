@@ -218,7 +218,9 @@ def test_the_separable_expectation_is_the_whole_smoothing_then_the_whole_interpo
 
 @pytest.mark.parametrize("plant", [isotropic_plant(4, 1.1, _rotation(4)), batch_reactor_plant()],
                          ids=["separable noise, planes", "correlated noise, axes"])
-def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose(plant):
+def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_stationary_pass_its_transpose(plant,
+                                                                                                        monkeypatch):
+    from workers import grid_maps
     from workers.value_iteration import _Coordinates, _Operator
 
     rng = np.random.default_rng(8)
@@ -230,6 +232,22 @@ def test_the_iterations_map_is_the_spline_of_the_smoothing_at_Ae_and_the_station
     mass = rng.standard_normal(op.shape)
     linear = op.expected_h_from(h, 0.0)
     assert np.vdot(op._expected_adjoint(mass), h) == pytest.approx(np.vdot(mass, linear), rel=1e-11)
+    # a symmetric h (the solver's iterates) and mass: the maps on half of the nodes, the same to rounding
+    flip = (slice(None, None, -1),) * 4
+    h, mass = h + h[flip], mass + mass[flip]
+    np.testing.assert_allclose(op.expected_h_from(h, 0.7, symmetric=True), op.expected_h_from(h, 0.7),
+                               rtol=0, atol=1e-13 * np.abs(h).max())
+    np.testing.assert_allclose(op._expected_adjoint(mass, symmetric=True), op._expected_adjoint(mass),
+                               rtol=0, atol=1e-13 * np.abs(mass).max())
+    # and in parts on three threads (a solve alone: grid_maps.SOLVE_THREADS), however small the grid:
+    # the same columns' products, the same to rounding (BLAS may take a narrower part's sums in
+    # another order)
+    monkeypatch.setattr(grid_maps, "_THREADED_NODES", 0)
+    one = op.expected_h_from(h, 0.7, symmetric=True), op._expected_adjoint(mass, symmetric=True)
+    with grid_maps.solve_threads(3):
+        three = op.expected_h_from(h, 0.7, symmetric=True), op._expected_adjoint(mass, symmetric=True)
+    for each, other in zip(one, three):
+        np.testing.assert_allclose(other, each, rtol=0, atol=1e-14 * np.abs(each).max())
 
 
 def test_the_warm_start_reads_the_old_voi_at_the_new_nodes_and_its_density_linearly_with_0_beyond():
@@ -294,6 +312,40 @@ def test_the_correlated_smoothing_is_the_trapezoid_rule_with_the_density_then_th
     assert np.vdot(smoothing.adjoint(values), h) == pytest.approx(np.vdot(values, expected), rel=1e-10)
     zero = scipy.stats.multivariate_normal(np.zeros(4), noise).pdf(node_mesh) * np.prod(spacing)
     np.testing.assert_allclose(smoothing.at_zero.ravel(), zero, rtol=1e-10, atol=1e-12 * zero.max())  # 0 beyond 6 sd
+
+
+def test_a_solve_alone_transforms_on_every_core_a_dask_task_on_one_and_the_results_agree_bit_for_bit(monkeypatch):
+    """``SOLVE_THREADS``: os.cpu_count() by default (a script, ``voi-sweep solve``), 1 inside
+    ``workers.tasks.one_thread`` (how the coordinator runs a task on a Dask worker, which
+    holds one core); every transform of the correlated smoothing takes it as ``workers``."""
+    import os
+
+    from workers.grid_maps import SOLVE_THREADS, CorrelatedSmoothing, solve_threads
+    from workers.tasks import one_thread
+
+    assert SOLVE_THREADS.get() == (os.cpu_count() or 1)
+    assert one_thread(SOLVE_THREADS.get) == 1 and SOLVE_THREADS.get() == (os.cpu_count() or 1)
+    seen = []
+    for name in ("fft", "ifft", "rfft", "irfft", "rfftn"):
+        original = getattr(scipy.fft, name)
+        monkeypatch.setattr(scipy.fft, name, lambda *args, _f=original, **kw: seen.append(kw.get("workers"))
+                            or _f(*args, **kw))
+    rng = np.random.default_rng(8)
+    noise = np.full((4, 4), 0.3) + 0.7 * np.eye(4)
+    shape, out_shape, spacing = (9, 7, 11, 9), (13, 9, 11, 7), (0.5, 0.6, 0.5, 0.7)
+    h, values = rng.standard_normal(shape), rng.standard_normal(out_shape)
+    results = {}
+    for threads in (1, 2):
+        with solve_threads(threads):
+            seen.clear()
+            smoothing = CorrelatedSmoothing(shape, out_shape, spacing, noise)
+            results[threads] = (smoothing.forward(h), smoothing.adjoint(values))
+            assert seen and set(seen) == {threads}
+    for one, two in zip(results[1], results[2]):
+        assert np.array_equal(one, two)
+    with pytest.raises(ValueError, match="positive integer"):
+        with solve_threads(0):
+            pass
 
 
 # Grid rules and memory.

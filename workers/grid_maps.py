@@ -14,8 +14,13 @@ and the smoothing ends with the cubic-spline prefilter (mirror boundary).
 """
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
+import contextvars
+import functools
 import itertools
 import math
+import os
 
 import numpy as np
 import scipy.fft
@@ -23,7 +28,27 @@ import scipy.sparse
 from scipy import ndimage
 
 __all__ = ["real_block_form", "triangular_form", "BlockInterpolation", "SeparableExpectation", "CorrelatedSmoothing",
-           "correlated_lengths", "correlated_starts", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on"]
+           "correlated_lengths", "correlated_starts", "interpolation_matrix", "prefilter_adjoint", "along_axis", "linear_on",
+           "SOLVE_THREADS", "solve_threads"]
+
+SOLVE_THREADS: contextvars.ContextVar[int] = contextvars.ContextVar("SOLVE_THREADS", default=os.cpu_count() or 1)
+"""Threads one solve uses: its FFTs' (``scipy.fft``'s ``workers``), and the parts of the
+block maps' products run at once (``_symmetric``). Every core by default (a script's
+``solve``, ``voi-sweep solve``), 1 in a sweep's Dask tasks, whose worker holds one core
+(``solve_threads``). The transforms are the same, axis by axis, whatever the count, and the
+products' parts the same rows and columns: the results agree to rounding."""
+
+
+@contextlib.contextmanager
+def solve_threads(count: int):
+    """``SOLVE_THREADS`` set to ``count`` inside the block (this thread's context only)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"solve_threads: a positive integer, got {count!r}")
+    token = SOLVE_THREADS.set(count)
+    try:
+        yield
+    finally:
+        SOLVE_THREADS.reset(token)
 
 _BLOCK_CONDITION = 1e6  # eigenvector bases worse conditioned than this are not used
 _NARROWEST_NOISE = 0.35  # the least standard deviation of xi in block coordinates, in units of the marginal
@@ -356,25 +381,140 @@ class SeparableExpectation:
             else:
                 self.steps.append((block, [smoothing[i] for i in block], step, back))
 
-    def values(self, h: np.ndarray) -> np.ndarray:
-        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes."""
+    def values(self, h: np.ndarray, symmetric: bool = False) -> np.ndarray:
+        """F(Az) on the nodes for h on them (h taken as 0 beyond), shape of the nodes.
+
+        ``symmetric``: h(-z) = h(z) (docs/model.md section 4), and so is F(Az): each map
+        then runs on half of the nodes (``_symmetric``), and the result is symmetric exactly.
+        """
         if self.convolution is not None:
             h = self.convolution.convolved(h)
-        for block, matrices, step, _ in self.steps:
+        elif symmetric and len(self.steps) > 1:
+            return _symmetric(h, len(self.steps[0][0]), functools.partial(self._forward, self.steps[:1]),
+                              functools.partial(self._forward, self.steps[1:]), first_on_columns=True)
+        return self._forward(self.steps, h)
+
+    def adjoint(self, mass: np.ndarray, symmetric: bool = False) -> np.ndarray:
+        """The transpose of ``values`` (``symmetric`` as there, for a symmetric ``mass``)."""
+        if self.convolution is None and symmetric and len(self.steps) > 1:
+            return _symmetric(mass, len(self.steps[0][0]), functools.partial(self._backward, self.steps[:1]),
+                              functools.partial(self._backward, self.steps[1:]), first_on_columns=False)
+        mass = self._backward(self.steps, mass)
+        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
+
+    @staticmethod
+    def _forward(steps, h: np.ndarray, shift: int = 0) -> np.ndarray:
+        """The blocks' maps of ``steps`` on ``h``, whose axis a + ``shift`` is axis a of the nodes."""
+        for block, matrices, step, _ in steps:
             for axis, matrix in zip(block, matrices):
-                h = along_axis(matrix, h, axis)
+                h = along_axis(matrix, h, axis + shift)
             if step is not None:
-                h = BlockInterpolation._apply(h, [step])
+                h = BlockInterpolation._apply(h, [_shifted(step, shift)])
         return h
 
-    def adjoint(self, mass: np.ndarray) -> np.ndarray:
-        """The transpose of ``values``."""
-        for block, matrices, _, back in self.steps:
+    @staticmethod
+    def _backward(steps, mass: np.ndarray, shift: int = 0) -> np.ndarray:
+        for block, matrices, _, back in steps:
             if back is not None:
-                mass = BlockInterpolation._apply(mass, [back])
+                mass = BlockInterpolation._apply(mass, [_shifted(back, shift)])
             for axis, matrix in zip(block, matrices):
-                mass = along_axis(matrix.T, mass, axis)
-        return mass if self.convolution is None else self.convolution.convolved_adjoint(mass)
+                mass = along_axis(matrix.T, mass, axis + shift)
+        return mass
+
+
+def _shifted(step, shift: int):
+    first, block, matrix, sizes = step
+    return first + shift, tuple(axis + shift for axis in block), matrix, sizes
+
+
+def _symmetric(array: np.ndarray, leading: int, first, rest, first_on_columns: bool) -> np.ndarray:
+    """``rest(first(array))`` (or ``first(rest(array))``) for a symmetric ``array``
+    (x(-z) = x(z), on nodes centred at 0), with maps that keep the nodes and commute with
+    z -> -z: ``first`` acts on the ``leading`` axes only, ``rest`` on the others, each
+    called as ``map(x, shift)`` on an array x whose axis a + shift is axis a of the nodes.
+
+    As a P x Q matrix (the leading axes' nodes by the others'), z -> -z reverses both
+    indices, so a symmetric X is given by its first H = (Q + 1)/2 columns, or its first
+    H1 = (P + 1)/2 rows. ``first`` runs on the columns [:H] and ``rest`` on the rows
+    [:H1] (half the nodes each, against the whole grid: on the issue 26 plant's 37^4
+    nodes, 0.55 of the time of the expectation), and the rest of each comes from the symmetry.
+    The rows go to ``rest`` transposed (Q x H1: its axes leading, as ``first``'s are), so
+    that no map transposes its operand (a plane's sparse map contracts leading axes):
+    0.8 of the time of the rows as they lie, on those nodes.
+    """
+    shape = array.shape
+    head, tail = shape[:leading], shape[leading:]
+    P, Q = math.prod(head), math.prod(tail)
+    H, H1 = (Q + 1) // 2, (P + 1) // 2
+    threads = SOLVE_THREADS.get() if P * Q >= _THREADED_NODES else 1
+
+    def on_columns(function, axes: tuple, shift: int, matrix: np.ndarray, write) -> None:
+        """``function`` on the leading ``axes`` of ``matrix`` (their nodes by columns), in
+        ``threads`` parts of its columns at once, each part's result (columns ``low`` to
+        ``high``) given to ``write(low, high, result)`` in its thread."""
+        def part(low, high):
+            columns = np.ascontiguousarray(matrix[:, low:high]).reshape(axes + (high - low,))
+            write(low, high, function(columns, shift).reshape(matrix.shape[0], -1))
+        _in_parts(part, matrix.shape[1], threads)
+
+    # Each writer takes the columns [low, high) of the first H of a symmetric P x Q matrix X
+    # (P x w), or its rows [low, high) of the first H1, transposed (Q x w), and writes them
+    # and their mirror images (column Q - 1 - c is column c reversed, row P - 1 - p row p)
+    # where the next pass reads them, or into the result.
+    def rows_from_columns(low: int, high: int, part: np.ndarray) -> None:
+        """Into ``rows``: X's first H1 rows, transposed (Q x H1)."""
+        rows[low:high] = part[:H1].T
+        mirrored = min(high, H - 1)  # column H - 1 is its own mirror image
+        if mirrored > low:
+            rows[Q - mirrored:Q - low] = part[::-1][:H1, :mirrored - low][:, ::-1].T
+
+    def columns_from_rows(low: int, high: int, part: np.ndarray) -> None:
+        """Into ``left``: X's first H columns (P x H)."""
+        left[low:high] = part[:H].T
+        mirrored = min(high, H1 - 1)
+        if mirrored > low:
+            left[P - mirrored:P - low] = part[::-1][:H, :mirrored - low][:, ::-1].T
+
+    def whole_from_rows(low: int, high: int, part: np.ndarray) -> None:
+        whole[low:high] = part.T
+        mirrored = min(high, H1 - 1)
+        if mirrored > low:
+            whole[P - mirrored:P - low] = part[::-1, :mirrored - low][:, ::-1].T
+
+    def whole_from_columns(low: int, high: int, part: np.ndarray) -> None:
+        whole[:, low:high] = part
+        mirrored = min(high, H - 1)
+        if mirrored > low:
+            whole[:, Q - mirrored:Q - low] = part[::-1, :mirrored - low][:, ::-1]
+
+    matrix = array.reshape(P, Q)
+    whole = np.empty((P, Q))
+    if first_on_columns:
+        rows = np.empty((Q, H1))
+        on_columns(first, head, 0, matrix[:, :H], rows_from_columns)
+        on_columns(rest, tail, -leading, rows, whole_from_rows)
+    else:
+        left = np.empty((P, H))
+        on_columns(rest, tail, -leading, matrix[:H1].T, columns_from_rows)
+        on_columns(first, head, 0, left, whole_from_columns)
+    return whole.reshape(shape)
+
+
+_THREADED_NODES = 2**16  # a smaller grid's maps go on one thread (a thread's start and join cost more)
+_POOLS: dict = {}
+
+
+def _in_parts(part, size: int, threads: int) -> None:
+    """``part(low, high)`` for ``threads`` consecutive ranges of 0 .. ``size``, on as many
+    threads (numpy's and scipy.sparse's products and copies let go of the GIL)."""
+    if threads <= 1 or size < 2 * threads:
+        part(0, size)
+        return
+    cuts = np.linspace(0, size, threads + 1).round().astype(int)
+    if threads not in _POOLS:
+        _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="voi-sweep-maps")
+    for done in [_POOLS[threads].submit(part, low, high) for low, high in zip(cuts[:-1], cuts[1:])]:
+        done.result()  # a part's exception raised here
 
 
 def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
@@ -386,9 +526,9 @@ def correlated_lengths(shape, out_shape, spacing, deviations) -> tuple:
     (``correlated_starts``), on both sides of the convolution: both must fit whichever is
     wider (a contracting axis has fewer outputs than nodes, an expanding one more), and no
     output may be reached from a node by wrapping around. Then the next length that
-    factors into 2, 3 and 5 (``scipy.fft.next_fast_len``), real-to-complex on the last
-    axis, complex on the others; the forward transform, the kernel's and the inverse all
-    use it."""
+    factors into small primes (``scipy.fft.next_fast_len``: 2, 3 and 5 on the last axis,
+    real-to-complex; 7 and 11 as well on the others, complex), from the widest of all
+    those bounds; the forward transform, the kernel's and the inverse all use it."""
     reach = tuple(int(math.ceil(_CORRELATED_REACH * deviation / step - 1e-9))  # 6 sd at 0.5 sd: 12, not 13
                   for deviation, step in zip(deviations, spacing))
     node_start, out_start = correlated_starts(shape, out_shape)
@@ -440,7 +580,7 @@ class CorrelatedSmoothing:
         placed = np.zeros(self.lengths)
         placed[np.ix_(*(o % L for o, L in zip(offsets, self.lengths)))] = kernel
         del kernel
-        self.kernel_hat = scipy.fft.rfftn(placed).real  # the kernel is even: its transform is real
+        self.kernel_hat = scipy.fft.rfftn(placed, workers=SOLVE_THREADS.get()).real  # the kernel is even: its transform is real
         del placed
         self.node_start, self.out_start = correlated_starts(self.shape, self.out_shape)
         self.at_zero = _density([np.arange(k) - (k - 1) // 2 for k in shape], spacing, noise, reach)
@@ -449,16 +589,18 @@ class CorrelatedSmoothing:
         """The circular convolution with the kernel of ``array`` placed from index
         ``start``, the block of shape ``kept`` from ``kept_start``."""
         last = array.ndim - 1
-        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last)
+        workers = SOLVE_THREADS.get()
+        transformed = scipy.fft.rfft(_placed(array, last, self.lengths[last], start[last]), axis=last,
+                                     workers=workers)
         for axis in range(last - 1, -1, -1):
             transformed = scipy.fft.fft(_placed(transformed, axis, self.lengths[axis], start[axis]), axis=axis,
-                                        overwrite_x=True)
+                                        overwrite_x=True, workers=workers)
         transformed *= self.kernel_hat
         for axis in range(last):
-            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True), axis, kept_start[axis],
-                                kept[axis])
-        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last), last, kept_start[last],
-                     kept[last])
+            transformed = _slab(scipy.fft.ifft(transformed, axis=axis, overwrite_x=True, workers=workers), axis,
+                                kept_start[axis], kept[axis])
+        return _slab(scipy.fft.irfft(transformed, n=self.lengths[last], axis=last, workers=workers), last,
+                     kept_start[last], kept[last])
 
     def convolved(self, h: np.ndarray) -> np.ndarray:
         """The trapezoid rule of F on the output grid (``forward`` before the prefilter)."""

@@ -99,7 +99,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     for iteration in range(1, max_iter + 1):
         checkpoint()
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
-        wait_value = op.quad + op.expected_h_from(h + delta, h_out)
+        wait_value = op.quad + op.expected_h_from(h + delta, h_out, symmetric=True)
         if loss:
             send_nodes = send_value + loss * wait_value
             out_value = send_value + loss * (h_out + op.tail_noise)
@@ -201,15 +201,24 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
         op.tail_nodes, op.tail_moved, op.tail_noise)
     rate, converged, iteration = math.nan, False, 0
+    # the isolated waiting nodes' share (0 elsewhere: adding it there changes nothing)
+    isolated = np.flatnonzero(crossings.isolated_share)
+    isolated_share = crossings.isolated_share.ravel()[isolated]
     for iteration in range(1, max_iter + 1):
         checkpoint()
-        restart = op.expected_h_at_zero(v + tail_nodes, v_out) - tail_noise
-        moved = op.expected_h_from(v + tail_nodes, v_out) - tail_moved
-        sending = 1.0 + keep * restart + loss * moved
+        shifted = v if op.tail is None else v + tail_nodes  # the same values: tail_nodes is 0 without a tail
+        restart = op.expected_h_at_zero(shifted, v_out) - tail_noise
+        moved = op.expected_h_from(shifted, v_out, symmetric=True)
+        if op.tail is not None:
+            moved -= tail_moved
+        # without a loss the sending side is one number (loss * moved is 0)
+        sending = 1.0 + keep * restart + loss * moved if loss else 1.0 + keep * restart
         out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
-        Tv = np.where(send, sending, moved) + correction(moved - sending) + (
-            crossings.isolated_share * (moved - sending))
+        jump = moved - sending
+        Tv = np.where(send, sending, moved)
+        Tv += correction(jump)
+        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]
         difference = Tv - v
         low = min(float(difference.min()), out - v_out)
         high = max(float(difference.max()), out - v_out)
@@ -519,7 +528,6 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
         theta=theta, delay=delay, tol=tol, max_iter=max_iter, grid=grid,
-        h=np.empty(0), Eh=np.empty(0), voi=np.empty(0),
         eta_low=eta_low, eta_high=eta_high,
         edge_mass=float(truncation.edge_mass), points_per_dim=op.shape,
         half_width=tuple(float(w) for w in e_half_width), box=op.half_width, spacing=op.spacing,
@@ -530,6 +538,4 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
         method=_method(coordinates, problem.loss),
         _operator=op, _coefficients=truncation.coefficients, _tail_constant=truncation.h_out,
     )
-    for name, values in zip(("h", "Eh", "voi"), solution.on_grid(grid)):
-        object.__setattr__(solution, name, values)
-    return solution
+    return solution  # h, Eh and voi on ``grid`` when first read
