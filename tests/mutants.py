@@ -1106,7 +1106,7 @@ MUTANTS = (
         "three_d_resolved_by_two_nodes_per_inradius",
         "RESOLVE[3] back to 2 nodes per inradius of the no-send region (1e-3 off on a narrow 3-D region)",
         (("workers/value_iteration/rules.py",
-          "RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}",
+          "RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}",
           "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
         ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
     ),

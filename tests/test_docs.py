@@ -297,9 +297,9 @@ def test_the_configuration_page_lists_every_setting_with_its_default_and_flags()
 def test_the_method_pages_grid_table_is_the_solvers_rules():
     from workers import value_iteration as vi
 
-    rows = re.findall(r"^\| (\d) \| ([\d.]+) \| (\d+) \| (\d+)x \| ([\d,]+) \|$",
+    rows = re.findall(r"^\| (\d) \| ([\d.]+) \| ([\d.]+) \| (\d+)x \| ([\d,]+) \|$",
                       (ROOT / "docs/method.md").read_text(), flags=re.M)
-    documented = {int(d): (float(spacing), int(resolve), int(refine), int(points.replace(",", "")))
+    documented = {int(d): (float(spacing), float(resolve), int(refine), int(points.replace(",", "")))
                   for d, spacing, resolve, refine, points in rows}
     rules = {d: (vi.AUTO_SPACING[d], vi.RESOLVE[d], vi.MAX_REFINEMENT[d], vi.MAX_POINTS[d])
              for d in range(1, vi.MAX_REACHABLE_DIM + 1)}

@@ -66,6 +66,7 @@ SMALL_CASES = [
     pytest.param(2, 1.2, 3.0, id="2-D,a=1.2,theta=3", marks=pytest.mark.slow),
     pytest.param(3, 0.9, 1.0, id="3-D,a=0.9,theta=1"),
     pytest.param(3, 1.1, 1.0, id="3-D,a=1.1,theta=1"),
+    pytest.param(3, 0.9, 3.0, id="3-D,a=0.9,theta=3"),  # 1.4e-4 at 0.5 sd (AUTO_SPACING[3] until 2026-12-24)
 ]
 
 
@@ -83,12 +84,11 @@ def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n
 
 def test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius():
     """a = 1.2, theta = 3 in 3-D: 1.0e-3 off the radial reference at 2 nodes per inradius
-    (RESOLVE[3] until 2026-12-18), 1.4e-4 at 3. Short of 1e-4 while ``resolved`` says True:
-    AUTO_SPACING[3] (0.5 sd), not RESOLVE, is what is left."""
+    (RESOLVE[3] until 2026-12-18), -1.4e-4 at 3 (0.3 sd), 7.3e-5 at 3.5 (0.26 sd)."""
     model = derive(isotropic_plant(3, 1.2, _rotation(3)))
     solution = solve(Problem(model, 3.0))
     assert solution.converged and solution.resolved
-    assert _relative(solution.J, _reference(model, 3, 1.2, 3.0)) < 2e-4
+    assert _relative(solution.J, _reference(model, 3, 1.2, 3.0)) < 1e-4
 
 # The 4-D solver against it.
 

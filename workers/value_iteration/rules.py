@@ -18,11 +18,11 @@ BLOCK_DIMS = (4,)
 """Dimensions d solved in block coordinates (``grid_maps.real_block_form``): 4^d weights
 a node of a general cubic interpolation at Ae become 4 to 16 per block."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.5, 4: 0.5}
+AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.4, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 See docs/accuracy.md, "Grid spacing"."""
 
-RESOLVE = {1: 5, 2: 3, 3: 3, 4: 3}
+RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. See docs/accuracy.md,
 "Nodes per no-send region"."""
 
