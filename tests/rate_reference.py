@@ -77,14 +77,21 @@ def threshold_law(a: float, weight: float, std: float, k: float, *, loss: float 
 
 
 def optimal_threshold(a: float, weight: float, std: float, theta: float, *, loss: float = 0.0, low: float = 1e-3,
-                      high: float | None = None, tol: float = 1e-9) -> tuple:
+                      high: float | None = None, tol: float = 1e-9, n: int | None = None) -> tuple:
     """(k, rate, regulation, cost) of the best symmetric threshold law at price ``theta``:
     the cost theta rate + regulation minimised over k by golden-section search (in 1-D
-    the optimal law is a symmetric threshold law, docs/model.md section 11)."""
+    the optimal law is a symmetric threshold law, docs/model.md section 11). ``n``: of the
+    n-dimensional isotropic plant's radial laws instead (``radial_threshold_law``; its
+    optimal law is one, as VoI depends on |e| only), without loss."""
     high = high if high is not None else 12.0 * std
 
+    def law(k):
+        if n is None:
+            return threshold_law(a, weight, std, k, loss=loss)
+        return radial_threshold_law(n, a, weight, std, k)
+
     def cost(k):
-        rate, regulation = threshold_law(a, weight, std, k, loss=loss)
+        rate, regulation = law(k)
         return theta * rate + regulation
 
     golden = (math.sqrt(5) - 1) / 2
@@ -100,5 +107,34 @@ def optimal_threshold(a: float, weight: float, std: float, theta: float, *, loss
             right = low + golden * (high - low)
             f_right = cost(right)
     k = (low + high) / 2
-    rate, regulation = threshold_law(a, weight, std, k, loss=loss)
+    rate, regulation = law(k)
     return k, rate, regulation, theta * rate + regulation
+
+
+def radial_threshold_law(n: int, a: float, weight: float, std: float, k: float, *, panel: float = 0.25,
+                         order: int = 12) -> tuple:
+    """(rate, regulation) of the law "attempt when |e| >= k" on the isotropic plant
+    e[k+1] = (1 - delta) a e + xi, xi ~ N(0, std^2 I_n), stage cost weight |e|^2 (no
+    loss; docs/model.md section 10): the renewal equations of ``threshold_law`` in the
+    radius r = |e|, whose next radius has |a r u + xi|^2 / std^2 noncentral chi-square
+    with n degrees of freedom and noncentrality (a r / std)^2 whatever the unit vector
+    u. They live on the no-send interval [0, k]; the radius's density is smooth there
+    (as r^(n-1) at 0), so Gauss-Legendre panels converge spectrally."""
+    import scipy.stats
+
+    points, weights = _panels(0.0, k, panel * std, order)
+
+    def density(radius, mean_radius):
+        noncentrality = (a * np.asarray(mean_radius) / std) ** 2
+        return scipy.stats.ncx2.pdf((radius / std) ** 2, n, noncentrality) * 2 * radius / std**2
+
+    kernel = density(points[None, :], points[:, None]) * weights[None, :]  # row r_i, column rho_j
+    beyond = scipy.stats.ncx2.sf((k / std) ** 2, n, (a * points / std) ** 2)
+    system = np.eye(points.size) - kernel
+    length = np.linalg.solve(system, 1.0 + beyond)
+    attempts = np.linalg.solve(system, beyond)
+    distortion = np.linalg.solve(system, weight * points**2)
+    restart = scipy.stats.chi2.pdf((points / std) ** 2, n) * 2 * points / std**2 * weights
+    restart_beyond = scipy.stats.chi2.sf((k / std) ** 2, n)
+    cycle = restart @ length + restart_beyond
+    return float((restart @ attempts + restart_beyond) / cycle), float(restart @ distortion / cycle)

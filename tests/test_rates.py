@@ -5,7 +5,8 @@ quadrature as J* (the send indicator's jump at the boundary corrected as the kin
 for J*). Checked here against
 
 - an independent 1-D reference (tests/rate_reference.py): the renewal (Fredholm)
-  equations of the symmetric threshold law, solved by Nystrom quadrature;
+  equations of the symmetric threshold law, solved by Nystrom quadrature, and their
+  form in the radius |e| of the isotropic plants in 2-D to 4-D;
 - the envelope theorem, rate = dJ*/dtheta, by central differences on refined grids;
 - the law's own simulation on a narrow box (the mass leaving the box sends).
 
@@ -21,8 +22,8 @@ from workers.problem import Problem
 from workers.value_iteration import _attempt_rate, _Coordinates, _odd_points, _Truncation, solve
 
 from independent import simulate
-from rate_reference import optimal_threshold, threshold_law
-from references import isotropic_plant
+from rate_reference import optimal_threshold, radial_threshold_law, threshold_law
+from references import isotropic_plant, radial_J
 from systems import model_of
 
 
@@ -53,6 +54,20 @@ def test_the_reference_converges_and_a_lossless_law_is_its_lossy_form_at_loss_0(
     assert np.allclose(coarse, fine, rtol=1e-10)
     lossless = threshold_law(1.2, 1.0, 1.0, 2.0)
     assert np.allclose(threshold_law(1.2, 1.0, 1.0, 2.0, loss=1e-12), lossless, rtol=1e-8)
+
+
+def test_the_radial_reference_is_the_1_d_one_at_n_1_and_its_optimum_is_the_radial_J():
+    """The radial renewal equations in 1-D are the 1-D ones; in 2-D and 4-D their best
+    threshold's cost is the radial J* (an MDP on cells of |e|, extrapolated), and their
+    rate its dJ*/dtheta (central, +-1%; measured 9.8e-6 and 2.4e-6 off)."""
+    assert np.allclose(radial_threshold_law(1, 0.9, 1.0, 1.0, 1.5), threshold_law(0.9, 1.0, 1.0, 1.5), rtol=1e-12)
+    for n in (2, 4):
+        model = derive(isotropic_plant(n, 0.9))
+        weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
+        _, rate, _, cost = optimal_threshold(0.9, weight, std, 1.0, n=n, tol=1e-10)
+        assert abs(cost - radial_J(n, 0.9, weight, std, 1.0)) <= 1e-7 * cost
+        J = [radial_J(n, 0.9, weight, std, 1.0 + step) for step in (0.01, -0.01)]
+        assert abs((J[0] - J[1]) / 0.02 - rate) <= 3e-5 * rate
 
 
 # --- 1-D: the solver against the reference -------------------------------------------------
@@ -196,7 +211,8 @@ def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, los
     widths = np.asarray(solution.box)
     shape = tuple(_odd_points(w, s * refine) for w, s in zip(widths, solution.spacing))
     truncation = _Truncation(_Coordinates(model, "one-step", loss), theta, widths, shape, 1e-10, 50_000, 2**33)
-    refined = _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-9, 50_000, truncation.boundary)[0]
+    refined = _attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-9, 50_000, truncation.boundary,
+                            truncation.voi_at)[0]
     assert abs(solution.rate - refined) <= 1e-4 * refined
 
 @pytest.mark.slow
@@ -210,21 +226,56 @@ def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
     assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("n", [2, 3, 4])
-def test_an_isotropic_rate_is_the_derivative_of_the_radial_reference(n):
-    """dJ*/dtheta of the radial reference (tests/references.py, J* to 1e-6) by central
-    differences at theta 1 +- 1%. Measured: +4.0e-4, +1.6e-4, -2.8e-4 in 2-D, 3-D, 4-D
-    (the round boundary's tangencies: in 2-D refining the grid moves it by +-4e-4; and the
-    2-D J* is itself 3.4e-4 off at its automatic grid, 0.4 sd)."""
-    from references import radial_J
+ISOTROPIC = [(2, 0.9, 1.0), (2, 0.9, 0.2), (2, 0.9, 3.0), (2, 1.1, 1.0), (3, 0.9, 1.0), (3, 0.9, 3.0),
+             pytest.param(3, 1.1, 1.0, marks=pytest.mark.slow), pytest.param(4, 0.9, 1.0, marks=pytest.mark.slow),
+             pytest.param(4, 1.1, 1.0, marks=pytest.mark.slow)]
 
-    model = derive(isotropic_plant(n, 0.9))
+
+@pytest.mark.parametrize("n, a, theta", ISOTROPIC)
+def test_an_isotropic_rate_is_within_1e4_of_the_radial_reference(n, a, theta):
+    """The isotropic plants' no-send region is a ball 3-7 nodes across, which the lines of
+    every axis meet near tangency: against the best radial law's rate (tests/rate_reference.py),
+    on the automatic grid. Measured (this order): -2.9e-5, +1.4e-6, -6.8e-6, +3.6e-6, -1.4e-5,
+    -3.9e-5, +4.1e-7, +1.0e-5, +3.0e-6; with the jump corrected along the axes +4.1e-4,
+    +9.6e-4, -9.7e-5, +1.5e-3, +1.7e-4, +7.2e-4, -3.2e-4, -2.7e-4 and -1.1e-4 (and not
+    converging as the grid is refined: +1.6e-4, +1.2e-3, -4.6e-4, +7.6e-4 in 3-D at 25, 29,
+    33, 37 nodes an axis)."""
+    model = derive(isotropic_plant(n, a))
     weight, std = float(model.M[0, 0]), math.sqrt(float(model.Xi[0, 0]))
-    J = [radial_J(n, 0.9, weight, std, 1.0 + step) for step in (0.01, -0.01)]
-    derivative = (J[0] - J[1]) / 0.02
-    solution = solve(Problem(model, 1.0))
-    assert abs(solution.rate - derivative) <= 5e-4 * derivative
+    _, rate, _, _ = optimal_threshold(a, weight, std, theta, n=n, tol=1e-10)
+    solution = solve(Problem(model, theta))
+    assert abs(solution.rate - rate) <= 1e-4 * rate
+
+
+@pytest.mark.parametrize("d, spacing", [(1, 0.1), (2, 0.4), (3, 0.5)])
+def test_the_waiting_weights_integrate_a_normal_density_over_a_ball(d, spacing):
+    """The no-send region's quadrature (``_waiting_weights``) on a ball of radius 1.3 (2.6
+    to 13 nodes), the grid shifted at random, against P(|N(m, I)| <= 1.3) (noncentral
+    chi-square) for |m| = 0, 0.7, 1.5: measured within 1.0e-10, 1.1e-5 and 1.3e-5 in
+    1-D, 2-D and 3-D (with cubic B-splines 1.2e-7, 8.4e-5 and 4.3e-4); the waiting nodes'
+    trapezoid rule, 4.5e-2, 4.1e-2 and 6.6e-2."""
+    import scipy.stats
+
+    from workers.value_iteration.region import _waiting_weights
+
+    radius, rng = 1.3, np.random.default_rng(1)
+    worst, worst_indicator = 0.0, 0.0
+    for _ in range(3):
+        shift = rng.uniform(-0.5, 0.5, d) * spacing
+        axes = tuple(shift[a] + spacing * np.arange(-round(6 / spacing), round(6 / spacing) + 1) for a in range(d))
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        voi = (mesh**2).sum(axis=-1) - radius**2
+        weights = _waiting_weights(axes, voi, lambda z: (z**2).sum(axis=-1) - radius**2)
+        for distance in (0.0, 0.7, 1.5):
+            mean = rng.standard_normal(d)
+            mean *= distance / np.linalg.norm(mean)
+            density = np.exp(-0.5 * ((mesh - mean) ** 2).sum(axis=-1)) / (2 * math.pi) ** (d / 2)
+            exact = scipy.stats.ncx2.cdf(radius**2, d, distance**2) if distance else scipy.stats.chi2.cdf(radius**2, d)
+            worst = max(worst, abs((weights * density).sum() * spacing**d / exact - 1))
+            trapezoid = ((voi < 0) * density).sum() * spacing**d
+            worst_indicator = max(worst_indicator, abs(trapezoid / exact - 1))
+    assert worst <= 3e-5
+    assert worst_indicator >= 1e-2
 
 
 # --- continuity in theta on a fixed grid ----------------------------------------------------------
@@ -243,7 +294,7 @@ def test_the_rate_on_a_fixed_grid_is_smooth_in_theta(loss):
     for j in range(-4, 5):
         truncation = _Truncation(coordinates, 1.0 + 1e-3 * j, widths, shape, 1e-10, 10_000, 2**33)
         rates.append(_attempt_rate(truncation.op, truncation.send, truncation.voi, 1e-10, 10_000,
-                                   truncation.boundary)[0])
+                                   truncation.boundary, truncation.voi_at)[0])
     first, second = np.diff(rates), np.diff(rates, 2)
     assert np.all(first < 0)
     assert np.max(np.abs(second)) <= 0.05 * np.min(np.abs(first))

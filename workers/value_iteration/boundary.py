@@ -56,22 +56,36 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         high_voi.append(b[crossing])
     if not lows:
         return np.empty((0, voi.ndim))
-    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
-    v_low, v_high = np.concatenate(low_voi), np.concatenate(high_voi)
-    scale = max(np.abs(v_low).max(), np.abs(v_high).max())
+    return _roots(np.concatenate(lows), np.concatenate(highs), np.concatenate(low_voi), np.concatenate(high_voi),
+                  voi_at)
+
+
+def _roots(z_low: np.ndarray, z_high: np.ndarray, v_low: np.ndarray, v_high: np.ndarray, voi_at,
+           scale: float | None = None) -> np.ndarray:
+    """The roots of ``voi_at`` on the segments z_low .. z_high (shape (count, d)), whose
+    ends' values ``v_low`` and ``v_high`` differ in sign: Illinois false position,
+    superlinear on a smooth VoI, until |VoI| <= 1e-13 ``scale`` (by default the largest
+    |VoI| at the ends). Shape (count, d)."""
+    if not len(v_low):
+        return z_low
+    scale = max(np.abs(v_low).max(), np.abs(v_high).max()) if scale is None else scale
+    z_low, z_high, v_low, v_high = z_low.copy(), z_high.copy(), v_low.copy(), v_high.copy()
     kept = np.zeros(len(v_low))  # +1 (-1): the last step kept the high (low) end
-    for _ in range(30):  # Illinois false position: superlinear on a smooth VoI
-        t = v_low / (v_low - v_high)
-        z = z_low + t[:, None] * (z_high - z_low)
+    active = np.arange(len(v_low))  # the segments whose last point missed the tolerance
+    for _ in range(30):
+        a, b = v_low[active], v_high[active]
+        z = z_low[active] + (a / (a - b))[:, None] * (z_high[active] - z_low[active])
         v = voi_at(z)
-        same = (v >= 0) == (v_low >= 0)  # z replaces the low end
+        same = (v >= 0) == (a >= 0)  # z replaces the low end
         # The end kept twice in a row has its value halved, so that it moves too.
-        v_high = np.where(same & (kept > 0), v_high / 2, v_high)
-        v_low = np.where(~same & (kept < 0), v_low / 2, v_low)
-        z_low, v_low = np.where(same[:, None], z, z_low), np.where(same, v, v_low)
-        z_high, v_high = np.where(same[:, None], z_high, z), np.where(same, v_high, v)
-        kept = np.where(same, 1.0, -1.0)
-        if np.all(np.abs(v) <= 1e-13 * scale):
+        b = np.where(same & (kept[active] > 0), b / 2, b)
+        a = np.where(~same & (kept[active] < 0), a / 2, a)
+        z_low[active] = np.where(same[:, None], z, z_low[active])
+        z_high[active] = np.where(same[:, None], z_high[active], z)
+        v_low[active], v_high[active] = np.where(same, v, a), np.where(same, b, v)
+        kept[active] = np.where(same, 1.0, -1.0)
+        active = active[np.abs(v) > 1e-13 * scale]
+        if not active.size:
             break
     t = v_low / (v_low - v_high)
     return z_low + t[:, None] * (z_high - z_low)

@@ -64,3 +64,9 @@ _KINK_STALL = 20  # recomputations of the correction without halving the span, a
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _RATE_RTOL = 1e-6  # the attempt rate's bracket, relative (``_attempt_rate``): its error is 1e-7 or less
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
+# The attempt rate's quadrature of the no-send region (``region._waiting_weights``; docs/accuracy.md, "Rates")
+_WAITING_ORDER = 5  # the order of its B-splines
+_WAITING_GAUSS = 4  # Gauss-Legendre points per axis of a cut cell, across its lines and along them
+_SHARE_POWER = 4  # a cut cell's axes take shares |d_a VoI|^p / sum_b |d_b VoI|^p of it
+_BRACKET = 0.02  # cells either side of the root of VoI's cubic on a line in which VoI's own is sought
+_FACE_CLEARANCE = 4  # nodes between the grid's faces and the no-send region that ``region._waiting_weights`` needs

@@ -14,12 +14,13 @@ from workers.grid_maps import linear_on
 from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 from workers.value_iteration.bellman import _Operator
-from workers.value_iteration.boundary import _boundary_eta, _boundary_points
+from workers.value_iteration.boundary import _boundary_eta, _boundary_points, _voi_function
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_correction
+from workers.value_iteration.region import _clear_of_the_faces, _waiting_weights
 from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
@@ -123,7 +124,7 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
 
 
 def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int,
-                  boundary: np.ndarray | None = None) -> tuple:
+                  boundary: np.ndarray | None = None, voi_at=None) -> tuple:
     """The stationary attempt rate of the law ``send`` (on the nodes; VoI ``voi``), with
     the same corrected quadrature as J* (docs/model.md section 11).
 
@@ -135,22 +136,40 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
 
     and is constant beyond the box (where the law always sends). u jumps at the send
     boundary, by 1 + (1 - loss) (E u(xi) - E u(Az + xi)), so the trapezoid rule of the
-    convolution is first-order there; ``_JumpCorrection`` makes it as exact as the
-    kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
-    when the span bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to
-    1e-7 off its converged value on the paper's plant, the coupled plant at loss 0.2
-    and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
-    of 1e-8).
+    convolution is first-order there. Two corrections make it as exact as the kink's for
+    J*:
 
-    ``boundary`` (the solver's): the send boundary's points on the crossed edges
-    (``_boundary_points``), where the jump is placed (``_Crossings``); without it, at the
-    roots of VoI's cubic through the nodes.
+    - ``voi_at`` given (the solver's: VoI at points, the law's own), every axis smoothed
+      and the no-send region clear of the box's faces (``region._clear_of_the_faces``):
+      the waiting side is integrated over the region as a whole (``_waiting_weights``),
+      whatever the grid lines' angles to the boundary. On the isotropic plants, whose
+      round region a few nodes across meets the lines of every axis near tangency, the
+      rate is within 4e-5 of the radial reference in 2-D to 4-D (docs/accuracy.md,
+      "Rates");
+    - else the jump along the axes (``_JumpCorrection``), at ``boundary`` (the send
+      boundary's points on the crossed edges, ``_boundary_points``; without it, at the
+      roots of VoI's cubic through the nodes): up to 1.5e-3 off on the isotropic plants.
+
+    Relative value iteration on v = u + correction (linear in v), stopped when the span
+    bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to 1e-7 off its
+    converged value on the paper's plant, the coupled plant at loss 0.2 and three_state:
+    noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations of 1e-8).
 
     Returns (rate, iterations, converged).
     """
-    roots = None if boundary is None else (boundary, op.axes)
-    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing, roots)
-    correction = _JumpCorrection(crossings)
+    waiting = voi < 0
+    if voi_at is not None and all(op.coordinates.smoothed) and _clear_of_the_faces(waiting):
+        waiting_share = _waiting_weights(op.axes, voi, voi_at) - waiting
+
+        def correction(jump):
+            return waiting_share * jump
+    else:
+        roots = None if boundary is None else (boundary, op.axes)
+        crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing, roots)
+        jump_correction, isolated = _JumpCorrection(crossings), crossings.isolated_share
+
+        def correction(jump):
+            return jump_correction(jump) + isolated * jump
     loss = op.coordinates.loss
     keep = 1.0 - loss
     v, v_out = np.zeros(op.shape), 0.0
@@ -165,8 +184,7 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         sending = 1.0 + keep * restart + loss * moved
         out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
-        Tv = np.where(send, sending, moved) + correction(moved - sending) + (
-            crossings.isolated_share * (moved - sending))
+        Tv = np.where(send, sending, moved) + correction(moved - sending)
         difference = Tv - v
         low = min(float(difference.min()), out - v_out)
         high = max(float(difference.max()), out - v_out)
@@ -219,6 +237,11 @@ class _Truncation:
     @functools.cached_property
     def boundary(self) -> np.ndarray:
         return _boundary_points(self.op, self.coefficients, self.voi, self.theta, self.J)
+
+    @functools.cached_property
+    def voi_at(self):
+        """VoI at points z, shape (count, d): the law's own, from the spline of E h."""
+        return _voi_function(self.op, self.coefficients, self.theta, self.J)
 
     @property
     def edge_tolerance(self) -> float:
@@ -469,7 +492,8 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
-    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter, truncation.boundary)
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter, truncation.boundary,
+                               truncation.voi_at)
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,

@@ -1,0 +1,232 @@
+"""The no-send region's quadrature: node weights with which the trapezoid rule integrates
+a smooth function over W = {VoI < 0} (``_waiting_weights``), for the attempt rate, whose
+relative value jumps at the send boundary."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from workers.value_iteration.boundary import _roots
+from workers.value_iteration.rules import _BRACKET, _FACE_CLEARANCE, _SHARE_POWER, _WAITING_GAUSS, _WAITING_ORDER
+
+
+def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
+    """Node weights c, shape voi.shape, with which sum_i c_i f(z_i) prod(spacing) is the
+    integral over W = {voi_at < 0} of the spline of order ``_WAITING_ORDER`` of f through
+    the nodes: it errs as that spline does, O(s^6) and of zero mean over each cell, not
+    as W cuts the cells (the trapezoid rule's indicator of W errs there at O(s)).
+
+    ``axes``: the nodes' coordinates per axis; ``voi``: VoI at the nodes; ``voi_at``: VoI
+    at points z, shape (count, d) (the law's own, ``boundary._voi_function``).
+
+    The spline of f is sum_k b_k B_k with b = P f (P the spline's prefilter, symmetric), so
+    its integral over W is sum_i f_i (P m)_i, with m_k the integral over W of node k's
+    B-spline (in cell units). On the cells whose corners all wait m is the B-spline's
+    integral. On a cell the boundary cuts, W is integrated along lines: axis a takes a
+    share w_a = |d_a VoI|^p / sum_b |d_b VoI|^p (p = ``_SHARE_POWER``; VoI's cubic spline
+    through the nodes) of the cell, which sums to 1 over the axes and vanishes where a's
+    lines graze the boundary, so that the lines it weighs cross it steeply. On each line
+    of a, at Gauss points across the other axes, the waiting part ends at the root of
+    ``voi_at``, and along it Gauss points integrate w_a times the B-splines. In 1-D the
+    cut is the root itself.
+
+    On the isotropic plants, whose no-send region is a round ball a few nodes across, the
+    rate of the law with this quadrature is within 4e-5 of the radial reference's, 2-D to
+    4-D, where the jump corrected along the grid's axes (``kink._JumpCorrection``) was up
+    to 1.5e-3 off (docs/accuracy.md, "Rates").
+    """
+    d, shape = voi.ndim, voi.shape
+    waiting = voi < 0
+    spacing = np.array([a[1] - a[0] for a in axes])
+    corners = _over_corners(waiting.astype(int))
+    full = np.zeros(shape)
+    full[tuple(slice(0, k - 1) for k in shape)] = corners == 2**d
+    order, count = _WAITING_ORDER, _WAITING_ORDER + 1
+    m = full
+    for axis in range(d):  # node k takes its B-spline's integrals over cells k - 3 .. k + 2
+        m = ndimage.correlate1d(m, _cell_integrals(order), axis=axis, mode="constant")
+    corner = np.argwhere((corners > 0) & (corners < 2**d))  # (K, d) the cut cells' lowest nodes
+    if len(corner):
+        moments = _cut_moments(corner, axes, spacing, voi, voi_at)
+        reach = np.arange(count) - (count // 2 - 1)  # the cell's nodes -2 .. 3 along each axis
+        offsets = np.stack(np.meshgrid(*([reach] * d), indexing="ij"), axis=-1).reshape(-1, d)
+        nodes = corner[:, None, :] + offsets[None, :, :]
+        inside = np.all((nodes >= 0) & (nodes < np.asarray(shape)), axis=-1)
+        flat = np.ravel_multi_index(tuple(np.clip(nodes, 0, np.asarray(shape) - 1).transpose(2, 0, 1)), shape)
+        m = m + np.bincount(flat[inside], moments.reshape(len(corner), -1)[inside], minlength=m.size).reshape(shape)
+    for axis in range(d):
+        m = ndimage.spline_filter1d(m, order=order, axis=axis, mode="mirror")
+    return m
+
+
+def _clear_of_the_faces(waiting: np.ndarray) -> bool:
+    """Whether every waiting node is at least ``_FACE_CLEARANCE`` nodes inside the grid's
+    faces, so that the B-splines of the cut cells' nodes (``_waiting_weights``) are the
+    grid's own. Beyond the box the law sends; a no-send region that reaches it (a box
+    narrower than the region) is cut by the box's faces, which the spline does not see."""
+    inner = waiting[tuple(slice(_FACE_CLEARANCE, length - _FACE_CLEARANCE) for length in waiting.shape)]
+    return int(np.count_nonzero(inner)) == int(np.count_nonzero(waiting))
+
+
+def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, voi: np.ndarray, voi_at) -> np.ndarray:
+    """The integrals over W of the B-splines of each cut cell's 6^d nodes (``_waiting_weights``),
+    shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d).
+
+    Every factor is a tensor product over the axes, and on the lines of axis a the points
+    are a tensor grid across the others, the same in every cell: a factor's sum over the
+    cell's nodes is contracted axis by axis (``_along``)."""
+    K, d = corner.shape
+    shape = voi.shape
+    gauss, gauss_weights = np.polynomial.legendre.leggauss(_WAITING_GAUSS)
+    gauss, gauss_weights = (gauss + 1) / 2, gauss_weights / 2  # on [0, 1]
+    cubic, cubic_slope = _bsplines(gauss, 3), _bsplines(gauss, 3, slope=True)  # (G, 4) at the Gauss points
+    basis = _bsplines(gauss, _WAITING_ORDER)  # (G, 6)
+    # VoI's cubic spline on each cut cell: its 4^d coefficients (nodes -1 .. 2 along each axis)
+    coefficients = voi
+    for axis in range(d):
+        coefficients = ndimage.spline_filter1d(coefficients, order=3, axis=axis, mode="mirror")
+    offsets = np.stack(np.meshgrid(*([np.arange(-1, 3)] * d), indexing="ij"), axis=-1).reshape(-1, d)
+    nodes = np.clip(corner[:, None, :] + offsets[None, :, :], 0, np.asarray(shape) - 1)
+    coefficients = coefficients[tuple(nodes.transpose(2, 0, 1))].reshape((K,) + (4,) * d)
+    origin = np.stack([np.asarray(axes[a])[corner[:, a]] for a in range(d)], axis=-1)  # (K, d)
+    lines = len(gauss) ** (d - 1)
+    across = np.array(list(itertools.product(gauss, repeat=d - 1))).reshape(lines, d - 1)  # C order
+    across_weights = np.array([math.prod(w) for w in itertools.product(gauss_weights, repeat=d - 1)])
+    moments = np.zeros((K,) + (_WAITING_ORDER + 1,) * d)
+    for a in range(d):
+        others = [b for b in range(d) if b != a]
+        start = np.repeat(origin[:, None, :], lines, axis=1)  # (K, lines, d): each line's start
+        start[:, :, others] += across[None] * spacing[others]
+        line_voi = _along(coefficients, {c: cubic for c in others}, a)  # (K, lines, 4): VoI's cubic on each line
+        low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at)
+        u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
+        # the gradient of VoI's cubic at the points, in cell units, axis by axis
+        powers = []
+        along = {False: _bsplines(u, 3), True: _bsplines(u, 3, slope=True)}  # (K, lines, G, 4)
+        for b in range(d):
+            factors = [cubic_slope if c == b else cubic for c in range(d)]
+            partial = _along(coefficients, {c: factors[c] for c in others}, a)  # (K, lines, 4)
+            powers.append(np.abs(np.einsum("kli,klgi->klg", partial, along[b == a])) ** _SHARE_POWER)
+        total = sum(powers)
+        share = np.divide(powers[a], total, out=np.full(total.shape, 1.0 / d), where=total > 0)
+        weight = across_weights[None, :, None] * length[..., None] * gauss_weights * share  # (K, lines, G)
+        on_lines = np.einsum("klg,klgi->kli", weight, _bsplines(u, _WAITING_ORDER))  # (K, lines, 6)
+        moments += _along(on_lines, {c: basis.T for c in others}, a, back=True)
+    return moments
+
+
+def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, voi_at) -> tuple:
+    """(low, length), each (K, lines): the part [low, low + length] of each line of a cut
+    cell where ``voi_at`` waits (< 0), in cell units along axis a from its ``start`` (K,
+    lines, d); ``step`` the spacing along a.
+
+    ``voi_at`` is sought only near the boundary: ``line_voi`` (K, lines, 4), VoI's cubic
+    spline through the nodes on each line (the B-spline coefficients of its cell's nodes
+    -1 .. 2 along a), places each line's root to well within ``_BRACKET`` of a cell, and
+    voi_at's root is found in that bracket (``boundary._roots``). A line on which the cubic
+    has no root within _BRACKET of the cell takes the cubic's sign; one whose bracket
+    does not hold voi_at's root, voi_at's on the whole line.
+    """
+    polynomial = line_voi @ _bspline_polynomials(3, False).T  # (K, lines, power)
+
+    def cubic(t):
+        return ((polynomial[..., 3] * t + polynomial[..., 2]) * t + polynomial[..., 1]) * t + polynomial[..., 0]
+
+    def slope(t):
+        return (3 * polynomial[..., 3] * t + 2 * polynomial[..., 2]) * t + polynomial[..., 1]
+
+    edges = (-_BRACKET, 1.0 + _BRACKET)
+    v_low, v_high = cubic(edges[0]), cubic(edges[1])
+    near = (v_low < 0) != (v_high < 0)
+    t = np.where(near, edges[0] + (edges[1] - edges[0]) * v_low / np.where(near, v_low - v_high, 1.0), 0.5)
+    for _ in range(4):  # Newton's method on the cubic
+        rate = slope(t)
+        t = np.clip(t - cubic(t) / np.where(rate == 0, 1.0, rate), *edges)
+    waiting_before = cubic(0.5) < 0  # the line's side where no root is near
+    root = np.ones(waiting_before.shape)  # a line without a root: [0, 1] waits, or [1, 1]
+    near_start, t = start[near], t[near]
+
+    def on_line(fraction, which=slice(None)):
+        z = near_start[which].copy()
+        z[:, a] += fraction * step
+        return z
+
+    low, high = np.clip(t - _BRACKET, *edges), np.clip(t + _BRACKET, *edges)
+    v_low, v_high = voi_at(on_line(low)), voi_at(on_line(high))
+    missed = (v_low < 0) == (v_high < 0)
+    if missed.any():  # the cubic placed the root too far: the whole line
+        low[missed], high[missed] = 0.0, 1.0
+        v_low[missed], v_high[missed] = voi_at(on_line(0.0, missed)), voi_at(on_line(1.0, missed))
+    crossing = (v_low < 0) != (v_high < 0)
+    found = np.ones(v_low.shape)
+    scale = float(np.abs(polynomial[..., 0]).max())  # VoI's size on the lines, as on the grid's edges
+    found[crossing] = (_roots(on_line(low[crossing], crossing), on_line(high[crossing], crossing), v_low[crossing],
+                              v_high[crossing], voi_at, scale)[:, a] - near_start[crossing, a]) / step
+    root[near], waiting_before[near] = found, v_low < 0
+    root = np.clip(root, 0.0, 1.0)
+    return np.where(waiting_before, 0.0, root), np.where(waiting_before, root, 1.0 - root)
+
+
+def _along(tensor: np.ndarray, matrices: dict, a: int, back: bool = False) -> np.ndarray:
+    """Contract a cell's tensor product over the axes other than a.
+
+    Forward: ``tensor`` (K, n_0, ..., n_{d-1}) with ``matrices[c]`` (G, n_c) along each
+    axis c != a gives (K, G^(d-1) lines, n_a). ``back``: the transpose, ``tensor`` (K,
+    G^(d-1) lines, n_a) with ``matrices[c]`` (n_c, G) gives (K, n_0, ..., n_{d-1})."""
+    others = sorted(matrices)
+    if back:
+        points = [matrices[c].shape[1] for c in others]
+        tensor = np.moveaxis(tensor.reshape([tensor.shape[0]] + points + [tensor.shape[-1]]), -1, 1 + a)
+    for c in others:
+        tensor = np.moveaxis(np.tensordot(tensor, matrices[c], axes=([1 + c], [1])), -1, 1 + c)
+    if back:
+        return tensor
+    lines = math.prod(tensor.shape[1 + c] for c in others)
+    return np.moveaxis(tensor, 1 + a, -1).reshape(tensor.shape[0], lines, tensor.shape[1 + a])
+
+
+def _bsplines(u: np.ndarray, order: int, slope: bool = False) -> np.ndarray:
+    """The cardinal B-splines of odd ``order`` of a cell's nodes -(order - 1)/2 .. (order + 1)/2
+    (from its lowest node) at the cell's local coordinates ``u`` in [0, 1], or their
+    derivatives in u (``slope``): shape u.shape + (order + 1,)."""
+    u = np.asarray(u)
+    powers = u[..., None] ** np.arange(order + 1)
+    return powers @ _bspline_polynomials(order, slope)
+
+
+@functools.cache
+def _bspline_polynomials(order: int, slope: bool) -> np.ndarray:
+    """Each B-spline of ``_bsplines`` on the cell as a polynomial in u: (power, node), from the
+    truncated-power form B(x) = sum_j (-1)^j C(order + 1, j) (x - j)_+^order / order!."""
+    nodes = np.arange(order + 1) - (order - 1) // 2
+    u = np.linspace(0.0, 1.0, order + 1)
+    x = u[:, None] - nodes + (order + 1) / 2  # the argument of the B-spline on [0, order + 1]
+    values = sum((-1) ** j * math.comb(order + 1, j) * np.clip(x - j, 0.0, None) ** order
+                 for j in range(order + 2)) / math.factorial(order)
+    coefficients = np.linalg.solve(u[:, None] ** np.arange(order + 1), values)  # (power, node)
+    if slope:
+        coefficients = np.vstack([coefficients[1:] * np.arange(1, order + 1)[:, None], np.zeros(order + 1)])
+    return coefficients
+
+
+def _cell_integrals(order: int) -> np.ndarray:
+    """The integral of a B-spline of ``order`` over each of its order + 1 cells."""
+    gauss, weights = np.polynomial.legendre.leggauss(order + 1)
+    on_cell = _bsplines((gauss + 1) / 2, order)  # (G, nodes): node j's B-spline on the cell [0, 1]
+    return (weights / 2) @ on_cell[:, ::-1]  # node j's integral over the cell is its cell order - j
+
+
+def _over_corners(array: np.ndarray) -> np.ndarray:
+    """The sum of ``array`` over each cell's 2^d corners, per cell (indexed by its lowest node)."""
+    total = array
+    for axis in range(array.ndim):
+        low = [slice(None)] * array.ndim
+        high = [slice(None)] * array.ndim
+        low[axis], high[axis] = slice(None, -1), slice(1, None)
+        total = total[tuple(low)] + total[tuple(high)]
+    return total
