@@ -1220,12 +1220,35 @@ MUTANTS = (
     ),
     Mutant(
         "rate_jump_at_the_cubics_roots",
-        "the attempt rate's jump placed at the roots of VoI's cubic through the nodes, not at the solver's "
-        "boundary points (the spline VoI's roots)",
+        "the attempt rate's jump along the axes placed at the roots of VoI's cubic through the nodes, not at "
+        "the solver's boundary points (the spline VoI's roots)",
+        (("workers/value_iteration/kink.py",
+          "        if roots is not None:\n            x = low + _root_fractions(",
+          "        if False:\n            x = low + _root_fractions("),),
+        ("tests/test_rates.py::test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary",),
+    ),
+    Mutant(
+        "rate_without_the_waiting_weights",
+        "the attempt rate's jump corrected along the grid's axes where every axis is smoothed, not by the "
+        "no-send region's quadrature (region._waiting_weights)",
         (("workers/value_iteration/solver.py",
-          "_RATE_RTOL, max_iter, truncation.boundary)",
-          "_RATE_RTOL, max_iter, None)"),),
-        ("tests/test_rates.py::test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid",),
+          "_RATE_RTOL, max_iter, truncation.boundary,\n                               truncation.voi_at)",
+          "_RATE_RTOL, max_iter, truncation.boundary)"),),
+        ("tests/test_rates.py::test_an_isotropic_rate_is_within_1e4_of_the_radial_reference",),
+    ),
+    Mutant(
+        "waiting_weights_of_cubic_b_splines",
+        "the no-send region's quadrature on cubic B-splines, not quintic",
+        (("workers/value_iteration/rules.py", "_WAITING_ORDER = 5", "_WAITING_ORDER = 3"),),
+        ("tests/test_rates.py::test_the_waiting_weights_integrate_a_normal_density_over_a_ball",),
+    ),
+    Mutant(
+        "waiting_weights_at_the_box_faces",
+        "the no-send region's quadrature kept at the box's faces, whose cut of the region its spline does not see",
+        (("workers/value_iteration/solver.py",
+          "np.where(_within_the_faces(voi.shape), weights - waiting, 0.0)",
+          "weights - waiting"),),
+        ("tests/test_rates.py::test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated",),
     ),
     Mutant(
         "rate_without_the_jump_correction",

@@ -237,7 +237,7 @@ def test_an_isotropic_rate_is_within_1e4_of_the_radial_reference(n, a, theta):
     every axis meet near tangency: against the best radial law's rate (tests/rate_reference.py),
     on the automatic grid. Measured (this order): -2.9e-5, +1.4e-6, -6.8e-6, +3.6e-6, -1.4e-5,
     -3.9e-5, +4.1e-7, +1.0e-5, +3.0e-6; with the jump corrected along the axes +4.1e-4,
-    +9.6e-4, -9.7e-5, +1.5e-3, +1.7e-4, +7.2e-4, -3.2e-4, -2.7e-4 and -1.1e-4 (and not
+    +9.6e-4, -9.7e-5, +1.5e-3, +1.7e-4, +7.2e-4, -3.2e-4, -2.7e-4 and -1.9e-3 (and not
     converging as the grid is refined: +1.6e-4, +1.2e-3, -4.6e-4, +7.6e-4 in 3-D at 25, 29,
     33, 37 nodes an axis)."""
     model = derive(isotropic_plant(n, a))

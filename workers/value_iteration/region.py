@@ -18,16 +18,19 @@ from workers.value_iteration.rules import _BRACKET, _FACE_CLEARANCE, _SHARE_POWE
 def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     """Node weights c, shape voi.shape, with which sum_i c_i f(z_i) prod(spacing) is the
     integral over W = {voi_at < 0} of the spline of order ``_WAITING_ORDER`` of f through
-    the nodes: it errs as that spline does, O(s^6) and of zero mean over each cell, not
+    the nodes: it errs as that spline does, O(s^6) locally and of zero mean over each cell, not
     as W cuts the cells (the trapezoid rule's indicator of W errs there at O(s)).
 
     ``axes``: the nodes' coordinates per axis; ``voi``: VoI at the nodes; ``voi_at``: VoI
     at points z, shape (count, d) (the law's own, ``boundary._voi_function``).
 
-    The spline of f is sum_k b_k B_k with b = P f (P the spline's prefilter, symmetric), so
-    its integral over W is sum_i f_i (P m)_i, with m_k the integral over W of node k's
-    B-spline (in cell units). On the cells whose corners all wait m is the B-spline's
-    integral. On a cell the boundary cuts, W is integrated along lines: axis a takes a
+    The spline of f is sum_k b_k B_k with b = P f (P the spline's prefilter, symmetric but
+    within a few nodes of the grid's faces: ``_within_the_faces``), so its integral over W
+    is sum_i f_i (P m)_i, with m_k the integral over W of node k's B-spline (in cell units).
+    On the cells whose corners all wait m is the B-spline's integral; a cell none of whose
+    corners waits counts as sending (W's caps through its faces, about 1e-5 of a ball's
+    volume a few nodes across, are left out). On a cell the boundary cuts, W is integrated
+    along lines: axis a takes a
     share w_a = |d_a VoI|^p / sum_b |d_b VoI|^p (p = ``_SHARE_POWER``; VoI's cubic spline
     through the nodes) of the cell, which sums to 1 over the axes and vanishes where a's
     lines graze the boundary, so that the lines it weighs cross it steeply. On each line
@@ -38,7 +41,7 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     On the isotropic plants, whose no-send region is a round ball a few nodes across, the
     rate of the law with this quadrature is within 4e-5 of the radial reference's, 2-D to
     4-D, where the jump corrected along the grid's axes (``kink._JumpCorrection``) was up
-    to 1.5e-3 off (docs/accuracy.md, "Rates").
+    to 1.9e-3 off (docs/accuracy.md, "Rates").
     """
     d, shape = voi.ndim, voi.shape
     waiting = voi < 0
@@ -64,13 +67,14 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     return m
 
 
-def _clear_of_the_faces(waiting: np.ndarray) -> bool:
-    """Whether every waiting node is at least ``_FACE_CLEARANCE`` nodes inside the grid's
-    faces, so that the B-splines of the cut cells' nodes (``_waiting_weights``) are the
-    grid's own. Beyond the box the law sends; a no-send region that reaches it (a box
-    narrower than the region) is cut by the box's faces, which the spline does not see."""
-    inner = waiting[tuple(slice(_FACE_CLEARANCE, length - _FACE_CLEARANCE) for length in waiting.shape)]
-    return int(np.count_nonzero(inner)) == int(np.count_nonzero(waiting))
+def _within_the_faces(shape: tuple) -> np.ndarray:
+    """The nodes at least ``_FACE_CLEARANCE`` nodes inside the grid's faces, shape ``shape``:
+    those whose weights (``_waiting_weights``) the box's faces leave alone. Beyond the box
+    the law sends, so a no-send region that reaches it is cut by its faces, which the
+    spline does not see (the cut cells' nodes beyond the grid are dropped)."""
+    inside = np.zeros(shape, dtype=bool)
+    inside[tuple(slice(_FACE_CLEARANCE, length - _FACE_CLEARANCE) for length in shape)] = True
+    return inside
 
 
 def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, voi: np.ndarray, voi_at) -> np.ndarray:

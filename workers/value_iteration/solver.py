@@ -20,7 +20,7 @@ from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _c
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_correction
-from workers.value_iteration.region import _clear_of_the_faces, _waiting_weights
+from workers.value_iteration.region import _waiting_weights, _within_the_faces
 from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
@@ -139,16 +139,17 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     convolution is first-order there. Two corrections make it as exact as the kink's for
     J*:
 
-    - ``voi_at`` given (the solver's: VoI at points, the law's own), every axis smoothed
-      and the no-send region clear of the box's faces (``region._clear_of_the_faces``):
-      the waiting side is integrated over the region as a whole (``_waiting_weights``),
-      whatever the grid lines' angles to the boundary. On the isotropic plants, whose
-      round region a few nodes across meets the lines of every axis near tangency, the
-      rate is within 4e-5 of the radial reference in 2-D to 4-D (docs/accuracy.md,
+    - ``voi_at`` given (the solver's: VoI at points, the law's own) and every axis
+      smoothed: the waiting side is integrated over the no-send region as a whole
+      (``_waiting_weights``), whatever the grid lines' angles to the boundary, but within
+      a few nodes of the box's faces, whose cut the spline does not see
+      (``_within_the_faces``: there the trapezoid rule's own). On the isotropic plants,
+      whose round region a few nodes across meets the lines of every axis near tangency,
+      the rate is within 4e-5 of the radial reference in 2-D to 4-D (docs/accuracy.md,
       "Rates");
     - else the jump along the axes (``_JumpCorrection``), at ``boundary`` (the send
       boundary's points on the crossed edges, ``_boundary_points``; without it, at the
-      roots of VoI's cubic through the nodes): up to 1.5e-3 off on the isotropic plants.
+      roots of VoI's cubic through the nodes): up to 1.9e-3 off on the isotropic plants.
 
     Relative value iteration on v = u + correction (linear in v), stopped when the span
     bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to 1e-7 off its
@@ -158,8 +159,9 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     Returns (rate, iterations, converged).
     """
     waiting = voi < 0
-    if voi_at is not None and all(op.coordinates.smoothed) and _clear_of_the_faces(waiting):
-        waiting_share = _waiting_weights(op.axes, voi, voi_at) - waiting
+    if voi_at is not None and all(op.coordinates.smoothed):
+        weights = _waiting_weights(op.axes, voi, voi_at)
+        waiting_share = np.where(_within_the_faces(voi.shape), weights - waiting, 0.0)
 
         def correction(jump):
             return waiting_share * jump
