@@ -12,7 +12,8 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.boundary import _roots
-from workers.value_iteration.rules import _BRACKET, _FACE_CLEARANCE, _SHARE_POWER, _WAITING_GAUSS, _WAITING_ORDER
+from workers.value_iteration.rules import (_BRACKET, _CHUNK_BYTES, _FACE_CLEARANCE, _SHARE_POWER, _WAITING_GAUSS,
+                                           _WAITING_ORDER)
 
 
 def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
@@ -54,17 +55,33 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     for axis in range(d):  # node k takes its B-spline's integrals over cells k - 3 .. k + 2
         m = ndimage.correlate1d(m, _cell_integrals(order), axis=axis, mode="constant")
     corner = np.argwhere((corners > 0) & (corners < 2**d))  # (K, d) the cut cells' lowest nodes
-    if len(corner):
-        moments = _cut_moments(corner, axes, spacing, voi, voi_at)
-        reach = np.arange(count) - (count // 2 - 1)  # the cell's nodes -2 .. 3 along each axis
-        offsets = np.stack(np.meshgrid(*([reach] * d), indexing="ij"), axis=-1).reshape(-1, d)
-        nodes = corner[:, None, :] + offsets[None, :, :]
-        inside = np.all((nodes >= 0) & (nodes < np.asarray(shape)), axis=-1)
-        flat = np.ravel_multi_index(tuple(np.clip(nodes, 0, np.asarray(shape) - 1).transpose(2, 0, 1)), shape)
-        m = m + np.bincount(flat[inside], moments.reshape(len(corner), -1)[inside], minlength=m.size).reshape(shape)
+    # VoI's cubic spline (its coefficients; edge values beyond the grid), whose gradient sets the axes' shares
+    coefficients = voi
+    for axis in range(d):
+        coefficients = ndimage.spline_filter1d(coefficients, order=3, axis=axis, mode="mirror")
+    coefficients = np.pad(coefficients, [(1, 2)] * d, mode="edge")
+    # the moments land on the grid padded by the cut cells' nodes beyond it, then dropped
+    low = count // 2 - 1  # a cell's nodes run from -low (-2) to count - 1 - low (3) along each axis
+    padded = np.zeros(tuple(k + count - 1 for k in shape))
+    cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // (8 * (2 * count**d + 20 * _WAITING_GAUSS**d)))
+    for start in range(0, len(corner), cells):  # in chunks, whose arrays stay a few MB
+        chunk = corner[start:start + cells]
+        local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
+        moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
+        np.add.at(padded.ravel(), _flat(chunk, padded.shape, count), moments.reshape(len(chunk), -1))
+    m = m + padded[tuple(slice(low, low + k) for k in shape)]
     for axis in range(d):
         m = ndimage.spline_filter1d(m, order=order, axis=axis, mode="mirror")
     return m
+
+
+def _flat(corner: np.ndarray, shape: tuple, count: int) -> np.ndarray:
+    """Flat indices in an array of ``shape`` of the count^d nodes corner + (0 .. count - 1)
+    along each axis, per corner (rows of ``corner``, indices in that array): (K, count^d),
+    in C order."""
+    strides = np.array([math.prod(shape[axis + 1:]) for axis in range(len(shape))])
+    offsets = np.array(list(itertools.product(range(count), repeat=len(shape)))) @ strides
+    return (corner @ strides)[:, None] + offsets[None, :]
 
 
 def _within_the_faces(shape: tuple) -> np.ndarray:
@@ -77,26 +94,18 @@ def _within_the_faces(shape: tuple) -> np.ndarray:
     return inside
 
 
-def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, voi: np.ndarray, voi_at) -> np.ndarray:
+def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at) -> np.ndarray:
     """The integrals over W of the B-splines of each cut cell's 6^d nodes (``_waiting_weights``),
-    shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d).
+    shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d); ``coefficients``
+    (K, 4, ..., 4): VoI's cubic spline on each (its nodes -1 .. 2 along each axis).
 
     Every factor is a tensor product over the axes, and on the lines of axis a the points
     are a tensor grid across the others, the same in every cell: a factor's sum over the
     cell's nodes is contracted axis by axis (``_along``)."""
     K, d = corner.shape
-    shape = voi.shape
-    gauss, gauss_weights = np.polynomial.legendre.leggauss(_WAITING_GAUSS)
-    gauss, gauss_weights = (gauss + 1) / 2, gauss_weights / 2  # on [0, 1]
+    gauss, gauss_weights = _gauss(_WAITING_GAUSS)
     cubic, cubic_slope = _bsplines(gauss, 3), _bsplines(gauss, 3, slope=True)  # (G, 4) at the Gauss points
     basis = _bsplines(gauss, _WAITING_ORDER)  # (G, 6)
-    # VoI's cubic spline on each cut cell: its 4^d coefficients (nodes -1 .. 2 along each axis)
-    coefficients = voi
-    for axis in range(d):
-        coefficients = ndimage.spline_filter1d(coefficients, order=3, axis=axis, mode="mirror")
-    offsets = np.stack(np.meshgrid(*([np.arange(-1, 3)] * d), indexing="ij"), axis=-1).reshape(-1, d)
-    nodes = np.clip(corner[:, None, :] + offsets[None, :, :], 0, np.asarray(shape) - 1)
-    coefficients = coefficients[tuple(nodes.transpose(2, 0, 1))].reshape((K,) + (4,) * d)
     origin = np.stack([np.asarray(axes[a])[corner[:, a]] for a in range(d)], axis=-1)  # (K, d)
     lines = len(gauss) ** (d - 1)
     across = np.array(list(itertools.product(gauss, repeat=d - 1))).reshape(lines, d - 1)  # C order
@@ -186,8 +195,10 @@ def _along(tensor: np.ndarray, matrices: dict, a: int, back: bool = False) -> np
     if back:
         points = [matrices[c].shape[1] for c in others]
         tensor = np.moveaxis(tensor.reshape([tensor.shape[0]] + points + [tensor.shape[-1]]), -1, 1 + a)
-    for c in others:
-        tensor = np.moveaxis(np.tensordot(tensor, matrices[c], axes=([1 + c], [1])), -1, 1 + c)
+    letters = "abcdefgh"[:tensor.ndim]
+    for c in others:  # einsum, not tensordot: the tensors are small, BLAS's overhead is not
+        tensor = np.einsum(f"{letters},z{letters[1 + c]}->{letters.replace(letters[1 + c], 'z')}", tensor,
+                           matrices[c])
     if back:
         return tensor
     lines = math.prod(tensor.shape[1 + c] for c in others)
@@ -198,9 +209,12 @@ def _bsplines(u: np.ndarray, order: int, slope: bool = False) -> np.ndarray:
     """The cardinal B-splines of odd ``order`` of a cell's nodes -(order - 1)/2 .. (order + 1)/2
     (from its lowest node) at the cell's local coordinates ``u`` in [0, 1], or their
     derivatives in u (``slope``): shape u.shape + (order + 1,)."""
-    u = np.asarray(u)
-    powers = u[..., None] ** np.arange(order + 1)
-    return powers @ _bspline_polynomials(order, slope)
+    u = np.asarray(u)[..., None]
+    polynomials = _bspline_polynomials(order, slope)
+    values = polynomials[-1] + 0 * u
+    for coefficients in polynomials[-2::-1]:  # Horner
+        values = values * u + coefficients
+    return values
 
 
 @functools.cache
@@ -218,11 +232,19 @@ def _bspline_polynomials(order: int, slope: bool) -> np.ndarray:
     return coefficients
 
 
+@functools.cache
+def _gauss(count: int) -> tuple:
+    """Gauss-Legendre points and weights on [0, 1]."""
+    points, weights = np.polynomial.legendre.leggauss(count)
+    return (points + 1) / 2, weights / 2
+
+
+@functools.cache
 def _cell_integrals(order: int) -> np.ndarray:
     """The integral of a B-spline of ``order`` over each of its order + 1 cells."""
-    gauss, weights = np.polynomial.legendre.leggauss(order + 1)
-    on_cell = _bsplines((gauss + 1) / 2, order)  # (G, nodes): node j's B-spline on the cell [0, 1]
-    return (weights / 2) @ on_cell[:, ::-1]  # node j's integral over the cell is its cell order - j
+    points, weights = _gauss(order + 1)
+    on_cell = _bsplines(points, order)  # (G, nodes): node j's B-spline on the cell [0, 1]
+    return weights @ on_cell[:, ::-1]  # node j's integral over the cell is its cell order - j
 
 
 def _over_corners(array: np.ndarray) -> np.ndarray:

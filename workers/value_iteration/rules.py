@@ -70,3 +70,4 @@ _WAITING_GAUSS = 4  # Gauss-Legendre points per axis of a cut cell, across its l
 _SHARE_POWER = 4  # a cut cell's axes take shares |d_a VoI|^p / sum_b |d_b VoI|^p of it
 _BRACKET = 0.02  # cells either side of the root of VoI's cubic on a line in which VoI's own is sought
 _FACE_CLEARANCE = 4  # nodes between the grid's faces and the no-send region that ``region._waiting_weights`` needs
+_CHUNK_BYTES = 2**19  # the cut cells it takes at a time hold arrays of about this size, or of a node array's
