@@ -12,8 +12,8 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.boundary import _roots
-from workers.value_iteration.rules import (_BRACKET, _CHUNK_BYTES, _FACE_CLEARANCE, _SHARE_POWER, _WAITING_GAUSS,
-                                           _WAITING_ORDER)
+from workers.value_iteration.rules import (_BRACKET, _CHUNK_BYTES, _FACE_CLEARANCE, _SECANT_STEPS, _SHARE_POWER,
+                                           _WAITING_GAUSS, _WAITING_ORDER)
 
 
 def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
@@ -118,17 +118,22 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
         line_voi = _along(coefficients, {c: cubic for c in others}, a)  # (K, lines, 4): VoI's cubic on each line
         low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at)
         u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
-        # the gradient of VoI's cubic at the points, in cell units, axis by axis
+        # the gradient of VoI's cubic at the points, in cell units, axis by axis: on each
+        # line a polynomial in u
         powers = []
-        along = {False: _bsplines(u, 3), True: _bsplines(u, 3, slope=True)}  # (K, lines, G, 4)
         for b in range(d):
             factors = [cubic_slope if c == b else cubic for c in range(d)]
             partial = _along(coefficients, {c: factors[c] for c in others}, a)  # (K, lines, 4)
-            powers.append(np.abs(np.einsum("kli,klgi->klg", partial, along[b == a])) ** _SHARE_POWER)
+            gradient = _horner(partial @ _bspline_polynomials(3, b == a).T, u)
+            powers.append(np.abs(gradient) ** _SHARE_POWER)
         total = sum(powers)
         share = np.divide(powers[a], total, out=np.full(total.shape, 1.0 / d), where=total > 0)
         weight = across_weights[None, :, None] * length[..., None] * gauss_weights * share  # (K, lines, G)
-        on_lines = np.einsum("klg,klgi->kli", weight, _bsplines(u, _WAITING_ORDER))  # (K, lines, 6)
+        monomials = np.empty(weight.shape[:2] + (_WAITING_ORDER + 1,))  # sum_g weight u^p, p = 0 .. 5
+        for power in range(_WAITING_ORDER + 1):
+            monomials[..., power] = weight.sum(axis=-1)
+            weight = weight * u
+        on_lines = monomials @ _bspline_polynomials(_WAITING_ORDER, False)  # (K, lines, 6): the B-splines' sums
         moments += _along(on_lines, {c: basis.T for c in others}, a, back=True)
     return moments
 
@@ -140,10 +145,11 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
 
     ``voi_at`` is sought only near the boundary: ``line_voi`` (K, lines, 4), VoI's cubic
     spline through the nodes on each line (the B-spline coefficients of its cell's nodes
-    -1 .. 2 along a), places each line's root to well within ``_BRACKET`` of a cell, and
-    voi_at's root is found in that bracket (``boundary._roots``). A line on which the cubic
-    has no root within _BRACKET of the cell takes the cubic's sign; one whose bracket
-    does not hold voi_at's root, voi_at's on the whole line.
+    -1 .. 2 along a), places each line's root to about 1e-3 of a cell, and voi_at's root
+    is found from there by the secant method (its first step Newton's, with the cubic's
+    slope): 2 to 4 evaluations. A line on which the cubic has no root within ``_BRACKET``
+    of the cell takes the cubic's sign; one on which the secant does not settle within
+    ``_SECANT_STEPS``, false position on the whole line (``boundary._roots``).
     """
     polynomial = line_voi @ _bspline_polynomials(3, False).T  # (K, lines, power)
 
@@ -162,25 +168,38 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
         t = np.clip(t - cubic(t) / np.where(rate == 0, 1.0, rate), *edges)
     waiting_before = cubic(0.5) < 0  # the line's side where no root is near
     root = np.ones(waiting_before.shape)  # a line without a root: [0, 1] waits, or [1, 1]
-    near_start, t = start[near], t[near]
+    near_start, rate, t = start[near], slope(t)[near], t[near]
 
     def on_line(fraction, which=slice(None)):
         z = near_start[which].copy()
         z[:, a] += fraction * step
         return z
 
-    low, high = np.clip(t - _BRACKET, *edges), np.clip(t + _BRACKET, *edges)
-    v_low, v_high = voi_at(on_line(low)), voi_at(on_line(high))
-    missed = (v_low < 0) == (v_high < 0)
-    if missed.any():  # the cubic placed the root too far: the whole line
-        low[missed], high[missed] = 0.0, 1.0
-        v_low[missed], v_high[missed] = voi_at(on_line(0.0, missed)), voi_at(on_line(1.0, missed))
-    crossing = (v_low < 0) != (v_high < 0)
-    found = np.ones(v_low.shape)
+    # the secant method on voi_at from the cubic's root and its Newton step (superlinear)
     scale = float(np.abs(polynomial[..., 0]).max())  # VoI's size on the lines, as on the grid's edges
-    found[crossing] = (_roots(on_line(low[crossing], crossing), on_line(high[crossing], crossing), v_low[crossing],
-                              v_high[crossing], voi_at, scale)[:, a] - near_start[crossing, a]) / step
-    root[near], waiting_before[near] = found, v_low < 0
+    tolerance = 1e-13 * scale
+    previous, v_previous = t, voi_at(on_line(t))
+    t = np.clip(previous - v_previous / np.where(rate == 0, 1.0, rate), *edges)
+    v = voi_at(on_line(t))
+    active = np.flatnonzero(np.abs(v) > tolerance)
+    for _ in range(_SECANT_STEPS):
+        if not active.size:
+            break
+        change = v[active] - v_previous[active]
+        step_to = t[active] - v[active] * (t[active] - previous[active]) / np.where(change == 0, 1.0, change)
+        previous[active], v_previous[active] = t[active], v[active]
+        t[active] = np.clip(step_to, *edges)
+        v[active] = voi_at(on_line(t[active], active))
+        active = active[np.abs(v[active]) > tolerance]
+    found, below = t, rate > 0  # VoI rises through its root: the line waits below it
+    if active.size:  # the secant has not settled: bracketed false position on the whole line
+        v_low, v_high = voi_at(on_line(0.0, active)), voi_at(on_line(1.0, active))
+        crossing = (v_low < 0) != (v_high < 0)
+        found[active], below[active] = 1.0, v_low < 0
+        mine = active[crossing]
+        found[mine] = (_roots(on_line(0.0, mine), on_line(1.0, mine), v_low[crossing], v_high[crossing], voi_at,
+                              scale)[:, a] - near_start[mine, a]) / step
+    root[near], waiting_before[near] = found, below
     root = np.clip(root, 0.0, 1.0)
     return np.where(waiting_before, 0.0, root), np.where(waiting_before, root, 1.0 - root)
 
@@ -203,6 +222,15 @@ def _along(tensor: np.ndarray, matrices: dict, a: int, back: bool = False) -> np
         return tensor
     lines = math.prod(tensor.shape[1 + c] for c in others)
     return np.moveaxis(tensor, 1 + a, -1).reshape(tensor.shape[0], lines, tensor.shape[1 + a])
+
+
+def _horner(polynomial: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """sum_p polynomial[..., p] u^p, shape u.shape: ``polynomial`` (..., powers), one per
+    line, at the points ``u`` (..., G) on it."""
+    values = polynomial[..., -1, None] + 0 * u
+    for power in range(polynomial.shape[-1] - 2, -1, -1):
+        values = values * u + polynomial[..., power, None]
+    return values
 
 
 def _bsplines(u: np.ndarray, order: int, slope: bool = False) -> np.ndarray:
