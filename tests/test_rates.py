@@ -81,7 +81,7 @@ ONE_D = [(0.5, 0.002), (0.5, 0.1), (0.5, 0.4), (0.9, 0.1), (0.9, 1.0), (0.9, 5.0
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 @pytest.mark.parametrize("a, theta", ONE_D)
 def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, theta, loss):
-    """Measured: within 2.1e-5 (lossless 1.1e-5), the regulation within 2.8e-5. The rate
+    """Measured: within 9.5e-6 (lossless 5.7e-6), the regulation within 2.7e-5. The rate
     of the stationary pass (whole cells, or cells shared by a linear VoI) was 0.2-3.7% off."""
     model = unit_scalar(a)
     solution = solve(Problem(model, theta, loss=loss))
@@ -154,10 +154,10 @@ def envelope_rate(model, theta, solution, *, refine=0.5, step=0.01, loss=0.0) ->
                                                ("paper", 0.2, 0.3), ("paper", 1.0, 0.3), ("paper", 5.0, 0.3),
                                                ("coupled", 0.5, 0.0), ("coupled", 0.5, 0.2)])
 def test_a_2_d_rate_is_the_derivative_of_J_on_a_refined_grid(name, theta, loss):
-    """Against dJ*/dtheta on the box at half the spacing, within 1e-4. Measured: -6.9e-6,
-    -2.6e-5, -2.4e-6 (lossless, theta 0.2, 1, 5), +5.8e-5, -6.7e-5, -1.8e-5 (loss 0.3),
-    -4.3e-5 and -7.4e-7 (coupled); with the jump at the roots of VoI's cubic -8.4e-5 to
-    -2.1e-4. The refined dJ*/dtheta has about 1e-4 of its own (J* on a fixed grid steps
+    """Against dJ*/dtheta on the box at half the spacing, within 1e-4. Measured: -2.8e-5,
+    -9.8e-6, -3.8e-6 (lossless, theta 0.2, 1, 5), +1.8e-5, -2.1e-5, -6.0e-6 (loss 0.3),
+    +1.1e-6 and -1.4e-5 (coupled); with the jump corrected along the axes up to -6.7e-5,
+    and with it at the roots of VoI's cubic -8.4e-5 to -2.1e-4. The refined dJ*/dtheta has about 1e-4 of its own (J* on a fixed grid steps
     with theta: ``test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary``)."""
     model = model_of(name)
     solution = solve(Problem(model, theta, loss=loss))
@@ -203,9 +203,10 @@ def test_in_2_d_the_rate_places_its_jump_at_the_spline_boundary():
                                                        ("coupled", 0.5, 0.0, 0.7), ("coupled", 0.5, 0.2, 0.7)])
 def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, loss, refine):
     """Against the law's rate on the box at ``refine`` of the spacing, whose J* moves by
-    at most 1.9e-5. Measured: +1.7e-5, -2.4e-5, +4.7e-5, -6.0e-5, -4.8e-5, +6.1e-6 (and at
-    theta 5: +2.1e-6, -1.3e-5); with the jump at the roots of VoI's cubic the automatic
-    grid's rate was -1.5e-4 off at theta 1 (-8.4e-5 .. -2.1e-4 off refined dJ*/dtheta)."""
+    at most 1.9e-5. Measured: -7.7e-6, -8.5e-6, -2.1e-6, -1.2e-5, -3.7e-7, -1.5e-6 (and at
+    theta 5: +6.9e-7, -8.6e-7); with the jump corrected along the axes up to -6.0e-5, and
+    with it at the roots of VoI's cubic the automatic grid's rate was -1.5e-4 off at theta
+    1 (-8.4e-5 .. -2.1e-4 off refined dJ*/dtheta)."""
     model = model_of(name)
     solution = solve(Problem(model, theta, loss=loss))
     widths = np.asarray(solution.box)
@@ -218,12 +219,13 @@ def test_a_2_d_rate_is_within_1e4_of_the_rate_on_a_refined_grid(name, theta, los
 @pytest.mark.slow
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 def test_a_3_d_rate_is_the_derivative_of_J_on_a_refined_grid(loss):
-    """Measured (three_state, lossless): -7.1e-5 off dJ*/dtheta at 0.7 of the spacing (with
-    the jump at the roots of VoI's cubic: -1.65e-4)."""
+    """Measured (three_state): -9.4e-6 and -1.1e-5 (loss 0.2) off dJ*/dtheta at 0.7 of the
+    spacing (with the jump corrected along the axes -7.1e-5 and -1.1e-4; with it at the
+    roots of VoI's cubic: -1.65e-4)."""
     model = model_of("three_state")
     solution = solve(Problem(model, 1.0, loss=loss))
     derivative = envelope_rate(model, 1.0, solution, refine=0.7, loss=loss)
-    assert abs(solution.rate - derivative) <= 2.5e-4 * derivative
+    assert abs(solution.rate - derivative) <= 1e-4 * derivative
 
 
 ISOTROPIC = [(2, 0.9, 1.0), (2, 0.9, 0.2), (2, 0.9, 3.0), (2, 1.1, 1.0), (3, 0.9, 1.0), (3, 0.9, 3.0),

@@ -71,4 +71,4 @@ _SHARE_POWER = 4  # a cut cell's axes take shares |d_a VoI|^p / sum_b |d_b VoI|^
 _BRACKET = 0.02  # cells beyond a cut cell's faces within which the root of VoI's cubic on a line is sought
 _SECANT_STEPS = 6  # secant steps from it to VoI's own root, after which false position takes over
 _FACE_CLEARANCE = 4  # nodes between the grid's faces and the no-send region that ``region._waiting_weights`` needs
-_CHUNK_BYTES = 2**19  # the cut cells it takes at a time hold arrays of about this size, or of a node array's
+_CHUNK_BYTES = 2**20  # the cut cells it takes at a time hold arrays of about this size, or of a node array's
