@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.boundary import _roots
-from workers.value_iteration.rules import (_BRACKET, _CHUNK_BYTES, _FACE_CLEARANCE, _SECANT_STEPS, _SHARE_POWER,
+from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CLEARANCE, _SECANT_STEPS, _SHARE_POWER,
                                            _WAITING_GAUSS, _WAITING_ORDER)
 
 
@@ -63,8 +63,10 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     # the moments land on the grid padded by the cut cells' nodes beyond it, then dropped
     low = count // 2 - 1  # a cell's nodes run from -low (-2) to count - 1 - low (3) along each axis
     padded = np.zeros(tuple(k + count - 1 for k in shape))
-    cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // (8 * (2 * count**d + 20 * _WAITING_GAUSS**d)))
-    for start in range(0, len(corner), cells):  # in chunks, whose arrays stay a few MB
+    # a cut cell's arrays: its moments and their indices, and about 20 of its lines' points'
+    cell_bytes = 8 * (2 * count**d + 20 * _WAITING_GAUSS**d)
+    cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // cell_bytes)
+    for start in range(0, len(corner), cells):  # in chunks, whose arrays stay about _CHUNK_BYTES
         chunk = corner[start:start + cells]
         local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
         moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
@@ -147,7 +149,7 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
     spline through the nodes on each line (the B-spline coefficients of its cell's nodes
     -1 .. 2 along a), places each line's root to about 1e-3 of a cell, and voi_at's root
     is found from there by the secant method (its first step Newton's, with the cubic's
-    slope): 2 to 4 evaluations. A line on which the cubic has no root within ``_BRACKET``
+    slope): 2 to 4 evaluations. A line on which the cubic has no root within ``_CUBIC_MARGIN``
     of the cell takes the cubic's sign; one on which the secant does not settle within
     ``_SECANT_STEPS``, false position on the whole line (``boundary._roots``).
     """
@@ -159,7 +161,7 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
     def slope(t):
         return (3 * polynomial[..., 3] * t + 2 * polynomial[..., 2]) * t + polynomial[..., 1]
 
-    edges = (-_BRACKET, 1.0 + _BRACKET)
+    edges = (-_CUBIC_MARGIN, 1.0 + _CUBIC_MARGIN)
     v_low, v_high = cubic(edges[0]), cubic(edges[1])
     near = (v_low < 0) != (v_high < 0)
     t = np.where(near, edges[0] + (edges[1] - edges[0]) * v_low / np.where(near, v_low - v_high, 1.0), 0.5)
@@ -237,12 +239,7 @@ def _bsplines(u: np.ndarray, order: int, slope: bool = False) -> np.ndarray:
     """The cardinal B-splines of odd ``order`` of a cell's nodes -(order - 1)/2 .. (order + 1)/2
     (from its lowest node) at the cell's local coordinates ``u`` in [0, 1], or their
     derivatives in u (``slope``): shape u.shape + (order + 1,)."""
-    u = np.asarray(u)[..., None]
-    polynomials = _bspline_polynomials(order, slope)
-    values = polynomials[-1] + 0 * u
-    for coefficients in polynomials[-2::-1]:  # Horner
-        values = values * u + coefficients
-    return values
+    return (np.asarray(u)[..., None] ** np.arange(order + 1)) @ _bspline_polynomials(order, slope)
 
 
 @functools.cache
