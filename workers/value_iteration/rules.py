@@ -66,3 +66,11 @@ _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much f
 _RATE_RTOL = 1e-6  # the attempt rate's bracket, relative (``_attempt_rate``): its error is 1e-7 or less
 _RATE_ROUNDING = 64  # ulps of the rate iteration's largest value: the least bracket it can reach (``_attempt_rate``)
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
+# The attempt rate's quadrature of the no-send region (``region._waiting_weights``; docs/accuracy.md, "Rates")
+_WAITING_ORDER = 5  # the order of its B-splines
+_WAITING_GAUSS = 4  # Gauss-Legendre points per axis of a cut cell, across its lines and along them
+_SHARE_POWER = 4  # a cut cell's axes take shares |d_a VoI|^p / sum_b |d_b VoI|^p of it
+_CUBIC_MARGIN = 0.02  # cells beyond a cut cell's faces within which the root of VoI's cubic on a line is sought
+_SECANT_STEPS = 6  # secant steps from it to VoI's own root, after which false position takes over
+_FACE_CLEARANCE = 4  # nodes from the grid's faces within which the trapezoid rule's weights stay (``_within_the_faces``)
+_CHUNK_BYTES = 2**20  # the cut cells it takes at a time hold arrays of about this size, or of a node array's

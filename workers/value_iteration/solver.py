@@ -14,12 +14,13 @@ from workers.grid_maps import linear_on
 from workers.problem import Problem, check_problem
 from workers.stopping import checkpoint
 from workers.value_iteration.bellman import _Operator
-from workers.value_iteration.boundary import _boundary_eta, _boundary_points
+from workers.value_iteration.boundary import _boundary_eta, _boundary_points, _voi_function
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
+from workers.value_iteration.region import _waiting_weights, _within_the_faces
 from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
@@ -163,7 +164,7 @@ def _cycle(seen: list, waiting: np.ndarray, edges: np.ndarray) -> np.ndarray | N
 
 
 def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, max_iter: int,
-                  boundary: np.ndarray | None = None) -> tuple:
+                  boundary: np.ndarray | None = None, voi_at=None) -> tuple:
     """The stationary attempt rate of the law ``send`` (on the nodes; VoI ``voi``), with
     the same corrected quadrature as J* (docs/model.md section 11).
 
@@ -175,25 +176,51 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
 
     and is constant beyond the box (where the law always sends). u jumps at the send
     boundary, by 1 + (1 - loss) (E u(xi) - E u(Az + xi)), so the trapezoid rule of the
-    convolution is first-order there; ``_JumpCorrection`` makes it as exact as the
-    kink's for J*. Relative value iteration on v = u + correction (linear in v), stopped
-    when the span bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to
-    1e-7 off its converged value on the paper's plant, the coupled plant at loss 0.2
-    and three_state: noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations
-    of 1e-8), or below the rounding of the iteration (``_RATE_ROUNDING`` ulps of its
-    largest value), which a rate near 0 reaches first: a law that sends at a rate of
-    1e-10 (the 3-D isotropic plant a = 0.5 at theta 2) ran to ``max_iter``, 10,000
-    iterations and 90 s, its rate settled after 100.
+    convolution is first-order there. Two corrections make it as exact as the kink's for
+    J*:
 
-    ``boundary`` (the solver's): the send boundary's points on the crossed edges
-    (``_boundary_points``), where the jump is placed (``_Crossings``); without it, at the
-    roots of VoI's cubic through the nodes.
+    - ``voi_at`` given (the solver's: VoI at points, the law's own) and every axis
+      smoothed: the waiting side is integrated over the no-send region as a whole
+      (``_waiting_weights``), whatever the grid lines' angles to the boundary, but within
+      a few nodes of the box's faces, whose cut the spline does not see
+      (``_within_the_faces``: there the trapezoid rule's own). On the isotropic plants,
+      whose round region a few nodes across meets the lines of every axis near tangency,
+      the rate is within 4e-5 of the radial reference in 2-D to 4-D (docs/accuracy.md,
+      "Rates");
+    - else the jump along the axes (``_JumpCorrection``), at ``boundary`` (the send
+      boundary's points on the crossed edges, ``_boundary_points``; without it, at the
+      roots of VoI's cubic through the nodes): up to 1.9e-3 off on the isotropic plants.
+
+    Relative value iteration on v = u + correction (linear in v), stopped when the span
+    bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to 1e-7 off its
+    converged value on the paper's plant, the coupled plant at loss 0.2 and three_state:
+    noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations of 1e-8), or below
+    the rounding of the iteration (``_RATE_ROUNDING`` ulps of its largest value), which a
+    rate near 0 reaches first: a law that sends at a rate of 1e-10 (the 3-D isotropic
+    plant a = 0.5 at theta 2) ran to ``max_iter``, 10,000 iterations and 90 s, its rate
+    settled after 100.
 
     Returns (rate, iterations, converged).
     """
-    roots = None if boundary is None else (boundary, op.axes)
-    crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing, roots)
-    correction = _JumpCorrection(crossings)
+    waiting = voi < 0
+    if voi_at is not None and all(op.coordinates.smoothed):
+        weights = _waiting_weights(op.axes, voi, voi_at)
+        waiting_share = np.where(_within_the_faces(voi.shape), weights - waiting, 0.0)
+
+        def correction(jump):
+            return waiting_share * jump
+    else:
+        roots = None if boundary is None else (boundary, op.axes)
+        crossings = _Crossings(voi, op.coordinates.smoothed, op.spacing, roots)
+        jump_correction = _JumpCorrection(crossings)
+        # the isolated waiting nodes' share, added at them only (it is 0 elsewhere)
+        isolated = np.flatnonzero(crossings.isolated_share)
+        isolated_share = crossings.isolated_share.ravel()[isolated]
+
+        def correction(jump):
+            delta = jump_correction(jump)
+            delta.ravel()[isolated] += isolated_share * jump.ravel()[isolated]
+            return delta
     loss = op.coordinates.loss
     keep = 1.0 - loss
     v, v_out = np.zeros(op.shape), 0.0
@@ -201,9 +228,6 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
         op.tail_nodes, op.tail_moved, op.tail_noise)
     rate, converged, iteration = math.nan, False, 0
-    # the isolated waiting nodes' share (0 elsewhere: adding it there changes nothing)
-    isolated = np.flatnonzero(crossings.isolated_share)
-    isolated_share = crossings.isolated_share.ravel()[isolated]
     for iteration in range(1, max_iter + 1):
         checkpoint()
         shifted = v if op.tail is None else v + tail_nodes  # the same values: tail_nodes is 0 without a tail
@@ -215,10 +239,8 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         sending = 1.0 + keep * restart + loss * moved if loss else 1.0 + keep * restart
         out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
-        jump = moved - sending
         Tv = np.where(send, sending, moved)
-        Tv += correction(jump)
-        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]
+        Tv += correction(moved - sending)
         difference = Tv - v
         low = min(float(difference.min()), out - v_out)
         high = max(float(difference.max()), out - v_out)
@@ -273,6 +295,11 @@ class _Truncation:
     @functools.cached_property
     def boundary(self) -> np.ndarray:
         return _boundary_points(self.op, self.coefficients, self.voi, self.theta, self.J)
+
+    @functools.cached_property
+    def voi_at(self):
+        """VoI at points z, shape (count, d): the law's own, from the spline of E h."""
+        return _voi_function(self.op, self.coefficients, self.theta, self.J)
 
     @property
     def edge_tolerance(self) -> float:
@@ -523,7 +550,8 @@ def _assemble(truncation: _Truncation, problem: Problem, tol, max_iter, rounds, 
     eta_low, eta_high = _boundary_eta(op, truncation.coefficients, theta, truncation.J, truncation.boundary)
     grid, e_half_width = _display_grid(op, n)
     coordinates = op.coordinates
-    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter, truncation.boundary)
+    rate, _, _ = _attempt_rate(op, truncation.send, truncation.voi, _RATE_RTOL, max_iter, truncation.boundary,
+                               truncation.voi_at)
     solution = Solution(
         J=truncation.J, J_low=truncation.J_low, J_high=truncation.J_high,
         iterations=truncation.iterations, converged=truncation.converged,
