@@ -1320,7 +1320,7 @@ MUTANTS = (
         "rate_without_the_jump_correction",
         "the attempt rate's value iteration without the correction of its jump at the send boundary",
         (("workers/value_iteration/solver.py",
-          "Tv += correction(jump)\n        Tv.ravel()[isolated] += isolated_share * jump.ravel()[isolated]",
+          "Tv += correction(moved - sending)",
           "pass  # no correction of the jump"),),
         ("tests/test_rates.py::test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference",),
     ),
