@@ -35,7 +35,7 @@ from systems import paper_plant
 from service.sweepfile import load_spec
 from service.coordinator import batch_size, run, template_for
 from waiting import START_SECONDS, allow, sweep_seconds, wait_for
-from workers.tasks import cells_task, system_task
+from workers.tasks import cells_task, one_thread, system_task
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -476,8 +476,8 @@ def test_each_task_is_one_block_and_a_resumed_block_keeps_its_done_cells_bit_for
             return getattr(self._client, name)
 
         def submit(self, function, *args, **kwargs):
-            if function is cells_task:
-                tasks.append((int(str(kwargs["key"]).split("-")[2]), list(args[2])))
+            if function is one_thread and args[0] is cells_task:  # one_thread(cells_task, settings, system, thetas, ...)
+                tasks.append((int(str(kwargs["key"]).split("-")[2]), list(args[3])))
             return self._client.submit(function, *args, **kwargs)
 
     def failing(settings, system, theta_index, **options):
