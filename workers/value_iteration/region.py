@@ -11,9 +11,10 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from workers.grid_maps import SOLVE_THREADS, _in_parts
 from workers.value_iteration.boundary import _roots
 from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CLEARANCE, _SECANT_STEPS, _SHARE_POWER,
-                                           _WAITING_GAUSS, _WAITING_ORDER)
+                                           _THREADED_BYTES, _WAITING_GAUSS, _WAITING_ORDER)
 
 
 def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
@@ -62,15 +63,26 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     coefficients = np.pad(coefficients, [(1, 2)] * d, mode="edge")
     # the moments land on the grid padded by the cut cells' nodes beyond it, then dropped
     low = count // 2 - 1  # a cell's nodes run from -low (-2) to count - 1 - low (3) along each axis
-    padded = np.zeros(tuple(k + count - 1 for k in shape))
+    padded_shape = tuple(k + count - 1 for k in shape)
     # a cut cell's arrays: its moments and their indices, and about 20 of its lines' points'
     cell_bytes = 8 * (2 * count**d + 20 * _WAITING_GAUSS**d)
-    cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // cell_bytes)
-    for start in range(0, len(corner), cells):  # in chunks, whose arrays stay about _CHUNK_BYTES
-        chunk = corner[start:start + cells]
-        local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
-        moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
-        np.add.at(padded.ravel(), _flat(chunk, padded.shape, count), moments.reshape(len(chunk), -1))
+    # in chunks, whose arrays on all the threads together stay about _CHUNK_BYTES (or a node array's size)
+    threads = SOLVE_THREADS.get() if len(corner) * cell_bytes >= _THREADED_BYTES else 1
+    cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // (cell_bytes * threads))
+    starts = range(0, len(corner), cells)
+    sums = {}
+
+    def accumulate(first: int, last: int) -> None:  # the chunks first .. last - 1, on one thread
+        padded = np.zeros(padded_shape)
+        for start in starts[first:last]:
+            chunk = corner[start:start + cells]
+            local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
+            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
+            np.add.at(padded.ravel(), _flat(chunk, padded_shape, count), moments.reshape(len(chunk), -1))
+        sums[first] = padded
+
+    _in_parts(accumulate, len(starts), threads)
+    padded = sum(sums[first] for first in sorted(sums))
     m = m + padded[tuple(slice(low, low + k) for k in shape)]
     for axis in range(d):
         m = ndimage.spline_filter1d(m, order=order, axis=axis, mode="mirror")

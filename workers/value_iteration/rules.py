@@ -74,3 +74,4 @@ _CUBIC_MARGIN = 0.02  # cells beyond a cut cell's faces within which the root of
 _SECANT_STEPS = 6  # secant steps from it to VoI's own root, after which false position takes over
 _FACE_CLEARANCE = 4  # nodes from the grid's faces within which the trapezoid rule's weights stay (``_within_the_faces``)
 _CHUNK_BYTES = 2**20  # the cut cells it takes at a time hold arrays of about this size, or of a node array's
+_THREADED_BYTES = 2**24  # cut cells' arrays from which their moments are computed on ``SOLVE_THREADS`` threads (``region``)
