@@ -1390,6 +1390,14 @@ MUTANTS = (
         ("tests/test_four_states.py::test_a_coarse_4_d_grid_whose_corrected_crossings_cycle_converges_with_them_fixed",),
     ),
     Mutant(
+        "waiting_weights_threads_all_from_the_first_chunk",
+        "each thread of the no-send region's quadrature takes its count of chunks from the first one",
+        (("workers/value_iteration/region.py",
+          "        for start in starts[first:last]:",
+          "        for start in starts[0:last - first]:"),),
+        ("tests/test_rates.py::test_the_no_send_regions_quadrature_on_two_threads_is_the_one_threads_to_rounding",),
+    ),
+    Mutant(
         "rate_without_its_rounding_floor",
         "the attempt rate's iteration stops only on a bracket relative to the rate, which a rate "
         "near 0 never reaches in double precision",

@@ -394,3 +394,25 @@ def test_a_3_d_rate_of_1e_10_stops_at_its_rounding_within_1e4_of_its_settled_val
     settled, _, _ = inner(*args[:3], 0.0, 200, *args[5:])
     assert 1e-11 < settled < 1e-9
     assert abs(solution.rate - settled) <= 1e-4 * settled
+
+
+def test_the_no_send_regions_quadrature_on_two_threads_is_the_one_threads_to_rounding(monkeypatch):
+    """The rotated isotropic 4-D plant a = 0.9 at theta 1: its cut cells' moments on two
+    threads (a solve alone) and on one (a Dask task) give the same rate to rounding."""
+    import workers.value_iteration.region as region
+    from test_four_states import _rotation
+    from workers.grid_maps import solve_threads
+
+    threads, inner = [], region._in_parts
+
+    def recorded(part, size, count):
+        threads.append(count)
+        return inner(part, size, count)
+    monkeypatch.setattr(region, "_in_parts", recorded)
+    problem = Problem(derive(isotropic_plant(4, 0.9, _rotation(4))), 1.0)
+    rates = {}
+    for count in (1, 2):
+        with solve_threads(count):
+            rates[count] = solve(problem).rate
+    assert threads == [1, 2]
+    assert rates[2] == pytest.approx(rates[1], rel=1e-12)
