@@ -21,6 +21,7 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import concurrent.futures  # noqa: E402
 import json  # noqa: E402
+import multiprocessing  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -306,7 +307,10 @@ def command_run(args) -> None:
                    f"{store.path}; run it again to resume")
         if owned:
             # Every finished cell is stored and the store says "cancelled": the embedded
-            # workers, which exit with this process, need no orderly close (seconds).
+            # workers need no orderly close (seconds). They are stopped first, so that none
+            # logs its lost scheduler after the message.
+            for worker in multiprocessing.active_children():
+                worker.kill()
             print(message, file=sys.stderr, flush=True)
             sys.stdout.flush()
             os._exit(130)
