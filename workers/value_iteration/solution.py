@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -181,24 +182,23 @@ class Solution:
     _operator: "_Operator" = field(repr=False, default=None)
     _coefficients: np.ndarray = field(repr=False, default=None)
     _tail_constant: float = field(repr=False, default=math.nan)
-    _display: dict = field(repr=False, default_factory=dict, compare=False)
-
-    def _on_display_grid(self, name: str) -> np.ndarray:
-        if not self._display:
-            self._display.update(zip(("h", "Eh", "voi"), self.on_grid(self.grid)))
-        return self._display[name]
+    @functools.cached_property
+    def _display(self) -> dict:
+        """h, Eh and voi on ``grid``, computed when one of them is first read (not a field:
+        ``dataclasses.replace`` does not carry it over to another grid)."""
+        return dict(zip(("h", "Eh", "voi"), self.on_grid(self.grid)))
 
     @property
     def h(self) -> np.ndarray:
-        return self._on_display_grid("h")
+        return self._display["h"]
 
     @property
     def Eh(self) -> np.ndarray:
-        return self._on_display_grid("Eh")
+        return self._display["Eh"]
 
     @property
     def voi(self) -> np.ndarray:
-        return self._on_display_grid("voi")
+        return self._display["voi"]
 
     def expected_h(self, e: np.ndarray) -> np.ndarray:
         """E h(Ae + xi) at points ``e`` of shape (..., n); NaN beyond the output grid."""

@@ -202,10 +202,9 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
 
     Returns (rate, iterations, converged).
     """
-    waiting = voi < 0
     if voi_at is not None and all(op.coordinates.smoothed):
         weights = _waiting_weights(op.axes, voi, voi_at)
-        waiting_share = np.where(_within_the_faces(voi.shape), weights - waiting, 0.0)
+        waiting_share = np.where(_within_the_faces(voi.shape), weights - (voi < 0), 0.0)
 
         def correction(jump):
             return waiting_share * jump
