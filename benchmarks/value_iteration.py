@@ -184,10 +184,17 @@ print(time.process_time() - started, solution.J)
 """
 
 
-def three_states_against(other: Path, repeat: int):
-    """Median CPU seconds of the 3-D solves in this tree and in ``other``, alternated."""
+def _run_in(tree: Path, code: str) -> list[str]:
+    """The words ``python -c code`` prints, run in the checkout ``tree`` with its own code."""
     import subprocess
 
+    done = subprocess.run([sys.executable, "-c", code], cwd=tree, check=True, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(tree)})
+    return done.stdout.split()
+
+
+def three_states_against(other: Path, repeat: int):
+    """Median CPU seconds of the 3-D solves in this tree and in ``other``, alternated."""
     here = Path(__file__).resolve().parents[1]
     print(f"3-D (three_state) solves: this tree against {other}; medians of {repeat} CPU times, alternated\n")
     for theta in (0.5, 1.0, 2.0):
@@ -195,10 +202,7 @@ def three_states_against(other: Path, repeat: int):
         values = {}
         for _ in range(repeat):
             for tree in times:
-                done = subprocess.run([sys.executable, "-c", _THREE_D.format(theta=theta)], cwd=tree, check=True,
-                                      capture_output=True, text=True,
-                                      env={**os.environ, "PYTHONPATH": str(tree)})
-                seconds, J = done.stdout.split()
+                seconds, J = _run_in(tree, _THREE_D.format(theta=theta))
                 times[tree].append(float(seconds))
                 values[tree] = float(J)
         ours, theirs = (statistics.median(times[tree]) for tree in (here, other))
@@ -238,8 +242,6 @@ FOUR_D_AGAINST = [(a, theta, "random" if rotated else None, 1.0) for a, theta, r
 
 def four_states_against(other: Path, repeat: int):
     """Median CPU and wall seconds of each 4-D solve in this tree and in ``other``, alternated."""
-    import subprocess
-
     here = Path(__file__).resolve().parents[1]
     print(f"4-D solves: this tree against {other}; medians of {repeat} runs each, alternated, "
           f"one subprocess a solve, load average {os.getloadavg()[0]:.1f} at the start\n")
@@ -251,11 +253,8 @@ def four_states_against(other: Path, repeat: int):
         cpu, wall, found = {here: [], other: []}, {here: [], other: []}, {}
         for _ in range(repeat):
             for tree in (other, here):
-                done = subprocess.run([sys.executable, "-c", _FOUR_D.format(a=a, theta=theta, rotation=rotation,
-                                                                            noise=noise)],
-                                      cwd=tree, check=True, capture_output=True, text=True,
-                                      env={**os.environ, "PYTHONPATH": str(tree)})
-                seconds, elapsed, J, grid, iterations = done.stdout.split()
+                seconds, elapsed, J, grid, iterations = _run_in(
+                    tree, _FOUR_D.format(a=a, theta=theta, rotation=rotation, noise=noise))
                 cpu[tree].append(float(seconds))
                 wall[tree].append(float(elapsed))
                 found[tree] = (float(J), grid, iterations)
