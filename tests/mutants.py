@@ -1312,8 +1312,8 @@ MUTANTS = (
         "waiting_weights_at_the_box_faces",
         "the no-send region's quadrature kept at the box's faces, whose cut of the region its spline does not see",
         (("workers/value_iteration/solver.py",
-          "np.where(_within_the_faces(voi.shape), weights - waiting, 0.0)",
-          "weights - waiting"),),
+          "np.where(_within_the_faces(voi.shape), weights - (voi < 0), 0.0)",
+          "weights - (voi < 0)"),),
         ("tests/test_rates.py::test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated",),
     ),
     Mutant(
