@@ -1469,12 +1469,13 @@ def tree_files(root: Path = ROOT) -> list[str]:
     return [name for name in listed if name and (root / name).is_file()]
 
 
-def applied_to(mutant: Mutant, root: Path = ROOT):
+def applied_to(mutant: Mutant, root: Path = ROOT, files: list[str] | None = None):
     """The form (path, old, new) that applies under root, or None when none does.
 
     A form applies where its old text occurs exactly once in its file; failing every
     form's own file, in the one file of the tree (this catalogue aside) that holds a
-    form's old text exactly once.
+    form's old text exactly once. ``files``: the tree's files (a scratch copy has no
+    git to list them).
     """
     def count(path, old):
         source = root / path
@@ -1483,7 +1484,7 @@ def applied_to(mutant: Mutant, root: Path = ROOT):
     for path, old, new in mutant.forms:
         if count(path, old) == 1:
             return path, old, new
-    names = [name for name in tree_files(root) if name != "tests/mutants.py"]
+    names = [name for name in files or tree_files(root) if name != "tests/mutants.py"]
     for _, old, new in mutant.forms:
         holders = [name for name in names if count(name, old)]
         if len(holders) == 1 and count(holders[0], old) == 1:
@@ -1491,20 +1492,21 @@ def applied_to(mutant: Mutant, root: Path = ROOT):
     return None
 
 
-def scratch_copy(destination: Path) -> None:
-    """The working tree's tracked and untracked (not ignored) files, copied."""
-    for name in tree_files():
+def scratch_copy(destination: Path) -> list[str]:
+    """The working tree's tracked and untracked (not ignored) files, copied; their names."""
+    names = tree_files()
+    for name in names:
         target = destination / name
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, target)
+    return names
 
 
 def run(mutant: Mutant, tests, verbose: bool) -> tuple[str, str]:
     """('caught' or 'survived', the failing test), or ('stale', '') when it no longer applies."""
     with tempfile.TemporaryDirectory(prefix="voi-mutant-") as folder:
         scratch = Path(folder)
-        scratch_copy(scratch)
-        target = applied_to(mutant, scratch)
+        target = applied_to(mutant, scratch, scratch_copy(scratch))
         if target is None:
             return "stale", ""
         path, old, new = target

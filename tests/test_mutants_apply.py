@@ -39,3 +39,11 @@ def test_a_mutant_follows_its_text_to_the_module_it_moved_to(tmp_path):
 def test_a_mutant_prefers_its_own_file():
     here = mutants.Mutant("m", "bug", (("tests/mutants.py", "def applied_to(", "def applied_to_("),), ())
     assert mutants.applied_to(here) == ("tests/mutants.py", "def applied_to(", "def applied_to_(")
+
+
+def test_a_mutant_whose_text_is_gone_is_reported_stale_from_its_scratch_copy():
+    # the scratch copy has no .git: the search beyond the mutant's own file must not ask git
+    nowhere = "text found in " + "no file of the tree"  # split, or this file would hold it
+    gone = mutants.Mutant("m", "bug", (("workers/tasks.py", nowhere, "x"),), ())
+    assert mutants.run(gone, ["tests/test_mutants_apply.py::test_mutant_names_are_unique"],
+                       verbose=False) == ("stale", "")
