@@ -1334,19 +1334,28 @@ MUTANTS = (
         ("tests/test_rates.py::test_a_lossy_cells_stored_rate_and_regulation_are_its_own_law_s",),
     ),
     Mutant(
+        "fixed_point_by_plain_iteration",
+        "a fixed law's chain (the attempt rate, the stationary law) iterated step by step, not solved by GMRES",
+        (("workers/value_iteration/fixed_point.py",
+          "        change, _ = scipy.sparse.linalg.gmres(system, image - base, rtol=0.0, atol=atol,\n"
+          "                                              restart=max(1, min(_KRYLOV, max_calls - calls - 1)), maxiter=1)",
+          "        change = image - base"),),
+        ("tests/test_rates.py::test_a_slowly_mixing_laws_rate_and_stationary_law_take_a_few_dozen_maps",),
+    ),
+    Mutant(
         "rate_drops_the_mass_beyond_the_box",
         "the attempt rate does not count the steps beyond the box (where the law sends)",
         (("workers/value_iteration/solver.py",
-          "out = 1.0 + keep * restart + loss * v_out",
-          "out = keep * restart + loss * v_out"),),
+          "return np.append(Tv.ravel(), 1.0 + keep * restart + loss * v_out)",
+          "return np.append(Tv.ravel(), keep * restart + loss * v_out)"),),
         ("tests/test_rates.py::test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated",),
     ),
     Mutant(
         "lossy_rate_is_the_lossless_one",
         "a lossy solve's attempt rate computed as if every attempt were delivered",
         (("workers/value_iteration/solver.py",
-          "    loss = op.coordinates.loss\n    keep = 1.0 - loss\n    v, v_out = np.zeros(op.shape), 0.0",
-          "    loss = 0.0\n    keep = 1.0 - loss\n    v, v_out = np.zeros(op.shape), 0.0"),),
+          "    loss = op.coordinates.loss\n    keep = 1.0 - loss\n    # the convolution takes h - (h_out + the tail) beyond the nodes: u has no tail",
+          "    loss = 0.0\n    keep = 1.0 - loss\n    # the convolution takes h - (h_out + the tail) beyond the nodes: u has no tail"),),
         ("tests/test_rates.py::test_the_rate_on_a_narrow_box_counts_the_sends_beyond_it_as_simulated",),
     ),
     Mutant(
@@ -1402,16 +1411,16 @@ MUTANTS = (
         "the attempt rate's iteration stops only on a bracket relative to the rate, which a rate "
         "near 0 never reaches in double precision",
         (("workers/value_iteration/solver.py",
-          "        if high - low < max(tol * abs(rate), rounding):",
-          "        if high - low < tol * max(abs(rate), 1e-300):"),),
+          "        target = max(tol * abs(rate), rounding)",
+          "        target = tol * max(abs(rate), 1e-300)"),),
         ("tests/test_rates.py::test_a_law_that_never_sends_in_its_box_has_rate_0_in_a_few_iterations",),
     ),
     Mutant(
         "rate_below_0_kept",
         "a rate below 0 by rounding is returned as it is",
         (("workers/value_iteration/solver.py",
-          "    return max(rate, 0.0), iteration, converged",
-          "    return rate, iteration, converged"),),
+          "    return max(rate, 0.0), calls, converged",
+          "    return rate, calls, converged"),),
         ("tests/test_rates.py::test_a_law_that_never_sends_in_its_box_has_rate_0_in_a_few_iterations",),
     ),
     Mutant(

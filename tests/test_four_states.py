@@ -359,7 +359,11 @@ MEMORY_CASES = [
 
 
 @pytest.mark.parametrize("make_model, theta, points", MEMORY_CASES)
-def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points):
+def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points, monkeypatch):
+    """As tests/test_value_iteration.py's: GMRES from the first step of a fixed law's chain."""
+    import workers.value_iteration.fixed_point as fixed_point
+
+    monkeypatch.setattr(fixed_point, "_PLAIN_STEPS", 0)
     model = make_model()
     solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points))
     op = solution._operator

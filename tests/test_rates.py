@@ -416,3 +416,31 @@ def test_the_no_send_regions_quadrature_on_two_threads_is_the_one_threads_to_rou
             rates[count] = solve(problem).rate
     assert threads == [1, 2]
     assert rates[2] == pytest.approx(rates[1], rel=1e-12)
+
+
+def test_a_slowly_mixing_laws_rate_and_stationary_law_take_a_few_dozen_maps(monkeypatch):
+    """The rotated isotropic 3-D plant a = 1.1, W = V = 1e-3 I at theta 2: its no-send
+    region is many noise deviations across, so its chain mixes slowly. Measured: the
+    stationary passes of the pilot's grid and the final one took 128 and 85 steps, and
+    the rate 98 maps, by plain iteration; solved as fixed points by GMRES after 8 plain
+    steps (``affine_fixed_point``), 44, 44 and 31. The rate is where a bracket of 1e-10
+    puts it."""
+    import workers.value_iteration.bellman as bellman
+    import workers.value_iteration.solver as solver
+    from test_four_states import _rotation
+
+    calls, inner = [], solver.affine_fixed_point
+
+    def recorded(*args):
+        result = inner(*args)
+        calls.append(result[1:])
+        return result
+    for module in (bellman, solver):
+        monkeypatch.setattr(module, "affine_fixed_point", recorded)
+    runs, rate_inner = _rate_runs(monkeypatch)
+    solution = solve(Problem(derive(isotropic_plant(3, 1.1, _rotation(3), noise=1e-3)), 2.0))
+    assert len(calls) == 3 and all(met for _, met in calls)  # the pilot's pass, the grid's, the rate
+    assert all(count <= 60 for count, _ in calls), calls
+    (args, _), = runs
+    settled, _, converged = rate_inner(*args[:3], 1e-10, 10_000, *args[5:])
+    assert converged and solution.rate == pytest.approx(settled, rel=1e-6)

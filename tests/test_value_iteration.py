@@ -490,7 +490,10 @@ def test_a_box_grown_under_the_node_budget_keeps_every_grid_within_it(paper, mon
     assert math.prod(solution.points_per_dim) <= 12_000
 
 def _peak_bytes(function):
+    """(function(), the peak of the allocations while it ran, as tracemalloc counts them)."""
     import tracemalloc
+
+    import scipy.signal  # noqa: F401 (a large 1-D grid imports it when first needed: 3.7 MB of modules)
     tracemalloc.start()
     try:
         result = function()
@@ -512,11 +515,15 @@ MEMORY_CASES = [
 
 
 @pytest.mark.parametrize("make_model, theta, points", MEMORY_CASES)
-def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points):
+def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, points, monkeypatch):
     """The estimate the memory limit is checked against, against the peak of numpy
-    allocations of a whole solve (tracemalloc); its last grid is the largest."""
+    allocations of a whole solve (tracemalloc); its last grid is the largest. The
+    estimate holds GMRES's vectors, which a fixed law's chain that mixes slowly needs
+    (``affine_fixed_point``): GMRES from the first step here, as for such a chain."""
+    import workers.value_iteration.fixed_point as fixed_point
     from workers.value_iteration import memory_estimate
 
+    monkeypatch.setattr(fixed_point, "_PLAIN_STEPS", 0)
     model = make_model()
     solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points))
     op = solution._operator

@@ -49,6 +49,7 @@ The package, one job a module, each importing only those above it:
 - ``solution``: ``Solution`` and the refusals (``GridTooLargeError``, ...);
 - ``coordinates``: the visited subspace and the grid's coordinates (``_Coordinates``);
 - ``grid``: the box, the spacing, their memory and the least grid (``least_grid``);
+- ``fixed_point``: a fixed law's chain solved to its fixed point by GMRES (``affine_fixed_point``);
 - ``bellman``: the operator on one box and its transpose (``_Operator``);
 - ``kink``: the trapezoid rule's kink and jump corrections at the send boundary;
 - ``boundary``: the send boundary's points and the extremes of e'We on it;

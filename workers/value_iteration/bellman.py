@@ -12,6 +12,7 @@ from scipy import ndimage
 from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
                                interpolation_matrix, prefilter_adjoint)
 from workers.value_iteration.coordinates import _Coordinates
+from workers.value_iteration.fixed_point import affine_fixed_point
 from workers.value_iteration.grid import _format_box, _format_bytes, _out_center, memory_estimate
 from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_REACH
 from workers.value_iteration.solution import GridTooLargeError, voi_of_waiting
@@ -330,17 +331,20 @@ class _Operator:
         outside the box restarts at xi (with losses: a fraction 1 - loss of it; the rest
         of a sending node's moves to Az + xi, and of the outside stays out); mass at a
         waiting node moves to Az + xi. With ``share`` (``_send_share``: the fraction of
-        each node's cell that sends) a node's mass is split by it instead. The iteration
-        starts from ``start`` (mass on the nodes, the rest out of the box), or from the
-        restart law. The stationary law is kept in ``stationary``, and its attempt rate
-        in ``rate``.
+        each node's cell that sends) a node's mass is split by it instead. The stationary
+        law is the fixed point of that (affine) step, solved from ``start`` (mass on the
+        nodes, the rest out of the box), or from the restart law, until a step changes the
+        mass by less than ``tol`` (in L1), within ``iterations`` steps
+        (``affine_fixed_point``). It is kept in ``stationary``, and its attempt rate in
+        ``rate``.
         """
         restart = self.restart
-        mass = restart.copy() if start is None else start
-        out = 1.0 - mass.sum()
         waiting = ~send
         loss = self.coordinates.loss
-        for _ in range(iterations):
+
+        def step(flat: np.ndarray) -> np.ndarray:  # one step of the chain, on the nodes' mass
+            mass = flat.reshape(self.shape)
+            out = 1.0 - mass.sum()
             if share is not None:
                 moving = mass * (1.0 - (1.0 - loss) * share)
                 restarting = mass.sum() - moving.sum() + (1.0 - loss) * out
@@ -350,12 +354,17 @@ class _Operator:
             else:
                 moving = np.where(waiting, mass, 0.0)
                 restarting = mass.sum() - moving.sum() + out
-            new_mass = restarting * restart + self._expected_adjoint(moving, symmetric=True)
-            new_out = 1.0 - new_mass.sum()
-            change = np.abs(new_mass - mass).sum() + abs(new_out - out)
-            mass, out = new_mass, new_out
-            if change < tol:
-                break
+            return (restarting * restart + self._expected_adjoint(moving, symmetric=True)).ravel()
+
+        def goal(flat: np.ndarray, stepped: np.ndarray) -> tuple:
+            change = stepped - flat  # and the out-of-box state's, -change.sum()
+            # the L1 change is at most 2 sqrt(nodes) times its 2-norm
+            return np.abs(change).sum() + abs(change.sum()) < tol, tol / (2 * math.sqrt(flat.size))
+
+        mass = restart.copy() if start is None else start
+        stepped, _, _ = affine_fixed_point(step, mass.ravel(), goal, iterations)
+        mass = stepped.reshape(self.shape)
+        out = 1.0 - mass.sum()
         self.stationary = mass
         sending = mass[send].sum() if share is None else (mass * share).sum()
         self.rate = float(sending) + max(out, 0.0)

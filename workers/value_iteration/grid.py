@@ -13,7 +13,7 @@ from workers.grid_maps import correlated_lengths
 from workers.model import Model, _check_delay
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.rules import (AUTO_SPACING, MAX_MEMORY_BYTES, MAX_POINTS, RESOLVE, SINGULAR_SPACING,
-                                           _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS, _KERNEL_REACH, _SPLINE_MARGIN,
+                                           _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS, _KERNEL_REACH, _KRYLOV, _SPLINE_MARGIN,
                                            by_dimension)
 
 
@@ -28,6 +28,9 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
     arrays = nodes * 8 * 12 + outputs * 8 * 4
+    # the fixed points of the law's chain (``fixed_point.affine_fixed_point``): GMRES's
+    # vectors and its operands, beside the solve's arrays (14-17 node arrays measured)
+    krylov = nodes * 8 * (_KRYLOV + 7)
     if blocks is None:
         interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
@@ -40,7 +43,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
         _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
         if all(len(block) == 1 for block in blocks):  # the prefilter inside the 1-D maps: no intermediates
             interpolation -= 2 * outputs * 8  # (1.2 to 1.3 times the batch reactor's peaks at 17^4 to 25^4)
-        return interpolation + arrays + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
+        return interpolation + arrays + krylov + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     if blocks is not None and not triangular and all(k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES for k, out in zip(shape, out_shape)):
         # grid_maps.SeparableExpectation: the iterations form no array of the output grid,
         # only the solve's end does (1.2 to 1.45 times the peaks at 21^4 to 31^4 nodes)
@@ -51,7 +54,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
             axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
         else:  # the FFT's padded complex arrays, along this axis
             axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
-    return interpolation + arrays + axes + 2**20  # and about 1 MB whatever the grid
+    return interpolation + arrays + krylov + axes + 2**20  # and about 1 MB whatever the grid
 
 
 def _out_center(A_white: np.ndarray, half_width, spacing, kernel_reach=None) -> tuple:

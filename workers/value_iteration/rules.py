@@ -64,6 +64,8 @@ _KINK_CYCLE = 4  # recomputations of the correction looked back on for a cycle o
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen
 _SPACING_SLACK = 1.25  # re-solve only when the resolving spacing is this much finer
 _RATE_RTOL = 1e-6  # the attempt rate's bracket, relative (``_attempt_rate``): its error is 1e-7 or less
+_KRYLOV = 10  # GMRES's vectors a cycle, for a fixed law's chain (``fixed_point.affine_fixed_point``)
+_PLAIN_STEPS = 8  # plain steps of that chain before GMRES (``fixed_point.affine_fixed_point``)
 _RATE_ROUNDING = 64  # ulps of the rate iteration's largest value: the least bracket it can reach (``_attempt_rate``)
 _REACH_RTOL = 1e-9  # singular values of the reachability matrix below this (relative) are 0
 # The attempt rate's quadrature of the no-send region (``region._waiting_weights``; docs/accuracy.md, "Rates")

@@ -16,6 +16,7 @@ from workers.stopping import checkpoint
 from workers.value_iteration.bellman import _Operator
 from workers.value_iteration.boundary import _boundary_eta, _boundary_points, _voi_function
 from workers.value_iteration.coordinates import _Coordinates
+from workers.value_iteration.fixed_point import affine_fixed_point
 from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
                                           _grid_bytes, _initial_half_width, _least_grid, _odd_points,
                                           _resolving_spacing, _within)
@@ -25,7 +26,8 @@ from workers.value_iteration.reuse import Reuse
 from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
                                            _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
                                            _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
-                                           _RATE_ROUNDING, _RATE_RTOL, _SPACING_SLACK, by_dimension)
+                                           _RATE_ROUNDING, _RATE_RTOL, _SPACING_SLACK,
+                                           by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
 
@@ -191,14 +193,15 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
       boundary's points on the crossed edges, ``_boundary_points``; without it, at the
       roots of VoI's cubic through the nodes): up to 1.9e-3 off on the isotropic plants.
 
-    Relative value iteration on v = u + correction (linear in v), stopped when the span
-    bracketing r is below ``tol`` relative to r (at 1e-6 r was 4e-9 to 1e-7 off its
-    converged value on the paper's plant, the coupled plant at loss 0.2 and three_state:
-    noise beside the quadrature's 1e-5, at 0.65-0.8 of the iterations of 1e-8), or below
-    the rounding of the iteration (``_RATE_ROUNDING`` ulps of its largest value), which a
-    rate near 0 reaches first: a law that sends at a rate of 1e-10 (the 3-D isotropic
-    plant a = 0.5 at theta 2) ran to ``max_iter``, 10,000 iterations and 90 s, its rate
-    settled after 100.
+    v = u + correction is the fixed point of relative value iteration's map, which is
+    affine in v (``affine_fixed_point``: GMRES, with a step of the map after each cycle,
+    whose span T v - v brackets r). It stops when the span is below ``tol`` relative to r
+    (at 1e-6 r was 4e-9 to 1e-7 off its converged value on the paper's plant, the coupled
+    plant at loss 0.2 and three_state: noise beside the quadrature's 1e-5), or below the
+    rounding of the map (``_RATE_ROUNDING`` ulps of its largest value), which a rate near
+    0 reaches first: a law that sends at a rate of 1e-10 (the 3-D isotropic plant a = 0.5
+    at theta 2) ran to ``max_iter``, 10,000 iterations and 90 s, its rate settled after
+    100. ``max_iter`` counts the map's calls.
 
     Returns (rate, iterations, converged).
     """
@@ -222,13 +225,14 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
             return delta
     loss = op.coordinates.loss
     keep = 1.0 - loss
-    v, v_out = np.zeros(op.shape), 0.0
     # the convolution takes h - (h_out + the tail) beyond the nodes: u has no tail
     tail_nodes, tail_moved, tail_noise = (0.0, 0.0, 0.0) if op.tail is None else (
         op.tail_nodes, op.tail_moved, op.tail_noise)
-    rate, converged, iteration = math.nan, False, 0
-    for iteration in range(1, max_iter + 1):
+
+    def image(x: np.ndarray) -> np.ndarray:
+        """The law's operator on x = (v on the nodes, flattened, then v_out)."""
         checkpoint()
+        v, v_out = x[:-1].reshape(op.shape), x[-1]
         shifted = v if op.tail is None else v + tail_nodes  # the same values: tail_nodes is 0 without a tail
         restart = op.expected_h_at_zero(shifted, v_out) - tail_noise
         moved = op.expected_h_from(shifted, v_out, symmetric=True)
@@ -236,21 +240,29 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
             moved -= tail_moved
         # without a loss the sending side is one number (loss * moved is 0)
         sending = 1.0 + keep * restart + loss * moved if loss else 1.0 + keep * restart
-        out = 1.0 + keep * restart + loss * v_out
         # the waiting side's value less the sending side's (the kink correction's sign)
         Tv = np.where(send, sending, moved)
         Tv += correction(moved - sending)
-        difference = Tv - v
-        low = min(float(difference.min()), out - v_out)
-        high = max(float(difference.max()), out - v_out)
-        rate = float(Tv[op.center])
-        v, v_out = Tv - rate, out - rate
-        # a rate near 0 (a law that almost never sends) stops at the iteration's rounding
-        rounding = _RATE_ROUNDING * np.finfo(float).eps * max(1.0, float(np.abs(Tv).max()))
-        if high - low < max(tol * abs(rate), rounding):
-            converged = True
-            break
-    return max(rate, 0.0), iteration, converged  # below 0 only by rounding
+        return np.append(Tv.ravel(), 1.0 + keep * restart + loss * v_out)
+
+    center = int(np.ravel_multi_index(op.center, op.shape))
+    rate = math.nan
+
+    def relative(x: np.ndarray) -> np.ndarray:  # relative value iteration's map: T x less its centre's, r
+        nonlocal rate
+        Tx = image(x)
+        rate = float(Tx[center])
+        return Tx - rate
+
+    def goal(x: np.ndarray, stepped: np.ndarray) -> tuple:
+        # a rate near 0 (a law that almost never sends) stops at the map's rounding
+        rounding = _RATE_ROUNDING * np.finfo(float).eps * max(1.0, float(np.abs(stepped[:-1] + rate).max()))
+        target = max(tol * abs(rate), rounding)
+        # the span of T x - x brackets r, and is at most twice the 2-norm of stepped - x
+        return float(np.ptp(stepped - x)) < target, target / 2
+
+    _, calls, converged = affine_fixed_point(relative, np.zeros(voi.size + 1), goal, max_iter)
+    return max(rate, 0.0), calls, converged  # below 0 only by rounding
 
 
 def _stationary_extent(op: _Operator, tail: float) -> np.ndarray:
@@ -427,7 +439,7 @@ def solve(
         return _grid_bytes(coordinates, widths, points or coarsest) <= max_memory
 
     rounds = 0
-    pilot = None
+    pilot, final = None, False  # final: the pilot's grid is the final one (see the pilot's rounds)
     capped = False  # whether the memory limit stopped a box from growing
     if half_width is None and not fits(_initial_half_width(coordinates, theta)):
         # the sweep file's check (``least_grid``): the same figure and advice
@@ -442,9 +454,13 @@ def solve(
             coarse = np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
+            # no finer grid fits this box (the node budget or the memory binds): the pilot's
+            # grid is the final one, so it is solved as that will be, which then starts converged
+            final = points is None and shape == shape_of(
+                widths, _affordable_spacing(coordinates, widths, spacing, spacing, max_memory))
             start = _warm_start(pilot, coordinates, widths, shape, theta)
-            pilot = _Truncation(coordinates, theta, widths, shape, max(tol, 1e-7), max_iter, max_memory,
-                                start, corrected=False, reuse=reuse)
+            pilot = _Truncation(coordinates, theta, widths, shape, tol if final else max(tol, 1e-7), max_iter,
+                                max_memory, start, corrected=final, reuse=reuse)
             if pilot.box_is_enough():
                 break
             wider = _grown(pilot.op, widths, _PILOT_GROWTH)
@@ -467,9 +483,13 @@ def solve(
         shape = shape_of(widths, spacing)
         if warm is not None and (warm.op.shape != shape or warm.op.half_width != tuple(float(w) for w in widths)):
             warm = None  # another grid: the pilot's start is as good, and costs no interpolation from it
-        start = _warm_start(truncation or warm or pilot, coordinates, widths, shape, theta)
-        truncation = pilot = warm = None  # the last grid's memory is free for the next
-        truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start, reuse=reuse)
+        if final and pilot.op.shape == shape and pilot.op.half_width == tuple(float(w) for w in widths):
+            truncation, pilot, final = pilot, None, False  # solved as this grid is
+        else:
+            start = _warm_start(truncation or warm or pilot, coordinates, widths, shape, theta)
+            truncation = pilot = warm = None  # the last grid's memory is free for the next
+            truncation = _Truncation(coordinates, theta, widths, shape, tol, max_iter, max_memory, start,
+                                     reuse=reuse)
         if points is not None or half_width is not None:
             break
         box_is_enough = truncation.box_is_enough()
