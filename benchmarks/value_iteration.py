@@ -25,6 +25,12 @@ With ``--against PATH`` (another checkout, e.g. /work/main), instead: the 3-D so
 tests/systems.py three_state at theta 0.5, 1, 2, timed in subprocesses of this tree and
 of PATH, alternated, medians of ``--repeat`` CPU times each.
 
+With ``--three``, instead: rotated isotropic 3-D plants (a = 0.5, 0.9, 1.1, 1.2 at theta
+0.3 to 5, and a = 0.7, 1.0 at theta 1, 2, 4) against the radial reference of
+tests/references.py: the error, ``resolved``, the spacing and the CPU seconds of each
+solve, medians of ``--repeat`` runs in a subprocess of this tree; with ``--against PATH``
+as well, alternated with runs in PATH, both side by side.
+
 With ``--loss``, instead: a lossy solve against a lossless one (docs/model.md section 8) on
 the paper's example at theta = 0.2, 1, 5 and the 3-D system at theta = 1, per loss
 given; the two alternate within each repeat, and the ratio is of their medians.
@@ -268,15 +274,69 @@ def four_states_against(other: Path, repeat: int):
               f"{(J - found[other][0]) / found[other][0]:>12.1e}", flush=True)
 
 
+THREE_D_ISOTROPIC = [(a, theta) for a in (0.5, 0.9, 1.1, 1.2) for theta in (0.3, 1.0, 2.0, 3.0, 5.0)] + [
+    (a, theta) for a in (0.7, 1.0) for theta in (1.0, 2.0, 4.0)]
+
+_THREE_D_ISOTROPIC = """
+import math, sys, time
+sys.path.insert(0, "tests")
+import scipy.stats
+from references import isotropic_plant, radial_J
+from workers.model import derive
+from workers.problem import Problem
+from workers.value_iteration import solve
+for a, theta in {cases!r}:
+    model = derive(isotropic_plant(3, a, scipy.stats.special_ortho_group.rvs(3, random_state=3)))
+    started = time.process_time()
+    solution = solve(Problem(model, theta))
+    seconds = time.process_time() - started
+    reference = radial_J(3, a, model.M[0, 0], math.sqrt(model.Xi[0, 0]), theta)
+    print((solution.J - reference) / reference, int(solution.resolved), solution.spacing[0], seconds)
+"""
+
+
+def three_isotropic(other: Path | None, repeat: int):
+    """The rotated isotropic 3-D plants against the radial reference, in this tree (and in
+    ``other``, alternated): error, resolved, spacing and median CPU seconds."""
+    here = Path(__file__).resolve().parents[1]
+    trees = [here] if other is None else [other, here]
+    print(f"3-D rotated isotropic plants against the radial reference; CPU seconds, medians of {repeat} runs"
+          + ("" if other is None else f", alternated with {other}") + f", load average {os.getloadavg()[0]:.1f}\n")
+    runs = {tree: [] for tree in trees}
+    for _ in range(repeat):
+        for tree in trees:
+            words = [float(word) for word in _run_in(tree, _THREE_D_ISOTROPIC.format(cases=THREE_D_ISOTROPIC))]
+            runs[tree].append([words[k:k + 4] for k in range(0, len(words), 4)])
+    columns = f"{'error':>9} {'res.':>4} {'spacing':>7} {'cpu s':>5}"
+    print(f"{'a':>4} {'theta':>5} | " + " | ".join([columns] * len(trees)) + (" | ratio" if other else ""))
+    totals = {tree: 0.0 for tree in trees}
+    for i, (a, theta) in enumerate(THREE_D_ISOTROPIC):
+        cells = []
+        for tree in trees:
+            error, resolved, spacing, _ = runs[tree][0][i]
+            seconds = statistics.median(run[i][3] for run in runs[tree])
+            totals[tree] += seconds
+            cells.append(f"{error:>+9.1e} {'yes' if resolved else 'no':>4} {spacing:>7.3f} {seconds:>5.2f}")
+        ratio = "" if other is None else \
+            f" | {statistics.median(r[i][3] for r in runs[here]) / statistics.median(r[i][3] for r in runs[other]):.2f}"
+        print(f"{a:>4} {theta:>5} | " + " | ".join(cells) + ratio, flush=True)
+    print("total CPU s: " + ", ".join(f"{tree.name} {totals[tree]:.1f}" for tree in trees)
+          + (f", ratio {totals[here] / totals[other]:.2f}" if other else ""))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--loss", type=float, nargs="+", help="compare lossy solves at these losses instead")
     parser.add_argument("--four", action="store_true", help="the 4-D table instead")
+    parser.add_argument("--three", action="store_true", help="the 3-D isotropic table instead")
     parser.add_argument("--against", type=Path, help="time the 3-D solves against this checkout instead")
     args = parser.parse_args()
     if args.loss:
         loss_comparison(args.loss, args.repeat)
+        return
+    if args.three:
+        three_isotropic(args.against.resolve() if args.against else None, args.repeat)
         return
     if args.four and args.against:
         four_states_against(args.against.resolve(), args.repeat)
