@@ -1103,12 +1103,31 @@ MUTANTS = (
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
     Mutant(
-        "three_d_resolved_by_two_nodes_per_inradius",
-        "RESOLVE[3] back to 2 nodes per inradius of the no-send region (1e-3 off on a narrow 3-D region)",
+        "three_d_resolved_by_one_node_per_inradius",
+        "RESOLVE[3] at 1 node per inradius of the no-send region (7e-5 off on a region about a node across)",
         (("workers/value_iteration/rules.py",
-          "RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}",
-          "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
-        ("tests/test_four_states.py::test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius",),
+          "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}",
+          "RESOLVE = {1: 5, 2: 3, 3: 1, 4: 3}"),),
+        ("tests/test_four_states.py::test_a_3_state_no_send_region_about_a_node_across_is_refined_to_2_nodes_per_inradius",),
+    ),
+    Mutant(
+        "three_d_kink_along_the_axes",
+        "the 3-D kink corrected along the grid's axes, not over the no-send region (erratic in the spacing)",
+        (("workers/value_iteration/rules.py", "REGION_KINK_DIMS = (3,)", "REGION_KINK_DIMS = ()"),),
+        ("tests/test_four_states.py::test_the_3_d_kink_over_the_no_send_region_converges_as_the_spacing_shrinks",),
+    ),
+    Mutant(
+        "three_d_kink_weights_made_once",
+        "the kink's region weights made at the first recomputation only, whatever the span since",
+        (("workers/value_iteration/rules.py", "_KINK_REFRESH = 1e3", "_KINK_REFRESH = 1e300"),),
+        ("tests/test_four_states.py::"
+         "test_the_3_d_kink_weights_of_an_earlier_iterate_of_the_law_leave_j_where_fresh_ones_put_it",),
+    ),
+    Mutant(
+        "three_d_kink_two_gauss_points",
+        "the kink's quadrature of the no-send region with 2 Gauss points a cut cell's axis, not 3",
+        (("workers/value_iteration/rules.py", "_KINK_GAUSS = 3", "_KINK_GAUSS = 2"),),
+        ("tests/test_four_states.py::test_the_3_d_kink_over_the_no_send_region_converges_as_the_spacing_shrinks",),
     ),
     # workers/value_iteration/coordinates.py
     Mutant(

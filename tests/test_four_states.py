@@ -67,6 +67,10 @@ SMALL_CASES = [
     pytest.param(3, 0.9, 1.0, id="3-D,a=0.9,theta=1"),
     pytest.param(3, 1.1, 1.0, id="3-D,a=1.1,theta=1"),
     pytest.param(3, 0.9, 3.0, id="3-D,a=0.9,theta=3"),  # 1.4e-4 at 0.5 sd (AUTO_SPACING[3] until 2026-12-24)
+    # 1.1e-4, -2.2e-4 and 1.1e-4 with the kink corrected along the axes (at 0.39, 0.4 and 0.4 sd)
+    pytest.param(3, 0.9, 2.0, id="3-D,a=0.9,theta=2"),
+    pytest.param(3, 1.1, 3.0, id="3-D,a=1.1,theta=3"),
+    pytest.param(3, 1.0, 2.0, id="3-D,a=1.0,theta=2"),
 ]
 
 
@@ -83,12 +87,64 @@ def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n
 
 
 def test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius():
-    """a = 1.2, theta = 3 in 3-D: 1.0e-3 off the radial reference at 2 nodes per inradius
-    (RESOLVE[3] until 2026-12-18), -1.4e-4 at 3 (0.3 sd), 7.3e-5 at 3.5 (0.26 sd)."""
+    """a = 1.2, theta = 3 in 3-D: with the kink corrected along the axes, 1.0e-3 off the
+    radial reference at 2 nodes per inradius, -1.4e-4 at 3 (0.3 sd), 7.3e-5 at 3.5 (0.26
+    sd); integrated over the no-send region (REGION_KINK_DIMS), 9.4e-6 at 0.42 sd (2.2
+    nodes per inradius: RESOLVE does not bind)."""
     model = derive(isotropic_plant(3, 1.2, _rotation(3)))
     solution = solve(Problem(model, 3.0))
     assert solution.converged and solution.resolved
     assert _relative(solution.J, _reference(model, 3, 1.2, 3.0)) < 1e-4
+
+
+def test_a_3_state_no_send_region_about_a_node_across_is_refined_to_2_nodes_per_inradius():
+    """a = 1.1, theta = 0.3 in 3-D: inradius 0.43 sd. RESOLVE[3] = 2 refines the spacing to
+    0.22 sd: -3.8e-6 off the radial reference, where at the automatic 0.42 sd (one node
+    per inradius) it was 7.3e-5."""
+    model = derive(isotropic_plant(3, 1.1, _rotation(3)))
+    solution = solve(Problem(model, 0.3))
+    assert solution.converged and solution.resolved
+    assert _relative(solution.J, _reference(model, 3, 1.1, 0.3)) < 2e-5
+
+
+def _three_d_truncation(a: float, theta: float, half_width: float, points: int):
+    from workers.value_iteration import _Coordinates, _Truncation
+
+    model = derive(isotropic_plant(3, a, _rotation(3)))
+    truncation = _Truncation(_Coordinates(model, "one-step"), theta, np.full(3, half_width), (points,) * 3,
+                             1e-9, 10_000, 2**31)
+    return truncation, _reference(model, 3, a, theta)
+
+
+def test_the_3_d_kink_over_the_no_send_region_converges_as_the_spacing_shrinks():
+    """a = 0.9, theta 2 in 3-D on its automatic box (+-7.88 sd): the kink integrated over the
+    no-send region (REGION_KINK_DIMS), J* is 2.6e-5, 1.8e-5, 1.2e-5 and 6.9e-6 off the
+    radial reference at 0.49, 0.44, 0.39 and 0.34 sd, falling about as s^4 (3.7 times from
+    the first to the last; with 2 Gauss points a cut cell, 3.0). Corrected along the axes
+    it was 3.3e-4, 7.5e-5, 1.1e-4 and 8.0e-6: without order, as the boundary met the grid
+    lines near tangency."""
+    errors = []
+    for points in (33, 37, 41, 47):
+        truncation, reference = _three_d_truncation(0.9, 2.0, 7.88, points)
+        assert truncation.converged
+        errors.append(_relative(truncation.J, reference))
+    assert max(errors) < 3e-5
+    assert all(coarse > fine for coarse, fine in zip(errors, errors[1:]))
+    assert errors[0] / errors[-1] > 3.2
+
+
+def test_the_3_d_kink_weights_of_an_earlier_iterate_of_the_law_leave_j_where_fresh_ones_put_it(monkeypatch):
+    """The region's weights are made again for another law, or once the span has fallen
+    _KINK_REFRESH times: a = 1.2, theta 3 on +-6 sd at 0.43 sd, from h = 0, is within
+    1e-12 of its J* with weights made at every recomputation; made once, at the first, J*
+    is 1.2e-4 off the radial reference (5.1e-6 with either)."""
+    from workers.value_iteration import solver
+
+    truncation, _ = _three_d_truncation(1.2, 3.0, 6.0, 29)
+    monkeypatch.setattr(solver, "_KINK_REFRESH", 1.0)
+    fresh, _ = _three_d_truncation(1.2, 3.0, 6.0, 29)
+    assert truncation.converged and fresh.converged
+    assert _relative(truncation.J, fresh.J) < 1e-10
 
 # The 4-D solver against it.
 

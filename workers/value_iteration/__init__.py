@@ -52,7 +52,7 @@ The package, one job a module, each importing only those above it:
 - ``bellman``: the operator on one box and its transpose (``_Operator``);
 - ``kink``: the trapezoid rule's kink and jump corrections at the send boundary;
 - ``boundary``: the send boundary's points and the extremes of e'We on it;
-- ``region``: the no-send region's quadrature, for the attempt rate (``_waiting_weights``);
+- ``region``: the no-send region's quadrature, for the attempt rate and the 3-D kink (``_waiting_weights``);
 - ``reuse``: what a run of solves of one system shares (``Reuse``);
 - ``solver``: ``solve``, its iterations and rounds.
 """

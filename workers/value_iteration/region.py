@@ -1,6 +1,6 @@
 """The no-send region's quadrature: node weights with which the trapezoid rule integrates
 a smooth function over W = {VoI < 0} (``_waiting_weights``), for the attempt rate, whose
-relative value jumps at the send boundary."""
+relative value jumps at the send boundary, and in 3-D for the kink of h there."""
 
 from __future__ import annotations
 
@@ -17,14 +17,17 @@ from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CL
                                            _THREADED_BYTES, _WAITING_GAUSS, _WAITING_ORDER)
 
 
-def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
+def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WAITING_GAUSS) -> np.ndarray:
     """Node weights c, shape voi.shape, with which sum_i c_i f(z_i) prod(spacing) is the
     integral over W = {voi_at < 0} of the spline of order ``_WAITING_ORDER`` of f through
     the nodes: it errs as that spline does, O(s^6) locally and of zero mean over each cell, not
     as W cuts the cells (the trapezoid rule's indicator of W errs there at O(s)).
 
     ``axes``: the nodes' coordinates per axis; ``voi``: VoI at the nodes; ``voi_at``: VoI
-    at points z, shape (count, d) (the law's own, ``boundary._voi_function``).
+    at points z, shape (count, d) (the law's own, ``boundary._voi_function``), or None for
+    W's boundary at the roots of VoI's cubic spline through the nodes (about 1e-3 of a cell
+    off it: enough for an integrand that vanishes there, the kink's); ``gauss``: Gauss points
+    per axis of a cut cell.
 
     The spline of f is sum_k b_k B_k with b = P f (P the spline's prefilter, symmetric but
     within a few nodes of the grid's faces: ``_within_the_faces``), so its integral over W
@@ -65,7 +68,7 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     low = count // 2 - 1  # a cell's nodes run from -low (-2) to count - 1 - low (3) along each axis
     padded_shape = tuple(k + count - 1 for k in shape)
     # a cut cell's arrays: its moments and their indices, and about 20 of its lines' points'
-    cell_bytes = 8 * (2 * count**d + 20 * _WAITING_GAUSS**d)
+    cell_bytes = 8 * (2 * count**d + 20 * gauss**d)
     # in chunks, whose arrays on all the threads together stay about _CHUNK_BYTES (or a node array's size)
     threads = SOLVE_THREADS.get() if len(corner) * cell_bytes >= _THREADED_BYTES else 1
     cells = max(1, max(_CHUNK_BYTES, voi.nbytes) // (cell_bytes * threads))
@@ -77,7 +80,7 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         for start in starts[first:last]:
             chunk = corner[start:start + cells]
             local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
-            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
+            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at, gauss)
             np.add.at(padded.ravel(), _flat(chunk, padded_shape, count), moments.reshape(len(chunk), -1))
         sums[first] = padded
 
@@ -108,7 +111,8 @@ def _within_the_faces(shape: tuple) -> np.ndarray:
     return inside
 
 
-def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at) -> np.ndarray:
+def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at,
+                 points: int = _WAITING_GAUSS) -> np.ndarray:
     """The integrals over W of the B-splines of each cut cell's 6^d nodes (``_waiting_weights``),
     shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d); ``coefficients``
     (K, 4, ..., 4): VoI's cubic spline on each (its nodes -1 .. 2 along each axis).
@@ -117,7 +121,7 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
     are a tensor grid across the others, the same in every cell: a factor's sum over the
     cell's nodes is contracted axis by axis (``_along``)."""
     K, d = corner.shape
-    gauss, gauss_weights = _gauss(_WAITING_GAUSS)
+    gauss, gauss_weights = _gauss(points)
     cubic, cubic_slope = _bsplines(gauss, 3), _bsplines(gauss, 3, slope=True)  # (G, 4) at the Gauss points
     basis = _bsplines(gauss, _WAITING_ORDER)  # (G, 6)
     origin = np.stack([np.asarray(axes[a])[corner[:, a]] for a in range(d)], axis=-1)  # (K, d)
@@ -164,9 +168,10 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
     spline through the nodes on each line (the B-spline coefficients of its cell's nodes
     -1 .. 2 along a), places each line's root to about 1e-3 of a cell, and voi_at's root
     is found from there by the secant method (its first step Newton's, with the cubic's
-    slope): 2 to 4 evaluations. A line on which the cubic has no root within ``_CUBIC_MARGIN``
-    of the cell takes the cubic's sign; one on which the secant does not settle within
-    ``_SECANT_STEPS``, false position on the whole line (``boundary._roots``).
+    slope): 2 to 4 evaluations; ``voi_at`` None: the cubic's root. A line on which the cubic
+    has no root within ``_CUBIC_MARGIN`` of the cell takes the cubic's sign; one on which
+    the secant does not settle within ``_SECANT_STEPS``, false position on the whole line
+    (``boundary._roots``).
     """
     polynomial = line_voi @ _bspline_polynomials(3, False).T  # (K, lines, power)
 
@@ -185,6 +190,9 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
         t = np.clip(t - cubic(t) / np.where(rate == 0, 1.0, rate), *edges)
     waiting_before = cubic(0.5) < 0  # the line's side where no root is near
     root = np.ones(waiting_before.shape)  # a line without a root: [0, 1] waits, or [1, 1]
+    if voi_at is None:
+        root[near], waiting_before[near] = t[near], slope(t)[near] > 0
+        return _part(root, waiting_before)
     near_start, rate, t = start[near], slope(t)[near], t[near]
 
     def on_line(fraction, which=slice(None)):
@@ -217,6 +225,11 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
         found[mine] = (_roots(on_line(0.0, mine), on_line(1.0, mine), v_low[crossing], v_high[crossing], voi_at,
                               scale)[:, a] - near_start[mine, a]) / step
     root[near], waiting_before[near] = found, below
+    return _part(root, waiting_before)
+
+
+def _part(root: np.ndarray, waiting_before: np.ndarray) -> tuple:
+    """(low, length) of a line's waiting part, from its root and the side that waits."""
     root = np.clip(root, 0.0, 1.0)
     return np.where(waiting_before, 0.0, root), np.where(waiting_before, root, 1.0 - root)
 

@@ -18,11 +18,18 @@ BLOCK_DIMS = (4,)
 """Dimensions d solved in block coordinates (``grid_maps.real_block_form``): 4^d weights
 a node of a general cubic interpolation at Ae become 4 to 16 per block."""
 
-AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.4, 4: 0.5}
+REGION_KINK_DIMS = (3,)
+"""Dimensions d whose kink correction, where every axis carries noise, integrates h's dip
+over the no-send region as a whole (``region._waiting_weights``, as the attempt rate does)
+instead of along the grid's axes (``kink._kink_correction``): on a round region the axes'
+correction errs erratically with where the boundary meets their lines near tangency, the
+region's converges as s^4. See docs/accuracy.md, "The kink over the no-send region"."""
+
+AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.45, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 See docs/accuracy.md, "Grid spacing"."""
 
-RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}
+RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
 """Nodes per inradius of the no-send region (noise axes), by d. See docs/accuracy.md,
 "Nodes per no-send region"."""
 
@@ -59,6 +66,8 @@ _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law l
 _XI_RANK_RTOL = 1e-9
 _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per node) at the root
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
+_KINK_GAUSS = 3  # Gauss-Legendre points per axis of a cut cell in the kink's quadrature of the no-send region
+_KINK_REFRESH = 1e3  # that quadrature's weights are made again for another law, or once the span has fallen this much
 _KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
 _KINK_CYCLE = 4  # recomputations of the correction looked back on for a cycle of its corrected edges (``_iterate``)
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen

@@ -22,10 +22,11 @@ from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _c
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
 from workers.value_iteration.region import _waiting_weights, _within_the_faces
 from workers.value_iteration.reuse import Reuse
-from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, _BOX_GROWTH, _BOX_MARGIN, _EDGE_TOLERANCE,
-                                           _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_STALL,
-                                           _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING,
-                                           _RATE_ROUNDING, _RATE_RTOL, _SPACING_SLACK, by_dimension)
+from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, REGION_KINK_DIMS, _BOX_GROWTH, _BOX_MARGIN,
+                                           _EDGE_TOLERANCE, _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING,
+                                           _KINK_EVERY, _KINK_GAUSS, _KINK_REFRESH, _KINK_STALL, _MAX_BOX_ROUNDS,
+                                           _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING, _RATE_ROUNDING, _RATE_RTOL,
+                                           _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
 
@@ -53,6 +54,10 @@ _TRIANGULAR_METHOD = (
 def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None, corrected=True):
     """Relative value iteration, with the kink correction of the current law (unless
     ``corrected`` is False).
+
+    In REGION_KINK_DIMS, where every axis carries noise, the correction integrates the kink
+    over the no-send region as a whole (``_region_kink``), its weights made again for
+    another law or once the span has fallen ``_KINK_REFRESH`` times.
 
     The correction delta enters as h + delta in the expectations, so each iteration is
     the Bellman operator of the grid problem with the stage costs corrected by a recent
@@ -94,9 +99,11 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     smoothed = op.coordinates.smoothed
     loss = op.coordinates.loss
     keep = 1.0 - loss
+    region = all(smoothed) and op.coordinates.reachable_dim in REGION_KINK_DIMS  # the kink over W as a whole
     fresh = not corrected  # whether delta is the correction of the last iteration's law
     record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
     seen, frozen = [], None  # the last recomputations' (law, corrected edges); (law, edges) once they cycle
+    weights = weights_law = weights_span = None  # the region's weights (``_region_kink``): their law and span
     for iteration in range(1, max_iter + 1):
         checkpoint()
         send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
@@ -133,6 +140,12 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                     crossings = _Crossings(voi, smoothed, op.spacing, edges=cycle)
                 seen = (seen + [(waiting, crossings.edges)])[-_KINK_CYCLE:]
                 correction = _kink_on(crossings)
+                if region:  # the region's weights again for another law, and once the span has fallen
+                    if (weights is None or J_high - J_low < weights_span / _KINK_REFRESH
+                            or not np.array_equal(waiting, weights_law)):
+                        weights, weights_law = _waiting_weights(op.axes, voi, gauss=_KINK_GAUSS), waiting
+                        weights_span = J_high - J_low
+                    correction = _region_kink(voi, weights, correction)
                 if np.ptp(voi) > _KINK_DIVERGING * first_range:  # from where it started, uncorrected
                     (h, h_out), delta, corrected = started, np.zeros(op.shape), False
                 elif stalled >= _KINK_STALL:
@@ -140,6 +153,30 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
                 else:
                     delta = correction
     return h, h_out, delta, J, J_low, J_high, iteration, converged
+
+
+def _region_kink(voi: np.ndarray, weights: np.ndarray, along_axes: np.ndarray) -> np.ndarray:
+    """Node values to add to h so that the trapezoid rule integrates its dip min(0, VoI) over
+    the no-send region W = {VoI < 0} as a whole (REGION_KINK_DIMS).
+
+    The waiting part of h is VoI times the indicator of W, and VoI times the kernel is
+    smooth, so with the region's node weights c (``weights``, ``region._waiting_weights`` with
+    W ending at the roots of VoI's cubic spline through the nodes) the dip at node i is
+    c_i VoI_i instead of 1{VoI_i < 0} VoI_i. VoI vanishes on W's boundary, so an error there
+    enters at second order: the cubic's roots (about 1e-3 of a cell off the law's own), and
+    the weights of an earlier iterate of the same law (``_iterate`` makes them again for
+    another law, and once the span has fallen ``_KINK_REFRESH`` times since: J* the same
+    to 1e-11 as with weights made at every recomputation, in 2 to 5 computations a solve,
+    not 3 to 10; made only once, J* moved by up to 1.4e-7 from the solver's warm starts,
+    and by 1.2e-4 from h = 0). Within ``_FACE_CLEARANCE`` nodes of the box's faces, whose
+    cut the weights do not see, the correction along the axes, ``along_axes``.
+
+    On the rotated isotropic 3-D plant a = 0.9, theta 2 on its automatic box, J* is
+    2.6e-5, 1.8e-5, 1.2e-5, 6.9e-6 and 1.9e-6 off the radial reference at 0.49, 0.44, 0.39,
+    0.34 and 0.25 sd (as s^4), where the correction along the axes was 3.3e-4, 7.5e-5,
+    1.1e-4, 8.0e-6 and 5.9e-6 (docs/accuracy.md, "The kink over the no-send region").
+    """
+    return np.where(_within_the_faces(voi.shape), (weights - (voi < 0)) * voi, along_axes)
 
 
 def _cycle(seen: list, waiting: np.ndarray, edges: np.ndarray) -> np.ndarray | None:
