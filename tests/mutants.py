@@ -1103,12 +1103,24 @@ MUTANTS = (
         ("tests/test_loss.py::test_a_lossy_solve_grows_its_box_no_more_than_a_lossless_one",),
     ),
     Mutant(
-        "three_d_resolved_by_one_node_per_inradius",
-        "RESOLVE[3] at 1 node per inradius of the no-send region (7e-5 off on a region about a node across)",
+        "three_d_resolved_by_two_nodes_per_inradius",
+        "RESOLVE[3] back to 2 nodes per inradius of the no-send region (a singular 3-D noise claims resolved, 6.6e-4 off)",
         (("workers/value_iteration/rules.py",
-          "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}",
-          "RESOLVE = {1: 5, 2: 3, 3: 1, 4: 3}"),),
+          "RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}",
+          "RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}"),),
+        ("tests/test_four_states.py::test_a_3_state_plant_with_one_output_and_a_narrow_region_says_it_is_not_resolved",),
+    ),
+    Mutant(
+        "three_d_region_resolved_by_one_node_per_inradius",
+        "REGION_RESOLVE at 1 node per inradius of the no-send region (7e-5 off on a region about a node across)",
+        (("workers/value_iteration/rules.py", "REGION_RESOLVE = 2", "REGION_RESOLVE = 1"),),
         ("tests/test_four_states.py::test_a_3_state_no_send_region_about_a_node_across_is_refined_to_2_nodes_per_inradius",),
+    ),
+    Mutant(
+        "three_d_region_kink_on_any_grid",
+        "the kink's region quadrature on grids of any spacing (coarsened to fit: J* above theta)",
+        (("workers/value_iteration/rules.py", "_REGION_SPACING = 0.7", "_REGION_SPACING = 1e9"),),
+        ("tests/test_random_plants.py::test_a_3_state_plant_on_a_grid_coarsened_to_fit_costs_less_than_sending_always",),
     ),
     Mutant(
         "three_d_kink_along_the_axes",

@@ -107,6 +107,19 @@ def test_a_3_state_no_send_region_about_a_node_across_is_refined_to_2_nodes_per_
     assert _relative(solution.J, _reference(model, 3, 1.1, 0.3)) < 2e-5
 
 
+def test_a_3_state_plant_with_one_output_and_a_narrow_region_says_it_is_not_resolved():
+    """``three_state`` seen through one output (y = x0 + x1, W of rank 1: Xi of rank 1, e
+    moves in 3 dimensions) at theta 0.05: its no-send region asks RESOLVE[3] = 3.5 nodes per
+    inradius along the noise axis, finer than MAX_REFINEMENT allows, and J* is 6.6e-4 off a
+    grid whose unsmoothed axes are 0.6 times as fine (the noise axis refined alike moves it
+    by 1.2e-5). At 2 nodes per inradius it would say resolved."""
+    plant = Plant(A=[[1.1, 0.3, 0.0], [-0.3, 0.95, 0.2], [0.0, 0.1, 0.9]], B=[[0.1, 0.0], [0.0, 0.1], [0.1, 0.1]],
+                  C=[[1.0, 1.0, 0.0]], W=np.diag([0.01, 0.0, 0.0]), V=[[0.01]], Q=np.eye(3), R=np.eye(2))
+    solution = solve(Problem(derive(plant), 0.05))
+    assert solution.reachable_dim == 3 and solution.xi_rank == 1
+    assert solution.converged and not solution.resolved
+
+
 def _three_d_truncation(a: float, theta: float, half_width: float, points: int):
     from workers.value_iteration import _Coordinates, _Truncation
 

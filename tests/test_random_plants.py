@@ -35,6 +35,15 @@ def test_a_quick_subset_of_the_thirty_plants(number):
     _check(outcome(plant, scale))
 
 
+def test_a_3_state_plant_on_a_grid_coarsened_to_fit_costs_less_than_sending_always():
+    """The fourth random 3-state plant (noise over 1e-4 to 1e1) at its smaller theta: its
+    grid, coarsened to fit MAX_POINTS, is 0.83 sd, and its no-send region a fifth of a node
+    across. The kink's quadrature of the region (REGION_KINK_DIMS) does not hold there and
+    put J* at 1.4 theta; corrected along the axes (``_REGION_SPACING``), 0.91 theta."""
+    plant = random_plants(3, 4)[3]
+    _check(outcome(plant, plant.thetas[0]))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("number", [k for k in range(30) if k not in QUICK])
 def test_the_rest_of_the_thirty_plants(number):

@@ -12,9 +12,9 @@ from workers.errors import ArgumentError
 from workers.grid_maps import correlated_lengths
 from workers.model import Model, _check_delay
 from workers.value_iteration.coordinates import _Coordinates
-from workers.value_iteration.rules import (AUTO_SPACING, MAX_MEMORY_BYTES, MAX_POINTS, RESOLVE, SINGULAR_SPACING,
-                                           _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS, _KERNEL_REACH, _SPLINE_MARGIN,
-                                           by_dimension)
+from workers.value_iteration.rules import (AUTO_SPACING, MAX_MEMORY_BYTES, MAX_POINTS, REGION_KINK_DIMS, REGION_RESOLVE,
+                                           RESOLVE, SINGULAR_SPACING, _DENSE_ENTRIES, _DENSE_NODES, _FFT_ARRAYS,
+                                           _KERNEL_REACH, _SPLINE_MARGIN, by_dimension)
 
 
 def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False,
@@ -130,13 +130,14 @@ def _auto_spacing(coordinates: _Coordinates) -> np.ndarray:
 
 
 def _resolving_spacing(coordinates: _Coordinates, boundary: np.ndarray, automatic: np.ndarray) -> np.ndarray:
-    """The spacing that resolves the no-send region (RESOLVE), along the
+    """The spacing that resolves the no-send region (RESOLVE, or REGION_RESOLVE), along the
     noise axes only (the unsmoothed axes keep theirs), never coarser than ``automatic``."""
     if not len(boundary):
         return automatic
     d = coordinates.reachable_dim
     inradius = float(np.min(np.linalg.norm(boundary, axis=1)))
-    resolving = inradius / by_dimension(RESOLVE, d)
+    region = all(coordinates.smoothed) and d in REGION_KINK_DIMS  # the kink integrated over the region
+    resolving = inradius / (REGION_RESOLVE if region else by_dimension(RESOLVE, d))
     smoothed = np.asarray(coordinates.smoothed)
     return np.where(smoothed, np.minimum(resolving, automatic), automatic)
 

@@ -29,8 +29,13 @@ AUTO_SPACING = {1: 0.1, 2: 0.4, 3: 0.45, 4: 0.5}
 """Grid spacing, in standard deviations of xi per whitened axis, by solved dimension d.
 See docs/accuracy.md, "Grid spacing"."""
 
-RESOLVE = {1: 5, 2: 3, 3: 2, 4: 3}
-"""Nodes per inradius of the no-send region (noise axes), by d. See docs/accuracy.md,
+RESOLVE = {1: 5, 2: 3, 3: 3.5, 4: 3}
+"""Nodes per inradius of the no-send region (noise axes), by d, with the kink corrected
+along the axes. See docs/accuracy.md, "Nodes per no-send region"."""
+
+REGION_RESOLVE = 2
+"""Nodes per inradius of the no-send region where its kink is integrated over it
+(REGION_KINK_DIMS, every axis with noise), instead of RESOLVE. See docs/accuracy.md,
 "Nodes per no-send region"."""
 
 MAX_REFINEMENT = {1: 100, 2: 6, 3: 2, 4: 2}
@@ -68,6 +73,7 @@ _KINK_RESOLVED = 2.0  # the kink correction needs |VoI''| <= this * |VoI'| (per 
 _KINK_EVERY = 3  # iterations per recomputation of the kink correction
 _KINK_GAUSS = 3  # Gauss-Legendre points per axis of a cut cell in the kink's quadrature of the no-send region
 _KINK_REFRESH = 1e3  # that quadrature's weights are made again for another law, or once the span has fallen this much
+_REGION_SPACING = 0.7  # sd of xi: on a coarser grid (coarsened to fit), the kink corrected along the axes instead
 _KINK_DIVERGING = 4.0  # VoI's range over its first, beyond which the correction is dropped (``_iterate``)
 _KINK_CYCLE = 4  # recomputations of the correction looked back on for a cycle of its corrected edges (``_iterate``)
 _KINK_STALL = 20  # recomputations of the correction without halving the span, after which it is frozen

@@ -26,7 +26,7 @@ from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, REG
                                            _EDGE_TOLERANCE, _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING,
                                            _KINK_EVERY, _KINK_GAUSS, _KINK_REFRESH, _KINK_STALL, _MAX_BOX_ROUNDS,
                                            _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING, _RATE_ROUNDING, _RATE_RTOL,
-                                           _SPACING_SLACK, by_dimension)
+                                           _REGION_SPACING, _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
 
@@ -55,9 +55,14 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     """Relative value iteration, with the kink correction of the current law (unless
     ``corrected`` is False).
 
-    In REGION_KINK_DIMS, where every axis carries noise, the correction integrates the kink
-    over the no-send region as a whole (``_region_kink``), its weights made again for
-    another law or once the span has fallen ``_KINK_REFRESH`` times.
+    In REGION_KINK_DIMS, where every axis carries noise and the spacing is at most
+    ``_REGION_SPACING``, the correction integrates the kink over the no-send region as a
+    whole (``_region_kink``), its weights made again for another law or once the span has
+    fallen ``_KINK_REFRESH`` times. On a coarser grid (one coarsened to fit MAX_POINTS or
+    the memory) the weights, which integrate the spline of VoI times the kernel, do not
+    hold: on random 3-D plants with noise over 1e-4 to 1e1, at 0.8 to 1.8 sd and no-send
+    regions a fifth of a node across, they put J* at 1.4 to 2.4 times theta, which sending
+    always costs; along the axes it is below theta.
 
     The correction delta enters as h + delta in the expectations, so each iteration is
     the Bellman operator of the grid problem with the stage costs corrected by a recent
@@ -99,7 +104,9 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     smoothed = op.coordinates.smoothed
     loss = op.coordinates.loss
     keep = 1.0 - loss
-    region = all(smoothed) and op.coordinates.reachable_dim in REGION_KINK_DIMS  # the kink over W as a whole
+    # the kink over W as a whole, on a grid fine enough for the spline of VoI times the kernel
+    region = (all(smoothed) and op.coordinates.reachable_dim in REGION_KINK_DIMS
+              and max(op.spacing) <= _REGION_SPACING)
     fresh = not corrected  # whether delta is the correction of the last iteration's law
     record, stalled, first_range = math.inf, 0, None  # the span and VoI's range at recomputations
     seen, frozen = [], None  # the last recomputations' (law, corrected edges); (law, edges) once they cycle
