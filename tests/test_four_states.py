@@ -86,6 +86,20 @@ def test_a_2_or_3_state_isotropic_plant_is_within_1e_4_of_the_radial_reference(n
     assert _relative(solution.J, _reference(model, n, a, theta)) < 1e-4
 
 
+@pytest.mark.slow  # 26 automatic 3-D solves: 7-10 s
+@pytest.mark.parametrize("a, theta", [(a, theta) for a in (0.5, 0.9, 1.1, 1.2) for theta in (0.3, 1.0, 2.0, 3.0, 5.0)]
+                         + [(a, theta) for a in (0.7, 1.0) for theta in (1.0, 2.0, 4.0)])
+def test_every_rotated_isotropic_3_state_plant_that_says_resolved_is_within_1e_4(a, theta):
+    """The table of docs/accuracy.md, "The kink over the no-send region": all within 4.4e-5
+    (three were 1.1e-4 to 2.2e-4 off and said resolved, with the kink corrected along the
+    axes); a = 1.2, theta = 0.3 says resolved False (1.8e-6 off)."""
+    model = derive(isotropic_plant(3, a, _rotation(3)))
+    solution = solve(Problem(model, theta))
+    assert solution.converged
+    if solution.resolved:
+        assert _relative(solution.J, _reference(model, 3, a, theta)) < 1e-4
+
+
 def test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_its_inradius():
     """a = 1.2, theta = 3 in 3-D: with the kink corrected along the axes, 1.0e-3 off the
     radial reference at 2 nodes per inradius, -1.4e-4 at 3 (0.3 sd), 7.3e-5 at 3.5 (0.26
