@@ -553,6 +553,75 @@ def test_axis_map_is_the_trapezoid_rule_then_the_spline_prefilter(nodes, outputs
         np.testing.assert_allclose(axis_map.forward(values.T, 1), (expected @ values).T, atol=1e-12)
 
 
+# --- 1-D: one matrix, the boundary from the cubic, the cut cells' known roots -------------
+
+
+def _one_d_truncation(loss=0.0, theta=2.0):
+    """A 1-D grid solved on its own (the plant a = 0.9 of the tiny sweep)."""
+    from workers.value_iteration.coordinates import _Coordinates
+    from workers.value_iteration.solver import _Truncation
+
+    model = derive(Plant(A=0.9, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+    coordinates = _Coordinates(model, "one-step", loss)
+    return _Truncation(coordinates, theta, np.array([7.0]), (141,), 1e-10, 10_000, 2**30)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation(loss):
+    """In 1-D, ``expected_h_from`` is one matrix from h on the nodes to E h at Az on half
+    of them (mirrored): for a symmetric h it is the axis map's spline coefficients read at
+    Az (``expected_h_on_grid``, whose 4 weights a node are scipy's spline at the same
+    points), and the stationary pass's ``_expected_adjoint`` is its transpose, on
+    symmetric mass."""
+    op = _one_d_truncation(loss).op
+    assert op._expected is not None  # the 1-D matrix, not the sparse interpolation
+    rng = np.random.default_rng(11)
+    h, mass = rng.standard_normal(op.shape), rng.random(op.shape)
+    h, mass = h + h[::-1], mass + mass[::-1]
+    coefficients = op.coefficients(h, 0.7)
+    on_grid = op.expected_h_on_grid(coefficients)
+    nodes = op.axes[0][:, None] @ op.T.T  # the nodes in e
+    np.testing.assert_allclose(on_grid, op.expected_h_at(coefficients, nodes), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(op.expected_h_from(h, 0.7, symmetric=True), on_grid, rtol=0, atol=1e-12)
+    linear = op.expected_h_from(h, 0.0, symmetric=True) - op.expected_h_from(np.zeros(op.shape), 0.0)
+    adjoint = op._expected_adjoint(mass, symmetric=True)
+    assert abs(mass @ linear - adjoint @ h) <= 1e-12 * np.abs(mass) @ np.abs(linear)
+
+
+def test_the_1d_boundary_starts_from_the_cubic_through_the_nodes():
+    """The send boundary's points in 1-D start from the root of the cubic through the
+    four nearest nodes: 3 or 4 evaluations of VoI (false position from the edges' linear
+    roots took 5 to 7), and the same roots, to 1e-12."""
+    from workers.value_iteration.boundary import _crossings, _roots
+
+    truncation = _one_d_truncation()
+    op, voi = truncation.op, truncation.voi
+    calls = []
+
+    def counted(z):
+        calls.append(len(z))
+        return truncation.voi_at(z)
+
+    points = _crossings(op.axes, voi, counted)
+    left = np.flatnonzero((voi[:-1] >= 0) != (voi[1:] >= 0))
+    assert len(points) == len(left) == 2 and len(calls) <= 4
+    z = op.axes[0][:, None]
+    from_the_edges = _roots(z[left], z[left + 1], voi[left], voi[left + 1], truncation.voi_at)
+    np.testing.assert_allclose(points, from_the_edges, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_the_1d_rate_takes_the_boundary_points_as_its_cut_cells_roots(loss):
+    """In 1-D the no-send region's quadrature (``_waiting_weights``) is given the send
+    boundary's points as its cut cells' roots: the weights are those it finds itself."""
+    from workers.value_iteration.region import _waiting_weights
+
+    truncation = _one_d_truncation(loss)
+    axes, voi, voi_at = truncation.op.axes, truncation.voi, truncation.voi_at
+    np.testing.assert_allclose(_waiting_weights(axes, voi, voi_at, truncation.boundary),
+                               _waiting_weights(axes, voi, voi_at), rtol=0, atol=1e-12)
+
+
 # --- the kink correction ---------------------------------------------------------------
 
 

@@ -82,6 +82,8 @@ def linear_on(axes, values: np.ndarray, new_axes) -> np.ndarray:
     """``values`` on the lattice of ``axes``, interpolated (multi)linearly at the lattice of
     ``new_axes``, 0 beyond ``axes``: one 1-D map per axis (2 weights a node), not 2^d
     weights a node at once."""
+    if len(axes) == 1:  # np.interp: the same interpolation (to rounding), without a sparse matrix's set-up
+        return np.interp(new_axes[0], axes[0], values, left=0.0, right=0.0)
     for axis, (old, new) in enumerate(zip(axes, new_axes)):
         cell = np.clip(np.searchsorted(old, new) - 1, 0, len(old) - 2)
         t = (new - old[cell]) / (old[cell + 1] - old[cell])

@@ -7,10 +7,11 @@ import functools
 import math
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import ndimage
 
 from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
-                               interpolation_matrix, prefilter_adjoint)
+                               cubic_bspline, interpolation_matrix, prefilter_adjoint)
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import _format_box, _format_bytes, _out_center, memory_estimate
 from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_REACH
@@ -43,8 +44,13 @@ class _AxisMap:
         # A small axis is faster as a dense matrix product than as an FFT.
         self.dense = None
         if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:
-            index = np.arange(outputs)[:, None] + self.shift - np.arange(nodes)[None, :]
-            weights = np.where((index >= 0) & (index <= 2 * reach), self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+            # weights[j, k] = kernel[j + shift - k] (0 beyond it): windows of the kernel padded
+            # with zeros, not an index array of the matrix's size (a fifth of a 1-D grid's set-up)
+            first = max(nodes - 1 - self.shift, 0)  # the kernel's place in the padded array
+            start = first + self.shift - (nodes - 1)  # the window of output 0
+            padded = np.zeros(max(first + 2 * reach + 1, start + outputs + nodes - 1))
+            padded[first:first + 2 * reach + 1] = self.kernel
+            weights = sliding_window_view(padded, nodes)[start:start + outputs, ::-1]
             self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
             self.dense_T = self.dense.T.copy()
 
@@ -102,6 +108,8 @@ class _Operator:
         A_white = coordinates.A_white
         self.out_center = _out_center(A_white, self.half_width, self.spacing, coordinates.kernel_reach)
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
+        # the spline's valid range: its 4 x ... x 4 support inside the output grid
+        self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
         need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
                                correlated=coordinates.correlated, triangular=coordinates.triangular)
         if need > max_memory:
@@ -146,7 +154,7 @@ class _Operator:
         # index N - 1 - i is node i reflected, as is the output of flat index O - 1 - o.
         # So E h is interpolated at the first half of the nodes only, and mirrored.
         self.half = (mesh.shape[1] + 1) // 2
-        self.blocks = self.expectation = None
+        self.blocks = self.expectation = self._expected = None
         if coordinates.blocks is not None:  # a product of 1-D and 2-D maps, on every node
             self.blocks = BlockInterpolation(A_white, coordinates.blocks, self.axes, self.spacing,
                                              self.out_center, self.out_shape, coordinates.triangular)
@@ -159,6 +167,17 @@ class _Operator:
                 prefilters = [ndimage.spline_filter1d(np.eye(o), order=3, axis=0, mode="mirror")
                               for o in self.out_shape]
                 self.expectation = SeparableExpectation(self.blocks, prefilters, self.smoothing)
+        elif n == 1 and self.maps[0].dense is not None:
+            # 1-D: the interpolation at Az as its 4 weights a node (4 gathers, not a sparse
+            # matrix), and with the smoothing one matrix from h on the nodes to E h on the
+            # first half of them (``expected_h_from``): a sparse matrix's set-up and products
+            # were a third of a 1-D solve at tol 1e-4
+            self.interpolation = None
+            positions = self._positions(A_white @ mesh[:, :self.half])[0]
+            self._base = np.floor(positions).astype(int) - 1
+            self._weights = [cubic_bspline(positions - (self._base + k)) for k in range(4)]
+            dense = self.maps[0].dense
+            self._expected = sum(weight[:, None] * dense[self._base + k] for k, weight in enumerate(self._weights))
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
                                                       self.out_shape)
@@ -168,12 +187,10 @@ class _Operator:
             start, stop = self.interpolation.indptr[self.half - 1:self.half + 1]
             self._centre_row = np.zeros(self.interpolation.shape[1])
             np.add.at(self._centre_row, self.interpolation.indices[start:stop], self.interpolation.data[start:stop])
-        # For points e off the grid: output-grid positions straight from e, and the
-        # spline's valid range (its 4 x ... x 4 support inside the output grid).
+        # For points e off the grid: output-grid positions straight from e.
         self._e_to_positions = (A_white / np.asarray(self.spacing)[:, None]) @ self.T_inv
         self._e_to_moved = A_white @ self.T_inv
         self._position_offset = np.asarray(self.out_center, dtype=float)[:, None]
-        self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
         # the axes whose output grid ends where F = h_out (``_out_center``): beyond, it is read at the edge
         reach = np.abs(A_white) @ np.asarray(self.half_width)
         self._constant_beyond = (reach > np.asarray(self.half_width) + coordinates.kernel_reach)[:, None]
@@ -184,7 +201,8 @@ class _Operator:
         the spline's support (beyond it F = h_out: ``_out_center``)."""
         spacing = np.asarray(self.spacing)[:, None]
         positions = z / spacing + np.asarray(self.out_center)[:, None]
-        return np.clip(positions, 1.0, np.asarray(self.out_shape, dtype=float)[:, None] - 3.0)
+        # minimum and maximum, not np.clip: the same values, at a fraction of its overhead
+        return np.minimum(np.maximum(positions, 1.0), self._last_valid)
 
     def coefficients(self, h: np.ndarray, h_out: float) -> np.ndarray:
         """Spline coefficients of F = E h(. + xi) on the output grid (without the tail's
@@ -225,7 +243,10 @@ class _Operator:
         if self.blocks is not None:
             values = self.blocks.values(coefficients)
             return values if self.tail is None else values + self.tail_moved
-        half = self.interpolation @ coefficients.ravel()
+        if self._expected is not None:  # 1-D: its 4 weights a node, in the sparse product's order
+            half = sum(weight * coefficients[self._base + k] for k, weight in enumerate(self._weights))
+        else:
+            half = self.interpolation @ coefficients.ravel()
         values = np.concatenate([half, half[-2::-1]]).reshape(self.shape)
         return values if self.tail is None else values + self.tail_moved
 
@@ -235,6 +256,11 @@ class _Operator:
 
         ``symmetric``: h(-z) = h(z), as the solver's iterates are (docs/model.md section 4):
         the block maps then run on half of the nodes (``SeparableExpectation.values``)."""
+        if self._expected is not None:  # 1-D: one matrix (the spline of h_out is h_out)
+            array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
+            half = h_out + self._expected @ array
+            values = np.concatenate([half, half[-2::-1]])
+            return values if self.tail is None else values + self.tail_moved
         if self.expectation is None:
             return self.expected_h_on_grid(self.coefficients(h, h_out))
         array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
@@ -246,6 +272,10 @@ class _Operator:
         the nodes moves (``symmetric`` as there, for a symmetric ``mass``)."""
         if self.expectation is not None:
             return self.expectation.adjoint(mass, symmetric)
+        if self._expected is not None:  # 1-D: the transpose of the one matrix,
+            # the mirrored nodes' mass (all but the centre's) landing mirrored, as in ``_spread``
+            landed = mass[:self.half] @ self._expected
+            return landed + (landed - mass[self.half - 1] * self._expected[self.half - 1])[::-1]
         adjoint = self._spread(mass)
         if self.smoothing is not None:
             adjoint = self.smoothing.adjoint(adjoint)
@@ -314,7 +344,7 @@ class _Operator:
         positions = self._e_to_positions @ columns + self._position_offset
         within = (positions >= 1) & (positions <= self._last_valid)
         valid = np.all(within, axis=0) | np.any(~within & self._constant_beyond, axis=0)
-        positions = np.clip(positions, 1.0, self._last_valid)
+        positions = np.minimum(np.maximum(positions, 1.0), self._last_valid)
         values = ndimage.map_coordinates(
             coefficients, positions, order=3, prefilter=False, mode="mirror"
         )

@@ -56,25 +56,48 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         high_voi.append(b[crossing])
     if not lows:
         return np.empty((0, voi.ndim))
-    return _roots(np.concatenate(lows), np.concatenate(highs), np.concatenate(low_voi), np.concatenate(high_voi),
-                  voi_at)
+    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
+    start = None
+    if voi.ndim == 1 and voi.size >= 4:  # from the root of the cubic through the nodes: 3 evaluations, not 5 to 7
+        start = z_low + _cubic_root(voi, np.flatnonzero(crossing))[:, None] * (z_high - z_low)
+    return _roots(z_low, z_high, np.concatenate(low_voi), np.concatenate(high_voi), voi_at, start=start)
+
+
+def _cubic_root(values: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """On each edge left .. left + 1 of a 1-D array of node ``values`` (4 or more, finite
+    around the edges) that they cross 0 on, the root of the cubic through the four nearest
+    nodes, as its fraction of the edge (Newton's method from the linear root, as in
+    ``kink._Crossings``)."""
+    low = left - np.clip(left - 1, 0, values.size - 4)  # the edge's place among the cubic's nodes
+    p0, p1, p2, p3 = (values[left - low + k] for k in range(4))
+    d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+    x = low + values[left] / (values[left] - values[left + 1])
+    for _ in range(2):
+        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+        x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+    return x - low
 
 
 def _roots(z_low: np.ndarray, z_high: np.ndarray, v_low: np.ndarray, v_high: np.ndarray, voi_at,
-           scale: float | None = None) -> np.ndarray:
+           scale: float | None = None, start: np.ndarray | None = None) -> np.ndarray:
     """The roots of ``voi_at`` on the segments z_low .. z_high (shape (count, d)), whose
     ends' values ``v_low`` and ``v_high`` differ in sign: Illinois false position,
     superlinear on a smooth VoI, until |VoI| <= 1e-13 ``scale`` (by default the largest
-    |VoI| at the ends). Shape (count, d)."""
+    |VoI| at the ends), its first point ``start`` if given (on the segments, near the
+    roots), else the linear root. Shape (count, d)."""
     if not len(v_low):
         return z_low
     scale = max(np.abs(v_low).max(), np.abs(v_high).max()) if scale is None else scale
     z_low, z_high, v_low, v_high = z_low.copy(), z_high.copy(), v_low.copy(), v_high.copy()
     kept = np.zeros(len(v_low))  # +1 (-1): the last step kept the high (low) end
     active = np.arange(len(v_low))  # the segments whose last point missed the tolerance
-    for _ in range(30):
+    for iteration in range(30):
         a, b = v_low[active], v_high[active]
-        z = z_low[active] + (a / (a - b))[:, None] * (z_high[active] - z_low[active])
+        if iteration == 0 and start is not None:
+            z = start
+        else:
+            z = z_low[active] + (a / (a - b))[:, None] * (z_high[active] - z_low[active])
         v = voi_at(z)
         same = (v >= 0) == (a >= 0)  # z replaces the low end
         # The end kept twice in a row has its value halved, so that it moves too.

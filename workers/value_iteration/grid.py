@@ -174,15 +174,17 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
     """``memory_estimate`` of the grid on the box ``widths`` (z units) with nodes at most
     ``spacing_or_points`` apart (a float array), or that many nodes per axis (a tuple of
     int); inf for a grid too large to count."""
-    widths = np.asarray(widths, dtype=float)
+    # in Python floats: numpy's overhead on arrays of d <= 4 entries was most of this,
+    # which a solve asks 5 to 10 times
+    widths = [float(w) for w in np.ravel(widths)]
     if isinstance(spacing_or_points, tuple):
         shape = spacing_or_points
     else:
-        with np.errstate(over="ignore", invalid="ignore"):
-            counts = 2 * widths / np.asarray(spacing_or_points, dtype=float)
-        if not np.all(np.isfinite(counts)) or np.any(counts > 2**40):
+        spacing = [float(s) for s in np.ravel(spacing_or_points)]
+        counts = [2 * w / s if s else math.inf for w, s in zip(widths, spacing)]
+        if not all(math.isfinite(k) and k <= 2**40 for k in counts):
             return math.inf
-        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used, coordinates.kernel_reach))
     return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,

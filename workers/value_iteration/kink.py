@@ -293,16 +293,19 @@ def _normal_share(voi: np.ndarray, axes: list, spacing: tuple, left: np.ndarray,
     """
     values = voi.ravel()
     own = slope / np.asarray(spacing)[crossed_axis]
-    squares = np.zeros(left.size)
-    for axis in axes:
-        length, axis_stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
+    if len(axes) == 1:  # the gradient is ``own``: the loop's sum, without its differences
+        squares = own**2
+    else:
+        squares = np.zeros(left.size)
+        for axis in axes:
+            length, axis_stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
 
-        def derivative(node):
-            position = node // axis_stride % length
-            ahead = np.where(position < length - 1, node + axis_stride, node)
-            behind = np.where(position > 0, node - axis_stride, node)
-            return (values[ahead] - values[behind]) / ((ahead - behind) // axis_stride * spacing[axis])
+            def derivative(node):
+                position = node // axis_stride % length
+                ahead = np.where(position < length - 1, node + axis_stride, node)
+                behind = np.where(position > 0, node - axis_stride, node)
+                return (values[ahead] - values[behind]) / ((ahead - behind) // axis_stride * spacing[axis])
 
-        across = (1 - t) * derivative(left) + t * derivative(left + stride)
-        squares += np.where(crossed_axis == axis, own, across) ** 2
+            across = (1 - t) * derivative(left) + t * derivative(left + stride)
+            squares += np.where(crossed_axis == axis, own, across) ** 2
     return own**2 / np.where(squares > 0, squares, 1.0)

@@ -17,7 +17,7 @@ from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CL
                                            _THREADED_BYTES, _WAITING_GAUSS, _WAITING_ORDER)
 
 
-def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
+def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at, roots: np.ndarray | None = None) -> np.ndarray:
     """Node weights c, shape voi.shape, with which sum_i c_i f(z_i) prod(spacing) is the
     integral over W = {voi_at < 0} of the spline of order ``_WAITING_ORDER`` of f through
     the nodes: it errs as that spline does, O(s^6) locally and of zero mean over each cell, not
@@ -40,6 +40,9 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     ``voi_at``, and along it Gauss points integrate w_a times the B-splines. In 1-D the
     cut is the root itself.
 
+    ``roots`` (1-D only): the send boundary's points on the crossed edges (``_boundary_points``,
+    in the order of the edges), which are the cut cells' roots: taken, not sought again.
+
     On the isotropic plants, whose no-send region is a round ball a few nodes across, the
     rate of the law with this quadrature is within 4e-5 of the radial reference's, 2-D to
     4-D, where the jump corrected along the grid's axes (``kink._JumpCorrection``) was up
@@ -56,6 +59,11 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     for axis in range(d):  # node k takes its B-spline's integrals over cells k - 3 .. k + 2
         m = ndimage.correlate1d(m, _cell_integrals(order), axis=axis, mode="constant")
     corner = np.argwhere((corners > 0) & (corners < 2**d))  # (K, d) the cut cells' lowest nodes
+    cut = None
+    if roots is not None:  # 1-D: each cut cell waits from its root to its waiting node
+        root = np.clip((roots[:, 0] - axes[0][corner[:, 0]]) / spacing[0], 0.0, 1.0)[:, None]
+        before = waiting[corner[:, 0]][:, None]
+        cut = (np.where(before, 0.0, root), np.where(before, root, 1.0 - root))
     # VoI's cubic spline (its coefficients; edge values beyond the grid), whose gradient sets the axes' shares
     coefficients = voi
     for axis in range(d):
@@ -77,7 +85,8 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         for start in starts[first:last]:
             chunk = corner[start:start + cells]
             local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
-            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at)
+            known = None if cut is None else tuple(part[start:start + cells] for part in cut)
+            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at, known)
             np.add.at(padded.ravel(), _flat(chunk, padded_shape, count), moments.reshape(len(chunk), -1))
         sums[first] = padded
 
@@ -108,7 +117,8 @@ def _within_the_faces(shape: tuple) -> np.ndarray:
     return inside
 
 
-def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at) -> np.ndarray:
+def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at,
+                 cut: tuple | None = None) -> np.ndarray:
     """The integrals over W of the B-splines of each cut cell's 6^d nodes (``_waiting_weights``),
     shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d); ``coefficients``
     (K, 4, ..., 4): VoI's cubic spline on each (its nodes -1 .. 2 along each axis).
@@ -130,7 +140,8 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
         start = np.repeat(origin[:, None, :], lines, axis=1)  # (K, lines, d): each line's start
         start[:, :, others] += across[None] * spacing[others]
         line_voi = _along(coefficients, {c: cubic for c in others}, a)  # (K, lines, 4): VoI's cubic on each line
-        low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at)
+        # ``cut`` (1-D): each cell's waiting part, (low, length) of ``_waiting_part``, known
+        low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at) if cut is None else cut
         u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
         # the gradient of VoI's cubic at the points, in cell units, axis by axis: on each
         # line a polynomial in u

@@ -203,7 +203,8 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
     Returns (rate, iterations, converged).
     """
     if voi_at is not None and all(op.coordinates.smoothed):
-        weights = _waiting_weights(op.axes, voi, voi_at)
+        # in 1-D the boundary's points are the cut cells' roots
+        weights = _waiting_weights(op.axes, voi, voi_at, boundary if voi.ndim == 1 else None)
         waiting_share = np.where(_within_the_faces(voi.shape), weights - (voi < 0), 0.0)
 
         def correction(jump):
@@ -429,7 +430,8 @@ def solve(
     rounds = 0
     pilot = None
     capped = False  # whether the memory limit stopped a box from growing
-    if half_width is None and not fits(_initial_half_width(coordinates, theta)):
+    first_box = None if half_width is not None else _initial_half_width(coordinates, theta)
+    if half_width is None and not fits(first_box):
         # the sweep file's check (``least_grid``): the same figure and advice
         raise GridTooLargeError(_least_grid(coordinates, theta, points, None, max_memory).refusal(max_memory))
     if half_width is not None:
@@ -437,7 +439,7 @@ def solve(
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
     else:
         # Pilot: coarse, to find where the stationary law lives.
-        widths = _initial_half_width(coordinates, theta)
+        widths = first_box
         for rounds in range(1, _MAX_PILOT_ROUNDS + 1):
             coarse = np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
