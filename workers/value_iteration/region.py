@@ -143,19 +143,21 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
         # ``cut`` (1-D): each cell's waiting part, (low, length) of ``_waiting_part``, known
         low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at) if cut is None else cut
         u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
-        # the gradient of VoI's cubic at the points, in cell units, axis by axis: on each
-        # line a polynomial in u
-        gradients = []
-        for b in range(d):
-            factors = [cubic_slope if c == b else cubic for c in range(d)]
-            partial = _along(coefficients, {c: factors[c] for c in others}, a)  # (K, lines, 4)
-            gradients.append(np.abs(_horner(partial @ _bspline_polynomials(3, b == a).T, u)))
-        # over the largest component, so that the powers do not overflow (W = 1e99 I)
-        largest = np.maximum.reduce(gradients)
-        largest[largest == 0] = 1.0
-        powers = [(gradient / largest) ** _SHARE_POWER for gradient in gradients]
-        total = sum(powers)
-        share = np.divide(powers[a], total, out=np.full(total.shape, 1.0 / d), where=total > 0)
+        share = 1.0  # in 1-D the one axis takes the whole cell
+        if d > 1:
+            # the gradient of VoI's cubic at the points, in cell units, axis by axis: on each
+            # line a polynomial in u
+            gradients = []
+            for b in range(d):
+                factors = [cubic_slope if c == b else cubic for c in range(d)]
+                partial = _along(coefficients, {c: factors[c] for c in others}, a)  # (K, lines, 4)
+                gradients.append(np.abs(_horner(partial @ _bspline_polynomials(3, b == a).T, u)))
+            # over the largest component, so that the powers do not overflow (W = 1e99 I)
+            largest = np.maximum.reduce(gradients)
+            largest[largest == 0] = 1.0
+            powers = [(gradient / largest) ** _SHARE_POWER for gradient in gradients]
+            total = sum(powers)
+            share = np.divide(powers[a], total, out=np.full(total.shape, 1.0 / d), where=total > 0)
         weight = across_weights[None, :, None] * length[..., None] * gauss_weights * share  # (K, lines, G)
         monomials = np.empty(weight.shape[:2] + (_WAITING_ORDER + 1,))  # sum_g weight u^p, p = 0 .. 5
         for power in range(_WAITING_ORDER + 1):
