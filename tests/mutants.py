@@ -1321,7 +1321,7 @@ MUTANTS = (
     Mutant(
         "one_d_boundary_from_the_edges",
         "the 1-D send boundary sought by false position from the edges' linear roots, not from the nodes' cubic",
-        (("workers/value_iteration/boundary.py", "    if voi.ndim == 1 and voi.size >= 4:", "    if False:"),),
+        (("workers/value_iteration/boundary.py", "if left.size and voi.size >= 4 else None", "if False else None"),),
         ("tests/test_value_iteration.py::test_the_1d_boundary_starts_from_the_cubic_through_the_nodes",),
     ),
     Mutant(

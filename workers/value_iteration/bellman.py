@@ -11,7 +11,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy import ndimage
 
 from workers.grid_maps import (BlockInterpolation, CorrelatedSmoothing, SeparableExpectation, along_axis,
-                               cubic_bspline, interpolation_matrix, prefilter_adjoint)
+                               interpolation_matrix, prefilter_adjoint)
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.grid import _format_box, _format_bytes, _out_center, memory_estimate
 from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_REACH
@@ -52,7 +52,11 @@ class _AxisMap:
             padded[first:first + 2 * reach + 1] = self.kernel
             weights = sliding_window_view(padded, nodes)[start:start + outputs, ::-1]
             self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
-            self.dense_T = self.dense.T.copy()
+
+    @functools.cached_property
+    def dense_T(self) -> np.ndarray:
+        """The dense matrix's transpose, contiguous (for ``adjoint``; a 1-D operator never asks)."""
+        return self.dense.T.copy()
 
     def _convolved(self, array: np.ndarray, axis: int, start: int, length: int) -> np.ndarray:
         """Entries start .. start + length - 1 along ``axis`` of the full convolution of
@@ -175,7 +179,12 @@ class _Operator:
             self.interpolation = None
             positions = self._positions(A_white @ mesh[:, :self.half])[0]
             self._base = np.floor(positions).astype(int) - 1
-            self._weights = [cubic_bspline(positions - (self._base + k)) for k in range(4)]
+            # the cubic B-spline at the 4 nodes around each position, from its fraction f of a
+            # cell: ``cubic_bspline``'s own branches (bit for bit), without its np.where on each
+            f = positions - np.floor(positions)
+            g = 1.0 - f
+            self._weights = [g**3 / 6, 2 / 3 - f**2 + f**3 / 2,
+                             np.where(f > 0, 2 / 3 - g**2 + g**3 / 2, 1 / 6), f**3 / 6]  # on a node: B(1)
             dense = self.maps[0].dense
             self._expected = sum(weight[:, None] * dense[self._base + k] for k, weight in enumerate(self._weights))
         else:

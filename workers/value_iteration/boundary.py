@@ -40,6 +40,13 @@ def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
 def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
     (values ``voi``, NaN for none) disagree on its sign, shape (count, d)."""
+    if voi.ndim == 1:  # its edges directly, and the roots from the nodes' cubic: 3 evaluations, not 5 to 7
+        low_voi, high_voi = voi[:-1], voi[1:]
+        left = np.flatnonzero(((low_voi >= 0) != (high_voi >= 0)) & np.isfinite(low_voi) & np.isfinite(high_voi))
+        z = np.asarray(axes[0], dtype=float)
+        z_low, z_high = z[left][:, None], z[left + 1][:, None]
+        start = z_low + _cubic_root(voi, left)[:, None] * (z_high - z_low) if left.size and voi.size >= 4 else None
+        return _roots(z_low, z_high, low_voi[left], high_voi[left], voi_at, start=start)
     low_voi, high_voi, lows, highs = [], [], [], []
     axes_mesh = np.meshgrid(*axes, indexing="ij")
     for axis in range(voi.ndim):
@@ -56,11 +63,8 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         high_voi.append(b[crossing])
     if not lows:
         return np.empty((0, voi.ndim))
-    z_low, z_high = np.concatenate(lows), np.concatenate(highs)
-    start = None
-    if voi.ndim == 1 and voi.size >= 4:  # from the root of the cubic through the nodes: 3 evaluations, not 5 to 7
-        start = z_low + _cubic_root(voi, np.flatnonzero(crossing))[:, None] * (z_high - z_low)
-    return _roots(z_low, z_high, np.concatenate(low_voi), np.concatenate(high_voi), voi_at, start=start)
+    return _roots(np.concatenate(lows), np.concatenate(highs), np.concatenate(low_voi), np.concatenate(high_voi),
+                  voi_at)
 
 
 def _cubic_root(values: np.ndarray, left: np.ndarray) -> np.ndarray:
