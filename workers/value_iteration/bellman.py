@@ -51,7 +51,11 @@ class _AxisMap:
             padded = np.zeros(max(first + 2 * reach + 1, start + outputs + nodes - 1))
             padded[first:first + 2 * reach + 1] = self.kernel
             weights = sliding_window_view(padded, nodes)[start:start + outputs, ::-1]
-            self.dense = ndimage.spline_filter1d(weights, order=3, axis=0, mode="mirror")
+            # both grids are centred and the kernel symmetric: column nodes - 1 - k is column k
+            # reversed, so only half of the columns are filtered (the filter was most of the set-up)
+            half = (nodes + 1) // 2
+            left = ndimage.spline_filter1d(weights[:, :half], order=3, axis=0, mode="mirror")
+            self.dense = np.concatenate([left, left[::-1, nodes - 1 - half::-1]], axis=1)
 
     @functools.cached_property
     def dense_T(self) -> np.ndarray:

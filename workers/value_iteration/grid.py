@@ -47,7 +47,13 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
         arrays, interpolation = nodes * 8 * 24 + outputs * 8 * 2, interpolation - 2 * outputs * 8
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
-        if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
+        if d == 1 and blocks is None and k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
+            # 1-D: the matrix and its filtered half, and the one matrix of half the nodes
+            # (``bellman._Operator``) with its sum's temporaries; no sparse interpolation
+            # (1.3 to 1.45 times the peaks at 121 to 171 nodes)
+            axes += k * out * 8 * 2 + k * k * 8 * 2
+            interpolation = (nodes + 1) // 2 * 8 * 5
+        elif k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
             axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
         else:  # the FFT's padded complex arrays, along this axis
             axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
