@@ -1319,6 +1319,20 @@ MUTANTS = (
         ("tests/test_value_iteration.py::test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation",),
     ),
     Mutant(
+        "axis_map_half_columns_not_reversed",
+        "the axis map's other half of columns is its filtered half mirrored in the nodes only, not in the outputs too",
+        (("workers/value_iteration/bellman.py", "            self.dense = np.concatenate([left, left[::-1, nodes - 1 - half::-1]], axis=1)",
+          "            self.dense = np.concatenate([left, left[:, nodes - 1 - half::-1]], axis=1)"),),
+        ("tests/test_value_iteration.py::test_axis_map_is_the_trapezoid_rule_then_the_spline_prefilter",),
+    ),
+    Mutant(
+        "one_d_memory_as_the_sparse_grid",
+        "memory_estimate counts a 1-D grid's sparse interpolation and transposed matrix, which it no longer has",
+        (("workers/value_iteration/grid.py", "        if d == 1 and blocks is None and k * out <= _DENSE_ENTRIES",
+          "        if False and k * out <= _DENSE_ENTRIES"),),
+        ("tests/test_value_iteration.py::test_memory_estimate_bounds_what_the_solver_allocates",),
+    ),
+    Mutant(
         "one_d_boundary_from_the_edges",
         "the 1-D send boundary sought by false position from the edges' linear roots, not from the nodes' cubic",
         (("workers/value_iteration/boundary.py", "if left.size and voi.size >= 4 else None", "if False else None"),),
