@@ -9,6 +9,7 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.bellman import _Operator
+from workers.value_iteration.kink import _cubic_root
 from workers.value_iteration.solution import voi_of_waiting
 
 
@@ -65,22 +66,6 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
         return np.empty((0, voi.ndim))
     return _roots(np.concatenate(lows), np.concatenate(highs), np.concatenate(low_voi), np.concatenate(high_voi),
                   voi_at)
-
-
-def _cubic_root(values: np.ndarray, left: np.ndarray) -> np.ndarray:
-    """On each edge left .. left + 1 of a 1-D array of node ``values`` (4 or more, finite
-    around the edges) that they cross 0 on, the root of the cubic through the four nearest
-    nodes, as its fraction of the edge (Newton's method from the linear root, as in
-    ``kink._Crossings``)."""
-    low = left - np.clip(left - 1, 0, values.size - 4)  # the edge's place among the cubic's nodes
-    p0, p1, p2, p3 = (values[left - low + k] for k in range(4))
-    d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
-    x = low + values[left] / (values[left] - values[left + 1])
-    for _ in range(2):
-        slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-        value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
-        x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
-    return x - low
 
 
 def _roots(z_low: np.ndarray, z_high: np.ndarray, v_low: np.ndarray, v_high: np.ndarray, voi_at,

@@ -106,6 +106,26 @@ def _isolated_correction(voi: np.ndarray, axes: list, spacing: tuple | None) -> 
     return isolated, delta
 
 
+def _cubic_root(values: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """On each edge left .. left + 1 of a 1-D array of node ``values`` (4 or more, finite
+    around the edges) that they cross 0 on, the root of the cubic through the four nearest
+    nodes, as its fraction of the edge (``_Crossings``' Newton's method from the linear root,
+    bit for bit). In Python floats: a 1-D VoI crosses 0 on a few edges, where numpy's
+    overhead on arrays of two was most of the time."""
+    fractions = []
+    for edge in left.tolist():
+        low = edge - min(max(edge - 1, 0), values.size - 4)  # the edge's place among the cubic's nodes
+        p0, p1, p2, p3 = values[edge - low:edge - low + 4].tolist()
+        d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+        x = low + values[edge] / (values[edge] - values[edge + 1])
+        for _ in range(2):
+            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+            value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+            x = min(max(x - value / (slope if slope != 0 else 1.0), low), low + 1)
+        fractions.append(x - low)
+    return np.asarray(fractions, dtype=float)
+
+
 class _Crossings:
     """Where the send boundary crosses the grid's edges along the smoothed axes (see
     ``_kink_correction``), the kink and jump corrections' common geometry.
@@ -169,11 +189,14 @@ class _Crossings:
         p0, p1, p2, p3 = (values[first + k * stride] for k in range(4))
         d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
         v_left, v_right = values[left], values[left + stride]
-        x = low + v_left / (v_left - v_right)
-        for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
-            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
-            value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
-            x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
+        if voi.ndim == 1:  # a few crossings: the same steps in Python floats
+            x = low + _cubic_root(values, left)
+        else:
+            x = low + v_left / (v_left - v_right)
+            for _ in range(2):  # Newton's method from the linear root (quadratic convergence)
+                slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+                value = p0 + x * d1 + x * (x - 1) * d2 + x * (x - 1) * (x - 2) * d3
+                x = np.clip(x - value / np.where(slope == 0, 1.0, slope), low, low + 1)
         if roots is not None:
             x = low + _root_fractions(voi, axes, roots, left, position, crossed_axis)
         slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
