@@ -9,6 +9,7 @@ import numpy as np
 from scipy import ndimage
 
 from workers.value_iteration.bellman import _Operator
+from workers.value_iteration.kink import _cubic_root
 from workers.value_iteration.solution import voi_of_waiting
 
 
@@ -40,6 +41,13 @@ def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
 def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
     (values ``voi``, NaN for none) disagree on its sign, shape (count, d)."""
+    if voi.ndim == 1:  # its edges directly, and the roots from the nodes' cubic: 3 evaluations, not 5 to 7
+        low_voi, high_voi = voi[:-1], voi[1:]
+        left = np.flatnonzero(((low_voi >= 0) != (high_voi >= 0)) & np.isfinite(low_voi) & np.isfinite(high_voi))
+        z = np.asarray(axes[0], dtype=float)
+        z_low, z_high = z[left][:, None], z[left + 1][:, None]
+        start = z_low + _cubic_root(voi, left)[:, None] * (z_high - z_low) if left.size and voi.size >= 4 else None
+        return _roots(z_low, z_high, low_voi[left], high_voi[left], voi_at, start=start)
     low_voi, high_voi, lows, highs = [], [], [], []
     axes_mesh = np.meshgrid(*axes, indexing="ij")
     for axis in range(voi.ndim):
@@ -61,20 +69,24 @@ def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
 
 
 def _roots(z_low: np.ndarray, z_high: np.ndarray, v_low: np.ndarray, v_high: np.ndarray, voi_at,
-           scale: float | None = None) -> np.ndarray:
+           scale: float | None = None, start: np.ndarray | None = None) -> np.ndarray:
     """The roots of ``voi_at`` on the segments z_low .. z_high (shape (count, d)), whose
     ends' values ``v_low`` and ``v_high`` differ in sign: Illinois false position,
     superlinear on a smooth VoI, until |VoI| <= 1e-13 ``scale`` (by default the largest
-    |VoI| at the ends). Shape (count, d)."""
+    |VoI| at the ends), its first point ``start`` if given (on the segments, near the
+    roots), else the linear root. Shape (count, d)."""
     if not len(v_low):
         return z_low
     scale = max(np.abs(v_low).max(), np.abs(v_high).max()) if scale is None else scale
     z_low, z_high, v_low, v_high = z_low.copy(), z_high.copy(), v_low.copy(), v_high.copy()
     kept = np.zeros(len(v_low))  # +1 (-1): the last step kept the high (low) end
     active = np.arange(len(v_low))  # the segments whose last point missed the tolerance
-    for _ in range(30):
+    for iteration in range(30):
         a, b = v_low[active], v_high[active]
-        z = z_low[active] + (a / (a - b))[:, None] * (z_high[active] - z_low[active])
+        if iteration == 0 and start is not None:
+            z = start
+        else:
+            z = z_low[active] + (a / (a - b))[:, None] * (z_high[active] - z_low[active])
         v = voi_at(z)
         same = (v >= 0) == (a >= 0)  # z replaces the low end
         # The end kept twice in a row has its value halved, so that it moves too.

@@ -50,7 +50,13 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
         arrays, interpolation = nodes * 8 * 24 + outputs * 8 * 2, interpolation - 2 * outputs * 8
     axes = 0
     for k, out, step in zip(shape, out_shape, spacing):
-        if k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
+        if d == 1 and blocks is None and k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
+            # 1-D: the matrix and its filtered half, and the one matrix of half the nodes
+            # (``bellman._Operator``) with its sum's temporaries; no sparse interpolation
+            # (1.3 to 1.45 times the peaks at 121 to 171 nodes)
+            axes += k * out * 8 * 2 + k * k * 8 * 2
+            interpolation = (nodes + 1) // 2 * 8 * 5
+        elif k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES:
             axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
         else:  # the FFT's padded complex arrays, along this axis
             axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
@@ -178,15 +184,17 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
     """``memory_estimate`` of the grid on the box ``widths`` (z units) with nodes at most
     ``spacing_or_points`` apart (a float array), or that many nodes per axis (a tuple of
     int); inf for a grid too large to count."""
-    widths = np.asarray(widths, dtype=float)
+    # in Python floats: numpy's overhead on arrays of d <= 4 entries was most of this,
+    # which a solve asks 5 to 10 times
+    widths = [float(w) for w in np.ravel(widths)]
     if isinstance(spacing_or_points, tuple):
         shape = spacing_or_points
     else:
-        with np.errstate(over="ignore", invalid="ignore"):
-            counts = 2 * widths / np.asarray(spacing_or_points, dtype=float)
-        if not np.all(np.isfinite(counts)) or np.any(counts > 2**40):
+        spacing = [float(s) for s in np.ravel(spacing_or_points)]
+        counts = [2 * w / s if s else math.inf for w, s in zip(widths, spacing)]
+        if not all(math.isfinite(k) and k <= 2**40 for k in counts):
             return math.inf
-        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing_or_points))
+        shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used, coordinates.kernel_reach))
     return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,
