@@ -1417,6 +1417,12 @@ MUTANTS = (
         ("tests/test_rates.py::test_a_slowly_mixing_laws_rate_and_stationary_law_take_a_few_dozen_maps",),
     ),
     Mutant(
+        "pilot_as_final_asked_again",
+        "the pilot solved as the final grid is asked again, once dropped, whether it is the next round's grid",
+        (("workers/value_iteration/solver.py", "        final = False\n        if taken:", "        if taken:"),),
+        ("tests/test_random_plants.py::test_a_pilot_solved_as_the_final_grid_whose_box_is_then_cut_is_not_taken_for_it",),
+    ),
+    Mutant(
         "rate_drops_the_mass_beyond_the_box",
         "the attempt rate does not count the steps beyond the box (where the law sends)",
         (("workers/value_iteration/solver.py",

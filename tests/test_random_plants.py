@@ -44,6 +44,17 @@ def test_a_3_state_plant_on_a_grid_coarsened_to_fit_costs_less_than_sending_alwa
     _check(outcome(plant, plant.thetas[0]))
 
 
+def test_a_pilot_solved_as_the_final_grid_whose_box_is_then_cut_is_not_taken_for_it():
+    """Random 3-state plant 18 (noise over 1e-4 to 1e1): its pilot's grid is the finest that
+    fits, so it is solved as the final grid, but its box is then cut to where the stationary
+    law lives, and the final grid is another. The second round asked the pilot, already
+    dropped, whether it was this grid: AttributeError (the 3- and 4-state plants 3, 9, 18,
+    19 and 24 did)."""
+    plant = random_plants(3, 19)[18]
+    for scale in plant.thetas:
+        _check(outcome(plant, scale))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("number", [k for k in range(30) if k not in QUICK])
 def test_the_rest_of_the_thirty_plants(number):

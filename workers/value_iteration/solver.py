@@ -528,8 +528,11 @@ def solve(
         shape = shape_of(widths, spacing)
         if warm is not None and (warm.op.shape != shape or warm.op.half_width != tuple(float(w) for w in widths)):
             warm = None  # another grid: the pilot's start is as good, and costs no interpolation from it
-        if final and pilot.op.shape == shape and pilot.op.half_width == tuple(float(w) for w in widths):
-            truncation, pilot, final = pilot, None, False  # solved as this grid is
+        # the pilot solved as the final grid, if this is its grid (its box not cut since)
+        taken = final and pilot.op.shape == shape and pilot.op.half_width == tuple(float(w) for w in widths)
+        final = False
+        if taken:
+            truncation, pilot = pilot, None
         else:
             start = _warm_start(truncation or warm or pilot, coordinates, widths, shape, theta)
             truncation = pilot = warm = None  # the last grid's memory is free for the next
