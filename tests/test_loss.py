@@ -245,7 +245,10 @@ def test_the_kink_correction_shares_by_the_normal_integrate_a_narrow_no_send_reg
 
 # J* and the attempt rate of the paper's plant at loss 0.3, theta 1 on a fine grid (box
 # |e_i| <= 0.45, 235 x 269 nodes: 0.1 sd), recomputed by test_the_stored_fine_grid_is_the_fine_grids.
-FINE_PAPER = {"J": "0x1.066eace69c137p-1", "rate": "0x1.3ff9653129093p-2"}
+# The rate stored again when its relative values were solved by GMRES (``affine_fixed_point``):
+# 1e-11 from the rate at a bracket of 1e-11, where the plain iteration's (0x1.3ff9653129093p-2)
+# was 7.3e-7 below it, within its bracket of 1e-6.
+FINE_PAPER = {"J": "0x1.066eace69c137p-1", "rate": "0x1.3ff97465d4f3ap-2"}
 
 
 @pytest.mark.slow
@@ -395,13 +398,14 @@ def test_voi_lossless_takes_only_the_lossless_solution_at_theta_over_1_minus_los
 
 @pytest.mark.slow
 def test_ignoring_the_loss_costs_many_standard_errors_above_J(paper):
-    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.84% above J* (docs/model.md
-    section 8 says 0.2-5.9% over its range)."""
+    """Paper's plant, loss 0.1, theta 0.2: voi_lossless costs 0.94% above J* (docs/model.md
+    section 8 says 0.2-5.9% over its range). 800 trials: since the Monte Carlo keeps to its
+    budget, 200 gave a standard error twice as large, and 4.5 of them."""
     problem = Problem(paper, 0.2, loss=0.1)
     lossy, lossless = solve(problem), solve(problem.lossless())
-    costs = best_costs(problem, None, trials=200, horizon=2000, seed=9, thetas=[0.2], solutions=[lossy],
+    costs = best_costs(problem, None, trials=800, horizon=2000, seed=9, thetas=[0.2], solutions=[lossy],
                        lossless_solutions=[lossless], policies=("voi", "voi_lossless"))
     (voi, ignoring), (voi_se, ignoring_se) = costs.cost[:, 0], costs.cost_se[:, 0]
     assert abs(voi - lossy.J) <= 3 * voi_se
-    assert ignoring - lossy.J > 6 * ignoring_se  # measured: 8.3 se, 0.84%
+    assert ignoring - lossy.J > 6 * ignoring_se  # measured: 8.2 se, 0.94% (voi at -2.7 se)
     assert 0.003 < ignoring / lossy.J - 1 < 0.012
