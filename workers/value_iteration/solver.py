@@ -326,7 +326,8 @@ class _Truncation:
 
     ``start``, (h, h_out, stationary mass) on its nodes, starts the iterations
     (``_warm_start``). A pilot solve, which only has to find where the stationary law
-    lives, goes without the kink correction (``corrected=False``).
+    lives, goes without the kink correction (``corrected=False``), but where its grid is the
+    final one (``solve``).
     """
 
     def __init__(self, coordinates, theta, widths, shape, tol, max_iter, max_memory, start=None,
@@ -500,7 +501,7 @@ def solve(
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
             # no finer grid fits this box (the node budget or the memory binds): the pilot's
-            # grid is the final one, so it is solved as that will be, which then starts converged
+            # grid is the final one, so it is solved as that would be, and taken for it
             final = points is None and shape == shape_of(
                 widths, _affordable_spacing(coordinates, widths, spacing, spacing, max_memory))
             start = _warm_start(pilot, coordinates, widths, shape, theta)
