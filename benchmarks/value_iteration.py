@@ -311,14 +311,13 @@ def three_isotropic(other: Path | None, repeat: int):
     print(f"{'a':>4} {'theta':>5} | " + " | ".join([columns] * len(trees)) + (" | ratio" if other else ""))
     totals = {tree: 0.0 for tree in trees}
     for i, (a, theta) in enumerate(THREE_D_ISOTROPIC):
-        cells = []
+        cells, seconds = [], {}
         for tree in trees:
             error, resolved, spacing, _ = runs[tree][0][i]
-            seconds = statistics.median(run[i][3] for run in runs[tree])
-            totals[tree] += seconds
-            cells.append(f"{error:>+9.1e} {'yes' if resolved else 'no':>4} {spacing:>7.3f} {seconds:>5.2f}")
-        ratio = "" if other is None else \
-            f" | {statistics.median(r[i][3] for r in runs[here]) / statistics.median(r[i][3] for r in runs[other]):.2f}"
+            seconds[tree] = statistics.median(run[i][3] for run in runs[tree])
+            totals[tree] += seconds[tree]
+            cells.append(f"{error:>+9.1e} {'yes' if resolved else 'no':>4} {spacing:>7.3f} {seconds[tree]:>5.2f}")
+        ratio = "" if other is None else f" | {seconds[here] / seconds[other]:.2f}"
         print(f"{a:>4} {theta:>5} | " + " | ".join(cells) + ratio, flush=True)
     print("total CPU s: " + ", ".join(f"{tree.name} {totals[tree]:.1f}" for tree in trees)
           + (f", ratio {totals[here] / totals[other]:.2f}" if other else ""))

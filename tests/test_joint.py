@@ -236,7 +236,7 @@ def test_the_free_slots_law_is_one_switching_curve_below_voi_indexs(pair, optimu
     solution = solved(0.0) if pair == "scalar" else solve_joint(problems, 0.0)
     s1, s2 = np.linspace(0.3, 3.0, 28), np.linspace(0.0, 7.0, 1401)
     law = law_on_plane(solution, problems, s1, s2)
-    assert set(np.unique(law)) == {1, 2}  # nobody never sends on the free slot
+    assert set(np.unique(law)) == {1, 2}  # some loop always sends on the free slot
     joint = switch_heights(law, s2, lambda row: row == 2)
     voi = switch_heights(voi_switch_on_plane(problems, s1, s2), s2, lambda row: row < 0)
     assert joint is not None and voi is not None  # each law is one curve on each row

@@ -4,7 +4,7 @@ the plane of the two loops' errors (docs/model.md section 12), as the dataset st
 (the 0 level of ``channel_joint_voi_switch``) over it.
 
 The dataset stores the law at theta = 0 only: the channel's one slot is free and used
-every step, so nobody never sends there. The figure says so in its title, and refuses a
+every step, so some loop always sends there. The figure says so in its title, and refuses a
 theta other than 0 (``SelectionError`` naming theta) rather than draw the law of theta = 0
 under it."""
 from __future__ import annotations
@@ -68,7 +68,7 @@ def _joint(sweep: _Sweep, theta: float | None = None) -> Figure:
     notes = []
     if "channel_joint" in dataset:
         notes.append(f"J_joint = {float(dataset['channel_joint'].values):.5g}")
-    notes.append("θ = 0: the slot is free and used every step (nobody never sends)")
+    notes.append("θ = 0: the slot is free and used every step (some loop always sends)")
     axes.set_title("; ".join(notes), fontsize=9)
     _suptitle(result, sweep.heading(f"{title}, '{first}' and '{second}'"), fontsize=11)
     return result

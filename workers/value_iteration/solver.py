@@ -533,7 +533,7 @@ def solve(
         taken = final and pilot.op.shape == shape and pilot.op.half_width == tuple(float(w) for w in widths)
         final = False
         if taken:
-            truncation, pilot = pilot, None
+            truncation, pilot, warm = pilot, None, None
         else:
             start = _warm_start(truncation or warm or pilot, coordinates, widths, shape, theta)
             truncation = pilot = warm = None  # the last grid's memory is free for the next
