@@ -1383,6 +1383,31 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_waiting_weights_integrate_a_normal_density_over_a_ball",),
     ),
     Mutant(
+        "mirrored_cut_cells_not_reflected",
+        "the no-send region's quadrature on half of a mirrored region's cut cells, the other half not reflected in",
+        (("workers/value_iteration/region.py",
+          "    m = m + (padded + padded[(slice(None, None, -1),) * d] if mirrored else padded)",
+          "    m = m + padded"),),
+        ("tests/test_rates.py::test_the_waiting_weights_of_a_region_mirrored_through_the_centre_are_those_of_all_"
+         "its_cut_cells",),
+    ),
+    Mutant(
+        "any_region_taken_as_mirrored",
+        "the no-send region's cut cells taken for mirrored pairs without looking, a region off the centre too",
+        (("workers/value_iteration/region.py",
+          "    mirrored = roots is None and _is_mirrored(corner, corners.shape)",
+          "    mirrored = roots is None and len(corner) % 2 == 0"),),
+        ("tests/test_rates.py::test_the_waiting_weights_of_a_region_mirrored_through_the_centre_are_those_of_all_"
+         "its_cut_cells",),
+    ),
+    Mutant(
+        "secant_step_taken_from_any_size",
+        "a line's root search ends after any secant step, not one below _ROOT_STEP",
+        (("workers/value_iteration/rules.py", "_ROOT_STEP = 1e-9", "_ROOT_STEP = 1.0"),),
+        ("tests/test_rates.py::test_a_lines_root_search_ended_by_a_small_secant_step_finds_the_roots_evaluated_to_"
+         "the_end",),
+    ),
+    Mutant(
         "waiting_weights_at_the_box_faces",
         "the no-send region's quadrature kept at the box's faces, whose cut of the region its spline does not see",
         (("workers/value_iteration/solver.py",

@@ -280,6 +280,59 @@ def test_the_waiting_weights_integrate_a_normal_density_over_a_ball(d, spacing):
     assert worst_indicator >= 1e-2
 
 
+@pytest.mark.parametrize("d", [2, 3, 4])
+def test_the_waiting_weights_of_a_region_mirrored_through_the_centre_are_those_of_all_its_cut_cells(
+        monkeypatch, d):
+    """On a grid centred at 0, a no-send region with VoI(-z) = VoI(z) (an ellipsoid) has its
+    cut cells in mirrored pairs: the weights come from half of them, reflected, and are
+    those of every cut cell to rounding. A region off the centre is not mirrored, and its
+    weights are every cut cell's too (reflecting it would be wrong)."""
+    import workers.value_iteration.region as region
+
+    axes = (0.5 * np.arange(-6, 7),) * d
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    scales = np.linspace(1.0, 1.6, d)
+    for centre in (np.zeros(d), np.full(d, 0.3)):
+        def voi_at(z):
+            return (((z - centre) / scales) ** 2).sum(axis=-1) - 1.3**2
+
+        voi = voi_at(mesh)
+        corners = region._over_corners((voi < 0).astype(int))
+        cut = np.argwhere((corners > 0) & (corners < 2**d))
+        assert region._is_mirrored(cut, corners.shape) == (not centre.any())
+        weights = region._waiting_weights(axes, voi, voi_at)
+        with monkeypatch.context() as patched:
+            patched.setattr(region, "_is_mirrored", lambda *_: False)
+            every_cell = region._waiting_weights(axes, voi, voi_at)
+        assert np.abs(weights - every_cell).max() <= 1e-12
+        volume = math.pi ** (d / 2) / math.gamma(d / 2 + 1) * 1.3**d * scales.prod()
+        assert weights.sum() * 0.5**d == pytest.approx(volume, rel=1e-2)  # measured within 4e-3
+
+
+def test_a_lines_root_search_ended_by_a_small_secant_step_finds_the_roots_evaluated_to_the_end(monkeypatch):
+    """``_waiting_part`` takes a secant step below ``_ROOT_STEP`` without evaluating VoI at
+    it: on a ball cut by a 3-D grid, the weights are those of the search evaluated until
+    VoI itself vanishes, to rounding, from 15% fewer evaluations."""
+    import workers.value_iteration.region as region
+
+    axes = (0.4 * np.arange(-6, 7) + 0.07,) * 3
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    points = []
+
+    def voi_at(z):
+        points.append(len(z))
+        return (z**2).sum(axis=-1) * (1 + 0.1 * z[:, 0]) - 1.3**2
+
+    voi = (mesh**2).sum(axis=-1) * (1 + 0.1 * mesh[..., 0]) - 1.3**2
+    weights = region._waiting_weights(axes, voi, voi_at)
+    stepped = sum(points)
+    points.clear()
+    monkeypatch.setattr(region, "_ROOT_STEP", 0.0)
+    evaluated = region._waiting_weights(axes, voi, voi_at)
+    assert np.abs(weights - evaluated).max() <= 1e-13
+    assert stepped <= 0.9 * sum(points)  # measured 0.85
+
+
 # --- continuity in theta on a fixed grid ----------------------------------------------------------
 
 

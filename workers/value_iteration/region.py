@@ -13,8 +13,8 @@ from scipy import ndimage
 
 from workers.grid_maps import SOLVE_THREADS, _in_parts
 from workers.value_iteration.boundary import _roots
-from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CLEARANCE, _SECANT_STEPS, _SHARE_POWER,
-                                           _THREADED_BYTES, _WAITING_GAUSS, _WAITING_ORDER)
+from workers.value_iteration.rules import (_CHUNK_BYTES, _CUBIC_MARGIN, _FACE_CLEARANCE, _ROOT_STEP, _SECANT_STEPS,
+                                           _SHARE_POWER, _THREADED_BYTES, _WAITING_GAUSS, _WAITING_ORDER)
 
 
 def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WAITING_GAUSS,
@@ -63,6 +63,9 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
     for axis in range(d):  # node k takes its B-spline's integrals over cells k - 3 .. k + 2
         m = ndimage.correlate1d(m, _cell_integrals(order), axis=axis, mode="constant")
     corner = np.argwhere((corners > 0) & (corners < 2**d))  # (K, d) the cut cells' lowest nodes
+    mirrored = roots is None and _is_mirrored(corner, corners.shape)
+    if mirrored:  # VoI(-z) = VoI(z): half of the cut cells, the others' moments reflected
+        corner = corner[:len(corner) // 2]
     cut = None
     if roots is not None:  # 1-D: each cut cell waits from its root to its waiting node
         root = np.clip((roots[:, 0] - axes[0][corner[:, 0]]) / spacing[0], 0.0, 1.0)[:, None]
@@ -97,10 +100,23 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
 
     _in_parts(accumulate, len(starts), threads)
     padded = sum(sums[first] for first in sorted(sums))
-    m = m + padded[tuple(slice(low, low + k) for k in shape)]
+    padded = padded[tuple(slice(low, low + k) for k in shape)]
+    m = m + (padded + padded[(slice(None, None, -1),) * d] if mirrored else padded)
     for axis in range(d):
         m = ndimage.spline_filter1d(m, order=order, axis=axis, mode="mirror")
     return m
+
+
+def _is_mirrored(corner: np.ndarray, cells: tuple) -> bool:
+    """Whether the cells with lowest nodes ``corner`` (rows in C order, of a grid of ``cells``
+    cells a side, each an even count: odd nodes) are those reflected through the centre,
+    z -> -z, as those that VoI's boundary cuts are (VoI(-z) = VoI(z), docs/model.md section 4).
+    Reflection reverses a cell's flat index, and no cell is its own reflection, so the first
+    half of the rows are the reflections of the second, in reverse."""
+    if len(corner) % 2 or any(k % 2 for k in cells):
+        return False
+    flat = np.ravel_multi_index(corner.T, cells)
+    return bool(np.array_equal(flat, math.prod(cells) - 1 - flat[::-1]))
 
 
 def _flat(corner: np.ndarray, shape: tuple, count: int) -> np.ndarray:
@@ -144,18 +160,24 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
         others = [b for b in range(d) if b != a]
         start = np.repeat(origin[:, None, :], lines, axis=1)  # (K, lines, d): each line's start
         start[:, :, others] += across[None] * spacing[others]
-        line_voi = _along(coefficients, {c: cubic for c in others}, a)  # (K, lines, 4): VoI's cubic on each line
+        # VoI's cubic contracted along the other axes one by one: after the last, (K, lines, 4) on each line
+        prefixes = _prefixes(coefficients, others, cubic)
+        line_voi = _along(prefixes[-1], {}, a)
         # ``cut`` (1-D): each cell's waiting part, (low, length) of ``_waiting_part``, known
         low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at) if cut is None else cut
         u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
         share = 1.0  # in 1-D the one axis takes the whole cell
         if d > 1:
             # the gradient of VoI's cubic at the points, in cell units, axis by axis: on each
-            # line a polynomial in u
+            # line a polynomial in u. Along b != a, the slope's contraction starts from the
+            # cubic's before b (``prefixes``), and along a the line's cubic is differentiated.
             gradients = []
             for b in range(d):
-                factors = [cubic_slope if c == b else cubic for c in range(d)]
-                partial = _along(coefficients, {c: factors[c] for c in others}, a)  # (K, lines, 4)
+                if b == a:
+                    partial = line_voi
+                else:
+                    place = others.index(b)
+                    partial = _along(prefixes[place], {b: cubic_slope} | {c: cubic for c in others[place + 1:]}, a)
                 gradients.append(np.abs(_horner(partial @ _bspline_polynomials(3, b == a).T, u)))
             # over the largest component, so that the powers do not overflow (W = 1e99 I)
             largest = np.maximum.reduce(gradients)
@@ -226,8 +248,12 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
             break
         change = v[active] - v_previous[active]
         step_to = t[active] - v[active] * (t[active] - previous[active]) / np.where(change == 0, 1.0, change)
+        # a step inside the line below _ROOT_STEP is taken unevaluated: the secant's error after it is
+        # smaller again, by as much as the step's before it
+        settled = (np.abs(step_to - t[active]) < _ROOT_STEP) & (step_to > edges[0]) & (step_to < edges[1])
         previous[active], v_previous[active] = t[active], v[active]
         t[active] = np.clip(step_to, *edges)
+        active = active[~settled]
         v[active] = voi_at(on_line(t[active], active))
         active = active[np.abs(v[active]) > tolerance]
     found, below = t, rate > 0  # VoI rises through its root: the line waits below it
@@ -252,20 +278,35 @@ def _along(tensor: np.ndarray, matrices: dict, a: int, back: bool = False) -> np
     """Contract a cell's tensor product over the axes other than a.
 
     Forward: ``tensor`` (K, n_0, ..., n_{d-1}) with ``matrices[c]`` (G, n_c) along each
-    axis c != a gives (K, G^(d-1) lines, n_a). ``back``: the transpose, ``tensor`` (K,
+    axis c != a gives (K, G^(d-1) lines, n_a); an axis c != a that ``matrices`` leaves out is
+    one already contracted (``_prefixes``). ``back``: the transpose, ``tensor`` (K,
     G^(d-1) lines, n_a) with ``matrices[c]`` (n_c, G) gives (K, n_0, ..., n_{d-1})."""
     others = sorted(matrices)
     if back:
         points = [matrices[c].shape[1] for c in others]
         tensor = np.moveaxis(tensor.reshape([tensor.shape[0]] + points + [tensor.shape[-1]]), -1, 1 + a)
-    letters = "abcdefgh"[:tensor.ndim]
-    for c in others:  # einsum, not tensordot: the tensors are small, BLAS's overhead is not
-        tensor = np.einsum(f"{letters},z{letters[1 + c]}->{letters.replace(letters[1 + c], 'z')}", tensor,
-                           matrices[c])
+    for c in others:
+        tensor = _along_one(tensor, matrices[c], c)
     if back:
         return tensor
-    lines = math.prod(tensor.shape[1 + c] for c in others)
+    lines = math.prod(tensor.shape[1 + c] for c in range(tensor.ndim - 1) if c != a)
     return np.moveaxis(tensor, 1 + a, -1).reshape(tensor.shape[0], lines, tensor.shape[1 + a])
+
+
+def _along_one(tensor: np.ndarray, matrix: np.ndarray, c: int) -> np.ndarray:
+    """``tensor`` (K, ...) contracted with ``matrix`` (G, n_c) along its axis 1 + c."""
+    letters = "abcdefgh"[:tensor.ndim]  # einsum, not tensordot: the tensors are small, BLAS's overhead is not
+    return np.einsum(f"{letters},z{letters[1 + c]}->{letters.replace(letters[1 + c], 'z')}", tensor, matrix)
+
+
+def _prefixes(tensor: np.ndarray, axes: list, matrix: np.ndarray) -> list:
+    """``tensor`` (K, n_0, ..., n_{d-1}) contracted with ``matrix`` (G, n_c) along the first
+    j of ``axes``, for j = 0 .. len(axes), as ``_along`` contracts them (axis c's nodes
+    become its G points, in place)."""
+    prefixes = [tensor]
+    for c in axes:
+        prefixes.append(_along_one(prefixes[-1], matrix, c))
+    return prefixes
 
 
 def _horner(polynomial: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -89,6 +89,7 @@ _WAITING_GAUSS = 4  # Gauss-Legendre points per axis of a cut cell, across its l
 _SHARE_POWER = 4  # a cut cell's axes take shares |d_a VoI|^p / sum_b |d_b VoI|^p of it
 _CUBIC_MARGIN = 0.02  # cells beyond a cut cell's faces within which the root of VoI's cubic on a line is sought
 _SECANT_STEPS = 6  # secant steps from it to VoI's own root, after which false position takes over
+_ROOT_STEP = 1e-9  # cells: a secant step below this ends the search of a line's root
 _FACE_CLEARANCE = 4  # nodes from the grid's faces within which the trapezoid rule's weights stay (``_within_the_faces``)
 _CHUNK_BYTES = 2**20  # the cut cells it takes at a time hold arrays of about this size, or of a node array's
 _THREADED_BYTES = 2**24  # cut cells' arrays from which their moments are computed on ``SOLVE_THREADS`` threads (``region``)
