@@ -114,8 +114,9 @@ def _iterate(op: _Operator, theta: float, tol: float, max_iter: int, start=None,
     weights = weights_law = weights_span = None  # the region's weights (``_region_kink``): their law and span
     for iteration in range(1, max_iter + 1):
         checkpoint()
-        send_value = theta + keep * op.expected_h_at_zero(h + delta, h_out)
-        wait_value = op.quad + op.expected_h_from(h + delta, h_out, symmetric=True)
+        corrected_h = h + delta
+        send_value = theta + keep * op.expected_h_at_zero(corrected_h, h_out)
+        wait_value = op.quad + op.expected_h_from(corrected_h, h_out, symmetric=True)
         if loss:
             send_nodes = send_value + loss * wait_value
             out_value = send_value + loss * (h_out + op.tail_noise)
