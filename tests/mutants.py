@@ -1403,7 +1403,7 @@ MUTANTS = (
     Mutant(
         "secant_step_taken_from_any_size",
         "a line's root search ends after any secant step, not one below _ROOT_STEP",
-        (("workers/value_iteration/rules.py", "_ROOT_STEP = 1e-9", "_ROOT_STEP = 1.0"),),
+        (("workers/value_iteration/rules.py", "_ROOT_STEP = 1e-5", "_ROOT_STEP = 1.0"),),
         ("tests/test_rates.py::test_a_lines_root_search_ended_by_a_small_secant_step_finds_the_roots_evaluated_to_"
          "the_end",),
     ),

@@ -311,26 +311,33 @@ def test_the_waiting_weights_of_a_region_mirrored_through_the_centre_are_those_o
 
 def test_a_lines_root_search_ended_by_a_small_secant_step_finds_the_roots_evaluated_to_the_end(monkeypatch):
     """``_waiting_part`` takes a secant step below ``_ROOT_STEP`` without evaluating VoI at
-    it: on a ball cut by a 3-D grid, the weights are those of the search evaluated until
-    VoI itself vanishes, to rounding, from 15% fewer evaluations."""
+    it, nor after it. On a ball cut by a 3-D grid, made wavy (a sine across it, so that
+    VoI's cubic through the nodes starts the search poorly), the weights are within 3e-8 of
+    those of the search evaluated until VoI itself vanishes (measured 0 to 8.5e-9 for waves
+    of 0, 0.05 and 0.2), from 29% to 37% fewer evaluations. Stopped after any first secant
+    step, they were 1e-6 to 5.9e-3 off."""
     import workers.value_iteration.region as region
 
     axes = (0.4 * np.arange(-6, 7) + 0.07,) * 3
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    points = []
+    for wave in (0.0, 0.05, 0.2):
+        points = []
 
-    def voi_at(z):
-        points.append(len(z))
-        return (z**2).sum(axis=-1) * (1 + 0.1 * z[:, 0]) - 1.3**2
+        def voi(z):
+            return (z**2).sum(axis=-1) * (1 + 0.1 * z[..., 0]) - 1.3**2 + wave * np.sin(7 * z[..., 1])
 
-    voi = (mesh**2).sum(axis=-1) * (1 + 0.1 * mesh[..., 0]) - 1.3**2
-    weights = region._waiting_weights(axes, voi, voi_at)
-    stepped = sum(points)
-    points.clear()
-    monkeypatch.setattr(region, "_ROOT_STEP", 0.0)
-    evaluated = region._waiting_weights(axes, voi, voi_at)
-    assert np.abs(weights - evaluated).max() <= 1e-13
-    assert stepped <= 0.9 * sum(points)  # measured 0.85
+        def voi_at(z):
+            points.append(len(z))
+            return voi(z)
+
+        with monkeypatch.context() as patched:
+            weights = region._waiting_weights(axes, voi(mesh), voi_at)
+            stepped = sum(points)
+            points.clear()
+            patched.setattr(region, "_ROOT_STEP", 0.0)
+            evaluated = region._waiting_weights(axes, voi(mesh), voi_at)
+        assert np.abs(weights - evaluated).max() <= 3e-8
+        assert stepped <= 0.75 * sum(points)
 
 
 # --- continuity in theta on a fixed grid ----------------------------------------------------------

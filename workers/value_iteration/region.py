@@ -204,7 +204,10 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
     spline through the nodes on each line (the B-spline coefficients of its cell's nodes
     -1 .. 2 along a), places each line's root to about 1e-3 of a cell, and voi_at's root
     is found from there by the secant method (its first step Newton's, with the cubic's
-    slope): 2 to 4 evaluations; ``voi_at`` None: the cubic's root. A line on which the cubic
+    slope), until VoI vanishes to rounding or a step is below ``_ROOT_STEP``, which is taken
+    without evaluating VoI at it (the secant's error after it is smaller again by about as
+    much as the step): mostly 2 evaluations, a third fewer than to VoI's rounding, for roots
+    within about 1e-8 of a cell; ``voi_at`` None: the cubic's root. A line on which the cubic
     has no root within ``_CUBIC_MARGIN`` of the cell takes the cubic's sign; one on which
     the secant does not settle within ``_SECANT_STEPS``, false position on the whole line
     (``boundary._roots``).
@@ -248,8 +251,7 @@ def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, 
             break
         change = v[active] - v_previous[active]
         step_to = t[active] - v[active] * (t[active] - previous[active]) / np.where(change == 0, 1.0, change)
-        # a step inside the line below _ROOT_STEP is taken unevaluated: the secant's error after it is
-        # smaller again, by as much as the step's before it
+        # a step inside the line below _ROOT_STEP is taken unevaluated (see above)
         settled = (np.abs(step_to - t[active]) < _ROOT_STEP) & (step_to > edges[0]) & (step_to < edges[1])
         previous[active], v_previous[active] = t[active], v[active]
         t[active] = np.clip(step_to, *edges)
