@@ -47,6 +47,11 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
     ``roots`` (1-D only): the send boundary's points on the crossed edges (``_boundary_points``,
     in the order of the edges), which are the cut cells' roots: taken, not sought again.
 
+    ``voi`` and ``voi_at`` are even, VoI(-z) = VoI(z), as the law's is (docs/model.md section
+    4), and the nodes centred at 0: where the cut cells come in mirrored pairs
+    (``_is_mirrored``), half of them are integrated and the other half's moments are
+    theirs reflected (a region that is not mirrored takes every cell).
+
     On the isotropic plants, whose no-send region is a round ball a few nodes across, the
     rate of the law with this quadrature is within 4e-5 of the radial reference's, 2-D to
     4-D, where the jump corrected along the grid's axes (``kink._JumpCorrection``) was up
