@@ -1383,6 +1383,15 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_waiting_weights_integrate_a_normal_density_over_a_ball",),
     ),
     Mutant(
+        "gmres_on_any_grid",
+        "a fixed law's chains solved by GMRES on a grid whose memory limit holds it only without GMRES's vectors",
+        (("workers/value_iteration/bellman.py",
+          "        self.krylov = memory_estimate(self.shape, self.out_shape, self.spacing, **layout) <= max_memory",
+          "        self.krylov = True"),),
+        ("tests/test_value_iteration.py::test_a_grid_that_fits_only_without_gmres_vectors_steps_its_chains_within_"
+         "that_estimate",),
+    ),
+    Mutant(
         "mirrored_cut_cells_not_reflected",
         "the no-send region's quadrature on half of a mirrored region's cut cells, the other half not reflected in",
         (("workers/value_iteration/region.py",

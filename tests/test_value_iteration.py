@@ -531,6 +531,30 @@ def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, poi
     assert peak <= estimate <= 1.6 * peak + 2**20
 
 
+def test_a_grid_that_fits_only_without_gmres_vectors_steps_its_chains_within_that_estimate(monkeypatch):
+    """A grid whose estimate fits the memory limit only without GMRES's vectors
+    (``memory_estimate(krylov=False)``, by which grids are sized) is solved, with its fixed
+    law's chains stepped only (``_Operator.krylov`` False), and its numpy peak stays under
+    that estimate. The coupled plant's 111 x 161 grid at a limit between its two estimates
+    (7.9 and 10.3 MB): 5.7 MB, where GMRES from the first step took 8.1 MB; the same grid
+    and J*, and the rate within 2e-7 of GMRES's."""
+    import workers.value_iteration.fixed_point as fixed_point
+    from workers.value_iteration import memory_estimate
+
+    monkeypatch.setattr(fixed_point, "_PLAIN_STEPS", 0)
+    model, theta = model_of("coupled"), 1.0
+    solved, gmres_peak = _peak_bytes(lambda: solve(Problem(model, theta)))
+    op = solved._operator
+    least = memory_estimate(op.shape, op.out_shape, op.spacing, krylov=False)
+    limit = (least + memory_estimate(op.shape, op.out_shape, op.spacing)) // 2
+    assert op.krylov and gmres_peak > least  # the case has teeth: GMRES's vectors would not fit
+    stepped, peak = _peak_bytes(lambda: solve(Problem(model, theta), max_memory=limit))
+    assert stepped.points_per_dim == solved.points_per_dim and not stepped._operator.krylov
+    assert peak <= least
+    assert stepped.J == pytest.approx(solved.J, rel=1e-12)
+    assert stepped.rate == pytest.approx(solved.rate, rel=1e-6)
+
+
 @pytest.mark.parametrize("nodes, outputs, spacing, smoothed", [
     (41, 61, 0.25, True), (1201, 2653, 0.01, True), (743, 607, 0.02, True), (21, 33, 0.3, False)])
 def test_axis_map_is_the_trapezoid_rule_then_the_spline_prefilter(nodes, outputs, spacing, smoothed):

@@ -119,8 +119,8 @@ class _Operator:
         self.out_shape = tuple(2 * c + 1 for c in self.out_center)
         # the spline's valid range: its 4 x ... x 4 support inside the output grid
         self._last_valid = np.asarray(self.out_shape, dtype=float)[:, None] - 3
-        need = memory_estimate(self.shape, self.out_shape, self.spacing, blocks=coordinates.blocks,
-                               correlated=coordinates.correlated, triangular=coordinates.triangular)
+        layout = dict(blocks=coordinates.blocks, correlated=coordinates.correlated, triangular=coordinates.triangular)
+        need = memory_estimate(self.shape, self.out_shape, self.spacing, krylov=False, **layout)
         if need > max_memory:
             nodes = " x ".join(str(k) for k in self.shape)
             raise GridTooLargeError(
@@ -128,6 +128,8 @@ class _Operator:
                 f"{_format_box(self.half_width)} sd of xi) needs about {_format_bytes(need)}, "
                 f"over the limit of {_format_bytes(max_memory)}"
             )
+        # whether a fixed law's chain is solved by GMRES (its vectors fit too), or stepped only
+        self.krylov = memory_estimate(self.shape, self.out_shape, self.spacing, **layout) <= max_memory
         # The smoothing: separable (axis maps) when xi's axes are uncorrelated in z, else
         # one correlated convolution (block coordinates).
         self.maps, self.smoothing = [], None
@@ -405,7 +407,7 @@ class _Operator:
             return np.abs(change).sum() + abs(change.sum()) < tol, tol / (2 * math.sqrt(flat.size))
 
         mass = restart.copy() if start is None else start
-        stepped, _, _ = affine_fixed_point(step, mass.ravel(), goal, iterations)
+        stepped, _, _ = affine_fixed_point(step, mass.ravel(), goal, iterations, krylov=self.krylov)
         mass = stepped.reshape(self.shape)
         out = 1.0 - mass.sum()
         self.stationary = mass

@@ -11,7 +11,7 @@ import scipy.sparse.linalg
 from workers.value_iteration.rules import _KRYLOV, _PLAIN_STEPS
 
 
-def affine_fixed_point(step, x: np.ndarray, goal, max_calls: int) -> tuple:
+def affine_fixed_point(step, x: np.ndarray, goal, max_calls: int, krylov: bool = True) -> tuple:
     """x = step(x) for an affine ``step`` (x -> b + L x), from ``x``.
 
     ``goal(x, stepped)`` gives (whether stepped = step(x) is close enough to x, the
@@ -24,12 +24,15 @@ def affine_fixed_point(step, x: np.ndarray, goal, max_calls: int) -> tuple:
     and 109 (4-D) maps for the attempt rate, and 128 and 141 steps for the stationary
     pass of the first grid; this 31 and 29, and 44 and 32.
 
+    ``krylov`` False: plain steps only, for a grid near the memory limit, where GMRES's
+    vectors do not fit (``_Operator.krylov``).
+
     Returns (stepped at the last check, the calls of ``step``, whether the goal was met
     within ``max_calls``).
     """
     stepped, calls = step(x), 1
     met, atol = goal(x, stepped)
-    while not met and calls < min(_PLAIN_STEPS, max_calls):
+    while not met and calls < (min(_PLAIN_STEPS, max_calls) if krylov else max_calls):
         x = stepped
         stepped, calls = step(x), calls + 1
         met, atol = goal(x, stepped)

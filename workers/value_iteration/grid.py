@@ -18,19 +18,22 @@ from workers.value_iteration.rules import (AUTO_SPACING, MAX_MEMORY_BYTES, MAX_P
 
 
 def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=None, correlated=False,
-                    triangular=False) -> int:
+                    triangular=False, krylov=True) -> int:
     """Bytes that value iteration on this grid allocates at its peak (numpy arrays, as
     tracemalloc counts them): 1 to 1.6 times what was measured, plus 1 MB, in 1-D to 4-D
     (tests/test_value_iteration.py and tests/test_four_states.py check it).
 
     ``blocks`` (of ``real_block_form``) for block coordinates, ``triangular`` for their
-    block lower triangular form, ``correlated`` for the correlated smoothing by FFT."""
+    block lower triangular form, ``correlated`` for the correlated smoothing by FFT;
+    ``krylov`` False for a grid whose fixed law's chains are stepped only, not solved by
+    GMRES (``fixed_point.affine_fixed_point``): the least the grid needs, by which the
+    solver sizes its grids (GMRES runs where its vectors fit as well: ``_Operator.krylov``)."""
     d = len(shape)
     nodes, outputs = math.prod(shape), math.prod(out_shape)
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     # the fixed points of the law's chain (``fixed_point.affine_fixed_point``): GMRES's
     # vectors and its operands, beside the solve's arrays (14-17 node arrays measured)
-    krylov = nodes * 8 * (_KRYLOV + 7)
+    krylov = nodes * 8 * (_KRYLOV + 7) if krylov else 0
     if blocks is None:
         interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
@@ -181,7 +184,7 @@ def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, ma
 
 
 def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
-    """``memory_estimate`` of the grid on the box ``widths`` (z units) with nodes at most
+    """``memory_estimate`` (without GMRES's vectors) of the grid on the box ``widths`` (z units) with nodes at most
     ``spacing_or_points`` apart (a float array), or that many nodes per axis (a tuple of
     int); inf for a grid too large to count."""
     # in Python floats: numpy's overhead on arrays of d <= 4 entries was most of this,
@@ -198,7 +201,7 @@ def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
     used = tuple(2 * w / (k - 1) for w, k in zip(widths, shape))
     out_shape = tuple(2 * c + 1 for c in _out_center(coordinates.A_white, widths, used, coordinates.kernel_reach))
     return memory_estimate(shape, out_shape, used, blocks=coordinates.blocks, correlated=coordinates.correlated,
-                           triangular=coordinates.triangular)
+                           triangular=coordinates.triangular, krylov=False)
 
 
 def _within(widths: np.ndarray, grown: np.ndarray, fits) -> np.ndarray:

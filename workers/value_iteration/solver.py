@@ -306,7 +306,7 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         # the span of T x - x brackets r, and is at most twice the 2-norm of stepped - x
         return float(np.ptp(stepped - x)) < target, target / 2
 
-    _, calls, converged = affine_fixed_point(relative, np.zeros(voi.size + 1), goal, max_iter)
+    _, calls, converged = affine_fixed_point(relative, np.zeros(voi.size + 1), goal, max_iter, krylov=op.krylov)
     return max(rate, 0.0), calls, converged  # below 0 only by rounding
 
 
