@@ -491,8 +491,8 @@ def test_a_slowly_mixing_laws_rate_and_stationary_law_take_a_few_dozen_maps(monk
 
     calls, inner = [], solver.affine_fixed_point
 
-    def recorded(*args):
-        result = inner(*args)
+    def recorded(*args, **kwargs):
+        result = inner(*args, **kwargs)
         calls.append(result[1:])
         return result
     for module in (bellman, solver):

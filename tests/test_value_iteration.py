@@ -412,7 +412,7 @@ def test_the_least_grid_of_a_fixed_box_is_its_grid_exactly(paper):
     least = least_grid(paper, 1.0, half_width=2.0)
     op = solve(Problem(paper, 1.0), half_width=2.0)._operator
     assert least.exact and least.shape == op.shape
-    assert least.bytes == memory_estimate(op.shape, op.out_shape, op.spacing)
+    assert least.bytes == memory_estimate(op.shape, op.out_shape, op.spacing, krylov=False)  # as grids are sized
 
 
 def test_zero_mismatch_noise_is_refused_with_a_reason():
@@ -448,7 +448,7 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
     full = solve(Problem(model, 0.5))
     op = full._operator
-    need = memory_estimate(op.shape, op.out_shape, op.spacing)
+    need = memory_estimate(op.shape, op.out_shape, op.spacing, krylov=False)  # as grids are sized
     assert full.resolved
     unresolved = 0
     for fraction in (0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65):  # of what it needs beyond the fixed 1 MB
