@@ -79,18 +79,19 @@ def _isolated_correction(voi: np.ndarray, axes: list, spacing: tuple | None) -> 
     values = voi.ravel()
     if not axes:
         return np.zeros(values.size, dtype=bool), np.zeros(values.size)
-    nodes = np.flatnonzero(values < 0)  # the waiting nodes, sifted axis by axis (not the whole grid's arrays)
-    for axis in axes:
-        length, stride = voi.shape[axis], math.prod(voi.shape[axis + 1:])
-        position = nodes // stride % length
-        nodes = nodes[(position > 0) & (position < length - 1)]  # a node on a face has no neighbour beyond it
-        nodes = nodes[(values[nodes + stride] >= 0) & (values[nodes - stride] >= 0)]
-    isolated = np.zeros(values.size, dtype=bool)
-    isolated[nodes] = True
+    isolated = voi < 0
+    for axis in axes:  # a node on a face has no neighbour beyond it
+        inner, ahead, behind = ([slice(None)] * voi.ndim for _ in range(3))
+        inner[axis], ahead[axis], behind[axis] = slice(1, -1), slice(2, None), slice(None, -2)
+        neighbours = np.zeros(voi.shape, dtype=bool)
+        neighbours[tuple(inner)] = (voi[tuple(ahead)] >= 0) & (voi[tuple(behind)] >= 0)
+        isolated &= neighbours
+    isolated = isolated.ravel()
     delta = np.zeros(values.size)
-    if not nodes.size:
+    if not isolated.any():
         return isolated, delta
     k = len(axes)
+    nodes = np.flatnonzero(isolated)
     v0 = values[nodes]
     # the semi-axes over the cell's widths: r_a / s_a = sqrt(-2 v0 / (c_a s_a^2)), c_a the second
     # difference at the node (only the isolated nodes': on 37^4 nodes the whole grid's took 0.3 s)
