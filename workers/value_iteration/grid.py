@@ -33,7 +33,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
     arrays = nodes * 8 * 12 + outputs * 8 * 4
     # the fixed points of the law's chain (``fixed_point.affine_fixed_point``): GMRES's
     # vectors and its operands, beside the solve's arrays (14-17 node arrays measured)
-    krylov = nodes * 8 * (_KRYLOV + 7) if krylov else 0
+    vectors = nodes * 8 * (_KRYLOV + 7) if krylov else 0
     if blocks is None:
         interpolation = (nodes + 1) // 2 * 4**d * 14  # CSR values and int32 indices, and the weights while built
     else:  # the blocks' matrices (CSR and its transpose for a plane), and the products' intermediates
@@ -46,7 +46,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
         _, lengths = correlated_lengths(shape, out_shape, spacing, (1.0,) * d)  # unit marginals (whitened)
         if all(len(block) == 1 for block in blocks):  # the prefilter inside the 1-D maps: no intermediates
             interpolation -= 2 * outputs * 8  # (1.2 to 1.3 times the batch reactor's peaks at 17^4 to 25^4)
-        return interpolation + arrays + krylov + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
+        return interpolation + arrays + vectors + math.prod(lengths) * 8 * _FFT_ARRAYS + 2**20
     if blocks is not None and not triangular and all(k * out <= _DENSE_ENTRIES and k <= _DENSE_NODES for k, out in zip(shape, out_shape)):
         # grid_maps.SeparableExpectation: the iterations form no array of the output grid,
         # only the solve's end does (1.2 to 1.45 times the peaks at 21^4 to 31^4 nodes)
@@ -63,7 +63,7 @@ def memory_estimate(shape: tuple, out_shape: tuple, spacing: tuple, *, blocks=No
             axes += k * out * 8 * 5  # the matrix, its transpose, the weights and their index
         else:  # the FFT's padded complex arrays, along this axis
             axes += outputs // out * (out + k + 2 * int(_KERNEL_REACH / step)) * 16
-    return interpolation + arrays + krylov + axes + 2**20  # and about 1 MB whatever the grid
+    return interpolation + arrays + vectors + axes + 2**20  # and about 1 MB whatever the grid
 
 
 def _out_center(A_white: np.ndarray, half_width, spacing, kernel_reach=None) -> tuple:
@@ -184,9 +184,9 @@ def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, ma
 
 
 def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
-    """``memory_estimate`` (without GMRES's vectors) of the grid on the box ``widths`` (z units) with nodes at most
-    ``spacing_or_points`` apart (a float array), or that many nodes per axis (a tuple of
-    int); inf for a grid too large to count."""
+    """``memory_estimate``, without GMRES's vectors, of the grid on the box ``widths`` (z
+    units) with nodes at most ``spacing_or_points`` apart (a float array), or that many
+    nodes per axis (a tuple of int); inf for a grid too large to count."""
     # in Python floats: numpy's overhead on arrays of d <= 4 entries was most of this,
     # which a solve asks 5 to 10 times
     widths = [float(w) for w in np.ravel(widths)]
