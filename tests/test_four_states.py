@@ -112,7 +112,7 @@ def test_a_3_state_isotropic_plant_with_a_narrow_no_send_region_is_refined_by_it
 
 
 def test_a_3_state_no_send_region_about_a_node_across_is_refined_to_2_nodes_per_inradius():
-    """a = 1.1, theta = 0.3 in 3-D: inradius 0.43 sd. RESOLVE[3] = 2 refines the spacing to
+    """a = 1.1, theta = 0.3 in 3-D: inradius 0.43 sd. REGION_RESOLVE = 2 refines the spacing to
     0.22 sd: -3.8e-6 off the radial reference, where at the automatic 0.42 sd (one node
     per inradius) it was 7.3e-5."""
     model = derive(isotropic_plant(3, 1.1, _rotation(3)))

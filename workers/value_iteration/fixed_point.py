@@ -19,10 +19,11 @@ def affine_fixed_point(step, x: np.ndarray, goal, max_calls: int, krylov: bool =
     are the plain iteration's (x = stepped), which a chain that mixes fast needs no
     more of (4-D plants of W = V = I took 1.1-1.2 times the time with GMRES from the
     start). Then, between checks, GMRES solves (I - L) dx = step(x) - x in cycles of
-    ``_KRYLOV`` vectors, each vector one call of ``step``. On the isotropic plants with W = V = 1e-3 I, whose no-send regions are
-    many noise deviations across, the chain mixes slowly: plain iteration took 98 (3-D)
-    and 109 (4-D) maps for the attempt rate, and 128 and 141 steps for the stationary
-    pass of the first grid; this 31 and 29, and 44 and 32.
+    ``_KRYLOV`` vectors, each vector one call of ``step``. On the isotropic plants with
+    W = V = 1e-3 I, whose no-send regions are many noise deviations across, the chain
+    mixes slowly: plain iteration took 98 (3-D) and 109 (4-D) maps for the attempt rate,
+    and 128 and 141 steps for the stationary pass of the first grid; this 31 and 29, and
+    44 and 32.
 
     ``krylov`` False: plain steps only, for a grid near the memory limit, where GMRES's
     vectors do not fit (``_Operator.krylov``).

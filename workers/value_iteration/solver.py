@@ -528,10 +528,10 @@ def solve(
     while True:
         rounds += 1
         shape = shape_of(widths, spacing)
-        if warm is not None and (warm.op.shape != shape or warm.op.half_width != tuple(float(w) for w in widths)):
+        if warm is not None and not _on_grid(warm.op, shape, widths):
             warm = None  # another grid: the pilot's start is as good, and costs no interpolation from it
         # the pilot solved as the final grid, if this is its grid (its box not cut since)
-        taken = final and pilot.op.shape == shape and pilot.op.half_width == tuple(float(w) for w in widths)
+        taken = final and _on_grid(pilot.op, shape, widths)
         final = False
         if taken:
             truncation, pilot, warm = pilot, None, None
@@ -566,6 +566,11 @@ def solve(
         reuse.keep(coordinates, truncation)
     return _assemble(truncation, problem, tol, max_iter, rounds, time.perf_counter() - started, resolved,
                      wanted)
+
+
+def _on_grid(op: _Operator, shape: tuple, widths) -> bool:
+    """Whether ``op`` is the operator of the grid of ``shape`` on the box ``widths``."""
+    return op.shape == shape and op.half_width == tuple(float(w) for w in widths)
 
 
 def _grown(op: _Operator, widths: np.ndarray, factor: float) -> np.ndarray:
