@@ -1392,6 +1392,15 @@ MUTANTS = (
          "that_estimate",),
     ),
     Mutant(
+        "memory_judged_beyond_max_points",
+        "a first box's memory judged at twice the automatic spacing, on a grid over MAX_POINTS the solver never makes",
+        (("workers/value_iteration/grid.py",
+          "    while math.prod(_odd_points(w, s) for w, s in zip(widths, spacing)) > limit:",
+          "    while False:"),),
+        ("tests/test_four_states.py::test_a_first_box_over_MAX_POINTS_is_judged_for_memory_on_the_grid_that_"
+         "MAX_POINTS_makes",),
+    ),
+    Mutant(
         "mirrored_cut_cells_not_reflected",
         "the no-send region's quadrature on half of a mirrored region's cut cells, the other half not reflected in",
         (("workers/value_iteration/region.py",

@@ -16,8 +16,8 @@ from references import batch_reactor_plant, isotropic_plant, radial_J, refined_J
 from test_value_iteration import _peak_bytes
 from workers.model import Plant, derive
 from workers.problem import Problem
-from workers.value_iteration import (DimensionError, GridTooLargeError, _Coordinates, least_grid, memory_estimate,
-                                     solve)
+from workers.value_iteration import (MAX_POINTS, DimensionError, GridTooLargeError, _Coordinates, least_grid,
+                                     memory_estimate, solve)
 
 
 TWO_OUTPUTS = np.array([[1.0, 0.0, 1.0, -1.0], [0.0, 1.0, 0.0, 0.0]])
@@ -456,23 +456,48 @@ def test_the_4_d_memory_estimate_bounds_what_the_solver_allocates(make_model, th
 
 
 def test_an_automatic_4_d_grid_over_the_memory_limit_is_refused_when_the_sweep_is_read():
-    """The batch reactor at theta 10: its least grid needs more than 1 GiB. The reason
-    names the system, theta, the grid and its memory."""
+    """The first random 4-state plant of the thirty (tests/random_plants.py, noise over 1e-4
+    to 1e1) at theta 100: its least grid, 1.6 million nodes within MAX_POINTS, needs 3.2 GB
+    in whitened coordinates (256 interpolation weights a node). The reason names the
+    system, theta, the grid and its memory."""
+    from random_plants import thirty_plants
     from service.sweepfile import load_spec
     from service.sweepfile.faults import SpecError
 
-    plant = batch_reactor_plant()
-    system = {"label": "reactor", **{name: np.atleast_2d(getattr(plant, name)).tolist()
-                                     for name in ("A", "B", "C", "W", "V", "Q", "R")}}
+    plant = thirty_plants()[3][0].plant
+    system = {"label": "random", **{name: np.atleast_2d(getattr(plant, name)).tolist()
+                                    for name in ("A", "B", "C", "W", "V", "Q", "R")}}
     with pytest.raises(SpecError) as refused:
-        load_spec({"name": "reactor", "systems": [system], "theta": [0.1, 10.0]})
+        load_spec({"name": "random", "systems": [system], "theta": [1.0, 100.0]})
     [fault] = refused.value.faults
-    least = least_grid(derive(plant), 10.0)
-    assert least.bytes > 2**30
+    least = least_grid(derive(plant), 100.0)
+    assert least.bytes > 2**30 and least.reachable_dim == 4 and math.prod(least.shape) <= MAX_POINTS[4]
     assert fault.location == "systems[0]"
-    assert fault.reason.startswith(f"system 'reactor' at theta 10: value iteration needs at least "
+    assert fault.reason.startswith(f"system 'random' at theta 100: value iteration needs at least "
                                    f"{least.describe()}, over its limit of 1 GiB")
     assert " x " in least.describe() and "GB" in least.describe()
+
+
+def test_a_first_box_over_MAX_POINTS_is_judged_for_memory_on_the_grid_that_MAX_POINTS_makes():
+    """The batch reactor at theta 10: at twice the automatic spacing its first box has 5.1
+    million nodes (1.1 GB), but the solver coarsens any grid over MAX_POINTS further, so
+    that grid is never allocated. Judged there, the reactor was refused; judged on the grid
+    MAX_POINTS makes (1.7 million nodes, 428 MB), it is taken. Solved so, it peaked at
+    0.66 GB (tracemalloc; 130 s, resolved False)."""
+    from service.sweepfile import load_spec
+    from workers.value_iteration.grid import _auto_spacing, _grid_bytes, _initial_half_width
+
+    plant = batch_reactor_plant()
+    model = derive(plant)
+    least = least_grid(model, 10.0)
+    assert math.prod(least.shape) <= MAX_POINTS[4] and least.bytes <= 2**30
+    coordinates = _Coordinates(model, "one-step")
+    box = _initial_half_width(coordinates, 10.0)
+    assert least.box == tuple(box)
+    assert _grid_bytes(coordinates, box, 2 * _auto_spacing(coordinates)) > 2**30  # the grid judged before
+    system = {"label": "reactor", **{name: np.atleast_2d(getattr(plant, name)).tolist()
+                                     for name in ("A", "B", "C", "W", "V", "Q", "R")}}
+    load_spec({"name": "reactor", "systems": [system], "theta": [0.1, 10.0]})  # taken
 
 
 def test_a_4_d_grid_over_the_memory_limit_is_refused_before_it_is_allocated():

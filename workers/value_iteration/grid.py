@@ -162,15 +162,29 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
     is then coarser than its rules ask, and not ``resolved``): at twice the automatic
     spacing a wide box overshot MAX_POINTS."""
     spacing = np.asarray(spacing, dtype=float)
+    d = coordinates.reachable_dim
     for _ in range(400):
         if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
-            if _grid_bytes(coordinates, widths, spacing) > max_memory:
-                break
+            shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
+            if math.prod(shape) <= by_dimension(MAX_POINTS, d):
+                break  # the memory alone binds
             spacing = spacing * 1.05
             continue
         spacing = np.minimum(spacing * 1.05, np.maximum(spacing, 2 * automatic))
+    return spacing
+
+
+def _coarsest_spacing(coordinates: _Coordinates, widths: np.ndarray, automatic: np.ndarray) -> np.ndarray:
+    """The coarsest spacing ``_affordable_spacing`` takes on the box ``widths``: twice the
+    automatic one, or coarser where that grid is over MAX_POINTS. A box's memory is judged
+    at it: judged at twice the automatic spacing, a random 4-D plant was refused for a grid
+    of 17.6 million nodes (4.3 GB), where MAX_POINTS made the solve's 1.8 million (0.4 GB)."""
+    spacing = 2 * np.asarray(automatic, dtype=float)
+    limit = by_dimension(MAX_POINTS, coordinates.reachable_dim)
+    while math.prod(_odd_points(w, s) for w, s in zip(widths, spacing)) > limit:
+        spacing = spacing * 1.05
     return spacing
 
 
@@ -282,7 +296,7 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
 
     With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
     on the box of ``_initial_half_width`` and grows it only while its grid fits
-    ``max_memory`` at the coarsest spacing (twice the automatic one), so this figure,
+    ``max_memory`` at the coarsest spacing (``_coarsest_spacing``), so this figure,
     the first box at that spacing, is what must fit: when it does, ``solve`` never
     raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
     ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
@@ -327,7 +341,7 @@ def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_wi
         spacing = automatic
     else:
         widths = _initial_half_width(coordinates, theta)
-        spacing = 2 * automatic
+        spacing = _coarsest_spacing(coordinates, widths, automatic)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     bytes_needed = _grid_bytes(coordinates, widths, points or spacing)
     if points is not None:
@@ -339,8 +353,11 @@ def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_wi
     fitting_theta = fitting_half_width = math.nan
     if bytes_needed > max_memory and points is None:
         if half_width is None:
-            fitting_theta = _largest_fitting(
-                lambda t: _grid_bytes(coordinates, _initial_half_width(coordinates, t), spacing) <= max_memory, theta)
+            def first_box_fits(t):
+                box = _initial_half_width(coordinates, t)
+                return _grid_bytes(coordinates, box, _coarsest_spacing(coordinates, box, automatic)) <= max_memory
+
+            fitting_theta = _largest_fitting(first_box_fits, theta)
         # a box of one half-width in e, at the automatic spacing (``solve`` with ``half_width``)
         to_z = np.abs(coordinates.to_z).sum(axis=1)
         fitting_half_width = _largest_fitting(

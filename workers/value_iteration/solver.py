@@ -17,9 +17,9 @@ from workers.value_iteration.bellman import _Operator
 from workers.value_iteration.boundary import _boundary_eta, _boundary_points, _voi_function
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.fixed_point import affine_fixed_point
-from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points, _fits,
-                                          _grid_bytes, _initial_half_width, _least_grid, _odd_points,
-                                          _resolving_spacing, _within)
+from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points,
+                                          _coarsest_spacing, _fits, _grid_bytes, _initial_half_width, _least_grid,
+                                          _odd_points, _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
 from workers.value_iteration.region import _waiting_weights, _within_the_faces
 from workers.value_iteration.reuse import Reuse
@@ -474,15 +474,13 @@ def solve(
     if refusal:
         raise DimensionError(refusal)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
-    spacing = _auto_spacing(coordinates)
+    spacing = automatic = _auto_spacing(coordinates)
 
     def shape_of(widths, spacing_used):
         return points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
 
-    coarsest = 2 * spacing  # _affordable_spacing coarsens no further
-
-    def fits(widths) -> bool:
-        return _grid_bytes(coordinates, widths, points or coarsest) <= max_memory
+    def fits(widths) -> bool:  # at the coarsest spacing that ``_affordable_spacing`` takes on them
+        return _grid_bytes(coordinates, widths, points or _coarsest_spacing(coordinates, widths, automatic)) <= max_memory
 
     rounds = 0
     pilot, final = None, False  # final: the pilot's grid is the final one (see the pilot's rounds)
@@ -520,7 +518,7 @@ def solve(
         widths = np.minimum(widths, extent + _BOX_MARGIN)
 
     pilot_rounds = rounds
-    automatic = wanted = spacing
+    wanted = spacing
     finest = automatic / by_dimension(MAX_REFINEMENT, d)
     if points is None and half_width is None:
         spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
