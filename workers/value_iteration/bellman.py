@@ -283,6 +283,26 @@ class _Operator:
         values = h_out + self.expectation.values(array, symmetric)
         return values if self.tail is None else values + self.tail_moved
 
+    def symmetric_maps(self) -> tuple | None:
+        """1-D (``_expected``): the maps of a symmetric v on the nodes and v_out, as matrices
+        on (v on the first half of the nodes, v_out): E v(xi) - v_out's tail terms aside, the
+        row r with ``expected_h_at_zero``(v, v_out) = r @ (v_half, v_out), and the matrix R with
+        ``expected_h_from``(v, v_out) = R @ (v_half, v_out) on the first half of the nodes (the
+        tail's terms, with losses, are constants, which these leave out). None elsewhere."""
+        if self._expected is None:
+            return None
+        half, nodes = self.half, self.shape[0]
+
+        def folded(matrix):  # onto the first half: node nodes - 1 - j is node j mirrored
+            result = matrix[..., :half].copy()
+            result[..., :half - 1] += matrix[..., nodes - 1:half - 1:-1]
+            return result
+
+        at_zero = self.at_zero[0]
+        restart = np.append(folded(at_zero), 1.0 - at_zero.sum())
+        moved = np.hstack([folded(self._expected), 1.0 - self._expected.sum(axis=1, keepdims=True)])
+        return restart, moved
+
     def _expected_adjoint(self, mass: np.ndarray, symmetric: bool = False) -> np.ndarray:
         """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
         the nodes moves (``symmetric`` as there, for a symmetric ``mass``)."""

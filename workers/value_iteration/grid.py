@@ -178,9 +178,10 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
 
 def _coarsest_spacing(coordinates: _Coordinates, widths: np.ndarray, automatic: np.ndarray) -> np.ndarray:
     """The coarsest spacing ``_affordable_spacing`` takes on the box ``widths``: twice the
-    automatic one, or coarser where that grid is over MAX_POINTS. A box's memory is judged
-    at it: judged at twice the automatic spacing, a random 4-D plant was refused for a grid
-    of 17.6 million nodes (4.3 GB), where MAX_POINTS made the solve's 1.8 million (0.4 GB)."""
+    automatic one, or coarser where that grid is over MAX_POINTS. The first box's memory is
+    judged at it (``least_grid``): judged at twice the automatic spacing, a random 4-D plant
+    was refused for a grid of 17.6 million nodes (4.3 GB), where MAX_POINTS made the solve's
+    1.8 million (0.4 GB)."""
     spacing = 2 * np.asarray(automatic, dtype=float)
     limit = by_dimension(MAX_POINTS, coordinates.reachable_dim)
     while math.prod(_odd_points(w, s) for w, s in zip(widths, spacing)) > limit:
@@ -295,10 +296,11 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
     """The smallest grid ``solve(Problem(model, theta), ...)`` allocates, and its memory.
 
     With ``half_width`` the grid is fixed, and this is it. Without, the solver starts
-    on the box of ``_initial_half_width`` and grows it only while its grid fits
-    ``max_memory`` at the coarsest spacing (``_coarsest_spacing``), so this figure,
-    the first box at that spacing, is what must fit: when it does, ``solve`` never
-    raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
+    on the box of ``_initial_half_width``, at spacings no coarser than
+    ``_coarsest_spacing`` (twice the automatic one, or coarser where that grid is over
+    MAX_POINTS), and grows it only while its grid fits ``max_memory`` at twice the
+    automatic spacing, so this figure, the first box at that coarsest spacing, is what
+    must fit: when it does, ``solve`` never raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
     ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
     pilot might have fitted (it is coarser, and its final box may be smaller): within
     5% of the figure on the paper's plant. The first box grows with

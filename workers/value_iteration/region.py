@@ -71,11 +71,17 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
     mirrored = roots is None and _is_mirrored(corner, corners.shape)
     if mirrored:  # VoI(-z) = VoI(z): half of the cut cells, the others' moments reflected
         corner = corner[:len(corner) // 2]
-    cut = None
     if roots is not None:  # 1-D: each cut cell waits from its root to its waiting node
-        root = np.clip((roots[:, 0] - axes[0][corner[:, 0]]) / spacing[0], 0.0, 1.0)[:, None]
-        before = waiting[corner[:, 0]][:, None]
-        cut = (np.where(before, 0.0, root), np.where(before, root, 1.0 - root))
+        root = np.clip((roots[:, 0] - axes[0][corner[:, 0]]) / spacing[0], 0.0, 1.0)
+        before = waiting[corner[:, 0]]
+        low, length = np.where(before, 0.0, root), np.where(before, root, 1.0 - root)
+        # their B-splines' integrals over those parts, added at their nodes (beyond the grid dropped)
+        gauss_points, gauss_weights = _gauss(gauss)
+        moments = _spline_sums(low[:, None] + gauss_points * length[:, None], length[:, None] * gauss_weights)
+        nodes = corner + np.arange(count) - (count // 2 - 1)
+        on_grid = (nodes >= 0) & (nodes < shape[0])
+        np.add.at(m, nodes[on_grid], moments[on_grid])
+        return ndimage.spline_filter1d(m, order=order, mode="mirror")
     # VoI's cubic spline (its coefficients; edge values beyond the grid), whose gradient sets the axes' shares
     coefficients = voi
     for axis in range(d):
@@ -97,9 +103,7 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
         for start in starts[first:last]:
             chunk = corner[start:start + cells]
             local = coefficients.ravel()[_flat(chunk, coefficients.shape, 4)]  # (k, 4^d): nodes -1 .. 2
-            known = None if cut is None else tuple(part[start:start + cells] for part in cut)
-            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at, gauss,
-                                   known)
+            moments = _cut_moments(chunk, axes, spacing, local.reshape((len(chunk),) + (4,) * d), voi_at, gauss)
             np.add.at(padded.ravel(), _flat(chunk, padded_shape, count), moments.reshape(len(chunk), -1))
         sums[first] = padded
 
@@ -144,7 +148,7 @@ def _within_the_faces(shape: tuple) -> np.ndarray:
 
 
 def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np.ndarray, voi_at,
-                 points: int = _WAITING_GAUSS, cut: tuple | None = None) -> np.ndarray:
+                 points: int = _WAITING_GAUSS) -> np.ndarray:
     """The integrals over W of the B-splines of each cut cell's 6^d nodes (``_waiting_weights``),
     shape (K, 6, ..., 6), on the cells with lowest nodes ``corner`` (K, d); ``coefficients``
     (K, 4, ..., 4): VoI's cubic spline on each (its nodes -1 .. 2 along each axis).
@@ -168,8 +172,7 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
         # VoI's cubic contracted along the other axes one by one: after the last, (K, lines, 4) on each line
         prefixes = _prefixes(coefficients, others, cubic)
         line_voi = _along(prefixes[-1], {}, a)
-        # ``cut`` (1-D): each cell's waiting part, (low, length) of ``_waiting_part``, known
-        low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at) if cut is None else cut
+        low, length = _waiting_part(start, a, spacing[a], line_voi, voi_at)
         u = low[..., None] + gauss * length[..., None]  # (K, lines, G) along a
         share = 1.0  # in 1-D the one axis takes the whole cell
         if d > 1:
@@ -191,13 +194,21 @@ def _cut_moments(corner: np.ndarray, axes, spacing: np.ndarray, coefficients: np
             total = sum(powers)
             share = np.divide(powers[a], total, out=np.full(total.shape, 1.0 / d), where=total > 0)
         weight = across_weights[None, :, None] * length[..., None] * gauss_weights * share  # (K, lines, G)
-        monomials = np.empty(weight.shape[:2] + (_WAITING_ORDER + 1,))  # sum_g weight u^p, p = 0 .. 5
-        for power in range(_WAITING_ORDER + 1):
-            monomials[..., power] = weight.sum(axis=-1)
-            weight = weight * u
-        on_lines = monomials @ _bspline_polynomials(_WAITING_ORDER, False)  # (K, lines, 6): the B-splines' sums
+        on_lines = _spline_sums(u, weight)  # (K, lines, 6)
         moments += _along(on_lines, {c: basis.T for c in others}, a, back=True)
     return moments
+
+
+def _spline_sums(u: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """sum_g weight_g B_k(u_g) over the last axis of ``u`` and ``weight`` (..., G), for the
+    B-splines of order ``_WAITING_ORDER`` of a cell's 6 nodes k (``_bsplines``' order),
+    at the cell's local coordinates u: shape (..., 6). Through the monomials' sums, which
+    each point's B-splines share."""
+    monomials = np.empty(weight.shape[:-1] + (_WAITING_ORDER + 1,))  # sum_g weight u^p, p = 0 .. 5
+    for power in range(_WAITING_ORDER + 1):
+        monomials[..., power] = weight.sum(axis=-1)
+        weight = weight * u
+    return monomials @ _bspline_polynomials(_WAITING_ORDER, False)
 
 
 def _waiting_part(start: np.ndarray, a: int, step: float, line_voi: np.ndarray, voi_at) -> tuple:

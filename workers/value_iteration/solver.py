@@ -253,6 +253,9 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
         # in 1-D the boundary's points are the cut cells' roots
         weights = _waiting_weights(op.axes, voi, voi_at, roots=boundary if voi.ndim == 1 else None)
         waiting_share = np.where(_within_the_faces(voi.shape), weights - (voi < 0), 0.0)
+        maps = op.symmetric_maps()
+        if maps is not None:
+            return _solved_rate(op, send, waiting_share, *maps)
 
         def correction(jump):
             return waiting_share * jump
@@ -308,6 +311,26 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
 
     _, calls, converged = affine_fixed_point(relative, np.zeros(voi.size + 1), goal, max_iter, krylov=op.krylov)
     return max(rate, 0.0), calls, converged  # below 0 only by rounding
+
+
+def _solved_rate(op: _Operator, send: np.ndarray, waiting_share: np.ndarray, restart: np.ndarray,
+                 moved: np.ndarray) -> tuple:
+    """``_attempt_rate`` in 1-D: its average-cost equations r + u = T u + b, u = 0 at the
+    centre, solved directly on the symmetric u's half of the nodes and u_out
+    (``_Operator.symmetric_maps``), a system of 62 to 77 unknowns on the 1-D grids at tol
+    1e-4: exact to rounding, where the fixed-point iteration stops at a span of 1e-6 r."""
+    half, loss = op.half, op.coordinates.loss
+    sends = send.ravel()[:half].astype(float)
+    share = waiting_share.ravel()[:half]
+    sending = (1.0 - loss) * restart + loss * moved  # the sending side's part linear in u, by node
+    # T u = where(send, sending, moved) + share (moved - sending), and u_out's own row
+    linear = np.vstack([(1.0 - sends + share)[:, None] * moved + (sends - share)[:, None] * sending,
+                        (1.0 - loss) * restart])
+    linear[half, half] += loss
+    system = np.eye(half + 1) - linear
+    system[:, half - 1] = 1.0  # u is 0 at the centre, whose column carries r instead
+    solved = np.linalg.solve(system, np.append(sends - share, 1.0))
+    return max(float(solved[half - 1]), 0.0), 1, True  # below 0 only by rounding
 
 
 def _stationary_extent(op: _Operator, tail: float) -> np.ndarray:
@@ -474,20 +497,26 @@ def solve(
     if refusal:
         raise DimensionError(refusal)
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
-    spacing = automatic = _auto_spacing(coordinates)
+    spacing = _auto_spacing(coordinates)
 
     def shape_of(widths, spacing_used):
         return points or tuple(_odd_points(w, s) for w, s in zip(widths, spacing_used))
 
-    def fits(widths) -> bool:  # at the coarsest spacing that ``_affordable_spacing`` takes on them
-        return _grid_bytes(coordinates, widths, points or _coarsest_spacing(coordinates, widths, automatic)) <= max_memory
+    coarsest = 2 * spacing
+
+    def fits(widths) -> bool:  # a box grows only while its grid fits at twice the automatic spacing
+        return _grid_bytes(coordinates, widths, points or coarsest) <= max_memory
 
     rounds = 0
     pilot, final = None, False  # final: the pilot's grid is the final one (see the pilot's rounds)
     capped = False  # whether the memory limit stopped a box from growing
     first_box = None if half_width is not None else _initial_half_width(coordinates, theta)
-    if half_width is None and not fits(first_box):
-        # the sweep file's check (``least_grid``): the same figure and advice
+    if half_width is None and _grid_bytes(coordinates, first_box,
+                                          points or _coarsest_spacing(coordinates, first_box, spacing)) > max_memory:
+        # the sweep file's check (``least_grid``, on the grid MAX_POINTS makes of the first box):
+        # the same figure and advice. Beyond the first box, a box grows only while its grid fits
+        # at twice the automatic spacing: grown further on grids coarsened to fit MAX_POINTS,
+        # random 3-state plant 26 of the thirty reached 3.2 sd and J* < 0
         raise GridTooLargeError(_least_grid(coordinates, theta, points, None, max_memory).refusal(max_memory))
     if half_width is not None:
         # The smallest whitened box that holds (the projection on R of) the box in e.
@@ -518,7 +547,7 @@ def solve(
         widths = np.minimum(widths, extent + _BOX_MARGIN)
 
     pilot_rounds = rounds
-    wanted = spacing
+    automatic = wanted = spacing
     finest = automatic / by_dimension(MAX_REFINEMENT, d)
     if points is None and half_width is None:
         spacing = _affordable_spacing(coordinates, widths, spacing, automatic, max_memory)
