@@ -1401,6 +1401,22 @@ MUTANTS = (
          "MAX_POINTS_makes",),
     ),
     Mutant(
+        "direct_rate_share_of_the_wrong_sign",
+        "the 1-D rate's equations with the waiting share's correction taken from the sending side's weight",
+        (("workers/value_iteration/solver.py",
+          "    linear = np.vstack([(1.0 - sends + share)[:, None] * moved + (sends - share)[:, None] * sending,",
+          "    linear = np.vstack([(1.0 - sends - share)[:, None] * moved + (sends + share)[:, None] * sending,"),),
+        ("tests/test_rates.py::test_the_1_d_rate_solved_directly_is_the_fixed_point_of_the_rate_iteration",),
+    ),
+    Mutant(
+        "known_roots_parts_swapped",
+        "in 1-D each cut cell integrated over its sending part, not its waiting part",
+        (("workers/value_iteration/region.py",
+          "        low, length = np.where(before, 0.0, root), np.where(before, root, 1.0 - root)",
+          "        low, length = np.where(before, root, 0.0), np.where(before, 1.0 - root, root)"),),
+        ("tests/test_rates.py::test_the_1_d_waiting_weights_on_known_roots_are_those_of_the_root_search",),
+    ),
+    Mutant(
         "mirrored_cut_cells_not_reflected",
         "the no-send region's quadrature on half of a mirrored region's cut cells, the other half not reflected in",
         (("workers/value_iteration/region.py",

@@ -280,6 +280,47 @@ def test_the_waiting_weights_integrate_a_normal_density_over_a_ball(d, spacing):
     assert worst_indicator >= 1e-2
 
 
+def test_the_1_d_waiting_weights_on_known_roots_are_those_of_the_root_search():
+    """In 1-D the solver passes the send boundary's points, the cut cells' roots, and their
+    B-splines are integrated on the known parts directly; against the general path, which
+    seeks the roots of ``voi_at`` on the cut cells' lines (a quadratic VoI: to rounding):
+    measured within 1.1e-15, on a grid shifted at random and an interval off the centre."""
+    from workers.value_iteration.region import _waiting_weights
+
+    rng = np.random.default_rng(4)
+    for low, high in ((-1.3, 1.3), (-0.4, 2.05)):
+        axes = (rng.uniform(-0.05, 0.05) + 0.1 * np.arange(-60, 61),)
+        voi = (axes[0] - low) * (axes[0] - high)
+
+        def voi_at(z, low=low, high=high):
+            return (z[:, 0] - low) * (z[:, 0] - high)
+
+        known = _waiting_weights(axes, voi, voi_at, roots=np.array([[low], [high]]))
+        sought = _waiting_weights(axes, voi, voi_at)
+        assert np.abs(known - sought).max() <= 1e-12
+        assert np.abs(known - (voi < 0)).max() >= 0.1  # the cut cells' nodes are not the indicator's
+
+
+@pytest.mark.parametrize("a, theta, loss", [(0.5, 0.1, 0.0), (0.9, 1.0, 0.0), (0.9, 1.0, 0.3), (1.2, 10.0, 0.2)])
+def test_the_1_d_rate_solved_directly_is_the_fixed_point_of_the_rate_iteration(monkeypatch, a, theta, loss):
+    """``_solved_rate`` (1-D: the average-cost equations on the symmetric half of the nodes)
+    against the fixed-point iteration the other dimensions take, run to a span of 1e-12 r on
+    the same grid and law: measured within 1.3e-15."""
+    from workers.value_iteration import solver
+    from workers.value_iteration.bellman import _Operator
+
+    solution = solve(Problem(unit_scalar(a), theta, loss=loss))
+    op = solution._operator
+    truncation = _Truncation(op.coordinates, theta, op.half_width, op.shape, 1e-9, 10_000, 2**30)
+    arguments = (truncation.send, truncation.voi)
+    keywords = dict(boundary=truncation.boundary, voi_at=truncation.voi_at)
+    direct, _, _ = _attempt_rate(truncation.op, *arguments, 1e-6, 10_000, **keywords)
+    monkeypatch.setattr(_Operator, "symmetric_maps", lambda self: None)
+    iterated, _, converged = solver._attempt_rate(truncation.op, *arguments, 1e-12, 10_000, **keywords)
+    assert converged
+    assert abs(direct - iterated) <= 1e-12 * iterated
+
+
 @pytest.mark.parametrize("d", [2, 3, 4])
 def test_the_waiting_weights_of_a_region_mirrored_through_the_centre_are_those_of_all_its_cut_cells(
         monkeypatch, d):

@@ -284,11 +284,11 @@ class _Operator:
         return values if self.tail is None else values + self.tail_moved
 
     def symmetric_maps(self) -> tuple | None:
-        """1-D (``_expected``): the maps of a symmetric v on the nodes and v_out, as matrices
-        on (v on the first half of the nodes, v_out): E v(xi) - v_out's tail terms aside, the
-        row r with ``expected_h_at_zero``(v, v_out) = r @ (v_half, v_out), and the matrix R with
-        ``expected_h_from``(v, v_out) = R @ (v_half, v_out) on the first half of the nodes (the
-        tail's terms, with losses, are constants, which these leave out). None elsewhere."""
+        """1-D (``_expected``): ``expected_h_at_zero`` and ``expected_h_from`` of a symmetric v
+        as matrices on x = (v on the first half of the nodes, v_out): (r, R) with
+        expected_h_at_zero(v, v_out) = r @ x and expected_h_from(v, v_out) = R @ x on the first
+        half of the nodes, but for the tail's terms with losses (constants, which cancel in the
+        attempt rate's map: ``solver._solved_rate``). None elsewhere."""
         if self._expected is None:
             return None
         half, nodes = self.half, self.shape[0]

@@ -23,11 +23,12 @@ from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _c
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
 from workers.value_iteration.region import _waiting_weights, _within_the_faces
 from workers.value_iteration.reuse import Reuse
-from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, REGION_KINK_DIMS, _BOX_GROWTH, _BOX_MARGIN,
-                                           _EDGE_TOLERANCE, _EDGE_TOLERANCE_TAIL, _KINK_CYCLE, _KINK_DIVERGING,
-                                           _KINK_EVERY, _KINK_GAUSS, _KINK_REFRESH, _KINK_STALL, _MAX_BOX_ROUNDS,
-                                           _MAX_PILOT_ROUNDS, _PILOT_GROWTH, _PILOT_SPACING, _RATE_ROUNDING, _RATE_RTOL,
-                                           _REGION_SPACING, _SPACING_SLACK, by_dimension)
+from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, REGION_KINK_DIMS, _BOX_GROWTH,
+                                           _BOX_MARGIN, _EDGE_TOLERANCE, _EDGE_TOLERANCE_TAIL, _FINE_PILOT_MARGIN,
+                                           _FINE_PILOT_TOL, _KINK_CYCLE, _KINK_DIVERGING, _KINK_EVERY, _KINK_GAUSS,
+                                           _KINK_REFRESH, _KINK_STALL, _MAX_BOX_ROUNDS, _MAX_PILOT_ROUNDS,
+                                           _PILOT_GROWTH, _PILOT_SPACING, _RATE_ROUNDING, _RATE_RTOL, _REGION_SPACING,
+                                           _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
 
@@ -522,10 +523,13 @@ def solve(
         # The smallest whitened box that holds (the projection on R of) the box in e.
         widths = np.abs(coordinates.to_z) @ _check_half_width(half_width, model.n)
     else:
-        # Pilot: coarse, to find where the stationary law lives.
-        widths = first_box
+        # Pilot: coarse, to find where the stationary law lives; in 1-D at a loose tol on the
+        # automatic spacing, taken for the final grid, and on a box a little wider (a round
+        # of growth is a whole solve there)
+        fine_pilot = d == 1 and tol >= _FINE_PILOT_TOL and points is None
+        widths = first_box + _FINE_PILOT_MARGIN if fine_pilot else first_box
         for rounds in range(1, _MAX_PILOT_ROUNDS + 1):
-            coarse = np.maximum(spacing, _PILOT_SPACING)
+            coarse = spacing if fine_pilot else np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
             # no finer grid fits this box (the node budget or the memory binds): the pilot's
@@ -543,8 +547,9 @@ def solve(
             if np.array_equal(grown, widths):
                 break
             widths = grown
-        extent = _stationary_extent(pilot.op, pilot.edge_tolerance * 1e-3)
-        widths = np.minimum(widths, extent + _BOX_MARGIN)
+        if not (fine_pilot and final):  # a fine pilot taken for the final grid keeps its box
+            extent = _stationary_extent(pilot.op, pilot.edge_tolerance * 1e-3)
+            widths = np.minimum(widths, extent + _BOX_MARGIN)
 
     pilot_rounds = rounds
     automatic = wanted = spacing
