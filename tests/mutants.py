@@ -1417,6 +1417,14 @@ MUTANTS = (
         ("tests/test_rates.py::test_the_1_d_waiting_weights_on_known_roots_are_those_of_the_root_search",),
     ),
     Mutant(
+        "fine_pilot_box_cut",
+        "a 1-D pilot on the automatic spacing at a loose tol cut to its stationary extent, so another grid is solved",
+        (("workers/value_iteration/solver.py",
+          "        if not (fine_pilot and final):  # a fine pilot taken for the final grid keeps its box",
+          "        if True:"),),
+        ("tests/test_value_iteration.py::test_a_1_d_solve_at_a_loose_tol_is_one_grid_within_half_the_tol_of_the_default",),
+    ),
+    Mutant(
         "mirrored_cut_cells_not_reflected",
         "the no-send region's quadrature on half of a mirrored region's cut cells, the other half not reflected in",
         (("workers/value_iteration/region.py",

@@ -56,6 +56,35 @@ def test_looser_tolerance_takes_fewer_iterations_and_its_bracket_holds_the_tight
     assert loose.J_low - 1e-12 <= tight.J <= loose.J_high + 1e-12
 
 
+@pytest.mark.parametrize("tol", [1e-4, 1e-6])
+def test_a_1_d_solve_at_a_loose_tol_is_one_grid_within_half_the_tol_of_the_default(monkeypatch, tol):
+    """1-D at tol 1e-6 or looser (``_FINE_PILOT_TOL``) the pilot runs on the automatic spacing
+    and is the final grid: one grid a solve, not two or three. Measured over 80 plants (a
+    0.5-1.2, W 1 and 0.1, theta 0.05-20, lossless and at loss 0.3): J within 0.40 tol of the
+    default solve's at 1e-4, 0.31 at 1e-5, 0.34 at 1e-6 (the default's two grids: 0.44, 0.30
+    and 0.31); here a = 0.5, 0.9 and the walk at theta 0.5, 2 and 5, within 0.17 tol (at a =
+    0.5 from theta 2 the stationary extent would cut the box, and another grid be solved)."""
+    from workers.value_iteration import solver
+
+    grids = []
+    inner = solver._Truncation
+
+    def recorded(*args, **kwargs):
+        grids.append(args[3])
+        return inner(*args, **kwargs)
+
+    for a in (0.5, 0.9, 1.0):
+        model = derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
+        for theta in (0.5, 2.0, 5.0):
+            exact = solve(Problem(model, theta)).J
+            grids.clear()
+            monkeypatch.setattr(solver, "_Truncation", recorded)
+            J = solve(Problem(model, theta), tol=tol).J
+            monkeypatch.undo()
+            assert len(grids) == 1, grids
+            assert abs(J - exact) <= 0.5 * tol
+
+
 # --- invariants of the solution -------------------------------------------------
 
 

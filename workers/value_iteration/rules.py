@@ -67,7 +67,7 @@ _PILOT_GROWTH = 1.2  # per round of the pilot (which costs little): a box little
 _MAX_BOX_ROUNDS = 6
 _MAX_PILOT_ROUNDS = 12
 _PILOT_SPACING = 1.0
-_FINE_PILOT_TOL = 1e-5  # 1-D at this tol or looser: the pilot on the automatic spacing, taken for the final grid
+_FINE_PILOT_TOL = 1e-6  # 1-D at this tol or looser: the pilot on the automatic spacing, taken for the final grid
 _FINE_PILOT_MARGIN = 1.0  # standard deviations that such a pilot's first box adds (a = 0.9, theta 0.5: 5 was short)
 _BOX_MARGIN = 3.0  # standard deviations of xi beyond where the stationary law lives
 _XI_RANK_RTOL = 1e-9
