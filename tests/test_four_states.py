@@ -483,7 +483,7 @@ def test_a_first_box_over_MAX_POINTS_is_judged_for_memory_on_the_grid_that_MAX_P
     million nodes (1.1 GB), but the solver coarsens any grid over MAX_POINTS further, so
     that grid is never allocated. Judged there, the reactor was refused; judged on the grid
     MAX_POINTS makes (1.7 million nodes, 428 MB), it is taken. Solved so, it peaked at
-    0.66 GB (tracemalloc; 130 s, resolved False)."""
+    0.66 GB (tracemalloc; 46 s, resolved False)."""
     from service.sweepfile import load_spec
     from workers.value_iteration.grid import _auto_spacing, _grid_bytes, _initial_half_width
 
