@@ -300,8 +300,8 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
     ``_coarsest_spacing`` (twice the automatic one, or coarser where that grid is over
     MAX_POINTS), and grows it only while its grid fits ``max_memory`` at twice the
     automatic spacing, so this figure, the first box at that coarsest spacing, is what
-    must fit: when it does, ``solve`` never raises ``GridTooLargeError``. When it does not, the sweep file is refused, and
-    ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
+    must fit: when it does, ``solve`` never raises ``GridTooLargeError``. When it does
+    not, the sweep file is refused, and ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
     pilot might have fitted (it is coarser, and its final box may be smaller): within
     5% of the figure on the paper's plant. The first box grows with
     theta, so the largest theta of a sweep bounds the others.

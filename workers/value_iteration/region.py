@@ -45,7 +45,8 @@ def _waiting_weights(axes: tuple, voi: np.ndarray, voi_at=None, gauss: int = _WA
     cut is the root itself.
 
     ``roots`` (1-D only): the send boundary's points on the crossed edges (``_boundary_points``,
-    in the order of the edges), which are the cut cells' roots: taken, not sought again.
+    in the order of the edges), which are the cut cells' roots: taken, not sought again, and
+    the B-splines integrated on the cells' known parts directly (VoI's spline unused).
 
     ``voi`` and ``voi_at`` are even, VoI(-z) = VoI(z), as the law's is (docs/model.md section
     4), and the nodes centred at 0: where the cut cells come in mirrored pairs

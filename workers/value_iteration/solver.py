@@ -240,7 +240,8 @@ def _attempt_rate(op: _Operator, send: np.ndarray, voi: np.ndarray, tol: float, 
 
     v = u + correction is the fixed point of relative value iteration's map, which is
     affine in v (``affine_fixed_point``: GMRES, with a step of the map after each cycle,
-    whose span T v - v brackets r). It stops when the span is below ``tol`` relative to r
+    whose span T v - v brackets r; in 1-D solved directly instead, ``_solved_rate``). It
+    stops when the span is below ``tol`` relative to r
     (at 1e-6 r was 4e-9 to 1e-7 off its converged value on the paper's plant, the coupled
     plant at loss 0.2 and three_state: noise beside the quadrature's 1e-5), or below the
     rounding of the map (``_RATE_ROUNDING`` ulps of its largest value), which a rate near
@@ -318,8 +319,9 @@ def _solved_rate(op: _Operator, send: np.ndarray, waiting_share: np.ndarray, res
                  moved: np.ndarray) -> tuple:
     """``_attempt_rate`` in 1-D: its average-cost equations r + u = T u + b, u = 0 at the
     centre, solved directly on the symmetric u's half of the nodes and u_out
-    (``_Operator.symmetric_maps``), a system of 62 to 77 unknowns on the 1-D grids at tol
-    1e-4: exact to rounding, where the fixed-point iteration stops at a span of 1e-6 r."""
+    (``_Operator.symmetric_maps``): (nodes + 1) / 2 + 1 unknowns, 52 to 84 on the scalar
+    plants' grids of 101 to 165 nodes. Exact to rounding, where the fixed-point iteration
+    stops at a span of 1e-6 r (the two within 1.3e-7 r)."""
     half, loss = op.half, op.coordinates.loss
     sends = send.ravel()[:half].astype(float)
     share = waiting_share.ravel()[:half]
