@@ -1188,8 +1188,8 @@ MUTANTS = (
     Mutant(
         "least_grid_too_coarse",
         "the sweep file's grid check assumes a spacing coarser than the solver's coarsest",
-        (("workers/value_iteration/grid.py", "        spacing = 2 * automatic\n",
-          "        spacing = 3 * automatic\n"),),
+        (("workers/value_iteration/grid.py", "    spacing = 2 * np.asarray(automatic, dtype=float)\n",
+          "    spacing = 3 * np.asarray(automatic, dtype=float)\n"),),
         ("tests/test_value_iteration.py",),
     ),
     Mutant(
@@ -1372,8 +1372,8 @@ MUTANTS = (
     Mutant(
         "one_d_cut_cells_wait_on_the_wrong_side",
         "in 1-D a cut cell given its root waits on its sending node's side of it",
-        (("workers/value_iteration/region.py", "        before = waiting[corner[:, 0]][:, None]",
-          "        before = ~waiting[corner[:, 0]][:, None]"),),
+        (("workers/value_iteration/region.py", "        before = waiting[corner[:, 0]]\n",
+          "        before = ~waiting[corner[:, 0]]\n"),),
         ("tests/test_value_iteration.py::test_the_1d_rate_takes_the_boundary_points_as_its_cut_cells_roots",),
     ),
     Mutant(
@@ -1582,8 +1582,8 @@ MUTANTS = (
         "library_refuses_with_its_pilot_s_grid",
         "solve tries its pilot instead of refusing with the least grid's figure (another figure than the sweep file's)",
         (("workers/value_iteration/solver.py",
-          "    if half_width is None and not fits(first_box):\n",
-          "    if False:\n"),),
+          "    if half_width is None and _grid_bytes(coordinates, first_box,\n",
+          "    if False and _grid_bytes(coordinates, first_box,\n"),),
         ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
     ),
     # service/errors.py
