@@ -500,6 +500,18 @@ def test_a_first_box_over_MAX_POINTS_is_judged_for_memory_on_the_grid_that_MAX_P
     load_spec({"name": "reactor", "systems": [system], "theta": [0.1, 10.0]})  # taken
 
 
+@pytest.mark.slow  # one batch-reactor solve on 2 million nodes: about a minute
+def test_the_batch_reactor_at_theta_10_taken_so_solves_within_the_memory_limit():
+    """The promise of ``least_grid``: a first box that fits never raises GridTooLargeError.
+    Measured: 23 x 45 x 47 x 41 nodes (the node budget's spacing, ``resolved`` False),
+    J* 1.47216, a peak of 0.66 GB by tracemalloc, 46 s."""
+    model = derive(batch_reactor_plant())
+    solution, peak = _peak_bytes(lambda: solve(Problem(model, 10.0)))
+    assert solution.converged and not solution.resolved
+    assert math.prod(solution.points_per_dim) <= MAX_POINTS[4] and peak <= 2**30
+    assert solution.J_low <= solution.J <= solution.J_high < 10.0
+
+
 def test_a_4_d_grid_over_the_memory_limit_is_refused_before_it_is_allocated():
     model = derive(isotropic_plant(4, 0.9))
     with pytest.raises(GridTooLargeError, match=r"a grid of 41 x 41 x 41 x 41 = 2,825,761 points"):
