@@ -61,7 +61,8 @@ def main() -> None:
     for _ in range(args.rounds):
         for name, tree in trees:
             ms = _in(tree, args.tol, args.count)
-            print(f"{name:6s}" + " ".join(f"{x:5.2f}" for x in ms) + f"   mean {statistics.mean(ms):.2f} ms", flush=True)
+            row = " ".join(f"{x:5.2f}" for x in ms)
+            print(f"{name:6s}{row}   mean {statistics.mean(ms):.2f} ms", flush=True)
 
 
 if __name__ == "__main__":

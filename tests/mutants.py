@@ -1395,7 +1395,7 @@ MUTANTS = (
         "memory_judged_beyond_max_points",
         "a first box's memory judged at twice the automatic spacing, on a grid over MAX_POINTS the solver never makes",
         (("workers/value_iteration/grid.py",
-          "    while math.prod(_odd_points(w, s) for w, s in zip(widths, spacing)) > limit:",
+          "    while not _within_budget(coordinates, widths, spacing):",
           "    while False:"),),
         ("tests/test_four_states.py::test_a_first_box_over_MAX_POINTS_is_judged_for_memory_on_the_grid_that_"
          "MAX_POINTS_makes",),
@@ -1420,7 +1420,7 @@ MUTANTS = (
         "fine_pilot_box_cut",
         "a 1-D pilot on the automatic spacing at a loose tol cut to its stationary extent, so another grid is solved",
         (("workers/value_iteration/solver.py",
-          "        if not (fine_pilot and final):  # a fine pilot taken for the final grid keeps its box",
+          "        if not fine_pilot:  # a fine pilot, taken for the final grid, keeps its box",
           "        if True:"),),
         ("tests/test_value_iteration.py::test_a_1_d_solve_at_a_loose_tol_is_one_grid_within_half_the_tol_of_the_default",),
     ),

@@ -162,13 +162,11 @@ def _affordable_spacing(coordinates: _Coordinates, widths: np.ndarray, spacing: 
     is then coarser than its rules ask, and not ``resolved``): at twice the automatic
     spacing a wide box overshot MAX_POINTS."""
     spacing = np.asarray(spacing, dtype=float)
-    d = coordinates.reachable_dim
     for _ in range(400):
         if _fits(coordinates, widths, spacing, max_memory):
             break
         if np.all(spacing >= 2 * automatic):
-            shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-            if math.prod(shape) <= by_dimension(MAX_POINTS, d):
+            if _within_budget(coordinates, widths, spacing):
                 break  # the memory alone binds
             spacing = spacing * 1.05
             continue
@@ -183,19 +181,22 @@ def _coarsest_spacing(coordinates: _Coordinates, widths: np.ndarray, automatic: 
     was refused for a grid of 17.6 million nodes (4.3 GB), where MAX_POINTS made the solve's
     1.8 million (0.4 GB)."""
     spacing = 2 * np.asarray(automatic, dtype=float)
-    limit = by_dimension(MAX_POINTS, coordinates.reachable_dim)
-    while math.prod(_odd_points(w, s) for w, s in zip(widths, spacing)) > limit:
+    while not _within_budget(coordinates, widths, spacing):
         spacing = spacing * 1.05
     return spacing
+
+
+def _within_budget(coordinates: _Coordinates, widths, spacing) -> bool:
+    """Whether the grid of nodes at most ``spacing`` apart on the box ``widths`` has at
+    most MAX_POINTS nodes."""
+    points = math.prod(_odd_points(w, s) for w, s in zip(widths, spacing))
+    return points <= by_dimension(MAX_POINTS, coordinates.reachable_dim)
 
 
 def _fits(coordinates: _Coordinates, widths: np.ndarray, spacing: np.ndarray, max_memory: int) -> bool:
     """Whether the grid of nodes at most ``spacing`` apart on the box ``widths`` has at
     most MAX_POINTS nodes and fits ``max_memory``."""
-    d = coordinates.reachable_dim
-    shape = tuple(_odd_points(w, s) for w, s in zip(widths, spacing))
-    return (math.prod(shape) <= by_dimension(MAX_POINTS, d)
-            and _grid_bytes(coordinates, widths, spacing) <= max_memory)
+    return _within_budget(coordinates, widths, spacing) and _grid_bytes(coordinates, widths, spacing) <= max_memory
 
 
 def _grid_bytes(coordinates: _Coordinates, widths, spacing_or_points) -> float:
@@ -301,10 +302,10 @@ def least_grid(model: Model, theta: float, *, delay: str = "one-step", points_pe
     MAX_POINTS), and grows it only while its grid fits ``max_memory`` at twice the
     automatic spacing, so this figure, the first box at that coarsest spacing, is what
     must fit: when it does, ``solve`` never raises ``GridTooLargeError``. When it does
-    not, the sweep file is refused, and ``solve`` refuses alike, with the same sentence (``LeastGrid.refusal``), though its
-    pilot might have fitted (it is coarser, and its final box may be smaller): within
-    5% of the figure on the paper's plant. The first box grows with
-    theta, so the largest theta of a sweep bounds the others.
+    not, the sweep file is refused, and ``solve`` refuses alike, with the same sentence
+    (``LeastGrid.refusal``), though its pilot might have fitted (it is coarser, and its
+    final box may be smaller): within 5% of the figure on the paper's plant. The first box
+    grows with theta, so the largest theta of a sweep bounds the others.
 
     ``fitting_theta`` and ``fitting_half_width`` say what fits ``max_memory`` instead
     (``LeastGrid.advice``).

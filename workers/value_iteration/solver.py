@@ -534,10 +534,10 @@ def solve(
             coarse = spacing if fine_pilot else np.maximum(spacing, _PILOT_SPACING)
             coarse = _affordable_spacing(coordinates, widths, coarse, coarse, max_memory)
             shape = shape_of(widths, coarse)
-            # no finer grid fits this box (the node budget or the memory binds): the pilot's
-            # grid is the final one, so it is solved as that would be, and taken for it
-            final = points is None and shape == shape_of(
-                widths, _affordable_spacing(coordinates, widths, spacing, spacing, max_memory))
+            # no finer grid fits this box (the node budget or the memory binds), or the pilot is
+            # fine: its grid is the final one, so it is solved as that would be, and taken for it
+            final = points is None and (fine_pilot or shape == shape_of(
+                widths, _affordable_spacing(coordinates, widths, spacing, spacing, max_memory)))
             start = _warm_start(pilot, coordinates, widths, shape, theta)
             pilot = _Truncation(coordinates, theta, widths, shape, tol if final else max(tol, 1e-7), max_iter,
                                 max_memory, start, corrected=final, reuse=reuse)
@@ -549,7 +549,7 @@ def solve(
             if np.array_equal(grown, widths):
                 break
             widths = grown
-        if not (fine_pilot and final):  # a fine pilot taken for the final grid keeps its box
+        if not fine_pilot:  # a fine pilot, taken for the final grid, keeps its box
             extent = _stationary_extent(pilot.op, pilot.edge_tolerance * 1e-3)
             widths = np.minimum(widths, extent + _BOX_MARGIN)
 
