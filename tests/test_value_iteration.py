@@ -650,24 +650,72 @@ def test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation(loss
 
 def test_the_1d_boundary_starts_from_the_cubic_through_the_nodes():
     """The send boundary's points in 1-D start from the root of the cubic through the
-    four nearest nodes: 3 or 4 evaluations of VoI (false position from the edges' linear
-    roots took 5 to 7), and the same roots, to 1e-12."""
-    from workers.value_iteration.boundary import _crossings, _roots
+    four nearest nodes: 3 or 4 evaluations of VoI a root (false position from the edges'
+    linear roots took 5 to 7), and the same roots, to 1e-12, as the general lattice's
+    search on the vectorized VoI."""
+    from workers.value_iteration.boundary import _line_crossings, _line_voi, _roots
 
     truncation = _one_d_truncation()
     op, voi = truncation.op, truncation.voi
+    voi_at = _line_voi(op, truncation.coefficients, truncation.theta, truncation.J)
     calls = []
 
     def counted(z):
-        calls.append(len(z))
-        return truncation.voi_at(z)
+        calls.append(z)
+        return voi_at(z)
 
-    points = _crossings(op.axes, voi, counted)
+    points = _line_crossings(op.axes[0], voi, counted)
     left = np.flatnonzero((voi[:-1] >= 0) != (voi[1:] >= 0))
-    assert len(points) == len(left) == 2 and len(calls) <= 4
+    assert len(points) == len(left) == 2 and len(calls) <= 2 * 4
     z = op.axes[0][:, None]
     from_the_edges = _roots(z[left], z[left + 1], voi[left], voi[left + 1], truncation.voi_at)
     np.testing.assert_allclose(points, from_the_edges, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_the_1d_voi_at_a_point_is_the_spline_s_voi(loss):
+    """``_line_voi`` (VoI at one point, in Python floats) is ``_voi_function``'s VoI, through
+    ``map_coordinates``, to rounding: inside the box, beyond it (read at the output grid's
+    edge) and on the nodes, with a loss's tail."""
+    from workers.value_iteration.boundary import _line_voi, _voi_function
+
+    truncation = _one_d_truncation(loss)
+    op = truncation.op
+    args = (op, truncation.coefficients, truncation.theta, truncation.J)
+    z = np.concatenate([np.linspace(-3 * op.half_width[0], 3 * op.half_width[0], 301), op.axes[0]])
+    vectorized = _voi_function(*args)(z[:, None])
+    at_points = np.array([_line_voi(*args)(point) for point in z.tolist()])
+    np.testing.assert_allclose(at_points, vectorized, rtol=0, atol=1e-14 * np.abs(vectorized).max())
+
+
+def test_the_1d_crossings_are_the_lattice_s_bit_for_bit():
+    """``_Crossings`` in 1-D (in Python floats) is the general lattice's on the same VoI as a
+    column (a second, unsmoothed axis of one node), attribute for attribute and bit for bit:
+    random VoIs with isolated waiting nodes, several crossings, unresolved kinks, edges given,
+    and the spacing given or not."""
+    from workers.value_iteration.kink import _Crossings
+
+    rng = np.random.default_rng(7)
+    isolated = crossings = 0
+    for trial in range(300):
+        z = np.linspace(-1.0, 1.0, int(rng.integers(5, 60)))
+        voi = (z**2 * rng.uniform(1, 50) - rng.uniform(0, 2), rng.normal(size=z.size),
+               np.cos(z * rng.uniform(1, 30)) + rng.normal(scale=0.1, size=z.size))[trial % 3]
+        spacing = None if trial % 5 == 0 else (float(z[1] - z[0]),)
+        column = None if spacing is None else (spacing[0], 1.0)
+        line, lattice = _Crossings(voi, (True,), spacing), _Crossings(voi[:, None], (True, False), column)
+        if trial % 4 == 0 and line.edges.size:  # a column's edge ids are twice a line's (left * ndim)
+            line = _Crossings(voi, (True,), spacing, edges=line.edges[::2])
+            lattice = _Crossings(voi[:, None], (True, False), column, edges=2 * line.edges)
+        lattice.edges = lattice.edges // 2
+        for name in ("left", "stride", "first", "x", "t", "slope", "curvature", "sign", "edges"):
+            ours, theirs = getattr(line, name), getattr(lattice, name)
+            assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs), (trial, name)
+        for name in ("isolated_delta", "isolated_share"):
+            assert np.array_equal(getattr(line, name), getattr(lattice, name).ravel()), (trial, name)
+        isolated += np.count_nonzero(line.isolated_delta)
+        crossings += line.left.size
+    assert isolated > 50 and crossings > 1000  # the cases are there
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])

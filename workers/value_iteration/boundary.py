@@ -20,6 +20,8 @@ def _boundary_points(op: _Operator, coefficients: np.ndarray, voi: np.ndarray, t
     such edge the root of the (spline) VoI is found by false position, so the points
     are on the interpolated boundary, not at the nodes next to it.
     """
+    if voi.ndim == 1:
+        return _line_crossings(op.axes[0], voi, _line_voi(op, coefficients, theta, J))
     return _crossings(op.axes, voi, _voi_function(op, coefficients, theta, J))
 
 
@@ -38,16 +40,71 @@ def _voi_function(op: _Operator, coefficients: np.ndarray, theta: float, J: floa
     return voi_at
 
 
+def _line_voi(op: _Operator, coefficients: np.ndarray, theta: float, J: float):
+    """``_voi_function`` in 1-D, at one point z (a float), in Python floats: the spline's
+    four weights as ``_Operator``'s (to rounding the same values as ``map_coordinates``'),
+    a handful of evaluations a solve, where numpy's overhead on arrays of one was most of
+    the boundary's cost."""
+    coordinates = op.coordinates
+    a, weight, spacing = float(coordinates.A_white[0, 0]), float(coordinates.weight_white[0, 0]), op.spacing[0]
+    center, last = float(op.out_center[0]), float(op._last_valid[0, 0])
+    tail = None if op.tail is None else (float(op.tail[0, 0]), op.tail_noise)
+    values = coefficients.tolist()
+    keep = 1.0 - coordinates.loss
+
+    def voi_at(z: float) -> float:
+        moved = a * z
+        position = min(max(moved / spacing + center, 1.0), last)
+        base = math.floor(position)
+        f = position - base
+        g = 1.0 - f
+        c0, c1, c2, c3 = values[base - 1:base + 3]
+        expected = (g**3 / 6 * c0 + (2 / 3 - f**2 + f**3 / 2) * c1
+                    + (2 / 3 - g**2 + g**3 / 2 if f > 0 else 1 / 6) * c2 + f**3 / 6 * c3)
+        if tail is not None:
+            expected += tail[0] * moved * moved + tail[1]
+        return keep * (z * weight * z + expected) - theta - keep * J
+
+    return voi_at
+
+
+def _line_crossings(z: np.ndarray, voi: np.ndarray, voi_at) -> np.ndarray:
+    """``_crossings`` in 1-D, with ``voi_at`` at one point (``_line_voi``): each root by
+    ``_roots``' Illinois false position in Python floats, from the root of the cubic through
+    the four nearest nodes (3 or 4 evaluations, not 5 to 7 from the edge's linear root).
+    Shape (count, 1)."""
+    low_voi, high_voi = voi[:-1], voi[1:]
+    left = np.flatnonzero(((low_voi >= 0) != (high_voi >= 0)) & np.isfinite(low_voi) & np.isfinite(high_voi))
+    if not left.size:
+        return np.empty((0, 1))
+    nodes, values = z.tolist(), voi.tolist()
+    starts = _cubic_root(voi, left).tolist() if voi.size >= 4 else [None] * left.size
+    scale = max(abs(values[edge]) for edges in (left, left + 1) for edge in edges.tolist())
+    roots = []
+    for edge, start in zip(left.tolist(), starts):
+        z_low, z_high, v_low, v_high = nodes[edge], nodes[edge + 1], values[edge], values[edge + 1]
+        point = None if start is None else z_low + start * (z_high - z_low)
+        kept = 0  # +1 (-1): the last step kept the high (low) end
+        for _ in range(30):
+            if point is None:
+                point = z_low + v_low / (v_low - v_high) * (z_high - z_low)
+            v = voi_at(point)
+            if (v >= 0) == (v_low >= 0):  # the point replaces the low end; a high end kept twice is halved
+                v_high = v_high / 2 if kept > 0 else v_high
+                z_low, v_low, kept = point, v, 1
+            else:
+                v_low = v_low / 2 if kept < 0 else v_low
+                z_high, v_high, kept = point, v, -1
+            point = None
+            if abs(v) <= 1e-13 * scale:
+                break
+        roots.append(z_low + v_low / (v_low - v_high) * (z_high - z_low))
+    return np.asarray(roots)[:, None]
+
+
 def _crossings(axes: tuple, voi: np.ndarray, voi_at) -> np.ndarray:
     """Roots of ``voi_at`` on the edges of the lattice with ``axes`` whose two nodes
     (values ``voi``, NaN for none) disagree on its sign, shape (count, d)."""
-    if voi.ndim == 1:  # its edges directly, and the roots from the nodes' cubic: 3 evaluations, not 5 to 7
-        low_voi, high_voi = voi[:-1], voi[1:]
-        left = np.flatnonzero(((low_voi >= 0) != (high_voi >= 0)) & np.isfinite(low_voi) & np.isfinite(high_voi))
-        z = np.asarray(axes[0], dtype=float)
-        z_low, z_high = z[left][:, None], z[left + 1][:, None]
-        start = z_low + _cubic_root(voi, left)[:, None] * (z_high - z_low) if left.size and voi.size >= 4 else None
-        return _roots(z_low, z_high, low_voi[left], high_voi[left], voi_at, start=start)
     low_voi, high_voi, lows, highs = [], [], [], []
     axes_mesh = np.meshgrid(*axes, indexing="ij")
     for axis in range(voi.ndim):

@@ -165,6 +165,9 @@ class _Crossings:
                  edges: np.ndarray | None = None):
         values = voi.ravel()
         self.shape, self.size = voi.shape, values.size
+        if voi.ndim == 1 and smoothed[0] and roots is None:
+            self._along_a_line(values, spacing, edges)
+            return
         waiting = values < 0
         axes = [axis for axis, smooth in enumerate(smoothed) if smooth]
         # The crossed edges of every smoothed axis, together: left node, stride, position.
@@ -225,6 +228,47 @@ class _Crossings:
         self.isolated_delta = isolated_delta.reshape(voi.shape)
         self.isolated_share = np.divide(isolated_delta, values, out=np.zeros(values.size),
                                         where=isolated).reshape(voi.shape)
+
+    def _along_a_line(self, values: np.ndarray, spacing: tuple | None, edges: np.ndarray | None):
+        """The same geometry in 1-D, in Python floats, bit for bit: a 1-D VoI crosses 0 on a
+        few edges, where numpy's overhead on arrays of two was most of the set-up (two of
+        them a solve at tol 1e-4 took a seventh of it)."""
+        waiting = values < 0
+        crossed = np.flatnonzero(waiting[1:] != waiting[:-1]).tolist()
+        voi, size = values.tolist(), values.size
+        step = 1.0 if spacing is None else spacing[0]
+        # an isolated waiting node (both its edges crossed): its region's integral (``_isolated_correction``)
+        isolated = [node for node in crossed if node - 1 in crossed and voi[node] < 0]
+        self.isolated_delta = np.zeros(size)
+        self.isolated_share = np.zeros(size)
+        ball = math.pi ** 0.5 / math.gamma(1.5)
+        for node in isolated:
+            v0 = voi[node]
+            curvature = (voi[node + 1] + voi[node - 1] - 2 * v0) / step**2
+            self.isolated_delta[node] = delta = v0 * (2 / 3 * ball * math.sqrt(-2 * v0 / (curvature * step**2)) - 1)
+            self.isolated_share[node] = delta / v0
+        kept = []  # (left, low, x, slope, curvature) of the corrected crossings
+        for left, fraction in zip(crossed, _cubic_root(values, np.asarray(crossed, dtype=int)).tolist()):
+            low = left - min(max(left - 1, 0), size - 4)
+            p0, p1, p2, p3 = voi[left - low:left - low + 4]
+            d1, d2, d3 = p1 - p0, (p2 - 2 * p1 + p0) / 2, (p3 - 3 * p2 + 3 * p1 - p0) / 6
+            x = low + fraction
+            slope = d1 + (2 * x - 1) * d2 + (3 * x * x - 6 * x + 2) * d3
+            curvature = 2 * d2 + (6 * x - 6) * d3
+            resolved = abs(curvature) <= _KINK_RESOLVED * abs(slope) if edges is None else left in edges
+            if resolved and left not in isolated and left + 1 not in isolated:
+                kept.append((left, low, x, slope, curvature))
+        left, low, x, slope, curvature = (np.array(column, dtype=float) for column in zip(*kept)) if kept else \
+            (np.zeros(0) for _ in range(5))
+        self.left = self.edges = left.astype(int)
+        self.stride = np.ones(left.size, dtype=int)
+        self.first, self.x, self.t = self.left - low.astype(int), x, x - low
+        self.slope, self.curvature = slope, curvature
+        own = slope / step
+        share = np.ones(left.size) if spacing is None else own**2 / np.where(own**2 > 0, own**2, 1.0)
+        self.sign = np.where(waiting[self.left], 1.0, -1.0) * share
+        self.isolated_delta = self.isolated_delta.reshape(self.shape)
+        self.isolated_share = self.isolated_share.reshape(self.shape)
 
     def on_nodes(self, weight: np.ndarray, right_value: np.ndarray) -> np.ndarray:
         """Node values: ``weight - right_value`` at each crossing's left node and
