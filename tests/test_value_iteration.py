@@ -648,6 +648,33 @@ def test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation(loss
     assert abs(mass @ linear - adjoint @ h) <= 1e-12 * np.abs(mass) @ np.abs(linear)
 
 
+@pytest.mark.parametrize("loss, theta", [(0.0, 2.0), (0.0, 0.3), (0.3, 2.0)])
+def test_the_1d_stationary_law_solved_directly_is_the_chain_s_fixed_point(monkeypatch, loss, theta):
+    """In 1-D the stationary pass solves for the law on half of the nodes directly: it is a
+    fixed point of the chain's own step to rounding, and the law that the iteration of the
+    other dimensions reaches on the same grid and law (its operator made without the one
+    matrix) to 1e-12 in L1, with its out-of-box mass and attempt rate."""
+    import workers.value_iteration.bellman as bellman
+    from workers.value_iteration.solver import _send_share
+
+    truncation = _one_d_truncation(loss, theta)
+    op, send = truncation.op, truncation.send
+    share = _send_share(truncation.voi) if loss else None
+    out = op.stationary_out_mass(send, iterations=10, share=share)
+    mass, rate = op.stationary, op.rate
+    moving = mass * (1.0 - (1.0 - loss) * share) if loss else np.where(send, 0.0, mass)
+    restarting = 1.0 - moving.sum() - loss * out
+    stepped = restarting * op.restart + op._expected_adjoint(moving, symmetric=True)
+    assert np.abs(stepped - mass).sum() <= 1e-13 and 0 < out < 1e-4
+
+    monkeypatch.setattr(bellman, "_DENSE_NODES", 0)  # the FFT's maps, and the chain iterated
+    iterated = bellman._Operator(op.coordinates, op.half_width, op.shape, 2**30)
+    assert iterated._expected is None
+    iterated_out = iterated.stationary_out_mass(send, iterations=2000, tol=1e-14, share=share)
+    assert np.abs(iterated.stationary - mass).sum() <= 1e-12
+    assert abs(iterated_out - out) <= 1e-12 and abs(iterated.rate - rate) <= 1e-12 * rate
+
+
 def test_the_1d_boundary_starts_from_the_cubic_through_the_nodes():
     """The send boundary's points in 1-D start from the root of the cubic through the
     four nearest nodes: 3 or 4 evaluations of VoI a root (false position from the edges'

@@ -406,6 +406,9 @@ class _Operator:
         restart = self.restart
         waiting = ~send
         loss = self.coordinates.loss
+        if self._expected is not None:  # 1-D: solved directly
+            moving = np.where(waiting, 1.0, loss) if share is None else 1.0 - (1.0 - loss) * share
+            return self._keep_stationary(self._solved_stationary(moving), send, share)
 
         def step(flat: np.ndarray) -> np.ndarray:  # one step of the chain, on the nodes' mass
             mass = flat.reshape(self.shape)
@@ -428,9 +431,32 @@ class _Operator:
 
         mass = restart.copy() if start is None else start
         stepped, _, _ = affine_fixed_point(step, mass.ravel(), goal, iterations, krylov=self.krylov)
-        mass = stepped.reshape(self.shape)
+        return self._keep_stationary(stepped.reshape(self.shape), send, share)
+
+    def _keep_stationary(self, mass: np.ndarray, send: np.ndarray, share: np.ndarray | None) -> float:
+        """``stationary_out_mass``'s end: the stationary law on the nodes kept, with its attempt
+        rate; the mass out of the box returned."""
         out = 1.0 - mass.sum()
         self.stationary = mass
         sending = mass[send].sum() if share is None else (mass * share).sum()
         self.rate = float(sending) + max(out, 0.0)
         return max(out, 0.0)
+
+    def _solved_stationary(self, moving: np.ndarray) -> np.ndarray:
+        """1-D (``_expected``): the stationary law on the nodes, the fixed point of
+        ``stationary_out_mass``'s step, solved directly on the symmetric mass's first half of
+        the nodes (every node there but the centre stands for itself and its mirror image).
+        ``moving``: the share of each node's mass that moves to Az + xi (the rest, and 1 - loss
+        of the mass out of the box, restarts at xi). Exact to rounding, where the iteration
+        stops at an L1 step of 1e-9."""
+        half, loss = self.half, self.coordinates.loss
+        # where node i's mass lands on output node j < half, with its mirror image's (the centre's once)
+        landing = self._expected[:, :half] + self._expected[:, ::-1][:, :half]
+        landing[half - 1] = self._expected[half - 1, :half]
+        counted = np.full(half, 2.0)
+        counted[-1] = 1.0
+        restart = self.restart[:half]
+        # y = restart ((1 - loss) + sum (loss - moving) m) + landing' (moving y), m the whole mass
+        system = np.eye(half) - np.outer(restart, counted * (loss - moving[:half])) - landing.T * moving[:half]
+        mass = np.linalg.solve(system, (1.0 - loss) * restart)
+        return np.concatenate([mass, mass[-2::-1]])
