@@ -38,10 +38,11 @@ class _AxisMap:
         self.reach = reach
         # output j is entry j + shift of the full convolution with the nodes
         self.shift = (nodes - 1) // 2 - (outputs - 1) // 2 + reach
-        # F(0) (the output at z = 0), from the same weights, by node
-        index = np.arange(nodes) - (nodes - 1) // 2 + reach
-        valid = (index >= 0) & (index <= 2 * reach)
-        self.at_zero = np.where(valid, self.kernel[np.clip(index, 0, 2 * reach)], 0.0)
+        # F(0) (the output at z = 0), from the same weights, by node: the kernel on the nodes
+        # within its reach of the centre
+        centre = (nodes - 1) // 2
+        self.at_zero = np.zeros(nodes)
+        self.at_zero[max(centre - reach, 0):centre + reach + 1] = self.kernel[max(reach - centre, 0):reach + nodes - centre]
         # A small axis is faster as a dense matrix product than as an FFT.
         self.dense = None
         if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:
@@ -145,7 +146,7 @@ class _Operator:
             # F(0) as above, per axis
             self.at_zero = [m.at_zero for m in self.maps]
             self.restart = functools.reduce(np.multiply.outer, self.at_zero)
-        mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=0).reshape(n, -1)
+        mesh = self.axes[0][None, :] if n == 1 else np.stack(np.meshgrid(*self.axes, indexing="ij")).reshape(n, -1)
         self.quad = np.einsum(
             "iq,ij,jq->q", mesh, coordinates.weight_white, mesh
         ).reshape(self.shape)
