@@ -19,6 +19,16 @@ from workers.value_iteration.rules import _DENSE_ENTRIES, _DENSE_NODES, _KERNEL_
 from workers.value_iteration.solution import GridTooLargeError, voi_of_waiting
 
 
+def _folded(matrix: np.ndarray, nodes: int) -> np.ndarray:
+    """``matrix``'s last axis, over a centred grid's ``nodes``, onto the first half of them:
+    entry j and its mirror image nodes - 1 - j summed, the centre's once (the map of a
+    symmetric array from its first half)."""
+    half = (nodes + 1) // 2
+    result = matrix[..., :half].copy()
+    result[..., :half - 1] += matrix[..., nodes - 1:half - 1:-1]
+    return result
+
+
 class _AxisMap:
     """One axis of the separable map from h on the nodes to the spline coefficients of
     F = h * N(0, 1) on the output grid (of h itself along an unsmoothed axis).
@@ -181,9 +191,9 @@ class _Operator:
                 self.expectation = SeparableExpectation(self.blocks, prefilters, self.smoothing)
         elif n == 1 and self.maps[0].dense is not None:
             # 1-D: the interpolation at Az as its 4 weights a node (4 gathers, not a sparse
-            # matrix), and with the smoothing one matrix from h on the nodes to E h on the
-            # first half of them (``expected_h_from``): a sparse matrix's set-up and products
-            # were a third of a 1-D solve at tol 1e-4
+            # matrix), and with the smoothing one matrix from h on the first half of the nodes
+            # to E h there (``expected_h_from``; h is symmetric): a sparse matrix's set-up and
+            # products were a third of a 1-D solve at tol 1e-4
             self.interpolation = None
             positions = self._positions(A_white @ mesh[:, :self.half])[0]
             self._base = np.floor(positions).astype(int) - 1
@@ -193,7 +203,7 @@ class _Operator:
             g = 1.0 - f
             self._weights = [g**3 / 6, 2 / 3 - f**2 + f**3 / 2,
                              np.where(f > 0, 2 / 3 - g**2 + g**3 / 2, 1 / 6), f**3 / 6]  # on a node: B(1)
-            dense = self.maps[0].dense
+            dense = _folded(self.maps[0].dense, self.shape[0])
             self._expected = sum(weight[:, None] * dense[self._base + k] for k, weight in enumerate(self._weights))
         else:
             self.interpolation = interpolation_matrix(self._positions(A_white @ mesh[:, :self.half]),
@@ -274,7 +284,7 @@ class _Operator:
         ``symmetric``: h(-z) = h(z), as the solver's iterates are (docs/model.md section 4):
         the block maps then run on half of the nodes (``SeparableExpectation.values``)."""
         if self._expected is not None:  # 1-D: one matrix (the spline of h_out is h_out)
-            array = h - h_out if self.tail is None else h - h_out - self.tail_nodes
+            array = h[:self.half] - h_out if self.tail is None else h[:self.half] - h_out - self.tail_nodes[:self.half]
             half = h_out + self._expected @ array
             values = np.concatenate([half, half[-2::-1]])
             return values if self.tail is None else values + self.tail_moved
@@ -292,27 +302,30 @@ class _Operator:
         attempt rate's map: ``solver._solved_rate``). None elsewhere."""
         if self._expected is None:
             return None
-        half, nodes = self.half, self.shape[0]
-
-        def folded(matrix):  # onto the first half: node nodes - 1 - j is node j mirrored
-            result = matrix[..., :half].copy()
-            result[..., :half - 1] += matrix[..., nodes - 1:half - 1:-1]
-            return result
-
         at_zero = self.at_zero[0]
-        restart = np.append(folded(at_zero), 1.0 - at_zero.sum())
-        moved = np.hstack([folded(self._expected), 1.0 - self._expected.sum(axis=1, keepdims=True)])
+        restart = np.append(_folded(at_zero, self.shape[0]), 1.0 - at_zero.sum())
+        moved = np.hstack([self._expected, 1.0 - self._expected.sum(axis=1, keepdims=True)])
         return restart, moved
+
+    @functools.cached_property
+    def _landing(self) -> np.ndarray:
+        """1-D (``_expected``): where a symmetric mass on the first half of the nodes lands
+        there, (half, half): node i's with its mirror image's, the centre's alone (the
+        transpose of ``_expected``, but for the centre: its column is reached from both
+        sides, and its mass has no mirror image)."""
+        landing = self._expected.copy()
+        landing[:, -1] *= 2
+        landing[-1] /= 2
+        return landing
 
     def _expected_adjoint(self, mass: np.ndarray, symmetric: bool = False) -> np.ndarray:
         """The transpose of ``expected_h_from`` (its part linear in h): where the mass on
         the nodes moves (``symmetric`` as there, for a symmetric ``mass``)."""
         if self.expectation is not None:
             return self.expectation.adjoint(mass, symmetric)
-        if self._expected is not None:  # 1-D: the transpose of the one matrix,
-            # the mirrored nodes' mass (all but the centre's) landing mirrored, as in ``_spread``
-            landed = mass[:self.half] @ self._expected
-            return landed + (landed - mass[self.half - 1] * self._expected[self.half - 1])[::-1]
+        if self._expected is not None:  # 1-D: the mass on the first half of the nodes, mirrored
+            landed = mass[:self.half] @ self._landing
+            return np.concatenate([landed, landed[-2::-1]])
         adjoint = self._spread(mass)
         if self.smoothing is not None:
             adjoint = self.smoothing.adjoint(adjoint)
@@ -451,13 +464,10 @@ class _Operator:
         of the mass out of the box, restarts at xi). Exact to rounding, where the iteration
         stops at an L1 step of 1e-9."""
         half, loss = self.half, self.coordinates.loss
-        # where node i's mass lands on output node j < half, with its mirror image's (the centre's once)
-        landing = self._expected[:, :half] + self._expected[:, ::-1][:, :half]
-        landing[half - 1] = self._expected[half - 1, :half]
         counted = np.full(half, 2.0)
         counted[-1] = 1.0
         restart = self.restart[:half]
-        # y = restart ((1 - loss) + sum (loss - moving) m) + landing' (moving y), m the whole mass
-        system = np.eye(half) - np.outer(restart, counted * (loss - moving[:half])) - landing.T * moving[:half]
+        # y = restart ((1 - loss) + sum (loss - moving) m) + _landing' (moving y), m the whole mass
+        system = np.eye(half) - np.outer(restart, counted * (loss - moving[:half])) - self._landing.T * moving[:half]
         mass = np.linalg.solve(system, (1.0 - loss) * restart)
         return np.concatenate([mass, mass[-2::-1]])
