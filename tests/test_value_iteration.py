@@ -648,6 +648,17 @@ def test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation(loss
     assert abs(mass @ linear - adjoint @ h) <= 1e-12 * np.abs(mass) @ np.abs(linear)
 
 
+@pytest.mark.parametrize("value", [1.0, 0.1, 1 / 3, 3.7e-9, 2.5e7, 0.0, -1e-20])
+def test_a_1_by_1_eigendecomposition_is_lapack_s_bit_for_bit(value):
+    """The coordinates' ``_eigh`` takes a 1 x 1 matrix's entry and 1 for its eigenvalue and
+    vector, without LAPACK: the same arrays, bit for bit, as ``np.linalg.eigh``."""
+    from workers.value_iteration.coordinates import _eigh
+
+    ours, theirs = _eigh(np.array([[value]])), np.linalg.eigh(np.array([[value]]))
+    for mine, lapack in zip(ours, theirs):
+        assert mine.dtype == lapack.dtype and mine.shape == lapack.shape and np.array_equal(mine, lapack)
+
+
 @pytest.mark.parametrize("loss, theta", [(0.0, 2.0), (0.0, 0.3), (0.3, 2.0)])
 def test_the_1d_stationary_law_solved_directly_is_the_chain_s_fixed_point(monkeypatch, loss, theta):
     """In 1-D the stationary pass solves for the law on half of the nodes directly: it is a

@@ -14,14 +14,22 @@ from workers.value_iteration.rules import BLOCK_DIMS, _KERNEL_REACH, _REACH_RTOL
 from workers.value_iteration.solution import SingularNoiseError
 
 
+def _eigh(matrix: np.ndarray) -> tuple:
+    """``np.linalg.eigh``, a 1 x 1 matrix's (its entry, and 1) without LAPACK's overhead: a
+    scalar plant's coordinates took a fifteenth of its solve at tol 1e-4 in two calls."""
+    if matrix.shape == (1, 1):
+        return matrix[0].copy(), np.ones((1, 1))
+    return np.linalg.eigh(matrix)
+
+
 def _symmetric_sqrt(matrix: np.ndarray) -> np.ndarray:
-    eigenvalues, vectors = np.linalg.eigh(matrix)
+    eigenvalues, vectors = _eigh(matrix)
     return (vectors * np.sqrt(np.clip(eigenvalues, 0, None))) @ vectors.T
 
 
 def _positive_eigenspace(matrix: np.ndarray):
     """Eigenvalues above _XI_RANK_RTOL of the largest, and their eigenvectors (columns)."""
-    eigenvalues, vectors = np.linalg.eigh((matrix + matrix.T) / 2)
+    eigenvalues, vectors = _eigh((matrix + matrix.T) / 2)
     keep = eigenvalues > _XI_RANK_RTOL * max(eigenvalues[-1], 0.0)
     return eigenvalues[keep], vectors[:, keep], vectors[:, ~keep]
 
