@@ -1336,10 +1336,21 @@ MUTANTS = (
     Mutant(
         "one_d_adjoint_counts_the_centre_twice",
         "the 1-D operator's transpose (the stationary pass) lands the centre node's mass twice, mirrored onto itself",
-        (("workers/value_iteration/bellman.py",
-          "            return landed + (landed - mass[self.half - 1] * self._expected[self.half - 1])[::-1]",
-          "            return landed + landed[::-1]"),),
+        (("workers/value_iteration/bellman.py", "        landing[-1] /= 2\n", ""),),
         ("tests/test_value_iteration.py::test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation",),
+    ),
+    Mutant(
+        "one_d_matrix_not_folded",
+        "the 1-D operator's one matrix takes the first half of the nodes' columns without their mirror images'",
+        (("workers/value_iteration/bellman.py",
+          "    result[..., :half - 1] += matrix[..., nodes - 1:half - 1:-1]\n", ""),),
+        ("tests/test_value_iteration.py::test_the_1d_operator_is_one_matrix_the_smoothing_then_the_interpolation",),
+    ),
+    Mutant(
+        "one_d_stationary_centre_counted_twice",
+        "the 1-D stationary law solved directly counts the centre node's mass twice in what restarts",
+        (("workers/value_iteration/bellman.py", "        counted[-1] = 1.0\n", ""),),
+        ("tests/test_value_iteration.py::test_the_1d_stationary_law_solved_directly_is_the_chain_s_fixed_point",),
     ),
     Mutant(
         "one_d_interpolation_off_by_a_node",
@@ -1366,8 +1377,40 @@ MUTANTS = (
     Mutant(
         "one_d_boundary_from_the_edges",
         "the 1-D send boundary sought by false position from the edges' linear roots, not from the nodes' cubic",
-        (("workers/value_iteration/boundary.py", "if left.size and voi.size >= 4 else None", "if False else None"),),
+        (("workers/value_iteration/boundary.py", "_cubic_root(voi, left).tolist() if voi.size >= 4 else",
+          "_cubic_root(voi, left).tolist() if False else"),),
         ("tests/test_value_iteration.py::test_the_1d_boundary_starts_from_the_cubic_through_the_nodes",),
+    ),
+    Mutant(
+        "one_d_voi_at_a_point_without_the_tail",
+        "the 1-D VoI at one point leaves out the loss's quadratic tail of E h",
+        (("workers/value_iteration/boundary.py", "            expected += tail[0] * moved * moved + tail[1]",
+          "            expected += 0.0"),),
+        ("tests/test_value_iteration.py::test_the_1d_voi_at_a_point_is_the_spline_s_voi",),
+    ),
+    Mutant(
+        "one_d_crossings_without_isolated_nodes",
+        "the 1-D kink's crossings see no isolated waiting node (their edges corrected as kinks, not the "
+        "node's region integrated)",
+        (("workers/value_iteration/kink.py",
+          "        isolated = [node for node in crossed if node - 1 in crossed and voi[node] < 0]",
+          "        isolated = []"),),
+        ("tests/test_value_iteration.py::test_the_1d_crossings_are_the_lattice_s_bit_for_bit",),
+    ),
+    Mutant(
+        "one_d_crossings_resolved_by_slope_alone",
+        "the 1-D kink's crossings corrected whatever the curvature (unresolved kinks too)",
+        (("workers/value_iteration/kink.py",
+          "            resolved = abs(curvature) <= _KINK_RESOLVED * abs(slope) if edges is None else left in edges",
+          "            resolved = True if edges is None else left in edges"),),
+        ("tests/test_value_iteration.py::test_the_1d_crossings_are_the_lattice_s_bit_for_bit",),
+    ),
+    Mutant(
+        "one_by_one_eigenvalue_absolute",
+        "a 1 x 1 matrix's eigenvalue taken as its entry's absolute value",
+        (("workers/value_iteration/coordinates.py", "        return matrix[0].copy(), np.ones((1, 1))",
+          "        return np.abs(matrix[0]), np.ones((1, 1))"),),
+        ("tests/test_value_iteration.py::test_a_1_by_1_eigendecomposition_is_lapack_s_bit_for_bit",),
     ),
     Mutant(
         "one_d_cut_cells_wait_on_the_wrong_side",

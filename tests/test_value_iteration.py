@@ -705,6 +705,8 @@ def test_the_1d_boundary_starts_from_the_cubic_through_the_nodes():
     points = _line_crossings(op.axes[0], voi, counted)
     left = np.flatnonzero((voi[:-1] >= 0) != (voi[1:] >= 0))
     assert len(points) == len(left) == 2 and len(calls) <= 2 * 4
+    scale = np.abs(voi[np.concatenate([left, left + 1])]).max()
+    assert max(abs(voi_at(float(point))) for point in points[:, 0]) <= 1e-13 * scale  # roots, not near them
     z = op.axes[0][:, None]
     from_the_edges = _roots(z[left], z[left + 1], voi[left], voi[left + 1], truncation.voi_at)
     np.testing.assert_allclose(points, from_the_edges, rtol=0, atol=1e-12)
