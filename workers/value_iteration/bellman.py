@@ -52,7 +52,8 @@ class _AxisMap:
         # within its reach of the centre
         centre = (nodes - 1) // 2
         self.at_zero = np.zeros(nodes)
-        self.at_zero[max(centre - reach, 0):centre + reach + 1] = self.kernel[max(reach - centre, 0):reach + nodes - centre]
+        reached = self.kernel[max(reach - centre, 0):reach + nodes - centre]
+        self.at_zero[max(centre - reach, 0):centre + reach + 1] = reached
         # A small axis is faster as a dense matrix product than as an FFT.
         self.dense = None
         if nodes * outputs <= _DENSE_ENTRIES and nodes <= _DENSE_NODES:

@@ -15,8 +15,8 @@ from workers.value_iteration.solution import SingularNoiseError
 
 
 def _eigh(matrix: np.ndarray) -> tuple:
-    """``np.linalg.eigh``, a 1 x 1 matrix's (its entry, and 1) without LAPACK's overhead: a
-    scalar plant's coordinates took a fifteenth of its solve at tol 1e-4 in two calls."""
+    """``np.linalg.eigh``, a 1 x 1 matrix's (its entry, and 1) without LAPACK's overhead,
+    which was a quarter of a scalar plant's coordinates (two calls)."""
     if matrix.shape == (1, 1):
         return matrix[0].copy(), np.ones((1, 1))
     return np.linalg.eigh(matrix)

@@ -267,8 +267,6 @@ class _Crossings:
         own = slope / step
         share = np.ones(left.size) if spacing is None else own**2 / np.where(own**2 > 0, own**2, 1.0)
         self.sign = np.where(waiting[self.left], 1.0, -1.0) * share
-        self.isolated_delta = self.isolated_delta.reshape(self.shape)
-        self.isolated_share = self.isolated_share.reshape(self.shape)
 
     def on_nodes(self, weight: np.ndarray, right_value: np.ndarray) -> np.ndarray:
         """Node values: ``weight - right_value`` at each crossing's left node and
