@@ -745,8 +745,9 @@ def test_the_1d_crossings_are_the_lattice_s_bit_for_bit():
         column = None if spacing is None else (spacing[0], 1.0)
         line, lattice = _Crossings(voi, (True,), spacing), _Crossings(voi[:, None], (True, False), column)
         if trial % 4 == 0 and line.edges.size:  # a column's edge ids are twice a line's (left * ndim)
-            line = _Crossings(voi, (True,), spacing, edges=line.edges[::2])
-            lattice = _Crossings(voi[:, None], (True, False), column, edges=2 * line.edges)
+            given = line.edges[::2]
+            line = _Crossings(voi, (True,), spacing, edges=given)
+            lattice = _Crossings(voi[:, None], (True, False), column, edges=2 * given)
         lattice.edges = lattice.edges // 2
         for name in ("left", "stride", "first", "x", "t", "slope", "curvature", "sign", "edges"):
             ours, theirs = getattr(line, name), getattr(lattice, name)
