@@ -1625,8 +1625,8 @@ MUTANTS = (
         "library_refuses_with_its_pilot_s_grid",
         "solve tries its pilot instead of refusing with the least grid's figure (another figure than the sweep file's)",
         (("workers/value_iteration/solver.py",
-          "    if half_width is None and _grid_bytes(coordinates, first_box,\n",
-          "    if False and _grid_bytes(coordinates, first_box,\n"),),
+          "    if half_width is None and _first_box_bytes(coordinates, first_box, spacing, points) > max_memory:",
+          "    if False and _first_box_bytes(coordinates, first_box, spacing, points) > max_memory:"),),
         ("tests/test_robust.py::test_a_refusal_for_memory_is_the_same_sentence_in_the_library_and_the_sweep_file_and_its_advice_fits",),
     ),
     # service/errors.py

@@ -415,8 +415,9 @@ class _Operator:
         law is the fixed point of that (affine) step, solved from ``start`` (mass on the
         nodes, the rest out of the box), or from the restart law, until a step changes the
         mass by less than ``tol`` (in L1), within ``iterations`` steps
-        (``affine_fixed_point``). It is kept in ``stationary``, and its attempt rate in
-        ``rate``.
+        (``affine_fixed_point``); in 1-D it is solved directly instead (``_solved_stationary``:
+        ``iterations``, ``tol`` and ``start`` unused). It is kept in ``stationary``, and its
+        attempt rate in ``rate``.
         """
         restart = self.restart
         waiting = ~send

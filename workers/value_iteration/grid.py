@@ -186,6 +186,12 @@ def _coarsest_spacing(coordinates: _Coordinates, widths: np.ndarray, automatic: 
     return spacing
 
 
+def _first_box_bytes(coordinates: _Coordinates, box: np.ndarray, automatic: np.ndarray, points=None) -> float:
+    """The memory of the first box's grid as ``solve`` makes it (``points``, or at
+    ``_coarsest_spacing``): what ``least_grid`` and ``solve`` judge before solving."""
+    return _grid_bytes(coordinates, box, points or _coarsest_spacing(coordinates, box, automatic))
+
+
 def _within_budget(coordinates: _Coordinates, widths, spacing) -> bool:
     """Whether the grid of nodes at most ``spacing`` apart on the box ``widths`` has at
     most MAX_POINTS nodes."""
@@ -356,11 +362,9 @@ def _least_grid(coordinates: _Coordinates, theta: float, points_per_dim, half_wi
     fitting_theta = fitting_half_width = math.nan
     if bytes_needed > max_memory and points is None:
         if half_width is None:
-            def first_box_fits(t):
-                box = _initial_half_width(coordinates, t)
-                return _grid_bytes(coordinates, box, _coarsest_spacing(coordinates, box, automatic)) <= max_memory
-
-            fitting_theta = _largest_fitting(first_box_fits, theta)
+            fitting_theta = _largest_fitting(
+                lambda t: _first_box_bytes(coordinates, _initial_half_width(coordinates, t), automatic) <= max_memory,
+                theta)
         # a box of one half-width in e, at the automatic spacing (``solve`` with ``half_width``)
         to_z = np.abs(coordinates.to_z).sum(axis=1)
         fitting_half_width = _largest_fitting(

@@ -18,7 +18,7 @@ from workers.value_iteration.boundary import _boundary_eta, _boundary_points, _v
 from workers.value_iteration.coordinates import _Coordinates
 from workers.value_iteration.fixed_point import affine_fixed_point
 from workers.value_iteration.grid import (_affordable_spacing, _auto_spacing, _check_half_width, _check_points,
-                                          _coarsest_spacing, _fits, _grid_bytes, _initial_half_width, _least_grid,
+                                          _first_box_bytes, _fits, _grid_bytes, _initial_half_width, _least_grid,
                                           _odd_points, _resolving_spacing, _within)
 from workers.value_iteration.kink import _Crossings, _JumpCorrection, _kink_on
 from workers.value_iteration.region import _waiting_weights, _within_the_faces
@@ -514,8 +514,7 @@ def solve(
     pilot, final = None, False  # final: the pilot's grid is the final one (see the pilot's rounds)
     capped = False  # whether the memory limit stopped a box from growing
     first_box = None if half_width is not None else _initial_half_width(coordinates, theta)
-    if half_width is None and _grid_bytes(coordinates, first_box,
-                                          points or _coarsest_spacing(coordinates, first_box, spacing)) > max_memory:
+    if half_width is None and _first_box_bytes(coordinates, first_box, spacing, points) > max_memory:
         # the sweep file's check (``least_grid``, on the grid MAX_POINTS makes of the first box):
         # the same figure and advice. Beyond the first box, a box grows only while its grid fits
         # at twice the automatic spacing: grown further on grids coarsened to fit MAX_POINTS,
