@@ -126,7 +126,7 @@ def test_the_bound_is_built_from_each_solves_lower_end_of_its_bracket():
     """The dual bound holds for J* only when built from J_low: a loose tolerance widens the
     solves' brackets (7e-5 of J here) far beyond the gap between the bound and the budget's
     regulation, so J in its place would claim a bound above what the solves certify."""
-    problems, options = [scalar(), scalar(loss=0.2)], {"tol": 1e-3}
+    problems, options = [scalar(), scalar(loss=0.2)], {"tol": 1e-3, "method": "grid"}
     for budget in (0.3, 0.9):
         solution = BudgetSolver(problems, options).solve(budget)
         solves = [solve(problem.at(solution.theta), **options) for problem in problems]
@@ -174,7 +174,7 @@ def test_voi_index_ranks_by_value_of_information_and_no_scheduler_beats_the_boun
 
 def test_voi_beyond_the_grid_continues_the_solvers_tail():
     for problem in (scalar(), scalar(loss=0.3)):
-        solution = solve(problem)
+        solution = solve(problem, method="grid")
         edge = float(solution.grid[0][-1])
         points = np.linspace(edge, 20 * edge, 400)[:, None]
         voi = extended_voi(solution, points)

@@ -110,7 +110,7 @@ def test_bracket_of_an_unconverged_solve_contains_the_reference_J(paper, paper_r
 
 def test_scalar_bracket_of_an_unconverged_solve_contains_the_reference_J(scalar_reference):
     model, reference, _ = scalar_reference
-    grid = grid_of(solve(Problem(model, SCALAR_THETA)))
+    grid = grid_of(solve(Problem(model, SCALAR_THETA), method="grid"))
     for iterations in (2, 3, 5, 8):  # widths 3, 1.6, 0.18 and 3.2e-3 times J* (measured)
         solution = solve(Problem(model, SCALAR_THETA), max_iter=iterations, **grid)
         assert solution.J_high - solution.J_low > 1e-3 * reference

@@ -84,8 +84,8 @@ LOSSLESS = {
     pytest.param(*case, marks=pytest.mark.slow) if case[0] == "one_output" else case for case in sorted(LOSSLESS)])
 def test_loss_zero_gives_the_lossless_results_bit_for_bit(name, theta):
     model = derive(one_output_plant()) if name == "one_output" else model_of(name)
-    lossless = solve(Problem(model, theta))
-    lossy = solve(Problem(model, theta, loss=0.0))
+    lossless = solve(Problem(model, theta), method="grid")
+    lossy = solve(Problem(model, theta, loss=0.0), method="grid")
     for field in ("J", "J_low", "J_high", "eta_low", "eta_high", "edge_mass", "iterations"):
         assert getattr(lossy, field) == getattr(lossless, field), field
     for field in ("h", "Eh", "voi"):

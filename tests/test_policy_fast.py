@@ -39,7 +39,7 @@ def plain_voi(solution, e):
 @pytest.mark.parametrize("name", list(MODELS))
 def test_fast_policy_equals_the_plain_computation(name):
     model = MODELS[name]()
-    solution = solve(Problem(model, 1.0), points_per_dim=POINTS.get(name))
+    solution = solve(Problem(model, 1.0), points_per_dim=POINTS.get(name), method="grid")
     op = solution._operator
     coordinates = op.coordinates
     rng = np.random.default_rng(3)

@@ -309,7 +309,7 @@ def test_the_1_d_rate_solved_directly_is_the_fixed_point_of_the_rate_iteration(m
     from workers.value_iteration import solver
     from workers.value_iteration.bellman import _Operator
 
-    solution = solve(Problem(unit_scalar(a), theta, loss=loss))
+    solution = solve(Problem(unit_scalar(a), theta, loss=loss), method="grid")
     op = solution._operator
     truncation = _Truncation(op.coordinates, theta, op.half_width, op.shape, 1e-9, 10_000, 2**30)
     arguments = (truncation.send, truncation.voi)

@@ -27,7 +27,7 @@ def test_the_always_send_limit_gives_J_theta_exactly(n, noise, theta):
     trapezoid rule took that dip over its whole cell: J* was theta (1 - 4e-4), (1 - 7e-4),
     (1 - 1e-3) in 1-D, 2-D, 3-D, with J_low = J_high; the isolated node's correction
     integrates its region instead."""
-    solution = solve(Problem(derive(_plant(n, noise)), theta))
+    solution = solve(Problem(derive(_plant(n, noise)), theta), method="grid")
     assert solution.J == pytest.approx(theta, rel=1e-12)
     assert solution.J_low <= solution.J <= solution.J_high <= theta * (1 + 1e-12)
     assert not solution.resolved  # the region holds no node but e = 0 at the finest spacing allowed
@@ -38,9 +38,9 @@ def test_a_box_whose_rounds_end_before_its_edge_mass_is_negligible_is_not_resolv
     then the cell says so (``resolved`` False), though no memory limit capped it. Before,
     only a box the memory limit capped was unresolved."""
     model, theta = derive(scalar_plant()), 1.0
-    assert solve(Problem(model, theta)).resolved
+    assert solve(Problem(model, theta), method="grid").resolved
     monkeypatch.setattr(value_iteration.solver, "_EDGE_TOLERANCE", -1.0)  # no box is ever enough
-    solution = solve(Problem(model, theta))
+    solution = solve(Problem(model, theta), method="grid")
     assert solution.box_rounds > 6 and not solution.resolved
 
 
@@ -142,15 +142,16 @@ def test_the_automatic_grid_keeps_within_MAX_POINTS_even_beyond_twice_the_automa
 
 def test_voi_sweep_solve_says_whether_each_cell_is_resolved(tmp_path, capsys):
     """The CLI's table has a ``res`` column and its JSON records a ``resolved`` field: the
-    scalar plant at theta 1 is resolved, at theta 1e-300 (the always-send limit) it is not."""
+    2-state plant at theta 1 is resolved, at theta 1e-300 (the always-send limit) it is not
+    (a scalar plant on a lossless link is solved exactly at any theta: test_threshold.py)."""
     import json
 
     from service.cli import main
 
     sweep = tmp_path / "sweep.json"
     sweep.write_text(json.dumps({"name": "res", "theta": [1e-300, 1.0], "systems": [
-        {"label": "scalar", "A": [[0.9]], "B": [[1.0]], "C": [[1.0]], "W": [[1.0]], "V": [[1.0]], "Q": [[1.0]],
-         "R": [[1.0]]}]}))
+        {"label": "pair", "A": [[0.9, 0.0], [0.0, 0.8]], "B": [[1.0], [1.0]], "C": [[1.0, 0.0], [0.0, 1.0]],
+         "W": [[1.0, 0.0], [0.0, 1.0]], "V": [[1.0, 0.0], [0.0, 1.0]], "Q": [[1.0, 0.0], [0.0, 1.0]], "R": [[1.0]]}]}))
     assert not main(["solve", "--quiet", str(sweep)])
     table = capsys.readouterr().out.splitlines()
     assert table[0].split()[8] == "res" and [line.split()[7] for line in table[1:]] == ["NO", "yes"]

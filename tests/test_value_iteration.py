@@ -76,10 +76,10 @@ def test_a_1_d_solve_at_a_loose_tol_is_one_grid_within_half_the_tol_of_the_defau
     for a in (0.5, 0.9, 1.0):
         model = derive(Plant(A=a, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
         for theta in (0.5, 2.0, 5.0):
-            exact = solve(Problem(model, theta)).J
+            exact = solve(Problem(model, theta), method="grid").J
             grids.clear()
             monkeypatch.setattr(solver, "_Truncation", recorded)
-            J = solve(Problem(model, theta), tol=tol).J
+            J = solve(Problem(model, theta), tol=tol, method="grid").J
             monkeypatch.undo()
             assert len(grids) == 1, grids
             assert abs(J - exact) <= 0.5 * tol
@@ -475,14 +475,14 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
     from workers.value_iteration import memory_estimate
 
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
-    full = solve(Problem(model, 0.5))
+    full = solve(Problem(model, 0.5), method="grid")
     op = full._operator
     need = memory_estimate(op.shape, op.out_shape, op.spacing, krylov=False)  # as grids are sized
     assert full.resolved
     unresolved = 0
     for fraction in (0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65):  # of what it needs beyond the fixed 1 MB
         try:
-            capped = solve(Problem(model, 0.5), max_memory=int(2**20 + fraction * (need - 2**20)))
+            capped = solve(Problem(model, 0.5), max_memory=int(2**20 + fraction * (need - 2**20)), method="grid")
         except GridTooLargeError:
             continue
         assert capped.points_per_dim[0] < full.points_per_dim[0]
@@ -493,7 +493,7 @@ def test_a_grid_the_budget_cannot_refine_says_it_is_not_resolved():
 
 def test_a_no_send_region_finer_than_the_refinement_bound_is_not_resolved():
     model = derive(Plant(A=2.2, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0))
-    solution = solve(Problem(model, 1e-5))  # the no-send region is 5e-6 sd wide
+    solution = solve(Problem(model, 1e-5), method="grid")  # the no-send region is 5e-6 sd wide
     assert not solution.resolved
     assert solution.spacing[0] == pytest.approx(0.001, rel=0.01)  # 0.1 sd / MAX_REFINEMENT[1]
 
@@ -554,7 +554,7 @@ def test_memory_estimate_bounds_what_the_solver_allocates(make_model, theta, poi
 
     monkeypatch.setattr(fixed_point, "_PLAIN_STEPS", 0)
     model = make_model()
-    solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points))
+    solution, peak = _peak_bytes(lambda: solve(Problem(model, theta), points_per_dim=points, method="grid"))
     op = solution._operator
     estimate = memory_estimate(op.shape, op.out_shape, op.spacing)
     assert peak <= estimate <= 1.6 * peak + 2**20

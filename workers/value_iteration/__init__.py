@@ -55,6 +55,7 @@ The package, one job a module, each importing only those above it:
 - ``boundary``: the send boundary's points and the extremes of e'We on it;
 - ``region``: the no-send region's quadrature, for the attempt rate and the 3-D kink (``_waiting_weights``);
 - ``reuse``: what a run of solves of one system shares (``Reuse``);
+- ``threshold``: a scalar plant on a lossless link, solved as its threshold law's renewal equations;
 - ``solver``: ``solve``, its iterations and rounds.
 """
 

@@ -354,6 +354,12 @@ class _Operator:
         columns = e.reshape(-1, e.shape[-1]).T
         return self._spline_at(coefficients, columns).reshape(e.shape[:-1])
 
+    def sends(self, coefficients: np.ndarray, e: np.ndarray, theta: float, J: float) -> np.ndarray:
+        """Whether the law sends at points e of shape (..., n): VoI(e) >= 0, and always outside the box."""
+        inside, voi = self.inside_and_voi(coefficients, e, theta, J)
+        with np.errstate(invalid="ignore"):
+            return ~inside | (voi >= 0)
+
     def inside_and_voi(self, coefficients: np.ndarray, e: np.ndarray, theta: float, J: float) -> tuple:
         """Whether points e of shape (..., n) lie in the box, and VoI there:
         (1 - loss) (e'We + F(Ae)) - (theta + (1 - loss) J).

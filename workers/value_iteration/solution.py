@@ -238,7 +238,4 @@ class Solution:
         -------
         ndarray of bool, shape (...)
         """
-        e = np.asarray(e, dtype=float)
-        inside, voi = self._operator.inside_and_voi(self._coefficients, e, self.theta, self.J)
-        with np.errstate(invalid="ignore"):
-            return ~inside | (voi >= 0)
+        return self._operator.sends(self._coefficients, np.asarray(e, dtype=float), self.theta, self.J)

@@ -31,6 +31,7 @@ from workers.value_iteration.rules import (MAX_MEMORY_BYTES, MAX_REFINEMENT, REG
                                            _SPACING_SLACK, by_dimension)
 from workers.value_iteration.solution import (DimensionError, GridTooLargeError, Solution, dimension_refusal,
                                               theta_refusal, voi_of_waiting)
+from workers.value_iteration.threshold import solve_threshold
 
 _LOSS_METHOD = (
     "; a lossy link: the send branch is the mixture theta + (1 - loss) E h(xi) + loss N(e), "
@@ -443,8 +444,10 @@ def solve(
     max_iter: int = 10_000,
     max_memory: int = MAX_MEMORY_BYTES,
     reuse: Reuse | None = None,
+    method: str = "auto",
 ) -> Solution:
-    """Solve the average-cost scheduling problem by relative value iteration.
+    """Solve the average-cost scheduling problem: by relative value iteration on a grid,
+    or, for a scalar plant on a lossless link, by its threshold law's renewal equations.
 
     Parameters
     ----------
@@ -467,6 +470,14 @@ def solve(
         Shared by a run of solves of one system (a block's thetas, in order): its
         coordinates and small grids' operators are built once, and each solve starts
         from the last one's law (``Reuse``). The grid and the rounds are as without it.
+    method : {"auto", "grid"}
+        "auto": a scalar plant (n = 1) on a lossless link whose grid is not given
+        (``points_per_dim`` and ``half_width`` None) is solved as its optimal threshold
+        law, |e| < k waits, by the law's renewal equations on [-k, k]
+        (``threshold.solve_threshold``: J and the rate to about 1e-12, in a fraction of a
+        millisecond), unless it almost never sends (rate under 1e-7); every other
+        problem by value iteration. "grid": by value iteration whatever the problem.
+        ``Solution.method`` says which.
 
     Returns
     -------
@@ -475,7 +486,8 @@ def solve(
     Raises
     ------
     ValueError
-        For a bad theta (one over ``largest_theta`` among them), delay, loss, points_per_dim, half_width, tol or max_iter;
+        For a bad theta (one over ``largest_theta`` among them), delay, loss, points_per_dim, half_width, tol,
+        max_iter or method;
         ``CriticalLossError`` for loss * rho(A)^2 >= 1; ``SingularNoiseError`` for a
         singular Xi; ``GridTooLargeError`` for a grid over ``max_memory``;
         ``DimensionError`` when e moves in more than MAX_REACHABLE_DIM dimensions.
@@ -487,6 +499,8 @@ def solve(
         raise ArgumentError(f"tol: must be finite and > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ArgumentError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    if method not in ("auto", "grid"):
+        raise ArgumentError(f"method: must be 'auto' or 'grid', got {method!r}")
     # the coordinates first: a zero Xi is refused as such (SingularNoiseError), before the price
     # scale tr(M Xi) = 0 that the theta refusal divides by
     coordinates = _Coordinates(model, delay, problem.loss) if reuse is None else \
@@ -499,6 +513,10 @@ def solve(
     refusal = dimension_refusal(d, model.n)
     if refusal:
         raise DimensionError(refusal)
+    if method == "auto" and model.n == 1 and not problem.loss and points_per_dim is None and half_width is None:
+        solution = solve_threshold(problem, coordinates, tol, max_iter, started)
+        if solution is not None:
+            return solution
     points = None if points_per_dim is None else _check_points(points_per_dim, d)
     spacing = _auto_spacing(coordinates)
 
