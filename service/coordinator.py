@@ -88,7 +88,8 @@ sweep's cancel flag between cells and inside them: ``workers.stopping``) and han
 what it finished, before its futures are cancelled."""
 
 METHODS = {
-    "value_iteration": "relative value iteration on a whitened grid, matrix-free "
+    "value_iteration": "relative value iteration on a whitened grid, matrix-free; a scalar plant on a "
+                       "lossless link: its threshold law's renewal equations by Nystrom's method "
                        "(workers.value_iteration)",
     "curves": "renewal estimator over excursions for the threshold families, exact for periodic "
               "(workers.monte_carlo.curves)",

@@ -71,14 +71,18 @@ SYSTEM_SCALARS = {
     "base": "tr(SW) + tr(M P_post) + tr(Sigma W): the part of Psi no schedule changes",
 }
 CELL_SCALARS = {
-    "J_opt": "J*, optimal average scheduling cost from value iteration",
+    "J_opt": "J*, optimal average scheduling cost from value iteration (a scalar plant on a lossless "
+             "link: from its threshold law's renewal equations)",
     "J_low": "lower end of the value-iteration bracket of the grid problem's J* (not of the "
-             "plant's: where vi_resolved, J_opt is within about 1e-4 of that)",
+             "plant's: where vi_resolved, J_opt is within about 1e-4 of that; a scalar plant on a "
+             "lossless link: J_opt less its quadrature's estimated error)",
     "J_high": "upper end of the value-iteration bracket of the grid problem's J* (not of the "
-              "plant's: where vi_resolved, J_opt is within about 1e-4 of that)",
+              "plant's: where vi_resolved, J_opt is within about 1e-4 of that; a scalar plant on a "
+              "lossless link: J_opt plus its quadrature's estimated error)",
     "Psi_opt": "base + J_opt, optimal total average cost",
-    "vi_iterations": "value-iteration iterations",
-    "edge_mass": "stationary probability, under the computed law, of leaving the solved box",
+    "vi_iterations": "value-iteration iterations (a scalar plant on a lossless link: thresholds solved)",
+    "edge_mass": "stationary probability, under the computed law, of leaving the solved box (0 for a "
+                 "scalar plant on a lossless link, solved on the whole line)",
     "eta_low": "smallest e'Me on the interpolated VoI = 0 boundary of the send region",
     "eta_high": "largest e'Me on the interpolated VoI = 0 boundary of the send region",
 }

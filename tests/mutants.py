@@ -611,8 +611,10 @@ MUTANTS = (
     Mutant(
         "undocumented_variable",
         "the store gains a cell variable that the dataset page does not describe",
-        (("storage/names.py", '    "vi_iterations": "value-iteration iterations",\n',
-          '    "vi_iterations": "value-iteration iterations",\n    "vi_seconds": "value-iteration time",\n'),),
+        (("storage/names.py",
+          '    "vi_iterations": "value-iteration iterations (a scalar plant on a lossless link: thresholds solved)",\n',
+          '    "vi_iterations": "value-iteration iterations (a scalar plant on a lossless link: thresholds solved)",\n'
+          '    "vi_seconds": "value-iteration time",\n'),),
         ("tests/test_docs.py::test_the_dataset_page_lists_every_variable_of_the_store",),
     ),
     # storage/registry.py
@@ -1274,6 +1276,48 @@ MUTANTS = (
         "another plant's law",
         (("workers/value_iteration/reuse.py", "            self._last = {}  # a warm start never crosses systems\n", ""),),
         ("tests/test_tiny.py::test_a_warm_start_never_crosses_systems",),
+    ),
+    # workers/value_iteration/threshold.py
+    Mutant(
+        "threshold_leaves_by_one_tail",
+        "the threshold law's chance of leaving [-k, k] counts the upper tail only",
+        (("workers/value_iteration/threshold.py", "        leave = ndtr(means - ks[:, None]) + ndtr(-ks[:, None] - means)  # P(|m + xi| > k)\n",
+          "        leave = ndtr(means - ks[:, None])\n"),),
+        ("tests/test_threshold.py::test_the_threshold_law_s_cost_and_rate_are_the_independent_renewal_reference_s",),
+    ),
+    Mutant(
+        "threshold_kernel_without_the_mirror",
+        "the renewal equations' kernel on [0, k] leaves out the mirror image's density p(-y | m)",
+        (("workers/value_iteration/threshold.py", "    return (np.exp(-0.5 * near * near) + np.exp(-0.5 * far * far)) * (weights[:, None, :] * _INV_SQRT_2PI)",
+          "    return np.exp(-0.5 * near * near) * (weights[:, None, :] * _INV_SQRT_2PI)"),),
+        ("tests/test_threshold.py::test_the_threshold_law_s_cost_and_rate_are_the_independent_renewal_reference_s",),
+    ),
+    Mutant(
+        "threshold_cycle_without_the_immediate_send",
+        "a renewal cycle's expected length leaves out the cycles that send at once (xi beyond k)",
+        (("workers/value_iteration/threshold.py", "        cycle = ends[:, 0, 0] + leave[:, q]  # E L(xi)\n", "        cycle = ends[:, 0, 0]\n"),),
+        ("tests/test_threshold.py::test_the_threshold_law_s_cost_and_rate_are_the_independent_renewal_reference_s",),
+    ),
+    Mutant(
+        "threshold_smooth_fit_without_the_stage_cost",
+        "h(k-) at the boundary leaves out its own stage cost w k^2: the threshold found is not the best",
+        (("workers/value_iteration/threshold.py", "        self.smooth_fit = w * ks * ks + ends[:, 1, 1]", "        self.smooth_fit = ends[:, 1, 1]"),),
+        ("tests/test_threshold.py::test_the_threshold_is_the_best_symmetric_threshold",),
+    ),
+    Mutant(
+        "threshold_bracket_without_rounding",
+        "the threshold solve's bracket counts the coarser rule's difference only, not its system's rounding",
+        (("workers/value_iteration/threshold.py", "    error = abs(float(batch.J[middle] - batch.J[-1])) + 8 * sys.float_info.epsilon * J / rate\n",
+          "    error = abs(float(batch.J[middle] - batch.J[-1]))\n"),),
+        ("tests/test_threshold.py::test_the_quadrature_converges_and_its_bracket_holds_a_four_times_finer_rule_s_J",),
+    ),
+    Mutant(
+        "threshold_taken_with_loss",
+        "a lossy scalar plant is solved as the lossless threshold law",
+        (("workers/value_iteration/solver.py",
+          "    if method == \"auto\" and model.n == 1 and not problem.loss and points_per_dim is None",
+          "    if method == \"auto\" and model.n == 1 and points_per_dim is None"),),
+        ("tests/test_loss.py",),
     ),
     # workers/value_iteration/solver.py
     Mutant(

@@ -78,13 +78,16 @@ ONE_D = [(0.5, 0.002), (0.5, 0.1), (0.5, 0.4), (0.9, 0.1), (0.9, 1.0), (0.9, 5.0
          (1.0, 10.0), (1.0, 100.0), (1.0, 300.0), (1.2, 1.0), (1.2, 10.0), (1.2, 100.0)]
 
 
+@pytest.mark.parametrize("method", ["auto", "grid"])
 @pytest.mark.parametrize("loss", [0.0, 0.2])
 @pytest.mark.parametrize("a, theta", ONE_D)
-def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, theta, loss):
-    """Measured: within 9.5e-6 (lossless 5.7e-6), the regulation within 2.7e-5. The rate
-    of the stationary pass (whole cells, or cells shared by a linear VoI) was 0.2-3.7% off."""
+def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, theta, loss, method):
+    """Measured on the grid: within 9.5e-6 (lossless 5.7e-6), the regulation within 2.7e-5.
+    The rate of the stationary pass (whole cells, or cells shared by a linear VoI) was
+    0.2-3.7% off. Lossless, "auto" is the threshold law's solve (within 1e-9:
+    test_threshold.py); with loss both are the grid's."""
     model = unit_scalar(a)
-    solution = solve(Problem(model, theta, loss=loss))
+    solution = solve(Problem(model, theta, loss=loss), method=method)
     a, weight, std, threshold = law_of(model, solution)
     assert 0.29 * std <= threshold <= 6.2 * std
     rate, regulation = threshold_law(a, weight, std, threshold, loss=loss)
@@ -95,12 +98,13 @@ def test_a_1_d_rate_and_regulation_are_within_1e4_of_the_renewal_reference(a, th
     assert solution.regulation == solution.J - theta * solution.rate
 
 
-@pytest.mark.parametrize("a, theta, loss", [(1.0, 100.0, 0.0), (1.2, 10.0, 0.2)])
-def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, loss):
+@pytest.mark.parametrize("a, theta, loss, method", [(1.0, 100.0, 0.0, "auto"), (1.0, 100.0, 0.0, "grid"),
+                                                   (1.2, 10.0, 0.2, "auto")])
+def test_the_optimal_threshold_of_the_reference_is_the_solvers_law(a, theta, loss, method):
     """The reference minimised over the threshold on its own: its cost is J*, its rate the
     solver's (the threshold is flat at the optimum, the rate is not: 1e-4 of it)."""
     model = unit_scalar(a)
-    solution = solve(Problem(model, theta, loss=loss))
+    solution = solve(Problem(model, theta, loss=loss), method=method)
     _, weight, std, _ = law_of(model, solution)
     k, rate, regulation, cost = optimal_threshold(a, weight, std, theta, loss=loss, tol=1e-7)
     assert abs(cost - solution.J) <= 1e-6 * cost

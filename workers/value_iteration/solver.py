@@ -474,8 +474,9 @@ def solve(
         "auto": a scalar plant (n = 1) on a lossless link whose grid is not given
         (``points_per_dim`` and ``half_width`` None) is solved as its optimal threshold
         law, |e| < k waits, by the law's renewal equations on [-k, k]
-        (``threshold.solve_threshold``: J and the rate to about 1e-12, in a fraction of a
-        millisecond), unless it almost never sends (rate under 1e-7); every other
+        (``threshold.solve_threshold``: J within 1e-13 and the rate within 1e-10 of a finer
+        rule, in a fraction of a millisecond), unless it almost never sends (rate under
+        1e-7); every other
         problem by value iteration. "grid": by value iteration whatever the problem.
         ``Solution.method`` says which.
 

@@ -44,15 +44,16 @@ PANEL = 2.0
 """The widest Gauss-Legendre panel of [0, k], in standard deviations of xi."""
 
 ORDER = 10
-"""Gauss-Legendre nodes a panel. J and the rate are within about 1e-12 relative of the
-same equations solved on panels four times finer (docs/accuracy.md, "Scalar plants")."""
+"""Gauss-Legendre nodes a panel. J was within 3e-14 relative, and the rate within 1.2e-10,
+of the same equations on half the panels' width and twice their nodes (docs/accuracy.md,
+"Scalar plants")."""
 
 _CHECK_ORDER = 8  # the quadrature's error is estimated against this rule (J_low, J_high)
-_FIRST = np.linspace(0.2, 1.02, 9)  # the first batch, in units of sqrt(theta / w): k* lies in it up to theta ~ 100 tr(M Xi)
+_FIRST = np.linspace(0.2, 1.02, 9)  # the first batch, in units of sqrt(theta / w): k* was 0.09-1 of it over 569 plants
 _SECOND = 1e-3 * np.array([-1.5, -0.5, 0.0, 0.5, 1.5])  # the second batch, about the first batch's root
 _MAX_SECOND = 4  # second batches, each about the last one's root, before the root is given up on
 _MAX_SHIFTS = 8  # windows of the first batch's span tried before the root is given up on
-_RATE_FLOOR = 1e-7  # a law sending more rarely is left to the grid: E L(xi) is then lost in rounding
+_RATE_FLOOR = 1e-7  # a law sending more rarely is left to the grid: the equations' condition grows as 1 / rate
 _DISPLAY_MARGIN = 5.0  # sd of xi that the display box extends beyond a k (where the law's states end)
 _DISPLAY_POINTS = 101
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -69,8 +70,8 @@ def solve_threshold(problem: Problem, coordinates, tol: float, max_iter: int, st
     renewal equations (the module docstring). None when the law sends too rarely for
     them (a rate under 1e-7) or its threshold is not found: the grid solves it then.
 
-    ``tol`` sets no work here (the quadrature's error is about 1e-12 of J): the solution
-    is ``converged`` when J_high - J_low < tol.
+    ``tol`` sets no work here (the bracket was at most 5.8e-9 of J, its median 3e-14): the
+    solution is ``converged`` when J_high - J_low < tol.
     """
     theta = problem.theta
     a, w = float(coordinates.A_white[0, 0]), float(coordinates.weight_white[0, 0])
