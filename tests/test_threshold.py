@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rate_reference import optimal_threshold, threshold_law
+from workers.errors import ArgumentError
 from workers.model import Plant, derive
 from workers.problem import Problem
 from workers.value_iteration import _odd_points, solve
@@ -152,3 +153,39 @@ def test_the_threshold_law_simulated_costs_J():
     se = per_chain.std(ddof=1) / math.sqrt(chains)
     assert abs(per_chain.mean() - solution.J) <= 4 * se
     assert se <= 0.01 * solution.J
+
+
+def test_the_grid_method_is_value_iteration_and_another_method_is_refused_naming_the_field():
+    problem = problem_of(0.9, 1.0, 2.0)
+    grid = solve(problem, method="grid")
+    assert grid.method != threshold.METHOD and grid.edge_mass > 0 and grid.box_rounds >= 1
+    assert grid.J == pytest.approx(solve(problem).J, rel=1e-4)
+    with pytest.raises(ArgumentError, match=r"^method: must be 'auto' or 'grid', got 'dense'"):
+        solve(problem, method="dense")
+
+
+def test_a_grid_given_or_a_lossy_link_is_solved_on_the_grid():
+    problem = problem_of(0.9, 1.0, 2.0)
+    assert solve(problem, points_per_dim=101).method != threshold.METHOD
+    assert solve(problem, half_width=6.0).method != threshold.METHOD
+    assert solve(Problem(problem.model, 2.0, loss=0.2)).method != threshold.METHOD
+
+
+def test_the_always_send_limit_and_a_tiny_no_send_interval_are_solved_exactly():
+    """theta 1e-300 (the law sends at every step) and a = 2.2 at theta 1e-5 (a no-send
+    interval 5e-6 sd wide, which no grid resolves): J against the renewal reference."""
+    for problem in (problem_of(0.9, 1.0, 1e-300), problem_of(2.2, 1.0, 1e-5)):
+        solution = solve(problem)
+        assert solution.method == threshold.METHOD and solution.resolved
+        rate, regulation = threshold_law(*law_of(problem), edge_of(problem, solution))
+        assert solution.J == pytest.approx(problem.theta * rate + regulation, rel=1e-10)
+        assert solution.J <= problem.theta
+    assert solve(problem_of(0.9, 1.0, 1e-300)).J == pytest.approx(1e-300, rel=1e-12)
+
+
+def test_policy_and_voi_keep_the_points_leading_axes():
+    solution = solve(problem_of(0.9, 1.0, 2.0))
+    e = np.asfortranarray(np.linspace(-4.0, 4.0, 12).reshape(3, 4, 1))
+    assert solution.policy(e).shape == (3, 4) and solution.value_of_information(e).shape == (3, 4)
+    assert solution.expected_h(e).shape == (3, 4)
+    assert np.array_equal(solution.policy(e).ravel(), solution.policy(e.reshape(12, 1)))

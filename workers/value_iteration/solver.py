@@ -476,9 +476,8 @@ def solve(
         law, |e| < k waits, by the law's renewal equations on [-k, k]
         (``threshold.solve_threshold``: J within 1e-13 and the rate within 1e-10 of a finer
         rule, in a fraction of a millisecond), unless it almost never sends (rate under
-        1e-7); every other
-        problem by value iteration. "grid": by value iteration whatever the problem.
-        ``Solution.method`` says which.
+        1e-7); every other problem by value iteration. "grid": by value iteration
+        whatever the problem. ``Solution.method`` says which.
 
     Returns
     -------
