@@ -7,8 +7,8 @@ J and of the rate for each, the largest bracket, and the cases the grid took.
 
     python benchmarks/scalar_accuracy.py [--fine]
 
-Plants: A = a, B = C = V = Q = R = 1 and W = 0.1 or 1, a in -0.9, 0.5, 0.9, 1, 1.2 and 1.5,
-at 12 thetas from 0.002 to 300 (those the solver takes: up to 1e5 tr(M Xi)).
+Plants: A = a, B = C = V = Q = R = 1 and W = 0.1, 1 or 10, a in -0.9, 0.5, 0.9, 1, 1.2, 1.5 and
+2.2, at 14 thetas from 1e-6 to 1000 (those the solver takes: up to 1e5 tr(M Xi)).
 """
 from __future__ import annotations
 
@@ -26,8 +26,8 @@ from workers.model import Plant, derive  # noqa: E402
 from workers.problem import Problem  # noqa: E402
 from workers.value_iteration import _odd_points, largest_theta, solve, threshold  # noqa: E402
 
-THETAS = (0.002, 0.01, 0.05, 0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 100.0, 300.0)
-PLANTS = [(a, W) for a in (-0.9, 0.5, 0.9, 1.0, 1.2, 1.5) for W in (0.1, 1.0)]
+THETAS = (1e-6, 0.002, 0.01, 0.05, 0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 100.0, 300.0, 1000.0)
+PLANTS = [(a, W) for a in (-0.9, 0.5, 0.9, 1.0, 1.2, 1.5, 2.2) for W in (0.1, 1.0, 10.0)]
 
 
 def relative(x: float, y: float) -> float:
@@ -39,7 +39,7 @@ def main() -> None:
     parser.add_argument("--fine", action="store_true", help="also against the grid on a 0.05 sd spacing")
     args = parser.parse_args()
     worst = {}
-    grid_taken, cases, widest = [], 0, 0.0
+    grid_taken, cases, widest, ulps, outside = [], 0, 0.0, 0.0, 0
 
     def note(name: str, J: float, rate: float, solution) -> None:
         old = worst.get(name, (0.0, 0.0))
@@ -65,6 +65,8 @@ def main() -> None:
             finer = threshold._Renewal(a, M * std**2, theta, [k / std], orders=[2 * threshold.ORDER])
             threshold.PANEL = panel
             note("finer rule", float(finer.J[0]), float(finer.rate[0]), solution)
+            ulps = max(ulps, abs(solution.J - float(finer.J[0])) / (sys.float_info.epsilon * solution.J))
+            outside += not solution.J_low <= float(finer.J[0]) <= solution.J_high
             grid = solve(problem, method="grid")
             note("grid, automatic", grid.J, grid.rate, solution)
             if args.fine:
@@ -75,7 +77,8 @@ def main() -> None:
     print(f"{'against':<18} {'J':>9} {'rate':>9}")
     for name, (J, rate) in worst.items():
         print(f"{name:<18} {J:9.1e} {rate:9.1e}")
-    print(f"widest bracket (J_high - J_low) / J: {widest:.1e}")
+    print(f"widest bracket (J_high - J_low) / J: {widest:.1e}; J off the finer rule's by {ulps:.0f} ulps at most, "
+          f"which is outside the bracket in {outside} cases")
     print("left to the grid:", "; ".join(grid_taken) or "none")
 
 

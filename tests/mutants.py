@@ -1306,8 +1306,9 @@ MUTANTS = (
     ),
     Mutant(
         "threshold_bracket_without_rounding",
-        "the threshold solve's bracket counts the coarser rule's difference only, not its system's rounding",
-        (("workers/value_iteration/threshold.py", "    error = abs(float(batch.J[middle] - batch.J[-1])) + 8 * sys.float_info.epsilon * J / rate\n",
+        "the threshold solve's bracket counts the coarser rule's difference only, not J's rounding",
+        (("workers/value_iteration/threshold.py",
+          "    error = abs(float(batch.J[middle] - batch.J[-1])) + _ROUNDING * sys.float_info.epsilon * J\n",
           "    error = abs(float(batch.J[middle] - batch.J[-1]))\n"),),
         ("tests/test_threshold.py::test_the_quadrature_converges_and_its_bracket_holds_a_four_times_finer_rule_s_J",),
     ),

@@ -49,6 +49,7 @@ of the same equations on half the panels' width and twice their nodes (docs/accu
 "Scalar plants")."""
 
 _CHECK_ORDER = 8  # the quadrature's error is estimated against this rule (J_low, J_high)
+_ROUNDING = 128  # ulps of J added to that estimate: J was within it of a rule 8 times finer over 264 plants
 _FIRST = np.linspace(0.2, 1.02, 9)  # the first batch, in units of sqrt(theta / w): k* was 0.09-1 of it over 569 plants
 _SECOND = 1e-3 * np.array([-1.5, -0.5, 0.0, 0.5, 1.5])  # the second batch, about the first batch's root
 _MAX_SECOND = 4  # second batches, each about the last one's root, before the root is given up on
@@ -70,8 +71,8 @@ def solve_threshold(problem: Problem, coordinates, tol: float, max_iter: int, st
     renewal equations (the module docstring). None when the law sends too rarely for
     them (a rate under 1e-7) or its threshold is not found: the grid solves it then.
 
-    ``tol`` sets no work here (the bracket was at most 5.8e-9 of J, its median 3e-14): the
-    solution is ``converged`` when J_high - J_low < tol.
+    ``tol`` sets no work here (the bracket is about 1e-13 of J): the solution is
+    ``converged`` when J_high - J_low < tol.
     """
     theta = problem.theta
     a, w = float(coordinates.A_white[0, 0]), float(coordinates.weight_white[0, 0])
@@ -243,8 +244,7 @@ def _optimal_threshold(a: float, w: float, theta: float) -> _Threshold | None:
         return None
     q = ORDER * math.ceil(ks.max() / PANEL)  # every node of the ORDER rule: none of its padding
     unit_nodes, unit_weights = batch.nodes[middle, :q] / ks[middle], batch.weights[middle, :q] / ks[middle]
-    # the coarser rule's difference, and the rounding of a system whose condition grows as 1 / rate
-    error = abs(float(batch.J[middle] - batch.J[-1])) + 8 * sys.float_info.epsilon * J / rate
+    error = abs(float(batch.J[middle] - batch.J[-1])) + _ROUNDING * sys.float_info.epsilon * J
     return _Threshold(k=k, J=J, rate=rate, nodes=k * unit_nodes, weights=k * unit_weights,
                       h=at_k @ batch.h[:-1, :q], error=error, solved=solved)
 
