@@ -1308,9 +1308,15 @@ MUTANTS = (
         "threshold_bracket_without_rounding",
         "the threshold solve's bracket counts the coarser rule's difference only, not J's rounding",
         (("workers/value_iteration/threshold.py",
-          "    error = abs(float(batch.J[middle] - batch.J[-1])) + _ROUNDING * sys.float_info.epsilon * J\n",
+          "    error = abs(float(batch.J[middle] - batch.J[-1])) + _rounding(J)\n",
           "    error = abs(float(batch.J[middle] - batch.J[-1]))\n"),),
         ("tests/test_threshold.py::test_the_quadrature_converges_and_its_bracket_holds_a_four_times_finer_rule_s_J",),
+    ),
+    Mutant(
+        "threshold_panels_never_halved",
+        "a threshold solve whose bracket is wider than tol keeps its panels: it says it has not converged",
+        (("workers/value_iteration/threshold.py", "_MAX_HALVINGS = 3 ", "_MAX_HALVINGS = 0 "),),
+        ("tests/test_threshold.py::test_a_bracket_wider_than_tol_halves_the_panels_until_it_is_within_it",),
     ),
     Mutant(
         "threshold_taken_with_loss",

@@ -189,3 +189,20 @@ def test_policy_and_voi_keep_the_points_leading_axes():
     assert solution.policy(e).shape == (3, 4) and solution.value_of_information(e).shape == (3, 4)
     assert solution.expected_h(e).shape == (3, 4)
     assert np.array_equal(solution.policy(e).ravel(), solution.policy(e.reshape(12, 1)))
+
+
+def test_a_bracket_wider_than_tol_halves_the_panels_until_it_is_within_it():
+    """The unstable a = 2 at 100 times its noise's cost: J near 5000, and the coarser rule's
+    difference on panels of 2 sd (5e-10 of J) is over tol 1e-9. Halved panels bring the
+    bracket within it, at the same J to the coarse bracket's width."""
+    from workers.value_iteration.solution import price_scale
+
+    problem = problem_of(2.0, 1.0, 1.0)
+    problem = Problem(problem.model, 100 * price_scale(problem))
+    loose = solve(problem, tol=1e-3)
+    tight = solve(problem)
+    assert loose.converged and loose.J_high - loose.J_low > 1e-9  # the case has teeth
+    assert tight.converged and tight.J_high - tight.J_low < 1e-9 and tight.iterations > loose.iterations
+    assert tight.J_low >= loose.J_low and tight.J_high <= loose.J_high
+    rate, regulation = threshold_law(*law_of(problem), edge_of(problem, tight))
+    assert tight.J == pytest.approx(problem.theta * rate + regulation, rel=1e-12)

@@ -52,6 +52,7 @@ _CHECK_ORDER = 8  # the quadrature's error is estimated against this rule (J_low
 _ROUNDING = 128  # ulps of J added to that estimate: J was within it of a rule 8 times finer over 264 plants
 _FIRST = np.linspace(0.2, 1.02, 9)  # the first batch, in units of sqrt(theta / w): k* was 0.09-1 of it over 569 plants
 _SECOND = 1e-3 * np.array([-1.5, -0.5, 0.0, 0.5, 1.5])  # the second batch, about the first batch's root
+_MAX_HALVINGS = 3  # the panels halved at most this often for a bracket within tol
 _MAX_SECOND = 4  # second batches, each about the last one's root, before the root is given up on
 _MAX_SHIFTS = 8  # windows of the first batch's span tried before the root is given up on
 _RATE_FLOOR = 1e-7  # a law sending more rarely is left to the grid: the equations' condition grows as 1 / rate
@@ -71,21 +72,28 @@ def solve_threshold(problem: Problem, coordinates, tol: float, max_iter: int, st
     renewal equations (the module docstring). None when the law sends too rarely for
     them (a rate under 1e-7) or its threshold is not found: the grid solves it then.
 
-    ``tol`` sets no work here (the bracket is about 1e-13 of J): the solution is
-    ``converged`` when J_high - J_low < tol.
+    The bracket is J less and plus the difference from a coarser rule and 128 ulps, about
+    1e-13 of J on panels of ``PANEL``. Where it is not within ``tol`` (J in the thousands),
+    the panels are halved, up to ``_MAX_HALVINGS`` times, while the coarser rule's
+    difference is more than the rounding: ``converged`` says whether it then is.
     """
     theta = problem.theta
     a, w = float(coordinates.A_white[0, 0]), float(coordinates.weight_white[0, 0])
-    law = _optimal_threshold(a, w, theta)
-    if law is None:
-        return None
+    solved = 0
+    for halvings in range(_MAX_HALVINGS + 1):
+        law = _optimal_threshold(a, w, theta, PANEL / 2**halvings)
+        if law is None:
+            return None
+        solved += law.solved
+        if 2 * law.error < tol or law.error <= 2 * _rounding(law.J):
+            break
     k, J, rate = law.k, law.J, law.rate
     display = max(1.0, abs(a)) * k + _DISPLAY_MARGIN
     half_width = float(abs(coordinates.from_z[0, 0])) * display
     nodes = 2 * law.nodes.size
     spacing = (2 * k / nodes,)
     return Solution(
-        J=J, J_low=J - law.error, J_high=J + law.error, iterations=law.solved, converged=2 * law.error < tol,
+        J=J, J_low=J - law.error, J_high=J + law.error, iterations=solved, converged=2 * law.error < tol,
         theta=theta, delay=problem.delay, tol=tol, max_iter=max_iter,
         grid=(np.linspace(-half_width, half_width, _DISPLAY_POINTS),),
         eta_low=w * k * k, eta_high=w * k * k, edge_mass=0.0, points_per_dim=(nodes,),
@@ -114,7 +122,7 @@ class _Renewal:
     """The renewal equations of the thresholds ``ks`` (shape (B,)), solved at once.
 
     ``orders``: the Gauss-Legendre rule of each (default ``ORDER``); every threshold
-    has as many panels, enough for the largest k.
+    has as many panels, at most ``panel`` sd wide at the largest k.
 
     Attributes
     ----------
@@ -127,10 +135,10 @@ class _Renewal:
         The law's cost, its send rate and h(k-) - theta.
     """
 
-    def __init__(self, a: float, w: float, theta: float, ks, orders=None):
+    def __init__(self, a: float, w: float, theta: float, ks, orders=None, panel: float = PANEL):
         self.ks = ks = np.asarray(ks, dtype=float)
         orders = [ORDER] * ks.size if orders is None else orders
-        panels = max(1, math.ceil(ks.max() / PANEL))
+        panels = max(1, math.ceil(ks.max() / panel))
         q = max(orders) * panels
         rules = [_rule(order, panels, q) for order in orders]
         self.nodes = ks[:, None] * np.array([nodes for nodes, _ in rules])
@@ -176,6 +184,11 @@ def _lagrange(points, at: float) -> np.ndarray:
     return np.array(weights)
 
 
+def _rounding(J: float) -> float:
+    """The rounding allowed for in J's bracket: ``_ROUNDING`` ulps."""
+    return _ROUNDING * sys.float_info.epsilon * J
+
+
 def _increasing(values: np.ndarray) -> bool:
     """Whether ``values`` increase strictly, as h(k-) - theta must for its inverse to be
     interpolated (it is flat in rounding where the law almost never sends)."""
@@ -198,7 +211,7 @@ class _Threshold:
     solved: int
 
 
-def _optimal_threshold(a: float, w: float, theta: float) -> _Threshold | None:
+def _optimal_threshold(a: float, w: float, theta: float, panel: float = PANEL) -> _Threshold | None:
     """The root k* of h(k-) = theta, from two batches: ``_FIRST`` about sqrt(theta / w),
     moved until it holds a change of sign, then ``_SECOND`` about the root of the cubic
     through its four nearest points (again about the root it gives, until that lies
@@ -208,7 +221,7 @@ def _optimal_threshold(a: float, w: float, theta: float) -> _Threshold | None:
     solved = 0
     with np.errstate(all="ignore"):
         for _ in range(_MAX_SHIFTS):
-            smooth_fit = _Renewal(a, w, theta, ks).smooth_fit
+            smooth_fit = _Renewal(a, w, theta, ks, panel=panel).smooth_fit
             solved += ks.size
             above = np.flatnonzero(smooth_fit > 0)
             if not np.all(np.isfinite(smooth_fit)):
@@ -227,7 +240,7 @@ def _optimal_threshold(a: float, w: float, theta: float) -> _Threshold | None:
             return None
         for _ in range(_MAX_SECOND):
             ks = estimate * (1.0 + _SECOND)
-            batch = _Renewal(a, w, theta, np.append(ks, estimate), [ORDER] * ks.size + [_CHECK_ORDER])
+            batch = _Renewal(a, w, theta, np.append(ks, estimate), [ORDER] * ks.size + [_CHECK_ORDER], panel)
             solved += ks.size + 1
             if not (np.all(np.isfinite(batch.J)) and _increasing(batch.smooth_fit[:-1])):
                 return None
@@ -242,9 +255,9 @@ def _optimal_threshold(a: float, w: float, theta: float) -> _Threshold | None:
     J, rate = float(at_k @ batch.J[:-1]), float(at_k @ batch.rate[:-1])
     if not rate >= _RATE_FLOOR:
         return None
-    q = ORDER * math.ceil(ks.max() / PANEL)  # every node of the ORDER rule: none of its padding
+    q = ORDER * math.ceil(ks.max() / panel)  # every node of the ORDER rule: none of its padding
     unit_nodes, unit_weights = batch.nodes[middle, :q] / ks[middle], batch.weights[middle, :q] / ks[middle]
-    error = abs(float(batch.J[middle] - batch.J[-1])) + _ROUNDING * sys.float_info.epsilon * J
+    error = abs(float(batch.J[middle] - batch.J[-1])) + _rounding(J)
     return _Threshold(k=k, J=J, rate=rate, nodes=k * unit_nodes, weights=k * unit_weights,
                       h=at_k @ batch.h[:-1, :q], error=error, solved=solved)
 
