@@ -44,12 +44,12 @@ PANEL = 2.0
 """The widest Gauss-Legendre panel of [0, k], in standard deviations of xi."""
 
 ORDER = 10
-"""Gauss-Legendre nodes a panel. J was within 3e-14 relative, and the rate within 1.2e-10,
+"""Gauss-Legendre nodes a panel. J was within 1.4e-14 relative, and the rate within 6e-11,
 of the same equations on half the panels' width and twice their nodes (docs/accuracy.md,
 "Scalar plants")."""
 
 _CHECK_ORDER = 8  # the quadrature's error is estimated against this rule (J_low, J_high)
-_ROUNDING = 128  # ulps of J added to that estimate: J was within it of a rule 8 times finer over 264 plants
+_ROUNDING = 128  # ulps of J added to that estimate: J was within it of a rule of four times the nodes over 264 plants
 _FIRST = np.linspace(0.2, 1.02, 9)  # the first batch, in units of sqrt(theta / w): k* was 0.09-1 of it over 569 plants
 _SECOND = 1e-3 * np.array([-1.5, -0.5, 0.0, 0.5, 1.5])  # the second batch, about the first batch's root
 _MAX_HALVINGS = 3  # the panels halved at most this often for a bracket within tol
