@@ -61,9 +61,8 @@ def main() -> None:
             k = math.sqrt(solution.eta_low / M)
             rate, regulation = threshold_law(a, M, std, k)
             note("reference", theta * rate + regulation, rate, solution)
-            panel, threshold.PANEL = threshold.PANEL, threshold.PANEL / 2
-            finer = threshold._Renewal(a, M * std**2, theta, [k / std], orders=[2 * threshold.ORDER])
-            threshold.PANEL = panel
+            finer = threshold._Renewal(a, M * std**2, theta, [k / std], orders=[2 * threshold.ORDER],
+                                       panel=threshold.PANEL / 2)
             note("finer rule", float(finer.J[0]), float(finer.rate[0]), solution)
             ulps = max(ulps, abs(solution.J - float(finer.J[0])) / (sys.float_info.epsilon * solution.J))
             outside += not solution.J_low <= float(finer.J[0]) <= solution.J_high

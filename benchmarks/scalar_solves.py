@@ -8,12 +8,14 @@ five warm-up solves; ms a solve, the median of each case, and their mean.
 interpreter), alternated with this one's, ``--rounds`` times each. ``--parts`` times instead
 where one solve of a = 0.9 at theta 2 goes: each of the solver's parts (``PARTS``, those the
 checkout has) wrapped with a timer where the solver calls it, ms a solve over ``--count``
-solves, the timers included (a part's figure includes the parts it calls).
+solves, the timers included (a part's figure includes the parts it calls). These are the
+grid's parts: where the checkout has ``solve(method=...)`` it is asked for the grid.
 """
 from __future__ import annotations
 
 import argparse
 import collections
+import inspect
 import os
 import statistics
 import subprocess
@@ -70,12 +72,13 @@ def parts(tol: float, count: int) -> list[float]:
         setattr(solver, name, timed(name, getattr(solver, name)))
     bellman._Operator.stationary_out_mass = timed("stationary", bellman._Operator.stationary_out_mass)
     problem = Problem(derive(Plant(A=0.9, B=1.0, C=1.0, W=1.0, V=1.0, Q=1.0, R=1.0)), 2.0)
+    grid = {"method": "grid"} if "method" in inspect.signature(solver.solve).parameters else {}
     for _ in range(5):
-        solver.solve(problem, tol=tol)
+        solver.solve(problem, tol=tol, **grid)
     spent.clear()
     started = time.perf_counter()
     for _ in range(count):
-        solver.solve(problem, tol=tol)
+        solver.solve(problem, tol=tol, **grid)
     spent["whole"] = time.perf_counter() - started
     names = ("whole",) + PARTS + ("stationary",)
     return [float("nan") if name in missing else 1e3 * spent[name] / count for name in names]

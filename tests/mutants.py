@@ -1281,8 +1281,8 @@ MUTANTS = (
     Mutant(
         "threshold_leaves_by_one_tail",
         "the threshold law's chance of leaving [-k, k] counts the upper tail only",
-        (("workers/value_iteration/threshold.py", "        leave = ndtr(means - ks[:, None]) + ndtr(-ks[:, None] - means)  # P(|m + xi| > k)\n",
-          "        leave = ndtr(means - ks[:, None])\n"),),
+        (("workers/value_iteration/threshold.py", "    return ndtr(means - k) + ndtr(-k - means)\n",
+          "    return ndtr(means - k)\n"),),
         ("tests/test_threshold.py::test_the_threshold_law_s_cost_and_rate_are_the_independent_renewal_reference_s",),
     ),
     Mutant(

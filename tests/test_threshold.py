@@ -94,13 +94,11 @@ def test_the_rate_is_the_derivative_of_J_in_theta():
         assert solve(problem_of(a, W, theta)).rate == pytest.approx((above.J - below.J) / (2 * step), rel=1e-7)
 
 
-def test_the_quadrature_converges_and_its_bracket_holds_a_four_times_finer_rule_s_J(monkeypatch):
-    solved = threshold_solutions()
-    monkeypatch.setattr(threshold, "PANEL", threshold.PANEL / 2)
-    for problem, solution in solved:
+def test_the_quadrature_converges_and_its_bracket_holds_a_four_times_finer_rule_s_J():
+    for problem, solution in threshold_solutions():
         a, M, std = law_of(problem)  # in z = e / std: the noise N(0, 1), the weight M std^2
         renewal = threshold._Renewal(a, M * std**2, problem.theta, [edge_of(problem, solution) / std],
-                                     orders=[2 * threshold.ORDER])
+                                     orders=[2 * threshold.ORDER], panel=threshold.PANEL / 2)
         J, rate = float(renewal.J[0]), float(renewal.rate[0])
         assert solution.J == pytest.approx(J, rel=1e-11) and solution.rate == pytest.approx(rate, rel=1e-10)
         assert solution.J_low <= J <= solution.J_high

@@ -44,7 +44,7 @@ PANEL = 2.0
 """The widest Gauss-Legendre panel of [0, k], in standard deviations of xi."""
 
 ORDER = 10
-"""Gauss-Legendre nodes a panel. J was within 1.4e-14 relative, and the rate within 6e-11,
+"""Gauss-Legendre nodes a panel. J was within 3.1e-14 relative, and the rate within 1.2e-10,
 of the same equations on half the panels' width and twice their nodes (docs/accuracy.md,
 "Scalar plants")."""
 
@@ -148,7 +148,7 @@ class _Renewal:
         means[:, :q] = a * self.nodes
         means[:, q + 1] = a * ks
         kernel = _kernel(self.nodes, self.weights, means)
-        leave = ndtr(means - ks[:, None]) + ndtr(-ks[:, None] - means)  # P(|m + xi| > k)
+        leave = _leaving(means, ks[:, None])
         system = -kernel[:, :q]
         system.reshape(ks.size, -1)[:, ::q + 1] += 1.0
         right = np.empty((ks.size, q, 2))
@@ -169,6 +169,11 @@ def _kernel(nodes: np.ndarray, weights: np.ndarray, means: np.ndarray) -> np.nda
     near = nodes[:, None, :] - means[:, :, None]
     far = nodes[:, None, :] + means[:, :, None]
     return (np.exp(-0.5 * near * near) + np.exp(-0.5 * far * far)) * (weights[:, None, :] * _INV_SQRT_2PI)
+
+
+def _leaving(means, k):
+    """P(|m + xi| > k), xi ~ N(0, 1), for means m (and k) that broadcast."""
+    return ndtr(means - k) + ndtr(-k - means)
 
 
 def _lagrange(points, at: float) -> np.ndarray:
@@ -281,8 +286,7 @@ class _ThresholdLaw:
         e = np.asarray(e, dtype=float)
         means = self.a * (e.reshape(-1, 1) @ self.coordinates.to_z.T)
         inside = _kernel(self.nodes[None], self.weights[None], means.T)[0] @ h
-        leave = ndtr(means[:, 0] - self.k) + ndtr(-self.k - means[:, 0])
-        return (inside + self.theta * leave).reshape(e.shape[:-1])
+        return (inside + self.theta * _leaving(means[:, 0], self.k)).reshape(e.shape[:-1])
 
     def sends(self, h: np.ndarray, e: np.ndarray, theta: float, J: float) -> np.ndarray:
         """Whether the law sends at points e of shape (..., 1): |z| >= k, where VoI(z) >= 0."""
@@ -293,7 +297,3 @@ class _ThresholdLaw:
         e = np.asarray(e, dtype=float)
         waiting = self.coordinates.quadratic(e) + self.expected_h_at(h, e)
         return self.inside(e), voi_of_waiting(waiting, theta, J, 0.0)
-
-    def tail_at(self, e: np.ndarray) -> np.ndarray:
-        """0: without loss h is theta beyond the no-send interval."""
-        return np.zeros(np.shape(e)[:-1])
